@@ -1,0 +1,167 @@
+"""Atomic file output: a reader (or a crashed run) never sees a half-written result file.
+
+Every writer streams into a temporary file in the destination's own folder (so the final
+``os.replace`` is a rename within one file system, which POSIX makes atomic), flushes and
+fsyncs it, then renames it over the target. On any exception the temporary file is removed
+and the target is left as it was.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import pathlib
+import re
+import tempfile
+from typing import IO, Any, Iterator
+
+import numpy as np
+
+PathLike = str | os.PathLike
+
+# mkstemp creates files 0600; give results the mode a plain open() would (0666 minus umask).
+# The umask can only be read by setting it, so read it once here rather than racing threads later.
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+_FILE_MODE = 0o666 & ~_UMASK
+
+# Strict number syntax for read_csv: Python's int()/float() also accept " 1", "1_000" and the
+# like, which would silently turn labels into numbers.
+_INT_RE = re.compile(r"[+-]?\d+")
+_FLOAT_RE = re.compile(
+    r"[+-]?(?:\d+\.?\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?|nan|inf|infinity)",
+    re.IGNORECASE,
+)
+
+
+@contextlib.contextmanager
+def _atomic_file(path: PathLike, mode: str) -> Iterator[IO]:
+    """Yield a temp file next to ``path``; on a clean exit it replaces ``path`` atomically."""
+    target = pathlib.Path(path)
+    fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        kwargs = {} if "b" in mode else {"encoding": "utf-8", "newline": ""}
+        with os.fdopen(fd, mode, **kwargs) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+            os.fchmod(f.fileno(), _FILE_MODE)
+        os.replace(tmp_name, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp_name)
+        raise
+
+
+def atomic_write_bytes(path: PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    with _atomic_file(path, "wb") as f:
+        f.write(data)
+
+
+def atomic_write_text(path: PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8, newlines untranslated) to ``path`` atomically."""
+    with _atomic_file(path, "w") as f:
+        f.write(text)
+
+
+def _json_default(obj: Any) -> Any:
+    """Make numpy values (and paths) JSON-serialisable; anything else is an error."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, pathlib.PurePath):
+        return str(obj)
+    raise TypeError(f"Object of type {type(obj).__name__} is not JSON serializable")
+
+
+def write_json(path: PathLike, obj: Any) -> None:
+    """Write ``obj`` as indented, key-sorted JSON, atomically."""
+    with _atomic_file(path, "w") as f:
+        # Streamed (json.dump, not dumps) so a big object is never held twice in memory.
+        json.dump(obj, f, indent=2, sort_keys=True, default=_json_default)
+        f.write("\n")
+
+
+def _csv_cell(value: Any) -> str:
+    """Text for one CSV cell: bools as 0/1, floats with round-trip (repr) precision."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if value is None:
+        return ""
+    if isinstance(value, bool):  # before int: bool is an int subclass
+        return "1" if value else "0"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def write_csv(path: PathLike, rows: list[dict], columns: list[str] | None = None) -> None:
+    """Write ``rows`` as CSV, atomically.
+
+    ``columns`` defaults to the first row's keys, in order. With explicit columns, other keys
+    are left out on purpose; with defaulted columns, a later row with an unknown key is an
+    error rather than silently losing data. Missing keys give empty cells.
+    """
+    if columns is None:
+        columns = list(rows[0]) if rows else []
+        known = set(columns)
+        for i, row in enumerate(rows):
+            extra = set(row) - known
+            if extra:
+                raise ValueError(f"write_csv: row {i} has keys not in the first row: {sorted(extra)}")
+    with _atomic_file(path, "w") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        if columns:
+            writer.writerow(columns)
+        for row in rows:
+            writer.writerow([_csv_cell(row.get(c)) for c in columns])
+
+
+def parse_cell(text: str) -> int | float | str:
+    """Inverse of the CSV cell format: int for integral text, float for numeric, else str."""
+    if _INT_RE.fullmatch(text):
+        return int(text)
+    if _FLOAT_RE.fullmatch(text):
+        return float(text)
+    return text
+
+
+def read_csv(path: PathLike) -> list[dict]:
+    """Read a CSV with a header row; numbers are parsed back (bools come back as 0/1)."""
+    with open(path, encoding="utf-8", newline="") as f:
+        return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def check_writable_dir(path: PathLike) -> pathlib.Path:
+    """Create ``path`` (with parents) and prove it is writable with a probe file.
+
+    Raises ``ValueError("--out: cannot write to PATH: REASON")`` so the CLI can fail up front
+    instead of after a long simulation.
+    """
+    folder = pathlib.Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".write-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        reason = " ".join((e.strerror or str(e)).split())  # one line, whatever the OS says
+        raise ValueError(f"--out: cannot write to {path}: {reason}") from e
+    return folder
+
+
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "write_json",
+    "write_csv",
+    "read_csv",
+    "parse_cell",
+    "check_writable_dir",
+]

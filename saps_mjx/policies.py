@@ -1,0 +1,113 @@
+"""Stand-ins for a frozen pretrained policy (a VLA such as pi0.5).
+
+:class:`ScriptedPolicy` is competent in its training distribution and brittle outside it, the way the
+SAPS paper describes pi0.5 on LIBERO: it acts as though the object were near where it was during
+training. Its belief of the object position is pulled toward the memorised (nominal) position, by a
+fraction that grows with the perturbation distance (``pull = u * pull_per_m * distance``, with ``u``
+uniform in [0, 1] per episode), so it reaches to the wrong place, closes on nothing, lifts, notices
+and retries -- with a belief only partly corrected (``retry_correction``), i.e. it stalls in a loop or
+recovers inefficiently. It emits action chunks: every ``exec_steps`` control steps it predicts
+``chunk_len`` actions open-loop from its current belief and executes the first ``exec_steps``.
+
+A policy is a small object with ``init(params, key, obs) -> state`` and
+``act(params, state, obs, key) -> (state, a_policy)``; params are a pytree so that sweeps vmap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from saps_mjx.geometry import toward
+from scenes.base import Obs, Phase
+
+
+@struct.dataclass
+class ScriptedPolicyParams:
+    """Defaults give roughly 90% success at the nominal position falling to ~20-30% at 0.29 m."""
+
+    pull_per_m: float = 2.0        # max belief pull toward the memorised position, per metre of offset
+    retry_correction: float = 0.7  # after each failed grasp the pull is multiplied by this
+    belief_noise_m: float = 0.003  # per-episode Gaussian error of the believed position (each axis)
+    speed: float = 0.3             # m/s cap of the commanded tcp velocity
+    gain: float = 5.0              # 1/s proportional gain toward the subgoal
+    chunk_len: int = struct.field(pytree_node=False, default=10)
+    exec_steps: int = struct.field(pytree_node=False, default=5)
+
+
+@struct.dataclass
+class ChunkState:
+    chunk: jax.Array       # (chunk_len, 7) predicted actions
+    index: jax.Array       # position in the chunk of the next action to execute
+    phase: Phase
+    pull: jax.Array        # this episode's belief pull coefficient (fraction per metre)
+    noise: jax.Array       # (3,) this episode's belief error
+    failures_seen: jax.Array
+
+
+class ScriptedPolicy:
+    """Brittle scripted policy around the scene's expert machine (see module docstring)."""
+
+    name = "scripted"
+    Params = ScriptedPolicyParams
+
+    def __init__(self, scene):
+        self.scene = scene
+
+    def init(self, params: ScriptedPolicyParams, key: jax.Array, obs: Obs) -> ChunkState:
+        k_pull, k_noise = jax.random.split(key)
+        pull = jax.random.uniform(k_pull) * params.pull_per_m
+        noise = params.belief_noise_m * jax.random.normal(k_noise, (3,)) * jnp.array([1.0, 1.0, 0.0])
+        return ChunkState(chunk=jnp.zeros((params.chunk_len, 7)), index=jnp.int32(params.exec_steps),
+                          phase=Phase.start(), pull=pull, noise=noise, failures_seen=jnp.int32(0))
+
+    def belief(self, state: ChunkState, obs: Obs) -> jax.Array:
+        """Believed box position: pulled toward the memorised spot, more the farther the box is."""
+        memorised = jnp.asarray(self.scene.nominal_obj)
+        offset = obs.obj_pos - memorised
+        distance = jnp.linalg.norm(offset[:2])
+        frac = jnp.clip(state.pull * distance, 0.0, 1.0)
+        return obs.obj_pos - frac * offset.at[2].set(0.0) + state.noise
+
+    def plan(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs) -> ChunkState:
+        """Predict a new chunk: open-loop saturated-P motion toward the current subgoal."""
+        phase, target, grip = self.scene.expert(state.phase, obs, self.belief(state, obs))
+        failed_again = phase.failures > state.failures_seen
+        pull = jnp.where(failed_again, state.pull * params.retry_correction, state.pull)
+
+        def predict(pos, _):
+            v = toward(target, pos, params.gain, params.speed)
+            return pos + v * self.scene.ctrl_dt, v
+
+        _, vels = jax.lax.scan(predict, obs.tcp_pos, None, length=params.chunk_len)
+        chunk = jnp.concatenate([vels, jnp.zeros((params.chunk_len, 3)),
+                                 jnp.full((params.chunk_len, 1), grip)], axis=-1)
+        return state.replace(chunk=chunk, index=jnp.int32(0), phase=phase, pull=pull,
+                             failures_seen=phase.failures)
+
+    def act(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs, key: jax.Array):
+        state = jax.lax.cond(state.index >= params.exec_steps,
+                             lambda s: self.plan(params, s, obs), lambda s: s, state)
+        action = state.chunk[state.index]
+        return state.replace(index=state.index + 1), action
+
+
+POLICIES = {"scripted": ScriptedPolicy}
+
+
+def get_policy(name: str, scene):
+    if name not in POLICIES:
+        raise ValueError(f"policy: unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
+    return POLICIES[name](scene)
+
+
+def policy_params(name: str, **overrides):
+    cls = POLICIES[name].Params
+    fields = {f.name for f in dataclasses.fields(cls)}
+    for k in overrides:
+        if k not in fields:
+            raise ValueError(f"policy.{k}: unknown parameter; allowed: {', '.join(sorted(fields))}")
+    return cls(**overrides)

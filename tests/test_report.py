@@ -1,0 +1,95 @@
+"""Report: files written, CSV shape, markdown content and the PNG."""
+
+from __future__ import annotations
+
+import random
+
+from rich.console import Console
+
+from saps_mjx import io, report
+
+METHODS = ["policy", "takeover", "cosine"]
+VARIANTS = [("nominal", 0.0), ("d0.08", 0.08)]
+MANIFEST = {"study": "smoke", "episodes": 10, "seed": 7, "backend": "mjx", "device": "cpu",
+            "wall_s": 12.5, "compile_s": 3.0}
+
+
+def synthetic_rows(scenes=("lift",), episodes=10):
+    rng = random.Random(0)
+    rows = []
+    for scene in scenes:
+        for vi, (variant, d) in enumerate(VARIANTS):
+            for mi, method in enumerate(METHODS):
+                for ep in range(episodes):
+                    success = rng.random() < 0.9 - 4 * d + 0.05 * mi
+                    rows.append({
+                        "scene": scene, "variant": variant, "variant_index": vi, "distance_m": d,
+                        "dx_m": d, "dy_m": 0.0, "method": method, "k": 6.0, "eps": 1e-3, "alpha": 0.5,
+                        "episode": ep, "seed": 7, "success": success, "diverged": False,
+                        "completion_time_s": rng.uniform(3, 8), "intervention_rate": 0.1 * mi,
+                        "ee_path_m": rng.uniform(0.5, 1.5), "mean_alpha": 1 - 0.1 * mi, "steps": 200,
+                    })
+    return rows
+
+
+def test_write_report_files(tmp_path):
+    out = tmp_path / "run"
+    result = report.write_report(out, synthetic_rows(), MANIFEST)
+    names = {"summary.csv", "success_vs_distance.png", "report.md"}
+    assert {p.rsplit("/", 1)[-1] for p in result["files"]} == names
+    assert {p.name for p in out.iterdir()} == names  # no temp files left behind
+    assert len(result["summary"]) == 6
+    assert [t["method"] for t in result["tests"]] == ["takeover", "cosine"]
+
+
+def test_summary_csv_parses_back(tmp_path):
+    report.write_report(tmp_path, synthetic_rows(), MANIFEST)
+    back = io.read_csv(tmp_path / "summary.csv")
+    assert len(back) == len(VARIANTS) * len(METHODS)
+    header = list(back[0])
+    assert header[: len(report.LEAD_COLUMNS)] == report.LEAD_COLUMNS
+    assert {"successes", "diverged", "k", "eps", "alpha", "mean_alpha"} <= set(header)
+    assert all(r["episodes"] == 10 and 0 <= r["success_rate"] <= 1 for r in back)
+
+
+def test_report_md_content(tmp_path):
+    report.write_report(tmp_path, synthetic_rows(), MANIFEST)
+    md = (tmp_path / "report.md").read_text()
+    for method in METHODS:
+        assert method in md
+    assert "![success vs distance](success_vs_distance.png)" in md
+    assert "smoke" in md and "12.5 s" in md and "Seed 7" in md
+    assert "one-sided" in md
+
+
+def test_png_is_real(tmp_path):
+    report.write_report(tmp_path, synthetic_rows(scenes=("lift", "push")), MANIFEST)
+    png = (tmp_path / "success_vs_distance.png").read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n")
+    assert len(png) > 5_000
+
+
+def test_empty_run_and_sparse_manifest(tmp_path):
+    result = report.write_report(tmp_path, [], {})
+    assert result["summary"] == [] and result["tests"] == []
+    assert "unnamed" in (tmp_path / "report.md").read_text()
+    assert (tmp_path / "success_vs_distance.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_formatting():
+    assert report.fmt_p(0.0390625) == "3.9e-02"
+    assert report.fmt_p(float("nan")) == "n/a"
+    s = {"success_rate": 0.85, "success_ci_low": 0.621, "success_ci_high": 0.968}
+    assert report.fmt_success(s) == "85.0% [62.1, 96.8]"
+    assert report.md_table(["a|b"], [[1]]) == "| a\\|b |\n|---|\n| 1 |"
+
+
+def test_format_summary_table_renders():
+    result_summary = report.stats.summarize(synthetic_rows())
+    table = report.format_summary_table(result_summary)
+    assert [c.header for c in table.columns] == ["variant", "distance (m)", "method", "success [95% CI]",
+                                                  "intervention", "time (s)", "path (m)"]
+    console = Console(width=160, record=True)
+    console.print(table)
+    text = console.export_text()
+    assert "d0.08" in text and "cosine" in text and "%" in text
