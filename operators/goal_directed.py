@@ -35,7 +35,7 @@ class OperatorParams:
     dir_noise: float = 0.25         # std of the Gaussian added to the unit direction
     mag_noise: float = 0.2          # std of the log of the speed factor
     delay_steps: int = 4            # reaction delay in control steps (200 ms at 20 Hz)
-    evidence_rate: float = 0.1      # EMA rate of the trouble evidence per step
+    evidence_rate: float = 0.15     # EMA rate of the trouble evidence per step
     on_threshold: float = 0.6
     off_threshold: float = 0.2
     min_active_steps: int = 10      # once active, stay so at least this long (0.5 s)
@@ -62,7 +62,8 @@ def trouble(intent: jax.Array, a_policy: jax.Array, stall_speed) -> jax.Array:
     u, p = intent[:3], a_policy[:3]
     wants_motion = jnp.linalg.norm(u) > 0.05
     cos = jnp.sum(unit(u) * unit(p))
-    direction = jnp.where(wants_motion & (jnp.linalg.norm(p) > stall_speed), 0.5 * (1.0 - cos), 0.0)
+    # 0 when aligned, 0.5 at 60 degrees, 1 at 90 degrees or more.
+    direction = jnp.where(wants_motion & (jnp.linalg.norm(p) > stall_speed), jnp.clip(1.0 - cos, 0.0, 1.0), 0.0)
     stall = (wants_motion & (jnp.linalg.norm(p) <= stall_speed)).astype(jnp.float32)
     gripper = 0.5 * (jnp.abs(intent[6] - a_policy[6]) > 0.5).astype(jnp.float32)
     return jnp.maximum(jnp.maximum(direction, stall), gripper)
@@ -122,6 +123,8 @@ def get_operator(name: str, scene):
 
 
 def operator_params(name: str = "goal-directed", **overrides) -> OperatorParams:
+    if name not in OPERATORS:
+        raise ValueError(f"operator: unknown operator {name!r}; choose one of {', '.join(OPERATORS)}")
     cls = OPERATORS[name].Params
     fields = {f.name for f in dataclasses.fields(cls)}
     for k, v in overrides.items():

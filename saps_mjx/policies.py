@@ -105,6 +105,8 @@ def get_policy(name: str, scene):
 
 
 def policy_params(name: str, **overrides):
+    if name not in POLICIES:
+        raise ValueError(f"policy: unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
     cls = POLICIES[name].Params
     fields = {f.name for f in dataclasses.fields(cls)}
     for k in overrides:

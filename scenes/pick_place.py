@@ -48,8 +48,8 @@ JITTER_XY = 0.01      # +- uniform start jitter of the box, per axis
 JITTER_YAW = 0.1      # +- uniform start yaw jitter of the box (rad)
 GRASP_STEPS = 8       # control steps the expert keeps closing before it lifts
 RELEASE_STEPS = 6
-WORKSPACE_LO = (0.20, -0.45, 0.015)
-WORKSPACE_HI = (0.75, 0.45, 0.50)
+WORKSPACE_LO = (0.20, -0.60, 0.015)
+WORKSPACE_HI = (0.80, 0.60, 0.50)
 
 APPROACH, DESCEND, GRASP, LIFT, TRANSPORT, LOWER, RELEASE, RETREAT = range(8)
 PHASE_NAMES = ("approach", "descend", "grasp", "lift", "transport", "lower", "release", "retreat")

@@ -34,9 +34,10 @@ class MJXBackend:
         return d
 
     # ---- episodes -------------------------------------------------------------------------
-    def make_rollout(self, controller: Controller):
+    def make_rollout(self, controller: Controller, horizon: int | None = None):
         """A function ``specs -> results`` for a batch of :class:`EpisodeSpec` (leading axis)."""
         scene = self.scene
+        horizon = horizon or scene.horizon
 
         def one_episode(spec: EpisodeSpec):
             d = self.init_data(scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))
@@ -47,10 +48,14 @@ class MJXBackend:
                 state, cmd = controller.step(spec, state, d.sensordata)
                 return (self.physics_step(d, cmd), state), None
 
-            (d, state), _ = jax.lax.scan(body, (d, state), None, length=scene.horizon)
+            (d, state), _ = jax.lax.scan(body, (d, state), None, length=horizon)
             return controller.finish(spec, state, d.sensordata)
 
         return jax.jit(jax.vmap(one_episode))
+
+    def compile(self, rollout, specs):
+        """Ahead-of-time compile for this batch shape (so compile time is measured apart)."""
+        return rollout.lower(specs).compile()
 
     def raw_physics(self, batch: int, n_control_steps: int):
         """Fixed-control physics only, same substeps, for the benchmark's baseline."""

@@ -71,8 +71,9 @@ class MuJoCoBackend:
         return (np.empty((batch, n, self.nstate)), np.empty((batch, n, self.model.nsensordata)))
 
     # ---- episodes -------------------------------------------------------------------------
-    def make_rollout(self, controller: Controller):
+    def make_rollout(self, controller: Controller, horizon: int | None = None):
         scene = self.scene
+        horizon = horizon or scene.horizon
         reset = jax.jit(jax.vmap(lambda spec: scene.reset(jax.random.fold_in(spec.key, 0), spec.variant)))
         init = jax.jit(jax.vmap(controller.init))
 
@@ -85,19 +86,24 @@ class MuJoCoBackend:
 
         finish = jax.jit(jax.vmap(controller.finish))
 
-        def run(specs: EpisodeSpec):
+        def run(specs: EpisodeSpec, n_steps: int = horizon):
             phys = jax.device_get(reset(specs))
             states, sensors = self.initial_states(phys.qpos, phys.qvel, phys.mocap_pos, phys.mocap_quat,
                                                   phys.ctrl)
             state = init(specs, jnp.asarray(sensors, jnp.float32))
             out_state, out_sensor = self._buffers(states.shape[0])
-            for _ in range(scene.horizon):
+            for _ in range(n_steps):
                 state, controls = step(specs, state, jnp.asarray(sensors, jnp.float32))
                 states, sensors = self.physics_step(states, np.asarray(controls, np.float64),
                                                     out_state, out_sensor)
                 states, sensors = states.copy(), sensors.copy()
             return finish(specs, state, jnp.asarray(sensors, jnp.float32))
 
+        return run
+
+    def compile(self, run, specs):
+        """Compile the jitted pieces (a one-step episode); returns ``run`` itself."""
+        jax.block_until_ready(run(specs, 1))
         return run
 
     def raw_physics(self, batch: int, n_control_steps: int):

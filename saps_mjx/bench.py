@@ -1,0 +1,110 @@
+"""``saps-mjx bench``: physics steps/s for raw physics and for the full closed loop, per batch size.
+
+Raw physics holds fixed controls and calls physics exactly as the loop does (MJX: a jitted scan of
+substeps per control step; C engine: one ``mujoco.rollout`` call per control step); the full loop adds
+policy, operator, arbitration and metrics. Both are timed in the same process, after compilation,
+so their ratio is meaningful on a shared, noisy machine.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import numpy as np
+
+from operators import get_operator
+from saps_mjx.engine import Controller
+from saps_mjx.evaluate import build_cells, chunk_specs, make_backend
+from saps_mjx.policies import get_policy
+from saps_mjx.study import MethodSpec, Study
+from scenes import get_scene
+
+
+def _timed(fn, *args, repeats: int = 2) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_one(backend_name: str, scene_name: str, batch: int, control_steps: int, repeats: int = 2) -> dict:
+    scene = get_scene(scene_name)
+    be = make_backend(backend_name, scene)
+    physics_steps = batch * control_steps * scene.n_substeps
+
+    raw = be.raw_physics(batch, control_steps)
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    t0 = time.perf_counter()
+    jax.block_until_ready(raw(keys))
+    raw_first = time.perf_counter() - t0
+    raw_s = _timed(raw, keys, repeats=repeats)
+
+    study = Study(name="bench", scene=scene_name, methods=(MethodSpec("cosine"),), episodes=batch)
+    cells, _ = build_cells(study, scene)
+    total = len(scene.variants) * batch
+    specs = chunk_specs(cells, 0, batch, 0, batch, total)
+    controller = Controller(scene, get_policy("scripted", scene), get_operator("goal-directed", scene))
+    t0 = time.perf_counter()
+    loop = be.compile(be.make_rollout(controller, horizon=control_steps), specs)
+    compile_s = time.perf_counter() - t0
+    loop_s = _timed(loop, specs, repeats=repeats)
+    if hasattr(be, "close"):
+        be.close()
+    return {
+        "backend": be.name, "scene": scene_name, "batch": batch, "control_steps": control_steps,
+        "raw_physics_steps_per_s": physics_steps / raw_s,
+        "loop_physics_steps_per_s": physics_steps / loop_s,
+        "loop_control_steps_per_s": batch * control_steps / loop_s,
+        "ratio": raw_s / loop_s,
+        "compile_s": compile_s, "raw_first_call_s": raw_first,
+        "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
+    }
+
+
+def default_batches() -> list[int]:
+    return [64, 256, 1024] if jax.default_backend() == "cpu" else [1024, 8192, 32768]
+
+
+def format_rows(rows: list[dict]):
+    from rich.table import Table
+
+    t = Table(title="saps-mjx bench")
+    for col in ("backend", "scene", "batch", "raw phys/s", "loop phys/s", "loop ctrl/s", "loop/raw", "compile s"):
+        t.add_column(col, justify="right")
+    for r in rows:
+        t.add_row(r["backend"], r["scene"], str(r["batch"]), f"{r['raw_physics_steps_per_s']:,.0f}",
+                  f"{r['loop_physics_steps_per_s']:,.0f}", f"{r['loop_control_steps_per_s']:,.0f}",
+                  f"{r['ratio']:.2f}", f"{r['compile_s']:.1f}")
+    return t
+
+
+def versions() -> dict:
+    import importlib.metadata as md
+    import platform
+
+    out = {"python": platform.python_version()}
+    for pkg in ("saps-mjx", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy", "flax"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def machine() -> dict:
+    import os
+    import platform
+
+    return {"platform": jax.default_backend(), "device": str(jax.devices()[0].device_kind),
+            "device_count": jax.device_count(), "cpu_count": os.cpu_count(), "machine": platform.machine(),
+            "system": platform.platform()}
+
+
+def summary_line(rows: list[dict]) -> str:
+    best = max(rows, key=lambda r: r["loop_physics_steps_per_s"])
+    return (f"best loop: {best['loop_physics_steps_per_s']:,.0f} physics steps/s "
+            f"({best['backend']}, batch {best['batch']}); median loop/raw ratio "
+            f"{np.median([r['ratio'] for r in rows]):.2f}")

@@ -1,0 +1,267 @@
+"""The ``saps-mjx`` command: run studies, list what exists, benchmark the engine."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import math
+import os
+import sys
+import time
+
+PROG = "saps-mjx"
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, but errors are one line (no usage dump) and go through CLIError."""
+
+    def error(self, message):
+        raise CLIError(message)
+
+
+# ---- argument types: each names its option in the error -----------------------------------------
+def positive_int(name):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
+        return v
+    return parse
+
+
+def nonneg_int(name):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+        if not 0 <= v < 2**31:
+            raise argparse.ArgumentTypeError(f"must be an integer in [0, 2^31), got {v}")
+        return v
+    return parse
+
+
+def nonneg_float(name, upper=math.inf):
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not math.isfinite(v) or not 0 <= v <= upper:
+            allowed = f"in [0, {upper:g}]" if math.isfinite(upper) else ">= 0"
+            raise argparse.ArgumentTypeError(f"must be a finite number {allowed}, got {text!r}")
+        return v
+    return parse
+
+
+def csv_list(text):
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def int_list(name):
+    def parse(text):
+        out = []
+        for t in csv_list(text):
+            out.append(positive_int(name)(t))
+        if not out:
+            raise argparse.ArgumentTypeError("give at least one positive integer")
+        return out
+    return parse
+
+
+# ---- commands -----------------------------------------------------------------------------
+def build_parser() -> Parser:
+    p = Parser(prog=PROG, description="Pre-screen shared-autonomy arbitration methods with synthetic "
+                                      "operators in batched MuJoCo / MJX simulation.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
+
+    r = sub.add_parser("run", help="run a study and write episodes.csv, summary.csv, report.md, manifest.json",
+                       description="Run a study (default: libero-distance) and write its results folder.")
+    r.add_argument("study", nargs="?", default=None, help="study name (see `saps-mjx list`)")
+    r.add_argument("--episodes", type=positive_int("--episodes"), help="episodes per (variant, method) cell")
+    r.add_argument("--seed", type=nonneg_int("--seed"), help="random seed (default 0)")
+    r.add_argument("--out", help="output folder (default results/STUDY)")
+    r.add_argument("--backend", default="auto", choices=["auto", "mjx", "mujoco"],
+                   help="physics engine: auto = MuJoCo C engine on CPU, MJX on GPU/TPU")
+    r.add_argument("--batch-size", type=positive_int("--batch-size"), help="episodes per compiled chunk")
+    r.add_argument("--methods", type=csv_list, help="comma-separated subset of the study's methods")
+    r.add_argument("--variants", type=csv_list, help="comma-separated subset of the scene's variants")
+    r.add_argument("--k", type=nonneg_float("--k"), help="override cosine's sigmoid steepness k")
+    r.add_argument("--eps", type=nonneg_float("--eps"), help="override the activity threshold eps")
+    r.add_argument("--alpha", type=nonneg_float("--alpha", 1.0), help="override blending's alpha")
+    r.add_argument("--quiet", action="store_true", help="no progress display")
+
+    sub.add_parser("list", help="list scenes, variants, studies, methods, operators and policies",
+                   description="List scenes (with their variants), studies, methods, operators and policies.")
+
+    b = sub.add_parser("bench", help="physics and full-loop throughput at several batch sizes",
+                       description="Measure raw-physics and full-loop steps/s on this machine.")
+    b.add_argument("--backend", default="auto", choices=["auto", "mjx", "mujoco", "all"])
+    b.add_argument("--scene", default="pick")
+    b.add_argument("--batch-sizes", type=int_list("--batch-sizes"), help="comma-separated, e.g. 64,256")
+    b.add_argument("--steps", type=positive_int("--steps"), default=20, help="control steps per timed call")
+    b.add_argument("--out", help="folder for bench.csv and bench.json")
+    return p
+
+
+def _study_from_args(args):
+    from experiments import DEFAULT_STUDY, get_study
+
+    study = get_study(args.study or DEFAULT_STUDY)
+    changes = {}
+    if args.episodes is not None:
+        changes["episodes"] = args.episodes
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.variants:
+        changes["variants"] = tuple(args.variants)
+    methods = study.methods
+    if args.methods:
+        by_label = {m.display: m for m in methods}
+        unknown = [m for m in args.methods if m not in by_label]
+        if unknown:
+            raise CLIError(f"--methods: unknown method {unknown[0]!r} in study {study.name!r}; "
+                           f"choose from {', '.join(by_label)}")
+        methods = tuple(by_label[m] for m in args.methods)
+    overrides = {f: getattr(args, f) for f in ("k", "eps", "alpha") if getattr(args, f) is not None}
+    if overrides:
+        import dataclasses
+        methods = tuple(dataclasses.replace(m, **overrides) for m in methods)
+    changes["methods"] = methods
+    return study.replace(**changes).validated()
+
+
+def _manifest(study, info, argv) -> dict:
+    from saps_mjx.bench import machine, versions
+
+    return {"study": study.name, "scene": study.scene, "episodes": study.episodes, "seed": study.seed,
+            "config": study.to_dict(), "versions": versions(), "machine": machine(),
+            "device": machine()["device"], "command": " ".join([PROG] + argv),
+            "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **info}
+
+
+def cmd_run(args, argv) -> int:
+    from saps_mjx.io import check_writable_dir
+
+    study = _study_from_args(args)
+    out = check_writable_dir(args.out or os.path.join("results", study.name))
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    from saps_mjx.evaluate import run_study
+    from saps_mjx.io import write_csv, write_json
+    from saps_mjx.report import format_summary_table, write_report
+
+    console = Console(stderr=True)
+    n_cells = len(study.methods) * len(
+        study.variants if study.variants is not None else __import__("scenes").get_scene(study.scene).variants)
+    console.print(f"[bold]{study.name}[/]: {n_cells} cells x {study.episodes} episodes on scene "
+                  f"{study.scene!r} -> {out}")
+    if args.quiet:
+        rows, info = run_study(study, backend=args.backend, batch_size=args.batch_size)
+    else:
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      TextColumn("eta"), TimeRemainingColumn(), console=console, transient=False) as bar:
+            task = bar.add_task("compiling + rolling out", total=None)
+            rows, info = run_study(study, backend=args.backend, batch_size=args.batch_size,
+                                   on_progress=lambda done, total: bar.update(
+                                       task, completed=done, total=total, description="episodes"))
+    manifest = _manifest(study, info, argv)
+    write_csv(out / "episodes.csv", rows)
+    result = write_report(out, rows, manifest)
+    write_json(out / "manifest.json", manifest)  # written last: its presence marks a complete folder
+    Console().print(format_summary_table(result["summary"]))
+    for t in result["tests"]:
+        console.print(f"  {t['method']:>10} vs {t['baseline']}: success {t['success_rate']:.1%} vs "
+                      f"{t['baseline_success_rate']:.1%}, McNemar one-sided p = {t['mcnemar_p_greater']:.2g}")
+    console.print(f"backend {info['backend']}, {info['episodes_total']} episodes in {info['wall_s']:.1f} s "
+                  f"(compile {info['compile_s']:.1f} s). Results: {out}/report.md")
+    return 0
+
+
+def cmd_list(args, argv) -> int:
+    from rich.console import Console
+
+    from experiments import STUDIES
+    from operators import OPERATORS
+    from saps_mjx.arbitration import METHOD_IDS
+    from saps_mjx.policies import POLICIES
+    from scenes import SCENES, get_scene
+
+    c = Console()
+    c.print("[bold]scenes[/]")
+    for name in SCENES:
+        s = get_scene(name)
+        c.print(f"  {name}: {s.description} (horizon {s.horizon} steps at {1 / s.ctrl_dt:g} Hz)")
+        for v in s.variants:
+            c.print(f"    - {v.name}  ({v.distance_m:.3f} m)  {v.description}")
+    c.print("[bold]studies[/]")
+    for name, st in STUDIES.items():
+        c.print(f"  {name}: {st.description} [{', '.join(m.display for m in st.methods)}]")
+    c.print("[bold]methods[/]  " + ", ".join(METHOD_IDS))
+    c.print("[bold]operators[/]  " + ", ".join(OPERATORS))
+    c.print("[bold]policies[/]  " + ", ".join(POLICIES))
+    return 0
+
+
+def cmd_bench(args, argv) -> int:
+    import jax
+    from rich.console import Console
+
+    from saps_mjx import bench
+    from saps_mjx.evaluate import default_backend_name
+    from scenes import get_scene
+
+    get_scene(args.scene)  # validates the name
+    out = None
+    if args.out:
+        from saps_mjx.io import check_writable_dir
+        out = check_writable_dir(args.out)
+    backends = ["mujoco", "mjx"] if args.backend == "all" else [
+        default_backend_name() if args.backend == "auto" else args.backend]
+    if jax.default_backend() != "cpu" and "mujoco" in backends and args.backend == "all":
+        pass  # the C engine runs on the host CPU either way; keep it for comparison
+    c = Console()
+    c.print(bench.versions())
+    c.print(bench.machine())
+    rows = []
+    for be in backends:
+        for batch in args.batch_sizes or bench.default_batches():
+            rows.append(bench.bench_one(be, args.scene, batch, args.steps))
+            c.print(f"  {be} batch {batch}: loop {rows[-1]['loop_physics_steps_per_s']:,.0f} physics steps/s")
+    c.print(bench.format_rows(rows))
+    c.print(bench.summary_line(rows))
+    if out is not None:
+        from saps_mjx.io import write_csv, write_json
+        write_csv(out / "bench.csv", rows)
+        write_json(out / "bench.json", {"rows": rows, "versions": bench.versions(), "machine": bench.machine()})
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    try:
+        args = build_parser().parse_args(argv)
+        return {"run": cmd_run, "list": cmd_list, "bench": cmd_bench}[args.command](args, argv)
+    except CLIError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # validation errors from configs, scenes, models
+        print(f"{PROG}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; no results were written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""Run a study: build the (variant x method x episode) grid, roll it out in chunks, return rows.
+
+The grid is flattened into one batch axis: element ``i`` is episode ``i % N`` of cell ``i // N``,
+and a cell is one (variant, method). Every element carries its own variant, method, policy and
+operator parameters, so one compiled program serves the whole grid and chunks are fixed-size.
+
+Common random numbers: an episode's key is ``fold_in(fold_in(key(seed), variant_index), episode)``
+-- independent of the method and of how the grid is chunked -- so all methods see the same initial
+states and the same operator noise, and results do not depend on the batch size.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from operators import get_operator, operator_params
+from saps_mjx.engine import Controller, EpisodeSpec
+from saps_mjx.policies import get_policy, policy_params
+from saps_mjx.study import Study
+from scenes import get_scene
+
+RESULT_FIELDS = ("success", "diverged", "completion_time_s", "intervention_rate", "ee_path_m", "mean_alpha",
+                 "steps")
+
+
+def default_backend_name() -> str:
+    """The C engine on CPUs (an order of magnitude faster there), MJX on GPUs and TPUs."""
+    return "mujoco" if jax.default_backend() == "cpu" else "mjx"
+
+
+def make_backend(name: str, scene):
+    if name == "auto":
+        name = default_backend_name()
+    if name == "mjx":
+        from saps_mjx.backends.mjx_backend import MJXBackend
+        return MJXBackend(scene)
+    if name == "mujoco":
+        from saps_mjx.backends.mujoco_backend import MuJoCoBackend
+        return MuJoCoBackend(scene)
+    raise ValueError(f"backend: unknown backend {name!r}; choose auto, mjx or mujoco")
+
+
+def default_batch_size(backend_name: str) -> int:
+    if jax.default_backend() != "cpu":
+        return 8192
+    return 500 if backend_name == "mujoco" else 128
+
+
+def episode_key(seed: int, variant_index, episode):
+    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), variant_index), episode)
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def build_cells(study: Study, scene):
+    """Per-cell parameter pytree (leading axis = cell) and the per-cell metadata for result rows."""
+    variants = scene.select_variants(list(study.variants) if study.variants is not None else None)
+    index_of = {v.name: i for i, v in enumerate(scene.variants)}
+    pol = policy_params(study.policy, **study.policy_params)
+    op = operator_params(study.operator, **study.operator_params)
+    cells, meta = [], []
+    for v in variants:
+        for m in study.methods:
+            cells.append({"variant": {k: jnp.asarray(a) for k, a in v.params.items()},
+                          "variant_index": jnp.int32(index_of[v.name]),
+                          "method": m.to_method(), "policy": pol, "operator": op})
+            offset = np.asarray(v.params.get("offset", np.zeros(3)))
+            meta.append({"scene": scene.name, "variant": v.name, "variant_index": index_of[v.name],
+                         "distance_m": v.distance_m, "dx_m": float(offset[0]), "dy_m": float(offset[1]),
+                         "method": m.display, "k": m.k, "eps": m.eps, "alpha": m.alpha})
+    return _stack(cells), meta
+
+
+def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: int) -> EpisodeSpec:
+    """Specs for flat grid elements [start, start + size), padded by repeating the last element."""
+    flat = np.minimum(np.arange(start, start + size), total - 1)
+    cell_idx, episode = flat // episodes, flat % episodes
+    take = lambda x: x[cell_idx]
+    per = jax.tree.map(take, cells)
+    keys = jax.vmap(lambda v, e: episode_key(seed, v, e))(per["variant_index"], jnp.asarray(episode))
+    return EpisodeSpec(key=keys, variant=per["variant"], method=per["method"], policy=per["policy"],
+                       operator=per["operator"])
+
+
+def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = None,
+              on_progress: Callable[[int, int], None] | None = None) -> tuple[list[dict], dict]:
+    """Roll out every episode of ``study``; returns (one row per episode, run info)."""
+    study = study.validated()
+    scene = get_scene(study.scene)
+    be = make_backend(backend, scene)
+    controller = Controller(scene, get_policy(study.policy, scene), get_operator(study.operator, scene))
+    cells, meta = build_cells(study, scene)
+    total = len(meta) * study.episodes
+    batch = int(batch_size or default_batch_size(be.name))
+    if batch <= 0:
+        raise ValueError(f"batch_size: must be a positive integer, got {batch}")
+    batch = min(batch, total)
+
+    t0 = time.perf_counter()
+    rollout = be.make_rollout(controller)
+    first = chunk_specs(cells, study.seed, study.episodes, 0, batch, total)
+    rollout = be.compile(rollout, first) if hasattr(be, "compile") else rollout
+    compile_s = time.perf_counter() - t0
+
+    rows: list[dict] = []
+    if on_progress:
+        on_progress(0, total)
+    for start in range(0, total, batch):
+        specs = first if start == 0 else chunk_specs(cells, study.seed, study.episodes, start, batch, total)
+        out = jax.device_get(rollout(specs))
+        n = min(batch, total - start)
+        for j in range(n):
+            flat = start + j
+            row = dict(meta[flat // study.episodes])
+            row["episode"] = flat % study.episodes
+            row["seed"] = study.seed
+            for f in RESULT_FIELDS:
+                v = np.asarray(out[f][j]).item()
+                row[f] = bool(v) if f in ("success", "diverged") else v
+            rows.append(row)
+        if on_progress:
+            on_progress(start + n, total)
+    wall_s = time.perf_counter() - t0
+    if hasattr(be, "close"):
+        be.close()
+    info = {"backend": be.name, "batch_size": batch, "episodes_total": total, "compile_s": round(compile_s, 3),
+            "wall_s": round(wall_s, 3), "physics_steps": total * scene.horizon * scene.n_substeps}
+    return rows, info
