@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
+
+with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when warp is absent
+    from mujoco import mjx
 
 from saps_mjx.engine import Controller, EpisodeSpec
 from scenes.base import Command, PhysicsInit

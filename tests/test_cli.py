@@ -1,0 +1,64 @@
+import json
+
+import pytest
+
+from saps_mjx.cli import main
+from saps_mjx.io import read_csv
+
+SUMMARY_COLUMNS = ["scene", "variant", "distance_m", "method", "episodes", "success_rate", "success_ci_low",
+                   "success_ci_high", "intervention_rate", "completion_time_s", "ee_path_m"]
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["run", "--episodes", "0"], "--episodes"),
+    (["run", "--episodes", "x"], "--episodes"),
+    (["run", "--k", "nan"], "--k"),
+    (["run", "--eps", "-1"], "--eps"),
+    (["run", "--alpha", "1.5"], "--alpha"),
+    (["run", "--methods", "policy,bogus"], "--methods"),
+    (["run", "nosuchstudy"], "study"),
+    (["run", "--variants", "nowhere"], "variant"),
+    (["run", "--backend", "warp"], "--backend"),
+    (["bench", "--scene", "kitchen"], "scene"),
+])
+def test_bad_input_is_one_line_nonzero_and_writes_nothing(argv, field, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(argv + ["--out", str(out)] if argv[0] == "run" else argv)
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and field in err and "Traceback" not in err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_unwritable_output_folder(tmp_path, capsys):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    rc = main(["run", "--episodes", "1", "--out", str(blocker / "sub")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "--out" in err and len(err.splitlines()) == 1
+
+
+def test_list_names_scenes_methods_operators(capsys):
+    assert main(["list"]) == 0
+    text = capsys.readouterr().out
+    for word in ("pick", "nominal", "libero-distance", "cosine", "takeover", "goal-directed", "scripted"):
+        assert word in text
+
+
+def test_run_writes_a_complete_results_folder(tmp_path, capsys):
+    out = tmp_path / "res"
+    rc = main(["run", "--episodes", "2", "--seed", "3", "--methods", "policy,cosine", "--variants",
+               "nominal,d0.29_dx-0.08_dy-0.28", "--out", str(out), "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    episodes = read_csv(out / "episodes.csv")
+    assert len(episodes) == 2 * 2 * 2
+    summary = read_csv(out / "summary.csv")
+    assert len(summary) == 4 and list(summary[0])[:len(SUMMARY_COLUMNS)] == SUMMARY_COLUMNS
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["seed"] == 3 and manifest["backend"] == "mujoco"
+    assert manifest["versions"]["mujoco"] == "3.17.0" and manifest["compile_s"] > 0
+    assert manifest["config"]["episodes"] == 2
+    report = (out / "report.md").read_text()
+    assert "cosine" in report and "success_vs_distance.png" in report
+    assert (out / "success_vs_distance.png").read_bytes()[:4] == b"\x89PNG"
+    assert not [p for p in out.iterdir() if p.name.startswith(".") or p.suffix == ".tmp"]

@@ -1,0 +1,74 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from saps_mjx.engine import Metrics, observe_metrics
+from saps_mjx.evaluate import build_cells, chunk_specs
+from scenes import get_scene
+from tests.helpers import run, small_study
+
+RESULT_KEYS = ("success", "diverged", "completion_time_s", "intervention_rate", "ee_path_m", "mean_alpha", "steps")
+
+
+def _key(row):
+    return (row["variant"], row["method"], row["episode"])
+
+
+def test_results_do_not_depend_on_batch_size():
+    study = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
+    rows_a, _ = run(study, batch_size=12)
+    rows_b, info = run(study, batch_size=5)
+    assert info["batch_size"] == 5
+    a = {_key(r): r for r in rows_a}
+    b = {_key(r): r for r in rows_b}
+    assert a.keys() == b.keys() and len(a) == 12
+    for k in a:
+        for f in RESULT_KEYS:
+            assert a[k][f] == b[k][f], (k, f)
+
+
+def test_same_seed_same_numbers_other_seed_other_numbers():
+    study = small_study(methods=("takeover",), variants=("d0.18_dx+0.00_dy-0.18",), episodes=4)
+    r1, _ = run(study)
+    r2, _ = run(study)
+    r3, _ = run(study.replace(seed=1))
+    assert [x["ee_path_m"] for x in r1] == [x["ee_path_m"] for x in r2]
+    assert [x["ee_path_m"] for x in r1] != [x["ee_path_m"] for x in r3]
+
+
+def test_common_random_numbers_across_methods():
+    """Every method sees the same episode keys (initial states and operator noise)."""
+    scene = get_scene("pick")
+    study = small_study(methods=("policy", "teleop", "cosine"), variants=("nominal", "d0.08_dx+0.00_dy-0.08"),
+                        episodes=3)
+    cells, meta = build_cells(study, scene)
+    total = len(meta) * 3
+    specs = chunk_specs(cells, study.seed, 3, 0, total, total)
+    keys = np.asarray(jax.random.key_data(specs.key) if hasattr(jax.random, "key_data") else specs.key)
+    by = {}
+    for i in range(total):
+        m = meta[i // 3]
+        by.setdefault((m["variant"], i % 3), set()).add(tuple(keys[i].ravel().tolist()))
+    assert all(len(v) == 1 for v in by.values())  # one key per (variant, episode), whatever the method
+    assert len({next(iter(v)) for v in by.values()}) == len(by)  # and distinct across episodes
+
+
+def test_metrics_have_paper_definitions():
+    rows, _ = run(small_study(methods=("policy", "teleop", "takeover"), variants=("nominal",), episodes=3))
+    for r in rows:
+        assert 0.0 <= r["intervention_rate"] <= 1.0 and 0.0 <= r["mean_alpha"] <= 1.0
+        if not r["success"]:
+            assert r["completion_time_s"] == pytest.approx(get_scene("pick").horizon * 0.05)
+        assert r["ee_path_m"] > 0.1
+    teleop = [r for r in rows if r["method"] == "teleop"]
+    assert all(r["mean_alpha"] == 0.0 and r["intervention_rate"] > 0.8 for r in teleop)
+
+
+def test_diverged_physics_is_never_a_success():
+    scene = get_scene("pick")
+    m0 = Metrics.start(jnp.zeros(3))
+    sensordata = jnp.full((scene.model.nsensordata,), jnp.nan)
+    m = observe_metrics(scene, m0, scene.observe(sensordata), jnp.int32(5), jnp.zeros(3))
+    assert bool(m.diverged) and bool(m.done) and not bool(m.success)
+    assert np.isfinite(float(m.path))

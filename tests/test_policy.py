@@ -1,0 +1,57 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from saps_mjx.policies import ScriptedPolicy, ScriptedPolicyParams, policy_params
+from scenes import get_scene
+from tests.helpers import rates, run, small_study
+
+
+def test_policy_success_falls_with_perturbation_distance():
+    scene = get_scene("pick")
+    rows, _ = run(small_study(methods=("policy",), episodes=12))
+    by_variant = rates(rows)
+    distance = {v.name: v.distance_m for v in scene.variants}
+    near = np.mean([by_variant[n] for n in by_variant if distance[n] < 0.1])
+    far = np.mean([by_variant[n] for n in by_variant if distance[n] > 0.2])
+    assert near >= 0.85, by_variant
+    assert far <= near - 0.4, by_variant
+    # and it is never interrupted by a human
+    assert all(r["intervention_rate"] == 0.0 and r["mean_alpha"] == 1.0 for r in rows)
+
+
+def test_belief_is_exact_at_the_memorised_position_and_pulled_elsewhere():
+    scene = get_scene("pick")
+    policy = ScriptedPolicy(scene)
+    params = ScriptedPolicyParams(belief_noise_m=0.0)
+    state = policy.init(params, jax.random.PRNGKey(3), None)
+    state = state.replace(pull=jnp.float32(1.0))
+
+    class O:  # minimal observation: the belief only reads the object position
+        pass
+    o = O()
+    o.obj_pos = jnp.asarray(scene.nominal_obj)
+    assert np.allclose(policy.belief(state, o), scene.nominal_obj)
+    o.obj_pos = jnp.asarray(scene.nominal_obj) + jnp.array([0.0, -0.2, 0.0])
+    b = np.asarray(policy.belief(state, o))
+    # pulled 20% of the way back toward the memorised spot (pull 1/m x 0.2 m)
+    assert b[1] == pytest.approx(-0.2 * 0.8 + scene.nominal_obj[1], abs=1e-6)
+
+
+def test_chunks_replan_every_exec_steps():
+    scene = get_scene("pick")
+    policy = ScriptedPolicy(scene)
+    params = ScriptedPolicyParams(chunk_len=10, exec_steps=5)
+    rows, _ = run(small_study(methods=("policy",), variants=("nominal",), episodes=2))
+    assert all(r["success"] for r in rows)
+    state = policy.init(params, jax.random.PRNGKey(0), None)
+    assert int(state.index) == params.exec_steps  # first act() replans
+    assert state.chunk.shape == (10, 7)
+
+
+def test_unknown_policy_parameter_is_refused():
+    with pytest.raises(ValueError, match=r"^policy\.bogus: unknown parameter"):
+        policy_params("scripted", bogus=1)
+    with pytest.raises(ValueError, match=r"^policy: unknown policy"):
+        policy_params("nope")
