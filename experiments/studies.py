@@ -14,7 +14,7 @@ PAPER_METHODS = (
 
 STUDIES: dict[str, Study] = {
     "libero-distance": Study(
-        name="libero-distance", scene="pick", methods=PAPER_METHODS, episodes=20,
+        name="libero-distance", scene="pick", methods=PAPER_METHODS, episodes=100,
         description="The SAPS paper's LIBERO study: policy, teleop, takeover, blending (alpha=0.5) and "
                     "cosine (k=6), eps=1e-3, at the nominal box position and the nine offsets."),
     "cosine-k": Study(

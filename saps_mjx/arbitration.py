@@ -67,6 +67,13 @@ def blending(a_policy, a_human, *, alpha=DEFAULT_ALPHA, eps=DEFAULT_EPS):
     return _gated(a_policy, a_human, eps, alpha)
 
 
+def _safe_norm(x: jax.Array) -> jax.Array:
+    """Euclidean norm whose gradient is 0 (not NaN) at the origin."""
+    sq = jnp.sum(x * x, axis=-1)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
 def cosine_similarity(a: jax.Array, b: jax.Array) -> jax.Array:
     """Cosine of the angle between the motion parts of ``a`` and ``b``.
 
@@ -74,8 +81,7 @@ def cosine_similarity(a: jax.Array, b: jax.Array) -> jax.Array:
     so the result is never NaN; gradients are finite too (the norm is guarded before division).
     """
     a6, b6 = a[..., MOTION], b[..., MOTION]
-    na = jnp.linalg.norm(a6, axis=-1)
-    nb = jnp.linalg.norm(b6, axis=-1)
+    na, nb = _safe_norm(a6), _safe_norm(b6)
     denom = na * nb
     safe = denom > 0
     dot = jnp.sum(a6 * b6, axis=-1)

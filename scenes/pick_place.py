@@ -198,6 +198,9 @@ class PickPlaceScene:
         tcp = obs.tcp_pos
         grasp_pt = obj_est
         above_obj = grasp_pt + jnp.array([0.0, 0.0, HOVER])
+        # Align over the box without climbing back to the hover height if already lower (but clear
+        # of its top): what a person steering a descending robot does.
+        approach = above_obj.at[2].set(jnp.clip(tcp[2], grasp_pt[2] + 0.04, above_obj[2]))
         place = jnp.asarray(self.basket_pos)
         above_place = jnp.array([place[0], place[1], CARRY_Z])
         release_pt = jnp.array([place[0], place[1], RELEASE_Z])
@@ -208,7 +211,7 @@ class PickPlaceScene:
         p, timer = ph.phase, ph.timer
         nxt = jnp.select(
             [p == APPROACH, p == DESCEND, p == GRASP, p == LIFT, p == TRANSPORT, p == LOWER, p == RELEASE],
-            [jnp.where(xy_near(above_obj, 0.01) & near(above_obj, 0.02), DESCEND, APPROACH),
+            [jnp.where(xy_near(above_obj, 0.01) & (tcp[2] < above_obj[2] + 0.02), DESCEND, APPROACH),
              jnp.where(near(grasp_pt, 0.008), GRASP, DESCEND),
              jnp.where(timer >= GRASP_STEPS, LIFT, GRASP),
              jnp.where(tcp[2] > CARRY_Z - 0.02, TRANSPORT, LIFT),
@@ -231,7 +234,7 @@ class PickPlaceScene:
         target = jnp.select(
             [nxt == APPROACH, nxt == DESCEND, nxt == GRASP, nxt == LIFT, nxt == TRANSPORT, nxt == LOWER,
              nxt == RELEASE],
-            [above_obj, grasp_pt, grasp_pt, jnp.array([tcp[0], tcp[1], CARRY_Z]), above_place, release_pt,
+            [approach, grasp_pt, grasp_pt, jnp.array([tcp[0], tcp[1], CARRY_Z]), above_place, release_pt,
              release_pt],
             above_place)
         closed = (nxt == GRASP) | (nxt == LIFT) | (nxt == TRANSPORT) | (nxt == LOWER)
