@@ -178,7 +178,7 @@ def cmd_run(args, argv) -> int:
     write_csv(out / "episodes.csv", rows)
     result = write_report(out, rows, manifest)
     write_json(out / "manifest.json", manifest)  # written last: its presence marks a complete folder
-    Console().print(format_summary_table(result["summary"]))
+    Console(width=None if sys.stdout.isatty() else 120).print(format_summary_table(result["summary"]))
     for t in result["tests"]:
         console.print(f"  {t['method']:>10} vs {t['baseline']}: success {t['success_rate']:.1%} vs "
                       f"{t['baseline_success_rate']:.1%}, McNemar one-sided p = {t['mcnemar_p_greater']:.2g}")
@@ -229,7 +229,7 @@ def cmd_bench(args, argv) -> int:
         default_backend_name() if args.backend == "auto" else args.backend]
     if jax.default_backend() != "cpu" and "mujoco" in backends and args.backend == "all":
         pass  # the C engine runs on the host CPU either way; keep it for comparison
-    c = Console()
+    c = Console(width=None if sys.stdout.isatty() else 120)
     c.print(bench.versions())
     c.print(bench.machine())
     rows = []
