@@ -7,7 +7,6 @@ import datetime as _dt
 import math
 import os
 import sys
-import time
 
 PROG = "saps-mjx"
 
@@ -23,32 +22,21 @@ class Parser(argparse.ArgumentParser):
         raise CLIError(message)
 
 
-# ---- argument types: each names its option in the error -----------------------------------------
-def positive_int(name):
+# ---- argument types (argparse prefixes the option name to their messages) -------------------------
+def int_in(low: int, high: int = 2**31 - 1):
     def parse(text):
         try:
             v = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
+            v = None
+        if v is None or not low <= v <= high:
+            allowed = f"an integer >= {low}" if high == 2**31 - 1 else f"an integer in [{low}, {high}]"
+            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
         return v
     return parse
 
 
-def nonneg_int(name):
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-        if not 0 <= v < 2**31:
-            raise argparse.ArgumentTypeError(f"must be an integer in [0, 2^31), got {v}")
-        return v
-    return parse
-
-
-def nonneg_float(name, upper=math.inf):
+def nonneg_float(upper=math.inf):
     def parse(text):
         try:
             v = float(text)
@@ -65,11 +53,9 @@ def csv_list(text):
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
-def int_list(name):
+def int_list():
     def parse(text):
-        out = []
-        for t in csv_list(text):
-            out.append(positive_int(name)(t))
+        out = [int_in(1)(t) for t in csv_list(text)]
         if not out:
             raise argparse.ArgumentTypeError("give at least one positive integer")
         return out
@@ -85,17 +71,17 @@ def build_parser() -> Parser:
     r = sub.add_parser("run", help="run a study and write episodes.csv, summary.csv, report.md, manifest.json",
                        description="Run a study (default: libero-distance) and write its results folder.")
     r.add_argument("study", nargs="?", default=None, help="study name (see `saps-mjx list`)")
-    r.add_argument("--episodes", type=positive_int("--episodes"), help="episodes per (variant, method) cell")
-    r.add_argument("--seed", type=nonneg_int("--seed"), help="random seed (default 0)")
+    r.add_argument("--episodes", type=int_in(1), help="episodes per (variant, method) cell")
+    r.add_argument("--seed", type=int_in(0), help="random seed (default 0)")
     r.add_argument("--out", help="output folder (default results/STUDY)")
     r.add_argument("--backend", default="auto", choices=["auto", "mjx", "mujoco"],
                    help="physics engine: auto = MuJoCo C engine on CPU, MJX on GPU/TPU")
-    r.add_argument("--batch-size", type=positive_int("--batch-size"), help="episodes per compiled chunk")
+    r.add_argument("--batch-size", type=int_in(1), help="episodes per compiled chunk")
     r.add_argument("--methods", type=csv_list, help="comma-separated subset of the study's methods")
     r.add_argument("--variants", type=csv_list, help="comma-separated subset of the scene's variants")
-    r.add_argument("--k", type=nonneg_float("--k"), help="override cosine's sigmoid steepness k")
-    r.add_argument("--eps", type=nonneg_float("--eps"), help="override the activity threshold eps")
-    r.add_argument("--alpha", type=nonneg_float("--alpha", 1.0), help="override blending's alpha")
+    r.add_argument("--k", type=nonneg_float(), help="override cosine's sigmoid steepness k")
+    r.add_argument("--eps", type=nonneg_float(), help="override the activity threshold eps")
+    r.add_argument("--alpha", type=nonneg_float(1.0), help="override blending's alpha")
     r.add_argument("--quiet", action="store_true", help="no progress display")
 
     sub.add_parser("list", help="list scenes, variants, studies, methods, operators and policies",
@@ -105,8 +91,8 @@ def build_parser() -> Parser:
                        description="Measure raw-physics and full-loop steps/s on this machine.")
     b.add_argument("--backend", default="auto", choices=["auto", "mjx", "mujoco", "all"])
     b.add_argument("--scene", default="pick")
-    b.add_argument("--batch-sizes", type=int_list("--batch-sizes"), help="comma-separated, e.g. 64,256")
-    b.add_argument("--steps", type=positive_int("--steps"), default=20, help="control steps per timed call")
+    b.add_argument("--batch-sizes", type=int_list(), help="comma-separated, e.g. 64,256")
+    b.add_argument("--steps", type=int_in(1), default=20, help="control steps per timed call")
     b.add_argument("--out", help="folder for bench.csv and bench.json")
     return p
 
@@ -160,9 +146,11 @@ def cmd_run(args, argv) -> int:
     from saps_mjx.io import write_csv, write_json
     from saps_mjx.report import format_summary_table, write_report
 
+    from scenes import get_scene
+
     console = Console(stderr=True)
-    n_cells = len(study.methods) * len(
-        study.variants if study.variants is not None else __import__("scenes").get_scene(study.scene).variants)
+    n_variants = len(study.variants) if study.variants is not None else len(get_scene(study.scene).variants)
+    n_cells = len(study.methods) * n_variants
     console.print(f"[bold]{study.name}[/]: {n_cells} cells x {study.episodes} episodes on scene "
                   f"{study.scene!r} -> {out}")
     if args.quiet:
@@ -213,7 +201,6 @@ def cmd_list(args, argv) -> int:
 
 
 def cmd_bench(args, argv) -> int:
-    import jax
     from rich.console import Console
 
     from saps_mjx import bench
@@ -227,8 +214,6 @@ def cmd_bench(args, argv) -> int:
         out = check_writable_dir(args.out)
     backends = ["mujoco", "mjx"] if args.backend == "all" else [
         default_backend_name() if args.backend == "auto" else args.backend]
-    if jax.default_backend() != "cpu" and "mujoco" in backends and args.backend == "all":
-        pass  # the C engine runs on the host CPU either way; keep it for comparison
     c = Console(width=None if sys.stdout.isatty() else 120)
     c.print(bench.versions())
     c.print(bench.machine())

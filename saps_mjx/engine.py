@@ -15,7 +15,7 @@ from flax import struct
 
 from saps_mjx.arbitration import POLICY, TELEOP, Method, arbitrate, human_active
 from saps_mjx.geometry import clip_norm, quat_integrate
-from scenes.base import Command, Obs
+from scenes.base import Obs
 
 # Physics is called diverged when it produces non-finite sensors or implausible motion (MuJoCo's
 # C engine silently resets a blown-up state, which shows up as the tcp jumping off its target).
@@ -147,7 +147,3 @@ class Controller:
             "steps": m.steps,
         }
 
-
-def hold_command(scene) -> Command:
-    tcp, quat = scene.start_target()
-    return scene.command(tcp, quat, jnp.float32(0.0))

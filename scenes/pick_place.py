@@ -16,7 +16,6 @@ basket (dY < 0), so a larger offset also means a longer carry:
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 

@@ -6,7 +6,6 @@ import contextlib
 import io
 
 import jax
-import jax.numpy as jnp
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when warp is absent
     from mujoco import mjx
