@@ -30,6 +30,19 @@ def _timed(fn, *args, repeats: int = 2) -> float:
     return best
 
 
+def peak_memory_mb() -> float:
+    """Peak memory so far: the accelerator's allocator peak on GPU/TPU, the process's peak RSS on CPU.
+
+    On CPU the figure is the process peak (it never goes down), so rows are in increasing batch order.
+    """
+    dev = jax.devices()[0]
+    stats = dev.memory_stats() if dev.platform != "cpu" else None
+    if stats and "peak_bytes_in_use" in stats:
+        return stats["peak_bytes_in_use"] / 2**20
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux
+
+
 def bench_one(backend_name: str, scene_name: str, batch: int, control_steps: int, repeats: int = 2) -> dict:
     scene = get_scene(scene_name)
     be = make_backend(backend_name, scene)
@@ -59,7 +72,7 @@ def bench_one(backend_name: str, scene_name: str, batch: int, control_steps: int
         "loop_physics_steps_per_s": physics_steps / loop_s,
         "loop_control_steps_per_s": batch * control_steps / loop_s,
         "ratio": raw_s / loop_s,
-        "compile_s": compile_s, "raw_first_call_s": raw_first,
+        "compile_s": compile_s, "raw_first_call_s": raw_first, "peak_mem_mb": peak_memory_mb(),
         "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
     }
 
@@ -72,12 +85,13 @@ def format_rows(rows: list[dict]):
     from rich.table import Table
 
     t = Table(title="saps-mjx bench")
-    for col in ("backend", "scene", "batch", "raw phys/s", "loop phys/s", "loop ctrl/s", "loop/raw", "compile s"):
+    for col in ("backend", "scene", "batch", "raw phys/s", "loop phys/s", "loop ctrl/s", "loop/raw", "compile s",
+                "peak MB"):
         t.add_column(col, justify="right")
     for r in rows:
         t.add_row(r["backend"], r["scene"], str(r["batch"]), f"{r['raw_physics_steps_per_s']:,.0f}",
                   f"{r['loop_physics_steps_per_s']:,.0f}", f"{r['loop_control_steps_per_s']:,.0f}",
-                  f"{r['ratio']:.2f}", f"{r['compile_s']:.1f}")
+                  f"{r['ratio']:.2f}", f"{r['compile_s']:.1f}", f"{r['peak_mem_mb']:,.0f}")
     return t
 
 
@@ -108,3 +122,36 @@ def summary_line(rows: list[dict]) -> str:
     return (f"best loop: {best['loop_physics_steps_per_s']:,.0f} physics steps/s "
             f"({best['backend']}, batch {best['batch']}); median loop/raw ratio "
             f"{np.median([r['ratio'] for r in rows]):.2f}")
+
+
+def plot_throughput(rows: list[dict]) -> bytes:
+    """PNG of raw and full-loop physics steps/s against batch size, one colour per backend x scene."""
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.2), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["backend"], r["scene"]), []).append(r)
+    for i, ((backend, scene), rs) in enumerate(groups.items()):
+        rs = sorted(rs, key=lambda r: r["batch"])
+        color = f"C{i}"
+        batches = [r["batch"] for r in rs]
+        ax.plot(batches, [r["raw_physics_steps_per_s"] for r in rs], "--o", color=color,
+                label=f"{backend} {scene}: raw physics")
+        ax.plot(batches, [r["loop_physics_steps_per_s"] for r in rs], "-o", color=color,
+                label=f"{backend} {scene}: full loop")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("batch (episodes)")
+    ax.set_ylabel("physics steps / s")
+    ax.set_title(f"saps-mjx bench on {machine()['device']}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    return buf.getvalue()

@@ -225,8 +225,9 @@ def cmd_bench(args, argv) -> int:
     c.print(bench.format_rows(rows))
     c.print(bench.summary_line(rows))
     if out is not None:
-        from saps_mjx.io import write_csv, write_json
+        from saps_mjx.io import atomic_write_bytes, write_csv, write_json
         write_csv(out / "bench.csv", rows)
+        atomic_write_bytes(out / "bench.png", bench.plot_throughput(rows))
         write_json(out / "bench.json", {"rows": rows, "versions": bench.versions(), "machine": bench.machine()})
     return 0
 

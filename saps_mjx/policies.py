@@ -82,7 +82,8 @@ class ScriptedPolicy:
             v = toward(target, pos, params.gain, params.speed)
             return pos + v * self.scene.ctrl_dt, v
 
-        _, vels = jax.lax.scan(predict, obs.tcp_pos, None, length=params.chunk_len)
+        # Unrolled: ten tiny sequential steps fuse into one kernel on a GPU instead of a loop.
+        _, vels = jax.lax.scan(predict, obs.tcp_pos, None, length=params.chunk_len, unroll=True)
         chunk = jnp.concatenate([vels, jnp.zeros((params.chunk_len, 3)),
                                  jnp.full((params.chunk_len, 1), grip)], axis=-1)
         return state.replace(chunk=chunk, index=jnp.int32(0), phase=phase, pull=pull,
