@@ -163,6 +163,8 @@ def cmd_run(args, argv) -> int:
                                    on_progress=lambda done, total: bar.update(
                                        task, completed=done, total=total, description="episodes"))
     manifest = _manifest(study, info, argv)
+    # An older run's manifest would make a half-rewritten folder look complete: drop it first.
+    (out / "manifest.json").unlink(missing_ok=True)
     write_csv(out / "episodes.csv", rows)
     result = write_report(out, rows, manifest)
     write_json(out / "manifest.json", manifest)  # written last: its presence marks a complete folder

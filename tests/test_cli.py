@@ -62,3 +62,18 @@ def test_run_writes_a_complete_results_folder(tmp_path, capsys):
     assert "cosine" in report and "success_vs_distance.png" in report
     assert (out / "success_vs_distance.png").read_bytes()[:4] == b"\x89PNG"
     assert not [p for p in out.iterdir() if p.name.startswith(".") or p.suffix == ".tmp"]
+
+
+def test_a_failed_rewrite_leaves_no_manifest(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "res"
+    argv = ["run", "--episodes", "1", "--methods", "policy", "--variants", "nominal", "--out", str(out), "--quiet"]
+    assert main(argv) == 0 and (out / "manifest.json").exists()
+
+    import saps_mjx.report
+
+    def broken(*a, **k):
+        raise OSError("disk full")
+    monkeypatch.setattr(saps_mjx.report, "write_report", broken)
+    with pytest.raises(OSError):
+        main(argv)
+    assert not (out / "manifest.json").exists()  # the folder no longer claims to be complete
