@@ -78,7 +78,15 @@ def bench_one(backend_name: str, scene_name: str, batch: int, control_steps: int
 
 
 def default_batches() -> list[int]:
-    return [64, 256, 1024] if jax.default_backend() == "cpu" else [1024, 8192, 32768]
+    """From 64 (CPU) or 1024 (accelerators) up; on accelerators until memory runs out."""
+    if jax.default_backend() == "cpu":
+        return [64, 256, 1024]
+    return [1024, 4096, 8192, 16384, 32768, 65536, 131072]
+
+
+def is_out_of_memory(exc: BaseException) -> bool:
+    text = str(exc)
+    return "RESOURCE_EXHAUSTED" in text or "Out of memory" in text or "out of memory" in text
 
 
 def format_rows(rows: list[dict]):

@@ -222,8 +222,16 @@ def cmd_bench(args, argv) -> int:
     rows = []
     for be in backends:
         for batch in args.batch_sizes or bench.default_batches():
-            rows.append(bench.bench_one(be, args.scene, batch, args.steps))
+            try:
+                rows.append(bench.bench_one(be, args.scene, batch, args.steps))
+            except Exception as exc:  # the device ran out of memory: larger batches will too
+                if not bench.is_out_of_memory(exc):
+                    raise
+                c.print(f"  {be} batch {batch}: does not fit ({str(exc).splitlines()[0][:120]}); stopping here")
+                break
             c.print(f"  {be} batch {batch}: loop {rows[-1]['loop_physics_steps_per_s']:,.0f} physics steps/s")
+    if not rows:
+        raise CLIError("--batch-sizes: no batch size fitted in memory")
     c.print(bench.format_rows(rows))
     c.print(bench.summary_line(rows))
     if out is not None:

@@ -77,3 +77,15 @@ def test_a_failed_rewrite_leaves_no_manifest(tmp_path, monkeypatch, capsys):
     with pytest.raises(OSError):
         main(argv)
     assert not (out / "manifest.json").exists()  # the folder no longer claims to be complete
+
+
+def test_bench_writes_csv_and_plot(tmp_path, capsys):
+    out = tmp_path / "bench"
+    assert main(["bench", "--backend", "mujoco", "--batch-sizes", "4,8", "--steps", "2", "--out", str(out)]) == 0
+    rows = read_csv(out / "bench.csv")
+    assert [r["batch"] for r in rows] == [4, 8]
+    for col in ("backend", "scene", "batch", "raw_physics_steps_per_s", "loop_physics_steps_per_s", "ratio",
+                "compile_s", "peak_mem_mb"):
+        assert col in rows[0]
+    assert all(r["raw_physics_steps_per_s"] > 0 and r["loop_physics_steps_per_s"] > 0 for r in rows)
+    assert (out / "bench.png").read_bytes()[:4] == b"\x89PNG"
