@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from saps_mjx.geometry import clip_norm, toward, unit
-from scenes.base import Obs, Phase
+from scenes.base import Obs, Phase, stage_row
 
 MAX_DELAY = 16  # length of the reaction-delay buffer (static); delay_steps must be < this
 
@@ -87,19 +87,20 @@ class GoalDirectedOperator:
     def __init__(self, scene):
         self.scene = scene
 
-    def init(self, params: OperatorParams, key: jax.Array, obs: Obs) -> OperatorState:
+    def init(self, params: OperatorParams, key: jax.Array, obs: Obs, variant: dict | None = None) -> OperatorState:
         return OperatorState(phase=Phase.start(), evidence=jnp.float32(0.0), active=jnp.bool_(False),
                              active_steps=jnp.int32(0), buffer=jnp.zeros((MAX_DELAY, 7)))
 
-    def intent(self, params: OperatorParams, state: OperatorState, obs: Obs):
+    def intent(self, params: OperatorParams, state: OperatorState, obs: Obs, variant: dict, stage):
         """What the operator would command now (noise-free), and its updated subgoal machine."""
-        phase, target, grip = self.scene.expert(state.phase, obs, obs.obj_pos)
+        phase, target, grip = self.scene.expert(state.phase.follow(stage), obs, obs.objects,
+                                                stage_row(variant["task"], stage))
         v = toward(target, obs.tcp_pos, params.gain, params.speed)
         return phase, jnp.concatenate([v, jnp.zeros(3), grip[None]])
 
     def act(self, params: OperatorParams, state: OperatorState, obs: Obs, a_policy: jax.Array,
-            key: jax.Array):
-        phase, intent = self.intent(params, state, obs)
+            key: jax.Array, variant: dict, stage, last_action: jax.Array | None = None):
+        phase, intent = self.intent(params, state, obs, variant, stage)
         evidence = state.evidence + params.evidence_rate * (trouble(intent, a_policy, params.stall_speed)
                                                             - state.evidence)
         stay = (evidence > params.off_threshold) | (state.active_steps < params.min_active_steps)

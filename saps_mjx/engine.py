@@ -15,7 +15,7 @@ from flax import struct
 
 from saps_mjx.arbitration import POLICY, TELEOP, Method, arbitrate, human_active
 from saps_mjx.geometry import clip_norm, quat_integrate
-from scenes.base import Obs
+from scenes.base import Obs, TaskState, task_init, task_update
 
 # Physics is called diverged when it produces non-finite sensors or implausible motion (MuJoCo's
 # C engine silently resets a blown-up state, which shows up as the tcp jumping off its target).
@@ -27,9 +27,7 @@ MAX_TARGET_LEAD = 0.05   # m: the target may not run further ahead of the tcp (a
 @struct.dataclass
 class Metrics:
     done: jax.Array
-    success: jax.Array
     diverged: jax.Array
-    success_step: jax.Array
     steps: jax.Array         # control steps acted before the episode was done
     active_steps: jax.Array  # of those, steps with ||a_human[:6]|| > eps
     path: jax.Array          # tcp path length (m) until done
@@ -39,8 +37,8 @@ class Metrics:
     @classmethod
     def start(cls, tcp):
         f, i = jnp.float32(0.0), jnp.int32(0)
-        return cls(done=jnp.bool_(False), success=jnp.bool_(False), diverged=jnp.bool_(False),
-                   success_step=jnp.int32(-1), steps=i, active_steps=i, path=f, alpha_sum=f, last_tcp=tcp)
+        return cls(done=jnp.bool_(False), diverged=jnp.bool_(False), steps=i, active_steps=i, path=f,
+                   alpha_sum=f, last_tcp=tcp)
 
 
 @struct.dataclass
@@ -59,28 +57,40 @@ class EpisodeState:
     t: jax.Array
     tcp_target: jax.Array
     quat_target: jax.Array
+    last_action: jax.Array  # (7,) the action executed at the previous step (what a watching human sees)
     policy: object
     operator: object
+    task: TaskState
     metrics: Metrics
 
 
-def observe_metrics(scene, m: Metrics, obs: Obs, t, tcp_target) -> Metrics:
-    """Fold one observation into the metrics: success, divergence, path length."""
-    diverged_now = (~obs.finite
-                    | (jnp.linalg.norm(obs.obj_vel) > MAX_OBJECT_SPEED)
-                    | (jnp.linalg.norm(obs.tcp_pos - tcp_target) > MAX_TRACKING_ERROR)
-                    | (obs.obj_pos[2] < -0.05))
-    success_now = scene.success(obs) & ~diverged_now
+def diverged(obs: Obs, tcp_target) -> jax.Array:
+    """Non-finite sensors, a flying or fallen object, or a tcp far off its target."""
+    speeds = jnp.linalg.norm(obs.object_vels, axis=-1)
+    return (~obs.finite
+            | jnp.any(speeds > MAX_OBJECT_SPEED)
+            | (jnp.linalg.norm(obs.tcp_pos - tcp_target) > MAX_TRACKING_ERROR)
+            | jnp.any(obs.objects[:, 2] < -0.05))
+
+
+def observe(scene, variant, task: TaskState, m: Metrics, obs: Obs, t, tcp_target):
+    """Fold one observation into the task progress and the metrics (divergence, path length).
+
+    A diverged step never counts as progress: the task is only updated from sane physics.
+    """
+    diverged_now = diverged(obs, tcp_target)
     live = ~m.done
+    updated = task_update(scene, variant, task, obs, t)
+    task = jax.tree.map(lambda new, old: jnp.where(live & ~diverged_now, new, old), updated, task)
+    finished = (task.stage >= variant["n_stages"]) | task.failed
     step = jnp.where(live & obs.finite, jnp.linalg.norm(obs.tcp_pos - m.last_tcp), 0.0)
-    return m.replace(
-        done=m.done | success_now | diverged_now,
-        success=m.success | (live & success_now),
+    m = m.replace(
+        done=m.done | finished | diverged_now,
         diverged=m.diverged | (live & diverged_now),
-        success_step=jnp.where(live & success_now, t, m.success_step).astype(jnp.int32),
         path=m.path + jnp.nan_to_num(step),
         last_tcp=jnp.where(obs.finite, obs.tcp_pos, m.last_tcp),
     )
+    return task, m
 
 
 class Controller:
@@ -94,22 +104,24 @@ class Controller:
         k_pol, k_op = jax.random.split(jax.random.fold_in(spec.key, 1))
         tcp_target, quat_target = self.scene.start_target()
         return EpisodeState(t=jnp.int32(0), tcp_target=tcp_target, quat_target=quat_target,
-                            policy=self.policy.init(spec.policy, k_pol, obs),
-                            operator=self.operator.init(spec.operator, k_op, obs),
-                            metrics=Metrics.start(obs.tcp_pos))
+                            last_action=jnp.zeros(7), policy=self.policy.init(spec.policy, k_pol, obs, spec.variant),
+                            operator=self.operator.init(spec.operator, k_op, obs, spec.variant),
+                            task=task_init(self.scene, spec.variant, obs), metrics=Metrics.start(obs.tcp_pos))
 
     def step(self, spec: EpisodeSpec, state: EpisodeState, sensordata: jax.Array):
         scene = self.scene
         obs = scene.observe(sensordata)
-        metrics = observe_metrics(scene, state.metrics, obs, state.t, state.tcp_target)
+        task, metrics = observe(scene, spec.variant, state.task, state.metrics, obs, state.t, state.tcp_target)
+        stage = jnp.minimum(task.stage, spec.variant["n_stages"] - 1)
         # Per-step keys depend only on (episode key, t): every method sees the same operator noise.
         k_step = jax.random.fold_in(jax.random.fold_in(spec.key, 2), state.t)
         k_pol, k_op = jax.random.split(k_step)
 
-        pol_state, a_policy = self.policy.act(spec.policy, state.policy, obs, k_pol)
+        pol_state, a_policy = self.policy.act(spec.policy, state.policy, obs, k_pol, spec.variant, stage)
         kind = spec.method.kind
         op_params = spec.operator.replace(always_active=spec.operator.always_active | (kind == TELEOP))
-        op_state, a_human = self.operator.act(op_params, state.operator, obs, a_policy, k_op)
+        op_state, a_human = self.operator.act(op_params, state.operator, obs, a_policy, k_op, spec.variant, stage,
+                                              state.last_action)
         a_human = jnp.where(kind == POLICY, 0.0, a_human)  # policy-only: no human in the loop
         a_exec, alpha = arbitrate(spec.method, a_policy, a_human)
 
@@ -126,21 +138,27 @@ class Controller:
         tcp_target = tcp_now + clip_norm(tcp_target - tcp_now, MAX_TARGET_LEAD)
         quat_target = quat_integrate(state.quat_target, a_exec[3:6], dt)
         command = scene.command(tcp_target, quat_target, a_exec[6])
-        new = EpisodeState(t=state.t + 1, tcp_target=tcp_target, quat_target=quat_target,
-                           policy=pol_state, operator=op_state, metrics=metrics)
+        new = EpisodeState(t=state.t + 1, tcp_target=tcp_target, quat_target=quat_target, last_action=a_exec,
+                           policy=pol_state, operator=op_state, task=task, metrics=metrics)
         return new, command
 
     def finish(self, spec: EpisodeSpec, state: EpisodeState, sensordata: jax.Array) -> dict:
         """Final observation, then the per-episode results."""
         obs = self.scene.observe(sensordata)
-        m = observe_metrics(self.scene, state.metrics, obs, state.t, state.tcp_target)
-        dt, horizon = self.scene.ctrl_dt, self.scene.horizon
+        variant = spec.variant
+        task, m = observe(self.scene, variant, state.task, state.metrics, obs, state.t, state.tcp_target)
+        dt = self.scene.ctrl_dt
         steps = jnp.maximum(m.steps, 1)
+        n_stages = variant["n_stages"]
+        success = (task.stage >= n_stages) & ~m.diverged
         return {
-            "success": m.success,
+            "success": success,
             "diverged": m.diverged,
-            # A failed episode counts as the full horizon (as the paper does for CALVIN).
-            "completion_time_s": jnp.where(m.success, m.success_step * dt, horizon * dt),
+            "stages_done": jnp.minimum(task.stage, n_stages),
+            "n_stages": n_stages,
+            # A failed episode counts as its full time limit (as the paper does for CALVIN).
+            "completion_time_s": jnp.where(success, task.success_step * dt,
+                                           jnp.minimum(variant["time_limit"], self.scene.horizon) * dt),
             "intervention_rate": m.active_steps / steps,
             "ee_path_m": m.path,
             "mean_alpha": m.alpha_sum / steps,

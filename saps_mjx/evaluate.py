@@ -24,8 +24,8 @@ from saps_mjx.policies import get_policy, policy_params
 from saps_mjx.study import Study
 from scenes import get_scene
 
-RESULT_FIELDS = ("success", "diverged", "completion_time_s", "intervention_rate", "ee_path_m", "mean_alpha",
-                 "steps")
+RESULT_FIELDS = ("success", "diverged", "stages_done", "n_stages", "completion_time_s", "intervention_rate",
+                 "ee_path_m", "mean_alpha", "steps")
 
 
 def default_backend_name() -> str:
@@ -68,7 +68,7 @@ def build_cells(study: Study, scene):
     cells, meta = [], []
     for v in variants:
         for m in study.methods:
-            cells.append({"variant": {k: jnp.asarray(a) for k, a in v.params.items()},
+            cells.append({"variant": jax.tree.map(jnp.asarray, v.params),
                           "variant_index": jnp.int32(index_of[v.name]),
                           "method": m.to_method(), "policy": pol, "operator": op})
             offset = np.asarray(v.params.get("offset", np.zeros(3)))
@@ -103,8 +103,11 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
         raise ValueError(f"batch_size: must be a positive integer, got {batch}")
     batch = min(batch, total)
 
+    # The scan runs as long as the longest time limit among the chosen variants, not the scene's.
+    horizon = min(scene.horizon, max(int(v.params["time_limit"]) for v in
+                                     scene.select_variants(list(study.variants) if study.variants is not None else None)))
     t0 = time.perf_counter()
-    rollout = be.make_rollout(controller)
+    rollout = be.make_rollout(controller, horizon=horizon)
     first = chunk_specs(cells, study.seed, study.episodes, 0, batch, total)
     rollout = be.compile(rollout, first) if hasattr(be, "compile") else rollout
     compile_s = time.perf_counter() - t0
@@ -131,5 +134,5 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     if hasattr(be, "close"):
         be.close()
     info = {"backend": be.name, "batch_size": batch, "episodes_total": total, "compile_s": round(compile_s, 3),
-            "wall_s": round(wall_s, 3), "physics_steps": total * scene.horizon * scene.n_substeps}
+            "wall_s": round(wall_s, 3), "horizon": horizon, "physics_steps_max": total * horizon * scene.n_substeps}
     return rows, info

@@ -1,16 +1,20 @@
 """Stand-ins for a frozen pretrained policy (a VLA such as pi0.5).
 
 :class:`ScriptedPolicy` is competent in its training distribution and brittle outside it, the way the
-SAPS paper describes pi0.5 on LIBERO: it acts as though the object were near where it was during
-training. Its belief of the object position is pulled toward the memorised (nominal) position, by a
-fraction that grows with the perturbation distance (``pull = u * pull_per_m * distance``, with ``u``
-uniform in [0, 1] per episode), so it reaches to the wrong place, closes on nothing, lifts, notices
-and retries -- with a belief only partly corrected (``retry_correction``), i.e. it stalls in a loop or
-recovers inefficiently. It emits action chunks: every ``exec_steps`` control steps it predicts
-``chunk_len`` actions open-loop from its current belief and executes the first ``exec_steps``.
+SAPS paper describes pi0.5 on LIBERO: it acts as though objects were near where they were during
+training. Its belief of each object's position is pulled toward the training layout
+(``variant["train_objects"]``), by a fraction that grows with the displacement
+(``pull = u * pull_per_m * policy_pull * distance``, ``u`` uniform in [0, 1] per episode), so it
+reaches to the wrong place, closes on nothing, lifts, notices and retries -- with a belief only partly
+corrected (``retry_correction``), i.e. it stalls in a loop or recovers inefficiently. Under a task
+perturbation it follows the training-time task (``variant["policy_task"]``) with probability
+``variant["confusion"]`` per episode: confidently wrong. It emits action chunks: every ``exec_steps``
+control steps it predicts ``chunk_len`` actions open-loop from its current belief and executes the
+first ``exec_steps``.
 
-A policy is a small object with ``init(params, key, obs) -> state`` and
-``act(params, state, obs, key) -> (state, a_policy)``; params are a pytree so that sweeps vmap.
+A policy is a small object with ``init(params, key, obs, variant) -> state`` and
+``act(params, state, obs, key, variant, stage) -> (state, a_policy)``; params are a pytree so that
+sweeps vmap.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from saps_mjx.geometry import toward
-from scenes.base import Obs, Phase
+from scenes.base import Obs, Phase, stage_row
 
 
 @struct.dataclass
@@ -44,7 +48,8 @@ class ChunkState:
     index: jax.Array       # position in the chunk of the next action to execute
     phase: Phase
     pull: jax.Array        # this episode's belief pull coefficient (fraction per metre)
-    noise: jax.Array       # (3,) this episode's belief error
+    noise: jax.Array       # (n_objects, 3) this episode's belief error
+    confused: jax.Array    # this episode it follows the training-time task
     failures_seen: jax.Array
 
 
@@ -57,24 +62,33 @@ class ScriptedPolicy:
     def __init__(self, scene):
         self.scene = scene
 
-    def init(self, params: ScriptedPolicyParams, key: jax.Array, obs: Obs) -> ChunkState:
-        k_pull, k_noise = jax.random.split(key)
-        pull = jax.random.uniform(k_pull) * params.pull_per_m
-        noise = params.belief_noise_m * jax.random.normal(k_noise, (3,)) * jnp.array([1.0, 1.0, 0.0])
+    def init(self, params: ScriptedPolicyParams, key: jax.Array, obs: Obs, variant: dict) -> ChunkState:
+        k_pull, k_noise, k_conf = jax.random.split(key, 3)
+        pull = jax.random.uniform(k_pull) * params.pull_per_m * variant["policy_pull"]
+        n_objects = variant["train_objects"].shape[0]
+        noise = params.belief_noise_m * jax.random.normal(k_noise, (n_objects, 3)) * jnp.array([1.0, 1.0, 0.0])
+        confused = jax.random.uniform(k_conf) < variant["confusion"]
         return ChunkState(chunk=jnp.zeros((params.chunk_len, 7)), index=jnp.int32(params.exec_steps),
-                          phase=Phase.start(), pull=pull, noise=noise, failures_seen=jnp.int32(0))
+                          phase=Phase.start(), pull=pull, noise=noise, confused=confused,
+                          failures_seen=jnp.int32(0))
 
-    def belief(self, state: ChunkState, obs: Obs) -> jax.Array:
-        """Believed box position: pulled toward the memorised spot, more the farther the box is."""
-        memorised = jnp.asarray(self.scene.nominal_obj)
-        offset = obs.obj_pos - memorised
-        distance = jnp.linalg.norm(offset[:2])
+    def belief(self, state: ChunkState, obs: Obs, train_objects: jax.Array) -> jax.Array:
+        """Believed object positions: each pulled toward its training spot, more the farther it is."""
+        offset = (obs.objects - train_objects).at[:, 2].set(0.0)
+        distance = jnp.linalg.norm(offset, axis=-1, keepdims=True)
         frac = jnp.clip(state.pull * distance, 0.0, 1.0)
-        return obs.obj_pos - frac * offset.at[2].set(0.0) + state.noise
+        return obs.objects - frac * offset + state.noise
 
-    def plan(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs) -> ChunkState:
+    def task_row(self, state: ChunkState, variant: dict, stage):
+        """The stage as the policy understands it: the training-time binding when confused."""
+        true_row, train_row = stage_row(variant["task"], stage), stage_row(variant["policy_task"], stage)
+        return jax.tree.map(lambda a, b: jnp.where(state.confused, b, a), true_row, train_row)
+
+    def plan(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs, variant: dict, stage) -> ChunkState:
         """Predict a new chunk: open-loop saturated-P motion toward the current subgoal."""
-        phase, target, grip = self.scene.expert(state.phase, obs, self.belief(state, obs))
+        phase, target, grip = self.scene.expert(state.phase.follow(stage), obs,
+                                                self.belief(state, obs, variant["train_objects"]),
+                                                self.task_row(state, variant, stage))
         failed_again = phase.failures > state.failures_seen
         pull = jnp.where(failed_again, state.pull * params.retry_correction, state.pull)
 
@@ -89,9 +103,11 @@ class ScriptedPolicy:
         return state.replace(chunk=chunk, index=jnp.int32(0), phase=phase, pull=pull,
                              failures_seen=phase.failures)
 
-    def act(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs, key: jax.Array):
-        state = jax.lax.cond(state.index >= params.exec_steps,
-                             lambda s: self.plan(params, s, obs), lambda s: s, state)
+    def act(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs, key: jax.Array, variant: dict,
+            stage):
+        # A new stage is a new instruction: replan at once rather than finish the old chunk.
+        replan = (state.index >= params.exec_steps) | (state.phase.stage != stage)
+        state = jax.lax.cond(replan, lambda s: self.plan(params, s, obs, variant, stage), lambda s: s, state)
         action = state.chunk[state.index]
         return state.replace(index=state.index + 1), action
 

@@ -25,7 +25,8 @@ import mujoco
 import numpy as np
 
 from saps_mjx.geometry import quat_rotate
-from scenes.base import Command, Obs, Phase, PhysicsInit, Variant, load_model, register_scene
+from scenes.base import (Command, Obs, Phase, PhysicsInit, Variant, load_model, register_scene, select_variants,
+                         sensor_slices, stack_variant_params, variant_params)
 
 ASSET = os.path.join(os.path.dirname(__file__), "assets", "pick_place.xml")
 
@@ -56,14 +57,6 @@ CLOSED_PHASES = (GRASP, LIFT, TRANSPORT, LOWER)
 CARRY_PHASES = (LIFT, TRANSPORT, LOWER)
 
 
-def _sensor_slices(model: mujoco.MjModel) -> dict[str, slice]:
-    out = {}
-    for i in range(model.nsensor):
-        adr, dim = int(model.sensor_adr[i]), int(model.sensor_dim[i])
-        out[model.sensor(i).name] = slice(adr, adr + dim)
-    return out
-
-
 def _settled_arm(model: mujoco.MjModel, hand_pos, hand_quat, seconds=2.0) -> np.ndarray:
     """Joint angles that put the hand at the start pose: let the weld pull the passive arm there."""
     data = mujoco.MjData(model)
@@ -86,7 +79,7 @@ class PickPlaceScene:
         self.model = load_model(model_path)
         m = self.model
         self.n_substeps = int(round(self.ctrl_dt / m.opt.timestep))
-        self.sensors = _sensor_slices(m)
+        self.sensors = sensor_slices(m)
         obj_body = m.body("object")
         self.obj_qadr = int(m.jnt_qposadr[m.body_jntadr[obj_body.id]])
         self.obj_half = np.array(m.geom("object").size, dtype=np.float32)
@@ -105,30 +98,26 @@ class PickPlaceScene:
         self.variants = self._make_variants()
 
     # ---- variants -------------------------------------------------------------------------
+    def _params(self, offset) -> dict:
+        # One stage: the box (object 0) into the basket. The policy remembers the nominal position.
+        return variant_params({"object": [0]}, n_stages=1, time_limit=self.horizon,
+                              train_objects=self.nominal_obj[None], offset=np.asarray(offset, np.float32))
+
     def _make_variants(self) -> tuple[Variant, ...]:
-        out = [Variant("nominal", 0.0, {"offset": np.zeros(3, np.float32)}, "training position")]
+        out = [Variant("nominal", 0.0, self._params(np.zeros(3)), "training position")]
         for dx, dy, label in PAPER_OFFSETS:
             d = math.hypot(dx, dy)
             out.append(Variant(
-                f"d{label:.2f}_dx{dx:+.2f}_dy{dy:+.2f}", round(d, 4),
-                {"offset": np.array([dx, dy, 0.0], np.float32)},
+                f"d{label:.2f}_dx{dx:+.2f}_dy{dy:+.2f}", round(d, 4), self._params([dx, dy, 0.0]),
                 f"box moved by dX={dx:+.2f}, dY={dy:+.2f} m (paper label {label:.2f} m)"))
         return tuple(out)
 
     def variant_params(self, names: list[str] | None = None) -> dict:
         """Stacked array params of the chosen variants (all by default)."""
-        chosen = self.select_variants(names)
-        return {"offset": jnp.stack([jnp.asarray(v.params["offset"]) for v in chosen])}
+        return stack_variant_params(self.select_variants(names))
 
     def select_variants(self, names: list[str] | None) -> tuple[Variant, ...]:
-        if names is None:
-            return self.variants
-        by_name = {v.name: v for v in self.variants}
-        for n in names:
-            if n not in by_name:
-                raise ValueError(f"variant: unknown variant {n!r} of scene {self.name!r}; "
-                                 f"choose from {', '.join(by_name)}")
-        return tuple(by_name[n] for n in names)
+        return select_variants(self, names)
 
     # ---- episode start ------------------------------------------------------------------
     def reset(self, key: jax.Array, variant: dict) -> PhysicsInit:
@@ -151,13 +140,13 @@ class PickPlaceScene:
     def observe(self, sensordata: jax.Array) -> Obs:
         s = self.sensors
         fingers = jnp.concatenate([sensordata[s["finger_left"]], sensordata[s["finger_right"]]])
-        return Obs(tcp_pos=sensordata[s["tcp_pos"]], tcp_quat=sensordata[s["tcp_quat"]],
-                   obj_pos=sensordata[s["object_pos"]], obj_vel=sensordata[s["object_linvel"]],
-                   fingers=fingers, finite=jnp.all(jnp.isfinite(sensordata)))
+        return Obs(tcp_pos=sensordata[s["tcp_pos"]], tcp_quat=sensordata[s["tcp_quat"]], fingers=fingers,
+                   objects=sensordata[s["object_pos"]][None], object_vels=sensordata[s["object_linvel"]][None],
+                   joints=jnp.zeros((0,)), finite=jnp.all(jnp.isfinite(sensordata)))
 
     def policy_observation(self, obs: Obs) -> jax.Array:
         """What a (learned) policy sees: tcp pose, finger opening and the box position."""
-        return jnp.concatenate([obs.tcp_pos, obs.tcp_quat, obs.fingers, obs.obj_pos])
+        return jnp.concatenate([obs.tcp_pos, obs.tcp_quat, obs.fingers, obs.objects[0]])
 
     def command(self, tcp_target: jax.Array, quat_target: jax.Array, gripper: jax.Array) -> Command:
         """tcp target pose and gripper (0 open .. 1 closed) -> mocap hand pose and finger control."""
@@ -173,29 +162,40 @@ class PickPlaceScene:
         """Fingers closed on something box-wide, with the box between the pads."""
         opening = jnp.sum(obs.fingers)
         width_ok = (opening > self.obj_width - 0.01) & (opening < self.obj_width + 0.006)
-        return width_ok & (jnp.linalg.norm(obs.obj_pos - obs.tcp_pos) < 0.03)
+        return width_ok & (jnp.linalg.norm(obs.objects[0] - obs.tcp_pos) < 0.03)
 
     def in_basket(self, obs: Obs) -> jax.Array:
-        rel = obs.obj_pos[:2] - jnp.asarray(self.basket_pos[:2])
+        box = obs.objects[0]
+        rel = box[:2] - jnp.asarray(self.basket_pos[:2])
         inside = jnp.all(jnp.abs(rel) <= jnp.asarray(self.basket_half) - jnp.asarray(self.obj_half[:2]))
-        low = obs.obj_pos[2] < self.basket_floor_top + self.obj_half[2] + 0.01
+        low = box[2] < self.basket_floor_top + self.obj_half[2] + 0.01
         return inside & low
 
     def success(self, obs: Obs) -> jax.Array:
         """The box rests inside the basket and the gripper has let go of it."""
         released = jnp.sum(obs.fingers) > self.obj_width + 0.01
-        at_rest = jnp.linalg.norm(obs.obj_vel) < 0.05
+        at_rest = jnp.linalg.norm(obs.object_vels[0]) < 0.05
         return self.in_basket(obs) & released & at_rest
 
-    def expert(self, ph: Phase, obs: Obs, obj_est: jax.Array):
+    # The task has one stage and needs no memory beyond the observation.
+    def memo_init(self, variant, obs):
+        return jnp.zeros(())
+
+    def memo_update(self, variant, memo, obs, stage_started):
+        return memo
+
+    def stage_success(self, variant, row, memo, obs):
+        return self.success(obs)
+
+    def expert(self, ph: Phase, obs: Obs, objects_est: jax.Array, row=None):
         """The subgoal machine: approach, descend, grasp, lift, transport, lower, release, retreat.
 
-        ``obj_est`` is where the agent believes the box is (the truth for the operator, a distorted
-        belief for the policy stand-in); the gripper state it reads from ``obs`` is true for both.
-        Returns the new phase, the tcp subgoal and the gripper command (0 open, 1 close).
+        ``objects_est`` is where the agent believes the objects are (the truth for the operator, a
+        distorted belief for the policy stand-in); the gripper state it reads from ``obs`` is true for
+        both. Returns the new phase, the tcp subgoal and the gripper command (0 open, 1 close).
         """
         tcp = obs.tcp_pos
-        grasp_pt = obj_est
+        grasp_pt = objects_est[0]
         above_obj = grasp_pt + jnp.array([0.0, 0.0, HOVER])
         # Align over the box without climbing back to the hover height if already lower (but clear
         # of its top): what a person steering a descending robot does.
@@ -224,11 +224,11 @@ class PickPlaceScene:
         failed = dropped | lost
         nxt = jnp.where(failed, APPROACH, nxt)
         # Someone else (the operator) got the box into the hand: carry on from there.
-        lifted = obs.obj_pos[2] > self.obj_half[2] + 0.015
+        lifted = obs.objects[0, 2] > self.obj_half[2] + 0.015
         nxt = jnp.where(((p == APPROACH) | (p == DESCEND)) & holding & lifted, LIFT, nxt)
         nxt = nxt.astype(jnp.int32)
-        new = Phase(phase=nxt, timer=jnp.where(nxt == p, timer + 1, 0).astype(jnp.int32),
-                    failures=(ph.failures + failed.astype(jnp.int32)).astype(jnp.int32))
+        new = ph.replace(phase=nxt, timer=jnp.where(nxt == p, timer + 1, 0).astype(jnp.int32),
+                         failures=(ph.failures + failed.astype(jnp.int32)).astype(jnp.int32))
 
         target = jnp.select(
             [nxt == APPROACH, nxt == DESCEND, nxt == GRASP, nxt == LIFT, nxt == TRANSPORT, nxt == LOWER,

@@ -55,7 +55,7 @@ def test_backends_agree_over_a_short_horizon():
     c_obs = [scene.observe(jnp.asarray(s)) for s in c_traj]
     m_obs = [scene.observe(jnp.asarray(s)) for s in m_traj]
     tcp_err = max(float(jnp.linalg.norm(a.tcp_pos - b.tcp_pos)) for a, b in zip(c_obs, m_obs))
-    obj_err = max(float(jnp.linalg.norm(a.obj_pos - b.obj_pos)) for a, b in zip(c_obs, m_obs))
+    obj_err = max(float(jnp.linalg.norm(a.objects - b.objects)) for a, b in zip(c_obs, m_obs))
     finger_err = max(float(jnp.max(jnp.abs(a.fingers - b.fingers))) for a, b in zip(c_obs, m_obs))
     # Stated tolerance: 2 mm for the tcp and the box, 1 mm for the fingers over 0.6 s.
     assert tcp_err < 2e-3 and obj_err < 2e-3 and finger_err < 1e-3, (tcp_err, obj_err, finger_err)

@@ -3,12 +3,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx.engine import Metrics, observe_metrics
+from saps_mjx.engine import Metrics, observe
+from scenes.base import task_init
 from saps_mjx.evaluate import build_cells, chunk_specs
 from scenes import get_scene
 from tests.helpers import run, small_study
 
-RESULT_KEYS = ("success", "diverged", "completion_time_s", "intervention_rate", "ee_path_m", "mean_alpha", "steps")
+RESULT_KEYS = ("success", "diverged", "stages_done", "completion_time_s", "intervention_rate", "ee_path_m", "mean_alpha", "steps")
 
 
 def _key(row):
@@ -69,6 +70,9 @@ def test_diverged_physics_is_never_a_success():
     scene = get_scene("pick")
     m0 = Metrics.start(jnp.zeros(3))
     sensordata = jnp.full((scene.model.nsensordata,), jnp.nan)
-    m = observe_metrics(scene, m0, scene.observe(sensordata), jnp.int32(5), jnp.zeros(3))
-    assert bool(m.diverged) and bool(m.done) and not bool(m.success)
+    variant = scene.variants[0].params
+    obs = scene.observe(sensordata)
+    task0 = task_init(scene, variant, obs)
+    task, m = observe(scene, variant, task0, m0, obs, jnp.int32(5), jnp.zeros(3))
+    assert bool(m.diverged) and bool(m.done) and int(task.stage) == 0
     assert np.isfinite(float(m.path))

@@ -16,8 +16,12 @@ def scene():
 
 def _obs(scene):
     return Obs(tcp_pos=jnp.array([0.40, 0.0, 0.30]), tcp_quat=jnp.array(scene.down_quat),
-               obj_pos=jnp.asarray(scene.nominal_obj), obj_vel=jnp.zeros(3),
-               fingers=jnp.array([0.04, 0.04]), finite=jnp.bool_(True))
+               fingers=jnp.array([0.04, 0.04]), objects=jnp.asarray(scene.nominal_obj)[None],
+               object_vels=jnp.zeros((1, 3)), joints=jnp.zeros((0,)), finite=jnp.bool_(True))
+
+
+def _variant(scene):
+    return jax.tree.map(lambda x: jnp.asarray(x), scene.variants[0].params)
 
 
 def _run(scene, params, a_policy, steps):
@@ -26,7 +30,7 @@ def _run(scene, params, a_policy, steps):
     act = jax.jit(op.act)
     out = []
     for t in range(steps):
-        state, a_h = act(params, state, _obs(scene), a_policy, jax.random.PRNGKey(t))
+        state, a_h = act(params, state, _obs(scene), a_policy, jax.random.PRNGKey(t), _variant(scene), 0)
         out.append(np.asarray(a_h))
     return state, np.stack(out)
 
@@ -34,7 +38,7 @@ def _run(scene, params, a_policy, steps):
 def test_idle_while_the_policy_heads_for_the_true_goal(scene):
     op = GoalDirectedOperator(scene)
     params = OperatorParams()
-    _, intent = op.intent(params, op.init(params, jax.random.PRNGKey(0), None), _obs(scene))
+    _, intent = op.intent(params, op.init(params, jax.random.PRNGKey(0), None), _obs(scene), _variant(scene), 0)
     state, cmds = _run(scene, params, intent, 30)
     assert not bool(state.active)
     assert np.all(cmds == 0.0)  # exact zeros, so every arbitration rule sees an idle human
@@ -43,7 +47,7 @@ def test_idle_while_the_policy_heads_for_the_true_goal(scene):
 def test_intervenes_when_the_policy_goes_the_wrong_way(scene):
     op = GoalDirectedOperator(scene)
     params = OperatorParams(delay_steps=0)
-    _, intent = op.intent(params, op.init(params, jax.random.PRNGKey(0), None), _obs(scene))
+    _, intent = op.intent(params, op.init(params, jax.random.PRNGKey(0), None), _obs(scene), _variant(scene), 0)
     wrong = intent.at[:3].set(-intent[:3])
     state, cmds = _run(scene, params, wrong, 30)
     assert bool(state.active)
@@ -54,7 +58,7 @@ def test_intervenes_when_the_policy_goes_the_wrong_way(scene):
 def test_hysteresis_keeps_it_active_for_min_steps(scene):
     params = OperatorParams(delay_steps=0, min_active_steps=15)
     op = GoalDirectedOperator(scene)
-    _, intent = op.intent(params, op.init(params, jax.random.PRNGKey(0), None), _obs(scene))
+    _, intent = op.intent(params, op.init(params, jax.random.PRNGKey(0), None), _obs(scene), _variant(scene), 0)
     wrong = intent.at[:3].set(-intent[:3])
     state, cmds = _run(scene, params, wrong, 8)
     first_on = int(np.argmax(np.linalg.norm(cmds[:, :6], axis=1) > 0))
@@ -62,7 +66,7 @@ def test_hysteresis_keeps_it_active_for_min_steps(scene):
     act = jax.jit(op.act)
     active_after = []
     for t in range(30):
-        state, a_h = act(params, state, _obs(scene), intent, jax.random.PRNGKey(100 + t))
+        state, a_h = act(params, state, _obs(scene), intent, jax.random.PRNGKey(100 + t), _variant(scene), 0)
         active_after.append(bool(state.active))
     n_active_total = (8 - first_on) + sum(active_after[:15])
     assert n_active_total >= 15

@@ -25,16 +25,18 @@ def test_belief_is_exact_at_the_memorised_position_and_pulled_elsewhere():
     scene = get_scene("pick")
     policy = ScriptedPolicy(scene)
     params = ScriptedPolicyParams(belief_noise_m=0.0)
-    state = policy.init(params, jax.random.PRNGKey(3), None)
+    variant = scene.variants[0].params
+    state = policy.init(params, jax.random.PRNGKey(3), None, variant)
     state = state.replace(pull=jnp.float32(1.0))
+    train = jnp.asarray(variant["train_objects"])
 
-    class O:  # minimal observation: the belief only reads the object position
+    class O:  # minimal observation: the belief only reads the object positions
         pass
     o = O()
-    o.obj_pos = jnp.asarray(scene.nominal_obj)
-    assert np.allclose(policy.belief(state, o), scene.nominal_obj)
-    o.obj_pos = jnp.asarray(scene.nominal_obj) + jnp.array([0.0, -0.2, 0.0])
-    b = np.asarray(policy.belief(state, o))
+    o.objects = jnp.asarray(scene.nominal_obj)[None]
+    assert np.allclose(policy.belief(state, o, train), scene.nominal_obj[None])
+    o.objects = (jnp.asarray(scene.nominal_obj) + jnp.array([0.0, -0.2, 0.0]))[None]
+    b = np.asarray(policy.belief(state, o, train))[0]
     # pulled 20% of the way back toward the memorised spot (pull 1/m x 0.2 m)
     assert b[1] == pytest.approx(-0.2 * 0.8 + scene.nominal_obj[1], abs=1e-6)
 
@@ -45,7 +47,7 @@ def test_chunks_replan_every_exec_steps():
     params = ScriptedPolicyParams(chunk_len=10, exec_steps=5)
     rows, _ = run(small_study(methods=("policy",), variants=("nominal",), episodes=2))
     assert all(r["success"] for r in rows)
-    state = policy.init(params, jax.random.PRNGKey(0), None)
+    state = policy.init(params, jax.random.PRNGKey(0), None, scene.variants[0].params)
     assert int(state.index) == params.exec_steps  # first act() replans
     assert state.chunk.shape == (10, 7)
 

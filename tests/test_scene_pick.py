@@ -36,8 +36,8 @@ def test_model_is_small_and_explicit(scene):
 
 def _obs(scene, obj, fingers=(0.04, 0.04), vel=(0, 0, 0), tcp=(0.45, 0.25, 0.2)):
     return Obs(tcp_pos=jnp.array(tcp, jnp.float32), tcp_quat=jnp.array(scene.down_quat),
-               obj_pos=jnp.array(obj, jnp.float32), obj_vel=jnp.array(vel, jnp.float32),
-               fingers=jnp.array(fingers, jnp.float32), finite=jnp.bool_(True))
+               fingers=jnp.array(fingers, jnp.float32), objects=jnp.array(obj, jnp.float32)[None],
+               object_vels=jnp.array(vel, jnp.float32)[None], joints=jnp.zeros((0,)), finite=jnp.bool_(True))
 
 
 def test_success_test_on_hand_made_states(scene):

@@ -20,6 +20,7 @@ from saps_mjx.engine import Controller, EpisodeSpec
 CONTROL_SPEC = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS
                 | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+EARLY_EXIT_EVERY = 10  # control steps between checks that the whole batch is done
 
 
 def default_threads() -> int:
@@ -92,11 +93,15 @@ class MuJoCoBackend:
                                                   phys.ctrl)
             state = init(specs, jnp.asarray(sensors, jnp.float32))
             out_state, out_sensor = self._buffers(states.shape[0])
-            for _ in range(n_steps):
+            for t in range(n_steps):
                 state, controls = step(specs, state, jnp.asarray(sensors, jnp.float32))
                 states, sensors = self.physics_step(states, np.asarray(controls, np.float64),
                                                     out_state, out_sensor)
                 states, sensors = states.copy(), sensors.copy()
+                # Finished episodes hold still and their metrics are frozen, so once every episode
+                # of the batch is done the remaining steps cannot change a result: stop early.
+                if t % EARLY_EXIT_EVERY == EARLY_EXIT_EVERY - 1 and bool(np.all(np.asarray(state.metrics.done))):
+                    break
             return finish(specs, state, jnp.asarray(sensors, jnp.float32))
 
         return run
