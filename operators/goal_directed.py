@@ -114,24 +114,13 @@ class GoalDirectedOperator:
         return new, buffer[delay]
 
 
-OPERATORS = {"goal-directed": GoalDirectedOperator}
-
-
-def get_operator(name: str, scene):
-    if name not in OPERATORS:
-        raise ValueError(f"operator: unknown operator {name!r}; choose one of {', '.join(OPERATORS)}")
-    return OPERATORS[name](scene)
-
-
-def operator_params(name: str = "goal-directed", **overrides) -> OperatorParams:
-    if name not in OPERATORS:
-        raise ValueError(f"operator: unknown operator {name!r}; choose one of {', '.join(OPERATORS)}")
-    cls = OPERATORS[name].Params
-    fields = {f.name for f in dataclasses.fields(cls)}
-    for k, v in overrides.items():
+def goal_directed_params(**overrides) -> OperatorParams:
+    """Defaults with ``overrides``, refusing unknown fields and out-of-range delays (one line)."""
+    fields = {f.name for f in dataclasses.fields(OperatorParams)}
+    for k in overrides:
         if k not in fields:
             raise ValueError(f"operator.{k}: unknown parameter; allowed: {', '.join(sorted(fields))}")
-    params = cls(**overrides)
+    params = OperatorParams(**overrides)
     if not 0 <= int(params.delay_steps) < MAX_DELAY:
         raise ValueError(f"operator.delay_steps: must be an integer in [0, {MAX_DELAY - 1}], got {params.delay_steps}")
     return params

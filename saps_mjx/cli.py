@@ -82,6 +82,7 @@ def build_parser() -> Parser:
     r.add_argument("--k", type=nonneg_float(), help="override cosine's sigmoid steepness k")
     r.add_argument("--eps", type=nonneg_float(), help="override the activity threshold eps")
     r.add_argument("--alpha", type=nonneg_float(1.0), help="override blending's alpha")
+    r.add_argument("--policy", help="policy stand-in: scripted or learned (default: the study's)")
     r.add_argument("--quiet", action="store_true", help="no progress display")
 
     sub.add_parser("list", help="list scenes, variants, studies, methods, operators and policies",
@@ -94,6 +95,15 @@ def build_parser() -> Parser:
     b.add_argument("--batch-sizes", type=int_list(), help="comma-separated, e.g. 64,256")
     b.add_argument("--steps", type=int_in(1), default=20, help="control steps per timed call")
     b.add_argument("--out", help="folder for bench.csv and bench.json")
+
+    t = sub.add_parser("train-policy", help="behaviour-clone the learned policy stand-in from expert demos",
+                       description="Collect expert demos in the training layout and fit the chunked MLP "
+                                   "policy; writes saps_mjx/weights/SCENE_bc.msgpack (or --out).")
+    t.add_argument("--scene", default="pick")
+    t.add_argument("--demos", type=int_in(1), default=400, help="demonstration episodes")
+    t.add_argument("--steps", type=int_in(1), default=6000, help="optimiser steps")
+    t.add_argument("--seed", type=int_in(0), default=0)
+    t.add_argument("--out", help="weights file to write (default: the shipped one)")
     return p
 
 
@@ -106,6 +116,8 @@ def _study_from_args(args):
         changes["episodes"] = args.episodes
     if args.seed is not None:
         changes["seed"] = args.seed
+    if args.policy is not None:
+        changes["policy"], changes["policy_params"] = args.policy, {}
     if args.variants:
         changes["variants"] = tuple(args.variants)
     methods = study.methods
@@ -242,12 +254,26 @@ def cmd_bench(args, argv) -> int:
     return 0
 
 
+def cmd_train_policy(args, argv) -> int:
+    from saps_mjx import learned
+    from scenes import get_scene
+
+    get_scene(args.scene)  # validates the name
+    out = args.out or learned.weights_path(args.scene)
+    bundle = learned.train(learned.TrainConfig(scene=args.scene, demos=args.demos, steps=args.steps,
+                                               seed=args.seed), log=lambda m: print(m, file=sys.stderr))
+    learned.save_bundle(out, bundle)
+    print(f"wrote {out} (final loss {bundle['final_loss']:.4f})")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     try:
         args = build_parser().parse_args(argv)
-        return {"run": cmd_run, "list": cmd_list, "bench": cmd_bench}[args.command](args, argv)
+        commands = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "train-policy": cmd_train_policy}
+        return commands[args.command](args, argv)
     except CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2

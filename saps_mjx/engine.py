@@ -50,6 +50,7 @@ class EpisodeSpec:
     method: Method
     policy: object
     operator: object
+    operator_type: jax.Array = 0  # index of the operator's type in its population (reporting only)
 
 
 @struct.dataclass

@@ -11,6 +11,7 @@ states and the same operator noise, and results do not depend on the batch size.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Callable
 
@@ -64,29 +65,58 @@ def build_cells(study: Study, scene):
     variants = scene.select_variants(list(study.variants) if study.variants is not None else None)
     index_of = {v.name: i for i, v in enumerate(scene.variants)}
     pol = policy_params(study.policy, **study.policy_params)
-    op = operator_params(study.operator, **study.operator_params)
     cells, meta = [], []
     for v in variants:
         for m in study.methods:
+            op, fixed = cell_operator(study, m)
             cells.append({"variant": jax.tree.map(jnp.asarray, v.params),
                           "variant_index": jnp.int32(index_of[v.name]),
-                          "method": m.to_method(), "policy": pol, "operator": op})
+                          "method": m.to_method(), "policy": pol, "operator": op, "operator_fixed": fixed})
             offset = np.asarray(v.params.get("offset", np.zeros(3)))
             meta.append({"scene": scene.name, "variant": v.name, "variant_index": index_of[v.name],
                          "distance_m": v.distance_m, "dx_m": float(offset[0]), "dy_m": float(offset[1]),
-                         "method": m.display, "k": m.k, "eps": m.eps, "alpha": m.alpha})
+                         "method": m.display, "k": m.k, "eps": m.eps, "alpha": m.alpha,
+                         "interface": m.interface or study.operator_params.get("interface", "")})
     return _stack(cells), meta
 
 
-def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: int) -> EpisodeSpec:
+def cell_operator(study: Study, method):
+    """A cell's operator params and, per field, whether it is fixed (not drawn from the population)."""
+    overrides = dict(study.operator_params)
+    if method.interface:
+        overrides["interface"] = method.interface
+    op = operator_params(study.operator, **overrides)
+    if study.operator == "composable":
+        from operators.composable import canonical
+        op = canonical(op)
+    fixed = op.replace(**{f.name: f.name in overrides for f in dataclasses.fields(op)})
+    return op, fixed
+
+
+def sample_operators(population: str, keys, cell_ops, fixed):
+    """Per-episode operators drawn from ``population`` (from the episode key, so every method of an
+    episode meets the same person); fields the study or method fixed keep the cell's value."""
+    from operators.populations import sample
+
+    drawn, types = jax.vmap(lambda k: sample(population, jax.random.fold_in(k, 3)))(keys)
+    keep = lambda f, c: jnp.reshape(f, jnp.shape(f) + (1,) * (jnp.ndim(c) - jnp.ndim(f)))  # (B,) -> (B, 3)
+    ops = jax.tree.map(lambda d, c, f: jnp.where(keep(f, c), c, d), drawn, cell_ops, fixed)
+    return ops, types
+
+
+def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: int,
+                population: str | None = None) -> EpisodeSpec:
     """Specs for flat grid elements [start, start + size), padded by repeating the last element."""
     flat = np.minimum(np.arange(start, start + size), total - 1)
     cell_idx, episode = flat // episodes, flat % episodes
     take = lambda x: x[cell_idx]
     per = jax.tree.map(take, cells)
     keys = jax.vmap(lambda v, e: episode_key(seed, v, e))(per["variant_index"], jnp.asarray(episode))
+    ops, types = per["operator"], jnp.zeros(size, jnp.int32)
+    if population is not None:
+        ops, types = sample_operators(population, keys, ops, per["operator_fixed"])
     return EpisodeSpec(key=keys, variant=per["variant"], method=per["method"], policy=per["policy"],
-                       operator=per["operator"])
+                       operator=ops, operator_type=types)
 
 
 def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = None,
@@ -97,6 +127,10 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     be = make_backend(backend, scene)
     controller = Controller(scene, get_policy(study.policy, scene), get_operator(study.operator, scene))
     cells, meta = build_cells(study, scene)
+    type_names = None
+    if study.population is not None:
+        from operators.populations import type_names as population_types
+        type_names = population_types(study.population)
     total = len(meta) * study.episodes
     batch = int(batch_size or default_batch_size(be.name))
     if batch <= 0:
@@ -108,7 +142,7 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
                                      scene.select_variants(list(study.variants) if study.variants is not None else None)))
     t0 = time.perf_counter()
     rollout = be.make_rollout(controller, horizon=horizon)
-    first = chunk_specs(cells, study.seed, study.episodes, 0, batch, total)
+    first = chunk_specs(cells, study.seed, study.episodes, 0, batch, total, study.population)
     rollout = be.compile(rollout, first) if hasattr(be, "compile") else rollout
     compile_s = time.perf_counter() - t0
 
@@ -116,14 +150,17 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     if on_progress:
         on_progress(0, total)
     for start in range(0, total, batch):
-        specs = first if start == 0 else chunk_specs(cells, study.seed, study.episodes, start, batch, total)
+        specs = first if start == 0 else chunk_specs(cells, study.seed, study.episodes, start, batch, total,
+                                                     study.population)
         out = jax.device_get(rollout(specs))
+        op_types = np.asarray(specs.operator_type)
         n = min(batch, total - start)
         for j in range(n):
             flat = start + j
             row = dict(meta[flat // study.episodes])
             row["episode"] = flat % study.episodes
             row["seed"] = study.seed
+            row["operator_type"] = type_names[op_types[j]] if type_names else study.operator
             for f in RESULT_FIELDS:
                 v = np.asarray(out[f][j]).item()
                 row[f] = bool(v) if f in ("success", "diverged") else v

@@ -112,7 +112,48 @@ class ScriptedPolicy:
         return state.replace(index=state.index + 1), action
 
 
-POLICIES = {"scripted": ScriptedPolicy}
+from saps_mjx.learned import LearnedPolicy, LearnedPolicyParams, LearnedState, features  # noqa: E402
+
+
+class FunctionPolicy:
+    """A user's JAX policy ``fn(observation, key) -> (chunk_len, 7)`` run in chunks (see register_policy).
+
+    ``observation`` is :func:`saps_mjx.learned.features` of the current state and task stage.
+    """
+
+    Params = LearnedPolicyParams
+    fn = staticmethod(lambda x, key: jnp.zeros((10, 7)))
+    chunk_len = 10
+
+    def __init__(self, scene):
+        self.scene = scene
+
+    def init(self, params, key, obs: Obs, variant: dict) -> LearnedState:
+        return LearnedState(chunk=jnp.zeros((self.chunk_len, 7)), index=jnp.int32(params.exec_steps),
+                            stage=jnp.int32(0))
+
+    def act(self, params, state: LearnedState, obs: Obs, key, variant: dict, stage):
+        replan = (state.index >= params.exec_steps) | (state.stage != stage)
+        x = features(obs, stage_row(variant["task"], stage))
+        state = jax.lax.cond(replan, lambda s: LearnedState(chunk=self.fn(x, key).reshape(self.chunk_len, 7),
+                                                            index=jnp.int32(0), stage=jnp.asarray(stage, jnp.int32)),
+                             lambda s: s, state)
+        return state.replace(index=state.index + 1), state.chunk[state.index]
+
+
+POLICIES = {"scripted": ScriptedPolicy, "learned": LearnedPolicy}
+
+
+def register_policy(name: str, fn, chunk_len: int = 10) -> None:
+    """Make ``fn(observation, key) -> (chunk_len, 7) action chunk`` available as policy ``name``.
+
+    Actions are (vx, vy, vz, wx, wy, wz, gripper) with gripper 0 open .. 1 closed; the first
+    ``exec_steps`` (a policy parameter, default 5) of each chunk are executed before replanning.
+    """
+    if not callable(fn):
+        raise ValueError(f"policy {name!r}: fn must be callable, got {type(fn).__name__}")
+    POLICIES[name] = type(f"FunctionPolicy_{name}", (FunctionPolicy,),
+                          {"name": name, "fn": staticmethod(fn), "chunk_len": int(chunk_len)})
 
 
 def get_policy(name: str, scene):

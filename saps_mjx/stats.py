@@ -21,7 +21,7 @@ from scipy import stats as sps
 NAN = float("nan")
 
 # Per-episode quantities averaged into a summary row.
-MEAN_FIELDS = ("intervention_rate", "completion_time_s", "ee_path_m", "mean_alpha")
+MEAN_FIELDS = ("intervention_rate", "completion_time_s", "ee_path_m", "mean_alpha", "stages_done")
 # Method parameters: reported when constant within a group, else NaN (a mixed group).
 PARAM_FIELDS = ("k", "eps", "alpha")
 
@@ -93,7 +93,7 @@ def _summary_row(group: list[dict], **labels) -> dict:
         diverged=sum(bool(r["diverged"]) for r in group),
     )
     for f in MEAN_FIELDS:
-        out[f] = _finite_mean(r[f] for r in group)
+        out[f] = _finite_mean(r.get(f, NAN) for r in group)  # rows of older runs may lack a field
     return out
 
 

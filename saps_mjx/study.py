@@ -22,6 +22,7 @@ class MethodSpec:
     eps: float = DEFAULT_EPS
     alpha: float = DEFAULT_ALPHA
     label: str = ""
+    interface: str = ""  # pair an input device with this method (composable operator): keyboard, gamepad...
 
     @property
     def display(self) -> str:
@@ -42,7 +43,8 @@ class Study:
     policy: str = "scripted"
     policy_params: dict[str, Any] = dataclasses.field(default_factory=dict)
     operator: str = "goal-directed"
-    operator_params: dict[str, Any] = dataclasses.field(default_factory=dict)
+    operator_params: dict[str, Any] = dataclasses.field(default_factory=dict)  # fixed for every episode
+    population: str | None = None  # sample the (composable) operator per episode from this population
     description: str = ""
 
     def replace(self, **changes) -> "Study":
@@ -75,6 +77,16 @@ class Study:
         scene.select_variants(list(self.variants) if self.variants is not None else None)
         policy_params(self.policy, **self.policy_params)
         operator_params(self.operator, **self.operator_params)
+        uses_composable = self.population is not None or any(m.interface for m in self.methods)
+        if uses_composable and self.operator != "composable":
+            raise ValueError(f"operator: a population or a per-method interface needs operator 'composable', "
+                             f"got {self.operator!r}")
+        for m in self.methods:
+            if m.interface:
+                operator_params("composable", interface=m.interface)
+        if self.population is not None:
+            from operators.populations import check
+            check(self.population)
         return self
 
     def to_dict(self) -> dict:

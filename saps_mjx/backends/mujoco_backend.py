@@ -87,14 +87,19 @@ class MuJoCoBackend:
 
         finish = jax.jit(jax.vmap(controller.finish))
 
-        def run(specs: EpisodeSpec, n_steps: int = horizon):
+        def run(specs: EpisodeSpec, n_steps: int = horizon, trace: list | None = None):
+            """Roll out; with ``trace`` (a list), append per step (sensordata, executed action, done)."""
             phys = jax.device_get(reset(specs))
             states, sensors = self.initial_states(phys.qpos, phys.qvel, phys.mocap_pos, phys.mocap_quat,
                                                   phys.ctrl)
             state = init(specs, jnp.asarray(sensors, jnp.float32))
             out_state, out_sensor = self._buffers(states.shape[0])
             for t in range(n_steps):
+                observed = sensors
                 state, controls = step(specs, state, jnp.asarray(sensors, jnp.float32))
+                if trace is not None:
+                    trace.append((observed.astype(np.float32), np.asarray(state.last_action),
+                                  np.asarray(state.metrics.done)))
                 states, sensors = self.physics_step(states, np.asarray(controls, np.float64),
                                                     out_state, out_sensor)
                 states, sensors = states.copy(), sensors.copy()

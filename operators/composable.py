@@ -1,0 +1,257 @@
+"""A synthetic operator assembled from the blocks of :mod:`operators.models`, its choices as data.
+
+Every choice (intent model, noise model, corruption, input device, intervention trigger) is a small
+int code in :class:`ComposableParams`, and :class:`ComposableOperator` evaluates every alternative and
+picks with ``jnp.select``. So a batch of operators that mixes, say, keyboard and gamepad users with
+different delays is one ``vmap`` of one compiled program: a sweep over operator parameters, or a
+population sampled per episode (:mod:`operators.populations`), costs no recompilation.
+
+Per control step (see :mod:`operators.models` for each block):
+
+1. subgoal: the scene's expert machine on the true object positions (the operator knows the task);
+2. intent: proportional or minimum-jerk tcp velocity toward it, capped at ``speed``; gripper 0/1;
+3. trigger: is the operator intervening (always; or EMA evidence of trouble with hysteresis,
+   judged from the policy's proposal or from the executed action);
+4. noise on the translation, re-capped at ``speed``; 5. corruption (random or bursty Markov);
+6. input device (continuous, keyboard, gamepad); 7. idle -> exact zeros;
+8. lag (repeat the previous command); 9. reaction delay.
+
+The defaults reproduce :class:`operators.goal_directed.GoalDirectedOperator` (same subgoals, noise,
+delay and trigger, same random draws for the same key) with continuous input and no lag or
+corruption; ``tests/test_operator_models.py`` checks that equivalence.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from operators import models as m
+from scenes.base import Obs, Phase, stage_row
+
+# Choice codes. Their order is part of saved parameter files: append, never reorder.
+INTENTS = ("proportional", "min-jerk")
+NOISES = ("none", "direction", "gaussian", "ou", "depth")
+CORRUPTIONS = ("none", "random", "markov")
+INTERFACES = ("continuous", "keyboard", "gamepad")
+TRIGGERS = ("always", "deviation", "stall", "executed")
+CHOICES = {"intent": INTENTS, "noise": NOISES, "corruption": CORRUPTIONS, "interface": INTERFACES,
+           "trigger": TRIGGERS}
+code = {field: {name: i for i, name in enumerate(names)} for field, names in CHOICES.items()}
+
+# The pick scene's "agentview" camera (pos 1.3 0 0.75, xyaxes 0 1 0 -0.45 0 0.9) looks along -z of
+# its frame, z = x cross y = (0.9, 0, 0.45) normalised: down and back across the table, toward -x.
+AGENTVIEW_AXIS = (-0.894427, 0.0, -0.447214)
+
+
+@struct.dataclass
+class ComposableParams:
+    """Every field is a pytree leaf (a vmap axis in a sweep). Defaults = the goal-directed operator."""
+
+    # intent
+    intent: int = 0                 # INTENTS code: proportional
+    speed: float = 0.2              # m/s cap (SAPS: about 0.2 m/s for safety)
+    gain: float = 5.0               # 1/s: proportional within 4 cm of the subgoal
+    jerk_jump: float = 0.02         # m: a subgoal jump larger than this starts a new min-jerk reach
+    # noise (translation only)
+    noise: int = 1                  # NOISES code: direction
+    dir_noise: float = 0.25         # direction: std of the Gaussian added to the unit direction
+    mag_noise: float = 0.2          # direction: std of the log of the speed factor
+    noise_std: float = 0.03         # gaussian / depth: isotropic std, m/s per axis
+    ou_std: float = 0.03            # ou: stationary std, m/s per axis
+    ou_tau: float = 0.5             # ou: correlation time, s
+    depth_std: float = 0.06         # depth: extra std along the viewing axis, m/s
+    view_axis: jax.Array = struct.field(default_factory=lambda: np.asarray(AGENTVIEW_AXIS, np.float32))
+    # delay and lag
+    delay_steps: int = 4            # reaction delay, control steps (200 ms at 20 Hz); < MAX_DELAY
+    lag_prob: float = 0.0           # repeat the previous command with this probability
+    # corruption
+    corruption: int = 0             # CORRUPTIONS code: none
+    corrupt_prob: float = 0.0       # random: probability of a random command per step
+    enter_prob: float = 0.1         # markov: clean -> corrupt per step
+    leave_prob: float = 0.1         # markov: corrupt -> clean per step
+    # input device
+    interface: int = 0              # INTERFACES code: continuous
+    key_speed: float = 0.1          # keyboard: m/s per held key (5 mm per 20 Hz step)
+    press_threshold: float = 0.03   # keyboard: press when the wanted axis speed exceeds this, m/s
+    full_scale: float = 0.2         # gamepad: m/s at full stick deflection
+    dead_zone: float = 0.1          # gamepad: fraction of full deflection that reads 0
+    # when to intervene
+    trigger: int = 1                # TRIGGERS code: deviation
+    evidence_rate: float = 0.15     # EMA rate of the trouble evidence per step
+    on_threshold: float = 0.6
+    off_threshold: float = 0.2
+    min_active_steps: int = 10      # once active, stay so at least this long (0.5 s)
+    stall_speed: float = 0.02       # m/s: slower than this while the operator would move = stall
+    always_active: bool = False     # teleoperation: never idle (the engine sets it for TELEOP)
+
+    @classmethod
+    def oracle(cls) -> "ComposableParams":
+        """Noise-free, delay-free, always active: the upper bound used to check a scene is solvable."""
+        return cls(noise=code["noise"]["none"], delay_steps=0, always_active=True)
+
+
+@struct.dataclass
+class ComposableState:
+    phase: Phase
+    trigger: m.TriggerState
+    jerk: m.MinJerkState
+    ou: jax.Array
+    corrupted: jax.Array
+    previous: jax.Array     # (7,) the command issued last step (what a laggy operator repeats)
+    delay: m.DelayState
+
+
+# Ranges: (low, high, low inclusive, high inclusive, integer).
+_INF = float("inf")
+_RANGES = {
+    "speed": (0, _INF, False, False, False), "gain": (0, _INF, False, False, False),
+    "jerk_jump": (0, _INF, False, False, False),
+    "dir_noise": (0, _INF, True, False, False), "mag_noise": (0, _INF, True, False, False),
+    "noise_std": (0, _INF, True, False, False), "ou_std": (0, _INF, True, False, False),
+    "ou_tau": (0, _INF, False, False, False), "depth_std": (0, _INF, True, False, False),
+    "delay_steps": (0, m.MAX_DELAY - 1, True, True, True), "lag_prob": (0, 1, True, True, False),
+    "corrupt_prob": (0, 1, True, True, False), "enter_prob": (0, 1, True, True, False),
+    "leave_prob": (0, 1, True, True, False),
+    "key_speed": (0, _INF, False, False, False), "press_threshold": (0, _INF, True, False, False),
+    "full_scale": (0, _INF, False, False, False), "dead_zone": (0, 1, True, False, False),
+    "evidence_rate": (0, 1, False, True, False), "on_threshold": (0, 1, True, True, False),
+    "off_threshold": (0, 1, True, True, False), "min_active_steps": (0, 10_000, True, True, True),
+    "stall_speed": (0, _INF, True, False, False),
+    **{f: (0, len(names) - 1, True, True, True) for f, names in CHOICES.items()},
+}
+
+
+def _describe(lo, hi, lo_in, hi_in, integer):
+    if integer:
+        return f"an integer in [{lo:g}, {hi:g}]"
+    if hi == _INF:
+        return f"{'>=' if lo_in else '>'} {lo:g}"
+    return f"in {'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
+
+
+def validate(params: ComposableParams) -> ComposableParams:
+    """Raise a one-line ValueError naming the first bad field (any element of a batch); else return."""
+    for field, (lo, hi, lo_in, hi_in, integer) in _RANGES.items():
+        x = np.asarray(getattr(params, field), np.float64)
+        bad = ~np.isfinite(x) | ((x < lo) if lo_in else (x <= lo)) | ((x > hi) if hi_in else (x >= hi))
+        if integer:
+            bad |= x != np.round(x)
+        if np.any(bad):
+            got = x.ravel()[np.argmax(bad.ravel())]
+            extra = f" ({', '.join(f'{i}={n}' for i, n in enumerate(CHOICES[field]))})" if field in CHOICES else ""
+            raise ValueError(f"operator.{field}: must be {_describe(lo, hi, lo_in, hi_in, integer)}{extra}, got {got:g}")
+    if np.any(np.asarray(params.off_threshold) > np.asarray(params.on_threshold)):
+        raise ValueError("operator.off_threshold: must be <= operator.on_threshold (hysteresis)")
+    axis = np.asarray(params.view_axis, np.float64)
+    if axis.shape[-1:] != (3,) or np.any(np.linalg.norm(axis, axis=-1) < 1e-6):
+        raise ValueError(f"operator.view_axis: must be a non-zero 3-vector, got {axis.tolist()}")
+    return params
+
+
+def choice_code(field: str, value) -> int:
+    """The code of a choice given by name (or already as its code), refusing unknown names."""
+    names = CHOICES[field]
+    if isinstance(value, str):
+        if value not in code[field]:
+            raise ValueError(f"operator.{field}: unknown choice {value!r}; choose one of {', '.join(names)}")
+        return code[field][value]
+    return value
+
+
+def composable_params(**overrides) -> ComposableParams:
+    """Defaults with ``overrides``; choice fields may be given by name (``interface="keyboard"``).
+    Unknown fields or names and out-of-range values raise one-line ValueErrors."""
+    fields = {f.name for f in dataclasses.fields(ComposableParams)}
+    for k in overrides:
+        if k not in fields:
+            raise ValueError(f"operator.{k}: unknown parameter; allowed: {', '.join(sorted(fields))}")
+    values = {k: choice_code(k, v) if k in CHOICES else v for k, v in overrides.items()}
+    return validate(ComposableParams(**values))
+
+
+def with_choice(params: ComposableParams, field: str, value) -> ComposableParams:
+    """``params`` (a single operator or a batch) with one choice forced, e.g. the interface a study
+    pairs with a method, keeping every other sampled parameter."""
+    c = choice_code(field, value)
+    return params.replace(**{field: jnp.full(jnp.shape(getattr(params, field)), c, jnp.int32)})
+
+
+def canonical(params: ComposableParams) -> ComposableParams:
+    """Every leaf as an array of a fixed dtype (int32 codes and counts, bool, float32), so that
+    params built in different ways stack into one batch."""
+    def cast(f):
+        default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        dtype = jnp.bool_ if isinstance(default, bool) else jnp.int32 if isinstance(default, int) else jnp.float32
+        return jnp.asarray(getattr(params, f.name), dtype)
+    return params.replace(**{f.name: cast(f) for f in dataclasses.fields(ComposableParams)})
+
+
+def _pick(kind, options):
+    """options[kind] for a traced int ``kind``: every option is computed, one is kept."""
+    return jnp.select([kind == i for i in range(len(options))], options, options[0])
+
+
+class ComposableOperator:
+    name = "composable"
+    Params = ComposableParams
+
+    def __init__(self, scene):
+        self.scene = scene
+
+    def init(self, params: ComposableParams, key: jax.Array, obs: Obs, variant: dict | None = None) -> ComposableState:
+        return ComposableState(phase=Phase.start(), trigger=m.trigger_init(), jerk=m.min_jerk_init(),
+                               ou=m.ou_init(), corrupted=m.markov_init(), previous=jnp.zeros(7),
+                               delay=m.delay_init(7))
+
+    def intent(self, p: ComposableParams, state: ComposableState, obs: Obs, variant: dict, stage):
+        """The noise-free command toward the current subgoal, and the updated subgoal and jerk state."""
+        phase, target, grip = self.scene.expert(state.phase.follow(stage), obs, obs.objects,
+                                                stage_row(variant["task"], stage))
+        prop = m.proportional_intent(target, obs.tcp_pos, p.gain, p.speed)
+        jerk, smooth = m.min_jerk_intent(state.jerk, target, obs.tcp_pos, p.gain, p.speed, p.jerk_jump,
+                                         self.scene.ctrl_dt)
+        v = _pick(p.intent, [prop, smooth])
+        return phase, jerk, jnp.concatenate([v, jnp.zeros(3), grip[None]])
+
+    def act(self, params: ComposableParams, state: ComposableState, obs: Obs, a_policy: jax.Array,
+            key: jax.Array, variant: dict, stage, last_action: jax.Array | None = None):
+        p = params
+        last_action = a_policy if last_action is None else last_action
+        # The direction noise uses ``key`` itself (as the goal-directed operator does, so the
+        # defaults draw the same numbers); every other block gets its own independent stream.
+        k_ou, k_gauss, k_corrupt, k_markov, k_lag = jax.random.split(jax.random.fold_in(key, 1), 5)
+        phase, jerk, intent = self.intent(p, state, obs, variant, stage)
+
+        # When to intervene.
+        watched = m.watched_action(a_policy, last_action, p.trigger == code["trigger"]["executed"])
+        evidence = jnp.where(p.trigger == code["trigger"]["stall"], m.stall_evidence(intent, watched, p.stall_speed),
+                             m.deviation_evidence(intent, watched, p.stall_speed))
+        force = p.always_active | (p.trigger == code["trigger"]["always"])
+        trig, active = m.hysteresis(state.trigger, evidence, p.evidence_rate, p.on_threshold, p.off_threshold,
+                                    p.min_active_steps, force)
+
+        # What the operator's hand does.
+        v = intent[:3]
+        ou, v_ou = m.ou_noise(state.ou, v, p.ou_std, p.ou_tau, self.scene.ctrl_dt, k_ou)
+        v = _pick(p.noise, [v, m.direction_noise(v, p.dir_noise, p.mag_noise, p.speed, key),
+                            m.gaussian_noise(v, p.noise_std, k_gauss), v_ou,
+                            m.depth_noise(v, p.noise_std, p.depth_std, jnp.asarray(p.view_axis), k_gauss)])
+        command = intent.at[:3].set(jnp.where(p.noise == code["noise"]["direction"], v, m.clip_norm(v, p.speed)))
+        corrupted, bursty = m.markov_corruption(state.corrupted, command, p.enter_prob, p.leave_prob, p.speed, k_markov)
+        command = _pick(p.corruption, [command, m.random_corruption(command, p.corrupt_prob, p.speed, k_corrupt),
+                                       bursty])
+        command = _pick(p.interface, [command, m.keyboard(command, p.key_speed, p.press_threshold),
+                                      m.gamepad(command, p.full_scale, p.dead_zone)])
+
+        _, command = m.lag(state.previous, command, p.lag_prob, k_lag)
+        command = jnp.where(active, command, 0.0)  # idle: exact zeros, so every arbitration rule sees it
+        previous = command  # what was issued (0 when idle): at onset a laggy operator may repeat 0
+        delay, out = m.delay(state.delay, command, p.delay_steps)
+        new = ComposableState(phase=phase, trigger=trig, jerk=jerk, ou=ou, corrupted=corrupted,
+                              previous=previous, delay=delay)
+        return new, out
