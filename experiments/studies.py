@@ -32,6 +32,15 @@ STUDIES: dict[str, Study] = {
 DEFAULT_STUDY = "libero-distance"
 
 
+def _more_studies() -> None:
+    # The other benchmarks' studies live beside their scenes' docs; imported late (they import this).
+    from experiments.libero_pro import STUDIES as libero_pro
+    STUDIES.update(libero_pro)
+
+
+_more_studies()
+
+
 def get_study(name: str) -> Study:
     if name not in STUDIES:
         raise ValueError(f"study: unknown study {name!r}; choose one of {', '.join(STUDIES)}")

@@ -9,6 +9,8 @@ import os
 import sys
 
 PROG = "saps-mjx"
+# Offscreen rendering without a display; read by mujoco when it is first imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 class CLIError(Exception):
@@ -95,6 +97,21 @@ def build_parser() -> Parser:
     b.add_argument("--batch-sizes", type=int_list(), help="comma-separated, e.g. 64,256")
     b.add_argument("--steps", type=int_in(1), default=20, help="control steps per timed call")
     b.add_argument("--out", help="folder for bench.csv and bench.json")
+
+    v = sub.add_parser("render", help="GIF of one episode per method side by side, and a plot of alpha",
+                       description="Roll out one episode of a study's variant for each method from the same "
+                                   "initial state and write episode.gif and alpha.png into --out.")
+    v.add_argument("study", nargs="?", default=None, help="study name (default: libero-distance)")
+    v.add_argument("--variant", help="which variant (default: the scene's first)")
+    v.add_argument("--episode", type=int_in(0), default=0, help="episode index within the cell")
+    v.add_argument("--methods", type=csv_list, help="comma-separated subset of the study's methods")
+    v.add_argument("--seed", type=int_in(0))
+    v.add_argument("--policy", help="policy stand-in: scripted or learned")
+    v.add_argument("--camera", help="model camera to render from (default: its first)")
+    v.add_argument("--stride", type=int_in(1), default=2, help="render every Nth control step")
+    v.add_argument("--width", type=int_in(16, 1920), default=320)
+    v.add_argument("--height", type=int_in(16, 1080), default=240)
+    v.add_argument("--out", help="output folder (default results/STUDY/render)")
 
     t = sub.add_parser("train-policy", help="behaviour-clone the learned policy stand-in from expert demos",
                        description="Collect expert demos in the training layout and fit the chunked MLP "
@@ -254,6 +271,31 @@ def cmd_bench(args, argv) -> int:
     return 0
 
 
+def cmd_render(args, argv) -> int:
+    from experiments import DEFAULT_STUDY, get_study
+    from saps_mjx import render
+    from saps_mjx.io import atomic_write_bytes, check_writable_dir
+    from scenes import get_scene
+
+    for name in ("episodes", "variants", "batch_size", "k", "eps", "alpha"):
+        setattr(args, name, None)
+    study = _study_from_args(args)
+    scene = get_scene(study.scene)
+    variant = args.variant or scene.variants[0].name
+    scene.select_variants([variant])  # validates the name
+    if args.width > scene.model.vis.global_.offwidth or args.height > scene.model.vis.global_.offheight:
+        raise CLIError(f"--width/--height: at most {scene.model.vis.global_.offwidth}x"
+                       f"{scene.model.vis.global_.offheight} for scene {scene.name!r}")
+    out = check_writable_dir(args.out or os.path.join("results", study.name, "render"))
+    labels, trace = render.record(study, variant, args.episode)
+    frames = render.render_frames(scene, labels, trace, stride=args.stride, width=args.width,
+                                  height=args.height, camera=args.camera)
+    atomic_write_bytes(out / "alpha.png", render.alpha_plot(labels, trace, scene.ctrl_dt))
+    atomic_write_bytes(out / "episode.gif", render.gif_bytes(frames, fps=1 / (scene.ctrl_dt * args.stride)))
+    print(f"wrote {out / 'episode.gif'} ({len(frames)} frames, {', '.join(labels)}) and {out / 'alpha.png'}")
+    return 0
+
+
 def cmd_train_policy(args, argv) -> int:
     from saps_mjx import learned
     from scenes import get_scene
@@ -272,7 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     try:
         args = build_parser().parse_args(argv)
-        commands = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "train-policy": cmd_train_policy}
+        commands = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "render": cmd_render,
+                    "train-policy": cmd_train_policy}
         return commands[args.command](args, argv)
     except CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)

@@ -187,9 +187,9 @@ def collect_demos(cfg: TrainConfig):
     trace: list = []
     results = be.make_rollout(controller)(specs, trace=trace)
     be.close()
-    sensors = np.stack([t[0] for t in trace], 1)        # (E, T, S)
-    actions = np.stack([t[1] for t in trace], 1)        # (E, T, 7)
-    done = np.stack([t[2] for t in trace], 1)           # (E, T)
+    sensors = np.stack([t["sensordata"] for t in trace], 1)  # (E, T, S)
+    actions = np.stack([t["action"] for t in trace], 1)      # (E, T, 7)
+    done = np.stack([t["done"] for t in trace], 1)           # (E, T)
     ok = np.asarray(results["success"])
     row = stage_row(jax.tree.map(jnp.asarray, scene.variants[0].params["task"]), 0)
     feats = np.asarray(jax.jit(jax.vmap(jax.vmap(lambda s: features(scene.observe(s), row))))(sensors))

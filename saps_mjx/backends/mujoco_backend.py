@@ -27,6 +27,14 @@ def default_threads() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
+def trace_step(sensordata, physics_state, state) -> dict:
+    """What a recorded step keeps: the observation and physics state it acted on, and what it did."""
+    m = state.metrics
+    return {"sensordata": np.asarray(sensordata, np.float32), "physics": np.array(physics_state),
+            "action": np.asarray(state.last_action), "done": np.asarray(m.done),
+            "alpha_sum": np.asarray(m.alpha_sum), "active_steps": np.asarray(m.active_steps)}
+
+
 class MuJoCoBackend:
     name = "mujoco"
 
@@ -88,18 +96,17 @@ class MuJoCoBackend:
         finish = jax.jit(jax.vmap(controller.finish))
 
         def run(specs: EpisodeSpec, n_steps: int = horizon, trace: list | None = None):
-            """Roll out; with ``trace`` (a list), append per step (sensordata, executed action, done)."""
+            """Roll out; with ``trace`` (a list), append one :func:`trace_step` dict per control step."""
             phys = jax.device_get(reset(specs))
             states, sensors = self.initial_states(phys.qpos, phys.qvel, phys.mocap_pos, phys.mocap_quat,
                                                   phys.ctrl)
             state = init(specs, jnp.asarray(sensors, jnp.float32))
             out_state, out_sensor = self._buffers(states.shape[0])
             for t in range(n_steps):
-                observed = sensors
+                observed, physics = sensors, states
                 state, controls = step(specs, state, jnp.asarray(sensors, jnp.float32))
                 if trace is not None:
-                    trace.append((observed.astype(np.float32), np.asarray(state.last_action),
-                                  np.asarray(state.metrics.done)))
+                    trace.append(trace_step(observed, physics, state))
                 states, sensors = self.physics_step(states, np.asarray(controls, np.float64),
                                                     out_state, out_sensor)
                 states, sensors = states.copy(), sensors.copy()
