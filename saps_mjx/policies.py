@@ -8,7 +8,18 @@ training. Its belief of each object's position is pulled toward the training lay
 reaches to the wrong place, closes on nothing, lifts, notices and retries -- with a belief only partly
 corrected (``retry_correction``), i.e. it stalls in a loop or recovers inefficiently. Under a task
 perturbation it follows the training-time task (``variant["policy_task"]``) with probability
-``variant["confusion"]`` per episode: confidently wrong. It emits action chunks: every ``exec_steps``
+``variant["confusion"]`` per episode: confidently wrong.
+
+It is also *steerable*, as the SAPS paper relies on: within ``near_sight_m`` of an object its wrist
+camera corrects the belief (so a human who brings the gripper near the true object has fixed its
+reach), and a confused policy brought within ``rebind_m`` of the instructed object or target goes on
+with the instructed task (it acts on what is under its gripper). Its speed (0.15 m/s) is below the
+operator's cap (0.2 m/s), as a keyboard or stick at full deflection outruns a cautious VLA in
+LIBERO's normalised action space; with a faster policy, an equal blend (alpha = 0.5) can never
+overpower a confidently wrong policy, which is what an earlier version of this stand-in showed.
+Setting ``near_sight_m = rebind_m = 0`` and ``speed = 0.3`` gives that unsteerable policy back.
+
+It emits action chunks: every ``exec_steps``
 control steps it predicts ``chunk_len`` actions open-loop from its current belief and executes the
 first ``exec_steps``.
 
@@ -36,7 +47,9 @@ class ScriptedPolicyParams:
     pull_per_m: float = 2.0        # max belief pull toward the memorised position, per metre of offset
     retry_correction: float = 0.7  # after each failed grasp the pull is multiplied by this
     belief_noise_m: float = 0.003  # per-episode Gaussian error of the believed position (each axis)
-    speed: float = 0.3             # m/s cap of the commanded tcp velocity
+    near_sight_m: float = 0.06     # wrist camera: belief exact within half of this of an object, fading out to it
+    rebind_m: float = 0.04         # a confused policy brought this close to the instructed object or target takes it
+    speed: float = 0.15            # m/s cap of the commanded tcp velocity (below the operator's 0.2: see docs)
     gain: float = 5.0              # 1/s proportional gain toward the subgoal
     chunk_len: int = struct.field(pytree_node=False, default=10)
     exec_steps: int = struct.field(pytree_node=False, default=5)
@@ -72,12 +85,29 @@ class ScriptedPolicy:
                           phase=Phase.start(), pull=pull, noise=noise, confused=confused,
                           failures_seen=jnp.int32(0))
 
-    def belief(self, state: ChunkState, obs: Obs, train_objects: jax.Array) -> jax.Array:
-        """Believed object positions: each pulled toward its training spot, more the farther it is."""
+    def belief(self, state: ChunkState, obs: Obs, train_objects: jax.Array, near_sight_m=0.0) -> jax.Array:
+        """Believed object positions: each pulled toward its training spot, more the farther it is,
+        and seen as it is once the gripper is within ``near_sight_m`` of it (the wrist camera)."""
         offset = (obs.objects - train_objects).at[:, 2].set(0.0)
         distance = jnp.linalg.norm(offset, axis=-1, keepdims=True)
         frac = jnp.clip(state.pull * distance, 0.0, 1.0)
-        return obs.objects - frac * offset + state.noise
+        gap = jnp.linalg.norm((obs.objects - obs.tcp_pos)[:, :2], axis=-1, keepdims=True)
+        half = jnp.maximum(near_sight_m, 1e-6) / 2
+        sight = jnp.where(near_sight_m > 0, jnp.clip(gap / half - 1.0, 0.0, 1.0), 1.0)
+        return obs.objects - frac * sight * offset + state.noise * sight
+
+    def steered(self, params, state: ChunkState, obs: Obs, variant: dict, stage):
+        """A confused policy that finds itself at the instructed object, or carrying over the
+        instructed target (a human brought it there), goes on with the instructed task: VLAs act
+        on what is under the gripper. Returns the updated confusion."""
+        true_row, train_row = stage_row(variant["task"], stage), stage_row(variant["policy_task"], stage)
+        near = lambda p: jnp.linalg.norm((p - obs.tcp_pos)[:2]) < params.rebind_m
+        steered = jnp.bool_(False)
+        if "object" in true_row:
+            steered |= (true_row["object"] != train_row["object"]) & near(obs.objects[true_row["object"]])
+        if "target" in true_row:
+            steered |= jnp.any(true_row["target"] != train_row["target"]) & near(true_row["target"])
+        return state.confused & ~steered
 
     def task_row(self, state: ChunkState, variant: dict, stage):
         """The stage as the policy understands it: the training-time binding when confused."""
@@ -86,8 +116,9 @@ class ScriptedPolicy:
 
     def plan(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs, variant: dict, stage) -> ChunkState:
         """Predict a new chunk: open-loop saturated-P motion toward the current subgoal."""
+        state = state.replace(confused=self.steered(params, state, obs, variant, stage))
         phase, target, grip = self.scene.expert(state.phase.follow(stage), obs,
-                                                self.belief(state, obs, variant["train_objects"]),
+                                                self.belief(state, obs, variant["train_objects"], params.near_sight_m),
                                                 self.task_row(state, variant, stage))
         failed_again = phase.failures > state.failures_seen
         pull = jnp.where(failed_again, state.pull * params.retry_correction, state.pull)
