@@ -34,8 +34,10 @@ DEFAULT_STUDY = "libero-distance"
 
 def _more_studies() -> None:
     # The other benchmarks' studies live beside their scenes' docs; imported late (they import this).
+    from experiments.calvin import STUDIES as calvin
     from experiments.libero_pro import STUDIES as libero_pro
     STUDIES.update(libero_pro)
+    STUDIES.update(calvin)
 
 
 _more_studies()

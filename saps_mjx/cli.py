@@ -6,6 +6,7 @@ import argparse
 import datetime as _dt
 import math
 import os
+import pathlib
 import sys
 
 PROG = "saps-mjx"
@@ -113,6 +114,20 @@ def build_parser() -> Parser:
     v.add_argument("--height", type=int_in(16, 1080), default=240)
     v.add_argument("--out", help="output folder (default results/STUDY/render)")
 
+    w = sub.add_parser("sweep", help="run a parameter-grid sweep (TOML) into a resumable results store",
+                       description="Expand a sweep config into one grid of arms, run it in chunks into --out "
+                                   "(resuming where a previous run stopped) and write the report when complete.")
+    w.add_argument("config", help="sweep config file (TOML); built-in ones are in experiments/sweeps/")
+    w.add_argument("--out", help="results store (default results/sweeps/NAME)")
+    w.add_argument("--backend", default="auto", choices=["auto", "mjx", "mujoco"])
+    w.add_argument("--batch-size", type=int_in(1), help="episodes per chunk (fixed once a store exists)")
+    w.add_argument("--budget", type=nonneg_float(1.0), default=0.3,
+                   help="intervention-rate budget for the recommendation (fraction of steps)")
+    w.add_argument("--coordinator", help="host:port of process 0, to run across hosts with jax.distributed")
+    w.add_argument("--num-processes", type=int_in(1), default=1)
+    w.add_argument("--process-id", type=int_in(0), default=0)
+    w.add_argument("--quiet", action="store_true", help="no progress display")
+
     t = sub.add_parser("train-policy", help="behaviour-clone the learned policy stand-in from expert demos",
                        description="Collect expert demos in the training layout and fit the chunked MLP "
                                    "policy; writes saps_mjx/weights/SCENE_bc.msgpack (or --out).")
@@ -198,6 +213,9 @@ def cmd_run(args, argv) -> int:
     result = write_report(out, rows, manifest)
     write_json(out / "manifest.json", manifest)  # written last: its presence marks a complete folder
     Console(width=None if sys.stdout.isatty() else 120).print(format_summary_table(result["summary"]))
+    from saps_mjx.report import chain_section
+    for text in chain_section(rows)[1:2]:
+        console.print(text)
     for t in result["tests"]:
         console.print(f"  {t['method']:>10} vs {t['baseline']}: success {t['success_rate']:.1%} vs "
                       f"{t['baseline_success_rate']:.1%}, McNemar one-sided p = {t['mcnemar_p_greater']:.2g}")
@@ -296,6 +314,68 @@ def cmd_render(args, argv) -> int:
     return 0
 
 
+def _progress_bar(console, quiet):
+    """(context manager, on_progress callback): a rich bar with an ETA, or nothing when quiet."""
+    import contextlib
+
+    if quiet:
+        return contextlib.nullcontext(), None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   TextColumn("eta"), TimeRemainingColumn(), console=console, transient=False)
+    task = bar.add_task("compiling + rolling out", total=None)
+    return bar, lambda done, total: bar.update(task, completed=done, total=total, description="episodes")
+
+
+def cmd_sweep(args, argv) -> int:
+    from rich.console import Console
+
+    from saps_mjx import sweep
+    from saps_mjx.report import write_report
+
+    config, study = sweep.load(args.config)
+    if args.num_processes > 1 or args.coordinator:
+        if not args.coordinator or args.process_id >= args.num_processes:
+            raise CLIError("--coordinator/--num-processes/--process-id: give all three, with process-id < num-processes")
+        import jax
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+    out = pathlib.Path(args.out or os.path.join("results", "sweeps", study.name))
+    console = Console(stderr=True)
+    console.print(f"[bold]{study.name}[/]: {len(study.methods)} arms on scene {study.scene!r}, "
+                  f"{study.episodes} episodes per cell -> {out}")
+    bar, on_progress = _progress_bar(console, args.quiet)
+    with bar:
+        status = sweep.run(study, out, backend=args.backend, batch_size=args.batch_size, on_progress=on_progress,
+                           process_index=args.process_id, process_count=args.num_processes)
+    console.print(f"chunks {status['chunks_done']}/{status['chunks_total']} in the store "
+                  f"({status['resumed_from']} were there already)")
+    if not status["complete"]:
+        console.print("other processes' chunks are still missing: run again (or wait for them) to finish")
+        return 0
+    store = sweep.Store(out)
+    rows = store.rows()
+    manifest = {"study": study.name, "scene": study.scene, "episodes": study.episodes, "seed": study.seed,
+                "config": config, "fingerprint": sweep.fingerprint(study), "command": " ".join([PROG] + argv),
+                "budget": args.budget, **_machine_info(),
+                **{k: status[k] for k in ("batch_size", "episodes_total", "chunks_total") if k in status}}
+    (out / "manifest.json").unlink(missing_ok=True)
+    from saps_mjx.io import write_csv, write_json
+    write_csv(out / "episodes.csv", rows)
+    result = write_report(out, rows, manifest)
+    write_json(out / "manifest.json", manifest)  # last: its presence marks a complete folder
+    print(f"sweep complete: {len(rows)} episodes; report {out / 'report.md'}")
+    return 0 if result else 1
+
+
+def _machine_info() -> dict:
+    from saps_mjx.bench import machine, versions
+
+    return {"versions": versions(), "machine": machine(), "device": machine()["device"],
+            "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+
+
 def cmd_train_policy(args, argv) -> int:
     from saps_mjx import learned
     from scenes import get_scene
@@ -314,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     try:
         args = build_parser().parse_args(argv)
-        commands = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "render": cmd_render,
+        commands = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "render": cmd_render, "sweep": cmd_sweep,
                     "train-policy": cmd_train_policy}
         return commands[args.command](args, argv)
     except CLIError as exc:

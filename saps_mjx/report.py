@@ -234,8 +234,20 @@ HOW_TO_READ = (
 )
 
 
+def chain_section(rows: list[dict]) -> list[str]:
+    """The paper's CALVIN long-horizon table, when the episodes include five-subtask chains."""
+    from saps_mjx.chains import N_POSITIONS, chain_table, format_chain_table
+
+    chains = [r for r in rows if int(r.get("n_stages", 1)) == N_POSITIONS]
+    if not chains:
+        return []
+    return ["## Long-horizon chains (CALVIN columns)", format_chain_table(chain_table(chains)),
+            "ST-SR: subtasks succeeded / attempted; Mean/5: subtasks completed per chain; ST-k: chains "
+            "that completed at least k subtasks; EE path and timesteps per attempted subtask."]
+
+
 def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tests: list[dict],
-                    trends: list[dict], n_rows: int) -> str:
+                    trends: list[dict], n_rows: int, rows: list[dict] | None = None) -> str:
     """The full text of report.md."""
     parts = [
         f"# SAPS-MJX report: {manifest.get('study', 'unnamed')}",
@@ -244,6 +256,7 @@ def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tes
         summary_markdown(summary),
         "## Pooled over variants",
         pooled_markdown(pooled),
+        *chain_section(rows or []),
         "## Paired tests vs policy-only",
         tests_markdown(tests) if tests else "_No paired tests: no policy-only baseline in these episodes._",
         "## Success vs perturbation distance",
@@ -274,6 +287,6 @@ def write_report(out_dir, rows: list[dict], manifest: dict) -> dict:
     io.write_csv(paths[0], summary, columns=columns)
     io.atomic_write_bytes(paths[1], plot_success_vs_distance(summary))
     # Last, so the markdown never links to an image that is not there yet.
-    io.atomic_write_text(paths[2], render_markdown(manifest, summary, pooled, tests, trends, len(rows)))
+    io.atomic_write_text(paths[2], render_markdown(manifest, summary, pooled, tests, trends, len(rows), rows))
     return {"summary": summary, "pooled": pooled, "tests": tests, "trends": trends,
             "files": [str(p) for p in paths]}

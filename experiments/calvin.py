@@ -1,0 +1,30 @@
+"""The SAPS paper's CALVIN studies on the CALVIN-style desk scene.
+
+- ``calvin``: the 11 single subtasks in the training layout and in the shifted layout D, with the
+  paper's five methods (policy, teleop, takeover, blending, cosine), 10 episodes per cell (the paper's
+  n = 10 per subtask); per-subtask success, EE path, time, human %.
+- ``calvin-chains``: the five-subtask chains in layout D with policy, teleop and cosine (the paper's
+  Table), 10 episodes per chain; summarise with :func:`saps_mjx.chains.chain_table`.
+"""
+
+from __future__ import annotations
+
+import scenes.calvin  # noqa: F401  (registers "calvin")
+from experiments.studies import PAPER_METHODS
+from saps_mjx.study import Study
+from scenes.calvin import CHAINS, SUBTASKS
+
+SINGLE_VARIANTS = tuple(f"{n}@{layout}" for layout in ("train", "D") for n in SUBTASKS)
+CHAIN_VARIANTS = tuple(f"chain_{i:02d}" for i in range(len(CHAINS)))
+CHAIN_METHODS = tuple(m for m in PAPER_METHODS if m.name in ("policy", "teleop", "cosine"))
+
+STUDIES: dict[str, Study] = {
+    "calvin": Study(
+        name="calvin", scene="calvin", methods=PAPER_METHODS, episodes=10, variants=SINGLE_VARIANTS,
+        description="The SAPS paper's 11 CALVIN subtasks (drawer, slider, lightbulb, LED, block lifts) in the "
+                    "training layout and the shifted layout D: policy, teleop, takeover, blending, cosine."),
+    "calvin-chains": Study(
+        name="calvin-chains", scene="calvin", methods=CHAIN_METHODS, episodes=10, variants=CHAIN_VARIANTS,
+        description="CALVIN long-horizon: five-subtask chains in layout D with persistent state, 240 steps per "
+                    "subtask, stopping at the first failure: policy, teleop, cosine."),
+}
