@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Callable
+from typing import Callable, Iterable
 
 import jax
 import jax.numpy as jnp
@@ -66,23 +66,26 @@ def build_cells(study: Study, scene):
     index_of = {v.name: i for i, v in enumerate(scene.variants)}
     pol = policy_params(study.policy, **study.policy_params)
     cells, meta = [], []
+    swept_fields = sorted({f for m in study.methods for f in m.operator_params})
     for v in variants:
         for m in study.methods:
             op, fixed = cell_operator(study, m)
+            swept = {f: m.operator_params.get(f, study.operator_params.get(f, "")) for f in swept_fields}
             cells.append({"variant": jax.tree.map(jnp.asarray, v.params),
                           "variant_index": jnp.int32(index_of[v.name]),
                           "method": m.to_method(), "policy": pol, "operator": op, "operator_fixed": fixed})
             offset = np.asarray(v.params.get("offset", np.zeros(3)))
             meta.append({"scene": scene.name, "variant": v.name, "variant_index": index_of[v.name],
                          "distance_m": v.distance_m, "dx_m": float(offset[0]), "dy_m": float(offset[1]),
-                         "method": m.display, "k": m.k, "eps": m.eps, "alpha": m.alpha,
-                         "interface": m.interface or study.operator_params.get("interface", "")})
+                         "method": m.display, "method_name": m.name, "k": m.k, "eps": m.eps, "alpha": m.alpha,
+                         "interface": m.interface or study.operator_params.get("interface", ""),
+                         **{f"op.{f}": v for f, v in swept.items()}})
     return _stack(cells), meta
 
 
 def cell_operator(study: Study, method):
     """A cell's operator params and, per field, whether it is fixed (not drawn from the population)."""
-    overrides = dict(study.operator_params)
+    overrides = {**study.operator_params, **method.operator_params}
     if method.interface:
         overrides["interface"] = method.interface
     op = operator_params(study.operator, **overrides)
@@ -120,11 +123,19 @@ def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: i
 
 
 def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = None,
-              on_progress: Callable[[int, int], None] | None = None) -> tuple[list[dict], dict]:
-    """Roll out every episode of ``study``; returns (one row per episode, run info)."""
+              on_progress: Callable[[int, int], None] | None = None,
+              skip_chunks: Iterable[int] = (), chunk_filter: Callable[[int], bool] | None = None,
+              on_chunk: Callable[[int, list[dict]], None] | None = None) -> tuple[list[dict], dict]:
+    """Roll out every episode of ``study``; returns (one row per episode, run info).
+
+    The flat grid is cut into chunks of ``batch_size`` episodes (chunk ``i`` holds elements
+    ``[i * batch, (i + 1) * batch)``); chunks in ``skip_chunks`` or refused by ``chunk_filter`` are
+    not run (a resumed sweep, another host's share), and ``on_chunk(i, rows)`` sees each chunk's rows
+    as soon as it is done (a results store appends them).
+    """
     study = study.validated()
     scene = get_scene(study.scene)
-    be = make_backend(backend, scene)
+    be = make_backend(backend, scene) if isinstance(backend, str) else backend  # or a ready backend
     controller = Controller(scene, get_policy(study.policy, scene), get_operator(study.operator, scene))
     cells, meta = build_cells(study, scene)
     type_names = None
@@ -136,25 +147,36 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     if batch <= 0:
         raise ValueError(f"batch_size: must be a positive integer, got {batch}")
     batch = min(batch, total)
+    # Sharded over devices, every device gets an equal slice: the compiled batch is padded (with
+    # the following episodes, computed and dropped) while chunks keep their size and meaning.
+    multiple = getattr(be, "batch_multiple", 1)
+    compiled = -(-batch // multiple) * multiple
 
     # The scan runs as long as the longest time limit among the chosen variants, not the scene's.
     horizon = min(scene.horizon, max(int(v.params["time_limit"]) for v in
                                      scene.select_variants(list(study.variants) if study.variants is not None else None)))
     t0 = time.perf_counter()
     rollout = be.make_rollout(controller, horizon=horizon)
-    first = chunk_specs(cells, study.seed, study.episodes, 0, batch, total, study.population)
+    first = chunk_specs(cells, study.seed, study.episodes, 0, compiled, total, study.population)
+    if hasattr(be, "place"):
+        first = be.place(first)
     rollout = be.compile(rollout, first) if hasattr(be, "compile") else rollout
     compile_s = time.perf_counter() - t0
 
     rows: list[dict] = []
+    skip = set(skip_chunks)
+    todo = [i for i in range(-(-total // batch)) if i not in skip and (chunk_filter is None or chunk_filter(i))]
+    done_before = total - sum(min(batch, total - i * batch) for i in todo)
     if on_progress:
-        on_progress(0, total)
-    for start in range(0, total, batch):
-        specs = first if start == 0 else chunk_specs(cells, study.seed, study.episodes, start, batch, total,
+        on_progress(done_before, total)
+    for index in todo:
+        start = index * batch
+        specs = first if start == 0 else chunk_specs(cells, study.seed, study.episodes, start, compiled, total,
                                                      study.population)
-        out = jax.device_get(rollout(specs))
+        out = jax.device_get(rollout(be.place(specs) if hasattr(be, "place") else specs))
         op_types = np.asarray(specs.operator_type)
         n = min(batch, total - start)
+        chunk_rows = []
         for j in range(n):
             flat = start + j
             row = dict(meta[flat // study.episodes])
@@ -164,12 +186,17 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
             for f in RESULT_FIELDS:
                 v = np.asarray(out[f][j]).item()
                 row[f] = bool(v) if f in ("success", "diverged") else v
-            rows.append(row)
+            chunk_rows.append(row)
+        rows.extend(chunk_rows)
+        if on_chunk:
+            on_chunk(index, chunk_rows)
+        done_before += n
         if on_progress:
-            on_progress(start + n, total)
+            on_progress(done_before, total)
     wall_s = time.perf_counter() - t0
     if hasattr(be, "close"):
         be.close()
-    info = {"backend": be.name, "batch_size": batch, "episodes_total": total, "compile_s": round(compile_s, 3),
+    info = {"backend": be.name, "devices": getattr(be, "n_devices", 1), "batch_size": batch,
+            "episodes_total": total, "chunks_run": len(todo), "compile_s": round(compile_s, 3),
             "wall_s": round(wall_s, 3), "horizon": horizon, "physics_steps_max": total * horizon * scene.n_substeps}
     return rows, info

@@ -23,6 +23,7 @@ class MethodSpec:
     alpha: float = DEFAULT_ALPHA
     label: str = ""
     interface: str = ""  # pair an input device with this method (composable operator): keyboard, gamepad...
+    operator_params: dict[str, Any] = dataclasses.field(default_factory=dict)  # this arm's operator overrides
 
     @property
     def display(self) -> str:
@@ -84,6 +85,8 @@ class Study:
         for m in self.methods:
             if m.interface:
                 operator_params("composable", interface=m.interface)
+            if m.operator_params:
+                operator_params(self.operator, **{**self.operator_params, **m.operator_params})
         if self.population is not None:
             from operators.populations import check
             check(self.population)

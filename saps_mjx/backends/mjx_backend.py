@@ -6,6 +6,7 @@ import contextlib
 import io
 
 import jax
+import numpy as np
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when warp is absent
     from mujoco import mjx
@@ -17,9 +18,20 @@ from scenes.base import Command, PhysicsInit
 class MJXBackend:
     name = "mjx"
 
-    def __init__(self, scene):
+    def __init__(self, scene, devices=None):
         self.scene = scene
         self.mx = mjx.put_model(scene.model)
+        # Episodes are independent: shard the batch axis over every local device (data parallel).
+        self.devices = list(devices or jax.local_devices())
+        self.n_devices = self.batch_multiple = len(self.devices)
+        mesh = jax.sharding.Mesh(np.asarray(self.devices), ("episodes",))
+        self.sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes"))
+
+    def place(self, specs):
+        """Put a batch of specs on the devices, split along the episode axis."""
+        if self.n_devices == 1:
+            return specs
+        return jax.device_put(specs, self.sharding)
 
     # ---- physics --------------------------------------------------------------------------
     def init_data(self, init: PhysicsInit) -> mjx.Data:

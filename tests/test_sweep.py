@@ -1,0 +1,144 @@
+"""Sweeps: grid expansion, a results store that resumes after a kill, and device-count independence."""
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from saps_mjx import sweep
+from saps_mjx.cli import main
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SMALL = """
+name = "small"
+scene = "pick"
+variants = ["nominal", "d0.29_dx-0.08_dy-0.28"]
+episodes = 6
+seed = 3
+[[methods]]
+name = "policy"
+[[methods]]
+name = "cosine"
+k = { log = [1, 16, 3] }
+eps = [0.001, 0.05]
+"""
+
+
+def _write(tmp_path, text, name="sweep.toml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def test_grid_expands_to_uniquely_labelled_arms(tmp_path):
+    _, study = sweep.load(_write(tmp_path, SMALL))
+    labels = [m.display for m in study.methods]
+    assert labels[0] == "policy" and len(labels) == 1 + 3 * 2 and len(set(labels)) == len(labels)
+    ks = sorted({m.k for m in study.methods if m.name == "cosine"})
+    assert ks == pytest.approx([1.0, 4.0, 16.0])  # log-spaced
+    assert sweep.values("alpha", {"range": [0.25, 0.75, 3]}) == [0.25, 0.5, 0.75]
+
+
+def test_operator_grid_and_population(tmp_path):
+    text = SMALL.replace('seed = 3', 'seed = 3\noperator = "composable"\npopulation = "mixed"\n'
+                         '[operator_grid]\ndelay_steps = [2, 6]')
+    _, study = sweep.load(_write(tmp_path, text))
+    assert len(study.methods) == 2 * (1 + 6)
+    assert {m.operator_params["delay_steps"] for m in study.methods} == {2, 6}
+
+
+@pytest.mark.parametrize("text, message", [
+    ('name = "x"\nscene = "pick"\n[[methods]]\nname = "cosine"\nk = { log = [0, 1, 3] }', r"^methods\[0\]\.k\.log: bounds"),
+    ('name = "x"\nscene = "pick"\n[[methods]]\nname = "cosine"\nkk = 1', r"^methods\[0\]\.kk: unknown field"),
+    ('name = "x"\nscene = "pick"\nmethods = []', r"^methods: must be a non-empty"),
+    ('name = "x"\nscene = "pick"\nepisodes = 0\n[[methods]]\nname = "policy"', r"^episodes: must be"),
+    ('name = "x"\nscene = "pick"\n[operator_grid]\ndelay_steps = [99]\n[[methods]]\nname = "policy"',
+     r"^operator\.delay_steps"),
+    ('name = "x" scene', r"not valid TOML"),
+])
+def test_bad_configs_get_one_line_errors(tmp_path, text, message):
+    with pytest.raises(ValueError, match=message) as err:
+        sweep.load(_write(tmp_path, text))
+    assert "\n" not in str(err.value)
+
+
+def _episode_key(r):
+    return (r["method"], r["variant"], r["episode"])
+
+
+def test_a_killed_sweep_resumes_without_losing_or_repeating_episodes(tmp_path):
+    cfg = _write(tmp_path, SMALL)
+    store = tmp_path / "store"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "saps_mjx.cli", "sweep", str(cfg), "--out", str(store),
+                             "--batch-size", "10", "--quiet"], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline and len(list((store / "chunks").glob("chunk_*.csv"))) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)  # mid-sweep: no chance to clean up
+    proc.wait()
+    before = sweep.Store(store).done_chunks()
+    assert 2 <= len(before) < 9, before  # 84 episodes in chunks of 10
+    assert not (store / "manifest.json").exists()  # an unfinished store never looks complete
+
+    _, study = sweep.load(cfg)
+    status = sweep.run(study, store, backend="mujoco", batch_size=32)  # the store's chunk size wins
+    assert status["complete"] and status["batch_size"] == 10 and status["resumed_from"] == len(before)
+    resumed = sweep.Store(store).rows()
+    fresh = sweep.run(study, tmp_path / "fresh", backend="mujoco", batch_size=10)
+    assert fresh["complete"]
+    uninterrupted = sweep.Store(tmp_path / "fresh").rows()
+    keys = [_episode_key(r) for r in resumed]
+    assert len(keys) == len(set(keys)) == 84  # none lost, none twice
+    by_key = {_episode_key(r): r for r in uninterrupted}
+    for r in resumed:
+        assert r == by_key[_episode_key(r)]
+
+
+def test_a_store_refuses_a_changed_config(tmp_path):
+    cfg = _write(tmp_path, SMALL.replace("episodes = 6", "episodes = 1"))
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "s"), "--quiet", "--backend", "mujoco"]) == 0
+    assert (tmp_path / "s" / "manifest.json").exists() and (tmp_path / "s" / "report.md").exists()
+    changed = _write(tmp_path, SMALL.replace("episodes = 6", "episodes = 1").replace("seed = 3", "seed = 4"), "b.toml")
+    assert main(["sweep", str(changed), "--out", str(tmp_path / "s"), "--quiet"]) == 2
+
+
+SHARDED = """
+import json, sys
+import jax
+from saps_mjx.backends.mjx_backend import MJXBackend
+from saps_mjx.evaluate import run_study
+from saps_mjx.study import MethodSpec, Study
+from scenes import get_scene
+assert jax.device_count() == 4, jax.devices()
+study = Study(name="s", scene="pick", methods=(MethodSpec("policy"), MethodSpec("cosine")), episodes=3,
+              variants=("nominal", "d0.29_dx-0.08_dy-0.28"), seed=1)
+scene = get_scene("pick")
+out = {}
+for n in (1, 4):
+    rows, info = run_study(study, backend=MJXBackend(scene, devices=jax.devices()[:n]), batch_size=6)
+    assert info["devices"] == n
+    out[n] = rows
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_results_do_not_depend_on_the_number_of_devices(tmp_path):
+    import json
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu",
+               XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    res = subprocess.run([sys.executable, "-c", SHARDED], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=900)
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    one, four = out["1"], out["4"]
+    assert len(one) == len(four) == 12
+    assert one == four  # same seed, same numbers, on 1 or 4 devices
