@@ -94,7 +94,7 @@ def build_parser() -> Parser:
     b = sub.add_parser("bench", help="physics and full-loop throughput at several batch sizes",
                        description="Measure raw-physics and full-loop steps/s on this machine.")
     b.add_argument("--backend", default="auto", choices=["auto", "mjx", "mujoco", "all"])
-    b.add_argument("--scene", default="pick")
+    b.add_argument("--scene", default="pick", help="scene name, comma-separated names, or all")
     b.add_argument("--batch-sizes", type=int_list(), help="comma-separated, e.g. 64,256")
     b.add_argument("--steps", type=int_in(1), default=20, help="control steps per timed call")
     b.add_argument("--out", help="folder for bench.csv and bench.json")
@@ -121,12 +121,21 @@ def build_parser() -> Parser:
     w.add_argument("--out", help="results store (default results/sweeps/NAME)")
     w.add_argument("--backend", default="auto", choices=["auto", "mjx", "mujoco"])
     w.add_argument("--batch-size", type=int_in(1), help="episodes per chunk (fixed once a store exists)")
-    w.add_argument("--budget", type=nonneg_float(1.0), default=0.3,
-                   help="intervention-rate budget for the recommendation (fraction of steps)")
+    w.add_argument("--budget", type=nonneg_float(1.0),
+                   help="intervention-rate budget for the recommendation (fraction of steps; default: the "
+                        "config's budget, else 0.3)")
     w.add_argument("--coordinator", help="host:port of process 0, to run across hosts with jax.distributed")
     w.add_argument("--num-processes", type=int_in(1), default=1)
     w.add_argument("--process-id", type=int_in(0), default=0)
     w.add_argument("--quiet", action="store_true", help="no progress display")
+
+    rp = sub.add_parser("report", help="statistics, plots and a pre-screening recommendation for results",
+                        description="Write report.md with PNGs (parameter curves, heatmaps, Pareto front, "
+                                    "per-operator-type breakdown) and the recommendation for an intervention "
+                                    "budget, from a run's or a sweep's results folder.")
+    rp.add_argument("results", help="a results folder (episodes.csv) or a sweep store")
+    rp.add_argument("--budget", type=nonneg_float(1.0), default=0.3,
+                    help="intervention-rate budget for the recommendation (fraction of steps)")
 
     t = sub.add_parser("train-policy", help="behaviour-clone the learned policy stand-in from expert demos",
                        description="Collect expert demos in the training layout and fit the chunked MLP "
@@ -256,7 +265,11 @@ def cmd_bench(args, argv) -> int:
     from saps_mjx.evaluate import default_backend_name
     from scenes import get_scene
 
-    get_scene(args.scene)  # validates the name
+    from scenes import SCENES
+
+    scenes = list(SCENES) if args.scene == "all" else csv_list(args.scene)
+    for name in scenes:
+        get_scene(name)  # validates the name
     out = None
     if args.out:
         from saps_mjx.io import check_writable_dir
@@ -267,16 +280,16 @@ def cmd_bench(args, argv) -> int:
     c.print(bench.versions())
     c.print(bench.machine())
     rows = []
-    for be in backends:
+    for be, scene in [(be, scene) for be in backends for scene in scenes]:
         for batch in args.batch_sizes or bench.default_batches():
             try:
-                rows.append(bench.bench_one(be, args.scene, batch, args.steps))
+                rows.append(bench.bench_one(be, scene, batch, args.steps))
             except Exception as exc:  # the device ran out of memory: larger batches will too
                 if not bench.is_out_of_memory(exc):
                     raise
-                c.print(f"  {be} batch {batch}: does not fit ({str(exc).splitlines()[0][:120]}); stopping here")
+                c.print(f"  {be} {scene} batch {batch}: does not fit ({str(exc).splitlines()[0][:120]}); stopping here")
                 break
-            c.print(f"  {be} batch {batch}: loop {rows[-1]['loop_physics_steps_per_s']:,.0f} physics steps/s")
+            c.print(f"  {be} {scene} batch {batch}: loop {rows[-1]['loop_physics_steps_per_s']:,.0f} physics steps/s")
     if not rows:
         raise CLIError("--batch-sizes: no batch size fitted in memory")
     c.print(bench.format_rows(rows))
@@ -336,6 +349,7 @@ def cmd_sweep(args, argv) -> int:
     from saps_mjx.report import write_report
 
     config, study = sweep.load(args.config)
+    budget = args.budget if args.budget is not None else config.get("budget", 0.3)
     if args.num_processes > 1 or args.coordinator:
         if not args.coordinator or args.process_id >= args.num_processes:
             raise CLIError("--coordinator/--num-processes/--process-id: give all three, with process-id < num-processes")
@@ -358,15 +372,59 @@ def cmd_sweep(args, argv) -> int:
     rows = store.rows()
     manifest = {"study": study.name, "scene": study.scene, "episodes": study.episodes, "seed": study.seed,
                 "config": config, "fingerprint": sweep.fingerprint(study), "command": " ".join([PROG] + argv),
-                "budget": args.budget, **_machine_info(),
+                "budget": budget, **_machine_info(),
                 **{k: status[k] for k in ("batch_size", "episodes_total", "chunks_total") if k in status}}
     (out / "manifest.json").unlink(missing_ok=True)
     from saps_mjx.io import write_csv, write_json
     write_csv(out / "episodes.csv", rows)
-    result = write_report(out, rows, manifest)
+    from saps_mjx.sweep_report import write_sweep_report
+    write_report(out / "per-variant", rows, manifest)
+    result = write_sweep_report(out, rows, manifest, budget=budget)
     write_json(out / "manifest.json", manifest)  # last: its presence marks a complete folder
+    _print_recommendation(console, result["recommendation"])
     print(f"sweep complete: {len(rows)} episodes; report {out / 'report.md'}")
-    return 0 if result else 1
+    return 0
+
+
+def _print_recommendation(console, rec: dict) -> None:
+    best = rec.get("best")
+    if not best:
+        console.print(f"no arm stays within the intervention budget {rec['budget']:.0%}")
+        return
+    same = [a["arm"] if isinstance(a, dict) else str(a) for a in rec.get("indistinguishable", [])]
+    console.print(f"best within an intervention budget of {rec['budget']:.0%}: [bold]{best.get('arm')}[/] "
+                  f"(success {best.get('success_rate', float('nan')):.1%}); statistically indistinguishable: "
+                  f"{', '.join(same[:8]) or 'none'}{' ...' if len(same) > 8 else ''}")
+
+
+def cmd_report(args, argv) -> int:
+    from rich.console import Console
+
+    from saps_mjx import sweep
+    from saps_mjx.io import read_csv
+    from saps_mjx.report import write_report
+    from saps_mjx.sweep_report import write_sweep_report
+
+    root = pathlib.Path(args.results)
+    episodes = root / "episodes.csv"
+    if episodes.is_file():
+        rows = read_csv(episodes)
+        for r in rows:
+            r["success"], r["diverged"] = bool(r["success"]), bool(r["diverged"])
+    elif sweep.Store(root).done_chunks():
+        rows = sweep.Store(root).rows()  # an unfinished sweep: report what is there
+    else:
+        raise CLIError(f"RESULTS {root}: no episodes.csv and no sweep chunks there")
+    if not rows:
+        raise CLIError(f"RESULTS {root}: no episodes")
+    manifest_path = root / "manifest.json"
+    import json
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {"study": root.name}
+    write_report(root / "per-variant", rows, manifest)
+    result = write_sweep_report(root, rows, manifest, budget=args.budget)
+    _print_recommendation(Console(stderr=True), result["recommendation"])
+    print(f"wrote {root / 'report.md'} ({len(rows)} episodes)")
+    return 0
 
 
 def _machine_info() -> dict:
@@ -394,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     try:
         args = build_parser().parse_args(argv)
-        commands = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "render": cmd_render, "sweep": cmd_sweep,
+        commands = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "render": cmd_render, "sweep": cmd_sweep, "report": cmd_report,
                     "train-policy": cmd_train_policy}
         return commands[args.command](args, argv)
     except CLIError as exc:

@@ -49,7 +49,7 @@ SWEEP_JSON = "sweep.json"
 CHUNKS = "chunks"
 METHOD_GRID_FIELDS = ("k", "eps", "alpha")
 TOP_FIELDS = {"name", "scene", "variants", "episodes", "seed", "policy", "policy_params", "operator",
-              "operator_params", "operator_grid", "population", "methods", "description"}
+              "operator_params", "operator_grid", "population", "methods", "description", "budget"}
 METHOD_FIELDS = {"name", "k", "eps", "alpha", "interface", "label"}
 
 
@@ -84,7 +84,7 @@ def _check_keys(where: str, table: dict, allowed: set) -> None:
 
 
 def _label(name: str, params: dict) -> str:
-    return "_".join([name] + [f"{k}{v:g}" if isinstance(v, (int, float)) else f"{k}{v}" for k, v in params.items()])
+    return "_".join([name] + [f"{k}{v:.3g}" if isinstance(v, (int, float)) else f"{k}{v}" for k, v in params.items()])
 
 
 def expand(config: dict) -> Study:
@@ -97,6 +97,9 @@ def expand(config: dict) -> Study:
             raise ValueError(f"{required}: required field is missing")
     if not isinstance(config["methods"], list) or not config["methods"]:
         raise ValueError("methods: must be a non-empty list of [[methods]] tables")
+    budget = config.get("budget", 0.3)
+    if isinstance(budget, bool) or not isinstance(budget, (int, float)) or not 0 <= budget <= 1:
+        raise ValueError(f"budget: must be a number in [0, 1] (a fraction of steps), got {budget!r}")
     op_grid = config.get("operator_grid", {})
     if not isinstance(op_grid, dict):
         raise ValueError("operator_grid: must be a table of operator parameter -> values")

@@ -142,3 +142,20 @@ def test_results_do_not_depend_on_the_number_of_devices(tmp_path):
     one, four = out["1"], out["4"]
     assert len(one) == len(four) == 12
     assert one == four  # same seed, same numbers, on 1 or 4 devices
+
+
+def test_report_command_rewrites_a_sweeps_report_with_another_budget(tmp_path, capsys):
+    cfg = _write(tmp_path, SMALL.replace("episodes = 6", "episodes = 2"))
+    store = tmp_path / "s"
+    assert main(["sweep", str(cfg), "--out", str(store), "--quiet", "--backend", "mujoco", "--budget", "0.0"]) == 0
+    assert "Pre-screening recommendation" in (store / "report.md").read_text()
+    assert (store / "pareto.png").stat().st_size > 1000 and (store / "heatmap_cosine_k_x_eps.png").exists()
+    assert main(["report", str(store), "--budget", "1.0"]) == 0
+    assert "**100.0%**" in (store / "report.md").read_text()
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "no episodes.csv" in capsys.readouterr().err
+
+
+def test_budget_in_a_config_is_checked_before_anything_runs(tmp_path):
+    with pytest.raises(ValueError, match=r"^budget: must be a number in \[0, 1\]"):
+        sweep.load(_write(tmp_path, "budget = 2\n" + SMALL))
