@@ -79,7 +79,8 @@ def build_parser() -> Parser:
     r.add_argument("--out", help="output folder (default results/STUDY)")
     r.add_argument("--backend", default="auto", choices=["auto", "mjx", "mujoco"],
                    help="physics engine: auto = MuJoCo C engine on CPU, MJX on GPU/TPU")
-    r.add_argument("--batch-size", type=int_in(1), help="episodes per compiled chunk")
+    r.add_argument("--batch-size", type=int_in(1),
+                   help="episodes stepped at once per device (results depend on it only with MJX)")
     r.add_argument("--methods", type=csv_list, help="comma-separated subset of the study's methods")
     r.add_argument("--variants", type=csv_list, help="comma-separated subset of the scene's variants")
     r.add_argument("--k", type=nonneg_float(), help="override cosine's sigmoid steepness k")
@@ -120,7 +121,8 @@ def build_parser() -> Parser:
     w.add_argument("config", help="sweep config file (TOML); built-in ones are in experiments/sweeps/")
     w.add_argument("--out", help="results store (default results/sweeps/NAME)")
     w.add_argument("--backend", default="auto", choices=["auto", "mjx", "mujoco"])
-    w.add_argument("--batch-size", type=int_in(1), help="episodes per chunk (fixed once a store exists)")
+    w.add_argument("--batch-size", type=int_in(1),
+                   help="episodes per device per call; a chunk is that x the devices (both fixed once a store exists)")
     w.add_argument("--budget", type=nonneg_float(1.0),
                    help="intervention-rate budget for the recommendation (fraction of steps; default: the "
                         "config's budget, else 0.3)")

@@ -123,15 +123,18 @@ def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: i
 
 
 def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = None,
-              on_progress: Callable[[int, int], None] | None = None,
+              chunk_size: int | None = None, on_progress: Callable[[int, int], None] | None = None,
               skip_chunks: Iterable[int] = (), chunk_filter: Callable[[int], bool] | None = None,
               on_chunk: Callable[[int, list[dict]], None] | None = None) -> tuple[list[dict], dict]:
     """Roll out every episode of ``study``; returns (one row per episode, run info).
 
-    The flat grid is cut into chunks of ``batch_size`` episodes (chunk ``i`` holds elements
-    ``[i * batch, (i + 1) * batch)``); chunks in ``skip_chunks`` or refused by ``chunk_filter`` are
-    not run (a resumed sweep, another host's share), and ``on_chunk(i, rows)`` sees each chunk's rows
-    as soon as it is done (a results store appends them).
+    ``batch_size`` is what one device steps at once (the compiled program is ``batch_size`` x the
+    number of devices); an episode's numbers depend only on the seed and on that per-device batch --
+    not on the number of devices, nor on how the grid is chunked (on the C engine not even on the
+    batch). The flat grid is cut into chunks of ``chunk_size`` episodes (default: one call's worth;
+    chunk ``i`` holds elements ``[i * chunk, (i + 1) * chunk)``); chunks in ``skip_chunks`` or refused
+    by ``chunk_filter`` are not run (a resumed sweep, another host's share), and ``on_chunk(i, rows)``
+    sees each chunk's rows as soon as it is done (a results store appends them).
     """
     study = study.validated()
     scene = get_scene(study.scene)
@@ -143,50 +146,56 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
         from operators.populations import type_names as population_types
         type_names = population_types(study.population)
     total = len(meta) * study.episodes
-    batch = int(batch_size or default_batch_size(be.name))
-    if batch <= 0:
-        raise ValueError(f"batch_size: must be a positive integer, got {batch}")
-    batch = min(batch, total)
-    # Sharded over devices, every device gets an equal slice: the compiled batch is padded (with
-    # the following episodes, computed and dropped) while chunks keep their size and meaning.
-    multiple = getattr(be, "batch_multiple", 1)
-    compiled = -(-batch // multiple) * multiple
+    per_device = int(batch_size or default_batch_size(be.name))
+    if per_device <= 0:
+        raise ValueError(f"batch_size: must be a positive integer, got {per_device}")
+    n_devices = getattr(be, "n_devices", 1)
+    per_device = min(per_device, -(-total // n_devices))
+    compiled = per_device * n_devices  # sharded: every device steps exactly per_device episodes
+    chunk = min(int(chunk_size or compiled), total)
+    if chunk <= 0:
+        raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
 
     # The scan runs as long as the longest time limit among the chosen variants, not the scene's.
     horizon = min(scene.horizon, max(int(v.params["time_limit"]) for v in
                                      scene.select_variants(list(study.variants) if study.variants is not None else None)))
+    specs_at = lambda start: chunk_specs(cells, study.seed, study.episodes, start, compiled, total, study.population)
+    place = getattr(be, "place", lambda x: x)
     t0 = time.perf_counter()
     rollout = be.make_rollout(controller, horizon=horizon)
-    first = chunk_specs(cells, study.seed, study.episodes, 0, compiled, total, study.population)
-    if hasattr(be, "place"):
-        first = be.place(first)
+    first = place(specs_at(0))
     rollout = be.compile(rollout, first) if hasattr(be, "compile") else rollout
     compile_s = time.perf_counter() - t0
 
+    def episode_rows(start: int, n: int) -> list[dict]:
+        """Rows of flat elements [start, start + n), in calls of ``compiled`` (padded past the end)."""
+        out_rows = []
+        for call_start in range(start, start + n, compiled):
+            specs = first if call_start == 0 else place(specs_at(call_start))
+            out = jax.device_get(rollout(specs))
+            op_types = np.asarray(specs.operator_type)
+            for j in range(min(compiled, start + n - call_start)):
+                flat = call_start + j
+                row = dict(meta[flat // study.episodes])
+                row["episode"] = flat % study.episodes
+                row["seed"] = study.seed
+                row["operator_type"] = type_names[op_types[j]] if type_names else study.operator
+                for f in RESULT_FIELDS:
+                    v = np.asarray(out[f][j]).item()
+                    row[f] = bool(v) if f in ("success", "diverged") else v
+                out_rows.append(row)
+        return out_rows
+
     rows: list[dict] = []
     skip = set(skip_chunks)
-    todo = [i for i in range(-(-total // batch)) if i not in skip and (chunk_filter is None or chunk_filter(i))]
-    done_before = total - sum(min(batch, total - i * batch) for i in todo)
+    todo = [i for i in range(-(-total // chunk)) if i not in skip and (chunk_filter is None or chunk_filter(i))]
+    done_before = total - sum(min(chunk, total - i * chunk) for i in todo)
     if on_progress:
         on_progress(done_before, total)
     for index in todo:
-        start = index * batch
-        specs = first if start == 0 else chunk_specs(cells, study.seed, study.episodes, start, compiled, total,
-                                                     study.population)
-        out = jax.device_get(rollout(be.place(specs) if hasattr(be, "place") else specs))
-        op_types = np.asarray(specs.operator_type)
-        n = min(batch, total - start)
-        chunk_rows = []
-        for j in range(n):
-            flat = start + j
-            row = dict(meta[flat // study.episodes])
-            row["episode"] = flat % study.episodes
-            row["seed"] = study.seed
-            row["operator_type"] = type_names[op_types[j]] if type_names else study.operator
-            for f in RESULT_FIELDS:
-                v = np.asarray(out[f][j]).item()
-                row[f] = bool(v) if f in ("success", "diverged") else v
-            chunk_rows.append(row)
+        start = index * chunk
+        n = min(chunk, total - start)
+        chunk_rows = episode_rows(start, n)
         rows.extend(chunk_rows)
         if on_chunk:
             on_chunk(index, chunk_rows)
@@ -196,7 +205,7 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     wall_s = time.perf_counter() - t0
     if hasattr(be, "close"):
         be.close()
-    info = {"backend": be.name, "devices": getattr(be, "n_devices", 1), "batch_size": batch,
+    info = {"backend": be.name, "devices": n_devices, "batch_size": per_device, "chunk_size": chunk,
             "episodes_total": total, "chunks_run": len(todo), "compile_s": round(compile_s, 3),
             "wall_s": round(wall_s, 3), "horizon": horizon, "physics_steps_max": total * horizon * scene.n_substeps}
     return rows, info

@@ -150,19 +150,28 @@ class TrainConfig:
     seed: int = 0
 
 
+def training_variants(scene) -> tuple:
+    """The variants a policy stand-in was trained on: the scene's declared ones, else its first."""
+    names = getattr(scene, "training_variants", None) or (scene.variants[0].name,)
+    return scene.select_variants(list(names))
+
+
 def _demo_specs(scene, cfg: TrainConfig, key):
-    """Teleop episodes by a noisy, delay-free, always-active operator, starts near the nominal layout."""
+    """Teleop episodes by a noisy, delay-free, always-active operator, cycling over the training
+    variants; where a variant has an object ``offset`` (the pick scene) it is jittered within
+    ``train_radius_m`` so the demos cover a small neighbourhood of the training layout."""
     from operators import operator_params
     from saps_mjx.arbitration import make_method
     from saps_mjx.engine import EpisodeSpec
     from saps_mjx.policies import policy_params
 
-    nominal = jax.tree.map(jnp.asarray, scene.variants[0].params)
+    train = training_variants(scene)
+    per_demo = [train[i % len(train)].params for i in range(cfg.demos)]
+    variant = jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *per_demo)
     k_off, k_ep = jax.random.split(key)
     angle = jax.random.uniform(k_off, (cfg.demos,), maxval=2 * jnp.pi)
     radius = cfg.train_radius_m * jnp.sqrt(jax.random.uniform(jax.random.fold_in(k_off, 1), (cfg.demos,)))
     offsets = jnp.stack([radius * jnp.cos(angle), radius * jnp.sin(angle), jnp.zeros(cfg.demos)], -1)
-    variant = jax.tree.map(lambda x: jnp.broadcast_to(x, (cfg.demos,) + x.shape), nominal)
     if "offset" in variant:
         variant["offset"] = variant["offset"] + offsets
     op = operator_params(dir_noise=cfg.demo_dir_noise, mag_noise=0.0, delay_steps=0, always_active=True)
@@ -185,14 +194,17 @@ def collect_demos(cfg: TrainConfig):
     be = MuJoCoBackend(scene)
     controller = Controller(scene, get_policy("scripted", scene), get_operator("goal-directed", scene))
     trace: list = []
-    results = be.make_rollout(controller)(specs, trace=trace)
+    horizon = max(int(v.params["time_limit"]) for v in training_variants(scene))
+    results = be.make_rollout(controller, horizon=min(horizon, scene.horizon))(specs, trace=trace)
     be.close()
     sensors = np.stack([t["sensordata"] for t in trace], 1)  # (E, T, S)
     actions = np.stack([t["action"] for t in trace], 1)      # (E, T, 7)
     done = np.stack([t["done"] for t in trace], 1)           # (E, T)
+    stages = np.stack([t["stage"] for t in trace], 1)        # (E, T)
     ok = np.asarray(results["success"])
-    row = stage_row(jax.tree.map(jnp.asarray, scene.variants[0].params["task"]), 0)
-    feats = np.asarray(jax.jit(jax.vmap(jax.vmap(lambda s: features(scene.observe(s), row))))(sensors))
+    featurize = jax.jit(jax.vmap(jax.vmap(lambda s, v, st: features(scene.observe(s), stage_row(v["task"], st)),
+                                          in_axes=(0, None, 0))))
+    feats = np.asarray(featurize(jnp.asarray(sensors), specs.variant, jnp.asarray(stages)))
     xs, ys = [], []
     T, L = actions.shape[1], cfg.chunk_len
     for e in np.flatnonzero(ok):

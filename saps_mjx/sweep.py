@@ -166,12 +166,13 @@ class Store:
             return set()
         return {int(p.stem.split("_")[1]) for p in self.chunk_dir.glob("chunk_*.csv")}
 
-    def open(self, study: Study, batch_size: int, total: int) -> dict:
+    def open(self, study: Study, batch_size: int, chunk_size: int, total: int) -> dict:
         """Create the store, or check that an existing one holds this very sweep; returns its header."""
         from saps_mjx.io import check_writable_dir, write_json
 
         check_writable_dir(self.root)
-        header = {"fingerprint": fingerprint(study), "batch_size": batch_size, "episodes_total": total,
+        header = {"fingerprint": fingerprint(study), "batch_size": batch_size, "chunk_size": chunk_size,
+                  "episodes_total": total,
                   "study": study.to_dict()}
         path = self.root / SWEEP_JSON
         if path.exists():
@@ -201,8 +202,16 @@ class Store:
         return out
 
 
-def chunk_count(total: int, batch: int) -> int:
-    return math.ceil(total / batch)
+def chunk_count(total: int, chunk: int) -> int:
+    return math.ceil(total / chunk)
+
+
+def _local_devices(backend_name: str) -> int:
+    """Devices one chunk is spread over: every local device for MJX, one thread pool for the C engine."""
+    if backend_name != "mjx":
+        return 1
+    import jax
+    return jax.local_device_count()
 
 
 def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = None, on_progress=None,
@@ -220,17 +229,19 @@ def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = No
     total = n_arms * n_variants * study.episodes
     name = default_backend_name() if backend == "auto" else backend
     batch = min(int(batch_size or default_batch_size(name)), total)
-    header = store.open(study, batch, total)
-    batch = int(header["batch_size"])  # a resumed sweep keeps its chunking, so chunk i means the same
+    header = store.open(study, batch, batch * _local_devices(name), total)
+    # A resumed sweep keeps its chunking (chunk i means the same episodes) and its per-device batch
+    # (the same numbers), whatever devices it resumes on.
+    batch, chunk = int(header["batch_size"]), min(int(header["chunk_size"]), total)
     done = store.done_chunks()
-    n_chunks = chunk_count(total, batch)
+    n_chunks = chunk_count(total, chunk)
     mine = lambda i: i % process_count == process_index
     if all(i in done for i in range(n_chunks) if mine(i)):
         info = {"chunks_run": 0}
     else:
-        _, info = run_study(study, backend=backend, batch_size=batch, on_progress=on_progress, skip_chunks=done,
-                            chunk_filter=mine, on_chunk=store.write_chunk)
+        _, info = run_study(study, backend=backend, batch_size=batch, chunk_size=chunk, on_progress=on_progress,
+                            skip_chunks=done, chunk_filter=mine, on_chunk=store.write_chunk)
     done = store.done_chunks()
     return {"complete": len(done) == n_chunks, "chunks_done": len(done), "chunks_total": n_chunks,
-            "resumed_from": len(done) - info.get("chunks_run", 0), "batch_size": batch,
+            "resumed_from": len(done) - info.get("chunks_run", 0), "batch_size": batch, "chunk_size": chunk,
             "episodes_total": total, **info}

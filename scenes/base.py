@@ -198,6 +198,29 @@ def select_variants(scene, names) -> tuple[Variant, ...]:
     return tuple(by_name[n] for n in names)
 
 
+def settled_arm(model: mujoco.MjModel, hand_pos, hand_quat, seconds=2.0, keyframe=0):
+    """Joint angles that put the hand at the start pose: let the weld pull the passive arm there."""
+    import numpy as np
+
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, keyframe)
+    data.mocap_pos[0], data.mocap_quat[0] = hand_pos, hand_quat
+    for _ in range(int(seconds / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    return np.array(data.qpos)
+
+
+class VariantTable:
+    """Mixin for scenes with a ``variants`` tuple: choose variants by name and stack their arrays."""
+
+    def select_variants(self, names: list[str] | None) -> tuple[Variant, ...]:
+        return select_variants(self, names)
+
+    def variant_params(self, names: list[str] | None = None) -> dict:
+        """Stacked array params of the chosen variants (all by default)."""
+        return stack_variant_params(self.select_variants(names))
+
+
 def stack_variant_params(variants) -> dict:
     """One pytree with a leading variant axis (every variant of a scene has the same structure)."""
     return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *[v.params for v in variants])

@@ -45,8 +45,8 @@ import mujoco
 import numpy as np
 
 from saps_mjx.geometry import quat_rotate
-from scenes.base import (Command, Obs, Phase, PhysicsInit, Variant, load_model, register_scene, select_variants,
-                         sensor_slices, stack_variant_params, variant_params)
+from scenes.base import (Command, Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
+                         sensor_slices, settled_arm, variant_params, VariantTable)
 
 ASSET = os.path.join(os.path.dirname(__file__), "assets", "calvin_desk.xml")
 
@@ -189,20 +189,11 @@ def chain_is_valid(start, subtasks) -> bool:
     return True
 
 
-def _settled_arm(model: mujoco.MjModel, hand_pos, hand_quat, seconds=2.0) -> np.ndarray:
-    """Joint angles that put the hand at the start pose: let the weld pull the passive arm there."""
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, 0)
-    data.mocap_pos[0], data.mocap_quat[0] = hand_pos, hand_quat
-    for _ in range(int(seconds / model.opt.timestep)):
-        mujoco.mj_step(model, data)
-    return data.qpos.copy()
-
-
-class CalvinScene:
+class CalvinScene(VariantTable):
     """The CALVIN-style desk; see the module docstring."""
 
     name = "calvin"
+    training_variants = tuple(f"{n}@train" for n in SUBTASKS)  # what a learned stand-in is trained on
     description = "CALVIN-style desk: 11 subtasks (drawer, slider, LED, lightbulb, blocks) and 5-subtask chains"
     ctrl_dt = 0.05
     horizon = N_STAGES_CHAIN * STAGE_LIMIT
@@ -221,7 +212,7 @@ class CalvinScene:
         start_tcp = np.array(START_TCP, dtype=np.float32)
         start_hand = start_tcp - np.asarray(quat_rotate(self.down_quat, np.array([0, 0, TCP_OFFSET], np.float32)))
         self.start_hand = start_hand.astype(np.float32)
-        self.qpos0 = _settled_arm(m, self.start_hand, self.down_quat).astype(np.float32)
+        self.qpos0 = settled_arm(m, self.start_hand, self.down_quat).astype(np.float32)
         self.train_fixtures = np.array([m.site(f"{f}_ref").pos for f in FIXTURES], np.float32)
         self.variants = self._make_variants()
 
@@ -264,12 +255,6 @@ class CalvinScene:
                                   n_stages=N_STAGES_CHAIN, pull=CHAIN_POLICY_PULL)
             out.append(Variant(f"chain_{i:02d}", d_dist, params, "layout D: " + " -> ".join(subtasks)))
         return tuple(out)
-
-    def variant_params(self, names: list[str] | None = None) -> dict:
-        return stack_variant_params(self.select_variants(names))
-
-    def select_variants(self, names: list[str] | None) -> tuple[Variant, ...]:
-        return select_variants(self, names)
 
     # ---- episode start ------------------------------------------------------------------
     def reset(self, key: jax.Array, variant: dict) -> PhysicsInit:

@@ -47,8 +47,8 @@ import mujoco
 import numpy as np
 
 from saps_mjx.geometry import quat_rotate
-from scenes.base import (Obs, Phase, PhysicsInit, Variant, load_model, register_scene, select_variants,
-                         sensor_slices, stack_variant_params, variant_params)
+from scenes.base import (Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
+                         sensor_slices, variant_params, VariantTable)
 from scenes.pick_place import (CARRY_Z, FINGER_OPEN, GRASP_STEPS, HOVER, RELEASE_STEPS, START_TCP, TCP_OFFSET,
                                PickPlaceScene)
 
@@ -97,13 +97,18 @@ def _settled_arm(model: mujoco.MjModel, hand_pos, hand_quat, seconds=2.0) -> np.
     return data.qpos[:9].copy()
 
 
-class LiberoProScene:
+class LiberoProScene(VariantTable):
     """The LIBERO-PRO tabletop; see the module docstring for the tasks and variants."""
 
     name = "libero-pro"
     description = "LIBERO-PRO-style tabletop: ten task/swap perturbations of pick-place, mug and drawer tasks"
     ctrl_dt = 0.05
     horizon = max(TIME_LIMITS.values())
+
+    @property
+    def training_variants(self) -> tuple[str, ...]:
+        """The original tasks: what a learned stand-in is trained on."""
+        return tuple(v.name for v in self.variants if v.name.startswith("orig_"))
 
     # The pick scene's controller, unchanged (same arm, hand, tcp offset and workspace).
     command = PickPlaceScene.command
@@ -244,12 +249,6 @@ class LiberoProScene:
               [self._open(), self._place(CHEESE, "drawer_floor", half=(0.03, 0.035), check_first=1)], drawer_bowl,
               confusion=0.75, policy_pull=0.0, description="task: open the drawer and put the cream cheese in it"),
         )
-
-    def variant_params(self, names: list[str] | None = None) -> dict:
-        return stack_variant_params(self.select_variants(names))
-
-    def select_variants(self, names: list[str] | None) -> tuple[Variant, ...]:
-        return select_variants(self, names)
 
     # ---- episode start ---------------------------------------------------------------------
     def reset(self, key: jax.Array, variant: dict) -> PhysicsInit:

@@ -25,8 +25,8 @@ import mujoco
 import numpy as np
 
 from saps_mjx.geometry import quat_rotate
-from scenes.base import (Command, Obs, Phase, PhysicsInit, Variant, load_model, register_scene, select_variants,
-                         sensor_slices, stack_variant_params, variant_params)
+from scenes.base import (Command, Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
+                         sensor_slices, settled_arm, variant_params, VariantTable)
 
 ASSET = os.path.join(os.path.dirname(__file__), "assets", "pick_place.xml")
 
@@ -57,17 +57,7 @@ CLOSED_PHASES = (GRASP, LIFT, TRANSPORT, LOWER)
 CARRY_PHASES = (LIFT, TRANSPORT, LOWER)
 
 
-def _settled_arm(model: mujoco.MjModel, hand_pos, hand_quat, seconds=2.0) -> np.ndarray:
-    """Joint angles that put the hand at the start pose: let the weld pull the passive arm there."""
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, 0)
-    data.mocap_pos[0], data.mocap_quat[0] = hand_pos, hand_quat
-    for _ in range(int(seconds / model.opt.timestep)):
-        mujoco.mj_step(model, data)
-    return data.qpos.copy()
-
-
-class PickPlaceScene:
+class PickPlaceScene(VariantTable):
     """The pick-and-place scene; see the module docstring for the layout and variants."""
 
     name = "pick"
@@ -94,7 +84,7 @@ class PickPlaceScene:
         start_tcp = np.array(START_TCP, dtype=np.float32)
         start_hand = start_tcp - np.asarray(quat_rotate(self.down_quat, np.array([0, 0, TCP_OFFSET], np.float32)))
         self.start_hand = start_hand.astype(np.float32)
-        self.qpos0 = _settled_arm(m, self.start_hand, self.down_quat).astype(np.float32)
+        self.qpos0 = settled_arm(m, self.start_hand, self.down_quat).astype(np.float32)
         self.variants = self._make_variants()
 
     # ---- variants -------------------------------------------------------------------------
@@ -111,13 +101,6 @@ class PickPlaceScene:
                 f"d{label:.2f}_dx{dx:+.2f}_dy{dy:+.2f}", round(d, 4), self._params([dx, dy, 0.0]),
                 f"box moved by dX={dx:+.2f}, dY={dy:+.2f} m (paper label {label:.2f} m)"))
         return tuple(out)
-
-    def variant_params(self, names: list[str] | None = None) -> dict:
-        """Stacked array params of the chosen variants (all by default)."""
-        return stack_variant_params(self.select_variants(names))
-
-    def select_variants(self, names: list[str] | None) -> tuple[Variant, ...]:
-        return select_variants(self, names)
 
     # ---- episode start ------------------------------------------------------------------
     def reset(self, key: jax.Array, variant: dict) -> PhysicsInit:

@@ -61,24 +61,3 @@ def test_backends_agree_over_a_short_horizon():
     assert tcp_err < 2e-3 and obj_err < 2e-3 and finger_err < 1e-3, (tcp_err, obj_err, finger_err)
     # and the motion was real (the test would pass trivially if nothing moved)
     assert float(jnp.linalg.norm(c_obs[-1].tcp_pos - c_obs[0].tcp_pos)) > 0.05
-
-
-@pytest.mark.slow
-def test_default_study_success_intervals_overlap_between_backends():
-    """Same study, both engines: per-method success intervals (Wilson 95%) overlap."""
-    from experiments import get_study
-    from saps_mjx.evaluate import run_study
-    from saps_mjx.stats import summarize_methods
-
-    study = get_study("libero-distance").replace(episodes=2)
-    pooled = {}
-    for backend in ("mujoco", "mjx"):
-        rows, info = run_study(study, backend=backend, batch_size=100)
-        assert info["backend"] == backend
-        assert not any(r["diverged"] for r in rows)
-        pooled[backend] = {s["method"]: s for s in summarize_methods(rows)}
-    for method, c in pooled["mujoco"].items():
-        m = pooled["mjx"][method]
-        assert c["episodes"] == m["episodes"] == 20
-        assert c["success_ci_low"] <= m["success_ci_high"] and m["success_ci_low"] <= c["success_ci_high"], \
-            (method, c["success_rate"], m["success_rate"])

@@ -109,41 +109,6 @@ def test_a_store_refuses_a_changed_config(tmp_path):
     assert main(["sweep", str(changed), "--out", str(tmp_path / "s"), "--quiet"]) == 2
 
 
-SHARDED = """
-import json, sys
-import jax
-from saps_mjx.backends.mjx_backend import MJXBackend
-from saps_mjx.evaluate import run_study
-from saps_mjx.study import MethodSpec, Study
-from scenes import get_scene
-assert jax.device_count() == 4, jax.devices()
-study = Study(name="s", scene="pick", methods=(MethodSpec("policy"), MethodSpec("cosine")), episodes=3,
-              variants=("nominal", "d0.29_dx-0.08_dy-0.28"), seed=1)
-scene = get_scene("pick")
-out = {}
-for n in (1, 4):
-    rows, info = run_study(study, backend=MJXBackend(scene, devices=jax.devices()[:n]), batch_size=6)
-    assert info["devices"] == n
-    out[n] = rows
-print(json.dumps(out))
-"""
-
-
-@pytest.mark.slow
-def test_results_do_not_depend_on_the_number_of_devices(tmp_path):
-    import json
-
-    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu",
-               XLA_FLAGS="--xla_force_host_platform_device_count=4")
-    res = subprocess.run([sys.executable, "-c", SHARDED], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=900)
-    assert res.returncode == 0, res.stderr[-2000:]
-    out = json.loads(res.stdout.strip().splitlines()[-1])
-    one, four = out["1"], out["4"]
-    assert len(one) == len(four) == 12
-    assert one == four  # same seed, same numbers, on 1 or 4 devices
-
-
 def test_report_command_rewrites_a_sweeps_report_with_another_budget(tmp_path, capsys):
     cfg = _write(tmp_path, SMALL.replace("episodes = 6", "episodes = 2"))
     store = tmp_path / "s"

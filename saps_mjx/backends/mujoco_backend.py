@@ -32,7 +32,8 @@ def trace_step(sensordata, physics_state, state) -> dict:
     m = state.metrics
     return {"sensordata": np.asarray(sensordata, np.float32), "physics": np.array(physics_state),
             "action": np.asarray(state.last_action), "done": np.asarray(m.done),
-            "alpha_sum": np.asarray(m.alpha_sum), "active_steps": np.asarray(m.active_steps)}
+            "alpha_sum": np.asarray(m.alpha_sum), "active_steps": np.asarray(m.active_steps),
+            "stage": np.asarray(state.task.stage)}
 
 
 class MuJoCoBackend:

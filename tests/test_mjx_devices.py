@@ -1,0 +1,72 @@
+"""MJX on CPU, in one subprocess with 4 forced host devices (compiling MJX dominates, so both checks
+share it): the default study gives the same numbers on 1 and 4 devices (with the same per-device
+batch), and success intervals that overlap the C engine's."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from experiments import get_study
+from saps_mjx.evaluate import run_study
+from saps_mjx.stats import summarize_methods
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+EPISODES = 2  # per cell: 5 methods x 10 variants x 2 = 100 episodes
+
+MJX_RUNS = f"""
+import json
+import jax
+from experiments import get_study
+from saps_mjx.backends.mjx_backend import MJXBackend
+from saps_mjx.evaluate import run_study
+from scenes import get_scene
+assert jax.device_count() == 4, jax.devices()
+study = get_study("libero-distance").replace(episodes={EPISODES})
+out = {{}}
+for n in (1, 4):
+    # 25 episodes per device per call: 4 calls on one device, one call on four
+    rows, info = run_study(study, backend=MJXBackend(get_scene("pick"), devices=jax.devices()[:n]), batch_size=25)
+    assert info["devices"] == n and info["backend"] == "mjx" and info["batch_size"] == 25
+    out[n] = rows
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def mjx_rows():
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu",
+               XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    res = subprocess.run([sys.executable, "-c", MJX_RUNS], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=1500)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    return out["1"], out["4"]
+
+
+@pytest.mark.slow
+def test_results_do_not_depend_on_the_number_of_devices(mjx_rows):
+    one, four = mjx_rows
+    assert len(one) == len(four) == 100
+    assert one == four  # same seed, same numbers, on 1 or 4 devices
+
+
+@pytest.mark.slow
+def test_default_study_success_intervals_overlap_between_backends(mjx_rows):
+    """Same study, both engines: per-method success intervals (Wilson 95%) overlap."""
+    mjx, _ = mjx_rows
+    c_rows, info = run_study(get_study("libero-distance").replace(episodes=EPISODES), backend="mujoco",
+                             batch_size=100)
+    assert info["backend"] == "mujoco"
+    assert not any(r["diverged"] for r in c_rows + mjx)
+    for r in mjx:
+        r["success"] = bool(r["success"])
+    c_engine = {s["method"]: s for s in summarize_methods(c_rows)}
+    for method, m in {s["method"]: s for s in summarize_methods(mjx)}.items():
+        c = c_engine[method]
+        assert c["episodes"] == m["episodes"] == 10 * EPISODES
+        assert c["success_ci_low"] <= m["success_ci_high"] and m["success_ci_low"] <= c["success_ci_high"], \
+            (method, c["success_rate"], m["success_rate"])
