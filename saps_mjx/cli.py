@@ -10,8 +10,19 @@ import pathlib
 import sys
 
 PROG = "saps-mjx"
-# Offscreen rendering without a display; read by mujoco when it is first imported.
-os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def offscreen_gl() -> None:
+    """Choose EGL for offscreen rendering (no display) where the machine has it; mujoco reads
+    MUJOCO_GL once, at import. Without an EGL library it is left alone, as forcing it would break
+    ``import mujoco`` itself."""
+    import ctypes.util
+
+    if "MUJOCO_GL" not in os.environ and ctypes.util.find_library("EGL"):
+        os.environ["MUJOCO_GL"] = "egl"
+
+
+offscreen_gl()
 
 
 class CLIError(Exception):
