@@ -316,7 +316,6 @@ def cmd_bench(args, argv) -> int:
 
 
 def cmd_render(args, argv) -> int:
-    from experiments import DEFAULT_STUDY, get_study
     from saps_mjx import render
     from saps_mjx.io import atomic_write_bytes, check_writable_dir
     from scenes import get_scene

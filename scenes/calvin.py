@@ -41,11 +41,10 @@ import os
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
-from saps_mjx.geometry import quat_rotate
-from scenes.base import (Command, Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
+from scenes.arm import START_TCP, MocapArm, hand_for_tcp
+from scenes.base import (Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
                          sensor_slices, settled_arm, variant_params, VariantTable)
 
 ASSET = os.path.join(os.path.dirname(__file__), "assets", "calvin_desk.xml")
@@ -100,17 +99,12 @@ MARGIN = 0.012           # pre-contact gap between pads and knob
 LIFT_Z = 0.13
 PRESS_BELOW_TOP = 0.016  # pad bottoms this far below the button's rest top
 PAD_HALF_Z = 0.019
-START_TCP = (0.40, 0.0, 0.30)
-TCP_OFFSET = 0.1034
-FINGER_OPEN = 0.04
 JITTER_XY = 0.01
 JITTER_YAW = 0.1
 GRASP_STEPS = 8
 DESCEND_STEPS = 40
 PUSH_STEPS = 80
 PRESS_STEPS = 30
-WORKSPACE_LO = (0.20, -0.60, 0.015)
-WORKSPACE_HI = (0.80, 0.60, 0.50)
 
 PUSH, PRESS, LIFT = range(3)
 APPROACH, DESCEND, ACT, HOLD, RETREAT = range(5)
@@ -189,7 +183,7 @@ def chain_is_valid(start, subtasks) -> bool:
     return True
 
 
-class CalvinScene(VariantTable):
+class CalvinScene(MocapArm, VariantTable):
     """The CALVIN-style desk; see the module docstring."""
 
     name = "calvin"
@@ -209,9 +203,7 @@ class CalvinScene(VariantTable):
         self.fixture_qadr = np.array([qadr("drawer"), qadr("slider"), qadr("switch")])
         self.block_width = 2 * BLOCK_HALF
         self.down_quat = np.array(m.body("mocap").quat, dtype=np.float32)
-        start_tcp = np.array(START_TCP, dtype=np.float32)
-        start_hand = start_tcp - np.asarray(quat_rotate(self.down_quat, np.array([0, 0, TCP_OFFSET], np.float32)))
-        self.start_hand = start_hand.astype(np.float32)
+        self.start_hand = hand_for_tcp(START_TCP, self.down_quat)
         self.qpos0 = settled_arm(m, self.start_hand, self.down_quat).astype(np.float32)
         self.train_fixtures = np.array([m.site(f"{f}_ref").pos for f in FIXTURES], np.float32)
         self.variants = self._make_variants()
@@ -268,11 +260,7 @@ class CalvinScene(VariantTable):
         qpos = qpos.at[self.desk_qadr].set(variant["offset"][:2]).at[self.fixture_qadr].set(variant["joints0"])
         for i, adr in enumerate(self.block_qadr):
             qpos = qpos.at[adr:adr + 3].set(pos[i]).at[adr + 3:adr + 7].set(quat[i])
-        return PhysicsInit(qpos=qpos, qvel=jnp.zeros(self.model.nv), mocap_pos=jnp.asarray(self.start_hand)[None],
-                           mocap_quat=jnp.asarray(self.down_quat)[None], ctrl=jnp.full((2,), FINGER_OPEN))
-
-    def start_target(self):
-        return jnp.asarray(START_TCP, jnp.float32), jnp.asarray(self.down_quat)
+        return self.arm_state(qpos)
 
     # ---- observation and command -----------------------------------------------------------
     def observe(self, sensordata: jax.Array) -> Obs:
@@ -284,17 +272,6 @@ class CalvinScene(VariantTable):
         joints = jnp.concatenate([sensordata[s[j]] for j in JOINTS])
         return Obs(tcp_pos=sensordata[s["tcp_pos"]], tcp_quat=sensordata[s["tcp_quat"]], fingers=fingers,
                    objects=objects, object_vels=vels, joints=joints, finite=jnp.all(jnp.isfinite(sensordata)))
-
-    def policy_observation(self, obs: Obs) -> jax.Array:
-        return jnp.concatenate([obs.tcp_pos, obs.tcp_quat, obs.fingers, obs.objects.reshape(-1), obs.joints])
-
-    def command(self, tcp_target: jax.Array, quat_target: jax.Array, gripper: jax.Array) -> Command:
-        hand = tcp_target - quat_rotate(quat_target, jnp.array([0.0, 0.0, TCP_OFFSET]))
-        ctrl = FINGER_OPEN * (1.0 - jnp.clip(gripper, 0.0, 1.0))
-        return Command(mocap_pos=hand[None], mocap_quat=quat_target[None], ctrl=jnp.stack([ctrl, ctrl]))
-
-    def clip_target(self, tcp_target):
-        return jnp.clip(tcp_target, jnp.array(WORKSPACE_LO), jnp.array(WORKSPACE_HI))
 
     # ---- logical states and the task memo -----------------------------------------------------
     def in_hand(self, obs: Obs, block) -> jax.Array:

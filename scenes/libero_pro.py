@@ -46,11 +46,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from saps_mjx.geometry import quat_rotate
+from scenes.arm import FINGER_OPEN, START_TCP, MocapArm, hand_for_tcp
 from scenes.base import (Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
                          sensor_slices, variant_params, VariantTable)
-from scenes.pick_place import (CARRY_Z, FINGER_OPEN, GRASP_STEPS, HOVER, RELEASE_STEPS, START_TCP, TCP_OFFSET,
-                               PickPlaceScene)
+from scenes.pick_place import CARRY_Z, GRASP_STEPS, HOVER, RELEASE_STEPS
 
 ASSET = os.path.join(os.path.dirname(__file__), "assets", "libero_pro.xml")
 
@@ -97,7 +96,7 @@ def _settled_arm(model: mujoco.MjModel, hand_pos, hand_quat, seconds=2.0) -> np.
     return data.qpos[:9].copy()
 
 
-class LiberoProScene(VariantTable):
+class LiberoProScene(MocapArm, VariantTable):
     """The LIBERO-PRO tabletop; see the module docstring for the tasks and variants."""
 
     name = "libero-pro"
@@ -109,11 +108,6 @@ class LiberoProScene(VariantTable):
     def training_variants(self) -> tuple[str, ...]:
         """The original tasks: what a learned stand-in is trained on."""
         return tuple(v.name for v in self.variants if v.name.startswith("orig_"))
-
-    # The pick scene's controller, unchanged (same arm, hand, tcp offset and workspace).
-    command = PickPlaceScene.command
-    clip_target = PickPlaceScene.clip_target
-    start_target = PickPlaceScene.start_target
 
     def __init__(self, model_path: str = ASSET):
         self.model = load_model(model_path)
@@ -129,9 +123,7 @@ class LiberoProScene(VariantTable):
         self.supports = {n: self._top(n) for n in ("plate_left", "plate_right", "basket_floor", "box_top",
                                                    "cabinet_top", "drawer_floor")}
         self.down_quat = np.array(m.body("mocap").quat, dtype=np.float32)
-        start_tcp = np.array(START_TCP, dtype=np.float32)
-        self.start_hand = (start_tcp - np.asarray(quat_rotate(self.down_quat, np.array([0, 0, TCP_OFFSET],
-                                                                                     np.float32)))).astype(np.float32)
+        self.start_hand = hand_for_tcp(START_TCP, self.down_quat)
         self.arm_qpos = _settled_arm(m, self.start_hand, self.down_quat).astype(np.float32)
         self.qpos0 = np.array(m.qpos0, np.float32)
         self.qpos0[:9] = self.arm_qpos
@@ -262,8 +254,7 @@ class LiberoProScene(VariantTable):
         idx = jnp.asarray(self.obj_qadr)[:, None] + jnp.arange(7)[None]
         qpos = jnp.asarray(self.qpos0).at[idx].set(jnp.concatenate([pos, quat], axis=-1))
         qpos = qpos.at[self.drawer_qadr].set(0.0)
-        return PhysicsInit(qpos=qpos, qvel=jnp.zeros(self.model.nv), mocap_pos=jnp.asarray(self.start_hand)[None],
-                           mocap_quat=jnp.asarray(self.down_quat)[None], ctrl=jnp.full((2,), FINGER_OPEN))
+        return self.arm_state(qpos)
 
     # ---- observation ---------------------------------------------------------------------------
     def observe(self, sensordata: jax.Array) -> Obs:

@@ -21,11 +21,10 @@ import os
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
-from saps_mjx.geometry import quat_rotate
-from scenes.base import (Command, Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
+from scenes.arm import START_TCP, MocapArm, hand_for_tcp
+from scenes.base import (Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
                          sensor_slices, settled_arm, variant_params, VariantTable)
 
 ASSET = os.path.join(os.path.dirname(__file__), "assets", "pick_place.xml")
@@ -41,15 +40,10 @@ PAPER_OFFSETS = (
 HOVER = 0.10          # approach height above the grasp point
 CARRY_Z = 0.15        # tcp height while carrying
 RELEASE_Z = 0.045     # tcp height at release: the box bottom ~1 cm above the basket floor
-START_TCP = (0.40, 0.0, 0.30)
-TCP_OFFSET = 0.1034   # hand origin to tcp, along the hand's z axis
-FINGER_OPEN = 0.04    # per-finger opening at "open"
 JITTER_XY = 0.01      # +- uniform start jitter of the box, per axis
 JITTER_YAW = 0.1      # +- uniform start yaw jitter of the box (rad)
 GRASP_STEPS = 8       # control steps the expert keeps closing before it lifts
 RELEASE_STEPS = 6
-WORKSPACE_LO = (0.20, -0.60, 0.015)
-WORKSPACE_HI = (0.80, 0.60, 0.50)
 
 APPROACH, DESCEND, GRASP, LIFT, TRANSPORT, LOWER, RELEASE, RETREAT = range(8)
 PHASE_NAMES = ("approach", "descend", "grasp", "lift", "transport", "lower", "release", "retreat")
@@ -57,7 +51,7 @@ CLOSED_PHASES = (GRASP, LIFT, TRANSPORT, LOWER)
 CARRY_PHASES = (LIFT, TRANSPORT, LOWER)
 
 
-class PickPlaceScene(VariantTable):
+class PickPlaceScene(MocapArm, VariantTable):
     """The pick-and-place scene; see the module docstring for the layout and variants."""
 
     name = "pick"
@@ -81,9 +75,7 @@ class PickPlaceScene(VariantTable):
         self.basket_half = np.array(floor.size[:2], dtype=np.float32)
         self.basket_floor_top = float(floor.pos[2] + floor.size[2])
         self.down_quat = np.array(m.body("mocap").quat, dtype=np.float32)
-        start_tcp = np.array(START_TCP, dtype=np.float32)
-        start_hand = start_tcp - np.asarray(quat_rotate(self.down_quat, np.array([0, 0, TCP_OFFSET], np.float32)))
-        self.start_hand = start_hand.astype(np.float32)
+        self.start_hand = hand_for_tcp(START_TCP, self.down_quat)
         self.qpos0 = settled_arm(m, self.start_hand, self.down_quat).astype(np.float32)
         self.variants = self._make_variants()
 
@@ -112,12 +104,7 @@ class PickPlaceScene(VariantTable):
         quat = jnp.stack([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
         qpos = jnp.asarray(self.qpos0)
         qpos = qpos.at[self.obj_qadr:self.obj_qadr + 3].set(pos).at[self.obj_qadr + 3:self.obj_qadr + 7].set(quat)
-        return PhysicsInit(qpos=qpos, qvel=jnp.zeros(self.model.nv), mocap_pos=jnp.asarray(self.start_hand)[None],
-                           mocap_quat=jnp.asarray(self.down_quat)[None], ctrl=jnp.full((2,), FINGER_OPEN))
-
-    def start_target(self):
-        """The controller's initial tcp target pose."""
-        return jnp.asarray(START_TCP, jnp.float32), jnp.asarray(self.down_quat)
+        return self.arm_state(qpos)
 
     # ---- observation and command -----------------------------------------------------------
     def observe(self, sensordata: jax.Array) -> Obs:
@@ -127,18 +114,6 @@ class PickPlaceScene(VariantTable):
                    objects=sensordata[s["object_pos"]][None], object_vels=sensordata[s["object_linvel"]][None],
                    joints=jnp.zeros((0,)), finite=jnp.all(jnp.isfinite(sensordata)))
 
-    def policy_observation(self, obs: Obs) -> jax.Array:
-        """What a (learned) policy sees: tcp pose, finger opening and the box position."""
-        return jnp.concatenate([obs.tcp_pos, obs.tcp_quat, obs.fingers, obs.objects[0]])
-
-    def command(self, tcp_target: jax.Array, quat_target: jax.Array, gripper: jax.Array) -> Command:
-        """tcp target pose and gripper (0 open .. 1 closed) -> mocap hand pose and finger control."""
-        hand = tcp_target - quat_rotate(quat_target, jnp.array([0.0, 0.0, TCP_OFFSET]))
-        ctrl = FINGER_OPEN * (1.0 - jnp.clip(gripper, 0.0, 1.0))
-        return Command(mocap_pos=hand[None], mocap_quat=quat_target[None], ctrl=jnp.stack([ctrl, ctrl]))
-
-    def clip_target(self, tcp_target):
-        return jnp.clip(tcp_target, jnp.array(WORKSPACE_LO), jnp.array(WORKSPACE_HI))
 
     # ---- the task -------------------------------------------------------------------------
     def in_hand(self, obs: Obs) -> jax.Array:
