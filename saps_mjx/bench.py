@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from operators import get_operator
-from saps_mjx.engine import Controller
+from saps_mjx.controller import Controller
 from saps_mjx.evaluate import build_cells, chunk_specs, make_backend
 from saps_mjx.policies import get_policy
 from saps_mjx.study import MethodSpec, Study

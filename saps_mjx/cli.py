@@ -200,7 +200,7 @@ def _manifest(study, info, argv) -> dict:
 
 
 def cmd_run(args, argv) -> int:
-    from saps_mjx.io import check_writable_dir
+    from saps_mjx.files import check_writable_dir
 
     study = _study_from_args(args)
     out = check_writable_dir(args.out or os.path.join("results", study.name))
@@ -209,7 +209,7 @@ def cmd_run(args, argv) -> int:
         TimeRemainingColumn
 
     from saps_mjx.evaluate import run_study
-    from saps_mjx.io import write_csv, write_json
+    from saps_mjx.files import write_csv, write_json
     from saps_mjx.report import format_summary_table, write_report
 
     from scenes import get_scene
@@ -285,7 +285,7 @@ def cmd_bench(args, argv) -> int:
         get_scene(name)  # validates the name
     out = None
     if args.out:
-        from saps_mjx.io import check_writable_dir
+        from saps_mjx.files import check_writable_dir
         out = check_writable_dir(args.out)
     backends = ["mujoco", "mjx"] if args.backend == "all" else [
         default_backend_name() if args.backend == "auto" else args.backend]
@@ -308,7 +308,7 @@ def cmd_bench(args, argv) -> int:
     c.print(bench.format_rows(rows))
     c.print(bench.summary_line(rows))
     if out is not None:
-        from saps_mjx.io import atomic_write_bytes, write_csv, write_json
+        from saps_mjx.files import atomic_write_bytes, write_csv, write_json
         write_csv(out / "bench.csv", rows)
         atomic_write_bytes(out / "bench.png", bench.plot_throughput(rows))
         write_json(out / "bench.json", {"rows": rows, "versions": bench.versions(), "machine": bench.machine()})
@@ -317,7 +317,7 @@ def cmd_bench(args, argv) -> int:
 
 def cmd_render(args, argv) -> int:
     from saps_mjx import render
-    from saps_mjx.io import atomic_write_bytes, check_writable_dir
+    from saps_mjx.files import atomic_write_bytes, check_writable_dir
     from scenes import get_scene
 
     for name in ("episodes", "variants", "batch_size", "k", "eps", "alpha"):
@@ -387,7 +387,7 @@ def cmd_sweep(args, argv) -> int:
                 "budget": budget, **_machine_info(),
                 **{k: status[k] for k in ("batch_size", "episodes_total", "chunks_total") if k in status}}
     (out / "manifest.json").unlink(missing_ok=True)
-    from saps_mjx.io import write_csv, write_json
+    from saps_mjx.files import write_csv, write_json
     write_csv(out / "episodes.csv", rows)
     from saps_mjx.sweep_report import write_sweep_report
     write_report(out / "per-variant", rows, manifest)
@@ -413,7 +413,7 @@ def cmd_report(args, argv) -> int:
     from rich.console import Console
 
     from saps_mjx import sweep
-    from saps_mjx.io import read_csv
+    from saps_mjx.files import read_csv
     from saps_mjx.report import write_report
     from saps_mjx.sweep_report import write_sweep_report
 

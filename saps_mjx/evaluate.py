@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from operators import get_operator, operator_params
-from saps_mjx.engine import Controller, EpisodeSpec
+from saps_mjx.controller import Controller, EpisodeSpec
 from saps_mjx.policies import get_policy, policy_params
 from saps_mjx.study import Study
 from scenes import get_scene

@@ -110,7 +110,7 @@ class LearnedPolicy:
 
 
 def save_bundle(path: str, bundle: dict) -> None:
-    from saps_mjx.io import atomic_write_bytes
+    from saps_mjx.files import atomic_write_bytes
 
     os.makedirs(os.path.dirname(path), exist_ok=True)
     arrays = {k: jax.tree.map(np.asarray, v) for k, v in bundle.items() if k in ("params", "obs_mean", "obs_std")}
@@ -162,7 +162,7 @@ def _demo_specs(scene, cfg: TrainConfig, key):
     ``train_radius_m`` so the demos cover a small neighbourhood of the training layout."""
     from operators import operator_params
     from saps_mjx.arbitration import make_method
-    from saps_mjx.engine import EpisodeSpec
+    from saps_mjx.controller import EpisodeSpec
     from saps_mjx.policies import policy_params
 
     train = training_variants(scene)
@@ -185,7 +185,7 @@ def collect_demos(cfg: TrainConfig):
     """(features, action chunks) from successful demonstrations, in the training distribution."""
     from operators import get_operator
     from saps_mjx.backends.mujoco_backend import MuJoCoBackend
-    from saps_mjx.engine import Controller
+    from saps_mjx.controller import Controller
     from saps_mjx.policies import get_policy
     from scenes import get_scene
 

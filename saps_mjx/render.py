@@ -21,7 +21,7 @@ def record(study: Study, variant: str, episode: int) -> tuple[list[str], list[di
     (method labels, per-step trace dicts with a leading method axis)."""
     from operators import get_operator
     from saps_mjx.backends.mujoco_backend import MuJoCoBackend
-    from saps_mjx.engine import Controller
+    from saps_mjx.controller import Controller
     from saps_mjx.evaluate import build_cells, chunk_specs
     from saps_mjx.policies import get_policy
     from scenes import get_scene

@@ -14,7 +14,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from rich.table import Table
 
-from saps_mjx import io, stats
+from saps_mjx import files, stats
 
 SUMMARY_CSV = "summary.csv"
 PLOT_PNG = "success_vs_distance.png"
@@ -272,7 +272,7 @@ def write_report(out_dir, rows: list[dict], manifest: dict) -> dict:
 
     Returns ``{"summary", "pooled", "tests", "trends", "files"}`` for the CLI to print.
     """
-    out = io.check_writable_dir(out_dir)
+    out = files.check_writable_dir(out_dir)
     summary = stats.summarize(rows)
     pooled = stats.summarize_methods(rows)
     tests = stats.paired_tests(rows, baseline="policy")
@@ -284,9 +284,9 @@ def write_report(out_dir, rows: list[dict], manifest: dict) -> dict:
 
     columns = LEAD_COLUMNS + [c for c in (summary[0] if summary else {}) if c not in LEAD_COLUMNS]
     paths = [out / SUMMARY_CSV, out / PLOT_PNG, out / REPORT_MD]
-    io.write_csv(paths[0], summary, columns=columns)
-    io.atomic_write_bytes(paths[1], plot_success_vs_distance(summary))
+    files.write_csv(paths[0], summary, columns=columns)
+    files.atomic_write_bytes(paths[1], plot_success_vs_distance(summary))
     # Last, so the markdown never links to an image that is not there yet.
-    io.atomic_write_text(paths[2], render_markdown(manifest, summary, pooled, tests, trends, len(rows), rows))
+    files.atomic_write_text(paths[2], render_markdown(manifest, summary, pooled, tests, trends, len(rows), rows))
     return {"summary": summary, "pooled": pooled, "tests": tests, "trends": trends,
             "files": [str(p) for p in paths]}

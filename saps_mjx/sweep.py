@@ -168,7 +168,7 @@ class Store:
 
     def open(self, study: Study, batch_size: int, chunk_size: int, total: int) -> dict:
         """Create the store, or check that an existing one holds this very sweep; returns its header."""
-        from saps_mjx.io import check_writable_dir, write_json
+        from saps_mjx.files import check_writable_dir, write_json
 
         check_writable_dir(self.root)
         header = {"fingerprint": fingerprint(study), "batch_size": batch_size, "chunk_size": chunk_size,
@@ -187,12 +187,12 @@ class Store:
         return header
 
     def write_chunk(self, index: int, rows: list[dict]) -> None:
-        from saps_mjx.io import write_csv
+        from saps_mjx.files import write_csv
 
         write_csv(self.chunk_path(index), rows)  # atomic: a chunk file is complete or absent
 
     def rows(self) -> list[dict]:
-        from saps_mjx.io import read_csv
+        from saps_mjx.files import read_csv
 
         out = []
         for index in sorted(self.done_chunks()):

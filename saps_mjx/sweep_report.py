@@ -19,7 +19,7 @@ from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from saps_mjx import analysis, io
+from saps_mjx import analysis, files
 from saps_mjx.analysis import ARM
 from saps_mjx.report import fmt_num, fmt_p, fmt_pct, md_table
 from saps_mjx.stats import _group, wilson_interval
@@ -495,7 +495,7 @@ def write_sweep_report(out_dir, rows: list[dict], manifest: dict, budget: float 
     """
     if not (_finite(budget) and 0.0 <= budget <= 1.0):
         raise ValueError(f"budget: intervention budget must be a number in [0, 1], got {budget!r}")
-    out = io.check_writable_dir(out_dir)
+    out = files.check_writable_dir(out_dir)
     rows = analysis.with_arms(rows)
     summary = analysis.cell_summary(rows)
     comparisons = analysis.paired_comparisons(rows, baseline="best")
@@ -505,19 +505,19 @@ def write_sweep_report(out_dir, rows: list[dict], manifest: dict, budget: float 
 
     csv_rows = _csv_rows(rows, summary)
     columns = LEAD_COLUMNS + [c for c in (csv_rows[0] if csv_rows else {}) if c not in LEAD_COLUMNS]
-    files = [out / SUMMARY_CSV]
-    io.write_csv(files[0], csv_rows, columns=columns)
+    written = [out / SUMMARY_CSV]
+    files.write_csv(written[0], csv_rows, columns=columns)
     figures = _figures(rows, summary, rec, budget)
     for name, _, png in figures:
-        io.atomic_write_bytes(out / name, png)
-        files.append(out / name)
+        files.atomic_write_bytes(out / name, png)
+        written.append(out / name)
     # Last, so the markdown never links to an image that is not there yet.
     md = render_markdown(manifest, rows, summary, comparisons, trends, front, rec,
                          [(name, caption) for name, caption, _ in figures], budget)
-    io.atomic_write_text(out / REPORT_MD, md)
-    files.append(out / REPORT_MD)
+    files.atomic_write_text(out / REPORT_MD, md)
+    written.append(out / REPORT_MD)
     return {"summary": summary, "comparisons": comparisons, "trends": trends, "pareto": front,
-            "recommendation": rec, "files": [str(p) for p in files]}
+            "recommendation": rec, "files": [str(p) for p in written]}
 
 
 __all__ = ["write_sweep_report", "recommendation_markdown", "plot_parameter", "plot_heatmap", "plot_pareto",

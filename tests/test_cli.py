@@ -3,7 +3,7 @@ import json
 import pytest
 
 from saps_mjx.cli import main
-from saps_mjx.io import read_csv
+from saps_mjx.files import read_csv
 
 SUMMARY_COLUMNS = ["scene", "variant", "distance_m", "method", "episodes", "success_rate", "success_ci_low",
                    "success_ci_high", "intervention_rate", "completion_time_s", "ee_path_m"]

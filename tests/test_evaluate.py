@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx.engine import Metrics, observe
+from saps_mjx.controller import Metrics, observe
 from scenes.base import task_init
 from saps_mjx.evaluate import build_cells, chunk_specs
 from scenes import get_scene

@@ -11,7 +11,7 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when warp is absent
     from mujoco import mjx
 
-from saps_mjx.engine import Controller, EpisodeSpec
+from saps_mjx.controller import Controller, EpisodeSpec
 from scenes.base import Command, PhysicsInit
 
 
