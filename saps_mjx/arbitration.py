@@ -17,6 +17,7 @@ compiled program (see :func:`arbitrate`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Callable
 
@@ -24,12 +25,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from saps_mjx.registry import Registry
+
 MOTION = slice(0, 6)
 GRIPPER = 6
-
-# Method ids: the order is part of the on-disk format of nothing, but keep it stable anyway.
-POLICY, TELEOP, TAKEOVER, BLENDING, COSINE = range(5)
-METHOD_IDS = {"policy": POLICY, "teleop": TELEOP, "takeover": TAKEOVER, "blending": BLENDING, "cosine": COSINE}
 
 # Paper defaults.
 DEFAULT_EPS = 1e-3
@@ -109,32 +108,125 @@ def teleop_only(a_policy, a_human, **_):
     return mix(jnp.zeros_like(a_policy), a_human, alpha), alpha
 
 
+# ---------------------------------------------------------------- the method registry
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodParam:
+    """A method parameter, declared once: its default and allowed range (a finite number)."""
+
+    name: str
+    default: float
+    low: float = 0.0
+    high: float = math.inf
+    doc: str = ""
+
+    def check(self, value, where: str | None = None):
+        """``value`` itself if allowed, else a one-line ValueError naming the field."""
+        where = where or self.name
+        allowed = f"in [{self.low:g}, {self.high:g}]" if math.isfinite(self.high) else f">= {self.low:g}"
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or not self.low <= value <= self.high:
+            raise ValueError(f"{where}: must be a finite number {allowed}, got {value!r}")
+        return value
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodDef:
+    """An arbitration method: ``rule(a_policy, a_human, **params) -> (a_exec, alpha)`` on arrays
+    shaped ``(..., 7)``, the parameters it takes, and how the controller treats the human."""
+
+    name: str
+    rule: Callable
+    params: tuple[str, ...]
+    ignores_human: bool = False           # the human's command is zeroed (policy-only baseline)
+    forces_operator_active: bool = False  # the operator never idles (teleoperation baseline)
+    description: str = ""
+
+
+PARAMS: Registry[MethodParam] = Registry("method parameter")
+METHODS: Registry[MethodDef] = Registry("method")
+ACTIVITY_PARAM = "eps"  # every method has it: the controller's activity test and the intervention metric
+
+
+def register_param(param: MethodParam) -> MethodParam:
+    """Declare a method parameter (name, default, range) for methods to take."""
+    param.check(param.default, f"{param.name} (default)")
+    return PARAMS.register(param.name, param)
+
+
+def register_method(name: str, rule: Callable, params=(), *, ignores_human: bool = False,
+                    forces_operator_active: bool = False, description: str = "") -> MethodDef:
+    """Make ``rule`` an arbitration method: runnable in studies and sweepable over its parameters.
+
+    ``params`` are parameter names already declared, or :class:`MethodParam` objects declared here;
+    every method also takes ``eps`` (the activity threshold). ``rule`` gets its parameters as
+    keyword arguments (scalars under vmap) and must be pure ``jnp`` code.
+    """
+    if not callable(rule):
+        raise ValueError(f"method {name!r}: rule must be callable, got {type(rule).__name__}")
+    names = [ACTIVITY_PARAM]
+    for p in params:
+        if isinstance(p, MethodParam):
+            if p.name not in PARAMS:
+                register_param(p)
+            elif PARAMS.get(p.name) != p:
+                raise ValueError(f"method {name!r}: parameter {p.name!r} is already declared differently")
+            p = p.name
+        PARAMS.check(p)
+        if p not in names:
+            names.append(p)
+    return METHODS.register(name, MethodDef(name, rule, tuple(names), ignores_human, forces_operator_active,
+                                            description))
+
+
+def method_param_names() -> tuple[str, ...]:
+    """Every declared method parameter, in declaration order (the column order of result rows)."""
+    return PARAMS.names()
+
+
+def method_kind(name: str) -> int:
+    """A method's index in the registry: the branch :func:`arbitrate` selects."""
+    return METHODS.names().index(METHODS.check(name))
+
+
+def check_method_params(name: str, values: dict, where: str = "") -> dict:
+    """``values`` restricted to what method ``name`` takes, range-checked; unknown names refused."""
+    method = METHODS.get(name)
+    for p, v in values.items():
+        if p not in method.params:
+            raise ValueError(f"{where}{p}: method {name!r} has no parameter {p!r}; "
+                             f"its parameters: {', '.join(method.params)}")
+        PARAMS.get(p).check(v, f"{where}{p}")
+    return values
+
+
+register_param(MethodParam("k", DEFAULT_K, doc="cosine's sigmoid steepness (paper: 6)"))
+register_param(MethodParam(ACTIVITY_PARAM, DEFAULT_EPS, doc="activity threshold on ||a_human[:6]|| (paper: 1e-3)"))
+register_param(MethodParam("alpha", DEFAULT_ALPHA, high=1.0, doc="blending's policy weight while active (paper: 0.5)"))
+register_method("policy", policy_only, ignores_human=True, description="the policy alone (alpha = 1)")
+register_method("teleop", teleop_only, forces_operator_active=True, description="the operator alone (alpha = 0)")
+register_method("takeover", takeover, description="alpha = 0 while the human is active")
+register_method("blending", blending, ("alpha",), description="alpha fixed while the human is active")
+register_method("cosine", cosine, ("k",), description="alpha = sigmoid(k cos(a_human, a_policy)) while active")
+
+
 @struct.dataclass
 class Method:
-    """A method and its parameters as arrays: stack several to get a grid that vmap maps over.
+    """A method and every declared parameter as arrays: stack several for a grid that vmap maps over.
 
-    ``kind`` is one of the ids in :data:`METHOD_IDS`; parameters a method does not use are ignored.
+    ``kind`` is the method's index in :data:`METHODS`; parameters a method does not take are ignored.
     """
 
     kind: jax.Array
-    k: jax.Array
-    eps: jax.Array
-    alpha: jax.Array
+    params: dict
 
 
-def make_method(name: str, *, k: float = DEFAULT_K, eps: float = DEFAULT_EPS,
-                alpha: float = DEFAULT_ALPHA) -> Method:
-    """Build a :class:`Method` by name, validating parameters (one-line errors name the field)."""
-    if name not in METHOD_IDS:
-        raise ValueError(f"method: unknown method {name!r}; choose one of {', '.join(METHOD_IDS)}")
-    for field, value, low, high in (("k", k, 0.0, math.inf), ("eps", eps, 0.0, math.inf),
-                                    ("alpha", alpha, 0.0, 1.0)):
-        v = float(value)
-        if not math.isfinite(v) or not low <= v <= high:
-            allowed = f"in [{low}, {high}]" if math.isfinite(high) else f">= {low}"
-            raise ValueError(f"{field}: must be a finite number {allowed}, got {value!r}")
-    return Method(kind=jnp.int32(METHOD_IDS[name]), k=jnp.float32(k), eps=jnp.float32(eps),
-                  alpha=jnp.float32(alpha))
+def make_method(name: str, **values) -> Method:
+    """Build a :class:`Method` by name; parameters not given take their declared defaults."""
+    check_method_params(name, values)
+    full = {p: jnp.float32(values.get(p, PARAMS.get(p).default)) for p in PARAMS.names()}
+    return Method(kind=jnp.int32(method_kind(name)), params=full)
 
 
 def stack_methods(methods: list[Method]) -> Method:
@@ -142,13 +234,12 @@ def stack_methods(methods: list[Method]) -> Method:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *methods)
 
 
-_BRANCHES: tuple[Callable, ...] = (
-    lambda ap, ah, m: policy_only(ap, ah),
-    lambda ap, ah, m: teleop_only(ap, ah),
-    lambda ap, ah, m: takeover(ap, ah, eps=m.eps),
-    lambda ap, ah, m: blending(ap, ah, alpha=m.alpha, eps=m.eps),
-    lambda ap, ah, m: cosine(ap, ah, k=m.k, eps=m.eps),
-)
+def method_flags(method: Method) -> tuple[jax.Array, jax.Array]:
+    """(ignores_human, forces_operator_active) of ``method``, as traced booleans."""
+    defs = [METHODS.get(n) for n in METHODS.names()]
+    ignores = jnp.asarray([d.ignores_human for d in defs])[method.kind]
+    forces = jnp.asarray([d.forces_operator_active for d in defs])[method.kind]
+    return ignores, forces
 
 
 def arbitrate(method: Method, a_policy: jax.Array, a_human: jax.Array):
@@ -157,7 +248,8 @@ def arbitrate(method: Method, a_policy: jax.Array, a_human: jax.Array):
     Every branch is cheap, so all are computed and one is selected: under vmap this avoids
     ``lax.switch`` turning into a select anyway, and keeps one program for the whole grid.
     """
-    outs = [branch(a_policy, a_human, method) for branch in _BRANCHES]
+    outs = [d.rule(a_policy, a_human, **{p: method.params[p] for p in d.params})
+            for d in (METHODS.get(n) for n in METHODS.names())]
     a_exec = jnp.stack([o[0] for o in outs])[method.kind]
     alpha = jnp.stack([o[1] for o in outs])[method.kind]
     return a_exec, alpha

@@ -184,8 +184,7 @@ def _study_from_args(args):
         methods = tuple(by_label[m] for m in args.methods)
     overrides = {f: getattr(args, f) for f in ("k", "eps", "alpha") if getattr(args, f) is not None}
     if overrides:
-        import dataclasses
-        methods = tuple(dataclasses.replace(m, **overrides) for m in methods)
+        methods = tuple(m.with_params(**overrides) for m in methods)
     changes["methods"] = methods
     return study.replace(**changes).validated()
 
@@ -251,7 +250,7 @@ def cmd_list(args, argv) -> int:
 
     from experiments import STUDIES
     from operators import OPERATORS
-    from saps_mjx.arbitration import METHOD_IDS
+    from saps_mjx.arbitration import METHODS
     from saps_mjx.policies import POLICIES
     from scenes import SCENES, get_scene
 
@@ -265,7 +264,7 @@ def cmd_list(args, argv) -> int:
     c.print("[bold]studies[/]")
     for name, st in STUDIES.items():
         c.print(f"  {name}: {st.description} [{', '.join(m.display for m in st.methods)}]")
-    c.print("[bold]methods[/]  " + ", ".join(METHOD_IDS))
+    c.print("[bold]methods[/]  " + ", ".join(METHODS))
     c.print("[bold]operators[/]  " + ", ".join(OPERATORS))
     c.print("[bold]policies[/]  " + ", ".join(POLICIES))
     return 0

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from saps_mjx.arbitration import POLICY, TELEOP, Method, arbitrate, human_active
+from saps_mjx.arbitration import ACTIVITY_PARAM, Method, arbitrate, human_active, method_flags
 from saps_mjx.geometry import clip_norm, quat_integrate
 from scenes.base import Obs, TaskState, task_init, task_update
 
@@ -119,17 +119,17 @@ class Controller:
         k_pol, k_op = jax.random.split(k_step)
 
         pol_state, a_policy = self.policy.act(spec.policy, state.policy, obs, k_pol, spec.variant, stage)
-        kind = spec.method.kind
-        op_params = spec.operator.replace(always_active=spec.operator.always_active | (kind == TELEOP))
+        ignores_human, forces_active = method_flags(spec.method)
+        op_params = spec.operator.replace(always_active=spec.operator.always_active | forces_active)
         op_state, a_human = self.operator.act(op_params, state.operator, obs, a_policy, k_op, spec.variant, stage,
                                               state.last_action)
-        a_human = jnp.where(kind == POLICY, 0.0, a_human)  # policy-only: no human in the loop
+        a_human = jnp.where(ignores_human, 0.0, a_human)  # e.g. policy-only: no human in the loop
         a_exec, alpha = arbitrate(spec.method, a_policy, a_human)
 
         live = ~metrics.done
         a_exec = jnp.where(live, a_exec, 0.0)  # a finished episode holds still, gripper open
         a_exec = jnp.nan_to_num(a_exec)
-        active = human_active(a_human, spec.method.eps) & live
+        active = human_active(a_human, spec.method.params[ACTIVITY_PARAM]) & live
         metrics = metrics.replace(steps=metrics.steps + live, active_steps=metrics.active_steps + active,
                                   alpha_sum=metrics.alpha_sum + jnp.where(live, alpha, 0.0))
 

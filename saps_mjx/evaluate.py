@@ -77,7 +77,7 @@ def build_cells(study: Study, scene):
             offset = np.asarray(v.params.get("offset", np.zeros(3)))
             meta.append({"scene": scene.name, "variant": v.name, "variant_index": index_of[v.name],
                          "distance_m": v.distance_m, "dx_m": float(offset[0]), "dy_m": float(offset[1]),
-                         "method": m.display, "method_name": m.name, "k": m.k, "eps": m.eps, "alpha": m.alpha,
+                         "method": m.display, "method_name": m.name, **m.values(),
                          "interface": m.interface or study.operator_params.get("interface", ""),
                          **{f"op.{f}": v for f, v in swept.items()}})
     return _stack(cells), meta

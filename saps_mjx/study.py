@@ -7,30 +7,54 @@ refused with a one-line ``ValueError`` that names the field, the value and what 
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
-from saps_mjx.arbitration import DEFAULT_ALPHA, DEFAULT_EPS, DEFAULT_K, METHOD_IDS, make_method
+from saps_mjx.arbitration import METHODS, PARAMS, check_method_params, make_method, method_param_names
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, init=False)
 class MethodSpec:
-    """One arbitration method with its parameters; ``label`` names it in results (default: name)."""
+    """One arbitration method with its parameters; ``label`` names it in results (default: name).
+
+    ``MethodSpec("cosine", k=3.0)``: parameters are keyword arguments, checked against what the
+    method declares in :data:`saps_mjx.arbitration.METHODS`; those not given take their defaults.
+    """
 
     name: str
-    k: float = DEFAULT_K
-    eps: float = DEFAULT_EPS
-    alpha: float = DEFAULT_ALPHA
+    params: dict[str, float]  # the parameters given (validated); see :meth:`values` for all of them
     label: str = ""
     interface: str = ""  # pair an input device with this method (composable operator): keyboard, gamepad...
     operator_params: dict[str, Any] = dataclasses.field(default_factory=dict)  # this arm's operator overrides
+
+    def __init__(self, name: str, *, label: str = "", interface: str = "",
+                 operator_params: dict[str, Any] | None = None, params: dict[str, float] | None = None,
+                 **values):
+        given = {**(params or {}), **values}
+        if isinstance(name, str) and name in METHODS:
+            check_method_params(name, given)
+        for field, value in (("name", name), ("params", given), ("label", label), ("interface", interface),
+                             ("operator_params", dict(operator_params or {}))):
+            object.__setattr__(self, field, value)
 
     @property
     def display(self) -> str:
         return self.label or self.name
 
+    def value(self, param: str):
+        """This method's value of a declared parameter (its default when not given)."""
+        return self.params.get(param, PARAMS.get(param).default)
+
+    def values(self) -> dict[str, float]:
+        """Every declared method parameter's value, in column order (for result rows)."""
+        return {p: self.value(p) for p in method_param_names()}
+
+    def with_params(self, **values) -> "MethodSpec":
+        """The same method with ``values`` set, keeping only those this method takes."""
+        taken = {p: v for p, v in values.items() if p in METHODS.get(self.name).params}
+        return dataclasses.replace(self, params={**self.params, **taken})
+
     def to_method(self):
-        return make_method(self.name, k=self.k, eps=self.eps, alpha=self.alpha)
+        return make_method(self.name, **self.params)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,13 +87,8 @@ class Study:
         if len(set(labels)) != len(labels):
             raise ValueError(f"methods: labels must be unique, got {labels}")
         for m in self.methods:
-            if m.name not in METHOD_IDS:
-                raise ValueError(f"method: unknown method {m.name!r}; choose one of {', '.join(METHOD_IDS)}")
-            for field in ("k", "eps", "alpha"):
-                v = getattr(m, field)
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                    raise ValueError(f"{field}: must be a finite number >= 0, got {v!r}")
-            m.to_method()  # range checks (alpha <= 1)
+            METHODS.check(m.name)
+            check_method_params(m.name, m.params)
         from saps_mjx.policies import policy_params
         from operators import operator_params
         from scenes import get_scene

@@ -43,14 +43,14 @@ from typing import Any
 
 import numpy as np
 
+from saps_mjx.arbitration import METHODS
 from saps_mjx.study import MethodSpec, Study
 
 SWEEP_JSON = "sweep.json"
 CHUNKS = "chunks"
-METHOD_GRID_FIELDS = ("k", "eps", "alpha")
 TOP_FIELDS = {"name", "scene", "variants", "episodes", "seed", "policy", "policy_params", "operator",
               "operator_params", "operator_grid", "population", "methods", "description", "budget"}
-METHOD_FIELDS = {"name", "k", "eps", "alpha", "interface", "label"}
+METHOD_FIELDS = {"name", "interface", "label"}  # besides the method's own parameters (its grid axes)
 
 
 def values(field: str, spec) -> list:
@@ -108,8 +108,11 @@ def expand(config: dict) -> Study:
     for i, m in enumerate(config["methods"]):
         if not isinstance(m, dict) or "name" not in m:
             raise ValueError(f"methods[{i}]: each method needs a name")
-        _check_keys(f"methods[{i}].", m, METHOD_FIELDS)
-        axes = {f: values(f"methods[{i}].{f}", m[f]) for f in METHOD_GRID_FIELDS if f in m}
+        if not isinstance(m["name"], str) or m["name"] not in METHODS:
+            raise ValueError(f"methods[{i}].name: {METHODS.unknown(m['name'])}")
+        params = METHODS.get(m["name"]).params
+        _check_keys(f"methods[{i}].", m, METHOD_FIELDS | set(params))
+        axes = {f: values(f"methods[{i}].{f}", m[f]) for f in params if f in m}
         swept = {f: v for f, v in axes.items() if len(v) > 1}
         for point in itertools.product(*axes.values(), *op_axes.values()):
             method_point = dict(zip(axes, point[:len(axes)]))

@@ -410,16 +410,32 @@ def test_arbitrate_single_method_single_pair():
 
 
 def test_make_method_fields():
-    m = arb.make_method("cosine", k=3.0, eps=0.01, alpha=0.7)
-    assert int(m.kind) == arb.COSINE
-    assert float(m.k) == 3.0
-    assert float(m.eps) == pytest.approx(0.01)
-    assert float(m.alpha) == pytest.approx(0.7)
-    for name, kind in arb.METHOD_IDS.items():
-        assert int(arb.make_method(name).kind) == kind
+    m = arb.make_method("cosine", k=3.0, eps=0.01)
+    assert int(m.kind) == arb.method_kind("cosine") == arb.METHODS.names().index("cosine")
+    assert float(m.params["k"]) == 3.0
+    assert float(m.params["eps"]) == pytest.approx(0.01)
+    assert float(m.params["alpha"]) == arb.DEFAULT_ALPHA  # not cosine's: its declared default
+    assert [int(arb.make_method(name).kind) for name in arb.METHODS] == list(range(len(arb.METHODS)))
     # boundary values are allowed
-    arb.make_method("blending", alpha=0.0, eps=0.0, k=0.0)
+    arb.make_method("blending", alpha=0.0, eps=0.0)
     arb.make_method("blending", alpha=1.0)
+
+
+def test_methods_declare_their_parameters():
+    assert arb.method_param_names()[:3] == ("k", "eps", "alpha")
+    assert {n: arb.METHODS.get(n).params for n in ("policy", "teleop", "takeover", "blending", "cosine")} == {
+        "policy": ("eps",), "teleop": ("eps",), "takeover": ("eps",), "blending": ("eps", "alpha"),
+        "cosine": ("eps", "k")}
+    assert arb.METHODS.get("policy").ignores_human and not arb.METHODS.get("cosine").ignores_human
+    assert arb.METHODS.get("teleop").forces_operator_active
+    with pytest.raises(ValueError, match=r"^alpha: method 'cosine' has no parameter 'alpha'"):
+        arb.make_method("cosine", alpha=0.3)
+
+
+def test_method_flags_select_by_kind():
+    for name in arb.METHODS:
+        ignores, forces = arb.method_flags(arb.make_method(name))
+        assert bool(ignores) == (name == "policy") and bool(forces) == (name == "teleop")
 
 
 @pytest.mark.parametrize("kwargs,field", [
@@ -435,7 +451,7 @@ def test_make_method_fields():
 ])
 def test_make_method_rejects_bad_parameters(kwargs, field):
     with pytest.raises(ValueError, match=rf"^{field}:"):
-        arb.make_method("cosine", **kwargs)
+        arb.make_method("blending" if field == "alpha" else "cosine", **kwargs)
 
 
 @pytest.mark.parametrize("name", ["", "Cosine", "shared", "blend", "policy_only"])

@@ -6,7 +6,7 @@ import random
 
 from rich.console import Console
 
-from saps_mjx import io, report
+from saps_mjx import files, report
 
 METHODS = ["policy", "takeover", "cosine"]
 VARIANTS = [("nominal", 0.0), ("d0.08", 0.08)]
@@ -44,7 +44,7 @@ def test_write_report_files(tmp_path):
 
 def test_summary_csv_parses_back(tmp_path):
     report.write_report(tmp_path, synthetic_rows(), MANIFEST)
-    back = io.read_csv(tmp_path / "summary.csv")
+    back = files.read_csv(tmp_path / "summary.csv")
     assert len(back) == len(VARIANTS) * len(METHODS)
     header = list(back[0])
     assert header[: len(report.LEAD_COLUMNS)] == report.LEAD_COLUMNS

@@ -8,7 +8,7 @@ import warnings
 
 import pytest
 
-from saps_mjx import io, sweep_report
+from saps_mjx import files, sweep_report
 from tests.test_analysis import K_VALUES, TYPES, synthetic_sweep
 
 MANIFEST = {"sweep": "k-eps-grid", "seed": 7}
@@ -46,7 +46,7 @@ def test_every_png_is_a_real_image(written):
 
 def test_summary_csv(written):
     out, _ = written
-    back = io.read_csv(out / "sweep_summary.csv")
+    back = files.read_csv(out / "sweep_summary.csv")
     n_arms = len(K_VALUES) * 3 + 2
     pooled = [r for r in back if r["operator_type"] == "all"]
     assert len(pooled) == n_arms and len(back) == n_arms * (1 + len(TYPES))
