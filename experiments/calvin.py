@@ -10,7 +10,7 @@
 from __future__ import annotations
 
 import scenes.calvin  # noqa: F401  (registers "calvin")
-from experiments.studies import PAPER_METHODS
+from experiments.paper_methods import PAPER_METHODS
 from saps_mjx.study import Study
 from scenes.calvin import CHAINS, SUBTASKS
 

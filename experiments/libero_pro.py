@@ -1,17 +1,14 @@
 """The SAPS paper's LIBERO-PRO study: five methods on the ten task/swap perturbations and their originals.
 
-``saps-mjx run libero-pro`` runs it through the same path as the default study once the lead merges
-:data:`STUDIES` into ``experiments.STUDIES`` (importing this module registers the scene). The paper
-uses n = 25 episodes per task; the default here is lower because the full grid (16 variants x 5
-methods x 25 = 2000 episodes; 10 per cell already took 344 s) takes well over
-5 minutes on a 2-core CPU with the C engine. Pass ``--episodes 25`` (or run on a GPU) for the
-paper's n.
+The paper uses n = 25 episodes per task; the default here is lower because the full grid (16
+variants x 5 methods x 25 = 2000 episodes; 10 per cell already took 344 s) takes well over 5 minutes
+on a 2-core CPU with the C engine. Pass ``--episodes 25`` (or run on a GPU) for the paper's n.
 """
 
 from __future__ import annotations
 
 import scenes.libero_pro  # noqa: F401  (registers "libero-pro")
-from experiments.studies import PAPER_METHODS
+from experiments.paper_methods import PAPER_METHODS
 from saps_mjx.study import Study
 
 PAPER_EPISODES = 25

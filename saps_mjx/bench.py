@@ -13,12 +13,9 @@ import time
 import jax
 import numpy as np
 
-from operators import get_operator
-from saps_mjx.controller import Controller
-from saps_mjx.evaluate import build_cells, chunk_specs, make_backend
-from saps_mjx.policies import get_policy
+from saps_mjx.grid import build_cells, chunk_specs
+from saps_mjx.rollout import set_up
 from saps_mjx.study import MethodSpec, Study
-from scenes import get_scene
 
 
 def _timed(fn, *args, repeats: int = 2) -> float:
@@ -44,8 +41,8 @@ def peak_memory_mb() -> float:
 
 
 def bench_one(backend_name: str, scene_name: str, batch: int, control_steps: int, repeats: int = 2) -> dict:
-    scene = get_scene(scene_name)
-    be = make_backend(backend_name, scene)
+    setup = set_up(scene_name, backend=backend_name, horizon=control_steps)
+    scene, be = setup.scene, setup.backend
     physics_steps = batch * control_steps * scene.n_substeps
 
     raw = be.raw_physics(batch, control_steps)
@@ -59,13 +56,9 @@ def bench_one(backend_name: str, scene_name: str, batch: int, control_steps: int
     cells, _ = build_cells(study, scene)
     total = len(scene.variants) * batch
     specs = chunk_specs(cells, 0, batch, 0, batch, total)
-    controller = Controller(scene, get_policy("scripted", scene), get_operator("goal-directed", scene))
-    t0 = time.perf_counter()
-    loop = be.compile(be.make_rollout(controller, horizon=control_steps), specs)
-    compile_s = time.perf_counter() - t0
-    loop_s = _timed(loop, specs, repeats=repeats)
-    if hasattr(be, "close"):
-        be.close()
+    loop, compile_s = setup.compile(specs)
+    loop_s = _timed(loop, be.place(specs), repeats=repeats)
+    setup.close()
     return {
         "backend": be.name, "scene": scene_name, "batch": batch, "control_steps": control_steps,
         "raw_physics_steps_per_s": physics_steps / raw_s,

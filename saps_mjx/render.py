@@ -19,28 +19,21 @@ from saps_mjx.study import Study
 def record(study: Study, variant: str, episode: int) -> tuple[list[str], list[dict]]:
     """Roll out episode ``episode`` of ``variant`` for every method of ``study``; returns
     (method labels, per-step trace dicts with a leading method axis)."""
-    from operators import get_operator
-    from saps_mjx.backends.mujoco_backend import MuJoCoBackend
-    from saps_mjx.controller import Controller
-    from saps_mjx.evaluate import build_cells, chunk_specs
-    from saps_mjx.policies import get_policy
-    from scenes import get_scene
+    from saps_mjx.grid import build_cells, chunk_specs
+    from saps_mjx.rollout import set_up_study
 
     study = study.replace(variants=(variant,), episodes=max(study.episodes, episode + 1)).validated()
     if not 0 <= episode < study.episodes:
         raise ValueError(f"episode: must be an integer in [0, {study.episodes - 1}], got {episode}")
-    scene = get_scene(study.scene)
-    cells, meta = build_cells(study, scene)
+    setup = set_up_study(study, backend="mujoco")  # the C engine records every step's physics state
+    cells, meta = build_cells(study, setup.scene)
     total = len(meta) * study.episodes
     one = [chunk_specs(cells, study.seed, study.episodes, i * study.episodes + episode, 1, total, study.population)
            for i in range(len(meta))]
     specs = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *one)
-    be = MuJoCoBackend(scene)
-    controller = Controller(scene, get_policy(study.policy, scene), get_operator(study.operator, scene))
-    horizon = int(scene.select_variants([variant])[0].params["time_limit"])
     trace: list = []
-    be.make_rollout(controller, horizon=min(horizon, scene.horizon))(specs, trace=trace)
-    be.close()
+    with setup:
+        setup.rollout()(specs, trace=trace)
     return [m["method"] for m in meta], trace
 
 

@@ -94,6 +94,8 @@ class Study:
         from scenes import get_scene
 
         scene = get_scene(self.scene)
+        if self.variants is not None and len(set(self.variants)) != len(self.variants):
+            raise ValueError(f"variants: each variant at most once, got {', '.join(self.variants)}")
         scene.select_variants(list(self.variants) if self.variants is not None else None)
         policy_params(self.policy, **self.policy_params)
         operator_params(self.operator, **self.operator_params)

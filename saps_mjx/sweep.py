@@ -223,15 +223,16 @@ def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = No
 
     ``complete`` is True when every chunk is in the store (then the caller writes the report).
     """
-    from saps_mjx.evaluate import default_backend_name, default_batch_size, run_study
+    from saps_mjx.backends import backend_class, resolve_backend_name
+    from saps_mjx.evaluate import run_study
 
     store = Store(pathlib.Path(out))
     n_arms = len(study.methods)
     from scenes import get_scene
     n_variants = len(get_scene(study.scene).select_variants(list(study.variants) if study.variants is not None else None))
     total = n_arms * n_variants * study.episodes
-    name = default_backend_name() if backend == "auto" else backend
-    batch = min(int(batch_size or default_batch_size(name)), total)
+    name = resolve_backend_name(backend)
+    batch = min(int(batch_size or backend_class(name).default_batch_size()), total)
     header = store.open(study, batch, batch * _local_devices(name), total)
     # A resumed sweep keeps its chunking (chunk i means the same episodes) and its per-device batch
     # (the same numbers), whatever devices it resumes on.
@@ -248,3 +249,25 @@ def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = No
     return {"complete": len(done) == n_chunks, "chunks_done": len(done), "chunks_total": n_chunks,
             "resumed_from": len(done) - info.get("chunks_run", 0), "batch_size": batch, "chunk_size": chunk,
             "episodes_total": total, **info}
+
+
+def write_reports(root, rows: list[dict], manifest: dict, budget: float) -> dict:
+    """The per-variant run report (``per-variant/``) and the sweep report with its recommendation."""
+    from saps_mjx.report import write_report
+    from saps_mjx.sweep_report import write_sweep_report
+
+    write_report(pathlib.Path(root) / "per-variant", rows, manifest)
+    return write_sweep_report(root, rows, manifest, budget=budget)
+
+
+def finish(out, manifest: dict, budget: float) -> dict:
+    """A complete store's results folder: episodes.csv, the reports, and manifest.json last."""
+    from saps_mjx.files import write_csv, write_json
+
+    out = pathlib.Path(out)
+    rows = Store(out).rows()
+    (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete
+    write_csv(out / "episodes.csv", rows)
+    result = write_reports(out, rows, manifest, budget)
+    write_json(out / "manifest.json", manifest)  # last: its presence marks a complete folder
+    return {**result, "episodes": len(rows)}

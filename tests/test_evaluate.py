@@ -5,7 +5,7 @@ import pytest
 
 from saps_mjx.controller import Metrics, observe
 from scenes.base import task_init
-from saps_mjx.evaluate import build_cells, chunk_specs
+from saps_mjx.grid import build_cells, chunk_specs
 from scenes import get_scene
 from tests.helpers import run, small_study
 

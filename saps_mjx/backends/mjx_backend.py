@@ -11,19 +11,20 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when warp is absent
     from mujoco import mjx
 
+from saps_mjx.backends.base import Backend
 from saps_mjx.controller import Controller, EpisodeSpec
 from scenes.base import Command, PhysicsInit
 
 
-class MJXBackend:
+class MJXBackend(Backend):
     name = "mjx"
 
     def __init__(self, scene, devices=None):
-        self.scene = scene
+        super().__init__(scene)
         self.mx = mjx.put_model(scene.model)
         # Episodes are independent: shard the batch axis over every local device (data parallel).
         self.devices = list(devices or jax.local_devices())
-        self.n_devices = self.batch_multiple = len(self.devices)
+        self.n_devices = len(self.devices)
         mesh = jax.sharding.Mesh(np.asarray(self.devices), ("episodes",))
         self.sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes"))
 

@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
+from saps_mjx.backends.base import Backend
 from saps_mjx.controller import Controller, EpisodeSpec
 
 CONTROL_SPEC = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS
@@ -36,11 +37,11 @@ def trace_step(sensordata, physics_state, state) -> dict:
             "stage": np.asarray(state.task.stage)}
 
 
-class MuJoCoBackend:
+class MuJoCoBackend(Backend):
     name = "mujoco"
 
     def __init__(self, scene, nthread: int | None = None):
-        self.scene = scene
+        super().__init__(scene)
         self.model = scene.model
         self.nthread = nthread or default_threads()
         self.datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
@@ -49,6 +50,11 @@ class MuJoCoBackend:
 
     def close(self):
         self.pool.close()
+
+    @staticmethod
+    def default_batch_size() -> int:
+        # A choice: CPU-side batches of 500 keep the thread pool busy; accelerators take far more.
+        return 8192 if jax.default_backend() != "cpu" else 500
 
     # ---- physics --------------------------------------------------------------------------
     def initial_states(self, qpos, qvel, mocap_pos, mocap_quat, ctrl):

@@ -1,16 +1,9 @@
-"""Built-in studies, by name. ``saps-mjx run NAME`` runs one; ``saps-mjx list`` lists them."""
+"""The LIBERO distance studies on the pick scene (the default study among them)."""
 
 from __future__ import annotations
 
+from experiments.paper_methods import PAPER_METHODS
 from saps_mjx.study import MethodSpec, Study
-
-PAPER_METHODS = (
-    MethodSpec("policy"),
-    MethodSpec("teleop"),
-    MethodSpec("takeover", eps=1e-3),
-    MethodSpec("blending", alpha=0.5, eps=1e-3),
-    MethodSpec("cosine", k=6.0, eps=1e-3),
-)
 
 STUDIES: dict[str, Study] = {
     "libero-distance": Study(
@@ -28,22 +21,3 @@ STUDIES: dict[str, Study] = {
         operator_params={"dir_noise": 0.0, "mag_noise": 0.0, "delay_steps": 0, "always_active": True},
         description="Scene check: a noise-free, delay-free operator alone must solve every variant."),
 }
-
-DEFAULT_STUDY = "libero-distance"
-
-
-def _more_studies() -> None:
-    # The other benchmarks' studies live beside their scenes' docs; imported late (they import this).
-    from experiments.calvin import STUDIES as calvin
-    from experiments.libero_pro import STUDIES as libero_pro
-    STUDIES.update(libero_pro)
-    STUDIES.update(calvin)
-
-
-_more_studies()
-
-
-def get_study(name: str) -> Study:
-    if name not in STUDIES:
-        raise ValueError(f"study: unknown study {name!r}; choose one of {', '.join(STUDIES)}")
-    return STUDIES[name]

@@ -1,0 +1,302 @@
+"""The bodies of the ``saps-mjx`` commands; :mod:`saps_mjx.cli` parses the arguments.
+
+Each ``cmd_NAME(args, argv) -> exit status`` validates everything it can before any work starts,
+then runs, writes its results atomically (``manifest.json`` last) and prints a short summary.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import os
+import pathlib
+import sys
+
+PROG = "saps-mjx"
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def csv_list(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def console(stderr: bool = False):
+    """A rich console that never wraps lines when piped (so ``| grep NAME`` finds every name)."""
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    return Console(stderr=stderr, width=None if stream.isatty() else 10_000, soft_wrap=not stream.isatty())
+
+
+def progress_bar(out, quiet: bool):
+    """(context manager, on_progress callback): a rich bar with an ETA, or nothing when quiet."""
+    if quiet:
+        return contextlib.nullcontext(), None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   TextColumn("eta"), TimeRemainingColumn(), console=out, transient=False)
+    task = bar.add_task("compiling + rolling out", total=None)
+    return bar, lambda done, total: bar.update(task, completed=done, total=total, description="episodes")
+
+
+def manifest(study, argv, **extra) -> dict:
+    """What a results folder records of how it was made: config, versions, machine, command."""
+    from saps_mjx.bench import machine, versions
+
+    here = machine()
+    return {"study": study.name, "scene": study.scene, "episodes": study.episodes, "seed": study.seed,
+            "config": study.to_dict(), "versions": versions(), "machine": here, "device": here["device"],
+            "command": " ".join([PROG] + list(argv)),
+            "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
+
+
+def study_from_args(args):
+    """The named study with the command line's overrides, validated."""
+    from experiments import DEFAULT_STUDY, get_study
+
+    study = get_study(args.study or DEFAULT_STUDY)
+    changes = {}
+    if args.episodes is not None:
+        changes["episodes"] = args.episodes
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.policy is not None:
+        changes["policy"], changes["policy_params"] = args.policy, {}
+    if args.variants:
+        changes["variants"] = tuple(args.variants)
+    methods = study.methods
+    if args.methods:
+        by_label = {m.display: m for m in methods}
+        unknown = [m for m in args.methods if m not in by_label]
+        if unknown:
+            raise CLIError(f"--methods: unknown method {unknown[0]!r} in study {study.name!r}; "
+                           f"choose from {', '.join(by_label)}")
+        methods = tuple(by_label[m] for m in args.methods)
+    overrides = {p: v for p, v in (getattr(args, "method_params", None) or {}).items() if v is not None}
+    if overrides:
+        methods = tuple(m.with_params(**overrides) for m in methods)
+    changes["methods"] = methods
+    return study.replace(**changes).validated()
+
+
+def cmd_run(args, argv) -> int:
+    from saps_mjx.evaluate import run_study
+    from saps_mjx.files import check_writable_dir, write_csv, write_json
+    from saps_mjx.report import chain_section, format_summary_table, write_report
+
+    study = study_from_args(args)
+    out = check_writable_dir(args.out or os.path.join("results", study.name))
+    err = console(stderr=True)
+    n_variants = len(study.variants) if study.variants is not None else None
+    if n_variants is None:
+        from scenes import get_scene
+        n_variants = len(get_scene(study.scene).variants)
+    err.print(f"[bold]{study.name}[/]: {len(study.methods) * n_variants} cells x {study.episodes} episodes on "
+              f"scene {study.scene!r} -> {out}")
+    bar, on_progress = progress_bar(err, args.quiet)
+    with bar:
+        rows, info = run_study(study, backend=args.backend, batch_size=args.batch_size, on_progress=on_progress)
+    record = manifest(study, argv, **info)
+    # An older run's manifest would make a half-rewritten folder look complete: drop it first.
+    (out / "manifest.json").unlink(missing_ok=True)
+    write_csv(out / "episodes.csv", rows)
+    result = write_report(out, rows, record)
+    write_json(out / "manifest.json", record)  # written last: its presence marks a complete folder
+    console().print(format_summary_table(result["summary"]))
+    for text in chain_section(rows)[1:2]:
+        err.print(text)
+    for t in result["tests"]:
+        err.print(f"  {t['method']:>10} vs {t['baseline']}: success {t['success_rate']:.1%} vs "
+                  f"{t['baseline_success_rate']:.1%}, McNemar one-sided p = {t['mcnemar_p_greater']:.2g}")
+    err.print(f"backend {info['backend']}, {info['episodes_total']} episodes in {info['wall_s']:.1f} s "
+              f"(compile {info['compile_s']:.1f} s). Results: {out}/report.md")
+    return 0
+
+
+def listing() -> list[tuple[str, list[str]]]:
+    """(section, lines) for ``saps-mjx list``: everything the registries hold."""
+    from experiments import STUDIES
+    from operators import OPERATORS, operator_blocks
+    from operators.populations import POPULATIONS
+    from saps_mjx.arbitration import METHODS, PARAMS
+    from saps_mjx.backends import BACKENDS
+    from saps_mjx.policies import POLICIES
+    from scenes import SCENES, get_scene
+
+    scenes = []
+    for name in SCENES:
+        s = get_scene(name)
+        scenes.append(f"{name}: {s.description} (horizon {s.horizon} steps at {1 / s.ctrl_dt:g} Hz)")
+        scenes += [f"  - {v.name}  ({v.distance_m:.3f} m)  {v.description}" for v in s.variants]
+    methods = [f"{name}: {d.description} [{', '.join(d.params)}]" for name, d in METHODS.items()]
+    params = [f"{name}: {p.doc} (default {p.default:g}, in [{p.low:g}, {p.high:g}])" for name, p in PARAMS.items()]
+    return [("scenes", scenes),
+            ("studies", [f"{name}: {st.description} [{', '.join(m.display for m in st.methods)}]"
+                         for name, st in STUDIES.items()]),
+            ("methods", methods), ("method parameters", params),
+            ("operators", list(OPERATORS)),
+            ("operator blocks", [f"{kind}: {', '.join(names)}" for kind, names in operator_blocks().items()]),
+            ("populations", list(POPULATIONS)),
+            ("policies", list(POLICIES)), ("backends", list(BACKENDS))]
+
+
+def cmd_list(args, argv) -> int:
+    out = console()
+    for section, lines in listing():
+        out.print(f"[bold]{section}[/]")
+        for line in lines:
+            out.print(f"  {line}", markup=False, highlight=False)
+    return 0
+
+
+def cmd_bench(args, argv) -> int:
+    from saps_mjx import bench
+    from saps_mjx.backends import BACKENDS, resolve_backend_name
+    from scenes import SCENES
+
+    scenes = list(SCENES) if args.scene == "all" else csv_list(args.scene)
+    for name in scenes:
+        SCENES.check(name)
+    out = None
+    if args.out:
+        from saps_mjx.files import check_writable_dir
+        out = check_writable_dir(args.out)
+    backends = list(BACKENDS) if args.backend == "all" else [resolve_backend_name(args.backend)]
+    c = console()
+    c.print(bench.versions())
+    c.print(bench.machine())
+    rows = []
+    for be, scene in [(be, scene) for be in backends for scene in scenes]:
+        for batch in args.batch_sizes or bench.default_batches():
+            try:
+                rows.append(bench.bench_one(be, scene, batch, args.steps))
+            except Exception as exc:  # the device ran out of memory: larger batches will too
+                if not bench.is_out_of_memory(exc):
+                    raise
+                c.print(f"  {be} {scene} batch {batch}: does not fit ({str(exc).splitlines()[0][:120]}); stopping here")
+                break
+            c.print(f"  {be} {scene} batch {batch}: loop {rows[-1]['loop_physics_steps_per_s']:,.0f} physics steps/s")
+    if not rows:
+        raise CLIError("--batch-sizes: no batch size fitted in memory")
+    c.print(bench.format_rows(rows))
+    c.print(bench.summary_line(rows))
+    if out is not None:
+        from saps_mjx.files import atomic_write_bytes, write_csv, write_json
+        write_csv(out / "bench.csv", rows)
+        atomic_write_bytes(out / "bench.png", bench.plot_throughput(rows))
+        write_json(out / "bench.json", {"rows": rows, "versions": bench.versions(), "machine": bench.machine()})
+    return 0
+
+
+def cmd_render(args, argv) -> int:
+    from saps_mjx import render
+    from saps_mjx.files import atomic_write_bytes, check_writable_dir
+    from scenes import get_scene
+
+    for name in ("episodes", "variants", "batch_size", "method_params"):
+        setattr(args, name, None)
+    study = study_from_args(args)
+    scene = get_scene(study.scene)
+    variant = args.variant or scene.variants[0].name
+    scene.select_variants([variant])  # validates the name
+    if args.width > scene.model.vis.global_.offwidth or args.height > scene.model.vis.global_.offheight:
+        raise CLIError(f"--width/--height: at most {scene.model.vis.global_.offwidth}x"
+                       f"{scene.model.vis.global_.offheight} for scene {scene.name!r}")
+    out = check_writable_dir(args.out or os.path.join("results", study.name, "render"))
+    labels, trace = render.record(study, variant, args.episode)
+    frames = render.render_frames(scene, labels, trace, stride=args.stride, width=args.width,
+                                  height=args.height, camera=args.camera)
+    atomic_write_bytes(out / "alpha.png", render.alpha_plot(labels, trace, scene.ctrl_dt))
+    atomic_write_bytes(out / "episode.gif", render.gif_bytes(frames, fps=1 / (scene.ctrl_dt * args.stride)))
+    print(f"wrote {out / 'episode.gif'} ({len(frames)} frames, {', '.join(labels)}) and {out / 'alpha.png'}")
+    return 0
+
+
+def cmd_sweep(args, argv) -> int:
+    from saps_mjx import sweep
+
+    config, study = sweep.load(args.config)
+    budget = args.budget if args.budget is not None else config.get("budget", 0.3)
+    if args.num_processes > 1 or args.coordinator:
+        if not args.coordinator or args.process_id >= args.num_processes:
+            raise CLIError("--coordinator/--num-processes/--process-id: give all three, with process-id < num-processes")
+        import jax
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+    out = pathlib.Path(args.out or os.path.join("results", "sweeps", study.name))
+    err = console(stderr=True)
+    err.print(f"[bold]{study.name}[/]: {len(study.methods)} arms on scene {study.scene!r}, "
+              f"{study.episodes} episodes per cell -> {out}")
+    bar, on_progress = progress_bar(err, args.quiet)
+    with bar:
+        status = sweep.run(study, out, backend=args.backend, batch_size=args.batch_size, on_progress=on_progress,
+                           process_index=args.process_id, process_count=args.num_processes)
+    err.print(f"chunks {status['chunks_done']}/{status['chunks_total']} in the store "
+              f"({status['resumed_from']} were there already)")
+    if not status["complete"]:
+        err.print("other processes' chunks are still missing: run again (or wait for them) to finish")
+        return 0
+    record = manifest(study, argv, config=config, fingerprint=sweep.fingerprint(study), budget=budget,
+                      **{k: status[k] for k in ("batch_size", "episodes_total", "chunks_total") if k in status})
+    result = sweep.finish(out, record, budget)
+    print_recommendation(err, result["recommendation"])
+    print(f"sweep complete: {result['episodes']} episodes; report {out / 'report.md'}")
+    return 0
+
+
+def print_recommendation(out, rec: dict) -> None:
+    best = rec.get("best")
+    if not best:
+        out.print(f"no arm stays within the intervention budget {rec['budget']:.0%}")
+        return
+    same = [a["arm"] if isinstance(a, dict) else str(a) for a in rec.get("indistinguishable", [])]
+    out.print(f"best within an intervention budget of {rec['budget']:.0%}: [bold]{best.get('arm')}[/] "
+              f"(success {best.get('success_rate', float('nan')):.1%}); statistically indistinguishable: "
+              f"{', '.join(same[:8]) or 'none'}{' ...' if len(same) > 8 else ''}")
+
+
+def cmd_report(args, argv) -> int:
+    from saps_mjx import sweep
+    from saps_mjx.files import read_csv
+
+    root = pathlib.Path(args.results)
+    episodes = root / "episodes.csv"
+    if episodes.is_file():
+        rows = read_csv(episodes)
+        for r in rows:
+            r["success"], r["diverged"] = bool(r["success"]), bool(r["diverged"])
+    elif sweep.Store(root).done_chunks():
+        rows = sweep.Store(root).rows()  # an unfinished sweep: report what is there
+    else:
+        raise CLIError(f"RESULTS {root}: no episodes.csv and no sweep chunks there")
+    if not rows:
+        raise CLIError(f"RESULTS {root}: no episodes")
+    manifest_path = root / "manifest.json"
+    record = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {"study": root.name}
+    result = sweep.write_reports(root, rows, record, args.budget)
+    print_recommendation(console(stderr=True), result["recommendation"])
+    print(f"wrote {root / 'report.md'} ({len(rows)} episodes)")
+    return 0
+
+
+def cmd_train_policy(args, argv) -> int:
+    from saps_mjx import training
+    from saps_mjx.policies.learned import save_bundle, weights_path
+    from scenes import SCENES
+
+    SCENES.check(args.scene)
+    out = args.out or weights_path(args.scene)
+    bundle = training.train(training.TrainConfig(scene=args.scene, demos=args.demos, steps=args.steps,
+                                                 seed=args.seed), log=lambda m: print(m, file=sys.stderr))
+    save_bundle(out, bundle)
+    print(f"wrote {out} (final loss {bundle['final_loss']:.4f})")
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "render": cmd_render, "sweep": cmd_sweep,
+            "report": cmd_report, "train-policy": cmd_train_policy}

@@ -1,0 +1,93 @@
+"""The episode grid: a study's (variant x method) cells x episodes, as batches of EpisodeSpecs.
+
+The grid is flattened into one batch axis: element ``i`` is episode ``i % N`` of cell ``i // N``,
+and a cell is one (variant, method). Every element carries its own variant, method, policy and
+operator parameters, so one compiled program serves the whole grid and chunks are fixed-size.
+
+Common random numbers: an episode's key is ``fold_in(fold_in(key(seed), variant_index), episode)``
+-- independent of the method and of how the grid is chunked -- so all methods see the same initial
+states and the same operator noise, and results do not depend on the batch size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from operators import operator_params
+from saps_mjx.controller import EpisodeSpec
+from saps_mjx.policies import policy_params
+from saps_mjx.study import Study
+
+
+def episode_key(seed: int, variant_index, episode):
+    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), variant_index), episode)
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def build_cells(study: Study, scene):
+    """Per-cell parameter pytree (leading axis = cell) and the per-cell metadata for result rows."""
+    variants = scene.select_variants(list(study.variants) if study.variants is not None else None)
+    index_of = {v.name: i for i, v in enumerate(scene.variants)}
+    pol = policy_params(study.policy, **study.policy_params)
+    cells, meta = [], []
+    swept_fields = sorted({f for m in study.methods for f in m.operator_params})
+    for v in variants:
+        for m in study.methods:
+            op, fixed = cell_operator(study, m)
+            swept = {f: m.operator_params.get(f, study.operator_params.get(f, "")) for f in swept_fields}
+            cells.append({"variant": jax.tree.map(jnp.asarray, v.params),
+                          "variant_index": jnp.int32(index_of[v.name]),
+                          "method": m.to_method(), "policy": pol, "operator": op, "operator_fixed": fixed})
+            offset = np.asarray(v.params.get("offset", np.zeros(3)))
+            meta.append({"scene": scene.name, "variant": v.name, "variant_index": index_of[v.name],
+                         "distance_m": v.distance_m, "dx_m": float(offset[0]), "dy_m": float(offset[1]),
+                         "method": m.display, "method_name": m.name, **m.values(),
+                         "interface": m.interface or study.operator_params.get("interface", ""),
+                         **{f"op.{f}": v for f, v in swept.items()}})
+    return _stack(cells), meta
+
+
+def cell_operator(study: Study, method):
+    """A cell's operator params and, per field, whether it is fixed (not drawn from the population)."""
+    overrides = {**study.operator_params, **method.operator_params}
+    if method.interface:
+        overrides["interface"] = method.interface
+    op = operator_params(study.operator, **overrides)
+    if study.operator == "composable":
+        from operators.composable import canonical
+        op = canonical(op)
+    fixed = op.replace(**{f.name: f.name in overrides for f in dataclasses.fields(op)})
+    return op, fixed
+
+
+def sample_operators(population: str, keys, cell_ops, fixed):
+    """Per-episode operators drawn from ``population`` (from the episode key, so every method of an
+    episode meets the same person); fields the study or method fixed keep the cell's value."""
+    from operators.populations import sample
+
+    drawn, types = jax.vmap(lambda k: sample(population, jax.random.fold_in(k, 3)))(keys)
+    keep = lambda f, c: jnp.reshape(f, jnp.shape(f) + (1,) * (jnp.ndim(c) - jnp.ndim(f)))  # (B,) -> (B, 3)
+    ops = jax.tree.map(lambda d, c, f: jnp.where(keep(f, c), c, d), drawn, cell_ops, fixed)
+    return ops, types
+
+
+def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: int,
+                population: str | None = None) -> EpisodeSpec:
+    """Specs for flat grid elements [start, start + size), padded by repeating the last element."""
+    flat = np.minimum(np.arange(start, start + size), total - 1)
+    cell_idx, episode = flat // episodes, flat % episodes
+    take = lambda x: x[cell_idx]
+    per = jax.tree.map(take, cells)
+    keys = jax.vmap(lambda v, e: episode_key(seed, v, e))(per["variant_index"], jnp.asarray(episode))
+    ops, types = per["operator"], jnp.zeros(size, jnp.int32)
+    if population is not None:
+        ops, types = sample_operators(population, keys, ops, per["operator_fixed"])
+    return EpisodeSpec(key=keys, variant=per["variant"], method=per["method"], policy=per["policy"],
+                       operator=ops, operator_type=types)
