@@ -10,9 +10,12 @@ They follow the SAPS paper exactly:
 
 Each kernel returns ``(a_exec, alpha)`` with ``alpha`` shaped ``(...)``.
 
-A method together with its parameters is a :class:`Method` pytree, so a grid of
-(method, k, eps, alpha) values is an array-valued ``Method`` that ``jax.vmap`` maps over in one
-compiled program (see :func:`arbitrate`).
+Methods are registered entries (:data:`METHODS`, :func:`register_method`) that declare the
+parameters they take (:data:`PARAMS`: name, default, range, declared once) and how the controller
+treats the human (ignored, or forced active); everything else (studies, sweeps, result columns,
+statistics, the CLI) reads the parameter list from here. A method with its parameter values is a
+:class:`Method` pytree, so a grid of methods and values is one array-valued ``Method`` that
+``jax.vmap`` maps over in one compiled program (see :func:`arbitrate`).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from saps_mjx.registry import Registry
 MOTION = slice(0, 6)
 GRIPPER = 6
 
-# Paper defaults.
+# Paper defaults (SAPS: eps = 1e-3, blending alpha = 0.5, cosine k = 6).
 DEFAULT_EPS = 1e-3
 DEFAULT_ALPHA = 0.5
 DEFAULT_K = 6.0

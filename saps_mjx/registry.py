@@ -29,6 +29,12 @@ class Registry(Generic[T]):
         self._entries[name] = entry
         return entry
 
+    def remove(self, name: str) -> T:
+        """Take ``name`` out again (tests, or a user replacing a plugin)."""
+        entry = self.get(name)
+        del self._entries[name]
+        return entry
+
     def decorator(self, name: str) -> Callable[[T], T]:
         """``@registry.decorator("name")`` registers the decorated object and returns it."""
         return lambda entry: self.register(name, entry)

@@ -71,20 +71,38 @@ def _episode_key(r):
     return (r["method"], r["variant"], r["episode"])
 
 
+# Runs the sweep command, but hangs right after the second chunk is in the store, so the kill
+# always lands mid-sweep (no race against a poll, however fast the machine).
+HANG_AFTER_TWO_CHUNKS = """
+import pathlib, sys, time
+from saps_mjx import sweep
+from saps_mjx.cli import main
+write_chunk = sweep.Store.write_chunk
+def write_then_hang(store, index, rows):
+    write_chunk(store, index, rows)
+    if len(store.done_chunks()) == 2:
+        pathlib.Path(sys.argv[1]).write_text("two chunks written")
+        time.sleep(600)
+sweep.Store.write_chunk = write_then_hang
+sys.exit(main(sys.argv[2:]))
+"""
+
+
 def test_a_killed_sweep_resumes_without_losing_or_repeating_episodes(tmp_path):
     cfg = _write(tmp_path, SMALL)
-    store = tmp_path / "store"
+    store, marker = tmp_path / "store", tmp_path / "two-chunks"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, "-m", "saps_mjx.cli", "sweep", str(cfg), "--out", str(store),
-                             "--batch-size", "10", "--quiet"], cwd=ROOT, env=env,
+    proc = subprocess.Popen([sys.executable, "-c", HANG_AFTER_TWO_CHUNKS, str(marker), "sweep", str(cfg),
+                             "--out", str(store), "--batch-size", "10", "--quiet"], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240
-    while time.time() < deadline and len(list((store / "chunks").glob("chunk_*.csv"))) < 2:
+    deadline = time.time() + 300
+    while time.time() < deadline and not marker.exists() and proc.poll() is None:
         time.sleep(0.05)
+    assert marker.exists(), "the sweep never wrote two chunks"
     proc.send_signal(signal.SIGKILL)  # mid-sweep: no chance to clean up
     proc.wait()
     before = sweep.Store(store).done_chunks()
-    assert 2 <= len(before) < 9, before  # 84 episodes in chunks of 10
+    assert before == {0, 1}, before  # of 9 chunks: 84 episodes in chunks of 10
     assert not (store / "manifest.json").exists()  # an unfinished store never looks complete
 
     _, study = sweep.load(cfg)
