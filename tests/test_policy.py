@@ -3,11 +3,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx.policies import ScriptedPolicy, ScriptedPolicyParams, policy_params
+from saps_mjx.policies import (LearnedPolicy, LearnedPolicyParams, ScriptedPolicy, ScriptedPolicyParams,
+                               policy_params)
+from saps_mjx.policies.user import function_policy
 from scenes import get_scene
 from tests.helpers import rates, run, small_study
+from tests.policy_helpers import drive, fake_obs, replan_steps
 
 
+@pytest.mark.slow
 def test_policy_success_falls_with_perturbation_distance():
     scene = get_scene("pick")
     rows, _ = run(small_study(methods=("policy",), episodes=12))
@@ -29,20 +33,16 @@ def test_belief_is_exact_at_the_memorised_position_and_pulled_elsewhere():
     state = policy.init(params, jax.random.PRNGKey(3), None, variant)
     state = state.replace(pull=jnp.float32(1.0))
     train = jnp.asarray(variant["train_objects"])
-
-    class O:  # minimal observation: the belief only reads the object positions
-        pass
-    o = O()
-    o.tcp_pos = jnp.array([0.4, 0.3, 0.3])  # far from the box: the wrist camera does not see it
-    o.objects = jnp.asarray(scene.nominal_obj)[None]
+    far_tcp = [0.4, 0.3, 0.3]  # far from the box: the wrist camera does not see it
+    o = fake_obs(far_tcp, scene.nominal_obj)
     assert np.allclose(policy.belief(state, o, train, 0.06), scene.nominal_obj[None])
-    o.objects = (jnp.asarray(scene.nominal_obj) + jnp.array([0.0, -0.2, 0.0]))[None]
-    b = np.asarray(policy.belief(state, o, train, 0.06))[0]
+    moved = np.asarray(scene.nominal_obj) + np.array([0.0, -0.2, 0.0])
+    b = np.asarray(policy.belief(state, fake_obs(far_tcp, moved), train, 0.06))[0]
     # pulled 20% of the way back toward the memorised spot (pull 1/m x 0.2 m)
     assert b[1] == pytest.approx(-0.2 * 0.8 + scene.nominal_obj[1], abs=1e-6)
     # with the gripper right above the box the wrist camera sees it where it is
-    o.tcp_pos = o.objects[0] + jnp.array([0.02, 0.0, 0.1])
-    assert np.allclose(policy.belief(state, o, train, 0.06)[0], o.objects[0], atol=1e-6)
+    o = fake_obs(moved + np.array([0.02, 0.0, 0.1]), moved)
+    assert np.allclose(policy.belief(state, o, train, 0.06)[0], moved, atol=1e-6)
 
 
 def test_a_confused_policy_brought_to_the_instructed_object_takes_it():
@@ -53,30 +53,49 @@ def test_a_confused_policy_brought_to_the_instructed_object_takes_it():
     variant["task"] = {"object": np.array([0])}
     variant["policy_task"] = {"object": np.array([1])}   # trained to take another object
     state = policy.init(params, jax.random.PRNGKey(0), None, variant).replace(confused=jnp.bool_(True))
-
-    class O:
-        pass
-    o = O()
-    o.objects = jnp.array([[0.45, 0.0, 0.02], [0.45, -0.3, 0.02]])
-    o.tcp_pos = jnp.array([0.45, -0.3, 0.1])           # over the object it was trained on
-    assert bool(policy.steered(params, state, o, variant, 0))
-    o.tcp_pos = jnp.array([0.46, 0.01, 0.1])           # a human brought it over the instructed one
-    assert not bool(policy.steered(params, state, o, variant, 0))
+    objects = [[0.45, 0.0, 0.02], [0.45, -0.3, 0.02]]
+    over_trained = fake_obs([0.45, -0.3, 0.1], objects)      # over the object it was trained on
+    assert bool(policy.steered(params, state, over_trained, variant, 0))   # still confused
+    over_instructed = fake_obs([0.46, 0.01, 0.1], objects)   # a human brought it over the instructed one
+    assert not bool(policy.steered(params, state, over_instructed, variant, 0))
 
 
-def test_chunks_replan_every_exec_steps():
+STAGES = [0] * 7 + [1] * 8  # the task moves on to its next stage at step 7
+
+
+def _chunk_policy(kind, scene):
+    """A policy of each kind with a non-default ``exec_steps`` (and chunk length where it has one)."""
+    if kind == "scripted":
+        return ScriptedPolicy(scene), ScriptedPolicyParams(chunk_len=6, exec_steps=3)
+    if kind == "learned":
+        return LearnedPolicy(scene), LearnedPolicyParams(exec_steps=3)
+    ramp = lambda x, key: (x[0] + jnp.arange(6.0))[:, None] * jnp.ones(7)  # a chunk that says when it was made
+    return function_policy("ramp", ramp, chunk_len=6)(scene), LearnedPolicyParams(exec_steps=3)
+
+
+@pytest.mark.parametrize("kind", ["scripted", "learned", "function"])
+def test_chunks_replan_every_exec_steps_and_at_a_new_stage(kind):
     scene = get_scene("pick")
-    policy = ScriptedPolicy(scene)
-    params = ScriptedPolicyParams(chunk_len=10, exec_steps=5)
-    rows, _ = run(small_study(methods=("policy",), variants=("nominal",), episodes=2))
-    assert all(r["success"] for r in rows)
-    state = policy.init(params, jax.random.PRNGKey(0), None, scene.variants[0].params)
-    assert int(state.index) == params.exec_steps  # first act() replans
-    assert state.chunk.shape == (10, 7)
+    policy, params = _chunk_policy(kind, scene)
+    variant = scene.variants[0].params
+    # the gripper drifts across the table, so every new chunk differs from the last
+    observations = [fake_obs([0.30 + 0.01 * t, 0.20 - 0.005 * t, 0.30], scene.nominal_obj) for t in range(len(STAGES))]
+    chunks, actions = drive(policy, params, variant, observations, STAGES)
+    planned = replan_steps(params.exec_steps, STAGES)
+    assert planned == [0, 3, 6, 7, 10, 13]
+    start = np.asarray(policy.init(params, jax.random.PRNGKey(0), observations[0], variant).chunk)
+    before = np.concatenate([start[None], chunks[:-1]])
+    assert [t for t in range(len(STAGES)) if not np.array_equal(chunks[t], before[t])] == planned
+    for t in range(len(STAGES)):  # each step executes the next action of the latest chunk
+        np.testing.assert_array_equal(actions[t], chunks[t][t - max(p for p in planned if p <= t)])
+    if kind != "learned":
+        assert chunks.shape[1] == 6
 
 
-def test_unknown_policy_parameter_is_refused():
-    with pytest.raises(ValueError, match=r"^policy\.bogus: unknown parameter"):
+def test_policy_params_take_overrides_and_refuse_unknown_ones():
+    assert policy_params("scripted", exec_steps=3, speed=0.1) == ScriptedPolicyParams(exec_steps=3, speed=0.1)
+    assert policy_params("learned") == LearnedPolicyParams()
+    with pytest.raises(ValueError, match=r"^policy\.bogus: unknown parameter; allowed: .*exec_steps"):
         policy_params("scripted", bogus=1)
-    with pytest.raises(ValueError, match=r"^policy: unknown policy"):
+    with pytest.raises(ValueError, match=r"^policy: unknown policy 'nope'; choose one of scripted, learned"):
         policy_params("nope")

@@ -1,4 +1,4 @@
-"""Stand-ins for a frozen pretrained policy (a VLA such as pi0.5).
+"""A scripted stand-in for a frozen pretrained policy (a VLA such as pi0.5).
 
 :class:`ScriptedPolicy` is competent in its training distribution and brittle outside it, the way the
 SAPS paper describes pi0.5 on LIBERO: it acts as though objects were near where they were during
@@ -19,24 +19,19 @@ LIBERO's normalised action space; with a faster policy, an equal blend (alpha = 
 overpower a confidently wrong policy, which is what an earlier version of this stand-in showed.
 Setting ``near_sight_m = rebind_m = 0`` and ``speed = 0.3`` gives that unsteerable policy back.
 
-It emits action chunks: every ``exec_steps``
+It emits action chunks (:class:`saps_mjx.policies.base.ChunkPolicy`): every ``exec_steps``
 control steps it predicts ``chunk_len`` actions open-loop from its current belief and executes the
 first ``exec_steps``.
-
-A policy is a small object with ``init(params, key, obs, variant) -> state`` and
-``act(params, state, obs, key, variant, stage) -> (state, a_policy)``; params are a pytree so that
-sweeps vmap.
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from saps_mjx.geometry import toward
+from saps_mjx.policies.base import ChunkPolicy
 from scenes.base import Obs, Phase, stage_row
 
 
@@ -66,14 +61,11 @@ class ChunkState:
     failures_seen: jax.Array
 
 
-class ScriptedPolicy:
+class ScriptedPolicy(ChunkPolicy):
     """Brittle scripted policy around the scene's expert machine (see module docstring)."""
 
     name = "scripted"
     Params = ScriptedPolicyParams
-
-    def __init__(self, scene):
-        self.scene = scene
 
     def init(self, params: ScriptedPolicyParams, key: jax.Array, obs: Obs, variant: dict) -> ChunkState:
         k_pull, k_noise, k_conf = jax.random.split(key, 3)
@@ -114,7 +106,11 @@ class ScriptedPolicy:
         true_row, train_row = stage_row(variant["task"], stage), stage_row(variant["policy_task"], stage)
         return jax.tree.map(lambda a, b: jnp.where(state.confused, b, a), true_row, train_row)
 
-    def plan(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs, variant: dict, stage) -> ChunkState:
+    def planned_stage(self, state: ChunkState) -> jax.Array:
+        return state.phase.stage
+
+    def plan(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs, key, variant: dict,
+             stage) -> ChunkState:
         """Predict a new chunk: open-loop saturated-P motion toward the current subgoal."""
         state = state.replace(confused=self.steered(params, state, obs, variant, stage))
         phase, target, grip = self.scene.expert(state.phase.follow(stage), obs,
@@ -133,72 +129,3 @@ class ScriptedPolicy:
                                  jnp.full((params.chunk_len, 1), grip)], axis=-1)
         return state.replace(chunk=chunk, index=jnp.int32(0), phase=phase, pull=pull,
                              failures_seen=phase.failures)
-
-    def act(self, params: ScriptedPolicyParams, state: ChunkState, obs: Obs, key: jax.Array, variant: dict,
-            stage):
-        # A new stage is a new instruction: replan at once rather than finish the old chunk.
-        replan = (state.index >= params.exec_steps) | (state.phase.stage != stage)
-        state = jax.lax.cond(replan, lambda s: self.plan(params, s, obs, variant, stage), lambda s: s, state)
-        action = state.chunk[state.index]
-        return state.replace(index=state.index + 1), action
-
-
-from saps_mjx.learned import LearnedPolicy, LearnedPolicyParams, LearnedState, features  # noqa: E402
-
-
-class FunctionPolicy:
-    """A user's JAX policy ``fn(observation, key) -> (chunk_len, 7)`` run in chunks (see register_policy).
-
-    ``observation`` is :func:`saps_mjx.learned.features` of the current state and task stage.
-    """
-
-    Params = LearnedPolicyParams
-    fn = staticmethod(lambda x, key: jnp.zeros((10, 7)))
-    chunk_len = 10
-
-    def __init__(self, scene):
-        self.scene = scene
-
-    def init(self, params, key, obs: Obs, variant: dict) -> LearnedState:
-        return LearnedState(chunk=jnp.zeros((self.chunk_len, 7)), index=jnp.int32(params.exec_steps),
-                            stage=jnp.int32(0))
-
-    def act(self, params, state: LearnedState, obs: Obs, key, variant: dict, stage):
-        replan = (state.index >= params.exec_steps) | (state.stage != stage)
-        x = features(obs, stage_row(variant["task"], stage))
-        state = jax.lax.cond(replan, lambda s: LearnedState(chunk=self.fn(x, key).reshape(self.chunk_len, 7),
-                                                            index=jnp.int32(0), stage=jnp.asarray(stage, jnp.int32)),
-                             lambda s: s, state)
-        return state.replace(index=state.index + 1), state.chunk[state.index]
-
-
-POLICIES = {"scripted": ScriptedPolicy, "learned": LearnedPolicy}
-
-
-def register_policy(name: str, fn, chunk_len: int = 10) -> None:
-    """Make ``fn(observation, key) -> (chunk_len, 7) action chunk`` available as policy ``name``.
-
-    Actions are (vx, vy, vz, wx, wy, wz, gripper) with gripper 0 open .. 1 closed; the first
-    ``exec_steps`` (a policy parameter, default 5) of each chunk are executed before replanning.
-    """
-    if not callable(fn):
-        raise ValueError(f"policy {name!r}: fn must be callable, got {type(fn).__name__}")
-    POLICIES[name] = type(f"FunctionPolicy_{name}", (FunctionPolicy,),
-                          {"name": name, "fn": staticmethod(fn), "chunk_len": int(chunk_len)})
-
-
-def get_policy(name: str, scene):
-    if name not in POLICIES:
-        raise ValueError(f"policy: unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
-    return POLICIES[name](scene)
-
-
-def policy_params(name: str, **overrides):
-    if name not in POLICIES:
-        raise ValueError(f"policy: unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
-    cls = POLICIES[name].Params
-    fields = {f.name for f in dataclasses.fields(cls)}
-    for k in overrides:
-        if k not in fields:
-            raise ValueError(f"policy.{k}: unknown parameter; allowed: {', '.join(sorted(fields))}")
-    return cls(**overrides)

@@ -1,0 +1,48 @@
+"""Stand-ins for a frozen pretrained policy (a VLA such as pi0.5), by name.
+
+- :mod:`~saps_mjx.policies.base`: the protocol, the action-chunk loop and the observation features;
+- :mod:`~saps_mjx.policies.scripted`: ``scripted``, brittle and steerable around the scene's expert;
+- :mod:`~saps_mjx.policies.learned`: ``learned``, the shipped behaviour-cloned MLP and its weights;
+- :mod:`~saps_mjx.policies.user`: a user's JAX function as a policy (:func:`register_policy`).
+
+Training the learned policy lives above this package, in :mod:`saps_mjx.training`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from saps_mjx.policies.base import ChunkPolicy, Policy, features
+from saps_mjx.policies.learned import (ChunkMLP, LearnedPolicy, LearnedPolicyParams, LearnedState, load_bundle,
+                                       save_bundle, weights_path)
+from saps_mjx.policies.scripted import ChunkState, ScriptedPolicy, ScriptedPolicyParams
+from saps_mjx.policies.user import FunctionPolicy, function_policy
+from saps_mjx.registry import Registry
+
+POLICIES: Registry[type[Policy]] = Registry("policy")
+POLICIES.register("scripted", ScriptedPolicy)
+POLICIES.register("learned", LearnedPolicy)
+
+
+def register_policy(name: str, fn, chunk_len: int = 10) -> None:
+    """Make ``fn(observation, key) -> (chunk_len, 7) action chunk`` available as policy ``name``
+    (see :func:`saps_mjx.policies.user.function_policy`); registering a name again replaces it."""
+    POLICIES.register(name, function_policy(name, fn, chunk_len), replace=True)
+
+
+def get_policy(name: str, scene) -> Policy:
+    return POLICIES.get(name)(scene)
+
+
+def policy_params(name: str, **overrides):
+    cls = POLICIES.get(name).Params
+    fields = {f.name for f in dataclasses.fields(cls)}
+    for k in overrides:
+        if k not in fields:
+            raise ValueError(f"policy.{k}: unknown parameter; allowed: {', '.join(sorted(fields))}")
+    return cls(**overrides)
+
+
+__all__ = ["POLICIES", "ChunkMLP", "ChunkPolicy", "ChunkState", "FunctionPolicy", "LearnedPolicy",
+           "LearnedPolicyParams", "LearnedState", "Policy", "ScriptedPolicy", "ScriptedPolicyParams", "features",
+           "get_policy", "load_bundle", "policy_params", "register_policy", "save_bundle", "weights_path"]
