@@ -4,7 +4,7 @@
   paper's five methods (policy, teleop, takeover, blending, cosine), 10 episodes per cell (the paper's
   n = 10 per subtask); per-subtask success, EE path, time, human %.
 - ``calvin-chains``: the five-subtask chains in layout D with policy, teleop and cosine (the paper's
-  Table), 10 episodes per chain; summarise with :func:`saps_mjx.chains.chain_table`.
+  Table), 10 episodes per chain; summarise with :func:`saps_mjx.statistics.chains.chain_table`.
 """
 
 from __future__ import annotations

@@ -88,7 +88,7 @@ def study_from_args(args):
 def cmd_run(args, argv) -> int:
     from saps_mjx.evaluate import run_study
     from saps_mjx.files import check_writable_dir, write_csv, write_json
-    from saps_mjx.report import chain_section, format_summary_table, write_report
+    from saps_mjx.reports.run_report import chain_section, format_summary_table, write_report
 
     study = study_from_args(args)
     out = check_writable_dir(args.out or os.path.join("results", study.name))
@@ -113,7 +113,7 @@ def cmd_run(args, argv) -> int:
         err.print(text)
     for t in result["tests"]:
         err.print(f"  {t['method']:>10} vs {t['baseline']}: success {t['success_rate']:.1%} vs "
-                  f"{t['baseline_success_rate']:.1%}, McNemar one-sided p = {t['mcnemar_p_greater']:.2g}")
+                  f"{t['baseline_success_rate']:.1%}, McNemar one-sided p = {t['success_p_greater']:.2g}")
     err.print(f"backend {info['backend']}, {info['episodes_total']} episodes in {info['wall_s']:.1f} s "
               f"(compile {info['compile_s']:.1f} s). Results: {out}/report.md")
     return 0

@@ -253,8 +253,8 @@ def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = No
 
 def write_reports(root, rows: list[dict], manifest: dict, budget: float) -> dict:
     """The per-variant run report (``per-variant/``) and the sweep report with its recommendation."""
-    from saps_mjx.report import write_report
-    from saps_mjx.sweep_report import write_sweep_report
+    from saps_mjx.reports.run_report import write_report
+    from saps_mjx.reports.sweep_report import write_sweep_report
 
     write_report(pathlib.Path(root) / "per-variant", rows, manifest)
     return write_sweep_report(root, rows, manifest, budget=budget)

@@ -2,7 +2,8 @@
 
 import pytest
 
-from saps_mjx.chains import attempted, chain_table, format_chain_table
+from saps_mjx.reports.run_report import chain_section, format_chain_table
+from saps_mjx.statistics.chains import attempted, chain_table
 
 
 def _row(method, done, steps=100, path=1.0, human=0.0, n=5):
@@ -48,3 +49,9 @@ def test_format_has_the_paper_columns():
     for col in ("ST-SR", "Mean/5", "ST-1", "ST-5", "EE path", "Timesteps", "Human %"):
         assert col in head
     assert "75.00%" in line and "3.000" in line and "50.00%" in line
+
+
+def test_chain_section_only_for_five_subtask_chains():
+    assert chain_section([_row("policy", 1, n=2)]) == []
+    title, table, legend = chain_section([_row("policy", 1, n=2), _row("policy", 4)])
+    assert "CALVIN" in title and table.splitlines()[2].startswith("| policy | 1 |") and "ST-SR" in legend

@@ -38,11 +38,23 @@ def test_unwritable_output_folder(tmp_path, capsys):
     assert rc == 2 and "--out" in err and len(err.splitlines()) == 1
 
 
-def test_list_names_scenes_methods_operators(capsys):
+def test_list_prints_every_registry_one_unwrapped_line_per_entry(capsys):
+    from experiments import STUDIES
+    from operators import OPERATORS, operator_blocks
+    from operators.populations import POPULATIONS
+    from saps_mjx.arbitration import METHODS
+    from saps_mjx.policies import POLICIES
+    from scenes import SCENES
+
     assert main(["list"]) == 0
-    text = capsys.readouterr().out
-    for word in ("pick", "nominal", "libero-distance", "cosine", "takeover", "goal-directed", "scripted"):
-        assert word in text
+    lines = capsys.readouterr().out.splitlines()  # captured, i.e. piped: nothing may wrap
+    names = [*SCENES, *STUDIES, *METHODS, *OPERATORS, *POPULATIONS, *POLICIES, "mujoco", "mjx",
+             *(name for names in operator_blocks().values() for name in names)]
+    for name in names:
+        assert any(line.strip() == name or line.strip().startswith(f"{name}:") or f" {name}," in line
+                   or line.rstrip().endswith(f" {name}") for line in lines), name
+    long_description = next(line for line in lines if line.strip().startswith("libero-distance:"))
+    assert long_description.rstrip().endswith("cosine]")  # the whole description on one line
 
 
 def test_run_writes_a_complete_results_folder(tmp_path, capsys):
@@ -69,11 +81,11 @@ def test_a_failed_rewrite_leaves_no_manifest(tmp_path, monkeypatch, capsys):
     argv = ["run", "--episodes", "1", "--methods", "policy", "--variants", "nominal", "--out", str(out), "--quiet"]
     assert main(argv) == 0 and (out / "manifest.json").exists()
 
-    import saps_mjx.report
+    from saps_mjx.reports import run_report
 
     def broken(*a, **k):
         raise OSError("disk full")
-    monkeypatch.setattr(saps_mjx.report, "write_report", broken)
+    monkeypatch.setattr(run_report, "write_report", broken)
     with pytest.raises(OSError):
         main(argv)
     assert not (out / "manifest.json").exists()  # the folder no longer claims to be complete

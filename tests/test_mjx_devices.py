@@ -12,7 +12,7 @@ import pytest
 
 from experiments import get_study
 from saps_mjx.evaluate import run_study
-from saps_mjx.stats import summarize_methods
+from saps_mjx.statistics.summaries import summarize_methods
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EPISODES = 2  # per cell: 5 methods x 10 variants x 2 = 100 episodes

@@ -8,8 +8,9 @@ import warnings
 
 import pytest
 
-from saps_mjx import files, sweep_report
-from tests.test_analysis import K_VALUES, TYPES, synthetic_sweep
+from saps_mjx import files
+from saps_mjx.reports import sweep_report
+from tests.sweep_helpers import K_VALUES, TYPES, synthetic_sweep
 
 MANIFEST = {"sweep": "k-eps-grid", "seed": 7}
 EXPECTED_PNGS = {"sweep_k.png", "sweep_eps.png", "heatmap_cosine_k_x_eps.png", "pareto.png", "operator_types.png"}

@@ -1,24 +1,22 @@
-"""Run report: summary.csv, a success-vs-distance plot and report.md, all written atomically.
-
-The plot uses matplotlib's object API on an Agg canvas (no pyplot), so it never touches the
-process-wide backend or needs a display, and is rendered to bytes before anything is written.
-"""
+"""A run's report: summary.csv, a success-vs-distance plot and report.md, all written atomically."""
 
 from __future__ import annotations
 
-import io as _bytesio
-import math
-from typing import Any
-
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from rich.table import Table
 
-from saps_mjx import files, stats
+from saps_mjx import files
+from saps_mjx.reports.figures import ERRORBAR_STYLE, SUCCESS_LABEL, new_figure, png_bytes, success_points, tally
+from saps_mjx.reports.tables import fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
+from saps_mjx.statistics.chains import N_POSITIONS, chain_table
+from saps_mjx.statistics.comparisons import compare_with_baseline
+from saps_mjx.statistics.rows import is_finite
+from saps_mjx.statistics.summaries import summarize_methods, summarize_variants
+from saps_mjx.statistics.trends import distance_trends
 
 SUMMARY_CSV = "summary.csv"
 PLOT_PNG = "success_vs_distance.png"
 REPORT_MD = "report.md"
+BASELINE = "policy"  # every method is tested against policy-only, as in the SAPS paper
 
 # summary.csv leads with what a reader looks at first; every other summary key follows.
 LEAD_COLUMNS = [
@@ -27,59 +25,12 @@ LEAD_COLUMNS = [
 ]
 
 
-# ---------------------------------------------------------------- formatting helpers
-
-
-def _finite(x: Any) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)
-
-
-def fmt_p(p: float) -> str:
-    """p-value as ``3.9e-02``; ``n/a`` when undefined."""
-    return f"{p:.1e}" if _finite(p) else "n/a"
-
-
-def fmt_num(x: float, digits: int = 2) -> str:
-    return f"{x:.{digits}f}" if _finite(x) else "n/a"
-
-
-def fmt_pct(x: float) -> str:
-    return f"{100 * x:.1f}%" if _finite(x) else "n/a"
-
-
-def fmt_success(s: dict) -> str:
-    """``85.0% [62.1, 96.8]``: success rate with its Wilson interval, in percent."""
-    lo, hi = s["success_ci_low"], s["success_ci_high"]
-    ci = f"[{100 * lo:.1f}, {100 * hi:.1f}]" if _finite(lo) and _finite(hi) else "[n/a]"
-    return f"{fmt_pct(s['success_rate'])} {ci}"
-
-
-def _md_cell(x: Any) -> str:
-    # A "|" in a method or variant name would otherwise split the markdown cell.
-    return str(x).replace("|", "\\|")
-
-
-def md_table(header: list[str], rows: list[list[Any]]) -> str:
-    """A GitHub-flavoured markdown table."""
-    lines = ["| " + " | ".join(_md_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
-def _unique(values) -> list:
-    return list(dict.fromkeys(values))
-
-
 # ---------------------------------------------------------------- tables
 
 
 def _summary_cells(s: dict) -> list[str]:
-    return [
-        fmt_success(s),
-        fmt_pct(s["intervention_rate"]),
-        fmt_num(s["completion_time_s"]),
-        fmt_num(s["ee_path_m"], 3),
-    ]
+    return [fmt_ci_pct(s), fmt_pct(s["intervention_rate"]), fmt_num(s["completion_time_s"]),
+            fmt_num(s["ee_path_m"], 3)]
 
 
 def summary_markdown(summary: list[dict]) -> str:
@@ -106,11 +57,9 @@ def tests_markdown(tests: list[dict]) -> str:
               "variant Wilcoxon p (better)", "note"]
     rows = [
         [t["scene"], t["method"], t["n_pairs"], fmt_pct(t["success_rate"]),
-         f"{fmt_pct(t['baseline_success_rate'])} ({t['baseline']})",
-         f"{100 * t['success_diff']:+.1f} pp" if _finite(t["success_diff"]) else "n/a",
-         f"{t['mcnemar_b']} / {t['mcnemar_c']}", fmt_p(t["mcnemar_p"]), fmt_p(t["mcnemar_p_greater"]),
-         fmt_num(t["time_median_diff_s"]), fmt_p(t["time_wilcoxon_p"]),
-         fmt_p(t["variant_wilcoxon_p_greater"]), t["note"]]
+         f"{fmt_pct(t['baseline_success_rate'])} ({t['baseline']})", fmt_signed_pp(t["success_diff"]),
+         f"{t['mcnemar_b']} / {t['mcnemar_c']}", fmt_p(t["success_p"]), fmt_p(t["success_p_greater"]),
+         fmt_num(t["time_median_diff"]), fmt_p(t["time_p"]), fmt_p(t["variant_p_greater"]), t["note"]]
         for t in tests
     ]
     return md_table(header, rows)
@@ -118,8 +67,29 @@ def tests_markdown(tests: list[dict]) -> str:
 
 def trends_markdown(trends: list[dict]) -> str:
     header = ["scene", "method", "variants", "Pearson r", "p (two-sided)"]
-    rows = [[t["scene"], t["method"], t["n_variants"], fmt_num(t["r"], 3), fmt_p(t["p"])] for t in trends]
+    rows = [[t["scene"], t["method"], t["n_variants"], fmt_num(t["pearson_r"], 3), fmt_p(t["pearson_p"])]
+            for t in trends]
     return md_table(header, rows)
+
+
+def format_chain_table(table: list[dict]) -> str:
+    """The CALVIN chain columns as markdown, in the paper's column order."""
+    header = ["Method", "Chains", "ST-SR", "Mean/5", *(f"ST-{k}" for k in range(1, N_POSITIONS + 1)),
+              "EE path (m)", "Timesteps", "Human %"]
+    rows = [[t["method"], t["chains"], f"{100 * t['st_sr']:.2f}%", f"{t['mean_completed']:.3f}",
+             *(f"{100 * t[f'st_{k}']:.2f}%" for k in range(1, N_POSITIONS + 1)),
+             f"{t['ee_path_m']:.3f}", f"{t['timesteps']:.1f}", f"{t['human_pct']:.2f}%"] for t in table]
+    return md_table(header, rows)
+
+
+def chain_section(rows: list[dict]) -> list[str]:
+    """The paper's CALVIN long-horizon table, when the episodes include five-subtask chains."""
+    chains = [r for r in rows if int(r.get("n_stages", 1)) == N_POSITIONS]
+    if not chains:
+        return []
+    return ["## Long-horizon chains (CALVIN columns)", format_chain_table(chain_table(chains)),
+            "ST-SR: subtasks succeeded / attempted; Mean/5: subtasks completed per chain; ST-k: chains "
+            "that completed at least k subtasks; EE path and timesteps per attempted subtask."]
 
 
 def format_summary_table(summary: list[dict]) -> Table:
@@ -127,17 +97,15 @@ def format_summary_table(summary: list[dict]) -> Table:
 
     A scene column is added only when the summary spans several scenes.
     """
-    several_scenes = len(_unique(s["scene"] for s in summary)) > 1
+    several_scenes = len(unique(s["scene"] for s in summary)) > 1
     table = Table(title="success by variant")
     if several_scenes:
         table.add_column("scene")
     table.add_column("variant")
     table.add_column("distance (m)", justify="right")
     table.add_column("method")
-    table.add_column("success [95% CI]", justify="right")
-    table.add_column("intervention", justify="right")
-    table.add_column("time (s)", justify="right")
-    table.add_column("path (m)", justify="right")
+    for name in ("success [95% CI]", "intervention", "time (s)", "path (m)"):
+        table.add_column(name, justify="right")
     for s in summary:
         cells = [str(s["variant"]), fmt_num(s["distance_m"], 3), str(s["method"]), *_summary_cells(s)]
         table.add_row(*([str(s["scene"])] if several_scenes else []), *cells)
@@ -147,72 +115,52 @@ def format_summary_table(summary: list[dict]) -> Table:
 # ---------------------------------------------------------------- plot
 
 
-def _curve(summary: list[dict], scene: str, method: str) -> tuple[list[float], list[float], list[float], list[float]]:
-    """(distance, rate, lower err, upper err) for one method, pooling variants of equal distance.
-
-    Several variants may share a distance (different directions); pooling their episodes gives
-    one point per distance instead of a zig-zag line.
-    """
-    counts: dict[float, list[int]] = {}
-    for s in summary:
-        if s["scene"] == scene and s["method"] == method and _finite(s["distance_m"]):
-            c = counts.setdefault(float(s["distance_m"]), [0, 0])
-            c[0] += s["successes"]
-            c[1] += s["episodes"]
-    xs, ys, lo, hi = [], [], [], []
-    for d in sorted(counts):
-        k, n = counts[d]
-        low, high = stats.wilson_interval(k, n)
-        xs.append(d)
-        ys.append(k / n)
-        lo.append(k / n - low)
-        hi.append(high - k / n)
-    return xs, ys, lo, hi
-
-
 def plot_success_vs_distance(summary: list[dict]) -> bytes:
-    """PNG bytes: success rate vs perturbation distance, one line per method, one panel per scene."""
-    scenes = _unique(s["scene"] for s in summary) or ["(no episodes)"]
-    methods = _unique(s["method"] for s in summary)
-    fig = Figure(figsize=(5.5 * len(scenes), 4.2), dpi=150, layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(1, len(scenes), sharey=True, squeeze=False)[0]
-    distances = sorted({float(s["distance_m"]) for s in summary if _finite(s["distance_m"])})
+    """PNG bytes: success rate vs perturbation distance, one line per method, one panel per scene.
+
+    Variants of equal distance (different directions) are pooled into one point, so a method
+    draws one line instead of a zig-zag.
+    """
+    scenes = unique(s["scene"] for s in summary) or ["(no episodes)"]
+    methods = unique(s["method"] for s in summary)
+    fig, axes = new_figure(5.5 * len(scenes), 4.2, ncols=len(scenes), dpi=150, sharey=True)
+    distances = sorted({float(s["distance_m"]) for s in summary if is_finite(s["distance_m"])})
     gaps = [b - a for a, b in zip(distances, distances[1:])]
     # Shift methods sideways a little so their error bars do not sit on top of each other.
     dodge = 0.12 * min(gaps) / max(len(methods), 1) if gaps else 0.0
     for ax, scene in zip(axes, scenes):
         for i, method in enumerate(methods):
-            xs, ys, lo, hi = _curve(summary, scene, method)
-            if not xs:
+            counts: dict[float, tuple[int, int]] = {}
+            for s in summary:
+                if s["scene"] == scene and s["method"] == method and is_finite(s["distance_m"]):
+                    tally(counts, float(s["distance_m"]), s["successes"], s["episodes"])
+            if not counts:
                 continue
+            xs, ys, yerr = success_points(counts)
             shift = dodge * (i - (len(methods) - 1) / 2)
-            ax.errorbar([x + shift for x in xs], ys, yerr=[lo, hi], marker="o", ms=4, capsize=3,
-                        lw=1.5, label=method)
+            ax.errorbar([x + shift for x in xs], ys, yerr=yerr, label=method, **ERRORBAR_STYLE)
         ax.set_title(scene)
         ax.set_xlabel("perturbation distance (m)")
         ax.set_ylim(-0.03, 1.03)
         ax.grid(True, alpha=0.3)
         if methods:
             ax.legend(fontsize="small", title="method")
-    axes[0].set_ylabel("success rate (Wilson 95% CI)")
-    buf = _bytesio.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
+    axes[0].set_ylabel(SUCCESS_LABEL)
+    return png_bytes(fig)
 
 
 # ---------------------------------------------------------------- report
 
 
 def _run_description(manifest: dict, summary: list[dict], n_rows: int) -> str:
-    scenes = _unique(s["scene"] for s in summary)
-    methods = _unique(s["method"] for s in summary)
-    variants = _unique(s["variant"] for s in summary)
+    scenes = unique(s["scene"] for s in summary)
+    methods = unique(s["method"] for s in summary)
+    variants = unique(s["variant"] for s in summary)
     # Fall back to what the data shows when the manifest does not say.
     episodes = manifest.get("episodes", max((s["episodes"] for s in summary), default=0))
     wall, compile_s = manifest.get("wall_s"), manifest.get("compile_s")
-    timing = f"wall time {fmt_num(wall, 1)} s" if _finite(wall) else "wall time not recorded"
-    if _finite(compile_s):
+    timing = f"wall time {fmt_num(wall, 1)} s" if is_finite(wall) else "wall time not recorded"
+    if is_finite(compile_s):
         timing += f" (of which {fmt_num(compile_s, 1)} s compiling)"
     return (
         f"Study **{manifest.get('study', 'unnamed')}** on scene{'s' if len(scenes) != 1 else ''} "
@@ -232,18 +180,6 @@ HOW_TO_READ = (
     "minus policy-only (negative = faster). Intervals are Wilson 95% intervals; p-values are not "
     "corrected for multiple comparisons."
 )
-
-
-def chain_section(rows: list[dict]) -> list[str]:
-    """The paper's CALVIN long-horizon table, when the episodes include five-subtask chains."""
-    from saps_mjx.chains import N_POSITIONS, chain_table, format_chain_table
-
-    chains = [r for r in rows if int(r.get("n_stages", 1)) == N_POSITIONS]
-    if not chains:
-        return []
-    return ["## Long-horizon chains (CALVIN columns)", format_chain_table(chain_table(chains)),
-            "ST-SR: subtasks succeeded / attempted; Mean/5: subtasks completed per chain; ST-k: chains "
-            "that completed at least k subtasks; EE path and timesteps per attempted subtask."]
 
 
 def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tests: list[dict],
@@ -270,17 +206,17 @@ def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tes
 def write_report(out_dir, rows: list[dict], manifest: dict) -> dict:
     """Write summary.csv, success_vs_distance.png and report.md into ``out_dir``.
 
-    Returns ``{"summary", "pooled", "tests", "trends", "files"}`` for the CLI to print.
+    Returns ``{"summary", "pooled", "tests", "trends", "files"}`` for the CLI to print; ``tests``
+    are :func:`~saps_mjx.statistics.comparisons.compare_with_baseline` rows per scene against
+    policy-only (time is the one metric compared, plus the test across variants), ``trends`` are
+    :func:`~saps_mjx.statistics.trends.distance_trends` rows per (scene, method).
     """
     out = files.check_writable_dir(out_dir)
-    summary = stats.summarize(rows)
-    pooled = stats.summarize_methods(rows)
-    tests = stats.paired_tests(rows, baseline="policy")
-    trends = [
-        stats.distance_trend(summary, method, scene=scene)
-        for scene in _unique(s["scene"] for s in summary)
-        for method in _unique(s["method"] for s in summary if s["scene"] == scene)
-    ]
+    summary = summarize_variants(rows)
+    pooled = summarize_methods(rows)
+    tests = compare_with_baseline(rows, BASELINE, label="method", within=("scene",),
+                                  metrics={"time": "completion_time_s"}, by_variant=True)
+    trends = distance_trends(rows, label="method", within=("scene",))
 
     columns = LEAD_COLUMNS + [c for c in (summary[0] if summary else {}) if c not in LEAD_COLUMNS]
     paths = [out / SUMMARY_CSV, out / PLOT_PNG, out / REPORT_MD]

@@ -1,4 +1,4 @@
-"""Report: files written, CSV shape, markdown content and the PNG."""
+"""Run report: files written, CSV shape, markdown content and the PNG."""
 
 from __future__ import annotations
 
@@ -6,7 +6,10 @@ import random
 
 from rich.console import Console
 
-from saps_mjx import files, report
+from saps_mjx import files
+from saps_mjx.reports import run_report as report
+from saps_mjx.reports import tables
+from saps_mjx.statistics.summaries import summarize_variants
 
 METHODS = ["policy", "takeover", "cosine"]
 VARIANTS = [("nominal", 0.0), ("d0.08", 0.08)]
@@ -62,6 +65,13 @@ def test_report_md_content(tmp_path):
     assert "one-sided" in md
 
 
+def test_operator_types_pair_within_their_type(tmp_path):
+    # A sweep's rows repeat episode indices per operator type; each type pairs with itself.
+    rows = [{**r, "operator_type": t} for t in ("expert", "novice") for r in synthetic_rows()]
+    result = report.write_report(tmp_path, rows, MANIFEST)
+    assert [t["n_pairs"] for t in result["tests"]] == [2 * 10 * len(VARIANTS)] * 2
+
+
 def test_png_is_real(tmp_path):
     report.write_report(tmp_path, synthetic_rows(scenes=("lift", "push")), MANIFEST)
     png = (tmp_path / "success_vs_distance.png").read_bytes()
@@ -77,15 +87,17 @@ def test_empty_run_and_sparse_manifest(tmp_path):
 
 
 def test_formatting():
-    assert report.fmt_p(0.0390625) == "3.9e-02"
-    assert report.fmt_p(float("nan")) == "n/a"
-    s = {"success_rate": 0.85, "success_ci_low": 0.621, "success_ci_high": 0.968}
-    assert report.fmt_success(s) == "85.0% [62.1, 96.8]"
-    assert report.md_table(["a|b"], [[1]]) == "| a\\|b |\n|---|\n| 1 |"
+    assert tables.fmt_p(0.0390625) == "3.9e-02"
+    assert tables.fmt_p(float("nan")) == "n/a"
+    assert tables.fmt_signed_pp(0.23) == "+23.0 pp" and tables.fmt_signed_pp(float("nan")) == "n/a"
+    s = {"success_rate": 0.85, "success_ci_low": 0.621, "success_ci_high": 0.968, "completion_time_s": 6.3}
+    assert tables.fmt_ci_pct(s) == "85.0% [62.1, 96.8]"
+    assert tables.fmt_ci_num(s, "completion_time_s") == "6.30 [n/a]"
+    assert tables.md_table(["a|b"], [[1]]) == "| a\\|b |\n|---|\n| 1 |"
 
 
 def test_format_summary_table_renders():
-    result_summary = report.stats.summarize(synthetic_rows())
+    result_summary = summarize_variants(synthetic_rows())
     table = report.format_summary_table(result_summary)
     assert [c.header for c in table.columns] == ["variant", "distance (m)", "method", "success [95% CI]",
                                                   "intervention", "time (s)", "path (m)"]

@@ -15,7 +15,9 @@ row's ``stages_done`` (subtasks completed, 0..n_stages) and ``n_stages``:
 
 from __future__ import annotations
 
-N_POSITIONS = 5
+from saps_mjx.statistics.rows import group_rows
+
+N_POSITIONS = 5  # subtasks per chain in the paper's CALVIN evaluation
 
 
 def attempted(row: dict) -> int:
@@ -41,21 +43,4 @@ def _method_row(method: str, rows: list[dict]) -> dict:
 
 def chain_table(rows: list[dict]) -> list[dict]:
     """One dict of the paper's CALVIN columns per method, in the order methods first appear."""
-    by_method: dict[str, list[dict]] = {}
-    for r in rows:
-        by_method.setdefault(r["method"], []).append(r)
-    return [_method_row(m, rs) for m, rs in by_method.items()]
-
-
-def format_chain_table(table: list[dict]) -> str:
-    """The table as markdown, in the paper's column order."""
-    head = ("| Method | Chains | ST-SR | Mean/5 | " + " | ".join(f"ST-{k}" for k in range(1, N_POSITIONS + 1))
-            + " | EE path (m) | Timesteps | Human % |")
-    sep = "|" + "---|" * (9 + N_POSITIONS - 2)
-    lines = [head, sep]
-    for t in table:
-        cells = [t["method"], str(t["chains"]), f"{100 * t['st_sr']:.2f}%", f"{t['mean_completed']:.3f}"]
-        cells += [f"{100 * t[f'st_{k}']:.2f}%" for k in range(1, N_POSITIONS + 1)]
-        cells += [f"{t['ee_path_m']:.3f}", f"{t['timesteps']:.1f}", f"{t['human_pct']:.2f}%"]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return [_method_row(m, rs) for m, rs in group_rows(rows, lambda r: r["method"]).items()]

@@ -1,28 +1,27 @@
-"""Sweep report: sweep_summary.csv, PNGs over the swept parameters and report.md with advice.
+"""A sweep's report: sweep_summary.csv, PNGs over the swept parameters and report.md with advice.
 
-Figures use matplotlib's object API on an Agg canvas (no pyplot), as :mod:`saps_mjx.report`
-does, and each is rendered to bytes before it is written. Every file is written atomically;
-report.md goes last and links only the PNGs that were written, so a reader never follows a
-dangling link. With many arms the figures cap their labels and colour by method name.
+Every file is written atomically; report.md goes last and links only the PNGs that were written,
+so a reader never follows a dangling link. With many arms the figures cap their labels and colour
+by method name.
 """
 
 from __future__ import annotations
 
-import io as _bytesio
 import itertools
 import math
 import re
-from typing import Any
 
 import numpy as np
-from matplotlib import colormaps
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
-from saps_mjx import analysis, files
-from saps_mjx.analysis import ARM
-from saps_mjx.report import fmt_num, fmt_p, fmt_pct, md_table
-from saps_mjx.stats import _group, wilson_interval
+from saps_mjx import files
+from saps_mjx.reports.figures import ERRORBAR_STYLE, SUCCESS_LABEL, colours, new_figure, png_bytes, success_points
+from saps_mjx.reports.tables import fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
+from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
+from saps_mjx.statistics.intervals import bootstrap_ci
+from saps_mjx.statistics.recommendation import check_budget, pareto_front, recommend
+from saps_mjx.statistics.rows import ARM, fmt_value, group_rows, is_finite, swept_columns, with_arms
+from saps_mjx.statistics.summaries import summarize_arms
+from saps_mjx.statistics.trends import distance_trends
 
 SUMMARY_CSV = "sweep_summary.csv"
 PARETO_PNG = "pareto.png"
@@ -31,10 +30,10 @@ REPORT_MD = "report.md"
 
 MAX_TABLE_ROWS = 20  # longer tables are cut to their best rows, with a note
 MAX_LINES = 10  # method lines per parameter plot
-MAX_PARAM_PLOTS = 8
-MAX_HEATMAPS = 6
+MAX_PARAM_PLOTS = 8  # a report of dozens of figures buries the ones that matter
+MAX_HEATMAPS = 6  # likewise, one per pair of parameters swept together
 MAX_POINT_LABELS = 8  # labelled Pareto-front points per panel
-LABEL_CHARS = 28
+LABEL_CHARS = 28  # arm labels are cut here so figure annotations stay inside the axes
 
 LEAD_COLUMNS = ["operator_type", ARM, "method_name", "episodes", "successes", "success_rate", "success_ci_low",
                 "success_ci_high", "intervention_rate", "intervention_rate_ci_low", "intervention_rate_ci_high",
@@ -45,14 +44,6 @@ LEAD_COLUMNS = ["operator_type", ARM, "method_name", "episodes", "successes", "s
 # ---------------------------------------------------------------- helpers
 
 
-def _finite(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _unique(values) -> list:
-    return list(dict.fromkeys(values))
-
-
 def _short(label: str, n: int = LABEL_CHARS) -> str:
     return label if len(label) <= n else label[: n - 1] + "…"
 
@@ -61,110 +52,63 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_") or "x"
 
 
-def _png(fig: Figure) -> bytes:
-    buf = _bytesio.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
-
-
-def _new_figure(width: float, height: float, ncols: int = 1):
-    fig = Figure(figsize=(width, height), dpi=120, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots(1, ncols, squeeze=False)[0]
-
-
-def _colours(names: list[str]) -> dict[str, Any]:
-    """One colour per method name: tab10 when it suffices, else evenly spaced from a colormap."""
-    cmap = colormaps["tab10"] if len(names) <= 10 else colormaps["turbo"]
-    n = max(len(names) - 1, 1)
-    return {name: cmap(i) if len(names) <= 10 else cmap(i / n) for i, name in enumerate(names)}
-
-
 def _log_scale(values: list[float]) -> bool:
     """A log axis when every value is positive and they span at least a factor of 20 (eps)."""
     return bool(values) and min(values) > 0 and max(values) / min(values) >= 20
 
 
 def _sort_values(values) -> list:
-    nums = [v for v in values if _finite(v)]
+    nums = [v for v in values if is_finite(v)]
     return sorted(set(nums)) if len(nums) == len(values) else sorted(set(map(str, values)))
 
 
-def _ci_keys(field: str) -> tuple[str, str]:
-    # Success intervals are stored as success_ci_*, the means' as <field>_ci_*.
-    prefix = "success" if field == "success_rate" else field
-    return f"{prefix}_ci_low", f"{prefix}_ci_high"
-
-
-def _fmt_ci_pct(s: dict, field: str) -> str:
-    lo, hi = (s.get(k) for k in _ci_keys(field))
-    ci = f"[{100 * lo:.1f}, {100 * hi:.1f}]" if _finite(lo) and _finite(hi) else "[n/a]"
-    return f"{fmt_pct(s[field])} {ci}"
-
-
-def _fmt_ci_num(s: dict, field: str, digits: int = 2) -> str:
-    lo, hi = (s.get(k) for k in _ci_keys(field))
-    ci = f"[{fmt_num(lo, digits)}, {fmt_num(hi, digits)}]" if _finite(lo) and _finite(hi) else "[n/a]"
-    return f"{fmt_num(s[field], digits)} {ci}"
-
-
-def _fmt_value(v: Any) -> str:
-    return f"{v:g}" if _finite(v) else str(v)
-
-
 def _ranked(summary: list[dict]) -> list[dict]:
-    return sorted(summary, key=analysis._rank_key)
+    return sorted(summary, key=rank_key)
 
 
 # ---------------------------------------------------------------- figures
 
 
-def _pooled_points(rows: list[dict], param: str) -> tuple[list, list, list, list, list, list, list]:
+def _pooled_points(rows: list[dict], param: str) -> tuple[list, list, list, list, list]:
     """Per value of ``param``: success with Wilson error, mean intervention with bootstrap error."""
-    xs, ys, ylo, yhi, ms, mlo, mhi = [], [], [], [], [], [], []
-    by_value = _group([r for r in rows if _finite(r.get(param))], lambda r: float(r[param]))
-    for value in sorted(by_value):
-        group = by_value[value]
-        k, n = sum(bool(r["success"]) for r in group), len(group)
-        low, high = wilson_interval(k, n)
-        inter = [float(r["intervention_rate"]) for r in group]
+    by_value = group_rows([r for r in rows if is_finite(r.get(param))], lambda r: float(r[param]))
+    xs, ys, yerr = success_points({v: (sum(bool(r["success"]) for r in g), len(g)) for v, g in by_value.items()})
+    ms, mlo, mhi = [], [], []
+    for value in xs:
+        inter = [float(r["intervention_rate"]) for r in by_value[value]]
         mean = float(np.mean(inter))
-        blo, bhi = analysis.bootstrap_ci(inter, n_boot=500)
-        xs.append(value)
-        ys.append(k / n)
-        ylo.append(k / n - low)
-        yhi.append(high - k / n)
+        blo, bhi = bootstrap_ci(inter, n_boot=500)
         ms.append(mean)
         mlo.append(max(mean - blo, 0.0))
         mhi.append(max(bhi - mean, 0.0))
-    return xs, ys, ylo, yhi, ms, mlo, mhi
+    return xs, ys, yerr, ms, [mlo, mhi]
 
 
 def plot_parameter(rows: list[dict], param: str) -> bytes:
     """PNG: success (Wilson) and intervention (bootstrap) against ``param``, a line per method_name.
 
     Each point pools every arm of that method at that value (other parameters marginalised). A
-    method with one value of ``param`` is drawn as a dashed reference line.
+    method with one value of ``param`` is drawn as a dashed reference line. ``rows`` as
+    :func:`~saps_mjx.statistics.rows.with_arms` returns them (every plot here expects that).
     """
-    fig, (ax_s, ax_i) = _new_figure(11, 4.2, ncols=2)
-    names = _unique(str(r.get("method_name", r["method"])) for r in rows)
-    colours = _colours(names)
-    all_x = sorted({float(r[param]) for r in rows if _finite(r.get(param))})
-    by_name = _group(rows, lambda r: str(r.get("method_name", r["method"])))
-    swept = [n for n in names if len({r.get(param) for r in by_name[n] if _finite(r.get(param))}) > 1]
+    fig, (ax_s, ax_i) = new_figure(11, 4.2, ncols=2)
+    names = unique(r["method_name"] for r in rows)
+    colour = colours(names)
+    all_x = sorted({float(r[param]) for r in rows if is_finite(r.get(param))})
+    by_name = group_rows(rows, lambda r: r["method_name"])
+    swept = [n for n in names if len({r.get(param) for r in by_name[n] if is_finite(r.get(param))}) > 1]
     fixed = [n for n in names if n not in swept]
     for name in (swept + fixed)[:MAX_LINES]:
-        xs, ys, ylo, yhi, ms, mlo, mhi = _pooled_points(by_name[name], param)
+        xs, ys, yerr, ms, merr = _pooled_points(by_name[name], param)
         if not xs:
             continue
-        style = dict(color=colours[name], capsize=3, marker="o", ms=4, lw=1.5)
         if name in swept:
-            ax_s.errorbar(xs, ys, yerr=[ylo, yhi], label=name, **style)
-            ax_i.errorbar(xs, ms, yerr=[mlo, mhi], label=name, **style)
+            ax_s.errorbar(xs, ys, yerr=yerr, label=name, color=colour[name], **ERRORBAR_STYLE)
+            ax_i.errorbar(xs, ms, yerr=merr, label=name, color=colour[name], **ERRORBAR_STYLE)
         else:  # one value: a reference level across the axis
-            ax_s.axhline(ys[0], color=colours[name], ls="--", lw=1.2, label=f"{name} (fixed)")
-            ax_i.axhline(ms[0], color=colours[name], ls="--", lw=1.2, label=f"{name} (fixed)")
-    for ax, ylabel in ((ax_s, "success rate (Wilson 95% CI)"), (ax_i, "mean intervention rate (bootstrap 95% CI)")):
+            ax_s.axhline(ys[0], color=colour[name], ls="--", lw=1.2, label=f"{name} (fixed)")
+            ax_i.axhline(ms[0], color=colour[name], ls="--", lw=1.2, label=f"{name} (fixed)")
+    for ax, ylabel in ((ax_s, SUCCESS_LABEL), (ax_i, "mean intervention rate (bootstrap 95% CI)")):
         if _log_scale(all_x):
             ax.set_xscale("log")
         ax.set_xlabel(param)
@@ -175,24 +119,25 @@ def plot_parameter(rows: list[dict], param: str) -> bytes:
             ax.legend(fontsize="small", title="method")
     extra = len(swept + fixed) - MAX_LINES
     fig.suptitle(f"success and intervention vs {param}" + (f" ({extra} more methods not shown)" if extra > 0 else ""))
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def plot_heatmap(rows: list[dict], method_name: str, p1: str, p2: str) -> bytes:
     """PNG: success rate of ``method_name`` over a ``p1`` x ``p2`` grid, cells annotated."""
-    group = [r for r in rows if str(r.get("method_name", r["method"])) == method_name]
+    group = [r for r in rows if r["method_name"] == method_name]
     xs = _sort_values([r[p1] for r in group])
     ys = _sort_values([r[p2] for r in group])
     grid = np.full((len(ys), len(xs)), np.nan)
-    cells = _group(group, lambda r: (r[p1] if _finite(r[p1]) else str(r[p1]), r[p2] if _finite(r[p2]) else str(r[p2])))
+    cells = group_rows(group, lambda r: (r[p1] if is_finite(r[p1]) else str(r[p1]),
+                                         r[p2] if is_finite(r[p2]) else str(r[p2])))
     for (x, y), cell in cells.items():
         grid[ys.index(y), xs.index(x)] = np.mean([bool(r["success"]) for r in cell])
-    fig, (ax,) = _new_figure(max(4.5, 0.6 * len(xs) + 2.5), max(3.5, 0.45 * len(ys) + 1.8))
+    fig, (ax,) = new_figure(max(4.5, 0.6 * len(xs) + 2.5), max(3.5, 0.45 * len(ys) + 1.8))
     image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", vmin=0, vmax=1)
     fig.colorbar(image, ax=ax, label="success rate")
     step_x, step_y = max(1, len(xs) // 15), max(1, len(ys) // 15)  # at most ~15 tick labels per axis
-    ax.set_xticks(range(0, len(xs), step_x), [_fmt_value(v) for v in xs[::step_x]], rotation=45)
-    ax.set_yticks(range(0, len(ys), step_y), [_fmt_value(v) for v in ys[::step_y]])
+    ax.set_xticks(range(0, len(xs), step_x), [fmt_value(v) for v in xs[::step_x]], rotation=45)
+    ax.set_yticks(range(0, len(ys), step_y), [fmt_value(v) for v in ys[::step_y]])
     if grid.size <= 200:  # annotations become unreadable beyond this
         for (j, i), v in np.ndenumerate(grid):
             if np.isfinite(v):
@@ -201,17 +146,17 @@ def plot_heatmap(rows: list[dict], method_name: str, p1: str, p2: str) -> bytes:
     ax.set_xlabel(p1)
     ax.set_ylabel(p2)
     ax.set_title(f"{method_name}: success (%) over {p1} x {p2}")
-    return _png(fig)
+    return png_bytes(fig)
 
 
-def _draw_front(ax, summary: list[dict], x_field: str, colours: dict, x_scale: float) -> None:
+def _draw_front(ax, summary: list[dict], x_field: str, colour: dict, x_scale: float) -> None:
     """Every arm as a point coloured by method, the Pareto front as a connected line."""
-    for i, name in enumerate(colours):
-        pts = [s for s in summary if s["method_name"] == name and _finite(s[x_field])]
+    for i, name in enumerate(colour):
+        pts = [s for s in summary if s["method_name"] == name and is_finite(s[x_field])]
         label = name if i < MAX_LINES else None  # a legend of dozens of methods would swamp the axes
         ax.scatter([x_scale * s[x_field] for s in pts], [s["success_rate"] for s in pts], s=22,
-                   color=colours[name], label=label, alpha=0.8, edgecolors="none")
-    front = analysis.pareto_front(summary, minimise=(x_field,))
+                   color=colour[name], label=label, alpha=0.8, edgecolors="none")
+    front = pareto_front(summary, minimise=(x_field,))
     if front:
         ax.plot([x_scale * s[x_field] for s in front], [s["success_rate"] for s in front], color="black",
                 lw=1.2, drawstyle="steps-post", zorder=0, label="Pareto front")
@@ -224,25 +169,25 @@ def _draw_front(ax, summary: list[dict], x_field: str, colours: dict, x_scale: f
 
 def plot_pareto(summary: list[dict], budget: float) -> bytes:
     """PNG: success vs intervention rate (budget marked) and success vs completion time."""
-    fig, (ax_i, ax_t) = _new_figure(11, 4.5, ncols=2)
-    colours = _colours(_unique(s["method_name"] for s in summary))
-    _draw_front(ax_i, summary, "intervention_rate", colours, 100.0)
-    _draw_front(ax_t, summary, "completion_time_s", colours, 1.0)
+    fig, (ax_i, ax_t) = new_figure(11, 4.5, ncols=2)
+    colour = colours(unique(s["method_name"] for s in summary))
+    _draw_front(ax_i, summary, "intervention_rate", colour, 100.0)
+    _draw_front(ax_t, summary, "completion_time_s", colour, 1.0)
     ax_i.axvline(100 * budget, color="red", ls=":", lw=1.2, label=f"budget {100 * budget:.0f}%")
     ax_i.set_xlabel("mean intervention rate (%)")
     ax_t.set_xlabel("mean completion time (s)")
     ax_i.set_ylabel("success rate")
     ax_i.legend(fontsize="small", loc="lower right")
-    extra = len(colours) - MAX_LINES
+    extra = len(colour) - MAX_LINES
     fig.suptitle("arms and their Pareto front (maximise success, minimise intervention / time)"
-                 + (f"; legend shows {MAX_LINES} of {len(colours)} methods" if extra > 0 else ""))
-    return _png(fig)
+                 + (f"; legend shows {MAX_LINES} of {len(colour)} methods" if extra > 0 else ""))
+    return png_bytes(fig)
 
 
 def plot_operator_types(recommendation: dict) -> bytes:
     """PNG: per operator type, its best within-budget arm next to the overall best, Wilson bars."""
     types = recommendation["by_operator_type"]
-    fig, (ax,) = _new_figure(max(5.0, 1.6 * len(types) + 2), 4.5)
+    fig, (ax,) = new_figure(max(5.0, 1.6 * len(types) + 2), 4.5)
     width = 0.38
     for offset, key, colour, title in ((-width / 2, "best", "tab:blue", "best for the type"),
                                        (width / 2, "overall_best", "tab:orange", "overall best")):
@@ -259,18 +204,18 @@ def plot_operator_types(recommendation: dict) -> bytes:
                     color="white")
     ax.set_xticks(range(len(types)), [_short(t["operator_type"], 16) for t in types])
     ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success rate (Wilson 95% CI)")
+    ax.set_ylabel(SUCCESS_LABEL)
     ax.set_title(f"best arms per operator type (budget {100 * recommendation['budget']:.0f}% intervention)")
     ax.legend(fontsize="small", loc="upper right")
     ax.grid(True, axis="y", alpha=0.3)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _heatmap_specs(rows: list[dict]) -> list[tuple[str, str, str]]:
     """(method_name, p1, p2) for each pair of parameters swept within one method name."""
     specs = []
-    for name, group in _group(rows, lambda r: str(r.get("method_name", r["method"]))).items():
-        specs += [(name, p1, p2) for p1, p2 in itertools.combinations(analysis.swept_columns(group), 2)]
+    for name, group in group_rows(rows, lambda r: r["method_name"]).items():
+        specs += [(name, p1, p2) for p1, p2 in itertools.combinations(swept_columns(group), 2)]
     return specs[:MAX_HEATMAPS]
 
 
@@ -280,9 +225,9 @@ def _heatmap_specs(rows: list[dict]) -> list[tuple[str, str, str]]:
 def _arms_table(summary: list[dict]) -> str:
     header = ["arm", "method", "episodes", "success [95% CI]", "intervention [95% CI]", "time (s) [95% CI]",
               "path (m) [95% CI]"]
-    rows = [[s[ARM], s["method_name"], s["episodes"], _fmt_ci_pct(s, "success_rate"),
-             _fmt_ci_pct(s, "intervention_rate"), _fmt_ci_num(s, "completion_time_s"),
-             _fmt_ci_num(s, "ee_path_m", 3)] for s in _ranked(summary)[:MAX_TABLE_ROWS]]
+    rows = [[s[ARM], s["method_name"], s["episodes"], fmt_ci_pct(s, "success_rate"),
+             fmt_ci_pct(s, "intervention_rate"), fmt_ci_num(s, "completion_time_s"),
+             fmt_ci_num(s, "ee_path_m", 3)] for s in _ranked(summary)[:MAX_TABLE_ROWS]]
     return md_table(header, rows) + _cut_note(len(summary))
 
 
@@ -290,25 +235,21 @@ def _cut_note(n: int) -> str:
     return f"\n\n_Showing the best {MAX_TABLE_ROWS} of {n} rows; all are in the CSV._" if n > MAX_TABLE_ROWS else ""
 
 
-def _signed_pp(x: float) -> str:
-    return f"{100 * x:+.1f} pp" if _finite(x) else "n/a"
-
-
 def _comparisons_table(comparisons: list[dict]) -> str:
     header = ["arm", "test", "pairs", "Δ success", "Cohen's h", "b / c", "success p (Holm)",
               "Δ median time (s)", "time p (Holm)", "time r", "Δ median intervention", "intervention p (Holm)",
               "intervention r"]
-    ordered = sorted(comparisons, key=lambda c: -c["success_diff"] if _finite(c["success_diff"]) else math.inf)
-    rows = [[c[ARM], c["test"], c["n_pairs"], _signed_pp(c["success_diff"]), fmt_num(c["cohens_h"]),
+    ordered = sorted(comparisons, key=lambda c: -c["success_diff"] if is_finite(c["success_diff"]) else math.inf)
+    rows = [[c[ARM], c["test"], c["n_pairs"], fmt_signed_pp(c["success_diff"]), fmt_num(c["cohens_h"]),
              f"{c['mcnemar_b']} / {c['mcnemar_c']}", fmt_p(c["success_p_holm"]), fmt_num(c["time_median_diff"]),
-             fmt_p(c["time_p_holm"]), fmt_num(c["time_effect"]), _signed_pp(c["intervention_median_diff"]),
+             fmt_p(c["time_p_holm"]), fmt_num(c["time_effect"]), fmt_signed_pp(c["intervention_median_diff"]),
              fmt_p(c["intervention_p_holm"]), fmt_num(c["intervention_effect"])]
             for c in ordered[:MAX_TABLE_ROWS]]
     return md_table(header, rows) + _cut_note(len(comparisons))
 
 
 def _trends_table(trends: list[dict]) -> str:
-    shown = [t for t in trends if _finite(t["pearson_r"])]
+    shown = [t for t in trends if is_finite(t["pearson_r"])]
     header = ["arm", "variants", "Pearson r", "p (Holm)", "Spearman ρ", "p (Holm)"]
     rows = [[t[ARM], t["n_variants"], fmt_num(t["pearson_r"], 3), fmt_p(t["pearson_p_holm"]),
              fmt_num(t["spearman_rho"], 3), fmt_p(t["spearman_p_holm"])] for t in shown[:MAX_TABLE_ROWS]]
@@ -317,7 +258,7 @@ def _trends_table(trends: list[dict]) -> str:
 
 def _front_table(front: list[dict]) -> str:
     header = ["arm", "method", "success [95% CI]", "intervention [95% CI]", "time (s)"]
-    rows = [[s[ARM], s["method_name"], _fmt_ci_pct(s, "success_rate"), _fmt_ci_pct(s, "intervention_rate"),
+    rows = [[s[ARM], s["method_name"], fmt_ci_pct(s, "success_rate"), fmt_ci_pct(s, "intervention_rate"),
              fmt_num(s["completion_time_s"])] for s in front[:MAX_TABLE_ROWS]]
     return md_table(header, rows) + _cut_note(len(front))
 
@@ -331,8 +272,8 @@ def _operator_table(rec: dict) -> str:
         verdict = "yes" if t["overall_best_indistinguishable"] else (
             "no (over budget here)" if ob and not t["overall_best_within_budget"] else "no")
         rows.append([t["operator_type"], best[ARM] if best else "none within budget",
-                     _fmt_ci_pct(best, "success_rate") if best else "n/a",
-                     _fmt_ci_pct(ob, "success_rate") if ob else "n/a", verdict if rec["best"] else "n/a"])
+                     fmt_ci_pct(best, "success_rate") if best else "n/a",
+                     fmt_ci_pct(ob, "success_rate") if ob else "n/a", verdict if rec["best"] else "n/a"])
     return md_table(header, rows)
 
 
@@ -344,8 +285,8 @@ def _range_text(ranges: dict[str, dict], swept: dict[str, list[str]]) -> list[st
         for p in swept.get(name, []):
             if p in params:
                 r = params[p]
-                values = ", ".join(_fmt_value(v) for v in r["values"][:8]) + (", …" if len(r["values"]) > 8 else "")
-                low, high = _fmt_value(r["min"]), _fmt_value(r["max"])
+                values = ", ".join(fmt_value(v) for v in r["values"][:8]) + (", …" if len(r["values"]) > 8 else "")
+                low, high = fmt_value(r["min"]), fmt_value(r["max"])
                 span = low if low == high else f"{low} to {high}"
                 parts.append(f"{p} {span} (values {values})")
         lines.append(f"- **{name}**: " + ("; ".join(parts) if parts else "no swept parameters"))
@@ -368,8 +309,8 @@ def recommendation_markdown(rec: dict, swept: dict[str, list[str]]) -> str:
                      "or sweep methods that hand over less.")
         return "\n".join(lines)
     lines += ["", f"**Recommended: `{best[ARM]}`** ({best['method_name']}): "
-              f"success {_fmt_ci_pct(best, 'success_rate')} "
-              f"(Wilson {level}), intervention {_fmt_ci_pct(best, 'intervention_rate')} (bootstrap {level}), "
+              f"success {fmt_ci_pct(best, 'success_rate')} "
+              f"(Wilson {level}), intervention {fmt_ci_pct(best, 'intervention_rate')} (bootstrap {level}), "
               f"time {fmt_num(best['completion_time_s'])} s, over {best['episodes']} episodes."]
     others = [d for d in rec["indistinguishable"] if not d["is_best"]]
     lines += ["", f"Statistically indistinguishable from it on success (paired McNemar on common random numbers, "
@@ -377,7 +318,7 @@ def recommendation_markdown(rec: dict, swept: dict[str, list[str]]) -> str:
               + (f"{len(others)} other arm(s)." if others else "no other arm; it is better than every other "
                                                                 "within-budget arm.")]
     for d in others[:MAX_TABLE_ROWS]:
-        lines.append(f"- `{d[ARM]}`: success {_fmt_ci_pct(d, 'success_rate')}, intervention "
+        lines.append(f"- `{d[ARM]}`: success {fmt_ci_pct(d, 'success_rate')}, intervention "
                      f"{fmt_pct(d['intervention_rate'])}, Holm p {fmt_p(d['success_p_holm'])}")
     if len(others) > MAX_TABLE_ROWS:
         lines.append(f"- … and {len(others) - MAX_TABLE_ROWS} more")
@@ -390,7 +331,7 @@ def recommendation_markdown(rec: dict, swept: dict[str, list[str]]) -> str:
     lines += ["", "Robustness across operator types:"]
     for t in rec["by_operator_type"]:
         tb = t["best"]
-        where = f"best there is `{tb[ARM]}` at {_fmt_ci_pct(tb, 'success_rate')}" if tb else "no arm is within budget"
+        where = f"best there is `{tb[ARM]}` at {fmt_ci_pct(tb, 'success_rate')}" if tb else "no arm is within budget"
         if t["overall_best_indistinguishable"]:
             verdict = "the recommended arm is indistinguishable from it"
         elif not t["overall_best_within_budget"]:
@@ -411,9 +352,9 @@ def recommendation_markdown(rec: dict, swept: dict[str, list[str]]) -> str:
 
 
 def _description(manifest: dict, rows: list[dict], summary: list[dict], swept: list[str], budget: float) -> str:
-    scenes = _unique(r["scene"] for r in rows)
-    types = _unique(str(r.get("operator_type", "")) for r in rows)
-    methods = _unique(s["method_name"] for s in summary)
+    scenes = unique(r["scene"] for r in rows)
+    types = unique(str(r.get("operator_type", "")) for r in rows)
+    methods = unique(s["method_name"] for s in summary)
     return (f"Sweep **{manifest.get('sweep', manifest.get('study', 'unnamed'))}**: {len(rows)} episodes over "
             f"{len(summary)} arm(s) of {len(methods)} method(s) ({', '.join(methods) or 'none'}) on scene(s) "
             f"{', '.join(f'`{s}`' for s in scenes) or '(none)'}, {len(types)} operator type(s) "
@@ -438,7 +379,7 @@ HOW_TO_READ = (
 def _figures(rows: list[dict], summary: list[dict], rec: dict, budget: float) -> list[tuple[str, str, bytes]]:
     """(file name, caption, PNG bytes) for every figure the data supports."""
     figures = []
-    for param in analysis.swept_columns(rows)[:MAX_PARAM_PLOTS]:
+    for param in swept_columns(rows)[:MAX_PARAM_PLOTS]:
         figures.append((f"sweep_{_slug(param)}.png", f"success and intervention vs {param}",
                         plot_parameter(rows, param)))
     for name, p1, p2 in _heatmap_specs(rows):
@@ -455,9 +396,8 @@ def render_markdown(manifest: dict, rows: list[dict], summary: list[dict], compa
                     trends: list[dict], front: list[dict], rec: dict, figures: list[tuple[str, str]],
                     budget: float) -> str:
     """The full text of report.md; ``figures`` are (file, caption) of the PNGs written."""
-    swept_all = analysis.swept_columns(rows)
-    swept_by_name = {n: analysis.swept_columns(g) for n, g in
-                     _group(rows, lambda r: str(r.get("method_name", r["method"]))).items()}
+    swept_all = swept_columns(rows)
+    swept_by_name = {n: swept_columns(g) for n, g in group_rows(rows, lambda r: r["method_name"]).items()}
     best = comparisons[0]["baseline"] if comparisons else None
     parts = [
         f"# SAPS-MJX sweep report: {manifest.get('sweep', manifest.get('study', 'unnamed'))}",
@@ -467,7 +407,7 @@ def render_markdown(manifest: dict, rows: list[dict], summary: list[dict], compa
         f"## Paired comparisons vs the best arm (`{best}`)" if best else "## Paired comparisons",
         _comparisons_table(comparisons) if comparisons else "_Fewer than two arms: nothing to compare._",
     ]
-    if any(_finite(t["pearson_r"]) for t in trends):
+    if any(is_finite(t["pearson_r"]) for t in trends):
         parts += ["## Success vs perturbation distance", _trends_table(trends)]
     parts += ["## Pareto front (success vs intervention rate)",
               _front_table(front) if front else "_No arms with finite success and intervention._"]
@@ -482,10 +422,10 @@ def render_markdown(manifest: dict, rows: list[dict], summary: list[dict], compa
 def _csv_rows(rows: list[dict], summary: list[dict]) -> list[dict]:
     """Per-arm rows pooled over operator types ("all"), then per (operator type, arm) if several types."""
     pooled = [{"operator_type": "all", **s} for s in summary]
-    types = _unique(str(r.get("operator_type", "")) for r in rows)
+    types = unique(str(r.get("operator_type", "")) for r in rows)
     if len(types) < 2:
         return pooled
-    return pooled + analysis.cell_summary(rows, by=("operator_type", ARM), n_boot=500)
+    return pooled + summarize_arms(rows, by=("operator_type", ARM), n_boot=500)
 
 
 def write_sweep_report(out_dir, rows: list[dict], manifest: dict, budget: float = 0.3) -> dict:
@@ -493,15 +433,14 @@ def write_sweep_report(out_dir, rows: list[dict], manifest: dict, budget: float 
 
     Returns ``{"summary", "comparisons", "trends", "pareto", "recommendation", "files"}``.
     """
-    if not (_finite(budget) and 0.0 <= budget <= 1.0):
-        raise ValueError(f"budget: intervention budget must be a number in [0, 1], got {budget!r}")
+    check_budget(budget)
     out = files.check_writable_dir(out_dir)
-    rows = analysis.with_arms(rows)
-    summary = analysis.cell_summary(rows)
-    comparisons = analysis.paired_comparisons(rows, baseline="best")
-    trends = analysis.distance_trends(rows)
-    front = analysis.pareto_front(summary)
-    rec = analysis.recommend(rows, budget)
+    rows = with_arms(rows)
+    summary = summarize_arms(rows)
+    comparisons = compare_with_baseline(rows, baseline="best")
+    trends = distance_trends(rows)
+    front = pareto_front(summary)
+    rec = recommend(rows, budget)
 
     csv_rows = _csv_rows(rows, summary)
     columns = LEAD_COLUMNS + [c for c in (csv_rows[0] if csv_rows else {}) if c not in LEAD_COLUMNS]
