@@ -48,7 +48,7 @@ class TrainConfig:
 
 def training_variants(scene) -> tuple:
     """The variants a policy stand-in was trained on: the scene's declared ones, else its first."""
-    names = getattr(scene, "training_variants", None) or (scene.variants[0].name,)
+    names = scene.training_variants
     return scene.select_variants(list(names))
 
 

@@ -43,11 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from scenes.arm import START_TCP, MocapArm, hand_for_tcp
-from scenes.base import (Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
-                         sensor_slices, settled_arm, variant_params, VariantTable)
-
-ASSET = os.path.join(os.path.dirname(__file__), "assets", "calvin_desk.xml")
+from scenes.arm import in_grip
+from scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
+                         set_free_bodies, variant_params)
 
 SUBTASKS = ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right", "turn_on_lightbulb",
             "turn_off_lightbulb", "turn_on_led", "turn_off_led", "lift_red_block", "lift_pink_block",
@@ -99,8 +97,6 @@ MARGIN = 0.012           # pre-contact gap between pads and knob
 LIFT_Z = 0.13
 PRESS_BELOW_TOP = 0.016  # pad bottoms this far below the button's rest top
 PAD_HALF_Z = 0.019
-JITTER_XY = 0.01
-JITTER_YAW = 0.1
 GRASP_STEPS = 8
 DESCEND_STEPS = 40
 PUSH_STEPS = 80
@@ -108,7 +104,6 @@ PRESS_STEPS = 30
 
 PUSH, PRESS, LIFT = range(3)
 APPROACH, DESCEND, ACT, HOLD, RETREAT = range(5)
-PHASE_NAMES = ("approach", "descend", "act", "hold", "retreat")
 
 # Per-subtask tables, indexed by skill id: kind, object index, joint index, joint axis (world), push
 # sign along the axis, the expert's end joint value, and the knob half-size plus the pads' half-size
@@ -183,30 +178,22 @@ def chain_is_valid(start, subtasks) -> bool:
     return True
 
 
-class CalvinScene(MocapArm, VariantTable):
+@register_scene("calvin")
+class CalvinScene(Scene):
     """The CALVIN-style desk; see the module docstring."""
 
     name = "calvin"
     training_variants = tuple(f"{n}@train" for n in SUBTASKS)  # what a learned stand-in is trained on
     description = "CALVIN-style desk: 11 subtasks (drawer, slider, LED, lightbulb, blocks) and 5-subtask chains"
-    ctrl_dt = 0.05
-    horizon = N_STAGES_CHAIN * STAGE_LIMIT
+    asset = os.path.join(ASSETS, "calvin_desk.xml")
 
-    def __init__(self, model_path: str = ASSET):
-        self.model = load_model(model_path)
-        m = self.model
-        self.n_substeps = int(round(self.ctrl_dt / m.opt.timestep))
-        self.sensors = sensor_slices(m)
+    def read_model(self, m) -> None:
         qadr = lambda j: int(m.jnt_qposadr[m.joint(j).id])
         self.block_qadr = np.array([qadr(f"{b}_block") for b in BLOCKS])
         self.desk_qadr = np.array([qadr("desk_x"), qadr("desk_y")])
         self.fixture_qadr = np.array([qadr("drawer"), qadr("slider"), qadr("switch")])
         self.block_width = 2 * BLOCK_HALF
-        self.down_quat = np.array(m.body("mocap").quat, dtype=np.float32)
-        self.start_hand = hand_for_tcp(START_TCP, self.down_quat)
-        self.qpos0 = settled_arm(m, self.start_hand, self.down_quat).astype(np.float32)
         self.train_fixtures = np.array([m.site(f"{f}_ref").pos for f in FIXTURES], np.float32)
-        self.variants = self._make_variants()
 
     # ---- variants -------------------------------------------------------------------------
     def layout_objects(self, layout: str) -> np.ndarray:
@@ -228,7 +215,7 @@ class CalvinScene(MocapArm, VariantTable):
             offset=shift.astype(np.float32), blocks=self.layout_objects(layout)[:3],
             joints0=np.asarray(start[:3], np.float32), led0=np.bool_(start[3]))
 
-    def _make_variants(self) -> tuple[Variant, ...]:
+    def make_variants(self) -> tuple[Variant, ...]:
         out = []
         d_dist = round(float(np.linalg.norm(D_SHIFT)), 4)
         for layout in ("train", "D"):
@@ -251,34 +238,23 @@ class CalvinScene(MocapArm, VariantTable):
     # ---- episode start ------------------------------------------------------------------
     def reset(self, key: jax.Array, variant: dict) -> PhysicsInit:
         """Settled arm; desk shifted by the variant's offset; fixtures at their start; blocks jittered."""
-        k_xy, k_yaw = jax.random.split(key)
-        jitter = jax.random.uniform(k_xy, (3, 2), minval=-JITTER_XY, maxval=JITTER_XY)
-        yaw = jax.random.uniform(k_yaw, (3,), minval=-JITTER_YAW, maxval=JITTER_YAW)
-        pos = variant["blocks"] + jnp.concatenate([jitter, jnp.zeros((3, 1))], axis=1)
-        quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(3), jnp.zeros(3), jnp.sin(yaw / 2)], axis=1)
+        pos, quat = jittered_poses(key, variant["blocks"])
         qpos = jnp.asarray(self.qpos0)
         qpos = qpos.at[self.desk_qadr].set(variant["offset"][:2]).at[self.fixture_qadr].set(variant["joints0"])
-        for i, adr in enumerate(self.block_qadr):
-            qpos = qpos.at[adr:adr + 3].set(pos[i]).at[adr + 3:adr + 7].set(quat[i])
-        return self.arm_state(qpos)
+        return self.arm_state(set_free_bodies(qpos, self.block_qadr, pos, quat))
 
-    # ---- observation and command -----------------------------------------------------------
+    # ---- observation -----------------------------------------------------------------------
     def observe(self, sensordata: jax.Array) -> Obs:
         s = self.sensors
         get = lambda names, suffix: jnp.stack([sensordata[s[f"{n}{suffix}"]] for n in names])
-        fingers = jnp.concatenate([sensordata[s["finger_left"]], sensordata[s["finger_right"]]])
-        objects = jnp.concatenate([get(BLOCKS, "_pos"), get(FIXTURES, "_ref")])
-        vels = jnp.concatenate([get(BLOCKS, "_vel"), get(FIXTURES, "_vel")])
-        joints = jnp.concatenate([sensordata[s[j]] for j in JOINTS])
-        return Obs(tcp_pos=sensordata[s["tcp_pos"]], tcp_quat=sensordata[s["tcp_quat"]], fingers=fingers,
-                   objects=objects, object_vels=vels, joints=joints, finite=jnp.all(jnp.isfinite(sensordata)))
+        return self.observation(sensordata, objects=jnp.concatenate([get(BLOCKS, "_pos"), get(FIXTURES, "_ref")]),
+                                object_vels=jnp.concatenate([get(BLOCKS, "_vel"), get(FIXTURES, "_vel")]),
+                                joints=jnp.concatenate([sensordata[s[j]] for j in JOINTS]))
 
     # ---- logical states and the task memo -----------------------------------------------------
     def in_hand(self, obs: Obs, block) -> jax.Array:
         """Fingers closed on a block-wide gap with block ``block`` between the pads."""
-        opening = jnp.sum(obs.fingers)
-        width_ok = (opening > self.block_width - 0.01) & (opening < self.block_width + 0.006)
-        return width_ok & (jnp.linalg.norm(obs.objects[block] - obs.tcp_pos) < 0.03)
+        return in_grip(obs, block, self.block_width)
 
     def touching(self, obs: Obs) -> jax.Array:
         """(3,) the hand touches (or holds) each block: its centre within reach of the pads."""
@@ -386,8 +362,7 @@ class CalvinScene(MocapArm, VariantTable):
         # Someone else (the operator) got the block into the hand: carry on from there.
         nxt = jnp.where((kind == LIFT) & ((p == APPROACH) | (p == DESCEND)) & holding, HOLD, nxt)
         nxt = nxt.astype(jnp.int32)
-        new = ph.replace(phase=nxt, timer=jnp.where(nxt == p, timer + 1, 0).astype(jnp.int32),
-                         failures=(ph.failures + failed.astype(jnp.int32)).astype(jnp.int32))
+        new = ph.advance(nxt, failed)
 
         # Approach: climb straight up first when low and far, so the hand never sweeps the desk.
         low_far = (tcp[2] < hover_z - 0.03) & (xy_dist > 0.03)
@@ -401,8 +376,3 @@ class CalvinScene(MocapArm, VariantTable):
         grip_lift = (nxt == ACT) | (nxt == HOLD)
         grip = jnp.where(kind == LIFT, grip_lift, grip_push)
         return new, target, grip.astype(jnp.float32)
-
-
-@register_scene("calvin")
-def make_calvin_scene() -> CalvinScene:
-    return CalvinScene()

@@ -46,12 +46,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from scenes.arm import FINGER_OPEN, START_TCP, MocapArm, hand_for_tcp
-from scenes.base import (Obs, Phase, PhysicsInit, Variant, load_model, register_scene,
-                         sensor_slices, variant_params, VariantTable)
-from scenes.pick_place import CARRY_Z, GRASP_STEPS, HOVER, RELEASE_STEPS
-
-ASSET = os.path.join(os.path.dirname(__file__), "assets", "libero_pro.xml")
+from scenes.arm import FINGER_OPEN, in_grip
+from scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
+                         set_free_bodies, variant_params)
+from scenes.pick_place_machine import HOVER, pick_place_step
 
 OBJECT_NAMES = ("soup", "cream_cheese", "butter", "chocolate_pudding", "orange_juice", "white_mug",
                 "yellow_mug", "bowl_a", "bowl_b")
@@ -69,8 +67,6 @@ RELEASE_GAP = 0.01     # object bottom above its support at release
 REST_TOL = 0.012       # "low": object centre within this of its resting height on the target
 HAND_CLEAR = 0.03      # tcp above the placed object's top (or the handle) before a stage counts
 AT_REST = 0.05         # m/s
-JITTER_XY = 0.01
-JITTER_YAW = 0.1
 TWO_PLACE_DY = 0.035   # two objects on one plate: place points either side of its centre
 # Drawer: slides toward the robot (-x); q is its opening.
 HOOK_DX = 0.03         # tcp behind the handle bar (between bar and tray front)
@@ -79,8 +75,7 @@ Q_DONE = 0.115         # opening at which it lets go
 OPEN_MIN = 0.10        # opening that counts as "open"
 PULL_TIMEOUT = 60      # control steps of pulling before the attempt counts as failed
 
-# Place-machine phases (the pick scene's) and drawer-machine phases.
-APPROACH, DESCEND, GRASP, LIFT, TRANSPORT, LOWER, RELEASE, RETREAT = range(8)
+# Drawer-machine phases (pick-place rows use scenes.pick_place_machine's).
 D_APPROACH, D_DESCEND, D_PULL, D_RETREAT = range(4)
 
 
@@ -96,24 +91,20 @@ def _settled_arm(model: mujoco.MjModel, hand_pos, hand_quat, seconds=2.0) -> np.
     return data.qpos[:9].copy()
 
 
-class LiberoProScene(MocapArm, VariantTable):
+@register_scene("libero-pro")
+class LiberoProScene(Scene):
     """The LIBERO-PRO tabletop; see the module docstring for the tasks and variants."""
 
     name = "libero-pro"
     description = "LIBERO-PRO-style tabletop: ten task/swap perturbations of pick-place, mug and drawer tasks"
-    ctrl_dt = 0.05
-    horizon = max(TIME_LIMITS.values())
+    asset = os.path.join(ASSETS, "libero_pro.xml")
 
     @property
     def training_variants(self) -> tuple[str, ...]:
         """The original tasks: what a learned stand-in is trained on."""
         return tuple(v.name for v in self.variants if v.name.startswith("orig_"))
 
-    def __init__(self, model_path: str = ASSET):
-        self.model = load_model(model_path)
-        m = self.model
-        self.n_substeps = int(round(self.ctrl_dt / m.opt.timestep))
-        self.sensors = sensor_slices(m)
+    def read_model(self, m) -> None:
         self.obj_qadr = np.array([m.jnt_qposadr[m.body_jntadr[m.body(n).id]] for n in OBJECT_NAMES])
         self.half = np.array([m.geom(n).size for n in OBJECT_NAMES], np.float32)  # collider half extents
         self.width = 2 * self.half[:, 0]                                          # across the fingers
@@ -122,12 +113,12 @@ class LiberoProScene(MocapArm, VariantTable):
         self.handle_closed = (np.array(m.body("drawer").pos) + np.array(m.site("drawer_handle").pos)).astype(np.float32)
         self.supports = {n: self._top(n) for n in ("plate_left", "plate_right", "basket_floor", "box_top",
                                                    "cabinet_top", "drawer_floor")}
-        self.down_quat = np.array(m.body("mocap").quat, dtype=np.float32)
-        self.start_hand = hand_for_tcp(START_TCP, self.down_quat)
-        self.arm_qpos = _settled_arm(m, self.start_hand, self.down_quat).astype(np.float32)
-        self.qpos0 = np.array(m.qpos0, np.float32)
-        self.qpos0[:9] = self.arm_qpos
-        self.variants = self._make_variants()
+
+    def rest_qpos(self) -> np.ndarray:
+        """The model's qpos0 (objects parked, drawer closed) with the arm and fingers settled."""
+        qpos = np.array(self.model.qpos0, np.float32)
+        qpos[:9] = _settled_arm(self.model, self.start_hand, self.down_quat).astype(np.float32)
+        return qpos
 
     def _top(self, geom: str) -> np.ndarray:
         """World centre of a support geom's top face."""
@@ -192,7 +183,7 @@ class LiberoProScene(MocapArm, VariantTable):
             policy_task=table(policy_rows), confusion=confusion, policy_pull=policy_pull, start=start),
             description)
 
-    def _make_variants(self) -> tuple[Variant, ...]:
+    def make_variants(self) -> tuple[Variant, ...]:
         L = self._layouts()
         l10, mugs, obj, spatial, goal = (L[k] for k in ("libero_10", "mugs", "libero_object", "libero_spatial",
                                                         "libero_goal"))
@@ -245,14 +236,8 @@ class LiberoProScene(MocapArm, VariantTable):
     # ---- episode start ---------------------------------------------------------------------
     def reset(self, key: jax.Array, variant: dict) -> PhysicsInit:
         """Settled arm, drawer closed, every object at the variant's start plus a small jitter."""
-        k_xy, k_yaw = jax.random.split(key)
-        n = len(OBJECT_NAMES)
-        jitter = jax.random.uniform(k_xy, (n, 2), minval=-JITTER_XY, maxval=JITTER_XY)
-        yaw = jax.random.uniform(k_yaw, (n,), minval=-JITTER_YAW, maxval=JITTER_YAW)
-        pos = variant["start"] + jnp.concatenate([jitter, jnp.zeros((n, 1))], axis=-1)
-        quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(n), jnp.zeros(n), jnp.sin(yaw / 2)], axis=-1)
-        idx = jnp.asarray(self.obj_qadr)[:, None] + jnp.arange(7)[None]
-        qpos = jnp.asarray(self.qpos0).at[idx].set(jnp.concatenate([pos, quat], axis=-1))
+        pos, quat = jittered_poses(key, variant["start"])
+        qpos = set_free_bodies(jnp.asarray(self.qpos0), self.obj_qadr, pos, quat)
         qpos = qpos.at[self.drawer_qadr].set(0.0)
         return self.arm_state(qpos)
 
@@ -261,10 +246,8 @@ class LiberoProScene(MocapArm, VariantTable):
         s = self.sensors
         pos = [sensordata[s[f"{n}_pos"]] for n in OBJECT_NAMES] + [sensordata[s["drawer_handle_pos"]]]
         vel = [sensordata[s[f"{n}_linvel"]] for n in OBJECT_NAMES] + [sensordata[s["drawer_handle_linvel"]]]
-        fingers = jnp.concatenate([sensordata[s["finger_left"]], sensordata[s["finger_right"]]])
-        return Obs(tcp_pos=sensordata[s["tcp_pos"]], tcp_quat=sensordata[s["tcp_quat"]], fingers=fingers,
-                   objects=jnp.stack(pos), object_vels=jnp.stack(vel), joints=sensordata[s["drawer"]],
-                   finite=jnp.all(jnp.isfinite(sensordata)))
+        return self.observation(sensordata, objects=jnp.stack(pos), object_vels=jnp.stack(vel),
+                                joints=sensordata[s["drawer"]])
 
     # ---- task predicates -------------------------------------------------------------------
     def _obj(self, table, row):
@@ -279,9 +262,7 @@ class LiberoProScene(MocapArm, VariantTable):
 
     def in_hand(self, obs: Obs, row) -> jax.Array:
         """Fingers closed on something as wide as the row's object, with that object between the pads."""
-        opening, width = jnp.sum(obs.fingers), self._obj(self.width, row)
-        width_ok = (opening > width - 0.01) & (opening < width + 0.006)
-        return width_ok & (jnp.linalg.norm(obs.objects[row["object"]] - obs.tcp_pos) < 0.03)
+        return in_grip(obs, row["object"], self._obj(self.width, row))
 
     def in_target(self, obs: Obs, row) -> jax.Array:
         """The row's object lies inside its place region, low (resting on the support, not above it)."""
@@ -308,13 +289,7 @@ class LiberoProScene(MocapArm, VariantTable):
         handle_clear = obs.tcp_pos[2] > obs.objects[HANDLE, 2] + HAND_CLEAR + 0.01
         return self.holds(row, obs) & jnp.where(row["skill"] == OPEN_DRAWER, handle_clear, placed)
 
-    # The success tests read only the observation; no memory needed.
-    def memo_init(self, variant, obs):
-        return jnp.zeros(())
-
-    def memo_update(self, variant, memo, obs, stage_started):
-        return memo
-
+    # No task memory (the base's memo): the success tests read only the observation.
     def stage_success(self, variant, row, memo, obs) -> jax.Array:
         """This stage is done, and (for a second stage) the first one still holds."""
         first = jax.tree.map(lambda x: x[0], variant["task"])
@@ -322,46 +297,12 @@ class LiberoProScene(MocapArm, VariantTable):
 
     # ---- the expert ------------------------------------------------------------------------
     def _place_machine(self, ph: Phase, obs: Obs, est: jax.Array, row):
-        """The pick scene's subgoal machine, for the row's object and place point."""
-        tcp, obj = obs.tcp_pos, row["object"]
+        """The pick-and-place machine for the row's object and place point."""
         half = self._obj(self.half, row)
-        grasp_pt = est[obj]
-        above_obj = grasp_pt + jnp.array([0.0, 0.0, HOVER])
-        approach = above_obj.at[2].set(jnp.clip(tcp[2], grasp_pt[2] + 0.04, above_obj[2]))
         place = self.place_point(row, obs)
-        above_place = jnp.array([place[0], place[1], CARRY_Z])
         release_pt = jnp.array([place[0], place[1], place[2] + half[2] + RELEASE_GAP])
-        holding = self.in_hand(obs, row)
-        near = lambda target, tol: jnp.linalg.norm(tcp - target) < tol
-        xy_near = lambda target, tol: jnp.linalg.norm(tcp[:2] - target[:2]) < tol
-
-        p, timer = ph.phase, ph.timer
-        nxt = jnp.select(
-            [p == APPROACH, p == DESCEND, p == GRASP, p == LIFT, p == TRANSPORT, p == LOWER, p == RELEASE],
-            [jnp.where(xy_near(above_obj, 0.01) & (tcp[2] < above_obj[2] + 0.02), DESCEND, APPROACH),
-             jnp.where(near(grasp_pt, 0.008), GRASP, DESCEND),
-             jnp.where(timer >= GRASP_STEPS, LIFT, GRASP),
-             jnp.where(tcp[2] > CARRY_Z - 0.02, TRANSPORT, LIFT),
-             jnp.where(xy_near(above_place, 0.015), LOWER, TRANSPORT),
-             jnp.where(near(release_pt, 0.012), RELEASE, LOWER),
-             jnp.where(timer >= RELEASE_STEPS, RETREAT, RELEASE)],
-            RETREAT)
-        carrying = (p == LIFT) | (p == TRANSPORT) | (p == LOWER)
-        dropped = carrying & (timer > 3) & ~holding
-        lost = (p == RETREAT) & (timer > 10) & ~self.in_target(obs, row) & ~holding
-        failed = dropped | lost
-        nxt = jnp.where(failed, APPROACH, nxt)
-        # Someone else (the operator) got the object into the hand: carry on from there.
-        lifted = obs.objects[obj, 2] > half[2] + 0.015
-        nxt = jnp.where(((p == APPROACH) | (p == DESCEND)) & holding & lifted, LIFT, nxt)
-        target = jnp.select(
-            [nxt == APPROACH, nxt == DESCEND, nxt == GRASP, nxt == LIFT, nxt == TRANSPORT, nxt == LOWER,
-             nxt == RELEASE],
-            [approach, grasp_pt, grasp_pt, jnp.array([tcp[0], tcp[1], CARRY_Z]), above_place, release_pt,
-             release_pt],
-            above_place)
-        closed = (nxt == GRASP) | (nxt == LIFT) | (nxt == TRANSPORT) | (nxt == LOWER)
-        return nxt, target, closed.astype(jnp.float32), failed
+        return pick_place_step(ph, obs, est[row["object"]], release_pt, obj=row["object"], half_z=half[2],
+                               holding=self.in_hand(obs, row), placed=self.in_target(obs, row))
 
     def _drawer_machine(self, ph: Phase, obs: Obs, est: jax.Array, row):
         """Open the drawer: closed fingers down behind the handle bar, pull toward the robot, lift off."""
@@ -396,12 +337,4 @@ class LiberoProScene(MocapArm, VariantTable):
         drawer = self._drawer_machine(ph, obs, objects_est, row)
         is_drawer = row["skill"] == OPEN_DRAWER
         nxt, target, grip, failed = jax.tree.map(lambda d, p: jnp.where(is_drawer, d, p), drawer, place)
-        nxt = nxt.astype(jnp.int32)
-        new = ph.replace(phase=nxt, timer=jnp.where(nxt == ph.phase, ph.timer + 1, 0).astype(jnp.int32),
-                         failures=(ph.failures + failed.astype(jnp.int32)).astype(jnp.int32))
-        return new, target, grip
-
-
-@register_scene("libero-pro")
-def make_libero_pro_scene() -> LiberoProScene:
-    return LiberoProScene()
+        return ph.advance(nxt, failed), target, grip

@@ -175,6 +175,7 @@ def single_rows():
     return rows
 
 
+@pytest.mark.slow
 def test_oracle_solves_every_single_subtask(single_rows):
     per_variant = rates(single_rows, method="teleop")
     assert len(per_variant) == 22
@@ -182,6 +183,7 @@ def test_oracle_solves_every_single_subtask(single_rows):
     assert not any(r["diverged"] for r in single_rows)
 
 
+@pytest.mark.slow
 def test_policy_is_worse_in_layout_d(single_rows):
     per_variant = rates(single_rows, method="policy")
     train = np.mean([per_variant[f"{n}@train"] for n in SUBTASKS])
@@ -194,6 +196,7 @@ def test_policy_is_worse_in_layout_d(single_rows):
     assert steps("@D") > steps("@train") + 20
 
 
+@pytest.mark.slow
 def test_oracle_completes_every_chain():
     rows, _ = run_study(_study(CHAIN_NAMES, ("teleop",), 2, operator_params=ORACLE), backend="mujoco")
     assert len(rows) == 2 * len(CHAIN_NAMES)

@@ -145,6 +145,7 @@ def study_rows():
     return rows
 
 
+@pytest.mark.slow
 def test_oracle_solves_every_variant(study_rows):
     per_variant = rates(study_rows, "teleop")
     assert len(per_variant) == 16
@@ -152,6 +153,7 @@ def test_oracle_solves_every_variant(study_rows):
     assert not any(r["diverged"] for r in study_rows)
 
 
+@pytest.mark.slow
 def test_policy_alone_drops_under_the_perturbations(study_rows):
     per_variant = rates(study_rows, "policy")
     orig = np.mean([r for n, r in per_variant.items() if n.startswith("orig_")])

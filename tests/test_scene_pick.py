@@ -4,9 +4,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from scenes import get_scene
-from scenes.base import Obs, load_model
-from scenes.pick_place import PAPER_OFFSETS
+import scenes.pick_place_machine as ppm
+from scenes import SCENES, get_scene
+from scenes.base import Obs, Phase, Scene, load_model
+from scenes.pick_place import PAPER_OFFSETS, RELEASE_Z
 from tests.helpers import rates, run, small_study
 
 PAPER_TABLE = [(0.00, 0.08), (0.10, 0.08), (0.00, 0.18), (0.18, 0.05), (0.13, 0.15), (0.05, 0.23),
@@ -69,6 +70,73 @@ def test_bad_model_file_gives_one_line_error(tmp_path):
     assert str(bad) in str(err.value) and "\n" not in str(err.value)
 
 
+def test_every_registered_scene_is_a_scene_built_once():
+    assert set(SCENES) >= {"pick", "libero-pro", "calvin"}
+    for name in SCENES:
+        scene = get_scene(name)
+        assert isinstance(scene, Scene) and scene.name == name and get_scene(name) is scene
+        assert scene.n_substeps * scene.model.opt.timestep == pytest.approx(scene.ctrl_dt)
+        assert scene.horizon == max(int(v.params["time_limit"]) for v in scene.variants)
+    with pytest.raises(ValueError, match=r"^scene: unknown scene 'nope'; choose one of .*pick"):
+        get_scene("nope")
+
+
+def test_a_scene_must_implement_the_protocol():
+    class Half(Scene):  # no variants, reset, observe, success test or expert
+        name, description, asset = "half", "", "x.xml"
+    with pytest.raises(TypeError, match="abstract"):
+        Half()
+
+    class NoAsset(Scene):
+        name, description = "no-asset", ""
+        make_variants = reset = observe = stage_success = expert = lambda self, *a: None
+    with pytest.raises(TypeError, match=r"missing class attribute\(s\) asset"):
+        NoAsset()
+
+
+def test_variant_selection_refuses_unknown_names(scene):
+    assert [v.name for v in scene.select_variants(["nominal"])] == ["nominal"]
+    assert scene.variant_params(["nominal", scene.variants[3].name])["offset"].shape == (2, 3)
+    with pytest.raises(ValueError, match="unknown variant 'far' of scene 'pick'"):
+        scene.select_variants(["far"])
+
+
+def _machine(scene, phase, timer=0, tcp=(0.45, 0.0, 0.1), obj=(0.45, 0.0, 0.02), holding=False, placed=False):
+    ph = Phase.start().replace(phase=jnp.int32(phase), timer=jnp.int32(timer))
+    o = _obs(scene, obj, tcp=tcp)
+    release = jnp.array([0.5, 0.2, RELEASE_Z])
+    nxt, target, grip, failed = ppm.pick_place_step(ph, o, o.objects[0], release, obj=0, half_z=scene.obj_half[2],
+                                                    holding=jnp.bool_(holding), placed=jnp.bool_(placed))
+    return int(nxt), np.asarray(target), float(grip), bool(failed), ph.advance(nxt, failed)
+
+
+def test_pick_place_machine_on_hand_made_states(scene):
+    obj = np.array([0.45, 0.0, 0.02])
+    # Above the box at the hover height: descend to it, fingers open.
+    nxt, target, grip, failed, _ = _machine(scene, ppm.APPROACH, tcp=obj + [0, 0, ppm.HOVER])
+    assert nxt == ppm.DESCEND and np.allclose(target, obj) and grip == 0.0 and not failed
+    # Beside it and high: approach above it, not down to it.
+    nxt, target, _, _, _ = _machine(scene, ppm.APPROACH, tcp=(0.3, 0.1, 0.3))
+    assert nxt == ppm.APPROACH and np.allclose(target, obj + [0, 0, ppm.HOVER])
+    # Grasping: keep closing until the timer runs out, then lift (the timer restarts).
+    nxt, _, grip, _, ph = _machine(scene, ppm.GRASP, timer=ppm.GRASP_STEPS - 1, tcp=obj)
+    assert nxt == ppm.GRASP and grip == 1.0 and int(ph.timer) == ppm.GRASP_STEPS
+    nxt, target, grip, _, ph = _machine(scene, ppm.GRASP, timer=ppm.GRASP_STEPS, tcp=obj)
+    assert nxt == ppm.LIFT and grip == 1.0 and target[2] == pytest.approx(ppm.CARRY_Z) and int(ph.timer) == 0
+    # Carrying with an empty hand: a failure, back to the approach.
+    nxt, _, grip, failed, ph = _machine(scene, ppm.TRANSPORT, timer=4, tcp=(0.5, 0.1, ppm.CARRY_Z))
+    assert nxt == ppm.APPROACH and failed and grip == 0.0 and int(ph.failures) == 1
+    nxt, target, _, failed, _ = _machine(scene, ppm.TRANSPORT, timer=4, tcp=(0.5, 0.1, ppm.CARRY_Z), holding=True)
+    assert nxt == ppm.TRANSPORT and not failed and np.allclose(target, (0.5, 0.2, ppm.CARRY_Z))
+    # The operator put the box in the hand and lifted it: carry on from the lift.
+    lifted = (0.45, 0.0, 0.1)
+    assert _machine(scene, ppm.APPROACH, tcp=lifted, obj=lifted, holding=True)[0] == ppm.LIFT
+    # After the release: placed is done; neither placed nor held is a lost object.
+    assert _machine(scene, ppm.RETREAT, timer=11, placed=True)[3] is False
+    assert _machine(scene, ppm.RETREAT, timer=11)[0] == ppm.APPROACH
+
+
+@pytest.mark.slow
 def test_oracle_solves_every_variant():
     """A noise-free, delay-free operator alone succeeds in >= 95% of episodes at every offset."""
     oracle = {"dir_noise": 0.0, "mag_noise": 0.0, "delay_steps": 0, "always_active": True}
