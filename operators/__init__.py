@@ -1,30 +1,50 @@
 """Synthetic operators: simulated humans that command the end effector.
 
-``goal-directed`` is the reference operator (fixed structure, continuous input); ``composable``
-assembles intent, noise, corruption, input device and intervention trigger from
-:mod:`operators.models` with every choice as data, and :mod:`operators.populations` samples it per
-episode from named populations (expert, novice, mixed, keyboard-*, gamepad-*, ...).
+``composable`` assembles intent, noise, corruption, input device and intervention trigger from
+:mod:`operators.models` with every choice as data; ``goal-directed`` (the default) is its reference
+preset, the blocks of the composable defaults fixed and only their fields open.
+:mod:`operators.populations` samples composable operators per episode from named populations
+(expert, novice, mixed, keyboard-*, gamepad-*, ...).
 """
 
-from operators.composable import ComposableOperator, ComposableParams, composable_params
-from operators.goal_directed import GoalDirectedOperator, OperatorParams, goal_directed_params
+from __future__ import annotations
 
-OPERATORS = {"goal-directed": GoalDirectedOperator, "composable": ComposableOperator}
-_PARAMS = {"goal-directed": goal_directed_params, "composable": composable_params}
+import dataclasses
+from typing import Callable
+
+from operators.composable import (ComposableOperator, ComposableParams, composable_params, goal_directed_operator,
+                                  goal_directed_params, operator_blocks)
+from operators.populations import population_names
+from saps_mjx.registry import Registry
+
+
+@dataclasses.dataclass(frozen=True)
+class OperatorEntry:
+    make: Callable      # scene -> operator (init, act)
+    params: Callable    # **overrides -> its validated parameter pytree
+
+
+OPERATORS: Registry[OperatorEntry] = Registry("operator")
+
+
+def register_operator(name: str, make: Callable, params: Callable) -> OperatorEntry:
+    """Add an operator (or a preset of one) under ``name`` for studies and sweeps."""
+    return OPERATORS.register(name, OperatorEntry(make, params))
+
+
+register_operator("goal-directed", goal_directed_operator, goal_directed_params)
+register_operator("composable", ComposableOperator, composable_params)
 
 
 def get_operator(name: str, scene):
-    if name not in OPERATORS:
-        raise ValueError(f"operator: unknown operator {name!r}; choose one of {', '.join(OPERATORS)}")
-    return OPERATORS[name](scene)
+    return OPERATORS.get(name).make(scene)
 
 
 def operator_params(name: str = "goal-directed", **overrides):
     """The named operator's parameters: defaults with validated ``overrides``."""
-    if name not in OPERATORS:
-        raise ValueError(f"operator: unknown operator {name!r}; choose one of {', '.join(OPERATORS)}")
-    return _PARAMS[name](**overrides)
+    return OPERATORS.get(name).params(**overrides)
 
 
-__all__ = ["OPERATORS", "ComposableOperator", "ComposableParams", "GoalDirectedOperator", "OperatorParams",
-           "composable_params", "get_operator", "goal_directed_params", "operator_params"]
+__all__ = ["OPERATORS", "ComposableOperator", "ComposableParams", "OperatorEntry", "composable_params",
+           "get_operator", "goal_directed_operator", "goal_directed_params", "operator_blocks", "operator_params",
+           "population_names", "register_operator"]

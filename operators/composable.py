@@ -4,7 +4,8 @@ Every choice (intent model, noise model, corruption, input device, intervention 
 int code in :class:`ComposableParams`, and :class:`ComposableOperator` evaluates every alternative and
 picks with ``jnp.select``. So a batch of operators that mixes, say, keyboard and gamepad users with
 different delays is one ``vmap`` of one compiled program: a sweep over operator parameters, or a
-population sampled per episode (:mod:`operators.populations`), costs no recompilation.
+population sampled per episode (:mod:`operators.populations`), costs no recompilation. A preset fixes
+some choices when the operator is built instead, and only its own blocks are compiled.
 
 Per control step (see :mod:`operators.models` for each block):
 
@@ -16,9 +17,11 @@ Per control step (see :mod:`operators.models` for each block):
 6. input device (continuous, keyboard, gamepad); 7. idle -> exact zeros;
 8. lag (repeat the previous command); 9. reaction delay.
 
-The defaults reproduce :class:`operators.goal_directed.GoalDirectedOperator` (same subgoals, noise,
-delay and trigger, same random draws for the same key) with continuous input and no lag or
-corruption; ``tests/test_operator_models.py`` checks that equivalence.
+The defaults are the reference ``goal-directed`` operator (proportional intent, direction noise,
+continuous input, deviation trigger, no lag or corruption). :func:`goal_directed_operator` and
+:func:`goal_directed_params` are that preset: those blocks fixed, only their fields open. It draws
+the same numbers as the fixed-structure operator it replaced; ``tests/test_operator.py`` checks that
+against a reference copy of that operator's step.
 """
 
 from __future__ import annotations
@@ -87,12 +90,7 @@ class ComposableParams:
     off_threshold: float = 0.2
     min_active_steps: int = 10      # once active, stay so at least this long (0.5 s)
     stall_speed: float = 0.02       # m/s: slower than this while the operator would move = stall
-    always_active: bool = False     # teleoperation: never idle (the engine sets it for TELEOP)
-
-    @classmethod
-    def oracle(cls) -> "ComposableParams":
-        """Noise-free, delay-free, always active: the upper bound used to check a scene is solvable."""
-        return cls(noise=code["noise"]["none"], delay_steps=0, always_active=True)
+    always_active: bool = False     # teleoperation: never idle (the controller sets it for teleop methods)
 
 
 @struct.dataclass
@@ -163,15 +161,25 @@ def choice_code(field: str, value) -> int:
     return value
 
 
+def _refuse_unknown(overrides: dict, allowed) -> None:
+    for k in overrides:
+        if k not in allowed:
+            raise ValueError(f"operator.{k}: unknown parameter; allowed: {', '.join(sorted(allowed))}")
+
+
 def composable_params(**overrides) -> ComposableParams:
     """Defaults with ``overrides``; choice fields may be given by name (``interface="keyboard"``).
     Unknown fields or names and out-of-range values raise one-line ValueErrors."""
-    fields = {f.name for f in dataclasses.fields(ComposableParams)}
-    for k in overrides:
-        if k not in fields:
-            raise ValueError(f"operator.{k}: unknown parameter; allowed: {', '.join(sorted(fields))}")
+    _refuse_unknown(overrides, {f.name for f in dataclasses.fields(ComposableParams)})
     values = {k: choice_code(k, v) if k in CHOICES else v for k, v in overrides.items()}
     return validate(ComposableParams(**values))
+
+
+
+
+def operator_blocks() -> dict[str, tuple[str, ...]]:
+    """The composable operator's blocks by kind (intent, noise, corruption, interface, trigger)."""
+    return dict(CHOICES)
 
 
 def with_choice(params: ComposableParams, field: str, value) -> ComposableParams:
@@ -192,16 +200,44 @@ def canonical(params: ComposableParams) -> ComposableParams:
 
 
 def _pick(kind, options):
-    """options[kind] for a traced int ``kind``: every option is computed, one is kept."""
-    return jnp.select([kind == i for i in range(len(options))], options, options[0])
+    """``options[kind]()`` for a choice code ``kind``. A fixed choice (a Python int, a preset's) traces
+    its own option alone; a choice given as data traces every option and keeps one, so that it vmaps."""
+    if isinstance(kind, int):
+        return options[kind]()
+    values = [option() for option in options]
+    return jnp.select([kind == i for i in range(len(values))], values, values[0])
+
+
+class _Block:
+    """A block with memory, run at most once and only if an option needs it: ``(state, output)``.
+    A block that did not run keeps its state (``state_or``)."""
+
+    def __init__(self, run):
+        self.run, self.out = run, None
+
+    def __call__(self):
+        if self.out is None:
+            self.out = self.run()
+        return self.out
+
+    def state_or(self, old):
+        return old if self.out is None else self.out[0]
 
 
 class ComposableOperator:
     name = "composable"
     Params = ComposableParams
 
-    def __init__(self, scene):
-        self.scene = scene
+    def __init__(self, scene, fixed_choices: dict[str, str] | None = None, lag: bool = True):
+        """``fixed_choices`` (e.g. ``{"noise": "direction"}``) fixes blocks when the operator is built,
+        as a preset does: only those blocks are compiled, and the params' codes for them are not read;
+        ``lag=False`` leaves the lag block out (``lag_prob`` is not read)."""
+        self.scene, self.lag = scene, lag
+        self.fixed = {field: choice_code(field, name) for field, name in (fixed_choices or {}).items()}
+
+    def choice(self, p: ComposableParams, field: str):
+        """The code of choice ``field``: fixed by the operator (a Python int) or read from ``p``."""
+        return self.fixed.get(field, getattr(p, field))
 
     def init(self, params: ComposableParams, key: jax.Array, obs: Obs, variant: dict | None = None) -> ComposableState:
         return ComposableState(phase=Phase.start(), trigger=m.trigger_init(), jerk=m.min_jerk_init(),
@@ -212,46 +248,72 @@ class ComposableOperator:
         """The noise-free command toward the current subgoal, and the updated subgoal and jerk state."""
         phase, target, grip = self.scene.expert(state.phase.follow(stage), obs, obs.objects,
                                                 stage_row(variant["task"], stage))
-        prop = m.proportional_intent(target, obs.tcp_pos, p.gain, p.speed)
-        jerk, smooth = m.min_jerk_intent(state.jerk, target, obs.tcp_pos, p.gain, p.speed, p.jerk_jump,
-                                         self.scene.ctrl_dt)
-        v = _pick(p.intent, [prop, smooth])
+        min_jerk = _Block(lambda: m.min_jerk_intent(state.jerk, target, obs.tcp_pos, p.gain, p.speed, p.jerk_jump,
+                                                    self.scene.ctrl_dt))
+        v = _pick(self.choice(p, "intent"), [lambda: m.proportional_intent(target, obs.tcp_pos, p.gain, p.speed),
+                                             lambda: min_jerk()[1]])
+        jerk = min_jerk.state_or(state.jerk)
         return phase, jerk, jnp.concatenate([v, jnp.zeros(3), grip[None]])
 
     def act(self, params: ComposableParams, state: ComposableState, obs: Obs, a_policy: jax.Array,
             key: jax.Array, variant: dict, stage, last_action: jax.Array | None = None):
         p = params
         last_action = a_policy if last_action is None else last_action
-        # The direction noise uses ``key`` itself (as the goal-directed operator does, so the
-        # defaults draw the same numbers); every other block gets its own independent stream.
+        # The direction noise draws from ``key`` itself (the stream of the fixed-structure operator
+        # the goal-directed preset replaced, so its results did not change); every other block gets
+        # its own independent stream.
         k_ou, k_gauss, k_corrupt, k_markov, k_lag = jax.random.split(jax.random.fold_in(key, 1), 5)
         phase, jerk, intent = self.intent(p, state, obs, variant, stage)
 
         # When to intervene.
-        watched = m.watched_action(a_policy, last_action, p.trigger == code["trigger"]["executed"])
-        evidence = jnp.where(p.trigger == code["trigger"]["stall"], m.stall_evidence(intent, watched, p.stall_speed),
+        trigger = self.choice(p, "trigger")
+        watched = m.watched_action(a_policy, last_action, trigger == code["trigger"]["executed"])
+        evidence = jnp.where(trigger == code["trigger"]["stall"], m.stall_evidence(intent, watched, p.stall_speed),
                              m.deviation_evidence(intent, watched, p.stall_speed))
-        force = p.always_active | (p.trigger == code["trigger"]["always"])
+        force = p.always_active | (trigger == code["trigger"]["always"])
         trig, active = m.hysteresis(state.trigger, evidence, p.evidence_rate, p.on_threshold, p.off_threshold,
                                     p.min_active_steps, force)
 
-        # What the operator's hand does.
-        v = intent[:3]
-        ou, v_ou = m.ou_noise(state.ou, v, p.ou_std, p.ou_tau, self.scene.ctrl_dt, k_ou)
-        v = _pick(p.noise, [v, m.direction_noise(v, p.dir_noise, p.mag_noise, p.speed, key),
-                            m.gaussian_noise(v, p.noise_std, k_gauss), v_ou,
-                            m.depth_noise(v, p.noise_std, p.depth_std, jnp.asarray(p.view_axis), k_gauss)])
-        command = intent.at[:3].set(jnp.where(p.noise == code["noise"]["direction"], v, m.clip_norm(v, p.speed)))
-        corrupted, bursty = m.markov_corruption(state.corrupted, command, p.enter_prob, p.leave_prob, p.speed, k_markov)
-        command = _pick(p.corruption, [command, m.random_corruption(command, p.corrupt_prob, p.speed, k_corrupt),
-                                       bursty])
-        command = _pick(p.interface, [command, m.keyboard(command, p.key_speed, p.press_threshold),
-                                      m.gamepad(command, p.full_scale, p.dead_zone)])
+        # What the operator's hand does: noise, corruption, input device.
+        wanted, noise = intent[:3], self.choice(p, "noise")
+        drift = _Block(lambda: m.ou_noise(state.ou, wanted, p.ou_std, p.ou_tau, self.scene.ctrl_dt, k_ou))
+        v = _pick(noise, [lambda: wanted, lambda: m.direction_noise(wanted, p.dir_noise, p.mag_noise, p.speed, key),
+                          lambda: m.gaussian_noise(wanted, p.noise_std, k_gauss), lambda: drift()[1],
+                          lambda: m.depth_noise(wanted, p.noise_std, p.depth_std, jnp.asarray(p.view_axis), k_gauss)])
+        # re-capped at ``speed``, but for the direction noise that caps itself
+        command = intent.at[:3].set(jnp.where(noise == code["noise"]["direction"], v, m.clip_norm(v, p.speed)))
+        bursts = _Block(lambda: m.markov_corruption(state.corrupted, command, p.enter_prob, p.leave_prob, p.speed,
+                                                    k_markov))
+        command = _pick(self.choice(p, "corruption"), [
+            lambda: command, lambda: m.random_corruption(command, p.corrupt_prob, p.speed, k_corrupt),
+            lambda: bursts()[1]])
+        command = _pick(self.choice(p, "interface"), [
+            lambda: command, lambda: m.keyboard(command, p.key_speed, p.press_threshold),
+            lambda: m.gamepad(command, p.full_scale, p.dead_zone)])
+        ou, corrupted = drift.state_or(state.ou), bursts.state_or(state.corrupted)
 
-        _, command = m.lag(state.previous, command, p.lag_prob, k_lag)
+        if self.lag:
+            _, command = m.lag(state.previous, command, p.lag_prob, k_lag)
         command = jnp.where(active, command, 0.0)  # idle: exact zeros, so every arbitration rule sees it
         previous = command  # what was issued (0 when idle): at onset a laggy operator may repeat 0
         delay, out = m.delay(state.delay, command, p.delay_steps)
         new = ComposableState(phase=phase, trigger=trig, jerk=jerk, ou=ou, corrupted=corrupted,
                               previous=previous, delay=delay)
         return new, out
+
+
+# The goal-directed preset: the blocks of the defaults (no lag), fixed when the operator is built so
+# that only they are compiled, and only their parameters open (so the params agree with the blocks).
+GOAL_DIRECTED_CHOICES = {field: CHOICES[field][getattr(ComposableParams(), field)] for field in CHOICES}
+GOAL_DIRECTED_FIELDS = ("speed", "gain", "dir_noise", "mag_noise", "delay_steps", "evidence_rate", "on_threshold",
+                        "off_threshold", "min_active_steps", "stall_speed", "always_active")
+
+
+def goal_directed_operator(scene) -> ComposableOperator:
+    return ComposableOperator(scene, GOAL_DIRECTED_CHOICES, lag=False)
+
+
+def goal_directed_params(**overrides) -> ComposableParams:
+    """The reference operator: the composable defaults with ``overrides`` of :data:`GOAL_DIRECTED_FIELDS`."""
+    _refuse_unknown(overrides, GOAL_DIRECTED_FIELDS)
+    return composable_params(**overrides)

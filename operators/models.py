@@ -22,7 +22,7 @@ from flax import struct
 
 from saps_mjx.geometry import clip_norm, unit
 
-MAX_DELAY = 16  # static length of the delay ring buffer, as goal_directed.MAX_DELAY; delays are < this
+MAX_DELAY = 16  # ring buffer length, static: 0.8 s at 20 Hz, twice the slowest population delay
 
 
 # --------------------------------------------------------------------------------------------- intent
@@ -247,11 +247,6 @@ def hysteresis(state: TriggerState, evidence_now, rate, on_threshold, off_thresh
     active = jnp.where(state.active, keep, evidence > on_threshold) | force
     steps = jnp.where(active, state.active_steps + 1, 0).astype(jnp.int32)
     return TriggerState(evidence=evidence, active=active, active_steps=steps), active
-
-
-def always(state: TriggerState):
-    """Teleoperation: always intervening."""
-    return state.replace(active=jnp.bool_(True), active_steps=state.active_steps + 1), jnp.bool_(True)
 
 
 def watched_action(a_policy, last_action, watch_executed):

@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 
 from operators.composable import CHOICES, ComposableParams, canonical, choice_code, validate
+from saps_mjx.registry import Registry
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,28 +115,35 @@ def _mixed(prefix, levels, extra=lambda level: {}):
 
 
 _LEVELS = (("expert", EXPERT), ("typical", TYPICAL), ("novice", NOVICE))
-POPULATIONS: dict[str, Population] = {
-    "expert": Population("expert", (OperatorType("expert", 1.0, EXPERT),)),
-    "typical": Population("typical", (OperatorType("typical", 1.0, TYPICAL),)),
-    "novice": Population("novice", (OperatorType("novice", 1.0, NOVICE),)),
-    "mixed": Population("mixed", _mixed("", _LEVELS)),
-    "literature": Population("literature", tuple(OperatorType(n, 1.0, {**TYPICAL, **f}) for n, f in LITERATURE)),
-}
+POPULATIONS: Registry[Population] = Registry("population")
+
+
+def register_population(population: Population) -> Population:
+    return POPULATIONS.register(population.name, population)
+
+
+for _pop in (Population("expert", (OperatorType("expert", 1.0, EXPERT),)),
+             Population("typical", (OperatorType("typical", 1.0, TYPICAL),)),
+             Population("novice", (OperatorType("novice", 1.0, NOVICE),)),
+             Population("mixed", _mixed("", _LEVELS)),
+             Population("literature", tuple(OperatorType(n, 1.0, {**TYPICAL, **f}) for n, f in LITERATURE))):
+    register_population(_pop)
 for _iface, _spec in (("keyboard", KEYBOARD), ("gamepad", GAMEPAD)):
     for _lvl, _base in (("expert", EXPERT), ("novice", NOVICE)):
-        POPULATIONS[f"{_iface}-{_lvl}"] = Population(f"{_iface}-{_lvl}", (
-            OperatorType(f"{_iface}-{_lvl}", 1.0, {**_base, **_spec[_lvl]}),))
+        register_population(Population(f"{_iface}-{_lvl}", (
+            OperatorType(f"{_iface}-{_lvl}", 1.0, {**_base, **_spec[_lvl]}),)))
     # typical operators get the expert's device skills
-    POPULATIONS[f"{_iface}-mixed"] = Population(f"{_iface}-mixed", _mixed(
-        f"{_iface}-", _LEVELS, lambda lvl, s=_spec: s["novice" if lvl == "novice" else "expert"]))
+    register_population(Population(f"{_iface}-mixed", _mixed(
+        f"{_iface}-", _LEVELS, lambda lvl, s=_spec: s["novice" if lvl == "novice" else "expert"])))
+
+
+def population_names() -> tuple[str, ...]:
+    return POPULATIONS.names()
 
 
 def get_population(population) -> Population:
-    if isinstance(population, Population):
-        return population
-    if population not in POPULATIONS:
-        raise ValueError(f"population: unknown population {population!r}; choose one of {', '.join(POPULATIONS)}")
-    return POPULATIONS[population]
+    """``population`` itself if it is a Population, else the registered one of that name."""
+    return population if isinstance(population, Population) else POPULATIONS.get(population)
 
 
 def type_names(population) -> tuple[str, ...]:

@@ -1,7 +1,27 @@
-"""Small shared builders for tests."""
+"""Small shared builders for tests: studies, fake observations, the oracle operator."""
+
+import jax.numpy as jnp
 
 from saps_mjx.evaluate import run_study
 from saps_mjx.study import MethodSpec, Study
+from scenes.base import Obs
+
+# Noise-free, delay-free, always active: the upper bound used to check that a scene is solvable.
+ORACLE_OVERRIDES = {"dir_noise": 0.0, "mag_noise": 0.0, "delay_steps": 0, "always_active": True}
+
+
+def oracle_operator_params():
+    from operators import operator_params
+
+    return operator_params("goal-directed", **ORACLE_OVERRIDES)
+
+
+def fake_obs(tcp_pos, objects, n_joints: int = 0, tcp_quat=(0.0, 1.0, 0.0, 0.0)) -> Obs:
+    """The gripper open at ``tcp_pos``, ``objects`` (n, 3) at rest, joints at 0: no physics needed."""
+    objects = jnp.atleast_2d(jnp.asarray(objects, jnp.float32))
+    return Obs(tcp_pos=jnp.asarray(tcp_pos, jnp.float32), tcp_quat=jnp.asarray(tcp_quat, jnp.float32),
+               fingers=jnp.full(2, 0.04), objects=objects, object_vels=jnp.zeros_like(objects),
+               joints=jnp.zeros(n_joints), finite=jnp.bool_(True))
 
 
 def small_study(methods=("policy",), variants=None, episodes=4, seed=0, **kw) -> Study:

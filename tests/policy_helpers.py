@@ -1,18 +1,9 @@
-"""Fake observations and a step-by-step driver for policy tests (no physics needed)."""
+"""A step-by-step driver for policy tests (no physics needed)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from scenes.base import Obs
-
-
-def fake_obs(tcp_pos, objects, n_joints: int = 0) -> Obs:
-    """The gripper open at ``tcp_pos`` pointing down, ``objects`` (n, 3) at rest, joints at 0."""
-    objects = jnp.atleast_2d(jnp.asarray(objects, jnp.float32))
-    return Obs(tcp_pos=jnp.asarray(tcp_pos, jnp.float32), tcp_quat=jnp.array([0.0, 1.0, 0.0, 0.0]),
-               fingers=jnp.full(2, 0.04), objects=objects, object_vels=jnp.zeros_like(objects),
-               joints=jnp.zeros(n_joints), finite=jnp.bool_(True))
 
 
 def drive(policy, params, variant, observations, stages, seed=0):

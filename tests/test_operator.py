@@ -1,105 +1,134 @@
+"""The operator registry, the listings for ``saps-mjx list``, and the goal-directed preset."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from operators import GoalDirectedOperator, OperatorParams, operator_params
-from operators.goal_directed import trouble
+from operators import (OPERATORS, ComposableOperator, composable_params, get_operator, operator_blocks,
+                       operator_params, population_names)
+from operators.composable import CHOICES, GOAL_DIRECTED_FIELDS, ComposableParams
+from operators.populations import get_population
+from saps_mjx.geometry import clip_norm, toward, unit
 from scenes import get_scene
-from scenes.base import Obs
+from scenes.base import Phase, stage_row
+from tests.helpers import oracle_operator_params
+from tests.operator_helpers import correct_command, first_variant, pick_obs, run_operator
+
+MAX_DELAY = 16
 
 
 @pytest.fixture(scope="module")
-def scene():
-    return get_scene("pick")
+def preset():
+    """The goal-directed operator on the pick scene, and its jitted step."""
+    scene = get_scene("pick")
+    op = get_operator("goal-directed", scene)
+    return scene, op, jax.jit(op.act)
 
 
-def _obs(scene):
-    return Obs(tcp_pos=jnp.array([0.40, 0.0, 0.30]), tcp_quat=jnp.array(scene.down_quat),
-               fingers=jnp.array([0.04, 0.04]), objects=jnp.asarray(scene.nominal_obj)[None],
-               object_vels=jnp.zeros((1, 3)), joints=jnp.zeros((0,)), finite=jnp.bool_(True))
+# --------------------------------------------------------------------------- registry and listings
+
+def test_registry_names_and_one_line_errors(preset):
+    scene, _, _ = preset
+    assert OPERATORS.names() == ("goal-directed", "composable")
+    assert isinstance(get_operator("composable", scene), ComposableOperator)
+    for call in (lambda: get_operator("robot", scene), lambda: operator_params("robot")):
+        with pytest.raises(ValueError, match=r"^operator: unknown operator 'robot'; choose one of goal-directed, "
+                                             r"composable$"):
+            call()
 
 
-def _variant(scene):
-    return jax.tree.map(lambda x: jnp.asarray(x), scene.variants[0].params)
+def test_listings_come_from_the_tables_the_code_uses():
+    blocks = operator_blocks()
+    assert blocks["intent"] == ("proportional", "min-jerk") and "markov" in blocks["corruption"]
+    assert blocks == CHOICES
+    for kind, names in blocks.items():  # every listed block is a valid choice
+        for name in names:
+            composable_params(**{kind: name})
+    names = population_names()
+    assert {"expert", "typical", "novice", "mixed", "literature", "keyboard-mixed", "gamepad-mixed"} <= set(names)
+    assert all(get_population(n).name == n for n in names)
 
 
-def _run(scene, params, a_policy, steps):
-    op = GoalDirectedOperator(scene)
-    state = op.init(params, jax.random.PRNGKey(0), None)
-    act = jax.jit(op.act)
-    out = []
-    for t in range(steps):
-        state, a_h = act(params, state, _obs(scene), a_policy, jax.random.PRNGKey(t), _variant(scene), 0)
-        out.append(np.asarray(a_h))
-    return state, np.stack(out)
+# ---------------------------------------------------------------------------- goal-directed preset
+
+def _same(a, b) -> bool:
+    return jax.tree.structure(a) == jax.tree.structure(b) and all(
+        np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
-def test_idle_while_the_policy_heads_for_the_true_goal(scene):
-    op = GoalDirectedOperator(scene)
-    params = OperatorParams()
-    _, intent = op.intent(params, op.init(params, jax.random.PRNGKey(0), None), _obs(scene), _variant(scene), 0)
-    state, cmds = _run(scene, params, intent, 30)
-    assert not bool(state.active)
-    assert np.all(cmds == 0.0)  # exact zeros, so every arbitration rule sees an idle human
-
-
-def test_intervenes_when_the_policy_goes_the_wrong_way(scene):
-    op = GoalDirectedOperator(scene)
-    params = OperatorParams(delay_steps=0)
-    _, intent = op.intent(params, op.init(params, jax.random.PRNGKey(0), None), _obs(scene), _variant(scene), 0)
-    wrong = intent.at[:3].set(-intent[:3])
-    state, cmds = _run(scene, params, wrong, 30)
-    assert bool(state.active)
-    speeds = np.linalg.norm(cmds[:, :3], axis=1)
-    assert speeds.max() <= params.speed + 1e-6 and speeds[-1] > 0.05
-
-
-def test_hysteresis_keeps_it_active_for_min_steps(scene):
-    params = OperatorParams(delay_steps=0, min_active_steps=15)
-    op = GoalDirectedOperator(scene)
-    _, intent = op.intent(params, op.init(params, jax.random.PRNGKey(0), None), _obs(scene), _variant(scene), 0)
-    wrong = intent.at[:3].set(-intent[:3])
-    state, cmds = _run(scene, params, wrong, 8)
-    first_on = int(np.argmax(np.linalg.norm(cmds[:, :6], axis=1) > 0))
-    # then the policy behaves: the operator must not drop out before min_active_steps
-    act = jax.jit(op.act)
-    active_after = []
-    for t in range(30):
-        state, a_h = act(params, state, _obs(scene), intent, jax.random.PRNGKey(100 + t), _variant(scene), 0)
-        active_after.append(bool(state.active))
-    n_active_total = (8 - first_on) + sum(active_after[:15])
-    assert n_active_total >= 15
-    assert not active_after[-1]  # and it does let go eventually
-
-
-def test_reaction_delay_shifts_commands(scene):
-    base = OperatorParams(always_active=True, dir_noise=0.0, mag_noise=0.0, delay_steps=0)
-    delayed = base.replace(delay_steps=4)
-    a_p = jnp.zeros(7)
-    _, now = _run(scene, base, a_p, 10)
-    _, late = _run(scene, delayed, a_p, 10)
-    assert np.all(late[:4] == 0.0)
-    assert np.allclose(late[4:], now[:6], atol=1e-6)
-
-
-def test_teleop_operator_is_always_active_and_capped(scene):
-    params = OperatorParams(always_active=True, delay_steps=0)
-    _, cmds = _run(scene, params, jnp.zeros(7), 10)
-    speeds = np.linalg.norm(cmds[:, :3], axis=1)
-    assert np.all(speeds > 0) and np.all(speeds <= params.speed + 1e-6)
-
-
-def test_trouble_signal():
-    u = jnp.array([0.2, 0, 0, 0, 0, 0, 0.0])
-    assert float(trouble(u, u, 0.02)) == 0.0
-    assert float(trouble(u, -u, 0.02)) == 1.0
-    assert float(trouble(u, jnp.zeros(7), 0.02)) == 1.0  # stall
-    assert 0.0 < float(trouble(u, jnp.array([0.2, 0.1, 0, 0, 0, 0, 0.0]), 0.02)) < 0.5
-
-
-def test_parameters_are_validated():
-    with pytest.raises(ValueError, match=r"^operator\.delay_steps"):
+def test_preset_is_the_composable_defaults_with_only_its_own_fields_open():
+    assert _same(operator_params(), ComposableParams()) and _same(operator_params("goal-directed"), ComposableParams())
+    p = operator_params("goal-directed", dir_noise=0.1, delay_steps=2, always_active=True)
+    assert (p.dir_noise, p.delay_steps, p.always_active, p.noise, p.trigger) == (0.1, 2, True, 1, 1)
+    for field in GOAL_DIRECTED_FIELDS:
+        operator_params("goal-directed", **{field: getattr(ComposableParams(), field)})
+    for bad in ("lag_prob", "interface", "noise"):  # the preset keeps its structure
+        with pytest.raises(ValueError, match=rf"^operator\.{bad}: unknown parameter; allowed: always_active, "):
+            operator_params("goal-directed", **{bad: 0})
+    with pytest.raises(ValueError, match=r"^operator\.delay_steps: must be an integer in \[0, 15\], got 99$"):
         operator_params(delay_steps=99)
-    with pytest.raises(ValueError, match=r"^operator\.nope: unknown parameter"):
-        operator_params(nope=1)
+
+
+def _reference_step(scene, p, state, obs, a_policy, key, variant, stage):
+    """One step of the fixed-structure goal-directed operator that the preset replaced (its code as
+    it was), the reference the preset must reproduce bit for bit."""
+    phase, evidence, active, active_steps, buffer = state
+    phase, target, grip = scene.expert(phase.follow(stage), obs, obs.objects, stage_row(variant["task"], stage))
+    intent = jnp.concatenate([toward(target, obs.tcp_pos, p.gain, p.speed), jnp.zeros(3), grip[None]])
+    u, a = intent[:3], a_policy[:3]
+    wants_motion = jnp.linalg.norm(u) > 0.05
+    cos = jnp.sum(unit(u) * unit(a))
+    direction = jnp.where(wants_motion & (jnp.linalg.norm(a) > p.stall_speed), jnp.clip(1.0 - cos, 0.0, 1.0), 0.0)
+    stall = (wants_motion & (jnp.linalg.norm(a) <= p.stall_speed)).astype(jnp.float32)
+    gripper = 0.5 * (jnp.abs(intent[6] - a_policy[6]) > 0.5).astype(jnp.float32)
+    evidence = evidence + p.evidence_rate * (jnp.maximum(jnp.maximum(direction, stall), gripper) - evidence)
+    stay = (evidence > p.off_threshold) | (active_steps < p.min_active_steps)
+    active = jnp.where(active, stay, evidence > p.on_threshold) | p.always_active
+    k_dir, k_mag = jax.random.split(key)
+    speed = jnp.linalg.norm(u)
+    aim = unit(unit(u) + p.dir_noise * jax.random.normal(k_dir, (3,)))
+    v = clip_norm(aim * speed * jnp.exp(p.mag_noise * jax.random.normal(k_mag)), p.speed)
+    command = jnp.where(active, intent.at[:3].set(jnp.where(speed > 0, v, 0.0)), 0.0)
+    buffer = jnp.roll(buffer, 1, axis=0).at[0].set(command)
+    steps = jnp.where(active, active_steps + 1, 0).astype(jnp.int32)
+    return (phase, evidence, active, steps, buffer), buffer[jnp.clip(p.delay_steps, 0, MAX_DELAY - 1)]
+
+
+def test_preset_reproduces_the_fixed_structure_operator_bit_for_bit(preset):
+    scene, op, act = preset
+    reference = jax.jit(lambda p, s, a, k: _reference_step(scene, p, s, pick_obs(scene), a, k, first_variant(scene), 0))
+    intent = correct_command(op, scene)
+    wrong = intent.at[:3].multiply(-1.0)
+    cases = ((operator_params(), wrong), (operator_params(), intent),
+             (operator_params(always_active=True, delay_steps=2, dir_noise=0.4), intent),
+             (operator_params(min_active_steps=3, evidence_rate=0.3), wrong.at[6].set(1.0)))
+    for params, a_policy in cases:
+        _, ours = run_operator(op, act, scene, params, a_policy, 25)
+        state = (Phase.start(), jnp.float32(0.0), jnp.bool_(False), jnp.int32(0), jnp.zeros((MAX_DELAY, 7)))
+        theirs = []
+        for t in range(25):
+            state, a_h = reference(params, state, a_policy, jax.random.PRNGKey(t))
+            theirs.append(np.asarray(a_h))
+        assert np.array_equal(ours, np.stack(theirs))
+    assert np.abs(ours).max() > 0.05  # the cases do move the operator
+
+
+def test_idle_while_the_policy_is_right_capped_while_it_is_wrong(preset):
+    scene, op, act = preset
+    intent = correct_command(op, scene)
+    state, cmds = run_operator(op, act, scene, operator_params(), intent, 30)
+    assert not bool(state.trigger.active) and np.all(cmds == 0.0)  # exact zeros: an idle human
+    params = operator_params(delay_steps=0)
+    state, cmds = run_operator(op, act, scene, params, intent.at[:3].multiply(-1.0), 30)
+    speeds = np.linalg.norm(cmds[:, :3], axis=1)
+    assert bool(state.trigger.active) and speeds.max() <= params.speed + 1e-6 and speeds[-1] > 0.05
+
+
+def test_reaction_delay_shifts_the_oracle_commands(preset):
+    scene, op, act = preset
+    now = oracle_operator_params()
+    _, prompt = run_operator(op, act, scene, now, jnp.zeros(7), 10)
+    _, late = run_operator(op, act, scene, now.replace(delay_steps=4), jnp.zeros(7), 10)
+    assert np.all(late[:4] == 0.0) and np.array_equal(late[4:], prompt[:6])
+    assert np.allclose(prompt, np.broadcast_to(np.asarray(correct_command(op, scene)), prompt.shape), atol=1e-6)

@@ -10,9 +10,8 @@ from operators import models as m
 from operators import populations as pops
 from operators.composable import (AGENTVIEW_AXIS, CHOICES, ComposableOperator, ComposableParams, canonical, code,
                                   composable_params, validate, with_choice)
-from operators.goal_directed import GoalDirectedOperator, OperatorParams
 from scenes import get_scene
-from scenes.base import Obs
+from tests.operator_helpers import correct_command, first_variant, pick_obs, run_operator
 
 KEYS = jax.random.split(jax.random.PRNGKey(7), 4000)
 
@@ -30,34 +29,6 @@ def op(scene):
 @pytest.fixture(scope="module")
 def act(op):
     return jax.jit(op.act)
-
-
-def _obs(scene):
-    return Obs(tcp_pos=jnp.array([0.40, 0.0, 0.30]), tcp_quat=jnp.array(scene.down_quat),
-               fingers=jnp.array([0.04, 0.04]), objects=jnp.asarray(scene.nominal_obj)[None],
-               object_vels=jnp.zeros((1, 3)), joints=jnp.zeros((0,)), finite=jnp.bool_(True))
-
-
-def _variant(scene):
-    return jax.tree.map(jnp.asarray, scene.variants[0].params)
-
-
-def _intent(op, scene):
-    """The noise-free command toward the first subgoal: what a correct policy proposes."""
-    p = ComposableParams()
-    return op.intent(p, op.init(p, None, None), _obs(scene), _variant(scene), 0)[2]
-
-
-def _run(op, act, scene, params, a_policy, steps, last_action=None, state=None, seed=0):
-    params = canonical(params)
-    state = op.init(params, None, None) if state is None else state
-    last_action = jnp.zeros(7) if last_action is None else last_action
-    out = []
-    for t in range(steps):
-        state, a_h = act(params, state, _obs(scene), a_policy, jax.random.PRNGKey(seed + t), _variant(scene), 0,
-                         last_action)
-        out.append(np.asarray(a_h))
-    return state, np.stack(out)
 
 
 # ------------------------------------------------------------------------------------------ blocks
@@ -193,7 +164,9 @@ def test_evidence_and_hysteresis_blocks():
     u = jnp.array([0.2, 0, 0, 0, 0, 0, 0.0])
     assert float(m.deviation_evidence(u, u, 0.02)) == 0.0
     assert float(m.deviation_evidence(u, -u, 0.02)) == 1.0
-    assert float(m.deviation_evidence(u, jnp.zeros(7), 0.02)) == 1.0
+    assert float(m.deviation_evidence(u, jnp.zeros(7), 0.02)) == 1.0  # stall
+    assert 0.0 < float(m.deviation_evidence(u, jnp.array([0.2, 0.1, 0, 0, 0, 0, 0.0]), 0.02)) < 0.5  # 27 degrees
+    assert float(m.deviation_evidence(u, u.at[6].set(1.0), 0.02)) == 0.5  # the gripper alone counts half
     assert float(m.stall_evidence(u, -u, 0.02)) == 0.0 and float(m.stall_evidence(u, jnp.zeros(7), 0.02)) == 1.0
     state, trace = m.trigger_init(), []
     for t in range(40):  # full evidence for 5 steps, then none
@@ -207,78 +180,73 @@ def test_evidence_and_hysteresis_blocks():
 
 # ------------------------------------------------------------------------------ assembled operator
 
-def test_defaults_reproduce_the_goal_directed_operator(op, act, scene):
-    gd = GoalDirectedOperator(scene)
-    gd_act = jax.jit(gd.act)
-    wrong = _intent(op, scene).at[:3].multiply(-1.0)
-    for params, gd_params in ((ComposableParams(), OperatorParams()),
-                              (ComposableParams(always_active=True), OperatorParams(always_active=True))):
-        _, ours = _run(op, act, scene, params, wrong, 25)
-        state, theirs = gd.init(gd_params, None, None), []
-        for t in range(25):
-            state, a_h = gd_act(gd_params, state, _obs(scene), wrong, jax.random.PRNGKey(t), _variant(scene), 0)
-            theirs.append(np.asarray(a_h))
-        assert np.abs(ours).max() > 0.05 and np.allclose(ours, np.stack(theirs), atol=1e-6)
-
-
-def test_oracle_is_noise_and_delay_free(op, act, scene):
-    _, cmds = _run(op, act, scene, ComposableParams.oracle(), jnp.zeros(7), 3)
-    assert np.allclose(cmds, np.broadcast_to(np.asarray(_intent(op, scene)), cmds.shape), atol=1e-6)
-
-
 @pytest.mark.parametrize("trigger", ["deviation", "executed"])
 def test_trigger_idle_when_right_active_when_wrong(op, act, scene, trigger):
-    intent = _intent(op, scene)
+    intent = correct_command(op, scene)
     wrong = intent.at[:3].multiply(-1.0)
     params = composable_params(trigger=trigger, delay_steps=0, noise="gaussian", interface="gamepad")
     watched = {"deviation": lambda a: dict(a_policy=a), "executed": lambda a: dict(a_policy=intent, last_action=a)}
-    state, cmds = _run(op, act, scene, params, steps=30, **watched[trigger](intent))
+    state, cmds = run_operator(op, act, scene, params, steps=30, **watched[trigger](intent))
     assert not bool(state.trigger.active) and np.all(cmds == 0.0)  # exact zeros while idle
-    state, cmds = _run(op, act, scene, params, steps=30, **watched[trigger](wrong))
+    state, cmds = run_operator(op, act, scene, params, steps=30, **watched[trigger](wrong))
     assert bool(state.trigger.active) and np.linalg.norm(cmds[-1, :3]) > 0.05
 
 
 def test_watching_the_executed_action_ignores_a_bad_proposal(op, act, scene):
-    intent = _intent(op, scene)
+    intent = correct_command(op, scene)
     wrong = intent.at[:3].multiply(-1.0)
     params = composable_params(trigger="executed", delay_steps=0)
-    state, cmds = _run(op, act, scene, params, a_policy=wrong, last_action=intent, steps=30)
+    state, cmds = run_operator(op, act, scene, params, a_policy=wrong, last_action=intent, steps=30)
     assert not bool(state.trigger.active) and np.all(cmds == 0.0)
 
 
 def test_stall_trigger_reacts_to_stalls_not_to_wrong_directions(op, act, scene):
-    intent = _intent(op, scene)
+    intent = correct_command(op, scene)
     params = composable_params(trigger="stall", delay_steps=0)
-    state, _ = _run(op, act, scene, params, intent.at[:3].multiply(-1.0), 30)
+    state, _ = run_operator(op, act, scene, params, intent.at[:3].multiply(-1.0), 30)
     assert not bool(state.trigger.active)
-    state, _ = _run(op, act, scene, params, jnp.zeros(7), 30)
+    state, _ = run_operator(op, act, scene, params, jnp.zeros(7), 30)
     assert bool(state.trigger.active)
 
 
 def test_trigger_hysteresis_holds_then_lets_go(op, act, scene):
-    intent = _intent(op, scene)
+    intent = correct_command(op, scene)
     params = composable_params(delay_steps=0, min_active_steps=15)
-    state, cmds = _run(op, act, scene, params, intent.at[:3].multiply(-1.0), 8)
+    state, cmds = run_operator(op, act, scene, params, intent.at[:3].multiply(-1.0), 8)
     first_on = int(np.argmax(np.linalg.norm(cmds[:, :6], axis=1) > 0))
-    state, after = _run(op, act, scene, params, intent, 40, state=state, seed=100)
+    state, after = run_operator(op, act, scene, params, intent, 40, state=state, seed=100)
     active = np.linalg.norm(after[:, :6], axis=1) > 0
     assert (8 - first_on) + active[:15].sum() >= 15 and not active[-1]
 
 
 def test_always_trigger_and_teleop_flag_act_from_the_first_step(op, act, scene):
     for params in (composable_params(trigger="always", delay_steps=0), ComposableParams(always_active=True, delay_steps=0)):
-        _, cmds = _run(op, act, scene, params, _intent(op, scene), 5)
+        _, cmds = run_operator(op, act, scene, params, correct_command(op, scene), 5)
         assert np.all(np.linalg.norm(cmds[:, :3], axis=1) > 0.05)
 
 
 def test_keyboard_operator_presses_keys_and_laggy_operator_repeats(op, act, scene):
     params = composable_params(interface="keyboard", key_speed=0.1, trigger="always", delay_steps=0)
-    _, cmds = _run(op, act, scene, params, jnp.zeros(7), 20)
+    _, cmds = run_operator(op, act, scene, params, jnp.zeros(7), 20)
     assert np.all(np.isin(cmds[:, :6], np.float32([-0.1, 0.0, 0.1]))) and np.any(cmds[:, :3] != 0)
     laggy = composable_params(noise="gaussian", lag_prob=0.8, trigger="always", delay_steps=0)
-    _, cmds = _run(op, act, scene, laggy, jnp.zeros(7), 60)
+    _, cmds = run_operator(op, act, scene, laggy, jnp.zeros(7), 60)
     repeats = np.mean(np.all(cmds[1:] == cmds[:-1], axis=1))
     assert 0.6 < repeats < 0.95  # fresh Gaussian noise never repeats by itself
+
+
+def test_fixed_choices_trace_only_their_blocks_and_act_alike(op, act, scene):
+    params = composable_params(intent="min-jerk", noise="ou", corruption="markov", interface="gamepad",
+                               trigger="stall", delay_steps=1, lag_prob=0.3)
+    fixed = ComposableOperator(scene, {field: CHOICES[field][int(getattr(params, field))] for field in CHOICES})
+    stalled = jnp.zeros(7)
+    _, ours = run_operator(fixed, jax.jit(fixed.act), scene, params, stalled, 20)
+    _, theirs = run_operator(op, act, scene, params, stalled, 20)
+    assert np.abs(ours).max() > 0.05 and np.allclose(ours, theirs, atol=1e-6)
+    p = canonical(params)
+    program = lambda o: jax.jit(o.act).lower(p, o.init(p, None, None), pick_obs(scene), stalled, KEYS[0],
+                                             first_variant(scene), 0, stalled).as_text()
+    assert len(program(fixed)) < 0.85 * len(program(op))  # the blocks not chosen are not compiled
 
 
 def test_batched_act_compiles_once_and_matches_unbatched_calls(op, scene):
@@ -292,11 +260,11 @@ def test_batched_act_compiles_once_and_matches_unbatched_calls(op, scene):
 
     def step(p, s, key, a_p, last):
         traces.append(1)  # runs only while tracing
-        return op.act(p, s, _obs(scene), a_p, key, _variant(scene), 0, last)
+        return op.act(p, s, pick_obs(scene), a_p, key, first_variant(scene), 0, last)
 
     batched = jax.jit(jax.vmap(step))
     single = jax.jit(step)
-    wrong = _intent(op, scene).at[:3].multiply(-1.0)
+    wrong = correct_command(op, scene).at[:3].multiply(-1.0)
     a_p, last = jnp.broadcast_to(wrong, (n, 7)), jnp.zeros((n, 7))
     state = jax.vmap(lambda p: op.init(p, None, None))(batch)
     singles = [jax.tree.map(lambda x: x[i], batch) for i in range(n)]

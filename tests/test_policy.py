@@ -7,8 +7,8 @@ from saps_mjx.policies import (LearnedPolicy, LearnedPolicyParams, ScriptedPolic
                                policy_params)
 from saps_mjx.policies.user import function_policy
 from scenes import get_scene
-from tests.helpers import rates, run, small_study
-from tests.policy_helpers import drive, fake_obs, replan_steps
+from tests.helpers import fake_obs, rates, run, small_study
+from tests.policy_helpers import drive, replan_steps
 
 
 @pytest.mark.slow

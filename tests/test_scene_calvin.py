@@ -12,9 +12,8 @@ from saps_mjx.study import MethodSpec, Study
 from scenes import get_scene
 from scenes.base import Obs
 from scenes.calvin import (BLOCK_HALF, CHAINS, SKILL, SUBTASKS, chain_is_valid)
-from tests.helpers import rates
+from tests.helpers import ORACLE_OVERRIDES as ORACLE, rates
 
-ORACLE = {"dir_noise": 0.0, "mag_noise": 0.0, "delay_steps": 0, "always_active": True}
 SINGLES = [f"{n}@{layout}" for layout in ("train", "D") for n in SUBTASKS]
 CHAIN_NAMES = [f"chain_{i:02d}" for i in range(len(CHAINS))]
 

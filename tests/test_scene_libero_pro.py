@@ -11,12 +11,11 @@ import scenes.libero_pro as lp  # registers "libero-pro"
 from experiments.libero_pro import STUDIES
 from scenes import get_scene
 from scenes.base import Obs
-from tests.helpers import rates, run
+from tests.helpers import ORACLE_OVERRIDES as ORACLE, rates, run
 from saps_mjx.study import MethodSpec, Study
 
 PAPER_TASKS = ("task_soup_butter", "swap_soup_cheese", "swap_cheese_butter", "task_mugs", "swap_mugs",
                "task_choco", "swap_juice", "task_bowl", "swap_bowl", "task_drwr_cheese")
-ORACLE = {"dir_noise": 0.0, "mag_noise": 0.0, "delay_steps": 0, "always_active": True}
 
 
 @pytest.fixture(scope="module")

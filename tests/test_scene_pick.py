@@ -8,7 +8,7 @@ import scenes.pick_place_machine as ppm
 from scenes import SCENES, get_scene
 from scenes.base import Obs, Phase, Scene, load_model
 from scenes.pick_place import PAPER_OFFSETS, RELEASE_Z
-from tests.helpers import rates, run, small_study
+from tests.helpers import ORACLE_OVERRIDES, rates, run, small_study
 
 PAPER_TABLE = [(0.00, 0.08), (0.10, 0.08), (0.00, 0.18), (0.18, 0.05), (0.13, 0.15), (0.05, 0.23),
                (0.06, 0.23), (0.20, 0.16), (0.08, 0.28)]
@@ -139,8 +139,7 @@ def test_pick_place_machine_on_hand_made_states(scene):
 @pytest.mark.slow
 def test_oracle_solves_every_variant():
     """A noise-free, delay-free operator alone succeeds in >= 95% of episodes at every offset."""
-    oracle = {"dir_noise": 0.0, "mag_noise": 0.0, "delay_steps": 0, "always_active": True}
-    rows, _ = run(small_study(methods=("teleop",), episodes=4, operator_params=oracle))
+    rows, _ = run(small_study(methods=("teleop",), episodes=4, operator_params=ORACLE_OVERRIDES))
     per_variant = rates(rows)
     assert len(per_variant) == 10
     assert all(rate >= 0.95 for rate in per_variant.values()), per_variant
