@@ -85,29 +85,41 @@ class Obs:
 
 @struct.dataclass
 class Phase:
-    """The expert's subgoal machine state: discrete phase, a timer, failed attempts, and the stage."""
+    """The expert's subgoal machine state: discrete phase, a timer, failed attempts, and the stage.
+
+    The timer counts the *control steps* since the phase was entered, whoever runs the machine: the
+    operator steps it every control step, a chunking policy only when it plans, every
+    ``steps_per_call`` control steps; :meth:`follow` runs the timer on at each call. So a dwell of
+    ``GRASP_STEPS`` lasts that many control steps for both (for the policy, rounded up to whole
+    chunks).
+    """
 
     phase: jax.Array
     timer: jax.Array
     failures: jax.Array
     stage: jax.Array
+    steps_per_call: int = struct.field(pytree_node=False, default=1)  # control steps between calls
 
     @classmethod
-    def start(cls, stage=0):
-        return cls(phase=jnp.int32(0), timer=jnp.int32(0), failures=jnp.int32(0), stage=jnp.int32(stage))
+    def start(cls, stage=0, steps_per_call: int = 1):
+        return cls(phase=jnp.int32(0), timer=jnp.int32(0), failures=jnp.int32(0), stage=jnp.int32(stage),
+                   steps_per_call=int(steps_per_call))
 
     def follow(self, stage) -> "Phase":
-        """Restart the machine (failures kept) when the task moved on to another stage."""
+        """The machine as it stands at this call: ``steps_per_call`` control steps later than the
+        last one (the timer has run on), or restarted (failures kept) when the task moved on to
+        another stage."""
         same = self.stage == stage
-        return Phase(phase=jnp.where(same, self.phase, 0).astype(jnp.int32),
-                     timer=jnp.where(same, self.timer, 0).astype(jnp.int32),
-                     failures=self.failures, stage=jnp.asarray(stage, jnp.int32))
+        return self.replace(phase=jnp.where(same, self.phase, 0).astype(jnp.int32),
+                            timer=jnp.where(same, self.timer + self.steps_per_call, 0).astype(jnp.int32),
+                            stage=jnp.asarray(stage, jnp.int32))
 
     def advance(self, nxt, failed) -> "Phase":
-        """The machine's next state: phase ``nxt``, the timer counting steps spent in the same phase,
+        """The machine's next state: phase ``nxt`` (its timer restarts at 0 when the phase changes),
         one more failure when ``failed``."""
         nxt = jnp.asarray(nxt).astype(jnp.int32)
-        return self.replace(phase=nxt, timer=jnp.where(nxt == self.phase, self.timer + 1, 0).astype(jnp.int32),
+        timer = jnp.where(nxt == self.phase, self.timer, 0).astype(jnp.int32)
+        return self.replace(phase=nxt, timer=timer,
                             failures=(self.failures + jnp.asarray(failed).astype(jnp.int32)).astype(jnp.int32))
 
 

@@ -22,6 +22,8 @@ HOVER = 0.10          # approach height above the grasp point
 CARRY_Z = 0.15        # tcp height while carrying
 GRASP_STEPS = 8       # steps the expert keeps closing before it lifts
 RELEASE_STEPS = 6     # steps it keeps open before it retreats
+DROP_GRACE_STEPS = 3  # a choice: steps into a carry before an empty hand counts as a drop
+LOST_GRACE_STEPS = 10  # a choice: steps after the release before an unplaced object counts as lost
 LIFTED = 0.015        # object bottom this far above the table: off the table (someone lifted it)
 
 
@@ -57,8 +59,8 @@ def pick_place_step(ph: Phase, obs: Obs, grasp_pt: jax.Array, release_pt: jax.Ar
          jnp.where(timer >= RELEASE_STEPS, RETREAT, RELEASE)],
         RETREAT)
     carrying = (p == LIFT) | (p == TRANSPORT) | (p == LOWER)
-    dropped = carrying & (timer > 3) & ~holding
-    lost = (p == RETREAT) & (timer > 10) & ~placed & ~holding
+    dropped = carrying & (timer > DROP_GRACE_STEPS) & ~holding
+    lost = (p == RETREAT) & (timer > LOST_GRACE_STEPS) & ~placed & ~holding
     failed = dropped | lost
     nxt = jnp.where(failed, APPROACH, nxt)
     # Someone else (the operator) got the object into the hand: carry on from there.

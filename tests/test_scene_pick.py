@@ -1,14 +1,18 @@
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import scenes.pick_place_machine as ppm
+from operators import get_operator
+from saps_mjx.policies import get_policy, policy_params
 from scenes import SCENES, get_scene
 from scenes.base import Obs, Phase, Scene, load_model
 from scenes.pick_place import PAPER_OFFSETS, RELEASE_Z
-from tests.helpers import ORACLE_OVERRIDES, rates, run, small_study
+from tests.helpers import ORACLE_OVERRIDES, fake_obs, oracle_operator_params, rates, run, small_study
+from tests.policy_helpers import drive
 
 PAPER_TABLE = [(0.00, 0.08), (0.10, 0.08), (0.00, 0.18), (0.18, 0.05), (0.13, 0.15), (0.05, 0.23),
                (0.06, 0.23), (0.20, 0.16), (0.08, 0.28)]
@@ -120,7 +124,9 @@ def test_pick_place_machine_on_hand_made_states(scene):
     assert nxt == ppm.APPROACH and np.allclose(target, obj + [0, 0, ppm.HOVER])
     # Grasping: keep closing until the timer runs out, then lift (the timer restarts).
     nxt, _, grip, _, ph = _machine(scene, ppm.GRASP, timer=ppm.GRASP_STEPS - 1, tcp=obj)
-    assert nxt == ppm.GRASP and grip == 1.0 and int(ph.timer) == ppm.GRASP_STEPS
+    assert nxt == ppm.GRASP and grip == 1.0 and int(ph.timer) == ppm.GRASP_STEPS - 1
+    assert int(ph.follow(0).timer) == ppm.GRASP_STEPS  # the next call, one control step later
+    assert int(Phase.start(steps_per_call=5).follow(0).timer) == 5 and int(ph.follow(1).timer) == 0
     nxt, target, grip, _, ph = _machine(scene, ppm.GRASP, timer=ppm.GRASP_STEPS, tcp=obj)
     assert nxt == ppm.LIFT and grip == 1.0 and target[2] == pytest.approx(ppm.CARRY_Z) and int(ph.timer) == 0
     # Carrying with an empty hand: a failure, back to the approach.
@@ -134,6 +140,40 @@ def test_pick_place_machine_on_hand_made_states(scene):
     # After the release: placed is done; neither placed nor held is a lost object.
     assert _machine(scene, ppm.RETREAT, timer=11, placed=True)[3] is False
     assert _machine(scene, ppm.RETREAT, timer=11)[0] == ppm.APPROACH
+
+
+def _grasp_dwell(gripper, vz) -> int:
+    """Control steps with the gripper closing and the tcp held still, before the first lift command."""
+    closed_still = (np.asarray(gripper) > 0.5) & (np.abs(np.asarray(vz)) < 1e-6)
+    first = int(np.argmax(closed_still))
+    lift = first + int(np.argmax(np.asarray(vz)[first:] > 1e-4))
+    return lift - first
+
+
+def test_grasp_dwell_counts_control_steps_for_the_operator_and_the_chunking_policy(scene):
+    """A dwell of GRASP_STEPS is that many control steps whoever runs the machine: the operator
+    every step, the scripted policy only at its replans (every exec_steps steps)."""
+    box = np.asarray(scene.nominal_obj)
+    at_box = fake_obs(box, box, tcp_quat=scene.down_quat)  # the tcp at the grasp point, fingers open
+    commands = _operator_commands(get_operator("goal-directed", scene), scene, at_box, 30)
+    assert _grasp_dwell(commands[:, 6], commands[:, 2]) == ppm.GRASP_STEPS
+    for exec_steps in (1, 3, 5):
+        params = policy_params("scripted", exec_steps=exec_steps)
+        _, actions = drive(get_policy("scripted", scene), params, scene.variants[0].params, [at_box] * 40,
+                           [0] * 40)
+        dwell = _grasp_dwell(actions[:, 6], actions[:, 2])  # rounded up to whole chunks
+        assert ppm.GRASP_STEPS <= dwell < ppm.GRASP_STEPS + exec_steps, (exec_steps, dwell)
+
+
+def _operator_commands(op, scene, obs, steps) -> np.ndarray:
+    """The oracle operator's commands, step by step, on one fixed observation (policy proposing 0)."""
+    params, variant = oracle_operator_params(), jax.tree.map(jnp.asarray, scene.variants[0].params)
+    act = jax.jit(lambda state, key: op.act(params, state, obs, jnp.zeros(7), key, variant, 0))
+    state, out = op.init(params, None, obs), []
+    for t in range(steps):
+        state, a_h = act(state, jax.random.PRNGKey(t))
+        out.append(np.asarray(a_h))
+    return np.stack(out)
 
 
 @pytest.mark.slow

@@ -74,7 +74,7 @@ class ScriptedPolicy(ChunkPolicy):
         noise = params.belief_noise_m * jax.random.normal(k_noise, (n_objects, 3)) * jnp.array([1.0, 1.0, 0.0])
         confused = jax.random.uniform(k_conf) < variant["confusion"]
         return ChunkState(chunk=jnp.zeros((params.chunk_len, 7)), index=jnp.int32(params.exec_steps),
-                          phase=Phase.start(), pull=pull, noise=noise, confused=confused,
+                          phase=Phase.start(steps_per_call=params.exec_steps), pull=pull, noise=noise, confused=confused,
                           failures_seen=jnp.int32(0))
 
     def belief(self, state: ChunkState, obs: Obs, train_objects: jax.Array, near_sight_m=0.0) -> jax.Array:
