@@ -121,3 +121,18 @@ def test_many_arms_stay_readable(tmp_path):
     assert "Showing the best 20 of 120 rows" in md
     assert png_size((tmp_path / "pareto.png").read_bytes())[0] < 2000
     assert len(result["summary"]) == 120
+
+
+def test_diverged_episodes_are_counted_per_arm(tmp_path):
+    rows = synthetic_sweep()
+    arm = rows[0]["method"]
+    hit = [r for r in rows if r["method"] == arm][:3]
+    for r in hit:
+        r["diverged"], r["success"] = True, False
+    sweep_report.write_sweep_report(tmp_path, rows, MANIFEST, budget=0.3)
+    pooled = {r["arm"]: r for r in files.read_csv(tmp_path / "sweep_summary.csv") if r["operator_type"] == "all"}
+    assert pooled[arm]["diverged"] == 3 and sum(r["diverged"] for r in pooled.values()) == 3
+    lines = (tmp_path / "report.md").read_text().splitlines()
+    header = next(line for line in lines if line.startswith("| arm | method | episodes |"))
+    row = next(line for line in lines if line.startswith(f"| {arm} | {hit[0]['method_name']} |"))
+    assert header.rstrip(" |").endswith("diverged") and row.rstrip(" |").endswith("| 3")

@@ -36,7 +36,7 @@ MAX_POINT_LABELS = 8  # labelled Pareto-front points per panel
 LABEL_CHARS = 28  # arm labels are cut here so figure annotations stay inside the axes
 
 LEAD_COLUMNS = ["operator_type", ARM, "method_name", "episodes", "successes", "success_rate", "success_ci_low",
-                "success_ci_high", "intervention_rate", "intervention_rate_ci_low", "intervention_rate_ci_high",
+                "success_ci_high", "diverged", "intervention_rate", "intervention_rate_ci_low", "intervention_rate_ci_high",
                 "completion_time_s", "completion_time_s_ci_low", "completion_time_s_ci_high", "ee_path_m",
                 "ee_path_m_ci_low", "ee_path_m_ci_high"]
 
@@ -224,10 +224,10 @@ def _heatmap_specs(rows: list[dict]) -> list[tuple[str, str, str]]:
 
 def _arms_table(summary: list[dict]) -> str:
     header = ["arm", "method", "episodes", "success [95% CI]", "intervention [95% CI]", "time (s) [95% CI]",
-              "path (m) [95% CI]"]
+              "path (m) [95% CI]", "diverged"]
     rows = [[s[ARM], s["method_name"], s["episodes"], fmt_ci_pct(s, "success_rate"),
              fmt_ci_pct(s, "intervention_rate"), fmt_ci_num(s, "completion_time_s"),
-             fmt_ci_num(s, "ee_path_m", 3)] for s in _ranked(summary)[:MAX_TABLE_ROWS]]
+             fmt_ci_num(s, "ee_path_m", 3), s["diverged"]] for s in _ranked(summary)[:MAX_TABLE_ROWS]]
     return md_table(header, rows) + _cut_note(len(summary))
 
 

@@ -69,8 +69,9 @@ def summarize_methods(rows: list[dict]) -> list[dict]:
 def summarize_arms(rows: list[dict], by: Sequence[str] = (ARM,), confidence: float = 0.95,
                    n_boot: int = 2000, seed: int = 0) -> list[dict]:
     """A sweep's summary: one dict per group of ``by`` (``"arm"`` is derived), with method_name,
-    every parameter column (k, eps, alpha, op.*) and the :data:`METRICS` means with bootstrap
-    intervals."""
+    every parameter column (k, eps, alpha, op.*), diverged episodes and the :data:`METRICS` means
+    with bootstrap intervals."""
     rows = with_arms(rows)
-    return summarize(rows, by, constants=("method_name", *param_columns(rows)), means=METRICS.values(),
+    return summarize(rows, by, constants=("method_name", *param_columns(rows)), counts=("diverged",),
+                     means=METRICS.values(),
                      n_boot=n_boot, confidence=confidence, seed=seed)
