@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from saps_mjx.provenance import standin_constants
 from scenes.arm import in_grip
 from scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)
@@ -84,10 +85,13 @@ BLOCK_HALF = 0.025
 TRAIN_BLOCKS = ((0.42, 0.02), (0.50, -0.12), (0.34, 0.14))
 D_BLOCKS = ((0.46, 0.10), (0.54, -0.04), (0.28, 0.06))
 D_SHIFT = (-0.04, 0.08, 0.0)
-D_POLICY_PULL = 6.0      # belief pull multiplier in layout D (the shifts are under 13 cm)
-D_CONFUSION = 0.15
-CHAIN_POLICY_PULL = 3.0  # chains: milder (the paper's chains use the stronger pi0.5, 91% subtask success)
-CHAIN_CONFUSION = 0.15   # a confused chain episode gets one subtask wrong (CHAINS' confused row)
+# The policy stand-in in layout D, as data (saps_mjx/data/scripted_standin.toml, with the sources):
+# singles a choice; the chains' pull calibrated to pi0.5's 91% subtask success (Table 1), milder.
+STANDIN = standin_constants()["calvin"]
+D_POLICY_PULL = STANDIN["D"]["policy_pull"]
+D_CONFUSION = STANDIN["D"]["confusion"]
+CHAIN_POLICY_PULL = STANDIN["chains"]["policy_pull"]
+CHAIN_CONFUSION = STANDIN["chains"]["confusion"]  # a confused chain episode gets CHAINS' confused row wrong
 
 # Expert geometry. The closed finger pads are two capsules side by side along x: 1.4 cm half-width
 # along x, 0.7 cm along y, 1.9 cm half-height about the tcp.

@@ -11,13 +11,18 @@ Perturbations, as in LIBERO-PRO:
 
 - *task*: the instruction names another object or target; the layout is the training one. The
   policy stand-in follows the training-time rows (``policy_task``) with probability ``confusion``,
-  set per task near the paper's pi0.5 success (0-34%): confidently wrong.
+  set per task near one minus the paper's pi0.5 success (0-34%): confidently wrong.
 - *swap*: relevant objects exchange positions; the instruction is the training one. The policy's
   belief of each object is pulled toward where it was in training (``train_objects``); ``policy_pull``
   (a multiplier of the policy's pull per metre) is set per swap so that the belief stays near the old
   spot for most episodes: it reaches for where things were, closes on the wrong object or on
   nothing, and retries with a belief only partly corrected. Larger pulls for the swaps the paper's
   pi0.5 never solves (swap_soup_cheese 0%), smaller for the ones it sometimes does.
+
+Both are calibrated to the paper's *policy-only* success (no human data; the drawer tasks' zero pull
+is a choice, said there); their values and table citations are data,
+``saps_mjx/data/scripted_standin.toml`` (:data:`STANDIN`); a variant it does not name keeps confusion 0
+and pull 1.
 
 Every variant has a two-row task table (rows: ``skill`` 0 pick-place / 1 open the drawer,
 ``object`` index, ``target`` place point (support-top z), ``half`` place-region half extents,
@@ -46,6 +51,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from saps_mjx.provenance import standin_constants
 from scenes.arm import FINGER_OPEN, in_grip
 from scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)
@@ -57,6 +63,9 @@ SOUP, CHEESE, BUTTER, CHOCO, JUICE, WHITE_MUG, YELLOW_MUG, BOWL_A, BOWL_B = rang
 HANDLE = len(OBJECT_NAMES)   # index of the drawer handle in Obs.objects
 N_POINTS = HANDLE + 1
 PICK_PLACE, OPEN_DRAWER = 0, 1
+
+# Per-variant confusion / policy_pull, calibrated to pi0.5's policy-only success (the file cites its table).
+STANDIN = standin_constants()["libero-pro"]
 
 # Per-suite step limits of LIBERO (20 Hz control steps).
 TIME_LIMITS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
@@ -167,8 +176,7 @@ class LiberoProScene(Scene):
         out[a], out[b] = layout[b], layout[a]
         return out
 
-    def _variant(self, name, suite, layout, train_layout, rows, policy_rows=None, *, confusion=0.0,
-                 policy_pull=1.0, description="") -> Variant:
+    def _variant(self, name, suite, layout, train_layout, rows, policy_rows=None, *, description="") -> Variant:
         rows = list(rows)
         n_stages = len(rows)
         rows = rows + rows[-1:] * (2 - n_stages)  # always two rows (same shapes for every variant)
@@ -180,8 +188,7 @@ class LiberoProScene(Scene):
         moved = np.linalg.norm((start - train)[:, :2], axis=-1)
         return Variant(name, round(float(moved.max()), 4), variant_params(
             table(rows), n_stages=n_stages, time_limit=TIME_LIMITS[suite], train_objects=train_points,
-            policy_task=table(policy_rows), confusion=confusion, policy_pull=policy_pull, start=start),
-            description)
+            policy_task=table(policy_rows), start=start, **STANDIN.get(name, {})), description)
 
     def make_variants(self) -> tuple[Variant, ...]:
         L = self._layouts()
@@ -194,7 +201,7 @@ class LiberoProScene(Scene):
         bowl_rows = [self._place(BOWL_A, "plate_right")]
         drawer_bowl = [self._open(), self._place(BOWL_A, "drawer_floor", half=(0.03, 0.035), check_first=1)]
         v = self._variant
-        return (
+        variants = (
             # The original (training) tasks, so the policy's drop can be measured.
             v("orig_libero_10_task_6", "libero_10", l10, l10, cheese_butter,
               description="original: put the cream cheese and the butter on the plate"),
@@ -206,32 +213,35 @@ class LiberoProScene(Scene):
               description="original: put the orange juice in the basket"),
             v("orig_libero_spatial_task_6", "libero_spatial", spatial, spatial, bowl_rows,
               description="original: put the bowl on the box on the plate"),
-            v("orig_libero_goal_task_1", "libero_goal", goal, goal, drawer_bowl, policy_pull=0.0,
+            v("orig_libero_goal_task_1", "libero_goal", goal, goal, drawer_bowl,
               description="original: open the drawer and put the bowl in it"),
-            # The ten perturbed tasks of the paper's Table.
+            # The ten perturbed tasks of the paper's Table A2 (tab:task-specifications).
             v("task_soup_butter", "libero_10", l10, l10, self._on_plate(SOUP, BUTTER), cheese_butter,
-              confusion=0.65, description="task: the soup replaces the cream cheese (soup and butter on the plate)"),
+              description="task: the soup replaces the cream cheese (soup and butter on the plate)"),
             v("swap_soup_cheese", "libero_10", self._swapped(l10, SOUP, CHEESE), l10, soup_cheese,
-              policy_pull=10.0, description="swap: soup and cream cheese exchange positions (both on the plate)"),
+              description="swap: soup and cream cheese exchange positions (both on the plate)"),
             v("swap_cheese_butter", "libero_10", self._swapped(l10, CHEESE, BUTTER), l10, cheese_butter,
-              policy_pull=3.0, description="swap: cream cheese and butter exchange positions (both on the plate)"),
+              description="swap: cream cheese and butter exchange positions (both on the plate)"),
             v("task_mugs", "libero_10", mugs, mugs,
               [self._place(WHITE_MUG, "plate_right"), self._place(YELLOW_MUG, "plate_left", check_first=1)],
-              mugs_rows, confusion=0.95, description="task: white mug on the right plate, yellow mug on the left"),
+              mugs_rows, description="task: white mug on the right plate, yellow mug on the left"),
             v("swap_mugs", "libero_10", self._swapped(mugs, YELLOW_MUG, BUTTER), mugs, mugs_rows,
-              policy_pull=6.0, description="swap: the yellow mug exchanges positions with the butter"),
+              description="swap: the yellow mug exchanges positions with the butter"),
             v("task_choco", "libero_object", obj, obj, [self._place(CHOCO, "basket_floor", half=(0.03, 0.025))],
-              juice_rows, confusion=0.72, description="task: the chocolate pudding replaces the orange juice"),
+              juice_rows, description="task: the chocolate pudding replaces the orange juice"),
             v("swap_juice", "libero_object", self._swapped(obj, JUICE, CHEESE), obj, juice_rows,
-              policy_pull=4.0, description="swap: the orange juice exchanges positions with the cream cheese"),
+              description="swap: the orange juice exchanges positions with the cream cheese"),
             v("task_bowl", "libero_spatial", spatial, spatial, [self._place(BOWL_B, "plate_right")], bowl_rows,
-              confusion=0.92, description="task: the bowl on the cabinet (not the one on the box) to the plate"),
+              description="task: the bowl on the cabinet (not the one on the box) to the plate"),
             v("swap_bowl", "libero_spatial", self._swapped(spatial, BOWL_A, BOWL_B), spatial, bowl_rows,
-              policy_pull=4.0, description="swap: the two bowls exchange positions (box <-> cabinet)"),
+              description="swap: the two bowls exchange positions (box <-> cabinet)"),
             v("task_drwr_cheese", "libero_goal", goal, goal,
               [self._open(), self._place(CHEESE, "drawer_floor", half=(0.03, 0.035), check_first=1)], drawer_bowl,
-              confusion=0.75, policy_pull=0.0, description="task: open the drawer and put the cream cheese in it"),
+              description="task: open the drawer and put the cream cheese in it"),
         )
+        if unknown := sorted(set(STANDIN) - {x.name for x in variants}):
+            raise ValueError(f"scripted_standin.toml: libero-pro.{unknown[0]}: not a libero-pro variant")
+        return variants
 
     # ---- episode start ---------------------------------------------------------------------
     def reset(self, key: jax.Array, variant: dict) -> PhysicsInit:

@@ -2,9 +2,10 @@
 
 Mirrors the SAPS paper's distance-perturbation study (Appendix, "Distance-Based Perturbation Task
 Setup for LIBERO"): the box starts at its nominal (training) position or at one of nine offsets
-whose |dX|, |dY| pairs are the paper's Table. The paper gives magnitudes only; the signs chosen here
-keep every start within the arm's comfortable reach and on the side of the table away from the
-basket (dY < 0), so a larger offset also means a longer carry:
+whose |dX|, |dY| pairs are the paper's Table A1 (read from ``saps_mjx/data/saps_paper_results.toml``,
+``[setup.distance_offsets]``). The paper gives magnitudes only; the signs chosen here keep every start
+within the arm's comfortable reach and on the side of the table away from the basket (dY < 0), so a
+larger offset also means a longer carry:
 
     |dX| 0.00 0.10 0.00 0.18 0.13 0.05 0.06 0.20 0.08
     |dY| 0.08 0.08 0.18 0.05 0.15 0.23 0.23 0.16 0.28
@@ -23,17 +24,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from saps_mjx.provenance import paper_setup
 from scenes.arm import in_grip
 from scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)
 from scenes.pick_place_machine import pick_place_step
 
-# The paper's Table: (|dX|, |dY|, rounded distance label), with the signs documented above.
-PAPER_OFFSETS = (
-    (0.00, -0.08, 0.08), (-0.10, -0.08, 0.13), (0.00, -0.18, 0.18), (0.18, -0.05, 0.18),
-    (0.13, -0.15, 0.20), (-0.05, -0.23, 0.20), (0.06, -0.23, 0.23), (0.20, -0.16, 0.26),
-    (-0.08, -0.28, 0.29),
-)
+# The signs of dX (a choice, documented above; dY is always negative), one per offset of the paper's table.
+DX_SIGNS = (+1, -1, +1, +1, +1, -1, +1, +1, -1)
+# (dX, dY, the paper's rounded distance label) per offset: the paper's |dX|, |dY| with these signs.
+PAPER_OFFSETS = tuple((sign * abs_dx, -abs_dy, label)
+                      for sign, (abs_dx, abs_dy, label) in zip(DX_SIGNS, paper_setup("distance_offsets"), strict=True))
 
 TIME_LIMIT = 240      # control steps (12 s at 20 Hz)
 RELEASE_Z = 0.045     # tcp height at release: the box bottom ~1 cm above the basket floor

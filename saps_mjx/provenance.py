@@ -1,0 +1,253 @@
+"""Where saps-mjx's numbers come from, as data: the scripted stand-in's constants that were set from
+the SAPS paper, and the paper's reported results (``saps_mjx/data/*.toml``).
+
+- :func:`standin_constants`: ``{scene: {group: {parameter: value}}}``, what ``scenes/`` build their
+  variants from (``group`` is a variant name, or ``"D"`` / ``"chains"`` for CALVIN).
+- :func:`paper_results`: the paper's numbers as nested dicts, as the file holds them.
+- :func:`paper_values`: every reported number as a :class:`PaperValue`, with its role: an *input* a
+  user measures without a shared-autonomy study (policy alone, a teleoperation pilot) or an
+  *outcome* saps-mjx must predict and never fit.
+- :func:`provenance`: every constant a run uses that came from the paper (or is a choice made beside
+  it) as :class:`Provenance` entries (name, value, kind, source, what), for report.md and manifest.json.
+
+A malformed file is refused with a one-line ``ValueError`` naming the file, the entry and the problem.
+The data lives in the core package (beside ``weights/``) because ``scenes/`` read it and must not
+import ``experiments/``, which sits above them.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import math
+import pathlib
+import tomllib
+from typing import Any
+
+DATA = pathlib.Path(__file__).resolve().parent / "data"
+STANDIN_FILE = DATA / "scripted_standin.toml"
+PAPER_FILE = DATA / "saps_paper_results.toml"
+
+KINDS = {
+    "calibrated-policy-only": "calibrated to the policy's autonomous success (no human data)",
+    "choice": "a choice",
+    "paper-setup": "copied from the paper's setup (a condition, not a result)",
+}
+ROLES = {
+    "input-policy-only": "measured with the policy alone (no human)",
+    "input-teleop-pilot": "measured with teleoperation alone (a short pilot)",
+    "outcome": "a shared-autonomy result: predicted, never fitted",
+    "reference": "another method the paper compares; not modelled",
+}
+# Allowed range of a reported number, by its unit.
+UNIT_RANGES = {"percent": (0.0, 100.0), "s": (0.0, math.inf), "m": (0.0, math.inf),
+               "timesteps": (0.0, math.inf), "subtasks": (0.0, 5.0), "pearson r": (-1.0, 1.0),
+               "p-value": (0.0, 1.0)}
+BLOCK_KEYS = {"source", "label", "unit", "n", "note", "rows", "values", "mean", "se"}
+SETUP_KEYS = {"value", "what", "source", "label", "scenes"}
+STANDIN_KINDS = ("calibrated-policy-only", "choice")
+
+
+@dataclasses.dataclass(frozen=True)
+class Provenance:
+    """One constant a run uses: ``name`` (e.g. ``libero-pro.task_mugs.confusion``), its value, its
+    kind (a key of :data:`KINDS`), where it comes from and what it is."""
+    name: str
+    value: Any
+    kind: str
+    source: str
+    what: str
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperValue:
+    """One number the paper reports: ``row`` is a task/subtask/column name, ``"mean"`` for the
+    paper's own mean over rows, or None for a single number; ``se`` its standard error if given."""
+    study: str
+    block: str
+    method: str
+    row: str | None
+    value: float
+    se: float | None
+    unit: str
+    n: int | None
+    role: str
+    source: str
+    label: str
+
+
+class _Checker:
+    """One-line errors that name the file and the entry."""
+
+    def __init__(self, path: pathlib.Path):
+        self.file = path.name
+
+    def fail(self, where: str, problem: str):
+        raise ValueError(f"{self.file}: {where}: {problem}")
+
+    def table(self, where: str, value) -> dict:
+        if not isinstance(value, dict):
+            self.fail(where, f"must be a table, got {type(value).__name__}")
+        return value
+
+    def keys(self, where: str, table: dict, required: set, allowed: set):
+        if missing := sorted(required - set(table)):
+            self.fail(where, f"missing field {missing[0]!r}")
+        if unknown := sorted(set(table) - allowed):
+            self.fail(where, f"unknown field {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
+
+    def text(self, where: str, value) -> str:
+        if not isinstance(value, str) or not value.strip():
+            self.fail(where, "must be a non-empty string")
+        return value
+
+    def number(self, where: str, value, low: float, high: float) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+            self.fail(where, f"must be a number, got {value!r}")
+        if not low <= value <= high:
+            self.fail(where, f"value {value} outside [{low:g}, {high:g}]")
+        return float(value)
+
+    def choice(self, where: str, value, allowed) -> str:
+        if value not in allowed:
+            self.fail(where, f"{value!r} is not one of {', '.join(allowed)}")
+        return value
+
+
+def _read(path: pathlib.Path) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path.name}: not valid TOML ({e})") from None
+
+
+# ---- the scripted stand-in's constants ---------------------------------------------------------
+@functools.lru_cache(maxsize=None)
+def _standin(path: pathlib.Path) -> tuple[dict, tuple[Provenance, ...]]:
+    data, check = _read(path), _Checker(path)
+    params = check.table("parameters", data.pop("parameters", None))
+    for name, spec in params.items():
+        check.keys(f"parameters.{name}", check.table(f"parameters.{name}", spec), {"what", "low", "high"},
+                   {"what", "low", "high"})
+        for bound in ("low", "high"):
+            check.number(f"parameters.{name}.{bound}", spec[bound], -math.inf, math.inf)
+    values, entries = {}, []
+    for scene, groups in data.items():
+        for group, constants in check.table(scene, groups).items():
+            for param, entry in check.table(f"{scene}.{group}", constants).items():
+                where = f"{scene}.{group}.{param}"
+                spec = params.get(param) or check.fail(where, f"unknown parameter (known: {', '.join(params)})")
+                check.keys(where, check.table(where, entry), {"value", "kind", "source"}, {"value", "kind", "source"})
+                value = check.number(f"{where}.value", entry["value"], spec["low"], spec["high"])
+                kind = check.choice(f"{where}.kind", entry["kind"], STANDIN_KINDS)
+                source = check.text(f"{where}.source", entry["source"])
+                values.setdefault(scene, {}).setdefault(group, {})[param] = value
+                entries.append(Provenance(where, value, kind, source, spec["what"]))
+    return values, tuple(entries)
+
+
+def standin_constants(path: str | pathlib.Path | None = None) -> dict[str, dict[str, dict[str, float]]]:
+    """``{scene: {group: {parameter: value}}}`` from the stand-in's data file (validated)."""
+    return copy.deepcopy(_standin(pathlib.Path(path or STANDIN_FILE))[0])
+
+
+# ---- the paper's reported numbers --------------------------------------------------------------
+def _check_series(check: _Checker, where: str, value, rows, low: float, high: float) -> None:
+    """A per-method value: one number without rows, a list as long as the rows with them."""
+    if rows is None:
+        check.number(where, value, low, high)
+        return
+    if not isinstance(value, list) or len(value) != len(rows):
+        check.fail(where, f"must be a list of {len(rows)} numbers (one per row)")
+    for row, v in zip(rows, value):
+        check.number(f"{where}[{row}]", v, low, high)
+
+
+def _check_block(check: _Checker, where: str, block: dict, roles: dict) -> None:
+    check.keys(where, block, {"source", "label", "unit", "values"}, BLOCK_KEYS)
+    check.text(f"{where}.source", block["source"])
+    check.text(f"{where}.label", block["label"])
+    low, high = UNIT_RANGES[check.choice(f"{where}.unit", block["unit"], tuple(UNIT_RANGES))]
+    if "n" in block and (isinstance(block["n"], bool) or not isinstance(block["n"], int) or block["n"] < 1):
+        check.fail(f"{where}.n", f"must be a positive integer, got {block['n']!r}")
+    rows = block.get("rows")
+    if rows is not None and (not isinstance(rows, list) or not rows or not all(isinstance(r, str) for r in rows)):
+        check.fail(f"{where}.rows", "must be a non-empty list of names")
+    for part, part_rows, part_high in (("values", rows, high), ("mean", None, high), ("se", rows, math.inf)):
+        for method, value in check.table(f"{where}.{part}", block.get(part, {})).items():
+            check.choice(f"{where}.{part}.{method}", method, tuple(roles))
+            _check_series(check, f"{where}.{part}.{method}", value, part_rows, 0.0 if part == "se" else low, part_high)
+            if part != "values" and method not in block["values"]:
+                check.fail(f"{where}.{part}.{method}", "has no values")
+
+
+@functools.lru_cache(maxsize=None)
+def _paper(path: pathlib.Path) -> dict:
+    data, check = _read(path), _Checker(path)
+    roles = check.table("roles", data.get("roles"))
+    for method, role in roles.items():
+        check.choice(f"roles.{method}", role, tuple(ROLES))
+    for name, entry in check.table("setup", data.get("setup")).items():
+        check.keys(f"setup.{name}", check.table(f"setup.{name}", entry), {"value", "what", "source"}, SETUP_KEYS)
+        check.text(f"setup.{name}.source", entry["source"])
+        check.text(f"setup.{name}.what", entry["what"])
+        scenes = entry.get("scenes", [])
+        if not isinstance(scenes, list) or not all(isinstance(x, str) for x in scenes):
+            check.fail(f"setup.{name}.scenes", "must be a list of scene names")
+    for study, blocks in data.items():
+        if study not in ("roles", "setup"):
+            for name, block in check.table(study, blocks).items():
+                _check_block(check, f"{study}.{name}", check.table(f"{study}.{name}", block), roles)
+    return data
+
+
+def paper_results(path: str | pathlib.Path | None = None) -> dict:
+    """The paper's numbers as nested dicts: ``roles``, ``setup`` and one table per study of blocks
+    (``source``, ``label``, ``unit``, ``n``, ``rows``, ``values``, ``mean``, ``se``, ``note``)."""
+    return copy.deepcopy(_paper(pathlib.Path(path or PAPER_FILE)))
+
+
+def paper_values(role: str | None = None, path: str | pathlib.Path | None = None) -> list[PaperValue]:
+    """Every reported number (``role`` given: only those of that role, a key of :data:`ROLES`)."""
+    if role is not None and role not in ROLES:
+        raise ValueError(f"role: {role!r} is not one of {', '.join(ROLES)}")
+    data = _paper(pathlib.Path(path or PAPER_FILE))
+    return [PaperValue(study, name, method, row, float(v), None if e is None else float(e), b["unit"], b.get("n"),
+                       data["roles"][method], b["source"], b["label"])
+            for study, blocks in data.items() if study not in ("roles", "setup")
+            for name, b in blocks.items()
+            for method in b["values"] if role is None or data["roles"][method] == role
+            for row, v, e in _series(b, method)]
+
+
+def _series(block: dict, method: str) -> list[tuple]:
+    """(row, value, se) of one method in one block, then ("mean", mean, None) where the paper gives it."""
+    rows, values, errors = block.get("rows"), block["values"][method], block.get("se", {}).get(method)
+    if rows is None:
+        rows, values, errors = [None], [values], [errors]
+    out = list(zip(rows, values, errors if errors is not None else [None] * len(rows)))
+    return out + ([("mean", block["mean"][method], None)] if method in block.get("mean", {}) else [])
+
+
+def paper_setup(name: str, path: str | pathlib.Path | None = None):
+    """The value of one ``[setup.NAME]`` entry (e.g. ``"distance_offsets"``)."""
+    setup = _paper(pathlib.Path(path or PAPER_FILE))["setup"]
+    if name not in setup:
+        raise ValueError(f"setup: unknown entry {name!r} (known: {', '.join(setup)})")
+    return copy.deepcopy(setup[name]["value"])
+
+
+# ---- provenance --------------------------------------------------------------------------------
+def provenance(scene: str | None = None, *, standin_path: str | pathlib.Path | None = None,
+               paper_path: str | pathlib.Path | None = None) -> list[Provenance]:
+    """The paper's setup values a run copies (kind ``paper-setup``) and the stand-in's constants
+    (``calibrated-policy-only`` or ``choice``); ``scene`` given: only those that apply to it."""
+    setup = _paper(pathlib.Path(paper_path or PAPER_FILE))["setup"]
+    out = [Provenance(f"setup.{name}", copy.deepcopy(e["value"]), "paper-setup", e["source"], e["what"])
+           for name, e in setup.items() if scene is None or scene in e.get("scenes", [scene])]
+    standin = _standin(pathlib.Path(standin_path or STANDIN_FILE))[1]
+    return out + [e for e in standin if scene is None or e.name.split(".")[0] == scene]
