@@ -105,3 +105,18 @@ def test_format_summary_table_renders():
     console.print(table)
     text = console.export_text()
     assert "d0.08" in text and "cosine" in text and "%" in text
+
+
+def test_every_report_says_what_was_set_and_what_is_predicted():
+    from experiments import get_study
+    from saps_mjx.reports.provenance import ROLE_OF_POLICY_ONLY, ROLE_OF_SHARED, provenance_markdown
+
+    md = provenance_markdown({"config": get_study("libero-pro").to_dict()})
+    lines = md.splitlines()
+    assert lines[0] == "## Provenance: what was set, and what is predicted"
+    calibrated = [line for line in lines if "calibrated to the policy's autonomous success" in line]
+    assert any(line.startswith("| libero-pro.task_mugs.confusion | 0.95 |") for line in calibrated)
+    assert f"| cosine | {ROLE_OF_SHARED} |" in lines and f"| policy | {ROLE_OF_POLICY_ONLY} |" in lines
+    assert "| method cosine | eps = 0.001; k = 6 |" in md
+    pick = provenance_markdown({"config": get_study("libero-distance").to_dict()})
+    assert "libero-pro." not in pick and "setup.distance_offsets" in pick  # only the scene's own inputs

@@ -6,6 +6,7 @@ from rich.table import Table
 
 from saps_mjx import files
 from saps_mjx.reports.figures import ERRORBAR_STYLE, SUCCESS_LABEL, new_figure, png_bytes, success_points, tally
+from saps_mjx.reports.provenance import provenance_markdown
 from saps_mjx.reports.tables import fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.chains import N_POSITIONS, chain_table
 from saps_mjx.statistics.comparisons import compare_with_baseline
@@ -198,6 +199,7 @@ def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tes
         "## Success vs perturbation distance",
         trends_markdown(trends),
         f"![success vs distance]({PLOT_PNG})",
+        provenance_markdown(manifest),
         HOW_TO_READ,
     ]
     return "\n\n".join(parts) + "\n"

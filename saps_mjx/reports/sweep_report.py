@@ -20,6 +20,7 @@ from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
 from saps_mjx.statistics.intervals import bootstrap_ci
 from saps_mjx.statistics.recommendation import check_budget, pareto_front, recommend
 from saps_mjx.statistics.rows import ARM, fmt_value, group_rows, is_finite, swept_columns, with_arms
+from saps_mjx.reports.provenance import provenance_markdown
 from saps_mjx.statistics.summaries import summarize_arms
 from saps_mjx.statistics.trends import distance_trends
 
@@ -415,7 +416,7 @@ def render_markdown(manifest: dict, rows: list[dict], summary: list[dict], compa
         parts += ["## Per operator type", _operator_table(rec)]
     if figures:
         parts += ["## Figures", "\n\n".join(f"![{caption}]({name})" for name, caption in figures)]
-    parts += [HOW_TO_READ, recommendation_markdown(rec, swept_by_name)]
+    parts += [provenance_markdown(manifest), HOW_TO_READ, recommendation_markdown(rec, swept_by_name)]
     return "\n\n".join(parts) + "\n"
 
 
