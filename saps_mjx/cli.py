@@ -118,6 +118,14 @@ def import_user_modules(argv: list[str]) -> None:
             raise CLIError(f"--import: cannot import {target!r} ({exc})") from None
 
 
+def name_list(text):
+    """Comma-separated names, at least one (``,`` alone must not mean "all")."""
+    names = csv_list(text)
+    if not names:
+        raise argparse.ArgumentTypeError(f"give at least one name (comma-separated), got {text!r}")
+    return names
+
+
 def int_list():
     def parse(text):
         out = [int_in(1)(t) for t in csv_list(text)]
@@ -145,8 +153,8 @@ def build_parser() -> Parser:
                    help="physics engine: auto = MuJoCo C engine (mujoco) on CPU, MJX (mjx) on GPU/TPU")
     r.add_argument("--batch-size", type=int_in(1),
                    help="episodes stepped at once per device (results depend on it only with MJX)")
-    r.add_argument("--methods", type=csv_list, help="comma-separated subset of the study's methods")
-    r.add_argument("--variants", type=csv_list, help="comma-separated subset of the scene's variants")
+    r.add_argument("--methods", type=name_list, help="comma-separated subset of the study's methods")
+    r.add_argument("--variants", type=name_list, help="comma-separated subset of the scene's variants")
     add_method_param_options(r)
     r.add_argument("--policy", help="policy stand-in: scripted or learned (default: the study's)")
     r.add_argument("--quiet", action="store_true", help="no progress display")
@@ -170,7 +178,7 @@ def build_parser() -> Parser:
     v.add_argument("study", nargs="?", default=None, help="study name (default: libero-distance)")
     v.add_argument("--variant", help="which variant (default: the scene's first)")
     v.add_argument("--episode", type=int_in(0), default=0, help="episode index within the cell")
-    v.add_argument("--methods", type=csv_list, help="comma-separated subset of the study's methods")
+    v.add_argument("--methods", type=name_list, help="comma-separated subset of the study's methods")
     v.add_argument("--seed", type=int_in(0))
     v.add_argument("--policy", help="policy stand-in: scripted or learned")
     v.add_argument("--camera", help="model camera to render from (default: its first)")
@@ -200,8 +208,9 @@ def build_parser() -> Parser:
                                     "per-operator-type breakdown) and the recommendation for an intervention "
                                     "budget, from a run's or a sweep's results folder.")
     rp.add_argument("results", help="a results folder (episodes.csv) or a sweep store")
-    rp.add_argument("--budget", type=float_in(0.0, 1.0), default=0.3,
-                    help="intervention-rate budget for the recommendation (fraction of steps)")
+    rp.add_argument("--budget", type=float_in(0.0, 1.0),
+                    help="intervention-rate budget for the recommendation (fraction of steps; default: the "
+                         "one the results were made with, else 0.3)")
 
     t = sub.add_parser("train-policy", help="behaviour-clone the learned policy stand-in from expert demos",
                        description="Collect expert demos in the training layout and fit the chunked MLP "
@@ -230,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:  # validation errors from configs, scenes, models
         print(f"{PROG}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # a sweep says what it kept (commands.cmd_sweep)
         print(f"{PROG}: interrupted; no results were written", file=sys.stderr)
         return 130
 

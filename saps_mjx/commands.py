@@ -161,6 +161,8 @@ def cmd_bench(args, argv) -> int:
     from scenes import SCENES
 
     scenes = list(SCENES) if args.scene == "all" else csv_list(args.scene)
+    if not scenes:
+        raise CLIError(f"--scene: give a scene name, comma-separated names, or all; got {args.scene!r}")
     for name in scenes:
         SCENES.check(name)
     out = None
@@ -208,6 +210,10 @@ def cmd_render(args, argv) -> int:
     if args.width > scene.model.vis.global_.offwidth or args.height > scene.model.vis.global_.offheight:
         raise CLIError(f"--width/--height: at most {scene.model.vis.global_.offwidth}x"
                        f"{scene.model.vis.global_.offheight} for scene {scene.name!r}")
+    cameras = [scene.model.camera(i).name for i in range(scene.model.ncam)]
+    if args.camera is not None and args.camera not in cameras:
+        raise CLIError(f"--camera: unknown camera {args.camera!r}; scene {scene.name!r} has "
+                       f"{', '.join(cameras) or 'none'}")
     out = check_writable_dir(args.out or os.path.join("results", study.name, "render"))
     labels, trace = render.record(study, variant, args.episode)
     frames = render.render_frames(scene, labels, trace, stride=args.stride, width=args.width,
@@ -233,16 +239,25 @@ def cmd_sweep(args, argv) -> int:
     err.print(f"[bold]{study.name}[/]: {len(study.methods)} arms on scene {study.scene!r}, "
               f"{study.episodes} episodes per cell -> {out}")
     bar, on_progress = progress_bar(err, args.quiet)
-    with bar:
-        status = sweep.run(study, out, backend=args.backend, batch_size=args.batch_size, on_progress=on_progress,
-                           process_index=args.process_id, process_count=args.num_processes)
+    try:
+        with bar:
+            status = sweep.run(study, out, backend=args.backend, batch_size=args.batch_size, on_progress=on_progress,
+                               process_index=args.process_id, process_count=args.num_processes)
+    except KeyboardInterrupt:
+        kept = len(sweep.Store(out).done_chunks())
+        print(f"{PROG}: interrupted; the {kept} finished chunks are kept in {out}: run the same command "
+              f"again to resume", file=sys.stderr)
+        return 130
+    for index, why in status["repaired"].items():
+        err.print(f"chunk {index} was damaged ({why}); set aside as .bad and run again")
     err.print(f"chunks {status['chunks_done']}/{status['chunks_total']} in the store "
               f"({status['resumed_from']} were there already)")
     if not status["complete"]:
         err.print("other processes' chunks are still missing: run again (or wait for them) to finish")
         return 0
-    record = manifest(study, argv, config=config, fingerprint=sweep.fingerprint(study), budget=budget,
-                      **{k: status[k] for k in ("batch_size", "episodes_total", "chunks_total") if k in status})
+    record = manifest(study, argv, config=config, budget=budget,
+                      **{k: status[k] for k in ("fingerprint", "backend", "batch_size", "chunk_size",
+                                                "episodes_total", "chunks_total")})
     result = sweep.finish(out, record, budget)
     print_recommendation(err, result["recommendation"])
     print(f"sweep complete: {result['episodes']} episodes; report {out / 'report.md'}")
@@ -262,26 +277,52 @@ def print_recommendation(out, rec: dict) -> None:
 
 def cmd_report(args, argv) -> int:
     from saps_mjx import sweep
-    from saps_mjx.files import read_csv
+    from saps_mjx.evaluate import read_episodes
+    from saps_mjx.files import check_writable_dir
 
     root = pathlib.Path(args.results)
     episodes = root / "episodes.csv"
     if episodes.is_file():
-        rows = read_csv(episodes)
-        for r in rows:
-            r["success"], r["diverged"] = bool(r["success"]), bool(r["diverged"])
+        rows = read_episodes(episodes)
     elif sweep.Store(root).done_chunks():
         rows = sweep.Store(root).rows()  # an unfinished sweep: report what is there
     else:
         raise CLIError(f"RESULTS {root}: no episodes.csv and no sweep chunks there")
     if not rows:
         raise CLIError(f"RESULTS {root}: no episodes")
-    manifest_path = root / "manifest.json"
-    record = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {"study": root.name}
-    result = sweep.write_reports(root, rows, record, args.budget)
+    record = read_manifest(root)
+    budget = args.budget if args.budget is not None else record.get("budget", 0.3)
+    check_writable_dir(root, "RESULTS")
+    result = sweep.write_reports(root, rows, record, budget)
     print_recommendation(console(stderr=True), result["recommendation"])
-    print(f"wrote {root / 'report.md'} ({len(rows)} episodes)")
+    print(f"wrote {root / 'report.md'} ({len(rows)} episodes, budget {budget:g})")
     return 0
+
+
+def read_manifest(root: pathlib.Path) -> dict:
+    """A results folder's manifest.json (a bare record when there is none); a damaged one is refused."""
+    path = root / "manifest.json"
+    if not path.is_file():
+        return {"study": root.name}
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CLIError(f"RESULTS {path}: damaged (not JSON: {exc})") from None
+    if not isinstance(record, dict):
+        raise CLIError(f"RESULTS {path}: damaged (not a JSON object)")
+    return record
+
+
+def weights_out(path: str) -> str:
+    """Where train-policy may write its weights, checked before training: a file (not a folder) in a
+    writable folder; as an absolute path, so a bare file name means the current folder."""
+    from saps_mjx.files import check_writable_dir
+
+    out = os.path.abspath(path)
+    if os.path.isdir(out):
+        raise CLIError(f"--out: {path} is a folder; give the weights file to write (e.g. {path}/pick_bc.msgpack)")
+    check_writable_dir(os.path.dirname(out))
+    return out
 
 
 def cmd_train_policy(args, argv) -> int:
@@ -290,7 +331,7 @@ def cmd_train_policy(args, argv) -> int:
     from scenes import SCENES
 
     SCENES.check(args.scene)
-    out = args.out or weights_path(args.scene)
+    out = weights_out(args.out or weights_path(args.scene))
     bundle = training.train(training.TrainConfig(scene=args.scene, demos=args.demos, steps=args.steps,
                                                  seed=args.seed), log=lambda m: print(m, file=sys.stderr))
     save_bundle(out, bundle)

@@ -17,11 +17,33 @@ from saps_mjx.study import Study
 
 RESULT_FIELDS = ("success", "diverged", "stages_done", "n_stages", "completion_time_s", "intervention_rate",
                  "ee_path_m", "mean_alpha", "steps")
+ROW_KEYS = ("scene", "variant", "method", "episode")  # what names an episode in a results file
+
+
+def read_episodes(path) -> list[dict]:
+    """The rows of an ``episodes.csv``, checked: every column a report needs, flags 0/1 and numbers
+    where numbers belong; a damaged file is a one-line ValueError naming the line and the column."""
+    from saps_mjx.files import read_csv
+
+    rows = read_csv(path)
+    if not rows:
+        raise ValueError(f"{path}: no episodes")
+    missing = [c for c in (*ROW_KEYS, *RESULT_FIELDS) if c not in rows[0]]
+    if missing:
+        raise ValueError(f"{path}: not an episodes file (no column {', '.join(missing)})")
+    for line, row in enumerate(rows, start=2):
+        for field in RESULT_FIELDS:
+            ok = row[field] in (0, 1) if field in ("success", "diverged") else isinstance(row[field], (int, float))
+            if not ok:
+                raise ValueError(f"{path}: line {line}: {field} is {row[field]!r}, not a "
+                                 f"{'0/1 flag' if field in ('success', 'diverged') else 'number'}")
+        row["success"], row["diverged"] = bool(row["success"]), bool(row["diverged"])
+    return rows
 
 
 def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = None,
               chunk_size: int | None = None, on_progress: Callable[[int, int], None] | None = None,
-              skip_chunks: Iterable[int] = (), chunk_filter: Callable[[int], bool] | None = None,
+              skip_chunks: Iterable[int] = (), share: tuple[int, int] = (0, 1),
               on_chunk: Callable[[int, list[dict]], None] | None = None) -> tuple[list[dict], dict]:
     """Roll out every episode of ``study``; returns (one row per episode, run info).
 
@@ -29,9 +51,11 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     number of devices); an episode's numbers depend only on the seed and on that per-device batch --
     not on the number of devices, nor on how the grid is chunked (on the C engine not even on the
     batch). The flat grid is cut into chunks of ``chunk_size`` episodes (default: one call's worth;
-    chunk ``i`` holds elements ``[i * chunk, (i + 1) * chunk)``); chunks in ``skip_chunks`` or refused
-    by ``chunk_filter`` are not run (a resumed sweep, another host's share), and ``on_chunk(i, rows)``
-    sees each chunk's rows as soon as it is done (a results store appends them).
+    chunk ``i`` holds elements ``[i * chunk, (i + 1) * chunk)``); only the chunks ``i`` with
+    ``i % count == index`` for ``share = (index, count)`` are run (a host's share), none of those in
+    ``skip_chunks`` (a resumed sweep), and ``on_chunk(i, rows)``
+    sees each chunk's rows as soon as it is done (a results store keeps them; they are then not also
+    returned, so a huge grid is never held in memory).
     """
     study = study.validated()
     setup = set_up_study(study, backend)
@@ -77,24 +101,32 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
 
     rows: list[dict] = []
     skip = set(skip_chunks)
-    todo = [i for i in range(-(-total // chunk)) if i not in skip and (chunk_filter is None or chunk_filter(i))]
-    done_before = total - sum(min(chunk, total - i * chunk) for i in todo)
+    n_chunks = -(-total // chunk)
+    size = lambda i: min(chunk, total - i * chunk)
+    mine = range(share[0], n_chunks, share[1])
+    # Counted, not listed (ranges are lazy): a huge grid has more chunk indices than are worth holding.
+    todo_episodes = len(mine) * chunk - (chunk - size(n_chunks - 1)) * ((n_chunks - 1) in mine) \
+        - sum(size(i) for i in skip if i in mine)
+    done_before = total - todo_episodes
     if on_progress:
         on_progress(done_before, total)
-    for index in todo:
+    chunks_run = 0
+    for index in (i for i in mine if i not in skip):
         start = index * chunk
         n = min(chunk, total - start)
         chunk_rows = episode_rows(start, n)
-        rows.extend(chunk_rows)
         if on_chunk:
             on_chunk(index, chunk_rows)
+        else:
+            rows.extend(chunk_rows)
         done_before += n
+        chunks_run += 1
         if on_progress:
             on_progress(done_before, total)
     wall_s = time.perf_counter() - t0
     setup.close()
     info = {"backend": be.name, "devices": be.n_devices, "batch_size": per_device, "chunk_size": chunk,
-            "episodes_total": total, "chunks_run": len(todo), "compile_s": round(compile_s, 3),
+            "episodes_total": total, "chunks_run": chunks_run, "compile_s": round(compile_s, 3),
             "wall_s": round(wall_s, 3), "horizon": setup.horizon,
             "physics_steps_max": total * setup.horizon * scene.n_substeps}
     return rows, info

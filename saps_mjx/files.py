@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import os
 import pathlib
@@ -101,6 +102,28 @@ def _csv_cell(value: Any) -> str:
     return str(value)
 
 
+def _columns_of(rows: list[dict], columns: list[str] | None) -> list[str]:
+    """``columns``, or the first row's keys when not given (then a later row with another key is an
+    error rather than silently losing data)."""
+    if columns is not None:
+        return columns
+    columns = list(rows[0]) if rows else []
+    known = set(columns)
+    for i, row in enumerate(rows):
+        extra = set(row) - known
+        if extra:
+            raise ValueError(f"write_csv: row {i} has keys not in the first row: {sorted(extra)}")
+    return columns
+
+
+def _write_rows(f: IO, rows: list[dict], columns: list[str]) -> None:
+    writer = csv.writer(f, lineterminator="\n")
+    if columns:
+        writer.writerow(columns)
+    for row in rows:
+        writer.writerow([_csv_cell(row.get(c)) for c in columns])
+
+
 def write_csv(path: PathLike, rows: list[dict], columns: list[str] | None = None) -> None:
     """Write ``rows`` as CSV, atomically.
 
@@ -108,19 +131,16 @@ def write_csv(path: PathLike, rows: list[dict], columns: list[str] | None = None
     are left out on purpose; with defaulted columns, a later row with an unknown key is an
     error rather than silently losing data. Missing keys give empty cells.
     """
-    if columns is None:
-        columns = list(rows[0]) if rows else []
-        known = set(columns)
-        for i, row in enumerate(rows):
-            extra = set(row) - known
-            if extra:
-                raise ValueError(f"write_csv: row {i} has keys not in the first row: {sorted(extra)}")
+    columns = _columns_of(rows, columns)
     with _atomic_file(path, "w") as f:
-        writer = csv.writer(f, lineterminator="\n")
-        if columns:
-            writer.writerow(columns)
-        for row in rows:
-            writer.writerow([_csv_cell(row.get(c)) for c in columns])
+        _write_rows(f, rows, columns)
+
+
+def csv_text(rows: list[dict], columns: list[str] | None = None) -> str:
+    """The text :func:`write_csv` would write (what a checksum of rows is taken over)."""
+    out = io.StringIO(newline="")
+    _write_rows(out, rows, _columns_of(rows, columns))
+    return out.getvalue()
 
 
 def parse_cell(text: str) -> int | float | str:
@@ -132,16 +152,37 @@ def parse_cell(text: str) -> int | float | str:
     return text
 
 
+_EXTRA = object()  # DictReader's key for cells beyond the header
+
+
+def _cells(row: dict) -> int:
+    """How many cells a DictReader row really had (it pads a short row with None)."""
+    return sum(v is not None for k, v in row.items() if k is not _EXTRA) + len(row.get(_EXTRA, ()))
+
+
 def read_csv(path: PathLike) -> list[dict]:
-    """Read a CSV with a header row; numbers are parsed back (bools come back as 0/1)."""
-    with open(path, encoding="utf-8", newline="") as f:
-        return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    """Read a CSV with a header row; numbers are parsed back (bools come back as 0/1).
+
+    A row with more or fewer cells than the header (a truncated or damaged file) or text that is not
+    UTF-8 is a one-line ValueError naming the file and the line."""
+    try:
+        with open(path, encoding="utf-8", newline="") as f:
+            reader = csv.DictReader(f, restkey=_EXTRA)
+            rows = []
+            for row in reader:
+                if _EXTRA in row or None in row.values():
+                    raise ValueError(f"{path}: line {reader.line_num} has {_cells(row)} cells where the header "
+                                     f"has {len(reader.fieldnames)} (a truncated or damaged file)")
+                rows.append({k: parse_cell(v) for k, v in row.items()})
+            return rows
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{path}: not a CSV file ({' '.join(str(exc).split())})") from None
 
 
-def check_writable_dir(path: PathLike) -> pathlib.Path:
+def check_writable_dir(path: PathLike, field: str = "--out") -> pathlib.Path:
     """Create ``path`` (with parents) and prove it is writable with a probe file.
 
-    Raises ``ValueError("--out: cannot write to PATH: REASON")`` so the CLI can fail up front
+    Raises ``ValueError("FIELD: cannot write to PATH: REASON")`` so the CLI can fail up front
     instead of after a long simulation.
     """
     folder = pathlib.Path(path)
@@ -152,7 +193,7 @@ def check_writable_dir(path: PathLike) -> pathlib.Path:
         os.unlink(probe)
     except OSError as e:
         reason = " ".join((e.strerror or str(e)).split())  # one line, whatever the OS says
-        raise ValueError(f"--out: cannot write to {path}: {reason}") from e
+        raise ValueError(f"{field}: cannot write to {path}: {reason}") from e
     return folder
 
 
@@ -161,6 +202,7 @@ __all__ = [
     "atomic_write_text",
     "write_json",
     "write_csv",
+    "csv_text",
     "read_csv",
     "parse_cell",
     "check_writable_dir",

@@ -12,6 +12,12 @@ from typing import Any
 from saps_mjx.arbitration import METHODS, PARAMS, check_method_params, make_method, method_param_names
 
 
+def require_type(field: str, value, kind, what: str) -> None:
+    """A one-line ValueError unless ``value`` is a ``kind`` (a config read from TOML may hold anything)."""
+    if not isinstance(value, kind):
+        raise ValueError(f"{field}: must be {what}, got {value!r}")
+
+
 @dataclasses.dataclass(frozen=True, init=False)
 class MethodSpec:
     """One arbitration method with its parameters; ``label`` names it in results (default: name).
@@ -30,11 +36,20 @@ class MethodSpec:
                  operator_params: dict[str, Any] | None = None, params: dict[str, float] | None = None,
                  **values):
         given = {**(params or {}), **values}
+        if isinstance(operator_params, dict) or operator_params is None:  # else check_types refuses it
+            operator_params = dict(operator_params or {})
         if isinstance(name, str) and name in METHODS:
             check_method_params(name, given)
         for field, value in (("name", name), ("params", given), ("label", label), ("interface", interface),
-                             ("operator_params", dict(operator_params or {}))):
+                             ("operator_params", operator_params)):
             object.__setattr__(self, field, value)
+
+    def check_types(self) -> None:
+        where = f"methods[{self.display!r}]." if isinstance(self.display, str) else "methods."
+        require_type(where + "name", self.name, str, "a method name")
+        require_type(where + "label", self.label, str, "a string")
+        require_type(where + "interface", self.interface, str, "an interface name")
+        require_type(where + "operator_params", self.operator_params, dict, "a table of operator parameters")
 
     @property
     def display(self) -> str:
@@ -72,13 +87,29 @@ class Study:
     population: str | None = None  # sample the (composable) operator per episode from this population
     description: str = ""
 
+    _FIELD_TYPES = (("name", str, "a string"), ("scene", str, "a scene name"),
+                    ("methods", (tuple, list), "a list of methods"),
+                    ("variants", (tuple, list, type(None)), "a list of variant names"),
+                    ("policy", str, "a policy name"), ("policy_params", dict, "a table of policy parameters"),
+                    ("operator", str, "an operator name"),
+                    ("operator_params", dict, "a table of operator parameters"),
+                    ("population", (str, type(None)), "a population name"), ("description", str, "a string"))
+
     def replace(self, **changes) -> "Study":
         return dataclasses.replace(self, **changes)
 
     def validated(self) -> "Study":
         """Check every field; returns self so it chains. Raises ValueError naming the field."""
-        if not isinstance(self.episodes, int) or isinstance(self.episodes, bool) or self.episodes <= 0:
-            raise ValueError(f"episodes: must be a positive integer, got {self.episodes!r}")
+        for field, kind, what in self._FIELD_TYPES:
+            require_type(field, getattr(self, field), kind, what)
+        if not self.name:
+            raise ValueError("name: must be a non-empty string")
+        if self.variants is not None and (not self.variants or not all(isinstance(v, str) for v in self.variants)):
+            raise ValueError(f"variants: must be a non-empty list of variant names (or left out for all), "
+                             f"got {list(self.variants)!r}")
+        # Episode indices are folded into 32-bit random keys.
+        if not isinstance(self.episodes, int) or isinstance(self.episodes, bool) or not 0 < self.episodes < 2**31:
+            raise ValueError(f"episodes: must be a positive integer below 2^31, got {self.episodes!r}")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed < 2**31:
             raise ValueError(f"seed: must be an integer in [0, 2^31), got {self.seed!r}")
         if not self.methods:
@@ -87,6 +118,7 @@ class Study:
         if len(set(labels)) != len(labels):
             raise ValueError(f"methods: labels must be unique, got {labels}")
         for m in self.methods:
+            m.check_types()
             METHODS.check(m.name)
             check_method_params(m.name, m.params)
         from saps_mjx.policies import policy_params

@@ -39,7 +39,7 @@ def test_grid_expands_to_uniquely_labelled_arms(tmp_path):
     _, study = sweep.load(_write(tmp_path, SMALL))
     labels = [m.display for m in study.methods]
     assert labels[0] == "policy" and len(labels) == 1 + 3 * 2 and len(set(labels)) == len(labels)
-    ks = sorted({m.k for m in study.methods if m.name == "cosine"})
+    ks = sorted({m.value("k") for m in study.methods if m.name == "cosine"})
     assert ks == pytest.approx([1.0, 4.0, 16.0])  # log-spaced
     assert sweep.values("alpha", {"range": [0.25, 0.75, 3]}) == [0.25, 0.5, 0.75]
 
@@ -78,8 +78,8 @@ import pathlib, sys, time
 from saps_mjx import sweep
 from saps_mjx.cli import main
 write_chunk = sweep.Store.write_chunk
-def write_then_hang(store, index, rows):
-    write_chunk(store, index, rows)
+def write_then_hang(store, header, index, rows):
+    write_chunk(store, header, index, rows)
     if len(store.done_chunks()) == 2:
         pathlib.Path(sys.argv[1]).write_text("two chunks written")
         time.sleep(600)
@@ -88,6 +88,7 @@ sys.exit(main(sys.argv[2:]))
 """
 
 
+@pytest.mark.slow  # two sweeps of 84 episodes and a subprocess: about a minute
 def test_a_killed_sweep_resumes_without_losing_or_repeating_episodes(tmp_path):
     cfg = _write(tmp_path, SMALL)
     store, marker = tmp_path / "store", tmp_path / "two-chunks"
@@ -106,7 +107,9 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_episodes(tmp_path):
     assert not (store / "manifest.json").exists()  # an unfinished store never looks complete
 
     _, study = sweep.load(cfg)
-    status = sweep.run(study, store, backend="mujoco", batch_size=32)  # the store's chunk size wins
+    with pytest.raises(ValueError, match=r"^--batch-size: this store was run with 10"):
+        sweep.run(study, store, backend="mujoco", batch_size=32)  # other numbers would be mixed in
+    status = sweep.run(study, store)  # the store's backend, batch and chunking
     assert status["complete"] and status["batch_size"] == 10 and status["resumed_from"] == len(before)
     resumed = sweep.Store(store).rows()
     fresh = sweep.run(study, tmp_path / "fresh", backend="mujoco", batch_size=10)
@@ -119,11 +122,14 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_episodes(tmp_path):
         assert r == by_key[_episode_key(r)]
 
 
+ONE_CELL = 'name = "one"\nscene = "pick"\nvariants = ["nominal"]\nepisodes = 1\nseed = 3\n[[methods]]\nname = "policy"\n'
+
+
 def test_a_store_refuses_a_changed_config(tmp_path):
-    cfg = _write(tmp_path, SMALL.replace("episodes = 6", "episodes = 1"))
+    cfg = _write(tmp_path, ONE_CELL)
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "s"), "--quiet", "--backend", "mujoco"]) == 0
     assert (tmp_path / "s" / "manifest.json").exists() and (tmp_path / "s" / "report.md").exists()
-    changed = _write(tmp_path, SMALL.replace("episodes = 6", "episodes = 1").replace("seed = 3", "seed = 4"), "b.toml")
+    changed = _write(tmp_path, ONE_CELL.replace("seed = 3", "seed = 4"), "b.toml")
     assert main(["sweep", str(changed), "--out", str(tmp_path / "s"), "--quiet"]) == 2
 
 

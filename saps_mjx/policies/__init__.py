@@ -10,9 +10,7 @@ Training the learned policy lives above this package, in :mod:`saps_mjx.training
 
 from __future__ import annotations
 
-import dataclasses
-
-from saps_mjx.policies.base import ChunkPolicy, Policy, features
+from saps_mjx.policies.base import ChunkPolicy, Policy, check_params, features
 from saps_mjx.policies.learned import (ChunkMLP, LearnedPolicy, LearnedPolicyParams, LearnedState, load_bundle,
                                        save_bundle, weights_path)
 from saps_mjx.policies.scripted import ChunkState, ScriptedPolicy, ScriptedPolicyParams
@@ -35,12 +33,11 @@ def get_policy(name: str, scene) -> Policy:
 
 
 def policy_params(name: str, **overrides):
-    cls = POLICIES.get(name).Params
-    fields = {f.name for f in dataclasses.fields(cls)}
-    for k in overrides:
-        if k not in fields:
-            raise ValueError(f"policy.{k}: unknown parameter; allowed: {', '.join(sorted(fields))}")
-    return cls(**overrides)
+    """The named policy's parameters: defaults with ``overrides``, each checked against its declaration."""
+    policy = POLICIES.get(name)
+    params = policy.Params(**check_params(policy.Params, overrides))
+    policy.check_params(params)
+    return params
 
 
 __all__ = ["POLICIES", "ChunkMLP", "ChunkPolicy", "ChunkState", "FunctionPolicy", "LearnedPolicy",

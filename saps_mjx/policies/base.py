@@ -14,9 +14,13 @@ chunk of actions open-loop, executes the first ``exec_steps`` and predicts again
 from __future__ import annotations
 
 import abc
+import dataclasses
+import math
+import numbers
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from scenes.base import Obs
 
@@ -28,6 +32,53 @@ def features(obs: Obs, row: dict) -> jax.Array:
                             obs.joints, *task]).astype(jnp.float32)
 
 
+@dataclasses.dataclass(frozen=True)
+class Allowed:
+    """What a policy parameter may be: a finite number (an integer if ``integer``) in its range."""
+
+    low: float
+    high: float = math.inf
+    low_open: bool = False   # low itself is excluded
+    integer: bool = False
+
+    def describe(self) -> str:
+        kind = "an integer" if self.integer else "a finite number"
+        if math.isinf(self.high):
+            return f"{kind} {'>' if self.low_open else '>='} {self.low:g}"
+        return f"{kind} in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}]"
+
+    def admits(self, value) -> bool:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral if self.integer else numbers.Real):
+            return False
+        return math.isfinite(value) and (value > self.low if self.low_open else value >= self.low) \
+            and value <= self.high
+
+
+def param(default, allowed: Allowed, *, static: bool = False):
+    """A policy parameter declared once: its default and what it may be (``static``: not a pytree
+    leaf, e.g. a length that fixes an array shape)."""
+    return struct.field(pytree_node=not static, default=default, metadata={"allowed": allowed})
+
+
+def check_params(params_cls, values: dict, where: str = "policy") -> dict:
+    """``values`` if every one is a declared field of ``params_cls`` and allowed, else a one-line
+    ValueError naming the first bad field."""
+    fields = {f.name: f for f in dataclasses.fields(params_cls)}
+    for name, value in values.items():
+        if name not in fields:
+            raise ValueError(f"{where}.{name}: unknown parameter; allowed: {', '.join(sorted(fields))}")
+        allowed = fields[name].metadata.get("allowed")
+        if allowed is not None and not allowed.admits(value):
+            raise ValueError(f"{where}.{name}: must be {allowed.describe()}, got {value!r}")
+    return values
+
+
+def check_exec_steps(exec_steps: int, chunk_len: int) -> None:
+    """A chunk policy executes at most the whole chunk before replanning."""
+    if exec_steps > chunk_len:
+        raise ValueError(f"policy.exec_steps: must be <= the chunk length {chunk_len}, got {exec_steps}")
+
+
 class Policy(abc.ABC):
     """The protocol every policy stand-in follows (see the module docstring)."""
 
@@ -36,6 +87,10 @@ class Policy(abc.ABC):
 
     def __init__(self, scene):
         self.scene = scene
+
+    @classmethod
+    def check_params(cls, params) -> None:
+        """Refuse combinations of parameters the policy cannot run (one-line ValueError)."""
 
     @abc.abstractmethod
     def init(self, params, key: jax.Array, obs: Obs, variant: dict):
@@ -57,6 +112,14 @@ class ChunkPolicy(Policy):
     @abc.abstractmethod
     def plan(self, params, state, obs: Obs, key: jax.Array, variant: dict, stage):
         """The state with a new chunk for ``stage``, its index reset to 0."""
+
+    chunk_len: int | None = None  # the length of its chunks where the class fixes it
+
+    @classmethod
+    def check_params(cls, params) -> None:
+        length = getattr(params, "chunk_len", cls.chunk_len)
+        if length is not None:
+            check_exec_steps(params.exec_steps, length)
 
     def planned_stage(self, state) -> jax.Array:
         return state.stage

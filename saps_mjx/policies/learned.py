@@ -22,7 +22,7 @@ import numpy as np
 from flax import serialization, struct
 
 from saps_mjx.files import atomic_write_bytes
-from saps_mjx.policies.base import ChunkPolicy, features
+from saps_mjx.policies.base import Allowed, ChunkPolicy, check_exec_steps, features, param
 from scenes.base import Obs, stage_row
 
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(__file__)), "weights")
@@ -51,7 +51,8 @@ class ChunkMLP(nn.Module):
 
 @struct.dataclass
 class LearnedPolicyParams:
-    exec_steps: int = struct.field(pytree_node=False, default=5)
+    # At most the chunk length of the weights (or of a user's function), checked when the policy is built.
+    exec_steps: int = param(5, Allowed(1, 10_000, integer=True), static=True)
 
 
 @struct.dataclass
@@ -94,6 +95,7 @@ class LearnedPolicy(ChunkPolicy):
         return jnp.concatenate([vel, grip], axis=-1)
 
     def init(self, params: LearnedPolicyParams, key, obs: Obs, variant: dict) -> LearnedState:
+        check_exec_steps(params.exec_steps, self.bundle["chunk_len"])  # static: refused when compiling
         return LearnedState.start(self.bundle["chunk_len"], params.exec_steps)
 
     def plan(self, params: LearnedPolicyParams, state: LearnedState, obs: Obs, key, variant: dict,

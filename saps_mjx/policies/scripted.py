@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from saps_mjx.geometry import toward
-from saps_mjx.policies.base import ChunkPolicy
+from saps_mjx.policies.base import Allowed, ChunkPolicy, param
 from scenes.base import Obs, Phase, stage_row
 
 
@@ -39,15 +39,20 @@ from scenes.base import Obs, Phase, stage_row
 class ScriptedPolicyParams:
     """Defaults give roughly 90% success at the nominal position falling to ~20-30% at 0.29 m."""
 
-    pull_per_m: float = 2.0        # max belief pull toward the memorised position, per metre of offset
-    retry_correction: float = 0.7  # after each failed grasp the pull is multiplied by this
-    belief_noise_m: float = 0.003  # per-episode Gaussian error of the believed position (each axis)
-    near_sight_m: float = 0.06     # wrist camera: belief exact within half of this of an object, fading out to it
-    rebind_m: float = 0.04         # a confused policy brought this close to the instructed object or target takes it
-    speed: float = 0.15            # m/s cap of the commanded tcp velocity (below the operator's 0.2: see docs)
-    gain: float = 5.0              # 1/s proportional gain toward the subgoal
-    chunk_len: int = struct.field(pytree_node=False, default=10)
-    exec_steps: int = struct.field(pytree_node=False, default=5)
+    # max belief pull toward the memorised position, per metre of offset
+    pull_per_m: float = param(2.0, Allowed(0))
+    retry_correction: float = param(0.7, Allowed(0, 1))  # after each failed grasp the pull is multiplied by this
+    belief_noise_m: float = param(0.003, Allowed(0))     # per-episode Gaussian belief error, m (each axis)
+    # wrist camera: belief exact within half of this of an object, fading out to it
+    near_sight_m: float = param(0.06, Allowed(0))
+    # a confused policy brought this close to the instructed object or target takes it
+    rebind_m: float = param(0.04, Allowed(0))
+    # m/s cap of the commanded tcp velocity (below the operator's 0.2: see docs)
+    speed: float = param(0.15, Allowed(0, low_open=True))
+    gain: float = param(5.0, Allowed(0, low_open=True))  # 1/s proportional gain toward the subgoal
+    # Chunks are unrolled when compiled: 100 steps (5 s at 20 Hz) bounds the program size (a choice).
+    chunk_len: int = param(10, Allowed(1, 100, integer=True), static=True)
+    exec_steps: int = param(5, Allowed(1, 100, integer=True), static=True)  # and <= chunk_len
 
 
 @struct.dataclass
