@@ -1,6 +1,7 @@
-"""MJX on CPU, in one subprocess with 4 forced host devices (compiling MJX dominates, so both checks
-share it): the default study gives the same numbers on 1 and 4 devices (with the same per-device
-batch), and success intervals that overlap the C engine's."""
+"""MJX on CPU with 4 forced host devices (compiling MJX dominates, so both checks share the runs):
+the default study gives the same numbers on 1 and 4 devices (with the same per-device batch), and
+success intervals that overlap the C engine's. The two programs compile in two subprocesses at
+once (XLA compiles on one core each)."""
 
 import json
 import os
@@ -19,6 +20,7 @@ EPISODES = 2  # per cell: 5 methods x 10 variants x 2 = 100 episodes
 
 MJX_RUNS = f"""
 import json
+import sys
 import jax
 from experiments import get_study
 from saps_mjx.backends.mjx_backend import MJXBackend
@@ -26,13 +28,11 @@ from saps_mjx.evaluate import run_study
 from scenes import get_scene
 assert jax.device_count() == 4, jax.devices()
 study = get_study("libero-distance").replace(episodes={EPISODES})
-out = {{}}
-for n in (1, 4):
-    # 25 episodes per device per call: 4 calls on one device, one call on four
-    rows, info = run_study(study, backend=MJXBackend(get_scene("pick"), devices=jax.devices()[:n]), batch_size=25)
-    assert info["devices"] == n and info["backend"] == "mjx" and info["batch_size"] == 25
-    out[n] = rows
-print(json.dumps(out))
+n = int(sys.argv[1])
+# 25 episodes per device per call: 4 calls on one device, one call on four
+rows, info = run_study(study, backend=MJXBackend(get_scene("pick"), devices=jax.devices()[:n]), batch_size=25)
+assert info["devices"] == n and info["backend"] == "mjx" and info["batch_size"] == 25
+print(json.dumps(rows))
 """
 
 
@@ -40,11 +40,14 @@ print(json.dumps(out))
 def mjx_rows():
     env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu",
                XLA_FLAGS="--xla_force_host_platform_device_count=4")
-    res = subprocess.run([sys.executable, "-c", MJX_RUNS], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=1500)
-    assert res.returncode == 0, res.stderr[-3000:]
-    out = json.loads(res.stdout.strip().splitlines()[-1])
-    return out["1"], out["4"]
+    procs = {n: subprocess.Popen([sys.executable, "-c", MJX_RUNS, str(n)], cwd=ROOT, env=env, text=True,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE) for n in (1, 4)}
+    rows = {}
+    for n, proc in procs.items():
+        out, err = proc.communicate(timeout=1500)
+        assert proc.returncode == 0, err[-3000:]
+        rows[n] = json.loads(out.strip().splitlines()[-1])
+    return rows[1], rows[4]
 
 
 @pytest.mark.slow
