@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from experiments.paper_methods import PAPER_METHODS
+from experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
 from saps_mjx.study import MethodSpec, Study
 
 STUDIES: dict[str, Study] = {
@@ -10,6 +10,12 @@ STUDIES: dict[str, Study] = {
         name="libero-distance", scene="pick", methods=PAPER_METHODS, episodes=100,
         description="The SAPS paper's LIBERO study: policy, teleop, takeover, blending (alpha=0.5) and "
                     "cosine (k=6), eps=1e-3, at the nominal box position and the nine offsets."),
+    "libero-distance-human": Study(
+        name="libero-distance-human", scene="pick", methods=PAPER_PAIRED_METHODS, episodes=20,
+        operator="human", population="human-novice",
+        description="The LIBERO distance study with the human-limited operator (camera perception, Fitts' law "
+                    "submovements, persistent trigger on the executed motion), the novice population (the "
+                    "paper's LIBERO operator had no robot experience) and the paper's keyboard/gamepad pairing."),
     "cosine-k": Study(
         name="cosine-k", scene="pick",
         methods=(MethodSpec("policy"),) + tuple(MethodSpec("cosine", k=k, label=f"cosine_k{k:g}")

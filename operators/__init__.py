@@ -2,7 +2,9 @@
 
 ``composable`` assembles intent, noise, corruption, input device and intervention trigger from
 :mod:`operators.models` with every choice as data; ``goal-directed`` (the default) is its reference
-preset, the blocks of the composable defaults fixed and only their fields open.
+preset, the blocks of the composable defaults fixed and only their fields open; ``human`` is the
+preset with human limits (camera perception, Fitts-timed submovements, stop-and-look, signal-dependent
+noise, watching the executed motion).
 :mod:`operators.populations` samples composable operators per episode from named populations
 (expert, novice, mixed, keyboard-*, gamepad-*, ...).
 """
@@ -13,7 +15,7 @@ import dataclasses
 from typing import Callable
 
 from operators.composable import (ComposableOperator, ComposableParams, composable_params, goal_directed_operator,
-                                  goal_directed_params, operator_blocks)
+                                  goal_directed_params, human_operator, human_params, operator_blocks)
 from operators.populations import population_names
 from saps_mjx.registry import Registry
 
@@ -22,18 +24,21 @@ from saps_mjx.registry import Registry
 class OperatorEntry:
     make: Callable      # scene -> operator (init, act)
     params: Callable    # **overrides -> its validated parameter pytree
+    takes_populations: bool = False  # its params are ComposableParams with the interface open
 
 
 OPERATORS: Registry[OperatorEntry] = Registry("operator")
 
 
-def register_operator(name: str, make: Callable, params: Callable) -> OperatorEntry:
-    """Add an operator (or a preset of one) under ``name`` for studies and sweeps."""
-    return OPERATORS.register(name, OperatorEntry(make, params))
+def register_operator(name: str, make: Callable, params: Callable, takes_populations: bool = False) -> OperatorEntry:
+    """Add an operator (or a preset of one) under ``name`` for studies and sweeps; with
+    ``takes_populations`` a study may sample it from a population and pair interfaces with methods."""
+    return OPERATORS.register(name, OperatorEntry(make, params, takes_populations))
 
 
 register_operator("goal-directed", goal_directed_operator, goal_directed_params)
-register_operator("composable", ComposableOperator, composable_params)
+register_operator("composable", ComposableOperator, composable_params, takes_populations=True)
+register_operator("human", human_operator, human_params, takes_populations=True)
 
 
 def get_operator(name: str, scene):
@@ -46,5 +51,5 @@ def operator_params(name: str = "goal-directed", **overrides):
 
 
 __all__ = ["OPERATORS", "ComposableOperator", "ComposableParams", "OperatorEntry", "composable_params",
-           "get_operator", "goal_directed_operator", "goal_directed_params", "operator_blocks", "operator_params",
+           "get_operator", "goal_directed_operator", "goal_directed_params", "human_operator", "human_params", "operator_blocks", "operator_params",
            "population_names", "register_operator"]

@@ -9,11 +9,17 @@ some choices when the operator is built instead, and only its own blocks are com
 
 Per control step (see :mod:`operators.models` for each block):
 
-1. subgoal: the scene's expert machine on the true object positions (the operator knows the task);
-2. intent: proportional or minimum-jerk tcp velocity toward it, capped at ``speed``; gripper 0/1;
+1. subgoal: the scene's expert machine on what the operator perceives (the true object positions,
+   or a camera estimate with a per-episode depth bias that improves near the gripper; the robot
+   itself it sees as it is); the operator knows the task;
+2. intent: proportional or minimum-jerk tcp velocity toward it, or Fitts-timed submovements with
+   stop-and-look pauses, capped at ``speed``; gripper 0/1;
 3. trigger: is the operator intervening (always; or EMA evidence of trouble with hysteresis,
-   judged from the policy's proposal or from the executed action);
-4. noise on the translation, re-capped at ``speed``; 5. corruption (random or bursty Markov);
+   judged from the policy's proposal or from the executed action; ``persistent`` also judges its own
+   push while pushing, waits ``stall_patience_steps`` before calling a still robot stuck, and lets go
+   only between submovements);
+4. noise on the translation (direction, Gaussian, OU, depth, signal-dependent), re-capped at
+   ``speed``; 5. corruption (random or bursty Markov);
 6. input device (continuous, keyboard, gamepad); 7. idle -> exact zeros;
 8. lag (repeat the previous command); 9. reaction delay.
 
@@ -21,7 +27,10 @@ The defaults are the reference ``goal-directed`` operator (proportional intent, 
 continuous input, deviation trigger, no lag or corruption). :func:`goal_directed_operator` and
 :func:`goal_directed_params` are that preset: those blocks fixed, only their fields open. It draws
 the same numbers as the fixed-structure operator it replaced; ``tests/test_operator.py`` checks that
-against a reference copy of that operator's step.
+against a reference copy of that operator's step. :func:`human_operator` and :func:`human_params`
+are the ``human`` preset: camera perception, Fitts submovements, signal-dependent noise and the
+persistent trigger fixed, the interface open (gamepad by default) so that a study can pair devices
+with methods.
 """
 
 from __future__ import annotations
@@ -37,13 +46,14 @@ from operators import models as m
 from scenes.base import Obs, Phase, stage_row
 
 # Choice codes. Their order is part of saved parameter files: append, never reorder.
-INTENTS = ("proportional", "min-jerk")
-NOISES = ("none", "direction", "gaussian", "ou", "depth")
+INTENTS = ("proportional", "min-jerk", "fitts")
+NOISES = ("none", "direction", "gaussian", "ou", "depth", "signal-dependent")
 CORRUPTIONS = ("none", "random", "markov")
 INTERFACES = ("continuous", "keyboard", "gamepad")
-TRIGGERS = ("always", "deviation", "stall", "executed")
+TRIGGERS = ("always", "deviation", "stall", "executed", "persistent")
+PERCEPTIONS = ("true", "camera")
 CHOICES = {"intent": INTENTS, "noise": NOISES, "corruption": CORRUPTIONS, "interface": INTERFACES,
-           "trigger": TRIGGERS}
+           "trigger": TRIGGERS, "perception": PERCEPTIONS}
 code = {field: {name: i for i, name in enumerate(names)} for field, names in CHOICES.items()}
 
 # The pick scene's "agentview" camera (pos 1.3 0 0.75, xyaxes 0 1 0 -0.45 0 0.9) looks along -z of
@@ -91,6 +101,30 @@ class ComposableParams:
     min_active_steps: int = 10      # once active, stay so at least this long (0.5 s)
     stall_speed: float = 0.02       # m/s: slower than this while the operator would move = stall
     always_active: bool = False     # teleoperation: never idle (the controller sets it for teleop methods)
+    # perception (camera: see operators.models.camera_estimate)
+    perception: int = 0             # PERCEPTIONS code: the true state
+    depth_bias_m: float = 0.03      # camera: per-episode std of its object estimates along the view axis (a choice)
+    lateral_bias_m: float = 0.005   # camera: the same across it, per image axis (a choice: read off the image)
+    percept_noise_m: float = 0.005  # camera: per-step std of a fresh depth error (a choice)
+    near_sight_m: float = 0.15      # camera: the error shrinks within this gripper-object gap (a choice, > the 0.10 hover)
+    near_error: float = 0.2         # camera: fraction of the error left at the gripper (a choice: a relative judgement)
+    judge_sigmas: float = 2.0       # camera: subgoal offsets within this many error stds are not objected to (a choice)
+    # Fitts submovements (intent "fitts"; operators.models.submovement_intent)
+    fitts_intercept_s: float = 0.1  # Fitts' a (a choice: intercepts are 0-0.4 s; the reaction is the delay block's)
+    throughput: float = 2.4         # bits/s, 1/b for thumbstick or continuous input (Ramcharitar & Teather 2017)
+    key_throughput: float = 1.5     # bits/s on a keyboard (a choice below the thumbstick's: lower for keys)
+    target_width_m: float = 0.015   # W (a choice: about twice the expert machine's tightest arrival tolerance, 8 mm)
+    pause_prob: float = 1.0         # stop to look after a submovement (move-and-wait, Ferrell 1965; a choice: always)
+    pause_steps: int = 8            # 400 ms: a look-and-decide is a choice reaction, 350-450 ms
+    # signal-dependent noise (Harris & Wolpert 1998; van Beers et al. 2004)
+    sdn_cv: float = 0.1             # per-axis std per m/s of commanded speed (a choice)
+    sdn_std: float = 0.005          # m/s, the constant part (a choice)
+    # keyboard
+    keys_at_once: int = 3           # translation keys held at once (1: one axis at a time, LIBERO issue #128)
+    # persistent trigger: a still robot counts as stuck once still longer than this; 1 s (a choice):
+    # longer than a grasp's or release's dwell (0.3-0.4 s) plus a chunking policy's replan (0.25 s)
+    stall_patience_steps: int = 20
+    dead_zone_skill: float = 0.0    # gamepad: fraction of the dead zone pushed through (1: none of a move is lost)
 
 
 @struct.dataclass
@@ -102,6 +136,8 @@ class ComposableState:
     corrupted: jax.Array
     previous: jax.Array     # (7,) the command issued last step (what a laggy operator repeats)
     delay: m.DelayState
+    percept_bias: jax.Array  # (n_objects, 3) this episode's camera estimate bias
+    submove: m.SubmovementState
 
 
 # Ranges: (low, high, low inclusive, high inclusive, integer).
@@ -120,6 +156,15 @@ _RANGES = {
     "evidence_rate": (0, 1, False, True, False), "on_threshold": (0, 1, True, True, False),
     "off_threshold": (0, 1, True, True, False), "min_active_steps": (0, 10_000, True, True, True),
     "stall_speed": (0, _INF, True, False, False),
+    "depth_bias_m": (0, _INF, True, False, False), "lateral_bias_m": (0, _INF, True, False, False),
+    "percept_noise_m": (0, _INF, True, False, False), "near_sight_m": (0, _INF, False, False, False),
+    "near_error": (0, 1, True, True, False), "judge_sigmas": (0, _INF, True, False, False),
+    "fitts_intercept_s": (0, _INF, True, False, False), "throughput": (0, _INF, False, False, False),
+    "key_throughput": (0, _INF, False, False, False), "target_width_m": (0, _INF, False, False, False),
+    "pause_prob": (0, 1, True, True, False), "pause_steps": (0, 10_000, True, True, True),
+    "sdn_cv": (0, _INF, True, False, False), "sdn_std": (0, _INF, True, False, False),
+    "keys_at_once": (1, 3, True, True, True), "stall_patience_steps": (0, 10_000, True, True, True),
+    "dead_zone_skill": (0, 1, True, True, False),
     **{f: (0, len(names) - 1, True, True, True) for f, names in CHOICES.items()},
 }
 
@@ -135,7 +180,14 @@ def _describe(lo, hi, lo_in, hi_in, integer):
 def validate(params: ComposableParams) -> ComposableParams:
     """Raise a one-line ValueError naming the first bad field (any element of a batch); else return."""
     for field, (lo, hi, lo_in, hi_in, integer) in _RANGES.items():
-        x = np.asarray(getattr(params, field), np.float64)
+        v = getattr(params, field)
+        try:  # a bool or a string is no number here, even where numpy would convert it
+            x = None if isinstance(v, (bool, str)) else np.asarray(v, np.float64)
+        except (TypeError, ValueError):
+            x = None
+        if x is None:
+            raise ValueError(f"operator.{field}: must be {_describe(lo, hi, lo_in, hi_in, integer)}, "
+                             f"got {v!r}")
         bad = ~np.isfinite(x) | ((x < lo) if lo_in else (x <= lo)) | ((x > hi) if hi_in else (x >= hi))
         if integer:
             bad |= x != np.round(x)
@@ -175,8 +227,6 @@ def composable_params(**overrides) -> ComposableParams:
     return validate(ComposableParams(**values))
 
 
-
-
 def operator_blocks() -> dict[str, tuple[str, ...]]:
     """The composable operator's blocks by kind (intent, noise, corruption, interface, trigger)."""
     return dict(CHOICES)
@@ -205,7 +255,8 @@ def _pick(kind, options):
     if isinstance(kind, int):
         return options[kind]()
     values = [option() for option in options]
-    return jnp.select([kind == i for i in range(len(values))], values, values[0])
+    conditions = [kind == i for i in range(len(values))]
+    return jax.tree.map(lambda *xs: jnp.select(conditions, xs, xs[0]), *values)
 
 
 class _Block:
@@ -240,20 +291,43 @@ class ComposableOperator:
         return self.fixed.get(field, getattr(p, field))
 
     def init(self, params: ComposableParams, key: jax.Array, obs: Obs, variant: dict | None = None) -> ComposableState:
+        """The episode's start; the camera estimate's per-episode bias is drawn here from ``key``
+        (zero without a key, or where the preset fixes the true state)."""
+        n_objects = obs.objects.shape[0]
+        bias = jnp.zeros((n_objects, 3))
+        if key is not None and self.fixed.get("perception") != code["perception"]["true"]:
+            bias = m.view_error(jax.random.fold_in(key, 5), (n_objects,), params.depth_bias_m, params.lateral_bias_m,
+                                jnp.asarray(params.view_axis))
         return ComposableState(phase=Phase.start(), trigger=m.trigger_init(), jerk=m.min_jerk_init(),
                                ou=m.ou_init(), corrupted=m.markov_init(), previous=jnp.zeros(7),
-                               delay=m.delay_init(7))
+                               delay=m.delay_init(7), percept_bias=bias, submove=m.submovement_init())
 
-    def intent(self, p: ComposableParams, state: ComposableState, obs: Obs, variant: dict, stage):
-        """The noise-free command toward the current subgoal, and the updated subgoal and jerk state."""
-        phase, target, grip = self.scene.expert(state.phase.follow(stage), obs, obs.objects,
+    def perceive(self, p: ComposableParams, state: ComposableState, obs: Obs, key) -> tuple:
+        """Where the operator believes the objects are, and the offset from a subgoal it cannot
+        resolve: the truth (and 0), or its camera estimate (and ``judge_sigmas`` times the estimate's
+        error std at the object it believes nearest the gripper)."""
+        def camera():
+            axis = jnp.asarray(p.view_axis)
+            estimate = m.camera_estimate(obs.objects, obs.tcp_pos, state.percept_bias, p.percept_noise_m, axis,
+                                         p.near_sight_m, p.near_error, key)
+            std = jnp.sqrt(p.depth_bias_m**2 + 2 * p.lateral_bias_m**2 + p.percept_noise_m**2)
+            nearest = jnp.min(m.near_factor(estimate, obs.tcp_pos, p.near_sight_m, p.near_error))
+            return estimate, p.judge_sigmas * std * nearest
+        return _pick(self.choice(p, "perception"), [lambda: (obs.objects, jnp.float32(0.0)), camera])
+
+    def intent(self, p: ComposableParams, state: ComposableState, obs: Obs, variant: dict, stage, key=None):
+        """The subgoal machine on what the operator perceives, and the command the trigger judges the
+        watched motion against (the noise-free command, except for Fitts submovements, which are
+        judged by the direction to the subgoal): (phase, target, tolerance, judged, min-jerk block)."""
+        objects, tolerance = self.perceive(p, state, obs, key)
+        phase, target, grip = self.scene.expert(state.phase.follow(stage), obs, objects,
                                                 stage_row(variant["task"], stage))
         min_jerk = _Block(lambda: m.min_jerk_intent(state.jerk, target, obs.tcp_pos, p.gain, p.speed, p.jerk_jump,
                                                     self.scene.ctrl_dt))
-        v = _pick(self.choice(p, "intent"), [lambda: m.proportional_intent(target, obs.tcp_pos, p.gain, p.speed),
-                                             lambda: min_jerk()[1]])
-        jerk = min_jerk.state_or(state.jerk)
-        return phase, jerk, jnp.concatenate([v, jnp.zeros(3), grip[None]])
+        v = _pick(self.choice(p, "intent"), [
+            lambda: m.proportional_intent(target, obs.tcp_pos, p.gain, p.speed), lambda: min_jerk()[1],
+            lambda: m.judged_intent(target, obs.tcp_pos, p.gain, p.speed, tolerance)])
+        return phase, target, min_jerk, jnp.concatenate([v, jnp.zeros(3), grip[None]])
 
     def act(self, params: ComposableParams, state: ComposableState, obs: Obs, a_policy: jax.Array,
             key: jax.Array, variant: dict, stage, last_action: jax.Array | None = None):
@@ -263,23 +337,47 @@ class ComposableOperator:
         # the goal-directed preset replaced, so its results did not change); every other block gets
         # its own independent stream.
         k_ou, k_gauss, k_corrupt, k_markov, k_lag = jax.random.split(jax.random.fold_in(key, 1), 5)
-        phase, jerk, intent = self.intent(p, state, obs, variant, stage)
+        k_percept, k_motor, k_sdn = jax.random.split(jax.random.fold_in(key, 2), 3)
+        phase, target, min_jerk, judged = self.intent(p, state, obs, variant, stage, k_percept)
 
         # When to intervene.
         trigger = self.choice(p, "trigger")
-        watched = m.watched_action(a_policy, last_action, trigger == code["trigger"]["executed"])
-        evidence = jnp.where(trigger == code["trigger"]["stall"], m.stall_evidence(intent, watched, p.stall_speed),
-                             m.deviation_evidence(intent, watched, p.stall_speed))
+        persistent = trigger == code["trigger"]["persistent"]
+        watched = m.watched_action(a_policy, last_action, (trigger == code["trigger"]["executed"]) | persistent)
+        still, still_long, can_release = state.trigger.still_steps, True, True
+        if not isinstance(trigger, int) or persistent:  # a preset without it compiles none of this
+            # while it pushes it judges whether the robot follows its push (a keyboard's staircase is
+            # what it pressed for, not the robot going wrong); otherwise against where it would go
+            pushing = persistent & state.trigger.active & (jnp.linalg.norm(state.previous[:3]) > 0)
+            judged = jnp.where(pushing, state.previous, judged)
+            still = m.still_steps(state.trigger.still_steps, watched, p.stall_speed)
+            still_long = jnp.logical_not(persistent) | (still > p.stall_patience_steps)
+            can_release = jnp.logical_not(persistent) | m.at_rest(state.submove)
+        evidence = jnp.where(trigger == code["trigger"]["stall"],
+                             m.stall_evidence(judged, watched, p.stall_speed, still_long),
+                             m.deviation_evidence(judged, watched, p.stall_speed, still_long))
         force = p.always_active | (trigger == code["trigger"]["always"])
-        trig, active = m.hysteresis(state.trigger, evidence, p.evidence_rate, p.on_threshold, p.off_threshold,
-                                    p.min_active_steps, force)
+        trig, active = m.hysteresis(state.trigger.replace(still_steps=still), evidence, p.evidence_rate,
+                                    p.on_threshold, p.off_threshold, p.min_active_steps, force, can_release)
+
+        # What the operator's hand wants: the judged command, or Fitts submovements (planned afresh
+        # from where the robot is whenever the operator is idle).
+        interface = self.choice(p, "interface")
+        throughput = jnp.where(interface == code["interface"]["keyboard"], p.key_throughput, p.throughput)
+        submove = _Block(lambda: m.submovement_intent(
+            state.submove, target, obs.tcp_pos, gain=p.gain, speed=p.speed, jump=p.jerk_jump, width=p.target_width_m,
+            intercept=p.fitts_intercept_s, throughput=throughput, pause_prob=p.pause_prob,
+            pause_steps=p.pause_steps, restart=~active, dt=self.scene.ctrl_dt, key=k_motor))
+        intent = _pick(self.choice(p, "intent"), [lambda: judged, lambda: judged,
+                                                  lambda: judged.at[:3].set(submove()[1])])
 
         # What the operator's hand does: noise, corruption, input device.
         wanted, noise = intent[:3], self.choice(p, "noise")
         drift = _Block(lambda: m.ou_noise(state.ou, wanted, p.ou_std, p.ou_tau, self.scene.ctrl_dt, k_ou))
         v = _pick(noise, [lambda: wanted, lambda: m.direction_noise(wanted, p.dir_noise, p.mag_noise, p.speed, key),
                           lambda: m.gaussian_noise(wanted, p.noise_std, k_gauss), lambda: drift()[1],
-                          lambda: m.depth_noise(wanted, p.noise_std, p.depth_std, jnp.asarray(p.view_axis), k_gauss)])
+                          lambda: m.depth_noise(wanted, p.noise_std, p.depth_std, jnp.asarray(p.view_axis), k_gauss),
+                          lambda: m.signal_dependent_noise(wanted, p.sdn_cv, p.sdn_std, k_sdn)])
         # re-capped at ``speed``, but for the direction noise that caps itself
         command = intent.at[:3].set(jnp.where(noise == code["noise"]["direction"], v, m.clip_norm(v, p.speed)))
         bursts = _Block(lambda: m.markov_corruption(state.corrupted, command, p.enter_prob, p.leave_prob, p.speed,
@@ -287,9 +385,9 @@ class ComposableOperator:
         command = _pick(self.choice(p, "corruption"), [
             lambda: command, lambda: m.random_corruption(command, p.corrupt_prob, p.speed, k_corrupt),
             lambda: bursts()[1]])
-        command = _pick(self.choice(p, "interface"), [
-            lambda: command, lambda: m.keyboard(command, p.key_speed, p.press_threshold),
-            lambda: m.gamepad(command, p.full_scale, p.dead_zone)])
+        command = _pick(interface, [
+            lambda: command, lambda: m.keyboard(command, p.key_speed, p.press_threshold, p.keys_at_once),
+            lambda: m.gamepad(command, p.full_scale, p.dead_zone, p.dead_zone_skill)])
         ou, corrupted = drift.state_or(state.ou), bursts.state_or(state.corrupted)
 
         if self.lag:
@@ -297,8 +395,9 @@ class ComposableOperator:
         command = jnp.where(active, command, 0.0)  # idle: exact zeros, so every arbitration rule sees it
         previous = command  # what was issued (0 when idle): at onset a laggy operator may repeat 0
         delay, out = m.delay(state.delay, command, p.delay_steps)
-        new = ComposableState(phase=phase, trigger=trig, jerk=jerk, ou=ou, corrupted=corrupted,
-                              previous=previous, delay=delay)
+        new = ComposableState(phase=phase, trigger=trig, jerk=min_jerk.state_or(state.jerk), ou=ou,
+                              corrupted=corrupted, previous=previous, delay=delay, percept_bias=state.percept_bias,
+                              submove=submove.state_or(state.submove))
         return new, out
 
 
@@ -317,3 +416,27 @@ def goal_directed_params(**overrides) -> ComposableParams:
     """The reference operator: the composable defaults with ``overrides`` of :data:`GOAL_DIRECTED_FIELDS`."""
     _refuse_unknown(overrides, GOAL_DIRECTED_FIELDS)
     return composable_params(**overrides)
+
+
+# The human preset: an operator with the limits of a person at a screen (camera perception,
+# Fitts-timed submovements with stop-and-look, signal-dependent noise, watching what the robot
+# does); its blocks fixed, the interface left open so that a study can pair a device with a method.
+HUMAN_CHOICES = {"perception": "camera", "intent": "fitts", "noise": "signal-dependent", "corruption": "none",
+                 "trigger": "persistent"}
+HUMAN_DEFAULTS = {**HUMAN_CHOICES,
+                  "interface": "gamepad",     # continuous with a dead zone (the paper's Cosine device)
+                  "delay_steps": 5,           # 250 ms: visual reaction 190 ms (150-300) plus the loop
+                  "keys_at_once": 1,
+                  # a person sees whether the robot moves, so no push is lost in the dead zone (a choice)
+                  "dead_zone_skill": 1.0}
+HUMAN_FIELDS = tuple(sorted({f.name for f in dataclasses.fields(ComposableParams)} - set(HUMAN_CHOICES) - {"lag_prob"}))
+
+
+def human_operator(scene) -> ComposableOperator:
+    return ComposableOperator(scene, HUMAN_CHOICES, lag=False)
+
+
+def human_params(**overrides) -> ComposableParams:
+    """The human preset's parameters: :data:`HUMAN_DEFAULTS` with ``overrides`` of :data:`HUMAN_FIELDS`."""
+    _refuse_unknown(overrides, HUMAN_FIELDS)
+    return composable_params(**{**HUMAN_DEFAULTS, **overrides})

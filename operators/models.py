@@ -2,10 +2,11 @@
 
 A synthetic operator is a pipeline of these blocks, assembled in :mod:`operators.composable`:
 
-    intent (proportional | minimum-jerk) -> noise (direction | Gaussian | Ornstein-Uhlenbeck | depth)
-    -> corruption (random | bursty Markov) -> interface (keyboard | gamepad) -> gate by the
-    intervention trigger (always | deviation | stall | watching the executed action)
-    -> lag (repeat the previous command) -> reaction delay (ring buffer).
+    perception (true state | camera estimate) -> intent (proportional | minimum-jerk | Fitts
+    submovements with stop-and-look pauses) -> noise (direction | Gaussian | Ornstein-Uhlenbeck |
+    depth | signal-dependent) -> corruption (random | bursty Markov) -> interface (keyboard |
+    gamepad) -> gate by the intervention trigger (always | deviation | stall | watching the executed
+    action | persistent) -> lag (repeat the previous command) -> reaction delay (ring buffer).
 
 Conventions. Commands are 7-D (vx, vy, vz, wx, wy, wz, gripper); velocities in m/s (rad/s), gripper 0
 open .. 1 close. A block with memory is ``block(state, inputs..., params..., key) -> (state, output)``
@@ -25,12 +26,55 @@ from saps_mjx.geometry import clip_norm, unit
 MAX_DELAY = 16  # ring buffer length, static: 0.8 s at 20 Hz, twice the slowest population delay
 
 
+# ----------------------------------------------------------------------------------------- perception
+# A person steering from the agentview image reads where things are in the image plane well and
+# judges distance along the line of sight poorly (the SAPS paper: "limited depth perception from
+# camera observations, making it harder to judge object distance, gripper alignment, and contact
+# timing"); next to the gripper the judgement is relative (gripper and object in one glance) and
+# much better. The operator sees the robot itself (tcp, fingers) as it is.
+
+def view_error(key, shape, depth_std, lateral_std, axis):
+    """Gaussian position errors of ``shape + (3,)``: ``depth_std`` along the unit viewing ``axis``,
+    ``lateral_std`` per axis across it (in the image plane)."""
+    k_depth, k_lat = jax.random.split(key)
+    a = unit(axis)
+    lateral = lateral_std * jax.random.normal(k_lat, shape + (3,))
+    lateral = lateral - jnp.sum(lateral * a, axis=-1, keepdims=True) * a
+    return depth_std * jax.random.normal(k_depth, shape + (1,)) * a + lateral
+
+
+def near_factor(objects, tcp, near_sight_m, near_error):
+    """Per object, the fraction of the far-view error left: ``near_error`` with the gripper at the
+    object, rising linearly to 1 at ``near_sight_m`` away and beyond."""
+    gap = jnp.linalg.norm(objects - tcp, axis=-1)
+    return near_error + (1.0 - near_error) * jnp.clip(gap / near_sight_m, 0.0, 1.0)
+
+
+def camera_estimate(objects, tcp, bias, noise_std, axis, near_sight_m, near_error, key):
+    """Where the operator believes the objects are: the truth plus its per-episode ``bias`` (drawn
+    once with :func:`view_error`) and a fresh depth error of ``noise_std`` along the viewing axis,
+    both scaled by :func:`near_factor`."""
+    flicker = noise_std * jax.random.normal(key, objects.shape[:-1] + (1,)) * unit(axis)
+    return objects + near_factor(objects, tcp, near_sight_m, near_error)[:, None] * (bias + flicker)
+
+
+def judged_intent(target, pos, gain, speed, tolerance):
+    """What the operator judges the robot's motion against: the proportional direction to its
+    subgoal, zero within ``tolerance`` of it (it does not object to an offset it cannot resolve)."""
+    far = jnp.linalg.norm(target - pos) > tolerance
+    return jnp.where(far, proportional_intent(target, pos, gain, speed), 0.0)
+
+
 # --------------------------------------------------------------------------------------------- intent
 
 def proportional_intent(target, pos, gain, speed):
     """Velocity ``gain * (target - pos)``, its norm capped at ``speed``: full speed far away,
     proportional within ``speed / gain`` of the subgoal (4 cm for the defaults 0.2 m/s, 5 /s)."""
     return clip_norm(gain * (target - pos), speed)
+
+
+# Flash & Hogan 1985: the peak speed of a minimum-jerk movement is 1.875 * distance / duration.
+MIN_JERK_PEAK = 1.875
 
 
 @struct.dataclass
@@ -61,15 +105,94 @@ def min_jerk_intent(state: MinJerkState, target, pos, gain, speed, jump, dt):
     restart = ~state.started | (jnp.linalg.norm(target - state.goal) > jump)
     distance = jnp.linalg.norm(target - pos)
     fresh = MinJerkState(start=pos, goal=target, elapsed=jnp.float32(0.0),
-                         duration=jnp.maximum(1.875 * distance / speed, dt), started=jnp.bool_(True))
+                         duration=jnp.maximum(MIN_JERK_PEAK * distance / speed, dt), started=jnp.bool_(True))
     kept = state.replace(goal=target)
     st = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh, kept)
-    s = jnp.clip(st.elapsed / st.duration, 0.0, 1.0)
-    delta = st.goal - st.start
-    planned = st.start + delta * (10 * s**3 - 15 * s**4 + 6 * s**5)
-    planned_vel = delta / st.duration * (30 * s**2 - 60 * s**3 + 30 * s**4)
-    v = clip_norm(planned_vel + gain * (planned - pos), speed)
+    v = _track_min_jerk(st.start, st.goal, st.elapsed, st.duration, pos, gain, speed)
     return st.replace(elapsed=st.elapsed + dt), v
+
+
+def _track_min_jerk(start, end, elapsed, duration, pos, gain, speed):
+    """The planned velocity of the minimum-jerk path ``start -> end`` at ``elapsed`` plus ``gain``
+    times the lag behind its planned point, capped at ``speed``."""
+    s = jnp.clip(elapsed / duration, 0.0, 1.0)
+    delta = end - start
+    planned = start + delta * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    planned_vel = delta / duration * (30 * s**2 - 60 * s**3 + 30 * s**4)
+    return clip_norm(planned_vel + gain * (planned - pos), speed)
+
+
+# Fitts' effective width (MacKenzie 1992): a movement to a target of width W lands with a spread
+# whose std is W / 4.133 (96 % of the hits inside W) when the speed-accuracy trade-off holds.
+EFFECTIVE_WIDTH_STDS = 4.133
+
+
+def fitts_time(distance, width, intercept, throughput):
+    """Fitts' law, Shannon form (MacKenzie 1992): ``intercept + log2(D / W + 1) / throughput`` s."""
+    return intercept + jnp.log2(distance / width + 1.0) / throughput
+
+
+@struct.dataclass
+class SubmovementState:
+    start: jax.Array     # (3,) where the current submovement began
+    goal: jax.Array      # (3,) the subgoal it was planned for
+    error: jax.Array     # (3,) its endpoint error: it aims at goal + error
+    elapsed: jax.Array   # s since it began
+    duration: jax.Array  # s its Fitts movement time
+    looked: jax.Array    # the stop-and-look after it has been decided
+    pause: jax.Array     # control steps of stop-and-look left
+    started: jax.Array   # False until the first subgoal is seen
+
+
+def submovement_init() -> SubmovementState:
+    z = jnp.zeros(3)
+    return SubmovementState(start=z, goal=z, error=z, elapsed=jnp.float32(0.0), duration=jnp.float32(1.0),
+                            looked=jnp.bool_(True), pause=jnp.int32(0), started=jnp.bool_(False))
+
+
+def at_rest(state: SubmovementState):
+    """The hand is between submovements: the last one is over, or the operator stops to look."""
+    return (state.elapsed >= state.duration) | (state.pause > 0)
+
+
+def submovement_intent(state: SubmovementState, target, pos, *, gain, speed, jump, width, intercept, throughput,
+                       pause_prob, pause_steps, restart, dt, key):
+    """Aimed submovements (Meyer et al. 1988) timed by Fitts' law, each a minimum-jerk segment.
+
+    A submovement from ``pos`` to ``target`` takes ``fitts_time(D, width, intercept, throughput)``
+    (no less than a minimum-jerk movement whose peak is ``speed``) and aims at the target plus an
+    endpoint error of std ``width / 4.133`` per axis, so far moves are fast and fine alignment slow.
+    It is open loop (ballistic: feedback within it would overshoot through the reaction delay);
+    after it the hand homes in on its aim point at ``gain`` (Woodworth's two components: an
+    impulse, then visually guided homing). When it is over, the operator stops to look with
+    probability ``pause_prob`` for ``pause_steps`` control steps (move-and-wait, Ferrell 1965);
+    then, if the hand is more than ``width / 2`` from the target, a corrective submovement starts
+    from where it is. A new submovement also starts when the subgoal jumps by
+    more than ``jump`` (not during a pause), and on every step with ``restart`` (an idle operator
+    plans from where the robot is when it steps in). Returns (state, velocity); zero while paused.
+    """
+    k_aim, k_pause = jax.random.split(key)
+    over = state.started & (state.elapsed >= state.duration)
+    look = over & ~state.looked
+    pause = jnp.where(look & (jax.random.uniform(k_pause) < pause_prob), pause_steps,
+                      jnp.maximum(state.pause - 1, 0)).astype(jnp.int32)
+    moving_on = (pause == 0) & ((jnp.linalg.norm(target - state.goal) > jump)
+                                | (over & (jnp.linalg.norm(target - pos) > width / 2)))
+    new = ~state.started | restart | moving_on
+    distance = jnp.linalg.norm(target - pos)
+    duration = jnp.maximum(jnp.maximum(fitts_time(distance, width, intercept, throughput),
+                                       MIN_JERK_PEAK * distance / speed), dt)
+    fresh = SubmovementState(start=pos, goal=target, error=width / EFFECTIVE_WIDTH_STDS * jax.random.normal(k_aim, (3,)),
+                             elapsed=jnp.float32(0.0), duration=duration, looked=jnp.bool_(False),
+                             pause=pause, started=jnp.bool_(True))
+    # small drifts of the subgoal (it follows the tcp in some phases) move the aim with it
+    kept = state.replace(goal=jnp.where(jnp.linalg.norm(target - state.goal) > jump, state.goal, target),
+                         looked=state.looked | look, pause=pause)
+    st = jax.tree.map(lambda a, b: jnp.where(new, a, b), fresh, kept)
+    homing = jnp.where(st.elapsed >= st.duration, gain, 0.0)
+    v = _track_min_jerk(st.start, st.goal + st.error, st.elapsed, st.duration, pos, homing, speed)
+    v = jnp.where(st.pause > 0, 0.0, v)
+    return st.replace(elapsed=st.elapsed + jnp.where(st.pause > 0, 0.0, dt)), v
 
 
 # ---------------------------------------------------------------------------------------------- noise
@@ -110,6 +233,13 @@ def depth_noise(v, std, depth_std, axis, key):
     most (the SAPS paper's remark on poor depth perception in simulation)."""
     k_iso, k_depth = jax.random.split(key)
     return gaussian_noise(v, std, k_iso) + depth_std * jax.random.normal(k_depth) * unit(axis)
+
+
+def signal_dependent_noise(v, cv, std, key):
+    """Motor noise whose spread grows with the command (Harris & Wolpert 1998; van Beers et al. 2004):
+    per axis a Gaussian of std ``cv * |v| + std``; a hand at rest (zero command) adds none."""
+    noisy = v + (cv * jnp.linalg.norm(v) + std) * jax.random.normal(key, v.shape)
+    return jnp.where(jnp.linalg.norm(v) > 0, noisy, 0.0)
 
 
 # ------------------------------------------------------------------------------------ delay and lag
@@ -182,27 +312,46 @@ def gripper_button(grip):
     return (grip > 0.5).astype(jnp.float32)
 
 
-def keyboard(command, key_speed, press_threshold):
+def keyboard(command, key_speed, press_threshold, keys_at_once=3):
     """Keys held for whole control steps: per motion axis ``-key_speed``, 0 or ``+key_speed``, pressed
-    when the wanted velocity along that axis exceeds ``press_threshold`` m/s; gripper a button."""
+    when the wanted velocity along that axis exceeds ``press_threshold`` m/s; gripper a button.
+
+    At most ``keys_at_once`` translation keys are held, those of the axes wanted fastest: 1 moves one
+    axis at a time, the straight-line staircase of keyboard teleoperation (LIBERO issue #128); 3
+    holds every key that is wanted."""
     motion = command[:6]
     pressed = jnp.abs(motion) > press_threshold
+    pressed = pressed.at[:3].set(pressed[:3] & (_rank_by_size(motion[:3]) < keys_at_once))
     motion = jnp.where(pressed, jnp.sign(motion) * key_speed, 0.0)
     return jnp.concatenate([motion, gripper_button(command[6:])])
 
 
-def gamepad(command, full_scale, dead_zone):
+def _rank_by_size(x):
+    """Each element's rank by decreasing magnitude (0 = largest; ties go to the lower index)."""
+    a = jnp.abs(x)
+    i = jnp.arange(x.shape[-1])
+    ahead = (a[None, :] > a[:, None]) | ((a[None, :] == a[:, None]) & (i[None, :] < i[:, None]))
+    return jnp.sum(ahead, axis=-1)
+
+
+def gamepad(command, full_scale, dead_zone, dead_zone_skill=0.0):
     """Analogue sticks: the wanted velocity is a deflection ``command / full_scale`` in [-1, 1]
     (saturated); deflections within ``dead_zone`` read 0, the rest is rescaled so that the edge of the
-    dead zone reads 0 and full deflection reads ``full_scale``. Gripper a button."""
+    dead zone reads 0 and full deflection reads ``full_scale``. Gripper a button.
+
+    ``dead_zone_skill`` is how much of the dead zone the hand pushes through before the wanted
+    deflection: 0 a naive push (small wanted speeds are lost), 1 a person who has felt where the
+    robot starts to move (the wanted speed comes out, however small)."""
     deflection = jnp.clip(command[:6] / full_scale, -1.0, 1.0)
+    push = dead_zone_skill * dead_zone
+    deflection = jnp.sign(deflection) * (push + (1.0 - push) * jnp.abs(deflection))
     live = jnp.maximum(jnp.abs(deflection) - dead_zone, 0.0) / (1.0 - dead_zone)
     return jnp.concatenate([jnp.sign(deflection) * live * full_scale, gripper_button(command[6:])])
 
 
 # ---------------------------------------------------------------------------- intervention triggers
 
-def deviation_evidence(intent, watched, stall_speed):
+def deviation_evidence(intent, watched, stall_speed, still_long=True):
     """Instantaneous evidence in [0, 1] that the watched action is not what the operator would do.
 
     Direction: ``1 - cos`` of the angle between the translations (0 aligned, 1 at 90 degrees or more);
@@ -214,16 +363,22 @@ def deviation_evidence(intent, watched, stall_speed):
     wants_motion = jnp.linalg.norm(u) > 0.05
     moving = jnp.linalg.norm(w) > stall_speed
     direction = jnp.where(wants_motion & moving, jnp.clip(1.0 - jnp.dot(unit(u), unit(w)), 0.0, 1.0), 0.0)
-    stall = stall_evidence(intent, watched, stall_speed)
+    stall = stall_evidence(intent, watched, stall_speed, still_long)
     gripper = jnp.where(jnp.abs(intent[6] - watched[6]) > 0.5, 0.5, 0.0)
     return jnp.maximum(jnp.maximum(direction, stall), gripper)
 
 
-def stall_evidence(intent, watched, stall_speed):
+def stall_evidence(intent, watched, stall_speed, still_long=True):
     """1 when the operator wants to move (> 5 cm/s) but the watched action is slower than
-    ``stall_speed``; 0 otherwise. A stall-only trigger ignores wrong directions."""
+    ``stall_speed`` (and, with ``still_long``, has been for longer than the operator's patience);
+    0 otherwise. A stall-only trigger ignores wrong directions."""
     wants_motion = jnp.linalg.norm(intent[:3]) > 0.05
-    return (wants_motion & (jnp.linalg.norm(watched[:3]) <= stall_speed)).astype(jnp.float32)
+    return (wants_motion & (jnp.linalg.norm(watched[:3]) <= stall_speed) & still_long).astype(jnp.float32)
+
+
+def still_steps(count, watched, stall_speed):
+    """Consecutive control steps the watched action has been slower than ``stall_speed``."""
+    return jnp.where(jnp.linalg.norm(watched[:3]) <= stall_speed, count + 1, 0).astype(jnp.int32)
 
 
 @struct.dataclass
@@ -231,22 +386,26 @@ class TriggerState:
     evidence: jax.Array      # EMA of the instantaneous evidence
     active: jax.Array        # intervening now
     active_steps: jax.Array  # consecutive steps active
+    still_steps: jax.Array   # consecutive steps the watched robot has been still (see still_steps)
 
 
 def trigger_init() -> TriggerState:
-    return TriggerState(evidence=jnp.float32(0.0), active=jnp.bool_(False), active_steps=jnp.int32(0))
+    return TriggerState(evidence=jnp.float32(0.0), active=jnp.bool_(False), active_steps=jnp.int32(0),
+                        still_steps=jnp.int32(0))
 
 
 def hysteresis(state: TriggerState, evidence_now, rate, on_threshold, off_threshold, min_active_steps,
-               force=False):
+               force=False, can_release=True):
     """Sparse intervention: smooth the evidence (EMA, ``rate`` per step); step in above
     ``on_threshold``, let go below ``off_threshold`` but not before ``min_active_steps`` (so the
-    operator does not chatter). ``force`` keeps it active (teleoperation). Returns (state, active)."""
+    operator does not chatter) and only when ``can_release`` (e.g. the hand is at rest between two
+    submovements: a person finishes a movement before letting go). ``force`` keeps it active
+    (teleoperation). Returns (state, active)."""
     evidence = state.evidence + rate * (evidence_now - state.evidence)
-    keep = (evidence > off_threshold) | (state.active_steps < min_active_steps)
+    keep = (evidence > off_threshold) | (state.active_steps < min_active_steps) | jnp.logical_not(can_release)
     active = jnp.where(state.active, keep, evidence > on_threshold) | force
     steps = jnp.where(active, state.active_steps + 1, 0).astype(jnp.int32)
-    return TriggerState(evidence=evidence, active=active, active_steps=steps), active
+    return state.replace(evidence=evidence, active=active, active_steps=steps), active
 
 
 def watched_action(a_policy, last_action, watch_executed):

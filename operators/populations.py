@@ -31,6 +31,14 @@ operator), and per interface ``keyboard-expert``, ``keyboard-novice``, ``keyboar
 ``gamepad-expert``, ``gamepad-novice``, ``gamepad-mixed`` (the interface fixed inside the
 population; to pair an interface with a method instead, sample any population and apply
 :func:`operators.composable.with_choice`).
+
+Human-limited populations (the ``human`` preset's blocks: camera perception, Fitts submovements with
+stop-and-look, signal-dependent noise, watching the executed motion; gamepad unless a study pairs
+another device with a method): ``human-expert`` (reaction 200-250 ms, thumbstick 2.2-2.6 bits/s,
+keys 1.3-1.7, depth bias 2-3 cm, quick to notice), ``human-novice`` (250-300 ms, 1.8-2.4 and 1.0-1.5
+bits/s, 3-4 cm, slower to notice and holding on longer) and ``paper-pilots`` (the SAPS study's two
+operators, one without robot experience: half each). Their types set every human field, so they
+also sample correctly for the ``composable`` operator.
 """
 
 from __future__ import annotations
@@ -42,7 +50,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from operators.composable import CHOICES, ComposableParams, canonical, choice_code, validate
+from operators.composable import CHOICES, HUMAN_DEFAULTS, ComposableParams, canonical, choice_code, validate
 from saps_mjx.registry import Registry
 
 
@@ -109,6 +117,22 @@ LITERATURE = (
 )
 
 
+# People at a screen (the ``human`` preset's blocks, see operators.composable.HUMAN_DEFAULTS), with or
+# without robot experience; the spreads around the cited centres are choices.
+HUMAN_EXPERT = {**HUMAN_DEFAULTS,
+                "delay_steps": IntUniform(4, 5),         # 200-250 ms: a simple visual reaction, 190 ms
+                "throughput": Uniform(2.2, 2.6),         # around the thumbstick's 2.4 bits/s
+                "key_throughput": Uniform(1.3, 1.7),     # around the keyboard's 1.5 (a choice)
+                "depth_bias_m": Uniform(0.02, 0.03),     # used to judging depth from a camera (a choice)
+                "evidence_rate": Uniform(0.2, 0.3), "min_active_steps": IntUniform(8, 12)}
+HUMAN_NOVICE = {**HUMAN_DEFAULTS,
+                "delay_steps": IntUniform(5, 6),         # 250-300 ms, the slow end of simple reactions
+                "throughput": Uniform(1.8, 2.4),         # below the practised thumbstick's 2.4 bits/s
+                "key_throughput": Uniform(1.0, 1.5),
+                "depth_bias_m": Uniform(0.03, 0.04),
+                "evidence_rate": Uniform(0.1, 0.2), "min_active_steps": IntUniform(10, 15)}
+
+
 def _mixed(prefix, levels, extra=lambda level: {}):
     weights = {"expert": 0.3, "typical": 0.4, "novice": 0.3}
     return tuple(OperatorType(f"{prefix}{lvl}", weights[lvl], {**base, **extra(lvl)}) for lvl, base in levels)
@@ -126,7 +150,12 @@ for _pop in (Population("expert", (OperatorType("expert", 1.0, EXPERT),)),
              Population("typical", (OperatorType("typical", 1.0, TYPICAL),)),
              Population("novice", (OperatorType("novice", 1.0, NOVICE),)),
              Population("mixed", _mixed("", _LEVELS)),
-             Population("literature", tuple(OperatorType(n, 1.0, {**TYPICAL, **f}) for n, f in LITERATURE))):
+             Population("literature", tuple(OperatorType(n, 1.0, {**TYPICAL, **f}) for n, f in LITERATURE)),
+             Population("human-expert", (OperatorType("human-expert", 1.0, HUMAN_EXPERT),)),
+             Population("human-novice", (OperatorType("human-novice", 1.0, HUMAN_NOVICE),)),
+             # the SAPS study's two operators, one without robot experience (its appendix)
+             Population("paper-pilots", (OperatorType("pilot-experienced", 1.0, HUMAN_EXPERT),
+                                         OperatorType("pilot-novice", 1.0, HUMAN_NOVICE)))):
     register_population(_pop)
 for _iface, _spec in (("keyboard", KEYBOARD), ("gamepad", GAMEPAD)):
     for _lvl, _base in (("expert", EXPERT), ("novice", NOVICE)):

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from operators import operator_params
+from operators import OPERATORS, operator_params
 from saps_mjx.controller import EpisodeSpec
 from saps_mjx.policies import policy_params
 from saps_mjx.study import Study
@@ -60,7 +60,7 @@ def cell_operator(study: Study, method):
     if method.interface:
         overrides["interface"] = method.interface
     op = operator_params(study.operator, **overrides)
-    if study.operator == "composable":
+    if OPERATORS.get(study.operator).takes_populations:
         from operators.composable import canonical
         op = canonical(op)
     fixed = op.replace(**{f.name: f.name in overrides for f in dataclasses.fields(op)})

@@ -122,7 +122,7 @@ class Study:
             METHODS.check(m.name)
             check_method_params(m.name, m.params)
         from saps_mjx.policies import policy_params
-        from operators import operator_params
+        from operators import OPERATORS, operator_params
         from scenes import get_scene
 
         scene = get_scene(self.scene)
@@ -132,12 +132,13 @@ class Study:
         policy_params(self.policy, **self.policy_params)
         operator_params(self.operator, **self.operator_params)
         uses_composable = self.population is not None or any(m.interface for m in self.methods)
-        if uses_composable and self.operator != "composable":
-            raise ValueError(f"operator: a population or a per-method interface needs operator 'composable', "
+        if uses_composable and not OPERATORS.get(self.operator).takes_populations:
+            takers = ", ".join(n for n, e in OPERATORS.items() if e.takes_populations)
+            raise ValueError(f"operator: a population or a per-method interface needs one of {takers}, "
                              f"got {self.operator!r}")
         for m in self.methods:
             if m.interface:
-                operator_params("composable", interface=m.interface)
+                operator_params(self.operator, interface=m.interface)
             if m.operator_params:
                 operator_params(self.operator, **{**self.operator_params, **m.operator_params})
         if self.population is not None:

@@ -21,14 +21,15 @@ def first_variant(scene):
 def correct_command(op, scene):
     """The noise-free command toward the first subgoal: what a correct policy proposes."""
     p = operator_params()
-    return op.intent(p, op.init(p, None, None), pick_obs(scene), first_variant(scene), 0)[2]
+    return op.intent(p, op.init(p, None, pick_obs(scene)), pick_obs(scene), first_variant(scene), 0)[3]
 
 
 def run_operator(op, act, scene, params, a_policy, steps, last_action=None, state=None, seed=0):
     """``steps`` calls of ``act`` (``op.act``, jitted) on the fake observation, with a fixed policy
-    proposal and executed action and the key of step t ``PRNGKey(seed + t)``: (state, commands)."""
+    proposal and executed action, the episode key ``PRNGKey(seed)`` and the key of step t
+    ``PRNGKey(seed + t)``: (state, commands)."""
     params = canonical(params)
-    state = op.init(params, None, None) if state is None else state
+    state = op.init(params, jax.random.PRNGKey(seed), pick_obs(scene)) if state is None else state
     last_action = jnp.zeros(7) if last_action is None else last_action
     out = []
     for t in range(steps):

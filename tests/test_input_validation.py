@@ -73,8 +73,7 @@ def bad_operator_param(draw):
     ranges = _operator_ranges()
     field = draw(st.sampled_from(sorted(ranges)))
     lo, hi, lo_in, hi_in, integer = ranges[field]
-    # Numbers only: a string for a numeric operator field is refused without the field's name (see report).
-    options = [st.sampled_from([math.nan, math.inf, -math.inf]),
+    options = [st.sampled_from([math.nan, math.inf, -math.inf, "fast", True, None]),
                st.floats(max_value=lo, exclude_max=lo_in, allow_nan=False, allow_infinity=False)]
     if math.isfinite(hi):
         options.append(st.floats(min_value=hi, exclude_min=hi_in, allow_nan=False, allow_infinity=False))

@@ -30,17 +30,17 @@ def preset():
 
 def test_registry_names_and_one_line_errors(preset):
     scene, _, _ = preset
-    assert OPERATORS.names() == ("goal-directed", "composable")
+    assert OPERATORS.names() == ("goal-directed", "composable", "human")
     assert isinstance(get_operator("composable", scene), ComposableOperator)
     for call in (lambda: get_operator("robot", scene), lambda: operator_params("robot")):
         with pytest.raises(ValueError, match=r"^operator: unknown operator 'robot'; choose one of goal-directed, "
-                                             r"composable$"):
+                                             r"composable, human$"):
             call()
 
 
 def test_listings_come_from_the_tables_the_code_uses():
     blocks = operator_blocks()
-    assert blocks["intent"] == ("proportional", "min-jerk") and "markov" in blocks["corruption"]
+    assert blocks["intent"] == ("proportional", "min-jerk", "fitts") and "markov" in blocks["corruption"]
     assert blocks == CHOICES
     for kind, names in blocks.items():  # every listed block is a valid choice
         for name in names:
@@ -132,3 +132,49 @@ def test_reaction_delay_shifts_the_oracle_commands(preset):
     _, late = run_operator(op, act, scene, now.replace(delay_steps=4), jnp.zeros(7), 10)
     assert np.all(late[:4] == 0.0) and np.array_equal(late[4:], prompt[:6])
     assert np.allclose(prompt, np.broadcast_to(np.asarray(correct_command(op, scene)), prompt.shape), atol=1e-6)
+
+
+# ---------------------------------------------------------------------------------- human preset
+
+@pytest.fixture(scope="module")
+def human():
+    scene = get_scene("pick")
+    op = get_operator("human", scene)
+    return scene, op, jax.jit(op.act)
+
+
+def test_human_preset_keeps_its_structure_and_leaves_the_interface_open():
+    p = operator_params("human")
+    assert (int(p.intent), int(p.perception), int(p.trigger), int(p.interface)) == (2, 1, 4, 2)  # fitts, camera, persistent, gamepad
+    assert int(operator_params("human", interface="keyboard").interface) == 1
+    assert [OPERATORS.get(n).takes_populations for n in OPERATORS.names()] == [False, True, True]
+    for bad in ("intent", "perception", "trigger", "lag_prob"):
+        with pytest.raises(ValueError, match=rf"^operator\.{bad}: unknown parameter; allowed: "):
+            operator_params("human", **{bad: 0})
+
+
+def test_human_preset_is_deterministic_per_key_and_draws_its_bias_per_episode(human):
+    scene, op, act = human
+    params = operator_params("human", delay_steps=0)
+    wrong = correct_command(get_operator("goal-directed", scene), scene).at[:3].multiply(-1.0)
+    _, a = run_operator(op, act, scene, params, wrong, 30, last_action=wrong, seed=3)
+    _, b = run_operator(op, act, scene, params, wrong, 30, last_action=wrong, seed=3)
+    _, c = run_operator(op, act, scene, params, wrong, 30, last_action=wrong, seed=4)
+    assert np.array_equal(a, b) and not np.array_equal(a, c) and np.abs(a).max() > 0.05
+    biases = [np.asarray(op.init(params, jax.random.PRNGKey(k), pick_obs(scene)).percept_bias) for k in range(3)]
+    assert biases[0].shape == (1, 3) and not np.allclose(biases[0], biases[1])
+
+
+def test_human_steps_in_when_the_robot_goes_wrong_and_lets_go_once_it_follows(human):
+    scene, op, act = human
+    params = operator_params("human", delay_steps=0, judge_sigmas=0.0)
+    right = correct_command(get_operator("goal-directed", scene), scene)  # toward the true first subgoal
+    state, cmds = run_operator(op, act, scene, params, right, 30, last_action=right)
+    assert not bool(state.trigger.active) and np.all(cmds == 0.0)  # a competent robot: no intervention
+    wrong = right.at[:3].multiply(-1.0)
+    state, cmds = run_operator(op, act, scene, params, wrong, 20, last_action=wrong)
+    assert bool(state.trigger.active) and np.abs(cmds[:, :3]).max() > 0.02  # it pushes
+    state, cmds = run_operator(op, act, scene, params, wrong, 20, last_action=wrong, state=state, seed=50)
+    assert bool(state.trigger.active)  # persists while the robot does not follow
+    state, cmds = run_operator(op, act, scene, params, right, 80, last_action=right, state=state, seed=100)
+    assert not bool(state.trigger.active) and np.all(cmds[-5:] == 0.0)  # the robot heads its way: let go

@@ -244,7 +244,7 @@ def test_fixed_choices_trace_only_their_blocks_and_act_alike(op, act, scene):
     _, theirs = run_operator(op, act, scene, params, stalled, 20)
     assert np.abs(ours).max() > 0.05 and np.allclose(ours, theirs, atol=1e-6)
     p = canonical(params)
-    program = lambda o: jax.jit(o.act).lower(p, o.init(p, None, None), pick_obs(scene), stalled, KEYS[0],
+    program = lambda o: jax.jit(o.act).lower(p, o.init(p, None, pick_obs(scene)), pick_obs(scene), stalled, KEYS[0],
                                              first_variant(scene), 0, stalled).as_text()
     assert len(program(fixed)) < 0.85 * len(program(op))  # the blocks not chosen are not compiled
 
@@ -266,9 +266,9 @@ def test_batched_act_compiles_once_and_matches_unbatched_calls(op, scene):
     single = jax.jit(step)
     wrong = correct_command(op, scene).at[:3].multiply(-1.0)
     a_p, last = jnp.broadcast_to(wrong, (n, 7)), jnp.zeros((n, 7))
-    state = jax.vmap(lambda p: op.init(p, None, None))(batch)
+    state = jax.vmap(lambda p: op.init(p, None, pick_obs(scene)))(batch)
     singles = [jax.tree.map(lambda x: x[i], batch) for i in range(n)]
-    states = [op.init(r, None, None) for r in singles]
+    states = [op.init(r, None, pick_obs(scene)) for r in singles]
     for t in range(6):
         keys = jax.random.split(jax.random.PRNGKey(t), n)
         state, out = batched(batch, state, keys, a_p, last)
@@ -330,7 +330,7 @@ def test_errors_are_one_line():
              (lambda: composable_params(delay_steps=16), r"^operator\.delay_steps: must be an integer in \[0, 15\]"),
              (lambda: composable_params(interface="mouse"), r"^operator\.interface: unknown choice 'mouse'"),
              (lambda: composable_params(nope=1), r"^operator\.nope: unknown parameter"),
-             (lambda: composable_params(trigger=7), r"^operator\.trigger: must be an integer in \[0, 3\]"),
+             (lambda: composable_params(trigger=7), r"^operator\.trigger: must be an integer in \[0, 4\]"),
              (lambda: composable_params(on_threshold=0.1), r"^operator\.off_threshold: must be <="),
              (lambda: validate(ComposableParams(dead_zone=jnp.array([0.1, 1.0]))), r"^operator\.dead_zone: must be in \[0, 1\), got 1$"),
              (lambda: pops.sample("experts", KEYS[0]), r"^population: unknown population 'experts'")]
@@ -338,3 +338,132 @@ def test_errors_are_one_line():
         with pytest.raises(ValueError, match=pattern) as info:
             call()
         assert "\n" not in str(info.value)
+
+
+# ------------------------------------------------------------------------------ human-limit blocks
+
+def test_perception_error_is_mostly_along_the_view_axis_and_shrinks_near_the_gripper():
+    axis = np.asarray(AGENTVIEW_AXIS)
+    bias = np.asarray(m.view_error(KEYS[0], (4000,), 0.03, 0.005, jnp.asarray(axis)))
+    along = bias @ axis
+    across = bias - along[:, None] * axis
+    assert along.std() == pytest.approx(0.03, rel=0.06)
+    assert np.sqrt((across**2).sum(axis=1).mean() / 2) == pytest.approx(0.005, rel=0.06)  # per image axis
+    objects = jnp.zeros((4000, 3))
+    estimate = lambda tcp: np.asarray(m.camera_estimate(objects, jnp.asarray(tcp), jnp.asarray(bias), 0.0,
+                                                        jnp.asarray(axis), 0.15, 0.2, KEYS[1]))
+    far, near = estimate([0.0, 0.3, 0.3]), estimate([0.0, 0.0, 0.0])
+    assert np.allclose(far, bias, atol=1e-7)  # beyond near_sight_m: the whole per-episode bias
+    assert np.allclose(near, 0.2 * bias, atol=1e-7)  # gripper at the object: near_error of it
+    flicker = np.asarray(m.camera_estimate(objects, jnp.zeros(3), jnp.zeros((4000, 3)), 0.01, jnp.asarray(axis),
+                                           0.15, 1.0, KEYS[2]))
+    assert np.allclose(flicker - (flicker @ axis)[:, None] * axis, 0.0, atol=1e-7)  # fresh error: depth only
+    assert (flicker @ axis).std() == pytest.approx(0.01, rel=0.06)
+
+
+def test_judged_intent_ignores_offsets_it_cannot_resolve():
+    target = jnp.array([0.02, 0.0, 0.0])
+    assert np.all(np.asarray(m.judged_intent(target, jnp.zeros(3), 5.0, 0.2, 0.03)) == 0.0)
+    assert np.allclose(m.judged_intent(target, jnp.zeros(3), 5.0, 0.2, 0.01), [0.1, 0, 0])
+
+
+@jax.jit
+def _submove_step(state, target, pos, key, throughput, pause_prob, pause_steps):
+    return m.submovement_intent(state, target, pos, gain=5.0, speed=0.2, jump=0.02, width=0.015, intercept=0.1,
+                                throughput=throughput, pause_prob=pause_prob, pause_steps=pause_steps, restart=False,
+                                dt=0.05, key=key)
+
+
+def _submove(target, steps, *, follow=1.0, pause_prob=0.0, pause_steps=8, throughput=2.4, state=None):
+    """``steps`` of a submovement toward ``target``, the robot following ``follow`` of each command."""
+    state = m.submovement_init() if state is None else state
+    pos, out, states = jnp.zeros(3), [], []
+    for t in range(steps):
+        state, v = _submove_step(state, target, pos, jax.random.PRNGKey(t), throughput, pause_prob, pause_steps)
+        pos = pos + follow * v * 0.05
+        out.append(np.asarray(v))
+        states.append(state)
+    return state, pos, np.stack(out), states
+
+
+def test_fitts_time_and_submovements_are_slower_near_the_target():
+    assert float(m.fitts_time(0.3, 0.015, 0.1, 2.4)) == pytest.approx(0.1 + np.log2(21) / 2.4)
+    far, _, _, _ = _submove(jnp.array([0.3, 0.0, 0.0]), 1)
+    near, _, _, _ = _submove(jnp.array([0.02, 0.0, 0.0]), 1)
+    mean_speed = lambda s, d: d / float(s.duration)
+    assert mean_speed(far, 0.3) > 3 * mean_speed(near, 0.02)  # fine alignment is slow
+    assert float(near.duration) == pytest.approx(float(m.fitts_time(0.02, 0.015, 0.1, 2.4)))
+    slow_keys, _, _, _ = _submove(jnp.array([0.02, 0.0, 0.0]), 1, throughput=1.5)
+    assert float(slow_keys.duration) > float(near.duration)  # lower throughput: slower
+    _, pos, v, _ = _submove(jnp.array([0.1, 0.0, 0.0]), 60)
+    speeds = np.linalg.norm(v, axis=1)
+    assert speeds[0] < 0.02 and speeds.max() <= 0.2 + 1e-6  # a bell, capped
+    assert np.linalg.norm(np.asarray(pos) - [0.1, 0, 0]) < 0.015 / 2  # it arrives within W / 2
+
+
+def test_a_submovement_that_ends_off_target_is_corrected_after_a_look():
+    target = jnp.array([0.1, 0.0, 0.0])
+    state, pos, v, states = _submove(target, 40, follow=0.5, pause_prob=1.0, pause_steps=8)
+    pauses = np.array([int(s.pause) for s in states])
+    starts = [t for t in range(1, 40) if float(states[t].elapsed) <= 0.05 + 1e-6]
+    assert pauses.max() == 8 and np.all(np.linalg.norm(v[pauses > 0], axis=1) == 0.0)  # a still look
+    assert starts and starts[0] > int(np.argmax(pauses > 0))  # the correction comes after the look
+    corrected = states[starts[0]]
+    assert float(corrected.duration) < float(states[0].duration)  # a shorter, corrective movement
+    assert np.linalg.norm(np.asarray(corrected.start) - np.asarray(target)) > 0.015 / 2
+
+
+def test_stop_and_look_pauses_occur_at_the_configured_rate():
+    over = m.submovement_init().replace(started=jnp.bool_(True), looked=jnp.bool_(False), elapsed=jnp.float32(2.0),
+                                        goal=jnp.zeros(3), duration=jnp.float32(1.0))
+    z = jnp.zeros(3)
+    pauses = jax.jit(jax.vmap(lambda k: _submove_step(over, z, z, k, 2.4, 0.3, 8)[0].pause))(KEYS)
+    assert np.mean(np.asarray(pauses) == 8) == pytest.approx(0.3, abs=0.03)
+    looked = over.replace(looked=jnp.bool_(True))  # one look per submovement
+    assert int(_submove_step(looked, z, z, KEYS[0], 2.4, 1.0, 8)[0].pause) == 0
+
+
+def test_signal_dependent_noise_spread_grows_with_speed():
+    spread = lambda speed: np.asarray(jax.vmap(lambda k: m.signal_dependent_noise(
+        jnp.array([speed, 0.0, 0.0]), 0.1, 0.005, k))(KEYS)).std(axis=0)
+    slow, fast = spread(0.02), spread(0.2)
+    assert np.allclose(slow, 0.1 * 0.02 + 0.005, rtol=0.06) and np.allclose(fast, 0.1 * 0.2 + 0.005, rtol=0.06)
+    assert np.all(np.asarray(m.signal_dependent_noise(jnp.zeros(3), 0.1, 0.005, KEYS[0])) == 0.0)  # hand at rest
+
+
+def test_keyboard_one_key_at_a_time_and_a_gamepad_pushed_past_its_dead_zone():
+    command = jnp.array([0.05, -0.12, 0.08, 0, 0, 0, 1.0])
+    assert np.allclose(m.keyboard(command, 0.1, 0.03, 1)[:3], [0, -0.1, 0])  # the axis wanted fastest
+    assert np.allclose(m.keyboard(command, 0.1, 0.03, 2)[:3], [0, -0.1, 0.1])
+    assert np.array_equal(m.keyboard(command, 0.1, 0.03, 3), m.keyboard(command, 0.1, 0.03))
+    small = jnp.array([0.01, -0.005, 0, 0, 0, 0, 0.0])
+    assert np.all(np.asarray(m.gamepad(small, 0.2, 0.1)[:6]) == 0.0)  # naive: lost in the dead zone
+    assert np.allclose(m.gamepad(small, 0.2, 0.1, 1.0)[:6], small[:6], atol=1e-7)  # skilled: comes out
+    assert np.array_equal(m.gamepad(command, 0.2, 0.1, 0.0), m.gamepad(command, 0.2, 0.1))
+
+
+def test_stall_patience_and_release_between_submovements():
+    u, still = jnp.array([0.2, 0, 0, 0, 0, 0, 0.0]), jnp.zeros(7)
+    count = jnp.int32(0)
+    for _ in range(5):
+        count = m.still_steps(count, still, 0.02)
+    assert int(count) == 5 and int(m.still_steps(count, u, 0.02)) == 0
+    assert float(m.deviation_evidence(u, still, 0.02, count > 20)) == 0.0  # a robot pausing to grasp
+    assert float(m.deviation_evidence(u, still, 0.02, count > 3)) == 1.0  # still for longer: stuck
+    state, _ = m.hysteresis(m.trigger_init(), 1.0, 1.0, 0.6, 0.2, 0)
+    held, active = m.hysteresis(state, 0.0, 1.0, 0.6, 0.2, 0, can_release=False)
+    assert bool(active)  # mid-movement: it finishes before letting go
+    _, active = m.hysteresis(held, 0.0, 1.0, 0.6, 0.2, 0, can_release=True)
+    assert not bool(active)
+
+
+def test_human_populations_carry_the_human_blocks_and_the_papers_two_pilots():
+    params, types = _draw("paper-pilots", 400)
+    assert pops.type_names("paper-pilots") == ("pilot-experienced", "pilot-novice")
+    assert 0.4 < float(np.mean(np.asarray(types))) < 0.6  # half each
+    for field, name in (("intent", "fitts"), ("perception", "camera"), ("trigger", "persistent")):
+        assert np.all(np.asarray(getattr(params, field)) == code[field][name])
+    novice, expert = np.asarray(types) == 1, np.asarray(types) == 0
+    assert set(np.unique(params.delay_steps[novice])) == {5, 6} and set(np.unique(params.delay_steps[expert])) == {4, 5}
+    assert params.throughput[expert].min() >= 2.2 and params.throughput[novice].max() <= 2.4
+    validate(params)
