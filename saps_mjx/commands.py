@@ -46,12 +46,15 @@ def progress_bar(out, quiet: bool):
 
 
 def manifest(study, argv, **extra) -> dict:
-    """What a results folder records of how it was made: config, versions, machine, command."""
+    """What a results folder records of how it was made: config, versions, machine, command, and the
+    provenance of its inputs (what was set or calibrated from where, and which numbers are predictions)."""
     from saps_mjx.bench import machine, versions
+    from saps_mjx.reports.provenance import provenance_record
 
     here = machine()
     return {"study": study.name, "scene": study.scene, "episodes": study.episodes, "seed": study.seed,
-            "config": study.to_dict(), "versions": versions(), "machine": here, "device": here["device"],
+            "config": study.to_dict(), "provenance": provenance_record(study.to_dict()),
+            "versions": versions(), "machine": here, "device": here["device"],
             "command": " ".join([PROG] + list(argv)),
             "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
 

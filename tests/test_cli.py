@@ -70,6 +70,8 @@ def test_run_writes_a_complete_results_folder(tmp_path, capsys):
     assert manifest["seed"] == 3 and manifest["backend"] == "mujoco"
     assert manifest["versions"]["mujoco"] == "3.17.0" and manifest["compile_s"] > 0
     assert manifest["config"]["episodes"] == 2
+    assert manifest["provenance"]["methods"]["cosine"].startswith("predictions")
+    assert any(e["kind"] == "paper-setup" and e["name"] == "setup.cosine_k" for e in manifest["provenance"]["inputs"])
     report = (out / "report.md").read_text()
     assert "cosine" in report and "success_vs_distance.png" in report
     assert (out / "success_vs_distance.png").read_bytes()[:4] == b"\x89PNG"
