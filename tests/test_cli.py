@@ -93,6 +93,7 @@ def test_a_failed_rewrite_leaves_no_manifest(tmp_path, monkeypatch, capsys):
     assert not (out / "manifest.json").exists()  # the folder no longer claims to be complete
 
 
+@pytest.mark.slow
 def test_bench_writes_csv_and_plot(tmp_path, capsys):
     out = tmp_path / "bench"
     assert main(["bench", "--backend", "mujoco", "--batch-sizes", "4,8", "--steps", "2", "--out", str(out)]) == 0

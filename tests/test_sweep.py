@@ -133,6 +133,7 @@ def test_a_store_refuses_a_changed_config(tmp_path):
     assert main(["sweep", str(changed), "--out", str(tmp_path / "s"), "--quiet"]) == 2
 
 
+@pytest.mark.slow
 def test_report_command_rewrites_a_sweeps_report_with_another_budget(tmp_path, capsys):
     cfg = _write(tmp_path, SMALL.replace("episodes = 6", "episodes = 2"))
     store = tmp_path / "s"

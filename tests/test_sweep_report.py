@@ -110,6 +110,7 @@ def test_bad_budget_fails_before_writing(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_many_arms_stay_readable(tmp_path):
     # 40 method names: legends and labels are capped, a colormap replaces tab10.
     rows = [{**r, "method": f"{r['method']}_{i}", "method_name": f"m{i}"} for i in range(40)
