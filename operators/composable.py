@@ -426,7 +426,7 @@ HUMAN_CHOICES = {"perception": "camera", "intent": "fitts", "noise": "signal-dep
 HUMAN_DEFAULTS = {**HUMAN_CHOICES,
                   "interface": "gamepad",     # continuous with a dead zone (the paper's Cosine device)
                   "delay_steps": 5,           # 250 ms: visual reaction 190 ms (150-300) plus the loop
-                  "keys_at_once": 1,
+                  "keys_at_once": 1,          # one axis at a time on a keyboard (LIBERO issue #128)
                   # a person sees whether the robot moves, so no push is lost in the dead zone (a choice)
                   "dead_zone_skill": 1.0}
 HUMAN_FIELDS = tuple(sorted({f.name for f in dataclasses.fields(ComposableParams)} - set(HUMAN_CHOICES) - {"lag_prob"}))
