@@ -47,9 +47,8 @@ class TrainConfig:
 
 
 def training_variants(scene) -> tuple:
-    """The variants a policy stand-in was trained on: the scene's declared ones, else its first."""
-    names = scene.training_variants
-    return scene.select_variants(list(names))
+    """The variants a policy stand-in is trained on (the scene's ``training_variants``)."""
+    return scene.select_variants(list(scene.training_variants))
 
 
 def _demo_specs(scene, cfg: TrainConfig, key):
@@ -78,7 +77,7 @@ def collect_demos(cfg: TrainConfig):
     specs = _demo_specs(scene, cfg, jax.random.PRNGKey(cfg.seed))
     # The C engine records every step (what the demonstrator saw and did).
     setup = set_up(cfg.scene, policy="scripted", operator="goal-directed", backend="mujoco",
-                   variants=[v.name for v in training_variants(scene)])
+                   variants=scene.training_variants)
     trace: list = []
     with setup:
         results = setup.rollout()(specs, trace=trace)
