@@ -96,10 +96,9 @@ def cmd_run(args, argv) -> int:
     study = study_from_args(args)
     out = check_writable_dir(args.out or os.path.join("results", study.name))
     err = console(stderr=True)
-    n_variants = len(study.variants) if study.variants is not None else None
-    if n_variants is None:
-        from scenes import get_scene
-        n_variants = len(get_scene(study.scene).variants)
+    from scenes import get_scene
+
+    n_variants = len(get_scene(study.scene).select_variants(study.variants))
     err.print(f"[bold]{study.name}[/]: {len(study.methods) * n_variants} cells x {study.episodes} episodes on "
               f"scene {study.scene!r} -> {out}")
     bar, on_progress = progress_bar(err, args.quiet)

@@ -33,7 +33,7 @@ def _stack(trees):
 
 def build_cells(study: Study, scene):
     """Per-cell parameter pytree (leading axis = cell) and the per-cell metadata for result rows."""
-    variants = scene.select_variants(list(study.variants) if study.variants is not None else None)
+    variants = scene.select_variants(study.variants)
     index_of = {v.name: i for i, v in enumerate(scene.variants)}
     pol = policy_params(study.policy, **study.policy_params)
     cells, meta = [], []

@@ -49,7 +49,7 @@ class RolloutSetup:
 
 def horizon_for(scene, variant_names=None) -> int:
     """The scan length: the longest time limit among the chosen variants (at most the scene's)."""
-    variants = scene.select_variants(list(variant_names) if variant_names is not None else None)
+    variants = scene.select_variants(variant_names)
     return min(scene.horizon, max(int(v.params["time_limit"]) for v in variants))
 
 

@@ -128,7 +128,7 @@ class Study:
         scene = get_scene(self.scene)
         if self.variants is not None and len(set(self.variants)) != len(self.variants):
             raise ValueError(f"variants: each variant at most once, got {', '.join(self.variants)}")
-        scene.select_variants(list(self.variants) if self.variants is not None else None)
+        scene.select_variants(self.variants)
         policy_params(self.policy, **self.policy_params)
         operator_params(self.operator, **self.operator_params)
         uses_composable = self.population is not None or any(m.interface for m in self.methods)

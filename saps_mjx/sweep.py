@@ -409,7 +409,7 @@ def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = No
 
     store = Store(out)
     check_writable_dir(store.root)
-    variants = get_scene(study.scene).select_variants(list(study.variants) if study.variants is not None else None)
+    variants = get_scene(study.scene).select_variants(study.variants)
     total = len(study.methods) * len(variants) * study.episodes
     with store.locked(process_index, process_count):
         header = store.header()

@@ -23,7 +23,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import os
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -271,7 +271,7 @@ class Scene(abc.ABC):
         """The variants a learned stand-in is trained on (by default the first, nominal one)."""
         return (self.variants[0].name,)
 
-    def select_variants(self, names: list[str] | None) -> tuple[Variant, ...]:
+    def select_variants(self, names: Sequence[str] | None) -> tuple[Variant, ...]:
         """The named variants (all when ``names`` is None), refusing unknown names."""
         if names is None:
             return self.variants
@@ -282,7 +282,7 @@ class Scene(abc.ABC):
                                  f"choose from {', '.join(by_name)}")
         return tuple(by_name[n] for n in names)
 
-    def variant_params(self, names: list[str] | None = None) -> dict:
+    def variant_params(self, names: Sequence[str] | None = None) -> dict:
         """Stacked array params of the chosen variants (all by default), with a leading variant axis."""
         variants = self.select_variants(names)
         return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *[v.params for v in variants])
