@@ -8,11 +8,14 @@ on a 2-core CPU with the C engine. Pass ``--episodes 25`` (or run on a GPU) for 
 from __future__ import annotations
 
 import scenes.libero_pro  # noqa: F401  (registers "libero-pro")
-from experiments.paper_methods import PAPER_METHODS
+from experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
 from saps_mjx.study import Study
 
 PAPER_EPISODES = 25
 DEFAULT_EPISODES = 8  # 10 took 344 s (5.7 min) on the shared 2-core CPU
+# The ten perturbed tasks of the paper's Table A3 (its originals are not in its human study).
+PERTURBED = ("task_soup_butter", "swap_soup_cheese", "swap_cheese_butter", "task_mugs", "swap_mugs", "task_choco",
+             "swap_juice", "task_bowl", "swap_bowl", "task_drwr_cheese")
 
 STUDIES: dict[str, Study] = {
     "libero-pro": Study(
@@ -20,4 +23,10 @@ STUDIES: dict[str, Study] = {
         description="The SAPS paper's LIBERO-PRO study: policy, teleop, takeover, blending (alpha=0.5) and "
                     "cosine (k=6) on the ten task/swap perturbations (task_soup_butter ... task_drwr_cheese) "
                     "and the six original tasks they perturb."),
+    "libero-pro-human": Study(
+        name="libero-pro-human", scene="libero-pro", methods=PAPER_PAIRED_METHODS, episodes=DEFAULT_EPISODES,
+        variants=PERTURBED, operator="human", population="paper-pilots",
+        description="The LIBERO-PRO study as the paper ran it with people: the ten perturbed tasks, the "
+                    "human-limited operator, the paper's two operators (one without robot experience) and its "
+                    "keyboard/gamepad pairing; what `saps-mjx validate` calibrates and predicts."),
 }

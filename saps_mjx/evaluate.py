@@ -41,6 +41,53 @@ def read_episodes(path) -> list[dict]:
     return rows
 
 
+class GridRoller:
+    """A grid of cells (:func:`~saps_mjx.grid.build_cells`) rolled out ``compiled`` episodes per call
+    by one compiled program; ``cells`` may be swapped for another grid of the same study shape
+    (calibration rolls many candidates' grids through one program)."""
+
+    def __init__(self, setup, cells, meta, study: Study, compiled: int):
+        self.setup, self.study, self.compiled = setup, study, compiled
+        self.type_names = None
+        if study.population is not None:
+            from operators.populations import type_names as population_types
+            self.type_names = population_types(study.population)
+        self.use(cells, meta)
+        self.first = setup.backend.place(self.specs_at(0))
+        self.rollout, self.compile_s = setup.compile(self.first)
+
+    def use(self, cells, meta) -> None:
+        """Roll this grid from now on (same per-cell structure as the one compiled for)."""
+        self.cells, self.meta, self.first = cells, meta, None
+        self.total = len(meta) * self.study.episodes
+
+    def specs_at(self, start: int):
+        return chunk_specs(self.cells, self.study.seed, self.study.episodes, start, self.compiled, self.total,
+                           self.study.population)
+
+    def rows(self, start: int = 0, n: int | None = None) -> list[dict]:
+        """Rows of flat elements [start, start + n) (default: all), in calls of ``compiled`` (padded)."""
+        study, meta, be = self.study, self.meta, self.setup.backend
+        n = self.total - start if n is None else n
+        out_rows = []
+        for call_start in range(start, start + n, self.compiled):
+            first = self.first is not None and call_start == 0
+            specs = self.first if first else be.place(self.specs_at(call_start))
+            out = jax.device_get(self.rollout(specs))
+            op_types = np.asarray(specs.operator_type)
+            for j in range(min(self.compiled, start + n - call_start)):
+                flat = call_start + j
+                row = dict(meta[flat // study.episodes])
+                row["episode"] = flat % study.episodes
+                row["seed"] = study.seed
+                row["operator_type"] = self.type_names[op_types[j]] if self.type_names else study.operator
+                for f in RESULT_FIELDS:
+                    v = np.asarray(out[f][j]).item()
+                    row[f] = bool(v) if f in ("success", "diverged") else v
+                out_rows.append(row)
+        return out_rows
+
+
 def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = None,
               chunk_size: int | None = None, on_progress: Callable[[int, int], None] | None = None,
               skip_chunks: Iterable[int] = (), share: tuple[int, int] = (0, 1),
@@ -61,10 +108,6 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     setup = set_up_study(study, backend)
     scene, be = setup.scene, setup.backend
     cells, meta = build_cells(study, scene)
-    type_names = None
-    if study.population is not None:
-        from operators.populations import type_names as population_types
-        type_names = population_types(study.population)
     total = len(meta) * study.episodes
     per_device = int(batch_size or be.default_batch_size())
     if per_device <= 0:
@@ -75,29 +118,9 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     if chunk <= 0:
         raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
 
-    specs_at = lambda start: chunk_specs(cells, study.seed, study.episodes, start, compiled, total, study.population)
     t0 = time.perf_counter()
-    first = be.place(specs_at(0))
-    rollout, compile_s = setup.compile(first)
-
-    def episode_rows(start: int, n: int) -> list[dict]:
-        """Rows of flat elements [start, start + n), in calls of ``compiled`` (padded past the end)."""
-        out_rows = []
-        for call_start in range(start, start + n, compiled):
-            specs = first if call_start == 0 else be.place(specs_at(call_start))
-            out = jax.device_get(rollout(specs))
-            op_types = np.asarray(specs.operator_type)
-            for j in range(min(compiled, start + n - call_start)):
-                flat = call_start + j
-                row = dict(meta[flat // study.episodes])
-                row["episode"] = flat % study.episodes
-                row["seed"] = study.seed
-                row["operator_type"] = type_names[op_types[j]] if type_names else study.operator
-                for f in RESULT_FIELDS:
-                    v = np.asarray(out[f][j]).item()
-                    row[f] = bool(v) if f in ("success", "diverged") else v
-                out_rows.append(row)
-        return out_rows
+    grid = GridRoller(setup, cells, meta, study, compiled)
+    compile_s = grid.compile_s
 
     rows: list[dict] = []
     skip = set(skip_chunks)
@@ -114,7 +137,7 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     for index in (i for i in mine if i not in skip):
         start = index * chunk
         n = min(chunk, total - start)
-        chunk_rows = episode_rows(start, n)
+        chunk_rows = grid.rows(start, n)
         if on_chunk:
             on_chunk(index, chunk_rows)
         else:

@@ -38,11 +38,13 @@ def build_cells(study: Study, scene):
     pol = policy_params(study.policy, **study.policy_params)
     cells, meta = [], []
     swept_fields = sorted({f for m in study.methods for f in m.operator_params})
+    scale = {f: jnp.float32(x) for f, x in sorted(study.operator_scale.items())}
     for v in variants:
+        params = {**v.params, **{f: np.float32(x) for f, x in study.variant_params.get(v.name, {}).items()}}
         for m in study.methods:
             op, fixed = cell_operator(study, m)
             swept = {f: m.operator_params.get(f, study.operator_params.get(f, "")) for f in swept_fields}
-            cells.append({"variant": jax.tree.map(jnp.asarray, v.params),
+            cells.append({"variant": jax.tree.map(jnp.asarray, params), "operator_scale": scale,
                           "variant_index": jnp.int32(index_of[v.name]),
                           "method": m.to_method(), "policy": pol, "operator": op, "operator_fixed": fixed})
             offset = np.asarray(v.params.get("offset", np.zeros(3)))
@@ -78,6 +80,12 @@ def sample_operators(population: str, keys, cell_ops, fixed):
     return ops, types
 
 
+def scale_operators(ops, scale: dict):
+    """Each operator field named in ``scale`` (field -> per-episode factor) multiplied by its factor:
+    a calibration scales the drawn population, keeping its spread."""
+    return ops.replace(**{f: getattr(ops, f) * factor for f, factor in scale.items()}) if scale else ops
+
+
 def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: int,
                 population: str | None = None) -> EpisodeSpec:
     """Specs for flat grid elements [start, start + size), padded by repeating the last element."""
@@ -89,5 +97,6 @@ def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: i
     ops, types = per["operator"], jnp.zeros(size, jnp.int32)
     if population is not None:
         ops, types = sample_operators(population, keys, ops, per["operator_fixed"])
+    ops = scale_operators(ops, per["operator_scale"])
     return EpisodeSpec(key=keys, variant=per["variant"], method=per["method"], policy=per["policy"],
                        operator=ops, operator_type=types)

@@ -72,6 +72,45 @@ class MethodSpec:
         return make_method(self.name, **self.params)
 
 
+# The policy stand-in's per-variant constants a calibration may set (saps_mjx/data/scripted_standin.toml).
+CALIBRATED_VARIANT_FIELDS = {"confusion": (0.0, 1.0), "policy_pull": (0.0, 100.0)}
+OPERATOR_SCALE_RANGE = (0.05, 20.0)  # a factor outside this is no longer the population it scales (a choice)
+
+
+def _number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and x == x and abs(x) != float("inf")
+
+
+def check_variant_params(scene, table: dict) -> None:
+    """``{variant: {field: value}}``: known variants of ``scene``, fields and values in range."""
+    known = {v.name for v in scene.variants}
+    for variant, fields in table.items():
+        if variant not in known:
+            raise ValueError(f"variant_params.{variant}: scene {scene.name!r} has no such variant")
+        require_type(f"variant_params.{variant}", fields, dict, "a table of stand-in constants")
+        for field, value in fields.items():
+            if field not in CALIBRATED_VARIANT_FIELDS:
+                raise ValueError(f"variant_params.{variant}.{field}: not a calibratable stand-in constant; "
+                                 f"choose from {', '.join(CALIBRATED_VARIANT_FIELDS)}")
+            low, high = CALIBRATED_VARIANT_FIELDS[field]
+            if not _number(value) or not low <= value <= high:
+                raise ValueError(f"variant_params.{variant}.{field}: must be a number in [{low:g}, {high:g}], "
+                                 f"got {value!r}")
+
+
+def check_operator_scale(op_params, table: dict) -> None:
+    """``{field: factor}``: real-valued fields of the operator's parameters, factors in range."""
+    import numpy as np
+
+    low, high = OPERATOR_SCALE_RANGE
+    for field, factor in table.items():
+        value = getattr(op_params, field, None) if isinstance(field, str) else None
+        if value is None or np.ndim(value) or not np.issubdtype(np.asarray(value).dtype, np.floating):
+            raise ValueError(f"operator_scale.{field}: not a real-valued scalar parameter of this operator")
+        if not _number(factor) or not low <= factor <= high:
+            raise ValueError(f"operator_scale.{field}: must be a factor in [{low:g}, {high:g}], got {factor!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class Study:
     name: str
@@ -86,6 +125,12 @@ class Study:
     operator_params: dict[str, Any] = dataclasses.field(default_factory=dict)  # fixed for every episode
     population: str | None = None  # sample the (composable) operator per episode from this population
     description: str = ""
+    # A calibration (saps_mjx.calibration) sets these: per-variant stand-in constants
+    # ({variant: {"confusion" | "policy_pull": value}}), and factors on operator fields applied after
+    # each episode's operator is drawn ({field: factor}); ``calibration`` names the file they came from.
+    variant_params: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
+    operator_scale: dict[str, float] = dataclasses.field(default_factory=dict)
+    calibration: str = ""
 
     _FIELD_TYPES = (("name", str, "a string"), ("scene", str, "a scene name"),
                     ("methods", (tuple, list), "a list of methods"),
@@ -93,7 +138,9 @@ class Study:
                     ("policy", str, "a policy name"), ("policy_params", dict, "a table of policy parameters"),
                     ("operator", str, "an operator name"),
                     ("operator_params", dict, "a table of operator parameters"),
-                    ("population", (str, type(None)), "a population name"), ("description", str, "a string"))
+                    ("population", (str, type(None)), "a population name"), ("description", str, "a string"),
+                    ("variant_params", dict, "a table of variant -> stand-in constants"),
+                    ("operator_scale", dict, "a table of operator field -> factor"), ("calibration", str, "a string"))
 
     def replace(self, **changes) -> "Study":
         return dataclasses.replace(self, **changes)
@@ -144,6 +191,8 @@ class Study:
         if self.population is not None:
             from operators.populations import check
             check(self.population)
+        check_variant_params(scene, self.variant_params)
+        check_operator_scale(operator_params(self.operator), self.operator_scale)
         return self
 
     def to_dict(self) -> dict:

@@ -1,0 +1,668 @@
+"""Calibrate the policy stand-in and the operator population to cheap measurements (``saps-mjx calibrate``).
+
+The protocol (README, "How far to trust a prediction"): fit only to what a user measures without a
+shared-autonomy study -- the policy alone, a short teleoperation pilot -- then *predict* every
+shared-autonomy condition. A config (TOML) names a registered study, the **targets** (per method and
+variants: a success rate, completion time or intervention rate with its n or standard error) and the
+**free parameters**, each with its range:
+
+- ``variant.confusion`` / ``variant.policy_pull`` for listed variants (one free number per variant):
+  the scripted stand-in's per-variant constants (``saps_mjx/data/scripted_standin.toml``);
+- ``policy.FIELD``: a real-valued parameter of the policy stand-in, for every variant;
+- ``operator_scale`` with ``fields = [...]``: one factor multiplying those operator fields after each
+  episode's operator is drawn from the population (so the population keeps its spread).
+
+The loss is the sum over targets of ``(simulated - target)^2 / (se_target^2 + se_simulated^2)``.
+Parameters and targets split into independent blocks (a variant's constant moves only that variant's
+policy-using targets; stand-in parameters never move teleoperation, whose policy action is unused;
+operator parameters never move the policy alone), and each block gets its own CMA-ES (``cma``, the
+maintained reference implementation by its author: bounded, derivative-free, robust to the
+plateaus a success rate over a finite batch makes), so ten per-task constants are ten 1-D searches,
+not one 10-D one. Every generation's candidates of every block are rolled out in one batch through
+one compiled program, with common random numbers (each candidate sees the same episode keys), so a
+candidate's loss is a deterministic function of its parameters.
+
+Output: a calibration file (JSON: the fitted values, the targets and their fit, the cost) that
+``run``/``sweep``/``validate`` apply with ``--calibration FILE``, a fit report (markdown: target
+against fitted with 95% intervals) and the loss curve (PNG).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import pathlib
+import time
+import tomllib
+from typing import Callable
+
+import numpy as np
+
+from saps_mjx.arbitration import METHODS
+from saps_mjx.study import CALIBRATED_VARIANT_FIELDS, OPERATOR_SCALE_RANGE, Study
+
+FORMAT = "saps-mjx-calibration/1"
+STATISTICS = {"success_rate": "success", "completion_time_s": "completion_time_s",
+              "intervention_rate": "intervention_rate"}  # target statistic -> result column (its mean)
+RATE_STATISTICS = ("success_rate", "intervention_rate")
+TOP_FIELDS = {"study", "episodes", "seed", "generations", "population_size", "sigma", "batch_size", "backend",
+              "allow_outcome_targets", "targets", "parameters", "description"}
+TARGET_FIELDS = {"method", "variants", "min_distance_m", "statistic", "value", "n", "se", "source", "paper", "row"}
+PARAMETER_FIELDS = {"name", "variants", "fields", "low", "high"}
+
+
+# ---------------------------------------------------------------- config
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """One number to fit: the mean of ``statistic`` over ``method``'s episodes on ``variants``."""
+    method: str        # the study's label of the method
+    method_name: str   # the registered method it runs
+    variants: tuple[str, ...]
+    statistic: str
+    value: float       # rates as fractions, times in seconds
+    se: float          # its standard error
+    n: int | None      # episodes behind it, when given
+    source: str
+    role: str          # input-policy-only, input-teleop-pilot, user (a user's own number) or outcome
+
+    @property
+    def label(self) -> str:
+        where = self.variants[0] if len(self.variants) == 1 else f"{len(self.variants)} variants"
+        return f"{self.method} {self.statistic} on {where}"
+
+
+@dataclasses.dataclass(frozen=True)
+class FreeParameter:
+    """One free number: ``kind`` variant/policy/operator_scale, the fields it sets, its range."""
+    kind: str
+    fields: tuple[str, ...]
+    variant: str | None
+    low: float
+    high: float
+
+    @property
+    def name(self) -> str:
+        if self.kind == "variant":
+            return f"variant.{self.variant}.{self.fields[0]}"
+        return f"{self.kind}.{'+'.join(self.fields)}"
+
+    def moves(self, target: Target) -> bool:
+        """Whether this parameter can change ``target`` (see the module docstring)."""
+        method = METHODS.get(target.method_name)
+        if self.kind == "operator_scale":
+            return not method.ignores_human
+        uses_policy = not method.forces_operator_active  # teleoperation ignores the policy's action
+        return uses_policy and (self.kind == "policy" or self.variant in target.variants)
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibrationConfig:
+    study: Study          # the registered study with the config's episodes and seed
+    targets: tuple[Target, ...]
+    parameters: tuple[FreeParameter, ...]
+    generations: int = 6
+    population_size: int = 6
+    sigma: float = 0.3    # initial CMA-ES step, as a fraction of each parameter's range
+    batch_size: int | None = None
+    backend: str = "auto"
+    source: str = ""      # the config file
+    sha256: str = ""
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _positive_int(where: str, x, high: int = 2**31) -> int:
+    if not isinstance(x, int) or isinstance(x, bool) or not 0 < x < high:
+        raise ValueError(f"{where}: must be a positive integer, got {x!r}")
+    return x
+
+
+def _check_keys(where: str, table, allowed: set) -> None:
+    if not isinstance(table, dict):
+        raise ValueError(f"{where}: must be a table")
+    extra = sorted(set(table) - allowed)
+    if extra:
+        raise ValueError(f"{where}{'.' if where else ''}{extra[0]}: unknown field; allowed: {', '.join(sorted(allowed))}")
+
+
+def _variants_of(where: str, entry: dict, scene) -> tuple[str, ...]:
+    if "variants" in entry and "min_distance_m" in entry:
+        raise ValueError(f"{where}: give variants or min_distance_m, not both")
+    if "min_distance_m" in entry:
+        d = entry["min_distance_m"]
+        if not _is_number(d) or d < 0:
+            raise ValueError(f"{where}.min_distance_m: must be a non-negative number, got {d!r}")
+        chosen = tuple(v.name for v in scene.variants if v.distance_m >= d)
+        if not chosen:
+            raise ValueError(f"{where}.min_distance_m: no variant of scene {scene.name!r} is {d:g} m or farther")
+        return chosen
+    names = entry.get("variants")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"{where}.variants: must be a non-empty list of variant names, got {names!r}")
+    known = {v.name for v in scene.variants}
+    for n in names:
+        if n not in known:
+            raise ValueError(f"{where}.variants: scene {scene.name!r} has no variant {n!r}")
+    return tuple(names)
+
+
+def _rate_se(p: float, n: int) -> float:
+    """Binomial standard error with the Agresti-Coull adjustment (never 0, even at 0 of n)."""
+    pt = (p * n + 2) / (n + 4)
+    return math.sqrt(pt * (1 - pt) / (n + 4))
+
+
+def _target(where: str, entry: dict, scene, study: Study, allow_outcome: bool) -> list[Target]:
+    _check_keys(where, entry, TARGET_FIELDS)
+    method = entry.get("method")
+    labels = {m.display: m.name for m in study.methods}
+    if method not in labels:
+        raise ValueError(f"{where}.method: study {study.name!r} has no method {method!r}; choose from "
+                         f"{', '.join(labels)}")
+    if "paper" in entry:
+        return _paper_targets(where, entry, scene, study, labels[method], allow_outcome)
+    statistic = entry.get("statistic")
+    if statistic not in STATISTICS:
+        raise ValueError(f"{where}.statistic: must be one of {', '.join(STATISTICS)}, got {statistic!r}")
+    value = entry.get("value")
+    if not _is_number(value):
+        raise ValueError(f"{where}.value: must be a number, got {value!r}")
+    if statistic in RATE_STATISTICS and not 0 <= value <= 1:
+        raise ValueError(f"{where}.value: a rate must be in [0, 1] (a fraction, not per cent), got {value!r}")
+    if statistic == "completion_time_s" and value < 0:
+        raise ValueError(f"{where}.value: a completion time must be >= 0 s, got {value!r}")
+    n, se = entry.get("n"), entry.get("se")
+    if n is not None:
+        _positive_int(f"{where}.n", n)
+    if se is not None and (not _is_number(se) or se <= 0):
+        raise ValueError(f"{where}.se: must be a positive number, got {se!r}")
+    if se is None:
+        if statistic not in RATE_STATISTICS or n is None:
+            raise ValueError(f"{where}: give se (or n, for a rate)")
+        se = _rate_se(value, n)
+    role = "input-teleop-pilot" if METHODS.get(labels[method]).forces_operator_active else (
+        "input-policy-only" if METHODS.get(labels[method]).ignores_human else "outcome")
+    if role == "outcome" and not allow_outcome:
+        raise ValueError(f"{where}.method: {method!r} is a shared-autonomy method, whose results are what "
+                         f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
+                         f"allow_outcome_targets = true, and its predictions are no longer predictions)")
+    source = entry.get("source", "")
+    if not isinstance(source, str):
+        raise ValueError(f"{where}.source: must be a string")
+    return [Target(method, labels[method], _variants_of(where, entry, scene), statistic, float(value), float(se), n,
+                   source or "the user's measurement", role)]
+
+
+PAPER_STATISTICS = {"success": "success_rate", "success_far": "success_rate", "intervention": "intervention_rate",
+                    "completion_time": "completion_time_s"}
+
+
+def _paper_targets(where, entry, scene, study, method_name, allow_outcome) -> list[Target]:
+    """``paper = "STUDY.BLOCK"``: the paper's numbers for ``method`` (one target per row whose name is a
+    variant, or one pooled target over ``variants``/``min_distance_m`` for a block without rows)."""
+    from saps_mjx.provenance import paper_values
+
+    name = entry["paper"]
+    if not isinstance(name, str) or name.count(".") != 1:
+        raise ValueError(f"{where}.paper: must be STUDY.BLOCK of saps_mjx/data/saps_paper_results.toml, got {name!r}")
+    block = name.split(".")[1]
+    values = [v for v in paper_values() if f"{v.study}.{v.block}" == name and v.method == method_name]
+    if not values:
+        raise ValueError(f"{where}.paper: the paper reports no {name} for method {method_name!r}")
+    if block not in PAPER_STATISTICS:
+        raise ValueError(f"{where}.paper: block {block!r} is not a success, intervention or time statistic")
+    role = values[0].role
+    if not role.startswith("input-") and not allow_outcome:
+        raise ValueError(f"{where}.paper: {name} for {method_name!r} is a shared-autonomy outcome (role {role}); "
+                         f"only the policy-only and teleoperation numbers may be calibration targets")
+    statistic = PAPER_STATISTICS[block]
+    scale = 0.01 if values[0].unit == "percent" else 1.0
+    known = {v.name for v in scene.variants}
+    out = []
+    rows = [v for v in values if v.row in known]
+    if rows:
+        if "variants" in entry or "min_distance_m" in entry:
+            raise ValueError(f"{where}: {name} has one number per task; leave variants out")
+        for v in rows:
+            se = v.se * scale if v.se else (_rate_se(v.value * scale, v.n) if statistic in RATE_STATISTICS and v.n
+                                            else None)
+            if se is None:
+                raise ValueError(f"{where}.paper: {name} gives no se or n for a time; write the target out with se")
+            out.append(Target(entry["method"], method_name, (v.row,), statistic, v.value * scale, se, v.n,
+                              f"{v.source} [{v.label}]", role))
+        return out
+    single = [v for v in values if v.row is None]
+    if not single:
+        raise ValueError(f"{where}.paper: {name}'s rows are not variants of scene {scene.name!r}")
+    v = single[0]
+    variants = _variants_of(where, entry, scene)
+    n = v.n * len(variants) if v.n else None  # the paper's n is per setup
+    if "se" in entry:
+        se = entry["se"]
+        if not _is_number(se) or se <= 0:
+            raise ValueError(f"{where}.se: must be a positive number, got {se!r}")
+    elif statistic in RATE_STATISTICS and n:
+        se = _rate_se(v.value * scale, n)
+    else:
+        raise ValueError(f"{where}: {name} gives no se; add se")
+    return [Target(entry["method"], method_name, variants, statistic, v.value * scale, float(se), n, f"{v.source} [{v.label}]",
+                   role)]
+
+
+def _parameters(where: str, entry: dict, scene, study: Study) -> list[FreeParameter]:
+    from operators import operator_params
+    from saps_mjx.policies import POLICIES
+
+    _check_keys(where, entry, PARAMETER_FIELDS)
+    name = entry.get("name")
+    low, high = entry.get("low"), entry.get("high")
+    if not _is_number(low) or not _is_number(high) or not low < high:
+        raise ValueError(f"{where}.low/high: must be numbers with low < high, got {low!r}, {high!r}")
+    if isinstance(name, str) and name.startswith("variant."):
+        field = name.split(".", 1)[1]
+        if field not in CALIBRATED_VARIANT_FIELDS:
+            raise ValueError(f"{where}.name: variant.{field} is not a calibratable stand-in constant; choose "
+                             f"from {', '.join('variant.' + f for f in CALIBRATED_VARIANT_FIELDS)}")
+        lo, hi = CALIBRATED_VARIANT_FIELDS[field]
+        if low < lo or high > hi:
+            raise ValueError(f"{where}.low/high: {field} must stay in [{lo:g}, {hi:g}]")
+        return [FreeParameter("variant", (field,), v, float(low), float(high))
+                for v in _variants_of(where, entry, scene)]
+    if isinstance(name, str) and name.startswith("policy."):
+        field = name.split(".", 1)[1]
+        declared = {f.name: f for f in dataclasses.fields(POLICIES.get(study.policy).Params)}
+        if field not in declared or not isinstance(declared[field].default, float):
+            raise ValueError(f"{where}.name: policy {study.policy!r} has no real-valued parameter {field!r}")
+        return [FreeParameter("policy", (field,), None, float(low), float(high))]
+    if name == "operator_scale":
+        fields = entry.get("fields")
+        if not isinstance(fields, list) or not fields or not all(isinstance(f, str) for f in fields):
+            raise ValueError(f"{where}.fields: must be a non-empty list of operator fields")
+        from saps_mjx.study import check_operator_scale
+        check_operator_scale(operator_params(study.operator), {f: 1.0 for f in fields})
+        lo, hi = OPERATOR_SCALE_RANGE
+        if low < lo or high > hi:
+            raise ValueError(f"{where}.low/high: an operator factor must stay in [{lo:g}, {hi:g}]")
+        return [FreeParameter("operator_scale", tuple(fields), None, float(low), float(high))]
+    raise ValueError(f"{where}.name: must be variant.confusion, variant.policy_pull, policy.FIELD or "
+                     f"operator_scale, got {name!r}")
+
+
+def parse_config(config: dict, source: str = "", sha256: str = "") -> CalibrationConfig:
+    """A calibration config (a TOML table), validated: one-line errors name the field."""
+    from experiments import get_study
+    from scenes import get_scene
+
+    _check_keys("", config, TOP_FIELDS)
+    if "study" not in config:
+        raise ValueError("study: required field is missing (a registered study: see `saps-mjx list`)")
+    study = get_study(config["study"])
+    episodes = _positive_int("episodes", config.get("episodes", 8))
+    seed = config.get("seed", 1000)
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**31:
+        raise ValueError(f"seed: must be an integer in [0, 2^31), got {seed!r}")
+    study = study.replace(episodes=episodes, seed=seed).validated()
+    scene = get_scene(study.scene)
+    allow = config.get("allow_outcome_targets", False)
+    if not isinstance(allow, bool):
+        raise ValueError(f"allow_outcome_targets: must be true or false, got {allow!r}")
+    targets_in, params_in = config.get("targets"), config.get("parameters")
+    if not isinstance(targets_in, list) or not targets_in:
+        raise ValueError("targets: at least one [[targets]] table is needed")
+    if not isinstance(params_in, list) or not params_in:
+        raise ValueError("parameters: at least one [[parameters]] table is needed")
+    targets = [t for i, e in enumerate(targets_in) for t in _target(f"targets[{i}]", e, scene, study, allow)]
+    params = [p for i, e in enumerate(params_in) for p in _parameters(f"parameters[{i}]", e, scene, study)]
+    names = [p.name for p in params]
+    if len(set(names)) != len(names):
+        raise ValueError(f"parameters: each parameter at most once, got {', '.join(names)}")
+    for p in params:
+        if not any(p.moves(t) for t in targets):
+            raise ValueError(f"parameters: no target depends on {p.name}")
+    generations = _positive_int("generations", config.get("generations", 6), 1000)
+    population = _positive_int("population_size", config.get("population_size", 6), 1000)
+    if population < 2:
+        raise ValueError("population_size: must be at least 2")
+    sigma = config.get("sigma", 0.3)
+    if not _is_number(sigma) or not 0 < sigma <= 1:
+        raise ValueError(f"sigma: must be a number in (0, 1] (a fraction of each range), got {sigma!r}")
+    batch = config.get("batch_size")
+    if batch is not None:
+        _positive_int("batch_size", batch)
+    backend = config.get("backend", "auto")
+    if not isinstance(backend, str):
+        raise ValueError(f"backend: must be a backend name, got {backend!r}")
+    return CalibrationConfig(study, tuple(targets), tuple(params), generations, population, float(sigma), batch,
+                             backend, source, sha256)
+
+
+def load_config(path, **overrides) -> CalibrationConfig:
+    """Read a calibration TOML; ``overrides`` replace its top-level fields (e.g. from the command line)."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f"calibration config {path}: no such file")
+    raw = path.read_bytes()
+    try:
+        config = tomllib.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"calibration config {path}: not valid TOML ({exc})") from None
+    config.update({k: v for k, v in overrides.items() if v is not None})
+    return parse_config(config, str(path), hashlib.sha256(raw).hexdigest())
+
+
+# ---------------------------------------------------------------- applying values
+
+
+def start_value(study: Study, p: FreeParameter) -> float:
+    """The parameter's value before calibration (what the study would run with), clipped to its range."""
+    from saps_mjx.policies import policy_params
+    from scenes import get_scene
+
+    if p.kind == "variant":
+        v = next(v for v in get_scene(study.scene).variants if v.name == p.variant)
+        value = float(study.variant_params.get(p.variant, {}).get(p.fields[0], v.params[p.fields[0]]))
+    elif p.kind == "policy":
+        value = float(getattr(policy_params(study.policy, **study.policy_params), p.fields[0]))
+    else:
+        value = float(study.operator_scale.get(p.fields[0], 1.0))
+    return min(max(value, p.low), p.high)
+
+
+def values_to_study(study: Study, params, values) -> Study:
+    """``study`` with each free parameter set to its value."""
+    variant_params = {k: dict(v) for k, v in study.variant_params.items()}
+    policy, scale = dict(study.policy_params), dict(study.operator_scale)
+    for p, x in zip(params, values, strict=True):
+        x = float(x)
+        if p.kind == "variant":
+            variant_params.setdefault(p.variant, {})[p.fields[0]] = x
+        elif p.kind == "policy":
+            policy[p.fields[0]] = x
+        else:
+            scale.update({f: x for f in p.fields})
+    return study.replace(variant_params=variant_params, policy_params=policy, operator_scale=scale)
+
+
+# ---------------------------------------------------------------- blocks, statistics, loss
+
+
+@dataclasses.dataclass
+class Block:
+    """Parameters and the targets only they move: an independent sub-problem with its own CMA-ES."""
+    params: list[FreeParameter]
+    targets: list[Target]
+
+    @property
+    def variants(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(v for t in self.targets for v in t.variants))
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(t.method for t in self.targets))
+
+
+def blocks_of(params, targets) -> list[Block]:
+    """Connected components of the parameter-target dependency graph."""
+    parent = list(range(len(params)))
+
+    def root(i):
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for t in targets:
+        movers = [i for i, p in enumerate(params) if p.moves(t)]
+        for i in movers[1:]:
+            parent[root(i)] = root(movers[0])
+    groups: dict[int, list[int]] = {}
+    for i in range(len(params)):
+        groups.setdefault(root(i), []).append(i)
+    out = []
+    for members in groups.values():
+        ps = [params[i] for i in members]
+        out.append(Block(ps, [t for t in targets if any(p.moves(t) for p in ps)]))
+    return out
+
+
+def target_statistic(target: Target, rows: list[dict]) -> dict:
+    """The simulated value of ``target`` over its episodes in ``rows``: mean, se, n and a 95% interval."""
+    from saps_mjx.statistics.intervals import bootstrap_ci, wilson_interval
+
+    chosen = [r for r in rows if r["method"] == target.method and r["variant"] in target.variants]
+    x = np.array([float(r[STATISTICS[target.statistic]]) for r in chosen])
+    n = x.size
+    mean = float(x.mean()) if n else math.nan
+    if target.statistic == "success_rate":
+        se = _rate_se(mean, n)
+        lo, hi = wilson_interval(int(x.sum()), n)
+    else:
+        se = max(float(x.std(ddof=1)) / math.sqrt(n), 1e-3) if n > 1 else math.inf
+        lo, hi = bootstrap_ci(x)
+    return {"value": mean, "se": se, "n": n, "ci": (lo, hi)}
+
+
+def block_loss(block: Block, rows: list[dict]) -> tuple[float, list[dict]]:
+    stats = [target_statistic(t, rows) for t in block.targets]
+    z2 = [(s["value"] - t.value) ** 2 / (t.se ** 2 + s["se"] ** 2) for t, s in zip(block.targets, stats)]
+    return float(sum(z2)), stats
+
+
+# ---------------------------------------------------------------- the fit
+
+
+def _normalise(p: FreeParameter, x: float) -> float:
+    return (x - p.low) / (p.high - p.low)
+
+
+def _denormalise(p: FreeParameter, u: float) -> float:
+    return p.low + float(np.clip(u, 0.0, 1.0)) * (p.high - p.low)
+
+
+def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: None) -> dict:
+    """Fit ``config``'s parameters to its targets; returns the calibration record (see :func:`write`)."""
+    import cma
+
+    from saps_mjx.evaluate import GridRoller
+    from saps_mjx.grid import build_cells
+    from saps_mjx.rollout import set_up
+
+    t0 = time.perf_counter()
+    study = config.study
+    blocks = blocks_of(list(config.parameters), list(config.targets))
+    every_variant = tuple(dict.fromkeys(v for b in blocks for v in b.variants))
+    labels = {m.display: m for m in study.methods}
+    setup = set_up(study.scene, policy=study.policy, operator=study.operator, backend=config.backend,
+                   variants=every_variant)
+
+    def block_study(block: Block, values) -> Study:
+        s = values_to_study(study, block.params, values)
+        return s.replace(variants=block.variants, methods=tuple(labels[m] for m in block.methods))
+
+    strategies = []
+    for i, b in enumerate(blocks):
+        x0 = [min(max(_normalise(p, start_value(study, p)), 0.05), 0.95) for p in b.params]
+        # pycma refuses seed 0 (it means "from the clock"): offset the config's seed.
+        strategies.append(cma.CMAEvolutionStrategy(x0, config.sigma, {
+            "bounds": [0.0, 1.0], "popsize": config.population_size, "seed": config.study.seed + 1 + i,
+            # an explicit maxstd: pycma 4.5 fails on a flat 1-D loss with its default (a known edge)
+            "maxstd": 0.5, "verbose": -9}))
+    per_generation = sum(config.population_size * len(b.variants) * len(b.methods) for b in blocks) * study.episodes
+    batch = int(config.batch_size or setup.backend.default_batch_size())
+    compiled = max(1, min(batch, per_generation))
+    grid = None
+    best = [{"loss": math.inf} for _ in blocks]
+    curve, episodes = [], 0
+    for g in range(config.generations):
+        asked = [es.ask() for es in strategies]
+        cells_list, metas, owners = [], [], []
+        for bi, (b, xs) in enumerate(zip(blocks, asked)):
+            for ci, u in enumerate(xs):
+                values = [_denormalise(p, x) for p, x in zip(b.params, u)]
+                cells, meta = build_cells(block_study(b, values), setup.scene)
+                cells_list.append(cells)
+                metas.append(meta)
+                owners.append((bi, ci, values))
+        import jax
+        import jax.numpy as jnp
+        cells = jax.tree.map(lambda *xs: jnp.concatenate(xs), *cells_list)
+        meta = [dict(m, _owner=k) for k, ms in enumerate(metas) for m in ms]
+        if grid is None:
+            grid = GridRoller(setup, cells, meta, study, compiled)
+            log(f"compiled the rollout for {compiled} episodes per call in {grid.compile_s:.1f} s")
+        else:
+            grid.use(cells, meta)
+        rows = grid.rows()
+        episodes += len(rows)
+        by_owner: dict[int, list[dict]] = {}
+        for r in rows:
+            by_owner.setdefault(r["_owner"], []).append(r)
+        losses = [[math.nan] * len(xs) for xs in asked]
+        for k, (bi, ci, values) in enumerate(owners):
+            loss, stats = block_loss(blocks[bi], by_owner[k])
+            losses[bi][ci] = loss
+            if loss < best[bi]["loss"]:
+                best[bi] = {"loss": loss, "values": values, "stats": stats, "generation": g}
+        for es, xs, ls in zip(strategies, asked, losses):
+            es.tell(xs, ls)
+        curve.append({"generation": g, "best_loss": sum(b["loss"] for b in best),
+                      "generation_min_loss": sum(min(ls) for ls in losses), "episodes": episodes})
+        log(f"generation {g + 1}/{config.generations}: loss {curve[-1]['best_loss']:.3f} ({episodes} episodes, "
+            f"{time.perf_counter() - t0:.0f} s)")
+    setup.close()
+    fitted = {p.name: v for b, bb in zip(blocks, best) for p, v in zip(b.params, bb["values"])}
+    by_target = {t: s for b, bb in zip(blocks, best) for t, s in zip(b.targets, bb["stats"])}
+    final = values_to_study(study, list(config.parameters), [fitted[p.name] for p in config.parameters])
+    from saps_mjx.bench import machine, versions
+    return {
+        "format": FORMAT, "study": study.name, "scene": study.scene, "policy": study.policy,
+        "operator": study.operator, "population": study.population, "config": config.source,
+        "config_sha256": config.sha256, "seed": study.seed, "episodes_per_cell": study.episodes,
+        "values": {"variant_params": final.variant_params, "policy_params": {
+            p.fields[0]: fitted[p.name] for p in config.parameters if p.kind == "policy"},
+            "operator_scale": final.operator_scale},
+        "parameters": [{"name": p.name, "low": p.low, "high": p.high, "start": start_value(study, p),
+                        "fitted": fitted[p.name]} for p in config.parameters],
+        "targets": [{"label": t.label, "method": t.method, "variants": list(t.variants), "statistic": t.statistic,
+                     "role": t.role, "target": t.value, "target_se": t.se, "target_n": t.n, "source": t.source,
+                     "fitted": by_target[t]["value"], "fitted_ci": list(by_target[t]["ci"]),
+                     "fitted_n": by_target[t]["n"]} for t in config.targets],
+        "blocks": len(blocks), "loss_curve": curve,
+        "cost": {"episodes": episodes, "wall_s": round(time.perf_counter() - t0, 1), "generations": config.generations,
+                 "population_size": config.population_size, "backend": setup.backend.name, "batch_size": compiled},
+        "versions": versions(), "machine": machine(),
+    }
+
+
+# ---------------------------------------------------------------- the calibration file
+
+
+def read_calibration(path) -> dict:
+    """A calibration file, checked: its format and the three tables of values."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f"--calibration {path}: no such file")
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--calibration {path}: not a calibration file (not JSON: {exc})") from None
+    if not isinstance(record, dict) or record.get("format") != FORMAT:
+        raise ValueError(f"--calibration {path}: not a calibration file (format is not {FORMAT!r})")
+    values = record.get("values")
+    if not isinstance(values, dict) or not all(isinstance(values.get(k), dict) for k in
+                                                   ("variant_params", "policy_params", "operator_scale")):
+        raise ValueError(f"--calibration {path}: values must hold variant_params, policy_params, operator_scale")
+    record["path"] = str(path)
+    return record
+
+
+def apply_calibration(study: Study, record: dict) -> Study:
+    """``study`` with a calibration's values (a one-line error if it was made for another scene)."""
+    if record["scene"] != study.scene:
+        raise ValueError(f"--calibration {record.get('path', '')}: made for scene {record['scene']!r}, "
+                         f"not {study.scene!r}")
+    values = record["values"]
+    variant_params = {**study.variant_params, **values["variant_params"]}
+    digest = hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:12]
+    return study.replace(variant_params=variant_params,
+                         policy_params={**study.policy_params, **values["policy_params"]},
+                         operator_scale={**study.operator_scale, **values["operator_scale"]},
+                         calibration=f"{pathlib.Path(record.get('path', 'calibration')).name} ({digest})").validated()
+
+
+def fit_markdown(record: dict) -> str:
+    from saps_mjx.reports.tables import md_table
+
+    pct = lambda t, x: f"{100 * x:.1f}%" if t["statistic"] in RATE_STATISTICS else f"{x:.2f} s"
+    rows = [[t["label"], t["role"], f"{pct(t, t['target'])} (se {pct(t, t['target_se'])})",
+             f"{pct(t, t['fitted'])} [{pct(t, t['fitted_ci'][0])}, {pct(t, t['fitted_ci'][1])}], n = {t['fitted_n']}",
+             t["source"]] for t in record["targets"]]
+    params = [[p["name"], f"[{p['low']:g}, {p['high']:g}]", f"{p['start']:.4g}", f"{p['fitted']:.4g}"]
+              for p in record["parameters"]]
+    cost = record["cost"]
+    return "\n\n".join([
+        f"# Calibration of {record['study']} (scene {record['scene']})",
+        "Targets are inputs a user measures without a shared-autonomy study (the policy alone, a teleoperation "
+        "pilot); nothing here is a prediction. Fitted values are means over the calibration's own episodes "
+        f"(seed {record['seed']}, {record['episodes_per_cell']} per cell and candidate), 95% intervals (Wilson for "
+        "success, bootstrap otherwise).",
+        md_table(["target", "role", "target value", "fitted (95% interval)", "source"], rows),
+        "## Fitted parameters",
+        md_table(["parameter", "range", "before", "fitted"], params),
+        "## Cost",
+        f"{cost['episodes']} episodes simulated in {cost['wall_s']:.0f} s ({cost['generations']} generations of "
+        f"CMA-ES, {cost['population_size']} candidates per block, {record['blocks']} independent blocks; backend "
+        f"{cost['backend']}, {cost['batch_size']} episodes per call) on {record['machine'].get('device', '')}.",
+        "![loss](calibration_loss.png)",
+    ]) + "\n"
+
+
+def loss_plot(record: dict) -> bytes:
+    import io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curve = record["loss_curve"]
+    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
+    ax.plot([c["episodes"] for c in curve], [c["best_loss"] for c in curve], "o-", label="best so far")
+    ax.plot([c["episodes"] for c in curve], [c["generation_min_loss"] for c in curve], ".--", label="generation's best")
+    ax.set_xlabel("episodes simulated")
+    ax.set_ylabel("loss (sum of squared z)")
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.legend()
+    ax.set_title(f"calibration of {record['study']}")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write(out: pathlib.Path, record: dict) -> dict[str, pathlib.Path]:
+    """``calibration.json``, ``calibration.md`` and ``calibration_loss.png`` in ``out`` (atomically)."""
+    from saps_mjx.files import atomic_write_bytes, write_json
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"file": out / "calibration.json", "report": out / "calibration.md", "plot": out / "calibration_loss.png"}
+    atomic_write_bytes(paths["plot"], loss_plot(record))
+    atomic_write_bytes(paths["report"], fit_markdown(record).encode())
+    write_json(paths["file"], {k: v for k, v in record.items() if k != "path"})
+    return paths
+
+
+def summary_lines(record: dict) -> list[str]:
+    pct = lambda t, x: f"{100 * x:.1f}%" if t["statistic"] in RATE_STATISTICS else f"{x:.2f} s"
+    lines = [f"{p['name']}: {p['start']:.4g} -> {p['fitted']:.4g}" for p in record["parameters"]]
+    lines += [f"{t['label']}: target {pct(t, t['target'])}, fitted {pct(t, t['fitted'])}" for t in record["targets"]]
+    return lines
+
+
+__all__ = ["CalibrationConfig", "FreeParameter", "Target", "apply_calibration", "blocks_of", "calibrate",
+           "load_config", "parse_config", "read_calibration", "values_to_study", "write"]
