@@ -474,6 +474,10 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
 
     t0 = time.perf_counter()
     study = config.study
+    # Every candidate's cells must share one structure: every scaled field present, at 1 unless set.
+    scaled = {f: study.operator_scale.get(f, 1.0) for p in config.parameters if p.kind == "operator_scale"
+              for f in p.fields}
+    study = study.replace(operator_scale={**study.operator_scale, **scaled})
     blocks = blocks_of(list(config.parameters), list(config.targets))
     every_variant = tuple(dict.fromkeys(v for b in blocks for v in b.variants))
     labels = {m.display: m for m in study.methods}
@@ -494,7 +498,10 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
             "maxstd": 0.5, "verbose": -9}))
     per_generation = sum(config.population_size * len(b.variants) * len(b.methods) for b in blocks) * study.episodes
     batch = int(config.batch_size or setup.backend.default_batch_size())
-    compiled = max(1, min(batch, per_generation))
+    calls = -(-per_generation // batch)
+    compiled = -(-per_generation // calls)  # equal calls, so little of the last one is padding
+    devices = setup.backend.n_devices
+    compiled = -(-compiled // devices) * devices  # every device steps the same number
     grid = None
     best = [{"loss": math.inf} for _ in blocks]
     curve, episodes = [], 0

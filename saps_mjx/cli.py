@@ -157,6 +157,7 @@ def build_parser() -> Parser:
     r.add_argument("--variants", type=name_list, help="comma-separated subset of the scene's variants")
     add_method_param_options(r)
     r.add_argument("--policy", help="policy stand-in: scripted or learned (default: the study's)")
+    r.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
     r.add_argument("--quiet", action="store_true", help="no progress display")
 
     sub.add_parser("list", help="list scenes, studies, methods, operators, populations, policies, backends",
@@ -201,7 +202,37 @@ def build_parser() -> Parser:
     w.add_argument("--coordinator", help="host:port of process 0, to run across hosts with jax.distributed")
     w.add_argument("--num-processes", type=int_in(1), default=1)
     w.add_argument("--process-id", type=int_in(0), default=0)
+    w.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
     w.add_argument("--quiet", action="store_true", help="no progress display")
+
+    c = sub.add_parser("calibrate", help="fit the policy stand-in and operators to policy-only / teleoperation numbers",
+                       description="Fit a config's free parameters (per-variant stand-in constants, policy "
+                                   "parameters, operator factors) to its targets by CMA-ES over batched "
+                                   "simulations with common random numbers; writes calibration.json (for "
+                                   "--calibration), calibration.md and calibration_loss.png into --out.")
+    c.add_argument("config", help="calibration config (TOML); built-in ones are in experiments/calibrations/")
+    c.add_argument("--out", help="output folder (default results/calibrations/STUDY)")
+    c.add_argument("--episodes", type=int_in(1), help="episodes per cell and candidate (default: the config's)")
+    c.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
+    c.add_argument("--population-size", type=int_in(2), help="candidates per block and generation")
+    c.add_argument("--backend", type=backend_name(), help="auto or a backend name (default: the config's)")
+    c.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+
+    va = sub.add_parser("validate", help="calibrate on cheap inputs, predict, and check the paper's claims",
+                        description="The protocol of README's 'How far to trust a prediction': calibrate on "
+                                    "the policy alone and teleoperation (experiments/calibrations/STUDY.toml), "
+                                    "predict every shared-autonomy condition on an unseen seed, and write the "
+                                    "paper's claims with predicted values, intervals and verdicts (validation.md).")
+    va.add_argument("study", help="a study with claims: libero-distance-human or libero-pro-human")
+    va.add_argument("--episodes", type=int_in(1), help="prediction episodes per cell (default: the study's)")
+    va.add_argument("--seed", type=int_in(0), default=0, help="prediction seed (must differ from the calibration's)")
+    va.add_argument("--calibration", metavar="FILE", help="reuse a calibration.json instead of calibrating")
+    va.add_argument("--calibration-episodes", type=int_in(1), help="calibration episodes per cell and candidate")
+    va.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
+    va.add_argument("--out", help="output folder (default results/validate/STUDY)")
+    va.add_argument("--backend", default="auto", type=backend_name(), help="auto or a backend name")
+    va.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+    va.add_argument("--quiet", action="store_true", help="no progress display")
 
     rp = sub.add_parser("report", help="statistics, plots and a pre-screening recommendation for results",
                         description="Write report.md with PNGs (parameter curves, heatmaps, Pareto front, "

@@ -85,7 +85,17 @@ def study_from_args(args):
     if overrides:
         methods = tuple(m.with_params(**overrides) for m in methods)
     changes["methods"] = methods
-    return study.replace(**changes).validated()
+    study = study.replace(**changes).validated()
+    return with_calibration(study, getattr(args, "calibration", None))
+
+
+def with_calibration(study, path):
+    """``study`` with the calibration file at ``path`` applied (unchanged when ``path`` is None)."""
+    if path is None:
+        return study
+    from saps_mjx.calibration import apply_calibration, read_calibration
+
+    return apply_calibration(study, read_calibration(path))
 
 
 def cmd_run(args, argv) -> int:
@@ -230,6 +240,7 @@ def cmd_sweep(args, argv) -> int:
     from saps_mjx import sweep
 
     config, study = sweep.load(args.config)
+    study = with_calibration(study, args.calibration)
     budget = args.budget if args.budget is not None else config.get("budget", 0.3)
     if args.num_processes > 1 or args.coordinator:
         if not args.coordinator or args.process_id >= args.num_processes:
@@ -341,5 +352,74 @@ def cmd_train_policy(args, argv) -> int:
     return 0
 
 
+def cmd_calibrate(args, argv) -> int:
+    from saps_mjx import calibration
+    from saps_mjx.files import check_writable_dir
+
+    config = calibration.load_config(args.config, episodes=args.episodes, generations=args.generations,
+                                     population_size=args.population_size, backend=args.backend,
+                                     batch_size=args.batch_size)
+    out = check_writable_dir(args.out or os.path.join("results", "calibrations", config.study.name))
+    err = console(stderr=True)
+    err.print(f"[bold]calibrate {config.study.name}[/]: {len(config.parameters)} parameters to {len(config.targets)} "
+              f"targets -> {out}")
+    record = calibration.calibrate(config, log=err.print)
+    paths = calibration.write(out, record)
+    for line in calibration.summary_lines(record):
+        err.print(f"  {line}")
+    print(f"wrote {paths['file']} ({record['cost']['episodes']} episodes in {record['cost']['wall_s']:.0f} s); "
+          f"fit report {paths['report']}")
+    return 0
+
+
+def cmd_validate(args, argv) -> int:
+    from experiments import get_study
+    from experiments.claims import CALIBRATIONS, CLAIMS
+    from saps_mjx import calibration, validation
+    from saps_mjx.evaluate import run_study
+    from saps_mjx.files import atomic_write_bytes, check_writable_dir, write_csv, write_json
+    from saps_mjx.reports.run_report import write_report
+    from scenes import get_scene
+
+    if args.study not in CLAIMS:
+        raise CLIError(f"STUDY: no claims are listed for {args.study!r}; choose from {', '.join(CLAIMS)}")
+    config = calibration.load_config(CALIBRATIONS / f"{args.study}.toml", episodes=args.calibration_episodes,
+                                     generations=args.generations, backend=args.backend, batch_size=args.batch_size)
+    if args.seed == config.study.seed:
+        raise CLIError(f"--seed: the prediction seed must differ from the calibration's ({config.study.seed})")
+    record = calibration.read_calibration(args.calibration) if args.calibration else None
+    study = get_study(args.study).replace(seed=args.seed, **({"episodes": args.episodes} if args.episodes else {}))
+    study = study.validated()
+    out = check_writable_dir(args.out or os.path.join("results", "validate", args.study))
+    (out / "manifest.json").unlink(missing_ok=True)
+    err = console(stderr=True)
+    if record is None:
+        err.print(f"[bold]1/3 calibrate[/] {args.study} on its inputs ({len(config.targets)} targets)")
+        record = calibration.calibrate(config, log=err.print)
+        calibration.write(out, record)
+        record = calibration.read_calibration(out / "calibration.json")
+    study = calibration.apply_calibration(study, record)
+    err.print(f"[bold]2/3 predict[/]: {study.episodes} episodes per cell, seed {study.seed}")
+    bar, on_progress = progress_bar(err, args.quiet)
+    with bar:
+        rows, info = run_study(study, backend=args.backend, batch_size=args.batch_size, on_progress=on_progress)
+    err.print("[bold]3/3 check[/] the paper's claims")
+    scene = get_scene(study.scene)
+    results = validation.check_claims(CLAIMS[args.study](), rows, scene)
+    check = validation.calibration_check(record, rows)
+    run_record = manifest(study, argv, **info)
+    write_csv(out / "episodes.csv", rows)
+    write_report(out, rows, run_record)
+    write_csv(out / "claims.csv", [validation.flat(r) for r in results])
+    atomic_write_bytes(out / "validation.md", validation.validation_markdown(
+        study, record, results, check, info).encode())
+    write_json(out / "manifest.json", {**run_record, "claims": results, "calibration_check": check,
+                                       "calibration_file": record.get("path", "")})
+    console().print(validation.claims_console(results))
+    print(f"validation of {args.study}: {out / 'validation.md'}")
+    return 0
+
+
 COMMANDS = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "render": cmd_render, "sweep": cmd_sweep,
-            "report": cmd_report, "train-policy": cmd_train_policy}
+            "report": cmd_report, "train-policy": cmd_train_policy,
+            "calibrate": cmd_calibrate, "validate": cmd_validate}

@@ -16,8 +16,9 @@ from saps_mjx.reports.tables import md_table
 ROLE_OF_POLICY_ONLY = ("the policy stand-in alone: where its constants are marked calibrated, they were set so "
                        "that this lands near the real policy's autonomous success, so it checks the calibration "
                        "and is not a finding")
-ROLE_OF_OPERATOR_ONLY = ("the synthetic operator alone: what a short teleoperation pilot would measure; "
-                         "nothing was fitted to it")
+ROLE_OF_OPERATOR_ONLY = ("the synthetic operator alone: what a short teleoperation pilot would measure; an "
+                         "input where a calibration fitted the operator to it (see the calibrated rows), "
+                         "otherwise nothing was fitted to it")
 ROLE_OF_SHARED = "predictions: no input was fitted to any shared-autonomy outcome"
 
 
@@ -40,10 +41,25 @@ def _method_rows(config: dict) -> list[list[str]]:
     return rows
 
 
+CALIBRATED = "calibrated to inputs (policy alone, teleoperation pilot): never to a shared-autonomy result"
+
+
+def _calibration_rows(config: dict) -> list[list[str]]:
+    """The values a calibration file set (saps_mjx.calibration), if the run applied one."""
+    if not config.get("calibration"):
+        return []
+    rows = [[f"{variant}.{field}", f"{value:.4g}", CALIBRATED, f"calibration {config['calibration']}"]
+            for variant, fields in sorted((config.get("variant_params") or {}).items())
+            for field, value in sorted(fields.items())]
+    rows += [[f"operator field {field} x", f"{factor:.4g}", CALIBRATED, f"calibration {config['calibration']}"]
+             for field, factor in sorted((config.get("operator_scale") or {}).items())]
+    return rows
+
+
 def _agent_rows(config: dict) -> list[list[str]]:
     policy = config.get("policy", "scripted")
     operator = config.get("population") and f"population {config['population']}" or config.get("operator", "")
-    return [
+    return _calibration_rows(config) + [
         [f"policy stand-in {policy}", _value(config.get("policy_params") or "defaults"), KINDS["choice"],
          "saps_mjx/policies/ (each default commented with its origin)"],
         [f"operator {operator}", _value(config.get("operator_params") or "defaults"), KINDS["choice"],
@@ -84,4 +100,7 @@ def provenance_record(config: dict) -> dict:
             "policy": {"name": config.get("policy"), "params": config.get("policy_params") or {}},
             "operator": {"name": config.get("operator"), "population": config.get("population"),
                          "params": config.get("operator_params") or {}},
+            "calibration": {"file": config.get("calibration", ""), "variant_params": config.get("variant_params") or {},
+                            "operator_scale": config.get("operator_scale") or {}, "kind": CALIBRATED}
+            if config.get("calibration") else None,
             "methods": {m["name"]: _role(m["name"]) for m in config.get("methods", [])}}

@@ -1,0 +1,69 @@
+"""The SAPS paper's qualitative claims about shared-autonomy outcomes, per study, for ``saps-mjx validate``.
+
+Each :class:`~saps_mjx.validation.Claim` quotes what the paper reports (its numbers come from
+``saps_mjx/data/saps_paper_results.toml``, never typed twice) and names the methods of the study
+that mirrors it. Only shared-autonomy outcomes (and the policy's trend, which no target fits) are
+claims: the calibration inputs are checked separately, as a calibration check.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+from saps_mjx.provenance import paper_values
+from saps_mjx.validation import Claim
+
+SA = ("takeover", "blending", "cosine")
+CALIBRATIONS = pathlib.Path(__file__).resolve().parent / "calibrations"  # STUDY.toml: what validate calibrates
+
+
+def paper(study: str, block: str, method: str, row="mean") -> float:
+    """One number of the paper's data file; rates as fractions."""
+    for v in paper_values():
+        if (v.study, v.block, v.method) == (study, block, method) and v.row == row:
+            return v.value / 100 if v.unit == "percent" else v.value
+    raise KeyError(f"{study}.{block}.{method}[{row}]")
+
+
+def libero_pro_claims() -> tuple[Claim, ...]:
+    pp = lambda block, m: paper("libero_pro", block, m)
+    t = lambda m: paper("libero_pro", "completion_time", m, None)
+    out = [Claim(f"success-{m}-vs-policy", f"{m} succeeds more often than pi0.5 alone (Table A3)", "success_rate",
+                 "greater", m, "policy", pp("success", m), pp("success", "policy"), "tab:libero-pro-success")
+           for m in SA]
+    out += [Claim(f"time-{m}-vs-{base}", f"{m} completes faster than {base} (Fig. 5: p < 0.0001 on all tasks)",
+                  "completion_time_s", "less", m, base, t(m), t(base), "fig:libero-pro_completion_time")
+            for base in ("teleop", "policy") for m in SA]
+    out += [Claim(f"intervention-{m}-vs-teleop", f"{m} needs far less human input than teleoperation (100%, p < 0.0001)",
+                  "intervention_rate", "less", m, "teleop", pp("intervention", m), 1.0,
+                  "tab:libero_pro_human_intervention") for m in SA]
+    out += [Claim(f"intervention-{m}-vs-cosine", f"{m} needs less human input than cosine (Table A4 means)",
+                  "intervention_rate", "less", m, "cosine", pp("intervention", m), pp("intervention", "cosine"),
+                  "tab:libero_pro_human_intervention") for m in ("blending", "takeover")]
+    out += [Claim(f"success-cosine-vs-{m}", f"cosine succeeds more often than {m} (Table A3 means)", "success_rate",
+                  "greater", "cosine", m, pp("success", "cosine"), pp("success", m), "tab:libero-pro-success")
+            for m in ("blending", "takeover")]
+    out += [Claim("success-cosine-like-teleop", "cosine reaches teleoperation's success (within 10 points, a "
+                  "margin chosen here) for a fraction of the input (Fig. A-intervention vs success)", "success_rate",
+                  "similar", "cosine", "teleop", pp("success", "cosine"), pp("success", "teleop"),
+                  "fig:libero_pro_intervention_vs_sr", margin=0.10)]
+    return tuple(out)
+
+
+def libero_distance_claims() -> tuple[Claim, ...]:
+    far = lambda m: paper("libero_distance", "success_far", m, None)
+    return (
+        Claim("policy-falls-with-distance", "pi0.5's success falls as the offset grows (Pearson r = -0.800, p = 0.005)",
+              "success_rate", "falls_with_distance", "policy",
+              paper_a=paper("libero_distance", "policy_trend_r", "policy", None), source="fig:perturb-success"),
+        *(Claim(f"far-success-{m}-vs-policy", f"at offsets >= 0.15 m, {m} succeeds more often than pi0.5 alone",
+                "success_rate", "greater", m, "policy", far(m), far("policy"), "fig:perturb-success",
+                min_distance_m=0.15) for m in ("blending", "cosine")),
+        Claim("far-success-cosine-like-blending", "at offsets >= 0.15 m cosine and blending succeed alike "
+              "(90.0% vs 87.9%; within 10 points, a margin chosen here)", "success_rate", "similar", "cosine",
+              "blending", far("cosine"), far("blending"), "fig:perturb-success", min_distance_m=0.15, margin=0.10),
+    )
+
+
+# study name -> its claims (a study named here has a calibration config in experiments/calibrations/)
+CLAIMS = {"libero-pro-human": libero_pro_claims, "libero-distance-human": libero_distance_claims}
