@@ -494,8 +494,8 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
         # pycma refuses seed 0 (it means "from the clock"): offset the config's seed.
         strategies.append(cma.CMAEvolutionStrategy(x0, config.sigma, {
             "bounds": [0.0, 1.0], "popsize": config.population_size, "seed": config.study.seed + 1 + i,
-            # an explicit maxstd: pycma 4.5 fails on a flat 1-D loss with its default (a known edge)
-            "maxstd": 0.5, "verbose": -9}))
+            # maxstd far above the unit box: pycma 4.5 fails clipping a 1-D step to a tighter one
+            "maxstd": 10.0, "verbose": -9}))
     per_generation = sum(config.population_size * len(b.variants) * len(b.methods) for b in blocks) * study.episodes
     batch = int(config.batch_size or setup.backend.default_batch_size())
     calls = -(-per_generation // batch)

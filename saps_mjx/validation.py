@@ -103,13 +103,18 @@ def check_claim(claim: Claim, rows: list[dict], distance_of: dict[str, float]) -
         d = np.array([distance_of[v] for v in variants])
         y = np.array([np.mean([float(r[column]) for r in rows if r["method"] == claim.a and r["variant"] == v])
                       for v in variants])
+        test = f"Pearson r over {len(variants)} variants' {claim.metric}, one-sided"
+        out.update(predicted_a_ci=(math.nan, math.nan), predicted_b=math.nan, predicted_b_ci=(math.nan, math.nan),
+                   n=len(variants))
+        if len(variants) < 3 or np.ptp(y) == 0 or np.ptp(d) == 0:  # no correlation is defined
+            out.update(predicted_a=math.nan, difference=math.nan, difference_ci=(math.nan, math.nan), p=math.nan,
+                       test=test, verdict="not shown")
+            return out
         res = sps.pearsonr(d, y, alternative="less")
         r_value, p_less = float(res.statistic), float(res.pvalue)
         p_greater = float(sps.pearsonr(d, y, alternative="greater").pvalue)
-        out.update(predicted_a=r_value, predicted_a_ci=(math.nan, math.nan), predicted_b=math.nan,
-                   predicted_b_ci=(math.nan, math.nan),
-                   difference=r_value, difference_ci=tuple(res.confidence_interval()), n=len(variants),
-                   p=p_less, test=f"Pearson r over {len(variants)} variants' {claim.metric}, one-sided",
+        interval = tuple(sps.pearsonr(d, y).confidence_interval())  # two-sided 95%
+        out.update(predicted_a=r_value, difference=r_value, difference_ci=interval, p=p_less, test=test,
                    verdict="holds" if p_less < ALPHA else "contradicted" if p_greater < ALPHA else "not shown")
         return out
     xa, xb = _paired(rows, claim.a, claim.b, column)
