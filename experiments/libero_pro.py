@@ -13,6 +13,15 @@ from saps_mjx.study import Study
 
 PAPER_EPISODES = 25
 DEFAULT_EPISODES = 8  # 10 took 344 s (5.7 min) on the shared 2-core CPU
+# The paper's human-study times run past LIBERO's step limits (11-26 s at 20 Hz): pi0.5 alone 30.7 s and
+# teleoperation 46.0 s on average (inputs: no shared autonomy), so its episodes were not cut there;
+# twice the limits is a choice that lets a 46-s teleoperation finish.
+HUMAN_STUDY_TIME_SCALE = 2.0
+# Within an episode a confidently wrong VLA does not learn from its failed grasps ("pi0.5 often enters
+# incorrect or inefficient recovery behaviors", Sec. 4.1.1): its belief pull is never corrected (a
+# choice; with the default 0.7 per failure the stand-in always recovers given the longer limits, so no
+# pull reaches pi0.5's policy-only success, as calibrating showed).
+HUMAN_STUDY_POLICY = {"retry_correction": 1.0}
 # The ten perturbed tasks of the paper's Table A3 (its originals are not in its human study).
 PERTURBED = ("task_soup_butter", "swap_soup_cheese", "swap_cheese_butter", "task_mugs", "swap_mugs", "task_choco",
              "swap_juice", "task_bowl", "swap_bowl", "task_drwr_cheese")
@@ -25,7 +34,8 @@ STUDIES: dict[str, Study] = {
                     "and the six original tasks they perturb."),
     "libero-pro-human": Study(
         name="libero-pro-human", scene="libero-pro", methods=PAPER_PAIRED_METHODS, episodes=DEFAULT_EPISODES,
-        variants=PERTURBED, operator="human", population="paper-pilots",
+        variants=PERTURBED, operator="human", population="paper-pilots", time_limit_scale=HUMAN_STUDY_TIME_SCALE,
+        policy_params=HUMAN_STUDY_POLICY,
         description="The LIBERO-PRO study as the paper ran it with people: the ten perturbed tasks, the "
                     "human-limited operator, the paper's two operators (one without robot experience) and its "
                     "keyboard/gamepad pairing; what `saps-mjx validate` calibrates and predicts."),

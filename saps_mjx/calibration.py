@@ -482,7 +482,7 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
     every_variant = tuple(dict.fromkeys(v for b in blocks for v in b.variants))
     labels = {m.display: m for m in study.methods}
     setup = set_up(study.scene, policy=study.policy, operator=study.operator, backend=config.backend,
-                   variants=every_variant)
+                   variants=every_variant, time_limit_scale=study.time_limit_scale)
 
     def block_study(block: Block, values) -> Study:
         s = values_to_study(study, block.params, values)

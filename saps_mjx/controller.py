@@ -97,8 +97,9 @@ def observe(scene, variant, task: TaskState, m: Metrics, obs: Obs, t, tcp_target
 class Controller:
     """Scene + policy + operator, closed over as static structure; all data flows through args."""
 
-    def __init__(self, scene, policy, operator):
+    def __init__(self, scene, policy, operator, max_steps: int | None = None):
         self.scene, self.policy, self.operator = scene, policy, operator
+        self.max_steps = max_steps or scene.horizon  # the longest episode (a study may scale the time limits)
 
     def init(self, spec: EpisodeSpec, sensordata: jax.Array) -> EpisodeState:
         obs = self.scene.observe(sensordata)
@@ -159,7 +160,7 @@ class Controller:
             "n_stages": n_stages,
             # A failed episode counts as its full time limit (as the paper does for CALVIN).
             "completion_time_s": jnp.where(success, task.success_step * dt,
-                                           jnp.minimum(variant["time_limit"], self.scene.horizon) * dt),
+                                           jnp.minimum(variant["time_limit"], self.max_steps) * dt),
             "intervention_rate": m.active_steps / steps,
             "ee_path_m": m.path,
             "mean_alpha": m.alpha_sum / steps,

@@ -20,6 +20,7 @@ import numpy as np
 from operators import OPERATORS, operator_params
 from saps_mjx.controller import EpisodeSpec
 from saps_mjx.policies import policy_params
+from saps_mjx.rollout import scaled_limit
 from saps_mjx.study import Study
 
 
@@ -41,6 +42,9 @@ def build_cells(study: Study, scene):
     scale = {f: jnp.float32(x) for f, x in sorted(study.operator_scale.items())}
     for v in variants:
         params = {**v.params, **{f: np.float32(x) for f, x in study.variant_params.get(v.name, {}).items()}}
+        if study.time_limit_scale != 1.0:
+            params.update({f: np.int32(scaled_limit(params[f], study.time_limit_scale))
+                           for f in ("time_limit", "stage_limit")})
         for m in study.methods:
             op, fixed = cell_operator(study, m)
             swept = {f: m.operator_params.get(f, study.operator_params.get(f, "")) for f in swept_fields}

@@ -47,21 +47,29 @@ class RolloutSetup:
         self.close()
 
 
-def horizon_for(scene, variant_names=None) -> int:
-    """The scan length: the longest time limit among the chosen variants (at most the scene's)."""
+def scaled_limit(steps, time_limit_scale: float = 1.0) -> int:
+    """A step limit times a study's ``time_limit_scale`` (whole control steps)."""
+    return int(round(int(steps) * time_limit_scale))
+
+
+def horizon_for(scene, variant_names=None, time_limit_scale: float = 1.0) -> int:
+    """The scan length: the longest (scaled) time limit among the chosen variants (at most the scene's)."""
     variants = scene.select_variants(variant_names)
-    return min(scene.horizon, max(int(v.params["time_limit"]) for v in variants))
+    return min(scaled_limit(scene.horizon, time_limit_scale),
+               max(scaled_limit(v.params["time_limit"], time_limit_scale) for v in variants))
 
 
 def set_up(scene_name: str, *, policy: str = "scripted", operator: str = "goal-directed",
-           backend: str | Backend = "auto", variants=None, horizon: int | None = None) -> RolloutSetup:
+           backend: str | Backend = "auto", variants=None, horizon: int | None = None,
+           time_limit_scale: float = 1.0) -> RolloutSetup:
     """Build the set-up by names; ``backend`` may also be a ready :class:`Backend` (of this scene)."""
     scene = get_scene(scene_name)
     be = make_backend(backend, scene) if isinstance(backend, str) else backend
-    controller = Controller(scene, get_policy(policy, scene), get_operator(operator, scene))
-    return RolloutSetup(scene, be, controller, horizon or horizon_for(scene, variants))
+    controller = Controller(scene, get_policy(policy, scene), get_operator(operator, scene),
+                            max_steps=scaled_limit(scene.horizon, time_limit_scale))
+    return RolloutSetup(scene, be, controller, horizon or horizon_for(scene, variants, time_limit_scale))
 
 
 def set_up_study(study: Study, backend: str | Backend = "auto") -> RolloutSetup:
     return set_up(study.scene, policy=study.policy, operator=study.operator, backend=backend,
-                  variants=study.variants)
+                  variants=study.variants, time_limit_scale=study.time_limit_scale)

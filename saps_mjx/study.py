@@ -129,6 +129,8 @@ class Study:
     # ({variant: {"confusion" | "policy_pull": value}}), and factors on operator fields applied after
     # each episode's operator is drawn ({field: factor}); ``calibration`` names the file they came from.
     variant_params: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
+    # Every step limit times this (a setup choice: e.g. a human study that ran longer than LIBERO's limits).
+    time_limit_scale: float = 1.0
     operator_scale: dict[str, float] = dataclasses.field(default_factory=dict)
     calibration: str = ""
 
@@ -192,6 +194,8 @@ class Study:
             from operators.populations import check
             check(self.population)
         check_variant_params(scene, self.variant_params)
+        if not _number(self.time_limit_scale) or not 0.1 <= self.time_limit_scale <= 10:
+            raise ValueError(f"time_limit_scale: must be a number in [0.1, 10], got {self.time_limit_scale!r}")
         check_operator_scale(operator_params(self.operator), self.operator_scale)
         return self
 
