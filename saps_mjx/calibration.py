@@ -595,11 +595,16 @@ def apply_calibration(study: Study, record: dict) -> Study:
                          f"not {study.scene!r}")
     values = record["values"]
     variant_params = {**study.variant_params, **values["variant_params"]}
-    digest = hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:12]
     return study.replace(variant_params=variant_params,
                          policy_params={**study.policy_params, **values["policy_params"]},
                          operator_scale={**study.operator_scale, **values["operator_scale"]},
-                         calibration=f"{pathlib.Path(record.get('path', 'calibration')).name} ({digest})").validated()
+                         calibration=calibration_label(record)).validated()
+
+
+def calibration_label(record: dict) -> str:
+    """How a study names the calibration it applied: the file's name and a digest of its values."""
+    digest = hashlib.sha256(json.dumps(record["values"], sort_keys=True).encode()).hexdigest()[:12]
+    return f"{pathlib.Path(record.get('path', 'calibration')).name} ({digest})"
 
 
 def fit_markdown(record: dict) -> str:

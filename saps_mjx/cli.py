@@ -165,13 +165,17 @@ def build_parser() -> Parser:
                                "methods and their parameters, operators and their blocks, populations, policies "
                                "and backends; one line each, unwrapped when piped.")
 
-    b = sub.add_parser("bench", help="physics and full-loop throughput at several batch sizes",
-                       description="Measure raw-physics and full-loop steps/s on this machine.")
+    b = sub.add_parser("bench", help="physics and full-loop throughput at several batch sizes, or of a whole study",
+                       description="Measure raw-physics and full-loop steps/s on this machine; with --study, "
+                                   "a whole study's episodes/s and useful physics steps/s against raw physics.")
     b.add_argument("--backend", default="auto", type=backend_name("all"), help="auto, all, or a backend name")
-    b.add_argument("--scene", default="pick", help="scene name, comma-separated names, or all")
-    b.add_argument("--batch-sizes", type=int_list(), help="comma-separated, e.g. 64,256")
-    b.add_argument("--steps", type=int_in(1), default=20, help="control steps per timed call")
-    b.add_argument("--out", help="folder for bench.csv and bench.json")
+    b.add_argument("--scene", default="pick", help="scene name, comma-separated names, or all (not with --study)")
+    b.add_argument("--batch-sizes", type=int_list(), help="comma-separated, e.g. 64,256 (with --study: per device; "
+                                                          "default the backend's)")
+    b.add_argument("--steps", type=int_in(1), default=20, help="control steps per timed call (of raw physics)")
+    b.add_argument("--study", help="time this whole study instead of fixed-length calls")
+    b.add_argument("--episodes", type=int_in(1), help="episodes per cell of --study (default: the study's)")
+    b.add_argument("--out", help="folder for bench.csv and bench.json (with --study: study_bench.csv/.json)")
 
     v = sub.add_parser("render", help="GIF of one episode per method side by side, and a plot of alpha",
                        description="Roll out one episode of a study's variant for each method from the same "
@@ -239,6 +243,8 @@ def build_parser() -> Parser:
                                     "per-operator-type breakdown) and the recommendation for an intervention "
                                     "budget, from a run's or a sweep's results folder.")
     rp.add_argument("results", help="a results folder (episodes.csv) or a sweep store")
+    rp.add_argument("--calibration", metavar="FILE",
+                    help="check that the results were made with this calibration.json (refused otherwise)")
     rp.add_argument("--budget", type=float_in(0.0, 1.0),
                     help="intervention-rate budget for the recommendation (fraction of steps; default: the "
                          "one the results were made with, else 0.3)")

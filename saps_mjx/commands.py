@@ -172,6 +172,9 @@ def cmd_bench(args, argv) -> int:
     from saps_mjx.backends import BACKENDS, resolve_backend_name
     from scenes import SCENES
 
+    if args.episodes is not None and args.study is None:
+        raise CLIError("--episodes: only with --study")
+    study = bench.study_for_bench(args.study, args.episodes) if args.study is not None else None
     scenes = list(SCENES) if args.scene == "all" else csv_list(args.scene)
     if not scenes:
         raise CLIError(f"--scene: give a scene name, comma-separated names, or all; got {args.scene!r}")
@@ -185,6 +188,14 @@ def cmd_bench(args, argv) -> int:
     c = console()
     c.print(bench.versions())
     c.print(bench.machine())
+    if study is not None:  # a whole study: one row per backend x batch
+        rows = bench.study_rows(backends, study, args.batch_sizes or [None], args.steps, log=c.print)
+        c.print(bench.format_study_rows(rows))
+        if out is not None:
+            from saps_mjx.files import write_csv, write_json
+            write_csv(out / "study_bench.csv", rows)
+            write_json(out / "study_bench.json", {"rows": rows, "versions": bench.versions(), "machine": bench.machine()})
+        return 0
     rows = []
     for be, scene in [(be, scene) for be in backends for scene in scenes]:
         for batch in args.batch_sizes or bench.default_batches():
@@ -304,12 +315,25 @@ def cmd_report(args, argv) -> int:
     if not rows:
         raise CLIError(f"RESULTS {root}: no episodes")
     record = read_manifest(root)
+    if args.calibration:
+        check_calibrated_with(record, args.calibration)
     budget = args.budget if args.budget is not None else record.get("budget", 0.3)
     check_writable_dir(root, "RESULTS")
     result = sweep.write_reports(root, rows, record, budget)
     print_recommendation(console(stderr=True), result["recommendation"])
     print(f"wrote {root / 'report.md'} ({len(rows)} episodes, budget {budget:g})")
     return 0
+
+
+def check_calibrated_with(record: dict, path: str) -> None:
+    """Refuse (one line) unless the results' manifest records the calibration in the file at ``path``."""
+    from saps_mjx.calibration import calibration_label, read_calibration
+
+    made_with = (record.get("config") or {}).get("calibration", "")
+    expected = calibration_label(read_calibration(path))
+    if made_with != expected:
+        raise CLIError(f"--calibration {path}: these results were made with "
+                       f"{made_with or 'no calibration'}, not {expected}")
 
 
 def read_manifest(root: pathlib.Path) -> dict:

@@ -183,3 +183,43 @@ def test_validate_refuses_a_study_without_claims_and_a_reused_seed(capsys):
 
 def test_rate_se_is_never_zero():
     assert C._rate_se(0.0, 25) > 0.01 and math.isfinite(C._rate_se(1.0, 25))
+
+
+def test_time_limit_scale_stretches_limits_horizon_and_failure_time():
+    from saps_mjx.rollout import horizon_for, set_up_study
+    from scenes import get_scene
+
+    scene = get_scene("pick")
+    assert horizon_for(scene, None, 2.0) == 2 * horizon_for(scene)
+    study = Study(name="t", scene="pick", methods=(MethodSpec("policy"),), episodes=1,
+                  variants=("d0.29_dx-0.08_dy-0.28",), policy_params={"pull_per_m": 30.0, "retry_correction": 1.0})
+    rows = {scale: run_study(study.replace(time_limit_scale=scale))[0][0] for scale in (1.0, 2.0)}
+    assert not rows[1.0]["success"] and not rows[2.0]["success"]  # it reaches for the training spot forever
+    assert rows[2.0]["completion_time_s"] == pytest.approx(2 * rows[1.0]["completion_time_s"])
+    assert rows[2.0]["steps"] == 2 * rows[1.0]["steps"]
+    assert set_up_study(study.replace(time_limit_scale=2.0)).horizon == 2 * set_up_study(study).horizon
+    with pytest.raises(ValueError, match="time_limit_scale"):
+        study.replace(time_limit_scale=0.0).validated()
+
+
+def test_run_applies_a_calibration_and_report_checks_it(tmp_path, capsys):
+    """run --calibration records the calibrated values in manifest.json and report.md; report
+    --calibration refuses a file the results were not made with."""
+    record = {"format": C.FORMAT, "study": "oracle", "scene": "pick", "values": {
+        "variant_params": {"nominal": {"policy_pull": 2.0}}, "policy_params": {"pull_per_m": 3.0},
+        "operator_scale": {}}}
+    cal = tmp_path / "calibration.json"
+    cal.write_text(json.dumps(record))
+    out = tmp_path / "run"
+    assert main(["run", "oracle", "--episodes", "1", "--variants", "nominal", "--calibration", str(cal),
+                 "--out", str(out), "--quiet"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["policy_params"]["pull_per_m"] == 3.0
+    assert manifest["provenance"]["calibration"]["variant_params"] == {"nominal": {"policy_pull": 2.0}}
+    assert "nominal.policy_pull" in (out / "report.md").read_text()
+    assert main(["report", str(out), "--calibration", str(cal)]) == 0
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**record, "values": {**record["values"], "policy_params": {"pull_per_m": 4.0}}}))
+    capsys.readouterr()
+    assert main(["report", str(out), "--calibration", str(other)]) == 2
+    assert "were made with calibration.json" in capsys.readouterr().err
