@@ -241,10 +241,10 @@ def validation_markdown(study, record: dict, results: list[dict], check: list[di
         f"{cost['wall_s']:.0f} s (file {record.get('path', '')}).",
         "## Claims",
         claims_markdown(results),
-        "Notes: completion time counts a failed episode at its time limit (the sim's LIBERO step limits, "
-        "11-26 s), while the paper's times (e.g. teleoperation 46.0 s) are not on that clock, so only their "
-        "orderings are compared. Intervention is the fraction of control steps with the operator's command "
-        "above eps.",
+        f"Notes: completion time counts a failed episode at its time limit (the scene's step limits x "
+        f"{study.time_limit_scale:g}, the study's time_limit_scale), and the paper's times (e.g. teleoperation "
+        "46.0 s on LIBERO-PRO) are not on the simulator's clock, so only their orderings are compared. "
+        "Intervention is the fraction of control steps with the operator's command above eps.",
         "## Calibration check (inputs re-measured on the prediction seed)",
         md_table(["input", "target", "prediction run (95% interval)", "z"], check_rows) if check_rows else
         "_no calibration target is in this run_",
