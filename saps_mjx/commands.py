@@ -134,6 +134,7 @@ def cmd_run(args, argv) -> int:
 def listing() -> list[tuple[str, list[str]]]:
     """(section, lines) for ``saps-mjx list``: everything the registries hold."""
     from experiments import STUDIES
+    from experiments.claims import CLAIMS
     from operators import OPERATORS, operator_blocks
     from operators.populations import POPULATIONS
     from saps_mjx.arbitration import METHODS, PARAMS
@@ -151,6 +152,9 @@ def listing() -> list[tuple[str, list[str]]]:
     return [("scenes", scenes),
             ("studies", [f"{name}: {st.description} [{', '.join(m.display for m in st.methods)}]"
                          for name, st in STUDIES.items()]),
+            ("validations (saps-mjx validate STUDY)", [f"{name}: {len(claims())} claims of the paper, calibrated by "
+                                                       f"experiments/calibrations/{name}.toml"
+                                                       for name, claims in CLAIMS.items()]),
             ("methods", methods), ("method parameters", params),
             ("operators", list(OPERATORS)),
             ("operator blocks", [f"{kind}: {', '.join(names)}" for kind, names in operator_blocks().items()]),
