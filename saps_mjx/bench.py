@@ -4,6 +4,15 @@ Raw physics holds fixed controls and calls physics exactly as the loop does (MJX
 substeps per control step; C engine: one ``mujoco.rollout`` call per control step); the full loop adds
 policy, operator, arbitration and metrics. Both are timed in the same process, after compilation,
 so their ratio is meaningful on a shared, noisy machine.
+
+``bench --study NAME`` (:func:`bench_study`) times a whole study instead: episodes/s and *useful*
+physics steps/s (the control steps episodes were live x substeps, over the rollout's wall time, so
+dead steps, padding and scheduling all count against it), against raw physics at the same batch
+timed in the same process (before and after the study; the faster is kept), with compile time,
+whether the persistent compilation cache served it, and peak memory. On the C engine it also says
+what share of the rollout was spent in physics calls and how fast the loop's own physics ran
+against raw: a moving, grasping arm costs more solver work per step than raw's resting one, so
+useful/raw is at most loop-physics/raw, whatever the scheduler does.
 """
 
 from __future__ import annotations
@@ -14,7 +23,7 @@ import jax
 import numpy as np
 
 from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.rollout import set_up
+from saps_mjx.rollout import set_up, set_up_study
 from saps_mjx.study import MethodSpec, Study
 
 
@@ -68,6 +77,91 @@ def bench_one(backend_name: str, scene_name: str, batch: int, control_steps: int
         "compile_s": compile_s, "raw_first_call_s": raw_first, "peak_mem_mb": peak_memory_mb(),
         "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
     }
+
+
+def raw_physics_rate(setup, batch: int, control_steps: int, repeats: int = 2) -> float:
+    """Raw physics steps/s of ``setup``'s backend at ``batch`` (compiled first, best of ``repeats``)."""
+    raw = setup.backend.raw_physics(batch, control_steps)
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    jax.block_until_ready(raw(keys))
+    return batch * control_steps * setup.scene.n_substeps / _timed(raw, keys, repeats=repeats)
+
+
+def study_for_bench(name: str, episodes: int | None = None) -> Study:
+    """The named study, with ``episodes`` per cell when given, validated."""
+    from experiments import get_study
+
+    study = get_study(name)
+    return (study.replace(episodes=episodes) if episodes is not None else study).validated()
+
+
+def bench_study(backend_name: str, study: Study, batch: int | None = None, raw_steps: int = 20) -> dict:
+    """One whole study on one backend: throughput, useful physics against raw, compile, memory."""
+    from saps_mjx.evaluate import run_study
+
+    setup = set_up_study(study, backend_name)
+    total = len(study.methods) * len(setup.scene.select_variants(study.variants)) * study.episodes
+    be = setup.backend
+    per_device = min(int(batch or be.default_batch_size()), -(-total // be.n_devices))  # as run_study has it
+    raws = [raw_physics_rate(setup, per_device, raw_steps)]
+    rows, info = run_study(study, backend=backend_name, batch_size=per_device)
+    raws.append(raw_physics_rate(setup, info["batch_size"], raw_steps))
+    setup.close()
+    return study_row(study, setup.scene, rows, info, max(raws) * info["devices"])
+
+
+def study_rows(backends: list[str], study: Study, batches: list[int | None], raw_steps: int = 20,
+               log=lambda _: None) -> list[dict]:
+    """:func:`bench_study` for every backend x batch (None: the backend's default batch)."""
+    rows = []
+    for name in backends:
+        for batch in batches:
+            rows.append(bench_study(name, study, batch, raw_steps))
+            r = rows[-1]
+            log(f"  {name} {study.name} batch {r['batch']}: {r['episodes_per_s']:,.1f} episodes/s, useful physics "
+                f"{r['ratio']:.2f} of raw")
+    return rows
+
+
+def study_row(study: Study, scene, rows: list[dict], info: dict, raw_rate: float) -> dict:
+    """The bench row of a finished study run (``raw_rate``: raw physics steps/s of all devices)."""
+    live_steps = sum(int(r["steps"]) for r in rows)
+    rollout_s = max(info["wall_s"] - info["compile_s"], 1e-9)
+    useful = live_steps * scene.n_substeps / rollout_s
+    physics_s = info.get("physics_s")  # C engine: the loop's own physics, apart from the controller
+    return {
+        "backend": info["backend"], "study": study.name, "scene": study.scene, "batch": info["batch_size"],
+        "devices": info["devices"], "episodes": len(rows), "horizon": info["horizon"],
+        "live_share": live_steps / max(len(rows) * info["horizon"], 1),
+        "episodes_per_s": len(rows) / rollout_s, "useful_physics_steps_per_s": useful,
+        "raw_physics_steps_per_s": raw_rate, "ratio": useful / raw_rate,
+        "physics_share": physics_s / rollout_s if physics_s else None,
+        "loop_physics_steps_per_s": live_steps * scene.n_substeps / physics_s if physics_s else None,
+        "rollout_s": rollout_s, "wall_s": info["wall_s"], "compile_s": info["compile_s"],
+        "cache_hit": info["cache_hit"], "peak_mem_mb": peak_memory_mb(),
+        "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
+    }
+
+
+def _or_dash(x) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def format_study_rows(rows: list[dict]):
+    from rich.table import Table
+
+    t = Table(title="saps-mjx bench --study")
+    for col in ("backend", "study", "batch", "episodes", "episodes/s", "useful phys/s", "raw phys/s", "useful/raw",
+                "physics share", "loop phys/raw", "live share", "compile s", "cached", "wall s", "peak MB"):
+        t.add_column(col, justify="right")
+    for r in rows:
+        t.add_row(r["backend"], r["study"], str(r["batch"]), str(r["episodes"]), f"{r['episodes_per_s']:,.1f}",
+                  f"{r['useful_physics_steps_per_s']:,.0f}", f"{r['raw_physics_steps_per_s']:,.0f}",
+                  f"{r['ratio']:.2f}", _or_dash(r["physics_share"]),
+                  _or_dash(r["loop_physics_steps_per_s"] and r["loop_physics_steps_per_s"] / r["raw_physics_steps_per_s"]),
+                  f"{r['live_share']:.2f}", f"{r['compile_s']:.1f}",
+                  "yes" if r["cache_hit"] else "no", f"{r['wall_s']:.1f}", f"{r['peak_mem_mb']:,.0f}")
+    return t
 
 
 def default_batches() -> list[int]:

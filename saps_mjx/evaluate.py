@@ -1,16 +1,22 @@
 """Run a study: roll its episode grid out in chunks and return one row per episode.
 
 See :mod:`saps_mjx.grid` for how the grid is laid out and why results do not depend on the batch.
+On a continuously batching backend (the C engine) all the chunks a run owns stream through one set
+of slots (:meth:`GridRoller.stream`): a chunk's rows are handed over, in chunk order, as soon as its
+last episode ends, and only the run's last episodes leave slots idle. Elsewhere (MJX) each chunk
+is rolled out in fixed-size calls of the compiled program.
 """
 
 from __future__ import annotations
 
+import collections
 import time
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 import jax
 import numpy as np
 
+from saps_mjx.backends import compile_cache
 from saps_mjx.grid import build_cells, chunk_specs
 from saps_mjx.rollout import set_up_study
 from saps_mjx.study import Study
@@ -42,8 +48,9 @@ def read_episodes(path) -> list[dict]:
 
 
 class GridRoller:
-    """A grid of cells (:func:`~saps_mjx.grid.build_cells`) rolled out ``compiled`` episodes per call
-    by one compiled program; ``cells`` may be swapped for another grid of the same study shape
+    """A grid of cells (:func:`~saps_mjx.grid.build_cells`) rolled out by one compiled program of
+    ``compiled`` episodes per call (on a continuously batching backend: ``compiled`` slots, refilled
+    from the whole grid); ``cells`` may be swapped for another grid of the same study shape
     (calibration rolls many candidates' grids through one program)."""
 
     def __init__(self, setup, cells, meta, study: Study, compiled: int):
@@ -65,27 +72,97 @@ class GridRoller:
         return chunk_specs(self.cells, self.study.seed, self.study.episodes, start, self.compiled, self.total,
                            self.study.population)
 
+    def _placed(self, call_start: int):
+        """One call's specs from flat element ``call_start`` (the compile-time ones for element 0)."""
+        if self.first is not None and call_start == 0:
+            return self.first
+        return self.setup.backend.place(self.specs_at(call_start))
+
+    def row(self, flat: int, results: dict, j: int, op_type: int) -> dict:
+        """The result row of flat element ``flat``, whose numbers are element ``j`` of ``results``."""
+        study = self.study
+        row = dict(self.meta[flat // study.episodes])
+        row["episode"] = flat % study.episodes
+        row["seed"] = study.seed
+        row["operator_type"] = self.type_names[op_type] if self.type_names else study.operator
+        for f in RESULT_FIELDS:
+            v = np.asarray(results[f][j]).item()
+            row[f] = bool(v) if f in ("success", "diverged") else v
+        return row
+
     def rows(self, start: int = 0, n: int | None = None) -> list[dict]:
-        """Rows of flat elements [start, start + n) (default: all), in calls of ``compiled`` (padded)."""
-        study, meta, be = self.study, self.meta, self.setup.backend
+        """Rows of flat elements [start, start + n) (default: all)."""
         n = self.total - start if n is None else n
+        return next(rows for _, rows in self.stream([(start, n)]))
+
+    def stream(self, ranges: Iterable[tuple[int, int]]) -> Iterator[tuple[int, list[dict]]]:
+        """``(start, rows)`` for each flat range ``(start, n)`` of ``ranges``, in their order. A
+        continuously batching backend runs all of them through its slots at once (no batch waits
+        for its slowest episode, only the last one drains); others run each in padded calls."""
+        if self.setup.backend.continuous:
+            yield from self._stream_scheduled(ranges)
+            return
+        for start, n in ranges:
+            yield start, self._rows_by_calls(start, n)
+
+    def _rows_by_calls(self, start: int, n: int) -> list[dict]:
+        """Rows of [start, start + n) in calls of ``compiled`` episodes (the last one padded)."""
         out_rows = []
         for call_start in range(start, start + n, self.compiled):
-            first = self.first is not None and call_start == 0
-            specs = self.first if first else be.place(self.specs_at(call_start))
+            specs = self._placed(call_start)
             out = jax.device_get(self.rollout(specs))
             op_types = np.asarray(specs.operator_type)
             for j in range(min(self.compiled, start + n - call_start)):
-                flat = call_start + j
-                row = dict(meta[flat // study.episodes])
-                row["episode"] = flat % study.episodes
-                row["seed"] = study.seed
-                row["operator_type"] = self.type_names[op_types[j]] if self.type_names else study.operator
-                for f in RESULT_FIELDS:
-                    v = np.asarray(out[f][j]).item()
-                    row[f] = bool(v) if f in ("success", "diverged") else v
-                out_rows.append(row)
+                out_rows.append(self.row(call_start + j, out, j, op_types[j]))
         return out_rows
+
+    def _stream_scheduled(self, ranges) -> Iterator[tuple[int, list[dict]]]:
+        """:meth:`stream` through the backend's slots: blocks of ``compiled`` specs go in as slots free
+        up; a range's rows come out once its last episode is back and every earlier range is out."""
+        pending: collections.deque[RangeRows] = collections.deque()
+        owner: dict[int, RangeRows] = {}  # flat element -> its range, while it is in flight
+
+        def blocks():
+            for start, n in ranges:
+                pending.append(RangeRows(start, n))
+                for call_start in range(start, start + n, self.compiled):
+                    specs = self._placed(call_start)
+                    ids = np.arange(call_start, min(call_start + self.compiled, start + n))
+                    pending[-1].op_types[ids - start] = np.asarray(specs.operator_type)[:len(ids)]
+                    owner.update((int(i), pending[-1]) for i in ids)
+                    yield specs, ids
+
+        for ids, out in self.rollout.stream(blocks()):
+            for j, flat in enumerate(ids.tolist()):
+                r = owner.pop(flat)
+                r.put(flat, self.row(flat, out, j, r.op_types[flat - r.start]))
+            while pending and pending[0].complete():
+                yield pending[0].start, pending.popleft().rows
+        for r in pending:  # only empty ranges can be left
+            yield r.start, r.rows
+
+
+class RangeRows:
+    """The rows of flat elements [start, start + n) as their episodes finish, in any order."""
+
+    def __init__(self, start: int, n: int):
+        self.start, self.rows, self.missing = start, [None] * n, n
+        self.op_types = np.zeros(n, np.int64)
+
+    def put(self, flat: int, row: dict) -> None:
+        self.rows[flat - self.start] = row
+        self.missing -= 1
+
+    def complete(self) -> bool:
+        return self.missing == 0
+
+
+def compile_cache_info(before: dict, after: dict) -> dict:
+    """What the persistent compilation cache did for one compile: ``cache_hit`` when every program
+    came from it (none was compiled and written), with the counts and the folder."""
+    hits, misses = after["hits"] - before["hits"], after["misses"] - before["misses"]
+    return {"cache_hit": hits > 0 and misses == 0, "cache_hits": hits, "cache_writes": misses,
+            "cache_dir": compile_cache.active_dir() or ""}
 
 
 def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = None,
@@ -102,7 +179,8 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     ``i % count == index`` for ``share = (index, count)`` are run (a host's share), none of those in
     ``skip_chunks`` (a resumed sweep), and ``on_chunk(i, rows)``
     sees each chunk's rows as soon as it is done (a results store keeps them; they are then not also
-    returned, so a huge grid is never held in memory).
+    returned, so a huge grid is never held in memory). The run info says whether the persistent
+    compilation cache served the compile (``cache_hit``; see :mod:`saps_mjx.backends.compile_cache`).
     """
     study = study.validated()
     setup = set_up_study(study, backend)
@@ -119,8 +197,11 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
         raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
 
     t0 = time.perf_counter()
+    compile_cache.listen()  # counts hits of the cache, whoever turned it on
+    cache_before = compile_cache.counts()
     grid = GridRoller(setup, cells, meta, study, compiled)
     compile_s = grid.compile_s
+    cache = compile_cache_info(cache_before, compile_cache.counts())
 
     rows: list[dict] = []
     skip = set(skip_chunks)
@@ -134,22 +215,22 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     if on_progress:
         on_progress(done_before, total)
     chunks_run = 0
-    for index in (i for i in mine if i not in skip):
-        start = index * chunk
-        n = min(chunk, total - start)
-        chunk_rows = grid.rows(start, n)
+    todo = ((i * chunk, size(i)) for i in mine if i not in skip)
+    for start, chunk_rows in grid.stream(todo):
         if on_chunk:
-            on_chunk(index, chunk_rows)
+            on_chunk(start // chunk, chunk_rows)
         else:
             rows.extend(chunk_rows)
-        done_before += n
+        done_before += len(chunk_rows)
         chunks_run += 1
         if on_progress:
             on_progress(done_before, total)
     wall_s = time.perf_counter() - t0
     setup.close()
     info = {"backend": be.name, "devices": be.n_devices, "batch_size": per_device, "chunk_size": chunk,
-            "episodes_total": total, "chunks_run": chunks_run, "compile_s": round(compile_s, 3),
+            "episodes_total": total, "chunks_run": chunks_run, "compile_s": round(compile_s, 3), **cache,
             "wall_s": round(wall_s, 3), "horizon": setup.horizon,
             "physics_steps_max": total * setup.horizon * scene.n_substeps}
+    if be.physics_s is not None:
+        info["physics_s"] = round(be.physics_s, 3)
     return rows, info

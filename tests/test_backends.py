@@ -61,3 +61,119 @@ def test_backends_agree_over_a_short_horizon():
     assert tcp_err < 2e-3 and obj_err < 2e-3 and finger_err < 1e-3, (tcp_err, obj_err, finger_err)
     # and the motion was real (the test would pass trivially if nothing moved)
     assert float(jnp.linalg.norm(c_obs[-1].tcp_pos - c_obs[0].tcp_pos)) > 0.05
+
+
+# ---- the C engine's scheduler (continuous batching) -------------------------------------------
+def _grid_blocks(study, scene, slots):
+    """The study's grid as blocks of ``slots`` specs with their flat ids (the last block padded)."""
+    from saps_mjx.grid import build_cells, chunk_specs
+
+    cells, meta = build_cells(study, scene)
+    total = len(meta) * study.episodes
+    return [(chunk_specs(cells, study.seed, study.episodes, s, slots, total), np.arange(s, min(s + slots, total)))
+            for s in range(0, total, slots)], total
+
+
+def _greedy_makespan(durations, slots: int) -> int:
+    """Control-step calls a scheduler needs that starts each episode, in order, in the first free slot."""
+    free_at = [0] * slots
+    for d in durations:
+        free_at[free_at.index(min(free_at))] += d
+    return max(free_at)
+
+
+@pytest.mark.slow
+def test_scheduler_steps_only_live_episodes_and_refills_slots_at_once():
+    """Physics is stepped exactly for the control steps each episode was live; a finished episode's
+    slot takes the next episode at the next control step (as many step calls as a greedy schedule)."""
+    from saps_mjx.rollout import set_up_study
+    from tests.helpers import small_study
+
+    study = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
+    with set_up_study(study, "mujoco") as setup:
+        run = setup.rollout()
+        stepped, calls = [], [0]
+        physics_step, step = setup.backend.physics_step, run.programs["step"]
+        setup.backend.physics_step = lambda states, *a: stepped.append(len(states)) or physics_step(states, *a)
+        run.programs["step"] = lambda *a: calls.__setitem__(0, calls[0] + 1) or step(*a)
+        blocks, total = _grid_blocks(study, setup.scene, 4)
+        results = {}
+        for ids, out in run.stream(blocks):
+            results.update({int(i): int(s) for i, s in zip(ids, out["steps"])})
+    assert sorted(results) == list(range(total))
+    steps = [results[i] for i in range(total)]
+    assert sum(stepped) == sum(steps)  # no physics for finished episodes
+    # an episode occupies its slot for its live steps and the step that found it done
+    assert calls[0] == _greedy_makespan([min(s + 1, setup.horizon) for s in steps], 4)
+
+
+@pytest.mark.slow
+def test_every_slot_computes_the_same_numbers():
+    """One episode in every slot of a batch, and alone: the same numbers, bit for bit (XLA computes a
+    batch's last elements on another code path; this episode's path length differs there in the last
+    bit unless the batch ends in unused slots)."""
+    from saps_mjx.grid import build_cells, chunk_specs
+    from saps_mjx.rollout import set_up_study
+    from tests.helpers import small_study
+
+    study = small_study(methods=("cosine",), variants=("d0.26_dx+0.20_dy-0.16",), episodes=3)
+    with set_up_study(study, "mujoco") as setup:
+        cells, _ = build_cells(study, setup.scene)
+        one = chunk_specs(cells, study.seed, 3, 2, 1, 3)
+        run = setup.rollout()
+        alone = run(one)
+        many = run(jax.tree.map(lambda x: np.repeat(np.asarray(x), 20, axis=0), one))
+    for field, values in many.items():
+        assert (values == alone[field][0]).all(), field
+
+
+# ---- the persistent compilation cache -------------------------------------------------------
+@pytest.fixture
+def restore_cache():
+    from saps_mjx.backends import compile_cache
+
+    yield compile_cache
+    compile_cache.disable()
+
+
+def test_cache_folder_from_the_environment(monkeypatch, tmp_path):
+    from saps_mjx.backends import compile_cache
+
+    monkeypatch.delenv(compile_cache.CACHE_DIR_ENV, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert compile_cache.default_dir() == tmp_path / "xdg" / "saps-mjx" / "jax"
+    monkeypatch.setenv(compile_cache.CACHE_DIR_ENV, str(tmp_path / "mine"))
+    assert compile_cache.default_dir() == tmp_path / "mine"
+    for value, off in (("1", True), ("yes", True), ("0", False), ("", False)):
+        monkeypatch.setenv(compile_cache.NO_CACHE_ENV, value)
+        assert compile_cache.off_by_environment() is off
+    monkeypatch.setenv(compile_cache.NO_CACHE_ENV, "1")
+    assert compile_cache.enable(tmp_path / "unused") is None and not (tmp_path / "unused").exists()
+
+
+def test_a_second_compile_comes_from_the_cache(restore_cache, monkeypatch, tmp_path):
+    cache = restore_cache
+    monkeypatch.delenv(cache.NO_CACHE_ENV, raising=False)
+    assert cache.enable(tmp_path / "jax") == tmp_path / "jax"
+    assert cache.active_dir() == str(tmp_path / "jax")
+
+    x = np.ones(7, np.float32)
+
+    def compile_once():  # a fresh function each time: nothing is reused in memory
+        return jax.jit(lambda x: jnp.sin(x) * 3.0 + 1.0).lower(x).compile()
+
+    before = cache.counts()
+    compile_once()
+    written = cache.counts()
+    compile_once()
+    after = cache.counts()
+    assert written["misses"] == before["misses"] + 1 and any((tmp_path / "jax").iterdir())
+    assert after["hits"] == written["hits"] + 1 and after["misses"] == written["misses"]
+
+
+def test_an_unusable_cache_folder_is_one_line(restore_cache, monkeypatch, tmp_path):
+    cache = restore_cache
+    monkeypatch.delenv(cache.NO_CACHE_ENV, raising=False)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match=cache.CACHE_DIR_ENV):
+        cache.enable(tmp_path / "file" / "jax")

@@ -16,17 +16,40 @@ def _key(row):
     return (row["variant"], row["method"], row["episode"])
 
 
-def test_results_do_not_depend_on_batch_size():
-    study = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
-    rows_a, _ = run(study, batch_size=12)
-    rows_b, info = run(study, batch_size=5)
-    assert info["batch_size"] == 5
+BATCH_STUDY = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
+
+
+@pytest.fixture(scope="module")
+def one_batch():
+    """The 12 episodes of BATCH_STUDY in one call of 12 slots (no slot is ever refilled)."""
+    return run(BATCH_STUDY, batch_size=12)
+
+
+def test_results_do_not_depend_on_batch_size(one_batch):
+    """On the C engine an episode's numbers do not depend on the batch, nor on the slot it ran in or
+    when: with 5 slots the scheduler refills slots from later blocks of the grid."""
+    rows_a, info_a = one_batch
+    rows_b, info = run(BATCH_STUDY, batch_size=5)
+    assert info["batch_size"] == 5 and info_a["batch_size"] == 12
     a = {_key(r): r for r in rows_a}
     b = {_key(r): r for r in rows_b}
     assert a.keys() == b.keys() and len(a) == 12
     for k in a:
         for f in RESULT_KEYS:
             assert a[k][f] == b[k][f], (k, f)
+    assert rows_a == rows_b  # the same rows in the same order
+    assert info["cache_hit"] is False and info["cache_dir"] == ""  # no persistent cache in tests
+
+
+def test_chunks_stream_through_the_slots_in_order(one_batch):
+    """Chunks smaller than the slots and not aligned with them: every chunk (of this host's share,
+    less the skipped ones) arrives whole and in order, with the rows of a one-call run."""
+    rows_a, _ = one_batch
+    seen = []
+    rows, info = run(BATCH_STUDY, batch_size=4, chunk_size=2, share=(0, 2), skip_chunks=[2],
+                     on_chunk=lambda i, chunk_rows: seen.append((i, chunk_rows)))
+    assert rows == [] and info["chunks_run"] == 2
+    assert seen == [(0, rows_a[0:2]), (4, rows_a[8:10])]
 
 
 def test_same_seed_same_numbers_other_seed_other_numbers():

@@ -2,8 +2,9 @@
 
 A backend turns the controller (one pure step function) and a scene into a batched rollout
 ``specs -> results`` (one dict of per-episode arrays). Two ship: ``mujoco`` (MuJoCo's C engine,
-stepping the batch between jitted controller calls; the fast one on CPUs) and ``mjx`` (the whole
-episode batch as one jitted scan; the fast one on GPUs).
+stepping the live episodes between jitted controller calls, refilling finished slots with the next
+episodes; the fast one on CPUs) and ``mjx`` (the whole episode batch as one jitted scan; the fast
+one on GPUs).
 """
 
 from __future__ import annotations
@@ -22,6 +23,11 @@ class Backend(abc.ABC):
 
     name: str
     n_devices: int = 1  # devices one call is spread over (the compiled batch is per device x this)
+    # Continuous batching: the compiled rollout has ``stream(blocks)``, which runs any number of
+    # episodes over the compiled batch's slots (see mujoco_backend.EngineRollout); otherwise one call
+    # rolls out exactly one compiled batch.
+    continuous: bool = False
+    physics_s: float | None = None  # seconds inside physics calls, where physics runs apart (C engine)
 
     def __init__(self, scene):
         self.scene = scene

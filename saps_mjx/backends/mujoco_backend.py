@@ -1,13 +1,19 @@
-"""MuJoCo C-engine backend: ``mujoco.rollout`` steps the whole batch once per control step.
+"""MuJoCo C-engine backend: ``mujoco.rollout`` steps the live episodes once per control step.
 
 The controller (policy, operator, arbitration, metrics) is the same JAX code as on MJX, jitted for
 the batch; only physics runs in C, on a persistent thread pool. The loop over control steps is in
 Python, one iteration per control step for the whole batch -- never per episode.
+
+Continuous batching (:class:`EngineRollout`): the batch is a fixed number of slots; only episodes
+that are not done are stepped, and a finished episode's slot takes the next episode of the grid
+between control steps, so a study never steps dead episodes nor waits for its slowest one per batch.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import time
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +27,14 @@ from saps_mjx.controller import Controller, EpisodeSpec
 CONTROL_SPEC = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS
                 | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-EARLY_EXIT_EVERY = 10  # control steps between checks that the whole batch is done
+# XLA's CPU loops compute the last few elements of a batch on another code path (vector tails) whose
+# rounding can differ in the last bit, so an episode's numbers would depend on its place in the
+# batch. The controller's batch therefore ends in this many never-used slots: every episode is
+# computed on the main path, wherever and whenever it runs.
+TAIL_SLOTS = 32
+# Free slots are refilled once this share of them is free (or nothing runs): a refill gathers the
+# whole controller state once, and an empty slot costs no physics, only its share of a controller step.
+REFILL_SHARE = 1 / 32
 
 
 def default_threads() -> int:
@@ -39,6 +52,7 @@ def trace_step(sensordata, physics_state, state) -> dict:
 
 class MuJoCoBackend(Backend):
     name = "mujoco"
+    continuous = True
 
     def __init__(self, scene, nthread: int | None = None):
         super().__init__(scene)
@@ -47,6 +61,7 @@ class MuJoCoBackend(Backend):
         self.datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
         self.pool = rollout.Rollout(nthread=self.nthread)
         self.nstate = mujoco.mj_stateSize(self.model, STATE_SPEC)
+        self.physics_s = 0.0  # seconds spent in physics calls (the study bench's breakdown)
 
     def close(self):
         self.pool.close()
@@ -77,9 +92,11 @@ class MuJoCoBackend(Backend):
         # With skip_checks the wrapper does not tile the model: pass one reference per episode.
         models = [self.model] * states.shape[0]
         held = np.repeat(controls[:, None, :], self.scene.n_substeps, axis=1)  # no tiling either
+        t0 = time.perf_counter()
         self.pool.rollout(models, self.datas, states, held, control_spec=CONTROL_SPEC,
                           nstep=self.scene.n_substeps, skip_checks=True, state=out_state,
                           sensordata=out_sensor)
+        self.physics_s += time.perf_counter() - t0
         return out_state[:, -1], out_sensor[:, -1]
 
     def _buffers(self, batch):
@@ -87,47 +104,12 @@ class MuJoCoBackend(Backend):
         return (np.empty((batch, n, self.nstate)), np.empty((batch, n, self.model.nsensordata)))
 
     # ---- episodes -------------------------------------------------------------------------
-    def make_rollout(self, controller: Controller, horizon: int | None = None):
-        scene = self.scene
-        horizon = horizon or scene.horizon
-        reset = jax.jit(jax.vmap(lambda spec: scene.reset(jax.random.fold_in(spec.key, 0), spec.variant)))
-        init = jax.jit(jax.vmap(controller.init))
+    def make_rollout(self, controller: Controller, horizon: int | None = None) -> "EngineRollout":
+        return EngineRollout(self, controller, horizon or self.scene.horizon)
 
-        @jax.jit
-        def step(specs, state, sensordata):
-            state, cmd = jax.vmap(controller.step)(specs, state, sensordata)
-            controls = jnp.concatenate([cmd.ctrl, cmd.mocap_pos.reshape(cmd.ctrl.shape[0], -1),
-                                        cmd.mocap_quat.reshape(cmd.ctrl.shape[0], -1)], axis=-1)
-            return state, controls
-
-        finish = jax.jit(jax.vmap(controller.finish))
-
-        def run(specs: EpisodeSpec, n_steps: int = horizon, trace: list | None = None):
-            """Roll out; with ``trace`` (a list), append one :func:`trace_step` dict per control step."""
-            phys = jax.device_get(reset(specs))
-            states, sensors = self.initial_states(phys.qpos, phys.qvel, phys.mocap_pos, phys.mocap_quat,
-                                                  phys.ctrl)
-            state = init(specs, jnp.asarray(sensors, jnp.float32))
-            out_state, out_sensor = self._buffers(states.shape[0])
-            for t in range(n_steps):
-                observed, physics = sensors, states
-                state, controls = step(specs, state, jnp.asarray(sensors, jnp.float32))
-                if trace is not None:
-                    trace.append(trace_step(observed, physics, state))
-                states, sensors = self.physics_step(states, np.asarray(controls, np.float64),
-                                                    out_state, out_sensor)
-                states, sensors = states.copy(), sensors.copy()
-                # Finished episodes hold still and their metrics are frozen, so once every episode
-                # of the batch is done the remaining steps cannot change a result: stop early.
-                if t % EARLY_EXIT_EVERY == EARLY_EXIT_EVERY - 1 and bool(np.all(np.asarray(state.metrics.done))):
-                    break
-            return finish(specs, state, jnp.asarray(sensors, jnp.float32))
-
-        return run
-
-    def compile(self, run, specs):
-        """Compile the jitted pieces (a one-step episode); returns ``run`` itself."""
-        jax.block_until_ready(run(specs, 1))
+    def compile(self, run: "EngineRollout", specs) -> "EngineRollout":
+        """Compile the jitted pieces for ``specs``' batch, which becomes the number of slots."""
+        run.warm_up(specs)
         return run
 
     def raw_physics(self, batch: int, n_control_steps: int):
@@ -149,3 +131,168 @@ class MuJoCoBackend(Backend):
             return states
 
         return run
+
+
+def controller_programs(scene, controller: Controller) -> dict:
+    """The controller's pieces, jitted for a batch: reset, init, step (-> flat controls), finish."""
+    def step(specs, state, sensordata):
+        state, cmd = jax.vmap(controller.step)(specs, state, sensordata)
+        batch = cmd.ctrl.shape[0]
+        controls = jnp.concatenate([cmd.ctrl, cmd.mocap_pos.reshape(batch, -1),
+                                    cmd.mocap_quat.reshape(batch, -1)], axis=-1)
+        return state, controls
+
+    return {"reset": jax.jit(jax.vmap(lambda spec: scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))),
+            "init": jax.jit(jax.vmap(controller.init)), "step": jax.jit(step),
+            "finish": jax.jit(jax.vmap(controller.finish))}
+
+
+@jax.jit
+def take_into(slots, fresh, source, mask):
+    """Slots where ``mask`` get element ``source`` of ``fresh`` (a block of new episodes); the others
+    keep theirs. One fixed-shape program, however many slots are refilled."""
+    def one(s, f):
+        return jnp.where(mask.reshape(mask.shape + (1,) * (s.ndim - 1)), f[source], s)
+    return jax.tree.map(one, slots, fresh)
+
+
+def pad_batch(tree, n: int):
+    """``tree``'s batch (leading axis) with ``n`` copies of its last element appended."""
+    return jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], n, 0)]), tree)
+
+
+@dataclasses.dataclass
+class Slots:
+    """What the slots hold between control steps; ``ids[i] < 0`` marks slot ``i`` free. The last
+    :data:`TAIL_SLOTS` are never filled (see there); ``usable`` come before them."""
+
+    usable: int
+    ids: np.ndarray       # episode id per slot
+    steps: np.ndarray     # control steps taken per slot
+    done: np.ndarray      # the controller's doneness per slot, after its last step
+    specs: EpisodeSpec
+    state: object         # batched EpisodeState (jax)
+    physics: np.ndarray   # full physics state per slot
+    sensors: np.ndarray
+
+
+class EngineRollout:
+    """The C engine's rollout: continuous batching of episodes over a fixed number of slots.
+
+    ``stream(blocks)`` takes blocks of specs, all of one size (one spec per slot), with their episode
+    ids (fewer ids than specs: the rest is padding, never run) and yields ``(ids, results)`` as
+    episodes finish. Only live episodes are stepped; a finished episode's slot takes the next
+    episode between control steps. Every episode carries its own spec, key and step counter, so its
+    numbers do not depend on its slot or on when it ran. Calling it on one batch of specs returns
+    that batch's results (render and training record a ``trace`` of every slot's steps that way).
+    """
+
+    def __init__(self, backend: MuJoCoBackend, controller: Controller, horizon: int):
+        self.backend, self.horizon = backend, horizon
+        self.programs = controller_programs(backend.scene, controller)
+
+    def __call__(self, specs: EpisodeSpec, n_steps: int | None = None, trace: list | None = None) -> dict:
+        """Roll out one batch; with ``trace`` (a list), append one :func:`trace_step` dict per control step."""
+        n = len(jax.tree.leaves(specs)[0])
+        results = {}
+        for ids, out in self.stream([(specs, np.arange(n))], n_steps=n_steps, trace=trace):
+            for field, values in out.items():
+                results.setdefault(field, np.empty((n,) + values.shape[1:], values.dtype))[ids] = values
+        return results
+
+    def warm_up(self, specs: EpisodeSpec) -> None:
+        """Compile every program for this batch of slots: a one-step rollout and a refill."""
+        self(specs, n_steps=1)
+        block = self.prepare(specs, np.arange(0))
+        nothing = np.zeros(len(block.ids), bool)
+        jax.block_until_ready(take_into((block.specs, block.state), (block.specs, block.state),
+                                        np.zeros(len(block.ids), np.int32), nothing))
+
+    def prepare(self, specs: EpisodeSpec, ids: np.ndarray) -> Slots:
+        """A block of new episodes (ids for its first specs), reset and initialised, as slots."""
+        p, be = self.programs, self.backend
+        usable = len(jax.tree.leaves(specs)[0])
+        if len(ids) > usable:
+            raise ValueError(f"ids: {len(ids)} episode ids for a block of {usable} specs")
+        specs = jax.tree.map(jnp.asarray, pad_batch(specs, TAIL_SLOTS))  # on the device once, not every step
+        phys = jax.device_get(p["reset"](specs))
+        physics, sensors = be.initial_states(phys.qpos, phys.qvel, phys.mocap_pos, phys.mocap_quat, phys.ctrl)
+        n = len(physics)
+        return Slots(usable=usable, ids=np.concatenate([ids, np.full(n - len(ids), -1)]),
+                     steps=np.zeros(n, np.int64), done=np.zeros(n, bool), specs=specs,
+                     state=p["init"](specs, jnp.asarray(sensors, jnp.float32)), physics=physics, sensors=sensors)
+
+    def stream(self, blocks, n_steps: int | None = None, trace: list | None = None):
+        """Yield ``(ids, results)`` for the episodes of ``blocks`` (``(specs, ids)`` pairs) as they finish."""
+        n_steps = self.horizon if n_steps is None else n_steps
+        p = self.programs
+        blocks = iter(blocks)
+        first = next(blocks, None)
+        if first is None:
+            return
+        slots = self.prepare(*first)
+        queue = Queue(self, blocks)
+        buffers = self.backend._buffers(len(slots.ids))
+        while True:
+            retiring = (slots.ids >= 0) & (slots.done | (slots.steps >= n_steps))
+            if retiring.any():
+                out = jax.device_get(p["finish"](slots.specs, slots.state, jnp.asarray(slots.sensors, jnp.float32)))
+                where = np.flatnonzero(retiring)
+                yield slots.ids[where], {f: np.asarray(v)[where] for f, v in out.items()}
+                slots.ids[where] = -1
+            queue.refill(slots)
+            occupied = slots.ids >= 0
+            if not occupied.any():
+                return
+            slots.state, controls = p["step"](slots.specs, slots.state, jnp.asarray(slots.sensors, jnp.float32))
+            slots.steps += occupied
+            slots.done = np.array(slots.state.metrics.done)
+            if trace is not None:  # what each slot acted on, and what it did
+                used = slice(slots.usable)
+                trace.append(trace_step(slots.sensors[used], slots.physics[used],
+                                        jax.tree.map(lambda x: x[used], slots.state)))
+            self.step_live(slots, occupied & ~slots.done, np.asarray(controls, np.float64), buffers)
+
+    def step_live(self, slots: Slots, live: np.ndarray, controls: np.ndarray, buffers) -> None:
+        """Physics for the live slots only: a done episode's results are frozen (controller.observe)."""
+        k = int(live.sum())
+        if k:  # the first k rows of the slots' output buffers (contiguous, as the pool needs)
+            slots.physics[live], slots.sensors[live] = self.backend.physics_step(
+                slots.physics[live], controls[live], buffers[0][:k], buffers[1][:k])
+
+
+class Queue:
+    """Episodes waiting for a slot: the current block's not yet started ones, then the next blocks."""
+
+    def __init__(self, rollout: EngineRollout, blocks):
+        self.rollout, self.blocks = rollout, blocks
+        self.block, self.next = None, 0
+
+    def _ready(self) -> bool:
+        """Whether an episode is waiting (preparing the next block when the current one is used up)."""
+        while self.block is None or self.next >= len(self.block.ids) or self.block.ids[self.next] < 0:
+            specs_ids = next(self.blocks, None)
+            if specs_ids is None:
+                return False
+            self.block, self.next = self.rollout.prepare(*specs_ids), 0
+        return True
+
+    def refill(self, slots: Slots) -> None:
+        free = np.flatnonzero(slots.ids[:slots.usable] < 0)
+        if free.size < max(1, int(slots.usable * REFILL_SHARE)) and (slots.ids >= 0).any():
+            return
+        while free.size and self._ready():
+            waiting = np.flatnonzero(self.block.ids[self.next:] >= 0) + self.next
+            k = min(free.size, waiting.size)
+            to, source = free[:k], waiting[:k]
+            self.fill(slots, to, source)
+            self.next = int(source[-1]) + 1
+            free = free[k:]
+
+    def fill(self, slots: Slots, to: np.ndarray, source: np.ndarray) -> None:
+        b, n = self.block, len(slots.ids)
+        mask, index = np.zeros(n, bool), np.zeros(n, np.int32)
+        mask[to], index[to] = True, source
+        slots.specs, slots.state = take_into((slots.specs, slots.state), (b.specs, b.state), index, mask)
+        slots.physics[to], slots.sensors[to] = b.physics[source], b.sensors[source]
+        slots.ids[to], slots.steps[to], slots.done[to] = b.ids[source], 0, False
