@@ -1,0 +1,55 @@
+"""``saps-mjx bench --study``: the row of a whole study's throughput, its table and the command."""
+
+import pytest
+
+from saps_mjx import bench
+from saps_mjx.cli import main
+from saps_mjx.files import read_csv
+from scenes import get_scene
+from tests.helpers import small_study
+
+STUDY_COLUMNS = ("backend", "study", "batch", "episodes", "episodes_per_s", "useful_physics_steps_per_s",
+                 "raw_physics_steps_per_s", "ratio", "live_share", "compile_s", "cache_hit", "peak_mem_mb")
+
+
+def _info(**kw):
+    return {"backend": "mujoco", "batch_size": 4, "devices": 1, "horizon": 240, "wall_s": 12.0, "compile_s": 2.0,
+            "cache_hit": False, **kw}
+
+
+def test_study_row_counts_only_live_steps_against_the_rollout_time():
+    scene = get_scene("pick")
+    rows = [{"steps": 120}, {"steps": 240}, {"steps": 60}, {"steps": 60}]
+    r = bench.study_row(small_study(), scene, rows, _info(), raw_rate=1000.0)
+    assert r["rollout_s"] == 10.0 and r["episodes_per_s"] == 0.4  # compile time is not rollout time
+    assert r["useful_physics_steps_per_s"] == 480 * scene.n_substeps / 10.0
+    assert r["ratio"] == r["useful_physics_steps_per_s"] / 1000.0
+    assert r["live_share"] == 480 / (4 * 240)
+    assert set(STUDY_COLUMNS) <= set(r)
+    assert r["physics_share"] is None  # the backend did not time its physics apart
+    timed = bench.study_row(small_study(), scene, rows, _info(physics_s=8.0), raw_rate=1000.0)
+    assert timed["physics_share"] == 0.8 and timed["loop_physics_steps_per_s"] == 480 * scene.n_substeps / 8.0
+    assert "saps-mjx bench --study" in str(bench.format_study_rows([r, timed]).title)
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["bench", "--episodes", "3"], "--episodes"),
+    (["bench", "--study", "nosuchstudy"], "study"),
+])
+def test_bad_study_bench_input_is_one_line(argv, field, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_study_bench_writes_its_rows(tmp_path):
+    out = tmp_path / "bench"
+    assert main(["bench", "--study", "oracle", "--episodes", "1", "--backend", "mujoco", "--batch-sizes", "4",
+                 "--steps", "2", "--out", str(out)]) == 0
+    rows = read_csv(out / "study_bench.csv")
+    assert len(rows) == 1 and rows[0]["study"] == "oracle" and rows[0]["batch"] == 4
+    assert rows[0]["episodes"] == len(get_scene("pick").variants)
+    assert all(rows[0][c] > 0 for c in ("episodes_per_s", "useful_physics_steps_per_s", "raw_physics_steps_per_s",
+                                        "ratio", "peak_mem_mb"))
+    assert (out / "study_bench.json").exists()
