@@ -269,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
         import_user_modules(argv)
         args = build_parser().parse_args(argv)
         args.method_params = method_params(args)
+        from saps_mjx.backends import compile_cache
+        compile_cache.enable()  # a second run of the same study compiles in about a second
         return COMMANDS[args.command](args, argv)
     except CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
