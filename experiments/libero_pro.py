@@ -15,7 +15,8 @@ PAPER_EPISODES = 25
 DEFAULT_EPISODES = 8  # 10 took 344 s (5.7 min) on the shared 2-core CPU
 # The paper's human-study times run past LIBERO's step limits (11-26 s at 20 Hz): pi0.5 alone 30.7 s and
 # teleoperation 46.0 s on average (inputs: no shared autonomy), so its episodes were not cut there;
-# twice the limits is a choice that lets a 46-s teleoperation finish.
+# twice the limits (22-52 s) is a choice that bounds the cost; it still cuts a 46-s teleoperation on the
+# shorter suites (validate's teleoperation failures there are time-outs: see issue 11's note).
 HUMAN_STUDY_TIME_SCALE = 2.0
 # Within an episode a confidently wrong VLA does not learn from its failed grasps ("pi0.5 often enters
 # incorrect or inefficient recovery behaviors", Sec. 4.1.1): its belief pull is never corrected (a
