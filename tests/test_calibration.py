@@ -84,6 +84,7 @@ def test_blocks_split_per_task_and_keep_the_operator_apart():
             assert [t.variants for t in b.targets] == [(b.params[0].variant,)]
 
 
+@pytest.mark.slow
 def test_calibrated_values_reach_the_rollout():
     """A confusion of 1 on a task perturbation makes the policy follow the training task every time;
     0 leaves the unconfused stand-in: its success must differ, and the study must say it was calibrated."""
@@ -125,6 +126,7 @@ def test_study_refuses_bad_calibrated_values():
         base.replace(operator_scale={"speed": 0.0}).validated()
 
 
+@pytest.mark.slow
 def test_a_small_fit_moves_the_pull_toward_the_target_and_round_trips(tmp_path):
     """From a pull that makes far offsets easy (success far above 22.9%), two generations must find a
     larger pull and a lower loss; the file applies to the study and is refused for another scene."""
@@ -185,6 +187,7 @@ def test_rate_se_is_never_zero():
     assert C._rate_se(0.0, 25) > 0.01 and math.isfinite(C._rate_se(1.0, 25))
 
 
+@pytest.mark.slow
 def test_time_limit_scale_stretches_limits_horizon_and_failure_time():
     from saps_mjx.rollout import horizon_for, set_up_study
     from scenes import get_scene
@@ -202,6 +205,7 @@ def test_time_limit_scale_stretches_limits_horizon_and_failure_time():
         study.replace(time_limit_scale=0.0).validated()
 
 
+@pytest.mark.slow
 def test_run_applies_a_calibration_and_report_checks_it(tmp_path, capsys):
     """run --calibration records the calibrated values in manifest.json and report.md; report
     --calibration refuses a file the results were not made with."""
