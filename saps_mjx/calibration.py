@@ -647,7 +647,9 @@ def loss_plot(record: dict) -> bytes:
     ax.plot([c["episodes"] for c in curve], [c["generation_min_loss"] for c in curve], ".--", label="generation's best")
     ax.set_xlabel("episodes simulated")
     ax.set_ylabel("loss (sum of squared z)")
-    ax.set_yscale("symlog", linthresh=1.0)
+    losses = [c["generation_min_loss"] for c in curve] + [c["best_loss"] for c in curve]
+    if max(losses) > 20 * max(min(losses), 1.0):  # a log axis only where the loss spans decades
+        ax.set_yscale("symlog", linthresh=1.0)
     ax.legend()
     ax.set_title(f"calibration of {record['study']}")
     fig.tight_layout()
