@@ -467,6 +467,8 @@ def _denormalise(p: FreeParameter, u: float) -> float:
 def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: None) -> dict:
     """Fit ``config``'s parameters to its targets; returns the calibration record (see :func:`write`)."""
     import cma
+    import jax
+    import jax.numpy as jnp
 
     from saps_mjx.evaluate import GridRoller
     from saps_mjx.grid import build_cells
@@ -515,8 +517,6 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
                 cells_list.append(cells)
                 metas.append(meta)
                 owners.append((bi, ci, values))
-        import jax
-        import jax.numpy as jnp
         cells = jax.tree.map(lambda *xs: jnp.concatenate(xs), *cells_list)
         meta = [dict(m, _owner=k) for k, ms in enumerate(metas) for m in ms]
         if grid is None:
