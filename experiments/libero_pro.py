@@ -14,10 +14,14 @@ from saps_mjx.study import Study
 PAPER_EPISODES = 25
 DEFAULT_EPISODES = 8  # 10 took 344 s (5.7 min) on the shared 2-core CPU
 # The paper's human-study times run past LIBERO's step limits (11-26 s at 20 Hz): pi0.5 alone 30.7 s and
-# teleoperation 46.0 s on average (inputs: no shared autonomy), so its episodes were not cut there;
-# twice the limits (22-52 s) is a choice that bounds the cost; it still cuts a 46-s teleoperation on the
-# shorter suites (validate's teleoperation failures there are time-outs: see issue 11's note).
-HUMAN_STUDY_TIME_SCALE = 2.0
+# teleoperation 46.0 s on average (inputs: no shared autonomy), so its episodes were not cut there; it
+# does not state its limit. Three times the limits (33-78 s) is the paper's own remedy for teleoperation's
+# time-outs ("tripling the timeout", CALVIN, Sec. 4.2); at twice the limits (22-52 s) the simulated
+# teleoperation, a calibration input, timed out on the short suites (67.5% vs the paper's 98.8%; issue 11).
+HUMAN_STUDY_TIME_SCALE = 3.0
+# The distance study keeps twice its limit (a choice that bounds the cost): its calibration has no
+# teleoperation input, and its operator finishes well inside (validate's teleoperation: see its report).
+DISTANCE_HUMAN_TIME_SCALE = 2.0
 # Within an episode a confidently wrong VLA does not learn from its failed grasps ("pi0.5 often enters
 # incorrect or inefficient recovery behaviors", Sec. 4.1.1): its belief pull is never corrected (a
 # choice; with the default 0.7 per failure the stand-in always recovers given the longer limits, so no

@@ -550,6 +550,7 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
         "format": FORMAT, "study": study.name, "scene": study.scene, "policy": study.policy,
         "operator": study.operator, "population": study.population, "config": config.source,
         "config_sha256": config.sha256, "seed": study.seed, "episodes_per_cell": study.episodes,
+        "time_limit_scale": study.time_limit_scale,
         "values": {"variant_params": final.variant_params, "policy_params": {
             p.fields[0]: fitted[p.name] for p in config.parameters if p.kind == "policy"},
             "operator_scale": final.operator_scale},
@@ -593,6 +594,11 @@ def apply_calibration(study: Study, record: dict) -> Study:
     if record["scene"] != study.scene:
         raise ValueError(f"--calibration {record.get('path', '')}: made for scene {record['scene']!r}, "
                          f"not {study.scene!r}")
+    # A fit made at other time limits holds for other episodes (what times out changes); older files lack it.
+    scale = record.get("time_limit_scale", study.time_limit_scale)
+    if scale != study.time_limit_scale:
+        raise ValueError(f"--calibration {record.get('path', '')}: made at time_limit_scale {scale:g}, "
+                         f"not the study's {study.time_limit_scale:g}; calibrate again")
     values = record["values"]
     variant_params = {**study.variant_params, **values["variant_params"]}
     return study.replace(variant_params=variant_params,

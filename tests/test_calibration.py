@@ -146,6 +146,15 @@ def test_a_small_fit_moves_the_pull_toward_the_target_and_round_trips(tmp_path):
         C.apply_calibration(Study(name="x", scene="libero-pro", methods=(MethodSpec("policy"),)), back)
 
 
+def test_a_calibration_made_at_other_time_limits_is_refused():
+    record = {"scene": "pick", "path": "c.json", "time_limit_scale": 2.0,
+              "values": {"variant_params": {}, "policy_params": {"pull_per_m": 3.0}, "operator_scale": {}}}
+    study = Study(name="x", scene="pick", methods=(MethodSpec("policy"),))
+    with pytest.raises(ValueError, match="made at time_limit_scale 2, not the study's 1"):
+        C.apply_calibration(study, record)
+    assert C.apply_calibration(study.replace(time_limit_scale=2.0), record).policy_params["pull_per_m"] == 3.0
+
+
 def test_cli_refuses_a_bad_config_before_any_work(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(textwrap.dedent("""
