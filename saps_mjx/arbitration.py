@@ -10,6 +10,13 @@ They follow the SAPS paper exactly:
 
 Each kernel returns ``(a_exec, alpha)`` with ``alpha`` shaped ``(...)``.
 
+Beyond the paper (issue 14), three rules take other evidence: ``cosine-magnitude`` (a full
+deflection of the human's input also lowers alpha), ``cosine-smoothed`` (a first-order low-pass on
+cosine's alpha, so control does not jump when the human starts or stops) and ``chunk-agreement``
+(alpha from how well the policy's successive action chunks agree, in place of cos). The stateful
+ones read an :class:`ArbitrationContext` (the previous alpha, the policy's chunk agreement, the
+control period) that the controller passes; stateless rules never see it.
+
 Methods are registered entries (:data:`METHODS`, :func:`register_method`) that declare the
 parameters they take (:data:`PARAMS`: name, default, range, declared once) and how the controller
 treats the human (ignored, or forced active); everything else (studies, sweeps, result columns,
@@ -37,6 +44,16 @@ GRIPPER = 6
 DEFAULT_EPS = 1e-3
 DEFAULT_ALPHA = 0.5
 DEFAULT_K = 6.0
+DEFAULT_DT = 0.05  # s: the paper's 20 Hz control rate (saps_paper_results.toml, setup.control_rate)
+# m/s: the operator's full-scale speed, the paper's teleoperation speed cap (setup.teleop_speed_cap)
+FULL_SCALE_SPEED = 0.2
+# The new rules' defaults, all choices: a full-scale push weighs as much as cosine's k (an agreeing
+# push at full scale shares control equally); tau about a simple visual reaction time (190 ms,
+# validity.md's human-factors table); chunk agreement with the paper's cosine form sigmoid(k c).
+DEFAULT_MAGNITUDE_GAIN = DEFAULT_K
+DEFAULT_TAU = 0.2
+DEFAULT_K_C = DEFAULT_K
+DEFAULT_C0 = 0.0
 
 
 def human_active(a_human: jax.Array, eps: float | jax.Array) -> jax.Array:
@@ -76,18 +93,22 @@ def _safe_norm(x: jax.Array) -> jax.Array:
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
 
+def vector_cosine(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Cosine of the angle between ``a`` and ``b`` along their last axis; 0 when either is zero."""
+    na, nb = _safe_norm(a), _safe_norm(b)
+    denom = na * nb
+    safe = denom > 0
+    dot = jnp.sum(a * b, axis=-1)
+    return jnp.where(safe, dot / jnp.where(safe, denom, 1.0), 0.0)
+
+
 def cosine_similarity(a: jax.Array, b: jax.Array) -> jax.Array:
     """Cosine of the angle between the motion parts of ``a`` and ``b``.
 
     Defined as 0 (no evidence of agreement or disagreement) when either motion has zero norm,
     so the result is never NaN; gradients are finite too (the norm is guarded before division).
     """
-    a6, b6 = a[..., MOTION], b[..., MOTION]
-    na, nb = _safe_norm(a6), _safe_norm(b6)
-    denom = na * nb
-    safe = denom > 0
-    dot = jnp.sum(a6 * b6, axis=-1)
-    return jnp.where(safe, dot / jnp.where(safe, denom, 1.0), 0.0)
+    return vector_cosine(a[..., MOTION], b[..., MOTION])
 
 
 def cosine(a_policy, a_human, *, k=DEFAULT_K, eps=DEFAULT_EPS):
@@ -97,6 +118,67 @@ def cosine(a_policy, a_human, *, k=DEFAULT_K, eps=DEFAULT_EPS):
     """
     c = cosine_similarity(a_human, a_policy)
     return _gated(a_policy, a_human, eps, jax.nn.sigmoid(k * c))
+
+
+# ---------------------------------------------------------------- rules beyond the paper
+
+
+@struct.dataclass
+class ArbitrationContext:
+    """What a stateful rule sees beside the two actions (the controller builds it every step).
+
+    ``alpha``: the previous step's alpha (1 before the first step: the policy alone);
+    ``agreement``: the policy's latest chunk agreement in [-1, 1], 0 meaning no evidence
+    (:func:`saps_mjx.policies.base.chunk_agreement`); ``dt``: the control period, s.
+    """
+
+    alpha: jax.Array
+    agreement: jax.Array
+    dt: jax.Array
+
+    @classmethod
+    def start(cls, dt: float = DEFAULT_DT) -> "ArbitrationContext":
+        """Before the first step: alpha 1, no agreement evidence."""
+        return cls(alpha=jnp.float32(1.0), agreement=jnp.float32(0.0), dt=jnp.float32(dt))
+
+
+def input_magnitude(a_human: jax.Array, full_scale: float | jax.Array) -> jax.Array:
+    """The human's motion norm as a fraction of the full-scale speed, clipped to [0, 1]."""
+    return jnp.clip(_safe_norm(a_human[..., MOTION]) / full_scale, 0.0, 1.0)
+
+
+def cosine_magnitude(a_policy, a_human, *, k=DEFAULT_K, magnitude_gain=DEFAULT_MAGNITUDE_GAIN,
+                     full_scale=FULL_SCALE_SPEED, eps=DEFAULT_EPS):
+    """Cosine that also yields to a firm push: alpha = sigmoid(k cos - magnitude_gain * m) while
+    active, with m the human's motion norm over ``full_scale`` (clipped to [0, 1]); gain 0 is cosine."""
+    c = cosine_similarity(a_human, a_policy)
+    m = input_magnitude(a_human, full_scale)
+    return _gated(a_policy, a_human, eps, jax.nn.sigmoid(k * c - magnitude_gain * m))
+
+
+def low_pass(target: jax.Array, previous: jax.Array, tau, dt) -> jax.Array:
+    """One step of a first-order filter with time constant ``tau`` (s) at period ``dt`` (s):
+    ``previous + dt / (tau + dt) * (target - previous)``, written so that tau = 0 gives ``target``
+    exactly and an unchanged target stays exactly where it is."""
+    keep = tau / (tau + dt)
+    return jnp.clip(target + keep * (previous - target), 0.0, 1.0)
+
+
+def cosine_smoothed(a_policy, a_human, *, context: ArbitrationContext, k=DEFAULT_K, tau=DEFAULT_TAU,
+                    eps=DEFAULT_EPS):
+    """Cosine's alpha (1 while the human is idle) through a first-order low-pass with time
+    constant ``tau``, so control fades over ~tau when the human starts or stops; tau = 0 is cosine."""
+    _, target = cosine(a_policy, a_human, k=k, eps=eps)
+    alpha = low_pass(target, context.alpha, tau, context.dt).astype(a_policy.dtype)
+    return mix(a_policy, a_human, alpha), alpha
+
+
+def chunk_agreement_rule(a_policy, a_human, *, context: ArbitrationContext, k_c=DEFAULT_K_C, c0=DEFAULT_C0,
+                         eps=DEFAULT_EPS):
+    """Confidence from the policy itself: alpha = sigmoid(k_c (c - c0)) while active, with c the
+    agreement of its last two action chunks over their overlapping steps (the paper's form with c in
+    place of cos(a_human, a_policy))."""
+    return _gated(a_policy, a_human, eps, jax.nn.sigmoid(k_c * (context.agreement - c0)))
 
 
 def policy_only(a_policy, a_human, **_):
@@ -145,6 +227,7 @@ class MethodDef:
     ignores_human: bool = False           # the human's command is zeroed (policy-only baseline)
     forces_operator_active: bool = False  # the operator never idles (teleoperation baseline)
     description: str = ""
+    uses_context: bool = False            # the rule takes ``context=`` (an ArbitrationContext)
 
 
 PARAMS: Registry[MethodParam] = Registry("method parameter")
@@ -159,12 +242,15 @@ def register_param(param: MethodParam) -> MethodParam:
 
 
 def register_method(name: str, rule: Callable, params=(), *, ignores_human: bool = False,
-                    forces_operator_active: bool = False, description: str = "") -> MethodDef:
+                    forces_operator_active: bool = False, description: str = "",
+                    uses_context: bool = False) -> MethodDef:
     """Make ``rule`` an arbitration method: runnable in studies and sweepable over its parameters.
 
     ``params`` are parameter names already declared, or :class:`MethodParam` objects declared here;
     every method also takes ``eps`` (the activity threshold). ``rule`` gets its parameters as
-    keyword arguments (scalars under vmap) and must be pure ``jnp`` code.
+    keyword arguments (scalars under vmap) and must be pure ``jnp`` code; with ``uses_context`` it
+    also gets ``context=``, an :class:`ArbitrationContext` (the previous alpha, the policy's chunk
+    agreement, the control period).
     """
     if not callable(rule):
         raise ValueError(f"method {name!r}: rule must be callable, got {type(rule).__name__}")
@@ -180,7 +266,7 @@ def register_method(name: str, rule: Callable, params=(), *, ignores_human: bool
         if p not in names:
             names.append(p)
     return METHODS.register(name, MethodDef(name, rule, tuple(names), ignores_human, forces_operator_active,
-                                            description))
+                                            description, uses_context))
 
 
 def method_param_names() -> tuple[str, ...]:
@@ -212,6 +298,23 @@ register_method("teleop", teleop_only, forces_operator_active=True, description=
 register_method("takeover", takeover, description="alpha = 0 while the human is active")
 register_method("blending", blending, ("alpha",), description="alpha fixed while the human is active")
 register_method("cosine", cosine, ("k",), description="alpha = sigmoid(k cos(a_human, a_policy)) while active")
+# Beyond the paper (issue 14); the defaults' sources are at the top of this module.
+register_param(MethodParam("magnitude_gain", DEFAULT_MAGNITUDE_GAIN, doc="cosine-magnitude: how far a full-scale "
+                           "push lowers the sigmoid's argument (default k's 6, a choice)"))
+register_param(MethodParam("full_scale", FULL_SCALE_SPEED, low=1e-3, doc="cosine-magnitude: the human's "
+                           "full-scale motion norm, m/s (the paper's 0.2 m/s teleoperation cap)"))
+register_param(MethodParam("tau", DEFAULT_TAU, high=10.0, doc="cosine-smoothed: the low-pass time constant on "
+                           "alpha, s (default about a reaction time, a choice; 0 = cosine)"))
+register_param(MethodParam("k_c", DEFAULT_K_C, doc="chunk-agreement: sigmoid steepness on the chunks' agreement "
+                           "(default the paper's cosine k, a choice)"))
+register_param(MethodParam("c0", DEFAULT_C0, low=-1.0, high=1.0, doc="chunk-agreement: the agreement at which "
+                           "alpha = 0.5 (default 0, the paper's sigmoid(k cos), a choice)"))
+register_method("cosine-magnitude", cosine_magnitude, ("k", "magnitude_gain", "full_scale"),
+                description="alpha = sigmoid(k cos - magnitude_gain |a_human| / full_scale) while active")
+register_method("cosine-smoothed", cosine_smoothed, ("k", "tau"), uses_context=True,
+                description="cosine's alpha through a first-order low-pass with time constant tau")
+register_method("chunk-agreement", chunk_agreement_rule, ("k_c", "c0"), uses_context=True,
+                description="alpha = sigmoid(k_c (c - c0)) while active, c = the policy's chunk agreement")
 
 
 @struct.dataclass
@@ -245,13 +348,16 @@ def method_flags(method: Method) -> tuple[jax.Array, jax.Array]:
     return ignores, forces
 
 
-def arbitrate(method: Method, a_policy: jax.Array, a_human: jax.Array):
-    """Apply ``method`` (scalar leaves) to one pair of actions shaped ``(7,)``.
+def arbitrate(method: Method, a_policy: jax.Array, a_human: jax.Array, context: ArbitrationContext | None = None):
+    """Apply ``method`` (scalar leaves) to one pair of actions shaped ``(7,)``; ``context`` (default:
+    :meth:`ArbitrationContext.start`) goes to the rules that use one.
 
     Every branch is cheap, so all are computed and one is selected: under vmap this avoids
     ``lax.switch`` turning into a select anyway, and keeps one program for the whole grid.
     """
-    outs = [d.rule(a_policy, a_human, **{p: method.params[p] for p in d.params})
+    context = ArbitrationContext.start() if context is None else context
+    outs = [d.rule(a_policy, a_human, **({"context": context} if d.uses_context else {}),
+                   **{p: method.params[p] for p in d.params})
             for d in (METHODS.get(n) for n in METHODS.names())]
     a_exec = jnp.stack([o[0] for o in outs])[method.kind]
     alpha = jnp.stack([o[1] for o in outs])[method.kind]

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from saps_mjx.arbitration import ACTIVITY_PARAM, Method, arbitrate, human_active, method_flags
+from saps_mjx.arbitration import ACTIVITY_PARAM, ArbitrationContext, Method, arbitrate, human_active, method_flags
 from saps_mjx.geometry import clip_norm, quat_integrate
 from scenes.base import Obs, TaskState, task_init, task_update
 
@@ -59,6 +59,7 @@ class EpisodeState:
     tcp_target: jax.Array
     quat_target: jax.Array
     last_action: jax.Array  # (7,) the action executed at the previous step (what a watching human sees)
+    last_alpha: jax.Array   # the previous step's alpha (what a stateful arbitration rule filters)
     policy: object
     operator: object
     task: TaskState
@@ -106,7 +107,8 @@ class Controller:
         k_pol, k_op = jax.random.split(jax.random.fold_in(spec.key, 1))
         tcp_target, quat_target = self.scene.start_target()
         return EpisodeState(t=jnp.int32(0), tcp_target=tcp_target, quat_target=quat_target,
-                            last_action=jnp.zeros(7), policy=self.policy.init(spec.policy, k_pol, obs, spec.variant),
+                            last_action=jnp.zeros(7), last_alpha=jnp.float32(1.0),
+                            policy=self.policy.init(spec.policy, k_pol, obs, spec.variant),
                             operator=self.operator.init(spec.operator, k_op, obs, spec.variant),
                             task=task_init(self.scene, spec.variant, obs), metrics=Metrics.start(obs.tcp_pos))
 
@@ -125,7 +127,9 @@ class Controller:
         op_state, a_human = self.operator.act(op_params, state.operator, obs, a_policy, k_op, spec.variant, stage,
                                               state.last_action)
         a_human = jnp.where(ignores_human, 0.0, a_human)  # e.g. policy-only: no human in the loop
-        a_exec, alpha = arbitrate(spec.method, a_policy, a_human)
+        context = ArbitrationContext(alpha=state.last_alpha, agreement=self.policy.agreement(pol_state),
+                                     dt=jnp.float32(scene.ctrl_dt))
+        a_exec, alpha = arbitrate(spec.method, a_policy, a_human, context)
 
         live = ~metrics.done
         a_exec = jnp.where(live, a_exec, 0.0)  # a finished episode holds still, gripper open
@@ -141,7 +145,7 @@ class Controller:
         quat_target = quat_integrate(state.quat_target, a_exec[3:6], dt)
         command = scene.command(tcp_target, quat_target, a_exec[6])
         new = EpisodeState(t=state.t + 1, tcp_target=tcp_target, quat_target=quat_target, last_action=a_exec,
-                           policy=pol_state, operator=op_state, task=task, metrics=metrics)
+                           last_alpha=alpha, policy=pol_state, operator=op_state, task=task, metrics=metrics)
         return new, command
 
     def finish(self, spec: EpisodeSpec, state: EpisodeState, sensordata: jax.Array) -> dict:

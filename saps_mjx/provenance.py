@@ -7,6 +7,8 @@ the SAPS paper, and the paper's reported results (``saps_mjx/data/*.toml``).
 - :func:`paper_values`: every reported number as a :class:`PaperValue`, with its role: an *input* a
   user measures without a shared-autonomy study (policy alone, a teleoperation pilot) or an
   *outcome* saps-mjx must predict and never fit.
+- :func:`policy_assumptions`: the policy stand-in's declared assumptions (its speed, steerability,
+  confidence, ...: the fields of its parameters that say their source) with the values a run uses;
 - :func:`provenance`: every constant a run uses that came from the paper (or is a choice made beside
   it) as :class:`Provenance` entries (name, value, kind, source, what), for report.md and manifest.json.
 
@@ -241,13 +243,39 @@ def paper_setup(name: str, path: str | pathlib.Path | None = None):
     return copy.deepcopy(setup[name]["value"])
 
 
+# ---- the policy stand-in's assumptions ---------------------------------------------------------
+def policy_assumptions(policy: str, policy_params: dict | None = None) -> list[Provenance]:
+    """``policy.NAME.FIELD`` for every parameter of the named policy that declares its source
+    (``saps_mjx.policies.base.param``), at the value a run with ``policy_params`` uses; a value the
+    study set says so. An unregistered policy (e.g. a user's, not imported) has none."""
+    from saps_mjx.policies import POLICIES, policy_params as resolve  # policies import scenes, which import this
+
+    if policy not in POLICIES:
+        return []
+    given = dict(policy_params or {})
+    params = resolve(policy, **given)
+    out = []
+    for field in dataclasses.fields(params):
+        meta = field.metadata
+        if not meta.get("source"):
+            continue
+        value = getattr(params, field.name)
+        source = meta["source"] if field.name not in given else \
+            f"set by the study's policy_params (default {field.default:g}: {meta['source']})"
+        out.append(Provenance(f"policy.{policy}.{field.name}", value, meta["kind"], source, meta["what"]))
+    return out
+
+
 # ---- provenance --------------------------------------------------------------------------------
-def provenance(scene: str | None = None, *, standin_path: str | pathlib.Path | None = None,
+def provenance(scene: str | None = None, *, policy: str | None = None, policy_params: dict | None = None,
+               standin_path: str | pathlib.Path | None = None,
                paper_path: str | pathlib.Path | None = None) -> list[Provenance]:
-    """The paper's setup values a run copies (kind ``paper-setup``) and the stand-in's constants
-    (``calibrated-policy-only`` or ``choice``); ``scene`` given: only those that apply to it."""
+    """The paper's setup values a run copies (kind ``paper-setup``), the stand-in's constants
+    (``calibrated-policy-only`` or ``choice``); ``scene`` given: only those that apply to it), and with
+    ``policy`` its declared assumptions at the values ``policy_params`` give (:func:`policy_assumptions`)."""
     setup = _paper(pathlib.Path(paper_path or PAPER_FILE))["setup"]
     out = [Provenance(f"setup.{name}", copy.deepcopy(e["value"]), "paper-setup", e["source"], e["what"])
            for name, e in setup.items() if scene is None or scene in e.get("scenes", [scene])]
     standin = _standin(pathlib.Path(standin_path or STANDIN_FILE))[1]
-    return out + [e for e in standin if scene is None or e.name.split(".")[0] == scene]
+    assumptions = policy_assumptions(policy, policy_params) if policy else []
+    return out + [e for e in standin if scene is None or e.name.split(".")[0] == scene] + assumptions

@@ -8,7 +8,9 @@ A policy is built for one scene (``Policy(scene)``) and runs inside the jitted c
 
 ``Params`` is a pytree dataclass (sweeps vmap it; fields marked ``pytree_node=False`` are static);
 ``name`` is the registry name. Every shipped policy emits action chunks, as pi0.5 does: it predicts a
-chunk of actions open-loop, executes the first ``exec_steps`` and predicts again.
+chunk of actions open-loop, executes the first ``exec_steps`` and predicts again. At each replan it
+records how well the new chunk agrees with what the old one still planned (:func:`chunk_agreement`),
+the policy's own confidence that the ``chunk-agreement`` arbitration rule reads.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from saps_mjx.arbitration import MOTION, vector_cosine
+from saps_mjx.provenance import STANDIN_KINDS
 from scenes.base import Obs
 
 
@@ -54,10 +58,27 @@ class Allowed:
             and value <= self.high
 
 
-def param(default, allowed: Allowed, *, static: bool = False):
+def param(default, allowed: Allowed, *, static: bool = False, what: str = "", kind: str = "choice",
+          source: str = ""):
     """A policy parameter declared once: its default and what it may be (``static``: not a pytree
-    leaf, e.g. a length that fixes an array shape)."""
-    return struct.field(pytree_node=not static, default=default, metadata={"allowed": allowed})
+    leaf, e.g. a length that fixes an array shape). An assumption of the stand-in also says ``what``
+    it is and where its default comes from (``kind``: ``choice`` or ``calibrated-policy-only``, and
+    ``source``); every report's provenance section lists those (:mod:`saps_mjx.provenance`)."""
+    if kind not in STANDIN_KINDS:
+        raise ValueError(f"param kind: must be one of {', '.join(STANDIN_KINDS)}, got {kind!r}")
+    return struct.field(pytree_node=not static, default=default,
+                        metadata={"allowed": allowed, "what": what, "kind": kind, "source": source})
+
+
+def chunk_agreement(old_chunk: jax.Array, index, new_chunk: jax.Array) -> jax.Array:
+    """How well a new chunk agrees with the old one over their overlapping steps: the cosine between
+    the new chunk's motion and the old chunk's not-yet-executed motion (its actions from ``index``
+    on), step for step, flattened; in [-1, 1], and 0 (no evidence) without overlap or motion."""
+    steps = index + jnp.arange(new_chunk.shape[0])
+    overlap = (steps < old_chunk.shape[0])[:, None]
+    old = jnp.where(overlap, old_chunk[jnp.minimum(steps, old_chunk.shape[0] - 1), MOTION], 0.0)
+    new = jnp.where(overlap, new_chunk[:, MOTION], 0.0)
+    return vector_cosine(old.ravel(), new.ravel())
 
 
 def check_params(params_cls, values: dict, where: str = "policy") -> dict:
@@ -100,13 +121,18 @@ class Policy(abc.ABC):
     def act(self, params, state, obs: Obs, key: jax.Array, variant: dict, stage):
         """``(state, a_policy)`` for this control step."""
 
+    def agreement(self, state) -> jax.Array:
+        """The policy's latest self-agreement in [-1, 1] (0: no evidence, e.g. a policy without chunks)."""
+        return jnp.float32(0.0)
+
 
 class ChunkPolicy(Policy):
     """A policy that predicts action chunks: replans every ``params.exec_steps`` steps, or at once when
     the task reaches a new stage, and otherwise executes the next action of its chunk.
 
-    Its state carries ``chunk`` (chunk_len, 7), ``index`` (the next action to execute) and the stage it
-    planned for (:meth:`planned_stage`); ``init`` sets ``index = exec_steps`` so the first step plans.
+    Its state carries ``chunk`` (chunk_len, 7), ``index`` (the next action to execute), the stage it
+    planned for (:meth:`planned_stage`) and ``agreement`` (:func:`chunk_agreement` at the last replan,
+    0 before the first); ``init`` sets ``index = exec_steps`` so the first step plans.
     """
 
     @abc.abstractmethod
@@ -124,8 +150,16 @@ class ChunkPolicy(Policy):
     def planned_stage(self, state) -> jax.Array:
         return state.stage
 
+    def agreement(self, state) -> jax.Array:
+        return state.agreement
+
+    def replan(self, params, state, obs: Obs, key: jax.Array, variant: dict, stage):
+        """:meth:`plan`, recording the new chunk's agreement with the old one's remaining steps."""
+        new = self.plan(params, state, obs, key, variant, stage)
+        return new.replace(agreement=chunk_agreement(state.chunk, state.index, new.chunk))
+
     def act(self, params, state, obs: Obs, key: jax.Array, variant: dict, stage):
         # A new stage is a new instruction: replan at once rather than finish the old chunk.
         replan = (state.index >= params.exec_steps) | (self.planned_stage(state) != stage)
-        state = jax.lax.cond(replan, lambda s: self.plan(params, s, obs, key, variant, stage), lambda s: s, state)
+        state = jax.lax.cond(replan, lambda s: self.replan(params, s, obs, key, variant, stage), lambda s: s, state)
         return state.replace(index=state.index + 1), state.chunk[state.index]

@@ -52,7 +52,9 @@ class ChunkMLP(nn.Module):
 @struct.dataclass
 class LearnedPolicyParams:
     # At most the chunk length of the weights (or of a user's function), checked when the policy is built.
-    exec_steps: int = param(5, Allowed(1, 10_000, integer=True), static=True)
+    exec_steps: int = param(5, Allowed(1, 10_000, integer=True), static=True,
+                            what="actions executed of each predicted chunk before replanning",
+                            source="a choice: half the chunk, as pi0.5 executes part of each chunk")
 
 
 @struct.dataclass
@@ -60,15 +62,17 @@ class LearnedState:
     chunk: jax.Array
     index: jax.Array
     stage: jax.Array
+    agreement: jax.Array  # the last replan's chunk agreement (saps_mjx.policies.base.chunk_agreement)
 
     @classmethod
     def start(cls, chunk_len: int, exec_steps: int) -> "LearnedState":
         """An empty chunk whose index says "replan now"."""
-        return cls(chunk=jnp.zeros((chunk_len, 7)), index=jnp.int32(exec_steps), stage=jnp.int32(0))
+        return cls(chunk=jnp.zeros((chunk_len, 7)), index=jnp.int32(exec_steps), stage=jnp.int32(0),
+                   agreement=jnp.float32(0.0))
 
-    @classmethod
-    def planned(cls, chunk: jax.Array, stage) -> "LearnedState":
-        return cls(chunk=chunk, index=jnp.int32(0), stage=jnp.asarray(stage, jnp.int32))
+    def planned(self, chunk: jax.Array, stage) -> "LearnedState":
+        """This state with a new chunk for ``stage`` (its agreement is set by ``ChunkPolicy.replan``)."""
+        return self.replace(chunk=chunk, index=jnp.int32(0), stage=jnp.asarray(stage, jnp.int32))
 
 
 class LearnedPolicy(ChunkPolicy):
@@ -100,7 +104,7 @@ class LearnedPolicy(ChunkPolicy):
 
     def plan(self, params: LearnedPolicyParams, state: LearnedState, obs: Obs, key, variant: dict,
              stage) -> LearnedState:
-        return LearnedState.planned(self.predict(obs, stage_row(variant["task"], stage)), stage)
+        return state.planned(self.predict(obs, stage_row(variant["task"], stage)), stage)
 
 
 # ---------------------------------------------------------------- weights on disk

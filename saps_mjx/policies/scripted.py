@@ -18,6 +18,11 @@ operator's cap (0.2 m/s), as a keyboard or stick at full deflection outruns a ca
 LIBERO's normalised action space; with a faster policy, an equal blend (alpha = 0.5) can never
 overpower a confidently wrong policy, which is what an earlier version of this stand-in showed.
 Setting ``near_sight_m = rebind_m = 0`` and ``speed = 0.3`` gives that unsteerable policy back.
+Its confidence is a parameter too: by default it is confidently wrong (its successive chunks agree
+however wrong they are); ``replan_spread_per_m > 0`` redraws part of its belief error at every replan,
+more the farther objects moved from training, so its chunks disagree out of distribution (what the
+``chunk-agreement`` arbitration rule reads). Every field of :class:`ScriptedPolicyParams` says what it
+is and where its default comes from, and every report lists them.
 
 It emits action chunks (:class:`saps_mjx.policies.base.ChunkPolicy`): every ``exec_steps``
 control steps it predicts ``chunk_len`` actions open-loop from its current belief and executes the
@@ -37,22 +42,47 @@ from scenes.base import Obs, Phase, stage_row
 
 @struct.dataclass
 class ScriptedPolicyParams:
-    """Defaults give roughly 90% success at the nominal position falling to ~20-30% at 0.29 m."""
+    """Defaults give roughly 90% success at the nominal position falling to ~20-30% at 0.29 m.
 
-    # max belief pull toward the memorised position, per metre of offset
-    pull_per_m: float = param(2.0, Allowed(0))
-    retry_correction: float = param(0.7, Allowed(0, 1))  # after each failed grasp the pull is multiplied by this
-    belief_noise_m: float = param(0.003, Allowed(0))     # per-episode Gaussian belief error, m (each axis)
-    # wrist camera: belief exact within half of this of an object, fading out to it
-    near_sight_m: float = param(0.06, Allowed(0))
-    # a confused policy brought this close to the instructed object or target takes it
-    rebind_m: float = param(0.04, Allowed(0))
-    # m/s cap of the commanded tcp velocity (below the operator's 0.2: see docs)
-    speed: float = param(0.15, Allowed(0, low_open=True))
-    gain: float = param(5.0, Allowed(0, low_open=True))  # 1/s proportional gain toward the subgoal
+    Each field is an assumption of the stand-in with its source; every report lists them
+    (saps_mjx.provenance). Brittleness: ``pull_per_m``, ``retry_correction``, ``belief_noise_m``;
+    steerability: ``near_sight_m``, ``rebind_m``; speed relative to the operator: ``speed``;
+    confidence: ``replan_spread_per_m``.
+    """
+
+    pull_per_m: float = param(
+        2.0, Allowed(0), what="max belief pull toward the memorised position, per metre of offset",
+        source="a choice, set with the policy alone: ~90% success at the nominal box, ~20-30% at 0.29 m")
+    retry_correction: float = param(
+        0.7, Allowed(0, 1), what="after each failed grasp the belief pull is multiplied by this",
+        source="a choice: a VLA half-recovers after a failed grasp (1 = never learns; the human studies use 1)")
+    belief_noise_m: float = param(
+        0.003, Allowed(0), what="per-episode Gaussian belief error, m (each horizontal axis)",
+        source="a choice: a few mm, below a grasp's tolerance")
+    near_sight_m: float = param(
+        0.06, Allowed(0), what="wrist camera: the belief is exact within half of this of an object, fading out "
+                               "to it, m",
+        source="a choice (steerability): added after a stand-in without it could not be steered; 0 = unsteerable")
+    rebind_m: float = param(
+        0.04, Allowed(0), what="a confused policy brought this close to the instructed object or target takes it, m",
+        source="a choice (steerability): VLAs act on what is under the gripper; 0 = never rebinds")
+    speed: float = param(
+        0.15, Allowed(0, low_open=True), what="m/s cap of the commanded tcp velocity (0.75 x the operator's 0.2)",
+        source="a choice: below the operator's cap, as a stick at full deflection outruns a cautious VLA; at "
+               "0.3 an equal blend can never overpower a confidently wrong policy")
+    # Static: a traced 0 would still change XLA's fused arithmetic in the last bit (libero-pro's paths).
+    replan_spread_per_m: float = param(
+        0.0, Allowed(0), static=True, what="confidence: std of a fresh belief error at each replan, per metre the object "
+                              "moved from training (its successive chunks then disagree out of distribution)",
+        source="a choice: 0, confidently wrong (its chunks agree with each other however wrong it is)")
+    gain: float = param(5.0, Allowed(0, low_open=True), what="1/s proportional gain toward the subgoal",
+                        source="a choice: reaches the speed cap beyond 3 cm from the subgoal")
     # Chunks are unrolled when compiled: 100 steps (5 s at 20 Hz) bounds the program size (a choice).
-    chunk_len: int = param(10, Allowed(1, 100, integer=True), static=True)
-    exec_steps: int = param(5, Allowed(1, 100, integer=True), static=True)  # and <= chunk_len
+    chunk_len: int = param(10, Allowed(1, 100, integer=True), static=True,
+                           what="actions per predicted chunk", source="a choice: 0.5 s at 20 Hz")
+    exec_steps: int = param(5, Allowed(1, 100, integer=True), static=True,  # and <= chunk_len
+                            what="actions executed of each chunk before replanning",
+                            source="a choice: half the chunk, as pi0.5 executes part of each chunk")
 
 
 @struct.dataclass
@@ -64,6 +94,7 @@ class ChunkState:
     noise: jax.Array       # (n_objects, 3) this episode's belief error
     confused: jax.Array    # this episode it follows the training-time task
     failures_seen: jax.Array
+    agreement: jax.Array   # the last replan's chunk agreement (saps_mjx.policies.base.chunk_agreement)
 
 
 class ScriptedPolicy(ChunkPolicy):
@@ -80,18 +111,23 @@ class ScriptedPolicy(ChunkPolicy):
         confused = jax.random.uniform(k_conf) < variant["confusion"]
         return ChunkState(chunk=jnp.zeros((params.chunk_len, 7)), index=jnp.int32(params.exec_steps),
                           phase=Phase.start(steps_per_call=params.exec_steps), pull=pull, noise=noise, confused=confused,
-                          failures_seen=jnp.int32(0))
+                          failures_seen=jnp.int32(0), agreement=jnp.float32(0.0))
 
-    def belief(self, state: ChunkState, obs: Obs, train_objects: jax.Array, near_sight_m=0.0) -> jax.Array:
+    def belief(self, state: ChunkState, obs: Obs, train_objects: jax.Array, near_sight_m=0.0,
+               spread_per_m=0.0, key=None) -> jax.Array:
         """Believed object positions: each pulled toward its training spot, more the farther it is,
-        and seen as it is once the gripper is within ``near_sight_m`` of it (the wrist camera)."""
+        off by a fresh error of std ``spread_per_m`` x that distance (drawn from ``key``), and seen as
+        it is once the gripper is within ``near_sight_m`` of it (the wrist camera)."""
         offset = (obs.objects - train_objects).at[:, 2].set(0.0)
         distance = jnp.linalg.norm(offset, axis=-1, keepdims=True)
         frac = jnp.clip(state.pull * distance, 0.0, 1.0)
         gap = jnp.linalg.norm((obs.objects - obs.tcp_pos)[:, :2], axis=-1, keepdims=True)
         half = jnp.maximum(near_sight_m, 1e-6) / 2
         sight = jnp.where(near_sight_m > 0, jnp.clip(gap / half - 1.0, 0.0, 1.0), 1.0)
-        return obs.objects - frac * sight * offset + state.noise * sight
+        error = state.noise
+        if spread_per_m > 0:  # a static choice (see ScriptedPolicyParams.replan_spread_per_m)
+            error = error + spread_per_m * distance * jax.random.normal(key, offset.shape) * jnp.array([1.0, 1.0, 0.0])
+        return obs.objects - frac * sight * offset + error * sight
 
     def steered(self, params, state: ChunkState, obs: Obs, variant: dict, stage):
         """A confused policy that finds itself at the instructed object, or carrying over the
@@ -118,8 +154,9 @@ class ScriptedPolicy(ChunkPolicy):
              stage) -> ChunkState:
         """Predict a new chunk: open-loop saturated-P motion toward the current subgoal."""
         state = state.replace(confused=self.steered(params, state, obs, variant, stage))
-        phase, target, grip = self.scene.expert(state.phase.follow(stage), obs,
-                                                self.belief(state, obs, variant["train_objects"], params.near_sight_m),
+        belief = self.belief(state, obs, variant["train_objects"], params.near_sight_m,
+                             params.replan_spread_per_m, key)
+        phase, target, grip = self.scene.expert(state.phase.follow(stage), obs, belief,
                                                 self.task_row(state, variant, stage))
         failed_again = phase.failures > state.failures_seen
         pull = jnp.where(failed_again, state.pull * params.retry_correction, state.pull)

@@ -26,7 +26,7 @@ class FunctionPolicy(ChunkPolicy):
     def plan(self, params: LearnedPolicyParams, state: LearnedState, obs: Obs, key, variant: dict,
              stage) -> LearnedState:
         x = features(obs, stage_row(variant["task"], stage))
-        return LearnedState.planned(self.fn(x, key).reshape(self.chunk_len, 7), stage)
+        return state.planned(self.fn(x, key).reshape(self.chunk_len, 7), stage)
 
 
 def function_policy(name: str, fn, chunk_len: int = 10) -> type[FunctionPolicy]:

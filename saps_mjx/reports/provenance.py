@@ -81,7 +81,7 @@ def provenance_markdown(manifest: dict) -> str:
     config = manifest.get("config") or {}
     scene = config.get("scene") or manifest.get("scene")
     inputs = _method_rows(config) + _agent_rows(config) + [
-        [e.name, _value(e.value), KINDS[e.kind], e.source] for e in (provenance(scene) if scene else [])]
+        [e.name, _value(e.value), KINDS[e.kind], e.source] for e in (provenance(scene, policy=config.get("policy", "scripted"), policy_params=config.get("policy_params")) if scene else [])]
     names = list(dict.fromkeys(m["name"] for m in config.get("methods", [])))
     roles = [[name, _role(name)] for name in names]
     return "\n\n".join([
@@ -96,7 +96,7 @@ def provenance_markdown(manifest: dict) -> str:
 def provenance_record(config: dict) -> dict:
     """The same for manifest.json: the inputs with kind and source, and each method's role."""
     scene = config.get("scene")
-    return {"inputs": [e.__dict__ | {"kind_meaning": KINDS[e.kind]} for e in (provenance(scene) if scene else [])],
+    return {"inputs": [e.__dict__ | {"kind_meaning": KINDS[e.kind]} for e in (provenance(scene, policy=config.get("policy", "scripted"), policy_params=config.get("policy_params")) if scene else [])],
             "policy": {"name": config.get("policy"), "params": config.get("policy_params") or {}},
             "operator": {"name": config.get("operator"), "population": config.get("population"),
                          "params": config.get("operator_params") or {}},
