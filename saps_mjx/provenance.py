@@ -259,6 +259,9 @@ def policy_assumptions(policy: str, policy_params: dict | None = None) -> list[P
         meta = field.metadata
         if not meta.get("source"):
             continue
+        if meta["kind"] not in STANDIN_KINDS:  # declared in saps_mjx.policies.base.param
+            raise ValueError(f"policy.{policy}.{field.name}: kind must be one of {', '.join(STANDIN_KINDS)}, "
+                             f"got {meta['kind']!r}")
         value = getattr(params, field.name)
         source = meta["source"] if field.name not in given else \
             f"set by the study's policy_params (default {field.default:g}: {meta['source']})"
