@@ -342,18 +342,25 @@ def parse_config(config: dict, source: str = "", sha256: str = "") -> Calibratio
                              backend, source, sha256)
 
 
-def load_config(path, **overrides) -> CalibrationConfig:
-    """Read a calibration TOML; ``overrides`` replace its top-level fields (e.g. from the command line)."""
+def read_toml(path, what: str, overrides: dict) -> tuple[dict, str]:
+    """A ``what`` config file's table, with ``overrides`` (those not None) replacing its top-level fields,
+    and the file's sha256; a missing or malformed file is a one-line error."""
     path = pathlib.Path(path)
     if not path.is_file():
-        raise ValueError(f"calibration config {path}: no such file")
+        raise ValueError(f"{what} config {path}: no such file")
     raw = path.read_bytes()
     try:
         config = tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"calibration config {path}: not valid TOML ({exc})") from None
+        raise ValueError(f"{what} config {path}: not valid TOML ({exc})") from None
     config.update({k: v for k, v in overrides.items() if v is not None})
-    return parse_config(config, str(path), hashlib.sha256(raw).hexdigest())
+    return config, hashlib.sha256(raw).hexdigest()
+
+
+def load_config(path, **overrides) -> CalibrationConfig:
+    """Read a calibration TOML; ``overrides`` replace its top-level fields (e.g. from the command line)."""
+    config, sha256 = read_toml(path, "calibration", overrides)
+    return parse_config(config, str(path), sha256)
 
 
 # ---------------------------------------------------------------- applying values
@@ -467,11 +474,8 @@ def _denormalise(p: FreeParameter, u: float) -> float:
 def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: None) -> dict:
     """Fit ``config``'s parameters to its targets; returns the calibration record (see :func:`write`)."""
     import cma
-    import jax
-    import jax.numpy as jnp
 
-    from saps_mjx.evaluate import GridRoller
-    from saps_mjx.grid import build_cells
+    from saps_mjx.candidates import CandidateRoller
     from saps_mjx.rollout import set_up
 
     t0 = time.perf_counter()
@@ -499,36 +503,15 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
             # maxstd far above the unit box: pycma 4.5 fails clipping a 1-D step to a tighter one
             "maxstd": 10.0, "verbose": -9}))
     per_generation = sum(config.population_size * len(b.variants) * len(b.methods) for b in blocks) * study.episodes
-    batch = int(config.batch_size or setup.backend.default_batch_size())
-    calls = -(-per_generation // batch)
-    compiled = -(-per_generation // calls)  # equal calls, so little of the last one is padding
-    devices = setup.backend.n_devices
-    compiled = -(-compiled // devices) * devices  # every device steps the same number
-    grid = None
+    roller = CandidateRoller(setup, study, per_generation, config.batch_size, log)
     best = [{"loss": math.inf} for _ in blocks]
     curve, episodes = [], 0
     for g in range(config.generations):
         asked = [es.ask() for es in strategies]
-        cells_list, metas, owners = [], [], []
-        for bi, (b, xs) in enumerate(zip(blocks, asked)):
-            for ci, u in enumerate(xs):
-                values = [_denormalise(p, x) for p, x in zip(b.params, u)]
-                cells, meta = build_cells(block_study(b, values), setup.scene)
-                cells_list.append(cells)
-                metas.append(meta)
-                owners.append((bi, ci, values))
-        cells = jax.tree.map(lambda *xs: jnp.concatenate(xs), *cells_list)
-        meta = [dict(m, _owner=k) for k, ms in enumerate(metas) for m in ms]
-        if grid is None:
-            grid = GridRoller(setup, cells, meta, study, compiled)
-            log(f"compiled the rollout for {compiled} episodes per call in {grid.compile_s:.1f} s")
-        else:
-            grid.use(cells, meta)
-        rows = grid.rows()
-        episodes += len(rows)
-        by_owner: dict[int, list[dict]] = {}
-        for r in rows:
-            by_owner.setdefault(r["_owner"], []).append(r)
+        owners = [(bi, ci, [_denormalise(p, x) for p, x in zip(b.params, u)])
+                  for bi, (b, xs) in enumerate(zip(blocks, asked)) for ci, u in enumerate(xs)]
+        by_owner = roller.rows([block_study(blocks[bi], values) for bi, _, values in owners])
+        episodes += sum(map(len, by_owner))
         losses = [[math.nan] * len(xs) for xs in asked]
         for k, (bi, ci, values) in enumerate(owners):
             loss, stats = block_loss(blocks[bi], by_owner[k])
@@ -562,7 +545,8 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
                      "fitted_n": by_target[t]["n"]} for t in config.targets],
         "blocks": len(blocks), "loss_curve": curve,
         "cost": {"episodes": episodes, "wall_s": round(time.perf_counter() - t0, 1), "generations": config.generations,
-                 "population_size": config.population_size, "backend": setup.backend.name, "batch_size": compiled},
+                 "population_size": config.population_size, "backend": setup.backend.name,
+                 "batch_size": roller.compiled},
         "versions": versions(), "machine": machine(),
     }
 

@@ -209,6 +209,21 @@ def build_parser() -> Parser:
     w.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
     w.add_argument("--quiet", action="store_true", help="no progress display")
 
+    sc = sub.add_parser("screen", help="a sweep's recommendation by racing its arms (fewer episodes), resumable",
+                        description="Race a sweep config's arms in rounds of episodes on common random numbers, "
+                                    "dropping arms clearly worse than the best or clearly over the intervention "
+                                    "budget (paired tests, Holm per look, Bonferroni over looks); writes "
+                                    "screen.md, screen.json, episodes.csv and manifest.json into --out.")
+    sc.add_argument("config", help="sweep config (TOML), optionally with a [screen] table (rounds, confidence)")
+    sc.add_argument("--out", help="results store (default results/screens/NAME)")
+    sc.add_argument("--backend", default="auto", type=backend_name(), help="auto or a backend name")
+    sc.add_argument("--batch-size", type=int_in(1), help="episodes per device per call (fixed once a store exists)")
+    sc.add_argument("--budget", type=float_in(0.0, 1.0),
+                    help="intervention-rate budget (fraction of steps; default: the config's budget, else 0.3)")
+    sc.add_argument("--compare", metavar="SWEEP_DIR",
+                    help="a finished sweep of the same config: report whether the screen's decision matches it")
+    sc.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
+
     c = sub.add_parser("calibrate", help="fit the policy stand-in and operators to policy-only / teleoperation numbers",
                        description="Fit a config's free parameters (per-variant stand-in constants, policy "
                                    "parameters, operator factors) to its targets by CMA-ES over batched "
@@ -221,6 +236,19 @@ def build_parser() -> Parser:
     c.add_argument("--population-size", type=int_in(2), help="candidates per block and generation")
     c.add_argument("--backend", type=backend_name(), help="auto or a backend name (default: the config's)")
     c.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+
+    se = sub.add_parser("sensitivity", help="Morris or Sobol sensitivity of a study's answers, and the "
+                                            "recommendation's stability",
+                        description="Sample a config's factors (method parameters and nuisance assumptions) with "
+                                    "SALib, run every point as one batch with common random numbers, and write "
+                                    "sensitivity.md, sensitivity.png, sensitivity.json and points.csv into --out.")
+    se.add_argument("config", help="sensitivity config (TOML); built-in ones are in experiments/sensitivity/")
+    se.add_argument("--out", help="output folder (default results/sensitivity/STUDY)")
+    se.add_argument("--episodes", type=int_in(1), help="episodes per cell and point (default: the config's)")
+    se.add_argument("--samples", type=int_in(1),
+                    help="Morris trajectories or Sobol base samples (default: the config's)")
+    se.add_argument("--backend", type=backend_name(), help="auto or a backend name (default: the config's)")
+    se.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
 
     va = sub.add_parser("validate", help="calibrate on cheap inputs, predict, and check the paper's claims",
                         description="The protocol of README's 'How far to trust a prediction': calibrate on "

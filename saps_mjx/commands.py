@@ -155,11 +155,29 @@ def listing() -> list[tuple[str, list[str]]]:
             ("validations (saps-mjx validate STUDY)", [f"{name}: {len(claims())} claims of the paper, calibrated by "
                                                        f"experiments/calibrations/{name}.toml"
                                                        for name, claims in CLAIMS.items()]),
+            *config_files(),
             ("methods", methods), ("method parameters", params),
             ("operators", list(OPERATORS)),
             ("operator blocks", [f"{kind}: {', '.join(names)}" for kind, names in operator_blocks().items()]),
             ("populations", list(POPULATIONS)),
             ("policies", list(POLICIES)), ("backends", list(BACKENDS))]
+
+
+CONFIG_FOLDERS = (("sweep configs (saps-mjx sweep|screen FILE)", "sweeps"),
+                  ("sensitivity configs (saps-mjx sensitivity FILE)", "sensitivity"))
+
+
+def config_files() -> list[tuple[str, list[str]]]:
+    """The built-in sweep (also ``screen``) and sensitivity configs, each with its description."""
+    import tomllib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    sections = []
+    for section, folder in CONFIG_FOLDERS:
+        paths = sorted((root / "experiments" / folder).glob("*.toml"))
+        sections.append((section, [f"{p.relative_to(root)}: {tomllib.loads(p.read_text()).get('description', '')}"
+                                   for p in paths]))
+    return sections
 
 
 def cmd_list(args, argv) -> int:
@@ -251,12 +269,19 @@ def cmd_render(args, argv) -> int:
     return 0
 
 
-def cmd_sweep(args, argv) -> int:
+def sweep_config(args):
+    """A sweep config file's table, its study (with ``--calibration``) and the budget (``--budget`` first)."""
     from saps_mjx import sweep
 
     config, study = sweep.load(args.config)
-    study = with_calibration(study, args.calibration)
     budget = args.budget if args.budget is not None else config.get("budget", 0.3)
+    return config, with_calibration(study, args.calibration), budget
+
+
+def cmd_sweep(args, argv) -> int:
+    from saps_mjx import sweep
+
+    config, study, budget = sweep_config(args)
     if args.num_processes > 1 or args.coordinator:
         if not args.coordinator or args.process_id >= args.num_processes:
             raise CLIError("--coordinator/--num-processes/--process-id: give all three, with process-id < num-processes")
@@ -289,6 +314,42 @@ def cmd_sweep(args, argv) -> int:
     result = sweep.finish(out, record, budget)
     print_recommendation(err, result["recommendation"])
     print(f"sweep complete: {result['episodes']} episodes; report {out / 'report.md'}")
+    return 0
+
+
+def cmd_screen(args, argv) -> int:
+    from saps_mjx import screen
+    from saps_mjx.evaluate import read_episodes
+    from saps_mjx.files import check_writable_dir
+
+    config, study, budget = sweep_config(args)
+    plan = screen.parse(config, study, budget)
+    full = None
+    if args.compare:
+        full_csv = pathlib.Path(args.compare) / "episodes.csv"
+        if not full_csv.is_file():
+            raise CLIError(f"--compare: {args.compare} holds no episodes.csv (a finished sweep of this config)")
+        full = read_episodes(full_csv)
+    out = check_writable_dir(args.out or os.path.join("results", "screens", study.name))
+    err = console(stderr=True)
+    err.print(f"[bold]screen {study.name}[/]: {len(study.methods)} arms on scene {study.scene!r}, rounds to "
+              f"{', '.join(map(str, plan.rounds))} episodes per cell -> {out}")
+    runner = screen.Screen(plan, out, backend=args.backend, batch_size=args.batch_size, log=err.print)
+    try:
+        result = runner.run()
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; the finished cells are kept in {out}: run the same command again to resume",
+              file=sys.stderr)
+        return 130
+    record = {"study": study.name, "scene": study.scene, "budget": budget, "schedule": list(plan.rounds),
+              "confidence": plan.confidence, **result}
+    if full is not None:
+        record["comparison"] = screen.compare_with_sweep(result, runner.rows, full, budget, plan.confidence)
+    paths = screen.write(out, record, runner.rows, manifest(study, argv, config=config, budget=budget,
+                                                            backend=runner.backend, batch_size=runner.batch))
+    print_recommendation(err, result["recommendation"])
+    print(f"screen complete: {result['episodes_spent']} of {result['episodes_full_grid']} episodes of the full grid; "
+          f"report {paths['report']}")
     return 0
 
 
@@ -400,6 +461,31 @@ def cmd_calibrate(args, argv) -> int:
     return 0
 
 
+def cmd_sensitivity(args, argv) -> int:
+    from saps_mjx import sensitivity
+    from saps_mjx.files import check_writable_dir
+
+    config = sensitivity.load_config(args.config, episodes=args.episodes, samples=args.samples, backend=args.backend,
+                                     batch_size=args.batch_size)
+    out = check_writable_dir(args.out or os.path.join("results", "sensitivity", config.study.name))
+    err = console(stderr=True)
+    err.print(f"[bold]sensitivity of {config.study.name}[/]: {len(config.factors)} factors, {config.design} design "
+              f"-> {out}")
+    record = sensitivity.sensitivity(config, log=err.print)
+    paths = sensitivity.write(out, record, manifest(config.study, argv, config_file=config.source,
+                                                    config_sha256=config.sha256, **record["cost"]))
+    for output in record["outputs"]:
+        err.print(f"  {output}: " + "; ".join(f"{m}: {', '.join(sensitivity.mattering(record, m, output)) or 'none'}"
+                                              for m in record["methods"]))
+    st = record["stability"]
+    if st:
+        err.print(f"  recommendation {st['recommended']}: within the indistinguishable set at {st['held']} of "
+                  f"{st['n']} nuisance points")
+    print(f"wrote {paths['report']} and {paths['plot']} ({record['cost']['episodes']} episodes in "
+          f"{record['cost']['wall_s']:.0f} s)")
+    return 0
+
+
 def cmd_validate(args, argv) -> int:
     from experiments import get_study
     from experiments.claims import CALIBRATIONS, CLAIMS
@@ -450,4 +536,5 @@ def cmd_validate(args, argv) -> int:
 
 COMMANDS = {"run": cmd_run, "list": cmd_list, "bench": cmd_bench, "render": cmd_render, "sweep": cmd_sweep,
             "report": cmd_report, "train-policy": cmd_train_policy,
-            "calibrate": cmd_calibrate, "validate": cmd_validate}
+            "calibrate": cmd_calibrate, "validate": cmd_validate, "sensitivity": cmd_sensitivity,
+            "screen": cmd_screen}

@@ -58,7 +58,8 @@ from saps_mjx.study import MethodSpec, Study
 SWEEP_JSON = "sweep.json"
 CHUNKS = "chunks"
 TOP_FIELDS = {"name", "scene", "variants", "episodes", "seed", "policy", "policy_params", "operator",
-              "operator_params", "operator_grid", "population", "methods", "description", "budget"}
+              "operator_params", "operator_grid", "population", "methods", "description", "budget",
+              "screen"}  # screen: saps-mjx screen's schedule (saps_mjx.screen), which a sweep ignores
 METHOD_FIELDS = {"name", "interface", "label"}  # besides the method's own parameters (its grid axes)
 
 

@@ -1,0 +1,56 @@
+"""Many candidate studies rolled out as one batch through one compiled program (common random numbers).
+
+``calibrate`` (a CMA-ES generation's candidates) and ``sensitivity`` (a design's sample points) both
+ask: how do these variations of one study do, episode for episode? Each candidate is a
+:class:`~saps_mjx.study.Study` with the base study's seed, episodes and population and cells of the same
+structure (its own policy, operator or method values, variants and methods); their cells are
+concatenated into one grid, so every candidate sees the same episode keys and a candidate's result is
+a deterministic function of its values.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from saps_mjx.study import Study
+
+
+def compiled_size(backend, per_round: int, batch_size: int | None) -> int:
+    """Episodes per call for ``per_round`` episodes: equal calls, so little of the last one is padding,
+    and the same number on every device."""
+    batch = int(batch_size or backend.default_batch_size())
+    calls = -(-per_round // batch)
+    compiled = -(-per_round // calls)
+    devices = backend.n_devices
+    return -(-compiled // devices) * devices
+
+
+class CandidateRoller:
+    """Rolls lists of candidate studies of ``study``'s shape; compiles on the first list."""
+
+    def __init__(self, setup, study: Study, per_round: int, batch_size: int | None = None,
+                 log: Callable[[str], None] = lambda _: None):
+        self.setup, self.study, self.log = setup, study, log
+        self.compiled = compiled_size(setup.backend, per_round, batch_size)
+        self.grid = None
+
+    def rows(self, candidates: list[Study]) -> list[list[dict]]:
+        """One list of result rows per candidate, in the order given."""
+        import jax
+        import jax.numpy as jnp
+
+        from saps_mjx.evaluate import GridRoller
+        from saps_mjx.grid import build_cells
+
+        built = [build_cells(s, self.setup.scene) for s in candidates]
+        cells = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[c for c, _ in built])
+        meta = [dict(m, _owner=k) for k, (_, ms) in enumerate(built) for m in ms]
+        if self.grid is None:
+            self.grid = GridRoller(self.setup, cells, meta, self.study, self.compiled)
+            self.log(f"compiled the rollout for {self.compiled} episodes per call in {self.grid.compile_s:.1f} s")
+        else:
+            self.grid.use(cells, meta)
+        by_owner: list[list[dict]] = [[] for _ in candidates]
+        for row in self.grid.rows():
+            by_owner[row.pop("_owner")].append(row)
+        return by_owner

@@ -1,0 +1,321 @@
+"""Adaptive pre-screening (``saps-mjx screen CONFIG``): a sweep's answer from fewer episodes.
+
+A screen reads a sweep config (the same TOML; an optional ``[screen]`` table sets ``rounds``, the
+cumulative episodes per cell after each round, default doubling from 2 up to the sweep's
+``episodes``, and ``confidence``, default 0.95) and races its arms: round ``r`` runs episodes
+``[rounds[r-1], rounds[r])`` of every variant for the arms still in, on common random numbers (the
+episode keys of the full sweep, so every arm meets the same initial states and operator noise, and on
+the C engine the very episodes the sweep would run). After each round but the last, two kinds of arm
+are dropped:
+
+- **clearly worse** than the current best (the within-budget arm ranked best so far, as the sweep's
+  recommendation ranks): a one-sided exact McNemar test on the paired successes;
+- **clearly over the intervention budget**: a one-sided Wilcoxon signed-rank test of its episodes'
+  intervention rates against the budget.
+
+Multiplicity: at each look, Holm over every test of that look (all arms, both kinds), each look at
+(1 - confidence) / (number of looks) (Bonferroni over looks), so the chance of dropping any arm
+wrongly over the whole screen stays below 1 - confidence. The screen stops when one arm is left or
+after the last round; its decision is the sweep's recommendation
+(:func:`saps_mjx.statistics.recommendation.recommend`) over the remaining arms' episodes.
+
+Resumable like a sweep: each round is a results store of :mod:`saps_mjx.sweep` (``rounds/round_NN``,
+one verified chunk per (variant, arm) cell, written atomically as the cell finishes). A round's arms
+are a pure function of the earlier rounds' stored episodes, so a resumed screen rebuilds the same
+rounds, runs only the cells whose chunks are missing (none lost, none twice) and refuses a store made
+with another config, schedule, backend, batch or versions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+from typing import Any, Callable
+
+import numpy as np
+
+from saps_mjx.study import Study
+
+SCREEN_FIELDS = {"rounds", "confidence"}
+ROUNDS = "rounds"
+
+
+@dataclasses.dataclass(frozen=True)
+class ScreenConfig:
+    study: Study                  # the sweep's grid: every arm, variant and episode of the full sweep
+    budget: float
+    rounds: tuple[int, ...]       # cumulative episodes per cell after each round; the last is study.episodes
+    confidence: float = 0.95
+
+    @property
+    def alpha_per_look(self) -> float:
+        return (1 - self.confidence) / max(len(self.rounds) - 1, 1)
+
+
+def default_rounds(episodes: int) -> tuple[int, ...]:
+    """2, 4, 8, ... episodes per cell, ending at ``episodes`` (a choice: successive halving's doubling)."""
+    out = [2]
+    while out[-1] * 2 < episodes:
+        out.append(out[-1] * 2)
+    return tuple(r for r in out if r < episodes) + (episodes,)
+
+
+def parse(config: dict, study: Study, budget: float) -> ScreenConfig:
+    """The ``[screen]`` table of a sweep config, validated (one-line errors name the field)."""
+    table = config.get("screen", {})
+    if not isinstance(table, dict):
+        raise ValueError("screen: must be a table (rounds, confidence)")
+    for key in table:
+        if key not in SCREEN_FIELDS:
+            raise ValueError(f"screen.{key}: unknown field; allowed: {', '.join(sorted(SCREEN_FIELDS))}")
+    rounds = table.get("rounds", list(default_rounds(study.episodes)))
+    ok = isinstance(rounds, list) and rounds and all(isinstance(r, int) and not isinstance(r, bool) for r in rounds)
+    if not ok or rounds[0] < 1 or any(b <= a for a, b in zip(rounds, rounds[1:])) or rounds[-1] != study.episodes:
+        raise ValueError(f"screen.rounds: must be increasing positive integers ending at the sweep's episodes "
+                         f"({study.episodes}), got {rounds!r}")
+    confidence = table.get("confidence", 0.95)
+    if isinstance(confidence, bool) or not isinstance(confidence, (int, float)) or not 0.5 <= confidence < 1:
+        raise ValueError(f"screen.confidence: must be a number in [0.5, 1), got {confidence!r}")
+    return ScreenConfig(study, float(budget), tuple(rounds), float(confidence))
+
+
+# ---------------------------------------------------------------- the decision after a round
+
+
+def look(rows: list[dict], alive: list[str], config: ScreenConfig) -> list[dict]:
+    """The tests of one look over the arms in ``alive`` (their rows so far): one dict per test with the
+    arm, the kind (worse / over-budget), the p-value, its Holm-adjusted value and whether it drops."""
+    from saps_mjx.statistics.rows import group_rows, index_episodes, success_array
+    from saps_mjx.statistics.significance import holm, mcnemar_exact, wilcoxon_p
+
+    by_arm = group_rows([r for r in rows if r["method"] in alive], lambda r: r["method"])
+    best = current_best(rows, alive, config.budget)
+    tests = []
+    if best is not None:
+        base = index_episodes(by_arm[best], best)
+        for arm in alive:
+            if arm == best:
+                continue
+            index = index_episodes(by_arm[arm], arm)
+            keys = [k for k in index if k in base]
+            sa, sb = success_array(index[k] for k in keys), success_array(base[k] for k in keys)
+            # one-sided: the best succeeds where this arm fails more often than the reverse
+            tests.append({"arm": arm, "kind": "worse", "against": best,
+                          "p": mcnemar_exact(int(np.sum(~sa & sb)), int(np.sum(sa & ~sb)))[1]})
+    for arm in alive:
+        x = np.array([float(r["intervention_rate"]) for r in by_arm[arm]])
+        p, _ = wilcoxon_p(x - config.budget, "greater")
+        tests.append({"arm": arm, "kind": "over-budget", "against": f"budget {config.budget:g}",
+                      "p": 1.0 if math.isnan(p) else p})
+    for t, p in zip(tests, holm([t["p"] for t in tests])):
+        t["p_holm"] = p
+        t["drops"] = p < config.alpha_per_look
+    return tests
+
+
+def current_best(rows: list[dict], alive: list[str], budget: float) -> str | None:
+    """The arm the sweep's recommendation would rank best among ``alive`` within ``budget``, or None."""
+    from saps_mjx.statistics.comparisons import rank_key
+    from saps_mjx.statistics.rows import group_rows
+
+    by_arm = group_rows([r for r in rows if r["method"] in alive], lambda r: r["method"])
+    means = [{"arm": arm, **{f: float(np.mean([float(r[c]) for r in group])) for f, c in
+                             (("success_rate", "success"), ("intervention_rate", "intervention_rate"),
+                              ("completion_time_s", "completion_time_s"))}} for arm, group in by_arm.items()]
+    within = [m for m in means if m["intervention_rate"] <= budget]
+    return min(within, key=rank_key)["arm"] if within else None
+
+
+# ---------------------------------------------------------------- rounds in stores
+
+
+def round_identity(config: ScreenConfig, index: int, alive: list[str], backend: str, batch: int) -> dict:
+    """What round ``index``'s episodes depend on (the sweep's identity, the schedule and its arms)."""
+    from saps_mjx import sweep
+
+    first = config.rounds[index - 1] if index else 0
+    ident = sweep.identity(config.study, backend, batch, config.rounds[index] - first)
+    return {**ident, "screen": {"round": index, "episodes": [first, config.rounds[index]], "arms": alive,
+                                "rounds": list(config.rounds), "confidence": config.confidence,
+                                "budget": config.budget}}
+
+
+def open_round(store, ident: dict, cells: int) -> dict:
+    """The round's verified header (new or resumed); a store made with other settings is refused."""
+    from saps_mjx import sweep
+
+    header = store.header()
+    if header is None:
+        if store.done_chunks():
+            raise ValueError(f"--out {store.root}: has chunks but no {sweep.SWEEP_JSON}; use another folder")
+        return store.new_header(ident, cells * ident["chunk_size"])
+    stored, here = header["identity"], sweep._canonical(ident)
+    if stored != here:
+        changed = sorted(k for k in here if stored.get(k) != here[k])
+        raise ValueError(f"--out: {store.root} holds a screen made with other {', '.join(changed)} (config, schedule, "
+                         f"backend, batch or versions); use another folder")
+    return header
+
+
+class Screen:
+    """Runs (or resumes) a screen into ``out``; the rows of every round so far are in :attr:`rows`."""
+
+    def __init__(self, config: ScreenConfig, out, backend: str = "auto", batch_size: int | None = None,
+                 log: Callable[[str], None] = lambda _: None):
+        from saps_mjx.backends import backend_class, resolve_backend_name
+        from scenes import get_scene
+
+        self.config, self.out, self.log = config, pathlib.Path(out), log
+        self.backend = resolve_backend_name(backend)
+        self.variants = [v.name for v in get_scene(config.study.scene).select_variants(config.study.variants)]
+        self.arms = [m.display for m in config.study.methods]
+        self.batch = min(int(batch_size or backend_class(self.backend).default_batch_size()),
+                         len(self.arms) * len(self.variants) * config.study.episodes)
+        self.grid = None
+        self.rows: list[dict] = []
+
+    def cells(self, alive: list[str]) -> list[int]:
+        """Grid cell indices (variant-major, as :func:`saps_mjx.grid.build_cells` lays them) of ``alive``."""
+        return [v * len(self.arms) + a for v in range(len(self.variants)) for a, arm in enumerate(self.arms)
+                if arm in alive]
+
+    def roller(self):
+        """The full grid's roller, compiled once, on the first round with work left."""
+        if self.grid is None:
+            from saps_mjx.evaluate import GridRoller
+            from saps_mjx.grid import build_cells
+            from saps_mjx.rollout import set_up_study
+
+            study = self.config.study
+            self.setup = set_up_study(study, self.backend)
+            cells, meta = build_cells(study, self.setup.scene)
+            self.grid = GridRoller(self.setup, cells, meta, study, self.batch * self.setup.backend.n_devices)
+            self.log(f"compiled the rollout in {self.grid.compile_s:.1f} s")
+        return self.grid
+
+    def run_round(self, index: int, alive: list[str]) -> dict:
+        """Round ``index`` for ``alive`` into its store; returns what it ran and holds."""
+        from saps_mjx import sweep
+
+        store = sweep.Store(self.out / ROUNDS / f"round_{index:02d}")
+        ident = round_identity(self.config, index, alive, self.backend, self.batch)
+        cells = self.cells(alive)
+        header = open_round(store, ident, len(cells))
+        found = store.check(header)
+        if found.foreign:
+            raise ValueError(f"--out: {found.foreign[0]} is not a chunk of this screen; remove it and run again")
+        for i in found.damaged:
+            store.set_aside(i)
+        first, n = ident["screen"]["episodes"][0], ident["chunk_size"]
+        episodes = self.config.study.episodes
+        todo = [(c * episodes + first, n) for i, c in enumerate(cells) if i not in found.valid]
+        chunk_of = {c * episodes + first: i for i, c in enumerate(cells)}
+        if todo:
+            for start, rows in self.roller().stream(todo):
+                store.write_chunk(header, chunk_of[start], rows)
+        rows = store.rows()
+        self.rows += rows
+        return {"round": index, "episodes": ident["screen"]["episodes"], "arms": len(alive), "ran": len(todo) * n,
+                "resumed": len(found.valid) * n, "repaired": found.damaged, "rows": len(rows)}
+
+    def run(self) -> dict:
+        """Every round (stopping early when one arm is left) and the decision."""
+        from saps_mjx import sweep
+        from saps_mjx.statistics.recommendation import recommend
+
+        config, alive, rounds = self.config, list(self.arms), []
+        with sweep.Store(self.out).locked():
+            for index in range(len(config.rounds)):
+                done = self.run_round(index, alive)
+                last = index == len(config.rounds) - 1 or len(alive) == 1
+                tests = [] if last else look(self.rows, alive, config)
+                dropped = sorted({t["arm"] for t in tests if t["drops"]}, key=self.arms.index)
+                rounds.append({**done, "tests": tests, "dropped": dropped})
+                self.log(f"round {index + 1}/{len(config.rounds)}: {done['arms']} arms to "
+                         f"{done['episodes'][1]} episodes per cell; dropped {len(dropped)}")
+                alive = [a for a in alive if a not in dropped]
+                if last or len(alive) == 1:
+                    break
+        if self.grid is not None:
+            self.setup.close()
+        full = len(self.arms) * len(self.variants) * config.study.episodes
+        return {"arms": self.arms, "variants": self.variants, "rounds": rounds, "remaining": alive,
+                "episodes_spent": len(self.rows), "episodes_full_grid": full,
+                "recommendation": recommend([r for r in self.rows if r["method"] in alive], config.budget,
+                                            config.confidence),
+                "multiplicity": f"Holm over each look's tests, each look at (1 - {config.confidence:g}) / "
+                                f"{max(len(config.rounds) - 1, 1)} (Bonferroni over looks)"}
+
+
+# ---------------------------------------------------------------- against the full sweep
+
+
+def compare_with_sweep(result: dict, rows: list[dict], sweep_rows: list[dict], budget: float,
+                       confidence: float) -> dict:
+    """Whether the screen's decision matches the full sweep's recommendation on ``sweep_rows``, and whether
+    the screen's episodes ``rows`` are the sweep's own (same numbers for the same arm, variant and episode)."""
+    from saps_mjx.statistics.recommendation import recommend
+
+    full = recommend(sweep_rows, budget, confidence)
+    mine = result["recommendation"]
+    best, full_best = (r["best"]["arm"] if r["best"] else None for r in (mine, full))
+    same_set = [d["arm"] for d in full["indistinguishable"]]
+    key = lambda r: (r["method"], r["variant"], int(r["episode"]))
+    theirs = {key(r): r for r in sweep_rows}
+    fields = ("success", "intervention_rate", "completion_time_s", "ee_path_m")
+    identical = all(key(r) in theirs and all(r[f] == theirs[key(r)][f] for f in fields) for r in rows)
+    return {"full_best": full_best, "full_indistinguishable": same_set, "screen_best": best,
+            "same_best": best == full_best, "screen_best_in_full_set": best in same_set,
+            "full_best_kept": full_best in result["remaining"], "episodes_identical": identical}
+
+
+def markdown(record: dict) -> str:
+    from saps_mjx.reports.tables import md_table
+
+    rec, cmp = record["recommendation"], record.get("comparison")
+    best = rec["best"]
+    parts = [f"# Screen of {record['study']} (scene {record['scene']})",
+             f"{len(record['arms'])} arms x {len(record['variants'])} variants, rounds to "
+             f"{', '.join(map(str, record['schedule']))} episodes per cell on common random numbers; intervention "
+             f"budget {record['budget']:g}. Dropped: arms clearly worse than the current best (one-sided exact "
+             f"McNemar) or clearly over the budget (one-sided Wilcoxon against it); multiplicity: "
+             f"{record['multiplicity']}.",
+             f"**Episodes: {record['episodes_spent']} of the full grid's {record['episodes_full_grid']} "
+             f"({record['episodes_spent'] / record['episodes_full_grid']:.0%}).**",
+             md_table(["round", "episodes per cell", "arms in", "episodes run here", "dropped"],
+                      [[r["round"] + 1, f"{r['episodes'][0]}-{r['episodes'][1]}", r["arms"], r["rows"],
+                        ", ".join(r["dropped"]) or "-"] for r in record["rounds"]]),
+             "## Decision",
+             (f"Best within the budget: **{best['arm']}** (success {best['success_rate']:.1%} "
+              f"[{best['success_ci_low']:.1%}, {best['success_ci_high']:.1%}], intervention "
+              f"{best['intervention_rate']:.1%}, {best['episodes']} episodes); indistinguishable from it: "
+              f"{', '.join(d['arm'] for d in rec['indistinguishable'])}." if best else
+              "No remaining arm is within the budget.") + f" Remaining arms: {', '.join(record['remaining'])}."]
+    if cmp:
+        parts += ["## Against the full sweep",
+                  f"Full sweep's best: **{cmp['full_best']}** (indistinguishable: "
+                  f"{', '.join(cmp['full_indistinguishable'])}). Same best: {'yes' if cmp['same_best'] else 'no'}; the "
+                  f"screen's best within the full sweep's indistinguishable set: "
+                  f"{'yes' if cmp['screen_best_in_full_set'] else 'no'}; the full sweep's best kept to the end: "
+                  f"{'yes' if cmp['full_best_kept'] else 'no'}; the screen's episodes equal the sweep's own: "
+                  f"{'yes' if cmp['episodes_identical'] else 'no'}."]
+    tests = [[r["round"] + 1, t["arm"], t["kind"], t["against"], f"{t['p']:.2g}", f"{t['p_holm']:.2g}",
+              "dropped" if t["drops"] else ""] for r in record["rounds"] for t in r["tests"] if t["p"] < 0.5]
+    parts += ["## Tests with p < 0.5", md_table(["after round", "arm", "test", "against", "p", "p (Holm)", ""], tests)
+              if tests else "none"]
+    return "\n\n".join(parts) + "\n"
+
+
+def write(out: pathlib.Path, record: dict, rows: list[dict], manifest: dict[str, Any]) -> dict[str, pathlib.Path]:
+    """episodes.csv (every screened episode), screen.json, screen.md, and manifest.json last."""
+    from saps_mjx.files import atomic_write_bytes, write_csv, write_json
+
+    paths = {"episodes": out / "episodes.csv", "file": out / "screen.json", "report": out / "screen.md",
+             "manifest": out / "manifest.json"}
+    paths["manifest"].unlink(missing_ok=True)  # a half-rewritten folder must not look complete
+    write_csv(paths["episodes"], rows)
+    write_json(paths["file"], record)
+    atomic_write_bytes(paths["report"], markdown(record).encode())
+    write_json(paths["manifest"], manifest)
+    return paths

@@ -1,0 +1,562 @@
+"""How sensitive an answer is to its inputs (``saps-mjx sensitivity CONFIG``).
+
+A config (TOML) names a registered study (optionally a subset of its methods and variants, its
+episodes and seed), the outputs, and **factors** with ranges:
+
+- a method parameter (any registered one: ``k``, ``eps``, ``alpha``, ``tau``...; :data:`saps_mjx.arbitration.PARAMS`),
+  set on every method of the study that takes it -- the user's choice;
+- nuisance assumptions: ``policy.FIELD`` (a real-valued stand-in parameter: ``policy.speed``, whose
+  ratio to the operator's 0.2 m/s is the speed assumption, ``policy.near_sight_m`` and
+  ``policy.rebind_m``, its steerability), ``operator.FIELD`` (an operator parameter fixed for every
+  episode, e.g. ``operator.delay_steps``, the reaction delay; integers are rounded),
+  ``operator_scale`` with ``fields = [...]`` (a factor on those fields after each episode's operator
+  is drawn from the population) and ``variant.confusion`` / ``variant.policy_pull``.
+
+The design comes from SALib (1.6, the maintained Python library of global sensitivity analysis):
+Morris elementary effects by default (cheap: ``samples`` trajectories of factors + 1 points, each
+factor moved once per trajectory on a ``levels`` grid), or Sobol indices from Saltelli's scheme
+(``design = "sobol"``: ``samples`` x (factors + 2) points, first-order and total indices). Every
+sample point is one candidate study (:mod:`saps_mjx.candidates`): all points' episodes run as one
+batch with common random numbers, so two points differ only by their factor values. Outputs per
+method and point are means over its episodes; intervals are SALib's bootstrap (``resamples``).
+
+A Morris factor *matters* for a method's output when its mu* interval lies above the noise floor:
+the mu* that episode noise alone would give (mean of sqrt(2/pi) x the paired standard error of each of
+its elementary effects, from the episode-level differences on common random numbers). A Sobol factor
+matters when its total index's interval lies above 0.05 (a common screening threshold; a choice).
+
+The **stability of the recommendation**: the study's methods at their own parameters are run at the
+nominal nuisance values (the study as it is) and at ``stability_samples`` nuisance points (a Latin
+hypercube over the nuisance factors); at each, the sweep's recommendation logic
+(:func:`saps_mjx.statistics.recommendation.recommend`) picks the best arm within the budget and the
+arms indistinguishable from it. Stability = the share of nuisance points whose indistinguishable set
+holds the nominal recommendation (with a Wilson interval).
+
+Output: sensitivity.md, sensitivity.png (mu* or S1/ST with intervals), sensitivity.json, points.csv
+and manifest.json (last).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import time
+from typing import Callable
+
+import numpy as np
+
+from saps_mjx.calibration import (FreeParameter, _check_keys, _is_number, _parameters, _positive_int, read_toml,
+                                  start_value, values_to_study)
+from saps_mjx.study import Study
+
+OUTPUTS = {"success_rate": "success", "intervention_rate": "intervention_rate",
+           "completion_time_s": "completion_time_s"}  # output -> result column (its mean)
+DESIGNS = ("morris", "sobol")
+TOP_FIELDS = {"description", "study", "methods", "variants", "episodes", "seed", "budget", "outputs", "design",
+              "samples", "levels", "stability_samples", "resamples", "confidence", "batch_size", "backend",
+              "factors"}
+FACTOR_FIELDS = {"name", "variants", "fields", "low", "high"}
+SOBOL_MATTERS = 0.05  # total index above which a factor matters (a common screening threshold; a choice)
+
+
+@dataclasses.dataclass(frozen=True)
+class Factor:
+    """One input with its range: ``kind`` method (the user's choice) or a nuisance kind (operator, or a
+    calibration kind: policy, operator_scale, variant, applied through ``free``)."""
+    name: str
+    kind: str
+    low: float
+    high: float
+    integer: bool = False
+    free: FreeParameter | None = None
+
+    @property
+    def nuisance(self) -> bool:
+        return self.kind != "method"
+
+    def value(self, x: float):
+        return int(round(x)) if self.integer else float(x)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensitivityConfig:
+    study: Study             # with the config's methods, variants, episodes and seed
+    factors: tuple[Factor, ...]
+    outputs: tuple[str, ...]
+    design: str = "morris"
+    samples: int = 4
+    levels: int = 4
+    stability_samples: int = 8
+    resamples: int = 1000
+    confidence: float = 0.95
+    budget: float = 0.3
+    batch_size: int | None = None
+    backend: str = "auto"
+    source: str = ""
+    sha256: str = ""
+
+    @property
+    def problem(self) -> dict:
+        """The factors as SALib's problem."""
+        return {"num_vars": len(self.factors), "names": [f.name for f in self.factors],
+                "bounds": [[f.low, f.high] for f in self.factors]}
+
+
+# ---------------------------------------------------------------- config
+
+
+def _method_factor(where: str, entry: dict, study: Study) -> Factor:
+    from saps_mjx.arbitration import METHODS, PARAMS
+
+    name, low, high = entry["name"], entry["low"], entry["high"]
+    declared = PARAMS.get(name)
+    if low < declared.low or high > declared.high:
+        raise ValueError(f"{where}.low/high: {name} must stay in [{declared.low:g}, {declared.high:g}]")
+    if not any(name in METHODS.get(m.name).params for m in study.methods):
+        takers = ", ".join(m for m, d in METHODS.items() if name in d.params)
+        raise ValueError(f"{where}.name: no method of the study takes {name} (add one of {takers})")
+    return Factor(name, "method", float(low), float(high))
+
+
+def _operator_factor(where: str, entry: dict, study: Study) -> Factor:
+    from operators import operator_params
+
+    field = entry["name"].split(".", 1)[1]
+    default = getattr(operator_params(study.operator), field, None)
+    if not isinstance(default, (int, float)) or isinstance(default, bool):
+        raise ValueError(f"{where}.name: operator {study.operator!r} has no numeric scalar parameter {field!r}")
+    integer = isinstance(default, int)
+    for bound in (entry["low"], entry["high"]):
+        operator_params(study.operator, **{**study.operator_params, field: int(round(bound)) if integer else bound})
+    return Factor(entry["name"], "operator", float(entry["low"]), float(entry["high"]), integer)
+
+
+def _factors(where: str, entry: dict, study: Study, scene) -> list[Factor]:
+    from saps_mjx.arbitration import PARAMS
+    from saps_mjx.policies import POLICIES
+
+    _check_keys(where, entry, FACTOR_FIELDS)
+    name, low, high = entry.get("name"), entry.get("low"), entry.get("high")
+    if not _is_number(low) or not _is_number(high) or not low < high:
+        raise ValueError(f"{where}.low/high: must be numbers with low < high, got {low!r}, {high!r}")
+    if isinstance(name, str) and name in PARAMS:
+        return [_method_factor(where, entry, study)]
+    if isinstance(name, str) and name.startswith("operator."):
+        return [_operator_factor(where, entry, study)]
+    if isinstance(name, str) and name.startswith("policy."):
+        field = next((f for f in dataclasses.fields(POLICIES.get(study.policy).Params) if f.name == name[7:]), None)
+        if field is not None and not field.metadata.get("pytree_node", True):
+            raise ValueError(f"{where}.name: {name} is static (it fixes the compiled program), so it cannot vary "
+                             f"within one batch")
+    if not (isinstance(name, str) and (name.startswith(("policy.", "variant.")) or name == "operator_scale")):
+        raise ValueError(f"{where}.name: must be a method parameter ({', '.join(PARAMS)}), policy.FIELD, "
+                         f"operator.FIELD, operator_scale or variant.FIELD, got {name!r}")
+    return [Factor(p.name, p.kind, p.low, p.high, free=p) for p in _parameters(where, entry, scene, study)]
+
+
+def _choose(field: str, names, known: dict):
+    if names is None:
+        return None
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"{field}: must be a non-empty list of names, got {names!r}")
+    for n in names:
+        if n not in known:
+            raise ValueError(f"{field}: no {n!r} here; choose from {', '.join(known)}")
+    return [known[n] for n in names]
+
+
+def parse_config(config: dict, source: str = "", sha256: str = "") -> SensitivityConfig:
+    """A sensitivity config (a TOML table), validated before any work: one-line errors name the field."""
+    from experiments import get_study
+    from SALib.util import avail_approaches  # noqa: F401 (SALib must be there before anything runs)
+    from saps_mjx.statistics.recommendation import check_budget
+    from scenes import get_scene
+
+    _check_keys("", config, TOP_FIELDS)
+    if "study" not in config:
+        raise ValueError("study: required field is missing (a registered study: see `saps-mjx list`)")
+    study = get_study(config["study"])
+    scene = get_scene(study.scene)
+    methods = _choose("methods", config.get("methods"), {m.display: m for m in study.methods})
+    variants = _choose("variants", config.get("variants"), {v.name: v.name for v in scene.variants})
+    seed = config.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**31:
+        raise ValueError(f"seed: must be an integer in [0, 2^31), got {seed!r}")
+    study = study.replace(episodes=_positive_int("episodes", config.get("episodes", 6)), seed=seed,
+                          methods=tuple(methods or study.methods),
+                          variants=tuple(variants) if variants else study.variants).validated()
+    factors_in = config.get("factors")
+    if not isinstance(factors_in, list) or not factors_in:
+        raise ValueError("factors: at least one [[factors]] table is needed")
+    factors = [f for i, e in enumerate(factors_in) for f in _factors(f"factors[{i}]", e, study, scene)]
+    names = [f.name for f in factors]
+    if len(set(names)) != len(names):
+        raise ValueError(f"factors: each factor at most once, got {', '.join(names)}")
+    outputs = config.get("outputs", list(OUTPUTS))
+    if not isinstance(outputs, list) or not outputs or any(o not in OUTPUTS for o in outputs):
+        raise ValueError(f"outputs: must be a non-empty list of {', '.join(OUTPUTS)}, got {outputs!r}")
+    design = config.get("design", "morris")
+    if design not in DESIGNS:
+        raise ValueError(f"design: must be one of {', '.join(DESIGNS)}, got {design!r}")
+    samples = _positive_int("samples", config.get("samples", 4), 10_000)
+    if design == "sobol" and samples & (samples - 1):
+        raise ValueError(f"samples: Saltelli's scheme needs a power of 2, got {samples}")
+    if design == "morris" and samples < 2:
+        raise ValueError("samples: Morris needs at least 2 trajectories (mu* needs a spread)")
+    levels = _positive_int("levels", config.get("levels", 4), 100)
+    if levels < 2 or levels % 2:
+        raise ValueError(f"levels: Morris needs an even number of levels >= 2, got {levels}")
+    stability = config.get("stability_samples", 8)
+    if not isinstance(stability, int) or isinstance(stability, bool) or not 0 <= stability <= 10_000:
+        raise ValueError(f"stability_samples: must be an integer in [0, 10000], got {stability!r}")
+    if stability and not any(f.nuisance for f in factors):
+        raise ValueError("stability_samples: the stability of the recommendation needs a nuisance factor "
+                         "(or set stability_samples = 0)")
+    confidence = config.get("confidence", 0.95)
+    if not _is_number(confidence) or not 0.5 <= confidence < 1:
+        raise ValueError(f"confidence: must be a number in [0.5, 1), got {confidence!r}")
+    budget = config.get("budget", 0.3)
+    check_budget(budget)
+    batch = config.get("batch_size")
+    if batch is not None:
+        _positive_int("batch_size", batch)
+    backend = config.get("backend", "auto")
+    if not isinstance(backend, str):
+        raise ValueError(f"backend: must be a backend name, got {backend!r}")
+    return SensitivityConfig(study, tuple(factors), tuple(outputs), design, samples, levels, stability,
+                             _positive_int("resamples", config.get("resamples", 1000), 100_000), float(confidence),
+                             float(budget), batch, backend, source, sha256)
+
+
+def load_config(path, **overrides) -> SensitivityConfig:
+    """Read a sensitivity TOML; ``overrides`` replace its top-level fields (e.g. from the command line)."""
+    config, sha256 = read_toml(path, "sensitivity", overrides)
+    return parse_config(config, str(path), sha256)
+
+
+# ---------------------------------------------------------------- the design
+
+
+def nominal(config: SensitivityConfig, factor: Factor) -> float:
+    """A factor's value in the study as it is (clipped to its range)."""
+    from operators import operator_params
+    from saps_mjx.arbitration import METHODS
+
+    study = config.study
+    if factor.kind == "method":  # the first method that takes it
+        value = next(m.value(factor.name) for m in study.methods if factor.name in METHODS.get(m.name).params)
+    elif factor.kind == "operator":
+        field = factor.name.split(".", 1)[1]
+        value = getattr(operator_params(study.operator, **study.operator_params), field)
+    else:
+        value = start_value(study, factor.free)
+    return min(max(float(value), factor.low), factor.high)
+
+
+def design_points(config: SensitivityConfig) -> np.ndarray:
+    """SALib's sample: one row of factor values per point."""
+    from SALib.sample import morris, sobol
+
+    if config.design == "morris":
+        return morris.sample(config.problem, config.samples, num_levels=config.levels, seed=config.study.seed)
+    return sobol.sample(config.problem, config.samples, calc_second_order=False, seed=config.study.seed)
+
+
+def nuisance_factors(config: SensitivityConfig) -> list[Factor]:
+    return [f for f in config.factors if f.nuisance]
+
+
+def stability_points(config: SensitivityConfig) -> np.ndarray:
+    """Values of the nuisance factors from a Latin hypercube over their ranges (one row per point)."""
+    from SALib.sample import latin
+
+    factors = nuisance_factors(config)
+    if not config.stability_samples:
+        return np.empty((0, len(factors)))
+    sub = {"num_vars": len(factors), "names": [f.name for f in factors], "bounds": [[f.low, f.high] for f in factors]}
+    return latin.sample(sub, config.stability_samples, seed=config.study.seed + 1)
+
+
+def base_study(config: SensitivityConfig) -> Study:
+    """The study every candidate varies: every operator factor and scaled field present (at its nominal
+    value), so all candidates' cells share one structure."""
+    study = config.study
+    scaled = {f: study.operator_scale.get(f, 1.0) for x in config.factors if x.kind == "operator_scale"
+              for f in x.free.fields}
+    fixed = {x.name.split(".", 1)[1]: x.value(nominal(config, x)) for x in config.factors if x.kind == "operator"}
+    return study.replace(operator_scale={**study.operator_scale, **scaled},
+                         operator_params={**study.operator_params, **fixed})
+
+
+def point_study(study: Study, factors, x) -> Study:
+    """``study`` with each factor at its value in ``x``."""
+    methods, operator = study.methods, dict(study.operator_params)
+    free, free_values = [], []
+    for factor, v in zip(factors, x, strict=True):
+        v = factor.value(v)
+        if factor.kind == "method":
+            methods = tuple(m.with_params(**{factor.name: v}) for m in methods)
+        elif factor.kind == "operator":
+            operator[factor.name.split(".", 1)[1]] = v
+        else:
+            free.append(factor.free)
+            free_values.append(v)
+    return values_to_study(study.replace(methods=methods, operator_params=operator), free, free_values)
+
+
+# ---------------------------------------------------------------- analysis
+
+
+def output_means(rows: list[dict], methods: list[str], outputs) -> dict[str, dict[str, float]]:
+    """Per method label and output: the mean over its episodes."""
+    return {m: {o: float(np.mean([float(r[OUTPUTS[o]]) for r in rows if r["method"] == m])) for o in outputs}
+            for m in methods}
+
+
+def episode_values(rows: list[dict], method: str, output: str) -> np.ndarray:
+    """A method's per-episode values in grid order (the same order at every point: paired)."""
+    return np.array([float(r[OUTPUTS[output]]) for r in rows if r["method"] == method])
+
+
+def morris_noise_floor(config: SensitivityConfig, X: np.ndarray, point_rows: list[list[dict]], method: str,
+                       output: str) -> np.ndarray:
+    """Per factor, the mu* episode noise alone would give: the mean over its elementary effects of
+    sqrt(2/pi) x (paired standard error of the step's difference) / delta."""
+    k = len(config.factors)
+    delta = config.levels / (2 * (config.levels - 1))  # SALib's Morris step, in units of each range
+    floor, steps = np.zeros(k), np.zeros(k)
+    for start in range(0, len(X), k + 1):
+        for j in range(start, start + k):
+            moved = int(np.argmax(np.abs(X[j + 1] - X[j])))
+            d = episode_values(point_rows[j + 1], method, output) - episode_values(point_rows[j], method, output)
+            se = float(np.std(d, ddof=1)) / math.sqrt(d.size) if d.size > 1 else 0.0
+            floor[moved] += math.sqrt(2 / math.pi) * se / delta
+            steps[moved] += 1
+    return floor / np.maximum(steps, 1)
+
+
+def indices(config: SensitivityConfig, X: np.ndarray, Y: np.ndarray) -> dict[str, np.ndarray]:
+    """SALib's indices of one output with their bootstrap half-widths (zeros for a constant output)."""
+    from SALib.analyze import morris, sobol
+
+    k = len(config.factors)
+    if config.design == "morris":
+        if np.ptp(Y) == 0:
+            return {name: np.zeros(k) for name in ("mu", "mu_star", "sigma", "mu_star_conf")}
+        res = morris.analyze(config.problem, X, Y, num_resamples=config.resamples, conf_level=config.confidence,
+                             num_levels=config.levels, seed=config.study.seed)
+        return {name: np.asarray(res[name], float) for name in ("mu", "mu_star", "sigma", "mu_star_conf")}
+    if np.ptp(Y) == 0:
+        return {name: np.zeros(k) for name in ("S1", "S1_conf", "ST", "ST_conf")}
+    res = sobol.analyze(config.problem, Y, calc_second_order=False, num_resamples=config.resamples,
+                        conf_level=config.confidence, seed=config.study.seed)
+    return {name: np.asarray(res[name], float) for name in ("S1", "S1_conf", "ST", "ST_conf")}
+
+
+def analyse(config: SensitivityConfig, X: np.ndarray, point_rows: list[list[dict]]) -> list[dict]:
+    """One record per (method, output, factor): the indices, their intervals and whether it matters."""
+    methods = [m.display for m in config.study.methods]
+    means = [output_means(rows, methods, config.outputs) for rows in point_rows]
+    out = []
+    for method in methods:
+        for output in config.outputs:
+            Y = np.array([m[method][output] for m in means])
+            found = indices(config, X, Y)
+            if config.design == "morris":
+                floor = morris_noise_floor(config, X, point_rows, method, output)
+                matters = found["mu_star"] - found["mu_star_conf"] > floor
+            else:
+                floor = np.full(len(config.factors), SOBOL_MATTERS)
+                matters = found["ST"] - found["ST_conf"] > floor
+            for i, f in enumerate(config.factors):
+                out.append({"method": method, "output": output, "factor": f.name, "nuisance": f.nuisance,
+                            **{name: float(v[i]) for name, v in found.items()}, "noise_floor": float(floor[i]),
+                            "matters": bool(matters[i])})
+    return out
+
+
+def stability(config: SensitivityConfig, nominal_rows: list[dict], X: np.ndarray,
+              point_rows: list[list[dict]]) -> dict:
+    """How often the nominal recommendation stays within the set indistinguishable from the best, over
+    the nuisance points ``X`` (rows of the nuisance factors' values)."""
+    from saps_mjx.statistics.intervals import wilson_interval
+    from saps_mjx.statistics.recommendation import recommend
+
+    reference = recommend(nominal_rows, config.budget, config.confidence)
+    chosen = reference["best"]["arm"] if reference["best"] else None
+    points = []
+    for x, rows in zip(X, point_rows):
+        rec = recommend(rows, config.budget, config.confidence)
+        same_set = [d["arm"] for d in rec["indistinguishable"]]
+        points.append({**{f.name: f.value(v) for f, v in zip(nuisance_factors(config), x)},
+                       "best": rec["best"]["arm"] if rec["best"] else None, "indistinguishable": same_set,
+                       "holds": chosen is not None and chosen in same_set})
+    held = sum(p["holds"] for p in points)
+    lo, hi = wilson_interval(held, len(points)) if points else (math.nan, math.nan)
+    return {"recommended": chosen, "nominal_indistinguishable": [d["arm"] for d in reference["indistinguishable"]],
+            "budget": config.budget, "points": points, "held": held, "n": len(points),
+            "share": held / len(points) if points else math.nan, "share_ci": [lo, hi],
+            "same_best": sum(p["best"] == chosen for p in points)}
+
+
+def sensitivity(config: SensitivityConfig, log: Callable[[str], None] = lambda _: None) -> dict:
+    """Run the design's points, the nominal point and the stability points as one batch; the record."""
+    from saps_mjx.bench import machine, versions
+    from saps_mjx.candidates import CandidateRoller
+    from saps_mjx.rollout import set_up_study
+    from scenes import get_scene
+
+    t0 = time.perf_counter()
+    study = base_study(config)
+    X, S = design_points(config), stability_points(config)
+    nuisance = nuisance_factors(config)
+    x0 = np.array([nominal(config, f) for f in config.factors])
+    # The nominal and stability points keep the study's own method parameters.
+    candidates = [point_study(study, nuisance, [nominal(config, f) for f in nuisance]),
+                  *[point_study(study, config.factors, x) for x in X], *[point_study(study, nuisance, s) for s in S]]
+    cells = len(study.methods) * len(get_scene(study.scene).select_variants(study.variants))
+    total = len(candidates) * cells * study.episodes
+    log(f"{len(X)} {config.design} points + 1 nominal + {len(S)} stability points: {total} episodes in one batch")
+    setup = set_up_study(study, config.backend)
+    roller = CandidateRoller(setup, study, total, config.batch_size, log)
+    point_rows = roller.rows(candidates)
+    setup.close()
+    wall = time.perf_counter() - t0
+    log(f"rolled out {total} episodes in {wall:.0f} s")
+    design_rows, stability_rows = point_rows[1:1 + len(X)], point_rows[1 + len(X):]
+    methods = [m.display for m in study.methods]
+    values = [dict(zip([f.name for f in nuisance], x0[[f.nuisance for f in config.factors]]))]
+    values += [{f.name: v for f, v in zip(config.factors, x)} for x in X]
+    values += [{f.name: v for f, v in zip(nuisance, x)} for x in S]
+    roles = ["nominal"] + ["design"] * len(X) + ["stability"] * len(S)
+    points = [{"point": i, "role": role, **{f.name: f.value(x.get(f.name, nominal(config, f))) for f in config.factors},
+               "method": m, **means[m], "episodes": sum(r["method"] == m for r in rows)}
+              for i, (x, rows, role) in enumerate(zip(values, point_rows, roles))
+              for means in [output_means(rows, methods, config.outputs)] for m in methods]
+    return {
+        "study": study.name, "scene": study.scene, "policy": study.policy, "operator": study.operator,
+        "population": study.population, "config": config.source, "config_sha256": config.sha256,
+        "design": config.design, "samples": config.samples, "levels": config.levels,
+        "confidence": config.confidence, "resamples": config.resamples, "outputs": list(config.outputs),
+        "methods": methods, "variants": list(study.variants or []), "episodes_per_cell": study.episodes,
+        "seed": study.seed,
+        "factors": [{"name": f.name, "kind": f.kind, "nuisance": f.nuisance, "low": f.low, "high": f.high,
+                     "integer": f.integer, "nominal": f.value(x)} for f, x in zip(config.factors, x0)],
+        "indices": analyse(config, X, design_rows),
+        "stability": stability(config, point_rows[0], S, stability_rows) if len(S) else None,
+        "points": points,
+        "cost": {"episodes": total, "points": len(candidates), "wall_s": round(wall, 1), "backend": setup.backend.name,
+                 "batch_size": roller.compiled, "compile_s": round(roller.grid.compile_s, 1)},
+        "versions": versions(), "machine": machine(),
+    }
+
+
+# ---------------------------------------------------------------- the report
+
+
+def _index_columns(design: str) -> tuple[list[str], Callable[[dict], list[str]]]:
+    if design == "morris":
+        return (["mu* (95% interval)", "mu", "sigma", "noise floor"],
+                lambda r: [f"{r['mu_star']:.3g} ± {r['mu_star_conf']:.2g}", f"{r['mu']:.3g}", f"{r['sigma']:.3g}",
+                           f"{r['noise_floor']:.2g}"])
+    return (["S1 (95% interval)", "ST (95% interval)"],
+            lambda r: [f"{r['S1']:.2f} ± {r['S1_conf']:.2f}", f"{r['ST']:.2f} ± {r['ST_conf']:.2f}"])
+
+
+def mattering(record: dict, method: str, output: str) -> list[str]:
+    """The factors that matter for ``method``'s ``output``, largest index first."""
+    key = "mu_star" if record["design"] == "morris" else "ST"
+    rows = [r for r in record["indices"] if r["output"] == output and r["method"] == method and r["matters"]]
+    return [r["factor"] for r in sorted(rows, key=lambda r: -r[key])]
+
+
+def markdown(record: dict) -> str:
+    from saps_mjx.reports.tables import md_table
+
+    heads, cells = _index_columns(record["design"])
+    parts = [f"# Sensitivity of {record['study']} (scene {record['scene']})",
+             f"{record['design'].capitalize()} design from SALib over {len(record['factors'])} factors "
+             f"({record['cost']['points']} points with the nominal and stability points, {record['episodes_per_cell']} "
+             f"episodes per cell and point, seed {record['seed']}, common random numbers across points); "
+             f"{round(100 * record['confidence'])}% bootstrap intervals ({record['resamples']} resamples). "
+             + ("mu* is an output's mean absolute change over a factor's whole range (one elementary effect per "
+                "trajectory); a factor *matters* when mu*'s interval lies above the noise floor, the mu* that "
+                "episode noise alone would give." if record["design"] == "morris" else
+                f"A factor *matters* when its total index's interval lies above {SOBOL_MATTERS}."),
+             md_table(["factor", "kind", "range", "nominal"],
+                      [[f["name"], "method (a choice)" if not f["nuisance"] else f"nuisance ({f['kind']})",
+                        f"[{f['low']:g}, {f['high']:g}]", f"{f['nominal']:g}"] for f in record["factors"]])]
+    for output in record["outputs"]:
+        rows = [r for r in record["indices"] if r["output"] == output]
+        parts += [f"## {output}",
+                  md_table(["method", "factor", *heads, "matters"],
+                           [[r["method"], r["factor"], *cells(r), "yes" if r["matters"] else ""] for r in rows])]
+    parts += ["## Which inputs matter", "\n".join(f"- {o}: " + "; ".join(
+        f"{m}: {', '.join(mattering(record, m, o)) or 'none'}" for m in record["methods"]) for o in record["outputs"])]
+    st = record["stability"]
+    nuisance = [f["name"] for f in record["factors"] if f["nuisance"]]
+    if st:
+        lo, hi = st["share_ci"]
+        parts += ["## Stability of the recommendation",
+                  f"At the nominal assumptions the recommendation within an intervention budget of {st['budget']:.0%} "
+                  f"is **{st['recommended'] or 'none (no arm within budget)'}** (indistinguishable: "
+                  f"{', '.join(st['nominal_indistinguishable']) or 'none'}). Over {st['n']} nuisance points (a Latin "
+                  f"hypercube over the nuisance factors, method parameters as in the study) it stays within the set "
+                  f"indistinguishable from the best at {st['held']} of {st['n']} ({st['share']:.0%}, Wilson 95% "
+                  f"[{lo:.0%}, {hi:.0%}]) and is the best itself at {st['same_best']}.",
+                  md_table([*nuisance, "best", "indistinguishable", "holds"],
+                           [[f"{p[n]:.3g}" for n in nuisance] + [p["best"] or "none", ", ".join(p["indistinguishable"]),
+                                                                 "yes" if p["holds"] else "no"] for p in st["points"]])]
+    cost = record["cost"]
+    parts += ["## Cost", f"{cost['episodes']} episodes in {cost['wall_s']:.0f} s (compile {cost['compile_s']:.0f} s; "
+                         f"backend {cost['backend']}, {cost['batch_size']} episodes per call) on "
+                         f"{record['machine'].get('device', '')}.", "![sensitivity](sensitivity.png)"]
+    return "\n\n".join(parts) + "\n"
+
+
+def bar_plot(record: dict) -> bytes:
+    """One panel per output: per factor, a bar per method (mu*, or ST with S1 hatched) with its interval."""
+    import io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names, methods = [f["name"] for f in record["factors"]], record["methods"]
+    value, conf = ("mu_star", "mu_star_conf") if record["design"] == "morris" else ("ST", "ST_conf")
+    panels = len(record["outputs"])
+    fig, axes = plt.subplots(panels, 1, figsize=(max(6, 0.9 * len(names) + 2), 2.6 * panels), dpi=110, squeeze=False)
+    width = 0.8 / len(methods)
+    for ax, output in zip(axes[:, 0], record["outputs"]):
+        for j, m in enumerate(methods):
+            rows = {r["factor"]: r for r in record["indices"] if r["output"] == output and r["method"] == m}
+            x = np.arange(len(names)) + (j - (len(methods) - 1) / 2) * width
+            ax.bar(x, [rows[n][value] for n in names], width, yerr=[rows[n][conf] for n in names], capsize=2, label=m)
+            if record["design"] == "sobol":
+                ax.bar(x, [rows[n]["S1"] for n in names], width, fill=False, hatch="//", edgecolor="k", linewidth=0)
+        ax.set_xticks(np.arange(len(names)), names, rotation=20, fontsize=8)
+        ax.set_ylabel({"mu_star": "mu*", "ST": "ST (S1 hatched)"}[value])
+        ax.set_title(output, fontsize=9)
+    axes[0, 0].legend(fontsize=7, ncol=len(methods))
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write(out: pathlib.Path, record: dict, manifest: dict) -> dict[str, pathlib.Path]:
+    """sensitivity.json, sensitivity.md, sensitivity.png, points.csv, and manifest.json last."""
+    from saps_mjx.files import atomic_write_bytes, write_csv, write_json
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete
+    paths = {"file": out / "sensitivity.json", "report": out / "sensitivity.md", "plot": out / "sensitivity.png",
+             "points": out / "points.csv", "manifest": out / "manifest.json"}
+    write_csv(paths["points"], record["points"])
+    atomic_write_bytes(paths["plot"], bar_plot(record))
+    atomic_write_bytes(paths["report"], markdown(record).encode())
+    write_json(paths["file"], record)
+    write_json(paths["manifest"], manifest)
+    return paths
