@@ -9,7 +9,10 @@ so their ratio is meaningful on a shared, noisy machine.
 physics steps/s (the control steps episodes were live x substeps, over the rollout's wall time, so
 dead steps, padding and scheduling all count against it), against raw physics at the same batch
 timed in the same process (before and after the study; the faster is kept), with compile time,
-whether the persistent compilation cache served it, and peak memory. On the C engine it also says
+whether the persistent compilation cache served it, the compile once more when the cache is on
+(what a second run of the study pays), and peak memory. ``live_share`` is what a fixed scan to the
+horizon would have kept of its steps; ``stepped_share`` what the slots kept of theirs (MJX steps
+every slot of a segment, live or not; its never-used tail slots are not counted). On the C engine it also says
 what share of the rollout was spent in physics calls and how fast the loop's own physics ran
 against raw: a moving, grasping arm costs more solver work per step than raw's resting one, so
 useful/raw is at most loop-physics/raw, whatever the scheduler does.
@@ -96,16 +99,22 @@ def study_for_bench(name: str, episodes: int | None = None) -> Study:
 
 
 def bench_study(backend_name: str, study: Study, batch: int | None = None, raw_steps: int = 20) -> dict:
-    """One whole study on one backend: throughput, useful physics against raw, compile, memory."""
-    from saps_mjx.evaluate import run_study
+    """One whole study on one backend: throughput, useful physics against raw, compile (cold, and
+    again from the persistent cache when it is on), memory."""
+    from saps_mjx.backends import compile_cache
+    from saps_mjx.evaluate import per_device_batch, run_study
 
     setup = set_up_study(study, backend_name)
-    total = len(study.methods) * len(setup.scene.select_variants(study.variants)) * study.episodes
-    be = setup.backend
-    per_device = min(int(batch or be.default_batch_size()), -(-total // be.n_devices))  # as run_study has it
+    cells, meta = build_cells(study, setup.scene)
+    total = len(meta) * study.episodes
+    per_device = per_device_batch(setup, study, cells, total, batch)  # as run_study chooses it
     raws = [raw_physics_rate(setup, per_device, raw_steps)]
     rows, info = run_study(study, backend=backend_name, batch_size=per_device)
     raws.append(raw_physics_rate(setup, info["batch_size"], raw_steps))
+    if compile_cache.active_dir():  # the same program once more: what a second run of the study pays
+        compiled = info["batch_size"] * info["devices"]
+        info["compile_cached_s"] = setup.compile(chunk_specs(cells, study.seed, study.episodes, 0, compiled, total,
+                                                             study.population))[1]
     setup.close()
     return study_row(study, setup.scene, rows, info, max(raws) * info["devices"])
 
@@ -132,13 +141,16 @@ def study_row(study: Study, scene, rows: list[dict], info: dict, raw_rate: float
     return {
         "backend": info["backend"], "study": study.name, "scene": study.scene, "batch": info["batch_size"],
         "devices": info["devices"], "episodes": len(rows), "horizon": info["horizon"],
-        "live_share": live_steps / max(len(rows) * info["horizon"], 1),
+        "live_share": live_steps / max(len(rows) * info["horizon"], 1),  # of a fixed scan to the horizon
+        # of the control steps the slots were stepped (MJX steps every slot; the C engine only live ones)
+        "stepped_share": live_steps / info["slot_steps"] if info.get("slot_steps") else None,
         "episodes_per_s": len(rows) / rollout_s, "useful_physics_steps_per_s": useful,
         "raw_physics_steps_per_s": raw_rate, "ratio": useful / raw_rate,
         "physics_share": physics_s / rollout_s if physics_s else None,
         "loop_physics_steps_per_s": live_steps * scene.n_substeps / physics_s if physics_s else None,
         "rollout_s": rollout_s, "wall_s": info["wall_s"], "compile_s": info["compile_s"],
-        "cache_hit": info["cache_hit"], "peak_mem_mb": peak_memory_mb(),
+        "cache_hit": info["cache_hit"], "compile_cached_s": info.get("compile_cached_s"),
+        "peak_mem_mb": peak_memory_mb(),
         "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
     }
 
@@ -152,15 +164,17 @@ def format_study_rows(rows: list[dict]):
 
     t = Table(title="saps-mjx bench --study")
     for col in ("backend", "study", "batch", "episodes", "episodes/s", "useful phys/s", "raw phys/s", "useful/raw",
-                "physics share", "loop phys/raw", "live share", "compile s", "cached", "wall s", "peak MB"):
+                "physics share", "loop phys/raw", "live share", "live/stepped", "compile s", "cached",
+                "again s", "wall s", "peak MB"):
         t.add_column(col, justify="right")
     for r in rows:
         t.add_row(r["backend"], r["study"], str(r["batch"]), str(r["episodes"]), f"{r['episodes_per_s']:,.1f}",
                   f"{r['useful_physics_steps_per_s']:,.0f}", f"{r['raw_physics_steps_per_s']:,.0f}",
                   f"{r['ratio']:.2f}", _or_dash(r["physics_share"]),
                   _or_dash(r["loop_physics_steps_per_s"] and r["loop_physics_steps_per_s"] / r["raw_physics_steps_per_s"]),
-                  f"{r['live_share']:.2f}", f"{r['compile_s']:.1f}",
-                  "yes" if r["cache_hit"] else "no", f"{r['wall_s']:.1f}", f"{r['peak_mem_mb']:,.0f}")
+                  f"{r['live_share']:.2f}", _or_dash(r["stepped_share"]), f"{r['compile_s']:.1f}",
+                  "yes" if r["cache_hit"] else "no", _or_dash(r["compile_cached_s"]), f"{r['wall_s']:.1f}",
+                  f"{r['peak_mem_mb']:,.0f}")
     return t
 
 

@@ -1,10 +1,9 @@
 """Run a study: roll its episode grid out in chunks and return one row per episode.
 
 See :mod:`saps_mjx.grid` for how the grid is laid out and why results do not depend on the batch.
-On a continuously batching backend (the C engine) all the chunks a run owns stream through one set
-of slots (:meth:`GridRoller.stream`): a chunk's rows are handed over, in chunk order, as soon as its
-last episode ends, and only the run's last episodes leave slots idle. Elsewhere (MJX) each chunk
-is rolled out in fixed-size calls of the compiled program.
+Every backend batches continuously: all the chunks a run owns stream through one set of slots
+(:meth:`GridRoller.stream`), a chunk's rows are handed over, in chunk order, as soon as its last
+episode ends, and only the run's last episodes leave slots idle.
 """
 
 from __future__ import annotations
@@ -49,9 +48,8 @@ def read_episodes(path) -> list[dict]:
 
 class GridRoller:
     """A grid of cells (:func:`~saps_mjx.grid.build_cells`) rolled out by one compiled program of
-    ``compiled`` episodes per call (on a continuously batching backend: ``compiled`` slots, refilled
-    from the whole grid); ``cells`` may be swapped for another grid of the same study shape
-    (calibration rolls many candidates' grids through one program)."""
+    ``compiled`` slots, refilled from the whole grid; ``cells`` may be swapped for another grid of
+    the same study shape (calibration rolls many candidates' grids through one program)."""
 
     def __init__(self, setup, cells, meta, study: Study, compiled: int):
         self.setup, self.study, self.compiled = setup, study, compiled
@@ -60,7 +58,7 @@ class GridRoller:
             from operators.populations import type_names as population_types
             self.type_names = population_types(study.population)
         self.use(cells, meta)
-        self.first = setup.backend.place(self.specs_at(0))
+        self.first = self.specs_at(0)
         self.rollout, self.compile_s = setup.compile(self.first)
 
     def use(self, cells, meta) -> None:
@@ -72,11 +70,11 @@ class GridRoller:
         return chunk_specs(self.cells, self.study.seed, self.study.episodes, start, self.compiled, self.total,
                            self.study.population)
 
-    def _placed(self, call_start: int):
-        """One call's specs from flat element ``call_start`` (the compile-time ones for element 0)."""
+    def _block(self, call_start: int):
+        """One block's specs from flat element ``call_start`` (the compile-time ones for element 0)."""
         if self.first is not None and call_start == 0:
             return self.first
-        return self.setup.backend.place(self.specs_at(call_start))
+        return self.specs_at(call_start)
 
     def row(self, flat: int, results: dict, j: int, op_type: int) -> dict:
         """The result row of flat element ``flat``, whose numbers are element ``j`` of ``results``."""
@@ -96,29 +94,9 @@ class GridRoller:
         return next(rows for _, rows in self.stream([(start, n)]))
 
     def stream(self, ranges: Iterable[tuple[int, int]]) -> Iterator[tuple[int, list[dict]]]:
-        """``(start, rows)`` for each flat range ``(start, n)`` of ``ranges``, in their order. A
-        continuously batching backend runs all of them through its slots at once (no batch waits
-        for its slowest episode, only the last one drains); others run each in padded calls."""
-        if self.setup.backend.continuous:
-            yield from self._stream_scheduled(ranges)
-            return
-        for start, n in ranges:
-            yield start, self._rows_by_calls(start, n)
-
-    def _rows_by_calls(self, start: int, n: int) -> list[dict]:
-        """Rows of [start, start + n) in calls of ``compiled`` episodes (the last one padded)."""
-        out_rows = []
-        for call_start in range(start, start + n, self.compiled):
-            specs = self._placed(call_start)
-            out = jax.device_get(self.rollout(specs))
-            op_types = np.asarray(specs.operator_type)
-            for j in range(min(self.compiled, start + n - call_start)):
-                out_rows.append(self.row(call_start + j, out, j, op_types[j]))
-        return out_rows
-
-    def _stream_scheduled(self, ranges) -> Iterator[tuple[int, list[dict]]]:
-        """:meth:`stream` through the backend's slots: blocks of ``compiled`` specs go in as slots free
-        up; a range's rows come out once its last episode is back and every earlier range is out."""
+        """``(start, rows)`` for each flat range ``(start, n)`` of ``ranges``, in their order: blocks of
+        ``compiled`` specs go through the backend's slots as slots free up; a range's rows come out once
+        its last episode is back and every earlier range is out."""
         pending: collections.deque[RangeRows] = collections.deque()
         owner: dict[int, RangeRows] = {}  # flat element -> its range, while it is in flight
 
@@ -126,7 +104,7 @@ class GridRoller:
             for start, n in ranges:
                 pending.append(RangeRows(start, n))
                 for call_start in range(start, start + n, self.compiled):
-                    specs = self._placed(call_start)
+                    specs = self._block(call_start)
                     ids = np.arange(call_start, min(call_start + self.compiled, start + n))
                     pending[-1].op_types[ids - start] = np.asarray(specs.operator_type)[:len(ids)]
                     owner.update((int(i), pending[-1]) for i in ids)
@@ -165,16 +143,31 @@ def compile_cache_info(before: dict, after: dict) -> dict:
             "cache_dir": compile_cache.active_dir() or ""}
 
 
+def per_device_batch(setup, study: Study, cells, total: int, batch_size: int | None = None) -> int:
+    """Slots per device: ``batch_size``, else the backend's choice (on an accelerator, as many as its
+    memory holds); never more than the grid's episodes per device."""
+    be = setup.backend
+    work_left = -(-total // be.n_devices)
+    if batch_size:
+        per_device = int(batch_size)
+    else:
+        one = jax.tree.map(lambda x: x[0], chunk_specs(cells, study.seed, study.episodes, 0, 1, total, study.population))
+        per_device = be.auto_batch_size(setup.controller, one, work_left)
+    if per_device <= 0:
+        raise ValueError(f"batch_size: must be a positive integer, got {per_device}")
+    return min(per_device, work_left)
+
+
 def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = None,
               chunk_size: int | None = None, on_progress: Callable[[int, int], None] | None = None,
               skip_chunks: Iterable[int] = (), share: tuple[int, int] = (0, 1),
               on_chunk: Callable[[int, list[dict]], None] | None = None) -> tuple[list[dict], dict]:
     """Roll out every episode of ``study``; returns (one row per episode, run info).
 
-    ``batch_size`` is what one device steps at once (the compiled program is ``batch_size`` x the
-    number of devices); an episode's numbers depend only on the seed and on that per-device batch --
-    not on the number of devices, nor on how the grid is chunked (on the C engine not even on the
-    batch). The flat grid is cut into chunks of ``chunk_size`` episodes (default: one call's worth;
+    ``batch_size`` is the slots one device steps at once (the compiled program has ``batch_size`` x
+    the number of devices; default :func:`per_device_batch`); an episode's numbers depend only on
+    the seed and on that per-device batch -- not on the number of devices, nor on how the grid is
+    chunked, nor on the slot an episode ran in or when (on the C engine not even on the batch). The flat grid is cut into chunks of ``chunk_size`` episodes (default: one call's worth;
     chunk ``i`` holds elements ``[i * chunk, (i + 1) * chunk)``); only the chunks ``i`` with
     ``i % count == index`` for ``share = (index, count)`` are run (a host's share), none of those in
     ``skip_chunks`` (a resumed sweep), and ``on_chunk(i, rows)``
@@ -187,10 +180,7 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     scene, be = setup.scene, setup.backend
     cells, meta = build_cells(study, scene)
     total = len(meta) * study.episodes
-    per_device = int(batch_size or be.default_batch_size())
-    if per_device <= 0:
-        raise ValueError(f"batch_size: must be a positive integer, got {per_device}")
-    per_device = min(per_device, -(-total // be.n_devices))
+    per_device = per_device_batch(setup, study, cells, total, batch_size)
     compiled = per_device * be.n_devices  # sharded: every device steps exactly per_device episodes
     chunk = min(int(chunk_size or compiled), total)
     if chunk <= 0:
@@ -233,4 +223,5 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
             "physics_steps_max": total * setup.horizon * scene.n_substeps}
     if be.physics_s is not None:
         info["physics_s"] = round(be.physics_s, 3)
+    info.update(getattr(grid.rollout, "stats", dict)())  # what a rollout says of its own scheduling
     return rows, info

@@ -27,6 +27,9 @@ def test_study_row_counts_only_live_steps_against_the_rollout_time():
     assert r["live_share"] == 480 / (4 * 240)
     assert set(STUDY_COLUMNS) <= set(r)
     assert r["physics_share"] is None  # the backend did not time its physics apart
+    assert r["stepped_share"] is None and r["compile_cached_s"] is None  # nor counted its slots' steps
+    streamed = bench.study_row(small_study(), scene, rows, _info(slot_steps=960, compile_cached_s=0.5), raw_rate=1e3)
+    assert streamed["stepped_share"] == 0.5 and streamed["compile_cached_s"] == 0.5
     timed = bench.study_row(small_study(), scene, rows, _info(physics_s=8.0), raw_rate=1000.0)
     assert timed["physics_share"] == 0.8 and timed["loop_physics_steps_per_s"] == 480 * scene.n_substeps / 8.0
     assert "saps-mjx bench --study" in str(bench.format_study_rows([r, timed]).title)

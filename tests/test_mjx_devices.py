@@ -1,5 +1,6 @@
 """MJX on CPU with 4 forced host devices (compiling MJX dominates, so both checks share the runs):
-the default study gives the same numbers on 1 and 4 devices (with the same per-device batch), and
+the default study gives the same numbers on 1 and 4 devices (with the same per-device batch, so on
+one device its episodes stream through the slots in other slots and at other times), and
 success intervals that overlap the C engine's. The two programs compile in two subprocesses at
 once (XLA compiles on one core each)."""
 
@@ -29,7 +30,7 @@ from scenes import get_scene
 assert jax.device_count() == 4, jax.devices()
 study = get_study("libero-distance").replace(episodes={EPISODES})
 n = int(sys.argv[1])
-# 25 episodes per device per call: 4 calls on one device, one call on four
+# 25 slots per device: on one device refilled from the whole grid, on four all 100 episodes at once
 rows, info = run_study(study, backend=MJXBackend(get_scene("pick"), devices=jax.devices()[:n]), batch_size=25)
 assert info["devices"] == n and info["backend"] == "mjx" and info["batch_size"] == 25
 print(json.dumps(rows))

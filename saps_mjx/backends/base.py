@@ -2,9 +2,10 @@
 
 A backend turns the controller (one pure step function) and a scene into a batched rollout
 ``specs -> results`` (one dict of per-episode arrays). Two ship: ``mujoco`` (MuJoCo's C engine,
-stepping the live episodes between jitted controller calls, refilling finished slots with the next
-episodes; the fast one on CPUs) and ``mjx`` (the whole episode batch as one jitted scan; the fast
-one on GPUs).
+stepping the live episodes between jitted controller calls; the fast one on CPUs) and ``mjx`` (a
+jitted scan of a segment of control steps over all slots at once; the fast one on GPUs). Both batch
+continuously: the compiled rollout's ``stream(blocks)`` runs any number of episodes through a fixed
+number of slots, a finished episode's slot taking the next episode of the grid.
 """
 
 from __future__ import annotations
@@ -23,10 +24,6 @@ class Backend(abc.ABC):
 
     name: str
     n_devices: int = 1  # devices one call is spread over (the compiled batch is per device x this)
-    # Continuous batching: the compiled rollout has ``stream(blocks)``, which runs any number of
-    # episodes over the compiled batch's slots (see mujoco_backend.EngineRollout); otherwise one call
-    # rolls out exactly one compiled batch.
-    continuous: bool = False
     physics_s: float | None = None  # seconds inside physics calls, where physics runs apart (C engine)
 
     def __init__(self, scene):
@@ -55,6 +52,23 @@ class Backend(abc.ABC):
     def default_batch_size() -> int:
         """Episodes per device per call when the user gives none."""
         return 8192 if jax.default_backend() != "cpu" else 128
+
+    def auto_batch_size(self, controller, spec, work_left: int) -> int:
+        """Slots per device when the user gives none, for ``work_left`` episodes per device (``spec``:
+        one episode's, showing what a slot holds)."""
+        return min(self.default_batch_size(), work_left)
+
+
+def slots_for_memory(free_bytes: float, bytes_per_episode: float, work_left: int, *, tail: int = 0,
+                     headroom: float = 1.0, waves: int = 1, quantum: int = 128) -> int:
+    """Usable slots per device that fit ``headroom`` of ``free_bytes`` at ``bytes_per_episode`` each
+    (``tail`` never-used slots come on top) and leave every slot ``waves`` of the ``work_left``
+    episodes, in whole ``quantum``s (a choice: a GPU's blocks of threads); at least one."""
+    if bytes_per_episode <= 0:
+        raise ValueError(f"bytes_per_episode: must be positive, got {bytes_per_episode}")
+    fit = min(int(free_bytes * headroom // bytes_per_episode) - tail, work_left // waves)
+    fit = fit // quantum * quantum if fit >= quantum else fit
+    return max(1, fit)
 
 
 # name -> "module:Class", imported on first use: MJX's import is slow, and the C engine's thread

@@ -1,19 +1,66 @@
-"""MJX backend: the whole batch of episodes as one jitted program (scan over control steps)."""
+"""MJX backend: episodes stream through a fixed number of slots, one jitted segment at a time.
+
+Continuous batching (:class:`StreamedRollout`), the same contract as the C engine's: the batch is a
+fixed number of slots (per device); one compiled program (re)starts the slots it is told to from
+their specs and runs a segment of control steps (a ``lax.scan``); between segments the host takes
+the results of the episodes that ended and gives their slots the next episodes of the grid. Nothing
+recompiles: which slots restart is a mask, and every slot carries its own spec, step counter and
+latched results. When the grid is exhausted the last slots keep stepping, their results ignored.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 
 import jax
+import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when warp is absent
     from mujoco import mjx
 
-from saps_mjx.backends.base import Backend
+from saps_mjx.backends.base import Backend, slots_for_memory
+from saps_mjx.backends.mujoco_backend import TAIL_SLOTS
 from saps_mjx.controller import Controller, EpisodeSpec
 from scenes.base import Command, PhysicsInit
+
+# Control steps per segment at most (a choice): a slot whose episode ends mid-segment idles to the
+# segment's end, half a segment per episode on average (3% of the pick scene's mean episode of 176
+# control steps, measured in issue 13, at 12), and each segment costs one host round trip (a few ms
+# on a GPU, against a segment of 12 x 10 substeps for thousands of slots) and one restart of the
+# slots (one physics forward each, 1% of the segment's 120 substeps).
+MAX_SEGMENT = 12
+# Of an accelerator's free memory, the share slots may take (a choice): XLA's own buffers, the
+# host's transfers and the allocator's fragmentation need the rest.
+MEMORY_HEADROOM = 0.7
+# At least this many slots' worth of episodes per slot (a choice): when the grid runs out, the last
+# wave's slots idle until its longest episode ends, about 0.8 of a wave's useful steps on the pick
+# scene (mean episode 176 of 240 steps), so 8 waves keep that drain near 10% of the work.
+MIN_WAVES = 8
+# A step's temporaries (contacts, constraint Jacobians, solver state) against the bytes of one slot's
+# state (a choice from memory_analysis() of the CPU program, see StreamedRollout.bytes_per_slot).
+TEMPORARIES_FACTOR = 3.0
+
+
+def segment_length(horizon: int, max_segment: int = MAX_SEGMENT) -> int:
+    """The horizon cut into equal segments of at most ``max_segment`` control steps (so an episode
+    that runs to the horizon ends at a segment's end)."""
+    n_segments = -(-horizon // max_segment)
+    return -(-horizon // n_segments)
+
+
+@struct.dataclass
+class Slots:
+    """What every slot holds on the devices between segments (leading axis: slot)."""
+
+    data: mjx.Data
+    state: object        # the controller's EpisodeState, an opaque pytree here
+    steps: jax.Array     # control steps taken by the slot's episode
+    ended: jax.Array     # the episode's results are latched (done, or at the horizon), or no episode
+    results: dict        # the controller's per-episode results, latched when the episode ended
 
 
 class MJXBackend(Backend):
@@ -22,7 +69,7 @@ class MJXBackend(Backend):
     def __init__(self, scene, devices=None):
         super().__init__(scene)
         self.mx = mjx.put_model(scene.model)
-        # Episodes are independent: shard the batch axis over every local device (data parallel).
+        # Episodes are independent: shard the slot axis over every local device (data parallel).
         self.devices = list(devices or jax.local_devices())
         self.n_devices = len(self.devices)
         mesh = jax.sharding.Mesh(np.asarray(self.devices), ("episodes",))
@@ -33,6 +80,16 @@ class MJXBackend(Backend):
         if self.n_devices == 1:
             return specs
         return jax.device_put(specs, self.sharding)
+
+    def auto_batch_size(self, controller: Controller, spec: EpisodeSpec, work_left: int) -> int:
+        """On an accelerator that reports its memory: as many slots as fit (capped by the work left)."""
+        stats = self.devices[0].memory_stats() if self.devices[0].platform != "cpu" else None
+        if not stats or "bytes_limit" not in stats:
+            return super().auto_batch_size(controller, spec, work_left)
+        free = stats["bytes_limit"] - stats.get("bytes_in_use", 0)
+        per_slot = StreamedRollout(self, controller, self.scene.horizon).bytes_per_slot(spec)
+        return slots_for_memory(free, per_slot * TEMPORARIES_FACTOR, work_left, tail=TAIL_SLOTS,
+                                headroom=MEMORY_HEADROOM, waves=MIN_WAVES)
 
     # ---- physics --------------------------------------------------------------------------
     def init_data(self, init: PhysicsInit) -> mjx.Data:
@@ -51,28 +108,13 @@ class MJXBackend(Backend):
         return d
 
     # ---- episodes -------------------------------------------------------------------------
-    def make_rollout(self, controller: Controller, horizon: int | None = None):
-        """A function ``specs -> results`` for a batch of :class:`EpisodeSpec` (leading axis)."""
-        scene = self.scene
-        horizon = horizon or scene.horizon
+    def make_rollout(self, controller: Controller, horizon: int | None = None) -> "StreamedRollout":
+        return StreamedRollout(self, controller, horizon or self.scene.horizon)
 
-        def one_episode(spec: EpisodeSpec):
-            d = self.init_data(scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))
-            state = controller.init(spec, d.sensordata)
-
-            def body(carry, _):
-                d, state = carry
-                state, cmd = controller.step(spec, state, d.sensordata)
-                return (self.physics_step(d, cmd), state), None
-
-            (d, state), _ = jax.lax.scan(body, (d, state), None, length=horizon)
-            return controller.finish(spec, state, d.sensordata)
-
-        return jax.jit(jax.vmap(one_episode))
-
-    def compile(self, rollout, specs):
-        """Ahead-of-time compile for this batch shape (so compile time is measured apart)."""
-        return rollout.lower(specs).compile()
+    def compile(self, rollout: "StreamedRollout", specs) -> "StreamedRollout":
+        """Ahead-of-time compile for ``specs``' batch, which becomes the number of usable slots."""
+        rollout.compile_for(len(jax.tree.leaves(specs)[0]), jax.tree.map(lambda x: x[0], specs))
+        return rollout
 
     def raw_physics(self, batch: int, n_control_steps: int):
         """Fixed-control physics only, same substeps, for the benchmark's baseline."""
@@ -93,3 +135,178 @@ class MJXBackend(Backend):
             return jax.vmap(one)(keys)
 
         return jax.jit(run)
+
+
+@dataclasses.dataclass
+class Layout:
+    """Slot indices: each device's share of slots ends in :data:`TAIL_SLOTS` never-used ones (XLA's
+    CPU loops compute a batch's last elements on another code path, see mujoco_backend), so an
+    episode's numbers do not depend on the slot it runs in."""
+
+    per_device: int  # usable slots per device
+    n_devices: int
+
+    @property
+    def n_slots(self) -> int:
+        return self.n_devices * (self.per_device + TAIL_SLOTS)
+
+    @property
+    def usable(self) -> np.ndarray:
+        return np.arange(self.n_slots) % (self.per_device + TAIL_SLOTS) < self.per_device
+
+
+class StreamedRollout:
+    """MJX's rollout: continuous batching of episodes over a fixed number of slots.
+
+    ``stream(blocks)`` takes blocks of specs with their episode ids (fewer ids than specs: the rest
+    is padding, never run) and yields ``(ids, results)`` as episodes end, exactly as the C engine's
+    ``EngineRollout.stream``. Calling it on one batch of specs returns that batch's results.
+    ``stepped_slot_steps`` counts the control steps the usable slots were stepped (live or not).
+    """
+
+    def __init__(self, backend: MJXBackend, controller: Controller, horizon: int):
+        self.backend, self.controller, self.horizon = backend, controller, horizon
+        self.segment = segment_length(horizon)
+        self.program, self.layout = None, None
+        self.stepped_slot_steps = 0
+
+    # ---- the compiled program -------------------------------------------------------------
+    def _start(self, spec: EpisodeSpec):
+        """An episode's initial physics and controller state."""
+        be = self.backend
+        d = be.init_data(be.scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))
+        return d, self.controller.init(spec, d.sensordata)
+
+    def _advance_one(self, spec: EpisodeSpec, slot: Slots, fresh, ended) -> Slots:
+        """One slot: restart it from ``spec`` if ``fresh``, then a segment of control steps; results
+        are latched at the step that finds the episode done, or at the horizon."""
+        ctl, be = self.controller, self.backend
+        keep = lambda new, old: jnp.where(fresh, new, old)
+        data, state = jax.tree.map(keep, self._start(spec), (slot.data, slot.state))
+        steps = jnp.where(fresh, 0, slot.steps)
+
+        def body(carry, _):
+            data, state, steps, ended, results = carry
+            state, cmd = ctl.step(spec, state, data.sensordata)
+            data, steps = be.physics_step(data, cmd), steps + 1
+            ends = ~ended & (state.metrics.done | (steps >= self.horizon))
+            results = jax.tree.map(lambda new, old: jnp.where(ends, new, old),
+                                   ctl.finish(spec, state, data.sensordata), results)
+            return (data, state, steps, ended | ends, results), None
+
+        carry = (data, state, steps, ended, slot.results)
+        (data, state, steps, ended, results), _ = jax.lax.scan(body, carry, None, length=self.segment)
+        return Slots(data=data, state=state, steps=steps, ended=ended, results=results)
+
+    def _slot_shapes(self, spec: EpisodeSpec) -> Slots:
+        """Shapes of one slot (nothing is computed)."""
+        def one(spec):
+            data, state = self._start(spec)
+            return Slots(data=data, state=state, steps=jnp.int32(0), ended=jnp.bool_(True),
+                         results=self.controller.finish(spec, state, data.sensordata))
+        return jax.eval_shape(one, spec)
+
+    def bytes_per_slot(self, spec: EpisodeSpec) -> int:
+        """Bytes one slot's state takes on a device (its spec included)."""
+        leaves = jax.tree.leaves((self._slot_shapes(spec), spec))
+        return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in leaves))
+
+    def compile_for(self, usable: int, spec: EpisodeSpec) -> None:
+        """Compile the segment program for ``usable`` slots (all devices together; one spec shows the
+        structure); ``memory_analysis`` then holds the compiled program's buffer sizes."""
+        be = self.backend
+        self.layout = Layout(per_device=usable // be.n_devices, n_devices=be.n_devices)
+        n = self.layout.n_slots
+        shaped = lambda x: jax.ShapeDtypeStruct((n,) + tuple(np.shape(x)), x.dtype, sharding=be.sharding)
+        slot = self._slot_shapes(spec)
+        args = (jax.tree.map(shaped, slot), jax.tree.map(shaped, jax.eval_shape(lambda s: s, spec)),
+                shaped(jnp.bool_(True)), shaped(jnp.bool_(True)))
+        advance = jax.vmap(self._advance_one)
+        self.program = jax.jit(lambda slots, specs, fresh, ended: advance(specs, slots, fresh, ended),
+                               donate_argnums=0 if be.devices[0].platform != "cpu" else ()).lower(*args).compile()
+        self._empty = jax.jit(lambda: jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), slot),
+                              out_shardings=be.sharding)
+        memory = self.program.memory_analysis()
+        self.memory_analysis = None if memory is None else {
+            f: int(getattr(memory, f)) for f in ("argument_size_in_bytes", "output_size_in_bytes",
+                                                  "temp_size_in_bytes", "alias_size_in_bytes")}
+
+    def stats(self) -> dict:
+        """For the run info: the slots, the segment, the control steps stepped, the program's memory."""
+        return {"segment_steps": self.segment, "slots": self.layout.n_slots,
+                "slot_steps": self.stepped_slot_steps, **{f"program_{f}": v for f, v in (self.memory_analysis or {}).items()}}
+
+    # ---- the host's side ------------------------------------------------------------------
+    def __call__(self, specs: EpisodeSpec) -> dict:
+        """Roll out one batch of specs (compiling for its size if needed); returns its results."""
+        n = len(jax.tree.leaves(specs)[0])
+        if self.program is None:
+            self.compile_for(n, jax.tree.map(lambda x: x[0], specs))
+        results = {}
+        for ids, out in self.stream([(specs, np.arange(n))]):
+            for field, values in out.items():
+                results.setdefault(field, np.empty((n,) + values.shape[1:], values.dtype))[ids] = values
+        return results
+
+    def stream(self, blocks):
+        """Yield ``(ids, results)`` for the episodes of ``blocks`` (``(specs, ids)`` pairs) as they end."""
+        queue = SpecQueue(blocks)
+        if not queue.ready():
+            return
+        layout, place = self.layout, lambda x: jax.device_put(x, self.backend.sharding)
+        ids = np.full(layout.n_slots, -1)
+        specs = queue.copies(layout.n_slots)  # every slot needs a spec: the never-used ones too
+        fresh, ended = np.ones(layout.n_slots, bool), np.ones(layout.n_slots, bool)
+        slots = self._empty()
+        while True:
+            free = np.flatnonzero(layout.usable & (ids < 0))
+            to, episode_ids = queue.take_into(specs, free)
+            ids[to], fresh[to] = episode_ids, True
+            occupied = ids >= 0
+            if not occupied.any():
+                return
+            ended = np.where(fresh, ~occupied, ended)
+            slots = self.program(slots, place(specs), place(fresh), place(ended))
+            self.stepped_slot_steps += self.segment * int(layout.usable.sum())
+            ended, results = jax.device_get((slots.ended, slots.results))
+            ended = np.array(ended)
+            retiring = np.flatnonzero(occupied & ended)
+            if retiring.size:
+                yield ids[retiring], {f: np.asarray(v)[retiring] for f, v in results.items()}
+            ids[retiring] = -1
+            fresh[:] = False
+
+
+class SpecQueue:
+    """Episodes waiting for a slot, block by block, as host arrays."""
+
+    def __init__(self, blocks):
+        self.blocks, self.specs, self.ids, self.next = iter(blocks), None, np.arange(0), 0
+
+    def ready(self) -> bool:
+        """Whether an episode is waiting (taking the next block when this one is used up)."""
+        while self.next >= len(self.ids):
+            block = next(self.blocks, None)
+            if block is None:
+                return False
+            specs, ids = block
+            self.specs, self.ids, self.next = jax.device_get(specs), np.asarray(ids), 0
+        return True
+
+    def copies(self, n: int):
+        """``n`` copies of the waiting episode's spec (what a slot without an episode runs)."""
+        return jax.tree.map(lambda x: np.repeat(np.asarray(x)[self.next:self.next + 1], n, axis=0), self.specs)
+
+    def take_into(self, specs, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Write the next waiting episodes' specs into rows ``free`` of ``specs`` (in order, as many
+        as wait); returns the rows filled and their episode ids."""
+        to, taken = [], []
+        while len(to) < len(free) and self.ready():
+            k = min(len(free) - len(to), len(self.ids) - self.next)
+            rows, source = free[len(to):len(to) + k], np.arange(self.next, self.next + k)
+            for dst, src in zip(jax.tree.leaves(specs), jax.tree.leaves(self.specs)):
+                dst[rows] = np.asarray(src)[source]
+            to.extend(rows.tolist())
+            taken.extend(self.ids[source].tolist())
+            self.next += k
+        return np.asarray(to, np.int64), np.asarray(taken, np.int64)

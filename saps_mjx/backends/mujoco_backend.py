@@ -52,7 +52,6 @@ def trace_step(sensordata, physics_state, state) -> dict:
 
 class MuJoCoBackend(Backend):
     name = "mujoco"
-    continuous = True
 
     def __init__(self, scene, nthread: int | None = None):
         super().__init__(scene)
