@@ -1,10 +1,22 @@
 import os
+import tempfile
 
 # Tests run on the CPU with the fast C engine unless they ask for MJX explicitly.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-# Tests never write into the user's compilation cache (test_bench sets up its own in a tmp folder).
-os.environ.setdefault("SAPS_MJX_NO_CACHE", "1")
+# The test session shares one fresh compilation cache (never the user's): tests that build the same
+# program (the same scene, batch and horizon) compile it once. The CLI's commands use it too.
+SESSION_CACHE = os.environ.setdefault("SAPS_MJX_CACHE_DIR", tempfile.mkdtemp(prefix="saps-mjx-test-cache-"))
 # Offscreen rendering needs no display (Mesa or NVIDIA EGL): chosen before mujoco is imported.
 from saps_mjx.cli import offscreen_gl  # noqa: E402
 
 offscreen_gl()
+
+from saps_mjx.backends import compile_cache  # noqa: E402
+
+compile_cache.enable(SESSION_CACHE)
+
+
+def pytest_terminal_summary(terminalreporter):
+    counts = compile_cache.counts()
+    terminalreporter.write_line(f"compilation cache: {counts['hits']} programs served from the session cache, "
+                                f"{counts['misses']} compiled ({SESSION_CACHE})")

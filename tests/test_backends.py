@@ -1,8 +1,11 @@
 """The MJX and MuJoCo C-engine backends step the same physics from the same state."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 import pytest
 
 from saps_mjx.backends.mjx_backend import MJXBackend
@@ -133,7 +136,7 @@ def restore_cache():
     from saps_mjx.backends import compile_cache
 
     yield compile_cache
-    compile_cache.disable()
+    compile_cache.enable(os.environ[compile_cache.CACHE_DIR_ENV])  # back to the session's (conftest)
 
 
 def test_cache_folder_from_the_environment(monkeypatch, tmp_path):

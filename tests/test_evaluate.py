@@ -3,6 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from saps_mjx.backends import compile_cache
 from saps_mjx.controller import Metrics, observe
 from scenes.base import task_init
 from saps_mjx.grid import build_cells, chunk_specs
@@ -38,7 +39,8 @@ def test_results_do_not_depend_on_batch_size(one_batch):
         for f in RESULT_KEYS:
             assert a[k][f] == b[k][f], (k, f)
     assert rows_a == rows_b  # the same rows in the same order
-    assert info["cache_hit"] is False and info["cache_dir"] == ""  # no persistent cache in tests
+    # the session's own compilation cache (tests/conftest.py), never the user's
+    assert info["cache_dir"] == compile_cache.active_dir() and isinstance(info["cache_hit"], bool)
 
 
 def test_chunks_stream_through_the_slots_in_order(one_batch):
