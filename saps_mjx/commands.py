@@ -192,12 +192,15 @@ def cmd_list(args, argv) -> int:
 def cmd_bench(args, argv) -> int:
     from saps_mjx import bench
     from saps_mjx.backends import BACKENDS, resolve_backend_name
-    from scenes import SCENES
+    from saps_mjx.backends.base import HOST_BACKENDS
+    from scenes import SCENES, get_scene
 
     if args.episodes is not None and args.study is None:
         raise CLIError("--episodes: only with --study")
     study = bench.study_for_bench(args.study, args.episodes) if args.study is not None else None
-    scenes = list(SCENES) if args.scene == "all" else csv_list(args.scene)
+    # "all": the MuJoCo scenes (a host scene, e.g. real LIBERO, has no model for mujoco or mjx)
+    scenes = [n for n in SCENES if not hasattr(get_scene(n), "host_adapter")] if args.scene == "all" \
+        else csv_list(args.scene)
     if not scenes:
         raise CLIError(f"--scene: give a scene name, comma-separated names, or all; got {args.scene!r}")
     for name in scenes:
@@ -206,7 +209,8 @@ def cmd_bench(args, argv) -> int:
     if args.out:
         from saps_mjx.files import check_writable_dir
         out = check_writable_dir(args.out)
-    backends = list(BACKENDS) if args.backend == "all" else [resolve_backend_name(args.backend)]
+    backends = [b for b in BACKENDS if b not in HOST_BACKENDS] if args.backend == "all" \
+        else [resolve_backend_name(args.backend)]
     c = console()
     c.print(bench.versions())
     c.print(bench.machine())

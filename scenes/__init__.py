@@ -4,7 +4,8 @@ A scene is one module here (a :class:`scenes.base.Scene` subclass under ``@regis
 its model in ``assets/``; importing it below registers it.
 """
 
-from scenes import calvin, libero_pro, pick_place  # noqa: F401  (register "calvin", "libero-pro", "pick")
+# register "calvin", "libero-pro", "libero-pro-real" (imports without libero) and "pick"
+from scenes import calvin, libero_pro, libero_real, pick_place  # noqa: F401
 from scenes.base import SCENES, Scene, get_scene, register_scene
 
 __all__ = ["SCENES", "Scene", "get_scene", "register_scene"]

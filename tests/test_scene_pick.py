@@ -79,7 +79,7 @@ def test_every_registered_scene_is_a_scene_built_once():
     for name in SCENES:
         scene = get_scene(name)
         assert isinstance(scene, Scene) and scene.name == name and get_scene(name) is scene
-        assert scene.n_substeps * scene.model.opt.timestep == pytest.approx(scene.ctrl_dt)
+        assert scene.model is None or scene.n_substeps * scene.model.opt.timestep == pytest.approx(scene.ctrl_dt)
         assert scene.horizon == max(int(v.params["time_limit"]) for v in scene.variants)
     with pytest.raises(ValueError, match=r"^scene: unknown scene 'nope'; choose one of .*pick"):
         get_scene("nope")

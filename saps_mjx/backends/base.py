@@ -76,6 +76,10 @@ def slots_for_memory(free_bytes: float, bytes_per_episode: float, work_left: int
 BACKENDS: Registry[str] = Registry("backend")
 BACKENDS.register("mujoco", "saps_mjx.backends.mujoco_backend:MuJoCoBackend")
 BACKENDS.register("mjx", "saps_mjx.backends.mjx_backend:MJXBackend")
+# Environments that step in Python (real LIBERO through robosuite: pip install -e ".[libero]").
+BACKENDS.register("host", "saps_mjx.backends.host_backend:HostBackend")
+BACKENDS.register("libero", "saps_mjx.backends.host_backend:HostBackend")  # the spelling
+HOST_BACKENDS = ("host", "libero")
 
 
 def default_backend_name() -> str:

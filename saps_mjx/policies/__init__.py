@@ -3,7 +3,9 @@
 - :mod:`~saps_mjx.policies.base`: the protocol, the action-chunk loop and the observation features;
 - :mod:`~saps_mjx.policies.scripted`: ``scripted``, brittle and steerable around the scene's expert;
 - :mod:`~saps_mjx.policies.learned`: ``learned``, the shipped behaviour-cloned MLP and its weights;
-- :mod:`~saps_mjx.policies.user`: a user's JAX function as a policy (:func:`register_policy`).
+- :mod:`~saps_mjx.policies.user`: a user's JAX function as a policy (:func:`register_policy`);
+- :mod:`~saps_mjx.policies.host`: a user's Python callable in any framework, run on the host
+  (:func:`register_host_policy`).
 
 Training the learned policy lives above this package, in :mod:`saps_mjx.training`.
 """
@@ -11,6 +13,7 @@ Training the learned policy lives above this package, in :mod:`saps_mjx.training
 from __future__ import annotations
 
 from saps_mjx.policies.base import ChunkPolicy, Policy, check_params, features
+from saps_mjx.policies.host import HostFunctionPolicy, host_policy
 from saps_mjx.policies.learned import (ChunkMLP, LearnedPolicy, LearnedPolicyParams, LearnedState, load_bundle,
                                        save_bundle, weights_path)
 from saps_mjx.policies.scripted import ChunkState, ScriptedPolicy, ScriptedPolicyParams
@@ -28,6 +31,12 @@ def register_policy(name: str, fn, chunk_len: int = 10) -> None:
     POLICIES.register(name, function_policy(name, fn, chunk_len), replace=True)
 
 
+def register_host_policy(name: str, fn, chunk_len: int = 10) -> None:
+    """Make a plain Python callable ``fn(observation dict) -> (batch, chunk_len, 7)`` NumPy chunk available
+    as policy ``name`` (see :mod:`saps_mjx.policies.host`); registering a name again replaces it."""
+    POLICIES.register(name, host_policy(name, fn, chunk_len), replace=True)
+
+
 def get_policy(name: str, scene) -> Policy:
     return POLICIES.get(name)(scene)
 
@@ -40,6 +49,7 @@ def policy_params(name: str, **overrides):
     return params
 
 
-__all__ = ["POLICIES", "ChunkMLP", "ChunkPolicy", "ChunkState", "FunctionPolicy", "LearnedPolicy",
-           "LearnedPolicyParams", "LearnedState", "Policy", "ScriptedPolicy", "ScriptedPolicyParams", "features",
-           "get_policy", "load_bundle", "policy_params", "register_policy", "save_bundle", "weights_path"]
+__all__ = ["POLICIES", "ChunkMLP", "ChunkPolicy", "ChunkState", "FunctionPolicy", "HostFunctionPolicy",
+           "LearnedPolicy", "LearnedPolicyParams", "LearnedState", "Policy", "ScriptedPolicy", "ScriptedPolicyParams",
+           "features", "get_policy", "load_bundle", "policy_params", "register_host_policy", "register_policy",
+           "save_bundle", "weights_path"]
