@@ -1,6 +1,8 @@
 import os
 import tempfile
 
+import pytest
+
 # Tests run on the CPU with the fast C engine unless they ask for MJX explicitly.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # The test session shares one fresh compilation cache (never the user's): tests that build the same
@@ -20,3 +22,18 @@ def pytest_terminal_summary(terminalreporter):
     counts = compile_cache.counts()
     terminalreporter.write_line(f"compilation cache: {counts['hits']} programs served from the session cache, "
                                 f"{counts['misses']} compiled ({SESSION_CACHE})")
+
+
+@pytest.hookimpl(trylast=True)  # after -m / -k deselection
+def pytest_collection_modifyitems(config, items):
+    """Start the MJX device runs in the background when their tests are selected (tests/mjx_runs.py)."""
+    if not config.option.collectonly and any("test_mjx_devices.py::" in item.nodeid for item in items):
+        from tests import mjx_runs
+
+        mjx_runs.start()
+
+
+def pytest_sessionfinish(session):
+    from tests import mjx_runs
+
+    mjx_runs.stop()  # runs whose tests never came (-x, an interrupt) do not outlive the session

@@ -1,0 +1,64 @@
+"""The MJX runs behind tests/test_mjx_devices.py, started in the background as soon as the suite is
+collected (tests/conftest.py): their minutes of XLA compiles run on one core each and overlap the
+rest of the suite instead of adding to it. One module holds them, so conftest and the test share the
+same processes."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+EPISODES = 2  # per cell: 5 methods x 10 variants x 2 = 100 episodes
+DEVICE_COUNTS = (1, 4)
+
+MJX_RUNS = f"""
+import json
+import sys
+import jax
+from experiments import get_study
+from saps_mjx.backends.mjx_backend import MJXBackend
+from saps_mjx.evaluate import run_study
+from scenes import get_scene
+assert jax.device_count() == 4, jax.devices()
+study = get_study("libero-distance").replace(episodes={EPISODES})
+n = int(sys.argv[1])
+# 25 slots per device: on one device refilled from the whole grid, on four all 100 episodes at once
+rows, info = run_study(study, backend=MJXBackend(get_scene("pick"), devices=jax.devices()[:n]), batch_size=25)
+assert info["devices"] == n and info["backend"] == "mjx" and info["batch_size"] == 25
+print(json.dumps(rows))
+"""
+
+_runs: dict = {}
+
+
+def start() -> dict:
+    """Start the 1- and 4-device runs once (4 forced host devices); ``{n: (process, stdout, stderr)}``."""
+    if not _runs:
+        env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu",
+                   XLA_FLAGS="--xla_force_host_platform_device_count=4")
+        for n in DEVICE_COUNTS:
+            out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")  # files: a pipe could fill
+            _runs[n] = (subprocess.Popen([sys.executable, "-c", MJX_RUNS, str(n)], cwd=ROOT, env=env, text=True,
+                                         stdout=out, stderr=err), out, err)
+    return _runs
+
+
+def rows(timeout: float = 1500) -> dict:
+    """``{n: result rows}`` of the runs (started now if not yet), once both have finished."""
+    out_rows = {}
+    for n, (proc, out, err) in start().items():
+        proc.wait(timeout=timeout)
+        out.seek(0), err.seek(0)
+        assert proc.returncode == 0, err.read()[-3000:]
+        out_rows[n] = json.loads(out.read().strip().splitlines()[-1])
+    return out_rows
+
+
+def stop() -> None:
+    """Kill the runs still going (the session ends without their tests)."""
+    for proc, _, _ in _runs.values():
+        if proc.poll() is None:
+            proc.kill()
