@@ -117,6 +117,17 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
+def run_settings(config: dict) -> tuple[int | None, str]:
+    """A config's ``batch_size`` (a positive integer or None) and ``backend`` (a name), checked."""
+    batch = config.get("batch_size")
+    if batch is not None:
+        _positive_int("batch_size", batch)
+    backend = config.get("backend", "auto")
+    if not isinstance(backend, str):
+        raise ValueError(f"backend: must be a backend name, got {backend!r}")
+    return batch, backend
+
+
 def _positive_int(where: str, x, high: int = 2**31) -> int:
     if not isinstance(x, int) or isinstance(x, bool) or not 0 < x < high:
         raise ValueError(f"{where}: must be a positive integer, got {x!r}")
@@ -332,12 +343,7 @@ def parse_config(config: dict, source: str = "", sha256: str = "") -> Calibratio
     sigma = config.get("sigma", 0.3)
     if not _is_number(sigma) or not 0 < sigma <= 1:
         raise ValueError(f"sigma: must be a number in (0, 1] (a fraction of each range), got {sigma!r}")
-    batch = config.get("batch_size")
-    if batch is not None:
-        _positive_int("batch_size", batch)
-    backend = config.get("backend", "auto")
-    if not isinstance(backend, str):
-        raise ValueError(f"backend: must be a backend name, got {backend!r}")
+    batch, backend = run_settings(config)
     return CalibrationConfig(study, tuple(targets), tuple(params), generations, population, float(sigma), batch,
                              backend, source, sha256)
 

@@ -47,7 +47,7 @@ from typing import Callable
 import numpy as np
 
 from saps_mjx.calibration import (FreeParameter, _check_keys, _is_number, _parameters, _positive_int, read_toml,
-                                  start_value, values_to_study)
+                                  run_settings, start_value, values_to_study)
 from saps_mjx.study import Study
 
 OUTPUTS = {"success_rate": "success", "intervention_rate": "intervention_rate",
@@ -218,12 +218,7 @@ def parse_config(config: dict, source: str = "", sha256: str = "") -> Sensitivit
         raise ValueError(f"confidence: must be a number in [0.5, 1), got {confidence!r}")
     budget = config.get("budget", 0.3)
     check_budget(budget)
-    batch = config.get("batch_size")
-    if batch is not None:
-        _positive_int("batch_size", batch)
-    backend = config.get("backend", "auto")
-    if not isinstance(backend, str):
-        raise ValueError(f"backend: must be a backend name, got {backend!r}")
+    batch, backend = run_settings(config)
     return SensitivityConfig(study, tuple(factors), tuple(outputs), design, samples, levels, stability,
                              _positive_int("resamples", config.get("resamples", 1000), 100_000), float(confidence),
                              float(budget), batch, backend, source, sha256)
