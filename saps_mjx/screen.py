@@ -307,15 +307,55 @@ def markdown(record: dict) -> str:
     return "\n\n".join(parts) + "\n"
 
 
+def race(record: dict, rows: list[dict]) -> dict[str, list[tuple[int, int, int]]]:
+    """Each arm's course: ``(episodes per cell so far, successes, episodes)`` after every round it ran."""
+    out: dict[str, list[tuple[int, int, int]]] = {arm: [] for arm in record["arms"]}
+    for r in record["rounds"]:
+        upto = r["episodes"][1]
+        for arm in out:
+            mine = [x for x in rows if x["method"] == arm and int(x["episode"]) < upto]
+            if mine and (not out[arm] or out[arm][-1][2] < len(mine)):
+                out[arm].append((upto, sum(bool(x["success"]) for x in mine), len(mine)))
+    return out
+
+
+def race_png(record: dict, rows: list[dict]) -> bytes:
+    """Success of every arm after each round, each line ending where its arm was dropped (x); the
+    best's Wilson 95% band."""
+    from saps_mjx.reports.figures import colours, new_figure, png_bytes
+    from saps_mjx.statistics.intervals import wilson_interval
+
+    course = race(record, rows)
+    colour = colours(record["arms"])
+    best = (record["recommendation"].get("best") or {}).get("arm")
+    fig, (ax,) = new_figure(7.5, 4.2)
+    for arm, points in course.items():
+        xs = [p[0] for p in points]
+        ys = [p[1] / p[2] for p in points]
+        if arm == best or len(course) <= 4:  # more bands than that hide the lines
+            ci = [wilson_interval(p[1], p[2]) for p in points]
+            ax.fill_between(xs, [c[0] for c in ci], [c[1] for c in ci], color=colour[arm], alpha=0.15, lw=0)
+        ax.plot(xs, ys, "-o", ms=3, color=colour[arm], lw=2.5 if arm == best else 1,
+                label=arm if arm == best or len(course) <= 10 else None)
+        if arm not in record["remaining"]:
+            ax.plot(xs[-1:], ys[-1:], "x", ms=8, color=colour[arm])
+    ax.set(xlabel="episodes per cell", ylabel="success rate", ylim=(-0.02, 1.02),
+           title=f"screen of {record['study']}: {record['episodes_spent']} of {record['episodes_full_grid']} "
+                 "episodes (x: dropped)")
+    ax.legend(fontsize=7, loc="lower right")
+    return png_bytes(fig)
+
+
 def write(out: pathlib.Path, record: dict, rows: list[dict], manifest: dict[str, Any]) -> dict[str, pathlib.Path]:
-    """episodes.csv (every screened episode), screen.json, screen.md, and manifest.json last."""
+    """episodes.csv (every screened episode), screen.json, screen.md, screen.png, and manifest.json last."""
     from saps_mjx.files import atomic_write_bytes, write_csv, write_json
 
     paths = {"episodes": out / "episodes.csv", "file": out / "screen.json", "report": out / "screen.md",
-             "manifest": out / "manifest.json"}
+             "plot": out / "screen.png", "manifest": out / "manifest.json"}
     paths["manifest"].unlink(missing_ok=True)  # a half-rewritten folder must not look complete
     write_csv(paths["episodes"], rows)
     write_json(paths["file"], record)
     atomic_write_bytes(paths["report"], markdown(record).encode())
+    atomic_write_bytes(paths["plot"], race_png(record, rows))
     write_json(paths["manifest"], manifest)
     return paths

@@ -117,3 +117,20 @@ def test_cli_refuses_a_bad_screen_before_any_work(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "screen.rounds" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_the_race_plot_follows_each_arm_until_it_is_dropped(tmp_path):
+    runner, _ = run_screen(tmp_path / "s")
+    config = runner.config
+    record = {"study": "tiny", "scene": "pick", "budget": config.budget, "schedule": list(config.rounds),
+              "confidence": config.confidence, **runner.run()}
+    course = S.race(record, runner.rows)
+    assert set(course) == set(record["arms"])
+    for arm, points in course.items():
+        assert [p[0] for p in points] == sorted(p[0] for p in points)  # episodes per cell only grow
+        assert all(0 <= k <= n for _, k, n in points)
+        finished = arm in record["remaining"]
+        assert (points[-1][0] == record["rounds"][-1]["episodes"][1]) == finished or len(record["rounds"]) == 1
+    assert "policy" not in record["remaining"] and len(course["policy"]) < len(record["rounds"])
+    paths = S.write(tmp_path / "s", record, runner.rows, {"study": "tiny"})
+    assert paths["plot"].read_bytes()[:4] == b"\x89PNG"
