@@ -8,6 +8,9 @@
     mocap body, so the arm joints are passive (damped, gravity compensated, a weak posture spring);
   - the only contact pairs are listed explicitly in <contact>: the box against the table, the
     basket floor and the two finger pads. Basket walls are visual.
+  - timestep 5 ms (10 substeps per 20 Hz control step) is the coarsest that holds a grasp: at 10 ms
+    teleoperation's success on libero-distance fell from 89% to 1% (100 paired episodes, measured), so
+    the physics cost per step, not the scheduler, bounds a study's speed on a CPU.
 -->
 <mujoco model="saps_pick_place">
   <compiler angle="radian" autolimits="true"/>
