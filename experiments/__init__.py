@@ -6,12 +6,12 @@ in their own module); this module registers them all. Add a study: write a
 :class:`~saps_mjx.study.Study` and ``STUDIES.register(name, study)`` (here, or from your own code).
 """
 
-from experiments import calvin, libero_distance, libero_pro, libero_real, rules
+from experiments import calvin, libero_distance, libero_pro, libero_real, rules, steerability
 from saps_mjx.registry import Registry
 from saps_mjx.study import Study
 
 STUDIES: Registry[Study] = Registry("study")
-for _module in (libero_distance, libero_pro, calvin, rules, libero_real):
+for _module in (libero_distance, libero_pro, calvin, rules, libero_real, steerability):
     for _name, _study in _module.STUDIES.items():
         STUDIES.register(_name, _study)
 

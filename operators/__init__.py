@@ -4,7 +4,8 @@
 :mod:`operators.models` with every choice as data; ``goal-directed`` (the default) is its reference
 preset, the blocks of the composable defaults fixed and only their fields open; ``human`` is the
 preset with human limits (camera perception, Fitts-timed submovements, stop-and-look, signal-dependent
-noise, watching the executed motion).
+noise, watching the executed motion); ``handover`` (:mod:`operators.handover`) assists until the
+gripper is at the instructed object, then lets go for good.
 :mod:`operators.populations` samples composable operators per episode from named populations
 (expert, novice, mixed, keyboard-*, gamepad-*, ...).
 """
@@ -16,6 +17,7 @@ from typing import Callable
 
 from operators.composable import (ComposableOperator, ComposableParams, composable_params, goal_directed_operator,
                                   goal_directed_params, human_operator, human_params, operator_blocks)
+from operators.handover import HandoverOperator, handover_params
 from operators.populations import population_names
 from saps_mjx.registry import Registry
 
@@ -39,6 +41,7 @@ def register_operator(name: str, make: Callable, params: Callable, takes_populat
 register_operator("goal-directed", goal_directed_operator, goal_directed_params)
 register_operator("composable", ComposableOperator, composable_params, takes_populations=True)
 register_operator("human", human_operator, human_params, takes_populations=True)
+register_operator("handover", HandoverOperator, handover_params)
 
 
 def get_operator(name: str, scene):

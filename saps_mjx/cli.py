@@ -281,8 +281,9 @@ def build_parser() -> Parser:
                        description="Collect expert demos in the training layout and fit the chunked MLP "
                                    "policy; writes saps_mjx/weights/SCENE_bc.msgpack (or --out).")
     t.add_argument("--scene", default="pick")
-    t.add_argument("--demos", type=int_in(1), default=400, help="demonstration episodes")
-    t.add_argument("--steps", type=int_in(1), default=6000, help="optimiser steps")
+    t.add_argument("--demos", type=int_in(1), help="demonstration episodes (default: the scene's, "
+                                                   "saps_mjx.training.SCENE_DEFAULTS)")
+    t.add_argument("--steps", type=int_in(1), help="optimiser steps (default: the scene's)")
     t.add_argument("--seed", type=int_in(0), default=0)
     t.add_argument("--out", help="weights file to write (default: the shipped one)")
     return p

@@ -438,8 +438,8 @@ def cmd_train_policy(args, argv) -> int:
 
     SCENES.check(args.scene)
     out = weights_out(args.out or weights_path(args.scene))
-    bundle = training.train(training.TrainConfig(scene=args.scene, demos=args.demos, steps=args.steps,
-                                                 seed=args.seed), log=lambda m: print(m, file=sys.stderr))
+    bundle = training.train(training.default_config(args.scene, demos=args.demos, steps=args.steps, seed=args.seed),
+                            log=lambda m: print(m, file=sys.stderr))
     save_bundle(out, bundle)
     print(f"wrote {out} (final loss {bundle['final_loss']:.4f})")
     return 0

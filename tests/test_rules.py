@@ -248,7 +248,10 @@ def test_every_scripted_assumption_says_what_it_is_and_its_source():
     study_set = {e.name: e for e in provenance("pick", policy="scripted", policy_params={"speed": 0.1})}
     speed = study_set["policy.scripted.speed"]
     assert speed.value == 0.1 and speed.source.startswith("set by the study's policy_params (default 0.15")
-    assert [e.name for e in policy_assumptions("learned")] == ["policy.learned.exec_steps"]
+    from saps_mjx.policies.learned import DEFAULT_SIGHT
+    learned = policy_assumptions("learned")
+    assert [e.name for e in learned] == ["policy.learned.exec_steps"] + [f"policy.learned.sight.{k}" for k in DEFAULT_SIGHT]
+    assert all(e.source and e.what for e in learned)
     assert policy_assumptions("not-registered") == [] and provenance("pick") == provenance("pick", policy=None)
     assert policy_params("scripted", replan_spread_per_m=0.5).replan_spread_per_m == 0.5
     with pytest.raises(ValueError, match=r"^policy\.replan_spread_per_m: must be a finite number >= 0"):

@@ -1,0 +1,73 @@
+"""The hand-over operator: brings the gripper to the instructed object, then lets go for good.
+
+It is the goal-directed operator (:func:`operators.composable.goal_directed_operator`, all of its
+fields open) intervening from the first step, until the tcp first comes within ``handover_m``
+(horizontally) of the object the current stage instructs; from then on it is idle for good (exact
+zeros), so under ``takeover`` the policy finishes alone. The ``steerability`` study
+(``experiments/steerability.py``) uses it to ask whether a policy stand-in, once a person has put
+its gripper over the right object, completes the task: the steerability the SAPS paper relies on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from operators.composable import (GOAL_DIRECTED_FIELDS, ComposableParams, ComposableState, _refuse_unknown,
+                                  goal_directed_operator, goal_directed_params)
+from scenes.base import Obs, stage_row
+
+HANDOVER_FIELDS = GOAL_DIRECTED_FIELDS + ("handover_m",)
+
+
+@struct.dataclass
+class HandoverParams(ComposableParams):
+    # A choice: the gripper over the object, within twice the expert's own 1 cm alignment before it descends.
+    handover_m: float = 0.02   # m, horizontal tcp-object gap at which the operator lets go for good
+
+
+@struct.dataclass
+class HandoverState:
+    base: ComposableState
+    handed_over: jax.Array   # it has let go (for good)
+
+
+def handover_params(**overrides) -> HandoverParams:
+    """The goal-directed defaults and ``handover_m`` with ``overrides`` of :data:`HANDOVER_FIELDS`."""
+    _refuse_unknown(overrides, HANDOVER_FIELDS)
+    handover_m = overrides.pop("handover_m", HandoverParams.handover_m)
+    if isinstance(handover_m, bool) or not isinstance(handover_m, numbers.Real) or not math.isfinite(handover_m) \
+            or handover_m <= 0:
+        raise ValueError(f"operator.handover_m: must be > 0, got {handover_m!r}")
+    base = goal_directed_params(**overrides)
+    return HandoverParams(**{f.name: getattr(base, f.name) for f in dataclasses.fields(ComposableParams)},
+                          handover_m=handover_m)
+
+
+class HandoverOperator:
+    """See the module docstring."""
+
+    name = "handover"
+    Params = HandoverParams
+
+    def __init__(self, scene):
+        if "object" not in scene.variants[0].params["task"]:
+            raise ValueError(f"operator: handover needs a scene whose task rows name an object (pick, libero-pro), "
+                             f"got {scene.name!r}")
+        self.scene, self.base = scene, goal_directed_operator(scene)
+
+    def init(self, params: HandoverParams, key, obs: Obs, variant: dict | None = None) -> HandoverState:
+        return HandoverState(base=self.base.init(params, key, obs, variant), handed_over=jnp.bool_(False))
+
+    def act(self, params: HandoverParams, state: HandoverState, obs: Obs, a_policy, key, variant: dict, stage,
+            last_action=None):
+        target = obs.objects[stage_row(variant["task"], stage)["object"]]
+        handed_over = state.handed_over | (jnp.linalg.norm((target - obs.tcp_pos)[:2]) < params.handover_m)
+        base, command = self.base.act(params.replace(always_active=True), state.base, obs, a_policy, key, variant,
+                                      stage, last_action)
+        return HandoverState(base=base, handed_over=handed_over), jnp.where(handed_over, 0.0, command)
