@@ -150,7 +150,10 @@ def build_parser() -> Parser:
     r.add_argument("--seed", type=int_in(0), help="random seed (default 0)")
     r.add_argument("--out", help="output folder (default results/STUDY)")
     r.add_argument("--backend", default="auto", type=backend_name(),
-                   help="physics engine: auto = MuJoCo C engine (mujoco) on CPU, MJX (mjx) on GPU/TPU")
+                   help="physics engine: auto = MuJoCo C engine (mujoco) on CPU, MJX (mjx) on GPU/TPU; "
+                        "libero = the real LIBERO-PRO tasks (the libero extra)")
+    r.add_argument("--camera", action="store_true",
+                   help="with --backend libero: render LIBERO's agentview and wrist images for a host policy")
     r.add_argument("--batch-size", type=int_in(1),
                    help="episodes stepped at once per device (results depend on it only with MJX)")
     r.add_argument("--methods", type=name_list, help="comma-separated subset of the study's methods")

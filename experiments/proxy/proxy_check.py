@@ -86,6 +86,9 @@ def report(proxy_rows, real_rows, study, walls=None) -> str:
     header = (f"Study `{study.name}` ({study.operator} operator, population {study.population}, "
               f"{study.policy} stand-in), {study.episodes} episodes per cell, time limit x{study.time_limit_scale:g}, "
               f"seed {study.seed}." + (f" Wall: proxy {walls[0]:.0f} s, real {walls[1]:.0f} s." if walls else ""))
+    real_steps = sum(int(float(r.get("steps", 0))) for r in real_rows)
+    if walls and real_steps:
+        header += f" Real env steps: {real_steps} ({real_steps / walls[1]:.1f} per second of wall, compile included)."
     lines = [header, "",
              ("proxy: the project's libero-pro scene (C engine); real: libero-pro-real (LIBERO itself, host backend). "
               "Success: successes/n [Wilson 95%]; intervention rate and completion time: mean [bootstrap 95%]."), ""]

@@ -38,6 +38,7 @@ from saps_mjx.backends.mujoco_backend import (
     take_into,
 )
 from saps_mjx.controller import Controller
+from saps_mjx.policies.host import clear_frames, set_frame, set_live_slots
 
 
 class SlotEnvs:
@@ -130,26 +131,36 @@ class HostBackend(Backend):
 
     name = "host"
 
-    def __init__(self, scene, n_workers: int | None = None):
+    def __init__(self, scene, n_workers: int | None = None, cameras=()):
         super().__init__(scene)
         if not hasattr(scene, "host_adapter"):
             raise ValueError(f"backend: scene {scene.name!r} has no host environment; the host backend runs "
                              "scenes that step in Python (e.g. libero-pro-real)")
         self.n_workers = default_threads() if n_workers is None else int(n_workers)
-        self.workers = Workers(scene.host_adapter(), self.n_workers)
+        self.cameras = tuple(cameras)
+        clear_frames()
+        self.workers = Workers(scene.host_adapter(cameras=self.cameras) if self.cameras else scene.host_adapter(),
+                               self.n_workers)
         self.physics_s = 0.0  # seconds waiting for the environments
 
     def close(self):
         self.workers.close()
+        clear_frames()
 
     def auto_batch_size(self, controller, spec, work_left: int) -> int:
         """One environment per worker: each worker steps its environments one after another."""
         return min(max(1, self.n_workers), work_left)
 
     def call(self, op: str, per_slot: dict) -> dict:
+        """Each slot's sensordata; camera images, where the environments render them, go to
+        :func:`saps_mjx.policies.host.set_frame` for the host policy (they never enter the jitted step)."""
         t0 = time.perf_counter()
         out = self.workers.call(op, per_slot)
         self.physics_s += time.perf_counter() - t0
+        for slot, reply in out.items():
+            if isinstance(reply, tuple):
+                out[slot], images = reply
+                set_frame(slot, images)
         return out
 
     def make_rollout(self, controller: Controller, horizon: int | None = None) -> HostRollout:
@@ -228,6 +239,7 @@ class HostRollout(EngineRollout):
             occupied = ids >= 0
             if not occupied.any():
                 return
+            set_live_slots(occupied)  # a host policy plans for these slots only
             state, controls = p["step"](specs, state, jnp.asarray(sensors, jnp.float32))
             steps += occupied
             done = np.array(state.metrics.done)

@@ -4,8 +4,11 @@
 batch axis (``tcp_pos``, ``tcp_quat``, ``fingers``, ``objects``, ``joints``, ``task``: the state the
 JAX policies see, see :func:`saps_mjx.policies.base.features`), and returns an action chunk per
 episode as a NumPy array ``(batch, chunk_len, 7)`` = (vx, vy, vz, wx, wy, wz, gripper 0 open .. 1
-closed). It runs on the host through ``jax.pure_callback``, once per replan for the whole batch
-(``vmap_method="expand_dims"``), inside the same jitted controller as every other policy.
+closed). It runs on the host through ``jax.pure_callback`` inside the same jitted controller as
+every other policy, called only on the control steps where some episode of the batch replans, once,
+with those episodes' observations (:meth:`HostFunctionPolicy.act`). On the host backend with
+cameras on (``saps-mjx run ... --backend libero --camera``) the dictionary also holds each camera's
+latest image, ``<camera>_image`` (batch, height, width, 3) uint8, e.g. ``agentview_image``.
 """
 
 from __future__ import annotations
@@ -14,9 +17,34 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.policies.base import ChunkPolicy, features
+from saps_mjx.policies.base import ChunkPolicy, chunk_agreement, features
 from saps_mjx.policies.learned import LearnedPolicyParams, LearnedState
 from scenes.base import Obs, stage_row
+
+
+# The latest camera images of each slot of the host backend's batch (slot -> {"<camera>_image": array}),
+# where its environments render them: the callback adds them to the observation of the slots it plans
+# for. Images stay on the host; the slot order is the batch order of the jitted step.
+FRAMES: dict[int, dict] = {}
+
+
+# Which slots of the batch hold an episode (the host backend sets it before each step): the others are
+# padding, which the callable never sees. None: every slot (e.g. on the C engine).
+LIVE: dict = {"slots": None}
+
+
+def set_frame(slot: int, images: dict) -> None:
+    FRAMES[int(slot)] = images
+
+
+def set_live_slots(mask) -> None:
+    LIVE["slots"] = None if mask is None else np.asarray(mask, bool)
+
+
+def clear_frames() -> None:
+    """Forget every slot's images and the live mask (a new host backend, or one closed: nothing stale)."""
+    FRAMES.clear()
+    LIVE["slots"] = None
 
 
 def observation_dict(obs: Obs, row: dict) -> dict:
@@ -42,6 +70,38 @@ class HostFunctionPolicy(ChunkPolicy):
         chunk = jax.pure_callback(call, shape, observation_dict(obs, stage_row(variant["task"], stage)),
                                   vmap_method="expand_dims")
         return state.planned(chunk, stage)
+
+    def act(self, params: LearnedPolicyParams, state: LearnedState, obs: Obs, key, variant: dict, stage):
+        """:meth:`ChunkPolicy.act` without its ``lax.cond``: under the controller's vmap a cond on each
+        episode's replan flag becomes a select that runs both branches, so ``fn`` would run at every
+        step. Here the callback gets the flags, calls ``fn`` only on steps where some episode replans
+        and only with those episodes, and keeps the other episodes' chunks (the same result)."""
+        replan = (state.index >= params.exec_steps) | (self.planned_stage(state) != stage)
+        shape = jax.ShapeDtypeStruct((self.chunk_len, 7), jnp.float32)
+        observation = observation_dict(obs, stage_row(variant["task"], stage))
+        chunk = jax.pure_callback(self.call_replanning, shape, replan, state.chunk, observation,
+                                  vmap_method="expand_dims")
+        new = state.planned(chunk, stage).replace(agreement=chunk_agreement(state.chunk, state.index, chunk))
+        state = jax.tree.map(lambda n, o: jnp.where(replan, n, o), new, state)
+        return state.replace(index=state.index + 1), state.chunk[state.index]
+
+    def call_replanning(self, replan, old_chunks, observation) -> np.ndarray:
+        """The batch's chunks: ``fn``'s for the episodes that replan, the old ones for the others."""
+        replan = np.asarray(replan, bool).reshape(-1)
+        live = LIVE["slots"]
+        if live is not None and len(live) == len(replan):
+            replan = replan & live
+        out = np.array(old_chunks, np.float32).reshape(-1, self.chunk_len, 7)
+        out = np.broadcast_to(out, (len(replan), *out.shape[1:])).copy()
+        if replan.any():
+            mine = {k: np.broadcast_to(np.asarray(v), (len(replan), *np.shape(v)[1:]))[replan]
+                    for k, v in observation.items()}
+            if FRAMES:  # slots without an environment (the batch's padding) get blank images
+                blank = {k: np.zeros_like(v) for k, v in next(iter(FRAMES.values())).items()}
+                views = [FRAMES.get(int(s), blank) for s in np.flatnonzero(replan)]
+                mine.update({k: np.stack([v[k] for v in views]) for k in blank})
+            out[replan] = np.asarray(self.fn(mine), np.float32).reshape(-1, self.chunk_len, 7)
+        return out if len(out) > 1 or np.ndim(old_chunks) == 3 else out[0]  # unbatched: no leading axis
 
 
 def host_policy(name: str, fn, chunk_len: int = 10) -> type[HostFunctionPolicy]:

@@ -42,7 +42,7 @@ from scenes.libero_real.tasks import (
     stages_from_goal,
     time_limit,
 )
-from scenes.pick_place_machine import HOVER, LIFT, TRANSPORT, pick_place_step
+from scenes.pick_place_machine import APPROACH, HOVER, LIFT, TRANSPORT, pick_place_step
 
 LAYOUTS = os.path.join(os.path.dirname(__file__), "layouts.json")
 STANDIN = standin_constants()["libero-pro"]  # the same per-task stand-in constants as the libero-pro scene
@@ -52,19 +52,37 @@ STANDIN = standin_constants()["libero-pro"]  # the same per-task stand-in consta
 START_TCP = (0.45, 0.0, 0.26)
 DOWN_QUAT = (0.0, 1.0, 0.0, 0.0)
 WORKSPACE_LO = (0.15, -0.50, 0.0)  # a choice: the table's reach, table frame (the drawer's floor can be low)
-GRASP_DZ = 0.025      # a choice: grasp this far above an object's origin (LIBERO's are at the object's base)
-GRASP_MIN_Z = 0.03    # a choice: never grasp below this height (the fingertips would hit the table)
-RELEASE_DZ = 0.08     # a choice: open this far above the target point (a basket's region, a plate's centre)
-HOLD_REACH = 0.06     # a choice: an object "in hand" is within this of the tcp (LIBERO's object origins
-                      # are not the grasp point), with the fingers neither shut nor open
-HOLD_OPENING = (0.008, 0.075)
+RELEASE_DZ = 0.08     # a choice: the least height above a region site (a basket's) at which to open
+HOLD_REACH = 0.06     # a choice: an object "in hand" has its grasp point within this of the tcp, with the
+HOLD_OPENING = (0.002, 0.075)  # fingers neither shut nor open (measured: shut on nothing they read 0.000-0.001
+                               # m; pinching a bowl's wall about 0.004-0.01, so the project's 0.008 read "empty")
 CARRY_Z = 0.25        # a choice, from a trace: at the machine's 0.15 the held carton pushed LIBERO's basket
                       # 0.4 m across the table (its rim is higher than the project's plates); 0.25 clears it
-HALF_Z = 0.03         # a choice: the object height above which the expert counts it lifted
-# Drawer: the hook point relative to the drawer region's site (a choice, not yet checked against the
-# cabinet's geometry), pulled toward the robot (-x) until LIBERO's Open predicate holds.
-HOOK_OFFSET = (-0.13, 0.0, -0.01)
-PULL_DX = 0.15
+# The expert's grasp on the real geometry. These are the operator's (and the stand-in's) mechanics on
+# LIBERO's objects, read from the env (each object's collision box, measure.py), not fitted to any
+# shared-autonomy result. The gripper's numbers were measured in the env: with the hand down, LIBERO's
+# Panda fingers close along world y, their tips reach 0.013 m below robot0_eef_pos and the pads span
+# -0.005..+0.012 m about it; the opening is at most 0.08 m (Franka Hand datasheet).
+CLOSING_AXIS = 1      # world y
+FINGER_BELOW = 0.013  # measured: fingertips below the tcp
+TABLE_CLEAR = 0.004   # a choice: the fingertips stop this far above what the object rests on
+GRASP_DEPTH = 0.025   # a choice: the tcp this far below an object's top (the pads' top 0.013 m under it)
+WHOLE_WIDTH = 0.07    # a choice: the 0.08 m opening less 0.01 m, so the open fingers pass either side
+RIM_IN = 0.012        # a choice: a container (wider than that) is grasped at its wall: the tcp this far in
+RIM_DEPTH = 0.02      #   from its outer side along the closing axis, and this far below its rim
+DROP_GAP = 0.02       # a choice: open with the held object's bottom this far above the target's top
+LIFT_DZ = 0.05        # a choice: the carry height is at least this far above the grasp
+CLEAR_DZ = 0.02       #   and above the release point
+HAND_BOX = ((-0.030, -0.103, 0.024), (0.039, 0.106, 0.126))  # measured: the hand's collision box about the tcp
+ALIGN_XY = 0.02       # a choice: fly at the hover height or higher until this close above the grasp point
+                      # (the machine's own approach descends on the way, into LIBERO's clutter)
+# Drawer, measured on libero_goal's wooden cabinet (the drawer task here; /work/runs/h15c/probe_drawer.py):
+# the top drawer slides toward +y (its joint's world axis is -y, open below -0.14 of its -0.16 range);
+# its handle bar spans x 0.658..0.747, y -0.140..-0.125, z 0.186..0.202 and the drawer front is at
+# y -0.156, so the bar stands 0.016 m off the front. The hook point is in that gap, at the bar's
+# height, relative to the top region's site; the closed hand then pulls +y past the open threshold.
+HOOK_OFFSET = (0.0065, 0.097, -0.002)
+PULL_DY = 0.17        # the 0.16 of the joint's range plus 0.01 (it stops at the range)
 D_APPROACH, D_DESCEND, D_PULL, D_RETREAT = range(4)
 
 
@@ -73,15 +91,86 @@ def load_layouts(path: str = LAYOUTS) -> dict:
         return json.load(f)
 
 
-def stage_rows(stages, names) -> list[dict]:
-    """Task-table rows of ``stages`` (:func:`tasks.stages_from_goal`), indices into ``names``."""
-    return [{"skill": skill, "object": names.index(obj), "place": names.index(target), "index": i}
-            for i, (skill, obj, target, _) in enumerate(stages)]
+def hand_clearance(tcp, obstacles) -> float:
+    """How far (m, along the closing axis) the hand's box at ``tcp`` stays from the nearest of the
+    ``obstacles`` (``[lo, hi]`` boxes) that reach above its bottom and overlap it across; negative: it hits one."""
+    lo, hi = np.asarray(tcp) + np.asarray(HAND_BOX)
+    gap = np.inf
+    for o_lo, o_hi in obstacles:
+        if o_hi[2] <= lo[2] or o_lo[0] >= hi[0] or o_hi[0] <= lo[0]:
+            continue
+        gap = min(gap, max(o_lo[1] - hi[1], lo[1] - o_hi[1]))
+    return float(gap)
+
+
+def grasp_geometry(rest_pos, box, place_pos, place_box, obstacles=()) -> dict:
+    """Where the expert grasps an object, releases it and carries it, from the real geometry.
+
+    ``rest_pos`` is the object's position at rest and ``box`` its collision box ``[lo, hi]`` about
+    it; ``place_pos``/``place_box`` the target's (a region site's box is zeros). An object narrower
+    than ``WHOLE_WIDTH`` along the closing axis is grasped whole, ``GRASP_DEPTH`` below its top but
+    with the fingertips clear of its support; a wider one (a bowl, a mug) at its wall on the side that
+    sticks out less (a mug's handle sticks out more) unless only the other side keeps the hand clear of
+    the ``obstacles`` (the other bodies' boxes, table frame), ``RIM_DEPTH`` below the rim. A whole grasp
+    shifts off centre (as far as the open fingers still straddle the object) where that clears the hand. The release puts
+    the object's centre over the target's with its bottom ``DROP_GAP`` above the target's top (at
+    least ``RELEASE_DZ`` above a site); the carry clears both the grasp and the release.
+    Returns offsets of the tcp from the object (``grasp_offset``) and from the target
+    (``release_offset``), and the absolute ``carry_z`` and ``rest_z`` (the object's height at rest).
+    """
+    lo, hi = (np.asarray(b, float) for b in box)
+    centre = (lo + hi) / 2
+    width = hi[CLOSING_AXIS] - lo[CLOSING_AXIS]
+    if width < WHOLE_WIDTH:
+        # Centred, or shifted along the closing axis (within what the open fingers still straddle) to
+        # keep the hand clear of a neighbour (LIBERO's basket beside the butter).
+        slack = (WHOLE_WIDTH - width) / 2
+        options = []
+        for shift in (0.0, slack / 2, -slack / 2, slack, -slack):
+            at = np.array([centre[0], centre[1], max(hi[2] - GRASP_DEPTH, lo[2] + FINGER_BELOW + TABLE_CLEAR)])
+            at[CLOSING_AXIS] += shift
+            options.append((min(hand_clearance(np.asarray(rest_pos) + at, obstacles), 0.0), -abs(shift), at))
+        grasp = max(options, key=lambda c: c[:2])[2]
+    else:
+        sides = []
+        for side in (1.0, -1.0):
+            at = centre.copy()
+            at[CLOSING_AXIS] = (hi if side > 0 else lo)[CLOSING_AXIS] - side * RIM_IN
+            at[2] = hi[2] - RIM_DEPTH
+            # Clear of the neighbours first, then the side that sticks out less.
+            sides.append((min(hand_clearance(np.asarray(rest_pos) + at, obstacles), 0.0),
+                          -abs((hi if side > 0 else lo)[CLOSING_AXIS]), at))
+        grasp = max(sides, key=lambda c: c[:2])[2]
+    p_lo, p_hi = (np.asarray(b, float) for b in place_box)
+    held_below = grasp[2] - lo[2]  # the tcp above the object's bottom
+    is_site = not (p_lo.any() or p_hi.any())
+    release_dz = max(p_hi[2] + held_below + DROP_GAP, RELEASE_DZ if is_site else 0.0)
+    release = np.array([(p_lo[0] + p_hi[0]) / 2 + grasp[0] - centre[0],
+                        (p_lo[1] + p_hi[1]) / 2 + grasp[1] - centre[1], release_dz])
+    carry = max(CARRY_Z, rest_pos[2] + grasp[2] + LIFT_DZ, place_pos[2] + release_dz + CLEAR_DZ)
+    return {"grasp_offset": grasp, "release_offset": release, "carry_z": carry, "rest_z": float(rest_pos[2])}
+
+
+def stage_rows(stages, names, rest=None, boxes=None, scene_boxes=None) -> list[dict]:
+    """Task-table rows of ``stages`` (:func:`tasks.stages_from_goal`), indices into ``names``, with
+    each placement's grasp geometry (:func:`grasp_geometry`) where the points at ``rest`` and their
+    collision ``boxes`` are given (zeros otherwise, and for a drawer's opening)."""
+    zero = {"grasp_offset": np.zeros(3), "release_offset": np.zeros(3), "carry_z": CARRY_Z, "rest_z": 0.0}
+    rows = []
+    for i, (skill, obj, target, _) in enumerate(stages):
+        o, t = names.index(obj), names.index(target)
+        others = [b for n, b in (scene_boxes or {}).items() if n != obj]
+        geometry = zero if skill == OPEN or boxes is None else grasp_geometry(rest[o], boxes[o], rest[t], boxes[t],
+                                                                              others)
+        rows.append({"skill": skill, "object": o, "place": t, "index": i,
+                     **{k: np.asarray(v, np.float32) for k, v in geometry.items()}})
+    return rows
 
 
 def table(rows) -> dict:
     rows = list(rows) + list(rows[-1:]) * (MAX_STAGES - len(rows))  # same shapes for every variant
-    return {k: np.array([r[k] for r in rows], np.int32) for k in rows[0]}
+    return {k: np.array([r[k] for r in rows], np.float32 if np.asarray(rows[0][k]).dtype.kind == "f" else np.int32)
+            for k in rows[0]}
 
 
 def unpack(v):
@@ -91,11 +180,18 @@ def unpack(v):
             v[p + 3 * N_POINTS:p + 3 * N_POINTS + MAX_STAGES], v[-1])
 
 
-def carry_higher(phase, nxt, target, tcp):
-    """The machine's lift and transport at ``CARRY_Z`` instead of its own lower carry height: keep
+def carry_higher(phase, nxt, target, tcp, carry_z=CARRY_Z):
+    """The machine's lift and transport at ``carry_z`` instead of its own lower carry height: keep
     lifting until there, then move across at that height."""
-    nxt = jnp.where((phase == LIFT) & (nxt == TRANSPORT) & (tcp[2] < CARRY_Z - 0.02), LIFT, nxt)
-    return nxt, jnp.where((nxt == LIFT) | (nxt == TRANSPORT), target.at[2].set(CARRY_Z), target)
+    nxt = jnp.where((phase == LIFT) & (nxt == TRANSPORT) & (tcp[2] < carry_z - 0.02), LIFT, nxt)
+    return nxt, jnp.where((nxt == LIFT) | (nxt == TRANSPORT), target.at[2].set(carry_z), target)
+
+
+def approach_from_above(nxt, target, tcp, grasp):
+    """The machine's approach, but at the hover height or higher until above the grasp point: the
+    hand comes down on the object vertically instead of descending on the way, through the clutter."""
+    high = (nxt == APPROACH) & (jnp.linalg.norm(tcp[:2] - grasp[:2]) > ALIGN_XY)
+    return jnp.where(high, target.at[2].set(jnp.maximum(grasp[2] + HOVER, tcp[2])), target)
 
 
 @register_scene("libero-pro-real")
@@ -127,22 +223,25 @@ class LiberoRealScene(Scene):
             names = point_names(stages, original)
             train = np.zeros((N_POINTS, 3), np.float32)
             train[:len(names)] = lay["train_points"]
-            rows, policy_rows = stage_rows(stages, names), stage_rows(original, names)
+            rest, boxes = np.asarray(lay["points_at_rest"]), np.asarray(lay["extents"])
+            around = lay.get("scene_boxes", {})
+            rows, policy_rows = (stage_rows(st, names, rest, boxes, around) for st in (stages, original))
             params = variant_params(table(rows), n_stages=len(stages), time_limit=time_limit(lay["suite"]),
                                     train_objects=train, policy_task=table(policy_rows), task_id=task_id,
                                     **STANDIN.get(name, {}))
             out.append(Variant(name, 0.0, params, lay["language"]))
         return tuple(out)
 
-    def host_adapter(self) -> LiberoAdapter:
-        """What the workers run: one (suite, index) per variant, its points and stage predicates."""
+    def host_adapter(self, cameras=()) -> LiberoAdapter:
+        """What the workers run: one (suite, index) per variant, its points and stage predicates (and
+        ``cameras`` to render for the host policy, e.g. :data:`env.CAMERAS`)."""
         tasks, names, predicates = [], [], []
         for lay in self.layouts.values():
             stages = stages_from_goal(lay["goal"])
             tasks.append((lay["suite"], lay["index"]))
             names.append(point_names(stages, stages_from_goal(lay["original_goal"])))
             predicates.append([p for *_, p in stages])
-        return LiberoAdapter(tasks, names, predicates)
+        return LiberoAdapter(tasks, names, predicates, cameras)
 
     # ---- episode start and observation ---------------------------------------------------------
     def reset(self, key, variant) -> dict:
@@ -179,22 +278,23 @@ class LiberoRealScene(Scene):
         return ph.advance(nxt, failed), target, grip
 
     def _place_machine(self, ph, obs, est, row):
-        grasp = (est[row["object"]] + jnp.array([0.0, 0.0, GRASP_DZ])).at[2].max(GRASP_MIN_Z)
-        release = est[row["place"]] + jnp.array([0.0, 0.0, RELEASE_DZ])
+        grasp = est[row["object"]] + row["grasp_offset"]
+        release = est[row["place"]] + row["release_offset"]
         opening = jnp.sum(obs.fingers)
         holding = ((opening > HOLD_OPENING[0]) & (opening < HOLD_OPENING[1])
-                   & (jnp.linalg.norm(obs.objects[row["object"]] - obs.tcp_pos) < HOLD_REACH))
+                   & (jnp.linalg.norm(obs.objects[row["object"]] + row["grasp_offset"] - obs.tcp_pos) < HOLD_REACH))
         placed = obs.joints[row["index"]] > 0.5
-        nxt, target, grip, failed = pick_place_step(ph, obs, grasp, release, obj=row["object"], half_z=HALF_Z,
-                                                    holding=holding, placed=placed)
-        return (*carry_higher(ph.phase, nxt, target, obs.tcp_pos), grip, failed)
+        nxt, target, grip, failed = pick_place_step(ph, obs, grasp, release, obj=row["object"],
+                                                    half_z=row["rest_z"], holding=holding, placed=placed)
+        nxt, target = carry_higher(ph.phase, nxt, target, obs.tcp_pos, row["carry_z"])
+        return nxt, approach_from_above(nxt, target, obs.tcp_pos, grasp), grip, failed
 
     def _drawer_machine(self, ph, obs, est, row):
-        """Closed fingers down at the hook point, pull toward the robot, lift off once LIBERO says open."""
+        """Closed fingers down into the handle's gap, pull the drawer out (+y), lift off once LIBERO says open."""
         tcp, p = obs.tcp_pos, ph.phase
         hook = est[row["place"]] + jnp.array(HOOK_OFFSET)
         above = hook + jnp.array([0.0, 0.0, HOVER])
-        pulled = hook - jnp.array([PULL_DX, 0.0, 0.0])
+        pulled = hook + jnp.array([0.0, PULL_DY, 0.0])
         is_open = obs.joints[row["index"]] > 0.5
         nxt = jnp.select(
             [p == D_APPROACH, p == D_DESCEND, p == D_PULL],

@@ -32,6 +32,11 @@ N_POINTS = 6          # the most points a task here names (objects, targets, the
 POS_SCALE = 0.05      # m per action unit: robosuite OSC_POSE's output_max for position (LIBERO's config)
 ROT_SCALE = 0.5       # rad per action unit: its output_max for orientation
 CTRL_DT = 0.05        # s: LIBERO's 20 Hz control
+# LIBERO's init states hold the objects up to 0.16 m above their supports (measured with mujoco 3.17: a
+# bowl "on the cookie box" of libero_spatial falls from 0.185 to 0.022 m in the first 10 steps). Its
+# evaluations step the physics with zero actions before the episode (LIBERO's lifelong/metric.py: 5
+# steps; OpenVLA's run_libero_eval: num_steps_wait = 10); this takes OpenVLA's 10, not counted in the episode.
+SETTLE_STEPS = 10
 N_SENSORDATA = 3 + 4 + 2 + 2 * 3 * N_POINTS + MAX_STAGES + 1
 
 
@@ -85,18 +90,30 @@ class HostEnv:
         self.origin = self.last_points = self.tcp = self.quat = None  # set by reset and observe
 
 
+CAMERAS = ("agentview", "robot0_eye_in_hand")  # LIBERO's two cameras (its policies read both)
+CAMERA_SIZE = 128     # pixels, square: LIBERO's own default for its datasets and evaluations
+
+
 class LiberoAdapter:
     """What the host backend's workers run: ``make(task)``, ``reset``, ``step``, ``close``.
 
     ``tasks`` are ``(suite, index)`` pairs; ``names[t]`` the points task ``t`` observes and
-    ``predicates[t]`` its stages' success predicates (both from the scene's layouts).
+    ``predicates[t]`` its stages' success predicates (both from the scene's layouts). With
+    ``cameras`` (names of LIBERO's cameras) the environments also render those views offscreen
+    (MuJoCo's EGL, ``MUJOCO_GL=egl`` unless set), and ``reset``/``step`` return ``(vector, images)``,
+    ``images`` a dict ``<camera>_image -> (size, size, 3) uint8`` for the host policy.
     """
 
-    def __init__(self, tasks, names=None, predicates=None):
+    def __init__(self, tasks, names=None, predicates=None, cameras=(), camera_size: int = CAMERA_SIZE):
         self.tasks, self.names, self.predicates = tuple(tasks), names, predicates
+        self.cameras, self.camera_size = tuple(cameras), int(camera_size)
+        unknown = [c for c in self.cameras if c not in CAMERAS]
+        if unknown:
+            raise ValueError(f"cameras: {unknown[0]!r} is not one of LIBERO's cameras ({', '.join(CAMERAS)})")
 
-    @staticmethod
-    def create(suite: str, index: int):
+    def create(self, suite: str, index: int):
+        if self.cameras:
+            os.environ.setdefault("MUJOCO_GL", "egl")  # headless: before robosuite imports mujoco's GL
         from libero.libero import benchmark, get_libero_path
         from libero.libero.envs.env_wrapper import ControlEnv
 
@@ -104,16 +121,24 @@ class LiberoAdapter:
             raise ValueError("LIBERO_CONFIG_PATH: set it to a folder of the run (nothing is written under home)")
         bench = benchmark.get_benchmark(suite)()
         task = bench.get_task(index)
+        views = {"has_offscreen_renderer": bool(self.cameras), "use_camera_obs": bool(self.cameras)}
+        if self.cameras:
+            views.update(camera_names=list(self.cameras), camera_heights=self.camera_size,
+                         camera_widths=self.camera_size)
         env = ControlEnv(bddl_file_name=os.path.join(get_libero_path("bddl_files"), task.problem_folder, task.bddl_file),
-                         has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False, hard_reset=False)
+                         has_renderer=False, hard_reset=False, **views)
         env.init_states = bench.get_task_init_states(index)
         return env
 
     @staticmethod
     def start(env, init: int):
+        """Reset to init state ``init`` and let the objects settle (``SETTLE_STEPS`` of zero action)."""
         env.seed(0)
         env.reset()
-        return env.set_init_state(env.init_states[int(init) % len(env.init_states)])
+        obs = env.set_init_state(env.init_states[int(init) % len(env.init_states)])
+        for _ in range(SETTLE_STEPS):
+            obs, _, _, _ = env.step(np.zeros(7))
+        return obs
 
     def points(self, env, names) -> np.ndarray:
         """Named objects' and sites' positions in the table frame of ``env``."""
@@ -130,7 +155,10 @@ class LiberoAdapter:
         q = obs["robot0_gripper_qpos"]
         h.tcp, h.quat = obs["robot0_eef_pos"] - h.origin, np.roll(obs["robot0_eef_quat"], 1)
         flags = [float(h.env.env._eval_predicate(list(p))) for p in h.predicates]
-        return pack(h.tcp, h.quat, [q[0], -q[1]], pts, vel, flags, h.env.check_success())
+        vector = pack(h.tcp, h.quat, [q[0], -q[1]], pts, vel, flags, h.env.check_success())
+        if not self.cameras:
+            return vector
+        return vector, {f"{c}_image": np.asarray(obs[f"{c}_image"]) for c in self.cameras}
 
     def reset(self, h: HostEnv, start) -> np.ndarray:
         obs = self.start(h.env, int(start["init"]))
