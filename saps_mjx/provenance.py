@@ -266,10 +266,8 @@ def policy_assumptions(policy: str, policy_params: dict | None = None) -> list[P
         source = meta["source"] if field.name not in given else \
             f"set by the study's policy_params (default {field.default:g}: {meta['source']})"
         out.append(Provenance(f"policy.{policy}.{field.name}", value, meta["kind"], source, meta["what"]))
-    if policy == "learned":  # its camera model, which the shipped weights were trained with
-        from saps_mjx.policies.learned import DEFAULT_SIGHT, SIGHT_SOURCES
-        out += [Provenance(f"policy.learned.sight.{k}", DEFAULT_SIGHT[k], "choice", source, what)
-                for k, (what, source) in SIGHT_SOURCES.items()]
+    out += [Provenance(f"policy.{policy}.{field}", value, "choice", source, what)
+            for field, value, what, source in POLICIES.get(policy).fixed_assumptions()]
     return out
 
 

@@ -110,6 +110,12 @@ class Policy(abc.ABC):
     def check_params(cls, params) -> None:
         """Refuse combinations of parameters the policy cannot run (one-line ValueError)."""
 
+    @classmethod
+    def fixed_assumptions(cls) -> tuple:
+        """The policy's behavioural constants that are not parameters (e.g. a camera model baked into its
+        weights), as ``(field, value, what, source)``: listed in every report's provenance section."""
+        return ()
+
     @abc.abstractmethod
     def init(self, params, key: jax.Array, obs: Obs, variant: dict):
         """This episode's starting state."""

@@ -168,6 +168,11 @@ class LearnedPolicy(ChunkPolicy):
         self.bundle = load_bundle(path, scene.name)
         self.net = ChunkMLP(hidden=self.bundle["hidden"], chunk_len=self.bundle["chunk_len"])
 
+    @classmethod
+    def fixed_assumptions(cls) -> tuple:
+        """Its camera model, which the shipped weights were trained with (``sight.*``)."""
+        return tuple((f"sight.{k}", DEFAULT_SIGHT[k], what, source) for k, (what, source) in SIGHT_SOURCES.items())
+
     def predict(self, obs: Obs, row: dict, error: jax.Array) -> jax.Array:
         b = self.bundle
         x = (sighted_features(obs, row, error, b["sight"]) - b["obs_mean"]) / b["obs_std"]
