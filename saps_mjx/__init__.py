@@ -1,0 +1,45 @@
+"""saps-mjx: pre-screen shared-autonomy methods on batched MuJoCo with synthetic operators.
+
+Importing the package asks XLA for deterministic GPU kernels (:func:`deterministic_xla_flags`), before
+JAX starts its GPU backend: MJX's scatter-adds are otherwise atomics whose order changes from run to
+run, and contact physics turns those last-bit differences into different episodes. Measured on an
+H100 (issue 13): two runs of the same 50,000-episode study with the same seed differed (blending
+90.4% vs 90.2% success); with deterministic kernels they were identical, at 1.38x the rollout time.
+``SAPS_MJX_GPU_NONDETERMINISTIC=1`` keeps XLA's fast kernels (runs then differ); an
+``xla_gpu_deterministic_ops`` already in ``XLA_FLAGS`` is the user's and is left as it is.
+"""
+
+import os
+import sys
+
+NONDETERMINISTIC_ENV = "SAPS_MJX_GPU_NONDETERMINISTIC"
+DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def deterministic_xla_flags(flags: str, opt_out: str = "") -> str:
+    """``XLA_FLAGS`` with deterministic GPU ops added, unless the flags already choose or ``opt_out``
+    (the environment variable's value) is set. CPUs ignore the flag."""
+    if "xla_gpu_deterministic_ops" in flags or opt_out.strip().lower() not in ("", "0", "false", "no"):
+        return flags
+    return f"{flags} {DETERMINISTIC_FLAG}".strip()
+
+
+def gpu_deterministic(flags: str | None = None) -> bool:
+    """Whether ``XLA_FLAGS`` (default: this process's) asks for deterministic GPU ops."""
+    flags = os.environ.get("XLA_FLAGS", "") if flags is None else flags
+    return any(f.strip() in (DETERMINISTIC_FLAG, "--xla_gpu_deterministic_ops") for f in flags.split())
+
+
+def _jax_backends_started() -> bool:
+    """Whether JAX already started its backends (XLA_FLAGS set now would not reach them)."""
+    if "jax" not in sys.modules:
+        return False
+    from jax._src import xla_bridge
+
+    return xla_bridge.backends_are_initialized()
+
+
+os.environ["XLA_FLAGS"] = deterministic_xla_flags(os.environ.get("XLA_FLAGS", ""),
+                                                  os.environ.get(NONDETERMINISTIC_ENV, ""))
+# What this process's GPU kernels are (run info records it; the MJX backend warns when False on a GPU).
+GPU_DETERMINISTIC = gpu_deterministic() and not _jax_backends_started()

@@ -220,7 +220,8 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     info = {"backend": be.name, "devices": be.n_devices, "batch_size": per_device, "chunk_size": chunk,
             "episodes_total": total, "chunks_run": chunks_run, "compile_s": round(compile_s, 3), **cache,
             "wall_s": round(wall_s, 3), "horizon": setup.horizon,
-            "physics_steps_max": total * setup.horizon * scene.n_substeps}
+            "physics_steps_max": total * setup.horizon * scene.n_substeps,
+            "deterministic_kernels": be.deterministic}
     if be.physics_s is not None:
         info["physics_s"] = round(be.physics_s, 3)
     info.update(getattr(grid.rollout, "stats", dict)())  # what a rollout says of its own scheduling

@@ -52,7 +52,8 @@ keep_run() {  # the small files of a run folder into $OUT/NAME
 import json, sys
 m = json.load(open(sys.argv[1]))
 info = m.get("run", m)
-keys = ("backend", "devices", "batch_size", "episodes_total", "compile_s", "cache_hit", "wall_s", "slots",
+keys = ("backend", "devices", "batch_size", "episodes_total", "compile_s", "trace_s", "lower_s", "xla_compile_s",
+        "cache_hit", "deterministic_kernels", "wall_s", "slots",
         "segment_steps", "slot_steps", "program_temp_size_in_bytes", "program_argument_size_in_bytes")
 print({k: info.get(k) for k in keys})
 EOF
@@ -82,7 +83,8 @@ key = lambda r: (r["variant"], r["method"], r["episode"])
 by_share = {key(r): r for rows in shares for r in rows}
 differ = [key(r) for r in whole if by_share.get(key(r)) != r]
 result = {"episodes": len(whole), "batch": batch, "identical": not differ and len(by_share) == len(whole),
-          "differing": differ[:10], "compile_s": info["compile_s"], "wall_s": info["wall_s"]}
+          "differing": differ[:10], **{k: info.get(k) for k in ("compile_s", "trace_s", "lower_s", "xla_compile_s",
+                                                                  "cache_hit", "wall_s", "deterministic_kernels")}}
 json.dump(result, open(out, "w"), indent=1)
 print(result)
 EOF
@@ -99,7 +101,7 @@ EOF
   bench)
     timed bench "$((2 * T))" $CLI bench "${BENCH_ARGS[@]}" --backend "$BACKEND" --batch-sizes "$BATCHES" --out "$OUT/bench";;
   levers)  # optional: first-compile levers of the streamed program (cache off; seconds to trace and to compile)
-    for lever in base model_arg no_start_forward autotune0; do
+    for lever in base model_arg autotune0; do
       SAPS_MJX_NO_CACHE=1 timed "lever_$lever" "$T" $PY - "$lever" <<'EOF'
 import json, sys, time
 import jax, jax.numpy as jnp, numpy as np
@@ -119,20 +121,13 @@ n = mb.Layout(8192 if jax.default_backend() != "cpu" else 4, 1).n_slots
 shaped = lambda x: jax.ShapeDtypeStruct((n,) + tuple(np.shape(x)), x.dtype, sharding=be.sharding)
 args = (jax.tree.map(shaped, run._slot_shapes(one)), jax.tree.map(shaped, jax.eval_shape(lambda s: s, one)),
         shaped(jnp.bool_(True)), shaped(jnp.bool_(True)))
-prog = lambda slots, specs, fresh, ended: jax.vmap(run._advance_one)(specs, slots, fresh, ended)
+prog = lambda slots, specs, fresh, ended: run._advance(specs, slots, fresh, ended)
 fn, options = prog, None
 if lever == "model_arg":  # the model as an argument, not constants folded into the program
     def fn(model, *a):
         be.mx = model
         return prog(*a)
     args = (mx,) + args
-elif lever == "no_start_forward":  # an upper bound: what the restart's own copy of forward costs
-    def start(spec):
-        init = be.scene.reset(jax.random.fold_in(spec.key, 0), spec.variant)
-        d = mjx.make_data(mx).replace(qpos=init.qpos, qvel=init.qvel, mocap_pos=init.mocap_pos,
-                                      mocap_quat=init.mocap_quat, ctrl=init.ctrl)
-        return d, run.controller.init(spec, d.sensordata)
-    run._start = start
 elif lever == "autotune0":  # no autotuning of the GPU's kernels
     options = {"xla_gpu_autotune_level": 0}
 t0 = time.perf_counter(); low = jax.jit(fn).lower(*args); t1 = time.perf_counter()

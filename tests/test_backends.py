@@ -180,3 +180,35 @@ def test_an_unusable_cache_folder_is_one_line(restore_cache, monkeypatch, tmp_pa
     (tmp_path / "file").write_text("")
     with pytest.raises(ValueError, match=cache.CACHE_DIR_ENV):
         cache.enable(tmp_path / "file" / "jax")
+
+
+def test_gpu_kernels_are_asked_to_be_deterministic():
+    import saps_mjx
+
+    flag = saps_mjx.DETERMINISTIC_FLAG
+    assert saps_mjx.deterministic_xla_flags("") == flag
+    assert saps_mjx.deterministic_xla_flags("--xla_force_host_platform_device_count=4").split() == \
+        ["--xla_force_host_platform_device_count=4", flag]
+    # The user's own choice and the opt-out are left alone.
+    assert saps_mjx.deterministic_xla_flags("--xla_gpu_deterministic_ops=false") == "--xla_gpu_deterministic_ops=false"
+    assert saps_mjx.deterministic_xla_flags("", opt_out="1") == ""
+    assert saps_mjx.deterministic_xla_flags("", opt_out="0") == flag
+    assert saps_mjx.gpu_deterministic(flag) and not saps_mjx.gpu_deterministic("--xla_gpu_deterministic_ops=false")
+    assert saps_mjx.gpu_deterministic()  # this process: imported before JAX started (conftest imports nothing first)
+
+
+@pytest.mark.parametrize("opt_out", ["", "1"])
+def test_importing_the_package_sets_the_flag_before_jax_starts(opt_out):
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["SAPS_MJX_GPU_NONDETERMINISTIC"] = opt_out
+    code = "import os, saps_mjx; print(os.environ['XLA_FLAGS'], saps_mjx.GPU_DETERMINISTIC)"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split() == (["False"] if opt_out else ["--xla_gpu_deterministic_ops=true", "True"])
+    # Imported after JAX started its backends, the flag cannot reach them: said, not assumed.
+    late = "import jax; jax.devices(); import saps_mjx; print(saps_mjx.GPU_DETERMINISTIC)"
+    env["SAPS_MJX_GPU_NONDETERMINISTIC"] = ""
+    assert subprocess.run([sys.executable, "-c", late], env=env, capture_output=True, text=True,
+                          check=True).stdout.split()[-1] == "False"

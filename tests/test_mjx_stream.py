@@ -54,12 +54,17 @@ class FakeController:
 
 def fake_backend():
     mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:1]), ("episodes",))
-    scene = types.SimpleNamespace(reset=lambda key, variant: variant + key[0] * 1e-3)
+    # Small arguments for sin and cos (a raw uint32 key gave ~4e6 rad, where XLA's sin depends on how
+    # the program is vectorised, not on the scheduler under test).
+    scene = types.SimpleNamespace(reset=lambda key, variant: variant + (key[0] % 1000) * 1e-3)
+    blank = lambda init: FakeData(sensordata=init)
+    forward = lambda d: FakeData(sensordata=jnp.sin(d.sensordata))  # elementwise: one episode or a batch
+    step = lambda d, cmd: FakeData(sensordata=jnp.cos(d.sensordata) + 0.1 * cmd)
     return types.SimpleNamespace(
         scene=scene, n_devices=1, devices=jax.devices()[:1],
         sharding=jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes")),
-        init_data=lambda init: FakeData(sensordata=jnp.sin(init)),
-        physics_step=lambda d, cmd: FakeData(sensordata=jnp.cos(d.sensordata) + 0.1 * cmd))
+        blank_data=blank, forward_batch=forward, init_data=lambda init: forward(blank(init)),
+        physics_step=step, physics_steps=step)
 
 
 def fake_specs(n: int):
@@ -68,40 +73,59 @@ def fake_specs(n: int):
 
 
 def fixed_scan(backend, controller, specs):
-    """The former fixed-shape rollout: every episode runs the whole horizon, results at its end."""
-    def one(key, variant):
-        spec = types.SimpleNamespace(key=key, variant=variant)
-        d = backend.init_data(backend.scene.reset(jax.random.fold_in(key, 0), variant))
-        state = controller.init(spec, d.sensordata)
+    """The former fixed-shape rollout: every episode runs the whole horizon, results at its end; the
+    batch axis inside the scan, as the streamed program has it (XLA may round a vmapped scan's
+    arithmetic otherwise in the last bit)."""
+    padded = EpisodeLike(**jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], TAIL_SLOTS, 0)]), vars(specs)))
+
+    def run(specs):
+        start = jax.vmap(lambda key, variant: backend.blank_data(backend.scene.reset(jax.random.fold_in(key, 0), variant)))
+        d = backend.forward_batch(start(specs.key, specs.variant))
+        state = jax.vmap(controller.init)(specs, d.sensordata)
 
         def body(carry, _):
             d, state = carry
-            state, cmd = controller.step(spec, state, d.sensordata)
-            return (backend.physics_step(d, cmd), state), None
+            state, cmd = jax.vmap(controller.step)(specs, state, d.sensordata)
+            return (backend.physics_steps(d, cmd), state), None
 
         (d, state), _ = jax.lax.scan(body, (d, state), None, length=HORIZON)
-        return controller.finish(spec, state, d.sensordata)
-    padded = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], TAIL_SLOTS, 0)]), vars(specs))
-    return jax.device_get(jax.jit(jax.vmap(one))(padded["key"], padded["variant"]))
+        return jax.vmap(controller.finish)(specs, state, d.sensordata)
+    return jax.device_get(jax.jit(run)(padded))
 
 
-@pytest.fixture(scope="module")
-def streamed():
-    """9 episodes through 3 slots, fed as blocks of 3 specs (the last block 2 episodes + 1 padding)."""
-    be, ctl = fake_backend(), FakeController()
-    specs = fake_specs(9)
-    run = StreamedRollout(be, ctl, HORIZON)
-    run.segment = 4  # shorter than the horizon, which it does not divide
-    spec = lambda s: EpisodeLike(key=s.key, variant=s.variant)
-    run.compile_for(3, jax.tree.map(lambda x: x[0], spec(specs)))
-    blocks = [(EpisodeLike(key=specs.key[s:s + 3], variant=specs.variant[s:s + 3]), np.arange(s, min(s + 3, 8)))
-              for s in range(0, 9, 3)]
+def stream_all(run, specs, block: int, n_ids: int) -> dict:
+    """``{episode: results}`` of ``n_ids`` episodes of ``specs`` streamed in blocks of ``block``."""
+    blocks = [(EpisodeLike(key=specs.key[s:s + block], variant=specs.variant[s:s + block]),
+               np.arange(s, min(s + block, n_ids))) for s in range(0, n_ids, block)]
     out = {}
     for ids, res in run.stream(blocks):
         for j, i in enumerate(ids.tolist()):
             assert i not in out
             out[i] = {f: v[j] for f, v in res.items()}
-    return run, out, fixed_scan(be, ctl, specs)
+    return out
+
+
+def streamed_rollout(be, ctl, specs):
+    run = StreamedRollout(be, ctl, HORIZON)
+    run.segment = 4  # shorter than the horizon, which it does not divide
+    run.compile_for(3, jax.tree.map(lambda x: x[0], EpisodeLike(key=specs.key, variant=specs.variant)))
+    return run
+
+
+@pytest.fixture(scope="module")
+def streamed():
+    """8 episodes through 3 slots, fed as blocks of 3 specs (the last block 2 episodes + 1 padding);
+    references: each block alone through the same slots (no refills), and the fixed-length scan."""
+    be, ctl = fake_backend(), FakeController()
+    specs = fake_specs(9)
+    run = streamed_rollout(be, ctl, specs)
+    out = stream_all(run, specs, 3, 8)
+    alone = {}
+    for s in range(0, 8, 3):
+        part = types.SimpleNamespace(key=specs.key[s:s + 3], variant=specs.variant[s:s + 3])
+        alone.update({s + i: r for i, r in stream_all(streamed_rollout(be, ctl, specs), part, 3,
+                                                      min(3, 8 - s)).items()})
+    return run, out, alone, fixed_scan(be, ctl, specs)
 
 
 @struct.dataclass
@@ -110,22 +134,25 @@ class EpisodeLike:
     variant: jax.Array
 
 
-def test_streamed_slots_give_the_fixed_scans_numbers(streamed):
-    """Every episode of the grid comes back once, with the former fixed-length scan's numbers bit for
-    bit, though it ran in another slot, started at another time and ended before the horizon."""
-    _, out, reference = streamed
-    assert sorted(out) == list(range(8))  # the block's padding row was never run
+def test_streamed_slots_give_the_same_numbers_wherever_and_whenever_an_episode_runs(streamed):
+    """Every episode of the grid comes back once, bit for bit as when its block ran alone through the
+    same slots, though it ran in another slot, started at another time (a refill) and ended before
+    the horizon; and with the fixed-length scan's numbers (to rounding: XLA may fuse the two
+    programs' arithmetic differently)."""
+    _, out, alone, fixed = streamed
+    assert sorted(out) == sorted(alone) == list(range(8))  # the block's padding row was never run
     lengths = [int(out[i]["steps"]) for i in range(8)]
     assert min(lengths) < HORIZON and HORIZON in lengths  # some ended early, some ran to the horizon
     for i in range(8):
         for field, value in out[i].items():
-            assert value == reference[field][i], (i, field)
+            assert value == alone[i][field], (i, field)
+            np.testing.assert_allclose(value, fixed[field][i], rtol=1e-6, err_msg=f"{i} {field}")
 
 
 def test_slots_are_refilled_between_segments(streamed):
     """A slot takes the next episode at the first segment's end after its episode ended: as many
     segments as a greedy schedule at segment granularity needs, each stepping every usable slot."""
-    run, out, _ = streamed
+    run, out, _, _ = streamed
     seg = run.segment
     free_at = [0] * 3
     for i in range(8):  # an episode of s steps (found done at its last) holds a slot ceil(s / seg) segments

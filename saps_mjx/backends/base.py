@@ -25,6 +25,7 @@ class Backend(abc.ABC):
     name: str
     n_devices: int = 1  # devices one call is spread over (the compiled batch is per device x this)
     physics_s: float | None = None  # seconds inside physics calls, where physics runs apart (C engine)
+    deterministic: bool = True  # the same inputs give the same bits run after run (see saps_mjx/__init__.py)
 
     def __init__(self, scene):
         self.scene = scene

@@ -13,6 +13,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +23,9 @@ from flax import struct
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when warp is absent
     from mujoco import mjx
+    from mujoco.mjx._src import forward as mjx_forward
 
+import saps_mjx
 from saps_mjx.backends.base import Backend, slots_for_memory
 from saps_mjx.backends.mujoco_backend import TAIL_SLOTS
 from saps_mjx.controller import Controller, EpisodeSpec
@@ -74,6 +78,16 @@ class MJXBackend(Backend):
         self.n_devices = len(self.devices)
         mesh = jax.sharding.Mesh(np.asarray(self.devices), ("episodes",))
         self.sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes"))
+        if self.mx.opt.integrator not in _INTEGRATORS:
+            raise ValueError(f"{scene.name}: option integrator must be Euler or implicitfast for MJX, got "
+                             f"{self.mx.opt.integrator}")
+        # The forward pass of a batch, jitted once so that every call in a traced program shares one trace.
+        self.forward_batch = jax.jit(jax.vmap(lambda d: mjx.forward(self.mx, d)))
+        self.deterministic = self.devices[0].platform == "cpu" or saps_mjx.GPU_DETERMINISTIC
+        if not self.deterministic:
+            warnings.warn(f"{self.devices[0].platform}: XLA's kernels are not deterministic here (JAX started before "
+                          f"saps_mjx was imported, or {saps_mjx.NONDETERMINISTIC_ENV} is set): the same seed can give "
+                          "other episodes from run to run", stacklevel=2)
 
     def place(self, specs):
         """Put a batch of specs on the devices, split along the episode axis."""
@@ -92,19 +106,32 @@ class MJXBackend(Backend):
                                 headroom=MEMORY_HEADROOM, waves=MIN_WAVES)
 
     # ---- physics --------------------------------------------------------------------------
-    def init_data(self, init: PhysicsInit) -> mjx.Data:
+    def blank_data(self, init: PhysicsInit) -> mjx.Data:
+        """An episode's initial state, before the forward pass (see :meth:`init_data`), in exactly the
+        types a stepped state has (no weak types), so one traced forward pass serves both."""
         d = mjx.make_data(self.mx)
-        d = d.replace(qpos=init.qpos, qvel=init.qvel, mocap_pos=init.mocap_pos, mocap_quat=init.mocap_quat,
+        fields = dict(qpos=init.qpos, qvel=init.qvel, mocap_pos=init.mocap_pos, mocap_quat=init.mocap_quat,
                       ctrl=init.ctrl)
-        return mjx.forward(self.mx, d)
+        return d.replace(**{f: jnp.asarray(v).astype(getattr(d, f).dtype) for f, v in fields.items()})
+
+    def init_data(self, init: PhysicsInit) -> mjx.Data:
+        return mjx.forward(self.mx, self.blank_data(init))
 
     def physics_step(self, d: mjx.Data, cmd: Command) -> mjx.Data:
+        """One control step of one episode (a batch takes :meth:`physics_steps`)."""
         d = d.replace(mocap_pos=cmd.mocap_pos, mocap_quat=cmd.mocap_quat, ctrl=cmd.ctrl)
+        d, _ = jax.lax.scan(lambda d, _: (mjx.step(self.mx, d), None), d, None, length=self.scene.n_substeps)
+        return d
 
-        def substep(d, _):
-            return mjx.step(self.mx, d), None
-
-        d, _ = jax.lax.scan(substep, d, None, length=self.scene.n_substeps)
+    def physics_steps(self, d: mjx.Data, cmd: Command) -> mjx.Data:
+        """One control step of a batch (leading axis: episode), the arithmetic of :meth:`physics_step`
+        arranged for tracing: the batch axis inside the scan over substeps (a vmapped scan is traced
+        again per round of its batching fixpoint), and ``mjx.step`` as its two halves, the forward pass
+        being :attr:`forward_batch`, which a slot's restart calls too (one trace serves both)."""
+        d = d.replace(mocap_pos=cmd.mocap_pos, mocap_quat=cmd.mocap_quat, ctrl=cmd.ctrl)
+        integrate = jax.vmap(lambda d: _INTEGRATORS[self.mx.opt.integrator](self.mx, d))
+        d, _ = jax.lax.scan(lambda d, _: (integrate(self.forward_batch(d)), None), d, None,
+                            length=self.scene.n_substeps)
         return d
 
     # ---- episodes -------------------------------------------------------------------------
@@ -121,20 +148,30 @@ class MJXBackend(Backend):
         scene = self.scene
         nominal = jax.tree.map(lambda x: x[0], scene.variant_params())
 
-        def run(keys):
-            def one(key):
-                init = scene.reset(key, nominal)
-                d = self.init_data(init)
-                cmd = Command(mocap_pos=init.mocap_pos, mocap_quat=init.mocap_quat, ctrl=init.ctrl)
+        def start(key):
+            init = scene.reset(key, nominal)
+            return self.blank_data(init), Command(mocap_pos=init.mocap_pos, mocap_quat=init.mocap_quat,
+                                                  ctrl=init.ctrl)
 
-                def body(d, _):
-                    return self.physics_step(d, cmd), None
-
-                d, _ = jax.lax.scan(body, d, None, length=n_control_steps)
-                return d.qpos
-            return jax.vmap(one)(keys)
+        def run(keys):  # the study program's shape (physics_steps)
+            d, cmd = jax.vmap(start)(keys)
+            d = self.forward_batch(d)
+            d, _ = jax.lax.scan(lambda d, _: (self.physics_steps(d, cmd), None), d, None, length=n_control_steps)
+            return d.qpos
 
         return jax.jit(run)
+
+
+# mjx.step is the forward pass and then one of these (MJX 3.17's own functions, private API: mujoco
+# and mujoco-mjx are pinned together); the scenes use implicitfast.
+_INTEGRATORS = {mjx.IntegratorType.EULER: mjx_forward.euler, mjx.IntegratorType.IMPLICITFAST: mjx_forward.implicit}
+
+
+def _where_rows(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
+    """Row i of ``new`` where ``mask[i]``, else of ``old`` (leading axis: slot)."""
+    if old.size == 0:  # nothing to choose; ``where`` would drop the array's sharding, and a trace would miss
+        return old
+    return jnp.where(mask.reshape(mask.shape + (1,) * (new.ndim - 1)), new, old)
 
 
 @dataclasses.dataclass
@@ -167,43 +204,52 @@ class StreamedRollout:
     def __init__(self, backend: MJXBackend, controller: Controller, horizon: int):
         self.backend, self.controller, self.horizon = backend, controller, horizon
         self.segment = segment_length(horizon)
-        self.program, self.layout = None, None
+        self.program, self.layout, self.compile_phases = None, None, {}
         self.stepped_slot_steps = 0
 
     # ---- the compiled program -------------------------------------------------------------
-    def _start(self, spec: EpisodeSpec):
-        """An episode's initial physics and controller state."""
-        be = self.backend
-        d = be.init_data(be.scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))
-        return d, self.controller.init(spec, d.sensordata)
+    def _restart(self, specs: EpisodeSpec, slots: Slots, fresh):
+        """The slots' physics and controller states with those ``fresh`` started from their specs.
+        The fresh slots' blank data is laid into the old before the forward pass (whose result is
+        then kept only for them), so that it has the stepped data's types and sharding and the
+        forward pass traced for the physics step serves here too."""
+        be, keep = self.backend, lambda new, old: jax.tree.map(lambda n, o: _where_rows(fresh, n, o), new, old)
+        blank = jax.vmap(lambda spec: be.blank_data(be.scene.reset(jax.random.fold_in(spec.key, 0), spec.variant)))
+        data = keep(be.forward_batch(keep(blank(specs), slots.data)), slots.data)
+        return data, keep(jax.vmap(self.controller.init)(specs, data.sensordata), slots.state)
 
-    def _advance_one(self, spec: EpisodeSpec, slot: Slots, fresh, ended) -> Slots:
-        """One slot: restart it from ``spec`` if ``fresh``, then a segment of control steps; results
-        are latched at the step that finds the episode done, or at the horizon."""
+    def _advance(self, specs: EpisodeSpec, slots: Slots, fresh, ended) -> Slots:
+        """Every slot (leading axis): restart those ``fresh`` from their ``specs``, then a segment of
+        control steps; results are latched at the step that finds the episode done, or at the
+        horizon. The per-episode functions are vmapped inside the scan (see ``physics_steps``)."""
         ctl, be = self.controller, self.backend
-        keep = lambda new, old: jnp.where(fresh, new, old)
-        data, state = jax.tree.map(keep, self._start(spec), (slot.data, slot.state))
-        steps = jnp.where(fresh, 0, slot.steps)
+        data, state = self._restart(specs, slots, fresh)
+        steps = jnp.where(fresh, 0, slots.steps)
+        control, finish = jax.vmap(ctl.step), jax.vmap(ctl.finish)
 
         def body(carry, _):
             data, state, steps, ended, results = carry
-            state, cmd = ctl.step(spec, state, data.sensordata)
-            data, steps = be.physics_step(data, cmd), steps + 1
+            state, cmd = control(specs, state, data.sensordata)
+            data, steps = be.physics_steps(data, cmd), steps + 1
             ends = ~ended & (state.metrics.done | (steps >= self.horizon))
-            results = jax.tree.map(lambda new, old: jnp.where(ends, new, old),
-                                   ctl.finish(spec, state, data.sensordata), results)
+            results = jax.tree.map(lambda new, old: _where_rows(ends, new, old),
+                                   finish(specs, state, data.sensordata), results)
             return (data, state, steps, ended | ends, results), None
 
-        carry = (data, state, steps, ended, slot.results)
+        carry = (data, state, steps, ended, slots.results)
         (data, state, steps, ended, results), _ = jax.lax.scan(body, carry, None, length=self.segment)
         return Slots(data=data, state=state, steps=steps, ended=ended, results=results)
 
     def _slot_shapes(self, spec: EpisodeSpec) -> Slots:
-        """Shapes of one slot (nothing is computed)."""
+        """Shapes of one slot (nothing is computed; the forward pass keeps the data's shapes, so the
+        blank data stands for it and only cheap functions are traced)."""
+        be, ctl = self.backend, self.controller
+
         def one(spec):
-            data, state = self._start(spec)
+            data = be.blank_data(be.scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))
+            state = ctl.init(spec, data.sensordata)
             return Slots(data=data, state=state, steps=jnp.int32(0), ended=jnp.bool_(True),
-                         results=self.controller.finish(spec, state, data.sensordata))
+                         results=ctl.finish(spec, state, data.sensordata))
         return jax.eval_shape(one, spec)
 
     def bytes_per_slot(self, spec: EpisodeSpec) -> int:
@@ -221,9 +267,17 @@ class StreamedRollout:
         slot = self._slot_shapes(spec)
         args = (jax.tree.map(shaped, slot), jax.tree.map(shaped, jax.eval_shape(lambda s: s, spec)),
                 shaped(jnp.bool_(True)), shaped(jnp.bool_(True)))
-        advance = jax.vmap(self._advance_one)
-        self.program = jax.jit(lambda slots, specs, fresh, ended: advance(specs, slots, fresh, ended),
-                               donate_argnums=0 if be.devices[0].platform != "cpu" else ()).lower(*args).compile()
+        program = jax.jit(lambda slots, specs, fresh, ended: self._advance(specs, slots, fresh, ended),
+                          donate_argnums=0 if be.devices[0].platform != "cpu" else ())
+        # Timed apart: a persistent-cache hit saves only XLA's compile, never the trace and lowering.
+        t0 = time.perf_counter()
+        traced = program.trace(*args)
+        t1 = time.perf_counter()
+        lowered = traced.lower()
+        t2 = time.perf_counter()
+        self.program = lowered.compile()
+        self.compile_phases = {"trace_s": round(t1 - t0, 3), "lower_s": round(t2 - t1, 3),
+                               "xla_compile_s": round(time.perf_counter() - t2, 3)}
         self._empty = jax.jit(lambda: jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), slot),
                               out_shardings=be.sharding)
         memory = self.program.memory_analysis()
@@ -233,8 +287,8 @@ class StreamedRollout:
 
     def stats(self) -> dict:
         """For the run info: the slots, the segment, the control steps stepped, the program's memory."""
-        return {"segment_steps": self.segment, "slots": self.layout.n_slots,
-                "slot_steps": self.stepped_slot_steps, **{f"program_{f}": v for f, v in (self.memory_analysis or {}).items()}}
+        return {"segment_steps": self.segment, "slots": self.layout.n_slots, "slot_steps": self.stepped_slot_steps,
+                **self.compile_phases, **{f"program_{f}": v for f, v in (self.memory_analysis or {}).items()}}
 
     # ---- the host's side ------------------------------------------------------------------
     def __call__(self, specs: EpisodeSpec) -> dict:
