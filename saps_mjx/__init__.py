@@ -36,7 +36,8 @@ def _jax_backends_started() -> bool:
         return False
     from jax._src import xla_bridge
 
-    return xla_bridge.backends_are_initialized()
+    started = getattr(xla_bridge, "backends_are_initialized", None)  # private API: absent means unknown
+    return bool(started and started())
 
 
 os.environ["XLA_FLAGS"] = deterministic_xla_flags(os.environ.get("XLA_FLAGS", ""),

@@ -14,6 +14,7 @@
 # Steps: info (versions, devices), check (an episode's numbers do not depend on its slot: the same
 # episodes scheduled two ways, compared byte for byte), cold + warm (the 50,000-episode run twice
 # into one fresh cache, slots chosen from memory), bench (bench --study at the batches in $BATCHES);
+# solver (not in the default steps): raw physics at the solver's iteration cap against its early exit;
 # levers (not in the default steps): the first compile of the streamed program with each lever.
 set -u
 REPO=${REPO:-$PWD}
@@ -100,6 +101,36 @@ EOF
       || echo "warm and cold episodes DIFFER (or one is missing)";;
   bench)
     timed bench "$((2 * T))" $CLI bench "${BENCH_ARGS[@]}" --backend "$BACKEND" --batch-sizes "$BATCHES" --out "$OUT/bench";;
+  solver)  # raw physics with the solver's early exit against every substep at the iteration cap (tolerance 0):
+    # a vmapped while-loop runs its batch's maximum, so a study's batch pays nearly the cap (issue 13)
+    timed solver "$T" $PY - "${BATCHES%%,*}" 10 "$OUT/solver.json" <<'EOF'
+# MJX raw physics with the solver's early exit (tolerance as the scene sets it) against every substep
+# running the full iteration cap (tolerance 0): what a batch pays when one of its slots needs the cap
+# (a vmapped while-loop runs the batch's maximum). Same program otherwise; CPU or GPU.
+import sys, time, json
+import jax, numpy as np
+from saps_mjx.backends.mjx_backend import MJXBackend
+from scenes import get_scene
+batch, steps, out_path = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+scene = get_scene("pick")
+out = {"platform": jax.default_backend(), "batch": batch, "control_steps": steps, "jax": jax.__version__}
+for name, tol in (("early_exit", None), ("full_cap", 0.0)):
+    be = MJXBackend(scene)
+    if tol is not None:
+        be.mx = be.mx.replace(opt=be.mx.opt.replace(tolerance=tol, ls_tolerance=tol))
+    fn = be.raw_physics(batch, steps)
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    t0 = time.perf_counter(); jax.block_until_ready(fn(keys)); first = time.perf_counter() - t0
+    ts = []
+    for _ in range(3):
+        t0 = time.perf_counter(); jax.block_until_ready(fn(keys)); ts.append(time.perf_counter() - t0)
+    out[name] = {"first_call_s": round(first, 2), "best_s": round(min(ts), 4),
+                 "substeps_per_s": round(batch * steps * scene.n_substeps / min(ts))}
+out["full_cap_over_early_exit_time"] = round(out["full_cap"]["best_s"] / out["early_exit"]["best_s"], 3)
+json.dump(out, open(out_path, "w"), indent=1)
+print(json.dumps(out))
+EOF
+    ;;
   levers)  # optional: first-compile levers of the streamed program (cache off; seconds to trace and to compile)
     for lever in base model_arg autotune0; do
       SAPS_MJX_NO_CACHE=1 timed "lever_$lever" "$T" $PY - "$lever" <<'EOF'
@@ -135,7 +166,7 @@ low.compile(compiler_options=options); t2 = time.perf_counter()
 print(json.dumps({"lever": lever, "slots": n, "lower_s": round(t1 - t0, 1), "compile_s": round(t2 - t1, 1)}))
 EOF
     done;;
-  *) echo "unknown step $step (info, check, cold, warm, bench, levers)";;
+  *) echo "unknown step $step (info, check, cold, warm, bench, solver, levers)";;
   esac
 done
 echo "results in $OUT"
