@@ -267,8 +267,10 @@ class StreamedRollout:
         slot = self._slot_shapes(spec)
         args = (jax.tree.map(shaped, slot), jax.tree.map(shaped, jax.eval_shape(lambda s: s, spec)),
                 shaped(jnp.bool_(True)), shaped(jnp.bool_(True)))
+        # Every output split over the devices along the slot axis, as the inputs it comes back as
+        # (XLA would otherwise replicate a zero-size field, and the next call's input would not match).
         program = jax.jit(lambda slots, specs, fresh, ended: self._advance(specs, slots, fresh, ended),
-                          donate_argnums=0 if be.devices[0].platform != "cpu" else ())
+                          out_shardings=be.sharding, donate_argnums=0 if be.devices[0].platform != "cpu" else ())
         # Timed apart: a persistent-cache hit saves only XLA's compile, never the trace and lowering.
         t0 = time.perf_counter()
         traced = program.trace(*args)

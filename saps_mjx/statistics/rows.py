@@ -53,6 +53,11 @@ def metric_array(rows: Iterable[dict], field: str) -> np.ndarray:
 
 def value_key(v: Any) -> tuple:
     """Hashable, NaN-aware identity of a cell value (NaN == NaN here)."""
+    kind = type(v)  # the two common kinds first: a 50,000-episode report calls this millions of times
+    if kind is str:
+        return ("str", v)
+    if kind is float:
+        return ("nan",) if v != v else ("num", v)
     if is_number(v):
         return ("nan",) if math.isnan(float(v)) else ("num", float(v))
     return ("str", str(v))
@@ -73,7 +78,11 @@ def group_rows(rows: Iterable[dict], key: Callable[[dict], Hashable]) -> dict[Ha
 
 def constant_value(values: list) -> Any:
     """The common value of a column in a group (a float for numbers), else NaN (mixed or absent)."""
-    if not values or values[0] is None or len({value_key(v) for v in values}) != 1:
+    if not values or values[0] is None:
+        return NAN
+    first, kind = values[0], type(values[0])
+    same = all(type(v) is kind and v == first for v in values)  # fast; NaN or mixed kinds fall through
+    if not same and len({value_key(v) for v in values}) != 1:
         return NAN
     return float(values[0]) if is_number(values[0]) else values[0]
 
