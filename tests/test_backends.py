@@ -47,13 +47,15 @@ def test_backends_agree_over_a_short_horizon():
         c_traj.append(sensors[0])
     cpu.close()
 
+    # MJX as a study runs it (a batch, here of one: blank data, the forward pass, batched control
+    # steps), in one program so that the test pays one MJX compile.
     mjx_be = MJXBackend(scene)
-    step = jax.jit(mjx_be.physics_step)
-    d = jax.jit(mjx_be.init_data)(init)
-    m_traj = []
-    for cmd in cmds:
-        d = step(d, cmd)
-        m_traj.append(np.asarray(d.sensordata))
+    batched_cmds = jax.tree.map(lambda *x: jnp.stack(x)[:, None], *cmds)  # (step, episode, ...)
+
+    def rollout(init, cmds):
+        d = mjx_be.forward_batch(jax.tree.map(lambda x: x[None], mjx_be.blank_data(init)))
+        return jax.lax.scan(lambda d, cmd: (lambda d: (d, d.sensordata[0]))(mjx_be.physics_steps(d, cmd)), d, cmds)[1]
+    m_traj = list(np.asarray(jax.jit(rollout)(init, batched_cmds)))
 
     c_obs = [scene.observe(jnp.asarray(s)) for s in c_traj]
     m_obs = [scene.observe(jnp.asarray(s)) for s in m_traj]

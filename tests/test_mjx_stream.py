@@ -63,7 +63,7 @@ def fake_backend():
     return types.SimpleNamespace(
         scene=scene, n_devices=1, devices=jax.devices()[:1],
         sharding=jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes")),
-        blank_data=blank, forward_batch=forward, init_data=lambda init: forward(blank(init)),
+        blank_data=blank, forward_batch=forward,
         physics_step=step, physics_steps=step)
 
 

@@ -107,15 +107,12 @@ class MJXBackend(Backend):
 
     # ---- physics --------------------------------------------------------------------------
     def blank_data(self, init: PhysicsInit) -> mjx.Data:
-        """An episode's initial state, before the forward pass (see :meth:`init_data`), in exactly the
-        types a stepped state has (no weak types), so one traced forward pass serves both."""
+        """An episode's initial state before the forward pass (:attr:`forward_batch` completes it), in
+        exactly the types a stepped state has (no weak types), so one traced forward pass serves both."""
         d = mjx.make_data(self.mx)
         fields = dict(qpos=init.qpos, qvel=init.qvel, mocap_pos=init.mocap_pos, mocap_quat=init.mocap_quat,
                       ctrl=init.ctrl)
         return d.replace(**{f: jnp.asarray(v).astype(getattr(d, f).dtype) for f, v in fields.items()})
-
-    def init_data(self, init: PhysicsInit) -> mjx.Data:
-        return mjx.forward(self.mx, self.blank_data(init))
 
     def physics_step(self, d: mjx.Data, cmd: Command) -> mjx.Data:
         """One control step of one episode (a batch takes :meth:`physics_steps`)."""
