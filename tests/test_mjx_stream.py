@@ -64,7 +64,7 @@ def fake_backend():
         scene=scene, n_devices=1, devices=jax.devices()[:1],
         sharding=jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes")),
         blank_data=blank, forward_batch=forward,
-        physics_step=step, physics_steps=step)
+        physics_steps=step)
 
 
 def fake_specs(n: int):

@@ -114,17 +114,11 @@ class MJXBackend(Backend):
                       ctrl=init.ctrl)
         return d.replace(**{f: jnp.asarray(v).astype(getattr(d, f).dtype) for f, v in fields.items()})
 
-    def physics_step(self, d: mjx.Data, cmd: Command) -> mjx.Data:
-        """One control step of one episode (a batch takes :meth:`physics_steps`)."""
-        d = d.replace(mocap_pos=cmd.mocap_pos, mocap_quat=cmd.mocap_quat, ctrl=cmd.ctrl)
-        d, _ = jax.lax.scan(lambda d, _: (mjx.step(self.mx, d), None), d, None, length=self.scene.n_substeps)
-        return d
-
     def physics_steps(self, d: mjx.Data, cmd: Command) -> mjx.Data:
-        """One control step of a batch (leading axis: episode), the arithmetic of :meth:`physics_step`
-        arranged for tracing: the batch axis inside the scan over substeps (a vmapped scan is traced
-        again per round of its batching fixpoint), and ``mjx.step`` as its two halves, the forward pass
-        being :attr:`forward_batch`, which a slot's restart calls too (one trace serves both)."""
+        """One control step of a batch (leading axis: episode): ``n_substeps`` of ``mjx.step`` with the
+        command held, arranged for tracing: the batch axis inside the scan over substeps (a vmapped scan
+        is traced again per round of its batching fixpoint), and ``mjx.step`` as its two halves, the
+        forward pass being :attr:`forward_batch`, which a slot's restart calls too (one trace serves both)."""
         d = d.replace(mocap_pos=cmd.mocap_pos, mocap_quat=cmd.mocap_quat, ctrl=cmd.ctrl)
         integrate = jax.vmap(lambda d: _INTEGRATORS[self.mx.opt.integrator](self.mx, d))
         d, _ = jax.lax.scan(lambda d, _: (integrate(self.forward_batch(d)), None), d, None,
