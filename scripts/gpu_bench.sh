@@ -101,31 +101,41 @@ EOF
       || echo "warm and cold episodes DIFFER (or one is missing)";;
   bench)
     timed bench "$((2 * T))" $CLI bench "${BENCH_ARGS[@]}" --backend "$BACKEND" --batch-sizes "$BATCHES" --out "$OUT/bench";;
-  solver)  # raw physics with the solver's early exit against every substep at the iteration cap (tolerance 0):
-    # a vmapped while-loop runs its batch's maximum, so a study's batch pays nearly the cap (issue 13)
+  solver)  # raw physics with the solver's early exit against every substep at the iteration cap (tolerance 0),
+    # and at the cap with fewer line-search or Newton iterations: a vmapped while-loop runs its batch's
+    # maximum, and a vmapped line search (a scan of conds) always pays all its iterations (issue 13)
     timed solver "$T" $PY - "${BATCHES%%,*}" 10 "$OUT/solver.json" <<'EOF'
-# MJX raw physics with the solver's early exit (tolerance as the scene sets it) against every substep
-# running the full iteration cap (tolerance 0): what a batch pays when one of its slots needs the cap
-# (a vmapped while-loop runs the batch's maximum). Same program otherwise; CPU or GPU.
+# MJX raw physics (the bench's resting arm, same program shape as a study's physics) under solver
+# options: the scene's own (early exit at its tolerance), every substep at the iteration cap
+# (tolerance 0: what a batch pays when one of its slots needs the cap), and the cap with fewer
+# line-search or Newton iterations, to split a substep's time into the fixed part, the Newton
+# iterations and their line-search iterations. Same program otherwise; CPU or GPU.
 import sys, time, json
-import jax, numpy as np
+import jax
 from saps_mjx.backends.mjx_backend import MJXBackend
 from scenes import get_scene
 batch, steps, out_path = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 scene = get_scene("pick")
-out = {"platform": jax.default_backend(), "batch": batch, "control_steps": steps, "jax": jax.__version__}
-for name, tol in (("early_exit", None), ("full_cap", 0.0)):
-    be = MJXBackend(scene)
-    if tol is not None:
-        be.mx = be.mx.replace(opt=be.mx.opt.replace(tolerance=tol, ls_tolerance=tol))
+opt = scene.model.opt
+out = {"platform": jax.default_backend(), "device": str(jax.devices()[0]), "batch": batch, "control_steps": steps,
+       "jax": jax.__version__, "scene_iterations": int(opt.iterations), "scene_ls_iterations": int(opt.ls_iterations)}
+variants = {"early_exit": {}, "full_cap": dict(tolerance=0.0, ls_tolerance=0.0),
+            "full_cap_ls4": dict(tolerance=0.0, ls_tolerance=0.0, ls_iterations=4),
+            "full_cap_iter3": dict(tolerance=0.0, ls_tolerance=0.0, iterations=3),
+            "full_cap_iter1": dict(tolerance=0.0, ls_tolerance=0.0, iterations=1)}
+for name, change in variants.items():
+    be = MJXBackend(scene)  # forward_batch reads be.mx when traced: a new backend per variant
+    be.mx = be.mx.replace(opt=be.mx.opt.replace(**change))
     fn = be.raw_physics(batch, steps)
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     t0 = time.perf_counter(); jax.block_until_ready(fn(keys)); first = time.perf_counter() - t0
     ts = []
     for _ in range(3):
         t0 = time.perf_counter(); jax.block_until_ready(fn(keys)); ts.append(time.perf_counter() - t0)
-    out[name] = {"first_call_s": round(first, 2), "best_s": round(min(ts), 4),
+    out[name] = {"options": change, "first_call_s": round(first, 2), "best_s": round(min(ts), 4),
                  "substeps_per_s": round(batch * steps * scene.n_substeps / min(ts))}
+    print(name, out[name], flush=True)
+    json.dump(out, open(out_path, "w"), indent=1)  # after every variant: a time-out keeps those done
 out["full_cap_over_early_exit_time"] = round(out["full_cap"]["best_s"] / out["early_exit"]["best_s"], 3)
 json.dump(out, open(out_path, "w"), indent=1)
 print(json.dumps(out))
