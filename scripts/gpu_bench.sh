@@ -15,6 +15,7 @@
 # episodes scheduled two ways, compared byte for byte), cold + warm (the 50,000-episode run twice
 # into one fresh cache, slots chosen from memory), bench (bench --study at the batches in $BATCHES);
 # solver (not in the default steps): raw physics at the solver's iteration cap against its early exit;
+# profile (not in the default steps): a segment of the study's program profiled, time by MJX function;
 # levers (not in the default steps): the first compile of the streamed program with each lever.
 set -u
 REPO=${REPO:-$PWD}
@@ -141,6 +142,8 @@ json.dump(out, open(out_path, "w"), indent=1)
 print(json.dumps(out))
 EOF
     ;;
+  profile)  # where a segment of the study's program spends its device time, by MJX function (not in the default steps)
+    timed profile "$T" $PY scripts/profile_segment.py "${BATCHES%%,*}" "$OUT/profile" 3;;
   levers)  # optional: first-compile levers of the streamed program (cache off; seconds to trace and to compile)
     for lever in base model_arg autotune0; do
       SAPS_MJX_NO_CACHE=1 timed "lever_$lever" "$T" $PY - "$lever" <<'EOF'
@@ -176,7 +179,7 @@ low.compile(compiler_options=options); t2 = time.perf_counter()
 print(json.dumps({"lever": lever, "slots": n, "lower_s": round(t1 - t0, 1), "compile_s": round(t2 - t1, 1)}))
 EOF
     done;;
-  *) echo "unknown step $step (info, check, cold, warm, bench, solver, levers)";;
+  *) echo "unknown step $step (info, check, cold, warm, bench, solver, profile, levers)";;
   esac
 done
 echo "results in $OUT"
