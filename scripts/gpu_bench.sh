@@ -8,6 +8,7 @@
 #   OUT=/some/dir bash gpu_bench.sh                 # every step (about 8-10 minutes on an H100)
 #   STEPS="info check cold warm" bash gpu_bench.sh  # a part (the cache survives between parts on a warm machine)
 #   STEPS=bench bash gpu_bench.sh
+#   EPISODES=200 STEPS="info check cold warm" bash gpu_bench.sh  # 200 episodes per cell (10,000) instead of 1,000
 #   SMALL=1 PYTHON=.venv/bin/python bash gpu_bench.sh   # the same steps with tiny numbers (a CPU check)
 #   SMALL=1 BACKEND=mujoco ...                      # the script's plumbing on the C engine (minutes, not MJX's hour)
 #
@@ -29,7 +30,7 @@ if [[ ${SMALL:-0} == 1 ]]; then  # a CPU check of the script: 4 episodes, MJX co
   RUN_ARGS=(--episodes 1 --methods policy,cosine --variants nominal,d0.29_dx-0.08_dy-0.28)
   BENCH_ARGS=(--study oracle --episodes 1); BATCHES=${BATCHES:-4}; CHECK=(1 2 small); T=${T:-1800}
 else
-  RUN_ARGS=(--episodes 1000); BENCH_ARGS=(--study libero-distance --episodes 1000)
+  RUN_ARGS=(--episodes "${EPISODES:-1000}"); BENCH_ARGS=(--study libero-distance --episodes "${EPISODES:-1000}")
   BATCHES=${BATCHES:-8192,16384}; CHECK=(4 64 full); T=${T:-240}
 fi
 STEPS=${STEPS:-info check cold warm bench}
