@@ -138,6 +138,8 @@ def study_row(study: Study, scene, rows: list[dict], info: dict, raw_rate: float
     rollout_s = max(info["wall_s"] - info["compile_s"], 1e-9)
     useful = live_steps * scene.n_substeps / rollout_s
     physics_s = info.get("physics_s")  # C engine: the loop's own physics, apart from the controller
+    # C engine: live control steps stepped, the others copied from a bit-identical slot (shared physics)
+    stepped = info.get("physics_rows_stepped", live_steps)
     return {
         "backend": info["backend"], "study": study.name, "scene": study.scene, "batch": info["batch_size"],
         "devices": info["devices"], "episodes": len(rows), "horizon": info["horizon"],
@@ -147,7 +149,8 @@ def study_row(study: Study, scene, rows: list[dict], info: dict, raw_rate: float
         "episodes_per_s": len(rows) / rollout_s, "useful_physics_steps_per_s": useful,
         "raw_physics_steps_per_s": raw_rate, "ratio": useful / raw_rate,
         "physics_share": physics_s / rollout_s if physics_s else None,
-        "loop_physics_steps_per_s": live_steps * scene.n_substeps / physics_s if physics_s else None,
+        "loop_physics_steps_per_s": stepped * scene.n_substeps / physics_s if physics_s else None,
+        "shared_share": info.get("physics_rows_shared", 0) / max(live_steps, 1),  # live steps given a copy
         "rollout_s": rollout_s, "wall_s": info["wall_s"], "compile_s": info["compile_s"],
         "cache_hit": info["cache_hit"], "compile_cached_s": info.get("compile_cached_s"),
         "peak_mem_mb": peak_memory_mb(),
@@ -164,7 +167,7 @@ def format_study_rows(rows: list[dict]):
 
     t = Table(title="saps-mjx bench --study")
     for col in ("backend", "study", "batch", "episodes", "episodes/s", "useful phys/s", "raw phys/s", "useful/raw",
-                "physics share", "loop phys/raw", "live share", "live/stepped", "compile s", "cached",
+                "physics share", "loop phys/raw", "shared", "live share", "live/stepped", "compile s", "cached",
                 "again s", "wall s", "peak MB"):
         t.add_column(col, justify="right")
     for r in rows:
@@ -172,7 +175,7 @@ def format_study_rows(rows: list[dict]):
                   f"{r['useful_physics_steps_per_s']:,.0f}", f"{r['raw_physics_steps_per_s']:,.0f}",
                   f"{r['ratio']:.2f}", _or_dash(r["physics_share"]),
                   _or_dash(r["loop_physics_steps_per_s"] and r["loop_physics_steps_per_s"] / r["raw_physics_steps_per_s"]),
-                  f"{r['live_share']:.2f}", _or_dash(r["stepped_share"]), f"{r['compile_s']:.1f}",
+                  f"{r['shared_share']:.2f}", f"{r['live_share']:.2f}", _or_dash(r["stepped_share"]), f"{r['compile_s']:.1f}",
                   "yes" if r["cache_hit"] else "no", _or_dash(r["compile_cached_s"]), f"{r['wall_s']:.1f}",
                   f"{r['peak_mem_mb']:,.0f}")
     return t

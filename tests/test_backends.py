@@ -96,6 +96,7 @@ def test_scheduler_steps_only_live_episodes_and_refills_slots_at_once():
 
     study = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
     with set_up_study(study, "mujoco") as setup:
+        setup.backend.share_physics = False  # every live step stepped, in grid order (sharing: the next test)
         run = setup.rollout()
         stepped, calls = [], [0]
         physics_step, step = setup.backend.physics_step, run.programs["step"]
@@ -110,6 +111,50 @@ def test_scheduler_steps_only_live_episodes_and_refills_slots_at_once():
     assert sum(stepped) == sum(steps)  # no physics for finished episodes
     # an episode occupies its slot for its live steps and the step that found it done
     assert calls[0] == _greedy_makespan([min(s + 1, setup.horizon) for s in steps], 4)
+
+
+def test_shared_physics_gives_the_same_numbers_for_less_physics():
+    """The methods of one (variant, episode) start from one state and agree while the operator is idle:
+    stepping bit-identical slots once gives every episode the same numbers as stepping each, with
+    fewer physics rows; every live step is either stepped or a copy; groups of equal keys take slots
+    together, also on refills (more episodes than slots)."""
+    from saps_mjx.rollout import set_up_study
+    from tests.helpers import small_study
+
+    study = small_study(methods=("policy", "cosine", "takeover"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"),
+                        episodes=3)
+    results, counts = {}, {}
+    for share in (False, True):
+        with set_up_study(study, "mujoco") as setup:
+            setup.backend.share_physics = share
+            run = setup.rollout()
+            blocks, total = _grid_blocks(study, setup.scene, 6)
+            out = {int(i): {f: np.asarray(v)[j] for f, v in o.items()}
+                   for ids, o in run.stream(blocks) for j, i in enumerate(ids)}
+            results[share], counts[share] = out, (run.rows_stepped, run.rows_shared)
+    assert sorted(results[True]) == list(range(total))
+    for i in range(total):
+        for field, value in results[False][i].items():
+            assert np.array_equal(value, results[True][i][field]), (i, field)
+    live_steps = sum(int(r["steps"]) for r in results[True].values())
+    assert counts[False] == (live_steps, 0)
+    stepped, shared = counts[True]
+    assert stepped + shared == live_steps and shared > 0.1 * live_steps, counts  # 0.18 when written
+
+
+def test_identical_rows_and_take_order():
+    from saps_mjx.backends.mujoco_backend import identical_rows, take_order
+
+    a = np.array([[1.0, 2.0], [0.5, 0.0], [1.0, 2.0], [1.0, -0.0]])
+    first, inverse = identical_rows(a, np.array([[7], [7], [7], [7]]))
+    assert sorted(first.tolist()) == [0, 1, 3]  # -0.0 differs from 0.0 bit for bit: not shared
+    assert (a[first][inverse] == a).all() and inverse[0] == inverse[2]
+    _, split = identical_rows(a, np.array([[7], [7], [8], [7]]))  # other command, other row
+    assert split[0] != split[2]
+    keys = np.array([[0, 1], [0, 2], [0, 1], [9, 9], [0, 2], [0, 1]], np.uint32)
+    waiting = np.array([True, True, True, True, True, False])
+    order, group = take_order(keys, waiting)
+    assert order.tolist() == [0, 2, 1, 4, 3] and group.tolist() == [0, 0, 1, 1, 2]
 
 
 @pytest.mark.slow

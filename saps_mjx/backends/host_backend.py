@@ -203,6 +203,10 @@ class HostRollout(EngineRollout):
         """Compile every program (and create the slots' environments) with a one-step rollout."""
         self(specs, n_steps=1)
 
+    def stats(self) -> dict:
+        """Nothing of the C engine's shared physics: each environment steps its own episode."""
+        return {}
+
     def stream(self, blocks, n_steps: int | None = None, trace: list | None = None):
         if trace is not None:
             raise ValueError("trace: the host backend does not record traces (render and training use the C engine)")

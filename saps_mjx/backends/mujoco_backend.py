@@ -7,6 +7,13 @@ Python, one iteration per control step for the whole batch -- never per episode.
 Continuous batching (:class:`EngineRollout`): the batch is a fixed number of slots; only episodes
 that are not done are stepped, and a finished episode's slot takes the next episode of the grid
 between control steps, so a study never steps dead episodes nor waits for its slowest one per batch.
+
+Shared physics: under common random numbers every method of one (seed, variant, episode) starts from
+the same state, and while the operator is idle every arbitration method sends the policy's command,
+so their physics is the same bit for bit until the first step where the commands differ (in the
+default study, 36% of all the physics a study steps). Episodes with equal keys take slots together,
+and live slots whose physics state and command are equal bit for bit are stepped once (the others get
+a copy of its result): the same numbers, less physics.
 """
 
 from __future__ import annotations
@@ -53,9 +60,10 @@ def trace_step(sensordata, physics_state, state) -> dict:
 class MuJoCoBackend(Backend):
     name = "mujoco"
 
-    def __init__(self, scene, nthread: int | None = None):
+    def __init__(self, scene, nthread: int | None = None, share_physics: bool = True):
         super().__init__(scene)
         self.model = scene.model
+        self.share_physics = share_physics  # step bit-identical (state, command) rows once (module docstring)
         self.nthread = nthread or default_threads()
         self.datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
         self.pool = rollout.Rollout(nthread=self.nthread)
@@ -189,6 +197,7 @@ class EngineRollout:
     def __init__(self, backend: MuJoCoBackend, controller: Controller, horizon: int):
         self.backend, self.horizon = backend, horizon
         self.programs = controller_programs(backend.scene, controller)
+        self.rows_stepped = self.rows_shared = 0  # live slot control steps: stepped, and given a copy
 
     def __call__(self, specs: EpisodeSpec, n_steps: int | None = None, trace: list | None = None) -> dict:
         """Roll out one batch; with ``trace`` (a list), append one :func:`trace_step` dict per control step."""
@@ -253,40 +262,91 @@ class EngineRollout:
             self.step_live(slots, occupied & ~slots.done, np.asarray(controls, np.float64), buffers)
 
     def step_live(self, slots: Slots, live: np.ndarray, controls: np.ndarray, buffers) -> None:
-        """Physics for the live slots only: a done episode's results are frozen (controller.observe)."""
-        k = int(live.sum())
-        if k:  # the first k rows of the slots' output buffers (contiguous, as the pool needs)
-            slots.physics[live], slots.sensors[live] = self.backend.physics_step(
-                slots.physics[live], controls[live], buffers[0][:k], buffers[1][:k])
+        """Physics for the live slots only (a done episode's results are frozen: controller.observe),
+        once per set of bit-identical (state, command) rows when the backend shares physics."""
+        rows = np.flatnonzero(live)
+        if not rows.size:
+            return
+        physics, controls = slots.physics[rows], controls[rows]
+        first, copy_of = np.arange(rows.size), None
+        if self.backend.share_physics:
+            first, copy_of = identical_rows(physics, controls)
+        k = first.size  # the first k rows of the slots' output buffers (contiguous, as the pool needs)
+        state, sensors = self.backend.physics_step(physics[first], controls[first], buffers[0][:k], buffers[1][:k])
+        if copy_of is not None:  # back to the rows' order (the distinct ones were stepped in key order)
+            state, sensors = state[copy_of], sensors[copy_of]
+        slots.physics[rows], slots.sensors[rows] = state, sensors
+        self.rows_stepped += k
+        self.rows_shared += rows.size - k
+
+    def stats(self) -> dict:
+        """For the run info: live slot control steps, and how many of them shared another's physics."""
+        return {"physics_rows_stepped": self.rows_stepped, "physics_rows_shared": self.rows_shared}
+
+
+def identical_rows(*arrays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows equal bit for bit across ``arrays`` (same leading axis): the index of one row of each
+    distinct set, and for every row the position of its set among those."""
+    as_bytes = np.concatenate([np.ascontiguousarray(a).view(np.uint8).reshape(len(a), -1) for a in arrays], axis=1)
+    keys = np.ascontiguousarray(as_bytes).view(np.dtype((np.void, as_bytes.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return first, inverse.ravel()
+
+
+def take_order(keys: np.ndarray, waiting: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The order in which a block's ``waiting`` elements take slots: elements with equal keys (the
+    methods of one seed, variant and episode) next to each other, groups in order of first appearance,
+    so that they start together and can share physics. Returns the elements and each one's group."""
+    idx = np.flatnonzero(waiting)
+    first, inverse = identical_rows(keys[idx])
+    group = np.argsort(np.argsort(first))[inverse]  # groups numbered by first appearance
+    by_group = np.argsort(group, kind="stable")
+    return idx[by_group], group[by_group]
 
 
 class Queue:
-    """Episodes waiting for a slot: the current block's not yet started ones, then the next blocks."""
+    """Episodes waiting for a slot: the current block's not yet started ones (in :func:`take_order`),
+    then the next blocks."""
 
     def __init__(self, rollout: EngineRollout, blocks):
         self.rollout, self.blocks = rollout, blocks
-        self.block, self.next = None, 0
+        self.block, self.order, self.group, self.pos = None, np.arange(0), np.arange(0), 0
 
     def _ready(self) -> bool:
         """Whether an episode is waiting (preparing the next block when the current one is used up)."""
-        while self.block is None or self.next >= len(self.block.ids) or self.block.ids[self.next] < 0:
+        while self.pos >= len(self.order):
             specs_ids = next(self.blocks, None)
             if specs_ids is None:
                 return False
-            self.block, self.next = self.rollout.prepare(*specs_ids), 0
+            self.block, self.pos = self.rollout.prepare(*specs_ids), 0
+            waiting = self.block.ids >= 0
+            if self.rollout.backend.share_physics:
+                self.order, self.group = take_order(np.asarray(self.block.specs.key), waiting)
+            else:  # grid order, every episode a group of its own (a greedy schedule)
+                self.order = np.flatnonzero(waiting)
+                self.group = np.arange(len(self.order))
         return True
+
+    def _take(self, n: int) -> np.ndarray:
+        """The next (up to) ``n`` waiting elements of the block, ending at a whole group unless the
+        first group alone is longer than ``n`` (a split group's parts start at different steps)."""
+        end = min(self.pos + n, len(self.order))
+        if end < len(self.order) and self.group[end] == self.group[end - 1]:
+            group_start = int(np.searchsorted(self.group, self.group[end - 1]))
+            end = group_start if group_start > self.pos else end
+        source, self.pos = self.order[self.pos:end], end
+        return source
 
     def refill(self, slots: Slots) -> None:
         free = np.flatnonzero(slots.ids[:slots.usable] < 0)
         if free.size < max(1, int(slots.usable * REFILL_SHARE)) and (slots.ids >= 0).any():
             return
         while free.size and self._ready():
-            waiting = np.flatnonzero(self.block.ids[self.next:] >= 0) + self.next
-            k = min(free.size, waiting.size)
-            to, source = free[:k], waiting[:k]
-            self.fill(slots, to, source)
-            self.next = int(source[-1]) + 1
-            free = free[k:]
+            source = self._take(free.size)
+            self.fill(slots, free[:source.size], source)
+            free = free[source.size:]
+            if free.size and self.pos < len(self.order):  # stopped at a group's start: it waits for room
+                return
 
     def fill(self, slots: Slots, to: np.ndarray, source: np.ndarray) -> None:
         b, n = self.block, len(slots.ids)
