@@ -11,7 +11,7 @@ between control steps, so a study never steps dead episodes nor waits for its sl
 Shared physics: under common random numbers every method of one (seed, variant, episode) starts from
 the same state, and while the operator is idle every arbitration method sends the policy's command,
 so their physics is the same bit for bit until the first step where the commands differ (in the
-default study, 35% of the live control steps). Episodes with equal keys take slots together,
+default study, 38% of the live control steps). Episodes with equal keys take slots together,
 and live slots whose physics state and command are equal bit for bit are stepped once (the others get
 a copy of its result): the same numbers, less physics.
 """
