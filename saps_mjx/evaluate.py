@@ -65,10 +65,20 @@ class GridRoller:
         """Roll this grid from now on (same per-cell structure as the one compiled for)."""
         self.cells, self.meta, self.first = cells, meta, None
         self.total = len(meta) * self.study.episodes
+        self.variant_of_cell = np.array([m["variant_index"] for m in meta])
+        # a window of ranges spans every cell of a variant, so that an episode's cells can run together
+        self.window = int(np.bincount(self.variant_of_cell).max()) * self.study.episodes if meta else 0
+        self.shares_physics = bool(getattr(self.setup.backend, "share_physics", False))
 
     def specs_at(self, start: int):
         return chunk_specs(self.cells, self.study.seed, self.study.episodes, start, self.compiled, self.total,
                            self.study.population)
+
+    def specs_of(self, ids: np.ndarray):
+        """One block's specs for flat elements ``ids`` (padded by repeating the last to the slots)."""
+        flat = np.concatenate([ids, np.repeat(ids[-1:], self.compiled - len(ids))])
+        return chunk_specs(self.cells, self.study.seed, self.study.episodes, 0, len(flat), self.total,
+                           self.study.population, flat=flat)
 
     def _block(self, call_start: int):
         """One block's specs from flat element ``call_start`` (the compile-time ones for element 0)."""
@@ -101,6 +111,9 @@ class GridRoller:
         owner: dict[int, RangeRows] = {}  # flat element -> its range, while it is in flight
 
         def blocks():
+            if self.shares_physics:
+                yield from shared_blocks()
+                return
             for start, n in ranges:
                 pending.append(RangeRows(start, n))
                 for call_start in range(start, start + n, self.compiled):
@@ -109,6 +122,32 @@ class GridRoller:
                     pending[-1].op_types[ids - start] = np.asarray(specs.operator_type)[:len(ids)]
                     owner.update((int(i), pending[-1]) for i in ids)
                     yield specs, ids
+
+        def shared_blocks():
+            """Blocks cut from windows of ranges in (variant, episode, cell) order: the cells of one
+            episode next to each other, whatever the chunking (a range's rows still come out whole)."""
+            window, size = [], 0
+            for start, n in ranges:
+                pending.append(RangeRows(start, n))
+                owner.update((i, pending[-1]) for i in range(start, start + n))
+                window.append(np.arange(start, start + n))
+                size += n
+                if size >= self.window:
+                    yield from window_blocks(np.concatenate(window))
+                    window, size = [], 0
+            if window:
+                yield from window_blocks(np.concatenate(window))
+
+        def window_blocks(flats):
+            episodes, cell = flats % self.study.episodes, flats // self.study.episodes
+            order = flats[np.lexsort((cell, episodes, self.variant_of_cell[cell]))]
+            for s in range(0, len(order), self.compiled):
+                ids = order[s:s + self.compiled]
+                specs = self.specs_of(ids)
+                types = np.asarray(specs.operator_type)
+                for j, flat in enumerate(ids.tolist()):
+                    owner[flat].op_types[flat - owner[flat].start] = types[j]
+                yield specs, ids
 
         for ids, out in self.rollout.stream(blocks()):
             for j, flat in enumerate(ids.tolist()):

@@ -91,9 +91,11 @@ def scale_operators(ops, scale: dict):
 
 
 def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: int,
-                population: str | None = None) -> EpisodeSpec:
-    """Specs for flat grid elements [start, start + size), padded by repeating the last element."""
-    flat = np.minimum(np.arange(start, start + size), total - 1)
+                population: str | None = None, flat: np.ndarray | None = None) -> EpisodeSpec:
+    """Specs for flat grid elements [start, start + size), padded by repeating the last element; or
+    for the elements ``flat`` (then ``start`` and ``size`` are ignored)."""
+    if flat is None:
+        flat = np.minimum(np.arange(start, start + size), total - 1)
     cell_idx, episode = flat // episodes, flat % episodes
     take = lambda x: x[cell_idx]
     per = jax.tree.map(take, cells)
