@@ -23,6 +23,9 @@ from saps_mjx.study import Study
 RESULT_FIELDS = ("success", "diverged", "stages_done", "n_stages", "completion_time_s", "intervention_rate",
                  "ee_path_m", "mean_alpha", "steps")
 ROW_KEYS = ("scene", "variant", "method", "episode")  # what names an episode in a results file
+# A choice: with shared physics, blocks are cut from windows of up to this many blocks of ranges (a
+# variant's cells x episodes when smaller), reordered so that the cells of one episode run together.
+WINDOW_BLOCKS = 16
 
 
 def read_episodes(path) -> list[dict]:
@@ -65,9 +68,11 @@ class GridRoller:
         """Roll this grid from now on (same per-cell structure as the one compiled for)."""
         self.cells, self.meta, self.first = cells, meta, None
         self.total = len(meta) * self.study.episodes
-        self.variant_of_cell = np.array([m["variant_index"] for m in meta])
-        # a window of ranges spans every cell of a variant, so that an episode's cells can run together
-        self.window = int(np.bincount(self.variant_of_cell).max()) * self.study.episodes if meta else 0
+        self.variant_of_cell = np.array([m["variant_index"] for m in meta], np.int64)
+        # a window of ranges spans every cell of a variant, so that an episode's cells can run together,
+        # but at most WINDOW_BLOCKS blocks, so that rows keep coming out of a grid of any size
+        per_variant = int(np.bincount(self.variant_of_cell).max()) * self.study.episodes if meta else 0
+        self.window = max(1, min(per_variant, WINDOW_BLOCKS * self.compiled))
         self.shares_physics = bool(getattr(self.setup.backend, "share_physics", False))
 
     def specs_at(self, start: int):
@@ -124,17 +129,20 @@ class GridRoller:
                     yield specs, ids
 
         def shared_blocks():
-            """Blocks cut from windows of ranges in (variant, episode, cell) order: the cells of one
-            episode next to each other, whatever the chunking (a range's rows still come out whole)."""
+            """Blocks cut from windows of (pieces of) ranges in (variant, episode, cell) order: the cells
+            of one episode next to each other, whatever the chunking (a range's rows still come out whole)."""
             window, size = [], 0
             for start, n in ranges:
                 pending.append(RangeRows(start, n))
-                owner.update((i, pending[-1]) for i in range(start, start + n))
-                window.append(np.arange(start, start + n))
-                size += n
-                if size >= self.window:
-                    yield from window_blocks(np.concatenate(window))
-                    window, size = [], 0
+                lo, end = start, start + n
+                while lo < end:  # a range longer than a window is taken a window's worth at a time
+                    piece = np.arange(lo, min(end, lo + self.window - size))
+                    owner.update((int(i), pending[-1]) for i in piece)
+                    window.append(piece)
+                    lo, size = lo + piece.size, size + piece.size
+                    if size == self.window:
+                        yield from window_blocks(np.concatenate(window))
+                        window, size = [], 0
             if window:
                 yield from window_blocks(np.concatenate(window))
 

@@ -54,6 +54,18 @@ def test_chunks_stream_through_the_slots_in_order(one_batch):
     assert seen == [(0, rows_a[0:2]), (4, rows_a[8:10])]
 
 
+def test_an_episodes_methods_share_physics_whatever_the_chunking(one_batch):
+    """Fewer slots than a variant's cells x episodes, in chunks of 2: blocks are cut from the grid in
+    (variant, episode, method) order, so the methods of one episode still take slots together and
+    share physics on the C engine; every chunk's rows are those of a one-call run, in order."""
+    rows_a, info_a = one_batch
+    rows, info = run(BATCH_STUDY, batch_size=4, chunk_size=2)
+    assert rows == rows_a
+    live_steps = sum(r["steps"] for r in rows)
+    assert info["physics_rows_stepped"] + info["physics_rows_shared"] == live_steps
+    assert info["physics_rows_shared"] > 0.1 * live_steps, info  # 0 when blocks were cut in grid order
+
+
 def test_same_seed_same_numbers_other_seed_other_numbers():
     study = small_study(methods=("takeover",), variants=("d0.18_dx+0.00_dy-0.18",), episodes=4)
     r1, _ = run(study)

@@ -211,6 +211,7 @@ class EngineRollout:
     def warm_up(self, specs: EpisodeSpec) -> None:
         """Compile every program for this batch of slots: a one-step rollout and a refill."""
         self(specs, n_steps=1)
+        self.rows_stepped = self.rows_shared = 0  # the stats count the study's steps, not this one
         block = self.prepare(specs, np.arange(0))
         nothing = np.zeros(len(block.ids), bool)
         jax.block_until_ready(take_into((block.specs, block.state), (block.specs, block.state),
