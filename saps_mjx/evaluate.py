@@ -3,7 +3,9 @@
 See :mod:`saps_mjx.grid` for how the grid is laid out and why results do not depend on the batch.
 Every backend batches continuously: all the chunks a run owns stream through one set of slots
 (:meth:`GridRoller.stream`), a chunk's rows are handed over, in chunk order, as soon as its last
-episode ends, and only the run's last episodes leave slots idle.
+episode ends, and only the run's last episodes leave slots idle. On a backend that shares physics
+(the C engine), slots are filled in (variant, episode, method) order within windows of the grid, so
+the methods of one episode run side by side whatever the chunking.
 """
 
 from __future__ import annotations
