@@ -1,0 +1,25 @@
+"""scripts/physics_cost.py: what it replays is the study's own physics, bit for bit."""
+
+import importlib.util
+import pathlib
+
+from scenes import get_scene
+from tests.helpers import small_study
+
+_spec = importlib.util.spec_from_file_location(
+    "physics_cost", pathlib.Path(__file__).resolve().parents[1] / "scripts" / "physics_cost.py")
+physics_cost = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(physics_cost)
+
+
+def test_replayed_control_steps_end_where_the_rollout_did():
+    study = small_study(methods=("policy", "cosine"), variants=("d0.29_dx-0.08_dy-0.28",), episodes=1)
+    scene = get_scene(study.scene)
+    pairs = physics_cost.sample_pairs(study, max_pairs=24)
+    assert 0 < len(pairs) <= 24 + physics_cost.PAIRS_PER_CALL
+    visited = physics_cost.replay(scene.model, pairs, scene.n_substeps)
+    assert visited["replays_equal_to_rollout"] == f"{len(pairs)} of {len(pairs)}"
+    assert visited["substeps"] == len(pairs) * scene.n_substeps and visited["us_per_substep"] > 0
+    assert visited["by_stage_us"]["step"] >= visited["by_stage_us"]["forward"] > 0
+    rest = physics_cost.replay(scene.model, physics_cost.resting(scene, control_steps=3), scene.n_substeps)
+    assert rest["replays_equal_to_rollout"] == "30 of 30" and rest["contacts_mean"] > 0
