@@ -29,6 +29,10 @@ def small_study(methods=("policy",), variants=None, episodes=4, seed=0, **kw) ->
                  variants=variants, episodes=episodes, seed=seed, **kw)
 
 
+# Two methods x two variants x 3 episodes: small enough for one call of 12 slots (tests/test_evaluate.py).
+BATCH_STUDY = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
+
+
 def rates(rows, method=None):
     """Success rate per variant name (optionally for one method)."""
     out = {}

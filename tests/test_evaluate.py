@@ -8,7 +8,7 @@ from saps_mjx.controller import Metrics, observe
 from scenes.base import task_init
 from saps_mjx.grid import build_cells, chunk_specs
 from scenes import get_scene
-from tests.helpers import run, small_study
+from tests.helpers import BATCH_STUDY, run, small_study
 
 RESULT_KEYS = ("success", "diverged", "stages_done", "completion_time_s", "intervention_rate", "ee_path_m", "mean_alpha", "steps")
 
@@ -17,7 +17,6 @@ def _key(row):
     return (row["variant"], row["method"], row["episode"])
 
 
-BATCH_STUDY = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
 
 
 @pytest.fixture(scope="module")

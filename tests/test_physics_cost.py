@@ -4,7 +4,7 @@ import importlib.util
 import pathlib
 
 from scenes import get_scene
-from tests.helpers import small_study
+from tests.helpers import BATCH_STUDY
 
 _spec = importlib.util.spec_from_file_location(
     "physics_cost", pathlib.Path(__file__).resolve().parents[1] / "scripts" / "physics_cost.py")
@@ -13,9 +13,8 @@ _spec.loader.exec_module(physics_cost)
 
 
 def test_replayed_control_steps_end_where_the_rollout_did():
-    study = small_study(methods=("policy", "cosine"), variants=("d0.29_dx-0.08_dy-0.28",), episodes=1)
-    scene = get_scene(study.scene)
-    pairs = physics_cost.sample_pairs(study, max_pairs=24)
+    scene = get_scene(BATCH_STUDY.scene)  # the study test_evaluate compiles for: its programs are cached
+    pairs = physics_cost.sample_pairs(BATCH_STUDY, max_pairs=24)
     assert 0 < len(pairs) <= 24 + physics_cost.PAIRS_PER_CALL
     visited = physics_cost.replay(scene.model, pairs, scene.n_substeps)
     assert visited["replays_equal_to_rollout"] == f"{len(pairs)} of {len(pairs)}"
