@@ -148,7 +148,11 @@ def main(slots: int, out_dir: str, segments: int = 3):
         "events": len(events), "lane_seconds": lanes, "named_ops": len(names), "event_samples": samples,
     }
     (out_dir / "profile_segment.json").write_text(json.dumps(result, indent=1))
-    print(json.dumps({k: v for k, v in result.items() if k not in ("top_kernels_ms", "event_samples")}, indent=1))
+    # All of it in the log too, the top kernels and a few raw events cut short: the device tool may
+    # not bring the JSON back (on an H100 under jax 0.11.2 every op fell outside the known scopes).
+    short = dict(result, top_kernels_ms=dict(list(result["top_kernels_ms"].items())[:15]),
+                 event_samples=[{k: str(v)[:300] for k, v in e.items()} for e in samples[:4]])
+    print(json.dumps(short, indent=1))
 
 
 if __name__ == "__main__":
