@@ -102,7 +102,7 @@ def bench_study(backend_name: str, study: Study, batch: int | None = None, raw_s
     """One whole study on one backend: throughput, useful physics against raw, compile (cold, and
     again from the persistent cache when it is on), memory."""
     from saps_mjx.backends import compile_cache
-    from saps_mjx.evaluate import per_device_batch, run_study
+    from saps_mjx.evaluate import compile_cache_info, per_device_batch, run_study
 
     setup = set_up_study(study, backend_name)
     cells, meta = build_cells(study, setup.scene)
@@ -113,8 +113,12 @@ def bench_study(backend_name: str, study: Study, batch: int | None = None, raw_s
     raws.append(raw_physics_rate(setup, info["batch_size"], raw_steps))
     if compile_cache.active_dir():  # the same program once more: what a second run of the study pays
         compiled = info["batch_size"] * info["devices"]
+        before = compile_cache.counts()
         info["compile_cached_s"] = setup.compile(chunk_specs(cells, study.seed, study.episodes, 0, compiled, total,
                                                              study.population))[1]
+        # Whether the cache served it: MJX's program is not served within the process that compiled it
+        # (a new process is: measured on CPU and on an H100, issue 13), so "again" then overstates a rerun.
+        info["compile_cached_hit"] = compile_cache_info(before, compile_cache.counts())["cache_hit"]
     setup.close()
     return study_row(study, setup.scene, rows, info, max(raws) * info["devices"])
 
@@ -153,6 +157,7 @@ def study_row(study: Study, scene, rows: list[dict], info: dict, raw_rate: float
         "shared_share": info.get("physics_rows_shared", 0) / max(live_steps, 1),  # live steps given a copy
         "rollout_s": rollout_s, "wall_s": info["wall_s"], "compile_s": info["compile_s"],
         "cache_hit": info["cache_hit"], "compile_cached_s": info.get("compile_cached_s"),
+        "compile_cached_hit": info.get("compile_cached_hit"),
         "peak_mem_mb": peak_memory_mb(),
         "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
     }
@@ -160,6 +165,11 @@ def study_row(study: Study, scene, rows: list[dict], info: dict, raw_rate: float
 
 def _or_dash(x) -> str:
     return "-" if x is None else f"{x:.2f}"
+
+
+def _again(row: dict) -> str:
+    """The second compile's seconds, marked when the cache did not serve it."""
+    return _or_dash(row["compile_cached_s"]) + (" (miss)" if row.get("compile_cached_hit") is False else "")
 
 
 def format_study_rows(rows: list[dict]):
@@ -176,7 +186,7 @@ def format_study_rows(rows: list[dict]):
                   f"{r['ratio']:.2f}", _or_dash(r["physics_share"]),
                   _or_dash(r["loop_physics_steps_per_s"] and r["loop_physics_steps_per_s"] / r["raw_physics_steps_per_s"]),
                   f"{r['shared_share']:.2f}", f"{r['live_share']:.2f}", _or_dash(r["stepped_share"]), f"{r['compile_s']:.1f}",
-                  "yes" if r["cache_hit"] else "no", _or_dash(r["compile_cached_s"]), f"{r['wall_s']:.1f}",
+                  "yes" if r["cache_hit"] else "no", _again(r), f"{r['wall_s']:.1f}",
                   f"{r['peak_mem_mb']:,.0f}")
     return t
 

@@ -1,5 +1,7 @@
 """``saps-mjx bench --study``: the row of a whole study's throughput, its table and the command."""
 
+import json
+
 import pytest
 
 from saps_mjx import bench
@@ -55,4 +57,6 @@ def test_study_bench_writes_its_rows(tmp_path):
     assert rows[0]["episodes"] == len(get_scene("pick").variants)
     assert all(rows[0][c] > 0 for c in ("episodes_per_s", "useful_physics_steps_per_s", "raw_physics_steps_per_s",
                                         "ratio", "peak_mem_mb"))
-    assert (out / "study_bench.json").exists()
+    row = json.loads((out / "study_bench.json").read_text())["rows"][0]
+    # the C engine's programs compiled again in the same process come from the persistent cache
+    assert row["compile_cached_hit"] is True and row["compile_cached_s"] < row["compile_s"], row
