@@ -62,7 +62,7 @@ def test_an_episodes_methods_share_physics_whatever_the_chunking(one_batch):
     assert rows == rows_a
     live_steps = sum(r["steps"] for r in rows)
     assert info["physics_rows_stepped"] + info["physics_rows_shared"] == live_steps
-    assert info["physics_rows_shared"] > 0.1 * live_steps, info  # 0 when blocks were cut in grid order
+    assert info["physics_rows_shared"] > 0.1 * live_steps, info  # 6.5% when blocks were cut in grid order
 
 
 def test_same_seed_same_numbers_other_seed_other_numbers():
