@@ -116,8 +116,7 @@ def bench_study(backend_name: str, study: Study, batch: int | None = None, raw_s
         before = compile_cache.counts()
         info["compile_cached_s"] = setup.compile(chunk_specs(cells, study.seed, study.episodes, 0, compiled, total,
                                                              study.population))[1]
-        # Whether the cache served it: MJX's program is not served within the process that compiled it
-        # (a new process is: measured on CPU and on an H100, issue 13), so "again" then overstates a rerun.
+        # Whether the cache served it: a miss means this compile overstates what a rerun pays.
         info["compile_cached_hit"] = compile_cache_info(before, compile_cache.counts())["cache_hit"]
     setup.close()
     return study_row(study, setup.scene, rows, info, max(raws) * info["devices"])

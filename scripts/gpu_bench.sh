@@ -8,6 +8,7 @@
 #   OUT=/some/dir bash gpu_bench.sh                 # every step (about 8-10 minutes on an H100)
 #   STEPS="info check cold warm" bash gpu_bench.sh  # a part (the cache survives between parts on a warm machine)
 #   STEPS=bench bash gpu_bench.sh
+#   STEPS=profile PROFILE_SLOTS="8192 16384" bash gpu_bench.sh   # a warm segment's cost at each slot count
 #   EPISODES=200 STEPS="info check cold warm" bash gpu_bench.sh  # 200 episodes per cell (10,000) instead of 1,000
 #   SMALL=1 PYTHON=.venv/bin/python bash gpu_bench.sh   # the same steps with tiny numbers (a CPU check)
 #   SMALL=1 BACKEND=mujoco ...                      # the script's plumbing on the C engine (minutes, not MJX's hour)
@@ -143,8 +144,11 @@ json.dump(out, open(out_path, "w"), indent=1)
 print(json.dumps(out))
 EOF
     ;;
-  profile)  # where a segment of the study's program spends its device time, by MJX function (not in the default steps)
-    timed profile "$T" $PY scripts/profile_segment.py "${BATCHES%%,*}" "$OUT/profile" 3;;
+  profile)  # where a segment of the study's program spends its device time, by MJX function (not in the default
+    # steps); at each slot count in $PROFILE_SLOTS (default: the first of $BATCHES), every slot live
+    for slots in ${PROFILE_SLOTS:-${BATCHES%%,*}}; do
+      timed "profile_$slots" "$T" $PY scripts/profile_segment.py "$slots" "$OUT/profile_$slots" 3
+    done;;
   levers)  # optional: first-compile levers of the streamed program (cache off; seconds to trace and to compile)
     for lever in base model_arg autotune0; do
       SAPS_MJX_NO_CACHE=1 timed "lever_$lever" "$T" $PY - "$lever" <<'EOF'

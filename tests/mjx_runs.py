@@ -19,16 +19,29 @@ import json
 import sys
 import jax
 from experiments import get_study
+from saps_mjx.backends import compile_cache
 from saps_mjx.backends.mjx_backend import MJXBackend
 from saps_mjx.evaluate import run_study
+from saps_mjx.grid import build_cells, chunk_specs
+from saps_mjx.rollout import set_up_study
 from scenes import get_scene
 assert jax.device_count() == 4, jax.devices()
 study = get_study("libero-distance").replace(episodes={EPISODES})
 n = int(sys.argv[1])
 # 25 slots per device: on one device refilled from the whole grid, on four all 100 episodes at once
-rows, info = run_study(study, backend=MJXBackend(get_scene("pick"), devices=jax.devices()[:n]), batch_size=25)
+backend = MJXBackend(get_scene("pick"), devices=jax.devices()[:n])
+compile_cache.enable()  # the session's cache (SAPS_MJX_CACHE_DIR)
+rows, info = run_study(study, backend=backend, batch_size=25)
 assert info["devices"] == n and info["backend"] == "mjx" and info["batch_size"] == 25
-print(json.dumps(rows))
+again_hit = None
+if n == 1:  # the same program again after another was traced (as bench --study does): served by the cache
+    jax.jit(backend.raw_physics(25, 1)).lower(jax.random.split(jax.random.PRNGKey(0), 25))
+    setup = set_up_study(study, backend)
+    cells, meta = build_cells(study, setup.scene)
+    before = compile_cache.counts()
+    setup.compile(chunk_specs(cells, study.seed, study.episodes, 0, 25, len(meta) * study.episodes))
+    again_hit = compile_cache.counts()["hits"] > before["hits"]
+print(json.dumps({{"rows": rows, "again_hit": again_hit}}))
 """
 
 _runs: dict = {}
@@ -46,15 +59,16 @@ def start() -> dict:
     return _runs
 
 
-def rows(timeout: float = 1500) -> dict:
-    """``{n: result rows}`` of the runs (started now if not yet), once both have finished."""
-    out_rows = {}
+def results(timeout: float = 1500) -> dict:
+    """``{n: {"rows": result rows, "again_hit": ...}}`` of the runs (started now if not yet), once both
+    have finished (``again_hit``: the 1-device run's second compile was served by the cache)."""
+    out_results = {}
     for n, (proc, out, err) in start().items():
         proc.wait(timeout=timeout)
         out.seek(0), err.seek(0)
         assert proc.returncode == 0, err.read()[-3000:]
-        out_rows[n] = json.loads(out.read().strip().splitlines()[-1])
-    return out_rows
+        out_results[n] = json.loads(out.read().strip().splitlines()[-1])
+    return out_results
 
 
 def stop() -> None:

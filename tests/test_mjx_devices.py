@@ -13,9 +13,13 @@ from tests import mjx_runs
 
 
 @pytest.fixture(scope="module")
-def mjx_rows():
-    runs = mjx_runs.rows()
-    return runs[1], runs[4]
+def mjx_results():
+    return mjx_runs.results()
+
+
+@pytest.fixture(scope="module")
+def mjx_rows(mjx_results):
+    return mjx_results[1]["rows"], mjx_results[4]["rows"]
 
 
 @pytest.mark.slow
@@ -41,3 +45,11 @@ def test_default_study_success_intervals_overlap_between_backends(mjx_rows):
         assert c["episodes"] == m["episodes"] == 10 * mjx_runs.EPISODES
         assert c["success_ci_low"] <= m["success_ci_high"] and m["success_ci_low"] <= c["success_ci_high"], \
             (method, c["success_rate"], m["success_rate"])
+
+
+@pytest.mark.slow
+def test_the_study_program_compiled_again_in_its_process_is_served_by_the_cache(mjx_results):
+    """Issue 13: after another program was traced (raw physics, as bench --study does), the same MJX
+    program used to lower to another text (JAX's per-process trace caches) and be compiled again in
+    full; from empty trace caches it lowers the same and the persistent cache serves it."""
+    assert mjx_results[1]["again_hit"] is True

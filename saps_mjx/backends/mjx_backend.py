@@ -252,6 +252,11 @@ class StreamedRollout:
         """Compile the segment program for ``usable`` slots (all devices together; one spec shows the
         structure); ``memory_analysis`` then holds the compiled program's buffer sizes."""
         be = self.backend
+        # JAX's traces of small functions (jnp.clip, argsort, ...) are cached per process, and the
+        # program's StableHLO shares or duplicates their functions depending on what was traced before
+        # (raw physics, an earlier study): a new text, a new persistent-cache key, a full recompile.
+        # From empty caches the same program lowers to the same text in any process (issue 13).
+        jax.clear_caches()
         self.layout = Layout(per_device=usable // be.n_devices, n_devices=be.n_devices)
         n = self.layout.n_slots
         shaped = lambda x: jax.ShapeDtypeStruct((n,) + tuple(np.shape(x)), x.dtype, sharding=be.sharding)
