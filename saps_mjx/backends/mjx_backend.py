@@ -255,7 +255,8 @@ class StreamedRollout:
         # JAX's traces of small functions (jnp.clip, argsort, ...) are cached per process, and the
         # program's StableHLO shares or duplicates their functions depending on what was traced before
         # (raw physics, an earlier study): a new text, a new persistent-cache key, a full recompile.
-        # From empty caches the same program lowers to the same text in any process (issue 13).
+        # From empty caches the same program lowers to the same text in any process (issue 13). The
+        # price: the process's other jitted functions are traced again at their next call.
         jax.clear_caches()
         self.layout = Layout(per_device=usable // be.n_devices, n_devices=be.n_devices)
         n = self.layout.n_slots
