@@ -16,6 +16,7 @@
 # Steps: info (versions, devices), check (an episode's numbers do not depend on its slot: the same
 # episodes scheduled two ways, compared byte for byte), cold + warm (the 50,000-episode run twice
 # into one fresh cache, slots chosen from memory), bench (bench --study at the batches in $BATCHES);
+# slots (not in the default steps): the whole study at each slot count in $SLOTS_LIST;
 # solver (not in the default steps): raw physics at the solver's iteration cap against its early exit;
 # profile (not in the default steps): a segment of the study's program profiled, time by MJX function;
 # levers (not in the default steps): the first compile of the streamed program with each lever.
@@ -102,6 +103,14 @@ EOF
     keep_run warm
     cmp -s "$RESULTS/cold/episodes.csv" "$RESULTS/warm/episodes.csv" && echo "warm == cold: identical episodes" \
       || echo "warm and cold episodes DIFFER (or one is missing)";;
+  slots)  # the whole study at each per-device slot count in $SLOTS_LIST (default: 6144 16384), one
+    # process each, warm cache or not: a substep's cost is far from proportional to the slots on a GPU,
+    # so fewer waves may pay, unless the drain (the last episodes in emptying slots) eats it (issue 13)
+    for slots in ${SLOTS_LIST:-6144 16384}; do
+      timed "slots_$slots" "$T" $CLI run libero-distance "${RUN_ARGS[@]}" --backend "$BACKEND" --batch-size "$slots" \
+        --quiet --out "$RESULTS/slots_$slots"
+      keep_run "slots_$slots"
+    done;;
   bench)
     timed bench "$((2 * T))" $CLI bench "${BENCH_ARGS[@]}" --backend "$BACKEND" --batch-sizes "$BATCHES" --out "$OUT/bench";;
   solver)  # raw physics with the solver's early exit against every substep at the iteration cap (tolerance 0),
@@ -147,7 +156,10 @@ EOF
   profile)  # where a segment of the study's program spends its device time, by MJX function (not in the default
     # steps); at each slot count in $PROFILE_SLOTS (default: the first of $BATCHES), every slot live
     for slots in ${PROFILE_SLOTS:-${BATCHES%%,*}}; do
-      timed "profile_$slots" "$T" $PY scripts/profile_segment.py "$slots" "$OUT/profile_$slots" 3
+      # XLA's command buffers (CUDA graphs) hide which op a kernel belongs to (the trace names
+      # command_buffer_N): off for the profile, which then also pays a launch per kernel
+      XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=" \
+        timed "profile_$slots" "$T" $PY scripts/profile_segment.py "$slots" "$OUT/profile_$slots" 3
     done;;
   levers)  # optional: first-compile levers of the streamed program (cache off; seconds to trace and to compile)
     for lever in base model_arg autotune0; do
@@ -184,7 +196,7 @@ low.compile(compiler_options=options); t2 = time.perf_counter()
 print(json.dumps({"lever": lever, "slots": n, "lower_s": round(t1 - t0, 1), "compile_s": round(t2 - t1, 1)}))
 EOF
     done;;
-  *) echo "unknown step $step (info, check, cold, warm, bench, solver, profile, levers)";;
+  *) echo "unknown step $step (info, check, cold, warm, bench, slots, solver, profile, levers)";;
   esac
 done
 echo "results in $OUT"
