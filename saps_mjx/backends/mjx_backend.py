@@ -40,10 +40,12 @@ MAX_SEGMENT = 12
 # Of an accelerator's free memory, the share slots may take (a choice): XLA's own buffers, the
 # host's transfers and the allocator's fragmentation need the rest.
 MEMORY_HEADROOM = 0.7
-# At least this many slots' worth of episodes per slot (a choice): when the grid runs out, the last
-# wave's slots idle until its longest episode ends, about 0.8 of a wave's useful steps on the pick
-# scene (mean episode 176 of 240 steps), so 8 waves keep that drain near 10% of the work.
-MIN_WAVES = 8
+# At least this many slots' worth of episodes per slot: when the grid runs out, the last wave's slots
+# idle until its longest episode ends, but on a GPU a substep's cost is mostly fixed (an H100: 4.1 ms
+# + 0.38 us a slot, measured), so fewer, wider waves pay. 2: at most 30% slower than the best slot count
+# predicted by scripts/slot_model.py for 2,000-200,000 episodes of the distance study (8, the old
+# choice, predicted 1.5x slower at 50,000 episodes and 2.5x at 10,000); a prediction, to be measured.
+MIN_WAVES = 2
 # A step's temporaries (contacts, constraint Jacobians, solver state) against the bytes of one slot's
 # state (a choice from memory_analysis() of the CPU program, see StreamedRollout.bytes_per_slot).
 TEMPORARIES_FACTOR = 3.0
