@@ -33,6 +33,17 @@ def small_study(methods=("policy",), variants=None, episodes=4, seed=0, **kw) ->
 BATCH_STUDY = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
 
 
+def load_script(name: str):
+    """A module of scripts/ (not a package: loaded from its file), e.g. ``load_script("solver_caps")``."""
+    import importlib.util
+    import pathlib
+
+    spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def rates(rows, method=None):
     """Success rate per variant name (optionally for one method)."""
     out = {}

@@ -17,8 +17,6 @@ def _key(row):
     return (row["variant"], row["method"], row["episode"])
 
 
-
-
 @pytest.fixture(scope="module")
 def one_batch():
     """The 12 episodes of BATCH_STUDY in one call of 12 slots (no slot is ever refilled)."""

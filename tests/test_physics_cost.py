@@ -1,15 +1,9 @@
 """scripts/physics_cost.py: what it replays is the study's own physics, bit for bit."""
 
-import importlib.util
-import pathlib
-
 from scenes import get_scene
-from tests.helpers import BATCH_STUDY
+from tests.helpers import BATCH_STUDY, load_script
 
-_spec = importlib.util.spec_from_file_location(
-    "physics_cost", pathlib.Path(__file__).resolve().parents[1] / "scripts" / "physics_cost.py")
-physics_cost = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(physics_cost)
+physics_cost = load_script("physics_cost")
 
 
 def test_replayed_control_steps_end_where_the_rollout_did():

@@ -1,15 +1,11 @@
 """scripts/slot_model.py: the streamed schedule it replays, and its prediction's two ends (more
 slots: cheaper waves, a longer drain)."""
 
-import importlib.util
-import pathlib
-
 import numpy as np
 
-_spec = importlib.util.spec_from_file_location(
-    "slot_model", pathlib.Path(__file__).resolve().parents[1] / "scripts" / "slot_model.py")
-slot_model = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(slot_model)
+from tests.helpers import load_script
+
+slot_model = load_script("slot_model")
 
 
 def test_equal_episodes_take_whole_waves_of_calls():

@@ -1,17 +1,13 @@
 """scripts/solver_caps.py: the caps it accepts, and the scene's options restored whatever happens."""
 
 import argparse
-import importlib.util
-import pathlib
 
 import pytest
 
 from scenes import get_scene
+from tests.helpers import load_script
 
-_spec = importlib.util.spec_from_file_location(
-    "solver_caps", pathlib.Path(__file__).resolve().parents[1] / "scripts" / "solver_caps.py")
-solver_caps = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(solver_caps)
+solver_caps = load_script("solver_caps")
 
 
 def test_caps_are_solver_iteration_counts():
