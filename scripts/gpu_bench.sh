@@ -57,7 +57,8 @@ keep_run() {  # the small files of a run folder into $OUT/NAME
 import json, sys
 m = json.load(open(sys.argv[1]))
 info = m.get("run", m)
-keys = ("backend", "devices", "batch_size", "episodes_total", "compile_s", "trace_s", "lower_s", "xla_compile_s",
+keys = ("backend", "devices", "batch_size", "episodes_total", "compile_s", "program_kept", "key_s", "trace_s",
+        "lower_s", "xla_compile_s",
         "cache_hit", "deterministic_kernels", "wall_s", "slots",
         "segment_steps", "slot_steps", "program_temp_size_in_bytes", "program_argument_size_in_bytes")
 print({k: info.get(k) for k in keys})

@@ -20,7 +20,7 @@ import sys
 import jax
 from experiments import get_study
 from saps_mjx.backends import compile_cache
-from saps_mjx.backends.mjx_backend import MJXBackend
+from saps_mjx.backends.mjx_backend import MJXBackend, StreamedRollout
 from saps_mjx.evaluate import run_study
 from saps_mjx.grid import build_cells, chunk_specs
 from saps_mjx.rollout import set_up_study
@@ -33,15 +33,20 @@ backend = MJXBackend(get_scene("pick"), devices=jax.devices()[:n])
 compile_cache.enable()  # the session's cache (SAPS_MJX_CACHE_DIR)
 rows, info = run_study(study, backend=backend, batch_size=25)
 assert info["devices"] == n and info["backend"] == "mjx" and info["batch_size"] == 25
-again_hit = None
-if n == 1:  # the same program again after another was traced (as bench --study does): served by the cache
+again = None
+if n == 1:  # after another program was traced (raw physics, as bench --study does), the same program again:
     jax.jit(backend.raw_physics(25, 1)).lower(jax.random.split(jax.random.PRNGKey(0), 25))
     setup = set_up_study(study, backend)
     cells, meta = build_cells(study, setup.scene)
+    spec = jax.tree.map(lambda x: x[0], chunk_specs(cells, study.seed, study.episodes, 0, 1, len(meta) * study.episodes))
     before = compile_cache.counts()
-    setup.compile(chunk_specs(cells, study.seed, study.episodes, 0, 25, len(meta) * study.episodes))
-    again_hit = compile_cache.counts()["hits"] > before["hits"]
-print(json.dumps({{"rows": rows, "again_hit": again_hit}}))
+    StreamedRollout(backend, setup.controller, setup.horizon).compile_for(25, spec)  # traced again, not kept
+    traced_hit = compile_cache.counts()["hits"] > before["hits"]
+    rows_again, info_again = run_study(study, backend=backend, batch_size=25)  # the kept program
+    again = dict(traced_hit=traced_hit, kept=info["program_kept"], kept_again=info_again["program_kept"],
+                 hit_again=info_again["cache_hit"], rows_identical=rows_again == rows,
+                 compile_s=[info["compile_s"], info_again["compile_s"]])
+print(json.dumps({{"rows": rows, "again": again}}))
 """
 
 _runs: dict = {}
@@ -60,8 +65,8 @@ def start() -> dict:
 
 
 def results(timeout: float = 1500) -> dict:
-    """``{n: {"rows": result rows, "again_hit": ...}}`` of the runs (started now if not yet), once both
-    have finished (``again_hit``: the 1-device run's second compile was served by the cache)."""
+    """``{n: {"rows": result rows, "again": ...}}`` of the runs (started now if not yet), once both have
+    finished (``again``, the 1-device run's: the study's program traced again, and the study run again)."""
     out_results = {}
     for n, (proc, out, err) in start().items():
         proc.wait(timeout=timeout)

@@ -52,4 +52,13 @@ def test_the_study_program_compiled_again_in_its_process_is_served_by_the_cache(
     """Issue 13: after another program was traced (raw physics, as bench --study does), the same MJX
     program used to lower to another text (JAX's per-process trace caches) and be compiled again in
     full; from empty trace caches it lowers the same and the persistent cache serves it."""
-    assert mjx_results[1]["again_hit"] is True
+    assert mjx_results[1]["again"]["traced_hit"] is True
+
+
+@pytest.mark.slow
+def test_a_study_run_again_takes_its_kept_program_and_gives_the_same_rows(mjx_results):
+    """The first run traced its program and kept it (program_cache); the second finds it by its key,
+    skips MJX's trace, is served XLA's compile from the persistent cache, and gives the same rows."""
+    again = mjx_results[1]["again"]
+    assert (again["kept"], again["kept_again"], again["hit_again"]) == (False, True, True)
+    assert again["rows_identical"] is True

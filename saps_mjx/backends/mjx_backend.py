@@ -12,12 +12,16 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
+import pathlib
 import time
 import warnings
 
 import jax
+import jax.export
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from flax import struct
 
@@ -26,6 +30,7 @@ with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when
     from mujoco.mjx._src import forward as mjx_forward
 
 import saps_mjx
+from saps_mjx.backends import program_cache
 from saps_mjx.backends.base import Backend, slots_for_memory
 from saps_mjx.backends.mujoco_backend import TAIL_SLOTS
 from saps_mjx.controller import Controller, EpisodeSpec
@@ -85,6 +90,8 @@ class MJXBackend(Backend):
                              f"{self.mx.opt.integrator}")
         # The forward pass of a batch, jitted once so that every call in a traced program shares one trace.
         self.forward_batch = jax.jit(jax.vmap(lambda d: mjx.forward(self.mx, d)))
+        self.integrate_batch = jax.vmap(lambda d: _INTEGRATORS[self.mx.opt.integrator](self.mx, d))
+        self._put_mx, self._model_bytes = self.mx, model_bytes(scene.model)
         self.deterministic = self.devices[0].platform == "cpu" or saps_mjx.GPU_DETERMINISTIC
         if not self.deterministic:
             warnings.warn(f"{self.devices[0].platform}: XLA's kernels are not deterministic here (JAX started before "
@@ -122,14 +129,32 @@ class MJXBackend(Backend):
         is traced again per round of its batching fixpoint), and ``mjx.step`` as its two halves, the
         forward pass being :attr:`forward_batch`, which a slot's restart calls too (one trace serves both)."""
         d = d.replace(mocap_pos=cmd.mocap_pos, mocap_quat=cmd.mocap_quat, ctrl=cmd.ctrl)
-        integrate = jax.vmap(lambda d: _INTEGRATORS[self.mx.opt.integrator](self.mx, d))
-        d, _ = jax.lax.scan(lambda d, _: (integrate(self.forward_batch(d)), None), d, None,
+        d, _ = jax.lax.scan(lambda d, _: (self.integrate_batch(self.forward_batch(d)), None), d, None,
                             length=self.scene.n_substeps)
         return d
 
+    def physics_parts(self) -> list | None:
+        """What the physics of a traced program is made of (:mod:`program_cache`'s key): the model
+        (its MJB bytes), MJX's sources and this module's. None once ``mx`` was replaced (a benchmark
+        changing solver options): the model's bytes would no longer say what it is, so no key."""
+        if self.mx is not self._put_mx:
+            return None
+        return [self._model_bytes, _sources_digest(), repr(self.sharding)]
+
+    @contextlib.contextmanager
+    def physics_stood_in(self):
+        """The batch's forward pass and integration replaced by the identity while tracing: the
+        program around the physics in a second, for :mod:`program_cache`'s key."""
+        saved = self.forward_batch, self.integrate_batch
+        self.forward_batch = self.integrate_batch = lambda d: d
+        try:
+            yield
+        finally:
+            self.forward_batch, self.integrate_batch = saved
+
     # ---- episodes -------------------------------------------------------------------------
     def make_rollout(self, controller: Controller, horizon: int | None = None) -> "StreamedRollout":
-        return StreamedRollout(self, controller, horizon or self.scene.horizon)
+        return StreamedRollout(self, controller, horizon or self.scene.horizon, keep_program=True)
 
     def compile(self, rollout: "StreamedRollout", specs) -> "StreamedRollout":
         """Ahead-of-time compile for ``specs``' batch, which becomes the number of usable slots."""
@@ -158,6 +183,20 @@ class MJXBackend(Backend):
 # mjx.step is the forward pass and then one of these (MJX 3.17's own functions, private API: mujoco
 # and mujoco-mjx are pinned together); the scenes use implicitfast.
 _INTEGRATORS = {mjx.IntegratorType.EULER: mjx_forward.euler, mjx.IntegratorType.IMPLICITFAST: mjx_forward.implicit}
+
+
+def model_bytes(model: mujoco.MjModel) -> np.ndarray:
+    """The model as MuJoCo's binary file (MJB) would hold it: every array and option."""
+    buffer = np.empty(mujoco.mj_sizeModel(model), np.uint8)
+    mujoco.mj_saveModel(model, None, buffer)
+    return buffer
+
+
+@functools.cache
+def _sources_digest() -> str:
+    """MJX's Python sources and this module's, hashed (a program's physics is traced from them)."""
+    files = sorted(pathlib.Path(mjx.__file__).parent.rglob("*.py")) + [pathlib.Path(__file__)]
+    return program_cache.digest([str(f.relative_to(f.parents[1])) + "\n" + f.read_text() for f in files])
 
 
 def _where_rows(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
@@ -192,11 +231,14 @@ class StreamedRollout:
     is padding, never run) and yields ``(ids, results)`` as episodes end, exactly as the C engine's
     ``EngineRollout.stream``. Calling it on one batch of specs returns that batch's results.
     ``stepped_slot_steps`` counts the control steps the usable slots were stepped (live or not).
+    ``keep_program``: look the traced program up in, and keep it in, :mod:`program_cache` (when
+    the persistent cache is on and the backend can say what its physics is).
     """
 
-    def __init__(self, backend: MJXBackend, controller: Controller, horizon: int):
+    def __init__(self, backend: MJXBackend, controller: Controller, horizon: int, keep_program: bool = False):
         self.backend, self.controller, self.horizon = backend, controller, horizon
         self.segment = segment_length(horizon)
+        self.keep_program = keep_program
         self.program, self.layout, self.compile_phases = None, None, {}
         self.stepped_slot_steps = 0
 
@@ -252,7 +294,11 @@ class StreamedRollout:
 
     def compile_for(self, usable: int, spec: EpisodeSpec) -> None:
         """Compile the segment program for ``usable`` slots (all devices together; one spec shows the
-        structure); ``memory_analysis`` then holds the compiled program's buffer sizes."""
+        structure); ``memory_analysis`` then holds the compiled program's buffer sizes.
+
+        The program is traced and lowered as a ``jax.export`` artifact on flat arrays (or found in
+        :mod:`program_cache`, skipping the trace), then compiled (or found in JAX's persistent cache):
+        the same steps whether or not it was kept, so a kept program compiles to the same executable."""
         be = self.backend
         # JAX's traces of small functions (jnp.clip, argsort, ...) are cached per process, and the
         # program's StableHLO shares or duplicates their functions depending on what was traced before
@@ -262,29 +308,67 @@ class StreamedRollout:
         jax.clear_caches()
         self.layout = Layout(per_device=usable // be.n_devices, n_devices=be.n_devices)
         n = self.layout.n_slots
+        slot, args, flat = self._flat_program(self.layout, spec)
+        leaves = jax.tree.leaves(args)
+        t0 = time.perf_counter()
+        key = self._program_key(flat, leaves)
+        t1 = time.perf_counter()
+        exported = program_cache.load(key) if key else None
+        kept = exported is not None
+        if not kept:
+            jax.clear_caches()  # the key's trace must not change the program's text (see above)
+            # Every output split over the devices along the slot axis, as the inputs it comes back as
+            # (XLA would otherwise replicate a zero-size field, and the next call's input would not match).
+            exported = program_cache.export(jax.jit(flat, out_shardings=be.sharding), leaves)
+            if key and exported is not None:
+                program_cache.store(key, exported)
+        t2 = time.perf_counter()
+        program_cache.prepare_kernels(be.devices[0])
+        donate = tuple(range(len(jax.tree.leaves(args[0])))) if be.devices[0].platform != "cpu" else ()
+        program = flat if exported is None else exported.call  # not exportable: traced again here
+        lowered = jax.jit(program, out_shardings=be.sharding, donate_argnums=donate).lower(*leaves)
+        t3 = time.perf_counter()
+        self.program = SegmentProgram(lowered.compile(), jax.tree.structure(args[0]))
+        # Timed apart: a persistent-cache hit saves only XLA's compile, a kept program the trace too.
+        self.compile_phases = {"program_kept": kept, "key_s": round(t1 - t0, 3), "trace_s": round(t2 - t1, 3),
+                               "lower_s": round(t3 - t2, 3), "xla_compile_s": round(time.perf_counter() - t3, 3)}
+        self._empty = jax.jit(lambda: jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), slot),
+                              out_shardings=be.sharding)
+        memory = self.program.compiled.memory_analysis()
+        self.memory_analysis = None if memory is None else {
+            f: int(getattr(memory, f)) for f in ("argument_size_in_bytes", "output_size_in_bytes",
+                                                  "temp_size_in_bytes", "alias_size_in_bytes")}
+
+    def _flat_program(self, layout: Layout, spec: EpisodeSpec):
+        """One slot's shapes, the program's arguments for ``layout`` (shapes: slots, specs, fresh,
+        ended) and the program as a function of their leaves, returning the new slots' leaves."""
+        be, n = self.backend, layout.n_slots
         shaped = lambda x: jax.ShapeDtypeStruct((n,) + tuple(np.shape(x)), x.dtype, sharding=be.sharding)
         slot = self._slot_shapes(spec)
         args = (jax.tree.map(shaped, slot), jax.tree.map(shaped, jax.eval_shape(lambda s: s, spec)),
                 shaped(jnp.bool_(True)), shaped(jnp.bool_(True)))
-        # Every output split over the devices along the slot axis, as the inputs it comes back as
-        # (XLA would otherwise replicate a zero-size field, and the next call's input would not match).
-        program = jax.jit(lambda slots, specs, fresh, ended: self._advance(specs, slots, fresh, ended),
-                          out_shardings=be.sharding, donate_argnums=0 if be.devices[0].platform != "cpu" else ())
-        # Timed apart: a persistent-cache hit saves only XLA's compile, never the trace and lowering.
-        t0 = time.perf_counter()
-        traced = program.trace(*args)
-        t1 = time.perf_counter()
-        lowered = traced.lower()
-        t2 = time.perf_counter()
-        self.program = lowered.compile()
-        self.compile_phases = {"trace_s": round(t1 - t0, 3), "lower_s": round(t2 - t1, 3),
-                               "xla_compile_s": round(time.perf_counter() - t2, 3)}
-        self._empty = jax.jit(lambda: jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), slot),
-                              out_shardings=be.sharding)
-        memory = self.program.memory_analysis()
-        self.memory_analysis = None if memory is None else {
-            f: int(getattr(memory, f)) for f in ("argument_size_in_bytes", "output_size_in_bytes",
-                                                  "temp_size_in_bytes", "alias_size_in_bytes")}
+        in_tree = jax.tree.structure(args)
+
+        def flat(*leaves):
+            slots, specs, fresh, ended = jax.tree.unflatten(in_tree, leaves)
+            return jax.tree.leaves(self._advance(specs, slots, fresh, ended))
+        return slot, args, flat
+
+    def program_key(self, usable: int, spec: EpisodeSpec) -> str | None:
+        """The key :meth:`compile_for` looks its program up under (nothing is compiled), or None."""
+        _, args, flat = self._flat_program(Layout(usable // self.backend.n_devices, self.backend.n_devices), spec)
+        return self._program_key(flat, jax.tree.leaves(args))
+
+    def _program_key(self, flat, leaves) -> str | None:
+        """:mod:`program_cache`'s key for a program, or None when it is not to be kept: not asked to
+        (``keep_program``), the persistent cache off, or a backend that cannot say what its physics
+        is (the tests' stand-in backends; a replaced model)."""
+        parts = getattr(self.backend, "physics_parts", lambda: None)()
+        if not (self.keep_program and program_cache.folder()) or parts is None:
+            return None
+        with self.backend.physics_stood_in():
+            stand_in = jax.make_jaxpr(flat)(*leaves)
+        return program_cache.program_key(stand_in, parts, self.backend.devices)
 
     def stats(self) -> dict:
         """For the run info: the slots, the segment, the control steps stepped, the program's memory."""
@@ -330,6 +414,19 @@ class StreamedRollout:
                 yield ids[retiring], {f: np.asarray(v)[retiring] for f, v in results.items()}
             ids[retiring] = -1
             fresh[:] = False
+
+
+class SegmentProgram:
+    """The compiled segment program called on pytrees (it is compiled on flat arrays, as exported)."""
+
+    def __init__(self, compiled, slots_tree):
+        self.compiled, self.slots_tree = compiled, slots_tree
+
+    def __call__(self, slots: Slots, specs, fresh, ended) -> Slots:
+        return jax.tree.unflatten(self.slots_tree, self.compiled(*jax.tree.leaves((slots, specs, fresh, ended))))
+
+    def as_text(self) -> str:
+        return self.compiled.as_text()
 
 
 class SpecQueue:
