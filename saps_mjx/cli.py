@@ -302,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         args.method_params = method_params(args)
         from saps_mjx.backends import compile_cache
-        compile_cache.enable()  # a second run of the same study compiles in about a second
+        compile_cache.enable()  # and keeps MJX programs: a second run of a study compiles in 1-3 s
         return COMMANDS[args.command](args, argv)
     except CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
