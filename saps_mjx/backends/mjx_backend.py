@@ -135,11 +135,11 @@ class MJXBackend(Backend):
 
     def physics_parts(self) -> list | None:
         """What the physics of a traced program is made of (:mod:`program_cache`'s key): the model
-        (its MJB bytes), MJX's sources and this module's. None once ``mx`` was replaced (a benchmark
-        changing solver options): the model's bytes would no longer say what it is, so no key."""
+        (its MJB bytes, MuJoCo's version), MJX's sources and this module's. None once ``mx`` was replaced
+        (a benchmark changing solver options): the model's bytes would no longer say what it is, so no key."""
         if self.mx is not self._put_mx:
             return None
-        return [self._model_bytes, _sources_digest(), repr(self.sharding)]
+        return [self._model_bytes, mujoco.__version__, _sources_digest(), repr(self.sharding)]
 
     @contextlib.contextmanager
     def physics_stood_in(self):
