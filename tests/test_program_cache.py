@@ -2,6 +2,7 @@
 program was traced from, a kept program runs in a new process as exported, and a bad file is a miss.
 (The real study program kept and run again, rows identical, is checked in test_mjx_devices.py.)"""
 
+import ast
 import os
 import subprocess
 import sys
@@ -65,7 +66,7 @@ def test_a_kept_program_runs_in_a_new_process_as_it_was_exported(tmp_path):
     assert list((tmp_path / program_cache.FOLDER).iterdir()) == [tmp_path / program_cache.FOLDER / "k.exported"]
     loaded = run("load")
     assert loaded.returncode == 0, loaded.stderr[-2000:]
-    assert loaded.stdout == stored.stdout and len(eval(loaded.stdout)) == 2
+    assert loaded.stdout == stored.stdout and len(ast.literal_eval(loaded.stdout)) == 2
 
 
 def test_a_damaged_or_missing_program_is_a_miss_and_nothing_is_kept_with_the_cache_off(own_cache):
@@ -94,10 +95,10 @@ def key_of(study, slots=4, model_change=None):
 
 KEY = """
 from saps_mjx.backends import compile_cache
-from saps_mjx.study import MethodSpec, Study
 compile_cache.enable()  # the session's cache: a key is given only with a persistent cache on
+from tests.helpers import small_study
 from tests.test_program_cache import key_of
-print(key_of(Study(name="test", scene="pick", methods=(MethodSpec("policy"), MethodSpec("cosine")), episodes=2)))
+print(key_of(small_study(methods=("policy", "cosine"), episodes=2)))
 """
 
 
