@@ -7,14 +7,14 @@ keeps the traced and lowered program (a ``jax.export`` artifact, StableHLO) unde
 what it was traced from, so the next run deserializes it and goes straight to the (cached) compile.
 
 The key (:func:`program_key`) is computed without tracing MJX:
-- the program traced with the backend's physics replaced by the identity (``stand_in``): its jaxpr
+- the program traced with the backend's physics replaced by the identity (``physics_stood_in``): its jaxpr
   and constants cover everything around the physics -- the controller, operators, policies (a
   user's own too), the scene's resets, the scheduler -- in about a second;
 - the physics itself: the MuJoCo model's bytes, MJX's source files, and this package's MJX backend;
 - the platform, devices, versions and JAX configuration.
 Anything the key cannot see (a Python callback in the program, whose jaxpr names a memory address)
 gives a key that never repeats: a miss, never a stale program. On with the persistent cache, in a
-``programs`` folder inside it; :func:`store` writes atomically, and a file that does not load is a miss.
+:data:`FOLDER` inside it; :func:`store` writes atomically, and a file that does not load is a miss.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import hashlib
 import pathlib
 
 import jax
-import jax.export  # noqa: F401  (the submodule is not imported by ``import jax`` in 0.6)
+import jax.export  # the submodule is not imported by ``import jax`` in 0.6
 import jax.numpy as jnp
 import numpy as np
 
@@ -92,10 +92,9 @@ def load(key: str) -> jax.export.Exported | None:
     if path is None or not path.is_file():
         return None
     try:
-        exported = jax.export.deserialize(bytearray(path.read_bytes()))
+        return jax.export.deserialize(bytearray(path.read_bytes()))
     except Exception:  # noqa: BLE001 -- a truncated or foreign file is a miss; store() replaces it
         return None
-    return exported
 
 
 def store(key: str, exported: jax.export.Exported) -> bool:
