@@ -311,6 +311,28 @@ def test_time_and_variant_wilcoxon():
     assert t["note"] == ""
 
 
+@pytest.mark.parametrize("diffs", [
+    [0.1, 0.2, 0.2, -0.1, 0.0, 0.3, 0.1, -0.2],  # ties and a zero: scipy's permutation test
+    [0.0, 0.0, 0.5, 0.5, 0.5],                   # zeros and one tied group
+    [-0.3, -0.3, 0.1, -0.2, 0.0, -0.1, -0.1],
+    [1.0, 2.0],                                  # two differences, no ties: scipy's exact distribution
+    [0.4, -0.1, 0.3, 0.2, 0.2, 0.2, -0.4, 0.1, 0.0],
+])
+def test_signed_rank_p_matches_scipy_with_ties_and_zeros(diffs):
+    d = np.array(diffs)
+    for alternative in ("two-sided", "less", "greater"):
+        p, why = significance.wilcoxon_p(d, alternative)
+        expected = sps.wilcoxon(d, zero_method="wilcox", alternative=alternative).pvalue
+        assert p == pytest.approx(expected, rel=1e-12, abs=0) and why == "", (alternative, p, expected)
+
+
+def test_signed_rank_p_by_hand_and_bad_alternative():
+    # |d| ranks 1.5, 1.5, 3 (two tied), all positive: only 1 of 8 sign patterns reaches the sum 6.
+    assert significance.wilcoxon_p(np.array([0.1, 0.1, 0.2]), "greater") == (1 / 8, "")
+    with pytest.raises(ValueError, match="alternative"):
+        significance.sign_flip_p(np.array([0.1, 0.1]), "bigger")
+
+
 def test_duplicate_episode_in_one_arm_is_an_error():
     table = [episode("policy"), episode("blending", alpha=0.3), episode("blending", alpha=0.7)]
     with pytest.raises(ValueError, match="twice"):

@@ -38,16 +38,41 @@ def fisher_exact(a_successes: int, a_n: int, b_successes: int, b_n: int) -> tupl
     return (float(sps.fisher_exact(table).pvalue), float(sps.fisher_exact(table, alternative="greater").pvalue))
 
 
+# scipy's wilcoxon takes its p-value from all 2^n sign patterns when there are ties or zeros among at
+# most this many differences, calling its statistic once per pattern in Python (a run report's
+# test across 10 variants: 1,024 calls, about 0.3 s); sign_flip_p enumerates the same patterns at once.
+SIGN_FLIP_MAX_N = 13
+
+
 def wilcoxon_p(diffs: np.ndarray, alternative: str = "two-sided", min_n: int = 1) -> tuple[float, str]:
     """Wilcoxon signed-rank p-value of the finite paired differences, or ``(nan, reason)`` when
     the test is undefined."""
     diffs = finite_array(diffs)
     if diffs.size < min_n:
         return NAN, f"n={diffs.size} < {min_n}"
-    if not np.any(diffs != 0):
+    nonzero = diffs[diffs != 0]
+    if not nonzero.size:
         return NAN, "all differences zero"
+    if diffs.size <= SIGN_FLIP_MAX_N and (nonzero.size < diffs.size or np.unique(np.abs(nonzero)).size < nonzero.size):
+        return sign_flip_p(nonzero, alternative), ""
     res = quiet(sps.wilcoxon, diffs, zero_method="wilcox", alternative=alternative)
     return float(res.pvalue), ""
+
+
+def sign_flip_p(nonzero: np.ndarray, alternative: str) -> float:
+    """Exact p-value of the signed-rank statistic (the rank sum of the positive differences, average
+    ranks of ``|d|``) against its values under every sign pattern of the nonzero differences ``d``:
+    scipy's permutation test, with its tolerance for float ties (100 eps of the observed value)."""
+    ranks = sps.rankdata(np.abs(nonzero))
+    patterns = (np.arange(2 ** nonzero.size)[:, None] >> np.arange(nonzero.size)) & 1
+    null = patterns @ ranks
+    observed = ranks[nonzero > 0].sum()
+    tolerance = abs(observed) * np.finfo(float).eps * 100
+    less, greater = np.mean(null <= observed + tolerance), np.mean(null >= observed - tolerance)
+    if alternative not in ("two-sided", "less", "greater"):
+        raise ValueError(f"alternative: expected two-sided, less or greater, got {alternative!r}")
+    p = {"less": less, "greater": greater, "two-sided": 2 * min(less, greater)}[alternative]
+    return float(min(p, 1.0))
 
 
 def mann_whitney_p(a: Iterable[float], b: Iterable[float]) -> float:
