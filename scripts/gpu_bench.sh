@@ -12,6 +12,7 @@
 #   EPISODES=200 STEPS="info check cold warm" bash gpu_bench.sh  # 200 episodes per cell (10,000) instead of 1,000
 #   SMALL=1 PYTHON=.venv/bin/python bash gpu_bench.sh   # the same steps with tiny numbers (a CPU check)
 #   SMALL=1 BACKEND=mujoco ...                      # the script's plumbing on the C engine (minutes, not MJX's hour)
+#   ARCHIVE=$OUT/r.tgz OUT=/tmp/o bash gpu_bench.sh  # on the device tool: one archive of every step's files
 #
 # Steps: info (versions, devices), check (an episode's numbers do not depend on its slot: the same
 # episodes scheduled two ways, compared byte for byte), cold + warm (the 50,000-episode run twice
@@ -37,7 +38,8 @@ else
 fi
 STEPS=${STEPS:-info check cold warm bench}
 BACKEND=${BACKEND:-mjx}
-RESULTS=$(mktemp -d /tmp/gpu_bench_results.XXXX)  # episodes.csv of 50,000 rows stays here, not in $OUT
+# episodes.csv of 50,000 rows stays here, not in $OUT (set RESULTS to share it between invocations)
+RESULTS=${RESULTS:-$(mktemp -d /tmp/gpu_bench_results.XXXX)}
 CLI="$PY -m saps_mjx.cli"
 echo "OUT=$OUT cache=$SAPS_MJX_CACHE_DIR run: ${RUN_ARGS[*]} bench: ${BENCH_ARGS[*]} batches=$BATCHES steps=$STEPS"
 
@@ -199,5 +201,8 @@ EOF
     done;;
   *) echo "unknown step $step (info, check, cold, warm, bench, slots, solver, profile, levers)";;
   esac
+  # The device tool brings back at most 8 files from its $OUT: with ARCHIVE=$OUT/r.tgz (and OUT a
+  # folder outside the tool's), everything so far in one file after every step, so a time-out keeps it
+  if [[ -n ${ARCHIVE:-} ]]; then tar czf "$ARCHIVE" -C "$(dirname "$OUT")" "$(basename "$OUT")"; fi
 done
 echo "results in $OUT"
