@@ -315,7 +315,7 @@ def test_time_and_variant_wilcoxon():
     [0.1, 0.2, 0.2, -0.1, 0.0, 0.3, 0.1, -0.2],  # ties and a zero: scipy's permutation test
     [0.0, 0.0, 0.5, 0.5, 0.5],                   # zeros and one tied group
     [-0.3, -0.3, 0.1, -0.2, 0.0, -0.1, -0.1],
-    [1.0, 2.0],                                  # two differences, no ties: scipy's exact distribution
+    [1.0, 2.0],                                  # no ties or zeros: still scipy's own exact test
     [0.4, -0.1, 0.3, 0.2, 0.2, 0.2, -0.4, 0.1, 0.0],
 ])
 def test_signed_rank_p_matches_scipy_with_ties_and_zeros(diffs):

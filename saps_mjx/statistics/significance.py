@@ -40,7 +40,7 @@ def fisher_exact(a_successes: int, a_n: int, b_successes: int, b_n: int) -> tupl
 
 # scipy's wilcoxon takes its p-value from all 2^n sign patterns when there are ties or zeros among at
 # most this many differences, calling its statistic once per pattern in Python (a run report's
-# test across 10 variants: 1,024 calls, about 0.3 s); sign_flip_p enumerates the same patterns at once.
+# test across 10 variants: 1,024 calls, 0.25 s measured); sign_flip_p enumerates the same patterns at once.
 SIGN_FLIP_MAX_N = 13
 
 
@@ -63,14 +63,14 @@ def sign_flip_p(nonzero: np.ndarray, alternative: str) -> float:
     """Exact p-value of the signed-rank statistic (the rank sum of the positive differences, average
     ranks of ``|d|``) against its values under every sign pattern of the nonzero differences ``d``:
     scipy's permutation test, with its tolerance for float ties (100 eps of the observed value)."""
+    if alternative not in ("two-sided", "less", "greater"):
+        raise ValueError(f"alternative: expected two-sided, less or greater, got {alternative!r}")
     ranks = sps.rankdata(np.abs(nonzero))
     patterns = (np.arange(2 ** nonzero.size)[:, None] >> np.arange(nonzero.size)) & 1
     null = patterns @ ranks
     observed = ranks[nonzero > 0].sum()
     tolerance = abs(observed) * np.finfo(float).eps * 100
     less, greater = np.mean(null <= observed + tolerance), np.mean(null >= observed - tolerance)
-    if alternative not in ("two-sided", "less", "greater"):
-        raise ValueError(f"alternative: expected two-sided, less or greater, got {alternative!r}")
     p = {"less": less, "greater": greater, "two-sided": 2 * min(less, greater)}[alternative]
     return float(min(p, 1.0))
 
