@@ -53,7 +53,8 @@ def wilcoxon_p(diffs: np.ndarray, alternative: str = "two-sided", min_n: int = 1
     nonzero = diffs[diffs != 0]
     if not nonzero.size:
         return NAN, "all differences zero"
-    if diffs.size <= SIGN_FLIP_MAX_N and (nonzero.size < diffs.size or np.unique(np.abs(nonzero)).size < nonzero.size):
+    ties_or_zeros = nonzero.size < diffs.size or np.unique(np.abs(nonzero)).size < nonzero.size
+    if diffs.size <= SIGN_FLIP_MAX_N and ties_or_zeros:
         return sign_flip_p(nonzero, alternative), ""
     res = quiet(sps.wilcoxon, diffs, zero_method="wilcox", alternative=alternative)
     return float(res.pvalue), ""
