@@ -6,7 +6,7 @@ in their own module); this module registers them all. Add a study: write a
 :class:`~saps_mjx.study.Study` and ``STUDIES.register(name, study)`` (here, or from your own code).
 """
 
-from experiments import calvin, libero_distance, libero_pro, libero_real, rules, steerability
+from saps_mjx.experiments import calvin, libero_distance, libero_pro, libero_real, rules, steerability
 from saps_mjx.registry import Registry
 from saps_mjx.study import Study
 

@@ -9,10 +9,10 @@
 
 from __future__ import annotations
 
-import scenes.calvin  # noqa: F401  (registers "calvin")
-from experiments.paper_methods import PAPER_METHODS
+import saps_mjx.scenes.calvin  # noqa: F401  (registers "calvin")
+from saps_mjx.experiments.paper_methods import PAPER_METHODS
 from saps_mjx.study import Study
-from scenes.calvin import CHAINS, SUBTASKS
+from saps_mjx.scenes.calvin import CHAINS, SUBTASKS
 
 SINGLE_VARIANTS = tuple(f"{n}@{layout}" for layout in ("train", "D") for n in SUBTASKS)
 CHAIN_VARIANTS = tuple(f"chain_{i:02d}" for i in range(len(CHAINS)))

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from experiments.libero_pro import DISTANCE_HUMAN_TIME_SCALE, HUMAN_STUDY_POLICY  # the same paper's human studies
-from experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
+from saps_mjx.experiments.libero_pro import DISTANCE_HUMAN_TIME_SCALE, HUMAN_STUDY_POLICY  # the same paper's human studies
+from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
 from saps_mjx.study import MethodSpec, Study
 
 STUDIES: dict[str, Study] = {

@@ -7,8 +7,8 @@ on a 2-core CPU with the C engine. Pass ``--episodes 25`` (or run on a GPU) for 
 
 from __future__ import annotations
 
-import scenes.libero_pro  # noqa: F401  (registers "libero-pro")
-from experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
+import saps_mjx.scenes.libero_pro  # noqa: F401  (registers "libero-pro")
+from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
 from saps_mjx.study import Study
 
 PAPER_EPISODES = 25

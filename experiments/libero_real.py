@@ -7,9 +7,9 @@ second per core (state only), so a cell of 8 episodes of a libero_10 task takes 
 
 from __future__ import annotations
 
-import scenes.libero_real  # noqa: F401  (registers "libero-pro-real")
-from experiments.libero_pro import DEFAULT_EPISODES
-from experiments.paper_methods import PAPER_METHODS
+import saps_mjx.scenes.libero_real  # noqa: F401  (registers "libero-pro-real")
+from saps_mjx.experiments.libero_pro import DEFAULT_EPISODES
+from saps_mjx.experiments.paper_methods import PAPER_METHODS
 from saps_mjx.study import Study
 
 STUDIES: dict[str, Study] = {

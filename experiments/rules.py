@@ -11,8 +11,8 @@ Everything else (operator, population, time limits, stand-in) is the paper studi
 
 from __future__ import annotations
 
-from experiments.libero_pro import DISTANCE_HUMAN_TIME_SCALE, HUMAN_STUDY_POLICY, HUMAN_STUDY_TIME_SCALE, PERTURBED
-from experiments.paper_methods import PAPER_PAIRED_METHODS
+from saps_mjx.experiments.libero_pro import DISTANCE_HUMAN_TIME_SCALE, HUMAN_STUDY_POLICY, HUMAN_STUDY_TIME_SCALE, PERTURBED
+from saps_mjx.experiments.paper_methods import PAPER_PAIRED_METHODS
 from saps_mjx.study import MethodSpec, Study
 
 NEW_RULES = tuple(MethodSpec(name, interface="gamepad") for name in ("cosine-magnitude", "cosine-smoothed",

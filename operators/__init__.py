@@ -1,12 +1,12 @@
 """Synthetic operators: simulated humans that command the end effector.
 
 ``composable`` assembles intent, noise, corruption, input device and intervention trigger from
-:mod:`operators.models` with every choice as data; ``goal-directed`` (the default) is its reference
+:mod:`saps_mjx.operators.blocks` with every choice as data; ``goal-directed`` (the default) is its reference
 preset, the blocks of the composable defaults fixed and only their fields open; ``human`` is the
 preset with human limits (camera perception, Fitts-timed submovements, stop-and-look, signal-dependent
-noise, watching the executed motion); ``handover`` (:mod:`operators.handover`) assists until the
+noise, watching the executed motion); ``handover`` (:mod:`saps_mjx.operators.handover`) assists until the
 gripper is at the instructed object, then lets go for good.
-:mod:`operators.populations` samples composable operators per episode from named populations
+:mod:`saps_mjx.operators.populations` samples composable operators per episode from named populations
 (expert, novice, mixed, keyboard-*, gamepad-*, ...).
 """
 
@@ -15,10 +15,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
-from operators.composable import (ComposableOperator, ComposableParams, composable_params, goal_directed_operator,
+from saps_mjx.operators.composable import (ComposableOperator, ComposableParams, composable_params, goal_directed_operator,
                                   goal_directed_params, human_operator, human_params, operator_blocks)
-from operators.handover import HandoverOperator, handover_params
-from operators.populations import population_names
+from saps_mjx.operators.handover import HandoverOperator, handover_params
+from saps_mjx.operators.populations import population_names
 from saps_mjx.registry import Registry
 
 

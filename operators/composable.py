@@ -1,13 +1,13 @@
-"""A synthetic operator assembled from the blocks of :mod:`operators.models`, its choices as data.
+"""A synthetic operator assembled from the blocks of :mod:`saps_mjx.operators.blocks`, its choices as data.
 
 Every choice (intent model, noise model, corruption, input device, intervention trigger) is a small
 int code in :class:`ComposableParams`, and :class:`ComposableOperator` evaluates every alternative and
 picks with ``jnp.select``. So a batch of operators that mixes, say, keyboard and gamepad users with
 different delays is one ``vmap`` of one compiled program: a sweep over operator parameters, or a
-population sampled per episode (:mod:`operators.populations`), costs no recompilation. A preset fixes
+population sampled per episode (:mod:`saps_mjx.operators.populations`), costs no recompilation. A preset fixes
 some choices when the operator is built instead, and only its own blocks are compiled.
 
-Per control step (see :mod:`operators.models` for each block):
+Per control step (see :mod:`saps_mjx.operators.blocks` for each block):
 
 1. subgoal: the scene's expert machine on what the operator perceives (the true object positions,
    or a camera estimate with a per-episode depth bias that improves near the gripper; the robot
@@ -42,8 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from operators import models as m
-from scenes.base import Obs, Phase, stage_row
+from saps_mjx.operators import blocks as m
+from saps_mjx.scenes.base import Obs, Phase, stage_row
 
 # Choice codes. Their order is part of saved parameter files: append, never reorder.
 INTENTS = ("proportional", "min-jerk", "fitts")
@@ -101,7 +101,7 @@ class ComposableParams:
     min_active_steps: int = 10      # once active, stay so at least this long (0.5 s)
     stall_speed: float = 0.02       # m/s: slower than this while the operator would move = stall
     always_active: bool = False     # teleoperation: never idle (the controller sets it for teleop methods)
-    # perception (camera: see operators.models.camera_estimate)
+    # perception (camera: see saps_mjx.operators.blocks.camera_estimate)
     perception: int = 0             # PERCEPTIONS code: the true state
     depth_bias_m: float = 0.03      # camera: per-episode std of its object estimates along the view axis (a choice)
     lateral_bias_m: float = 0.005   # camera: the same across it, per image axis (a choice: read off the image)
@@ -109,7 +109,7 @@ class ComposableParams:
     near_sight_m: float = 0.15      # camera: the error shrinks within this gripper-object gap (a choice, > the 0.10 hover)
     near_error: float = 0.2         # camera: fraction of the error left at the gripper (a choice: a relative judgement)
     judge_sigmas: float = 2.0       # camera: subgoal offsets within this many error stds are not objected to (a choice)
-    # Fitts submovements (intent "fitts"; operators.models.submovement_intent)
+    # Fitts submovements (intent "fitts"; saps_mjx.operators.blocks.submovement_intent)
     fitts_intercept_s: float = 0.1  # Fitts' a (a choice: intercepts are 0-0.4 s; the reaction is the delay block's)
     throughput: float = 2.4         # bits/s, 1/b for thumbstick or continuous input (Ramcharitar & Teather 2017)
     key_throughput: float = 1.5     # bits/s on a keyboard (a choice below the thumbstick's: lower for keys)

@@ -1,6 +1,6 @@
 """The hand-over operator: brings the gripper to the instructed object, then lets go for good.
 
-It is the goal-directed operator (:func:`operators.composable.goal_directed_operator`, all of its
+It is the goal-directed operator (:func:`saps_mjx.operators.composable.goal_directed_operator`, all of its
 fields open) intervening from the first step, until the tcp first comes within ``handover_m``
 (horizontally) of the object the current stage instructs; from then on it is idle for good (exact
 zeros), so under ``takeover`` the policy finishes alone. The ``steerability`` study
@@ -18,9 +18,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from operators.composable import (GOAL_DIRECTED_FIELDS, ComposableParams, ComposableState, _refuse_unknown,
+from saps_mjx.operators.composable import (GOAL_DIRECTED_FIELDS, ComposableParams, ComposableState, _refuse_unknown,
                                   goal_directed_operator, goal_directed_params)
-from scenes.base import Obs, stage_row
+from saps_mjx.scenes.base import Obs, stage_row
 
 HANDOVER_FIELDS = GOAL_DIRECTED_FIELDS + ("handover_m",)
 

@@ -30,7 +30,7 @@ Populations: ``expert``, ``typical``, ``novice`` (one type each), ``mixed`` (30 
 operator), and per interface ``keyboard-expert``, ``keyboard-novice``, ``keyboard-mixed``,
 ``gamepad-expert``, ``gamepad-novice``, ``gamepad-mixed`` (the interface fixed inside the
 population; to pair an interface with a method instead, sample any population and apply
-:func:`operators.composable.with_choice`).
+:func:`saps_mjx.operators.composable.with_choice`).
 
 Human-limited populations (the ``human`` preset's blocks: camera perception, Fitts submovements with
 stop-and-look, signal-dependent noise, watching the executed motion; gamepad unless a study pairs
@@ -50,7 +50,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from operators.composable import CHOICES, HUMAN_DEFAULTS, ComposableParams, canonical, choice_code, validate
+from saps_mjx.operators.composable import CHOICES, HUMAN_DEFAULTS, ComposableParams, canonical, choice_code, validate
 from saps_mjx.registry import Registry
 
 
@@ -117,7 +117,7 @@ LITERATURE = (
 )
 
 
-# People at a screen (the ``human`` preset's blocks, see operators.composable.HUMAN_DEFAULTS), with or
+# People at a screen (the ``human`` preset's blocks, see saps_mjx.operators.composable.HUMAN_DEFAULTS), with or
 # without robot experience; the spreads around the cited centres are choices.
 HUMAN_EXPERT = {**HUMAN_DEFAULTS,
                 "delay_steps": IntUniform(4, 5),         # 200-250 ms: a simple visual reaction, 190 ms

@@ -26,7 +26,7 @@ import jax
 import numpy as np
 
 from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.rollout import set_up, set_up_study
+from saps_mjx.setup import set_up, set_up_study
 from saps_mjx.study import MethodSpec, Study
 
 
@@ -92,7 +92,7 @@ def raw_physics_rate(setup, batch: int, control_steps: int, repeats: int = 2) ->
 
 def study_for_bench(name: str, episodes: int | None = None) -> Study:
     """The named study, with ``episodes`` per cell when given, validated."""
-    from experiments import get_study
+    from saps_mjx.experiments import get_study
 
     study = get_study(name)
     return (study.replace(episodes=episodes) if episodes is not None else study).validated()
@@ -101,8 +101,8 @@ def study_for_bench(name: str, episodes: int | None = None) -> Study:
 def bench_study(backend_name: str, study: Study, batch: int | None = None, raw_steps: int = 20) -> dict:
     """One whole study on one backend: throughput, useful physics against raw, compile (cold, and
     again from the persistent cache when it is on), memory."""
-    from saps_mjx.backends import compile_cache
-    from saps_mjx.evaluate import compile_cache_info, per_device_batch, run_study
+    from saps_mjx.backends import xla_cache
+    from saps_mjx.run import compile_cache_info, per_device_batch, run_study
 
     setup = set_up_study(study, backend_name)
     cells, meta = build_cells(study, setup.scene)
@@ -111,13 +111,13 @@ def bench_study(backend_name: str, study: Study, batch: int | None = None, raw_s
     raws = [raw_physics_rate(setup, per_device, raw_steps)]
     rows, info = run_study(study, backend=backend_name, batch_size=per_device)
     raws.append(raw_physics_rate(setup, info["batch_size"], raw_steps))
-    if compile_cache.active_dir():  # the same program once more: what a second run of the study pays
+    if xla_cache.active_dir():  # the same program once more: what a second run of the study pays
         compiled = info["batch_size"] * info["devices"]
-        before = compile_cache.counts()
+        before = xla_cache.counts()
         info["compile_cached_s"] = setup.compile(chunk_specs(cells, study.seed, study.episodes, 0, compiled, total,
                                                              study.population))[1]
         # Whether the cache served it: a miss means this compile overstates what a rerun pays.
-        info["compile_cached_hit"] = compile_cache_info(before, compile_cache.counts())["cache_hit"]
+        info["compile_cached_hit"] = compile_cache_info(before, xla_cache.counts())["cache_hit"]
     setup.close()
     return study_row(study, setup.scene, rows, info, max(raws) * info["devices"])
 

@@ -217,7 +217,7 @@ PAPER_STATISTICS = {"success": "success_rate", "success_far": "success_rate", "i
 def _paper_targets(where, entry, scene, study, method_name, allow_outcome) -> list[Target]:
     """``paper = "STUDY.BLOCK"``: the paper's numbers for ``method`` (one target per row whose name is a
     variant, or one pooled target over ``variants``/``min_distance_m`` for a block without rows)."""
-    from saps_mjx.provenance import paper_values
+    from saps_mjx.paper_data import paper_values
 
     name = entry["paper"]
     if not isinstance(name, str) or name.count(".") != 1:
@@ -267,7 +267,7 @@ def _paper_targets(where, entry, scene, study, method_name, allow_outcome) -> li
 
 
 def _parameters(where: str, entry: dict, scene, study: Study) -> list[FreeParameter]:
-    from operators import operator_params
+    from saps_mjx.operators import operator_params
     from saps_mjx.policies import POLICIES
 
     _check_keys(where, entry, PARAMETER_FIELDS)
@@ -307,8 +307,8 @@ def _parameters(where: str, entry: dict, scene, study: Study) -> list[FreeParame
 
 def parse_config(config: dict, source: str = "", sha256: str = "") -> CalibrationConfig:
     """A calibration config (a TOML table), validated: one-line errors name the field."""
-    from experiments import get_study
-    from scenes import get_scene
+    from saps_mjx.experiments import get_study
+    from saps_mjx.scenes import get_scene
 
     _check_keys("", config, TOP_FIELDS)
     if "study" not in config:
@@ -375,7 +375,7 @@ def load_config(path, **overrides) -> CalibrationConfig:
 def start_value(study: Study, p: FreeParameter) -> float:
     """The parameter's value before calibration (what the study would run with), clipped to its range."""
     from saps_mjx.policies import policy_params
-    from scenes import get_scene
+    from saps_mjx.scenes import get_scene
 
     if p.kind == "variant":
         v = next(v for v in get_scene(study.scene).variants if v.name == p.variant)
@@ -482,7 +482,7 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
     import cma
 
     from saps_mjx.candidates import CandidateRoller
-    from saps_mjx.rollout import set_up
+    from saps_mjx.setup import set_up
 
     t0 = time.perf_counter()
     study = config.study

@@ -39,7 +39,7 @@ class CandidateRoller:
         import jax
         import jax.numpy as jnp
 
-        from saps_mjx.evaluate import GridRoller
+        from saps_mjx.run import GridRoller
         from saps_mjx.grid import build_cells
 
         built = [build_cells(s, self.setup.scene) for s in candidates]

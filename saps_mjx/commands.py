@@ -61,7 +61,7 @@ def manifest(study, argv, **extra) -> dict:
 
 def study_from_args(args):
     """The named study with the command line's overrides, validated."""
-    from experiments import DEFAULT_STUDY, get_study
+    from saps_mjx.experiments import DEFAULT_STUDY, get_study
 
     study = get_study(args.study or DEFAULT_STUDY)
     changes = {}
@@ -121,15 +121,15 @@ def real_benchmark(study, backend: str, out: pathlib.Path, camera: bool = False)
     study = study.replace(scene=REAL_SCENES.get(study.scene, study.scene))
     if camera:
         from saps_mjx.backends.host_backend import HostBackend
-        from scenes import get_scene
-        from scenes.libero_real.env import CAMERAS
+        from saps_mjx.scenes import get_scene
+        from saps_mjx.scenes.libero_real.env import CAMERAS
 
         return study, HostBackend(get_scene(study.scene), cameras=CAMERAS)
     return study, backend
 
 
 def cmd_run(args, argv) -> int:
-    from saps_mjx.evaluate import run_study
+    from saps_mjx.run import run_study
     from saps_mjx.files import check_writable_dir, write_csv, write_json
     from saps_mjx.reports.run_report import chain_section, format_summary_table, write_report
 
@@ -137,7 +137,7 @@ def cmd_run(args, argv) -> int:
     out = check_writable_dir(args.out or os.path.join("results", study.name))
     study, backend = real_benchmark(study, args.backend, out, getattr(args, "camera", False))
     err = console(stderr=True)
-    from scenes import get_scene
+    from saps_mjx.scenes import get_scene
 
     n_variants = len(get_scene(study.scene).select_variants(study.variants))
     err.print(f"[bold]{study.name}[/]: {len(study.methods) * n_variants} cells x {study.episodes} episodes on "
@@ -168,14 +168,14 @@ def cmd_run(args, argv) -> int:
 
 def listing() -> list[tuple[str, list[str]]]:
     """(section, lines) for ``saps-mjx list``: everything the registries hold."""
-    from experiments import STUDIES
-    from experiments.claims import CLAIMS
-    from operators import OPERATORS, operator_blocks
-    from operators.populations import POPULATIONS
+    from saps_mjx.experiments import STUDIES
+    from saps_mjx.experiments.claims import CLAIMS
+    from saps_mjx.operators import OPERATORS, operator_blocks
+    from saps_mjx.operators.populations import POPULATIONS
     from saps_mjx.arbitration import METHODS, PARAMS
     from saps_mjx.backends import BACKENDS
     from saps_mjx.policies import POLICIES
-    from scenes import SCENES, get_scene
+    from saps_mjx.scenes import SCENES, get_scene
 
     scenes = []
     for name in SCENES:
@@ -228,7 +228,7 @@ def cmd_bench(args, argv) -> int:
     from saps_mjx import bench
     from saps_mjx.backends import BACKENDS, resolve_backend_name
     from saps_mjx.backends.base import HOST_BACKENDS
-    from scenes import SCENES, get_scene
+    from saps_mjx.scenes import SCENES, get_scene
 
     if args.episodes is not None and args.study is None:
         raise CLIError("--episodes: only with --study")
@@ -283,7 +283,7 @@ def cmd_bench(args, argv) -> int:
 def cmd_render(args, argv) -> int:
     from saps_mjx import render
     from saps_mjx.files import atomic_write_bytes, check_writable_dir
-    from scenes import get_scene
+    from saps_mjx.scenes import get_scene
 
     for name in ("episodes", "variants", "batch_size", "method_params"):
         setattr(args, name, None)
@@ -358,7 +358,7 @@ def cmd_sweep(args, argv) -> int:
 
 def cmd_screen(args, argv) -> int:
     from saps_mjx import screen
-    from saps_mjx.evaluate import read_episodes
+    from saps_mjx.run import read_episodes
     from saps_mjx.files import check_writable_dir
 
     config, study, budget = sweep_config(args)
@@ -405,7 +405,7 @@ def print_recommendation(out, rec: dict) -> None:
 
 def cmd_report(args, argv) -> int:
     from saps_mjx import sweep
-    from saps_mjx.evaluate import read_episodes
+    from saps_mjx.run import read_episodes
     from saps_mjx.files import check_writable_dir
 
     root = pathlib.Path(args.results)
@@ -469,7 +469,7 @@ def weights_out(path: str) -> str:
 def cmd_train_policy(args, argv) -> int:
     from saps_mjx import training
     from saps_mjx.policies.learned import save_bundle, weights_path
-    from scenes import SCENES
+    from saps_mjx.scenes import SCENES
 
     SCENES.check(args.scene)
     out = weights_out(args.out or weights_path(args.scene))
@@ -526,13 +526,13 @@ def cmd_sensitivity(args, argv) -> int:
 
 
 def cmd_validate(args, argv) -> int:
-    from experiments import get_study
-    from experiments.claims import CALIBRATIONS, CLAIMS
-    from saps_mjx import calibration, validation
-    from saps_mjx.evaluate import run_study
+    from saps_mjx.experiments import get_study
+    from saps_mjx.experiments.claims import CALIBRATIONS, CLAIMS
+    from saps_mjx import calibration, claims_check
+    from saps_mjx.run import run_study
     from saps_mjx.files import atomic_write_bytes, check_writable_dir, write_csv, write_json
     from saps_mjx.reports.run_report import write_report
-    from scenes import get_scene
+    from saps_mjx.scenes import get_scene
 
     if args.study not in CLAIMS:
         raise CLIError(f"STUDY: no claims are listed for {args.study!r}; choose from {', '.join(CLAIMS)}")
@@ -558,17 +558,17 @@ def cmd_validate(args, argv) -> int:
         rows, info = run_study(study, backend=args.backend, batch_size=args.batch_size, on_progress=on_progress)
     err.print("[bold]3/3 check[/] the paper's claims")
     scene = get_scene(study.scene)
-    results = validation.check_claims(CLAIMS[args.study](), rows, scene)
-    check = validation.calibration_check(record, rows)
+    results = claims_check.check_claims(CLAIMS[args.study](), rows, scene)
+    check = claims_check.calibration_check(record, rows)
     run_record = manifest(study, argv, **info)
     write_csv(out / "episodes.csv", rows)
     write_report(out, rows, run_record)
-    write_csv(out / "claims.csv", [validation.flat(r) for r in results])
-    atomic_write_bytes(out / "validation.md", validation.validation_markdown(
+    write_csv(out / "claims.csv", [claims_check.flat(r) for r in results])
+    atomic_write_bytes(out / "validation.md", claims_check.validation_markdown(
         study, record, results, check, info).encode())
     write_json(out / "manifest.json", {**run_record, "claims": results, "calibration_check": check,
                                        "calibration_file": record.get("path", "")})
-    console().print(validation.claims_console(results))
+    console().print(claims_check.claims_console(results))
     print(f"validation of {args.study}: {out / 'validation.md'}")
     return 0
 

@@ -15,7 +15,7 @@ from flax import struct
 
 from saps_mjx.arbitration import ACTIVITY_PARAM, ArbitrationContext, Method, arbitrate, human_active, method_flags
 from saps_mjx.geometry import clip_norm, quat_integrate
-from scenes.base import Obs, TaskState, task_init, task_update
+from saps_mjx.scenes.base import Obs, TaskState, task_init, task_update
 
 # Physics is called diverged when it produces non-finite sensors or implausible motion (MuJoCo's
 # C engine silently resets a blown-up state, which shows up as the tcp jumping off its target).

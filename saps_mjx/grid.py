@@ -17,10 +17,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from operators import OPERATORS, operator_params
+from saps_mjx.operators import OPERATORS, operator_params
 from saps_mjx.controller import EpisodeSpec
 from saps_mjx.policies import policy_params
-from saps_mjx.rollout import scaled_limit
+from saps_mjx.setup import scaled_limit
 from saps_mjx.study import Study
 
 
@@ -67,7 +67,7 @@ def cell_operator(study: Study, method):
         overrides["interface"] = method.interface
     op = operator_params(study.operator, **overrides)
     if OPERATORS.get(study.operator).takes_populations:
-        from operators.composable import canonical
+        from saps_mjx.operators.composable import canonical
         op = canonical(op)
     fixed = op.replace(**{f.name: f.name in overrides for f in dataclasses.fields(op)})
     return op, fixed
@@ -76,7 +76,7 @@ def cell_operator(study: Study, method):
 def sample_operators(population: str, keys, cell_ops, fixed):
     """Per-episode operators drawn from ``population`` (from the episode key, so every method of an
     episode meets the same person); fields the study or method fixed keep the cell's value."""
-    from operators.populations import sample
+    from saps_mjx.operators.populations import sample
 
     drawn, types = jax.vmap(lambda k: sample(population, jax.random.fold_in(k, 3)))(keys)
     keep = lambda f, c: jnp.reshape(f, jnp.shape(f) + (1,) * (jnp.ndim(c) - jnp.ndim(f)))  # (B,) -> (B, 3)

@@ -20,7 +20,7 @@ def record(study: Study, variant: str, episode: int) -> tuple[list[str], list[di
     """Roll out episode ``episode`` of ``variant`` for every method of ``study``; returns
     (method labels, per-step trace dicts with a leading method axis)."""
     from saps_mjx.grid import build_cells, chunk_specs
-    from saps_mjx.rollout import set_up_study
+    from saps_mjx.setup import set_up_study
 
     study = study.replace(variants=(variant,), episodes=max(study.episodes, episode + 1)).validated()
     if not 0 <= episode < study.episodes:

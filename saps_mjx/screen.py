@@ -164,7 +164,7 @@ class Screen:
     def __init__(self, config: ScreenConfig, out, backend: str = "auto", batch_size: int | None = None,
                  log: Callable[[str], None] = lambda _: None):
         from saps_mjx.backends import backend_class, resolve_backend_name
-        from scenes import get_scene
+        from saps_mjx.scenes import get_scene
 
         self.config, self.out, self.log = config, pathlib.Path(out), log
         self.backend = resolve_backend_name(backend)
@@ -183,9 +183,9 @@ class Screen:
     def roller(self):
         """The full grid's roller, compiled once, on the first round with work left."""
         if self.grid is None:
-            from saps_mjx.evaluate import GridRoller
+            from saps_mjx.run import GridRoller
             from saps_mjx.grid import build_cells
-            from saps_mjx.rollout import set_up_study
+            from saps_mjx.setup import set_up_study
 
             study = self.config.study
             self.setup = set_up_study(study, self.backend)

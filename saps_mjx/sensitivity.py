@@ -120,7 +120,7 @@ def _method_factor(where: str, entry: dict, study: Study) -> Factor:
 
 
 def _operator_factor(where: str, entry: dict, study: Study) -> Factor:
-    from operators import operator_params
+    from saps_mjx.operators import operator_params
 
     field = entry["name"].split(".", 1)[1]
     default = getattr(operator_params(study.operator), field, None)
@@ -168,10 +168,10 @@ def _choose(field: str, names, known: dict):
 
 def parse_config(config: dict, source: str = "", sha256: str = "") -> SensitivityConfig:
     """A sensitivity config (a TOML table), validated before any work: one-line errors name the field."""
-    from experiments import get_study
+    from saps_mjx.experiments import get_study
     from SALib.util import avail_approaches  # noqa: F401 (SALib must be there before anything runs)
     from saps_mjx.statistics.recommendation import check_budget
-    from scenes import get_scene
+    from saps_mjx.scenes import get_scene
 
     _check_keys("", config, TOP_FIELDS)
     if "study" not in config:
@@ -235,7 +235,7 @@ def load_config(path, **overrides) -> SensitivityConfig:
 
 def nominal(config: SensitivityConfig, factor: Factor) -> float:
     """A factor's value in the study as it is (clipped to its range)."""
-    from operators import operator_params
+    from saps_mjx.operators import operator_params
     from saps_mjx.arbitration import METHODS
 
     study = config.study
@@ -399,8 +399,8 @@ def sensitivity(config: SensitivityConfig, log: Callable[[str], None] = lambda _
     """Run the design's points, the nominal point and the stability points as one batch; the record."""
     from saps_mjx.bench import machine, versions
     from saps_mjx.candidates import CandidateRoller
-    from saps_mjx.rollout import set_up_study
-    from scenes import get_scene
+    from saps_mjx.setup import set_up_study
+    from saps_mjx.scenes import get_scene
 
     t0 = time.perf_counter()
     study = base_study(config)

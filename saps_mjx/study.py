@@ -171,8 +171,8 @@ class Study:
             METHODS.check(m.name)
             check_method_params(m.name, m.params)
         from saps_mjx.policies import policy_params
-        from operators import OPERATORS, operator_params
-        from scenes import get_scene
+        from saps_mjx.operators import OPERATORS, operator_params
+        from saps_mjx.scenes import get_scene
 
         scene = get_scene(self.scene)
         if self.variants is not None and len(set(self.variants)) != len(self.variants):
@@ -191,7 +191,7 @@ class Study:
             if m.operator_params:
                 operator_params(self.operator, **{**self.operator_params, **m.operator_params})
         if self.population is not None:
-            from operators.populations import check
+            from saps_mjx.operators.populations import check
             check(self.population)
         check_variant_params(scene, self.variant_params)
         if not _number(self.time_limit_scale) or not 0.1 <= self.time_limit_scale <= 10:

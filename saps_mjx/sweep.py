@@ -404,9 +404,9 @@ def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = No
     ``complete`` is True when the store holds every chunk index (then the caller writes the report).
     """
     from saps_mjx.backends import backend_class, resolve_backend_name
-    from saps_mjx.evaluate import run_study
+    from saps_mjx.run import run_study
     from saps_mjx.files import check_writable_dir
-    from scenes import get_scene
+    from saps_mjx.scenes import get_scene
 
     store = Store(out)
     check_writable_dir(store.root)

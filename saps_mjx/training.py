@@ -27,17 +27,17 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from operators.composable import ComposableOperator, composable_params
-from operators.models import proportional_intent
+from saps_mjx.operators.composable import ComposableOperator, composable_params
+from saps_mjx.operators.blocks import proportional_intent
 from saps_mjx.arbitration import make_method
 from saps_mjx.backends import make_backend
 from saps_mjx.controller import Controller, EpisodeSpec
 from saps_mjx.policies import get_policy, policy_params
 from saps_mjx.policies.learned import (DEFAULT_SIGHT, FORMAT, VEL_SCALE, ChunkMLP, sighted_features, view_bias,
                                        view_error)
-from saps_mjx.rollout import RolloutSetup, horizon_for
-from scenes import get_scene
-from scenes.base import Phase, stage_row
+from saps_mjx.setup import RolloutSetup, horizon_for
+from saps_mjx.scenes import get_scene
+from saps_mjx.scenes.base import Phase, stage_row
 
 STD_FLOOR = 0.02     # normalisation floor, so near-constant inputs do not blow up off-distribution
 

@@ -1,6 +1,6 @@
 """The Panda-like arm every scene shares: its start pose, its geometry and its grip test.
 
-The hand follows a mocap body through a weld; :class:`scenes.base.Scene` turns a tcp target pose and
+The hand follows a mocap body through a weld; :class:`saps_mjx.scenes.base.Scene` turns a tcp target pose and
 a gripper command (0 open .. 1 closed) into the mocap pose and the two finger position targets with
 the numbers here.
 """

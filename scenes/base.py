@@ -33,7 +33,7 @@ from flax import struct
 
 from saps_mjx.geometry import quat_rotate
 from saps_mjx.registry import Registry
-from scenes.arm import FINGER_OPEN, START_TCP, TCP_OFFSET, WORKSPACE_HI, WORKSPACE_LO, hand_for_tcp
+from saps_mjx.scenes.arm import FINGER_OPEN, START_TCP, TCP_OFFSET, WORKSPACE_HI, WORKSPACE_LO, hand_for_tcp
 
 ASSETS = os.path.join(os.path.dirname(__file__), "assets")
 JITTER_XY = 0.01   # +- uniform start jitter of every movable object, per axis (m)
@@ -225,7 +225,7 @@ class Scene(abc.ABC):
     """A scene: its model, variants, episode start, observation, task tests and expert.
 
     The constructor does the set-up every scene shares: it loads ``asset``, derives ``n_substeps``
-    and the sensor slices, puts the shared arm (:mod:`scenes.arm`) at its start pose, calls
+    and the sensor slices, puts the shared arm (:mod:`saps_mjx.scenes.arm`) at its start pose, calls
     :meth:`read_model` for the scene's own handles into the model, settles the arm
     (:meth:`rest_qpos`), builds ``variants`` (:meth:`make_variants`) and takes ``horizon`` from
     them. A subclass states ``name``, ``description`` and ``asset`` and implements the abstract

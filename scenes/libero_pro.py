@@ -51,11 +51,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from saps_mjx.provenance import standin_constants
-from scenes.arm import FINGER_OPEN, in_grip
-from scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
+from saps_mjx.paper_data import standin_constants
+from saps_mjx.scenes.arm import FINGER_OPEN, in_grip
+from saps_mjx.scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)
-from scenes.pick_place_machine import HOVER, pick_place_step
+from saps_mjx.scenes.pick_place_machine import HOVER, pick_place_step
 
 OBJECT_NAMES = ("soup", "cream_cheese", "butter", "chocolate_pudding", "orange_juice", "white_mug",
                 "yellow_mug", "bowl_a", "bowl_b")
@@ -84,7 +84,7 @@ Q_DONE = 0.115         # opening at which it lets go
 OPEN_MIN = 0.10        # opening that counts as "open"
 PULL_TIMEOUT = 60      # control steps of pulling before the attempt counts as failed
 
-# Drawer-machine phases (pick-place rows use scenes.pick_place_machine's).
+# Drawer-machine phases (pick-place rows use saps_mjx.scenes.pick_place_machine's).
 D_APPROACH, D_DESCEND, D_PULL, D_RETREAT = range(4)
 
 

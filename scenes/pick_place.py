@@ -24,11 +24,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.provenance import paper_setup
-from scenes.arm import in_grip
-from scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
+from saps_mjx.paper_data import paper_setup
+from saps_mjx.scenes.arm import in_grip
+from saps_mjx.scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)
-from scenes.pick_place_machine import pick_place_step
+from saps_mjx.scenes.pick_place_machine import pick_place_step
 
 # The signs of dX (a choice, documented above; dY is always negative), one per offset of the paper's table.
 DX_SIGNS = (+1, -1, +1, +1, +1, -1, +1, +1, -1)
@@ -108,7 +108,7 @@ class PickPlaceScene(Scene):
         return self.success(obs)
 
     def expert(self, ph: Phase, obs: Obs, objects_est: jax.Array, row=None):
-        """The pick-and-place machine (:mod:`scenes.pick_place_machine`) from the box to the basket."""
+        """The pick-and-place machine (:mod:`saps_mjx.scenes.pick_place_machine`) from the box to the basket."""
         place = jnp.asarray(self.basket_pos)
         release_pt = jnp.array([place[0], place[1], RELEASE_Z])
         nxt, target, grip, failed = pick_place_step(ph, obs, objects_est[0], release_pt, obj=0,

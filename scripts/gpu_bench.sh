@@ -77,10 +77,10 @@ for step in $STEPS; do
 # The same episodes scheduled two ways through the same per-device slots (all at once, and as two
 # hosts' shares, whose chunks fill the slots in another order): byte-identical rows expected.
 import json, sys
-from experiments import get_study
-from saps_mjx.backends import compile_cache
-from saps_mjx.evaluate import run_study
-compile_cache.enable()
+from saps_mjx.experiments import get_study
+from saps_mjx.backends import xla_cache
+from saps_mjx.run import run_study
+xla_cache.enable()
 episodes, batch, size, backend, out = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4], sys.argv[5]
 study = get_study("libero-distance").replace(episodes=episodes)
 if size == "small":
@@ -128,7 +128,7 @@ EOF
 import sys, time, json
 import jax
 from saps_mjx.backends.mjx_backend import MJXBackend
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 batch, steps, out_path = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 scene = get_scene("pick")
 opt = scene.model.opt
@@ -172,7 +172,7 @@ import jax, jax.numpy as jnp, numpy as np
 from mujoco import mjx
 from saps_mjx.backends import mjx_backend as mb
 from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.rollout import set_up_study
+from saps_mjx.setup import set_up_study
 from saps_mjx.study import MethodSpec, Study
 lever = sys.argv[1]
 study = Study(name="levers", scene="pick", methods=(MethodSpec("policy"), MethodSpec("cosine")), episodes=2)

@@ -21,10 +21,10 @@ import jax
 import mujoco
 import numpy as np
 
-from experiments import get_study
+from saps_mjx.experiments import get_study
 from saps_mjx.backends import mujoco_backend
-from saps_mjx.evaluate import run_study
-from scenes import get_scene
+from saps_mjx.run import run_study
+from saps_mjx.scenes import get_scene
 
 PAIRS_PER_CALL = 8  # sampled from each physics call's rows (a choice: thousands of pairs in all)
 

@@ -86,7 +86,7 @@ def main() -> None:
         raise SystemExit(f"episodes_csv: cannot read {args.episodes_csv} ({exc.strerror})") from None
     if not rows or "steps" not in rows[0]:
         raise SystemExit(f"episodes_csv: {args.episodes_csv} has no episodes with a 'steps' column")
-    from scenes import get_scene
+    from saps_mjx.scenes import get_scene
 
     scene = get_scene(rows[0]["scene"])
     lengths = grid_order_lengths(rows)

@@ -18,11 +18,11 @@ import pathlib
 import sys
 import time
 
-from experiments import get_study
-from saps_mjx.evaluate import run_study
+from saps_mjx.experiments import get_study
+from saps_mjx.run import run_study
 from saps_mjx.statistics.comparisons import paired_comparison
 from saps_mjx.statistics.rows import group_rows, index_episodes
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 
 CAPS = ("iterations", "ls_iterations")
 

@@ -13,13 +13,13 @@ from saps_mjx.cli import offscreen_gl  # noqa: E402
 
 offscreen_gl()
 
-from saps_mjx.backends import compile_cache  # noqa: E402
+from saps_mjx.backends import xla_cache  # noqa: E402
 
-compile_cache.enable(SESSION_CACHE)
+xla_cache.enable(SESSION_CACHE)
 
 
 def pytest_terminal_summary(terminalreporter):
-    counts = compile_cache.counts()
+    counts = xla_cache.counts()
     terminalreporter.write_line(f"compilation cache: {counts['hits']} programs served from the session cache, "
                                 f"{counts['misses']} compiled ({SESSION_CACHE})")
 

@@ -2,16 +2,16 @@
 
 import jax.numpy as jnp
 
-from saps_mjx.evaluate import run_study
+from saps_mjx.run import run_study
 from saps_mjx.study import MethodSpec, Study
-from scenes.base import Obs
+from saps_mjx.scenes.base import Obs
 
 # Noise-free, delay-free, always active: the upper bound used to check that a scene is solvable.
 ORACLE_OVERRIDES = {"dir_noise": 0.0, "mag_noise": 0.0, "delay_steps": 0, "always_active": True}
 
 
 def oracle_operator_params():
-    from operators import operator_params
+    from saps_mjx.operators import operator_params
 
     return operator_params("goal-directed", **ORACLE_OVERRIDES)
 
@@ -29,7 +29,7 @@ def small_study(methods=("policy",), variants=None, episodes=4, seed=0, **kw) ->
                  variants=variants, episodes=episodes, seed=seed, **kw)
 
 
-# Two methods x two variants x 3 episodes: small enough for one call of 12 slots (tests/test_evaluate.py).
+# Two methods x two variants x 3 episodes: small enough for one call of 12 slots (tests/test_run.py).
 BATCH_STUDY = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
 
 

@@ -18,19 +18,19 @@ MJX_RUNS = f"""
 import json
 import sys
 import jax
-from experiments import get_study
-from saps_mjx.backends import compile_cache
+from saps_mjx.experiments import get_study
+from saps_mjx.backends import xla_cache
 from saps_mjx.backends.mjx_backend import MJXBackend, StreamedRollout
-from saps_mjx.evaluate import run_study
+from saps_mjx.run import run_study
 from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.rollout import set_up_study
-from scenes import get_scene
+from saps_mjx.setup import set_up_study
+from saps_mjx.scenes import get_scene
 assert jax.device_count() == 4, jax.devices()
 study = get_study("libero-distance").replace(episodes={EPISODES})
 n = int(sys.argv[1])
 # 25 slots per device: on one device refilled from the whole grid, on four all 100 episodes at once
 backend = MJXBackend(get_scene("pick"), devices=jax.devices()[:n])
-compile_cache.enable()  # the session's cache (SAPS_MJX_CACHE_DIR)
+xla_cache.enable()  # the session's cache (SAPS_MJX_CACHE_DIR)
 rows, info = run_study(study, backend=backend, batch_size=25)
 assert info["devices"] == n and info["backend"] == "mjx" and info["batch_size"] == 25
 again = None
@@ -39,9 +39,9 @@ if n == 1:  # after another program was traced (raw physics, as bench --study do
     setup = set_up_study(study, backend)
     cells, meta = build_cells(study, setup.scene)
     spec = jax.tree.map(lambda x: x[0], chunk_specs(cells, study.seed, study.episodes, 0, 1, len(meta) * study.episodes))
-    before = compile_cache.counts()
+    before = xla_cache.counts()
     StreamedRollout(backend, setup.controller, setup.horizon).compile_for(25, spec)  # traced again, not kept
-    traced_hit = compile_cache.counts()["hits"] > before["hits"]
+    traced_hit = xla_cache.counts()["hits"] > before["hits"]
     rows_again, info_again = run_study(study, backend=backend, batch_size=25)  # the kept program
     again = dict(traced_hit=traced_hit, kept=info["program_kept"], kept_again=info_again["program_kept"],
                  hit_again=info_again["cache_hit"], rows_identical=rows_again == rows,

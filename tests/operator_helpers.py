@@ -5,8 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from operators import operator_params
-from operators.composable import canonical
+from saps_mjx.operators import operator_params
+from saps_mjx.operators.composable import canonical
 from tests.helpers import fake_obs
 
 def pick_obs(scene):

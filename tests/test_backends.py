@@ -10,7 +10,7 @@ import pytest
 
 from saps_mjx.backends.mjx_backend import MJXBackend
 from saps_mjx.backends.mujoco_backend import MuJoCoBackend
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 
 STEPS = 12
 
@@ -91,7 +91,7 @@ def _greedy_makespan(durations, slots: int) -> int:
 def test_scheduler_steps_only_live_episodes_and_refills_slots_at_once():
     """Physics is stepped exactly for the control steps each episode was live; a finished episode's
     slot takes the next episode at the next control step (as many step calls as a greedy schedule)."""
-    from saps_mjx.rollout import set_up_study
+    from saps_mjx.setup import set_up_study
     from tests.helpers import small_study
 
     study = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
@@ -118,7 +118,7 @@ def test_shared_physics_gives_the_same_numbers_for_less_physics():
     stepping bit-identical slots once gives every episode the same numbers as stepping each, with
     fewer physics rows; every live step is either stepped or a copy; groups of equal keys take slots
     together, also on refills (more episodes than slots)."""
-    from saps_mjx.rollout import set_up_study
+    from saps_mjx.setup import set_up_study
     from tests.helpers import small_study
 
     study = small_study(methods=("policy", "cosine", "takeover"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"),
@@ -163,7 +163,7 @@ def test_every_slot_computes_the_same_numbers():
     batch's last elements on another code path; this episode's path length differs there in the last
     bit unless the batch ends in unused slots)."""
     from saps_mjx.grid import build_cells, chunk_specs
-    from saps_mjx.rollout import set_up_study
+    from saps_mjx.setup import set_up_study
     from tests.helpers import small_study
 
     study = small_study(methods=("cosine",), variants=("d0.26_dx+0.20_dy-0.16",), episodes=3)
@@ -180,25 +180,25 @@ def test_every_slot_computes_the_same_numbers():
 # ---- the persistent compilation cache -------------------------------------------------------
 @pytest.fixture
 def restore_cache():
-    from saps_mjx.backends import compile_cache
+    from saps_mjx.backends import xla_cache
 
-    yield compile_cache
-    compile_cache.enable(os.environ[compile_cache.CACHE_DIR_ENV])  # back to the session's (conftest)
+    yield xla_cache
+    xla_cache.enable(os.environ[xla_cache.CACHE_DIR_ENV])  # back to the session's (conftest)
 
 
 def test_cache_folder_from_the_environment(monkeypatch, tmp_path):
-    from saps_mjx.backends import compile_cache
+    from saps_mjx.backends import xla_cache
 
-    monkeypatch.delenv(compile_cache.CACHE_DIR_ENV, raising=False)
+    monkeypatch.delenv(xla_cache.CACHE_DIR_ENV, raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    assert compile_cache.default_dir() == tmp_path / "xdg" / "saps-mjx" / "jax"
-    monkeypatch.setenv(compile_cache.CACHE_DIR_ENV, str(tmp_path / "mine"))
-    assert compile_cache.default_dir() == tmp_path / "mine"
+    assert xla_cache.default_dir() == tmp_path / "xdg" / "saps-mjx" / "jax"
+    monkeypatch.setenv(xla_cache.CACHE_DIR_ENV, str(tmp_path / "mine"))
+    assert xla_cache.default_dir() == tmp_path / "mine"
     for value, off in (("1", True), ("yes", True), ("0", False), ("", False)):
-        monkeypatch.setenv(compile_cache.NO_CACHE_ENV, value)
-        assert compile_cache.off_by_environment() is off
-    monkeypatch.setenv(compile_cache.NO_CACHE_ENV, "1")
-    assert compile_cache.enable(tmp_path / "unused") is None and not (tmp_path / "unused").exists()
+        monkeypatch.setenv(xla_cache.NO_CACHE_ENV, value)
+        assert xla_cache.off_by_environment() is off
+    monkeypatch.setenv(xla_cache.NO_CACHE_ENV, "1")
+    assert xla_cache.enable(tmp_path / "unused") is None and not (tmp_path / "unused").exists()
 
 
 def test_a_second_compile_comes_from_the_cache(restore_cache, monkeypatch, tmp_path):

@@ -7,7 +7,7 @@ import pytest
 from saps_mjx import bench
 from saps_mjx.cli import main
 from saps_mjx.files import read_csv
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 from tests.helpers import small_study
 
 STUDY_COLUMNS = ("backend", "study", "batch", "episodes", "episodes_per_s", "useful_physics_steps_per_s",

@@ -10,7 +10,7 @@ import pytest
 
 from saps_mjx import calibration as C
 from saps_mjx.cli import main
-from saps_mjx.evaluate import run_study
+from saps_mjx.run import run_study
 from saps_mjx.study import MethodSpec, Study
 
 PICK = {"study": "libero-distance-human", "episodes": 2,
@@ -102,7 +102,7 @@ def test_operator_scale_multiplies_the_drawn_operator():
     import jax
 
     from saps_mjx.grid import build_cells, chunk_specs
-    from scenes import get_scene
+    from saps_mjx.scenes import get_scene
 
     study = Study(name="s", scene="pick", methods=(MethodSpec("teleop"),), episodes=4, variants=("nominal",),
                   operator="human", population="human-novice")
@@ -198,8 +198,8 @@ def test_rate_se_is_never_zero():
 
 @pytest.mark.slow
 def test_time_limit_scale_stretches_limits_horizon_and_failure_time():
-    from saps_mjx.rollout import horizon_for, set_up_study
-    from scenes import get_scene
+    from saps_mjx.setup import horizon_for, set_up_study
+    from saps_mjx.scenes import get_scene
 
     scene = get_scene("pick")
     assert horizon_for(scene, None, 2.0) == 2 * horizon_for(scene)

@@ -39,12 +39,12 @@ def test_unwritable_output_folder(tmp_path, capsys):
 
 
 def test_list_prints_every_registry_one_unwrapped_line_per_entry(capsys):
-    from experiments import STUDIES
-    from operators import OPERATORS, operator_blocks
-    from operators.populations import POPULATIONS
+    from saps_mjx.experiments import STUDIES
+    from saps_mjx.operators import OPERATORS, operator_blocks
+    from saps_mjx.operators.populations import POPULATIONS
     from saps_mjx.arbitration import METHODS
     from saps_mjx.policies import POLICIES
-    from scenes import SCENES
+    from saps_mjx.scenes import SCENES
 
     assert main(["list"]) == 0
     lines = capsys.readouterr().out.splitlines()  # captured, i.e. piped: nothing may wrap

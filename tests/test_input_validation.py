@@ -63,7 +63,7 @@ def bad_method_param(draw):
 
 def _operator_ranges():
     """The goal-directed operator's numeric fields and their declared ranges (operators/composable.py)."""
-    from operators.composable import _RANGES, GOAL_DIRECTED_FIELDS
+    from saps_mjx.operators.composable import _RANGES, GOAL_DIRECTED_FIELDS
 
     return {f: r for f, r in _RANGES.items() if f in GOAL_DIRECTED_FIELDS}
 
@@ -136,12 +136,12 @@ def test_policy_parameters_declare_type_and_range_beside_the_default():
 
 
 def test_duplicate_variants_are_refused_before_any_work(tmp_path, monkeypatch, capsys):
-    import saps_mjx.evaluate
+    import saps_mjx.run
 
     out = tmp_path / "res"
     out.mkdir()
     (out / "episodes.csv").write_text("an earlier, good result\n")
-    monkeypatch.setattr(saps_mjx.evaluate, "run_study", lambda *a, **k: pytest.fail("ran before refusing"))
+    monkeypatch.setattr(saps_mjx.run, "run_study", lambda *a, **k: pytest.fail("ran before refusing"))
     assert main(["run", "--variants", "nominal,nominal", "--episodes", "1", "--out", str(out), "--quiet"]) == 2
     assert "variants: each variant at most once" in capsys.readouterr().err
     assert (out / "episodes.csv").read_text() == "an earlier, good result\n"

@@ -12,8 +12,8 @@ import pytest
 from saps_mjx import training
 from saps_mjx.policies import (POLICIES, LearnedPolicy, LearnedPolicyParams, get_policy, learned, load_bundle,
                                register_policy, save_bundle, weights_path)
-from scenes import get_scene
-from scenes.arm import TCP_OFFSET
+from saps_mjx.scenes import get_scene
+from saps_mjx.scenes.arm import TCP_OFFSET
 from tests.helpers import fake_obs, rates, run, small_study
 
 # v2 succeeds at the nominal box in about 55-70% of episodes (measured: 22/40 in the steerability

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from saps_mjx.backends.host_backend import Workers
-from scenes.libero_real import CARRY_Z, LiberoRealScene, carry_higher, unpack
-from scenes.libero_real.env import N_POINTS, N_SENSORDATA, osc_action, pack, quat_mul
-from scenes.libero_real.tasks import (
+from saps_mjx.scenes.libero_real import CARRY_Z, LiberoRealScene, carry_higher, unpack
+from saps_mjx.scenes.libero_real.env import N_POINTS, N_SENSORDATA, osc_action, pack, quat_mul
+from saps_mjx.scenes.libero_real.tasks import (
     OPEN,
     PICK_PLACE,
     point_names,
@@ -37,7 +37,7 @@ def test_stages_from_goal_places_and_opens_a_drawer_first():
 def test_the_carry_goes_up_to_the_real_scenes_height_before_moving_across():
     import jax.numpy as jnp
 
-    from scenes.pick_place_machine import LIFT, LOWER, TRANSPORT
+    from saps_mjx.scenes.pick_place_machine import LIFT, LOWER, TRANSPORT
 
     target = jnp.array([0.5, 0.2, 0.15])
     low, high = np.array([0.6, 0.0, 0.14]), np.array([0.6, 0.0, CARRY_Z])
@@ -50,7 +50,7 @@ def test_the_carry_goes_up_to_the_real_scenes_height_before_moving_across():
 
 
 def test_grasp_geometry_from_the_collision_boxes():
-    from scenes.libero_real import (
+    from saps_mjx.scenes.libero_real import (
         DROP_GAP,
         FINGER_BELOW,
         GRASP_DEPTH,
@@ -148,10 +148,10 @@ def test_in_process_workers_keep_one_environment_per_slot():
 def test_real_task_smoke(tmp_path):
     """One real task, state only: create, reset, set an init state, 100 steps of the full controller."""
     os.environ.setdefault("LIBERO_CONFIG_PATH", str(tmp_path))
-    from experiments.libero_real import STUDIES
+    from saps_mjx.experiments.libero_real import STUDIES
     from saps_mjx.backends.host_backend import HostBackend
     from saps_mjx.grid import build_cells, chunk_specs
-    from saps_mjx.rollout import set_up
+    from saps_mjx.setup import set_up
     from saps_mjx.study import MethodSpec
 
     study = STUDIES["libero-pro-real"].replace(episodes=1, variants=("orig_libero_object_task_7",),
@@ -192,7 +192,7 @@ def test_host_policy_calls_the_python_function_once_for_the_batch():
 
 
 def test_proxy_report_puts_both_scenes_side_by_side_and_scores_the_ranking():
-    from experiments.proxy.proxy_check import kendall_tau, report
+    from saps_mjx.experiments.proxy.proxy_check import kendall_tau, report
     from saps_mjx.study import Study
 
     assert kendall_tau([0, 1, 2], [0, 2, 4]) == pytest.approx(1.0)

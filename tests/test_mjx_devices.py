@@ -6,8 +6,8 @@ started when the suite is collected (tests/mjx_runs.py), so their compiles overl
 
 import pytest
 
-from experiments import get_study
-from saps_mjx.evaluate import run_study
+from saps_mjx.experiments import get_study
+from saps_mjx.run import run_study
 from saps_mjx.statistics.summaries import summarize_methods
 from tests import mjx_runs
 
@@ -57,7 +57,7 @@ def test_the_study_program_compiled_again_in_its_process_is_served_by_the_cache(
 
 @pytest.mark.slow
 def test_a_study_run_again_takes_its_kept_program_and_gives_the_same_rows(mjx_results):
-    """The first run traced its program and kept it (program_cache); the second finds it by its key,
+    """The first run traced its program and kept it (traced_program_cache); the second finds it by its key,
     skips MJX's trace, is served XLA's compile from the persistent cache, and gives the same rows."""
     again = mjx_results[1]["again"]
     assert (again["kept"], again["kept_again"], again["hit_again"]) == (False, True, True)

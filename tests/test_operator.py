@@ -5,13 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from operators import (OPERATORS, ComposableOperator, composable_params, get_operator, operator_blocks,
+from saps_mjx.operators import (OPERATORS, ComposableOperator, composable_params, get_operator, operator_blocks,
                        operator_params, population_names)
-from operators.composable import CHOICES, GOAL_DIRECTED_FIELDS, ComposableParams
-from operators.populations import get_population
+from saps_mjx.operators.composable import CHOICES, GOAL_DIRECTED_FIELDS, ComposableParams
+from saps_mjx.operators.populations import get_population
 from saps_mjx.geometry import clip_norm, toward, unit
-from scenes import get_scene
-from scenes.base import Phase, stage_row
+from saps_mjx.scenes import get_scene
+from saps_mjx.scenes.base import Phase, stage_row
 from tests.helpers import oracle_operator_params
 from tests.operator_helpers import correct_command, first_variant, pick_obs, run_operator
 

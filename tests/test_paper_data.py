@@ -10,11 +10,11 @@ import statistics
 import numpy as np
 import pytest
 
-from experiments.paper_methods import PAPER_METHODS
-from operators.composable import ComposableParams
+from saps_mjx.experiments.paper_methods import PAPER_METHODS
+from saps_mjx.operators.composable import ComposableParams
 from saps_mjx import provenance as pv
-from scenes import get_scene
-from scenes.base import Scene
+from saps_mjx.scenes import get_scene
+from saps_mjx.scenes.base import Scene
 
 TEX = pathlib.Path("/work/shared/paper/saps-paper.tex")
 needs_tex = pytest.mark.skipif(not TEX.exists(), reason=f"{TEX} is not here (a clean clone has no paper source): "
@@ -214,7 +214,7 @@ def test_the_scenes_use_the_stand_in_constants_from_the_file(scene_name):
 
 
 def test_libero_pro_refuses_a_constant_for_an_unknown_variant(monkeypatch):
-    import scenes.libero_pro as lp
+    import saps_mjx.scenes.libero_pro as lp
     scene = get_scene("libero-pro")
     monkeypatch.setattr(lp, "STANDIN", {**lp.STANDIN, "task_choc": {"confusion": 0.7}})
     with pytest.raises(ValueError, match="libero-pro.task_choc: not a libero-pro variant"):

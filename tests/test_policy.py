@@ -6,7 +6,7 @@ import pytest
 from saps_mjx.policies import (LearnedPolicy, LearnedPolicyParams, ScriptedPolicy, ScriptedPolicyParams,
                                policy_params)
 from saps_mjx.policies.user import function_policy
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 from tests.helpers import fake_obs, rates, run, small_study
 from tests.policy_helpers import drive, replan_steps
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from operators.populations import get_population, type_names
-from saps_mjx.evaluate import build_cells, chunk_specs
+from saps_mjx.operators.populations import get_population, type_names
+from saps_mjx.run import build_cells, chunk_specs
 from saps_mjx.study import MethodSpec, Study
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 from tests.helpers import run
 
 

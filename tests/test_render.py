@@ -8,7 +8,7 @@ from PIL import Image
 from saps_mjx import render
 from saps_mjx.cli import main
 from saps_mjx.study import MethodSpec, Study
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 
 
 def test_frames_show_the_scene_and_every_method():

@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 from saps_mjx import arbitration as arb
 from saps_mjx.policies import ScriptedPolicy, ScriptedPolicyParams, policy_params
 from saps_mjx.policies.base import chunk_agreement
-from saps_mjx.provenance import paper_setup, policy_assumptions, provenance
-from scenes import get_scene
+from saps_mjx.paper_data import paper_setup, policy_assumptions, provenance
+from saps_mjx.scenes import get_scene
 from tests.helpers import fake_obs, run, small_study
 from tests.test_arbitration import actions, active_pair, inactive_humans, unit
 
@@ -101,7 +101,7 @@ def test_a_firmer_push_lowers_alpha_up_to_full_scale(pair, gain, low, high):
 
 
 def test_full_scale_is_the_operators_speed_cap():
-    from operators.composable import ComposableParams
+    from saps_mjx.operators.composable import ComposableParams
 
     assert arb.FULL_SCALE_SPEED == paper_setup("teleop_speed_cap") == ComposableParams().speed
     assert arb.DEFAULT_DT == pytest.approx(1 / paper_setup("control_rate"))

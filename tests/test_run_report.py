@@ -108,7 +108,7 @@ def test_format_summary_table_renders():
 
 
 def test_every_report_says_what_was_set_and_what_is_predicted():
-    from experiments import get_study
+    from saps_mjx.experiments import get_study
     from saps_mjx.reports.provenance import ROLE_OF_POLICY_ONLY, ROLE_OF_SHARED, provenance_markdown
 
     md = provenance_markdown({"config": get_study("libero-pro").to_dict()})

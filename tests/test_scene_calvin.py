@@ -6,12 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import scenes.calvin  # noqa: F401  (registers "calvin")
-from saps_mjx.evaluate import run_study
+import saps_mjx.scenes.calvin  # noqa: F401  (registers "calvin")
+from saps_mjx.run import run_study
 from saps_mjx.study import MethodSpec, Study
-from scenes import get_scene
-from scenes.base import Obs
-from scenes.calvin import (BLOCK_HALF, CHAINS, SKILL, SUBTASKS, chain_is_valid)
+from saps_mjx.scenes import get_scene
+from saps_mjx.scenes.base import Obs
+from saps_mjx.scenes.calvin import (BLOCK_HALF, CHAINS, SKILL, SUBTASKS, chain_is_valid)
 from tests.helpers import ORACLE_OVERRIDES as ORACLE, rates
 
 SINGLES = [f"{n}@{layout}" for layout in ("train", "D") for n in SUBTASKS]

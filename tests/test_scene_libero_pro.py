@@ -7,10 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import scenes.libero_pro as lp  # registers "libero-pro"
-from experiments.libero_pro import STUDIES
-from scenes import get_scene
-from scenes.base import Obs
+import saps_mjx.scenes.libero_pro as lp  # registers "libero-pro"
+from saps_mjx.experiments.libero_pro import STUDIES
+from saps_mjx.scenes import get_scene
+from saps_mjx.scenes.base import Obs
 from tests.helpers import ORACLE_OVERRIDES as ORACLE, rates, run
 from saps_mjx.study import MethodSpec, Study
 

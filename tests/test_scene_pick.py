@@ -5,12 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import scenes.pick_place_machine as ppm
-from operators import get_operator
+import saps_mjx.scenes.pick_place_machine as ppm
+from saps_mjx.operators import get_operator
 from saps_mjx.policies import get_policy, policy_params
-from scenes import SCENES, get_scene
-from scenes.base import Obs, Phase, Scene, load_model
-from scenes.pick_place import PAPER_OFFSETS, RELEASE_Z
+from saps_mjx.scenes import SCENES, get_scene
+from saps_mjx.scenes.base import Obs, Phase, Scene, load_model
+from saps_mjx.scenes.pick_place import PAPER_OFFSETS, RELEASE_Z
 from tests.helpers import ORACLE_OVERRIDES, fake_obs, oracle_operator_params, rates, run, small_study
 from tests.policy_helpers import drive
 

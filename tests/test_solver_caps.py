@@ -4,7 +4,7 @@ import argparse
 
 import pytest
 
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 from tests.helpers import load_script
 
 solver_caps = load_script("solver_caps")
@@ -18,7 +18,7 @@ def test_caps_are_solver_iteration_counts():
 
 
 def test_the_scene_options_come_back_after_a_failed_run(monkeypatch):
-    from experiments import get_study
+    from saps_mjx.experiments import get_study
 
     study = get_study("libero-distance")
     opt = get_scene(study.scene).model.opt

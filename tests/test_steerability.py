@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import get_study
-from operators import OPERATORS, get_operator, operator_params
-from scenes import get_scene
+from saps_mjx.experiments import get_study
+from saps_mjx.operators import OPERATORS, get_operator, operator_params
+from saps_mjx.scenes import get_scene
 from tests.helpers import fake_obs
 
 

@@ -129,8 +129,8 @@ def test_a_resume_that_would_mix_numbers_is_refused_before_any_work(tmp_path, mo
         monkeypatch.setattr(sweep, "result_versions", lambda: {**here, "jax": "9.9.9"})
     if "seed" in change:
         study = study.replace(seed=change["seed"])
-    import saps_mjx.evaluate
-    monkeypatch.setattr(saps_mjx.evaluate, "run_study", lambda *a, **k: pytest.fail("ran before refusing"))
+    import saps_mjx.run
+    monkeypatch.setattr(saps_mjx.run, "run_study", lambda *a, **k: pytest.fail("ran before refusing"))
     with pytest.raises(ValueError, match=message):
         sweep.run(study, store.root, backend=change.get("backend", "auto"), batch_size=change.get("batch_size"))
 

@@ -6,7 +6,7 @@ paper's pilots, the scripted stand-in) with its scene swapped; ``--time-limit-sc
 3x limits (the real tasks step about 30 times slower). Writes ``proxy.md`` (the table and what
 agrees) and both scenes' episode rows. Needs the libero extra and ``LIBERO_CONFIG_PATH``::
 
-    LIBERO_CONFIG_PATH=$(mktemp -d) python -m experiments.proxy.proxy_check --episodes 2 --workers 2 \\
+    LIBERO_CONFIG_PATH=$(mktemp -d) python -m saps_mjx.experiments.proxy.proxy_check --episodes 2 --workers 2 \\
         --variants task_choco,swap_juice --out experiments/proxy
 """
 
@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from experiments import get_study
+from saps_mjx.experiments import get_study
 from saps_mjx.statistics.summaries import summarize
 
 SCENES = ("libero-pro", "libero-pro-real")
@@ -28,13 +28,13 @@ MEANS = ("intervention_rate", "completion_time_s")
 
 def run_scene(study, scene: str, n_workers: int) -> tuple[list[dict], float]:
     """The study's rows on ``scene`` (the real one on the host backend) and the wall time."""
-    from saps_mjx.evaluate import run_study
+    from saps_mjx.run import run_study
 
     t0 = time.perf_counter()
     if scene != "libero-pro-real":
         return run_study(study.replace(scene=scene))[0], time.perf_counter() - t0
     from saps_mjx.backends.host_backend import HostBackend
-    from scenes import get_scene
+    from saps_mjx.scenes import get_scene
 
     backend = HostBackend(get_scene(scene), n_workers=n_workers)
     try:

@@ -5,7 +5,7 @@ backends, jitted for the batch of slots; only the environments differ: each slot
 living in a worker process (one per core by default, started with ``spawn``; the environment is
 created inside the worker), stepped once per control step with the slot's command.
 
-A scene for this backend (``scenes/libero_real``) provides, besides the :class:`scenes.base.Scene`
+A scene for this backend (``scenes/libero_real``) provides, besides the :class:`saps_mjx.scenes.base.Scene`
 protocol:
 
 - ``host_adapter()``: a picklable object the workers use, with ``make(task) -> env``,

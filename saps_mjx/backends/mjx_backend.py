@@ -30,11 +30,11 @@ with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when
     from mujoco.mjx._src import forward as mjx_forward
 
 import saps_mjx
-from saps_mjx.backends import program_cache
+from saps_mjx.backends import traced_program_cache
 from saps_mjx.backends.base import Backend, slots_for_memory
 from saps_mjx.backends.mujoco_backend import TAIL_SLOTS
 from saps_mjx.controller import Controller, EpisodeSpec
-from scenes.base import Command, PhysicsInit
+from saps_mjx.scenes.base import Command, PhysicsInit
 
 # Control steps per segment at most (a choice): a slot whose episode ends mid-segment idles to the
 # segment's end, half a segment per episode on average (3% of the pick scene's mean episode of 176
@@ -134,7 +134,7 @@ class MJXBackend(Backend):
         return d
 
     def physics_parts(self) -> list | None:
-        """What the physics of a traced program is made of (:mod:`program_cache`'s key): the model
+        """What the physics of a traced program is made of (:mod:`traced_program_cache`'s key): the model
         (its MJB bytes, MuJoCo's version), MJX's sources and this module's. None once ``mx`` was replaced
         (a benchmark changing solver options): the model's bytes would no longer say what it is, so no key."""
         if self.mx is not self._put_mx:
@@ -144,7 +144,7 @@ class MJXBackend(Backend):
     @contextlib.contextmanager
     def physics_stood_in(self):
         """The batch's forward pass and integration replaced by the identity while tracing: the
-        program around the physics in a second, for :mod:`program_cache`'s key."""
+        program around the physics in a second, for :mod:`traced_program_cache`'s key."""
         saved = self.forward_batch, self.integrate_batch
         self.forward_batch = self.integrate_batch = lambda d: d
         try:
@@ -196,7 +196,7 @@ def model_bytes(model: mujoco.MjModel) -> np.ndarray:
 def _sources_digest() -> str:
     """MJX's Python sources and this module's, hashed (a program's physics is traced from them)."""
     files = sorted(pathlib.Path(mjx.__file__).parent.rglob("*.py")) + [pathlib.Path(__file__)]
-    return program_cache.digest([str(f.relative_to(f.parents[1])) + "\n" + f.read_text() for f in files])
+    return traced_program_cache.digest([str(f.relative_to(f.parents[1])) + "\n" + f.read_text() for f in files])
 
 
 def _where_rows(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
@@ -231,7 +231,7 @@ class StreamedRollout:
     is padding, never run) and yields ``(ids, results)`` as episodes end, exactly as the C engine's
     ``EngineRollout.stream``. Calling it on one batch of specs returns that batch's results.
     ``stepped_slot_steps`` counts the control steps the usable slots were stepped (live or not).
-    ``keep_program``: look the traced program up in, and keep it in, :mod:`program_cache` (when
+    ``keep_program``: look the traced program up in, and keep it in, :mod:`traced_program_cache` (when
     the persistent cache is on and the backend can say what its physics is).
     """
 
@@ -297,7 +297,7 @@ class StreamedRollout:
         structure); ``memory_analysis`` then holds the compiled program's buffer sizes.
 
         The program is traced and lowered as a ``jax.export`` artifact on flat arrays (or found in
-        :mod:`program_cache`, skipping the trace), then compiled (or found in JAX's persistent cache):
+        :mod:`traced_program_cache`, skipping the trace), then compiled (or found in JAX's persistent cache):
         the same steps whether or not it was kept, so a kept program compiles to the same executable."""
         be = self.backend
         # JAX's traces of small functions (jnp.clip, argsort, ...) are cached per process, and the
@@ -313,17 +313,17 @@ class StreamedRollout:
         t0 = time.perf_counter()
         key = self._program_key(flat, leaves)
         t1 = time.perf_counter()
-        exported = program_cache.load(key) if key else None
+        exported = traced_program_cache.load(key) if key else None
         kept = exported is not None
         if not kept:
             jax.clear_caches()  # the key's trace must not change the program's text (see above)
             # Every output split over the devices along the slot axis, as the inputs it comes back as
             # (XLA would otherwise replicate a zero-size field, and the next call's input would not match).
-            exported = program_cache.export(jax.jit(flat, out_shardings=be.sharding), leaves)
+            exported = traced_program_cache.export(jax.jit(flat, out_shardings=be.sharding), leaves)
             if key and exported is not None:
-                program_cache.store(key, exported)
+                traced_program_cache.store(key, exported)
         t2 = time.perf_counter()
-        program_cache.prepare_kernels(be.devices[0])
+        traced_program_cache.prepare_kernels(be.devices[0])
         donate = tuple(range(len(jax.tree.leaves(args[0])))) if be.devices[0].platform != "cpu" else ()
         program = flat if exported is None else exported.call  # not exportable: traced again here
         lowered = jax.jit(program, out_shardings=be.sharding, donate_argnums=donate).lower(*leaves)
@@ -360,15 +360,15 @@ class StreamedRollout:
         return self._program_key(flat, jax.tree.leaves(args))
 
     def _program_key(self, flat, leaves) -> str | None:
-        """:mod:`program_cache`'s key for a program, or None when it is not to be kept: not asked to
+        """:mod:`traced_program_cache`'s key for a program, or None when it is not to be kept: not asked to
         (``keep_program``), the persistent cache off, or a backend that cannot say what its physics
         is (the tests' stand-in backends; a replaced model)."""
         parts = getattr(self.backend, "physics_parts", lambda: None)()
-        if not (self.keep_program and program_cache.folder()) or parts is None:
+        if not (self.keep_program and traced_program_cache.folder()) or parts is None:
             return None
         with self.backend.physics_stood_in():
             stand_in = jax.make_jaxpr(flat)(*leaves)
-        return program_cache.program_key(stand_in, parts, self.backend.devices)
+        return traced_program_cache.program_key(stand_in, parts, self.backend.devices)
 
     def stats(self) -> dict:
         """For the run info: the slots, the segment, the control steps stepped, the program's memory."""

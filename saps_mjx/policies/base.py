@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from saps_mjx.arbitration import MOTION, vector_cosine
-from scenes.base import Obs
+from saps_mjx.scenes.base import Obs
 
 
 def features(obs: Obs, row: dict) -> jax.Array:
@@ -62,7 +62,7 @@ def param(default, allowed: Allowed, *, static: bool = False, what: str = "", ki
     """A policy parameter declared once: its default and what it may be (``static``: not a pytree
     leaf, e.g. a length that fixes an array shape). An assumption of the stand-in also says ``what``
     it is and where its default comes from (``kind``: ``choice`` or ``calibrated-policy-only``, and
-    ``source``); every report's provenance section lists those (:mod:`saps_mjx.provenance`, which checks ``kind``)."""
+    ``source``); every report's provenance section lists those (:mod:`saps_mjx.paper_data`, which checks ``kind``)."""
     return struct.field(pytree_node=not static, default=default,
                         metadata={"allowed": allowed, "what": what, "kind": kind, "source": source})
 

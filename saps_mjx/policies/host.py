@@ -19,7 +19,7 @@ import numpy as np
 
 from saps_mjx.policies.base import ChunkPolicy, chunk_agreement, features
 from saps_mjx.policies.learned import LearnedPolicyParams, LearnedState
-from scenes.base import Obs, stage_row
+from saps_mjx.scenes.base import Obs, stage_row
 
 
 # The latest camera images of each slot of the host backend's batch (slot -> {"<camera>_image": array}),

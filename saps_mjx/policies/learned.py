@@ -40,8 +40,8 @@ from flax import serialization, struct
 from saps_mjx.files import atomic_write_bytes
 from saps_mjx.geometry import quat_rotate
 from saps_mjx.policies.base import Allowed, ChunkPolicy, check_exec_steps, param
-from scenes.arm import TCP_OFFSET
-from scenes.base import Obs, stage_row
+from saps_mjx.scenes.arm import TCP_OFFSET
+from saps_mjx.scenes.base import Obs, stage_row
 
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(__file__)), "weights")
 VEL_SCALE = 0.3      # m/s: velocities are learned in units of this

@@ -37,7 +37,7 @@ from flax import struct
 
 from saps_mjx.geometry import toward
 from saps_mjx.policies.base import Allowed, ChunkPolicy, param
-from scenes.base import Obs, Phase, stage_row
+from saps_mjx.scenes.base import Obs, Phase, stage_row
 
 
 @struct.dataclass
@@ -45,7 +45,7 @@ class ScriptedPolicyParams:
     """Defaults give roughly 90% success at the nominal position falling to ~20-30% at 0.29 m.
 
     Each field is an assumption of the stand-in with its source; every report lists them
-    (saps_mjx.provenance). Brittleness: ``pull_per_m``, ``retry_correction``, ``belief_noise_m``;
+    (saps_mjx.paper_data). Brittleness: ``pull_per_m``, ``retry_correction``, ``belief_noise_m``;
     steerability: ``near_sight_m``, ``rebind_m``; speed relative to the operator: ``speed``;
     confidence: ``replan_spread_per_m``.
     """

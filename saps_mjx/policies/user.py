@@ -6,7 +6,7 @@ import jax.numpy as jnp
 
 from saps_mjx.policies.base import ChunkPolicy, features
 from saps_mjx.policies.learned import LearnedPolicyParams, LearnedState
-from scenes.base import Obs, stage_row
+from saps_mjx.scenes.base import Obs, stage_row
 
 
 class FunctionPolicy(ChunkPolicy):

@@ -9,7 +9,7 @@ shared-autonomy result, so every shared-autonomy number in a report is a predict
 from __future__ import annotations
 
 from saps_mjx.arbitration import METHODS
-from saps_mjx.provenance import KINDS, provenance
+from saps_mjx.paper_data import KINDS, provenance
 from saps_mjx.reports.tables import md_table
 
 # What each kind of method's numbers are, in the calibrate-then-predict protocol.

@@ -1,13 +1,13 @@
 """Measure what the scene needs of the real tasks without libero: ``layouts.json``.
 
 Run with libero installed (``LIBERO_CONFIG_PATH`` set to a folder of yours):
-``python -m scenes.libero_real.measure``. For each task and its original it records the
-instruction, the parsed goal and, in the table frame (:mod:`scenes.libero_real.env`), every named
+``python -m saps_mjx.scenes.libero_real.measure``. For each task and its original it records the
+instruction, the parsed goal and, in the table frame (:mod:`saps_mjx.scenes.libero_real.env`), every named
 point's position at init state 0 in the original task (``train_points``: the policy stand-in's
 training-time memory of where things are) and in the task itself (``points_at_rest``), and each
 named object's collision bounding box about its position (``extents``: ``[lo, hi]``, zeros for a
 region site) and every body's box in the table frame (``scene_boxes``: what the hand must clear), from which the expert's grasp, release and carry heights follow
-(:func:`scenes.libero_real.grasp_geometry`).
+(:func:`saps_mjx.scenes.libero_real.grasp_geometry`).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import os
 
 import numpy as np
 
-from scenes.libero_real.env import LiberoAdapter, table_origin
-from scenes.libero_real.tasks import TASKS, point_names, stages_from_goal
+from saps_mjx.scenes.libero_real.env import LiberoAdapter, table_origin
+from saps_mjx.scenes.libero_real.tasks import TASKS, point_names, stages_from_goal
 
 LAYOUTS = os.path.join(os.path.dirname(__file__), "layouts.json")
 

@@ -1,6 +1,6 @@
 """Small pure building blocks of synthetic operators (jnp only, so every one of them vmaps).
 
-A synthetic operator is a pipeline of these blocks, assembled in :mod:`operators.composable`:
+A synthetic operator is a pipeline of these blocks, assembled in :mod:`saps_mjx.operators.composable`:
 
     perception (true state | camera estimate) -> intent (proportional | minimum-jerk | Fitts
     submovements with stop-and-look pauses) -> noise (direction | Gaussian | Ornstein-Uhlenbeck |

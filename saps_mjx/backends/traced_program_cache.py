@@ -1,6 +1,6 @@
 """The MJX segment program kept on disk, traced: a later run of the same study skips MJX's trace.
 
-JAX's persistent cache (:mod:`compile_cache`) saves XLA's compile, but JAX still traces and lowers
+JAX's persistent cache (:mod:`xla_cache`) saves XLA's compile, but JAX still traces and lowers
 the program before it can look the compile up: 10.6 s of a cache hit's 12.3 s on the 2-core CPU
 (trace 8.5 s, nearly all of it MJX's forward pass; lowering 2.1 s; measured in issue 13). This cache
 keeps the traced and lowered program (a ``jax.export`` artifact, StableHLO) under a key that says
@@ -27,7 +27,7 @@ import jax.export  # the submodule is not imported by ``import jax`` in 0.6
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.backends import compile_cache
+from saps_mjx.backends import xla_cache
 from saps_mjx.files import atomic_write_bytes
 
 # Bumped when what a file holds, or what the key covers, changes (a choice).
@@ -37,7 +37,7 @@ FOLDER = "saps-mjx-programs"
 
 def folder() -> pathlib.Path | None:
     """Where programs are kept: inside the active persistent cache, or None when it is off."""
-    active = compile_cache.active_dir()
+    active = xla_cache.active_dir()
     return None if active is None else pathlib.Path(active) / FOLDER
 
 

@@ -6,11 +6,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from operators import models as m
-from operators import populations as pops
-from operators.composable import (AGENTVIEW_AXIS, CHOICES, ComposableOperator, ComposableParams, canonical, code,
+from saps_mjx.operators import blocks as m
+from saps_mjx.operators import populations as pops
+from saps_mjx.operators.composable import (AGENTVIEW_AXIS, CHOICES, ComposableOperator, ComposableParams, canonical, code,
                                   composable_params, validate, with_choice)
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 from tests.operator_helpers import correct_command, first_variant, pick_obs, run_operator
 
 KEYS = jax.random.split(jax.random.PRNGKey(7), 4000)

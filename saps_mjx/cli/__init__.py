@@ -301,8 +301,8 @@ def main(argv: list[str] | None = None) -> int:
         import_user_modules(argv)
         args = build_parser().parse_args(argv)
         args.method_params = method_params(args)
-        from saps_mjx.backends import compile_cache
-        compile_cache.enable()  # and keeps MJX programs: a second run of a study compiles in 1-3 s
+        from saps_mjx.backends import xla_cache
+        xla_cache.enable()  # and keeps MJX programs: a second run of a study compiles in 1-3 s
         return COMMANDS[args.command](args, argv)
     except CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)

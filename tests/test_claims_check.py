@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from experiments.claims import CALIBRATIONS, CLAIMS, paper
+from saps_mjx.experiments.claims import CALIBRATIONS, CLAIMS, paper
 from saps_mjx.calibration import load_config
-from saps_mjx.validation import Claim, calibration_check, check_claim, claims_markdown, flat
+from saps_mjx.claims_check import Claim, calibration_check, check_claim, claims_markdown, flat
 
 DISTANCE = {"near": 0.0, "mid": 0.1, "far": 0.2}
 

@@ -10,12 +10,12 @@ import dataclasses
 import time
 from typing import Any, Callable
 
-from operators import get_operator
+from saps_mjx.operators import get_operator
 from saps_mjx.backends import Backend, make_backend
 from saps_mjx.controller import Controller
 from saps_mjx.policies import get_policy
 from saps_mjx.study import Study
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 
 
 @dataclasses.dataclass

@@ -3,11 +3,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx.backends import compile_cache
+from saps_mjx.backends import xla_cache
 from saps_mjx.controller import Metrics, observe
-from scenes.base import task_init
+from saps_mjx.scenes.base import task_init
 from saps_mjx.grid import build_cells, chunk_specs
-from scenes import get_scene
+from saps_mjx.scenes import get_scene
 from tests.helpers import BATCH_STUDY, run, small_study
 
 RESULT_KEYS = ("success", "diverged", "stages_done", "completion_time_s", "intervention_rate", "ee_path_m", "mean_alpha", "steps")
@@ -37,7 +37,7 @@ def test_results_do_not_depend_on_batch_size(one_batch):
             assert a[k][f] == b[k][f], (k, f)
     assert rows_a == rows_b  # the same rows in the same order
     # the session's own compilation cache (tests/conftest.py), never the user's
-    assert info["cache_dir"] == compile_cache.active_dir() and isinstance(info["cache_hit"], bool)
+    assert info["cache_dir"] == xla_cache.active_dir() and isinstance(info["cache_hit"], bool)
 
 
 def test_chunks_stream_through_the_slots_in_order(one_batch):

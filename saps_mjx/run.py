@@ -17,9 +17,9 @@ from typing import Callable, Iterable, Iterator
 import jax
 import numpy as np
 
-from saps_mjx.backends import compile_cache
+from saps_mjx.backends import xla_cache
 from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.rollout import set_up_study
+from saps_mjx.setup import set_up_study
 from saps_mjx.study import Study
 
 RESULT_FIELDS = ("success", "diverged", "stages_done", "n_stages", "completion_time_s", "intervention_rate",
@@ -60,7 +60,7 @@ class GridRoller:
         self.setup, self.study, self.compiled = setup, study, compiled
         self.type_names = None
         if study.population is not None:
-            from operators.populations import type_names as population_types
+            from saps_mjx.operators.populations import type_names as population_types
             self.type_names = population_types(study.population)
         self.use(cells, meta)
         self.first = self.specs_at(0)
@@ -189,7 +189,7 @@ def compile_cache_info(before: dict, after: dict) -> dict:
     came from it (none was compiled and written), with the counts and the folder."""
     hits, misses = after["hits"] - before["hits"], after["misses"] - before["misses"]
     return {"cache_hit": hits > 0 and misses == 0, "cache_hits": hits, "cache_writes": misses,
-            "cache_dir": compile_cache.active_dir() or ""}
+            "cache_dir": xla_cache.active_dir() or ""}
 
 
 def per_device_batch(setup, study: Study, cells, total: int, batch_size: int | None = None) -> int:
@@ -222,7 +222,7 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     ``skip_chunks`` (a resumed sweep), and ``on_chunk(i, rows)``
     sees each chunk's rows as soon as it is done (a results store keeps them; they are then not also
     returned, so a huge grid is never held in memory). The run info says whether the persistent
-    compilation cache served the compile (``cache_hit``; see :mod:`saps_mjx.backends.compile_cache`).
+    compilation cache served the compile (``cache_hit``; see :mod:`saps_mjx.backends.xla_cache`).
     """
     study = study.validated()
     setup = set_up_study(study, backend)
@@ -236,11 +236,11 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
         raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
 
     t0 = time.perf_counter()
-    compile_cache.listen()  # counts hits of the cache, whoever turned it on
-    cache_before = compile_cache.counts()
+    xla_cache.listen()  # counts hits of the cache, whoever turned it on
+    cache_before = xla_cache.counts()
     grid = GridRoller(setup, cells, meta, study, compiled)
     compile_s = grid.compile_s
-    cache = compile_cache_info(cache_before, compile_cache.counts())
+    cache = compile_cache_info(cache_before, xla_cache.counts())
 
     rows: list[dict] = []
     skip = set(skip_chunks)

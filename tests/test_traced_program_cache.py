@@ -1,4 +1,4 @@
-"""MJX's traced program kept between runs (saps_mjx/backends/program_cache.py): its key says what the
+"""MJX's traced program kept between runs (saps_mjx/backends/traced_program_cache.py): its key says what the
 program was traced from, a kept program runs in a new process as exported, and a bad file is a miss.
 (The real study program kept and run again, rows identical, is checked in test_mjx_devices.py.)"""
 
@@ -12,10 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx.backends import compile_cache, program_cache
+from saps_mjx.backends import xla_cache, traced_program_cache
 from saps_mjx.backends.mjx_backend import StreamedRollout
 from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.rollout import set_up_study
+from saps_mjx.setup import set_up_study
 from saps_mjx.study import MethodSpec
 from tests.helpers import small_study
 
@@ -25,32 +25,32 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 @pytest.fixture
 def own_cache(tmp_path):
     """A persistent cache of the test's own, the session's restored after it (conftest)."""
-    compile_cache.enable(tmp_path / "jax")
+    xla_cache.enable(tmp_path / "jax")
     yield tmp_path / "jax"
-    compile_cache.enable(os.environ[compile_cache.CACHE_DIR_ENV])
+    xla_cache.enable(os.environ[xla_cache.CACHE_DIR_ENV])
 
 
 def test_a_digest_changes_with_every_part_and_its_boundaries():
-    base = program_cache.digest(["ab", b"c", np.arange(3, dtype=np.int32)])
-    assert base == program_cache.digest(["ab", b"c", np.arange(3, dtype=np.int32)])
+    base = traced_program_cache.digest(["ab", b"c", np.arange(3, dtype=np.int32)])
+    assert base == traced_program_cache.digest(["ab", b"c", np.arange(3, dtype=np.int32)])
     others = [["ab", b"d", np.arange(3, dtype=np.int32)], ["a", b"bc", np.arange(3, dtype=np.int32)],
               ["ab", b"c", np.arange(3, dtype=np.int64)], ["ab", b"c", np.arange(3, dtype=np.int32).reshape(3, 1)]]
-    assert len({base, *(program_cache.digest(p) for p in others)}) == 5
+    assert len({base, *(traced_program_cache.digest(p) for p in others)}) == 5
 
 
 KEEP = """
 import sys
 import jax, jax.numpy as jnp
-from saps_mjx.backends import compile_cache, program_cache
-compile_cache.enable(sys.argv[1])
+from saps_mjx.backends import xla_cache, traced_program_cache
+xla_cache.enable(sys.argv[1])
 x = jnp.array([[4.0, 2.0], [2.0, 3.0]])
 f = lambda a: jax.scipy.linalg.solve_triangular(jnp.linalg.cholesky(a), jnp.ones(2), lower=True)
 if sys.argv[2] == "store":
-    program_cache.store("k", program_cache.export(jax.jit(f), [x]))
+    traced_program_cache.store("k", traced_program_cache.export(jax.jit(f), [x]))
     print(list(map(float, f(x))))
 else:
-    exported = program_cache.load("k")
-    program_cache.prepare_kernels(jax.devices()[0])
+    exported = traced_program_cache.load("k")
+    traced_program_cache.prepare_kernels(jax.devices()[0])
     print(list(map(float, jax.jit(exported.call)(x))))
 """
 
@@ -63,24 +63,24 @@ def test_a_kept_program_runs_in_a_new_process_as_it_was_exported(tmp_path):
                                       capture_output=True, text=True, timeout=300)
     stored = run("store")
     assert stored.returncode == 0, stored.stderr[-2000:]
-    assert list((tmp_path / program_cache.FOLDER).iterdir()) == [tmp_path / program_cache.FOLDER / "k.exported"]
+    assert list((tmp_path / traced_program_cache.FOLDER).iterdir()) == [tmp_path / traced_program_cache.FOLDER / "k.exported"]
     loaded = run("load")
     assert loaded.returncode == 0, loaded.stderr[-2000:]
     assert loaded.stdout == stored.stdout and len(ast.literal_eval(loaded.stdout)) == 2
 
 
 def test_a_damaged_or_missing_program_is_a_miss_and_nothing_is_kept_with_the_cache_off(own_cache):
-    assert program_cache.folder() == own_cache / program_cache.FOLDER
-    assert program_cache.load("absent") is None
-    exported = program_cache.export(jax.jit(lambda a: a * 2), [jnp.ones(3)])
-    assert program_cache.store("good", exported)
-    assert program_cache.load("good").in_avals == exported.in_avals
-    (own_cache / program_cache.FOLDER / "bad.exported").write_bytes(b"\x00 not a program")
-    assert program_cache.load("bad") is None
-    compile_cache.disable()
-    assert program_cache.folder() is None and program_cache.load("good") is None
-    assert not program_cache.store("other", exported)
-    assert not (own_cache / program_cache.FOLDER / "other.exported").exists()
+    assert traced_program_cache.folder() == own_cache / traced_program_cache.FOLDER
+    assert traced_program_cache.load("absent") is None
+    exported = traced_program_cache.export(jax.jit(lambda a: a * 2), [jnp.ones(3)])
+    assert traced_program_cache.store("good", exported)
+    assert traced_program_cache.load("good").in_avals == exported.in_avals
+    (own_cache / traced_program_cache.FOLDER / "bad.exported").write_bytes(b"\x00 not a program")
+    assert traced_program_cache.load("bad") is None
+    xla_cache.disable()
+    assert traced_program_cache.folder() is None and traced_program_cache.load("good") is None
+    assert not traced_program_cache.store("other", exported)
+    assert not (own_cache / traced_program_cache.FOLDER / "other.exported").exists()
 
 
 def key_of(study, slots=4, model_change=None):
@@ -94,10 +94,10 @@ def key_of(study, slots=4, model_change=None):
 
 
 KEY = """
-from saps_mjx.backends import compile_cache
-compile_cache.enable()  # the session's cache: a key is given only with a persistent cache on
+from saps_mjx.backends import xla_cache
+xla_cache.enable()  # the session's cache: a key is given only with a persistent cache on
 from tests.helpers import small_study
-from tests.test_program_cache import key_of
+from tests.test_traced_program_cache import key_of
 print(key_of(small_study(methods=("policy", "cosine"), episodes=2)))
 """
 
