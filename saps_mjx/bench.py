@@ -90,11 +90,8 @@ def raw_physics_rate(setup, batch: int, control_steps: int, repeats: int = 2) ->
     return batch * control_steps * setup.scene.n_substeps / _timed(raw, keys, repeats=repeats)
 
 
-def study_for_bench(name: str, episodes: int | None = None) -> Study:
-    """The named study, with ``episodes`` per cell when given, validated."""
-    from saps_mjx.experiments import get_study
-
-    study = get_study(name)
+def study_for_bench(study: Study, episodes: int | None = None) -> Study:
+    """``study`` with ``episodes`` per cell when given, validated."""
     return (study.replace(episodes=episodes) if episodes is not None else study).validated()
 
 
@@ -214,28 +211,6 @@ def format_rows(rows: list[dict]):
                   f"{r['loop_physics_steps_per_s']:,.0f}", f"{r['loop_control_steps_per_s']:,.0f}",
                   f"{r['ratio']:.2f}", f"{r['compile_s']:.1f}", f"{r['peak_mem_mb']:,.0f}")
     return t
-
-
-def versions() -> dict:
-    import importlib.metadata as md
-    import platform
-
-    out = {"python": platform.python_version()}
-    for pkg in ("saps-mjx", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy", "flax"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
-
-
-def machine() -> dict:
-    import os
-    import platform
-
-    return {"platform": jax.default_backend(), "device": str(jax.devices()[0].device_kind),
-            "device_count": jax.device_count(), "cpu_count": os.cpu_count(), "machine": platform.machine(),
-            "system": platform.platform()}
 
 
 def summary_line(rows: list[dict]) -> str:

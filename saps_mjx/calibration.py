@@ -41,16 +41,16 @@ from typing import Callable
 import numpy as np
 
 from saps_mjx.arbitration import METHODS
+from saps_mjx.config_files import check_keys, is_number, positive_int, read_toml
+from saps_mjx.fit_parameters import FreeParameter, parameters, start_value, values_to_study, variants_of
+from saps_mjx.results import METRIC_COLUMNS, RATE_METRICS
+from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import CALIBRATED_VARIANT_FIELDS, OPERATOR_SCALE_RANGE, Study
 
 FORMAT = "saps-mjx-calibration/1"
-STATISTICS = {"success_rate": "success", "completion_time_s": "completion_time_s",
-              "intervention_rate": "intervention_rate"}  # target statistic -> result column (its mean)
-RATE_STATISTICS = ("success_rate", "intervention_rate")
 TOP_FIELDS = {"study", "episodes", "seed", "generations", "population_size", "sigma", "batch_size", "backend",
               "allow_outcome_targets", "targets", "parameters", "description"}
 TARGET_FIELDS = {"method", "variants", "min_distance_m", "statistic", "value", "n", "se", "source", "paper", "row"}
-PARAMETER_FIELDS = {"name", "variants", "fields", "low", "high"}
 
 
 # ---------------------------------------------------------------- config
@@ -76,30 +76,6 @@ class Target:
 
 
 @dataclasses.dataclass(frozen=True)
-class FreeParameter:
-    """One free number: ``kind`` variant/policy/operator_scale, the fields it sets, its range."""
-    kind: str
-    fields: tuple[str, ...]
-    variant: str | None
-    low: float
-    high: float
-
-    @property
-    def name(self) -> str:
-        if self.kind == "variant":
-            return f"variant.{self.variant}.{self.fields[0]}"
-        return f"{self.kind}.{'+'.join(self.fields)}"
-
-    def moves(self, target: Target) -> bool:
-        """Whether this parameter can change ``target`` (see the module docstring)."""
-        method = METHODS.get(target.method_name)
-        if self.kind == "operator_scale":
-            return not method.ignores_human
-        uses_policy = not method.forces_operator_active  # teleoperation ignores the policy's action
-        return uses_policy and (self.kind == "policy" or self.variant in target.variants)
-
-
-@dataclasses.dataclass(frozen=True)
 class CalibrationConfig:
     study: Study          # the registered study with the config's episodes and seed
     targets: tuple[Target, ...]
@@ -107,60 +83,9 @@ class CalibrationConfig:
     generations: int = 6
     population_size: int = 6
     sigma: float = 0.3    # initial CMA-ES step, as a fraction of each parameter's range
-    batch_size: int | None = None
-    backend: str = "auto"
+    settings: RunSettings = RunSettings()
     source: str = ""      # the config file
     sha256: str = ""
-
-
-def _is_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def run_settings(config: dict) -> tuple[int | None, str]:
-    """A config's ``batch_size`` (a positive integer or None) and ``backend`` (a name), checked."""
-    batch = config.get("batch_size")
-    if batch is not None:
-        _positive_int("batch_size", batch)
-    backend = config.get("backend", "auto")
-    if not isinstance(backend, str):
-        raise ValueError(f"backend: must be a backend name, got {backend!r}")
-    return batch, backend
-
-
-def _positive_int(where: str, x, high: int = 2**31) -> int:
-    if not isinstance(x, int) or isinstance(x, bool) or not 0 < x < high:
-        raise ValueError(f"{where}: must be a positive integer, got {x!r}")
-    return x
-
-
-def _check_keys(where: str, table, allowed: set) -> None:
-    if not isinstance(table, dict):
-        raise ValueError(f"{where}: must be a table")
-    extra = sorted(set(table) - allowed)
-    if extra:
-        raise ValueError(f"{where}{'.' if where else ''}{extra[0]}: unknown field; allowed: {', '.join(sorted(allowed))}")
-
-
-def _variants_of(where: str, entry: dict, scene) -> tuple[str, ...]:
-    if "variants" in entry and "min_distance_m" in entry:
-        raise ValueError(f"{where}: give variants or min_distance_m, not both")
-    if "min_distance_m" in entry:
-        d = entry["min_distance_m"]
-        if not _is_number(d) or d < 0:
-            raise ValueError(f"{where}.min_distance_m: must be a non-negative number, got {d!r}")
-        chosen = tuple(v.name for v in scene.variants if v.distance_m >= d)
-        if not chosen:
-            raise ValueError(f"{where}.min_distance_m: no variant of scene {scene.name!r} is {d:g} m or farther")
-        return chosen
-    names = entry.get("variants")
-    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-        raise ValueError(f"{where}.variants: must be a non-empty list of variant names, got {names!r}")
-    known = {v.name for v in scene.variants}
-    for n in names:
-        if n not in known:
-            raise ValueError(f"{where}.variants: scene {scene.name!r} has no variant {n!r}")
-    return tuple(names)
 
 
 def _rate_se(p: float, n: int) -> float:
@@ -170,7 +95,7 @@ def _rate_se(p: float, n: int) -> float:
 
 
 def _target(where: str, entry: dict, scene, study: Study, allow_outcome: bool) -> list[Target]:
-    _check_keys(where, entry, TARGET_FIELDS)
+    check_keys(where, entry, TARGET_FIELDS)
     method = entry.get("method")
     labels = {m.display: m.name for m in study.methods}
     if method not in labels:
@@ -179,22 +104,22 @@ def _target(where: str, entry: dict, scene, study: Study, allow_outcome: bool) -
     if "paper" in entry:
         return _paper_targets(where, entry, scene, study, labels[method], allow_outcome)
     statistic = entry.get("statistic")
-    if statistic not in STATISTICS:
-        raise ValueError(f"{where}.statistic: must be one of {', '.join(STATISTICS)}, got {statistic!r}")
+    if statistic not in METRIC_COLUMNS:
+        raise ValueError(f"{where}.statistic: must be one of {', '.join(METRIC_COLUMNS)}, got {statistic!r}")
     value = entry.get("value")
-    if not _is_number(value):
+    if not is_number(value):
         raise ValueError(f"{where}.value: must be a number, got {value!r}")
-    if statistic in RATE_STATISTICS and not 0 <= value <= 1:
+    if statistic in RATE_METRICS and not 0 <= value <= 1:
         raise ValueError(f"{where}.value: a rate must be in [0, 1] (a fraction, not per cent), got {value!r}")
     if statistic == "completion_time_s" and value < 0:
         raise ValueError(f"{where}.value: a completion time must be >= 0 s, got {value!r}")
     n, se = entry.get("n"), entry.get("se")
     if n is not None:
-        _positive_int(f"{where}.n", n)
-    if se is not None and (not _is_number(se) or se <= 0):
+        positive_int(f"{where}.n", n)
+    if se is not None and (not is_number(se) or se <= 0):
         raise ValueError(f"{where}.se: must be a positive number, got {se!r}")
     if se is None:
-        if statistic not in RATE_STATISTICS or n is None:
+        if statistic not in RATE_METRICS or n is None:
             raise ValueError(f"{where}: give se (or n, for a rate)")
         se = _rate_se(value, n)
     role = "input-teleop-pilot" if METHODS.get(labels[method]).forces_operator_active else (
@@ -206,7 +131,7 @@ def _target(where: str, entry: dict, scene, study: Study, allow_outcome: bool) -
     source = entry.get("source", "")
     if not isinstance(source, str):
         raise ValueError(f"{where}.source: must be a string")
-    return [Target(method, labels[method], _variants_of(where, entry, scene), statistic, float(value), float(se), n,
+    return [Target(method, labels[method], variants_of(where, entry, scene), statistic, float(value), float(se), n,
                    source or "the user's measurement", role)]
 
 
@@ -241,7 +166,7 @@ def _paper_targets(where, entry, scene, study, method_name, allow_outcome) -> li
         if "variants" in entry or "min_distance_m" in entry:
             raise ValueError(f"{where}: {name} has one number per task; leave variants out")
         for v in rows:
-            se = v.se * scale if v.se else (_rate_se(v.value * scale, v.n) if statistic in RATE_STATISTICS and v.n
+            se = v.se * scale if v.se else (_rate_se(v.value * scale, v.n) if statistic in RATE_METRICS and v.n
                                             else None)
             if se is None:
                 raise ValueError(f"{where}.paper: {name} gives no se or n for a time; write the target out with se")
@@ -252,13 +177,13 @@ def _paper_targets(where, entry, scene, study, method_name, allow_outcome) -> li
     if not single:
         raise ValueError(f"{where}.paper: {name}'s rows are not variants of scene {scene.name!r}")
     v = single[0]
-    variants = _variants_of(where, entry, scene)
+    variants = variants_of(where, entry, scene)
     n = v.n * len(variants) if v.n else None  # the paper's n is per setup
     if "se" in entry:
         se = entry["se"]
-        if not _is_number(se) or se <= 0:
+        if not is_number(se) or se <= 0:
             raise ValueError(f"{where}.se: must be a positive number, got {se!r}")
-    elif statistic in RATE_STATISTICS and n:
+    elif statistic in RATE_METRICS and n:
         se = _rate_se(v.value * scale, n)
     else:
         raise ValueError(f"{where}: {name} gives no se; add se")
@@ -266,55 +191,15 @@ def _paper_targets(where, entry, scene, study, method_name, allow_outcome) -> li
                    role)]
 
 
-def _parameters(where: str, entry: dict, scene, study: Study) -> list[FreeParameter]:
-    from saps_mjx.operators import operator_params
-    from saps_mjx.policies import POLICIES
-
-    _check_keys(where, entry, PARAMETER_FIELDS)
-    name = entry.get("name")
-    low, high = entry.get("low"), entry.get("high")
-    if not _is_number(low) or not _is_number(high) or not low < high:
-        raise ValueError(f"{where}.low/high: must be numbers with low < high, got {low!r}, {high!r}")
-    if isinstance(name, str) and name.startswith("variant."):
-        field = name.split(".", 1)[1]
-        if field not in CALIBRATED_VARIANT_FIELDS:
-            raise ValueError(f"{where}.name: variant.{field} is not a calibratable stand-in constant; choose "
-                             f"from {', '.join('variant.' + f for f in CALIBRATED_VARIANT_FIELDS)}")
-        lo, hi = CALIBRATED_VARIANT_FIELDS[field]
-        if low < lo or high > hi:
-            raise ValueError(f"{where}.low/high: {field} must stay in [{lo:g}, {hi:g}]")
-        return [FreeParameter("variant", (field,), v, float(low), float(high))
-                for v in _variants_of(where, entry, scene)]
-    if isinstance(name, str) and name.startswith("policy."):
-        field = name.split(".", 1)[1]
-        declared = {f.name: f for f in dataclasses.fields(POLICIES.get(study.policy).Params)}
-        if field not in declared or not isinstance(declared[field].default, float):
-            raise ValueError(f"{where}.name: policy {study.policy!r} has no real-valued parameter {field!r}")
-        return [FreeParameter("policy", (field,), None, float(low), float(high))]
-    if name == "operator_scale":
-        fields = entry.get("fields")
-        if not isinstance(fields, list) or not fields or not all(isinstance(f, str) for f in fields):
-            raise ValueError(f"{where}.fields: must be a non-empty list of operator fields")
-        from saps_mjx.study import check_operator_scale
-        check_operator_scale(operator_params(study.operator), {f: 1.0 for f in fields})
-        lo, hi = OPERATOR_SCALE_RANGE
-        if low < lo or high > hi:
-            raise ValueError(f"{where}.low/high: an operator factor must stay in [{lo:g}, {hi:g}]")
-        return [FreeParameter("operator_scale", tuple(fields), None, float(low), float(high))]
-    raise ValueError(f"{where}.name: must be variant.confusion, variant.policy_pull, policy.FIELD or "
-                     f"operator_scale, got {name!r}")
-
-
-def parse_config(config: dict, source: str = "", sha256: str = "") -> CalibrationConfig:
+def parse_config(config: dict, studies: Callable[[str], Study], source: str = "", sha256: str = "") -> CalibrationConfig:
     """A calibration config (a TOML table), validated: one-line errors name the field."""
-    from saps_mjx.experiments import get_study
     from saps_mjx.scenes import get_scene
 
-    _check_keys("", config, TOP_FIELDS)
+    check_keys("", config, TOP_FIELDS)
     if "study" not in config:
         raise ValueError("study: required field is missing (a registered study: see `saps-mjx list`)")
-    study = get_study(config["study"])
-    episodes = _positive_int("episodes", config.get("episodes", 8))
+    study = studies(config["study"])
+    episodes = positive_int("episodes", config.get("episodes", 8))
     seed = config.get("seed", 1000)
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**31:
         raise ValueError(f"seed: must be an integer in [0, 2^31), got {seed!r}")
@@ -329,77 +214,33 @@ def parse_config(config: dict, source: str = "", sha256: str = "") -> Calibratio
     if not isinstance(params_in, list) or not params_in:
         raise ValueError("parameters: at least one [[parameters]] table is needed")
     targets = [t for i, e in enumerate(targets_in) for t in _target(f"targets[{i}]", e, scene, study, allow)]
-    params = [p for i, e in enumerate(params_in) for p in _parameters(f"parameters[{i}]", e, scene, study)]
+    params = [p for i, e in enumerate(params_in) for p in parameters(f"parameters[{i}]", e, scene, study)]
     names = [p.name for p in params]
     if len(set(names)) != len(names):
         raise ValueError(f"parameters: each parameter at most once, got {', '.join(names)}")
     for p in params:
         if not any(p.moves(t) for t in targets):
             raise ValueError(f"parameters: no target depends on {p.name}")
-    generations = _positive_int("generations", config.get("generations", 6), 1000)
-    population = _positive_int("population_size", config.get("population_size", 6), 1000)
+    generations = positive_int("generations", config.get("generations", 6), 1000)
+    population = positive_int("population_size", config.get("population_size", 6), 1000)
     if population < 2:
         raise ValueError("population_size: must be at least 2")
     sigma = config.get("sigma", 0.3)
-    if not _is_number(sigma) or not 0 < sigma <= 1:
+    if not is_number(sigma) or not 0 < sigma <= 1:
         raise ValueError(f"sigma: must be a number in (0, 1] (a fraction of each range), got {sigma!r}")
-    batch, backend = run_settings(config)
-    return CalibrationConfig(study, tuple(targets), tuple(params), generations, population, float(sigma), batch,
-                             backend, source, sha256)
+    return CalibrationConfig(study, tuple(targets), tuple(params), generations, population, float(sigma),
+                             RunSettings.from_config(config), source, sha256)
 
 
-def read_toml(path, what: str, overrides: dict) -> tuple[dict, str]:
-    """A ``what`` config file's table, with ``overrides`` (those not None) replacing its top-level fields,
-    and the file's sha256; a missing or malformed file is a one-line error."""
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise ValueError(f"{what} config {path}: no such file")
-    raw = path.read_bytes()
-    try:
-        config = tomllib.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"{what} config {path}: not valid TOML ({exc})") from None
-    config.update({k: v for k, v in overrides.items() if v is not None})
-    return config, hashlib.sha256(raw).hexdigest()
-
-
-def load_config(path, **overrides) -> CalibrationConfig:
+def load_config(path, studies: Callable[[str], Study], **overrides) -> CalibrationConfig:
     """Read a calibration TOML; ``overrides`` replace its top-level fields (e.g. from the command line)."""
+    from saps_mjx.files import portable_path
+
     config, sha256 = read_toml(path, "calibration", overrides)
-    return parse_config(config, str(path), sha256)
+    return parse_config(config, studies, portable_path(path), sha256)
 
 
 # ---------------------------------------------------------------- applying values
-
-
-def start_value(study: Study, p: FreeParameter) -> float:
-    """The parameter's value before calibration (what the study would run with), clipped to its range."""
-    from saps_mjx.policies import policy_params
-    from saps_mjx.scenes import get_scene
-
-    if p.kind == "variant":
-        v = next(v for v in get_scene(study.scene).variants if v.name == p.variant)
-        value = float(study.variant_params.get(p.variant, {}).get(p.fields[0], v.params[p.fields[0]]))
-    elif p.kind == "policy":
-        value = float(getattr(policy_params(study.policy, **study.policy_params), p.fields[0]))
-    else:
-        value = float(study.operator_scale.get(p.fields[0], 1.0))
-    return min(max(value, p.low), p.high)
-
-
-def values_to_study(study: Study, params, values) -> Study:
-    """``study`` with each free parameter set to its value."""
-    variant_params = {k: dict(v) for k, v in study.variant_params.items()}
-    policy, scale = dict(study.policy_params), dict(study.operator_scale)
-    for p, x in zip(params, values, strict=True):
-        x = float(x)
-        if p.kind == "variant":
-            variant_params.setdefault(p.variant, {})[p.fields[0]] = x
-        elif p.kind == "policy":
-            policy[p.fields[0]] = x
-        else:
-            scale.update({f: x for f in p.fields})
-    return study.replace(variant_params=variant_params, policy_params=policy, operator_scale=scale)
 
 
 # ---------------------------------------------------------------- blocks, statistics, loss
@@ -448,7 +289,7 @@ def target_statistic(target: Target, rows: list[dict]) -> dict:
     from saps_mjx.statistics.intervals import bootstrap_ci, wilson_interval
 
     chosen = [r for r in rows if r["method"] == target.method and r["variant"] in target.variants]
-    x = np.array([float(r[STATISTICS[target.statistic]]) for r in chosen])
+    x = np.array([float(r[METRIC_COLUMNS[target.statistic]]) for r in chosen])
     n = x.size
     mean = float(x.mean()) if n else math.nan
     if target.statistic == "success_rate":
@@ -493,7 +334,7 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
     blocks = blocks_of(list(config.parameters), list(config.targets))
     every_variant = tuple(dict.fromkeys(v for b in blocks for v in b.variants))
     labels = {m.display: m for m in study.methods}
-    setup = set_up(study.scene, policy=study.policy, operator=study.operator, backend=config.backend,
+    setup = set_up(study.scene, policy=study.policy, operator=study.operator, backend=config.settings.backend,
                    variants=every_variant, time_limit_scale=study.time_limit_scale)
 
     def block_study(block: Block, values) -> Study:
@@ -509,7 +350,7 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
             # maxstd far above the unit box: pycma 4.5 fails clipping a 1-D step to a tighter one
             "maxstd": 10.0, "verbose": -9}))
     per_generation = sum(config.population_size * len(b.variants) * len(b.methods) for b in blocks) * study.episodes
-    roller = CandidateRoller(setup, study, per_generation, config.batch_size, log)
+    roller = CandidateRoller(setup, study, per_generation, config.settings, log)
     best = [{"loss": math.inf} for _ in blocks]
     curve, episodes = [], 0
     for g in range(config.generations):
@@ -534,7 +375,7 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
     fitted = {p.name: v for b, bb in zip(blocks, best) for p, v in zip(b.params, bb["values"])}
     by_target = {t: s for b, bb in zip(blocks, best) for t, s in zip(b.targets, bb["stats"])}
     final = values_to_study(study, list(config.parameters), [fitted[p.name] for p in config.parameters])
-    from saps_mjx.bench import machine, versions
+    from saps_mjx.run_metadata import machine, versions
     return {
         "format": FORMAT, "study": study.name, "scene": study.scene, "policy": study.policy,
         "operator": study.operator, "population": study.population, "config": config.source,
@@ -575,7 +416,9 @@ def read_calibration(path) -> dict:
     if not isinstance(values, dict) or not all(isinstance(values.get(k), dict) for k in
                                                    ("variant_params", "policy_params", "operator_scale")):
         raise ValueError(f"--calibration {path}: values must hold variant_params, policy_params, operator_scale")
-    record["path"] = str(path)
+    from saps_mjx.files import file_sha256, portable_path
+
+    record["path"], record["sha256"] = portable_path(path), file_sha256(path)
     return record
 
 
@@ -606,7 +449,7 @@ def calibration_label(record: dict) -> str:
 def fit_markdown(record: dict) -> str:
     from saps_mjx.reports.tables import md_table
 
-    pct = lambda t, x: f"{100 * x:.1f}%" if t["statistic"] in RATE_STATISTICS else f"{x:.2f} s"
+    pct = lambda t, x: f"{100 * x:.1f}%" if t["statistic"] in RATE_METRICS else f"{x:.2f} s"
     rows = [[t["label"], t["role"], f"{pct(t, t['target'])} (se {pct(t, t['target_se'])})",
              f"{pct(t, t['fitted'])} [{pct(t, t['fitted_ci'][0])}, {pct(t, t['fitted_ci'][1])}], n = {t['fitted_n']}",
              t["source"]] for t in record["targets"]]
@@ -663,12 +506,12 @@ def write(out: pathlib.Path, record: dict) -> dict[str, pathlib.Path]:
     paths = {"file": out / "calibration.json", "report": out / "calibration.md", "plot": out / "calibration_loss.png"}
     atomic_write_bytes(paths["plot"], loss_plot(record))
     atomic_write_bytes(paths["report"], fit_markdown(record).encode())
-    write_json(paths["file"], {k: v for k, v in record.items() if k != "path"})
+    write_json(paths["file"], {k: v for k, v in record.items() if k not in ("path", "sha256")})
     return paths
 
 
 def summary_lines(record: dict) -> list[str]:
-    pct = lambda t, x: f"{100 * x:.1f}%" if t["statistic"] in RATE_STATISTICS else f"{x:.2f} s"
+    pct = lambda t, x: f"{100 * x:.1f}%" if t["statistic"] in RATE_METRICS else f"{x:.2f} s"
     lines = [f"{p['name']}: {p['start']:.4g} -> {p['fitted']:.4g}" for p in record["parameters"]]
     lines += [f"{t['label']}: target {pct(t, t['target'])}, fitted {pct(t, t['fitted'])}" for t in record["targets"]]
     return lines

@@ -12,26 +12,26 @@ from __future__ import annotations
 
 from typing import Callable
 
+from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import Study
 
 
-def compiled_size(backend, per_round: int, batch_size: int | None) -> int:
-    """Episodes per call for ``per_round`` episodes: equal calls, so little of the last one is padding,
-    and the same number on every device."""
-    batch = int(batch_size or backend.default_batch_size())
-    calls = -(-per_round // batch)
-    compiled = -(-per_round // calls)
+def compiled_size(backend, per_round: int, settings: RunSettings) -> int:
+    """Episodes per call for ``per_round`` episodes: at most the per-device batch on every device, in
+    equal calls (so little of the last one is padding), the same number on every device."""
     devices = backend.n_devices
+    calls = -(-per_round // settings.episodes_per_call(backend.default_batch_size(), devices))
+    compiled = -(-per_round // calls)
     return -(-compiled // devices) * devices
 
 
 class CandidateRoller:
     """Rolls lists of candidate studies of ``study``'s shape; compiles on the first list."""
 
-    def __init__(self, setup, study: Study, per_round: int, batch_size: int | None = None,
+    def __init__(self, setup, study: Study, per_round: int, settings: RunSettings = RunSettings(),
                  log: Callable[[str], None] = lambda _: None):
         self.setup, self.study, self.log = setup, study, log
-        self.compiled = compiled_size(setup.backend, per_round, batch_size)
+        self.compiled = compiled_size(setup.backend, per_round, settings)
         self.grid = None
 
     def rows(self, candidates: list[Study]) -> list[list[dict]]:

@@ -24,9 +24,9 @@ import math
 
 import numpy as np
 
+from saps_mjx.results import METRIC_COLUMNS, RATE_METRICS
+
 ALPHA = 0.05  # one-sided significance level of every claim's test (a choice, the usual one)
-METRIC_COLUMNS = {"success_rate": "success", "completion_time_s": "completion_time_s",
-                  "intervention_rate": "intervention_rate"}
 KINDS = ("greater", "less", "similar", "falls_with_distance")
 
 
@@ -177,12 +177,11 @@ def claims_markdown(results: list[dict]) -> str:
 def calibration_check(record: dict, rows: list[dict]) -> list[dict]:
     """Each calibration target measured again in the prediction run (an unseen seed): whether the fit
     carries over, the way a user re-measures a pilot."""
-    from saps_mjx.calibration import RATE_STATISTICS, STATISTICS
     from saps_mjx.statistics.intervals import bootstrap_ci, wilson_interval
 
     out = []
     for t in record["targets"]:
-        x = np.array([float(r[STATISTICS[t["statistic"]]]) for r in rows
+        x = np.array([float(r[METRIC_COLUMNS[t["statistic"]]]) for r in rows
                       if r["method"] == t["method"] and r["variant"] in t["variants"]])
         if x.size == 0:
             continue
@@ -191,7 +190,7 @@ def calibration_check(record: dict, rows: list[dict]) -> list[dict]:
         out.append({"target": t["label"], "statistic": t["statistic"], "target_value": t["target"],
                     "predicted": float(x.mean()), "ci": (lo, hi), "n": int(x.size),
                     "z": (float(x.mean()) - t["target"]) / se if se > 0 else math.nan,
-                    "rate": t["statistic"] in RATE_STATISTICS})
+                    "rate": t["statistic"] in RATE_METRICS})
     return out
 
 

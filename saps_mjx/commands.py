@@ -48,7 +48,7 @@ def progress_bar(out, quiet: bool):
 def manifest(study, argv, **extra) -> dict:
     """What a results folder records of how it was made: config, versions, machine, command, and the
     provenance of its inputs (what was set or calibrated from where, and which numbers are predictions)."""
-    from saps_mjx.bench import machine, versions
+    from saps_mjx.run_metadata import machine, versions
     from saps_mjx.reports.provenance import provenance_record
 
     here = machine()
@@ -226,13 +226,15 @@ def cmd_list(args, argv) -> int:
 
 def cmd_bench(args, argv) -> int:
     from saps_mjx import bench
+    from saps_mjx.experiments import get_study
     from saps_mjx.backends import BACKENDS, resolve_backend_name
+    from saps_mjx.run_metadata import machine, versions
     from saps_mjx.backends.base import HOST_BACKENDS
     from saps_mjx.scenes import SCENES, get_scene
 
     if args.episodes is not None and args.study is None:
         raise CLIError("--episodes: only with --study")
-    study = bench.study_for_bench(args.study, args.episodes) if args.study is not None else None
+    study = bench.study_for_bench(get_study(args.study), args.episodes) if args.study is not None else None
     # "all": the MuJoCo scenes (a host scene, e.g. real LIBERO, has no model for mujoco or mjx)
     scenes = [n for n in SCENES if not hasattr(get_scene(n), "host_adapter")] if args.scene == "all" \
         else csv_list(args.scene)
@@ -247,15 +249,15 @@ def cmd_bench(args, argv) -> int:
     backends = [b for b in BACKENDS if b not in HOST_BACKENDS] if args.backend == "all" \
         else [resolve_backend_name(args.backend)]
     c = console()
-    c.print(bench.versions())
-    c.print(bench.machine())
+    c.print(versions())
+    c.print(machine())
     if study is not None:  # a whole study: one row per backend x batch
         rows = bench.study_rows(backends, study, args.batch_sizes or [None], args.steps, log=c.print)
         c.print(bench.format_study_rows(rows))
         if out is not None:
             from saps_mjx.files import write_csv, write_json
             write_csv(out / "study_bench.csv", rows)
-            write_json(out / "study_bench.json", {"rows": rows, "versions": bench.versions(), "machine": bench.machine()})
+            write_json(out / "study_bench.json", {"rows": rows, "versions": versions(), "machine": machine()})
         return 0
     rows = []
     for be, scene in [(be, scene) for be in backends for scene in scenes]:
@@ -276,7 +278,7 @@ def cmd_bench(args, argv) -> int:
         from saps_mjx.files import atomic_write_bytes, write_csv, write_json
         write_csv(out / "bench.csv", rows)
         atomic_write_bytes(out / "bench.png", bench.plot_throughput(rows))
-        write_json(out / "bench.json", {"rows": rows, "versions": bench.versions(), "machine": bench.machine()})
+        write_json(out / "bench.json", {"rows": rows, "versions": versions(), "machine": machine()})
     return 0
 
 
@@ -358,7 +360,7 @@ def cmd_sweep(args, argv) -> int:
 
 def cmd_screen(args, argv) -> int:
     from saps_mjx import screen
-    from saps_mjx.run import read_episodes
+    from saps_mjx.results import read_episodes
     from saps_mjx.files import check_writable_dir
 
     config, study, budget = sweep_config(args)
@@ -405,7 +407,7 @@ def print_recommendation(out, rec: dict) -> None:
 
 def cmd_report(args, argv) -> int:
     from saps_mjx import sweep
-    from saps_mjx.run import read_episodes
+    from saps_mjx.results import read_episodes
     from saps_mjx.files import check_writable_dir
 
     root = pathlib.Path(args.results)
@@ -482,9 +484,10 @@ def cmd_train_policy(args, argv) -> int:
 
 def cmd_calibrate(args, argv) -> int:
     from saps_mjx import calibration
+    from saps_mjx.experiments import get_study
     from saps_mjx.files import check_writable_dir
 
-    config = calibration.load_config(args.config, episodes=args.episodes, generations=args.generations,
+    config = calibration.load_config(args.config, get_study, episodes=args.episodes, generations=args.generations,
                                      population_size=args.population_size, backend=args.backend,
                                      batch_size=args.batch_size)
     out = check_writable_dir(args.out or os.path.join("results", "calibrations", config.study.name))
@@ -502,9 +505,10 @@ def cmd_calibrate(args, argv) -> int:
 
 def cmd_sensitivity(args, argv) -> int:
     from saps_mjx import sensitivity
+    from saps_mjx.experiments import get_study
     from saps_mjx.files import check_writable_dir
 
-    config = sensitivity.load_config(args.config, episodes=args.episodes, samples=args.samples, backend=args.backend,
+    config = sensitivity.load_config(args.config, get_study, episodes=args.episodes, samples=args.samples, backend=args.backend,
                                      batch_size=args.batch_size)
     out = check_writable_dir(args.out or os.path.join("results", "sensitivity", config.study.name))
     err = console(stderr=True)
@@ -536,7 +540,7 @@ def cmd_validate(args, argv) -> int:
 
     if args.study not in CLAIMS:
         raise CLIError(f"STUDY: no claims are listed for {args.study!r}; choose from {', '.join(CLAIMS)}")
-    config = calibration.load_config(CALIBRATIONS / f"{args.study}.toml", episodes=args.calibration_episodes,
+    config = calibration.load_config(CALIBRATIONS / f"{args.study}.toml", get_study, episodes=args.calibration_episodes,
                                      generations=args.generations, backend=args.backend, batch_size=args.batch_size)
     if args.seed == config.study.seed:
         raise CLIError(f"--seed: the prediction seed must differ from the calibration's ({config.study.seed})")
@@ -567,7 +571,8 @@ def cmd_validate(args, argv) -> int:
     atomic_write_bytes(out / "validation.md", claims_check.validation_markdown(
         study, record, results, check, info).encode())
     write_json(out / "manifest.json", {**run_record, "claims": results, "calibration_check": check,
-                                       "calibration_file": record.get("path", "")})
+                                       "calibration_file": record.get("path", ""),
+                                       "calibration_sha256": record.get("sha256", "")})
     console().print(claims_check.claims_console(results))
     print(f"validation of {args.study}: {out / 'validation.md'}")
     return 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
 import json
 import os
@@ -207,3 +208,20 @@ __all__ = [
     "parse_cell",
     "check_writable_dir",
 ]
+
+
+PROJECT_ROOT = pathlib.Path(__file__).resolve().parents[1]  # the checkout, in an editable install
+
+
+def portable_path(path: PathLike) -> str:
+    """How a results file names an input file: relative to the project (or else to the current
+    folder) when it is inside it, else by its name alone, so that no file records a machine's folders."""
+    resolved = pathlib.Path(path).resolve()
+    for root in (PROJECT_ROOT, pathlib.Path.cwd().resolve()):
+        if resolved.is_relative_to(root):
+            return resolved.relative_to(root).as_posix()
+    return resolved.name
+
+
+def file_sha256(path: PathLike) -> str:
+    return hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()

@@ -24,8 +24,9 @@ import dataclasses
 import functools
 import math
 import pathlib
-import tomllib
 from typing import Any
+
+from saps_mjx.config_files import read_data_file
 
 DATA = pathlib.Path(__file__).resolve().parent / "data"
 STANDIN_FILE = DATA / "scripted_standin.toml"
@@ -117,20 +118,10 @@ class _Checker:
         return value
 
 
-def _read(path: pathlib.Path) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read ({e.strerror})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path.name}: not valid TOML ({e})") from None
-
-
 # ---- the scripted stand-in's constants ---------------------------------------------------------
 @functools.lru_cache(maxsize=None)
 def _standin(path: pathlib.Path) -> tuple[dict, tuple[Provenance, ...]]:
-    data, check = _read(path), _Checker(path)
+    data, check = read_data_file(path), _Checker(path)
     params = check.table("parameters", data.pop("parameters", None))
     for name, spec in params.items():
         check.keys(f"parameters.{name}", check.table(f"parameters.{name}", spec), {"what", "low", "high"},
@@ -189,7 +180,7 @@ def _check_block(check: _Checker, where: str, block: dict, roles: dict) -> None:
 
 @functools.lru_cache(maxsize=None)
 def _paper(path: pathlib.Path) -> dict:
-    data, check = _read(path), _Checker(path)
+    data, check = read_data_file(path), _Checker(path)
     roles = check.table("roles", data.get("roles"))
     for method, role in roles.items():
         check.choice(f"roles.{method}", role, tuple(ROLES))
@@ -244,16 +235,10 @@ def paper_setup(name: str, path: str | pathlib.Path | None = None):
 
 
 # ---- the policy stand-in's assumptions ---------------------------------------------------------
-def policy_assumptions(policy: str, policy_params: dict | None = None) -> list[Provenance]:
-    """``policy.NAME.FIELD`` for every parameter of the named policy that declares its source
-    (``saps_mjx.policies.base.param``), at the value a run with ``policy_params`` uses; a value the
-    study set says so. An unregistered policy (e.g. a user's, not imported) has none."""
-    from saps_mjx.policies import POLICIES, policy_params as resolve  # policies import scenes, which import this
-
-    if policy not in POLICIES:
-        return []
-    given = dict(policy_params or {})
-    params = resolve(policy, **given)
+def policy_assumptions(policy: str, params, given: dict, fixed) -> list[Provenance]:
+    """``policy.NAME.FIELD`` for every field of the policy's parameters ``params`` that declares its
+    source (``saps_mjx.policies.base.param``), noting the ones the study set (``given``), then the
+    policy's ``fixed`` assumptions as ``(field, value, what, source)``."""
     out = []
     for field in dataclasses.fields(params):
         meta = field.metadata
@@ -267,20 +252,19 @@ def policy_assumptions(policy: str, policy_params: dict | None = None) -> list[P
             f"set by the study's policy_params (default {field.default:g}: {meta['source']})"
         out.append(Provenance(f"policy.{policy}.{field.name}", value, meta["kind"], source, meta["what"]))
     out += [Provenance(f"policy.{policy}.{field}", value, "choice", source, what)
-            for field, value, what, source in POLICIES.get(policy).fixed_assumptions()]
+            for field, value, what, source in fixed]
     return out
 
 
 # ---- provenance --------------------------------------------------------------------------------
-def provenance(scene: str | None = None, *, policy: str | None = None, policy_params: dict | None = None,
+def provenance(scene: str | None = None, *, assumptions: tuple[Provenance, ...] | list[Provenance] = (),
                standin_path: str | pathlib.Path | None = None,
                paper_path: str | pathlib.Path | None = None) -> list[Provenance]:
     """The paper's setup values a run copies (kind ``paper-setup``), the stand-in's constants
-    (``calibrated-policy-only`` or ``choice``); ``scene`` given: only those that apply to it), and with
-    ``policy`` its declared assumptions at the values ``policy_params`` give (:func:`policy_assumptions`)."""
+    (``calibrated-policy-only`` or ``choice``); ``scene`` given: only those that apply to it), then the
+    policy's declared ``assumptions`` (from :func:`saps_mjx.policies.declared_assumptions`)."""
     setup = _paper(pathlib.Path(paper_path or PAPER_FILE))["setup"]
     out = [Provenance(f"setup.{name}", copy.deepcopy(e["value"]), "paper-setup", e["source"], e["what"])
            for name, e in setup.items() if scene is None or scene in e.get("scenes", [scene])]
     standin = _standin(pathlib.Path(standin_path or STANDIN_FILE))[1]
-    assumptions = policy_assumptions(policy, policy_params) if policy else []
-    return out + [e for e in standin if scene is None or e.name.split(".")[0] == scene] + assumptions
+    return out + [e for e in standin if scene is None or e.name.split(".")[0] == scene] + list(assumptions)

@@ -19,36 +19,13 @@ import numpy as np
 
 from saps_mjx.backends import xla_cache
 from saps_mjx.grid import build_cells, chunk_specs
+from saps_mjx.results import FLAG_FIELDS, RESULT_FIELDS
 from saps_mjx.setup import set_up_study
 from saps_mjx.study import Study
 
-RESULT_FIELDS = ("success", "diverged", "stages_done", "n_stages", "completion_time_s", "intervention_rate",
-                 "ee_path_m", "mean_alpha", "steps")
-ROW_KEYS = ("scene", "variant", "method", "episode")  # what names an episode in a results file
 # A choice: with shared physics, blocks are cut from windows of up to this many blocks of ranges (a
 # variant's cells x episodes when smaller), reordered so that the cells of one episode run together.
 WINDOW_BLOCKS = 16
-
-
-def read_episodes(path) -> list[dict]:
-    """The rows of an ``episodes.csv``, checked: every column a report needs, flags 0/1 and numbers
-    where numbers belong; a damaged file is a one-line ValueError naming the line and the column."""
-    from saps_mjx.files import read_csv
-
-    rows = read_csv(path)
-    if not rows:
-        raise ValueError(f"{path}: no episodes")
-    missing = [c for c in (*ROW_KEYS, *RESULT_FIELDS) if c not in rows[0]]
-    if missing:
-        raise ValueError(f"{path}: not an episodes file (no column {', '.join(missing)})")
-    for line, row in enumerate(rows, start=2):
-        for field in RESULT_FIELDS:
-            ok = row[field] in (0, 1) if field in ("success", "diverged") else isinstance(row[field], (int, float))
-            if not ok:
-                raise ValueError(f"{path}: line {line}: {field} is {row[field]!r}, not a "
-                                 f"{'0/1 flag' if field in ('success', 'diverged') else 'number'}")
-        row["success"], row["diverged"] = bool(row["success"]), bool(row["diverged"])
-    return rows
 
 
 class GridRoller:
@@ -102,7 +79,7 @@ class GridRoller:
         row["operator_type"] = self.type_names[op_type] if self.type_names else study.operator
         for f in RESULT_FIELDS:
             v = np.asarray(results[f][j]).item()
-            row[f] = bool(v) if f in ("success", "diverged") else v
+            row[f] = bool(v) if f in FLAG_FIELDS else v
         return row
 
     def rows(self, start: int = 0, n: int | None = None) -> list[dict]:

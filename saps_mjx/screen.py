@@ -35,6 +35,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.study import Study
 
 SCREEN_FIELDS = {"rounds", "confidence"}
@@ -120,9 +121,8 @@ def current_best(rows: list[dict], alive: list[str], budget: float) -> str | Non
     from saps_mjx.statistics.rows import group_rows
 
     by_arm = group_rows([r for r in rows if r["method"] in alive], lambda r: r["method"])
-    means = [{"arm": arm, **{f: float(np.mean([float(r[c]) for r in group])) for f, c in
-                             (("success_rate", "success"), ("intervention_rate", "intervention_rate"),
-                              ("completion_time_s", "completion_time_s"))}} for arm, group in by_arm.items()]
+    means = [{"arm": arm, **{f: float(np.mean([float(r[c]) for r in group])) for f, c in METRIC_COLUMNS.items()}}
+             for arm, group in by_arm.items()]
     within = [m for m in means if m["intervention_rate"] <= budget]
     return min(within, key=rank_key)["arm"] if within else None
 

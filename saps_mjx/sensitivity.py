@@ -46,12 +46,12 @@ from typing import Callable
 
 import numpy as np
 
-from saps_mjx.calibration import (FreeParameter, _check_keys, _is_number, _parameters, _positive_int, read_toml,
-                                  run_settings, start_value, values_to_study)
+from saps_mjx.config_files import check_keys, is_number, positive_int, read_toml
+from saps_mjx.fit_parameters import FreeParameter, parameters, start_value, values_to_study
+from saps_mjx.run_settings import RunSettings
+from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.study import Study
 
-OUTPUTS = {"success_rate": "success", "intervention_rate": "intervention_rate",
-           "completion_time_s": "completion_time_s"}  # output -> result column (its mean)
 DESIGNS = ("morris", "sobol")
 TOP_FIELDS = {"description", "study", "methods", "variants", "episodes", "seed", "budget", "outputs", "design",
               "samples", "levels", "stability_samples", "resamples", "confidence", "batch_size", "backend",
@@ -91,8 +91,7 @@ class SensitivityConfig:
     resamples: int = 1000
     confidence: float = 0.95
     budget: float = 0.3
-    batch_size: int | None = None
-    backend: str = "auto"
+    settings: RunSettings = RunSettings()
     source: str = ""
     sha256: str = ""
 
@@ -136,9 +135,9 @@ def _factors(where: str, entry: dict, study: Study, scene) -> list[Factor]:
     from saps_mjx.arbitration import PARAMS
     from saps_mjx.policies import POLICIES
 
-    _check_keys(where, entry, FACTOR_FIELDS)
+    check_keys(where, entry, FACTOR_FIELDS)
     name, low, high = entry.get("name"), entry.get("low"), entry.get("high")
-    if not _is_number(low) or not _is_number(high) or not low < high:
+    if not is_number(low) or not is_number(high) or not low < high:
         raise ValueError(f"{where}.low/high: must be numbers with low < high, got {low!r}, {high!r}")
     if isinstance(name, str) and name in PARAMS:
         return [_method_factor(where, entry, study)]
@@ -152,7 +151,7 @@ def _factors(where: str, entry: dict, study: Study, scene) -> list[Factor]:
     if not (isinstance(name, str) and (name.startswith(("policy.", "variant.")) or name == "operator_scale")):
         raise ValueError(f"{where}.name: must be a method parameter ({', '.join(PARAMS)}), policy.FIELD, "
                          f"operator.FIELD, operator_scale or variant.FIELD, got {name!r}")
-    return [Factor(p.name, p.kind, p.low, p.high, free=p) for p in _parameters(where, entry, scene, study)]
+    return [Factor(p.name, p.kind, p.low, p.high, free=p) for p in parameters(where, entry, scene, study)]
 
 
 def _choose(field: str, names, known: dict):
@@ -166,24 +165,23 @@ def _choose(field: str, names, known: dict):
     return [known[n] for n in names]
 
 
-def parse_config(config: dict, source: str = "", sha256: str = "") -> SensitivityConfig:
+def parse_config(config: dict, studies: Callable[[str], Study], source: str = "", sha256: str = "") -> SensitivityConfig:
     """A sensitivity config (a TOML table), validated before any work: one-line errors name the field."""
-    from saps_mjx.experiments import get_study
     from SALib.util import avail_approaches  # noqa: F401 (SALib must be there before anything runs)
     from saps_mjx.statistics.recommendation import check_budget
     from saps_mjx.scenes import get_scene
 
-    _check_keys("", config, TOP_FIELDS)
+    check_keys("", config, TOP_FIELDS)
     if "study" not in config:
         raise ValueError("study: required field is missing (a registered study: see `saps-mjx list`)")
-    study = get_study(config["study"])
+    study = studies(config["study"])
     scene = get_scene(study.scene)
     methods = _choose("methods", config.get("methods"), {m.display: m for m in study.methods})
     variants = _choose("variants", config.get("variants"), {v.name: v.name for v in scene.variants})
     seed = config.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**31:
         raise ValueError(f"seed: must be an integer in [0, 2^31), got {seed!r}")
-    study = study.replace(episodes=_positive_int("episodes", config.get("episodes", 6)), seed=seed,
+    study = study.replace(episodes=positive_int("episodes", config.get("episodes", 6)), seed=seed,
                           methods=tuple(methods or study.methods),
                           variants=tuple(variants) if variants else study.variants).validated()
     factors_in = config.get("factors")
@@ -193,18 +191,18 @@ def parse_config(config: dict, source: str = "", sha256: str = "") -> Sensitivit
     names = [f.name for f in factors]
     if len(set(names)) != len(names):
         raise ValueError(f"factors: each factor at most once, got {', '.join(names)}")
-    outputs = config.get("outputs", list(OUTPUTS))
-    if not isinstance(outputs, list) or not outputs or any(o not in OUTPUTS for o in outputs):
-        raise ValueError(f"outputs: must be a non-empty list of {', '.join(OUTPUTS)}, got {outputs!r}")
+    outputs = config.get("outputs", list(METRIC_COLUMNS))
+    if not isinstance(outputs, list) or not outputs or any(o not in METRIC_COLUMNS for o in outputs):
+        raise ValueError(f"outputs: must be a non-empty list of {', '.join(METRIC_COLUMNS)}, got {outputs!r}")
     design = config.get("design", "morris")
     if design not in DESIGNS:
         raise ValueError(f"design: must be one of {', '.join(DESIGNS)}, got {design!r}")
-    samples = _positive_int("samples", config.get("samples", 4), 10_000)
+    samples = positive_int("samples", config.get("samples", 4), 10_000)
     if design == "sobol" and samples & (samples - 1):
         raise ValueError(f"samples: Saltelli's scheme needs a power of 2, got {samples}")
     if design == "morris" and samples < 2:
         raise ValueError("samples: Morris needs at least 2 trajectories (mu* needs a spread)")
-    levels = _positive_int("levels", config.get("levels", 4), 100)
+    levels = positive_int("levels", config.get("levels", 4), 100)
     if levels < 2 or levels % 2:
         raise ValueError(f"levels: Morris needs an even number of levels >= 2, got {levels}")
     stability = config.get("stability_samples", 8)
@@ -214,20 +212,21 @@ def parse_config(config: dict, source: str = "", sha256: str = "") -> Sensitivit
         raise ValueError("stability_samples: the stability of the recommendation needs a nuisance factor "
                          "(or set stability_samples = 0)")
     confidence = config.get("confidence", 0.95)
-    if not _is_number(confidence) or not 0.5 <= confidence < 1:
+    if not is_number(confidence) or not 0.5 <= confidence < 1:
         raise ValueError(f"confidence: must be a number in [0.5, 1), got {confidence!r}")
     budget = config.get("budget", 0.3)
     check_budget(budget)
-    batch, backend = run_settings(config)
     return SensitivityConfig(study, tuple(factors), tuple(outputs), design, samples, levels, stability,
-                             _positive_int("resamples", config.get("resamples", 1000), 100_000), float(confidence),
-                             float(budget), batch, backend, source, sha256)
+                             positive_int("resamples", config.get("resamples", 1000), 100_000), float(confidence),
+                             float(budget), RunSettings.from_config(config), source, sha256)
 
 
-def load_config(path, **overrides) -> SensitivityConfig:
+def load_config(path, studies: Callable[[str], Study], **overrides) -> SensitivityConfig:
     """Read a sensitivity TOML; ``overrides`` replace its top-level fields (e.g. from the command line)."""
+    from saps_mjx.files import portable_path
+
     config, sha256 = read_toml(path, "sensitivity", overrides)
-    return parse_config(config, str(path), sha256)
+    return parse_config(config, studies, portable_path(path), sha256)
 
 
 # ---------------------------------------------------------------- the design
@@ -305,13 +304,13 @@ def point_study(study: Study, factors, x) -> Study:
 
 def output_means(rows: list[dict], methods: list[str], outputs) -> dict[str, dict[str, float]]:
     """Per method label and output: the mean over its episodes."""
-    return {m: {o: float(np.mean([float(r[OUTPUTS[o]]) for r in rows if r["method"] == m])) for o in outputs}
+    return {m: {o: float(np.mean([float(r[METRIC_COLUMNS[o]]) for r in rows if r["method"] == m])) for o in outputs}
             for m in methods}
 
 
 def episode_values(rows: list[dict], method: str, output: str) -> np.ndarray:
     """A method's per-episode values in grid order (the same order at every point: paired)."""
-    return np.array([float(r[OUTPUTS[output]]) for r in rows if r["method"] == method])
+    return np.array([float(r[METRIC_COLUMNS[output]]) for r in rows if r["method"] == method])
 
 
 def morris_noise_floor(config: SensitivityConfig, X: np.ndarray, point_rows: list[list[dict]], method: str,
@@ -397,7 +396,7 @@ def stability(config: SensitivityConfig, nominal_rows: list[dict], X: np.ndarray
 
 def sensitivity(config: SensitivityConfig, log: Callable[[str], None] = lambda _: None) -> dict:
     """Run the design's points, the nominal point and the stability points as one batch; the record."""
-    from saps_mjx.bench import machine, versions
+    from saps_mjx.run_metadata import machine, versions
     from saps_mjx.candidates import CandidateRoller
     from saps_mjx.setup import set_up_study
     from saps_mjx.scenes import get_scene
@@ -413,8 +412,8 @@ def sensitivity(config: SensitivityConfig, log: Callable[[str], None] = lambda _
     cells = len(study.methods) * len(get_scene(study.scene).select_variants(study.variants))
     total = len(candidates) * cells * study.episodes
     log(f"{len(X)} {config.design} points + 1 nominal + {len(S)} stability points: {total} episodes in one batch")
-    setup = set_up_study(study, config.backend)
-    roller = CandidateRoller(setup, study, total, config.batch_size, log)
+    setup = set_up_study(study, config.settings.backend)
+    roller = CandidateRoller(setup, study, total, config.settings, log)
     point_rows = roller.rows(candidates)
     setup.close()
     wall = time.perf_counter() - t0

@@ -47,12 +47,12 @@ import math
 import os
 import pathlib
 import re
-import tomllib
 from typing import Any
 
 import numpy as np
 
 from saps_mjx.arbitration import METHODS
+from saps_mjx.config_files import check_keys, read_toml
 from saps_mjx.study import MethodSpec, Study
 
 SWEEP_JSON = "sweep.json"
@@ -90,12 +90,6 @@ def values(field: str, spec) -> list:
     return [spec]
 
 
-def _check_keys(where: str, table: dict, allowed: set) -> None:
-    for k in table:
-        if k not in allowed:
-            raise ValueError(f"{where}{k}: unknown field; allowed: {', '.join(sorted(allowed))}")
-
-
 def _label(name: str, params: dict) -> str:
     return "_".join([name] + [f"{k}{v:.3g}" if isinstance(v, (int, float)) else f"{k}{v}" for k, v in params.items()])
 
@@ -104,7 +98,7 @@ def expand(config: dict) -> Study:
     """The study a sweep config describes (validated; one-line errors name the field)."""
     if not isinstance(config, dict):
         raise ValueError("sweep config: must be a table of fields")
-    _check_keys("", config, TOP_FIELDS)
+    check_keys("", config, TOP_FIELDS)
     for required in ("name", "scene", "methods"):
         if required not in config:
             raise ValueError(f"{required}: required field is missing")
@@ -124,7 +118,7 @@ def expand(config: dict) -> Study:
         if not isinstance(m["name"], str) or m["name"] not in METHODS:
             raise ValueError(f"methods[{i}].name: {METHODS.unknown(m['name'])}")
         params = METHODS.get(m["name"]).params
-        _check_keys(f"methods[{i}].", m, METHOD_FIELDS | set(params))
+        check_keys(f"methods[{i}]", m, METHOD_FIELDS | set(params))
         for field in ("label", "interface"):
             if not isinstance(m.get(field, ""), str):
                 raise ValueError(f"methods[{i}].{field}: must be a string, got {m[field]!r}")
@@ -154,13 +148,7 @@ def expand(config: dict) -> Study:
 
 def load(path) -> tuple[dict, Study]:
     """Read and expand a TOML sweep config."""
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise ValueError(f"sweep config {path}: no such file")
-    try:
-        config = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"sweep config {path}: not valid TOML ({exc})") from None
+    config, _ = read_toml(path, "sweep")
     return config, expand(config)
 
 
@@ -172,7 +160,7 @@ CHUNK_NAME = re.compile(r"chunk_(\d{6,})\.json")
 
 
 def result_versions() -> dict[str, str]:
-    from saps_mjx.bench import versions
+    from saps_mjx.run_metadata import versions
 
     every = versions()
     return {pkg: every[pkg] for pkg in RESULT_VERSIONS}

@@ -10,6 +10,7 @@ import pytest
 
 from saps_mjx import calibration as C
 from saps_mjx.cli import main
+from saps_mjx.experiments import get_study
 from saps_mjx.run import run_study
 from saps_mjx.study import MethodSpec, Study
 
@@ -20,7 +21,7 @@ PICK = {"study": "libero-distance-human", "episodes": 2,
 
 def refused(config: dict) -> str:
     with pytest.raises(ValueError) as err:
-        C.parse_config(config)
+        C.parse_config(config, get_study)
     assert "\n" not in str(err.value)
     return str(err.value)
 
@@ -46,7 +47,7 @@ def test_shared_autonomy_targets_are_refused_unless_allowed():
     assert "targets[0].method" in message and "predict" in message
     assert "outcome" in refused({**PICK, "targets": [{"paper": "libero_distance.success_far", "method": "cosine",
                                                       "min_distance_m": 0.15}]})
-    config = C.parse_config({**with_target(method="cosine"), "allow_outcome_targets": True})
+    config = C.parse_config({**with_target(method="cosine"), "allow_outcome_targets": True}, get_study)
     assert config.targets[0].role == "outcome"
 
 
@@ -65,7 +66,7 @@ def test_bad_parameters_are_refused():
 
 
 def test_paper_targets_expand_per_task_with_their_n():
-    config = C.load_config("experiments/calibrations/libero-pro-human.toml")
+    config = C.load_config("experiments/calibrations/libero-pro-human.toml", get_study)
     policy = [t for t in config.targets if t.method == "policy"]
     assert len(policy) == 10 and {t.n for t in policy} == {25}
     soup = next(t for t in policy if t.variants == ("task_soup_butter",))
@@ -74,7 +75,7 @@ def test_paper_targets_expand_per_task_with_their_n():
 
 
 def test_blocks_split_per_task_and_keep_the_operator_apart():
-    config = C.load_config("experiments/calibrations/libero-pro-human.toml")
+    config = C.load_config("experiments/calibrations/libero-pro-human.toml", get_study)
     blocks = C.blocks_of(list(config.parameters), list(config.targets))
     assert len(blocks) == 11  # ten per-task stand-in constants, and the operator factor
     operator = [b for b in blocks if b.params[0].kind == "operator_scale"]
@@ -131,7 +132,7 @@ def test_a_small_fit_moves_the_pull_toward_the_target_and_round_trips(tmp_path):
     """From a pull that makes far offsets easy (success far above 22.9%), two generations must find a
     larger pull and a lower loss; the file applies to the study and is refused for another scene."""
     config = C.parse_config({**PICK, "parameters": [{"name": "policy.pull_per_m", "low": 0.5, "high": 30.0}],
-                             "generations": 2, "population_size": 3, "episodes": 2})
+                             "generations": 2, "population_size": 3, "episodes": 2}, get_study)
     record = C.calibrate(config)
     fitted = record["parameters"][0]["fitted"]
     assert fitted > record["parameters"][0]["start"]

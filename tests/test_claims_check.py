@@ -6,6 +6,8 @@ import math
 import numpy as np
 import pytest
 
+from saps_mjx.experiments import get_study
+
 from saps_mjx.experiments.claims import CALIBRATIONS, CLAIMS, paper
 from saps_mjx.calibration import load_config
 from saps_mjx.claims_check import Claim, calibration_check, check_claim, claims_markdown, flat
@@ -82,7 +84,7 @@ def test_paper_numbers_come_from_the_data_file():
 
 @pytest.mark.parametrize("study", sorted(CLAIMS))
 def test_each_study_with_claims_has_a_calibration_on_inputs_only(study):
-    config = load_config(CALIBRATIONS / f"{study}.toml")
+    config = load_config(CALIBRATIONS / f"{study}.toml", get_study)
     assert config.study.name == study
     assert all(t.role.startswith("input-") for t in config.targets)
     for c in CLAIMS[study]():

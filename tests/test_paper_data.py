@@ -3,6 +3,7 @@ the .tex when it is reachable, against the tables' own means and sums always), t
 constants as the scenes use them, and the loader's one-line errors for a malformed file."""
 
 import math
+import os
 import pathlib
 import re
 import statistics
@@ -12,13 +13,15 @@ import pytest
 
 from saps_mjx.experiments.paper_methods import PAPER_METHODS
 from saps_mjx.operators.composable import ComposableParams
-from saps_mjx import provenance as pv
+from saps_mjx import paper_data as pv
 from saps_mjx.scenes import get_scene
 from saps_mjx.scenes.base import Scene
 
-TEX = pathlib.Path("/work/shared/paper/saps-paper.tex")
-needs_tex = pytest.mark.skipif(not TEX.exists(), reason=f"{TEX} is not here (a clean clone has no paper source): "
-                                                        "the internal-consistency tests still run")
+# The paper's LaTeX source is not shipped; point SAPS_MJX_PAPER_TEX at it to check the transcription.
+TEX_ENV = "SAPS_MJX_PAPER_TEX"
+TEX = pathlib.Path(os.environ.get(TEX_ENV, "saps-paper.tex"))
+needs_tex = pytest.mark.skipif(not TEX.is_file(), reason=f"set {TEX_ENV} to the paper's saps-paper.tex to check the "
+                                                         "transcribed numbers against it (the consistency tests run anyway)")
 
 
 # ---- the paper's numbers against the .tex -------------------------------------------------------

@@ -17,7 +17,8 @@ from hypothesis import strategies as st
 from saps_mjx import arbitration as arb
 from saps_mjx.policies import ScriptedPolicy, ScriptedPolicyParams, policy_params
 from saps_mjx.policies.base import chunk_agreement
-from saps_mjx.paper_data import paper_setup, policy_assumptions, provenance
+from saps_mjx.paper_data import paper_setup, provenance
+from saps_mjx.policies import declared_assumptions
 from saps_mjx.scenes import get_scene
 from tests.helpers import fake_obs, run, small_study
 from tests.test_arbitration import actions, active_pair, inactive_humans, unit
@@ -240,19 +241,19 @@ def test_the_controller_carries_alpha_and_the_policys_agreement():
 # ---------------------------------------------------------------- the stand-in's assumptions
 
 def test_every_scripted_assumption_says_what_it_is_and_its_source():
-    listed = {e.name.split(".")[-1]: e for e in policy_assumptions("scripted")}
+    listed = {e.name.split(".")[-1]: e for e in declared_assumptions("scripted")}
     assert set(listed) == {f for f in ScriptedPolicyParams.__dataclass_fields__}
     for name in ("near_sight_m", "rebind_m", "speed", "replan_spread_per_m"):
         e = listed[name]
         assert e.value == getattr(ScriptedPolicyParams(), name) and e.what and e.source and e.kind == "choice"
-    study_set = {e.name: e for e in provenance("pick", policy="scripted", policy_params={"speed": 0.1})}
+    study_set = {e.name: e for e in provenance("pick", assumptions=declared_assumptions("scripted", {"speed": 0.1}))}
     speed = study_set["policy.scripted.speed"]
     assert speed.value == 0.1 and speed.source.startswith("set by the study's policy_params (default 0.15")
     from saps_mjx.policies.learned import DEFAULT_SIGHT
-    learned = policy_assumptions("learned")
+    learned = declared_assumptions("learned")
     assert [e.name for e in learned] == ["policy.learned.exec_steps"] + [f"policy.learned.sight.{k}" for k in DEFAULT_SIGHT]
     assert all(e.source and e.what for e in learned)
-    assert policy_assumptions("not-registered") == [] and provenance("pick") == provenance("pick", policy=None)
+    assert declared_assumptions("not-registered") == [] and provenance("pick") == provenance("pick", assumptions=[])
     assert policy_params("scripted", replan_spread_per_m=0.5).replan_spread_per_m == 0.5
     with pytest.raises(ValueError, match=r"^policy\.replan_spread_per_m: must be a finite number >= 0"):
         policy_params("scripted", replan_spread_per_m=-1.0)

@@ -7,6 +7,7 @@ import pytest
 
 from saps_mjx import sensitivity as S
 from saps_mjx.cli import main
+from saps_mjx.experiments import get_study
 
 BASE = {"study": "libero-distance", "methods": ["policy", "cosine"], "variants": ["nominal"], "episodes": 40,
         "samples": 6, "stability_samples": 4,
@@ -14,7 +15,7 @@ BASE = {"study": "libero-distance", "methods": ["policy", "cosine"], "variants":
 
 
 def config(**changes) -> S.SensitivityConfig:
-    return S.parse_config({**BASE, **changes})
+    return S.parse_config({**BASE, **changes}, get_study)
 
 
 def refused(**changes) -> str:

@@ -1,4 +1,4 @@
-"""A user's arbitration rule, end to end: README's example file and sweep, through the CLI."""
+"""A user's arbitration rule, end to end: docs/extending.md's example file and sweep, through the CLI."""
 
 import pathlib
 import re
@@ -9,12 +9,12 @@ from saps_mjx import arbitration
 from saps_mjx.cli import main
 from saps_mjx.files import read_csv
 
-README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+EXAMPLE_DOC = pathlib.Path(__file__).resolve().parents[1] / "docs" / "extending.md"
 
 
-def readme_example() -> tuple[str, str]:
-    """The python and toml blocks that follow README's user-method marker, as written there."""
-    text = README.read_text().split("<!-- user-method-example", 1)[1]
+def doc_example() -> tuple[str, str]:
+    """The python and toml blocks that follow the doc's user-method marker, as written there."""
+    text = EXAMPLE_DOC.read_text().split("<!-- user-method-example", 1)[1]
     python = re.search(r"```python\n(.*?)```", text, re.S).group(1)
     toml = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
     return python, toml
@@ -22,7 +22,7 @@ def readme_example() -> tuple[str, str]:
 
 @pytest.fixture
 def user_files(tmp_path):
-    python, toml = readme_example()
+    python, toml = doc_example()
     (tmp_path / "my_rules.py").write_text(python)
     (tmp_path / "push-gate.toml").write_text(toml)
     yield tmp_path

@@ -49,7 +49,19 @@ def policy_params(name: str, **overrides):
     return params
 
 
+def declared_assumptions(name: str | None, overrides: dict | None = None) -> list:
+    """The named policy's declared assumptions (the parameters that say their source, then its fixed
+    ones) at the values a run with ``overrides`` uses, for a report's provenance; none for a policy
+    that is not registered (a user's, not imported)."""
+    from saps_mjx.paper_data import policy_assumptions
+
+    if name is None or name not in POLICIES:
+        return []
+    given = dict(overrides or {})
+    return policy_assumptions(name, policy_params(name, **given), given, POLICIES.get(name).fixed_assumptions())
+
+
 __all__ = ["POLICIES", "ChunkMLP", "ChunkPolicy", "ChunkState", "FunctionPolicy", "HostFunctionPolicy",
            "LearnedPolicy", "LearnedPolicyParams", "LearnedState", "Policy", "ScriptedPolicy", "ScriptedPolicyParams",
-           "features", "get_policy", "load_bundle", "policy_params", "register_host_policy", "register_policy",
+           "declared_assumptions", "features", "get_policy", "load_bundle", "policy_params", "register_host_policy", "register_policy",
            "save_bundle", "weights_path"]

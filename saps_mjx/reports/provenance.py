@@ -76,12 +76,24 @@ def _role(method_name: str) -> str:
     return ROLE_OF_SHARED
 
 
+def run_inputs(config: dict) -> list:
+    """What a run with ``config`` set before it started: the paper's set-up and the stand-in's
+    constants for its scene, and its policy's declared assumptions at the values it ran with."""
+    from saps_mjx.policies import declared_assumptions
+
+    scene = config.get("scene")
+    if not scene:
+        return []
+    return provenance(scene, assumptions=declared_assumptions(config.get("policy", "scripted"),
+                                                              config.get("policy_params")))
+
+
 def provenance_markdown(manifest: dict) -> str:
     """``## Provenance``: the inputs with their sources, then what each method's numbers are."""
     config = manifest.get("config") or {}
     scene = config.get("scene") or manifest.get("scene")
     inputs = _method_rows(config) + _agent_rows(config) + [
-        [e.name, _value(e.value), KINDS[e.kind], e.source] for e in (provenance(scene, policy=config.get("policy", "scripted"), policy_params=config.get("policy_params")) if scene else [])]
+        [e.name, _value(e.value), KINDS[e.kind], e.source] for e in run_inputs(config)]
     names = list(dict.fromkeys(m["name"] for m in config.get("methods", [])))
     roles = [[name, _role(name)] for name in names]
     return "\n\n".join([
@@ -96,7 +108,7 @@ def provenance_markdown(manifest: dict) -> str:
 def provenance_record(config: dict) -> dict:
     """The same for manifest.json: the inputs with kind and source, and each method's role."""
     scene = config.get("scene")
-    return {"inputs": [e.__dict__ | {"kind_meaning": KINDS[e.kind]} for e in (provenance(scene, policy=config.get("policy", "scripted"), policy_params=config.get("policy_params")) if scene else [])],
+    return {"inputs": [e.__dict__ | {"kind_meaning": KINDS[e.kind]} for e in run_inputs(config)],
             "policy": {"name": config.get("policy"), "params": config.get("policy_params") or {}},
             "operator": {"name": config.get("operator"), "population": config.get("population"),
                          "params": config.get("operator_params") or {}},

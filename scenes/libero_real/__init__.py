@@ -76,7 +76,7 @@ CLEAR_DZ = 0.02       #   and above the release point
 HAND_BOX = ((-0.030, -0.103, 0.024), (0.039, 0.106, 0.126))  # measured: the hand's collision box about the tcp
 ALIGN_XY = 0.02       # a choice: fly at the hover height or higher until this close above the grasp point
                       # (the machine's own approach descends on the way, into LIBERO's clutter)
-# Drawer, measured on libero_goal's wooden cabinet (the drawer task here; /work/runs/h15c/probe_drawer.py):
+# Drawer, measured on libero_goal's wooden cabinet (the drawer task here, read off the sim with the env open):
 # the top drawer slides toward +y (its joint's world axis is -y, open below -0.14 of its -0.16 range);
 # its handle bar spans x 0.658..0.747, y -0.140..-0.125, z 0.186..0.202 and the drawer front is at
 # y -0.156, so the bar stands 0.016 m off the front. The hook point is in that gap, at the bar's
