@@ -20,14 +20,17 @@ useful/raw is at most loop-physics/raw, whatever the scheduler does.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax
 import numpy as np
 
 from saps_mjx.grid import build_cells, chunk_specs
+from saps_mjx.run_metadata import machine
 from saps_mjx.setup import set_up, set_up_study
 from saps_mjx.study import MethodSpec, Study
+from saps_mjx.run_settings import RunSettings
 
 
 def _timed(fn, *args, repeats: int = 2) -> float:
@@ -95,18 +98,18 @@ def study_for_bench(study: Study, episodes: int | None = None) -> Study:
     return (study.replace(episodes=episodes) if episodes is not None else study).validated()
 
 
-def bench_study(backend_name: str, study: Study, batch: int | None = None, raw_steps: int = 20) -> dict:
-    """One whole study on one backend: throughput, useful physics against raw, compile (cold, and
-    again from the persistent cache when it is on), memory."""
+def bench_study(study: Study, settings: RunSettings, raw_steps: int = 20) -> dict:
+    """One whole study with ``settings`` (one backend): throughput, useful physics against raw, compile
+    (cold, and again from the persistent cache when it is on), memory."""
     from saps_mjx.backends import xla_cache
     from saps_mjx.run import compile_cache_info, per_device_batch, run_study
 
-    setup = set_up_study(study, backend_name)
+    setup = set_up_study(study, settings.backend)
     cells, meta = build_cells(study, setup.scene)
     total = len(meta) * study.episodes
-    per_device = per_device_batch(setup, study, cells, total, batch)  # as run_study chooses it
+    per_device = per_device_batch(setup, study, cells, total, settings.batch_per_device)  # as run_study chooses it
     raws = [raw_physics_rate(setup, per_device, raw_steps)]
-    rows, info = run_study(study, backend=backend_name, batch_size=per_device)
+    rows, info = run_study(study, dataclasses.replace(settings, batch_per_device=per_device))
     raws.append(raw_physics_rate(setup, info["batch_size"], raw_steps))
     if xla_cache.active_dir():  # the same program once more: what a second run of the study pays
         compiled = info["batch_size"] * info["devices"]
@@ -125,7 +128,7 @@ def study_rows(backends: list[str], study: Study, batches: list[int | None], raw
     rows = []
     for name in backends:
         for batch in batches:
-            rows.append(bench_study(name, study, batch, raw_steps))
+            rows.append(bench_study(study, RunSettings(backend=name, batch_per_device=batch), raw_steps))
             r = rows[-1]
             log(f"  {name} {study.name} batch {r['batch']}: {r['episodes_per_s']:,.1f} episodes/s, useful physics "
                 f"{r['ratio']:.2f} of raw")

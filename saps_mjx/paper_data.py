@@ -27,6 +27,7 @@ import pathlib
 from typing import Any
 
 from saps_mjx.config_files import read_data_file
+from saps_mjx.results import METRIC_COLUMNS
 
 DATA = pathlib.Path(__file__).resolve().parent / "data"
 STANDIN_FILE = DATA / "scripted_standin.toml"
@@ -268,3 +269,33 @@ def provenance(scene: str | None = None, *, assumptions: tuple[Provenance, ...] 
            for name, e in setup.items() if scene is None or scene in e.get("scenes", [scene])]
     standin = _standin(pathlib.Path(standin_path or STANDIN_FILE))[1]
     return out + [e for e in standin if scene is None or e.name.split(".")[0] == scene] + list(assumptions)
+
+
+# ---- the paper's claims -------------------------------------------------------------------------
+CLAIM_KINDS = ("greater", "less", "similar", "falls_with_distance")
+
+
+@dataclasses.dataclass(frozen=True)
+class Claim:
+    """One qualitative statement of the paper about shared-autonomy outcomes.
+
+    ``a`` is ``kind`` than ``b`` on ``metric`` (method labels of the study), over the variants at least
+    ``min_distance_m`` away (0: all); ``falls_with_distance`` needs only ``a``; ``similar`` holds
+    within ``margin`` (a fraction for rates). ``paper_a``/``paper_b`` are the paper's values, as
+    fractions for rates and seconds for times.
+    """
+    id: str
+    text: str
+    metric: str
+    kind: str
+    a: str
+    b: str = ""
+    paper_a: float = math.nan
+    paper_b: float = math.nan
+    source: str = ""
+    min_distance_m: float = 0.0
+    margin: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in CLAIM_KINDS or self.metric not in METRIC_COLUMNS:
+            raise ValueError(f"claim {self.id}: kind must be one of {CLAIM_KINDS} and metric one of {tuple(METRIC_COLUMNS)}")

@@ -20,6 +20,7 @@ import numpy as np
 from saps_mjx.backends import xla_cache
 from saps_mjx.grid import build_cells, chunk_specs
 from saps_mjx.results import FLAG_FIELDS, RESULT_FIELDS
+from saps_mjx.run_settings import RunSettings
 from saps_mjx.setup import set_up_study
 from saps_mjx.study import Study
 
@@ -184,16 +185,16 @@ def per_device_batch(setup, study: Study, cells, total: int, batch_size: int | N
     return min(per_device, work_left)
 
 
-def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = None,
-              chunk_size: int | None = None, on_progress: Callable[[int, int], None] | None = None,
+def run_study(study: Study, settings: RunSettings = RunSettings(), *,
+              on_progress: Callable[[int, int], None] | None = None,
               skip_chunks: Iterable[int] = (), share: tuple[int, int] = (0, 1),
               on_chunk: Callable[[int, list[dict]], None] | None = None) -> tuple[list[dict], dict]:
     """Roll out every episode of ``study``; returns (one row per episode, run info).
 
-    ``batch_size`` is the slots one device steps at once (the compiled program has ``batch_size`` x
-    the number of devices; default :func:`per_device_batch`); an episode's numbers depend only on
+    ``settings.batch_per_device`` is the slots one device steps at once (the compiled program has that
+    x the number of devices; default :func:`per_device_batch`); an episode's numbers depend only on
     the seed and on that per-device batch -- not on the number of devices, nor on how the grid is
-    chunked, nor on the slot an episode ran in or when (on the C engine not even on the batch). The flat grid is cut into chunks of ``chunk_size`` episodes (default: one call's worth;
+    chunked, nor on the slot an episode ran in or when (on the C engine not even on the batch). The flat grid is cut into chunks of ``settings.chunk_size`` episodes (default: one call's worth;
     chunk ``i`` holds elements ``[i * chunk, (i + 1) * chunk)``); only the chunks ``i`` with
     ``i % count == index`` for ``share = (index, count)`` are run (a host's share), none of those in
     ``skip_chunks`` (a resumed sweep), and ``on_chunk(i, rows)``
@@ -202,13 +203,13 @@ def run_study(study: Study, *, backend: str = "auto", batch_size: int | None = N
     compilation cache served the compile (``cache_hit``; see :mod:`saps_mjx.backends.xla_cache`).
     """
     study = study.validated()
-    setup = set_up_study(study, backend)
+    setup = set_up_study(study, settings.backend)
     scene, be = setup.scene, setup.backend
     cells, meta = build_cells(study, scene)
     total = len(meta) * study.episodes
-    per_device = per_device_batch(setup, study, cells, total, batch_size)
+    per_device = per_device_batch(setup, study, cells, total, settings.batch_per_device)
     compiled = per_device * be.n_devices  # sharded: every device steps exactly per_device episodes
-    chunk = min(int(chunk_size or compiled), total)
+    chunk = min(int(settings.chunk_size or compiled), total)
     if chunk <= 0:
         raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
 

@@ -8,18 +8,20 @@ batch); never on the number of devices, since a call holds ``batch_per_device`` 
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 from saps_mjx.config_files import positive_int
 
 
 @dataclasses.dataclass(frozen=True)
 class RunSettings:
-    backend: str = "auto"               # a registered backend's name, or auto (C engine on CPU, MJX on GPU)
+    backend: Any = "auto"                # a registered backend's name, auto (C engine on CPU, MJX on GPU),
+                                         # or a backend the caller made (the host backend with cameras)
     batch_per_device: int | None = None  # None: the backend's choice (an accelerator: what its memory holds)
     chunk_size: int | None = None        # None: one call's worth of episodes
 
     def __post_init__(self):
-        if not isinstance(self.backend, str):
+        if not isinstance(self.backend, str) and not hasattr(self.backend, "n_devices"):
             raise ValueError(f"backend: must be a backend name, got {self.backend!r}")
         for name in ("batch_per_device", "chunk_size"):
             value = getattr(self, name)

@@ -36,6 +36,7 @@ from typing import Any, Callable
 import numpy as np
 
 from saps_mjx.results import METRIC_COLUMNS
+from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import Study
 
 SCREEN_FIELDS = {"rounds", "confidence"}
@@ -161,16 +162,16 @@ def open_round(store, ident: dict, cells: int) -> dict:
 class Screen:
     """Runs (or resumes) a screen into ``out``; the rows of every round so far are in :attr:`rows`."""
 
-    def __init__(self, config: ScreenConfig, out, backend: str = "auto", batch_size: int | None = None,
+    def __init__(self, config: ScreenConfig, out, settings: RunSettings = RunSettings(),
                  log: Callable[[str], None] = lambda _: None):
         from saps_mjx.backends import backend_class, resolve_backend_name
         from saps_mjx.scenes import get_scene
 
         self.config, self.out, self.log = config, pathlib.Path(out), log
-        self.backend = resolve_backend_name(backend)
+        self.backend = resolve_backend_name(settings.backend)
         self.variants = [v.name for v in get_scene(config.study.scene).select_variants(config.study.variants)]
         self.arms = [m.display for m in config.study.methods]
-        self.batch = min(int(batch_size or backend_class(self.backend).default_batch_size()),
+        self.batch = min(int(settings.batch_per_device or backend_class(self.backend).default_batch_size()),
                          len(self.arms) * len(self.variants) * config.study.episodes)
         self.grid = None
         self.rows: list[dict] = []
@@ -270,85 +271,10 @@ def compare_with_sweep(result: dict, rows: list[dict], sweep_rows: list[dict], b
             "full_best_kept": full_best in result["remaining"], "episodes_identical": identical}
 
 
-def markdown(record: dict) -> str:
-    from saps_mjx.reports.tables import md_table
-
-    rec, cmp = record["recommendation"], record.get("comparison")
-    best = rec["best"]
-    parts = [f"# Screen of {record['study']} (scene {record['scene']})",
-             f"{len(record['arms'])} arms x {len(record['variants'])} variants, rounds to "
-             f"{', '.join(map(str, record['schedule']))} episodes per cell on common random numbers; intervention "
-             f"budget {record['budget']:g}. Dropped: arms clearly worse than the current best (one-sided exact "
-             f"McNemar) or clearly over the budget (one-sided Wilcoxon against it); multiplicity: "
-             f"{record['multiplicity']}.",
-             f"**Episodes: {record['episodes_spent']} of the full grid's {record['episodes_full_grid']} "
-             f"({record['episodes_spent'] / record['episodes_full_grid']:.0%}).**",
-             md_table(["round", "episodes per cell", "arms in", "episodes run here", "dropped"],
-                      [[r["round"] + 1, f"{r['episodes'][0]}-{r['episodes'][1]}", r["arms"], r["rows"],
-                        ", ".join(r["dropped"]) or "-"] for r in record["rounds"]]),
-             "## Decision",
-             (f"Best within the budget: **{best['arm']}** (success {best['success_rate']:.1%} "
-              f"[{best['success_ci_low']:.1%}, {best['success_ci_high']:.1%}], intervention "
-              f"{best['intervention_rate']:.1%}, {best['episodes']} episodes); indistinguishable from it: "
-              f"{', '.join(d['arm'] for d in rec['indistinguishable'])}." if best else
-              "No remaining arm is within the budget.") + f" Remaining arms: {', '.join(record['remaining'])}."]
-    if cmp:
-        parts += ["## Against the full sweep",
-                  f"Full sweep's best: **{cmp['full_best']}** (indistinguishable: "
-                  f"{', '.join(cmp['full_indistinguishable'])}). Same best: {'yes' if cmp['same_best'] else 'no'}; the "
-                  f"screen's best within the full sweep's indistinguishable set: "
-                  f"{'yes' if cmp['screen_best_in_full_set'] else 'no'}; the full sweep's best kept to the end: "
-                  f"{'yes' if cmp['full_best_kept'] else 'no'}; the screen's episodes equal the sweep's own: "
-                  f"{'yes' if cmp['episodes_identical'] else 'no'}."]
-    tests = [[r["round"] + 1, t["arm"], t["kind"], t["against"], f"{t['p']:.2g}", f"{t['p_holm']:.2g}",
-              "dropped" if t["drops"] else ""] for r in record["rounds"] for t in r["tests"] if t["p"] < 0.5]
-    parts += ["## Tests with p < 0.5", md_table(["after round", "arm", "test", "against", "p", "p (Holm)", ""], tests)
-              if tests else "none"]
-    return "\n\n".join(parts) + "\n"
-
-
-def race(record: dict, rows: list[dict]) -> dict[str, list[tuple[int, int, int]]]:
-    """Each arm's course: ``(episodes per cell so far, successes, episodes)`` after every round it ran."""
-    out: dict[str, list[tuple[int, int, int]]] = {arm: [] for arm in record["arms"]}
-    for r in record["rounds"]:
-        upto = r["episodes"][1]
-        for arm in out:
-            mine = [x for x in rows if x["method"] == arm and int(x["episode"]) < upto]
-            if mine and (not out[arm] or out[arm][-1][2] < len(mine)):
-                out[arm].append((upto, sum(bool(x["success"]) for x in mine), len(mine)))
-    return out
-
-
-def race_png(record: dict, rows: list[dict]) -> bytes:
-    """Success of every arm after each round, each line ending where its arm was dropped (x); the
-    best's Wilson 95% band."""
-    from saps_mjx.reports.figures import colours, new_figure, png_bytes
-    from saps_mjx.statistics.intervals import wilson_interval
-
-    course = race(record, rows)
-    colour = colours(record["arms"])
-    best = (record["recommendation"].get("best") or {}).get("arm")
-    fig, (ax,) = new_figure(7.5, 4.2)
-    for arm, points in course.items():
-        xs = [p[0] for p in points]
-        ys = [p[1] / p[2] for p in points]
-        if arm == best or len(course) <= 4:  # more bands than that hide the lines
-            ci = [wilson_interval(p[1], p[2]) for p in points]
-            ax.fill_between(xs, [c[0] for c in ci], [c[1] for c in ci], color=colour[arm], alpha=0.15, lw=0)
-        ax.plot(xs, ys, "-o", ms=3, color=colour[arm], lw=2.5 if arm == best else 1,
-                label=arm if arm == best or len(course) <= 10 else None)
-        if arm not in record["remaining"]:
-            ax.plot(xs[-1:], ys[-1:], "x", ms=8, color=colour[arm])
-    ax.set(xlabel="episodes per cell", ylabel="success rate", ylim=(-0.02, 1.02),
-           title=f"screen of {record['study']}: {record['episodes_spent']} of {record['episodes_full_grid']} "
-                 "episodes (x: dropped)")
-    ax.legend(fontsize=7, loc="lower right")
-    return png_bytes(fig)
-
-
 def write(out: pathlib.Path, record: dict, rows: list[dict], manifest: dict[str, Any]) -> dict[str, pathlib.Path]:
     """episodes.csv (every screened episode), screen.json, screen.md, screen.png, and manifest.json last."""
     from saps_mjx.files import atomic_write_bytes, write_csv, write_json
+    from saps_mjx.reports.screen_report import markdown, race_png
 
     paths = {"episodes": out / "episodes.csv", "file": out / "screen.json", "report": out / "screen.md",
              "plot": out / "screen.png", "manifest": out / "manifest.json"}

@@ -54,6 +54,7 @@ import numpy as np
 from saps_mjx.arbitration import METHODS
 from saps_mjx.config_files import check_keys, read_toml
 from saps_mjx.study import MethodSpec, Study
+from saps_mjx.run_settings import RunSettings
 
 SWEEP_JSON = "sweep.json"
 CHUNKS = "chunks"
@@ -382,12 +383,12 @@ def _resumed(header: dict, study: Study, backend: str, batch: int | None) -> Non
                              f"{option} {was}, or leave it out, or use another folder")
 
 
-def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = None, on_progress=None,
+def run(study: Study, out, settings: RunSettings = RunSettings(), *, on_progress=None,
         process_index: int = 0, process_count: int = 1) -> dict[str, Any]:
     """Run (or resume) a sweep into the store at ``out``; returns a status dict.
 
     A resumed store keeps its engine, per-device batch and chunking (``auto`` and a missing
-    ``batch_size`` take the store's; other values are refused). Every chunk is verified first; damaged
+    ``settings.batch_per_device`` take the store's; other values are refused). Every chunk is verified first; damaged
     ones are set aside (``.bad``) and run again, files that are no chunk of this sweep are refused.
     ``complete`` is True when the store holds every chunk index (then the caller writes the report).
     """
@@ -396,6 +397,7 @@ def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = No
     from saps_mjx.files import check_writable_dir
     from saps_mjx.scenes import get_scene
 
+    backend, batch_size = settings.backend, settings.batch_per_device
     store = Store(out)
     check_writable_dir(store.root)
     variants = get_scene(study.scene).select_variants(study.variants)
@@ -427,8 +429,9 @@ def run(study: Study, out, *, backend: str = "auto", batch_size: int | None = No
             written.add(index)
 
         if sum(i in mine for i in found.valid) < len(mine):
-            _, info = run_study(study, backend=ident["backend"], batch_size=ident["batch_size"],
-                                chunk_size=ident["chunk_size"], on_progress=on_progress, skip_chunks=found.valid,
+            stored = RunSettings(backend=ident["backend"], batch_per_device=ident["batch_size"],
+                                 chunk_size=ident["chunk_size"])
+            _, info = run_study(study, stored, on_progress=on_progress, skip_chunks=found.valid,
                                 share=(process_index, process_count), on_chunk=keep)
         done = store.check(header, trusted=found.valid | written).valid  # and other processes' new chunks
     # done holds indices below n_chunks only, so its size says whether it is the whole set

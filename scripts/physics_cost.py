@@ -25,6 +25,7 @@ from saps_mjx.experiments import get_study
 from saps_mjx.backends import mujoco_backend
 from saps_mjx.run import run_study
 from saps_mjx.scenes import get_scene
+from saps_mjx.run_settings import RunSettings
 
 PAIRS_PER_CALL = 8  # sampled from each physics call's rows (a choice: thousands of pairs in all)
 
@@ -44,7 +45,7 @@ def sample_pairs(study, max_pairs: int) -> list[tuple[np.ndarray, np.ndarray, np
 
     mujoco_backend.MuJoCoBackend.physics_step = sampling
     try:
-        run_study(study, backend="mujoco")
+        run_study(study, RunSettings(backend="mujoco"))
     finally:
         mujoco_backend.MuJoCoBackend.physics_step = step
     return pairs

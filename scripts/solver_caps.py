@@ -23,6 +23,7 @@ from saps_mjx.run import run_study
 from saps_mjx.statistics.comparisons import paired_comparison
 from saps_mjx.statistics.rows import group_rows, index_episodes
 from saps_mjx.scenes import get_scene
+from saps_mjx.run_settings import RunSettings
 
 CAPS = ("iterations", "ls_iterations")
 
@@ -42,7 +43,7 @@ def run_with(study, options: dict) -> tuple[list[dict], float]:
         for f, v in options.items():
             setattr(opt, f, v)
         t0 = time.perf_counter()
-        rows, _ = run_study(study, backend="mujoco")
+        rows, _ = run_study(study, RunSettings(backend="mujoco"))
         return rows, time.perf_counter() - t0
     finally:
         for f, v in before.items():

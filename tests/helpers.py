@@ -3,6 +3,7 @@
 import jax.numpy as jnp
 
 from saps_mjx.run import run_study
+from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import MethodSpec, Study
 from saps_mjx.scenes.base import Obs
 
@@ -54,4 +55,6 @@ def rates(rows, method=None):
 
 
 def run(study, **kw):
-    return run_study(study, backend=kw.pop("backend", "mujoco"), **kw)
+    settings = RunSettings(backend=kw.pop("backend", "mujoco"), batch_per_device=kw.pop("batch_size", None),
+                           chunk_size=kw.pop("chunk_size", None))
+    return run_study(study, settings, **kw)

@@ -25,13 +25,14 @@ from saps_mjx.run import run_study
 from saps_mjx.grid import build_cells, chunk_specs
 from saps_mjx.setup import set_up_study
 from saps_mjx.scenes import get_scene
+from saps_mjx.run_settings import RunSettings
 assert jax.device_count() == 4, jax.devices()
 study = get_study("libero-distance").replace(episodes={EPISODES})
 n = int(sys.argv[1])
 # 25 slots per device: on one device refilled from the whole grid, on four all 100 episodes at once
 backend = MJXBackend(get_scene("pick"), devices=jax.devices()[:n])
 xla_cache.enable()  # the session's cache (SAPS_MJX_CACHE_DIR)
-rows, info = run_study(study, backend=backend, batch_size=25)
+rows, info = run_study(study, settings=RunSettings(backend=backend, batch_per_device=25))
 assert info["devices"] == n and info["backend"] == "mjx" and info["batch_size"] == 25
 again = None
 if n == 1:  # after another program was traced (raw physics, as bench --study does), the same program again:
@@ -42,7 +43,7 @@ if n == 1:  # after another program was traced (raw physics, as bench --study do
     before = xla_cache.counts()
     StreamedRollout(backend, setup.controller, setup.horizon).compile_for(25, spec)  # traced again, not kept
     traced_hit = xla_cache.counts()["hits"] > before["hits"]
-    rows_again, info_again = run_study(study, backend=backend, batch_size=25)  # the kept program
+    rows_again, info_again = run_study(study, settings=RunSettings(backend=backend, batch_per_device=25))  # the kept program
     again = dict(traced_hit=traced_hit, kept=info["program_kept"], kept_again=info_again["program_kept"],
                  hit_again=info_again["cache_hit"], rows_identical=rows_again == rows,
                  compile_s=[info["compile_s"], info_again["compile_s"]])

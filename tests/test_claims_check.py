@@ -10,7 +10,9 @@ from saps_mjx.experiments import get_study
 
 from saps_mjx.experiments.claims import CALIBRATIONS, CLAIMS, paper
 from saps_mjx.calibration import load_config
-from saps_mjx.claims_check import Claim, calibration_check, check_claim, claims_markdown, flat
+from saps_mjx.claims_check import ALPHA, calibration_check, check_claim, flat
+from saps_mjx.paper_data import Claim
+from saps_mjx.reports.claims_report import claims_markdown
 
 DISTANCE = {"near": 0.0, "mid": 0.1, "far": 0.2}
 
@@ -70,7 +72,7 @@ def test_report_and_rows_carry_every_claim():
         for v in DISTANCE:
             rows += episodes(m, [1, 0, 1, 1], variant=v)
     results = [check_claim(c, rows, DISTANCE) for c in claims]
-    text = claims_markdown(results)
+    text = claims_markdown(results, ALPHA)
     assert all(c.id in text for c in claims)
     assert all(isinstance(v, (str, int, float, bool)) for r in results for v in flat(r).values())
 

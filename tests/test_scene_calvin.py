@@ -12,6 +12,7 @@ from saps_mjx.study import MethodSpec, Study
 from saps_mjx.scenes import get_scene
 from saps_mjx.scenes.base import Obs
 from saps_mjx.scenes.calvin import (BLOCK_HALF, CHAINS, SKILL, SUBTASKS, chain_is_valid)
+from saps_mjx.run_settings import RunSettings
 from tests.helpers import ORACLE_OVERRIDES as ORACLE, rates
 
 SINGLES = [f"{n}@{layout}" for layout in ("train", "D") for n in SUBTASKS]
@@ -170,7 +171,7 @@ def _study(variants, methods, episodes, **kw):
 @pytest.fixture(scope="module")
 def single_rows():
     """The oracle operator and the policy alone on every single subtask, in both layouts."""
-    rows, _ = run_study(_study(SINGLES, ("teleop", "policy"), 3, operator_params=ORACLE), backend="mujoco")
+    rows, _ = run_study(_study(SINGLES, ("teleop", "policy"), 3, operator_params=ORACLE), settings=RunSettings(backend="mujoco"))
     return rows
 
 
@@ -197,7 +198,7 @@ def test_policy_is_worse_in_layout_d(single_rows):
 
 @pytest.mark.slow
 def test_oracle_completes_every_chain():
-    rows, _ = run_study(_study(CHAIN_NAMES, ("teleop",), 2, operator_params=ORACLE), backend="mujoco")
+    rows, _ = run_study(_study(CHAIN_NAMES, ("teleop",), 2, operator_params=ORACLE), settings=RunSettings(backend="mujoco"))
     assert len(rows) == 2 * len(CHAIN_NAMES)
     assert all(r["stages_done"] == 5 and r["success"] for r in rows), [(r["variant"], r["stages_done"]) for r in rows]
     # each of the five subtasks fits its 240-step limit with room to spare

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from saps_mjx import screen as S
+from saps_mjx.reports.screen_report import race
 from saps_mjx import sweep
 from saps_mjx.cli import main
 
@@ -124,7 +125,7 @@ def test_the_race_plot_follows_each_arm_until_it_is_dropped(tmp_path):
     config = runner.config
     record = {"study": "tiny", "scene": "pick", "budget": config.budget, "schedule": list(config.rounds),
               "confidence": config.confidence, **runner.run()}
-    course = S.race(record, runner.rows)
+    course = race(record, runner.rows)
     assert set(course) == set(record["arms"])
     for arm, points in course.items():
         assert [p[0] for p in points] == sorted(p[0] for p in points)  # episodes per cell only grow

@@ -24,8 +24,8 @@ def test_the_scene_options_come_back_after_a_failed_run(monkeypatch):
     opt = get_scene(study.scene).model.opt
     before, seen = (opt.iterations, opt.ls_iterations), []
 
-    def failing_run(study, backend):
-        seen.append((opt.iterations, opt.ls_iterations, backend))
+    def failing_run(study, settings):
+        seen.append((opt.iterations, opt.ls_iterations, settings.backend))
         raise RuntimeError("stop")
 
     monkeypatch.setattr(solver_caps, "run_study", failing_run)

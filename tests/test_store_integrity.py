@@ -9,6 +9,7 @@ import pytest
 
 from saps_mjx import sweep
 from saps_mjx.cli import main
+from saps_mjx.run_settings import RunSettings
 from sweep_helpers import synthetic_sweep
 
 TINY = """
@@ -132,7 +133,7 @@ def test_a_resume_that_would_mix_numbers_is_refused_before_any_work(tmp_path, mo
     import saps_mjx.run
     monkeypatch.setattr(saps_mjx.run, "run_study", lambda *a, **k: pytest.fail("ran before refusing"))
     with pytest.raises(ValueError, match=message):
-        sweep.run(study, store.root, backend=change.get("backend", "auto"), batch_size=change.get("batch_size"))
+        sweep.run(study, store.root, settings=RunSettings(backend=change.get("backend", "auto"), batch_per_device=change.get("batch_size")))
 
 
 def test_a_second_run_into_a_store_is_refused_while_one_runs(tmp_path, capsys):
@@ -161,8 +162,7 @@ def test_a_huge_grid_is_walked_lazily(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep.Store, "write_chunk", stop)
     progress = []
     with pytest.raises(KeyboardInterrupt):
-        sweep.run(study, tmp_path / "store", backend="mujoco", batch_size=1,
-                  on_progress=lambda done, total: progress.append((done, total)))
+        sweep.run(study, tmp_path / "store", settings=RunSettings(backend="mujoco", batch_per_device=1), on_progress=lambda done, total: progress.append((done, total)))
     assert started == [(0, 1, 2 * (2**31 - 1))] and progress[0] == (0, 2 * (2**31 - 1))
 
 

@@ -12,6 +12,7 @@ import pytest
 
 from saps_mjx import sweep
 from saps_mjx.cli import main
+from saps_mjx.run_settings import RunSettings
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SMALL = """
@@ -108,11 +109,11 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_episodes(tmp_path):
 
     _, study = sweep.load(cfg)
     with pytest.raises(ValueError, match=r"^--batch-size: this store was run with 10"):
-        sweep.run(study, store, backend="mujoco", batch_size=32)  # other numbers would be mixed in
+        sweep.run(study, store, settings=RunSettings(backend="mujoco", batch_per_device=32))  # other numbers would be mixed in
     status = sweep.run(study, store)  # the store's backend, batch and chunking
     assert status["complete"] and status["batch_size"] == 10 and status["resumed_from"] == len(before)
     resumed = sweep.Store(store).rows()
-    fresh = sweep.run(study, tmp_path / "fresh", backend="mujoco", batch_size=10)
+    fresh = sweep.run(study, tmp_path / "fresh", settings=RunSettings(backend="mujoco", batch_per_device=10))
     assert fresh["complete"]
     uninterrupted = sweep.Store(tmp_path / "fresh").rows()
     keys = [_episode_key(r) for r in resumed]

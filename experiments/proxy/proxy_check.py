@@ -21,6 +21,7 @@ import numpy as np
 
 from saps_mjx.experiments import get_study
 from saps_mjx.statistics.summaries import summarize
+from saps_mjx.run_settings import RunSettings
 
 SCENES = ("libero-pro", "libero-pro-real")
 MEANS = ("intervention_rate", "completion_time_s")
@@ -38,7 +39,7 @@ def run_scene(study, scene: str, n_workers: int) -> tuple[list[dict], float]:
 
     backend = HostBackend(get_scene(scene), n_workers=n_workers)
     try:
-        rows = run_study(study.replace(scene=scene), backend=backend)[0]
+        rows = run_study(study.replace(scene=scene), settings=RunSettings(backend=backend))[0]
     finally:
         backend.close()
     return rows, time.perf_counter() - t0

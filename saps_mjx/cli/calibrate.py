@@ -1,0 +1,45 @@
+"""``saps-mjx calibrate``: fit the stand-in and operators to inputs."""
+
+from __future__ import annotations
+
+import os
+
+from saps_mjx.cli.common import backend_name, console, int_in
+
+NAME = "calibrate"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("calibrate", help="fit the policy stand-in and operators to policy-only / teleoperation numbers",
+                       description="Fit a config's free parameters (per-variant stand-in constants, policy "
+                                   "parameters, operator factors) to its targets by CMA-ES over batched "
+                                   "simulations with common random numbers; writes calibration.json (for "
+                                   "--calibration), calibration.md and calibration_loss.png into --out.")
+    p.add_argument("config", help="calibration config (TOML); built-in ones are in experiments/calibrations/")
+    p.add_argument("--out", help="output folder (default results/calibrations/STUDY)")
+    p.add_argument("--episodes", type=int_in(1), help="episodes per cell and candidate (default: the config's)")
+    p.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
+    p.add_argument("--population-size", type=int_in(2), help="candidates per block and generation")
+    p.add_argument("--backend", type=backend_name(), help="auto or a backend name (default: the config's)")
+    p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+
+
+def run(args, argv) -> int:
+    from saps_mjx import calibration
+    from saps_mjx.experiments import get_study
+    from saps_mjx.files import check_writable_dir
+
+    config = calibration.load_config(args.config, get_study, episodes=args.episodes, generations=args.generations,
+                                     population_size=args.population_size, backend=args.backend,
+                                     batch_size=args.batch_size)
+    out = check_writable_dir(args.out or os.path.join("results", "calibrations", config.study.name))
+    err = console(stderr=True)
+    err.print(f"[bold]calibrate {config.study.name}[/]: {len(config.parameters)} parameters to {len(config.targets)} "
+              f"targets -> {out}")
+    record = calibration.calibrate(config, log=err.print)
+    paths = calibration.write(out, record)
+    for line in calibration.summary_lines(record):
+        err.print(f"  {line}")
+    print(f"wrote {paths['file']} ({record['cost']['episodes']} episodes in {record['cost']['wall_s']:.0f} s); "
+          f"fit report {paths['report']}")
+    return 0

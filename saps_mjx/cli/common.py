@@ -1,0 +1,225 @@
+"""What every ``saps-mjx`` command shares: one-line errors, argument types, the console, the results
+manifest, and turning the command line into a study and its run settings."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime as _dt
+import json
+import math
+import os
+import pathlib
+import sys
+
+from saps_mjx.run_settings import RunSettings
+
+PROG = "saps-mjx"
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def csv_list(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def console(stderr: bool = False):
+    """A rich console that never wraps lines when piped (so ``| grep NAME`` finds every name)."""
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    return Console(stderr=stderr, width=None if stream.isatty() else 10_000, soft_wrap=not stream.isatty())
+
+
+def progress_bar(out, quiet: bool):
+    """(context manager, on_progress callback): a rich bar with an ETA, or nothing when quiet."""
+    if quiet:
+        return contextlib.nullcontext(), None
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   TextColumn("eta"), TimeRemainingColumn(), console=out, transient=False)
+    task = bar.add_task("compiling + rolling out", total=None)
+    return bar, lambda done, total: bar.update(task, completed=done, total=total, description="episodes")
+
+
+def manifest(study, argv, **extra) -> dict:
+    """What a results folder records of how it was made: config, versions, machine, command, and the
+    provenance of its inputs (what was set or calibrated from where, and which numbers are predictions)."""
+    from saps_mjx.reports.provenance import provenance_record
+    from saps_mjx.run_metadata import machine, versions
+
+    here = machine()
+    return {"study": study.name, "scene": study.scene, "episodes": study.episodes, "seed": study.seed,
+            "config": study.to_dict(), "provenance": provenance_record(study.to_dict()),
+            "versions": versions(), "machine": here, "device": here["device"],
+            "command": " ".join([PROG] + list(argv)),
+            "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
+
+
+def study_from_args(args):
+    """The named study with the command line's overrides, validated."""
+    from saps_mjx.experiments import DEFAULT_STUDY, get_study
+
+    study = get_study(args.study or DEFAULT_STUDY)
+    changes = {}
+    if args.episodes is not None:
+        changes["episodes"] = args.episodes
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.policy is not None:
+        changes["policy"], changes["policy_params"] = args.policy, {}
+    if args.variants:
+        changes["variants"] = tuple(args.variants)
+    methods = study.methods
+    if args.methods:
+        by_label = {m.display: m for m in methods}
+        unknown = [m for m in args.methods if m not in by_label]
+        if unknown:
+            raise CLIError(f"--methods: unknown method {unknown[0]!r} in study {study.name!r}; "
+                           f"choose from {', '.join(by_label)}")
+        methods = tuple(by_label[m] for m in args.methods)
+    overrides = {p: v for p, v in (getattr(args, "method_params", None) or {}).items() if v is not None}
+    if overrides:
+        methods = tuple(m.with_params(**overrides) for m in methods)
+    changes["methods"] = methods
+    study = study.replace(**changes).validated()
+    return with_calibration(study, getattr(args, "calibration", None))
+
+
+def with_calibration(study, path):
+    """``study`` with the calibration file at ``path`` applied (unchanged when ``path`` is None)."""
+    if path is None:
+        return study
+    from saps_mjx.calibration import apply_calibration, read_calibration
+
+    return apply_calibration(study, read_calibration(path))
+
+
+def print_recommendation(out, rec: dict) -> None:
+    best = rec.get("best")
+    if not best:
+        out.print(f"no arm stays within the intervention budget {rec['budget']:.0%}")
+        return
+    same = [a["arm"] if isinstance(a, dict) else str(a) for a in rec.get("indistinguishable", [])]
+    out.print(f"best within an intervention budget of {rec['budget']:.0%}: [bold]{best.get('arm')}[/] "
+              f"(success {best.get('success_rate', float('nan')):.1%}); statistically indistinguishable: "
+              f"{', '.join(same[:8]) or 'none'}{' ...' if len(same) > 8 else ''}")
+
+
+def read_manifest(root: pathlib.Path) -> dict:
+    """A results folder's manifest.json (a bare record when there is none); a damaged one is refused."""
+    path = root / "manifest.json"
+    if not path.is_file():
+        return {"study": root.name}
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CLIError(f"RESULTS {path}: damaged (not JSON: {exc})") from None
+    if not isinstance(record, dict):
+        raise CLIError(f"RESULTS {path}: damaged (not a JSON object)")
+    return record
+
+
+def offscreen_gl() -> None:
+    """Choose EGL for offscreen rendering (no display) where the machine has it; mujoco reads
+    MUJOCO_GL once, at import. Without an EGL library it is left alone, as forcing it would break
+    ``import mujoco`` itself."""
+    import ctypes.util
+
+    if "MUJOCO_GL" not in os.environ and ctypes.util.find_library("EGL"):
+        os.environ["MUJOCO_GL"] = "egl"
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, but errors are one line (no usage dump) and go through CLIError."""
+
+    def error(self, message):
+        raise CLIError(message)
+
+
+# ---- argument types (argparse prefixes the option name to their messages) -------------------------
+def int_in(low: int, high: int = 2**31 - 1):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or not low <= v <= high:
+            allowed = f"an integer >= {low}" if high == 2**31 - 1 else f"an integer in [{low}, {high}]"
+            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
+        return v
+    return parse
+
+
+def float_in(low: float = 0.0, high: float = math.inf):
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not math.isfinite(v) or not low <= v <= high:
+            allowed = f"in [{low:g}, {high:g}]" if math.isfinite(high) else f">= {low:g}"
+            raise argparse.ArgumentTypeError(f"must be a finite number {allowed}, got {text!r}")
+        return v
+    return parse
+
+
+def backend_name(*extra: str):
+    """A registered backend's name, ``auto``, or one of ``extra`` (e.g. ``all``)."""
+    def parse(text):
+        from saps_mjx.backends import BACKENDS
+
+        allowed = ("auto", *extra, *BACKENDS.names())
+        if text not in allowed:
+            raise argparse.ArgumentTypeError(f"choose one of {', '.join(allowed)}, got {text!r}")
+        return text
+    return parse
+
+
+PARAM_DEST = "method_param__"
+
+
+def add_method_param_options(parser) -> None:
+    """One ``--NAME`` option per declared method parameter (applied to the methods that take it)."""
+    from saps_mjx.arbitration import METHODS, PARAMS
+
+    for name, p in PARAMS.items():
+        takers = ", ".join(m for m, d in METHODS.items() if name in d.params)
+        parser.add_argument(f"--{name}", type=float_in(p.low, p.high), dest=PARAM_DEST + name, metavar=name.upper(),
+                            help=f"override {p.doc or name} for {takers}")
+
+
+def method_params(args) -> dict:
+    return {k[len(PARAM_DEST):]: v for k, v in vars(args).items() if k.startswith(PARAM_DEST)}
+
+
+def name_list(text):
+    """Comma-separated names, at least one (``,`` alone must not mean "all")."""
+    names = csv_list(text)
+    if not names:
+        raise argparse.ArgumentTypeError(f"give at least one name (comma-separated), got {text!r}")
+    return names
+
+
+def int_list():
+    def parse(text):
+        out = [int_in(1)(t) for t in csv_list(text)]
+        if not out:
+            raise argparse.ArgumentTypeError("give at least one positive integer")
+        return out
+    return parse
+
+
+def run_settings(args, backend=None) -> RunSettings:
+    """``--backend`` (or ``backend``, one the command made) and ``--batch-size`` as the run's settings."""
+    return RunSettings(backend=args.backend if backend is None else backend, batch_per_device=args.batch_size)

@@ -1,0 +1,54 @@
+"""``saps-mjx render``: render one episode per method side by side, and alpha over time."""
+
+from __future__ import annotations
+
+import os
+
+from saps_mjx.cli.common import CLIError, int_in, name_list, study_from_args
+
+NAME = "render"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("render", help="GIF of one episode per method side by side, and a plot of alpha",
+                       description="Roll out one episode of a study's variant for each method from the same "
+                                   "initial state and write episode.gif and alpha.png into --out.")
+    p.add_argument("study", nargs="?", default=None, help="study name (default: libero-distance)")
+    p.add_argument("--variant", help="which variant (default: the scene's first)")
+    p.add_argument("--episode", type=int_in(0), default=0, help="episode index within the cell")
+    p.add_argument("--methods", type=name_list, help="comma-separated subset of the study's methods")
+    p.add_argument("--seed", type=int_in(0))
+    p.add_argument("--policy", help="policy stand-in: scripted or learned")
+    p.add_argument("--camera", help="model camera to render from (default: its first)")
+    p.add_argument("--stride", type=int_in(1), default=2, help="render every Nth control step")
+    p.add_argument("--width", type=int_in(16, 1920), default=320)
+    p.add_argument("--height", type=int_in(16, 1080), default=240)
+    p.add_argument("--out", help="output folder (default results/STUDY/render)")
+
+
+def run(args, argv) -> int:
+    from saps_mjx import render
+    from saps_mjx.files import atomic_write_bytes, check_writable_dir
+    from saps_mjx.scenes import get_scene
+
+    for name in ("episodes", "variants", "batch_size", "method_params"):
+        setattr(args, name, None)
+    study = study_from_args(args)
+    scene = get_scene(study.scene)
+    variant = args.variant or scene.variants[0].name
+    scene.select_variants([variant])  # validates the name
+    if args.width > scene.model.vis.global_.offwidth or args.height > scene.model.vis.global_.offheight:
+        raise CLIError(f"--width/--height: at most {scene.model.vis.global_.offwidth}x"
+                       f"{scene.model.vis.global_.offheight} for scene {scene.name!r}")
+    cameras = [scene.model.camera(i).name for i in range(scene.model.ncam)]
+    if args.camera is not None and args.camera not in cameras:
+        raise CLIError(f"--camera: unknown camera {args.camera!r}; scene {scene.name!r} has "
+                       f"{', '.join(cameras) or 'none'}")
+    out = check_writable_dir(args.out or os.path.join("results", study.name, "render"))
+    labels, trace = render.record(study, variant, args.episode)
+    frames = render.render_frames(scene, labels, trace, stride=args.stride, width=args.width,
+                                  height=args.height, camera=args.camera)
+    atomic_write_bytes(out / "alpha.png", render.alpha_plot(labels, trace, scene.ctrl_dt))
+    atomic_write_bytes(out / "episode.gif", render.gif_bytes(frames, fps=1 / (scene.ctrl_dt * args.stride)))
+    print(f"wrote {out / 'episode.gif'} ({len(frames)} frames, {', '.join(labels)}) and {out / 'alpha.png'}")
+    return 0

@@ -1,0 +1,50 @@
+"""``saps-mjx sensitivity``: morris or Sobol sensitivity of a study's answers."""
+
+from __future__ import annotations
+
+import os
+
+from saps_mjx.cli.common import backend_name, console, int_in, manifest
+
+NAME = "sensitivity"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("sensitivity", help="Morris or Sobol sensitivity of a study's answers, and the "
+                                            "recommendation's stability",
+                        description="Sample a config's factors (method parameters and nuisance assumptions) with "
+                                    "SALib, run every point as one batch with common random numbers, and write "
+                                    "sensitivity.md, sensitivity.png, sensitivity.json and points.csv into --out.")
+    p.add_argument("config", help="sensitivity config (TOML); built-in ones are in experiments/sensitivity/")
+    p.add_argument("--out", help="output folder (default results/sensitivity/STUDY)")
+    p.add_argument("--episodes", type=int_in(1), help="episodes per cell and point (default: the config's)")
+    p.add_argument("--samples", type=int_in(1),
+                    help="Morris trajectories or Sobol base samples (default: the config's)")
+    p.add_argument("--backend", type=backend_name(), help="auto or a backend name (default: the config's)")
+    p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+
+
+def run(args, argv) -> int:
+    from saps_mjx import sensitivity
+    from saps_mjx.experiments import get_study
+    from saps_mjx.files import check_writable_dir
+
+    config = sensitivity.load_config(args.config, get_study, episodes=args.episodes, samples=args.samples, backend=args.backend,
+                                     batch_size=args.batch_size)
+    out = check_writable_dir(args.out or os.path.join("results", "sensitivity", config.study.name))
+    err = console(stderr=True)
+    err.print(f"[bold]sensitivity of {config.study.name}[/]: {len(config.factors)} factors, {config.design} design "
+              f"-> {out}")
+    record = sensitivity.sensitivity(config, log=err.print)
+    paths = sensitivity.write(out, record, manifest(config.study, argv, config_file=config.source,
+                                                    config_sha256=config.sha256, **record["cost"]))
+    for output in record["outputs"]:
+        err.print(f"  {output}: " + "; ".join(f"{m}: {', '.join(sensitivity.mattering(record, m, output)) or 'none'}"
+                                              for m in record["methods"]))
+    st = record["stability"]
+    if st:
+        err.print(f"  recommendation {st['recommended']}: within the indistinguishable set at {st['held']} of "
+                  f"{st['n']} nuisance points")
+    print(f"wrote {paths['report']} and {paths['plot']} ({record['cost']['episodes']} episodes in "
+          f"{record['cost']['wall_s']:.0f} s)")
+    return 0
