@@ -213,7 +213,7 @@ def choice_code(field: str, value) -> int:
     return value
 
 
-def _refuse_unknown(overrides: dict, allowed) -> None:
+def refuse_unknown(overrides: dict, allowed) -> None:
     for k in overrides:
         if k not in allowed:
             raise ValueError(f"operator.{k}: unknown parameter; allowed: {', '.join(sorted(allowed))}")
@@ -222,7 +222,7 @@ def _refuse_unknown(overrides: dict, allowed) -> None:
 def composable_params(**overrides) -> ComposableParams:
     """Defaults with ``overrides``; choice fields may be given by name (``interface="keyboard"``).
     Unknown fields or names and out-of-range values raise one-line ValueErrors."""
-    _refuse_unknown(overrides, {f.name for f in dataclasses.fields(ComposableParams)})
+    refuse_unknown(overrides, {f.name for f in dataclasses.fields(ComposableParams)})
     values = {k: choice_code(k, v) if k in CHOICES else v for k, v in overrides.items()}
     return validate(ComposableParams(**values))
 
@@ -414,7 +414,7 @@ def goal_directed_operator(scene) -> ComposableOperator:
 
 def goal_directed_params(**overrides) -> ComposableParams:
     """The reference operator: the composable defaults with ``overrides`` of :data:`GOAL_DIRECTED_FIELDS`."""
-    _refuse_unknown(overrides, GOAL_DIRECTED_FIELDS)
+    refuse_unknown(overrides, GOAL_DIRECTED_FIELDS)
     return composable_params(**overrides)
 
 
@@ -438,5 +438,5 @@ def human_operator(scene) -> ComposableOperator:
 
 def human_params(**overrides) -> ComposableParams:
     """The human preset's parameters: :data:`HUMAN_DEFAULTS` with ``overrides`` of :data:`HUMAN_FIELDS`."""
-    _refuse_unknown(overrides, HUMAN_FIELDS)
+    refuse_unknown(overrides, HUMAN_FIELDS)
     return composable_params(**{**HUMAN_DEFAULTS, **overrides})

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from saps_mjx.operators.composable import (GOAL_DIRECTED_FIELDS, ComposableParams, ComposableState, _refuse_unknown,
+from saps_mjx.operators.composable import (GOAL_DIRECTED_FIELDS, ComposableParams, ComposableState, refuse_unknown,
                                   goal_directed_operator, goal_directed_params)
 from saps_mjx.scenes.base import Obs, stage_row
 
@@ -39,7 +39,7 @@ class HandoverState:
 
 def handover_params(**overrides) -> HandoverParams:
     """The goal-directed defaults and ``handover_m`` with ``overrides`` of :data:`HANDOVER_FIELDS`."""
-    _refuse_unknown(overrides, HANDOVER_FIELDS)
+    refuse_unknown(overrides, HANDOVER_FIELDS)
     handover_m = overrides.pop("handover_m", HandoverParams.handover_m)
     if isinstance(handover_m, bool) or not isinstance(handover_m, numbers.Real) or not math.isfinite(handover_m) \
             or handover_m <= 0:

@@ -1,43 +1,76 @@
-"""The package import graph has no circles, counting imports inside functions too (a late import
-hides a circle from Python, not from the reader)."""
+"""The package import graph: no circles, no import from a lower layer up to a higher one, and no
+private helper imported across modules (counting imports inside functions too: a late import hides
+a circle or an upward reach from Python, not from the reader)."""
 
 import ast
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PACKAGES = ("saps_mjx", "operators", "scenes", "experiments")
+# Folder -> the package it installs as (pyproject's package-dir).
+PACKAGES = {"saps_mjx": "saps_mjx", "operators": "saps_mjx.operators", "scenes": "saps_mjx.scenes",
+            "experiments": "saps_mjx.experiments"}
+
+# Bottom to top, in the order a run's data flows; a module may import its own layer and those below.
+LAYERS = (
+    ("foundation", ("saps_mjx", "saps_mjx.registry", "saps_mjx.geometry", "saps_mjx.files", "saps_mjx.config_files",
+                    "saps_mjx.results", "saps_mjx.run_metadata", "saps_mjx.run_settings", "saps_mjx.paper_data")),
+    ("models", ("saps_mjx.scenes", "saps_mjx.arbitration", "saps_mjx.operators", "saps_mjx.policies",
+                "saps_mjx.controller")),
+    ("set-up", ("saps_mjx.study", "saps_mjx.fit_parameters", "saps_mjx.backends", "saps_mjx.setup", "saps_mjx.grid",
+                "saps_mjx.statistics")),
+    ("run", ("saps_mjx.run", "saps_mjx.candidates")),
+    ("reports", ("saps_mjx.reports",)),
+    ("workflows", ("saps_mjx.sweep", "saps_mjx.screen", "saps_mjx.calibration", "saps_mjx.sensitivity",
+                   "saps_mjx.claims_check", "saps_mjx.validate", "saps_mjx.bench", "saps_mjx.render",
+                   "saps_mjx.training")),
+    ("studies", ("saps_mjx.experiments",)),
+    ("command line", ("saps_mjx.cli",)),
+)
 
 
 def module_names() -> dict[str, pathlib.Path]:
     out = {}
-    for package in PACKAGES:
-        for path in (ROOT / package).rglob("*.py"):
-            parts = path.relative_to(ROOT).with_suffix("").parts
-            out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    for folder, package in PACKAGES.items():
+        for path in (ROOT / folder).rglob("*.py"):
+            parts = path.relative_to(ROOT / folder).with_suffix("").parts
+            parts = parts[:-1] if parts[-1] == "__init__" else parts
+            out[".".join((package, *parts))] = path
     return out
 
 
-def imports_of(name: str, path: pathlib.Path, modules: dict) -> set[str]:
-    """The project modules ``name`` imports anywhere in its file (its own packages excluded)."""
+def imports_of(name: str, path: pathlib.Path, modules: dict) -> dict[str, set[str]]:
+    """The project modules ``name`` imports anywhere in its file (its own packages excluded), each with
+    the names it takes from them."""
     is_package = path.name == "__init__.py"
-    found = set()
+    found: dict[str, set[str]] = {}
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
-            targets = [a.name for a in node.names]
+            targets = [(a.name, None) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
             if node.level:  # relative import
                 anchor = name.split(".") if is_package else name.split(".")[:-1]
                 base = ".".join(anchor[:len(anchor) - node.level + 1] + ([base] if base else []))
-            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
+            targets = [(f"{base}.{a.name}", None) if f"{base}.{a.name}" in modules else (base, a.name)
+                       for a in node.names]
         else:
             continue
-        for t in targets:
+        for t, taken in targets:
             while t and t not in modules:
                 t = t.rpartition(".")[0]
             if t and not name.startswith(t + ".") and t != name:
-                found.add(t)
+                found.setdefault(t, set()).update([taken] if taken else [])
     return found
+
+
+def layer_of(module: str) -> int:
+    best = None
+    for level, (_, prefixes) in enumerate(LAYERS):
+        for prefix in prefixes:
+            if (module == prefix or module.startswith(prefix + ".")) and (best is None or len(prefix) > best[1]):
+                best = (level, len(prefix))
+    assert best is not None, f"{module}: in no layer of LAYERS; add it where it belongs"
+    return best[0]
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -62,12 +95,30 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
-def test_the_import_graph_has_no_circles():
+def the_graph():
     modules = module_names()
-    graph = {name: imports_of(name, path, modules) for name, path in modules.items()}
+    return {name: imports_of(name, path, modules) for name, path in modules.items()}
+
+
+def test_the_import_graph_has_no_circles():
+    graph = {name: set(targets) for name, targets in the_graph().items()}
     assert find_cycle(graph) is None, " -> ".join(find_cycle(graph))
 
 
-def test_the_cycle_finder_finds_a_circle():
+def test_no_module_imports_from_a_higher_layer():
+    upward = [f"{name} ({LAYERS[layer_of(name)][0]}) imports {t} ({LAYERS[layer_of(t)][0]})"
+              for name, targets in the_graph().items() for t in targets if layer_of(t) > layer_of(name)]
+    assert not upward, "\n".join(upward)
+
+
+def test_no_private_helper_is_imported_from_another_module():
+    private = [f"{name} imports {n} from {t}" for name, targets in the_graph().items()
+               for t, taken in targets.items() for n in taken if n.startswith("_") and not n.startswith("__")]
+    assert not private, "\n".join(private)
+
+
+def test_the_checks_find_what_they_look_for():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set(), "c": {"a"}}) is None
+    assert layer_of("saps_mjx.cli.run") > layer_of("saps_mjx.run") > layer_of("saps_mjx.scenes.base")
+    assert layer_of("saps_mjx") == 0  # the package itself, not the longest prefix of everything

@@ -256,13 +256,12 @@ def test_host_policy_sees_camera_images_and_never_the_batch_padding():
     policy = host.host_policy("vla", vla)(LiberoRealScene())
     old = np.zeros((3, 10, 7), np.float32)
     observation = {"tcp_pos": np.zeros((3, 3))}
-    try:
-        host.set_frame(0, {"agentview_image": np.full((4, 4, 3), 7, np.uint8)})
-        host.set_frame(1, {"agentview_image": np.full((4, 4, 3), 9, np.uint8)})
-        host.set_live_slots([True, True, False])  # slot 2 is padding: no environment, never planned for
-        out = policy.call_replanning(np.array([False, True, True]), old, observation)
-    finally:
-        host.clear_frames()
+    inputs = host.HostInputs()
+    inputs.set_frame(0, {"agentview_image": np.full((4, 4, 3), 7, np.uint8)})
+    inputs.set_frame(1, {"agentview_image": np.full((4, 4, 3), 9, np.uint8)})
+    inputs.set_live_slots([True, True, False])  # slot 2 is padding: no environment, never planned for
+    policy.take_host_inputs(inputs)
+    out = policy.call_replanning(np.array([False, True, True]), old, observation)
     assert seen == [{"tcp_pos": (1, 3), "agentview_image": (1, 4, 4, 3)}]
     np.testing.assert_allclose(out[:, 0, 0], [0.0, 9.0, 0.0])  # only slot 1 replanned, with its own view
 

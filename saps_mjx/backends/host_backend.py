@@ -38,7 +38,7 @@ from saps_mjx.backends.mujoco_backend import (
     take_into,
 )
 from saps_mjx.controller import Controller
-from saps_mjx.policies.host import clear_frames, set_frame, set_live_slots
+from saps_mjx.policies.host import HostInputs
 
 
 class SlotEnvs:
@@ -138,29 +138,28 @@ class HostBackend(Backend):
                              "scenes that step in Python (e.g. libero-pro-real)")
         self.n_workers = default_threads() if n_workers is None else int(n_workers)
         self.cameras = tuple(cameras)
-        clear_frames()
         self.workers = Workers(scene.host_adapter(cameras=self.cameras) if self.cameras else scene.host_adapter(),
                                self.n_workers)
         self.physics_s = 0.0  # seconds waiting for the environments
 
     def close(self):
         self.workers.close()
-        clear_frames()
 
     def auto_batch_size(self, controller, spec, work_left: int) -> int:
         """One environment per worker: each worker steps its environments one after another."""
         return min(max(1, self.n_workers), work_left)
 
-    def call(self, op: str, per_slot: dict) -> dict:
-        """Each slot's sensordata; camera images, where the environments render them, go to
-        :func:`saps_mjx.policies.host.set_frame` for the host policy (they never enter the jitted step)."""
+    def call(self, op: str, per_slot: dict, inputs: HostInputs | None = None) -> dict:
+        """Each slot's sensordata; camera images, where the environments render them, go to ``inputs``
+        for the host policy (they never enter the jitted step)."""
         t0 = time.perf_counter()
         out = self.workers.call(op, per_slot)
         self.physics_s += time.perf_counter() - t0
         for slot, reply in out.items():
             if isinstance(reply, tuple):
                 out[slot], images = reply
-                set_frame(slot, images)
+                if inputs is not None:
+                    inputs.set_frame(slot, images)
         return out
 
     def make_rollout(self, controller: Controller, horizon: int | None = None) -> HostRollout:
@@ -198,6 +197,10 @@ class HostRollout(EngineRollout):
     def __init__(self, backend: HostBackend, controller: Controller, horizon: int):
         self.backend, self.horizon = backend, horizon
         self.programs = controller_programs(backend.scene, controller)
+        # camera images and live slots for a host policy, handed to it here (not through module state)
+        self.inputs = HostInputs()
+        if hasattr(controller.policy, "take_host_inputs"):
+            controller.policy.take_host_inputs(self.inputs)
 
     def warm_up(self, specs) -> None:
         """Compile every program (and create the slots' environments) with a one-step rollout."""
@@ -235,7 +238,7 @@ class HostRollout(EngineRollout):
                 mask[to], index[to] = True, source
                 specs = take_into(specs, block.specs, index, mask)
                 fresh = be.call("reset", {int(s): jax.tree.map(lambda x, j=j: x[j], block.starts)
-                                          for s, j in zip(to, source)})
+                                          for s, j in zip(to, source)}, self.inputs)
                 sensors[to] = np.stack([fresh[int(s)] for s in to])
                 started = p["init"](specs, jnp.asarray(sensors, jnp.float32))
                 state = take_into(state, started, np.arange(n, dtype=np.int32), mask)
@@ -243,14 +246,14 @@ class HostRollout(EngineRollout):
             occupied = ids >= 0
             if not occupied.any():
                 return
-            set_live_slots(occupied)  # a host policy plans for these slots only
+            self.inputs.set_live_slots(occupied)  # a host policy plans for these slots only
             state, controls = p["step"](specs, state, jnp.asarray(sensors, jnp.float32))
             steps += occupied
             done = np.array(state.metrics.done)
             live = np.flatnonzero(occupied & ~done)
             if live.size:
                 controls = np.asarray(controls, np.float64)
-                out = be.call("step", {int(s): controls[s] for s in live})
+                out = be.call("step", {int(s): controls[s] for s in live}, self.inputs)
                 sensors[live] = np.stack([out[int(s)] for s in live])
 
 

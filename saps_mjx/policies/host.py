@@ -22,29 +22,21 @@ from saps_mjx.policies.learned import LearnedPolicyParams, LearnedState
 from saps_mjx.scenes.base import Obs, stage_row
 
 
-# The latest camera images of each slot of the host backend's batch (slot -> {"<camera>_image": array}),
-# where its environments render them: the callback adds them to the observation of the slots it plans
-# for. Images stay on the host; the slot order is the batch order of the jitted step.
-FRAMES: dict[int, dict] = {}
+class HostInputs:
+    """What a host backend hands its host policy beside the jitted step: each slot's latest camera
+    images (slot -> {"<camera>_image": array}; they stay on the host, in the batch's slot order) and
+    which slots hold an episode (the others are padding, which the callable never sees; None: every
+    slot). One per rollout, given to the policy by :meth:`HostFunctionPolicy.take_host_inputs`."""
 
+    def __init__(self):
+        self.frames: dict[int, dict] = {}
+        self.live_slots: np.ndarray | None = None
 
-# Which slots of the batch hold an episode (the host backend sets it before each step): the others are
-# padding, which the callable never sees. None: every slot (e.g. on the C engine).
-LIVE: dict = {"slots": None}
+    def set_frame(self, slot: int, images: dict) -> None:
+        self.frames[int(slot)] = images
 
-
-def set_frame(slot: int, images: dict) -> None:
-    FRAMES[int(slot)] = images
-
-
-def set_live_slots(mask) -> None:
-    LIVE["slots"] = None if mask is None else np.asarray(mask, bool)
-
-
-def clear_frames() -> None:
-    """Forget every slot's images and the live mask (a new host backend, or one closed: nothing stale)."""
-    FRAMES.clear()
-    LIVE["slots"] = None
+    def set_live_slots(self, mask) -> None:
+        self.live_slots = None if mask is None else np.asarray(mask, bool)
 
 
 def observation_dict(obs: Obs, row: dict) -> dict:
@@ -59,6 +51,11 @@ class HostFunctionPolicy(ChunkPolicy):
     Params = LearnedPolicyParams
     fn = staticmethod(lambda observation: np.zeros((len(observation["tcp_pos"]), 10, 7)))
     chunk_len = 10
+    host_inputs: HostInputs | None = None  # none off the host backend: no images, every slot live
+
+    def take_host_inputs(self, inputs: HostInputs) -> None:
+        """Read camera images and the live slots from ``inputs`` (the host backend's rollout fills it)."""
+        self.host_inputs = inputs
 
     def init(self, params: LearnedPolicyParams, key, obs: Obs, variant: dict) -> LearnedState:
         return LearnedState.start(self.chunk_len, params.exec_steps)
@@ -88,7 +85,8 @@ class HostFunctionPolicy(ChunkPolicy):
     def call_replanning(self, replan, old_chunks, observation) -> np.ndarray:
         """The batch's chunks: ``fn``'s for the episodes that replan, the old ones for the others."""
         replan = np.asarray(replan, bool).reshape(-1)
-        live = LIVE["slots"]
+        inputs = self.host_inputs or HostInputs()
+        live, frames = inputs.live_slots, inputs.frames
         if live is not None and len(live) == len(replan):
             replan = replan & live
         out = np.array(old_chunks, np.float32).reshape(-1, self.chunk_len, 7)
@@ -96,9 +94,9 @@ class HostFunctionPolicy(ChunkPolicy):
         if replan.any():
             mine = {k: np.broadcast_to(np.asarray(v), (len(replan), *np.shape(v)[1:]))[replan]
                     for k, v in observation.items()}
-            if FRAMES:  # slots without an environment (the batch's padding) get blank images
-                blank = {k: np.zeros_like(v) for k, v in next(iter(FRAMES.values())).items()}
-                views = [FRAMES.get(int(s), blank) for s in np.flatnonzero(replan)]
+            if frames:  # slots without an environment (the batch's padding) get blank images
+                blank = {k: np.zeros_like(v) for k, v in next(iter(frames.values())).items()}
+                views = [frames.get(int(s), blank) for s in np.flatnonzero(replan)]
                 mine.update({k: np.stack([v[k] for v in views]) for k in blank})
             out[replan] = np.asarray(self.fn(mine), np.float32).reshape(-1, self.chunk_len, 7)
         return out if len(out) > 1 or np.ndim(old_chunks) == 3 else out[0]  # unbatched: no leading axis
