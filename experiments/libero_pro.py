@@ -17,7 +17,7 @@ DEFAULT_EPISODES = 8  # 10 took 344 s (5.7 min) on the shared 2-core CPU
 # teleoperation 46.0 s on average (inputs: no shared autonomy), so its episodes were not cut there; it
 # does not state its limit. Three times the limits (33-78 s) is the paper's own remedy for teleoperation's
 # time-outs ("tripling the timeout", CALVIN, Sec. 4.2); at twice the limits (22-52 s) the simulated
-# teleoperation, a calibration input, timed out on the short suites (67.5% vs the paper's 98.8%; issue 11).
+# teleoperation, a calibration input, timed out on the short suites (67.5% vs the paper's 98.8%).
 HUMAN_STUDY_TIME_SCALE = 3.0
 # The distance study keeps twice its limit (a choice that bounds the cost): its calibration has no
 # teleoperation input, and its operator finishes well inside (validate's teleoperation: see its report).

@@ -1,4 +1,4 @@
-"""Arbitration rules beyond the paper's (issue 14) against the paper's three, with the human-limited operator.
+"""Arbitration rules beyond the paper's against the paper's three, with the human-limited operator.
 
 The new rules (``saps_mjx/arbitration.py``): ``cosine-magnitude`` (a full-scale push also lowers
 alpha), ``cosine-smoothed`` (cosine's alpha through a low-pass, tau = 0.2 s) and ``chunk-agreement``

@@ -1,4 +1,4 @@
-"""Steerability of a policy stand-in (issue 14): does it finish the task once a person has brought its
+"""Steerability of a policy stand-in: does it finish the task once a person has brought its
 gripper to the instructed object and let go?
 
 On the pick scene's distance variants, two arms per episode (common random numbers): ``policy``, the

@@ -3,7 +3,7 @@
 Importing the package asks XLA for deterministic GPU kernels (:func:`deterministic_xla_flags`), before
 JAX starts its GPU backend: MJX's scatter-adds are otherwise atomics whose order changes from run to
 run, and contact physics turns those last-bit differences into different episodes. Measured on an
-H100 (issue 13): two runs of the same 50,000-episode study with the same seed differed (blending
+H100: two runs of the same 50,000-episode study with the same seed differed (blending
 90.4% vs 90.2% success); with deterministic kernels they were identical, at 1.38x the rollout time.
 ``SAPS_MJX_GPU_NONDETERMINISTIC=1`` keeps XLA's fast kernels (runs then differ); an
 ``xla_gpu_deterministic_ops`` already in ``XLA_FLAGS`` is the user's and is left as it is.

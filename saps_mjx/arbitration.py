@@ -10,7 +10,7 @@ They follow the SAPS paper exactly:
 
 Each kernel returns ``(a_exec, alpha)`` with ``alpha`` shaped ``(...)``.
 
-Beyond the paper (issue 14), three rules take other evidence: ``cosine-magnitude`` (a full
+Beyond the paper, three rules take other evidence: ``cosine-magnitude`` (a full
 deflection of the human's input also lowers alpha), ``cosine-smoothed`` (a first-order low-pass on
 cosine's alpha, so control does not jump when the human starts or stops) and ``chunk-agreement``
 (alpha from how well the policy's successive action chunks agree, in place of cos). The stateful
@@ -298,7 +298,7 @@ register_method("teleop", teleop_only, forces_operator_active=True, description=
 register_method("takeover", takeover, description="alpha = 0 while the human is active")
 register_method("blending", blending, ("alpha",), description="alpha fixed while the human is active")
 register_method("cosine", cosine, ("k",), description="alpha = sigmoid(k cos(a_human, a_policy)) while active")
-# Beyond the paper (issue 14); the defaults' sources are at the top of this module.
+# Beyond the paper; the defaults' sources are at the top of this module.
 register_param(MethodParam("magnitude_gain", DEFAULT_MAGNITUDE_GAIN, doc="cosine-magnitude: how far a full-scale "
                            "push lowers the sigmoid's argument (default k's 6, a choice)"))
 register_param(MethodParam("full_scale", FULL_SCALE_SPEED, low=1e-3, doc="cosine-magnitude: the human's "

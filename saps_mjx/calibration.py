@@ -1,6 +1,6 @@
 """Calibrate the policy stand-in and the operator population to cheap measurements (``saps-mjx calibrate``).
 
-The protocol (README, "How far to trust a prediction"): fit only to what a user measures without a
+The protocol (docs/trust.md): fit only to what a user measures without a
 shared-autonomy study -- the policy alone, a short teleoperation pilot -- then *predict* every
 shared-autonomy condition. A config (TOML) names a registered study, the **targets** (per method and
 variants: a success rate, completion time or intervention rate with its n or standard error) and the

@@ -1,4 +1,4 @@
-"""What a substep of the C engine costs on the states a study really visits (issue 13).
+"""What a substep of the C engine costs on the states a study really visits.
 
 Runs a study on the C engine while sampling (physics state, command) pairs from its physics calls,
 then replays each pair for one control step on one thread with MuJoCo's timers: microseconds per

@@ -1,4 +1,4 @@
-"""Where a segment of the MJX study program spends its device time (issue 13's GPU breakdown).
+"""Where a segment of the MJX study program spends its device time.
 
 Compiles the streamed program of the distance study for SLOTS slots (the study's own program), runs a
 few segments to warm up, profiles more with ``jax.profiler``, and sums the device's op times by the
@@ -148,7 +148,7 @@ def main(slots: int, out_dir: str, segments: int = 3):
         "events": len(events), "lane_seconds": lanes, "named_ops": len(names), "event_samples": samples,
     }
     (out_dir / "profile_segment.json").write_text(json.dumps(result, indent=1))
-    # All of it in the log too, the top kernels and a few raw events cut short: the device tool may
+    # All of it in the log too, the top kernels and a few raw events cut short: a remote machine may
     # not bring the JSON back (on an H100 under jax 0.11.2 every op fell outside the known scopes).
     short = dict(result, top_kernels_ms=dict(list(result["top_kernels_ms"].items())[:15]),
                  event_samples=[{k: str(v)[:300] for k, v in e.items()} for e in samples[:4]])

@@ -1,4 +1,4 @@
-"""How long MJX's rollout of a study would take at each slot count: a prediction (issue 13).
+"""How long MJX's rollout of a study would take at each slot count: a prediction.
 
 On a GPU a substep of the study's program costs about ``a + b x slots`` (a large fixed part: an H100
 took 7.22 ms at 8,224 slots and 16.53 ms at 32,800, so a = 4.10 ms, b = 0.379 us), and every slot is
@@ -22,7 +22,7 @@ import numpy as np
 from saps_mjx.backends.mjx_backend import TAIL_SLOTS, segment_length
 
 # An H100's cost of one substep of the distance study's program, warm, every slot live (profile_segment
-# at 8,224 and 32,800 slots, jax 0.11.2, README "Whole studies"): measurements, one run each.
+# at 8,224 and 32,800 slots, jax 0.11.2, docs/benchmarks.md): measurements, one run each.
 H100_FIXED_MS, H100_PER_SLOT_MS = 4.10, 0.000379
 
 

@@ -1,4 +1,4 @@
-"""What lower solver caps would do to a study's answers, measured on the C engine (issue 13).
+"""What lower solver caps would do to a study's answers, measured on the C engine.
 
 MJX pays its solver's caps in full at large batches (a vmapped while-loop runs its batch's maximum
 Newton iterations; a vmapped line search runs all its iterations), so lower caps are the obvious

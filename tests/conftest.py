@@ -1,4 +1,6 @@
 import os
+import pathlib
+import shutil
 import tempfile
 
 import pytest
@@ -7,7 +9,12 @@ import pytest
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # The test session shares one fresh compilation cache (never the user's): tests that build the same
 # program (the same scene, batch and horizon) compile it once. The CLI's commands use it too.
+# A cache the session made is removed at its end (tens of MB a run); one a caller named is kept.
+OWN_CACHE = "SAPS_MJX_CACHE_DIR" not in os.environ
 SESSION_CACHE = os.environ.setdefault("SAPS_MJX_CACHE_DIR", tempfile.mkdtemp(prefix="saps-mjx-test-cache-"))
+# MuJoCo writes its warnings to MUJOCO_LOG.TXT in the current folder: one the tests made goes too.
+MUJOCO_LOG = pathlib.Path("MUJOCO_LOG.TXT").resolve()
+LOG_WAS_THERE = MUJOCO_LOG.exists()
 # Offscreen rendering needs no display (Mesa or NVIDIA EGL): chosen before mujoco is imported.
 from saps_mjx.cli import offscreen_gl  # noqa: E402
 
@@ -37,3 +44,11 @@ def pytest_sessionfinish(session):
     from tests import mjx_runs
 
     mjx_runs.stop()  # runs whose tests never came (-x, an interrupt) do not outlive the session
+
+
+def pytest_unconfigure(config):
+    """Leave nothing behind: the session's compilation cache, and a MuJoCo log the tests wrote."""
+    if OWN_CACHE:
+        shutil.rmtree(SESSION_CACHE, ignore_errors=True)
+    if not LOG_WAS_THERE:
+        MUJOCO_LOG.unlink(missing_ok=True)

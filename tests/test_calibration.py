@@ -1,4 +1,4 @@
-"""saps-mjx calibrate (issue 11): configs refused with one-line errors, independent blocks, the values
+"""saps-mjx calibrate: configs refused with one-line errors, independent blocks, the values
 reaching the rollout, a small fit that moves the stand-in toward its target, and the file round trip."""
 
 import json

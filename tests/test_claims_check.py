@@ -1,4 +1,4 @@
-"""saps-mjx validate's claims check (issue 11) on synthetic episodes: each verdict where it must be, the
+"""saps-mjx validate's claims check on synthetic episodes: each verdict where it must be, the
 paper's numbers read from the data file, and every study with claims having a calibration config."""
 
 import math

@@ -1,4 +1,4 @@
-"""Every input is validated before work (issue 12): one-line errors naming the field, exit 2, nothing
+"""Every input is validated before work: one-line errors naming the field, exit 2, nothing
 written. A property test feeds random type and range violations through the sweep and study validators."""
 
 import dataclasses

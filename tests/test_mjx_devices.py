@@ -49,7 +49,7 @@ def test_default_study_success_intervals_overlap_between_backends(mjx_rows):
 
 @pytest.mark.slow
 def test_the_study_program_compiled_again_in_its_process_is_served_by_the_cache(mjx_results):
-    """Issue 13: after another program was traced (raw physics, as bench --study does), the same MJX
+    """After another program was traced (raw physics, as bench --study does), the same MJX
     program used to lower to another text (JAX's per-process trace caches) and be compiled again in
     full; from empty trace caches it lowers the same and the persistent cache serves it."""
     assert mjx_results[1]["again"]["traced_hit"] is True

@@ -21,7 +21,7 @@ def test_policy_success_falls_with_perturbation_distance():
     far = np.mean([by_variant[n] for n in by_variant if distance[n] > 0.2])
     # Qualitative: competent near training, clearly worse far from it. How much worse is a calibration
     # input (pi0.5's autonomous success); since the timer fix the drop is smaller than the paper's
-    # (seed 0: 1.00 near, 0.79 far), which calibration is to fix (issue 11).
+    # (seed 0: 1.00 near, 0.79 far), which calibration is to fix.
     assert near >= 0.85, by_variant
     assert far <= near - 0.15, by_variant
     # and it is never interrupted by a human

@@ -1,4 +1,4 @@
-"""Arbitration rules beyond the paper (issue 14): cosine-magnitude, cosine-smoothed, chunk-agreement.
+"""Arbitration rules beyond the paper: cosine-magnitude, cosine-smoothed, chunk-agreement.
 
 The paper's invariants hold for each (an idle human leaves the policy's motion exactly, the gripper is
 the max, alpha in [0, 1]), each keeps what it promises (monotone in its evidence, the paper's cosine

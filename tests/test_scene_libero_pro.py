@@ -159,7 +159,7 @@ def test_policy_alone_drops_under_the_perturbations(study_rows):
     perturbed = np.mean([r for n, r in per_variant.items() if not n.startswith("orig_")])
     # Qualitative: the perturbations hurt the stand-in a lot. How much is a calibration input (pi0.5's
     # autonomous success, Table A3); since the timer fix it is less than the paper's (seed 0, 3
-    # episodes per task: 1.00 vs 0.47), which calibration is to fix (issue 11).
+    # episodes per task: 1.00 vs 0.47), which calibration is to fix.
     assert orig >= 0.8 and perturbed <= 0.6 and orig - perturbed >= 0.3, per_variant
 
 

@@ -1,4 +1,4 @@
-"""saps-mjx screen (issue 14, item 5): the schedule, the drop rules with their multiplicity correction,
+"""saps-mjx screen: the schedule, the drop rules with their multiplicity correction,
 and a killed screen resuming without losing or repeating episodes (a fake roller: no physics)."""
 
 import numpy as np

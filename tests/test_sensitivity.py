@@ -1,4 +1,4 @@
-"""saps-mjx sensitivity (issue 14, item 4): configs refused with one-line errors, factor values reaching
+"""saps-mjx sensitivity: configs refused with one-line errors, factor values reaching
 the study, Morris indices and their noise floor on outputs with a known answer, and the stability of the
 recommendation (synthetic rows: no physics)."""
 

@@ -1,4 +1,4 @@
-"""The sweep store proves itself (issue 12): every chunk carries its index, row count, checksum and the
+"""The sweep store proves itself: every chunk carries its index, row count, checksum and the
 store's fingerprint and is verified on every open; the fingerprint covers everything that changes
 numbers; a second run into a store is refused; a huge grid is walked lazily."""
 

@@ -1,4 +1,4 @@
-"""The proxy check (issue 15, item 4): one study on the project's ``libero-pro`` scene and on the real
+"""The proxy check: one study on the project's ``libero-pro`` scene and on the real
 LIBERO-PRO tasks (``libero-pro-real``, host backend), side by side per task and method.
 
 The study is ``libero-pro-human`` (the paper's paired methods, the human operator sampled from the

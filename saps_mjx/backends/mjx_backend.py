@@ -38,7 +38,7 @@ from saps_mjx.scenes.base import Command, PhysicsInit
 
 # Control steps per segment at most (a choice): a slot whose episode ends mid-segment idles to the
 # segment's end, half a segment per episode on average (3% of the pick scene's mean episode of 176
-# control steps, measured in issue 13, at 12), and each segment costs one host round trip (a few ms
+# control steps, measured, at 12), and each segment costs one host round trip (a few ms
 # on a GPU, against a segment of 12 x 10 substeps for thousands of slots) and one restart of the
 # slots (one physics forward each, 1% of the segment's 120 substeps).
 MAX_SEGMENT = 12
@@ -303,7 +303,7 @@ class StreamedRollout:
         # JAX's traces of small functions (jnp.clip, argsort, ...) are cached per process, and the
         # program's StableHLO shares or duplicates their functions depending on what was traced before
         # (raw physics, an earlier study): a new text, a new persistent-cache key, a full recompile.
-        # From empty caches the same program lowers to the same text in any process (issue 13). The
+        # From empty caches the same program lowers to the same text in any process (measured). The
         # price: the process's other jitted functions are traced again at their next call.
         jax.clear_caches()
         self.layout = Layout(per_device=usable // be.n_devices, n_devices=be.n_devices)

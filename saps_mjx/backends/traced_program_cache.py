@@ -2,7 +2,7 @@
 
 JAX's persistent cache (:mod:`xla_cache`) saves XLA's compile, but JAX still traces and lowers
 the program before it can look the compile up: 10.6 s of a cache hit's 12.3 s on the 2-core CPU
-(trace 8.5 s, nearly all of it MJX's forward pass; lowering 2.1 s; measured in issue 13). This cache
+(trace 8.5 s, nearly all of it MJX's forward pass; lowering 2.1 s; measured on the CPU). This cache
 keeps the traced and lowered program (a ``jax.export`` artifact, StableHLO) under a key that says
 what it was traced from, so the next run deserializes it and goes straight to the (cached) compile.
 

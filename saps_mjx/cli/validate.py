@@ -11,7 +11,7 @@ NAME = "validate"
 
 def add_parser(sub) -> None:
     p = sub.add_parser("validate", help="calibrate on cheap inputs, predict, and check the paper's claims",
-                        description="The protocol of README's 'How far to trust a prediction': calibrate on "
+                        description="The trust protocol (docs/trust.md): calibrate on "
                                     "the policy alone and teleoperation (experiments/calibrations/STUDY.toml), "
                                     "predict every shared-autonomy condition on an unseen seed, and write the "
                                     "paper's claims with predicted values, intervals and verdicts (validation.md).")

@@ -1,4 +1,4 @@
-"""A user's own JAX policy, run in chunks like the shipped ones (README, "Your own policy")."""
+"""A user's own JAX policy, run in chunks like the shipped ones (docs/extending.md)."""
 
 from __future__ import annotations
 
