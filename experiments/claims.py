@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pathlib
 
-from saps_mjx.paper_data import Claim, paper_values
+from saps_mjx.paper_data import Claim, StudyCell, paper_values
 
 SA = ("takeover", "blending", "cosine")
 CALIBRATIONS = pathlib.Path(__file__).resolve().parent / "calibrations"  # STUDY.toml: what validate calibrates
@@ -66,3 +66,30 @@ def libero_distance_claims() -> tuple[Claim, ...]:
 
 # study name -> its claims (a study named here has a calibration config in experiments/calibrations/)
 CLAIMS = {"libero-pro-human": libero_pro_claims, "libero-distance-human": libero_distance_claims}
+
+
+# ---- the human studies' cells, for the input gate and the accuracy a reviewer asks for ------------
+def libero_pro_cells() -> tuple[StudyCell, ...]:
+    """Table A3's success per task (policy and teleoperation: inputs; the three SA methods: outcomes)
+    and Table A4's intervention per task (outcomes, with their standard deviations)."""
+    out = []
+    for v in paper_values():
+        if v.study != "libero_pro" or v.row in (None, "mean") or v.block not in ("success", "intervention"):
+            continue
+        metric = "success_rate" if v.block == "success" else "intervention_rate"
+        out.append(StudyCell(v.row, (v.row,), v.method, metric, v.value / 100, v.n, v.role,
+                             f"{v.source} [{v.label}]", None if v.sd is None else v.sd / 100))
+    return tuple(out)
+
+
+def libero_distance_cells(far_variants: tuple[str, ...]) -> tuple[StudyCell, ...]:
+    """The distance study's success at offsets >= 0.15 m, pooled over those setups (n = 20 each)."""
+    return tuple(StudyCell("offsets >= 0.15 m", far_variants, v.method, "success_rate", v.value / 100,
+                           v.n * len(far_variants), v.role, f"{v.source} [{v.label}]")
+                 for v in paper_values() if v.study == "libero_distance" and v.block == "success_far")
+
+
+# study name -> the paper's episodes per cell (Table A3's n = 25; Figure 3's n = 20 per setup)
+PAPER_EPISODES = {"libero-pro-human": 25, "libero-distance-human": 20}
+# study name -> its cells (given the variants at least 0.15 m away, for the distance study)
+CELLS = {"libero-pro-human": lambda far: libero_pro_cells(), "libero-distance-human": libero_distance_cells}

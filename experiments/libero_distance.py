@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from saps_mjx.experiments.libero_pro import DISTANCE_HUMAN_TIME_SCALE, HUMAN_STUDY_POLICY  # the same paper's human studies
+from saps_mjx.experiments.libero_pro import (DISTANCE_HUMAN_TIME_SCALE, HUMAN_POPULATION,  # the same paper's
+                                             HUMAN_STUDY_POLICY)  # human studies
 from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
 from saps_mjx.study import MethodSpec, Study
 
@@ -13,7 +14,7 @@ STUDIES: dict[str, Study] = {
                     "cosine (k=6), eps=1e-3, at the nominal box position and the nine offsets."),
     "libero-distance-human": Study(
         name="libero-distance-human", scene="pick", methods=PAPER_PAIRED_METHODS, episodes=20,
-        operator="human", population="human-novice", time_limit_scale=DISTANCE_HUMAN_TIME_SCALE,
+        operator="human", population=HUMAN_POPULATION["pick"], time_limit_scale=DISTANCE_HUMAN_TIME_SCALE,
         policy_params=HUMAN_STUDY_POLICY,
         description="The LIBERO distance study with the human-limited operator (camera perception, Fitts' law "
                     "submovements, persistent trigger on the executed motion), the novice population (the "

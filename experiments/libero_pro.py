@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import saps_mjx.scenes.libero_pro  # noqa: F401  (registers "libero-pro")
 from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
+from saps_mjx.paper_data import paper_setup
 from saps_mjx.study import Study
 
 PAPER_EPISODES = 25
@@ -28,6 +29,8 @@ DISTANCE_HUMAN_TIME_SCALE = 2.0
 # pull reaches pi0.5's policy-only success, as calibrating showed).
 HUMAN_STUDY_POLICY = {"retry_correction": 1.0}
 # The ten perturbed tasks of the paper's Table A3 (its originals are not in its human study).
+# The one operator of each benchmark in the paper, as the population of that experience.
+HUMAN_POPULATION = {scene: f"human-{level}" for scene, level in paper_setup("operator_experience").items()}
 PERTURBED = ("task_soup_butter", "swap_soup_cheese", "swap_cheese_butter", "task_mugs", "swap_mugs", "task_choco",
              "swap_juice", "task_bowl", "swap_bowl", "task_drwr_cheese")
 
@@ -39,9 +42,10 @@ STUDIES: dict[str, Study] = {
                     "and the six original tasks they perturb."),
     "libero-pro-human": Study(
         name="libero-pro-human", scene="libero-pro", methods=PAPER_PAIRED_METHODS, episodes=DEFAULT_EPISODES,
-        variants=PERTURBED, operator="human", population="paper-pilots", time_limit_scale=HUMAN_STUDY_TIME_SCALE,
+        variants=PERTURBED, operator="human", population=HUMAN_POPULATION["libero-pro"],
+        time_limit_scale=HUMAN_STUDY_TIME_SCALE,
         policy_params=HUMAN_STUDY_POLICY,
         description="The LIBERO-PRO study as the paper ran it with people: the ten perturbed tasks, the "
-                    "human-limited operator, the paper's two operators (one without robot experience) and its "
+                    "human-limited operator, the paper's operator for it (without robot experience) and its "
                     "keyboard/gamepad pairing; what `saps-mjx validate` calibrates and predicts."),
 }

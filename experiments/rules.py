@@ -11,7 +11,8 @@ Everything else (operator, population, time limits, stand-in) is the paper studi
 
 from __future__ import annotations
 
-from saps_mjx.experiments.libero_pro import DISTANCE_HUMAN_TIME_SCALE, HUMAN_STUDY_POLICY, HUMAN_STUDY_TIME_SCALE, PERTURBED
+from saps_mjx.experiments.libero_pro import (DISTANCE_HUMAN_TIME_SCALE, HUMAN_POPULATION, HUMAN_STUDY_POLICY,
+                                             HUMAN_STUDY_TIME_SCALE, PERTURBED)
 from saps_mjx.experiments.paper_methods import PAPER_PAIRED_METHODS
 from saps_mjx.study import MethodSpec, Study
 
@@ -23,13 +24,13 @@ RULE_METHODS = tuple(m for m in PAPER_PAIRED_METHODS if m.name != "teleop") + NE
 STUDIES: dict[str, Study] = {
     "rules": Study(
         name="rules", scene="pick", methods=RULE_METHODS, episodes=20, operator="human",
-        population="human-novice", time_limit_scale=DISTANCE_HUMAN_TIME_SCALE, policy_params=HUMAN_STUDY_POLICY,
+        population=HUMAN_POPULATION["pick"], time_limit_scale=DISTANCE_HUMAN_TIME_SCALE, policy_params=HUMAN_STUDY_POLICY,
         description="The new arbitration rules (cosine-magnitude, cosine-smoothed, chunk-agreement) against "
                     "policy-only and the paper's takeover, blending and cosine on the LIBERO distance study "
                     "with the human-limited operator (as libero-distance-human)."),
     "rules-libero-pro": Study(
         name="rules-libero-pro", scene="libero-pro", methods=RULE_METHODS, episodes=8, variants=PERTURBED,
-        operator="human", population="paper-pilots", time_limit_scale=HUMAN_STUDY_TIME_SCALE,
+        operator="human", population=HUMAN_POPULATION["libero-pro"], time_limit_scale=HUMAN_STUDY_TIME_SCALE,
         policy_params=HUMAN_STUDY_POLICY,
         description="The new arbitration rules against policy-only and the paper's three on the ten LIBERO-PRO "
                     "perturbations with the human-limited operator (as libero-pro-human)."),

@@ -43,6 +43,7 @@ import numpy as np
 from flax import struct
 
 from saps_mjx.operators import blocks as m
+from saps_mjx.paper_data import paper_setup
 from saps_mjx.scenes.base import Obs, Phase, stage_row
 
 # Choice codes. Their order is part of saved parameter files: append, never reorder.
@@ -426,7 +427,10 @@ HUMAN_CHOICES = {"perception": "camera", "intent": "fitts", "noise": "signal-dep
 HUMAN_DEFAULTS = {**HUMAN_CHOICES,
                   "interface": "gamepad",     # continuous with a dead zone (the paper's Cosine device)
                   "delay_steps": 5,           # 250 ms: visual reaction 190 ms (150-300) plus the loop
-                  "keys_at_once": 1,          # one axis at a time on a keyboard (LIBERO issue #128)
+                  # the paper's set-up: its speed cap on both devices, its (unstated) keys held at once
+                  "key_speed": paper_setup("teleop_speed_cap"),
+                  "full_scale": paper_setup("teleop_speed_cap"),
+                  "keys_at_once": paper_setup("keyboard_keys_at_once"),
                   # a person sees whether the robot moves, so no push is lost in the dead zone (a choice)
                   "dead_zone_skill": 1.0}
 HUMAN_FIELDS = tuple(sorted({f.name for f in dataclasses.fields(ComposableParams)} - set(HUMAN_CHOICES) - {"lag_prob"}))

@@ -19,6 +19,7 @@ correlation over the variants' success rates (the paper's test).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -144,3 +145,95 @@ def flat(result: dict) -> dict:
     return row
 
 
+
+
+# ---- the input gate and the accuracy against a human study's cells --------------------------------
+def predicted_cell(cell, rows: list[dict]):
+    """The simulation's value of a study cell (an :class:`~saps_mjx.statistics.accuracy.Cell`), or None
+    when the run has none of its episodes."""
+    from saps_mjx.statistics.accuracy import Cell
+
+    x = np.array([float(r[METRIC_COLUMNS[cell.metric]]) for r in rows
+                  if r["method"] == cell.method and r["variant"] in cell.variants])
+    if x.size == 0:
+        return None
+    return Cell(cell.task, cell.method, cell.metric, float(x.mean()), int(x.size), cell.value, cell.n,
+                float(x.std(ddof=1)) if x.size > 1 else 0.0, math.nan if cell.sd is None else cell.sd)
+
+
+def input_gate(study_cells, rows: list[dict]) -> dict:
+    """Every calibration input (policy alone, teleoperation) re-measured in ``rows``: it passes when the
+    95% interval of (simulated - study), both sides' n counted, holds 0. ``passed``: every one did."""
+    checked = []
+    for cell in study_cells:
+        if not cell.role.startswith("input-"):
+            continue
+        c = predicted_cell(cell, rows)
+        if c is not None:
+            checked.append({"task": c.task, "method": c.method, "metric": c.metric, "simulated": c.predicted,
+                            "n": c.n_predicted, "study": c.study, "n_study": c.n_study,
+                            "difference_ci": c.interval(), "passed": c.covered})
+    return {"passed": bool(checked) and all(c["passed"] for c in checked), "inputs": checked,
+            "failed": [f"{c['method']} {c['metric']} on {c['task']}" for c in checked if not c["passed"]]}
+
+
+def intervention_on_successes(rows: list[dict]) -> dict[str, float]:
+    """Each method's mean intervention over its successful episodes (the paper's SA episodes were
+    mostly short successes; a failure runs to the time limit)."""
+    out = {}
+    for method in dict.fromkeys(r["method"] for r in rows):
+        x = [float(r["intervention_rate"]) for r in rows if r["method"] == method and r["success"]]
+        out[method] = float(np.mean(x)) if x else math.nan
+    return out
+
+
+def accuracy(study_cells, rows: list[dict], budget: float) -> dict:
+    """Coverage, mean absolute error, rank agreement per task and decision agreement under ``budget``
+    of the outcome cells (the shared-autonomy methods), from the prediction run's ``rows``."""
+    from saps_mjx.statistics.accuracy import (coverage, decision_agreement, mean_absolute_error,
+                                              rank_agreement)
+
+    cells = [c for c in (predicted_cell(s, rows) for s in study_cells if s.role == "outcome") if c is not None]
+    every = [c for c in (predicted_cell(s, rows) for s in study_cells) if c is not None]
+    by_metric = {m: [c for c in cells if c.metric == m] for m in ("success_rate", "intervention_rate")}
+    tasks = list(dict.fromkeys(c.task for c in every))
+    taus, decisions = {}, {}
+    for task in tasks:
+        success = [c for c in every if c.task == task and c.metric == "success_rate"]
+        taus[task] = rank_agreement({c.method: c.predicted for c in success}, {c.method: c.study for c in success})
+        sa = {c.method for c in cells if c.task == task}
+        inter = {c.method: c for c in cells if c.task == task and c.metric == "intervention_rate"}
+        if inter:
+            ok = [c for c in success if c.method in sa and c.method in inter]
+            decisions[task] = decision_agreement({c.method: c.predicted for c in ok},
+                                                 {m: inter[m].predicted for m in inter},
+                                                 {c.method: c.study for c in ok}, {m: inter[m].study for m in inter},
+                                                 ok[0].n_study if ok else 0, budget)
+    pooled = _pooled_decision(cells, budget)
+    finite_taus = [t for t in taus.values() if not math.isnan(t)]
+    return {
+        "cells": [dataclasses.asdict(c) | {"difference_ci": c.interval(), "covered": c.covered} for c in cells],
+        "coverage": {m: coverage(cs) for m, cs in by_metric.items()} | {"all": coverage(cells)},
+        "covered": {m: sum(c.covered for c in cs) for m, cs in by_metric.items()},
+        "n_cells": {m: len(cs) for m, cs in by_metric.items()},
+        "mae": {m: mean_absolute_error(cs) for m, cs in by_metric.items()},
+        "kendall_tau": taus, "mean_kendall_tau": float(np.mean(finite_taus)) if finite_taus else math.nan,
+        "decision": {"pooled": pooled, "per_task": decisions,
+                     "tasks_agreeing": sum(d["agrees"] for d in decisions.values())},
+        "intervention_on_successes": intervention_on_successes(rows),
+        "budget": budget,
+    }
+
+
+def _pooled_decision(cells, budget: float) -> dict | None:
+    """The decision over the benchmark: each method's success and intervention averaged over tasks."""
+    from saps_mjx.statistics.accuracy import decision_agreement
+
+    mean = lambda metric, side: {m: float(np.mean([getattr(c, side) for c in cells if c.method == m and
+                                                    c.metric == metric]))
+                                 for m in dict.fromkeys(c.method for c in cells if c.metric == metric)}
+    if not any(c.metric == "intervention_rate" for c in cells):
+        return None
+    n = sum(c.n_study for c in cells if c.metric == "success_rate") // max(1, len(mean("success_rate", "study")))
+    return decision_agreement(mean("success_rate", "predicted"), mean("intervention_rate", "predicted"),
+                              mean("success_rate", "study"), mean("intervention_rate", "study"), n, budget)

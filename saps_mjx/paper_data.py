@@ -37,6 +37,7 @@ KINDS = {
     "calibrated-policy-only": "calibrated to the policy's autonomous success (no human data)",
     "choice": "a choice",
     "paper-setup": "copied from the paper's setup (a condition, not a result)",
+    "setup-not-stated": "a condition the paper does not state: the simulation's choice",
 }
 ROLES = {
     "input-policy-only": "measured with the policy alone (no human)",
@@ -48,8 +49,8 @@ ROLES = {
 UNIT_RANGES = {"percent": (0.0, 100.0), "s": (0.0, math.inf), "m": (0.0, math.inf),
                "timesteps": (0.0, math.inf), "subtasks": (0.0, 5.0), "pearson r": (-1.0, 1.0),
                "p-value": (0.0, 1.0)}
-BLOCK_KEYS = {"source", "label", "unit", "n", "note", "rows", "values", "mean", "se"}
-SETUP_KEYS = {"value", "what", "source", "label", "scenes"}
+BLOCK_KEYS = {"source", "label", "unit", "n", "note", "rows", "values", "mean", "se", "sd"}
+SETUP_KEYS = {"value", "what", "source", "label", "scenes", "stated", "simulation"}
 STANDIN_KINDS = ("calibrated-policy-only", "choice")
 
 
@@ -67,7 +68,8 @@ class Provenance:
 @dataclasses.dataclass(frozen=True)
 class PaperValue:
     """One number the paper reports: ``row`` is a task/subtask/column name, ``"mean"`` for the
-    paper's own mean over rows, or None for a single number; ``se`` its standard error if given."""
+    paper's own mean over rows, or None for a single number; ``se`` its standard error if given (from
+    the standard deviation ``sd`` over its ``n`` episodes where the paper gives that)."""
     study: str
     block: str
     method: str
@@ -79,6 +81,7 @@ class PaperValue:
     role: str
     source: str
     label: str
+    sd: float | None = None
 
 
 class _Checker:
@@ -171,10 +174,14 @@ def _check_block(check: _Checker, where: str, block: dict, roles: dict) -> None:
     rows = block.get("rows")
     if rows is not None and (not isinstance(rows, list) or not rows or not all(isinstance(r, str) for r in rows)):
         check.fail(f"{where}.rows", "must be a non-empty list of names")
-    for part, part_rows, part_high in (("values", rows, high), ("mean", None, high), ("se", rows, math.inf)):
+    if "sd" in block and "n" not in block:
+        check.fail(f"{where}.sd", "needs the block's n (a standard error is sd / sqrt(n))")
+    for part, part_rows, part_high in (("values", rows, high), ("mean", None, high), ("se", rows, math.inf),
+                                       ("sd", rows, math.inf)):
         for method, value in check.table(f"{where}.{part}", block.get(part, {})).items():
             check.choice(f"{where}.{part}.{method}", method, tuple(roles))
-            _check_series(check, f"{where}.{part}.{method}", value, part_rows, 0.0 if part == "se" else low, part_high)
+            _check_series(check, f"{where}.{part}.{method}", value, part_rows,
+                          0.0 if part in ("se", "sd") else low, part_high)
             if part != "values" and method not in block["values"]:
                 check.fail(f"{where}.{part}.{method}", "has no values")
 
@@ -189,6 +196,10 @@ def _paper(path: pathlib.Path) -> dict:
         check.keys(f"setup.{name}", check.table(f"setup.{name}", entry), {"value", "what", "source"}, SETUP_KEYS)
         check.text(f"setup.{name}.source", entry["source"])
         check.text(f"setup.{name}.what", entry["what"])
+        if not isinstance(entry.get("stated", True), bool):
+            check.fail(f"setup.{name}.stated", "must be true or false")
+        if "simulation" in entry:
+            check.text(f"setup.{name}.simulation", entry["simulation"])
         scenes = entry.get("scenes", [])
         if not isinstance(scenes, list) or not all(isinstance(x, str) for x in scenes):
             check.fail(f"setup.{name}.scenes", "must be a list of scene names")
@@ -210,21 +221,35 @@ def paper_values(role: str | None = None, path: str | pathlib.Path | None = None
     if role is not None and role not in ROLES:
         raise ValueError(f"role: {role!r} is not one of {', '.join(ROLES)}")
     data = _paper(pathlib.Path(path or PAPER_FILE))
-    return [PaperValue(study, name, method, row, float(v), None if e is None else float(e), b["unit"], b.get("n"),
-                       data["roles"][method], b["source"], b["label"])
+    return [PaperValue(study, name, method, row, float(v), _standard_error(b, e, sd), b["unit"], b.get("n"),
+                       data["roles"][method], b["source"], b["label"], None if sd is None else float(sd))
             for study, blocks in data.items() if study not in ("roles", "setup")
             for name, b in blocks.items()
             for method in b["values"] if role is None or data["roles"][method] == role
-            for row, v, e in _series(b, method)]
+            for row, v, e, sd in _series(b, method)]
+
+
+def _standard_error(block: dict, se, sd) -> float | None:
+    if se is not None:
+        return float(se)
+    return None if sd is None else float(sd) / math.sqrt(block["n"])
 
 
 def _series(block: dict, method: str) -> list[tuple]:
-    """(row, value, se) of one method in one block, then ("mean", mean, None) where the paper gives it."""
-    rows, values, errors = block.get("rows"), block["values"][method], block.get("se", {}).get(method)
+    """(row, value, se, sd) of one method in one block, then ("mean", mean, None, None) where the paper
+    gives its own mean."""
+    rows, values = block.get("rows"), block["values"][method]
+    errors, spreads = block.get("se", {}).get(method), block.get("sd", {}).get(method)
     if rows is None:
-        rows, values, errors = [None], [values], [errors]
-    out = list(zip(rows, values, errors if errors is not None else [None] * len(rows)))
-    return out + ([("mean", block["mean"][method], None)] if method in block.get("mean", {}) else [])
+        rows, values, errors, spreads = [None], [values], [errors], [spreads]
+    none = [None] * len(rows)
+    out = list(zip(rows, values, errors if errors is not None else none, spreads if spreads is not None else none))
+    return out + ([("mean", block["mean"][method], None, None)] if method in block.get("mean", {}) else [])
+
+
+def _with_departure(entry: dict) -> str:
+    """A setup entry's source, and where the simulation departs from it."""
+    return entry["source"] + (f"; the simulation: {entry['simulation']}" if "simulation" in entry else "")
 
 
 def paper_setup(name: str, path: str | pathlib.Path | None = None):
@@ -265,7 +290,8 @@ def provenance(scene: str | None = None, *, assumptions: tuple[Provenance, ...] 
     (``calibrated-policy-only`` or ``choice``); ``scene`` given: only those that apply to it), then the
     policy's declared ``assumptions`` (from :func:`saps_mjx.policies.declared_assumptions`)."""
     setup = _paper(pathlib.Path(paper_path or PAPER_FILE))["setup"]
-    out = [Provenance(f"setup.{name}", copy.deepcopy(e["value"]), "paper-setup", e["source"], e["what"])
+    out = [Provenance(f"setup.{name}", copy.deepcopy(e["value"]), "paper-setup" if e.get("stated", True)
+                      else "setup-not-stated", _with_departure(e), e["what"])
            for name, e in setup.items() if scene is None or scene in e.get("scenes", [scene])]
     standin = _standin(pathlib.Path(standin_path or STANDIN_FILE))[1]
     return out + [e for e in standin if scene is None or e.name.split(".")[0] == scene] + list(assumptions)
@@ -299,3 +325,20 @@ class Claim:
     def __post_init__(self):
         if self.kind not in CLAIM_KINDS or self.metric not in METRIC_COLUMNS:
             raise ValueError(f"claim {self.id}: kind must be one of {CLAIM_KINDS} and metric one of {tuple(METRIC_COLUMNS)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyCell:
+    """One cell of a human study a pre-screen is checked against: ``method`` (a study's label) on
+    ``variants`` (one task, or the far offsets pooled), ``metric`` (a key of METRIC_COLUMNS), the
+    study's ``value`` (a fraction for rates) over its ``n`` episodes and, for means, their ``sd``;
+    ``role`` says whether it is a calibration input or an outcome to predict."""
+    task: str
+    variants: tuple[str, ...]
+    method: str
+    metric: str
+    value: float
+    n: int
+    role: str
+    source: str
+    sd: float | None = None

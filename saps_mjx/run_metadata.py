@@ -26,3 +26,21 @@ def machine() -> dict:
     return {"platform": jax.default_backend(), "device": str(jax.devices()[0].device_kind),
             "device_count": jax.device_count(), "cpu_count": os.cpu_count(), "machine": platform.machine(),
             "system": platform.platform()}
+
+
+def code_version() -> dict:
+    """The code a result came from: the package version and, in a git checkout, the commit and whether
+    the working tree had changes (then the commit alone does not name the code)."""
+    import pathlib
+    import subprocess
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    out = {"version": versions()["saps-mjx"], "commit": None, "dirty": None}
+    if (root / ".git").exists():
+        try:
+            git = lambda *a: subprocess.run(["git", *a], cwd=root, capture_output=True, text=True, check=True,
+                                            timeout=10).stdout.strip()
+            out["commit"], out["dirty"] = git("rev-parse", "HEAD"), bool(git("status", "--porcelain", "--untracked-files=no"))
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return out

@@ -1,12 +1,25 @@
-"""The trust protocol as one function: calibrate on inputs, predict on an unseen seed, check the claims.
+"""The trust protocol as one function: pre-register, calibrate on inputs, predict, gate, check.
 
 ``saps-mjx validate`` calls :func:`validate`; a Python user calls it the same way with a study, its
-claims and its calibration config (see ``docs/trust.md``). Nothing it fits is a shared-autonomy
-outcome: the calibration config may name only inputs, and the prediction runs on another seed.
+claims, the human study's cells and its calibration config (see ``docs/trust.md``):
+
+1. **pre-register**: ``preregistration.json`` names the study, its config hash, the code, n, the
+   claims and the metrics before anything runs; the prediction seed is drawn from its hash
+   (:func:`preregistration`), so no one picks a seed that happens to agree;
+2. **calibrate** on the inputs only (policy alone, teleoperation), on the calibration's own seed;
+3. **predict** every condition on the pre-registered seed at the study's n;
+4. **gate**: every input re-measured in the prediction run must land inside the human study's
+   95% interval (both sides' n); otherwise the shared-autonomy numbers are reported as simulated
+   outcomes, not predictions, with the inputs that failed;
+5. **check**: the paper's claims, coverage, mean absolute error, rank agreement and decision
+   agreement; then the pre-registration is read back and must be unchanged.
 """
 
 from __future__ import annotations
 
+import datetime as _dt
+import hashlib
+import json
 import pathlib
 from typing import Callable
 
@@ -15,8 +28,50 @@ from saps_mjx.files import atomic_write_bytes, write_csv, write_json
 from saps_mjx.reports.claims_report import validation_markdown
 from saps_mjx.reports.run_report import write_report
 from saps_mjx.run import run_study
+from saps_mjx.run_metadata import code_version
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import Study
+
+PREREGISTRATION = "preregistration.json"
+PREREGISTRATION_FORMAT = "saps-mjx-preregistration/1"
+METRICS = ("claims", "input gate", "coverage", "mean absolute error", "Kendall tau per task",
+           "decision agreement", "intervention on successful episodes")
+DEFAULT_BUDGET = 0.3  # intervention budget of the decision (a choice: the paper's largest SA mean, Cosine's 30%)
+
+
+def study_sha256(study: Study) -> str:
+    """The study's configuration, seed left out (the pre-registration chooses it)."""
+    config = {k: v for k, v in study.to_dict().items() if k != "seed"}
+    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def preregistration(study: Study, claims, cells, config: calibration.CalibrationConfig, budget: float,
+                    calibration_file: str = "") -> dict:
+    """What the prediction run will be, before it runs, and the seed drawn from it: the first 31 bits
+    of the sha256 of everything else (never the calibration's seed)."""
+    record = {"format": PREREGISTRATION_FORMAT, "study": study.name, "config_sha256": study_sha256(study),
+              "code": code_version(), "episodes_per_cell": study.episodes, "budget": budget,
+              "calibration": {"config": config.source, "config_sha256": config.sha256, "seed": config.study.seed,
+                              "file": calibration_file},
+              "claims": [c.id for c in claims], "cells": len(cells), "metrics": list(METRICS)}
+    digest = hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
+    seed = int(digest[:8], 16) & 0x7FFFFFFF
+    record["seed"] = seed + 1 if seed == config.study.seed else seed
+    record["sha256"] = digest
+    return record
+
+
+def check_preregistration(path: pathlib.Path, written: dict, study: Study, rows: list[dict]) -> dict:
+    """Read the pre-registration back after the run: unchanged, and the run (``study`` as planned,
+    before its calibration was applied, and its ``rows``) had its seed, n and config."""
+    found = json.loads(path.read_text(encoding="utf-8"))
+    problems = [name for name, ok in (("the file changed", found == written),
+                                      ("the seed differs", study.seed == written["seed"] and
+                                       all(r["seed"] == written["seed"] for r in rows)),
+                                      ("n differs", study.episodes == written["episodes_per_cell"]),
+                                      ("the config differs", study_sha256(study) == written["config_sha256"]))
+                if not ok]
+    return {"held": not problems, "problems": problems}
 
 
 def check_prediction_seed(study: Study, config: calibration.CalibrationConfig) -> None:
@@ -25,32 +80,49 @@ def check_prediction_seed(study: Study, config: calibration.CalibrationConfig) -
 
 
 def validate(study: Study, claims, config: calibration.CalibrationConfig, scene, out: pathlib.Path, *,
-             settings: RunSettings = RunSettings(), record: dict | None = None,
+             cells=(), settings: RunSettings = RunSettings(), record: dict | None = None, seed: int | None = None,
+             budget: float = DEFAULT_BUDGET,
              manifest: Callable[..., dict] = lambda study, **info: {"study": study.name, **info},
              log: Callable[[str], None] = lambda _: None, on_progress=None) -> dict:
-    """Calibrate ``config`` (unless ``record``, a calibration already read, is given), predict ``study``
-    with it, check ``claims`` on the predicted episodes, and write into ``out``: calibration.json and
-    its report, episodes.csv, report.md, claims.csv, validation.md and manifest.json (last).
-    ``manifest(study, **run_info)`` makes the run's record. Returns the manifest written."""
-    check_prediction_seed(study, config)
+    """Run the protocol of the module docstring into ``out`` and return the manifest written.
+
+    ``seed`` None: the pre-registered seed (the protocol); a given seed is used and the report says it
+    was chosen by hand. ``record``: a calibration already read (skips step 2). ``manifest(study,
+    **run_info)`` makes the run's record. Writes preregistration.json (first), calibration.json and its
+    report, episodes.csv, report.md, claims.csv, cells.csv, validation.md and manifest.json (last)."""
     (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete
+    prereg = preregistration(study, claims, cells, config, budget, record.get("path", "") if record else "")
+    study = study.replace(seed=prereg["seed"] if seed is None else seed).validated()
+    check_prediction_seed(study, config)
+    prereg["seed_chosen_by_hand"] = seed is not None
+    prereg["written_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    write_json(out / PREREGISTRATION, prereg)
+    planned = study
     if record is None:
         log(f"[bold]1/3 calibrate[/] {study.name} on its inputs ({len(config.targets)} targets)")
         calibration.write(out, calibration.calibrate(config, log=log))
         record = calibration.read_calibration(out / "calibration.json")
     study = calibration.apply_calibration(study, record)
-    log(f"[bold]2/3 predict[/]: {study.episodes} episodes per cell, seed {study.seed}")
+    log(f"[bold]2/3 predict[/]: {study.episodes} episodes per cell, seed {study.seed} (pre-registered"
+        f"{'; chosen by hand' if seed is not None else ''})")
     rows, info = run_study(study, settings, on_progress=on_progress)
-    log("[bold]3/3 check[/] the paper's claims")
+    log("[bold]3/3 check[/] the inputs, then the paper's claims and the cells")
+    gate = claims_check.input_gate(cells, rows)
     results = claims_check.check_claims(claims, rows, scene)
+    accuracy = claims_check.accuracy(cells, rows, budget) if cells else None
     check = claims_check.calibration_check(record, rows)
+    held = check_preregistration(out / PREREGISTRATION, prereg, planned, rows)
     run_record = manifest(study, **info)
     write_csv(out / "episodes.csv", rows)
     write_report(out, rows, run_record)
     write_csv(out / "claims.csv", [claims_check.flat(r) for r in results])
-    atomic_write_bytes(out / "validation.md", validation_markdown(study, record, results, check, info,
-                                                                  claims_check.ALPHA).encode())
-    written = {**run_record, "claims": results, "calibration_check": check,
+    if accuracy:
+        write_csv(out / "cells.csv", [claims_check.flat(c) for c in accuracy["cells"]])
+    atomic_write_bytes(out / "validation.md", validation_markdown(
+        study, record, results, check, info, claims_check.ALPHA, gate=gate, accuracy=accuracy,
+        preregistration={**prereg, **held}).encode())
+    written = {**run_record, "claims": results, "calibration_check": check, "input_gate": gate,
+               "accuracy": accuracy, "preregistration": {**prereg, **held},
                "calibration_file": record.get("path", ""), "calibration_sha256": record.get("sha256", "")}
     write_json(out / "manifest.json", written)
     return written

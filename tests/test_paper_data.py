@@ -83,7 +83,7 @@ def test_libero_pro_tables_match_the_tex():
     b = data["intervention"]
     for i, task in enumerate(b["rows"]):
         cells = [value_and_se(c) for c in human[task]]
-        assert cells == [(b["values"][m][i], b["se"][m][i]) for m in ("cosine", "blending", "takeover")], task
+        assert cells == [(b["values"][m][i], b["sd"][m][i]) for m in ("cosine", "blending", "takeover")], task
     assert [value_and_se(c)[0] for c in human["Mean"]] == [b["mean"][m] for m in ("cosine", "blending", "takeover")]
 
 
@@ -111,7 +111,7 @@ def test_hardware_and_distance_tables_match_the_tex():
     human = tex_table(tex, "tab:real_completion_intervention_rate")
     b = data["hardware"]["intervention"]
     for i, task in enumerate(("Marker Plate", "Close Drawer", "Open Cabinet")):
-        assert [value_and_se(c) for c in human[task]] == [(b["values"][m][i], b["se"][m][i])
+        assert [value_and_se(c) for c in human[task]] == [(b["values"][m][i], b["sd"][m][i])
                                                          for m in ("teleop", "blending", "cosine")]
     positions = tex_table(tex, "tab:cream-cheese-positions")
     columns = [[float(c) for c in positions[name]] for name in ("|dX|", "|dY|", "|Distance|")]
@@ -198,7 +198,15 @@ def test_roles_split_inputs_from_outcomes():
     assert all(v.n == 25 and v.unit == "percent" and v.label == "tab:libero-pro-success" for v in mugs)
     cosine_far = [v for v in everything if v.study == "libero_pro" and v.block == "intervention"
                   and v.method == "cosine" and v.row == "swap_bowl"]
-    assert [(v.value, v.se) for v in cosine_far] == [(44.7, 12.6)]
+    assert [(v.value, v.sd, v.se) for v in cosine_far] == [(44.7, 12.6, 12.6 / 5)]  # sd over n = 25
+
+
+def test_the_tables_spreads_are_standard_deviations_not_standard_errors():
+    """A rate with mean m (in %) over any episodes has a standard deviation of at most sqrt(m (100 - m));
+    read as standard errors at the paper's n, the +- of Tables A4 and A5 would exceed it."""
+    spread = [v for v in pv.paper_values() if v.sd is not None]
+    assert spread and all(v.sd <= math.sqrt(v.value * (100 - v.value)) + 1e-9 for v in spread)
+    assert any(v.sd * math.sqrt(v.n) > math.sqrt(v.value * (100 - v.value)) for v in spread)  # as se: impossible
 
 
 # ---- the stand-in's constants and provenance -----------------------------------------------------
@@ -237,11 +245,15 @@ def test_paper_setup_is_what_the_code_uses():
 
 def test_provenance_lists_what_each_scene_uses():
     pick = pv.provenance("pick")
-    assert [e.name for e in pick if e.kind != "paper-setup"] == []
+    assert [e.name for e in pick if not e.name.startswith("setup.")] == []
+    not_stated = {e.name for e in pick if e.kind == "setup-not-stated"}
+    assert not_stated == {"setup.keyboard_keys_at_once", "setup.time_limits"}
+    departs = {e.name: e.source for e in pick if "; the simulation: " in e.source}
+    assert "setup.intervention_definition" in departs and "successful episodes" in departs["setup.intervention_definition"]
     assert "setup.distance_offsets" in {e.name for e in pick}
     lp = pv.provenance("libero-pro")
     assert "setup.distance_offsets" not in {e.name for e in lp}
-    standin = {e.name: e for e in lp if e.kind != "paper-setup"}
+    standin = {e.name: e for e in lp if not e.name.startswith("setup.")}
     assert len(standin) == 12
     mugs = standin["libero-pro.task_mugs.confusion"]
     assert (mugs.value, mugs.kind) == (0.95, "calibrated-policy-only") and "Table A3" in mugs.source

@@ -4,20 +4,27 @@ from __future__ import annotations
 
 import os
 
-from saps_mjx.cli.common import CLIError, backend_name, console, int_in, manifest, progress_bar, run_settings
+from saps_mjx.cli.common import (CLIError, backend_name, console, float_in, int_in, manifest, progress_bar,
+                                  run_settings)
+
+FAR_M = 0.15  # the paper's far offsets (its Figure 3: success for offsets >= 0.15 m)
 
 NAME = "validate"
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("validate", help="calibrate on cheap inputs, predict, and check the paper's claims",
-                        description="The trust protocol (docs/trust.md): calibrate on "
+                        description="The trust protocol (docs/trust.md): pre-register the run, calibrate on "
                                     "the policy alone and teleoperation (experiments/calibrations/STUDY.toml), "
-                                    "predict every shared-autonomy condition on an unseen seed, and write the "
-                                    "paper's claims with predicted values, intervals and verdicts (validation.md).")
+                                    "predict every shared-autonomy condition on the pre-registered seed at the "
+                                    "paper's n, gate on the inputs re-measured there, and write the paper's "
+                                    "claims, coverage, error, rank and decision agreement (validation.md).")
     p.add_argument("study", help="a study with claims: libero-distance-human or libero-pro-human")
-    p.add_argument("--episodes", type=int_in(1), help="prediction episodes per cell (default: the study's)")
-    p.add_argument("--seed", type=int_in(0), default=0, help="prediction seed (must differ from the calibration's)")
+    p.add_argument("--episodes", type=int_in(1), help="prediction episodes per cell (default: the paper's n)")
+    p.add_argument("--seed", type=int_in(0), help="prediction seed (default: drawn from the pre-registration's "
+                                                  "hash; a seed given here is reported as chosen by hand)")
+    p.add_argument("--budget", type=float_in(0.0, 1.0), help="intervention budget of the decision agreement "
+                                                               "(fraction of steps; default 0.3)")
     p.add_argument("--calibration", metavar="FILE", help="reuse a calibration.json instead of calibrating")
     p.add_argument("--calibration-episodes", type=int_in(1), help="calibration episodes per cell and candidate")
     p.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
@@ -30,28 +37,40 @@ def add_parser(sub) -> None:
 def run(args, argv) -> int:
     from saps_mjx import calibration
     from saps_mjx.experiments import get_study
-    from saps_mjx.experiments.claims import CALIBRATIONS, CLAIMS
+    from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS, PAPER_EPISODES
     from saps_mjx.files import check_writable_dir
     from saps_mjx.reports.claims_report import claims_console
     from saps_mjx.scenes import get_scene
-    from saps_mjx.validate import check_prediction_seed, validate
+    from saps_mjx.validate import DEFAULT_BUDGET, check_prediction_seed, validate
 
     if args.study not in CLAIMS:
         raise CLIError(f"STUDY: no claims are listed for {args.study!r}; choose from {', '.join(CLAIMS)}")
     config = calibration.load_config(CALIBRATIONS / f"{args.study}.toml", get_study,
                                      episodes=args.calibration_episodes, generations=args.generations,
                                      backend=args.backend, batch_size=args.batch_size)
-    study = get_study(args.study).replace(seed=args.seed, **({"episodes": args.episodes} if args.episodes else {}))
-    study = study.validated()
-    check_prediction_seed(study, config)
+    study = get_study(args.study).replace(episodes=args.episodes or PAPER_EPISODES[args.study]).validated()
+    if args.seed is not None:
+        check_prediction_seed(study.replace(seed=args.seed), config)
+    scene = get_scene(study.scene)
+    far = tuple(v.name for v in scene.select_variants(study.variants) if v.distance_m >= FAR_M)
     record = calibration.read_calibration(args.calibration) if args.calibration else None
     out = check_writable_dir(args.out or os.path.join("results", "validate", args.study))
     err = console(stderr=True)
     bar, on_progress = progress_bar(err, args.quiet)
     with bar:
-        written = validate(study, CLAIMS[args.study](), config, get_scene(study.scene), out,
-                           settings=run_settings(args), record=record, log=err.print, on_progress=on_progress,
+        written = validate(study, CLAIMS[args.study](), config, scene, out, cells=CELLS[args.study](far),
+                           settings=run_settings(args), record=record, seed=args.seed, log=err.print,
+                           on_progress=on_progress, budget=DEFAULT_BUDGET if args.budget is None else args.budget,
                            manifest=lambda study, **info: manifest(study, argv, **info))
     console().print(claims_console(written["claims"]))
+    gate = written["input_gate"]
+    if gate["inputs"]:
+        print(f"input gate: {'passed' if gate['passed'] else 'FAILED on ' + ', '.join(gate['failed'])}")
+    acc = written["accuracy"]
+    if acc:
+        cov = acc["coverage"]
+        print(f"coverage of held-out cells: success {acc['covered']['success_rate']}/{acc['n_cells']['success_rate']}, "
+              f"intervention {acc['covered']['intervention_rate']}/{acc['n_cells']['intervention_rate']} "
+              f"(all {cov['all']:.0%})" + ("" if gate["passed"] else " -- simulated outcomes, not predictions"))
     print(f"validation of {args.study}: {out / 'validation.md'}")
     return 0

@@ -55,23 +55,92 @@ def claims_console(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def validation_markdown(study, record: dict, results: list[dict], check: list[dict], info: dict, alpha: float) -> str:
-    pct = lambda c, x: f"{100 * x:.1f}%" if c["rate"] else f"{x:.2f} s"
-    check_rows = [[c["target"], pct(c, c["target_value"]), f"{pct(c, c['predicted'])} [{pct(c, c['ci'][0])}, "
-                   f"{pct(c, c['ci'][1])}], n = {c['n']}", f"{c['z']:+.1f}"] for c in check]
+def pct(x: float) -> str:
+    return "-" if not isinstance(x, (int, float)) or math.isnan(x) else f"{100 * x:.1f}%"
+
+
+def gate_markdown(gate: dict) -> str:
+    """The input gate: every calibration input re-measured in the prediction run against the study."""
+    rows = [[f"{c['method']} on {c['task']}", pct(c["study"]) + f" (n = {c['n_study']})",
+             pct(c["simulated"]) + f" (n = {c['n']})",
+             f"[{100 * c['difference_ci'][0]:+.1f}, {100 * c['difference_ci'][1]:+.1f}] pp",
+             "pass" if c["passed"] else "**fail**"] for c in gate["inputs"]]
+    verdict = ("Every input lands inside the human study's 95% interval: the shared-autonomy numbers below "
+               "are **predictions**." if gate["passed"] else
+               f"**The gate failed** on {len(gate['failed'])} of {len(gate['inputs'])} inputs "
+               f"({', '.join(gate['failed'][:6])}{' ...' if len(gate['failed']) > 6 else ''}): the simulated "
+               "operator or stand-in does not reproduce what it was calibrated on, so the shared-autonomy "
+               "numbers below are **simulated outcomes, not predictions** of the study's people.")
+    return "\n\n".join([verdict, md_table(["input", "study", "simulated", "difference (95%)", "gate"], rows)])
+
+
+def accuracy_markdown(acc: dict, gate_passed: bool) -> str:
+    """Coverage, MAE, rank agreement and decision agreement of the outcome cells."""
+    what = "predictions" if gate_passed else "simulated outcomes (the gate failed: not predictions)"
+    cov, n, covered = acc["coverage"], acc["n_cells"], acc["covered"]
+    lines = [f"Held-out cells: every shared-autonomy cell of the study (none was fitted), as {what}. A cell is "
+             "covered when the 95% interval of (simulated - study), both sides' n counted, holds 0.",
+             md_table(["metric", "cells covered", "coverage", "mean absolute error"],
+                      [[m, f"{covered[m]} of {n[m]}", pct(cov[m]), f"{100 * acc['mae'][m]:.1f} pp"]
+                       for m in ("success_rate", "intervention_rate") if n[m]])]
+    taus = acc["kendall_tau"]
+    if taus:
+        lines.append("Rank agreement of the methods' success per task (Kendall's tau-b; n/a where one side ranks "
+                     f"every method equal): mean {acc['mean_kendall_tau']:.2f}; " + ", ".join(
+                         f"{t} {'n/a' if math.isnan(v) else f'{v:.2f}'}" for t, v in taus.items()) + ".")
+    d = acc["decision"]
+    if d["pooled"]:
+        p = d["pooled"]
+        lines.append(f"Decision under an intervention budget of {p['budget']:.0%} (success averaged over tasks): "
+                     f"the pre-screen recommends **{p['recommended'] or 'none'}**, the human study's best is "
+                     f"**{p['study_best'] or 'none'}**: "
+                     + ("agreement" + (" (the study cannot tell them apart)" if p["indistinguishable"] else "")
+                        if p["agrees"] else "**disagreement**") + f"; per task, {d['tasks_agreeing']} of "
+                     f"{len(d['per_task'])} agree.")
+    ios = acc["intervention_on_successes"]
+    lines.append("Intervention on successful episodes only (the paper's shared-autonomy episodes were mostly "
+                 "successes; a failure runs to the time limit): " + ", ".join(f"{m} {pct(v)}" for m, v in ios.items())
+                 + ".")
+    return "\n\n".join(lines)
+
+
+def validation_markdown(study, record: dict, results: list[dict], check: list[dict], info: dict, alpha: float,
+                        gate: dict | None = None, accuracy: dict | None = None,
+                        preregistration: dict | None = None) -> str:
+    pct_or_s = lambda c, x: f"{100 * x:.1f}%" if c["rate"] else f"{x:.2f} s"
+    check_rows = [[c["target"], pct_or_s(c, c["target_value"]), f"{pct_or_s(c, c['predicted'])} "
+                   f"[{pct_or_s(c, c['ci'][0])}, {pct_or_s(c, c['ci'][1])}], n = {c['n']}", f"{c['z']:+.1f}"]
+                  for c in check]
     cost = record["cost"]
     fit = fit_markdown(record).split("\n", 1)[1].replace("# ", "### ").replace("![loss](", "![calibration loss](")
-    return "\n\n".join([
+    passed = gate is None or gate["passed"]
+    parts = [
         f"# Validation of {study.name} against the SAPS paper",
-        "The protocol (docs/trust.md): **calibrate** on what needs no shared-autonomy "
-        "study (the policy alone; a teleoperation pilot), **predict** every shared-autonomy condition on a seed "
-        "the calibration never saw, and **check** each of the paper's claims on the predictions. Nothing was "
-        "fitted to any shared-autonomy result; a claim that is not reproduced is a result of this run, not a "
-        "reason to tune the model.",
+        "The protocol (docs/trust.md): **pre-register** the run, **calibrate** on what needs no shared-autonomy "
+        "study (the policy alone; a teleoperation pilot), **predict** every shared-autonomy condition on the "
+        "pre-registered seed, **gate** on the inputs re-measured there, and **check** the paper's claims and "
+        "cells. Nothing was fitted to any shared-autonomy result; a claim that is not reproduced is a result "
+        "of this run, not a reason to tune the model.",
         f"Prediction run: {info['episodes_total']} episodes ({study.episodes} per cell, seed {study.seed}) in "
         f"{info['wall_s']:.0f} s on backend {info['backend']}; calibration: {cost['episodes']} episodes in "
         f"{cost['wall_s']:.0f} s (file {record.get('path', '')}).",
-        "## Claims",
+    ]
+    if preregistration:
+        pr = preregistration
+        code = pr["code"]
+        parts.append(f"Pre-registration (preregistration.json, sha256 {pr['sha256'][:12]}): config "
+                     f"{pr['config_sha256'][:12]}, code {code['commit'] or code['version']}"
+                     f"{' with uncommitted changes' if code.get('dirty') else ''}, n = {pr['episodes_per_cell']}, "
+                     f"seed {pr['seed']} " + ("(chosen by hand, **not** the pre-registered one)"
+                                              if pr.get("seed_chosen_by_hand") else "(drawn from its hash)")
+                     + "; read back after the run: " + ("unchanged." if pr["held"] else
+                                                         f"**{'; '.join(pr['problems'])}**."))
+    if gate is not None and gate["inputs"]:
+        parts += ["## Input gate", gate_markdown(gate)]
+    if accuracy:
+        parts += ["## Accuracy against the human study", accuracy_markdown(accuracy, passed)]
+    parts += [
+        "## Claims" + ("" if passed else " (on simulated outcomes: the input gate failed)"),
         claims_markdown(results, alpha),
         f"Notes: completion time counts a failed episode at its time limit (the scene's step limits x "
         f"{study.time_limit_scale:g}, the study's time_limit_scale), and the paper's times (e.g. teleoperation "
@@ -83,4 +152,5 @@ def validation_markdown(study, record: dict, results: list[dict], check: list[di
         "## Calibration",
         fit,
         "See report.md for every method's numbers per variant, and its provenance section.",
-    ]) + "\n"
+    ]
+    return "\n\n".join(parts) + "\n"

@@ -1,0 +1,51 @@
+"""The trust protocol end to end on a few episodes: the pre-registration is written first, draws the
+seed and is checked after the run; the input gate and the accuracy land in validation.md."""
+
+import json
+import pathlib
+
+from saps_mjx import calibration
+from saps_mjx.experiments import get_study
+from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS
+from saps_mjx.run_settings import RunSettings
+from saps_mjx.scenes import get_scene
+from saps_mjx.validate import PREREGISTRATION, preregistration, validate
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+FITTED = ROOT / "experiments/calibrations/fitted/libero-distance-human/calibration.json"
+FAR = "d0.29_dx-0.08_dy-0.28"
+
+
+def small_study():
+    return get_study("libero-distance-human").replace(episodes=2, variants=("nominal", FAR)).validated()
+
+
+def test_the_seed_comes_from_the_preregistration_and_moves_with_the_plan():
+    config = calibration.load_config(CALIBRATIONS / "libero-distance-human.toml", get_study)
+    claims, cells = CLAIMS["libero-distance-human"](), CELLS["libero-distance-human"]((FAR,))
+    a = preregistration(small_study(), claims, cells, config, 0.3)
+    assert a == preregistration(small_study(), claims, cells, config, 0.3)  # the same plan, the same seed
+    assert a["seed"] != config.study.seed
+    assert preregistration(small_study().replace(episodes=3), claims, cells, config, 0.3)["seed"] != a["seed"]
+    assert preregistration(small_study(), claims, cells, config, 0.5)["seed"] != a["seed"]
+
+
+def test_validate_preregisters_gates_and_reports_accuracy(tmp_path):
+    config = calibration.load_config(CALIBRATIONS / "libero-distance-human.toml", get_study)
+    study = small_study()
+    written = validate(study, CLAIMS["libero-distance-human"](), config, get_scene("pick"), tmp_path,
+                       cells=CELLS["libero-distance-human"]((FAR,)), settings=RunSettings(backend="mujoco"),
+                       record=calibration.read_calibration(FITTED))
+    prereg = json.loads((tmp_path / PREREGISTRATION).read_text())
+    assert written["preregistration"]["held"]
+    assert prereg["seed"] == written["preregistration"]["seed"] and not prereg["seed_chosen_by_hand"]
+    episodes = (tmp_path / "episodes.csv").read_text().splitlines()
+    assert len(episodes) == 1 + 2 * 5 * 2 and all(f",{prereg['seed']}," in line for line in episodes[1:])
+    gate = written["input_gate"]
+    assert [(c["method"], c["n"]) for c in gate["inputs"]] == [("policy", 2)]  # the far offset's 2 episodes
+    acc = written["accuracy"]
+    assert acc["n_cells"]["success_rate"] == 2  # blending and cosine at the far offsets
+    report = (tmp_path / "validation.md").read_text()
+    assert "## Input gate" in report and "## Accuracy against the human study" in report
+    assert "Pre-registration" in report and "drawn from its hash" in report
+    assert ("**predictions**" in report) == gate["passed"]
