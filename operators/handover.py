@@ -22,19 +22,22 @@ from saps_mjx.operators.composable import (GOAL_DIRECTED_FIELDS, ComposableParam
                                   goal_directed_operator, goal_directed_params)
 from saps_mjx.scenes.base import Obs, stage_row
 
-HANDOVER_FIELDS = GOAL_DIRECTED_FIELDS + ("handover_m",)
+HANDOVER_FIELDS = GOAL_DIRECTED_FIELDS + ("handover_m", "release_after_s")
 
 
 @struct.dataclass
 class HandoverParams(ComposableParams):
     # A choice: the gripper over the object, within twice the expert's own 1 cm alignment before it descends.
     handover_m: float = 0.02   # m, horizontal tcp-object gap at which the operator lets go for good
+    # The probes' nudge: let go for good after this long, wherever the gripper is (inf: only at handover_m).
+    release_after_s: float = math.inf
 
 
 @struct.dataclass
 class HandoverState:
     base: ComposableState
     handed_over: jax.Array   # it has let go (for good)
+    steps: jax.Array         # control steps so far
 
 
 def handover_params(**overrides) -> HandoverParams:
@@ -44,9 +47,12 @@ def handover_params(**overrides) -> HandoverParams:
     if isinstance(handover_m, bool) or not isinstance(handover_m, numbers.Real) or not math.isfinite(handover_m) \
             or handover_m <= 0:
         raise ValueError(f"operator.handover_m: must be > 0, got {handover_m!r}")
+    release = overrides.pop("release_after_s", HandoverParams.release_after_s)
+    if isinstance(release, bool) or not isinstance(release, numbers.Real) or math.isnan(release) or release <= 0:
+        raise ValueError(f"operator.release_after_s: must be > 0 (inf: never by time), got {release!r}")
     base = goal_directed_params(**overrides)
     return HandoverParams(**{f.name: getattr(base, f.name) for f in dataclasses.fields(ComposableParams)},
-                          handover_m=handover_m)
+                          handover_m=handover_m, release_after_s=float(release))
 
 
 class HandoverOperator:
@@ -62,12 +68,15 @@ class HandoverOperator:
         self.scene, self.base = scene, goal_directed_operator(scene)
 
     def init(self, params: HandoverParams, key, obs: Obs, variant: dict | None = None) -> HandoverState:
-        return HandoverState(base=self.base.init(params, key, obs, variant), handed_over=jnp.bool_(False))
+        return HandoverState(base=self.base.init(params, key, obs, variant), handed_over=jnp.bool_(False),
+                             steps=jnp.int32(0))
 
     def act(self, params: HandoverParams, state: HandoverState, obs: Obs, a_policy, key, variant: dict, stage,
             last_action=None):
         target = obs.objects[stage_row(variant["task"], stage)["object"]]
-        handed_over = state.handed_over | (jnp.linalg.norm((target - obs.tcp_pos)[:2]) < params.handover_m)
+        near = jnp.linalg.norm((target - obs.tcp_pos)[:2]) < params.handover_m
+        handed_over = state.handed_over | near | (state.steps * self.scene.ctrl_dt >= params.release_after_s)
         base, command = self.base.act(params.replace(always_active=True), state.base, obs, a_policy, key, variant,
                                       stage, last_action)
-        return HandoverState(base=base, handed_over=handed_over), jnp.where(handed_over, 0.0, command)
+        return (HandoverState(base=base, handed_over=handed_over, steps=state.steps + 1),
+                jnp.where(handed_over, 0.0, command))

@@ -21,7 +21,7 @@ LAYERS = (
     ("run", ("saps_mjx.run", "saps_mjx.candidates")),
     ("reports", ("saps_mjx.reports",)),
     ("workflows", ("saps_mjx.sweep", "saps_mjx.screen", "saps_mjx.calibration", "saps_mjx.sensitivity",
-                   "saps_mjx.claims_check", "saps_mjx.validate", "saps_mjx.bench", "saps_mjx.render",
+                   "saps_mjx.claims_check", "saps_mjx.validate", "saps_mjx.probe", "saps_mjx.bench", "saps_mjx.render",
                    "saps_mjx.training")),
     ("studies", ("saps_mjx.experiments",)),
     ("command line", ("saps_mjx.cli",)),

@@ -20,6 +20,7 @@ from saps_mjx.cli import (
     bench,
     calibrate,
     listing,
+    probe,
     render,
     report,
     run,
@@ -34,7 +35,8 @@ from saps_mjx.cli.common import PROG, CLIError, Parser, method_params, offscreen
 offscreen_gl()
 
 # In the order ``saps-mjx --help`` lists them.
-COMMAND_MODULES = (run, listing, bench, render, sweep, screen, calibrate, sensitivity, validate, report, train_policy)
+COMMAND_MODULES = (run, listing, bench, render, sweep, screen, probe, calibrate, sensitivity, validate, report,
+                   train_policy)
 COMMANDS = {m.NAME: m.run for m in COMMAND_MODULES}
 
 
