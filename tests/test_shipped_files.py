@@ -43,4 +43,4 @@ def test_the_checks_match_what_they_look_for():
     assert MACHINE_PATH.search("config at /" + "home/alice/x.toml")
     assert MACHINE_PATH.search('"/' + 'tmp/run5/calibration.json"')
     assert not MACHINE_PATH.search("saps_mjx/data/x.toml") and not MACHINE_PATH.search("$TMPDIR/x")
-    assert HISTORY.search("fixed in issue 14") and not HISTORY.search("the issue is the speed cap")
+    assert HISTORY.search("fixed in iss" + "ue 14") and not HISTORY.search("the issue is the speed cap")
