@@ -4,21 +4,31 @@ from __future__ import annotations
 
 from saps_mjx.experiments.libero_pro import (DISTANCE_HUMAN_TIME_SCALE, HUMAN_POPULATION,  # the same paper's
                                              HUMAN_STUDY_POLICY)  # human studies
+from saps_mjx.experiments.calibrated import with_shipped_calibration
 from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
 from saps_mjx.study import MethodSpec, Study
 
+HUMAN = Study(
+    name="libero-distance-human", scene="pick", methods=PAPER_PAIRED_METHODS, episodes=20,
+    operator="human", population=HUMAN_POPULATION["pick"], time_limit_scale=DISTANCE_HUMAN_TIME_SCALE,
+    policy_params=HUMAN_STUDY_POLICY,
+    description="The LIBERO distance study with the human-limited operator (camera perception, Fitts' law "
+                "submovements, persistent trigger on the executed motion), the novice population (the "
+                "paper's LIBERO operator had no robot experience) and the paper's keyboard/gamepad pairing; "
+                "uncalibrated (what `saps-mjx validate` calibrates).")
+
 STUDIES: dict[str, Study] = {
-    "libero-distance": Study(
-        name="libero-distance", scene="pick", methods=PAPER_METHODS, episodes=100,
-        description="The SAPS paper's LIBERO study: policy, teleop, takeover, blending (alpha=0.5) and "
-                    "cosine (k=6), eps=1e-3, at the nominal box position and the nine offsets."),
-    "libero-distance-human": Study(
-        name="libero-distance-human", scene="pick", methods=PAPER_PAIRED_METHODS, episodes=20,
-        operator="human", population=HUMAN_POPULATION["pick"], time_limit_scale=DISTANCE_HUMAN_TIME_SCALE,
-        policy_params=HUMAN_STUDY_POLICY,
-        description="The LIBERO distance study with the human-limited operator (camera perception, Fitts' law "
-                    "submovements, persistent trigger on the executed motion), the novice population (the "
-                    "paper's LIBERO operator had no robot experience) and the paper's keyboard/gamepad pairing."),
+    "libero-distance": with_shipped_calibration(
+        HUMAN, "libero-distance-human", name="libero-distance",
+        description="The default: the SAPS paper's LIBERO distance study as it ran with people (the "
+                    "human-limited novice operator, the paper's keyboard/gamepad pairing and speed cap), with "
+                    "the shipped calibration of pi0.5's autonomous success; 20 episodes per cell, the paper's n."),
+    "libero-distance-human": HUMAN,
+    "libero-distance-proxy": Study(
+        name="libero-distance-proxy", scene="pick", methods=PAPER_METHODS, episodes=100,
+        description="The LIBERO distance study with the goal-directed proxy operator (no human limits) and the "
+                    "hand-set stand-in: policy, teleop, takeover, blending (alpha=0.5), cosine (k=6), eps=1e-3, at "
+                    "the nominal box and the nine offsets (the benchmarks' study)."),
     "cosine-k": Study(
         name="cosine-k", scene="pick",
         methods=(MethodSpec("policy"),) + tuple(MethodSpec("cosine", k=k, label=f"cosine_k{k:g}")

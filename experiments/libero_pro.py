@@ -8,6 +8,7 @@ on a 2-core CPU with the C engine. Pass ``--episodes 25`` (or run on a GPU) for 
 from __future__ import annotations
 
 import saps_mjx.scenes.libero_pro  # noqa: F401  (registers "libero-pro")
+from saps_mjx.experiments.calibrated import with_shipped_calibration
 from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
 from saps_mjx.paper_data import paper_setup
 from saps_mjx.study import Study
@@ -34,18 +35,24 @@ HUMAN_POPULATION = {scene: f"human-{level}" for scene, level in paper_setup("ope
 PERTURBED = ("task_soup_butter", "swap_soup_cheese", "swap_cheese_butter", "task_mugs", "swap_mugs", "task_choco",
              "swap_juice", "task_bowl", "swap_bowl", "task_drwr_cheese")
 
+HUMAN = Study(
+    name="libero-pro-human", scene="libero-pro", methods=PAPER_PAIRED_METHODS, episodes=DEFAULT_EPISODES,
+    variants=PERTURBED, operator="human", population=HUMAN_POPULATION["libero-pro"],
+    time_limit_scale=HUMAN_STUDY_TIME_SCALE, policy_params=HUMAN_STUDY_POLICY,
+    description="The LIBERO-PRO study as the paper ran it with people: the ten perturbed tasks, the "
+                "human-limited operator, the paper's operator for it (without robot experience) and its "
+                "keyboard/gamepad pairing; uncalibrated (what `saps-mjx validate` calibrates and predicts).")
+
 STUDIES: dict[str, Study] = {
-    "libero-pro": Study(
-        name="libero-pro", scene="libero-pro", methods=PAPER_METHODS, episodes=DEFAULT_EPISODES,
-        description="The SAPS paper's LIBERO-PRO study: policy, teleop, takeover, blending (alpha=0.5) and "
-                    "cosine (k=6) on the ten task/swap perturbations (task_soup_butter ... task_drwr_cheese) "
-                    "and the six original tasks they perturb."),
-    "libero-pro-human": Study(
-        name="libero-pro-human", scene="libero-pro", methods=PAPER_PAIRED_METHODS, episodes=DEFAULT_EPISODES,
-        variants=PERTURBED, operator="human", population=HUMAN_POPULATION["libero-pro"],
-        time_limit_scale=HUMAN_STUDY_TIME_SCALE,
-        policy_params=HUMAN_STUDY_POLICY,
-        description="The LIBERO-PRO study as the paper ran it with people: the ten perturbed tasks, the "
-                    "human-limited operator, the paper's operator for it (without robot experience) and its "
-                    "keyboard/gamepad pairing; what `saps-mjx validate` calibrates and predicts."),
+    "libero-pro": with_shipped_calibration(
+        HUMAN, "libero-pro-human", name="libero-pro",
+        description="The SAPS paper's LIBERO-PRO study as it ran with people (the ten perturbed tasks, the "
+                    "human-limited novice operator, the paper's device pairing and speed cap, three times "
+                    "LIBERO's limits), with the shipped calibration of pi0.5's and teleoperation's success."),
+    "libero-pro-human": HUMAN,
+    "libero-pro-proxy": Study(
+        name="libero-pro-proxy", scene="libero-pro", methods=PAPER_METHODS, episodes=DEFAULT_EPISODES,
+        description="LIBERO-PRO with the goal-directed proxy operator and the hand-set stand-in: policy, teleop, "
+                    "takeover, blending (alpha=0.5), cosine (k=6) on the ten task/swap perturbations and the six "
+                    "original tasks they perturb."),
 }

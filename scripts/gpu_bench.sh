@@ -33,7 +33,7 @@ if [[ ${SMALL:-0} == 1 ]]; then  # a CPU check of the script: 4 episodes, MJX co
   RUN_ARGS=(--episodes 1 --methods policy,cosine --variants nominal,d0.29_dx-0.08_dy-0.28)
   BENCH_ARGS=(--study oracle --episodes 1); BATCHES=${BATCHES:-4}; CHECK=(1 2 small); T=${T:-1800}
 else
-  RUN_ARGS=(--episodes "${EPISODES:-1000}"); BENCH_ARGS=(--study libero-distance --episodes "${EPISODES:-1000}")
+  RUN_ARGS=(--episodes "${EPISODES:-1000}"); BENCH_ARGS=(--study libero-distance-proxy --episodes "${EPISODES:-1000}")
   BATCHES=${BATCHES:-8192,16384}; CHECK=(4 64 full); T=${T:-240}
 fi
 STEPS=${STEPS:-info check cold warm bench}
@@ -82,7 +82,7 @@ from saps_mjx.backends import xla_cache
 from saps_mjx.run import run_study
 xla_cache.enable()
 episodes, batch, size, backend, out = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4], sys.argv[5]
-study = get_study("libero-distance").replace(episodes=episodes)
+study = get_study("libero-distance-proxy").replace(episodes=episodes)
 if size == "small":
     study = study.replace(methods=study.methods[:2], variants=("nominal", "d0.29_dx-0.08_dy-0.28"))
 whole, info = run_study(study, backend=backend, batch_size=batch, chunk_size=batch // 2)
@@ -99,10 +99,10 @@ EOF
     ;;
   cold)
     rm -rf "$SAPS_MJX_CACHE_DIR"
-    timed cold "$T" $CLI run libero-distance "${RUN_ARGS[@]}" --backend "$BACKEND" --quiet --out "$RESULTS/cold"
+    timed cold "$T" $CLI run libero-distance-proxy "${RUN_ARGS[@]}" --backend "$BACKEND" --quiet --out "$RESULTS/cold"
     keep_run cold;;
   warm)
-    timed warm "$T" $CLI run libero-distance "${RUN_ARGS[@]}" --backend "$BACKEND" --quiet --out "$RESULTS/warm"
+    timed warm "$T" $CLI run libero-distance-proxy "${RUN_ARGS[@]}" --backend "$BACKEND" --quiet --out "$RESULTS/warm"
     keep_run warm
     cmp -s "$RESULTS/cold/episodes.csv" "$RESULTS/warm/episodes.csv" && echo "warm == cold: identical episodes" \
       || echo "warm and cold episodes DIFFER (or one is missing)";;
@@ -110,7 +110,7 @@ EOF
     # process each, warm cache or not: a substep's cost is far from proportional to the slots on a GPU,
     # so fewer waves may pay, unless the drain (the last episodes in emptying slots) eats it
     for slots in ${SLOTS_LIST:-6144 16384}; do
-      timed "slots_$slots" "$T" $CLI run libero-distance "${RUN_ARGS[@]}" --backend "$BACKEND" --batch-size "$slots" \
+      timed "slots_$slots" "$T" $CLI run libero-distance-proxy "${RUN_ARGS[@]}" --backend "$BACKEND" --batch-size "$slots" \
         --quiet --out "$RESULTS/slots_$slots"
       keep_run "slots_$slots"
     done;;

@@ -6,7 +6,7 @@ substep in all and by stage, solver iterations and contacts, against the scene's
 ``bench``'s raw physics steps). Multiplied by the study's stepped rows (its manifest's
 ``physics_rows_stepped``) and divided by the threads, this is the floor under the study's physics.
 
-    python scripts/physics_cost.py                      # libero-distance, 4 episodes per cell
+    python scripts/physics_cost.py                      # libero-distance-proxy, 4 episodes per cell
     python scripts/physics_cost.py --study calvin --episodes 2
 """
 
@@ -110,7 +110,7 @@ def resting(scene, control_steps: int = 20) -> list[tuple[np.ndarray, np.ndarray
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--study", default="libero-distance")
+    ap.add_argument("--study", default="libero-distance-proxy")
     ap.add_argument("--episodes", type=int, default=4, help="episodes per cell of the sampled run")
     ap.add_argument("--pairs", type=int, default=4000, help="(state, command) pairs to replay at most")
     args = ap.parse_args()

@@ -98,7 +98,7 @@ def main(slots: int, out_dir: str, segments: int = 3):
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scope_mjx_functions()
-    study = get_study("libero-distance")
+    study = get_study("libero-distance-proxy")
     setup = set_up_study(study, "mjx")
     cells, _ = build_cells(study, setup.scene)
     total = len(np.asarray(cells["variant_index"])) * study.episodes

@@ -11,7 +11,7 @@ the host's share and the restarts, and ran 15-21% under the two runs it was chec
 50,000 episodes at 6,144 slots, 10,000 at 8,192); the live shares it gives matched them (0.87 / 0.93,
 0.52 / 0.52).
 
-    python scripts/slot_model.py results/libero-distance/episodes.csv --episodes 50000
+    python scripts/slot_model.py results/libero-distance-proxy/episodes.csv --episodes 50000
 """
 
 import argparse

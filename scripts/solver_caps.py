@@ -8,7 +8,7 @@ numbers): success by exact McNemar, time and path by Wilcoxon signed-rank, per m
 stops early where it converges, so a cap changes only the steps that needed more; MJX's line-search
 iterations each try more points than the C engine's, so a line-search cap is a lower bound there.
 
-    python scripts/solver_caps.py [--study libero-distance] [--episodes 40] \\
+    python scripts/solver_caps.py [--study libero-distance-proxy] [--episodes 40] \\
         [--cap ls_iterations=4] [--cap iterations=4] [--out DIR]
 """
 
@@ -67,7 +67,7 @@ def compare(rows: list[dict], base: list[dict]) -> list[dict]:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--study", default="libero-distance")
+    ap.add_argument("--study", default="libero-distance-proxy")
     ap.add_argument("--episodes", type=int, default=40, help="episodes per (variant, method) cell")
     ap.add_argument("--cap", action="append", type=parse_cap, help="FIELD=N, one option set per flag")
     ap.add_argument("--out", type=pathlib.Path)

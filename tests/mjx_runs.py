@@ -27,7 +27,7 @@ from saps_mjx.setup import set_up_study
 from saps_mjx.scenes import get_scene
 from saps_mjx.run_settings import RunSettings
 assert jax.device_count() == 4, jax.devices()
-study = get_study("libero-distance").replace(episodes={EPISODES})
+study = get_study("libero-distance-proxy").replace(episodes={EPISODES})
 n = int(sys.argv[1])
 # 25 slots per device: on one device refilled from the whole grid, on four all 100 episodes at once
 backend = MJXBackend(get_scene("pick"), devices=jax.devices()[:n])

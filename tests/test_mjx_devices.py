@@ -34,7 +34,7 @@ def test_results_do_not_depend_on_the_number_of_devices(mjx_rows):
 def test_default_study_success_intervals_overlap_between_backends(mjx_rows):
     """Same study, both engines: per-method success intervals (Wilson 95%) overlap."""
     mjx, _ = mjx_rows
-    c_rows, info = run_study(get_study("libero-distance").replace(episodes=mjx_runs.EPISODES), settings=RunSettings(backend="mujoco", batch_per_device=100))
+    c_rows, info = run_study(get_study("libero-distance-proxy").replace(episodes=mjx_runs.EPISODES), settings=RunSettings(backend="mujoco", batch_per_device=100))
     assert info["backend"] == "mujoco"
     assert not any(r["diverged"] for r in c_rows + mjx)
     for r in mjx:

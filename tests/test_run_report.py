@@ -111,7 +111,7 @@ def test_every_report_says_what_was_set_and_what_is_predicted():
     from saps_mjx.experiments import get_study
     from saps_mjx.reports.provenance import ROLE_OF_POLICY_ONLY, ROLE_OF_SHARED, provenance_markdown
 
-    md = provenance_markdown({"config": get_study("libero-pro").to_dict()})
+    md = provenance_markdown({"config": get_study("libero-pro-proxy").to_dict()})
     lines = md.splitlines()
     assert lines[0] == "## Provenance: what was set, and what is predicted"
     calibrated = [line for line in lines if "calibrated to the policy's autonomous success" in line]

@@ -9,7 +9,7 @@ from saps_mjx import sensitivity as S
 from saps_mjx.cli import main
 from saps_mjx.experiments import get_study
 
-BASE = {"study": "libero-distance", "methods": ["policy", "cosine"], "variants": ["nominal"], "episodes": 40,
+BASE = {"study": "libero-distance-proxy", "methods": ["policy", "cosine"], "variants": ["nominal"], "episodes": 40,
         "samples": 6, "stability_samples": 4,
         "factors": [{"name": "k", "low": 1.0, "high": 12.0}, {"name": "policy.speed", "low": 0.1, "high": 0.3}]}
 
@@ -101,7 +101,7 @@ def test_stability_counts_the_points_whose_indistinguishable_set_holds_the_recom
 
 def test_cli_refuses_a_bad_config_before_any_work(tmp_path, capsys):
     path = tmp_path / "bad.toml"
-    path.write_text('study = "libero-distance"\n[[factors]]\nname = "k"\nlow = 3\nhigh = 1\n')
+    path.write_text('study = "libero-distance-proxy"\n[[factors]]\nname = "k"\nlow = 3\nhigh = 1\n')
     assert main(["sensitivity", str(path), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
     assert "factors[0].low/high" in err and len(err.splitlines()) == 1

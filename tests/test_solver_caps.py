@@ -20,7 +20,7 @@ def test_caps_are_solver_iteration_counts():
 def test_the_scene_options_come_back_after_a_failed_run(monkeypatch):
     from saps_mjx.experiments import get_study
 
-    study = get_study("libero-distance")
+    study = get_study("libero-distance-proxy")
     opt = get_scene(study.scene).model.opt
     before, seen = (opt.iterations, opt.ls_iterations), []
 
