@@ -412,3 +412,24 @@ def watched_action(a_policy, last_action, watch_executed):
     """What the operator judges: the policy's proposal, or the action the robot actually executed at
     the previous step (which, under blending, includes the operator's own correction)."""
     return jnp.where(watch_executed, last_action, a_policy)
+
+
+# ------------------------------------------------------------------------------ adaptation to the rule
+
+def resistance(previous_command, executed, rate, state):
+    """An EMA (rate ``rate`` per step) of how much of the operator's last command the robot failed to
+    carry out: 1 - (the executed motion's part along the command) / |command|, clipped to [0, 1]; it
+    holds still while the operator issues nothing (nothing to judge)."""
+    c = previous_command[:3]
+    c2 = jnp.sum(c * c)
+    progress = jnp.clip(jnp.sum(executed[:3] * c) / jnp.maximum(c2, 1e-12), 0.0, 1.0)
+    return jnp.where(c2 > 1e-12, (1.0 - rate) * state + rate * (1.0 - progress), state)
+
+
+def compensate(command, resisted, adapt, saturation):
+    """The crossover model's adjustment (McRuer & Jex 1967): where the controlled system carries out
+    only a share 1 - ``resisted`` of the command, the operator's gain rises by its inverse, up to the
+    device's ``saturation`` speed; ``adapt`` in [0, 1] is how fully (0: not at all)."""
+    gain = 1.0 / jnp.maximum(1.0 - adapt * resisted, 0.1)
+    v = clip_norm(command[:3] * gain, jnp.maximum(saturation, jnp.linalg.norm(command[:3])))  # never below what it was
+    return jnp.where(adapt > 0, command.at[:3].set(v), command)  # exactly the command when it does not adapt

@@ -126,6 +126,12 @@ class ComposableParams:
     # longer than a grasp's or release's dwell (0.3-0.4 s) plus a chunking policy's replan (0.25 s)
     stall_patience_steps: int = 20
     dead_zone_skill: float = 0.0    # gamepad: fraction of the dead zone pushed through (1: none of a move is lost)
+    # adaptation to the rule: people raise their gain as the controlled system's falls, up to
+    # saturation (McRuer & Jex 1967, crossover model), and push longer against automation that
+    # resists them (Abbink et al. 2012): the command is scaled by 1 / (1 - adapt x resisted) up to the
+    # device's speed cap, and stop-and-look pauses become rarer by the same share
+    adapt: float = 0.0              # 0: no adaptation (the reference operators); 1: full compensation
+    resist_rate: float = 0.1        # per-step EMA rate of the resistance it feels (a choice: about 0.5 s)
 
 
 @struct.dataclass
@@ -139,6 +145,8 @@ class ComposableState:
     delay: m.DelayState
     percept_bias: jax.Array  # (n_objects, 3) this episode's camera estimate bias
     submove: m.SubmovementState
+    resisted: jax.Array      # EMA of the share of its commands the robot did not carry out
+    delivered: jax.Array     # (7,) the command that reached the robot last step (after the delay)
 
 
 # Ranges: (low, high, low inclusive, high inclusive, integer).
@@ -166,6 +174,7 @@ _RANGES = {
     "sdn_cv": (0, _INF, True, False, False), "sdn_std": (0, _INF, True, False, False),
     "keys_at_once": (1, 3, True, True, True), "stall_patience_steps": (0, 10_000, True, True, True),
     "dead_zone_skill": (0, 1, True, True, False),
+    "adapt": (0, 1, True, True, False), "resist_rate": (0, 1, False, True, False),
     **{f: (0, len(names) - 1, True, True, True) for f, names in CHOICES.items()},
 }
 
@@ -301,7 +310,8 @@ class ComposableOperator:
                                 jnp.asarray(params.view_axis))
         return ComposableState(phase=Phase.start(), trigger=m.trigger_init(), jerk=m.min_jerk_init(),
                                ou=m.ou_init(), corrupted=m.markov_init(), previous=jnp.zeros(7),
-                               delay=m.delay_init(7), percept_bias=bias, submove=m.submovement_init())
+                               delay=m.delay_init(7), percept_bias=bias, submove=m.submovement_init(),
+                               resisted=jnp.float32(0.0), delivered=jnp.zeros(7))
 
     def perceive(self, p: ComposableParams, state: ComposableState, obs: Obs, key) -> tuple:
         """Where the operator believes the objects are, and the offset from a subgoal it cannot
@@ -361,13 +371,17 @@ class ComposableOperator:
         trig, active = m.hysteresis(state.trigger.replace(still_steps=still), evidence, p.evidence_rate,
                                     p.on_threshold, p.off_threshold, p.min_active_steps, force, can_release)
 
+        # How much of the command that reached the robot it failed to carry out (what the rule took away).
+        resisted = m.resistance(state.delivered, last_action, p.resist_rate, state.resisted)
+        resisted = jnp.where(active, resisted, 0.0)  # a fresh intervention starts unresisted
+
         # What the operator's hand wants: the judged command, or Fitts submovements (planned afresh
         # from where the robot is whenever the operator is idle).
         interface = self.choice(p, "interface")
         throughput = jnp.where(interface == code["interface"]["keyboard"], p.key_throughput, p.throughput)
         submove = _Block(lambda: m.submovement_intent(
             state.submove, target, obs.tcp_pos, gain=p.gain, speed=p.speed, jump=p.jerk_jump, width=p.target_width_m,
-            intercept=p.fitts_intercept_s, throughput=throughput, pause_prob=p.pause_prob,
+            intercept=p.fitts_intercept_s, throughput=throughput, pause_prob=p.pause_prob * (1 - p.adapt * resisted),
             pause_steps=p.pause_steps, restart=~active, dt=self.scene.ctrl_dt, key=k_motor))
         intent = _pick(self.choice(p, "intent"), [lambda: judged, lambda: judged,
                                                   lambda: judged.at[:3].set(submove()[1])])
@@ -381,6 +395,8 @@ class ComposableOperator:
                           lambda: m.signal_dependent_noise(wanted, p.sdn_cv, p.sdn_std, k_sdn)])
         # re-capped at ``speed``, but for the direction noise that caps itself
         command = intent.at[:3].set(jnp.where(noise == code["noise"]["direction"], v, m.clip_norm(v, p.speed)))
+        saturation = jnp.where(interface == code["interface"]["keyboard"], p.key_speed, p.full_scale)
+        command = m.compensate(command, resisted, p.adapt, saturation)
         bursts = _Block(lambda: m.markov_corruption(state.corrupted, command, p.enter_prob, p.leave_prob, p.speed,
                                                     k_markov))
         command = _pick(self.choice(p, "corruption"), [
@@ -398,7 +414,7 @@ class ComposableOperator:
         delay, out = m.delay(state.delay, command, p.delay_steps)
         new = ComposableState(phase=phase, trigger=trig, jerk=min_jerk.state_or(state.jerk), ou=ou,
                               corrupted=corrupted, previous=previous, delay=delay, percept_bias=state.percept_bias,
-                              submove=submove.state_or(state.submove))
+                              submove=submove.state_or(state.submove), resisted=resisted, delivered=out)
         return new, out
 
 
@@ -432,7 +448,9 @@ HUMAN_DEFAULTS = {**HUMAN_CHOICES,
                   "full_scale": paper_setup("teleop_speed_cap"),
                   "keys_at_once": paper_setup("keyboard_keys_at_once"),
                   # a person sees whether the robot moves, so no push is lost in the dead zone (a choice)
-                  "dead_zone_skill": 1.0}
+                  "dead_zone_skill": 1.0,
+                  # people adapt to the system they control, fully up to saturation (the crossover model)
+                  "adapt": 1.0}
 HUMAN_FIELDS = tuple(sorted({f.name for f in dataclasses.fields(ComposableParams)} - set(HUMAN_CHOICES) - {"lag_prob"}))
 
 

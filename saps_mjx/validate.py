@@ -49,7 +49,11 @@ def preregistration(study: Study, claims, cells, config: calibration.Calibration
                     calibration_file: str = "") -> dict:
     """What the prediction run will be, before it runs, and the seed drawn from it: the first 31 bits
     of the sha256 of everything else (never the calibration's seed)."""
+    from saps_mjx.operators import operator_params
+
+    adapt = getattr(operator_params(study.operator, **study.operator_params), "adapt", None)
     record = {"format": PREREGISTRATION_FORMAT, "study": study.name, "config_sha256": study_sha256(study),
+              "operator": {"name": study.operator, "population": study.population, "adapts_to_the_rule": adapt},
               "code": code_version(), "episodes_per_cell": study.episodes, "budget": budget,
               "calibration": {"config": config.source, "config_sha256": config.sha256, "seed": config.study.seed,
                               "file": calibration_file},

@@ -467,3 +467,22 @@ def test_human_populations_carry_the_human_blocks_and_the_papers_two_pilots():
     assert set(np.unique(params.delay_steps[novice])) == {5, 6} and set(np.unique(params.delay_steps[expert])) == {4, 5}
     assert params.throughput[expert].min() >= 2.2 and params.throughput[novice].max() <= 2.4
     validate(params)
+
+
+def test_resistance_is_the_share_of_the_command_the_robot_did_not_carry_out():
+    command = jnp.array([0.2, 0.0, 0.0, 0, 0, 0, 0])
+    assert float(m.resistance(command, command, 1.0, 0.0)) == pytest.approx(0.0)          # carried out
+    half = jnp.array([0.1, 0.05, 0.0, 0, 0, 0, 0])                                         # blended at 0.5
+    assert float(m.resistance(command, half, 1.0, 0.0)) == pytest.approx(0.5)
+    assert float(m.resistance(command, -command, 1.0, 0.0)) == pytest.approx(1.0)          # pushed back
+    assert float(m.resistance(jnp.zeros(7), half, 1.0, 0.3)) == pytest.approx(0.3)         # nothing to judge
+    assert float(m.resistance(command, half, 0.1, 0.0)) == pytest.approx(0.05)             # an EMA
+
+
+def test_compensation_raises_the_gain_up_to_the_devices_saturation_and_only_when_adapting():
+    command = jnp.array([0.05, 0.0, 0.0, 0, 0, 0, 1.0])
+    assert np.allclose(m.compensate(command, 0.5, 1.0, 0.2)[:3], [0.1, 0, 0])     # half carried out: twice
+    assert np.allclose(m.compensate(command, 0.9, 1.0, 0.2)[:3], [0.2, 0, 0])     # saturates at the cap
+    assert np.array_equal(np.asarray(m.compensate(command, 0.9, 0.0, 0.2)), np.asarray(command))  # adapt 0
+    fast = jnp.array([0.3, 0.0, 0.0, 0, 0, 0, 0])
+    assert np.allclose(m.compensate(fast, 0.5, 1.0, 0.2)[:3], [0.3, 0, 0])        # never below what it was
