@@ -49,7 +49,8 @@ from saps_mjx.study import Study
 FORMAT = "saps-mjx-calibration/1"
 TOP_FIELDS = {"study", "episodes", "seed", "generations", "population_size", "sigma", "batch_size", "backend",
               "allow_outcome_targets", "targets", "parameters", "description"}
-TARGET_FIELDS = {"method", "variants", "min_distance_m", "statistic", "value", "n", "se", "source", "paper", "row"}
+TARGET_FIELDS = {"method", "variants", "min_distance_m", "statistic", "value", "n", "se", "source", "paper", "row",
+                 "probe"}
 
 
 # ---------------------------------------------------------------- config
@@ -66,7 +67,7 @@ class Target:
     se: float          # its standard error
     n: int | None      # episodes behind it, when given
     source: str
-    role: str          # input-policy-only, input-teleop-pilot, user (a user's own number) or outcome
+    role: str          # input-policy-only, input-teleop-pilot, input-probe (no human), user or outcome
 
     @property
     def label(self) -> str:
@@ -93,8 +94,33 @@ def _rate_se(p: float, n: int) -> float:
     return math.sqrt(pt * (1 - pt) / (n + 4))
 
 
+def _probe_target(where: str, entry: dict, study: Study) -> list[Target]:
+    """A probe file's arm (``saps-mjx probe``): its success over the probe's variants, a no-human input."""
+    from saps_mjx.files import portable_path
+    from saps_mjx.probe import read_probe
+
+    record = read_probe(entry["probe"])
+    arms = {a["arm"]: a for key in ("handover", "nudge", "authority") for a in record.get(key, [])}
+    arm = entry.get("method")
+    if arm not in arms:
+        raise ValueError(f"{where}.method: the probe file has no arm {arm!r}; choose from {', '.join(arms)}")
+    labels = {m.display: m.name for m in study.methods}
+    if arm not in labels:
+        raise ValueError(f"{where}.method: study {study.name!r} has no arm {arm!r} (calibrate a probe's arms on "
+                         f"the study probe:NAME)")
+    missing = [v for v in record["variants"] if v not in (study.variants or record["variants"])]
+    if missing:
+        raise ValueError(f"{where}.probe: variant {missing[0]!r} of the probe is not in study {study.name!r}")
+    a = arms[arm]
+    return [Target(arm, labels[arm], tuple(record["variants"]), "success_rate", float(a["success_rate"]),
+                   _rate_se(a["success_rate"], a["n"]), a["n"], f"probe {portable_path(entry['probe'])} [{arm}]",
+                   "input-probe")]
+
+
 def _target(where: str, entry: dict, scene, study: Study, allow_outcome: bool) -> list[Target]:
     check_keys(where, entry, TARGET_FIELDS)
+    if "probe" in entry:
+        return _probe_target(where, entry, study)
     method = entry.get("method")
     labels = {m.display: m.name for m in study.methods}
     if method not in labels:

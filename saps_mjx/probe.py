@@ -149,3 +149,16 @@ def read_probe(path) -> dict:
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         raise ValueError(f"probe {path}: not a probe file (format is not {FORMAT!r})")
     return record
+
+
+PROBE_PREFIX = "probe:"
+
+
+def with_probe_studies(studies: Callable[[str], Study]) -> Callable[[str], Study]:
+    """``studies``, and ``probe:NAME`` for the probe study of study NAME (every probe at the default
+    radii and durations): what a calibration config names to fit the stand-in to a probe file."""
+    def resolve(name: str) -> Study:
+        if isinstance(name, str) and name.startswith(PROBE_PREFIX):
+            return probe_study(ProbePlan(studies(name[len(PROBE_PREFIX):])))
+        return studies(name)
+    return resolve

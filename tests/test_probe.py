@@ -64,3 +64,23 @@ def test_probe_writes_a_probe_file_that_reads_back(tmp_path):
 def test_a_bad_radius_is_a_one_line_error(capsys):
     assert main(["probe", "steerability", "--radii", "0.02,-1"]) == 2
     assert "--radii" in capsys.readouterr().err
+
+
+def test_a_probe_file_is_a_calibration_input_for_the_stand_ins_steerability(tmp_path):
+    from saps_mjx import calibration
+
+    arm = {"arm": "handover_r2cm", "n": 20, "successes": 9, "success_rate": 0.45, "ci": [0.26, 0.66],
+           "active_s_mean": 1.0, "never_reached": 0, "radius_m": 0.02}
+    (tmp_path / "probe.json").write_text(json.dumps({"format": probe.FORMAT, "scene": "pick", "variants": [FAR],
+                                                     "handover": [arm]}))
+    config = {"study": "probe:steerability", "episodes": 1,
+              "targets": [{"probe": str(tmp_path / "probe.json"), "method": "handover_r2cm"}],
+              "parameters": [{"name": "policy.near_sight_m", "low": 0.01, "high": 0.2}]}
+    parsed = calibration.parse_config(config, probe.with_probe_studies(get_study))
+    (target,) = parsed.targets
+    assert (target.role, target.value, target.n, target.variants) == ("input-probe", 0.45, 20, (FAR,))
+    assert parsed.parameters[0].moves(target)  # the policy's steerability moves a hand-over's success
+    with pytest.raises(ValueError, match="no arm 'handover_r9cm'"):
+        calibration.parse_config({**config, "targets": [{"probe": str(tmp_path / "probe.json"),
+                                                         "method": "handover_r9cm"}]},
+                                 probe.with_probe_studies(get_study))

@@ -29,7 +29,9 @@ def run(args, argv) -> int:
     from saps_mjx.experiments import get_study
     from saps_mjx.files import check_writable_dir
 
-    config = calibration.load_config(args.config, get_study, episodes=args.episodes, generations=args.generations,
+    from saps_mjx.probe import with_probe_studies
+
+    config = calibration.load_config(args.config, with_probe_studies(get_study), episodes=args.episodes, generations=args.generations,
                                      population_size=args.population_size, backend=args.backend,
                                      batch_size=args.batch_size)
     out = check_writable_dir(args.out or os.path.join("results", "calibrations", config.study.name))
