@@ -84,3 +84,17 @@ def test_a_probe_file_is_a_calibration_input_for_the_stand_ins_steerability(tmp_
         calibration.parse_config({**config, "targets": [{"probe": str(tmp_path / "probe.json"),
                                                          "method": "handover_r9cm"}]},
                                  probe.with_probe_studies(get_study))
+
+
+def test_a_host_policy_is_probed_the_same_way(tmp_path):
+    """A user's NumPy callable (the host path through jax.pure_callback) on the C engine: a policy that
+    never moves finishes nothing alone, and nothing after a hand-over either."""
+    from saps_mjx.policies import register_host_policy
+
+    register_host_policy("probe-still", lambda obs: np.zeros((len(obs["tcp_pos"]), 10, 7), np.float32))
+    out = tmp_path / "probe"
+    assert main(["probe", "steerability", "--policy", "probe-still", "--episodes", "1", "--variants", "nominal",
+                 "--probes", "handover", "--radii", "0.02", "--backend", "mujoco", "--out", str(out), "--quiet"]) == 0
+    record = probe.read_probe(out / "probe.json")
+    assert record["policy"] == "probe-still" and record["policy_alone"]["success_rate"] == 0.0
+    assert record["handover"][0]["success_rate"] == 0.0
