@@ -76,12 +76,13 @@ def _role(method_name: str) -> str:
     return ROLE_OF_SHARED
 
 
-def run_inputs(config: dict) -> list:
+def run_inputs(config: dict, scene: str | None = None) -> list:
     """What a run with ``config`` set before it started: the paper's set-up and the stand-in's
-    constants for its scene, and its policy's declared assumptions at the values it ran with."""
+    constants for its scene (``scene``, else the config's), and its policy's declared assumptions
+    at the values it ran with."""
     from saps_mjx.policies import declared_assumptions
 
-    scene = config.get("scene")
+    scene = scene or config.get("scene")
     if not scene:
         return []
     return provenance(scene, assumptions=declared_assumptions(config.get("policy", "scripted"),
@@ -93,7 +94,7 @@ def provenance_markdown(manifest: dict) -> str:
     config = manifest.get("config") or {}
     scene = config.get("scene") or manifest.get("scene")
     inputs = _method_rows(config) + _agent_rows(config) + [
-        [e.name, _value(e.value), KINDS[e.kind], e.source] for e in run_inputs(config)]
+        [e.name, _value(e.value), KINDS[e.kind], e.source] for e in run_inputs(config, scene)]
     names = list(dict.fromkeys(m["name"] for m in config.get("methods", [])))
     roles = [[name, _role(name)] for name in names]
     return "\n\n".join([
@@ -107,7 +108,6 @@ def provenance_markdown(manifest: dict) -> str:
 
 def provenance_record(config: dict) -> dict:
     """The same for manifest.json: the inputs with kind and source, and each method's role."""
-    scene = config.get("scene")
     return {"inputs": [e.__dict__ | {"kind_meaning": KINDS[e.kind]} for e in run_inputs(config)],
             "policy": {"name": config.get("policy"), "params": config.get("policy_params") or {}},
             "operator": {"name": config.get("operator"), "population": config.get("population"),
