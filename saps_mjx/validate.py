@@ -46,7 +46,7 @@ def study_sha256(study: Study) -> str:
 
 
 def preregistration(study: Study, claims, cells, config: calibration.CalibrationConfig, budget: float,
-                    calibration_file: str = "") -> dict:
+                    calibration_file: str = "", fitted_methods: tuple[str, ...] = ()) -> dict:
     """What the prediction run will be, before it runs, and the seed drawn from it: the first 31 bits
     of the sha256 of everything else (never the calibration's seed)."""
     from saps_mjx.operators import operator_params
@@ -57,7 +57,8 @@ def preregistration(study: Study, claims, cells, config: calibration.Calibration
               "code": code_version(), "episodes_per_cell": study.episodes, "budget": budget,
               "calibration": {"config": config.source, "config_sha256": config.sha256, "seed": config.study.seed,
                               "file": calibration_file},
-              "claims": [c.id for c in claims], "cells": len(cells), "metrics": list(METRICS)}
+              "claims": [c.id for c in claims], "cells": len(cells), "metrics": list(METRICS),
+              "fitted_methods": list(fitted_methods)}
     digest = hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
     seed = int(digest[:8], 16) & 0x7FFFFFFF
     record["seed"] = seed + 1 if seed == config.study.seed else seed
@@ -85,17 +86,19 @@ def check_prediction_seed(study: Study, config: calibration.CalibrationConfig) -
 
 def validate(study: Study, claims, config: calibration.CalibrationConfig, scene, out: pathlib.Path, *,
              cells=(), settings: RunSettings = RunSettings(), record: dict | None = None, seed: int | None = None,
-             budget: float = DEFAULT_BUDGET,
+             budget: float = DEFAULT_BUDGET, fitted_methods: tuple[str, ...] = (),
              manifest: Callable[..., dict] = lambda study, **info: {"study": study.name, **info},
              log: Callable[[str], None] = lambda _: None, on_progress=None) -> dict:
     """Run the protocol of the module docstring into ``out`` and return the manifest written.
 
     ``seed`` None: the pre-registered seed (the protocol); a given seed is used and the report says it
-    was chosen by hand. ``record``: a calibration already read (skips step 2). ``manifest(study,
+    was chosen by hand. ``fitted_methods``: shared-autonomy methods whose numbers the calibration was
+    fitted to (a held-out protocol); their cells are left out of the accuracy and named as fitted. ``record``: a calibration already read (skips step 2). ``manifest(study,
     **run_info)`` makes the run's record. Writes preregistration.json (first), calibration.json and its
     report, episodes.csv, report.md, claims.csv, cells.csv, validation.md and manifest.json (last)."""
     (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete
-    prereg = preregistration(study, claims, cells, config, budget, record.get("path", "") if record else "")
+    prereg = preregistration(study, claims, cells, config, budget, record.get("path", "") if record else "",
+                             fitted_methods)
     study = study.replace(seed=prereg["seed"] if seed is None else seed).validated()
     check_prediction_seed(study, config)
     prereg["seed_chosen_by_hand"] = seed is not None
@@ -113,7 +116,10 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
     log("[bold]3/3 check[/] the inputs, then the paper's claims and the cells")
     gate = claims_check.input_gate(cells, rows)
     results = claims_check.check_claims(claims, rows, scene)
-    accuracy = claims_check.accuracy(cells, rows, budget) if cells else None
+    held_out = [c for c in cells if c.method not in fitted_methods]
+    accuracy = claims_check.accuracy(held_out, rows, budget) if cells else None
+    if accuracy is not None:
+        accuracy["fitted_methods"] = list(fitted_methods)
     check = claims_check.calibration_check(record, rows)
     held = check_preregistration(out / PREREGISTRATION, prereg, planned, rows)
     run_record = manifest(study, **info)

@@ -8,6 +8,9 @@ from saps_mjx.cli.common import (CLIError, backend_name, console, float_in, int_
                                   run_settings)
 
 FAR_M = 0.15  # the paper's far offsets (its Figure 3: success for offsets >= 0.15 m)
+# protocol -> (the study it calibrates on top of, the calibration config, the methods it fits), per study
+PROTOCOLS = {"inputs": {}, "fit-takeover": {"libero-pro-human": ("libero-pro", "libero-pro-fit-takeover.toml",
+                                                                 ("takeover",))}}
 
 NAME = "validate"
 
@@ -25,6 +28,10 @@ def add_parser(sub) -> None:
                                                   "hash; a seed given here is reported as chosen by hand)")
     p.add_argument("--budget", type=float_in(0.0, 1.0), help="intervention budget of the decision agreement "
                                                                "(fraction of steps; default 0.3)")
+    p.add_argument("--protocol", default="inputs", choices=tuple(PROTOCOLS),
+                   help="inputs: calibrate on the policy alone and teleoperation, predict every shared-autonomy "
+                        "method; fit-takeover (libero-pro-human): on top of the shipped input calibration, fit the "
+                        "stand-in's near_sight_m and rebind_m to Takeover and predict Blending and Cosine")
     p.add_argument("--calibration", metavar="FILE", help="reuse a calibration.json instead of calibrating")
     p.add_argument("--calibration-episodes", type=int_in(1), help="calibration episodes per cell and candidate")
     p.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
@@ -45,22 +52,30 @@ def run(args, argv) -> int:
 
     if args.study not in CLAIMS:
         raise CLIError(f"STUDY: no claims are listed for {args.study!r}; choose from {', '.join(CLAIMS)}")
-    config = calibration.load_config(CALIBRATIONS / f"{args.study}.toml", get_study,
+    base, config_file, fitted = (args.study, f"{args.study}.toml", ())
+    if args.protocol != "inputs":
+        if args.study not in PROTOCOLS[args.protocol]:
+            raise CLIError(f"--protocol {args.protocol}: defined for {', '.join(PROTOCOLS[args.protocol])}, "
+                           f"not {args.study!r}")
+        base, config_file, fitted = PROTOCOLS[args.protocol][args.study]
+    config = calibration.load_config(CALIBRATIONS / config_file, get_study,
                                      episodes=args.calibration_episodes, generations=args.generations,
                                      backend=args.backend, batch_size=args.batch_size)
-    study = get_study(args.study).replace(episodes=args.episodes or PAPER_EPISODES[args.study]).validated()
+    study = get_study(base).replace(episodes=args.episodes or PAPER_EPISODES[args.study]).validated()
     if args.seed is not None:
         check_prediction_seed(study.replace(seed=args.seed), config)
     scene = get_scene(study.scene)
     far = tuple(v.name for v in scene.select_variants(study.variants) if v.distance_m >= FAR_M)
     record = calibration.read_calibration(args.calibration) if args.calibration else None
-    out = check_writable_dir(args.out or os.path.join("results", "validate", args.study))
+    suffix = "" if args.protocol == "inputs" else f"-{args.protocol}"
+    out = check_writable_dir(args.out or os.path.join("results", "validate", args.study + suffix))
     err = console(stderr=True)
     bar, on_progress = progress_bar(err, args.quiet)
     with bar:
         written = validate(study, CLAIMS[args.study](), config, scene, out, cells=CELLS[args.study](far),
                            settings=run_settings(args), record=record, seed=args.seed, log=err.print,
                            on_progress=on_progress, budget=DEFAULT_BUDGET if args.budget is None else args.budget,
+                           fitted_methods=fitted,
                            manifest=lambda study, **info: manifest(study, argv, **info))
     console().print(claims_console(written["claims"]))
     gate = written["input_gate"]

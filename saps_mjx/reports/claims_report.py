@@ -78,7 +78,11 @@ def accuracy_markdown(acc: dict, gate_passed: bool) -> str:
     """Coverage, MAE, rank agreement and decision agreement of the outcome cells."""
     what = "predictions" if gate_passed else "simulated outcomes (the gate failed: not predictions)"
     cov, n, covered = acc["coverage"], acc["n_cells"], acc["covered"]
-    lines = [f"Held-out cells: every shared-autonomy cell of the study (none was fitted), as {what}. A cell is "
+    fitted = acc.get("fitted_methods") or []
+    held = (f"every shared-autonomy cell of the study but {', '.join(fitted)}'s, which the calibration was fitted "
+            f"to (so {', '.join(fitted)}'s numbers are not predictions)" if fitted else
+            "every shared-autonomy cell of the study (none was fitted)")
+    lines = [f"Held-out cells: {held}, as {what}. A cell is "
              "covered when the 95% interval of (simulated - study), both sides' n counted, holds 0.",
              md_table(["metric", "cells covered", "coverage", "mean absolute error"],
                       [[m, f"{covered[m]} of {n[m]}", pct(cov[m]), f"{100 * acc['mae'][m]:.1f} pp"]
