@@ -106,7 +106,8 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
     write_json(out / PREREGISTRATION, prereg)
     planned = study
     if record is None:
-        log(f"[bold]1/3 calibrate[/] {study.name} on its inputs ({len(config.targets)} targets)")
+        what = "its inputs" if not fitted_methods else f"its inputs and {', '.join(fitted_methods)}"
+        log(f"[bold]1/3 calibrate[/] {study.name} on {what} ({len(config.targets)} targets)")
         calibration.write(out, calibration.calibrate(config, log=log))
         record = calibration.read_calibration(out / "calibration.json")
     study = calibration.apply_calibration(study, record)

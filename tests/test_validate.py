@@ -30,12 +30,21 @@ def test_the_seed_comes_from_the_preregistration_and_moves_with_the_plan():
     assert preregistration(small_study(), claims, cells, config, 0.5)["seed"] != a["seed"]
 
 
+def test_a_held_out_protocol_leaves_the_fitted_methods_cells_out(tmp_path):
+    from saps_mjx.cli import main
+
+    assert main(["validate", "libero-distance-human", "--protocol", "fit-takeover", "--out", str(tmp_path)]) == 2
+    config = calibration.load_config(CALIBRATIONS / "libero-pro-fit-takeover.toml", get_study)
+    assert {t.method for t in config.targets} == {"takeover"} and {t.role for t in config.targets} == {"outcome"}
+    assert sorted(p.name for p in config.parameters) == ["policy.near_sight_m", "policy.rebind_m"]
+
+
 def test_validate_preregisters_gates_and_reports_accuracy(tmp_path):
     config = calibration.load_config(CALIBRATIONS / "libero-distance-human.toml", get_study)
     study = small_study()
     written = validate(study, CLAIMS["libero-distance-human"](), config, get_scene("pick"), tmp_path,
                        cells=CELLS["libero-distance-human"]((FAR,)), settings=RunSettings(backend="mujoco"),
-                       record=calibration.read_calibration(FITTED))
+                       record=calibration.read_calibration(FITTED), fitted_methods=("cosine",))
     prereg = json.loads((tmp_path / PREREGISTRATION).read_text())
     assert written["preregistration"]["held"]
     assert prereg["seed"] == written["preregistration"]["seed"] and not prereg["seed_chosen_by_hand"]
@@ -44,8 +53,10 @@ def test_validate_preregisters_gates_and_reports_accuracy(tmp_path):
     gate = written["input_gate"]
     assert [(c["method"], c["n"]) for c in gate["inputs"]] == [("policy", 2)]  # the far offset's 2 episodes
     acc = written["accuracy"]
-    assert acc["n_cells"]["success_rate"] == 2  # blending and cosine at the far offsets
+    assert acc["n_cells"]["success_rate"] == 1  # blending at the far offsets; cosine's was "fitted"
+    assert prereg["fitted_methods"] == ["cosine"]
     report = (tmp_path / "validation.md").read_text()
     assert "## Input gate" in report and "## Accuracy against the human study" in report
     assert "Pre-registration" in report and "drawn from its hash" in report
+    assert "but cosine's, which the calibration was fitted to" in report
     assert ("**predictions**" in report) == gate["passed"]
