@@ -428,15 +428,10 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
 
 def read_calibration(path) -> dict:
     """A calibration file, checked: its format and the three tables of values."""
+    from saps_mjx.files import read_format_json
+
     path = pathlib.Path(path)
-    if not path.is_file():
-        raise ValueError(f"--calibration {path}: no such file")
-    try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"--calibration {path}: not a calibration file (not JSON: {exc})") from None
-    if not isinstance(record, dict) or record.get("format") != FORMAT:
-        raise ValueError(f"--calibration {path}: not a calibration file (format is not {FORMAT!r})")
+    record = read_format_json(path, "--calibration", "calibration", FORMAT)
     values = record.get("values")
     if not isinstance(values, dict) or not all(isinstance(values.get(k), dict) for k in
                                                    ("variant_params", "policy_params", "operator_scale")):

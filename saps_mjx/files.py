@@ -225,3 +225,18 @@ def portable_path(path: PathLike) -> str:
 
 def file_sha256(path: PathLike) -> str:
     return hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
+
+
+def read_format_json(path: PathLike, field: str, what: str, format_name: str) -> dict:
+    """A JSON record of the project's own ``format_name`` (a calibration, a probe), checked: a missing
+    file, a file that is not JSON or of another format is a one-line ValueError naming ``field``."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f"{field} {path}: no such file")
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{field} {path}: not a {what} file (not JSON: {exc})") from None
+    if not isinstance(record, dict) or record.get("format") != format_name:
+        raise ValueError(f"{field} {path}: not a {what} file (format is not {format_name!r})")
+    return record

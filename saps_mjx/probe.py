@@ -135,20 +135,10 @@ def run_probe(plan: ProbePlan, settings: RunSettings = RunSettings(),
 
 
 def read_probe(path) -> dict:
-    """A probe file, checked: its format and its curves."""
-    import json
-    import pathlib
+    """A probe file, checked: its format."""
+    from saps_mjx.files import read_format_json
 
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise ValueError(f"probe {path}: no such file")
-    try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"probe {path}: not a probe file (not JSON: {exc})") from None
-    if not isinstance(record, dict) or record.get("format") != FORMAT:
-        raise ValueError(f"probe {path}: not a probe file (format is not {FORMAT!r})")
-    return record
+    return read_format_json(path, "probe", "probe", FORMAT)
 
 
 PROBE_PREFIX = "probe:"
