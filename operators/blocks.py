@@ -416,6 +416,9 @@ def watched_action(a_policy, last_action, watch_executed):
 
 # ------------------------------------------------------------------------------ adaptation to the rule
 
+# A choice: the gain rises at most tenfold, where a device's cap has long stopped it anyway.
+MAX_COMPENSATION = 10.0
+
 def resistance(previous_command, executed, rate, state):
     """An EMA (rate ``rate`` per step) of how much of the operator's last command the robot failed to
     carry out: 1 - (the executed motion's part along the command) / |command|, clipped to [0, 1]; it
@@ -430,6 +433,6 @@ def compensate(command, resisted, adapt, saturation):
     """The crossover model's adjustment (McRuer & Jex 1967): where the controlled system carries out
     only a share 1 - ``resisted`` of the command, the operator's gain rises by its inverse, up to the
     device's ``saturation`` speed; ``adapt`` in [0, 1] is how fully (0: not at all)."""
-    gain = 1.0 / jnp.maximum(1.0 - adapt * resisted, 0.1)
+    gain = 1.0 / jnp.maximum(1.0 - adapt * resisted, 1.0 / MAX_COMPENSATION)
     v = clip_norm(command[:3] * gain, jnp.maximum(saturation, jnp.linalg.norm(command[:3])))  # never below what it was
     return jnp.where(adapt > 0, command.at[:3].set(v), command)  # exactly the command when it does not adapt
