@@ -257,11 +257,18 @@ def parse_config(config: dict, studies: Callable[[str], Study], source: str = ""
                              RunSettings.from_config(config), source, sha256)
 
 
-def load_config(path, studies: Callable[[str], Study], **overrides) -> CalibrationConfig:
-    """Read a calibration TOML; ``overrides`` replace its top-level fields (e.g. from the command line)."""
+def load_config(path, studies: Callable[[str], Study], probe: str | None = None, **overrides) -> CalibrationConfig:
+    """Read a calibration TOML; ``overrides`` replace its top-level fields (e.g. from the command line),
+    and ``probe`` the probe file of every target that names one (``--probe``)."""
     from saps_mjx.files import portable_path
 
     config, sha256 = read_toml(path, "calibration", overrides)
+    if probe is not None:
+        named = [t for t in config.get("targets", []) if isinstance(t, dict) and "probe" in t]
+        if not named:
+            raise ValueError(f"--probe: no target of {portable_path(path)} names a probe file")
+        for t in named:
+            t["probe"] = probe
     return parse_config(config, studies, portable_path(path), sha256)
 
 
@@ -458,6 +465,20 @@ def apply_calibration(study: Study, record: dict) -> Study:
                          policy_params={**study.policy_params, **values["policy_params"]},
                          operator_scale={**study.operator_scale, **values["operator_scale"]},
                          calibration=calibration_label(record)).validated()
+
+
+def carried_over(record: dict, study: Study) -> dict:
+    """A fit made on another study, as a calibration of ``study``: only its stand-in parameters
+    (``policy.FIELD``, one value for every variant) carry over; per-variant constants and operator
+    factors belong to the scene they were fitted on, so ``study`` keeps its own."""
+    foreign = [p["name"] for p in record["parameters"] if not p["name"].startswith("policy.")]
+    if foreign:
+        raise ValueError(f"--calibration {record.get('path', '')}: only policy.FIELD parameters carry over to "
+                         f"another study, not {', '.join(foreign)}")
+    return {**record, "scene": study.scene, "time_limit_scale": study.time_limit_scale,
+            "carried_over_from": {"study": record["study"], "scene": record["scene"]},
+            "values": {"variant_params": {}, "policy_params": dict(record["values"]["policy_params"]),
+                       "operator_scale": {}}}
 
 
 def calibration_label(record: dict) -> str:

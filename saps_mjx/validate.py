@@ -30,13 +30,13 @@ from saps_mjx.reports.run_report import write_report
 from saps_mjx.run import run_study
 from saps_mjx.run_metadata import code_version
 from saps_mjx.run_settings import RunSettings
+from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 from saps_mjx.study import Study
 
 PREREGISTRATION = "preregistration.json"
 PREREGISTRATION_FORMAT = "saps-mjx-preregistration/1"
 METRICS = ("claims", "input gate", "coverage", "mean absolute error", "Kendall tau per task",
            "decision agreement", "intervention on successful episodes")
-DEFAULT_BUDGET = 0.3  # intervention budget of the decision (a choice: the paper's largest SA mean, Cosine's 30%)
 
 
 def study_sha256(study: Study) -> str:
@@ -46,7 +46,7 @@ def study_sha256(study: Study) -> str:
 
 
 def preregistration(study: Study, claims, cells, config: calibration.CalibrationConfig, budget: float,
-                    calibration_file: str = "", fitted_methods: tuple[str, ...] = ()) -> dict:
+                    calibration_file: str = "", fitted_methods: tuple[str, ...] = (), carry_over: bool = False) -> dict:
     """What the prediction run will be, before it runs, and the seed drawn from it: the first 31 bits
     of the sha256 of everything else (never the calibration's seed)."""
     from saps_mjx.operators import operator_params
@@ -56,7 +56,7 @@ def preregistration(study: Study, claims, cells, config: calibration.Calibration
               "operator": {"name": study.operator, "population": study.population, "adapts_to_the_rule": adapt},
               "code": code_version(), "episodes_per_cell": study.episodes, "budget": budget,
               "calibration": {"config": config.source, "config_sha256": config.sha256, "seed": config.study.seed,
-                              "file": calibration_file},
+                              "study": config.study.name, "carried_over": carry_over, "file": calibration_file},
               "claims": [c.id for c in claims], "cells": len(cells), "metrics": list(METRICS),
               "fitted_methods": list(fitted_methods)}
     digest = hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
@@ -86,19 +86,22 @@ def check_prediction_seed(study: Study, config: calibration.CalibrationConfig) -
 
 def validate(study: Study, claims, config: calibration.CalibrationConfig, scene, out: pathlib.Path, *,
              cells=(), settings: RunSettings = RunSettings(), record: dict | None = None, seed: int | None = None,
-             budget: float = DEFAULT_BUDGET, fitted_methods: tuple[str, ...] = (),
+             budget: float = DEFAULT_BUDGET, fitted_methods: tuple[str, ...] = (), carry_over: bool = False,
              manifest: Callable[..., dict] = lambda study, **info: {"study": study.name, **info},
              log: Callable[[str], None] = lambda _: None, on_progress=None) -> dict:
     """Run the protocol of the module docstring into ``out`` and return the manifest written.
 
     ``seed`` None: the pre-registered seed (the protocol); a given seed is used and the report says it
     was chosen by hand. ``fitted_methods``: shared-autonomy methods whose numbers the calibration was
-    fitted to (a held-out protocol); their cells are left out of the accuracy and named as fitted. ``record``: a calibration already read (skips step 2). ``manifest(study,
+    fitted to (a held-out protocol); their cells are left out of the accuracy and named as fitted.
+    ``carry_over``: the calibration is fitted on another study (``config.study``) and only its stand-in
+    parameters are applied to ``study`` (:func:`calibration.carried_over`). ``record``: a calibration
+    already read (skips step 2). ``manifest(study,
     **run_info)`` makes the run's record. Writes preregistration.json (first), calibration.json and its
     report, episodes.csv, report.md, claims.csv, cells.csv, validation.md and manifest.json (last)."""
     (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete
     prereg = preregistration(study, claims, cells, config, budget, record.get("path", "") if record else "",
-                             fitted_methods)
+                             fitted_methods, carry_over)
     study = study.replace(seed=prereg["seed"] if seed is None else seed).validated()
     check_prediction_seed(study, config)
     prereg["seed_chosen_by_hand"] = seed is not None
@@ -106,10 +109,13 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
     write_json(out / PREREGISTRATION, prereg)
     planned = study
     if record is None:
-        what = "its inputs" if not fitted_methods else f"its inputs and {', '.join(fitted_methods)}"
-        log(f"[bold]1/3 calibrate[/] {study.name} on {what} ({len(config.targets)} targets)")
+        what = ("its inputs" if not (fitted_methods or carry_over) else
+                f"its inputs and {', '.join(fitted_methods)}" if fitted_methods else "outcomes of its own")
+        log(f"[bold]1/3 calibrate[/] {config.study.name} on {what} ({len(config.targets)} targets)")
         calibration.write(out, calibration.calibrate(config, log=log))
         record = calibration.read_calibration(out / "calibration.json")
+    if carry_over:
+        record = calibration.carried_over(record, study)
     study = calibration.apply_calibration(study, record)
     log(f"[bold]2/3 predict[/]: {study.episodes} episodes per cell, seed {study.seed} (pre-registered"
         f"{'; chosen by hand' if seed is not None else ''})")

@@ -4,6 +4,8 @@ seed and is checked after the run; the input gate and the accuracy land in valid
 import json
 import pathlib
 
+import pytest
+
 from saps_mjx import calibration
 from saps_mjx.experiments import get_study
 from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS
@@ -60,3 +62,24 @@ def test_validate_preregisters_gates_and_reports_accuracy(tmp_path):
     assert "Pre-registration" in report and "drawn from its hash" in report
     assert "but cosine's, which the calibration was fitted to" in report
     assert ("**predictions**" in report) == gate["passed"]
+
+
+def test_a_fit_on_another_study_carries_over_only_the_stand_ins_parameters():
+    from saps_mjx.reports.claims_report import fitted_outcomes_markdown
+
+    config = calibration.load_config(CALIBRATIONS / "libero-pro-fit-distance.toml", get_study)
+    assert config.study.scene == "pick" and {t.method for t in config.targets} == {"blending", "cosine"}
+    assert [p.name for p in config.parameters] == ["policy.near_sight_m"]
+    fit = {**calibration.read_calibration(FITTED), "targets": [
+        {"method": "cosine", "variants": [FAR], "role": "outcome"}], "parameters": [
+        {"name": "policy.near_sight_m"}], "values": {"variant_params": {FAR: {"policy_pull": 3.0}},
+                                                      "policy_params": {"near_sight_m": 0.2}, "operator_scale": {}}}
+    onto = get_study("libero-pro")
+    carried = calibration.apply_calibration(onto, calibration.carried_over(fit, onto))
+    assert carried.policy_params["near_sight_m"] == 0.2
+    assert carried.variant_params == onto.variant_params and carried.operator_scale == onto.operator_scale
+    text = fitted_outcomes_markdown(calibration.carried_over(fit, onto))
+    assert "carried over" in text and "cosine" in text and "not predictions" in text
+    fit["parameters"] = [{"name": "operator_scale"}]
+    with pytest.raises(ValueError, match="only policy.FIELD parameters carry over"):
+        calibration.carried_over(fit, onto)  # an operator factor belongs to the scene it was fitted on

@@ -20,6 +20,8 @@ def add_parser(sub) -> None:
     p.add_argument("--episodes", type=int_in(1), help="episodes per cell and candidate (default: the config's)")
     p.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
     p.add_argument("--population-size", type=int_in(2), help="candidates per block and generation")
+    p.add_argument("--probe", metavar="FILE", help="the probe.json of every target that names a probe file "
+                                                   "(a calibration to your own policy's probe)")
     p.add_argument("--backend", type=backend_name(), help="auto or a backend name (default: the config's)")
     p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
 
@@ -28,10 +30,10 @@ def run(args, argv) -> int:
     from saps_mjx import calibration
     from saps_mjx.experiments import get_study
     from saps_mjx.files import check_writable_dir
-
     from saps_mjx.probe import with_probe_studies
 
-    config = calibration.load_config(args.config, with_probe_studies(get_study), episodes=args.episodes, generations=args.generations,
+    config = calibration.load_config(args.config, with_probe_studies(get_study), probe=args.probe,
+                                     episodes=args.episodes, generations=args.generations,
                                      population_size=args.population_size, backend=args.backend,
                                      batch_size=args.batch_size)
     out = check_writable_dir(args.out or os.path.join("results", "calibrations", config.study.name))

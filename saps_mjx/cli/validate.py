@@ -2,15 +2,30 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 from saps_mjx.cli.common import (CLIError, backend_name, console, float_in, int_in, manifest, progress_bar,
                                   run_settings)
 
 FAR_M = 0.15  # the paper's far offsets (its Figure 3: success for offsets >= 0.15 m)
-# protocol -> (the study it calibrates on top of, the calibration config, the methods it fits), per study
-PROTOCOLS = {"inputs": {}, "fit-takeover": {"libero-pro-human": ("libero-pro", "libero-pro-fit-takeover.toml",
-                                                                 ("takeover",))}}
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """A held-out protocol of one study: what it predicts on top of, and what it fits."""
+    base: str                 # the study predicted (its shipped input calibration applied)
+    config: str               # the calibration config under experiments/calibrations/
+    fitted_methods: tuple[str, ...] = ()  # this study's methods the fit used (left out of the accuracy)
+    carry_over: bool = False  # the config fits another study; its stand-in parameters carry over
+
+
+# protocol -> study -> Protocol; "inputs" is every study's own calibration on its inputs
+PROTOCOLS = {
+    "inputs": {},
+    "fit-takeover": {"libero-pro-human": Protocol("libero-pro", "libero-pro-fit-takeover.toml", ("takeover",))},
+    "fit-distance": {"libero-pro-human": Protocol("libero-pro", "libero-pro-fit-distance.toml", carry_over=True)},
+}
 
 NAME = "validate"
 
@@ -31,7 +46,9 @@ def add_parser(sub) -> None:
     p.add_argument("--protocol", default="inputs", choices=tuple(PROTOCOLS),
                    help="inputs: calibrate on the policy alone and teleoperation, predict every shared-autonomy "
                         "method; fit-takeover (libero-pro-human): on top of the shipped input calibration, fit the "
-                        "stand-in's near_sight_m and rebind_m to Takeover and predict Blending and Cosine")
+                        "stand-in's near_sight_m and rebind_m to Takeover and predict Blending and Cosine; "
+                        "fit-distance (libero-pro-human): fit near_sight_m to the distance study's Blending and "
+                        "Cosine, carry it over and predict every LIBERO-PRO cell")
     p.add_argument("--calibration", metavar="FILE", help="reuse a calibration.json instead of calibrating")
     p.add_argument("--calibration-episodes", type=int_in(1), help="calibration episodes per cell and candidate")
     p.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
@@ -52,16 +69,16 @@ def run(args, argv) -> int:
 
     if args.study not in CLAIMS:
         raise CLIError(f"STUDY: no claims are listed for {args.study!r}; choose from {', '.join(CLAIMS)}")
-    base, config_file, fitted = (args.study, f"{args.study}.toml", ())
+    protocol = Protocol(args.study, f"{args.study}.toml")
     if args.protocol != "inputs":
         if args.study not in PROTOCOLS[args.protocol]:
             raise CLIError(f"--protocol {args.protocol}: defined for {', '.join(PROTOCOLS[args.protocol])}, "
                            f"not {args.study!r}")
-        base, config_file, fitted = PROTOCOLS[args.protocol][args.study]
-    config = calibration.load_config(CALIBRATIONS / config_file, get_study,
+        protocol = PROTOCOLS[args.protocol][args.study]
+    config = calibration.load_config(CALIBRATIONS / protocol.config, get_study,
                                      episodes=args.calibration_episodes, generations=args.generations,
                                      backend=args.backend, batch_size=args.batch_size)
-    study = get_study(base).replace(episodes=args.episodes or PAPER_EPISODES[args.study]).validated()
+    study = get_study(protocol.base).replace(episodes=args.episodes or PAPER_EPISODES[args.study]).validated()
     if args.seed is not None:
         check_prediction_seed(study.replace(seed=args.seed), config)
     scene = get_scene(study.scene)
@@ -75,7 +92,7 @@ def run(args, argv) -> int:
         written = validate(study, CLAIMS[args.study](), config, scene, out, cells=CELLS[args.study](far),
                            settings=run_settings(args), record=record, seed=args.seed, log=err.print,
                            on_progress=on_progress, budget=DEFAULT_BUDGET if args.budget is None else args.budget,
-                           fitted_methods=fitted,
+                           fitted_methods=protocol.fitted_methods, carry_over=protocol.carry_over,
                            manifest=lambda study, **info: manifest(study, argv, **info))
     console().print(claims_console(written["claims"]))
     gate = written["input_gate"]

@@ -108,6 +108,20 @@ def accuracy_markdown(acc: dict, gate_passed: bool) -> str:
     return "\n\n".join(lines)
 
 
+def fitted_outcomes_markdown(record: dict) -> str:
+    """What the calibration was fitted to, said where a reader looks first: inputs only, or (a held-out
+    protocol) shared-autonomy outcomes too, which are then no longer predictions."""
+    outcomes = sorted({f"{t['method']} ({', '.join(t['variants'][:3])}{', ...' if len(t['variants']) > 3 else ''})"
+                       for t in record["targets"] if t["role"] == "outcome"})
+    carried = record.get("carried_over_from")
+    where = (f" on study {carried['study']} (scene {carried['scene']}); only its stand-in parameters "
+             f"({', '.join(record['values']['policy_params'])}) were carried over to this study" if carried else "")
+    if not outcomes:
+        return f"The calibration was fitted to inputs only{where}: nothing was fitted to any shared-autonomy result."
+    return (f"**Held-out protocol.** The calibration was fitted{where} to shared-autonomy outcomes: "
+            f"{'; '.join(outcomes)}. Those numbers are not predictions; every other shared-autonomy cell is.")
+
+
 def validation_markdown(study, record: dict, results: list[dict], check: list[dict], info: dict, alpha: float,
                         gate: dict | None = None, accuracy: dict | None = None,
                         preregistration: dict | None = None) -> str:
@@ -123,8 +137,8 @@ def validation_markdown(study, record: dict, results: list[dict], check: list[di
         "The protocol (docs/trust.md): **pre-register** the run, **calibrate** on what needs no shared-autonomy "
         "study (the policy alone; a teleoperation pilot), **predict** every shared-autonomy condition on the "
         "pre-registered seed, **gate** on the inputs re-measured there, and **check** the paper's claims and "
-        "cells. Nothing was fitted to any shared-autonomy result; a claim that is not reproduced is a result "
-        "of this run, not a reason to tune the model.",
+        "cells. A claim that is not reproduced is a result of this run, not a reason to tune the model.",
+        fitted_outcomes_markdown(record),
         f"Prediction run: {info['episodes_total']} episodes ({study.episodes} per cell, seed {study.seed}) in "
         f"{info['wall_s']:.0f} s on backend {info['backend']}; calibration: {cost['episodes']} episodes in "
         f"{cost['wall_s']:.0f} s (file {record.get('path', '')}).",
