@@ -49,6 +49,7 @@ import numpy as np
 from saps_mjx.config_files import check_keys, is_number, positive_int, read_toml
 from saps_mjx.fit_parameters import FreeParameter, parameters, start_value, values_to_study
 from saps_mjx.run_settings import RunSettings
+from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.study import Study
 
@@ -90,7 +91,7 @@ class SensitivityConfig:
     stability_samples: int = 8
     resamples: int = 1000
     confidence: float = 0.95
-    budget: float = 0.3
+    budget: float = DEFAULT_BUDGET
     settings: RunSettings = RunSettings()
     source: str = ""
     sha256: str = ""
@@ -214,7 +215,7 @@ def parse_config(config: dict, studies: Callable[[str], Study], source: str = ""
     confidence = config.get("confidence", 0.95)
     if not is_number(confidence) or not 0.5 <= confidence < 1:
         raise ValueError(f"confidence: must be a number in [0.5, 1), got {confidence!r}")
-    budget = config.get("budget", 0.3)
+    budget = config.get("budget", DEFAULT_BUDGET)
     check_budget(budget)
     return SensitivityConfig(study, tuple(factors), tuple(outputs), design, samples, levels, stability,
                              positive_int("resamples", config.get("resamples", 1000), 100_000), float(confidence),

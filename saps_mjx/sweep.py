@@ -55,6 +55,7 @@ from saps_mjx.arbitration import METHODS
 from saps_mjx.config_files import check_keys, read_toml
 from saps_mjx.study import MethodSpec, Study
 from saps_mjx.run_settings import RunSettings
+from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 
 SWEEP_JSON = "sweep.json"
 CHUNKS = "chunks"
@@ -105,7 +106,7 @@ def expand(config: dict) -> Study:
             raise ValueError(f"{required}: required field is missing")
     if not isinstance(config["methods"], list) or not config["methods"]:
         raise ValueError("methods: must be a non-empty list of [[methods]] tables")
-    budget = config.get("budget", 0.3)
+    budget = config.get("budget", DEFAULT_BUDGET)
     if isinstance(budget, bool) or not isinstance(budget, (int, float)) or not 0 <= budget <= 1:
         raise ValueError(f"budget: must be a number in [0, 1] (a fraction of steps), got {budget!r}")
     op_grid = config.get("operator_grid", {})

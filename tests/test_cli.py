@@ -78,10 +78,11 @@ def test_run_writes_a_complete_results_folder(tmp_path, capsys):
     assert not [p for p in out.iterdir() if p.name.startswith(".") or p.suffix == ".tmp"]
 
 
-def test_a_failed_rewrite_leaves_no_manifest(tmp_path, monkeypatch, capsys):
+def test_a_failed_rewrite_leaves_the_previous_results_untouched(tmp_path, monkeypatch, capsys):
     out = tmp_path / "res"
     argv = ["run", "--episodes", "1", "--methods", "policy", "--variants", "nominal", "--out", str(out), "--quiet"]
     assert main(argv) == 0 and (out / "manifest.json").exists()
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
 
     from saps_mjx.reports import run_report
 
@@ -90,7 +91,8 @@ def test_a_failed_rewrite_leaves_no_manifest(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(run_report, "write_report", broken)
     with pytest.raises(OSError):
         main(argv)
-    assert not (out / "manifest.json").exists()  # the folder no longer claims to be complete
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # written elsewhere, moved in only when done
+    assert [p.name for p in tmp_path.iterdir()] == ["res"]  # and the staging folder is gone
 
 
 @pytest.mark.slow

@@ -185,11 +185,11 @@ def test_report_refuses_a_damaged_episodes_csv(tmp_path, capsys, damage, needle)
 
 def test_report_takes_the_results_budget_and_refuses_a_damaged_manifest(tmp_path, monkeypatch, capsys):
     budgets = []
-    monkeypatch.setattr(sweep, "write_reports", lambda root, rows, record, budget: budgets.append(budget)
+    monkeypatch.setattr(sweep, "write_reports", lambda root, rows, record, budget: budgets.append((root, budget))
                         or {"recommendation": {"budget": budget}})
     folder = _results(tmp_path, manifest=json.dumps({"study": "s", "budget": 0.5}))
     assert main(["report", str(folder)]) == 0 and main(["report", str(folder), "--budget", "0.2"]) == 0
-    assert budgets == [0.5, 0.2]
+    assert budgets == [(folder, 0.5), (folder / "budget-0.2", 0.2)]  # another budget's report goes beside
     capsys.readouterr()
     (folder / "manifest.json").write_text("{not json")
     assert main(["report", str(folder)]) == 2

@@ -100,3 +100,40 @@ def test_bad_budget_is_a_one_line_value_error(budget):
     with pytest.raises(ValueError, match=r"^budget: .*\[0, 1\]") as err:
         recommendation.recommend(synthetic_sweep(episodes=2), budget=budget)
     assert "\n" not in str(err.value)
+
+
+# ---------------------------------------------------------------- what the episodes decide
+
+
+def test_episodes_to_separate_matches_the_textbook_and_grows_as_the_gap_shrinks():
+    from saps_mjx.statistics.power import episodes_to_separate
+
+    assert episodes_to_separate(0.6, 0.4) == 97  # Fleiss' table: 0.6 vs 0.4, two-sided 5%, 80% power
+    assert episodes_to_separate(0.9, 0.85) > episodes_to_separate(0.9, 0.7) > 0
+    assert episodes_to_separate(0.5, 0.5) is None
+    with pytest.raises(ValueError, match="alpha and power"):
+        episodes_to_separate(0.5, 0.6, alpha=0.0)
+
+
+def test_a_conclusion_that_cannot_decide_says_so_and_how_many_episodes_would():
+    from saps_mjx.reports.conclusion import conclusion
+
+    few = recommendation.recommend(synthetic_sweep(episodes=3, types=("expert",)), budget=0.3)
+    assert len(few["indistinguishable"]) > 1 and few["separation"]["runner_up"]["episodes_needed"] > 3
+    text = conclusion(few)
+    assert text.startswith(f"These {len(few['indistinguishable'])} arms cannot be told apart at 9 episodes per arm")  # 3 variants x 3
+    assert "episodes per arm would separate it from" in text and "Try" not in text
+    many = recommendation.recommend(synthetic_sweep(episodes=3, types=("expert",)), budget=0.0)
+    assert conclusion(many).startswith("Try `policy`")  # only the policy alone stays within a zero budget
+    none = {**few, "best": None}
+    assert "recommend nothing" in conclusion(none)
+
+
+def test_the_policy_alone_among_the_indistinguishable_is_named():
+    from saps_mjx.reports.conclusion import conclusion
+
+    rows = [r for r in synthetic_sweep(episodes=2, types=("expert",)) if r["variant"] == "nominal"]
+    rec = recommendation.recommend(rows, budget=0.3)
+    assert any(d["arm"] == "policy" for d in rec["indistinguishable"])
+    assert not rec["separation"]["policy"]["distinguishable"]
+    assert "It cannot be told from the policy alone." in conclusion(rec)

@@ -135,14 +135,16 @@ def test_a_store_refuses_a_changed_config(tmp_path):
 
 
 @pytest.mark.slow
-def test_report_command_rewrites_a_sweeps_report_with_another_budget(tmp_path, capsys):
+def test_report_command_writes_another_budgets_report_beside_the_sweeps(tmp_path, capsys):
     cfg = _write(tmp_path, SMALL.replace("episodes = 6", "episodes = 2"))
     store = tmp_path / "s"
     assert main(["sweep", str(cfg), "--out", str(store), "--quiet", "--backend", "mujoco", "--budget", "0.0"]) == 0
     assert "Pre-screening recommendation" in (store / "report.md").read_text()
     assert (store / "pareto.png").stat().st_size > 1000 and (store / "heatmap_cosine_k_x_eps.png").exists()
+    made = (store / "report.md").read_text()
     assert main(["report", str(store), "--budget", "1.0"]) == 0
-    assert "**100.0%**" in (store / "report.md").read_text()
+    assert "**100.0%**" in (store / "budget-1" / "report.md").read_text()
+    assert (store / "report.md").read_text() == made  # the original report is kept
     assert main(["report", str(tmp_path / "nothing")]) == 2
     assert "no episodes.csv" in capsys.readouterr().err
 

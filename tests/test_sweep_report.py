@@ -63,7 +63,10 @@ def test_report_md_recommends_the_best_arm(written):
     assert result["recommendation"]["best"]["arm"] == "cosine_k12_eps0.01"
     section = md.split("## Pre-screening recommendation", 1)[1]
     assert "**Recommended: `cosine_k12_eps0.01`**" in section
-    assert "30.0%" in section and "Holm" in section and "robust" in section
+    assert "30.0%" in section and "Holm" in section
+    # Three arms within budget cannot be told apart: the report says so instead of calling the choice robust.
+    assert "robust" not in section and "not decided" in section
+    assert "These 3 arms cannot be told apart at 180 episodes per arm" in section.split("## Conclusion", 1)[1]
     assert "k 11 to 12" in section  # the range of the indistinguishable arms
     assert "`takeover`" in section.split("over budget", 1)[1]  # 55% intervention is out
     # The recommendation closes the report.

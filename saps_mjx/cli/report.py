@@ -5,6 +5,7 @@ from __future__ import annotations
 import pathlib
 
 from saps_mjx.cli.common import CLIError, console, float_in, print_recommendation, read_manifest
+from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 
 NAME = "report"
 
@@ -19,7 +20,8 @@ def add_parser(sub) -> None:
                     help="check that the results were made with this calibration.json (refused otherwise)")
     p.add_argument("--budget", type=float_in(0.0, 1.0),
                     help="intervention-rate budget for the recommendation (fraction of steps; default: the "
-                         "one the results were made with, else 0.3)")
+                         "one the results were made with, else 0.3); another budget's report goes to "
+                         "RESULTS/budget-B/, beside the original")
 
 
 def check_calibrated_with(record: dict, path: str) -> None:
@@ -51,9 +53,12 @@ def run(args, argv) -> int:
     record = read_manifest(root)
     if args.calibration:
         check_calibrated_with(record, args.calibration)
-    budget = args.budget if args.budget is not None else record.get("budget", 0.3)
-    check_writable_dir(root, "RESULTS")
-    result = sweep.write_reports(root, rows, record, budget)
+    made_with = record.get("budget", DEFAULT_BUDGET)
+    budget = args.budget if args.budget is not None else made_with
+    # Another budget's report goes beside the original, which stays as it was made.
+    out = root if budget == made_with else root / f"budget-{budget:g}"
+    check_writable_dir(out, "RESULTS")
+    result = sweep.write_reports(out, rows, record, budget)
     print_recommendation(console(stderr=True), result["recommendation"])
-    print(f"wrote {root / 'report.md'} ({len(rows)} episodes, budget {budget:g})")
+    print(f"wrote {out / 'report.md'} ({len(rows)} episodes, budget {budget:g})")
     return 0

@@ -45,9 +45,10 @@ def add_parser(sub) -> None:
 def sweep_config(args):
     """A sweep config file's table, its study (with ``--calibration``) and the budget (``--budget`` first)."""
     from saps_mjx import sweep
+    from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 
     config, study = sweep.load(args.config)
-    budget = args.budget if args.budget is not None else config.get("budget", 0.3)
+    budget = args.budget if args.budget is not None else config.get("budget", DEFAULT_BUDGET)
     return config, with_calibration(study, args.calibration), budget
 
 

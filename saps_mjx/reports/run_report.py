@@ -5,11 +5,13 @@ from __future__ import annotations
 from rich.table import Table
 
 from saps_mjx import files
+from saps_mjx.reports.conclusion import conclusion
 from saps_mjx.reports.figures import ERRORBAR_STYLE, SUCCESS_LABEL, new_figure, png_bytes, success_points, tally
 from saps_mjx.reports.provenance import provenance_markdown
 from saps_mjx.reports.tables import fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.chains import N_POSITIONS, chain_table
 from saps_mjx.statistics.comparisons import compare_with_baseline
+from saps_mjx.statistics.recommendation import DEFAULT_BUDGET, recommend
 from saps_mjx.statistics.rows import is_finite
 from saps_mjx.statistics.summaries import summarize_methods, summarize_variants
 from saps_mjx.statistics.trends import distance_trends
@@ -199,6 +201,8 @@ def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tes
         "## Success vs perturbation distance",
         trends_markdown(trends),
         f"![success vs distance]({PLOT_PNG})",
+        "## Conclusion",
+        conclusion(recommend(rows, manifest.get("budget", DEFAULT_BUDGET))) if rows else "_No episodes._",
         provenance_markdown(manifest),
         HOW_TO_READ,
     ]

@@ -14,11 +14,12 @@ import re
 import numpy as np
 
 from saps_mjx import files
+from saps_mjx.reports.conclusion import conclusion
 from saps_mjx.reports.figures import ERRORBAR_STYLE, SUCCESS_LABEL, colours, new_figure, png_bytes, success_points
 from saps_mjx.reports.tables import fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
 from saps_mjx.statistics.intervals import bootstrap_ci
-from saps_mjx.statistics.recommendation import check_budget, pareto_front, recommend
+from saps_mjx.statistics.recommendation import DEFAULT_BUDGET, check_budget, pareto_front, recommend
 from saps_mjx.statistics.rows import ARM, fmt_value, group_rows, is_finite, swept_columns, with_arms
 from saps_mjx.reports.provenance import provenance_markdown
 from saps_mjx.statistics.summaries import summarize_arms
@@ -341,12 +342,17 @@ def recommendation_markdown(rec: dict, swept: dict[str, list[str]]) -> str:
             verdict = "the recommended arm is significantly worse there"
         lines.append(f"- {t['operator_type']}: {where}; {verdict}.")
     n_types = len(rec["by_operator_type"])
-    if rec["robust"]:
+    if rec["robust"] and len(rec["indistinguishable"]) == 1:
         lines += ["", f"**The choice is robust**: for all {n_types} operator type(s) the recommended arm is within "
                       f"budget and not distinguishable from that type's best."]
+    elif rec["robust"]:
+        lines += ["", f"For all {n_types} operator type(s) the recommended arm is within budget and not "
+                      f"distinguishable from that type's best, but {len(rec['indistinguishable'])} arms are "
+                      "indistinguishable overall: at this many episodes the choice among them is not decided."]
     else:
         lines += ["", "**The choice is not robust across operator types**: check the types above before fixing "
                       "one setting, or prefer an arm of the indistinguishable set that holds up for every type."]
+    lines += ["", "## Conclusion", "", conclusion(rec)]
     lines += ["", "_Pre-screening on simulated operators: it narrows what to test with people; it does not replace "
                   "that test._"]
     return "\n".join(lines)
@@ -429,7 +435,7 @@ def _csv_rows(rows: list[dict], summary: list[dict]) -> list[dict]:
     return pooled + summarize_arms(rows, by=("operator_type", ARM), n_boot=500)
 
 
-def write_sweep_report(out_dir, rows: list[dict], manifest: dict, budget: float = 0.3) -> dict:
+def write_sweep_report(out_dir, rows: list[dict], manifest: dict, budget: float = DEFAULT_BUDGET) -> dict:
     """Write sweep_summary.csv, the PNGs and report.md (last) into ``out_dir``.
 
     Returns ``{"summary", "comparisons", "trends", "pareto", "recommendation", "files"}``.

@@ -8,8 +8,12 @@ import numpy as np
 
 from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
 from saps_mjx.statistics.intervals import check_confidence
+from saps_mjx.statistics.power import episodes_to_separate
 from saps_mjx.statistics.rows import ARM, NAN, group_rows, is_finite, is_number, param_columns, with_arms
 from saps_mjx.statistics.summaries import summarize_arms
+
+# A choice: the paper's largest shared-autonomy mean intervention (Cosine's 30% on LIBERO-PRO).
+DEFAULT_BUDGET = 0.3
 
 
 def pareto_front(points: list[dict], maximise: Sequence[str] = ("success_rate",),
@@ -77,6 +81,31 @@ def _arm_brief(s: dict) -> dict:
     return {k: s[k] for k in keys}
 
 
+def _gap(best: dict, other: dict | None, indistinct: set[str], alpha: float) -> dict | None:
+    """How ``other`` compares with the best: distinguishable at this n, and the episodes per arm that
+    would separate them at the observed rates."""
+    if other is None:
+        return None
+    return {ARM: other[ARM], "success_rate": other["success_rate"], "distinguishable": other[ARM] not in indistinct,
+            "episodes_needed": episodes_to_separate(best["success_rate"], other["success_rate"], alpha)}
+
+
+def separation(overall: dict, confidence: float) -> dict:
+    """The best's gap to the runner-up within budget and to the policy alone (see :func:`_gap`)."""
+    best = overall["best"]
+    if best is None:
+        return {"comparisons": 0, "alpha": 1 - confidence, "runner_up": None, "policy": None}
+    indistinct = {d[ARM] for d in overall["indistinct"]}
+    others = sorted((s for s in overall["within"] if s[ARM] != best[ARM]), key=rank_key)
+    policy = next((s for s in overall["summaries"] if s["method_name"] == "policy" and s[ARM] != best[ARM]), None)
+    # The recommendation's tests are Holm-adjusted over the other within-budget arms: Bonferroni's
+    # level is what the first of them must pass, so the episodes needed are not understated.
+    comparisons = max(len(overall["within"]) - 1, 1)
+    alpha = (1 - confidence) / comparisons
+    return {"comparisons": comparisons, "alpha": alpha, "runner_up": _gap(best, others[0] if others else None, indistinct, alpha),
+            "policy": _gap(best, policy, indistinct, alpha)}
+
+
 def check_budget(budget: float) -> None:
     if not (is_number(budget) and 0.0 <= float(budget) <= 1.0):
         raise ValueError(f"budget: intervention budget must be a number in [0, 1], got {budget!r}")
@@ -92,7 +121,9 @@ def recommend(rows: list[dict], budget: float, confidence: float = 0.95) -> dict
     min / max / values of every parameter column over the indistinguishable arms),
     by_operator_type (per type: that type's best within-budget arm, and whether the overall best
     is within budget and indistinguishable from it there) and robust (the overall best is
-    indistinguishable from the best for every type; None when undefined).
+    indistinguishable from the best for every type; None when undefined), separation (the best's gap
+    to the runner-up within budget and to the policy alone: distinguishable at this n, and the
+    episodes per arm that would separate them at the observed rates, :mod:`~saps_mjx.statistics.power`).
     """
     check_budget(budget)
     check_confidence(confidence)
@@ -125,4 +156,5 @@ def recommend(rows: list[dict], budget: float, confidence: float = 0.95) -> dict
         "ranges": param_ranges(rows, [d[ARM] for d in indistinct]),
         "by_operator_type": by_type,
         "robust": all(t["overall_best_indistinguishable"] for t in by_type) if best and by_type else None,
+        "separation": separation(overall, confidence),
     }
