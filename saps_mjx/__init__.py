@@ -44,3 +44,13 @@ os.environ["XLA_FLAGS"] = deterministic_xla_flags(os.environ.get("XLA_FLAGS", ""
                                                   os.environ.get(NONDETERMINISTIC_ENV, ""))
 # What this process's GPU kernels are (run info records it; the MJX backend warns when False on a GPU).
 GPU_DETERMINISTIC = gpu_deterministic() and not _jax_backends_started()
+
+
+def __getattr__(name: str):
+    """``saps_mjx.load`` and ``saps_mjx.load_sweep`` (:mod:`saps_mjx.dataframes`), imported on first use
+    so that importing the package does not import pandas."""
+    if name in ("load", "load_sweep"):
+        from saps_mjx import dataframes
+
+        return getattr(dataframes, name)
+    raise AttributeError(f"module 'saps_mjx' has no attribute {name!r}")

@@ -273,13 +273,14 @@ def compare_with_sweep(result: dict, rows: list[dict], sweep_rows: list[dict], b
 
 def write(out: pathlib.Path, record: dict, rows: list[dict], manifest: dict[str, Any]) -> dict[str, pathlib.Path]:
     """episodes.csv (every screened episode), screen.json, screen.md, screen.png, and manifest.json last."""
-    from saps_mjx.files import atomic_write_bytes, write_csv, write_json
+    from saps_mjx.dataframes import write_episodes
+    from saps_mjx.files import atomic_write_bytes, write_json
     from saps_mjx.reports.screen_report import markdown, race_png
 
     paths = {"episodes": out / "episodes.csv", "file": out / "screen.json", "report": out / "screen.md",
              "plot": out / "screen.png", "manifest": out / "manifest.json"}
     paths["manifest"].unlink(missing_ok=True)  # a half-rewritten folder must not look complete
-    write_csv(paths["episodes"], rows)
+    write_episodes(out, rows)
     write_json(paths["file"], record)
     atomic_write_bytes(paths["report"], markdown(record).encode())
     atomic_write_bytes(paths["plot"], race_png(record, rows))

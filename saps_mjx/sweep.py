@@ -452,13 +452,14 @@ def write_reports(root, rows: list[dict], manifest: dict, budget: float) -> dict
 
 
 def finish(out, manifest: dict, budget: float) -> dict:
-    """A complete store's results folder: episodes.csv, the reports, and manifest.json last."""
-    from saps_mjx.files import write_csv, write_json
+    """A complete store's results folder: the episodes (CSV and Parquet), the reports, and manifest.json last."""
+    from saps_mjx.dataframes import write_episodes
+    from saps_mjx.files import write_json
 
     out = pathlib.Path(out)
     rows = Store(out).rows()
     (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete
-    write_csv(out / "episodes.csv", rows)
+    write_episodes(out, rows)
     result = write_reports(out, rows, manifest, budget)
     write_json(out / "manifest.json", manifest)  # last: its presence marks a complete folder
     return {**result, "episodes": len(rows)}

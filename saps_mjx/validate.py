@@ -24,6 +24,7 @@ import pathlib
 from typing import Callable
 
 from saps_mjx import calibration, claims_check
+from saps_mjx.dataframes import write_episodes
 from saps_mjx.files import atomic_write_bytes, write_csv, write_json
 from saps_mjx.reports.claims_report import validation_markdown
 from saps_mjx.reports.run_report import write_report
@@ -130,7 +131,7 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
     check = claims_check.calibration_check(record, rows)
     held = check_preregistration(out / PREREGISTRATION, prereg, planned, rows)
     run_record = manifest(study, **info)
-    write_csv(out / "episodes.csv", rows)
+    write_episodes(out, rows)
     write_report(out, rows, run_record)
     write_csv(out / "claims.csv", [claims_check.flat(r) for r in results])
     if accuracy:

@@ -19,7 +19,7 @@ LAYERS = (
     ("set-up", ("saps_mjx.study", "saps_mjx.fit_parameters", "saps_mjx.backends", "saps_mjx.setup", "saps_mjx.grid",
                 "saps_mjx.statistics")),
     ("run", ("saps_mjx.run", "saps_mjx.candidates")),
-    ("reports", ("saps_mjx.reports",)),
+    ("reports", ("saps_mjx.reports", "saps_mjx.dataframes")),
     ("workflows", ("saps_mjx.sweep", "saps_mjx.screen", "saps_mjx.calibration", "saps_mjx.sensitivity",
                    "saps_mjx.claims_check", "saps_mjx.validate", "saps_mjx.probe", "saps_mjx.bench", "saps_mjx.render",
                    "saps_mjx.training")),
@@ -105,9 +105,15 @@ def test_the_import_graph_has_no_circles():
     assert find_cycle(graph) is None, " -> ".join(find_cycle(graph))
 
 
+# The package's public shortcuts (saps_mjx.load), imported on first use by its __getattr__: the
+# package is the foundation for what it imports eagerly, and the front door for these.
+LAZY_EXPORTS = {("saps_mjx", "saps_mjx.dataframes")}
+
+
 def test_no_module_imports_from_a_higher_layer():
     upward = [f"{name} ({LAYERS[layer_of(name)][0]}) imports {t} ({LAYERS[layer_of(t)][0]})"
-              for name, targets in the_graph().items() for t in targets if layer_of(t) > layer_of(name)]
+              for name, targets in the_graph().items() for t in targets
+              if layer_of(t) > layer_of(name) and (name, t) not in LAZY_EXPORTS]
     assert not upward, "\n".join(upward)
 
 

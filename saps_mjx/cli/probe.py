@@ -46,7 +46,8 @@ def add_parser(sub) -> None:
 
 def run(args, argv) -> int:
     from saps_mjx import probe
-    from saps_mjx.files import atomic_write_bytes, check_writable_dir, write_csv, write_json
+    from saps_mjx.dataframes import write_episodes
+    from saps_mjx.files import atomic_write_bytes, check_writable_dir, write_json
     from saps_mjx.reports.probe_report import markdown, plot
 
     args.methods, args.method_params = None, {}
@@ -61,7 +62,7 @@ def run(args, argv) -> int:
     with bar:
         record, rows, info = probe.run_probe(plan, run_settings(args), on_progress=on_progress)
     (out / "manifest.json").unlink(missing_ok=True)
-    write_csv(out / "episodes.csv", rows)
+    write_episodes(out, rows)
     write_json(out / "probe.json", record)
     atomic_write_bytes(out / "probe.md", markdown(record).encode())
     atomic_write_bytes(out / "probe.png", plot(record))

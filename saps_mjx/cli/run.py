@@ -89,7 +89,8 @@ def host_backend(study, backend: str, libero_config: pathlib.Path, camera: bool 
 
 def run(args, argv) -> int:
     from saps_mjx import results_folder
-    from saps_mjx.files import write_csv, write_json
+    from saps_mjx.dataframes import write_episodes
+    from saps_mjx.files import write_json
     from saps_mjx.reports.run_report import chain_section, format_summary_table, write_report
     from saps_mjx.run import run_study
 
@@ -116,7 +117,7 @@ def run(args, argv) -> int:
                 if not isinstance(backend, str):
                     backend.close()
         record = manifest(study, argv, **info)
-        write_csv(stage / "episodes.csv", rows)
+        write_episodes(stage, rows)
         result = write_report(stage, rows, record)
         write_json(stage / "manifest.json", record)
     console().print(format_summary_table(result["summary"]))

@@ -1,0 +1,108 @@
+"""Results as the field analyses them: pandas DataFrames, and Parquet files beside the CSV.
+
+``saps_mjx.load(DIR)`` reads any results folder a command wrote (run, sweep, screen, validate's
+prediction runs) into one DataFrame of episodes with proper dtypes: flags as booleans, names as
+categories, counts as integers, and the folder's manifest in ``DataFrame.attrs``.
+``saps_mjx.load_sweep(DIR)`` adds the sweep's arms and names the parameters swept, so that
+``df.groupby(parameters).success.mean()`` is the sweep's table.
+
+Parquet keeps those dtypes on disk (CSV loses them: booleans come back as 0/1); every results folder
+gets ``episodes.parquet`` beside ``episodes.csv``, and a folder with only the CSV still loads.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import tempfile
+
+from saps_mjx.results import FLAG_FIELDS, ROW_KEYS
+
+EPISODES_CSV = "episodes.csv"
+EPISODES_PARQUET = "episodes.parquet"
+MANIFEST = "manifest.json"
+
+COUNT_COLUMNS = ("episode", "seed", "variant_index", "stages_done", "n_stages", "steps")  # whole numbers
+NAME_COLUMNS = (*[k for k in ROW_KEYS if k != "episode"], "method_name", "operator_type", "interface", "arm")
+
+
+def episodes_frame(rows: list[dict]):
+    """One row per episode, typed: flags bool, counts int64, names categorical, the rest float."""
+    import pandas as pd
+
+    frame = pd.DataFrame(rows)
+    for col in frame.columns:
+        if col in FLAG_FIELDS:
+            frame[col] = frame[col].astype(bool)
+        elif col in COUNT_COLUMNS:
+            frame[col] = frame[col].astype("int64")
+        elif col in NAME_COLUMNS:
+            frame[col] = frame[col].fillna("").astype(str).astype("category")
+        elif frame[col].dtype == object:
+            numeric = pd.to_numeric(frame[col], errors="coerce")
+            blank = frame[col].isna() | (frame[col].astype(str) == "")
+            frame[col] = numeric if bool((numeric.notna() | blank).all()) else frame[col].astype(str)
+    return frame
+
+
+def write_parquet(path, rows: list[dict]) -> None:
+    """``rows`` as a Parquet file of :func:`episodes_frame`'s dtypes, written atomically."""
+    path = pathlib.Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        episodes_frame(rows).to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    except BaseException:
+        pathlib.Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _episodes_file(path: pathlib.Path) -> pathlib.Path:
+    if path.is_file():
+        return path
+    for name in (EPISODES_PARQUET, EPISODES_CSV):
+        if (path / name).is_file():
+            return path / name
+    raise FileNotFoundError(f"{path}: no {EPISODES_PARQUET} or {EPISODES_CSV} (is it a results folder?)")
+
+
+def load(path):
+    """The episodes of a results folder (or of one episodes file) as a typed DataFrame; the folder's
+    manifest, when there is one, is in ``frame.attrs["manifest"]``."""
+    import pandas as pd
+
+    from saps_mjx.results import read_episodes
+
+    file = _episodes_file(pathlib.Path(path))
+    frame = pd.read_parquet(file) if file.suffix == ".parquet" else episodes_frame(read_episodes(file))
+    manifest = file.parent / MANIFEST
+    if manifest.is_file():
+        frame.attrs["manifest"] = json.loads(manifest.read_text(encoding="utf-8"))
+    return frame
+
+
+def load_sweep(path):
+    """:func:`load` with the sweep's ``arm`` column and ``frame.attrs["parameters"]``: the columns
+    that take more than one value (the parameters the sweep varied)."""
+    from saps_mjx.statistics.rows import ARM, swept_columns, with_arms
+
+    frame = load(path)
+    records = frame.to_dict("records")
+    swept = swept_columns(records)
+    if ARM not in frame.columns:
+        frame[ARM] = [r[ARM] for r in with_arms(records)]
+        frame[ARM] = frame[ARM].astype("category")
+    frame.attrs["parameters"] = swept
+    return frame
+
+
+def write_episodes(folder, rows: list[dict]) -> None:
+    """A results folder's episodes, as ``episodes.csv`` (any tool reads it) and ``episodes.parquet``
+    (dtypes kept)."""
+    from saps_mjx.files import write_csv
+
+    folder = pathlib.Path(folder)
+    write_csv(folder / EPISODES_CSV, rows)
+    write_parquet(folder / EPISODES_PARQUET, rows)
