@@ -464,7 +464,15 @@ def apply_calibration(study: Study, record: dict) -> Study:
     return study.replace(variant_params=variant_params,
                          policy_params={**study.policy_params, **values["policy_params"]},
                          operator_scale={**study.operator_scale, **values["operator_scale"]},
-                         calibration=calibration_label(record)).validated()
+                         calibration=calibration_label(record),
+                         calibrated=tuple(sorted({*study.calibrated, *calibrated_names(values)}))).validated()
+
+
+def calibrated_names(values: dict) -> list[str]:
+    """The parameter names a calibration's ``values`` set, as its parameters name them."""
+    return ([f"policy.{f}" for f in values["policy_params"]]
+            + [f"variant.{v}.{f}" for v, fields in values["variant_params"].items() for f in fields]
+            + [f"operator_scale.{f}" for f in values["operator_scale"]])
 
 
 def carried_over(record: dict, study: Study) -> dict:

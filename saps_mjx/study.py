@@ -133,6 +133,9 @@ class Study:
     time_limit_scale: float = 1.0
     operator_scale: dict[str, float] = dataclasses.field(default_factory=dict)
     calibration: str = ""
+    # The parameters a calibration set ("policy.FIELD", "variant.VARIANT.FIELD", "operator_scale.FIELD"),
+    # so that a report marks those values calibrated rather than hand-set.
+    calibrated: tuple[str, ...] = ()
 
     _FIELD_TYPES = (("name", str, "a string"), ("scene", str, "a scene name"),
                     ("methods", (tuple, list), "a list of methods"),
@@ -142,7 +145,8 @@ class Study:
                     ("operator_params", dict, "a table of operator parameters"),
                     ("population", (str, type(None)), "a population name"), ("description", str, "a string"),
                     ("variant_params", dict, "a table of variant -> stand-in constants"),
-                    ("operator_scale", dict, "a table of operator field -> factor"), ("calibration", str, "a string"))
+                    ("operator_scale", dict, "a table of operator field -> factor"), ("calibration", str, "a string"),
+                    ("calibrated", (tuple, list), "a list of calibrated parameter names"))
 
     def replace(self, **changes) -> "Study":
         return dataclasses.replace(self, **changes)

@@ -272,6 +272,18 @@ def test_paired_hand_table():
     assert math.isnan(t["variant_p_greater"]) and "variant test: n=1 < 2" in t["note"]
 
 
+def test_identical_pairs_are_counted_in_the_note():
+    # 7 of 10 pairs are the same episode (equal in every metric); 3 differ in time.
+    table = paired_table({"policy": [True] * 10, "cosine": [True] * 10})
+    for r in table:
+        if r["method"] == "cosine" and r["episode"] < 3:
+            r["completion_time_s"] -= 1.0
+    (t,) = vs_policy(table)
+    assert t["time_median_diff"] == 0.0 and not math.isnan(t["time_p"])
+    assert "7 of 10 pairs identical in time (typically the human never acted)" in t["note"]
+    assert "the tests compare the other 3" in t["note"]
+
+
 def test_pairing_ignores_unpaired_episodes():
     table = paired_table({"policy": [False] * 5, "takeover": [True] * 5})
     table += [episode("takeover", episode=99, success=False)]  # no policy partner
@@ -430,6 +442,10 @@ def test_trend_degenerate_is_nan_without_warnings():
             assert all(math.isnan(t["pearson_r"]) and math.isnan(t["pearson_p"]) for t in per_scene(table))
         flat = trends.distance_trends([r for r in synthetic_sweep() if r["variant"] == "nominal"])
     assert flat and all(math.isnan(t["pearson_r"]) and math.isnan(t["spearman_p"]) for t in flat)
+    # Each n/a says why.
+    assert [t["note"] for t in per_scene(trend_rows([0.9, 0.8]))] == ["2 variant(s) with a distance: a correlation needs 3"]
+    assert "no trend to correlate" in per_scene(trend_rows([0.5, 0.5, 0.5]))[0]["note"]
+    assert all(t["note"] == "1 variant(s) with a distance: a correlation needs 3" for t in flat)
 
 
 def test_trends_are_per_scene():

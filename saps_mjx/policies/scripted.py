@@ -52,7 +52,8 @@ class ScriptedPolicyParams:
 
     pull_per_m: float = param(
         2.0, Allowed(0), what="max belief pull toward the memorised position, per metre of offset",
-        source="a choice, set with the policy alone: ~90% success at the nominal box, ~20-30% at 0.29 m")
+        source="a choice, set with the policy alone so that its success falls with the box's offset "
+               "(a report's policy rows measure how far)")
     retry_correction: float = param(
         0.7, Allowed(0, 1), what="after each failed grasp the belief pull is multiplied by this",
         source="a choice: a VLA half-recovers after a failed grasp (1 = never learns; the human studies use 1)")

@@ -42,29 +42,64 @@ def _method_rows(config: dict) -> list[list[str]]:
 
 
 CALIBRATED = "calibrated to inputs (policy alone, teleoperation pilot): never to a shared-autonomy result"
+STUDY_SETTING = "this study's setting"
 
 
-def _calibration_rows(config: dict) -> list[list[str]]:
-    """The values a calibration file set (saps_mjx.calibration), if the run applied one."""
-    if not config.get("calibration"):
-        return []
-    rows = [[f"{variant}.{field}", f"{value:.4g}", CALIBRATED, f"calibration {config['calibration']}"]
-            for variant, fields in sorted((config.get("variant_params") or {}).items())
-            for field, value in sorted(fields.items())]
-    rows += [[f"operator field {field} x", f"{factor:.4g}", CALIBRATED, f"calibration {config['calibration']}"]
-             for field, factor in sorted((config.get("operator_scale") or {}).items())]
+def _params(params: dict) -> str:
+    return "; ".join(f"{k} = {_value(v)}" for k, v in sorted(params.items())) or "defaults"
+
+
+def _calibration_rows(config: dict, hand_set: dict) -> list[list[str]]:
+    """The values a calibration file (saps_mjx.calibration) or the study set per variant and per
+    operator field, each once: a hand-set constant they replace is named beside the value that ran."""
+    calibrated = set(config.get("calibrated") or ())
+    file = config.get("calibration", "")
+    rows = []
+    for variant, fields in sorted((config.get("variant_params") or {}).items()):
+        for field, value in sorted(fields.items()):
+            by_calibration = f"variant.{variant}.{field}" in calibrated or (file and not calibrated)
+            replaced = hand_set.get(f"{config.get('scene')}.{variant}.{field}")
+            source = f"calibration {file}" if by_calibration else "the study config (see manifest.json)"
+            if replaced is not None:
+                source += f"; replaces the hand-set {_value(replaced.value)}"
+            rows.append([f"{variant}.{field}", f"{value:.4g}", CALIBRATED if by_calibration else STUDY_SETTING,
+                         source])
+    for field, factor in sorted((config.get("operator_scale") or {}).items()):
+        by_calibration = f"operator_scale.{field}" in calibrated or (file and not calibrated)
+        rows.append([f"operator field {field} x", f"{factor:.4g}", CALIBRATED if by_calibration else STUDY_SETTING,
+                     f"calibration {file}" if by_calibration else "the study config (see manifest.json)"])
     return rows
 
 
 def _agent_rows(config: dict) -> list[list[str]]:
     policy = config.get("policy", "scripted")
     operator = config.get("population") and f"population {config['population']}" or config.get("operator", "")
-    return _calibration_rows(config) + [
-        [f"policy stand-in {policy}", _value(config.get("policy_params") or "defaults"), KINDS["choice"],
-         "saps_mjx/policies/ (each default commented with its origin)"],
-        [f"operator {operator}", _value(config.get("operator_params") or "defaults"), KINDS["choice"],
+    return [
+        [f"policy stand-in {policy}", _params(config.get("policy_params") or {}), KINDS["choice"],
+         f"saps_mjx/policies/ (each default commented with its origin; the rows policy.{policy}.* below)"],
+        [f"operator {operator}", _params(config.get("operator_params") or {}), KINDS["choice"],
          "operators/ (each block's constants cite the human-factors literature or say 'a choice')"],
     ]
+
+
+def _input_row(e, config: dict) -> list[str]:
+    """One stand-in or set-up constant as it ran: a policy parameter a calibration set says so."""
+    policy = config.get("policy", "scripted")
+    field = e.name.removeprefix(f"policy.{policy}.")
+    if field != e.name and f"policy.{field}" in (config.get("calibrated") or ()):
+        return [e.name, _value(e.value), CALIBRATED, e.source.replace(
+            "set by the study's policy_params", f"set by calibration {config.get('calibration', '')}")]
+    return [e.name, _value(e.value), KINDS[e.kind], e.source]
+
+
+def input_rows(config: dict, scene: str | None) -> list[list[str]]:
+    """Every input of a run, once, at the value it ran with."""
+    entries = run_inputs(config, scene)
+    replaced = {f"{config.get('scene')}.{v}.{f}" for v, fields in (config.get("variant_params") or {}).items()
+                for f in fields}
+    hand_set = {e.name: e for e in entries if e.name in replaced}
+    return (_method_rows(config) + _calibration_rows(config, hand_set) + _agent_rows(config)
+            + [_input_row(e, config) for e in entries if e.name not in replaced])
 
 
 def _role(method_name: str) -> str:
@@ -93,8 +128,7 @@ def provenance_markdown(manifest: dict) -> str:
     """``## Provenance``: the inputs with their sources, then what each method's numbers are."""
     config = manifest.get("config") or {}
     scene = config.get("scene") or manifest.get("scene")
-    inputs = _method_rows(config) + _agent_rows(config) + [
-        [e.name, _value(e.value), KINDS[e.kind], e.source] for e in run_inputs(config, scene)]
+    inputs = input_rows(config, scene)
     names = list(dict.fromkeys(m["name"] for m in config.get("methods", [])))
     roles = [[name, _role(name)] for name in names]
     return "\n\n".join([

@@ -57,7 +57,7 @@ def paired_comparison(arm: dict[tuple, dict], base: dict[tuple, dict], metrics: 
     p_two, p_one = mcnemar_exact(b, c)
     out = {"test": "paired", "n": len(arm), "n_baseline": len(base), "n_pairs": len(keys), **_rates(sa, sb),
            "mcnemar_b": b, "mcnemar_c": c, "success_p": p_two, "success_p_greater": p_one}
-    notes = []
+    notes, same = [], None
     for name, field in metrics.items():
         # Label minus baseline: negative = it needs less time / path / intervention.
         d = metric_array((arm[k] for k in keys), field) - metric_array((base[k] for k in keys), field)
@@ -65,6 +65,13 @@ def paired_comparison(arm: dict[tuple, dict], base: dict[tuple, dict], metrics: 
         out[f"{name}_p"], why = wilcoxon_p(d, "two-sided")
         out[f"{name}_effect"] = matched_pairs_rank_biserial(d)
         notes += [f"{name} test: {why}"] if why else []
+        same = d == 0 if same is None else same & (d == 0)
+    if same is not None and 0 < same.sum() < len(keys):
+        # Pairs that are the same episode (the human never acted, so nothing was blended) make a median
+        # difference 0 while the signed-rank tests, which drop ties, compare the others.
+        n_same = int(same.sum())
+        notes.append(f"{n_same} of {len(keys)} pairs identical in {', '.join(metrics)} (typically the human "
+                     f"never acted): the tests compare the other {len(keys) - n_same}")
     if by_variant:  # each (scene, variant) gives one success-rate difference over its pairs
         variants = group_rows(keys, lambda k: k[:2]).values()
         dv = np.array([success_array(arm[k] for k in ks).mean() - success_array(base[k] for k in ks).mean()

@@ -48,7 +48,8 @@ def distance_trends(rows: list[dict], *, label: str = ARM, within: Sequence[str]
     Each (scene, variant) is one point; variants with a non-finite distance are left out. Keys:
     the ``within`` columns, the label, method_name, n_variants, pearson_r, pearson_p,
     spearman_rho, spearman_p (see :func:`correlations`) and their ``*_p_holm`` across all rows
-    returned. NaN with fewer than 3 variants or a constant series. ``label="arm"`` derives arms.
+    returned. NaN with fewer than 3 variants or a constant series, and ``note`` says which.
+    ``label="arm"`` derives arms.
     """
     if label == ARM:
         rows = with_arms(rows)
@@ -62,10 +63,16 @@ def distance_trends(rows: list[dict], *, label: str = ARM, within: Sequence[str]
                     pts.append((d, float(success_array(variant_rows).mean())))
             res = {**dict(zip(within, key)), label: name,
                    "method_name": constant_value([r.get("method_name") for r in group]), "n_variants": len(pts),
-                   "pearson_r": NAN, "pearson_p": NAN, "spearman_rho": NAN, "spearman_p": NAN}
-            if len(pts) >= 3:
+                   "pearson_r": NAN, "pearson_p": NAN, "spearman_rho": NAN, "spearman_p": NAN, "note": ""}
+            if len(pts) < 3:
+                res["note"] = f"{len(pts)} variant(s) with a distance: a correlation needs 3"
+            else:
                 d, y = np.array(pts).T
-                if np.ptp(d) > 0 and np.ptp(y) > 0:
+                if np.ptp(d) == 0:
+                    res["note"] = "every variant at the same distance"
+                elif np.ptp(y) == 0:
+                    res["note"] = f"success is {y[0]:.0%} at every distance: no trend to correlate"
+                else:
                     res.update(correlations(d, y))
             out.append(res)
     for name in ("pearson", "spearman"):
