@@ -499,11 +499,13 @@ def write(out: pathlib.Path, record: dict) -> dict[str, pathlib.Path]:
     """``calibration.json``, ``calibration.md`` and ``calibration_loss.png`` in ``out`` (atomically)."""
     from saps_mjx.files import atomic_write_bytes, write_json
     from saps_mjx.reports.calibration_report import fit_markdown, loss_plot
+    from saps_mjx.reports.html import write_html_beside
 
     out.mkdir(parents=True, exist_ok=True)
     paths = {"file": out / "calibration.json", "report": out / "calibration.md", "plot": out / "calibration_loss.png"}
     atomic_write_bytes(paths["plot"], loss_plot(record))
     atomic_write_bytes(paths["report"], fit_markdown(record).encode())
+    paths["page"] = write_html_beside(paths["report"])
     write_json(paths["file"], {k: v for k, v in record.items() if k not in ("path", "sha256")})
     return paths
 

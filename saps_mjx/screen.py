@@ -275,6 +275,7 @@ def write(out: pathlib.Path, record: dict, rows: list[dict], manifest: dict[str,
     """episodes.csv (every screened episode), screen.json, screen.md, screen.png, and manifest.json last."""
     from saps_mjx.dataframes import write_episodes
     from saps_mjx.files import atomic_write_bytes, write_json
+    from saps_mjx.reports.html import write_html_beside
     from saps_mjx.reports.screen_report import markdown, race_png
 
     paths = {"episodes": out / "episodes.csv", "file": out / "screen.json", "report": out / "screen.md",
@@ -284,5 +285,6 @@ def write(out: pathlib.Path, record: dict, rows: list[dict], manifest: dict[str,
     write_json(paths["file"], record)
     atomic_write_bytes(paths["report"], markdown(record).encode())
     atomic_write_bytes(paths["plot"], race_png(record, rows))
+    paths["page"] = write_html_beside(paths["report"])
     write_json(paths["manifest"], manifest)
     return paths

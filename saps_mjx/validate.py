@@ -27,6 +27,7 @@ from saps_mjx import calibration, claims_check
 from saps_mjx.dataframes import write_episodes
 from saps_mjx.files import atomic_write_bytes, write_csv, write_json
 from saps_mjx.reports.claims_report import validation_markdown
+from saps_mjx.reports.html import write_html_beside
 from saps_mjx.reports.run_report import write_report
 from saps_mjx.run import run_study
 from saps_mjx.run_metadata import code_version
@@ -139,6 +140,7 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
     atomic_write_bytes(out / "validation.md", validation_markdown(
         study, record, results, check, info, claims_check.ALPHA, gate=gate, accuracy=accuracy,
         preregistration={**prereg, **held}).encode())
+    write_html_beside(out / "validation.md")
     written = {**run_record, "claims": results, "calibration_check": check, "input_gate": gate,
                "accuracy": accuracy, "preregistration": {**prereg, **held},
                "calibration_file": record.get("path", ""), "calibration_sha256": record.get("sha256", "")}

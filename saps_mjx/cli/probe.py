@@ -48,6 +48,7 @@ def run(args, argv) -> int:
     from saps_mjx import probe
     from saps_mjx.dataframes import write_episodes
     from saps_mjx.files import atomic_write_bytes, check_writable_dir, write_json
+    from saps_mjx.reports.html import write_html_beside
     from saps_mjx.reports.probe_report import markdown, plot
 
     args.methods, args.method_params = None, {}
@@ -66,6 +67,7 @@ def run(args, argv) -> int:
     write_json(out / "probe.json", record)
     atomic_write_bytes(out / "probe.md", markdown(record).encode())
     atomic_write_bytes(out / "probe.png", plot(record))
+    write_html_beside(out / "probe.md")
     write_json(out / "manifest.json", manifest(probe.probe_study(plan), argv, **info))
     for key in ("handover", "nudge", "authority"):
         if key in record:
