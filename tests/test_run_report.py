@@ -10,18 +10,24 @@ from saps_mjx import files
 from saps_mjx.reports import run_report as report
 from saps_mjx.reports import tables
 from saps_mjx.statistics.summaries import summarize_variants
+from tests.test_figures import legend_clear_of_axes, overlapping_texts, texts_outside
 
 METHODS = ["policy", "takeover", "cosine"]
 VARIANTS = [("nominal", 0.0), ("d0.08", 0.08)]
+# Offsets whose success depends on direction as much as distance: two of them 3 mm apart.
+OFFSET_VARIANTS = [("nominal", 0.0), ("d0.19", 0.187), ("d0.20_a", 0.235), ("d0.20_b", 0.2377), ("d0.29", 0.291)]
+# LIBERO-PRO-like variants: tasks and swaps, most at distance 0, so no distance series.
+TASK_VARIANTS = [("task_bowl", 0.0), ("task_mugs", 0.0), ("task_plate", 0.0), ("swap_juice", 0.05),
+                 ("swap_milk", 0.0)]
 MANIFEST = {"study": "smoke", "episodes": 10, "seed": 7, "backend": "mjx", "device": "cpu",
             "wall_s": 12.5, "compile_s": 3.0}
 
 
-def synthetic_rows(scenes=("lift",), episodes=10):
+def synthetic_rows(scenes=("lift",), episodes=10, variants=VARIANTS):
     rng = random.Random(0)
     rows = []
     for scene in scenes:
-        for vi, (variant, d) in enumerate(VARIANTS):
+        for vi, (variant, d) in enumerate(variants):
             for mi, method in enumerate(METHODS):
                 for ep in range(episodes):
                     success = rng.random() < 0.9 - 4 * d + 0.05 * mi
@@ -120,3 +126,58 @@ def test_every_report_says_what_was_set_and_what_is_predicted():
     assert "| method cosine | eps = 0.001; k = 6 |" in md
     pick = provenance_markdown({"config": get_study("libero-distance").to_dict()})
     assert "libero-pro." not in pick and "setup.distance_offsets" in pick  # only the scene's own inputs
+
+
+def _joining_lines(ax) -> list:
+    """Lines drawn through more than one point (markers-only lines and error bars do not join)."""
+    return [line for line in ax.get_lines()
+            if line.get_linestyle() not in ("None", "none", "", " ") and len(line.get_xdata()) > 1]
+
+
+def test_variants_along_distance_are_unjoined_dodged_points():
+    summary = summarize_variants(synthetic_rows(variants=OFFSET_VARIANTS))
+    fig = report.success_vs_distance_figure(summary)
+    (ax,) = fig.axes
+    assert not _joining_lines(ax)
+    assert [container.get_label() for container in ax.containers] == METHODS
+    points = [container.lines[0] for container in ax.containers]  # each method's error-bar points
+    xs = [list(p.get_xdata()) for p in points]
+    for at_one_distance in zip(*xs):
+        assert len(set(at_one_distance)) == len(METHODS)  # dodged: no two methods on one x
+    distances = [d for _, d in OFFSET_VARIANTS]
+    for method_xs in xs:  # ... by a small shift, well under the 3 mm between two distances
+        assert max(abs(x - d) for x, d in zip(method_xs, distances)) < 0.005
+    assert not overlapping_texts(fig) and not texts_outside(fig)
+    assert legend_clear_of_axes(fig)
+
+
+def test_variants_sharing_a_distance_get_one_bar_per_variant_and_method():
+    summary = summarize_variants(synthetic_rows(scenes=("libero-pro",), variants=TASK_VARIANTS))
+    fig = report.success_vs_distance_figure(summary)
+    (ax,) = fig.axes
+    assert len(ax.patches) == len(TASK_VARIANTS) * len(METHODS)
+    assert [t.get_text() for t in ax.get_xticklabels()] == [v for v, _ in TASK_VARIANTS]
+    heights = sorted(round(p.get_height(), 6) for p in ax.patches)
+    assert heights == sorted(round(s["success_rate"], 6) for s in summary)
+    assert not _joining_lines(ax)
+    assert not overlapping_texts(fig) and not texts_outside(fig)
+    assert legend_clear_of_axes(fig)
+
+
+def test_each_scene_gets_its_own_kind_of_panel():
+    rows = synthetic_rows(variants=OFFSET_VARIANTS) + synthetic_rows(scenes=("libero-pro",), variants=TASK_VARIANTS)
+    fig = report.success_vs_distance_figure(summarize_variants(rows))
+    pick, libero = fig.axes
+    assert not pick.patches and len(pick.containers) == len(METHODS)
+    assert len(libero.patches) == len(TASK_VARIANTS) * len(METHODS)
+    assert len(fig.legends) == 1 and len(fig.legends[0].get_texts()) == len(METHODS)  # one legend, each method once
+
+
+def test_is_distance_series():
+    def rows(*distances):
+        return [{"variant": f"v{i}", "distance_m": d} for i, d in enumerate(distances)]
+
+    assert report.is_distance_series(rows(0.0, 0.08, 0.187))
+    assert not report.is_distance_series(rows(0.0, 0.0, 0.05))  # two variants at one distance
+    assert not report.is_distance_series(rows(0.1))  # one variant is no series
+    assert not report.is_distance_series(rows(0.0, float("nan")))

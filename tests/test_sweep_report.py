@@ -7,10 +7,15 @@ import struct
 import warnings
 
 import pytest
+from matplotlib.colors import to_hex
 
 from saps_mjx import files
 from saps_mjx.reports import sweep_report
+from saps_mjx.statistics.recommendation import recommend
+from saps_mjx.statistics.rows import with_arms
+from saps_mjx.statistics.summaries import summarize_arms
 from tests.sweep_helpers import K_VALUES, TYPES, synthetic_sweep
+from tests.test_figures import legend_clear_of_axes, overlapping_texts, texts_outside
 
 MANIFEST = {"sweep": "k-eps-grid", "seed": 7}
 EXPECTED_PNGS = {"sweep_k.png", "sweep_eps.png", "heatmap_cosine_k_x_eps.png", "pareto.png", "operator_types.png"}
@@ -140,3 +145,83 @@ def test_diverged_episodes_are_counted_per_arm(tmp_path):
     header = next(line for line in lines if line.startswith("| arm | method | episodes |"))
     row = next(line for line in lines if line.startswith(f"| {arm} | {hit[0]['method_name']} |"))
     assert header.rstrip(" |").endswith("diverged") and row.rstrip(" |").endswith("| 3")
+
+
+# ---------------------------------------------------------------- figures, as laid out before saving
+
+
+@pytest.fixture(scope="module")
+def sweep_rows():
+    return with_arms(synthetic_sweep(episodes=6))
+
+
+def many_methods(n: int) -> list[dict]:
+    """The cosine arms of a small sweep, repeated under ``n`` method names."""
+    base = [r for r in synthetic_sweep(episodes=2, types=("expert",)) if r["method"].startswith("cosine")]
+    return with_arms([{**r, "method": f"{r['method']}_{i}", "method_name": f"method_{i}_long_name"}
+                      for i in range(n) for r in base])
+
+
+def assert_laid_out(fig) -> None:
+    assert not overlapping_texts(fig)
+    assert not texts_outside(fig)
+
+
+@pytest.mark.parametrize("n", [2, 30])
+def test_parameter_plot_legend_fits_beside_the_axes(n):
+    fig = sweep_report.parameter_figure(many_methods(n), "k")
+    assert legend_clear_of_axes(fig)
+    (legend,) = fig.legends
+    assert len(legend.get_texts()) == n
+    assert len({to_hex(h.get_color()) for h in legend.legend_handles}) == n  # no colour repeats
+    assert_laid_out(fig)
+
+
+def test_parameter_plot_says_how_many_methods_it_leaves_out():
+    fig = sweep_report.parameter_figure(many_methods(sweep_report.MAX_LINES + 2), "k")
+    assert len(fig.legends[0].get_texts()) == sweep_report.MAX_LINES
+    assert "2 more methods not shown" in fig.get_suptitle().replace("\n", " ")
+
+
+def test_heatmap_tick_labels_are_rounded(sweep_rows):
+    rows = [{**r, "eps": r["eps"] * 1.31607} for r in sweep_rows]
+    fig = sweep_report.heatmap_figure(rows, "cosine", "k", "eps")
+    (ax, _colour_bar) = fig.axes
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["0.00132", "0.0132", "0.132"]
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["2", "6", "11", "12"]
+    assert_laid_out(fig)
+
+
+def test_pareto_plot_keeps_its_labels_apart(sweep_rows):
+    summary = summarize_arms(sweep_rows, n_boot=50)
+    fig = sweep_report.pareto_figure(summary, 0.3)
+    assert legend_clear_of_axes(fig)
+    assert_laid_out(fig)
+
+
+def _recommendation(rows, **changes_to_first_type):
+    rec = recommend(rows, 0.3)
+    first = rec["by_operator_type"][0]
+    rec["by_operator_type"][0] = {**first, **changes_to_first_type}
+    return rec
+
+
+def test_operator_types_draw_one_bar_where_a_types_best_is_the_recommended_arm(sweep_rows):
+    rec = _recommendation(sweep_rows)
+    assert all(t["best"]["arm"] == t["overall_best"]["arm"] for t in rec["by_operator_type"])  # the data's case
+    fig = sweep_report.operator_types_figure(rec)
+    (ax,) = fig.axes
+    assert len(ax.patches) == len(TYPES)  # not two identical bars per type
+    values = [t.get_text() for t in ax.texts]
+    assert values == [f"{100 * t['best']['success_rate']:.0f}% of {t['best']['episodes']}" for t in rec["by_operator_type"]]
+    assert_laid_out(fig)
+
+
+def test_operator_types_draw_two_bars_where_the_best_differs(sweep_rows):
+    other = summarize_arms([r for r in sweep_rows if r["arm"] == "cosine_k11_eps0.01"], n_boot=0)[0]
+    rec = _recommendation(sweep_rows, best={**other, "arm": other["arm"]})
+    fig = sweep_report.operator_types_figure(rec)
+    (ax,) = fig.axes
+    assert len(ax.patches) == len(TYPES) + 1
+    assert len(fig.legends[0].get_texts()) == 3  # the type's best, the recommended arm, and both in one
+    assert_laid_out(fig)

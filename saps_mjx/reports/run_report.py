@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from matplotlib.figure import Figure
 from rich.table import Table
 
 from saps_mjx import files
 from saps_mjx.reports.conclusion import conclusion
-from saps_mjx.reports.figures import ERRORBAR_STYLE, SUCCESS_LABEL, new_figure, png_bytes, success_points, tally
+from saps_mjx.reports.figures import (POINTS_STYLE, SUCCESS_LABEL, colours, label_rotation, legend_entries, new_figure,
+                                      outside_legend, png_bytes, set_title, success_points, tally)
 from saps_mjx.reports.provenance import provenance_markdown
 from saps_mjx.reports.tables import fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.chains import N_POSITIONS, chain_table
@@ -69,9 +71,9 @@ def tests_markdown(tests: list[dict]) -> str:
 
 
 def trends_markdown(trends: list[dict]) -> str:
-    header = ["scene", "method", "variants", "Pearson r", "p (two-sided)"]
-    rows = [[t["scene"], t["method"], t["n_variants"], fmt_num(t["pearson_r"], 3), fmt_p(t["pearson_p"])]
-            for t in trends]
+    header = ["scene", "method", "variants", "Pearson r", "p (two-sided)", "note"]
+    rows = [[t["scene"], t["method"], t["n_variants"], fmt_num(t["pearson_r"], 3), fmt_p(t["pearson_p"]),
+             t.get("note", "")] for t in trends]
     return md_table(header, rows)
 
 
@@ -118,38 +120,97 @@ def format_summary_table(summary: list[dict]) -> Table:
 # ---------------------------------------------------------------- plot
 
 
-def plot_success_vs_distance(summary: list[dict]) -> bytes:
-    """PNG bytes: success rate vs perturbation distance, one line per method, one panel per scene.
+PANEL_WIDTH = 5.5  # inches per scene panel at the least (a choice: room for ten distances)
+PANEL_HEIGHT = 4.2  # inches (a choice)
+BAR_INCHES = 0.16  # width each bar of a per-variant panel gets (a choice: neighbouring whiskers stay apart)
+GROUP_SHARE = 0.8  # share of a variant's slot its bars fill; the rest separates variants (a choice)
+# Sideways step between methods at one distance, as a share of the distance range (a choice: enough to
+# keep error bars apart, small next to the gaps between distances).
+DODGE_SHARE = 0.012
 
-    Variants of equal distance (different directions) are pooled into one point, so a method
-    draws one line instead of a zig-zag.
+
+def is_distance_series(scene_summary: list[dict]) -> bool:
+    """Whether a scene's variants are points along distance: two or more, each at a finite distance
+    no other variant has. Variants that share a distance (tasks, swaps, layouts at 0 m) are not:
+    their success depends on what changed, not on how far."""
+    distance_of = {s["variant"]: s["distance_m"] for s in scene_summary}
+    distances = list(distance_of.values())
+    return (len(distances) >= 2 and all(is_finite(d) for d in distances)
+            and len({float(d) for d in distances}) == len(distances))
+
+
+def _panel_width(scene_summary: list[dict]) -> float:
+    if is_distance_series(scene_summary):
+        return PANEL_WIDTH
+    bars = len(unique(s["variant"] for s in scene_summary)) * len(unique(s["method"] for s in scene_summary))
+    return max(PANEL_WIDTH, bars * BAR_INCHES / GROUP_SHARE)
+
+
+def _draw_distance_panel(ax, scene_summary: list[dict], methods: list[str], colour: dict) -> None:
+    """Success per distance as points with Wilson bars, unjoined: nearby distances may differ in
+    direction, so a line between them would claim a trend the variants do not share."""
+    distances = sorted({float(s["distance_m"]) for s in scene_summary})
+    step = DODGE_SHARE * (distances[-1] - distances[0])
+    for i, method in enumerate(methods):
+        counts: dict[float, tuple[int, int]] = {}
+        for s in scene_summary:
+            if s["method"] == method:
+                tally(counts, float(s["distance_m"]), s["successes"], s["episodes"])
+        if counts:
+            xs, ys, yerr = success_points(counts)
+            shift = step * (i - (len(methods) - 1) / 2)  # methods side by side, centred on the distance
+            ax.errorbar([x + shift for x in xs], ys, yerr=yerr, color=colour[method], label=method, **POINTS_STYLE)
+    ax.set_xlabel("perturbation distance (m)")
+
+
+def _draw_variant_panel(ax, scene_summary: list[dict], methods: list[str], colour: dict, width: float) -> None:
+    """Success per variant as grouped bars, one per method, with Wilson whiskers."""
+    variants = [v for _, v in sorted({(int(s["variant_index"]), s["variant"]) for s in scene_summary})]
+    bar = GROUP_SHARE / max(len(methods), 1)
+    for i, method in enumerate(methods):
+        counts: dict[int, tuple[int, int]] = {}
+        for s in scene_summary:
+            if s["method"] == method:
+                tally(counts, variants.index(s["variant"]), s["successes"], s["episodes"])
+        if counts:
+            slots, ys, yerr = success_points(counts)
+            xs = [j + bar * (i - (len(methods) - 1) / 2) for j in slots]
+            ax.bar(xs, ys, bar, yerr=yerr, color=colour[method], label=method, capsize=2, error_kw={"lw": 1})
+    spacing = width / max(len(variants), 1)
+    ax.set_xticks(range(len(variants)), variants, rotation=label_rotation(variants, spacing))
+    ax.set_xlim(-0.5, len(variants) - 0.5)
+    ax.set_xlabel("variant")
+
+
+def success_vs_distance_figure(summary: list[dict]) -> Figure:
+    """Success per variant and method, one panel per scene, methods in one legend beside them.
+
+    A scene whose variants are a distance series (:func:`is_distance_series`) is drawn as points
+    against distance, the others as bars per variant.
     """
     scenes = unique(s["scene"] for s in summary) or ["(no episodes)"]
     methods = unique(s["method"] for s in summary)
-    fig, axes = new_figure(5.5 * len(scenes), 4.2, ncols=len(scenes), dpi=150, sharey=True)
-    distances = sorted({float(s["distance_m"]) for s in summary if is_finite(s["distance_m"])})
-    gaps = [b - a for a, b in zip(distances, distances[1:])]
-    # Shift methods sideways a little so their error bars do not sit on top of each other.
-    dodge = 0.12 * min(gaps) / max(len(methods), 1) if gaps else 0.0
-    for ax, scene in zip(axes, scenes):
-        for i, method in enumerate(methods):
-            counts: dict[float, tuple[int, int]] = {}
-            for s in summary:
-                if s["scene"] == scene and s["method"] == method and is_finite(s["distance_m"]):
-                    tally(counts, float(s["distance_m"]), s["successes"], s["episodes"])
-            if not counts:
-                continue
-            xs, ys, yerr = success_points(counts)
-            shift = dodge * (i - (len(methods) - 1) / 2)
-            ax.errorbar([x + shift for x in xs], ys, yerr=yerr, label=method, **ERRORBAR_STYLE)
-        ax.set_title(scene)
-        ax.set_xlabel("perturbation distance (m)")
+    colour = colours(methods)
+    by_scene = {scene: [s for s in summary if s["scene"] == scene] for scene in scenes}
+    widths = [_panel_width(by_scene[scene]) for scene in scenes]
+    fig, axes = new_figure(sum(widths), PANEL_HEIGHT, ncols=len(scenes), dpi=150, sharey=True, width_ratios=widths)
+    for ax, scene, width in zip(axes, scenes, widths):
+        along_distance = is_distance_series(by_scene[scene])
+        if along_distance:
+            _draw_distance_panel(ax, by_scene[scene], methods, colour)
+        elif by_scene[scene]:
+            _draw_variant_panel(ax, by_scene[scene], methods, colour, width)
+        set_title(ax, scene)
         ax.set_ylim(-0.03, 1.03)
-        ax.grid(True, alpha=0.3)
-        if methods:
-            ax.legend(fontsize="small", title="method")
+        ax.grid(True, axis="both" if along_distance else "y", alpha=0.3)  # bars need no vertical lines
     axes[0].set_ylabel(SUCCESS_LABEL)
-    return png_bytes(fig)
+    outside_legend(fig, *legend_entries(axes), title="method")
+    return fig
+
+
+def plot_success_vs_distance(summary: list[dict]) -> bytes:
+    """PNG bytes of :func:`success_vs_distance_figure`."""
+    return png_bytes(success_vs_distance_figure(summary))
 
 
 # ---------------------------------------------------------------- report
@@ -181,7 +242,9 @@ HOW_TO_READ = (
     "failed; c: the reverse); \"(better)\" columns are one-sided tests that the method beats "
     "policy-only, as is the Wilcoxon test over per-variant success rates. Δ median time is method "
     "minus policy-only (negative = faster). Intervals are Wilson 95% intervals; p-values are not "
-    "corrected for multiple comparisons."
+    "corrected for multiple comparisons. Intervention is the share of control steps whose human "
+    "command exceeds eps (the paper's definition), so even teleoperation stays below 100%: steps "
+    "where the operator holds still (its reaction time, waiting for the gripper to close) count as idle."
 )
 
 

@@ -12,10 +12,13 @@ import math
 import re
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from saps_mjx import files
 from saps_mjx.reports.conclusion import conclusion
-from saps_mjx.reports.figures import ERRORBAR_STYLE, SUCCESS_LABEL, colours, new_figure, png_bytes, success_points
+from saps_mjx.reports.figures import (ERRORBAR_STYLE, SUCCESS_LABEL, colours, hide_overlapping, label_rotation,
+                                      legend_entries, markers, new_figure, outside_legend, png_bytes, set_suptitle,
+                                      set_title, success_points, tick_labels)
 from saps_mjx.reports.tables import fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
 from saps_mjx.statistics.intervals import bootstrap_ci
@@ -31,11 +34,23 @@ OPERATOR_PNG = "operator_types.png"
 REPORT_MD = "report.md"
 
 MAX_TABLE_ROWS = 20  # longer tables are cut to their best rows, with a note
-MAX_LINES = 10  # method lines per parameter plot
+# Method lines per parameter plot, and methods the Pareto legend names: past about 30 even colours
+# that never repeat look alike next to each other (a choice).
+MAX_LINES = 30
 MAX_PARAM_PLOTS = 8  # a report of dozens of figures buries the ones that matter
 MAX_HEATMAPS = 6  # likewise, one per pair of parameters swept together
 MAX_POINT_LABELS = 8  # labelled Pareto-front points per panel
 LABEL_CHARS = 28  # arm labels are cut here so figure annotations stay inside the axes
+
+# Figure sizes in inches, each a choice; a legend beside the axes widens its figure further.
+PARAMETER_WIDTH = 11.0  # the two panels of a parameter or Pareto plot
+PARAMETER_HEIGHT = 4.2
+PARETO_HEIGHT = 4.5
+HEATMAP_CELL_WIDTH = 0.6
+HEATMAP_CELL_HEIGHT = 0.45
+HEATMAP_MARGIN = 2.5  # a heatmap's colour bar and axis labels
+OPERATOR_WIDTH = 7.5
+OPERATOR_BAR_HEIGHT = 0.4  # per bar of the operator-type plot
 
 LEAD_COLUMNS = ["operator_type", ARM, "method_name", "episodes", "successes", "success_rate", "success_ci_low",
                 "success_ci_high", "diverged", "intervention_rate", "intervention_rate_ci_low", "intervention_rate_ci_high",
@@ -86,27 +101,30 @@ def _pooled_points(rows: list[dict], param: str) -> tuple[list, list, list, list
     return xs, ys, yerr, ms, [mlo, mhi]
 
 
-def plot_parameter(rows: list[dict], param: str) -> bytes:
-    """PNG: success (Wilson) and intervention (bootstrap) against ``param``, a line per method_name.
+def parameter_figure(rows: list[dict], param: str) -> Figure:
+    """Success (Wilson) and intervention (bootstrap) against ``param``, a line per method_name.
 
     Each point pools every arm of that method at that value (other parameters marginalised). A
-    method with one value of ``param`` is drawn as a dashed reference line. ``rows`` as
+    method with one value of ``param`` is drawn as a dashed reference line. The methods share one
+    legend beside the panels, so it covers no data however many there are; past
+    :data:`MAX_LINES` the title says how many were left out. ``rows`` as
     :func:`~saps_mjx.statistics.rows.with_arms` returns them (every plot here expects that).
     """
-    fig, (ax_s, ax_i) = new_figure(11, 4.2, ncols=2)
+    fig, (ax_s, ax_i) = new_figure(PARAMETER_WIDTH, PARAMETER_HEIGHT, ncols=2)
     names = unique(r["method_name"] for r in rows)
-    colour = colours(names)
     all_x = sorted({float(r[param]) for r in rows if is_finite(r.get(param))})
     by_name = group_rows(rows, lambda r: r["method_name"])
     swept = [n for n in names if len({r.get(param) for r in by_name[n] if is_finite(r.get(param))}) > 1]
-    fixed = [n for n in names if n not in swept]
-    for name in (swept + fixed)[:MAX_LINES]:
+    shown = (swept + [n for n in names if n not in swept])[:MAX_LINES]
+    colour, marker = colours(shown), markers(shown)
+    for name in shown:
         xs, ys, yerr, ms, merr = _pooled_points(by_name[name], param)
         if not xs:
             continue
         if name in swept:
-            ax_s.errorbar(xs, ys, yerr=yerr, label=name, color=colour[name], **ERRORBAR_STYLE)
-            ax_i.errorbar(xs, ms, yerr=merr, label=name, color=colour[name], **ERRORBAR_STYLE)
+            style = {**ERRORBAR_STYLE, "marker": marker[name], "color": colour[name], "label": name}
+            ax_s.errorbar(xs, ys, yerr=yerr, **style)
+            ax_i.errorbar(xs, ms, yerr=merr, **style)
         else:  # one value: a reference level across the axis
             ax_s.axhline(ys[0], color=colour[name], ls="--", lw=1.2, label=f"{name} (fixed)")
             ax_i.axhline(ms[0], color=colour[name], ls="--", lw=1.2, label=f"{name} (fixed)")
@@ -117,15 +135,19 @@ def plot_parameter(rows: list[dict], param: str) -> bytes:
         ax.set_ylabel(ylabel)
         ax.set_ylim(-0.03, 1.03)
         ax.grid(True, alpha=0.3)
-        if names:
-            ax.legend(fontsize="small", title="method")
-    extra = len(swept + fixed) - MAX_LINES
-    fig.suptitle(f"success and intervention vs {param}" + (f" ({extra} more methods not shown)" if extra > 0 else ""))
-    return png_bytes(fig)
+    extra = len(names) - len(shown)
+    set_suptitle(fig, f"success and intervention vs {param}" + (f" ({extra} more methods not shown)" if extra > 0 else ""))
+    outside_legend(fig, *legend_entries((ax_s, ax_i)), title="method")
+    return fig
 
 
-def plot_heatmap(rows: list[dict], method_name: str, p1: str, p2: str) -> bytes:
-    """PNG: success rate of ``method_name`` over a ``p1`` x ``p2`` grid, cells annotated."""
+def plot_parameter(rows: list[dict], param: str) -> bytes:
+    """PNG bytes of :func:`parameter_figure`."""
+    return png_bytes(parameter_figure(rows, param))
+
+
+def heatmap_figure(rows: list[dict], method_name: str, p1: str, p2: str) -> Figure:
+    """Success rate of ``method_name`` over a ``p1`` x ``p2`` grid, cells annotated."""
     group = [r for r in rows if r["method_name"] == method_name]
     xs = _sort_values([r[p1] for r in group])
     ys = _sort_values([r[p2] for r in group])
@@ -134,12 +156,15 @@ def plot_heatmap(rows: list[dict], method_name: str, p1: str, p2: str) -> bytes:
                                          r[p2] if is_finite(r[p2]) else str(r[p2])))
     for (x, y), cell in cells.items():
         grid[ys.index(y), xs.index(x)] = np.mean([bool(r["success"]) for r in cell])
-    fig, (ax,) = new_figure(max(4.5, 0.6 * len(xs) + 2.5), max(3.5, 0.45 * len(ys) + 1.8))
+    width = max(4.5, HEATMAP_CELL_WIDTH * len(xs) + HEATMAP_MARGIN)
+    fig, (ax,) = new_figure(width, max(3.5, HEATMAP_CELL_HEIGHT * len(ys) + 1.8))
     image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", vmin=0, vmax=1)
     fig.colorbar(image, ax=ax, label="success rate")
     step_x, step_y = max(1, len(xs) // 15), max(1, len(ys) // 15)  # at most ~15 tick labels per axis
-    ax.set_xticks(range(0, len(xs), step_x), [fmt_value(v) for v in xs[::step_x]], rotation=45)
-    ax.set_yticks(range(0, len(ys), step_y), [fmt_value(v) for v in ys[::step_y]])
+    x_labels = tick_labels(xs)[::step_x]
+    spacing = step_x * (width - HEATMAP_MARGIN) / max(len(xs), 1)
+    ax.set_xticks(range(0, len(xs), step_x), x_labels, rotation=label_rotation(x_labels, spacing))
+    ax.set_yticks(range(0, len(ys), step_y), tick_labels(ys)[::step_y])
     if grid.size <= 200:  # annotations become unreadable beyond this
         for (j, i), v in np.ndenumerate(grid):
             if np.isfinite(v):
@@ -147,70 +172,122 @@ def plot_heatmap(rows: list[dict], method_name: str, p1: str, p2: str) -> bytes:
                         color="black" if v > 0.6 else "white")
     ax.set_xlabel(p1)
     ax.set_ylabel(p2)
-    ax.set_title(f"{method_name}: success (%) over {p1} x {p2}")
-    return png_bytes(fig)
+    set_title(ax, f"{method_name}: success (%) over {p1} x {p2}")
+    return fig
 
 
-def _draw_front(ax, summary: list[dict], x_field: str, colour: dict, x_scale: float) -> None:
-    """Every arm as a point coloured by method, the Pareto front as a connected line."""
-    for i, name in enumerate(colour):
+def plot_heatmap(rows: list[dict], method_name: str, p1: str, p2: str) -> bytes:
+    """PNG bytes of :func:`heatmap_figure`."""
+    return png_bytes(heatmap_figure(rows, method_name, p1, p2))
+
+
+def _distinct_points(front: list[dict], x_field: str) -> list[dict]:
+    """The front's arms worth a label, most successful first: one per point (tied arms share it)."""
+    by_point = {(s[x_field], s["success_rate"]): s for s in reversed(front)}
+    return sorted(by_point.values(), key=lambda s: -s["success_rate"])[:MAX_POINT_LABELS]
+
+
+def _front_label(ax, s: dict, x: float):
+    """An arm's name beside its point, on the side that keeps it inside the axes."""
+    low, high = ax.get_xlim()
+    left = x > (low + high) / 2
+    return ax.annotate(_short(s[ARM], 22), (x, s["success_rate"]), fontsize=6, ha="right" if left else "left",
+                       xytext=(-3 if left else 3, -8), textcoords="offset points")
+
+
+def _draw_front(ax, summary: list[dict], x_field: str, colour: dict, x_scale: float) -> list:
+    """Every arm as a point coloured by method, the Pareto front as a connected line; returns the
+    front's arm labels, best first."""
+    for name in colour:
         pts = [s for s in summary if s["method_name"] == name and is_finite(s[x_field])]
-        label = name if i < MAX_LINES else None  # a legend of dozens of methods would swamp the axes
         ax.scatter([x_scale * s[x_field] for s in pts], [s["success_rate"] for s in pts], s=22,
-                   color=colour[name], label=label, alpha=0.8, edgecolors="none")
+                   color=colour[name], label=name, alpha=0.8, edgecolors="none")
     front = pareto_front(summary, minimise=(x_field,))
+    labels = []
     if front:
         ax.plot([x_scale * s[x_field] for s in front], [s["success_rate"] for s in front], color="black",
                 lw=1.2, drawstyle="steps-post", zorder=0, label="Pareto front")
-        for s in front[:MAX_POINT_LABELS]:
-            ax.annotate(_short(s[ARM], 22), (x_scale * s[x_field], s["success_rate"]), fontsize=6,
-                        xytext=(3, -8), textcoords="offset points")
+        labels = [_front_label(ax, s, x_scale * s[x_field]) for s in _distinct_points(front, x_field)]
     ax.set_ylim(-0.03, 1.03)
     ax.grid(True, alpha=0.3)
+    return labels
 
 
-def plot_pareto(summary: list[dict], budget: float) -> bytes:
-    """PNG: success vs intervention rate (budget marked) and success vs completion time."""
-    fig, (ax_i, ax_t) = new_figure(11, 4.5, ncols=2)
-    colour = colours(unique(s["method_name"] for s in summary))
-    _draw_front(ax_i, summary, "intervention_rate", colour, 100.0)
-    _draw_front(ax_t, summary, "completion_time_s", colour, 1.0)
+def pareto_figure(summary: list[dict], budget: float) -> Figure:
+    """Success vs intervention rate (budget marked) and success vs completion time, every arm a
+    point coloured by method (the first :data:`MAX_LINES` methods named in the legend)."""
+    fig, (ax_i, ax_t) = new_figure(PARAMETER_WIDTH, PARETO_HEIGHT, ncols=2)
+    names = unique(s["method_name"] for s in summary)
+    colour = colours(names)
+    labels = _draw_front(ax_i, summary, "intervention_rate", colour, 100.0)
+    labels += _draw_front(ax_t, summary, "completion_time_s", colour, 1.0)
     ax_i.axvline(100 * budget, color="red", ls=":", lw=1.2, label=f"budget {100 * budget:.0f}%")
     ax_i.set_xlabel("mean intervention rate (%)")
     ax_t.set_xlabel("mean completion time (s)")
     ax_i.set_ylabel("success rate")
-    ax_i.legend(fontsize="small", loc="lower right")
-    extra = len(colour) - MAX_LINES
-    fig.suptitle("arms and their Pareto front (maximise success, minimise intervention / time)"
-                 + (f"; legend shows {MAX_LINES} of {len(colour)} methods" if extra > 0 else ""))
-    return png_bytes(fig)
+    handles, entries = legend_entries((ax_i, ax_t))
+    keep = [i for i, label in enumerate(entries) if label not in names or names.index(label) < MAX_LINES]
+    extra = len(names) - MAX_LINES
+    set_suptitle(fig, "arms and their Pareto front (maximise success, minimise intervention / time)"
+                 + (f"; legend shows {MAX_LINES} of {len(names)} methods" if extra > 0 else ""))
+    outside_legend(fig, [handles[i] for i in keep], [entries[i] for i in keep])
+    hide_overlapping(fig, labels)  # crowded front points keep the label of the more successful arm
+    return fig
+
+
+def plot_pareto(summary: list[dict], budget: float) -> bytes:
+    """PNG bytes of :func:`pareto_figure`."""
+    return png_bytes(pareto_figure(summary, budget))
+
+
+# Bar roles in the operator-type figure: legend text and colour.
+TYPE_BEST = ("best within budget for this type", "tab:blue")
+RECOMMENDED = ("recommended arm (best overall)", "tab:orange")
+BOTH = ("this type's best is the recommended arm", "tab:green")
+
+
+def _operator_bars(recommendation: dict) -> list[tuple[str, tuple[str, str], dict]]:
+    """(operator type, role, arm brief) per bar. Where a type's best is the recommended arm the two
+    would be the same arm on the same episodes, so identical by construction: one bar says so."""
+    bars = []
+    for t in recommendation["by_operator_type"]:
+        best, overall = t["best"], t["overall_best"]
+        if best and overall and best[ARM] == overall[ARM]:
+            bars.append((t["operator_type"], BOTH, best))
+            continue
+        bars += [(t["operator_type"], role, s) for role, s in ((TYPE_BEST, best), (RECOMMENDED, overall)) if s]
+    return bars
+
+
+def operator_types_figure(recommendation: dict) -> Figure:
+    """Per operator type, its best within-budget arm and the recommended arm as horizontal bars
+    with Wilson whiskers, each named on the axis and its success written beside it."""
+    bars = _operator_bars(recommendation)
+    fig, (ax,) = new_figure(OPERATOR_WIDTH, max(3.0, OPERATOR_BAR_HEIGHT * len(bars) + 1.6))
+    ys, labelled = [], set()
+    for i, (op_type, (role, colour), s) in enumerate(bars):
+        # A half-slot gap before each new type keeps a type's bars together.
+        y = i + 0.5 * len(unique(b[0] for b in bars[: i + 1])) - 0.5
+        ys.append(y)
+        rate = s["success_rate"]
+        ax.barh(y, rate, 0.8, color=colour, alpha=0.8, label=None if role in labelled else role,
+                xerr=[[rate - s["success_ci_low"]], [s["success_ci_high"] - rate]], capsize=3)
+        labelled.add(role)
+        ax.text(s["success_ci_high"] + 0.01, y, f"{100 * rate:.0f}% of {s['episodes']}", va="center", fontsize=8)
+    ax.set_yticks(ys, [f"{op_type}: {_short(s[ARM])}" for op_type, _, s in bars], fontsize=8)
+    ax.invert_yaxis()  # the first type on top, as in the table
+    ax.set_xlim(0, 1.25)  # room right of a full whisker for its value
+    ax.set_xticks(np.linspace(0, 1, 6))  # no tick past a rate of 1
+    ax.set_xlabel(SUCCESS_LABEL)
+    ax.grid(True, axis="x", alpha=0.3)
+    set_suptitle(fig, f"best arms per operator type (budget {100 * recommendation['budget']:.0f}% intervention)")
+    outside_legend(fig, *legend_entries((ax,)))
+    return fig
 
 
 def plot_operator_types(recommendation: dict) -> bytes:
-    """PNG: per operator type, its best within-budget arm next to the overall best, Wilson bars."""
-    types = recommendation["by_operator_type"]
-    fig, (ax,) = new_figure(max(5.0, 1.6 * len(types) + 2), 4.5)
-    width = 0.38
-    for offset, key, colour, title in ((-width / 2, "best", "tab:blue", "best for the type"),
-                                       (width / 2, "overall_best", "tab:orange", "overall best")):
-        labelled = False  # one legend entry per bar series
-        for i, t in enumerate(types):
-            s = t[key]
-            if s is None:
-                continue
-            y = s["success_rate"]
-            err = [[y - s["success_ci_low"]], [s["success_ci_high"] - y]]
-            ax.bar(i + offset, y, width, color=colour, yerr=err, capsize=3, label=None if labelled else title)
-            labelled = True
-            ax.text(i + offset, 0.02, _short(s[ARM], 24), rotation=90, ha="center", va="bottom", fontsize=7,
-                    color="white")
-    ax.set_xticks(range(len(types)), [_short(t["operator_type"], 16) for t in types])
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel(SUCCESS_LABEL)
-    ax.set_title(f"best arms per operator type (budget {100 * recommendation['budget']:.0f}% intervention)")
-    ax.legend(fontsize="small", loc="upper right")
-    ax.grid(True, axis="y", alpha=0.3)
-    return png_bytes(fig)
+    """PNG bytes of :func:`operator_types_figure`."""
+    return png_bytes(operator_types_figure(recommendation))
 
 
 def _heatmap_specs(rows: list[dict]) -> list[tuple[str, str, str]]:
