@@ -44,8 +44,9 @@ def synthetic_rows(scenes=("lift",), episodes=10, variants=VARIANTS):
 def test_write_report_files(tmp_path):
     out = tmp_path / "run"
     result = report.write_report(out, synthetic_rows(), MANIFEST)
-    names = {"summary.csv", "success_vs_distance.png", "report.md"}
+    names = {"summary.csv", "success_vs_distance.png", "report.md", "report.html"}
     assert {p.rsplit("/", 1)[-1] for p in result["files"]} == names
+    assert "data:image/png;base64," in (out / "report.html").read_text()  # the plot travels inside the page
     assert {p.name for p in out.iterdir()} == names  # no temp files left behind
     assert len(result["summary"]) == 6
     assert [t["method"] for t in result["tests"]] == ["takeover", "cosine"]

@@ -35,10 +35,11 @@ def png_size(data: bytes) -> tuple[int, int]:
 
 def test_writes_every_file_and_nothing_else(written):
     out, result = written
-    names = {"sweep_summary.csv", "report.md", *EXPECTED_PNGS}
+    names = {"sweep_summary.csv", "report.md", "report.html", *EXPECTED_PNGS}
     assert {p.rsplit("/", 1)[-1] for p in result["files"]} == names
     assert {p.name for p in out.iterdir()} == names  # no temp files left behind
-    assert result["files"][-1].endswith("report.md")  # written last
+    assert result["files"][-2].endswith("report.md")  # after every image it links
+    assert (out / "report.html").read_text().count("data:image/png;base64,") == len(EXPECTED_PNGS)
 
 
 def test_every_png_is_a_real_image(written):
@@ -109,7 +110,7 @@ def test_empty_rows(tmp_path):
     assert result["summary"] == [] and result["recommendation"]["best"] is None
     md = (tmp_path / "report.md").read_text()
     assert "No episodes" in md and "![" not in md
-    assert {p.name for p in tmp_path.iterdir()} == {"sweep_summary.csv", "report.md"}
+    assert {p.name for p in tmp_path.iterdir()} == {"sweep_summary.csv", "report.md", "report.html"}
 
 
 def test_bad_budget_fails_before_writing(tmp_path):

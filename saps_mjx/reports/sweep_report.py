@@ -19,6 +19,7 @@ from saps_mjx.reports.conclusion import conclusion
 from saps_mjx.reports.figures import (ERRORBAR_STYLE, SUCCESS_LABEL, colours, hide_overlapping, label_rotation,
                                       legend_entries, markers, new_figure, outside_legend, png_bytes, set_suptitle,
                                       set_title, success_points, tick_labels)
+from saps_mjx.reports.html import write_html_beside
 from saps_mjx.reports.tables import fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
 from saps_mjx.statistics.intervals import bootstrap_ci
@@ -538,7 +539,7 @@ def write_sweep_report(out_dir, rows: list[dict], manifest: dict, budget: float 
     md = render_markdown(manifest, rows, summary, comparisons, trends, front, rec,
                          [(name, caption) for name, caption, _ in figures], budget)
     files.atomic_write_text(out / REPORT_MD, md)
-    written.append(out / REPORT_MD)
+    written += [out / REPORT_MD, write_html_beside(out / REPORT_MD)]
     return {"summary": summary, "comparisons": comparisons, "trends": trends, "pareto": front,
             "recommendation": rec, "files": [str(p) for p in written]}
 
