@@ -17,6 +17,7 @@ import os
 import pathlib
 import tempfile
 
+from saps_mjx.files import FILE_MODE
 from saps_mjx.results import FLAG_FIELDS, ROW_KEYS
 
 EPISODES_CSV = "episodes.csv"
@@ -53,6 +54,7 @@ def write_parquet(path, rows: list[dict]) -> None:
     os.close(fd)
     try:
         episodes_frame(rows).to_parquet(tmp, index=False)
+        os.chmod(tmp, FILE_MODE)  # mkstemp's 0600 would make the file private
         os.replace(tmp, path)
     except BaseException:
         pathlib.Path(tmp).unlink(missing_ok=True)

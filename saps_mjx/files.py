@@ -28,6 +28,7 @@ PathLike = str | os.PathLike
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 _FILE_MODE = 0o666 & ~_UMASK
+FILE_MODE = _FILE_MODE  # what a results file written atomically gets
 
 # Strict number syntax for read_csv: Python's int()/float() also accept " 1", "1_000" and the
 # like, which would silently turn labels into numbers.

@@ -1,40 +1,95 @@
-"""``saps-mjx render``: look at what happened -- a GIF of chosen episodes and a plot of alpha.
+"""``saps-mjx render``: look at what happened -- a video of a chosen episode and a plot of alpha.
 
-The chosen episode is rolled out once per method from the same initial state and operator noise
+The chosen episode (by default the first in which the operator acts and the methods' runs differ:
+:func:`default_episode`) is rolled out once per method from the same initial state and operator noise
 (the study's common random numbers) on the C engine, recording each control step's physics state.
 Frames are rendered offscreen by MuJoCo (EGL, which needs no display; ``MUJOCO_GL`` may choose
 another platform), the methods side by side, each labelled with its name, the step and the alpha
-it executed. A second image plots alpha over time with the human's active segments shaded.
+it executed, and written as an H.264 MP4 (or a GIF). A second image plots alpha over time with the
+human's active segments shaded.
 """
 
 from __future__ import annotations
 
 import io as _bytesio
+import os
+import pathlib
+import shutil
+import tempfile
+import warnings
+from collections.abc import Iterable
 
-import jax
 import numpy as np
 
 from saps_mjx.study import Study
 
+# How far into a cell the default episode is looked for (a choice): enough that a population's
+# operators have acted in some episode of most cells, while the look stays one batched rollout.
+SCAN_EPISODES = 32
+
+
 def record(study: Study, variant: str, episode: int) -> tuple[list[str], list[dict]]:
     """Roll out episode ``episode`` of ``variant`` for every method of ``study``; returns
     (method labels, per-step trace dicts with a leading method axis)."""
+    labels, traces = record_episodes(study, variant, [episode])
+    return labels, traces[0]
+
+
+def record_episodes(study: Study, variant: str, episodes: Iterable[int]) -> tuple[list[str], list[list[dict]]]:
+    """Roll out the episodes ``episodes`` of ``variant`` for every method of ``study`` in one batch;
+    returns (method labels, one trace per episode as :func:`record` gives it)."""
     from saps_mjx.grid import build_cells, chunk_specs
     from saps_mjx.setup import set_up_study
 
-    study = study.replace(variants=(variant,), episodes=max(study.episodes, episode + 1)).validated()
-    if not 0 <= episode < study.episodes:
-        raise ValueError(f"episode: must be an integer in [0, {study.episodes - 1}], got {episode}")
+    episodes = [int(e) for e in episodes]
+    if not episodes:
+        raise ValueError("episodes: at least one episode index is needed")
+    study = study.replace(variants=(variant,), episodes=max(study.episodes, max(episodes) + 1)).validated()
+    for episode in episodes:
+        if not 0 <= episode < study.episodes:
+            raise ValueError(f"episode: must be an integer in [0, {study.episodes - 1}], got {episode}")
     setup = set_up_study(study, backend="mujoco")  # the C engine records every step's physics state
     cells, meta = build_cells(study, setup.scene)
-    total = len(meta) * study.episodes
-    one = [chunk_specs(cells, study.seed, study.episodes, i * study.episodes + episode, 1, total, study.population)
-           for i in range(len(meta))]
-    specs = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *one)
+    n_eps = len(episodes)
+    flat = np.array([i * study.episodes + e for i in range(len(meta)) for e in episodes])  # (method, episode)
+    specs = chunk_specs(cells, study.seed, study.episodes, 0, len(flat), len(meta) * study.episodes,
+                        study.population, flat=flat)
     trace: list = []
     with setup:
         setup.rollout()(specs, trace=trace)
-    return [m["method"] for m in meta], trace
+    traces = []
+    for j in range(n_eps):
+        rows = np.arange(len(meta)) * n_eps + j
+        one = [{k: v[rows] for k, v in step.items()} for step in trace]
+        # the batch runs until its longest episode ends: stop where this one's methods have all ended
+        ended = np.flatnonzero([step["done"].all() for step in one])
+        traces.append(one[:int(ended[0]) + 1] if ended.size else one)
+    return [m["method"] for m in meta], traces
+
+
+def shows_the_operator(trace: list[dict]) -> bool:
+    """Whether a trace is worth looking at side by side: the human acts at some step in some method,
+    and (with several methods) the methods' runs differ in alpha or in physics."""
+    steps = per_step(trace)
+    if not steps["active"].any():
+        return False
+    alpha, physics = steps["alpha"], np.stack([t["physics"] for t in trace], 1)
+    if len(alpha) == 1:
+        return True
+    return any(not np.array_equal(alpha[0], alpha[b], equal_nan=True) or not np.array_equal(physics[0], physics[b])
+               for b in range(1, len(alpha)))
+
+
+def default_episode(study: Study, variant: str) -> tuple[int, list[str], list[dict], str]:
+    """The first of the cell's first :data:`SCAN_EPISODES` episodes that :func:`shows_the_operator`
+    (else episode 0), with its labels, its trace and a line saying why it was chosen."""
+    labels, traces = record_episodes(study, variant, range(min(SCAN_EPISODES, study.episodes)))
+    several = " and the methods' runs differ" if len(labels) > 1 else ""
+    for episode, trace in enumerate(traces):
+        if shows_the_operator(trace):
+            return episode, labels, trace, f"episode {episode}: the first where the operator acts{several}"
+    return 0, labels, traces[0], (f"episode 0: none of the first {len(traces)} has the operator acting{several}, "
+                                  f"so the first is shown")
 
 
 def per_step(trace: list[dict]) -> dict[str, np.ndarray]:
@@ -114,6 +169,39 @@ def gif_bytes(frames: list, fps: float) -> bytes:
     buf = _bytesio.BytesIO()
     frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     return buf.getvalue()
+
+
+def write_mp4(path, frames: list, fps: float) -> None:
+    """``frames`` (PIL RGB images of one size) as an H.264 MP4 in yuv420p, which browsers and players
+    read, written atomically: ffmpeg writes into a temporary folder beside ``path``, then the file is
+    renamed over it."""
+    import imageio_ffmpeg
+
+    width, height = frames[0].size
+    if width % 2 or height % 2:
+        raise ValueError(f"frames: H.264 in yuv420p needs an even width and height, got {width}x{height}")
+    target = pathlib.Path(path)
+    folder = tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.")
+    tmp = os.path.join(folder, target.name)  # ffmpeg picks the container by the name; open() sets the mode
+    try:
+        writer = imageio_ffmpeg.write_frames(
+            tmp, (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+            macro_block_size=2,  # yuv420p's chroma is half size each way; the size was checked even above
+            output_params=["-movflags", "+faststart"],  # index first: a browser plays it while it loads
+            ffmpeg_log_level="error")
+        with warnings.catch_warnings():  # JAX warns of any fork; this one is subprocess's, straight into exec
+            warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
+            writer.send(None)  # start ffmpeg
+        try:
+            for frame in frames:
+                writer.send(np.ascontiguousarray(np.asarray(frame.convert("RGB"), np.uint8)))
+        finally:
+            writer.close()
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def alpha_plot(labels: list[str], trace: list[dict], ctrl_dt: float) -> bytes:

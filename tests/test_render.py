@@ -1,12 +1,15 @@
 """Rollout pictures: offscreen frames are not blank, the methods sit side by side, alpha is plotted."""
 
 import io
+import re
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from saps_mjx import render
 from saps_mjx.cli import main
+from saps_mjx.experiments import get_study
 from saps_mjx.study import MethodSpec, Study
 from saps_mjx.scenes import get_scene
 
@@ -25,15 +28,84 @@ def test_frames_show_the_scene_and_every_method():
     assert steps["alpha"].shape == (2, len(trace)) and np.nanmax(steps["alpha"][0]) == 1.0
 
 
-def test_render_command_writes_gif_and_alpha_plot(tmp_path, capsys):
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # JAX's, as read_frames starts ffmpeg
+def test_render_command_writes_mp4_and_alpha_plot(tmp_path, capsys):
+    import imageio_ffmpeg
+
     out = tmp_path / "r"
     rc = main(["render", "--variant", "nominal", "--methods", "policy,teleop", "--stride", "20",
                "--width", "64", "--height", "48", "--out", str(out)])
-    assert rc == 0, capsys.readouterr().err
-    gif = Image.open(out / "episode.gif")
-    assert gif.size == (128, 48) and gif.n_frames >= 2
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert re.search(r"^episode \d+: ", captured.out, re.M)  # the default episode, and why
+    assert sorted(p.name for p in out.iterdir()) == ["alpha.png", "episode.mp4"]  # no temporary left behind
+    mp4 = (out / "episode.mp4").read_bytes()
+    assert mp4[4:8] == b"ftyp"  # an ISO base media file: its first box says which brand
+    reader = imageio_ffmpeg.read_frames(str(out / "episode.mp4"))
+    meta = next(reader)
+    frames = list(reader)
+    assert meta["size"] == (128, 48) and meta["codec"].startswith("h264")
+    assert len(frames) == int(re.search(r"(\d+) frames", captured.out).group(1)) >= 2
+    assert all(len(f) == 128 * 48 * 3 for f in frames)
     png = Image.open(io.BytesIO((out / "alpha.png").read_bytes()))
     assert png.size[0] > 200
+
+
+def test_render_refuses_an_odd_mp4_size(tmp_path, capsys):
+    assert main(["render", "--width", "65", "--height", "48", "--methods", "policy", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--width/--height" in err and "even" in err and err.count("\n") == 1
+    frames = [Image.new("RGB", (65, 48))] * 2
+    with pytest.raises(ValueError, match="even width and height"):
+        render.write_mp4(tmp_path / "odd.mp4", frames, fps=10)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_gif_format_is_still_written():
+    gif = Image.open(io.BytesIO(render.gif_bytes([Image.new("RGB", (33, 17), c) for c in ("red", "blue")], 10)))
+    assert gif.size == (33, 17) and gif.n_frames == 2
+
+
+def test_default_episode_is_one_where_the_operator_acts(monkeypatch):
+    # a near variant: the operator leaves most episodes to the policy, but not all
+    study = get_study("libero-distance")
+    study = study.replace(methods=tuple(m for m in study.methods if m.display in ("policy", "cosine")), episodes=4)
+    recorded = []
+    record_episodes = render.record_episodes
+
+    def spy(*args):
+        labels, traces = record_episodes(*args)
+        recorded.extend(traces)
+        return labels, traces
+
+    monkeypatch.setattr(render, "record_episodes", spy)
+    episode, labels, trace, why = render.default_episode(study, "d0.08_dx+0.00_dy-0.08")
+    assert labels == ["policy", "cosine"] and why.startswith(f"episode {episode}: the first where the operator acts")
+    steps = render.per_step(trace)
+    assert steps["active"].any()
+    assert not np.array_equal(steps["alpha"][0], steps["alpha"][1], equal_nan=True)
+    assert trace is recorded[episode]
+    assert not any(render.per_step(t)["active"].any() for t in recorded[:episode])  # the first such
+
+
+def _trace(alpha, active, physics):
+    """A recorded trace of len(alpha[0]) steps for len(alpha) methods, none of which ends."""
+    alpha, active = np.asarray(alpha, float), np.asarray(active, int)
+    return [{"alpha_sum": alpha[:, :t + 1].sum(1), "active_steps": active[:, :t + 1].sum(1),
+             "done": np.zeros(len(alpha), bool), "physics": np.asarray(physics, float)[:, t:t + 1]}
+            for t in range(alpha.shape[1])]
+
+
+def test_default_episode_skips_idle_and_identical_runs_and_falls_back_to_0(monkeypatch):
+    idle = _trace([[1, 1], [1, 1]], [[0, 0], [0, 0]], [[0, 1], [0, 2]])  # nobody acts
+    same = _trace([[1, 0], [1, 0]], [[0, 1], [0, 1]], [[0, 1], [0, 1]])  # acts, but the runs are one
+    acts = _trace([[1, 0], [1, 1]], [[0, 1], [0, 0]], [[0, 1], [0, 2]])
+    study = Study(name="r", scene="pick", methods=(MethodSpec("policy"), MethodSpec("cosine")), episodes=3)
+    for traces, expected in (([idle, same, acts], 2), ([idle, same], 0)):
+        monkeypatch.setattr(render, "record_episodes", lambda *a, traces=traces: (["policy", "cosine"], traces))
+        episode, _, trace, why = render.default_episode(study, "nominal")
+        assert (episode, trace) == (expected, traces[expected])
+        assert why.startswith(f"episode {expected}: ") and ("none of the first 2" in why) == (expected == 0)
 
 
 def test_render_refuses_unknown_camera_and_variant(tmp_path, capsys):

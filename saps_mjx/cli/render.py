@@ -10,12 +10,15 @@ NAME = "render"
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("render", help="GIF of one episode per method side by side, and a plot of alpha",
+    p = sub.add_parser("render", help="video of one episode per method side by side, and a plot of alpha",
                        description="Roll out one episode of a study's variant for each method from the same "
-                                   "initial state and write episode.gif and alpha.png into --out.")
+                                   "initial state and write episode.mp4 (or episode.gif) and alpha.png "
+                                   "into --out.")
     p.add_argument("study", nargs="?", default=None, help="study name (default: libero-distance)")
     p.add_argument("--variant", help="which variant (default: the scene's first)")
-    p.add_argument("--episode", type=int_in(0), default=0, help="episode index within the cell")
+    p.add_argument("--episode", type=int_in(0), default=None,
+                   help="episode index within the cell (default: the first of the cell's first few in "
+                        "which the operator acts and the methods' runs differ, else 0)")
     p.add_argument("--methods", type=name_list, help="comma-separated subset of the study's methods")
     p.add_argument("--seed", type=int_in(0))
     p.add_argument("--policy", help="policy stand-in: scripted or learned")
@@ -23,6 +26,8 @@ def add_parser(sub) -> None:
     p.add_argument("--stride", type=int_in(1), default=2, help="render every Nth control step")
     p.add_argument("--width", type=int_in(16, 1920), default=320)
     p.add_argument("--height", type=int_in(16, 1080), default=240)
+    p.add_argument("--format", choices=("mp4", "gif"), default="mp4",
+                   help="mp4: H.264 (even --width/--height); gif: 256 colours, any size (default mp4)")
     p.add_argument("--out", help="output folder (default results/STUDY/render)")
 
 
@@ -40,15 +45,28 @@ def run(args, argv) -> int:
     if args.width > scene.model.vis.global_.offwidth or args.height > scene.model.vis.global_.offheight:
         raise CLIError(f"--width/--height: at most {scene.model.vis.global_.offwidth}x"
                        f"{scene.model.vis.global_.offheight} for scene {scene.name!r}")
+    if args.format == "mp4" and (args.width % 2 or args.height % 2):
+        raise CLIError(f"--width/--height: H.264 MP4 needs both even, got {args.width}x{args.height} "
+                       f"(or use --format gif)")
     cameras = [scene.model.camera(i).name for i in range(scene.model.ncam)]
     if args.camera is not None and args.camera not in cameras:
         raise CLIError(f"--camera: unknown camera {args.camera!r}; scene {scene.name!r} has "
                        f"{', '.join(cameras) or 'none'}")
     out = check_writable_dir(args.out or os.path.join("results", study.name, "render"))
-    labels, trace = render.record(study, variant, args.episode)
+    if args.episode is None:
+        episode, labels, trace, why = render.default_episode(study, variant)
+        print(why)
+    else:
+        episode = args.episode
+        labels, trace = render.record(study, variant, episode)
     frames = render.render_frames(scene, labels, trace, stride=args.stride, width=args.width,
                                   height=args.height, camera=args.camera)
     atomic_write_bytes(out / "alpha.png", render.alpha_plot(labels, trace, scene.ctrl_dt))
-    atomic_write_bytes(out / "episode.gif", render.gif_bytes(frames, fps=1 / (scene.ctrl_dt * args.stride)))
-    print(f"wrote {out / 'episode.gif'} ({len(frames)} frames, {', '.join(labels)}) and {out / 'alpha.png'}")
+    fps = 1 / (scene.ctrl_dt * args.stride)
+    video = out / f"episode.{args.format}"
+    if args.format == "mp4":
+        render.write_mp4(video, frames, fps)
+    else:
+        atomic_write_bytes(video, render.gif_bytes(frames, fps))
+    print(f"wrote {video} (episode {episode}, {len(frames)} frames, {', '.join(labels)}) and {out / 'alpha.png'}")
     return 0
