@@ -209,7 +209,7 @@ def accuracy(study_cells, rows: list[dict], budget: float) -> dict:
                                                  {m: inter[m].predicted for m in inter},
                                                  {c.method: c.study for c in ok}, {m: inter[m].study for m in inter},
                                                  ok[0].n_study if ok else 0, budget)
-    pooled = _pooled_decision(cells, budget)
+    pooled = pooled_decision(cells, budget)
     finite_taus = [t for t in taus.values() if not math.isnan(t)]
     return {
         "cells": [dataclasses.asdict(c) | {"difference_ci": c.interval(), "covered": c.covered} for c in cells],
@@ -219,13 +219,19 @@ def accuracy(study_cells, rows: list[dict], budget: float) -> dict:
         "mae": {m: mean_absolute_error(cs) for m, cs in by_metric.items()},
         "kendall_tau": taus, "mean_kendall_tau": float(np.mean(finite_taus)) if finite_taus else math.nan,
         "decision": {"pooled": pooled, "per_task": decisions,
-                     "tasks_agreeing": sum(d["agrees"] for d in decisions.values())},
+                     "tasks_agreeing": sum(d["agrees"] for d in decisions.values()),
+                     "by_budget": [pooled_decision(cells, b) for b in DECISION_BUDGETS]},
         "intervention_on_successes": intervention_on_successes(rows),
         "budget": budget,
     }
 
 
-def _pooled_decision(cells, budget: float) -> dict | None:
+# Budgets the pooled decision is also checked at (a choice: from a strict 10% to no budget at all), so
+# that an agreement that holds only at the one budget asked for shows as such.
+DECISION_BUDGETS = (0.1, 0.2, 0.3, 0.5, 1.0)
+
+
+def pooled_decision(cells, budget: float) -> dict | None:
     """The decision over the benchmark: each method's success and intervention averaged over tasks."""
     from saps_mjx.statistics.accuracy import decision_agreement
 

@@ -55,3 +55,18 @@ def test_decision_agreement_accepts_a_method_the_study_cannot_tell_from_its_best
     d = decision_agreement({"takeover": 0.1, "blending": 0.9, "cosine": 0.2}, {"takeover": 0.1, "blending": 0.1,
                            "cosine": 0.1}, low, study_i, 250, 0.3)
     assert not d["agrees"]
+
+
+def test_the_pooled_decision_is_checked_at_every_budget():
+    from saps_mjx.claims_check import DECISION_BUDGETS, pooled_decision
+
+    # The study (the paper's LIBERO-PRO means) and a pre-screen that gets Cosine's success low.
+    study = {"takeover": (0.932, 0.117), "blending": (0.926, 0.108), "cosine": (0.974, 0.3001)}  # just over 30%
+    sim = {"takeover": (0.94, 0.24), "blending": (0.56, 0.54), "cosine": (0.87, 0.40)}
+    cells = [Cell("t", m, metric, sim[m][i], 250, study[m][i], 250)
+             for m in study for i, metric in enumerate(("success_rate", "intervention_rate"))]
+    verdicts = {b: pooled_decision(cells, b) for b in DECISION_BUDGETS}
+    assert (verdicts[0.3]["recommended"], verdicts[0.3]["agrees"]) == ("takeover", True)
+    # With no budget the study's best is Cosine, which 250 episodes tell apart from Takeover.
+    assert (verdicts[1.0]["recommended"], verdicts[1.0]["study_best"], verdicts[1.0]["agrees"]) == \
+        ("takeover", "cosine", False)

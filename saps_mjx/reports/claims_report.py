@@ -101,11 +101,24 @@ def accuracy_markdown(acc: dict, gate_passed: bool) -> str:
                      + ("agreement" + (" (the study cannot tell them apart)" if p["indistinguishable"] else "")
                         if p["agrees"] else "**disagreement**") + f"; per task, {d['tasks_agreeing']} of "
                      f"{len(d['per_task'])} agree.")
+    if any(d.get("by_budget") or ()):
+        lines.append("The same decision at other budgets (success and intervention averaged over tasks):")
+        lines.append(decisions_table([b for b in d["by_budget"] if b]))
     ios = acc["intervention_on_successes"]
     lines.append("Intervention on successful episodes only (the paper's shared-autonomy episodes were mostly "
                  "successes; a failure runs to the time limit): " + ", ".join(f"{m} {pct(v)}" for m, v in ios.items())
                  + ".")
     return "\n\n".join(lines)
+
+
+def decisions_table(decisions: list[dict]) -> str:
+    def verdict(p):
+        if not p["agrees"]:
+            return "disagreement"
+        return "agreement" + (" (indistinguishable in the study)" if p["indistinguishable"] else "")
+    return md_table(["budget", "pre-screen recommends", "study's best", "verdict"],
+                    [[f"{p['budget']:.0%}", p["recommended"] or "none", p["study_best"] or "none", verdict(p)]
+                     for p in decisions])
 
 
 def fitted_outcomes_markdown(record: dict) -> str:
