@@ -3,6 +3,7 @@ reaching the rollout, a small fit that moves the stand-in toward its target, and
 
 import json
 import math
+import pathlib
 import textwrap
 
 import numpy as np
@@ -13,6 +14,8 @@ from saps_mjx.cli import main
 from saps_mjx.experiments import get_study
 from saps_mjx.run import run_study
 from saps_mjx.study import MethodSpec, Study
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 PICK = {"study": "libero-distance-human", "episodes": 2,
         "targets": [{"paper": "libero_distance.success_far", "method": "policy", "min_distance_m": 0.15}],
@@ -237,3 +240,14 @@ def test_run_applies_a_calibration_and_report_checks_it(tmp_path, capsys):
     capsys.readouterr()
     assert main(["report", str(out), "--calibration", str(other)]) == 2
     assert "were made with calibration.json" in capsys.readouterr().err
+
+
+def test_the_calibrate_command_writes_and_summarises_a_fit(tmp_path, monkeypatch, capsys):
+    # The fit itself is replaced by a shipped record: this checks what the command does around it.
+    shipped = C.read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
+    monkeypatch.setattr(C, "calibrate", lambda config, log=None: shipped)
+    out = tmp_path / "fit"
+    assert main(["calibrate", str(REPO / "experiments/calibrations/libero-pro-human.toml"), "--out", str(out)]) == 0
+    assert {"calibration.json", "calibration.md", "calibration.html", "calibration_loss.png"} <= {p.name for p in out.iterdir()}
+    err = capsys.readouterr().err
+    assert "variant.task_mugs.confusion: 0.95 -> 0.9443" in err

@@ -31,6 +31,7 @@ def run(args, argv) -> int:
     from saps_mjx.experiments import get_study
     from saps_mjx.files import check_writable_dir
     from saps_mjx.probe import with_probe_studies
+    from saps_mjx.reports.calibration_report import summary_lines
 
     config = calibration.load_config(args.config, with_probe_studies(get_study), probe=args.probe,
                                      episodes=args.episodes, generations=args.generations,
@@ -42,7 +43,7 @@ def run(args, argv) -> int:
               f"targets -> {out}")
     record = calibration.calibrate(config, log=err.print)
     paths = calibration.write(out, record)
-    for line in calibration.summary_lines(record):
+    for line in summary_lines(record):
         err.print(f"  {line}")
     print(f"wrote {paths['file']} ({record['cost']['episodes']} episodes in {record['cost']['wall_s']:.0f} s); "
           f"fit report {paths['report']}")
