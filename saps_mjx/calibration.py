@@ -35,7 +35,7 @@ import json
 import math
 import pathlib
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -257,12 +257,13 @@ def parse_config(config: dict, studies: Callable[[str], Study], source: str = ""
                              RunSettings.from_config(config), source, sha256)
 
 
-def load_config(path, studies: Callable[[str], Study], probe: str | None = None, **overrides) -> CalibrationConfig:
+def load_config(path, studies: Callable[[str], Study], probe: str | None = None, settings: Sequence[str] = (),
+                **overrides) -> CalibrationConfig:
     """Read a calibration TOML; ``overrides`` replace its top-level fields (e.g. from the command line),
     and ``probe`` the probe file of every target that names one (``--probe``)."""
     from saps_mjx.files import portable_path
 
-    config, sha256 = read_toml(path, "calibration", overrides)
+    config, sha256 = read_toml(path, "calibration", overrides, settings)
     if probe is not None:
         named = [t for t in config.get("targets", []) if isinstance(t, dict) and "probe" in t]
         if not named:

@@ -12,11 +12,13 @@ import hashlib
 import math
 import pathlib
 import tomllib
+from typing import Sequence
 
 
-def read_toml(path, what: str, overrides: dict | None = None) -> tuple[dict, str]:
+def read_toml(path, what: str, overrides: dict | None = None, settings: Sequence[str] = ()) -> tuple[dict, str]:
     """A ``what`` config file's table, with ``overrides`` (those not None) replacing its top-level
-    fields, and the file's sha256; a missing or malformed file is a one-line error."""
+    fields and then each ``--set KEY=VALUE`` of ``settings`` applied, and the sha256 of what was read
+    (the file's bytes, then the settings); a missing or malformed file is a one-line error."""
     path = pathlib.Path(path)
     if not path.is_file():
         raise ValueError(f"{what} config {path}: no such file")
@@ -26,7 +28,45 @@ def read_toml(path, what: str, overrides: dict | None = None) -> tuple[dict, str
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ValueError(f"{what} config {path}: not valid TOML ({exc})") from None
     config.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    return config, hashlib.sha256(raw).hexdigest()
+    for setting in settings:
+        apply_setting(config, setting)
+    digest = hashlib.sha256(raw)
+    for setting in settings:  # a config changed on the command line is another config
+        digest.update(f"\n--set {setting}".encode())
+    return config, digest.hexdigest()
+
+
+def setting_value(text: str):
+    """A ``--set`` value as TOML reads it (``20``, ``0.5``, ``true``, ``[1, 2]``, ``"a"``), else the bare text."""
+    try:
+        return tomllib.loads(f"value = {text}")["value"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_setting(config: dict, setting: str) -> None:
+    """``KEY=VALUE`` into ``config``: KEY is a dotted path of tables (``screen.confidence``), with a
+    number picking an element of an array of tables (``targets.0.episodes``)."""
+    key, sep, text = setting.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"--set {setting}: expected KEY=VALUE, e.g. episodes=20 or screen.confidence=0.9")
+    parts = key.strip().split(".")
+    node = config
+    for i, part in enumerate(parts[:-1]):
+        where = ".".join(parts[:i + 1])
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ValueError(f"--set {key}: {'.'.join(parts[:i]) or 'config'} is an array of {len(node)}; "
+                                 f"{part!r} is not an index in [0, {len(node) - 1}]")
+            node = node[int(part)]
+        else:
+            node = node.setdefault(part, {})
+        if not isinstance(node, (dict, list)):
+            raise ValueError(f"--set {key}: {where} is a value, not a table")
+    last = parts[-1]
+    if isinstance(node, list):
+        raise ValueError(f"--set {key}: {'.'.join(parts[:-1])} is an array; name a field of one element")
+    node[last] = setting_value(text.strip())
 
 
 def read_data_file(path: pathlib.Path) -> dict:

@@ -42,7 +42,7 @@ import dataclasses
 import math
 import pathlib
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -222,11 +222,11 @@ def parse_config(config: dict, studies: Callable[[str], Study], source: str = ""
                              float(budget), RunSettings.from_config(config), source, sha256)
 
 
-def load_config(path, studies: Callable[[str], Study], **overrides) -> SensitivityConfig:
+def load_config(path, studies: Callable[[str], Study], settings: Sequence[str] = (), **overrides) -> SensitivityConfig:
     """Read a sensitivity TOML; ``overrides`` replace its top-level fields (e.g. from the command line)."""
     from saps_mjx.files import portable_path
 
-    config, sha256 = read_toml(path, "sensitivity", overrides)
+    config, sha256 = read_toml(path, "sensitivity", overrides, settings)
     return parse_config(config, studies, portable_path(path), sha256)
 
 

@@ -47,7 +47,7 @@ import math
 import os
 import pathlib
 import re
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -148,9 +148,9 @@ def expand(config: dict) -> Study:
     return study.validated()
 
 
-def load(path) -> tuple[dict, Study]:
-    """Read and expand a TOML sweep config."""
-    config, _ = read_toml(path, "sweep")
+def load(path, settings: Sequence[str] = ()) -> tuple[dict, Study]:
+    """Read and expand a TOML sweep config, with ``--set KEY=VALUE`` ``settings`` applied."""
+    config, _ = read_toml(path, "sweep", settings=settings)
     return config, expand(config)
 
 

@@ -16,6 +16,9 @@ def add_parser(sub) -> None:
                                    "simulations with common random numbers; writes calibration.json (for "
                                    "--calibration), calibration.md and calibration_loss.png into --out.")
     p.add_argument("config", help="calibration config (TOML); built-in ones are in experiments/calibrations/")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one field of the config (TOML value; dotted keys for tables, e.g. "
+                        "episodes=20 or screen.confidence=0.9); repeatable")
     p.add_argument("--out", help="output folder (default results/calibrations/STUDY)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per cell and candidate (default: the config's)")
     p.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
@@ -33,7 +36,7 @@ def run(args, argv) -> int:
     from saps_mjx.probe import with_probe_studies
     from saps_mjx.reports.calibration_report import summary_lines
 
-    config = calibration.load_config(args.config, with_probe_studies(get_study), probe=args.probe,
+    config = calibration.load_config(args.config, with_probe_studies(get_study), probe=args.probe, settings=args.settings,
                                      episodes=args.episodes, generations=args.generations,
                                      population_size=args.population_size, backend=args.backend,
                                      batch_size=args.batch_size)

@@ -29,6 +29,9 @@ def add_parser(sub) -> None:
                                     "budget (paired tests, Holm per look, Bonferroni over looks); writes "
                                     "screen.md, screen.json, episodes.csv and manifest.json into --out.")
     p.add_argument("config", help="sweep config (TOML), optionally with a [screen] table (rounds, confidence)")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one field of the config (TOML value; dotted keys for tables, e.g. "
+                        "episodes=20 or screen.confidence=0.9); repeatable")
     p.add_argument("--out", help="results store (default results/screens/NAME)")
     p.add_argument("--backend", default="auto", type=backend_name(), help="auto or a backend name")
     p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call (fixed once a store exists)")

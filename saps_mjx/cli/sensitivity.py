@@ -16,6 +16,9 @@ def add_parser(sub) -> None:
                                     "SALib, run every point as one batch with common random numbers, and write "
                                     "sensitivity.md, sensitivity.png, sensitivity.json and points.csv into --out.")
     p.add_argument("config", help="sensitivity config (TOML); built-in ones are in experiments/sensitivity/")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one field of the config (TOML value; dotted keys for tables, e.g. "
+                        "episodes=20 or screen.confidence=0.9); repeatable")
     p.add_argument("--out", help="output folder (default results/sensitivity/STUDY)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per cell and point (default: the config's)")
     p.add_argument("--samples", type=int_in(1),
@@ -29,7 +32,7 @@ def run(args, argv) -> int:
     from saps_mjx.experiments import get_study
     from saps_mjx.files import check_writable_dir
 
-    config = sensitivity.load_config(args.config, get_study, episodes=args.episodes, samples=args.samples, backend=args.backend,
+    config = sensitivity.load_config(args.config, get_study, args.settings, episodes=args.episodes, samples=args.samples, backend=args.backend,
                                      batch_size=args.batch_size)
     out = check_writable_dir(args.out or os.path.join("results", "sensitivity", config.study.name))
     err = console(stderr=True)

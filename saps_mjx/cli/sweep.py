@@ -28,6 +28,9 @@ def add_parser(sub) -> None:
                        description="Expand a sweep config into one grid of arms, run it in chunks into --out "
                                    "(resuming where a previous run stopped) and write the report when complete.")
     p.add_argument("config", help="sweep config file (TOML); built-in ones are in experiments/sweeps/")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one field of the config (TOML value; dotted keys for tables, e.g. "
+                        "episodes=20 or screen.confidence=0.9); repeatable")
     p.add_argument("--out", help="results store (default results/sweeps/NAME)")
     p.add_argument("--backend", default="auto", type=backend_name(), help="auto or a backend name")
     p.add_argument("--batch-size", type=int_in(1),
@@ -47,7 +50,7 @@ def sweep_config(args):
     from saps_mjx import sweep
     from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 
-    config, study = sweep.load(args.config)
+    config, study = sweep.load(args.config, args.settings)
     budget = args.budget if args.budget is not None else config.get("budget", DEFAULT_BUDGET)
     return config, with_calibration(study, args.calibration), budget
 
