@@ -490,10 +490,23 @@ def carried_over(record: dict, study: Study) -> dict:
                        "operator_scale": {}}}
 
 
+def for_study(record: dict, study: Study) -> dict:
+    """A calibration as ``study`` can take it: as it is when made for the study's scene, else carried
+    over (:func:`carried_over`) when it fitted only the stand-in's ``policy.*`` parameters."""
+    if record["scene"] == study.scene:
+        return record
+    if record["parameters"] and all(p["name"].startswith("policy.") for p in record["parameters"]):
+        return carried_over(record, study)
+    raise ValueError(f"--calibration {record.get('path', '')}: made for scene {record['scene']!r}, not "
+                     f"{study.scene!r}; only a fit of policy.FIELD parameters alone carries over to another scene")
+
+
 def calibration_label(record: dict) -> str:
     """How a study names the calibration it applied: the file's name and a digest of its values."""
     digest = hashlib.sha256(json.dumps(record["values"], sort_keys=True).encode()).hexdigest()[:12]
-    return f"{pathlib.Path(record.get('path', 'calibration')).name} ({digest})"
+    source = record.get("carried_over_from")
+    carried = f", carried over from study {source['study']}" if source else ""
+    return f"{pathlib.Path(record.get('path', 'calibration')).name} ({digest}{carried})"
 
 
 def write(out: pathlib.Path, record: dict) -> dict[str, pathlib.Path]:

@@ -80,6 +80,12 @@ def test_a_fit_on_another_study_carries_over_only_the_stand_ins_parameters():
     assert carried.variant_params == onto.variant_params and carried.operator_scale == onto.operator_scale
     text = fitted_outcomes_markdown(calibration.carried_over(fit, onto))
     assert "carried over" in text and "cosine" in text and "not predictions" in text
+    # run --calibration takes such a fit onto another scene by itself, and names where it came from.
+    assert calibration.for_study(fit, onto)["carried_over_from"]["scene"] == "pick"
+    assert "carried over from study" in calibration.apply_calibration(onto, calibration.for_study(fit, onto)).calibration
+    assert calibration.for_study(fit, get_study("libero-distance")) is fit  # its own scene: as it is
     fit["parameters"] = [{"name": "operator_scale"}]
     with pytest.raises(ValueError, match="only policy.FIELD parameters carry over"):
         calibration.carried_over(fit, onto)  # an operator factor belongs to the scene it was fitted on
+    with pytest.raises(ValueError, match="only a fit of policy.FIELD parameters alone carries over"):
+        calibration.for_study(fit, onto)
