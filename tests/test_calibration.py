@@ -251,3 +251,13 @@ def test_the_calibrate_command_writes_and_summarises_a_fit(tmp_path, monkeypatch
     assert {"calibration.json", "calibration.md", "calibration.html", "calibration_loss.png"} <= {p.name for p in out.iterdir()}
     err = capsys.readouterr().err
     assert "variant.task_mugs.confusion: 0.95 -> 0.9443" in err
+
+
+def test_the_fit_report_says_when_its_targets_include_outcomes():
+    from saps_mjx.reports.calibration_report import targets_sentence
+
+    inputs = {"targets": [{"method": "policy", "role": "input-policy-only"}]}
+    held_out = {"targets": [*inputs["targets"], {"method": "cosine", "role": "outcome"}]}
+    assert "nothing here is a prediction" in targets_sentence(inputs)
+    text = targets_sentence(held_out)
+    assert "Held-out protocol" in text and "cosine" in text and "nothing here is a prediction" not in text

@@ -11,6 +11,16 @@ def value_text(target: dict, x: float) -> str:
     return f"{100 * x:.1f}%" if target["statistic"] in RATE_METRICS else f"{x:.2f} s"
 
 
+def targets_sentence(record: dict) -> str:
+    """What the targets are: inputs only, or (a held-out protocol) shared-autonomy outcomes too."""
+    outcomes = sorted({t["method"] for t in record["targets"] if t.get("role") == "outcome"})
+    if not outcomes:
+        return ("Targets are inputs a user measures without a shared-autonomy study (the policy alone, a "
+                "teleoperation pilot, a probe); nothing here is a prediction.")
+    return (f"**Held-out protocol**: targets include shared-autonomy outcomes ({', '.join(outcomes)}), so "
+            f"{', '.join(outcomes)} on this study are fitted, not predicted; what this fit predicts is elsewhere.")
+
+
 def fit_markdown(record: dict) -> str:
     pct = value_text
     rows = [[t["label"], t["role"], f"{pct(t, t['target'])} (se {pct(t, t['target_se'])})",
@@ -21,8 +31,7 @@ def fit_markdown(record: dict) -> str:
     cost = record["cost"]
     return "\n\n".join([
         f"# Calibration of {record['study']} (scene {record['scene']})",
-        "Targets are inputs a user measures without a shared-autonomy study (the policy alone, a teleoperation "
-        "pilot); nothing here is a prediction. Fitted values are means over the calibration's own episodes "
+        targets_sentence(record) + " Fitted values are means over the calibration's own episodes "
         f"(seed {record['seed']}, {record['episodes_per_cell']} per cell and candidate), 95% intervals (Wilson for "
         "success, bootstrap otherwise).",
         md_table(["target", "role", "target value", "fitted (95% interval)", "source"], rows),
