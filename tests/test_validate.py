@@ -79,7 +79,7 @@ def test_a_fit_on_another_study_carries_over_only_the_stand_ins_parameters():
     assert carried.policy_params["near_sight_m"] == 0.2
     assert carried.variant_params == onto.variant_params and carried.operator_scale == onto.operator_scale
     text = fitted_outcomes_markdown(calibration.carried_over(fit, onto))
-    assert "carried over" in text and "cosine" in text and "not predictions" in text
+    assert "carried over" in text and "cosine" in text and "every cell of it is held out" in text
     # run --calibration takes such a fit onto another scene by itself, and names where it came from.
     assert calibration.for_study(fit, onto)["carried_over_from"]["scene"] == "pick"
     assert "carried over from study" in calibration.apply_calibration(onto, calibration.for_study(fit, onto)).calibration

@@ -127,11 +127,15 @@ def fitted_outcomes_markdown(record: dict) -> str:
     outcomes = sorted({f"{t['method']} ({', '.join(t['variants'][:3])}{', ...' if len(t['variants']) > 3 else ''})"
                        for t in record["targets"] if t["role"] == "outcome"})
     carried = record.get("carried_over_from")
-    where = (f" on study {carried['study']} (scene {carried['scene']}); only its stand-in parameters "
-             f"({', '.join(record['values']['policy_params'])}) were carried over to this study" if carried else "")
+    if carried:
+        params = ", ".join(record["values"]["policy_params"])
+        fitted_to = f"its shared-autonomy outcomes ({'; '.join(outcomes)})" if outcomes else "inputs only"
+        return (f"**Held-out protocol.** The calibration was fitted on study {carried['study']} (scene "
+                f"{carried['scene']}) to {fitted_to}; only the stand-in's {params} carried over to this study. "
+                "Nothing was fitted to this study's shared-autonomy results: every cell of it is held out.")
     if not outcomes:
-        return f"The calibration was fitted to inputs only{where}: nothing was fitted to any shared-autonomy result."
-    return (f"**Held-out protocol.** The calibration was fitted{where} to shared-autonomy outcomes: "
+        return "The calibration was fitted to inputs only: nothing was fitted to any shared-autonomy result."
+    return (f"**Held-out protocol.** The calibration was fitted to shared-autonomy outcomes: "
             f"{'; '.join(outcomes)}. Those numbers are not predictions; every other shared-autonomy cell is.")
 
 
