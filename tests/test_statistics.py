@@ -452,3 +452,16 @@ def test_trends_are_per_scene():
     table = trend_rows([0.9, 0.8, 0.5]) + trend_rows([0.0, 0.1, 0.2], scene="other")
     by_scene = {t["scene"]: t for t in per_scene(table)}
     assert by_scene["lift"]["pearson_r"] < 0 < by_scene["other"]["pearson_r"]
+
+
+def test_one_arms_bootstrap_interval_is_the_same_in_every_summary():
+    # The report's table, its CSV and the recommendation summarise the same arm: one interval.
+    from saps_mjx.statistics.recommendation import recommend
+    from tests.sweep_helpers import synthetic_sweep
+
+    rows = synthetic_sweep(episodes=6)
+    table = {s["arm"]: s for s in summaries.summarize_arms(rows)}
+    best = recommend(rows, budget=0.3)["best"]
+    same = table[best["arm"]]
+    assert (same["intervention_rate_ci_low"], same["intervention_rate_ci_high"]) == \
+        (best["intervention_rate_ci_low"], best["intervention_rate_ci_high"])

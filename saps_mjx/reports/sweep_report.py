@@ -95,7 +95,7 @@ def _pooled_points(rows: list[dict], param: str) -> tuple[list, list, list, list
     for value in xs:
         inter = [float(r["intervention_rate"]) for r in by_value[value]]
         mean = float(np.mean(inter))
-        blo, bhi = bootstrap_ci(inter, n_boot=500)
+        blo, bhi = bootstrap_ci(inter)
         ms.append(mean)
         mlo.append(max(mean - blo, 0.0))
         mhi.append(max(bhi - mean, 0.0))
@@ -510,7 +510,7 @@ def _csv_rows(rows: list[dict], summary: list[dict]) -> list[dict]:
     types = unique(str(r.get("operator_type", "")) for r in rows)
     if len(types) < 2:
         return pooled
-    return pooled + summarize_arms(rows, by=("operator_type", ARM), n_boot=500)
+    return pooled + summarize_arms(rows, by=("operator_type", ARM))
 
 
 def write_sweep_report(out_dir, rows: list[dict], manifest: dict, budget: float = DEFAULT_BUDGET) -> dict:

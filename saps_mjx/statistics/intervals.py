@@ -33,7 +33,12 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
     return float(ci.low), float(ci.high)
 
 
-def bootstrap_ci(values: Iterable[float], n_boot: int = 2000, seed: int = 0,
+# Resamples of every bootstrap interval a report prints (a choice): one number everywhere, so the same
+# episodes give the same interval in every table and file of a report.
+BOOTSTRAP_RESAMPLES = 1000
+
+
+def bootstrap_ci(values: Iterable[float], n_boot: int = BOOTSTRAP_RESAMPLES, seed: int = 0,
                  confidence: float = 0.95) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean of the finite ``values``; ``(nan, nan)`` if none.
 

@@ -59,7 +59,7 @@ def param_ranges(rows: list[dict], arms: list[str]) -> dict[str, dict[str, dict]
 
 def _select(rows: list[dict], budget: float, confidence: float) -> dict:
     """Within-budget arms, the best of them and the arms indistinguishable from it."""
-    summaries = summarize_arms(rows, confidence=confidence, n_boot=500)
+    summaries = summarize_arms(rows, confidence=confidence)
     within = [s for s in summaries if is_finite(s["intervention_rate"]) and s["intervention_rate"] <= budget]
     best = min(within, key=rank_key) if within else None
     indistinct: list[dict] = []

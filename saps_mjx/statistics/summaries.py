@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Iterable, Sequence
 
 from saps_mjx.arbitration import method_param_names
-from saps_mjx.statistics.intervals import bootstrap_ci, check_confidence, wilson_interval
+from saps_mjx.statistics.intervals import BOOTSTRAP_RESAMPLES, bootstrap_ci, check_confidence, wilson_interval
 from saps_mjx.statistics.rows import (ARM, NAN, constant_value, finite_array, group_rows, metric_array,
                                       param_columns, success_array, value_key, with_arms)
 
@@ -67,7 +67,7 @@ def summarize_methods(rows: list[dict]) -> list[dict]:
 
 
 def summarize_arms(rows: list[dict], by: Sequence[str] = (ARM,), confidence: float = 0.95,
-                   n_boot: int = 2000, seed: int = 0) -> list[dict]:
+                   n_boot: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> list[dict]:
     """A sweep's summary: one dict per group of ``by`` (``"arm"`` is derived), with method_name,
     every parameter column (k, eps, alpha, op.*), diverged episodes and the :data:`METRICS` means
     with bootstrap intervals."""
