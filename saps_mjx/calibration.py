@@ -40,17 +40,14 @@ from typing import Callable, Sequence
 import numpy as np
 
 from saps_mjx.arbitration import METHODS
-from saps_mjx.config_files import check_keys, is_number, positive_int, read_toml
+from saps_mjx.config_files import read_toml
+from saps_mjx.config_schema import CalibrationFile, TargetTable, validated
 from saps_mjx.fit_parameters import FreeParameter, parameters, start_value, values_to_study, variants_of
 from saps_mjx.results import METRIC_COLUMNS, RATE_METRICS
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import Study
 
 FORMAT = "saps-mjx-calibration/1"
-TOP_FIELDS = {"study", "episodes", "seed", "generations", "population_size", "sigma", "batch_size", "backend",
-              "allow_outcome_targets", "targets", "parameters", "description"}
-TARGET_FIELDS = {"method", "variants", "min_distance_m", "statistic", "value", "n", "se", "source", "paper", "row",
-                 "probe"}
 
 
 # ---------------------------------------------------------------- config
@@ -94,14 +91,14 @@ def _rate_se(p: float, n: int) -> float:
     return math.sqrt(pt * (1 - pt) / (n + 4))
 
 
-def _probe_target(where: str, entry: dict, study: Study) -> list[Target]:
+def _probe_target(where: str, entry: TargetTable, study: Study) -> list[Target]:
     """A probe file's arm (``saps-mjx probe``): its success over the probe's variants, a no-human input."""
     from saps_mjx.files import portable_path
     from saps_mjx.probe import read_probe
 
-    record = read_probe(entry["probe"])
+    record = read_probe(entry.probe)
     arms = {a["arm"]: a for key in ("handover", "nudge", "authority") for a in record.get(key, [])}
-    arm = entry.get("method")
+    arm = entry.method
     if arm not in arms:
         raise ValueError(f"{where}.method: the probe file has no arm {arm!r}; choose from {', '.join(arms)}")
     labels = {m.display: m.name for m in study.methods}
@@ -113,36 +110,29 @@ def _probe_target(where: str, entry: dict, study: Study) -> list[Target]:
         raise ValueError(f"{where}.probe: variant {missing[0]!r} of the probe is not in study {study.name!r}")
     a = arms[arm]
     return [Target(arm, labels[arm], tuple(record["variants"]), "success_rate", float(a["success_rate"]),
-                   _rate_se(a["success_rate"], a["n"]), a["n"], f"probe {portable_path(entry['probe'])} [{arm}]",
+                   _rate_se(a["success_rate"], a["n"]), a["n"], f"probe {portable_path(entry.probe)} [{arm}]",
                    "input-probe")]
 
 
-def _target(where: str, entry: dict, scene, study: Study, allow_outcome: bool) -> list[Target]:
-    check_keys(where, entry, TARGET_FIELDS)
-    if "probe" in entry:
+def _target(where: str, entry: TargetTable, scene, study: Study, allow_outcome: bool) -> list[Target]:
+    if entry.probe is not None:
         return _probe_target(where, entry, study)
-    method = entry.get("method")
+    method = entry.method
     labels = {m.display: m.name for m in study.methods}
     if method not in labels:
         raise ValueError(f"{where}.method: study {study.name!r} has no method {method!r}; choose from "
                          f"{', '.join(labels)}")
-    if "paper" in entry:
+    if entry.paper is not None:
         return _paper_targets(where, entry, scene, study, labels[method], allow_outcome)
-    statistic = entry.get("statistic")
-    if statistic not in METRIC_COLUMNS:
-        raise ValueError(f"{where}.statistic: must be one of {', '.join(METRIC_COLUMNS)}, got {statistic!r}")
-    value = entry.get("value")
-    if not is_number(value):
-        raise ValueError(f"{where}.value: must be a number, got {value!r}")
+    statistic, value, n, se = entry.statistic, entry.value, entry.n, entry.se
+    for name, given in (("statistic", statistic), ("value", value)):
+        if given is None:
+            raise ValueError(f"{where}.{name}: required field is missing (a target gives paper, probe, or "
+                             f"statistic and value)")
     if statistic in RATE_METRICS and not 0 <= value <= 1:
         raise ValueError(f"{where}.value: a rate must be in [0, 1] (a fraction, not per cent), got {value!r}")
     if statistic == "completion_time_s" and value < 0:
         raise ValueError(f"{where}.value: a completion time must be >= 0 s, got {value!r}")
-    n, se = entry.get("n"), entry.get("se")
-    if n is not None:
-        positive_int(f"{where}.n", n)
-    if se is not None and (not is_number(se) or se <= 0):
-        raise ValueError(f"{where}.se: must be a positive number, got {se!r}")
     if se is None:
         if statistic not in RATE_METRICS or n is None:
             raise ValueError(f"{where}: give se (or n, for a rate)")
@@ -153,25 +143,20 @@ def _target(where: str, entry: dict, scene, study: Study, allow_outcome: bool) -
         raise ValueError(f"{where}.method: {method!r} is a shared-autonomy method, whose results are what "
                          f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
                          f"allow_outcome_targets = true, and its predictions are no longer predictions)")
-    source = entry.get("source", "")
-    if not isinstance(source, str):
-        raise ValueError(f"{where}.source: must be a string")
-    return [Target(method, labels[method], variants_of(where, entry, scene), statistic, float(value), float(se), n,
-                   source or "the user's measurement", role)]
+    return [Target(method, labels[method], variants_of(where, entry.given(), scene), statistic, float(value),
+                   float(se), n, entry.source or "the user's measurement", role)]
 
 
 PAPER_STATISTICS = {"success": "success_rate", "success_far": "success_rate", "intervention": "intervention_rate",
                     "completion_time": "completion_time_s"}
 
 
-def _paper_targets(where, entry, scene, study, method_name, allow_outcome) -> list[Target]:
+def _paper_targets(where, entry: TargetTable, scene, study, method_name, allow_outcome) -> list[Target]:
     """``paper = "STUDY.BLOCK"``: the paper's numbers for ``method`` (one target per row whose name is a
     variant, or one pooled target over ``variants``/``min_distance_m`` for a block without rows)."""
     from saps_mjx.paper_data import paper_values
 
-    name = entry["paper"]
-    if not isinstance(name, str) or name.count(".") != 1:
-        raise ValueError(f"{where}.paper: must be STUDY.BLOCK of saps_mjx/data/saps_paper_results.toml, got {name!r}")
+    name = entry.paper
     block = name.split(".")[1]
     values = [v for v in paper_values() if f"{v.study}.{v.block}" == name and v.method == method_name]
     if not values:
@@ -188,31 +173,29 @@ def _paper_targets(where, entry, scene, study, method_name, allow_outcome) -> li
     out = []
     rows = [v for v in values if v.row in known]
     if rows:
-        if "variants" in entry or "min_distance_m" in entry:
+        if entry.variants is not None or entry.min_distance_m is not None:
             raise ValueError(f"{where}: {name} has one number per task; leave variants out")
         for v in rows:
             se = v.se * scale if v.se else (_rate_se(v.value * scale, v.n) if statistic in RATE_METRICS and v.n
                                             else None)
             if se is None:
                 raise ValueError(f"{where}.paper: {name} gives no se or n for a time; write the target out with se")
-            out.append(Target(entry["method"], method_name, (v.row,), statistic, v.value * scale, se, v.n,
+            out.append(Target(entry.method, method_name, (v.row,), statistic, v.value * scale, se, v.n,
                               f"{v.source} [{v.label}]", role))
         return out
     single = [v for v in values if v.row is None]
     if not single:
         raise ValueError(f"{where}.paper: {name}'s rows are not variants of scene {scene.name!r}")
     v = single[0]
-    variants = variants_of(where, entry, scene)
+    variants = variants_of(where, entry.given(), scene)
     n = v.n * len(variants) if v.n else None  # the paper's n is per setup
-    if "se" in entry:
-        se = entry["se"]
-        if not is_number(se) or se <= 0:
-            raise ValueError(f"{where}.se: must be a positive number, got {se!r}")
+    if entry.se is not None:
+        se = entry.se
     elif statistic in RATE_METRICS and n:
         se = _rate_se(v.value * scale, n)
     else:
         raise ValueError(f"{where}: {name} gives no se; add se")
-    return [Target(entry["method"], method_name, variants, statistic, v.value * scale, float(se), n, f"{v.source} [{v.label}]",
+    return [Target(entry.method, method_name, variants, statistic, v.value * scale, float(se), n, f"{v.source} [{v.label}]",
                    role)]
 
 
@@ -220,41 +203,22 @@ def parse_config(config: dict, studies: Callable[[str], Study], source: str = ""
     """A calibration config (a TOML table), validated: one-line errors name the field."""
     from saps_mjx.scenes import get_scene
 
-    check_keys("", config, TOP_FIELDS)
-    if "study" not in config:
-        raise ValueError("study: required field is missing (a registered study: see `saps-mjx list`)")
-    study = studies(config["study"])
-    episodes = positive_int("episodes", config.get("episodes", 8))
-    seed = config.get("seed", 1000)
-    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**31:
-        raise ValueError(f"seed: must be an integer in [0, 2^31), got {seed!r}")
-    study = study.replace(episodes=episodes, seed=seed).validated()
+    calibration = validated(CalibrationFile, config)
+    study = studies(calibration.study).replace(episodes=calibration.episodes, seed=calibration.seed).validated()
     scene = get_scene(study.scene)
-    allow = config.get("allow_outcome_targets", False)
-    if not isinstance(allow, bool):
-        raise ValueError(f"allow_outcome_targets: must be true or false, got {allow!r}")
-    targets_in, params_in = config.get("targets"), config.get("parameters")
-    if not isinstance(targets_in, list) or not targets_in:
-        raise ValueError("targets: at least one [[targets]] table is needed")
-    if not isinstance(params_in, list) or not params_in:
-        raise ValueError("parameters: at least one [[parameters]] table is needed")
-    targets = [t for i, e in enumerate(targets_in) for t in _target(f"targets[{i}]", e, scene, study, allow)]
-    params = [p for i, e in enumerate(params_in) for p in parameters(f"parameters[{i}]", e, scene, study)]
+    targets = [t for i, e in enumerate(calibration.targets)
+               for t in _target(f"targets.{i}", e, scene, study, calibration.allow_outcome_targets)]
+    params = [p for i, e in enumerate(calibration.parameters)
+              for p in parameters(f"parameters.{i}", e.given(), scene, study)]
     names = [p.name for p in params]
     if len(set(names)) != len(names):
         raise ValueError(f"parameters: each parameter at most once, got {', '.join(names)}")
     for p in params:
         if not any(p.moves(t) for t in targets):
             raise ValueError(f"parameters: no target depends on {p.name}")
-    generations = positive_int("generations", config.get("generations", 6), 1000)
-    population = positive_int("population_size", config.get("population_size", 6), 1000)
-    if population < 2:
-        raise ValueError("population_size: must be at least 2")
-    sigma = config.get("sigma", 0.3)
-    if not is_number(sigma) or not 0 < sigma <= 1:
-        raise ValueError(f"sigma: must be a number in (0, 1] (a fraction of each range), got {sigma!r}")
-    return CalibrationConfig(study, tuple(targets), tuple(params), generations, population, float(sigma),
-                             RunSettings.from_config(config), source, sha256)
+    return CalibrationConfig(study, tuple(targets), tuple(params), calibration.generations,
+                             calibration.population_size, float(calibration.sigma), RunSettings.from_config(config),
+                             source, sha256)
 
 
 def load_config(path, studies: Callable[[str], Study], probe: str | None = None, settings: Sequence[str] = (),

@@ -35,11 +35,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from saps_mjx.config_schema import ScreenTable, validated
 from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import Study
 
-SCREEN_FIELDS = {"rounds", "confidence"}
 ROUNDS = "rounds"
 
 
@@ -65,21 +65,12 @@ def default_rounds(episodes: int) -> tuple[int, ...]:
 
 def parse(config: dict, study: Study, budget: float) -> ScreenConfig:
     """The ``[screen]`` table of a sweep config, validated (one-line errors name the field)."""
-    table = config.get("screen", {})
-    if not isinstance(table, dict):
-        raise ValueError("screen: must be a table (rounds, confidence)")
-    for key in table:
-        if key not in SCREEN_FIELDS:
-            raise ValueError(f"screen.{key}: unknown field; allowed: {', '.join(sorted(SCREEN_FIELDS))}")
-    rounds = table.get("rounds", list(default_rounds(study.episodes)))
-    ok = isinstance(rounds, list) and rounds and all(isinstance(r, int) and not isinstance(r, bool) for r in rounds)
-    if not ok or rounds[0] < 1 or any(b <= a for a, b in zip(rounds, rounds[1:])) or rounds[-1] != study.episodes:
-        raise ValueError(f"screen.rounds: must be increasing positive integers ending at the sweep's episodes "
-                         f"({study.episodes}), got {rounds!r}")
-    confidence = table.get("confidence", 0.95)
-    if isinstance(confidence, bool) or not isinstance(confidence, (int, float)) or not 0.5 <= confidence < 1:
-        raise ValueError(f"screen.confidence: must be a number in [0.5, 1), got {confidence!r}")
-    return ScreenConfig(study, float(budget), tuple(rounds), float(confidence))
+    table = validated(ScreenTable, config.get("screen", {}), "screen")
+    rounds = list(default_rounds(study.episodes)) if table.rounds is None else table.rounds
+    if any(b <= a for a, b in zip(rounds, rounds[1:])) or rounds[-1] != study.episodes:
+        raise ValueError(f"screen.rounds: must increase and end at the sweep's episodes ({study.episodes}), "
+                         f"got {rounds!r}")
+    return ScreenConfig(study, float(budget), tuple(rounds), float(table.confidence))
 
 
 # ---------------------------------------------------------------- the decision after a round

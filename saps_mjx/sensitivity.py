@@ -46,18 +46,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from saps_mjx.config_files import check_keys, is_number, positive_int, read_toml
+from saps_mjx.config_files import read_toml
+from saps_mjx.config_schema import FactorTable, SensitivityFile, validated
 from saps_mjx.fit_parameters import FreeParameter, parameters, start_value, values_to_study
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.study import Study
 
-DESIGNS = ("morris", "sobol")
-TOP_FIELDS = {"description", "study", "methods", "variants", "episodes", "seed", "budget", "outputs", "design",
-              "samples", "levels", "stability_samples", "resamples", "confidence", "batch_size", "backend",
-              "factors"}
-FACTOR_FIELDS = {"name", "variants", "fields", "low", "high"}
 SOBOL_MATTERS = 0.05  # total index above which a factor matters (a common screening threshold; a choice)
 
 
@@ -106,10 +102,10 @@ class SensitivityConfig:
 # ---------------------------------------------------------------- config
 
 
-def _method_factor(where: str, entry: dict, study: Study) -> Factor:
+def _method_factor(where: str, entry: FactorTable, study: Study) -> Factor:
     from saps_mjx.arbitration import METHODS, PARAMS
 
-    name, low, high = entry["name"], entry["low"], entry["high"]
+    name, low, high = entry.name, entry.low, entry.high
     declared = PARAMS.get(name)
     if low < declared.low or high > declared.high:
         raise ValueError(f"{where}.low/high: {name} must stay in [{declared.low:g}, {declared.high:g}]")
@@ -119,106 +115,82 @@ def _method_factor(where: str, entry: dict, study: Study) -> Factor:
     return Factor(name, "method", float(low), float(high))
 
 
-def _operator_factor(where: str, entry: dict, study: Study) -> Factor:
+def _operator_factor(where: str, entry: FactorTable, study: Study) -> Factor:
     from saps_mjx.operators import operator_params
 
-    field = entry["name"].split(".", 1)[1]
+    field = entry.name.split(".", 1)[1]
     default = getattr(operator_params(study.operator), field, None)
     if not isinstance(default, (int, float)) or isinstance(default, bool):
         raise ValueError(f"{where}.name: operator {study.operator!r} has no numeric scalar parameter {field!r}")
     integer = isinstance(default, int)
-    for bound in (entry["low"], entry["high"]):
+    for bound in (entry.low, entry.high):
         operator_params(study.operator, **{**study.operator_params, field: int(round(bound)) if integer else bound})
-    return Factor(entry["name"], "operator", float(entry["low"]), float(entry["high"]), integer)
+    return Factor(entry.name, "operator", float(entry.low), float(entry.high), integer)
 
 
-def _factors(where: str, entry: dict, study: Study, scene) -> list[Factor]:
+def _factors(where: str, entry: FactorTable, study: Study, scene) -> list[Factor]:
     from saps_mjx.arbitration import PARAMS
     from saps_mjx.policies import POLICIES
 
-    check_keys(where, entry, FACTOR_FIELDS)
-    name, low, high = entry.get("name"), entry.get("low"), entry.get("high")
-    if not is_number(low) or not is_number(high) or not low < high:
-        raise ValueError(f"{where}.low/high: must be numbers with low < high, got {low!r}, {high!r}")
-    if isinstance(name, str) and name in PARAMS:
+    name = entry.name
+    if not entry.low < entry.high:
+        raise ValueError(f"{where}.low/high: low must be below high, got {entry.low!r}, {entry.high!r}")
+    if name in PARAMS:
         return [_method_factor(where, entry, study)]
-    if isinstance(name, str) and name.startswith("operator."):
+    if name.startswith("operator."):
         return [_operator_factor(where, entry, study)]
-    if isinstance(name, str) and name.startswith("policy."):
+    if name.startswith("policy."):
         field = next((f for f in dataclasses.fields(POLICIES.get(study.policy).Params) if f.name == name[7:]), None)
         if field is not None and not field.metadata.get("pytree_node", True):
             raise ValueError(f"{where}.name: {name} is static (it fixes the compiled program), so it cannot vary "
                              f"within one batch")
-    if not (isinstance(name, str) and (name.startswith(("policy.", "variant.")) or name == "operator_scale")):
+    if not (name.startswith(("policy.", "variant.")) or name == "operator_scale"):
         raise ValueError(f"{where}.name: must be a method parameter ({', '.join(PARAMS)}), policy.FIELD, "
                          f"operator.FIELD, operator_scale or variant.FIELD, got {name!r}")
-    return [Factor(p.name, p.kind, p.low, p.high, free=p) for p in parameters(where, entry, scene, study)]
+    return [Factor(p.name, p.kind, p.low, p.high, free=p) for p in parameters(where, entry.given(), scene, study)]
 
 
-def _choose(field: str, names, known: dict):
+def _choose(field: str, names: list[str] | None, known: dict):
+    """The entries of ``known`` that ``names`` picks (None: the study's own)."""
     if names is None:
         return None
-    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-        raise ValueError(f"{field}: must be a non-empty list of names, got {names!r}")
     for n in names:
         if n not in known:
             raise ValueError(f"{field}: no {n!r} here; choose from {', '.join(known)}")
     return [known[n] for n in names]
 
 
+def _design_rules(config: SensitivityFile, factors: list[Factor]) -> None:
+    """What the design needs beyond each field's own range."""
+    if config.design == "sobol" and config.samples & (config.samples - 1):
+        raise ValueError(f"samples: Saltelli's scheme needs a power of 2, got {config.samples}")
+    if config.design == "morris" and config.samples < 2:
+        raise ValueError("samples: Morris needs at least 2 trajectories (mu* needs a spread)")
+    if config.stability_samples and not any(f.nuisance for f in factors):
+        raise ValueError("stability_samples: the stability of the recommendation needs a nuisance factor "
+                         "(or set stability_samples = 0)")
+
+
 def parse_config(config: dict, studies: Callable[[str], Study], source: str = "", sha256: str = "") -> SensitivityConfig:
     """A sensitivity config (a TOML table), validated before any work: one-line errors name the field."""
     from SALib.util import avail_approaches  # noqa: F401 (SALib must be there before anything runs)
-    from saps_mjx.statistics.recommendation import check_budget
     from saps_mjx.scenes import get_scene
 
-    check_keys("", config, TOP_FIELDS)
-    if "study" not in config:
-        raise ValueError("study: required field is missing (a registered study: see `saps-mjx list`)")
-    study = studies(config["study"])
+    parsed = validated(SensitivityFile, config)
+    study = studies(parsed.study)
     scene = get_scene(study.scene)
-    methods = _choose("methods", config.get("methods"), {m.display: m for m in study.methods})
-    variants = _choose("variants", config.get("variants"), {v.name: v.name for v in scene.variants})
-    seed = config.get("seed", 0)
-    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**31:
-        raise ValueError(f"seed: must be an integer in [0, 2^31), got {seed!r}")
-    study = study.replace(episodes=positive_int("episodes", config.get("episodes", 6)), seed=seed,
-                          methods=tuple(methods or study.methods),
+    methods = _choose("methods", parsed.methods, {m.display: m for m in study.methods})
+    variants = _choose("variants", parsed.variants, {v.name: v.name for v in scene.variants})
+    study = study.replace(episodes=parsed.episodes, seed=parsed.seed, methods=tuple(methods or study.methods),
                           variants=tuple(variants) if variants else study.variants).validated()
-    factors_in = config.get("factors")
-    if not isinstance(factors_in, list) or not factors_in:
-        raise ValueError("factors: at least one [[factors]] table is needed")
-    factors = [f for i, e in enumerate(factors_in) for f in _factors(f"factors[{i}]", e, study, scene)]
+    factors = [f for i, e in enumerate(parsed.factors) for f in _factors(f"factors.{i}", e, study, scene)]
     names = [f.name for f in factors]
     if len(set(names)) != len(names):
         raise ValueError(f"factors: each factor at most once, got {', '.join(names)}")
-    outputs = config.get("outputs", list(METRIC_COLUMNS))
-    if not isinstance(outputs, list) or not outputs or any(o not in METRIC_COLUMNS for o in outputs):
-        raise ValueError(f"outputs: must be a non-empty list of {', '.join(METRIC_COLUMNS)}, got {outputs!r}")
-    design = config.get("design", "morris")
-    if design not in DESIGNS:
-        raise ValueError(f"design: must be one of {', '.join(DESIGNS)}, got {design!r}")
-    samples = positive_int("samples", config.get("samples", 4), 10_000)
-    if design == "sobol" and samples & (samples - 1):
-        raise ValueError(f"samples: Saltelli's scheme needs a power of 2, got {samples}")
-    if design == "morris" and samples < 2:
-        raise ValueError("samples: Morris needs at least 2 trajectories (mu* needs a spread)")
-    levels = positive_int("levels", config.get("levels", 4), 100)
-    if levels < 2 or levels % 2:
-        raise ValueError(f"levels: Morris needs an even number of levels >= 2, got {levels}")
-    stability = config.get("stability_samples", 8)
-    if not isinstance(stability, int) or isinstance(stability, bool) or not 0 <= stability <= 10_000:
-        raise ValueError(f"stability_samples: must be an integer in [0, 10000], got {stability!r}")
-    if stability and not any(f.nuisance for f in factors):
-        raise ValueError("stability_samples: the stability of the recommendation needs a nuisance factor "
-                         "(or set stability_samples = 0)")
-    confidence = config.get("confidence", 0.95)
-    if not is_number(confidence) or not 0.5 <= confidence < 1:
-        raise ValueError(f"confidence: must be a number in [0.5, 1), got {confidence!r}")
-    budget = config.get("budget", DEFAULT_BUDGET)
-    check_budget(budget)
-    return SensitivityConfig(study, tuple(factors), tuple(outputs), design, samples, levels, stability,
-                             positive_int("resamples", config.get("resamples", 1000), 100_000), float(confidence),
+    _design_rules(parsed, factors)
+    budget = DEFAULT_BUDGET if parsed.budget is None else parsed.budget
+    return SensitivityConfig(study, tuple(factors), tuple(parsed.outputs), parsed.design, parsed.samples,
+                             parsed.levels, parsed.stability_samples, parsed.resamples, float(parsed.confidence),
                              float(budget), RunSettings.from_config(config), source, sha256)
 
 

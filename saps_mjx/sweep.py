@@ -53,98 +53,68 @@ import numpy as np
 
 from saps_mjx.arbitration import METHODS
 from saps_mjx.config_files import check_keys, read_toml
+from saps_mjx.config_schema import LinearRange, LogRange, MethodTable, SweepFile, grid_axis, validated
 from saps_mjx.study import MethodSpec, Study
 from saps_mjx.run_settings import RunSettings
-from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 
 SWEEP_JSON = "sweep.json"
 CHUNKS = "chunks"
-TOP_FIELDS = {"name", "scene", "variants", "episodes", "seed", "policy", "policy_params", "operator",
-              "operator_params", "operator_grid", "population", "methods", "description", "budget",
-              "screen"}  # screen: saps-mjx screen's schedule (saps_mjx.screen), which a sweep ignores
-METHOD_FIELDS = {"name", "interface", "label"}  # besides the method's own parameters (its grid axes)
+
+
+def axis_values(axis) -> list:
+    """The values of a parsed grid axis (see :data:`saps_mjx.config_schema.GridAxis`); a range's to 6
+    significant digits, so that labels and stores read the same numbers."""
+    if isinstance(axis, LinearRange):
+        out = np.linspace(*axis.range)
+    elif isinstance(axis, LogRange):
+        out = np.geomspace(*axis.log)
+    else:
+        return list(axis) if isinstance(axis, list) else [axis]
+    return [float(f"{x:.6g}") for x in out]
 
 
 def values(field: str, spec) -> list:
-    """A grid axis: a scalar, a list, ``{range = [lo, hi, n]}`` or ``{log = [lo, hi, n]}``."""
-    if isinstance(spec, dict):
-        if len(spec) != 1 or next(iter(spec)) not in ("range", "log"):
-            raise ValueError(f"{field}: a table must be {{range = [lo, hi, n]}} or {{log = [lo, hi, n]}}, got {spec}")
-        kind, args = next(iter(spec.items()))
-        numeric = isinstance(args, list) and all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)
-        if not (numeric and len(args) == 3 and isinstance(args[2], int) and args[2] >= 1
-                and all(math.isfinite(a) for a in args)):
-            raise ValueError(f"{field}.{kind}: must be [lo, hi, n] with numbers and an integer n >= 1, got {args}")
-        lo, hi, n = args
-        if kind == "log":
-            if lo <= 0 or hi <= 0:
-                raise ValueError(f"{field}.log: bounds must be > 0, got [{lo}, {hi}]")
-            out = np.geomspace(lo, hi, n)
-        else:
-            out = np.linspace(lo, hi, n)
-        return [float(f"{x:.6g}") for x in out]
-    if isinstance(spec, list):
-        if not spec:
-            raise ValueError(f"{field}: an empty list gives an empty grid")
-        if len(set(map(repr, spec))) != len(spec):
-            raise ValueError(f"{field}: each value at most once, got {spec}")
-        return list(spec)
-    return [spec]
+    """A grid axis from its TOML value: a scalar, a list, ``{range = [lo, hi, n]}`` or ``{log = [lo, hi, n]}``."""
+    return axis_values(grid_axis(field, spec))
 
 
 def _label(name: str, params: dict) -> str:
     return "_".join([name] + [f"{k}{v:.3g}" if isinstance(v, (int, float)) else f"{k}{v}" for k, v in params.items()])
 
 
+def method_axes(where: str, method: MethodTable) -> dict[str, list]:
+    """A [[methods]] table's grid axes, one per parameter its registered method declares."""
+    if method.name not in METHODS:
+        raise ValueError(f"{where}.name: {METHODS.unknown(method.name)}")
+    params = METHODS.get(method.name).params
+    check_keys(where, method.given(), set(MethodTable.model_fields) | set(params))
+    return {f: axis_values(method.model_extra[f]) for f in params if f in method.model_extra}
+
+
 def expand(config: dict) -> Study:
     """The study a sweep config describes (validated; one-line errors name the field)."""
-    if not isinstance(config, dict):
-        raise ValueError("sweep config: must be a table of fields")
-    check_keys("", config, TOP_FIELDS)
-    for required in ("name", "scene", "methods"):
-        if required not in config:
-            raise ValueError(f"{required}: required field is missing")
-    if not isinstance(config["methods"], list) or not config["methods"]:
-        raise ValueError("methods: must be a non-empty list of [[methods]] tables")
-    budget = config.get("budget", DEFAULT_BUDGET)
-    if isinstance(budget, bool) or not isinstance(budget, (int, float)) or not 0 <= budget <= 1:
-        raise ValueError(f"budget: must be a number in [0, 1] (a fraction of steps), got {budget!r}")
-    op_grid = config.get("operator_grid", {})
-    if not isinstance(op_grid, dict):
-        raise ValueError("operator_grid: must be a table of operator parameter -> values")
-    op_axes = {f: values(f"operator_grid.{f}", v) for f, v in op_grid.items()}
+    sweep = validated(SweepFile, config)
+    op_axes = {f: axis_values(axis) for f, axis in sweep.operator_grid.items()}
     arms, made_by = [], {}
-    for i, m in enumerate(config["methods"]):
-        if not isinstance(m, dict) or "name" not in m:
-            raise ValueError(f"methods[{i}]: each method needs a name")
-        if not isinstance(m["name"], str) or m["name"] not in METHODS:
-            raise ValueError(f"methods[{i}].name: {METHODS.unknown(m['name'])}")
-        params = METHODS.get(m["name"]).params
-        check_keys(f"methods[{i}]", m, METHOD_FIELDS | set(params))
-        for field in ("label", "interface"):
-            if not isinstance(m.get(field, ""), str):
-                raise ValueError(f"methods[{i}].{field}: must be a string, got {m[field]!r}")
-        axes = {f: values(f"methods[{i}].{f}", m[f]) for f in params if f in m}
+    for i, m in enumerate(sweep.methods):
+        axes = method_axes(f"methods.{i}", m)
         swept = {f: v for f, v in axes.items() if len(v) > 1}
         for point in itertools.product(*axes.values(), *op_axes.values()):
             method_point = dict(zip(axes, point[:len(axes)]))
             op_point = dict(zip(op_axes, point[len(axes):]))
             shown = {**{f: method_point[f] for f in swept}, **{f: v for f, v in op_point.items() if len(op_axes[f]) > 1}}
-            label = _label(m.get("label", m["name"]), shown)
+            label = _label(m.name if m.label is None else m.label, shown)
             if label in made_by:  # the same arm twice would be run twice and reported as one
-                raise ValueError(f"methods[{i}]: arm {label!r} again (already from methods[{made_by[label]}]); "
+                raise ValueError(f"methods.{i}: arm {label!r} again (already from methods.{made_by[label]}); "
                                  f"give each [[methods]] its own label or other values")
             made_by[label] = i
-            arms.append(MethodSpec(m["name"], label=label, interface=m.get("interface", ""),
-                                   operator_params=op_point, **method_point))
-    study = Study(name=config["name"], scene=config["scene"], methods=tuple(arms),
-                  episodes=config.get("episodes", 20), seed=config.get("seed", 0),
-                  variants=tuple(config["variants"]) if isinstance(config.get("variants"), list)
-                  else config.get("variants"),
-                  policy=config.get("policy", "scripted"), policy_params=config.get("policy_params", {}),
-                  operator=config.get("operator", "goal-directed"),
-                  operator_params=config.get("operator_params", {}), population=config.get("population"),
-                  description=config.get("description", ""))
+            arms.append(MethodSpec(m.name, label=label, interface=m.interface, operator_params=op_point,
+                                   **method_point))
+    study = Study(name=sweep.name, scene=sweep.scene, methods=tuple(arms), episodes=sweep.episodes, seed=sweep.seed,
+                  variants=None if sweep.variants is None else tuple(sweep.variants),
+                  policy=sweep.policy, policy_params=dict(sweep.policy_params), operator=sweep.operator,
+                  operator_params=dict(sweep.operator_params), population=sweep.population,
+                  description=sweep.description)
     return study.validated()
 
 

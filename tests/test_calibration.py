@@ -35,19 +35,19 @@ def with_target(**changes) -> dict:
 
 
 def test_bad_targets_are_refused_with_the_field_named():
-    assert "targets[0].value" in refused(with_target(value=1.5))          # a rate outside [0, 1]
-    assert "targets[0].value" in refused(with_target(value=50))           # per cent, not a fraction
-    assert "targets[0].value" in refused(with_target(statistic="completion_time_s", value=-1.0, se=0.5))
-    assert "targets[0].variants" in refused(with_target(variants=["nowhere"]))
-    assert "targets[0].method" in refused(with_target(method="nobody"))
-    assert "targets[0].statistic" in refused(with_target(statistic="fun"))
-    assert "targets[0]" in refused(with_target(statistic="completion_time_s", value=3.0, n=10))  # a time needs se
-    assert "targets[0].bogus" in refused(with_target(bogus=1))
+    assert "targets.0.value" in refused(with_target(value=1.5))          # a rate outside [0, 1]
+    assert "targets.0.value" in refused(with_target(value=50))           # per cent, not a fraction
+    assert "targets.0.value" in refused(with_target(statistic="completion_time_s", value=-1.0, se=0.5))
+    assert "targets.0.variants" in refused(with_target(variants=["nowhere"]))
+    assert "targets.0.method" in refused(with_target(method="nobody"))
+    assert "targets.0.statistic" in refused(with_target(statistic="fun"))
+    assert "targets.0" in refused(with_target(statistic="completion_time_s", value=3.0, n=10))  # a time needs se
+    assert "targets.0.bogus" in refused(with_target(bogus=1))
 
 
 def test_shared_autonomy_targets_are_refused_unless_allowed():
     message = refused(with_target(method="cosine"))
-    assert "targets[0].method" in message and "predict" in message
+    assert "targets.0.method" in message and "predict" in message
     assert "outcome" in refused({**PICK, "targets": [{"paper": "libero_distance.success_far", "method": "cosine",
                                                       "min_distance_m": 0.15}]})
     config = C.parse_config({**with_target(method="cosine"), "allow_outcome_targets": True}, get_study)
@@ -55,11 +55,11 @@ def test_shared_autonomy_targets_are_refused_unless_allowed():
 
 
 def test_bad_parameters_are_refused():
-    assert "parameters[0].name" in refused({**PICK, "parameters": [{"name": "policy.nothing", "low": 0, "high": 1}]})
-    assert "parameters[0].low/high" in refused({**PICK, "parameters": [{"name": "policy.pull_per_m", "low": 2,
-                                                                        "high": 1}]})
-    assert "parameters[0].fields" in refused({**PICK, "parameters": [{"name": "operator_scale", "fields": [],
-                                                                      "low": 0.5, "high": 2}]})
+    assert "parameters.0.name" in refused({**PICK, "parameters": [{"name": "policy.nothing", "low": 0, "high": 1}]})
+    assert "parameters.0.low/high" in refused({**PICK, "parameters": [{"name": "policy.pull_per_m", "low": 2,
+                                                                       "high": 1}]})
+    assert "parameters.0.fields" in refused({**PICK, "parameters": [{"name": "operator_scale", "fields": [],
+                                                                     "low": 0.5, "high": 2}]})
     assert "operator_scale.interface" in refused({**PICK, "parameters": [
         {"name": "operator_scale", "fields": ["interface"], "low": 0.5, "high": 2}]})
     # the operator never acts in the policy-only condition: nothing depends on its factor
@@ -177,7 +177,7 @@ def test_cli_refuses_a_bad_config_before_any_work(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["calibrate", str(bad), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "targets[0].value" in err[0]
+    assert len(err) == 1 and "targets.0.value" in err[0]
     assert not out.exists()
 
 

@@ -27,12 +27,12 @@ def refused(**changes) -> str:
 
 def test_bad_configs_are_refused_with_the_field_named():
     factor = lambda **f: [{"low": 0.0, "high": 1.0, **f}]
-    assert "factors[0].name" in refused(factors=factor(name="bogus"))
-    assert "factors[0].name" in refused(factors=factor(name="alpha"))               # no blending in the methods
-    assert "factors[0].name" in refused(factors=factor(name="policy.replan_spread_per_m"))  # static: one program
-    assert "factors[0].name" in refused(factors=factor(name="operator.nothing"))
-    assert "factors[0].low/high" in refused(factors=[{"name": "k", "low": 5.0, "high": 1.0}])
-    assert "factors[0].fields" in refused(factors=factor(name="operator_scale"))
+    assert "factors.0.name" in refused(factors=factor(name="bogus"))
+    assert "factors.0.name" in refused(factors=factor(name="alpha"))               # no blending in the methods
+    assert "factors.0.name" in refused(factors=factor(name="policy.replan_spread_per_m"))  # static: one program
+    assert "factors.0.name" in refused(factors=factor(name="operator.nothing"))
+    assert "factors.0.low/high" in refused(factors=[{"name": "k", "low": 5.0, "high": 1.0}])
+    assert "factors.0.fields" in refused(factors=factor(name="operator_scale"))
     assert "samples" in refused(design="sobol", samples=6)                          # Saltelli: a power of 2
     assert "design" in refused(design="fast")
     assert "outputs" in refused(outputs=["fun"])
@@ -104,5 +104,5 @@ def test_cli_refuses_a_bad_config_before_any_work(tmp_path, capsys):
     path.write_text('study = "libero-distance-proxy"\n[[factors]]\nname = "k"\nlow = 3\nhigh = 1\n')
     assert main(["sensitivity", str(path), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
-    assert "factors[0].low/high" in err and len(err.splitlines()) == 1
+    assert "factors.0.low/high" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out").exists()

@@ -54,8 +54,9 @@ def test_operator_grid_and_population(tmp_path):
 
 
 @pytest.mark.parametrize("text, message", [
-    ('name = "x"\nscene = "pick"\n[[methods]]\nname = "cosine"\nk = { log = [0, 1, 3] }', r"^methods\[0\]\.k\.log: bounds"),
-    ('name = "x"\nscene = "pick"\n[[methods]]\nname = "cosine"\nkk = 1', r"^methods\[0\]\.kk: unknown field"),
+    ('name = "x"\nscene = "pick"\n[[methods]]\nname = "cosine"\nk = { log = [0, 1, 3] }',
+     r"^methods\.0\.k\.log\.0: must be a positive number"),
+    ('name = "x"\nscene = "pick"\n[[methods]]\nname = "cosine"\nkk = 1', r"^methods\.0\.kk: unknown field"),
     ('name = "x"\nscene = "pick"\nmethods = []', r"^methods: must be a non-empty"),
     ('name = "x"\nscene = "pick"\nepisodes = 0\n[[methods]]\nname = "policy"', r"^episodes: must be"),
     ('name = "x"\nscene = "pick"\n[operator_grid]\ndelay_steps = [99]\n[[methods]]\nname = "policy"',

@@ -54,5 +54,5 @@ def test_a_user_rule_refuses_parameters_it_does_not_take(user_files, capsys):
     bad.write_text((user_files / "push-gate.toml").read_text().replace("gain = [1, 30]", "k = [1, 30]"))
     rc = main(["--import", str(user_files / "my_rules.py"), "sweep", str(bad), "--out", str(user_files / "s")])
     err = capsys.readouterr().err.strip()
-    assert rc == 2 and len(err.splitlines()) == 1 and "methods[0].k" in err
+    assert rc == 2 and len(err.splitlines()) == 1 and "methods.0.k" in err
     assert not (user_files / "s").exists()

@@ -24,6 +24,7 @@ from saps_mjx.cli import (
     render,
     report,
     run,
+    schema,
     screen,
     sensitivity,
     sweep,
@@ -36,7 +37,7 @@ offscreen_gl()
 
 # In the order ``saps-mjx --help`` lists them.
 COMMAND_MODULES = (run, listing, bench, render, sweep, screen, probe, calibrate, sensitivity, validate, report,
-                   train_policy)
+                   schema, train_policy)
 COMMANDS = {m.NAME: m.run for m in COMMAND_MODULES}
 
 

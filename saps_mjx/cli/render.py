@@ -12,8 +12,8 @@ NAME = "render"
 def add_parser(sub) -> None:
     p = sub.add_parser("render", help="video of one episode per method side by side, and a plot of alpha",
                        description="Roll out one episode of a study's variant for each method from the same "
-                                   "initial state and write episode.mp4 (or episode.gif) and alpha.png "
-                                   "into --out.")
+                                   "initial state (or, with --from, draw one that run --trajectories stored) "
+                                   "and write episode.mp4 (or episode.gif) and alpha.png into --out.")
     p.add_argument("study", nargs="?", default=None, help="study name (default: libero-distance)")
     p.add_argument("--variant", help="which variant (default: the scene's first)")
     p.add_argument("--episode", type=int_in(0), default=None,
@@ -28,20 +28,14 @@ def add_parser(sub) -> None:
     p.add_argument("--height", type=int_in(16, 1080), default=240)
     p.add_argument("--format", choices=("mp4", "gif"), default="mp4",
                    help="mp4: H.264 (even --width/--height); gif: 256 colours, any size (default mp4)")
-    p.add_argument("--out", help="output folder (default results/STUDY/render)")
+    p.add_argument("--from", dest="from_file", metavar="FILE",
+                   help="draw a stored episode from a run's trajectories.parquet (saps-mjx run --trajectories) "
+                        "instead of rolling one out; --variant and --episode pick it (default: the first stored)")
+    p.add_argument("--out", help="output folder (default results/STUDY/render; with --from, render/ beside FILE)")
 
 
-def run(args, argv) -> int:
-    from saps_mjx import render
-    from saps_mjx.files import atomic_write_bytes, check_writable_dir
-    from saps_mjx.scenes import get_scene
-
-    for name in ("episodes", "variants", "batch_size", "method_params"):
-        setattr(args, name, None)
-    study = study_from_args(args)
-    scene = get_scene(study.scene)
-    variant = args.variant or scene.variants[0].name
-    scene.select_variants([variant])  # validates the name
+def check_view(args, scene) -> None:
+    """Refuse a frame size, format or camera the scene's model cannot give, in one line."""
     if args.width > scene.model.vis.global_.offwidth or args.height > scene.model.vis.global_.offheight:
         raise CLIError(f"--width/--height: at most {scene.model.vis.global_.offwidth}x"
                        f"{scene.model.vis.global_.offheight} for scene {scene.name!r}")
@@ -52,6 +46,53 @@ def run(args, argv) -> int:
     if args.camera is not None and args.camera not in cameras:
         raise CLIError(f"--camera: unknown camera {args.camera!r}; scene {scene.name!r} has "
                        f"{', '.join(cameras) or 'none'}")
+
+
+def stored_episode(args):
+    """(scene, labels, trace, which episode in words, default output folder) of the episode
+    ``--from``'s file holds that ``--variant``/``--episode``/``--methods`` pick; checked, no rollout."""
+    import mujoco
+
+    from saps_mjx import trajectories
+    from saps_mjx.scenes import get_scene
+
+    given = [name for name, value in (("STUDY", args.study), ("--seed", args.seed), ("--policy", args.policy))
+             if value is not None]
+    if given:
+        raise CLIError(f"--from: the study, its seed and policy are the file's; drop {', '.join(given)}")
+    frame, info = trajectories.read(args.from_file)
+    scene = get_scene(info["scene"])
+    size = mujoco.mj_stateSize(scene.model, getattr(mujoco.mjtState, info["physics_state"]))
+    if info["physics_size"] != size:
+        raise CLIError(f"--from {args.from_file}: its physics states hold {info['physics_size']} numbers, scene "
+                       f"{scene.name!r}'s model takes {size}; it was recorded with another model")
+    check_view(args, scene)
+    variant, episode = trajectories.pick_episode(trajectories.stored_episodes(frame), args.variant, args.episode)
+    labels, trace = trajectories.stored_trace(frame, variant, episode)
+    if args.methods:
+        unknown = [m for m in args.methods if m not in labels]
+        if unknown:
+            raise CLIError(f"--methods: {unknown[0]!r} is not stored; the file holds {', '.join(labels)}")
+        keep = [labels.index(m) for m in args.methods]
+        labels, trace = list(args.methods), [{k: v[keep] for k, v in step.items()} for step in trace]
+    folder = os.path.dirname(os.path.abspath(args.from_file))
+    return scene, labels, trace, f"{variant}:{episode}", os.path.join(folder, "render")
+
+
+def rolled_out_episode(args):
+    """(scene, labels, trace, which episode in words, default output folder) of one episode of the
+    study rolled out for every method, the view checked before the rollout."""
+    from saps_mjx import render
+    from saps_mjx.files import check_writable_dir
+    from saps_mjx.scenes import get_scene
+
+    for name in ("episodes", "variants", "batch_size", "method_params"):
+        setattr(args, name, None)
+    study = study_from_args(args)
+    scene = get_scene(study.scene)
+    variant = args.variant or scene.variants[0].name
+    scene.select_variants([variant])  # validates the name
+    check_view(args, scene)
     out = check_writable_dir(args.out or os.path.join("results", study.name, "render"))
     if args.episode is None:
         episode, labels, trace, why = render.default_episode(study, variant)
@@ -59,6 +100,18 @@ def run(args, argv) -> int:
     else:
         episode = args.episode
         labels, trace = render.record(study, variant, episode)
+    return scene, labels, trace, str(episode), out
+
+
+def run(args, argv) -> int:
+    from saps_mjx import render
+    from saps_mjx.files import atomic_write_bytes, check_writable_dir
+
+    if args.from_file is not None:
+        scene, labels, trace, episode, default_out = stored_episode(args)
+    else:
+        scene, labels, trace, episode, default_out = rolled_out_episode(args)
+    out = check_writable_dir(args.out or default_out)
     frames = render.render_frames(scene, labels, trace, stride=args.stride, width=args.width,
                                   height=args.height, camera=args.camera)
     atomic_write_bytes(out / "alpha.png", render.alpha_plot(labels, trace, scene.ctrl_dt))

@@ -42,6 +42,9 @@ def add_parser(sub) -> None:
     p.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
     p.add_argument("--overwrite", action="store_true",
                    help="replace what --out holds even when it is another run's (default: refuse)")
+    p.add_argument("--trajectories", metavar="SPEC",
+                   help="also keep every step of chosen episodes, for every method, in trajectories.parquet: "
+                        "EPISODE (of every variant) or VARIANT:EPISODE, comma-separated, e.g. 0,1 or nominal:0")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
 
@@ -87,6 +90,20 @@ def host_backend(study, backend: str, libero_config: pathlib.Path, camera: bool 
     return backend
 
 
+def kept_trajectories(spec: str | None, study, backend: str) -> tuple[tuple[str, int], ...]:
+    """The (variant, episode) pairs ``--trajectories`` asks to keep (none without it), checked
+    before any work."""
+    from saps_mjx.backends.base import HOST_BACKENDS
+    from saps_mjx.trajectories import chosen_episodes
+
+    if spec is None:
+        return ()
+    if backend in HOST_BACKENDS:
+        raise CLIError(f"--trajectories: not with --backend {backend}; the episodes are recorded again on the "
+                       "C engine, which steps the project's scenes, not the real benchmark")
+    return chosen_episodes(spec, study)
+
+
 def run(args, argv) -> int:
     from saps_mjx import results_folder
     from saps_mjx.dataframes import write_episodes
@@ -96,6 +113,7 @@ def run(args, argv) -> int:
 
     camera = getattr(args, "camera", False)
     study = real_benchmark(study_from_args(args), args.backend, camera)
+    kept = kept_trajectories(getattr(args, "trajectories", None), study, args.backend)
     out, why = results_folder.choose(args.out, os.path.join("results", study.name), study.to_dict(),
                                      getattr(args, "overwrite", False))
     results_folder.check_parent_writable(out)
@@ -116,6 +134,10 @@ def run(args, argv) -> int:
             finally:
                 if not isinstance(backend, str):
                     backend.close()
+        if kept:  # before the manifest, which marks the folder complete
+            from saps_mjx.trajectories import keep
+
+            info = {**info, "trajectories": keep(stage, study, kept, args.trajectories)}
         record = manifest(study, argv, **info)
         write_episodes(stage, rows)
         result = write_report(stage, rows, record)
