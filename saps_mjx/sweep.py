@@ -85,7 +85,7 @@ def _label(name: str, params: dict) -> str:
 def method_axes(where: str, method: MethodTable) -> dict[str, list]:
     """A [[methods]] table's grid axes, one per parameter its registered method declares."""
     if method.name not in METHODS:
-        raise ValueError(f"{where}.name: {METHODS.unknown(method.name)}")
+        raise ValueError(f"{where}.name: unknown method {method.name!r}; choose one of {', '.join(METHODS.names())}")
     params = METHODS.get(method.name).params
     check_keys(where, method.given(), set(MethodTable.model_fields) | set(params))
     return {f: axis_values(method.model_extra[f]) for f in params if f in method.model_extra}
@@ -108,8 +108,11 @@ def expand(config: dict) -> Study:
                 raise ValueError(f"methods.{i}: arm {label!r} again (already from methods.{made_by[label]}); "
                                  f"give each [[methods]] its own label or other values")
             made_by[label] = i
-            arms.append(MethodSpec(m.name, label=label, interface=m.interface, operator_params=op_point,
-                                   **method_point))
+            try:  # a parameter's own range (its message starts with the parameter's name)
+                arms.append(MethodSpec(m.name, label=label, interface=m.interface, operator_params=op_point,
+                                       **method_point))
+            except ValueError as exc:
+                raise ValueError(f"methods.{i}.{exc}") from None
     study = Study(name=sweep.name, scene=sweep.scene, methods=tuple(arms), episodes=sweep.episodes, seed=sweep.seed,
                   variants=None if sweep.variants is None else tuple(sweep.variants),
                   policy=sweep.policy, policy_params=dict(sweep.policy_params), operator=sweep.operator,

@@ -65,3 +65,16 @@ def test_schema_command_prints_and_writes_the_schema(tmp_path, capsys):
     assert main(["schema", "sweep", "--out", str(tmp_path / "missing" / "sweep.json")]) == 2
     err = capsys.readouterr().err
     assert "--out" in err and err.count("\n") == 1
+
+
+def test_a_typo_and_a_nan_setting_are_refused_in_one_line_naming_the_field(tmp_path, capsys):
+    sweep = ROOT / "experiments" / "sweeps" / "cosine-k-eps.toml"
+    typo = tmp_path / "typo.toml"
+    typo.write_text(sweep.read_text().replace('name = "cosine"', 'name = "cosin"'))
+    out = tmp_path / "out"
+    for args, field in (([str(typo)], "methods.1.name: unknown method 'cosin'"),
+                        ([str(sweep), "--set", "methods.1.k=nan"], "methods.1.k: must be a finite number")):
+        assert main(["sweep", *args, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert field in err and err.count("\n") == 1, err
+    assert not out.exists()
