@@ -74,6 +74,10 @@ def test_report_and_rows_carry_every_claim():
     results = [check_claim(c, rows, DISTANCE) for c in claims]
     text = claims_markdown(results, ALPHA)
     assert all(c.id in text for c in claims)
+    tally = text.rsplit("\n", 1)[-1]  # the count agrees in number: "1 is", "2 are"
+    for verdict_name in ("not shown", "contradicted"):
+        count = sum(r["verdict"] == verdict_name for r in results)
+        assert f"{count} {'is' if count == 1 else 'are'} {verdict_name}" in tally, tally
     assert all(isinstance(v, (str, int, float, bool)) for r in results for v in flat(r).values())
 
 

@@ -36,9 +36,13 @@ def claims_markdown(results: list[dict], alpha: float) -> str:
     tally = {v: sum(r["verdict"] == v for r in results) for v in ("holds", "not shown", "contradicted")}
     return "\n\n".join([
         md_table(["claim", "the paper says", "predicted (95% interval)", "paper", "verdict", "test"], rows),
-        f"{tally['holds']} of {len(results)} claims hold, {tally['not shown']} are not shown, "
-        f"{tally['contradicted']} are contradicted (one-sided tests at {alpha:g}).",
+        f"{tally['holds']} of {len(results)} claims hold, {tally['not shown']} {are(tally['not shown'])} not shown, "
+        f"{tally['contradicted']} {are(tally['contradicted'])} contradicted (one-sided tests at {alpha:g}).",
     ])
+
+
+def are(count: int) -> str:
+    return "is" if count == 1 else "are"
 
 
 def claims_console(results: list[dict]) -> str:
