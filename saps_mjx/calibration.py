@@ -430,7 +430,17 @@ def apply_calibration(study: Study, record: dict) -> Study:
                          policy_params={**study.policy_params, **values["policy_params"]},
                          operator_scale={**study.operator_scale, **values["operator_scale"]},
                          calibration=calibration_label(record),
-                         calibrated=tuple(sorted({*study.calibrated, *calibrated_names(values)}))).validated()
+                         calibrated=tuple(sorted({*study.calibrated, *calibrated_names(values)})),
+                         calibrated_on_outcomes=fitted_outcomes(record)).validated()
+
+
+def fitted_outcomes(record: dict) -> str:
+    """The shared-autonomy results a calibration was fitted to, in words ("" for a fit to inputs alone)."""
+    methods = sorted({t["method"] for t in record.get("targets", []) if t.get("role") == "outcome"})
+    if not methods:
+        return ""
+    source = (record.get("carried_over_from") or {}).get("study", record.get("study", ""))
+    return f"the shared-autonomy results of {', '.join(methods)} on study {source}"
 
 
 def calibrated_names(values: dict) -> list[str]:

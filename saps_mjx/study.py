@@ -136,6 +136,9 @@ class Study:
     # The parameters a calibration set ("policy.FIELD", "variant.VARIANT.FIELD", "operator_scale.FIELD"),
     # so that a report marks those values calibrated rather than hand-set.
     calibrated: tuple[str, ...] = ()
+    # The shared-autonomy results the applied calibration was fitted to ("" when it was fitted to
+    # inputs alone), so that a report never calls a fit to outcomes a fit to inputs.
+    calibrated_on_outcomes: str = ""
 
     _FIELD_TYPES = (("name", str, "a string"), ("scene", str, "a scene name"),
                     ("methods", (tuple, list), "a list of methods"),
@@ -146,7 +149,8 @@ class Study:
                     ("population", (str, type(None)), "a population name"), ("description", str, "a string"),
                     ("variant_params", dict, "a table of variant -> stand-in constants"),
                     ("operator_scale", dict, "a table of operator field -> factor"), ("calibration", str, "a string"),
-                    ("calibrated", (tuple, list), "a list of calibrated parameter names"))
+                    ("calibrated", (tuple, list), "a list of calibrated parameter names"),
+                    ("calibrated_on_outcomes", str, "a string"))
 
     def replace(self, **changes) -> "Study":
         return dataclasses.replace(self, **changes)

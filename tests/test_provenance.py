@@ -33,3 +33,19 @@ def test_a_calibrated_policy_parameter_says_so():
 def test_an_uncalibrated_study_lists_the_hand_set_constants():
     md = provenance_markdown({"config": get_study("libero-pro-human").to_dict()})
     assert rows_named(md, "libero-pro.swap_mugs.policy_pull") and CALIBRATED not in md
+
+
+def test_a_fit_to_another_studys_outcomes_is_never_called_a_fit_to_inputs():
+    import pathlib
+
+    from saps_mjx.calibration import apply_calibration, for_study, read_calibration
+
+    fit = pathlib.Path(__file__).resolve().parents[1] / "experiments/calibrations/fitted/libero-pro-fit-distance"
+    study = get_study("calvin-chains")
+    calibrated = apply_calibration(study, for_study(read_calibration(fit / "calibration.json"), study))
+    md = provenance_markdown({"config": calibrated.to_dict()})
+    (row,) = rows_named(md, "policy.scripted.near_sight_m")
+    assert CALIBRATED not in md
+    assert "fitted to the shared-autonomy results of blending, cosine on study libero-distance" in row
+    (agent,) = rows_named(md, "policy stand-in scripted")
+    assert "near_sight_m calibrated" in agent  # not left as "a choice" alone

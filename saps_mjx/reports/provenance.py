@@ -45,6 +45,14 @@ CALIBRATED = "calibrated to inputs (policy alone, teleoperation pilot): never to
 STUDY_SETTING = "this study's setting"
 
 
+def calibrated_kind(config: dict) -> str:
+    """What a calibrated value is: fitted to inputs, or to the shared-autonomy results it names."""
+    outcomes = config.get("calibrated_on_outcomes") or ""
+    if not outcomes:
+        return CALIBRATED
+    return f"fitted to {outcomes}: those are fitted, not predicted; every other result is held out"
+
+
 def _params(params: dict) -> str:
     return "; ".join(f"{k} = {_value(v)}" for k, v in sorted(params.items())) or "defaults"
 
@@ -62,11 +70,12 @@ def _calibration_rows(config: dict, hand_set: dict) -> list[list[str]]:
             source = f"calibration {file}" if by_calibration else "the study config (see manifest.json)"
             if replaced is not None:
                 source += f"; replaces the hand-set {_value(replaced.value)}"
-            rows.append([f"{variant}.{field}", f"{value:.4g}", CALIBRATED if by_calibration else STUDY_SETTING,
+            rows.append([f"{variant}.{field}", f"{value:.4g}", calibrated_kind(config) if by_calibration else STUDY_SETTING,
                          source])
     for field, factor in sorted((config.get("operator_scale") or {}).items()):
         by_calibration = f"operator_scale.{field}" in calibrated or (file and not calibrated)
-        rows.append([f"operator field {field} x", f"{factor:.4g}", CALIBRATED if by_calibration else STUDY_SETTING,
+        rows.append([f"operator field {field} x", f"{factor:.4g}",
+                     calibrated_kind(config) if by_calibration else STUDY_SETTING,
                      f"calibration {file}" if by_calibration else "the study config (see manifest.json)"])
     return rows
 
@@ -74,8 +83,11 @@ def _calibration_rows(config: dict, hand_set: dict) -> list[list[str]]:
 def _agent_rows(config: dict) -> list[list[str]]:
     policy = config.get("policy", "scripted")
     operator = config.get("population") and f"population {config['population']}" or config.get("operator", "")
+    params = config.get("policy_params") or {}
+    calibrated = [k for k in sorted(params) if f"policy.{k}" in (config.get("calibrated") or ())]
+    kind = KINDS["choice"] + (f"; {', '.join(calibrated)} calibrated (its row below)" if calibrated else "")
     return [
-        [f"policy stand-in {policy}", _params(config.get("policy_params") or {}), KINDS["choice"],
+        [f"policy stand-in {policy}", _params(params), kind,
          f"saps_mjx/policies/ (each default commented with its origin; the rows policy.{policy}.* below)"],
         [f"operator {operator}", _params(config.get("operator_params") or {}), KINDS["choice"],
          "operators/ (each block's constants cite the human-factors literature or say 'a choice')"],
@@ -87,7 +99,7 @@ def _input_row(e, config: dict) -> list[str]:
     policy = config.get("policy", "scripted")
     field = e.name.removeprefix(f"policy.{policy}.")
     if field != e.name and f"policy.{field}" in (config.get("calibrated") or ()):
-        return [e.name, _value(e.value), CALIBRATED, e.source.replace(
+        return [e.name, _value(e.value), calibrated_kind(config), e.source.replace(
             "set by the study's policy_params", f"set by calibration {config.get('calibration', '')}")]
     return [e.name, _value(e.value), KINDS[e.kind], e.source]
 
@@ -147,6 +159,7 @@ def provenance_record(config: dict) -> dict:
             "operator": {"name": config.get("operator"), "population": config.get("population"),
                          "params": config.get("operator_params") or {}},
             "calibration": {"file": config.get("calibration", ""), "variant_params": config.get("variant_params") or {},
-                            "operator_scale": config.get("operator_scale") or {}, "kind": CALIBRATED}
+                            "operator_scale": config.get("operator_scale") or {},
+                            "kind": calibrated_kind(config)}
             if config.get("calibration") else None,
             "methods": {m["name"]: _role(m["name"]) for m in config.get("methods", [])}}

@@ -1,0 +1,679 @@
+"""A person drives one episode at a time: the study's controller, policy and arbitration on the C
+engine, with the human's command supplied from outside each control step.
+
+The synthetic operator is swapped for :class:`ExternalOperator`, whose command is a field of its own
+state that :class:`PilotEpisode` sets before each step; everything else -- the policy, the method's
+arbitration, the end-effector controller, the task and its metrics -- is the study's
+:class:`~saps_mjx.controller.Controller`, stepped through the same jitted programs and slot layout
+as a batched run (:class:`~saps_mjx.backends.mujoco_backend.EngineRollout`). A pilot episode is
+therefore the study's episode (same seed, variant, episode key, initial state) with a person in the
+operator's place.
+
+Every step is recorded (:func:`trace_table`) and written as Parquet beside a manifest
+(:func:`write_episode`); :func:`replay` sends a trace's recorded commands through a fresh driver and
+checks that the executed actions and physics states come out bit for bit the same.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import io
+import json
+import pathlib
+from collections.abc import Iterable
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from saps_mjx.paper_data import paper_setup
+from saps_mjx.study import Study
+
+# ---------------------------------------------------------------------------------- keyboard
+
+# m/s: a held key's speed and the cap on the summed translation, the paper's teleoperation speed cap
+# (the keyboard operator's key_speed and the gamepad's full scale use the same entry).
+SPEED_CAP = float(paper_setup("teleop_speed_cap"))
+# Browser KeyboardEvent.code -> (direction, sign): W/S away from / towards the viewer, D/A to the
+# viewer's right / left, Q/E up / down (the planar layout of robosuite's keyboard device, a choice).
+MOTION_KEYS = {"KeyW": ("forward", +1.0), "KeyS": ("forward", -1.0), "KeyD": ("right", +1.0),
+               "KeyA": ("right", -1.0), "KeyQ": ("up", +1.0), "KeyE": ("up", -1.0)}
+# Held: close the gripper (1); released: open (0), the operators' gripper button (blocks.gripper_button).
+GRIPPER_KEY = "Space"
+KNOWN_KEYS = frozenset(MOTION_KEYS) | {GRIPPER_KEY}
+
+
+@dataclasses.dataclass(frozen=True)
+class KeyMap:
+    """The world directions (unit 3-vectors) of the viewer's forward, right and up."""
+
+    forward: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    right: tuple[float, float, float] = (0.0, -1.0, 0.0)
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+
+WORLD_KEYS = KeyMap()  # a viewer standing at -x looking along +x (no camera to go by)
+
+
+def view_key_map(model, camera: str | None = None) -> KeyMap:
+    """The key map of someone watching through ``camera`` (default the model's first): forward and
+    right are the camera's view direction and right-hand side laid flat on the table (world z up)."""
+    if camera is None and not model.ncam:
+        return WORLD_KEYS
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    x, y, z = data.cam_xmat[model.camera(camera if camera is not None else 0).id].reshape(3, 3).T
+    # A MuJoCo camera looks along its -z; looking (nearly) straight down, the image's up is forward.
+    ahead = -z if np.linalg.norm(z[:2]) >= np.linalg.norm(y[:2]) else y
+    flat = lambda v: tuple(float(c) + 0.0 for c in np.array([v[0], v[1], 0.0]) / np.linalg.norm(v[:2]))  # no -0.0
+    return KeyMap(forward=flat(ahead), right=flat(x))
+
+
+def keys_to_command(held: Iterable[str], key_map: KeyMap = WORLD_KEYS) -> np.ndarray:
+    """The 7-D command (linear m/s, angular rad/s, gripper 0..1) of a set of held keys.
+
+    Each motion key adds :data:`SPEED_CAP` along its direction of ``key_map`` (opposite keys cancel);
+    the translation's norm is then capped at :data:`SPEED_CAP`, so two keys at once are not faster
+    than one. No key turns the end effector (the scenes' tasks keep the start orientation). Keys not
+    in :data:`KNOWN_KEYS` are ignored (a browser reports every key).
+    """
+    held = set(held)
+    motion = np.zeros(3, np.float64)
+    for code, (direction, sign) in MOTION_KEYS.items():
+        if code in held:
+            motion += sign * SPEED_CAP * np.asarray(getattr(key_map, direction))
+    norm = np.linalg.norm(motion)
+    if norm > SPEED_CAP:
+        motion *= SPEED_CAP / norm
+    grip = 1.0 if GRIPPER_KEY in held else 0.0
+    return np.concatenate([motion, np.zeros(3), [grip]]).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------- the operator
+
+@struct.dataclass
+class ExternalParams:
+    """The external operator has no parameters of its own; ``always_active`` is there because the
+    controller sets it for methods that force the operator active (a person's command is as given)."""
+
+    always_active: jax.Array = False
+
+
+@struct.dataclass
+class ExternalState:
+    command: jax.Array        # (7,) the person's command for the coming step, set from outside
+    policy_action: jax.Array  # (7,) what the policy proposed at the latest step (the operator is shown it)
+
+
+class ExternalOperator:
+    """An operator whose command is read from its own state: whoever steps the controller writes
+    :attr:`ExternalState.command` before each step. It also keeps the policy's action it was shown,
+    so the driver can record what the policy proposed."""
+
+    def __init__(self, scene):
+        self.scene = scene
+
+    def init(self, params, key, obs, variant) -> ExternalState:
+        return ExternalState(command=jnp.zeros(7, jnp.float32), policy_action=jnp.zeros(7, jnp.float32))
+
+    def act(self, params, state: ExternalState, obs, a_policy, key, variant, stage, last_action):
+        return state.replace(policy_action=jnp.asarray(a_policy, jnp.float32)), state.command
+
+
+# ---------------------------------------------------------------------------------- the driver
+
+def method_of(study: Study, label: str):
+    """The study's method labelled ``label``; a one-line ValueError names the choices."""
+    by_label = {m.display: m for m in study.methods}
+    if label not in by_label:
+        raise ValueError(f"method: unknown method {label!r} in study {study.name!r}; "
+                         f"choose from {', '.join(by_label)}")
+    return by_label[label]
+
+
+def pilot_study(study: Study, method: str, variant: str, episode: int) -> Study:
+    """``study`` narrowed to one method and one variant, with room for ``episode``; validated."""
+    from saps_mjx.scenes import get_scene
+
+    spec = method_of(study, method)
+    names = [v.name for v in get_scene(study.scene).variants]
+    if variant not in names:
+        raise ValueError(f"variant: scene {study.scene!r} has no variant {variant!r}; choose from {', '.join(names)}")
+    if isinstance(episode, bool) or not isinstance(episode, int) or not 0 <= episode < 2**31 - 1:
+        raise ValueError(f"episode: must be an integer in [0, 2^31 - 1), got {episode!r}")
+    return study.replace(methods=(spec,), variants=(variant,), episodes=max(study.episodes, episode + 1)).validated()
+
+
+@dataclasses.dataclass
+class Step:
+    """One control step as the person drove it."""
+
+    step: int
+    time_s: float                # the step's start, s since the episode began
+    command: np.ndarray          # (7,) the person's command (float32)
+    active: bool                 # the controller counted the person active (||cmd[:6]|| > eps, episode live)
+    alpha: float                 # the executed policy weight
+    action: np.ndarray           # (7,) the executed action
+    policy_action: np.ndarray    # (7,) what the policy proposed
+    stage: int
+    done: bool
+    success: bool
+    diverged: bool
+    physics: np.ndarray          # full physics state after the step's control (mjSTATE_FULLPHYSICS)
+
+
+class PilotEpisode:
+    """One episode of ``study`` under ``method``, stepped one control step at a time with the human's
+    command given to :meth:`step`. Close it (or use ``with``) when done: it holds a thread pool."""
+
+    def __init__(self, study: Study, method: str, variant: str, episode: int):
+        from saps_mjx.backends.mujoco_backend import EngineRollout
+        from saps_mjx.controller import Controller
+        from saps_mjx.grid import build_cells, chunk_specs
+        from saps_mjx.setup import set_up_study
+
+        self.study = pilot_study(study, method, variant, episode)
+        self.method, self.variant, self.episode = method, variant, episode
+        setup = set_up_study(self.study, backend="mujoco")
+        self.setup, self.scene = setup, setup.scene
+        self.horizon = setup.horizon
+        self.controller = Controller(setup.scene, setup.controller.policy, ExternalOperator(setup.scene),
+                                     max_steps=setup.controller.max_steps)
+        cells, _ = build_cells(self.study, setup.scene)
+        specs = chunk_specs(cells, self.study.seed, self.study.episodes, 0, 1, self.study.episodes,
+                            self.study.population, flat=np.array([episode]))
+        specs = specs.replace(operator=ExternalParams(always_active=jnp.zeros(1, bool)))
+        # The batched runs' programs and slot layout (its never-used tail slots included), so the
+        # numbers are those of a batched run of this episode.
+        self.engine = EngineRollout(setup.backend, self.controller, self.horizon)
+        self.slots = self.engine.prepare(specs, np.arange(1))
+        n = len(self.slots.ids)
+        self.buffers = (np.empty((n, self.scene.n_substeps, setup.backend.nstate)),
+                        np.empty((n, self.scene.n_substeps, self.scene.model.nsensordata)))
+        self.steps: list[Step] = []
+        self.warm_up()
+
+    def warm_up(self) -> None:
+        """Compile the step and finish programs now (their results are dropped: they are pure), so
+        that the first step a person drives is not held up by compilation."""
+        p, slots = self.engine.programs, self.slots
+        sensors = jnp.asarray(slots.sensors, jnp.float32)
+        jax.block_until_ready((p["step"](slots.specs, slots.state, sensors),
+                               p["finish"](slots.specs, slots.state, sensors)))
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.slots.steps[0])
+
+    @property
+    def finished(self) -> bool:
+        """The episode ended (success, failure, time limit, divergence) or the horizon was reached."""
+        return bool(self.slots.done[0]) or self.n_steps >= self.horizon
+
+    @property
+    def physics(self) -> np.ndarray:
+        """The current full physics state (what a frame shows now)."""
+        return np.array(self.slots.physics[0])
+
+    @property
+    def tcp_pos(self) -> np.ndarray:
+        """Where the end effector is now, as the controller observes it."""
+        return np.asarray(self.scene.observe(jnp.asarray(self.slots.sensors[0], jnp.float32)).tcp_pos)
+
+    @property
+    def time_left_s(self) -> float:
+        limit = min(int(self.slots.specs.variant["time_limit"][0]), self.horizon)
+        return max(limit - self.n_steps, 0) * self.scene.ctrl_dt
+
+    def step(self, command) -> Step:
+        """One control step with the person's 7-D ``command``; refused once :attr:`finished`."""
+        command = np.asarray(command, np.float32)
+        if command.shape != (7,) or not np.isfinite(command).all():
+            raise ValueError(f"command: must be 7 finite numbers, got {command!r}")
+        if self.finished:
+            raise ValueError("command: the episode has ended; start another")
+        slots, p = self.slots, self.engine.programs
+        commands = np.zeros((len(slots.ids), 7), np.float32)
+        commands[0] = command
+        slots.state = slots.state.replace(operator=slots.state.operator.replace(command=jnp.asarray(commands)))
+        active_before = int(slots.state.metrics.active_steps[0])
+        t = self.n_steps
+        slots.state, controls = p["step"](slots.specs, slots.state, jnp.asarray(slots.sensors, jnp.float32))
+        slots.steps[0] += 1
+        slots.done = np.array(slots.state.metrics.done)
+        live = np.zeros(len(slots.ids), bool)
+        live[0] = not slots.done[0]
+        self.engine.step_live(slots, live, np.asarray(controls, np.float64), self.buffers)
+        state = jax.tree.map(lambda x: np.asarray(x[0]), slots.state)
+        n_stages = int(slots.specs.variant["n_stages"][0])
+        record = Step(step=t, time_s=t * self.scene.ctrl_dt, command=command,
+                      active=int(state.metrics.active_steps) > active_before, alpha=float(state.last_alpha),
+                      action=np.array(state.last_action, np.float32),
+                      policy_action=np.array(state.operator.policy_action, np.float32),
+                      stage=int(state.task.stage), done=bool(state.metrics.done),
+                      success=bool(state.task.stage >= n_stages) and not bool(state.metrics.diverged),
+                      diverged=bool(state.metrics.diverged), physics=self.physics)
+        self.steps.append(record)
+        return record
+
+    def result(self) -> dict:
+        """The episode's results as a study reports them (success, completion time, intervention...)."""
+        out = jax.device_get(self.engine.programs["finish"](self.slots.specs, self.slots.state,
+                                                            jnp.asarray(self.slots.sensors, jnp.float32)))
+        return {k: np.asarray(v)[0].item() for k, v in out.items()}
+
+    def close(self) -> None:
+        """Give back the physics thread pool (again is fine)."""
+        if self.setup is not None:
+            self.setup.close()
+            self.setup = None
+
+    def __enter__(self) -> "PilotEpisode":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------------------------- traces
+
+TRACE_FORMAT = "saps-mjx pilot trace 1"
+PHYSICS_STATE = "mjSTATE_FULLPHYSICS"
+
+
+def episode_file(episode: int) -> str:
+    return f"episode-{episode:04d}.parquet"
+
+
+def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
+                key_events: list[list[dict]] | None = None):
+    """The steps as a pyarrow Table, one row per control step (its physics state is the one after the
+    step's control); ``held_keys[i]`` are the keys held for step ``i`` and ``key_events[i]`` the
+    ``{"code", "down", "time_s"}`` presses and releases since the step before, ``time_s`` the episode
+    time they arrived at (both empty when the command came from elsewhere)."""
+    import pyarrow as pa
+
+    n = len(steps)
+    held_keys = held_keys if held_keys is not None else [[] for _ in range(n)]
+    key_events = key_events if key_events is not None else [[] for _ in range(n)]
+    if len(held_keys) != n or len(key_events) != n:
+        raise ValueError(f"held_keys/key_events: one entry per step ({n}), got {len(held_keys)}/{len(key_events)}")
+    vec = lambda field, dtype: pa.array([np.asarray(getattr(s, field), dtype) for s in steps],
+                                        pa.list_(pa.from_numpy_dtype(dtype)))
+    event = pa.struct([("code", pa.string()), ("down", pa.bool_()), ("time_s", pa.float64())])
+    return pa.table({
+        "step": pa.array([s.step for s in steps], pa.int32()),
+        "time_s": pa.array([s.time_s for s in steps], pa.float64()),
+        "held_keys": pa.array([sorted(k) for k in held_keys], pa.list_(pa.string())),
+        "key_events": pa.array([[{"code": e["code"], "down": bool(e["down"]), "time_s": float(e.get("time_s", 0.0))}
+                                 for e in evs] for evs in key_events], pa.list_(event)),
+        "command": vec("command", np.float32),
+        "active": pa.array([s.active for s in steps], pa.bool_()),
+        "alpha": pa.array([s.alpha for s in steps], pa.float32()),
+        "action": vec("action", np.float32),
+        "policy_action": vec("policy_action", np.float32),
+        "stage": pa.array([s.stage for s in steps], pa.int32()),
+        "done": pa.array([s.done for s in steps], pa.bool_()),
+        "success": pa.array([s.success for s in steps], pa.bool_()),
+        "diverged": pa.array([s.diverged for s in steps], pa.bool_()),
+        "physics": vec("physics", np.float64),
+    })
+
+
+def parquet_bytes(table) -> bytes:
+    import pyarrow.parquet as pq
+
+    buf = io.BytesIO()
+    pq.write_table(table, buf)
+    return buf.getvalue()
+
+
+def manifest_entry(episode: PilotEpisode, file: str) -> dict:
+    """One episode's line in the manifest: its results and the code it ran (a replay needs the same)."""
+    from saps_mjx.run_metadata import code_version
+
+    res = episode.result()
+    return {"file": file, "episode": episode.episode, "steps": len(episode.steps), "ended": episode.finished,
+            "success": bool(res["success"]), "completion_time_s": float(res["completion_time_s"]),
+            "intervention_rate": float(res["intervention_rate"]), "mean_alpha": float(res["mean_alpha"]),
+            "code": code_version()}
+
+
+def session_manifest(episode: PilotEpisode, key_map: KeyMap | None = None) -> dict:
+    """What a trace folder records of its episodes' set-up (every episode in it shares this), as
+    JSON reads it back."""
+    from saps_mjx.run_metadata import versions
+
+    study = episode.study
+    return json_ready({
+        "format": TRACE_FORMAT, "scene": study.scene, "study": study.name, "method": episode.method,
+        "variant": episode.variant, "seed": study.seed, "ctrl_dt": episode.scene.ctrl_dt,
+        "physics_state": PHYSICS_STATE,
+        "physics_size": int(mujoco.mj_stateSize(episode.scene.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)),
+        "speed_cap_m_s": SPEED_CAP, "motion_keys": MOTION_KEYS, "gripper_key": GRIPPER_KEY,
+        "key_map": dataclasses.asdict(key_map) if key_map is not None else None,
+        "config": study.to_dict(), "versions": versions(), "episodes": []})
+
+
+def json_ready(obj):
+    """``obj`` as JSON reads it back (tuples as lists), so a stored config compares equal to a fresh one."""
+    return json.loads(json.dumps(obj, default=lambda x: x.tolist() if hasattr(x, "tolist") else str(x)))
+
+
+def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None,
+                  key_map: KeyMap | None = None) -> pathlib.Path:
+    """Write ``episode``'s steps as ``folder/episode-NNNN.parquet`` and list it in
+    ``folder/manifest.json`` (both atomically; a folder of another study, method, variant, seed or
+    key map is refused). ``key_map`` is how held keys became commands (None: they came otherwise)."""
+    from saps_mjx.files import atomic_write_bytes, write_json
+
+    folder = pathlib.Path(folder)
+    fresh = session_manifest(episode, key_map)
+    path = folder / "manifest.json"
+    manifest = read_manifest(path) if path.is_file() else fresh
+    for field in ("format", "study", "method", "variant", "seed", "key_map", "config", "versions"):
+        if manifest.get(field) != fresh[field]:
+            shown = f" ({manifest.get(field)!r})" if field in ("study", "method", "variant", "seed") else ""
+            raise ValueError(f"--out: {folder} holds traces of another {field}{shown}; choose another folder")
+    name = episode_file(episode.episode)
+    atomic_write_bytes(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events)))
+    manifest["episodes"] = [e for e in manifest["episodes"] if e["file"] != name] + [manifest_entry(episode, name)]
+    manifest["written_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    write_json(path, manifest)
+    return folder / name
+
+
+def read_manifest(path: pathlib.Path) -> dict:
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"manifest: {path} is damaged (not JSON: {exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != TRACE_FORMAT:
+        raise ValueError(f"manifest: {path} is not a pilot trace manifest ({TRACE_FORMAT!r})")
+    return manifest
+
+
+def read_trace(path) -> tuple[dict, dict, dict]:
+    """(the folder's manifest, this episode's entry in it, the trace's columns as numpy arrays)."""
+    import pyarrow.parquet as pq
+
+    path = pathlib.Path(path)
+    manifest_path = path.parent / "manifest.json"
+    if not path.is_file():
+        raise ValueError(f"--replay: no such trace file {str(path)!r}")
+    if not manifest_path.is_file():
+        raise ValueError(f"--replay: no manifest.json beside {str(path)!r}")
+    try:
+        manifest = read_manifest(manifest_path)
+    except ValueError as exc:
+        raise ValueError(f"--replay: {str(exc).removeprefix('manifest: ')}") from None
+    entry = next((e for e in manifest["episodes"] if e["file"] == path.name), None)
+    if entry is None:
+        raise ValueError(f"--replay: {manifest_path} does not list {path.name}")
+    table = pq.read_table(path)
+    columns = {name: table.column(name).to_pylist() for name in ("held_keys", "key_events")}
+    for name in ("command", "action", "policy_action", "physics"):
+        columns[name] = np.array(table.column(name).to_pylist(), np.float64 if name == "physics" else np.float32)
+    for name in ("step", "time_s", "active", "alpha", "stage", "done", "success", "diverged"):
+        columns[name] = table.column(name).to_numpy()
+    return manifest, entry, columns
+
+
+@dataclasses.dataclass
+class ReplayResult:
+    matched: bool
+    steps: int
+    first_mismatch: int | None  # the first step whose action or physics differs (None: all equal)
+    what: str                    # "action", "physics", "length" or ""
+
+
+def study_from_config(config: dict) -> Study:
+    """The study a manifest's ``config`` (``Study.to_dict()`` as JSON holds it) describes, validated."""
+    from saps_mjx.study import MethodSpec
+
+    fields = dict(config)
+    fields["methods"] = tuple(MethodSpec(**m) for m in fields["methods"])
+    for name in ("variants", "calibrated"):
+        if fields.get(name) is not None:
+            fields[name] = tuple(fields[name])
+    return Study(**fields).validated()
+
+
+def replay(path) -> ReplayResult:
+    """Drive a fresh episode of the trace's study with its recorded commands; compare the executed
+    actions and physics states with the recorded ones, bit for bit."""
+    manifest, entry, columns = read_trace(path)
+    try:
+        study = study_from_config(manifest["config"])
+    except (TypeError, KeyError, ValueError) as exc:
+        raise ValueError(f"--replay: the manifest's study configuration does not load ({exc})") from None
+    with PilotEpisode(study, manifest["method"], manifest["variant"], int(entry["episode"])) as episode:
+        for i, command in enumerate(columns["command"]):
+            if episode.finished:
+                return ReplayResult(False, i, i, "length")
+            s = episode.step(command)
+            if not np.array_equal(s.action, columns["action"][i]):
+                return ReplayResult(False, i + 1, i, "action")
+            if not np.array_equal(s.physics, columns["physics"][i]):
+                return ReplayResult(False, i + 1, i, "physics")
+    return ReplayResult(True, len(columns["command"]), None, "")
+
+
+# ---------------------------------------------------------------------------------- the web page
+
+# JPEG quality of the streamed frames (a choice: small enough for 20 frames/s on a local socket).
+JPEG_QUALITY = 80
+
+PAGE = """<!doctype html>
+<html><head><meta charset="utf-8"><title>saps-mjx pilot</title>
+<style>body{font-family:sans-serif;background:#222;color:#eee;margin:1em}img{border:1px solid #555;
+display:block;margin:.5em 0;width:640px;image-rendering:auto}#status{font-family:monospace;white-space:pre}</style></head>
+<body><h3 id="task">connecting...</h3><img id="frame" alt="the robot">
+<div id="status"></div>
+<p>W/S: away / towards you, A/D: left / right, Q/E: up / down, hold Space: close the gripper.
+<button id="stop">end this episode</button> <button id="next" disabled>next episode</button></p>
+<script>
+const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
+ws.binaryType = "blob";
+const held = new Set(); let events = [];
+const keys = new Set(["KeyW", "KeyS", "KeyA", "KeyD", "KeyQ", "KeyE", "Space"]);
+function send(extra) { if (ws.readyState === 1) ws.send(JSON.stringify(
+  Object.assign({held: [...held], events: events}, extra || {}))); events = []; }
+document.addEventListener("keydown", e => { if (!keys.has(e.code)) return; e.preventDefault();
+  if (!held.has(e.code)) { held.add(e.code); events.push({code: e.code, down: true}); send(); } });
+document.addEventListener("keyup", e => { if (!keys.has(e.code)) return; e.preventDefault();
+  if (held.delete(e.code)) { events.push({code: e.code, down: false}); send(); } });
+window.addEventListener("blur", () => { for (const c of held) events.push({code: c, down: false});
+  held.clear(); send(); });
+setInterval(send, 50);
+document.getElementById("stop").onclick = () => send({stop: true});
+document.getElementById("next").onclick = () => { send({next: true});
+  document.getElementById("next").disabled = true; };
+let url = null;
+ws.onmessage = m => {
+  if (m.data instanceof Blob) { if (url) URL.revokeObjectURL(url); url = URL.createObjectURL(m.data);
+    document.getElementById("frame").src = url; return; }
+  const s = JSON.parse(m.data);
+  if (s.type === "step") {
+    document.getElementById("task").textContent = s.instruction;
+    document.getElementById("status").textContent = `episode ${s.episode}  method ${s.method}  ` +
+      `alpha ${s.alpha.toFixed(2)}${s.active ? "  (you are driving)" : ""}  ` +
+      `time left ${s.time_left_s.toFixed(1)} s  stage ${s.stage}`;
+  } else if (s.type === "end") {
+    document.getElementById("status").textContent = `episode ${s.episode} ${s.success ? "succeeded" :
+      "did not succeed"}; saved ${s.trace}`;
+    document.getElementById("next").disabled = false;
+  } else if (s.type === "error") { document.getElementById("status").textContent = s.message; }
+};
+ws.onclose = () => { document.getElementById("status").textContent += "\\n(disconnected)"; };
+</script></body></html>
+"""
+
+
+class HeldKeys:
+    """What the browser last said: the held keys, the presses and releases since the last step
+    (stamped with the episode time they arrived at), and whether it asked to stop or go on."""
+
+    def __init__(self):
+        self.held: set[str] = set()
+        self.events: list[dict] = []
+        self.stop = False
+        self.next = None  # an asyncio.Event, made inside the running loop
+
+    def update(self, message: dict, now_s: float) -> None:
+        """Fold in one browser message; anything malformed in it is ignored (the page is not trusted)."""
+        held = message.get("held")
+        if isinstance(held, list):
+            self.held = {k for k in held if isinstance(k, str) and k in KNOWN_KEYS}
+        for e in message.get("events") or []:
+            if isinstance(e, dict) and e.get("code") in KNOWN_KEYS and isinstance(e.get("down"), bool):
+                self.events.append({"code": e["code"], "down": e["down"], "time_s": now_s})
+        self.stop |= message.get("stop") is True
+        if message.get("next") is True and self.next is not None:
+            self.next.set()
+
+    def take(self) -> tuple[list[str], list[dict]]:
+        """(held keys, events since the last take) for the coming step."""
+        events, self.events = self.events, []
+        return sorted(self.held), events
+
+
+def jpeg(frame: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(frame).save(buf, format="JPEG", quality=JPEG_QUALITY)
+    return buf.getvalue()
+
+
+def step_status(episode: PilotEpisode, s: Step) -> dict:
+    """What the page shows beside the frame after a step."""
+    return {"type": "step", "episode": episode.episode, "method": episode.method, "step": s.step,
+            "alpha": s.alpha, "active": s.active, "stage": s.stage, "time_left_s": episode.time_left_s,
+            "instruction": episode.scene.description}
+
+
+class FrameStream:
+    """Frames rendered on one worker thread of their own (a GL context belongs to the thread that
+    made it), one at a time: while a frame is being made, newer steps wait for the next free turn
+    rather than queueing, so a slow renderer lowers the frame rate and never the control rate."""
+
+    def __init__(self, model, width: int, height: int, camera: str | None):
+        from concurrent.futures import ThreadPoolExecutor
+
+        from saps_mjx.render import FrameRenderer
+
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pilot-frames")
+        self.renderer = self.pool.submit(FrameRenderer, model, width, height, camera).result()
+        self.pending = None  # the frame being made (an asyncio future), if any
+
+    @property
+    def free(self) -> bool:
+        return self.pending is None or self.pending.done()
+
+    def jpeg_of(self, physics: np.ndarray) -> bytes:
+        return jpeg(self.renderer.frame(physics))
+
+    def start(self, loop, physics: np.ndarray):
+        """Start making a frame of ``physics``; its future gives the JPEG."""
+        self.pending = loop.run_in_executor(self.pool, self.jpeg_of, np.array(physics))
+        return self.pending
+
+    def close(self) -> None:
+        self.pool.submit(self.renderer.close).result()
+        self.pool.shutdown()
+
+
+def make_app(new_episode, first_episode: int, out, *, width: int = 320, height: int = 240,
+             camera: str | None = None, realtime: bool = True):
+    """The aiohttp application: ``/`` the page, ``/ws`` the socket that drives episodes
+    ``first_episode``, ``first_episode + 1``, ... (``new_episode(index) -> PilotEpisode``), one step
+    per control period of the scene (as fast as it goes without ``realtime``), each written to
+    ``out`` when it ends, is stopped or the page goes away."""
+    import asyncio
+
+    from aiohttp import WSMsgType, web
+
+    async def index(request):
+        return web.Response(text=PAGE, content_type="text/html")
+
+    async def read(ws, keys: HeldKeys, clock):
+        async for msg in ws:
+            if msg.type == WSMsgType.TEXT:
+                try:
+                    message = json.loads(msg.data)
+                except json.JSONDecodeError:
+                    continue
+                if isinstance(message, dict):
+                    keys.update(message, clock())
+
+    async def send_frame(ws, frame) -> None:
+        data = await frame
+        if not ws.closed:
+            await ws.send_bytes(data)
+
+    async def run_episode(ws, episode: PilotEpisode, keys: HeldKeys, frames: FrameStream, key_map: KeyMap) -> None:
+        loop = asyncio.get_running_loop()
+        held_log, event_log, sending = [], [], None
+        tick = loop.time()
+        try:
+            while not episode.finished and not keys.stop and not ws.closed:
+                held, events = keys.take()
+                s = episode.step(keys_to_command(held, key_map))
+                held_log.append(held)
+                event_log.append(events)
+                await ws.send_str(json.dumps(step_status(episode, s)))
+                if frames.free:
+                    sending = asyncio.ensure_future(send_frame(ws, frames.start(loop, episode.physics)))
+                # one step per control period; a step that ran late pushes the next ones back rather
+                # than being caught up in a burst the person could not react to
+                tick = max(tick + episode.scene.ctrl_dt, loop.time()) if realtime else loop.time()
+                await asyncio.sleep(max(0.0, tick - loop.time()))
+        finally:  # a stopped or abandoned episode is kept too: its steps were driven
+            if sending is not None:
+                await sending
+            if episode.steps:
+                path = write_episode(out, episode, held_log, event_log, key_map)
+                if not ws.closed:
+                    await ws.send_str(json.dumps({"type": "end", "episode": episode.episode, "trace": str(path),
+                                                  "steps": len(episode.steps),
+                                                  "success": bool(episode.result()["success"])}))
+
+    async def socket(request):
+        ws = web.WebSocketResponse()
+        await ws.prepare(request)
+        loop = asyncio.get_running_loop()
+        keys, index_now, frames, episode = HeldKeys(), first_episode, None, None
+        keys.next = asyncio.Event()
+        reader = asyncio.ensure_future(read(ws, keys, lambda: episode.n_steps * episode.scene.ctrl_dt
+                                            if episode is not None else 0.0))
+        try:
+            while not ws.closed:
+                episode = await loop.run_in_executor(None, new_episode, index_now)  # compiles: keep the loop free
+                if frames is None:
+                    frames = await loop.run_in_executor(None, FrameStream, episode.scene.model, width, height,
+                                                        camera)
+                    key_map = view_key_map(episode.scene.model, camera)
+                keys.stop = False
+                keys.next.clear()
+                await run_episode(ws, episode, keys, frames, key_map)
+                episode.close()
+                next_wait = asyncio.ensure_future(keys.next.wait())
+                await asyncio.wait([next_wait, reader], return_when=asyncio.FIRST_COMPLETED)
+                next_wait.cancel()
+                index_now += 1
+        finally:
+            reader.cancel()
+            if episode is not None:
+                episode.close()
+            if frames is not None:
+                frames.close()
+        return ws
+
+    app = web.Application()
+    app.router.add_get("/", index)
+    app.router.add_get("/ws", socket)
+    return app
