@@ -12,6 +12,10 @@ operator's place.
 Every step is recorded (:func:`trace_table`) and written as Parquet beside a manifest
 (:func:`write_episode`); :func:`replay` sends a trace's recorded commands through a fresh driver and
 checks that the executed actions and physics states come out bit for bit the same.
+
+Held browser keys become commands by :func:`keys_to_command` (the paper's speed cap, directions as
+the camera sees them: :func:`view_key_map`); :func:`make_app` is the page that serves it all on a
+websocket, stepping in real time and streaming frames rendered offscreen (aiohttp, imported there).
 """
 
 from __future__ import annotations

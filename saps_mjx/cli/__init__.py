@@ -20,6 +20,7 @@ from saps_mjx.cli import (
     bench,
     calibrate,
     listing,
+    pilot,
     probe,
     render,
     report,
@@ -36,7 +37,7 @@ from saps_mjx.cli.common import PROG, CLIError, Parser, method_params, offscreen
 offscreen_gl()
 
 # In the order ``saps-mjx --help`` lists them.
-COMMAND_MODULES = (run, listing, bench, render, sweep, screen, probe, calibrate, sensitivity, validate, report,
+COMMAND_MODULES = (run, listing, bench, render, pilot, sweep, screen, probe, calibrate, sensitivity, validate, report,
                    schema, train_policy)
 COMMANDS = {m.NAME: m.run for m in COMMAND_MODULES}
 

@@ -102,7 +102,10 @@ def run(args, argv=()) -> int:
     check_port(args.port)
     study, variant, out = pilot_set_up(args)
 
-    from aiohttp import web
+    try:
+        from aiohttp import web
+    except ImportError:
+        raise CLIError("pilot: the page needs aiohttp; pip install -e \".[pilot]\"") from None
 
     from saps_mjx import pilot
 
