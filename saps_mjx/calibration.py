@@ -114,9 +114,62 @@ def _probe_target(where: str, entry: TargetTable, study: Study) -> list[Target]:
                    "input-probe")]
 
 
+def _pilot_target(where: str, entry: TargetTable, scene, study: Study, allow_outcome: bool) -> list[Target]:
+    """A pilot trace folder's cell (``saps-mjx pilot``): ``statistic`` of ``method``'s measured
+    episodes there. A person teleoperating, or watching the policy alone, is an input (as the
+    paper's teleoperation pilot is); a shared-autonomy method's pilot cell is an outcome."""
+    from saps_mjx import pilot_traces
+    from saps_mjx.files import portable_path
+    from saps_mjx.pilot import read_manifest
+
+    folder = pathlib.Path(entry.pilot)
+    if not (folder / "manifest.json").is_file():
+        raise ValueError(f"{where}.pilot: {entry.pilot!r} is not a pilot trace folder (no manifest.json)")
+    labels = {m.display: m.name for m in study.methods}
+    if entry.method not in labels:
+        raise ValueError(f"{where}.method: study {study.name!r} has no method {entry.method!r}; choose from "
+                         f"{', '.join(labels)}")
+    if entry.statistic not in pilot_traces.TARGET_STATISTICS:
+        raise ValueError(f"{where}.statistic: a pilot target is one of {', '.join(pilot_traces.TARGET_STATISTICS)}, "
+                         f"got {entry.statistic!r}")
+    for name in ("value", "n"):
+        if getattr(entry, name) is not None:
+            raise ValueError(f"{where}.{name}: a pilot target's {name} is read from its traces; leave {name} out")
+    variants = variants_of(where, entry.given(), scene) if entry.variants is not None else None
+    try:
+        traced = read_manifest(folder / "manifest.json")["scene"]
+        stats = pilot_traces.pooled(folder, entry.method, variants)
+    except ValueError as exc:
+        raise ValueError(f"{where}.pilot: {str(exc).split(': ', 1)[-1]}") from None
+    if traced != scene.name:
+        raise ValueError(f"{where}.pilot: the traces are of scene {traced!r}, study {study.name!r} of {scene.name!r}")
+    if not stats["n"]:
+        raise ValueError(f"{where}.pilot: {entry.pilot!r} has no measured episode of {entry.method!r}"
+                         f"{' on ' + ', '.join(variants) if variants else ''}")
+    outside = [v for v in stats["variants"] if study.variants is not None and v not in study.variants]
+    if outside:
+        raise ValueError(f"{where}.pilot: variant {outside[0]!r} of the traces is not in study {study.name!r}")
+    spec = METHODS.get(labels[entry.method])
+    role = "input-teleop-pilot" if spec.forces_operator_active else ("input-policy-only" if spec.ignores_human
+                                                                     else "outcome")
+    if role == "outcome" and not allow_outcome:
+        raise ValueError(f"{where}.method: {entry.method!r} is a shared-autonomy method, whose results are what "
+                         f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
+                         f"allow_outcome_targets = true, and its predictions are no longer predictions)")
+    se = entry.se if entry.se is not None else pilot_traces.rate_or_time_se(entry.statistic, stats, _rate_se)
+    if se is None:
+        raise ValueError(f"{where}: {entry.statistic} over {stats['n']} pilot episode(s) has no spread to give "
+                         f"an se; give se")
+    return [Target(entry.method, labels[entry.method], stats["variants"], entry.statistic,
+                   float(stats[entry.statistic]), float(se), stats["n"],
+                   entry.source or f"pilot {portable_path(folder)} [{entry.method}]", role)]
+
+
 def _target(where: str, entry: TargetTable, scene, study: Study, allow_outcome: bool) -> list[Target]:
     if entry.probe is not None:
         return _probe_target(where, entry, study)
+    if entry.pilot is not None:
+        return _pilot_target(where, entry, scene, study, allow_outcome)
     method = entry.method
     labels = {m.display: m.name for m in study.methods}
     if method not in labels:
@@ -127,7 +180,7 @@ def _target(where: str, entry: TargetTable, scene, study: Study, allow_outcome: 
     statistic, value, n, se = entry.statistic, entry.value, entry.n, entry.se
     for name, given in (("statistic", statistic), ("value", value)):
         if given is None:
-            raise ValueError(f"{where}.{name}: required field is missing (a target gives paper, probe, or "
+            raise ValueError(f"{where}.{name}: required field is missing (a target gives paper, probe, pilot, or "
                              f"statistic and value)")
     if statistic in RATE_METRICS and not 0 <= value <= 1:
         raise ValueError(f"{where}.value: a rate must be in [0, 1] (a fraction, not per cent), got {value!r}")

@@ -197,6 +197,8 @@ class TargetTable(Table):
     """The paper's reported numbers, STUDY.BLOCK of saps_mjx/data/saps_paper_results.toml."""
     probe: Text | None = None
     """A probe file (saps-mjx probe) whose arm ``method`` is the target."""
+    pilot: Text | None = None
+    """A pilot trace folder (saps-mjx pilot) whose measured episodes of ``method`` give ``statistic``."""
     statistic: Statistic | None = None
     """What the measured value is the mean of."""
     value: Number | None = None

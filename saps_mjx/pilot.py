@@ -13,9 +13,12 @@ Every step is recorded (:func:`trace_table`) and written as Parquet beside a man
 (:func:`write_episode`); :func:`replay` sends a trace's recorded commands through a fresh driver and
 checks that the executed actions and physics states come out bit for bit the same.
 
-Held browser keys become commands by :func:`keys_to_command` (the paper's speed cap, directions as
-the camera sees them: :func:`view_key_map`); :func:`make_app` is the page that serves it all on a
-websocket, stepping in real time and streaming frames rendered offscreen (aiohttp, imported there).
+Held browser keys become commands by :func:`keys_to_command` and a gamepad's axes by
+:func:`gamepad_to_command` (the paper's speed cap, directions as the camera sees them:
+:func:`view_key_map`). A session (:func:`session_plan`) is the list of episodes a person drives: a
+practice block, then every method x variant x repeat in a counterbalanced order; :func:`make_app`
+is the page that drives it on a websocket from the first episode without a trace, stepping in real
+time and streaming frames rendered offscreen (aiohttp, imported there).
 """
 
 from __future__ import annotations
@@ -93,6 +96,57 @@ def keys_to_command(held: Iterable[str], key_map: KeyMap = WORLD_KEYS) -> np.nda
     if norm > SPEED_CAP:
         motion *= SPEED_CAP / norm
     grip = 1.0 if GRIPPER_KEY in held else 0.0
+    return np.concatenate([motion, np.zeros(3), [grip]]).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------- gamepad
+
+# The browser's "standard" gamepad layout (W3C Gamepad, Standard Gamepad section): axes 0/1 the left
+# stick's x (right +) and y (down +), axis 3 the right stick's y (down +); button 0 the bottom face
+# button (A), 6/7 the left/right triggers (values 0..1).
+LEFT_X, LEFT_Y, RIGHT_Y = 0, 1, 3
+BUTTON_A, LEFT_TRIGGER, RIGHT_TRIGGER = 0, 6, 7
+# Fraction of full deflection that reads 0: the gamepad interface's default dead zone
+# (``ComposableParams.dead_zone`` in operators/composable.py), so a person's pad reads as the synthetic gamepad user's.
+DEAD_ZONE = 0.1
+# A button counts as held past half its travel (a choice; the A button is digital, 0 or 1, anyway).
+BUTTON_HELD = 0.5
+MAX_PAD_VALUES = 32  # more axes or buttons than any pad reports: a message beyond it is not a pad
+
+
+def dead_zoned(deflection: float, dead_zone: float = DEAD_ZONE) -> float:
+    """A stick deflection in [-1, 1] with its dead zone removed and the rest rescaled, so the dead
+    zone's edge reads 0 and full deflection 1 (as the gamepad interface block does)."""
+    d = min(max(float(deflection), -1.0), 1.0)
+    return float(np.sign(d)) * max(abs(d) - dead_zone, 0.0) / (1.0 - dead_zone)
+
+
+def gamepad_to_command(axes, buttons, key_map: KeyMap = WORLD_KEYS) -> np.ndarray:
+    """The 7-D command of a gamepad's raw ``axes`` and button ``values`` (browser standard layout):
+    left stick right/forward, right stick up/down (or right trigger up, left trigger down), A held
+    closes the gripper. Full deflection is :data:`SPEED_CAP` and so is the capped translation, as
+    with the keys; a pad reporting fewer axes or buttons reads 0 for the missing ones."""
+    at = lambda values, i: float(values[i]) if i < len(values) else 0.0
+    right = dead_zoned(at(axes, LEFT_X))
+    forward = dead_zoned(-at(axes, LEFT_Y))
+    up = dead_zoned(-at(axes, RIGHT_Y) + at(buttons, RIGHT_TRIGGER) - at(buttons, LEFT_TRIGGER))
+    motion = SPEED_CAP * (right * np.asarray(key_map.right) + forward * np.asarray(key_map.forward)
+                          + up * np.asarray(key_map.up))
+    norm = np.linalg.norm(motion)
+    if norm > SPEED_CAP:
+        motion *= SPEED_CAP / norm
+    grip = 1.0 if at(buttons, BUTTON_A) > BUTTON_HELD else 0.0
+    return np.concatenate([motion, np.zeros(3), [grip]]).astype(np.float32)
+
+
+def combined_command(keys_command: np.ndarray, pad_command: np.ndarray) -> np.ndarray:
+    """Keys and pad together: translations add and the sum is capped at :data:`SPEED_CAP` (two
+    devices are no faster than one); the gripper closes if either closes it."""
+    motion = np.asarray(keys_command[:3], np.float64) + np.asarray(pad_command[:3], np.float64)
+    norm = np.linalg.norm(motion)
+    if norm > SPEED_CAP:
+        motion *= SPEED_CAP / norm
+    grip = max(float(keys_command[6]), float(pad_command[6]))
     return np.concatenate([motion, np.zeros(3), [grip]]).astype(np.float32)
 
 
@@ -179,6 +233,7 @@ class PilotEpisode:
         from saps_mjx.grid import build_cells, chunk_specs
         from saps_mjx.setup import set_up_study
 
+        self.given_study = study  # what a trace folder records: every cell of a session is drawn from it
         self.study = pilot_study(study, method, variant, episode)
         self.method, self.variant, self.episode = method, variant, episode
         setup = set_up_study(self.study, backend="mujoco")
@@ -282,9 +337,119 @@ class PilotEpisode:
         self.close()
 
 
+# ---------------------------------------------------------------------------------- sessions
+
+SESSION_FORMAT = "saps-mjx pilot session 1"
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanEntry:
+    """One episode of a session: which method and variant, the episode's index in that cell (its
+    initial state), its place in the session, whether it is practice, and its round (-1: practice)."""
+
+    index: int
+    method: str
+    variant: str
+    episode: int
+    practice: bool
+    round: int
+
+
+def balanced_latin_square(n: int) -> list[list[int]]:
+    """A Williams design over ``n`` conditions: rows are orders in which each condition takes each
+    position once per ``n`` rows, and each condition follows each other one equally often (once
+    over ``n`` rows for even ``n``; for odd ``n`` the square is followed by its mirror, 2n rows)."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"methods: need at least one, got {n!r}")
+    first, low, high = [0], 1, n - 1
+    while len(first) < n:  # 0, 1, n-1, 2, n-2, ...
+        first.append(low)
+        low += 1
+        if len(first) < n:
+            first.append(high)
+            high -= 1
+    rows = [[(c + i) % n for c in first] for i in range(n)]
+    return rows + [row[::-1] for row in rows] if n % 2 and n > 1 else rows
+
+
+def session_plan(methods, variants, repeats: int, practice: int, seed: int, practice_method: str,
+                 first_episode: int = 0) -> tuple[PlanEntry, ...]:
+    """A session's episodes, drawn before the first: ``practice`` episodes of ``practice_method`` on
+    the first variant, then ``repeats`` rounds, each running every method once in the order of the
+    next row of a balanced Latin square (methods assigned to its symbols by ``seed``), every variant
+    of a method in a seeded shuffled order. Round ``r`` drives episode ``first_episode + r`` of each
+    cell, so every method sees the same initial states; practice takes the episodes after them, so
+    no measured initial state is practised."""
+    import random
+
+    methods, variants = list(methods), list(variants)
+    for name, given in (("methods", methods), ("variants", variants)):
+        if not given or len(set(given)) != len(given):
+            raise ValueError(f"{name}: need at least one, each once, got {', '.join(map(str, given)) or 'none'}")
+    for name, value in (("repeats", repeats), ("practice", practice)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < (1 if name == "repeats" else 0):
+            raise ValueError(f"{name}: must be an integer >= {1 if name == 'repeats' else 0}, got {value!r}")
+    rng = random.Random(seed)  # Python's Mersenne Twister: the same seed, the same plan
+    symbols = rng.sample(methods, len(methods))
+    square = balanced_latin_square(len(methods))
+    entries = [PlanEntry(p, practice_method, variants[0], first_episode + repeats + p, True, -1)
+               for p in range(practice)]
+    for r in range(repeats):
+        for symbol in square[r % len(square)]:
+            for variant in rng.sample(variants, len(variants)):
+                entries.append(PlanEntry(len(entries), symbols[symbol], variant, first_episode + r, False, r))
+    return tuple(entries)
+
+
+def practice_method_of(labels) -> str:
+    """The method a practice block drives: teleoperation where the study has it (no arbitration, so
+    the person learns the keys, the view and the arm's speed without a head start on any
+    shared-autonomy method), else the first of ``labels``."""
+    labels = list(labels)
+    return "teleop" if "teleop" in labels else labels[0]
+
+
+def session_record(study_name: str, plan, settings: dict) -> dict:
+    """What ``session.json`` holds: the study, the settings the plan was drawn from, and the plan."""
+    return json_ready({"format": SESSION_FORMAT, "study": study_name, **settings,
+                       "plan": [dataclasses.asdict(e) for e in plan]})
+
+
+def read_session(path) -> dict:
+    """A ``session.json``, checked to be one; a damaged or foreign file is a one-line ValueError."""
+    path = pathlib.Path(path)
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--out: {path} is damaged (not JSON: {exc})") from None
+    if not isinstance(record, dict) or record.get("format") != SESSION_FORMAT:
+        raise ValueError(f"--out: {path} is not a pilot session ({SESSION_FORMAT!r})")
+    return record
+
+
+def plan_of(record: dict) -> tuple[PlanEntry, ...]:
+    return tuple(PlanEntry(**e) for e in record["plan"])
+
+
+def done_entries(folder) -> set[int]:
+    """The plan entries of ``folder`` whose episode was driven to its end or stopped by the person
+    (an episode cut off by the page going away is driven again on resume)."""
+    path = pathlib.Path(folder) / "manifest.json"
+    if not path.is_file():
+        return set()
+    return {int(e["entry"]) for e in read_manifest(path)["episodes"] if e.get("outcome") != "interrupted"}
+
+
+def next_entry(plan, folder) -> PlanEntry | None:
+    """The first entry of ``plan`` without a finished trace in ``folder`` (None: the session is done)."""
+    done = done_entries(folder)
+    return next((e for e in plan if e.index not in done), None)
+
+
 # ---------------------------------------------------------------------------------- traces
 
-TRACE_FORMAT = "saps-mjx pilot trace 1"
+# 2: a folder holds a session (method and variant per episode), gamepad columns; 1 is refused.
+TRACE_FORMAT = "saps-mjx pilot trace 2"
 PHYSICS_STATE = "mjSTATE_FULLPHYSICS"
 
 
@@ -293,18 +458,21 @@ def episode_file(episode: int) -> str:
 
 
 def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
-                key_events: list[list[dict]] | None = None):
+                key_events: list[list[dict]] | None = None, pads: list[tuple] | None = None):
     """The steps as a pyarrow Table, one row per control step (its physics state is the one after the
-    step's control); ``held_keys[i]`` are the keys held for step ``i`` and ``key_events[i]`` the
+    step's control); ``held_keys[i]`` are the keys held for step ``i``, ``key_events[i]`` the
     ``{"code", "down", "time_s"}`` presses and releases since the step before, ``time_s`` the episode
-    time they arrived at (both empty when the command came from elsewhere)."""
+    time they arrived at, and ``pads[i]`` the gamepad's raw ``(axes, button values)`` (all empty when
+    the command came from elsewhere or no pad was connected)."""
     import pyarrow as pa
 
     n = len(steps)
     held_keys = held_keys if held_keys is not None else [[] for _ in range(n)]
     key_events = key_events if key_events is not None else [[] for _ in range(n)]
-    if len(held_keys) != n or len(key_events) != n:
-        raise ValueError(f"held_keys/key_events: one entry per step ({n}), got {len(held_keys)}/{len(key_events)}")
+    pads = pads if pads is not None else [((), ()) for _ in range(n)]
+    if len(held_keys) != n or len(key_events) != n or len(pads) != n:
+        raise ValueError(f"held_keys/key_events/pads: one entry per step ({n}), "
+                         f"got {len(held_keys)}/{len(key_events)}/{len(pads)}")
     vec = lambda field, dtype: pa.array([np.asarray(getattr(s, field), dtype) for s in steps],
                                         pa.list_(pa.from_numpy_dtype(dtype)))
     event = pa.struct([("code", pa.string()), ("down", pa.bool_()), ("time_s", pa.float64())])
@@ -314,6 +482,8 @@ def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
         "held_keys": pa.array([sorted(k) for k in held_keys], pa.list_(pa.string())),
         "key_events": pa.array([[{"code": e["code"], "down": bool(e["down"]), "time_s": float(e.get("time_s", 0.0))}
                                  for e in evs] for evs in key_events], pa.list_(event)),
+        "gamepad_axes": pa.array([[float(a) for a in axes] for axes, _ in pads], pa.list_(pa.float32())),
+        "gamepad_buttons": pa.array([[float(b) for b in buttons] for _, buttons in pads], pa.list_(pa.float32())),
         "command": vec("command", np.float32),
         "active": pa.array([s.active for s in steps], pa.bool_()),
         "alpha": pa.array([s.alpha for s in steps], pa.float32()),
@@ -335,29 +505,38 @@ def parquet_bytes(table) -> bytes:
     return buf.getvalue()
 
 
-def manifest_entry(episode: PilotEpisode, file: str) -> dict:
-    """One episode's line in the manifest: its results and the code it ran (a replay needs the same)."""
+OUTCOMES = ("ended", "stopped", "interrupted")  # the episode ran out; the person stopped it; the page went away
+
+
+def manifest_entry(episode: PilotEpisode, file: str, entry: PlanEntry, outcome: str) -> dict:
+    """One episode's line in the manifest: its place in the session, its cell, how it ended, its
+    results and the code it ran (a replay needs the same)."""
     from saps_mjx.run_metadata import code_version
 
     res = episode.result()
-    return {"file": file, "episode": episode.episode, "steps": len(episode.steps), "ended": episode.finished,
+    limit_s = min(int(episode.slots.specs.variant["time_limit"][0]), episode.horizon) * episode.scene.ctrl_dt
+    return {"file": file, "entry": entry.index, "method": episode.method, "variant": episode.variant,
+            "episode": episode.episode, "practice": entry.practice, "round": entry.round, "outcome": outcome,
+            "steps": len(episode.steps), "ended": episode.finished, "time_limit_s": float(limit_s),
             "success": bool(res["success"]), "completion_time_s": float(res["completion_time_s"]),
             "intervention_rate": float(res["intervention_rate"]), "mean_alpha": float(res["mean_alpha"]),
             "code": code_version()}
 
 
 def session_manifest(episode: PilotEpisode, key_map: KeyMap | None = None) -> dict:
-    """What a trace folder records of its episodes' set-up (every episode in it shares this), as
-    JSON reads it back."""
+    """What a trace folder records of its episodes' set-up (every episode in it shares this; each
+    episode's method and variant are in its own entry), as JSON reads it back."""
     from saps_mjx.run_metadata import versions
 
-    study = episode.study
+    study = episode.given_study
     return json_ready({
-        "format": TRACE_FORMAT, "scene": study.scene, "study": study.name, "method": episode.method,
-        "variant": episode.variant, "seed": study.seed, "ctrl_dt": episode.scene.ctrl_dt,
+        "format": TRACE_FORMAT, "scene": study.scene, "study": study.name, "seed": study.seed,
+        "ctrl_dt": episode.scene.ctrl_dt,
         "physics_state": PHYSICS_STATE,
         "physics_size": int(mujoco.mj_stateSize(episode.scene.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)),
         "speed_cap_m_s": SPEED_CAP, "motion_keys": MOTION_KEYS, "gripper_key": GRIPPER_KEY,
+        "gamepad": {"left_x": LEFT_X, "left_y": LEFT_Y, "right_y": RIGHT_Y, "button_a": BUTTON_A,
+                    "left_trigger": LEFT_TRIGGER, "right_trigger": RIGHT_TRIGGER, "dead_zone": DEAD_ZONE},
         "key_map": dataclasses.asdict(key_map) if key_map is not None else None,
         "config": study.to_dict(), "versions": versions(), "episodes": []})
 
@@ -368,23 +547,36 @@ def json_ready(obj):
 
 
 def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None,
-                  key_map: KeyMap | None = None) -> pathlib.Path:
-    """Write ``episode``'s steps as ``folder/episode-NNNN.parquet`` and list it in
-    ``folder/manifest.json`` (both atomically; a folder of another study, method, variant, seed or
-    key map is refused). ``key_map`` is how held keys became commands (None: they came otherwise)."""
+                  key_map: KeyMap | None = None, pads=None, entry: PlanEntry | None = None,
+                  outcome: str = "ended") -> pathlib.Path:
+    """Write ``episode``'s steps as ``folder/episode-NNNN.parquet`` (NNNN its ``entry``'s place in
+    the session; without one, a one-episode entry numbered by the episode) and list it in
+    ``folder/manifest.json``, both atomically. A folder holds one session: another study, seed, key
+    map, configuration or versions is refused, and so is rewriting an entry as another cell.
+    ``key_map`` is how held keys became commands (None: they came otherwise)."""
     from saps_mjx.files import atomic_write_bytes, write_json
 
+    if outcome not in OUTCOMES:
+        raise ValueError(f"outcome: one of {', '.join(OUTCOMES)}, got {outcome!r}")
+    entry = entry if entry is not None else PlanEntry(episode.episode, episode.method, episode.variant,
+                                                      episode.episode, False, 0)
     folder = pathlib.Path(folder)
     fresh = session_manifest(episode, key_map)
     path = folder / "manifest.json"
     manifest = read_manifest(path) if path.is_file() else fresh
-    for field in ("format", "study", "method", "variant", "seed", "key_map", "config", "versions"):
+    for field in ("format", "study", "seed", "key_map", "config", "versions"):
         if manifest.get(field) != fresh[field]:
-            shown = f" ({manifest.get(field)!r})" if field in ("study", "method", "variant", "seed") else ""
+            shown = f" ({manifest.get(field)!r})" if field in ("study", "seed") else ""
             raise ValueError(f"--out: {folder} holds traces of another {field}{shown}; choose another folder")
-    name = episode_file(episode.episode)
-    atomic_write_bytes(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events)))
-    manifest["episodes"] = [e for e in manifest["episodes"] if e["file"] != name] + [manifest_entry(episode, name)]
+    name = episode_file(entry.index)
+    before = next((e for e in manifest["episodes"] if e["file"] == name), None)
+    if before is not None and (before["method"], before["variant"], before["episode"]) != \
+            (episode.method, episode.variant, episode.episode):
+        raise ValueError(f"--out: {folder}/{name} is episode {before['episode']} of {before['method']} on "
+                         f"{before['variant']}; choose another folder")
+    atomic_write_bytes(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events, pads)))
+    manifest["episodes"] = [e for e in manifest["episodes"] if e["file"] != name] + \
+        [manifest_entry(episode, name, entry, outcome)]
     manifest["written_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     write_json(path, manifest)
     return folder / name
@@ -395,6 +587,9 @@ def read_manifest(path: pathlib.Path) -> dict:
         manifest = json.loads(path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"manifest: {path} is damaged (not JSON: {exc})") from None
+    if isinstance(manifest, dict) and manifest.get("format") == "saps-mjx pilot trace 1":
+        raise ValueError(f"manifest: {path} is a pilot trace of format 1 (one method per folder); this "
+                         f"saps-mjx reads {TRACE_FORMAT!r} only: replay it with the version that wrote it")
     if not isinstance(manifest, dict) or manifest.get("format") != TRACE_FORMAT:
         raise ValueError(f"manifest: {path} is not a pilot trace manifest ({TRACE_FORMAT!r})")
     return manifest
@@ -418,7 +613,8 @@ def read_trace(path) -> tuple[dict, dict, dict]:
     if entry is None:
         raise ValueError(f"--replay: {manifest_path} does not list {path.name}")
     table = pq.read_table(path)
-    columns = {name: table.column(name).to_pylist() for name in ("held_keys", "key_events")}
+    columns = {name: table.column(name).to_pylist()
+               for name in ("held_keys", "key_events", "gamepad_axes", "gamepad_buttons")}
     for name in ("command", "action", "policy_action", "physics"):
         columns[name] = np.array(table.column(name).to_pylist(), np.float64 if name == "physics" else np.float32)
     for name in ("step", "time_s", "active", "alpha", "stage", "done", "success", "diverged"):
@@ -454,7 +650,7 @@ def replay(path) -> ReplayResult:
         study = study_from_config(manifest["config"])
     except (TypeError, KeyError, ValueError) as exc:
         raise ValueError(f"--replay: the manifest's study configuration does not load ({exc})") from None
-    with PilotEpisode(study, manifest["method"], manifest["variant"], int(entry["episode"])) as episode:
+    with PilotEpisode(study, entry["method"], entry["variant"], int(entry["episode"])) as episode:
         for i, command in enumerate(columns["command"]):
             if episode.finished:
                 return ReplayResult(False, i, i, "length")
@@ -478,14 +674,18 @@ display:block;margin:.5em 0;width:640px;image-rendering:auto}#status{font-family
 <body><h3 id="task">connecting...</h3><img id="frame" alt="the robot">
 <div id="status"></div>
 <p>W/S: away / towards you, A/D: left / right, Q/E: up / down, hold Space: close the gripper.
+Gamepad: left stick to move, right stick or triggers up / down, hold A: close the gripper.
 <button id="stop">end this episode</button> <button id="next" disabled>next episode</button></p>
 <script>
 const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
 ws.binaryType = "blob";
 const held = new Set(); let events = [];
 const keys = new Set(["KeyW", "KeyS", "KeyA", "KeyD", "KeyQ", "KeyE", "Space"]);
+function pad() { const pads = navigator.getGamepads ? [...navigator.getGamepads()] : [];
+  const p = pads.find(g => g && g.connected);
+  return p ? {axes: [...p.axes], buttons: p.buttons.map(b => b.value)} : null; }
 function send(extra) { if (ws.readyState === 1) ws.send(JSON.stringify(
-  Object.assign({held: [...held], events: events}, extra || {}))); events = []; }
+  Object.assign({held: [...held], events: events, pad: pad()}, extra || {}))); events = []; }
 document.addEventListener("keydown", e => { if (!keys.has(e.code)) return; e.preventDefault();
   if (!held.has(e.code)) { held.add(e.code); events.push({code: e.code, down: true}); send(); } });
 document.addEventListener("keyup", e => { if (!keys.has(e.code)) return; e.preventDefault();
@@ -503,13 +703,16 @@ ws.onmessage = m => {
   const s = JSON.parse(m.data);
   if (s.type === "step") {
     document.getElementById("task").textContent = s.instruction;
-    document.getElementById("status").textContent = `episode ${s.episode}  method ${s.method}  ` +
+    document.getElementById("status").textContent = `episode ${s.position} of ${s.of}` +
+      `${s.practice ? " (practice)" : ""}  method ${s.method}  ` +
       `alpha ${s.alpha.toFixed(2)}${s.active ? "  (you are driving)" : ""}  ` +
       `time left ${s.time_left_s.toFixed(1)} s  stage ${s.stage}`;
   } else if (s.type === "end") {
-    document.getElementById("status").textContent = `episode ${s.episode} ${s.success ? "succeeded" :
-      "did not succeed"}; saved ${s.trace}`;
+    document.getElementById("status").textContent = `episode ${s.position} of ${s.of} ${s.success ?
+      "succeeded" : "did not succeed"}; saved ${s.trace}`;
     document.getElementById("next").disabled = false;
+  } else if (s.type === "done") { document.getElementById("status").textContent =
+      `the session is complete (${s.of} episodes); close this page`;
   } else if (s.type === "error") { document.getElementById("status").textContent = s.message; }
 };
 ws.onclose = () => { document.getElementById("status").textContent += "\\n(disconnected)"; };
@@ -517,12 +720,26 @@ ws.onclose = () => { document.getElementById("status").textContent += "\\n(disco
 """
 
 
+def pad_of(message) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+    """A browser message's gamepad ``(axes, button values)``, clipped to [-1, 1] and [0, 1]; None when
+    it is not a pad's (too long, not numbers, not finite)."""
+    if not isinstance(message, dict):
+        return None
+    axes, buttons = message.get("axes"), message.get("buttons")
+    if not all(isinstance(v, list) and len(v) <= MAX_PAD_VALUES and
+               all(isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v)
+               for v in (axes, buttons)):
+        return None
+    return (tuple(min(max(float(x), -1.0), 1.0) for x in axes), tuple(min(max(float(x), 0.0), 1.0) for x in buttons))
+
+
 class HeldKeys:
-    """What the browser last said: the held keys, the presses and releases since the last step
-    (stamped with the episode time they arrived at), and whether it asked to stop or go on."""
+    """What the browser last said: the held keys and gamepad, the presses and releases since the last
+    step (stamped with the episode time they arrived at), and whether it asked to stop or go on."""
 
     def __init__(self):
         self.held: set[str] = set()
+        self.pad: tuple[tuple[float, ...], tuple[float, ...]] = ((), ())  # no pad: nothing held
         self.events: list[dict] = []
         self.stop = False
         self.next = None  # an asyncio.Event, made inside the running loop
@@ -532,6 +749,8 @@ class HeldKeys:
         held = message.get("held")
         if isinstance(held, list):
             self.held = {k for k in held if isinstance(k, str) and k in KNOWN_KEYS}
+        if "pad" in message:  # null: the pad went away, so nothing of it is held
+            self.pad = pad_of(message["pad"]) or ((), ())
         for e in message.get("events") or []:
             if isinstance(e, dict) and e.get("code") in KNOWN_KEYS and isinstance(e.get("down"), bool):
                 self.events.append({"code": e["code"], "down": e["down"], "time_s": now_s})
@@ -539,10 +758,10 @@ class HeldKeys:
         if message.get("next") is True and self.next is not None:
             self.next.set()
 
-    def take(self) -> tuple[list[str], list[dict]]:
-        """(held keys, events since the last take) for the coming step."""
+    def take(self) -> tuple[list[str], list[dict], tuple]:
+        """(held keys, events since the last take, the pad's axes and buttons) for the coming step."""
         events, self.events = self.events, []
-        return sorted(self.held), events
+        return sorted(self.held), events, self.pad
 
 
 def jpeg(frame: np.ndarray) -> bytes:
@@ -553,9 +772,10 @@ def jpeg(frame: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def step_status(episode: PilotEpisode, s: Step) -> dict:
-    """What the page shows beside the frame after a step."""
-    return {"type": "step", "episode": episode.episode, "method": episode.method, "step": s.step,
+def step_status(episode: PilotEpisode, s: Step, entry: PlanEntry, n_entries: int) -> dict:
+    """What the page shows beside the frame after a step (``position`` counts the session from 1)."""
+    return {"type": "step", "episode": episode.episode, "position": entry.index + 1, "of": n_entries,
+            "practice": entry.practice, "method": episode.method, "step": s.step,
             "alpha": s.alpha, "active": s.active, "stage": s.stage, "time_left_s": episode.time_left_s,
             "instruction": episode.scene.description}
 
@@ -591,15 +811,17 @@ class FrameStream:
         self.pool.shutdown()
 
 
-def make_app(new_episode, first_episode: int, out, *, width: int = 320, height: int = 240,
+def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
              camera: str | None = None, realtime: bool = True):
-    """The aiohttp application: ``/`` the page, ``/ws`` the socket that drives episodes
-    ``first_episode``, ``first_episode + 1``, ... (``new_episode(index) -> PilotEpisode``), one step
-    per control period of the scene (as fast as it goes without ``realtime``), each written to
-    ``out`` when it ends, is stopped or the page goes away."""
+    """The aiohttp application: ``/`` the page, ``/ws`` the socket that drives the entries of ``plan``
+    in order from the first without a finished trace in ``out`` (``new_episode(entry) ->
+    PilotEpisode``), one step per control period of the scene (as fast as it goes without
+    ``realtime``), each written to ``out`` when it ends, is stopped or the page goes away."""
     import asyncio
 
     from aiohttp import WSMsgType, web
+
+    plan = tuple(plan)
 
     async def index(request):
         return web.Response(text=PAGE, content_type="text/html")
@@ -617,58 +839,70 @@ def make_app(new_episode, first_episode: int, out, *, width: int = 320, height: 
     async def send_frame(ws, frame) -> None:
         data = await frame
         if not ws.closed:
-            await ws.send_bytes(data)
+            try:
+                await ws.send_bytes(data)
+            except ConnectionError:  # the page went away while the frame was made: nobody to show it to
+                pass
 
-    async def run_episode(ws, episode: PilotEpisode, keys: HeldKeys, frames: FrameStream, key_map: KeyMap) -> None:
+    async def run_episode(ws, episode: PilotEpisode, entry: PlanEntry, keys: HeldKeys, frames: FrameStream,
+                          key_map: KeyMap) -> None:
         loop = asyncio.get_running_loop()
-        held_log, event_log, sending = [], [], None
+        held_log, event_log, pad_log, sending = [], [], [], None
         tick = loop.time()
         try:
             while not episode.finished and not keys.stop and not ws.closed:
-                held, events = keys.take()
-                s = episode.step(keys_to_command(held, key_map))
+                held, events, pad = keys.take()
+                s = episode.step(combined_command(keys_to_command(held, key_map), gamepad_to_command(*pad, key_map)))
                 held_log.append(held)
                 event_log.append(events)
-                await ws.send_str(json.dumps(step_status(episode, s)))
+                pad_log.append(pad)
+                await ws.send_str(json.dumps(step_status(episode, s, entry, len(plan))))
                 if frames.free:
                     sending = asyncio.ensure_future(send_frame(ws, frames.start(loop, episode.physics)))
                 # one step per control period; a step that ran late pushes the next ones back rather
                 # than being caught up in a burst the person could not react to
                 tick = max(tick + episode.scene.ctrl_dt, loop.time()) if realtime else loop.time()
                 await asyncio.sleep(max(0.0, tick - loop.time()))
-        finally:  # a stopped or abandoned episode is kept too: its steps were driven
+        finally:  # a stopped or abandoned episode is kept too, written first: its steps were driven
+            path = None
+            if episode.steps:
+                outcome = "ended" if episode.finished else "stopped" if keys.stop else "interrupted"
+                path = write_episode(out, episode, held_log, event_log, key_map, pad_log, entry, outcome)
             if sending is not None:
                 await sending
-            if episode.steps:
-                path = write_episode(out, episode, held_log, event_log, key_map)
+            if path is not None:
                 if not ws.closed:
                     await ws.send_str(json.dumps({"type": "end", "episode": episode.episode, "trace": str(path),
-                                                  "steps": len(episode.steps),
+                                                  "position": entry.index + 1, "of": len(plan),
+                                                  "steps": len(episode.steps), "outcome": outcome,
                                                   "success": bool(episode.result()["success"])}))
 
     async def socket(request):
         ws = web.WebSocketResponse()
         await ws.prepare(request)
         loop = asyncio.get_running_loop()
-        keys, index_now, frames, episode = HeldKeys(), first_episode, None, None
+        keys, frames, episode = HeldKeys(), None, None
         keys.next = asyncio.Event()
         reader = asyncio.ensure_future(read(ws, keys, lambda: episode.n_steps * episode.scene.ctrl_dt
                                             if episode is not None else 0.0))
         try:
             while not ws.closed:
-                episode = await loop.run_in_executor(None, new_episode, index_now)  # compiles: keep the loop free
+                entry = next_entry(plan, out)  # read afresh: a reconnected page resumes where traces end
+                if entry is None:
+                    await ws.send_str(json.dumps({"type": "done", "of": len(plan)}))
+                    break
+                episode = await loop.run_in_executor(None, new_episode, entry)  # compiles: keep the loop free
                 if frames is None:
                     frames = await loop.run_in_executor(None, FrameStream, episode.scene.model, width, height,
                                                         camera)
                     key_map = view_key_map(episode.scene.model, camera)
                 keys.stop = False
                 keys.next.clear()
-                await run_episode(ws, episode, keys, frames, key_map)
+                await run_episode(ws, episode, entry, keys, frames, key_map)
                 episode.close()
                 next_wait = asyncio.ensure_future(keys.next.wait())
                 await asyncio.wait([next_wait, reader], return_when=asyncio.FIRST_COMPLETED)
                 next_wait.cancel()
-                index_now += 1
         finally:
             reader.cancel()
             if episode is not None:

@@ -26,6 +26,89 @@ def test_held_keys_map_to_the_paper_speed_capped_command():
     assert pilot.keys_to_command(set()).dtype == np.float32 and not pilot.keys_to_command(set()).any()
 
 
+def test_the_gamepad_maps_through_a_dead_zone_to_the_same_speed_cap():
+    from operators.composable import ComposableParams
+
+    assert pilot.DEAD_ZONE == ComposableParams().dead_zone  # the synthetic gamepad user's dead zone
+    np.testing.assert_array_equal(pilot.gamepad_to_command([0.0, -1.0], []), np.float32([0.2, 0, 0, 0, 0, 0, 0]))
+    assert not pilot.gamepad_to_command([0.09, 0.1, 0.0, -0.1], [0.0]).any()  # within the dead zone: nothing
+    half = pilot.gamepad_to_command([0.55, 0.0], [])  # halfway out of the dead zone: half speed to the right
+    np.testing.assert_allclose(half[:3], [0.0, -0.1, 0.0], atol=1e-7)
+    np.testing.assert_allclose(pilot.gamepad_to_command([0, 0, 0, -1.0], [])[:3], [0, 0, 0.2])  # right stick up
+    np.testing.assert_allclose(pilot.gamepad_to_command([], [0, 0, 0, 0, 0, 0, 1.0, 0])[:3], [0, 0, -0.2])  # LT down
+    diagonal = pilot.gamepad_to_command([1.0, -1.0, 0.0, -1.0], [1.0])
+    assert np.linalg.norm(diagonal[:3]) == pytest.approx(0.2, rel=1e-6) and diagonal[6] == 1.0  # capped; A grips
+    assert pilot.gamepad_to_command([], [0.4])[6] == 0.0  # a button less than half pressed is not held
+    keys, pad = pilot.keys_to_command({"KeyW"}), pilot.gamepad_to_command([1.0, 0.0], [])
+    both = pilot.combined_command(keys, pad)
+    assert np.linalg.norm(both[:3]) == pytest.approx(0.2, rel=1e-6) and both[0] > 0 and both[1] < 0
+    assert pilot.pad_of({"axes": [2.0, float("nan")], "buttons": []}) is None
+    assert pilot.pad_of({"axes": [2.0, -3.0], "buttons": [1.5]}) == ((1.0, -1.0), (1.0,))
+
+
+def williams_properties(square):
+    """(each row a permutation, columns of each block of n rows Latin, ordered adjacent-pair counts)."""
+    from collections import Counter
+
+    n = len(square[0])
+    rows_ok = all(sorted(r) == list(range(n)) for r in square)
+    latin = all(sorted(square[b + i][c] for i in range(n)) == list(range(n))
+                for b in range(0, len(square), n) for c in range(n))
+    pairs = Counter((r[i], r[i + 1]) for r in square for i in range(n - 1))
+    return rows_ok, latin, pairs
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6])
+def test_the_balanced_latin_square_balances_position_and_carryover(n):
+    square = pilot.balanced_latin_square(n)
+    rows_ok, latin, pairs = williams_properties(square)
+    assert len(square) == (2 * n if n % 2 and n > 1 else n) and rows_ok and latin
+    if n > 1:  # every ordered pair of distinct methods follows one another equally often
+        assert set(pairs) == {(a, b) for a in range(n) for b in range(n) if a != b}
+        assert len(set(pairs.values())) == 1
+
+
+def test_a_session_plan_is_counterbalanced_complete_and_seeded():
+    from collections import Counter
+
+    methods, variants = ["teleop", "takeover", "blending", "cosine"], ["v1", "v2", "v3"]
+    plan = pilot.session_plan(methods, variants, 4, 2, 11, "teleop")
+    practice, measured = plan[:2], plan[2:]
+    assert [e.index for e in plan] == list(range(len(plan)))
+    assert all(e.practice and e.method == "teleop" and e.variant == "v1" and e.round == -1 for e in practice)
+    assert not any(e.practice for e in measured)
+    assert {e.episode for e in practice} == {4, 5}  # past the measured episodes 0..3
+    cells = Counter((e.method, e.variant) for e in measured)
+    assert set(cells) == {(m, v) for m in methods for v in variants} and set(cells.values()) == {4}
+    assert Counter((e.method, e.variant, e.episode) for e in measured).most_common(1)[0][1] == 1
+    orders = [list(dict.fromkeys(e.method for e in measured if e.round == r)) for r in range(4)]
+    for position in range(4):  # each method once in each position over the 4 rounds
+        assert sorted(order[position] for order in orders) == sorted(methods)
+    for r in range(4):  # a method's variants run together, in a shuffled order
+        block = [e for e in measured if e.round == r]
+        assert all({e.variant for e in block[i:i + 3]} == set(variants) for i in range(0, 12, 3))
+    assert pilot.session_plan(methods, variants, 4, 2, 11, "teleop") == plan
+    assert any(pilot.session_plan(methods, variants, 4, 2, s, "teleop") != plan for s in range(12, 16))
+    one = pilot.session_plan(["cosine"], ["v1"], 2, 0, 0, "teleop", first_episode=3)
+    assert [(e.method, e.variant, e.episode) for e in one] == [("cosine", "v1", 3), ("cosine", "v1", 4)]
+    with pytest.raises(ValueError, match=r"^repeats: must be an integer >= 1, got 0$"):
+        pilot.session_plan(methods, variants, 0, 0, 0, "teleop")
+    with pytest.raises(ValueError, match=r"^methods: need at least one, each once, got cosine, cosine$"):
+        pilot.session_plan(["cosine", "cosine"], variants, 1, 0, 0, "teleop")
+    assert pilot.practice_method_of(["cosine", "teleop"]) == "teleop" and pilot.practice_method_of(["cosine"]) == "cosine"
+
+
+def test_the_session_resumes_at_the_first_entry_without_a_finished_trace(teleop_run, tmp_path):
+    episode = teleop_run[0]
+    plan = pilot.session_plan(["teleop"], ["nominal"], 3, 0, 0, "teleop")
+    assert pilot.next_entry(plan, tmp_path) == plan[0]
+    pilot.write_episode(tmp_path, episode, entry=plan[0], outcome="ended")
+    assert pilot.next_entry(plan, tmp_path) == plan[1]
+    pilot.write_episode(tmp_path, episode, entry=pilot.PlanEntry(1, "teleop", "nominal", 0, False, 1),
+                        outcome="interrupted")  # the page went away mid-episode: it is driven again
+    assert pilot.next_entry(plan, tmp_path) == plan[1]
+
+
 def test_the_keys_follow_the_camera():
     from saps_mjx.scenes import get_scene
 
@@ -90,9 +173,12 @@ def test_a_trace_round_trips_and_replays_bit_for_bit(teleop_run, tmp_path):
     path = pilot.write_episode(tmp_path, episode, held, events)
     assert path.name == "episode-0000.parquet"
     manifest, entry, columns = pilot.read_trace(path)
-    assert (manifest["scene"], manifest["study"], manifest["method"], manifest["variant"]) == \
+    assert (manifest["scene"], manifest["study"], entry["method"], entry["variant"]) == \
         ("pick", "libero-distance", "teleop", "nominal")
+    assert manifest["format"] == "saps-mjx pilot trace 2" and manifest["config"] == pilot.json_ready(STUDY.to_dict())
     assert manifest["versions"]["mujoco"] and entry["steps"] == 16 and entry["episode"] == 0
+    assert (entry["outcome"], entry["practice"], entry["entry"]) == ("ended", False, 0)
+    assert columns["gamepad_axes"] == [[]] * 16 and columns["gamepad_buttons"] == [[]] * 16
     assert json.loads((tmp_path / "manifest.json").read_text())["episodes"][0]["file"] == path.name
     assert columns["held_keys"][12] == ["KeyA", "Space"] and columns["key_events"][12][0]["code"] == "Space"
     assert np.array_equal(columns["physics"], np.stack([s.physics for s in episode.steps]))
@@ -110,14 +196,35 @@ def test_a_trace_round_trips_and_replays_bit_for_bit(teleop_run, tmp_path):
     assert pilot.replay(path) == pilot.ReplayResult(False, 6, 5, "physics")
 
 
-def test_a_folder_of_another_method_is_refused(teleop_run, tmp_path):
+def test_a_folder_of_another_session_or_cell_is_refused(teleop_run, tmp_path):
     episode = teleop_run[0]
     pilot.write_episode(tmp_path, episode)
     manifest = json.loads((tmp_path / "manifest.json").read_text())
-    manifest["method"] = "cosine"
+    # a session folder holds several cells: another method's episode goes in beside it
+    other = pilot.PlanEntry(1, "cosine", "nominal", 0, False, 0)
+    assert pilot.write_episode(tmp_path, episode, entry=pilot.PlanEntry(1, "teleop", "nominal", 0, False, 0)).name \
+        == "episode-0001.parquet"
+    # ... but an entry is not rewritten as another cell
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    manifest["episodes"][1]["method"] = other.method
     (tmp_path / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(ValueError, match=r"^--out: .* holds traces of another method \('cosine'\); choose another folder$"):
+    with pytest.raises(ValueError, match=r"^--out: .*episode-0001.parquet is episode 0 of cosine on nominal; choose"):
+        pilot.write_episode(tmp_path, episode, entry=pilot.PlanEntry(1, "teleop", "nominal", 0, False, 0))
+    manifest["seed"] = 7
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"^--out: .* holds traces of another seed \(7\); choose another folder$"):
         pilot.write_episode(tmp_path, episode)
+
+
+def test_a_trace_of_format_1_is_refused_in_one_line(teleop_run, tmp_path):
+    path = pilot.write_episode(tmp_path, teleop_run[0])
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    manifest["format"] = "saps-mjx pilot trace 1"
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"^--replay: .* is a pilot trace of format 1 .*reads 'saps-mjx pilot trace 2'") \
+            as err:
+        pilot.replay(path)
+    assert "\n" not in str(err.value)
 
 
 def test_bad_driver_input_is_a_one_line_error():
@@ -138,7 +245,12 @@ def pilot_command(argv):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--variant", "nominal"], r"^--method: required; study 'libero-distance' has policy, teleop"),
+    (["--variant", "nominal"], r"^--methods: required \(or --method\); study 'libero-distance' has policy, teleop"),
+    (["--methods", "cosine,nope"], r"^--methods: unknown method 'nope' .* choose from policy, teleop"),
+    (["--methods", "cosine", "--method", "cosine"], r"^--method/--methods: give one of them$"),
+    (["--methods", "cosine,cosine"], r"^--methods: each at most once, got cosine, cosine$"),
+    (["--methods", "cosine", "--variants", "nominal,far"], r"^--variants: scene 'pick' has no variant 'far'"),
+    (["--summary", "x", "--method", "cosine"], r"^--summary: the traces name their methods; drop --method, --out$"),
     (["--method", "cosin"], r"^--method: unknown method 'cosin' .* choose from policy, teleop"),
     (["--method", "cosine", "--variant", "far"], r"^--variant: scene 'pick' has no variant 'far'; choose from nominal"),
     (["--method", "cosine", "--camera", "top"], r"^--camera: unknown camera 'top'; scene 'pick' has agentview"),
@@ -153,6 +265,30 @@ def test_a_bad_option_is_a_one_line_error_before_any_work(argv, message, tmp_pat
     with pytest.raises(CLIError, match=message) as err:
         command.run(args, argv)
     assert "\n" not in str(err.value) and not (tmp_path / "out").exists()
+
+
+def test_an_empty_name_in_a_list_is_refused_while_parsing():
+    from saps_mjx.cli.common import CLIError
+
+    with pytest.raises(CLIError, match=r"--methods: a comma-separated list of names, got 'cosine,'$"):
+        pilot_command(["--methods", "cosine,"])
+
+
+def test_a_session_folder_keeps_its_plan_and_refuses_another(tmp_path):
+    from saps_mjx.cli.common import CLIError
+
+    argv = ["--methods", "teleop,cosine,takeover", "--repeats", "2", "--practice", "1", "--out", str(tmp_path / "s")]
+    command, args = pilot_command(argv)
+    study, plan, out = command.pilot_set_up(args)
+    record = json.loads((out / "session.json").read_text())
+    assert record["format"] == "saps-mjx pilot session 1" and record["practice_method"] == "teleop"
+    assert len(plan) == 1 + 3 * 2 and plan[0].practice and [pilot.PlanEntry(**e) for e in record["plan"]] == list(plan)
+    assert command.pilot_set_up(pilot_command(argv)[1])[1] == plan  # the same command resumes the same plan
+    with pytest.raises(CLIError, match=r"^--out: .* holds another session \(its repeats differs\); rerun with its"):
+        command.pilot_set_up(pilot_command([*argv[:3], "3", *argv[4:]])[1])
+    assert json.loads((out / "session.json").read_text()) == record  # left as it was
+    with pytest.raises(CLIError, match=r"^--out: .* holds another session \(its config differs\)"):
+        command.pilot_set_up(pilot_command([*argv, "--seed", "9", "--session-seed", "0"])[1])
 
 
 def test_a_bad_or_busy_port_is_refused(tmp_path):
@@ -189,13 +325,15 @@ def test_the_page_streams_frames_and_records_what_the_keys_did(tmp_path):
     from saps_mjx.scenes import get_scene
 
     async def drive():
-        app = pilot.make_app(lambda i: pilot.PilotEpisode(STUDY, "takeover", "nominal", i), 2, tmp_path,
+        plan = pilot.session_plan(["takeover"], ["nominal"], 1, 0, 0, "teleop", first_episode=2)
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
                              width=64, height=48, realtime=False)
         async with TestClient(TestServer(app)) as client:
             page = await client.get("/")
             assert page.status == 200 and "new WebSocket" in await page.text()
             ws = await client.ws_connect("/ws")
-            await ws.send_json({"held": ["KeyW", "Bogus"], "events": [{"code": "KeyW", "down": True}]})
+            await ws.send_json({"held": ["KeyW", "Bogus"], "events": [{"code": "KeyW", "down": True}],
+                                "pad": {"axes": [0.05, -0.5, 0.0, 0.0], "buttons": [1.0]}})
             statuses, frames = [], []
             while len(frames) < 5:
                 msg = await ws.receive()
@@ -215,13 +353,98 @@ def test_the_page_streams_frames_and_records_what_the_keys_did(tmp_path):
     assert all(f[:2] == b"\xff\xd8" for f in frames)  # JPEG
     first = statuses[0]
     assert (first["method"], first["episode"], first["alpha"], first["active"]) == ("takeover", 2, 0.0, True)
+    assert (first["position"], first["of"], first["practice"]) == (1, 1, False)
     assert first["instruction"] and 0 < first["time_left_s"] <= 24.0
-    assert end["episode"] == 2 and end["steps"] >= 5
+    assert end["episode"] == 2 and end["steps"] >= 5 and end["outcome"] == "stopped"
     manifest, entry, columns = pilot.read_trace(end["trace"])
     assert entry["steps"] == end["steps"] and columns["held_keys"][0] == ["KeyW"]  # the unknown key was dropped
     assert columns["key_events"][0][0]["code"] == "KeyW" and columns["key_events"][0][0]["down"]
     view = pilot.view_key_map(get_scene("pick").model)
     assert manifest["key_map"] == {k: list(v) for k, v in dataclasses.asdict(view).items()}
-    np.testing.assert_array_equal(columns["command"][0], pilot.keys_to_command({"KeyW"}, view))
-    assert columns["command"][0][0] < 0  # W is away from the camera, towards -x
+    np.testing.assert_allclose(columns["gamepad_axes"][0], [0.05, -0.5, 0, 0], rtol=1e-6)  # stored as float32
+    assert columns["gamepad_buttons"][0] == [1.0]
+    keys, pad = pilot.keys_to_command({"KeyW"}, view), pilot.gamepad_to_command([0.05, -0.5, 0, 0], [1.0], view)
+    np.testing.assert_array_equal(columns["command"][0], pilot.combined_command(keys, pad))
+    assert columns["command"][0][6] == 1.0  # A closes the gripper
+    plan = pilot.session_plan(["takeover"], ["nominal"], 1, 0, 0, "teleop", first_episode=2)
+    assert pilot.next_entry(plan, tmp_path) is None  # a stopped episode is done: the session is complete
+    assert columns["command"][0][0] < 0  # W and the stick pushed forward are away from the camera, towards -x
     assert pilot.replay(end["trace"]).matched
+
+
+
+def test_a_real_trace_summarizes_to_the_study_s_own_metrics(teleop_run, tmp_path):
+    """The trace statistics agree with what the controller measured of the same episode."""
+    from saps_mjx import pilot_traces
+
+    episode = teleop_run[0]
+    pilot.write_episode(tmp_path, episode)
+    (row,) = pilot_traces.summarize(tmp_path)
+    result = episode.result()
+    assert (row["method"], row["variant"], row["n"]) == ("teleop", "nominal", 1)
+    assert row["intervention_rate"] == pytest.approx(result["intervention_rate"])
+    assert row["completion_time_s"] == pytest.approx(result["completion_time_s"])  # not done: the time limit
+    assert row["success_rate"] == float(result["success"]) == 0.0
+    assert row["active_speed_mean_m_s"] == pytest.approx(0.2, rel=1e-6) and row["releases_mean"] == 0.0
+
+
+def test_a_session_on_the_page_runs_practice_first_and_resumes_after_the_page_goes_away(tmp_path):
+    import asyncio
+
+    from aiohttp.test_utils import TestClient, TestServer
+
+    plan = pilot.session_plan(["takeover", "teleop"], ["nominal"], 1, 1, 3, "teleop")
+    new = lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode)
+
+    async def first_status(ws):
+        while True:
+            msg = await ws.receive()
+            if msg.type.name == "TEXT" and json.loads(msg.data)["type"] == "step":
+                return json.loads(msg.data)
+
+    async def drive():
+        app = pilot.make_app(new, plan, tmp_path, width=32, height=24, realtime=False)
+        async with TestClient(TestServer(app)) as client:
+            ws = await client.ws_connect("/ws")
+            practice = await first_status(ws)
+            await ws.send_json({"held": ["KeyW"], "stop": True})
+            while (msg := await ws.receive()).type.name != "TEXT" or json.loads(msg.data)["type"] != "end":
+                pass
+            await ws.send_json({"next": True})
+            second = await first_status(ws)
+            await ws.close()  # the page goes away mid-episode: that episode is interrupted
+            for _ in range(100):  # the server writes it as it sees the socket close
+                if len(json.loads((tmp_path / "manifest.json").read_text())["episodes"]) == 2:
+                    break
+                await asyncio.sleep(0.05)
+        app = pilot.make_app(new, plan, tmp_path, width=32, height=24, realtime=False)
+        async with TestClient(TestServer(app)) as client:
+            ws = await client.ws_connect("/ws")
+            resumed = await first_status(ws)
+            await ws.close()
+        return practice, second, resumed
+
+    practice, second, resumed = asyncio.run(drive())
+    assert (practice["position"], practice["of"], practice["practice"], practice["method"]) == (1, 3, True, "teleop")
+    assert (second["position"], second["practice"], second["method"]) == (2, False, plan[1].method)
+    assert (resumed["position"], resumed["method"]) == (2, plan[1].method)  # driven again from its start
+    assert resumed["step"] == 0
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    outcomes = {e["entry"]: e["outcome"] for e in manifest["episodes"]}
+    assert outcomes[0] == "stopped" and outcomes[1] == "interrupted"
+    assert pilot.next_entry(plan, tmp_path) == plan[1]
+
+
+def test_a_complete_session_says_so_and_serves_nothing(teleop_run, tmp_path, capsys):
+    import socket
+
+    with socket.socket() as probe:  # a port free now, so the check before any work passes
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    argv = ["--method", "teleop", "--variant", "nominal", "--out", str(tmp_path), "--port", str(port)]
+    command, args = pilot_command(argv)
+    _, plan, _ = command.pilot_set_up(args)
+    pilot.write_episode(tmp_path, teleop_run[0], entry=plan[0])
+    command, args = pilot_command(argv)
+    assert command.run(args, argv) == 0
+    assert capsys.readouterr().out.strip() == f"pilot: the session in {tmp_path} is complete (1 episodes)"

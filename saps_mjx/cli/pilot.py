@@ -1,4 +1,5 @@
-"""``saps-mjx pilot``: drive episodes of a study yourself in the browser, or replay a recorded one."""
+"""``saps-mjx pilot``: drive a session of a study's episodes yourself in the browser, replay a
+recorded one, or summarize a folder of them."""
 
 from __future__ import annotations
 
@@ -11,17 +12,29 @@ HOST = "127.0.0.1"  # this machine only: the page drives a simulation, it is not
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("pilot", help="drive one episode at a time in the browser, recording every step",
-                       description="Serve a page on 127.0.0.1 that drives episodes of a study's variant under one "
-                                   "method with the keyboard (W/S, A/D, Q/E, Space), with the study's policy, "
-                                   "arbitration and controller, and write every step of each episode to --out "
-                                   "as episode-NNNN.parquet with a manifest.json. With --replay, re-run a "
-                                   "recorded episode's commands and say whether it comes out bit for bit the same.")
+    p = sub.add_parser("pilot", help="drive a session of episodes in the browser, recording every step",
+                       description="Serve a page on 127.0.0.1 that drives a session of a study's episodes -- a "
+                                   "practice block, then every method x variant x repeat in a counterbalanced "
+                                   "order -- with the keyboard (W/S, A/D, Q/E, Space) or a gamepad, with the "
+                                   "study's policy, arbitration and controller. The plan goes to --out as "
+                                   "session.json before the first episode and every step of each episode as "
+                                   "episode-NNNN.parquet with a manifest.json; the same command resumes a "
+                                   "session. With --replay, re-run a recorded episode's commands and say whether "
+                                   "it comes out bit for bit the same; with --summary, print a folder's "
+                                   "statistics per method and variant and write its summary.csv.")
     p.add_argument("study", nargs="?", default=None, help="study name (default: libero-distance)")
-    p.add_argument("--method", help="which of the study's methods arbitrates (required unless --replay)")
-    p.add_argument("--variant", help="which variant (default: the scene's first)")
+    p.add_argument("--method", help="a one-method session: which of the study's methods arbitrates")
+    p.add_argument("--variant", help="a one-variant session: which variant (default: the scene's first)")
+    p.add_argument("--methods", dest="session_methods", type=names_list,
+                   help="comma-separated methods of the session (instead of --method)")
+    p.add_argument("--variants", dest="session_variants", type=names_list,
+                   help="comma-separated variants of the session (instead of --variant)")
+    p.add_argument("--repeats", type=int_in(1), default=1, help="episodes of every method and variant")
+    p.add_argument("--practice", type=int_in(0), default=0,
+                   help="practice episodes first (teleop where the study has it, on the first variant)")
+    p.add_argument("--session-seed", type=int_in(0), help="draws the session's order (default: the study's seed)")
     p.add_argument("--episode", type=int_in(0, 2**31 - 2), default=0,
-                   help="the first episode's index in the cell (its initial state); later ones count up")
+                   help="the first repeat's episode index in each cell (its initial state); later ones count up")
     p.add_argument("--seed", type=int_in(0))
     p.add_argument("--policy", help="policy stand-in: scripted or learned")
     p.add_argument("--port", type=int_in(1, 65535), default=8765)
@@ -29,41 +42,108 @@ def add_parser(sub) -> None:
     # 320x240: what a software renderer makes at the control rate's order (the page scales it up)
     p.add_argument("--width", type=int_in(16, 1920), default=320)
     p.add_argument("--height", type=int_in(16, 1080), default=240)
-    p.add_argument("--out", help="trace folder, one per study, method and variant (default results/STUDY/pilot/METHOD/VARIANT)")
+    p.add_argument("--out", help="trace folder, one per session (default results/STUDY/pilot/METHOD/VARIANT for "
+                                 "one cell, results/STUDY/pilot/session-SEED otherwise)")
     p.add_argument("--replay", metavar="TRACE", help="an episode-NNNN.parquet that pilot wrote")
+    p.add_argument("--summary", metavar="DIR", help="a trace folder to summarize per method and variant")
+
+
+def names_list(text: str) -> list[str]:
+    """A comma-separated list of names, none empty."""
+    import argparse
+
+    names = [n.strip() for n in text.split(",")]
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"a comma-separated list of names, got {text!r}")
+    return names
+
+
+def session_cells(args, study, scene) -> tuple[list[str], list[str]]:
+    """The session's methods and variants from --method(s) and --variant(s), checked against the study."""
+    labels = [m.display for m in study.methods]
+    for one, many in (("method", "session_methods"), ("variant", "session_variants")):
+        if getattr(args, one) is not None and getattr(args, many) is not None:
+            raise CLIError(f"--{one}/--{one}s: give one of them")
+    methods = args.session_methods or ([args.method] if args.method is not None else None)
+    if methods is None:
+        raise CLIError(f"--methods: required (or --method); study {study.name!r} has {', '.join(labels)}")
+    option = "--method" if args.session_methods is None else "--methods"
+    for m in methods:
+        if m not in labels:
+            raise CLIError(f"{option}: unknown method {m!r} in study {study.name!r}; choose from {', '.join(labels)}")
+    names = [v.name for v in scene.variants]
+    variants = args.session_variants or [args.variant or names[0]]
+    option = "--variant" if args.session_variants is None else "--variants"
+    for v in variants:
+        if v not in names:
+            raise CLIError(f"{option}: scene {scene.name!r} has no variant {v!r}; choose from {', '.join(names)}")
+    for option, given in (("--methods", methods), ("--variants", variants)):
+        if len(set(given)) != len(given):
+            raise CLIError(f"{option}: each at most once, got {', '.join(given)}")
+    return methods, variants
 
 
 def pilot_set_up(args):
-    """(study, variant, output folder) from the command line, every choice checked first."""
-    from saps_mjx.files import check_writable_dir
-    from saps_mjx.pilot import method_of, pilot_study
+    """(study, plan, output folder) from the command line, every choice checked first; the plan is
+    written to the folder's session.json unless the folder already holds that very session."""
+    from saps_mjx import pilot
+    from saps_mjx.files import check_writable_dir, write_json
     from saps_mjx.scenes import get_scene
 
     for name in ("episodes", "variants", "methods", "batch_size", "method_params"):
         setattr(args, name, None)
     study = study_from_args(args)
-    labels = ", ".join(m.display for m in study.methods)
-    if args.method is None:
-        raise CLIError(f"--method: required; study {study.name!r} has {labels}")
-    try:
-        method_of(study, args.method)
-    except ValueError:
-        raise CLIError(f"--method: unknown method {args.method!r} in study {study.name!r}; choose from {labels}") \
-            from None
     scene = get_scene(study.scene)
-    variant = args.variant or scene.variants[0].name
-    names = [v.name for v in scene.variants]
-    if variant not in names:
-        raise CLIError(f"--variant: scene {scene.name!r} has no variant {variant!r}; choose from {', '.join(names)}")
+    methods, variants = session_cells(args, study, scene)
     cameras = [scene.model.camera(i).name for i in range(scene.model.ncam)]
     if args.camera is not None and args.camera not in cameras:
         raise CLIError(f"--camera: unknown camera {args.camera!r}; scene {scene.name!r} has {', '.join(cameras) or 'none'}")
     limit = scene.model.vis.global_
     if args.width > limit.offwidth or args.height > limit.offheight:
         raise CLIError(f"--width/--height: at most {limit.offwidth}x{limit.offheight} for scene {scene.name!r}")
-    pilot_study(study, args.method, variant, args.episode)
-    out = check_writable_dir(args.out or os.path.join("results", study.name, "pilot", args.method, variant))
-    return study, variant, out
+    seed = args.session_seed if args.session_seed is not None else study.seed
+    practice_method = pilot.practice_method_of([m.display for m in study.methods])
+    last = args.episode + args.repeats + args.practice - 1  # practice takes the episodes after the repeats
+    if last > 2**31 - 2:
+        raise CLIError(f"--episode/--repeats/--practice: the last episode index {last} is past 2^31 - 2")
+    plan = pilot.session_plan(methods, variants, args.repeats, args.practice, seed, practice_method, args.episode)
+    for entry in {(e.method, e.variant) for e in plan}:
+        pilot.pilot_study(study, *entry, last)
+    single = len(methods) == 1 and len(variants) == 1
+    out = check_writable_dir(args.out or (os.path.join("results", study.name, "pilot", methods[0], variants[0])
+                                          if single else os.path.join("results", study.name, "pilot", f"session-{seed}")))
+    settings = {"methods": methods, "variants": variants, "repeats": args.repeats, "practice": args.practice,
+                "practice_method": practice_method, "session_seed": seed, "first_episode": args.episode,
+                "camera": args.camera, "config": study.to_dict()}
+    record = pilot.session_record(study.name, plan, settings)
+    path = out / "session.json"
+    try:
+        if path.is_file():
+            held = pilot.read_session(path)
+            differ = [k for k in ("study", *settings, "plan") if held.get(k) != record[k]]
+            if differ:
+                raise CLIError(f"--out: {out} holds another session (its {differ[0]} differs); rerun with its "
+                               f"options or choose another folder")
+        if (out / "manifest.json").is_file():
+            check_traces_fit(out, pilot.read_manifest(out / "manifest.json"), record["config"])
+    except ValueError as exc:
+        raise CLIError(f"--out: {str(exc).split(': ', 1)[-1]}") from None
+    if not path.is_file():
+        write_json(path, record)
+    return study, plan, out
+
+
+def check_traces_fit(out, manifest: dict, config: dict) -> None:
+    """Refuse, before any episode, a folder whose traces another study configuration or other
+    versions wrote (its next trace would be refused once driven: a replay needs the same)."""
+    from saps_mjx.pilot import json_ready
+    from saps_mjx.run_metadata import versions
+
+    if manifest.get("config") != config:
+        raise CLIError(f"--out: {out} holds traces of another study configuration; choose another folder")
+    if manifest.get("versions") != json_ready(versions()):
+        raise CLIError(f"--out: {out} holds traces written with other package versions (a replay needs the "
+                       f"same); choose another folder")
 
 
 def check_port(port: int) -> None:
@@ -78,11 +158,36 @@ def check_port(port: int) -> None:
             raise CLIError(f"--port: cannot serve on {HOST}:{port} ({exc.strerror}); choose another port") from None
 
 
+def session_options_given(args) -> list[str]:
+    """The session's options given on the command line (a replay or a summary takes none)."""
+    named = {"method": "--method", "variant": "--variant", "session_methods": "--methods",
+             "session_variants": "--variants", "seed": "--seed", "policy": "--policy", "camera": "--camera",
+             "out": "--out", "session_seed": "--session-seed"}
+    return [flag for name, flag in named.items() if getattr(args, name) is not None] + \
+        (["STUDY"] if args.study is not None else [])
+
+
+def summary(args) -> int:
+    """Print a trace folder's statistics per method and variant; write them to its summary.csv."""
+    from saps_mjx import pilot_traces
+    from saps_mjx.files import write_csv
+
+    given = session_options_given(args) + (["--replay"] if args.replay is not None else [])
+    if given:
+        raise CLIError(f"--summary: the traces name their methods; drop {', '.join(given)}")
+    try:
+        rows = pilot_traces.summarize(args.summary)
+    except ValueError as exc:
+        raise CLIError(f"--summary: {str(exc).split(': ', 1)[-1]}") from None
+    print(pilot_traces.summary_table(rows))
+    write_csv(os.path.join(args.summary, "summary.csv"), rows, list(pilot_traces.SUMMARY_COLUMNS))
+    return 0
+
+
 def replay(args) -> int:
     from saps_mjx import pilot
 
-    given = [f"--{name}" for name in ("method", "variant", "seed", "policy", "camera", "out")
-             if getattr(args, name) is not None] + (["STUDY"] if args.study is not None else [])
+    given = session_options_given(args)
     if given:
         raise CLIError(f"--replay: the trace names its study, method and variant; drop {', '.join(given)}")
     try:
@@ -97,20 +202,27 @@ def replay(args) -> int:
 
 
 def run(args, argv=()) -> int:
+    if args.summary is not None:
+        return summary(args)
     if args.replay is not None:
         return replay(args)
     check_port(args.port)
-    study, variant, out = pilot_set_up(args)
-
     try:
         from aiohttp import web
     except ImportError:
         raise CLIError("pilot: the page needs aiohttp; pip install -e \".[pilot]\"") from None
+    study, plan, out = pilot_set_up(args)  # writes session.json: after every check
 
     from saps_mjx import pilot
 
-    app = pilot.make_app(lambda index: pilot.PilotEpisode(study, args.method, variant, index), args.episode, out,
+    entry = pilot.next_entry(plan, out)
+    if entry is None:
+        print(f"pilot: the session in {out} is complete ({len(plan)} episodes)")
+        return 0
+    app = pilot.make_app(lambda e: pilot.PilotEpisode(study, e.method, e.variant, e.episode), plan, out,
                          width=args.width, height=args.height, camera=args.camera)
-    print(f"pilot: {study.name} / {args.method} / {variant}: open http://{HOST}:{args.port}/ ; traces go to {out}")
+    methods = ", ".join(dict.fromkeys(e.method for e in plan if not e.practice))
+    print(f"pilot: {study.name} / {methods}: episode {entry.index + 1} of {len(plan)} next; "
+          f"open http://{HOST}:{args.port}/ ; traces go to {out}")
     web.run_app(app, host=HOST, port=args.port, print=None)
     return 0

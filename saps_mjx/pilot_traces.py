@@ -1,0 +1,179 @@
+"""What a folder of pilot traces says about the person who drove them, per method and variant.
+
+:func:`summarize` reads a trace folder (``saps-mjx pilot``'s ``manifest.json`` and
+``episode-NNNN.parquet``) and gives, for every (method, variant) cell of its measured episodes
+(practice and episodes cut off by the page going away are left out), the numbers a study reports --
+success rate, mean completion time, intervention rate -- and the person's own distributions: the
+commanded speed while active, the pauses between active runs, when the person first took over, and
+how often they let go. Every statistic is a pure function of a trace's columns, so each can be
+checked on a hand-made trace.
+
+A calibration target may name a folder (``{ pilot = "DIR", method = "teleop", statistic = ... }``):
+:func:`pooled` gives its value and n over the chosen variants.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+
+import numpy as np
+
+# The columns a statistic reads; a trace lacking one is not a pilot trace.
+COLUMNS = ("time_s", "command", "active", "success")
+# The statistics a calibration target may take from a folder: the study's episode metrics.
+TARGET_STATISTICS = ("success_rate", "intervention_rate", "completion_time_s")
+SUMMARY_COLUMNS = ("method", "variant", "n", "success_rate", "completion_time_s", "completion_time_sd_s",
+                   "intervention_rate", "active_speed_mean_m_s", "active_speed_sd_m_s", "pauses",
+                   "pause_mean_s", "pause_sd_s", "onset_n", "onset_mean_s", "onset_sd_s", "releases_mean",
+                   "releases_sd")
+
+
+# ---------------------------------------------------------------------------------- one trace
+
+def active_runs(active) -> list[tuple[int, int]]:
+    """The ``[start, stop)`` step ranges over which the person was active, in order."""
+    a = np.concatenate([[False], np.asarray(active, bool), [False]])
+    edges = np.flatnonzero(a[1:] != a[:-1])
+    return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2])]
+
+
+def pause_steps(active) -> list[int]:
+    """The lengths (steps) of the inactive runs between two active runs: the person let go and took
+    over again. Idle time before the first or after the last active run is not a pause."""
+    runs = active_runs(active)
+    return [start - stop for (_, stop), (start, _) in zip(runs, runs[1:])]
+
+
+def release_count(active) -> int:
+    """How often the person let go: active runs that end before the trace does."""
+    runs = active_runs(active)
+    return sum(stop < len(active) for _, stop in runs)
+
+
+def onset_s(time_s, active) -> float | None:
+    """When the person first counted as active (s into the episode); None if never."""
+    hits = np.flatnonzero(np.asarray(active, bool))
+    return float(np.asarray(time_s)[hits[0]]) if len(hits) else None
+
+
+def active_speeds(command, active) -> np.ndarray:
+    """The commanded translation speed (m/s) at each step the person was active."""
+    command = np.asarray(command, np.float64).reshape(len(active), -1)
+    return np.linalg.norm(command[np.asarray(active, bool), :3], axis=1)
+
+
+def completion_time_s(time_s, success, time_limit_s: float) -> float:
+    """The time of the first step counted a success; a failed episode counts as its full time limit,
+    as the study's completion time does (the paper's convention for CALVIN)."""
+    hits = np.flatnonzero(np.asarray(success, bool))
+    return float(np.asarray(time_s)[hits[0]]) if len(hits) else float(time_limit_s)
+
+
+def episode_statistics(columns: dict, ctrl_dt: float, time_limit_s: float) -> dict:
+    """One trace's numbers: success (its last step's), completion time, intervention rate (share of
+    steps active), the active speeds, pause lengths (s), onset and release count."""
+    active = np.asarray(columns["active"], bool)
+    success = np.asarray(columns["success"], bool)
+    return {"success": bool(success[-1]) if len(success) else False,
+            "completion_time_s": completion_time_s(columns["time_s"], success, time_limit_s),
+            "intervention_rate": float(active.mean()) if len(active) else 0.0,
+            "active_speeds": active_speeds(columns["command"], active),
+            "pauses_s": [n * ctrl_dt for n in pause_steps(active)],
+            "onset_s": onset_s(columns["time_s"], active),
+            "releases": release_count(active)}
+
+
+# ---------------------------------------------------------------------------------- pooling
+
+def mean_sd(values) -> tuple[float | None, float | None]:
+    """(mean, sample standard deviation) of ``values``; None where there are too few for either."""
+    x = np.asarray(values, np.float64)
+    if not len(x):
+        return None, None
+    return float(x.mean()), float(x.std(ddof=1)) if len(x) > 1 else None
+
+
+def cell_statistics(episodes: list[dict]) -> dict:
+    """A cell's numbers from its episodes' :func:`episode_statistics`: rates and times averaged over
+    episodes (as a study averages its episodes), the person's distributions pooled over them."""
+    time_mean, time_sd = mean_sd([e["completion_time_s"] for e in episodes])
+    speeds = np.concatenate([e["active_speeds"] for e in episodes]) if episodes else np.zeros(0)
+    speed_mean, speed_sd = mean_sd(speeds)
+    pauses = [p for e in episodes for p in e["pauses_s"]]
+    pause_mean, pause_sd = mean_sd(pauses)
+    onsets = [e["onset_s"] for e in episodes if e["onset_s"] is not None]
+    onset_mean, onset_sd = mean_sd(onsets)
+    releases_mean, releases_sd = mean_sd([e["releases"] for e in episodes])
+    return {"n": len(episodes),
+            "success_rate": float(np.mean([e["success"] for e in episodes])) if episodes else None,
+            "completion_time_s": time_mean, "completion_time_sd_s": time_sd,
+            "intervention_rate": float(np.mean([e["intervention_rate"] for e in episodes])) if episodes else None,
+            "active_speed_mean_m_s": speed_mean, "active_speed_sd_m_s": speed_sd,
+            "pauses": len(pauses), "pause_mean_s": pause_mean, "pause_sd_s": pause_sd,
+            "onset_n": len(onsets), "onset_mean_s": onset_mean, "onset_sd_s": onset_sd,
+            "releases_mean": releases_mean, "releases_sd": releases_sd}
+
+
+# ---------------------------------------------------------------------------------- a folder
+
+def measured_episodes(folder) -> list[tuple[dict, dict]]:
+    """(manifest entry, :func:`episode_statistics`) of each measured episode in ``folder``: practice
+    and interrupted episodes left out. A folder that is not a trace folder is a one-line ValueError."""
+    import pyarrow.parquet as pq
+
+    from saps_mjx.pilot import read_manifest
+
+    folder = pathlib.Path(folder)
+    path = folder / "manifest.json"
+    if not path.is_file():
+        raise ValueError(f"pilot: {folder} is not a pilot trace folder (no manifest.json)")
+    manifest = read_manifest(path)
+    out = []
+    for entry in manifest["episodes"]:
+        if entry.get("practice") or entry.get("outcome") == "interrupted":
+            continue
+        trace = folder / entry["file"]
+        if not trace.is_file():
+            raise ValueError(f"pilot: {trace} is listed in {path} but missing")
+        table = pq.read_table(trace, columns=list(COLUMNS))
+        columns = {"time_s": table.column("time_s").to_numpy(), "active": table.column("active").to_numpy(),
+                   "success": table.column("success").to_numpy(),
+                   "command": np.array(table.column("command").to_pylist(), np.float64).reshape(-1, 7)}
+        out.append((entry, episode_statistics(columns, float(manifest["ctrl_dt"]), float(entry["time_limit_s"]))))
+    return out
+
+
+def summarize(folder) -> list[dict]:
+    """Per (method, variant) of ``folder``'s measured episodes, in that order: its
+    :func:`cell_statistics` with the method and variant."""
+    cells: dict[tuple[str, str], list[dict]] = {}
+    for entry, stats in measured_episodes(folder):
+        cells.setdefault((entry["method"], entry["variant"]), []).append(stats)
+    return [{"method": m, "variant": v, **cell_statistics(cells[m, v])} for m, v in sorted(cells)]
+
+
+def pooled(folder, method: str, variants=None) -> dict:
+    """``method``'s :func:`cell_statistics` over its measured episodes on ``variants`` (None: every
+    variant it was driven on), with ``variants`` the ones found."""
+    chosen = [(e, s) for e, s in measured_episodes(folder)
+              if e["method"] == method and (variants is None or e["variant"] in variants)]
+    found = tuple(sorted({e["variant"] for e, _ in chosen}))
+    return {"variants": found, **cell_statistics([s for _, s in chosen])}
+
+
+def rate_or_time_se(statistic: str, stats: dict, rate_se) -> float | None:
+    """A target's standard error: a rate's from its value and n (``rate_se``), a time's the sample
+    sd over the root of n (None with fewer than two episodes, or all the same time: no spread)."""
+    if statistic in ("success_rate", "intervention_rate"):
+        return rate_se(stats[statistic], stats["n"])
+    sd = stats["completion_time_sd_s"]
+    return sd / math.sqrt(stats["n"]) if sd else None  # an se of 0 would make the fit's loss infinite
+
+
+def summary_table(rows: list[dict]) -> str:
+    """``rows`` as a fixed-width text table, numbers to 3 decimals, missing ones as "-"."""
+    cell = lambda v: "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
+    cells = [list(SUMMARY_COLUMNS)] + [[cell(r[c]) for c in SUMMARY_COLUMNS] for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(SUMMARY_COLUMNS))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in cells)
