@@ -124,10 +124,10 @@ def current_best(rows: list[dict], alive: list[str], budget: float) -> str | Non
 
 def round_identity(config: ScreenConfig, index: int, alive: list[str], backend: str, batch: int) -> dict:
     """What round ``index``'s episodes depend on (the sweep's identity, the schedule and its arms)."""
-    from saps_mjx import sweep
+    from saps_mjx import chunk_store
 
     first = config.rounds[index - 1] if index else 0
-    ident = sweep.identity(config.study, backend, batch, config.rounds[index] - first)
+    ident = chunk_store.identity(config.study, backend, batch, config.rounds[index] - first)
     return {**ident, "screen": {"round": index, "episodes": [first, config.rounds[index]], "arms": alive,
                                 "rounds": list(config.rounds), "confidence": config.confidence,
                                 "budget": config.budget}}
@@ -135,14 +135,14 @@ def round_identity(config: ScreenConfig, index: int, alive: list[str], backend: 
 
 def open_round(store, ident: dict, cells: int) -> dict:
     """The round's verified header (new or resumed); a store made with other settings is refused."""
-    from saps_mjx import sweep
+    from saps_mjx import chunk_store
 
     header = store.header()
     if header is None:
         if store.done_chunks():
-            raise ValueError(f"--out {store.root}: has chunks but no {sweep.SWEEP_JSON}; use another folder")
+            raise ValueError(f"--out {store.root}: has chunks but no {chunk_store.SWEEP_JSON}; use another folder")
         return store.new_header(ident, cells * ident["chunk_size"])
-    stored, here = header["identity"], sweep._canonical(ident)
+    stored, here = header["identity"], chunk_store.canonical(ident)
     if stored != here:
         changed = sorted(k for k in here if stored.get(k) != here[k])
         raise ValueError(f"--out: {store.root} holds a screen made with other {', '.join(changed)} (config, schedule, "
@@ -188,9 +188,9 @@ class Screen:
 
     def run_round(self, index: int, alive: list[str]) -> dict:
         """Round ``index`` for ``alive`` into its store; returns what it ran and holds."""
-        from saps_mjx import sweep
+        from saps_mjx import chunk_store
 
-        store = sweep.Store(self.out / ROUNDS / f"round_{index:02d}")
+        store = chunk_store.Store(self.out / ROUNDS / f"round_{index:02d}")
         ident = round_identity(self.config, index, alive, self.backend, self.batch)
         cells = self.cells(alive)
         header = open_round(store, ident, len(cells))
@@ -213,11 +213,11 @@ class Screen:
 
     def run(self) -> dict:
         """Every round (stopping early when one arm is left) and the decision."""
-        from saps_mjx import sweep
+        from saps_mjx import chunk_store
         from saps_mjx.statistics.recommendation import recommend
 
         config, alive, rounds = self.config, list(self.arms), []
-        with sweep.Store(self.out).locked():
+        with chunk_store.Store(self.out).locked():
             for index in range(len(config.rounds)):
                 done = self.run_round(index, alive)
                 last = index == len(config.rounds) - 1 or len(alive) == 1

@@ -21,33 +21,21 @@ alpha, grids over operator parameters, the operator population, episodes per cel
 The grid expands into one :class:`~saps_mjx.study.Study` whose arms (methods x their parameter grids
 x the operator grid) are labelled uniquely, so one compiled program runs the whole grid.
 
-The store (``--out DIR``) holds ``sweep.json`` (the store's identity -- the expanded config, backend,
-per-device batch, chunk size and the versions that change results -- and its fingerprint, a hash of
-all of it, so a hand-edited ``sweep.json`` is refused) and ``chunks/chunk_NNNNNN.json``, each written
-atomically when its chunk finishes and carrying what proves it whole: its index, row count, a
-checksum of its rows and the fingerprint. Every chunk is verified whenever the store is opened; a
-damaged one is set aside (``.bad``) and run again, a file that is no chunk of the sweep is refused.
-Started again with the same config, a sweep runs only the missing chunks -- none lost, none twice,
-since chunk ``i`` always holds the same episodes -- and it refuses a store whose episodes would
-differ (another config, backend, batch or versions). A lock (``.lock``, per process share) refuses a
-second run into the same store. When every chunk index is there it writes ``episodes.csv``, the
-report and ``manifest.json`` (last).
-Across hosts (``jax.distributed``), process ``p`` of ``P`` runs the chunks ``i`` with ``i % P == p``
-into a shared store; within a host, MJX shards each chunk over the local devices.
+The sweep's episodes go into a chunk store (``--out DIR``, :mod:`saps_mjx.chunk_store`): verified
+chunks that any number of workers fill by claims with leases, so a sweep resumes where it stopped
+and refuses a store whose episodes would differ (another config, backend, batch or versions). The
+worker that finds the store complete writes ``episodes.csv``, the report and ``manifest.json``
+(last), holding ``chunks/report.claim`` so that two finishing together write it once. ``saps-mjx
+sweep --workers N`` starts N workers on one machine; on a cluster, start the same command on each
+node into a shared ``--out``. Within a worker, MJX shards each chunk over the local devices.
 """
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import hashlib
 import itertools
-import json
-import math
-import os
 import pathlib
-import re
-from typing import Any, Sequence
+import time
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -55,10 +43,9 @@ from saps_mjx.arbitration import METHODS
 from saps_mjx.config_files import check_keys, read_toml
 from saps_mjx.config_schema import LinearRange, LogRange, MethodTable, SweepFile, grid_axis, validated
 from saps_mjx.study import MethodSpec, Study
+from saps_mjx.chunk_store import CHUNK_SUFFIX, SWEEP_JSON, ChunkCheck, Claims, Store, canonical, identity
 from saps_mjx.run_settings import RunSettings
 
-SWEEP_JSON = "sweep.json"
-CHUNKS = "chunks"
 
 
 def axis_values(axis) -> list:
@@ -127,209 +114,7 @@ def load(path, settings: Sequence[str] = ()) -> tuple[dict, Study]:
     return config, expand(config)
 
 
-# ---------------------------------------------------------------- the results store
-
-STORE_FORMAT = 2  # 1: unverified CSV chunks
-RESULT_VERSIONS = ("saps-mjx", "jax", "jaxlib", "mujoco", "mujoco-mjx")  # packages whose version changes numbers
-CHUNK_NAME = re.compile(r"chunk_(\d{6,})\.json")
-
-
-def result_versions() -> dict[str, str]:
-    from saps_mjx.run_metadata import versions
-
-    every = versions()
-    return {pkg: every[pkg] for pkg in RESULT_VERSIONS}
-
-
-def identity(study: Study, backend: str, batch_size: int, chunk_size: int) -> dict:
-    """Everything a sweep's episodes depend on: the study (less its free-text description), the engine,
-    the per-device batch (MJX's numbers depend on it), the chunking and the versions."""
-    config = study.to_dict()
-    config.pop("description", None)
-    return {"study": config, "backend": backend, "batch_size": batch_size, "chunk_size": chunk_size,
-            "versions": result_versions()}
-
-
-def fingerprint(content: dict) -> str:
-    return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def _canonical(value):
-    """``value`` as it reads back from JSON (tuples are lists), so a fresh identity compares with a stored one."""
-    return json.loads(json.dumps(value, default=str))
-
-
-def chunk_count(total: int, chunk: int) -> int:
-    return math.ceil(total / chunk)
-
-
-def rows_digest(rows: list[dict], columns: list[str]) -> str:
-    from saps_mjx.files import csv_text
-
-    return hashlib.sha256(csv_text(rows, columns).encode()).hexdigest()
-
-
-@dataclasses.dataclass
-class ChunkCheck:
-    """What a store's chunk folder holds: the chunks that prove themselves whole, the damaged ones
-    (index -> why) and files that are no chunk of this sweep."""
-
-    valid: set[int]
-    damaged: dict[int, str]
-    foreign: list[pathlib.Path]
-
-
-@dataclasses.dataclass
-class Store:
-    """A sweep's results store (see the module docstring); every chunk is verified whenever it is read."""
-
-    root: pathlib.Path
-
-    def __post_init__(self):
-        self.root = pathlib.Path(self.root)
-
-    @property
-    def chunk_dir(self) -> pathlib.Path:
-        return self.root / CHUNKS
-
-    @property
-    def header_path(self) -> pathlib.Path:
-        return self.root / SWEEP_JSON
-
-    def chunk_path(self, index: int) -> pathlib.Path:
-        return self.chunk_dir / f"chunk_{index:06d}.json"
-
-    def done_chunks(self) -> set[int]:
-        """Indices of the chunk files present (not yet verified: see :meth:`check`)."""
-        if not self.chunk_dir.is_dir():
-            return set()
-        return {int(m.group(1)) for p in self.chunk_dir.iterdir() if (m := CHUNK_NAME.fullmatch(p.name))}
-
-    # ---- the header: sweep.json
-    def header(self) -> dict | None:
-        """The verified ``sweep.json``, or None when there is none; a damaged or hand-edited one is refused."""
-        if not self.header_path.is_file():
-            return None
-        where = f"{self.header_path}"
-        try:
-            header = json.loads(self.header_path.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{where}: damaged (not JSON: {exc}); use another folder") from None
-        if not isinstance(header, dict) or header.get("format") != STORE_FORMAT:
-            raise ValueError(f"{where}: not a store of this saps-mjx (format {STORE_FORMAT}); use another folder")
-        content = {k: v for k, v in header.items() if k != "fingerprint"}
-        if header.get("fingerprint") != fingerprint(content):
-            raise ValueError(f"{where}: its fingerprint does not match its contents (edited by hand or damaged); "
-                             f"a store's identity cannot be changed: use another folder")
-        return header
-
-    def new_header(self, ident: dict, total: int) -> dict:
-        content = {"format": STORE_FORMAT, "identity": _canonical(ident), "episodes_total": total,
-                   "chunks_total": chunk_count(total, ident["chunk_size"])}
-        return {**content, "fingerprint": fingerprint(content)}
-
-    def keep_header(self, header: dict) -> None:
-        """Write ``sweep.json`` unless it is there: with the first chunk kept, so a failed start leaves no
-        store behind."""
-        from saps_mjx.files import write_json
-
-        if not self.header_path.is_file():
-            self.chunk_dir.mkdir(parents=True, exist_ok=True)
-            write_json(self.header_path, header)
-
-    # ---- chunks
-    def write_chunk(self, header: dict, index: int, rows: list[dict]) -> None:
-        """Write chunk ``index`` with what proves it whole; atomic, so a chunk file is complete or absent."""
-        from saps_mjx.files import write_json
-
-        self.keep_header(header)
-        columns = list(rows[0])
-        write_json(self.chunk_path(index), {
-            "index": index, "fingerprint": header["fingerprint"], "rows": len(rows),
-            "sha256": rows_digest(rows, columns), "columns": columns,
-            "values": [[row[c] for c in columns] for row in rows]})
-
-    def read_chunk(self, header: dict, index: int) -> list[dict]:
-        """Chunk ``index``'s rows, or a one-line ValueError saying why it is not whole."""
-        path = self.chunk_path(index)
-        chunk = header["identity"]["chunk_size"]
-        expected = min(chunk, header["episodes_total"] - index * chunk)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-            columns, values = data["columns"], data["values"]
-            rows = [dict(zip(columns, v, strict=True)) for v in values]
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{path.name}: unreadable ({type(exc).__name__})") from None
-        for field, want in (("index", index), ("fingerprint", header["fingerprint"]), ("rows", expected)):
-            if data.get(field) != want:
-                raise ValueError(f"{path.name}: {field} is {data.get(field)!r}, this store needs {want!r}")
-        if len(rows) != expected or data.get("sha256") != rows_digest(rows, columns):
-            raise ValueError(f"{path.name}: its rows do not match its checksum")
-        for row in rows:
-            row["success"], row["diverged"] = bool(row["success"]), bool(row["diverged"])
-        return rows
-
-    def foreign(self, header: dict) -> list[pathlib.Path]:
-        """Files named like chunks that are no chunk of this sweep (an index past its last chunk)."""
-        if not self.chunk_dir.is_dir():
-            return []
-        n_chunks = header["chunks_total"]
-        return sorted(p for p in self.chunk_dir.iterdir() if p.name.startswith("chunk_") and p.suffix == ".json"
-                      and not ((m := CHUNK_NAME.fullmatch(p.name)) and int(m.group(1)) < n_chunks))
-
-    def check(self, header: dict, trusted: set[int] = frozenset()) -> ChunkCheck:
-        """Verify every chunk file against the header (those in ``trusted`` were verified already)."""
-        valid, damaged = set(), {}
-        for index in sorted(i for i in self.done_chunks() if i < header["chunks_total"]):
-            try:
-                if index not in trusted:
-                    self.read_chunk(header, index)
-                valid.add(index)
-            except ValueError as exc:
-                damaged[index] = str(exc)
-        return ChunkCheck(valid, damaged, self.foreign(header))
-
-    def set_aside(self, index: int) -> None:
-        """Keep a damaged chunk as evidence (``.bad``), out of the way of the one that replaces it."""
-        path = self.chunk_path(index)
-        path.replace(path.with_name(path.name + ".bad"))
-
-    def rows(self) -> list[dict]:
-        """The rows of every chunk there, in grid order, each chunk verified; damage is a one-line error."""
-        header = self.header()
-        if header is None:
-            raise ValueError(f"{self.root}: no {SWEEP_JSON}, so its chunks cannot be verified")
-        foreign = self.foreign(header)
-        if foreign:
-            raise ValueError(f"{self.root}: {foreign[0].name} is not a chunk of this sweep; remove it")
-        out = []
-        try:
-            for index in sorted(i for i in self.done_chunks() if i < header["chunks_total"]):
-                out.extend(self.read_chunk(header, index))
-        except ValueError as exc:
-            raise ValueError(f"{self.root}: {exc}; run the sweep again to repair it") from None
-        return out
-
-    @contextlib.contextmanager
-    def locked(self, process_index: int = 0, process_count: int = 1):
-        """Hold this process's share of the store, so a second run into it is refused, not run twice.
-        The kernel drops the lock with the process, however it ends."""
-        import fcntl
-
-        self.root.mkdir(parents=True, exist_ok=True)
-        share = "" if process_count == 1 else f".p{process_index}of{process_count}"
-        with open(self.root / f".lock{share}", "a+") as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                f.seek(0)
-                holder = f.read().strip() or "another process"
-                raise ValueError(f"--out {self.root}: {holder} is running this sweep into it; wait for it to "
-                                 f"finish (then run again) or use another folder") from None
-            f.truncate(0)
-            f.write(f"saps-mjx sweep pid {os.getpid()}")
-            f.flush()
-            yield
+# ---------------------------------------------------------------- running a sweep
 
 
 def _local_devices(backend_name: str) -> int:
@@ -342,7 +127,7 @@ def _local_devices(backend_name: str) -> int:
 
 def _resumed(header: dict, study: Study, backend: str, batch: int | None) -> None:
     """Refuse to resume a store whose episodes would not match the ones asked for (one-line errors)."""
-    stored, here = header["identity"], _canonical(identity(study, backend, batch or 0, 0))
+    stored, here = header["identity"], canonical(identity(study, backend, batch or 0, 0))
     if stored["study"] != here["study"]:
         raise ValueError("--out: holds results of a different sweep config; use another folder")
     if stored["versions"] != here["versions"]:
@@ -357,62 +142,143 @@ def _resumed(header: dict, study: Study, backend: str, batch: int | None) -> Non
                              f"{option} {was}, or leave it out, or use another folder")
 
 
-def run(study: Study, out, settings: RunSettings = RunSettings(), *, on_progress=None,
-        process_index: int = 0, process_count: int = 1) -> dict[str, Any]:
-    """Run (or resume) a sweep into the store at ``out``; returns a status dict.
+def claimed_chunks(store: Store, header: dict, skip: set[int], claims: Claims,
+                   repaired: dict[int, str]) -> Iterator[int]:
+    """The chunks this worker claims, in order, one as each is asked for: every chunk not in ``skip``
+    (verified already) nor done by now nor claimed by a live worker. A damaged chunk file found under
+    the claim is set aside (``.bad``; ``repaired`` says why) and its chunk run again."""
+    for index in range(header["chunks_total"]):  # a range: lazy, however many chunks
+        if index in skip or not claims.take(store.claim_path(index)):
+            continue
+        if store.chunk_path(index).exists():  # finished by another worker since this one looked
+            try:
+                store.read_chunk(header, index)
+                claims.release(store.claim_path(index))
+                continue
+            except ValueError as exc:
+                repaired[index] = str(exc)
+                store.set_aside(index)
+        yield index
 
-    A resumed store keeps its engine, per-device batch and chunking (``auto`` and a missing
-    ``settings.batch_per_device`` take the store's; other values are refused). Every chunk is verified first; damaged
-    ones are set aside (``.bad``) and run again, files that are no chunk of this sweep are refused.
-    ``complete`` is True when the store holds every chunk index (then the caller writes the report).
-    """
+
+def roll_chunks(study: Study, ident: dict, total: int, chunks: Iterator[int],
+                on_chunk: Callable[[int, list[dict]], None]) -> dict:
+    """Roll out the chunks ``chunks`` yields with the store's engine, batch and chunking, pulling each
+    only when the engine has room for it (so it is claimed no earlier than needed); ``on_chunk(i, rows)``
+    keeps each as it finishes. Returns the run info (compile and wall time, cache use)."""
+    from saps_mjx.backends import xla_cache
+    from saps_mjx.grid import build_cells
+    from saps_mjx.run import GridRoller, compile_cache_info, per_device_batch
+    from saps_mjx.setup import set_up_study
+
+    t0 = time.perf_counter()
+    setup = set_up_study(study, ident["backend"])
+    try:
+        cells, meta = build_cells(study, setup.scene)
+        per_device = per_device_batch(setup, study, cells, total, ident["batch_size"])
+        xla_cache.listen()  # counts hits of the cache, whoever turned it on
+        cache_before = xla_cache.counts()
+        grid = GridRoller(setup, cells, meta, study, per_device * setup.backend.n_devices)
+        cache = compile_cache_info(cache_before, xla_cache.counts())
+        chunk, chunks_run = ident["chunk_size"], 0
+        for start, rows in grid.stream((i * chunk, min(chunk, total - i * chunk)) for i in chunks):
+            on_chunk(start // chunk, rows)
+            chunks_run += 1
+    finally:
+        setup.close()
+    return {"devices": setup.backend.n_devices, "chunks_run": chunks_run, "compile_s": round(grid.compile_s, 3),
+            **cache, "wall_s": round(time.perf_counter() - t0, 3), "horizon": setup.horizon,
+            "deterministic_kernels": setup.backend.deterministic}
+
+
+def open_store(store: Store, study: Study, settings: RunSettings, total: int) -> dict:
+    """The store's header: the one there (checked against what is asked: one-line errors), or a new one
+    (kept only once a chunk is claimed)."""
     from saps_mjx.backends import backend_class, resolve_backend_name
-    from saps_mjx.run import run_study
+
+    backend, batch_size = settings.backend, settings.batch_per_device
+    header = store.header()
+    if header is None and store.done_chunks():
+        raise ValueError(f"--out {store.root}: has chunks but no {SWEEP_JSON}, so they cannot be verified; "
+                         f"use another folder")
+    if header is None:
+        name = resolve_backend_name(backend)
+        batch = min(int(batch_size or backend_class(name).default_batch_size()), total)
+        return store.new_header(identity(study, name, batch, batch * _local_devices(name)), total)
+    _resumed(header, study, None if backend == "auto" else resolve_backend_name(backend),
+             None if batch_size is None else min(int(batch_size), total))
+    return header
+
+
+def opened(study: Study, out, settings: RunSettings) -> tuple[Store, dict, int, ChunkCheck]:
+    """The store at ``out`` opened for ``study``: the store, its header, the sweep's episodes and its
+    verified chunks. Everything that would refuse the run is checked here, before any work."""
     from saps_mjx.files import check_writable_dir
     from saps_mjx.scenes import get_scene
 
-    backend, batch_size = settings.backend, settings.batch_per_device
     store = Store(out)
     check_writable_dir(store.root)
     variants = get_scene(study.scene).select_variants(study.variants)
     total = len(study.methods) * len(variants) * study.episodes
-    with store.locked(process_index, process_count):
-        header = store.header()
-        if header is None and store.done_chunks():
-            raise ValueError(f"--out {store.root}: has chunks but no {SWEEP_JSON}, so they cannot be verified; "
-                             f"use another folder")
-        if header is None:
-            name = resolve_backend_name(backend)
-            batch = min(int(batch_size or backend_class(name).default_batch_size()), total)
-            header = store.new_header(identity(study, name, batch, batch * _local_devices(name)), total)
-        else:
-            _resumed(header, study, None if backend == "auto" else resolve_backend_name(backend),
-                     None if batch_size is None else min(int(batch_size), total))
-        ident, n_chunks = header["identity"], header["chunks_total"]
-        found = store.check(header)
-        if found.foreign:
-            raise ValueError(f"--out: {found.foreign[0]} is not a chunk of this sweep ({n_chunks} chunks, "
-                             f"chunk_000000.json .. chunk_{n_chunks - 1:06d}.json); remove it and run again")
-        for index in found.damaged:
-            store.set_aside(index)
-        mine = range(process_index, n_chunks, process_count)
-        info, written = {"chunks_run": 0}, set()
+    header = open_store(store, study, settings, total)
+    found = store.check(header)
+    if found.foreign:
+        n_chunks = header["chunks_total"]
+        raise ValueError(f"--out: {found.foreign[0]} is not a chunk of this sweep ({n_chunks} chunks, "
+                         f"chunk_000000{CHUNK_SUFFIX} .. chunk_{n_chunks - 1:06d}{CHUNK_SUFFIX}); remove it "
+                         f"and run again")
+    return store, header, total, found
+
+
+def run(study: Study, out, settings: RunSettings = RunSettings(), *, on_progress=None) -> dict[str, Any]:
+    """Run (or resume, or join) a sweep into the store at ``out`` as one worker; returns a status dict.
+
+    A resumed store keeps its engine, per-device batch and chunking (``auto`` and a missing
+    ``settings.batch_per_device`` take the store's; other values are refused). Every chunk is verified
+    first; files that are no chunk of this sweep are refused. The worker then claims the chunks left,
+    in order (skipping those other workers hold), setting damaged ones aside (``.bad``) and running
+    them again. ``complete`` is True when the store holds every chunk index (then the caller writes
+    the report); ``chunks_missing`` counts the chunks not in the store yet (other workers hold them,
+    or held them and died).
+    """
+    store, header, total, found = opened(study, out, settings)
+    n_chunks, chunk = header["chunks_total"], header["identity"]["chunk_size"]
+    done = sum(min(chunk, total - i * chunk) for i in found.valid)  # episodes in the store, as it grows
+    if on_progress:
+        on_progress(done, total)
+    info, written, repaired = {"chunks_run": 0}, set(), {}
+    store.chunk_dir.mkdir(parents=True, exist_ok=True)  # claims live there; sweep.json comes with the first chunk
+    with Claims().renewing() as claims:
 
         def keep(index: int, rows: list[dict]) -> None:
+            nonlocal done
             store.write_chunk(header, index, rows)
+            claims.release(store.claim_path(index))  # after the chunk: a claim never hides a missing chunk
             written.add(index)
+            done += len(rows)
+            if on_progress:
+                on_progress(done, total)
 
-        if sum(i in mine for i in found.valid) < len(mine):
-            stored = RunSettings(backend=ident["backend"], batch_per_device=ident["batch_size"],
-                                 chunk_size=ident["chunk_size"])
-            _, info = run_study(study, stored, on_progress=on_progress, skip_chunks=found.valid,
-                                share=(process_index, process_count), on_chunk=keep)
-        done = store.check(header, trusted=found.valid | written).valid  # and other processes' new chunks
-    # done holds indices below n_chunks only, so its size says whether it is the whole set
-    return {"complete": len(done) == n_chunks, "chunks_done": len(done), "chunks_total": n_chunks,
-            "resumed_from": len(found.valid), "repaired": found.damaged, "batch_size": ident["batch_size"],
-            "chunk_size": ident["chunk_size"], "episodes_total": total, "fingerprint": header["fingerprint"],
-            "backend": ident["backend"], **info}
+        mine = claimed_chunks(store, header, found.valid, claims, repaired)
+        first = next(mine, None)  # claimed before the engine starts: a worker with nothing to do stops at once
+        if first is not None:
+            info = roll_chunks(study, header["identity"], total, itertools.chain([first], mine), keep)
+    final = store.check(header, trusted=found.valid | written).valid  # and other workers' new chunks
+    return {"complete": len(final) == n_chunks, "chunks_done": len(final), "chunks_total": n_chunks,
+            "resumed_from": len(found.valid), "repaired": repaired, "batch_size": header["identity"]["batch_size"],
+            "chunk_size": chunk, "episodes_total": total, "fingerprint": header["fingerprint"],
+            "backend": header["identity"]["backend"], "chunks_missing": n_chunks - len(final),
+            "found_complete": len(found.valid) == n_chunks, **info}
+
+
+def report_is_current(store: Store) -> bool:
+    """Whether ``manifest.json`` was written after every chunk (so the report is of these very chunks).
+    Both times are the filesystem's, so workers' clocks do not enter."""
+    manifest = store.root / "manifest.json"
+    if not manifest.is_file():
+        return False
+    chunks = [p.stat().st_mtime_ns for p in store.chunk_dir.glob(f"chunk_*{CHUNK_SUFFIX}")]
+    return manifest.stat().st_mtime_ns >= max(chunks, default=0)
 
 
 def write_reports(root, rows: list[dict], manifest: dict, budget: float) -> dict:
@@ -424,15 +290,23 @@ def write_reports(root, rows: list[dict], manifest: dict, budget: float) -> dict
     return write_sweep_report(root, rows, manifest, budget=budget)
 
 
-def finish(out, manifest: dict, budget: float) -> dict:
-    """A complete store's results folder: the episodes (CSV and Parquet), the reports, and manifest.json last."""
+def finish(out, manifest: dict, budget: float, *, rewrite: bool = False) -> dict | None:
+    """A complete store's results folder: the episodes (CSV and Parquet), the reports, and manifest.json last.
+
+    Written by one worker at a time (it holds the report's claim while it writes) and once for the same
+    chunks: None when another worker is writing it, or wrote it after the last chunk came -- unless
+    ``rewrite`` (a rerun of a store that was complete already writes it again, as asked)."""
     from saps_mjx.dataframes import write_episodes
     from saps_mjx.files import write_json
 
     out = pathlib.Path(out)
-    rows = Store(out).rows()
-    (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete
-    write_episodes(out, rows)
-    result = write_reports(out, rows, manifest, budget)
-    write_json(out / "manifest.json", manifest)  # last: its presence marks a complete folder
+    store = Store(out)
+    with Claims().renewing() as claims:
+        if not claims.take(store.report_claim_path) or (not rewrite and report_is_current(store)):
+            return None
+        rows = store.rows()
+        (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete
+        write_episodes(out, rows)
+        result = write_reports(out, rows, manifest, budget)
+        write_json(out / "manifest.json", manifest)  # last: its presence marks a complete folder
     return {**result, "episodes": len(rows)}

@@ -20,7 +20,7 @@ LAYERS = (
                 "saps_mjx.statistics")),
     ("run", ("saps_mjx.run", "saps_mjx.candidates")),
     ("reports", ("saps_mjx.reports", "saps_mjx.dataframes")),
-    ("workflows", ("saps_mjx.sweep", "saps_mjx.screen", "saps_mjx.calibration", "saps_mjx.sensitivity",
+    ("workflows", ("saps_mjx.chunk_store", "saps_mjx.sweep", "saps_mjx.screen", "saps_mjx.calibration", "saps_mjx.sensitivity",
                    "saps_mjx.claims_check", "saps_mjx.validate", "saps_mjx.probe", "saps_mjx.bench", "saps_mjx.render",
                    "saps_mjx.trajectories", "saps_mjx.pilot", "saps_mjx.pilot_traces",
                    "saps_mjx.training")),

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from saps_mjx import sweep
+from saps_mjx import chunk_store, sweep
 from saps_mjx.cli import main
 from saps_mjx.run_settings import RunSettings
 
@@ -77,15 +77,15 @@ def _episode_key(r):
 # always lands mid-sweep (no race against a poll, however fast the machine).
 HANG_AFTER_TWO_CHUNKS = """
 import pathlib, sys, time
-from saps_mjx import sweep
+from saps_mjx import chunk_store, sweep
 from saps_mjx.cli import main
-write_chunk = sweep.Store.write_chunk
+write_chunk = chunk_store.Store.write_chunk
 def write_then_hang(store, header, index, rows):
     write_chunk(store, header, index, rows)
     if len(store.done_chunks()) == 2:
         pathlib.Path(sys.argv[1]).write_text("two chunks written")
         time.sleep(600)
-sweep.Store.write_chunk = write_then_hang
+chunk_store.Store.write_chunk = write_then_hang
 sys.exit(main(sys.argv[2:]))
 """
 
@@ -104,7 +104,7 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_episodes(tmp_path):
     assert marker.exists(), "the sweep never wrote two chunks"
     proc.send_signal(signal.SIGKILL)  # mid-sweep: no chance to clean up
     proc.wait()
-    before = sweep.Store(store).done_chunks()
+    before = chunk_store.Store(store).done_chunks()
     assert before == {0, 1}, before  # of 9 chunks: 84 episodes in chunks of 10
     assert not (store / "manifest.json").exists()  # an unfinished store never looks complete
 
@@ -113,10 +113,10 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_episodes(tmp_path):
         sweep.run(study, store, settings=RunSettings(backend="mujoco", batch_per_device=32))  # other numbers would be mixed in
     status = sweep.run(study, store)  # the store's backend, batch and chunking
     assert status["complete"] and status["batch_size"] == 10 and status["resumed_from"] == len(before)
-    resumed = sweep.Store(store).rows()
+    resumed = chunk_store.Store(store).rows()
     fresh = sweep.run(study, tmp_path / "fresh", settings=RunSettings(backend="mujoco", batch_per_device=10))
     assert fresh["complete"]
-    uninterrupted = sweep.Store(tmp_path / "fresh").rows()
+    uninterrupted = chunk_store.Store(tmp_path / "fresh").rows()
     keys = [_episode_key(r) for r in resumed]
     assert len(keys) == len(set(keys)) == 84  # none lost, none twice
     by_key = {_episode_key(r): r for r in uninterrupted}

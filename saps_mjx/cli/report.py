@@ -36,7 +36,7 @@ def check_calibrated_with(record: dict, path: str) -> None:
 
 
 def run(args, argv) -> int:
-    from saps_mjx import sweep
+    from saps_mjx import chunk_store, sweep
     from saps_mjx.files import check_writable_dir
     from saps_mjx.results import read_episodes
 
@@ -44,8 +44,8 @@ def run(args, argv) -> int:
     episodes = root / "episodes.csv"
     if episodes.is_file():
         rows = read_episodes(episodes)
-    elif sweep.Store(root).done_chunks():
-        rows = sweep.Store(root).rows()  # an unfinished sweep: report what is there
+    elif chunk_store.Store(root).done_chunks():
+        rows = chunk_store.Store(root).rows()  # an unfinished sweep: report what is there
     else:
         raise CLIError(f"RESULTS {root}: no episodes.csv and no sweep chunks there")
     if not rows:

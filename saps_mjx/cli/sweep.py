@@ -8,7 +8,6 @@ import sys
 
 from saps_mjx.cli.common import (
     PROG,
-    CLIError,
     backend_name,
     console,
     float_in,
@@ -38,9 +37,9 @@ def add_parser(sub) -> None:
     p.add_argument("--budget", type=float_in(0.0, 1.0),
                    help="intervention-rate budget for the recommendation (fraction of steps; default: the "
                         "config's budget, else 0.3)")
-    p.add_argument("--coordinator", help="host:port of process 0, to run across hosts with jax.distributed")
-    p.add_argument("--num-processes", type=int_in(1), default=1)
-    p.add_argument("--process-id", type=int_in(0), default=0)
+    p.add_argument("--workers", type=int_in(1), default=1,
+                   help="worker processes on this machine, sharing --out (default 1); on a cluster, start "
+                        "the same command on each node into a shared --out instead")
     p.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
@@ -55,40 +54,73 @@ def sweep_config(args):
     return config, with_calibration(study, args.calibration), budget
 
 
+def without_workers(argv: list[str]) -> list[str]:
+    """``argv`` less its ``--workers N`` (or ``--workers=N``): one worker's command line."""
+    out, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--workers":
+            skip = True
+        elif not arg.startswith("--workers="):
+            out.append(arg)
+    return out
+
+
+def run_workers(argv: list[str], count: int) -> int:
+    """Start ``count`` workers (this command without ``--workers``, quiet) into the same store and wait
+    for them all; the exit status is the first failing worker's, else 0."""
+    import subprocess
+
+    worker = [sys.executable, "-m", "saps_mjx.cli", *without_workers(argv), "--quiet"]
+    procs = [subprocess.Popen(worker) for _ in range(count)]
+    try:
+        codes = [proc.wait() for proc in procs]
+    except KeyboardInterrupt:  # the workers got it too (one process group): let them keep their chunks
+        codes = [proc.wait() for proc in procs]
+        print(f"{PROG}: interrupted; the finished chunks are kept: run the same command again to resume",
+              file=sys.stderr)
+        return 130
+    return next((code for code in codes if code), 0)
+
+
 def run(args, argv) -> int:
-    from saps_mjx import sweep
+    from saps_mjx import chunk_store, sweep
 
     config, study, budget = sweep_config(args)
-    if args.num_processes > 1 or args.coordinator:
-        if not args.coordinator or args.process_id >= args.num_processes:
-            raise CLIError("--coordinator/--num-processes/--process-id: give all three, with process-id < num-processes")
-        import jax
-        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     out = pathlib.Path(args.out or os.path.join("results", "sweeps", study.name))
     err = console(stderr=True)
     err.print(f"[bold]{study.name}[/]: {len(study.methods)} arms on scene {study.scene!r}, "
-              f"{study.episodes} episodes per cell -> {out}")
+              f"{study.episodes} episodes per cell -> {out}"
+              + (f" with {args.workers} workers" if args.workers > 1 else ""))
+    if args.workers > 1:
+        sweep.opened(study, out, run_settings(args))  # refused once here, not once per worker
+        return run_workers(argv, args.workers)
     bar, on_progress = progress_bar(err, args.quiet)
     try:
         with bar:
-            status = sweep.run(study, out, settings=run_settings(args), on_progress=on_progress,
-                               process_index=args.process_id, process_count=args.num_processes)
+            status = sweep.run(study, out, settings=run_settings(args), on_progress=on_progress)
     except KeyboardInterrupt:
-        kept = len(sweep.Store(out).done_chunks())
+        kept = len(chunk_store.Store(out).done_chunks())
         print(f"{PROG}: interrupted; the {kept} finished chunks are kept in {out}: run the same command "
               f"again to resume", file=sys.stderr)
         return 130
     for index, why in status["repaired"].items():
         err.print(f"chunk {index} was damaged ({why}); set aside as .bad and run again")
     err.print(f"chunks {status['chunks_done']}/{status['chunks_total']} in the store "
-              f"({status['resumed_from']} were there already)")
+              f"({status['resumed_from']} were there already, {status['chunks_run']} run by this worker)")
     if not status["complete"]:
-        err.print("other processes' chunks are still missing: run again (or wait for them) to finish")
+        err.print(f"nothing left to claim: {status['chunks_missing']} chunks are still with other workers, "
+                  f"the last of which writes the report (if one died, run again after its lease of "
+                  f"{chunk_store.LEASE_S:.0f} s)")
         return 0
     record = manifest(study, argv, config=config, budget=budget,
                       **{k: status[k] for k in ("fingerprint", "backend", "batch_size", "chunk_size",
                                                 "episodes_total", "chunks_total")})
-    result = sweep.finish(out, record, budget)
+    result = sweep.finish(out, record, budget, rewrite=status["found_complete"])
+    if result is None:
+        err.print("the store is complete; another worker writes (or wrote) its report")
+        return 0
     print_recommendation(err, result["recommendation"])
     print(f"sweep complete: {result['episodes']} episodes; report {out / 'report.md'}")
     return 0
