@@ -12,7 +12,8 @@ running only its missing chunks, none lost and none twice.
 Workers share a store with no coordinator and no lock (``flock`` is unreliable on NFS and Lustre):
 a worker claims chunk ``i`` by creating ``chunks/chunk_NNNNNN.claim`` exclusively, renews that
 lease while the chunk runs and removes it once the chunk file is written; a claim left unrenewed for
-:data:`LEASE_S` (its worker died) is taken over (:class:`Claims`).
+:data:`LEASE_S` (its worker died) is taken over (:class:`Claims`). ``saps-mjx screen``, whose rounds
+depend on the one before, keeps one run per store with :meth:`Store.locked` instead.
 """
 
 from __future__ import annotations
