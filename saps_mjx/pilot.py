@@ -339,7 +339,7 @@ class PilotEpisode:
 
 # ---------------------------------------------------------------------------------- sessions
 
-SESSION_FORMAT = "saps-mjx pilot session 1"
+SESSION_FORMAT = "saps-mjx-pilot-session/1"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -281,7 +281,7 @@ def test_a_session_folder_keeps_its_plan_and_refuses_another(tmp_path):
     command, args = pilot_command(argv)
     study, plan, out = command.pilot_set_up(args)
     record = json.loads((out / "session.json").read_text())
-    assert record["format"] == "saps-mjx pilot session 1" and record["practice_method"] == "teleop"
+    assert record["format"] == "saps-mjx-pilot-session/1" and record["practice_method"] == "teleop"
     assert len(plan) == 1 + 3 * 2 and plan[0].practice and [pilot.PlanEntry(**e) for e in record["plan"]] == list(plan)
     assert command.pilot_set_up(pilot_command(argv)[1])[1] == plan  # the same command resumes the same plan
     with pytest.raises(CLIError, match=r"^--out: .* holds another session \(its repeats differs\); rerun with its"):
