@@ -417,14 +417,9 @@ def session_record(study_name: str, plan, settings: dict) -> dict:
 
 def read_session(path) -> dict:
     """A ``session.json``, checked to be one; a damaged or foreign file is a one-line ValueError."""
-    path = pathlib.Path(path)
-    try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"--out: {path} is damaged (not JSON: {exc})") from None
-    if not isinstance(record, dict) or record.get("format") != SESSION_FORMAT:
-        raise ValueError(f"--out: {path} is not a pilot session ({SESSION_FORMAT!r})")
-    return record
+    from saps_mjx.files import read_format_json
+
+    return read_format_json(path, "--out", "pilot session", SESSION_FORMAT)
 
 
 def plan_of(record: dict) -> tuple[PlanEntry, ...]:

@@ -279,7 +279,7 @@ def test_run_on_the_real_benchmark_without_the_extra_is_a_one_line_error(extra, 
     rc = main(argv)
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and field in err and "Traceback" not in err
-    assert not any(out.iterdir())
+    assert not out.exists() or not any(out.iterdir())  # nothing written
 
 
 @pytest.mark.slow
