@@ -32,7 +32,7 @@ from saps_mjx.cli import (
     train_policy,
     validate,
 )
-from saps_mjx.cli.common import PROG, CLIError, Parser, method_params, offscreen_gl
+from saps_mjx.cli.common import PROG, CLIError, Parser, callback_error, method_params, offscreen_gl
 
 offscreen_gl()
 
@@ -92,6 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:  # validation errors from configs, scenes, models
         print(f"{PROG}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # a user's host policy failed inside a jitted step: its own message
+        reason = callback_error(exc)
+        if reason is None:
+            raise
+        print(f"{PROG}: error: {reason}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:  # a sweep says what it kept (cli.sweep)
         print(f"{PROG}: interrupted; no results were written", file=sys.stderr)
         return 130

@@ -13,6 +13,8 @@ latest image, ``<camera>_image`` (batch, height, width, 3) uint8, e.g. ``agentvi
 
 from __future__ import annotations
 
+import logging
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -63,7 +65,7 @@ class HostFunctionPolicy(ChunkPolicy):
     def plan(self, params: LearnedPolicyParams, state: LearnedState, obs: Obs, key, variant: dict,
              stage) -> LearnedState:
         shape = jax.ShapeDtypeStruct((self.chunk_len, 7), jnp.float32)
-        call = lambda o: np.asarray(self.fn(o), np.float32).reshape(-1, self.chunk_len, 7)
+        call = lambda o: checked_chunks(self.name, self.fn(o), batch_size(o), self.chunk_len)
         chunk = jax.pure_callback(call, shape, observation_dict(obs, stage_row(variant["task"], stage)),
                                   vmap_method="expand_dims")
         return state.planned(chunk, stage)
@@ -98,8 +100,42 @@ class HostFunctionPolicy(ChunkPolicy):
                 blank = {k: np.zeros_like(v) for k, v in next(iter(frames.values())).items()}
                 views = [frames.get(int(s), blank) for s in np.flatnonzero(replan)]
                 mine.update({k: np.stack([v[k] for v in views]) for k in blank})
-            out[replan] = np.asarray(self.fn(mine), np.float32).reshape(-1, self.chunk_len, 7)
+            out[replan] = checked_chunks(self.name, self.fn(mine), int(replan.sum()), self.chunk_len)
         return out if len(out) > 1 or np.ndim(old_chunks) == 3 else out[0]  # unbatched: no leading axis
+
+
+class HostPolicyError(ValueError):
+    """A host callable's answer that cannot be run: its message is the whole story (one line)."""
+
+
+def _not_a_checked_answer(record: logging.LogRecord) -> bool:
+    return not (record.exc_info and isinstance(record.exc_info[1], HostPolicyError))
+
+
+# JAX logs every error raised inside a callback with its traceback before re-raising it; the checks
+# below say all there is in one line, which the command line prints, so only theirs are not logged.
+logging.getLogger("jax._src.callback").addFilter(_not_a_checked_answer)
+
+
+def batch_size(observation: dict) -> int:
+    """Episodes in an observation dictionary (1 when it has no batch axis)."""
+    tcp = np.asarray(observation["tcp_pos"])
+    return 1 if tcp.ndim == 1 else len(tcp)
+
+
+def checked_chunks(name: str, chunks, n: int, chunk_len: int) -> np.ndarray:
+    """A host callable's answer for ``n`` episodes as ``(n, chunk_len, 7)`` float32, or a one-line
+    ValueError naming the policy: a wrong shape or a NaN action would otherwise run on as garbage
+    (a NaN target stalls the arm, and the episode reads as an ordinary failure)."""
+    out = np.asarray(chunks, np.float32)
+    if out.shape != (n, chunk_len, 7) and not (n == 1 and out.shape == (chunk_len, 7)):
+        raise HostPolicyError(f"policy {name!r}: returned shape {out.shape} for {n} observation(s); a host policy "
+                         f"returns (episodes, {chunk_len}, 7) action chunks")
+    out = out.reshape(n, chunk_len, 7)
+    bad = ~np.isfinite(out).all(axis=(1, 2))
+    if bad.any():
+        raise HostPolicyError(f"policy {name!r}: returned NaN or infinite actions for {int(bad.sum())} of {n} observation(s)")
+    return out
 
 
 def host_policy(name: str, fn, chunk_len: int = 10) -> type[HostFunctionPolicy]:
