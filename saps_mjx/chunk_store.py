@@ -120,12 +120,9 @@ def rows_table(rows: list[dict]):
 
 def chunk_bytes(table, proof: dict) -> bytes:
     """A chunk file's bytes: ``table`` as Parquet with ``proof`` in its schema metadata."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    from saps_mjx.files import parquet_bytes
 
-    sink = pa.BufferOutputStream()
-    pq.write_table(table.replace_schema_metadata({PROOF_KEY: json.dumps(proof, sort_keys=True).encode()}), sink)
-    return sink.getvalue().to_pybytes()
+    return parquet_bytes(table, {PROOF_KEY: json.dumps(proof, sort_keys=True).encode()})
 
 
 def chunk_contents(data: bytes) -> tuple[list[dict], dict]:

@@ -145,6 +145,19 @@ def csv_text(rows: list[dict], columns: list[str] | None = None) -> str:
     return out.getvalue()
 
 
+def parquet_bytes(table, metadata: dict[bytes, bytes] | None = None) -> bytes:
+    """A pyarrow Table as the bytes of a Parquet file (for :func:`atomic_write_bytes`), with
+    ``metadata`` added to its schema's (how a file says what it holds)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if metadata:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **metadata})
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
+
+
 def parse_cell(text: str) -> int | float | str:
     """Inverse of the CSV cell format: int for integral text, float for numeric, else str."""
     if _INT_RE.fullmatch(text):

@@ -492,14 +492,6 @@ def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
     })
 
 
-def parquet_bytes(table) -> bytes:
-    import pyarrow.parquet as pq
-
-    buf = io.BytesIO()
-    pq.write_table(table, buf)
-    return buf.getvalue()
-
-
 OUTCOMES = ("ended", "stopped", "interrupted")  # the episode ran out; the person stopped it; the page went away
 
 
@@ -549,7 +541,7 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
     ``folder/manifest.json``, both atomically. A folder holds one session: another study, seed, key
     map, configuration or versions is refused, and so is rewriting an entry as another cell.
     ``key_map`` is how held keys became commands (None: they came otherwise)."""
-    from saps_mjx.files import atomic_write_bytes, write_json
+    from saps_mjx.files import atomic_write_bytes, parquet_bytes, write_json
 
     if outcome not in OUTCOMES:
         raise ValueError(f"outcome: one of {', '.join(OUTCOMES)}, got {outcome!r}")

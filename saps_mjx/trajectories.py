@@ -18,7 +18,6 @@ each column holds. The scene, study and physics-state layout are columns and Par
 
 from __future__ import annotations
 
-import io
 import json
 import pathlib
 import re
@@ -175,11 +174,12 @@ def trajectory_frame(study_name: str, scene_name: str, parts: list[dict]):
 
 
 # ---- the file ----------------------------------------------------------------------------------
-def parquet_bytes(frame, info: dict) -> bytes:
+def trajectory_bytes(frame, info: dict) -> bytes:
     """``frame`` as Parquet, the list columns fixed-width (their width is the state's size) and
     ``info`` under :data:`METADATA_KEY` in the schema metadata."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
+
+    from saps_mjx.files import parquet_bytes
 
     lists = [c for c in ("action", "physics") if c in frame.columns]
     table = pa.Table.from_pandas(frame.drop(columns=lists), preserve_index=False)
@@ -187,11 +187,7 @@ def parquet_bytes(frame, info: dict) -> bytes:
         values = np.stack(frame[column].to_numpy()) if len(frame) else np.zeros((0, 0))
         table = table.append_column(column, pa.FixedSizeListArray.from_arrays(
             pa.array(values.ravel()), values.shape[1]))
-    table = table.replace_schema_metadata({**(table.schema.metadata or {}),
-                                           METADATA_KEY: json.dumps(info, sort_keys=True).encode()})
-    buf = io.BytesIO()
-    pq.write_table(table, buf)
-    return buf.getvalue()
+    return parquet_bytes(table, {METADATA_KEY: json.dumps(info, sort_keys=True).encode()})
 
 
 def file_info(study, pairs: Sequence[tuple[str, int]], frame) -> dict:
@@ -213,7 +209,7 @@ def write(path, study, pairs: Sequence[tuple[str, int]], frame) -> dict:
     from saps_mjx.files import atomic_write_bytes
 
     info = file_info(study, pairs, frame)
-    atomic_write_bytes(path, parquet_bytes(frame, info))
+    atomic_write_bytes(path, trajectory_bytes(frame, info))
     return info
 
 

@@ -10,6 +10,12 @@ TYPES = ("expert", "novice")
 VARIANTS = (("nominal", 0.0), ("d0.05", 0.05), ("d0.10", 0.10))
 
 
+def tiny_sweep_toml(episodes: int) -> str:
+    """A real sweep config small enough to run in seconds: policy and takeover on the nominal box."""
+    return (f'name = "tiny"\nscene = "pick"\nvariants = ["nominal"]\nepisodes = {episodes}\nseed = 1\n'
+            '[[methods]]\nname = "policy"\n[[methods]]\nname = "takeover"\n')
+
+
 def cosine_success_p(k: float, eps: float) -> float:
     """Success rises with k; eps helps a little (0.01 a bit, 0.1 most but is over budget)."""
     return 0.25 + 0.05 * k + {0.001: 0.0, 0.01: 0.06, 0.1: 0.1}[eps]

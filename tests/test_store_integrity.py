@@ -12,19 +12,9 @@ import pytest
 from saps_mjx import chunk_store, sweep
 from saps_mjx.cli import main
 from saps_mjx.run_settings import RunSettings
-from sweep_helpers import synthetic_sweep
+from sweep_helpers import synthetic_sweep, tiny_sweep_toml
 
-TINY = """
-name = "tiny"
-scene = "pick"
-variants = ["nominal"]
-episodes = 2
-seed = 1
-[[methods]]
-name = "policy"
-[[methods]]
-name = "takeover"
-"""
+TINY = tiny_sweep_toml(2)
 IDENTITY = {"study": {}, "backend": "mujoco", "batch_size": 3, "chunk_size": 3, "versions": {}}
 
 

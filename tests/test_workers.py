@@ -14,19 +14,9 @@ import pytest
 from saps_mjx import chunk_store, sweep
 from saps_mjx.cli import main
 from saps_mjx.run_settings import RunSettings
-from sweep_helpers import synthetic_sweep
+from sweep_helpers import synthetic_sweep, tiny_sweep_toml
 
-TINY = """
-name = "tiny"
-scene = "pick"
-variants = ["nominal"]
-episodes = 3
-seed = 1
-[[methods]]
-name = "policy"
-[[methods]]
-name = "takeover"
-"""
+TINY = tiny_sweep_toml(3)
 SETTINGS = RunSettings(backend="mujoco", batch_per_device=1)  # chunks of one episode: 6 chunks
 ROWS = synthetic_sweep(episodes=1)
 
