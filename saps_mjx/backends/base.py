@@ -77,6 +77,8 @@ def slots_for_memory(free_bytes: float, bytes_per_episode: float, work_left: int
 BACKENDS: Registry[str] = Registry("backend")
 BACKENDS.register("mujoco", "saps_mjx.backends.mujoco_backend:MuJoCoBackend")
 BACKENDS.register("mjx", "saps_mjx.backends.mjx_backend:MJXBackend")
+# MuJoCo Warp's GPU kernels for the physics, the C engine's loop around them: pip install -e ".[warp]"
+BACKENDS.register("warp", "saps_mjx.backends.warp_backend:WarpBackend")
 # Environments that step in Python (real LIBERO through robosuite: pip install -e ".[libero]").
 BACKENDS.register("host", "saps_mjx.backends.host_backend:HostBackend")
 BACKENDS.register("libero", "saps_mjx.backends.host_backend:HostBackend")  # the spelling

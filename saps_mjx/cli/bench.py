@@ -46,6 +46,11 @@ def run(args, argv) -> int:
     backends = [b for b in BACKENDS if b not in HOST_BACKENDS] if args.backend == "all" \
         else [resolve_backend_name(args.backend)]
     c = console()
+    if args.backend == "all" and "warp" in backends:
+        from saps_mjx.backends import warp_backend
+        if not warp_backend.available():
+            backends.remove("warp")
+            c.print("warp: left out (warp-lang is not installed: pip install -e '.[warp]')")
     c.print(versions())
     c.print(machine())
     if study is not None:  # a whole study: one row per backend x batch

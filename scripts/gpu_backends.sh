@@ -1,0 +1,64 @@
+#!/bin/bash
+# The backend table on a GPU machine (run from the repository root; saps-mjx and, for Warp, the warp
+# extra importable by $PYTHON):
+#   STEPS="info scaling cengine" bash scripts/gpu_backends.sh   # the C engine: threads 1..16, the 50,000 episodes
+#   STEPS="warp" bash scripts/gpu_backends.sh                   # Warp: paired check, repeat, the 50,000 episodes
+# Each step appends to $OUT/table.log (one line per run: backend, threads, episodes, seconds, episodes/s) and
+# keeps every run's manifest under $OUT/runs.tgz. Results folders stay in $RESULTS.
+#
+# Steps:
+#   info     versions, devices, cores
+#   scaling  the default study (libero-distance, $SCALING_EPISODES per cell) on the C engine pinned to
+#            $SCALING_CORES cores (default 1, 2, 4, 8 and 16; taskset), JAX on the CPU
+#   cengine  the default study at the paper's n (20 per cell) and the 50,000-episode distance study
+#            (libero-distance-proxy, 1,000 per cell) on the C engine with every core
+#   warp     the default study on Warp twice (run-to-run reproducibility) and against the C engine's run of
+#            the cengine step (scripts/paired_check.py); then the 50,000-episode study on Warp, kernels warm
+set -u
+PY=${PYTHON:-python3}
+OUT=${OUT:-$(mktemp -d)}
+RESULTS=${RESULTS:-/tmp/gpu_backends_results}
+SCALING_EPISODES=${SCALING_EPISODES:-4}
+SCALING_CORES=${SCALING_CORES:-1 2 4 8 16}
+BIG_EPISODES=${BIG_EPISODES:-1000}
+STEPS=${STEPS:-info scaling cengine warp}
+mkdir -p "$OUT" "$RESULTS"
+CLI="$PY -m saps_mjx.cli"
+
+timed_run() {  # timed_run NAME BACKEND STUDY EPISODES [PREFIX...]: one study run, a line in table.log
+  local name=$1 backend=$2 study=$3 episodes=$4; shift 4
+  local t0=$(date +%s.%N)
+  "$@" $CLI run "$study" --backend "$backend" --episodes "$episodes" --out "$RESULTS/$name" --overwrite --quiet \
+    > "$RESULTS/$name.log" 2>&1
+  local rc=$? s=$($PY -c "print(round($(date +%s.%N) - $t0, 1))")
+  local n=$($PY -c "import csv; print(sum(1 for _ in csv.DictReader(open('$RESULTS/$name/episodes.csv'))))" 2>/dev/null)
+  echo "$name backend=$backend study=$study episodes=${n:-?} exit=$rc wall_s=$s eps_per_s=$($PY -c "print(round(${n:-0}/$s, 1))") | $(tail -n 1 "$RESULTS/$name.log")" \
+    | tee -a "$OUT/table.log"
+}
+
+for step in $STEPS; do
+  case $step in
+  info)
+    { nvidia-smi -L; nproc; $PY -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
+      $PY -c "import warp; print('warp', warp.__version__)" 2>&1 | tail -n 1; } | tee -a "$OUT/table.log";;
+  scaling)
+    for n in $SCALING_CORES; do
+      timed_run "scaling_$n" mujoco libero-distance "$SCALING_EPISODES" env JAX_PLATFORMS=cpu taskset -c "0-$((n - 1))"
+    done;;
+  cengine)
+    timed_run cengine_default mujoco libero-distance 20 env JAX_PLATFORMS=cpu
+    timed_run cengine_big mujoco libero-distance-proxy "$BIG_EPISODES" env JAX_PLATFORMS=cpu;;
+  warp)
+    timed_run warp_default warp libero-distance 20 env
+    timed_run warp_default_again warp libero-distance 20 env
+    if cmp -s "$RESULTS/warp_default/episodes.csv" "$RESULTS/warp_default_again/episodes.csv"; then
+      echo "warp run to run: identical episodes.csv" | tee -a "$OUT/table.log"
+    else
+      echo "warp run to run: episodes.csv differ" | tee -a "$OUT/table.log"
+    fi
+    [ -d "$RESULTS/cengine_default" ] && $PY scripts/paired_check.py "$RESULTS/cengine_default" "$RESULTS/warp_default" \
+      --out "$OUT/paired_check.json" | tee -a "$OUT/table.log"
+    timed_run warp_big warp libero-distance-proxy "$BIG_EPISODES" env;;
+  esac
+  (cd "$RESULTS" && tar -czf "$OUT/runs.tgz" --exclude='*.csv' --exclude='*.parquet' --exclude='*.png' --exclude='*.html' .)
+done
