@@ -18,6 +18,7 @@ import jax
 import numpy as np
 
 from saps_mjx.backends import xla_cache
+from saps_mjx.faults import EpisodeFault, describe_episodes
 from saps_mjx.grid import build_cells, chunk_specs
 from saps_mjx.results import FLAG_FIELDS, RESULT_FIELDS
 from saps_mjx.run_settings import RunSettings
@@ -42,7 +43,10 @@ class GridRoller:
             self.type_names = population_types(study.population)
         self.use(cells, meta)
         self.first = self.specs_at(0)
-        self.rollout, self.compile_s = setup.compile(self.first)
+        try:  # compiling runs a step of the first episodes, where a user's policy may fail already
+            self.rollout, self.compile_s = setup.compile(self.first)
+        except EpisodeFault as fault:
+            raise self.located(fault) from None
 
     def use(self, cells, meta) -> None:
         """Roll this grid from now on (same per-cell structure as the one compiled for)."""
@@ -137,14 +141,28 @@ class GridRoller:
                     owner[flat].op_types[flat - owner[flat].start] = types[j]
                 yield specs, ids
 
-        for ids, out in self.rollout.stream(blocks()):
-            for j, flat in enumerate(ids.tolist()):
-                r = owner.pop(flat)
-                r.put(flat, self.row(flat, out, j, r.op_types[flat - r.start]))
-            while pending and pending[0].complete():
-                yield pending[0].start, pending.popleft().rows
+        try:
+            for ids, out in self.rollout.stream(blocks()):
+                for j, flat in enumerate(ids.tolist()):
+                    r = owner.pop(flat)
+                    r.put(flat, self.row(flat, out, j, r.op_types[flat - r.start]))
+                while pending and pending[0].complete():
+                    yield pending[0].start, pending.popleft().rows
+        except EpisodeFault as fault:
+            raise self.located(fault) from None
         for r in pending:  # only empty ranges can be left
             yield r.start, r.rows
+
+    def located(self, fault: EpisodeFault) -> EpisodeFault:
+        """``fault`` saying where it happened: the first episode it hit by name, and how many more."""
+        flats = np.unique(fault.episodes[fault.episodes < self.total])  # a block's padding is no episode
+        if fault.where or not flats.size:
+            return fault
+        flat = int(flats[0])
+        meta = self.meta[flat // self.study.episodes]
+        first = {"scene": meta["scene"], "variant": meta["variant"], "method": meta["method"],
+                 "episode": flat % self.study.episodes, "seed": self.study.seed}
+        return EpisodeFault(fault.reason, flats, describe_episodes(first, len(flats) - 1))
 
 
 class RangeRows:

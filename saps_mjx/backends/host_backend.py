@@ -32,7 +32,6 @@ from saps_mjx.backends.base import Backend
 from saps_mjx.backends.mujoco_backend import (
     TAIL_SLOTS,
     EngineRollout,
-    controller_programs,
     default_threads,
     pad_batch,
     take_into,
@@ -195,12 +194,7 @@ class HostRollout(EngineRollout):
     """
 
     def __init__(self, backend: HostBackend, controller: Controller, horizon: int):
-        self.backend, self.horizon = backend, horizon
-        self.programs = controller_programs(backend.scene, controller)
-        # camera images and live slots for a host policy, handed to it here (not through module state)
-        self.inputs = HostInputs()
-        if hasattr(controller.policy, "take_host_inputs"):
-            controller.policy.take_host_inputs(self.inputs)
+        super().__init__(backend, controller, horizon)
 
     def warm_up(self, specs) -> None:
         """Compile every program (and create the slots' environments) with a one-step rollout."""
@@ -246,8 +240,7 @@ class HostRollout(EngineRollout):
             occupied = ids >= 0
             if not occupied.any():
                 return
-            self.inputs.set_live_slots(occupied)  # a host policy plans for these slots only
-            state, controls = p["step"](specs, state, jnp.asarray(sensors, jnp.float32))
+            state, controls = self.controller_step(specs, state, sensors, ids)
             steps += occupied
             done = np.array(state.metrics.done)
             live = np.flatnonzero(occupied & ~done)

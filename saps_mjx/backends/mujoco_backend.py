@@ -30,6 +30,8 @@ from mujoco import rollout
 
 from saps_mjx.backends.base import Backend
 from saps_mjx.controller import Controller, EpisodeSpec
+from saps_mjx.faults import EpisodeFault, callback_error
+from saps_mjx.policies.host import HostInputs
 
 CONTROL_SPEC = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS
                 | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
@@ -198,6 +200,30 @@ class EngineRollout:
         self.backend, self.horizon = backend, horizon
         self.programs = controller_programs(backend.scene, controller)
         self.rows_stepped = self.rows_shared = 0  # live slot control steps: stepped, and given a copy
+        self.policy_name = controller.policy.name
+        # camera images and live slots for a host policy, and the slots of an answer it had refused,
+        # handed to it here (not through module state)
+        self.inputs = HostInputs()
+        if hasattr(controller.policy, "take_host_inputs"):
+            controller.policy.take_host_inputs(self.inputs)
+
+    def controller_step(self, specs, state, sensors, ids: np.ndarray):
+        """The jitted controller step for every slot (``ids``: each slot's episode, -1 where none). A host
+        callback that fails inside it (a user's policy) stops the run with an :class:`EpisodeFault`
+        holding the episodes it hit: those its refused answer was for, else every one in flight."""
+        self.inputs.set_live_slots(ids >= 0)  # a host policy plans for these slots only
+        try:
+            return jax.block_until_ready(self.programs["step"](specs, state, jnp.asarray(sensors, jnp.float32)))
+        except Exception as exc:  # jaxlib's runtime error, with the callback's traceback as its text
+            reason = callback_error(exc)
+            if reason is None:
+                raise
+            slots = self.inputs.take_fault_slots()
+            if slots is None:  # a callback of the user's own (a JAX policy's): not one of our checks
+                reason = f"policy {self.policy_name!r}: a host callback in its step failed: {reason}"
+                slots = np.flatnonzero(ids >= 0)
+            hit = ids[slots]
+            raise EpisodeFault(reason, hit[hit >= 0]) from None
 
     def __call__(self, specs: EpisodeSpec, n_steps: int | None = None, trace: list | None = None) -> dict:
         """Roll out one batch; with ``trace`` (a list), append one :func:`trace_step` dict per control step."""
@@ -253,7 +279,7 @@ class EngineRollout:
             occupied = slots.ids >= 0
             if not occupied.any():
                 return
-            slots.state, controls = p["step"](slots.specs, slots.state, jnp.asarray(slots.sensors, jnp.float32))
+            slots.state, controls = self.controller_step(slots.specs, slots.state, slots.sensors, slots.ids)
             slots.steps += occupied
             slots.done = np.array(slots.state.metrics.done)
             if trace is not None:  # what each slot acted on, and what it did

@@ -33,6 +33,7 @@ from saps_mjx.cli import (
     validate,
 )
 from saps_mjx.cli.common import PROG, CLIError, Parser, callback_error, method_params, offscreen_gl
+from saps_mjx.faults import EpisodeFault
 
 offscreen_gl()
 
@@ -89,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     except CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    except EpisodeFault as exc:  # a user's policy failed in an episode: what, and where
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1
     except ValueError as exc:  # validation errors from configs, scenes, models
         print(f"{PROG}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2

@@ -10,9 +10,9 @@ import json
 import math
 import os
 import pathlib
-import re
 import sys
 
+from saps_mjx.faults import callback_error  # noqa: F401  (the commands' one-line errors use it)
 from saps_mjx.run_settings import RunSettings
 
 PROG = "saps-mjx"
@@ -224,13 +224,3 @@ def int_list():
 def run_settings(args, backend=None) -> RunSettings:
     """``--backend`` (or ``backend``, one the command made) and ``--batch-size`` as the run's settings."""
     return RunSettings(backend=args.backend if backend is None else backend, batch_per_device=args.batch_size)
-
-
-def callback_error(exc: BaseException) -> str | None:
-    """The message of a Python error raised inside a jitted step's host callback (a user's host policy),
-    which JAX re-raises wrapped in its runtime error with the whole traceback; None for any other error."""
-    text = str(exc)
-    if "callback" not in text.lower():
-        return None
-    raised = [line for line in text.splitlines() if re.match(r"^[A-Za-z_][\w.]*(Error|Exception): ", line)]
-    return raised[-1].split(": ", 1)[1].strip() if raised else None

@@ -86,6 +86,7 @@ def run_workers(argv: list[str], count: int) -> int:
 
 def run(args, argv) -> int:
     from saps_mjx import chunk_store, sweep
+    from saps_mjx.faults import EpisodeFault
 
     config, study, budget = sweep_config(args)
     out = pathlib.Path(args.out or os.path.join("results", "sweeps", study.name))
@@ -105,6 +106,11 @@ def run(args, argv) -> int:
         print(f"{PROG}: interrupted; the {kept} finished chunks are kept in {out}: run the same command "
               f"again to resume", file=sys.stderr)
         return 130
+    except EpisodeFault as exc:  # a user's policy failed: the chunks before it are whole and kept
+        kept = len(chunk_store.Store(out).done_chunks())
+        print(f"{PROG}: error: {exc}; the {kept} finished chunks are kept in {out}: run the same command "
+              f"again to resume", file=sys.stderr)
+        return 1
     for index, why in status["repaired"].items():
         err.print(f"chunk {index} was damaged ({why}); set aside as .bad and run again")
     err.print(f"chunks {status['chunks_done']}/{status['chunks_total']} in the store "

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from saps_mjx.faults import one_line
 from saps_mjx.policies.base import ChunkPolicy, chunk_agreement, features
 from saps_mjx.policies.learned import LearnedPolicyParams, LearnedState
 from saps_mjx.scenes.base import Obs, stage_row
@@ -33,12 +34,19 @@ class HostInputs:
     def __init__(self):
         self.frames: dict[int, dict] = {}
         self.live_slots: np.ndarray | None = None
+        self.fault_slots: np.ndarray | None = None  # the slots of the last refused answer (see take_fault_slots)
 
     def set_frame(self, slot: int, images: dict) -> None:
         self.frames[int(slot)] = images
 
     def set_live_slots(self, mask) -> None:
         self.live_slots = None if mask is None else np.asarray(mask, bool)
+
+    def take_fault_slots(self) -> np.ndarray | None:
+        """The slots whose episodes the last refused answer was for (None: no answer was refused), once:
+        the error itself crosses the jitted step as text, so the rollout learns the slots here."""
+        slots, self.fault_slots = self.fault_slots, None
+        return slots
 
 
 def observation_dict(obs: Obs, row: dict) -> dict:
@@ -65,7 +73,7 @@ class HostFunctionPolicy(ChunkPolicy):
     def plan(self, params: LearnedPolicyParams, state: LearnedState, obs: Obs, key, variant: dict,
              stage) -> LearnedState:
         shape = jax.ShapeDtypeStruct((self.chunk_len, 7), jnp.float32)
-        call = lambda o: checked_chunks(self.name, self.fn(o), batch_size(o), self.chunk_len)
+        call = lambda o: self.answer(o, np.arange(batch_size(o)))
         chunk = jax.pure_callback(call, shape, observation_dict(obs, stage_row(variant["task"], stage)),
                                   vmap_method="expand_dims")
         return state.planned(chunk, stage)
@@ -100,12 +108,30 @@ class HostFunctionPolicy(ChunkPolicy):
                 blank = {k: np.zeros_like(v) for k, v in next(iter(frames.values())).items()}
                 views = [frames.get(int(s), blank) for s in np.flatnonzero(replan)]
                 mine.update({k: np.stack([v[k] for v in views]) for k in blank})
-            out[replan] = checked_chunks(self.name, self.fn(mine), int(replan.sum()), self.chunk_len)
+            out[replan] = self.answer(mine, np.flatnonzero(replan))
         return out if len(out) > 1 or np.ndim(old_chunks) == 3 else out[0]  # unbatched: no leading axis
+
+    def answer(self, observation: dict, slots: np.ndarray) -> np.ndarray:
+        """``fn``'s checked chunks for the observations of ``slots`` (the batch's rows). An exception it
+        raises, or an answer :func:`checked_chunks` refuses, becomes one :class:`HostPolicyError` naming
+        the policy, and the slots of the episodes it was for go to the host inputs."""
+        try:
+            return checked_chunks(self.name, self.fn(observation), len(slots), self.chunk_len)
+        except HostPolicyError as exc:
+            error, hit = exc, slots[exc.rows]
+        except Exception as exc:  # anything a user's code raises: its episodes cannot go on
+            error, hit = HostPolicyError(f"policy {self.name!r}: raised {one_line(exc)}"), slots
+        (self.host_inputs or HostInputs()).fault_slots = hit
+        raise error
 
 
 class HostPolicyError(ValueError):
-    """A host callable's answer that cannot be run: its message is the whole story (one line)."""
+    """A host callable's answer that cannot be run: its message is the whole story (one line);
+    ``rows``: which of the observations it was for the answer failed."""
+
+    def __init__(self, message: str, rows=slice(None)):
+        super().__init__(message)
+        self.rows = rows
 
 
 def _not_a_checked_answer(record: logging.LogRecord) -> bool:
@@ -130,11 +156,12 @@ def checked_chunks(name: str, chunks, n: int, chunk_len: int) -> np.ndarray:
     out = np.asarray(chunks, np.float32)
     if out.shape != (n, chunk_len, 7) and not (n == 1 and out.shape == (chunk_len, 7)):
         raise HostPolicyError(f"policy {name!r}: returned shape {out.shape} for {n} observation(s); a host policy "
-                         f"returns (episodes, {chunk_len}, 7) action chunks")
+                              f"returns (episodes, {chunk_len}, 7) action chunks")
     out = out.reshape(n, chunk_len, 7)
     bad = ~np.isfinite(out).all(axis=(1, 2))
     if bad.any():
-        raise HostPolicyError(f"policy {name!r}: returned NaN or infinite actions for {int(bad.sum())} of {n} observation(s)")
+        raise HostPolicyError(f"policy {name!r}: returned NaN or infinite actions for {int(bad.sum())} of {n} "
+                              "observation(s)", rows=np.flatnonzero(bad))
     return out
 
 
