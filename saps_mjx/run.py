@@ -222,46 +222,48 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
     """
     study = study.validated()
     setup = set_up_study(study, settings.backend)
-    scene, be = setup.scene, setup.backend
-    cells, meta = build_cells(study, scene)
-    total = len(meta) * study.episodes
-    per_device = per_device_batch(setup, study, cells, total, settings.batch_per_device)
-    compiled = per_device * be.n_devices  # sharded: every device steps exactly per_device episodes
-    chunk = min(int(settings.chunk_size or compiled), total)
-    if chunk <= 0:
-        raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
+    try:  # a run stopped by a fault lets its backend's workers and threads go too
+        scene, be = setup.scene, setup.backend
+        cells, meta = build_cells(study, scene)
+        total = len(meta) * study.episodes
+        per_device = per_device_batch(setup, study, cells, total, settings.batch_per_device)
+        compiled = per_device * be.n_devices  # sharded: every device steps exactly per_device episodes
+        chunk = min(int(settings.chunk_size or compiled), total)
+        if chunk <= 0:
+            raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
 
-    t0 = time.perf_counter()
-    xla_cache.listen()  # counts hits of the cache, whoever turned it on
-    cache_before = xla_cache.counts()
-    grid = GridRoller(setup, cells, meta, study, compiled)
-    compile_s = grid.compile_s
-    cache = compile_cache_info(cache_before, xla_cache.counts())
+        t0 = time.perf_counter()
+        xla_cache.listen()  # counts hits of the cache, whoever turned it on
+        cache_before = xla_cache.counts()
+        grid = GridRoller(setup, cells, meta, study, compiled)
+        compile_s = grid.compile_s
+        cache = compile_cache_info(cache_before, xla_cache.counts())
 
-    rows: list[dict] = []
-    skip = set(skip_chunks)
-    n_chunks = -(-total // chunk)
-    size = lambda i: min(chunk, total - i * chunk)
-    mine = range(share[0], n_chunks, share[1])
-    # Counted, not listed (ranges are lazy): a huge grid has more chunk indices than are worth holding.
-    todo_episodes = len(mine) * chunk - (chunk - size(n_chunks - 1)) * ((n_chunks - 1) in mine) \
-        - sum(size(i) for i in skip if i in mine)
-    done_before = total - todo_episodes
-    if on_progress:
-        on_progress(done_before, total)
-    chunks_run = 0
-    todo = ((i * chunk, size(i)) for i in mine if i not in skip)
-    for start, chunk_rows in grid.stream(todo):
-        if on_chunk:
-            on_chunk(start // chunk, chunk_rows)
-        else:
-            rows.extend(chunk_rows)
-        done_before += len(chunk_rows)
-        chunks_run += 1
+        rows: list[dict] = []
+        skip = set(skip_chunks)
+        n_chunks = -(-total // chunk)
+        size = lambda i: min(chunk, total - i * chunk)
+        mine = range(share[0], n_chunks, share[1])
+        # Counted, not listed (ranges are lazy): a huge grid has more chunk indices than are worth holding.
+        todo_episodes = len(mine) * chunk - (chunk - size(n_chunks - 1)) * ((n_chunks - 1) in mine) \
+            - sum(size(i) for i in skip if i in mine)
+        done_before = total - todo_episodes
         if on_progress:
             on_progress(done_before, total)
-    wall_s = time.perf_counter() - t0
-    setup.close()
+        chunks_run = 0
+        todo = ((i * chunk, size(i)) for i in mine if i not in skip)
+        for start, chunk_rows in grid.stream(todo):
+            if on_chunk:
+                on_chunk(start // chunk, chunk_rows)
+            else:
+                rows.extend(chunk_rows)
+            done_before += len(chunk_rows)
+            chunks_run += 1
+            if on_progress:
+                on_progress(done_before, total)
+        wall_s = time.perf_counter() - t0
+    finally:
+        setup.close()
     info = {"backend": be.name, "devices": be.n_devices, "batch_size": per_device, "chunk_size": chunk,
             "episodes_total": total, "chunks_run": chunks_run, "compile_s": round(compile_s, 3), **cache,
             "wall_s": round(wall_s, 3), "horizon": setup.horizon,

@@ -21,7 +21,10 @@ Continuous batching as on the C engine: a finished episode's slot takes the next
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import multiprocessing
+import multiprocessing.connection
 import time
 
 import jax
@@ -37,6 +40,7 @@ from saps_mjx.backends.mujoco_backend import (
     take_into,
 )
 from saps_mjx.controller import Controller
+from saps_mjx.faults import EpisodeFault, one_line
 from saps_mjx.policies.host import HostInputs
 
 
@@ -66,13 +70,52 @@ class SlotEnvs:
 
 
 def serve(conn, adapter) -> None:
-    """A worker process's loop over :class:`SlotEnvs` requests."""
+    """A worker process's loop over :class:`SlotEnvs` requests. An environment's Python error is sent
+    back as ``(ENV_ERROR, one line)``: it would repeat on a restarted worker, unlike a crash."""
     envs = SlotEnvs(adapter)
+    conn.send(READY)  # booted: from here on, every request has WORKER_REPLY_TIMEOUT_S to be answered
     try:
-        while (message := conn.recv())[0] != "close":
-            conn.send(envs.handle(*message))
+        while (message := receive_request(conn))[0] != "close":
+            try:
+                reply = envs.handle(*message)
+            except Exception as exc:  # the environment's code: told, not survived
+                reply = (ENV_ERROR, one_line(exc))
+            conn.send(reply)
     finally:
         envs.close()
+
+
+def receive_request(conn):
+    """The next request; ``close`` when the backend has gone (its end of the pipe closed)."""
+    try:
+        return conn.recv()
+    except (EOFError, OSError):
+        return ("close", None)
+
+
+ENV_ERROR, READY = "environment error", "ready"
+# A choice: far above what a healthy worker takes to answer (creating a robosuite task takes seconds, a
+# control step milliseconds), so that only a worker that hangs reaches it.
+WORKER_REPLY_TIMEOUT_S = 300.0
+# A choice: an episode whose worker died or hung this many times is the environment's bug, which
+# restarting would only repeat, not chance.
+MAX_EPISODE_RESTARTS = 2
+
+
+class WorkerLost(Exception):
+    """Workers that died or hung during a call (each restarted since); ``replies``: the other workers'."""
+
+    def __init__(self, workers: set[int], replies: dict):
+        super().__init__(f"host workers {sorted(workers)} died or hung")
+        self.workers, self.replies = workers, replies
+
+
+class HostEnvironmentError(Exception):
+    """An environment raised in its worker: ``slots`` it was for, ``reason`` in one line."""
+
+    def __init__(self, reason: str, slots: list[int]):
+        super().__init__(reason)
+        self.reason, self.slots = reason, slots
 
 
 class LocalWorker:
@@ -89,40 +132,114 @@ class LocalWorker:
 
 
 class Workers:
-    """Slot ``i``'s environment lives in worker ``i % n``; a call goes to every worker at once."""
+    """Slot ``i``'s environment lives in worker ``i % n``; a call goes to every worker at once.
 
-    def __init__(self, adapter, n_workers: int):
+    A worker that dies (killed, a segfault in the simulator) or gives no answer within ``timeout_s``
+    is killed and started afresh, without its environments; the call then raises :class:`WorkerLost`
+    with the other workers' replies, and the caller starts that worker's episodes again."""
+
+    def __init__(self, adapter, n_workers: int, timeout_s: float = WORKER_REPLY_TIMEOUT_S):
+        self.adapter, self.timeout_s = adapter, float(timeout_s)
         self.procs, self.conns = [], []
+        self.restarts = 0  # workers started afresh after dying or hanging
         if n_workers == 0:
             self.conns = [LocalWorker(adapter)]
             return
+        self.procs, self.conns = [None] * n_workers, [None] * n_workers
+        for w in range(n_workers):
+            self.start(w)
+
+    def start(self, w: int) -> None:
         ctx = multiprocessing.get_context("spawn")  # a forked jax runtime is not safe
-        for _ in range(n_workers):
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(target=serve, args=(child, adapter), daemon=True)
-            proc.start()
-            self.procs.append(proc)
-            self.conns.append(parent)
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=serve, args=(child, self.adapter), daemon=True)
+        proc.start()
+        child.close()  # the worker's end lives in the worker only: its death reads as end of file here
+        self.procs[w], self.conns[w] = proc, parent
+        # Booting (a fresh interpreter importing the environment's packages) is not a reply: waited for
+        # apart, without the timeout, and a worker that cannot boot stops the run.
+        multiprocessing.connection.wait([parent, proc.sentinel])
+        try:
+            booted = parent.recv() == READY
+        except (EOFError, OSError):
+            booted = False
+        if not booted:
+            raise RuntimeError(f"host worker {w} died while starting (exit status {proc.exitcode})")
+
+    def restart(self, w: int) -> None:
+        """Kill worker ``w`` (dead or hung) and start a fresh one in its place."""
+        self.procs[w].kill()
+        self.procs[w].join()
+        self.conns[w].close()
+        self.start(w)
+        self.restarts += 1
+
+    def worker_of(self, slot: int) -> int:
+        return int(slot) % len(self.conns)
 
     def call(self, op: str, per_slot: dict[int, object]) -> dict[int, np.ndarray]:
-        n = len(self.conns)
-        busy = []
+        busy, lost = [], set()
         for w, conn in enumerate(self.conns):
-            mine = [(s, v) for s, v in per_slot.items() if s % n == w]
+            mine = [(s, v) for s, v in per_slot.items() if self.worker_of(s) == w]
             if mine:
-                conn.send((op, mine))
-                busy.append(conn)
-        out = {}
-        for conn in busy:
-            out.update(conn.recv())
+                try:
+                    conn.send((op, mine))
+                    busy.append(w)
+                except OSError:  # its pipe is gone: the worker died between calls
+                    lost.add(w)
+        out, deadline = {}, time.monotonic() + self.timeout_s
+        for w in busy:
+            reply = self.receive(w, deadline)
+            if reply is None:
+                lost.add(w)
+            elif isinstance(reply, tuple) and reply[:1] == (ENV_ERROR,):
+                raise HostEnvironmentError(reply[1], sorted(s for s in per_slot if self.worker_of(s) == w))
+            else:
+                out.update(reply)
+        if lost:
+            for w in sorted(lost):
+                self.restart(w)
+            raise WorkerLost(lost, out)
         return out
+
+    def receive(self, w: int, deadline: float):
+        """Worker ``w``'s reply, or None when it died or did not answer by ``deadline``."""
+        conn = self.conns[w]
+        if not self.procs:  # in this process: nothing to lose
+            return conn.recv()
+        ready = multiprocessing.connection.wait([conn, self.procs[w].sentinel],
+                                                timeout=max(0.0, deadline - time.monotonic()))
+        if conn not in ready:  # dead without a reply, or hung
+            return None
+        try:
+            return conn.recv()
+        except (EOFError, OSError):  # died while answering
+            return None
 
     def close(self) -> None:
         for conn in self.conns:
-            conn.send(("close", None))
+            try:
+                conn.send(("close", None))
+            except OSError:
+                pass
         for proc in self.procs:
             proc.join(timeout=30)
+            if proc.is_alive():  # hung: it never reads the close
+                proc.kill()
+                proc.join()
         self.procs, self.conns = [], []
+
+
+def frames_apart(replies: dict, inputs: HostInputs | None) -> dict:
+    """Each slot's sensordata, its camera images (where a reply has them) handed to ``inputs``."""
+    out = {}
+    for slot, reply in replies.items():
+        out[slot] = reply
+        if isinstance(reply, tuple):
+            out[slot], images = reply
+            if inputs is not None:
+                inputs.set_frame(slot, images)
+    return out
 
 
 class HostBackend(Backend):
@@ -130,7 +247,7 @@ class HostBackend(Backend):
 
     name = "host"
 
-    def __init__(self, scene, n_workers: int | None = None, cameras=()):
+    def __init__(self, scene, n_workers: int | None = None, cameras=(), reply_timeout_s: float = WORKER_REPLY_TIMEOUT_S):
         super().__init__(scene)
         if not hasattr(scene, "host_adapter"):
             raise ValueError(f"backend: scene {scene.name!r} has no host environment; the host backend runs "
@@ -138,7 +255,7 @@ class HostBackend(Backend):
         self.n_workers = default_threads() if n_workers is None else int(n_workers)
         self.cameras = tuple(cameras)
         self.workers = Workers(scene.host_adapter(cameras=self.cameras) if self.cameras else scene.host_adapter(),
-                               self.n_workers)
+                               self.n_workers, reply_timeout_s)
         self.physics_s = 0.0  # seconds waiting for the environments
 
     def close(self):
@@ -150,16 +267,15 @@ class HostBackend(Backend):
 
     def call(self, op: str, per_slot: dict, inputs: HostInputs | None = None) -> dict:
         """Each slot's sensordata; camera images, where the environments render them, go to ``inputs``
-        for the host policy (they never enter the jitted step)."""
+        for the host policy (they never enter the jitted step). A lost worker's :class:`WorkerLost`
+        carries the other workers' sensordata the same way."""
         t0 = time.perf_counter()
-        out = self.workers.call(op, per_slot)
-        self.physics_s += time.perf_counter() - t0
-        for slot, reply in out.items():
-            if isinstance(reply, tuple):
-                out[slot], images = reply
-                if inputs is not None:
-                    inputs.set_frame(slot, images)
-        return out
+        try:
+            return frames_apart(self.workers.call(op, per_slot), inputs)
+        except WorkerLost as lost:
+            raise WorkerLost(lost.workers, frames_apart(lost.replies, inputs)) from None
+        finally:
+            self.physics_s += time.perf_counter() - t0
 
     def make_rollout(self, controller: Controller, horizon: int | None = None) -> HostRollout:
         return HostRollout(self, controller, horizon or self.scene.horizon)
@@ -190,19 +306,83 @@ class HostRollout(EngineRollout):
     """Continuous batching over host environments (see :class:`EngineRollout` for ``stream``'s contract).
 
     Unlike the C engine, an episode is reset when it gets its slot (the state lives in the slot's
-    environment, not in an array): its start request (``scene.reset``) is computed once per block.
+    environment, not in an array): its start request (``scene.reset``) is computed once per block and
+    kept with the slot. A worker that dies or hangs is restarted (:class:`Workers`) and the episodes
+    it held are started again from those requests and their keys, so their rows are the ones an
+    undisturbed run gives; :meth:`stats` counts the restarts.
     """
 
     def __init__(self, backend: HostBackend, controller: Controller, horizon: int):
         super().__init__(backend, controller, horizon)
+        self.reruns: collections.Counter = collections.Counter()  # episode id -> times started again
 
     def warm_up(self, specs) -> None:
         """Compile every program (and create the slots' environments) with a one-step rollout."""
         self(specs, n_steps=1)
 
     def stats(self) -> dict:
-        """Nothing of the C engine's shared physics: each environment steps its own episode."""
-        return {}
+        """Host workers restarted after dying or hanging, and episodes started again because of it (none
+        of the C engine's shared physics: each environment steps its own episode)."""
+        return {"host_worker_restarts": self.backend.workers.restarts,
+                "host_episodes_rerun": int(sum(self.reruns.values()))}
+
+    def start_episodes(self, slots: "HostSlots", to) -> None:
+        """Reset the environments of slots ``to`` to their episodes' starts and initialise the controller
+        there. Where a worker is lost meanwhile, its other running episodes start again too."""
+        todo, started = {int(s) for s in to}, {int(s) for s in to}
+        while todo:
+            try:
+                fresh = self.backend.call("reset", {s: slots.starts[s] for s in sorted(todo)}, self.inputs)
+            except WorkerLost as lost:
+                fresh = lost.replies
+                again = self.lost_episodes(slots, lost.workers) | {s for s in started if self.worker_of(s) in lost.workers}
+                self.count_reruns(slots, again)
+                todo |= again
+                started |= again
+            except HostEnvironmentError as exc:
+                raise EpisodeFault(f"host environment: {exc.reason}", slots.ids[exc.slots]) from None
+            for s, sensors in fresh.items():
+                if s in todo:
+                    slots.sensors[s] = sensors
+                    todo.discard(s)
+        p, n = self.programs, len(slots.ids)
+        mask = np.zeros(n, bool)
+        mask[sorted(started)] = True
+        fresh_state = p["init"](slots.specs, jnp.asarray(slots.sensors, jnp.float32))
+        slots.state = take_into(slots.state, fresh_state, np.arange(n, dtype=np.int32), mask)
+        slots.steps[mask], slots.done[mask] = 0, False
+
+    def worker_of(self, slot: int) -> int:
+        return self.backend.workers.worker_of(slot)
+
+    def lost_episodes(self, slots: "HostSlots", workers: set[int]) -> set[int]:
+        """The slots of ``workers`` whose episodes were running (their environments are gone)."""
+        running = np.flatnonzero((slots.ids >= 0) & ~slots.done)
+        return {int(s) for s in running if self.worker_of(s) in workers}
+
+    def count_reruns(self, slots: "HostSlots", again: set[int]) -> None:
+        """Count the episodes of slots ``again`` as started again; one lost too often stops the run."""
+        for s in again:
+            episode = int(slots.ids[s])
+            self.reruns[episode] += 1
+            if self.reruns[episode] > MAX_EPISODE_RESTARTS:
+                raise EpisodeFault(f"host environment: its worker died or hung {self.reruns[episode]} times in "
+                                   "the same episode", [episode])
+
+    def step_environments(self, slots: "HostSlots", live: np.ndarray, controls: np.ndarray) -> None:
+        """Step the environments of slots ``live``; the episodes of a worker lost meanwhile start again."""
+        try:
+            out = self.backend.call("step", {int(s): controls[s] for s in live}, self.inputs)
+        except WorkerLost as lost:
+            out = lost.replies
+            again = self.lost_episodes(slots, lost.workers)
+            self.count_reruns(slots, again)
+            self.start_episodes(slots, sorted(again))
+        except HostEnvironmentError as exc:
+            raise EpisodeFault(f"host environment: {exc.reason}", slots.ids[exc.slots]) from None
+        stepped = np.array([s for s in live if int(s) in out], np.int64)
+        if stepped.size:
+            slots.sensors[stepped] = np.stack([out[int(s)] for s in stepped])
 
     def stream(self, blocks, n_steps: int | None = None, trace: list | None = None):
         if trace is not None:
@@ -217,37 +397,46 @@ class HostRollout(EngineRollout):
         specs = jax.tree.map(jnp.asarray, pad_batch(first[0], TAIL_SLOTS))
         n = usable + TAIL_SLOTS
         sensors = np.zeros((n, be.scene.n_sensordata))
-        state = p["init"](specs, jnp.asarray(sensors, jnp.float32))
-        ids, steps, done = np.full(n, -1), np.zeros(n, np.int64), np.zeros(n, bool)
+        slots = HostSlots(specs=specs, state=p["init"](specs, jnp.asarray(sensors, jnp.float32)), sensors=sensors,
+                          ids=np.full(n, -1), steps=np.zeros(n, np.int64), done=np.zeros(n, bool), starts={})
         waiting = Arrivals(p, blocks, first)
         while True:
-            retiring = (ids >= 0) & (done | (steps >= n_steps))
+            retiring = (slots.ids >= 0) & (slots.done | (slots.steps >= n_steps))
             if retiring.any():
-                out = jax.device_get(p["finish"](specs, state, jnp.asarray(sensors, jnp.float32)))
+                out = jax.device_get(p["finish"](slots.specs, slots.state, jnp.asarray(slots.sensors, jnp.float32)))
                 where = np.flatnonzero(retiring)
-                yield ids[where], {f: np.asarray(v)[where] for f, v in out.items()}
-                ids[where] = -1
-            for block, to, source in waiting.take(np.flatnonzero(ids[:usable] < 0)):
+                yield slots.ids[where], {f: np.asarray(v)[where] for f, v in out.items()}
+                slots.ids[where] = -1
+            for block, to, source in waiting.take(np.flatnonzero(slots.ids[:usable] < 0)):
                 mask, index = np.zeros(n, bool), np.zeros(n, np.int32)
                 mask[to], index[to] = True, source
-                specs = take_into(specs, block.specs, index, mask)
-                fresh = be.call("reset", {int(s): jax.tree.map(lambda x, j=j: x[j], block.starts)
-                                          for s, j in zip(to, source)}, self.inputs)
-                sensors[to] = np.stack([fresh[int(s)] for s in to])
-                started = p["init"](specs, jnp.asarray(sensors, jnp.float32))
-                state = take_into(state, started, np.arange(n, dtype=np.int32), mask)
-                ids[to], steps[to], done[to] = block.ids[source], 0, False
-            occupied = ids >= 0
+                slots.specs = take_into(slots.specs, block.specs, index, mask)
+                slots.starts.update((int(s), jax.tree.map(lambda x, j=j: x[j], block.starts)) for s, j in zip(to, source))
+                slots.ids[to] = block.ids[source]
+                self.start_episodes(slots, to)
+            occupied = slots.ids >= 0
             if not occupied.any():
                 return
-            state, controls = self.controller_step(specs, state, sensors, ids)
-            steps += occupied
-            done = np.array(state.metrics.done)
-            live = np.flatnonzero(occupied & ~done)
+            slots.state, controls = self.controller_step(slots.specs, slots.state, slots.sensors, slots.ids)
+            slots.steps += occupied
+            slots.done = np.array(slots.state.metrics.done)
+            live = np.flatnonzero(occupied & ~slots.done)
             if live.size:
-                controls = np.asarray(controls, np.float64)
-                out = be.call("step", {int(s): controls[s] for s in live}, self.inputs)
-                sensors[live] = np.stack([out[int(s)] for s in live])
+                self.step_environments(slots, live, np.asarray(controls, np.float64))
+
+
+@dataclasses.dataclass
+class HostSlots:
+    """What the host rollout's slots hold between control steps (``ids[i] < 0``: slot ``i`` is free),
+    with each slot's start request, to start its episode again."""
+
+    specs: object
+    state: object
+    sensors: np.ndarray
+    ids: np.ndarray
+    steps: np.ndarray
+    done: np.ndarray
+    starts: dict
 
 
 class Block:
