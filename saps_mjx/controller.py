@@ -22,6 +22,19 @@ from saps_mjx.scenes.base import Obs, TaskState, task_init, task_update
 MAX_OBJECT_SPEED = 5.0   # m/s
 MAX_TRACKING_ERROR = 0.15  # m between the tcp and its commanded target
 MAX_TARGET_LEAD = 0.05   # m: the target may not run further ahead of the tcp (anti wind-up)
+# What the arm's operational-space controller accepts in one control step, per axis: robosuite's
+# OSC_POSE defaults (output_max 0.05 m and 0.5 rad; robosuite/controllers/config/osc_pose.json), which
+# LIBERO's Franka runs. A command beyond them is clipped, as that controller clips it.
+OSC_MAX_TRANSLATION = 0.05  # m per control step
+OSC_MAX_ROTATION = 0.5      # rad per control step
+
+
+def osc_clipped(a_exec: jax.Array, dt) -> jax.Array:
+    """The executed action (vx, vy, vz, wx, wy, wz, gripper) with each axis's per-step motion clipped to
+    what the operational-space controller accepts; unchanged within the limits."""
+    v = jnp.clip(a_exec[:3], -OSC_MAX_TRANSLATION / dt, OSC_MAX_TRANSLATION / dt)
+    w = jnp.clip(a_exec[3:6], -OSC_MAX_ROTATION / dt, OSC_MAX_ROTATION / dt)
+    return jnp.concatenate([v, w, a_exec[6:]])
 
 
 @struct.dataclass
@@ -133,7 +146,7 @@ class Controller:
 
         live = ~metrics.done
         a_exec = jnp.where(live, a_exec, 0.0)  # a finished episode holds still, gripper open
-        a_exec = jnp.nan_to_num(a_exec)
+        a_exec = osc_clipped(jnp.nan_to_num(a_exec), scene.ctrl_dt)  # every method's, as the arm would
         active = human_active(a_human, spec.method.params[ACTIVITY_PARAM]) & live
         metrics = metrics.replace(steps=metrics.steps + live, active_steps=metrics.active_steps + active,
                                   alpha_sum=metrics.alpha_sum + jnp.where(live, alpha, 0.0))

@@ -458,3 +458,15 @@ def test_make_method_rejects_bad_parameters(kwargs, field):
 def test_make_method_rejects_unknown_names(name):
     with pytest.raises(ValueError, match=r"^method:"):
         arb.make_method(name)
+
+
+def test_a_command_beyond_the_arms_controller_is_clipped_per_axis_as_osc_clips_it():
+    from saps_mjx.controller import OSC_MAX_ROTATION, OSC_MAX_TRANSLATION, osc_clipped
+
+    dt = 0.05
+    within = jnp.array([0.3, -0.5, 0.9, 2.0, -9.0, 0.0, 0.7])  # 0.045 m and 0.45 rad per step at most
+    assert jnp.array_equal(osc_clipped(within, dt), within)  # the study's commands: unchanged, bit for bit
+    beyond = jnp.array([3.0, -0.1, -4.0, 25.0, 0.0, -11.0, 1.0])
+    out = np.asarray(osc_clipped(beyond, dt))
+    np.testing.assert_allclose(out * dt, [OSC_MAX_TRANSLATION, -0.005, -OSC_MAX_TRANSLATION, OSC_MAX_ROTATION, 0.0,
+                                          -OSC_MAX_ROTATION, 0.05], rtol=1e-6)
