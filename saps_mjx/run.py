@@ -18,6 +18,7 @@ import jax
 import numpy as np
 
 from saps_mjx.backends import xla_cache
+from saps_mjx.faults import EpisodeFault, describe_episodes
 from saps_mjx.grid import build_cells, chunk_specs
 from saps_mjx.results import FLAG_FIELDS, RESULT_FIELDS
 from saps_mjx.run_settings import RunSettings
@@ -42,7 +43,10 @@ class GridRoller:
             self.type_names = population_types(study.population)
         self.use(cells, meta)
         self.first = self.specs_at(0)
-        self.rollout, self.compile_s = setup.compile(self.first)
+        try:  # compiling runs a step of the first episodes, where a user's policy may fail already
+            self.rollout, self.compile_s = setup.compile(self.first)
+        except EpisodeFault as fault:
+            raise self.located(fault) from None
 
     def use(self, cells, meta) -> None:
         """Roll this grid from now on (same per-cell structure as the one compiled for)."""
@@ -137,14 +141,28 @@ class GridRoller:
                     owner[flat].op_types[flat - owner[flat].start] = types[j]
                 yield specs, ids
 
-        for ids, out in self.rollout.stream(blocks()):
-            for j, flat in enumerate(ids.tolist()):
-                r = owner.pop(flat)
-                r.put(flat, self.row(flat, out, j, r.op_types[flat - r.start]))
-            while pending and pending[0].complete():
-                yield pending[0].start, pending.popleft().rows
+        try:
+            for ids, out in self.rollout.stream(blocks()):
+                for j, flat in enumerate(ids.tolist()):
+                    r = owner.pop(flat)
+                    r.put(flat, self.row(flat, out, j, r.op_types[flat - r.start]))
+                while pending and pending[0].complete():
+                    yield pending[0].start, pending.popleft().rows
+        except EpisodeFault as fault:
+            raise self.located(fault) from None
         for r in pending:  # only empty ranges can be left
             yield r.start, r.rows
+
+    def located(self, fault: EpisodeFault) -> EpisodeFault:
+        """``fault`` saying where it happened: the first episode it hit by name, and how many more."""
+        flats = np.unique(fault.episodes[fault.episodes < self.total])  # a block's padding is no episode
+        if fault.where or not flats.size:
+            return fault
+        flat = int(flats[0])
+        meta = self.meta[flat // self.study.episodes]
+        first = {"scene": meta["scene"], "variant": meta["variant"], "method": meta["method"],
+                 "episode": flat % self.study.episodes, "seed": self.study.seed}
+        return EpisodeFault(fault.reason, flats, describe_episodes(first, len(flats) - 1))
 
 
 class RangeRows:
@@ -204,46 +222,48 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
     """
     study = study.validated()
     setup = set_up_study(study, settings.backend)
-    scene, be = setup.scene, setup.backend
-    cells, meta = build_cells(study, scene)
-    total = len(meta) * study.episodes
-    per_device = per_device_batch(setup, study, cells, total, settings.batch_per_device)
-    compiled = per_device * be.n_devices  # sharded: every device steps exactly per_device episodes
-    chunk = min(int(settings.chunk_size or compiled), total)
-    if chunk <= 0:
-        raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
+    try:  # a run stopped by a fault lets its backend's workers and threads go too
+        scene, be = setup.scene, setup.backend
+        cells, meta = build_cells(study, scene)
+        total = len(meta) * study.episodes
+        per_device = per_device_batch(setup, study, cells, total, settings.batch_per_device)
+        compiled = per_device * be.n_devices  # sharded: every device steps exactly per_device episodes
+        chunk = min(int(settings.chunk_size or compiled), total)
+        if chunk <= 0:
+            raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
 
-    t0 = time.perf_counter()
-    xla_cache.listen()  # counts hits of the cache, whoever turned it on
-    cache_before = xla_cache.counts()
-    grid = GridRoller(setup, cells, meta, study, compiled)
-    compile_s = grid.compile_s
-    cache = compile_cache_info(cache_before, xla_cache.counts())
+        t0 = time.perf_counter()
+        xla_cache.listen()  # counts hits of the cache, whoever turned it on
+        cache_before = xla_cache.counts()
+        grid = GridRoller(setup, cells, meta, study, compiled)
+        compile_s = grid.compile_s
+        cache = compile_cache_info(cache_before, xla_cache.counts())
 
-    rows: list[dict] = []
-    skip = set(skip_chunks)
-    n_chunks = -(-total // chunk)
-    size = lambda i: min(chunk, total - i * chunk)
-    mine = range(share[0], n_chunks, share[1])
-    # Counted, not listed (ranges are lazy): a huge grid has more chunk indices than are worth holding.
-    todo_episodes = len(mine) * chunk - (chunk - size(n_chunks - 1)) * ((n_chunks - 1) in mine) \
-        - sum(size(i) for i in skip if i in mine)
-    done_before = total - todo_episodes
-    if on_progress:
-        on_progress(done_before, total)
-    chunks_run = 0
-    todo = ((i * chunk, size(i)) for i in mine if i not in skip)
-    for start, chunk_rows in grid.stream(todo):
-        if on_chunk:
-            on_chunk(start // chunk, chunk_rows)
-        else:
-            rows.extend(chunk_rows)
-        done_before += len(chunk_rows)
-        chunks_run += 1
+        rows: list[dict] = []
+        skip = set(skip_chunks)
+        n_chunks = -(-total // chunk)
+        size = lambda i: min(chunk, total - i * chunk)
+        mine = range(share[0], n_chunks, share[1])
+        # Counted, not listed (ranges are lazy): a huge grid has more chunk indices than are worth holding.
+        todo_episodes = len(mine) * chunk - (chunk - size(n_chunks - 1)) * ((n_chunks - 1) in mine) \
+            - sum(size(i) for i in skip if i in mine)
+        done_before = total - todo_episodes
         if on_progress:
             on_progress(done_before, total)
-    wall_s = time.perf_counter() - t0
-    setup.close()
+        chunks_run = 0
+        todo = ((i * chunk, size(i)) for i in mine if i not in skip)
+        for start, chunk_rows in grid.stream(todo):
+            if on_chunk:
+                on_chunk(start // chunk, chunk_rows)
+            else:
+                rows.extend(chunk_rows)
+            done_before += len(chunk_rows)
+            chunks_run += 1
+            if on_progress:
+                on_progress(done_before, total)
+        wall_s = time.perf_counter() - t0
+    finally:
+        setup.close()
     info = {"backend": be.name, "devices": be.n_devices, "batch_size": per_device, "chunk_size": chunk,
             "episodes_total": total, "chunks_run": chunks_run, "compile_s": round(compile_s, 3), **cache,
             "wall_s": round(wall_s, 3), "horizon": setup.horizon,
