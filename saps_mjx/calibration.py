@@ -65,6 +65,11 @@ class Target:
     n: int | None      # episodes behind it, when given
     source: str
     role: str          # input-policy-only, input-teleop-pilot, input-probe (no human), user or outcome
+    # A pilot distribution target (saps_mjx.trace_statistics): its name, the person's samples it is
+    # fitted to and the samples held out of the fit (value is then the fitted samples' median).
+    distribution: str = ""
+    samples: tuple = ()
+    held_out: tuple = ()
 
     @property
     def label(self) -> str:
@@ -165,7 +170,33 @@ def _pilot_target(where: str, entry: TargetTable, scene, study: Study, allow_out
                    entry.source or f"pilot {portable_path(folder)} [{entry.method}]", role)]
 
 
+def _pilot_distribution_target(where: str, entry: TargetTable, scene, study: Study,
+                               allow_outcome: bool) -> list[Target]:
+    """A pilot folder's distribution (``distribution = NAME``) of ``method``'s measured episodes, split
+    into the episodes fitted and those held out (:mod:`saps_mjx.trace_statistics`)."""
+    from saps_mjx import pilot_traces
+    from saps_mjx.files import portable_path
+
+    labels = {m.display: m.name for m in study.methods}
+    if entry.method not in labels:
+        raise ValueError(f"{where}.method: study {study.name!r} has no method {entry.method!r}; choose from "
+                         f"{', '.join(labels)}")
+    spec = METHODS.get(labels[entry.method])
+    if not spec.forces_operator_active and not spec.ignores_human and not allow_outcome:
+        raise ValueError(f"{where}.method: {entry.method!r} is a shared-autonomy method, whose results are what "
+                         f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
+                         f"allow_outcome_targets = true, and its predictions are no longer predictions)")
+    variants = variants_of(where, entry.given(), scene) if entry.variants is not None else None
+    fields = pilot_traces.distribution_target_fields(where, entry, scene, study, spec, variants)
+    return [Target(entry.method, labels[entry.method], statistic=entry.distribution, role="input-teleop-pilot",
+                   source=entry.source or f"pilot {portable_path(entry.pilot)} [{entry.method}]", **fields)]
+
+
 def _target(where: str, entry: TargetTable, scene, study: Study, allow_outcome: bool) -> list[Target]:
+    if entry.distribution is not None:
+        if entry.pilot is None:
+            raise ValueError(f"{where}.distribution: a distribution is read from a pilot trace folder; give pilot")
+        return _pilot_distribution_target(where, entry, scene, study, allow_outcome)
     if entry.probe is not None:
         return _probe_target(where, entry, study)
     if entry.pilot is not None:
@@ -339,6 +370,9 @@ def target_statistic(target: Target, rows: list[dict]) -> dict:
     from saps_mjx.statistics.intervals import bootstrap_ci, wilson_interval
 
     chosen = [r for r in rows if r["method"] == target.method and r["variant"] in target.variants]
+    if target.distribution:
+        from saps_mjx.trace_statistics import simulated_value
+        return simulated_value(target.distribution, target.samples, chosen)
     x = np.array([float(r[METRIC_COLUMNS[target.statistic]]) for r in chosen])
     n = x.size
     mean = float(x.mean()) if n else math.nan
@@ -353,7 +387,8 @@ def target_statistic(target: Target, rows: list[dict]) -> dict:
 
 def block_loss(block: Block, rows: list[dict]) -> tuple[float, list[dict]]:
     stats = [target_statistic(t, rows) for t in block.targets]
-    z2 = [(s["value"] - t.value) ** 2 / (t.se ** 2 + s["se"] ** 2) for t, s in zip(block.targets, stats)]
+    z2 = [s["loss"] if t.distribution else (s["value"] - t.value) ** 2 / (t.se ** 2 + s["se"] ** 2)
+          for t, s in zip(block.targets, stats)]
     return float(sum(z2)), stats
 
 
@@ -400,6 +435,8 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
             # maxstd far above the unit box: pycma 4.5 fails clipping a 1-D step to a tighter one
             "maxstd": 10.0, "verbose": -9}))
     per_generation = sum(config.population_size * len(b.variants) * len(b.methods) for b in blocks) * study.episodes
+    if any(t.distribution for t in config.targets):  # distributions need every step: the C engine records them
+        from saps_mjx.step_records import StepRoller as CandidateRoller  # noqa: F811
     roller = CandidateRoller(setup, study, per_generation, config.settings, log)
     best = [{"loss": math.inf} for _ in blocks]
     curve, episodes = [], 0
@@ -426,6 +463,7 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
     by_target = {t: s for b, bb in zip(blocks, best) for t, s in zip(b.targets, bb["stats"])}
     final = values_to_study(study, list(config.parameters), [fitted[p.name] for p in config.parameters])
     from saps_mjx.run_metadata import machine, versions
+    from saps_mjx.step_records import held_out
     return {
         "format": FORMAT, "study": study.name, "scene": study.scene, "policy": study.policy,
         "operator": study.operator, "population": study.population, "config": config.source,
@@ -439,7 +477,9 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
         "targets": [{"label": t.label, "method": t.method, "variants": list(t.variants), "statistic": t.statistic,
                      "role": t.role, "target": t.value, "target_se": t.se, "target_n": t.n, "source": t.source,
                      "fitted": by_target[t]["value"], "fitted_ci": list(by_target[t]["ci"]),
-                     "fitted_n": by_target[t]["n"]} for t in config.targets],
+                     "fitted_n": by_target[t]["n"], **({"distribution": t.distribution} if t.distribution else {})}
+                    for t in config.targets],
+        "held_out": held_out(final, [t for t in config.targets if t.distribution], roller.compiled),
         "blocks": len(blocks), "loss_curve": curve,
         "cost": {"episodes": episodes, "wall_s": round(time.perf_counter() - t0, 1), "generations": config.generations,
                  "population_size": config.population_size, "backend": setup.backend.name,
@@ -539,12 +579,15 @@ def calibration_label(record: dict) -> str:
 def write(out: pathlib.Path, record: dict) -> dict[str, pathlib.Path]:
     """``calibration.json``, ``calibration.md`` and ``calibration_loss.png`` in ``out`` (atomically)."""
     from saps_mjx.files import atomic_write_bytes, write_json
-    from saps_mjx.reports.calibration_report import fit_markdown, loss_plot
+    from saps_mjx.reports.calibration_report import fit_markdown, held_out_plot, loss_plot
     from saps_mjx.reports.html import write_html_beside
 
     out.mkdir(parents=True, exist_ok=True)
     paths = {"file": out / "calibration.json", "report": out / "calibration.md", "plot": out / "calibration_loss.png"}
     atomic_write_bytes(paths["plot"], loss_plot(record))
+    if (held := held_out_plot(record)) is not None:  # a fit to a pilot's distributions
+        paths["held_out_plot"] = out / "calibration_held_out.png"
+        atomic_write_bytes(paths["held_out_plot"], held)
     atomic_write_bytes(paths["report"], fit_markdown(record).encode())
     paths["page"] = write_html_beside(paths["report"])
     write_json(paths["file"], {k: v for k, v in record.items() if k not in ("path", "sha256")})

@@ -36,6 +36,7 @@ from pydantic.json_schema import GenerateJsonSchema
 from pydantic_core import PydanticCustomError
 
 from saps_mjx.results import METRIC_COLUMNS
+from saps_mjx.trace_statistics import DISTRIBUTIONS
 
 RULE = "config_rule"  # the error type of the rules these models state in the project's own words
 
@@ -61,6 +62,7 @@ Fraction = Annotated[Number, Field(ge=0, le=1)]
 Confidence = Annotated[Number, Field(ge=0.5, lt=1)]
 Names = Annotated[list[Text], Field(min_length=1)]
 Statistic = Literal[tuple(METRIC_COLUMNS)]
+Distribution = Literal[tuple(DISTRIBUTIONS)]
 
 
 class Table(BaseModel):
@@ -201,6 +203,8 @@ class TargetTable(Table):
     """A pilot trace folder (saps-mjx pilot) whose measured episodes of ``method`` give ``statistic``."""
     statistic: Statistic | None = None
     """What the measured value is the mean of."""
+    distribution: Distribution | None = None
+    """With pilot: the person's distribution to fit (saps_mjx.trace_statistics), a teleoperation input."""
     value: Number | None = None
     """The measured value: rates as fractions in [0, 1], times in seconds."""
     n: PositiveInt | None = None

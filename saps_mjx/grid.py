@@ -86,8 +86,14 @@ def sample_operators(population: str, keys, cell_ops, fixed):
 
 def scale_operators(ops, scale: dict):
     """Each operator field named in ``scale`` (field -> per-episode factor) multiplied by its factor:
-    a calibration scales the drawn population, keeping its spread."""
-    return ops.replace(**{f: getattr(ops, f) * factor for f, factor in scale.items()}) if scale else ops
+    a calibration scales the drawn population, keeping its spread. A count (a delay or a pause in
+    control steps) is rounded to the nearest whole step, so it stays a count."""
+    def scaled(x, factor):
+        x = jnp.asarray(x)
+        y = x * factor
+        return jnp.round(y).astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.integer) else y
+
+    return ops.replace(**{f: scaled(getattr(ops, f), factor) for f, factor in scale.items()}) if scale else ops
 
 
 def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: int,

@@ -177,3 +177,72 @@ def summary_table(rows: list[dict]) -> str:
     cells = [list(SUMMARY_COLUMNS)] + [[cell(r[c]) for c in SUMMARY_COLUMNS] for r in rows]
     widths = [max(len(row[i]) for row in cells) for i in range(len(SUMMARY_COLUMNS))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in cells)
+
+
+# ---------------------------------------------------------------------------------- distributions
+
+def distribution_episodes(folder, method: str, variants=None) -> list[tuple[dict, dict]]:
+    """(manifest entry, :func:`~saps_mjx.trace_statistics.episode_samples`) of ``method``'s measured
+    episodes in a pilot trace folder on ``variants`` (None: all), in session order; practice and
+    interrupted episodes left out."""
+    import pyarrow.parquet as pq
+
+    from saps_mjx import trace_statistics as T
+    from saps_mjx.pilot import read_manifest
+
+    folder = pathlib.Path(folder)
+    manifest = read_manifest(folder / "manifest.json")
+    out = []
+    for entry in sorted(manifest["episodes"], key=lambda e: e.get("entry", 0)):
+        if entry.get("practice") or entry.get("outcome") == "interrupted" or entry["method"] != method:
+            continue
+        if variants is not None and entry["variant"] not in variants:
+            continue
+        table = pq.read_table(folder / entry["file"], columns=["time_s", "command", "active", "done"])
+        columns = {"time_s": table.column("time_s").to_numpy(), "active": table.column("active").to_numpy(),
+                   "done": table.column("done").to_numpy(),
+                   "command": np.array(table.column("command").to_pylist(), np.float64).reshape(-1, 7)}
+        out.append((entry, T.episode_samples(columns, float(manifest["ctrl_dt"]))))
+    return out
+
+
+def distribution_target_fields(where: str, entry, scene, study, spec, variants) -> dict:
+    """A pilot distribution target's numbers (``variants``, ``value``, ``se``, ``n``, ``distribution``,
+    ``samples``, ``held_out``) from its folder's measured episodes of the method; one-line errors
+    name the field. ``spec`` is the method's registration: only teleoperation is recorded as the
+    operator's command in simulation (the executed action is the command only there)."""
+    from saps_mjx import trace_statistics as T
+    from saps_mjx.pilot import read_manifest
+
+    name = entry.distribution
+    if not spec.forces_operator_active:
+        raise ValueError(f"{where}.method: a distribution target is a teleoperation cell (the operator alone, "
+                         f"whose executed action is its command); {entry.method!r} is not one")
+    for field in ("statistic", "value", "n", "se"):
+        if getattr(entry, field) is not None:
+            raise ValueError(f"{where}.{field}: a distribution target's {field} comes from its traces; leave "
+                             f"{field} out")
+    folder = pathlib.Path(entry.pilot)
+    if not (folder / "manifest.json").is_file():
+        raise ValueError(f"{where}.pilot: {entry.pilot!r} is not a pilot trace folder (no manifest.json)")
+    try:
+        traced = read_manifest(folder / "manifest.json")["scene"]
+        episodes = distribution_episodes(folder, entry.method, variants)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"{where}.pilot: {str(exc).split(': ', 1)[-1]}") from None
+    if traced != scene.name:
+        raise ValueError(f"{where}.pilot: the traces are of scene {traced!r}, study {study.name!r} of {scene.name!r}")
+    found = tuple(sorted({e["variant"] for e, _ in episodes}))
+    outside = [v for v in found if study.variants is not None and v not in study.variants]
+    if outside:
+        raise ValueError(f"{where}.pilot: variant {outside[0]!r} of the traces is not in study {study.name!r}")
+    halves = [T.split([s for e, s in episodes if e["variant"] == v]) for v in found]  # each cell split alike
+    fitted, held = [s for f, _ in halves for s in f], [s for _, h in halves for s in h]
+    samples, held_out = T.pooled_samples(fitted, name), T.pooled_samples(held, name)
+    if len(samples) < 2:
+        raise ValueError(f"{where}.pilot: {entry.pilot!r} gives {len(samples)} {name} sample(s) of {entry.method!r} "
+                         f"in its fitted episodes (every second measured episode is held out); at least 2 are needed")
+    unit = T.DISTRIBUTIONS[name].unit
+    return {"variants": found, "value": float(np.median(samples)), "n": len(fitted), "distribution": name,
+            "se": T.se_of_difference(samples, samples[:0], unit), "samples": tuple(map(float, samples)),
+            "held_out": tuple(map(float, held_out))}

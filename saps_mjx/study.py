@@ -102,11 +102,16 @@ def check_operator_scale(op_params, table: dict) -> None:
     """``{field: factor}``: real-valued fields of the operator's parameters, factors in range."""
     import numpy as np
 
+    from saps_mjx.operators.composable import CHOICES
+
     low, high = OPERATOR_SCALE_RANGE
     for field, factor in table.items():
         value = getattr(op_params, field, None) if isinstance(field, str) else None
-        if value is None or np.ndim(value) or not np.issubdtype(np.asarray(value).dtype, np.floating):
-            raise ValueError(f"operator_scale.{field}: not a real-valued scalar parameter of this operator")
+        # a count (delay_steps, pause_steps) scales too, rounded to whole steps; a block's code does not
+        count = value is not None and not isinstance(value, bool) and np.issubdtype(np.asarray(value).dtype, np.integer)
+        if value is None or np.ndim(value) or field in CHOICES or not (
+                count or np.issubdtype(np.asarray(value).dtype, np.floating)):
+            raise ValueError(f"operator_scale.{field}: not a real-valued or count scalar parameter of this operator")
         if not _number(factor) or not low <= factor <= high:
             raise ValueError(f"operator_scale.{field}: must be a factor in [{low:g}, {high:g}], got {factor!r}")
 

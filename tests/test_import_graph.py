@@ -13,7 +13,8 @@ PACKAGES = {"saps_mjx": "saps_mjx", "operators": "saps_mjx.operators", "scenes":
 # Bottom to top, in the order a run's data flows; a module may import its own layer and those below.
 LAYERS = (
     ("foundation", ("saps_mjx", "saps_mjx.registry", "saps_mjx.geometry", "saps_mjx.files", "saps_mjx.config_files",
-                    "saps_mjx.results", "saps_mjx.run_metadata", "saps_mjx.run_settings", "saps_mjx.paper_data")),
+                    "saps_mjx.results", "saps_mjx.run_metadata", "saps_mjx.run_settings", "saps_mjx.paper_data",
+                    "saps_mjx.trace_statistics")),
     ("models", ("saps_mjx.scenes", "saps_mjx.arbitration", "saps_mjx.operators", "saps_mjx.policies",
                 "saps_mjx.controller")),
     ("set-up", ("saps_mjx.study", "saps_mjx.fit_parameters", "saps_mjx.backends", "saps_mjx.setup", "saps_mjx.grid",
@@ -22,7 +23,7 @@ LAYERS = (
     ("reports", ("saps_mjx.reports", "saps_mjx.dataframes")),
     ("workflows", ("saps_mjx.chunk_store", "saps_mjx.sweep", "saps_mjx.screen", "saps_mjx.calibration", "saps_mjx.sensitivity",
                    "saps_mjx.claims_check", "saps_mjx.validate", "saps_mjx.probe", "saps_mjx.bench", "saps_mjx.render",
-                   "saps_mjx.trajectories", "saps_mjx.pilot", "saps_mjx.pilot_traces",
+                   "saps_mjx.trajectories", "saps_mjx.pilot", "saps_mjx.pilot_traces", "saps_mjx.step_records",
                    "saps_mjx.training")),
     ("studies", ("saps_mjx.experiments",)),
     ("command line", ("saps_mjx.cli",)),

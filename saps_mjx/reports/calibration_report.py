@@ -4,11 +4,82 @@ from __future__ import annotations
 
 from saps_mjx.reports.tables import md_table
 from saps_mjx.results import RATE_METRICS
+from saps_mjx.trace_statistics import DISTRIBUTIONS
 
 
 def value_text(target: dict, x: float) -> str:
-    """A target's number as it reads: rates in percent, times in seconds."""
+    """A target's number as it reads: rates in percent, times in seconds, a distribution's median in
+    its unit."""
+    if target.get("distribution"):
+        return unit_text(DISTRIBUTIONS[target["distribution"]].unit, x)
     return f"{100 * x:.1f}%" if target["statistic"] in RATE_METRICS else f"{x:.2f} s"
+
+
+def unit_text(unit: str, x) -> str:
+    if x is None:
+        return "-"
+    return f"{100 * x:.1f}%" if unit == "fraction" else f"{x:.3f} {unit}"
+
+
+def held_out_markdown(record: dict) -> list[str]:
+    """The held-out section: per distribution target, the person's held-out episodes against the
+    fitted operator's fresh ones (quantiles, W1, KS p), and which the operator does not reproduce."""
+    from saps_mjx.trace_statistics import HELD_OUT_EVERY, KS_LEVEL
+
+    held = record.get("held_out") or []
+    if not held:
+        return []
+    qs = held[0]["quantiles"]
+    rows = []
+    for h in held:
+        for who, key, n in (("person (held out)", "person_quantiles", h["person_n"]),
+                            ("fitted operator", "operator_quantiles", h["operator_n"])):
+            rows.append([h["label"] if who.startswith("person") else "", who, str(n),
+                         *([unit_text(h["unit"], q) for q in h[key]] or ["-"] * len(qs)),
+                         unit_text(h["unit"], h["w1"]) if who.startswith("person") else "",
+                         (f"{h['ks_p']:.3g}" if h["ks_p"] is not None else "-") if who.startswith("person") else ""])
+    missed = [h["label"] for h in held if not h["reproduced"]]
+    verdict = (f"The fitted operator does **not** reproduce: {', '.join(missed)} (KS p < {KS_LEVEL:g}, or no "
+               f"samples on one side)." if missed else
+               f"The fitted operator reproduces every held-out distribution here (KS p >= {KS_LEVEL:g}); with few "
+               f"episodes that is weak evidence, not agreement shown.")
+    return ["## Held out: the person against the fitted operator",
+            f"The person's distributions are calibration inputs (teleoperation). One in {HELD_OUT_EVERY} measured "
+            f"episodes of each cell (the 2nd, 4th, ... in session order) was held out of the fit; the fitted operator is "
+            f"rolled out on the next {record['episodes_per_cell']} episodes of each cell (same seed, never seen "
+            f"by the fit). Samples pooled per step or per submovement are not independent, so their KS p-values "
+            f"are optimistic about a difference.",
+            md_table(["statistic", "who", "n", *[f"q{round(100 * q)}" for q in qs], "W1", "KS p"], rows),
+            verdict,
+            "![held out](calibration_held_out.png)"]
+
+
+def held_out_plot(record: dict) -> bytes | None:
+    """Empirical quantile curves of each held-out distribution, person against fitted operator."""
+    import io
+
+    held = record.get("held_out") or []
+    if not held:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(held), figsize=(3.4 * len(held), 3.0), dpi=110, squeeze=False)
+    for ax, h in zip(axes[0], held):
+        ax.plot(h["quantiles"], h["person_quantiles"] or [float("nan")] * len(h["quantiles"]), "o-",
+                label="person (held out)")
+        ax.plot(h["quantiles"], h["operator_quantiles"] or [float("nan")] * len(h["quantiles"]), "s--",
+                label="fitted operator")
+        ax.set_xlabel("quantile")
+        ax.set_ylabel(f"{h['distribution']} ({h['unit']})")
+        ax.set_title(h["distribution"], fontsize=9)
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
 
 
 def targets_sentence(record: dict) -> str:
@@ -35,14 +106,25 @@ def fit_markdown(record: dict) -> str:
         f"(seed {record['seed']}, {record['episodes_per_cell']} per cell and candidate), 95% intervals (Wilson for "
         "success, bootstrap otherwise).",
         md_table(["target", "role", "target value", "fitted (95% interval)", "source"], rows),
+        *distribution_note(record),
         "## Fitted parameters",
         md_table(["parameter", "range", "before", "fitted"], params),
+        *held_out_markdown(record),
         "## Cost",
         f"{cost['episodes']} episodes simulated in {cost['wall_s']:.0f} s ({cost['generations']} generations of "
         f"CMA-ES, {cost['population_size']} candidates per block, {record['blocks']} independent blocks; backend "
         f"{cost['backend']}, {cost['batch_size']} episodes per call) on {record['machine'].get('device', '')}.",
         "![loss](calibration_loss.png)",
     ]) + "\n"
+
+
+def distribution_note(record: dict) -> list[str]:
+    """How a distribution target's row reads (its value is a median, its interval a 10-90% range)."""
+    if not any(t.get("distribution") for t in record["targets"]):
+        return []
+    return ["A distribution target (a calibration input from the person's pilot traces) shows the median of the "
+            "person's fitted episodes, and the simulated median with its 10-90% range instead of an interval; its "
+            "loss is (W1 / se)^2, the Wasserstein-1 distance in standard errors of a difference of means."]
 
 
 def loss_plot(record: dict) -> bytes:
@@ -74,4 +156,7 @@ def summary_lines(record: dict) -> list[str]:
     pct = value_text
     lines = [f"{p['name']}: {p['start']:.4g} -> {p['fitted']:.4g}" for p in record["parameters"]]
     lines += [f"{t['label']}: target {pct(t, t['target'])}, fitted {pct(t, t['fitted'])}" for t in record["targets"]]
+    lines += [f"held out {h['label']}: W1 {unit_text(h['unit'], h['w1'])}, KS p "
+              f"{'-' if h['ks_p'] is None else format(h['ks_p'], '.3g')}, "
+              f"{'reproduced' if h['reproduced'] else 'NOT reproduced'}" for h in record.get("held_out") or []]
     return lines
