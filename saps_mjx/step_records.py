@@ -94,7 +94,11 @@ def recorded_rows(study: Study, candidates: list[Study], episodes: range, size: 
 
 class StepRoller:
     """Rolls lists of candidate studies of ``study``'s shape with every step recorded, in batches of
-    one size (``per_round`` episodes), so the rollout compiles once."""
+    one size (``per_round`` episodes), so the rollout compiles once. Whatever ``setup``'s backend
+    and ``settings``' batch size, it records on the C engine (only it records every step) in one
+    batch per round."""
+
+    backend_name = "mujoco"
 
     def __init__(self, setup, study: Study, per_round: int, settings=None, log=lambda _: None):
         self.study, self.compiled, self.log = study, per_round, log
