@@ -10,9 +10,12 @@ variants: a success rate, completion time or intervention rate with its n or sta
   the scripted stand-in's per-variant constants (``saps_mjx/data/scripted_standin.toml``);
 - ``policy.FIELD``: a real-valued parameter of the policy stand-in, for every variant;
 - ``operator_scale`` with ``fields = [...]``: one factor multiplying those operator fields after each
-  episode's operator is drawn from the population (so the population keeps its spread).
+  episode's operator is drawn from the population (so the population keeps its spread); a count
+  such as ``delay_steps`` is rounded to whole steps.
 
-The loss is the sum over targets of ``(simulated - target)^2 / (se_target^2 + se_simulated^2)``.
+The loss is the sum over targets of ``(simulated - target)^2 / (se_target^2 + se_simulated^2)``; a
+pilot folder's distribution target (``distribution = NAME``) adds ``(W1 / se)^2`` instead, from
+every recorded step of the candidates' episodes (:mod:`saps_mjx.trace_statistics`).
 Parameters and targets split into independent blocks (a variant's constant moves only that variant's
 policy-using targets; stand-in parameters never move teleoperation, whose policy action is unused;
 operator parameters never move the policy alone), and each block gets its own CMA-ES (``cma``, the
@@ -66,7 +69,8 @@ class Target:
     source: str
     role: str          # input-policy-only, input-teleop-pilot, input-probe (no human), user or outcome
     # A pilot distribution target (saps_mjx.trace_statistics): its name, the person's samples it is
-    # fitted to and the samples held out of the fit (value is then the fitted samples' median).
+    # fitted to and, per distribution, the samples held out of the fit ((name, samples) pairs); its
+    # value is the fitted samples' median.
     distribution: str = ""
     samples: tuple = ()
     held_out: tuple = ()
@@ -372,7 +376,7 @@ def target_statistic(target: Target, rows: list[dict]) -> dict:
     chosen = [r for r in rows if r["method"] == target.method and r["variant"] in target.variants]
     if target.distribution:
         from saps_mjx.trace_statistics import simulated_value
-        return simulated_value(target.distribution, target.samples, chosen)
+        return simulated_value(target.distribution, target.samples, target.n, chosen)
     x = np.array([float(r[METRIC_COLUMNS[target.statistic]]) for r in chosen])
     n = x.size
     mean = float(x.mean()) if n else math.nan
@@ -435,9 +439,9 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
             # maxstd far above the unit box: pycma 4.5 fails clipping a 1-D step to a tighter one
             "maxstd": 10.0, "verbose": -9}))
     per_generation = sum(config.population_size * len(b.variants) * len(b.methods) for b in blocks) * study.episodes
-    if any(t.distribution for t in config.targets):  # distributions need every step: the C engine records them
-        from saps_mjx.step_records import StepRoller as CandidateRoller  # noqa: F811
-    roller = CandidateRoller(setup, study, per_generation, config.settings, log)
+    from saps_mjx.step_records import StepRoller  # distributions need every step: the C engine records them
+    roller = (StepRoller if any(t.distribution for t in config.targets) else CandidateRoller)(
+        setup, study, per_generation, config.settings, log)
     best = [{"loss": math.inf} for _ in blocks]
     curve, episodes = [], 0
     for g in range(config.generations):

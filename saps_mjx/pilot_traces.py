@@ -208,7 +208,8 @@ def distribution_episodes(folder, method: str, variants=None) -> list[tuple[dict
 
 def distribution_target_fields(where: str, entry, scene, study, spec, variants) -> dict:
     """A pilot distribution target's numbers (``variants``, ``value``, ``se``, ``n``, ``distribution``,
-    ``samples``, ``held_out``) from its folder's measured episodes of the method; one-line errors
+    ``samples``, and every distribution's ``held_out`` samples) from its folder's measured episodes
+    of the method; one-line errors
     name the field. ``spec`` is the method's registration: only teleoperation is recorded as the
     operator's command in simulation (the executed action is the command only there)."""
     from saps_mjx import trace_statistics as T
@@ -238,11 +239,11 @@ def distribution_target_fields(where: str, entry, scene, study, spec, variants) 
         raise ValueError(f"{where}.pilot: variant {outside[0]!r} of the traces is not in study {study.name!r}")
     halves = [T.split([s for e, s in episodes if e["variant"] == v]) for v in found]  # each cell split alike
     fitted, held = [s for f, _ in halves for s in f], [s for _, h in halves for s in h]
-    samples, held_out = T.pooled_samples(fitted, name), T.pooled_samples(held, name)
+    samples = T.pooled_samples(fitted, name)
     if len(samples) < 2:
         raise ValueError(f"{where}.pilot: {entry.pilot!r} gives {len(samples)} {name} sample(s) of {entry.method!r} "
                          f"in its fitted episodes (every second measured episode is held out); at least 2 are needed")
     unit = T.DISTRIBUTIONS[name].unit
     return {"variants": found, "value": float(np.median(samples)), "n": len(fitted), "distribution": name,
-            "se": T.se_of_difference(samples, samples[:0], unit), "samples": tuple(map(float, samples)),
-            "held_out": tuple(map(float, held_out))}
+            "se": T.se_of_difference(samples, samples[:0], unit, len(fitted), 1), "samples": tuple(map(float, samples)),
+            "held_out": tuple((d, tuple(map(float, T.pooled_samples(held, d)))) for d in T.DISTRIBUTIONS)}

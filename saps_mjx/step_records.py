@@ -159,16 +159,24 @@ def write_pilot_folder(folder, study: Study, method: str, variant: str, episodes
 
 
 def held_out(study: Study, targets, size: int) -> list[dict]:
-    """Each distribution target's held-out comparison (:func:`saps_mjx.trace_statistics.compare`):
-    the person's held-out episodes against the fitted ``study``'s operator on episodes the fit never
-    rolled out (the next ``study.episodes`` of each cell, same seed)."""
+    """Every distribution of each cell with a distribution target, compared
+    (:func:`saps_mjx.trace_statistics.compare`): the person's held-out episodes against the fitted
+    ``study``'s operator on episodes the fit never rolled out (the next ``study.episodes`` of each
+    cell, same seed), one rollout per cell; ``fitted`` says whether it was a target."""
     from saps_mjx import trace_statistics as T
 
-    out = []
+    cells: dict[tuple, list] = {}
     for t in targets:
-        one = study.replace(methods=tuple(m for m in study.methods if m.display == t.method), variants=t.variants)
+        cells.setdefault((t.method, t.variants, t.held_out), []).append(t)  # one person's cell
+    out = []
+    for (method, variants, _), ts in cells.items():
+        one = study.replace(methods=tuple(m for m in study.methods if m.display == method), variants=variants)
         (rows,) = recorded_rows(one, [one], range(study.episodes, 2 * study.episodes), size, variants=study.variants)
-        simulated = T.pooled_samples([r["samples"] for r in rows], t.distribution)
-        out.append({"label": t.label, "method": t.method, "variants": list(t.variants),
-                    **T.compare(t.distribution, np.asarray(t.held_out), simulated)})
+        person = dict(ts[0].held_out)
+        where = variants[0] if len(variants) == 1 else f"{len(variants)} variants"
+        for name in T.DISTRIBUTIONS:
+            simulated = T.pooled_samples([r["samples"] for r in rows], name)
+            out.append({"label": f"{method} {name} on {where}", "method": method, "variants": list(variants),
+                        "fitted": any(t.distribution == name for t in ts),
+                        **T.compare(name, np.asarray(person[name], np.float64), simulated)})
     return out

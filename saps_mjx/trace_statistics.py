@@ -27,8 +27,9 @@ What each distribution measures (every statistic reads only the steps before the
 The pilot side is read in :mod:`saps_mjx.pilot_traces` (``distribution_episodes``).
 
 A distribution target's loss is the Wasserstein-1 distance between the person's fitted episodes and
-the candidate's simulated ones, in units of the standard error of a difference of means (so a pure
-shift of the mean scores as the squared z a mean target would): ``(W1 / se)^2``.
+the candidate's simulated ones, in units of the standard error of a difference of means with each
+side's episodes as its n (so a pure shift of the mean scores as the squared z a mean target would,
+and a statistic sampled every step weighs no more than one sampled once an episode): ``(W1 / se)^2``.
 """
 
 from __future__ import annotations
@@ -41,9 +42,10 @@ import numpy as np
 # m/s: a commanded speed above this is a movement: 5% of the 0.2 m/s speed cap (a choice, after the
 # usual rule of thumb of 5% of peak velocity for a movement's onset and end)
 MOVING_M_S = 0.01
-# The smallest standard error a distribution's mean is given (its unit per sample): a sample that
-# is all one value (every reaction the same step, every held key the same speed) has no spread, and
-# half a 20 Hz control step is the resolution of a time read off a trace (a measurement choice).
+# The smallest standard error a distribution's mean is given, per unit: a sample that is all one
+# value (every reaction on the same step, every held key at the same speed) has no spread. For times
+# half a 20 Hz control step, the resolution of a time read off a trace (a measurement choice); for
+# speeds and shares a thousandth, far below any difference a fit should chase (a choice).
 SE_FLOOR = {"s": 0.025, "m/s": 1e-3, "fraction": 1e-3}
 # The person's episodes held out of the fit: every second measured episode of a cell, in session
 # order (a choice: practice, fatigue and the balanced method order fall alike on both halves).
@@ -141,20 +143,23 @@ def split(entries: list) -> tuple[list, list]:
     return fitted, held
 
 
-def se_of_difference(a: np.ndarray, b: np.ndarray, unit: str) -> float:
-    """The standard error of the difference of the two samples' means, at least :data:`SE_FLOOR`."""
-    var = lambda x: float(x.var(ddof=1)) / len(x) if len(x) > 1 else 0.0
-    return max(math.sqrt(var(a) + var(b)), SE_FLOOR[unit])
+def se_of_difference(a: np.ndarray, b: np.ndarray, unit: str, n_a: int, n_b: int) -> float:
+    """The standard error of the difference of the two samples' means, each mean counted as one of
+    ``n_a`` / ``n_b`` episodes (the samples of one episode are not independent: a submovement's steps,
+    an episode's pauses), at least :data:`SE_FLOOR`."""
+    var = lambda x, n: float(x.var(ddof=1)) / max(n, 1) if len(x) > 1 else 0.0
+    return max(math.sqrt(var(a, n_a) + var(b, n_b)), SE_FLOOR[unit])
 
 
-def distribution_loss(name: str, person: np.ndarray, simulated: np.ndarray) -> float:
-    """``(W1 / se)^2`` between the person's and the simulated samples (inf where the simulation has none)."""
+def distribution_loss(name: str, person: np.ndarray, simulated: np.ndarray, n_person: int, n_simulated: int) -> float:
+    """``(W1 / se)^2`` between the person's and the simulated samples, from ``n_person`` and
+    ``n_simulated`` episodes (inf where the simulation has no sample)."""
     from scipy.stats import wasserstein_distance
 
     if not len(simulated):
         return math.inf
     w1 = float(wasserstein_distance(person, simulated))
-    return (w1 / se_of_difference(person, simulated, DISTRIBUTIONS[name].unit)) ** 2
+    return (w1 / se_of_difference(person, simulated, DISTRIBUTIONS[name].unit, n_person, n_simulated)) ** 2
 
 
 def compare(name: str, person: np.ndarray, simulated: np.ndarray) -> dict:
@@ -172,14 +177,16 @@ def compare(name: str, person: np.ndarray, simulated: np.ndarray) -> dict:
             "reproduced": bool(both and p >= KS_LEVEL)}
 
 
-def simulated_value(name: str, person: tuple, rows: list[dict]) -> dict:
+def simulated_value(name: str, person: tuple, n_person: int, rows: list[dict]) -> dict:
     """A distribution target's simulated side from ``rows`` (each with its episode's ``samples``):
-    the median, the loss against the ``person`` samples, n and the simulated 10-90% range."""
+    the median, the loss against the ``person`` samples (of ``n_person`` episodes), n and the
+    simulated 10-90% range."""
     simulated = pooled_samples([r["samples"] for r in rows], name)
     x = np.asarray(person, np.float64)
     median = float(np.median(simulated)) if len(simulated) else math.nan
     lo, hi = (np.quantile(simulated, [0.1, 0.9]) if len(simulated) else (math.nan, math.nan))
-    se = se_of_difference(simulated, simulated[:0], DISTRIBUTIONS[name].unit) if len(simulated) else math.inf
+    unit = DISTRIBUTIONS[name].unit
+    se = se_of_difference(simulated, simulated[:0], unit, len(rows), 1) if len(simulated) else math.inf
     return {"value": median, "se": se, "n": len(rows), "ci": (float(lo), float(hi)),
-            "loss": distribution_loss(name, x, simulated), "samples": len(simulated)}
+            "loss": distribution_loss(name, x, simulated, n_person, len(rows)), "samples": len(simulated)}
 

@@ -88,19 +88,22 @@ def test_a_fit_to_the_person_s_reaction_time_recovers_the_known_delay(person, tm
     folder, _ = person
     parsed = C.parse_config(config(folder), studies)
     (target,) = parsed.targets
-    assert (target.role, target.distribution, target.n, len(target.held_out)) == \
+    assert (target.role, target.distribution, target.n, len(dict(target.held_out)["reaction_time"])) == \
         ("input-teleop-pilot", "reaction_time", 6, 6)
     record = C.calibrate(parsed)
     (p,) = record["parameters"]
     # the preset's 5-step delay times the factor, rounded to whole steps, is the person's 7 steps
     assert round(5 * p["fitted"]) == KNOWN_DELAY and round(5 * p["start"]) != KNOWN_DELAY
     assert record["loss_curve"][-1]["best_loss"] == 0.0
-    (held,) = record["held_out"]
-    assert held["reproduced"] and held["w1"] == pytest.approx(0.0) and held["person_n"] == 6
-    assert held["operator_quantiles"][2] == pytest.approx(0.40)
+    held = {h["distribution"]: h for h in record["held_out"]}
+    assert set(held) == set(T.DISTRIBUTIONS) and [d for d, h in held.items() if h["fitted"]] == ["reaction_time"]
+    reaction = held["reaction_time"]
+    assert reaction["reproduced"] and reaction["w1"] == pytest.approx(0.0) and reaction["person_n"] == 6
+    assert reaction["operator_quantiles"][2] == pytest.approx(0.40)
     paths = C.write(tmp_path, record)
     report = paths["report"].read_text()
-    assert "## Held out: the person against the fitted operator" in report and "reproduces every" in report
+    assert "## Held out: the person against the fitted operator" in report
+    assert "teleop reaction_time on nominal | yes | person (held out) | 6 | 0.400 s" in report
     assert paths["held_out_plot"].read_bytes()[:4] == b"\x89PNG"
     fitted = C.apply_calibration(BASE, C.read_calibration(paths["file"]))
     assert fitted.operator_scale == {"delay_steps": pytest.approx(p["fitted"])}
@@ -113,9 +116,14 @@ def test_the_held_out_report_names_what_the_operator_does_not_reproduce():
     far = T.compare("pause", np.full(30, 0.4), np.full(30, 0.1))
     near = T.compare("speed", np.linspace(0.1, 0.2, 40), np.linspace(0.1, 0.2, 41))
     assert not far["reproduced"] and far["w1"] == pytest.approx(0.3) and far["ks_p"] < 1e-6 and near["reproduced"]
+    jitter = T.compare("jitter", np.full(30, 0.02), np.full(30, 0.01))
     text = "\n".join(held_out_markdown({"episodes_per_cell": 6, "held_out": [
-        {"label": "teleop pause on nominal", **far}, {"label": "teleop speed on nominal", **near}]}))
-    assert "does **not** reproduce: teleop pause on nominal (KS p" in text and "speed on nominal (KS" not in text
+        {"label": "teleop pause on nominal", "fitted": True, **far},
+        {"label": "teleop speed on nominal", "fitted": True, **near},
+        {"label": "teleop jitter on nominal", "fitted": False, **jitter}]}))
+    assert "it was fitted to, the fitted operator does **not** reproduce: teleop pause on nominal (KS p" in text
+    assert "not fitted to (no target), the fitted operator does **not** reproduce: teleop jitter on nominal" in text
+    assert "speed on nominal (KS" not in text and "speed on nominal," not in text
 
 
 def test_distribution_targets_outside_teleoperation_are_refused(person):

@@ -22,8 +22,8 @@ def unit_text(unit: str, x) -> str:
 
 
 def held_out_markdown(record: dict) -> list[str]:
-    """The held-out section: per distribution target, the person's held-out episodes against the
-    fitted operator's fresh ones (quantiles, W1, KS p), and which the operator does not reproduce."""
+    """The held-out section: per distribution of each pilot cell, the person's held-out episodes
+    against the fitted operator's fresh ones (quantiles, W1, KS p), and which it does not reproduce."""
     from saps_mjx.trace_statistics import HELD_OUT_EVERY, KS_LEVEL
 
     held = record.get("held_out") or []
@@ -32,25 +32,29 @@ def held_out_markdown(record: dict) -> list[str]:
     qs = held[0]["quantiles"]
     rows = []
     for h in held:
-        for who, key, n in (("person (held out)", "person_quantiles", h["person_n"]),
-                            ("fitted operator", "operator_quantiles", h["operator_n"])):
-            rows.append([h["label"] if who.startswith("person") else "", who, str(n),
-                         *([unit_text(h["unit"], q) for q in h[key]] or ["-"] * len(qs)),
-                         unit_text(h["unit"], h["w1"]) if who.startswith("person") else "",
-                         (f"{h['ks_p']:.3g}" if h["ks_p"] is not None else "-") if who.startswith("person") else ""])
-    missed = [h["label"] for h in held if not h["reproduced"]]
-    verdict = (f"The fitted operator does **not** reproduce: {', '.join(missed)} (KS p < {KS_LEVEL:g}, or no "
-               f"samples on one side)." if missed else
-               f"The fitted operator reproduces every held-out distribution here (KS p >= {KS_LEVEL:g}); with few "
-               f"episodes that is weak evidence, not agreement shown.")
+        blank = ["-"] * len(qs)
+        rows.append([h["label"], "yes" if h.get("fitted") else "no", "person (held out)", str(h["person_n"]),
+                     *([unit_text(h["unit"], q) for q in h["person_quantiles"]] or blank),
+                     unit_text(h["unit"], h["w1"]), f"{h['ks_p']:.3g}" if h["ks_p"] is not None else "-"])
+        rows.append(["", "", "fitted operator", str(h["operator_n"]),
+                     *([unit_text(h["unit"], q) for q in h["operator_quantiles"]] or blank), "", ""])
+    missed = lambda fitted: [h["label"] for h in held if not h["reproduced"] and bool(h.get("fitted")) == fitted]
+    lines = []
+    for fitted, what in ((True, "fitted to"), (False, "not fitted to (no target)")):
+        if missed(fitted):
+            lines.append(f"Of the distributions it was {what}, the fitted operator does **not** reproduce: "
+                         f"{', '.join(missed(fitted))} (KS p < {KS_LEVEL:g}, or no samples on one side).")
+    if not lines:
+        lines.append(f"The fitted operator reproduces every held-out distribution here (KS p >= {KS_LEVEL:g}); with "
+                     f"few episodes that is weak evidence, not agreement shown.")
     return ["## Held out: the person against the fitted operator",
             f"The person's distributions are calibration inputs (teleoperation). One in {HELD_OUT_EVERY} measured "
-            f"episodes of each cell (the 2nd, 4th, ... in session order) was held out of the fit; the fitted operator is "
-            f"rolled out on the next {record['episodes_per_cell']} episodes of each cell (same seed, never seen "
-            f"by the fit). Samples pooled per step or per submovement are not independent, so their KS p-values "
-            f"are optimistic about a difference.",
-            md_table(["statistic", "who", "n", *[f"q{round(100 * q)}" for q in qs], "W1", "KS p"], rows),
-            verdict,
+            f"episodes of each cell (the 2nd, 4th, ... in session order) was held out of the fit; the fitted "
+            f"operator is rolled out on the next {record['episodes_per_cell']} episodes of each cell (same seed, "
+            f"never seen by the fit). Every distribution is shown, fitted or not. Samples pooled per step or per "
+            f"submovement are not independent, so their KS p-values overstate a difference.",
+            md_table(["statistic", "fitted", "who", "n", *[f"q{round(100 * q)}" for q in qs], "W1", "KS p"], rows),
+            *lines,
             "![held out](calibration_held_out.png)"]
 
 
@@ -65,16 +69,19 @@ def held_out_plot(record: dict) -> bytes | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(held), figsize=(3.4 * len(held), 3.0), dpi=110, squeeze=False)
-    for ax, h in zip(axes[0], held):
-        ax.plot(h["quantiles"], h["person_quantiles"] or [float("nan")] * len(h["quantiles"]), "o-",
-                label="person (held out)")
-        ax.plot(h["quantiles"], h["operator_quantiles"] or [float("nan")] * len(h["quantiles"]), "s--",
-                label="fitted operator")
-        ax.set_xlabel("quantile")
-        ax.set_ylabel(f"{h['distribution']} ({h['unit']})")
-        ax.set_title(h["distribution"], fontsize=9)
-    axes[0][0].legend(fontsize=8)
+    columns = min(len(held), 4)
+    rows = -(-len(held) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.2 * columns, 2.8 * rows), dpi=100, squeeze=False)
+    for ax in axes.ravel()[len(held):]:
+        ax.axis("off")
+    for ax, h in zip(axes.ravel(), held):
+        nan = [float("nan")] * len(h["quantiles"])
+        ax.plot(h["quantiles"], h["person_quantiles"] or nan, "o-", label="person (held out)")
+        ax.plot(h["quantiles"], h["operator_quantiles"] or nan, "s--", label="fitted operator")
+        ax.set_xlabel("quantile", fontsize=8)
+        ax.set_ylabel(h["unit"], fontsize=8)
+        ax.set_title(f"{h['label']}{'' if h.get('fitted') else ' (not fitted)'}", fontsize=8)
+    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -156,7 +163,7 @@ def summary_lines(record: dict) -> list[str]:
     pct = value_text
     lines = [f"{p['name']}: {p['start']:.4g} -> {p['fitted']:.4g}" for p in record["parameters"]]
     lines += [f"{t['label']}: target {pct(t, t['target'])}, fitted {pct(t, t['fitted'])}" for t in record["targets"]]
-    lines += [f"held out {h['label']}: W1 {unit_text(h['unit'], h['w1'])}, KS p "
-              f"{'-' if h['ks_p'] is None else format(h['ks_p'], '.3g')}, "
+    lines += [f"held out {h['label']}{'' if h.get('fitted') else ' (not fitted)'}: W1 "
+              f"{unit_text(h['unit'], h['w1'])}, KS p {'-' if h['ks_p'] is None else format(h['ks_p'], '.3g')}, "
               f"{'reproduced' if h['reproduced'] else 'NOT reproduced'}" for h in record.get("held_out") or []]
     return lines
