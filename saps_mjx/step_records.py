@@ -20,6 +20,9 @@ from saps_mjx.study import Study
 
 
 _KEPT: dict = {}
+# Episodes recorded in one batch at most (a choice: a batch's trace keeps every step's physics state
+# in memory until it ends, slots x steps x state size x 8 bytes: 256 x 960 x 100 x 8 B = 200 MB).
+MAX_RECORD_SLOTS = 256
 
 
 def _engine(scene: str, policy: str, operator: str, horizon: int, time_limit_scale: float):
@@ -52,44 +55,55 @@ def engine_for(study: Study, variants=None):
 def recorded_rows(study: Study, candidates: list[Study], episodes: range, size: int | None = None,
                   variants=None) -> list[list[dict]]:
     """Episodes ``episodes`` of every cell of each candidate (studies of ``study``'s shape), rolled
-    out in one batch of ``size`` slots (padding repeats the last episode), every step recorded; one
-    list of rows per candidate: the cell, the episode, the study's metrics and ``samples``."""
+    out in batches of ``size`` slots (at most :data:`MAX_RECORD_SLOTS`; padding repeats the last
+    episode), every step recorded; one list of rows per candidate: the cell, the episode, the
+    study's metrics, ``samples`` and the episode's ``_columns``."""
     import jax
     import jax.numpy as jnp
 
-    from saps_mjx import trace_statistics as T
-    from saps_mjx.grid import build_cells, chunk_specs
-    from saps_mjx.render import per_step
+    from saps_mjx.grid import build_cells
 
     setup, engine = engine_for(study, variants)
     built = [build_cells(s.replace(episodes=episodes.stop), setup.scene) for s in candidates]
     cells = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[c for c, _ in built])
     meta = [dict(m, _owner=k) for k, (_, ms) in enumerate(built) for m in ms]
     flat = np.array([c * episodes.stop + e for c in range(len(meta)) for e in episodes])
-    n = len(flat)
-    size = max(size or n, n)
-    padded = np.concatenate([flat, np.repeat(flat[-1:], size - n)])
-    specs = chunk_specs(cells, study.seed, episodes.stop, 0, size, len(meta) * episodes.stop, study.population,
-                        flat=padded)
+    batch = min(max(size or len(flat), len(flat)), MAX_RECORD_SLOTS)
+    by_owner: list[list[dict]] = [[] for _ in candidates]
+    for start in range(0, len(flat), batch):
+        part = flat[start:start + batch]
+        for f, row in zip(part, recorded_batch(setup, engine, study, cells, episodes.stop, len(meta), part, batch)):
+            m = meta[f // episodes.stop]
+            row.update({k: v for k, v in m.items() if k != "_owner"}, episode=int(f % episodes.stop))
+            by_owner[m["_owner"]].append(row)
+    return by_owner
+
+
+def recorded_batch(setup, engine, study: Study, cells, episodes: int, n_cells: int, flat, size: int) -> list[dict]:
+    """One batch of grid elements ``flat`` (padded to ``size`` slots) rolled out with every step
+    recorded: per element, the study's metrics, its ``samples`` and its ``_columns``."""
+    from saps_mjx import trace_statistics as T
+    from saps_mjx.grid import chunk_specs
+    from saps_mjx.render import per_step
+
+    padded = np.concatenate([flat, np.repeat(flat[-1:], size - len(flat))])
+    specs = chunk_specs(cells, study.seed, episodes, 0, size, n_cells * episodes, study.population, flat=padded)
     trace: list = []
     results = engine(specs, trace=trace)
     steps = per_step(trace)
     action = np.stack([t["action"] for t in trace], 1)
     stage = np.stack([t["stage"] for t in trace], 1)
     n_stages = np.asarray(specs.variant["n_stages"])
-    limit_s = np.minimum(np.asarray(specs.variant["time_limit"]), setup.horizon) * setup.scene.ctrl_dt
     dt = setup.scene.ctrl_dt
-    by_owner: list[list[dict]] = [[] for _ in candidates]
-    for i, f in enumerate(flat):
-        m = meta[f // episodes.stop]
+    limit_s = np.minimum(np.asarray(specs.variant["time_limit"]), setup.horizon) * dt
+    rows = []
+    for i in range(len(flat)):
         columns = T.simulated_columns(action[i], steps["active"][i], steps["done"][i], dt)
-        row = {k: v for k, v in m.items() if k != "_owner"}
-        row.update(episode=int(f % episodes.stop), **{k: np.asarray(v)[i].item() for k, v in results.items()},
-                   samples=T.episode_samples(columns, dt), time_limit_s=float(limit_s[i]))
+        row = {k: np.asarray(v)[i].item() for k, v in results.items()}
+        row.update(samples=T.episode_samples(columns, dt), time_limit_s=float(limit_s[i]))
         columns.update(stage=stage[i], success=stage[i] >= n_stages[i])
-        row["_columns"] = columns
-        by_owner[m["_owner"]].append(row)
-    return by_owner
+        rows.append({**row, "_columns": columns})
+    return rows
 
 
 class StepRoller:
