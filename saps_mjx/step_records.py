@@ -21,8 +21,9 @@ from saps_mjx.study import Study
 
 _KEPT: dict = {}
 # Episodes recorded in one batch at most (a choice: a batch's trace keeps every step's physics state
-# in memory until it ends, slots x steps x state size x 8 bytes: 256 x 960 x 100 x 8 B = 200 MB).
-MAX_RECORD_SLOTS = 256
+# and sensors in memory until it ends, slots x steps x values x 8 B; on libero-pro at twice its time
+# limits, 128 x 1040 x (138 + 70) x 8 B = 220 MB).
+MAX_RECORD_SLOTS = 128
 
 
 def _engine(scene: str, policy: str, operator: str, horizon: int, time_limit_scale: float):

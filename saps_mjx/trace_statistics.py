@@ -50,7 +50,7 @@ SE_FLOOR = {"s": 0.025, "m/s": 1e-3, "fraction": 1e-3}
 # The person's episodes held out of the fit: every second measured episode of a cell, in session
 # order (a choice: practice, fatigue and the balanced method order fall alike on both halves).
 HELD_OUT_EVERY = 2
-# Quantiles the held-out report prints.
+# Quantiles the held-out report prints (a choice: the median, quartiles and the 10% tails).
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
 # A held-out comparison "reproduces" the person where the two-sample KS test does not reject at
 # this level (a convention, not a measurement).
