@@ -32,9 +32,11 @@ OSC_MAX_ROTATION = 0.5      # rad per control step
 def osc_clipped(a_exec: jax.Array, dt) -> jax.Array:
     """The executed action (vx, vy, vz, wx, wy, wz, gripper) with each axis's per-step motion clipped to
     what the operational-space controller accepts; unchanged within the limits."""
-    v = jnp.clip(a_exec[:3], -OSC_MAX_TRANSLATION / dt, OSC_MAX_TRANSLATION / dt)
-    w = jnp.clip(a_exec[3:6], -OSC_MAX_ROTATION / dt, OSC_MAX_ROTATION / dt)
-    return jnp.concatenate([v, w, a_exec[6:]])
+    limit = jnp.asarray([OSC_MAX_TRANSLATION] * 3 + [OSC_MAX_ROTATION] * 3, a_exec.dtype) / dt
+    motion = a_exec[:6]
+    # The excess subtracted, not jnp.clip: within the limits it is zero, so the motion is the same bits
+    excess = jnp.maximum(motion - limit, 0.0) - jnp.maximum(-limit - motion, 0.0)
+    return jnp.concatenate([motion - excess, a_exec[6:]])
 
 
 @struct.dataclass

@@ -28,8 +28,8 @@ CLI="$PY -m saps_mjx.cli"
 timed_run() {  # timed_run NAME BACKEND STUDY EPISODES [PREFIX...]: one study run, a line in table.log
   local name=$1 backend=$2 study=$3 episodes=$4; shift 4
   local t0=$(date +%s.%N)
-  "$@" $CLI run "$study" --backend "$backend" --episodes "$episodes" --out "$RESULTS/$name" --overwrite --quiet \
-    > "$RESULTS/$name.log" 2>&1
+  (cd "$RESULTS" && "$@" $CLI run "$study" --backend "$backend" --episodes "$episodes" --out "$RESULTS/$name" --overwrite --quiet \
+    > "$RESULTS/$name.log" 2>&1)  # not from the checkout: its folder would shadow the installed package
   local rc=$? s=$($PY -c "print(round($(date +%s.%N) - $t0, 1))")
   local n=$($PY -c "import csv; print(sum(1 for _ in csv.DictReader(open('$RESULTS/$name/episodes.csv'))))" 2>/dev/null)
   echo "$name backend=$backend study=$study episodes=${n:-?} exit=$rc wall_s=$s eps_per_s=$($PY -c "print(round(${n:-0}/$s, 1))") | $(tail -n 1 "$RESULTS/$name.log")" \
