@@ -269,6 +269,9 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
             "wall_s": round(wall_s, 3), "horizon": setup.horizon,
             "physics_steps_max": total * setup.horizon * scene.n_substeps,
             "deterministic_kernels": be.deterministic}
+    if settings.backend == "auto":
+        from saps_mjx.backends.base import default_backend_choice
+        info["backend_chosen"] = "auto: " + default_backend_choice()[1]
     if be.physics_s is not None:
         info["physics_s"] = round(be.physics_s, 3)
     info.update(getattr(grid.rollout, "stats", dict)())  # what a rollout says of its own scheduling

@@ -17,7 +17,7 @@
 set -u
 PY=${PYTHON:-python3}
 OUT=${OUT:-$(mktemp -d)}
-RESULTS=${RESULTS:-/tmp/gpu_backends_results}
+RESULTS=${RESULTS:-$(mktemp -d -t gpu_backends_results.XXXX)}
 SCALING_EPISODES=${SCALING_EPISODES:-4}
 SCALING_CORES=${SCALING_CORES:-1 2 4 8 16}
 BIG_EPISODES=${BIG_EPISODES:-1000}

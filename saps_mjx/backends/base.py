@@ -1,10 +1,11 @@
 """What every physics backend provides, and the backend registry.
 
 A backend turns the controller (one pure step function) and a scene into a batched rollout
-``specs -> results`` (one dict of per-episode arrays). Two ship: ``mujoco`` (MuJoCo's C engine,
-stepping the live episodes between jitted controller calls; the fast one on CPUs) and ``mjx`` (a
-jitted scan of a segment of control steps over all slots at once; the fast one on GPUs). Both batch
-continuously: the compiled rollout's ``stream(blocks)`` runs any number of episodes through a fixed
+``specs -> results`` (one dict of per-episode arrays). ``mujoco`` (MuJoCo's C engine, stepping the
+live episodes between jitted controller calls; the fast one on CPUs), ``warp`` (the same loop with
+MuJoCo Warp's GPU kernels for the physics; the fast one on NVIDIA GPUs), ``mjx`` (a jitted scan of a
+segment of control steps over all slots at once) and ``host`` (environments stepping in Python). All
+batch continuously: the compiled rollout's ``stream(blocks)`` runs any number of episodes through a fixed
 number of slots, a finished episode's slot taking the next episode of the grid.
 """
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import abc
 import importlib
+import importlib.util
 from typing import Callable
 
 import jax
@@ -86,8 +88,21 @@ HOST_BACKENDS = ("host", "libero")
 
 
 def default_backend_name() -> str:
-    """The C engine on CPUs (an order of magnitude faster there), MJX on GPUs and TPUs."""
-    return "mujoco" if jax.default_backend() == "cpu" else "mjx"
+    """What ``auto`` picks: the fastest backend measured for this kind of machine (docs/benchmarks.md)."""
+    return default_backend_choice()[0]
+
+
+def default_backend_choice() -> tuple[str, str]:
+    """``(backend, why)`` for ``auto``, from the figures measured on each kind of machine."""
+    if jax.default_backend() == "cpu":
+        return "mujoco", "a CPU: the C engine is an order of magnitude faster than MJX there"
+    if jax.default_backend() == "gpu":
+        nvidia = "nvidia" in jax.devices()[0].device_kind.lower()  # Warp's kernels are CUDA's
+        if nvidia and importlib.util.find_spec("warp") is not None:
+            return "warp", ("an NVIDIA GPU with warp-lang: MuJoCo Warp ran the 50,000-episode distance study in "
+                            "45-47 s on one H100, against 127 s for the C engine on its 16 cores and 135 s for MJX")
+        return "mjx", "a GPU without warp-lang (pip install -e '.[warp]' for MuJoCo Warp, about 3x faster)"
+    return "mjx", f"a {jax.default_backend()} accelerator: MJX is the backend that runs there"
 
 
 def resolve_backend_name(name: str) -> str:

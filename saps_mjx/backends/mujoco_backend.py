@@ -308,7 +308,8 @@ class EngineRollout:
 
     def stats(self) -> dict:
         """For the run info: live slot control steps, and how many of them shared another's physics."""
-        return {"physics_rows_stepped": self.rows_stepped, "physics_rows_shared": self.rows_shared}
+        return {"physics_rows_stepped": self.rows_stepped, "physics_rows_shared": self.rows_shared,
+                **getattr(self.backend, "physics_stats", dict)()}
 
 
 def identical_rows(*arrays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

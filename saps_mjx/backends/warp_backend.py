@@ -38,6 +38,7 @@ def warp_modules():
     except ImportError as e:
         raise RuntimeError(INSTALL_HINT) from e
     wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no line per kernel module compiled or loaded
     with contextlib.redirect_stdout(io.StringIO()):
         wp.init()
         import mujoco.mjx.third_party.mujoco_warp as mjw  # the MuJoCo Warp that matches this mujoco-mjx
@@ -56,6 +57,11 @@ class WarpBackend(MuJoCoBackend):
         self.on_gpu = self.device.is_cuda
         with wp.ScopedDevice(self.device):
             self.wmodel = mjw.put_model(scene.model)
+        # Overflows are counted per row from the data's bitmask (see ``physics_stats``), never printed
+        # from inside the kernels as lines in the user's terminal.
+        self.wmodel.opt.warn_overflow = 0
+        self.overflows = {"solver_cap": 0, "capacity": 0}  # live row control steps with each kind
+        self._solver_bits = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
         self.nctrl = mujoco.mj_stateSize(scene.model, CONTROL_SPEC)
         self.worlds = None  # the Warp data and transfer buffers, made for the first batch (see ``_buffers``)
         # Warp's atomics (contact lists, constraint assembly) can order floating-point sums differently
@@ -67,7 +73,7 @@ class WarpBackend(MuJoCoBackend):
     def default_batch_size() -> int:
         # A choice: a GPU's substep costs about the same for a few thousand worlds as for one, so
         # slots are cheap there; on a CPU, Warp is a correctness check and small batches suffice.
-        return 8192 if _has_cuda() else 64
+        return 8192 if cuda_available() else 64
 
     # ---- physics --------------------------------------------------------------------------
     def _buffers(self, batch):
@@ -82,9 +88,19 @@ class WarpBackend(MuJoCoBackend):
         Worlds past the given rows step whatever they held; their results are never read."""
         k = states.shape[0]
         t0 = time.perf_counter()
-        self.worlds.step(states, controls, out_state[:k, -1], out_sensor[:k, -1])
+        overflow = self.worlds.step(states, controls, out_state[:k, -1], out_sensor[:k, -1])
         self.physics_s += time.perf_counter() - t0
+        self.overflows["solver_cap"] += int(np.count_nonzero(overflow & self._solver_bits))
+        self.overflows["capacity"] += int(np.count_nonzero(overflow & ~self._solver_bits))
         return out_state[:k, -1], out_sensor[:k, -1]
+
+    def physics_stats(self) -> dict:
+        """For the run info: Warp's version and device, and the live row control steps whose solver
+        stopped at its iteration cap (as the C engine's does, silently) or whose contact or constraint
+        buffers overflowed (physics with contacts left out: none expected at the default sizes)."""
+        return {"warp_version": self.warp_version, "warp_device": str(self.device),
+                "warp_solver_cap_row_steps": self.overflows["solver_cap"],
+                "warp_buffer_overflow_row_steps": self.overflows["capacity"]}
 
 
 class Worlds:
@@ -102,6 +118,7 @@ class Worlds:
             self.host_ctrl = wp.zeros((n, backend.nctrl), dtype=float, device="cpu", pinned=pinned)
             self.host_out = wp.zeros((n, backend.nstate), dtype=float, device="cpu", pinned=pinned)
             self.host_sensor = wp.zeros((n, scene.model.nsensordata), dtype=float, device="cpu", pinned=pinned)
+            self.host_overflow = wp.zeros(n, dtype=int, device="cpu", pinned=pinned)
             self.state_in = wp.zeros((n, backend.nstate), dtype=float)
             self.ctrl_in = wp.zeros((n, backend.nctrl), dtype=float)
             self.state_out = wp.zeros((n, backend.nstate), dtype=float)
@@ -135,7 +152,7 @@ class Worlds:
             mjw.step(be.wmodel, self.data)
         mjw.get_state(be.wmodel, self.data, self.state_out, int(STATE_SPEC))
 
-    def step(self, states, controls, out_state, out_sensor) -> None:
+    def step(self, states, controls, out_state, out_sensor) -> np.ndarray:
         wp, k = self.backend.wp, states.shape[0]
         with wp.ScopedDevice(self.backend.device):
             self.host_in.numpy()[:k] = states
@@ -148,11 +165,13 @@ class Worlds:
                 self._program()
             wp.copy(self.host_out, self.state_out)
             wp.copy(self.host_sensor, self.data.sensordata)
+            wp.copy(self.host_overflow, self.data.overflow)
             wp.synchronize_device(self.backend.device)
             out_state[:] = self.host_out.numpy()[:k]
             out_sensor[:] = self.host_sensor.numpy()[:k]
             # Unused worlds keep stepping their own last state, never a stale copy of another's.
             self.host_in.numpy()[k:] = self.host_out.numpy()[k:]
+            return self.host_overflow.numpy()[:k].copy()  # this step's overflow bits (reset clears them)
 
 
 def available() -> bool:
@@ -165,7 +184,8 @@ def available() -> bool:
 
 
 @functools.cache
-def _has_cuda() -> bool:
+def cuda_available() -> bool:
+    """Whether Warp sees an NVIDIA GPU (its kernels' fast path)."""
     try:
         wp, _ = warp_modules()
     except RuntimeError:
