@@ -259,3 +259,34 @@ def test_importing_the_package_sets_the_flag_before_jax_starts(opt_out):
     env["SAPS_MJX_GPU_NONDETERMINISTIC"] = ""
     assert subprocess.run([sys.executable, "-c", late], env=env, capture_output=True, text=True,
                           check=True).stdout.split()[-1] == "False"
+
+
+def test_an_episode_whose_physics_goes_nan_ends_as_diverged_at_that_step():
+    """Non-finite physics (what a blown-up MJX or Warp slot gives) ends its episode as diverged at the
+    step that sees it; the episode beside it is untouched. The controller's check is the same code
+    on every backend, and every backend latches an episode's results at the step that finds it done."""
+    from saps_mjx.setup import set_up_study
+    from tests.helpers import small_study
+
+    study = small_study(methods=("policy",), variants=("nominal",), episodes=2)
+    runs = {}
+    for poison in (False, True):
+        with set_up_study(study, "mujoco") as setup:
+            setup.backend.share_physics = False  # slot 0 holds episode 0 at every step
+            physics_step, calls = setup.backend.physics_step, [0]
+
+            def poisoned(states, controls, out_state, out_sensor, physics_step=physics_step, calls=calls):
+                state, sensors = physics_step(states, controls, out_state, out_sensor)
+                calls[0] += 1
+                if poison and calls[0] == 5:
+                    sensors[0] = np.nan  # episode 0's observation after its 5th control step
+                return state, sensors
+            setup.backend.physics_step = poisoned
+            blocks, _ = _grid_blocks(study, setup.scene, 2)
+            runs[poison] = {int(i): {f: np.asarray(v)[j] for f, v in o.items()}
+                            for ids, o in setup.rollout().stream(blocks) for j, i in enumerate(ids)}
+    clean, poisoned_run = runs[False], runs[True]
+    assert clean[0]["success"] and not clean[0]["diverged"] and clean[0]["steps"] > 6
+    assert poisoned_run[0]["diverged"] and not poisoned_run[0]["success"]
+    assert poisoned_run[0]["steps"] == 5  # its five steps count; the next observed the NaN and ended it
+    assert {f: v.tolist() for f, v in poisoned_run[1].items()} == {f: v.tolist() for f, v in clean[1].items()}

@@ -46,6 +46,27 @@ TAIL_SLOTS = 32
 REFILL_SHARE = 1 / 32
 
 
+class MuJoCoWarnings:
+    """MuJoCo's warnings (``Nan, Inf or huge value in QACC at DOF 3. The simulation is unstable...``)
+    counted by kind while a backend runs, instead of printed to the terminal and appended to
+    ``MUJOCO_LOG.TXT``: MuJoCo resets such an episode's state, and the controller's divergence check
+    ends it, so the count is what a study's reader needs. MuJoCo's warning hook is one per process,
+    so the previous one is put back on ``close``."""
+
+    def __init__(self):
+        self.counts: dict[str, int] = {}
+        self.previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(self.record)
+
+    def record(self, message: str) -> None:  # called from the rollout's threads, holding the GIL
+        kind = message.split(" at ")[0].split(". ")[0].strip()
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+
+    def close(self) -> None:
+        if mujoco.get_mju_user_warning() == self.record:
+            mujoco.set_mju_user_warning(self.previous)
+
+
 def default_threads() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
@@ -71,9 +92,15 @@ class MuJoCoBackend(Backend):
         self.pool = rollout.Rollout(nthread=self.nthread)
         self.nstate = mujoco.mj_stateSize(self.model, STATE_SPEC)
         self.physics_s = 0.0  # seconds spent in physics calls (the study bench's breakdown)
+        self.warnings = MuJoCoWarnings()
 
     def close(self):
         self.pool.close()
+        self.warnings.close()
+
+    def physics_stats(self) -> dict:
+        """For the run info: MuJoCo's warnings during the run, by kind (none in a healthy study)."""
+        return {"mujoco_warnings": dict(self.warnings.counts)}
 
     @staticmethod
     def default_batch_size() -> int:

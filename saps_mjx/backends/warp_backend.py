@@ -98,7 +98,7 @@ class WarpBackend(MuJoCoBackend):
         """For the run info: Warp's version and device, and the live row control steps whose solver
         stopped at its iteration cap (as the C engine's does, silently) or whose contact or constraint
         buffers overflowed (physics with contacts left out: none expected at the default sizes)."""
-        return {"warp_version": self.warp_version, "warp_device": str(self.device),
+        return {**super().physics_stats(), "warp_version": self.warp_version, "warp_device": str(self.device),
                 "warp_solver_cap_row_steps": self.overflows["solver_cap"],
                 "warp_buffer_overflow_row_steps": self.overflows["capacity"]}
 

@@ -227,6 +227,9 @@ def _run_description(manifest: dict, summary: list[dict], n_rows: int) -> str:
     timing = f"wall time {fmt_num(wall, 1)} s" if is_finite(wall) else "wall time not recorded"
     if is_finite(compile_s):
         timing += f" (of which {fmt_num(compile_s, 1)} s compiling)"
+    warned = manifest.get("mujoco_warnings") or {}
+    if warned:  # MuJoCo reset these states; the controller ended their episodes as diverged
+        timing += "; MuJoCo warned " + ", ".join(f"{n} x \"{kind}\"" for kind, n in sorted(warned.items()))
     return (
         f"Study **{manifest.get('study', 'unnamed')}** on scene{'s' if len(scenes) != 1 else ''} "
         f"{', '.join(f'`{s}`' for s in scenes) or '(none)'}: {len(methods)} method(s) "
