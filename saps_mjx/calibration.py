@@ -368,8 +368,10 @@ def _denormalise(p: FreeParameter, u: float) -> float:
     return p.low + float(np.clip(u, 0.0, 1.0)) * (p.high - p.low)
 
 
-def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: None) -> dict:
-    """Fit ``config``'s parameters to its targets; returns the calibration record (see :func:`write`)."""
+def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: None, progress=None) -> dict:
+    """Fit ``config``'s parameters to its targets; returns the calibration record (see :func:`write`).
+    With ``progress`` (:class:`saps_mjx.progress.Progress`), every generation's outcome is kept and a
+    rerun resumes after the last one kept, with the same result as an uninterrupted fit."""
     import cma
 
     from saps_mjx.candidates import CandidateRoller
@@ -403,7 +405,12 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
     roller = CandidateRoller(setup, study, per_generation, config.settings, log)
     best = [{"loss": math.inf} for _ in blocks]
     curve, episodes = [], 0
-    for g in range(config.generations):
+    first = 0
+    kept = progress.load_state("generations") if progress is not None else None
+    if kept is not None:
+        first, strategies, best, curve, episodes = resume_generations(kept)
+        log(f"resuming after generation {first}/{config.generations} (kept in {progress.folder})")
+    for g in range(first, config.generations):
         asked = [es.ask() for es in strategies]
         owners = [(bi, ci, [_denormalise(p, x) for p, x in zip(b.params, u)])
                   for bi, (b, xs) in enumerate(zip(blocks, asked)) for ci, u in enumerate(xs)]
@@ -421,6 +428,8 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
                       "generation_min_loss": sum(min(ls) for ls in losses), "episodes": episodes})
         log(f"generation {g + 1}/{config.generations}: loss {curve[-1]['best_loss']:.3f} ({episodes} episodes, "
             f"{time.perf_counter() - t0:.0f} s)")
+        if progress is not None:
+            progress.save_state("generations", generation_state(g + 1, strategies, best, curve, episodes))
     setup.close()
     fitted = {p.name: v for b, bb in zip(blocks, best) for p, v in zip(b.params, bb["values"])}
     by_target = {t: s for b, bb in zip(blocks, best) for t, s in zip(b.targets, bb["stats"])}
@@ -446,6 +455,19 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
                  "batch_size": roller.compiled},
         "versions": versions(), "machine": machine(),
     }
+
+
+def generation_state(done: int, strategies, best, curve, episodes: int) -> dict:
+    """What a fit needs to go on after ``done`` generations: the optimisers, the best candidates, the loss
+    curve, the episodes run and numpy's global random state (pycma draws its samples from it)."""
+    return {"generations_done": done, "strategies": strategies, "best": best, "curve": curve,
+            "episodes": episodes, "numpy_random": np.random.get_state()}
+
+
+def resume_generations(state: dict) -> tuple:
+    """The fit's loop variables from :func:`generation_state`, numpy's random state restored."""
+    np.random.set_state(state["numpy_random"])
+    return state["generations_done"], state["strategies"], state["best"], state["curve"], state["episodes"]
 
 
 # ---------------------------------------------------------------- the calibration file

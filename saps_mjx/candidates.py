@@ -10,7 +10,7 @@ a deterministic function of its values.
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Iterator
 
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import Study
@@ -34,8 +34,8 @@ class CandidateRoller:
         self.compiled = compiled_size(setup.backend, per_round, settings)
         self.grid = None
 
-    def rows(self, candidates: list[Study]) -> list[list[dict]]:
-        """One list of result rows per candidate, in the order given."""
+    def _grid(self, candidates: list[Study]):
+        """The roller, set to the candidates' concatenated grid (compiled on the first call)."""
         import jax
         import jax.numpy as jnp
 
@@ -50,7 +50,24 @@ class CandidateRoller:
             self.log(f"compiled the rollout for {self.compiled} episodes per call in {self.grid.compile_s:.1f} s")
         else:
             self.grid.use(cells, meta)
+        return self.grid
+
+    def rows(self, candidates: list[Study]) -> list[list[dict]]:
+        """One list of result rows per candidate, in the order given."""
         by_owner: list[list[dict]] = [[] for _ in candidates]
-        for row in self.grid.rows():
+        for row in self._grid(candidates).rows():
             by_owner[row.pop("_owner")].append(row)
         return by_owner
+
+    def chunk_rows(self, candidates: list[Study], chunks: list[range]) -> Iterator[tuple[int, list[list[dict]]]]:
+        """``(i, rows)`` per chunk ``chunks[i]`` (a range of candidates, each of the same number of
+        cells), in order, ``rows`` one list per candidate of the chunk. The rows are those :meth:`rows`
+        gives (a grid's rows do not depend on how it is cut), so chunks run apart give the same answer."""
+        grid = self._grid(candidates)
+        per_candidate = grid.total // len(candidates)
+        ranges = [(c.start * per_candidate, len(c) * per_candidate) for c in chunks]
+        for i, (_, rows) in enumerate(grid.stream(ranges)):
+            by_owner: list[list[dict]] = [[] for _ in chunks[i]]
+            for row in rows:
+                by_owner[row.pop("_owner") - chunks[i].start].append(row)
+            yield i, by_owner

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import hashlib
 import json
 import math
@@ -45,6 +46,15 @@ CHUNK_SUFFIX = ".parquet"
 CHUNK_NAME = re.compile(r"chunk_(\d{6,})\.parquet")
 CHUNK_LIKE = (CHUNK_SUFFIX, ".json")  # suffixes of files that would pass for chunks (".json": an older store's)
 PROOF_KEY = b"saps_mjx.chunk"  # the Parquet schema metadata key of a chunk's proof of wholeness
+
+
+# The errors of a full filesystem: no space left, and over the user's quota (common on cluster filesystems).
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
+
+
+class StorageFull(OSError):
+    """A chunk could not be written for want of space. Its temporary file is removed (the store holds its
+    finished chunks, each whole) and the chunk runs again when the command is run again."""
 
 
 def result_versions() -> dict[str, str]:
@@ -242,7 +252,12 @@ class Store:
         kept = table.to_pylist()
         proof = {"index": index, "fingerprint": header["fingerprint"], "rows": len(kept),
                  "sha256": rows_digest(kept, table.column_names)}
-        atomic_write_bytes(self.chunk_path(index), chunk_bytes(table, proof))
+        try:
+            atomic_write_bytes(self.chunk_path(index), chunk_bytes(table, proof))
+        except OSError as exc:
+            if exc.errno in NO_SPACE:
+                raise StorageFull(exc.errno, f"{self.chunk_path(index).name}: {os.strerror(exc.errno)}") from None
+            raise
         return kept
 
     def read_chunk(self, header: dict, index: int) -> list[dict]:

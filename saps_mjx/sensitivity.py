@@ -367,8 +367,32 @@ def stability(config: SensitivityConfig, nominal_rows: list[dict], X: np.ndarray
             "same_best": sum(p["best"] == chosen for p in points)}
 
 
-def sensitivity(config: SensitivityConfig, log: Callable[[str], None] = lambda _: None) -> dict:
-    """Run the design's points, the nominal point and the stability points as one batch; the record."""
+def point_chunks(points: int, episodes_per_point: int, per_call: int) -> list[range]:
+    """The points cut into chunks of at least one compiled call's episodes each (so a chunk's file costs
+    little against its simulation), in order."""
+    size = max(1, -(-per_call // episodes_per_point))
+    return [range(lo, min(lo + size, points)) for lo in range(0, points, size)]
+
+
+def rolled_points(roller, candidates: list[Study], chunks: list[range], progress, log) -> list[list[dict]]:
+    """Every candidate's rows, chunk by chunk: a chunk kept by ``progress`` is read back, the others run
+    (and kept as each finishes); rows are always as kept, so a resumed run sees what an unbroken one does."""
+    kept = {i: progress.load_rows(i) for i in range(len(chunks))} if progress is not None else {}
+    done = {i for i, rows in kept.items() if rows is not None}
+    if done:
+        log(f"resuming: {len(done)} of {len(chunks)} chunks of points kept in {progress.folder}")
+    todo = [i for i in range(len(chunks)) if i not in done]
+    by_chunk = {i: kept[i] for i in done}
+    if todo:
+        for j, rows in roller.chunk_rows(candidates, [chunks[i] for i in todo]):
+            by_chunk[todo[j]] = progress.save_rows(todo[j], rows) if progress is not None else rows
+    return [point for i in range(len(chunks)) for point in by_chunk[i]]
+
+
+def sensitivity(config: SensitivityConfig, log: Callable[[str], None] = lambda _: None, progress=None) -> dict:
+    """Run the design's points, the nominal point and the stability points as one batch; the record.
+    With ``progress`` (:class:`saps_mjx.progress.Progress`), each chunk of points is kept as it finishes
+    and a rerun runs only the chunks not kept, with the same result."""
     from saps_mjx.run_metadata import machine, versions
     from saps_mjx.candidates import CandidateRoller
     from saps_mjx.setup import set_up_study
@@ -387,7 +411,8 @@ def sensitivity(config: SensitivityConfig, log: Callable[[str], None] = lambda _
     log(f"{len(X)} {config.design} points + 1 nominal + {len(S)} stability points: {total} episodes in one batch")
     setup = set_up_study(study, config.settings.backend)
     roller = CandidateRoller(setup, study, total, config.settings, log)
-    point_rows = roller.rows(candidates)
+    chunks = point_chunks(len(candidates), cells * study.episodes, roller.compiled)
+    point_rows = rolled_points(roller, candidates, chunks, progress, log)
     setup.close()
     wall = time.perf_counter() - t0
     log(f"rolled out {total} episodes in {wall:.0f} s")

@@ -43,7 +43,7 @@ from saps_mjx.arbitration import METHODS
 from saps_mjx.config_files import check_keys, read_toml
 from saps_mjx.config_schema import LinearRange, LogRange, MethodTable, SweepFile, grid_axis, validated
 from saps_mjx.study import MethodSpec, Study
-from saps_mjx.chunk_store import CHUNK_SUFFIX, SWEEP_JSON, ChunkCheck, Claims, Store, canonical, identity
+from saps_mjx.chunk_store import CHUNK_SUFFIX, RENEW_S, SWEEP_JSON, ChunkCheck, Claims, Store, canonical, identity
 from saps_mjx.run_settings import RunSettings
 
 
@@ -142,23 +142,48 @@ def _resumed(header: dict, study: Study, backend: str, batch: int | None) -> Non
                              f"{option} {was}, or leave it out, or use another folder")
 
 
+# A choice: a waiting worker (``--wait``) looks for chunks freed by a dead worker every RENEW_S / 6 s,
+# a listing of the chunk folder that costs a shared filesystem little, yet notices a finished store within
+# seconds of its last chunk.
+WAIT_POLL_S = RENEW_S / 6
+
+
 def claimed_chunks(store: Store, header: dict, skip: set[int], claims: Claims,
-                   repaired: dict[int, str]) -> Iterator[int]:
+                   repaired: dict[int, str], wait: bool = False) -> Iterator[int]:
     """The chunks this worker claims, in order, one as each is asked for: every chunk not in ``skip``
     (verified already) nor done by now nor claimed by a live worker. A damaged chunk file found under
-    the claim is set aside (``.bad``; ``repaired`` says why) and its chunk run again."""
-    for index in range(header["chunks_total"]):  # a range: lazy, however many chunks
-        if index in skip or not claims.take(store.claim_path(index)):
-            continue
-        if store.chunk_path(index).exists():  # finished by another worker since this one looked
-            try:
-                store.read_chunk(header, index)
-                claims.release(store.claim_path(index))
+    the claim is set aside (``.bad``; ``repaired`` says why) and its chunk run again.
+
+    After a pass that claimed a chunk, the chunks still missing are tried again (a worker that died on
+    this host meanwhile left its chunk free at once). With ``wait``, a pass that claims nothing is
+    tried again every WAIT_POLL_S until every chunk is there, so that a worker outliving a dead one
+    (on another host: once its lease expires) finishes the store."""
+    known, first_pass = set(skip), True
+    while True:
+        claimed = False
+        for index in range(header["chunks_total"]):  # a range: lazy, however many chunks
+            if index in known or (not first_pass and store.chunk_path(index).exists()):
+                continue  # a later pass leaves files to the final check, not re-reading every chunk
+            if not claims.take(store.claim_path(index)):
                 continue
-            except ValueError as exc:
-                repaired[index] = str(exc)
-                store.set_aside(index)
-        yield index
+            if store.chunk_path(index).exists():  # finished by another worker since this one looked
+                try:
+                    store.read_chunk(header, index)
+                    claims.release(store.claim_path(index))
+                    known.add(index)
+                    continue
+                except ValueError as exc:
+                    repaired[index] = str(exc)
+                    store.set_aside(index)
+            known.add(index)
+            claimed = True
+            yield index
+        first_pass = False
+        missing = [i for i in range(header["chunks_total"]) if not store.chunk_path(i).exists()]
+        if not missing or (not claimed and not wait):
+            return
+        if not claimed:
+            time.sleep(WAIT_POLL_S)
 
 
 def roll_chunks(study: Study, ident: dict, total: int, chunks: Iterator[int],
@@ -230,7 +255,8 @@ def opened(study: Study, out, settings: RunSettings) -> tuple[Store, dict, int, 
     return store, header, total, found
 
 
-def run(study: Study, out, settings: RunSettings = RunSettings(), *, on_progress=None) -> dict[str, Any]:
+def run(study: Study, out, settings: RunSettings = RunSettings(), *, on_progress=None,
+        wait: bool = False) -> dict[str, Any]:
     """Run (or resume, or join) a sweep into the store at ``out`` as one worker; returns a status dict.
 
     A resumed store keeps its engine, per-device batch and chunking (``auto`` and a missing
@@ -239,7 +265,8 @@ def run(study: Study, out, settings: RunSettings = RunSettings(), *, on_progress
     in order (skipping those other workers hold), setting damaged ones aside (``.bad``) and running
     them again. ``complete`` is True when the store holds every chunk index (then the caller writes
     the report); ``chunks_missing`` counts the chunks not in the store yet (other workers hold them,
-    or held them and died).
+    or held them and died). With ``wait``, the worker stays until every chunk is there
+    (:func:`claimed_chunks`).
     """
     store, header, total, found = opened(study, out, settings)
     n_chunks, chunk = header["chunks_total"], header["identity"]["chunk_size"]
@@ -259,7 +286,7 @@ def run(study: Study, out, settings: RunSettings = RunSettings(), *, on_progress
             if on_progress:
                 on_progress(done, total)
 
-        mine = claimed_chunks(store, header, found.valid, claims, repaired)
+        mine = claimed_chunks(store, header, found.valid, claims, repaired, wait=wait)
         first = next(mine, None)  # claimed before the engine starts: a worker with nothing to do stops at once
         if first is not None:
             info = roll_chunks(study, header["identity"], total, itertools.chain([first], mine), keep)

@@ -4,6 +4,7 @@ reaching the rollout, a small fit that moves the stand-in toward its target, and
 import json
 import math
 import pathlib
+import pickle
 import textwrap
 
 import numpy as np
@@ -245,7 +246,7 @@ def test_run_applies_a_calibration_and_report_checks_it(tmp_path, capsys):
 def test_the_calibrate_command_writes_and_summarises_a_fit(tmp_path, monkeypatch, capsys):
     # The fit itself is replaced by a shipped record: this checks what the command does around it.
     shipped = C.read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
-    monkeypatch.setattr(C, "calibrate", lambda config, log=None: shipped)
+    monkeypatch.setattr(C, "calibrate", lambda config, log=None, progress=None: shipped)
     out = tmp_path / "fit"
     assert main(["calibrate", str(REPO / "experiments/calibrations/libero-pro-human.toml"), "--out", str(out)]) == 0
     assert {"calibration.json", "calibration.md", "calibration.html", "calibration_loss.png"} <= {p.name for p in out.iterdir()}
@@ -261,3 +262,81 @@ def test_the_fit_report_says_when_its_targets_include_outcomes():
     assert "nothing here is a prediction" in targets_sentence(inputs)
     text = targets_sentence(held_out)
     assert "Held-out protocol" in text and "cosine" in text and "nothing here is a prediction" not in text
+
+
+TINY_FIT = """
+study = "libero-distance-human"
+episodes = 2
+generations = 3
+population_size = 2
+backend = "mujoco"
+batch_size = 2
+[[targets]]
+method = "policy"
+variants = ["nominal"]
+statistic = "completion_time_s"
+value = 4.0
+se = 0.3
+[[parameters]]
+name = "policy.speed"
+low = 0.05
+high = 0.5
+"""  # a time, not a rate: every candidate's loss differs, so a resume that lost the optimiser's state shows
+
+# A calibrate that is SIGKILLed once its second generation's episodes are simulated, before CMA-ES is told.
+KILLED_IN_GENERATION_2 = """
+import os, signal, sys
+from saps_mjx import candidates
+from saps_mjx.cli import main
+rows, calls = candidates.CandidateRoller.rows, []
+def rows_then_death(self, studies):
+    out = rows(self, studies)
+    calls.append(1)
+    if len(calls) == 2:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return out
+candidates.CandidateRoller.rows = rows_then_death
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def without_wall_time(data: bytes) -> bytes:
+    """A calibration file's bytes less the one measurement of the run itself, its wall time."""
+    import re
+
+    return re.sub(rb'"wall_s": [0-9.e+-]+', b'"wall_s": 0', data)
+
+
+@pytest.mark.slow  # three fits of 3 generations of 4 episodes, one in a process of its own: about 30 s
+def test_a_calibrate_killed_mid_generation_resumes_to_the_same_file(tmp_path):
+    import subprocess
+    import sys
+
+    config = tmp_path / "tiny_fit.toml"
+    config.write_text(TINY_FIT)
+    killed = tmp_path / "killed"
+    proc = subprocess.run([sys.executable, "-c", KILLED_IN_GENERATION_2, "calibrate", str(config), "--out",
+                           str(killed)], capture_output=True, text=True)
+    assert proc.returncode == -9, proc.stderr
+    assert not (killed / "calibration.json").exists()
+    state = pickle.loads((killed / "progress" / "generations.pkl").read_bytes())
+    assert state["generations_done"] == 1 and len(state["curve"]) == 1  # generation 2's episodes were lost
+    assert main(["calibrate", str(config), "--out", str(killed)]) == 0  # the same command: resumes
+    assert main(["calibrate", str(config), "--out", str(tmp_path / "whole")]) == 0
+    resumed, whole = (killed / "calibration.json").read_bytes(), (tmp_path / "whole" / "calibration.json").read_bytes()
+    curve = json.loads(resumed)["loss_curve"]
+    assert [g["generation"] for g in curve] == [0, 1, 2] and curve[2]["best_loss"] < curve[0]["best_loss"]
+    assert without_wall_time(resumed) == without_wall_time(whole)
+    assert not (killed / "progress").exists()
+
+
+def test_a_folder_with_another_fits_progress_is_refused_before_any_work(tmp_path, capsys):
+    config = tmp_path / "tiny_fit.toml"
+    config.write_text(TINY_FIT)
+    progress = tmp_path / "out" / "progress"
+    progress.mkdir(parents=True)
+    (progress / "identity.json").write_text(json.dumps({"command": "calibrate", "fingerprint": "other"}))
+    assert main(["calibrate", str(config), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holds the progress of other work" in err[0]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["progress"]

@@ -261,3 +261,125 @@ def test_two_workers_write_the_same_episodes_as_one(tmp_path):
     for index in range(6):  # chunk i always holds the same episodes, byte for byte
         assert two.chunk_path(index).read_bytes() == one.chunk_path(index).read_bytes()
     assert (two.root / "manifest.json").exists() and not list(two.chunk_dir.glob("*.claim"))
+
+
+# ---------------------------------------------------------------- launchers and faults
+
+HOOKS = os.path.join(os.path.dirname(__file__), "fault_hooks")
+
+
+def test_a_later_pass_takes_the_chunk_of_a_worker_that_died_meanwhile(tmp_path, fake_engine, monkeypatch):
+    """Another worker on this host held chunk 1 while this one passed it, then died: this worker comes back
+    for it (its claim names a dead process here) instead of leaving the store unfinished."""
+    _, study = sweep.load(_config(tmp_path))
+    store = chunk_store.Store(tmp_path / "store")
+    here = chunk_store.new_worker()["host"]
+    _claim_file(store.claim_path(1), host=here, pid=os.getpid())  # live while the first pass goes by
+    roll = sweep.roll_chunks
+
+    def die_after_first(study, ident, total, chunks, on_chunk):
+        def chunks_then_death():
+            for index in chunks:
+                if index == 2:  # the first pass went past chunk 1: its holder dies now
+                    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                                          capture_output=True, text=True)
+                    _claim_file(store.claim_path(1), host=here, pid=int(dead.stdout))
+                yield index
+        return roll(study, ident, total, chunks_then_death(), on_chunk)
+
+    monkeypatch.setattr(sweep, "roll_chunks", die_after_first)
+    status = sweep.run(study, store.root, settings=SETTINGS)
+    assert status["complete"] and fake_engine == [[0, 2, 3, 4, 5, 1]]
+    assert store.rows() == ROWS[:6]
+
+
+def test_a_full_disk_leaves_a_valid_store_and_says_so_in_one_line(tmp_path, fake_engine, monkeypatch, capsys):
+    """ENOSPC while chunk 2's bytes are synced: half its bytes are in the temporary file. The command
+    stops with one line and status 1; the store holds chunks 0 and 1, whole, and nothing that passes for
+    chunk 2; the same command run again with space finishes it as a clean run does."""
+    import errno
+
+    cfg = _config(tmp_path)
+    argv = ["sweep", str(cfg), "--backend", "mujoco", "--batch-size", "1", "--quiet"]
+    assert main([*argv, "--out", str(tmp_path / "clean")]) == 0
+    real_fsync, failed = os.fsync, []
+
+    def full_disk_fsync(fd):
+        if ".chunk_000002.parquet." in os.readlink(f"/proc/self/fd/{fd}"):
+            assert os.fstat(fd).st_size > 0  # part of the chunk had reached the temporary file
+            failed.append(fd)
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", full_disk_fsync)
+    out = tmp_path / "full"
+    capsys.readouterr()
+    assert main([*argv, "--out", str(out)]) == 1
+    err = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert failed and len(err) == 1 and "filesystem is full" in err[0] and "No space left on device" in err[0]
+    assert "2 finished chunks" in err[0]
+    store = chunk_store.Store(out)
+    assert sorted(p.name for p in store.chunk_dir.iterdir()) == ["chunk_000000.parquet", "chunk_000001.parquet"]
+    assert store.check(store.header()).valid == {0, 1} and not (out / "manifest.json").exists()
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    assert main([*argv, "--out", str(out)]) == 0
+    assert (out / "episodes.csv").read_bytes() == (tmp_path / "clean" / "episodes.csv").read_bytes()
+
+
+class _Exits:
+    """A started worker process whose exit status is given."""
+
+    def __init__(self, code):
+        self.code = code
+
+    def wait(self):
+        return self.code
+
+
+def test_the_supervisor_restarts_a_killed_worker_only_while_the_store_is_unfinished():
+    from saps_mjx.launch import supervise
+
+    codes = iter([-9, 0, 0, 0])  # the first worker is killed; its restart and the others end well
+    started, restarted = [], []
+    assert supervise(lambda: started.append(1) or _Exits(next(codes)), 3, 3, lambda: False,
+                     lambda slot, code: restarted.append(code)) == [0, 0, 0]
+    assert len(started) == 4 and restarted == [-9]
+    # killed again and again (the OOM killer): restarts stop at the budget, the status says so
+    assert supervise(lambda: _Exits(-9), 2, 3, lambda: False) == [-9, -9]
+    # killed once the report is written: nothing left to do, so no restart
+    started.clear()
+    assert supervise(lambda: started.append(1) or _Exits(-15), 2, 3, lambda: True) == [-15, -15]
+    assert len(started) == 2
+    # an error (a bad config, a full disk) is not a kill: never restarted
+    started.clear()
+    assert supervise(lambda: started.append(1) or _Exits(2), 2, 3, lambda: False) == [2, 2] and len(started) == 2
+
+
+def test_a_workers_command_has_no_launcher_options():
+    from saps_mjx.launch import worker_argv
+
+    assert worker_argv(["sweep", "c.toml", "--workers", "3", "--slurm", "--out", "o"]) == ["sweep", "c.toml",
+                                                                                           "--out", "o"]
+    assert worker_argv(["sweep", "c.toml", "--ray", "auto", "--workers=2", "--ray=h:6379"]) == ["sweep", "c.toml"]
+
+
+@pytest.mark.slow  # four worker processes of 6 one-episode chunks: about 30 s on two cores
+def test_three_workers_one_killed_mid_chunk_write_the_same_episodes_as_one(tmp_path):
+    cfg = _config(tmp_path)
+    common = ["sweep", str(cfg), "--backend", "mujoco", "--batch-size", "1", "--quiet"]
+    assert main([*common, "--out", str(tmp_path / "one")]) == 0
+    marker, out = tmp_path / "killed", tmp_path / "three"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [HOOKS, os.environ.get("PYTHONPATH")])),
+           "SAPS_MJX_TEST_KILL_MARKER": str(marker)}
+    proc = subprocess.run([sys.executable, "-m", "saps_mjx.cli", *common, "--out", str(out), "--workers", "3"],
+                          env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    pid, chunk = map(int, marker.read_text().split())  # exactly one worker died, in chunk ``chunk``
+    assert "was killed (signal 9); starting it again" in proc.stderr
+    one, three = chunk_store.Store(tmp_path / "one"), chunk_store.Store(out)
+    assert (three.root / "episodes.csv").read_bytes() == (one.root / "episodes.csv").read_bytes()
+    assert three.check(three.header()).valid == set(range(6)) and three.done_chunks() == set(range(6))
+    for index in range(6):  # none lost, none different; the dead worker's half chunk was never read as one
+        assert three.chunk_path(index).read_bytes() == one.chunk_path(index).read_bytes()
+    assert (three.chunk_dir / f".chunk_{chunk:06d}.parquet.killed.tmp").exists()
+    assert (three.root / "manifest.json").exists() and not list(three.chunk_dir.glob("*.claim"))

@@ -98,6 +98,15 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"{PROG}: error: {reason}", file=sys.stderr)
         return 1
+    except OSError as exc:  # a full disk: said in one line (what was finished is kept, atomically)
+        from saps_mjx.chunk_store import NO_SPACE
+
+        if exc.errno not in NO_SPACE:
+            raise
+        where = f" writing {exc.filename}" if exc.filename else ""
+        print(f"{PROG}: error: the filesystem is full ({os.strerror(exc.errno)}{where}); what was finished is "
+              f"kept: free space and run the same command again to resume", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:  # a sweep says what it kept (cli.sweep)
         print(f"{PROG}: interrupted; no results were written", file=sys.stderr)
         return 130

@@ -30,6 +30,8 @@ def add_parser(sub) -> None:
 
 
 def run(args, argv) -> int:
+    from saps_mjx.chunk_store import Store
+    from saps_mjx.progress import Progress, config_identity
     from saps_mjx import calibration
     from saps_mjx.experiments import get_study
     from saps_mjx.files import check_writable_dir
@@ -41,11 +43,16 @@ def run(args, argv) -> int:
                                      population_size=args.population_size, backend=args.backend,
                                      batch_size=args.batch_size)
     out = check_writable_dir(args.out or os.path.join("results", "calibrations", config.study.name))
+    progress = Progress(out, "calibrate", config_identity(config))
+    resumable = progress.check()  # another fit's progress is refused here, before any work
     err = console(stderr=True)
     err.print(f"[bold]calibrate {config.study.name}[/]: {len(config.parameters)} parameters to {len(config.targets)} "
-              f"targets -> {out}")
-    record = calibration.calibrate(config, log=err.print)
-    paths = calibration.write(out, record)
+              f"targets -> {out}" + (" (resuming)" if resumable else ""))
+    with Store(out).locked():  # one fit per folder: a second one into it is refused, not run twice
+        progress.start()
+        record = calibration.calibrate(config, log=err.print, progress=progress)
+        paths = calibration.write(out, record)
+        progress.clear()  # after the results: a crash before this resumes to the same file
     for line in summary_lines(record):
         err.print(f"  {line}")
     print(f"wrote {paths['file']} ({record['cost']['episodes']} episodes in {record['cost']['wall_s']:.0f} s); "

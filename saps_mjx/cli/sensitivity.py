@@ -28,6 +28,8 @@ def add_parser(sub) -> None:
 
 
 def run(args, argv) -> int:
+    from saps_mjx.chunk_store import Store
+    from saps_mjx.progress import Progress, config_identity
     from saps_mjx import sensitivity
     from saps_mjx.experiments import get_study
     from saps_mjx.files import check_writable_dir
@@ -35,12 +37,17 @@ def run(args, argv) -> int:
     config = sensitivity.load_config(args.config, get_study, args.settings, episodes=args.episodes, samples=args.samples, backend=args.backend,
                                      batch_size=args.batch_size)
     out = check_writable_dir(args.out or os.path.join("results", "sensitivity", config.study.name))
+    progress = Progress(out, "sensitivity", config_identity(config))
+    progress.check()  # another run's progress is refused here, before any work
     err = console(stderr=True)
     err.print(f"[bold]sensitivity of {config.study.name}[/]: {len(config.factors)} factors, {config.design} design "
               f"-> {out}")
-    record = sensitivity.sensitivity(config, log=err.print)
-    paths = sensitivity.write(out, record, manifest(config.study, argv, config_file=config.source,
-                                                    config_sha256=config.sha256, **record["cost"]))
+    with Store(out).locked():  # one run per folder: a second one into it is refused, not run twice
+        progress.start()
+        record = sensitivity.sensitivity(config, log=err.print, progress=progress)
+        paths = sensitivity.write(out, record, manifest(config.study, argv, config_file=config.source,
+                                                        config_sha256=config.sha256, **record["cost"]))
+        progress.clear()  # after the results: a crash before this resumes to the same files
     for output in record["outputs"]:
         err.print(f"  {output}: " + "; ".join(f"{m}: {', '.join(sensitivity.mattering(record, m, output)) or 'none'}"
                                               for m in record["methods"]))

@@ -38,8 +38,18 @@ def add_parser(sub) -> None:
                    help="intervention-rate budget for the recommendation (fraction of steps; default: the "
                         "config's budget, else 0.3)")
     p.add_argument("--workers", type=int_in(1), default=1,
-                   help="worker processes on this machine, sharing --out (default 1); on a cluster, start "
-                        "the same command on each node into a shared --out instead")
+                   help="workers sharing --out (default 1): processes on this machine (one killed by a signal "
+                        "is restarted), or the array tasks of --slurm, or the tasks of --ray")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--slurm", action="store_true",
+                       help="write OUT/slurm/sweep.sbatch, a job array of --workers tasks each running one "
+                            "worker into --out (a shared filesystem), and print the sbatch line; runs nothing")
+    where.add_argument("--ray", metavar="ADDRESS",
+                       help="run --workers worker tasks on the Ray cluster at ADDRESS (auto: this node's; needs "
+                            "pip install 'saps-mjx[ray]' and --out on a filesystem every node shares)")
+    p.add_argument("--wait", action="store_true",
+                   help="stay until the store is complete, taking over the chunks of workers that die (after "
+                        "their lease of a few minutes on another host); launched workers do")
     p.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
@@ -55,33 +65,65 @@ def sweep_config(args):
 
 
 def without_workers(argv: list[str]) -> list[str]:
-    """``argv`` less its ``--workers N`` (or ``--workers=N``): one worker's command line."""
-    out, skip = [], False
-    for arg in argv:
-        if skip:
-            skip = False
-        elif arg == "--workers":
-            skip = True
-        elif not arg.startswith("--workers="):
-            out.append(arg)
-    return out
+    """``argv`` less its launcher options (``--workers N``, ``--slurm``, ``--ray ADDRESS``): one worker's
+    command line."""
+    from saps_mjx.launch import worker_argv
+
+    return worker_argv(argv)
 
 
-def run_workers(argv: list[str], count: int) -> int:
-    """Start ``count`` workers (this command without ``--workers``, quiet) into the same store and wait
-    for them all; the exit status is the first failing worker's, else 0."""
+def run_workers(argv: list[str], count: int, out: pathlib.Path) -> int:
+    """Start ``count`` workers (this command without ``--workers``, quiet) into the store ``out`` and wait
+    for them all, starting again one killed by a signal while the store is unfinished (at most ``count``
+    restarts); 0 once the store's report is written, else the first failing worker's status."""
     import subprocess
 
-    worker = [sys.executable, "-m", "saps_mjx.cli", *without_workers(argv), "--quiet"]
-    procs = [subprocess.Popen(worker) for _ in range(count)]
+    from saps_mjx.chunk_store import Store
+    from saps_mjx.launch import supervise, worker_command
+    from saps_mjx.sweep import report_is_current
+
+    store = Store(out)
+
+    def restarted(slot: int, code: int) -> None:
+        print(f"{PROG}: worker {slot + 1} was killed (signal {-code}); starting it again", file=sys.stderr)
+
     try:
-        codes = [proc.wait() for proc in procs]
+        codes = supervise(lambda: subprocess.Popen(worker_command(argv)), count, count,
+                          lambda: report_is_current(store), restarted)
     except KeyboardInterrupt:  # the workers got it too (one process group): let them keep their chunks
-        codes = [proc.wait() for proc in procs]
         print(f"{PROG}: interrupted; the finished chunks are kept: run the same command again to resume",
               file=sys.stderr)
         return 130
+    if report_is_current(store):
+        return 0
     return next((code for code in codes if code), 0)
+
+
+def launch_slurm(argv: list[str], count: int, out: pathlib.Path, name: str) -> int:
+    """Write the sbatch job-array script of ``count`` workers into ``out`` and print how to submit it."""
+    from saps_mjx.launch import slurm_script, worker_command, write_slurm_script
+
+    out = out.resolve()
+    command = worker_command(argv, "--wait")
+    path = write_slurm_script(out, slurm_script(command, count, name, out / "slurm", pathlib.Path.cwd()))
+    err = console(stderr=True)
+    err.print(f"wrote {path}: a job array of {count} workers into {out} (put --out on a filesystem every node "
+              f"sees; add your site's --partition, --account, --time to the sbatch line)")
+    print(f"sbatch {path}")
+    return 0
+
+
+def launch_ray(argv: list[str], count: int, out: pathlib.Path, address: str) -> int:
+    """Run ``count`` worker tasks on the Ray cluster at ``address``; 0 once the store's report is written."""
+    from saps_mjx.chunk_store import Store
+    from saps_mjx.launch import run_on_ray, worker_argv
+    from saps_mjx.sweep import report_is_current
+
+    codes = run_on_ray(address, [*worker_argv(argv), "--quiet", "--wait"], count, os.getcwd())
+    if report_is_current(Store(out)):
+        print(f"sweep complete: {count} Ray workers; report {out / 'report.md'}")
+        return 0
+    return next((code for code in codes if code), 1)
 
 
 def run(args, argv) -> int:
@@ -93,18 +135,28 @@ def run(args, argv) -> int:
     err.print(f"[bold]{study.name}[/]: {len(study.methods)} arms on scene {study.scene!r}, "
               f"{study.episodes} episodes per cell -> {out}"
               + (f" with {args.workers} workers" if args.workers > 1 else ""))
-    if args.workers > 1:
+    if args.workers > 1 or args.slurm or args.ray:
         sweep.opened(study, out, run_settings(args))  # refused once here, not once per worker
-        return run_workers(argv, args.workers)
+        if args.slurm:
+            return launch_slurm(argv, args.workers, out, study.name)
+        if args.ray:
+            return launch_ray(argv, args.workers, out, args.ray)
+        return run_workers(argv, args.workers, out)
     bar, on_progress = progress_bar(err, args.quiet)
     try:
         with bar:
-            status = sweep.run(study, out, settings=run_settings(args), on_progress=on_progress)
+            status = sweep.run(study, out, settings=run_settings(args), on_progress=on_progress, wait=args.wait)
     except KeyboardInterrupt:
         kept = len(chunk_store.Store(out).done_chunks())
         print(f"{PROG}: interrupted; the {kept} finished chunks are kept in {out}: run the same command "
               f"again to resume", file=sys.stderr)
         return 130
+    except chunk_store.StorageFull as exc:
+        kept = len(chunk_store.Store(out).done_chunks())
+        print(f"{PROG}: error: --out {out}: the filesystem is full ({exc.strerror}); the store keeps its {kept} "
+              f"finished chunks, each whole: free space and run the same command again to resume",
+              file=sys.stderr)
+        return 1
     for index, why in status["repaired"].items():
         err.print(f"chunk {index} was damaged ({why}); set aside as .bad and run again")
     err.print(f"chunks {status['chunks_done']}/{status['chunks_total']} in the store "
