@@ -459,7 +459,8 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
 
 def generation_state(done: int, strategies, best, curve, episodes: int) -> dict:
     """What a fit needs to go on after ``done`` generations: the optimisers, the best candidates, the loss
-    curve, the episodes run and numpy's global random state (pycma draws its samples from it)."""
+    curve, the episodes run and numpy's global random state (pycma's default sampler is numpy's global
+    generator: kept, so that a resume never depends on what was drawn from it before the crash)."""
     return {"generations_done": done, "strategies": strategies, "best": best, "curve": curve,
             "episodes": episodes, "numpy_random": np.random.get_state()}
 
