@@ -106,3 +106,64 @@ def test_cli_refuses_a_bad_config_before_any_work(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "factors.0.low/high" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+TINY = """
+study = "libero-distance-proxy"
+methods = ["policy", "cosine"]
+variants = ["nominal"]
+episodes = 1
+samples = 2
+stability_samples = 2
+backend = "mujoco"
+batch_size = 2
+[[factors]]
+name = "k"
+low = 1.0
+high = 12.0
+[[factors]]
+name = "policy.speed"
+low = 0.1
+high = 0.3
+"""
+
+
+def without_timings(data: bytes) -> bytes:
+    """A results file's bytes less the measurements of the run itself (its wall and compile times)."""
+    import re
+
+    return re.sub(rb'"(wall_s|compile_s)": [0-9.e+-]+', rb'"\1": 0', data)
+
+
+@pytest.mark.slow  # 9 points x 2 episodes, run once whole and once in two parts, with the C engine
+def test_a_sensitivity_stopped_mid_design_resumes_to_the_same_files(tmp_path, monkeypatch):
+    """Stopped after 3 of its 9 chunks of points, the same command runs only the 6 others and writes
+    what an unbroken run writes."""
+    from saps_mjx import candidates
+
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    chunk_rows, ran = candidates.CandidateRoller.chunk_rows, []
+
+    def stopped_after_three(self, studies, chunks):
+        for i, rows in chunk_rows(self, studies, chunks):
+            if len(ran) == 3:
+                raise KeyboardInterrupt  # as a killed run, three chunks kept and the fourth lost
+            ran.append(chunks[i].start)
+            yield i, rows
+
+    monkeypatch.setattr(candidates.CandidateRoller, "chunk_rows", stopped_after_three)
+    stopped = tmp_path / "stopped"
+    assert main(["sensitivity", str(config), "--out", str(stopped)]) == 130
+    assert sorted(p.name for p in (stopped / "progress").iterdir()) == [
+        "chunk_000000.json", "chunk_000001.json", "chunk_000002.json", "identity.json"]
+    ran.clear()
+    monkeypatch.setattr(candidates.CandidateRoller, "chunk_rows", lambda self, s, c: (
+        ran.append([r.start for r in c]) or chunk_rows(self, s, c)))
+    assert main(["sensitivity", str(config), "--out", str(stopped)]) == 0
+    assert ran == [[3, 4, 5, 6, 7, 8]]  # only the chunks not kept
+    assert main(["sensitivity", str(config), "--out", str(tmp_path / "whole")]) == 0
+    for name in ("sensitivity.json", "points.csv"):
+        resumed, whole = (stopped / name).read_bytes(), (tmp_path / "whole" / name).read_bytes()
+        assert without_timings(resumed) == without_timings(whole), name
+    assert not (stopped / "progress").exists() and (stopped / "manifest.json").exists()

@@ -33,6 +33,7 @@ def run(args, argv) -> int:
     from saps_mjx import sensitivity
     from saps_mjx.experiments import get_study
     from saps_mjx.files import check_writable_dir
+    from saps_mjx.reports.sensitivity_report import mattering
 
     config = sensitivity.load_config(args.config, get_study, args.settings, episodes=args.episodes, samples=args.samples, backend=args.backend,
                                      batch_size=args.batch_size)
@@ -49,7 +50,7 @@ def run(args, argv) -> int:
                                                         config_sha256=config.sha256, **record["cost"]))
         progress.clear()  # after the results: a crash before this resumes to the same files
     for output in record["outputs"]:
-        err.print(f"  {output}: " + "; ".join(f"{m}: {', '.join(sensitivity.mattering(record, m, output)) or 'none'}"
+        err.print(f"  {output}: " + "; ".join(f"{m}: {', '.join(mattering(record, m, output)) or 'none'}"
                                               for m in record["methods"]))
     st = record["stability"]
     if st:
