@@ -26,6 +26,8 @@ LAUNCH_OPTIONS = {"--workers": True, "--slurm": False, "--ray": True}
 # A choice: Ray retries a task whose worker process died this many times (its own default is 3); a
 # retried worker resumes the store, so retries cost only the chunk in flight.
 RAY_TASK_RETRIES = 3
+# A choice: a head node that does not answer a TCP connect in 10 s is not there (a LAN answers in ms).
+CONNECT_TIMEOUT_S = 10.0
 SLURM_SCRIPT = "sweep.sbatch"
 SLURM_FOLDER = "slurm"
 
@@ -130,6 +132,20 @@ def ray_worker(argv: list[str], cwd: str) -> int:
     return main(list(argv))
 
 
+def check_reachable(address: str) -> None:
+    """Refuse (one line) a HOST:PORT where nothing listens, before Ray spends minutes retrying it;
+    ``auto`` and ``ray://`` addresses are left to Ray."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if address == "auto" or "://" in address or not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise ValueError(f"--ray: cannot join the Ray cluster at {address!r}: {exc.strerror or exc}") from None
+
+
 def run_on_ray(address: str, argv: list[str], workers: int, cwd: str) -> list[int]:
     """Run ``workers`` tasks of :func:`ray_worker` on the Ray cluster at ``address`` (``auto``: the one
     this machine belongs to) and wait for them; the exit status of each. Every node must see ``cwd``
@@ -138,6 +154,7 @@ def run_on_ray(address: str, argv: list[str], workers: int, cwd: str) -> list[in
         import ray
     except ImportError:
         raise ValueError("--ray: Ray is not installed; pip install 'saps-mjx[ray]'") from None
+    check_reachable(address)
     try:
         ray.init(address=address, log_to_driver=False)
     except (ConnectionError, RuntimeError, ValueError) as exc:

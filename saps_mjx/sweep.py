@@ -149,15 +149,14 @@ WAIT_POLL_S = RENEW_S / 6
 
 
 def claimed_chunks(store: Store, header: dict, skip: set[int], claims: Claims,
-                   repaired: dict[int, str], wait: bool = False) -> Iterator[int]:
+                   repaired: dict[int, str]) -> Iterator[int]:
     """The chunks this worker claims, in order, one as each is asked for: every chunk not in ``skip``
     (verified already) nor done by now nor claimed by a live worker. A damaged chunk file found under
     the claim is set aside (``.bad``; ``repaired`` says why) and its chunk run again.
 
     After a pass that claimed a chunk, the chunks still missing are tried again (a worker that died on
-    this host meanwhile left its chunk free at once). With ``wait``, a pass that claims nothing is
-    tried again every WAIT_POLL_S until every chunk is there, so that a worker outliving a dead one
-    (on another host: once its lease expires) finishes the store."""
+    this host meanwhile left its chunk free at once). It never waits: the engine may hold the chunks
+    it was given until the claims run out (it fills windows of them), so waiting here would hold them."""
     known, first_pass = set(skip), True
     while True:
         claimed = False
@@ -179,11 +178,8 @@ def claimed_chunks(store: Store, header: dict, skip: set[int], claims: Claims,
             claimed = True
             yield index
         first_pass = False
-        missing = [i for i in range(header["chunks_total"]) if not store.chunk_path(i).exists()]
-        if not missing or (not claimed and not wait):
+        if not claimed or all(store.chunk_path(i).exists() for i in range(header["chunks_total"])):
             return
-        if not claimed:
-            time.sleep(WAIT_POLL_S)
 
 
 def roll_chunks(study: Study, ident: dict, total: int, chunks: Iterator[int],
@@ -265,37 +261,57 @@ def run(study: Study, out, settings: RunSettings = RunSettings(), *, on_progress
     in order (skipping those other workers hold), setting damaged ones aside (``.bad``) and running
     them again. ``complete`` is True when the store holds every chunk index (then the caller writes
     the report); ``chunks_missing`` counts the chunks not in the store yet (other workers hold them,
-    or held them and died). With ``wait``, the worker stays until every chunk is there
-    (:func:`claimed_chunks`).
+    or held them and died). With ``wait``, the worker looks again every WAIT_POLL_S until every chunk
+    is there, so that a worker outliving a dead one (on another host: once its lease has expired)
+    finishes the store.
     """
     store, header, total, found = opened(study, out, settings)
     n_chunks, chunk = header["chunks_total"], header["identity"]["chunk_size"]
     done = sum(min(chunk, total - i * chunk) for i in found.valid)  # episodes in the store, as it grows
     if on_progress:
         on_progress(done, total)
+
+    def keep_progress(rows: int) -> None:
+        nonlocal done
+        done += rows
+        if on_progress:
+            on_progress(done, total)
+
     info, written, repaired = {"chunks_run": 0}, set(), {}
     store.chunk_dir.mkdir(parents=True, exist_ok=True)  # claims live there; sweep.json comes with the first chunk
-    with Claims().renewing() as claims:
-
-        def keep(index: int, rows: list[dict]) -> None:
-            nonlocal done
-            store.write_chunk(header, index, rows)
-            claims.release(store.claim_path(index))  # after the chunk: a claim never hides a missing chunk
-            written.add(index)
-            done += len(rows)
-            if on_progress:
-                on_progress(done, total)
-
-        mine = claimed_chunks(store, header, found.valid, claims, repaired, wait=wait)
-        first = next(mine, None)  # claimed before the engine starts: a worker with nothing to do stops at once
-        if first is not None:
-            info = roll_chunks(study, header["identity"], total, itertools.chain([first], mine), keep)
-    final = store.check(header, trusted=found.valid | written).valid  # and other workers' new chunks
+    verified = set(found.valid)  # chunks known whole: never read again
+    while True:
+        ran = run_claimed(study, store, header, total, verified | written, written, repaired, keep_progress)
+        info = {**ran, "chunks_run": info["chunks_run"] + ran["chunks_run"]} if ran else info
+        final = store.check(header, trusted=verified | written).valid  # and other workers' new chunks
+        verified |= final
+        if not wait or len(final) == n_chunks:
+            break
+        time.sleep(WAIT_POLL_S)
     return {"complete": len(final) == n_chunks, "chunks_done": len(final), "chunks_total": n_chunks,
             "resumed_from": len(found.valid), "repaired": repaired, "batch_size": header["identity"]["batch_size"],
             "chunk_size": chunk, "episodes_total": total, "fingerprint": header["fingerprint"],
             "backend": header["identity"]["backend"], "chunks_missing": n_chunks - len(final),
             "found_complete": len(found.valid) == n_chunks, **info}
+
+
+def run_claimed(study: Study, store: Store, header: dict, total: int, skip: set[int], written: set[int],
+                repaired: dict[int, str], on_rows: Callable[[int], None]) -> dict | None:
+    """Claim the chunks left (not in ``skip``) and run them, each kept as it finishes (added to
+    ``written``; ``on_rows(n)`` told of its rows); the engine's run info, or None when none was left."""
+    with Claims().renewing() as claims:
+
+        def keep(index: int, rows: list[dict]) -> None:
+            store.write_chunk(header, index, rows)
+            claims.release(store.claim_path(index))  # after the chunk: a claim never hides a missing chunk
+            written.add(index)
+            on_rows(len(rows))
+
+        mine = claimed_chunks(store, header, skip, claims, repaired)
+        first = next(mine, None)  # claimed before the engine starts: a worker with nothing to do stops at once
+        if first is None:
+            return None
+        return roll_chunks(study, header["identity"], total, itertools.chain([first], mine), keep)
 
 
 def report_is_current(store: Store) -> bool:

@@ -293,6 +293,24 @@ def test_a_later_pass_takes_the_chunk_of_a_worker_that_died_meanwhile(tmp_path, 
     assert store.rows() == ROWS[:6]
 
 
+def test_a_waiting_worker_finishes_the_chunk_of_a_worker_whose_lease_ran_out(tmp_path, fake_engine, monkeypatch):
+    """With --wait, a worker that finds chunk 2 held by a live worker elsewhere stays; once that claim's
+    lease has run out (its worker died), it takes the chunk over and the store is complete."""
+    _, study = sweep.load(_config(tmp_path))
+    store = chunk_store.Store(tmp_path / "store")
+    _claim_file(store.claim_path(2))
+    slept = []
+
+    def lease_runs_out(seconds):  # the other host's worker died: its claim is not renewed any more
+        slept.append(seconds)
+        _claim_file(store.claim_path(2), age_s=chunk_store.LEASE_S + 1)
+
+    monkeypatch.setattr(sweep.time, "sleep", lease_runs_out)
+    status = sweep.run(study, store.root, settings=SETTINGS, wait=True)
+    assert status["complete"] and fake_engine == [[0, 1, 3, 4, 5], [2]] and slept == [sweep.WAIT_POLL_S]
+    assert status["chunks_run"] == 6 and store.rows() == ROWS[:6]
+
+
 def test_a_full_disk_leaves_a_valid_store_and_says_so_in_one_line(tmp_path, fake_engine, monkeypatch, capsys):
     """ENOSPC while chunk 2's bytes are synced: half its bytes are in the temporary file. The command
     stops with one line and status 1; the store holds chunks 0 and 1, whole, and nothing that passes for
