@@ -125,11 +125,17 @@ def write_slurm_script(out: pathlib.Path, text: str) -> pathlib.Path:
 
 
 def ray_worker(argv: list[str], cwd: str) -> int:
-    """One sweep worker in this (Ray worker) process: the command ``argv`` run from ``cwd``."""
-    from saps_mjx.cli import main
+    """One sweep worker in this (Ray worker) process: ``python -m saps_mjx.cli ARGV`` run from ``cwd``,
+    in this process (run as a module, as ``-m`` does, since this lower layer does not import the CLI)."""
+    import runpy
 
     os.chdir(cwd)
-    return main(list(argv))
+    sys.argv = ["saps-mjx", *argv]
+    try:
+        runpy.run_module("saps_mjx.cli", run_name="__main__")
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else 1
+    return 0
 
 
 def check_reachable(address: str) -> None:
