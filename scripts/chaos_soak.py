@@ -48,18 +48,20 @@ def soak_round(config: pathlib.Path, out: pathlib.Path, workers: int, kill_every
     until the store's report is written and every worker has ended."""
     t0 = time.perf_counter()
     procs = [worker(config, out) for _ in range(workers)]
-    kills = restarts = 0
+    kills = restarts = rejoins = 0
+    failed: list[int] = []
     next_kill = t0 + kill_every
     while True:
         done = (out / "manifest.json").is_file()
-        running = [i for i, p in enumerate(procs) if p.poll() is None]
-        if done and not running:
+        if done and all(p.poll() is not None for p in procs):
             break
-        if not done and not running:  # every worker ended with the store unfinished: start them again
-            procs = [worker(config, out) for _ in range(workers)]
-            restarts += workers
-        if not done and running and time.perf_counter() >= next_kill:
-            victim = rng.choice(running)
+        for i, proc in enumerate(procs):
+            if not done and proc.poll() is not None:  # it found every chunk claimed (by workers that may
+                failed += [proc.returncode] if proc.returncode else []  # die next) and left: it comes back
+                procs[i] = worker(config, out)
+                rejoins += 1
+        if not done and time.perf_counter() >= next_kill:
+            victim = rng.randrange(workers)
             procs[victim].send_signal(signal.SIGKILL)
             procs[victim].wait()
             kills += 1
@@ -67,8 +69,9 @@ def soak_round(config: pathlib.Path, out: pathlib.Path, workers: int, kill_every
             restarts += 1
             next_kill = time.perf_counter() + kill_every
         time.sleep(POLL_S)
-    failed = [p.returncode for p in procs if p.returncode not in (0, -signal.SIGKILL)]
-    return {"wall_s": time.perf_counter() - t0, "kills": kills, "restarts": restarts, "failed_exits": failed}
+    failed += [p.returncode for p in procs if p.returncode]
+    return {"wall_s": time.perf_counter() - t0, "kills": kills, "restarts": restarts, "rejoins": rejoins,
+            "failed_exits": failed}
 
 
 def check_round(out: pathlib.Path, clean: pathlib.Path) -> dict:
@@ -101,7 +104,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     clean = root / "clean"
     subprocess.run([sys.executable, "-m", "saps_mjx.cli", "sweep", str(config), "--out", str(clean),
-                    *WORKER_OPTIONS], check=True)
+                    *WORKER_OPTIONS], check=True)  # a finished clean store is reused (a rerun only reports)
     print(f"clean single-process run: {time.perf_counter() - t0:.1f} s")
     ok = True
     for r in range(args.rounds):
@@ -114,7 +117,8 @@ def main(argv=None) -> int:
         ok &= good
         print(f"round {r + 1}: {checked['chunks']} chunks ({checked['chunks_valid']} valid, {checked['damaged']} "
               f"damaged), {checked['episodes']} episodes ({checked['duplicated']} duplicated), "
-              f"{ran['kills']} kills, {ran['restarts']} restarts, {ran['wall_s']:.1f} s, episodes.csv "
+              f"{ran['kills']} kills, {ran['restarts']} restarts (+{ran['rejoins']} rejoins of workers that had "
+              f"found nothing to claim), {ran['wall_s']:.1f} s, episodes.csv "
               f"{'equal to' if checked['same_bytes'] else 'DIFFERENT from'} the clean run's"
               + ("" if good else f" -- FAILED {ran['failed_exits'] or ''}"))
     print(f"{'all rounds passed' if ok else 'FAILED'}; stores in {root}")
