@@ -28,8 +28,8 @@ LAUNCH_OPTIONS = {"--workers": True, "--slurm": False, "--ray": True}
 RAY_TASK_RETRIES = 3
 # A choice: a head node that does not answer a TCP connect in 10 s is not there (a LAN answers in ms).
 CONNECT_TIMEOUT_S = 10.0
-SLURM_SCRIPT = "sweep.sbatch"
-SLURM_FOLDER = "slurm"
+SLURM_SCRIPT = "sweep.sbatch"  # the script, in SLURM_FOLDER of the store
+SLURM_FOLDER = "slurm"  # beside the store's chunks: the script and its tasks' logs travel with the store
 
 
 def worker_argv(argv: list[str]) -> list[str]:

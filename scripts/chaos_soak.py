@@ -6,8 +6,8 @@ store and verifies), none is duplicated (each episode once in episodes.csv) and 
 byte for byte the one a clean single-process run writes. Prints the chunks, kills, restarts and wall
 time of each round.
 
-    python scripts/chaos_soak.py                       # 120 chunks, 3 workers, a kill every 5 s, 3 rounds
-    python scripts/chaos_soak.py --episodes 100 --kill-every 3 --rounds 1
+    python scripts/chaos_soak.py                       # 120 chunks, 3 workers, a kill every 8 s, 3 rounds
+    python scripts/chaos_soak.py --episodes 100 --kill-every 3 --rounds 1 --out /shared/tmp/soak
 """
 
 from __future__ import annotations
@@ -28,8 +28,11 @@ from saps_mjx.chunk_store import Store
 # with one episode a chunk (--batch-size 1) it has 2 x EPISODES chunks.
 CONFIG = ('name = "chaos"\nscene = "pick"\nvariants = ["nominal"]\nepisodes = {episodes}\nseed = 3\n'
           '[[methods]]\nname = "policy"\n[[methods]]\nname = "takeover"\n')
-WORKER_OPTIONS = ["--backend", "mujoco", "--batch-size", "1", "--quiet"]
+WORKER_OPTIONS = ["--backend", "mujoco", "--batch-size", "1", "--quiet"]  # the C engine, one episode a chunk
 POLL_S = 0.2  # a choice: how often the soak looks at its workers; far below the time between kills
+# A choice: a worker's start (imports, set-up) takes about 10 s on a loaded 2-core machine; a kill every 8 s
+# among 3 workers leaves each about 24 s of life, so kills are frequent yet the sweep still moves.
+KILL_EVERY_S = 8.0
 
 
 def worker(config: pathlib.Path, out: pathlib.Path) -> subprocess.Popen:
@@ -91,7 +94,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=60, help="episodes per method: chunks = 2 x this (default 60)")
     p.add_argument("--workers", type=int, default=3)
-    p.add_argument("--kill-every", type=float, default=5.0, help="seconds between kills (default 5)")
+    p.add_argument("--kill-every", type=float, default=KILL_EVERY_S, help=f"seconds between kills (default {KILL_EVERY_S:g})")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--seed", type=int, default=0, help="seed of the choice of whom to kill")
     p.add_argument("--out", help="folder for the stores (default: a temporary one)")

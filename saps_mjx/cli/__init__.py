@@ -108,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
               f"kept: free space and run the same command again to resume", file=sys.stderr)
         return 1
     except KeyboardInterrupt:  # a sweep says what it kept (cli.sweep)
-        print(f"{PROG}: interrupted; no results were written", file=sys.stderr)
+        print(f"{PROG}: interrupted; no results were written (calibrate and sensitivity keep what they "
+              f"finished: run the same command again to resume)", file=sys.stderr)
         return 130
 
 

@@ -88,6 +88,8 @@ def run_workers(argv: list[str], count: int, out: pathlib.Path) -> int:
         print(f"{PROG}: worker {slot + 1} was killed (signal {-code}); starting it again", file=sys.stderr)
 
     try:
+        # a choice: as many restarts as workers, one each on average; a worker killed again and again
+        # (the OOM killer at this batch) stops the run instead of looping
         codes = supervise(lambda: subprocess.Popen(worker_command(argv)), count, count,
                           lambda: report_is_current(store), restarted)
     except KeyboardInterrupt:  # the workers got it too (one process group): let them keep their chunks
