@@ -40,6 +40,14 @@ def worker(config: pathlib.Path, out: pathlib.Path) -> subprocess.Popen:
                              *WORKER_OPTIONS], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
+def chunks_all_there(out: pathlib.Path) -> bool:
+    """Whether every chunk file is in the store: from then on the soak kills no more (the store is what
+    it tests; a worker writing the report needs longer than the time between kills on a loaded machine)."""
+    store = Store(out)
+    header = store.header() if store.header_path.is_file() else None
+    return header is not None and len(store.done_chunks()) >= header["chunks_total"]
+
+
 def episode_keys(path: pathlib.Path) -> list[tuple]:
     with open(path, newline="") as f:
         return [(r["method"], r["variant"], r["episode"]) for r in csv.DictReader(f)]
@@ -47,8 +55,8 @@ def episode_keys(path: pathlib.Path) -> list[tuple]:
 
 def soak_round(config: pathlib.Path, out: pathlib.Path, workers: int, kill_every: float,
                rng: random.Random) -> dict:
-    """One sweep into ``out`` by ``workers`` workers, one killed every ``kill_every`` s and started again,
-    until the store's report is written and every worker has ended."""
+    """One sweep into ``out`` by ``workers`` workers, one killed every ``kill_every`` s (while chunks are
+    missing) and started again, until the store's report is written and every worker has ended."""
     t0 = time.perf_counter()
     procs = [worker(config, out) for _ in range(workers)]
     kills = restarts = rejoins = 0
@@ -63,7 +71,7 @@ def soak_round(config: pathlib.Path, out: pathlib.Path, workers: int, kill_every
                 failed += [proc.returncode] if proc.returncode else []  # die next) and left: it comes back
                 procs[i] = worker(config, out)
                 rejoins += 1
-        if not done and time.perf_counter() >= next_kill:
+        if not chunks_all_there(out) and time.perf_counter() >= next_kill:
             victim = rng.randrange(workers)
             procs[victim].send_signal(signal.SIGKILL)
             procs[victim].wait()
@@ -105,7 +113,7 @@ def main(argv=None) -> int:
     config.write_text(CONFIG.format(episodes=args.episodes))
     rng = random.Random(args.seed)
     t0 = time.perf_counter()
-    clean = root / "clean"
+    clean = root / f"clean-{args.episodes}"  # one clean store per sweep size
     subprocess.run([sys.executable, "-m", "saps_mjx.cli", "sweep", str(config), "--out", str(clean),
                     *WORKER_OPTIONS], check=True)  # a finished clean store is reused (a rerun only reports)
     print(f"clean single-process run: {time.perf_counter() - t0:.1f} s")
