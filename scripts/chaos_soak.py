@@ -63,15 +63,18 @@ def soak_round(config: pathlib.Path, out: pathlib.Path, workers: int, kill_every
     failed: list[int] = []
     next_kill = t0 + kill_every
     while True:
-        done = (out / "manifest.json").is_file()
-        if done and all(p.poll() is not None for p in procs):
+        all_there, reported = chunks_all_there(out), (out / "manifest.json").is_file()
+        running = [p for p in procs if p.poll() is None]
+        if reported and not running:
             break
         for i, proc in enumerate(procs):
-            if not done and proc.poll() is not None:  # it found every chunk claimed (by workers that may
-                failed += [proc.returncode] if proc.returncode else []  # die next) and left: it comes back
+            # while chunks are missing, a worker that left (it found every chunk claimed, by workers that may
+            # die next) comes back; after that, one comes back only if none is left to write the report
+            if proc.poll() is not None and (not all_there or (not reported and not running and i == 0)):
+                failed += [proc.returncode] if proc.returncode not in (0, -signal.SIGKILL) else []
                 procs[i] = worker(config, out)
                 rejoins += 1
-        if not chunks_all_there(out) and time.perf_counter() >= next_kill:
+        if not all_there and time.perf_counter() >= next_kill:
             victim = rng.randrange(workers)
             procs[victim].send_signal(signal.SIGKILL)
             procs[victim].wait()
@@ -80,7 +83,7 @@ def soak_round(config: pathlib.Path, out: pathlib.Path, workers: int, kill_every
             restarts += 1
             next_kill = time.perf_counter() + kill_every
         time.sleep(POLL_S)
-    failed += [p.returncode for p in procs if p.returncode]
+    failed += [p.returncode for p in procs if p.returncode not in (0, -signal.SIGKILL)]
     return {"wall_s": time.perf_counter() - t0, "kills": kills, "restarts": restarts, "rejoins": rejoins,
             "failed_exits": failed}
 

@@ -171,7 +171,9 @@ def run(args, argv) -> int:
     record = manifest(study, argv, config=config, budget=budget,
                       **{k: status[k] for k in ("fingerprint", "backend", "batch_size", "chunk_size",
                                                 "episodes_total", "chunks_total")})
-    result = sweep.finish(out, record, budget, rewrite=status["found_complete"])
+    # a rerun of a complete store writes its report again, as asked; a launched worker (--wait) that
+    # starts after the others finished does not
+    result = sweep.finish(out, record, budget, rewrite=status["found_complete"] and not args.wait)
     if result is None:
         err.print("the store is complete; another worker writes (or wrote) its report")
         return 0
