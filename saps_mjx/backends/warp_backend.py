@@ -105,8 +105,8 @@ class WarpBackend(MuJoCoBackend):
 
 class Worlds:
     """A fixed number of Warp worlds with their input and output arrays, and the program of one
-    control step on them (set state and controls, ``n_substeps`` steps, read state and sensors),
-    captured as one CUDA graph on a GPU."""
+    control step on them (reset, set state and controls, a forward pass, ``n_substeps`` steps, read
+    state and sensors), captured as one CUDA graph on a GPU."""
 
     def __init__(self, backend: WarpBackend, n: int):
         wp, mjw, scene = backend.wp, backend.mjw, backend.scene
