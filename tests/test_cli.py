@@ -18,7 +18,7 @@ SUMMARY_COLUMNS = ["scene", "variant", "distance_m", "method", "episodes", "succ
     (["run", "--methods", "policy,bogus"], "--methods"),
     (["run", "nosuchstudy"], "study"),
     (["run", "--variants", "nowhere"], "variant"),
-    (["run", "--backend", "warp"], "--backend"),
+    (["run", "--backend", "physx"], "--backend"),
     (["bench", "--scene", "kitchen"], "scene"),
 ])
 def test_bad_input_is_one_line_nonzero_and_writes_nothing(argv, field, tmp_path, capsys):
