@@ -15,7 +15,7 @@ from saps_mjx.config_files import positive_int
 
 @dataclasses.dataclass(frozen=True)
 class RunSettings:
-    backend: Any = "auto"                # a registered backend's name, auto (C engine on CPU, MJX on GPU),
+    backend: Any = "auto"                # a registered backend's name, auto (C engine on CPU, Warp or MJX on GPU),
                                          # or a backend the caller made (the host backend with cameras)
     batch_per_device: int | None = None  # None: the backend's choice (an accelerator: what its memory holds)
     chunk_size: int | None = None        # None: one call's worth of episodes

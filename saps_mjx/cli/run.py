@@ -29,7 +29,8 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int_in(0), help="random seed (default 0)")
     p.add_argument("--out", help="output folder (default results/STUDY)")
     p.add_argument("--backend", default="auto", type=backend_name(),
-                   help="physics engine: auto = MuJoCo C engine (mujoco) on CPU, MJX (mjx) on GPU/TPU; "
+                   help="physics engine: auto = MuJoCo C engine (mujoco) on CPU, MuJoCo Warp (warp) on an NVIDIA GPU "
+                        "with the warp extra, else MJX (mjx); "
                         "libero = the real LIBERO-PRO tasks (the libero extra)")
     p.add_argument("--camera", action="store_true",
                    help="with --backend libero: render LIBERO's agentview and wrist images for a host policy")
