@@ -13,6 +13,7 @@ from saps_mjx.scenes import get_scene
 def test_unstable_states_are_counted_by_kind_not_printed(tmp_path, monkeypatch, capfd):
     monkeypatch.chdir(tmp_path)  # where MuJoCo would write MUJOCO_LOG.TXT
     scene = get_scene("pick")
+    hook_before = mujoco.get_mju_user_warning()  # another backend's, when one is alive in this process
     backend = MuJoCoBackend(scene, nthread=2)
     n = 4
     nominal = jax.tree.map(lambda x: x[0], scene.variant_params())
@@ -28,7 +29,7 @@ def test_unstable_states_are_counted_by_kind_not_printed(tmp_path, monkeypatch, 
     assert counts == {"Nan, Inf or huge value in QVEL": 2}
     assert "unstable" not in capfd.readouterr().err
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
-    assert mujoco.get_mju_user_warning() is None  # the process's hook is given back
+    assert mujoco.get_mju_user_warning() == hook_before  # the process's hook is given back
 
 
 def test_the_report_says_what_mujoco_warned():
