@@ -58,3 +58,19 @@ def run(study, **kw):
     settings = RunSettings(backend=kw.pop("backend", "mujoco"), batch_per_device=kw.pop("batch_size", None),
                            chunk_size=kw.pop("chunk_size", None))
     return run_study(study, settings, **kw)
+
+
+def start_states(backend, n: int):
+    """``n`` nominal start states of the backend's scene as full physics state vectors, and the
+    commands that hold them (controls, mocap position, mocap quaternion per row, as the C engine
+    takes them)."""
+    import jax
+    import numpy as np
+
+    scene = backend.scene
+    nominal = jax.tree.map(lambda x: x[0], scene.variant_params())
+    inits = jax.device_get(jax.vmap(lambda k: scene.reset(k, nominal))(jax.random.split(jax.random.PRNGKey(0), n)))
+    states, _ = backend.initial_states(inits.qpos, inits.qvel, inits.mocap_pos, inits.mocap_quat, inits.ctrl)
+    controls = np.concatenate([inits.ctrl, inits.mocap_pos.reshape(n, -1), inits.mocap_quat.reshape(n, -1)],
+                              axis=1).astype(np.float64)
+    return states, controls

@@ -1,13 +1,12 @@
 """MuJoCo's warnings become counts in the run info and the report, never lines in the terminal or a
 MUJOCO_LOG.TXT in the working folder."""
 
-import jax
 import mujoco
-import numpy as np
 
 from saps_mjx.backends.mujoco_backend import MuJoCoBackend
 from saps_mjx.reports.run_report import _run_description
 from saps_mjx.scenes import get_scene
+from tests.helpers import start_states
 
 
 def test_unstable_states_are_counted_by_kind_not_printed(tmp_path, monkeypatch, capfd):
@@ -16,11 +15,7 @@ def test_unstable_states_are_counted_by_kind_not_printed(tmp_path, monkeypatch, 
     hook_before = mujoco.get_mju_user_warning()  # another backend's, when one is alive in this process
     backend = MuJoCoBackend(scene, nthread=2)
     n = 4
-    nominal = jax.tree.map(lambda x: x[0], scene.variant_params())
-    inits = jax.device_get(jax.vmap(lambda k: scene.reset(k, nominal))(jax.random.split(jax.random.PRNGKey(0), n)))
-    states, _ = backend.initial_states(inits.qpos, inits.qvel, inits.mocap_pos, inits.mocap_quat, inits.ctrl)
-    controls = np.concatenate([inits.ctrl, inits.mocap_pos.reshape(n, -1), inits.mocap_quat.reshape(n, -1)],
-                              axis=1).astype(np.float64)
+    states, controls = start_states(backend, n)
     qvel = 1 + scene.model.nq  # the state vector: time, qpos, qvel, ...
     states[1:3, qvel:qvel + 3] = 1e12  # two rows MuJoCo will call unstable
     backend.physics_step(states, controls, *backend._buffers(n))

@@ -3,7 +3,6 @@ state and command, never on the world it is given or its neighbours, and one con
 where the C engine's does up to float32 physics. Its GPU figures and the paired check against the C
 engine on whole studies are in docs/benchmarks.md (scripts/gpu_backends.sh)."""
 
-import jax
 import numpy as np
 import pytest
 
@@ -12,6 +11,7 @@ pytest.importorskip("warp", reason="the warp extra (warp-lang) is not installed"
 from saps_mjx.backends.mujoco_backend import MuJoCoBackend  # noqa: E402
 from saps_mjx.backends.warp_backend import WarpBackend  # noqa: E402
 from saps_mjx.scenes import get_scene  # noqa: E402
+from tests.helpers import start_states  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -20,12 +20,8 @@ def pick():
     scene = get_scene("pick")
     c_engine = MuJoCoBackend(scene, nthread=1)
     n = 6
-    nominal = jax.tree.map(lambda x: x[0], scene.variant_params())
-    inits = jax.device_get(jax.vmap(lambda k: scene.reset(k, nominal))(jax.random.split(jax.random.PRNGKey(0), n)))
-    states, _ = c_engine.initial_states(inits.qpos, inits.qvel, inits.mocap_pos, inits.mocap_quat, inits.ctrl)
-    controls = np.concatenate([inits.ctrl, inits.mocap_pos.reshape(n, -1), inits.mocap_quat.reshape(n, -1)],
-                              axis=1).astype(np.float64)
-    mocap_x = inits.ctrl.shape[1]  # first column of the mocap position
+    states, controls = start_states(c_engine, n)
+    mocap_x = scene.model.nu  # first column of the mocap position
     controls[:, mocap_x:mocap_x + 2] += np.linspace(-0.05, 0.05, n)[:, None]
     yield scene, c_engine, WarpBackend(scene, device="cpu"), states, controls
     c_engine.close()
