@@ -112,8 +112,9 @@ class LiberoAdapter:
             raise ValueError(f"cameras: {unknown[0]!r} is not one of LIBERO's cameras ({', '.join(CAMERAS)})")
 
     def create(self, suite: str, index: int):
-        if self.cameras:
-            os.environ.setdefault("MUJOCO_GL", "egl")  # headless: before robosuite imports mujoco's GL
+        # Before robosuite's import, which binds a GL: EGL for headless rendering; without cameras nothing
+        # renders, and "glx" makes robosuite bind no EGL (machines without libEGL then run too).
+        os.environ.setdefault("MUJOCO_GL", "egl" if self.cameras else "glx")
         from libero.libero import benchmark, get_libero_path
         from libero.libero.envs.env_wrapper import ControlEnv
 
@@ -125,8 +126,10 @@ class LiberoAdapter:
         if self.cameras:
             views.update(camera_names=list(self.cameras), camera_heights=self.camera_size,
                          camera_widths=self.camera_size)
+        # ignore_done: the study's time limit ends an episode (up to three times LIBERO's), not robosuite's
+        # horizon of 1000 steps, past which its step refuses to run
         env = ControlEnv(bddl_file_name=os.path.join(get_libero_path("bddl_files"), task.problem_folder, task.bddl_file),
-                         has_renderer=False, hard_reset=False, **views)
+                         has_renderer=False, hard_reset=False, ignore_done=True, **views)
         env.init_states = bench.get_task_init_states(index)
         return env
 
