@@ -66,7 +66,9 @@ def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int) 
             backend.close()
     wall = time.perf_counter() - t0
     steps = sum(int(float(r["steps"])) for r in rows)
-    return rows, {"side": side, "variants": list(study.variants), "episodes": len(rows), "wall_s": round(wall, 1),
+    import jax
+
+    return rows, {"machine": f"{os.cpu_count()} cores, jax {jax.__version__}", "side": side, "variants": list(study.variants), "episodes": len(rows), "wall_s": round(wall, 1),
                   "env_steps": steps, "workers": workers if side == "real" else 0, "seed": study.seed}
 
 
@@ -117,9 +119,9 @@ def report(sides: dict[str, list[dict]], runs: list[dict]) -> str:
              "constants were fitted on the proxy scene and are carried to the real tasks as they are. Nothing was "
              "fitted to either side's shared-autonomy numbers.", "",
              f"Tasks on the real side: {len(tasks)} ({', '.join(tasks)}). Both sides are compared on these tasks only.",
-             "", "| run | tasks | episodes | env steps | workers | wall s |", "|---|---|---|---|---|---|"]
+             "", "| run | machine | tasks | episodes | env steps | workers | wall s |", "|---|---|---|---|---|---|---|"]
     for r in runs:
-        lines.append(f"| {r['side']} | {len(r['variants'])} | {r['episodes']} | {r['env_steps']} | {r['workers']} | "
+        lines.append(f"| {r['side']} | {r.get('machine', '')} | {', '.join(r['variants'])} | {r['episodes']} | {r['env_steps']} | {r['workers']} | "
                      f"{r['wall_s']} |")
     expert_tasks = tasks_teleop_can_do(checked["real"]["gate"])
     lines += ["", "## Gate and accuracy", ""]
