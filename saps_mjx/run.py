@@ -11,6 +11,8 @@ the methods of one episode run side by side whatever the chunking.
 from __future__ import annotations
 
 import collections
+import queue
+import threading
 import time
 from typing import Callable, Iterable, Iterator
 
@@ -203,6 +205,16 @@ def per_device_batch(setup, study: Study, cells, total: int, batch_size: int | N
     return min(per_device, work_left)
 
 
+def combination(backend) -> tuple | None:
+    """The backends of a combination (``"warp+mujoco"``, or a tuple of names or backends), else None."""
+    if isinstance(backend, str):
+        return tuple(backend.split(COMBINE)) if COMBINE in backend else None
+    return tuple(backend) if isinstance(backend, (tuple, list)) else None
+
+
+COMBINE = "+"  # "warp+mujoco": both backends take episodes from one grid
+
+
 def run_study(study: Study, settings: RunSettings = RunSettings(), *,
               on_progress: Callable[[int, int], None] | None = None,
               skip_chunks: Iterable[int] = (), share: tuple[int, int] = (0, 1),
@@ -221,6 +233,11 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
     compilation cache served the compile (``cache_hit``; see :mod:`saps_mjx.backends.xla_cache`).
     """
     study = study.validated()
+    if combination(settings.backend):
+        if tuple(skip_chunks) or share != (0, 1):
+            raise ValueError("backend: a combination of backends runs a whole grid in one process (saps-mjx run), "
+                             "not a share of a results store")
+        return run_together(study, settings, on_progress=on_progress, on_chunk=on_chunk)
     setup = set_up_study(study, settings.backend)
     try:  # a run stopped by a fault lets its backend's workers and threads go too
         scene, be = setup.scene, setup.backend
@@ -276,3 +293,140 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
         info["physics_s"] = round(be.physics_s, 3)
     info.update(getattr(grid.rollout, "stats", dict)())  # what a rollout says of its own scheduling
     return rows, info
+
+
+class SharedChunks:
+    """The grid's chunks handed out to several backends, each taking the next when its slots free up.
+    The first ``len(backends)`` chunks go one to each, so that every backend runs some of the grid."""
+
+    def __init__(self, total: int, chunk: int, n_backends: int):
+        self.ranges = [(s, min(chunk, total - s)) for s in range(0, total, chunk)]
+        self.first = {b: [self.ranges[b]] if b < len(self.ranges) else [] for b in range(n_backends)}
+        self.next, self.lock, self.stopped = min(n_backends, len(self.ranges)), threading.Lock(), False
+
+    def take(self, backend: int) -> Iterator[tuple[int, int]]:
+        yield from self.first[backend]
+        while True:
+            with self.lock:
+                if self.stopped or self.next >= len(self.ranges):
+                    return
+                r, self.next = self.ranges[self.next], self.next + 1
+            yield r
+
+    def stop(self) -> None:
+        """Hand out no more chunks (a backend failed: the others finish what they hold)."""
+        with self.lock:
+            self.stopped = True
+
+
+FINISHED = None  # a backend's last message on the queue: its stream ended (or the error that ended it)
+
+
+def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_chunk=None) -> tuple[list[dict], dict]:
+    """:func:`run_study` on several backends at once: one grid, a slot pool per backend, each backend
+    taking the next chunk when it has room. An episode's numbers are those its backend gives alone
+    (they depend on its key and the backend); its row's ``backend`` says which ran it. Which backend
+    runs which chunk depends on their speeds, so each row repeats exactly, the assignment need not.
+    The first backend runs in the calling thread (where a GPU's context was made), the others in
+    threads of their own (the C engine steps outside the GIL)."""
+    setups, threads = [], []
+    shared = None
+    try:
+        for b in combination(settings.backend):
+            setups.append(set_up_study(study, b))
+        names = [s.backend.name for s in setups]
+        cells, meta = build_cells(study, setups[0].scene)
+        total = len(meta) * study.episodes
+        compiled = [per_device_batch(s, study, cells, total, settings.batch_per_device) * s.backend.n_devices
+                    for s in setups]
+        chunk = min(int(settings.chunk_size or min(compiled)), total)
+        t0 = time.perf_counter()
+        places = [controller_place(s.backend) for s in setups]
+        rollers = []
+        for s, c, place in zip(setups, compiled, places):
+            with place():
+                rollers.append(GridRoller(s, cells, meta, study, c))
+        compile_s = time.perf_counter() - t0
+        shared = SharedChunks(total, chunk, len(rollers))
+        done: queue.Queue = queue.Queue()
+
+        def chunks_of(i: int) -> Iterator[tuple[int, int, list[dict]]]:
+            for start, rows in rollers[i].stream(shared.take(i)):
+                for r in rows:
+                    r["backend"] = names[i]
+                yield i, start, rows
+
+        def roll(i: int) -> None:
+            try:
+                with places[i]():  # jax's default device is per thread
+                    for item in chunks_of(i):
+                        done.put(item)
+                done.put((i, FINISHED, None))
+            except BaseException as error:  # handed to the calling thread, which raises it
+                done.put((i, FINISHED, error))
+
+        threads = [threading.Thread(target=roll, args=(i,), daemon=True) for i in range(1, len(rollers))]
+        for t in threads:
+            t.start()
+        by_start: dict[int, list[dict]] = {}
+        ran, got, open_streams = [0] * len(rollers), 0, len(rollers)
+        if on_progress:
+            on_progress(0, total)
+        own = chunks_of(0)
+        while open_streams:
+            with places[0]():
+                item = next(own, None) if own is not None else done.get()
+            if own is not None and item is None:
+                own, item = None, (0, FINISHED, None)
+            arrived = [item] + ([] if own is None else drain(done))
+            for i, start, rows in arrived:
+                if start is FINISHED:
+                    if rows is not None:
+                        raise rows
+                    open_streams -= 1
+                    continue
+                ran[i], got = ran[i] + len(rows), got + len(rows)
+                if on_chunk:
+                    on_chunk(start // chunk, rows)
+                else:
+                    by_start[start] = rows
+                if on_progress:
+                    on_progress(got, total)
+        wall_s = time.perf_counter() - t0
+    finally:
+        if shared is not None:
+            shared.stop()
+        for t in threads:
+            t.join()
+        for s in reversed(setups):  # the last set up holds MuJoCo's warning hook first
+            s.close()
+    info = {"backend": COMBINE.join(names),
+            "backends": {(n if names.count(n) == 1 else f"{n}:{i}"):
+                         {"episodes": ran[i], "slots": compiled[i], "compile_s": round(rollers[i].compile_s, 3)}
+                         for i, n in enumerate(names)},
+            "devices": sum(s.backend.n_devices for s in setups), "batch_size": sum(compiled), "chunk_size": chunk,
+            "episodes_total": total, "chunks_run": len(shared.ranges), "compile_s": round(compile_s, 3),
+            "wall_s": round(wall_s, 3), "horizon": setups[0].horizon,
+            "physics_steps_max": total * setups[0].horizon * setups[0].scene.n_substeps,
+            "deterministic_kernels": all(s.backend.deterministic for s in setups)}
+    return [r for start in sorted(by_start) for r in by_start[start]], info
+
+
+def controller_place(backend):
+    """Where a combined backend's controller runs: the C engine's on the CPU (its physics is there;
+    a GPU beside it belongs to the other backend), any other where JAX puts it."""
+    import contextlib
+
+    if backend.name == "mujoco" and jax.default_backend() != "cpu":
+        return lambda: jax.default_device(jax.devices("cpu")[0])
+    return contextlib.nullcontext
+
+
+def drain(q: queue.Queue) -> list:
+    """Everything waiting in ``q`` now."""
+    out = []
+    while True:
+        try:
+            out.append(q.get_nowait())
+        except queue.Empty:
+            return out

@@ -16,13 +16,15 @@ from saps_mjx.config_files import positive_int
 @dataclasses.dataclass(frozen=True)
 class RunSettings:
     backend: Any = "auto"                # a registered backend's name, auto (C engine on CPU, Warp or MJX on GPU),
-                                         # or a backend the caller made (the host backend with cameras)
+                                         # or a backend the caller made (the host backend with cameras);
+                                         # "A+B" or a tuple: several backends share one grid (run.run_together)
     batch_per_device: int | None = None  # None: the backend's choice (an accelerator: what its memory holds)
     chunk_size: int | None = None        # None: one call's worth of episodes
 
     def __post_init__(self):
-        if not isinstance(self.backend, str) and not hasattr(self.backend, "n_devices"):
-            raise ValueError(f"backend: must be a backend name, got {self.backend!r}")
+        parts = self.backend if isinstance(self.backend, (tuple, list)) else (self.backend,)
+        if not parts or any(not isinstance(b, str) and not hasattr(b, "n_devices") for b in parts):
+            raise ValueError(f"backend: must be a backend name, a backend or a tuple of them, got {self.backend!r}")
         for name in ("batch_per_device", "chunk_size"):
             value = getattr(self, name)
             if value is not None:

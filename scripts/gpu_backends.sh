@@ -3,6 +3,7 @@
 # extra importable by $PYTHON):
 #   STEPS="info scaling cengine" bash scripts/gpu_backends.sh   # the C engine: threads 1..16, the 50,000 episodes
 #   STEPS="warp" bash scripts/gpu_backends.sh                   # Warp: paired check, repeat, the 50,000 episodes
+#   STEPS="together" bash scripts/gpu_backends.sh               # Warp and the C engine on one grid
 # Each step appends to $OUT/table.log (one line per run: backend, threads, episodes, seconds, episodes/s) and
 # keeps every run's manifest under $OUT/runs.tgz. Results folders stay in $RESULTS.
 #
@@ -14,6 +15,7 @@
 #            (libero-distance-proxy, 1,000 per cell) on the C engine with every core
 #   warp     the default study on Warp twice (run-to-run reproducibility) and against the C engine's run of
 #            the cengine step (scripts/paired_check.py); then the 50,000-episode study on Warp, kernels warm
+#   together the default study and the 50,000-episode study on warp+mujoco (one grid, both backends)
 set -u
 PY=${PYTHON:-python3}
 OUT=${OUT:-$(mktemp -d)}
@@ -59,6 +61,11 @@ for step in $STEPS; do
     [ -d "$RESULTS/cengine_default" ] && $PY scripts/paired_check.py "$RESULTS/cengine_default" "$RESULTS/warp_default" \
       --out "$OUT/paired_check.json" | tee -a "$OUT/table.log"
     timed_run warp_big warp libero-distance-proxy "$BIG_EPISODES" env;;
+  together)
+    timed_run together_default warp+mujoco libero-distance 20 env
+    timed_run together_big warp+mujoco libero-distance-proxy "$BIG_EPISODES" env
+    $PY -c "import json; print('together_big', json.load(open('$RESULTS/together_big/manifest.json'))['backends'])" \
+      | tee -a "$OUT/table.log";;
   esac
   (cd "$RESULTS" && tar -czf "$OUT/runs.tgz" --exclude='*.csv' --exclude='*.parquet' --exclude='*.png' --exclude='*.html' .)
 done

@@ -175,14 +175,25 @@ def float_in(low: float = 0.0, high: float = math.inf):
     return parse
 
 
-def backend_name(*extra: str):
-    """A registered backend's name, ``auto``, or one of ``extra`` (e.g. ``all``)."""
+def backend_name(*extra: str, combinations: bool = False):
+    """A registered backend's name, ``auto``, or one of ``extra`` (e.g. ``all``); with ``combinations``
+    also two or more different physics backends joined by ``+`` (``warp+mujoco``: one grid, both run it)."""
     def parse(text):
         from saps_mjx.backends import BACKENDS
+        from saps_mjx.backends.base import HOST_BACKENDS
 
         allowed = ("auto", *extra, *BACKENDS.names())
+        if combinations and "+" in text:
+            parts = text.split("+")
+            physics = [b for b in BACKENDS.names() if b not in HOST_BACKENDS]
+            bad = [p for p in parts if p not in physics]
+            if bad or len(set(parts)) != len(parts):
+                raise argparse.ArgumentTypeError(
+                    f"a combination joins different backends of {', '.join(physics)} with '+', got {text!r}")
+            return text
         if text not in allowed:
-            raise argparse.ArgumentTypeError(f"choose one of {', '.join(allowed)}, got {text!r}")
+            more = " or a combination such as warp+mujoco" if combinations else ""
+            raise argparse.ArgumentTypeError(f"choose one of {', '.join(allowed)}{more}, got {text!r}")
         return text
     return parse
 

@@ -28,10 +28,11 @@ def add_parser(sub) -> None:
     p.add_argument("--episodes", type=int_in(1), help="episodes per (variant, method) cell")
     p.add_argument("--seed", type=int_in(0), help="random seed (default 0)")
     p.add_argument("--out", help="output folder (default results/STUDY)")
-    p.add_argument("--backend", default="auto", type=backend_name(),
+    p.add_argument("--backend", default="auto", type=backend_name(combinations=True),
                    help="physics engine: auto = MuJoCo C engine (mujoco) on CPU, MuJoCo Warp (warp) on an NVIDIA GPU "
                         "with the warp extra, else MJX (mjx); "
-                        "libero = the real LIBERO-PRO tasks (the libero extra)")
+                        "libero = the real LIBERO-PRO tasks (the libero extra); "
+                        "A+B (e.g. warp+mujoco) = both take episodes from one grid, each row says which ran it")
     p.add_argument("--camera", action="store_true",
                    help="with --backend libero: render LIBERO's agentview and wrist images for a host policy")
     p.add_argument("--batch-size", type=int_in(1),
