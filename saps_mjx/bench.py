@@ -21,6 +21,7 @@ useful/raw is at most loop-physics/raw, whatever the scheduler does.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import jax
@@ -125,14 +126,37 @@ def bench_study(study: Study, settings: RunSettings, raw_steps: int = 20) -> dic
 def study_rows(backends: list[str], study: Study, batches: list[int | None], raw_steps: int = 20,
                log=lambda _: None) -> list[dict]:
     """:func:`bench_study` for every backend x batch (None: the backend's default batch)."""
+    from saps_mjx.run import combination
+
     rows = []
     for name in backends:
         for batch in batches:
-            rows.append(bench_study(study, RunSettings(backend=name, batch_per_device=batch), raw_steps))
+            settings = RunSettings(backend=name, batch_per_device=batch)
+            rows.append(bench_together(study, settings) if combination(name) else bench_study(study, settings, raw_steps))
             r = rows[-1]
             log(f"  {name} {study.name} batch {r['batch']}: {r['episodes_per_s']:,.1f} episodes/s, useful physics "
                 f"{r['ratio']:.2f} of raw")
     return rows
+
+
+def bench_together(study: Study, settings: RunSettings) -> dict:
+    """One whole study on a combination of backends (``warp+mujoco``): throughput and compile; raw
+    physics is each backend's own, so the useful/raw columns are left empty."""
+    from saps_mjx.run import run_study
+    from saps_mjx.scenes import get_scene
+
+    rows, info = run_study(study, settings)
+    info = {**info, "slot_steps": None, "physics_s": None}
+    row = study_row(study, get_scene(study.scene), rows, info, math.nan)
+    shares = ", ".join(f"{n} {b['episodes']}" for n, b in info["backends"].items())
+    return {**row, "ratio": math.nan, "raw_physics_steps_per_s": math.nan, "episodes_by_backend": shares}
+
+
+def fastest(rows: list[dict]) -> str:
+    """The line naming the fastest backend (or combination) measured here."""
+    best = max(rows, key=lambda r: r["episodes_per_s"])
+    return (f"fastest here: --backend {best['backend']} ({best['episodes_per_s']:,.1f} episodes/s, batch "
+            f"{best['batch']}) of {len(rows)} measured")
 
 
 def study_row(study: Study, scene, rows: list[dict], info: dict, raw_rate: float) -> dict:

@@ -339,14 +339,18 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
         total = len(meta) * study.episodes
         compiled = [per_device_batch(s, study, cells, total, settings.batch_per_device) * s.backend.n_devices
                     for s in setups]
-        chunk = min(int(settings.chunk_size or min(compiled)), total)
+        # a chunk: the smallest pool's slots, and at most a quarter of each backend's share of a small grid
+        chunk = min(int(settings.chunk_size or min(min(compiled), -(-total // (4 * len(setups))))), total)
         t0 = time.perf_counter()
+        xla_cache.listen()
+        cache_before = xla_cache.counts()
         places = [controller_place(s.backend) for s in setups]
         rollers = []
         for s, c, place in zip(setups, compiled, places):
             with place():
                 rollers.append(GridRoller(s, cells, meta, study, c))
         compile_s = time.perf_counter() - t0
+        cache = compile_cache_info(cache_before, xla_cache.counts())
         shared = SharedChunks(total, chunk, len(rollers))
         done: queue.Queue = queue.Queue()
 
@@ -405,7 +409,7 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
                          {"episodes": ran[i], "slots": compiled[i], "compile_s": round(rollers[i].compile_s, 3)}
                          for i, n in enumerate(names)},
             "devices": sum(s.backend.n_devices for s in setups), "batch_size": sum(compiled), "chunk_size": chunk,
-            "episodes_total": total, "chunks_run": len(shared.ranges), "compile_s": round(compile_s, 3),
+            "episodes_total": total, "chunks_run": len(shared.ranges), "compile_s": round(compile_s, 3), **cache,
             "wall_s": round(wall_s, 3), "horizon": setups[0].horizon,
             "physics_steps_max": total * setups[0].horizon * setups[0].scene.n_substeps,
             "deterministic_kernels": all(s.backend.deterministic for s in setups)}

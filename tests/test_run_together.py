@@ -82,3 +82,25 @@ def test_run_takes_combinations_of_different_physics_backends(text, ok):
             parse(text)
     with pytest.raises(argparse.ArgumentTypeError, match="choose one of"):  # other commands: one backend
         backend_name()(text)
+
+
+def test_bench_times_a_combination_and_names_the_fastest():
+    from saps_mjx import bench
+    from saps_mjx.backends.mujoco_backend import MuJoCoBackend
+    from saps_mjx.scenes import get_scene
+
+    scene = get_scene(STUDY.scene)
+    pair = (MuJoCoBackend(scene, nthread=1), MuJoCoBackend(scene, nthread=1))
+    row = bench.bench_together(STUDY, RunSettings(backend=pair, batch_per_device=4, chunk_size=3))
+    assert row["backend"] == "mujoco+mujoco" and row["episodes"] == 30 and row["episodes_per_s"] > 0
+    assert sum(int(part.split()[-1]) for part in row["episodes_by_backend"].split(", ")) == 30
+    slower = {**row, "backend": "mujoco", "episodes_per_s": row["episodes_per_s"] / 2}
+    assert bench.fastest([slower, row]).startswith("fastest here: --backend mujoco+mujoco")
+
+
+def test_bench_refuses_a_combination_without_a_study(capsys):
+    from saps_mjx.cli import main
+
+    assert main(["bench", "--backend", "warp+mujoco"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--backend warp+mujoco" in err[0] and "--study" in err[0]

@@ -11,7 +11,9 @@ def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="physics and full-loop throughput at several batch sizes, or of a whole study",
                        description="Measure raw-physics and full-loop steps/s on this machine; with --study, "
                                    "a whole study's episodes/s and useful physics steps/s against raw physics.")
-    p.add_argument("--backend", default="auto", type=backend_name("all"), help="auto, all, or a backend name")
+    p.add_argument("--backend", default="auto", type=backend_name("all", combinations=True),
+                   help="auto, all (every backend here; with --study on a GPU also the GPU backend and the C engine "
+                        "together), a backend name, or with --study a combination such as warp+mujoco")
     p.add_argument("--scene", default="pick", help="scene name, comma-separated names, or all (not with --study)")
     p.add_argument("--batch-sizes", type=int_list(), help="comma-separated, e.g. 64,256 (with --study: per device; "
                                                           "default the backend's)")
@@ -19,6 +21,12 @@ def add_parser(sub) -> None:
     p.add_argument("--study", help="time this whole study instead of fixed-length calls")
     p.add_argument("--episodes", type=int_in(1), help="episodes per cell of --study (default: the study's)")
     p.add_argument("--out", help="folder for bench.csv and bench.json (with --study: study_bench.csv/.json)")
+
+
+def jax_platform() -> str:
+    import jax
+
+    return jax.default_backend()
 
 
 def run(args, argv) -> int:
@@ -43,8 +51,11 @@ def run(args, argv) -> int:
     if args.out:
         from saps_mjx.files import check_writable_dir
         out = check_writable_dir(args.out)
+    together = "+" in args.backend
+    if together and study is None:
+        raise CLIError(f"--backend {args.backend}: a combination is timed on a whole study (add --study)")
     backends = [b for b in BACKENDS if b not in HOST_BACKENDS] if args.backend == "all" \
-        else [resolve_backend_name(args.backend)]
+        else [args.backend] if together else [resolve_backend_name(args.backend)]
     c = console()
     if args.backend == "all" and "warp" in backends:
         from saps_mjx.backends import warp_backend
@@ -54,8 +65,11 @@ def run(args, argv) -> int:
     c.print(versions())
     c.print(machine())
     if study is not None:  # a whole study: one row per backend x batch
+        if args.backend == "all" and jax_platform() != "cpu":  # the GPU's backend and the host's cores together
+            backends.append(("warp" if "warp" in backends else "mjx") + "+mujoco")
         rows = bench.study_rows(backends, study, args.batch_sizes or [None], args.steps, log=c.print)
         c.print(bench.format_study_rows(rows))
+        c.print(bench.fastest(rows))
         if out is not None:
             from saps_mjx.files import write_csv, write_json
             write_csv(out / "study_bench.csv", rows)
