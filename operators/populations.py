@@ -59,8 +59,14 @@ class Uniform:
     lo: float
     hi: float
 
+    def spread(self, u):
+        return u * (self.hi - self.lo)
+
+    def place(self, spread):
+        return self.lo + spread
+
     def draw(self, u):
-        return self.lo + u * (self.hi - self.lo)
+        return self.place(self.spread(u))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,8 +74,14 @@ class LogUniform:
     lo: float
     hi: float
 
+    def spread(self, u):
+        return u * (math.log(self.hi) - math.log(self.lo))
+
+    def place(self, spread):
+        return jnp.exp(math.log(self.lo) + spread)
+
     def draw(self, u):
-        return jnp.exp(math.log(self.lo) + u * (math.log(self.hi) - math.log(self.lo)))
+        return self.place(self.spread(u))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,8 +89,14 @@ class IntUniform:
     lo: int
     hi: int  # inclusive
 
+    def spread(self, u):
+        return u * (self.hi - self.lo + 1)
+
+    def place(self, spread):
+        return jnp.minimum(jnp.floor(self.lo + spread), self.hi).astype(jnp.int32)
+
     def draw(self, u):
-        return jnp.minimum(jnp.floor(self.lo + u * (self.hi - self.lo + 1)), self.hi).astype(jnp.int32)
+        return self.place(self.spread(u))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,18 +198,43 @@ def type_names(population) -> tuple[str, ...]:
     return tuple(t.name for t in get_population(population).types)
 
 
-def _type_params(op_type: OperatorType, k_fields) -> ComposableParams:
+DISTRIBUTIONS = (Uniform, LogUniform, IntUniform)
+
+
+def _type_params(op_type: OperatorType, spreads: dict) -> ComposableParams:
     values = {}
     for name, spec in op_type.fields.items():
         if name not in _FIELDS:
             raise ValueError(f"population type {op_type.name!r}: unknown operator field {name!r}")
-        if isinstance(spec, (Uniform, LogUniform, IntUniform)):
-            # One uniform per field, the same in every type: types differ only in their ranges.
-            spec = spec.draw(jax.random.uniform(jax.random.fold_in(k_fields, _FIELDS.index(name))))
+        if isinstance(spec, DISTRIBUTIONS):
+            spec = spec.place(spreads[name])
         elif name in CHOICES:
             spec = choice_code(name, spec)
         values[name] = spec
     return canonical(ComposableParams(**values))
+
+
+def sample_spreads(population, key) -> tuple[jax.Array, tuple[dict, ...]]:
+    """The random half of :func:`sample`: the type index and, per type, each drawn field's
+    ``spread`` of its uniform. One uniform per field, the same in every type: types differ only in
+    their ranges."""
+    pop = get_population(population)
+    k_type, k_fields = jax.random.split(key)
+    weights = jnp.asarray([t.weight for t in pop.types], jnp.float32)
+    index = jax.random.categorical(k_type, jnp.log(weights / weights.sum())).astype(jnp.int32)
+    uniform = lambda name: jax.random.uniform(jax.random.fold_in(k_fields, _FIELDS.index(name)))
+    spreads = tuple({name: spec.spread(uniform(name)) for name, spec in t.fields.items()
+                     if name in _FIELDS and isinstance(spec, DISTRIBUTIONS)} for t in pop.types)
+    return index, spreads
+
+
+def place_spreads(population, index, spreads) -> ComposableParams:
+    """The arithmetic half of :func:`sample`: each type's fields placed in their ranges, and the
+    type ``index`` kept. Kept apart from :func:`sample_spreads` so that a compiled program of the
+    random half cannot fuse a spread's multiply with a place's add into one rounding: the draws are
+    the same bits jitted or not."""
+    per_type = [_type_params(t, s) for t, s in zip(get_population(population).types, spreads)]
+    return jax.tree.map(lambda *xs: jnp.stack(xs)[index], *per_type)
 
 
 def sample(population, key) -> tuple[ComposableParams, jax.Array]:
@@ -199,13 +242,8 @@ def sample(population, key) -> tuple[ComposableParams, jax.Array]:
 
     Pure in ``key``, vmappable over it (``jax.vmap(lambda k: sample("mixed", k))(keys)``).
     """
-    pop = get_population(population)
-    k_type, k_fields = jax.random.split(key)
-    weights = jnp.asarray([t.weight for t in pop.types], jnp.float32)
-    index = jax.random.categorical(k_type, jnp.log(weights / weights.sum())).astype(jnp.int32)
-    per_type = [_type_params(t, k_fields) for t in pop.types]
-    params = jax.tree.map(lambda *xs: jnp.stack(xs)[index], *per_type)
-    return params, index
+    index, spreads = sample_spreads(population, key)
+    return place_spreads(population, index, spreads), index
 
 
 def check(population) -> Population:

@@ -12,6 +12,7 @@ states and the same operator noise, and results do not depend on the batch size.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -24,8 +25,9 @@ from saps_mjx.setup import scaled_limit
 from saps_mjx.study import Study
 
 
-def episode_key(seed: int, variant_index, episode):
-    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), variant_index), episode)
+def episode_key(base_key, variant_index, episode):
+    """An episode's key from the study's ``jax.random.PRNGKey(seed)``."""
+    return jax.random.fold_in(jax.random.fold_in(base_key, variant_index), episode)
 
 
 def _stack(trees):
@@ -73,15 +75,11 @@ def cell_operator(study: Study, method):
     return op, fixed
 
 
-def sample_operators(population: str, keys, cell_ops, fixed):
-    """Per-episode operators drawn from ``population`` (from the episode key, so every method of an
-    episode meets the same person); fields the study or method fixed keep the cell's value."""
-    from saps_mjx.operators.populations import sample
-
-    drawn, types = jax.vmap(lambda k: sample(population, jax.random.fold_in(k, 3)))(keys)
+def fixed_or_drawn(cell_ops, drawn, fixed):
+    """Per-episode operators: the fields the study or method fixed keep the cell's value, the
+    others take the population's draw."""
     keep = lambda f, c: jnp.reshape(f, jnp.shape(f) + (1,) * (jnp.ndim(c) - jnp.ndim(f)))  # (B,) -> (B, 3)
-    ops = jax.tree.map(lambda d, c, f: jnp.where(keep(f, c), c, d), drawn, cell_ops, fixed)
-    return ops, types
+    return jax.tree.map(lambda d, c, f: jnp.where(keep(f, c), c, d), drawn, cell_ops, fixed)
 
 
 def scale_operators(ops, scale: dict):
@@ -102,13 +100,38 @@ def chunk_specs(cells, seed: int, episodes: int, start: int, size: int, total: i
     for the elements ``flat`` (then ``start`` and ``size`` are ignored)."""
     if flat is None:
         flat = np.minimum(np.arange(start, start + size), total - 1)
-    cell_idx, episode = flat // episodes, flat % episodes
-    take = lambda x: x[cell_idx]
-    per = jax.tree.map(take, cells)
-    keys = jax.vmap(lambda v, e: episode_key(seed, v, e))(per["variant_index"], jnp.asarray(episode))
-    ops, types = per["operator"], jnp.zeros(size, jnp.int32)
-    if population is not None:
-        ops, types = sample_operators(population, keys, ops, per["operator_fixed"])
-    ops = scale_operators(ops, per["operator_scale"])
+    cell_idx, episode = np.asarray(flat // episodes, np.int32), np.asarray(flat % episodes, np.int32)
+    per, keys, index, spreads = elements(cells, jax.random.PRNGKey(seed), cell_idx, episode, population)
+    ops, types = operators_of(per["operator"], per["operator_fixed"], per["operator_scale"], index, spreads,
+                              population)
     return EpisodeSpec(key=keys, variant=per["variant"], method=per["method"], policy=per["policy"],
                        operator=ops, operator_type=types)
+
+
+# Two compiled programs rather than one: the population's draws are a spread (a multiply) and a
+# place (an add), and in one program the compiler fuses them into one rounding, which would give
+# other operators than the same draws made op by op (see operators.populations.place_spreads).
+@functools.partial(jax.jit, static_argnames=("population",))
+def elements(cells, base_key, cell_idx, episode, population):
+    """Each element's cell, episode key and, with a population, the random half of its operator's draw."""
+    per = jax.tree.map(lambda x: x[cell_idx], cells)
+    keys = jax.vmap(lambda v, e: episode_key(base_key, v, e))(per["variant_index"], episode)
+    if population is None:
+        return per, keys, None, None
+    from saps_mjx.operators.populations import sample_spreads
+
+    # fold_in(key, 3): the population's own stream of an episode's key
+    index, spreads = jax.vmap(lambda k: sample_spreads(population, jax.random.fold_in(k, 3)))(keys)
+    return per, keys, index, spreads
+
+
+@functools.partial(jax.jit, static_argnames=("population",))
+def operators_of(cell_ops, fixed, scale, index, spreads, population):
+    """Each element's operator (its cell's, or drawn from the population) scaled by its calibration."""
+    ops, types = cell_ops, jnp.zeros(len(jax.tree.leaves(cell_ops)[0]), jnp.int32)
+    if population is not None:
+        from saps_mjx.operators.populations import place_spreads
+
+        drawn = jax.vmap(lambda i, s: place_spreads(population, i, s))(index, spreads)
+        ops, types = fixed_or_drawn(cell_ops, drawn, fixed), index
+    return scale_operators(ops, scale), types

@@ -198,7 +198,9 @@ def per_device_batch(setup, study: Study, cells, total: int, batch_size: int | N
     if batch_size:
         per_device = int(batch_size)
     else:
-        one = jax.tree.map(lambda x: x[0], chunk_specs(cells, study.seed, study.episodes, 0, 1, total, study.population))
+        # one episode's shapes (traced, not compiled): what a slot holds
+        one = jax.eval_shape(lambda: jax.tree.map(lambda x: x[0], chunk_specs(cells, study.seed, study.episodes, 0, 1,
+                                                                             total, study.population)))
         per_device = be.auto_batch_size(setup.controller, one, work_left)
     if per_device <= 0:
         raise ValueError(f"batch_size: must be a positive integer, got {per_device}")

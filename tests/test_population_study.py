@@ -68,3 +68,17 @@ def test_population_needs_the_composable_operator():
         _study(population="aliens").validated()
     with pytest.raises(ValueError, match=r"^operator.interface: unknown choice"):
         _study(methods=(MethodSpec("cosine", interface="joystick"),)).validated()
+
+
+@pytest.mark.parametrize("population", ["human-novice", "paper-pilots"])
+def test_compiled_draws_are_the_bits_of_draws_made_op_by_op(population):
+    # one program would fuse a spread's multiply with its place's add into a single rounding
+    import jax
+
+    from saps_mjx.operators.populations import sample
+
+    specs, _ = _sampled(_study(population=population, episodes=200, methods=(MethodSpec("teleop"),)))
+    op_by_op = jax.vmap(lambda k: sample(population, jax.random.fold_in(k, 3)))(specs.key)[0]
+    for field in ("evidence_rate", "depth_bias_m", "throughput", "dir_noise", "delay_steps"):
+        compiled, reference = np.asarray(getattr(specs.operator, field)), np.asarray(getattr(op_by_op, field))
+        assert compiled.dtype == reference.dtype and compiled.tobytes() == reference.tobytes(), field

@@ -58,7 +58,7 @@ class Backend(abc.ABC):
 
     def auto_batch_size(self, controller, spec, work_left: int) -> int:
         """Slots per device when the user gives none, for ``work_left`` episodes per device (``spec``:
-        one episode's, showing what a slot holds)."""
+        one episode's shapes, showing what a slot holds)."""
         return min(self.default_batch_size(), work_left)
 
 
