@@ -88,12 +88,20 @@ HOST_BACKENDS = ("host", "libero")
 
 
 def default_backend_name() -> str:
-    """What ``auto`` picks: the fastest backend measured for this kind of machine (docs/benchmarks.md)."""
+    """What ``auto`` picks: the fastest backend measured on this machine, else for this kind of
+    machine (docs/benchmarks.md)."""
     return default_backend_choice()[0]
 
 
-def default_backend_choice() -> tuple[str, str]:
-    """``(backend, why)`` for ``auto``, from the figures measured on each kind of machine."""
+def default_backend_choice(combinations: bool = False) -> tuple[str, str]:
+    """``(backend, why)`` for ``auto``: the fastest ``bench --study --backend all`` measured on this
+    machine (:mod:`measured_choice`; a combination such as ``warp+mujoco`` only with
+    ``combinations``), else from the figures measured on each kind of machine."""
+    from saps_mjx.backends import measured_choice
+
+    measured = measured_choice.fastest(combinations)
+    if measured is not None:
+        return measured
     if jax.default_backend() == "cpu":
         return "mujoco", "a CPU: the C engine is an order of magnitude faster than MJX there"
     if jax.default_backend() == "gpu":

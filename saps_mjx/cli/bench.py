@@ -70,6 +70,9 @@ def run(args, argv) -> int:
         rows = bench.study_rows(backends, study, args.batch_sizes or [None], args.steps, log=c.print)
         c.print(bench.format_study_rows(rows))
         c.print(bench.fastest(rows))
+        if args.backend == "all" and not args.batch_sizes:  # every backend here at its own batch: auto's pick
+            from saps_mjx.backends import measured_choice
+            c.print(f"kept for --backend auto on this machine: {measured_choice.record(study.name, rows)}")
         if out is not None:
             from saps_mjx.files import write_csv, write_json
             write_csv(out / "study_bench.csv", rows)

@@ -29,7 +29,8 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int_in(0), help="random seed (default 0)")
     p.add_argument("--out", help="output folder (default results/STUDY)")
     p.add_argument("--backend", default="auto", type=backend_name(combinations=True),
-                   help="physics engine: auto = MuJoCo C engine (mujoco) on CPU, MuJoCo Warp (warp) on an NVIDIA GPU "
+                   help="physics engine: auto = the fastest `bench --study S --backend all` measured on this machine, "
+                        "else MuJoCo C engine (mujoco) on CPU, MuJoCo Warp (warp) on an NVIDIA GPU "
                         "with the warp extra, else MJX (mjx); "
                         "libero = the real LIBERO-PRO tasks (the libero extra); "
                         "A+B (e.g. warp+mujoco) = both take episodes from one grid, each row says which ran it")
@@ -106,6 +107,17 @@ def kept_trajectories(spec: str | None, study, backend: str) -> tuple[tuple[str,
     return chosen_episodes(spec, study)
 
 
+def measured_combination() -> tuple[str, str] | None:
+    """``(backends, why)`` where ``auto``'s pick on this machine is a combination (``warp+mujoco``,
+    measured fastest here by ``bench --study --backend all``), else None: one backend, as every
+    command picks it."""
+    from saps_mjx.backends.base import default_backend_choice
+    from saps_mjx.run import combination
+
+    name, why = default_backend_choice(combinations=True)
+    return (name, why) if combination(name) else None
+
+
 def run(args, argv) -> int:
     from saps_mjx import results_folder
     from saps_mjx.dataframes import write_episodes
@@ -130,12 +142,16 @@ def run(args, argv) -> int:
     bar, on_progress = progress_bar(err, args.quiet)
     with results_folder.staged(out) as stage:
         backend = host_backend(study, args.backend, stage / "libero_config", camera)
+        combined = measured_combination() if backend == "auto" else None
         with bar:
             try:
-                rows, info = run_study(study, settings=run_settings(args, backend), on_progress=on_progress)
+                rows, info = run_study(study, settings=run_settings(args, combined[0] if combined else backend),
+                                       on_progress=on_progress)
             finally:
                 if not isinstance(backend, str):
                     backend.close()
+        if combined:
+            info = {**info, "backend_chosen": "auto: " + combined[1]}
         if kept:  # before the manifest, which marks the folder complete
             from saps_mjx.trajectories import keep
 
