@@ -229,10 +229,10 @@ def sample_spreads(population, key) -> tuple[jax.Array, tuple[dict, ...]]:
 
 
 def place_spreads(population, index, spreads) -> ComposableParams:
-    """The arithmetic half of :func:`sample`: each type's fields placed in their ranges, and the
-    type ``index`` kept. Kept apart from :func:`sample_spreads` so that a compiled program of the
-    random half cannot fuse a spread's multiply with a place's add into one rounding: the draws are
-    the same bits jitted or not."""
+    """The arithmetic half of :func:`sample`: each type's fields placed in their ranges, those of
+    type ``index`` kept. Compiled apart from :func:`sample_spreads`, so that the compiler cannot fuse
+    a spread's multiply and a place's add into one rounding: the draws are the same bits compiled or
+    op by op (:func:`saps_mjx.grid.chunk_specs`)."""
     per_type = [_type_params(t, s) for t, s in zip(get_population(population).types, spreads)]
     return jax.tree.map(lambda *xs: jnp.stack(xs)[index], *per_type)
 
