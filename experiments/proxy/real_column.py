@@ -65,11 +65,12 @@ def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int) 
         finally:
             backend.close()
     wall = time.perf_counter() - t0
-    steps = sum(int(float(r["steps"])) for r in rows)
     import jax
 
-    return rows, {"machine": f"{os.cpu_count()} cores, jax {jax.__version__}", "side": side, "variants": list(study.variants), "episodes": len(rows), "wall_s": round(wall, 1),
-                  "env_steps": steps, "workers": workers if side == "real" else 0, "seed": study.seed}
+    return rows, {"machine": f"{os.cpu_count()} cores, jax {jax.__version__}", "side": side,
+                  "variants": list(study.variants), "episodes": len(rows), "wall_s": round(wall, 1),
+                  "env_steps": sum(int(float(r["steps"])) for r in rows),
+                  "workers": workers if side == "real" else 0, "seed": study.seed}
 
 
 def side_accuracy(rows: list[dict]) -> dict:

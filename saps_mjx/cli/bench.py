@@ -51,7 +51,9 @@ def run(args, argv) -> int:
     if args.out:
         from saps_mjx.files import check_writable_dir
         out = check_writable_dir(args.out)
-    together = "+" in args.backend
+    from saps_mjx.run import combination
+
+    together = combination(args.backend) is not None
     if together and study is None:
         raise CLIError(f"--backend {args.backend}: a combination is timed on a whole study (add --study)")
     backends = [b for b in BACKENDS if b not in HOST_BACKENDS] if args.backend == "all" \
