@@ -20,37 +20,106 @@ def read_toml(path, what: str, overrides: dict | None = None, settings: Sequence
     fields and then each ``--set KEY=VALUE`` of ``settings`` applied, and the sha256 of what was read
     (the file's bytes, then the settings); a missing or malformed file is a one-line error."""
     path = pathlib.Path(path)
-    if not path.is_file():
-        raise ValueError(f"{what} config {path}: no such file")
-    raw = path.read_bytes()
-    try:
-        config = tomllib.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"{what} config {path}: not valid TOML ({exc})") from None
+    raw = read_input_bytes(path, f"{what} config")
+    config = parse_toml(raw, f"{what} config {path}")
     config.update({k: v for k, v in (overrides or {}).items() if v is not None})
     for setting in settings:
         apply_setting(config, setting)
+    check_depth(f"{what} config {path}", config)
     digest = hashlib.sha256(raw)
     for setting in settings:  # a config changed on the command line is another config
         digest.update(f"\n--set {setting}".encode())
     return config, digest.hexdigest()
 
 
+# A choice: the deepest config the project ships nests 4 tables; 32 leaves room for any real one while
+# keeping every recursive reader (TOML, pydantic, JSON) far below Python's recursion limit.
+MAX_DEPTH = 32
+
+
+def read_input_bytes(path: pathlib.Path, what: str) -> bytes:
+    """A file's bytes, or a one-line ValueError: missing, a folder, unreadable."""
+    if not path.is_file():
+        raise ValueError(f"{what} {path}: no such file")
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
+
+
+def nesting_depth(text: str) -> int:
+    """How deep ``[``/``{`` brackets nest in TOML or JSON text, outside strings, without parsing it
+    (a parser's recursion is what a hostile depth attacks)."""
+    depth = deepest = 0
+    quote = None
+    escaped = False
+    for c in text:
+        if quote:
+            if escaped:
+                escaped = False
+            elif c == "\\" and quote == '"':
+                escaped = True
+            elif c == quote:
+                quote = None
+        elif c in "\"'":
+            quote = c
+        elif c in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif c in "]}":
+            depth -= 1
+        elif c == "\n":
+            quote = None  # TOML's plain strings end at a line's end; a stray quote must not hide brackets
+    return deepest
+
+
+def parse_toml(raw: bytes, where: str) -> dict:
+    """TOML bytes as a table, or a one-line ValueError (not UTF-8, not TOML, nested too deeply)."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{where}: not valid TOML ({exc})") from None
+    if nesting_depth(text) > MAX_DEPTH:
+        raise ValueError(f"{where}: nested more than {MAX_DEPTH} arrays or tables deep")
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{where}: not valid TOML ({exc})") from None
+    except RecursionError:  # a depth the bracket count cannot see (dotted keys, table headers)
+        raise ValueError(f"{where}: nested more than {MAX_DEPTH} arrays or tables deep") from None
+
+
+def check_depth(where: str, value, limit: int = MAX_DEPTH) -> None:
+    """Refuse (one line) a parsed value nested deeper than ``limit`` (dotted keys nest without brackets)."""
+    level = [value]
+    for _ in range(limit + 1):
+        level = [v for x in level for v in (x.values() if isinstance(x, dict) else x if isinstance(x, list) else ())]
+        if not level:
+            return
+    raise ValueError(f"{where}: nested more than {limit} arrays or tables deep")
+
+
 def setting_value(text: str):
     """A ``--set`` value as TOML reads it (``20``, ``0.5``, ``true``, ``[1, 2]``, ``"a"``), else the bare text."""
     try:
-        return tomllib.loads(f"value = {text}")["value"]
-    except tomllib.TOMLDecodeError:
+        return parse_toml(f"value = {text}".encode(), "--set")["value"]
+    except ValueError as exc:
+        if "nested" in str(exc):
+            raise ValueError(f"--set {text[:40]}...: nested more than {MAX_DEPTH} arrays or tables deep") from None
         return text
 
 
 def apply_setting(config: dict, setting: str) -> None:
     """``KEY=VALUE`` into ``config``: KEY is a dotted path of tables (``screen.confidence``), with a
     number picking an element of an array of tables (``targets.0.episodes``)."""
+    if not setting.isprintable():  # a newline or escape would break the one-line error, and no field needs one
+        raise ValueError(f"--set {setting[:40]!r}: holds a control character; write it as a TOML escape (\\n)")
     key, sep, text = setting.partition("=")
     if not sep or not key.strip():
         raise ValueError(f"--set {setting}: expected KEY=VALUE, e.g. episodes=20 or screen.confidence=0.9")
     parts = key.strip().split(".")
+    if len(parts) > MAX_DEPTH:
+        raise ValueError(f"--set {key[:40]}...: more than {MAX_DEPTH} dotted parts")
     node = config
     for i, part in enumerate(parts[:-1]):
         where = ".".join(parts[:i + 1])

@@ -35,6 +35,7 @@ from pydantic.fields import FieldInfo
 from pydantic.json_schema import GenerateJsonSchema
 from pydantic_core import PydanticCustomError
 
+from saps_mjx.files import PLAIN_NAME, PLAIN_NAME_RULE
 from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.trace_statistics import DISTRIBUTIONS
 
@@ -61,6 +62,8 @@ PositiveNumber = Annotated[Number, Field(gt=0)]
 Fraction = Annotated[Number, Field(ge=0, le=1)]
 Confidence = Annotated[Number, Field(ge=0.5, lt=1)]
 Names = Annotated[list[Text], Field(min_length=1)]
+# A name that becomes a folder (results/sweeps/NAME): never a path, never a line of a job script.
+PlainName = Annotated[Text, Field(pattern=f"^{PLAIN_NAME.pattern}$"), Allowed(PLAIN_NAME_RULE)]
 Statistic = Literal[tuple(METRIC_COLUMNS)]
 Distribution = Literal[tuple(DISTRIBUTIONS)]
 
@@ -153,8 +156,8 @@ class SweepFile(Table):
 
     model_config = ConfigDict(title="saps-mjx sweep config")
 
-    name: Text
-    """The sweep's name (its results go to results/sweeps/NAME)."""
+    name: PlainName
+    """The sweep's name (its results go to results/sweeps/NAME): letters, digits, -, _ and ., not starting with a dot."""
     description: Text = ""
     """What the sweep asks, for its report."""
     scene: Text

@@ -212,6 +212,31 @@ def check_writable_dir(path: PathLike, field: str = "--out") -> pathlib.Path:
     return folder
 
 
+# A name that names a folder of its own and nothing else: no separators, no leading dot (no "..", no
+# hidden folder), no control characters; 100 characters is a choice that stays far below every
+# filesystem's 255-byte limit on a component once a "-HASH" or ".partial-XXXX" suffix is added.
+PLAIN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
+PLAIN_NAME_RULE = "a plain name: letters, digits, '-', '_' and '.', not starting with '.', at most 100 characters"
+
+
+def check_plain_name(field: str, name) -> str:
+    """``name`` when it is a plain name (:data:`PLAIN_NAME`), else a one-line ValueError naming ``field``."""
+    if not isinstance(name, str) or not PLAIN_NAME.fullmatch(name):
+        raise ValueError(f"{field}: must be {PLAIN_NAME_RULE}, got {name!r}")
+    return name
+
+
+def default_folder(parent: PathLike, name: str, field: str = "name") -> pathlib.Path:
+    """``parent/name``, the folder a command writes to when ``--out`` is not given: ``name`` must be a
+    plain name, and the folder, resolved, must lie inside ``parent`` (a link cannot lead it out)."""
+    check_plain_name(field, name)
+    folder = pathlib.Path(parent) / name
+    root = pathlib.Path(parent).resolve()
+    if not folder.resolve().is_relative_to(root):
+        raise ValueError(f"{field}: {folder} leads outside {parent}; name another folder with --out")
+    return folder
+
+
 __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
@@ -221,6 +246,8 @@ __all__ = [
     "read_csv",
     "parse_cell",
     "check_writable_dir",
+    "check_plain_name",
+    "default_folder",
 ]
 
 
@@ -244,12 +271,16 @@ def file_sha256(path: PathLike) -> str:
 def read_format_json(path: PathLike, field: str, what: str, format_name: str) -> dict:
     """A JSON record of the project's own ``format_name`` (a calibration, a probe), checked: a missing
     file, a file that is not JSON or of another format is a one-line ValueError naming ``field``."""
+    from saps_mjx.config_files import MAX_DEPTH, nesting_depth, read_input_bytes
+
     path = pathlib.Path(path)
-    if not path.is_file():
-        raise ValueError(f"{field} {path}: no such file")
+    raw = read_input_bytes(path, field)
     try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        text = raw.decode("utf-8")
+        if nesting_depth(text) > MAX_DEPTH:
+            raise ValueError(f"{field} {path}: not a {what} file (nested more than {MAX_DEPTH} deep)")
+        record = json.loads(text)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise ValueError(f"{field} {path}: not a {what} file (not JSON: {exc})") from None
     if not isinstance(record, dict) or record.get("format") != format_name:
         raise ValueError(f"{field} {path}: not a {what} file (format is not {format_name!r})")

@@ -91,12 +91,14 @@ def slurm_script(command: list[str], workers: int, job_name: str, log_folder: pa
     """An sbatch script of a job array of ``workers`` tasks, each running ``command`` (one worker) in
     ``cwd``; every task's output goes to ``log_folder``. Site options (partition, account, time, CPUs)
     are left to the sbatch command line, which overrides #SBATCH lines."""
+    for field, text in (("--out", str(log_folder)), ("the current folder", str(cwd)), ("the command", " ".join(command))):
+        check_one_line(field, text)
     name = "".join(c if c.isalnum() or c in "-_." else "-" for c in job_name)
     return "\n".join([
         "#!/bin/bash",
         f"#SBATCH --job-name=saps-{name}",
         f"#SBATCH --array=0-{workers - 1}",
-        f"#SBATCH --output={log_folder}/worker_%A_%a.log",
+        f"#SBATCH --output={shlex.quote(f'{log_folder}/worker_%A_%a.log')}",
         "#SBATCH --ntasks=1",
         # a requeued task is a new worker: it resumes the store like any other
         "#SBATCH --requeue",
@@ -107,6 +109,15 @@ def slurm_script(command: list[str], workers: int, job_name: str, log_folder: pa
         "exec " + shlex.join(command),
         "",
     ])
+
+
+def check_one_line(field: str, text: str) -> None:
+    """Refuse (one line) text with a control character: a newline in a script's line would start a line
+    of its own, which quoting cannot prevent for sbatch's own #SBATCH lines."""
+    bad = next((c for c in text if ord(c) < 32 or ord(c) == 127), None)
+    if bad is not None:
+        raise ValueError(f"{field}: {text[:60]!r} holds the control character {bad!r}; a job script's paths and "
+                         f"names must not")
 
 
 def write_slurm_script(out: pathlib.Path, text: str) -> pathlib.Path:
@@ -152,14 +163,20 @@ def check_reachable(address: str) -> None:
         raise ValueError(f"--ray: cannot join the Ray cluster at {address!r}: {exc.strerror or exc}") from None
 
 
-def run_on_ray(address: str, argv: list[str], workers: int, cwd: str) -> list[int]:
-    """Run ``workers`` tasks of :func:`ray_worker` on the Ray cluster at ``address`` (``auto``: the one
-    this machine belongs to) and wait for them; the exit status of each. Every node must see ``cwd``
-    and the store at the same path (a shared filesystem) and have saps-mjx installed."""
+def require_ray():
+    """The ``ray`` module, or a one-line ValueError saying how to install it."""
     try:
         import ray
     except ImportError:
         raise ValueError("--ray: Ray is not installed; pip install 'saps-mjx[ray]'") from None
+    return ray
+
+
+def run_on_ray(address: str, argv: list[str], workers: int, cwd: str) -> list[int]:
+    """Run ``workers`` tasks of :func:`ray_worker` on the Ray cluster at ``address`` (``auto``: the one
+    this machine belongs to) and wait for them; the exit status of each. Every node must see ``cwd``
+    and the store at the same path (a shared filesystem) and have saps-mjx installed."""
+    ray = require_ray()
     check_reachable(address)
     try:
         ray.init(address=address, log_to_driver=False)

@@ -10,20 +10,33 @@ same seed gives the same numbers, so nothing is lost). When it holds another con
 
 Files are written into a hidden staging folder beside the target and moved in only when the run has
 finished (the manifest last), so an interrupted run leaves nothing behind.
+
+One writer per folder: a command that writes a folder first takes its claim (:func:`claimed`), an
+exclusive ``flock`` on a hidden claim file, so a second command into the same folder at the same time
+is refused in one line before any work. The operating system drops the lock when its process dies,
+however it dies, so a killed run never blocks the next one, and the next one removes the staging
+folders a killed run left. (On NFS, Linux implements ``flock`` with the server's byte-range locks.)
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import glob
 import hashlib
 import json
 import os
 import pathlib
 import shutil
+import socket
 import tempfile
+import time
 from typing import Iterator
 
 MANIFEST = "manifest.json"
+CLAIM = ".writer"  # inside a folder written in place: the claim of the command writing it
+STAGE_INFIX = ".partial-"  # a staging folder is ``.NAME.partial-XXXXXXXX`` beside its target
+STAGE_SUFFIX_BYTES = len(STAGE_INFIX) + 2 + 8  # the dot, a spare, and mkdtemp's 8 random characters
 
 
 def config_sha256(config: dict) -> str:
@@ -58,6 +71,7 @@ def choose(requested: str | None, default: str, config: dict, overwrite: bool = 
     """(the folder this run writes to, why, in words for the console). Raises ``ValueError`` naming
     ``--out`` when an explicitly named folder holds another run and ``overwrite`` is not set."""
     folder = pathlib.Path(requested or default)
+    check_target(folder)
     stored = stored_config(folder)
     if stored is None and not holds_other_files(folder):
         return folder, ""
@@ -88,12 +102,89 @@ def check_parent_writable(folder: pathlib.Path, field: str = "--out") -> None:
         raise ValueError(f"{field}: cannot write to {folder}: {reason}") from e
 
 
+def check_target(folder: pathlib.Path, field: str = "--out") -> None:
+    """Refuse (one line) a folder that can never be written: an existing file, or a name too long for
+    its filesystem once the staging suffix is added."""
+    try:
+        name_max = os.pathconf(".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255  # POSIX's usual NAME_MAX, where the filesystem does not say
+    for part in folder.parts:
+        if len(os.fsencode(part)) + STAGE_SUFFIX_BYTES > name_max:
+            raise ValueError(f"{field}: the folder name {part[:40]!r}... is {len(os.fsencode(part))} bytes; "
+                             f"at most {name_max - STAGE_SUFFIX_BYTES} are allowed")
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{field}: {folder} is a file, not a folder; name a folder")
+
+
+def claim_file(folder: pathlib.Path, in_place: bool) -> pathlib.Path:
+    """Where ``folder``'s claim lives: inside it when it is written in place, else beside it (a staged
+    folder does not exist until its run has finished)."""
+    folder = folder.resolve()
+    return folder / CLAIM if in_place else folder.parent / f".{folder.name}{CLAIM}"
+
+
+def _lock(path: pathlib.Path, folder: pathlib.Path, field: str) -> int:
+    """An open descriptor holding the exclusive lock of claim file ``path``; a held one is a one-line
+    ValueError naming its holder."""
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 200).decode("utf-8", "replace").strip() or "another command"
+            os.close(fd)
+            raise ValueError(f"{field}: {folder} is being written by {holder}; wait for it to finish or name "
+                             f"another folder") from None
+        try:  # the file may have been released and removed between open and flock: lock the one there now
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def claimed(folder, field: str = "--out", in_place: bool = True) -> Iterator[pathlib.Path]:
+    """Hold the one-writer claim of ``folder`` while the block runs (see the module's docstring).
+    ``in_place``: the command writes into ``folder`` itself (created here); else it stages beside it."""
+    folder = pathlib.Path(folder)
+    check_target(folder, field)
+    if in_place:
+        from saps_mjx.files import check_writable_dir
+
+        check_writable_dir(folder, field)
+    else:
+        check_parent_writable(folder, field)
+    path = claim_file(folder, in_place)
+    fd = _lock(path, folder, field)
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}".encode())
+        remove_abandoned_stages(folder)
+        yield folder
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()  # before the lock goes, so a waiting opener finds no stale file (see _lock)
+        os.close(fd)
+
+
+def remove_abandoned_stages(folder: pathlib.Path) -> None:
+    """Remove the staging folders a killed run into ``folder`` left; only the claim's holder calls this,
+    so no live run is writing them."""
+    parent = folder.resolve().parent
+    for stage in parent.glob(f".{glob.escape(folder.resolve().name)}{STAGE_INFIX}*"):
+        if stage.is_dir() and not stage.is_symlink():
+            shutil.rmtree(stage, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def staged(folder: pathlib.Path) -> Iterator[pathlib.Path]:
     """A hidden folder beside ``folder`` to write into; on success its files move into ``folder``
     (the manifest last, so its presence marks a complete folder); on any error it is removed."""
     check_parent_writable(folder)
-    stage = pathlib.Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.partial-"))
+    stage = pathlib.Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}{STAGE_INFIX}"))
     stage.chmod(0o777 & ~_umask())  # mkdtemp's 0700 would make a results folder private
     try:
         yield stage

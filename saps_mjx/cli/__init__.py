@@ -10,6 +10,8 @@ the arguments are parsed.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import importlib
 import importlib.util
 import os
@@ -77,16 +79,32 @@ def build_parser() -> Parser:
     return p
 
 
+# The commands that keep what they finished in their output folder, so that running them again
+# resumes; every other command writes its folder whole at the end, or not at all.
+RESUMABLE = {"sweep", "calibrate", "sensitivity", "validate"}
+
+
+def kept_on_failure(command: str | None) -> str:
+    """What a failed or interrupted ``command`` left, in words for its last line."""
+    if command in RESUMABLE:
+        return "what was finished is kept: run the same command again to resume"
+    return "nothing was written: run the same command again"
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    command = None
     try:
         import_user_modules(argv)
         args = build_parser().parse_args(argv)
+        command = args.command
         args.method_params = method_params(args)
         from saps_mjx.backends import xla_cache
         xla_cache.enable()  # and keeps MJX programs: a second run of a study compiles in 1-3 s
-        return COMMANDS[args.command](args, argv)
+        with contextlib.ExitStack() as claims:  # the output folders this command holds (cli.common.claim_out)
+            args.claims = claims
+            return COMMANDS[args.command](args, argv)
     except CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
@@ -102,18 +120,23 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"{PROG}: error: {reason}", file=sys.stderr)
         return 1
-    except OSError as exc:  # a full disk: said in one line (what was finished is kept, atomically)
+    except RecursionError:  # a value nested deeper than any check could see (configs are checked first)
+        print(f"{PROG}: error: an input is nested too deeply to read", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a full disk, an unreadable file: said in one line (every write is atomic)
         from saps_mjx.chunk_store import NO_SPACE
 
-        if exc.errno not in NO_SPACE:
-            raise
-        where = f" writing {exc.filename}" if exc.filename else ""
-        print(f"{PROG}: error: the filesystem is full ({os.strerror(exc.errno)}{where}); what was finished is "
-              f"kept: free space and run the same command again to resume", file=sys.stderr)
-        return 1
+        where = f" ({exc.filename})" if exc.filename else ""
+        if exc.errno in NO_SPACE:
+            print(f"{PROG}: error: the filesystem is full ({os.strerror(exc.errno)}{where}); "
+                  f"{kept_on_failure(command)} once space is freed", file=sys.stderr)
+            return 1
+        if exc.errno in (errno.EACCES, errno.EPERM, errno.ENAMETOOLONG, errno.EROFS):
+            print(f"{PROG}: error: {os.strerror(exc.errno)}{where}; {kept_on_failure(command)}", file=sys.stderr)
+            return 1
+        raise
     except KeyboardInterrupt:  # a sweep says what it kept (cli.sweep)
-        print(f"{PROG}: interrupted; no results were written (calibrate and sensitivity keep what they "
-              f"finished: run the same command again to resume)", file=sys.stderr)
+        print(f"{PROG}: interrupted; {kept_on_failure(command)}", file=sys.stderr)
         return 130
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from saps_mjx.cli.common import backend_name, console, int_in
+from saps_mjx.cli.common import backend_name, claim_out, console, int_in
 
 NAME = "calibrate"
 
@@ -34,7 +34,6 @@ def run(args, argv) -> int:
     from saps_mjx.progress import Progress, config_identity
     from saps_mjx import calibration
     from saps_mjx.experiments import get_study
-    from saps_mjx.files import check_writable_dir
     from saps_mjx.probe import with_probe_studies
     from saps_mjx.reports.calibration_report import summary_lines
 
@@ -42,7 +41,7 @@ def run(args, argv) -> int:
                                      episodes=args.episodes, generations=args.generations,
                                      population_size=args.population_size, backend=args.backend,
                                      batch_size=args.batch_size)
-    out = check_writable_dir(args.out or os.path.join("results", "calibrations", config.study.name))
+    out = claim_out(args, args.out, os.path.join("results", "calibrations"), config.study.name)
     progress = Progress(out, "calibrate", config_identity(config))
     resumable = progress.check()  # another fit's progress is refused here, before any work
     err = console(stderr=True)

@@ -22,6 +22,17 @@ class CLIError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
+def claim_out(args, requested, parent, name: str, in_place: bool = True) -> pathlib.Path:
+    """The folder a command writes: ``--out`` (``requested``), else ``parent/name`` (``name`` a plain
+    name, the folder inside ``parent``), checked writable and claimed for the rest of the command, so
+    that a second command into it at the same time is refused before any work."""
+    from saps_mjx import results_folder
+    from saps_mjx.files import default_folder
+
+    folder = pathlib.Path(requested) if requested else default_folder(parent, name)
+    return args.claims.enter_context(results_folder.claimed(folder, in_place=in_place))
+
+
 def csv_list(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from saps_mjx.cli.common import (backend_name, console, int_in, manifest, name_list, progress_bar, run_settings,
+from saps_mjx.cli.common import (backend_name, claim_out, console, int_in, manifest, name_list, progress_bar, run_settings,
                                  study_from_args)
 
 NAME = "probe"
@@ -47,7 +47,7 @@ def add_parser(sub) -> None:
 def run(args, argv) -> int:
     from saps_mjx import probe
     from saps_mjx.dataframes import write_episodes
-    from saps_mjx.files import atomic_write_bytes, check_writable_dir, write_json
+    from saps_mjx.files import atomic_write_bytes, write_json
     from saps_mjx.reports.html import write_html_beside
     from saps_mjx.reports.probe_report import markdown, plot
 
@@ -56,7 +56,7 @@ def run(args, argv) -> int:
     plan = probe.ProbePlan(study, probes=tuple(args.probes or probe.PROBES),
                            radii_m=args.radii or probe.DEFAULT_RADII_M, nudge_s=args.nudge_s or probe.DEFAULT_NUDGE_S)
     probe.probe_study(plan)  # refuses a scene without task objects before any work
-    out = check_writable_dir(args.out or os.path.join("results", "probes", study.name))
+    out = claim_out(args, args.out, os.path.join("results", "probes"), study.name)
     err = console(stderr=True)
     err.print(f"[bold]probe {study.policy}[/] on {study.scene}: {', '.join(plan.probes)} -> {out}")
     bar, on_progress = progress_bar(err, args.quiet)

@@ -121,16 +121,16 @@ def measured_combination() -> tuple[str, str] | None:
 def run(args, argv) -> int:
     from saps_mjx import results_folder
     from saps_mjx.dataframes import write_episodes
-    from saps_mjx.files import write_json
+    from saps_mjx.files import default_folder, write_json
     from saps_mjx.reports.run_report import chain_section, format_summary_table, write_report
     from saps_mjx.run import run_study
 
     camera = getattr(args, "camera", False)
     study = real_benchmark(study_from_args(args), args.backend, camera)
     kept = kept_trajectories(getattr(args, "trajectories", None), study, args.backend)
-    out, why = results_folder.choose(args.out, os.path.join("results", study.name), study.to_dict(),
-                                     getattr(args, "overwrite", False))
-    results_folder.check_parent_writable(out)
+    default = None if args.out else default_folder("results", study.name, "study")
+    out, why = results_folder.choose(args.out, default, study.to_dict(), getattr(args, "overwrite", False))
+    args.claims.enter_context(results_folder.claimed(out, in_place=False))  # one writer, before any work
     err = console(stderr=True)
     if why:
         err.print(why)

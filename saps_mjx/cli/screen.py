@@ -9,6 +9,7 @@ import sys
 from saps_mjx.cli.common import (
     PROG,
     CLIError,
+    claim_out,
     backend_name,
     console,
     float_in,
@@ -17,7 +18,7 @@ from saps_mjx.cli.common import (
     print_recommendation,
     run_settings,
 )
-from saps_mjx.cli.sweep import sweep_config
+from saps_mjx.cli.sweep import add_size_limits, sweep_config
 
 NAME = "screen"
 
@@ -40,11 +41,11 @@ def add_parser(sub) -> None:
     p.add_argument("--compare", metavar="SWEEP_DIR",
                     help="a finished sweep of the same config: report whether the screen's decision matches it")
     p.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
+    add_size_limits(p)
 
 
 def run(args, argv) -> int:
     from saps_mjx import screen
-    from saps_mjx.files import check_writable_dir
     from saps_mjx.results import read_episodes
 
     config, study, budget = sweep_config(args)
@@ -55,7 +56,7 @@ def run(args, argv) -> int:
         if not full_csv.is_file():
             raise CLIError(f"--compare: {args.compare} holds no episodes.csv (a finished sweep of this config)")
         full = read_episodes(full_csv)
-    out = check_writable_dir(args.out or os.path.join("results", "screens", study.name))
+    out = claim_out(args, args.out, os.path.join("results", "screens"), study.name)
     err = console(stderr=True)
     err.print(f"[bold]screen {study.name}[/]: {len(study.methods)} arms on scene {study.scene!r}, rounds to "
               f"{', '.join(map(str, plan.rounds))} episodes per cell -> {out}")

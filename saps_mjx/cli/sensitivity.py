@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from saps_mjx.cli.common import backend_name, console, int_in, manifest
+from saps_mjx.cli.common import backend_name, claim_out, console, int_in, manifest
 
 NAME = "sensitivity"
 
@@ -32,12 +32,11 @@ def run(args, argv) -> int:
     from saps_mjx.progress import Progress, config_identity
     from saps_mjx import sensitivity
     from saps_mjx.experiments import get_study
-    from saps_mjx.files import check_writable_dir
     from saps_mjx.reports.sensitivity_report import mattering
 
     config = sensitivity.load_config(args.config, get_study, args.settings, episodes=args.episodes, samples=args.samples, backend=args.backend,
                                      batch_size=args.batch_size)
-    out = check_writable_dir(args.out or os.path.join("results", "sensitivity", config.study.name))
+    out = claim_out(args, args.out, os.path.join("results", "sensitivity"), config.study.name)
     progress = Progress(out, "sensitivity", config_identity(config))
     progress.check()  # another run's progress is refused here, before any work
     err = console(stderr=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from saps_mjx.cli.common import (CLIError, backend_name, console, float_in, int_in, manifest, progress_bar,
+from saps_mjx.cli.common import (CLIError, backend_name, claim_out, console, float_in, int_in, manifest, progress_bar,
                                   run_settings)
 
 FAR_M = 0.15  # the paper's far offsets (its Figure 3: success for offsets >= 0.15 m)
@@ -62,7 +62,6 @@ def run(args, argv) -> int:
     from saps_mjx import calibration
     from saps_mjx.experiments import get_study
     from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS, PAPER_EPISODES
-    from saps_mjx.files import check_writable_dir
     from saps_mjx.reports.claims_report import claims_console
     from saps_mjx.scenes import get_scene
     from saps_mjx.validate import DEFAULT_BUDGET, check_prediction_seed, validate
@@ -85,7 +84,7 @@ def run(args, argv) -> int:
     far = tuple(v.name for v in scene.select_variants(study.variants) if v.distance_m >= FAR_M)
     record = calibration.read_calibration(args.calibration) if args.calibration else None
     suffix = "" if args.protocol == "inputs" else f"-{args.protocol}"
-    out = check_writable_dir(args.out or os.path.join("results", "validate", args.study + suffix))
+    out = claim_out(args, args.out, os.path.join("results", "validate"), args.study + suffix)
     err = console(stderr=True)
     bar, on_progress = progress_bar(err, args.quiet)
     with bar:
