@@ -37,6 +37,7 @@ import hashlib
 import json
 import math
 import pathlib
+import sys
 import time
 from typing import Callable, Sequence
 
@@ -411,8 +412,6 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
     """Fit ``config``'s parameters to its targets; returns the calibration record (see :func:`write`).
     With ``progress`` (:class:`saps_mjx.progress.Progress`), every generation's outcome is kept and a
     rerun resumes after the last one kept, with the same result as an uninterrupted fit."""
-    import cma
-
     from saps_mjx.candidates import CandidateRoller
     from saps_mjx.setup import set_up
 
@@ -423,6 +422,16 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
               for f in p.fields}
     study = study.replace(operator_scale={**study.operator_scale, **scaled})
     blocks = blocks_of(list(config.parameters), list(config.targets))
+    strategies = fresh_strategies(blocks, study, config)
+    # Per finished generation, what each block's CMA-ES asked and was told: all a resume needs to
+    # bring fresh optimisers to the same state (see replayed).
+    history, best, curve = [], [{"loss": math.inf} for _ in blocks], []
+    kept = progress.load_state("generations", lambda data: replayed(read_generations(data, blocks, config),
+                                                                    strategies)) if progress is not None else None
+    if kept is not None:  # checked and replayed before any simulation is set up
+        history, best, curve = kept["generations"], kept["best"], kept["curve"]
+        log(f"resuming after generation {len(history)}/{config.generations} (kept in {progress.folder})")
+    episodes = curve[-1]["episodes"] if curve else 0
     every_variant = tuple(dict.fromkeys(v for b in blocks for v in b.variants))
     labels = {m.display: m for m in study.methods}
     setup = set_up(study.scene, policy=study.policy, operator=study.operator, backend=config.settings.backend,
@@ -432,26 +441,11 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
         s = values_to_study(study, block.params, values)
         return s.replace(variants=block.variants, methods=tuple(labels[m] for m in block.methods))
 
-    strategies = []
-    for i, b in enumerate(blocks):
-        x0 = [min(max(_normalise(p, start_value(study, p)), 0.05), 0.95) for p in b.params]
-        # pycma refuses seed 0 (it means "from the clock"): offset the config's seed.
-        strategies.append(cma.CMAEvolutionStrategy(x0, config.sigma, {
-            "bounds": [0.0, 1.0], "popsize": config.population_size, "seed": config.study.seed + 1 + i,
-            # maxstd far above the unit box: pycma 4.5 fails clipping a 1-D step to a tighter one
-            "maxstd": 10.0, "verbose": -9}))
     per_generation = sum(config.population_size * len(b.variants) * len(b.methods) for b in blocks) * study.episodes
     from saps_mjx.step_records import StepRoller  # distributions need every step: the C engine records them
     roller = (StepRoller if any(t.distribution for t in config.targets) else CandidateRoller)(
         setup, study, per_generation, config.settings, log)
-    best = [{"loss": math.inf} for _ in blocks]
-    curve, episodes = [], 0
-    first = 0
-    kept = progress.load_state("generations") if progress is not None else None
-    if kept is not None:
-        first, strategies, best, curve, episodes = resume_generations(kept)
-        log(f"resuming after generation {first}/{config.generations} (kept in {progress.folder})")
-    for g in range(first, config.generations):
+    for g in range(len(history), config.generations):
         asked = [es.ask() for es in strategies]
         owners = [(bi, ci, [_denormalise(p, x) for p, x in zip(b.params, u)])
                   for bi, (b, xs) in enumerate(zip(blocks, asked)) for ci, u in enumerate(xs)]
@@ -463,14 +457,17 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
             losses[bi][ci] = loss
             if loss < best[bi]["loss"]:
                 best[bi] = {"loss": loss, "values": values, "stats": stats, "generation": g}
+        # Kept before telling: pycma's tell overwrites a NaN loss in the list it is given.
+        history.append({"asked": [[x.tolist() for x in xs] for xs in asked], "told": [list(ls) for ls in losses]})
         for es, xs, ls in zip(strategies, asked, losses):
             es.tell(xs, ls)
         curve.append({"generation": g, "best_loss": sum(b["loss"] for b in best),
                       "generation_min_loss": sum(min(ls) for ls in losses), "episodes": episodes})
         log(f"generation {g + 1}/{config.generations}: loss {curve[-1]['best_loss']:.3f} ({episodes} episodes, "
             f"{time.perf_counter() - t0:.0f} s)")
-        if progress is not None:
-            progress.save_state("generations", generation_state(g + 1, strategies, best, curve, episodes))
+        if progress is not None:  # going on with what reads back, as a resume would
+            kept = progress.save_state("generations", {"generations": history, "best": best, "curve": curve})
+            history, best, curve = kept["generations"], kept["best"], kept["curve"]
     setup.close()
     fitted = {p.name: v for b, bb in zip(blocks, best) for p, v in zip(b.params, bb["values"])}
     by_target = {t: s for b, bb in zip(blocks, best) for t, s in zip(b.targets, bb["stats"])}
@@ -501,18 +498,115 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
     }
 
 
-def generation_state(done: int, strategies, best, curve, episodes: int) -> dict:
-    """What a fit needs to go on after ``done`` generations: the optimisers, the best candidates, the loss
-    curve, the episodes run and numpy's global random state (pycma's default sampler is numpy's global
-    generator: kept, so that a resume never depends on what was drawn from it before the crash)."""
-    return {"generations_done": done, "strategies": strategies, "best": best, "curve": curve,
-            "episodes": episodes, "numpy_random": np.random.get_state()}
+def fresh_strategies(blocks: list[Block], study: Study, config: CalibrationConfig) -> list:
+    """One CMA-ES per block, as a fit starts (and a resume, before :func:`replayed`)."""
+    import cma
+
+    strategies = []
+    for i, b in enumerate(blocks):
+        x0 = [min(max(_normalise(p, start_value(study, p)), 0.05), 0.95) for p in b.params]
+        # pycma refuses seed 0 (it means "from the clock"): offset the config's seed.
+        strategies.append(cma.CMAEvolutionStrategy(x0, config.sigma, {
+            "bounds": [0.0, 1.0], "popsize": config.population_size, "seed": config.study.seed + 1 + i,
+            # maxstd far above the unit box: pycma 4.5 fails clipping a 1-D step to a tighter one
+            "maxstd": 10.0, "verbose": -9}))
+    return strategies
 
 
-def resume_generations(state: dict) -> tuple:
-    """The fit's loop variables from :func:`generation_state`, numpy's random state restored."""
-    np.random.set_state(state["numpy_random"])
-    return state["generations_done"], state["strategies"], state["best"], state["curve"], state["episodes"]
+def _list(value, n: int, what: str) -> list:
+    if not isinstance(value, list) or len(value) != n:
+        raise ValueError(f"{what} must be a list of {n}")
+    return value
+
+
+def _mapping(value, keys: tuple[str, ...], what: str) -> dict:
+    if not isinstance(value, dict) or set(value) != set(keys):
+        raise ValueError(f"{what} must be a mapping of exactly {', '.join(keys)}")
+    return value
+
+
+def _number(x, what: str, low: float = -math.inf, high: float = math.inf):
+    """``x`` when it is a number within ``[low, high]``: unbounded, NaN and the infinities too; an integer
+    only within a float's range (pycma and the reports take every number as a float)."""
+    bounded = low > -math.inf or high < math.inf
+    number = isinstance(x, float) or (type(x) is int and abs(x) <= sys.float_info.max)
+    if not number or (bounded and not low <= x <= high):
+        raise ValueError(f"{what} must be a number" + (f" in [{low:g}, {high:g}]" if bounded else ""))
+    return x
+
+
+def _numbers(value, n: int, what: str, low: float = -math.inf, high: float = math.inf) -> list:
+    for i, x in enumerate(_list(value, n, what)):
+        _number(x, f"{what}[{i}]", low, high)
+    return value
+
+
+def _count(value, what: str, below: float = math.inf) -> int:
+    if type(value) is not int or not 0 <= value < below:
+        raise ValueError(f"{what} must be a whole number from 0" + (f" below {below}" if below < math.inf else ""))
+    return value
+
+
+def read_generations(data, blocks: list[Block], config: CalibrationConfig) -> dict:
+    """A fit's kept progress (JSON: ``generations``, one ``{"asked", "told"}`` per finished generation,
+    each a list per block of the population's candidates in the unit box and their losses; ``best``
+    per block; ``curve``), checked for the shape of this fit; any other value is a one-line ValueError."""
+    state = _mapping(data, ("generations", "best", "curve"), "the state")
+    done = state["generations"]
+    if not isinstance(done, list) or not 1 <= len(done) <= config.generations:
+        raise ValueError(f"generations must be a list of 1 to {config.generations}")
+    pop = config.population_size
+    for g, generation in enumerate(done):
+        _mapping(generation, ("asked", "told"), f"generations[{g}]")
+        asked = _list(generation["asked"], len(blocks), f"generations[{g}].asked")
+        told = _list(generation["told"], len(blocks), f"generations[{g}].told")
+        for b, block in enumerate(blocks):
+            for c, u in enumerate(_list(asked[b], pop, f"generations[{g}].asked[{b}]")):
+                _numbers(u, len(block.params), f"generations[{g}].asked[{b}][{c}]", 0.0, 1.0)  # pycma's bounds
+            _numbers(told[b], pop, f"generations[{g}].told[{b}]")  # a loss may be NaN or infinite: CMA-ES copes
+    for g, row in enumerate(_list(state["curve"], len(done), "curve")):
+        _mapping(row, ("generation", "best_loss", "generation_min_loss", "episodes"), f"curve[{g}]")
+        if type(row["generation"]) is not int or row["generation"] != g:
+            raise ValueError(f"curve[{g}].generation must be {g}")
+        _number(row["best_loss"], f"curve[{g}].best_loss")
+        _number(row["generation_min_loss"], f"curve[{g}].generation_min_loss")
+        _count(row["episodes"], f"curve[{g}].episodes")
+    for b, (kept, block) in enumerate(zip(_list(state["best"], len(blocks), "best"), blocks)):
+        if kept == {"loss": math.inf}:  # no finite loss yet
+            continue
+        _mapping(kept, ("loss", "values", "stats", "generation"), f"best[{b}]")
+        _number(kept["loss"], f"best[{b}].loss", 0.0, math.inf)  # a sum of squares; a NaN never beats inf
+        for p, v in zip(block.params, _list(kept["values"], len(block.params), f"best[{b}].values")):
+            _number(v, f"best[{b}].values ({p.name})", p.low, p.high)
+        _count(kept["generation"], f"best[{b}].generation", len(done))
+        for t, (stats, target) in enumerate(zip(_list(kept["stats"], len(block.targets), f"best[{b}].stats"),
+                                                block.targets)):
+            what = f"best[{b}].stats[{t}]"
+            extra = ("loss", "samples") if target.distribution else ()  # trace_statistics.simulated_value's
+            _mapping(stats, ("value", "se", "n", "ci") + extra, what)
+            for key in ("value", "se") + extra[:1]:
+                _number(stats[key], f"{what}.{key}")
+            _numbers(stats["ci"], 2, f"{what}.ci")
+            for key in ("n",) + extra[1:]:
+                _count(stats[key], f"{what}.{key}")
+    return state
+
+
+def replayed(state: dict, strategies: list) -> dict:
+    """``state`` (from :func:`read_generations`) once fresh ``strategies`` are told its generations
+    again, in the fit's order. pycma draws from numpy's global generator, which each strategy seeds
+    as it is made, so fresh ones asked and told the same come to the very state of the uninterrupted
+    fit, random stream included; a recorded ask they do not repeat is a one-line ValueError (progress
+    of another fit, or edited)."""
+    for g, generation in enumerate(state["generations"]):
+        asked = [es.ask() for es in strategies]
+        for b, (xs, recorded) in enumerate(zip(asked, generation["asked"])):
+            if not np.array_equal(np.asarray(xs, dtype=float), np.asarray(recorded, dtype=float)):
+                raise ValueError(f"generations[{g}].asked[{b}] differs from what this fit's CMA-ES asks for "
+                                 f"there: the progress of other work, or edited")
+        for es, xs, told in zip(strategies, asked, generation["told"]):
+            es.tell(xs, list(told))
+    return state
 
 
 # ---------------------------------------------------------------- the calibration file

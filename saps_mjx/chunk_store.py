@@ -10,10 +10,11 @@ of the store is refused. Chunk ``i`` always holds the same episodes, so a store 
 running only its missing chunks, none lost and none twice.
 
 Workers share a store with no coordinator and no lock (``flock`` is unreliable on NFS and Lustre):
-a worker claims chunk ``i`` by creating ``chunks/chunk_NNNNNN.claim`` exclusively, renews that
-lease while the chunk runs and removes it once the chunk file is written; a claim left unrenewed for
-:data:`LEASE_S` (its worker died) is taken over (:class:`Claims`). ``saps-mjx screen``, whose rounds
-depend on the one before, keeps one run per store with :meth:`Store.locked` instead.
+a worker claims chunk ``i`` by publishing ``chunks/chunk_NNNNNN.claim`` exclusively and whole, renews
+that lease while the chunk runs and removes it once the chunk file is written; a claim left unrenewed
+for :data:`LEASE_S` (its worker died), or one that names no worker (empty, truncated), is taken over
+(:class:`Claims`). ``saps-mjx screen``, whose rounds depend on the one before, keeps one run per store
+with :meth:`Store.locked` instead.
 """
 
 from __future__ import annotations
@@ -379,7 +380,8 @@ class SeenClaim:
     text: bytes
 
     def record(self) -> dict | None:
-        """The claim's worker and time, or None while its creator has not written them yet."""
+        """The claim's worker and time, or None when the file holds no such record (empty, truncated,
+        unreadable or not a claim)."""
         try:
             record = json.loads(self.text)
         except (UnicodeDecodeError, json.JSONDecodeError):
@@ -388,21 +390,31 @@ class SeenClaim:
 
 
 def seen_claim(path: pathlib.Path) -> SeenClaim | None:
-    """The claim at ``path`` as it is now, or None when there is none."""
+    """The claim at ``path`` as it is now, or None when there is none; one this user may not read is
+    seen with no text, so it holds nothing (the folder's permissions, not the file's, let it be replaced)."""
     try:
         with open(path, "rb") as f:
             stat = os.fstat(f.fileno())
             return SeenClaim(stat.st_ino, stat.st_mtime_ns, f.read())
     except FileNotFoundError:
         return None
+    except PermissionError:
+        try:
+            stat = os.stat(path)
+        except FileNotFoundError:
+            return None
+        return SeenClaim(stat.st_ino, stat.st_mtime_ns, b"")
 
 
 def claim_is_live(claim: SeenClaim, now: float, host: str) -> bool:
-    """Whether a claim still holds: renewed within LEASE_S (a claim not yet written counts from its file's
-    time) and, when made on ``host``, by a process that still runs there."""
+    """Whether a claim still holds: it names its worker and time, was renewed within LEASE_S and, when
+    made on ``host``, by a process that still runs there. A claim is published whole (:meth:`Claims._create`)
+    and renewed by rename, so one naming no worker (empty, truncated, garbage) was never a live claim of
+    this saps-mjx -- every worker of a store runs the same one, its version being in the store's identity --
+    and is taken over at once."""
     record = claim.record()
     if record is None:
-        return now - claim.mtime_ns / 1e9 < LEASE_S
+        return False
     if record.get("host") == host and isinstance(record.get("pid"), int) and not process_exists(record["pid"]):
         return False  # its worker died on this very host: no need to wait out the lease
     return now - record["time"] < LEASE_S
@@ -411,12 +423,12 @@ def claim_is_live(claim: SeenClaim, now: float, host: str) -> bool:
 class Claims:
     """One worker's claims on files of a shared folder, each a lease that :meth:`renewing` keeps alive.
 
-    A claim is a file created exclusively (``O_CREAT | O_EXCL``, atomic on local disks, NFSv3 and later and
-    Lustre, unlike ``flock``), holding the worker's id and the time; the worker rewrites that time (atomically)
-    every RENEW_S. A claim not renewed for LEASE_S is expired and may be taken over: under a takeover
-    lock (``.chunk_NNNNNN.claim.takeover``, created exclusively, so one taker at a time) it is checked
-    to be still the very claim found expired, removed, and claimed anew exclusively -- so of workers
-    racing for it one wins. The races left (an expired worker renews in the instant it is taken over;
+    A claim is a file published exclusively and whole (written to a draft, then hard-linked to its name:
+    atomic on local disks, NFS and Lustre, unlike ``flock``), holding the worker's id and the time; the
+    worker rewrites that time (atomically) every RENEW_S. A claim not renewed for LEASE_S, or naming no
+    worker, is expired and may be taken over: under a takeover lock (``.chunk_NNNNNN.claim.takeover``,
+    created exclusively, so one taker at a time) it is checked to be still the very claim found expired,
+    removed, and claimed anew exclusively -- so of workers racing for it one wins. The races left (an expired worker renews in the instant it is taken over;
     a taker dies holding the lock and two workers clear it at once) cost a chunk run twice, never a
     wrong one: both workers write the same bytes, atomically."""
 
@@ -444,16 +456,31 @@ class Claims:
         return self._take_over(path, seen)
 
     def _create(self, path: pathlib.Path) -> bool:
-        from saps_mjx.files import FILE_MODE
+        """Publish this worker's claim at ``path`` unless a claim is there; True when this call made it.
 
+        The claim is written whole (and synced) to a draft of its own name, then hard-linked to ``path``:
+        ``link`` fails where the name exists, as exclusive as ``O_EXCL``, and the name never shows a file
+        still being written. ``O_EXCL`` alone makes the name first and writes after, so a worker failing
+        in between (a full disk, a kill) would leave an empty claim that others could not tell from a
+        live one."""
+        from saps_mjx.files import atomic_write_bytes
+
+        draft = path.with_name(f".{path.name}.{secrets.token_hex(8)}")
         try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
+            atomic_write_bytes(draft, self.record())
+        except OSError as exc:
+            if exc.errno in NO_SPACE:  # nothing was published: the chunk stays free for the next run
+                raise StorageFull(exc.errno, f"{path.name}: {os.strerror(exc.errno)}") from None
+            raise
+        try:
+            os.link(draft, path)
         except FileExistsError:
-            return False
-        with os.fdopen(fd, "wb") as f:
-            f.write(self.record())
-            f.flush()
-            os.fsync(f.fileno())
+            # an NFSv2/v3 client may resend a LINK that succeeded and get EEXIST: the draft's link count
+            # tells (the check link(2) and open(2) advise)
+            if os.stat(draft).st_nlink != 2:
+                return False
+        finally:
+            draft.unlink()
         with self._guard:
             self.held.add(path)
         return True

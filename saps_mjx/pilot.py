@@ -18,7 +18,9 @@ Held browser keys become commands by :func:`keys_to_command` and a gamepad's axe
 :func:`view_key_map`). A session (:func:`session_plan`) is the list of episodes a person drives: a
 practice block, then every method x variant x repeat in a counterbalanced order; :func:`make_app`
 is the page that drives it on a websocket from the first episode without a trace, stepping in real
-time and streaming frames rendered offscreen (aiohttp, imported there).
+time and streaming frames rendered offscreen (aiohttp, imported there). What the page sends is checked
+whole (:func:`page_message`) before any of it acts: a bad message is dropped with a log line, and a
+connection whose reader fails is closed with its episode kept as interrupted, never run on unattended.
 """
 
 from __future__ import annotations
@@ -27,14 +29,18 @@ import dataclasses
 import datetime as _dt
 import io
 import json
+import logging
 import pathlib
+import re
 from collections.abc import Iterable
+from typing import Annotated
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from saps_mjx.paper_data import paper_setup
 from saps_mjx.study import Study
@@ -495,9 +501,10 @@ def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
 OUTCOMES = ("ended", "stopped", "interrupted")  # the episode ran out; the person stopped it; the page went away
 
 
-def manifest_entry(episode: PilotEpisode, file: str, entry: PlanEntry, outcome: str) -> dict:
+def manifest_entry(episode: PilotEpisode, file: str, entry: PlanEntry, outcome: str, code: dict | None = None) -> dict:
     """One episode's line in the manifest: its place in the session, its cell, how it ended, its
-    results and the code it ran (a replay needs the same)."""
+    results and the code it ran (a replay needs the same): ``code`` as
+    :func:`~saps_mjx.run_metadata.code_version` gives it (None: read it now)."""
     from saps_mjx.run_metadata import code_version
 
     res = episode.result()
@@ -507,7 +514,7 @@ def manifest_entry(episode: PilotEpisode, file: str, entry: PlanEntry, outcome: 
             "steps": len(episode.steps), "ended": episode.finished, "time_limit_s": float(limit_s),
             "success": bool(res["success"]), "completion_time_s": float(res["completion_time_s"]),
             "intervention_rate": float(res["intervention_rate"]), "mean_alpha": float(res["mean_alpha"]),
-            "code": code_version()}
+            "code": code if code is not None else code_version()}
 
 
 def session_manifest(episode: PilotEpisode, key_map: KeyMap | None = None) -> dict:
@@ -535,12 +542,14 @@ def json_ready(obj):
 
 def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None,
                   key_map: KeyMap | None = None, pads=None, entry: PlanEntry | None = None,
-                  outcome: str = "ended") -> pathlib.Path:
+                  outcome: str = "ended", code: dict | None = None) -> pathlib.Path:
     """Write ``episode``'s steps as ``folder/episode-NNNN.parquet`` (NNNN its ``entry``'s place in
     the session; without one, a one-episode entry numbered by the episode) and list it in
     ``folder/manifest.json``, both atomically. A folder holds one session: another study, seed, key
     map, configuration or versions is refused, and so is rewriting an entry as another cell.
-    ``key_map`` is how held keys became commands (None: they came otherwise)."""
+    ``key_map`` is how held keys became commands (None: they came otherwise); ``code`` the code
+    version to record (None: read now; a server reads it once, as git in a checkout is slow and
+    takes its index lock)."""
     from saps_mjx.files import atomic_write_bytes, parquet_bytes, write_json
 
     if outcome not in OUTCOMES:
@@ -563,7 +572,7 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
                          f"{before['variant']}; choose another folder")
     atomic_write_bytes(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events, pads)))
     manifest["episodes"] = [e for e in manifest["episodes"] if e["file"] != name] + \
-        [manifest_entry(episode, name, entry, outcome)]
+        [manifest_entry(episode, name, entry, outcome, code)]
     manifest["written_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     write_json(path, manifest)
     return folder / name
@@ -707,17 +716,103 @@ ws.onclose = () => { document.getElementById("status").textContent += "\\n(disco
 """
 
 
-def pad_of(message) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
-    """A browser message's gamepad ``(axes, button values)``, clipped to [-1, 1] and [0, 1]; None when
-    it is not a pad's (too long, not numbers, not finite)."""
-    if not isinstance(message, dict):
-        return None
-    axes, buttons = message.get("axes"), message.get("buttons")
-    if not all(isinstance(v, list) and len(v) <= MAX_PAD_VALUES and
-               all(isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v)
-               for v in (axes, buttons)):
-        return None
-    return (tuple(min(max(float(x), -1.0), 1.0) for x in axes), tuple(min(max(float(x), 0.0), 1.0) for x in buttons))
+# ---------------------------------------------------------------------------------- what the page sends
+
+log = logging.getLogger(__name__)
+
+# A choice: the page's largest message (its seven keys held, their events, a 32-value pad) is under 2 KiB.
+MAX_MESSAGE_BYTES = 64 * 1024
+# A choice: the page's messages nest 3 deep (an event in the events list); deeper ones are refused unparsed.
+MAX_DEPTH = 8
+# A choice: more keys than the page has (7), held or pressed in one message.
+MAX_KEYS = 16
+# A choice: longer than any KeyboardEvent.code name (the longest standard ones have about 20 characters).
+MAX_CODE = 32
+
+Code = Annotated[str, Field(max_length=MAX_CODE)]
+PadValue = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Shape(BaseModel):
+    # strict: JSON's own types only (no "1" for 1, no 1 for true); nothing beyond the named fields
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class KeyEvent(Shape):
+    code: Code  # a key the page does not know is dropped later, as a held one is (a browser reports every key)
+    down: bool
+
+
+class PadState(Shape):
+    axes: Annotated[list[PadValue], Field(max_length=MAX_PAD_VALUES)]
+    buttons: Annotated[list[PadValue], Field(max_length=MAX_PAD_VALUES)]
+
+
+class PageMessage(Shape):
+    """One message of the page, every field optional: one left out is not said (``held`` and ``pad``
+    keep what the last message said); ``pad`` null says the pad went away."""
+
+    held: Annotated[list[Code], Field(max_length=MAX_KEYS)] = []
+    events: Annotated[list[KeyEvent], Field(max_length=MAX_KEYS)] = []
+    pad: PadState | None = None
+    stop: bool = False
+    next: bool = False
+
+
+class BadMessage(ValueError):
+    """A page message that is none of :class:`PageMessage`'s shapes; the text says what was wrong."""
+
+
+# A bracket, or a JSON string (escapes included) that may run to the end unclosed: every match
+# succeeds where it starts, so one pass finds them all (a pattern that must see the closing quote
+# would rescan the rest of the text from every quote of an unclosed string).
+TOKENS = re.compile(r'[\[\]{}]|"[^"\\]*(?:\\.[^"\\]*)*"?', re.DOTALL)
+
+
+def nesting_depth(text: str) -> int:
+    """How deep ``text``'s arrays and objects nest (brackets inside strings do not count), found by
+    one scan, without parsing."""
+    depth = deepest = 0
+    for token in TOKENS.finditer(text):
+        if token.group() in ("[", "{"):
+            depth += 1
+            deepest = max(deepest, depth)
+        elif token.group() in ("]", "}"):
+            depth -= 1
+    return deepest
+
+
+def page_message(data) -> PageMessage:
+    """A websocket frame's data as a :class:`PageMessage`; anything else is a one-line
+    :class:`BadMessage`. Size and depth are checked before parsing, so no message makes the parser
+    hold it all or recurse without bound."""
+    if not isinstance(data, str):
+        raise BadMessage("message: a binary frame; the page sends JSON text")
+    size = len(data.encode("utf-8", "surrogatepass"))
+    if size > MAX_MESSAGE_BYTES:
+        raise BadMessage(f"message: {size} bytes; at most {MAX_MESSAGE_BYTES}")
+    depth = nesting_depth(data)
+    if depth > MAX_DEPTH:
+        raise BadMessage(f"message: nested {depth} deep; at most {MAX_DEPTH}")
+    try:
+        return PageMessage.model_validate_json(data)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where, got = ".".join(map(str, error["loc"])), repr(error["input"])
+        if not where:  # the message as a whole: not JSON, or not an object
+            raise BadMessage(f"message: {error['msg']}") from None
+        if error["type"] == "extra_forbidden":
+            shape = {"events": KeyEvent, "pad": PadState}.get(error["loc"][0]) if len(error["loc"]) > 1 else None
+            raise BadMessage(f"{where}: no such field; the fields are "
+                             f"{', '.join(shape.model_fields if shape else PageMessage.model_fields)}") from None
+        raise BadMessage(f"{where}: {error['msg']}, got {got if len(got) <= 40 else got[:37] + '...'}") from None
+
+
+def pad_of(pad: PadState | None) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """A checked pad's ``(axes, button values)`` clipped to [-1, 1] and [0, 1]; no pad: nothing held."""
+    if pad is None:
+        return (), ()
+    return tuple(min(max(x, -1.0), 1.0) for x in pad.axes), tuple(min(max(x, 0.0), 1.0) for x in pad.buttons)
 
 
 class HeldKeys:
@@ -731,18 +826,17 @@ class HeldKeys:
         self.stop = False
         self.next = None  # an asyncio.Event, made inside the running loop
 
-    def update(self, message: dict, now_s: float) -> None:
-        """Fold in one browser message; anything malformed in it is ignored (the page is not trusted)."""
-        held = message.get("held")
-        if isinstance(held, list):
-            self.held = {k for k in held if isinstance(k, str) and k in KNOWN_KEYS}
-        if "pad" in message:  # null: the pad went away, so nothing of it is held
-            self.pad = pad_of(message["pad"]) or ((), ())
-        for e in message.get("events") or []:
-            if isinstance(e, dict) and e.get("code") in KNOWN_KEYS and isinstance(e.get("down"), bool):
-                self.events.append({"code": e["code"], "down": e["down"], "time_s": now_s})
-        self.stop |= message.get("stop") is True
-        if message.get("next") is True and self.next is not None:
+    def update(self, message: PageMessage, now_s: float) -> None:
+        """Fold in one checked message; keys the page does not know are ignored."""
+        said = message.model_fields_set
+        if "held" in said:
+            self.held = {k for k in message.held if k in KNOWN_KEYS}
+        if "pad" in said:
+            self.pad = pad_of(message.pad)
+        self.events += [{"code": e.code, "down": e.down, "time_s": now_s}
+                        for e in message.events if e.code in KNOWN_KEYS]
+        self.stop |= message.stop
+        if message.next and self.next is not None:
             self.next.set()
 
     def take(self) -> tuple[list[str], list[dict], tuple]:
@@ -803,25 +897,33 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
     """The aiohttp application: ``/`` the page, ``/ws`` the socket that drives the entries of ``plan``
     in order from the first without a finished trace in ``out`` (``new_episode(entry) ->
     PilotEpisode``), one step per control period of the scene (as fast as it goes without
-    ``realtime``), each written to ``out`` when it ends, is stopped or the page goes away."""
+    ``realtime``), each written to ``out`` when it ends, is stopped or the page goes away.
+
+    A socket lives as long as its reader of the page's messages: once the reader is done -- the page
+    went away, or it failed -- no further step is taken, the episode is written as interrupted (driven
+    again on resume) and the socket is closed."""
     import asyncio
 
     from aiohttp import WSMsgType, web
 
+    from saps_mjx.run_metadata import code_version
+
     plan = tuple(plan)
+    code = code_version()  # once: every episode of this server runs the same code, and git is slow
 
     async def index(request):
         return web.Response(text=PAGE, content_type="text/html")
 
-    async def read(ws, keys: HeldKeys, clock):
+    async def read(ws, keys: HeldKeys, clock) -> None:
         async for msg in ws:
-            if msg.type == WSMsgType.TEXT:
-                try:
-                    message = json.loads(msg.data)
-                except json.JSONDecodeError:
-                    continue
-                if isinstance(message, dict):
-                    keys.update(message, clock())
+            if msg.type not in (WSMsgType.TEXT, WSMsgType.BINARY):
+                continue  # aiohttp's own (an error is followed by the socket closing)
+            try:
+                message = page_message(msg.data)
+            except BadMessage as exc:
+                log.warning("pilot: dropped a message of the page: %s", exc)
+                continue
+            keys.update(message, clock())
 
     async def send_frame(ws, frame) -> None:
         data = await frame
@@ -832,12 +934,14 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                 pass
 
     async def run_episode(ws, episode: PilotEpisode, entry: PlanEntry, keys: HeldKeys, frames: FrameStream,
-                          key_map: KeyMap) -> None:
+                          key_map: KeyMap, reader) -> None:
         loop = asyncio.get_running_loop()
         held_log, event_log, pad_log, sending = [], [], [], None
         tick = loop.time()
         try:
-            while not episode.finished and not keys.stop and not ws.closed:
+            # a step only while the reader is there to hear a stop: without it the episode would run on
+            # with nobody driving, and be recorded as if someone had
+            while not episode.finished and not keys.stop and not ws.closed and not reader.done():
                 held, events, pad = keys.take()
                 s = episode.step(combined_command(keys_to_command(held, key_map), gamepad_to_command(*pad, key_map)))
                 held_log.append(held)
@@ -854,15 +958,33 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
             path = None
             if episode.steps:
                 outcome = "ended" if episode.finished else "stopped" if keys.stop else "interrupted"
-                path = write_episode(out, episode, held_log, event_log, key_map, pad_log, entry, outcome)
+                path = write_episode(out, episode, held_log, event_log, key_map, pad_log, entry, outcome, code)
             if sending is not None:
                 await sending
-            if path is not None:
+            if path is not None and outcome != "interrupted":  # an interrupted one has nobody to tell
                 if not ws.closed:
                     await ws.send_str(json.dumps({"type": "end", "episode": episode.episode, "trace": str(path),
                                                   "position": entry.index + 1, "of": len(plan),
                                                   "steps": len(episode.steps), "outcome": outcome,
                                                   "success": bool(episode.result()["success"])}))
+
+    async def close(ws, reader) -> None:
+        """End the socket once its reader is done or the session is; a reader that failed is logged
+        and the page told (its episode was written as interrupted: it is driven again)."""
+        reader.cancel()
+        await asyncio.wait([reader])
+        failed = None if reader.cancelled() else reader.exception()
+        if failed is not None:
+            log.error("pilot: the reader of the page's messages failed (%s: %s); closing its connection, the "
+                      "episode in progress is kept as interrupted", type(failed).__name__, failed, exc_info=failed)
+            if not ws.closed:
+                try:
+                    await ws.send_str(json.dumps({"type": "error", "message": "the server stopped hearing this "
+                                                  "page, so the episode was paused; reload the page to drive "
+                                                  "it again from its start"}))
+                except ConnectionError:
+                    pass
+        await ws.close()
 
     async def socket(request):
         ws = web.WebSocketResponse()
@@ -873,7 +995,7 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
         reader = asyncio.ensure_future(read(ws, keys, lambda: episode.n_steps * episode.scene.ctrl_dt
                                             if episode is not None else 0.0))
         try:
-            while not ws.closed:
+            while not ws.closed and not reader.done():
                 entry = next_entry(plan, out)  # read afresh: a reconnected page resumes where traces end
                 if entry is None:
                     await ws.send_str(json.dumps({"type": "done", "of": len(plan)}))
@@ -885,17 +1007,19 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                     key_map = view_key_map(episode.scene.model, camera)
                 keys.stop = False
                 keys.next.clear()
-                await run_episode(ws, episode, entry, keys, frames, key_map)
+                await run_episode(ws, episode, entry, keys, frames, key_map, reader)
                 episode.close()
                 next_wait = asyncio.ensure_future(keys.next.wait())
                 await asyncio.wait([next_wait, reader], return_when=asyncio.FIRST_COMPLETED)
                 next_wait.cancel()
         finally:
-            reader.cancel()
-            if episode is not None:
-                episode.close()
-            if frames is not None:
-                frames.close()
+            try:
+                await close(ws, reader)
+            finally:
+                if episode is not None:
+                    episode.close()
+                if frames is not None:
+                    frames.close()
         return ws
 
     app = web.Application()

@@ -1,29 +1,33 @@
 """A long command's finished work, kept in its output folder, so that the same command run again after a
 crash (a killed job, a full disk, a lost node) resumes where it stopped and ends with the same bytes.
 
-``saps-mjx calibrate`` keeps its optimiser's state after every generation; ``saps-mjx sensitivity``
+``saps-mjx calibrate`` keeps, after every generation, what its optimisers asked and were told (the
+candidates and their losses) with the best candidates and the loss curve; ``saps-mjx sensitivity``
 keeps the rows of each finished chunk of sample points. Both live in ``OUT/progress/``:
 ``identity.json`` (what the work depends on: the config, the engine, the versions -- and its
 fingerprint) and one file per finished step, each written atomically (a temporary file renamed over
 it), so a step file is whole or absent. A folder holding another run's progress is refused before any
 work. The folder is removed once the command's results are written.
 
-A state file is a pickle (pycma's optimiser pickles, nothing else keeps it): like any pickle it runs
-code when read, so resume only from an output folder you wrote.
+Every file kept is JSON, read back as numbers, strings, lists and mappings, nothing else: nothing in
+the folder is run or turned into objects, so a file anyone could write there (the identity's
+fingerprint is no secret, so it proves nothing) can at worst hold wrong numbers. calibrate's state is
+checked for the shape its fit expects and replayed through fresh optimisers, which must ask for the
+very candidates it records; a file that fails either is refused in one line. A pickle (what older
+versions kept) is refused unread, since reading one runs code.
 """
 
 from __future__ import annotations
 
 import json
 import pathlib
-import pickle
 import shutil
+from typing import Callable
 
 from saps_mjx.chunk_store import canonical, fingerprint, result_versions
 
 PROGRESS = "progress"
 IDENTITY = "identity.json"
-PICKLE_PROTOCOL = 4  # a choice: readable by every Python this project supports, and stable across them
 
 
 def config_identity(config) -> dict:
@@ -61,6 +65,10 @@ class Progress:
             raise ValueError(f"--out: {self.folder} holds the progress of other work ({what} with another config, "
                              f"settings or versions); resume with those, or remove {self.folder}, or use another "
                              f"folder")
+        pickles = sorted(self.folder.glob("*.pkl"))
+        if pickles:
+            raise ValueError(f"--out: {pickles[0]} is damaged (a pickle, which is never read: reading one runs "
+                             f"code); remove {self.folder} to start again")
         return True
 
     def start(self) -> None:
@@ -71,21 +79,31 @@ class Progress:
             self.folder.mkdir(parents=True, exist_ok=True)
             write_json(self.folder / IDENTITY, self.record)
 
-    def save_state(self, name: str, state) -> None:
-        from saps_mjx.files import atomic_write_bytes
+    def save_state(self, name: str, state):
+        """Keep ``state`` (JSON: numbers, strings, lists, mappings) under ``name``; returns it as it reads
+        back (a tuple is a list), which is what the caller must go on with, as :meth:`save_rows`."""
+        from saps_mjx.files import atomic_write_text
 
-        atomic_write_bytes(self.folder / f"{name}.pkl", pickle.dumps(state, protocol=PICKLE_PROTOCOL))
+        text = json.dumps(state)  # NaN and Infinity as Python's json writes and reads them: a loss may be either
+        atomic_write_text(self.folder / f"{name}.json", text)
+        return json.loads(text)
 
-    def load_state(self, name: str):
-        """The state saved under ``name``, or None when there is none (or no progress at all)."""
-        path = self.folder / f"{name}.pkl"
+    def load_state(self, name: str, read: Callable):
+        """``read`` of the state saved under ``name`` (None when there is none, or no progress at all).
+        ``read`` takes the file's JSON value and returns the state it holds, or raises a ValueError saying
+        what is wrong, which becomes the one-line refusal of the file."""
+        path = self.folder / f"{name}.json"
         if not self.check() or not path.is_file():
             return None
         try:
-            return pickle.loads(path.read_bytes())
-        except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, TypeError) as exc:
-            raise ValueError(f"--out: {path} is damaged ({type(exc).__name__}); remove {self.folder} to start "
-                             f"again") from None
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (ValueError, RecursionError) as exc:  # not UTF-8, not JSON, an integer of 4300+ digits, too deep
+            raise ValueError(f"--out: {path} is damaged (not JSON: {type(exc).__name__}); remove {self.folder} "
+                             f"to start again") from None
+        try:
+            return read(data)
+        except ValueError as exc:
+            raise ValueError(f"--out: {path} is damaged ({exc}); remove {self.folder} to start again") from None
 
     def save_rows(self, index: int, rows: list[dict]) -> list[dict]:
         """Keep chunk ``index``'s rows; returns them as they read back (a tuple is a list), which is what

@@ -15,12 +15,15 @@ One writer per folder: a command that writes a folder first takes its claim (:fu
 exclusive ``flock`` on a hidden claim file, so a second command into the same folder at the same time
 is refused in one line before any work. The operating system drops the lock when its process dies,
 however it dies, so a killed run never blocks the next one, and the next one removes the staging
-folders a killed run left. (On NFS, Linux implements ``flock`` with the server's byte-range locks.)
+folders a killed run left. (On NFS, Linux implements ``flock`` with the server's byte-range locks;
+where a filesystem has no ``flock`` at all, the claim is an exclusively created file instead, whose
+holder's process is checked on the same host.)
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import glob
 import hashlib
@@ -136,6 +139,11 @@ def _lock(path: pathlib.Path, folder: pathlib.Path, field: str) -> int:
             os.close(fd)
             raise ValueError(f"{field}: {folder} is being written by {holder}; wait for it to finish or name "
                              f"another folder") from None
+        except OSError as exc:
+            if exc.errno not in NO_FLOCK:
+                raise
+            os.close(fd)  # a filesystem without flock (Lustre unless mounted -o flock): an exclusive file
+            return _exclusive_claim(path, folder, field)
         try:  # the file may have been released and removed between open and flock: lock the one there now
             same = os.fstat(fd).st_ino == os.stat(path).st_ino
         except FileNotFoundError:
@@ -143,6 +151,52 @@ def _lock(path: pathlib.Path, folder: pathlib.Path, field: str) -> int:
         if same:
             return fd
         os.close(fd)
+
+
+# flock's errors where a filesystem does not offer it at all (as opposed to a lock someone holds)
+NO_FLOCK = {errno.ENOSYS, errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL}
+
+
+def holder_text() -> bytes:
+    return f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}".encode()
+
+
+def _exclusive_claim(path: pathlib.Path, folder: pathlib.Path, field: str) -> int:
+    """Where flock is missing: the claim file, written whole to a draft and linked to its name (``link``
+    fails where the name exists), holding its holder. One that names no holder, or a process of this
+    host that no longer runs, is stale and replaced; any other refuses (one line)."""
+    draft = path.with_name(f"{path.name}.{os.getpid()}.draft")
+    draft.write_bytes(holder_text())
+    try:
+        while True:
+            try:
+                os.link(draft, path)
+                return os.open(path, os.O_RDWR)
+            except FileExistsError:
+                pass
+            try:
+                holder = path.read_text(encoding="utf-8", errors="replace").strip()
+            except FileNotFoundError:
+                continue
+            words = holder.split()
+            mine = len(words) >= 4 and words[0] == "pid" and words[1].isdigit()
+            if not mine or (words[3] == socket.gethostname() and not _alive(int(words[1]))):
+                path.unlink(missing_ok=True)  # empty (the flock probe's) or its process is gone
+                continue
+            raise ValueError(f"{field}: {folder} is being written by {holder}; wait for it to finish, or "
+                             f"remove {path} if no command is writing it")
+    finally:
+        draft.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 @contextlib.contextmanager
@@ -161,7 +215,7 @@ def claimed(folder, field: str = "--out", in_place: bool = True) -> Iterator[pat
     fd = _lock(path, folder, field)
     try:
         os.ftruncate(fd, 0)
-        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}".encode())
+        os.write(fd, holder_text())
         remove_abandoned_stages(folder)
         yield folder
     finally:

@@ -25,14 +25,17 @@ The sweep's episodes go into a chunk store (``--out DIR``, :mod:`saps_mjx.chunk_
 chunks that any number of workers fill by claims with leases, so a sweep resumes where it stopped
 and refuses a store whose episodes would differ (another config, backend, batch or versions). The
 worker that finds the store complete writes ``episodes.csv``, the report and ``manifest.json``
-(last), holding ``chunks/report.claim`` so that two finishing together write it once. ``saps-mjx
-sweep --workers N`` starts N workers on one machine; on a cluster, start the same command on each
-node into a shared ``--out``. Within a worker, MJX shards each chunk over the local devices.
+(last), holding ``chunks/report.claim`` so that two finishing together write it once; a worker that
+ends with chunks (or the report) still with others says so (the command's exit status 75), or, with
+``wait``, stays until they finish or their leases run out and takes them over. ``saps-mjx sweep
+--workers N`` starts N workers on one machine; on a cluster, start the same command with ``--wait`` on
+each node into a shared ``--out``. Within a worker, MJX shards each chunk over the local devices.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import pathlib
 import time
 from typing import Any, Callable, Iterator, Sequence
@@ -65,6 +68,51 @@ def values(field: str, spec) -> list:
     return axis_values(grid_axis(field, spec))
 
 
+# Limits a grid must stay within before anything is expanded or run (raised with --max-arms and
+# --max-episodes). A choice: the built-in sweeps have at most a few hundred arms and 100,000 episodes;
+# 10,000 arms and 10 million episodes (about an hour and a half on one H100 at the measured Warp rate)
+# leave room for any real study and refuse a typo's million-arm grid at once.
+MAX_ARMS = 10_000
+MAX_EPISODES = 10_000_000
+# Measured (tracemalloc): an episode's row read back as a dict of its 29 fields holds about 1.6 KB;
+# rounded up for the copies a report makes. This times the episodes is the memory the rows need.
+ROW_BYTES = 2_500
+
+
+def axis_size(axis) -> int:
+    """How many values a parsed grid axis holds, without making them (a range's n may be 2**31)."""
+    if isinstance(axis, LinearRange):
+        return axis.range[2]
+    if isinstance(axis, LogRange):
+        return axis.log[2]
+    return len(axis) if isinstance(axis, list) else 1
+
+
+def check_arms(sweep: SweepFile, max_arms: int) -> int:
+    """The number of arms ``sweep`` expands to, or a one-line ValueError when it exceeds ``max_arms``."""
+    op_points = math.prod(axis_size(axis) for axis in sweep.operator_grid.values())
+    arms = sum(math.prod(axis_size(v) for v in (m.model_extra or {}).values()) * op_points for m in sweep.methods)
+    if arms > max_arms:
+        raise ValueError(f"methods: the grid has {arms:,} arms, more than the limit of {max_arms:,}; "
+                         f"make it smaller, or raise the limit with --max-arms {arms}")
+    return arms
+
+
+def check_episodes(study: Study, max_episodes: int) -> int:
+    """The episodes ``study`` runs, or a one-line ValueError naming them and the memory their rows need
+    when they exceed ``max_episodes``."""
+    from saps_mjx.scenes import get_scene
+
+    variants = len(get_scene(study.scene).select_variants(study.variants))
+    total = len(study.methods) * variants * study.episodes
+    if total > max_episodes:
+        raise ValueError(f"episodes: the grid runs {total:,} episodes ({len(study.methods):,} arms x {variants} "
+                         f"variants x {study.episodes}; about {total * ROW_BYTES / 1e9:.1f} GB of rows), more than "
+                         f"the limit of {max_episodes:,}; make it smaller, or raise the limit with "
+                         f"--max-episodes {total}")
+    return total
+
+
 def _label(name: str, params: dict) -> str:
     return "_".join([name] + [f"{k}{v:.3g}" if isinstance(v, (int, float)) else f"{k}{v}" for k, v in params.items()])
 
@@ -78,9 +126,11 @@ def method_axes(where: str, method: MethodTable) -> dict[str, list]:
     return {f: axis_values(method.model_extra[f]) for f in params if f in method.model_extra}
 
 
-def expand(config: dict) -> Study:
-    """The study a sweep config describes (validated; one-line errors name the field)."""
+def expand(config: dict, max_arms: int = MAX_ARMS) -> Study:
+    """The study a sweep config describes (validated; one-line errors name the field), refused before
+    it is expanded when it has more than ``max_arms`` arms."""
     sweep = validated(SweepFile, config)
+    check_arms(sweep, max_arms)
     op_axes = {f: axis_values(axis) for f, axis in sweep.operator_grid.items()}
     arms, made_by = [], {}
     for i, m in enumerate(sweep.methods):
@@ -108,10 +158,14 @@ def expand(config: dict) -> Study:
     return study.validated()
 
 
-def load(path, settings: Sequence[str] = ()) -> tuple[dict, Study]:
-    """Read and expand a TOML sweep config, with ``--set KEY=VALUE`` ``settings`` applied."""
+def load(path, settings: Sequence[str] = (), max_arms: int = MAX_ARMS,
+         max_episodes: int = MAX_EPISODES) -> tuple[dict, Study]:
+    """Read and expand a TOML sweep config, with ``--set KEY=VALUE`` ``settings`` applied, within the
+    size limits."""
     config, _ = read_toml(path, "sweep", settings=settings)
-    return config, expand(config)
+    study = expand(config, max_arms)
+    check_episodes(study, max_episodes)
+    return config, study
 
 
 # ---------------------------------------------------------------- running a sweep
@@ -142,9 +196,9 @@ def _resumed(header: dict, study: Study, backend: str, batch: int | None) -> Non
                              f"{option} {was}, or leave it out, or use another folder")
 
 
-# A choice: a waiting worker (``--wait``) looks for chunks freed by a dead worker every RENEW_S / 6 s,
-# a listing of the chunk folder that costs a shared filesystem little, yet notices a finished store within
-# seconds of its last chunk.
+# A choice: a waiting worker (``--wait``) looks for chunks (or the report) freed by a dead worker every
+# RENEW_S / 6 s, a listing of the chunk folder that costs a shared filesystem little, yet notices a
+# finished store within seconds of its last chunk.
 WAIT_POLL_S = RENEW_S / 6
 
 
@@ -333,19 +387,25 @@ def write_reports(root, rows: list[dict], manifest: dict, budget: float) -> dict
     return write_sweep_report(root, rows, manifest, budget=budget)
 
 
-def finish(out, manifest: dict, budget: float, *, rewrite: bool = False) -> dict | None:
+def finish(out, manifest: dict, budget: float, *, rewrite: bool = False, wait: bool = False) -> dict | None:
     """A complete store's results folder: the episodes (CSV and Parquet), the reports, and manifest.json last.
 
     Written by one worker at a time (it holds the report's claim while it writes) and once for the same
     chunks: None when another worker is writing it, or wrote it after the last chunk came -- unless
-    ``rewrite`` (a rerun of a store that was complete already writes it again, as asked)."""
+    ``rewrite`` (a rerun of a store that was complete already writes it again, as asked). With ``wait``,
+    a worker finding the report's claim held looks again every WAIT_POLL_S until that report is written
+    (None) or its claim has gone stale (its writer died) and this worker writes it."""
     from saps_mjx.dataframes import write_episodes
     from saps_mjx.files import write_json
 
     out = pathlib.Path(out)
     store = Store(out)
     with Claims().renewing() as claims:
-        if not claims.take(store.report_claim_path) or (not rewrite and report_is_current(store)):
+        while not claims.take(store.report_claim_path):
+            if not wait or report_is_current(store):
+                return None
+            time.sleep(WAIT_POLL_S)
+        if not rewrite and report_is_current(store):
             return None
         rows = store.rows()
         (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete

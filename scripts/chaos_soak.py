@@ -23,6 +23,7 @@ import tempfile
 import time
 
 from saps_mjx.chunk_store import Store
+from saps_mjx.cli.sweep import STILL_WITH_OTHERS
 
 # A choice: the pick scene's nominal box with the policy alone and takeover, the cheapest real sweep;
 # with one episode a chunk (--batch-size 1) it has 2 x EPISODES chunks.
@@ -71,7 +72,7 @@ def soak_round(config: pathlib.Path, out: pathlib.Path, workers: int, kill_every
             # while chunks are missing, a worker that left (it found every chunk claimed, by workers that may
             # die next) comes back; after that, one comes back only if none is left to write the report
             if proc.poll() is not None and (not all_there or (not reported and not running and i == 0)):
-                failed += [proc.returncode] if proc.returncode not in (0, -signal.SIGKILL) else []
+                failed += [proc.returncode] if proc.returncode not in (0, STILL_WITH_OTHERS, -signal.SIGKILL) else []
                 procs[i] = worker(config, out)
                 rejoins += 1
         if not all_there and time.perf_counter() >= next_kill:
@@ -83,7 +84,7 @@ def soak_round(config: pathlib.Path, out: pathlib.Path, workers: int, kill_every
             restarts += 1
             next_kill = time.perf_counter() + kill_every
         time.sleep(POLL_S)
-    failed += [p.returncode for p in procs if p.returncode not in (0, -signal.SIGKILL)]
+    failed += [p.returncode for p in procs if p.returncode not in (0, STILL_WITH_OTHERS, -signal.SIGKILL)]
     return {"wall_s": time.perf_counter() - t0, "kills": kills, "restarts": restarts, "rejoins": rejoins,
             "failed_exits": failed}
 

@@ -4,7 +4,6 @@ reaching the rollout, a small fit that moves the stand-in toward its target, and
 import json
 import math
 import pathlib
-import pickle
 import textwrap
 
 import numpy as np
@@ -319,8 +318,9 @@ def test_a_calibrate_killed_mid_generation_resumes_to_the_same_file(tmp_path):
                            str(killed)], capture_output=True, text=True)
     assert proc.returncode == -9, proc.stderr
     assert not (killed / "calibration.json").exists()
-    state = pickle.loads((killed / "progress" / "generations.pkl").read_bytes())
-    assert state["generations_done"] == 1 and len(state["curve"]) == 1  # generation 2's episodes were lost
+    state = json.loads((killed / "progress" / "generations.json").read_text())
+    assert len(state["generations"]) == 1 and len(state["curve"]) == 1  # generation 2's episodes were lost
+    assert sorted(p.name for p in (killed / "progress").iterdir()) == ["generations.json", "identity.json"]
     assert main(["calibrate", str(config), "--out", str(killed)]) == 0  # the same command: resumes
     assert main(["calibrate", str(config), "--out", str(tmp_path / "whole")]) == 0
     resumed, whole = (killed / "calibration.json").read_bytes(), (tmp_path / "whole" / "calibration.json").read_bytes()
@@ -340,3 +340,82 @@ def test_a_folder_with_another_fits_progress_is_refused_before_any_work(tmp_path
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "holds the progress of other work" in err[0]
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["progress"]
+
+
+def tiny_fit_with_progress(tmp_path, monkeypatch) -> tuple[pathlib.Path, pathlib.Path]:
+    """TINY_FIT's config and an output folder holding this fit's progress identity (what a killed
+    calibrate leaves), with simulation set up to fail the test: a refusal must come before it."""
+    import saps_mjx.setup
+    from saps_mjx.probe import with_probe_studies
+    from saps_mjx.progress import Progress, config_identity
+
+    config = tmp_path / "tiny_fit.toml"
+    config.write_text(TINY_FIT)
+    out = tmp_path / "out"
+    # as the command reads it (saps_mjx.cli.calibrate), so that the identity is the command's
+    parsed = C.load_config(config, with_probe_studies(get_study), probe=None, settings=[], episodes=None,
+                           generations=None, population_size=None, backend=None, batch_size=None)
+    Progress(out, "calibrate", config_identity(parsed)).start()
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("simulation set up for a refused resume")
+
+    monkeypatch.setattr(saps_mjx.setup, "set_up", no_simulation)
+    return config, out
+
+
+def refusal(capsys) -> str:
+    """The one line a refused calibrate wrote, after at most its heading."""
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) in (1, 2) and all(line.startswith("calibrate ") for line in err[:-1]), err
+    return err[-1]
+
+
+class RunsCode:
+    """Unpickled, runs a command that creates ``marker`` (what a crafted pickle can do)."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+        import shlex
+
+        return os.system, (f"touch {shlex.quote(str(self.marker))}",)
+
+
+@pytest.mark.parametrize("name", ["generations.pkl", "generations.json", "other.pkl"])
+def test_a_pickle_in_the_progress_folder_is_refused_unread(tmp_path, monkeypatch, capsys, name):
+    import pickle
+
+    config, out = tiny_fit_with_progress(tmp_path, monkeypatch)
+    live = tmp_path / "live"
+    pickle.loads(pickle.dumps(RunsCode(live)))
+    assert live.exists()  # the payload works: reading this file would run the command
+    marker = tmp_path / "marker"
+    (out / "progress" / name).write_bytes(pickle.dumps(RunsCode(marker)))
+    assert main(["calibrate", str(config), "--out", str(out)]) == 2
+    err = refusal(capsys)
+    assert f"{out / 'progress' / name} is damaged" in err and f"remove {out / 'progress'} to start again" in err
+    assert not marker.exists()
+    assert not (out / "calibration.json").exists()
+
+
+@pytest.mark.parametrize("state", [
+    [],
+    {"generations": [], "best": [], "curve": []},
+    {"generations": [{"asked": [[[0.5], [0.4]]], "told": [[1.0, "2"]]}], "best": [{"loss": math.inf}],
+     "curve": [{"generation": 0, "best_loss": 1.0, "generation_min_loss": 1.0, "episodes": 4}]},
+    {"generations": [{"asked": [[[0.5, 0.1], [0.4, 0.1]]], "told": [[1.0, 2.0]]}], "best": [{"loss": math.inf}],
+     "curve": [{"generation": 0, "best_loss": 1.0, "generation_min_loss": 1.0, "episodes": 4}]},
+    {"generations": [{"asked": [[[math.nan], [0.4]]], "told": [[1.0, 2.0]]}], "best": [{"loss": math.inf}],
+     "curve": [{"generation": 0, "best_loss": 1.0, "generation_min_loss": 1.0, "episodes": 4}]},
+], ids=["a list", "no generation", "a string loss", "two numbers per 1-D candidate", "a NaN candidate"])
+def test_a_tampered_progress_file_is_refused_before_any_simulation(tmp_path, monkeypatch, capsys, state):
+    config, out = tiny_fit_with_progress(tmp_path, monkeypatch)
+    path = out / "progress" / "generations.json"
+    path.write_text(json.dumps(state))
+    assert main(["calibrate", str(config), "--out", str(out)]) == 2
+    err = refusal(capsys)
+    assert f"{path} is damaged (" in err and "to start again" in err
+    assert not (out / "calibration.json").exists()

@@ -42,8 +42,10 @@ def test_the_gamepad_maps_through_a_dead_zone_to_the_same_speed_cap():
     keys, pad = pilot.keys_to_command({"KeyW"}), pilot.gamepad_to_command([1.0, 0.0], [])
     both = pilot.combined_command(keys, pad)
     assert np.linalg.norm(both[:3]) == pytest.approx(0.2, rel=1e-6) and both[0] > 0 and both[1] < 0
-    assert pilot.pad_of({"axes": [2.0, float("nan")], "buttons": []}) is None
-    assert pilot.pad_of({"axes": [2.0, -3.0], "buttons": [1.5]}) == ((1.0, -1.0), (1.0,))
+    with pytest.raises(pilot.BadMessage, match=r"^pad.axes.1: Input should be a finite number, got nan$"):
+        pilot.page_message('{"pad": {"axes": [2.0, NaN], "buttons": []}}')
+    assert pilot.pad_of(pilot.PadState(axes=[2.0, -3.0], buttons=[1.5])) == ((1.0, -1.0), (1.0,))  # clipped
+    assert pilot.pad_of(None) == ((), ())
 
 
 def williams_properties(square):
@@ -448,3 +450,130 @@ def test_a_complete_session_says_so_and_serves_nothing(teleop_run, tmp_path, cap
     command, args = pilot_command(argv)
     assert command.run(args, argv) == 0
     assert capsys.readouterr().out.strip() == f"pilot: the session in {tmp_path} is complete (1 episodes)"
+
+
+async def next_text(ws, timeout=60):
+    """The page's next JSON message (frames skipped); None once the server has closed the socket."""
+    while True:
+        msg = await ws.receive(timeout=timeout)
+        if msg.type.name == "TEXT":
+            return json.loads(msg.data)
+        if msg.type.name in ("CLOSE", "CLOSED", "CLOSING"):
+            return None
+
+
+def test_a_bad_message_is_dropped_with_a_log_line_and_the_person_still_drives(tmp_path, caplog):
+    """Each bad message is dropped on its own: the keys sent after them still act and a stop still
+    stops, so the episode is the person's, not one run out by itself."""
+    import asyncio
+
+    from aiohttp.test_utils import TestClient, TestServer
+
+    plan = pilot.session_plan(["takeover"], ["nominal"], 1, 0, 0, "teleop")
+    bad = ["not json", b"\x00\x01", '{"held": []' + " " * 70000 + "}", "[" * 5000 + "]" * 5000,
+           json.dumps({"events": 5}), json.dumps({"held": ["KeyW"], "stop": "yes"})]
+
+    async def drive():
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+                             width=32, height=24)
+        async with TestClient(TestServer(app)) as client:
+            ws = await client.ws_connect("/ws")
+            first = await next_text(ws)
+            for message in bad:
+                await (ws.send_bytes(message) if isinstance(message, bytes) else ws.send_str(message))
+            await ws.send_json({"held": ["KeyW"]})
+            status = first
+            while status is not None and status["type"] == "step" and not status["active"]:
+                status = await next_text(ws)  # until the held key takes: the person drives
+            driven = status
+            await ws.send_json({"held": [], "stop": True})
+            while status is not None and status["type"] != "end":
+                status = await next_text(ws)
+            await ws.close()
+            return first, driven, status
+
+    first, driven, end = asyncio.run(drive())
+    assert first["type"] == "step" and not first["active"]
+    assert driven["type"] == "step" and driven["active"]  # the keys after the bad messages still act
+    assert end is not None and end["outcome"] == "stopped"  # ... and so does the stop
+    entry = json.loads((tmp_path / "manifest.json").read_text())["episodes"][0]
+    assert entry["outcome"] == "stopped" and not entry["ended"]
+    dropped = [r.getMessage() for r in caplog.records if r.name == "saps_mjx.pilot"]
+    assert dropped == [
+        "pilot: dropped a message of the page: message: Invalid JSON: expected ident at line 1 column 2",
+        "pilot: dropped a message of the page: message: a binary frame; the page sends JSON text",
+        f"pilot: dropped a message of the page: message: {len(bad[2])} bytes; at most 65536",
+        "pilot: dropped a message of the page: message: nested 5000 deep; at most 8",
+        "pilot: dropped a message of the page: events: Input should be a valid array, got 5",
+        "pilot: dropped a message of the page: stop: Input should be a valid boolean, got 'yes'"]
+
+
+def test_a_failed_reader_closes_the_connection_and_pauses_the_episode(tmp_path, caplog, monkeypatch):
+    """A reader that fails for a reason nobody foresaw ends its connection: the episode takes no
+    further step, is kept as interrupted (driven again on resume) and never as ended."""
+    import asyncio
+
+    from aiohttp.test_utils import TestClient, TestServer
+
+    update = pilot.HeldKeys.update
+
+    def failing(self, message, now_s):
+        if "KeyQ" in message.held:
+            raise RuntimeError("an unforeseen failure")
+        update(self, message, now_s)
+
+    monkeypatch.setattr(pilot.HeldKeys, "update", failing)
+    plan = pilot.session_plan(["takeover"], ["nominal"], 1, 0, 0, "teleop")
+
+    async def drive():
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+                             width=32, height=24)
+        async with TestClient(TestServer(app)) as client:
+            ws = await client.ws_connect("/ws")
+            seen = [await next_text(ws)]
+            await ws.send_json({"held": ["KeyQ"]})
+            while seen[-1] is not None:  # the server closes the socket
+                seen.append(await next_text(ws))
+            return seen[:-1]
+
+    seen = asyncio.run(drive())
+    steps = [m for m in seen if m["type"] == "step"]
+    assert seen[-1]["type"] == "error" and "paused" in seen[-1]["message"]
+    assert not any(m["type"] == "end" for m in seen)
+    entry = json.loads((tmp_path / "manifest.json").read_text())["episodes"][0]
+    assert entry["outcome"] == "interrupted" and not entry["ended"] and entry["steps"] == len(steps)
+    assert pilot.next_entry(plan, tmp_path) == plan[0]  # driven again from its start
+    (failure,) = [r for r in caplog.records if r.name == "saps_mjx.pilot"]
+    assert failure.getMessage().startswith("pilot: the reader of the page's messages failed (RuntimeError: an "
+                                           "unforeseen failure); closing its connection")
+
+
+def test_the_code_version_is_read_once_per_server(tmp_path, monkeypatch):
+    """Reading the code version runs git in the checkout: the server reads it once, not per episode."""
+    import asyncio
+
+    from aiohttp.test_utils import TestClient, TestServer
+
+    calls = []
+    monkeypatch.setattr("saps_mjx.run_metadata.code_version",
+                        lambda: calls.append(1) or {"version": "0", "commit": "c0ffee", "dirty": False})
+    plan = pilot.session_plan(["takeover"], ["nominal"], 2, 0, 0, "teleop")
+
+    async def drive():
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+                             width=32, height=24, realtime=False)
+        async with TestClient(TestServer(app)) as client:
+            ws = await client.ws_connect("/ws")
+            for _ in plan:
+                await next_text(ws)
+                await ws.send_json({"stop": True})
+                while (await next_text(ws))["type"] != "end":
+                    pass
+                await ws.send_json({"next": True})
+            assert (await next_text(ws))["type"] == "done"
+            await ws.close()
+
+    asyncio.run(drive())
+    entries = json.loads((tmp_path / "manifest.json").read_text())["episodes"]
+    assert [e["outcome"] for e in entries] == ["stopped", "stopped"]
+    assert all(e["code"]["commit"] == "c0ffee" for e in entries) and len(calls) == 1

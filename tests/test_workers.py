@@ -176,9 +176,9 @@ def test_a_live_claim_is_left_to_its_worker(tmp_path, fake_engine, capsys):
     cfg, store = _config(tmp_path), chunk_store.Store(tmp_path / "store")
     _claim_file(store.claim_path(2))
     argv = ["sweep", str(cfg), "--out", str(store.root), "--backend", "mujoco", "--batch-size", "1", "--quiet"]
-    assert main(argv) == 0
+    assert main(argv) == 75  # no report: not a success
     assert fake_engine == [[0, 1, 3, 4, 5]] and store.done_chunks() == {0, 1, 3, 4, 5}
-    assert "nothing left to claim: 1 chunks are still with other workers" in capsys.readouterr().err
+    assert "1 of 6 chunks are still with other workers" in capsys.readouterr().err
     assert not (store.root / "manifest.json").exists() and store.claim_path(2).exists()
     store.claim_path(2).unlink()  # that worker left without finishing: the next run does its chunk
     assert main(argv) == 0

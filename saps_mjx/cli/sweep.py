@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import shlex
 import sys
 
 from saps_mjx.cli.common import (
@@ -20,12 +21,21 @@ from saps_mjx.cli.common import (
 )
 
 NAME = "sweep"
+# The exit status of a worker that ends with chunks (or the report) still with other workers, so with no
+# report of its own: EX_TEMPFAIL of BSD's sysexits.h, "a temporary failure: the user is invited to retry".
+STILL_WITH_OTHERS = 75
 
 
 def add_parser(sub) -> None:
+    from saps_mjx.chunk_store import LEASE_S
+
     p = sub.add_parser("sweep", help="run a parameter-grid sweep (TOML) into a resumable results store",
                        description="Expand a sweep config into one grid of arms, run it in chunks into --out "
-                                   "(resuming where a previous run stopped) and write the report when complete.")
+                                   "(resuming where a previous run stopped) and write the report when complete.",
+                       epilog=f"exit status: 0 once the store's report is written (by this worker or another); "
+                              f"{STILL_WITH_OTHERS} when chunks or the report are still with other workers, so "
+                              f"no report yet (run again once they end, or use --wait); 1 when the run fails "
+                              f"(finished chunks are kept); 2 for a bad config or option; 130 when interrupted")
     p.add_argument("config", help="sweep config file (TOML); built-in ones are in experiments/sweeps/")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="change one field of the config (TOML value; dotted keys for tables, e.g. "
@@ -48,10 +58,22 @@ def add_parser(sub) -> None:
                        help="run --workers worker tasks on the Ray cluster at ADDRESS (auto: this node's; needs "
                             "pip install 'saps-mjx[ray]' and --out on a filesystem every node shares)")
     p.add_argument("--wait", action="store_true",
-                   help="stay until the store is complete, taking over the chunks of workers that die (after "
-                        "their lease of a few minutes on another host); launched workers do")
+                   help=f"stay until the store is complete and its report written, taking over the chunks (and "
+                        f"the report) of workers that die: at once on this host, after their lease of "
+                        f"{LEASE_S:.0f} s on another; --slurm and --ray workers do")
     p.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    add_size_limits(p)
+
+
+def add_size_limits(p) -> None:
+    """``--max-arms`` and ``--max-episodes``, the size a grid must stay within (checked before any work)."""
+    from saps_mjx.sweep import MAX_ARMS, MAX_EPISODES
+
+    p.add_argument("--max-arms", type=int_in(1), default=MAX_ARMS,
+                   help=f"refuse a grid of more arms than this (default {MAX_ARMS:,})")
+    p.add_argument("--max-episodes", type=int_in(1), default=MAX_EPISODES,
+                   help=f"refuse a grid of more episodes than this (default {MAX_EPISODES:,})")
 
 
 def sweep_config(args):
@@ -59,7 +81,7 @@ def sweep_config(args):
     from saps_mjx import sweep
     from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 
-    config, study = sweep.load(args.config, args.settings)
+    config, study = sweep.load(args.config, args.settings, args.max_arms, args.max_episodes)
     budget = args.budget if args.budget is not None else config.get("budget", DEFAULT_BUDGET)
     return config, with_calibration(study, args.calibration), budget
 
@@ -75,7 +97,9 @@ def without_workers(argv: list[str]) -> list[str]:
 def run_workers(argv: list[str], count: int, out: pathlib.Path) -> int:
     """Start ``count`` workers (this command without ``--workers``, quiet) into the store ``out`` and wait
     for them all, starting again one killed by a signal while the store is unfinished (at most ``count``
-    restarts); 0 once the store's report is written, else the first failing worker's status."""
+    restarts); 0 once the store's report is written, else the first failing worker's status, else
+    STILL_WITH_OTHERS. A worker ending with STILL_WITH_OTHERS finished its share while others worked on:
+    no failure here, since the supervisor waits for them all."""
     import subprocess
 
     from saps_mjx.chunk_store import Store
@@ -98,7 +122,12 @@ def run_workers(argv: list[str], count: int, out: pathlib.Path) -> int:
         return 130
     if report_is_current(store):
         return 0
-    return next((code for code in codes if code), 0)
+    failed = [code for code in codes if code not in (0, STILL_WITH_OTHERS)]
+    if failed:
+        return failed[0]
+    print(f"{PROG}: --out {out}: its workers ended with chunks or the report still with workers outside this "
+          f"run, so no report yet; run the same command again once they end, or with --wait", file=sys.stderr)
+    return STILL_WITH_OTHERS
 
 
 def launch_slurm(argv: list[str], count: int, out: pathlib.Path, name: str) -> int:
@@ -111,7 +140,7 @@ def launch_slurm(argv: list[str], count: int, out: pathlib.Path, name: str) -> i
     err = console(stderr=True)
     err.print(f"wrote {path}: a job array of {count} workers into {out} (put --out on a filesystem every node "
               f"sees; add your site's --partition, --account, --time to the sbatch line)")
-    print(f"sbatch {path}")
+    print(shlex.join(["sbatch", str(path)]))
     return 0
 
 
@@ -131,9 +160,14 @@ def launch_ray(argv: list[str], count: int, out: pathlib.Path, address: str) -> 
 def run(args, argv) -> int:
     from saps_mjx import chunk_store, sweep
     from saps_mjx.faults import EpisodeFault
+    from saps_mjx.files import default_folder
 
     config, study, budget = sweep_config(args)
-    out = pathlib.Path(args.out or os.path.join("results", "sweeps", study.name))
+    out = pathlib.Path(args.out) if args.out else default_folder(os.path.join("results", "sweeps"), study.name)
+    if args.ray:
+        from saps_mjx.launch import require_ray
+
+        require_ray()  # before the store is made: a missing extra leaves nothing behind
     err = console(stderr=True)
     err.print(f"[bold]{study.name}[/]: {len(study.methods)} arms on scene {study.scene!r}, "
               f"{study.episodes} episodes per cell -> {out}"
@@ -170,19 +204,30 @@ def run(args, argv) -> int:
     err.print(f"chunks {status['chunks_done']}/{status['chunks_total']} in the store "
               f"({status['resumed_from']} were there already, {status['chunks_run']} run by this worker)")
     if not status["complete"]:
-        err.print(f"nothing left to claim: {status['chunks_missing']} chunks are still with other workers, "
-                  f"the last of which writes the report (if one died, run again after its lease of "
-                  f"{chunk_store.LEASE_S:.0f} s)")
-        return 0
+        print(f"{PROG}: --out {out}: {status['chunks_missing']} of {status['chunks_total']} chunks are still "
+              f"with other workers, so no report yet; run the same command again once they end, or with --wait "
+              f"to stay until they do (a dead worker's chunks are taken over once its lease of "
+              f"{chunk_store.LEASE_S:.0f} s runs out)", file=sys.stderr)
+        return STILL_WITH_OTHERS
     record = manifest(study, argv, config=config, budget=budget,
                       **{k: status[k] for k in ("fingerprint", "backend", "batch_size", "chunk_size",
                                                 "episodes_total", "chunks_total")})
     # a rerun of a complete store writes its report again, as asked; a launched worker (--wait) that
     # starts after the others finished does not
-    result = sweep.finish(out, record, budget, rewrite=status["found_complete"] and not args.wait)
+    try:
+        result = sweep.finish(out, record, budget, rewrite=status["found_complete"] and not args.wait,
+                              wait=args.wait)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; the store {out} is complete: run the same command again to write its "
+              f"report", file=sys.stderr)
+        return 130
     if result is None:
-        err.print("the store is complete; another worker writes (or wrote) its report")
-        return 0
+        if sweep.report_is_current(chunk_store.Store(out)):
+            err.print("the store is complete; another worker wrote its report")
+            return 0
+        print(f"{PROG}: --out {out}: the store is complete but another worker is writing its report; run the "
+              f"same command again once it ends, or with --wait to stay until it does", file=sys.stderr)
+        return STILL_WITH_OTHERS
     print_recommendation(err, result["recommendation"])
     print(f"sweep complete: {result['episodes']} episodes; report {out / 'report.md'}")
     return 0
