@@ -58,7 +58,7 @@ def entries(folder: pathlib.Path) -> set[str]:
 
 
 def test_a_newline_in_the_output_folder_never_reaches_the_job_script(tmp_path):
-    bad = tmp_path / "out\ntouch /tmp/pwned"
+    bad = tmp_path / "out\ntouch pwned"
     with pytest.raises(ValueError, match="control character"):
         slurm_script(["saps-mjx", "sweep", "x.toml", "--out", str(bad)], 2, "x", bad / "slurm", tmp_path)
 
