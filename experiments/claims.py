@@ -93,3 +93,32 @@ def libero_distance_cells(far_variants: tuple[str, ...]) -> tuple[StudyCell, ...
 PAPER_EPISODES = {"libero-pro-human": 25, "libero-distance-human": 20}
 # study name -> its cells (given the variants at least 0.15 m away, for the distance study)
 CELLS = {"libero-pro-human": lambda far: libero_pro_cells(), "libero-distance-human": libero_distance_cells}
+
+
+# The paper's far offsets (its Figure 3: success for offsets >= 0.15 m)
+FAR_M = 0.15
+
+
+def far_variants(study) -> tuple[str, ...]:
+    """The variants of ``study``'s scene at least :data:`FAR_M` away."""
+    from saps_mjx.scenes import get_scene
+
+    return tuple(v.name for v in get_scene(study.scene).select_variants(study.variants) if v.distance_m >= FAR_M)
+
+
+def study_cells_of(folder) -> tuple:
+    """The paper's cells of the human study a shipped validation folder predicted (its
+    preregistration.json's study, or the human study on the same scene)."""
+    import json
+
+    from saps_mjx.experiments import get_study
+
+    prereg = pathlib.Path(folder) / "preregistration.json"
+    if not prereg.exists():
+        raise ValueError(f"{prereg}: missing (the study the folder predicted)")
+    name = json.loads(prereg.read_text(encoding="utf-8"))["study"]
+    scene_of = lambda s: get_study(s).scene
+    human = name if name in CELLS else next((s for s in CELLS if scene_of(s) == scene_of(name)), None)
+    if human is None:
+        raise ValueError(f"{prereg}: study {name!r} has no human study's cells")
+    return CELLS[human](far_variants(get_study(human)))

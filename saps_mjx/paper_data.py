@@ -7,6 +7,8 @@ the SAPS paper, and the paper's reported results (``saps_mjx/data/*.toml``).
 - :func:`paper_values`: every reported number as a :class:`PaperValue`, with its role: an *input* a
   user measures without a shared-autonomy study (policy alone, a teleoperation pilot) or an
   *outcome* saps-mjx must predict and never fit.
+- :func:`equivalence_margins`: how close a prediction must come to a study's cell to count as
+  equivalent (saps-mjx's choice, with its reason), also the input gate's practical margin.
 - :func:`policy_assumptions`: the policy stand-in's declared assumptions (its speed, steerability,
   confidence, ...: the fields of its parameters that say their source) with the values a run uses;
 - :func:`provenance`: every constant a run uses that came from the paper (or is a choice made beside
@@ -51,6 +53,8 @@ UNIT_RANGES = {"percent": (0.0, 100.0), "s": (0.0, math.inf), "m": (0.0, math.in
                "p-value": (0.0, 1.0)}
 BLOCK_KEYS = {"source", "label", "unit", "n", "note", "rows", "values", "mean", "se", "sd"}
 SETUP_KEYS = {"value", "what", "source", "label", "scenes", "stated", "simulation"}
+MARGIN_KEYS = {"value", "unit", "reason"}
+NOT_STUDIES = ("roles", "setup", "margins")  # top-level tables that hold no study's numbers
 STANDIN_KINDS = ("calibrated-policy-only", "choice")
 
 
@@ -203,15 +207,22 @@ def _paper(path: pathlib.Path) -> dict:
         scenes = entry.get("scenes", [])
         if not isinstance(scenes, list) or not all(isinstance(x, str) for x in scenes):
             check.fail(f"setup.{name}.scenes", "must be a list of scene names")
+    for metric, entry in check.table("margins", data.get("margins", {})).items():
+        where = f"margins.{metric}"
+        check.keys(where, check.table(where, entry), MARGIN_KEYS, MARGIN_KEYS)
+        check.choice(where, metric, tuple(METRIC_COLUMNS))
+        low, high = UNIT_RANGES[check.choice(f"{where}.unit", entry["unit"], tuple(UNIT_RANGES))]
+        check.number(f"{where}.value", entry["value"], low, high)
+        check.text(f"{where}.reason", entry["reason"])
     for study, blocks in data.items():
-        if study not in ("roles", "setup"):
+        if study not in NOT_STUDIES:
             for name, block in check.table(study, blocks).items():
                 _check_block(check, f"{study}.{name}", check.table(f"{study}.{name}", block), roles)
     return data
 
 
 def paper_results(path: str | pathlib.Path | None = None) -> dict:
-    """The paper's numbers as nested dicts: ``roles``, ``setup`` and one table per study of blocks
+    """The paper's numbers as nested dicts: ``roles``, ``setup``, ``margins`` and one table per study of blocks
     (``source``, ``label``, ``unit``, ``n``, ``rows``, ``values``, ``mean``, ``se``, ``note``)."""
     return copy.deepcopy(_paper(pathlib.Path(path or PAPER_FILE)))
 
@@ -223,7 +234,7 @@ def paper_values(role: str | None = None, path: str | pathlib.Path | None = None
     data = _paper(pathlib.Path(path or PAPER_FILE))
     return [PaperValue(study, name, method, row, float(v), _standard_error(b, e, sd), b["unit"], b.get("n"),
                        data["roles"][method], b["source"], b["label"], None if sd is None else float(sd))
-            for study, blocks in data.items() if study not in ("roles", "setup")
+            for study, blocks in data.items() if study not in NOT_STUDIES
             for name, b in blocks.items()
             for method in b["values"] if role is None or data["roles"][method] == role
             for row, v, e, sd in _series(b, method)]
@@ -258,6 +269,14 @@ def paper_setup(name: str, path: str | pathlib.Path | None = None):
     if name not in setup:
         raise ValueError(f"setup: unknown entry {name!r} (known: {', '.join(setup)})")
     return copy.deepcopy(setup[name]["value"])
+
+
+def equivalence_margins(path: str | pathlib.Path | None = None) -> dict[str, dict]:
+    """``{metric: {"value": margin, "reason": why}}`` from ``[margins]``, the margin as a fraction for
+    rates: how close a prediction must come to count as equivalent, and the input gate's margin."""
+    margins = _paper(pathlib.Path(path or PAPER_FILE)).get("margins", {})
+    return {m: {"value": e["value"] / 100 if e["unit"] == "percent" else float(e["value"]), "reason": e["reason"]}
+            for m, e in margins.items()}
 
 
 # ---- the policy stand-in's assumptions ---------------------------------------------------------

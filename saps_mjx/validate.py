@@ -3,9 +3,10 @@
 ``saps-mjx validate`` calls :func:`validate`; a Python user calls it the same way with a study, its
 claims, the human study's cells and its calibration config (see ``docs/trust.md``):
 
-1. **pre-register**: ``preregistration.json`` names the study, its config hash, the code, n, the
-   claims and the metrics before anything runs; the prediction seed is drawn from its hash
-   (:func:`preregistration`), so no one picks a seed that happens to agree;
+1. **pre-register**: the plan (:func:`preregistration`: the study, its config hash, the model's
+   version, n, the calibration, the cells, the claims, the metrics and the budget) is committed on
+   its own before the run (:mod:`saps_mjx.preregistration`); the prediction seed is drawn from the
+   plan's content, so no one picks a seed that happens to agree, and the run names both commits;
 2. **calibrate** on the inputs only (policy alone, teleoperation), on the calibration's own seed;
 3. **predict** every condition on the pre-registered seed at the study's n;
 4. **gate**: every input re-measured in the prediction run must land inside the human study's
@@ -26,19 +27,21 @@ from typing import Callable
 from saps_mjx import calibration, claims_check
 from saps_mjx.dataframes import write_episodes
 from saps_mjx.files import atomic_write_bytes, write_csv, write_json
-from saps_mjx.reports.claims_report import validation_markdown
+from saps_mjx.reports.claims_report import own_study_gate_markdown, validation_markdown
 from saps_mjx.reports.html import write_html_beside
 from saps_mjx.reports.run_report import write_report
 from saps_mjx.run import run_study
-from saps_mjx.run_metadata import code_version
+from saps_mjx.preregistration import with_seed
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 from saps_mjx.study import Study
 
 PREREGISTRATION = "preregistration.json"
-PREREGISTRATION_FORMAT = "saps-mjx-preregistration/1"
-METRICS = ("claims", "input gate", "coverage", "mean absolute error", "Kendall tau per task",
-           "decision agreement", "intervention on successful episodes")
+METRICS = ("skill against the null models (mean absolute error, beta-binomial log score)",
+           "equivalence within the margins (TOST)", "inside the study's 95% interval", "not rejected",
+           "input gate (Holm, 5% family-wise, with the margins)", "Kendall tau over the shared-autonomy methods",
+           "decision under the budget with its resampled probability, against always-X", "claims",
+           "intervention on successful episodes")
 
 
 def study_sha256(study: Study) -> str:
@@ -48,24 +51,30 @@ def study_sha256(study: Study) -> str:
 
 
 def preregistration(study: Study, claims, cells, config: calibration.CalibrationConfig, budget: float,
-                    calibration_file: str = "", fitted_methods: tuple[str, ...] = (), carry_over: bool = False) -> dict:
-    """What the prediction run will be, before it runs, and the seed drawn from it: the first 31 bits
-    of the sha256 of everything else (never the calibration's seed)."""
+                    calibration_file: str = "", fitted_methods: tuple[str, ...] = (), carry_over: bool = False,
+                    name: str = "") -> dict:
+    """What the prediction run will be, before it runs, and the seed drawn from it
+    (:func:`saps_mjx.preregistration.with_seed`): the study and its config, the model's version, the
+    calibration, the cells to be predicted, the metrics and the budget. No commit is part of it, so the
+    seed moves with the plan and with nothing else."""
     from saps_mjx.operators import operator_params
+    from saps_mjx.run_metadata import versions
 
     adapt = getattr(operator_params(study.operator, **study.operator_params), "adapt", None)
-    record = {"format": PREREGISTRATION_FORMAT, "study": study.name, "config_sha256": study_sha256(study),
+    record = {"name": name or study.name, "study": study.name, "config_sha256": study_sha256(study),
               "operator": {"name": study.operator, "population": study.population, "adapts_to_the_rule": adapt},
-              "code": code_version(), "episodes_per_cell": study.episodes, "budget": budget,
+              "model": {"version": versions()["saps-mjx"]}, "episodes_per_cell": study.episodes, "budget": budget,
               "calibration": {"config": config.source, "config_sha256": config.sha256, "seed": config.study.seed,
                               "study": config.study.name, "carried_over": carry_over, "file": calibration_file},
-              "claims": [c.id for c in claims], "cells": len(cells), "metrics": list(METRICS),
+              "claims": [c.id for c in claims], "cells": cell_names(cells), "metrics": list(METRICS),
+              "margins": claims_check.margins(),
               "fitted_methods": list(fitted_methods)}
-    digest = hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
-    seed = int(digest[:8], 16) & 0x7FFFFFFF
-    record["seed"] = seed + 1 if seed == config.study.seed else seed
-    record["sha256"] = digest
-    return record
+    return with_seed(record)
+
+
+def cell_names(cells) -> list[str]:
+    """Each study cell to be predicted, as ``TASK/METHOD/METRIC``, in the study's order."""
+    return [f"{c.task}/{c.method}/{c.metric}" for c in cells]
 
 
 def check_preregistration(path: pathlib.Path, written: dict, study: Study, rows: list[dict]) -> dict:
@@ -86,9 +95,27 @@ def check_prediction_seed(study: Study, config: calibration.CalibrationConfig) -
         raise ValueError(f"--seed: the prediction seed must differ from the calibration's ({config.study.seed})")
 
 
+def gate_on_own_study(config: calibration.CalibrationConfig, record: dict, source_cells, settings: RunSettings,
+                      seed: int, on_progress=None) -> dict:
+    """A fit carried to another study, gated again on the study it was fitted on: the fitted values
+    applied there, and that study's inputs (the policy alone, teleoperation) re-measured at the
+    calibration's n on the prediction's seed, which the fit never saw. A carried value that makes the
+    policy alone succeed where the real policy failed breaks its own study, and this says so."""
+    inputs = [c for c in source_cells if c.role.startswith("input-")]
+    methods = {c.method for c in inputs}
+    variants = tuple(dict.fromkeys(v for c in inputs for v in c.variants))
+    source = calibration.apply_calibration(config.study, record)
+    source = source.replace(methods=tuple(m for m in source.methods if m.display in methods), variants=variants,
+                            seed=seed).validated()
+    rows, _ = run_study(source, settings, on_progress=on_progress)
+    return {"study": config.study.name, "fitted": dict(record["values"]["policy_params"]),
+            **claims_check.input_gate(inputs, rows)}
+
+
 def validate(study: Study, claims, config: calibration.CalibrationConfig, scene, out: pathlib.Path, *,
              cells=(), settings: RunSettings = RunSettings(), record: dict | None = None, seed: int | None = None,
              budget: float = DEFAULT_BUDGET, fitted_methods: tuple[str, ...] = (), carry_over: bool = False,
+             registered: dict | None = None, name: str = "", source_cells=(),
              manifest: Callable[..., dict] = lambda study, **info: {"study": study.name, **info},
              log: Callable[[str], None] = lambda _: None, on_progress=None) -> dict:
     """Run the protocol of the module docstring into ``out`` and return the manifest written.
@@ -97,16 +124,24 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
     was chosen by hand. ``fitted_methods``: shared-autonomy methods whose numbers the calibration was
     fitted to (a held-out protocol); their cells are left out of the accuracy and named as fitted.
     ``carry_over``: the calibration is fitted on another study (``config.study``) and only its stand-in
-    parameters are applied to ``study`` (:func:`calibration.carried_over`). ``record``: a calibration
+    parameters are applied to ``study`` (:func:`calibration.carried_over`). ``registered``: what
+    :func:`saps_mjx.preregistration.binding` found (the commits); None is an exploratory run, reported
+    as not pre-registered. ``name``: the pre-registration's name. ``source_cells``: with
+    ``carry_over``, the cells of the study the fit was made on, whose input gate is run again with the
+    fitted values (:func:`gate_on_own_study`). ``record``: a calibration
     already read (skips step 2). ``manifest(study,
     **run_info)`` makes the run's record. Writes preregistration.json (first), calibration.json and its
     report, episodes.csv, report.md, claims.csv, cells.csv, validation.md and manifest.json (last)."""
     (out / "manifest.json").unlink(missing_ok=True)  # a half-rewritten folder must not look complete
     prereg = preregistration(study, claims, cells, config, budget, record.get("path", "") if record else "",
-                             fitted_methods, carry_over)
+                             fitted_methods, carry_over, name)
+    if registered is not None and registered["sha256"] != prereg["sha256"]:
+        raise ValueError("validate: the run differs from its pre-registration; pre-register the new plan")
     study = study.replace(seed=prereg["seed"] if seed is None else seed).validated()
     check_prediction_seed(study, config)
     prereg["seed_chosen_by_hand"] = seed is not None
+    prereg["binding"] = ({k: registered[k] for k in ("commit", "run_commit", "changed_since")}
+                         if registered is not None else None)
     prereg["written_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     write_json(out / PREREGISTRATION, prereg)
     planned = study
@@ -116,6 +151,10 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
         log(f"[bold]1/3 calibrate[/] {config.study.name} on {what} ({len(config.targets)} targets)")
         calibration.write(out, calibration.calibrate(config, log=log))
         record = calibration.read_calibration(out / "calibration.json")
+    own_study_gate = None
+    if carry_over and source_cells:
+        log(f"[bold]the fit on its own study[/]: {config.study.name}'s inputs with the fitted values")
+        own_study_gate = gate_on_own_study(config, record, source_cells, settings, study.seed, on_progress)
     if carry_over:
         record = calibration.carried_over(record, study)
     study = calibration.apply_calibration(study, record)
@@ -137,11 +176,17 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
     write_csv(out / "claims.csv", [claims_check.flat(r) for r in results])
     if accuracy:
         write_csv(out / "cells.csv", [claims_check.flat(c) for c in accuracy["cells"]])
+    if gate["inputs"]:  # the inputs as measured, so that the run can be scored again from its files
+        write_csv(out / "inputs.csv", [claims_check.flat(c) for c in gate["inputs"]])
     atomic_write_bytes(out / "validation.md", validation_markdown(
         study, record, results, check, info, claims_check.ALPHA, gate=gate, accuracy=accuracy,
-        preregistration={**prereg, **held}).encode())
+        preregistration={**prereg, **held}, own_study_gate=own_study_gate).encode())
+    if own_study_gate and own_study_gate["inputs"] and (out / "calibration.md").is_file():
+        note = "\n## The fit on its own study\n\n" + own_study_gate_markdown(own_study_gate) + "\n"
+        atomic_write_bytes(out / "calibration.md", ((out / "calibration.md").read_text() + note).encode())
     write_html_beside(out / "validation.md")
     written = {**run_record, "claims": results, "calibration_check": check, "input_gate": gate,
+               "own_study_gate": own_study_gate,
                "accuracy": accuracy, "preregistration": {**prereg, **held},
                "calibration_file": record.get("path", ""), "calibration_sha256": record.get("sha256", "")}
     write_json(out / "manifest.json", written)

@@ -104,3 +104,22 @@ def test_calibration_check_remeasures_each_target():
                            "target": 0.5, "target_se": 0.1}]}
     check = calibration_check(record, episodes("p", [1, 1, 1, 0]))
     assert check[0]["predicted"] == pytest.approx(0.75) and check[0]["n"] == 4
+
+
+def test_the_validation_report_leads_with_skill_and_names_what_fails_the_gate():
+    from saps_mjx.experiments.claims import libero_pro_cells
+    from saps_mjx.reports.claims_report import accuracy_markdown, gate_markdown, skill_markdown
+    from saps_mjx.statistics.accuracy import Cell
+
+    study = libero_pro_cells()
+    cells = [Cell(s.task, s.method, s.metric, min(1.0, s.value + 0.2), 25, s.value, s.n, 0.1, s.sd or math.nan)
+             for s in study if s.role == "outcome"]
+    from saps_mjx.claims_check import gate_verdict, score_cells, teleop_inputs
+
+    acc = score_cells(cells, [], teleop_inputs(study), 0.3)
+    text = skill_markdown(acc)
+    assert "teleop_task" in text and "as_policy" in text and "equivalent" in text and "n = 50" in text
+    assert "**predictions**" not in accuracy_markdown(acc, False)
+    gate = gate_verdict([{"task": "t", "method": "policy", "metric": "success_rate", "simulated": 1.0, "n": 25,
+                          "study": 0.2, "n_study": 25}])
+    assert "past the margin" in gate_markdown(gate) and "**simulated outcomes, not predictions**" in gate_markdown(gate)

@@ -59,7 +59,7 @@ def test_validate_preregisters_gates_and_reports_accuracy(tmp_path):
     assert prereg["fitted_methods"] == ["cosine"]
     report = (tmp_path / "validation.md").read_text()
     assert "## Input gate" in report and "## Accuracy against the human study" in report
-    assert "Pre-registration" in report and "drawn from its hash" in report
+    assert "**Not pre-registered**" in report and "drawn from the plan's content" in report
     assert "but cosine's, which the calibration was fitted to" in report
     assert ("**predictions**" in report) == gate["passed"]
 
@@ -89,3 +89,16 @@ def test_a_fit_on_another_study_carries_over_only_the_stand_ins_parameters():
         calibration.carried_over(fit, onto)  # an operator factor belongs to the scene it was fitted on
     with pytest.raises(ValueError, match="only a fit of policy.FIELD parameters alone carries over"):
         calibration.for_study(fit, onto)
+
+
+def test_a_carried_fit_is_gated_again_on_the_study_it_was_fitted_on():
+    from saps_mjx.validate import gate_on_own_study
+
+    config = calibration.load_config(CALIBRATIONS / "libero-pro-fit-distance.toml", get_study, episodes=2)
+    fit = {**calibration.read_calibration(FITTED), "parameters": [{"name": "policy.near_sight_m"}],
+           "values": {"variant_params": {}, "policy_params": {"near_sight_m": 0.183}, "operator_scale": {}}}
+    scene = get_scene(config.study.scene)
+    far = tuple(v.name for v in scene.select_variants(config.study.variants) if v.distance_m >= 0.15)
+    gate = gate_on_own_study(config, fit, CELLS["libero-distance-human"](far), RunSettings(backend="mujoco"), 7)
+    assert gate["study"] == "libero-distance" and gate["fitted"] == {"near_sight_m": 0.183}
+    assert {c["method"] for c in gate["inputs"]} == {"policy"} and gate["inputs"][0]["n"] == 2 * len(far)

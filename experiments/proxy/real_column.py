@@ -96,16 +96,22 @@ def accuracy_table(checked: dict[str, dict], tasks) -> list[str]:
     acc = {s: c["accuracy"] for s, c in checked.items()}
     lines = ["| | proxy | real |", "|---|---|---|"]
     row = lambda label, f: lines.append(f"| {label} | {f('proxy')} | {f('real')} |")
-    row("inputs within the study's 95% interval",
+    row("inputs that pass the gate (Holm, 5% family-wise, with the margins)",
         lambda s: f"{sum(i['passed'] for i in gate[s]['inputs'])}/{len(gate[s]['inputs'])}")
     row("inputs that fail", lambda s: ", ".join(gate[s]["failed"]) or "none")
     for metric, label in (("success_rate", "success"), ("intervention_rate", "intervention")):
-        row(f"{label} cells covered", lambda s, m=metric: f"{acc[s]['covered'][m]}/{acc[s]['n_cells'][m]}")
+        row(f"{label}: skill against the best null (mean absolute error)",
+            lambda s, m=metric: f"{acc[s]['skill'][m]['mae']['skill']:+.2f}" if acc[s]["skill"].get(m) else "-")
+        row(f"{label} cells equivalent (TOST) / inside the study's interval / not rejected",
+            lambda s, m=metric: (f"{acc[s]['skill'][m]['equivalent']} / {acc[s]['skill'][m]['inside_study_interval']}"
+                                 f" / {acc[s]['not_rejected'][m]} of {acc[s]['n_cells'][m]}")
+            if acc[s]["skill"].get(m) else "-")
         row(f"{label} mean absolute error", lambda s, m=metric: f"{100 * acc[s]['mae'][m]:.1f} pp")
-    row("mean Kendall tau of the methods per task", lambda s: f"{acc[s]['mean_kendall_tau']:.2f}")
-    row(f"pooled decision at a {pct(BUDGET)} budget agrees",
-        lambda s: "yes" if (acc[s]["decision"]["pooled"] or {}).get("agrees") else "no")
-    row("tasks whose decision agrees", lambda s: f"{acc[s]['decision']['tasks_agreeing']}/{len(tasks)}")
+    row("mean Kendall tau over the shared-autonomy methods (all methods)",
+        lambda s: f"{acc[s]['mean_kendall_tau_sa']:.2f} ({acc[s]['mean_kendall_tau_all_methods']:.2f})")
+    row(f"pooled decision at a {pct(BUDGET)} budget: the same pick",
+        lambda s: "yes" if (acc[s]["decision"]["pooled"] or {}).get("same_pick") else "no")
+    row("tasks with the same pick", lambda s: f"{acc[s]['decision']['tasks_same_pick']}/{len(tasks)}")
     return lines
 
 

@@ -8,7 +8,6 @@ import os
 from saps_mjx.cli.common import (CLIError, backend_name, claim_out, console, float_in, int_in, manifest, progress_bar,
                                   run_settings)
 
-FAR_M = 0.15  # the paper's far offsets (its Figure 3: success for offsets >= 0.15 m)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -18,16 +17,38 @@ class Protocol:
     config: str               # the calibration config under experiments/calibrations/
     fitted_methods: tuple[str, ...] = ()  # this study's methods the fit used (left out of the accuracy)
     carry_over: bool = False  # the config fits another study; its stand-in parameters carry over
+    fitted_on: str = ""       # with carry_over: the study with claims the fit was made on (gated again)
 
 
 # protocol -> study -> Protocol; "inputs" is every study's own calibration on its inputs
 PROTOCOLS = {
     "inputs": {},
     "fit-takeover": {"libero-pro-human": Protocol("libero-pro", "libero-pro-fit-takeover.toml", ("takeover",))},
-    "fit-distance": {"libero-pro-human": Protocol("libero-pro", "libero-pro-fit-distance.toml", carry_over=True)},
+    "fit-distance": {"libero-pro-human": Protocol("libero-pro", "libero-pro-fit-distance.toml", carry_over=True,
+                                                        fitted_on="libero-distance-human")},
 }
 
 NAME = "validate"
+
+
+def skill_line(acc: dict) -> str:
+    """Skill against the best null per metric (1 - model / null; above 0 beats the rule of thumb), then
+    the equivalence counts: the first thing a reader of a validation needs."""
+    parts = []
+    for metric, name in (("success_rate", "success"), ("intervention_rate", "intervention")):
+        s = acc["skill"].get(metric)
+        if not s:
+            continue
+        parts.append(f"{name}: skill {s['mae']['skill']:+.2f} (MAE {100 * s['mae']['model']:.1f} pp against "
+                     f"{100 * s['mae']['nulls'][s['mae']['best_null']]:.1f} for null {s['mae']['best_null']}), "
+                     f"equivalent {s['equivalent']}/{s['n']}, inside the study's interval "
+                     f"{s['inside_study_interval']}/{s['n']}")
+    return "; ".join(parts)
+
+
+def default_name(study: str, episodes: int, paper_episodes: int) -> str:
+    """A pre-registration's name: the study (and protocol), with the n when it is not the paper's."""
+    return study if episodes == paper_episodes else f"{study}-n{episodes}"
 
 
 def add_parser(sub) -> None:
@@ -55,16 +76,24 @@ def add_parser(sub) -> None:
     p.add_argument("--out", help="output folder (default results/validate/STUDY)")
     p.add_argument("--backend", default="auto", type=backend_name(), help="auto or a backend name")
     p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+    p.add_argument("--preregister", action="store_true",
+                   help="write the run's plan to experiments/preregistrations/NAME.json and commit it alone "
+                        "(refused on uncommitted model changes); runs nothing. The prediction run then needs it")
+    p.add_argument("--name", help="the pre-registration's name (default: STUDY, with -PROTOCOL for a held-out "
+                                  "protocol and -nEPISODES when --episodes is not the paper's n)")
+    p.add_argument("--unregistered", action="store_true",
+                   help="an exploratory run without a pre-registration: reported as such, never as a prediction")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
 
 def run(args, argv) -> int:
     from saps_mjx import calibration
     from saps_mjx.experiments import get_study
-    from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS, PAPER_EPISODES
+    from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS, PAPER_EPISODES, far_variants
     from saps_mjx.reports.claims_report import claims_console
     from saps_mjx.scenes import get_scene
-    from saps_mjx.validate import DEFAULT_BUDGET, check_prediction_seed, validate
+    from saps_mjx import preregistration as preregistrations
+    from saps_mjx.validate import DEFAULT_BUDGET, check_prediction_seed, preregistration, validate
 
     if args.study not in CLAIMS:
         raise CLIError(f"STUDY: no claims are listed for {args.study!r}; choose from {', '.join(CLAIMS)}")
@@ -79,29 +108,49 @@ def run(args, argv) -> int:
                                      backend=args.backend, batch_size=args.batch_size)
     study = get_study(protocol.base).replace(episodes=args.episodes or PAPER_EPISODES[args.study]).validated()
     if args.seed is not None:
+        if not args.unregistered:
+            raise CLIError("--seed: a pre-registered run takes the seed its plan draws; give --unregistered for "
+                           "an exploratory run on a seed of your own")
         check_prediction_seed(study.replace(seed=args.seed), config)
     scene = get_scene(study.scene)
-    far = tuple(v.name for v in scene.select_variants(study.variants) if v.distance_m >= FAR_M)
+    far = far_variants(study)
     record = calibration.read_calibration(args.calibration) if args.calibration else None
     suffix = "" if args.protocol == "inputs" else f"-{args.protocol}"
+    name = args.name or default_name(args.study + suffix, study.episodes, PAPER_EPISODES[args.study])
+    budget = DEFAULT_BUDGET if args.budget is None else args.budget
+    cells = CELLS[args.study](far)
+    plan = preregistration(study, CLAIMS[args.study](), cells, config, budget,
+                           record.get("path", "") if record else "", protocol.fitted_methods, protocol.carry_over, name)
+    where = preregistrations.path_for(name)
+    if args.preregister:
+        commit = preregistrations.commit(where, plan)
+        print(f"pre-registered {name}: {where.relative_to(preregistrations.PROJECT_ROOT)} in commit {commit[:12]}, "
+              f"seed {plan['seed']}; the prediction run is the same command without --preregister")
+        return 0
+    registered = None if args.unregistered else preregistrations.binding(where, plan)
+    source_cells = ()
+    if protocol.fitted_on:
+        source_cells = CELLS[protocol.fitted_on](far_variants(config.study))
     out = claim_out(args, args.out, os.path.join("results", "validate"), args.study + suffix)
     err = console(stderr=True)
     bar, on_progress = progress_bar(err, args.quiet)
     with bar:
-        written = validate(study, CLAIMS[args.study](), config, scene, out, cells=CELLS[args.study](far),
+        written = validate(study, CLAIMS[args.study](), config, scene, out, cells=cells,
                            settings=run_settings(args), record=record, seed=args.seed, log=err.print,
-                           on_progress=on_progress, budget=DEFAULT_BUDGET if args.budget is None else args.budget,
+                           on_progress=on_progress, budget=budget, registered=registered, name=name,
+                           source_cells=source_cells,
                            fitted_methods=protocol.fitted_methods, carry_over=protocol.carry_over,
                            manifest=lambda study, **info: manifest(study, argv, **info))
     console().print(claims_console(written["claims"]))
     gate = written["input_gate"]
     if gate["inputs"]:
         print(f"input gate: {'passed' if gate['passed'] else 'FAILED on ' + ', '.join(gate['failed'])}")
+    own = written.get("own_study_gate")
+    if own and own["inputs"]:
+        print(f"input gate of {own['study']}, the study the fit was made on, with the fitted values: "
+              f"{'passed' if own['passed'] else 'FAILED on ' + ', '.join(own['failed'])}")
     acc = written["accuracy"]
     if acc:
-        cov = acc["coverage"]
-        print(f"coverage of held-out cells: success {acc['covered']['success_rate']}/{acc['n_cells']['success_rate']}, "
-              f"intervention {acc['covered']['intervention_rate']}/{acc['n_cells']['intervention_rate']} "
-              f"(all {cov['all']:.0%})" + ("" if gate["passed"] else " -- simulated outcomes, not predictions"))
+        print(skill_line(acc) + ("" if gate["passed"] else " -- simulated outcomes, not predictions"))
     print(f"validation of {args.study}: {out / 'validation.md'}")
     return 0

@@ -63,66 +63,177 @@ def pct(x: float) -> str:
     return "-" if not isinstance(x, (int, float)) or math.isnan(x) else f"{100 * x:.1f}%"
 
 
+def pp(x: float, signed: bool = False) -> str:
+    """A difference of rates in percentage points."""
+    return "-" if not isinstance(x, (int, float)) or math.isnan(x) else (f"{100 * x:+.1f} pp" if signed else
+                                                                        f"{100 * x:.1f} pp")
+
+
+def num(x, digits: int = 2) -> str:
+    return "-" if x is None or not isinstance(x, (int, float)) or math.isnan(x) else f"{x:.{digits}f}"
+
+
 def gate_markdown(gate: dict) -> str:
-    """The input gate: every calibration input re-measured in the prediction run against the study."""
+    """The input gate: every calibration input re-measured in the prediction run against the study,
+    Holm-corrected with a practical margin (the old uncorrected verdict beside it)."""
     rows = [[f"{c['method']} on {c['task']}", pct(c["study"]) + f" (n = {c['n_study']})",
-             pct(c["simulated"]) + f" (n = {c['n']})",
-             f"[{100 * c['difference_ci'][0]:+.1f}, {100 * c['difference_ci'][1]:+.1f}] pp",
-             "pass" if c["passed"] else "**fail**"] for c in gate["inputs"]]
-    verdict = ("Every input lands inside the human study's 95% interval: the shared-autonomy numbers below "
-               "are **predictions**." if gate["passed"] else
-               f"**The gate failed** on {len(gate['failed'])} of {len(gate['inputs'])} inputs "
-               f"({', '.join(gate['failed'][:6])}{' ...' if len(gate['failed']) > 6 else ''}): the simulated "
-               "operator or stand-in does not reproduce what it was calibrated on, so the shared-autonomy "
-               "numbers below are **simulated outcomes, not predictions** of the study's people.")
-    return "\n\n".join([verdict, md_table(["input", "study", "simulated", "difference (95%)", "gate"], rows)])
+             pct(c["simulated"]) + f" (n = {c['n']})", pp(c["difference"], True), f"{c['p_holm']:.2g}",
+             pp(c["margin"]), "pass" if c["passed"] else "**fail**", "pass" if c["passed_uncorrected"] else "fail"]
+            for c in gate["inputs"]]
+    failures = gate["failures"]
+    verdict = (f"No input is off beyond the margin with significance after Holm's correction ({gate['rule']}): "
+               "the shared-autonomy numbers below are **predictions**." if gate["passed"] else
+               f"**The gate failed** on {len(failures)} of {len(gate['inputs'])} inputs ("
+               + "; ".join(f"{f['input']}: {pp(f['difference'], True)}, {pp(f['beyond_margin'])} past the margin, "
+                           f"Holm p = {f['p_holm']:.2g}" for f in failures[:6]) + (" ..." if len(failures) > 6 else "")
+               + f"; rule: {gate['rule']}): the simulated operator or stand-in does not reproduce what it was "
+               "calibrated on, so the shared-autonomy numbers below are **simulated outcomes, not predictions** of "
+               "the study's people.")
+    lines = [verdict]
+    ffr = gate.get("false_failure_rate")
+    if ffr:
+        lines.append(f"How often each rule fails a perfect simulator (run and study both drawn {ffr['draws']} times "
+                     f"from these simulated rates at these n): this gate {pct(ffr['corrected'])}, the uncorrected one "
+                     f"(every 95% interval of a difference must hold 0; it "
+                     f"{'passed' if gate['passed_uncorrected'] else 'failed'} here) {pct(ffr['uncorrected'])}.")
+    lines.append(md_table(["input", "study", "simulated", "difference", "Holm p", "margin", "gate",
+                           "uncorrected gate"], rows))
+    return "\n\n".join(lines)
+
+
+SCORE_NAMES = {"mae": "mean absolute error", "log_score": "log score (mean -log P of the study's value)"}
+
+
+def skill_markdown(acc: dict) -> str:
+    """Skill against the null models, the first thing a reviewer looks for: per metric and score, the
+    model's score beside every null's, and 1 - model / best null."""
+    rows = []
+    for metric, s in acc["skill"].items():
+        for score, label in SCORE_NAMES.items():
+            x = s[score]
+            fmt = (lambda v: pp(v)) if score == "mae" else (lambda v: num(v))
+            rows.append([metric, label, fmt(x["model"]), "; ".join(f"{k} {fmt(v)}" for k, v in x["nulls"].items()),
+                         x["best_null"] or "-", f"**{num(x['skill'])}**"])
+    nulls = acc["nulls"]
+    used = [k for s in acc["skill"].values() for k in s["mae"]["nulls"]]
+    lines = ["Skill = 1 - score(model) / score(best null), lower scores better: above 0 only where the simulator "
+             "beats every rule that needs no shared-autonomy run.",
+             md_table(["metric", "score", "model", "nulls", "best null", "skill"], rows),
+             "Nulls: " + "; ".join(f"**{k}**: {nulls[k]}" for k in dict.fromkeys(used)) + "."]
+    if nulls.get("teleop_carried_from"):
+        lines.append(f"The study reports no teleoperation: its operator's teleoperation is taken from "
+                     f"{nulls['teleop_carried_from']} (the same operator).")
+    lines += [f"Intervention: {t}." for m, t in (nulls.get("no_other_null") or {}).items() if m in acc["skill"]]
+    agree = [[m, f"{s['equivalent']} of {s['n']}", f"{s['inside_study_interval']} of {s['n']}",
+              f"{s['not_rejected']} of {s['n']}"] for m, s in acc["skill"].items()]
+    margins = acc.get("margins") or {}
+    within = ", ".join(f"{100 * v['value']:g} points ({m})" for m, v in margins.items())
+    lines += [f"Agreement per cell: **equivalent** when the 90% interval of (simulated - study) lies within "
+              f"+-{within} (two one-sided "
+              "tests at 5%); **inside the study's interval** when the simulated value lies in the study's own 95% "
+              "interval; **not rejected** when the 95% interval of the difference holds 0 (the old \"covered\", "
+              "which more noise passes).", md_table(["metric", "equivalent", "inside the study's interval",
+                                                      "not rejected"], agree)]
+    if len(acc.get("readings") or ()) > 1:
+        lines.append("The paper's n is doubtful (its reported rates cannot be whole counts of it); every score "
+                     "that depends on n, under each reading:")
+        lines.append(readings_table(acc["readings"]))
+    return "\n\n".join(lines)
+
+
+def readings_table(readings: list[dict]) -> str:
+    rows = []
+    for r in readings:
+        for metric, s in r["summary"].items():
+            if s:
+                rows.append([r["label"], metric, num(s["log_score"]["skill"]), f"{s['equivalent']} of {s['n']}",
+                             f"{s['inside_study_interval']} of {s['n']}", f"{s['not_rejected']} of {s['n']}"])
+        d = r.get("decision")
+        if d:
+            nulls = ", ".join(f"{k} {v['expected_tasks_agreeing']:.1f}" for k, v in d["nulls"].items())
+            rows.append([r["label"], "decision", "-", f"expected tasks agreeing {d['expected_tasks_agreeing']:.1f} "
+                         f"of {d['tasks']} ({nulls}); pooled P(agree) {d['pooled_p_agree']:.2f}", "-", "-"])
+    return md_table(["reading", "metric", "log-score skill", "equivalent", "inside the study's interval",
+                     "not rejected"], rows)
 
 
 def accuracy_markdown(acc: dict, gate_passed: bool) -> str:
-    """Coverage, MAE, rank agreement and decision agreement of the outcome cells."""
+    """Error, rank agreement and decision agreement of the outcome cells (skill first: :func:`skill_markdown`)."""
     what = "predictions" if gate_passed else "simulated outcomes (the gate failed: not predictions)"
-    cov, n, covered = acc["coverage"], acc["n_cells"], acc["covered"]
+    n = acc["n_cells"]
     fitted = acc.get("fitted_methods") or []
     held = (f"every shared-autonomy cell of the study but {', '.join(fitted)}'s, which the calibration was fitted "
             f"to (so {', '.join(fitted)}'s numbers are not predictions)" if fitted else
             "every shared-autonomy cell of the study (none was fitted)")
-    lines = [f"Held-out cells: {held}, as {what}. A cell is "
-             "covered when the 95% interval of (simulated - study), both sides' n counted, holds 0.",
-             md_table(["metric", "cells covered", "coverage", "mean absolute error"],
-                      [[m, f"{covered[m]} of {n[m]}", pct(cov[m]), f"{100 * acc['mae'][m]:.1f} pp"]
-                       for m in ("success_rate", "intervention_rate") if n[m]])]
-    taus = acc["kendall_tau"]
+    skill = acc.get("skill") or {}
+    lines = [f"Held-out cells: {held}, as {what}.",
+             md_table(["metric", "cells", "equivalent", "inside the study's interval", "not rejected",
+                       "mean absolute error"],
+                      [[m, n[m], skill[m]["equivalent"] if m in skill else "-",
+                        skill[m]["inside_study_interval"] if m in skill else "-", acc["covered"][m],
+                        pp(acc["mae"][m])] for m in ("success_rate", "intervention_rate") if n[m]])]
+    taus = acc.get("kendall_tau_sa") or {}
     if taus:
-        lines.append("Rank agreement of the methods' success per task (Kendall's tau-b; n/a where one side ranks "
-                     f"every method equal): mean {acc['mean_kendall_tau']:.2f}; " + ", ".join(
-                         f"{t} {'n/a' if math.isnan(v) else f'{v:.2f}'}" for t, v in taus.items()) + ".")
+        fmt = lambda d: ", ".join(f"{t} {'n/a' if math.isnan(v) else f'{v:.2f}'}" for t, v in d.items())
+        lines.append("Rank agreement of the shared-autonomy methods' success per task (Kendall's tau-b; n/a where "
+                     f"one side ranks every method equal): mean **{num(acc['mean_kendall_tau_sa'])}**; {fmt(taus)}. "
+                     "Over every method, the policy alone and teleoperation included (their order is easy): mean "
+                     f"{num(acc['mean_kendall_tau_all_methods'])}.")
     d = acc["decision"]
-    if d["pooled"]:
-        p = d["pooled"]
-        lines.append(f"Decision under an intervention budget of {p['budget']:.0%} (success averaged over tasks): "
-                     f"the pre-screen recommends **{p['recommended'] or 'none'}**, the human study's best is "
-                     f"**{p['study_best'] or 'none'}**: "
-                     + ("agreement" + (" (the study cannot tell them apart)" if p["indistinguishable"] else "")
-                        if p["agrees"] else "**disagreement**") + f"; per task, {d['tasks_agreeing']} of "
-                     f"{len(d['per_task'])} agree.")
+    if d.get("pooled"):
+        lines.append(decision_markdown(d))
     if any(d.get("by_budget") or ()):
-        lines.append("The same decision at other budgets (success and intervention averaged over tasks):")
+        lines.append("The pooled decision at other budgets (success and intervention averaged over tasks):")
         lines.append(decisions_table([b for b in d["by_budget"] if b]))
-    ios = acc["intervention_on_successes"]
-    lines.append("Intervention on successful episodes only (the paper's shared-autonomy episodes were mostly "
-                 "successes; a failure runs to the time limit): " + ", ".join(f"{m} {pct(v)}" for m, v in ios.items())
-                 + ".")
+    ios = acc.get("intervention_on_successes") or {}
+    if ios:
+        lines.append("Intervention on successful episodes only (the paper's shared-autonomy episodes were mostly "
+                     "successes; a failure runs to the time limit): "
+                     + ", ".join(f"{m} {pct(v)}" for m, v in ios.items()) + ".")
     return "\n\n".join(lines)
+
+
+def _noise(picks: list[str]) -> str:
+    return "" if len(picks) < 2 else f" (within noise of the budget: it could be {' or '.join(picks)})"
+
+
+def decision_markdown(d: dict) -> str:
+    """The budget decision, pooled and per task, with its probability and the "always X" nulls."""
+    p = d["pooled"]
+    verdict = ("the same pick" if p["same_pick"] else "neither side picks a method (not counted as agreement)"
+               if p["none_both"] else "a pick the study cannot tell from its best" if p["agrees"] else
+               "**disagreement**")
+    rows = [["pre-screen", "yes" if p["same_pick"] else "no", f"{p['p_agree']:.2f}",
+             f"{d['tasks_same_pick']} of {d['tasks']}", f"{d['tasks_agreeing']}", f"{d['expected_tasks_agreeing']:.1f}"]]
+    rows += [[k, "yes" if v["pooled_same_pick"] else "no", f"{v['p_pooled_agree']:.2f}",
+              f"{v['tasks_same_pick']} of {d['tasks']}", f"{v['tasks_agreeing']}", f"{v['expected_tasks_agreeing']:.1f}"]
+             for k, v in d["nulls"].items()]
+    return "\n\n".join([
+        f"Decision under an intervention budget of {p['budget']:.0%} (success averaged over tasks): the pre-screen "
+        f"recommends **{p['recommended'] or 'none'}**{_noise(p['recommended_within_noise'])}, the human study's best "
+        f"is **{p['study_best'] or 'none'}**{_noise(p['study_best_within_noise'])}: {verdict}. Under resampling of "
+        f"both sides ({d['draws']} parametric bootstrap draws of every cell from its n), the two pick the same method "
+        f"with probability {p['p_agree']:.2f}; the study picks "
+        + ", ".join(f"{m} {v:.2f}" for m, v in p["p_study"].items()) + f". Per task: the same pick on "
+        f"{d['tasks_same_pick']} of {d['tasks']}, a pick the study cannot tell from its best on {d['tasks_agreeing']}, "
+        f"none vs none on {d['tasks_none_both']} (not counted as agreement).",
+        md_table(["rule", "pooled: same pick", "pooled P(same pick)", "tasks: same pick",
+                  "tasks: not told apart", "tasks: expected same pick"], rows)])
 
 
 def decisions_table(decisions: list[dict]) -> str:
     def verdict(p):
+        if p.get("none_both"):
+            return "none vs none (not agreement)"
         if not p["agrees"]:
             return "disagreement"
-        return "agreement" + (" (indistinguishable in the study)" if p["indistinguishable"] else "")
-    return md_table(["budget", "pre-screen recommends", "study's best", "verdict"],
-                    [[f"{p['budget']:.0%}", p["recommended"] or "none", p["study_best"] or "none", verdict(p)]
-                     for p in decisions])
+        return "the same pick" if p.get("same_pick", True) else "agreement (indistinguishable in the study)"
+    nulls = lambda p: ", ".join(f"{k} {v['p_agree']:.2f}" for k, v in (p.get("nulls") or {}).items()) or "-"
+    return md_table(["budget", "pre-screen recommends", "study's best", "verdict", "P(same pick)",
+                     "always X: P(same pick)"],
+                    [[f"{p['budget']:.0%}", (p["recommended"] or "none") + _noise(p.get("recommended_within_noise", [])),
+                      (p["study_best"] or "none") + _noise(p.get("study_best_within_noise", [])), verdict(p),
+                      num(p.get("p_agree")), nulls(p)] for p in decisions])
 
 
 def fitted_outcomes_markdown(record: dict) -> str:
@@ -143,9 +254,36 @@ def fitted_outcomes_markdown(record: dict) -> str:
             f"{'; '.join(outcomes)}. Those numbers are not predictions; every other shared-autonomy cell is.")
 
 
+def preregistration_markdown(pr: dict) -> str:
+    """Where the run's plan was committed, what changed since, and whether it was followed."""
+    seed = ("(chosen by hand, **not** the pre-registered one)" if pr.get("seed_chosen_by_hand")
+            else "(drawn from the plan's content)")
+    held = "unchanged." if pr["held"] else f"**{'; '.join(pr['problems'])}**."
+    plan = (f"config {pr['config_sha256'][:12]}, model {pr['model']['version']}, n = {pr['episodes_per_cell']}, "
+            f"seed {pr['seed']} {seed}; read back after the run: {held}")
+    binding = pr.get("binding")
+    if binding is None:
+        return (f"**Not pre-registered**: an exploratory run (plan sha256 {pr['sha256'][:12]}: {plan}). Its "
+                "shared-autonomy numbers are not predictions.")
+    changed = binding["changed_since"]
+    since = (f"model files changed since: {', '.join(changed)}" if changed else "no model file changed since")
+    return (f"Pre-registration {pr['name']} (sha256 {pr['sha256'][:12]}), committed in {binding['commit'][:12]}; "
+            f"this run on commit {binding['run_commit'][:12]}, {since}. Plan: {plan}")
+
+
+def own_study_gate_markdown(own: dict) -> str:
+    """The input gate of the study a carried-over fit was made on, with the fitted values applied."""
+    fitted = ", ".join(f"{k} = {v:.3g}" for k, v in own["fitted"].items())
+    head = (f"The fit ({fitted}) applied to {own['study']}, the study it was fitted on, with that study's inputs "
+            f"re-measured on the prediction seed: " + ("its input gate **passes**." if own["passed"] else
+                                                       "it **breaks that study's input gate**, so the carried "
+                                                       "value does not hold where it was fitted."))
+    return head + "\n\n" + gate_markdown(own)
+
+
 def validation_markdown(study, record: dict, results: list[dict], check: list[dict], info: dict, alpha: float,
                         gate: dict | None = None, accuracy: dict | None = None,
-                        preregistration: dict | None = None) -> str:
+                        preregistration: dict | None = None, own_study_gate: dict | None = None) -> str:
     pct_or_s = lambda c, x: f"{100 * x:.1f}%" if c["rate"] else f"{x:.2f} s"
     check_rows = [[c["target"], pct_or_s(c, c["target_value"]), f"{pct_or_s(c, c['predicted'])} "
                    f"[{pct_or_s(c, c['ci'][0])}, {pct_or_s(c, c['ci'][1])}], n = {c['n']}", f"{c['z']:+.1f}"]
@@ -153,8 +291,11 @@ def validation_markdown(study, record: dict, results: list[dict], check: list[di
     cost = record["cost"]
     fit = fit_markdown(record).split("\n", 1)[1].replace("# ", "### ").replace("![loss](", "![calibration loss](")
     passed = gate is None or gate["passed"]
-    parts = [
-        f"# Validation of {study.name} against the SAPS paper",
+    parts = [f"# Validation of {study.name} against the SAPS paper"]
+    if accuracy and accuracy.get("skill"):
+        parts += ["## Skill against null models" + ("" if passed else " (on simulated outcomes: the input gate failed)"),
+                  skill_markdown(accuracy)]
+    parts += [
         "The protocol (docs/trust.md): **pre-register** the run, **calibrate** on what needs no shared-autonomy "
         "study (the policy alone; a teleoperation pilot), **predict** every shared-autonomy condition on the "
         "pre-registered seed, **gate** on the inputs re-measured there, and **check** the paper's claims and "
@@ -165,17 +306,11 @@ def validation_markdown(study, record: dict, results: list[dict], check: list[di
         f"{cost['wall_s']:.0f} s (file {record.get('path', '')}).",
     ]
     if preregistration:
-        pr = preregistration
-        code = pr["code"]
-        parts.append(f"Pre-registration (preregistration.json, sha256 {pr['sha256'][:12]}): config "
-                     f"{pr['config_sha256'][:12]}, code {code['commit'] or code['version']}"
-                     f"{' with uncommitted changes' if code.get('dirty') else ''}, n = {pr['episodes_per_cell']}, "
-                     f"seed {pr['seed']} " + ("(chosen by hand, **not** the pre-registered one)"
-                                              if pr.get("seed_chosen_by_hand") else "(drawn from its hash)")
-                     + "; read back after the run: " + ("unchanged." if pr["held"] else
-                                                         f"**{'; '.join(pr['problems'])}**."))
+        parts.append(preregistration_markdown(preregistration))
     if gate is not None and gate["inputs"]:
         parts += ["## Input gate", gate_markdown(gate)]
+    if own_study_gate and own_study_gate["inputs"]:
+        parts += ["## The carried fit on its own study", own_study_gate_markdown(own_study_gate)]
     if accuracy:
         parts += ["## Accuracy against the human study", accuracy_markdown(accuracy, passed)]
     parts += [
@@ -193,3 +328,31 @@ def validation_markdown(study, record: dict, results: list[dict], check: list[di
         "See report.md for every method's numbers per variant, and its provenance section.",
     ]
     return "\n\n".join(parts) + "\n"
+
+
+def rescored_table(rescored: dict[str, dict]) -> str:
+    """The shipped validations scored again from their files, the old counts beside the new: per
+    folder, skill against the best null, equivalence, inside the study's interval, the old "not
+    rejected" count, the decision at the budget against always-X, tau over the shared-autonomy
+    methods and the corrected gate. ``rescored``: folder name -> :func:`saps_mjx.claims_check.rescore`."""
+    head = ["validation", "success MAE: model / best null", "success skill (MAE, log score)",
+            "intervention skill (MAE, log score)", "success: equivalent / inside / not rejected (old)",
+            "pick at the budget: model / always Takeover, Blending, Cosine (tasks with the same pick)",
+            "tau over SA methods (old, all methods)", "gate: Holm with margins (old)"]
+    rows = []
+    for name, r in rescored.items():
+        acc, old, gate = r["accuracy"], r["old"], r["gate"]
+        sk = acc["skill"]
+        s, i = sk.get("success_rate"), sk.get("intervention_rate")
+        both = lambda x: f"{x['mae']['skill']:+.2f}, {x['log_score']['skill']:+.2f}" if x else "–"
+        d = acc["decision"]
+        nulls = d.get("nulls", {})
+        always = ", ".join(str(nulls[f"always {m}"]["tasks_same_pick"]) if f"always {m}" in nulls else "–"
+                           for m in ("takeover", "blending", "cosine"))
+        pick = f"{d['tasks_same_pick']} of {d['tasks']} / {always}" if d.get("tasks") else "–"
+        failed = lambda names: f"fails {len(names)}" if names else "passes"
+        rows.append([name, f"{100 * s['mae']['model']:.1f} / {100 * s['mae']['nulls'][s['mae']['best_null']]:.1f} pp",
+                     both(s), both(i), f"{s['equivalent']} / {s['inside_study_interval']} / {s['not_rejected']} of {s['n']}",
+                     pick, f"{num(acc['mean_kendall_tau_sa'])} ({num(old['mean_kendall_tau_all_methods'])})",
+                     f"{failed(gate['failed'])} ({failed(gate['failed_uncorrected'])})"])
+    return md_table(head, rows)

@@ -1,10 +1,12 @@
-"""How close a pre-screen's predictions come to a human study: the numbers a reviewer asks for.
+"""How close a pre-screen's predictions come to a human study: intervals, error, rank and decision.
 
 Every comparison counts both sides' sampling error: a predicted cell (k of n simulated episodes, or
-a mean over them) agrees with the study's cell (its mean over its own n) when the 95% interval of
-their difference contains zero. Rates use Newcombe's hybrid score interval (method 10 of Newcombe
+a mean over them) is *not rejected* (``Cell.covered``) when the 95% interval of its difference from
+the study's cell contains zero. Rates use Newcombe's hybrid score interval (method 10 of Newcombe
 1998), which stays sensible at 0% and 100%; means (intervention, as a percentage of steps) use
-Welch's interval from both sides' standard deviations.
+Welch's interval from both sides' standard deviations. Not being rejected rewards noise (fewer
+episodes, wider interval); the scores a wrong model fails (skill against null models, equivalence
+within a margin) are in :mod:`saps_mjx.statistics.skill`.
 """
 
 from __future__ import annotations
@@ -98,14 +100,23 @@ def decision_agreement(predicted_success: dict[str, float], predicted_interventi
                        study_success: dict[str, float], study_intervention: dict[str, float], n_study: int,
                        budget: float) -> dict:
     """Would the pre-screen recommend, under ``budget``, the method the study found best, or one the
-    study cannot tell apart from it (the interval of their success difference at the study's n holds 0)?"""
+    study cannot tell apart from it (the interval of their success difference at the study's n holds 0)?
+    ``same_pick``: the very method; ``none_both``: neither side finds a method within the budget, which
+    is reported apart and never counted as agreement (a rule that picks nothing would earn it)."""
     chosen = best_within_budget(predicted_success, predicted_intervention, budget)
+    return pick_agreement(chosen, study_success, study_intervention, n_study, budget)
+
+
+def pick_agreement(chosen: str | None, study_success: dict[str, float], study_intervention: dict[str, float],
+                   n_study: int, budget: float) -> dict:
+    """A pick (the pre-screen's, or a null rule's such as "always Takeover") against the study's best
+    under ``budget``: :func:`decision_agreement`'s fields."""
     best = best_within_budget(study_success, study_intervention, budget)
-    if chosen is None or best is None:
-        return {"budget": budget, "recommended": chosen, "study_best": best, "agrees": chosen == best,
-                "indistinguishable": False}
+    out = {"budget": budget, "recommended": chosen, "study_best": best, "same_pick": chosen is not None and chosen == best,
+           "none_both": chosen is None and best is None}
+    if chosen is None or best is None or chosen not in study_success:
+        return out | {"agrees": out["same_pick"], "indistinguishable": False}
     k = lambda m: round(study_success[m] * n_study)
     lo, hi = rate_difference_interval(k(best), n_study, k(chosen), n_study)
     same = chosen == best or (lo <= 0.0 <= hi and study_intervention.get(chosen, math.inf) <= budget)
-    return {"budget": budget, "recommended": chosen, "study_best": best, "agrees": bool(same),
-            "indistinguishable": bool(same and chosen != best)}
+    return out | {"agrees": bool(same), "indistinguishable": bool(same and chosen != best)}

@@ -1,0 +1,35 @@
+"""The scores docs/trust.md and README quote come from the shipped validation folders: the doc's
+table is exactly what scoring those files again gives, and README's figures are that table's."""
+
+import importlib.util
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("trust_table", ROOT / "scripts" / "trust_table.py")
+trust_table = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(trust_table)
+
+
+def test_the_trust_docs_table_is_the_shipped_files_scored_again():
+    text = trust_table.DOC.read_text(encoding="utf-8")
+    assert trust_table.with_table(text, trust_table.table()) == text, "run python scripts/trust_table.py"
+
+
+def test_readme_quotes_the_skill_of_the_shipped_files():
+    from saps_mjx.claims_check import rescore as scored
+    from saps_mjx.experiments.claims import study_cells_of
+
+    rescore = lambda folder: scored(folder, study_cells_of(folder))
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    pro = rescore(trust_table.FITTED / "libero-pro-human")["accuracy"]
+    distance = rescore(trust_table.FITTED / "libero-distance-human")["accuracy"]
+    success = pro["skill"]["success_rate"]
+    mae = success["mae"]
+    assert f"miss by\n{100 * mae['model']:.1f} points" in readme or f"miss by {100 * mae['model']:.1f} points" in readme
+    assert f"misses by {100 * mae['nulls'][mae['best_null']]:.1f}" in readme
+    assert f"skill of {mae['skill']:.2f}" in readme
+    assert f"{success['inside_study_interval']} of {success['n']} cells" in readme
+    assert f"-{-distance['skill']['success_rate']['mae']['skill']:.2f} on the distance study" in readme
+    decision = pro["decision"]
+    assert f"people's on {decision['tasks_same_pick']} of {decision['tasks']} tasks" in readme
+    assert f'"always Cosine" gets {decision["nulls"]["always cosine"]["tasks_same_pick"]}' in readme
