@@ -196,7 +196,8 @@ def test_a_second_process_holding_a_store_is_refused(tmp_path):
 @pytest.mark.slow  # a compile and one episode: about 10 s
 def test_a_huge_grid_is_walked_lazily(tmp_path, monkeypatch):
     """2^31 - 1 episodes in chunks of one: the first chunk starts at once (no list of 2^31 indices)."""
-    _, study = sweep.load(_config(tmp_path, TINY.replace("episodes = 2", f"episodes = {2**31 - 1}")))
+    _, study = sweep.load(_config(tmp_path, TINY.replace("episodes = 2", f"episodes = {2**31 - 1}")),
+                          max_episodes=2**33)  # far over the default limit, raised as a user would
     started = []
 
     def stop(store, header, index, rows):
