@@ -7,6 +7,7 @@ in their own module); this module registers them all. Add a study: write a
 """
 
 from saps_mjx.experiments import calvin, libero_distance, libero_pro, libero_real, rules, steerability
+from saps_mjx.decision_map import MapAxis
 from saps_mjx.registry import Registry
 from saps_mjx.study import Study
 
@@ -17,9 +18,19 @@ for _module in (libero_distance, libero_pro, calvin, rules, libero_real, steerab
 
 DEFAULT_STUDY = "libero-distance"
 
+# The parameters a study's answer may rest on that none of its inputs fixes, mapped by ``saps-mjx run``
+# (saps_mjx.decision_map). The paper never probed pi0.5, so its steerability is unknown: the range runs
+# from the unsteerable stand-in (0) through the hand-set 0.06 m to the 0.18 m fitted to the distance
+# study's shared-autonomy cells, and a little beyond.
+STEERABILITY = MapAxis("policy.near_sight_m", (0.0, 0.06, 0.12, 0.18, 0.24),
+                       source="0 = unsteerable, 0.06 m hand-set, 0.18 m fitted to the distance study's "
+                              "shared-autonomy cells; pi0.5 was never probed",
+                       fixed_by="a hand-over probe of your own policy (saps-mjx probe)")
+DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILITY,), "libero-pro": (STEERABILITY,)}
+
 
 def get_study(name: str) -> Study:
     return STUDIES.get(name)
 
 
-__all__ = ["DEFAULT_STUDY", "STUDIES", "get_study"]
+__all__ = ["DECISION_MAPS", "DEFAULT_STUDY", "STUDIES", "get_study"]

@@ -48,6 +48,12 @@ def add_parser(sub) -> None:
     p.add_argument("--trajectories", metavar="SPEC",
                    help="also keep every step of chosen episodes, for every method, in trajectories.parquet: "
                         "EPISODE (of every variant) or VARIANT:EPISODE, comma-separated, e.g. 0,1 or nominal:0")
+    p.add_argument("--no-map", action="store_true",
+                   help="skip the decision map: the study's shared-autonomy methods again over the range of each "
+                        "parameter no input fixes (the stand-in's steerability), and the pick under each budget")
+    p.add_argument("--map-episodes", type=int_in(1),
+                   help="episodes per cell at each point of the decision map (default: a quarter of the study's, "
+                        "at least 4)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
 
@@ -118,6 +124,21 @@ def measured_combination() -> tuple[str, str] | None:
     return (name, why) if combination(name) else None
 
 
+def decision_maps(args, study, settings, on_progress) -> list[dict]:
+    """The study's decision maps (none with ``--no-map``, or for a study that declares none)."""
+    from saps_mjx.decision_map import run_map
+    from saps_mjx.experiments import DECISION_MAPS
+
+    from saps_mjx.backends.base import HOST_BACKENDS
+
+    axes = () if getattr(args, "no_map", False) else DECISION_MAPS.get(study.name, ())
+    host = not isinstance(settings.backend, str) or settings.backend in HOST_BACKENDS  # the real tasks: too slow
+    if host or not axes or not any(m.name not in ("policy", "teleop") for m in study.methods):
+        return []
+    episodes = getattr(args, "map_episodes", None) or max(4, study.episodes // 4)
+    return [run_map(study, axis, settings, episodes, on_progress=on_progress) for axis in axes]
+
+
 def run(args, argv) -> int:
     from saps_mjx import results_folder
     from saps_mjx.dataframes import write_episodes
@@ -143,10 +164,11 @@ def run(args, argv) -> int:
     with results_folder.staged(out) as stage:
         backend = host_backend(study, args.backend, stage / "libero_config", camera)
         combined = measured_combination() if backend == "auto" else None
+        settings = run_settings(args, combined[0] if combined else backend)
         with bar:
             try:
-                rows, info = run_study(study, settings=run_settings(args, combined[0] if combined else backend),
-                                       on_progress=on_progress)
+                rows, info = run_study(study, settings=settings, on_progress=on_progress)
+                maps = decision_maps(args, study, settings, on_progress)
             finally:
                 if not isinstance(backend, str):
                     backend.close()
@@ -156,9 +178,11 @@ def run(args, argv) -> int:
             from saps_mjx.trajectories import keep
 
             info = {**info, "trajectories": keep(stage, study, kept, args.trajectories)}
-        record = manifest(study, argv, **info)
+        record = manifest(study, argv, **info, decision_maps=[{"axis": m["axis"]["name"], "episodes": m["episodes"],
+                                                               "picks": {f"{b:g}": t for b, t in m["sentences"].items()}}
+                                                              for m in maps])
         write_episodes(stage, rows)
-        result = write_report(stage, rows, record)
+        result = write_report(stage, rows, record, maps)
         write_json(stage / "manifest.json", record)
     console().print(format_summary_table(result["summary"]))
     for text in chain_section(rows)[1:2]:
@@ -166,6 +190,11 @@ def run(args, argv) -> int:
     for t in result["tests"]:
         err.print(f"  {t['method']:>10} vs {t['baseline']}: success {t['success_rate']:.1%} vs "
                   f"{t['baseline_success_rate']:.1%}, McNemar one-sided p = {t['success_p_greater']:.2g}")
+    for m in maps:
+        err.print(f"the pick over {m['axis']['name']} (a parameter no input fixes; {m['episodes']} episodes per cell "
+                  f"at each value):")
+        for budget, sentence in m["sentences"].items():
+            err.print(f"  within a {budget:.0%} budget: {sentence}")
     err.print(f"backend {info['backend']}, {info['episodes_total']} episodes in {info['wall_s']:.1f} s "
               f"(compile {info['compile_s']:.1f} s). Results: {out}/report.md")
     return 0

@@ -252,9 +252,30 @@ HOW_TO_READ = (
 )
 
 
+def write_decision_maps(out, decision_maps: list[dict]) -> list:
+    """Each map's rows (decision_map.csv, one file for every map) and plot; the paths written."""
+    from saps_mjx.reports.decision_map_report import MAP_CSV, MAP_PNG, map_plot, map_rows
+
+    if not decision_maps:
+        return []
+    paths = [out / MAP_CSV]
+    files.write_csv(paths[0], [{"axis": m["axis"]["name"], **{k: v for k, v in r.items() if k != m["axis"]["name"]},
+                                "value": r[m["axis"]["name"]]} for m in decision_maps for r in map_rows(m)])
+    for i, m in enumerate(decision_maps):
+        paths.append(out / (MAP_PNG if i == 0 else f"decision_map_{i}.png"))
+        files.atomic_write_bytes(paths[-1], map_plot(m))
+    return paths
+
+
 def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tests: list[dict],
-                    trends: list[dict], n_rows: int, rows: list[dict] | None = None) -> str:
-    """The full text of report.md."""
+                    trends: list[dict], n_rows: int, rows: list[dict] | None = None,
+                    decision_maps: list[dict] = ()) -> str:
+    """The full text of report.md; ``decision_maps``: :func:`saps_mjx.decision_map.run_map` results."""
+    from saps_mjx.reports.decision_map_report import MAP_PNG, map_markdown
+
+    maps = ([f"## What the answer rests on"]
+            + [map_markdown(m, MAP_PNG if i == 0 else f"decision_map_{i}.png") for i, m in enumerate(decision_maps)]
+            if decision_maps else [])
     parts = [
         f"# SAPS-MJX report: {manifest.get('study', 'unnamed')}",
         _run_description(manifest, summary, n_rows),
@@ -270,14 +291,16 @@ def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tes
         f"![success vs distance]({PLOT_PNG})",
         "## Conclusion",
         conclusion(recommend(rows, manifest.get("budget", DEFAULT_BUDGET))) if rows else "_No episodes._",
+        *maps,
         provenance_markdown(manifest),
         HOW_TO_READ,
     ]
     return "\n\n".join(parts) + "\n"
 
 
-def write_report(out_dir, rows: list[dict], manifest: dict) -> dict:
-    """Write summary.csv, success_vs_distance.png and report.md into ``out_dir``.
+def write_report(out_dir, rows: list[dict], manifest: dict, decision_maps: list[dict] = ()) -> dict:
+    """Write summary.csv, success_vs_distance.png and report.md into ``out_dir`` (with each decision
+    map's CSV, plot and section when ``decision_maps`` are given).
 
     Returns ``{"summary", "pooled", "tests", "trends", "files"}`` for the CLI to print; ``tests``
     are :func:`~saps_mjx.statistics.comparisons.compare_with_baseline` rows per scene against
@@ -295,8 +318,11 @@ def write_report(out_dir, rows: list[dict], manifest: dict) -> dict:
     paths = [out / SUMMARY_CSV, out / PLOT_PNG, out / REPORT_MD]
     files.write_csv(paths[0], summary, columns=columns)
     files.atomic_write_bytes(paths[1], plot_success_vs_distance(summary))
+    paths += write_decision_maps(out, decision_maps)
     # Last, so the markdown never links to an image that is not there yet.
-    files.atomic_write_text(paths[2], render_markdown(manifest, summary, pooled, tests, trends, len(rows), rows))
-    paths.append(write_html_beside(paths[2]))
+    report = paths.index(out / REPORT_MD)
+    files.atomic_write_text(paths[report], render_markdown(manifest, summary, pooled, tests, trends, len(rows), rows,
+                                                           decision_maps))
+    paths.append(write_html_beside(paths[report]))
     return {"summary": summary, "pooled": pooled, "tests": tests, "trends": trends,
             "files": [str(p) for p in paths]}
