@@ -130,6 +130,9 @@ def study_rows(backends: list[str], study: Study, batches: list[int | None], raw
 
     rows = []
     for name in backends:
+        if not _installed(name):
+            log(f"{name}: left out (warp-lang is not installed: pip install -e '.[warp]')")
+            continue
         for batch in batches:
             settings = RunSettings(backend=name, batch_per_device=batch)
             rows.append(bench_together(study, settings) if combination(name) else bench_study(study, settings, raw_steps))
@@ -137,6 +140,15 @@ def study_rows(backends: list[str], study: Study, batches: list[int | None], raw
             log(f"  {name} {study.name} batch {r['batch']}: {r['episodes_per_s']:,.1f} episodes/s, useful physics "
                 f"{r['ratio']:.2f} of raw")
     return rows
+
+
+def _installed(name: str) -> bool:
+    """Whether a backend (or every backend of a combination) can run here: MuJoCo Warp's need warp-lang."""
+    from saps_mjx.backends import warp_backend
+    from saps_mjx.run import combination
+
+    needs_warp = any(n in ("warp", "mjx-warp") for n in (combination(name) or (name,)))
+    return not needs_warp or warp_backend.available()
 
 
 def bench_together(study: Study, settings: RunSettings) -> dict:

@@ -4,7 +4,9 @@
 #   STEPS="info scaling cengine" bash scripts/gpu_backends.sh   # the C engine: threads 1..16, the 50,000 episodes
 #   STEPS="warp" bash scripts/gpu_backends.sh                   # Warp: paired check, repeat, the 50,000 episodes
 #   STEPS="together" bash scripts/gpu_backends.sh               # Warp and the C engine on one grid
-# Each step appends to $OUT/table.log (one line per run: backend, threads, episodes, seconds, episodes/s) and
+#   STEPS="mjxwarp" bash scripts/gpu_backends.sh                # MJX with Warp's physics: cold, warm twice
+# Each step appends to $OUT/table.log (one line per run: backend, threads, episodes, seconds, episodes/s, then
+# the manifest's slots, compile and run times; RUN_ARGS="..." adds options to every run) and
 # keeps every run's manifest under $OUT/runs.tgz. Results folders stay in $RESULTS.
 #
 # Steps:
@@ -16,6 +18,16 @@
 #   warp     the default study on Warp twice (run-to-run reproducibility) and against the C engine's run of
 #            the cengine step (scripts/paired_check.py); then the 50,000-episode study on Warp, kernels warm
 #   together the default study and the 50,000-episode study on warp+mujoco (one grid, both backends)
+#   mjxwarp  the 50,000-episode study on mjx-warp three times: the first builds Warp's kernels (cold),
+#            the second and third are warm; then how many of their rows are equal (run-to-run). The
+#            mjx-warp runs leave XLA's memory unreserved (XLA_PYTHON_CLIENT_PREALLOCATE=false), so that
+#            Warp's own temporaries find GPU memory beside XLA's buffers
+#   mjx      the 50,000-episode study on mjx (MJX's JAX physics)
+#   warpbig  the default study on warp (building any kernels missing), then the 50,000-episode study on it
+#   slots    the 50,000-episode study on mjx-warp at each of $SLOTS_LIST slots (episodes/s against slots)
+#   million  the distance study at $MILLION_EPISODES per cell (20,000: 1,000,000 episodes) on mjx-warp,
+#            stopped after $MILLION_LIMIT_S seconds (a stopped run writes no rows: choose the episodes
+#            from the warm rate of the mjxwarp step so that it fits)
 set -u
 PY=${PYTHON:-python3}
 OUT=${OUT:-$(mktemp -d)}
@@ -24,6 +36,9 @@ SCALING_EPISODES=${SCALING_EPISODES:-4}
 SCALING_CORES=${SCALING_CORES:-1 2 4 8 16}
 BIG_EPISODES=${BIG_EPISODES:-1000}
 STEPS=${STEPS:-info scaling cengine warp}
+SLOTS_LIST=${SLOTS_LIST:-4096 8192 16384}
+MILLION_EPISODES=${MILLION_EPISODES:-20000}
+MILLION_LIMIT_S=${MILLION_LIMIT_S:-540}
 mkdir -p "$OUT" "$RESULTS"
 CLI="$PY -m saps_mjx.cli"
 
@@ -31,11 +46,32 @@ timed_run() {  # timed_run NAME BACKEND STUDY EPISODES [PREFIX...]: one study ru
   local name=$1 backend=$2 study=$3 episodes=$4; shift 4
   local t0=$(date +%s.%N)
   (cd "$RESULTS" && "$@" $CLI run "$study" --backend "$backend" --episodes "$episodes" --out "$RESULTS/$name" --overwrite --quiet \
-    > "$RESULTS/$name.log" 2>&1)  # not from the checkout: its folder would shadow the installed package
+    ${RUN_ARGS:-} > "$RESULTS/$name.log" 2>&1)  # not from the checkout: its folder would shadow the installed package
   local rc=$? s=$($PY -c "print(round($(date +%s.%N) - $t0, 1))")
   local n=$($PY -c "import csv; print(sum(1 for _ in csv.DictReader(open('$RESULTS/$name/episodes.csv'))))" 2>/dev/null)
   echo "$name backend=$backend study=$study episodes=${n:-?} exit=$rc wall_s=$s eps_per_s=$($PY -c "print(round(${n:-0}/$s, 1))") | $(tail -n 1 "$RESULTS/$name.log")" \
     | tee -a "$OUT/table.log"
+  $PY - "$RESULTS/$name/manifest.json" <<'PYEOF' 2>/dev/null | tee -a "$OUT/table.log"
+import json, sys
+m = json.load(open(sys.argv[1]))
+info = m.get("run", m)
+keys = ("backend", "batch_size", "slots", "compile_s", "wall_s", "physics_s", "cache_hit", "deterministic_kernels",
+        "warp_solver_cap_episodes", "warp_buffer_overflow_episodes", "warp_solver_cap_row_steps",
+        "warp_buffer_overflow_row_steps")
+found = {k: info[k] for k in keys if k in info}
+if "wall_s" in found and "compile_s" in found:
+    found["rollout_s"] = round(found["wall_s"] - found["compile_s"], 1)
+print("  manifest:", found)
+PYEOF
+}
+
+same_rows() {  # same_rows A B: how many rows of two runs' episodes.csv are equal in every column
+  $PY - "$RESULTS/$1/episodes.csv" "$RESULTS/$2/episodes.csv" <<'PYEOF' | tee -a "$OUT/table.log"
+import sys
+a, b = (open(f).read().splitlines() for f in sys.argv[1:3])
+equal = sum(x == y for x, y in zip(a[1:], b[1:]))
+print(f"run to run: {equal} of {len(a) - 1} rows equal in every column" + (" (identical files)" if a == b else ""))
+PYEOF
 }
 
 for step in $STEPS; do
@@ -66,6 +102,22 @@ for step in $STEPS; do
     timed_run together_big warp+mujoco libero-distance-proxy "$BIG_EPISODES" env
     $PY -c "import json; print('together_big', json.load(open('$RESULTS/together_big/manifest.json'))['backends'])" \
       | tee -a "$OUT/table.log";;
+  mjxwarp)
+    timed_run mjxwarp_cold mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    timed_run mjxwarp_warm mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    timed_run mjxwarp_again mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    same_rows mjxwarp_warm mjxwarp_again;;
+  mjx)
+    timed_run mjx_big mjx libero-distance-proxy "$BIG_EPISODES" env;;
+  warpbig)
+    timed_run warp_default warp libero-distance 20 env  # builds whatever Warp kernels are missing
+    timed_run warp_big warp libero-distance-proxy "$BIG_EPISODES" env;;
+  slots)
+    for n in $SLOTS_LIST; do
+      RUN_ARGS="--batch-size $n" timed_run "mjxwarp_slots_$n" mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    done;;
+  million)
+    timed_run mjxwarp_million mjx-warp libero-distance-proxy "$MILLION_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false timeout "$MILLION_LIMIT_S";;
   esac
   (cd "$RESULTS" && tar -czf "$OUT/runs.tgz" --exclude='*.csv' --exclude='*.parquet' --exclude='*.png' --exclude='*.html' .)
 done

@@ -12,7 +12,7 @@ import pytest
 from flax import struct
 
 from saps_mjx.backends.base import slots_for_memory
-from saps_mjx.backends.mjx_backend import TAIL_SLOTS, StreamedRollout, segment_length
+from saps_mjx.backends.mjx_backend import TAIL_SLOTS, StreamedRollout, segment_length, where_rows
 
 HORIZON = 10  # control steps; the stand-in's episodes last 2-12 of them, so some run to the horizon
 
@@ -63,7 +63,8 @@ def fake_backend():
     return types.SimpleNamespace(
         scene=scene, n_devices=1, devices=jax.devices()[:1],
         sharding=jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes")),
-        blank_data=blank, forward_batch=forward,
+        blank_data=blank, blank_batch=jax.vmap(blank), forward_batch=forward,
+        where_data=lambda mask, new, old: jax.tree.map(lambda n, o: where_rows(mask, n, o), new, old),
         physics_steps=step)
 
 

@@ -81,6 +81,8 @@ BACKENDS.register("mujoco", "saps_mjx.backends.mujoco_backend:MuJoCoBackend")
 BACKENDS.register("mjx", "saps_mjx.backends.mjx_backend:MJXBackend")
 # MuJoCo Warp's GPU kernels for the physics, the C engine's loop around them: pip install -e ".[warp]"
 BACKENDS.register("warp", "saps_mjx.backends.warp_backend:WarpBackend")
+# MJX's compiled rollout with MuJoCo Warp's physics inside it (the same extra)
+BACKENDS.register("mjx-warp", "saps_mjx.backends.mjx_warp_backend:MJXWarpBackend")
 # Environments that step in Python (real LIBERO through robosuite: pip install -e ".[libero]").
 BACKENDS.register("host", "saps_mjx.backends.host_backend:HostBackend")
 BACKENDS.register("libero", "saps_mjx.backends.host_backend:HostBackend")  # the spelling

@@ -65,7 +65,8 @@ def segment_length(horizon: int, max_segment: int = MAX_SEGMENT) -> int:
 
 @struct.dataclass
 class Slots:
-    """What every slot holds on the devices between segments (leading axis: slot)."""
+    """What every slot holds on the devices between segments (leading axis: slot; ``data`` may also hold
+    fields once for all slots, see the backend's ``where_data``)."""
 
     data: mjx.Data
     state: object        # the controller's EpisodeState, an opaque pytree here
@@ -85,12 +86,12 @@ class MJXBackend(Backend):
         self.n_devices = len(self.devices)
         mesh = jax.sharding.Mesh(np.asarray(self.devices), ("episodes",))
         self.sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes"))
-        if self.mx.opt.integrator not in _INTEGRATORS:
+        if self.mx.opt.integrator not in INTEGRATORS:
             raise ValueError(f"{scene.name}: option integrator must be Euler or implicitfast for MJX, got "
                              f"{self.mx.opt.integrator}")
         # The forward pass of a batch, jitted once so that every call in a traced program shares one trace.
         self.forward_batch = jax.jit(jax.vmap(lambda d: mjx.forward(self.mx, d)))
-        self.integrate_batch = jax.vmap(lambda d: _INTEGRATORS[self.mx.opt.integrator](self.mx, d))
+        self.integrate_batch = jax.vmap(lambda d: INTEGRATORS[self.mx.opt.integrator](self.mx, d))
         self._put_mx, self._model_bytes = self.mx, model_bytes(scene.model)
         self.deterministic = self.devices[0].platform == "cpu" or saps_mjx.GPU_DETERMINISTIC
         if not self.deterministic:
@@ -115,6 +116,8 @@ class MJXBackend(Backend):
                                 headroom=MEMORY_HEADROOM, waves=MIN_WAVES)
 
     # ---- physics --------------------------------------------------------------------------
+    exportable = True  # the segment program can be kept as a jax.export artifact (traced_program_cache)
+
     def blank_data(self, init: PhysicsInit) -> mjx.Data:
         """An episode's initial state before the forward pass (:attr:`forward_batch` completes it), in
         exactly the types a stepped state has (no weak types), so one traced forward pass serves both."""
@@ -122,6 +125,14 @@ class MJXBackend(Backend):
         fields = dict(qpos=init.qpos, qvel=init.qvel, mocap_pos=init.mocap_pos, mocap_quat=init.mocap_quat,
                       ctrl=init.ctrl)
         return d.replace(**{f: jnp.asarray(v).astype(getattr(d, f).dtype) for f, v in fields.items()})
+
+    def blank_batch(self, inits: PhysicsInit) -> mjx.Data:
+        """:meth:`blank_data` for a batch of initial states (leading axis: slot)."""
+        return jax.vmap(self.blank_data)(inits)
+
+    def where_data(self, mask: jax.Array, new: mjx.Data, old: mjx.Data) -> mjx.Data:
+        """The slots' data: ``new``'s rows where ``mask``, else ``old``'s (every field has the slot axis here)."""
+        return jax.tree.map(lambda n, o: where_rows(mask, n, o), new, old)
 
     def physics_steps(self, d: mjx.Data, cmd: Command) -> mjx.Data:
         """One control step of a batch (leading axis: episode): ``n_substeps`` of ``mjx.step`` with the
@@ -166,14 +177,10 @@ class MJXBackend(Backend):
         scene = self.scene
         nominal = jax.tree.map(lambda x: x[0], scene.variant_params())
 
-        def start(key):
-            init = scene.reset(key, nominal)
-            return self.blank_data(init), Command(mocap_pos=init.mocap_pos, mocap_quat=init.mocap_quat,
-                                                  ctrl=init.ctrl)
-
         def run(keys):  # the study program's shape (physics_steps)
-            d, cmd = jax.vmap(start)(keys)
-            d = self.forward_batch(d)
+            inits = jax.vmap(lambda key: scene.reset(key, nominal))(keys)
+            cmd = Command(mocap_pos=inits.mocap_pos, mocap_quat=inits.mocap_quat, ctrl=inits.ctrl)
+            d = self.forward_batch(self.blank_batch(inits))
             d, _ = jax.lax.scan(lambda d, _: (self.physics_steps(d, cmd), None), d, None, length=n_control_steps)
             return d.qpos
 
@@ -182,7 +189,7 @@ class MJXBackend(Backend):
 
 # mjx.step is the forward pass and then one of these (MJX 3.17's own functions, private API: mujoco
 # and mujoco-mjx are pinned together); the scenes use implicitfast.
-_INTEGRATORS = {mjx.IntegratorType.EULER: mjx_forward.euler, mjx.IntegratorType.IMPLICITFAST: mjx_forward.implicit}
+INTEGRATORS = {mjx.IntegratorType.EULER: mjx_forward.euler, mjx.IntegratorType.IMPLICITFAST: mjx_forward.implicit}
 
 
 def model_bytes(model: mujoco.MjModel) -> np.ndarray:
@@ -199,7 +206,7 @@ def _sources_digest() -> str:
     return traced_program_cache.digest([str(f.relative_to(f.parents[1])) + "\n" + f.read_text() for f in files])
 
 
-def _where_rows(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
+def where_rows(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
     """Row i of ``new`` where ``mask[i]``, else of ``old`` (leading axis: slot)."""
     if old.size == 0:  # nothing to choose; ``where`` would drop the array's sharding, and a trace would miss
         return old
@@ -248,10 +255,15 @@ class StreamedRollout:
         The fresh slots' blank data is laid into the old before the forward pass (whose result is
         then kept only for them), so that it has the stepped data's types and sharding and the
         forward pass traced for the physics step serves here too."""
-        be, keep = self.backend, lambda new, old: jax.tree.map(lambda n, o: _where_rows(fresh, n, o), new, old)
-        blank = jax.vmap(lambda spec: be.blank_data(be.scene.reset(jax.random.fold_in(spec.key, 0), spec.variant)))
-        data = keep(be.forward_batch(keep(blank(specs), slots.data)), slots.data)
+        be, keep = self.backend, lambda new, old: jax.tree.map(lambda n, o: where_rows(fresh, n, o), new, old)
+        blank = be.blank_batch(self._inits(specs))
+        data = be.where_data(fresh, be.forward_batch(be.where_data(fresh, blank, slots.data)), slots.data)
         return data, keep(jax.vmap(self.controller.init)(specs, data.sensordata), slots.state)
+
+    def _inits(self, specs: EpisodeSpec) -> PhysicsInit:
+        """The episodes' initial physics states (leading axis: slot)."""
+        scene = self.backend.scene
+        return jax.vmap(lambda spec: scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))(specs)
 
     def _advance(self, specs: EpisodeSpec, slots: Slots, fresh, ended) -> Slots:
         """Every slot (leading axis): restart those ``fresh`` from their ``specs``, then a segment of
@@ -267,7 +279,7 @@ class StreamedRollout:
             state, cmd = control(specs, state, data.sensordata)
             data, steps = be.physics_steps(data, cmd), steps + 1
             ends = ~ended & (state.metrics.done | (steps >= self.horizon))
-            results = jax.tree.map(lambda new, old: _where_rows(ends, new, old),
+            results = jax.tree.map(lambda new, old: where_rows(ends, new, old),
                                    finish(specs, state, data.sensordata), results)
             return (data, state, steps, ended | ends, results), None
 
@@ -275,21 +287,22 @@ class StreamedRollout:
         (data, state, steps, ended, results), _ = jax.lax.scan(body, carry, None, length=self.segment)
         return Slots(data=data, state=state, steps=steps, ended=ended, results=results)
 
-    def _slot_shapes(self, spec: EpisodeSpec) -> Slots:
-        """Shapes of one slot (nothing is computed; the forward pass keeps the data's shapes, so the
-        blank data stands for it and only cheap functions are traced)."""
+    def _slot_shapes(self, n: int, spec: EpisodeSpec) -> Slots:
+        """Shapes of ``n`` slots (nothing is computed; the forward pass keeps the data's shapes, so the
+        blank data stands for it and only cheap functions are traced). Every field has the slot axis,
+        except what a backend's data holds once for all slots (MuJoCo Warp's contact pool)."""
         be, ctl = self.backend, self.controller
 
-        def one(spec):
-            data = be.blank_data(be.scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))
-            state = ctl.init(spec, data.sensordata)
-            return Slots(data=data, state=state, steps=jnp.int32(0), ended=jnp.bool_(True),
-                         results=ctl.finish(spec, state, data.sensordata))
-        return jax.eval_shape(one, spec)
+        def batch(specs):
+            data = be.blank_batch(self._inits(specs))
+            state = jax.vmap(ctl.init)(specs, data.sensordata)
+            return Slots(data=data, state=state, steps=jnp.zeros(n, jnp.int32), ended=jnp.ones(n, jnp.bool_),
+                         results=jax.vmap(ctl.finish)(specs, state, data.sensordata))
+        return jax.eval_shape(batch, jax.tree.map(lambda x: jax.ShapeDtypeStruct((n,) + np.shape(x), x.dtype), spec))
 
     def bytes_per_slot(self, spec: EpisodeSpec) -> int:
         """Bytes one slot's state takes on a device (its spec included)."""
-        leaves = jax.tree.leaves((self._slot_shapes(spec), spec))
+        leaves = jax.tree.leaves((self._slot_shapes(1, spec), spec))
         return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in leaves))
 
     def compile_for(self, usable: int, spec: EpisodeSpec) -> None:
@@ -308,14 +321,14 @@ class StreamedRollout:
         jax.clear_caches()
         self.layout = Layout(per_device=usable // be.n_devices, n_devices=be.n_devices)
         n = self.layout.n_slots
-        slot, args, flat = self._flat_program(self.layout, spec)
+        shapes, args, flat = self._flat_program(self.layout, spec)
         leaves = jax.tree.leaves(args)
         t0 = time.perf_counter()
         key = self._program_key(flat, leaves)
         t1 = time.perf_counter()
         exported = traced_program_cache.load(key) if key else None
         kept = exported is not None
-        if not kept:
+        if not kept and getattr(be, "exportable", True):
             jax.clear_caches()  # the key's trace must not change the program's text (see above)
             # Every output split over the devices along the slot axis, as the inputs it comes back as
             # (XLA would otherwise replicate a zero-size field, and the next call's input would not match).
@@ -332,7 +345,7 @@ class StreamedRollout:
         # Timed apart: a persistent-cache hit saves only XLA's compile, a kept program the trace too.
         self.compile_phases = {"program_kept": kept, "key_s": round(t1 - t0, 3), "trace_s": round(t2 - t1, 3),
                                "lower_s": round(t3 - t2, 3), "xla_compile_s": round(time.perf_counter() - t3, 3)}
-        self._empty = jax.jit(lambda: jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), slot),
+        self._empty = jax.jit(lambda: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes),
                               out_shardings=be.sharding)
         memory = self.program.compiled.memory_analysis()
         self.memory_analysis = None if memory is None else {
@@ -340,19 +353,20 @@ class StreamedRollout:
                                                   "temp_size_in_bytes", "alias_size_in_bytes")}
 
     def _flat_program(self, layout: Layout, spec: EpisodeSpec):
-        """One slot's shapes, the program's arguments for ``layout`` (shapes: slots, specs, fresh,
+        """The slots' shapes, the program's arguments for ``layout`` (shapes: slots, specs, fresh,
         ended) and the program as a function of their leaves, returning the new slots' leaves."""
         be, n = self.backend, layout.n_slots
-        shaped = lambda x: jax.ShapeDtypeStruct((n,) + tuple(np.shape(x)), x.dtype, sharding=be.sharding)
-        slot = self._slot_shapes(spec)
-        args = (jax.tree.map(shaped, slot), jax.tree.map(shaped, jax.eval_shape(lambda s: s, spec)),
+        placed = lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=be.sharding)
+        shaped = lambda x: placed(jax.ShapeDtypeStruct((n,) + tuple(np.shape(x)), x.dtype))
+        shapes = self._slot_shapes(n, spec)
+        args = (jax.tree.map(placed, shapes), jax.tree.map(shaped, jax.eval_shape(lambda s: s, spec)),
                 shaped(jnp.bool_(True)), shaped(jnp.bool_(True)))
         in_tree = jax.tree.structure(args)
 
         def flat(*leaves):
             slots, specs, fresh, ended = jax.tree.unflatten(in_tree, leaves)
             return jax.tree.leaves(self._advance(specs, slots, fresh, ended))
-        return slot, args, flat
+        return shapes, args, flat
 
     def program_key(self, usable: int, spec: EpisodeSpec) -> str | None:
         """The key :meth:`compile_for` looks its program up under (nothing is compiled), or None."""
@@ -373,7 +387,8 @@ class StreamedRollout:
     def stats(self) -> dict:
         """For the run info: the slots, the segment, the control steps stepped, the program's memory."""
         return {"segment_steps": self.segment, "slots": self.layout.n_slots, "slot_steps": self.stepped_slot_steps,
-                **self.compile_phases, **{f"program_{f}": v for f, v in (self.memory_analysis or {}).items()}}
+                **self.compile_phases, **{f"program_{f}": v for f, v in (self.memory_analysis or {}).items()},
+                **getattr(self.backend, "physics_stats", dict)()}
 
     # ---- the host's side ------------------------------------------------------------------
     def __call__(self, specs: EpisodeSpec) -> dict:
@@ -410,6 +425,8 @@ class StreamedRollout:
             ended, results = jax.device_get((slots.ended, slots.results))
             ended = np.array(ended)
             retiring = np.flatnonzero(occupied & ended)
+            if retiring.size and hasattr(self.backend, "retired"):
+                self.backend.retired(slots.data, retiring)  # what a backend counts per episode
             if retiring.size:
                 yield ids[retiring], {f: np.asarray(v)[retiring] for f, v in results.items()}
             ids[retiring] = -1

@@ -59,11 +59,13 @@ def run(args, argv) -> int:
     backends = [b for b in BACKENDS if b not in HOST_BACKENDS] if args.backend == "all" \
         else [args.backend] if together else [resolve_backend_name(args.backend)]
     c = console()
-    if args.backend == "all" and "warp" in backends:
+    if args.backend == "all":
         from saps_mjx.backends import warp_backend
         if not warp_backend.available():
-            backends.remove("warp")
-            c.print("warp: left out (warp-lang is not installed: pip install -e '.[warp]')")
+            for name in ("warp", "mjx-warp"):  # both step MuJoCo Warp's kernels
+                if name in backends:
+                    backends.remove(name)
+                    c.print(f"{name}: left out (warp-lang is not installed: pip install -e '.[warp]')")
     c.print(versions())
     c.print(machine())
     if study is not None:  # a whole study: one row per backend x batch
