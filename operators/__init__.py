@@ -4,7 +4,8 @@
 :mod:`saps_mjx.operators.blocks` with every choice as data; ``goal-directed`` (the default) is its reference
 preset, the blocks of the composable defaults fixed and only their fields open; ``human`` is the
 preset with human limits (camera perception, Fitts-timed submovements, stop-and-look, signal-dependent
-noise, watching the executed motion); ``handover`` (:mod:`saps_mjx.operators.handover`) assists until the
+noise, watching the executed motion; ``release="progress"`` makes it the operator who lets go after a
+test release that shows progress, ``"evidence"``, its default, keeps today's rule); ``handover`` (:mod:`saps_mjx.operators.handover`) assists until the
 gripper is at the instructed object, then lets go for good.
 :mod:`saps_mjx.operators.populations` samples composable operators per episode from named populations
 (expert, novice, mixed, keyboard-*, gamepad-*, ...).

@@ -6,7 +6,8 @@ A synthetic operator is a pipeline of these blocks, assembled in :mod:`saps_mjx.
     submovements with stop-and-look pauses) -> noise (direction | Gaussian | Ornstein-Uhlenbeck |
     depth | signal-dependent) -> corruption (random | bursty Markov) -> interface (keyboard |
     gamepad) -> gate by the intervention trigger (always | deviation | stall | watching the executed
-    action | persistent) -> lag (repeat the previous command) -> reaction delay (ring buffer).
+    action | persistent; released when the evidence falls, or on progress after test releases) -> lag
+    (repeat the previous command) -> reaction delay (ring buffer).
 
 Conventions. Commands are 7-D (vx, vy, vz, wx, wy, wz, gripper); velocities in m/s (rad/s), gripper 0
 open .. 1 close. A block with memory is ``block(state, inputs..., params..., key) -> (state, output)``
@@ -384,14 +385,18 @@ def still_steps(count, watched, stall_speed):
 @struct.dataclass
 class TriggerState:
     evidence: jax.Array      # EMA of the instantaneous evidence
-    active: jax.Array        # intervening now
+    active: jax.Array        # intervening now (under the progress release, also during a test release)
     active_steps: jax.Array  # consecutive steps active
     still_steps: jax.Array   # consecutive steps the watched robot has been still (see still_steps)
+    test_steps: jax.Array    # progress release: control steps into the test release under way (0: none)
+    test_start: jax.Array    # (3,) progress release: where the gripper was when that test began
+    test_failed: jax.Array   # progress release: a test failed since the operator's subgoal last moved on
 
 
 def trigger_init() -> TriggerState:
     return TriggerState(evidence=jnp.float32(0.0), active=jnp.bool_(False), active_steps=jnp.int32(0),
-                        still_steps=jnp.int32(0))
+                        still_steps=jnp.int32(0), test_steps=jnp.int32(0), test_start=jnp.zeros(3),
+                        test_failed=jnp.bool_(False))
 
 
 def hysteresis(state: TriggerState, evidence_now, rate, on_threshold, off_threshold, min_active_steps,
@@ -406,6 +411,64 @@ def hysteresis(state: TriggerState, evidence_now, rate, on_threshold, off_thresh
     active = jnp.where(state.active, keep, evidence > on_threshold) | force
     steps = jnp.where(active, state.active_steps + 1, 0).astype(jnp.int32)
     return state.replace(evidence=evidence, active=active, active_steps=steps), active
+
+
+def closing_speed(target, start, pos, elapsed_s):
+    """m/s at which the gripper closed on ``target`` while it moved from ``start`` to ``pos`` in
+    ``elapsed_s``: the fall of its distance to ``target`` (the subgoal as the operator sees it now, at
+    both ends, so a subgoal that jumps or flickers between two looks is no motion) over the time;
+    negative when it went away. The same quantity a watch-and-flag fit reads off a trace
+    (:func:`saps_mjx.trace_statistics.closing_speeds`)."""
+    fall = jnp.linalg.norm(target - start, axis=-1) - jnp.linalg.norm(target - pos, axis=-1)
+    return fall / jnp.maximum(elapsed_s, 1e-9)
+
+
+def progress_hysteresis(state: TriggerState, evidence_now, rate, on_threshold, min_active_steps, test_steps,
+                        release_speed, region_m, target, pos, tolerance, dt, settle_steps=0, force=False,
+                        can_test=True, moved_on=False):
+    """Release on progress, with test releases (supervisory control: the operator steps in, then lets
+    go briefly to watch whether the automation carries on, Sheridan 1992; reliance follows the
+    automation's observed performance, Lee & See 2004).
+
+    The evidence is smoothed (EMA, ``rate``) as in :func:`hysteresis`, and the operator steps in when
+    it exceeds ``on_threshold``. Once it has been in for ``min_active_steps``, at the end of a movement
+    (``can_test``: the hand at rest, or the gripper in the hand-off region; or ``moved_on``: its
+    subgoal moved on), it makes a *test release*: it issues nothing and watches. Its hand is off at
+    the robot ``settle_steps`` later (the operator's reaction delay, which the delay block puts on its
+    output); from then it watches ``test_steps`` control steps. A test ends early, the operator back
+    in at once, when the evidence exceeds ``on_threshold`` again (renewed trouble). At its end the
+    operator lets go for good if the robot made progress on its own: the gripper closed on the
+    operator's subgoal (``target``, as it perceives it) faster than ``release_speed`` m/s over those
+    steps (:func:`closing_speed`), or it is in the hand-off region, within ``region_m`` plus the
+    operator's perception ``tolerance`` of the subgoal; otherwise it steps back in. After a failed
+    test it steers on to its subgoal and tests again only once the subgoal has moved on (its reliance
+    on this automation, here, has dropped); after a release it steps in again only on renewed
+    evidence (``on_threshold``). ``force`` keeps it in and never tests (teleoperation).
+
+    Returns (state, active, testing): ``active`` the operator is engaged (in, or testing), ``testing``
+    its hand is off for a test release (its command must be zero this step)."""
+    force, can_test, moved_on = (jnp.asarray(x, jnp.bool_) for x in (force, can_test, moved_on))  # ~ is logical
+    evidence = state.evidence + rate * (evidence_now - state.evidence)
+    trouble = evidence > on_threshold
+    was_testing = state.active & (state.test_steps > 0)
+    watched = state.test_steps - settle_steps  # steps watched with the hand off at the robot
+    progress = (closing_speed(target, state.test_start, pos, watched * dt) > release_speed) | \
+        (jnp.linalg.norm(target - pos) <= region_m + tolerance)
+    test_over = was_testing & ~trouble & (watched >= test_steps)
+    released = test_over & progress & ~force
+    resumed = was_testing & (trouble | force | (test_over & ~released))
+    failed = (state.test_failed & ~moved_on & state.active & ~released) | resumed
+    begin = state.active & ~was_testing & (state.active_steps >= min_active_steps) & ~force & \
+        (moved_on | (can_test & ~state.test_failed))
+    testing = (was_testing & ~test_over & ~resumed) | begin
+    active = jnp.where(state.active, ~released, trouble) | force
+    steps = jnp.where(active, jnp.where(resumed, 1, state.active_steps + 1), 0).astype(jnp.int32)
+    count = jnp.where(testing, state.test_steps + 1, 0).astype(jnp.int32)
+    # where the gripper is when the hand is off at the robot: the start of what the test watches
+    off_now = testing & (count - 1 == settle_steps)
+    new = state.replace(evidence=evidence, active=active, active_steps=steps, test_steps=count,
+                        test_start=jnp.where(off_now, pos, state.test_start), test_failed=failed & active)
+    return new, active, testing
 
 
 def watched_action(a_policy, last_action, watch_executed):

@@ -16,8 +16,12 @@ Per control step (see :mod:`saps_mjx.operators.blocks` for each block):
    stop-and-look pauses, capped at ``speed``; gripper 0/1;
 3. trigger: is the operator intervening (always; or EMA evidence of trouble with hysteresis,
    judged from the policy's proposal or from the executed action; ``persistent`` also judges its own
-   push while pushing, waits ``stall_patience_steps`` before calling a still robot stuck, and lets go
-   only between submovements);
+   push while pushing and waits ``stall_patience_steps`` before calling a still robot stuck); and
+   when it lets go (``release``): ``evidence``, once the evidence falls below ``off_threshold``
+   (``persistent``: only between submovements), or ``progress``, after a short test release at the end
+   of a movement in which the robot, on its own, closed on the operator's subgoal faster than
+   ``release_speed`` or reached the hand-off region ``release_region_m`` around it
+   (:func:`saps_mjx.operators.blocks.progress_hysteresis`);
 4. noise on the translation (direction, Gaussian, OU, depth, signal-dependent), re-capped at
    ``speed``; 5. corruption (random or bursty Markov);
 6. input device (continuous, keyboard, gamepad); 7. idle -> exact zeros;
@@ -30,7 +34,9 @@ the same numbers as the fixed-structure operator it replaced; ``tests/test_opera
 against a reference copy of that operator's step. :func:`human_operator` and :func:`human_params`
 are the ``human`` preset: camera perception, Fitts submovements, signal-dependent noise and the
 persistent trigger fixed, the interface open (gamepad by default) so that a study can pair devices
-with methods.
+with methods, and the release open (``evidence`` by default, today's rule; ``release = "progress"``
+for the operator who lets go), so that a study, a sweep or a population can choose or mix the two
+in one compiled program.
 """
 
 from __future__ import annotations
@@ -53,8 +59,14 @@ CORRUPTIONS = ("none", "random", "markov")
 INTERFACES = ("continuous", "keyboard", "gamepad")
 TRIGGERS = ("always", "deviation", "stall", "executed", "persistent")
 PERCEPTIONS = ("true", "camera")
+# When an operator that has stepped in lets go: "evidence", once the smoothed evidence of trouble
+# falls below off_threshold (and, for the persistent trigger, only with the hand at rest): the rule
+# every operator had before "progress"; "progress", after a test release in which the robot, on its
+# own, closed on the operator's subgoal or reached the hand-off region near it
+# (saps_mjx.operators.blocks.progress_hysteresis).
+RELEASES = ("evidence", "progress")
 CHOICES = {"intent": INTENTS, "noise": NOISES, "corruption": CORRUPTIONS, "interface": INTERFACES,
-           "trigger": TRIGGERS, "perception": PERCEPTIONS}
+           "trigger": TRIGGERS, "perception": PERCEPTIONS, "release": RELEASES}
 code = {field: {name: i for i, name in enumerate(names)} for field, names in CHOICES.items()}
 
 # The pick scene's "agentview" camera (pos 1.3 0 0.75, xyaxes 0 1 0 -0.45 0 0.9) looks along -z of
@@ -132,6 +144,21 @@ class ComposableParams:
     # device's speed cap, and stop-and-look pauses become rarer by the same share
     adapt: float = 0.0              # 0: no adaptation (the reference operators); 1: full compensation
     resist_rate: float = 0.1        # per-step EMA rate of the resistance it feels (a choice: about 0.5 s)
+    # when to let go (RELEASES code; the onset is on_threshold's either way). "progress" reads the
+    # three fields after it; "evidence" (today's rule) reads off_threshold. A watch-and-flag pilot
+    # fixes on_threshold and release_speed (saps_mjx.pilot_traces.watch_thresholds).
+    release: int = 0                # RELEASES code: evidence
+    # m/s the gripper must close on the subgoal during a test release for the operator to let go.
+    # source: a choice, the operator's own stall_speed (slower than this it calls the robot still); no
+    # published value for judging a robot's approach on a screen -- a watch-and-flag pilot fixes it
+    release_speed: float = 0.02
+    # m: the hand-off region around the subgoal (plus the perception tolerance) in which it lets go.
+    # source: a choice, the proportional zone of the operator's own intent (speed / gain = 4 cm, where
+    # it would itself slow down to arrive); watch and flag reports the gaps at such releases
+    release_region_m: float = 0.04
+    # control steps of a test release: 10 = 0.5 s. source: one look-and-decide, a choice reaction of
+    # 350-450 ms (validity.md's human-factors table), rounded up to whole chunks of a 5-step replanning policy
+    test_release_steps: int = 10
 
 
 @struct.dataclass
@@ -175,6 +202,8 @@ _RANGES = {
     "keys_at_once": (1, 3, True, True, True), "stall_patience_steps": (0, 10_000, True, True, True),
     "dead_zone_skill": (0, 1, True, True, False),
     "adapt": (0, 1, True, True, False), "resist_rate": (0, 1, False, True, False),
+    "release_speed": (0, _INF, True, False, False), "release_region_m": (0, _INF, True, False, False),
+    "test_release_steps": (1, 10_000, True, True, True),
     **{f: (0, len(names) - 1, True, True, True) for f, names in CHOICES.items()},
 }
 
@@ -329,7 +358,7 @@ class ComposableOperator:
     def intent(self, p: ComposableParams, state: ComposableState, obs: Obs, variant: dict, stage, key=None):
         """The subgoal machine on what the operator perceives, and the command the trigger judges the
         watched motion against (the noise-free command, except for Fitts submovements, which are
-        judged by the direction to the subgoal): (phase, target, tolerance, judged, min-jerk block)."""
+        judged by the direction to the subgoal): (phase, target, min-jerk block, judged, tolerance)."""
         objects, tolerance = self.perceive(p, state, obs, key)
         phase, target, grip = self.scene.expert(state.phase.follow(stage), obs, objects,
                                                 stage_row(variant["task"], stage))
@@ -338,7 +367,7 @@ class ComposableOperator:
         v = _pick(self.choice(p, "intent"), [
             lambda: m.proportional_intent(target, obs.tcp_pos, p.gain, p.speed), lambda: min_jerk()[1],
             lambda: m.judged_intent(target, obs.tcp_pos, p.gain, p.speed, tolerance)])
-        return phase, target, min_jerk, jnp.concatenate([v, jnp.zeros(3), grip[None]])
+        return phase, target, min_jerk, jnp.concatenate([v, jnp.zeros(3), grip[None]]), tolerance
 
     def act(self, params: ComposableParams, state: ComposableState, obs: Obs, a_policy: jax.Array,
             key: jax.Array, variant: dict, stage, last_action: jax.Array | None = None):
@@ -349,7 +378,7 @@ class ComposableOperator:
         # its own independent stream.
         k_ou, k_gauss, k_corrupt, k_markov, k_lag = jax.random.split(jax.random.fold_in(key, 1), 5)
         k_percept, k_motor, k_sdn = jax.random.split(jax.random.fold_in(key, 2), 3)
-        phase, target, min_jerk, judged = self.intent(p, state, obs, variant, stage, k_percept)
+        phase, target, min_jerk, judged, tolerance = self.intent(p, state, obs, variant, stage, k_percept)
 
         # When to intervene.
         trigger = self.choice(p, "trigger")
@@ -368,8 +397,27 @@ class ComposableOperator:
                              m.stall_evidence(judged, watched, p.stall_speed, still_long),
                              m.deviation_evidence(judged, watched, p.stall_speed, still_long))
         force = p.always_active | (trigger == code["trigger"]["always"])
-        trig, active = m.hysteresis(state.trigger.replace(still_steps=still), evidence, p.evidence_rate,
-                                    p.on_threshold, p.off_threshold, p.min_active_steps, force, can_release)
+        # When to let go: once the evidence falls (today's rule), or on progress after a test release.
+        # ``hands_on``: engaged and not testing (a test release issues nothing while it watches).
+        held = state.trigger.replace(still_steps=still)
+
+        def progress():
+            # A test release comes at the end of a movement: with the hand at rest, in the hand-off
+            # region, or where the operator's subgoal machine moved on (it reached the subgoal it
+            # steered to, or a stage ended). Fitts submovements chase a moving subgoal for seconds,
+            # so the hand alone is seldom at rest while it steers.
+            moved_on = (phase.phase != state.phase.phase) | (phase.stage != state.phase.stage)
+            near = jnp.linalg.norm(target - obs.tcp_pos) <= p.release_region_m + tolerance
+            return m.progress_hysteresis(held, evidence, p.evidence_rate, p.on_threshold, p.min_active_steps,
+                                         p.test_release_steps, p.release_speed, p.release_region_m, target,
+                                         obs.tcp_pos, tolerance, self.scene.ctrl_dt, p.delay_steps, force,
+                                         can_release | near, moved_on)
+
+        trig, active, testing = _pick(self.choice(p, "release"), [
+            lambda: (*m.hysteresis(held, evidence, p.evidence_rate, p.on_threshold, p.off_threshold,
+                                   p.min_active_steps, force, can_release), jnp.bool_(False)),
+            progress])
+        hands_on = active & ~testing
 
         # How much of the command that reached the robot it failed to carry out (what the rule took away).
         resisted = m.resistance(state.delivered, last_action, p.resist_rate, state.resisted)
@@ -382,7 +430,7 @@ class ComposableOperator:
         submove = _Block(lambda: m.submovement_intent(
             state.submove, target, obs.tcp_pos, gain=p.gain, speed=p.speed, jump=p.jerk_jump, width=p.target_width_m,
             intercept=p.fitts_intercept_s, throughput=throughput, pause_prob=p.pause_prob * (1 - p.adapt * resisted),
-            pause_steps=p.pause_steps, restart=~active, dt=self.scene.ctrl_dt, key=k_motor))
+            pause_steps=p.pause_steps, restart=~hands_on, dt=self.scene.ctrl_dt, key=k_motor))
         intent = _pick(self.choice(p, "intent"), [lambda: judged, lambda: judged,
                                                   lambda: judged.at[:3].set(submove()[1])])
 
@@ -409,7 +457,7 @@ class ComposableOperator:
 
         if self.lag:
             _, command = m.lag(state.previous, command, p.lag_prob, k_lag)
-        command = jnp.where(active, command, 0.0)  # idle: exact zeros, so every arbitration rule sees it
+        command = jnp.where(hands_on, command, 0.0)  # idle: exact zeros, so every arbitration rule sees it
         previous = command  # what was issued (0 when idle): at onset a laggy operator may repeat 0
         delay, out = m.delay(state.delay, command, p.delay_steps)
         new = ComposableState(phase=phase, trigger=trig, jerk=min_jerk.state_or(state.jerk), ou=ou,
@@ -437,7 +485,8 @@ def goal_directed_params(**overrides) -> ComposableParams:
 
 # The human preset: an operator with the limits of a person at a screen (camera perception,
 # Fitts-timed submovements with stop-and-look, signal-dependent noise, watching what the robot
-# does); its blocks fixed, the interface left open so that a study can pair a device with a method.
+# does); its blocks fixed, the interface left open so that a study can pair a device with a method,
+# and the release left open (default "evidence", the rule it always had; "progress": it lets go).
 HUMAN_CHOICES = {"perception": "camera", "intent": "fitts", "noise": "signal-dependent", "corruption": "none",
                  "trigger": "persistent"}
 HUMAN_DEFAULTS = {**HUMAN_CHOICES,

@@ -21,6 +21,14 @@ is the page that drives it on a websocket from the first episode without a trace
 time and streaming frames rendered offscreen (aiohttp, imported there). What the page sends is checked
 whole (:func:`page_message`) before any of it acts: a bad message is dropped with a log line, and a
 connection whose reader fails is closed with its episode kept as interrupted, never run on unattended.
+
+**Watch and flag** (``watch=True``): the person watches the policy alone (the study's ``policy``
+method: the robot is never driven by the person, so no shared-autonomy outcome is recorded) and holds
+:data:`FLAG_KEY` (or the pad's A button) while they would step in. :class:`WatchOperator` records
+what the operator model judges at each step -- the gripper, the objects and the subgoal of the
+scene's expert machine on the true state -- beside the flag, and
+:func:`saps_mjx.pilot_traces.watch_thresholds` turns a folder of such traces into the onset and
+release thresholds of the releasing operator (``release = "progress"``).
 """
 
 from __future__ import annotations
@@ -43,6 +51,7 @@ from flax import struct
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from saps_mjx.paper_data import paper_setup
+from saps_mjx.scenes.base import Phase, stage_row
 from saps_mjx.study import Study
 
 # ---------------------------------------------------------------------------------- keyboard
@@ -57,6 +66,9 @@ MOTION_KEYS = {"KeyW": ("forward", +1.0), "KeyS": ("forward", -1.0), "KeyD": ("r
 # Held: close the gripper (1); released: open (0), the operators' gripper button (blocks.gripper_button).
 GRIPPER_KEY = "Space"
 KNOWN_KEYS = frozenset(MOTION_KEYS) | {GRIPPER_KEY}
+# Watch and flag: held (or the pad's A button) while the person would step in. The gripper key: in a
+# watch session no key drives the robot, and one big key is easy to hold and let go of.
+FLAG_KEY = GRIPPER_KEY
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,6 +199,37 @@ class ExternalOperator:
         return state.replace(policy_action=jnp.asarray(a_policy, jnp.float32)), state.command
 
 
+@struct.dataclass
+class WatchState(ExternalState):
+    phase: Phase = None      # the scene's expert machine, run on the true state as the operator model runs it
+    tcp: jax.Array = None    # (3,) where the gripper was when the step began
+    objects: jax.Array = None  # (n_objects, 3) where the objects were then
+    subgoal: jax.Array = None  # (3,) the expert machine's subgoal then: what the operator would steer to
+    grip: jax.Array = None     # its gripper command then (0 open, 1 closed)
+
+
+class WatchOperator(ExternalOperator):
+    """The operator of a watch-and-flag episode: it never commands (its command is zero, and the
+    ``policy`` method ignores it anyway) and records, per step, what the operator model would judge
+    the robot's motion against: the gripper, the objects and the subgoal of the scene's expert
+    machine on the true state (the model's camera perception is left out: the fit asks where the
+    person's thresholds lie, not how well they saw)."""
+
+    def init(self, params, key, obs, variant) -> WatchState:
+        base = super().init(params, key, obs, variant)
+        return WatchState(command=base.command, policy_action=base.policy_action, phase=Phase.start(),
+                          tcp=jnp.asarray(obs.tcp_pos, jnp.float32), objects=jnp.asarray(obs.objects, jnp.float32),
+                          subgoal=jnp.asarray(obs.tcp_pos, jnp.float32), grip=jnp.float32(0.0))
+
+    def act(self, params, state: WatchState, obs, a_policy, key, variant, stage, last_action):
+        phase, target, grip = self.scene.expert(state.phase.follow(stage), obs, obs.objects,
+                                                stage_row(variant["task"], stage))
+        return (state.replace(policy_action=jnp.asarray(a_policy, jnp.float32), phase=phase,
+                              tcp=jnp.asarray(obs.tcp_pos, jnp.float32), objects=jnp.asarray(obs.objects, jnp.float32),
+                              subgoal=jnp.asarray(target, jnp.float32), grip=jnp.asarray(grip, jnp.float32)),
+                jnp.zeros(7, jnp.float32))
+
+
 # ---------------------------------------------------------------------------------- the driver
 
 def method_of(study: Study, label: str):
@@ -227,13 +270,22 @@ class Step:
     success: bool
     diverged: bool
     physics: np.ndarray          # full physics state after the step's control (mjSTATE_FULLPHYSICS)
+    # watch and flag only (None otherwise): the person held the flag; the gripper, objects, the
+    # expert machine's subgoal and its gripper command when the step began (WatchOperator)
+    flag: bool | None = None
+    tcp: np.ndarray | None = None
+    objects: np.ndarray | None = None
+    subgoal: np.ndarray | None = None
+    grip: float | None = None
 
 
 class PilotEpisode:
     """One episode of ``study`` under ``method``, stepped one control step at a time with the human's
     command given to :meth:`step`. Close it (or use ``with``) when done: it holds a thread pool."""
 
-    def __init__(self, study: Study, method: str, variant: str, episode: int):
+    def __init__(self, study: Study, method: str, variant: str, episode: int, watch: bool = False):
+        """``watch``: a watch-and-flag episode (``method`` must be the policy alone; see the module
+        docstring), stepped by :meth:`step` with a zero command and the person's ``flag``."""
         from saps_mjx.backends.mujoco_backend import EngineRollout
         from saps_mjx.controller import Controller
         from saps_mjx.grid import build_cells, chunk_specs
@@ -241,11 +293,15 @@ class PilotEpisode:
 
         self.given_study = study  # what a trace folder records: every cell of a session is drawn from it
         self.study = pilot_study(study, method, variant, episode)
-        self.method, self.variant, self.episode = method, variant, episode
+        if watch and self.study.methods[0].name != "policy":
+            raise ValueError(f"method: a watch-and-flag episode shows the policy alone; {method!r} is "
+                             f"{self.study.methods[0].name!r}")
+        self.method, self.variant, self.episode, self.watch = method, variant, episode, watch
         setup = set_up_study(self.study, backend="mujoco")
         self.setup, self.scene = setup, setup.scene
         self.horizon = setup.horizon
-        self.controller = Controller(setup.scene, setup.controller.policy, ExternalOperator(setup.scene),
+        operator = (WatchOperator if watch else ExternalOperator)(setup.scene)
+        self.controller = Controller(setup.scene, setup.controller.policy, operator,
                                      max_steps=setup.controller.max_steps)
         cells, _ = build_cells(self.study, setup.scene)
         specs = chunk_specs(cells, self.study.seed, self.study.episodes, 0, 1, self.study.episodes,
@@ -293,8 +349,12 @@ class PilotEpisode:
         limit = min(int(self.slots.specs.variant["time_limit"][0]), self.horizon)
         return max(limit - self.n_steps, 0) * self.scene.ctrl_dt
 
-    def step(self, command) -> Step:
-        """One control step with the person's 7-D ``command``; refused once :attr:`finished`."""
+    def step(self, command, flag: bool | None = None) -> Step:
+        """One control step with the person's 7-D ``command``; refused once :attr:`finished`. In a
+        watch episode ``flag`` (required) is whether the person holds the flag: the step records it
+        with what the operator model judges (:class:`WatchOperator`)."""
+        if self.watch != (flag is not None):
+            raise ValueError("flag: a watch-and-flag episode takes a flag with each step, and only it")
         command = np.asarray(command, np.float32)
         if command.shape != (7,) or not np.isfinite(command).all():
             raise ValueError(f"command: must be 7 finite numbers, got {command!r}")
@@ -321,6 +381,11 @@ class PilotEpisode:
                       stage=int(state.task.stage), done=bool(state.metrics.done),
                       success=bool(state.task.stage >= n_stages) and not bool(state.metrics.diverged),
                       diverged=bool(state.metrics.diverged), physics=self.physics)
+        if self.watch:
+            op = state.operator
+            record = dataclasses.replace(record, flag=bool(flag), tcp=np.array(op.tcp, np.float32),
+                                         objects=np.array(op.objects, np.float32),
+                                         subgoal=np.array(op.subgoal, np.float32), grip=float(op.grip))
         self.steps.append(record)
         return record
 
@@ -477,6 +542,11 @@ def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
     vec = lambda field, dtype: pa.array([np.asarray(getattr(s, field), dtype) for s in steps],
                                         pa.list_(pa.from_numpy_dtype(dtype)))
     event = pa.struct([("code", pa.string()), ("down", pa.bool_()), ("time_s", pa.float64())])
+    # a watch-and-flag episode's own columns (WATCH_COLUMNS): the flag and what the operator judges
+    watch = {} if not steps or steps[0].flag is None else {
+        "flag": pa.array([bool(s.flag) for s in steps], pa.bool_()), "tcp": vec("tcp", np.float32),
+        "subgoal": vec("subgoal", np.float32), "grip": pa.array([float(s.grip) for s in steps], pa.float32()),
+        "objects": pa.array([np.asarray(s.objects, np.float32).ravel() for s in steps], pa.list_(pa.float32()))}
     return pa.table({
         "step": pa.array([s.step for s in steps], pa.int32()),
         "time_s": pa.array([s.time_s for s in steps], pa.float64()),
@@ -495,10 +565,15 @@ def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
         "success": pa.array([s.success for s in steps], pa.bool_()),
         "diverged": pa.array([s.diverged for s in steps], pa.bool_()),
         "physics": vec("physics", np.float64),
+        **watch,
     })
 
 
 OUTCOMES = ("ended", "stopped", "interrupted")  # the episode ran out; the person stopped it; the page went away
+# A watch-and-flag trace's columns beside the others: the flag, the gripper, the expert machine's
+# subgoal (3 each), its gripper command and the objects (n_objects x 3, flattened) when each step began.
+WATCH_COLUMNS = ("flag", "tcp", "subgoal", "grip", "objects")
+WATCH = "watch"  # a manifest's (and its entries') ``mode`` for watch-and-flag traces; none for driven ones
 
 
 def manifest_entry(episode: PilotEpisode, file: str, entry: PlanEntry, outcome: str, code: dict | None = None) -> dict:
@@ -509,12 +584,19 @@ def manifest_entry(episode: PilotEpisode, file: str, entry: PlanEntry, outcome: 
 
     res = episode.result()
     limit_s = min(int(episode.slots.specs.variant["time_limit"][0]), episode.horizon) * episode.scene.ctrl_dt
-    return {"file": file, "entry": entry.index, "method": episode.method, "variant": episode.variant,
+    head = {"file": file, "entry": entry.index, "method": episode.method, "variant": episode.variant,
             "episode": episode.episode, "practice": entry.practice, "round": entry.round, "outcome": outcome,
-            "steps": len(episode.steps), "ended": episode.finished, "time_limit_s": float(limit_s),
-            "success": bool(res["success"]), "completion_time_s": float(res["completion_time_s"]),
+            "steps": len(episode.steps), "ended": episode.finished, "time_limit_s": float(limit_s)}
+    code = code if code is not None else code_version()
+    if episode.watch:  # no shared control, so no shared-autonomy outcome: the policy's own, and the flags
+        flags = np.array([bool(s.flag) for s in episode.steps])
+        return {**head, "mode": WATCH, "policy_success": bool(res["success"]),
+                "flagged_share": float(flags.mean()) if len(flags) else 0.0,
+                "flag_onsets": int(np.sum(flags[1:] & ~flags[:-1]) + (flags[:1].sum() if len(flags) else 0)),
+                "code": code}
+    return {**head, "success": bool(res["success"]), "completion_time_s": float(res["completion_time_s"]),
             "intervention_rate": float(res["intervention_rate"]), "mean_alpha": float(res["mean_alpha"]),
-            "code": code if code is not None else code_version()}
+            "code": code}
 
 
 def session_manifest(episode: PilotEpisode, key_map: KeyMap | None = None) -> dict:
@@ -532,7 +614,8 @@ def session_manifest(episode: PilotEpisode, key_map: KeyMap | None = None) -> di
         "gamepad": {"left_x": LEFT_X, "left_y": LEFT_Y, "right_y": RIGHT_Y, "button_a": BUTTON_A,
                     "left_trigger": LEFT_TRIGGER, "right_trigger": RIGHT_TRIGGER, "dead_zone": DEAD_ZONE},
         "key_map": dataclasses.asdict(key_map) if key_map is not None else None,
-        "config": study.to_dict(), "versions": versions(), "episodes": []})
+        "config": study.to_dict(), "versions": versions(),
+        **({"mode": WATCH} if episode.watch else {}), "episodes": []})
 
 
 def json_ready(obj):
@@ -560,8 +643,8 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
     fresh = session_manifest(episode, key_map)
     path = folder / "manifest.json"
     manifest = read_manifest(path) if path.is_file() else fresh
-    for field in ("format", "study", "seed", "key_map", "config", "versions"):
-        if manifest.get(field) != fresh[field]:
+    for field in ("format", "study", "seed", "key_map", "config", "versions", "mode"):
+        if manifest.get(field) != fresh.get(field):
             shown = f" ({manifest.get(field)!r})" if field in ("study", "seed") else ""
             raise ValueError(f"--out: {folder} holds traces of another {field}{shown}; choose another folder")
     name = episode_file(entry.index)
@@ -669,9 +752,12 @@ PAGE = """<!doctype html>
 display:block;margin:.5em 0;width:640px;image-rendering:auto}#status{font-family:monospace;white-space:pre}</style></head>
 <body><h3 id="task">connecting...</h3><img id="frame" alt="the robot">
 <div id="status"></div>
-<p>W/S: away / towards you, A/D: left / right, Q/E: up / down, hold Space: close the gripper.
-Gamepad: left stick to move, right stick or triggers up / down, hold A: close the gripper.
-<button id="stop">end this episode</button> <button id="next" disabled>next episode</button></p>
+<p id="drive-help">W/S: away / towards you, A/D: left / right, Q/E: up / down, hold Space: close the gripper.
+Gamepad: left stick to move, right stick or triggers up / down, hold A: close the gripper.</p>
+<p id="watch-help" style="display:none">Watch the robot on its own. Hold Space (or the gamepad's A) for
+as long as you would step in and take over; let go as soon as you would let it carry on by itself.
+You do not drive it.</p>
+<p><button id="stop">end this episode</button> <button id="next" disabled>next episode</button></p>
 <script>
 const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
 ws.binaryType = "blob";
@@ -699,13 +785,16 @@ ws.onmessage = m => {
   const s = JSON.parse(m.data);
   if (s.type === "step") {
     document.getElementById("task").textContent = s.instruction;
+    document.getElementById("drive-help").style.display = s.watch ? "none" : "";
+    document.getElementById("watch-help").style.display = s.watch ? "" : "none";
     document.getElementById("status").textContent = `episode ${s.position} of ${s.of}` +
-      `${s.practice ? " (practice)" : ""}  method ${s.method}  ` +
-      `alpha ${s.alpha.toFixed(2)}${s.active ? "  (you are driving)" : ""}  ` +
+      `${s.practice ? " (practice)" : ""}  ` + (s.watch ? `watching the policy${s.flag ?
+      "  (you would step in)" : ""}  ` : `method ${s.method}  ` +
+      `alpha ${s.alpha.toFixed(2)}${s.active ? "  (you are driving)" : ""}  `) +
       `time left ${s.time_left_s.toFixed(1)} s  stage ${s.stage}`;
   } else if (s.type === "end") {
-    document.getElementById("status").textContent = `episode ${s.position} of ${s.of} ${s.success ?
-      "succeeded" : "did not succeed"}; saved ${s.trace}`;
+    document.getElementById("status").textContent = `episode ${s.position} of ${s.of} ${s.watch ?
+      "watched" : s.success ? "succeeded" : "did not succeed"}; saved ${s.trace}`;
     document.getElementById("next").disabled = false;
   } else if (s.type === "done") { document.getElementById("status").textContent =
       `the session is complete (${s.of} episodes); close this page`;
@@ -854,11 +943,19 @@ def jpeg(frame: np.ndarray) -> bytes:
 
 
 def step_status(episode: PilotEpisode, s: Step, entry: PlanEntry, n_entries: int) -> dict:
-    """What the page shows beside the frame after a step (``position`` counts the session from 1)."""
-    return {"type": "step", "episode": episode.episode, "position": entry.index + 1, "of": n_entries,
-            "practice": entry.practice, "method": episode.method, "step": s.step,
-            "alpha": s.alpha, "active": s.active, "stage": s.stage, "time_left_s": episode.time_left_s,
-            "instruction": episode.scene.description}
+    """What the page shows beside the frame after a step (``position`` counts the session from 1);
+    a watch episode's also says so and whether the flag is held."""
+    status = {"type": "step", "episode": episode.episode, "position": entry.index + 1, "of": n_entries,
+              "practice": entry.practice, "method": episode.method, "step": s.step,
+              "alpha": s.alpha, "active": s.active, "stage": s.stage, "time_left_s": episode.time_left_s,
+              "instruction": episode.scene.description}
+    return {**status, "watch": True, "flag": bool(s.flag)} if episode.watch else status
+
+
+def flag_held(held, pad) -> bool:
+    """Watch and flag: whether the person holds the flag (:data:`FLAG_KEY`, or the pad's A button)."""
+    _, buttons = pad
+    return FLAG_KEY in held or (len(buttons) > BUTTON_A and buttons[BUTTON_A] > BUTTON_HELD)
 
 
 class FrameStream:
@@ -897,7 +994,9 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
     """The aiohttp application: ``/`` the page, ``/ws`` the socket that drives the entries of ``plan``
     in order from the first without a finished trace in ``out`` (``new_episode(entry) ->
     PilotEpisode``), one step per control period of the scene (as fast as it goes without
-    ``realtime``), each written to ``out`` when it ends, is stopped or the page goes away.
+    ``realtime``), each written to ``out`` when it ends, is stopped or the page goes away. A watch
+    episode (``PilotEpisode(..., watch=True)``) is stepped with a zero command and the flag the page
+    holds (:func:`flag_held`): the person watches the policy alone.
 
     A socket lives as long as its reader of the page's messages: once the reader is done -- the page
     went away, or it failed -- no further step is taken, the episode is written as interrupted (driven
@@ -943,7 +1042,11 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
             # with nobody driving, and be recorded as if someone had
             while not episode.finished and not keys.stop and not ws.closed and not reader.done():
                 held, events, pad = keys.take()
-                s = episode.step(combined_command(keys_to_command(held, key_map), gamepad_to_command(*pad, key_map)))
+                if episode.watch:  # the person never drives: the policy alone, and the flag they hold
+                    s = episode.step(np.zeros(7, np.float32), flag=flag_held(held, pad))
+                else:
+                    s = episode.step(combined_command(keys_to_command(held, key_map),
+                                                      gamepad_to_command(*pad, key_map)))
                 held_log.append(held)
                 event_log.append(events)
                 pad_log.append(pad)
@@ -966,7 +1069,8 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                     await ws.send_str(json.dumps({"type": "end", "episode": episode.episode, "trace": str(path),
                                                   "position": entry.index + 1, "of": len(plan),
                                                   "steps": len(episode.steps), "outcome": outcome,
-                                                  "success": bool(episode.result()["success"])}))
+                                                  "success": bool(episode.result()["success"]),
+                                                  **({"watch": True} if episode.watch else {})}))
 
     async def close(ws, reader) -> None:
         """End the socket once its reader is done or the session is; a reader that failed is logged

@@ -10,6 +10,11 @@ checked on a hand-made trace.
 
 A calibration target may name a folder (``{ pilot = "DIR", method = "teleop", statistic = ... }``):
 :func:`pooled` gives its value and n over the chosen variants.
+
+Watch-and-flag episodes (``saps-mjx pilot --watch``: the person watched the policy alone and held a
+key while they would step in) have no shared-autonomy outcome and are left out of all of the above;
+:func:`watch_thresholds` turns them into the onset and release thresholds of the releasing operator
+(:func:`saps_mjx.watch_traces.fit_watch_thresholds`).
 """
 
 from __future__ import annotations
@@ -131,7 +136,7 @@ def measured_episodes(folder) -> list[tuple[dict, dict]]:
     manifest = read_manifest(path)
     out = []
     for entry in manifest["episodes"]:
-        if entry.get("practice") or entry.get("outcome") == "interrupted":
+        if entry.get("practice") or entry.get("outcome") == "interrupted" or is_watch(entry):
             continue
         trace = folder / entry["file"]
         if not trace.is_file():
@@ -194,7 +199,8 @@ def distribution_episodes(folder, method: str, variants=None) -> list[tuple[dict
     manifest = read_manifest(folder / "manifest.json")
     out = []
     for entry in sorted(manifest["episodes"], key=lambda e: e.get("entry", 0)):
-        if entry.get("practice") or entry.get("outcome") == "interrupted" or entry["method"] != method:
+        if entry.get("practice") or entry.get("outcome") == "interrupted" or entry["method"] != method \
+                or is_watch(entry):
             continue
         if variants is not None and entry["variant"] not in variants:
             continue
@@ -247,3 +253,96 @@ def distribution_target_fields(where: str, entry, scene, study, spec, variants) 
     return {"variants": found, "value": float(np.median(samples)), "n": len(fitted), "distribution": name,
             "se": T.se_of_difference(samples, samples[:0], unit, len(fitted), 1), "samples": tuple(map(float, samples)),
             "held_out": tuple((d, tuple(map(float, T.pooled_samples(held, d)))) for d in T.DISTRIBUTIONS)}
+
+
+# ---------------------------------------------------------------------------------- watch and flag
+
+def is_watch(entry: dict) -> bool:
+    """A manifest entry of a watch-and-flag episode (no shared control, no shared-autonomy outcome)."""
+    from saps_mjx.pilot import WATCH
+
+    return entry.get("mode") == WATCH
+
+
+def watch_episodes(folder) -> tuple[dict, list[tuple[dict, dict]]]:
+    """(manifest, [(entry, columns)]) of ``folder``'s measured watch-and-flag episodes in session
+    order (practice and interrupted ones left out); a folder that is not a trace folder is a
+    one-line ValueError."""
+    import pyarrow.parquet as pq
+
+    from saps_mjx.pilot import WATCH_COLUMNS, read_manifest
+
+    folder = pathlib.Path(folder)
+    if not (folder / "manifest.json").is_file():
+        raise ValueError(f"pilot: {folder} is not a pilot trace folder (no manifest.json)")
+    manifest = read_manifest(folder / "manifest.json")
+    out = []
+    for entry in sorted(manifest["episodes"], key=lambda e: e.get("entry", 0)):
+        if not is_watch(entry) or entry.get("practice") or entry.get("outcome") == "interrupted":
+            continue
+        trace = folder / entry["file"]
+        if not trace.is_file():
+            raise ValueError(f"pilot: {trace} is listed in {folder / 'manifest.json'} but missing")
+        table = pq.read_table(trace)
+        missing = [c for c in (*WATCH_COLUMNS, "action", "policy_action", "done") if c not in table.column_names]
+        if missing:
+            raise ValueError(f"pilot: {trace} is listed as a watch-and-flag trace but has no {missing[0]} column")
+        columns = {"done": table.column("done").to_numpy(), "flag": table.column("flag").to_numpy(),
+                   "grip": table.column("grip").to_numpy()}
+        for name in ("tcp", "subgoal", "objects", "action", "policy_action"):
+            columns[name] = np.array(table.column(name).to_pylist(), np.float32)
+        out.append((entry, columns))
+    return manifest, out
+
+
+def watch_thresholds(folder, operator: str | None = None, **overrides) -> dict:
+    """The releasing operator's ``on_threshold`` and ``release_speed`` from ``folder``'s watch-and-flag
+    episodes (:func:`saps_mjx.watch_traces.fit_watch_thresholds`), judged with ``operator``'s
+    parameters (default: the traced study's operator and its fixed ``operator_params``; a population's
+    draws are not known, its operator's defaults stand in) and ``overrides`` (its evidence rate,
+    reaction delay, test release length, hand-off region...). Besides the estimates:
+    ``operator_params``, what to give a study (``operator_params = {release = "progress",
+    on_threshold = ..., release_speed = ...}``) for each threshold with at least one event."""
+    from saps_mjx import watch_traces as W
+    from saps_mjx.operators import operator_params
+
+    manifest, episodes = watch_episodes(folder)
+    config = manifest.get("config") or {}
+    if operator is None:
+        operator = config.get("operator", "human")
+        fixed = {k: v for k, v in (config.get("operator_params") or {}).items()
+                 if k not in ("on_threshold", "release_speed", "release")}
+        overrides = {**fixed, **overrides}
+    try:
+        params = operator_params(operator, **overrides)
+    except ValueError as exc:
+        raise ValueError(f"pilot: {str(exc)}") from None
+    fit = W.fit_watch_thresholds([c for _, c in episodes], params, float(manifest["ctrl_dt"]))
+    chosen = {name: round(fit[name]["value"], 4) for name in W.WATCH_PARAMETERS if fit[name]["value"] is not None}
+    return {**fit, "operator": operator, "overrides": dict(overrides), "scene": manifest["scene"],
+            "variants": sorted({e["variant"] for e, _ in episodes}),
+            "operator_params": {"release": "progress", **chosen} if chosen else {}}
+
+
+def watch_table(fit: dict) -> str:
+    """A watch fit as a few lines of text: each threshold's estimate, its n and the values at the
+    events, and what to give a study."""
+    from saps_mjx import watch_traces as W
+
+    lines = [f"watch and flag: {fit['episodes']} episodes of {fit['scene']} ({', '.join(fit['variants']) or '-'}), "
+             f"operator {fit['operator']}; {fit['unattributed']} events too near an episode's start"]
+    for name, d in W.WATCH_PARAMETERS.items():
+        e = fit[name]
+        if e["value"] is None:
+            lines.append(f"  {name}: no {d.per} to fit it from")
+            continue
+        at = np.quantile(e["at"], [0.1, 0.5, 0.9])
+        lines.append(f"  {name} = {e['value']:.3f} {d.unit} from {e['n']} {d.per}s (at the events: "
+                     f"10/50/90% {at[0]:.3f} / {at[1]:.3f} / {at[2]:.3f}; common bracket {e['low']:.3f}..{e['high']:.3f})")
+    gaps = fit["region_release_gaps_m"]
+    if gaps:
+        lines.append(f"  {len(gaps)} releases in the hand-off region (gap to the subgoal, median {np.median(gaps):.3f} m)")
+    if fit["operator_params"]:
+        lines.append("  operator_params = {" + ", ".join(f"{k} = \"{v}\"" if isinstance(v, str) else f"{k} = {v}"
+                                                         for k, v in fit["operator_params"].items()) + "}")
+    return "\n".join(lines)

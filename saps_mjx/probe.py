@@ -142,13 +142,30 @@ def read_probe(path) -> dict:
 
 
 PROBE_PREFIX = "probe:"
+POLICY_SEPARATOR = "@"
+
+
+def with_policy(study: Study, policy: str) -> Study:
+    """``study`` with another registered policy stand-in (asked for as ``NAME@POLICY``, named
+    ``NAME-POLICY``, a plain name for its results folder), keeping those of its policy parameters that
+    the other one declares too (e.g. the human studies' ``retry_correction``)."""
+    from saps_mjx.policies import POLICIES
+
+    declared = {f.name for f in dataclasses.fields(POLICIES.get(policy).Params)}
+    return study.replace(name=f"{study.name}-{policy}", policy=policy,
+                         policy_params={k: v for k, v in study.policy_params.items() if k in declared}).validated()
 
 
 def with_probe_studies(studies: Callable[[str], Study]) -> Callable[[str], Study]:
-    """``studies``, and ``probe:NAME`` for the probe study of study NAME (every probe at the default
-    radii and durations): what a calibration config names to fit the stand-in to a probe file."""
+    """``studies``, ``probe:NAME`` for the probe study of study NAME (every probe at the default
+    radii and durations): what a calibration config names to fit the stand-in to a probe file; and
+    ``NAME@POLICY`` (also ``probe:NAME@POLICY``) for study NAME with another stand-in (e.g.
+    ``goal-choice``), so that one config fits either."""
     def resolve(name: str) -> Study:
         if isinstance(name, str) and name.startswith(PROBE_PREFIX):
-            return probe_study(ProbePlan(studies(name[len(PROBE_PREFIX):])))
+            return probe_study(ProbePlan(resolve(name[len(PROBE_PREFIX):])))
+        if isinstance(name, str) and POLICY_SEPARATOR in name:
+            base, policy = name.rsplit(POLICY_SEPARATOR, 1)
+            return with_policy(studies(base), policy)
         return studies(name)
     return resolve

@@ -189,4 +189,3 @@ def simulated_value(name: str, person: tuple, n_person: int, rows: list[dict]) -
     se = se_of_difference(simulated, simulated[:0], unit, len(rows), 1) if len(simulated) else math.inf
     return {"value": median, "se": se, "n": len(rows), "ci": (float(lo), float(hi)),
             "loss": distribution_loss(name, x, simulated, n_person, len(rows)), "samples": len(simulated)}
-

@@ -23,7 +23,7 @@ LAYERS = (
     ("reports", ("saps_mjx.reports", "saps_mjx.dataframes")),
     ("workflows", ("saps_mjx.chunk_store", "saps_mjx.sweep", "saps_mjx.screen", "saps_mjx.calibration", "saps_mjx.sensitivity",
                    "saps_mjx.claims_check", "saps_mjx.validate", "saps_mjx.probe", "saps_mjx.bench", "saps_mjx.render",
-                   "saps_mjx.trajectories", "saps_mjx.pilot", "saps_mjx.pilot_traces", "saps_mjx.step_records",
+                   "saps_mjx.trajectories", "saps_mjx.pilot", "saps_mjx.pilot_traces", "saps_mjx.watch_traces", "saps_mjx.step_records",
                    "saps_mjx.training", "saps_mjx.progress", "saps_mjx.launch")),
     ("studies", ("saps_mjx.experiments",)),
     ("command line", ("saps_mjx.cli",)),

@@ -1,5 +1,6 @@
-"""``saps-mjx pilot``: drive a session of a study's episodes yourself in the browser, replay a
-recorded one, or summarize a folder of them."""
+"""``saps-mjx pilot``: drive a session of a study's episodes yourself in the browser (or, with
+``--watch``, watch the policy alone and flag when you would step in), replay a recorded one, or
+summarize a folder of them."""
 
 from __future__ import annotations
 
@@ -21,7 +22,10 @@ def add_parser(sub) -> None:
                                    "episode-NNNN.parquet with a manifest.json; the same command resumes a "
                                    "session. With --replay, re-run a recorded episode's commands and say whether "
                                    "it comes out bit for bit the same; with --summary, print a folder's "
-                                   "statistics per method and variant and write its summary.csv.")
+                                   "statistics per method and variant and write its summary.csv. With --watch, "
+                                   "a watch-and-flag session: the policy runs alone (you never drive it) and you "
+                                   "hold Space while you would step in; --summary of such a folder fits the "
+                                   "releasing operator's onset and release thresholds (watch_thresholds.json).")
     p.add_argument("study", nargs="?", default=None, help="study name (default: libero-distance)")
     p.add_argument("--method", help="a one-method session: which of the study's methods arbitrates")
     p.add_argument("--variant", help="a one-variant session: which variant (default: the scene's first)")
@@ -46,6 +50,8 @@ def add_parser(sub) -> None:
                                  "one cell, results/STUDY/pilot/session-SEED otherwise)")
     p.add_argument("--replay", metavar="TRACE", help="an episode-NNNN.parquet that pilot wrote")
     p.add_argument("--summary", metavar="DIR", help="a trace folder to summarize per method and variant")
+    p.add_argument("--watch", action="store_true",
+                   help="watch and flag: watch the study's policy alone and hold Space while you would step in")
 
 
 def names_list(text: str) -> list[str]:
@@ -58,12 +64,27 @@ def names_list(text: str) -> list[str]:
     return names
 
 
+def watch_method(study) -> str:
+    """The study's policy-alone method (its label), which a watch-and-flag session shows."""
+    alone = [m.display for m in study.methods if m.name == "policy"]
+    if not alone:
+        raise CLIError(f"--watch: study {study.name!r} has no policy-alone method to watch; its methods are "
+                       f"{', '.join(m.display for m in study.methods)}")
+    return alone[0]
+
+
 def session_cells(args, study, scene) -> tuple[list[str], list[str]]:
-    """The session's methods and variants from --method(s) and --variant(s), checked against the study."""
+    """The session's methods and variants from --method(s) and --variant(s), checked against the study
+    (a watch session: the study's policy alone, and no --method)."""
     labels = [m.display for m in study.methods]
     for one, many in (("method", "session_methods"), ("variant", "session_variants")):
         if getattr(args, one) is not None and getattr(args, many) is not None:
             raise CLIError(f"--{one}/--{one}s: give one of them")
+    if args.watch:
+        given = "--method" if args.method is not None else "--methods" if args.session_methods is not None else None
+        if given:
+            raise CLIError(f"--watch: a watch session shows the policy alone; drop {given}")
+        args.session_methods = [watch_method(study)]
     methods = args.session_methods or ([args.method] if args.method is not None else None)
     if methods is None:
         raise CLIError(f"--methods: required (or --method); study {study.name!r} has {', '.join(labels)}")
@@ -102,7 +123,7 @@ def pilot_set_up(args):
     if args.width > limit.offwidth or args.height > limit.offheight:
         raise CLIError(f"--width/--height: at most {limit.offwidth}x{limit.offheight} for scene {scene.name!r}")
     seed = args.session_seed if args.session_seed is not None else study.seed
-    practice_method = pilot.practice_method_of([m.display for m in study.methods])
+    practice_method = methods[0] if args.watch else pilot.practice_method_of([m.display for m in study.methods])
     last = args.episode + args.repeats + args.practice - 1  # practice takes the episodes after the repeats
     if last > 2**31 - 2:
         raise CLIError(f"--episode/--repeats/--practice: the last episode index {last} is past 2^31 - 2")
@@ -110,17 +131,19 @@ def pilot_set_up(args):
     for entry in {(e.method, e.variant) for e in plan}:
         pilot.pilot_study(study, *entry, last)
     single = len(methods) == 1 and len(variants) == 1
-    out = check_writable_dir(args.out or (os.path.join("results", study.name, "pilot", methods[0], variants[0])
-                                          if single else os.path.join("results", study.name, "pilot", f"session-{seed}")))
+    default = (os.path.join("results", study.name, "pilot", f"watch-{seed}") if args.watch else
+               os.path.join("results", study.name, "pilot", methods[0], variants[0]) if single else
+               os.path.join("results", study.name, "pilot", f"session-{seed}"))
+    out = check_writable_dir(args.out or default)
     settings = {"methods": methods, "variants": variants, "repeats": args.repeats, "practice": args.practice,
                 "practice_method": practice_method, "session_seed": seed, "first_episode": args.episode,
-                "camera": args.camera, "config": study.to_dict()}
+                "camera": args.camera, "config": study.to_dict(), **({"mode": pilot.WATCH} if args.watch else {})}
     record = pilot.session_record(study.name, plan, settings)
     path = out / "session.json"
     try:
         if path.is_file():
             held = pilot.read_session(path)
-            differ = [k for k in ("study", *settings, "plan") if held.get(k) != record[k]]
+            differ = [k for k in ("study", "mode", *settings, "plan") if held.get(k) != record.get(k)]
             if differ:
                 raise CLIError(f"--out: {out} holds another session (its {differ[0]} differs); rerun with its "
                                f"options or choose another folder")
@@ -164,23 +187,31 @@ def session_options_given(args) -> list[str]:
              "session_variants": "--variants", "seed": "--seed", "policy": "--policy", "camera": "--camera",
              "out": "--out", "session_seed": "--session-seed"}
     return [flag for name, flag in named.items() if getattr(args, name) is not None] + \
-        (["STUDY"] if args.study is not None else [])
+        (["--watch"] if getattr(args, "watch", False) else []) + (["STUDY"] if args.study is not None else [])
 
 
 def summary(args) -> int:
-    """Print a trace folder's statistics per method and variant; write them to its summary.csv."""
+    """Print a trace folder's statistics per method and variant; write them to its summary.csv. A
+    folder of watch-and-flag episodes gets the releasing operator's thresholds fitted from them
+    (printed, and written to its watch_thresholds.json) instead."""
     from saps_mjx import pilot_traces
-    from saps_mjx.files import write_csv
+    from saps_mjx.files import write_csv, write_json
 
     given = session_options_given(args) + (["--replay"] if args.replay is not None else [])
     if given:
         raise CLIError(f"--summary: the traces name their methods; drop {', '.join(given)}")
     try:
         rows = pilot_traces.summarize(args.summary)
+        _, watched = pilot_traces.watch_episodes(args.summary)
+        fit = pilot_traces.watch_thresholds(args.summary) if watched else None
     except ValueError as exc:
         raise CLIError(f"--summary: {str(exc).split(': ', 1)[-1]}") from None
-    print(pilot_traces.summary_table(rows))
-    write_csv(os.path.join(args.summary, "summary.csv"), rows, list(pilot_traces.SUMMARY_COLUMNS))
+    if rows or fit is None:
+        print(pilot_traces.summary_table(rows))
+        write_csv(os.path.join(args.summary, "summary.csv"), rows, list(pilot_traces.SUMMARY_COLUMNS))
+    if fit is not None:
+        print(pilot_traces.watch_table(fit))
+        write_json(os.path.join(args.summary, "watch_thresholds.json"), fit)
     return 0
 
 
@@ -219,10 +250,11 @@ def run(args, argv=()) -> int:
     if entry is None:
         print(f"pilot: the session in {out} is complete ({len(plan)} episodes)")
         return 0
-    app = pilot.make_app(lambda e: pilot.PilotEpisode(study, e.method, e.variant, e.episode), plan, out,
-                         width=args.width, height=args.height, camera=args.camera)
+    app = pilot.make_app(lambda e: pilot.PilotEpisode(study, e.method, e.variant, e.episode, watch=args.watch),
+                         plan, out, width=args.width, height=args.height, camera=args.camera)
     methods = ", ".join(dict.fromkeys(e.method for e in plan if not e.practice))
-    print(f"pilot: {study.name} / {methods}: episode {entry.index + 1} of {len(plan)} next; "
+    what = f"watching {methods} (hold Space while you would step in)" if args.watch else methods
+    print(f"pilot: {study.name} / {what}: episode {entry.index + 1} of {len(plan)} next; "
           f"open http://{HOST}:{args.port}/ ; traces go to {out}")
     web.run_app(app, host=HOST, port=args.port, print=None)
     return 0

@@ -2,6 +2,8 @@
 
 - :mod:`~saps_mjx.policies.base`: the protocol, the action-chunk loop and the observation features;
 - :mod:`~saps_mjx.policies.scripted`: ``scripted``, brittle and steerable around the scene's expert;
+- :mod:`~saps_mjx.policies.goal_choice`: ``goal-choice``, a choice between the instructed and the memorised
+  binding by a training prior and 3-D proximity (fails alone, follows a nudge);
 - :mod:`~saps_mjx.policies.learned`: ``learned``, the shipped behaviour-cloned MLP and its weights;
 - :mod:`~saps_mjx.policies.user`: a user's JAX function as a policy (:func:`register_policy`);
 - :mod:`~saps_mjx.policies.host`: a user's Python callable in any framework, run on the host
@@ -13,6 +15,7 @@ Training the learned policy lives above this package, in :mod:`saps_mjx.training
 from __future__ import annotations
 
 from saps_mjx.policies.base import ChunkPolicy, Policy, check_params, features
+from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, GoalChoiceState
 from saps_mjx.policies.host import HostFunctionPolicy, host_policy
 from saps_mjx.policies.learned import (ChunkMLP, LearnedPolicy, LearnedPolicyParams, LearnedState, load_bundle,
                                        save_bundle, weights_path)
@@ -23,6 +26,7 @@ from saps_mjx.registry import Registry
 POLICIES: Registry[type[Policy]] = Registry("policy")
 POLICIES.register("scripted", ScriptedPolicy)
 POLICIES.register("learned", LearnedPolicy)
+POLICIES.register("goal-choice", GoalChoicePolicy)
 
 
 def register_policy(name: str, fn, chunk_len: int = 10) -> None:
@@ -61,7 +65,8 @@ def declared_assumptions(name: str | None, overrides: dict | None = None) -> lis
     return policy_assumptions(name, policy_params(name, **given), given, POLICIES.get(name).fixed_assumptions())
 
 
-__all__ = ["POLICIES", "ChunkMLP", "ChunkPolicy", "ChunkState", "FunctionPolicy", "HostFunctionPolicy",
+__all__ = ["POLICIES", "ChunkMLP", "ChunkPolicy", "ChunkState", "FunctionPolicy", "GoalChoiceParams", "GoalChoicePolicy",
+           "GoalChoiceState", "HostFunctionPolicy",
            "LearnedPolicy", "LearnedPolicyParams", "LearnedState", "Policy", "ScriptedPolicy", "ScriptedPolicyParams",
            "declared_assumptions", "features", "get_policy", "load_bundle", "policy_params", "register_host_policy", "register_policy",
            "save_bundle", "weights_path"]
