@@ -43,6 +43,14 @@ HUMAN = Study(
                 "human-limited operator, the paper's operator for it (without robot experience) and its "
                 "keyboard/gamepad pairing; uncalibrated (what `saps-mjx validate` calibrates and predicts).")
 
+# The same study with the steering structures that inputs can fix: the goal-choice stand-in (a
+# training prior per task from the policy alone, a proximity term a hand-over probe fixes) and the
+# operator who lets go on progress (thresholds a watch-and-flag pilot fixes; choices until one is run).
+STEERED = HUMAN.replace(
+    name="libero-pro-human-goal-choice", policy="goal-choice", operator_params={"release": "progress"},
+    description="The LIBERO-PRO human study with the goal-choice stand-in and the operator who lets go on "
+                "progress; uncalibrated (what `saps-mjx validate` calibrates and predicts).")
+
 STUDIES: dict[str, Study] = {
     "libero-pro": with_shipped_calibration(
         HUMAN, "libero-pro-human", name="libero-pro",
@@ -50,6 +58,7 @@ STUDIES: dict[str, Study] = {
                     "human-limited novice operator, the paper's device pairing and speed cap, three times "
                     "LIBERO's limits), with the shipped calibration of pi0.5's and teleoperation's success."),
     "libero-pro-human": HUMAN,
+    "libero-pro-human-goal-choice": STEERED,
     "libero-pro-proxy": Study(
         name="libero-pro-proxy", scene="libero-pro", methods=PAPER_METHODS, episodes=DEFAULT_EPISODES,
         description="LIBERO-PRO with the goal-directed proxy operator and the hand-set stand-in: policy, teleop, "
