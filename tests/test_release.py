@@ -251,7 +251,7 @@ def test_today_s_rule_gives_the_same_numbers_on_a_small_fixed_run():
 
 @pytest.mark.slow
 def test_on_a_calvin_chain_the_releasing_operator_lets_go_where_today_s_holds_on():
-    """The mechanism of issue 39 on the real chain (C engine, scripted stand-in, cosine, one
+    """Why today's operator never lets go, on the real chain (C engine, scripted stand-in, cosine, one
     episode): today's rule holds on after the first onset (the hand is seldom at rest while it
     chases a moving subgoal, and it releases only at rest); the progress rule tests at the end of a
     movement and lets go."""
