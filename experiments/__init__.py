@@ -26,7 +26,17 @@ STEERABILITY = MapAxis("policy.near_sight_m", (0.0, 0.06, 0.12, 0.18, 0.24),
                        source="0 = unsteerable, 0.06 m hand-set, 0.18 m fitted to the distance study's "
                               "shared-autonomy cells; pi0.5 was never probed",
                        fixed_by="a hand-over probe of your own policy (saps-mjx probe)")
-DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILITY,), "libero-pro": (STEERABILITY,)}
+# For the goal-choice stand-in and the operator who lets go: the proximity sensitivity (unprobed for
+# pi0.5) and the release speed (no watch-and-flag pilot of the paper's operator exists).
+PROXIMITY = MapAxis("policy.proximity_per_m", (5.0, 20.0, 55.0, 150.0),
+                    source="5/m: 10 cm nearer barely shifts the odds; 55/m the default (2 cm nearer wins at an "
+                           "even prior); 150/m a hand-over at 1-2 cm flips even a confident choice",
+                    fixed_by="a hand-over probe of your own policy (saps-mjx probe)")
+RELEASE = MapAxis("operator.release_speed", (0.01, 0.02, 0.04),
+                  source="half to twice the default 0.02 m/s (the operator's own stall speed)",
+                  fixed_by="a watch-and-flag pilot (saps-mjx pilot --watch)")
+DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILITY,), "libero-pro": (STEERABILITY,),
+                                                 "libero-pro-human-goal-choice": (PROXIMITY, RELEASE)}
 
 
 def get_study(name: str) -> Study:
