@@ -29,6 +29,8 @@ from typing import Sequence
 import numpy as np
 from scipy import stats as sps
 
+from saps_mjx.statistics.accuracy import mean_difference_interval
+
 FAMILY_ALPHA = 0.05          # the gate's family-wise error rate (the usual 5%, Holm-corrected)
 TOST_ALPHA = 0.05            # each one-sided test of the equivalence (the usual 5%: a 90% interval)
 # The widest per-episode spread a share in [0, 1] can have (variance at most 1/4): the spread given to
@@ -120,15 +122,9 @@ def newcombe_interval(p1, n1, p2, n2, confidence: float = 0.95):
 
 def welch_interval(m1: float, sd1: float, n1: int, m2: float, sd2: float, n2: int,
                    confidence: float = 0.95) -> tuple[float, float]:
-    """Welch's interval of mean1 - mean2 (nan spreads count as 0)."""
-    v1, v2 = np.nan_to_num(sd1) ** 2 / n1, np.nan_to_num(sd2) ** 2 / n2
-    se = math.sqrt(v1 + v2)
-    if se == 0:
-        return m1 - m2, m1 - m2
-    parts = (v1 ** 2 / (n1 - 1) if n1 > 1 else 0.0) + (v2 ** 2 / (n2 - 1) if n2 > 1 else 0.0)
-    dof = (v1 + v2) ** 2 / parts if parts > 0 else math.inf
-    t = float(sps.t.ppf(0.5 + confidence / 2, dof))
-    return m1 - m2 - t * se, m1 - m2 + t * se
+    """Welch's interval of mean1 - mean2 (:func:`~saps_mjx.statistics.accuracy.mean_difference_interval`),
+    a nan spread counted as 0."""
+    return mean_difference_interval(m1, float(np.nan_to_num(sd1)), n1, m2, float(np.nan_to_num(sd2)), n2, confidence)
 
 
 # ---- proper scores --------------------------------------------------------------------------------
