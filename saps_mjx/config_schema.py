@@ -13,6 +13,7 @@ dotted path (``screen.confidence``, ``targets.1.method``): :func:`one_line` writ
 first error, saying what is allowed from the field's type and bounds.
 """
 
+import json
 import types
 import typing
 from typing import Annotated, Any, Literal, Union
@@ -357,7 +358,20 @@ def one_line(error: dict, schema, where: str = "") -> str:
         return f"{name}: required field is missing"
     if kind == "extra_forbidden":
         return f"{name}: unknown field; allowed: {', '.join(sorted(nodes[-2][0].model_fields))}"
-    return f"{name}: must be {describe(*nodes[-1], path[-1] if path else '')}, got {error['input']!r}"
+    return f"{name}: must be {describe(*nodes[-1], path[-1] if path else '')}, got {short(ascii(error['input']))}"
+
+
+def short(text: str, limit: int = 60) -> str:
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def key_text(part) -> str:
+    """One part of a field's path as shown in an error: a plain word as it is, anything a file or page
+    made up (a newline, a long or odd key) quoted, escaped and cut short, so the error stays one line."""
+    if isinstance(part, int) or (isinstance(part, str) and part.isascii() and part.isidentifier() and len(part) <= 40):
+        return str(part)
+    quoted = json.dumps(str(part))
+    return quoted if len(quoted) <= 44 else quoted[:40] + '..."'
 
 
 def field_path(schema, loc) -> tuple[list[str], list[tuple]]:
@@ -368,7 +382,7 @@ def field_path(schema, loc) -> tuple[list[str], list[tuple]]:
         node, is_tag = step(*nodes[-1], part)
         nodes.append(node)
         if not is_tag:
-            path.append(str(part))
+            path.append(key_text(part))
     return path, nodes
 
 

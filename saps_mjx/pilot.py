@@ -50,6 +50,7 @@ import numpy as np
 from flax import struct
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from saps_mjx.config_schema import key_text
 from saps_mjx.paper_data import paper_setup
 from saps_mjx.scenes.base import Phase, stage_row
 from saps_mjx.study import Study
@@ -887,7 +888,7 @@ def page_message(data) -> PageMessage:
         return PageMessage.model_validate_json(data)
     except ValidationError as exc:
         error = exc.errors()[0]
-        where, got = ".".join(map(str, error["loc"])), repr(error["input"])
+        where, got = ".".join(map(key_text, error["loc"])), ascii(error["input"])
         if not where:  # the message as a whole: not JSON, or not an object
             raise BadMessage(f"message: {error['msg']}") from None
         if error["type"] == "extra_forbidden":

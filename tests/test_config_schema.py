@@ -44,6 +44,10 @@ def test_every_shipped_config_parses_and_every_field_is_described(kind):
      "screen.confidence: must be a number in [0.5, 1)"),
     ("sweep", {"name": "s", "scene": "pick", "methods": [{"name": "cosine"}], "colour": 1},
      "colour: unknown field; allowed: "),
+    ("sweep", {"name": "s", "scene": "pick", "methods": [{"name": "cosine"}], "a\nb\u2028" * 30: 1},
+     '"a\\nb\\u2028a\\nb\\u2028'),  # a made-up key is quoted, escaped and cut short
+    ("sweep", {"name": "s", "scene": "pick", "seed": "x\r" * 200, "methods": [{"name": "cosine"}]},
+     "seed: must be"),
     ("sensitivity", {"study": "x", "design": "latin", "factors": [{"name": "k", "low": 1, "high": 2}]},
      "design: must be one of morris, sobol"),
     ("calibration", {"study": "x", "seed": -1, "targets": [{"method": "policy"}],
@@ -53,7 +57,7 @@ def test_bad_values_get_one_line_naming_the_field(kind, config, says):
     with pytest.raises(ValueError) as caught:
         validated(SCHEMAS[kind], config)
     message = str(caught.value)
-    assert says in message and "\n" not in message, message
+    assert says in message and len(message.splitlines()) == 1 and len(message) < 400, message
 
 
 def test_schema_command_prints_and_writes_the_schema(tmp_path, capsys):

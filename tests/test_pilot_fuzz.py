@@ -93,6 +93,9 @@ def verdict(text):
 @example({"events": [{"code": "KeyW", "down": True}] * (pilot.MAX_KEYS + 1)})
 @example({"pad": {"axes": [0.0] * (pilot.MAX_PAD_VALUES + 1), "buttons": []}})
 @example({"held": []} | {"x": 1})
+@example({"\n": None})  # a made-up field name is quoted, never printed raw
+@example({"held": ["KeyW"], "a\u2028b" * 40: 1})
+@example({"stop": "\r\u2028\x85"})
 def test_a_json_message_is_accepted_exactly_when_it_has_an_allowed_shape(message):
     text = json.dumps(message)
     accepted, refusal = verdict(text)
@@ -101,7 +104,7 @@ def test_a_json_message_is_accepted_exactly_when_it_has_an_allowed_shape(message
         assert accepted.model_fields_set == set(message)
         assert accepted.model_dump(include=set(message)) == message
     else:
-        assert refusal and "\n" not in refusal
+        assert len(refusal.splitlines()) == 1
 
 
 @FUZZ
@@ -113,7 +116,7 @@ def test_any_frame_is_a_message_or_the_validator_s_own_refusal(data):
     if accepted is not None:
         assert isinstance(data, str) and allowed(json.loads(data))
     else:
-        assert refusal and "\n" not in refusal
+        assert len(refusal.splitlines()) == 1
 
 
 @FUZZ
