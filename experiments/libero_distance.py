@@ -24,6 +24,14 @@ STUDIES: dict[str, Study] = {
                     "human-limited novice operator, the paper's keyboard/gamepad pairing and speed cap), with "
                     "the shipped calibration of pi0.5's autonomous success; 20 episodes per cell, the paper's n."),
     "libero-distance-human": HUMAN,
+    # The steering structures of libero_pro.STEERED on the distance study, with its shipped input
+    # calibration (made for the scripted stand-in; the input gate says whether it holds here).
+    "libero-distance-goal-choice": with_shipped_calibration(
+        HUMAN.replace(policy="goal-choice", operator_params={"release": "progress"}), "libero-distance-human",
+        name="libero-distance-goal-choice",
+        description="The default distance study with the goal-choice stand-in and the operator who lets go on "
+                    "progress, with the shipped calibration of pi0.5's autonomous success (made for the "
+                    "scripted stand-in)."),
     "libero-distance-proxy": Study(
         name="libero-distance-proxy", scene="pick", methods=PAPER_METHODS, episodes=100,
         description="The LIBERO distance study with the goal-directed proxy operator (no human limits) and the "

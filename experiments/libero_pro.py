@@ -59,6 +59,10 @@ STUDIES: dict[str, Study] = {
                     "LIBERO's limits), with the shipped calibration of pi0.5's and teleoperation's success."),
     "libero-pro-human": HUMAN,
     "libero-pro-human-goal-choice": STEERED,
+    "libero-pro-goal-choice": with_shipped_calibration(
+        STEERED, "libero-pro-human-goal-choice", name="libero-pro-goal-choice",
+        description="The LIBERO-PRO human study with the goal-choice stand-in and the operator who lets go on "
+                    "progress, with their shipped input calibration (pi0.5's and teleoperation's success)."),
     "libero-pro-proxy": Study(
         name="libero-pro-proxy", scene="libero-pro", methods=PAPER_METHODS, episodes=DEFAULT_EPISODES,
         description="LIBERO-PRO with the goal-directed proxy operator and the hand-set stand-in: policy, teleop, "

@@ -102,3 +102,21 @@ def test_a_carried_fit_is_gated_again_on_the_study_it_was_fitted_on():
     gate = gate_on_own_study(config, fit, CELLS["libero-distance-human"](far), RunSettings(backend="mujoco"), 7)
     assert gate["study"] == "libero-distance" and gate["fitted"] == {"near_sight_m": 0.183}
     assert {c["method"] for c in gate["inputs"]} == {"policy"} and gate["inputs"][0]["n"] == 2 * len(far)
+
+
+def test_the_goal_choice_leave_one_study_out_protocol_fits_its_steerability_on_the_distance_study():
+    from saps_mjx.cli.validate import PROTOCOLS
+
+    protocol = PROTOCOLS["fit-distance"]["libero-pro-human-goal-choice"]
+    config = calibration.load_config(CALIBRATIONS / protocol.config, get_study)
+    assert config.study.policy == "goal-choice" and config.study.operator_params["release"] == "progress"
+    assert config.study.variant_params == get_study("libero-distance").variant_params  # its inputs' fit
+    assert [p.name for p in config.parameters] == ["policy.proximity_per_m"]
+    assert {(t.method, t.role) for t in config.targets} == {("blending", "outcome"), ("cosine", "outcome")}
+    onto = get_study(protocol.base)
+    assert (onto.policy, onto.variant_params) == ("goal-choice", get_study("libero-pro-goal-choice").variant_params)
+    assert onto.variant_params != get_study("libero-pro-human-goal-choice").variant_params  # inputs applied
+    fit = {**calibration.read_calibration(FITTED), "parameters": [{"name": "policy.proximity_per_m"}],
+           "values": {"variant_params": {}, "policy_params": {"proximity_per_m": 120.0}, "operator_scale": {}}}
+    carried = calibration.apply_calibration(onto, calibration.carried_over(fit, onto))
+    assert carried.policy_params["proximity_per_m"] == 120.0 and carried.variant_params == onto.variant_params
