@@ -106,3 +106,14 @@ def test_bench_writes_csv_and_plot(tmp_path, capsys):
         assert col in rows[0]
     assert all(r["raw_physics_steps_per_s"] > 0 and r["loop_physics_steps_per_s"] > 0 for r in rows)
     assert (out / "bench.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_another_policy_keeps_the_study_s_settings_it_also_declares():
+    from saps_mjx.cli import build_parser
+    from saps_mjx.cli.common import study_from_args
+    from saps_mjx.experiments import get_study
+
+    args = lambda policy: build_parser().parse_args(["run", "libero-pro", "--policy", policy])
+    assert get_study("libero-pro").policy_params == {"retry_correction": 1.0}
+    assert study_from_args(args("goal-choice")).policy_params == {"retry_correction": 1.0}
+    assert study_from_args(args("learned")).policy_params == {}  # it has no belief to correct

@@ -78,6 +78,18 @@ def manifest(study, argv, **extra) -> dict:
             "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
 
 
+def shared_policy_params(study, policy: str) -> dict:
+    """``study``'s policy settings that ``policy`` declares too (a user's unregistered policy: none)."""
+    import dataclasses
+
+    from saps_mjx.policies import POLICIES
+
+    if policy not in POLICIES:
+        return {}
+    declared = {f.name for f in dataclasses.fields(POLICIES.get(policy).Params)}
+    return {k: v for k, v in study.policy_params.items() if k in declared}
+
+
 def study_from_args(args):
     """The named study with the command line's overrides, validated."""
     from saps_mjx.experiments import DEFAULT_STUDY, get_study
@@ -88,8 +100,8 @@ def study_from_args(args):
         changes["episodes"] = args.episodes
     if args.seed is not None:
         changes["seed"] = args.seed
-    if args.policy is not None:
-        changes["policy"], changes["policy_params"] = args.policy, {}
+    if args.policy is not None:  # the study's settings the other policy also declares carry over
+        changes["policy"], changes["policy_params"] = args.policy, shared_policy_params(study, args.policy)
     if args.variants:
         changes["variants"] = tuple(args.variants)
     methods = study.methods
