@@ -35,7 +35,8 @@ PROXIMITY = MapAxis("policy.proximity_per_m", (5.0, 20.0, 55.0, 150.0),
 RELEASE = MapAxis("operator.release_speed", (0.01, 0.02, 0.04),
                   source="half to twice the default 0.02 m/s (the operator's own stall speed)",
                   fixed_by="a watch-and-flag pilot (saps-mjx pilot --watch)")
-DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILITY,), "libero-pro": (STEERABILITY,),
+DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILITY,), "libero-pro": (PROXIMITY, RELEASE),
+                                                 "libero-pro-scripted": (STEERABILITY,),
                                                  "libero-pro-human-goal-choice": (PROXIMITY, RELEASE)}
 
 

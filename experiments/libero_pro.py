@@ -52,11 +52,19 @@ STEERED = HUMAN.replace(
                 "progress; uncalibrated (what `saps-mjx validate` calibrates and predicts).")
 
 STUDIES: dict[str, Study] = {
+    # The default is the version that scored best on the held-out protocols both versions ran
+    # (experiments/revision-log.md says how that was decided, before the last of those runs).
     "libero-pro": with_shipped_calibration(
-        HUMAN, "libero-pro-human", name="libero-pro",
+        STEERED, "libero-pro-human-goal-choice", name="libero-pro",
         description="The SAPS paper's LIBERO-PRO study as it ran with people (the ten perturbed tasks, the "
                     "human-limited novice operator, the paper's device pairing and speed cap, three times "
-                    "LIBERO's limits), with the shipped calibration of pi0.5's and teleoperation's success."),
+                    "LIBERO's limits), with the goal-choice stand-in, the operator who lets go on progress and "
+                    "their shipped calibration of pi0.5's and teleoperation's success (as libero-pro-goal-choice)."),
+    "libero-pro-scripted": with_shipped_calibration(
+        HUMAN, "libero-pro-human", name="libero-pro-scripted",
+        description="The LIBERO-PRO human study with the scripted stand-in (near sight and rebinding radii) and "
+                    "the operator who lets go on evidence, with their shipped calibration of pi0.5's and "
+                    "teleoperation's success."),
     "libero-pro-human": HUMAN,
     "libero-pro-human-goal-choice": STEERED,
     "libero-pro-goal-choice": with_shipped_calibration(

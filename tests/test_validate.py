@@ -74,7 +74,7 @@ def test_a_fit_on_another_study_carries_over_only_the_stand_ins_parameters():
         {"method": "cosine", "variants": [FAR], "role": "outcome"}], "parameters": [
         {"name": "policy.near_sight_m"}], "values": {"variant_params": {FAR: {"policy_pull": 3.0}},
                                                       "policy_params": {"near_sight_m": 0.2}, "operator_scale": {}}}
-    onto = get_study("libero-pro")
+    onto = get_study("libero-pro-scripted")
     carried = calibration.apply_calibration(onto, calibration.carried_over(fit, onto))
     assert carried.policy_params["near_sight_m"] == 0.2
     assert carried.variant_params == onto.variant_params and carried.operator_scale == onto.operator_scale

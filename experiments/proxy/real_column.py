@@ -32,6 +32,9 @@ from saps_mjx.experiments.proxy.proxy_check import read_rows, write_rows
 FITTED = pathlib.Path(__file__).resolve().parents[1] / "calibrations" / "fitted" / "libero-pro-fit-distance"
 SCENES = {"proxy": "libero-pro", "real": "libero-pro-real"}
 BUDGET = 0.3  # the protocol's pre-registered budget (preregistration.json)
+# The plan names the study as it was called when it ran: "libero-pro" was then the scripted stand-in's
+# study, which is "libero-pro-scripted" now that "libero-pro" runs the goal-choice stand-in.
+NAMED_THEN = {"libero-pro": "libero-pro-scripted"}
 
 
 def prediction_study(scene: str, episodes: int):
@@ -40,7 +43,7 @@ def prediction_study(scene: str, episodes: int):
     from saps_mjx.experiments import get_study
 
     prereg = json.loads((FITTED / "preregistration.json").read_text())
-    study = get_study(prereg["study"]).replace(episodes=episodes, seed=prereg["seed"])
+    study = get_study(NAMED_THEN.get(prereg["study"], prereg["study"])).replace(episodes=episodes, seed=prereg["seed"])
     record = calibration.carried_over(calibration.read_calibration(FITTED / "calibration.json"), study)
     return calibration.apply_calibration(study, record).replace(scene=scene).validated()
 

@@ -23,8 +23,8 @@ class Protocol:
 # protocol -> study -> Protocol; "inputs" is every study's own calibration on its inputs
 PROTOCOLS = {
     "inputs": {},
-    "fit-takeover": {"libero-pro-human": Protocol("libero-pro", "libero-pro-fit-takeover.toml", ("takeover",))},
-    "fit-distance": {"libero-pro-human": Protocol("libero-pro", "libero-pro-fit-distance.toml", carry_over=True,
+    "fit-takeover": {"libero-pro-human": Protocol("libero-pro-scripted", "libero-pro-fit-takeover.toml", ("takeover",))},
+    "fit-distance": {"libero-pro-human": Protocol("libero-pro-scripted", "libero-pro-fit-distance.toml", carry_over=True,
                                                         fitted_on="libero-distance-human"),
                      "libero-pro-human-goal-choice": Protocol("libero-pro-goal-choice",
                                                               "libero-pro-goal-choice-fit-distance.toml",
