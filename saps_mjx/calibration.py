@@ -701,7 +701,7 @@ def write(out: pathlib.Path, record: dict) -> dict[str, pathlib.Path]:
     """``calibration.json``, ``calibration.md`` and ``calibration_loss.png`` in ``out`` (atomically)."""
     from saps_mjx.files import atomic_write_bytes, write_json
     from saps_mjx.reports.calibration_report import fit_markdown, held_out_plot, loss_plot
-    from saps_mjx.reports.html import write_html_beside
+    from saps_mjx.reports.page import write_html_beside
 
     out.mkdir(parents=True, exist_ok=True)
     paths = {"file": out / "calibration.json", "report": out / "calibration.md", "plot": out / "calibration_loss.png"}

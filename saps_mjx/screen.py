@@ -266,7 +266,7 @@ def write(out: pathlib.Path, record: dict, rows: list[dict], manifest: dict[str,
     """episodes.csv (every screened episode), screen.json, screen.md, screen.png, and manifest.json last."""
     from saps_mjx.dataframes import write_episodes
     from saps_mjx.files import atomic_write_bytes, write_json
-    from saps_mjx.reports.html import write_html_beside
+    from saps_mjx.reports.page import write_html_beside
     from saps_mjx.reports.screen_report import markdown, race_png
 
     paths = {"episodes": out / "episodes.csv", "file": out / "screen.json", "report": out / "screen.md",

@@ -450,7 +450,7 @@ def sensitivity(config: SensitivityConfig, log: Callable[[str], None] = lambda _
 def write(out: pathlib.Path, record: dict, manifest: dict) -> dict[str, pathlib.Path]:
     """sensitivity.json, sensitivity.md, sensitivity.png, points.csv, and manifest.json last."""
     from saps_mjx.files import atomic_write_bytes, write_csv, write_json
-    from saps_mjx.reports.html import write_html_beside
+    from saps_mjx.reports.page import write_html_beside
     from saps_mjx.reports.sensitivity_report import bar_plot, markdown
 
     out.mkdir(parents=True, exist_ok=True)

@@ -28,7 +28,7 @@ from saps_mjx import calibration, claims_check
 from saps_mjx.dataframes import write_episodes
 from saps_mjx.files import atomic_write_bytes, write_csv, write_json
 from saps_mjx.reports.claims_report import own_study_gate_markdown, validation_markdown
-from saps_mjx.reports.html import write_html_beside
+from saps_mjx.reports.page import write_html_beside
 from saps_mjx.reports.run_report import write_report
 from saps_mjx.run import run_study
 from saps_mjx.preregistration import with_seed

@@ -48,7 +48,7 @@ def run(args, argv) -> int:
     from saps_mjx import probe
     from saps_mjx.dataframes import write_episodes
     from saps_mjx.files import atomic_write_bytes, write_json
-    from saps_mjx.reports.html import write_html_beside
+    from saps_mjx.reports.page import write_html_beside
     from saps_mjx.reports.probe_report import markdown, plot
 
     args.methods, args.method_params = None, {}

@@ -9,7 +9,7 @@ from saps_mjx import files
 from saps_mjx.reports.conclusion import conclusion
 from saps_mjx.reports.figures import (POINTS_STYLE, SUCCESS_LABEL, colours, label_rotation, legend_entries, new_figure,
                                       outside_legend, png_bytes, set_title, success_points, tally)
-from saps_mjx.reports.html import write_html_beside
+from saps_mjx.reports.page import write_html_beside
 from saps_mjx.reports.provenance import provenance_markdown
 from saps_mjx.reports.tables import fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.chains import N_POSITIONS, chain_table

@@ -19,7 +19,7 @@ from saps_mjx.reports.conclusion import conclusion
 from saps_mjx.reports.figures import (ERRORBAR_STYLE, SUCCESS_LABEL, colours, hide_overlapping, label_rotation,
                                       legend_entries, markers, new_figure, outside_legend, png_bytes, set_suptitle,
                                       set_title, success_points, tick_labels)
-from saps_mjx.reports.html import write_html_beside
+from saps_mjx.reports.page import write_html_beside
 from saps_mjx.reports.tables import fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
 from saps_mjx.statistics.intervals import bootstrap_ci

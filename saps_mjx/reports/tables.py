@@ -60,3 +60,9 @@ def md_table(header: list[str], rows: list[list[Any]]) -> str:
     lines = ["| " + " | ".join(_md_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def collapsed(summary: str, body: str) -> str:
+    """``body`` (markdown) folded under a one-line ``summary``: closed in HTML and on GitHub, whole in
+    the .md file. The blank lines let the markdown inside render as markdown."""
+    return f"<details><summary>{summary}</summary>\n\n{body}\n\n</details>"

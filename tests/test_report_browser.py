@@ -1,0 +1,38 @@
+"""Every report kind's report.html opened in headless Chromium: no raw markdown shows, every image loads."""
+
+from __future__ import annotations
+
+import pytest
+
+from saps_mjx.reports import run_report, sweep_report
+from tests.browser import chromium, page_as_read
+from tests.sweep_helpers import synthetic_sweep
+from tests.test_run_report import MANIFEST as RUN_MANIFEST
+from tests.test_run_report import OFFSET_VARIANTS, synthetic_rows
+
+RAW_MARKDOWN = ("**", "|---", "](", "![", "\n# ", "\n## ", "<details", "<summary")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    driver = chromium()
+    yield driver
+    driver.quit()
+
+
+@pytest.fixture(scope="module")
+def pages(tmp_path_factory):
+    sweep_out = tmp_path_factory.mktemp("sweep")
+    sweep_report.write_sweep_report(sweep_out, synthetic_sweep(), {"sweep": "k-eps-grid", "seed": 7}, budget=0.3)
+    run_out = tmp_path_factory.mktemp("run")
+    run_report.write_report(run_out, synthetic_rows(variants=OFFSET_VARIANTS), RUN_MANIFEST)
+    return {"sweep": sweep_out / "report.html", "run": run_out / "report.html"}
+
+
+@pytest.mark.parametrize("kind", ["sweep", "run"])
+def test_page_shows_no_raw_markdown_and_every_image_loads(browser, pages, kind):
+    seen = page_as_read(browser, pages[kind])
+    text = "\n" + seen["text"]
+    assert [m for m in RAW_MARKDOWN if m in text] == [], kind
+    assert seen["images"], kind
+    assert [alt for alt, loaded, width in seen["images"] if not (loaded and width > 0)] == [], kind
