@@ -184,12 +184,14 @@ def test_report_refuses_a_damaged_episodes_csv(tmp_path, capsys, damage, needle)
 
 
 def test_report_takes_the_results_budget_and_refuses_a_damaged_manifest(tmp_path, monkeypatch, capsys):
+    import saps_mjx.reports.run_report
+
     budgets = []
-    monkeypatch.setattr(sweep, "write_reports", lambda root, rows, record, budget: budgets.append((root, budget))
-                        or {"recommendation": {"budget": budget}})
+    monkeypatch.setattr(saps_mjx.reports.run_report, "write_report", lambda root, rows, record, budget:
+                        budgets.append((root, budget)) or {"recommendation": {"budget": budget}})
     folder = _results(tmp_path, manifest=json.dumps({"study": "s", "budget": 0.5}))
     assert main(["report", str(folder)]) == 0 and main(["report", str(folder), "--budget", "0.2"]) == 0
-    assert budgets == [(folder, 0.5), (folder / "budget-0.2", 0.2)]  # another budget's report goes beside
+    assert budgets == [(folder / "budget-0.5", 0.5), (folder / "budget-0.2", 0.2)]  # beside the results, never over
     capsys.readouterr()
     (folder / "manifest.json").write_text("{not json")
     assert main(["report", str(folder)]) == 2
@@ -206,7 +208,7 @@ def test_report_into_an_unwritable_folder_names_results_and_writes_nothing(tmp_p
     monkeypatch.setattr(saps_mjx.files.tempfile, "mkstemp", no_write)
     assert main(["report", str(folder)]) == 2
     _one_line_error(capsys, "RESULTS: cannot write to", "Permission denied")
-    assert not (folder / "per-variant").exists()
+    assert sorted(p.name for p in folder.iterdir()) == ["episodes.csv"]
 
 
 @pytest.mark.parametrize("argv, needle", [

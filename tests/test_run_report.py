@@ -182,3 +182,23 @@ def test_is_distance_series():
     assert not report.is_distance_series(rows(0.0, 0.0, 0.05))  # two variants at one distance
     assert not report.is_distance_series(rows(0.1))  # one variant is no series
     assert not report.is_distance_series(rows(0.0, float("nan")))
+
+
+def test_report_opens_with_the_answer_its_reasons_and_the_caveat(tmp_path):
+    # Cosine's intervention scatters about 31%, just over the 30% budget: excluded, but within noise of it.
+    rng = random.Random(1)
+    rows = [{**r, "intervention_rate": 0.31 + rng.uniform(-0.08, 0.08)} if r["method"] == "cosine" else r
+            for r in synthetic_rows(variants=OFFSET_VARIANTS)]
+    report.write_report(tmp_path, rows, {**MANIFEST, "budget": 0.3})
+    md = (tmp_path / "report.md").read_text()
+    first = md.split("\n## ", 2)[1]
+    assert first.startswith("Answer\n") and "**Answer:" in first
+    considered = first.split("Arms considered", 1)[1].split("Excluded:", 1)[0]
+    assert "(2 of 3)" in considered and "`policy`" in considered and "`takeover`" in considered
+    excluded = first.split("Excluded:", 1)[1]
+    assert "`cosine`" in excluded and "over the 30.0% budget **but within noise of it**" in excluded
+    assert "![success vs distance](success_vs_distance.png)" in first and "Simulated operators, not people" in first
+    # The long per-variant table comes after the short ones, folded in the page.
+    assert md.index("## Pooled over variants") < md.index("## Success by variant")
+    page = (tmp_path / "report.html").read_text()
+    assert "<details><summary>Every variant and method (15 rows; also in summary.csv)</summary>" in page

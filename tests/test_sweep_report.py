@@ -72,11 +72,48 @@ def test_report_md_recommends_the_best_arm(written):
     assert "30.0%" in section and "Holm" in section
     # Three arms within budget cannot be told apart: the report says so instead of calling the choice robust.
     assert "robust" not in section and "not decided" in section
-    assert "These 3 arms cannot be told apart at 180 episodes per arm" in section.split("## Conclusion", 1)[1]
     assert "k 11 to 12" in section  # the range of the indistinguishable arms
     assert "`takeover`" in section.split("over budget", 1)[1]  # 55% intervention is out
-    # The recommendation closes the report.
-    assert md.rstrip().endswith("that test._")
+
+
+def sections(md: str) -> dict[str, str]:
+    """Each ``## `` section's text by its heading, in order."""
+    parts = md.split("\n## ")[1:]
+    return {p.split("\n", 1)[0]: p.split("\n", 1)[1] for p in parts}
+
+
+def test_report_md_opens_with_the_answer_its_reasons_and_the_caveat(written):
+    out, _ = written
+    md = (out / "report.md").read_text()
+    answer = next(iter(sections(md).items()))
+    assert answer[0] == "Answer"
+    text = answer[1]
+    assert text.lstrip().startswith("**Answer: these episodes cannot decide.** These 3 arms cannot be told apart "
+                                    "at 180 episodes per arm")
+    considered = text.split("Arms considered", 1)[1].split("Excluded:", 1)[0]
+    # Every within-budget arm is named (8 shown, the rest counted), the best first.
+    assert considered.index("`cosine_k12_eps0.01`") < considered.index("`cosine_k11_eps0.01`")
+    assert "(9 of 14)" in considered and "and 1 more arms within the budget" in considered
+    excluded = text.split("Excluded:", 1)[1]
+    for arm in ("takeover", "cosine_k2_eps0.1", "cosine_k12_eps0.1"):
+        assert f"`{arm}`" in excluded and "over the 30.0% budget" in excluded
+    assert "within noise" not in excluded  # 35% and 55% with tight intervals: clearly over
+    assert "![Pareto front](pareto.png)" in text and "Simulated operators, not people" in text
+    assert "|---" not in text  # the tables come after the answer
+
+
+def test_a_budget_edge_within_noise_is_flagged(tmp_path):
+    # eps = 0.1 gives cosine a mean intervention of about 35%: at a 35% budget its interval holds the budget.
+    sweep_report.write_sweep_report(tmp_path, synthetic_sweep(episodes=4), MANIFEST, budget=0.35)
+    answer = sections((tmp_path / "report.md").read_text())["Answer"]
+    flagged = [line for line in answer.splitlines() if "within noise" in line or "reaches past" in line]
+    assert flagged and all("eps0.1" in line for line in flagged)
+
+
+def test_long_tables_are_collapsed_in_the_page(written):
+    out, result = written
+    page = (out / "report.html").read_text()
+    assert page.count("<details>") >= 3 and f"<summary>All {len(result['summary'])} arms, best first</summary>" in page
 
 
 def test_report_md_links_only_existing_pngs(written):

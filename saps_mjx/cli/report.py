@@ -1,4 +1,5 @@
-"""``saps-mjx report``: re-write a run's or a sweep's report (another budget)."""
+"""``saps-mjx report``: a run's or a sweep's report again (another budget, a newer version), written
+beside the results in ``RESULTS/budget-B/``, never over the files the run or sweep wrote."""
 
 from __future__ import annotations
 
@@ -12,16 +13,18 @@ NAME = "report"
 
 def add_parser(sub) -> None:
     p = sub.add_parser("report", help="statistics, plots and a pre-screening recommendation for results",
-                        description="Write report.md with PNGs (parameter curves, heatmaps, Pareto front, "
-                                    "per-operator-type breakdown) and the recommendation for an intervention "
-                                    "budget, from a run's or a sweep's results folder.")
+                        description="Write report.md and report.html with their PNGs into RESULTS/budget-B/, "
+                                    "beside the results, never over them: for a run folder the run report (tests "
+                                    "against the policy alone, the per-variant table), for a sweep the sweep "
+                                    "report (parameter curves, heatmaps, Pareto front, per-operator-type "
+                                    "breakdown) with its per-variant report; each opens with the answer for the "
+                                    "intervention budget.")
     p.add_argument("results", help="a results folder (episodes.csv) or a sweep store")
     p.add_argument("--calibration", metavar="FILE",
                     help="check that the results were made with this calibration.json (refused otherwise)")
     p.add_argument("--budget", type=float_in(0.0, 1.0),
                     help="intervention-rate budget for the recommendation (fraction of steps; default: the "
-                         "one the results were made with, else 0.3); another budget's report goes to "
-                         "RESULTS/budget-B/, beside the original")
+                         "one the results were made with, else 0.3)")
 
 
 def check_calibrated_with(record: dict, path: str) -> None:
@@ -35,13 +38,39 @@ def check_calibrated_with(record: dict, path: str) -> None:
                        f"{made_with or 'no calibration'}, not {expected}")
 
 
-def run(args, argv) -> int:
-    from saps_mjx import chunk_store, sweep
+def report_folder(root: pathlib.Path, budget: float) -> pathlib.Path:
+    """Where the report for ``budget`` goes: a folder of its own inside the results, so the run's or
+    sweep's own files stay as they were made."""
+    return root / f"budget-{budget:g}"
+
+
+def write_results_report(root: pathlib.Path, rows: list[dict], record: dict, budget: float, sweep_store: bool) -> dict:
+    """The report of ``rows`` into :func:`report_folder`: a sweep's reports for a sweep store, a run's
+    for a run folder. Returns the report's result with its ``recommendation``."""
+    from saps_mjx import sweep
     from saps_mjx.files import check_writable_dir
+    from saps_mjx.reports.run_report import write_report
+
+    out = report_folder(root, budget)
+    made = not out.exists()
+    try:
+        check_writable_dir(out, "RESULTS")
+    except ValueError:
+        if made and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # a refused report leaves nothing behind
+        raise
+    if sweep_store:
+        return sweep.write_reports(out, rows, record, budget)
+    return write_report(out, rows, record, budget=budget)
+
+
+def run(args, argv) -> int:
+    from saps_mjx import chunk_store
     from saps_mjx.results import read_episodes
 
     root = pathlib.Path(args.results)
     episodes = root / "episodes.csv"
+    sweep_store = bool(chunk_store.Store(root).done_chunks())
     if episodes.is_file():
         rows = read_episodes(episodes)
     elif chunk_store.Store(root).done_chunks():
@@ -55,10 +84,8 @@ def run(args, argv) -> int:
         check_calibrated_with(record, args.calibration)
     made_with = record.get("budget", DEFAULT_BUDGET)
     budget = args.budget if args.budget is not None else made_with
-    # Another budget's report goes beside the original, which stays as it was made.
-    out = root if budget == made_with else root / f"budget-{budget:g}"
-    check_writable_dir(out, "RESULTS")
-    result = sweep.write_reports(out, rows, record, budget)
+    result = write_results_report(root, rows, record, budget, sweep_store)
     print_recommendation(console(stderr=True), result["recommendation"])
-    print(f"wrote {out / 'report.md'} ({len(rows)} episodes, budget {budget:g})")
+    out = report_folder(root, budget)
+    print(f"wrote {out / 'report.md'} and {out / 'report.html'} ({len(rows)} episodes, budget {budget:g})")
     return 0

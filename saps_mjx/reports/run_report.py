@@ -6,17 +6,18 @@ from matplotlib.figure import Figure
 from rich.table import Table
 
 from saps_mjx import files
-from saps_mjx.reports.conclusion import conclusion
+from saps_mjx.reports.answer import answer_markdown
 from saps_mjx.reports.figures import (POINTS_STYLE, SUCCESS_LABEL, colours, label_rotation, legend_entries, new_figure,
                                       outside_legend, png_bytes, set_title, success_points, tally)
 from saps_mjx.reports.page import write_html_beside
 from saps_mjx.reports.provenance import provenance_markdown
-from saps_mjx.reports.tables import fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
+from saps_mjx.reports.tables import (collapsed, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table,
+                                     unique)
 from saps_mjx.statistics.chains import N_POSITIONS, chain_table
 from saps_mjx.statistics.comparisons import compare_with_baseline
 from saps_mjx.statistics.recommendation import DEFAULT_BUDGET, recommend
 from saps_mjx.statistics.rows import is_finite
-from saps_mjx.statistics.summaries import summarize_methods, summarize_variants
+from saps_mjx.statistics.summaries import summarize_arms, summarize_methods, summarize_variants
 from saps_mjx.statistics.trends import distance_trends
 
 SUMMARY_CSV = "summary.csv"
@@ -269,40 +270,48 @@ def write_decision_maps(out, decision_maps: list[dict]) -> list:
 
 def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tests: list[dict],
                     trends: list[dict], n_rows: int, rows: list[dict] | None = None,
-                    decision_maps: list[dict] = ()) -> str:
-    """The full text of report.md; ``decision_maps``: :func:`saps_mjx.decision_map.run_map` results."""
+                    decision_maps: list[dict] = (), rec: dict | None = None) -> str:
+    """The full text of report.md: the answer first, then the tables (the long per-variant one
+    collapsed in HTML). ``decision_maps``: :func:`saps_mjx.decision_map.run_map` results; ``rec``:
+    :func:`~saps_mjx.statistics.recommendation.recommend` of ``rows`` (default: at the manifest's budget)."""
     from saps_mjx.reports.decision_map_report import MAP_PNG, map_markdown
 
     maps = ([f"## What the answer rests on"]
             + [map_markdown(m, MAP_PNG if i == 0 else f"decision_map_{i}.png") for i, m in enumerate(decision_maps)]
             if decision_maps else [])
+    if rows and rec is None:
+        rec = recommend(rows, manifest.get("budget", DEFAULT_BUDGET))
+    answer = (answer_markdown(rec, summarize_arms(rows), (PLOT_PNG, "success vs distance"))
+              if rows else "## Answer\n\n_No episodes._")
     parts = [
         f"# SAPS-MJX report: {manifest.get('study', 'unnamed')}",
+        answer,
+        "## What ran",
         _run_description(manifest, summary, n_rows),
-        "## Success by variant",
-        summary_markdown(summary),
         "## Pooled over variants",
         pooled_markdown(pooled),
-        *chain_section(rows or []),
         "## Paired tests vs policy-only",
         tests_markdown(tests) if tests else "_No paired tests: no policy-only baseline in these episodes._",
+        *chain_section(rows or []),
+        *maps,
+        "## Success by variant",
+        collapsed(f"Every variant and method ({len(summary)} rows; also in {SUMMARY_CSV})", summary_markdown(summary)),
         "## Success vs perturbation distance",
         trends_markdown(trends),
-        f"![success vs distance]({PLOT_PNG})",
-        "## Conclusion",
-        conclusion(recommend(rows, manifest.get("budget", DEFAULT_BUDGET))) if rows else "_No episodes._",
-        *maps,
         provenance_markdown(manifest),
         HOW_TO_READ,
     ]
     return "\n\n".join(parts) + "\n"
 
 
-def write_report(out_dir, rows: list[dict], manifest: dict, decision_maps: list[dict] = ()) -> dict:
+def write_report(out_dir, rows: list[dict], manifest: dict, decision_maps: list[dict] = (),
+                 budget: float | None = None) -> dict:
     """Write summary.csv, success_vs_distance.png and report.md into ``out_dir`` (with each decision
-    map's CSV, plot and section when ``decision_maps`` are given).
+    map's CSV, plot and section when ``decision_maps`` are given); the answer is for ``budget``
+    (default: the manifest's, else :data:`DEFAULT_BUDGET`).
 
-    Returns ``{"summary", "pooled", "tests", "trends", "files"}`` for the CLI to print; ``tests``
+    Returns ``{"summary", "pooled", "tests", "trends", "recommendation", "files"}`` for the CLI to
+    print (``recommendation`` is None without episodes); ``tests``
     are :func:`~saps_mjx.statistics.comparisons.compare_with_baseline` rows per scene against
     policy-only (time is the one metric compared, plus the test across variants), ``trends`` are
     :func:`~saps_mjx.statistics.trends.distance_trends` rows per (scene, method).
@@ -313,6 +322,7 @@ def write_report(out_dir, rows: list[dict], manifest: dict, decision_maps: list[
     tests = compare_with_baseline(rows, BASELINE, label="method", within=("scene",),
                                   metrics={"time": "completion_time_s"}, by_variant=True)
     trends = distance_trends(rows, label="method", within=("scene",))
+    rec = recommend(rows, manifest.get("budget", DEFAULT_BUDGET) if budget is None else budget) if rows else None
 
     columns = LEAD_COLUMNS + [c for c in (summary[0] if summary else {}) if c not in LEAD_COLUMNS]
     paths = [out / SUMMARY_CSV, out / PLOT_PNG, out / REPORT_MD]
@@ -322,7 +332,7 @@ def write_report(out_dir, rows: list[dict], manifest: dict, decision_maps: list[
     # Last, so the markdown never links to an image that is not there yet.
     report = paths.index(out / REPORT_MD)
     files.atomic_write_text(paths[report], render_markdown(manifest, summary, pooled, tests, trends, len(rows), rows,
-                                                           decision_maps))
+                                                           decision_maps, rec))
     paths.append(write_html_beside(paths[report]))
-    return {"summary": summary, "pooled": pooled, "tests": tests, "trends": trends,
+    return {"summary": summary, "pooled": pooled, "tests": tests, "trends": trends, "recommendation": rec,
             "files": [str(p) for p in paths]}

@@ -15,12 +15,12 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from saps_mjx import files
-from saps_mjx.reports.conclusion import conclusion
+from saps_mjx.reports.answer import answer_markdown
 from saps_mjx.reports.figures import (ERRORBAR_STYLE, SUCCESS_LABEL, colours, hide_overlapping, label_rotation,
                                       legend_entries, markers, new_figure, outside_legend, png_bytes, set_suptitle,
                                       set_title, success_points, tick_labels)
 from saps_mjx.reports.page import write_html_beside
-from saps_mjx.reports.tables import fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
+from saps_mjx.reports.tables import collapsed, fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
 from saps_mjx.statistics.intervals import bootstrap_ci
 from saps_mjx.statistics.recommendation import DEFAULT_BUDGET, check_budget, pareto_front, recommend
@@ -377,7 +377,7 @@ def recommendation_markdown(rec: dict, swept: dict[str, list[str]]) -> str:
     """The "Pre-screening recommendation" section in plain words, with the numbers."""
     budget, conf = rec["budget"], rec["confidence"]
     level = f"{100 * conf:.0f}%"
-    lines = ["## Pre-screening recommendation", ""]
+    lines = ["## Pre-screening recommendation, in detail", ""]
     if rec["n_arms"] == 0:
         return "\n".join(lines + ["No episodes, so no recommendation."])
     lines.append(f"Intervention budget: a mean intervention rate (fraction of steps with an active human) of at "
@@ -430,9 +430,6 @@ def recommendation_markdown(rec: dict, swept: dict[str, list[str]]) -> str:
     else:
         lines += ["", "**The choice is not robust across operator types**: check the types above before fixing "
                       "one setting, or prefer an arm of the indistinguishable set that holds up for every type."]
-    lines += ["", "## Conclusion", "", conclusion(rec)]
-    lines += ["", "_Pre-screening on simulated operators: it narrows what to test with people; it does not replace "
-                  "that test._"]
     return "\n".join(lines)
 
 
@@ -480,27 +477,35 @@ def _figures(rows: list[dict], summary: list[dict], rec: dict, budget: float) ->
 def render_markdown(manifest: dict, rows: list[dict], summary: list[dict], comparisons: list[dict],
                     trends: list[dict], front: list[dict], rec: dict, figures: list[tuple[str, str]],
                     budget: float) -> str:
-    """The full text of report.md; ``figures`` are (file, caption) of the PNGs written."""
+    """The full text of report.md: the answer with the Pareto plot first, then the reasoning, the
+    other figures and the tables (collapsed in HTML); ``figures`` are (file, caption) of the PNGs written."""
     swept_all = swept_columns(rows)
     swept_by_name = {n: swept_columns(g) for n, g in group_rows(rows, lambda r: r["method_name"]).items()}
     best = comparisons[0]["baseline"] if comparisons else None
+    main = next(((name, caption) for name, caption in figures if name == PARETO_PNG), None)
+    others = [(name, caption) for name, caption in figures if name != PARETO_PNG]
     parts = [
         f"# SAPS-MJX sweep report: {manifest.get('sweep', manifest.get('study', 'unnamed'))}",
+        answer_markdown(rec, summary, main),
+        "## What ran",
         _description(manifest, rows, summary, swept_all, budget),
-        "## Arms (pooled over scenes, variants and operator types)",
-        _arms_table(summary) if summary else "_No episodes._",
-        f"## Paired comparisons vs the best arm (`{best}`)" if best else "## Paired comparisons",
-        _comparisons_table(comparisons) if comparisons else "_Fewer than two arms: nothing to compare._",
+        recommendation_markdown(rec, swept_by_name),
     ]
+    if others:
+        parts += ["## Figures", "\n\n".join(f"![{caption}]({name})" for name, caption in others)]
+    parts += ["## Arms (pooled over scenes, variants and operator types)",
+              collapsed(f"All {len(summary)} arms, best first", _arms_table(summary)) if summary else "_No episodes._",
+              f"## Paired comparisons vs the best arm (`{best}`)" if best else "## Paired comparisons",
+              collapsed(f"{len(comparisons)} comparisons", _comparisons_table(comparisons)) if comparisons
+              else "_Fewer than two arms: nothing to compare._"]
     if any(is_finite(t["pearson_r"]) for t in trends):
-        parts += ["## Success vs perturbation distance", _trends_table(trends)]
+        parts += ["## Success vs perturbation distance", collapsed("Trend per arm", _trends_table(trends))]
     parts += ["## Pareto front (success vs intervention rate)",
-              _front_table(front) if front else "_No arms with finite success and intervention._"]
+              collapsed(f"{len(front)} arms on the front", _front_table(front)) if front
+              else "_No arms with finite success and intervention._"]
     if rec["by_operator_type"] and rec["best"] is not None:
         parts += ["## Per operator type", _operator_table(rec)]
-    if figures:
-        parts += ["## Figures", "\n\n".join(f"![{caption}]({name})" for name, caption in figures)]
-    parts += [provenance_markdown(manifest), HOW_TO_READ, recommendation_markdown(rec, swept_by_name)]
+    parts += [provenance_markdown(manifest), HOW_TO_READ]
     return "\n\n".join(parts) + "\n"
 
 
