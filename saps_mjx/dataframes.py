@@ -87,17 +87,35 @@ def load(path):
 
 def load_sweep(path):
     """:func:`load` with the sweep's ``arm`` column and ``frame.attrs["parameters"]``: the columns
-    that take more than one value (the parameters the sweep varied)."""
-    from saps_mjx.statistics.rows import ARM, swept_columns, with_arms
+    that take more than one value (the parameters the sweep varied). Group by ``arm`` for one row
+    per method setting: grouping by the parameters alone mixes methods, because parameters a method
+    does not use are filled with their defaults. An arm label that covers two settings of a
+    parameter is refused (ValueError naming both), so an ``arm`` group never mixes settings."""
+    from saps_mjx.statistics.rows import ARM, param_columns, swept_columns, value_key, with_arms
 
     frame = load(path)
     records = frame.to_dict("records")
-    swept = swept_columns(records)
     if ARM not in frame.columns:
-        frame[ARM] = [r[ARM] for r in with_arms(records)]
-        frame[ARM] = frame[ARM].astype("category")
-    frame.attrs["parameters"] = swept
+        records = with_arms(records)
+        frame[ARM] = pd_categorical([r[ARM] for r in records])
+    settings: dict[tuple, object] = {}
+    columns = param_columns(records)
+    for r in records:
+        for column in columns:
+            if column in r:
+                seen = settings.setdefault((r[ARM], column), r[column])
+                if value_key(seen) != value_key(r[column]):
+                    raise ValueError(f"{path}: arm {r[ARM]!r} has two values of {column} ({seen!r} and "
+                                     f"{r[column]!r}); give each setting its own method label")
+    frame.attrs["parameters"] = swept_columns(records)
     return frame
+
+
+def pd_categorical(values):
+    """``values`` as a pandas categorical, its categories in first-appearance order."""
+    import pandas as pd
+
+    return pd.Categorical(values, categories=list(dict.fromkeys(values)))
 
 
 def write_episodes(folder, rows: list[dict]) -> None:

@@ -22,7 +22,7 @@ NAME = "run"
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("run", help="run a study and write episodes.csv, summary.csv, report.md, manifest.json",
+    p = sub.add_parser("run", help="run a study and write episodes.csv, summary.csv, report.md, report.html, manifest.json",
                        description="Run a study (default: libero-distance) and write its results folder.")
     p.add_argument("study", nargs="?", default=None, help="study name (see `saps-mjx list`)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per (variant, method) cell")

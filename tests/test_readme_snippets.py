@@ -1,0 +1,79 @@
+"""README's DataFrame example, run as written: a sweep grouped by arm gives one row per arm."""
+
+from __future__ import annotations
+
+import ast
+
+import pytest
+
+from saps_mjx.dataframes import write_episodes
+from saps_mjx.files import write_json
+from tests.sweep_helpers import synthetic_sweep
+from tests.test_run_report import synthetic_rows
+
+# README's "Python API" block for results as DataFrames, as the lead puts it into README.md.
+LOAD_SNIPPET = '''\
+import saps_mjx
+
+frame = saps_mjx.load("results/libero-distance")
+frame.groupby(["variant", "method"], observed=True).success.mean()
+sweep = saps_mjx.load_sweep("results/sweeps/cosine-k-eps")
+sweep.groupby("arm", observed=True).success.mean()  # one row per arm: a method at one setting
+'''
+
+
+def expression_values(source: str, namespace: dict) -> list:
+    """Run ``source`` statement by statement; the value of each bare expression, in order."""
+    values = []
+    for node in ast.parse(source).body:
+        if isinstance(node, ast.Expr):
+            values.append(eval(compile(ast.Expression(node.value), "<snippet>", "eval"), namespace))
+        else:
+            exec(compile(ast.Module([node], []), "<snippet>", "exec"), namespace)
+    return values
+
+
+@pytest.fixture
+def results(tmp_path, monkeypatch):
+    run_rows = [{**r, "stages_done": int(r["success"]), "n_stages": 1} for r in synthetic_rows()]
+    run_dir = tmp_path / "results" / "libero-distance"
+    run_dir.mkdir(parents=True)
+    write_episodes(run_dir, run_rows)
+    # policy and takeover carry cosine's default k and eps, as a sweep fills parameters a method does not use.
+    sweep_rows = synthetic_sweep(episodes=3)
+    sweep_dir = tmp_path / "results" / "sweeps" / "cosine-k-eps"
+    sweep_dir.mkdir(parents=True)
+    write_episodes(sweep_dir, sweep_rows)
+    write_json(sweep_dir / "manifest.json", {"sweep": "cosine-k-eps"})
+    monkeypatch.chdir(tmp_path)
+    return run_rows, sweep_rows
+
+
+def test_the_load_example_gives_one_row_per_cell_and_per_arm(results):
+    run_rows, sweep_rows = results
+    by_cell, by_arm = expression_values(LOAD_SNIPPET, {})
+    assert len(by_cell) == len({(r["variant"], r["method"]) for r in run_rows})
+    arms = {r["method"] for r in sweep_rows}
+    assert set(by_arm.index) == arms
+    for arm in ("policy", "takeover", "cosine_k6_eps0.001"):  # the three that share k = 6, eps = 0.001
+        own = [r["success"] for r in sweep_rows if r["method"] == arm]
+        assert by_arm[arm] == pytest.approx(sum(own) / len(own))
+
+
+def test_grouping_by_the_swept_parameters_would_mix_arms(results):
+    import saps_mjx
+
+    sweep = saps_mjx.load_sweep("results/sweeps/cosine-k-eps")
+    assert sweep.groupby(sweep.attrs["parameters"]).ngroups < sweep["arm"].nunique()  # why the example says "arm"
+
+
+def test_an_arm_label_over_two_settings_is_refused(results, tmp_path):
+    import saps_mjx
+
+    _, sweep_rows = results
+    folder = tmp_path / "mixed"
+    folder.mkdir()
+    write_episodes(folder, [{**r, "arm": "cosine", "k": 2.0 + i % 2} for i, r in enumerate(sweep_rows)
+                            if r["method_name"] == "cosine"])
+    with pytest.raises(ValueError, match=r"arm 'cosine' has two values of k \(2.0 and 3.0\)"):
+        saps_mjx.load_sweep(folder)
