@@ -135,21 +135,50 @@ def _joining_lines(ax) -> list:
             if line.get_linestyle() not in ("None", "none", "", " ") and len(line.get_xdata()) > 1]
 
 
+def _method_xs(ax) -> list[list[float]]:
+    return [list(container.lines[0].get_xdata()) for container in ax.containers]  # each method's points
+
+
 def test_variants_along_distance_are_unjoined_dodged_points():
-    summary = summarize_variants(synthetic_rows(variants=OFFSET_VARIANTS))
+    summary = summarize_variants(synthetic_rows(variants=VARIANTS))
     fig = report.success_vs_distance_figure(summary)
     (ax,) = fig.axes
     assert not _joining_lines(ax)
     assert [container.get_label() for container in ax.containers] == METHODS
-    points = [container.lines[0] for container in ax.containers]  # each method's error-bar points
-    xs = [list(p.get_xdata()) for p in points]
+    xs = _method_xs(ax)
     for at_one_distance in zip(*xs):
         assert len(set(at_one_distance)) == len(METHODS)  # dodged: no two methods on one x
-    distances = [d for _, d in OFFSET_VARIANTS]
-    for method_xs in xs:  # ... by a small shift, well under the 3 mm between two distances
-        assert max(abs(x - d) for x, d in zip(method_xs, distances)) < 0.005
+    for method_xs in xs:  # to scale, by a shift small next to the 8 cm between the distances
+        assert max(abs(x - d) for x, (_, d) in zip(method_xs, VARIANTS)) < 0.005
+    assert ax.get_xlabel() == "perturbation distance (m)"
     assert not overlapping_texts(fig) and not texts_outside(fig)
     assert legend_clear_of_axes(fig)
+
+
+def test_offsets_too_close_to_dodge_get_a_slot_each_and_never_interleave():
+    # 0.235 m and 0.2377 m: drawn to scale, the methods' points at one would fall among the other's.
+    summary = summarize_variants(synthetic_rows(variants=OFFSET_VARIANTS))
+    assert report.is_crowded(summary)
+    fig = report.success_vs_distance_figure(summary, "smoke: A study")
+    (ax,) = fig.axes
+    assert not _joining_lines(ax)
+    xs = _method_xs(ax)
+    at_each_offset = list(zip(*xs))
+    for left, right in zip(at_each_offset, at_each_offset[1:]):
+        assert max(left) < min(right)  # every point of one offset left of every point of the next
+    labels = [t.get_text() for t in ax.get_xticklabels()]
+    assert labels == ["0.000\nnominal", "0.187\nd0.19", "0.235\na", "0.238\nb", "0.291\nd0.29"]
+    assert "not to scale" in ax.get_xlabel() and fig.get_suptitle() == "smoke: A study"
+    assert not overlapping_texts(fig) and not texts_outside(fig)
+    assert legend_clear_of_axes(fig)
+
+
+def test_the_plot_is_titled_from_the_study_description():
+    manifest = {"study": "libero-distance", "config": {"description": (
+        "The default: the SAPS paper's LIBERO distance study as it ran with people (the human-limited "
+        "novice operator); 20 episodes per cell.")}}
+    assert report.figure_title(manifest) == "libero-distance: The SAPS paper's LIBERO distance study as it ran with people"
+    assert report.figure_title({"study": "bare"}) == "bare"
 
 
 def test_variants_sharing_a_distance_get_one_bar_per_variant_and_method():

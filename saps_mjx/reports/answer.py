@@ -7,7 +7,7 @@ among which arms, and how close the intervention budget came to changing the ans
 
 from __future__ import annotations
 
-from saps_mjx.reports.conclusion import conclusion
+from saps_mjx.reports.conclusion import conclusion, decided
 from saps_mjx.reports.tables import fmt_ci_pct, fmt_pct
 from saps_mjx.statistics.rows import ARM, is_finite
 
@@ -88,7 +88,9 @@ def answer_markdown(rec: dict, summary: list[dict], plot: tuple[str, str] | None
     intervals); ``plot``: (file, caption) of the main figure, or None."""
     by_arm = {s[ARM]: s for s in summary}
     budget = fmt_pct(rec["budget"])
-    parts = ["## Answer", f"{verdict(rec)} {conclusion(rec)}"]
+    decided_one = rec["best"] is not None and len(rec["indistinguishable"]) == 1
+    why = decided(rec) if decided_one else conclusion(rec)
+    parts = ["## Answer", f"{verdict(rec)} {why[:1].upper()}{why[1:]}"]
     if rec["n_arms"]:
         parts += [f"Arms considered, within the {budget} intervention budget "
                   f"({len(rec['within_budget'])} of {rec['n_arms']}):",

@@ -22,6 +22,14 @@ def _needed(gap: dict, best: dict) -> str:
     return f"about {n:,} episodes per arm would separate it from `{gap[ARM]}` ({fmt_pct(gap['success_rate'])})"
 
 
+def decided(rec: dict) -> str:
+    """Why a single best arm is the one to try (call only when it is): its success within the budget,
+    told apart from every other arm within it."""
+    best = rec["best"]
+    return (f"within the {fmt_pct(rec['budget'])} intervention budget it succeeds {fmt_pct(best['success_rate'])}, "
+            f"better than every other arm within it at {best['episodes']} episodes per arm.")
+
+
 def conclusion(rec: dict) -> str:
     """The conclusion of :func:`~saps_mjx.statistics.recommendation.recommend`'s ``rec``, in words."""
     budget = fmt_pct(rec["budget"])
@@ -31,8 +39,7 @@ def conclusion(rec: dict) -> str:
     n = best["episodes"]
     same = rec["indistinguishable"]
     if len(same) == 1:
-        return (f"Try `{best[ARM]}`: within the {budget} intervention budget it succeeds {fmt_pct(best['success_rate'])}, "
-                f"better than every other arm within it at {n} episodes per arm.")
+        return f"Try `{best[ARM]}`: {decided(rec)}"
     names = ", ".join(f"`{d[ARM]}`" for d in same[:SHOWN]) + (f" and {len(same) - SHOWN} more" if len(same) > SHOWN else "")
     text = (f"These {len(same)} arms cannot be told apart at {n} episodes per arm within the {budget} intervention "
             f"budget: {names}; the best observed is `{best[ARM]}` ({fmt_pct(best['success_rate'])}).")

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import re
+
 from matplotlib.figure import Figure
 from rich.table import Table
 
 from saps_mjx import files
 from saps_mjx.reports.answer import answer_markdown
 from saps_mjx.reports.figures import (POINTS_STYLE, SUCCESS_LABEL, colours, label_rotation, legend_entries, new_figure,
-                                      outside_legend, png_bytes, set_title, success_points, tally)
+                                      outside_legend, png_bytes, set_suptitle, set_title, success_points, tally)
 from saps_mjx.reports.page import write_html_beside
 from saps_mjx.reports.provenance import provenance_markdown
 from saps_mjx.reports.tables import (collapsed, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table,
@@ -141,18 +143,51 @@ def is_distance_series(scene_summary: list[dict]) -> bool:
             and len({float(d) for d in distances}) == len(distances))
 
 
+def _distances(scene_summary: list[dict]) -> list[float]:
+    return sorted({float(s["distance_m"]) for s in scene_summary})
+
+
+def _dodge_step(distances: list[float]) -> float:
+    return DODGE_SHARE * (distances[-1] - distances[0])
+
+
+def is_crowded(scene_summary: list[dict]) -> bool:
+    """Whether two distances lie closer than the methods' dodged points spread at one distance, so
+    that drawn to scale their points and whiskers would interleave."""
+    distances = _distances(scene_summary)
+    n_methods = len(unique(s["method"] for s in scene_summary))
+    footprint = _dodge_step(distances) * n_methods  # one step per method, and one step's gap
+    return min(b - a for a, b in zip(distances, distances[1:])) < footprint
+
+
 def _panel_width(scene_summary: list[dict]) -> float:
-    if is_distance_series(scene_summary):
+    if is_distance_series(scene_summary) and not is_crowded(scene_summary):
         return PANEL_WIDTH
     bars = len(unique(s["variant"] for s in scene_summary)) * len(unique(s["method"] for s in scene_summary))
     return max(PANEL_WIDTH, bars * BAR_INCHES / GROUP_SHARE)
 
 
-def _draw_distance_panel(ax, scene_summary: list[dict], methods: list[str], colour: dict) -> None:
+_DISTANCE_PREFIX = re.compile(r"^d\d+(\.\d+)?_")  # a variant named for its distance: d0.18_dx+0.18_dy-0.05
+
+
+def offset_label(variant: str, distance: float) -> str:
+    """A crowded slot's tick: the exact distance, then what else tells the offset apart (its direction)."""
+    named_for_distance = _DISTANCE_PREFIX.match(variant)
+    rest = variant[named_for_distance.end():].replace("_", "\n") if named_for_distance else variant
+    return f"{distance:.3f}\n{rest}" if rest else f"{distance:.3f}"
+
+
+def _draw_distance_panel(ax, scene_summary: list[dict], methods: list[str], colour: dict, width: float) -> None:
     """Success per distance as points with Wilson bars, unjoined: nearby distances may differ in
-    direction, so a line between them would claim a trend the variants do not share."""
-    distances = sorted({float(s["distance_m"]) for s in scene_summary})
-    step = DODGE_SHARE * (distances[-1] - distances[0])
+    direction, so a line between them would claim a trend the variants do not share. Where two
+    distances are too close for the methods' points to stay apart (:func:`is_crowded`), each
+    distance gets a slot of its own, in order, labelled with its distance and direction."""
+    distances = _distances(scene_summary)
+    crowded = is_crowded(scene_summary)
+    if crowded:
+        where, step = {d: float(i) for i, d in enumerate(distances)}, GROUP_SHARE / max(len(methods), 1)
+    else:
+        where, step = {d: d for d in distances}, _dodge_step(distances)
     for i, method in enumerate(methods):
         counts: dict[float, tuple[int, int]] = {}
         for s in scene_summary:
@@ -161,8 +196,17 @@ def _draw_distance_panel(ax, scene_summary: list[dict], methods: list[str], colo
         if counts:
             xs, ys, yerr = success_points(counts)
             shift = step * (i - (len(methods) - 1) / 2)  # methods side by side, centred on the distance
-            ax.errorbar([x + shift for x in xs], ys, yerr=yerr, color=colour[method], label=method, **POINTS_STYLE)
-    ax.set_xlabel("perturbation distance (m)")
+            ax.errorbar([where[x] + shift for x in xs], ys, yerr=yerr, color=colour[method], label=method,
+                        **POINTS_STYLE)
+    if not crowded:
+        ax.set_xlabel("perturbation distance (m)")
+        return
+    name_at = {float(s["distance_m"]): s["variant"] for s in scene_summary}
+    labels = [offset_label(name_at[d], d) for d in distances]
+    lines = [line for label in labels for line in label.split("\n")]  # a tick's lines are stacked, not side by side
+    ax.set_xticks(range(len(distances)), labels, rotation=label_rotation(lines, width / len(distances)))
+    ax.set_xlim(-0.5, len(distances) - 0.5)
+    ax.set_xlabel("perturbation distance (m) and direction, in order of distance (not to scale)")
 
 
 def _draw_variant_panel(ax, scene_summary: list[dict], methods: list[str], colour: dict, width: float) -> None:
@@ -184,8 +228,22 @@ def _draw_variant_panel(ax, scene_summary: list[dict], methods: list[str], colou
     ax.set_xlabel("variant")
 
 
-def success_vs_distance_figure(summary: list[dict]) -> Figure:
-    """Success per variant and method, one panel per scene, methods in one legend beside them.
+_LEAD_LABEL = re.compile(r"^[^:()]{1,20}: ")  # "The default: ", "Scene check: " before what the study is
+_FIRST_CLAUSE = re.compile(r" \(|;|\. ")
+
+
+def figure_title(manifest: dict) -> str:
+    """The study's name and the first clause of its description: what was run, in its own words."""
+    study = manifest.get("study", "unnamed")
+    description = (manifest.get("config") or {}).get("description") or ""
+    what = _FIRST_CLAUSE.split(_LEAD_LABEL.sub("", description.strip()), maxsplit=1)[0].rstrip(".")
+    return f"{study}: {what[:1].upper()}{what[1:]}" if what else study
+
+
+def success_vs_distance_figure(summary: list[dict], title: str = "") -> Figure:
+    """Success per variant and method, one panel per scene, methods in one legend beside them,
+    under ``title`` (the study's, :func:`figure_title`); a panel is titled with its scene only when
+    there are several.
 
     A scene whose variants are a distance series (:func:`is_distance_series`) is drawn as points
     against distance, the others as bars per variant.
@@ -199,20 +257,23 @@ def success_vs_distance_figure(summary: list[dict]) -> Figure:
     for ax, scene, width in zip(axes, scenes, widths):
         along_distance = is_distance_series(by_scene[scene])
         if along_distance:
-            _draw_distance_panel(ax, by_scene[scene], methods, colour)
+            _draw_distance_panel(ax, by_scene[scene], methods, colour, width)
         elif by_scene[scene]:
             _draw_variant_panel(ax, by_scene[scene], methods, colour, width)
-        set_title(ax, scene)
+        if len(scenes) > 1:
+            set_title(ax, f"scene {scene}")
         ax.set_ylim(-0.03, 1.03)
         ax.grid(True, axis="both" if along_distance else "y", alpha=0.3)  # bars need no vertical lines
     axes[0].set_ylabel(SUCCESS_LABEL)
+    if title:
+        set_suptitle(fig, title)
     outside_legend(fig, *legend_entries(axes), title="method")
     return fig
 
 
-def plot_success_vs_distance(summary: list[dict]) -> bytes:
+def plot_success_vs_distance(summary: list[dict], title: str = "") -> bytes:
     """PNG bytes of :func:`success_vs_distance_figure`."""
-    return png_bytes(success_vs_distance_figure(summary))
+    return png_bytes(success_vs_distance_figure(summary, title))
 
 
 # ---------------------------------------------------------------- report
@@ -327,7 +388,7 @@ def write_report(out_dir, rows: list[dict], manifest: dict, decision_maps: list[
     columns = LEAD_COLUMNS + [c for c in (summary[0] if summary else {}) if c not in LEAD_COLUMNS]
     paths = [out / SUMMARY_CSV, out / PLOT_PNG, out / REPORT_MD]
     files.write_csv(paths[0], summary, columns=columns)
-    files.atomic_write_bytes(paths[1], plot_success_vs_distance(summary))
+    files.atomic_write_bytes(paths[1], plot_success_vs_distance(summary, figure_title(manifest)))
     paths += write_decision_maps(out, decision_maps)
     # Last, so the markdown never links to an image that is not there yet.
     report = paths.index(out / REPORT_MD)
