@@ -230,6 +230,26 @@ def test_heatmap_tick_labels_are_rounded(sweep_rows):
     assert_laid_out(fig)
 
 
+def test_heatmap_colour_bar_is_in_the_cells_units(sweep_rows):
+    fig = sweep_report.heatmap_figure(sweep_rows, "cosine", "k", "eps")
+    (ax, colour_bar) = fig.axes
+    cells = [t.get_text() for t in ax.texts]
+    assert colour_bar.get_ylabel() == "success (%)" and colour_bar.get_ylim() == (0.0, 100.0)
+    assert max(float(c) for c in cells) > 1  # the annotations are percentages, on the bar's own scale
+    image = ax.get_images()[0]
+    assert sorted(f"{v:.0f}" for v in image.get_array().compressed()) == sorted(cells)
+
+
+def test_a_lone_operator_type_bar_is_a_bar_not_the_figure(sweep_rows):
+    rows = [r for r in sweep_rows if r["operator_type"] == "novice" and r["method"] in ("policy", "cosine_k12_eps0.01")]
+    fig = sweep_report.operator_types_figure(recommend(rows, 0.3))
+    (ax,) = fig.axes
+    (bar,) = ax.patches
+    low, high = sorted(ax.get_ylim())
+    assert bar.get_height() / (high - low) < 0.4
+    assert_laid_out(fig)
+
+
 def test_pareto_plot_keeps_its_labels_apart(sweep_rows):
     summary = summarize_arms(sweep_rows, n_boot=50)
     fig = sweep_report.pareto_figure(summary, 0.3)

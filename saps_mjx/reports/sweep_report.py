@@ -52,6 +52,10 @@ HEATMAP_CELL_HEIGHT = 0.45
 HEATMAP_MARGIN = 2.5  # a heatmap's colour bar and axis labels
 OPERATOR_WIDTH = 7.5
 OPERATOR_BAR_HEIGHT = 0.4  # per bar of the operator-type plot
+OPERATOR_MIN_SLOTS = 2.5  # the operator-type axis spans at least this many bar slots (a choice)
+OPERATOR_MARGIN = 1.6  # the operator-type plot's axis labels and title
+POINT_LABEL_POINTS = 8  # Pareto point labels: the smallest size that reads at the page's width (a choice)
+HEATMAP_TEXT_POINTS = 9  # a heatmap cell's value (a choice: fits a 0.6 x 0.45 inch cell)
 
 LEAD_COLUMNS = ["operator_type", ARM, "method_name", "episodes", "successes", "success_rate", "success_ci_low",
                 "success_ci_high", "diverged", "intervention_rate", "intervention_rate_ci_low", "intervention_rate_ci_high",
@@ -156,11 +160,11 @@ def heatmap_figure(rows: list[dict], method_name: str, p1: str, p2: str) -> Figu
     cells = group_rows(group, lambda r: (r[p1] if is_finite(r[p1]) else str(r[p1]),
                                          r[p2] if is_finite(r[p2]) else str(r[p2])))
     for (x, y), cell in cells.items():
-        grid[ys.index(y), xs.index(x)] = np.mean([bool(r["success"]) for r in cell])
+        grid[ys.index(y), xs.index(x)] = 100 * np.mean([bool(r["success"]) for r in cell])  # percent, as annotated
     width = max(4.5, HEATMAP_CELL_WIDTH * len(xs) + HEATMAP_MARGIN)
     fig, (ax,) = new_figure(width, max(3.5, HEATMAP_CELL_HEIGHT * len(ys) + 1.8))
-    image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", vmin=0, vmax=1)
-    fig.colorbar(image, ax=ax, label="success rate")
+    image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", vmin=0, vmax=100)
+    fig.colorbar(image, ax=ax, label="success (%)")
     step_x, step_y = max(1, len(xs) // 15), max(1, len(ys) // 15)  # at most ~15 tick labels per axis
     x_labels = tick_labels(xs)[::step_x]
     spacing = step_x * (width - HEATMAP_MARGIN) / max(len(xs), 1)
@@ -169,8 +173,8 @@ def heatmap_figure(rows: list[dict], method_name: str, p1: str, p2: str) -> Figu
     if grid.size <= 200:  # annotations become unreadable beyond this
         for (j, i), v in np.ndenumerate(grid):
             if np.isfinite(v):
-                ax.text(i, j, f"{100 * v:.0f}", ha="center", va="center", fontsize=8,
-                        color="black" if v > 0.6 else "white")
+                ax.text(i, j, f"{v:.0f}", ha="center", va="center", fontsize=HEATMAP_TEXT_POINTS,
+                        color="black" if v > 60 else "white")  # viridis is light above about 60%
     ax.set_xlabel(p1)
     ax.set_ylabel(p2)
     set_title(ax, f"{method_name}: success (%) over {p1} x {p2}")
@@ -192,7 +196,8 @@ def _front_label(ax, s: dict, x: float):
     """An arm's name beside its point, on the side that keeps it inside the axes."""
     low, high = ax.get_xlim()
     left = x > (low + high) / 2
-    return ax.annotate(_short(s[ARM], 22), (x, s["success_rate"]), fontsize=6, ha="right" if left else "left",
+    return ax.annotate(_short(s[ARM], 22), (x, s["success_rate"]), fontsize=POINT_LABEL_POINTS,
+                       ha="right" if left else "left",
                        xytext=(-3 if left else 3, -8), textcoords="offset points")
 
 
@@ -264,7 +269,8 @@ def operator_types_figure(recommendation: dict) -> Figure:
     """Per operator type, its best within-budget arm and the recommended arm as horizontal bars
     with Wilson whiskers, each named on the axis and its success written beside it."""
     bars = _operator_bars(recommendation)
-    fig, (ax,) = new_figure(OPERATOR_WIDTH, max(3.0, OPERATOR_BAR_HEIGHT * len(bars) + 1.6))
+    # Height grows with the bars, so a single bar is a bar's height, not the whole figure's.
+    fig, (ax,) = new_figure(OPERATOR_WIDTH, OPERATOR_BAR_HEIGHT * max(len(bars), 2) + OPERATOR_MARGIN)
     ys, labelled = [], set()
     for i, (op_type, (role, colour), s) in enumerate(bars):
         # A half-slot gap before each new type keeps a type's bars together.
@@ -276,7 +282,9 @@ def operator_types_figure(recommendation: dict) -> Figure:
         labelled.add(role)
         ax.text(s["success_ci_high"] + 0.01, y, f"{100 * rate:.0f}% of {s['episodes']}", va="center", fontsize=8)
     ax.set_yticks(ys, [f"{op_type}: {_short(s[ARM])}" for op_type, _, s in bars], fontsize=8)
-    ax.invert_yaxis()  # the first type on top, as in the table
+    low, high = min(ys) - 0.6, max(ys) + 0.6
+    room = max(0.0, OPERATOR_MIN_SLOTS - (high - low)) / 2  # a lone bar keeps a bar's thickness
+    ax.set_ylim(high + room, low - room)  # reversed: the first type on top, as in the table
     ax.set_xlim(0, 1.25)  # room right of a full whisker for its value
     ax.set_xticks(np.linspace(0, 1, 6))  # no tick past a rate of 1
     ax.set_xlabel(SUCCESS_LABEL)
