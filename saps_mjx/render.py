@@ -3,8 +3,9 @@
 The chosen episode (by default the first in which the operator acts and the methods' runs differ:
 :func:`default_episode`) is rolled out once per method from the same initial state and operator noise
 (the study's common random numbers) on the C engine, recording each control step's physics state.
-Frames are rendered offscreen by MuJoCo (EGL, which needs no display; ``MUJOCO_GL`` may choose
-another platform), the methods side by side, each labelled with its name, the step and the alpha
+Frames are rendered offscreen by MuJoCo with the platform ``MUJOCO_GL`` names, or, when it is unset,
+the first of EGL and OSMesa that renders on this machine (:func:`choose_gl`; neither needs a
+display), the methods side by side, each labelled with its name, the step and the alpha
 it executed, and written as an H.264 MP4 (or a GIF). A second image plots alpha over time with the
 human's active segments shaded.
 """
@@ -15,6 +16,8 @@ import io as _bytesio
 import os
 import pathlib
 import shutil
+import subprocess
+import sys
 import tempfile
 import warnings
 from collections.abc import Iterable
@@ -102,12 +105,63 @@ def per_step(trace: list[dict]) -> dict[str, np.ndarray]:
     return {"alpha": np.where(done, np.nan, alpha), "active": human & ~done, "done": done}
 
 
+# Offscreen platforms tried in order when MUJOCO_GL is unset: EGL (a GPU's, or Mesa's on a CPU), then
+# OSMesa (software only); both are platforms mujoco's Python bindings accept on Linux, neither needs a display.
+GL_PLATFORMS = ("egl", "osmesa")
+_GL_PROBE = ("import mujoco; r = mujoco.Renderer(mujoco.MjModel.from_xml_string('<mujoco/>'), 8, 8); "
+             "r.render(); r.close()")
+_GL_PROBE_TIMEOUT_S = 120  # an import of mujoco and one tiny frame; a hung driver must not hang the caller
+
+
+def gl_platform_works(name: str) -> bool:
+    """Whether mujoco renders one frame with ``MUJOCO_GL=name``, tried in a fresh interpreter (a
+    failed platform cannot be unloaded from this one)."""
+    env = {**os.environ, "MUJOCO_GL": name, "PYOPENGL_PLATFORM": name}
+    with warnings.catch_warnings():  # JAX warns of any fork; this one is subprocess's, straight into exec
+        warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
+        try:
+            done = subprocess.run([sys.executable, "-c", _GL_PROBE], env=env, capture_output=True,
+                                  timeout=_GL_PROBE_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            return False
+    return done.returncode == 0
+
+
+def _use_gl_context(name: str) -> None:
+    """Make mujoco's renderer open ``name``'s context even though mujoco was imported before it was chosen."""
+    import importlib
+
+    import mujoco
+    from mujoco.rendering.classic import gl_context
+
+    context = importlib.import_module(f"mujoco.{name}").GLContext
+    gl_context.GLContext = mujoco.GLContext = context
+
+
+def choose_gl() -> str:
+    """The offscreen platform renders use: ``MUJOCO_GL`` as set, else the first of
+    :data:`GL_PLATFORMS` that works here, then set for this process. Raises a one-line RuntimeError
+    when none works."""
+    chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if chosen:
+        return chosen
+    for name in GL_PLATFORMS:
+        if gl_platform_works(name):
+            os.environ["MUJOCO_GL"] = name
+            os.environ.setdefault("PYOPENGL_PLATFORM", name)
+            _use_gl_context(name)
+            return name
+    raise RuntimeError("rendering: neither EGL nor OSMesa renders on this machine; install libegl1 (or "
+                       "libosmesa6) or set MUJOCO_GL to a platform that works")
+
+
 class FrameRenderer:
     """Offscreen MuJoCo renderer for a scene's model (closed explicitly: EGL dislikes late cleanup)."""
 
     def __init__(self, model, width: int, height: int, camera: str | None):
         import mujoco
 
+        choose_gl()
         self.mujoco, self.model = mujoco, model
         self.data = mujoco.MjData(model)
         if camera is None:
@@ -139,22 +193,46 @@ def _label(img: np.ndarray, lines: list[str]):
     return pil
 
 
+def episode_outcomes(scene, variant: str, trace: list[dict]) -> list[bool] | None:
+    """Per method, whether its episode succeeded: every stage of the variant's task done by the
+    trace's last step (None for a trace that does not record the stage)."""
+    if "stage" not in trace[-1]:
+        return None
+    n_stages = int(scene.select_variants([variant])[0].params["n_stages"])
+    return [bool(s >= n_stages) for s in np.asarray(trace[-1]["stage"])]
+
+
+def status_text(alpha: float, active: bool, done: bool, at_end: bool, succeeded: bool | None) -> str:
+    """A tile's third line: alpha while the episode runs; once it has ended (or the recording has),
+    success or failure where the outcome is known."""
+    if not (done or at_end):
+        return f"alpha {alpha:.2f}" + (" human" if active else "")
+    if succeeded is None:
+        return "ended" if done else f"alpha {alpha:.2f}"
+    if succeeded:
+        return "SUCCESS"
+    return "FAILURE" if done else "FAILURE (time limit)"
+
+
 def render_frames(scene, labels: list[str], trace: list[dict], *, stride: int = 2, width: int = 320,
-                  height: int = 240, camera: str | None = None) -> list:
-    """PIL frames, methods side by side, until every method's episode has ended (plus a moment)."""
+                  height: int = 240, camera: str | None = None, outcomes: list[bool] | None = None) -> list:
+    """PIL frames, methods side by side, until every method's episode has ended (plus a moment);
+    the last step is always drawn. With ``outcomes`` (per method, :func:`episode_outcomes`) an
+    ended tile says success or failure."""
     from PIL import Image
 
     steps = per_step(trace)
     done_all = np.flatnonzero(steps["done"].all(0))
     last = min(len(trace) - 1, int(done_all[0]) + 6 if done_all.size else len(trace) - 1)
+    shown = sorted({*range(0, last + 1, stride), last})
     r = FrameRenderer(scene.model, width, height, camera)
     frames = []
     try:
-        for t in range(0, last + 1, stride):
+        for t in shown:
             tiles = []
             for b, label in enumerate(labels):
-                a = steps["alpha"][b, t]
-                status = "done" if steps["done"][b, t] else f"alpha {a:.2f}" + (" human" if steps["active"][b, t] else "")
+                status = status_text(steps["alpha"][b, t], steps["active"][b, t], steps["done"][b, t],
+                                     t == len(trace) - 1, None if outcomes is None else outcomes[b])
                 tiles.append(_label(r.frame(trace[t]["physics"][b]), [label, f"step {t}", status]))
             sheet = Image.new("RGB", (width * len(tiles), height))
             for i, tile in enumerate(tiles):

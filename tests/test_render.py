@@ -114,3 +114,48 @@ def test_render_refuses_unknown_camera_and_variant(tmp_path, capsys):
     assert main(["render", "--camera", "nope", "--methods", "policy", "--stride", "50", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "camera" in err and err.count("\n") == 1
+
+
+def test_an_ended_tile_says_success_or_failure():
+    assert render.status_text(0.4, True, False, False, True) == "alpha 0.40 human"  # still running
+    assert render.status_text(1.0, False, True, False, True) == "SUCCESS"
+    assert render.status_text(1.0, False, True, False, False) == "FAILURE"
+    assert render.status_text(1.0, False, False, True, False) == "FAILURE (time limit)"  # the recording ran out
+    assert render.status_text(1.0, False, True, False, None) == "ended"  # a stored trace without its stage
+
+
+def test_outcomes_come_from_the_stages_done():
+    scene = get_scene("pick")
+    trace = [{"stage": np.array([0, 0])}, {"stage": np.array([1, 0])}]
+    assert render.episode_outcomes(scene, "nominal", trace) == [True, False]
+    assert render.episode_outcomes(scene, "nominal", [{"done": np.array([True])}]) is None
+
+
+GL_PROBE = """
+import os
+os.environ.pop("MUJOCO_GL", None)
+os.environ.pop("PYOPENGL_PLATFORM", None)
+import mujoco
+import numpy as np
+from saps_mjx import render
+from saps_mjx.scenes import get_scene
+model = get_scene("pick").model
+data = mujoco.MjData(model)
+mujoco.mj_forward(model, data)
+state = np.zeros(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+mujoco.mj_getState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+renderer = render.FrameRenderer(model, 32, 24, None)
+image = renderer.frame(state)
+renderer.close()
+print(os.environ["MUJOCO_GL"], float(image.std()))
+"""
+
+
+def test_rendering_from_python_picks_an_offscreen_platform_itself():
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", GL_PROBE], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    platform, spread = done.stdout.split()
+    assert platform in render.GL_PLATFORMS and float(spread) > 5  # a drawn scene, not a blank frame

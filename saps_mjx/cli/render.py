@@ -49,11 +49,11 @@ def check_view(args, scene) -> None:
 
 
 def stored_episode(args):
-    """(scene, labels, trace, which episode in words, default output folder) of the episode
+    """(scene, labels, trace, which episode in words, default output folder, outcomes) of the episode
     ``--from``'s file holds that ``--variant``/``--episode``/``--methods`` pick; checked, no rollout."""
     import mujoco
 
-    from saps_mjx import trajectories
+    from saps_mjx import render, trajectories
     from saps_mjx.scenes import get_scene
 
     given = [name for name, value in (("STUDY", args.study), ("--seed", args.seed), ("--policy", args.policy))
@@ -76,12 +76,13 @@ def stored_episode(args):
         keep = [labels.index(m) for m in args.methods]
         labels, trace = list(args.methods), [{k: v[keep] for k, v in step.items()} for step in trace]
     folder = os.path.dirname(os.path.abspath(args.from_file))
-    return scene, labels, trace, f"{variant}:{episode}", os.path.join(folder, "render")
+    return (scene, labels, trace, f"{variant}:{episode}", os.path.join(folder, "render"),
+            render.episode_outcomes(scene, variant, trace))
 
 
 def rolled_out_episode(args):
-    """(scene, labels, trace, which episode in words, default output folder) of one episode of the
-    study rolled out for every method, the view checked before the rollout."""
+    """(scene, labels, trace, which episode in words, default output folder, outcomes) of one episode
+    of the study rolled out for every method, the view checked before the rollout."""
     from saps_mjx import render
     from saps_mjx.files import check_writable_dir
     from saps_mjx.scenes import get_scene
@@ -100,7 +101,7 @@ def rolled_out_episode(args):
     else:
         episode = args.episode
         labels, trace = render.record(study, variant, episode)
-    return scene, labels, trace, str(episode), out
+    return scene, labels, trace, str(episode), out, render.episode_outcomes(scene, variant, trace)
 
 
 def run(args, argv) -> int:
@@ -108,12 +109,12 @@ def run(args, argv) -> int:
     from saps_mjx.files import atomic_write_bytes, check_writable_dir
 
     if args.from_file is not None:
-        scene, labels, trace, episode, default_out = stored_episode(args)
+        scene, labels, trace, episode, default_out, outcomes = stored_episode(args)
     else:
-        scene, labels, trace, episode, default_out = rolled_out_episode(args)
+        scene, labels, trace, episode, default_out, outcomes = rolled_out_episode(args)
     out = check_writable_dir(args.out or default_out)
     frames = render.render_frames(scene, labels, trace, stride=args.stride, width=args.width,
-                                  height=args.height, camera=args.camera)
+                                  height=args.height, camera=args.camera, outcomes=outcomes)
     atomic_write_bytes(out / "alpha.png", render.alpha_plot(labels, trace, scene.ctrl_dt))
     fps = 1 / (scene.ctrl_dt * args.stride)
     video = out / f"episode.{args.format}"
