@@ -303,3 +303,36 @@ def alpha_plot(labels: list[str], trace: list[dict], ctrl_dt: float) -> bytes:
     buf = _bytesio.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
+
+
+# Videos beside a run's episodes (``run --videos N``): the frame size and stride of ``render``'s defaults.
+VIDEO_WIDTH, VIDEO_HEIGHT = 320, 240
+VIDEO_STRIDE = 2
+VIDEO_FOLDER = "videos"
+
+
+def write_videos(study: Study, folder, n_episodes: int, *, stride: int = VIDEO_STRIDE, width: int = VIDEO_WIDTH,
+                 height: int = VIDEO_HEIGHT) -> list[dict]:
+    """The first ``n_episodes`` episodes of every variant of ``study``, each an MP4 of every method side
+    by side (the same episode of the run: same seed, variant and index), under
+    ``folder/videos/VARIANT/episode_E.mp4``. Returns per video its variant, episode, file (relative
+    to ``folder``) and each method's outcome."""
+    from saps_mjx.scenes import get_scene
+
+    if n_episodes < 1:
+        raise ValueError(f"videos: at least 1 episode per variant, got {n_episodes}")
+    folder = pathlib.Path(folder)
+    scene = get_scene(study.scene)
+    fps = 1 / (scene.ctrl_dt * stride)
+    videos = []
+    for variant in scene.select_variants(study.variants):
+        labels, traces = record_episodes(study, variant.name, range(min(n_episodes, study.episodes)))
+        for episode, trace in enumerate(traces):
+            outcomes = episode_outcomes(scene, variant.name, trace)
+            frames = render_frames(scene, labels, trace, stride=stride, width=width, height=height, outcomes=outcomes)
+            path = folder / VIDEO_FOLDER / variant.name / f"episode_{episode}.mp4"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_mp4(path, frames, fps)
+            videos.append({"variant": variant.name, "episode": episode, "file": path.relative_to(folder).as_posix(),
+                           "outcomes": dict(zip(labels, outcomes or [None] * len(labels)))})
+    return videos

@@ -23,7 +23,9 @@ NAME = "run"
 
 def add_parser(sub) -> None:
     p = sub.add_parser("run", help="run a study and write episodes.csv, summary.csv, report.md, report.html, manifest.json",
-                       description="Run a study (default: libero-distance) and write its results folder.")
+                       description="Run a study (default: libero-distance) and write its results folder: "
+                                   "episodes.csv, summary.csv, report.md with report.html (the same report as one "
+                                   "page to open in a browser, its plots inside), manifest.json.")
     p.add_argument("study", nargs="?", default=None, help="study name (see `saps-mjx list`)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per (variant, method) cell")
     p.add_argument("--seed", type=int_in(0), help="random seed (default 0)")
@@ -54,6 +56,9 @@ def add_parser(sub) -> None:
     p.add_argument("--map-episodes", type=int_in(1),
                    help="episodes per cell at each point of the decision map (default: a quarter of the study's, "
                         "at least 4)")
+    p.add_argument("--videos", type=int_in(1), metavar="N",
+                   help="also record the first N episodes of every variant as MP4 (every method side by side, "
+                        "each tile saying success or failure) under videos/, linked from report.html")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
 
@@ -146,6 +151,13 @@ def run(args, argv) -> int:
     from saps_mjx.reports.run_report import chain_section, format_summary_table, write_report
     from saps_mjx.run import run_study
 
+    videos = getattr(args, "videos", None)
+    if videos:
+        from saps_mjx.backends.base import HOST_BACKENDS
+
+        if args.backend in HOST_BACKENDS:
+            raise CLIError(f"--videos: not with --backend {args.backend}; the episodes are recorded again on the "
+                           "C engine, which steps the project's scenes, not the real benchmark")
     camera = getattr(args, "camera", False)
     study = real_benchmark(study_from_args(args), args.backend, camera)
     kept = kept_trajectories(getattr(args, "trajectories", None), study, args.backend)
@@ -181,8 +193,13 @@ def run(args, argv) -> int:
         record = manifest(study, argv, **info, decision_maps=[{"axis": m["axis"]["name"], "episodes": m["episodes"],
                                                                "picks": {f"{b:g}": t for b, t in m["sentences"].items()}}
                                                               for m in maps])
+        if videos:
+            from saps_mjx.render import write_videos
+
+            recorded = write_videos(study, stage, videos)
+            record = {**record, "videos": [v["file"] for v in recorded]}
         write_episodes(stage, rows)
-        result = write_report(stage, rows, record, maps)
+        result = write_report(stage, rows, record, maps, videos=recorded if videos else ())
         write_json(stage / "manifest.json", record)
     console().print(format_summary_table(result["summary"]))
     for text in chain_section(rows)[1:2]:

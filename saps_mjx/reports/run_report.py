@@ -331,11 +331,13 @@ def write_decision_maps(out, decision_maps: list[dict]) -> list:
 
 def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tests: list[dict],
                     trends: list[dict], n_rows: int, rows: list[dict] | None = None,
-                    decision_maps: list[dict] = (), rec: dict | None = None) -> str:
+                    decision_maps: list[dict] = (), rec: dict | None = None, videos: list[dict] = ()) -> str:
     """The full text of report.md: the answer first, then the tables (the long per-variant one
     collapsed in HTML). ``decision_maps``: :func:`saps_mjx.decision_map.run_map` results; ``rec``:
-    :func:`~saps_mjx.statistics.recommendation.recommend` of ``rows`` (default: at the manifest's budget)."""
+    :func:`~saps_mjx.statistics.recommendation.recommend` of ``rows`` (default: at the manifest's budget);
+    ``videos``: :func:`saps_mjx.render.write_videos` results, linked in their own section."""
     from saps_mjx.reports.decision_map_report import MAP_PNG, map_markdown
+    from saps_mjx.reports.videos import videos_markdown
 
     maps = ([f"## What the answer rests on"]
             + [map_markdown(m, MAP_PNG if i == 0 else f"decision_map_{i}.png") for i, m in enumerate(decision_maps)]
@@ -354,6 +356,7 @@ def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tes
         "## Paired tests vs policy-only",
         tests_markdown(tests) if tests else "_No paired tests: no policy-only baseline in these episodes._",
         *chain_section(rows or []),
+        *videos_markdown(list(videos)),
         *maps,
         "## Success by variant",
         collapsed(f"Every variant and method ({len(summary)} rows; also in {SUMMARY_CSV})", summary_markdown(summary)),
@@ -366,10 +369,11 @@ def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tes
 
 
 def write_report(out_dir, rows: list[dict], manifest: dict, decision_maps: list[dict] = (),
-                 budget: float | None = None) -> dict:
+                 budget: float | None = None, videos: list[dict] = ()) -> dict:
     """Write summary.csv, success_vs_distance.png and report.md into ``out_dir`` (with each decision
     map's CSV, plot and section when ``decision_maps`` are given); the answer is for ``budget``
-    (default: the manifest's, else :data:`DEFAULT_BUDGET`).
+    (default: the manifest's, else :data:`DEFAULT_BUDGET`); ``videos`` (already written into
+    ``out_dir``, :func:`saps_mjx.render.write_videos`) get a section linking them.
 
     Returns ``{"summary", "pooled", "tests", "trends", "recommendation", "files"}`` for the CLI to
     print (``recommendation`` is None without episodes); ``tests``
@@ -393,7 +397,7 @@ def write_report(out_dir, rows: list[dict], manifest: dict, decision_maps: list[
     # Last, so the markdown never links to an image that is not there yet.
     report = paths.index(out / REPORT_MD)
     files.atomic_write_text(paths[report], render_markdown(manifest, summary, pooled, tests, trends, len(rows), rows,
-                                                           decision_maps, rec))
+                                                           decision_maps, rec, videos))
     paths.append(write_html_beside(paths[report]))
     return {"summary": summary, "pooled": pooled, "tests": tests, "trends": trends, "recommendation": rec,
             "files": [str(p) for p in paths]}
