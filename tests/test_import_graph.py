@@ -25,7 +25,7 @@ LAYERS = (
                    "saps_mjx.claims_check", "saps_mjx.validate", "saps_mjx.probe", "saps_mjx.bench", "saps_mjx.render",
                    "saps_mjx.trajectories", "saps_mjx.pilot", "saps_mjx.pilot_traces", "saps_mjx.watch_traces",
                    "saps_mjx.step_records", "saps_mjx.training", "saps_mjx.progress", "saps_mjx.launch",
-                   "saps_mjx.preregistration", "saps_mjx.decision_map")),
+                   "saps_mjx.preregistration", "saps_mjx.decision_map", "saps_mjx.run_log")),
     ("studies", ("saps_mjx.experiments",)),
     ("command line", ("saps_mjx.cli",)),
 )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
 
@@ -59,6 +60,10 @@ def add_parser(sub) -> None:
     p.add_argument("--videos", type=int_in(1), metavar="N",
                    help="also record the first N episodes of every variant as MP4 (every method side by side, "
                         "each tile saying success or failure) under videos/, linked from report.html")
+    p.add_argument("--log", choices=("tensorboard", "wandb"),
+                   help="also stream progress, per-cell success and the summary to TensorBoard event files "
+                        "(results/tensorboard/STUDY/TIME; the tensorboard extra) or an offline wandb run "
+                        "(results/wandb; the wandb extra; WANDB_MODE=online to upload)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
 
@@ -144,6 +149,12 @@ def decision_maps(args, study, settings, on_progress) -> list[dict]:
     return [run_map(study, axis, settings, episodes, on_progress=on_progress) for axis in axes]
 
 
+def chained(*callbacks):
+    """One progress callback calling each of ``callbacks`` that is not None."""
+    present = [c for c in callbacks if c is not None]
+    return lambda done, total: [c(done, total) for c in present] and None
+
+
 def run(args, argv) -> int:
     from saps_mjx import results_folder
     from saps_mjx.dataframes import write_episodes
@@ -158,6 +169,13 @@ def run(args, argv) -> int:
         if args.backend in HOST_BACKENDS:
             raise CLIError(f"--videos: not with --backend {args.backend}; the episodes are recorded again on the "
                            "C engine, which steps the project's scenes, not the real benchmark")
+    log_kind = getattr(args, "log", None)
+    if log_kind:
+        from saps_mjx.run_log import missing_package
+
+        if missing_package(log_kind):
+            raise CLIError(f"--log {log_kind}: needs the {log_kind} extra (pip install -e \".[{log_kind}]\"); "
+                           f"{missing_package(log_kind)} is not installed")
     camera = getattr(args, "camera", False)
     study = real_benchmark(study_from_args(args), args.backend, camera)
     kept = kept_trajectories(getattr(args, "trajectories", None), study, args.backend)
@@ -173,6 +191,13 @@ def run(args, argv) -> int:
     err.print(f"[bold]{study.name}[/]: {len(study.methods) * n_variants} cells x {study.episodes} episodes on "
               f"scene {study.scene!r} -> {out}")
     bar, on_progress = progress_bar(err, args.quiet)
+    log = None
+    if log_kind:
+        from saps_mjx.run_log import open_run_log
+
+        log = args.claims.enter_context(contextlib.closing(open_run_log(log_kind, out, study.name, study.to_dict())))
+        err.print(f"logging to {log.folder}")
+        on_progress = chained(on_progress, log.progress)
     with results_folder.staged(out) as stage:
         backend = host_backend(study, args.backend, stage / "libero_config", camera)
         combined = measured_combination() if backend == "auto" else None
@@ -200,6 +225,8 @@ def run(args, argv) -> int:
             record = {**record, "videos": [v["file"] for v in recorded]}
         write_episodes(stage, rows)
         result = write_report(stage, rows, record, maps, videos=recorded if videos else ())
+        if log is not None:
+            log.results(result["summary"], result["pooled"], result["recommendation"])
         write_json(stage / "manifest.json", record)
     console().print(format_summary_table(result["summary"]))
     for text in chain_section(rows)[1:2]:

@@ -1,0 +1,139 @@
+"""A run's progress and results streamed where researchers already watch long jobs: TensorBoard's
+event files (``--log tensorboard``), or a wandb run, offline unless ``WANDB_MODE`` says otherwise
+(``--log wandb``; no account needed).
+
+The results folder stays the record (written atomically, once); the log is a view of it as it
+happens, so it goes to a folder of its own, one run per invocation, that a dashboard can watch:
+``RESULTS_PARENT/tensorboard/NAME/UTC-TIME`` (``tensorboard --logdir results/tensorboard``) or
+``RESULTS_PARENT/wandb``.
+
+What is logged, by tag:
+
+- ``progress/episodes_done`` and ``progress/fraction_done`` as the episodes finish (the step counts
+  episodes, over every phase of the command: the study, then its decision map);
+- ``success_by_variant/METHOD`` (and ``intervention_by_variant/METHOD``) with the variant's index
+  as the step: one point per cell;
+- ``summary/METHOD/success_rate``, ``intervention_rate`` and ``completion_time_s`` pooled over the
+  variants, and ``summary/best_within_budget/success_rate`` for the arm the answer picks.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import importlib.util
+import os
+import pathlib
+
+from saps_mjx.results import METRIC_COLUMNS
+
+LOGGERS = {"tensorboard": "tensorboard", "wandb": "wandb"}  # --log choice -> the package it needs
+WANDB_PROJECT = "saps-mjx"  # the project name a wandb run is filed under (a choice)
+
+
+def missing_package(kind: str) -> str | None:
+    """The package ``--log kind`` needs when it is not installed, else None."""
+    package = LOGGERS[kind]
+    return None if importlib.util.find_spec(package) else package
+
+
+def log_folder(results: pathlib.Path, kind: str, now: _dt.datetime | None = None) -> pathlib.Path:
+    """Where ``kind``'s log of the run writing ``results`` goes (see the module docstring)."""
+    results = pathlib.Path(results)
+    if kind == "wandb":
+        return results.parent / "wandb"
+    stamp = (now or _dt.datetime.now(_dt.timezone.utc)).strftime("%Y%m%dT%H%M%SZ")
+    return results.parent / "tensorboard" / results.name / stamp
+
+
+class TensorBoardSink:
+    """Scalars into a TensorBoard event file, through TensorBoard's own writer."""
+
+    def __init__(self, folder: pathlib.Path):
+        from tensorboard.summary import Writer
+
+        folder.mkdir(parents=True, exist_ok=True)
+        self.folder = folder
+        self.writer = Writer(str(folder))
+
+    def scalar(self, tag: str, value: float, step: int) -> None:
+        self.writer.add_scalar(tag, float(value), int(step))
+
+    def flush(self) -> None:
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class WandbSink:
+    """Scalars into a wandb run: the per-step ones through ``log``, the rest into its summary."""
+
+    def __init__(self, folder: pathlib.Path, name: str, config: dict):
+        import wandb
+
+        folder.mkdir(parents=True, exist_ok=True)
+        self.folder = folder
+        self.run = wandb.init(project=WANDB_PROJECT, name=name, dir=str(folder), config=config,
+                              mode=os.environ.get("WANDB_MODE", "offline"))
+        self.step = 0
+
+    def scalar(self, tag: str, value: float, step: int) -> None:
+        if tag.startswith("progress/"):  # wandb's steps only go forward: the progress series owns them
+            self.step = max(self.step, int(step))
+            self.run.log({tag: float(value)}, step=self.step)
+        else:
+            self.run.summary[f"{tag}/{int(step)}" if "_by_variant/" in tag else tag] = float(value)
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self.run.finish()
+
+
+class RunLog:
+    """What a run streams (module docstring) into one sink."""
+
+    def __init__(self, sink):
+        self.sink = sink
+        self.offset = 0  # episodes of the phases before this one (the study before its decision map)
+        self.last = (0, 0)
+
+    @property
+    def folder(self) -> pathlib.Path:
+        return self.sink.folder
+
+    def progress(self, done: int, total: int) -> None:
+        if done < self.last[0]:  # a new phase counts from zero again
+            self.offset += self.last[1]
+        self.last = (int(done), int(total or 0))
+        self.sink.scalar("progress/episodes_done", self.offset + done, self.offset + done)
+        if total:
+            self.sink.scalar("progress/fraction_done", done / total, self.offset + done)
+        self.sink.flush()
+
+    def results(self, summary: list[dict], pooled: list[dict], recommendation: dict | None) -> None:
+        """Per-cell success and intervention (:func:`~saps_mjx.statistics.summaries.summarize_variants`),
+        the per-method summary (``summarize_methods``) and the answer's pick."""
+        for s in summary:
+            self.sink.scalar(f"success_by_variant/{s['method']}", s["success_rate"], int(s["variant_index"]))
+            self.sink.scalar(f"intervention_by_variant/{s['method']}", s["intervention_rate"], int(s["variant_index"]))
+        for s in pooled:
+            for metric in METRIC_COLUMNS:
+                self.sink.scalar(f"summary/{s['method']}/{metric}", s[metric], 0)
+        best = (recommendation or {}).get("best")
+        if best:
+            self.sink.scalar("summary/best_within_budget/success_rate", best["success_rate"], 0)
+        self.sink.flush()
+
+    def close(self) -> None:
+        self.sink.close()
+
+
+def open_run_log(kind: str, results: pathlib.Path, name: str, config: dict) -> RunLog:
+    """A :class:`RunLog` of ``kind`` (one of :data:`LOGGERS`) for the run writing ``results``."""
+    if kind not in LOGGERS:
+        raise ValueError(f"--log: {kind!r} is not one of {', '.join(LOGGERS)}")
+    folder = log_folder(results, kind)
+    sink = TensorBoardSink(folder) if kind == "tensorboard" else WandbSink(folder, name, config)
+    return RunLog(sink)
