@@ -216,23 +216,23 @@ def status_text(alpha: float, active: bool, done: bool, at_end: bool, succeeded:
 
 def render_frames(scene, labels: list[str], trace: list[dict], *, stride: int = 2, width: int = 320,
                   height: int = 240, camera: str | None = None, outcomes: list[bool] | None = None) -> list:
-    """PIL frames, methods side by side, until every method's episode has ended (plus a moment);
-    the last step is always drawn. With ``outcomes`` (per method, :func:`episode_outcomes`) an
+    """PIL frames, methods side by side, until every method's episode has ended (plus a moment).
+    With ``outcomes`` (per method, :func:`episode_outcomes`) an
     ended tile says success or failure."""
     from PIL import Image
 
     steps = per_step(trace)
     done_all = np.flatnonzero(steps["done"].all(0))
     last = min(len(trace) - 1, int(done_all[0]) + 6 if done_all.size else len(trace) - 1)
-    shown = sorted({*range(0, last + 1, stride), last})
     r = FrameRenderer(scene.model, width, height, camera)
     frames = []
     try:
-        for t in shown:
+        for t in range(0, last + 1, stride):
             tiles = []
             for b, label in enumerate(labels):
                 status = status_text(steps["alpha"][b, t], steps["active"][b, t], steps["done"][b, t],
-                                     t == len(trace) - 1, None if outcomes is None else outcomes[b])
+                                     t + stride > len(trace) - 1,  # the recording's last frame drawn
+                                     None if outcomes is None else outcomes[b])
                 tiles.append(_label(r.frame(trace[t]["physics"][b]), [label, f"step {t}", status]))
             sheet = Image.new("RGB", (width * len(tiles), height))
             for i, tile in enumerate(tiles):

@@ -53,7 +53,7 @@ def stored_episode(args):
     ``--from``'s file holds that ``--variant``/``--episode``/``--methods`` pick; checked, no rollout."""
     import mujoco
 
-    from saps_mjx import render, trajectories
+    from saps_mjx import trajectories
     from saps_mjx.scenes import get_scene
 
     given = [name for name, value in (("STUDY", args.study), ("--seed", args.seed), ("--policy", args.policy))
@@ -76,8 +76,9 @@ def stored_episode(args):
         keep = [labels.index(m) for m in args.methods]
         labels, trace = list(args.methods), [{k: v[keep] for k, v in step.items()} for step in trace]
     folder = os.path.dirname(os.path.abspath(args.from_file))
-    return (scene, labels, trace, f"{variant}:{episode}", os.path.join(folder, "render"),
-            render.episode_outcomes(scene, variant, trace))
+    rows = frame[(frame["variant"] == variant) & (frame["episode"] == episode)]
+    outcomes = [bool(rows[rows["method"] == label]["success"].any()) for label in labels]  # complete at some step
+    return scene, labels, trace, f"{variant}:{episode}", os.path.join(folder, "render"), outcomes
 
 
 def rolled_out_episode(args):
