@@ -1,11 +1,9 @@
 """A run's progress and results streamed where researchers already watch long jobs: TensorBoard's
-event files (``--log tensorboard``), or a wandb run, offline unless ``WANDB_MODE`` says otherwise
-(``--log wandb``; no account needed).
+event files (``--log tensorboard``), written by TensorBoard's own writer.
 
 The results folder stays the record (written atomically, once); the log is a view of it as it
 happens, so it goes to a folder of its own, one run per invocation, that a dashboard can watch:
-``RESULTS_PARENT/tensorboard/NAME/UTC-TIME`` (``tensorboard --logdir results/tensorboard``) or
-``RESULTS_PARENT/wandb``.
+``RESULTS_PARENT/tensorboard/NAME/UTC-TIME`` (``tensorboard --logdir results/tensorboard``).
 
 What is logged, by tag:
 
@@ -21,13 +19,11 @@ from __future__ import annotations
 
 import datetime as _dt
 import importlib.util
-import os
 import pathlib
 
 from saps_mjx.results import METRIC_COLUMNS
 
-LOGGERS = {"tensorboard": "tensorboard", "wandb": "wandb"}  # --log choice -> the package it needs
-WANDB_PROJECT = "saps-mjx"  # the project name a wandb run is filed under (a choice)
+LOGGERS = {"tensorboard": "tensorboard"}  # --log choice -> the package it needs
 
 
 def missing_package(kind: str) -> str | None:
@@ -39,8 +35,6 @@ def missing_package(kind: str) -> str | None:
 def log_folder(results: pathlib.Path, kind: str, now: _dt.datetime | None = None) -> pathlib.Path:
     """Where ``kind``'s log of the run writing ``results`` goes (see the module docstring)."""
     results = pathlib.Path(results)
-    if kind == "wandb":
-        return results.parent / "wandb"
     stamp = (now or _dt.datetime.now(_dt.timezone.utc)).strftime("%Y%m%dT%H%M%SZ")
     return results.parent / "tensorboard" / results.name / stamp
 
@@ -63,32 +57,6 @@ class TensorBoardSink:
 
     def close(self) -> None:
         self.writer.close()
-
-
-class WandbSink:
-    """Scalars into a wandb run: the per-step ones through ``log``, the rest into its summary."""
-
-    def __init__(self, folder: pathlib.Path, name: str, config: dict):
-        import wandb
-
-        folder.mkdir(parents=True, exist_ok=True)
-        self.folder = folder
-        self.run = wandb.init(project=WANDB_PROJECT, name=name, dir=str(folder), config=config,
-                              mode=os.environ.get("WANDB_MODE", "offline"))
-        self.step = 0
-
-    def scalar(self, tag: str, value: float, step: int) -> None:
-        if tag.startswith("progress/"):  # wandb's steps only go forward: the progress series owns them
-            self.step = max(self.step, int(step))
-            self.run.log({tag: float(value)}, step=self.step)
-        else:
-            self.run.summary[f"{tag}/{int(step)}" if "_by_variant/" in tag else tag] = float(value)
-
-    def flush(self) -> None:
-        pass
-
-    def close(self) -> None:
-        self.run.finish()
 
 
 class RunLog:
@@ -130,10 +98,9 @@ class RunLog:
         self.sink.close()
 
 
-def open_run_log(kind: str, results: pathlib.Path, name: str, config: dict) -> RunLog:
+def open_run_log(kind: str, results: pathlib.Path) -> RunLog:
     """A :class:`RunLog` of ``kind`` (one of :data:`LOGGERS`) for the run writing ``results``."""
     if kind not in LOGGERS:
         raise ValueError(f"--log: {kind!r} is not one of {', '.join(LOGGERS)}")
     folder = log_folder(results, kind)
-    sink = TensorBoardSink(folder) if kind == "tensorboard" else WandbSink(folder, name, config)
-    return RunLog(sink)
+    return RunLog(TensorBoardSink(folder))

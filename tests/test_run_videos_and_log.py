@@ -86,7 +86,7 @@ def test_log_names_a_missing_extra(monkeypatch, tmp_path, capsys):
     import saps_mjx.run_log
 
     monkeypatch.setattr(saps_mjx.run_log, "missing_package", lambda kind: kind)
-    assert main(["run", "oracle", "--log", "wandb", "--out", str(tmp_path / "x")]) == 2
+    assert main(["run", "oracle", "--log", "tensorboard", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
-    assert "--log wandb: needs the wandb extra" in err and err.count("\n") == 1
+    assert "--log tensorboard: needs the tensorboard extra" in err and err.count("\n") == 1
     assert not (tmp_path / "x").exists()

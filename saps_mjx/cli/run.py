@@ -60,10 +60,9 @@ def add_parser(sub) -> None:
     p.add_argument("--videos", type=int_in(1), metavar="N",
                    help="also record the first N episodes of every variant as MP4 (every method side by side, "
                         "each tile saying success or failure) under videos/, linked from report.html")
-    p.add_argument("--log", choices=("tensorboard", "wandb"),
-                   help="also stream progress, per-cell success and the summary to TensorBoard event files "
-                        "(results/tensorboard/STUDY/TIME; the tensorboard extra) or an offline wandb run "
-                        "(results/wandb; the wandb extra; WANDB_MODE=online to upload)")
+    p.add_argument("--log", choices=("tensorboard",),
+                   help="also stream progress, per-cell success and the summary to TensorBoard event files beside "
+                        "the results folder, in tensorboard/NAME/TIME (the tensorboard extra)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
 
@@ -152,7 +151,11 @@ def decision_maps(args, study, settings, on_progress) -> list[dict]:
 def chained(*callbacks):
     """One progress callback calling each of ``callbacks`` that is not None."""
     present = [c for c in callbacks if c is not None]
-    return lambda done, total: [c(done, total) for c in present] and None
+
+    def each(done, total) -> None:
+        for callback in present:
+            callback(done, total)
+    return each
 
 
 def run(args, argv) -> int:
@@ -195,7 +198,7 @@ def run(args, argv) -> int:
     if log_kind:
         from saps_mjx.run_log import open_run_log
 
-        log = args.claims.enter_context(contextlib.closing(open_run_log(log_kind, out, study.name, study.to_dict())))
+        log = args.claims.enter_context(contextlib.closing(open_run_log(log_kind, out)))
         err.print(f"logging to {log.folder}")
         on_progress = chained(on_progress, log.progress)
     with results_folder.staged(out) as stage:
