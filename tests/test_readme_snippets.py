@@ -1,8 +1,11 @@
-"""README's DataFrame example, run as written: a sweep grouped by arm gives one row per arm."""
+"""README's DataFrame example and docs/reports.md's, run as written: a sweep grouped by arm gives one
+row per arm."""
 
 from __future__ import annotations
 
 import ast
+import pathlib
+import re
 
 import pytest
 
@@ -20,6 +23,13 @@ frame.groupby(["variant", "method"], observed=True).success.mean()
 sweep = saps_mjx.load_sweep("results/sweeps/cosine-k-eps")
 sweep.groupby("arm", observed=True).success.mean()  # one row per arm: a method at one setting
 '''
+
+
+REPORTS_DOC = pathlib.Path(__file__).resolve().parents[1] / "docs" / "reports.md"
+
+
+def python_blocks(path) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", path.read_text(), re.S)
 
 
 def expression_values(source: str, namespace: dict) -> list:
@@ -77,3 +87,10 @@ def test_an_arm_label_over_two_settings_is_refused(results, tmp_path):
                             if r["method_name"] == "cosine"])
     with pytest.raises(ValueError, match=r"arm 'cosine' has two values of k \(2.0 and 3.0\)"):
         saps_mjx.load_sweep(folder)
+
+
+def test_the_reports_doc_example_runs_as_written(results):
+    _, sweep_rows = results
+    (block,) = python_blocks(REPORTS_DOC)
+    (by_arm,) = expression_values(block, {})
+    assert set(by_arm.index) == {r["method"] for r in sweep_rows}
