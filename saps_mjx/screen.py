@@ -274,8 +274,8 @@ def write(out: pathlib.Path, record: dict, rows: list[dict], manifest: dict[str,
     paths["manifest"].unlink(missing_ok=True)  # a half-rewritten folder must not look complete
     write_episodes(out, rows)
     write_json(paths["file"], record)
+    atomic_write_bytes(paths["plot"], race_png(record, rows))  # before the report that shows it
     atomic_write_bytes(paths["report"], markdown(record).encode())
-    atomic_write_bytes(paths["plot"], race_png(record, rows))
     paths["page"] = write_html_beside(paths["report"])
     write_json(paths["manifest"], manifest)
     return paths

@@ -82,15 +82,26 @@ def excluded_lines(rec: dict, by_arm: dict[str, dict]) -> list[str]:
     return _capped(lines, "arms over the budget")
 
 
+def answer_sentence(rec: dict) -> str:
+    """The bold answer and its reason, as one paragraph."""
+    decided_one = rec["best"] is not None and len(rec["indistinguishable"]) == 1
+    why = decided(rec) if decided_one else conclusion(rec)
+    return f"{verdict(rec)} {why[:1].upper()}{why[1:]}"
+
+
+def short_answer_markdown(rec: dict, plot: tuple[str, str] | None) -> str:
+    """The opening section where only ``rec`` is at hand (no per-arm summary): the answer, the
+    plot and the caveat."""
+    return "\n\n".join(["## Answer", answer_sentence(rec), *([f"![{plot[1]}]({plot[0]})"] if plot else []), CAVEAT])
+
+
 def answer_markdown(rec: dict, summary: list[dict], plot: tuple[str, str] | None) -> str:
     """The opening section. ``rec``: :func:`~saps_mjx.statistics.recommendation.recommend`;
     ``summary``: :func:`~saps_mjx.statistics.summaries.summarize_arms` of the same rows (each arm's
     intervals); ``plot``: (file, caption) of the main figure, or None."""
     by_arm = {s[ARM]: s for s in summary}
     budget = fmt_pct(rec["budget"])
-    decided_one = rec["best"] is not None and len(rec["indistinguishable"]) == 1
-    why = decided(rec) if decided_one else conclusion(rec)
-    parts = ["## Answer", f"{verdict(rec)} {why[:1].upper()}{why[1:]}"]
+    parts = ["## Answer", answer_sentence(rec)]
     if rec["n_arms"]:
         parts += [f"Arms considered, within the {budget} intervention budget "
                   f"({len(rec['within_budget'])} of {rec['n_arms']}):",

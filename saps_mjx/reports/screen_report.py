@@ -3,15 +3,22 @@ and what it spent against the full grid."""
 
 from __future__ import annotations
 
+from saps_mjx.reports.answer import short_answer_markdown
 from saps_mjx.reports.figures import colours, new_figure, png_bytes
 from saps_mjx.reports.tables import md_table
 from saps_mjx.statistics.intervals import wilson_interval
 
 
+PLOT_PNG = "screen.png"
+
+
 def markdown(record: dict) -> str:
+    """screen.md: the answer (with the race plot and the caveat) first, then how the screen got there."""
     rec, cmp = record["recommendation"], record.get("comparison")
     best = rec["best"]
     parts = [f"# Screen of {record['study']} (scene {record['scene']})",
+             short_answer_markdown(rec, (PLOT_PNG, "success of every arm after each round")),
+             "## What ran",
              f"{len(record['arms'])} arms x {len(record['variants'])} variants, rounds to "
              f"{', '.join(map(str, record['schedule']))} episodes per cell on common random numbers; intervention "
              f"budget {record['budget']:g}. Dropped: arms clearly worse than the current best (one-sided exact "
