@@ -51,3 +51,13 @@ def test_page_opens_with_the_answer_and_the_caveat_above_any_table(browser, page
     text = seen["text"]
     assert "\nAnswer\n" in text and "Simulated operators, not people." in text
     assert text.index("Answer") < text.index("Simulated operators") < text.index("What ran")
+
+
+CELL_HEIGHTS = "return Array.from(document.querySelectorAll('td')).map(td => td.getBoundingClientRect().height);"
+
+
+@pytest.mark.parametrize("kind", ["sweep", "run"])
+def test_table_cells_stay_on_one_line(browser, pages, kind):
+    page_as_read(browser, pages[kind])  # tables opened
+    heights = browser.execute_script(CELL_HEIGHTS)
+    assert heights and max(heights) < 1.5 * min(heights)  # "b / c", intervals and p-values do not wrap

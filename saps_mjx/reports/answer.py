@@ -49,6 +49,7 @@ def considered_lines(rec: dict, by_arm: dict[str, dict]) -> list[str]:
     """One bullet per within-budget arm: its numbers and where it stands against the best."""
     budget, best = rec["budget"], rec["best"]
     same = {d[ARM] for d in rec["indistinguishable"]}
+
     def standing(name: str) -> tuple:  # the best, then those tied with it, then the rest; likelier first
         return (best is None or name != best[ARM], name not in same, -float(by_arm[name]["success_rate"]))
 
