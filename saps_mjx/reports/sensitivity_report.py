@@ -7,7 +7,8 @@ from typing import Callable
 
 import numpy as np
 
-from saps_mjx.reports.tables import md_table
+from saps_mjx.reports.answer import CAVEAT
+from saps_mjx.reports.tables import collapsed, md_table
 
 
 def index_columns(design: str) -> tuple[list[str], Callable[[dict], list[str]]]:
@@ -26,10 +27,31 @@ def mattering(record: dict, method: str, output: str) -> list[str]:
     return [r["factor"] for r in sorted(rows, key=lambda r: -r[key])]
 
 
+def _stability_sentence(st: dict) -> str:
+    lo, hi = st["share_ci"]
+    return (f"At the nominal assumptions the recommendation within an intervention budget of {st['budget']:.0%} "
+            f"is **{st['recommended'] or 'none (no arm within budget)'}** (indistinguishable: "
+            f"{', '.join(st['nominal_indistinguishable']) or 'none'}). Over {st['n']} nuisance points (a Latin "
+            f"hypercube over the nuisance factors, method parameters as in the study) it stays within the set "
+            f"indistinguishable from the best at {st['held']} of {st['n']} ({st['share']:.0%}, Wilson 95% "
+            f"[{lo:.0%}, {hi:.0%}]) and is the best itself at {st['same_best']}.")
+
+
 def markdown(record: dict, sobol_matters: float) -> str:
-    """The report; ``sobol_matters``: the total index above which a factor matters (Sobol designs)."""
+    """The report, the answer first: which inputs matter, how stable the recommendation is, the plot
+    and the caveat; then the design, the indices per output (folded in HTML) and the cost.
+    ``sobol_matters``: the total index above which a factor matters (Sobol designs)."""
     heads, cells = index_columns(record["design"])
+    st = record["stability"]
     parts = [f"# Sensitivity of {record['study']} (scene {record['scene']})",
+             "## Answer",
+             "**Which inputs matter:**",
+             "\n".join(f"- {o}: " + "; ".join(f"{m}: {', '.join(mattering(record, m, o)) or 'none'}"
+                                              for m in record["methods"]) for o in record["outputs"]),
+             *([_stability_sentence(st)] if st else []),
+             "![sensitivity](sensitivity.png)",
+             CAVEAT,
+             "## What ran",
              f"{record['design'].capitalize()} design from SALib over {len(record['factors'])} factors "
              f"({record['cost']['points']} points with the nominal and stability points, {record['episodes_per_cell']} "
              f"episodes per cell and point, seed {record['seed']}, common random numbers across points); "
@@ -44,28 +66,22 @@ def markdown(record: dict, sobol_matters: float) -> str:
     for output in record["outputs"]:
         rows = [r for r in record["indices"] if r["output"] == output]
         parts += [f"## {output}",
-                  md_table(["method", "factor", *heads, "matters"],
-                           [[r["method"], r["factor"], *cells(r), "yes" if r["matters"] else ""] for r in rows])]
-    parts += ["## Which inputs matter", "\n".join(f"- {o}: " + "; ".join(
-        f"{m}: {', '.join(mattering(record, m, o)) or 'none'}" for m in record["methods"]) for o in record["outputs"])]
-    st = record["stability"]
+                  collapsed(f"Indices of {output} ({len(rows)} rows)",
+                            md_table(["method", "factor", *heads, "matters"],
+                                     [[r["method"], r["factor"], *cells(r), "yes" if r["matters"] else ""]
+                                      for r in rows]))]
     nuisance = [f["name"] for f in record["factors"] if f["nuisance"]]
     if st:
-        lo, hi = st["share_ci"]
-        parts += ["## Stability of the recommendation",
-                  f"At the nominal assumptions the recommendation within an intervention budget of {st['budget']:.0%} "
-                  f"is **{st['recommended'] or 'none (no arm within budget)'}** (indistinguishable: "
-                  f"{', '.join(st['nominal_indistinguishable']) or 'none'}). Over {st['n']} nuisance points (a Latin "
-                  f"hypercube over the nuisance factors, method parameters as in the study) it stays within the set "
-                  f"indistinguishable from the best at {st['held']} of {st['n']} ({st['share']:.0%}, Wilson 95% "
-                  f"[{lo:.0%}, {hi:.0%}]) and is the best itself at {st['same_best']}.",
-                  md_table([*nuisance, "best", "indistinguishable", "holds"],
-                           [[f"{p[n]:.3g}" for n in nuisance] + [p["best"] or "none", ", ".join(p["indistinguishable"]),
-                                                                 "yes" if p["holds"] else "no"] for p in st["points"]])]
+        parts += ["## Stability of the recommendation", _stability_sentence(st),
+                  collapsed(f"Every nuisance point ({st['n']})",
+                            md_table([*nuisance, "best", "indistinguishable", "holds"],
+                                     [[f"{p[n]:.3g}" for n in nuisance]
+                                      + [p["best"] or "none", ", ".join(p["indistinguishable"]), "yes" if p["holds"] else "no"]
+                                      for p in st["points"]]))]
     cost = record["cost"]
     parts += ["## Cost", f"{cost['episodes']} episodes in {cost['wall_s']:.0f} s (compile {cost['compile_s']:.0f} s; "
                          f"backend {cost['backend']}, {cost['batch_size']} episodes per call) on "
-                         f"{record['machine'].get('device', '')}.", "![sensitivity](sensitivity.png)"]
+                         f"{record['machine'].get('device', '')}."]
     return "\n\n".join(parts) + "\n"
 
 
