@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from saps_mjx.reports.answer import CAVEAT
 from saps_mjx.reports.tables import md_table
 from saps_mjx.results import RATE_METRICS
 from saps_mjx.trace_statistics import DISTRIBUTIONS
@@ -100,6 +101,7 @@ def targets_sentence(record: dict) -> str:
 
 
 def fit_markdown(record: dict) -> str:
+    """calibration.md: the fitted parameters, the loss and the caveat first; then the targets against the fit."""
     pct = value_text
     rows = [[t["label"], t["role"], f"{pct(t, t['target'])} (se {pct(t, t['target_se'])})",
              f"{pct(t, t['fitted'])} [{pct(t, t['fitted_ci'][0])}, {pct(t, t['fitted_ci'][1])}], n = {t['fitted_n']}",
@@ -109,19 +111,22 @@ def fit_markdown(record: dict) -> str:
     cost = record["cost"]
     return "\n\n".join([
         f"# Calibration of {record['study']} (scene {record['scene']})",
-        targets_sentence(record) + " Fitted values are means over the calibration's own episodes "
+        "## Fitted parameters",
+        md_table(["parameter", "range", "before", "fitted"], params),
+        targets_sentence(record),
+        "![loss](calibration_loss.png)",
+        CAVEAT,
+        "## Targets against the fit",
+        "Fitted values are means over the calibration's own episodes "
         f"(seed {record['seed']}, {record['episodes_per_cell']} per cell and candidate), 95% intervals (Wilson for "
         "success, bootstrap otherwise).",
         md_table(["target", "role", "target value", "fitted (95% interval)", "source"], rows),
         *distribution_note(record),
-        "## Fitted parameters",
-        md_table(["parameter", "range", "before", "fitted"], params),
         *held_out_markdown(record),
         "## Cost",
         f"{cost['episodes']} episodes simulated in {cost['wall_s']:.0f} s ({cost['generations']} generations of "
         f"CMA-ES, {cost['population_size']} candidates per block, {record['blocks']} independent blocks; backend "
         f"{cost['backend']}, {cost['batch_size']} episodes per call) on {record['machine'].get('device', '')}.",
-        "![loss](calibration_loss.png)",
     ]) + "\n"
 
 
