@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
 
@@ -22,8 +23,10 @@ NAME = "run"
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("run", help="run a study and write episodes.csv, summary.csv, report.md, manifest.json",
-                       description="Run a study (default: libero-distance) and write its results folder.")
+    p = sub.add_parser("run", help="run a study and write episodes.csv, summary.csv, report.md, report.html, manifest.json",
+                       description="Run a study (default: libero-distance) and write its results folder: "
+                                   "episodes.csv, summary.csv, report.md with report.html (the same report as one "
+                                   "page to open in a browser, its plots inside), manifest.json.")
     p.add_argument("study", nargs="?", default=None, help="study name (see `saps-mjx list`)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per (variant, method) cell")
     p.add_argument("--seed", type=int_in(0), help="random seed (default 0)")
@@ -54,6 +57,12 @@ def add_parser(sub) -> None:
     p.add_argument("--map-episodes", type=int_in(1),
                    help="episodes per cell at each point of the decision map (default: a quarter of the study's, "
                         "at least 4)")
+    p.add_argument("--videos", type=int_in(1), metavar="N",
+                   help="also record the first N episodes of every variant as MP4 (every method side by side, "
+                        "each tile saying success or failure) under videos/, linked from report.html")
+    p.add_argument("--log", choices=("tensorboard",),
+                   help="also stream progress, per-cell success and the summary to TensorBoard event files beside "
+                        "the results folder, in tensorboard/NAME/TIME (the tensorboard extra)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
 
@@ -139,6 +148,16 @@ def decision_maps(args, study, settings, on_progress) -> list[dict]:
     return [run_map(study, axis, settings, episodes, on_progress=on_progress) for axis in axes]
 
 
+def chained(*callbacks):
+    """One progress callback calling each of ``callbacks`` that is not None."""
+    present = [c for c in callbacks if c is not None]
+
+    def each(done, total) -> None:
+        for callback in present:
+            callback(done, total)
+    return each
+
+
 def run(args, argv) -> int:
     from saps_mjx import results_folder
     from saps_mjx.dataframes import write_episodes
@@ -146,6 +165,20 @@ def run(args, argv) -> int:
     from saps_mjx.reports.run_report import chain_section, format_summary_table, write_report
     from saps_mjx.run import run_study
 
+    videos = getattr(args, "videos", None)
+    if videos:
+        from saps_mjx.backends.base import HOST_BACKENDS
+
+        if args.backend in HOST_BACKENDS:
+            raise CLIError(f"--videos: not with --backend {args.backend}; the episodes are recorded again on the "
+                           "C engine, which steps the project's scenes, not the real benchmark")
+    log_kind = getattr(args, "log", None)
+    if log_kind:
+        from saps_mjx.run_log import missing_package
+
+        if missing_package(log_kind):
+            raise CLIError(f"--log {log_kind}: needs the {log_kind} extra (pip install -e \".[{log_kind}]\"); "
+                           f"{missing_package(log_kind)} is not installed")
     camera = getattr(args, "camera", False)
     study = real_benchmark(study_from_args(args), args.backend, camera)
     kept = kept_trajectories(getattr(args, "trajectories", None), study, args.backend)
@@ -161,6 +194,13 @@ def run(args, argv) -> int:
     err.print(f"[bold]{study.name}[/]: {len(study.methods) * n_variants} cells x {study.episodes} episodes on "
               f"scene {study.scene!r} -> {out}")
     bar, on_progress = progress_bar(err, args.quiet)
+    log = None
+    if log_kind:
+        from saps_mjx.run_log import open_run_log
+
+        log = args.claims.enter_context(contextlib.closing(open_run_log(log_kind, out)))
+        err.print(f"logging to {log.folder}")
+        on_progress = chained(on_progress, log.progress)
     with results_folder.staged(out) as stage:
         backend = host_backend(study, args.backend, stage / "libero_config", camera)
         combined = measured_combination() if backend == "auto" else None
@@ -181,8 +221,15 @@ def run(args, argv) -> int:
         record = manifest(study, argv, **info, decision_maps=[{"axis": m["axis"]["name"], "episodes": m["episodes"],
                                                                "picks": {f"{b:g}": t for b, t in m["sentences"].items()}}
                                                               for m in maps])
+        if videos:
+            from saps_mjx.render import write_videos
+
+            recorded = write_videos(study, stage, videos)
+            record = {**record, "videos": [v["file"] for v in recorded]}
         write_episodes(stage, rows)
-        result = write_report(stage, rows, record, maps)
+        result = write_report(stage, rows, record, maps, videos=recorded if videos else ())
+        if log is not None:
+            log.results(result["summary"], result["pooled"], result["recommendation"])
         write_json(stage / "manifest.json", record)
     console().print(format_summary_table(result["summary"]))
     for text in chain_section(rows)[1:2]:

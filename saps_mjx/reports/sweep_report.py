@@ -15,12 +15,12 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from saps_mjx import files
-from saps_mjx.reports.conclusion import conclusion
+from saps_mjx.reports.answer import answer_markdown
 from saps_mjx.reports.figures import (ERRORBAR_STYLE, SUCCESS_LABEL, colours, hide_overlapping, label_rotation,
                                       legend_entries, markers, new_figure, outside_legend, png_bytes, set_suptitle,
                                       set_title, success_points, tick_labels)
-from saps_mjx.reports.html import write_html_beside
-from saps_mjx.reports.tables import fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
+from saps_mjx.reports.page import write_html_beside
+from saps_mjx.reports.tables import collapsed, fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
 from saps_mjx.statistics.intervals import bootstrap_ci
 from saps_mjx.statistics.recommendation import DEFAULT_BUDGET, check_budget, pareto_front, recommend
@@ -52,6 +52,10 @@ HEATMAP_CELL_HEIGHT = 0.45
 HEATMAP_MARGIN = 2.5  # a heatmap's colour bar and axis labels
 OPERATOR_WIDTH = 7.5
 OPERATOR_BAR_HEIGHT = 0.4  # per bar of the operator-type plot
+OPERATOR_MIN_SLOTS = 2.5  # the operator-type axis spans at least this many bar slots (a choice)
+OPERATOR_MARGIN = 1.6  # the operator-type plot's axis labels and title
+POINT_LABEL_POINTS = 8  # Pareto point labels: the smallest size that reads at the page's width (a choice)
+HEATMAP_TEXT_POINTS = 9  # a heatmap cell's value (a choice: fits a 0.6 x 0.45 inch cell)
 
 LEAD_COLUMNS = ["operator_type", ARM, "method_name", "episodes", "successes", "success_rate", "success_ci_low",
                 "success_ci_high", "diverged", "intervention_rate", "intervention_rate_ci_low", "intervention_rate_ci_high",
@@ -156,11 +160,11 @@ def heatmap_figure(rows: list[dict], method_name: str, p1: str, p2: str) -> Figu
     cells = group_rows(group, lambda r: (r[p1] if is_finite(r[p1]) else str(r[p1]),
                                          r[p2] if is_finite(r[p2]) else str(r[p2])))
     for (x, y), cell in cells.items():
-        grid[ys.index(y), xs.index(x)] = np.mean([bool(r["success"]) for r in cell])
+        grid[ys.index(y), xs.index(x)] = 100 * np.mean([bool(r["success"]) for r in cell])  # percent, as annotated
     width = max(4.5, HEATMAP_CELL_WIDTH * len(xs) + HEATMAP_MARGIN)
     fig, (ax,) = new_figure(width, max(3.5, HEATMAP_CELL_HEIGHT * len(ys) + 1.8))
-    image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", vmin=0, vmax=1)
-    fig.colorbar(image, ax=ax, label="success rate")
+    image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", vmin=0, vmax=100)
+    fig.colorbar(image, ax=ax, label="success (%)")
     step_x, step_y = max(1, len(xs) // 15), max(1, len(ys) // 15)  # at most ~15 tick labels per axis
     x_labels = tick_labels(xs)[::step_x]
     spacing = step_x * (width - HEATMAP_MARGIN) / max(len(xs), 1)
@@ -169,8 +173,8 @@ def heatmap_figure(rows: list[dict], method_name: str, p1: str, p2: str) -> Figu
     if grid.size <= 200:  # annotations become unreadable beyond this
         for (j, i), v in np.ndenumerate(grid):
             if np.isfinite(v):
-                ax.text(i, j, f"{100 * v:.0f}", ha="center", va="center", fontsize=8,
-                        color="black" if v > 0.6 else "white")
+                ax.text(i, j, f"{v:.0f}", ha="center", va="center", fontsize=HEATMAP_TEXT_POINTS,
+                        color="black" if v > 60 else "white")  # viridis is light above about 60%
     ax.set_xlabel(p1)
     ax.set_ylabel(p2)
     set_title(ax, f"{method_name}: success (%) over {p1} x {p2}")
@@ -192,7 +196,8 @@ def _front_label(ax, s: dict, x: float):
     """An arm's name beside its point, on the side that keeps it inside the axes."""
     low, high = ax.get_xlim()
     left = x > (low + high) / 2
-    return ax.annotate(_short(s[ARM], 22), (x, s["success_rate"]), fontsize=6, ha="right" if left else "left",
+    return ax.annotate(_short(s[ARM], 22), (x, s["success_rate"]), fontsize=POINT_LABEL_POINTS,
+                       ha="right" if left else "left",
                        xytext=(-3 if left else 3, -8), textcoords="offset points")
 
 
@@ -264,7 +269,8 @@ def operator_types_figure(recommendation: dict) -> Figure:
     """Per operator type, its best within-budget arm and the recommended arm as horizontal bars
     with Wilson whiskers, each named on the axis and its success written beside it."""
     bars = _operator_bars(recommendation)
-    fig, (ax,) = new_figure(OPERATOR_WIDTH, max(3.0, OPERATOR_BAR_HEIGHT * len(bars) + 1.6))
+    # Height grows with the bars, so a single bar is a bar's height, not the whole figure's.
+    fig, (ax,) = new_figure(OPERATOR_WIDTH, OPERATOR_BAR_HEIGHT * max(len(bars), 2) + OPERATOR_MARGIN)
     ys, labelled = [], set()
     for i, (op_type, (role, colour), s) in enumerate(bars):
         # A half-slot gap before each new type keeps a type's bars together.
@@ -276,7 +282,9 @@ def operator_types_figure(recommendation: dict) -> Figure:
         labelled.add(role)
         ax.text(s["success_ci_high"] + 0.01, y, f"{100 * rate:.0f}% of {s['episodes']}", va="center", fontsize=8)
     ax.set_yticks(ys, [f"{op_type}: {_short(s[ARM])}" for op_type, _, s in bars], fontsize=8)
-    ax.invert_yaxis()  # the first type on top, as in the table
+    low, high = min(ys) - 0.6, max(ys) + 0.6
+    room = max(0.0, OPERATOR_MIN_SLOTS - (high - low)) / 2  # a lone bar keeps a bar's thickness
+    ax.set_ylim(high + room, low - room)  # reversed: the first type on top, as in the table
     ax.set_xlim(0, 1.25)  # room right of a full whisker for its value
     ax.set_xticks(np.linspace(0, 1, 6))  # no tick past a rate of 1
     ax.set_xlabel(SUCCESS_LABEL)
@@ -377,7 +385,7 @@ def recommendation_markdown(rec: dict, swept: dict[str, list[str]]) -> str:
     """The "Pre-screening recommendation" section in plain words, with the numbers."""
     budget, conf = rec["budget"], rec["confidence"]
     level = f"{100 * conf:.0f}%"
-    lines = ["## Pre-screening recommendation", ""]
+    lines = ["## Pre-screening recommendation, in detail", ""]
     if rec["n_arms"] == 0:
         return "\n".join(lines + ["No episodes, so no recommendation."])
     lines.append(f"Intervention budget: a mean intervention rate (fraction of steps with an active human) of at "
@@ -430,9 +438,6 @@ def recommendation_markdown(rec: dict, swept: dict[str, list[str]]) -> str:
     else:
         lines += ["", "**The choice is not robust across operator types**: check the types above before fixing "
                       "one setting, or prefer an arm of the indistinguishable set that holds up for every type."]
-    lines += ["", "## Conclusion", "", conclusion(rec)]
-    lines += ["", "_Pre-screening on simulated operators: it narrows what to test with people; it does not replace "
-                  "that test._"]
     return "\n".join(lines)
 
 
@@ -480,27 +485,35 @@ def _figures(rows: list[dict], summary: list[dict], rec: dict, budget: float) ->
 def render_markdown(manifest: dict, rows: list[dict], summary: list[dict], comparisons: list[dict],
                     trends: list[dict], front: list[dict], rec: dict, figures: list[tuple[str, str]],
                     budget: float) -> str:
-    """The full text of report.md; ``figures`` are (file, caption) of the PNGs written."""
+    """The full text of report.md: the answer with the Pareto plot first, then the reasoning, the
+    other figures and the tables (collapsed in HTML); ``figures`` are (file, caption) of the PNGs written."""
     swept_all = swept_columns(rows)
     swept_by_name = {n: swept_columns(g) for n, g in group_rows(rows, lambda r: r["method_name"]).items()}
     best = comparisons[0]["baseline"] if comparisons else None
+    main = next(((name, caption) for name, caption in figures if name == PARETO_PNG), None)
+    others = [(name, caption) for name, caption in figures if name != PARETO_PNG]
     parts = [
         f"# SAPS-MJX sweep report: {manifest.get('sweep', manifest.get('study', 'unnamed'))}",
+        answer_markdown(rec, summary, main),
+        "## What ran",
         _description(manifest, rows, summary, swept_all, budget),
-        "## Arms (pooled over scenes, variants and operator types)",
-        _arms_table(summary) if summary else "_No episodes._",
-        f"## Paired comparisons vs the best arm (`{best}`)" if best else "## Paired comparisons",
-        _comparisons_table(comparisons) if comparisons else "_Fewer than two arms: nothing to compare._",
+        recommendation_markdown(rec, swept_by_name),
     ]
+    if others:
+        parts += ["## Figures", "\n\n".join(f"![{caption}]({name})" for name, caption in others)]
+    parts += ["## Arms (pooled over scenes, variants and operator types)",
+              collapsed(f"All {len(summary)} arms, best first", _arms_table(summary)) if summary else "_No episodes._",
+              f"## Paired comparisons vs the best arm (`{best}`)" if best else "## Paired comparisons",
+              collapsed(f"{len(comparisons)} comparisons", _comparisons_table(comparisons)) if comparisons
+              else "_Fewer than two arms: nothing to compare._"]
     if any(is_finite(t["pearson_r"]) for t in trends):
-        parts += ["## Success vs perturbation distance", _trends_table(trends)]
+        parts += ["## Success vs perturbation distance", collapsed("Trend per arm", _trends_table(trends))]
     parts += ["## Pareto front (success vs intervention rate)",
-              _front_table(front) if front else "_No arms with finite success and intervention._"]
+              collapsed(f"{len(front)} arms on the front", _front_table(front)) if front
+              else "_No arms with finite success and intervention._"]
     if rec["by_operator_type"] and rec["best"] is not None:
         parts += ["## Per operator type", _operator_table(rec)]
-    if figures:
-        parts += ["## Figures", "\n\n".join(f"![{caption}]({name})" for name, caption in figures)]
-    parts += [provenance_markdown(manifest), HOW_TO_READ, recommendation_markdown(rec, swept_by_name)]
+    parts += [provenance_markdown(manifest), HOW_TO_READ]
     return "\n\n".join(parts) + "\n"
 
 
