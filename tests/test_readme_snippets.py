@@ -14,22 +14,15 @@ from saps_mjx.files import write_json
 from tests.sweep_helpers import synthetic_sweep
 from tests.test_run_report import synthetic_rows
 
-# README's "Python API" block for results as DataFrames, as the lead puts it into README.md.
-LOAD_SNIPPET = '''\
-import saps_mjx
-
-frame = saps_mjx.load("results/libero-distance")
-frame.groupby(["variant", "method"], observed=True).success.mean()
-sweep = saps_mjx.load_sweep("results/sweeps/cosine-k-eps")
-sweep.groupby("arm", observed=True).success.mean()  # one row per arm: a method at one setting
-'''
-
-
 REPORTS_DOC = pathlib.Path(__file__).resolve().parents[1] / "docs" / "reports.md"
 
 
 def python_blocks(path) -> list[str]:
     return re.findall(r"```python\n(.*?)```", path.read_text(), re.S)
+
+
+README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+LOAD_SNIPPET = next(b for b in python_blocks(README) if "load_sweep" in b)  # README's DataFrame example
 
 
 def expression_values(source: str, namespace: dict) -> list:
