@@ -145,9 +145,10 @@ def study_rows(backends: list[str], study: Study, batches: list[int | None], raw
 def _installed(name: str) -> bool:
     """Whether a backend (or every backend of a combination) can run here: MuJoCo Warp's need warp-lang."""
     from saps_mjx.backends import warp_backend
-    from saps_mjx.run import combination
+    from saps_mjx.backends.base import capabilities_of
+    from saps_mjx.run_settings import BackendChoice
 
-    needs_warp = any(n in ("warp", "mjx-warp") for n in (combination(name) or (name,)))
+    needs_warp = any(capabilities_of(n).extra == "warp" for n in BackendChoice.of(name).parts)
     return not needs_warp or warp_backend.available()
 
 

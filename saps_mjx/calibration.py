@@ -492,7 +492,7 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
         "held_out": held_out(final, [t for t in config.targets if t.distribution], roller.compiled),
         "blocks": len(blocks), "loss_curve": curve,
         "cost": {"episodes": episodes, "wall_s": round(time.perf_counter() - t0, 1), "generations": config.generations,
-                 "population_size": config.population_size, "backend": getattr(roller, "backend_name", setup.backend.name),
+                 "population_size": config.population_size, "backend": roller.backend_name,
                  "batch_size": roller.compiled},
         "versions": versions(), "machine": machine(),
     }

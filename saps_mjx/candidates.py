@@ -32,6 +32,7 @@ class CandidateRoller:
                  log: Callable[[str], None] = lambda _: None):
         self.setup, self.study, self.log = setup, study, log
         self.compiled = compiled_size(setup.backend, per_round, settings)
+        self.backend_name = setup.backend.name  # what the rows were rolled out on (a calibration's record)
         self.grid = None
 
     def _grid(self, candidates: list[Study]):

@@ -2,9 +2,10 @@
 
 Everything between physics and metrics is one pure function of arrays,
 ``Controller.step(spec, state, sensordata) -> (state, command)``: observation -> policy (chunks) ->
-synthetic operator -> arbitration -> end-effector controller -> metrics. An MJX backend runs it
-inside ``lax.scan``; the MuJoCo C-engine backend calls its jitted, batched form once per control
-step between ``mujoco.rollout`` calls. Both therefore share every definition below.
+synthetic operator -> arbitration -> end-effector controller -> metrics. The ``mjx`` and ``mjx-warp``
+backends run it inside ``lax.scan`` with the physics in the same program; the ``mujoco`` (C engine),
+``warp`` and ``host`` backends call its jitted, batched form once per control step, between physics
+calls (:mod:`saps_mjx.backends.slots`). All of them therefore share every definition below.
 """
 
 from __future__ import annotations

@@ -35,10 +35,10 @@ def config_identity(config) -> dict:
     targets or factors, the search's settings) with the engine resolved (``auto`` is this machine's)."""
     import dataclasses
 
-    from saps_mjx.backends import resolve_backend_name
+    from saps_mjx.backends.base import resolve_choice
 
     settings = config.settings
-    backend = resolve_backend_name(settings.backend) if isinstance(settings.backend, str) else settings.backend.name
+    backend = resolve_choice(settings.backend).label
     fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.name != "settings"}
     return {"config": fields, "backend": backend, "batch_per_device": settings.batch_per_device}
 

@@ -11,6 +11,7 @@ the methods of one episode run side by side whatever the chunking.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import queue
 import threading
 import time
@@ -20,10 +21,11 @@ import jax
 import numpy as np
 
 from saps_mjx.backends import xla_cache
+from saps_mjx.backends.base import CPU_THREADS, resolve_choice
 from saps_mjx.faults import EpisodeFault, describe_episodes
 from saps_mjx.grid import build_cells, chunk_specs
 from saps_mjx.results import FLAG_FIELDS, RESULT_FIELDS
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.run_settings import COMBINE, BackendChoice, RunSettings
 from saps_mjx.setup import set_up_study
 from saps_mjx.study import Study
 
@@ -59,7 +61,7 @@ class GridRoller:
         # but at most WINDOW_BLOCKS blocks, so that rows keep coming out of a grid of any size
         per_variant = int(np.bincount(self.variant_of_cell).max()) * self.study.episodes if meta else 0
         self.window = max(1, min(per_variant, WINDOW_BLOCKS * self.compiled))
-        self.shares_physics = bool(getattr(self.setup.backend, "share_physics", False))
+        self.shares_physics = self.setup.backend.capabilities.shares_physics
 
     def specs_at(self, start: int):
         return chunk_specs(self.cells, self.study.seed, self.study.episodes, start, self.compiled, self.total,
@@ -208,13 +210,10 @@ def per_device_batch(setup, study: Study, cells, total: int, batch_size: int | N
 
 
 def combination(backend) -> tuple | None:
-    """The backends of a combination (``"warp+mujoco"``, or a tuple of names or backends), else None."""
-    if isinstance(backend, str):
-        return tuple(backend.split(COMBINE)) if COMBINE in backend else None
-    return tuple(backend) if isinstance(backend, (tuple, list)) else None
-
-
-COMBINE = "+"  # "warp+mujoco": both backends take episodes from one grid
+    """The backends of a combination (``"warp+mujoco"``, a tuple of names or backends, or a
+    :class:`~saps_mjx.run_settings.BackendChoice` of several), else None."""
+    choice = BackendChoice.of(backend)
+    return choice.parts if choice.is_combination else None
 
 
 def run_study(study: Study, settings: RunSettings = RunSettings(), *,
@@ -235,12 +234,14 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
     compilation cache served the compile (``cache_hit``; see :mod:`saps_mjx.backends.xla_cache`).
     """
     study = study.validated()
-    if combination(settings.backend):
+    choice = resolve_choice(settings.backend)  # auto resolved here, once; run_together is given the result
+    settings = dataclasses.replace(settings, backend=choice)
+    if choice.is_combination:
         if tuple(skip_chunks) or share != (0, 1):
             raise ValueError("backend: a combination of backends runs a whole grid in one process (saps-mjx run), "
                              "not a share of a results store")
         return run_together(study, settings, on_progress=on_progress, on_chunk=on_chunk)
-    setup = set_up_study(study, settings.backend)
+    setup = set_up_study(study, choice.single)
     try:  # a run stopped by a fault lets its backend's workers and threads go too
         scene, be = setup.scene, setup.backend
         cells, meta = build_cells(study, scene)
@@ -287,13 +288,12 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
             "episodes_total": total, "chunks_run": chunks_run, "compile_s": round(compile_s, 3), **cache,
             "wall_s": round(wall_s, 3), "horizon": setup.horizon,
             "physics_steps_max": total * setup.horizon * scene.n_substeps,
-            "deterministic_kernels": be.deterministic}
-    if settings.backend == "auto":
-        from saps_mjx.backends.base import default_backend_choice
-        info["backend_chosen"] = "auto: " + default_backend_choice()[1]
+            "deterministic_kernels": be.capabilities.deterministic}
+    if choice.why is not None:
+        info["backend_chosen"] = "auto: " + choice.why
     if be.physics_s is not None:
         info["physics_s"] = round(be.physics_s, 3)
-    info.update(getattr(grid.rollout, "stats", dict)())  # what a rollout says of its own scheduling
+    info.update(grid.rollout.stats())  # what a rollout says of its own scheduling
     return rows, info
 
 
@@ -331,10 +331,11 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
     runs which chunk depends on their speeds, so each row repeats exactly, the assignment need not.
     The first backend runs in the calling thread (where a GPU's context was made), the others in
     threads of their own (the C engine steps outside the GIL)."""
+    choice = resolve_choice(settings.backend)
     setups, threads = [], []
     shared = None
     try:
-        for b in combination(settings.backend):
+        for b in choice.parts:
             setups.append(set_up_study(study, b))
         names = [s.backend.name for s in setups]
         cells, meta = build_cells(study, setups[0].scene)
@@ -414,7 +415,9 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
             "episodes_total": total, "chunks_run": len(shared.ranges), "compile_s": round(compile_s, 3), **cache,
             "wall_s": round(wall_s, 3), "horizon": setups[0].horizon,
             "physics_steps_max": total * setups[0].horizon * setups[0].scene.n_substeps,
-            "deterministic_kernels": all(s.backend.deterministic for s in setups)}
+            "deterministic_kernels": all(s.backend.capabilities.deterministic for s in setups)}
+    if choice.why is not None:
+        info["backend_chosen"] = "auto: " + choice.why
     return [r for start in sorted(by_start) for r in by_start[start]], info
 
 
@@ -423,7 +426,7 @@ def controller_place(backend):
     a GPU beside it belongs to the other backend), any other where JAX puts it."""
     import contextlib
 
-    if backend.name == "mujoco" and jax.default_backend() != "cpu":
+    if backend.capabilities.physics_on == CPU_THREADS and jax.default_backend() != "cpu":
         return lambda: jax.default_device(jax.devices("cpu")[0])
     return contextlib.nullcontext
 

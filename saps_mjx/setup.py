@@ -14,6 +14,7 @@ from saps_mjx.operators import get_operator
 from saps_mjx.backends import Backend, make_backend
 from saps_mjx.controller import Controller
 from saps_mjx.policies import get_policy
+from saps_mjx.run_settings import BackendChoice
 from saps_mjx.study import Study
 from saps_mjx.scenes import get_scene
 
@@ -60,16 +61,17 @@ def horizon_for(scene, variant_names=None, time_limit_scale: float = 1.0) -> int
 
 
 def set_up(scene_name: str, *, policy: str = "scripted", operator: str = "goal-directed",
-           backend: str | Backend = "auto", variants=None, horizon: int | None = None,
+           backend: str | Backend | BackendChoice = "auto", variants=None, horizon: int | None = None,
            time_limit_scale: float = 1.0) -> RolloutSetup:
-    """Build the set-up by names; ``backend`` may also be a ready :class:`Backend` (of this scene)."""
+    """Build the set-up by names; ``backend`` may also be a ready :class:`Backend` (of this scene), or a
+    :class:`BackendChoice` of one."""
     scene = get_scene(scene_name)
-    be = make_backend(backend, scene) if isinstance(backend, str) else backend
+    be = make_backend(backend, scene)
     controller = Controller(scene, get_policy(policy, scene), get_operator(operator, scene),
                             max_steps=scaled_limit(scene.horizon, time_limit_scale))
     return RolloutSetup(scene, be, controller, horizon or horizon_for(scene, variants, time_limit_scale))
 
 
-def set_up_study(study: Study, backend: str | Backend = "auto") -> RolloutSetup:
+def set_up_study(study: Study, backend: str | Backend | BackendChoice = "auto") -> RolloutSetup:
     return set_up(study.scene, policy=study.policy, operator=study.operator, backend=backend,
                   variants=study.variants, time_limit_scale=study.time_limit_scale)

@@ -173,7 +173,9 @@ def load(path, settings: Sequence[str] = (), max_arms: int = MAX_ARMS,
 
 def _local_devices(backend_name: str) -> int:
     """Devices one chunk is spread over: every local device for MJX, one thread pool for the C engine."""
-    if backend_name != "mjx":
+    from saps_mjx.backends.base import capabilities_of
+
+    if not capabilities_of(backend_name).all_local_devices:
         return 1
     import jax
     return jax.local_device_count()
@@ -263,7 +265,7 @@ def roll_chunks(study: Study, ident: dict, total: int, chunks: Iterator[int],
         setup.close()
     return {"devices": setup.backend.n_devices, "chunks_run": chunks_run, "compile_s": round(grid.compile_s, 3),
             **cache, "wall_s": round(time.perf_counter() - t0, 3), "horizon": setup.horizon,
-            "deterministic_kernels": setup.backend.deterministic}
+            "deterministic_kernels": setup.backend.capabilities.deterministic}
 
 
 def open_store(store: Store, study: Study, settings: RunSettings, total: int) -> dict:
@@ -280,7 +282,7 @@ def open_store(store: Store, study: Study, settings: RunSettings, total: int) ->
         name = resolve_backend_name(backend)
         batch = min(int(batch_size or backend_class(name).default_batch_size()), total)
         return store.new_header(identity(study, name, batch, batch * _local_devices(name)), total)
-    _resumed(header, study, None if backend == "auto" else resolve_backend_name(backend),
+    _resumed(header, study, None if backend.is_auto else resolve_backend_name(backend),
              None if batch_size is None else min(int(batch_size), total))
     return header
 

@@ -5,7 +5,8 @@ import json
 import pytest
 
 from saps_mjx.backends import measured_choice
-from saps_mjx.backends.base import default_backend_choice
+from saps_mjx.backends.base import default_backend_choice, resolve_choice
+from saps_mjx.run_settings import BackendChoice
 
 
 @pytest.fixture
@@ -38,11 +39,15 @@ def test_a_record_of_another_machine_or_a_broken_file_is_ignored(own_cache):
     assert measured_choice.fastest() is None and default_backend_choice()[0] == "mujoco"
 
 
+def run_auto() -> BackendChoice:
+    """What ``saps-mjx run --backend auto`` resolves to here."""
+    return resolve_choice(BackendChoice.of("auto", combinations=True))
+
+
 def test_run_auto_runs_a_measured_combination_and_its_manifest_says_why(own_cache, tmp_path):
     from saps_mjx.cli import main
-    from saps_mjx.cli import run as run_cli
 
-    assert run_cli.measured_combination() is None
+    assert run_auto().parts == ("mujoco",) and "CPU" in run_auto().why
     measured_choice.record("oracle", [{"backend": "mujoco", "episodes_per_s": 1.0},
                                       {"backend": "mujoco+mujoco", "episodes_per_s": 2.0}])
     out = tmp_path / "run"
@@ -51,4 +56,5 @@ def test_run_auto_runs_a_measured_combination_and_its_manifest_says_why(own_cach
     assert manifest["backend"] == "mujoco+mujoco" and sum(b["episodes"] for b in manifest["backends"].values()) > 0
     assert "bench --study oracle" in manifest["backend_chosen"]
     measured_choice.record("oracle", [{"backend": "mujoco", "episodes_per_s": 1.0}])
-    assert run_cli.measured_combination() is None  # the fastest is one backend: run picks it as any command
+    # the fastest is one backend: run picks it as any command, and says why as any command does
+    assert run_auto().parts == ("mujoco",) and run_auto().why == resolve_choice("auto").why

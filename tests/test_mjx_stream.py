@@ -12,7 +12,8 @@ import pytest
 from flax import struct
 
 from saps_mjx.backends.base import slots_for_memory
-from saps_mjx.backends.mjx_backend import TAIL_SLOTS, StreamedRollout, segment_length, where_rows
+from saps_mjx.backends.mjx_backend import StreamedRollout, segment_length, where_rows
+from saps_mjx.backends.slots import TAIL_SLOTS
 
 HORIZON = 10  # control steps; the stand-in's episodes last 2-12 of them, so some run to the horizon
 
@@ -65,7 +66,8 @@ def fake_backend():
         sharding=jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes")),
         blank_data=blank, blank_batch=jax.vmap(blank), forward_batch=forward,
         where_data=lambda mask, new, old: jax.tree.map(lambda n, o: where_rows(mask, n, o), new, old),
-        physics_steps=step)
+        physics_steps=step, exportable=True, physics_parts=lambda: None, retired=lambda data, rows: None,
+        physics_stats=dict)
 
 
 def fake_specs(n: int):

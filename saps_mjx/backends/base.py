@@ -1,17 +1,28 @@
-"""What every physics backend provides, and the backend registry.
+"""What every physics backend provides, what it declares it can do, and the backend registry.
 
 A backend turns the controller (one pure step function) and a scene into a batched rollout
-``specs -> results`` (one dict of per-episode arrays). ``mujoco`` (MuJoCo's C engine, stepping the
-live episodes between jitted controller calls; the fast one on CPUs), ``warp`` (the same loop with
-MuJoCo Warp's GPU kernels for the physics; the fast one on NVIDIA GPUs), ``mjx`` (a jitted scan of a
-segment of control steps over all slots at once) and ``host`` (environments stepping in Python). All
-batch continuously: the compiled rollout's ``stream(blocks)`` runs any number of episodes through a fixed
-number of slots, a finished episode's slot taking the next episode of the grid.
+``specs -> results`` (one dict of per-episode arrays). Five are registered:
+
+- ``mujoco``: MuJoCo's C engine, stepping the live episodes on a thread pool between jitted
+  controller calls; the fast one on CPUs.
+- ``warp``: the same loop with MuJoCo Warp's GPU kernels for the physics; the fast one on NVIDIA GPUs.
+- ``mjx``: a jitted scan of a segment of control steps over all slots at once, physics in JAX (any
+  accelerator JAX runs on).
+- ``mjx-warp``: MJX's compiled program with MuJoCo Warp's physics inside it (NVIDIA GPUs).
+- ``host`` (also ``libero``): environments stepping in Python worker processes (real LIBERO).
+
+All batch continuously: the compiled rollout's ``stream(blocks)`` runs any number of episodes through
+a fixed number of slots, a finished episode's slot taking the next episode of the grid (the slot loop
+of ``mujoco``, ``warp`` and ``host`` is :mod:`saps_mjx.backends.slots`; MJX's runs inside its program).
+Each registered name declares its :class:`Capabilities`; a backend's ``capabilities`` add what only
+the made backend knows (whether it shares physics, whether its kernels are deterministic). ``auto``
+and combinations are resolved by :func:`resolve_choice`, once per command.
 """
 
 from __future__ import annotations
 
 import abc
+import dataclasses
 import importlib
 import importlib.util
 from typing import Callable
@@ -19,6 +30,30 @@ from typing import Callable
 import jax
 
 from saps_mjx.registry import Registry
+from saps_mjx.run_settings import BackendChoice
+
+
+# Where a backend's physics runs (Capabilities.physics_on).
+CPU_THREADS = "cpu threads"         # MuJoCo's C engine on this machine's cores, between controller calls
+WARP_DEVICE = "warp device"         # MuJoCo Warp's kernels on Warp's device, between controller calls
+IN_PROGRAM = "in program"           # inside the compiled program, on JAX's devices (MJX)
+HOST_PROCESSES = "host processes"   # environments stepped in Python worker processes
+
+
+@dataclasses.dataclass(frozen=True)
+class Capabilities:
+    """What a backend does, declared with its name in :data:`BACKENDS` and read by every caller (a
+    backend's :attr:`Backend.capabilities` adds what only the made backend knows)."""
+
+    physics_on: str                  # CPU_THREADS, WARP_DEVICE, IN_PROGRAM or HOST_PROCESSES
+    shares_physics: bool = False     # bit-identical (state, command) rows stepped once; an episode's methods
+                                     # take slots together (the grid's blocks are ordered for it)
+    records_traces: bool = False     # its rollout records every step's physics state (render, training)
+    host_environments: bool = False  # steps environments in Python (the real benchmarks), not the project's
+                                     # MuJoCo scenes: never combined, timed by bench or recorded again
+    deterministic: bool = True       # the same inputs give the same bits run after run
+    all_local_devices: bool = False  # one call is spread over every local device (the batch is per device)
+    extra: str = ""                  # the pip extra it needs beyond the base install ("" for none)
 
 
 class Backend(abc.ABC):
@@ -28,9 +63,22 @@ class Backend(abc.ABC):
     n_devices: int = 1  # devices one call is spread over (the compiled batch is per device x this)
     physics_s: float | None = None  # seconds inside physics calls, where physics runs apart (C engine)
     deterministic: bool = True  # the same inputs give the same bits run after run (see saps_mjx/__init__.py)
+    share_physics: bool = False  # step bit-identical (state, command) rows once (where declared, see mujoco_backend)
 
     def __init__(self, scene):
         self.scene = scene
+
+    @property
+    def capabilities(self) -> Capabilities:
+        """What this backend does: its name's declaration, with whether this one shares physics and
+        whether its kernels are deterministic where it runs."""
+        declared = capabilities_of(self.name)
+        return dataclasses.replace(declared, shares_physics=declared.shares_physics and bool(self.share_physics),
+                                   deterministic=bool(self.deterministic))
+
+    def physics_stats(self) -> dict:
+        """For the run info: what the backend counts of its physics (warnings, overflows); none here."""
+        return {}
 
     @abc.abstractmethod
     def make_rollout(self, controller, horizon: int | None = None) -> Callable:
@@ -74,27 +122,55 @@ def slots_for_memory(free_bytes: float, bytes_per_episode: float, work_left: int
     return max(1, fit)
 
 
-# name -> "module:Class", imported on first use: MJX's import is slow, and the C engine's thread
-# pool is not wanted with MJX.
-BACKENDS: Registry[str] = Registry("backend")
-BACKENDS.register("mujoco", "saps_mjx.backends.mujoco_backend:MuJoCoBackend")
-BACKENDS.register("mjx", "saps_mjx.backends.mjx_backend:MJXBackend")
+@dataclasses.dataclass(frozen=True)
+class BackendEntry:
+    """A registered backend: ``"module:Class"`` (imported on first use: MJX's import is slow, and the
+    C engine's thread pool is not wanted with MJX) and what it declares it can do."""
+
+    target: str
+    capabilities: Capabilities
+
+
+BACKENDS: Registry[BackendEntry] = Registry("backend")
+BACKENDS.register("mujoco", BackendEntry("saps_mjx.backends.mujoco_backend:MuJoCoBackend", Capabilities(
+    physics_on=CPU_THREADS, shares_physics=True, records_traces=True)))
+BACKENDS.register("mjx", BackendEntry("saps_mjx.backends.mjx_backend:MJXBackend", Capabilities(
+    physics_on=IN_PROGRAM, all_local_devices=True)))
 # MuJoCo Warp's GPU kernels for the physics, the C engine's loop around them: pip install -e ".[warp]"
-BACKENDS.register("warp", "saps_mjx.backends.warp_backend:WarpBackend")
-# MJX's compiled rollout with MuJoCo Warp's physics inside it (the same extra)
-BACKENDS.register("mjx-warp", "saps_mjx.backends.mjx_warp_backend:MJXWarpBackend")
+BACKENDS.register("warp", BackendEntry("saps_mjx.backends.warp_backend:WarpBackend", Capabilities(
+    physics_on=WARP_DEVICE, shares_physics=True, records_traces=True, extra="warp")))
+# MJX's compiled rollout with MuJoCo Warp's physics inside it (the same extra), on one device
+BACKENDS.register("mjx-warp", BackendEntry("saps_mjx.backends.mjx_warp_backend:MJXWarpBackend", Capabilities(
+    physics_on=IN_PROGRAM, extra="warp")))
 # Environments that step in Python (real LIBERO through robosuite: pip install -e ".[libero]").
-BACKENDS.register("host", "saps_mjx.backends.host_backend:HostBackend")
-BACKENDS.register("libero", "saps_mjx.backends.host_backend:HostBackend")  # the issue's spelling
-HOST_BACKENDS = ("host", "libero")
+HOST = Capabilities(physics_on=HOST_PROCESSES, host_environments=True, extra="libero")
+BACKENDS.register("host", BackendEntry("saps_mjx.backends.host_backend:HostBackend", HOST))
+BACKENDS.register("libero", BackendEntry("saps_mjx.backends.host_backend:HostBackend", HOST))  # the issue's spelling
+
+
+def capabilities_of(backend) -> Capabilities:
+    """What a registered backend's name declares, or what a made backend says of itself."""
+    if isinstance(backend, str):
+        return BACKENDS.get(backend).capabilities
+    return backend.capabilities
+
+
+def physics_backends() -> tuple[str, ...]:
+    """The registered backends that step the project's MuJoCo scenes (what ``all`` and a combination mean)."""
+    return tuple(name for name, entry in BACKENDS.items() if not entry.capabilities.host_environments)
+
+
+def steps_host_environments(choice) -> bool:
+    """Whether ``choice`` (a :class:`BackendChoice` or what one is made of) runs environments stepped in
+    Python (the real benchmarks); ``auto`` never does."""
+    choice = BackendChoice.of(choice)
+    return not choice.is_auto and any(capabilities_of(part).host_environments for part in choice.parts)
 
 
 def default_backend_name() -> str:
     """What ``auto`` picks: the fastest backend measured on this machine, else for this kind of
     machine (docs/benchmarks.md)."""
     return default_backend_choice()[0]
-
-
 def default_backend_choice(combinations: bool = False) -> tuple[str, str]:
     """``(backend, why)`` for ``auto``: the fastest ``bench --study --backend all`` measured on this
     machine (:mod:`measured_choice`; a combination such as ``warp+mujoco`` only with
@@ -115,15 +191,48 @@ def default_backend_choice(combinations: bool = False) -> tuple[str, str]:
     return "mjx", f"a {jax.default_backend()} accelerator: MJX is the backend that runs there"
 
 
-def resolve_backend_name(name: str) -> str:
-    """``auto`` -> this machine's default; anything else must be registered."""
-    return default_backend_name() if name == "auto" else BACKENDS.check(name)
+def auto_choice(combinations: bool = False) -> tuple[str, str]:
+    """``(backend, why)`` for ``auto``: with ``combinations``, a combination where one was measured the
+    fastest on this machine; else :func:`default_backend_choice`'s one backend."""
+    if combinations:
+        measured = default_backend_choice(combinations=True)
+        if BackendChoice.of(measured[0]).is_combination:
+            return measured
+    return default_backend_choice()
+
+
+def resolve_choice(choice) -> BackendChoice:
+    """``choice`` (a :class:`BackendChoice` or what one is made of) with ``auto`` replaced by this machine's
+    pick and why (:func:`auto_choice`), every name checked against :data:`BACKENDS`. A resolved choice
+    comes back as it is, so a command resolves once and passes the result on."""
+    choice = BackendChoice.of(choice)
+    if choice.is_auto:
+        name, why = auto_choice(choice.combinations)
+        return BackendChoice(BackendChoice.of(name).parts, combinations=choice.combinations, why=why)
+    for part in choice.parts:
+        if isinstance(part, str):
+            BACKENDS.check(part)
+    return choice
+
+
+def resolve_backend_name(choice) -> str:
+    """The registered name of ``choice``'s one backend (a name, ``auto``: this machine's default, or a
+    :class:`BackendChoice` of one), for what keeps a backend's name (a results store's identity)."""
+    part = resolve_choice(choice).single
+    if not isinstance(part, str):
+        raise ValueError(f"backend: give a registered backend's name here, not a {part.name} backend already made")
+    return part
 
 
 def backend_class(name: str) -> type[Backend]:
-    module, cls = BACKENDS.get(resolve_backend_name(name)).split(":")
+    module, cls = BACKENDS.get(resolve_backend_name(name)).target.split(":")
     return getattr(importlib.import_module(module), cls)
 
 
-def make_backend(name: str, scene, **kw) -> Backend:
-    return backend_class(name)(scene, **kw)
+def make_backend(backend, scene, **kw) -> Backend:
+    """The one backend of ``backend`` (a name, ``auto``, a :class:`BackendChoice` of one, or a made backend,
+    returned as it is) for ``scene``."""
+    part = BackendChoice.of(backend).single
+    if not isinstance(part, str):
+        return part
+    return backend_class(part)(scene, **kw)

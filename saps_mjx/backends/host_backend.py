@@ -15,8 +15,9 @@ protocol:
   names the environment; the rest is the adapter's, e.g. which init state);
 - ``n_sensordata``: the length of that vector.
 
-Continuous batching as on the C engine: a finished episode's slot takes the next episode of the grid
-(its worker keeps the slot's environment while the task stays the same, so only a reset is paid).
+Continuous batching on the slot engine the C engine uses (:mod:`saps_mjx.backends.slots`): a finished
+episode's slot takes the next episode of the grid (its worker keeps the slot's environment while the
+task stays the same, so only a reset is paid).
 """
 
 from __future__ import annotations
@@ -32,13 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from saps_mjx.backends.base import Backend
-from saps_mjx.backends.mujoco_backend import (
-    TAIL_SLOTS,
-    EngineRollout,
-    default_threads,
-    pad_batch,
-    take_into,
-)
+from saps_mjx.backends.mujoco_backend import default_threads
+from saps_mjx.backends.slots import TAIL_SLOTS, SlotRollout, Slots, pad_batch, take_into
 from saps_mjx.controller import Controller
 from saps_mjx.faults import EpisodeFault, one_line
 from saps_mjx.policies.host import HostInputs
@@ -302,14 +298,14 @@ class HostBackend(Backend):
         return run
 
 
-class HostRollout(EngineRollout):
-    """Continuous batching over host environments (see :class:`EngineRollout` for ``stream``'s contract).
+class HostRollout(SlotRollout):
+    """Continuous batching over host environments (:class:`~saps_mjx.backends.slots.SlotRollout`).
 
     Unlike the C engine, an episode is reset when it gets its slot (the state lives in the slot's
     environment, not in an array): its start request (``scene.reset``) is computed once per block and
     kept with the slot. A worker that dies or hangs is restarted (:class:`Workers`) and the episodes
     it held are started again from those requests and their keys, so their rows are the ones an
-    undisturbed run gives; :meth:`stats` counts the restarts.
+    undisturbed run gives; :meth:`stats` counts the restarts. It records no traces.
     """
 
     def __init__(self, backend: HostBackend, controller: Controller, horizon: int):
@@ -324,7 +320,24 @@ class HostRollout(EngineRollout):
         """Host workers restarted after dying or hanging, and episodes started again because of it (none
         of the C engine's shared physics: each environment steps its own episode)."""
         return {"host_worker_restarts": self.backend.workers.restarts,
-                "host_episodes_rerun": int(sum(self.reruns.values()))}
+                "host_episodes_rerun": int(sum(self.reruns.values())), **self.backend.physics_stats()}
+
+    def open(self, first, blocks):
+        """Empty slots (every environment waits for its first episode's start) and the blocks' episodes."""
+        p = self.programs
+        usable = len(jax.tree.leaves(first[0])[0])
+        specs = jax.tree.map(jnp.asarray, pad_batch(first[0], TAIL_SLOTS))
+        n = usable + TAIL_SLOTS
+        sensors = np.zeros((n, self.backend.scene.n_sensordata))
+        slots = HostSlots(usable=usable, specs=specs, state=p["init"](specs, jnp.asarray(sensors, jnp.float32)),
+                          sensors=sensors, ids=np.full(n, -1), steps=np.zeros(n, np.int64), done=np.zeros(n, bool),
+                          starts={})
+        return slots, Arrivals(self, blocks, first)
+
+    def step_physics(self, slots: "HostSlots", live: np.ndarray, controls: np.ndarray) -> None:
+        live = np.flatnonzero(live)
+        if live.size:
+            self.step_environments(slots, live, controls)
 
     def start_episodes(self, slots: "HostSlots", to) -> None:
         """Reset the environments of slots ``to`` to their episodes' starts and initialise the controller
@@ -384,58 +397,11 @@ class HostRollout(EngineRollout):
         if stepped.size:
             slots.sensors[stepped] = np.stack([out[int(s)] for s in stepped])
 
-    def stream(self, blocks, n_steps: int | None = None, trace: list | None = None):
-        if trace is not None:
-            raise ValueError("trace: the host backend does not record traces (render and training use the C engine)")
-        n_steps = self.horizon if n_steps is None else n_steps
-        p, be = self.programs, self.backend
-        blocks = iter(blocks)
-        first = next(blocks, None)
-        if first is None:
-            return
-        usable = len(jax.tree.leaves(first[0])[0])
-        specs = jax.tree.map(jnp.asarray, pad_batch(first[0], TAIL_SLOTS))
-        n = usable + TAIL_SLOTS
-        sensors = np.zeros((n, be.scene.n_sensordata))
-        slots = HostSlots(specs=specs, state=p["init"](specs, jnp.asarray(sensors, jnp.float32)), sensors=sensors,
-                          ids=np.full(n, -1), steps=np.zeros(n, np.int64), done=np.zeros(n, bool), starts={})
-        waiting = Arrivals(p, blocks, first)
-        while True:
-            retiring = (slots.ids >= 0) & (slots.done | (slots.steps >= n_steps))
-            if retiring.any():
-                out = jax.device_get(p["finish"](slots.specs, slots.state, jnp.asarray(slots.sensors, jnp.float32)))
-                where = np.flatnonzero(retiring)
-                yield slots.ids[where], {f: np.asarray(v)[where] for f, v in out.items()}
-                slots.ids[where] = -1
-            for block, to, source in waiting.take(np.flatnonzero(slots.ids[:usable] < 0)):
-                mask, index = np.zeros(n, bool), np.zeros(n, np.int32)
-                mask[to], index[to] = True, source
-                slots.specs = take_into(slots.specs, block.specs, index, mask)
-                slots.starts.update((int(s), jax.tree.map(lambda x, j=j: x[j], block.starts)) for s, j in zip(to, source))
-                slots.ids[to] = block.ids[source]
-                self.start_episodes(slots, to)
-            occupied = slots.ids >= 0
-            if not occupied.any():
-                return
-            slots.state, controls = self.controller_step(slots.specs, slots.state, slots.sensors, slots.ids)
-            slots.steps += occupied
-            slots.done = np.array(slots.state.metrics.done)
-            live = np.flatnonzero(occupied & ~slots.done)
-            if live.size:
-                self.step_environments(slots, live, np.asarray(controls, np.float64))
-
 
 @dataclasses.dataclass
-class HostSlots:
-    """What the host rollout's slots hold between control steps (``ids[i] < 0``: slot ``i`` is free),
-    with each slot's start request, to start its episode again."""
+class HostSlots(Slots):
+    """The slots with each one's start request, to start its episode again."""
 
-    specs: object
-    state: object
-    sensors: np.ndarray
-    ids: np.ndarray
-    steps: np.ndarray
-    done: np.ndarray
     starts: dict
 
 
@@ -449,11 +415,23 @@ class Block:
 
 
 class Arrivals:
-    """Episodes waiting for a slot, block after block."""
+    """Episodes waiting for a slot, block after block, in grid order; a slot that takes one starts its
+    environment there (:meth:`HostRollout.start_episodes`)."""
 
-    def __init__(self, programs, blocks, first):
-        self.programs, self.blocks = programs, blocks
-        self.block = Block(programs, *first)
+    def __init__(self, rollout: HostRollout, blocks, first):
+        self.rollout, self.blocks = rollout, blocks
+        self.block = Block(rollout.programs, *first)
+
+    def refill(self, slots: HostSlots) -> None:
+        """Every free usable slot takes the next waiting episode, while any wait."""
+        n = len(slots.ids)
+        for block, to, source in self.take(np.flatnonzero(slots.ids[:slots.usable] < 0)):
+            mask, index = np.zeros(n, bool), np.zeros(n, np.int32)
+            mask[to], index[to] = True, source
+            slots.specs = take_into(slots.specs, block.specs, index, mask)
+            slots.starts.update((int(s), jax.tree.map(lambda x, j=j: x[j], block.starts)) for s, j in zip(to, source))
+            slots.ids[to] = block.ids[source]
+            self.rollout.start_episodes(slots, to)
 
     def take(self, free: np.ndarray):
         """``(block, slots, indices in the block)`` for as many waiting episodes as ``free`` slots."""
@@ -466,4 +444,4 @@ class Arrivals:
                 free = free[k:]
             if self.block.next >= len(self.block.ids):
                 following = next(self.blocks, None)
-                self.block = None if following is None else Block(self.programs, *following)
+                self.block = None if following is None else Block(self.rollout.programs, *following)

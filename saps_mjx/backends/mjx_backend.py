@@ -32,7 +32,7 @@ with contextlib.redirect_stdout(io.StringIO()):  # mujoco-mjx prints a note when
 import saps_mjx
 from saps_mjx.backends import traced_program_cache
 from saps_mjx.backends.base import Backend, slots_for_memory
-from saps_mjx.backends.mujoco_backend import TAIL_SLOTS
+from saps_mjx.backends.slots import TAIL_SLOTS
 from saps_mjx.controller import Controller, EpisodeSpec
 from saps_mjx.scenes.base import Command, PhysicsInit
 
@@ -144,6 +144,10 @@ class MJXBackend(Backend):
                             length=self.scene.n_substeps)
         return d
 
+    def retired(self, data: mjx.Data, rows: np.ndarray) -> None:
+        """Count what the episodes that ended in slots ``rows`` left in ``data`` (nothing here; MuJoCo
+        Warp's overflows in mjx-warp)."""
+
     def physics_parts(self) -> list | None:
         """What the physics of a traced program is made of (:mod:`traced_program_cache`'s key): the model
         (its MJB bytes, MuJoCo's version), MJX's sources and this module's. None once ``mx`` was replaced
@@ -216,7 +220,7 @@ def where_rows(mask: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
 @dataclasses.dataclass
 class Layout:
     """Slot indices: each device's share of slots ends in :data:`TAIL_SLOTS` never-used ones (XLA's
-    CPU loops compute a batch's last elements on another code path, see mujoco_backend), so an
+    CPU loops compute a batch's last elements on another code path, see slots), so an
     episode's numbers do not depend on the slot it runs in."""
 
     per_device: int  # usable slots per device
@@ -328,7 +332,7 @@ class StreamedRollout:
         t1 = time.perf_counter()
         exported = traced_program_cache.load(key) if key else None
         kept = exported is not None
-        if not kept and getattr(be, "exportable", True):
+        if not kept and be.exportable:
             jax.clear_caches()  # the key's trace must not change the program's text (see above)
             # Every output split over the devices along the slot axis, as the inputs it comes back as
             # (XLA would otherwise replicate a zero-size field, and the next call's input would not match).
@@ -377,7 +381,7 @@ class StreamedRollout:
         """:mod:`traced_program_cache`'s key for a program, or None when it is not to be kept: not asked to
         (``keep_program``), the persistent cache off, or a backend that cannot say what its physics
         is (the tests' stand-in backends; a replaced model)."""
-        parts = getattr(self.backend, "physics_parts", lambda: None)()
+        parts = self.backend.physics_parts()
         if not (self.keep_program and traced_program_cache.folder()) or parts is None:
             return None
         with self.backend.physics_stood_in():
@@ -388,7 +392,7 @@ class StreamedRollout:
         """For the run info: the slots, the segment, the control steps stepped, the program's memory."""
         return {"segment_steps": self.segment, "slots": self.layout.n_slots, "slot_steps": self.stepped_slot_steps,
                 **self.compile_phases, **{f"program_{f}": v for f, v in (self.memory_analysis or {}).items()},
-                **getattr(self.backend, "physics_stats", dict)()}
+                **self.backend.physics_stats()}
 
     # ---- the host's side ------------------------------------------------------------------
     def __call__(self, specs: EpisodeSpec) -> dict:
@@ -425,9 +429,8 @@ class StreamedRollout:
             ended, results = jax.device_get((slots.ended, slots.results))
             ended = np.array(ended)
             retiring = np.flatnonzero(occupied & ended)
-            if retiring.size and hasattr(self.backend, "retired"):
-                self.backend.retired(slots.data, retiring)  # what a backend counts per episode
             if retiring.size:
+                self.backend.retired(slots.data, retiring)  # what a backend counts per episode
                 yield ids[retiring], {f: np.asarray(v)[retiring] for f, v in results.items()}
             ids[retiring] = -1
             fresh[:] = False

@@ -4,9 +4,10 @@ The controller (policy, operator, arbitration, metrics) is the same JAX code as 
 the batch; only physics runs in C, on a persistent thread pool. The loop over control steps is in
 Python, one iteration per control step for the whole batch -- never per episode.
 
-Continuous batching (:class:`EngineRollout`): the batch is a fixed number of slots; only episodes
-that are not done are stepped, and a finished episode's slot takes the next episode of the grid
-between control steps, so a study never steps dead episodes nor waits for its slowest one per batch.
+Continuous batching (:class:`EngineRollout`, on the slot engine of :mod:`saps_mjx.backends.slots`): the
+batch is a fixed number of slots; only episodes that are not done are stepped, and a finished
+episode's slot takes the next episode of the grid between control steps, so a study never steps dead
+episodes nor waits for its slowest one per batch.
 
 Shared physics: under common random numbers every method of one (seed, variant, episode) starts from
 the same state, and while the operator is idle every arbitration method sends the policy's command,
@@ -29,18 +30,12 @@ import numpy as np
 from mujoco import rollout
 
 from saps_mjx.backends.base import Backend
+from saps_mjx.backends.slots import TAIL_SLOTS, SlotRollout, Slots, pad_batch, take_into
 from saps_mjx.controller import Controller, EpisodeSpec
-from saps_mjx.faults import EpisodeFault, callback_error
-from saps_mjx.policies.host import HostInputs
 
 CONTROL_SPEC = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS
                 | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-# XLA's CPU loops compute the last few elements of a batch on another code path (vector tails) whose
-# rounding can differ in the last bit, so an episode's numbers would depend on its place in the
-# batch. The controller's batch therefore ends in this many never-used slots: every episode is
-# computed on the main path, wherever and whenever it runs.
-TAIL_SLOTS = 32
 # Free slots are refilled once this share of them is free (or nothing runs): a refill gathers the
 # whole controller state once, and an empty slot costs no physics, only its share of a controller step.
 REFILL_SHARE = 1 / 32
@@ -169,97 +164,25 @@ class MuJoCoBackend(Backend):
         return run
 
 
-def controller_programs(scene, controller: Controller) -> dict:
-    """The controller's pieces, jitted for a batch: reset, init, step (-> flat controls), finish."""
-    def step(specs, state, sensordata):
-        state, cmd = jax.vmap(controller.step)(specs, state, sensordata)
-        batch = cmd.ctrl.shape[0]
-        controls = jnp.concatenate([cmd.ctrl, cmd.mocap_pos.reshape(batch, -1),
-                                    cmd.mocap_quat.reshape(batch, -1)], axis=-1)
-        return state, controls
-
-    return {"reset": jax.jit(jax.vmap(lambda spec: scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))),
-            "init": jax.jit(jax.vmap(controller.init)), "step": jax.jit(step),
-            "finish": jax.jit(jax.vmap(controller.finish))}
-
-
-@jax.jit
-def take_into(slots, fresh, source, mask):
-    """Slots where ``mask`` get element ``source`` of ``fresh`` (a block of new episodes); the others
-    keep theirs. One fixed-shape program, however many slots are refilled."""
-    def one(s, f):
-        return jnp.where(mask.reshape(mask.shape + (1,) * (s.ndim - 1)), f[source], s)
-    return jax.tree.map(one, slots, fresh)
-
-
-def pad_batch(tree, n: int):
-    """``tree``'s batch (leading axis) with ``n`` copies of its last element appended."""
-    return jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], n, 0)]), tree)
-
-
 @dataclasses.dataclass
-class Slots:
-    """What the slots hold between control steps; ``ids[i] < 0`` marks slot ``i`` free. The last
-    :data:`TAIL_SLOTS` are never filled (see there); ``usable`` come before them."""
+class EngineSlots(Slots):
+    """The slots with each one's full physics state (what the C engine steps)."""
 
-    usable: int
-    ids: np.ndarray       # episode id per slot
-    steps: np.ndarray     # control steps taken per slot
-    done: np.ndarray      # the controller's doneness per slot, after its last step
-    specs: EpisodeSpec
-    state: object         # batched EpisodeState (jax)
-    physics: np.ndarray   # full physics state per slot
-    sensors: np.ndarray
+    physics: np.ndarray
 
 
-class EngineRollout:
-    """The C engine's rollout: continuous batching of episodes over a fixed number of slots.
-
-    ``stream(blocks)`` takes blocks of specs, all of one size (one spec per slot), with their episode
-    ids (fewer ids than specs: the rest is padding, never run) and yields ``(ids, results)`` as
-    episodes finish. Only live episodes are stepped; a finished episode's slot takes the next
-    episode between control steps. Every episode carries its own spec, key and step counter, so its
-    numbers do not depend on its slot or on when it ran. Calling it on one batch of specs returns
-    that batch's results (render and training record a ``trace`` of every slot's steps that way).
+class EngineRollout(SlotRollout):
+    """The C engine's rollout (:class:`~saps_mjx.backends.slots.SlotRollout`): a block's episodes are reset
+    and initialised when the block is taken (:meth:`prepare`), wait in :class:`Queue` (the methods of
+    one episode next to each other where the backend shares physics) and are stepped by the backend's
+    :meth:`~MuJoCoBackend.physics_step`, once per set of bit-identical rows where it shares physics.
+    Render and training record a ``trace`` of every slot's steps (:func:`trace_step`).
     """
 
     def __init__(self, backend: MuJoCoBackend, controller: Controller, horizon: int):
-        self.backend, self.horizon = backend, horizon
-        self.programs = controller_programs(backend.scene, controller)
+        super().__init__(backend, controller, horizon)
         self.rows_stepped = self.rows_shared = 0  # live slot control steps: stepped, and given a copy
-        self.policy_name = controller.policy.name
-        # camera images and live slots for a host policy, and the slots of an answer it had refused,
-        # handed to it here (not through module state)
-        self.inputs = HostInputs()
-        if hasattr(controller.policy, "take_host_inputs"):
-            controller.policy.take_host_inputs(self.inputs)
-
-    def controller_step(self, specs, state, sensors, ids: np.ndarray):
-        """The jitted controller step for every slot (``ids``: each slot's episode, -1 where none). A host
-        callback that fails inside it (a user's policy) stops the run with an :class:`EpisodeFault`
-        holding the episodes it hit: those its refused answer was for, else every one in flight."""
-        self.inputs.set_live_slots(ids >= 0)  # a host policy plans for these slots only
-        try:
-            return jax.block_until_ready(self.programs["step"](specs, state, jnp.asarray(sensors, jnp.float32)))
-        except Exception as exc:  # jaxlib's runtime error, with the callback's traceback as its text
-            reason = callback_error(exc)
-            if reason is None:
-                raise
-            slots = self.inputs.take_fault_slots()
-            if slots is None:  # a callback of the user's own (a JAX policy's): not one of our checks
-                reason = f"policy {self.policy_name!r}: a host callback in its step failed: {reason}"
-                slots = np.flatnonzero(ids >= 0)
-            hit = ids[slots]
-            raise EpisodeFault(reason, hit[hit >= 0]) from None
-
-    def __call__(self, specs: EpisodeSpec, n_steps: int | None = None, trace: list | None = None) -> dict:
-        """Roll out one batch; with ``trace`` (a list), append one :func:`trace_step` dict per control step."""
-        n = len(jax.tree.leaves(specs)[0])
-        results = {}
-        for ids, out in self.stream([(specs, np.arange(n))], n_steps=n_steps, trace=trace):
-            for field, values in out.items():
-                results.setdefault(field, np.empty((n,) + values.shape[1:], values.dtype))[ids] = values
-        return results
+        self.buffers = None  # the physics call's output buffers, made for each stream's slots
 
     def warm_up(self, specs: EpisodeSpec) -> None:
         """Compile every program for this batch of slots: a one-step rollout and a refill."""
@@ -270,7 +193,7 @@ class EngineRollout:
         jax.block_until_ready(take_into((block.specs, block.state), (block.specs, block.state),
                                         np.zeros(len(block.ids), np.int32), nothing))
 
-    def prepare(self, specs: EpisodeSpec, ids: np.ndarray) -> Slots:
+    def prepare(self, specs: EpisodeSpec, ids: np.ndarray) -> EngineSlots:
         """A block of new episodes (ids for its first specs), reset and initialised, as slots."""
         p, be = self.programs, self.backend
         usable = len(jax.tree.leaves(specs)[0])
@@ -280,42 +203,25 @@ class EngineRollout:
         phys = jax.device_get(p["reset"](specs))
         physics, sensors = be.initial_states(phys.qpos, phys.qvel, phys.mocap_pos, phys.mocap_quat, phys.ctrl)
         n = len(physics)
-        return Slots(usable=usable, ids=np.concatenate([ids, np.full(n - len(ids), -1)]),
-                     steps=np.zeros(n, np.int64), done=np.zeros(n, bool), specs=specs,
-                     state=p["init"](specs, jnp.asarray(sensors, jnp.float32)), physics=physics, sensors=sensors)
+        return EngineSlots(usable=usable, ids=np.concatenate([ids, np.full(n - len(ids), -1)]),
+                           steps=np.zeros(n, np.int64), done=np.zeros(n, bool), specs=specs,
+                           state=p["init"](specs, jnp.asarray(sensors, jnp.float32)), sensors=sensors,
+                           physics=physics)
 
-    def stream(self, blocks, n_steps: int | None = None, trace: list | None = None):
-        """Yield ``(ids, results)`` for the episodes of ``blocks`` (``(specs, ids)`` pairs) as they finish."""
-        n_steps = self.horizon if n_steps is None else n_steps
-        p = self.programs
-        blocks = iter(blocks)
-        first = next(blocks, None)
-        if first is None:
-            return
+    def open(self, first, blocks):
         slots = self.prepare(*first)
-        queue = Queue(self, blocks)
-        buffers = self.backend._buffers(len(slots.ids))
-        while True:
-            retiring = (slots.ids >= 0) & (slots.done | (slots.steps >= n_steps))
-            if retiring.any():
-                out = jax.device_get(p["finish"](slots.specs, slots.state, jnp.asarray(slots.sensors, jnp.float32)))
-                where = np.flatnonzero(retiring)
-                yield slots.ids[where], {f: np.asarray(v)[where] for f, v in out.items()}
-                slots.ids[where] = -1
-            queue.refill(slots)
-            occupied = slots.ids >= 0
-            if not occupied.any():
-                return
-            slots.state, controls = self.controller_step(slots.specs, slots.state, slots.sensors, slots.ids)
-            slots.steps += occupied
-            slots.done = np.array(slots.state.metrics.done)
-            if trace is not None:  # what each slot acted on, and what it did
-                used = slice(slots.usable)
-                trace.append(trace_step(slots.sensors[used], slots.physics[used],
-                                        jax.tree.map(lambda x: x[used], slots.state)))
-            self.step_live(slots, occupied & ~slots.done, np.asarray(controls, np.float64), buffers)
+        waiting = Queue(self, blocks)
+        self.buffers = self.backend._buffers(len(slots.ids))
+        return slots, waiting
 
-    def step_live(self, slots: Slots, live: np.ndarray, controls: np.ndarray, buffers) -> None:
+    def trace_step(self, slots: EngineSlots) -> dict:
+        used = slice(slots.usable)
+        return trace_step(slots.sensors[used], slots.physics[used], jax.tree.map(lambda x: x[used], slots.state))
+
+    def step_physics(self, slots: EngineSlots, live: np.ndarray, controls: np.ndarray) -> None:
+        self.step_live(slots, live, controls, self.buffers)
+
+    def step_live(self, slots: EngineSlots, live: np.ndarray, controls: np.ndarray, buffers) -> None:
         """Physics for the live slots only (a done episode's results are frozen: controller.observe),
         once per set of bit-identical (state, command) rows when the backend shares physics."""
         rows = np.flatnonzero(live)
@@ -323,7 +229,7 @@ class EngineRollout:
             return
         physics, controls = slots.physics[rows], controls[rows]
         first, copy_of = np.arange(rows.size), None
-        if self.backend.share_physics:
+        if self.backend.capabilities.shares_physics:
             first, copy_of = identical_rows(physics, controls)
         k = first.size  # the first k rows of the slots' output buffers (contiguous, as the pool needs)
         state, sensors = self.backend.physics_step(physics[first], controls[first], buffers[0][:k], buffers[1][:k])
@@ -336,7 +242,7 @@ class EngineRollout:
     def stats(self) -> dict:
         """For the run info: live slot control steps, and how many of them shared another's physics."""
         return {"physics_rows_stepped": self.rows_stepped, "physics_rows_shared": self.rows_shared,
-                **getattr(self.backend, "physics_stats", dict)()}
+                **self.backend.physics_stats()}
 
 
 def identical_rows(*arrays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -375,7 +281,7 @@ class Queue:
                 return False
             self.block, self.pos = self.rollout.prepare(*specs_ids), 0
             waiting = self.block.ids >= 0
-            if self.rollout.backend.share_physics:
+            if self.rollout.backend.capabilities.shares_physics:
                 self.order, self.group = take_order(np.asarray(self.block.specs.key), waiting)
             else:  # grid order, every episode a group of its own (a greedy schedule)
                 self.order = np.flatnonzero(waiting)
@@ -392,7 +298,7 @@ class Queue:
         source, self.pos = self.order[self.pos:end], end
         return source
 
-    def refill(self, slots: Slots) -> None:
+    def refill(self, slots: EngineSlots) -> None:
         free = np.flatnonzero(slots.ids[:slots.usable] < 0)
         if free.size < max(1, int(slots.usable * REFILL_SHARE)) and (slots.ids >= 0).any():
             return
@@ -403,7 +309,7 @@ class Queue:
             if free.size and self.pos < len(self.order):  # stopped at a group's start: it waits for room
                 return
 
-    def fill(self, slots: Slots, to: np.ndarray, source: np.ndarray) -> None:
+    def fill(self, slots: EngineSlots, to: np.ndarray, source: np.ndarray) -> None:
         b, n = self.block, len(slots.ids)
         mask, index = np.zeros(n, bool), np.zeros(n, np.int32)
         mask[to], index[to] = True, source

@@ -31,8 +31,8 @@ def jax_platform() -> str:
 
 def run(args, argv) -> int:
     from saps_mjx import bench
-    from saps_mjx.backends import BACKENDS, resolve_backend_name
-    from saps_mjx.backends.base import HOST_BACKENDS
+    from saps_mjx.backends import resolve_backend_name
+    from saps_mjx.backends.base import capabilities_of, physics_backends
     from saps_mjx.experiments import get_study
     from saps_mjx.run_metadata import machine, versions
     from saps_mjx.scenes import SCENES, get_scene
@@ -56,16 +56,15 @@ def run(args, argv) -> int:
     together = combination(args.backend) is not None
     if together and study is None:
         raise CLIError(f"--backend {args.backend}: a combination is timed on a whole study (add --study)")
-    backends = [b for b in BACKENDS if b not in HOST_BACKENDS] if args.backend == "all" \
+    backends = list(physics_backends()) if args.backend == "all" \
         else [args.backend] if together else [resolve_backend_name(args.backend)]
     c = console()
     if args.backend == "all":
         from saps_mjx.backends import warp_backend
         if not warp_backend.available():
-            for name in ("warp", "mjx-warp"):  # both step MuJoCo Warp's kernels
-                if name in backends:
-                    backends.remove(name)
-                    c.print(f"{name}: left out (warp-lang is not installed: pip install -e '.[warp]')")
+            for name in [b for b in backends if capabilities_of(b).extra == "warp"]:  # MuJoCo Warp's kernels
+                backends.remove(name)
+                c.print(f"{name}: left out (warp-lang is not installed: pip install -e '.[warp]')")
     c.print(versions())
     c.print(machine())
     if study is not None:  # a whole study: one row per backend x batch

@@ -191,12 +191,12 @@ def backend_name(*extra: str, combinations: bool = False):
     also two or more different physics backends joined by ``+`` (``warp+mujoco``: one grid, both run it)."""
     def parse(text):
         from saps_mjx.backends import BACKENDS
-        from saps_mjx.backends.base import HOST_BACKENDS
+        from saps_mjx.backends.base import physics_backends
 
         allowed = ("auto", *extra, *BACKENDS.names())
         if combinations and "+" in text:
             parts = text.split("+")
-            physics = [b for b in BACKENDS.names() if b not in HOST_BACKENDS]
+            physics = physics_backends()
             bad = [p for p in parts if p not in physics]
             if bad or len(set(parts)) != len(parts):
                 raise argparse.ArgumentTypeError(

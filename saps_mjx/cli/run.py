@@ -64,9 +64,9 @@ REAL_SCENES = {"libero-pro": "libero-pro-real"}
 def real_benchmark(study, backend: str, camera: bool = False):
     """``study`` on the real benchmark where ``backend`` steps environments in Python (``--backend
     libero``), checked; unchanged for the project's own backends."""
-    from saps_mjx.backends.base import HOST_BACKENDS
+    from saps_mjx.backends.base import steps_host_environments
 
-    if backend not in HOST_BACKENDS:
+    if not steps_host_environments(backend):
         if camera:
             raise CLIError(f"--camera: only with --backend libero (the real benchmark renders), got {backend!r}")
         return study
@@ -85,9 +85,9 @@ def real_benchmark(study, backend: str, camera: bool = False):
 def host_backend(study, backend: str, libero_config: pathlib.Path, camera: bool = False):
     """The backend to run ``study`` with: a name, or (``--camera``) a host backend that renders
     LIBERO's two views. LIBERO's config goes to ``libero_config`` unless ``LIBERO_CONFIG_PATH`` is set."""
-    from saps_mjx.backends.base import HOST_BACKENDS
+    from saps_mjx.backends.base import steps_host_environments
 
-    if backend not in HOST_BACKENDS:
+    if not steps_host_environments(backend):
         return backend
     os.environ.setdefault("LIBERO_CONFIG_PATH", str(libero_config))
     if camera:
@@ -102,26 +102,15 @@ def host_backend(study, backend: str, libero_config: pathlib.Path, camera: bool 
 def kept_trajectories(spec: str | None, study, backend: str) -> tuple[tuple[str, int], ...]:
     """The (variant, episode) pairs ``--trajectories`` asks to keep (none without it), checked
     before any work."""
-    from saps_mjx.backends.base import HOST_BACKENDS
+    from saps_mjx.backends.base import steps_host_environments
     from saps_mjx.trajectories import chosen_episodes
 
     if spec is None:
         return ()
-    if backend in HOST_BACKENDS:
+    if steps_host_environments(backend):
         raise CLIError(f"--trajectories: not with --backend {backend}; the episodes are recorded again on the "
                        "C engine, which steps the project's scenes, not the real benchmark")
     return chosen_episodes(spec, study)
-
-
-def measured_combination() -> tuple[str, str] | None:
-    """``(backends, why)`` where ``auto``'s pick on this machine is a combination (``warp+mujoco``,
-    measured fastest here by ``bench --study --backend all``), else None: one backend, as every
-    command picks it."""
-    from saps_mjx.backends.base import default_backend_choice
-    from saps_mjx.run import combination
-
-    name, why = default_backend_choice(combinations=True)
-    return (name, why) if combination(name) else None
 
 
 def decision_maps(args, study, settings, on_progress) -> list[dict]:
@@ -129,10 +118,10 @@ def decision_maps(args, study, settings, on_progress) -> list[dict]:
     from saps_mjx.decision_map import run_map
     from saps_mjx.experiments import DECISION_MAPS
 
-    from saps_mjx.backends.base import HOST_BACKENDS
+    from saps_mjx.backends.base import steps_host_environments
 
     axes = () if getattr(args, "no_map", False) else DECISION_MAPS.get(study.name, ())
-    host = not isinstance(settings.backend, str) or settings.backend in HOST_BACKENDS  # the real tasks: too slow
+    host = steps_host_environments(settings.backend)  # the real tasks: too slow
     if host or not axes or not any(m.name not in ("policy", "teleop") for m in study.methods):
         return []
     episodes = getattr(args, "map_episodes", None) or max(4, study.episodes // 4)
@@ -141,10 +130,12 @@ def decision_maps(args, study, settings, on_progress) -> list[dict]:
 
 def run(args, argv) -> int:
     from saps_mjx import results_folder
+    from saps_mjx.backends.base import resolve_choice
     from saps_mjx.dataframes import write_episodes
     from saps_mjx.files import default_folder, write_json
     from saps_mjx.reports.run_report import chain_section, format_summary_table, write_report
     from saps_mjx.run import run_study
+    from saps_mjx.run_settings import BackendChoice
 
     camera = getattr(args, "camera", False)
     study = real_benchmark(study_from_args(args), args.backend, camera)
@@ -163,17 +154,16 @@ def run(args, argv) -> int:
     bar, on_progress = progress_bar(err, args.quiet)
     with results_folder.staged(out) as stage:
         backend = host_backend(study, args.backend, stage / "libero_config", camera)
-        combined = measured_combination() if backend == "auto" else None
-        settings = run_settings(args, combined[0] if combined else backend)
+        # auto resolved once (a combination where one was measured fastest here), for the run and its maps
+        settings = run_settings(args, resolve_choice(BackendChoice.of(backend, combinations=True)))
         with bar:
             try:
                 rows, info = run_study(study, settings=settings, on_progress=on_progress)
                 maps = decision_maps(args, study, settings, on_progress)
             finally:
-                if not isinstance(backend, str):
-                    backend.close()
-        if combined:
-            info = {**info, "backend_chosen": "auto: " + combined[1]}
+                for made in settings.backend.parts:
+                    if not isinstance(made, str):
+                        made.close()
         if kept:  # before the manifest, which marks the folder complete
             from saps_mjx.trajectories import keep
 
