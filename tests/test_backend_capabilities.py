@@ -9,6 +9,8 @@ import pytest
 from saps_mjx.backends.base import (BACKENDS, CPU_THREADS, Capabilities, capabilities_of, physics_backends,
                                     resolve_backend_name, resolve_choice, steps_host_environments)
 from saps_mjx.run_settings import BackendChoice, RunSettings
+from saps_mjx.scenes import get_scene, register_scene
+from saps_mjx.scenes.pick_place import PickPlaceScene
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "saps_mjx"
 
@@ -27,7 +29,6 @@ def test_every_registered_backend_declares_its_capabilities():
 
 def test_a_made_backend_answers_for_itself():
     from saps_mjx.backends.mujoco_backend import MuJoCoBackend
-    from saps_mjx.scenes import get_scene
 
     shared, apart = (MuJoCoBackend(get_scene("pick"), nthread=1, share_physics=s) for s in (True, False))
     try:
@@ -92,3 +93,25 @@ def test_nothing_in_the_package_probes_a_backend_a_rollout_or_a_policy():
     found = [f"{path.relative_to(PACKAGE)}:{i}: {line.strip()}" for path in sorted(PACKAGE.rglob("*.py"))
              for i, line in enumerate(path.read_text().splitlines(), 1) if PROBES.search(line)]
     assert found == []
+
+
+@register_scene("test-capabilities-host-pick")
+class NoEnvironments(PickPlaceScene):
+    """The host backend's scene contract, without environments to step (the test steps none)."""
+
+    name = "test-capabilities-host-pick"
+    n_sensordata = property(lambda self: self.model.nsensordata)
+
+    def host_adapter(self):
+        return None
+
+
+def test_a_backend_that_records_no_traces_refuses_one_before_any_step():
+    from saps_mjx.backends.host_backend import HostBackend
+    from saps_mjx.setup import set_up
+
+    backend = HostBackend(get_scene("test-capabilities-host-pick"), n_workers=0)
+    assert not backend.capabilities.records_traces and backend.capabilities.host_environments
+    with set_up("test-capabilities-host-pick", backend=backend) as setup:
+        with pytest.raises(ValueError, match=r"^trace: the host backend does not record traces \(render and "):
+            next(setup.rollout().stream([(None, None)], trace=[]))
