@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable, Sequence
 
-from saps_mjx.run import run_study
+from saps_mjx import run  # called as run.run_study, so a test that replaces it replaces it here too
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.statistics import decision_map as dm
 from saps_mjx.study import Study
@@ -65,7 +65,7 @@ def run_map(study: Study, axis: MapAxis, settings: RunSettings = RunSettings(), 
     episodes = episodes or study.episodes
     points = []
     for value in axis.values:
-        rows, _ = run_study(at(study, axis, value).replace(episodes=episodes), settings, on_progress=on_progress)
+        rows, _ = run.run_study(at(study, axis, value).replace(episodes=episodes), settings, on_progress=on_progress)
         success, intervention = dm.point_summary(rows)
         points.append({"value": value, "success": success, "intervention": intervention})
     methods = [m.display for m in study.methods if m.name not in BASELINES]

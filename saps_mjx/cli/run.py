@@ -158,9 +158,9 @@ def run(args, argv) -> int:
 
     videos = getattr(args, "videos", None)
     if videos:
-        from saps_mjx.backends.base import HOST_BACKENDS
+        from saps_mjx.backends.base import steps_host_environments
 
-        if args.backend in HOST_BACKENDS:
+        if steps_host_environments(args.backend):
             raise CLIError(f"--videos: not with --backend {args.backend}; the episodes are recorded again on the "
                            "C engine, which steps the project's scenes, not the real benchmark")
     log_kind = getattr(args, "log", None)
