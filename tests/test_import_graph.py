@@ -27,6 +27,7 @@ LAYERS = (
                    "saps_mjx.step_records", "saps_mjx.training", "saps_mjx.progress", "saps_mjx.launch",
                    "saps_mjx.preregistration", "saps_mjx.decision_map", "saps_mjx.run_log")),
     ("studies", ("saps_mjx.experiments",)),
+    ("library workflows", ("saps_mjx.workflows",)),
     ("command line", ("saps_mjx.cli",)),
 )
 

@@ -56,10 +56,10 @@ def test_bad_spec_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
 
 
 def test_trajectories_are_refused_on_the_real_benchmark():
-    from saps_mjx.cli.run import kept_trajectories
+    from saps_mjx.workflows.study_run import kept_trajectories
 
     study = Study(name="t", scene="pick", methods=(MethodSpec("policy"),), episodes=2)
-    with pytest.raises(CLIError, match="^--trajectories: not with --backend libero"):
+    with pytest.raises(ValueError, match="^--trajectories: not with --backend libero"):
         kept_trajectories("0", study, "libero")
     assert kept_trajectories(None, study, "libero") == ()
 

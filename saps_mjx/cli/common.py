@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import datetime as _dt
 import json
 import math
 import os
@@ -45,37 +44,47 @@ def console(stderr: bool = False):
     return Console(stderr=stderr, width=None if stream.isatty() else 10_000, soft_wrap=not stream.isatty())
 
 
+class LazyProgress:
+    """A rich progress bar that appears with the first progress report, so that whatever a command
+    refuses before its work starts is said alone, in one line."""
+
+    def __init__(self, out):
+        self.out, self.bar, self.task = out, None, None
+
+    def update(self, done: int, total: int) -> None:
+        if self.bar is None:
+            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                       TimeRemainingColumn)
+
+            self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(), console=self.out,
+                                transient=False)
+            self.task = self.bar.add_task("episodes", total=None)
+            self.bar.start()
+        self.bar.update(self.task, completed=done, total=total)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+            self.bar = None
+
+
 def progress_bar(out, quiet: bool):
-    """(context manager, on_progress callback): a rich bar with an ETA, or nothing when quiet."""
+    """(context manager, on_progress callback): a bar with an ETA from the first report, or nothing when quiet."""
     if quiet:
         return contextlib.nullcontext(), None
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   TextColumn("eta"), TimeRemainingColumn(), console=out, transient=False)
-    task = bar.add_task("compiling + rolling out", total=None)
-    return bar, lambda done, total: bar.update(task, completed=done, total=total, description="episodes")
+    bar = LazyProgress(out)
+    return bar, bar.update
 
 
 def manifest(study, argv, **extra) -> dict:
-    """What a results folder records of how it was made: config, versions, machine, command, and the
-    provenance of its inputs (what was set or calibrated from where, and which numbers are predictions)."""
-    from saps_mjx.reports.provenance import provenance_record
-    from saps_mjx.run_metadata import machine, versions
+    """The results manifest (:func:`saps_mjx.workflows.manifest`) of a run this command line made."""
+    from saps_mjx.workflows import manifest as results_manifest
 
-    here = machine()
-    return {"study": study.name, "scene": study.scene, "episodes": study.episodes, "seed": study.seed,
-            "config": study.to_dict(), "provenance": provenance_record(study.to_dict()),
-            "versions": versions(), "machine": here, "device": here["device"],
-            "command": " ".join([PROG] + list(argv)),
-            "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
+    return results_manifest(study, " ".join([PROG] + list(argv)), **extra)
 
 
 def shared_policy_params(study, policy: str) -> dict:
