@@ -520,8 +520,34 @@ TRACE_FORMAT = "saps-mjx pilot trace 2"
 PHYSICS_STATE = "mjSTATE_FULLPHYSICS"
 
 
-def episode_file(episode: int) -> str:
-    return f"episode-{episode:04d}.parquet"
+def episode_file(index: int, attempt: int = 1) -> str:
+    """The trace file of a session entry's ``attempt``-th drive (an interrupted episode is driven
+    again from its start into a file of its own: no trace is ever replaced)."""
+    return f"episode-{index:04d}.parquet" if attempt == 1 else f"episode-{index:04d}-{attempt}.parquet"
+
+
+def write_new_file(path: pathlib.Path, data: bytes) -> None:
+    """Write ``data`` to ``path``, which must not exist yet: the bytes go to a temporary file in the
+    same folder, then are hard-linked into place, so the file appears whole or not at all and an
+    existing one is never replaced (a one-line ValueError says so)."""
+    import os
+    import tempfile
+
+    from saps_mjx.files import FILE_MODE
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+            os.fchmod(f.fileno(), FILE_MODE)
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            raise ValueError(f"--out: {path} exists already; a trace is never replaced") from None
+    finally:
+        os.unlink(tmp)
 
 
 def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
@@ -628,13 +654,15 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
                   key_map: KeyMap | None = None, pads=None, entry: PlanEntry | None = None,
                   outcome: str = "ended", code: dict | None = None) -> pathlib.Path:
     """Write ``episode``'s steps as ``folder/episode-NNNN.parquet`` (NNNN its ``entry``'s place in
-    the session; without one, a one-episode entry numbered by the episode) and list it in
-    ``folder/manifest.json``, both atomically. A folder holds one session: another study, seed, key
-    map, configuration or versions is refused, and so is rewriting an entry as another cell.
-    ``key_map`` is how held keys became commands (None: they came otherwise); ``code`` the code
-    version to record (None: read now; a server reads it once, as git in a checkout is slow and
+    the session; without one, a one-episode entry numbered by the episode; a drive again of an
+    interrupted entry gets ``episode-NNNN-K.parquet``, its K-th) and list it in
+    ``folder/manifest.json``. The trace file is created exclusively (never replaced) and the manifest
+    atomically. A folder holds one session: another study, seed, key map, configuration or versions
+    is refused, and so are an entry as another cell and an entry already driven to its end or
+    stopped. ``key_map`` is how held keys became commands (None: they came otherwise); ``code`` the
+    code version to record (None: read now; a server reads it once, as git in a checkout is slow and
     takes its index lock)."""
-    from saps_mjx.files import atomic_write_bytes, parquet_bytes, write_json
+    from saps_mjx.files import parquet_bytes, write_json
 
     if outcome not in OUTCOMES:
         raise ValueError(f"outcome: one of {', '.join(OUTCOMES)}, got {outcome!r}")
@@ -648,15 +676,17 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
         if manifest.get(field) != fresh.get(field):
             shown = f" ({manifest.get(field)!r})" if field in ("study", "seed") else ""
             raise ValueError(f"--out: {folder} holds traces of another {field}{shown}; choose another folder")
-    name = episode_file(entry.index)
-    before = next((e for e in manifest["episodes"] if e["file"] == name), None)
-    if before is not None and (before["method"], before["variant"], before["episode"]) != \
-            (episode.method, episode.variant, episode.episode):
-        raise ValueError(f"--out: {folder}/{name} is episode {before['episode']} of {before['method']} on "
-                         f"{before['variant']}; choose another folder")
-    atomic_write_bytes(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events, pads)))
-    manifest["episodes"] = [e for e in manifest["episodes"] if e["file"] != name] + \
-        [manifest_entry(episode, name, entry, outcome, code)]
+    before = [e for e in manifest["episodes"] if int(e["entry"]) == entry.index]
+    for e in before:
+        if (e["method"], e["variant"], e["episode"]) != (episode.method, episode.variant, episode.episode):
+            raise ValueError(f"--out: {folder}/{e['file']} is episode {e['episode']} of {e['method']} on "
+                             f"{e['variant']}; choose another folder")
+        if e.get("outcome") != "interrupted":
+            raise ValueError(f"--out: {folder}/{e['file']} holds entry {entry.index} of the session, "
+                             f"{e.get('outcome')}; a trace is never replaced")
+    name = episode_file(entry.index, len(before) + 1)
+    write_new_file(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events, pads)))
+    manifest["episodes"] = manifest["episodes"] + [manifest_entry(episode, name, entry, outcome, code)]
     manifest["written_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     write_json(path, manifest)
     return folder / name
@@ -747,63 +777,6 @@ def replay(path) -> ReplayResult:
 # JPEG quality of the streamed frames (a choice: small enough for 20 frames/s on a local socket).
 JPEG_QUALITY = 80
 
-PAGE = """<!doctype html>
-<html><head><meta charset="utf-8"><title>saps-mjx pilot</title>
-<style>body{font-family:sans-serif;background:#222;color:#eee;margin:1em}img{border:1px solid #555;
-display:block;margin:.5em 0;width:640px;image-rendering:auto}#status{font-family:monospace;white-space:pre}</style></head>
-<body><h3 id="task">connecting...</h3><img id="frame" alt="the robot">
-<div id="status"></div>
-<p id="drive-help">W/S: away / towards you, A/D: left / right, Q/E: up / down, hold Space: close the gripper.
-Gamepad: left stick to move, right stick or triggers up / down, hold A: close the gripper.</p>
-<p id="watch-help" style="display:none">Watch the robot on its own. Hold Space (or the gamepad's A) for
-as long as you would step in and take over; let go as soon as you would let it carry on by itself.
-You do not drive it.</p>
-<p><button id="stop">end this episode</button> <button id="next" disabled>next episode</button></p>
-<script>
-const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
-ws.binaryType = "blob";
-const held = new Set(); let events = [];
-const keys = new Set(["KeyW", "KeyS", "KeyA", "KeyD", "KeyQ", "KeyE", "Space"]);
-function pad() { const pads = navigator.getGamepads ? [...navigator.getGamepads()] : [];
-  const p = pads.find(g => g && g.connected);
-  return p ? {axes: [...p.axes], buttons: p.buttons.map(b => b.value)} : null; }
-function send(extra) { if (ws.readyState === 1) ws.send(JSON.stringify(
-  Object.assign({held: [...held], events: events, pad: pad()}, extra || {}))); events = []; }
-document.addEventListener("keydown", e => { if (!keys.has(e.code)) return; e.preventDefault();
-  if (!held.has(e.code)) { held.add(e.code); events.push({code: e.code, down: true}); send(); } });
-document.addEventListener("keyup", e => { if (!keys.has(e.code)) return; e.preventDefault();
-  if (held.delete(e.code)) { events.push({code: e.code, down: false}); send(); } });
-window.addEventListener("blur", () => { for (const c of held) events.push({code: c, down: false});
-  held.clear(); send(); });
-setInterval(send, 50);
-document.getElementById("stop").onclick = () => send({stop: true});
-document.getElementById("next").onclick = () => { send({next: true});
-  document.getElementById("next").disabled = true; };
-let url = null;
-ws.onmessage = m => {
-  if (m.data instanceof Blob) { if (url) URL.revokeObjectURL(url); url = URL.createObjectURL(m.data);
-    document.getElementById("frame").src = url; return; }
-  const s = JSON.parse(m.data);
-  if (s.type === "step") {
-    document.getElementById("task").textContent = s.instruction;
-    document.getElementById("drive-help").style.display = s.watch ? "none" : "";
-    document.getElementById("watch-help").style.display = s.watch ? "" : "none";
-    document.getElementById("status").textContent = `episode ${s.position} of ${s.of}` +
-      `${s.practice ? " (practice)" : ""}  ` + (s.watch ? `watching the policy${s.flag ?
-      "  (you would step in)" : ""}  ` : `method ${s.method}  ` +
-      `alpha ${s.alpha.toFixed(2)}${s.active ? "  (you are driving)" : ""}  `) +
-      `time left ${s.time_left_s.toFixed(1)} s  stage ${s.stage}`;
-  } else if (s.type === "end") {
-    document.getElementById("status").textContent = `episode ${s.position} of ${s.of} ${s.watch ?
-      "watched" : s.success ? "succeeded" : "did not succeed"}; saved ${s.trace}`;
-    document.getElementById("next").disabled = false;
-  } else if (s.type === "done") { document.getElementById("status").textContent =
-      `the session is complete (${s.of} episodes); close this page`;
-  } else if (s.type === "error") { document.getElementById("status").textContent = s.message; }
-};
-ws.onclose = () => { document.getElementById("status").textContent += "\\n(disconnected)"; };
-</script></body></html>
-"""
 
 
 # ---------------------------------------------------------------------------------- what the page sends
@@ -990,14 +963,84 @@ class FrameStream:
         self.pool.shutdown()
 
 
-def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
-             camera: str | None = None, realtime: bool = True):
+# ---------------------------------------------------------------------------------- who may drive
+
+# The names this machine answers to on its loopback interface; a Host header naming anything else
+# is a page of another site reaching this server through a rebound DNS name, and is refused.
+LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
+# Addresses that listen on every interface: the Host a remote browser sends cannot be known, so any
+# is taken (the token still guards every page and socket).
+EVERY_INTERFACE = frozenset({"0.0.0.0", "::"})
+TOKEN_BYTES = 24  # a session token's random bytes (192 bits, more than Jupyter's 24 hex digits)
+
+
+def new_token() -> str:
+    """A fresh session token for the page's address (URL-safe)."""
+    import secrets
+
+    return secrets.token_urlsafe(TOKEN_BYTES)
+
+
+def allowed_hosts(address: str) -> frozenset | None:
+    """The host names a request may name when the server listens on ``address`` (None: any)."""
+    if address in EVERY_INTERFACE:
+        return None
+    return LOOPBACK_NAMES | {address.strip("[]").lower()}
+
+
+def host_name(host: str) -> str:
+    """The name in a Host header, without its port: ``[::1]:8765`` -> ``::1``."""
+    host = host.strip().lower()
+    if host.startswith("["):
+        return host[1:host.index("]")] if "]" in host else host
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+
+
+def refusal(host: str, origin: str | None, given_token: str | None, token: str, hosts: frozenset | None,
+            needs_token: bool) -> str | None:
+    """Why a request may not reach the session (None: it may): its Host is not this server's, it
+    comes from a page of another origin, or (where ``needs_token``) it lacks the session's token.
+    A request without an Origin is not a browser page's script (a browser sends one with every
+    websocket and cross-origin request), so it rests on the token alone."""
+    import hmac
+
+    if hosts is not None and host_name(host) not in hosts:
+        return f"Host: {ascii(host)} is not this server; open the address the pilot printed"
+    if origin is not None and origin.lower() not in (f"http://{host.lower()}", f"https://{host.lower()}"):
+        return f"Origin: {ascii(origin)} is another site; only the pilot's own page may drive it"
+    if needs_token and not hmac.compare_digest((given_token or "").encode(), token.encode()):
+        return "token: missing or wrong; open the address the pilot printed, token included"
+    return None
+
+
+async def send_json(ws, message: dict) -> bool:
+    """Send ``message`` unless the page has gone; False once it has (nobody is there to tell)."""
+    if ws.closed:
+        return False
+    try:
+        await ws.send_str(json.dumps(message))
+    except ConnectionError:
+        return False
+    return True
+
+
+PAGE_FILES = pathlib.Path(__file__).resolve().parent / "pilot_page"
+PAGE_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css"}
+
+
+def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", width: int = 320,
+             height: int = 240, camera: str | None = None, realtime: bool = True):
     """The aiohttp application: ``/`` the page, ``/ws`` the socket that drives the entries of ``plan``
     in order from the first without a finished trace in ``out`` (``new_episode(entry) ->
     PilotEpisode``), one step per control period of the scene (as fast as it goes without
     ``realtime``), each written to ``out`` when it ends, is stopped or the page goes away. A watch
     episode (``PilotEpisode(..., watch=True)``) is stepped with a zero command and the flag the page
     holds (:func:`flag_held`): the person watches the policy alone.
+
+    Every request is checked (:func:`refusal`): its Host must be one this server answers to at
+    ``address``, a browser's Origin must be the page's own, and the page and the socket need
+    ``?token=`` the session's ``token``. One socket drives at a time: another page (a second tab)
+    is told so and closed, and leaves the session as it was.
 
     A socket lives as long as its reader of the page's messages: once the reader is done -- the page
     went away, or it failed -- no further step is taken, the episode is written as interrupted (driven
@@ -1010,9 +1053,28 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
 
     plan = tuple(plan)
     code = code_version()  # once: every episode of this server runs the same code, and git is slow
+    hosts = allowed_hosts(address)
+    driver = {"reader": None, "gone": None}  # the driving socket's reader, and an event set once it is closed
+
+    @web.middleware
+    async def guard(request, handler):
+        why = refusal(request.headers.get("Host", ""), request.headers.get("Origin"), request.query.get("token"),
+                      token, hosts, needs_token=request.path in ("/", "/ws"))
+        if why is not None:
+            log.warning("pilot: refused %s %s: %s", request.method, request.path, why)
+            return web.Response(status=403, text=why + "\n")
+        return await handler(request)
 
     async def index(request):
-        return web.Response(text=PAGE, content_type="text/html")
+        return web.Response(text=(PAGE_FILES / "index.html").read_text(encoding="utf-8"), content_type="text/html",
+                            headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"})
+
+    async def asset(request):
+        name = request.match_info["name"]
+        path = PAGE_FILES / name
+        if "/" in name or path.suffix not in PAGE_TYPES or not path.is_file():
+            raise web.HTTPNotFound()
+        return web.Response(body=path.read_bytes(), content_type=PAGE_TYPES[path.suffix])
 
     async def read(ws, keys: HeldKeys, clock) -> None:
         async for msg in ws:
@@ -1034,7 +1096,9 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                 pass
 
     async def run_episode(ws, episode: PilotEpisode, entry: PlanEntry, keys: HeldKeys, frames: FrameStream,
-                          key_map: KeyMap, reader) -> None:
+                          key_map: KeyMap, reader, written: dict) -> None:
+        """Drive the episode; ``written["outcome"]`` says how it was written (None: no step was taken),
+        even where the page's going away cancels the drive."""
         loop = asyncio.get_running_loop()
         held_log, event_log, pad_log, sending = [], [], [], None
         tick = loop.time()
@@ -1051,7 +1115,8 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                 held_log.append(held)
                 event_log.append(events)
                 pad_log.append(pad)
-                await ws.send_str(json.dumps(step_status(episode, s, entry, len(plan))))
+                if not await send_json(ws, step_status(episode, s, entry, len(plan))):
+                    break  # the page went away: the step it never saw is its last
                 if frames.free:
                     sending = asyncio.ensure_future(send_frame(ws, frames.start(loop, episode.physics)))
                 # one step per control period; a step that ran late pushes the next ones back rather
@@ -1059,19 +1124,18 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                 tick = max(tick + episode.scene.ctrl_dt, loop.time()) if realtime else loop.time()
                 await asyncio.sleep(max(0.0, tick - loop.time()))
         finally:  # a stopped or abandoned episode is kept too, written first: its steps were driven
-            path = None
+            path = outcome = None
             if episode.steps:
                 outcome = "ended" if episode.finished else "stopped" if keys.stop else "interrupted"
                 path = write_episode(out, episode, held_log, event_log, key_map, pad_log, entry, outcome, code)
+            written["outcome"] = outcome
             if sending is not None:
                 await sending
-            if path is not None and outcome != "interrupted":  # an interrupted one has nobody to tell
-                if not ws.closed:
-                    await ws.send_str(json.dumps({"type": "end", "episode": episode.episode, "trace": str(path),
-                                                  "position": entry.index + 1, "of": len(plan),
-                                                  "steps": len(episode.steps), "outcome": outcome,
-                                                  "success": bool(episode.result()["success"]),
-                                                  **({"watch": True} if episode.watch else {})}))
+        if path is not None and outcome != "interrupted":  # an interrupted one has nobody to tell
+            await send_json(ws, {"type": "end", "episode": episode.episode, "trace": path.name,
+                                 "position": entry.index + 1, "of": len(plan), "steps": len(episode.steps),
+                                 "outcome": outcome, "success": bool(episode.result()["success"]),
+                                 **({"watch": True} if episode.watch else {})})
 
     async def close(ws, reader) -> None:
         """End the socket once its reader is done or the session is; a reader that failed is logged
@@ -1082,28 +1146,38 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
         if failed is not None:
             log.error("pilot: the reader of the page's messages failed (%s: %s); closing its connection, the "
                       "episode in progress is kept as interrupted", type(failed).__name__, failed, exc_info=failed)
-            if not ws.closed:
-                try:
-                    await ws.send_str(json.dumps({"type": "error", "message": "the server stopped hearing this "
-                                                  "page, so the episode was paused; reload the page to drive "
-                                                  "it again from its start"}))
-                except ConnectionError:
-                    pass
+            await send_json(ws, {"type": "error", "message": "the server stopped hearing this page, so the "
+                                 "episode was paused; reload the page to drive it again from its start"})
         await ws.close()
 
+    async def refuse_second(request):
+        """A page that connects while another drives: told so, and closed; the session is untouched."""
+        ws = web.WebSocketResponse()
+        await ws.prepare(request)
+        log.warning("pilot: refused a second page while another drives the session")
+        await send_json(ws, {"type": "refused", "message": "another page (or tab) is driving this session; "
+                             "close it and reload this one to drive here"})
+        await ws.close()
+        return ws
+
     async def socket(request):
+        if driver["reader"] is not None and not driver["reader"].done():
+            return await refuse_second(request)
+        if driver["gone"] is not None:  # the last page has gone (a reload): its episode is being written
+            await driver["gone"].wait()
         ws = web.WebSocketResponse()
         await ws.prepare(request)
         loop = asyncio.get_running_loop()
-        keys, frames, episode = HeldKeys(), None, None
+        keys, frames, episode, entry, written = HeldKeys(), None, None, None, {"outcome": None}
         keys.next = asyncio.Event()
         reader = asyncio.ensure_future(read(ws, keys, lambda: episode.n_steps * episode.scene.ctrl_dt
                                             if episode is not None else 0.0))
+        driver["reader"], driver["gone"] = reader, asyncio.Event()
         try:
             while not ws.closed and not reader.done():
                 entry = next_entry(plan, out)  # read afresh: a reconnected page resumes where traces end
                 if entry is None:
-                    await ws.send_str(json.dumps({"type": "done", "of": len(plan)}))
+                    await send_json(ws, {"type": "done", "of": len(plan)})
                     break
                 episode = await loop.run_in_executor(None, new_episode, entry)  # compiles: keep the loop free
                 if frames is None:
@@ -1112,7 +1186,8 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                     key_map = view_key_map(episode.scene.model, camera)
                 keys.stop = False
                 keys.next.clear()
-                await run_episode(ws, episode, entry, keys, frames, key_map, reader)
+                written["outcome"] = None
+                await run_episode(ws, episode, entry, keys, frames, key_map, reader, written)
                 episode.close()
                 next_wait = asyncio.ensure_future(keys.next.wait())
                 await asyncio.wait([next_wait, reader], return_when=asyncio.FIRST_COMPLETED)
@@ -1125,9 +1200,17 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                     episode.close()
                 if frames is not None:
                     frames.close()
+                driver["gone"].set()
+                driver["reader"] = driver["gone"] = None
+                if written["outcome"] == "interrupted":
+                    log.info("pilot: the page went away during episode %d of %d; its steps are kept as interrupted "
+                             "and it is driven again from its start when a page connects", entry.index + 1, len(plan))
+                else:
+                    log.info("pilot: the page went away")
         return ws
 
-    app = web.Application()
+    app = web.Application(middlewares=[guard])
     app.router.add_get("/", index)
     app.router.add_get("/ws", socket)
+    app.router.add_get("/page/{name}", asset)
     return app

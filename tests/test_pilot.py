@@ -12,6 +12,7 @@ from saps_mjx.experiments import get_study
 from saps_mjx.study import MethodSpec, Study
 
 STUDY = get_study("libero-distance")
+TOKEN = "a-test-token"  # the session token the page tests use
 
 
 def test_held_keys_map_to_the_paper_speed_capped_command():
@@ -328,12 +329,12 @@ def test_the_page_streams_frames_and_records_what_the_keys_did(tmp_path):
 
     async def drive():
         plan = pilot.session_plan(["takeover"], ["nominal"], 1, 0, 0, "teleop", first_episode=2)
-        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path, token=TOKEN,
                              width=64, height=48, realtime=False)
         async with TestClient(TestServer(app)) as client:
-            page = await client.get("/")
+            page = await client.get(f"/?token={TOKEN}")
             assert page.status == 200 and "new WebSocket" in await page.text()
-            ws = await client.ws_connect("/ws")
+            ws = await client.ws_connect(f"/ws?token={TOKEN}")
             await ws.send_json({"held": ["KeyW", "Bogus"], "events": [{"code": "KeyW", "down": True}],
                                 "pad": {"axes": [0.05, -0.5, 0.0, 0.0], "buttons": [1.0]}})
             statuses, frames = [], []
@@ -358,7 +359,7 @@ def test_the_page_streams_frames_and_records_what_the_keys_did(tmp_path):
     assert (first["position"], first["of"], first["practice"]) == (1, 1, False)
     assert first["instruction"] and 0 < first["time_left_s"] <= 24.0
     assert end["episode"] == 2 and end["steps"] >= 5 and end["outcome"] == "stopped"
-    manifest, entry, columns = pilot.read_trace(end["trace"])
+    manifest, entry, columns = pilot.read_trace(tmp_path / end["trace"])
     assert entry["steps"] == end["steps"] and columns["held_keys"][0] == ["KeyW"]  # the unknown key was dropped
     assert columns["key_events"][0][0]["code"] == "KeyW" and columns["key_events"][0][0]["down"]
     view = pilot.view_key_map(get_scene("pick").model)
@@ -371,7 +372,7 @@ def test_the_page_streams_frames_and_records_what_the_keys_did(tmp_path):
     plan = pilot.session_plan(["takeover"], ["nominal"], 1, 0, 0, "teleop", first_episode=2)
     assert pilot.next_entry(plan, tmp_path) is None  # a stopped episode is done: the session is complete
     assert columns["command"][0][0] < 0  # W and the stick pushed forward are away from the camera, towards -x
-    assert pilot.replay(end["trace"]).matched
+    assert pilot.replay(tmp_path / end["trace"]).matched
 
 
 
@@ -405,9 +406,9 @@ def test_a_session_on_the_page_runs_practice_first_and_resumes_after_the_page_go
                 return json.loads(msg.data)
 
     async def drive():
-        app = pilot.make_app(new, plan, tmp_path, width=32, height=24, realtime=False)
+        app = pilot.make_app(new, plan, tmp_path, token=TOKEN, width=32, height=24, realtime=False)
         async with TestClient(TestServer(app)) as client:
-            ws = await client.ws_connect("/ws")
+            ws = await client.ws_connect(f"/ws?token={TOKEN}")
             practice = await first_status(ws)
             await ws.send_json({"held": ["KeyW"], "stop": True})
             while (msg := await ws.receive()).type.name != "TEXT" or json.loads(msg.data)["type"] != "end":
@@ -419,9 +420,9 @@ def test_a_session_on_the_page_runs_practice_first_and_resumes_after_the_page_go
                 if len(json.loads((tmp_path / "manifest.json").read_text())["episodes"]) == 2:
                     break
                 await asyncio.sleep(0.05)
-        app = pilot.make_app(new, plan, tmp_path, width=32, height=24, realtime=False)
+        app = pilot.make_app(new, plan, tmp_path, token=TOKEN, width=32, height=24, realtime=False)
         async with TestClient(TestServer(app)) as client:
-            ws = await client.ws_connect("/ws")
+            ws = await client.ws_connect(f"/ws?token={TOKEN}")
             resumed = await first_status(ws)
             await ws.close()
         return practice, second, resumed
@@ -474,10 +475,10 @@ def test_a_bad_message_is_dropped_with_a_log_line_and_the_person_still_drives(tm
            json.dumps({"events": 5}), json.dumps({"held": ["KeyW"], "stop": "yes"})]
 
     async def drive():
-        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path, token=TOKEN,
                              width=32, height=24)
         async with TestClient(TestServer(app)) as client:
-            ws = await client.ws_connect("/ws")
+            ws = await client.ws_connect(f"/ws?token={TOKEN}")
             first = await next_text(ws)
             for message in bad:
                 await (ws.send_bytes(message) if isinstance(message, bytes) else ws.send_str(message))
@@ -526,10 +527,10 @@ def test_a_failed_reader_closes_the_connection_and_pauses_the_episode(tmp_path, 
     plan = pilot.session_plan(["takeover"], ["nominal"], 1, 0, 0, "teleop")
 
     async def drive():
-        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path, token=TOKEN,
                              width=32, height=24)
         async with TestClient(TestServer(app)) as client:
-            ws = await client.ws_connect("/ws")
+            ws = await client.ws_connect(f"/ws?token={TOKEN}")
             seen = [await next_text(ws)]
             await ws.send_json({"held": ["KeyQ"]})
             while seen[-1] is not None:  # the server closes the socket
@@ -560,10 +561,10 @@ def test_the_code_version_is_read_once_per_server(tmp_path, monkeypatch):
     plan = pilot.session_plan(["takeover"], ["nominal"], 2, 0, 0, "teleop")
 
     async def drive():
-        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path, token=TOKEN,
                              width=32, height=24, realtime=False)
         async with TestClient(TestServer(app)) as client:
-            ws = await client.ws_connect("/ws")
+            ws = await client.ws_connect(f"/ws?token={TOKEN}")
             for _ in plan:
                 await next_text(ws)
                 await ws.send_json({"stop": True})

@@ -15,6 +15,7 @@ from saps_mjx.experiments import get_study
 from saps_mjx.operators import operator_params
 
 STUDY = get_study("libero-distance")
+TOKEN = "a-test-token"  # the session token the page tests use
 DT = 0.05
 
 
@@ -189,9 +190,9 @@ def test_the_watch_page_records_the_flag_and_fits_the_thresholds(tmp_path, capsy
     new = lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode, watch=True)
 
     async def drive():
-        app = pilot.make_app(new, plan, tmp_path, width=32, height=24, realtime=False)
+        app = pilot.make_app(new, plan, tmp_path, token=TOKEN, width=32, height=24, realtime=False)
         async with TestClient(TestServer(app)) as client:
-            ws = await client.ws_connect("/ws")
+            ws = await client.ws_connect(f"/ws?token={TOKEN}")
             statuses, said, end = [], [], {}
             while end.get("type") != "end":  # every step's status until the episode's end
                 msg = await ws.receive()
@@ -212,16 +213,16 @@ def test_the_watch_page_records_the_flag_and_fits_the_thresholds(tmp_path, capsy
 
     statuses, end = asyncio.run(drive())
     assert all(s["watch"] for s in statuses) and end["watch"] and end["outcome"] == "stopped"
-    manifest, entry, columns = pilot.read_trace(end["trace"])
+    manifest, entry, columns = pilot.read_trace(tmp_path / end["trace"])
     assert manifest["mode"] == entry["mode"] == "watch" and entry["method"] == "policy"
     assert "intervention_rate" not in entry and "success" not in entry and "policy_success" in entry
-    flags = pq_column(end["trace"], "flag")
+    flags = pq_column(tmp_path / end["trace"], "flag")
     assert flags.tolist() == [s["flag"] for s in statuses]  # what the page showed is what was recorded
     onsets, releases = W.flag_changes(flags)
     assert len(onsets) == 1 and len(releases) == 1 and 20 <= onsets[0] < releases[0] and entry["flag_onsets"] == 1
     assert not columns["command"].any() and not columns["active"].any() and (columns["alpha"] == 1).all()
     assert np.array_equal(columns["action"], columns["policy_action"])  # the robot was the policy's alone
-    assert pilot.replay(end["trace"]).matched
+    assert pilot.replay(tmp_path / end["trace"]).matched
     assert pilot_traces.summarize(tmp_path) == []  # no shared-autonomy outcome
 
     fit = pilot_traces.watch_thresholds(tmp_path)

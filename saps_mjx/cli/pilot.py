@@ -9,7 +9,7 @@ import os
 from saps_mjx.cli.common import CLIError, int_in, study_from_args
 
 NAME = "pilot"
-HOST = "127.0.0.1"  # this machine only: the page drives a simulation, it is not a public service
+HOST = "127.0.0.1"  # this machine only by default: the page drives a session, it is not a public service
 
 
 def add_parser(sub) -> None:
@@ -42,6 +42,9 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int_in(0))
     p.add_argument("--policy", help="policy stand-in: scripted or learned")
     p.add_argument("--port", type=int_in(1, 65535), default=8765)
+    p.add_argument("--host", default=HOST, metavar="ADDR",
+                   help="address to serve on (default 127.0.0.1, this machine only); another one is reached "
+                        "with the printed token, though an SSH tunnel to 127.0.0.1 is the usual way")
     p.add_argument("--camera", help="model camera to render from (default: its first)")
     # 320x240: what a software renderer makes at the control rate's order (the page scales it up)
     p.add_argument("--width", type=int_in(16, 1920), default=320)
@@ -169,16 +172,23 @@ def check_traces_fit(out, manifest: dict, config: dict) -> None:
                        f"same); choose another folder")
 
 
-def check_port(port: int) -> None:
-    """Refuse a port this machine cannot serve on now (another server has it), before any work."""
+def check_port(port: int, host: str = HOST) -> None:
+    """Refuse an address or port this machine cannot serve on now (another server has the port),
+    before any work."""
     import socket
 
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+    try:
+        family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+    except socket.gaierror as exc:
+        raise CLIError(f"--host: cannot serve on {host!r} ({exc.strerror}); give an address of this machine") from None
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
         probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as aiohttp binds
         try:
-            probe.bind((HOST, port))
+            probe.bind((host, port))
         except OSError as exc:
-            raise CLIError(f"--port: cannot serve on {HOST}:{port} ({exc.strerror}); choose another port") from None
+            option = "--host" if exc.errno == 99 else "--port"  # EADDRNOTAVAIL: not an address of this machine
+            raise CLIError(f"{option}: cannot serve on {host}:{port} ({exc.strerror}); choose another "
+                           f"{option[2:] if option == '--port' else 'address'}") from None
 
 
 def session_options_given(args) -> list[str]:
@@ -187,6 +197,7 @@ def session_options_given(args) -> list[str]:
              "session_variants": "--variants", "seed": "--seed", "policy": "--policy", "camera": "--camera",
              "out": "--out", "session_seed": "--session-seed"}
     return [flag for name, flag in named.items() if getattr(args, name) is not None] + \
+        (["--host"] if getattr(args, "host", HOST) != HOST else []) + \
         (["--watch"] if getattr(args, "watch", False) else []) + (["STUDY"] if args.study is not None else [])
 
 
@@ -232,12 +243,25 @@ def replay(args) -> int:
     return 1
 
 
+def show_server_log() -> None:
+    """The server's own lines (a page refused, gone, a message dropped) on stderr, one line each."""
+    import logging
+    import sys
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    server = logging.getLogger("saps_mjx.pilot")
+    server.addHandler(handler)
+    server.setLevel(logging.INFO)
+    server.propagate = False
+
+
 def run(args, argv=()) -> int:
     if args.summary is not None:
         return summary(args)
     if args.replay is not None:
         return replay(args)
-    check_port(args.port)
+    check_port(args.port, args.host)
     try:
         from aiohttp import web
     except ImportError:
@@ -250,11 +274,15 @@ def run(args, argv=()) -> int:
     if entry is None:
         print(f"pilot: the session in {out} is complete ({len(plan)} episodes)")
         return 0
+    token = pilot.new_token()
     app = pilot.make_app(lambda e: pilot.PilotEpisode(study, e.method, e.variant, e.episode, watch=args.watch),
-                         plan, out, width=args.width, height=args.height, camera=args.camera)
+                         plan, out, token=token, address=args.host, width=args.width, height=args.height,
+                         camera=args.camera)
     methods = ", ".join(dict.fromkeys(e.method for e in plan if not e.practice))
     what = f"watching {methods} (hold Space while you would step in)" if args.watch else methods
-    print(f"pilot: {study.name} / {what}: episode {entry.index + 1} of {len(plan)} next; "
-          f"open http://{HOST}:{args.port}/ ; traces go to {out}")
-    web.run_app(app, host=HOST, port=args.port, print=None)
+    shown = HOST if args.host in pilot.EVERY_INTERFACE else f"[{args.host}]" if ":" in args.host else args.host
+    print(f"pilot: {study.name} / {what}: episode {entry.index + 1} of {len(plan)} next; traces go to {out}")
+    print(f"pilot: open http://{shown}:{args.port}/?token={token}")
+    show_server_log()
+    web.run_app(app, host=args.host, port=args.port, print=None, access_log=None)
     return 0
