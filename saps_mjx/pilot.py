@@ -62,8 +62,11 @@ from saps_mjx.study import Study
 SPEED_CAP = float(paper_setup("teleop_speed_cap"))
 # Browser KeyboardEvent.code -> (direction, sign): W/S away from / towards the viewer, D/A to the
 # viewer's right / left, Q/E up / down (the planar layout of robosuite's keyboard device, a choice).
+# The arrow keys do as W/S/A/D (a first-time participant reaches for them).
 MOTION_KEYS = {"KeyW": ("forward", +1.0), "KeyS": ("forward", -1.0), "KeyD": ("right", +1.0),
-               "KeyA": ("right", -1.0), "KeyQ": ("up", +1.0), "KeyE": ("up", -1.0)}
+               "KeyA": ("right", -1.0), "KeyQ": ("up", +1.0), "KeyE": ("up", -1.0),
+               "ArrowUp": ("forward", +1.0), "ArrowDown": ("forward", -1.0), "ArrowRight": ("right", +1.0),
+               "ArrowLeft": ("right", -1.0)}
 # Held: close the gripper (1); released: open (0), the operators' gripper button (blocks.gripper_button).
 GRIPPER_KEY = "Space"
 KNOWN_KEYS = frozenset(MOTION_KEYS) | {GRIPPER_KEY}
@@ -820,6 +823,7 @@ class PageMessage(Shape):
     pad: PadState | None = None
     stop: bool = False
     next: bool = False
+    start: bool = False
 
 
 class BadMessage(ValueError):
@@ -887,7 +891,8 @@ class HeldKeys:
         self.pad: tuple[tuple[float, ...], tuple[float, ...]] = ((), ())  # no pad: nothing held
         self.events: list[dict] = []
         self.stop = False
-        self.next = None  # an asyncio.Event, made inside the running loop
+        self.next = None   # asyncio.Events, made inside the running loop: the page asked for the next
+        self.start = None  # episode / to start the one it shows
 
     def update(self, message: PageMessage, now_s: float) -> None:
         """Fold in one checked message; keys the page does not know are ignored."""
@@ -901,6 +906,8 @@ class HeldKeys:
         self.stop |= message.stop
         if message.next and self.next is not None:
             self.next.set()
+        if message.start and self.start is not None:
+            self.start.set()
 
     def take(self) -> tuple[list[str], list[dict], tuple]:
         """(held keys, events since the last take, the pad's axes and buttons) for the coming step."""
@@ -916,14 +923,86 @@ def jpeg(frame: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def step_status(episode: PilotEpisode, s: Step, entry: PlanEntry, n_entries: int) -> dict:
-    """What the page shows beside the frame after a step (``position`` counts the session from 1);
-    a watch episode's also says so and whether the flag is held."""
+def step_status(episode: PilotEpisode, s: Step, entry: PlanEntry, n_entries: int, poses=None) -> dict:
+    """What the page shows beside the view after a step (``position`` counts the session from 1);
+    a watch episode's also says so and whether the flag is held; ``poses`` (:class:`PoseReader`), the
+    bodies' poses and the gripper's place for a view drawn in the browser."""
     status = {"type": "step", "episode": episode.episode, "position": entry.index + 1, "of": n_entries,
               "practice": entry.practice, "method": episode.method, "step": s.step,
               "alpha": s.alpha, "active": s.active, "stage": s.stage, "time_left_s": episode.time_left_s,
               "instruction": episode.scene.description}
+    if poses is not None:
+        status.update(poses.of(s.physics))
     return {**status, "watch": True, "flag": bool(s.flag)} if episode.watch else status
+
+
+def ready_message(episode: PilotEpisode, entry: PlanEntry, n_entries: int, countdown_s: int) -> dict:
+    """What the start screen of an episode says: its place in the session, the task, what counts as
+    success and how long there is, whether the person drives (and whether anything helps them) or
+    watches, and how long the countdown before the clock runs is."""
+    limit_s = min(int(episode.slots.specs.variant["time_limit"][0]), episode.horizon) * episode.scene.ctrl_dt
+    n_stages = int(episode.slots.specs.variant["n_stages"][0])
+    spec = episode.study.methods[0]
+    helped = not episode.watch and spec.name != "teleop"
+    return {"type": "ready", "episode": episode.episode, "position": entry.index + 1, "of": n_entries,
+            "practice": entry.practice, "watch": episode.watch, "helped": helped,
+            "instruction": episode.scene.description, "stages": n_stages, "time_limit_s": float(limit_s),
+            "success": f"Success is the task done within {limit_s:.3g} s: {episode.scene.description}. "
+                       f"The episode ends as soon as it is done.", "countdown_s": countdown_s}
+
+
+# The geom types a browser draws, by MuJoCo's mjtGeom number (a height field is left out: no scene has one).
+GEOM_SHAPES = {0: "plane", 2: "sphere", 3: "capsule", 4: "ellipsoid", 5: "cylinder", 6: "box", 7: "mesh"}
+# MuJoCo shows geom groups 0-2 by default (mjvOption.geomgroup); the others hold collision-only shapes.
+SHOWN_GROUPS = 3
+POSE_DIGITS = 5  # decimals of a sent pose: 10 um and 1e-5 of a quaternion, below a pixel of the view
+
+
+def scene_message(model, camera: str | None = None) -> dict:
+    """The scene a browser draws, sent once: every shown geom with its body, shape, size, colour and
+    pose in its body, meshes' vertices and faces, and the camera the key map goes by (its place,
+    view direction, up and vertical field of view)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    geoms = []
+    for g in range(model.ngeom):
+        shape = GEOM_SHAPES.get(int(model.geom_type[g]))
+        rgba = model.mat_rgba[model.geom_matid[g]] if model.geom_matid[g] >= 0 else model.geom_rgba[g]
+        if shape is None or model.geom_group[g] >= SHOWN_GROUPS or rgba[3] == 0:
+            continue
+        geom = {"body": int(model.geom_bodyid[g]), "shape": shape, "size": model.geom_size[g].tolist(),
+                "pos": model.geom_pos[g].tolist(), "quat": model.geom_quat[g].tolist(), "rgba": rgba.tolist()}
+        if shape == "mesh":
+            m = int(model.geom_dataid[g])
+            vert, face = model.mesh_vertadr[m], model.mesh_faceadr[m]
+            geom["vertices"] = model.mesh_vert[vert:vert + model.mesh_vertnum[m]].ravel().tolist()
+            geom["faces"] = model.mesh_face[face:face + model.mesh_facenum[m]].ravel().tolist()
+        geoms.append(geom)
+    if camera is None and not model.ncam:
+        view = {"pos": [-1.2, 0.0, 1.0], "forward": [1.0, 0.0, -0.6], "up": [0.0, 0.0, 1.0],
+                "fovy": float(model.vis.global_.fovy)}
+    else:
+        c = model.camera(camera if camera is not None else 0).id
+        x, y, z = data.cam_xmat[c].reshape(3, 3).T  # a MuJoCo camera looks along its -z, its up is +y
+        view = {"pos": data.cam_xpos[c].tolist(), "forward": (-z).tolist(), "up": y.tolist(),
+                "fovy": float(model.cam_fovy[c])}
+    return {"type": "scene", "nbody": int(model.nbody), "geoms": geoms, "camera": view}
+
+
+class PoseReader:
+    """The bodies' world poses of a physics state, for a view drawn in the browser: positions and
+    quaternions (w, x, y, z), and the gripper's place (the model's ``tcp`` site, else its last body)."""
+
+    def __init__(self, model):
+        self.model, self.data = model, mujoco.MjData(model)
+        self.tcp = model.site("tcp").id if "tcp" in {model.site(i).name for i in range(model.nsite)} else None
+
+    def of(self, physics: np.ndarray) -> dict:
+        mujoco.mj_setState(self.model, self.data, np.asarray(physics, np.float64), mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        mujoco.mj_kinematics(self.model, self.data)
+        poses = np.concatenate([self.data.xpos, self.data.xquat], axis=1).round(POSE_DIGITS)
+        tcp = self.data.site_xpos[self.tcp] if self.tcp is not None else self.data.xpos[-1]
+        return {"poses": poses.ravel().tolist(), "tcp": tcp.round(POSE_DIGITS).tolist()}
 
 
 def flag_held(held, pad) -> bool:
@@ -1025,17 +1104,29 @@ async def send_json(ws, message: dict) -> bool:
 
 
 PAGE_FILES = pathlib.Path(__file__).resolve().parent / "pilot_page"
-PAGE_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css"}
+PAGE_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".txt": "text/plain"}
 
 
-def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", width: int = 320,
-             height: int = 240, camera: str | None = None, realtime: bool = True):
+VIEWS = ("3d", "jpeg")  # drawn in the browser from the poses of each step; frames rendered on the server
+# s: the countdown between the start button and the clock (a choice: long enough to find the keys again).
+COUNTDOWN_S = 3
+
+
+def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", view: str = "3d",
+             width: int = 320, height: int = 240, camera: str | None = None, realtime: bool = True,
+             countdown_s: int = COUNTDOWN_S):
     """The aiohttp application: ``/`` the page, ``/ws`` the socket that drives the entries of ``plan``
     in order from the first without a finished trace in ``out`` (``new_episode(entry) ->
     PilotEpisode``), one step per control period of the scene (as fast as it goes without
     ``realtime``), each written to ``out`` when it ends, is stopped or the page goes away. A watch
     episode (``PilotEpisode(..., watch=True)``) is stepped with a zero command and the flag the page
     holds (:func:`flag_held`): the person watches the policy alone.
+
+    Each episode opens on a start screen (:func:`ready_message`); its first step is taken once the
+    page says ``start`` (after its ``countdown_s`` countdown). ``view`` "3d": the scene is sent once
+    (:func:`scene_message`) and each step's status carries the bodies' poses, drawn by the page;
+    "jpeg": each step is rendered here (``width`` x ``height``, from ``camera``) and sent as a JPEG
+    whenever the renderer is free.
 
     Every request is checked (:func:`refusal`): its Host must be one this server answers to at
     ``address``, a browser's Origin must be the page's own, and the page and the socket need
@@ -1051,6 +1142,8 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
 
     from saps_mjx.run_metadata import code_version
 
+    if view not in VIEWS:
+        raise ValueError(f"view: one of {', '.join(VIEWS)}, got {view!r}")
     plan = tuple(plan)
     code = code_version()  # once: every episode of this server runs the same code, and git is slow
     hosts = allowed_hosts(address)
@@ -1095,8 +1188,8 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
             except ConnectionError:  # the page went away while the frame was made: nobody to show it to
                 pass
 
-    async def run_episode(ws, episode: PilotEpisode, entry: PlanEntry, keys: HeldKeys, frames: FrameStream,
-                          key_map: KeyMap, reader, written: dict) -> None:
+    async def run_episode(ws, episode: PilotEpisode, entry: PlanEntry, keys: HeldKeys, frames: FrameStream | None,
+                          poses: PoseReader | None, key_map: KeyMap, reader, written: dict) -> None:
         """Drive the episode; ``written["outcome"]`` says how it was written (None: no step was taken),
         even where the page's going away cancels the drive."""
         loop = asyncio.get_running_loop()
@@ -1115,9 +1208,9 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
                 held_log.append(held)
                 event_log.append(events)
                 pad_log.append(pad)
-                if not await send_json(ws, step_status(episode, s, entry, len(plan))):
+                if not await send_json(ws, step_status(episode, s, entry, len(plan), poses)):
                     break  # the page went away: the step it never saw is its last
-                if frames.free:
+                if frames is not None and frames.free:
                     sending = asyncio.ensure_future(send_frame(ws, frames.start(loop, episode.physics)))
                 # one step per control period; a step that ran late pushes the next ones back rather
                 # than being caught up in a burst the person could not react to
@@ -1168,8 +1261,9 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
         ws = web.WebSocketResponse()
         await ws.prepare(request)
         loop = asyncio.get_running_loop()
-        keys, frames, episode, entry, written = HeldKeys(), None, None, None, {"outcome": None}
-        keys.next = asyncio.Event()
+        keys, frames, poses, key_map, episode, entry = HeldKeys(), None, None, None, None, None
+        written = {"outcome": None}
+        keys.next, keys.start = asyncio.Event(), asyncio.Event()
         reader = asyncio.ensure_future(read(ws, keys, lambda: episode.n_steps * episode.scene.ctrl_dt
                                             if episode is not None else 0.0))
         driver["reader"], driver["gone"] = reader, asyncio.Event()
@@ -1180,14 +1274,25 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
                     await send_json(ws, {"type": "done", "of": len(plan)})
                     break
                 episode = await loop.run_in_executor(None, new_episode, entry)  # compiles: keep the loop free
-                if frames is None:
-                    frames = await loop.run_in_executor(None, FrameStream, episode.scene.model, width, height,
-                                                        camera)
+                if key_map is None:  # the first episode: every one of a session has the same scene
                     key_map = view_key_map(episode.scene.model, camera)
+                    if view == "jpeg":
+                        frames = await loop.run_in_executor(None, FrameStream, episode.scene.model, width, height,
+                                                            camera)
+                    else:
+                        poses = PoseReader(episode.scene.model)
+                        await send_json(ws, scene_message(episode.scene.model, camera))
                 keys.stop = False
                 keys.next.clear()
+                keys.start.clear()
+                ready = ready_message(episode, entry, len(plan), countdown_s)
+                await send_json(ws, {**ready, **(poses.of(episode.physics) if poses is not None else {})})
+                start_wait = asyncio.ensure_future(keys.start.wait())
+                await asyncio.wait([start_wait, reader], return_when=asyncio.FIRST_COMPLETED)
+                start_wait.cancel()
+
                 written["outcome"] = None
-                await run_episode(ws, episode, entry, keys, frames, key_map, reader, written)
+                await run_episode(ws, episode, entry, keys, frames, poses, key_map, reader, written)
                 episode.close()
                 next_wait = asyncio.ensure_future(keys.next.wait())
                 await asyncio.wait([next_wait, reader], return_when=asyncio.FIRST_COMPLETED)
@@ -1214,3 +1319,48 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
     app.router.add_get("/ws", socket)
     app.router.add_get("/page/{name}", asset)
     return app
+
+
+class BackgroundServer:
+    """An aiohttp app served on ``host``:``port`` (0: a free one) from a thread of its own, for a
+    script or a notebook that goes on while the page is open; :meth:`stop` (or ``with``) ends it."""
+
+    def __init__(self, app, host: str = "127.0.0.1", port: int = 0):
+        import asyncio
+        import threading
+
+        from aiohttp import web
+
+        self.loop = asyncio.new_event_loop()
+        self.runner = web.AppRunner(app, access_log=None)
+        started = threading.Event()
+
+        def serve():
+            asyncio.set_event_loop(self.loop)
+            self.loop.run_until_complete(self.runner.setup())
+            site = web.TCPSite(self.runner, host, port)
+            self.loop.run_until_complete(site.start())
+            self.port = site._server.sockets[0].getsockname()[1]
+            started.set()
+            self.loop.run_forever()
+
+        self.thread = threading.Thread(target=serve, name="pilot-server", daemon=True)
+        self.thread.start()
+        started.wait()
+        self.host = host
+
+    def url(self, path: str = "/", token: str | None = None) -> str:
+        return f"http://{self.host}:{self.port}{path}" + (f"?token={token}" if token is not None else "")
+
+    def stop(self) -> None:
+        import asyncio
+
+        asyncio.run_coroutine_threadsafe(self.runner.cleanup(), self.loop).result()
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join()
+
+    def __enter__(self) -> "BackgroundServer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -329,14 +329,18 @@ def test_the_page_streams_frames_and_records_what_the_keys_did(tmp_path):
 
     async def drive():
         plan = pilot.session_plan(["takeover"], ["nominal"], 1, 0, 0, "teleop", first_episode=2)
-        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path, token=TOKEN,
-                             width=64, height=48, realtime=False)
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+                             token=TOKEN, view="jpeg", width=64, height=48, realtime=False)
         async with TestClient(TestServer(app)) as client:
             page = await client.get(f"/?token={TOKEN}")
-            assert page.status == 200 and "new WebSocket" in await page.text()
+            assert page.status == 200 and "/page/pilot.js" in await page.text()
+            script = await client.get("/page/pilot.js")
+            assert script.status == 200 and "new WebSocket" in await script.text()
             ws = await client.ws_connect(f"/ws?token={TOKEN}")
+            ready = json.loads((await ws.receive()).data)  # the start screen, before any step
+            assert ready["type"] == "ready" and ready["position"] == 1 and ready["countdown_s"] == 3
             await ws.send_json({"held": ["KeyW", "Bogus"], "events": [{"code": "KeyW", "down": True}],
-                                "pad": {"axes": [0.05, -0.5, 0.0, 0.0], "buttons": [1.0]}})
+                                "pad": {"axes": [0.05, -0.5, 0.0, 0.0], "buttons": [1.0]}, "start": True})
             statuses, frames = [], []
             while len(frames) < 5:
                 msg = await ws.receive()
@@ -400,10 +404,9 @@ def test_a_session_on_the_page_runs_practice_first_and_resumes_after_the_page_go
     new = lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode)
 
     async def first_status(ws):
-        while True:
-            msg = await ws.receive()
-            if msg.type.name == "TEXT" and json.loads(msg.data)["type"] == "step":
-                return json.loads(msg.data)
+        while (message := await next_text(ws))["type"] != "step":
+            pass
+        return message
 
     async def drive():
         app = pilot.make_app(new, plan, tmp_path, token=TOKEN, width=32, height=24, realtime=False)
@@ -411,7 +414,7 @@ def test_a_session_on_the_page_runs_practice_first_and_resumes_after_the_page_go
             ws = await client.ws_connect(f"/ws?token={TOKEN}")
             practice = await first_status(ws)
             await ws.send_json({"held": ["KeyW"], "stop": True})
-            while (msg := await ws.receive()).type.name != "TEXT" or json.loads(msg.data)["type"] != "end":
+            while (await next_text(ws))["type"] != "end":
                 pass
             await ws.send_json({"next": True})
             second = await first_status(ws)
@@ -454,11 +457,16 @@ def test_a_complete_session_says_so_and_serves_nothing(teleop_run, tmp_path, cap
 
 
 async def next_text(ws, timeout=60):
-    """The page's next JSON message (frames skipped); None once the server has closed the socket."""
+    """The page's next JSON message (frames skipped); None once the server has closed the socket. A
+    start screen is answered at once, as a person pressing Start (and skipped, as the scene is)."""
     while True:
         msg = await ws.receive(timeout=timeout)
         if msg.type.name == "TEXT":
-            return json.loads(msg.data)
+            message = json.loads(msg.data)
+            if message["type"] == "ready":
+                await ws.send_json({"start": True})
+            if message["type"] not in ("ready", "scene"):
+                return message
         if msg.type.name in ("CLOSE", "CLOSED", "CLOSING"):
             return None
 
@@ -475,8 +483,8 @@ def test_a_bad_message_is_dropped_with_a_log_line_and_the_person_still_drives(tm
            json.dumps({"events": 5}), json.dumps({"held": ["KeyW"], "stop": "yes"})]
 
     async def drive():
-        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path, token=TOKEN,
-                             width=32, height=24)
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+                             token=TOKEN, width=32, height=24)
         async with TestClient(TestServer(app)) as client:
             ws = await client.ws_connect(f"/ws?token={TOKEN}")
             first = await next_text(ws)
@@ -527,8 +535,8 @@ def test_a_failed_reader_closes_the_connection_and_pauses_the_episode(tmp_path, 
     plan = pilot.session_plan(["takeover"], ["nominal"], 1, 0, 0, "teleop")
 
     async def drive():
-        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path, token=TOKEN,
-                             width=32, height=24)
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+                             token=TOKEN, width=32, height=24)
         async with TestClient(TestServer(app)) as client:
             ws = await client.ws_connect(f"/ws?token={TOKEN}")
             seen = [await next_text(ws)]
@@ -561,8 +569,8 @@ def test_the_code_version_is_read_once_per_server(tmp_path, monkeypatch):
     plan = pilot.session_plan(["takeover"], ["nominal"], 2, 0, 0, "teleop")
 
     async def drive():
-        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path, token=TOKEN,
-                             width=32, height=24, realtime=False)
+        app = pilot.make_app(lambda e: pilot.PilotEpisode(STUDY, e.method, e.variant, e.episode), plan, tmp_path,
+                             token=TOKEN, width=32, height=24, realtime=False)
         async with TestClient(TestServer(app)) as client:
             ws = await client.ws_connect(f"/ws?token={TOKEN}")
             for _ in plan:

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from saps_mjx import pilot
 
 FUZZ = settings(max_examples=300, deadline=None, database=None)
-FIELDS = ("held", "events", "pad", "stop", "next")
+FIELDS = ("held", "events", "pad", "stop", "next", "start")
 
 # what a lax validator would take for a bool, a number or a key (JSON's own types only are allowed)
 coercible = st.sampled_from([0, 1, 1.0, "true", "false", "1", "0.5", "KeyW", [], {}])
@@ -28,7 +28,7 @@ near_valid = st.fixed_dictionaries({}, optional={
     "held": st.lists(codes, max_size=pilot.MAX_KEYS + 2) | json_values,
     "events": st.lists(events, max_size=pilot.MAX_KEYS + 2) | json_values,
     "pad": pads, "stop": st.booleans() | json_values, "next": st.booleans() | json_values,
-    "extra": json_values})
+    "start": st.booleans() | json_values, "extra": json_values})
 good_codes = st.sampled_from(sorted(pilot.KNOWN_KEYS)) | st.text(max_size=pilot.MAX_CODE)
 good_numbers = st.integers(-10, 10) | st.floats(allow_nan=False, allow_infinity=False)
 valid = st.fixed_dictionaries({}, optional={
@@ -36,7 +36,7 @@ valid = st.fixed_dictionaries({}, optional={
     "events": st.lists(st.fixed_dictionaries({"code": good_codes, "down": st.booleans()}), max_size=pilot.MAX_KEYS),
     "pad": st.none() | st.fixed_dictionaries({"axes": st.lists(good_numbers, max_size=pilot.MAX_PAD_VALUES),
                                               "buttons": st.lists(good_numbers, max_size=pilot.MAX_PAD_VALUES)}),
-    "stop": st.booleans(), "next": st.booleans()})
+    "stop": st.booleans(), "next": st.booleans(), "start": st.booleans()})
 messages = valid | near_valid | json_values | st.dictionaries(st.sampled_from([*FIELDS, "x"]), json_values, max_size=6)
 
 
@@ -58,13 +58,14 @@ def listed(v, limit, each) -> bool:
 
 
 def allowed(message) -> bool:
-    """The page's message shapes, restated: an object of some of the five fields, each of its type."""
+    """The page's message shapes, restated: an object of some of the six fields, each of its type."""
     event = lambda e: isinstance(e, dict) and set(e) == {"code", "down"} and code(e["code"]) and \
         isinstance(e["down"], bool)
     pad = lambda p: p is None or (isinstance(p, dict) and set(p) == {"axes", "buttons"} and
                                   all(listed(p[k], pilot.MAX_PAD_VALUES, finite_number) for k in p))
     check = {"held": lambda v: listed(v, pilot.MAX_KEYS, code), "events": lambda v: listed(v, pilot.MAX_KEYS, event),
-             "pad": pad, "stop": lambda v: isinstance(v, bool), "next": lambda v: isinstance(v, bool)}
+             "pad": pad, "stop": lambda v: isinstance(v, bool), "next": lambda v: isinstance(v, bool),
+             "start": lambda v: isinstance(v, bool)}
     return isinstance(message, dict) and set(message) <= set(FIELDS) and all(check[k](v) for k, v in message.items())
 
 

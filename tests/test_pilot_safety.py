@@ -41,13 +41,17 @@ def test_a_request_is_refused_unless_it_names_this_server_comes_from_its_page_an
 
 
 async def first_of(ws, kind, timeout=60):
-    """The page's next JSON message of type ``kind`` (others and frames skipped); None once closed."""
+    """The page's next JSON message of type ``kind`` (others and frames skipped; a start screen is
+    answered with Start, as a person would); None once closed."""
     while True:
         msg = await ws.receive(timeout=timeout)
         if msg.type.name in ("CLOSE", "CLOSED", "CLOSING"):
             return None
-        if msg.type.name == "TEXT" and json.loads(msg.data)["type"] == kind:
-            return json.loads(msg.data)
+        message = json.loads(msg.data) if msg.type.name == "TEXT" else {}
+        if message.get("type") == "ready" and kind != "ready":
+            await ws.send_json({"start": True})
+        if message.get("type") == kind:
+            return message
 
 
 def traces(folder) -> dict:

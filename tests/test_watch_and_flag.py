@@ -199,6 +199,10 @@ def test_the_watch_page_records_the_flag_and_fits_the_thresholds(tmp_path, capsy
                 if msg.type.name != "TEXT":
                     continue
                 s = json.loads(msg.data)
+                if s["type"] == "ready":  # the start screen: the person presses Start
+                    await ws.send_json({"start": True})
+                if s["type"] != "step" and s["type"] != "end":
+                    continue
                 if s["type"] == "end":
                     end = s
                     continue

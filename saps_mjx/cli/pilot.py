@@ -45,7 +45,10 @@ def add_parser(sub) -> None:
     p.add_argument("--host", default=HOST, metavar="ADDR",
                    help="address to serve on (default 127.0.0.1, this machine only); another one is reached "
                         "with the printed token, though an SSH tunnel to 127.0.0.1 is the usual way")
-    p.add_argument("--camera", help="model camera to render from (default: its first)")
+    p.add_argument("--camera", help="model camera the view starts from and the keys go by (default: its first)")
+    p.add_argument("--view", choices=("3d", "jpeg"), default="3d",
+                   help="3d: the browser draws the scene from each step's body poses (default); jpeg: frames "
+                        "rendered here, --width x --height, for a browser without WebGL")
     # 320x240: what a software renderer makes at the control rate's order (the page scales it up)
     p.add_argument("--width", type=int_in(16, 1920), default=320)
     p.add_argument("--height", type=int_in(16, 1080), default=240)
@@ -276,8 +279,8 @@ def run(args, argv=()) -> int:
         return 0
     token = pilot.new_token()
     app = pilot.make_app(lambda e: pilot.PilotEpisode(study, e.method, e.variant, e.episode, watch=args.watch),
-                         plan, out, token=token, address=args.host, width=args.width, height=args.height,
-                         camera=args.camera)
+                         plan, out, token=token, address=args.host, view=args.view, width=args.width,
+                         height=args.height, camera=args.camera)
     methods = ", ".join(dict.fromkeys(e.method for e in plan if not e.practice))
     what = f"watching {methods} (hold Space while you would step in)" if args.watch else methods
     shown = HOST if args.host in pilot.EVERY_INTERFACE else f"[{args.host}]" if ":" in args.host else args.host
