@@ -11,7 +11,7 @@ const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") +
 ws.binaryType = "blob";
 
 // what a benchmark or a test reads: frames drawn with new poses, their times, key-to-draw latencies
-const stats = window.pilotStats = { steps: 0, drawn: 0, drawTimes: [], latencies: [], lastStep: null,
+const stats = window.pilotStats = { steps: 0, drawn: 0, drawTimes: [], stepTimes: [], renderMs: [], latencies: [], lastStep: null,
   lastEnd: null, ready: null, scene: false };
 
 // ------------------------------------------------------------------ keys and gamepad
@@ -72,10 +72,18 @@ function geometry(g) {
   return null;
 }
 
+// Pixels drawn at most: 640x480. A browser without a GPU draws in software, where the cost goes with
+// the pixels; a larger view is scaled up from these (a choice: 20 frames/s on a 2-core CPU).
+const MAX_PIXELS = 640 * 480;
+function fitCanvas() {
+  const w = canvas.clientWidth, h = canvas.clientHeight, scale = Math.min(1, Math.sqrt(MAX_PIXELS / (w * h)));
+  renderer.setSize(Math.round(w * scale), Math.round(h * scale), false);
+}
+
 function buildScene(msg) {
-  renderer = new THREE.WebGLRenderer({ canvas, antialias: true });
+  renderer = new THREE.WebGLRenderer({ canvas, antialias: false });
   renderer.setPixelRatio(1);
-  renderer.setSize(canvas.clientWidth, canvas.clientHeight, false);
+  fitCanvas();
   scene = new THREE.Scene();
   scene.background = new THREE.Color(0x30343c);
   scene.add(new THREE.HemisphereLight(0xffffff, 0x404040, 1.6));
@@ -135,9 +143,12 @@ function draw() {
     }
     followGripper(fresh.tcp);
   }
+  const began = performance.now();
   renderer.render(scene, camera);
+  renderer.getContext().finish();  // the frame is drawn when it is done, not when it is queued
   if (fresh) {
     const now = performance.now();
+    stats.renderMs.push(now - began);
     stats.drawn += 1; stats.drawTimes.push(now);
     if (fresh.latencyFrom !== undefined) stats.latencies.push(now - fresh.latencyFrom);
   }
@@ -183,7 +194,7 @@ function setStages(done, of) {
 function who(text, cls) { $("who").textContent = text; $("who").className = "who " + cls; }
 
 function onStep(s) {
-  stats.steps += 1; stats.lastStep = s;
+  stats.steps += 1; stats.lastStep = s; stats.stepTimes.push(performance.now());
   if (s.poses && renderer) {
     const waiting = posesToDraw && posesToDraw.latencyFrom;  // a step not yet drawn keeps its key's time
     posesToDraw = { poses: s.poses, tcp: s.tcp, latencyFrom: waiting || undefined };
@@ -248,5 +259,5 @@ ws.onmessage = m => {
 ws.onclose = () => { running = false; $("status").textContent = "disconnected from the server: reload the page";
   stats.closed = true; };
 window.addEventListener("resize", () => { if (!renderer) return;
-  renderer.setSize(canvas.clientWidth, canvas.clientHeight, false);
+  fitCanvas();
   camera.aspect = canvas.clientWidth / canvas.clientHeight; camera.updateProjectionMatrix(); requestDraw(); });
