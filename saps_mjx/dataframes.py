@@ -72,16 +72,64 @@ def _episodes_file(path: pathlib.Path) -> pathlib.Path:
 
 def load(path):
     """The episodes of a results folder (or of one episodes file) as a typed DataFrame; the folder's
-    manifest, when there is one, is in ``frame.attrs["manifest"]``."""
+    manifest, when there is one, is in ``frame.attrs["manifest"]``. A pilot trace folder gives its
+    steps (:func:`pilot_steps`)."""
     import pandas as pd
 
     from saps_mjx.results import read_episodes
 
+    if pilot_manifest(pathlib.Path(path)) is not None:
+        return pilot_steps(path)
     file = _episodes_file(pathlib.Path(path))
     frame = pd.read_parquet(file) if file.suffix == ".parquet" else episodes_frame(read_episodes(file))
     manifest = file.parent / MANIFEST
     if manifest.is_file():
         frame.attrs["manifest"] = json.loads(manifest.read_text(encoding="utf-8"))
+    return frame
+
+
+# What a pilot step row carries of its episode's manifest entry, before the trace's own columns.
+PILOT_EPISODE_COLUMNS = ("file", "entry", "method", "variant", "episode", "practice", "round", "outcome")
+
+
+def pilot_manifest(folder: pathlib.Path) -> dict | None:
+    """A pilot trace folder's manifest (None: the folder is not one)."""
+    from saps_mjx.results import PILOT_TRACE_FORMAT
+
+    path = folder / MANIFEST
+    if not folder.is_dir() or not path.is_file():
+        return None
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return manifest if isinstance(manifest, dict) and manifest.get("format") == PILOT_TRACE_FORMAT else None
+
+
+def pilot_steps(folder):
+    """A pilot trace folder's steps, one row per control step of every episode in the manifest's
+    order (interrupted and practice ones included: ``outcome`` and ``practice`` tell them), led by
+    the episode's :data:`PILOT_EPISODE_COLUMNS`; vectors (command, action, physics...) are lists.
+    The manifest is in ``frame.attrs["manifest"]``."""
+    import pandas as pd
+
+    folder = pathlib.Path(folder)
+    manifest = pilot_manifest(folder)
+    if manifest is None:
+        raise ValueError(f"pilot: {folder} is not a pilot trace folder (no manifest.json of its format)")
+    parts = []
+    for entry in manifest["episodes"]:
+        trace = folder / entry["file"]
+        if not trace.is_file():
+            raise ValueError(f"pilot: {trace} is listed in {folder / MANIFEST} but missing")
+        steps = pd.read_parquet(trace)
+        for i, name in enumerate(PILOT_EPISODE_COLUMNS):
+            steps.insert(i, name, entry[name])
+        parts.append(steps)
+    frame = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=list(PILOT_EPISODE_COLUMNS))
+    for name in ("file", "method", "variant", "outcome"):
+        frame[name] = frame[name].astype(str).astype("category")
+    frame.attrs["manifest"] = manifest
     return frame
 
 

@@ -52,6 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from saps_mjx.config_schema import key_text
 from saps_mjx.paper_data import paper_setup
+from saps_mjx.results import PILOT_TRACE_FORMAT
 from saps_mjx.scenes.base import Phase, stage_row
 from saps_mjx.study import Study
 
@@ -519,7 +520,7 @@ def next_entry(plan, folder) -> PlanEntry | None:
 # ---------------------------------------------------------------------------------- traces
 
 # 2: a folder holds a session (method and variant per episode), gamepad columns; 1 is refused.
-TRACE_FORMAT = "saps-mjx pilot trace 2"
+TRACE_FORMAT = PILOT_TRACE_FORMAT
 PHYSICS_STATE = "mjSTATE_FULLPHYSICS"
 
 

@@ -10,6 +10,8 @@ ROW_KEYS = ("scene", "variant", "method", "episode")  # what names an episode in
 RESULT_FIELDS = ("success", "diverged", "stages_done", "n_stages", "completion_time_s", "intervention_rate",
                  "ee_path_m", "mean_alpha", "steps")  # what the controller measures of each episode
 FLAG_FIELDS = ("success", "diverged")  # booleans, written 0/1
+# A pilot trace folder's manifest format (saps_mjx.pilot writes it; saps_mjx.load reads its steps).
+PILOT_TRACE_FORMAT = "saps-mjx pilot trace 2"
 
 # A metric that targets, outputs and claims speak of -> the result column whose mean it is.
 METRIC_COLUMNS = {"success_rate": "success", "intervention_rate": "intervention_rate",

@@ -186,3 +186,28 @@ def test_a_tiny_calibration_fits_to_a_pilot_target(folder):
     assert (target["method"], target["role"], target["target"], target["target_n"]) == \
         ("teleop", "input-teleop-pilot", 0.5, 2)
     assert target["source"].startswith("pilot ")
+
+
+def test_load_of_a_pilot_folder_is_its_steps_with_the_manifest(tmp_path):
+    import saps_mjx
+    from saps_mjx.experiments import get_study
+
+    study = get_study("libero-distance")
+    with pilot.PilotEpisode(study, "teleop", "nominal", 0) as episode:
+        for keys in [["KeyW"]] * 3 + [[]] * 2:
+            episode.step(pilot.keys_to_command(keys))
+        pilot.write_episode(tmp_path, episode, entry=pilot.PlanEntry(0, "teleop", "nominal", 0, True, -1),
+                            outcome="stopped")
+        pilot.write_episode(tmp_path, episode, entry=pilot.PlanEntry(1, "teleop", "nominal", 0, False, 0),
+                            outcome="interrupted")
+    frame = saps_mjx.load(tmp_path)
+    assert len(frame) == 10 and list(frame.columns[:8]) == ["file", "entry", "method", "variant", "episode",
+                                                            "practice", "round", "outcome"]
+    assert frame["file"].tolist() == ["episode-0000.parquet"] * 5 + ["episode-0001.parquet"] * 5
+    assert frame["outcome"].tolist() == ["stopped"] * 5 + ["interrupted"] * 5 and frame["practice"].tolist()[:5] == [True] * 5
+    assert frame["step"].tolist() == [0, 1, 2, 3, 4] * 2 and frame["active"].tolist()[:5] == [True] * 3 + [False] * 2
+    np.testing.assert_array_equal(np.stack(frame["command"][:5]), np.stack([s.command for s in episode.steps]))
+    assert frame.attrs["manifest"]["format"] == pilot.TRACE_FORMAT and len(frame.attrs["manifest"]["episodes"]) == 2
+    (tmp_path / "episode-0001.parquet").unlink()
+    with pytest.raises(ValueError, match=r"^pilot: .*episode-0001.parquet is listed in .*manifest.json but missing$"):
+        saps_mjx.load(tmp_path)
