@@ -10,12 +10,14 @@ frames/s drawn, the longest gap between frames and the latencies' median and 90t
 
     python scripts/bench_pilot.py                      # 3-D view, 800x600, 6 presses
     python scripts/bench_pilot.py --view jpeg          # the server-rendered JPEG frames, for comparison
+    python scripts/bench_pilot.py --screenshots docs/images   # also the page's pictures for the docs
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import pathlib
 import shutil
 import tempfile
 import time
@@ -76,6 +78,8 @@ def main(argv=None) -> int:
     parser.add_argument("--presses", type=int, default=6)
     parser.add_argument("--hold", type=float, default=0.6, help="seconds each press is held")
     parser.add_argument("--window", default="1280x800", help="browser window, WIDTHxHEIGHT (the view is 800x600)")
+    parser.add_argument("--screenshots", metavar="DIR",
+                        help="save the start screen (pilot-start.png) and the page mid-press (pilot.png) there")
     args = parser.parse_args(argv)
     width, height = (int(v) for v in args.window.split("x"))
     study = get_study("libero-distance")
@@ -86,6 +90,9 @@ def main(argv=None) -> int:
     with pilot.BackgroundServer(app) as server, browser(width, height) as driver:
         driver.get(server.url("/", TOKEN))
         wait_for(driver, "return window.pilotStats && window.pilotStats.ready")
+        if args.screenshots:
+            time.sleep(1.0)  # the scene's first frame
+            driver.save_screenshot(str(pathlib.Path(args.screenshots) / "pilot-start.png"))
         driver.find_element("id", "start").click()
         wait_for(driver, "return window.pilotStats.steps > 10")
         started = driver.execute_script("return performance.now()")
@@ -93,6 +100,8 @@ def main(argv=None) -> int:
         for i in range(args.presses):
             ActionChains(driver).key_down(keys[i % 2]).perform()
             time.sleep(args.hold)
+            if args.screenshots and i == args.presses - 1:
+                driver.save_screenshot(str(pathlib.Path(args.screenshots) / "pilot.png"))
             ActionChains(driver).key_up(keys[i % 2]).perform()
             time.sleep(args.hold)
         stats = driver.execute_script("return window.pilotStats")
