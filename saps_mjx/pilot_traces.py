@@ -346,3 +346,115 @@ def watch_table(fit: dict) -> str:
         lines.append("  operator_params = {" + ", ".join(f"{k} = \"{v}\"" if isinstance(v, str) else f"{k} = {v}"
                                                          for k, v in fit["operator_params"].items()) + "}")
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------- LeRobot
+
+# LeRobot's dataset layout, version 2.1 (its docs' "LeRobotDataset v2.1": meta/info.json,
+# meta/episodes.jsonl, meta/tasks.jsonl, meta/episodes_stats.jsonl, one Parquet file per episode).
+LEROBOT_VERSION = "v2.1"
+LEROBOT_CHUNK = 1000  # episodes per data/chunk-NNN folder, LeRobot's default chunks_size
+LEROBOT_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
+# trace column -> (LeRobot feature, dtype): the full physics state is the observation (no camera
+# frames: the pilot renders none it keeps), the executed action the action; the rest beside them.
+LEROBOT_FEATURES = {"physics": ("observation.state", "float32"), "action": ("action", "float32"),
+                    "command": ("human.command", "float32"), "policy_action": ("policy.action", "float32"),
+                    "alpha": ("policy.alpha", "float32"), "done": ("next.done", "bool"),
+                    "success": ("next.success", "bool")}
+
+
+def lerobot_episodes(folder) -> tuple[dict, list[dict]]:
+    """(manifest, the entries a LeRobot dataset of ``folder`` holds): driven episodes that ended or
+    were stopped by the person, practice and interrupted ones and watch-and-flag ones left out."""
+    from saps_mjx.pilot import read_manifest
+
+    folder = pathlib.Path(folder)
+    path = folder / "manifest.json"
+    if not path.is_file():
+        raise ValueError(f"pilot: {folder} is not a pilot trace folder (no manifest.json)")
+    manifest = read_manifest(path)
+    entries = [e for e in manifest["episodes"]
+               if not e.get("practice") and e.get("outcome") != "interrupted" and not is_watch(e)]
+    for e in entries:
+        if not (folder / e["file"]).is_file():
+            raise ValueError(f"pilot: {folder / e['file']} is listed in {path} but missing")
+    return manifest, entries
+
+
+def feature_stats(values: np.ndarray) -> dict:
+    """LeRobot's per-episode statistics of one feature: min, max, mean, std (per dimension) and count."""
+    v = np.asarray(values, np.float64).reshape(len(values), -1)
+    return {"min": v.min(0).tolist(), "max": v.max(0).tolist(), "mean": v.mean(0).tolist(),
+            "std": v.std(0).tolist(), "count": [len(v)]}
+
+
+def export_lerobot(folder, out) -> dict:
+    """Write ``folder``'s driven episodes (:func:`lerobot_episodes`) to ``out`` in LeRobot's v2.1
+    layout; ``out`` must not exist (nothing is half-written over another dataset). Its info.json."""
+    import json
+    import shutil
+    import tempfile
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from saps_mjx.files import parquet_bytes
+
+    manifest, entries = lerobot_episodes(folder)
+    folder, out = pathlib.Path(folder), pathlib.Path(out)
+    if out.exists():
+        raise ValueError(f"--export: {out} exists already; give a new folder")
+    if not entries:
+        raise ValueError(f"--export: {folder} has no driven episode that ended or was stopped")
+    from saps_mjx.scenes import get_scene
+
+    fps = round(1.0 / float(manifest["ctrl_dt"]))
+    tasks = list(dict.fromkeys(e["variant"] for e in entries))  # a task per variant: its instruction and name
+    task_text = {v: f"{get_scene(manifest['scene']).description} ({v})" for v in tasks}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        episodes, stats, features, index = [], [], None, 0
+        for i, entry in enumerate(entries):
+            table = pq.read_table(folder / entry["file"])
+            n = table.num_rows
+            columns = {"timestamp": pa.array(table.column("time_s").to_numpy().astype(np.float32)),
+                       "frame_index": pa.array(np.arange(n, dtype=np.int64)),
+                       "episode_index": pa.array(np.full(n, i, np.int64)),
+                       "index": pa.array(np.arange(index, index + n, dtype=np.int64)),
+                       "task_index": pa.array(np.full(n, tasks.index(entry["variant"]), np.int64))}
+            arrays = {}
+            for column, (name, dtype) in LEROBOT_FEATURES.items():
+                values = table.column(column).to_pylist()
+                arrays[name] = np.asarray(values, np.float32 if dtype == "float32" else bool)
+                columns[name] = (pa.array(list(arrays[name]), pa.list_(pa.float32())) if arrays[name].ndim == 2
+                                 else pa.array(arrays[name]))
+            path = work / LEROBOT_DATA_PATH.format(episode_chunk=i // LEROBOT_CHUNK, episode_index=i)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(parquet_bytes(pa.table(columns)))
+            if features is None:
+                features = {name: {"dtype": dtype, "shape": [arrays[name].shape[1]] if arrays[name].ndim == 2 else [1],
+                                   "names": None} for name, dtype in LEROBOT_FEATURES.values()}
+                features.update({k: {"dtype": "float32" if k == "timestamp" else "int64", "shape": [1], "names": None}
+                                 for k in ("timestamp", "frame_index", "episode_index", "index", "task_index")})
+            episodes.append({"episode_index": i, "tasks": [task_text[entry["variant"]]], "length": n,
+                             "method": entry["method"], "source_file": entry["file"], "outcome": entry["outcome"]})
+            stats.append({"episode_index": i, "stats": {name: feature_stats(a) for name, a in arrays.items()}})
+            index += n
+        info = {"codebase_version": LEROBOT_VERSION, "robot_type": manifest["scene"], "total_episodes": len(entries),
+                "total_frames": index, "total_tasks": len(tasks), "total_videos": 0,
+                "total_chunks": (len(entries) - 1) // LEROBOT_CHUNK + 1, "chunks_size": LEROBOT_CHUNK, "fps": fps,
+                "splits": {"train": f"0:{len(entries)}"}, "data_path": LEROBOT_DATA_PATH, "video_path": None,
+                "features": features}
+        meta = work / "meta"
+        meta.mkdir()
+        (meta / "info.json").write_text(json.dumps(info, indent=2) + "\n")
+        lines = lambda rows: "".join(json.dumps(r) + "\n" for r in rows)
+        (meta / "episodes.jsonl").write_text(lines(episodes))
+        (meta / "tasks.jsonl").write_text(lines({"task_index": t, "task": task_text[v]} for t, v in enumerate(tasks)))
+        (meta / "episodes_stats.jsonl").write_text(lines(stats))
+        work.rename(out)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return info

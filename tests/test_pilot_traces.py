@@ -211,3 +211,42 @@ def test_load_of_a_pilot_folder_is_its_steps_with_the_manifest(tmp_path):
     (tmp_path / "episode-0001.parquet").unlink()
     with pytest.raises(ValueError, match=r"^pilot: .*episode-0001.parquet is listed in .*manifest.json but missing$"):
         saps_mjx.load(tmp_path)
+
+
+def test_a_trace_folder_exports_to_lerobot_s_layout(tmp_path, capsys):
+    import pyarrow.parquet as pq
+
+    from saps_mjx.cli.common import CLIError
+    from saps_mjx.experiments import get_study
+    from tests.test_pilot import pilot_command
+
+    study = get_study("libero-distance")
+    with pilot.PilotEpisode(study, "teleop", "nominal", 0) as episode:
+        for keys in [["KeyD"]] * 4 + [[]]:
+            episode.step(pilot.keys_to_command(keys))
+        for index, practice, outcome in ((0, True, "stopped"), (1, False, "stopped"), (2, False, "interrupted")):
+            pilot.write_episode(tmp_path, episode, entry=pilot.PlanEntry(index, "teleop", "nominal", 0, practice, 0),
+                                outcome=outcome)
+    command, args = pilot_command(["--export", "lerobot", str(tmp_path)])
+    assert command.run(args, []) == 0
+    out = tmp_path / "lerobot"
+    assert capsys.readouterr().out.strip() == f"pilot: wrote 1 episodes (5 frames) as a LeRobot v2.1 dataset to {out}"
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert (info["codebase_version"], info["total_episodes"], info["total_frames"], info["fps"]) == ("v2.1", 1, 5, 20)
+    data = pq.read_table(out / info["data_path"].format(episode_chunk=0, episode_index=0)).to_pydict()
+    assert data["frame_index"] == [0, 1, 2, 3, 4] and data["episode_index"] == [0] * 5 and data["index"] == list(range(5))
+    np.testing.assert_array_equal(np.array(data["action"], np.float32), np.stack([s.action for s in episode.steps]))
+    np.testing.assert_allclose(np.array(data["observation.state"]), np.stack([s.physics for s in episode.steps]),
+                               rtol=1e-6)
+    for name, feature in info["features"].items():  # what info.json declares is what the file holds
+        assert name in data and (feature["shape"] == [1] or len(data[name][0]) == feature["shape"][0])
+    (episode_line,) = (out / "meta" / "episodes.jsonl").read_text().splitlines()
+    assert json.loads(episode_line)["length"] == 5 and json.loads(episode_line)["source_file"] == "episode-0001.parquet"
+    task = json.loads((out / "meta" / "tasks.jsonl").read_text())
+    assert task == {"task_index": 0, "task": "LIBERO-style: pick the cream-cheese box and place it in the basket (nominal)"}
+    stats = json.loads((out / "meta" / "episodes_stats.jsonl").read_text())["stats"]
+    assert stats["action"]["count"] == [5] and len(stats["action"]["mean"]) == 7
+    with pytest.raises(CLIError, match=r"^--export: .*lerobot exists already; give a new folder$"):
+        command.run(pilot_command(["--export", "lerobot", str(tmp_path)])[1], [])
+    with pytest.raises(CLIError, match=r"^--export: unknown format 'hdf5'; choose from lerobot$"):
+        command.run(pilot_command(["--export", "hdf5", str(tmp_path)])[1], [])

@@ -56,6 +56,9 @@ def add_parser(sub) -> None:
                                  "one cell, results/STUDY/pilot/session-SEED otherwise)")
     p.add_argument("--replay", metavar="TRACE", help="an episode-NNNN.parquet that pilot wrote")
     p.add_argument("--summary", metavar="DIR", help="a trace folder to summarize per method and variant")
+    p.add_argument("--export", nargs=2, metavar=("FORMAT", "DIR"),
+                   help="write trace folder DIR's driven episodes as a dataset: lerobot (LeRobot's v2.1 layout, "
+                        "Parquet and metadata, no videos) into DIR/lerobot")
     p.add_argument("--watch", action="store_true",
                    help="watch and flag: watch the study's policy alone and hold Space while you would step in")
 
@@ -259,7 +262,29 @@ def show_server_log() -> None:
     server.propagate = False
 
 
+def export(args) -> int:
+    """Write a trace folder's driven episodes as a dataset of the field's format."""
+    from saps_mjx import pilot_traces
+
+    given = session_options_given(args) + (["--replay"] if args.replay is not None else [])
+    if given:
+        raise CLIError(f"--export: the traces name their methods; drop {', '.join(given)}")
+    kind, folder = args.export
+    if kind != "lerobot":
+        raise CLIError(f"--export: unknown format {kind!r}; choose from lerobot")
+    target = os.path.join(folder, "lerobot")
+    try:
+        info = pilot_traces.export_lerobot(folder, target)
+    except ValueError as exc:
+        raise CLIError(f"--export: {str(exc).split(': ', 1)[-1]}") from None
+    print(f"pilot: wrote {info['total_episodes']} episodes ({info['total_frames']} frames) as a LeRobot "
+          f"{info['codebase_version']} dataset to {target}")
+    return 0
+
+
 def run(args, argv=()) -> int:
+    if args.export is not None:
+        return export(args)
     if args.summary is not None:
         return summary(args)
     if args.replay is not None:
