@@ -23,9 +23,10 @@ if not (pathlib.Path(CHROMIUM).is_file() and pathlib.Path(CHROMEDRIVER).is_file(
                 allow_module_level=True)
 webdriver = pytest.importorskip("selenium.webdriver", reason="the browser tests need selenium (the test extra)")
 
-# Driven episodes are stopped with the page's button well before half pick's time limit (6 s); a
-# watch episode runs out its 3.6 s (0.3 of the limit), time to press and let go of the flag.
-STUDY = get_study("libero-distance").replace(time_limit_scale=0.5)
+# Driven episodes are stopped with the page's button, well within pick's 24 s (the study the other
+# pilot tests drive, so its programs come from the suite's compilation cache); a watch episode runs
+# out its time limit, cut to 0.3 of the study's (3.6 s), time to press and let go of the flag.
+STUDY = get_study("libero-distance")
 WATCH_STUDY = STUDY.replace(time_limit_scale=0.3)
 TOKEN = "a-browser-test-token"
 COUNTDOWN_S = 1  # one "1" on the screen: the countdown is there, and costs a second an episode
@@ -177,7 +178,7 @@ def test_the_page_needs_the_token_and_opens_on_a_start_screen_with_a_countdown(s
     assert seen["no_token_page"].startswith("token: missing or wrong")
     first = seen["first"]
     assert "on your own" in first["start_text"]  # teleop: nothing helps
-    assert first["success_text"].startswith("Success is the task done within 6 s: ")
+    assert first["success_text"].startswith("Success is the task done within 24 s: ")
     assert first["countdown"] == "1" and first["steps_during_countdown"] == 0  # the clock waits for it
     for shown in ("W or ↑", "S or ↓", "A or ←", "D or →", "Q / E", "Space"):
         assert shown in seen["keys_shown"]
