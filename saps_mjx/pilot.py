@@ -1244,6 +1244,15 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
                                  "episode was paused; reload the page to drive it again from its start"})
         await ws.close()
 
+    async def until(event, reader) -> None:
+        """Wait until ``event`` is set or the page's reader is done (the page went away); the wait on
+        the event is ended either way, even where the page's going away cancels this one."""
+        waiting = asyncio.ensure_future(event.wait())
+        try:
+            await asyncio.wait([waiting, reader], return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            waiting.cancel()
+
     async def refuse_second(request):
         """A page that connects while another drives: told so, and closed; the session is untouched."""
         ws = web.WebSocketResponse()
@@ -1288,16 +1297,12 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
                 keys.start.clear()
                 ready = ready_message(episode, entry, len(plan), countdown_s)
                 await send_json(ws, {**ready, **(poses.of(episode.physics) if poses is not None else {})})
-                start_wait = asyncio.ensure_future(keys.start.wait())
-                await asyncio.wait([start_wait, reader], return_when=asyncio.FIRST_COMPLETED)
-                start_wait.cancel()
+                await until(keys.start, reader)
 
                 written["outcome"] = None
                 await run_episode(ws, episode, entry, keys, frames, poses, key_map, reader, written)
                 episode.close()
-                next_wait = asyncio.ensure_future(keys.next.wait())
-                await asyncio.wait([next_wait, reader], return_when=asyncio.FIRST_COMPLETED)
-                next_wait.cancel()
+                await until(keys.next, reader)
         finally:
             try:
                 await close(ws, reader)
