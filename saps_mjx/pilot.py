@@ -1259,24 +1259,30 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
         await ws.prepare(request)
         log.warning("pilot: refused a second page while another drives the session")
         await send_json(ws, {"type": "refused", "message": "another page (or tab) is driving this session; "
-                             "close it and reload this one to drive here"})
+                             "close it to drive here"})
         await ws.close()
         return ws
 
     async def socket(request):
-        if driver["reader"] is not None and not driver["reader"].done():
-            return await refuse_second(request)
-        if driver["gone"] is not None:  # the last page has gone (a reload): its episode is being written
-            await driver["gone"].wait()
+        while driver["gone"] is not None:  # a page holds the session, or is leaving it
+            if driver["reader"] is None or not driver["reader"].done():
+                return await refuse_second(request)
+            await driver["gone"].wait()  # the last page has gone (a reload): its episode is being written
+        gone = driver["gone"] = asyncio.Event()  # claimed before any wait: one page drives
+        driver["reader"] = None
         ws = web.WebSocketResponse()
-        await ws.prepare(request)
-        loop = asyncio.get_running_loop()
         keys, frames, poses, key_map, episode, entry = HeldKeys(), None, None, None, None, None
         written = {"outcome": None}
         keys.next, keys.start = asyncio.Event(), asyncio.Event()
-        reader = asyncio.ensure_future(read(ws, keys, lambda: episode.n_steps * episode.scene.ctrl_dt
-                                            if episode is not None else 0.0))
-        driver["reader"], driver["gone"] = reader, asyncio.Event()
+        try:
+            await ws.prepare(request)
+        except BaseException:
+            gone.set()
+            driver["reader"] = driver["gone"] = None
+            raise
+        reader = driver["reader"] = asyncio.ensure_future(read(ws, keys, lambda: episode.n_steps *
+                                                               episode.scene.ctrl_dt if episode is not None else 0.0))
+        loop = asyncio.get_running_loop()
         try:
             while not ws.closed and not reader.done():
                 entry = next_entry(plan, out)  # read afresh: a reconnected page resumes where traces end
@@ -1311,7 +1317,7 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
                     episode.close()
                 if frames is not None:
                     frames.close()
-                driver["gone"].set()
+                gone.set()
                 driver["reader"] = driver["gone"] = None
                 if written["outcome"] == "interrupted":
                     log.info("pilot: the page went away during episode %d of %d; its steps are kept as interrupted "

@@ -6,9 +6,19 @@ import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 
 const $ = id => document.getElementById(id);
 const token = new URLSearchParams(location.search).get("token") || "";
-const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws?token=" +
-  encodeURIComponent(token));
-ws.binaryType = "blob";
+const address = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws?token=" +
+  encodeURIComponent(token);
+// ms between tries while another page drives: a reload can reach the server before the old page's
+// goodbye, and a second tab takes over once the first is closed (a choice: quick, and no load)
+const RETRY_MS = 1500;
+let ws = null, refused = false;
+function connect() {
+  refused = false;
+  ws = new WebSocket(address);
+  ws.binaryType = "blob";
+  ws.onmessage = onMessage;
+  ws.onclose = onClose;
+}
 
 // what a benchmark or a test reads: frames drawn with new poses, their times, key-to-draw latencies
 const stats = window.pilotStats = { steps: 0, drawn: 0, drawTimes: [], stepTimes: [], renderMs: [], latencies: [], lastStep: null,
@@ -25,7 +35,7 @@ function pad() {
   return p ? { axes: [...p.axes], buttons: p.buttons.map(b => b.value) } : null;
 }
 function send(extra) {
-  if (ws.readyState === 1) ws.send(JSON.stringify(Object.assign({ held: [...held], events: events, pad: pad() },
+  if (ws && ws.readyState === 1) ws.send(JSON.stringify(Object.assign({ held: [...held], events: events, pad: pad() },
     extra || {})));
   events = [];
 }
@@ -243,7 +253,7 @@ $("next").onclick = () => { $("next").blur(); overlay("Getting the next episode 
   "seconds.", "", null); send({ next: true }); };
 $("stop").onclick = () => { $("stop").blur(); send({ stop: true }); };
 
-ws.onmessage = m => {
+function onMessage(m) {
   if (m.data instanceof Blob) { showFrame(m.data); return; }
   const s = JSON.parse(m.data);
   if (s.type === "scene") buildScene(s);
@@ -253,11 +263,17 @@ ws.onmessage = m => {
   else if (s.type === "done") {
     overlay("The session is complete", `All ${s.of} episodes are done. Thank you! You can close this page.`, "", null);
     who("Session complete", "");
-  } else if (s.type === "refused") { stats.refused = s.message; overlay("This page cannot drive", s.message, "", null); }
-  else if (s.type === "error") overlay("Paused", s.message, "", null);
-};
-ws.onclose = () => { running = false; $("status").textContent = "disconnected from the server: reload the page";
-  stats.closed = true; };
+  } else if (s.type === "refused") {
+    refused = true; stats.refused = s.message;
+    overlay("This page cannot drive", s.message + " (this page keeps trying)", "", null);
+  } else if (s.type === "error") overlay("Paused", s.message, "", null);
+}
+function onClose() {
+  running = false;
+  if (refused) { setTimeout(connect, RETRY_MS); return; }
+  $("status").textContent = "disconnected from the server: reload the page"; stats.closed = true;
+}
+connect();
 window.addEventListener("resize", () => { if (!renderer) return;
   fitCanvas();
   camera.aspect = canvas.clientWidth / canvas.clientHeight; camera.updateProjectionMatrix(); requestDraw(); });
