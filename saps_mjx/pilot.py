@@ -979,7 +979,7 @@ def scene_message(model, camera: str | None = None) -> dict:
             geom["vertices"] = model.mesh_vert[vert:vert + model.mesh_vertnum[m]].ravel().tolist()
             geom["faces"] = model.mesh_face[face:face + model.mesh_facenum[m]].ravel().tolist()
         geoms.append(geom)
-    if camera is None and not model.ncam:
+    if camera is None and not model.ncam:  # a viewer at -x looking along +x and down, as WORLD_KEYS has it
         view = {"pos": [-1.2, 0.0, 1.0], "forward": [1.0, 0.0, -0.6], "up": [0.0, 0.0, 1.0],
                 "fovy": float(model.vis.global_.fovy)}
     else:

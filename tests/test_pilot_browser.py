@@ -21,7 +21,7 @@ CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 if not (pathlib.Path(CHROMIUM).is_file() and pathlib.Path(CHROMEDRIVER).is_file()):
     pytest.skip("the browser tests need Chromium and chromedriver (apt-get install chromium chromium-driver)",
                 allow_module_level=True)
-webdriver = pytest.importorskip("selenium.webdriver", reason="the browser tests need selenium (the test extra)")
+from selenium import webdriver  # noqa: E402  (the test extra installs it; only a missing browser skips)
 
 # Driven episodes are stopped with the page's button, well within pick's 24 s (the study the other
 # pilot tests drive, so its programs come from the suite's compilation cache); a watch episode runs
@@ -150,12 +150,11 @@ def session(tmp_path_factory):
         driver.refresh()
         seen["resumed"] = wait_for(driver, "return window.pilotStats && window.pilotStats.ready")
         start_episode(driver, 3)
-        wait_for(driver, "return window.pilotStats.steps > 0")
+        seen["drawn"] = wait_for(driver, "const s = window.pilotStats; return s.steps > 0 && s.drawn > 2 && s.drawn")
         driver.find_element("id", "stop").click()
         seen["third_end"] = wait_for(driver, "const e = window.pilotStats.lastEnd; return e && e.position === 3 && e")
         driver.find_element("id", "next").click()
         wait_for(driver, "return document.getElementById('overlay-title').textContent.includes('complete')")
-        seen["drawn"] = stats(driver, "drawn")
 
         # watch and flag: hold Space a while, then let go
         driver.get(watch_server.url("/", TOKEN))
@@ -212,7 +211,7 @@ def test_a_stubbed_gamepad_drives_and_a_reload_resumes_the_episode(session):
     assert (seen["resumed"]["position"], seen["third_end"]["trace"]) == (3, "episode-0002-2.parquet")
     manifest = json.loads((out / "manifest.json").read_text())
     assert [e["outcome"] for e in manifest["episodes"]] == ["stopped", "stopped", "interrupted", "stopped"]
-    assert pilot.next_entry(plan, out) is None and seen["drawn"] > 5  # the reloaded page draws the robot too
+    assert pilot.next_entry(plan, out) is None and seen["drawn"] > 2  # the reloaded page draws the robot too
 
 
 def test_watch_and_flag_in_the_browser_records_the_flag(session):

@@ -110,7 +110,9 @@ function buildScene(msg) {
     bodies[g.body].add(mesh);
   }
   const c = msg.camera;
-  camera = new THREE.PerspectiveCamera(c.fovy * 1.15, canvas.clientWidth / canvas.clientHeight, 0.01, 30);
+  // a wider field than the model camera's (a choice: room around the gripper as it moves); 0.01-30 m
+  // spans the table's nearest and farthest points
+  camera = new THREE.PerspectiveCamera(c.fovy * WIDER, canvas.clientWidth / canvas.clientHeight, 0.01, 30);
   camera.up.set(0, 0, 1);
   camera.position.set(...c.pos);
   const ahead = new THREE.Vector3(...c.forward);
@@ -126,14 +128,17 @@ function buildScene(msg) {
 // The camera keeps the gripper in view: its target follows the gripper (smoothed), and the camera
 // moves with it, so a person's orbit of the view is kept. The first step fixes where it starts:
 // looking from the model camera's side at the gripper, pulled back a little.
+const WIDER = 1.15;     // the view's field of view over the model camera's
+const PULL_BACK = 1.1;  // the start view's distance from the gripper over the model camera's
+const FOLLOW = 0.25;    // the share of the way to the gripper the view moves each step (about 4 steps, 0.2 s, to catch up)
 function followGripper(tcp) {
   const at = new THREE.Vector3(...tcp);
   if (!home.set) {
-    const offset = home.pos.clone().sub(at).multiplyScalar(1.1);
+    const offset = home.pos.clone().sub(at).multiplyScalar(PULL_BACK);
     home = { pos: at.clone().add(offset), target: at.clone(), set: true };
     camera.position.copy(home.pos); controls.target.copy(at); follow = at.clone();
   }
-  const next = follow.clone().lerp(at, 0.25);
+  const next = follow.clone().lerp(at, FOLLOW);
   const delta = next.clone().sub(follow);
   camera.position.add(delta); controls.target.add(delta); follow = next;
   controls.update();
