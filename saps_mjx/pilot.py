@@ -52,6 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from saps_mjx.config_schema import key_text
 from saps_mjx.paper_data import paper_setup
+from saps_mjx.results import PILOT_TRACE_FORMAT
 from saps_mjx.scenes.base import Phase, stage_row
 from saps_mjx.study import Study
 
@@ -62,8 +63,11 @@ from saps_mjx.study import Study
 SPEED_CAP = float(paper_setup("teleop_speed_cap"))
 # Browser KeyboardEvent.code -> (direction, sign): W/S away from / towards the viewer, D/A to the
 # viewer's right / left, Q/E up / down (the planar layout of robosuite's keyboard device, a choice).
+# The arrow keys do as W/S/A/D (a first-time participant reaches for them).
 MOTION_KEYS = {"KeyW": ("forward", +1.0), "KeyS": ("forward", -1.0), "KeyD": ("right", +1.0),
-               "KeyA": ("right", -1.0), "KeyQ": ("up", +1.0), "KeyE": ("up", -1.0)}
+               "KeyA": ("right", -1.0), "KeyQ": ("up", +1.0), "KeyE": ("up", -1.0),
+               "ArrowUp": ("forward", +1.0), "ArrowDown": ("forward", -1.0), "ArrowRight": ("right", +1.0),
+               "ArrowLeft": ("right", -1.0)}
 # Held: close the gripper (1); released: open (0), the operators' gripper button (blocks.gripper_button).
 GRIPPER_KEY = "Space"
 KNOWN_KEYS = frozenset(MOTION_KEYS) | {GRIPPER_KEY}
@@ -516,12 +520,38 @@ def next_entry(plan, folder) -> PlanEntry | None:
 # ---------------------------------------------------------------------------------- traces
 
 # 2: a folder holds a session (method and variant per episode), gamepad columns; 1 is refused.
-TRACE_FORMAT = "saps-mjx pilot trace 2"
+TRACE_FORMAT = PILOT_TRACE_FORMAT
 PHYSICS_STATE = "mjSTATE_FULLPHYSICS"
 
 
-def episode_file(episode: int) -> str:
-    return f"episode-{episode:04d}.parquet"
+def episode_file(index: int, attempt: int = 1) -> str:
+    """The trace file of a session entry's ``attempt``-th drive (an interrupted episode is driven
+    again from its start into a file of its own: no trace is ever replaced)."""
+    return f"episode-{index:04d}.parquet" if attempt == 1 else f"episode-{index:04d}-{attempt}.parquet"
+
+
+def write_new_file(path: pathlib.Path, data: bytes) -> None:
+    """Write ``data`` to ``path``, which must not exist yet: the bytes go to a temporary file in the
+    same folder, then are hard-linked into place, so the file appears whole or not at all and an
+    existing one is never replaced (a one-line ValueError says so)."""
+    import os
+    import tempfile
+
+    from saps_mjx.files import FILE_MODE
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+            os.fchmod(f.fileno(), FILE_MODE)
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            raise ValueError(f"--out: {path} exists already; a trace is never replaced") from None
+    finally:
+        os.unlink(tmp)
 
 
 def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
@@ -628,13 +658,15 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
                   key_map: KeyMap | None = None, pads=None, entry: PlanEntry | None = None,
                   outcome: str = "ended", code: dict | None = None) -> pathlib.Path:
     """Write ``episode``'s steps as ``folder/episode-NNNN.parquet`` (NNNN its ``entry``'s place in
-    the session; without one, a one-episode entry numbered by the episode) and list it in
-    ``folder/manifest.json``, both atomically. A folder holds one session: another study, seed, key
-    map, configuration or versions is refused, and so is rewriting an entry as another cell.
-    ``key_map`` is how held keys became commands (None: they came otherwise); ``code`` the code
-    version to record (None: read now; a server reads it once, as git in a checkout is slow and
+    the session; without one, a one-episode entry numbered by the episode; a drive again of an
+    interrupted entry gets ``episode-NNNN-K.parquet``, its K-th) and list it in
+    ``folder/manifest.json``. The trace file is created exclusively (never replaced) and the manifest
+    atomically. A folder holds one session: another study, seed, key map, configuration or versions
+    is refused, and so are an entry as another cell and an entry already driven to its end or
+    stopped. ``key_map`` is how held keys became commands (None: they came otherwise); ``code`` the
+    code version to record (None: read now; a server reads it once, as git in a checkout is slow and
     takes its index lock)."""
-    from saps_mjx.files import atomic_write_bytes, parquet_bytes, write_json
+    from saps_mjx.files import parquet_bytes, write_json
 
     if outcome not in OUTCOMES:
         raise ValueError(f"outcome: one of {', '.join(OUTCOMES)}, got {outcome!r}")
@@ -648,15 +680,17 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
         if manifest.get(field) != fresh.get(field):
             shown = f" ({manifest.get(field)!r})" if field in ("study", "seed") else ""
             raise ValueError(f"--out: {folder} holds traces of another {field}{shown}; choose another folder")
-    name = episode_file(entry.index)
-    before = next((e for e in manifest["episodes"] if e["file"] == name), None)
-    if before is not None and (before["method"], before["variant"], before["episode"]) != \
-            (episode.method, episode.variant, episode.episode):
-        raise ValueError(f"--out: {folder}/{name} is episode {before['episode']} of {before['method']} on "
-                         f"{before['variant']}; choose another folder")
-    atomic_write_bytes(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events, pads)))
-    manifest["episodes"] = [e for e in manifest["episodes"] if e["file"] != name] + \
-        [manifest_entry(episode, name, entry, outcome, code)]
+    before = [e for e in manifest["episodes"] if int(e["entry"]) == entry.index]
+    for e in before:
+        if (e["method"], e["variant"], e["episode"]) != (episode.method, episode.variant, episode.episode):
+            raise ValueError(f"--out: {folder}/{e['file']} is episode {e['episode']} of {e['method']} on "
+                             f"{e['variant']}; choose another folder")
+        if e.get("outcome") != "interrupted":
+            raise ValueError(f"--out: {folder}/{e['file']} holds entry {entry.index} of the session, "
+                             f"{e.get('outcome')}; a trace is never replaced")
+    name = episode_file(entry.index, len(before) + 1)
+    write_new_file(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events, pads)))
+    manifest["episodes"] = manifest["episodes"] + [manifest_entry(episode, name, entry, outcome, code)]
     manifest["written_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     write_json(path, manifest)
     return folder / name
@@ -747,63 +781,6 @@ def replay(path) -> ReplayResult:
 # JPEG quality of the streamed frames (a choice: small enough for 20 frames/s on a local socket).
 JPEG_QUALITY = 80
 
-PAGE = """<!doctype html>
-<html><head><meta charset="utf-8"><title>saps-mjx pilot</title>
-<style>body{font-family:sans-serif;background:#222;color:#eee;margin:1em}img{border:1px solid #555;
-display:block;margin:.5em 0;width:640px;image-rendering:auto}#status{font-family:monospace;white-space:pre}</style></head>
-<body><h3 id="task">connecting...</h3><img id="frame" alt="the robot">
-<div id="status"></div>
-<p id="drive-help">W/S: away / towards you, A/D: left / right, Q/E: up / down, hold Space: close the gripper.
-Gamepad: left stick to move, right stick or triggers up / down, hold A: close the gripper.</p>
-<p id="watch-help" style="display:none">Watch the robot on its own. Hold Space (or the gamepad's A) for
-as long as you would step in and take over; let go as soon as you would let it carry on by itself.
-You do not drive it.</p>
-<p><button id="stop">end this episode</button> <button id="next" disabled>next episode</button></p>
-<script>
-const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
-ws.binaryType = "blob";
-const held = new Set(); let events = [];
-const keys = new Set(["KeyW", "KeyS", "KeyA", "KeyD", "KeyQ", "KeyE", "Space"]);
-function pad() { const pads = navigator.getGamepads ? [...navigator.getGamepads()] : [];
-  const p = pads.find(g => g && g.connected);
-  return p ? {axes: [...p.axes], buttons: p.buttons.map(b => b.value)} : null; }
-function send(extra) { if (ws.readyState === 1) ws.send(JSON.stringify(
-  Object.assign({held: [...held], events: events, pad: pad()}, extra || {}))); events = []; }
-document.addEventListener("keydown", e => { if (!keys.has(e.code)) return; e.preventDefault();
-  if (!held.has(e.code)) { held.add(e.code); events.push({code: e.code, down: true}); send(); } });
-document.addEventListener("keyup", e => { if (!keys.has(e.code)) return; e.preventDefault();
-  if (held.delete(e.code)) { events.push({code: e.code, down: false}); send(); } });
-window.addEventListener("blur", () => { for (const c of held) events.push({code: c, down: false});
-  held.clear(); send(); });
-setInterval(send, 50);
-document.getElementById("stop").onclick = () => send({stop: true});
-document.getElementById("next").onclick = () => { send({next: true});
-  document.getElementById("next").disabled = true; };
-let url = null;
-ws.onmessage = m => {
-  if (m.data instanceof Blob) { if (url) URL.revokeObjectURL(url); url = URL.createObjectURL(m.data);
-    document.getElementById("frame").src = url; return; }
-  const s = JSON.parse(m.data);
-  if (s.type === "step") {
-    document.getElementById("task").textContent = s.instruction;
-    document.getElementById("drive-help").style.display = s.watch ? "none" : "";
-    document.getElementById("watch-help").style.display = s.watch ? "" : "none";
-    document.getElementById("status").textContent = `episode ${s.position} of ${s.of}` +
-      `${s.practice ? " (practice)" : ""}  ` + (s.watch ? `watching the policy${s.flag ?
-      "  (you would step in)" : ""}  ` : `method ${s.method}  ` +
-      `alpha ${s.alpha.toFixed(2)}${s.active ? "  (you are driving)" : ""}  `) +
-      `time left ${s.time_left_s.toFixed(1)} s  stage ${s.stage}`;
-  } else if (s.type === "end") {
-    document.getElementById("status").textContent = `episode ${s.position} of ${s.of} ${s.watch ?
-      "watched" : s.success ? "succeeded" : "did not succeed"}; saved ${s.trace}`;
-    document.getElementById("next").disabled = false;
-  } else if (s.type === "done") { document.getElementById("status").textContent =
-      `the session is complete (${s.of} episodes); close this page`;
-  } else if (s.type === "error") { document.getElementById("status").textContent = s.message; }
-};
-ws.onclose = () => { document.getElementById("status").textContent += "\\n(disconnected)"; };
-</script></body></html>
-"""
 
 
 # ---------------------------------------------------------------------------------- what the page sends
@@ -847,6 +824,7 @@ class PageMessage(Shape):
     pad: PadState | None = None
     stop: bool = False
     next: bool = False
+    start: bool = False
 
 
 class BadMessage(ValueError):
@@ -914,7 +892,8 @@ class HeldKeys:
         self.pad: tuple[tuple[float, ...], tuple[float, ...]] = ((), ())  # no pad: nothing held
         self.events: list[dict] = []
         self.stop = False
-        self.next = None  # an asyncio.Event, made inside the running loop
+        self.next = None   # asyncio.Events, made inside the running loop: the page asked for the next
+        self.start = None  # episode / to start the one it shows
 
     def update(self, message: PageMessage, now_s: float) -> None:
         """Fold in one checked message; keys the page does not know are ignored."""
@@ -928,6 +907,8 @@ class HeldKeys:
         self.stop |= message.stop
         if message.next and self.next is not None:
             self.next.set()
+        if message.start and self.start is not None:
+            self.start.set()
 
     def take(self) -> tuple[list[str], list[dict], tuple]:
         """(held keys, events since the last take, the pad's axes and buttons) for the coming step."""
@@ -943,14 +924,86 @@ def jpeg(frame: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def step_status(episode: PilotEpisode, s: Step, entry: PlanEntry, n_entries: int) -> dict:
-    """What the page shows beside the frame after a step (``position`` counts the session from 1);
-    a watch episode's also says so and whether the flag is held."""
+def step_status(episode: PilotEpisode, s: Step, entry: PlanEntry, n_entries: int, poses=None) -> dict:
+    """What the page shows beside the view after a step (``position`` counts the session from 1);
+    a watch episode's also says so and whether the flag is held; ``poses`` (:class:`PoseReader`), the
+    bodies' poses and the gripper's place for a view drawn in the browser."""
     status = {"type": "step", "episode": episode.episode, "position": entry.index + 1, "of": n_entries,
               "practice": entry.practice, "method": episode.method, "step": s.step,
               "alpha": s.alpha, "active": s.active, "stage": s.stage, "time_left_s": episode.time_left_s,
               "instruction": episode.scene.description}
+    if poses is not None:
+        status.update(poses.of(s.physics))
     return {**status, "watch": True, "flag": bool(s.flag)} if episode.watch else status
+
+
+def ready_message(episode: PilotEpisode, entry: PlanEntry, n_entries: int, countdown_s: int) -> dict:
+    """What the start screen of an episode says: its place in the session, the task, what counts as
+    success and how long there is, whether the person drives (and whether anything helps them) or
+    watches, and how long the countdown before the clock runs is."""
+    limit_s = min(int(episode.slots.specs.variant["time_limit"][0]), episode.horizon) * episode.scene.ctrl_dt
+    n_stages = int(episode.slots.specs.variant["n_stages"][0])
+    spec = episode.study.methods[0]
+    helped = not episode.watch and spec.name != "teleop"
+    return {"type": "ready", "episode": episode.episode, "position": entry.index + 1, "of": n_entries,
+            "practice": entry.practice, "watch": episode.watch, "helped": helped,
+            "instruction": episode.scene.description, "stages": n_stages, "time_limit_s": float(limit_s),
+            "success": f"Success is the task done within {limit_s:.3g} s: {episode.scene.description}. "
+                       f"The episode ends as soon as it is done.", "countdown_s": countdown_s}
+
+
+# The geom types a browser draws, by MuJoCo's mjtGeom number (a height field is left out: no scene has one).
+GEOM_SHAPES = {0: "plane", 2: "sphere", 3: "capsule", 4: "ellipsoid", 5: "cylinder", 6: "box", 7: "mesh"}
+# MuJoCo shows geom groups 0-2 by default (mjvOption.geomgroup); the others hold collision-only shapes.
+SHOWN_GROUPS = 3
+POSE_DIGITS = 5  # decimals of a sent pose: 10 um and 1e-5 of a quaternion, below a pixel of the view
+
+
+def scene_message(model, camera: str | None = None) -> dict:
+    """The scene a browser draws, sent once: every shown geom with its body, shape, size, colour and
+    pose in its body, meshes' vertices and faces, and the camera the key map goes by (its place,
+    view direction, up and vertical field of view)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    geoms = []
+    for g in range(model.ngeom):
+        shape = GEOM_SHAPES.get(int(model.geom_type[g]))
+        rgba = model.mat_rgba[model.geom_matid[g]] if model.geom_matid[g] >= 0 else model.geom_rgba[g]
+        if shape is None or model.geom_group[g] >= SHOWN_GROUPS or rgba[3] == 0:
+            continue
+        geom = {"body": int(model.geom_bodyid[g]), "shape": shape, "size": model.geom_size[g].tolist(),
+                "pos": model.geom_pos[g].tolist(), "quat": model.geom_quat[g].tolist(), "rgba": rgba.tolist()}
+        if shape == "mesh":
+            m = int(model.geom_dataid[g])
+            vert, face = model.mesh_vertadr[m], model.mesh_faceadr[m]
+            geom["vertices"] = model.mesh_vert[vert:vert + model.mesh_vertnum[m]].ravel().tolist()
+            geom["faces"] = model.mesh_face[face:face + model.mesh_facenum[m]].ravel().tolist()
+        geoms.append(geom)
+    if camera is None and not model.ncam:  # a viewer at -x looking along +x and down, as WORLD_KEYS has it
+        view = {"pos": [-1.2, 0.0, 1.0], "forward": [1.0, 0.0, -0.6], "up": [0.0, 0.0, 1.0],
+                "fovy": float(model.vis.global_.fovy)}
+    else:
+        c = model.camera(camera if camera is not None else 0).id
+        x, y, z = data.cam_xmat[c].reshape(3, 3).T  # a MuJoCo camera looks along its -z, its up is +y
+        view = {"pos": data.cam_xpos[c].tolist(), "forward": (-z).tolist(), "up": y.tolist(),
+                "fovy": float(model.cam_fovy[c])}
+    return {"type": "scene", "nbody": int(model.nbody), "geoms": geoms, "camera": view}
+
+
+class PoseReader:
+    """The bodies' world poses of a physics state, for a view drawn in the browser: positions and
+    quaternions (w, x, y, z), and the gripper's place (the model's ``tcp`` site, else its last body)."""
+
+    def __init__(self, model):
+        self.model, self.data = model, mujoco.MjData(model)
+        self.tcp = model.site("tcp").id if "tcp" in {model.site(i).name for i in range(model.nsite)} else None
+
+    def of(self, physics: np.ndarray) -> dict:
+        mujoco.mj_setState(self.model, self.data, np.asarray(physics, np.float64), mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        mujoco.mj_kinematics(self.model, self.data)
+        poses = np.concatenate([self.data.xpos, self.data.xquat], axis=1).round(POSE_DIGITS)
+        tcp = self.data.site_xpos[self.tcp] if self.tcp is not None else self.data.xpos[-1]
+        return {"poses": poses.ravel().tolist(), "tcp": tcp.round(POSE_DIGITS).tolist()}
 
 
 def flag_held(held, pad) -> bool:
@@ -990,14 +1043,96 @@ class FrameStream:
         self.pool.shutdown()
 
 
-def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
-             camera: str | None = None, realtime: bool = True):
+# ---------------------------------------------------------------------------------- who may drive
+
+# The names this machine answers to on its loopback interface; a Host header naming anything else
+# is a page of another site reaching this server through a rebound DNS name, and is refused.
+LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
+# Addresses that listen on every interface: the Host a remote browser sends cannot be known, so any
+# is taken (the token still guards every page and socket).
+EVERY_INTERFACE = frozenset({"0.0.0.0", "::"})
+TOKEN_BYTES = 24  # a session token's random bytes (192 bits, more than Jupyter's 24 hex digits)
+
+
+def new_token() -> str:
+    """A fresh session token for the page's address (URL-safe)."""
+    import secrets
+
+    return secrets.token_urlsafe(TOKEN_BYTES)
+
+
+def allowed_hosts(address: str) -> frozenset | None:
+    """The host names a request may name when the server listens on ``address`` (None: any)."""
+    if address in EVERY_INTERFACE:
+        return None
+    return LOOPBACK_NAMES | {address.strip("[]").lower()}
+
+
+def host_name(host: str) -> str:
+    """The name in a Host header, without its port: ``[::1]:8765`` -> ``::1``."""
+    host = host.strip().lower()
+    if host.startswith("["):
+        return host[1:host.index("]")] if "]" in host else host
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+
+
+def refusal(host: str, origin: str | None, given_token: str | None, token: str, hosts: frozenset | None,
+            needs_token: bool) -> str | None:
+    """Why a request may not reach the session (None: it may): its Host is not this server's, it
+    comes from a page of another origin, or (where ``needs_token``) it lacks the session's token.
+    A request without an Origin is not a browser page's script (a browser sends one with every
+    websocket and cross-origin request), so it rests on the token alone."""
+    import hmac
+
+    if hosts is not None and host_name(host) not in hosts:
+        return f"Host: {ascii(host)} is not this server; open the address the pilot printed"
+    if origin is not None and origin.lower() not in (f"http://{host.lower()}", f"https://{host.lower()}"):
+        return f"Origin: {ascii(origin)} is another site; only the pilot's own page may drive it"
+    if needs_token and not hmac.compare_digest((given_token or "").encode(), token.encode()):
+        return "token: missing or wrong; open the address the pilot printed, token included"
+    return None
+
+
+async def send_json(ws, message: dict) -> bool:
+    """Send ``message`` unless the page has gone; False once it has (nobody is there to tell)."""
+    if ws.closed:
+        return False
+    try:
+        await ws.send_str(json.dumps(message))
+    except ConnectionError:
+        return False
+    return True
+
+
+PAGE_FILES = pathlib.Path(__file__).resolve().parent / "pilot_page"
+PAGE_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".txt": "text/plain"}
+
+
+VIEWS = ("3d", "jpeg")  # drawn in the browser from the poses of each step; frames rendered on the server
+# s: the countdown between the start button and the clock (a choice: long enough to find the keys again).
+COUNTDOWN_S = 3
+
+
+def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", view: str = "3d",
+             width: int = 320, height: int = 240, camera: str | None = None, realtime: bool = True,
+             countdown_s: int = COUNTDOWN_S):
     """The aiohttp application: ``/`` the page, ``/ws`` the socket that drives the entries of ``plan``
     in order from the first without a finished trace in ``out`` (``new_episode(entry) ->
     PilotEpisode``), one step per control period of the scene (as fast as it goes without
     ``realtime``), each written to ``out`` when it ends, is stopped or the page goes away. A watch
     episode (``PilotEpisode(..., watch=True)``) is stepped with a zero command and the flag the page
     holds (:func:`flag_held`): the person watches the policy alone.
+
+    Each episode opens on a start screen (:func:`ready_message`); its first step is taken once the
+    page says ``start`` (after its ``countdown_s`` countdown). ``view`` "3d": the scene is sent once
+    (:func:`scene_message`) and each step's status carries the bodies' poses, drawn by the page;
+    "jpeg": each step is rendered here (``width`` x ``height``, from ``camera``) and sent as a JPEG
+    whenever the renderer is free.
+
+    Every request is checked (:func:`refusal`): its Host must be one this server answers to at
+    ``address``, a browser's Origin must be the page's own, and the page and the socket need
+    ``?token=`` the session's ``token``. One socket drives at a time: another page (a second tab)
+    is told so and closed, and leaves the session as it was.
 
     A socket lives as long as its reader of the page's messages: once the reader is done -- the page
     went away, or it failed -- no further step is taken, the episode is written as interrupted (driven
@@ -1008,11 +1143,32 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
 
     from saps_mjx.run_metadata import code_version
 
+    if view not in VIEWS:
+        raise ValueError(f"view: one of {', '.join(VIEWS)}, got {view!r}")
     plan = tuple(plan)
     code = code_version()  # once: every episode of this server runs the same code, and git is slow
+    hosts = allowed_hosts(address)
+    driver = {"reader": None, "gone": None}  # the driving socket's reader, and an event set once it is closed
+
+    @web.middleware
+    async def guard(request, handler):
+        why = refusal(request.headers.get("Host", ""), request.headers.get("Origin"), request.query.get("token"),
+                      token, hosts, needs_token=request.path in ("/", "/ws"))
+        if why is not None:
+            log.warning("pilot: refused %s %s: %s", request.method, request.path, why)
+            return web.Response(status=403, text=why + "\n")
+        return await handler(request)
 
     async def index(request):
-        return web.Response(text=PAGE, content_type="text/html")
+        return web.Response(text=(PAGE_FILES / "index.html").read_text(encoding="utf-8"), content_type="text/html",
+                            headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"})
+
+    async def asset(request):
+        name = request.match_info["name"]
+        path = PAGE_FILES / name
+        if "/" in name or path.suffix not in PAGE_TYPES or not path.is_file():
+            raise web.HTTPNotFound()
+        return web.Response(body=path.read_bytes(), content_type=PAGE_TYPES[path.suffix])
 
     async def read(ws, keys: HeldKeys, clock) -> None:
         async for msg in ws:
@@ -1033,8 +1189,10 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
             except ConnectionError:  # the page went away while the frame was made: nobody to show it to
                 pass
 
-    async def run_episode(ws, episode: PilotEpisode, entry: PlanEntry, keys: HeldKeys, frames: FrameStream,
-                          key_map: KeyMap, reader) -> None:
+    async def run_episode(ws, episode: PilotEpisode, entry: PlanEntry, keys: HeldKeys, frames: FrameStream | None,
+                          poses: PoseReader | None, key_map: KeyMap, reader, written: dict) -> None:
+        """Drive the episode; ``written["outcome"]`` says how it was written (None: no step was taken),
+        even where the page's going away cancels the drive."""
         loop = asyncio.get_running_loop()
         held_log, event_log, pad_log, sending = [], [], [], None
         tick = loop.time()
@@ -1051,27 +1209,27 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                 held_log.append(held)
                 event_log.append(events)
                 pad_log.append(pad)
-                await ws.send_str(json.dumps(step_status(episode, s, entry, len(plan))))
-                if frames.free:
+                if not await send_json(ws, step_status(episode, s, entry, len(plan), poses)):
+                    break  # the page went away: the step it never saw is its last
+                if frames is not None and frames.free:
                     sending = asyncio.ensure_future(send_frame(ws, frames.start(loop, episode.physics)))
                 # one step per control period; a step that ran late pushes the next ones back rather
                 # than being caught up in a burst the person could not react to
                 tick = max(tick + episode.scene.ctrl_dt, loop.time()) if realtime else loop.time()
                 await asyncio.sleep(max(0.0, tick - loop.time()))
         finally:  # a stopped or abandoned episode is kept too, written first: its steps were driven
-            path = None
+            path = outcome = None
             if episode.steps:
                 outcome = "ended" if episode.finished else "stopped" if keys.stop else "interrupted"
                 path = write_episode(out, episode, held_log, event_log, key_map, pad_log, entry, outcome, code)
+            written["outcome"] = outcome
             if sending is not None:
                 await sending
-            if path is not None and outcome != "interrupted":  # an interrupted one has nobody to tell
-                if not ws.closed:
-                    await ws.send_str(json.dumps({"type": "end", "episode": episode.episode, "trace": str(path),
-                                                  "position": entry.index + 1, "of": len(plan),
-                                                  "steps": len(episode.steps), "outcome": outcome,
-                                                  "success": bool(episode.result()["success"]),
-                                                  **({"watch": True} if episode.watch else {})}))
+        if path is not None and outcome != "interrupted":  # an interrupted one has nobody to tell
+            await send_json(ws, {"type": "end", "episode": episode.episode, "trace": path.name,
+                                 "position": entry.index + 1, "of": len(plan), "steps": len(episode.steps),
+                                 "outcome": outcome, "success": bool(episode.result()["success"]),
+                                 **({"watch": True} if episode.watch else {})})
 
     async def close(ws, reader) -> None:
         """End the socket once its reader is done or the session is; a reader that failed is logged
@@ -1082,41 +1240,75 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
         if failed is not None:
             log.error("pilot: the reader of the page's messages failed (%s: %s); closing its connection, the "
                       "episode in progress is kept as interrupted", type(failed).__name__, failed, exc_info=failed)
-            if not ws.closed:
-                try:
-                    await ws.send_str(json.dumps({"type": "error", "message": "the server stopped hearing this "
-                                                  "page, so the episode was paused; reload the page to drive "
-                                                  "it again from its start"}))
-                except ConnectionError:
-                    pass
+            await send_json(ws, {"type": "error", "message": "the server stopped hearing this page, so the "
+                                 "episode was paused; reload the page to drive it again from its start"})
         await ws.close()
 
-    async def socket(request):
+    async def until(event, reader) -> None:
+        """Wait until ``event`` is set or the page's reader is done (the page went away); the wait on
+        the event is ended either way, even where the page's going away cancels this one."""
+        waiting = asyncio.ensure_future(event.wait())
+        try:
+            await asyncio.wait([waiting, reader], return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            waiting.cancel()
+
+    async def refuse_second(request):
+        """A page that connects while another drives: told so, and closed; the session is untouched."""
         ws = web.WebSocketResponse()
         await ws.prepare(request)
+        log.warning("pilot: refused a second page while another drives the session")
+        await send_json(ws, {"type": "refused", "message": "another page (or tab) is driving this session; "
+                             "close it to drive here"})
+        await ws.close()
+        return ws
+
+    async def socket(request):
+        while driver["gone"] is not None:  # a page holds the session, or is leaving it
+            if driver["reader"] is None or not driver["reader"].done():
+                return await refuse_second(request)
+            await driver["gone"].wait()  # the last page has gone (a reload): its episode is being written
+        gone = driver["gone"] = asyncio.Event()  # claimed before any wait: one page drives
+        driver["reader"] = None
+        ws = web.WebSocketResponse()
+        keys, frames, poses, key_map, episode, entry = HeldKeys(), None, None, None, None, None
+        written = {"outcome": None}
+        keys.next, keys.start = asyncio.Event(), asyncio.Event()
+        try:
+            await ws.prepare(request)
+        except BaseException:
+            gone.set()
+            driver["reader"] = driver["gone"] = None
+            raise
+        reader = driver["reader"] = asyncio.ensure_future(read(ws, keys, lambda: episode.n_steps *
+                                                               episode.scene.ctrl_dt if episode is not None else 0.0))
         loop = asyncio.get_running_loop()
-        keys, frames, episode = HeldKeys(), None, None
-        keys.next = asyncio.Event()
-        reader = asyncio.ensure_future(read(ws, keys, lambda: episode.n_steps * episode.scene.ctrl_dt
-                                            if episode is not None else 0.0))
         try:
             while not ws.closed and not reader.done():
                 entry = next_entry(plan, out)  # read afresh: a reconnected page resumes where traces end
                 if entry is None:
-                    await ws.send_str(json.dumps({"type": "done", "of": len(plan)}))
+                    await send_json(ws, {"type": "done", "of": len(plan)})
                     break
                 episode = await loop.run_in_executor(None, new_episode, entry)  # compiles: keep the loop free
-                if frames is None:
-                    frames = await loop.run_in_executor(None, FrameStream, episode.scene.model, width, height,
-                                                        camera)
+                if key_map is None:  # the first episode: every one of a session has the same scene
                     key_map = view_key_map(episode.scene.model, camera)
+                    if view == "jpeg":
+                        frames = await loop.run_in_executor(None, FrameStream, episode.scene.model, width, height,
+                                                            camera)
+                    else:
+                        poses = PoseReader(episode.scene.model)
+                        await send_json(ws, scene_message(episode.scene.model, camera))
                 keys.stop = False
                 keys.next.clear()
-                await run_episode(ws, episode, entry, keys, frames, key_map, reader)
+                keys.start.clear()
+                ready = ready_message(episode, entry, len(plan), countdown_s)
+                await send_json(ws, {**ready, **(poses.of(episode.physics) if poses is not None else {})})
+                await until(keys.start, reader)
+
+                written["outcome"] = None
+                await run_episode(ws, episode, entry, keys, frames, poses, key_map, reader, written)
                 episode.close()
-                next_wait = asyncio.ensure_future(keys.next.wait())
-                await asyncio.wait([next_wait, reader], return_when=asyncio.FIRST_COMPLETED)
-                next_wait.cancel()
+                await until(keys.next, reader)
         finally:
             try:
                 await close(ws, reader)
@@ -1125,9 +1317,62 @@ def make_app(new_episode, plan, out, *, width: int = 320, height: int = 240,
                     episode.close()
                 if frames is not None:
                     frames.close()
+                gone.set()
+                driver["reader"] = driver["gone"] = None
+                if written["outcome"] == "interrupted":
+                    log.info("pilot: the page went away during episode %d of %d; its steps are kept as interrupted "
+                             "and it is driven again from its start when a page connects", entry.index + 1, len(plan))
+                else:
+                    log.info("pilot: the page went away")
         return ws
 
-    app = web.Application()
+    app = web.Application(middlewares=[guard])
     app.router.add_get("/", index)
     app.router.add_get("/ws", socket)
+    app.router.add_get("/page/{name}", asset)
     return app
+
+
+class BackgroundServer:
+    """An aiohttp app served on ``host``:``port`` (0: a free one) from a thread of its own, for a
+    script or a notebook that goes on while the page is open; :meth:`stop` (or ``with``) ends it."""
+
+    def __init__(self, app, host: str = "127.0.0.1", port: int = 0):
+        import asyncio
+        import threading
+
+        from aiohttp import web
+
+        self.loop = asyncio.new_event_loop()
+        self.runner = web.AppRunner(app, access_log=None)
+        started = threading.Event()
+
+        def serve():
+            asyncio.set_event_loop(self.loop)
+            self.loop.run_until_complete(self.runner.setup())
+            site = web.TCPSite(self.runner, host, port)
+            self.loop.run_until_complete(site.start())
+            self.port = site._server.sockets[0].getsockname()[1]
+            started.set()
+            self.loop.run_forever()
+
+        self.thread = threading.Thread(target=serve, name="pilot-server", daemon=True)
+        self.thread.start()
+        started.wait()
+        self.host = host
+
+    def url(self, path: str = "/", token: str | None = None) -> str:
+        return f"http://{self.host}:{self.port}{path}" + (f"?token={token}" if token is not None else "")
+
+    def stop(self) -> None:
+        import asyncio
+
+        asyncio.run_coroutine_threadsafe(self.runner.cleanup(), self.loop).result()
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join()
+
+    def __enter__(self) -> "BackgroundServer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
