@@ -11,6 +11,7 @@ from __future__ import annotations
 import pathlib
 
 from saps_mjx.paper_data import Claim, StudyCell, paper_values
+from saps_mjx.errors import UserError
 
 SA = ("takeover", "blending", "cosine")
 CALIBRATIONS = pathlib.Path(__file__).resolve().parent / "calibrations"  # STUDY.toml: what validate calibrates
@@ -117,10 +118,10 @@ def study_cells_of(folder) -> tuple:
 
     prereg = pathlib.Path(folder) / "preregistration.json"
     if not prereg.exists():
-        raise ValueError(f"{prereg}: missing (the study the folder predicted)")
+        raise UserError(f"{prereg}: missing (the study the folder predicted)")
     name = json.loads(prereg.read_text(encoding="utf-8"))["study"]
     scene_of = lambda s: get_study(s).scene
     human = name if name in CELLS else next((s for s in CELLS if scene_of(s) == scene_of(name)), None)
     if human is None:
-        raise ValueError(f"{prereg}: study {name!r} has no human study's cells")
+        raise UserError(f"{prereg}: study {name!r} has no human study's cells")
     return CELLS[human](far_variants(get_study(human)))

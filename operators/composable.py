@@ -51,6 +51,7 @@ from flax import struct
 from saps_mjx.operators import blocks as m
 from saps_mjx.paper_data import paper_setup
 from saps_mjx.scenes.base import Obs, Phase, stage_row
+from saps_mjx.errors import UserError
 
 # Choice codes. Their order is part of saved parameter files: append, never reorder.
 INTENTS = ("proportional", "min-jerk", "fitts")
@@ -225,7 +226,7 @@ def validate(params: ComposableParams) -> ComposableParams:
         except (TypeError, ValueError):
             x = None
         if x is None:
-            raise ValueError(f"operator.{field}: must be {_describe(lo, hi, lo_in, hi_in, integer)}, "
+            raise UserError(f"operator.{field}: must be {_describe(lo, hi, lo_in, hi_in, integer)}, "
                              f"got {v!r}")
         bad = ~np.isfinite(x) | ((x < lo) if lo_in else (x <= lo)) | ((x > hi) if hi_in else (x >= hi))
         if integer:
@@ -233,12 +234,12 @@ def validate(params: ComposableParams) -> ComposableParams:
         if np.any(bad):
             got = x.ravel()[np.argmax(bad.ravel())]
             extra = f" ({', '.join(f'{i}={n}' for i, n in enumerate(CHOICES[field]))})" if field in CHOICES else ""
-            raise ValueError(f"operator.{field}: must be {_describe(lo, hi, lo_in, hi_in, integer)}{extra}, got {got:g}")
+            raise UserError(f"operator.{field}: must be {_describe(lo, hi, lo_in, hi_in, integer)}{extra}, got {got:g}")
     if np.any(np.asarray(params.off_threshold) > np.asarray(params.on_threshold)):
-        raise ValueError("operator.off_threshold: must be <= operator.on_threshold (hysteresis)")
+        raise UserError("operator.off_threshold: must be <= operator.on_threshold (hysteresis)")
     axis = np.asarray(params.view_axis, np.float64)
     if axis.shape[-1:] != (3,) or np.any(np.linalg.norm(axis, axis=-1) < 1e-6):
-        raise ValueError(f"operator.view_axis: must be a non-zero 3-vector, got {axis.tolist()}")
+        raise UserError(f"operator.view_axis: must be a non-zero 3-vector, got {axis.tolist()}")
     return params
 
 
@@ -247,7 +248,7 @@ def choice_code(field: str, value) -> int:
     names = CHOICES[field]
     if isinstance(value, str):
         if value not in code[field]:
-            raise ValueError(f"operator.{field}: unknown choice {value!r}; choose one of {', '.join(names)}")
+            raise UserError(f"operator.{field}: unknown choice {value!r}; choose one of {', '.join(names)}")
         return code[field][value]
     return value
 
@@ -255,7 +256,7 @@ def choice_code(field: str, value) -> int:
 def refuse_unknown(overrides: dict, allowed) -> None:
     for k in overrides:
         if k not in allowed:
-            raise ValueError(f"operator.{k}: unknown parameter; allowed: {', '.join(sorted(allowed))}")
+            raise UserError(f"operator.{k}: unknown parameter; allowed: {', '.join(sorted(allowed))}")
 
 
 def composable_params(**overrides) -> ComposableParams:

@@ -21,6 +21,7 @@ from flax import struct
 from saps_mjx.operators.composable import (GOAL_DIRECTED_FIELDS, ComposableParams, ComposableState, refuse_unknown,
                                   goal_directed_operator, goal_directed_params)
 from saps_mjx.scenes.base import Obs, stage_row
+from saps_mjx.errors import UserError
 
 HANDOVER_FIELDS = GOAL_DIRECTED_FIELDS + ("handover_m", "release_after_s")
 
@@ -46,10 +47,10 @@ def handover_params(**overrides) -> HandoverParams:
     handover_m = overrides.pop("handover_m", HandoverParams.handover_m)
     if isinstance(handover_m, bool) or not isinstance(handover_m, numbers.Real) or not math.isfinite(handover_m) \
             or handover_m <= 0:
-        raise ValueError(f"operator.handover_m: must be > 0, got {handover_m!r}")
+        raise UserError(f"operator.handover_m: must be > 0, got {handover_m!r}")
     release = overrides.pop("release_after_s", HandoverParams.release_after_s)
     if isinstance(release, bool) or not isinstance(release, numbers.Real) or math.isnan(release) or release <= 0:
-        raise ValueError(f"operator.release_after_s: must be > 0 (inf: never by time), got {release!r}")
+        raise UserError(f"operator.release_after_s: must be > 0 (inf: never by time), got {release!r}")
     base = goal_directed_params(**overrides)
     return HandoverParams(**{f.name: getattr(base, f.name) for f in dataclasses.fields(ComposableParams)},
                           handover_m=handover_m, release_after_s=float(release))
@@ -63,7 +64,7 @@ class HandoverOperator:
 
     def __init__(self, scene):
         if "object" not in scene.variants[0].params["task"]:
-            raise ValueError(f"operator: handover needs a scene whose task rows name an object (pick, libero-pro), "
+            raise UserError(f"operator: handover needs a scene whose task rows name an object (pick, libero-pro), "
                              f"got {scene.name!r}")
         self.scene, self.base = scene, goal_directed_operator(scene)
 

@@ -52,6 +52,7 @@ import jax.numpy as jnp
 
 from saps_mjx.operators.composable import CHOICES, HUMAN_DEFAULTS, ComposableParams, canonical, choice_code, validate
 from saps_mjx.registry import Registry
+from saps_mjx.errors import UserError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,7 +206,7 @@ def _type_params(op_type: OperatorType, spreads: dict) -> ComposableParams:
     values = {}
     for name, spec in op_type.fields.items():
         if name not in _FIELDS:
-            raise ValueError(f"population type {op_type.name!r}: unknown operator field {name!r}")
+            raise UserError(f"population type {op_type.name!r}: unknown operator field {name!r}")
         if isinstance(spec, DISTRIBUTIONS):
             spec = spec.place(spreads[name])
         elif name in CHOICES:

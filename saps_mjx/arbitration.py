@@ -36,6 +36,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from saps_mjx.registry import Registry
+from saps_mjx.errors import UserError
 
 MOTION = slice(0, 6)
 GRIPPER = 6
@@ -212,7 +213,7 @@ class MethodParam:
         allowed = f"in [{self.low:g}, {self.high:g}]" if math.isfinite(self.high) else f">= {self.low:g}"
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
                 or not self.low <= value <= self.high:
-            raise ValueError(f"{where}: must be a finite number {allowed}, got {value!r}")
+            raise UserError(f"{where}: must be a finite number {allowed}, got {value!r}")
         return value
 
 
@@ -253,14 +254,14 @@ def register_method(name: str, rule: Callable, params=(), *, ignores_human: bool
     agreement, the control period).
     """
     if not callable(rule):
-        raise ValueError(f"method {name!r}: rule must be callable, got {type(rule).__name__}")
+        raise UserError(f"method {name!r}: rule must be callable, got {type(rule).__name__}")
     names = [ACTIVITY_PARAM]
     for p in params:
         if isinstance(p, MethodParam):
             if p.name not in PARAMS:
                 register_param(p)
             elif PARAMS.get(p.name) != p:
-                raise ValueError(f"method {name!r}: parameter {p.name!r} is already declared differently")
+                raise UserError(f"method {name!r}: parameter {p.name!r} is already declared differently")
             p = p.name
         PARAMS.check(p)
         if p not in names:
@@ -284,7 +285,7 @@ def check_method_params(name: str, values: dict, where: str = "") -> dict:
     method = METHODS.get(name)
     for p, v in values.items():
         if p not in method.params:
-            raise ValueError(f"{where}{p}: method {name!r} has no parameter {p!r}; "
+            raise UserError(f"{where}{p}: method {name!r} has no parameter {p!r}; "
                              f"its parameters: {', '.join(method.params)}")
         PARAMS.get(p).check(v, f"{where}{p}")
     return values

@@ -50,6 +50,7 @@ from saps_mjx.fit_parameters import FreeParameter, parameters, start_value, valu
 from saps_mjx.results import METRIC_COLUMNS, RATE_METRICS
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import Study
+from saps_mjx.errors import UserError
 
 FORMAT = "saps-mjx-calibration/1"
 
@@ -110,14 +111,14 @@ def _probe_target(where: str, entry: TargetTable, study: Study) -> list[Target]:
     arms = {a["arm"]: a for key in ("handover", "nudge", "authority") for a in record.get(key, [])}
     arm = entry.method
     if arm not in arms:
-        raise ValueError(f"{where}.method: the probe file has no arm {arm!r}; choose from {', '.join(arms)}")
+        raise UserError(f"{where}.method: the probe file has no arm {arm!r}; choose from {', '.join(arms)}")
     labels = {m.display: m.name for m in study.methods}
     if arm not in labels:
-        raise ValueError(f"{where}.method: study {study.name!r} has no arm {arm!r} (calibrate a probe's arms on "
+        raise UserError(f"{where}.method: study {study.name!r} has no arm {arm!r} (calibrate a probe's arms on "
                          f"the study probe:NAME)")
     missing = [v for v in record["variants"] if v not in (study.variants or record["variants"])]
     if missing:
-        raise ValueError(f"{where}.probe: variant {missing[0]!r} of the probe is not in study {study.name!r}")
+        raise UserError(f"{where}.probe: variant {missing[0]!r} of the probe is not in study {study.name!r}")
     a = arms[arm]
     return [Target(arm, labels[arm], tuple(record["variants"]), "success_rate", float(a["success_rate"]),
                    _rate_se(a["success_rate"], a["n"]), a["n"], f"probe {portable_path(entry.probe)} [{arm}]",
@@ -134,41 +135,41 @@ def _pilot_target(where: str, entry: TargetTable, scene, study: Study, allow_out
 
     folder = pathlib.Path(entry.pilot)
     if not (folder / "manifest.json").is_file():
-        raise ValueError(f"{where}.pilot: {entry.pilot!r} is not a pilot trace folder (no manifest.json)")
+        raise UserError(f"{where}.pilot: {entry.pilot!r} is not a pilot trace folder (no manifest.json)")
     labels = {m.display: m.name for m in study.methods}
     if entry.method not in labels:
-        raise ValueError(f"{where}.method: study {study.name!r} has no method {entry.method!r}; choose from "
+        raise UserError(f"{where}.method: study {study.name!r} has no method {entry.method!r}; choose from "
                          f"{', '.join(labels)}")
     if entry.statistic not in pilot_traces.TARGET_STATISTICS:
-        raise ValueError(f"{where}.statistic: a pilot target is one of {', '.join(pilot_traces.TARGET_STATISTICS)}, "
+        raise UserError(f"{where}.statistic: a pilot target is one of {', '.join(pilot_traces.TARGET_STATISTICS)}, "
                          f"got {entry.statistic!r}")
     for name in ("value", "n"):
         if getattr(entry, name) is not None:
-            raise ValueError(f"{where}.{name}: a pilot target's {name} is read from its traces; leave {name} out")
+            raise UserError(f"{where}.{name}: a pilot target's {name} is read from its traces; leave {name} out")
     variants = variants_of(where, entry.given(), scene) if entry.variants is not None else None
     try:
         traced = read_manifest(folder / "manifest.json")["scene"]
         stats = pilot_traces.pooled(folder, entry.method, variants)
     except ValueError as exc:
-        raise ValueError(f"{where}.pilot: {str(exc).split(': ', 1)[-1]}") from None
+        raise UserError(f"{where}.pilot: {str(exc).split(': ', 1)[-1]}") from None
     if traced != scene.name:
-        raise ValueError(f"{where}.pilot: the traces are of scene {traced!r}, study {study.name!r} of {scene.name!r}")
+        raise UserError(f"{where}.pilot: the traces are of scene {traced!r}, study {study.name!r} of {scene.name!r}")
     if not stats["n"]:
-        raise ValueError(f"{where}.pilot: {entry.pilot!r} has no measured episode of {entry.method!r}"
+        raise UserError(f"{where}.pilot: {entry.pilot!r} has no measured episode of {entry.method!r}"
                          f"{' on ' + ', '.join(variants) if variants else ''}")
     outside = [v for v in stats["variants"] if study.variants is not None and v not in study.variants]
     if outside:
-        raise ValueError(f"{where}.pilot: variant {outside[0]!r} of the traces is not in study {study.name!r}")
+        raise UserError(f"{where}.pilot: variant {outside[0]!r} of the traces is not in study {study.name!r}")
     spec = METHODS.get(labels[entry.method])
     role = "input-teleop-pilot" if spec.forces_operator_active else ("input-policy-only" if spec.ignores_human
                                                                      else "outcome")
     if role == "outcome" and not allow_outcome:
-        raise ValueError(f"{where}.method: {entry.method!r} is a shared-autonomy method, whose results are what "
+        raise UserError(f"{where}.method: {entry.method!r} is a shared-autonomy method, whose results are what "
                          f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
                          f"allow_outcome_targets = true, and its predictions are no longer predictions)")
     se = entry.se if entry.se is not None else pilot_traces.rate_or_time_se(entry.statistic, stats, _rate_se)
     if se is None:
-        raise ValueError(f"{where}: {entry.statistic} over {stats['n']} pilot episode(s) has no spread to give "
+        raise UserError(f"{where}: {entry.statistic} over {stats['n']} pilot episode(s) has no spread to give "
                          f"an se; give se")
     return [Target(entry.method, labels[entry.method], stats["variants"], entry.statistic,
                    float(stats[entry.statistic]), float(se), stats["n"],
@@ -184,11 +185,11 @@ def _pilot_distribution_target(where: str, entry: TargetTable, scene, study: Stu
 
     labels = {m.display: m.name for m in study.methods}
     if entry.method not in labels:
-        raise ValueError(f"{where}.method: study {study.name!r} has no method {entry.method!r}; choose from "
+        raise UserError(f"{where}.method: study {study.name!r} has no method {entry.method!r}; choose from "
                          f"{', '.join(labels)}")
     spec = METHODS.get(labels[entry.method])
     if not spec.forces_operator_active and not spec.ignores_human and not allow_outcome:
-        raise ValueError(f"{where}.method: {entry.method!r} is a shared-autonomy method, whose results are what "
+        raise UserError(f"{where}.method: {entry.method!r} is a shared-autonomy method, whose results are what "
                          f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
                          f"allow_outcome_targets = true, and its predictions are no longer predictions)")
     variants = variants_of(where, entry.given(), scene) if entry.variants is not None else None
@@ -200,7 +201,7 @@ def _pilot_distribution_target(where: str, entry: TargetTable, scene, study: Stu
 def _target(where: str, entry: TargetTable, scene, study: Study, allow_outcome: bool) -> list[Target]:
     if entry.distribution is not None:
         if entry.pilot is None:
-            raise ValueError(f"{where}.distribution: a distribution is read from a pilot trace folder; give pilot")
+            raise UserError(f"{where}.distribution: a distribution is read from a pilot trace folder; give pilot")
         return _pilot_distribution_target(where, entry, scene, study, allow_outcome)
     if entry.probe is not None:
         return _probe_target(where, entry, study)
@@ -209,27 +210,27 @@ def _target(where: str, entry: TargetTable, scene, study: Study, allow_outcome: 
     method = entry.method
     labels = {m.display: m.name for m in study.methods}
     if method not in labels:
-        raise ValueError(f"{where}.method: study {study.name!r} has no method {method!r}; choose from "
+        raise UserError(f"{where}.method: study {study.name!r} has no method {method!r}; choose from "
                          f"{', '.join(labels)}")
     if entry.paper is not None:
         return _paper_targets(where, entry, scene, study, labels[method], allow_outcome)
     statistic, value, n, se = entry.statistic, entry.value, entry.n, entry.se
     for name, given in (("statistic", statistic), ("value", value)):
         if given is None:
-            raise ValueError(f"{where}.{name}: required field is missing (a target gives paper, probe, pilot, or "
+            raise UserError(f"{where}.{name}: required field is missing (a target gives paper, probe, pilot, or "
                              f"statistic and value)")
     if statistic in RATE_METRICS and not 0 <= value <= 1:
-        raise ValueError(f"{where}.value: a rate must be in [0, 1] (a fraction, not per cent), got {value!r}")
+        raise UserError(f"{where}.value: a rate must be in [0, 1] (a fraction, not per cent), got {value!r}")
     if statistic == "completion_time_s" and value < 0:
-        raise ValueError(f"{where}.value: a completion time must be >= 0 s, got {value!r}")
+        raise UserError(f"{where}.value: a completion time must be >= 0 s, got {value!r}")
     if se is None:
         if statistic not in RATE_METRICS or n is None:
-            raise ValueError(f"{where}: give se (or n, for a rate)")
+            raise UserError(f"{where}: give se (or n, for a rate)")
         se = _rate_se(value, n)
     role = "input-teleop-pilot" if METHODS.get(labels[method]).forces_operator_active else (
         "input-policy-only" if METHODS.get(labels[method]).ignores_human else "outcome")
     if role == "outcome" and not allow_outcome:
-        raise ValueError(f"{where}.method: {method!r} is a shared-autonomy method, whose results are what "
+        raise UserError(f"{where}.method: {method!r} is a shared-autonomy method, whose results are what "
                          f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
                          f"allow_outcome_targets = true, and its predictions are no longer predictions)")
     return [Target(method, labels[method], variants_of(where, entry.given(), scene), statistic, float(value),
@@ -249,12 +250,12 @@ def _paper_targets(where, entry: TargetTable, scene, study, method_name, allow_o
     block = name.split(".")[1]
     values = [v for v in paper_values() if f"{v.study}.{v.block}" == name and v.method == method_name]
     if not values:
-        raise ValueError(f"{where}.paper: the paper reports no {name} for method {method_name!r}")
+        raise UserError(f"{where}.paper: the paper reports no {name} for method {method_name!r}")
     if block not in PAPER_STATISTICS:
-        raise ValueError(f"{where}.paper: block {block!r} is not a success, intervention or time statistic")
+        raise UserError(f"{where}.paper: block {block!r} is not a success, intervention or time statistic")
     role = values[0].role
     if not role.startswith("input-") and not allow_outcome:
-        raise ValueError(f"{where}.paper: {name} for {method_name!r} is a shared-autonomy outcome (role {role}); "
+        raise UserError(f"{where}.paper: {name} for {method_name!r} is a shared-autonomy outcome (role {role}); "
                          f"only the policy-only and teleoperation numbers may be calibration targets")
     statistic = PAPER_STATISTICS[block]
     scale = 0.01 if values[0].unit == "percent" else 1.0
@@ -263,18 +264,18 @@ def _paper_targets(where, entry: TargetTable, scene, study, method_name, allow_o
     rows = [v for v in values if v.row in known]
     if rows:
         if entry.variants is not None or entry.min_distance_m is not None:
-            raise ValueError(f"{where}: {name} has one number per task; leave variants out")
+            raise UserError(f"{where}: {name} has one number per task; leave variants out")
         for v in rows:
             se = v.se * scale if v.se else (_rate_se(v.value * scale, v.n) if statistic in RATE_METRICS and v.n
                                             else None)
             if se is None:
-                raise ValueError(f"{where}.paper: {name} gives no se or n for a time; write the target out with se")
+                raise UserError(f"{where}.paper: {name} gives no se or n for a time; write the target out with se")
             out.append(Target(entry.method, method_name, (v.row,), statistic, v.value * scale, se, v.n,
                               f"{v.source} [{v.label}]", role))
         return out
     single = [v for v in values if v.row is None]
     if not single:
-        raise ValueError(f"{where}.paper: {name}'s rows are not variants of scene {scene.name!r}")
+        raise UserError(f"{where}.paper: {name}'s rows are not variants of scene {scene.name!r}")
     v = single[0]
     variants = variants_of(where, entry.given(), scene)
     n = v.n * len(variants) if v.n else None  # the paper's n is per setup
@@ -283,7 +284,7 @@ def _paper_targets(where, entry: TargetTable, scene, study, method_name, allow_o
     elif statistic in RATE_METRICS and n:
         se = _rate_se(v.value * scale, n)
     else:
-        raise ValueError(f"{where}: {name} gives no se; add se")
+        raise UserError(f"{where}: {name} gives no se; add se")
     return [Target(entry.method, method_name, variants, statistic, v.value * scale, float(se), n, f"{v.source} [{v.label}]",
                    role)]
 
@@ -301,10 +302,10 @@ def parse_config(config: dict, studies: Callable[[str], Study], source: str = ""
               for p in parameters(f"parameters.{i}", e.given(), scene, study)]
     names = [p.name for p in params]
     if len(set(names)) != len(names):
-        raise ValueError(f"parameters: each parameter at most once, got {', '.join(names)}")
+        raise UserError(f"parameters: each parameter at most once, got {', '.join(names)}")
     for p in params:
         if not any(p.moves(t) for t in targets):
-            raise ValueError(f"parameters: no target depends on {p.name}")
+            raise UserError(f"parameters: no target depends on {p.name}")
     return CalibrationConfig(study, tuple(targets), tuple(params), calibration.generations,
                              calibration.population_size, float(calibration.sigma), RunSettings.from_config(config),
                              source, sha256)
@@ -320,7 +321,7 @@ def load_config(path, studies: Callable[[str], Study], probe: str | None = None,
     if probe is not None:
         named = [t for t in config.get("targets", []) if isinstance(t, dict) and "probe" in t]
         if not named:
-            raise ValueError(f"--probe: no target of {portable_path(path)} names a probe file")
+            raise UserError(f"--probe: no target of {portable_path(path)} names a probe file")
         for t in named:
             t["probe"] = probe
     return parse_config(config, studies, portable_path(path), sha256)
@@ -515,13 +516,13 @@ def fresh_strategies(blocks: list[Block], study: Study, config: CalibrationConfi
 
 def _list(value, n: int, what: str) -> list:
     if not isinstance(value, list) or len(value) != n:
-        raise ValueError(f"{what} must be a list of {n}")
+        raise UserError(f"{what} must be a list of {n}")
     return value
 
 
 def _mapping(value, keys: tuple[str, ...], what: str) -> dict:
     if not isinstance(value, dict) or set(value) != set(keys):
-        raise ValueError(f"{what} must be a mapping of exactly {', '.join(keys)}")
+        raise UserError(f"{what} must be a mapping of exactly {', '.join(keys)}")
     return value
 
 
@@ -531,7 +532,7 @@ def _number(x, what: str, low: float = -math.inf, high: float = math.inf):
     bounded = low > -math.inf or high < math.inf
     number = isinstance(x, float) or (type(x) is int and abs(x) <= sys.float_info.max)
     if not number or (bounded and not low <= x <= high):
-        raise ValueError(f"{what} must be a number" + (f" in [{low:g}, {high:g}]" if bounded else ""))
+        raise UserError(f"{what} must be a number" + (f" in [{low:g}, {high:g}]" if bounded else ""))
     return x
 
 
@@ -543,7 +544,7 @@ def _numbers(value, n: int, what: str, low: float = -math.inf, high: float = mat
 
 def _count(value, what: str, below: float = math.inf) -> int:
     if type(value) is not int or not 0 <= value < below:
-        raise ValueError(f"{what} must be a whole number from 0" + (f" below {below}" if below < math.inf else ""))
+        raise UserError(f"{what} must be a whole number from 0" + (f" below {below}" if below < math.inf else ""))
     return value
 
 
@@ -554,7 +555,7 @@ def read_generations(data, blocks: list[Block], config: CalibrationConfig) -> di
     state = _mapping(data, ("generations", "best", "curve"), "the state")
     done = state["generations"]
     if not isinstance(done, list) or not 1 <= len(done) <= config.generations:
-        raise ValueError(f"generations must be a list of 1 to {config.generations}")
+        raise UserError(f"generations must be a list of 1 to {config.generations}")
     pop = config.population_size
     for g, generation in enumerate(done):
         _mapping(generation, ("asked", "told"), f"generations[{g}]")
@@ -567,7 +568,7 @@ def read_generations(data, blocks: list[Block], config: CalibrationConfig) -> di
     for g, row in enumerate(_list(state["curve"], len(done), "curve")):
         _mapping(row, ("generation", "best_loss", "generation_min_loss", "episodes"), f"curve[{g}]")
         if type(row["generation"]) is not int or row["generation"] != g:
-            raise ValueError(f"curve[{g}].generation must be {g}")
+            raise UserError(f"curve[{g}].generation must be {g}")
         _number(row["best_loss"], f"curve[{g}].best_loss")
         _number(row["generation_min_loss"], f"curve[{g}].generation_min_loss")
         _count(row["episodes"], f"curve[{g}].episodes")
@@ -602,7 +603,7 @@ def replayed(state: dict, strategies: list) -> dict:
         asked = [es.ask() for es in strategies]
         for b, (xs, recorded) in enumerate(zip(asked, generation["asked"])):
             if not np.array_equal(np.asarray(xs, dtype=float), np.asarray(recorded, dtype=float)):
-                raise ValueError(f"generations[{g}].asked[{b}] differs from what this fit's CMA-ES asks for "
+                raise UserError(f"generations[{g}].asked[{b}] differs from what this fit's CMA-ES asks for "
                                  f"there: the progress of other work, or edited")
         for es, xs, told in zip(strategies, asked, generation["told"]):
             es.tell(xs, list(told))
@@ -621,7 +622,7 @@ def read_calibration(path) -> dict:
     values = record.get("values")
     if not isinstance(values, dict) or not all(isinstance(values.get(k), dict) for k in
                                                    ("variant_params", "policy_params", "operator_scale")):
-        raise ValueError(f"--calibration {path}: values must hold variant_params, policy_params, operator_scale")
+        raise UserError(f"--calibration {path}: values must hold variant_params, policy_params, operator_scale")
     from saps_mjx.files import file_sha256, portable_path
 
     record["path"], record["sha256"] = portable_path(path), file_sha256(path)
@@ -631,12 +632,12 @@ def read_calibration(path) -> dict:
 def apply_calibration(study: Study, record: dict) -> Study:
     """``study`` with a calibration's values (a one-line error if it was made for another scene)."""
     if record["scene"] != study.scene:
-        raise ValueError(f"--calibration {record.get('path', '')}: made for scene {record['scene']!r}, "
+        raise UserError(f"--calibration {record.get('path', '')}: made for scene {record['scene']!r}, "
                          f"not {study.scene!r}")
     # A fit made at other time limits holds for other episodes (what times out changes); older files lack it.
     scale = record.get("time_limit_scale", study.time_limit_scale)
     if scale != study.time_limit_scale:
-        raise ValueError(f"--calibration {record.get('path', '')}: made at time_limit_scale {scale:g}, "
+        raise UserError(f"--calibration {record.get('path', '')}: made at time_limit_scale {scale:g}, "
                          f"not the study's {study.time_limit_scale:g}; calibrate again")
     values = record["values"]
     variant_params = {**study.variant_params, **values["variant_params"]}
@@ -670,7 +671,7 @@ def carried_over(record: dict, study: Study) -> dict:
     factors belong to the scene they were fitted on, so ``study`` keeps its own."""
     foreign = [p["name"] for p in record["parameters"] if not p["name"].startswith("policy.")]
     if foreign:
-        raise ValueError(f"--calibration {record.get('path', '')}: only policy.FIELD parameters carry over to "
+        raise UserError(f"--calibration {record.get('path', '')}: only policy.FIELD parameters carry over to "
                          f"another study, not {', '.join(foreign)}")
     return {**record, "scene": study.scene, "time_limit_scale": study.time_limit_scale,
             "carried_over_from": {"study": record["study"], "scene": record["scene"]},
@@ -685,7 +686,7 @@ def for_study(record: dict, study: Study) -> dict:
         return record
     if record["parameters"] and all(p["name"].startswith("policy.") for p in record["parameters"]):
         return carried_over(record, study)
-    raise ValueError(f"--calibration {record.get('path', '')}: made for scene {record['scene']!r}, not "
+    raise UserError(f"--calibration {record.get('path', '')}: made for scene {record['scene']!r}, not "
                      f"{study.scene!r}; only a fit of policy.FIELD parameters alone carries over to another scene")
 
 

@@ -36,6 +36,7 @@ import time
 import numpy as np
 
 from saps_mjx.study import Study
+from saps_mjx.errors import UserError
 
 SWEEP_JSON = "sweep.json"
 CHUNKS = "chunks"
@@ -112,7 +113,7 @@ def column_type(name: str, values: list):
             return arrow
     if kinds <= {int, float}:
         return pa.float64()
-    raise ValueError(f"column {name!r}: values of types {sorted(k.__name__ for k in kinds)} share no Parquet type")
+    raise UserError(f"column {name!r}: values of types {sorted(k.__name__ for k in kinds)} share no Parquet type")
 
 
 def rows_table(rows: list[dict]):
@@ -145,9 +146,9 @@ def chunk_contents(data: bytes) -> tuple[list[dict], dict]:
         table = pq.read_table(pa.BufferReader(data))
         proof = json.loads((table.schema.metadata or {})[PROOF_KEY])
     except (OSError, pa.ArrowException, KeyError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"unreadable ({type(exc).__name__})") from None
+        raise UserError(f"unreadable ({type(exc).__name__})") from None
     if not isinstance(proof, dict):
-        raise ValueError("unreadable (its proof is not a record)")
+        raise UserError("unreadable (its proof is not a record)")
     return table.to_pylist(), proof
 
 
@@ -203,15 +204,15 @@ class Store:
         try:
             header = json.loads(self.header_path.read_text(encoding="utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{where}: damaged (not JSON: {exc}); use another folder") from None
+            raise UserError(f"{where}: damaged (not JSON: {exc}); use another folder") from None
         if isinstance(header, dict) and header.get("format") == JSON_CHUNKS_FORMAT:
-            raise ValueError(f"{where}: a store of an older saps-mjx (JSON chunks), which this one does not "
+            raise UserError(f"{where}: a store of an older saps-mjx (JSON chunks), which this one does not "
                              f"read; rerun the sweep into a new --out")
         if not isinstance(header, dict) or header.get("format") != STORE_FORMAT:
-            raise ValueError(f"{where}: not a store of this saps-mjx (format {STORE_FORMAT}); use another folder")
+            raise UserError(f"{where}: not a store of this saps-mjx (format {STORE_FORMAT}); use another folder")
         content = {k: v for k, v in header.items() if k != "fingerprint"}
         if header.get("fingerprint") != fingerprint(content):
-            raise ValueError(f"{where}: its fingerprint does not match its contents (edited by hand or damaged); "
+            raise UserError(f"{where}: its fingerprint does not match its contents (edited by hand or damaged); "
                              f"a store's identity cannot be changed: use another folder")
         return header
 
@@ -247,7 +248,7 @@ class Store:
         from saps_mjx.files import atomic_write_bytes
 
         if self.keep_header(header)["fingerprint"] != header["fingerprint"]:
-            raise ValueError(f"--out {self.root}: another worker started this store with other settings (config, "
+            raise UserError(f"--out {self.root}: another worker started this store with other settings (config, "
                              f"backend or batch); run again to join it with the store's, or use another folder")
         table = rows_table(rows)
         kept = table.to_pylist()
@@ -269,14 +270,14 @@ class Store:
         try:
             rows, proof = chunk_contents(path.read_bytes())
         except OSError as exc:
-            raise ValueError(f"{path.name}: unreadable ({type(exc).__name__})") from None
+            raise UserError(f"{path.name}: unreadable ({type(exc).__name__})") from None
         except ValueError as exc:
-            raise ValueError(f"{path.name}: {exc}") from None
+            raise UserError(f"{path.name}: {exc}") from None
         for field, want in (("index", index), ("fingerprint", header["fingerprint"]), ("rows", expected)):
             if proof.get(field) != want:
-                raise ValueError(f"{path.name}: {field} is {proof.get(field)!r}, this store needs {want!r}")
+                raise UserError(f"{path.name}: {field} is {proof.get(field)!r}, this store needs {want!r}")
         if len(rows) != expected or proof.get("sha256") != rows_digest(rows, list(rows[0]) if rows else []):
-            raise ValueError(f"{path.name}: its rows do not match its checksum")
+            raise UserError(f"{path.name}: its rows do not match its checksum")
         return rows
 
     def foreign(self, header: dict) -> list[pathlib.Path]:
@@ -310,16 +311,16 @@ class Store:
         """The rows of every chunk there, in grid order, each chunk verified; damage is a one-line error."""
         header = self.header()
         if header is None:
-            raise ValueError(f"{self.root}: no {SWEEP_JSON}, so its chunks cannot be verified")
+            raise UserError(f"{self.root}: no {SWEEP_JSON}, so its chunks cannot be verified")
         foreign = self.foreign(header)
         if foreign:
-            raise ValueError(f"{self.root}: {foreign[0].name} is not a chunk of this sweep; remove it")
+            raise UserError(f"{self.root}: {foreign[0].name} is not a chunk of this sweep; remove it")
         out = []
         try:
             for index in sorted(i for i in self.done_chunks() if i < header["chunks_total"]):
                 out.extend(self.read_chunk(header, index))
         except ValueError as exc:
-            raise ValueError(f"{self.root}: {exc}; run the sweep again to repair it") from None
+            raise UserError(f"{self.root}: {exc}; run the sweep again to repair it") from None
         return out
 
     @contextlib.contextmanager
@@ -335,7 +336,7 @@ class Store:
             except BlockingIOError:
                 f.seek(0)
                 holder = f.read().strip() or "another process"
-                raise ValueError(f"--out {self.root}: {holder} is running into it; wait for it to "
+                raise UserError(f"--out {self.root}: {holder} is running into it; wait for it to "
                                  f"finish (then run again) or use another folder") from None
             f.truncate(0)
             f.write(f"saps-mjx pid {os.getpid()}")

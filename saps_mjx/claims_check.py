@@ -33,6 +33,7 @@ import numpy as np
 
 from saps_mjx.paper_data import Claim  # noqa: F401 (checked here; the claims are data of the paper)
 from saps_mjx.results import METRIC_COLUMNS, RATE_METRICS
+from saps_mjx.errors import UserError
 
 ALPHA = 0.05  # one-sided significance level of every claim's test (a choice, the usual one)
 def _paired(rows: list[dict], a: str, b: str, column: str) -> tuple[np.ndarray, np.ndarray]:
@@ -611,7 +612,7 @@ def read_cells(path) -> list:
                      number(r, "study"), int(r["n_study"]), number(r, "predicted_sd"), number(r, "study_sd"))
                 for r in rows]
     except KeyError as e:
-        raise ValueError(f"{path}: missing column {e.args[0]!r}") from None
+        raise UserError(f"{path}: missing column {e.args[0]!r}") from None
 
 
 # validation.md's input-gate row: "| policy on task_x | 34.0% (n = 25) | 32.0% (n = 25) | ..."
@@ -639,7 +640,7 @@ def rescore(folder, study_cells, budget: float | None = None) -> dict:
     folder = pathlib.Path(folder)
     cells_file = folder / "cells.csv"
     if not cells_file.exists():
-        raise ValueError(f"{cells_file}: missing (nothing to re-score)")
+        raise UserError(f"{cells_file}: missing (nothing to re-score)")
     cells = read_cells(cells_file)
     prereg = folder / "preregistration.json"
     if budget is None:

@@ -13,6 +13,7 @@ import math
 import pathlib
 import tomllib
 from typing import Sequence
+from saps_mjx.errors import UserError
 
 
 def read_toml(path, what: str, overrides: dict | None = None, settings: Sequence[str] = ()) -> tuple[dict, str]:
@@ -40,11 +41,11 @@ MAX_DEPTH = 32
 def read_input_bytes(path: pathlib.Path, what: str) -> bytes:
     """A file's bytes, or a one-line ValueError: missing, a folder, unreadable."""
     if not path.is_file():
-        raise ValueError(f"{what} {path}: no such file")
+        raise UserError(f"{what} {path}: no such file")
     try:
         return path.read_bytes()
     except OSError as exc:
-        raise ValueError(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
+        raise UserError(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
 
 
 def nesting_depth(text: str) -> int:
@@ -78,15 +79,15 @@ def parse_toml(raw: bytes, where: str) -> dict:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ValueError(f"{where}: not valid TOML ({exc})") from None
+        raise UserError(f"{where}: not valid TOML ({exc})") from None
     if nesting_depth(text) > MAX_DEPTH:
-        raise ValueError(f"{where}: nested more than {MAX_DEPTH} arrays or tables deep")
+        raise UserError(f"{where}: nested more than {MAX_DEPTH} arrays or tables deep")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{where}: not valid TOML ({exc})") from None
+        raise UserError(f"{where}: not valid TOML ({exc})") from None
     except RecursionError:  # a depth the bracket count cannot see (dotted keys, table headers)
-        raise ValueError(f"{where}: nested more than {MAX_DEPTH} arrays or tables deep") from None
+        raise UserError(f"{where}: nested more than {MAX_DEPTH} arrays or tables deep") from None
 
 
 def check_depth(where: str, value, limit: int = MAX_DEPTH) -> None:
@@ -96,7 +97,7 @@ def check_depth(where: str, value, limit: int = MAX_DEPTH) -> None:
         level = [v for x in level for v in (x.values() if isinstance(x, dict) else x if isinstance(x, list) else ())]
         if not level:
             return
-    raise ValueError(f"{where}: nested more than {limit} arrays or tables deep")
+    raise UserError(f"{where}: nested more than {limit} arrays or tables deep")
 
 
 def setting_value(text: str):
@@ -105,7 +106,7 @@ def setting_value(text: str):
         return parse_toml(f"value = {text}".encode(), "--set")["value"]
     except ValueError as exc:
         if "nested" in str(exc):
-            raise ValueError(f"--set {text[:40]}...: nested more than {MAX_DEPTH} arrays or tables deep") from None
+            raise UserError(f"--set {text[:40]}...: nested more than {MAX_DEPTH} arrays or tables deep") from None
         return text
 
 
@@ -113,28 +114,28 @@ def apply_setting(config: dict, setting: str) -> None:
     """``KEY=VALUE`` into ``config``: KEY is a dotted path of tables (``screen.confidence``), with a
     number picking an element of an array of tables (``targets.0.episodes``)."""
     if not setting.isprintable():  # a newline or escape would break the one-line error, and no field needs one
-        raise ValueError(f"--set {setting[:40]!r}: holds a control character; write it as a TOML escape (\\n)")
+        raise UserError(f"--set {setting[:40]!r}: holds a control character; write it as a TOML escape (\\n)")
     key, sep, text = setting.partition("=")
     if not sep or not key.strip():
-        raise ValueError(f"--set {setting}: expected KEY=VALUE, e.g. episodes=20 or screen.confidence=0.9")
+        raise UserError(f"--set {setting}: expected KEY=VALUE, e.g. episodes=20 or screen.confidence=0.9")
     parts = key.strip().split(".")
     if len(parts) > MAX_DEPTH:
-        raise ValueError(f"--set {key[:40]}...: more than {MAX_DEPTH} dotted parts")
+        raise UserError(f"--set {key[:40]}...: more than {MAX_DEPTH} dotted parts")
     node = config
     for i, part in enumerate(parts[:-1]):
         where = ".".join(parts[:i + 1])
         if isinstance(node, list):
             if not part.isdigit() or int(part) >= len(node):
-                raise ValueError(f"--set {key}: {'.'.join(parts[:i]) or 'config'} is an array of {len(node)}; "
+                raise UserError(f"--set {key}: {'.'.join(parts[:i]) or 'config'} is an array of {len(node)}; "
                                  f"{part!r} is not an index in [0, {len(node) - 1}]")
             node = node[int(part)]
         else:
             node = node.setdefault(part, {})
         if not isinstance(node, (dict, list)):
-            raise ValueError(f"--set {key}: {where} is a value, not a table")
+            raise UserError(f"--set {key}: {where} is a value, not a table")
     last = parts[-1]
     if isinstance(node, list):
-        raise ValueError(f"--set {key}: {'.'.join(parts[:-1])} is an array; name a field of one element")
+        raise UserError(f"--set {key}: {'.'.join(parts[:-1])} is an array; name a field of one element")
     node[last] = setting_value(text.strip())
 
 
@@ -144,9 +145,9 @@ def read_data_file(path: pathlib.Path) -> dict:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except OSError as e:
-        raise ValueError(f"{path}: cannot read ({e.strerror})") from None
+        raise UserError(f"{path}: cannot read ({e.strerror})") from None
     except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path.name}: not valid TOML ({e})") from None
+        raise UserError(f"{path.name}: not valid TOML ({e})") from None
 
 
 def field(where: str, name: str) -> str:
@@ -157,10 +158,10 @@ def field(where: str, name: str) -> str:
 def check_keys(where: str, table, allowed: set) -> None:
     """Refuse a table that is not a table, or holds a field not in ``allowed``."""
     if not isinstance(table, dict):
-        raise ValueError(f"{where or 'config'}: must be a table")
+        raise UserError(f"{where or 'config'}: must be a table")
     extra = sorted(set(table) - allowed)
     if extra:
-        raise ValueError(f"{field(where, extra[0])}: unknown field; allowed: {', '.join(sorted(allowed))}")
+        raise UserError(f"{field(where, extra[0])}: unknown field; allowed: {', '.join(sorted(allowed))}")
 
 
 def is_number(x) -> bool:
@@ -170,5 +171,5 @@ def is_number(x) -> bool:
 
 def positive_int(where: str, x, high: int = 2**31) -> int:
     if not isinstance(x, int) or isinstance(x, bool) or not 0 < x < high:
-        raise ValueError(f"{where}: must be a positive integer, got {x!r}")
+        raise UserError(f"{where}: must be a positive integer, got {x!r}")
     return x

@@ -39,6 +39,7 @@ from pydantic_core import PydanticCustomError
 from saps_mjx.files import PLAIN_NAME, PLAIN_NAME_RULE
 from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.trace_statistics import DISTRIBUTIONS
+from saps_mjx.errors import UserError
 
 RULE = "config_rule"  # the error type of the rules these models state in the project's own words
 
@@ -334,7 +335,7 @@ def validated(schema: type[Table], data, where: str = ""):
     try:
         return schema.model_validate(data)
     except ValidationError as exc:
-        raise ValueError(one_line(exc.errors()[0], schema, where)) from None
+        raise UserError(one_line(exc.errors()[0], schema, where)) from None
 
 
 def grid_axis(where: str, spec):
@@ -342,7 +343,7 @@ def grid_axis(where: str, spec):
     try:
         return GRID_AXIS.validate_python(spec)
     except ValidationError as exc:
-        raise ValueError(one_line(exc.errors()[0], GridAxis, where)) from None
+        raise UserError(one_line(exc.errors()[0], GridAxis, where)) from None
 
 
 def one_line(error: dict, schema, where: str = "") -> str:

@@ -19,6 +19,7 @@ import tempfile
 
 from saps_mjx.files import FILE_MODE
 from saps_mjx.results import FLAG_FIELDS, ROW_KEYS
+from saps_mjx.errors import UserError
 
 EPISODES_CSV = "episodes.csv"
 EPISODES_PARQUET = "episodes.parquet"
@@ -116,12 +117,12 @@ def pilot_steps(folder):
     folder = pathlib.Path(folder)
     manifest = pilot_manifest(folder)
     if manifest is None:
-        raise ValueError(f"pilot: {folder} is not a pilot trace folder (no manifest.json of its format)")
+        raise UserError(f"pilot: {folder} is not a pilot trace folder (no manifest.json of its format)")
     parts = []
     for entry in manifest["episodes"]:
         trace = folder / entry["file"]
         if not trace.is_file():
-            raise ValueError(f"pilot: {trace} is listed in {folder / MANIFEST} but missing")
+            raise UserError(f"pilot: {trace} is listed in {folder / MANIFEST} but missing")
         steps = pd.read_parquet(trace)
         for i, name in enumerate(PILOT_EPISODE_COLUMNS):
             steps.insert(i, name, entry[name])
@@ -153,7 +154,7 @@ def load_sweep(path):
             if column in r:
                 seen = settings.setdefault((r[ARM], column), r[column])
                 if value_key(seen) != value_key(r[column]):
-                    raise ValueError(f"{path}: arm {r[ARM]!r} has two values of {column} ({seen!r} and "
+                    raise UserError(f"{path}: arm {r[ARM]!r} has two values of {column} ({seen!r} and "
                                      f"{r[column]!r}); give each setting its own method label")
     frame.attrs["parameters"] = swept_columns(records)
     return frame

@@ -16,6 +16,7 @@ from saps_mjx import run  # called as run.run_study, so a test that replaces it 
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.statistics import decision_map as dm
 from saps_mjx.study import Study
+from saps_mjx.errors import UserError
 
 MAP_BUDGETS = (0.1, 0.3, 0.5)  # a choice: a strict, the default and a loose intervention budget
 BASELINES = ("policy", "teleop")  # not shared autonomy: no pick among them
@@ -33,9 +34,9 @@ class MapAxis:
     def __post_init__(self):
         kind, _, field = self.name.partition(".")
         if kind not in ("policy", "operator") or not field:
-            raise ValueError(f"axis {self.name!r}: must be policy.FIELD or operator.FIELD")
+            raise UserError(f"axis {self.name!r}: must be policy.FIELD or operator.FIELD")
         if len(self.values) < 2 or list(self.values) != sorted(set(self.values)):
-            raise ValueError(f"axis {self.name}: at least two increasing values, got {list(self.values)}")
+            raise UserError(f"axis {self.name}: at least two increasing values, got {list(self.values)}")
 
 
 def at(study: Study, axis: MapAxis, value: float) -> Study:

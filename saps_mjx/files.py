@@ -20,6 +20,7 @@ import tempfile
 from typing import IO, Any, Iterator
 
 import numpy as np
+from saps_mjx.errors import UserError
 
 PathLike = str | os.PathLike
 
@@ -114,7 +115,7 @@ def _columns_of(rows: list[dict], columns: list[str] | None) -> list[str]:
     for i, row in enumerate(rows):
         extra = set(row) - known
         if extra:
-            raise ValueError(f"write_csv: row {i} has keys not in the first row: {sorted(extra)}")
+            raise UserError(f"write_csv: row {i} has keys not in the first row: {sorted(extra)}")
     return columns
 
 
@@ -186,12 +187,12 @@ def read_csv(path: PathLike) -> list[dict]:
             rows = []
             for row in reader:
                 if _EXTRA in row or None in row.values():
-                    raise ValueError(f"{path}: line {reader.line_num} has {_cells(row)} cells where the header "
+                    raise UserError(f"{path}: line {reader.line_num} has {_cells(row)} cells where the header "
                                      f"has {len(reader.fieldnames)} (a truncated or damaged file)")
                 rows.append({k: parse_cell(v) for k, v in row.items()})
             return rows
     except (UnicodeDecodeError, csv.Error) as exc:
-        raise ValueError(f"{path}: not a CSV file ({' '.join(str(exc).split())})") from None
+        raise UserError(f"{path}: not a CSV file ({' '.join(str(exc).split())})") from None
 
 
 def check_writable_dir(path: PathLike, field: str = "--out") -> pathlib.Path:
@@ -208,7 +209,7 @@ def check_writable_dir(path: PathLike, field: str = "--out") -> pathlib.Path:
         os.unlink(probe)
     except OSError as e:
         reason = " ".join((e.strerror or str(e)).split())  # one line, whatever the OS says
-        raise ValueError(f"{field}: cannot write to {path}: {reason}") from e
+        raise UserError(f"{field}: cannot write to {path}: {reason}") from e
     return folder
 
 
@@ -222,7 +223,7 @@ PLAIN_NAME_RULE = "a plain name: letters, digits, '-', '_' and '.', not starting
 def check_plain_name(field: str, name) -> str:
     """``name`` when it is a plain name (:data:`PLAIN_NAME`), else a one-line ValueError naming ``field``."""
     if not isinstance(name, str) or not PLAIN_NAME.fullmatch(name):
-        raise ValueError(f"{field}: must be {PLAIN_NAME_RULE}, got {name!r}")
+        raise UserError(f"{field}: must be {PLAIN_NAME_RULE}, got {name!r}")
     return name
 
 
@@ -233,7 +234,7 @@ def default_folder(parent: PathLike, name: str, field: str = "name") -> pathlib.
     folder = pathlib.Path(parent) / name
     root = pathlib.Path(parent).resolve()
     if not folder.resolve().is_relative_to(root):
-        raise ValueError(f"{field}: {folder} leads outside {parent}; name another folder with --out")
+        raise UserError(f"{field}: {folder} leads outside {parent}; name another folder with --out")
     return folder
 
 
@@ -278,10 +279,10 @@ def read_format_json(path: PathLike, field: str, what: str, format_name: str) ->
     try:
         text = raw.decode("utf-8")
         if nesting_depth(text) > MAX_DEPTH:
-            raise ValueError(f"{field} {path}: not a {what} file (nested more than {MAX_DEPTH} deep)")
+            raise UserError(f"{field} {path}: not a {what} file (nested more than {MAX_DEPTH} deep)")
         record = json.loads(text)
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise ValueError(f"{field} {path}: not a {what} file (not JSON: {exc})") from None
+        raise UserError(f"{field} {path}: not a {what} file (not JSON: {exc})") from None
     if not isinstance(record, dict) or record.get("format") != format_name:
-        raise ValueError(f"{field} {path}: not a {what} file (format is not {format_name!r})")
+        raise UserError(f"{field} {path}: not a {what} file (format is not {format_name!r})")
     return record

@@ -10,6 +10,7 @@ import dataclasses
 from saps_mjx.arbitration import METHODS
 from saps_mjx.config_files import check_keys, is_number
 from saps_mjx.study import CALIBRATED_VARIANT_FIELDS, OPERATOR_SCALE_RANGE, Study, check_operator_scale
+from saps_mjx.errors import UserError
 
 PARAMETER_FIELDS = {"name", "variants", "fields", "low", "high"}
 
@@ -47,55 +48,55 @@ def parameters(where: str, entry: dict, scene, study: Study) -> list[FreeParamet
     name = entry.get("name")
     low, high = entry.get("low"), entry.get("high")
     if not is_number(low) or not is_number(high) or not low < high:
-        raise ValueError(f"{where}.low/high: must be numbers with low < high, got {low!r}, {high!r}")
+        raise UserError(f"{where}.low/high: must be numbers with low < high, got {low!r}, {high!r}")
     if isinstance(name, str) and name.startswith("variant."):
         field = name.split(".", 1)[1]
         if field not in CALIBRATED_VARIANT_FIELDS:
-            raise ValueError(f"{where}.name: variant.{field} is not a calibratable stand-in constant; choose "
+            raise UserError(f"{where}.name: variant.{field} is not a calibratable stand-in constant; choose "
                              f"from {', '.join('variant.' + f for f in CALIBRATED_VARIANT_FIELDS)}")
         lo, hi = CALIBRATED_VARIANT_FIELDS[field]
         if low < lo or high > hi:
-            raise ValueError(f"{where}.low/high: {field} must stay in [{lo:g}, {hi:g}]")
+            raise UserError(f"{where}.low/high: {field} must stay in [{lo:g}, {hi:g}]")
         return [FreeParameter("variant", (field,), v, float(low), float(high))
                 for v in variants_of(where, entry, scene)]
     if isinstance(name, str) and name.startswith("policy."):
         field = name.split(".", 1)[1]
         declared = {f.name: f for f in dataclasses.fields(POLICIES.get(study.policy).Params)}
         if field not in declared or not isinstance(declared[field].default, float):
-            raise ValueError(f"{where}.name: policy {study.policy!r} has no real-valued parameter {field!r}")
+            raise UserError(f"{where}.name: policy {study.policy!r} has no real-valued parameter {field!r}")
         return [FreeParameter("policy", (field,), None, float(low), float(high))]
     if name == "operator_scale":
         fields = entry.get("fields")
         if not isinstance(fields, list) or not fields or not all(isinstance(f, str) for f in fields):
-            raise ValueError(f"{where}.fields: must be a non-empty list of operator fields")
+            raise UserError(f"{where}.fields: must be a non-empty list of operator fields")
         check_operator_scale(operator_params(study.operator), {f: 1.0 for f in fields})
         lo, hi = OPERATOR_SCALE_RANGE
         if low < lo or high > hi:
-            raise ValueError(f"{where}.low/high: an operator factor must stay in [{lo:g}, {hi:g}]")
+            raise UserError(f"{where}.low/high: an operator factor must stay in [{lo:g}, {hi:g}]")
         return [FreeParameter("operator_scale", tuple(fields), None, float(low), float(high))]
-    raise ValueError(f"{where}.name: must be variant.confusion, variant.policy_pull, policy.FIELD or "
+    raise UserError(f"{where}.name: must be variant.confusion, variant.policy_pull, policy.FIELD or "
                      f"operator_scale, got {name!r}")
 
 
 
 def variants_of(where: str, entry: dict, scene) -> tuple[str, ...]:
     if "variants" in entry and "min_distance_m" in entry:
-        raise ValueError(f"{where}: give variants or min_distance_m, not both")
+        raise UserError(f"{where}: give variants or min_distance_m, not both")
     if "min_distance_m" in entry:
         d = entry["min_distance_m"]
         if not is_number(d) or d < 0:
-            raise ValueError(f"{where}.min_distance_m: must be a non-negative number, got {d!r}")
+            raise UserError(f"{where}.min_distance_m: must be a non-negative number, got {d!r}")
         chosen = tuple(v.name for v in scene.variants if v.distance_m >= d)
         if not chosen:
-            raise ValueError(f"{where}.min_distance_m: no variant of scene {scene.name!r} is {d:g} m or farther")
+            raise UserError(f"{where}.min_distance_m: no variant of scene {scene.name!r} is {d:g} m or farther")
         return chosen
     names = entry.get("variants")
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-        raise ValueError(f"{where}.variants: must be a non-empty list of variant names, got {names!r}")
+        raise UserError(f"{where}.variants: must be a non-empty list of variant names, got {names!r}")
     known = {v.name for v in scene.variants}
     for n in names:
         if n not in known:
-            raise ValueError(f"{where}.variants: scene {scene.name!r} has no variant {n!r}")
+            raise UserError(f"{where}.variants: scene {scene.name!r} has no variant {n!r}")
     return tuple(names)
 
 

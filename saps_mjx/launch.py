@@ -20,6 +20,7 @@ import shlex
 import sys
 import threading
 from typing import Callable
+from saps_mjx.errors import UserError
 
 # The launcher options of ``saps-mjx sweep`` and whether each takes a value: a worker's command has none.
 LAUNCH_OPTIONS = {"--workers": True, "--slurm": False, "--ray": True}
@@ -116,7 +117,7 @@ def check_one_line(field: str, text: str) -> None:
     of its own, which quoting cannot prevent for sbatch's own #SBATCH lines."""
     bad = next((c for c in text if ord(c) < 32 or ord(c) == 127), None)
     if bad is not None:
-        raise ValueError(f"{field}: {text[:60]!r} holds the control character {bad!r}; a job script's paths and "
+        raise UserError(f"{field}: {text[:60]!r} holds the control character {bad!r}; a job script's paths and "
                          f"names must not")
 
 
@@ -160,7 +161,7 @@ def check_reachable(address: str) -> None:
     try:
         socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
     except OSError as exc:
-        raise ValueError(f"--ray: cannot join the Ray cluster at {address!r}: {exc.strerror or exc}") from None
+        raise UserError(f"--ray: cannot join the Ray cluster at {address!r}: {exc.strerror or exc}") from None
 
 
 def require_ray():
@@ -168,7 +169,7 @@ def require_ray():
     try:
         import ray
     except ImportError:
-        raise ValueError("--ray: Ray is not installed; pip install 'saps-mjx[ray]'") from None
+        raise UserError("--ray: Ray is not installed; pip install 'saps-mjx[ray]'") from None
     return ray
 
 
@@ -182,7 +183,7 @@ def run_on_ray(address: str, argv: list[str], workers: int, cwd: str) -> list[in
         ray.init(address=address, log_to_driver=False)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         reason = " ".join(str(exc).split())[:200]  # one line, however long Ray's message
-        raise ValueError(f"--ray: cannot join the Ray cluster at {address!r}: {reason}") from None
+        raise UserError(f"--ray: cannot join the Ray cluster at {address!r}: {reason}") from None
     try:
         task = ray.remote(num_cpus=1, max_retries=RAY_TASK_RETRIES)(ray_worker)
         return ray.get([task.remote(argv, cwd) for _ in range(workers)])

@@ -30,6 +30,7 @@ from typing import Any
 
 from saps_mjx.config_files import read_data_file
 from saps_mjx.results import METRIC_COLUMNS
+from saps_mjx.errors import UserError
 
 DATA = pathlib.Path(__file__).resolve().parent / "data"
 STANDIN_FILE = DATA / "scripted_standin.toml"
@@ -95,7 +96,7 @@ class _Checker:
         self.file = path.name
 
     def fail(self, where: str, problem: str):
-        raise ValueError(f"{self.file}: {where}: {problem}")
+        raise UserError(f"{self.file}: {where}: {problem}")
 
     def table(self, where: str, value) -> dict:
         if not isinstance(value, dict):
@@ -230,7 +231,7 @@ def paper_results(path: str | pathlib.Path | None = None) -> dict:
 def paper_values(role: str | None = None, path: str | pathlib.Path | None = None) -> list[PaperValue]:
     """Every reported number (``role`` given: only those of that role, a key of :data:`ROLES`)."""
     if role is not None and role not in ROLES:
-        raise ValueError(f"role: {role!r} is not one of {', '.join(ROLES)}")
+        raise UserError(f"role: {role!r} is not one of {', '.join(ROLES)}")
     data = _paper(pathlib.Path(path or PAPER_FILE))
     return [PaperValue(study, name, method, row, float(v), _standard_error(b, e, sd), b["unit"], b.get("n"),
                        data["roles"][method], b["source"], b["label"], None if sd is None else float(sd))
@@ -267,7 +268,7 @@ def paper_setup(name: str, path: str | pathlib.Path | None = None):
     """The value of one ``[setup.NAME]`` entry (e.g. ``"distance_offsets"``)."""
     setup = _paper(pathlib.Path(path or PAPER_FILE))["setup"]
     if name not in setup:
-        raise ValueError(f"setup: unknown entry {name!r} (known: {', '.join(setup)})")
+        raise UserError(f"setup: unknown entry {name!r} (known: {', '.join(setup)})")
     return copy.deepcopy(setup[name]["value"])
 
 
@@ -290,7 +291,7 @@ def policy_assumptions(policy: str, params, given: dict, fixed) -> list[Provenan
         if not meta.get("source"):
             continue
         if meta["kind"] not in STANDIN_KINDS:  # declared in saps_mjx.policies.base.param
-            raise ValueError(f"policy.{policy}.{field.name}: kind must be one of {', '.join(STANDIN_KINDS)}, "
+            raise UserError(f"policy.{policy}.{field.name}: kind must be one of {', '.join(STANDIN_KINDS)}, "
                              f"got {meta['kind']!r}")
         value = getattr(params, field.name)
         source = meta["source"] if field.name not in given else \
@@ -343,7 +344,7 @@ class Claim:
 
     def __post_init__(self):
         if self.kind not in CLAIM_KINDS or self.metric not in METRIC_COLUMNS:
-            raise ValueError(f"claim {self.id}: kind must be one of {CLAIM_KINDS} and metric one of {tuple(METRIC_COLUMNS)}")
+            raise UserError(f"claim {self.id}: kind must be one of {CLAIM_KINDS} and metric one of {tuple(METRIC_COLUMNS)}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -55,6 +55,7 @@ from saps_mjx.paper_data import paper_setup
 from saps_mjx.results import PILOT_TRACE_FORMAT
 from saps_mjx.scenes.base import Phase, stage_row
 from saps_mjx.study import Study
+from saps_mjx.errors import UserError
 
 # ---------------------------------------------------------------------------------- keyboard
 
@@ -241,7 +242,7 @@ def method_of(study: Study, label: str):
     """The study's method labelled ``label``; a one-line ValueError names the choices."""
     by_label = {m.display: m for m in study.methods}
     if label not in by_label:
-        raise ValueError(f"method: unknown method {label!r} in study {study.name!r}; "
+        raise UserError(f"method: unknown method {label!r} in study {study.name!r}; "
                          f"choose from {', '.join(by_label)}")
     return by_label[label]
 
@@ -253,9 +254,9 @@ def pilot_study(study: Study, method: str, variant: str, episode: int) -> Study:
     spec = method_of(study, method)
     names = [v.name for v in get_scene(study.scene).variants]
     if variant not in names:
-        raise ValueError(f"variant: scene {study.scene!r} has no variant {variant!r}; choose from {', '.join(names)}")
+        raise UserError(f"variant: scene {study.scene!r} has no variant {variant!r}; choose from {', '.join(names)}")
     if isinstance(episode, bool) or not isinstance(episode, int) or not 0 <= episode < 2**31 - 1:
-        raise ValueError(f"episode: must be an integer in [0, 2^31 - 1), got {episode!r}")
+        raise UserError(f"episode: must be an integer in [0, 2^31 - 1), got {episode!r}")
     return study.replace(methods=(spec,), variants=(variant,), episodes=max(study.episodes, episode + 1)).validated()
 
 
@@ -299,7 +300,7 @@ class PilotEpisode:
         self.given_study = study  # what a trace folder records: every cell of a session is drawn from it
         self.study = pilot_study(study, method, variant, episode)
         if watch and self.study.methods[0].name != "policy":
-            raise ValueError(f"method: a watch-and-flag episode shows the policy alone; {method!r} is "
+            raise UserError(f"method: a watch-and-flag episode shows the policy alone; {method!r} is "
                              f"{self.study.methods[0].name!r}")
         self.method, self.variant, self.episode, self.watch = method, variant, episode, watch
         setup = set_up_study(self.study, backend="mujoco")
@@ -359,12 +360,12 @@ class PilotEpisode:
         watch episode ``flag`` (required) is whether the person holds the flag: the step records it
         with what the operator model judges (:class:`WatchOperator`)."""
         if self.watch != (flag is not None):
-            raise ValueError("flag: a watch-and-flag episode takes a flag with each step, and only it")
+            raise UserError("flag: a watch-and-flag episode takes a flag with each step, and only it")
         command = np.asarray(command, np.float32)
         if command.shape != (7,) or not np.isfinite(command).all():
-            raise ValueError(f"command: must be 7 finite numbers, got {command!r}")
+            raise UserError(f"command: must be 7 finite numbers, got {command!r}")
         if self.finished:
-            raise ValueError("command: the episode has ended; start another")
+            raise UserError("command: the episode has ended; start another")
         slots, p = self.slots, self.engine.programs
         commands = np.zeros((len(slots.ids), 7), np.float32)
         commands[0] = command
@@ -436,7 +437,7 @@ def balanced_latin_square(n: int) -> list[list[int]]:
     position once per ``n`` rows, and each condition follows each other one equally often (once
     over ``n`` rows for even ``n``; for odd ``n`` the square is followed by its mirror, 2n rows)."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"methods: need at least one, got {n!r}")
+        raise UserError(f"methods: need at least one, got {n!r}")
     first, low, high = [0], 1, n - 1
     while len(first) < n:  # 0, 1, n-1, 2, n-2, ...
         first.append(low)
@@ -461,10 +462,10 @@ def session_plan(methods, variants, repeats: int, practice: int, seed: int, prac
     methods, variants = list(methods), list(variants)
     for name, given in (("methods", methods), ("variants", variants)):
         if not given or len(set(given)) != len(given):
-            raise ValueError(f"{name}: need at least one, each once, got {', '.join(map(str, given)) or 'none'}")
+            raise UserError(f"{name}: need at least one, each once, got {', '.join(map(str, given)) or 'none'}")
     for name, value in (("repeats", repeats), ("practice", practice)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (1 if name == "repeats" else 0):
-            raise ValueError(f"{name}: must be an integer >= {1 if name == 'repeats' else 0}, got {value!r}")
+            raise UserError(f"{name}: must be an integer >= {1 if name == 'repeats' else 0}, got {value!r}")
     rng = random.Random(seed)  # Python's Mersenne Twister: the same seed, the same plan
     symbols = rng.sample(methods, len(methods))
     square = balanced_latin_square(len(methods))
@@ -549,7 +550,7 @@ def write_new_file(path: pathlib.Path, data: bytes) -> None:
         try:
             os.link(tmp, path)
         except FileExistsError:
-            raise ValueError(f"--out: {path} exists already; a trace is never replaced") from None
+            raise UserError(f"--out: {path} exists already; a trace is never replaced") from None
     finally:
         os.unlink(tmp)
 
@@ -568,7 +569,7 @@ def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
     key_events = key_events if key_events is not None else [[] for _ in range(n)]
     pads = pads if pads is not None else [((), ()) for _ in range(n)]
     if len(held_keys) != n or len(key_events) != n or len(pads) != n:
-        raise ValueError(f"held_keys/key_events/pads: one entry per step ({n}), "
+        raise UserError(f"held_keys/key_events/pads: one entry per step ({n}), "
                          f"got {len(held_keys)}/{len(key_events)}/{len(pads)}")
     vec = lambda field, dtype: pa.array([np.asarray(getattr(s, field), dtype) for s in steps],
                                         pa.list_(pa.from_numpy_dtype(dtype)))
@@ -669,7 +670,7 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
     from saps_mjx.files import parquet_bytes, write_json
 
     if outcome not in OUTCOMES:
-        raise ValueError(f"outcome: one of {', '.join(OUTCOMES)}, got {outcome!r}")
+        raise UserError(f"outcome: one of {', '.join(OUTCOMES)}, got {outcome!r}")
     entry = entry if entry is not None else PlanEntry(episode.episode, episode.method, episode.variant,
                                                       episode.episode, False, 0)
     folder = pathlib.Path(folder)
@@ -679,14 +680,14 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
     for field in ("format", "study", "seed", "key_map", "config", "versions", "mode"):
         if manifest.get(field) != fresh.get(field):
             shown = f" ({manifest.get(field)!r})" if field in ("study", "seed") else ""
-            raise ValueError(f"--out: {folder} holds traces of another {field}{shown}; choose another folder")
+            raise UserError(f"--out: {folder} holds traces of another {field}{shown}; choose another folder")
     before = [e for e in manifest["episodes"] if int(e["entry"]) == entry.index]
     for e in before:
         if (e["method"], e["variant"], e["episode"]) != (episode.method, episode.variant, episode.episode):
-            raise ValueError(f"--out: {folder}/{e['file']} is episode {e['episode']} of {e['method']} on "
+            raise UserError(f"--out: {folder}/{e['file']} is episode {e['episode']} of {e['method']} on "
                              f"{e['variant']}; choose another folder")
         if e.get("outcome") != "interrupted":
-            raise ValueError(f"--out: {folder}/{e['file']} holds entry {entry.index} of the session, "
+            raise UserError(f"--out: {folder}/{e['file']} holds entry {entry.index} of the session, "
                              f"{e.get('outcome')}; a trace is never replaced")
     name = episode_file(entry.index, len(before) + 1)
     write_new_file(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events, pads)))
@@ -700,12 +701,12 @@ def read_manifest(path: pathlib.Path) -> dict:
     try:
         manifest = json.loads(path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"manifest: {path} is damaged (not JSON: {exc})") from None
+        raise UserError(f"manifest: {path} is damaged (not JSON: {exc})") from None
     if isinstance(manifest, dict) and manifest.get("format") == "saps-mjx pilot trace 1":
-        raise ValueError(f"manifest: {path} is a pilot trace of format 1 (one method per folder); this "
+        raise UserError(f"manifest: {path} is a pilot trace of format 1 (one method per folder); this "
                          f"saps-mjx reads {TRACE_FORMAT!r} only: replay it with the version that wrote it")
     if not isinstance(manifest, dict) or manifest.get("format") != TRACE_FORMAT:
-        raise ValueError(f"manifest: {path} is not a pilot trace manifest ({TRACE_FORMAT!r})")
+        raise UserError(f"manifest: {path} is not a pilot trace manifest ({TRACE_FORMAT!r})")
     return manifest
 
 
@@ -716,16 +717,16 @@ def read_trace(path) -> tuple[dict, dict, dict]:
     path = pathlib.Path(path)
     manifest_path = path.parent / "manifest.json"
     if not path.is_file():
-        raise ValueError(f"--replay: no such trace file {str(path)!r}")
+        raise UserError(f"--replay: no such trace file {str(path)!r}")
     if not manifest_path.is_file():
-        raise ValueError(f"--replay: no manifest.json beside {str(path)!r}")
+        raise UserError(f"--replay: no manifest.json beside {str(path)!r}")
     try:
         manifest = read_manifest(manifest_path)
     except ValueError as exc:
-        raise ValueError(f"--replay: {str(exc).removeprefix('manifest: ')}") from None
+        raise UserError(f"--replay: {str(exc).removeprefix('manifest: ')}") from None
     entry = next((e for e in manifest["episodes"] if e["file"] == path.name), None)
     if entry is None:
-        raise ValueError(f"--replay: {manifest_path} does not list {path.name}")
+        raise UserError(f"--replay: {manifest_path} does not list {path.name}")
     table = pq.read_table(path)
     columns = {name: table.column(name).to_pylist()
                for name in ("held_keys", "key_events", "gamepad_axes", "gamepad_buttons")}
@@ -763,7 +764,7 @@ def replay(path) -> ReplayResult:
     try:
         study = study_from_config(manifest["config"])
     except (TypeError, KeyError, ValueError) as exc:
-        raise ValueError(f"--replay: the manifest's study configuration does not load ({exc})") from None
+        raise UserError(f"--replay: the manifest's study configuration does not load ({exc})") from None
     with PilotEpisode(study, entry["method"], entry["variant"], int(entry["episode"])) as episode:
         for i, command in enumerate(columns["command"]):
             if episode.finished:
@@ -1144,7 +1145,7 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
     from saps_mjx.run_metadata import code_version
 
     if view not in VIEWS:
-        raise ValueError(f"view: one of {', '.join(VIEWS)}, got {view!r}")
+        raise UserError(f"view: one of {', '.join(VIEWS)}, got {view!r}")
     plan = tuple(plan)
     code = code_version()  # once: every episode of this server runs the same code, and git is slow
     hosts = allowed_hosts(address)

@@ -23,6 +23,7 @@ import math
 import pathlib
 
 import numpy as np
+from saps_mjx.errors import UserError
 
 # The columns a statistic reads; a trace lacking one is not a pilot trace.
 COLUMNS = ("time_s", "command", "active", "success")
@@ -132,7 +133,7 @@ def measured_episodes(folder) -> list[tuple[dict, dict]]:
     folder = pathlib.Path(folder)
     path = folder / "manifest.json"
     if not path.is_file():
-        raise ValueError(f"pilot: {folder} is not a pilot trace folder (no manifest.json)")
+        raise UserError(f"pilot: {folder} is not a pilot trace folder (no manifest.json)")
     manifest = read_manifest(path)
     out = []
     for entry in manifest["episodes"]:
@@ -140,7 +141,7 @@ def measured_episodes(folder) -> list[tuple[dict, dict]]:
             continue
         trace = folder / entry["file"]
         if not trace.is_file():
-            raise ValueError(f"pilot: {trace} is listed in {path} but missing")
+            raise UserError(f"pilot: {trace} is listed in {path} but missing")
         table = pq.read_table(trace, columns=list(COLUMNS))
         columns = {"time_s": table.column("time_s").to_numpy(), "active": table.column("active").to_numpy(),
                    "success": table.column("success").to_numpy(),
@@ -223,31 +224,31 @@ def distribution_target_fields(where: str, entry, scene, study, spec, variants) 
 
     name = entry.distribution
     if not spec.forces_operator_active:
-        raise ValueError(f"{where}.method: a distribution target is a teleoperation cell (the operator alone, "
+        raise UserError(f"{where}.method: a distribution target is a teleoperation cell (the operator alone, "
                          f"whose executed action is its command); {entry.method!r} is not one")
     for field in ("statistic", "value", "n", "se"):
         if getattr(entry, field) is not None:
-            raise ValueError(f"{where}.{field}: a distribution target's {field} comes from its traces; leave "
+            raise UserError(f"{where}.{field}: a distribution target's {field} comes from its traces; leave "
                              f"{field} out")
     folder = pathlib.Path(entry.pilot)
     if not (folder / "manifest.json").is_file():
-        raise ValueError(f"{where}.pilot: {entry.pilot!r} is not a pilot trace folder (no manifest.json)")
+        raise UserError(f"{where}.pilot: {entry.pilot!r} is not a pilot trace folder (no manifest.json)")
     try:
         traced = read_manifest(folder / "manifest.json")["scene"]
         episodes = distribution_episodes(folder, entry.method, variants)
     except (ValueError, OSError) as exc:
-        raise ValueError(f"{where}.pilot: {str(exc).split(': ', 1)[-1]}") from None
+        raise UserError(f"{where}.pilot: {str(exc).split(': ', 1)[-1]}") from None
     if traced != scene.name:
-        raise ValueError(f"{where}.pilot: the traces are of scene {traced!r}, study {study.name!r} of {scene.name!r}")
+        raise UserError(f"{where}.pilot: the traces are of scene {traced!r}, study {study.name!r} of {scene.name!r}")
     found = tuple(sorted({e["variant"] for e, _ in episodes}))
     outside = [v for v in found if study.variants is not None and v not in study.variants]
     if outside:
-        raise ValueError(f"{where}.pilot: variant {outside[0]!r} of the traces is not in study {study.name!r}")
+        raise UserError(f"{where}.pilot: variant {outside[0]!r} of the traces is not in study {study.name!r}")
     halves = [T.split([s for e, s in episodes if e["variant"] == v]) for v in found]  # each cell split alike
     fitted, held = [s for f, _ in halves for s in f], [s for _, h in halves for s in h]
     samples = T.pooled_samples(fitted, name)
     if len(samples) < 2:
-        raise ValueError(f"{where}.pilot: {entry.pilot!r} gives {len(samples)} {name} sample(s) of {entry.method!r} "
+        raise UserError(f"{where}.pilot: {entry.pilot!r} gives {len(samples)} {name} sample(s) of {entry.method!r} "
                          f"in its fitted episodes (every second measured episode is held out); at least 2 are needed")
     unit = T.DISTRIBUTIONS[name].unit
     return {"variants": found, "value": float(np.median(samples)), "n": len(fitted), "distribution": name,
@@ -274,7 +275,7 @@ def watch_episodes(folder) -> tuple[dict, list[tuple[dict, dict]]]:
 
     folder = pathlib.Path(folder)
     if not (folder / "manifest.json").is_file():
-        raise ValueError(f"pilot: {folder} is not a pilot trace folder (no manifest.json)")
+        raise UserError(f"pilot: {folder} is not a pilot trace folder (no manifest.json)")
     manifest = read_manifest(folder / "manifest.json")
     out = []
     for entry in sorted(manifest["episodes"], key=lambda e: e.get("entry", 0)):
@@ -282,11 +283,11 @@ def watch_episodes(folder) -> tuple[dict, list[tuple[dict, dict]]]:
             continue
         trace = folder / entry["file"]
         if not trace.is_file():
-            raise ValueError(f"pilot: {trace} is listed in {folder / 'manifest.json'} but missing")
+            raise UserError(f"pilot: {trace} is listed in {folder / 'manifest.json'} but missing")
         table = pq.read_table(trace)
         missing = [c for c in (*WATCH_COLUMNS, "action", "policy_action", "done") if c not in table.column_names]
         if missing:
-            raise ValueError(f"pilot: {trace} is listed as a watch-and-flag trace but has no {missing[0]} column")
+            raise UserError(f"pilot: {trace} is listed as a watch-and-flag trace but has no {missing[0]} column")
         columns = {"done": table.column("done").to_numpy(), "flag": table.column("flag").to_numpy(),
                    "grip": table.column("grip").to_numpy()}
         for name in ("tcp", "subgoal", "objects", "action", "policy_action"):
@@ -316,7 +317,7 @@ def watch_thresholds(folder, operator: str | None = None, **overrides) -> dict:
     try:
         params = operator_params(operator, **overrides)
     except ValueError as exc:
-        raise ValueError(f"pilot: {str(exc)}") from None
+        raise UserError(f"pilot: {str(exc)}") from None
     fit = W.fit_watch_thresholds([c for _, c in episodes], params, float(manifest["ctrl_dt"]))
     chosen = {name: round(fit[name]["value"], 4) for name in W.WATCH_PARAMETERS if fit[name]["value"] is not None}
     return {**fit, "operator": operator, "overrides": dict(overrides), "scene": manifest["scene"],
@@ -371,13 +372,13 @@ def lerobot_episodes(folder) -> tuple[dict, list[dict]]:
     folder = pathlib.Path(folder)
     path = folder / "manifest.json"
     if not path.is_file():
-        raise ValueError(f"pilot: {folder} is not a pilot trace folder (no manifest.json)")
+        raise UserError(f"pilot: {folder} is not a pilot trace folder (no manifest.json)")
     manifest = read_manifest(path)
     entries = [e for e in manifest["episodes"]
                if not e.get("practice") and e.get("outcome") != "interrupted" and not is_watch(e)]
     for e in entries:
         if not (folder / e["file"]).is_file():
-            raise ValueError(f"pilot: {folder / e['file']} is listed in {path} but missing")
+            raise UserError(f"pilot: {folder / e['file']} is listed in {path} but missing")
     return manifest, entries
 
 
@@ -403,9 +404,9 @@ def export_lerobot(folder, out) -> dict:
     manifest, entries = lerobot_episodes(folder)
     folder, out = pathlib.Path(folder), pathlib.Path(out)
     if out.exists():
-        raise ValueError(f"--export: {out} exists already; give a new folder")
+        raise UserError(f"--export: {out} exists already; give a new folder")
     if not entries:
-        raise ValueError(f"--export: {folder} has no driven episode that ended or was stopped")
+        raise UserError(f"--export: {folder} has no driven episode that ended or was stopped")
     from saps_mjx.scenes import get_scene
 
     fps = round(1.0 / float(manifest["ctrl_dt"]))

@@ -18,6 +18,7 @@ import pathlib
 import subprocess
 
 from saps_mjx.files import PROJECT_ROOT, atomic_write_text
+from saps_mjx.errors import UserError
 
 FORMAT = "saps-mjx-preregistration/2"
 FOLDER = pathlib.Path("experiments", "preregistrations")  # inside the checkout: they travel with the code
@@ -60,10 +61,10 @@ def git(root: pathlib.Path, *args: str) -> str:
     try:
         done = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=GIT_TIMEOUT_S)
     except (OSError, subprocess.SubprocessError) as exc:
-        raise ValueError(f"pre-registration: git is needed and failed ({exc})") from None
+        raise UserError(f"pre-registration: git is needed and failed ({exc})") from None
     if done.returncode != 0:
         reason = " ".join(done.stderr.split())[:200] or f"exit status {done.returncode}"
-        raise ValueError(f"pre-registration: git {' '.join(args[:2])} failed in {root.name}: {reason}")
+        raise UserError(f"pre-registration: git {' '.join(args[:2])} failed in {root.name}: {reason}")
     return done.stdout.rstrip()  # a porcelain line may start with a space
 
 
@@ -82,12 +83,12 @@ def commit(path: pathlib.Path, record: dict, root: pathlib.Path = PROJECT_ROOT) 
     uncommitted changes or the file is already committed with other content. Returns the commit."""
     dirty = changed_model_files(root)
     if dirty:
-        raise ValueError(f"--preregister: the working tree has uncommitted changes ({', '.join(dirty[:3])}"
+        raise UserError(f"--preregister: the working tree has uncommitted changes ({', '.join(dirty[:3])}"
                          f"{' ...' if len(dirty) > 3 else ''}); commit them first, so that the code the "
                          f"plan rests on can be recovered")
     relative = path.relative_to(root).as_posix()
     if path.exists():
-        raise ValueError(f"--preregister: {relative} exists; a pre-registration is never rewritten (give the "
+        raise UserError(f"--preregister: {relative} exists; a pre-registration is never rewritten (give the "
                          f"new plan another name with --name)")
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(record, indent=2, sort_keys=True) + "\n")
@@ -116,21 +117,21 @@ def binding(path: pathlib.Path, planned: dict, root: pathlib.Path = PROJECT_ROOT
     and ``changed_since`` (model files changed between them); a failure is a one-line ValueError."""
     relative = path.relative_to(root).as_posix()
     if not path.is_file():
-        raise ValueError(f"validate: no pre-registration at {relative}; write and commit it first with "
+        raise UserError(f"validate: no pre-registration at {relative}; write and commit it first with "
                          f"--preregister (or run an exploratory check with --unregistered)")
     committed_in = git(root, "log", "-n", "1", "--format=%H", "--", relative)
     if not committed_in:
-        raise ValueError(f"validate: {relative} is not committed; a pre-registration binds only once it is")
+        raise UserError(f"validate: {relative} is not committed; a pre-registration binds only once it is")
     if git(root, "status", "--porcelain", "--", relative):
-        raise ValueError(f"validate: {relative} has changed since it was committed; restore it")
+        raise UserError(f"validate: {relative} has changed since it was committed; restore it")
     found = json.loads(path.read_text(encoding="utf-8"))
     differs = sorted(k for k in set(found) | set(planned) if k != "commit_note" and found.get(k) != planned.get(k))
     if differs:
-        raise ValueError(f"validate: the run differs from its pre-registration {relative} in "
+        raise UserError(f"validate: the run differs from its pre-registration {relative} in "
                          f"{', '.join(differs)}; run what was registered, or pre-register the new plan")
     dirty = changed_model_files(root)
     if dirty:
-        raise ValueError(f"validate: the model has uncommitted changes ({', '.join(dirty[:3])}"
+        raise UserError(f"validate: the model has uncommitted changes ({', '.join(dirty[:3])}"
                          f"{' ...' if len(dirty) > 3 else ''}); commit them, so that the run's code can be named")
     head = git(root, "rev-parse", "HEAD")
     changed = git(root, "diff", "--name-only", committed_in, head, "--", *MODEL_PATHS).splitlines()

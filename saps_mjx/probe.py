@@ -30,6 +30,7 @@ import numpy as np
 from saps_mjx.run import run_study
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import MethodSpec, Study
+from saps_mjx.errors import UserError
 
 FORMAT = "saps-mjx-probe/1"
 PROBES = ("handover", "nudge", "authority")
@@ -53,11 +54,11 @@ class ProbePlan:
     def __post_init__(self):
         unknown = [p for p in self.probes if p not in PROBES]
         if unknown or not self.probes:
-            raise ValueError(f"--probes: choose from {', '.join(PROBES)}, got {', '.join(unknown) or 'none'}")
+            raise UserError(f"--probes: choose from {', '.join(PROBES)}, got {', '.join(unknown) or 'none'}")
         if not self.radii_m or any(not (math.isfinite(r) and r > 0) for r in self.radii_m):
-            raise ValueError(f"--radii: must be positive distances in m, got {self.radii_m}")
+            raise UserError(f"--radii: must be positive distances in m, got {self.radii_m}")
         if not self.nudge_s or any(not (math.isfinite(t) and t > 0) for t in self.nudge_s):
-            raise ValueError(f"--nudge-s: must be positive durations in s, got {self.nudge_s}")
+            raise UserError(f"--nudge-s: must be positive durations in s, got {self.nudge_s}")
 
 
 def arm_label(probe: str, value: float, rule: str = "takeover") -> str:

@@ -25,6 +25,7 @@ import shutil
 from typing import Callable
 
 from saps_mjx.chunk_store import canonical, fingerprint, result_versions
+from saps_mjx.errors import UserError
 
 PROGRESS = "progress"
 IDENTITY = "identity.json"
@@ -62,12 +63,12 @@ class Progress:
             found = None
         if not isinstance(found, dict) or found.get("fingerprint") != self.record["fingerprint"]:
             what = found.get("command", "another command") if isinstance(found, dict) else "a damaged record"
-            raise ValueError(f"--out: {self.folder} holds the progress of other work ({what} with another config, "
+            raise UserError(f"--out: {self.folder} holds the progress of other work ({what} with another config, "
                              f"settings or versions); resume with those, or remove {self.folder}, or use another "
                              f"folder")
         pickles = sorted(self.folder.glob("*.pkl"))
         if pickles:
-            raise ValueError(f"--out: {pickles[0]} is damaged (a pickle, which is never read: reading one runs "
+            raise UserError(f"--out: {pickles[0]} is damaged (a pickle, which is never read: reading one runs "
                              f"code); remove {self.folder} to start again")
         return True
 
@@ -98,12 +99,12 @@ class Progress:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except (ValueError, RecursionError) as exc:  # not UTF-8, not JSON, an integer of 4300+ digits, too deep
-            raise ValueError(f"--out: {path} is damaged (not JSON: {type(exc).__name__}); remove {self.folder} "
+            raise UserError(f"--out: {path} is damaged (not JSON: {type(exc).__name__}); remove {self.folder} "
                              f"to start again") from None
         try:
             return read(data)
         except ValueError as exc:
-            raise ValueError(f"--out: {path} is damaged ({exc}); remove {self.folder} to start again") from None
+            raise UserError(f"--out: {path} is damaged ({exc}); remove {self.folder} to start again") from None
 
     def save_rows(self, index: int, rows: list[dict]) -> list[dict]:
         """Keep chunk ``index``'s rows; returns them as they read back (a tuple is a list), which is what

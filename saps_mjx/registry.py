@@ -9,6 +9,7 @@ prints as is. Entries are whatever the kind needs (a factory, a class, a config)
 from __future__ import annotations
 
 from typing import Callable, Generic, Iterator, TypeVar
+from saps_mjx.errors import UserError
 
 T = TypeVar("T")
 
@@ -23,9 +24,9 @@ class Registry(Generic[T]):
     def register(self, name: str, entry: T, *, replace: bool = False) -> T:
         """Add ``entry`` under ``name``; a name is taken once unless ``replace``."""
         if not isinstance(name, str) or not name:
-            raise ValueError(f"{self.kind}: a name must be a non-empty string, got {name!r}")
+            raise UserError(f"{self.kind}: a name must be a non-empty string, got {name!r}")
         if name in self._entries and not replace:
-            raise ValueError(f"{self.kind}: {name!r} is already registered")
+            raise UserError(f"{self.kind}: {name!r} is already registered")
         self._entries[name] = entry
         return entry
 
@@ -41,7 +42,7 @@ class Registry(Generic[T]):
 
     def get(self, name: str) -> T:
         if name not in self._entries:
-            raise ValueError(self.unknown(name))
+            raise UserError(self.unknown(name))
         return self._entries[name]
 
     def check(self, name: str) -> str:

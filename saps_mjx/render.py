@@ -25,6 +25,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from saps_mjx.study import Study
+from saps_mjx.errors import UserError
 
 # How far into a cell the default episode is looked for (a choice): enough that a population's
 # operators have acted in some episode of most cells, while the look stays one batched rollout.
@@ -46,11 +47,11 @@ def record_episodes(study: Study, variant: str, episodes: Iterable[int]) -> tupl
 
     episodes = [int(e) for e in episodes]
     if not episodes:
-        raise ValueError("episodes: at least one episode index is needed")
+        raise UserError("episodes: at least one episode index is needed")
     study = study.replace(variants=(variant,), episodes=max(study.episodes, max(episodes) + 1)).validated()
     for episode in episodes:
         if not 0 <= episode < study.episodes:
-            raise ValueError(f"episode: must be an integer in [0, {study.episodes - 1}], got {episode}")
+            raise UserError(f"episode: must be an integer in [0, {study.episodes - 1}], got {episode}")
     setup = set_up_study(study, backend="mujoco")  # the C engine records every step's physics state
     cells, meta = build_cells(study, setup.scene)
     n_eps = len(episodes)
@@ -167,7 +168,7 @@ class FrameRenderer:
         if camera is None:
             camera = model.camera(0).name if model.ncam else None
         elif camera not in {model.camera(i).name for i in range(model.ncam)}:
-            raise ValueError(f"camera: unknown camera {camera!r}; the model has "
+            raise UserError(f"camera: unknown camera {camera!r}; the model has "
                              f"{', '.join(model.camera(i).name for i in range(model.ncam)) or 'none'}")
         self.camera = camera if camera is not None else -1
         self.renderer = mujoco.Renderer(model, height, width)
@@ -257,7 +258,7 @@ def write_mp4(path, frames: list, fps: float) -> None:
 
     width, height = frames[0].size
     if width % 2 or height % 2:
-        raise ValueError(f"frames: H.264 in yuv420p needs an even width and height, got {width}x{height}")
+        raise UserError(f"frames: H.264 in yuv420p needs an even width and height, got {width}x{height}")
     target = pathlib.Path(path)
     folder = tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.")
     tmp = os.path.join(folder, target.name)  # ffmpeg picks the container by the name; open() sets the mode
@@ -320,7 +321,7 @@ def write_videos(study: Study, folder, n_episodes: int, *, stride: int = VIDEO_S
     from saps_mjx.scenes import get_scene
 
     if n_episodes < 1:
-        raise ValueError(f"videos: at least 1 episode per variant, got {n_episodes}")
+        raise UserError(f"videos: at least 1 episode per variant, got {n_episodes}")
     folder = pathlib.Path(folder)
     scene = get_scene(study.scene)
     fps = 1 / (scene.ctrl_dt * stride)

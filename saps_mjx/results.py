@@ -6,6 +6,8 @@ report) names its columns from here, so a metric is spelled once.
 
 from __future__ import annotations
 
+from saps_mjx.errors import UserError
+
 ROW_KEYS = ("scene", "variant", "method", "episode")  # what names an episode in a results file
 RESULT_FIELDS = ("success", "diverged", "stages_done", "n_stages", "completion_time_s", "intervention_rate",
                  "ee_path_m", "mean_alpha", "steps")  # what the controller measures of each episode
@@ -26,15 +28,15 @@ def read_episodes(path) -> list[dict]:
 
     rows = read_csv(path)
     if not rows:
-        raise ValueError(f"{path}: no episodes")
+        raise UserError(f"{path}: no episodes")
     missing = [c for c in (*ROW_KEYS, *RESULT_FIELDS) if c not in rows[0]]
     if missing:
-        raise ValueError(f"{path}: not an episodes file (no column {', '.join(missing)})")
+        raise UserError(f"{path}: not an episodes file (no column {', '.join(missing)})")
     for line, row in enumerate(rows, start=2):
         for field in RESULT_FIELDS:
             ok = row[field] in (0, 1) if field in FLAG_FIELDS else isinstance(row[field], (int, float))
             if not ok:
-                raise ValueError(f"{path}: line {line}: {field} is {row[field]!r}, not a "
+                raise UserError(f"{path}: line {line}: {field} is {row[field]!r}, not a "
                                  f"{'0/1 flag' if field in FLAG_FIELDS else 'number'}")
         row["success"], row["diverged"] = bool(row["success"]), bool(row["diverged"])
     return rows

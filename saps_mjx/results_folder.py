@@ -35,6 +35,7 @@ import socket
 import tempfile
 import time
 from typing import Iterator
+from saps_mjx.errors import UserError
 
 MANIFEST = "manifest.json"
 CLAIM = ".writer"  # inside a folder written in place: the claim of the command writing it
@@ -85,11 +86,11 @@ def choose(requested: str | None, default: str, config: dict, overwrite: bool = 
     if overwrite:
         return folder, f"{folder} held {what}: replaced (--overwrite)"
     if requested:
-        raise ValueError(f"--out {folder}: holds {what}; choose another folder or pass --overwrite")
+        raise UserError(f"--out {folder}: holds {what}; choose another folder or pass --overwrite")
     beside = folder.with_name(f"{folder.name}-{config_sha256(config)[:8]}")
     there = stored_config(beside)
     if there is not None and differences(there, config):
-        raise ValueError(f"--out: {beside} holds another run; name a folder with --out")
+        raise UserError(f"--out: {beside} holds another run; name a folder with --out")
     return beside, f"{folder} holds {what}; kept, and this run goes to {beside}"
 
 
@@ -102,7 +103,7 @@ def check_parent_writable(folder: pathlib.Path, field: str = "--out") -> None:
         pathlib.Path(probe).rmdir()
     except OSError as e:
         reason = " ".join((e.strerror or str(e)).split())
-        raise ValueError(f"{field}: cannot write to {folder}: {reason}") from e
+        raise UserError(f"{field}: cannot write to {folder}: {reason}") from e
 
 
 def check_target(folder: pathlib.Path, field: str = "--out") -> None:
@@ -114,10 +115,10 @@ def check_target(folder: pathlib.Path, field: str = "--out") -> None:
         name_max = 255  # POSIX's usual NAME_MAX, where the filesystem does not say
     for part in folder.parts:
         if len(os.fsencode(part)) + STAGE_SUFFIX_BYTES > name_max:
-            raise ValueError(f"{field}: the folder name {part[:40]!r}... is {len(os.fsencode(part))} bytes; "
+            raise UserError(f"{field}: the folder name {part[:40]!r}... is {len(os.fsencode(part))} bytes; "
                              f"at most {name_max - STAGE_SUFFIX_BYTES} are allowed")
     if folder.exists() and not folder.is_dir():
-        raise ValueError(f"{field}: {folder} is a file, not a folder; name a folder")
+        raise UserError(f"{field}: {folder} is a file, not a folder; name a folder")
 
 
 def claim_file(folder: pathlib.Path, in_place: bool) -> pathlib.Path:
@@ -137,7 +138,7 @@ def _lock(path: pathlib.Path, folder: pathlib.Path, field: str) -> int:
         except BlockingIOError:
             holder = os.read(fd, 200).decode("utf-8", "replace").strip() or "another command"
             os.close(fd)
-            raise ValueError(f"{field}: {folder} is being written by {holder}; wait for it to finish or name "
+            raise UserError(f"{field}: {folder} is being written by {holder}; wait for it to finish or name "
                              f"another folder") from None
         except OSError as exc:
             if exc.errno not in NO_FLOCK:
@@ -183,7 +184,7 @@ def _exclusive_claim(path: pathlib.Path, folder: pathlib.Path, field: str) -> in
             if not mine or (words[3] == socket.gethostname() and not _alive(int(words[1]))):
                 path.unlink(missing_ok=True)  # empty (the flock probe's) or its process is gone
                 continue
-            raise ValueError(f"{field}: {folder} is being written by {holder}; wait for it to finish, or "
+            raise UserError(f"{field}: {folder} is being written by {holder}; wait for it to finish, or "
                              f"remove {path} if no command is writing it")
     finally:
         draft.unlink(missing_ok=True)

@@ -28,6 +28,7 @@ from saps_mjx.results import FLAG_FIELDS, RESULT_FIELDS
 from saps_mjx.run_settings import COMBINE, BackendChoice, RunSettings
 from saps_mjx.setup import set_up_study
 from saps_mjx.study import Study
+from saps_mjx.errors import UserError
 
 # A choice: with shared physics, blocks are cut from windows of up to this many blocks of ranges (a
 # variant's cells x episodes when smaller), reordered so that the cells of one episode run together.
@@ -205,7 +206,7 @@ def per_device_batch(setup, study: Study, cells, total: int, batch_size: int | N
                                                                              total, study.population)))
         per_device = be.auto_batch_size(setup.controller, one, work_left)
     if per_device <= 0:
-        raise ValueError(f"batch_size: must be a positive integer, got {per_device}")
+        raise UserError(f"batch_size: must be a positive integer, got {per_device}")
     return min(per_device, work_left)
 
 
@@ -238,7 +239,7 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
     settings = dataclasses.replace(settings, backend=choice)
     if choice.is_combination:
         if tuple(skip_chunks) or share != (0, 1):
-            raise ValueError("backend: a combination of backends runs a whole grid in one process (saps-mjx run), "
+            raise UserError("backend: a combination of backends runs a whole grid in one process (saps-mjx run), "
                              "not a share of a results store")
         return run_together(study, settings, on_progress=on_progress, on_chunk=on_chunk)
     setup = set_up_study(study, choice.single)
@@ -250,7 +251,7 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
         compiled = per_device * be.n_devices  # sharded: every device steps exactly per_device episodes
         chunk = min(int(settings.chunk_size or compiled), total)
         if chunk <= 0:
-            raise ValueError(f"chunk_size: must be a positive integer, got {chunk}")
+            raise UserError(f"chunk_size: must be a positive integer, got {chunk}")
 
         t0 = time.perf_counter()
         xla_cache.listen()  # counts hits of the cache, whoever turned it on

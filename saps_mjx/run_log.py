@@ -22,6 +22,7 @@ import importlib.util
 import pathlib
 
 from saps_mjx.results import METRIC_COLUMNS
+from saps_mjx.errors import UserError
 
 LOGGERS = {"tensorboard": "tensorboard"}  # --log choice -> the package it needs
 
@@ -101,6 +102,6 @@ class RunLog:
 def open_run_log(kind: str, results: pathlib.Path) -> RunLog:
     """A :class:`RunLog` of ``kind`` (one of :data:`LOGGERS`) for the run writing ``results``."""
     if kind not in LOGGERS:
-        raise ValueError(f"--log: {kind!r} is not one of {', '.join(LOGGERS)}")
+        raise UserError(f"--log: {kind!r} is not one of {', '.join(LOGGERS)}")
     folder = log_folder(results, kind)
     return RunLog(TensorBoardSink(folder))

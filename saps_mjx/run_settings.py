@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 
 from saps_mjx.config_files import positive_int
+from saps_mjx.errors import UserError
 
 AUTO = "auto"  # this machine's pick (saps_mjx.backends.base.resolve_choice)
 COMBINE = "+"  # "warp+mujoco": both backends take episodes from one grid
@@ -29,7 +30,7 @@ class BackendChoice:
     def __post_init__(self):
         if (not isinstance(self.parts, tuple) or not self.parts
                 or any(not (isinstance(b, str) and b) and not hasattr(b, "make_rollout") for b in self.parts)):
-            raise ValueError(f"backend: must be a backend name, a backend or a tuple of them, got {self.parts!r}")
+            raise UserError(f"backend: must be a backend name, a backend or a tuple of them, got {self.parts!r}")
 
     @classmethod
     def of(cls, value, combinations: bool = False) -> "BackendChoice":
@@ -44,7 +45,7 @@ class BackendChoice:
         try:
             return cls(parts, combinations=combinations)
         except ValueError:  # said of what was given, not of its parts
-            raise ValueError(f"backend: must be a backend name, a backend or a tuple of them, got {value!r}") from None
+            raise UserError(f"backend: must be a backend name, a backend or a tuple of them, got {value!r}") from None
 
     @property
     def is_auto(self) -> bool:
@@ -58,7 +59,7 @@ class BackendChoice:
     def single(self):
         """The one backend (a name or a made backend) of a choice that is no combination."""
         if self.is_combination:
-            raise ValueError(f"backend: {self.label} is a combination; one backend is needed here")
+            raise UserError(f"backend: {self.label} is a combination; one backend is needed here")
         return self.parts[0]
 
     @property

@@ -39,6 +39,7 @@ from saps_mjx.config_schema import ScreenTable, validated
 from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.study import Study
+from saps_mjx.errors import UserError
 
 ROUNDS = "rounds"
 
@@ -68,7 +69,7 @@ def parse(config: dict, study: Study, budget: float) -> ScreenConfig:
     table = validated(ScreenTable, config.get("screen", {}), "screen")
     rounds = list(default_rounds(study.episodes)) if table.rounds is None else table.rounds
     if any(b <= a for a, b in zip(rounds, rounds[1:])) or rounds[-1] != study.episodes:
-        raise ValueError(f"screen.rounds: must increase and end at the sweep's episodes ({study.episodes}), "
+        raise UserError(f"screen.rounds: must increase and end at the sweep's episodes ({study.episodes}), "
                          f"got {rounds!r}")
     return ScreenConfig(study, float(budget), tuple(rounds), float(table.confidence))
 
@@ -140,12 +141,12 @@ def open_round(store, ident: dict, cells: int) -> dict:
     header = store.header()
     if header is None:
         if store.done_chunks():
-            raise ValueError(f"--out {store.root}: has chunks but no {chunk_store.SWEEP_JSON}; use another folder")
+            raise UserError(f"--out {store.root}: has chunks but no {chunk_store.SWEEP_JSON}; use another folder")
         return store.new_header(ident, cells * ident["chunk_size"])
     stored, here = header["identity"], chunk_store.canonical(ident)
     if stored != here:
         changed = sorted(k for k in here if stored.get(k) != here[k])
-        raise ValueError(f"--out: {store.root} holds a screen made with other {', '.join(changed)} (config, schedule, "
+        raise UserError(f"--out: {store.root} holds a screen made with other {', '.join(changed)} (config, schedule, "
                          f"backend, batch or versions); use another folder")
     return header
 
@@ -196,7 +197,7 @@ class Screen:
         header = open_round(store, ident, len(cells))
         found = store.check(header)
         if found.foreign:
-            raise ValueError(f"--out: {found.foreign[0]} is not a chunk of this screen; remove it and run again")
+            raise UserError(f"--out: {found.foreign[0]} is not a chunk of this screen; remove it and run again")
         for i in found.damaged:
             store.set_aside(i)
         first, n = ident["screen"]["episodes"][0], ident["chunk_size"]

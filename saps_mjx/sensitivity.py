@@ -53,6 +53,7 @@ from saps_mjx.run_settings import RunSettings
 from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.study import Study
+from saps_mjx.errors import UserError
 
 SOBOL_MATTERS = 0.05  # total index above which a factor matters (a common screening threshold; a choice)
 
@@ -108,10 +109,10 @@ def _method_factor(where: str, entry: FactorTable, study: Study) -> Factor:
     name, low, high = entry.name, entry.low, entry.high
     declared = PARAMS.get(name)
     if low < declared.low or high > declared.high:
-        raise ValueError(f"{where}.low/high: {name} must stay in [{declared.low:g}, {declared.high:g}]")
+        raise UserError(f"{where}.low/high: {name} must stay in [{declared.low:g}, {declared.high:g}]")
     if not any(name in METHODS.get(m.name).params for m in study.methods):
         takers = ", ".join(m for m, d in METHODS.items() if name in d.params)
-        raise ValueError(f"{where}.name: no method of the study takes {name} (add one of {takers})")
+        raise UserError(f"{where}.name: no method of the study takes {name} (add one of {takers})")
     return Factor(name, "method", float(low), float(high))
 
 
@@ -121,7 +122,7 @@ def _operator_factor(where: str, entry: FactorTable, study: Study) -> Factor:
     field = entry.name.split(".", 1)[1]
     default = getattr(operator_params(study.operator), field, None)
     if not isinstance(default, (int, float)) or isinstance(default, bool):
-        raise ValueError(f"{where}.name: operator {study.operator!r} has no numeric scalar parameter {field!r}")
+        raise UserError(f"{where}.name: operator {study.operator!r} has no numeric scalar parameter {field!r}")
     integer = isinstance(default, int)
     for bound in (entry.low, entry.high):
         operator_params(study.operator, **{**study.operator_params, field: int(round(bound)) if integer else bound})
@@ -134,7 +135,7 @@ def _factors(where: str, entry: FactorTable, study: Study, scene) -> list[Factor
 
     name = entry.name
     if not entry.low < entry.high:
-        raise ValueError(f"{where}.low/high: low must be below high, got {entry.low!r}, {entry.high!r}")
+        raise UserError(f"{where}.low/high: low must be below high, got {entry.low!r}, {entry.high!r}")
     if name in PARAMS:
         return [_method_factor(where, entry, study)]
     if name.startswith("operator."):
@@ -142,10 +143,10 @@ def _factors(where: str, entry: FactorTable, study: Study, scene) -> list[Factor
     if name.startswith("policy."):
         field = next((f for f in dataclasses.fields(POLICIES.get(study.policy).Params) if f.name == name[7:]), None)
         if field is not None and not field.metadata.get("pytree_node", True):
-            raise ValueError(f"{where}.name: {name} is static (it fixes the compiled program), so it cannot vary "
+            raise UserError(f"{where}.name: {name} is static (it fixes the compiled program), so it cannot vary "
                              f"within one batch")
     if not (name.startswith(("policy.", "variant.")) or name == "operator_scale"):
-        raise ValueError(f"{where}.name: must be a method parameter ({', '.join(PARAMS)}), policy.FIELD, "
+        raise UserError(f"{where}.name: must be a method parameter ({', '.join(PARAMS)}), policy.FIELD, "
                          f"operator.FIELD, operator_scale or variant.FIELD, got {name!r}")
     return [Factor(p.name, p.kind, p.low, p.high, free=p) for p in parameters(where, entry.given(), scene, study)]
 
@@ -156,18 +157,18 @@ def _choose(field: str, names: list[str] | None, known: dict):
         return None
     for n in names:
         if n not in known:
-            raise ValueError(f"{field}: no {n!r} here; choose from {', '.join(known)}")
+            raise UserError(f"{field}: no {n!r} here; choose from {', '.join(known)}")
     return [known[n] for n in names]
 
 
 def _design_rules(config: SensitivityFile, factors: list[Factor]) -> None:
     """What the design needs beyond each field's own range."""
     if config.design == "sobol" and config.samples & (config.samples - 1):
-        raise ValueError(f"samples: Saltelli's scheme needs a power of 2, got {config.samples}")
+        raise UserError(f"samples: Saltelli's scheme needs a power of 2, got {config.samples}")
     if config.design == "morris" and config.samples < 2:
-        raise ValueError("samples: Morris needs at least 2 trajectories (mu* needs a spread)")
+        raise UserError("samples: Morris needs at least 2 trajectories (mu* needs a spread)")
     if config.stability_samples and not any(f.nuisance for f in factors):
-        raise ValueError("stability_samples: the stability of the recommendation needs a nuisance factor "
+        raise UserError("stability_samples: the stability of the recommendation needs a nuisance factor "
                          "(or set stability_samples = 0)")
 
 
@@ -186,7 +187,7 @@ def parse_config(config: dict, studies: Callable[[str], Study], source: str = ""
     factors = [f for i, e in enumerate(parsed.factors) for f in _factors(f"factors.{i}", e, study, scene)]
     names = [f.name for f in factors]
     if len(set(names)) != len(names):
-        raise ValueError(f"factors: each factor at most once, got {', '.join(names)}")
+        raise UserError(f"factors: each factor at most once, got {', '.join(names)}")
     _design_rules(parsed, factors)
     budget = DEFAULT_BUDGET if parsed.budget is None else parsed.budget
     return SensitivityConfig(study, tuple(factors), tuple(parsed.outputs), parsed.design, parsed.samples,

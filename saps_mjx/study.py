@@ -10,12 +10,13 @@ import dataclasses
 from typing import Any
 
 from saps_mjx.arbitration import METHODS, PARAMS, check_method_params, make_method, method_param_names
+from saps_mjx.errors import UserError
 
 
 def require_type(field: str, value, kind, what: str) -> None:
     """A one-line ValueError unless ``value`` is a ``kind`` (a config read from TOML may hold anything)."""
     if not isinstance(value, kind):
-        raise ValueError(f"{field}: must be {what}, got {value!r}")
+        raise UserError(f"{field}: must be {what}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True, init=False)
@@ -86,15 +87,15 @@ def check_variant_params(scene, table: dict) -> None:
     known = {v.name for v in scene.variants}
     for variant, fields in table.items():
         if variant not in known:
-            raise ValueError(f"variant_params.{variant}: scene {scene.name!r} has no such variant")
+            raise UserError(f"variant_params.{variant}: scene {scene.name!r} has no such variant")
         require_type(f"variant_params.{variant}", fields, dict, "a table of stand-in constants")
         for field, value in fields.items():
             if field not in CALIBRATED_VARIANT_FIELDS:
-                raise ValueError(f"variant_params.{variant}.{field}: not a calibratable stand-in constant; "
+                raise UserError(f"variant_params.{variant}.{field}: not a calibratable stand-in constant; "
                                  f"choose from {', '.join(CALIBRATED_VARIANT_FIELDS)}")
             low, high = CALIBRATED_VARIANT_FIELDS[field]
             if not _number(value) or not low <= value <= high:
-                raise ValueError(f"variant_params.{variant}.{field}: must be a number in [{low:g}, {high:g}], "
+                raise UserError(f"variant_params.{variant}.{field}: must be a number in [{low:g}, {high:g}], "
                                  f"got {value!r}")
 
 
@@ -111,9 +112,9 @@ def check_operator_scale(op_params, table: dict) -> None:
         count = value is not None and not isinstance(value, bool) and np.issubdtype(np.asarray(value).dtype, np.integer)
         if value is None or np.ndim(value) or field in CHOICES or not (
                 count or np.issubdtype(np.asarray(value).dtype, np.floating)):
-            raise ValueError(f"operator_scale.{field}: not a real-valued or count scalar parameter of this operator")
+            raise UserError(f"operator_scale.{field}: not a real-valued or count scalar parameter of this operator")
         if not _number(factor) or not low <= factor <= high:
-            raise ValueError(f"operator_scale.{field}: must be a factor in [{low:g}, {high:g}], got {factor!r}")
+            raise UserError(f"operator_scale.{field}: must be a factor in [{low:g}, {high:g}], got {factor!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,20 +166,20 @@ class Study:
         for field, kind, what in self._FIELD_TYPES:
             require_type(field, getattr(self, field), kind, what)
         if not self.name:
-            raise ValueError("name: must be a non-empty string")
+            raise UserError("name: must be a non-empty string")
         if self.variants is not None and (not self.variants or not all(isinstance(v, str) for v in self.variants)):
-            raise ValueError(f"variants: must be a non-empty list of variant names (or left out for all), "
+            raise UserError(f"variants: must be a non-empty list of variant names (or left out for all), "
                              f"got {list(self.variants)!r}")
         # Episode indices are folded into 32-bit random keys.
         if not isinstance(self.episodes, int) or isinstance(self.episodes, bool) or not 0 < self.episodes < 2**31:
-            raise ValueError(f"episodes: must be a positive integer below 2^31, got {self.episodes!r}")
+            raise UserError(f"episodes: must be a positive integer below 2^31, got {self.episodes!r}")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed < 2**31:
-            raise ValueError(f"seed: must be an integer in [0, 2^31), got {self.seed!r}")
+            raise UserError(f"seed: must be an integer in [0, 2^31), got {self.seed!r}")
         if not self.methods:
-            raise ValueError("methods: at least one method is needed")
+            raise UserError("methods: at least one method is needed")
         labels = [m.display for m in self.methods]
         if len(set(labels)) != len(labels):
-            raise ValueError(f"methods: labels must be unique, got {labels}")
+            raise UserError(f"methods: labels must be unique, got {labels}")
         for m in self.methods:
             m.check_types()
             METHODS.check(m.name)
@@ -189,14 +190,14 @@ class Study:
 
         scene = get_scene(self.scene)
         if self.variants is not None and len(set(self.variants)) != len(self.variants):
-            raise ValueError(f"variants: each variant at most once, got {', '.join(self.variants)}")
+            raise UserError(f"variants: each variant at most once, got {', '.join(self.variants)}")
         scene.select_variants(self.variants)
         policy_params(self.policy, **self.policy_params)
         operator_params(self.operator, **self.operator_params)
         uses_composable = self.population is not None or any(m.interface for m in self.methods)
         if uses_composable and not OPERATORS.get(self.operator).takes_populations:
             takers = ", ".join(n for n, e in OPERATORS.items() if e.takes_populations)
-            raise ValueError(f"operator: a population or a per-method interface needs one of {takers}, "
+            raise UserError(f"operator: a population or a per-method interface needs one of {takers}, "
                              f"got {self.operator!r}")
         for m in self.methods:
             if m.interface:
@@ -208,7 +209,7 @@ class Study:
             check(self.population)
         check_variant_params(scene, self.variant_params)
         if not _number(self.time_limit_scale) or not 0.1 <= self.time_limit_scale <= 10:
-            raise ValueError(f"time_limit_scale: must be a number in [0.1, 10], got {self.time_limit_scale!r}")
+            raise UserError(f"time_limit_scale: must be a number in [0.1, 10], got {self.time_limit_scale!r}")
         check_operator_scale(operator_params(self.operator), self.operator_scale)
         return self
 

@@ -48,6 +48,7 @@ from saps_mjx.config_schema import LinearRange, LogRange, MethodTable, SweepFile
 from saps_mjx.study import MethodSpec, Study
 from saps_mjx.chunk_store import CHUNK_SUFFIX, RENEW_S, SWEEP_JSON, ChunkCheck, Claims, Store, canonical, identity
 from saps_mjx.run_settings import RunSettings
+from saps_mjx.errors import UserError
 
 
 
@@ -93,7 +94,7 @@ def check_arms(sweep: SweepFile, max_arms: int) -> int:
     op_points = math.prod(axis_size(axis) for axis in sweep.operator_grid.values())
     arms = sum(math.prod(axis_size(v) for v in (m.model_extra or {}).values()) * op_points for m in sweep.methods)
     if arms > max_arms:
-        raise ValueError(f"methods: the grid has {arms:,} arms, more than the limit of {max_arms:,}; "
+        raise UserError(f"methods: the grid has {arms:,} arms, more than the limit of {max_arms:,}; "
                          f"make it smaller, or raise the limit with --max-arms {arms}")
     return arms
 
@@ -106,7 +107,7 @@ def check_episodes(study: Study, max_episodes: int) -> int:
     variants = len(get_scene(study.scene).select_variants(study.variants))
     total = len(study.methods) * variants * study.episodes
     if total > max_episodes:
-        raise ValueError(f"episodes: the grid runs {total:,} episodes ({len(study.methods):,} arms x {variants} "
+        raise UserError(f"episodes: the grid runs {total:,} episodes ({len(study.methods):,} arms x {variants} "
                          f"variants x {study.episodes}; about {total * ROW_BYTES / 1e9:.1f} GB of rows), more than "
                          f"the limit of {max_episodes:,}; make it smaller, or raise the limit with "
                          f"--max-episodes {total}")
@@ -120,7 +121,7 @@ def _label(name: str, params: dict) -> str:
 def method_axes(where: str, method: MethodTable) -> dict[str, list]:
     """A [[methods]] table's grid axes, one per parameter its registered method declares."""
     if method.name not in METHODS:
-        raise ValueError(f"{where}.name: unknown method {method.name!r}; choose one of {', '.join(METHODS.names())}")
+        raise UserError(f"{where}.name: unknown method {method.name!r}; choose one of {', '.join(METHODS.names())}")
     params = METHODS.get(method.name).params
     check_keys(where, method.given(), set(MethodTable.model_fields) | set(params))
     return {f: axis_values(method.model_extra[f]) for f in params if f in method.model_extra}
@@ -142,14 +143,14 @@ def expand(config: dict, max_arms: int = MAX_ARMS) -> Study:
             shown = {**{f: method_point[f] for f in swept}, **{f: v for f, v in op_point.items() if len(op_axes[f]) > 1}}
             label = _label(m.name if m.label is None else m.label, shown)
             if label in made_by:  # the same arm twice would be run twice and reported as one
-                raise ValueError(f"methods.{i}: arm {label!r} again (already from methods.{made_by[label]}); "
+                raise UserError(f"methods.{i}: arm {label!r} again (already from methods.{made_by[label]}); "
                                  f"give each [[methods]] its own label or other values")
             made_by[label] = i
             try:  # a parameter's own range (its message starts with the parameter's name)
                 arms.append(MethodSpec(m.name, label=label, interface=m.interface, operator_params=op_point,
                                        **method_point))
             except ValueError as exc:
-                raise ValueError(f"methods.{i}.{exc}") from None
+                raise UserError(f"methods.{i}.{exc}") from None
     study = Study(name=sweep.name, scene=sweep.scene, methods=tuple(arms), episodes=sweep.episodes, seed=sweep.seed,
                   variants=None if sweep.variants is None else tuple(sweep.variants),
                   policy=sweep.policy, policy_params=dict(sweep.policy_params), operator=sweep.operator,
@@ -185,16 +186,16 @@ def _resumed(header: dict, study: Study, backend: str, batch: int | None) -> Non
     """Refuse to resume a store whose episodes would not match the ones asked for (one-line errors)."""
     stored, here = header["identity"], canonical(identity(study, backend, batch or 0, 0))
     if stored["study"] != here["study"]:
-        raise ValueError("--out: holds results of a different sweep config; use another folder")
+        raise UserError("--out: holds results of a different sweep config; use another folder")
     if stored["versions"] != here["versions"]:
         changed = [f"{p} {stored['versions'].get(p)} -> {v}" for p, v in here["versions"].items()
                    if stored["versions"].get(p) != v]
-        raise ValueError(f"--out: written with other versions ({', '.join(changed)}), which change results; "
+        raise UserError(f"--out: written with other versions ({', '.join(changed)}), which change results; "
                          f"finish it with those or use another folder")
     for option, asked, was in (("--backend", backend, stored["backend"]),
                                ("--batch-size", batch, stored["batch_size"])):
         if asked is not None and asked != was:
-            raise ValueError(f"{option}: this store was run with {was} (results depend on it); resume with "
+            raise UserError(f"{option}: this store was run with {was} (results depend on it); resume with "
                              f"{option} {was}, or leave it out, or use another folder")
 
 
@@ -276,7 +277,7 @@ def open_store(store: Store, study: Study, settings: RunSettings, total: int) ->
     backend, batch_size = settings.backend, settings.batch_per_device
     header = store.header()
     if header is None and store.done_chunks():
-        raise ValueError(f"--out {store.root}: has chunks but no {SWEEP_JSON}, so they cannot be verified; "
+        raise UserError(f"--out {store.root}: has chunks but no {SWEEP_JSON}, so they cannot be verified; "
                          f"use another folder")
     if header is None:
         name = resolve_backend_name(backend)
@@ -301,7 +302,7 @@ def opened(study: Study, out, settings: RunSettings) -> tuple[Store, dict, int, 
     found = store.check(header)
     if found.foreign:
         n_chunks = header["chunks_total"]
-        raise ValueError(f"--out: {found.foreign[0]} is not a chunk of this sweep ({n_chunks} chunks, "
+        raise UserError(f"--out: {found.foreign[0]} is not a chunk of this sweep ({n_chunks} chunks, "
                          f"chunk_000000{CHUNK_SUFFIX} .. chunk_{n_chunks - 1:06d}{CHUNK_SUFFIX}); remove it "
                          f"and run again")
     return store, header, total, found

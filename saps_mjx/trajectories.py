@@ -24,6 +24,7 @@ import re
 from collections.abc import Iterable, Sequence
 
 import numpy as np
+from saps_mjx.errors import UserError
 
 FILE = "trajectories.parquet"
 # The Parquet schema metadata key under which the file says what it holds (JSON).
@@ -67,17 +68,17 @@ def parse_spec(spec: str, variants: Sequence[str], episodes: int) -> tuple[tuple
     chosen: set[tuple[str, int]] = set()
     items = [item.strip() for item in spec.split(",")]
     if not any(items):
-        raise ValueError(f"--trajectories: empty; give {ITEM_FORMS}")
+        raise UserError(f"--trajectories: empty; give {ITEM_FORMS}")
     for item in items:
         variant, colon, index = item.rpartition(":")  # variant names hold no colon; rpartition keeps it so
         if not EPISODE_INDEX.fullmatch(index) or (colon and not variant):
-            raise ValueError(f"--trajectories: {item!r} is neither EPISODE nor VARIANT:EPISODE; give {ITEM_FORMS}")
+            raise UserError(f"--trajectories: {item!r} is neither EPISODE nor VARIANT:EPISODE; give {ITEM_FORMS}")
         episode = int(index)
         if episode >= episodes:
-            raise ValueError(f"--trajectories: episode {episode} in {item!r} is past the study's {episodes} "
+            raise UserError(f"--trajectories: episode {episode} in {item!r} is past the study's {episodes} "
                              f"episode(s) per cell (0 to {episodes - 1})")
         if colon and variant not in variants:
-            raise ValueError(f"--trajectories: unknown variant {variant!r}; the study runs {', '.join(variants)}")
+            raise UserError(f"--trajectories: unknown variant {variant!r}; the study runs {', '.join(variants)}")
         chosen.update((v, episode) for v in ([variant] if colon else variants))
     order = {v: i for i, v in enumerate(variants)}
     return tuple(sorted(chosen, key=lambda pair: (order[pair[0]], pair[1])))
@@ -231,9 +232,9 @@ def read(path) -> tuple[object, dict]:
         metadata = pq.read_schema(path).metadata or {}
     except (OSError, ValueError) as exc:  # missing, unreadable or not Parquet (pyarrow's errors are both)
         reason = " ".join(str(exc).split()) or type(exc).__name__
-        raise ValueError(f"--from {path}: cannot read it as Parquet ({reason})") from None
+        raise UserError(f"--from {path}: cannot read it as Parquet ({reason})") from None
     if METADATA_KEY not in metadata:
-        raise ValueError(f"--from {path}: not a trajectories file (written by saps-mjx run --trajectories)")
+        raise UserError(f"--from {path}: not a trajectories file (written by saps-mjx run --trajectories)")
     return pd.read_parquet(path), json.loads(metadata[METADATA_KEY])
 
 
@@ -251,7 +252,7 @@ def pick_episode(stored: Sequence[tuple[str, int]], variant: str | None, episode
             return pair
     asked = (f"{variant}:{episode}" if variant is not None and episode is not None
              else f"variant {variant!r}" if variant is not None else f"episode {episode}")
-    raise ValueError(f"--from: {asked} is not stored; the file holds {spec_text(stored)}")
+    raise UserError(f"--from: {asked} is not stored; the file holds {spec_text(stored)}")
 
 
 def stored_trace(frame, variant: str, episode: int) -> tuple[list[str], list[dict]]:

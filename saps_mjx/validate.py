@@ -35,6 +35,7 @@ from saps_mjx.preregistration import with_seed
 from saps_mjx.run_settings import RunSettings
 from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 from saps_mjx.study import Study
+from saps_mjx.errors import UserError
 
 PREREGISTRATION = "preregistration.json"
 METRICS = ("skill against the null models (mean absolute error, beta-binomial log score)",
@@ -92,7 +93,7 @@ def check_preregistration(path: pathlib.Path, written: dict, study: Study, rows:
 
 def check_prediction_seed(study: Study, config: calibration.CalibrationConfig) -> None:
     if study.seed == config.study.seed:
-        raise ValueError(f"--seed: the prediction seed must differ from the calibration's ({config.study.seed})")
+        raise UserError(f"--seed: the prediction seed must differ from the calibration's ({config.study.seed})")
 
 
 def gate_on_own_study(config: calibration.CalibrationConfig, record: dict, source_cells, settings: RunSettings,
@@ -136,7 +137,7 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
     prereg = preregistration(study, claims, cells, config, budget, record.get("path", "") if record else "",
                              fitted_methods, carry_over, name)
     if registered is not None and registered["sha256"] != prereg["sha256"]:
-        raise ValueError("validate: the run differs from its pre-registration; pre-register the new plan")
+        raise UserError("validate: the run differs from its pre-registration; pre-register the new plan")
     study = study.replace(seed=prereg["seed"] if seed is None else seed).validated()
     check_prediction_seed(study, config)
     prereg["seed_chosen_by_hand"] = seed is not None

@@ -34,6 +34,7 @@ from flax import struct
 from saps_mjx.geometry import quat_rotate
 from saps_mjx.registry import Registry
 from saps_mjx.scenes.arm import FINGER_OPEN, START_TCP, TCP_OFFSET, WORKSPACE_HI, WORKSPACE_LO, hand_for_tcp
+from saps_mjx.errors import UserError
 
 ASSETS = os.path.join(os.path.dirname(__file__), "assets")
 JITTER_XY = 0.01   # +- uniform start jitter of every movable object, per axis (m)
@@ -201,7 +202,7 @@ def load_model(path: str) -> mujoco.MjModel:
         return mujoco.MjModel.from_xml_path(path)
     except Exception as exc:  # mujoco raises ValueError with a multi-line message
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ValueError(f"model file {path}: {first}") from None
+        raise UserError(f"model file {path}: {first}") from None
 
 
 def jittered_poses(key: jax.Array, starts: jax.Array):
@@ -278,7 +279,7 @@ class Scene(abc.ABC):
         by_name = {v.name: v for v in self.variants}
         for n in names:
             if n not in by_name:
-                raise ValueError(f"variant: unknown variant {n!r} of scene {self.name!r}; "
+                raise UserError(f"variant: unknown variant {n!r} of scene {self.name!r}; "
                                  f"choose from {', '.join(by_name)}")
         return tuple(by_name[n] for n in names)
 

@@ -47,6 +47,7 @@ from saps_mjx.paper_data import standin_constants
 from saps_mjx.scenes.arm import in_grip
 from saps_mjx.scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)
+from saps_mjx.errors import UserError
 
 SUBTASKS = ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right", "turn_on_lightbulb",
             "turn_off_lightbulb", "turn_on_led", "turn_off_led", "lift_red_block", "lift_pink_block",
@@ -232,7 +233,7 @@ class CalvinScene(Scene):
                 out.append(Variant(f"{name}@{layout}", 0.0 if train else d_dist, params, f"{name} in {where}"))
         for i, (start, subtasks, wrong) in enumerate(CHAINS):
             if not chain_is_valid(start, subtasks):
-                raise ValueError(f"chain_{i:02d}: not valid from its start state {start}")
+                raise UserError(f"chain_{i:02d}: not valid from its start state {start}")
             confused = [CONFUSED_WITH[n] if k == wrong else n for k, n in enumerate(subtasks)]
             params = self._params(subtasks, confused, "D", start, confusion=CHAIN_CONFUSION,
                                   n_stages=N_STAGES_CHAIN, pull=CHAIN_POLICY_PULL)

@@ -56,6 +56,7 @@ from saps_mjx.scenes.arm import FINGER_OPEN, in_grip
 from saps_mjx.scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)
 from saps_mjx.scenes.pick_place_machine import HOVER, pick_place_step
+from saps_mjx.errors import UserError
 
 OBJECT_NAMES = ("soup", "cream_cheese", "butter", "chocolate_pudding", "orange_juice", "white_mug",
                 "yellow_mug", "bowl_a", "bowl_b")
@@ -240,7 +241,7 @@ class LiberoProScene(Scene):
               description="task: open the drawer and put the cream cheese in it"),
         )
         if unknown := sorted(set(STANDIN) - {x.name for x in variants}):
-            raise ValueError(f"scripted_standin.toml: libero-pro.{unknown[0]}: not a libero-pro variant")
+            raise UserError(f"scripted_standin.toml: libero-pro.{unknown[0]}: not a libero-pro variant")
         return variants
 
     # ---- episode start ---------------------------------------------------------------------

@@ -117,3 +117,20 @@ def test_another_policy_keeps_the_study_s_settings_it_also_declares():
     assert get_study("libero-pro").policy_params == {"retry_correction": 1.0}
     assert study_from_args(args("goal-choice")).policy_params == {"retry_correction": 1.0}
     assert study_from_args(args("learned")).policy_params == {}  # it has no belief to correct
+
+
+@pytest.mark.parametrize("raised, status, says", [
+    (lambda: __import__("saps_mjx.errors").errors.UserError("--k: must be a number"), 2, "saps-mjx: error: --k: must be a number\n"),
+    (lambda: ValueError("a bug deep inside"), 1, "internal error: this is a bug of saps-mjx"),
+    (lambda: KeyError("x"), 1, "internal error: this is a bug of saps-mjx"),
+])
+def test_only_bad_input_is_one_line_a_bug_shows_its_traceback(monkeypatch, capsys, raised, status, says):
+    from saps_mjx import cli
+
+    def command(args, argv):
+        raise raised()
+    monkeypatch.setitem(cli.COMMANDS, "list", command)
+    assert main(["list"]) == status
+    err = capsys.readouterr().err
+    assert says in err
+    assert ("Traceback" in err) == (status == 1) and (err.count("\n") == 1) == (status == 2)

@@ -31,6 +31,7 @@ import jax
 
 from saps_mjx.registry import Registry
 from saps_mjx.run_settings import BackendChoice
+from saps_mjx.errors import UserError
 
 
 # Where a backend's physics runs (Capabilities.physics_on).
@@ -116,7 +117,7 @@ def slots_for_memory(free_bytes: float, bytes_per_episode: float, work_left: int
     (``tail`` never-used slots come on top) and leave every slot ``waves`` of the ``work_left``
     episodes, in whole ``quantum``s (a choice: a GPU's blocks of threads); at least one."""
     if bytes_per_episode <= 0:
-        raise ValueError(f"bytes_per_episode: must be positive, got {bytes_per_episode}")
+        raise UserError(f"bytes_per_episode: must be positive, got {bytes_per_episode}")
     fit = min(int(free_bytes * headroom // bytes_per_episode) - tail, work_left // waves)
     fit = fit // quantum * quantum if fit >= quantum else fit
     return max(1, fit)
@@ -220,7 +221,7 @@ def resolve_backend_name(choice) -> str:
     :class:`BackendChoice` of one), for what keeps a backend's name (a results store's identity)."""
     part = resolve_choice(choice).single
     if not isinstance(part, str):
-        raise ValueError(f"backend: give a registered backend's name here, not a {part.name} backend already made")
+        raise UserError(f"backend: give a registered backend's name here, not a {part.name} backend already made")
     return part
 
 

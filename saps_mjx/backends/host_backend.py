@@ -38,6 +38,7 @@ from saps_mjx.backends.slots import TAIL_SLOTS, SlotRollout, Slots, pad_batch, t
 from saps_mjx.controller import Controller
 from saps_mjx.faults import EpisodeFault, one_line
 from saps_mjx.policies.host import HostInputs
+from saps_mjx.errors import UserError
 
 
 class SlotEnvs:
@@ -246,7 +247,7 @@ class HostBackend(Backend):
     def __init__(self, scene, n_workers: int | None = None, cameras=(), reply_timeout_s: float = WORKER_REPLY_TIMEOUT_S):
         super().__init__(scene)
         if not hasattr(scene, "host_adapter"):
-            raise ValueError(f"backend: scene {scene.name!r} has no host environment; the host backend runs "
+            raise UserError(f"backend: scene {scene.name!r} has no host environment; the host backend runs "
                              "scenes that step in Python (e.g. libero-pro-real)")
         self.n_workers = default_threads() if n_workers is None else int(n_workers)
         self.cameras = tuple(cameras)

@@ -35,6 +35,7 @@ from saps_mjx.backends.base import Backend, slots_for_memory
 from saps_mjx.backends.slots import TAIL_SLOTS
 from saps_mjx.controller import Controller, EpisodeSpec
 from saps_mjx.scenes.base import Command, PhysicsInit
+from saps_mjx.errors import UserError
 
 # Control steps per segment at most (a choice): a slot whose episode ends mid-segment idles to the
 # segment's end, half a segment per episode on average (3% of the pick scene's mean episode of 176
@@ -87,7 +88,7 @@ class MJXBackend(Backend):
         mesh = jax.sharding.Mesh(np.asarray(self.devices), ("episodes",))
         self.sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes"))
         if self.mx.opt.integrator not in INTEGRATORS:
-            raise ValueError(f"{scene.name}: option integrator must be Euler or implicitfast for MJX, got "
+            raise UserError(f"{scene.name}: option integrator must be Euler or implicitfast for MJX, got "
                              f"{self.mx.opt.integrator}")
         # The forward pass of a batch, jitted once so that every call in a traced program shares one trace.
         self.forward_batch = jax.jit(jax.vmap(lambda d: mjx.forward(self.mx, d)))

@@ -41,6 +41,7 @@ from saps_mjx.backends.base import Backend
 from saps_mjx.backends.mjx_backend import INTEGRATORS, MJXBackend, mjx, where_rows
 from saps_mjx.backends.warp_backend import INSTALL_HINT, warp_modules
 from saps_mjx.scenes.base import Command, PhysicsInit
+from saps_mjx.errors import UserError
 
 INSTALL_HINT = INSTALL_HINT.replace("backend warp:", "backend mjx-warp:")
 # Slots at most when the user gives none (a choice, measured on one H100 80GB with the pick scene): at
@@ -79,7 +80,7 @@ class MJXWarpBackend(MJXBackend):
         self.sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes"))
         model = scene.model
         if model.opt.integrator not in INTEGRATORS:
-            raise ValueError(f"{scene.name}: option integrator must be Euler or implicitfast for MJX, got "
+            raise UserError(f"{scene.name}: option integrator must be Euler or implicitfast for MJX, got "
                              f"{model.opt.integrator}")
         # MuJoCo Warp's own defaults for this model (the warp backend's buffers): contacts per world
         # (the pool holds this many per slot) and constraint rows per world.

@@ -32,6 +32,7 @@ from mujoco import rollout
 from saps_mjx.backends.base import Backend
 from saps_mjx.backends.slots import TAIL_SLOTS, SlotRollout, Slots, pad_batch, take_into
 from saps_mjx.controller import Controller, EpisodeSpec
+from saps_mjx.errors import UserError
 
 CONTROL_SPEC = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS
                 | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
@@ -198,7 +199,7 @@ class EngineRollout(SlotRollout):
         p, be = self.programs, self.backend
         usable = len(jax.tree.leaves(specs)[0])
         if len(ids) > usable:
-            raise ValueError(f"ids: {len(ids)} episode ids for a block of {usable} specs")
+            raise UserError(f"ids: {len(ids)} episode ids for a block of {usable} specs")
         specs = jax.tree.map(jnp.asarray, pad_batch(specs, TAIL_SLOTS))  # on the device once, not every step
         phys = jax.device_get(p["reset"](specs))
         physics, sensors = be.initial_states(phys.qpos, phys.qvel, phys.mocap_pos, phys.mocap_quat, phys.ctrl)

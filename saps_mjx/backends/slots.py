@@ -21,6 +21,7 @@ import numpy as np
 from saps_mjx.controller import Controller, EpisodeSpec
 from saps_mjx.faults import EpisodeFault, callback_error
 from saps_mjx.policies.host import HostFunctionPolicy, HostInputs
+from saps_mjx.errors import UserError
 
 # XLA's CPU loops compute the last few elements of a batch on another code path (vector tails) whose
 # rounding can differ in the last bit, so an episode's numbers would depend on its place in the
@@ -149,7 +150,7 @@ class SlotRollout:
     def stream(self, blocks, n_steps: int | None = None, trace: list | None = None):
         """Yield ``(ids, results)`` for the episodes of ``blocks`` (``(specs, ids)`` pairs) as they finish."""
         if trace is not None and not self.backend.capabilities.records_traces:
-            raise ValueError(f"trace: the {self.backend.name} backend does not record traces (render and "
+            raise UserError(f"trace: the {self.backend.name} backend does not record traces (render and "
                              "training use the C engine)")
         n_steps = self.horizon if n_steps is None else n_steps
         p = self.programs

@@ -19,6 +19,7 @@ import os
 import pathlib
 
 import jax
+from saps_mjx.errors import UserError
 
 CACHE_DIR_ENV = "SAPS_MJX_CACHE_DIR"
 NO_CACHE_ENV = "SAPS_MJX_NO_CACHE"
@@ -67,7 +68,7 @@ def enable(path=None, *, off: bool = False) -> pathlib.Path | None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ValueError(f"{CACHE_DIR_ENV}: cannot create the compilation cache {folder} ({exc.strerror})") from None
+        raise UserError(f"{CACHE_DIR_ENV}: cannot create the compilation cache {folder} ({exc.strerror})") from None
     listen()
     if active_dir() != str(folder):
         jax.config.update("jax_compilation_cache_dir", str(folder))

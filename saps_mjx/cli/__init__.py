@@ -17,6 +17,7 @@ import importlib.util
 import os
 import pathlib
 import sys
+import traceback
 
 from saps_mjx.cli import (
     bench,
@@ -35,6 +36,7 @@ from saps_mjx.cli import (
     validate,
 )
 from saps_mjx.cli.common import PROG, CLIError, Parser, callback_error, method_params, offscreen_gl
+from saps_mjx.errors import UserError
 from saps_mjx.faults import EpisodeFault
 
 offscreen_gl()
@@ -105,15 +107,12 @@ def main(argv: list[str] | None = None) -> int:
         with contextlib.ExitStack() as claims:  # the output folders this command holds (cli.common.claim_out)
             args.claims = claims
             return COMMANDS[args.command](args, argv)
-    except CLIError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
+    except UserError as exc:  # bad input (CLIError included): its one line
+        print(f"{PROG}: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
     except EpisodeFault as exc:  # a user's policy failed in an episode: what, and where
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1
-    except ValueError as exc:  # validation errors from configs, scenes, models
-        print(f"{PROG}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 2
     except RuntimeError as exc:  # a user's host policy failed inside a jitted step: its own message
         reason = callback_error(exc)
         if reason is None:
@@ -138,6 +137,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # a sweep says what it kept (cli.sweep)
         print(f"{PROG}: interrupted; {kept_on_failure(command)}", file=sys.stderr)
         return 130
+    except Exception:  # not the input: a bug of saps-mjx, shown whole
+        traceback.print_exc()
+        print(f"{PROG}: internal error: this is a bug of saps-mjx, not of your input; please report it with the "
+              f"command and the traceback above ({kept_on_failure(command)})", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -12,13 +12,14 @@ import pathlib
 import sys
 
 from saps_mjx.faults import callback_error  # noqa: F401  (the commands' one-line errors use it)
+from saps_mjx.errors import UserError
 from saps_mjx.run_settings import RunSettings
 
 PROG = "saps-mjx"
 
 
-class CLIError(Exception):
-    """A user error: printed as one line, exit status 2."""
+class CLIError(UserError):
+    """A user error found by the command line itself: printed as one line, exit status 2."""
 
 
 def claim_out(args, requested, parent, name: str, in_place: bool = True) -> pathlib.Path:

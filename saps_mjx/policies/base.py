@@ -26,6 +26,7 @@ from flax import struct
 
 from saps_mjx.arbitration import MOTION, vector_cosine
 from saps_mjx.scenes.base import Obs
+from saps_mjx.errors import UserError
 
 
 def features(obs: Obs, row: dict) -> jax.Array:
@@ -84,17 +85,17 @@ def check_params(params_cls, values: dict, where: str = "policy") -> dict:
     fields = {f.name: f for f in dataclasses.fields(params_cls)}
     for name, value in values.items():
         if name not in fields:
-            raise ValueError(f"{where}.{name}: unknown parameter; allowed: {', '.join(sorted(fields))}")
+            raise UserError(f"{where}.{name}: unknown parameter; allowed: {', '.join(sorted(fields))}")
         allowed = fields[name].metadata.get("allowed")
         if allowed is not None and not allowed.admits(value):
-            raise ValueError(f"{where}.{name}: must be {allowed.describe()}, got {value!r}")
+            raise UserError(f"{where}.{name}: must be {allowed.describe()}, got {value!r}")
     return values
 
 
 def check_exec_steps(exec_steps: int, chunk_len: int) -> None:
     """A chunk policy executes at most the whole chunk before replanning."""
     if exec_steps > chunk_len:
-        raise ValueError(f"policy.exec_steps: must be <= the chunk length {chunk_len}, got {exec_steps}")
+        raise UserError(f"policy.exec_steps: must be <= the chunk length {chunk_len}, got {exec_steps}")
 
 
 class Policy(abc.ABC):

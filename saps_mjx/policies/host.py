@@ -23,6 +23,7 @@ from saps_mjx.faults import one_line
 from saps_mjx.policies.base import ChunkPolicy, chunk_agreement, features
 from saps_mjx.policies.learned import LearnedPolicyParams, LearnedState
 from saps_mjx.scenes.base import Obs, stage_row
+from saps_mjx.errors import UserError
 
 
 class HostInputs:
@@ -168,6 +169,6 @@ def checked_chunks(name: str, chunks, n: int, chunk_len: int) -> np.ndarray:
 def host_policy(name: str, fn, chunk_len: int = 10) -> type[HostFunctionPolicy]:
     """The policy class that runs the host callable ``fn`` as ``name``."""
     if not callable(fn):
-        raise ValueError(f"policy {name!r}: fn must be callable, got {type(fn).__name__}")
+        raise UserError(f"policy {name!r}: fn must be callable, got {type(fn).__name__}")
     return type(f"HostFunctionPolicy_{name}", (HostFunctionPolicy,),
                 {"name": name, "fn": staticmethod(fn), "chunk_len": int(chunk_len)})

@@ -42,6 +42,7 @@ from saps_mjx.geometry import quat_rotate
 from saps_mjx.policies.base import Allowed, ChunkPolicy, check_exec_steps, param
 from saps_mjx.scenes.arm import TCP_OFFSET
 from saps_mjx.scenes.base import Obs, stage_row
+from saps_mjx.errors import UserError
 
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(__file__)), "weights")
 VEL_SCALE = 0.3      # m/s: velocities are learned in units of this
@@ -163,7 +164,7 @@ class LearnedPolicy(ChunkPolicy):
         super().__init__(scene)
         path = path or weights_path(scene.name)
         if not os.path.exists(path):
-            raise ValueError(f"policy: no learned weights for scene {scene.name!r} at {path}; "
+            raise UserError(f"policy: no learned weights for scene {scene.name!r} at {path}; "
                              f"train them with `saps-mjx train-policy --scene {scene.name}`")
         self.bundle = load_bundle(path, scene.name)
         self.net = ChunkMLP(hidden=self.bundle["hidden"], chunk_len=self.bundle["chunk_len"])
@@ -209,19 +210,19 @@ def load_bundle(path: str, scene_name: str | None = None) -> dict:
         try:
             raw = serialization.msgpack_restore(f.read())
         except Exception as exc:
-            raise ValueError(f"policy weights {path}: not a saps-mjx weights file ({type(exc).__name__})") from None
+            raise UserError(f"policy weights {path}: not a saps-mjx weights file ({type(exc).__name__})") from None
     if not isinstance(raw, dict):
-        raise ValueError(f"policy weights {path}: not a saps-mjx weights file (no table)")
+        raise UserError(f"policy weights {path}: not a saps-mjx weights file (no table)")
     if raw.get("format") != FORMAT:
         again = f"saps-mjx train-policy --scene {scene_name or 'SCENE'}" + ("" if scene_name else " --out " + path)
-        raise ValueError(f"policy weights {path}: format {raw.get('format', 1)}, this saps-mjx reads format {FORMAT} "
+        raise UserError(f"policy weights {path}: format {raw.get('format', 1)}, this saps-mjx reads format {FORMAT} "
                          f"(agent-view and wrist features); retrain them with `{again}`")
     for key in ("params", "obs_mean", "obs_std", "hidden", "chunk_len", "sight"):
         if key not in raw:
-            raise ValueError(f"policy weights {path}: missing {key!r}")
+            raise UserError(f"policy weights {path}: missing {key!r}")
     for key in DEFAULT_SIGHT:
         if not isinstance(raw["sight"], dict) or key not in raw["sight"]:
-            raise ValueError(f"policy weights {path}: missing 'sight.{key}'")
+            raise UserError(f"policy weights {path}: missing 'sight.{key}'")
     out = dict(raw)
     out["hidden"], out["chunk_len"] = int(raw["hidden"]), int(raw["chunk_len"])
     out["sight"] = {k: float(raw["sight"][k]) for k in DEFAULT_SIGHT}

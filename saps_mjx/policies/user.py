@@ -7,6 +7,7 @@ import jax.numpy as jnp
 from saps_mjx.policies.base import ChunkPolicy, features
 from saps_mjx.policies.learned import LearnedPolicyParams, LearnedState
 from saps_mjx.scenes.base import Obs, stage_row
+from saps_mjx.errors import UserError
 
 
 class FunctionPolicy(ChunkPolicy):
@@ -36,6 +37,6 @@ def function_policy(name: str, fn, chunk_len: int = 10) -> type[FunctionPolicy]:
     ``exec_steps`` (a policy parameter, default 5) of each chunk are executed before replanning.
     """
     if not callable(fn):
-        raise ValueError(f"policy {name!r}: fn must be callable, got {type(fn).__name__}")
+        raise UserError(f"policy {name!r}: fn must be callable, got {type(fn).__name__}")
     return type(f"FunctionPolicy_{name}", (FunctionPolicy,),
                 {"name": name, "fn": staticmethod(fn), "chunk_len": int(chunk_len)})

@@ -8,6 +8,7 @@ import numpy as np
 from scipy import stats as sps
 
 from saps_mjx.statistics.rows import NAN, finite_array
+from saps_mjx.errors import UserError
 
 # Resamples per batch are capped so the (batch, n) resample matrix stays near 16 MB for big cells.
 BOOTSTRAP_BATCH_VALUES = 2_000_000
@@ -15,7 +16,7 @@ BOOTSTRAP_BATCH_VALUES = 2_000_000
 
 def check_confidence(confidence: float) -> None:
     if not (isinstance(confidence, (int, float)) and 0.0 < confidence < 1.0):
-        raise ValueError(f"confidence: must be in (0, 1), got {confidence!r}")
+        raise UserError(f"confidence: must be in (0, 1), got {confidence!r}")
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -26,7 +27,7 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
     exactly at 0 and n successes.
     """
     if n < 0 or not 0 <= successes <= n:
-        raise ValueError(f"wilson_interval: need 0 <= successes <= n, got {successes}/{n}")
+        raise UserError(f"wilson_interval: need 0 <= successes <= n, got {successes}/{n}")
     if n == 0:
         return NAN, NAN
     ci = sps.binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
@@ -47,7 +48,7 @@ def bootstrap_ci(values: Iterable[float], n_boot: int = BOOTSTRAP_RESAMPLES, see
     """
     check_confidence(confidence)
     if not (isinstance(n_boot, (int, np.integer)) and n_boot >= 1):
-        raise ValueError(f"n_boot: must be a positive integer, got {n_boot!r}")
+        raise UserError(f"n_boot: must be a positive integer, got {n_boot!r}")
     x = finite_array(values)
     if x.size == 0:
         return NAN, NAN

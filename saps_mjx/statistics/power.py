@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 from scipy.stats import norm
+from saps_mjx.errors import UserError
 
 POWER = 0.8  # a choice: the conventional 80% chance of detecting a real difference of the observed size
 
@@ -20,7 +21,7 @@ def episodes_to_separate(p1: float, p2: float, alpha: float = 0.05, power: float
     probability ``power``, were the observed rates the true ones; None when they are equal (no
     number of episodes separates them)."""
     if not (0 < alpha < 1 and 0 < power < 1):
-        raise ValueError(f"alpha and power must be in (0, 1), got {alpha!r}, {power!r}")
+        raise UserError(f"alpha and power must be in (0, 1), got {alpha!r}, {power!r}")
     if p1 == p2:
         return None
     z_a, z_b = norm.ppf(1 - alpha / 2), norm.ppf(power)

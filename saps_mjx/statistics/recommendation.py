@@ -11,6 +11,7 @@ from saps_mjx.statistics.intervals import check_confidence
 from saps_mjx.statistics.power import episodes_to_separate
 from saps_mjx.statistics.rows import ARM, NAN, group_rows, is_finite, is_number, param_columns, with_arms
 from saps_mjx.statistics.summaries import summarize_arms
+from saps_mjx.errors import UserError
 
 # A choice: the paper's largest shared-autonomy mean intervention (Cosine's 30% on LIBERO-PRO).
 DEFAULT_BUDGET = 0.3
@@ -25,7 +26,7 @@ def pareto_front(points: list[dict], maximise: Sequence[str] = ("success_rate",)
     """
     objectives = [*maximise, *minimise]
     if not objectives:
-        raise ValueError("pareto_front: need at least one objective")
+        raise UserError("pareto_front: need at least one objective")
     pts = [p for p in points if all(is_finite(p.get(o)) for o in objectives)]
     # Flip minimised objectives so "larger is better" everywhere.
     vals = np.array([[float(p[o]) for o in maximise] + [-float(p[o]) for o in minimise] for p in pts])
@@ -108,7 +109,7 @@ def separation(overall: dict, confidence: float) -> dict:
 
 def check_budget(budget: float) -> None:
     if not (is_number(budget) and 0.0 <= float(budget) <= 1.0):
-        raise ValueError(f"budget: intervention budget must be a number in [0, 1], got {budget!r}")
+        raise UserError(f"budget: intervention budget must be a number in [0, 1], got {budget!r}")
 
 
 def recommend(rows: list[dict], budget: float, confidence: float = 0.95) -> dict:

@@ -15,6 +15,7 @@ from typing import Any, Callable, Hashable, Iterable
 import numpy as np
 
 from saps_mjx.arbitration import method_param_names
+from saps_mjx.errors import UserError
 
 NAN = float("nan")
 ARM = "arm"
@@ -148,6 +149,6 @@ def index_episodes(rows: list[dict], label: str) -> dict[tuple, dict]:
     for r in rows:
         key = pair_key(r)
         if key in index:
-            raise ValueError(f"{label!r} has episode {key} twice; give each parameter setting its own method label")
+            raise UserError(f"{label!r} has episode {key} twice; give each parameter setting its own method label")
         index[key] = r
     return index

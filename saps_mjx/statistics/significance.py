@@ -13,6 +13,7 @@ import numpy as np
 from scipy import stats as sps
 
 from saps_mjx.statistics.rows import NAN, finite_array, quiet
+from saps_mjx.errors import UserError
 
 
 def mcnemar_exact(b: int, c: int) -> tuple[float, float]:
@@ -65,7 +66,7 @@ def sign_flip_p(nonzero: np.ndarray, alternative: str) -> float:
     ranks of ``|d|``) against its values under every sign pattern of the nonzero differences ``d``:
     scipy's permutation test, with its tolerance for float ties (100 eps of the observed value)."""
     if alternative not in ("two-sided", "less", "greater"):
-        raise ValueError(f"alternative: expected two-sided, less or greater, got {alternative!r}")
+        raise UserError(f"alternative: expected two-sided, less or greater, got {alternative!r}")
     ranks = sps.rankdata(np.abs(nonzero))
     patterns = (np.arange(2 ** nonzero.size)[:, None] >> np.arange(nonzero.size)) & 1
     null = patterns @ ranks
@@ -93,7 +94,7 @@ def holm(pvalues: Sequence[float]) -> list[float]:
     p = np.asarray([float(v) for v in pvalues], dtype=float)
     finite = np.isfinite(p)
     if np.any((p[finite] < 0) | (p[finite] > 1)):
-        raise ValueError(f"holm: p-values must lie in [0, 1], got {p[finite & ((p < 0) | (p > 1))].tolist()}")
+        raise UserError(f"holm: p-values must lie in [0, 1], got {p[finite & ((p < 0) | (p > 1))].tolist()}")
     out = np.full(p.shape, NAN)
     idx = np.flatnonzero(finite)
     m = idx.size
@@ -111,7 +112,7 @@ def cohens_h(p1: float, p2: float) -> float:
     if math.isnan(p1) or math.isnan(p2):
         return NAN
     if not (0 <= p1 <= 1 and 0 <= p2 <= 1):
-        raise ValueError(f"cohens_h: proportions must lie in [0, 1], got {p1}, {p2}")
+        raise UserError(f"cohens_h: proportions must lie in [0, 1], got {p1}, {p2}")
     return 2 * math.asin(math.sqrt(p1)) - 2 * math.asin(math.sqrt(p2))
 
 

@@ -30,6 +30,7 @@ import numpy as np
 from scipy import stats as sps
 
 from saps_mjx.statistics.accuracy import mean_difference_interval
+from saps_mjx.errors import UserError
 
 FAMILY_ALPHA = 0.05          # the gate's family-wise error rate (the usual 5%, Holm-corrected)
 TOST_ALPHA = 0.05            # each one-sided test of the equivalence (the usual 5%: a 90% interval)
@@ -68,7 +69,7 @@ def consistent_counts(fraction: float, n: int, decimals: int | None = None) -> t
     """Every k of n that prints as ``fraction`` at ``decimals`` (None: its own, :func:`reported_decimals`);
     may be empty."""
     if n < 1:
-        raise ValueError(f"n: must be a positive integer, got {n!r}")
+        raise UserError(f"n: must be a positive integer, got {n!r}")
     half = 0.5 * 10.0 ** -_decimals(fraction, decimals) + 1e-9  # half the last printed digit, in points
     centre = float(fraction) * n
     ks = range(max(0, math.floor(centre) - 1), min(n, math.ceil(centre) + 1) + 1)
@@ -131,7 +132,7 @@ def welch_interval(m1: float, sd1: float, n1: int, m2: float, sd2: float, n2: in
 def beta_binomial_log_pmf(k, n: int, a: float, b: float):
     """log P(k of n) under the beta-binomial with Beta(a, b) (a proper pmf over k = 0..n)."""
     if a <= 0 or b <= 0:
-        raise ValueError(f"a, b: must be positive, got {a!r}, {b!r}")
+        raise UserError(f"a, b: must be positive, got {a!r}, {b!r}")
     return sps.betabinom.logpmf(k, n, a, b)
 
 
@@ -140,7 +141,7 @@ def rate_log_probability(study: float, n_study: int, predicted: float, n_predict
     """log P(the study's reported rate | a prediction of ``predicted`` over ``n_predicted`` episodes),
     averaged over the counts the reported rate (printed at ``decimals``) can stand for (:func:`study_counts`)."""
     if not n_predicted > 0:
-        raise ValueError(f"n_predicted: must be positive, got {n_predicted!r}")
+        raise UserError(f"n_predicted: must be positive, got {n_predicted!r}")
     a, b = predicted * n_predicted + 1, (1 - predicted) * n_predicted + 1
     logs = beta_binomial_log_pmf(np.array(study_counts(study, n_study, decimals)), n_study, a, b)
     return float(np.logaddexp.reduce(logs) - math.log(len(logs)))
@@ -253,7 +254,7 @@ def gate_false_failure_rate(rates: Sequence[float], n_simulated: Sequence[int], 
     from the same ``rates`` at their n (the situation the gate's tests assume when nothing is wrong).
     ``corrected`` False: the uncorrected gate (any 95% Newcombe interval of a difference without 0)."""
     if draws < 1:
-        raise ValueError(f"draws: must be a positive integer, got {draws!r}")
+        raise UserError(f"draws: must be a positive integer, got {draws!r}")
     rates, n_sim, n_stu = (np.asarray(x, dtype=float) for x in (rates, n_simulated, n_study))
     rng = np.random.default_rng(seed)
     sim = rng.binomial(n_sim.astype(int), np.clip(rates, 0, 1), (draws, rates.size)) / n_sim

@@ -27,6 +27,7 @@ import os
 import numpy as np
 
 from saps_mjx.scenes.libero_real.tasks import MAX_STAGES
+from saps_mjx.errors import UserError
 
 N_POINTS = 6          # the most points a task here names (objects, targets, the policy's objects)
 POS_SCALE = 0.05      # m per action unit: robosuite OSC_POSE's output_max for position (LIBERO's config)
@@ -109,7 +110,7 @@ class LiberoAdapter:
         self.cameras, self.camera_size = tuple(cameras), int(camera_size)
         unknown = [c for c in self.cameras if c not in CAMERAS]
         if unknown:
-            raise ValueError(f"cameras: {unknown[0]!r} is not one of LIBERO's cameras ({', '.join(CAMERAS)})")
+            raise UserError(f"cameras: {unknown[0]!r} is not one of LIBERO's cameras ({', '.join(CAMERAS)})")
 
     def create(self, suite: str, index: int):
         # Before robosuite's import, which binds a GL: EGL for headless rendering; without cameras nothing
@@ -119,7 +120,7 @@ class LiberoAdapter:
         from libero.libero.envs.env_wrapper import ControlEnv
 
         if not os.environ.get("LIBERO_CONFIG_PATH"):
-            raise ValueError("LIBERO_CONFIG_PATH: set it to a folder of the run (nothing is written under home)")
+            raise UserError("LIBERO_CONFIG_PATH: set it to a folder of the run (nothing is written under home)")
         bench = benchmark.get_benchmark(suite)()
         task = bench.get_task(index)
         views = {"has_offscreen_renderer": bool(self.cameras), "use_camera_obs": bool(self.cameras)}

@@ -27,6 +27,8 @@ are the original task's, measured (``layouts.json``).
 
 from __future__ import annotations
 
+from saps_mjx.errors import UserError
+
 # name -> (suite, task index, original suite, original index); the originals use their own name.
 TASKS = {
     "orig_libero_10_task_6": ("libero_10", 1, "libero_10", 1),
@@ -59,7 +61,7 @@ def time_limit(suite: str) -> int:
     for base, limit in TIME_LIMITS.items():
         if suite == base or suite.startswith(base + "_"):
             return limit
-    raise ValueError(f"suite: {suite!r} is not derived from {', '.join(TIME_LIMITS)}")
+    raise UserError(f"suite: {suite!r} is not derived from {', '.join(TIME_LIMITS)}")
 
 
 def stages_from_goal(goal: list) -> list[tuple[int, str, str, tuple]]:
@@ -80,9 +82,9 @@ def stages_from_goal(goal: list) -> list[tuple[int, str, str, tuple]]:
         elif name == "open" and len(args) == 1:
             stages.append((OPEN, args[0], args[0], ("open", args[0])))
         else:
-            raise ValueError(f"goal: predicate {predicate!r} is not one the subgoal machine handles (on, in, open)")
+            raise UserError(f"goal: predicate {predicate!r} is not one the subgoal machine handles (on, in, open)")
     if len(stages) > MAX_STAGES:
-        raise ValueError(f"goal: {len(stages)} stages, more than the {MAX_STAGES} a task here may have")
+        raise UserError(f"goal: {len(stages)} stages, more than the {MAX_STAGES} a task here may have")
     return stages
 
 
