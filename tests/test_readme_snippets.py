@@ -87,3 +87,27 @@ def test_the_reports_doc_example_runs_as_written(results):
     (block,) = python_blocks(REPORTS_DOC)
     (by_arm,) = expression_values(block, {})
     assert set(by_arm.index) == {r["method"] for r in sweep_rows}
+
+
+RUN_SNIPPET = next(b for b in python_blocks(README) if "run_to_folder" in b)  # README's Python API example
+TIMINGS = re.compile(r"[\d.]+ s\b|\d{4}-\d\d-\d\dT[\d:]+\+00:00|compile [\d.]+")
+
+
+def test_the_python_api_example_writes_what_saps_mjx_run_writes(tmp_path, monkeypatch):
+    """README's example, on one box position with fewer episodes, against the command on the same study."""
+    import saps_mjx.experiments as experiments
+    from saps_mjx.cli import main
+
+    real = experiments.get_study
+    small = lambda name: real(name).replace(variants=("nominal",))  # as written, but on one variant
+    monkeypatch.setattr(experiments, "get_study", small)
+    monkeypatch.chdir(tmp_path)
+    exec(RUN_SNIPPET.replace("episodes=50", "episodes=4").replace("print(", "(") , {})
+    assert main(["run", "libero-distance", "--variants", "nominal", "--episodes", "4", "--methods", "policy,cosine",
+                 "--k", "3", "--out", "results/by-command", "--quiet"]) == 0
+    api, cli = tmp_path / "results" / "my-study", tmp_path / "results" / "by-command"
+    assert sorted(p.name for p in api.iterdir()) == sorted(p.name for p in cli.iterdir())
+    for name in ("episodes.csv", "summary.csv"):
+        assert (api / name).read_bytes() == (cli / name).read_bytes(), name
+    api_report, cli_report = (TIMINGS.sub("T", (f / "report.md").read_text()) for f in (api, cli))
+    assert api_report.replace("results/my-study", "OUT") == cli_report.replace("results/by-command", "OUT")
