@@ -227,7 +227,7 @@ def validate(params: ComposableParams) -> ComposableParams:
             x = None
         if x is None:
             raise UserError(f"operator.{field}: must be {_describe(lo, hi, lo_in, hi_in, integer)}, "
-                             f"got {v!r}")
+                            f"got {v!r}")
         bad = ~np.isfinite(x) | ((x < lo) if lo_in else (x <= lo)) | ((x > hi) if hi_in else (x >= hi))
         if integer:
             bad |= x != np.round(x)

@@ -65,7 +65,7 @@ class HandoverOperator:
     def __init__(self, scene):
         if "object" not in scene.variants[0].params["task"]:
             raise UserError(f"operator: handover needs a scene whose task rows name an object (pick, libero-pro), "
-                             f"got {scene.name!r}")
+                            f"got {scene.name!r}")
         self.scene, self.base = scene, goal_directed_operator(scene)
 
     def init(self, params: HandoverParams, key, obs: Obs, variant: dict | None = None) -> HandoverState:

@@ -286,7 +286,7 @@ def check_method_params(name: str, values: dict, where: str = "") -> dict:
     for p, v in values.items():
         if p not in method.params:
             raise UserError(f"{where}{p}: method {name!r} has no parameter {p!r}; "
-                             f"its parameters: {', '.join(method.params)}")
+                            f"its parameters: {', '.join(method.params)}")
         PARAMS.get(p).check(v, f"{where}{p}")
     return values
 

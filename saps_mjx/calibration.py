@@ -115,7 +115,7 @@ def _probe_target(where: str, entry: TargetTable, study: Study) -> list[Target]:
     labels = {m.display: m.name for m in study.methods}
     if arm not in labels:
         raise UserError(f"{where}.method: study {study.name!r} has no arm {arm!r} (calibrate a probe's arms on "
-                         f"the study probe:NAME)")
+                        f"the study probe:NAME)")
     missing = [v for v in record["variants"] if v not in (study.variants or record["variants"])]
     if missing:
         raise UserError(f"{where}.probe: variant {missing[0]!r} of the probe is not in study {study.name!r}")
@@ -139,10 +139,10 @@ def _pilot_target(where: str, entry: TargetTable, scene, study: Study, allow_out
     labels = {m.display: m.name for m in study.methods}
     if entry.method not in labels:
         raise UserError(f"{where}.method: study {study.name!r} has no method {entry.method!r}; choose from "
-                         f"{', '.join(labels)}")
+                        f"{', '.join(labels)}")
     if entry.statistic not in pilot_traces.TARGET_STATISTICS:
         raise UserError(f"{where}.statistic: a pilot target is one of {', '.join(pilot_traces.TARGET_STATISTICS)}, "
-                         f"got {entry.statistic!r}")
+                        f"got {entry.statistic!r}")
     for name in ("value", "n"):
         if getattr(entry, name) is not None:
             raise UserError(f"{where}.{name}: a pilot target's {name} is read from its traces; leave {name} out")
@@ -156,7 +156,7 @@ def _pilot_target(where: str, entry: TargetTable, scene, study: Study, allow_out
         raise UserError(f"{where}.pilot: the traces are of scene {traced!r}, study {study.name!r} of {scene.name!r}")
     if not stats["n"]:
         raise UserError(f"{where}.pilot: {entry.pilot!r} has no measured episode of {entry.method!r}"
-                         f"{' on ' + ', '.join(variants) if variants else ''}")
+                        f"{' on ' + ', '.join(variants) if variants else ''}")
     outside = [v for v in stats["variants"] if study.variants is not None and v not in study.variants]
     if outside:
         raise UserError(f"{where}.pilot: variant {outside[0]!r} of the traces is not in study {study.name!r}")
@@ -165,12 +165,12 @@ def _pilot_target(where: str, entry: TargetTable, scene, study: Study, allow_out
                                                                      else "outcome")
     if role == "outcome" and not allow_outcome:
         raise UserError(f"{where}.method: {entry.method!r} is a shared-autonomy method, whose results are what "
-                         f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
-                         f"allow_outcome_targets = true, and its predictions are no longer predictions)")
+                        f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
+                        f"allow_outcome_targets = true, and its predictions are no longer predictions)")
     se = entry.se if entry.se is not None else pilot_traces.rate_or_time_se(entry.statistic, stats, _rate_se)
     if se is None:
         raise UserError(f"{where}: {entry.statistic} over {stats['n']} pilot episode(s) has no spread to give "
-                         f"an se; give se")
+                        f"an se; give se")
     return [Target(entry.method, labels[entry.method], stats["variants"], entry.statistic,
                    float(stats[entry.statistic]), float(se), stats["n"],
                    entry.source or f"pilot {portable_path(folder)} [{entry.method}]", role)]
@@ -186,12 +186,12 @@ def _pilot_distribution_target(where: str, entry: TargetTable, scene, study: Stu
     labels = {m.display: m.name for m in study.methods}
     if entry.method not in labels:
         raise UserError(f"{where}.method: study {study.name!r} has no method {entry.method!r}; choose from "
-                         f"{', '.join(labels)}")
+                        f"{', '.join(labels)}")
     spec = METHODS.get(labels[entry.method])
     if not spec.forces_operator_active and not spec.ignores_human and not allow_outcome:
         raise UserError(f"{where}.method: {entry.method!r} is a shared-autonomy method, whose results are what "
-                         f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
-                         f"allow_outcome_targets = true, and its predictions are no longer predictions)")
+                        f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
+                        f"allow_outcome_targets = true, and its predictions are no longer predictions)")
     variants = variants_of(where, entry.given(), scene) if entry.variants is not None else None
     fields = pilot_traces.distribution_target_fields(where, entry, scene, study, spec, variants)
     return [Target(entry.method, labels[entry.method], statistic=entry.distribution, role="input-teleop-pilot",
@@ -211,14 +211,14 @@ def _target(where: str, entry: TargetTable, scene, study: Study, allow_outcome: 
     labels = {m.display: m.name for m in study.methods}
     if method not in labels:
         raise UserError(f"{where}.method: study {study.name!r} has no method {method!r}; choose from "
-                         f"{', '.join(labels)}")
+                        f"{', '.join(labels)}")
     if entry.paper is not None:
         return _paper_targets(where, entry, scene, study, labels[method], allow_outcome)
     statistic, value, n, se = entry.statistic, entry.value, entry.n, entry.se
     for name, given in (("statistic", statistic), ("value", value)):
         if given is None:
             raise UserError(f"{where}.{name}: required field is missing (a target gives paper, probe, pilot, or "
-                             f"statistic and value)")
+                            f"statistic and value)")
     if statistic in RATE_METRICS and not 0 <= value <= 1:
         raise UserError(f"{where}.value: a rate must be in [0, 1] (a fraction, not per cent), got {value!r}")
     if statistic == "completion_time_s" and value < 0:
@@ -231,8 +231,8 @@ def _target(where: str, entry: TargetTable, scene, study: Study, allow_outcome: 
         "input-policy-only" if METHODS.get(labels[method]).ignores_human else "outcome")
     if role == "outcome" and not allow_outcome:
         raise UserError(f"{where}.method: {method!r} is a shared-autonomy method, whose results are what "
-                         f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
-                         f"allow_outcome_targets = true, and its predictions are no longer predictions)")
+                        f"saps-mjx predicts; calibrate on the policy alone or teleoperation (or set "
+                        f"allow_outcome_targets = true, and its predictions are no longer predictions)")
     return [Target(method, labels[method], variants_of(where, entry.given(), scene), statistic, float(value),
                    float(se), n, entry.source or "the user's measurement", role)]
 
@@ -256,7 +256,7 @@ def _paper_targets(where, entry: TargetTable, scene, study, method_name, allow_o
     role = values[0].role
     if not role.startswith("input-") and not allow_outcome:
         raise UserError(f"{where}.paper: {name} for {method_name!r} is a shared-autonomy outcome (role {role}); "
-                         f"only the policy-only and teleoperation numbers may be calibration targets")
+                        f"only the policy-only and teleoperation numbers may be calibration targets")
     statistic = PAPER_STATISTICS[block]
     scale = 0.01 if values[0].unit == "percent" else 1.0
     known = {v.name for v in scene.variants}
@@ -604,7 +604,7 @@ def replayed(state: dict, strategies: list) -> dict:
         for b, (xs, recorded) in enumerate(zip(asked, generation["asked"])):
             if not np.array_equal(np.asarray(xs, dtype=float), np.asarray(recorded, dtype=float)):
                 raise UserError(f"generations[{g}].asked[{b}] differs from what this fit's CMA-ES asks for "
-                                 f"there: the progress of other work, or edited")
+                                f"there: the progress of other work, or edited")
         for es, xs, told in zip(strategies, asked, generation["told"]):
             es.tell(xs, list(told))
     return state
@@ -633,12 +633,12 @@ def apply_calibration(study: Study, record: dict) -> Study:
     """``study`` with a calibration's values (a one-line error if it was made for another scene)."""
     if record["scene"] != study.scene:
         raise UserError(f"--calibration {record.get('path', '')}: made for scene {record['scene']!r}, "
-                         f"not {study.scene!r}")
+                        f"not {study.scene!r}")
     # A fit made at other time limits holds for other episodes (what times out changes); older files lack it.
     scale = record.get("time_limit_scale", study.time_limit_scale)
     if scale != study.time_limit_scale:
         raise UserError(f"--calibration {record.get('path', '')}: made at time_limit_scale {scale:g}, "
-                         f"not the study's {study.time_limit_scale:g}; calibrate again")
+                        f"not the study's {study.time_limit_scale:g}; calibrate again")
     values = record["values"]
     variant_params = {**study.variant_params, **values["variant_params"]}
     return study.replace(variant_params=variant_params,
@@ -672,7 +672,7 @@ def carried_over(record: dict, study: Study) -> dict:
     foreign = [p["name"] for p in record["parameters"] if not p["name"].startswith("policy.")]
     if foreign:
         raise UserError(f"--calibration {record.get('path', '')}: only policy.FIELD parameters carry over to "
-                         f"another study, not {', '.join(foreign)}")
+                        f"another study, not {', '.join(foreign)}")
     return {**record, "scene": study.scene, "time_limit_scale": study.time_limit_scale,
             "carried_over_from": {"study": record["study"], "scene": record["scene"]},
             "values": {"variant_params": {}, "policy_params": dict(record["values"]["policy_params"]),
@@ -687,7 +687,7 @@ def for_study(record: dict, study: Study) -> dict:
     if record["parameters"] and all(p["name"].startswith("policy.") for p in record["parameters"]):
         return carried_over(record, study)
     raise UserError(f"--calibration {record.get('path', '')}: made for scene {record['scene']!r}, not "
-                     f"{study.scene!r}; only a fit of policy.FIELD parameters alone carries over to another scene")
+                    f"{study.scene!r}; only a fit of policy.FIELD parameters alone carries over to another scene")
 
 
 def calibration_label(record: dict) -> str:

@@ -207,13 +207,13 @@ class Store:
             raise UserError(f"{where}: damaged (not JSON: {exc}); use another folder") from None
         if isinstance(header, dict) and header.get("format") == JSON_CHUNKS_FORMAT:
             raise UserError(f"{where}: a store of an older saps-mjx (JSON chunks), which this one does not "
-                             f"read; rerun the sweep into a new --out")
+                            f"read; rerun the sweep into a new --out")
         if not isinstance(header, dict) or header.get("format") != STORE_FORMAT:
             raise UserError(f"{where}: not a store of this saps-mjx (format {STORE_FORMAT}); use another folder")
         content = {k: v for k, v in header.items() if k != "fingerprint"}
         if header.get("fingerprint") != fingerprint(content):
             raise UserError(f"{where}: its fingerprint does not match its contents (edited by hand or damaged); "
-                             f"a store's identity cannot be changed: use another folder")
+                            f"a store's identity cannot be changed: use another folder")
         return header
 
     def new_header(self, ident: dict, total: int) -> dict:
@@ -249,7 +249,7 @@ class Store:
 
         if self.keep_header(header)["fingerprint"] != header["fingerprint"]:
             raise UserError(f"--out {self.root}: another worker started this store with other settings (config, "
-                             f"backend or batch); run again to join it with the store's, or use another folder")
+                            f"backend or batch); run again to join it with the store's, or use another folder")
         table = rows_table(rows)
         kept = table.to_pylist()
         proof = {"index": index, "fingerprint": header["fingerprint"], "rows": len(kept),
@@ -337,7 +337,7 @@ class Store:
                 f.seek(0)
                 holder = f.read().strip() or "another process"
                 raise UserError(f"--out {self.root}: {holder} is running into it; wait for it to "
-                                 f"finish (then run again) or use another folder") from None
+                                f"finish (then run again) or use another folder") from None
             f.truncate(0)
             f.write(f"saps-mjx pid {os.getpid()}")
             f.flush()

@@ -127,7 +127,7 @@ def apply_setting(config: dict, setting: str) -> None:
         if isinstance(node, list):
             if not part.isdigit() or int(part) >= len(node):
                 raise UserError(f"--set {key}: {'.'.join(parts[:i]) or 'config'} is an array of {len(node)}; "
-                                 f"{part!r} is not an index in [0, {len(node) - 1}]")
+                                f"{part!r} is not an index in [0, {len(node) - 1}]")
             node = node[int(part)]
         else:
             node = node.setdefault(part, {})

@@ -155,7 +155,7 @@ def load_sweep(path):
                 seen = settings.setdefault((r[ARM], column), r[column])
                 if value_key(seen) != value_key(r[column]):
                     raise UserError(f"{path}: arm {r[ARM]!r} has two values of {column} ({seen!r} and "
-                                     f"{r[column]!r}); give each setting its own method label")
+                                    f"{r[column]!r}); give each setting its own method label")
     frame.attrs["parameters"] = swept_columns(records)
     return frame
 

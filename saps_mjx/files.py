@@ -188,7 +188,7 @@ def read_csv(path: PathLike) -> list[dict]:
             for row in reader:
                 if _EXTRA in row or None in row.values():
                     raise UserError(f"{path}: line {reader.line_num} has {_cells(row)} cells where the header "
-                                     f"has {len(reader.fieldnames)} (a truncated or damaged file)")
+                                    f"has {len(reader.fieldnames)} (a truncated or damaged file)")
                 rows.append({k: parse_cell(v) for k, v in row.items()})
             return rows
     except (UnicodeDecodeError, csv.Error) as exc:

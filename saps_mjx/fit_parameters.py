@@ -53,7 +53,7 @@ def parameters(where: str, entry: dict, scene, study: Study) -> list[FreeParamet
         field = name.split(".", 1)[1]
         if field not in CALIBRATED_VARIANT_FIELDS:
             raise UserError(f"{where}.name: variant.{field} is not a calibratable stand-in constant; choose "
-                             f"from {', '.join('variant.' + f for f in CALIBRATED_VARIANT_FIELDS)}")
+                            f"from {', '.join('variant.' + f for f in CALIBRATED_VARIANT_FIELDS)}")
         lo, hi = CALIBRATED_VARIANT_FIELDS[field]
         if low < lo or high > hi:
             raise UserError(f"{where}.low/high: {field} must stay in [{lo:g}, {hi:g}]")
@@ -75,7 +75,7 @@ def parameters(where: str, entry: dict, scene, study: Study) -> list[FreeParamet
             raise UserError(f"{where}.low/high: an operator factor must stay in [{lo:g}, {hi:g}]")
         return [FreeParameter("operator_scale", tuple(fields), None, float(low), float(high))]
     raise UserError(f"{where}.name: must be variant.confusion, variant.policy_pull, policy.FIELD or "
-                     f"operator_scale, got {name!r}")
+                    f"operator_scale, got {name!r}")
 
 
 

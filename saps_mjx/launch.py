@@ -118,7 +118,7 @@ def check_one_line(field: str, text: str) -> None:
     bad = next((c for c in text if ord(c) < 32 or ord(c) == 127), None)
     if bad is not None:
         raise UserError(f"{field}: {text[:60]!r} holds the control character {bad!r}; a job script's paths and "
-                         f"names must not")
+                        f"names must not")
 
 
 def write_slurm_script(out: pathlib.Path, text: str) -> pathlib.Path:

@@ -292,7 +292,7 @@ def policy_assumptions(policy: str, params, given: dict, fixed) -> list[Provenan
             continue
         if meta["kind"] not in STANDIN_KINDS:  # declared in saps_mjx.policies.base.param
             raise UserError(f"policy.{policy}.{field.name}: kind must be one of {', '.join(STANDIN_KINDS)}, "
-                             f"got {meta['kind']!r}")
+                            f"got {meta['kind']!r}")
         value = getattr(params, field.name)
         source = meta["source"] if field.name not in given else \
             f"set by the study's policy_params (default {field.default:g}: {meta['source']})"

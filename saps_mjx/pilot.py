@@ -243,7 +243,7 @@ def method_of(study: Study, label: str):
     by_label = {m.display: m for m in study.methods}
     if label not in by_label:
         raise UserError(f"method: unknown method {label!r} in study {study.name!r}; "
-                         f"choose from {', '.join(by_label)}")
+                        f"choose from {', '.join(by_label)}")
     return by_label[label]
 
 
@@ -301,7 +301,7 @@ class PilotEpisode:
         self.study = pilot_study(study, method, variant, episode)
         if watch and self.study.methods[0].name != "policy":
             raise UserError(f"method: a watch-and-flag episode shows the policy alone; {method!r} is "
-                             f"{self.study.methods[0].name!r}")
+                            f"{self.study.methods[0].name!r}")
         self.method, self.variant, self.episode, self.watch = method, variant, episode, watch
         setup = set_up_study(self.study, backend="mujoco")
         self.setup, self.scene = setup, setup.scene
@@ -570,7 +570,7 @@ def trace_table(steps: list[Step], held_keys: list[list[str]] | None = None,
     pads = pads if pads is not None else [((), ()) for _ in range(n)]
     if len(held_keys) != n or len(key_events) != n or len(pads) != n:
         raise UserError(f"held_keys/key_events/pads: one entry per step ({n}), "
-                         f"got {len(held_keys)}/{len(key_events)}/{len(pads)}")
+                        f"got {len(held_keys)}/{len(key_events)}/{len(pads)}")
     vec = lambda field, dtype: pa.array([np.asarray(getattr(s, field), dtype) for s in steps],
                                         pa.list_(pa.from_numpy_dtype(dtype)))
     event = pa.struct([("code", pa.string()), ("down", pa.bool_()), ("time_s", pa.float64())])
@@ -685,10 +685,10 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
     for e in before:
         if (e["method"], e["variant"], e["episode"]) != (episode.method, episode.variant, episode.episode):
             raise UserError(f"--out: {folder}/{e['file']} is episode {e['episode']} of {e['method']} on "
-                             f"{e['variant']}; choose another folder")
+                            f"{e['variant']}; choose another folder")
         if e.get("outcome") != "interrupted":
             raise UserError(f"--out: {folder}/{e['file']} holds entry {entry.index} of the session, "
-                             f"{e.get('outcome')}; a trace is never replaced")
+                            f"{e.get('outcome')}; a trace is never replaced")
     name = episode_file(entry.index, len(before) + 1)
     write_new_file(folder / name, parquet_bytes(trace_table(episode.steps, held_keys, key_events, pads)))
     manifest["episodes"] = manifest["episodes"] + [manifest_entry(episode, name, entry, outcome, code)]
@@ -704,7 +704,7 @@ def read_manifest(path: pathlib.Path) -> dict:
         raise UserError(f"manifest: {path} is damaged (not JSON: {exc})") from None
     if isinstance(manifest, dict) and manifest.get("format") == "saps-mjx pilot trace 1":
         raise UserError(f"manifest: {path} is a pilot trace of format 1 (one method per folder); this "
-                         f"saps-mjx reads {TRACE_FORMAT!r} only: replay it with the version that wrote it")
+                        f"saps-mjx reads {TRACE_FORMAT!r} only: replay it with the version that wrote it")
     if not isinstance(manifest, dict) or manifest.get("format") != TRACE_FORMAT:
         raise UserError(f"manifest: {path} is not a pilot trace manifest ({TRACE_FORMAT!r})")
     return manifest

@@ -225,11 +225,11 @@ def distribution_target_fields(where: str, entry, scene, study, spec, variants) 
     name = entry.distribution
     if not spec.forces_operator_active:
         raise UserError(f"{where}.method: a distribution target is a teleoperation cell (the operator alone, "
-                         f"whose executed action is its command); {entry.method!r} is not one")
+                        f"whose executed action is its command); {entry.method!r} is not one")
     for field in ("statistic", "value", "n", "se"):
         if getattr(entry, field) is not None:
             raise UserError(f"{where}.{field}: a distribution target's {field} comes from its traces; leave "
-                             f"{field} out")
+                            f"{field} out")
     folder = pathlib.Path(entry.pilot)
     if not (folder / "manifest.json").is_file():
         raise UserError(f"{where}.pilot: {entry.pilot!r} is not a pilot trace folder (no manifest.json)")
@@ -249,7 +249,7 @@ def distribution_target_fields(where: str, entry, scene, study, spec, variants) 
     samples = T.pooled_samples(fitted, name)
     if len(samples) < 2:
         raise UserError(f"{where}.pilot: {entry.pilot!r} gives {len(samples)} {name} sample(s) of {entry.method!r} "
-                         f"in its fitted episodes (every second measured episode is held out); at least 2 are needed")
+                        f"in its fitted episodes (every second measured episode is held out); at least 2 are needed")
     unit = T.DISTRIBUTIONS[name].unit
     return {"variants": found, "value": float(np.median(samples)), "n": len(fitted), "distribution": name,
             "se": T.se_of_difference(samples, samples[:0], unit, len(fitted), 1), "samples": tuple(map(float, samples)),

@@ -84,12 +84,12 @@ def commit(path: pathlib.Path, record: dict, root: pathlib.Path = PROJECT_ROOT) 
     dirty = changed_model_files(root)
     if dirty:
         raise UserError(f"--preregister: the working tree has uncommitted changes ({', '.join(dirty[:3])}"
-                         f"{' ...' if len(dirty) > 3 else ''}); commit them first, so that the code the "
-                         f"plan rests on can be recovered")
+                        f"{' ...' if len(dirty) > 3 else ''}); commit them first, so that the code the "
+                        f"plan rests on can be recovered")
     relative = path.relative_to(root).as_posix()
     if path.exists():
         raise UserError(f"--preregister: {relative} exists; a pre-registration is never rewritten (give the "
-                         f"new plan another name with --name)")
+                        f"new plan another name with --name)")
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(record, indent=2, sort_keys=True) + "\n")
     try:
@@ -118,7 +118,7 @@ def binding(path: pathlib.Path, planned: dict, root: pathlib.Path = PROJECT_ROOT
     relative = path.relative_to(root).as_posix()
     if not path.is_file():
         raise UserError(f"validate: no pre-registration at {relative}; write and commit it first with "
-                         f"--preregister (or run an exploratory check with --unregistered)")
+                        f"--preregister (or run an exploratory check with --unregistered)")
     committed_in = git(root, "log", "-n", "1", "--format=%H", "--", relative)
     if not committed_in:
         raise UserError(f"validate: {relative} is not committed; a pre-registration binds only once it is")
@@ -128,11 +128,11 @@ def binding(path: pathlib.Path, planned: dict, root: pathlib.Path = PROJECT_ROOT
     differs = sorted(k for k in set(found) | set(planned) if k != "commit_note" and found.get(k) != planned.get(k))
     if differs:
         raise UserError(f"validate: the run differs from its pre-registration {relative} in "
-                         f"{', '.join(differs)}; run what was registered, or pre-register the new plan")
+                        f"{', '.join(differs)}; run what was registered, or pre-register the new plan")
     dirty = changed_model_files(root)
     if dirty:
         raise UserError(f"validate: the model has uncommitted changes ({', '.join(dirty[:3])}"
-                         f"{' ...' if len(dirty) > 3 else ''}); commit them, so that the run's code can be named")
+                        f"{' ...' if len(dirty) > 3 else ''}); commit them, so that the run's code can be named")
     head = git(root, "rev-parse", "HEAD")
     changed = git(root, "diff", "--name-only", committed_in, head, "--", *MODEL_PATHS).splitlines()
     return {**found, "commit": committed_in, "run_commit": head,

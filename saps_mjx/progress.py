@@ -64,12 +64,12 @@ class Progress:
         if not isinstance(found, dict) or found.get("fingerprint") != self.record["fingerprint"]:
             what = found.get("command", "another command") if isinstance(found, dict) else "a damaged record"
             raise UserError(f"--out: {self.folder} holds the progress of other work ({what} with another config, "
-                             f"settings or versions); resume with those, or remove {self.folder}, or use another "
-                             f"folder")
+                            f"settings or versions); resume with those, or remove {self.folder}, or use another "
+                            f"folder")
         pickles = sorted(self.folder.glob("*.pkl"))
         if pickles:
             raise UserError(f"--out: {pickles[0]} is damaged (a pickle, which is never read: reading one runs "
-                             f"code); remove {self.folder} to start again")
+                            f"code); remove {self.folder} to start again")
         return True
 
     def start(self) -> None:
@@ -100,7 +100,7 @@ class Progress:
             data = json.loads(path.read_text(encoding="utf-8"))
         except (ValueError, RecursionError) as exc:  # not UTF-8, not JSON, an integer of 4300+ digits, too deep
             raise UserError(f"--out: {path} is damaged (not JSON: {type(exc).__name__}); remove {self.folder} "
-                             f"to start again") from None
+                            f"to start again") from None
         try:
             return read(data)
         except ValueError as exc:

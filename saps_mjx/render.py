@@ -169,7 +169,7 @@ class FrameRenderer:
             camera = model.camera(0).name if model.ncam else None
         elif camera not in {model.camera(i).name for i in range(model.ncam)}:
             raise UserError(f"camera: unknown camera {camera!r}; the model has "
-                             f"{', '.join(model.camera(i).name for i in range(model.ncam)) or 'none'}")
+                            f"{', '.join(model.camera(i).name for i in range(model.ncam)) or 'none'}")
         self.camera = camera if camera is not None else -1
         self.renderer = mujoco.Renderer(model, height, width)
 

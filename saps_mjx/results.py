@@ -37,6 +37,6 @@ def read_episodes(path) -> list[dict]:
             ok = row[field] in (0, 1) if field in FLAG_FIELDS else isinstance(row[field], (int, float))
             if not ok:
                 raise UserError(f"{path}: line {line}: {field} is {row[field]!r}, not a "
-                                 f"{'0/1 flag' if field in FLAG_FIELDS else 'number'}")
+                                f"{'0/1 flag' if field in FLAG_FIELDS else 'number'}")
         row["success"], row["diverged"] = bool(row["success"]), bool(row["diverged"])
     return rows

@@ -116,7 +116,7 @@ def check_target(folder: pathlib.Path, field: str = "--out") -> None:
     for part in folder.parts:
         if len(os.fsencode(part)) + STAGE_SUFFIX_BYTES > name_max:
             raise UserError(f"{field}: the folder name {part[:40]!r}... is {len(os.fsencode(part))} bytes; "
-                             f"at most {name_max - STAGE_SUFFIX_BYTES} are allowed")
+                            f"at most {name_max - STAGE_SUFFIX_BYTES} are allowed")
     if folder.exists() and not folder.is_dir():
         raise UserError(f"{field}: {folder} is a file, not a folder; name a folder")
 
@@ -139,7 +139,7 @@ def _lock(path: pathlib.Path, folder: pathlib.Path, field: str) -> int:
             holder = os.read(fd, 200).decode("utf-8", "replace").strip() or "another command"
             os.close(fd)
             raise UserError(f"{field}: {folder} is being written by {holder}; wait for it to finish or name "
-                             f"another folder") from None
+                            f"another folder") from None
         except OSError as exc:
             if exc.errno not in NO_FLOCK:
                 raise
@@ -185,7 +185,7 @@ def _exclusive_claim(path: pathlib.Path, folder: pathlib.Path, field: str) -> in
                 path.unlink(missing_ok=True)  # empty (the flock probe's) or its process is gone
                 continue
             raise UserError(f"{field}: {folder} is being written by {holder}; wait for it to finish, or "
-                             f"remove {path} if no command is writing it")
+                            f"remove {path} if no command is writing it")
     finally:
         draft.unlink(missing_ok=True)
 

@@ -240,7 +240,7 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
     if choice.is_combination:
         if tuple(skip_chunks) or share != (0, 1):
             raise UserError("backend: a combination of backends runs a whole grid in one process (saps-mjx run), "
-                             "not a share of a results store")
+                            "not a share of a results store")
         return run_together(study, settings, on_progress=on_progress, on_chunk=on_chunk)
     setup = set_up_study(study, choice.single)
     try:  # a run stopped by a fault lets its backend's workers and threads go too

@@ -70,7 +70,7 @@ def parse(config: dict, study: Study, budget: float) -> ScreenConfig:
     rounds = list(default_rounds(study.episodes)) if table.rounds is None else table.rounds
     if any(b <= a for a, b in zip(rounds, rounds[1:])) or rounds[-1] != study.episodes:
         raise UserError(f"screen.rounds: must increase and end at the sweep's episodes ({study.episodes}), "
-                         f"got {rounds!r}")
+                        f"got {rounds!r}")
     return ScreenConfig(study, float(budget), tuple(rounds), float(table.confidence))
 
 
@@ -147,7 +147,7 @@ def open_round(store, ident: dict, cells: int) -> dict:
     if stored != here:
         changed = sorted(k for k in here if stored.get(k) != here[k])
         raise UserError(f"--out: {store.root} holds a screen made with other {', '.join(changed)} (config, schedule, "
-                         f"backend, batch or versions); use another folder")
+                        f"backend, batch or versions); use another folder")
     return header
 
 

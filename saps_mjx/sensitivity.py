@@ -144,10 +144,10 @@ def _factors(where: str, entry: FactorTable, study: Study, scene) -> list[Factor
         field = next((f for f in dataclasses.fields(POLICIES.get(study.policy).Params) if f.name == name[7:]), None)
         if field is not None and not field.metadata.get("pytree_node", True):
             raise UserError(f"{where}.name: {name} is static (it fixes the compiled program), so it cannot vary "
-                             f"within one batch")
+                            f"within one batch")
     if not (name.startswith(("policy.", "variant.")) or name == "operator_scale"):
         raise UserError(f"{where}.name: must be a method parameter ({', '.join(PARAMS)}), policy.FIELD, "
-                         f"operator.FIELD, operator_scale or variant.FIELD, got {name!r}")
+                        f"operator.FIELD, operator_scale or variant.FIELD, got {name!r}")
     return [Factor(p.name, p.kind, p.low, p.high, free=p) for p in parameters(where, entry.given(), scene, study)]
 
 
@@ -169,7 +169,7 @@ def _design_rules(config: SensitivityFile, factors: list[Factor]) -> None:
         raise UserError("samples: Morris needs at least 2 trajectories (mu* needs a spread)")
     if config.stability_samples and not any(f.nuisance for f in factors):
         raise UserError("stability_samples: the stability of the recommendation needs a nuisance factor "
-                         "(or set stability_samples = 0)")
+                        "(or set stability_samples = 0)")
 
 
 def parse_config(config: dict, studies: Callable[[str], Study], source: str = "", sha256: str = "") -> SensitivityConfig:

@@ -92,11 +92,11 @@ def check_variant_params(scene, table: dict) -> None:
         for field, value in fields.items():
             if field not in CALIBRATED_VARIANT_FIELDS:
                 raise UserError(f"variant_params.{variant}.{field}: not a calibratable stand-in constant; "
-                                 f"choose from {', '.join(CALIBRATED_VARIANT_FIELDS)}")
+                                f"choose from {', '.join(CALIBRATED_VARIANT_FIELDS)}")
             low, high = CALIBRATED_VARIANT_FIELDS[field]
             if not _number(value) or not low <= value <= high:
                 raise UserError(f"variant_params.{variant}.{field}: must be a number in [{low:g}, {high:g}], "
-                                 f"got {value!r}")
+                                f"got {value!r}")
 
 
 def check_operator_scale(op_params, table: dict) -> None:
@@ -169,7 +169,7 @@ class Study:
             raise UserError("name: must be a non-empty string")
         if self.variants is not None and (not self.variants or not all(isinstance(v, str) for v in self.variants)):
             raise UserError(f"variants: must be a non-empty list of variant names (or left out for all), "
-                             f"got {list(self.variants)!r}")
+                            f"got {list(self.variants)!r}")
         # Episode indices are folded into 32-bit random keys.
         if not isinstance(self.episodes, int) or isinstance(self.episodes, bool) or not 0 < self.episodes < 2**31:
             raise UserError(f"episodes: must be a positive integer below 2^31, got {self.episodes!r}")
@@ -198,7 +198,7 @@ class Study:
         if uses_composable and not OPERATORS.get(self.operator).takes_populations:
             takers = ", ".join(n for n, e in OPERATORS.items() if e.takes_populations)
             raise UserError(f"operator: a population or a per-method interface needs one of {takers}, "
-                             f"got {self.operator!r}")
+                            f"got {self.operator!r}")
         for m in self.methods:
             if m.interface:
                 operator_params(self.operator, interface=m.interface)

@@ -95,7 +95,7 @@ def check_arms(sweep: SweepFile, max_arms: int) -> int:
     arms = sum(math.prod(axis_size(v) for v in (m.model_extra or {}).values()) * op_points for m in sweep.methods)
     if arms > max_arms:
         raise UserError(f"methods: the grid has {arms:,} arms, more than the limit of {max_arms:,}; "
-                         f"make it smaller, or raise the limit with --max-arms {arms}")
+                        f"make it smaller, or raise the limit with --max-arms {arms}")
     return arms
 
 
@@ -108,9 +108,9 @@ def check_episodes(study: Study, max_episodes: int) -> int:
     total = len(study.methods) * variants * study.episodes
     if total > max_episodes:
         raise UserError(f"episodes: the grid runs {total:,} episodes ({len(study.methods):,} arms x {variants} "
-                         f"variants x {study.episodes}; about {total * ROW_BYTES / 1e9:.1f} GB of rows), more than "
-                         f"the limit of {max_episodes:,}; make it smaller, or raise the limit with "
-                         f"--max-episodes {total}")
+                        f"variants x {study.episodes}; about {total * ROW_BYTES / 1e9:.1f} GB of rows), more than "
+                        f"the limit of {max_episodes:,}; make it smaller, or raise the limit with "
+                        f"--max-episodes {total}")
     return total
 
 
@@ -144,7 +144,7 @@ def expand(config: dict, max_arms: int = MAX_ARMS) -> Study:
             label = _label(m.name if m.label is None else m.label, shown)
             if label in made_by:  # the same arm twice would be run twice and reported as one
                 raise UserError(f"methods.{i}: arm {label!r} again (already from methods.{made_by[label]}); "
-                                 f"give each [[methods]] its own label or other values")
+                                f"give each [[methods]] its own label or other values")
             made_by[label] = i
             try:  # a parameter's own range (its message starts with the parameter's name)
                 arms.append(MethodSpec(m.name, label=label, interface=m.interface, operator_params=op_point,
@@ -191,12 +191,12 @@ def _resumed(header: dict, study: Study, backend: str, batch: int | None) -> Non
         changed = [f"{p} {stored['versions'].get(p)} -> {v}" for p, v in here["versions"].items()
                    if stored["versions"].get(p) != v]
         raise UserError(f"--out: written with other versions ({', '.join(changed)}), which change results; "
-                         f"finish it with those or use another folder")
+                        f"finish it with those or use another folder")
     for option, asked, was in (("--backend", backend, stored["backend"]),
                                ("--batch-size", batch, stored["batch_size"])):
         if asked is not None and asked != was:
             raise UserError(f"{option}: this store was run with {was} (results depend on it); resume with "
-                             f"{option} {was}, or leave it out, or use another folder")
+                            f"{option} {was}, or leave it out, or use another folder")
 
 
 # A choice: a waiting worker (``--wait``) looks for chunks (or the report) freed by a dead worker every
@@ -278,7 +278,7 @@ def open_store(store: Store, study: Study, settings: RunSettings, total: int) ->
     header = store.header()
     if header is None and store.done_chunks():
         raise UserError(f"--out {store.root}: has chunks but no {SWEEP_JSON}, so they cannot be verified; "
-                         f"use another folder")
+                        f"use another folder")
     if header is None:
         name = resolve_backend_name(backend)
         batch = min(int(batch_size or backend_class(name).default_batch_size()), total)
@@ -303,8 +303,8 @@ def opened(study: Study, out, settings: RunSettings) -> tuple[Store, dict, int, 
     if found.foreign:
         n_chunks = header["chunks_total"]
         raise UserError(f"--out: {found.foreign[0]} is not a chunk of this sweep ({n_chunks} chunks, "
-                         f"chunk_000000{CHUNK_SUFFIX} .. chunk_{n_chunks - 1:06d}{CHUNK_SUFFIX}); remove it "
-                         f"and run again")
+                        f"chunk_000000{CHUNK_SUFFIX} .. chunk_{n_chunks - 1:06d}{CHUNK_SUFFIX}); remove it "
+                        f"and run again")
     return store, header, total, found
 
 

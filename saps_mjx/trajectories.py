@@ -76,7 +76,7 @@ def parse_spec(spec: str, variants: Sequence[str], episodes: int) -> tuple[tuple
         episode = int(index)
         if episode >= episodes:
             raise UserError(f"--trajectories: episode {episode} in {item!r} is past the study's {episodes} "
-                             f"episode(s) per cell (0 to {episodes - 1})")
+                            f"episode(s) per cell (0 to {episodes - 1})")
         if colon and variant not in variants:
             raise UserError(f"--trajectories: unknown variant {variant!r}; the study runs {', '.join(variants)}")
         chosen.update((v, episode) for v in ([variant] if colon else variants))

@@ -280,7 +280,7 @@ class Scene(abc.ABC):
         for n in names:
             if n not in by_name:
                 raise UserError(f"variant: unknown variant {n!r} of scene {self.name!r}; "
-                                 f"choose from {', '.join(by_name)}")
+                                f"choose from {', '.join(by_name)}")
         return tuple(by_name[n] for n in names)
 
     def variant_params(self, names: Sequence[str] | None = None) -> dict:

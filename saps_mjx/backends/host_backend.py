@@ -248,7 +248,7 @@ class HostBackend(Backend):
         super().__init__(scene)
         if not hasattr(scene, "host_adapter"):
             raise UserError(f"backend: scene {scene.name!r} has no host environment; the host backend runs "
-                             "scenes that step in Python (e.g. libero-pro-real)")
+                            "scenes that step in Python (e.g. libero-pro-real)")
         self.n_workers = default_threads() if n_workers is None else int(n_workers)
         self.cameras = tuple(cameras)
         self.workers = Workers(scene.host_adapter(cameras=self.cameras) if self.cameras else scene.host_adapter(),

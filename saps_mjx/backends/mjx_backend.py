@@ -89,7 +89,7 @@ class MJXBackend(Backend):
         self.sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("episodes"))
         if self.mx.opt.integrator not in INTEGRATORS:
             raise UserError(f"{scene.name}: option integrator must be Euler or implicitfast for MJX, got "
-                             f"{self.mx.opt.integrator}")
+                            f"{self.mx.opt.integrator}")
         # The forward pass of a batch, jitted once so that every call in a traced program shares one trace.
         self.forward_batch = jax.jit(jax.vmap(lambda d: mjx.forward(self.mx, d)))
         self.integrate_batch = jax.vmap(lambda d: INTEGRATORS[self.mx.opt.integrator](self.mx, d))

@@ -81,7 +81,7 @@ class MJXWarpBackend(MJXBackend):
         model = scene.model
         if model.opt.integrator not in INTEGRATORS:
             raise UserError(f"{scene.name}: option integrator must be Euler or implicitfast for MJX, got "
-                             f"{model.opt.integrator}")
+                            f"{model.opt.integrator}")
         # MuJoCo Warp's own defaults for this model (the warp backend's buffers): contacts per world
         # (the pool holds this many per slot) and constraint rows per world.
         with wp.ScopedDevice("cpu"):

@@ -151,7 +151,7 @@ class SlotRollout:
         """Yield ``(ids, results)`` for the episodes of ``blocks`` (``(specs, ids)`` pairs) as they finish."""
         if trace is not None and not self.backend.capabilities.records_traces:
             raise UserError(f"trace: the {self.backend.name} backend does not record traces (render and "
-                             "training use the C engine)")
+                            "training use the C engine)")
         n_steps = self.horizon if n_steps is None else n_steps
         p = self.programs
         blocks = iter(blocks)

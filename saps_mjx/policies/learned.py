@@ -165,7 +165,7 @@ class LearnedPolicy(ChunkPolicy):
         path = path or weights_path(scene.name)
         if not os.path.exists(path):
             raise UserError(f"policy: no learned weights for scene {scene.name!r} at {path}; "
-                             f"train them with `saps-mjx train-policy --scene {scene.name}`")
+                            f"train them with `saps-mjx train-policy --scene {scene.name}`")
         self.bundle = load_bundle(path, scene.name)
         self.net = ChunkMLP(hidden=self.bundle["hidden"], chunk_len=self.bundle["chunk_len"])
 
@@ -216,7 +216,7 @@ def load_bundle(path: str, scene_name: str | None = None) -> dict:
     if raw.get("format") != FORMAT:
         again = f"saps-mjx train-policy --scene {scene_name or 'SCENE'}" + ("" if scene_name else " --out " + path)
         raise UserError(f"policy weights {path}: format {raw.get('format', 1)}, this saps-mjx reads format {FORMAT} "
-                         f"(agent-view and wrist features); retrain them with `{again}`")
+                        f"(agent-view and wrist features); retrain them with `{again}`")
     for key in ("params", "obs_mean", "obs_std", "hidden", "chunk_len", "sight"):
         if key not in raw:
             raise UserError(f"policy weights {path}: missing {key!r}")
