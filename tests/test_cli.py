@@ -134,3 +134,14 @@ def test_only_bad_input_is_one_line_a_bug_shows_its_traceback(monkeypatch, capsy
     err = capsys.readouterr().err
     assert says in err
     assert ("Traceback" in err) == (status == 1) and (err.count("\n") == 1) == (status == 2)
+
+
+def test_shared_options_are_declared_once():
+    import pathlib
+    import re
+
+    cli = pathlib.Path(__file__).resolve().parents[1] / "saps_mjx" / "cli"
+    for option in ("--backend", "--batch-size", "--set", "--seed"):
+        places = [f"{p.name}:{i}" for p in sorted(cli.glob("*.py")) for i, line in enumerate(p.read_text().splitlines())
+                  if re.search(rf"add_argument\(\s*\"{option}\"", line)]
+        assert len(places) == 1 and places[0].startswith("common.py:"), (option, places)

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-from saps_mjx.cli.common import CLIError, backend_name, console, csv_list, int_in, int_list
+from saps_mjx.cli.common import (
+    CLIError,
+    add_backend_option,
+    console,
+    csv_list,
+    int_in,
+    int_list,
+)
 
 NAME = "bench"
 
@@ -11,8 +18,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="physics and full-loop throughput at several batch sizes, or of a whole study",
                        description="Measure raw-physics and full-loop steps/s on this machine; with --study, "
                                    "a whole study's episodes/s and useful physics steps/s against raw physics.")
-    p.add_argument("--backend", default="auto", type=backend_name("all", combinations=True),
-                   help="auto, all (every backend here; with --study on a GPU also the GPU backend and the C engine "
+    add_backend_option(p, extra=("all",), combinations=True,
+                       help="auto, all (every backend here; with --study on a GPU also the GPU backend and the C engine "
                         "together), a backend name, or with --study a combination such as warp+mujoco")
     p.add_argument("--scene", default="pick", help="scene name, comma-separated names, or all (not with --study)")
     p.add_argument("--batch-sizes", type=int_list(), help="comma-separated, e.g. 64,256 (with --study: per device; "

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import os
 
-from saps_mjx.cli.common import backend_name, claim_out, console, int_in
+from saps_mjx.cli.common import (
+    add_backend_option,
+    add_batch_size_option,
+    add_set_option,
+    claim_out,
+    console,
+    int_in,
+)
 
 NAME = "calibrate"
 
@@ -16,17 +23,15 @@ def add_parser(sub) -> None:
                                    "simulations with common random numbers; writes calibration.json (for "
                                    "--calibration), calibration.md and calibration_loss.png into --out.")
     p.add_argument("config", help="calibration config (TOML); built-in ones are in experiments/calibrations/")
-    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
-                   help="change one field of the config (TOML value; dotted keys for tables, e.g. "
-                        "episodes=20 or screen.confidence=0.9); repeatable")
+    add_set_option(p)
     p.add_argument("--out", help="output folder (default results/calibrations/STUDY)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per cell and candidate (default: the config's)")
     p.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
     p.add_argument("--population-size", type=int_in(2), help="candidates per block and generation")
     p.add_argument("--probe", metavar="FILE", help="the probe.json of every target that names a probe file "
                                                    "(a calibration to your own policy's probe)")
-    p.add_argument("--backend", type=backend_name(), help="auto or a backend name (default: the config's)")
-    p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+    add_backend_option(p, default=None, help="auto or a backend name (default: the config's)")
+    add_batch_size_option(p)
 
 
 def run(args, argv) -> int:

@@ -265,6 +265,35 @@ def int_list():
     return parse
 
 
+# ---- options several commands share, declared once -------------------------------------------------
+
+BATCH_HELP = "episodes per device per call"
+
+
+def add_backend_option(p, *, default: str | None = "auto", extra: tuple[str, ...] = (), combinations: bool = False,
+                       help: str = "auto or a backend name") -> None:
+    """``--backend``: ``auto``, a registered backend's name (and ``extra`` words, and ``A+B`` with
+    ``combinations``), checked by name before any work."""
+    p.add_argument("--backend", default=default, type=backend_name(*extra, combinations=combinations), help=help)
+
+
+def add_batch_size_option(p, help: str = BATCH_HELP) -> None:
+    """``--batch-size``: a positive whole number of episodes per device per call."""
+    p.add_argument("--batch-size", type=int_in(1), help=help)
+
+
+def add_set_option(p) -> None:
+    """``--set KEY=VALUE`` (repeatable) into ``args.settings``: one field of a TOML config changed."""
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one field of the config (TOML value; dotted keys for tables, e.g. "
+                        "episodes=20 or screen.confidence=0.9); repeatable")
+
+
+def add_seed_option(p, help: str | None = None, default: int | None = None) -> None:
+    """``--seed``: a non-negative whole number."""
+    p.add_argument("--seed", type=int_in(0), default=default, help=help)
+
+
 def run_settings(args, backend=None) -> RunSettings:
     """``--backend`` (or ``backend``, one the command made) and ``--batch-size`` as the run's settings."""
     return RunSettings(backend=args.backend if backend is None else backend, batch_per_device=args.batch_size)

@@ -6,7 +6,12 @@ from __future__ import annotations
 
 import os
 
-from saps_mjx.cli.common import CLIError, int_in, study_from_args
+from saps_mjx.cli.common import (
+    CLIError,
+    add_seed_option,
+    int_in,
+    study_from_args,
+)
 
 NAME = "pilot"
 HOST = "127.0.0.1"  # this machine only by default: the page drives a session, it is not a public service
@@ -39,7 +44,7 @@ def add_parser(sub) -> None:
     p.add_argument("--session-seed", type=int_in(0), help="draws the session's order (default: the study's seed)")
     p.add_argument("--episode", type=int_in(0, 2**31 - 2), default=0,
                    help="the first repeat's episode index in each cell (its initial state); later ones count up")
-    p.add_argument("--seed", type=int_in(0))
+    add_seed_option(p)
     p.add_argument("--policy", help="policy stand-in: scripted or learned")
     p.add_argument("--port", type=int_in(1, 65535), default=8765)
     p.add_argument("--host", default=HOST, metavar="ADDR",

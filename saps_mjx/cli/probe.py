@@ -4,8 +4,19 @@ from __future__ import annotations
 
 import os
 
-from saps_mjx.cli.common import (backend_name, claim_out, console, int_in, manifest, name_list, progress_bar, run_settings,
-                                 study_from_args)
+from saps_mjx.cli.common import (
+    add_backend_option,
+    add_batch_size_option,
+    add_seed_option,
+    claim_out,
+    console,
+    int_in,
+    manifest,
+    name_list,
+    progress_bar,
+    run_settings,
+    study_from_args,
+)
 
 NAME = "probe"
 
@@ -35,11 +46,11 @@ def add_parser(sub) -> None:
     p.add_argument("--nudge-s", type=positive_floats, help="push durations in s (default 0.5,1,2,4)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per arm and variant (default: the study's)")
     p.add_argument("--variants", type=name_list, help="comma-separated subset of the scene's variants")
-    p.add_argument("--seed", type=int_in(0), help="random seed (default: the study's)")
+    add_seed_option(p, help="random seed (default: the study's)")
     p.add_argument("--policy", help="the policy to probe (default: the study's; a registered or --import'ed one)")
     p.add_argument("--calibration", metavar="FILE", help="apply a calibration.json first (the stand-in's values)")
-    p.add_argument("--backend", default="auto", type=backend_name(), help="auto or a backend name")
-    p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+    add_backend_option(p)
+    add_batch_size_option(p)
     p.add_argument("--out", help="output folder (default results/probes/STUDY)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import os
 
-from saps_mjx.cli.common import CLIError, int_in, name_list, study_from_args
+from saps_mjx.cli.common import (
+    CLIError,
+    add_seed_option,
+    int_in,
+    name_list,
+    study_from_args,
+)
 
 NAME = "render"
 
@@ -20,7 +26,7 @@ def add_parser(sub) -> None:
                    help="episode index within the cell (default: the first of the cell's first few in "
                         "which the operator acts and the methods' runs differ, else 0)")
     p.add_argument("--methods", type=name_list, help="comma-separated subset of the study's methods")
-    p.add_argument("--seed", type=int_in(0))
+    add_seed_option(p)
     p.add_argument("--policy", help="policy stand-in: scripted or learned")
     p.add_argument("--camera", help="model camera to render from (default: its first)")
     p.add_argument("--stride", type=int_in(1), default=2, help="render every Nth control step")

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from saps_mjx.cli.common import (
     PROG,
+    add_backend_option,
+    add_batch_size_option,
     add_method_param_options,
-    backend_name,
+    add_seed_option,
     console,
     int_in,
     name_list,
@@ -23,18 +25,17 @@ def add_parser(sub) -> None:
                                    "page to open in a browser, its plots inside), manifest.json.")
     p.add_argument("study", nargs="?", default=None, help="study name (see `saps-mjx list`)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per (variant, method) cell")
-    p.add_argument("--seed", type=int_in(0), help="random seed (default 0)")
+    add_seed_option(p, help="random seed (default 0)")
     p.add_argument("--out", help="output folder (default results/STUDY)")
-    p.add_argument("--backend", default="auto", type=backend_name(combinations=True),
-                   help="physics engine: auto = the fastest `bench --study S --backend all` measured on this machine, "
+    add_backend_option(p, combinations=True,
+                       help="physics engine: auto = the fastest `bench --study S --backend all` measured on this machine, "
                         "else MuJoCo C engine (mujoco) on CPU, MuJoCo Warp (warp) on an NVIDIA GPU "
                         "with the warp extra, else MJX (mjx); "
                         "libero = the real LIBERO-PRO tasks (the libero extra); "
                         "A+B (e.g. warp+mujoco) = both take episodes from one grid, each row says which ran it")
     p.add_argument("--camera", action="store_true",
                    help="with --backend libero: render LIBERO's agentview and wrist images for a host policy")
-    p.add_argument("--batch-size", type=int_in(1),
-                   help="episodes stepped at once per device (results depend on it only with MJX)")
+    add_batch_size_option(p, help="episodes stepped at once per device (results depend on it only with MJX)")
     p.add_argument("--methods", type=name_list, help="comma-separated subset of the study's methods")
     p.add_argument("--variants", type=name_list, help="comma-separated subset of the scene's variants")
     add_method_param_options(p)

@@ -7,13 +7,14 @@ import pathlib
 import sys
 
 from saps_mjx.cli.common import (
-    PROG,
     CLIError,
+    PROG,
+    add_backend_option,
+    add_batch_size_option,
+    add_set_option,
     claim_out,
-    backend_name,
     console,
     float_in,
-    int_in,
     manifest,
     print_recommendation,
     run_settings,
@@ -30,12 +31,10 @@ def add_parser(sub) -> None:
                                     "budget (paired tests, Holm per look, Bonferroni over looks); writes "
                                     "screen.md, screen.json, episodes.csv and manifest.json into --out.")
     p.add_argument("config", help="sweep config (TOML), optionally with a [screen] table (rounds, confidence)")
-    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
-                   help="change one field of the config (TOML value; dotted keys for tables, e.g. "
-                        "episodes=20 or screen.confidence=0.9); repeatable")
+    add_set_option(p)
     p.add_argument("--out", help="results store (default results/screens/NAME)")
-    p.add_argument("--backend", default="auto", type=backend_name(), help="auto or a backend name")
-    p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call (fixed once a store exists)")
+    add_backend_option(p)
+    add_batch_size_option(p, help="episodes per device per call (fixed once a store exists)")
     p.add_argument("--budget", type=float_in(0.0, 1.0),
                     help="intervention-rate budget (fraction of steps; default: the config's budget, else 0.3)")
     p.add_argument("--compare", metavar="SWEEP_DIR",

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import os
 
-from saps_mjx.cli.common import backend_name, claim_out, console, int_in, manifest
+from saps_mjx.cli.common import (
+    add_backend_option,
+    add_batch_size_option,
+    add_set_option,
+    claim_out,
+    console,
+    int_in,
+    manifest,
+)
 
 NAME = "sensitivity"
 
@@ -16,15 +24,13 @@ def add_parser(sub) -> None:
                                     "SALib, run every point as one batch with common random numbers, and write "
                                     "sensitivity.md, sensitivity.png, sensitivity.json and points.csv into --out.")
     p.add_argument("config", help="sensitivity config (TOML); built-in ones are in experiments/sensitivity/")
-    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
-                   help="change one field of the config (TOML value; dotted keys for tables, e.g. "
-                        "episodes=20 or screen.confidence=0.9); repeatable")
+    add_set_option(p)
     p.add_argument("--out", help="output folder (default results/sensitivity/STUDY)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per cell and point (default: the config's)")
     p.add_argument("--samples", type=int_in(1),
                     help="Morris trajectories or Sobol base samples (default: the config's)")
-    p.add_argument("--backend", type=backend_name(), help="auto or a backend name (default: the config's)")
-    p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+    add_backend_option(p, default=None, help="auto or a backend name (default: the config's)")
+    add_batch_size_option(p)
 
 
 def run(args, argv) -> int:

@@ -9,7 +9,9 @@ import sys
 
 from saps_mjx.cli.common import (
     PROG,
-    backend_name,
+    add_backend_option,
+    add_batch_size_option,
+    add_set_option,
     console,
     float_in,
     int_in,
@@ -37,13 +39,11 @@ def add_parser(sub) -> None:
                               f"no report yet (run again once they end, or use --wait); 1 when the run fails "
                               f"(finished chunks are kept); 2 for a bad config or option; 130 when interrupted")
     p.add_argument("config", help="sweep config file (TOML); built-in ones are in experiments/sweeps/")
-    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
-                   help="change one field of the config (TOML value; dotted keys for tables, e.g. "
-                        "episodes=20 or screen.confidence=0.9); repeatable")
+    add_set_option(p)
     p.add_argument("--out", help="results store (default results/sweeps/NAME)")
-    p.add_argument("--backend", default="auto", type=backend_name(), help="auto or a backend name")
-    p.add_argument("--batch-size", type=int_in(1),
-                   help="episodes per device per call; a chunk is that x the devices (both fixed once a store exists)")
+    add_backend_option(p)
+    add_batch_size_option(p, help="episodes per device per call; a chunk is that x the devices (both fixed once a "
+                                   "store exists)")
     p.add_argument("--budget", type=float_in(0.0, 1.0),
                    help="intervention-rate budget for the recommendation (fraction of steps; default: the "
                         "config's budget, else 0.3)")

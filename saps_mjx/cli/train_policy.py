@@ -5,7 +5,11 @@ from __future__ import annotations
 import os
 import sys
 
-from saps_mjx.cli.common import CLIError, int_in
+from saps_mjx.cli.common import (
+    CLIError,
+    add_seed_option,
+    int_in,
+)
 
 NAME = "train-policy"
 
@@ -18,7 +22,7 @@ def add_parser(sub) -> None:
     p.add_argument("--demos", type=int_in(1), help="demonstration episodes (default: the scene's, "
                                                    "saps_mjx.training.SCENE_DEFAULTS)")
     p.add_argument("--steps", type=int_in(1), help="optimiser steps (default: the scene's)")
-    p.add_argument("--seed", type=int_in(0), default=0)
+    add_seed_option(p, default=0)
     p.add_argument("--out", help="weights file to write (default: the shipped one)")
 
 

@@ -5,8 +5,19 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from saps_mjx.cli.common import (CLIError, backend_name, claim_out, console, float_in, int_in, manifest, progress_bar,
-                                  run_settings)
+from saps_mjx.cli.common import (
+    CLIError,
+    add_backend_option,
+    add_batch_size_option,
+    add_seed_option,
+    claim_out,
+    console,
+    float_in,
+    int_in,
+    manifest,
+    progress_bar,
+    run_settings,
+)
 
 
 
@@ -63,7 +74,7 @@ def add_parser(sub) -> None:
                                     "claims, coverage, error, rank and decision agreement (validation.md).")
     p.add_argument("study", help="a study with claims: libero-distance-human or libero-pro-human")
     p.add_argument("--episodes", type=int_in(1), help="prediction episodes per cell (default: the paper's n)")
-    p.add_argument("--seed", type=int_in(0), help="prediction seed (default: drawn from the pre-registration's "
+    add_seed_option(p, help="prediction seed (default: drawn from the pre-registration's "
                                                   "hash; a seed given here is reported as chosen by hand)")
     p.add_argument("--budget", type=float_in(0.0, 1.0), help="intervention budget of the decision agreement "
                                                                "(fraction of steps; default 0.3)")
@@ -78,8 +89,8 @@ def add_parser(sub) -> None:
     p.add_argument("--calibration-episodes", type=int_in(1), help="calibration episodes per cell and candidate")
     p.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
     p.add_argument("--out", help="output folder (default results/validate/STUDY)")
-    p.add_argument("--backend", default="auto", type=backend_name(), help="auto or a backend name")
-    p.add_argument("--batch-size", type=int_in(1), help="episodes per device per call")
+    add_backend_option(p)
+    add_batch_size_option(p)
     p.add_argument("--preregister", action="store_true",
                    help="write the run's plan to experiments/preregistrations/NAME.json and commit it alone "
                         "(refused on uncommitted model changes); runs nothing. The prediction run then needs it")
