@@ -111,6 +111,8 @@ def test_episodes_to_separate_matches_the_textbook_and_grows_as_the_gap_shrinks(
     assert episodes_to_separate(0.6, 0.4) == 97  # Fleiss' table: 0.6 vs 0.4, two-sided 5%, 80% power
     assert episodes_to_separate(0.9, 0.85) > episodes_to_separate(0.9, 0.7) > 0
     assert episodes_to_separate(0.5, 0.5) is None
+    # at the extremes, never fewer than the exact paired test can decide on: 6 discordant pairs at 5%
+    assert episodes_to_separate(1.0, 0.0) == 6 and episodes_to_separate(1.0, 0.5) == 12
     with pytest.raises(ValueError, match="alpha and power"):
         episodes_to_separate(0.5, 0.6, alpha=0.0)
 
