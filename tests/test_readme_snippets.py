@@ -111,3 +111,37 @@ def test_the_python_api_example_writes_what_saps_mjx_run_writes(tmp_path, monkey
         assert (api / name).read_bytes() == (cli / name).read_bytes(), name
     api_report, cli_report = (TIMINGS.sub("T", (f / "report.md").read_text()) for f in (api, cli))
     assert api_report.replace("results/my-study", "OUT") == cli_report.replace("results/by-command", "OUT")
+
+
+EXTENDING = pathlib.Path(__file__).resolve().parents[1] / "docs" / "extending.md"
+# A stand-in for PyTorch with what docs/extending.md's host-policy example calls (torch is not a dependency).
+FAKE_TORCH = '''
+import contextlib, sys, types
+import numpy as np
+torch = types.ModuleType("torch")
+class _Net:
+    def eval(self): return self
+    def __call__(self, x): return types.SimpleNamespace(reshape=lambda *s: types.SimpleNamespace(numpy=lambda: np.zeros(s)))
+torch.jit = types.SimpleNamespace(load=lambda path: _Net())
+torch.as_tensor = np.asarray
+torch.no_grad = contextlib.nullcontext
+sys.modules["torch"] = torch
+'''
+
+
+def test_the_extending_doc_s_examples_register_what_they_say(tmp_path):
+    """Every Python block of docs/extending.md runs (the first, a user's rule, is run end to end by
+    tests/test_user_method.py) and registers its policy or study."""
+    import subprocess
+    import sys
+
+    blocks = python_blocks(EXTENDING)
+    assert len(blocks) == 4 and "register_method" in blocks[0]
+    registered = {1: "from saps_mjx.policies import POLICIES\nassert 'mine' in POLICIES\n",
+                  2: "from saps_mjx.policies import POLICIES\nassert 'mine' in POLICIES\n",
+                  3: "from saps_mjx.experiments import STUDIES\nassert STUDIES.get('my-study').validated().episodes == 20\n"}
+    for i, check in registered.items():
+        fake = FAKE_TORCH if "import torch" in blocks[i] else ""
+        done = subprocess.run([sys.executable, "-c", fake + blocks[i] + "\n" + check], cwd=tmp_path,
+                              capture_output=True, text=True)
+        assert done.returncode == 0, (i, done.stderr[-2000:])
