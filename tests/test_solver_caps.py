@@ -25,10 +25,10 @@ def test_the_scene_options_come_back_after_a_failed_run(monkeypatch):
     before, seen = (opt.iterations, opt.ls_iterations), []
 
     def failing_run(study, settings):
-        seen.append((opt.iterations, opt.ls_iterations, settings.backend))
+        seen.append((opt.iterations, opt.ls_iterations, settings.backend.parts))
         raise RuntimeError("stop")
 
     monkeypatch.setattr(solver_caps, "run_study", failing_run)
     with pytest.raises(RuntimeError):
         solver_caps.run_with(study, {"iterations": 2, "ls_iterations": 3})
-    assert seen == [(2, 3, "mujoco")] and (opt.iterations, opt.ls_iterations) == before
+    assert seen == [(2, 3, ("mujoco",))] and (opt.iterations, opt.ls_iterations) == before
