@@ -15,15 +15,20 @@ CHROMEDRIVER = os.environ.get("SAPS_MJX_CHROMEDRIVER") or shutil.which("chromedr
 WINDOW = (1280, 900)  # CSS pixels: a laptop screen
 
 
+def missing() -> str:
+    """Why the browser tests cannot run here ("" when Chromium and its driver are installed)."""
+    absent = [path for path in (CHROMIUM, CHROMEDRIVER) if not pathlib.Path(path).is_file()]
+    return (f"the browser tests need {' and '.join(absent)}: apt-get install -y chromium chromium-driver"
+            if absent else "")
+
+
 def chromium(width: int = WINDOW[0], height: int = WINDOW[1]):
     """A headless Chromium driver; the caller quits it."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
-    for path in (CHROMIUM, CHROMEDRIVER):
-        if not pathlib.Path(path).is_file():
-            raise RuntimeError(f"{path} not found: install chromium and chromium-driver "
-                               "(apt-get install -y chromium chromium-driver)")
+    if missing():
+        raise RuntimeError(missing())
     options = webdriver.ChromeOptions()
     options.binary_location = CHROMIUM
     # --no-sandbox: Chromium refuses to start as root with its sandbox (containers, CI)

@@ -5,8 +5,6 @@ gamepad driving, a reload resuming -- and a watch-and-flag session recording the
 cut to their shortest time limit so the session takes seconds."""
 
 import json
-import pathlib
-import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -16,11 +14,10 @@ import pytest
 from saps_mjx import pilot
 from saps_mjx.experiments import get_study
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
-if not (pathlib.Path(CHROMIUM).is_file() and pathlib.Path(CHROMEDRIVER).is_file()):
-    pytest.skip("the browser tests need Chromium and chromedriver (apt-get install chromium chromium-driver)",
-                allow_module_level=True)
+from tests.browser import CHROMEDRIVER, CHROMIUM, missing  # noqa: E402
+
+if missing():  # only where the browser cannot be installed; CI installs it (.ci/run)
+    pytest.skip(missing(), allow_module_level=True)
 from selenium import webdriver  # noqa: E402  (the test extra installs it; only a missing browser skips)
 
 # Driven episodes are stopped with the page's button, well within pick's 24 s (the study the other

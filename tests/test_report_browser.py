@@ -6,11 +6,14 @@ import pytest
 
 from saps_mjx import screen
 from saps_mjx.reports import run_report, sweep_report
-from tests.browser import chromium, page_as_read
+from tests.browser import chromium, missing, page_as_read
 from tests.sweep_helpers import synthetic_sweep
 from tests.test_run_report import MANIFEST as RUN_MANIFEST
 from tests.test_run_report import OFFSET_VARIANTS, synthetic_rows
 from tests.test_screen import run_screen
+
+if missing():  # only where the browser cannot be installed; CI installs it (.ci/run)
+    pytest.skip(missing(), allow_module_level=True)
 
 RAW_MARKDOWN = ("**", "|---", "](", "![", "\n# ", "\n## ", "<details", "<summary")
 
