@@ -95,6 +95,17 @@ class RunLog:
             self.sink.scalar("summary/best_within_budget/success_rate", best["success_rate"], 0)
         self.sink.flush()
 
+    def arm_results(self, arms: list[dict], recommendation: dict | None) -> None:
+        """A sweep's per-arm means (:func:`~saps_mjx.statistics.summaries.summarize_arms`) and the answer's pick."""
+        for s in arms:
+            for metric in METRIC_COLUMNS:
+                if metric in s:
+                    self.sink.scalar(f"arms/{s['arm']}/{metric}", s[metric], 0)
+        best = (recommendation or {}).get("best")
+        if best:
+            self.sink.scalar("summary/best_within_budget/success_rate", best["success_rate"], 0)
+        self.sink.flush()
+
     def close(self) -> None:
         self.sink.close()
 

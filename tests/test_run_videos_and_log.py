@@ -8,6 +8,8 @@ import re
 
 import pytest
 
+import saps_mjx
+
 from saps_mjx.cli import main
 from saps_mjx.files import read_csv
 from saps_mjx.run_log import RunLog, TensorBoardSink
@@ -90,3 +92,19 @@ def test_log_names_a_missing_extra(monkeypatch, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--log tensorboard: needs the tensorboard extra" in err and err.count("\n") == 1
     assert not (tmp_path / "x").exists()
+
+
+def test_a_sweep_logs_its_progress_and_each_arm(tmp_path, capsys):
+    config = tmp_path / "two.toml"
+    config.write_text('name = "two"\nscene = "pick"\nvariants = ["nominal"]\nepisodes = 2\nseed = 3\n'
+                      '[[methods]]\nname = "policy"\n[[methods]]\nname = "teleop"\n')
+    out = tmp_path / "sweeps" / "two"
+    assert main(["sweep", str(config), "--out", str(out), "--backend", "mujoco", "--log", "tensorboard",
+                 "--quiet"]) == 0
+    (logdir,) = (tmp_path / "sweeps" / "tensorboard" / "two").iterdir()  # beside the store
+    assert f"logging to {logdir}" in capsys.readouterr().err.replace("\n", "")
+    scalars = read_scalars(logdir)
+    assert scalars["progress/episodes_done"][-1][1] == 4
+    arms = saps_mjx.load_sweep(out).groupby("arm", observed=True).success.mean()
+    for arm, success in arms.items():
+        assert scalars[f"arms/{arm}/success_rate"] == [(0, pytest.approx(success))]

@@ -294,6 +294,24 @@ def add_seed_option(p, help: str | None = None, default: int | None = None) -> N
     p.add_argument("--seed", type=int_in(0), default=default, help=help)
 
 
+def add_log_option(p, what: str = "progress, per-cell success and the summary") -> None:
+    """``--log tensorboard``: stream ``what`` to TensorBoard event files beside the results."""
+    p.add_argument("--log", choices=("tensorboard",),
+                   help=f"also stream {what} to TensorBoard event files beside the results folder, in "
+                        "tensorboard/NAME/TIME (the tensorboard extra)")
+
+
+def check_log_option(args) -> None:
+    """Refuse ``--log KIND`` before any work when its package is not installed."""
+    kind = getattr(args, "log", None)
+    if kind:
+        from saps_mjx.run_log import missing_package
+
+        if missing_package(kind):
+            raise CLIError(f"--log {kind}: needs the {kind} extra (pip install -e \".[{kind}]\"); "
+                           f"{missing_package(kind)} is not installed")
+
+
 def run_settings(args, backend=None) -> RunSettings:
     """``--backend`` (or ``backend``, one the command made) and ``--batch-size`` as the run's settings."""
     return RunSettings(backend=args.backend if backend is None else backend, batch_per_device=args.batch_size)

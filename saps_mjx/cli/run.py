@@ -6,6 +6,7 @@ from saps_mjx.cli.common import (
     PROG,
     add_backend_option,
     add_batch_size_option,
+    add_log_option,
     add_method_param_options,
     add_seed_option,
     console,
@@ -55,9 +56,7 @@ def add_parser(sub) -> None:
     p.add_argument("--videos", type=int_in(1), metavar="N",
                    help="also record the first N episodes of every variant as MP4 (every method side by side, "
                         "each tile saying success or failure) under videos/, linked from report.html")
-    p.add_argument("--log", choices=("tensorboard",),
-                   help="also stream progress, per-cell success and the summary to TensorBoard event files beside "
-                        "the results folder, in tensorboard/NAME/TIME (the tensorboard extra)")
+    add_log_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
 

@@ -11,7 +11,9 @@ from saps_mjx.cli.common import (
     PROG,
     add_backend_option,
     add_batch_size_option,
+    add_log_option,
     add_set_option,
+    check_log_option,
     console,
     float_in,
     int_in,
@@ -21,6 +23,8 @@ from saps_mjx.cli.common import (
     run_settings,
     with_calibration,
 )
+
+from saps_mjx.workflows.study_run import chained
 
 NAME = "sweep"
 # The exit status of a worker that ends with chunks (or the report) still with other workers, so with no
@@ -61,6 +65,7 @@ def add_parser(sub) -> None:
                    help=f"stay until the store is complete and its report written, taking over the chunks (and "
                         f"the report) of workers that die: at once on this host, after their lease of "
                         f"{LEASE_S:.0f} s on another; --slurm and --ray workers do")
+    add_log_option(p, "this worker's progress, each arm's means and the answer")
     p.add_argument("--calibration", metavar="FILE", help="apply a calibration.json from `saps-mjx calibrate`")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     add_size_limits(p)
@@ -157,11 +162,25 @@ def launch_ray(argv: list[str], count: int, out: pathlib.Path, address: str) -> 
     return next((code for code in codes if code), 1)
 
 
+def open_log(args, out: pathlib.Path, err):
+    """The sweep's TensorBoard log (``--log``), held for the command; None without it."""
+    if not getattr(args, "log", None):
+        return None
+    import contextlib
+
+    from saps_mjx.run_log import open_run_log
+
+    log = args.claims.enter_context(contextlib.closing(open_run_log(args.log, out)))
+    err.print(f"logging to {log.folder}")
+    return log
+
+
 def run(args, argv) -> int:
     from saps_mjx import chunk_store, sweep
     from saps_mjx.faults import EpisodeFault
     from saps_mjx.files import default_folder
 
+    check_log_option(args)
     config, study, budget = sweep_config(args)
     out = pathlib.Path(args.out) if args.out else default_folder(os.path.join("results", "sweeps"), study.name)
     if args.ray:
@@ -180,6 +199,9 @@ def run(args, argv) -> int:
             return launch_ray(argv, args.workers, out, args.ray)
         return run_workers(argv, args.workers, out)
     bar, on_progress = progress_bar(err, args.quiet)
+    log = open_log(args, out, err)
+    if log is not None:
+        on_progress = chained(on_progress, log.progress)
     try:
         with bar:
             status = sweep.run(study, out, settings=run_settings(args), on_progress=on_progress, wait=args.wait)
@@ -229,5 +251,7 @@ def run(args, argv) -> int:
               f"same command again once it ends, or with --wait to stay until it does", file=sys.stderr)
         return STILL_WITH_OTHERS
     print_recommendation(err, result["recommendation"])
+    if log is not None:
+        log.arm_results(result["summary"], result["recommendation"])
     print(f"sweep complete: {result['episodes']} episodes; report {out / 'report.md'}")
     return 0
