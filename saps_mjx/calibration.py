@@ -409,10 +409,12 @@ def _denormalise(p: FreeParameter, u: float) -> float:
     return p.low + float(np.clip(u, 0.0, 1.0)) * (p.high - p.low)
 
 
-def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: None, progress=None) -> dict:
+def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: None, progress=None,
+              on_generation: Callable[[dict], None] | None = None) -> dict:
     """Fit ``config``'s parameters to its targets; returns the calibration record (see :func:`write`).
     With ``progress`` (:class:`saps_mjx.progress.Progress`), every generation's outcome is kept and a
-    rerun resumes after the last one kept, with the same result as an uninterrupted fit."""
+    rerun resumes after the last one kept, with the same result as an uninterrupted fit.
+    ``on_generation`` receives each generation's point of the loss curve as it finishes."""
     from saps_mjx.candidates import CandidateRoller
     from saps_mjx.setup import set_up
 
@@ -466,6 +468,8 @@ def calibrate(config: CalibrationConfig, log: Callable[[str], None] = lambda _: 
                       "generation_min_loss": sum(min(ls) for ls in losses), "episodes": episodes})
         log(f"generation {g + 1}/{config.generations}: loss {curve[-1]['best_loss']:.3f} ({episodes} episodes, "
             f"{time.perf_counter() - t0:.0f} s)")
+        if on_generation is not None:
+            on_generation(curve[-1])
         if progress is not None:  # going on with what reads back, as a resume would
             kept = progress.save_state("generations", {"generations": history, "best": best, "curve": curve})
             history, best, curve = kept["generations"], kept["best"], kept["curve"]

@@ -106,6 +106,13 @@ class RunLog:
             self.sink.scalar("summary/best_within_budget/success_rate", best["success_rate"], 0)
         self.sink.flush()
 
+    def generation(self, point: dict) -> None:
+        """One finished generation of a calibration: its best and its own least loss, and the episodes so far."""
+        step = int(point["generation"]) + 1
+        for name in ("best_loss", "generation_min_loss", "episodes"):
+            self.sink.scalar(f"calibrate/{name}", point[name], step)
+        self.sink.flush()
+
     def close(self) -> None:
         self.sink.close()
 

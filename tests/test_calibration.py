@@ -245,12 +245,22 @@ def test_run_applies_a_calibration_and_report_checks_it(tmp_path, capsys):
 def test_the_calibrate_command_writes_and_summarises_a_fit(tmp_path, monkeypatch, capsys):
     # The fit itself is replaced by a shipped record: this checks what the command does around it.
     shipped = C.read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
-    monkeypatch.setattr(C, "calibrate", lambda config, log=None, progress=None: shipped)
+    def fit(config, log=None, progress=None, on_generation=None):
+        for point in shipped["loss_curve"]:
+            on_generation(point)
+        return shipped
+    monkeypatch.setattr(C, "calibrate", fit)
     out = tmp_path / "fit"
-    assert main(["calibrate", str(REPO / "experiments/calibrations/libero-pro-human.toml"), "--out", str(out)]) == 0
+    assert main(["calibrate", str(REPO / "experiments/calibrations/libero-pro-human.toml"), "--out", str(out),
+                 "--log", "tensorboard"]) == 0
     assert {"calibration.json", "calibration.md", "calibration.html", "calibration_loss.png"} <= {p.name for p in out.iterdir()}
     err = capsys.readouterr().err
     assert "variant.task_mugs.confusion: 0.95 -> 0.9443" in err
+    from tests.test_run_videos_and_log import read_scalars  # each generation's loss, as TensorBoard reads it
+
+    (logdir,) = (tmp_path / "tensorboard" / "fit").iterdir()
+    best = read_scalars(logdir)["calibrate/best_loss"]
+    assert best == [(g["generation"] + 1, pytest.approx(g["best_loss"])) for g in shipped["loss_curve"]]
 
 
 def test_the_fit_report_says_when_its_targets_include_outcomes():

@@ -7,7 +7,9 @@ import os
 from saps_mjx.cli.common import (
     add_backend_option,
     add_batch_size_option,
+    add_log_option,
     add_set_option,
+    check_log_option,
     claim_out,
     console,
     int_in,
@@ -32,6 +34,7 @@ def add_parser(sub) -> None:
                                                    "(a calibration to your own policy's probe)")
     add_backend_option(p, default=None, help="auto or a backend name (default: the config's)")
     add_batch_size_option(p)
+    add_log_option(p, "each generation's best loss, its own least loss and the episodes so far")
 
 
 def run(args, argv) -> int:
@@ -42,6 +45,7 @@ def run(args, argv) -> int:
     from saps_mjx.probe import with_probe_studies
     from saps_mjx.reports.calibration_report import summary_lines
 
+    check_log_option(args)
     config = calibration.load_config(args.config, with_probe_studies(get_study), probe=args.probe, settings=args.settings,
                                      episodes=args.episodes, generations=args.generations,
                                      population_size=args.population_size, backend=args.backend,
@@ -52,9 +56,18 @@ def run(args, argv) -> int:
     err = console(stderr=True)
     err.print(f"[bold]calibrate {config.study.name}[/]: {len(config.parameters)} parameters to {len(config.targets)} "
               f"targets -> {out}" + (" (resuming)" if resumable else ""))
+    log = None
+    if args.log:
+        import contextlib
+
+        from saps_mjx.run_log import open_run_log
+
+        log = args.claims.enter_context(contextlib.closing(open_run_log(args.log, out)))
+        err.print(f"logging to {log.folder}")
     with Store(out).locked():  # one fit per folder: a second one into it is refused, not run twice
         progress.start()
-        record = calibration.calibrate(config, log=err.print, progress=progress)
+        record = calibration.calibrate(config, log=err.print, progress=progress,
+                                       on_generation=log.generation if log is not None else None)
         paths = calibration.write(out, record)
         progress.clear()  # after the results: a crash before this resumes to the same file
     for line in summary_lines(record):
