@@ -1,0 +1,246 @@
+"""A person drives one episode at a time: the study's controller, policy and arbitration on the C
+engine, with the human's command supplied from outside each control step.
+
+The synthetic operator is swapped for :class:`ExternalOperator`, whose command is a field of its own
+state that :class:`PilotEpisode` sets before each step; everything else -- the policy, the method's
+arbitration, the end-effector controller, the task and its metrics -- is the study's
+:class:`~saps_mjx.controller.Controller`, stepped through the same jitted programs and slot layout
+as a batched run (:class:`~saps_mjx.backends.mujoco_backend.EngineRollout`). A pilot episode is
+therefore the study's episode (same seed, variant, episode key, initial state) with a person in the
+operator's place.
+
+Every step is recorded (:func:`trace_table`) and written as Parquet beside a manifest
+(:func:`write_episode`); :func:`replay` sends a trace's recorded commands through a fresh driver and
+checks that the executed actions and physics states come out bit for bit the same.
+
+Held browser keys become commands by :func:`keys_to_command` and a gamepad's axes by
+:func:`gamepad_to_command` (the paper's speed cap, directions as the camera sees them:
+:func:`view_key_map`). A session (:func:`session_plan`) is the list of episodes a person drives: a
+practice block, then every method x variant x repeat in a counterbalanced order; :func:`make_app`
+is the page that drives it on a websocket from the first episode without a trace, stepping in real
+time and streaming frames rendered offscreen (aiohttp, imported there). What the page sends is checked
+whole (:func:`page_message`) before any of it acts: a bad message is dropped with a log line, and a
+connection whose reader fails is closed with its episode kept as interrupted, never run on unattended.
+
+**Watch and flag** (``watch=True``): the person watches the policy alone (the study's ``policy``
+method: the robot is never driven by the person, so no shared-autonomy outcome is recorded) and holds
+:data:`FLAG_KEY` (or the pad's A button) while they would step in. :class:`WatchOperator` records
+what the operator model judges at each step -- the gripper, the objects and the subgoal of the
+scene's expert machine on the true state -- beside the flag, and
+:func:`saps_mjx.pilot_traces.watch_thresholds` turns a folder of such traces into the onset and
+release thresholds of the releasing operator (``release = "progress"``).
+"""
+
+from saps_mjx.pilot.controls import (
+    BUTTON_A,
+    BUTTON_HELD,
+    DEAD_ZONE,
+    FLAG_KEY,
+    GRIPPER_KEY,
+    KNOWN_KEYS,
+    KeyMap,
+    LEFT_TRIGGER,
+    LEFT_X,
+    LEFT_Y,
+    MAX_PAD_VALUES,
+    MOTION_KEYS,
+    RIGHT_TRIGGER,
+    RIGHT_Y,
+    SPEED_CAP,
+    WORLD_KEYS,
+    combined_command,
+    dead_zoned,
+    gamepad_to_command,
+    keys_to_command,
+    view_key_map,
+)
+from saps_mjx.pilot.operator import (
+    ExternalOperator,
+    ExternalParams,
+    ExternalState,
+    WatchOperator,
+    WatchState,
+)
+from saps_mjx.pilot.episode import (
+    PilotEpisode,
+    Step,
+    method_of,
+    pilot_study,
+)
+from saps_mjx.pilot.session import (
+    OUTCOMES,
+    PHYSICS_STATE,
+    PlanEntry,
+    ReplayResult,
+    SESSION_FORMAT,
+    TRACE_FORMAT,
+    WATCH,
+    WATCH_COLUMNS,
+    balanced_latin_square,
+    done_entries,
+    episode_file,
+    json_ready,
+    manifest_entry,
+    next_entry,
+    plan_of,
+    practice_method_of,
+    read_manifest,
+    read_session,
+    read_trace,
+    replay,
+    session_manifest,
+    session_plan,
+    session_record,
+    study_from_config,
+    trace_table,
+    write_episode,
+    write_new_file,
+)
+from saps_mjx.pilot.messages import (
+    BadMessage,
+    Code,
+    FrameStream,
+    GEOM_SHAPES,
+    HeldKeys,
+    JPEG_QUALITY,
+    KeyEvent,
+    MAX_CODE,
+    MAX_DEPTH,
+    MAX_KEYS,
+    MAX_MESSAGE_BYTES,
+    POSE_DIGITS,
+    PadState,
+    PadValue,
+    PageMessage,
+    PoseReader,
+    SHOWN_GROUPS,
+    Shape,
+    TOKENS,
+    flag_held,
+    jpeg,
+    log,
+    nesting_depth,
+    pad_of,
+    page_message,
+    ready_message,
+    scene_message,
+    step_status,
+)
+from saps_mjx.pilot.server import (
+    BackgroundServer,
+    COUNTDOWN_S,
+    EVERY_INTERFACE,
+    LOOPBACK_NAMES,
+    PAGE_FILES,
+    PAGE_TYPES,
+    TOKEN_BYTES,
+    VIEWS,
+    allowed_hosts,
+    host_name,
+    make_app,
+    new_token,
+    refusal,
+    send_json,
+)
+
+__all__ = [
+    "BUTTON_A",
+    "BUTTON_HELD",
+    "BackgroundServer",
+    "BadMessage",
+    "COUNTDOWN_S",
+    "Code",
+    "DEAD_ZONE",
+    "EVERY_INTERFACE",
+    "ExternalOperator",
+    "ExternalParams",
+    "ExternalState",
+    "FLAG_KEY",
+    "FrameStream",
+    "GEOM_SHAPES",
+    "GRIPPER_KEY",
+    "HeldKeys",
+    "JPEG_QUALITY",
+    "KNOWN_KEYS",
+    "KeyEvent",
+    "KeyMap",
+    "LEFT_TRIGGER",
+    "LEFT_X",
+    "LEFT_Y",
+    "LOOPBACK_NAMES",
+    "MAX_CODE",
+    "MAX_DEPTH",
+    "MAX_KEYS",
+    "MAX_MESSAGE_BYTES",
+    "MAX_PAD_VALUES",
+    "MOTION_KEYS",
+    "OUTCOMES",
+    "PAGE_FILES",
+    "PAGE_TYPES",
+    "PHYSICS_STATE",
+    "POSE_DIGITS",
+    "PadState",
+    "PadValue",
+    "PageMessage",
+    "PilotEpisode",
+    "PlanEntry",
+    "PoseReader",
+    "RIGHT_TRIGGER",
+    "RIGHT_Y",
+    "ReplayResult",
+    "SESSION_FORMAT",
+    "SHOWN_GROUPS",
+    "SPEED_CAP",
+    "Shape",
+    "Step",
+    "TOKENS",
+    "TOKEN_BYTES",
+    "TRACE_FORMAT",
+    "VIEWS",
+    "WATCH",
+    "WATCH_COLUMNS",
+    "WORLD_KEYS",
+    "WatchOperator",
+    "WatchState",
+    "allowed_hosts",
+    "balanced_latin_square",
+    "combined_command",
+    "dead_zoned",
+    "done_entries",
+    "episode_file",
+    "flag_held",
+    "gamepad_to_command",
+    "host_name",
+    "jpeg",
+    "json_ready",
+    "keys_to_command",
+    "log",
+    "make_app",
+    "manifest_entry",
+    "method_of",
+    "nesting_depth",
+    "new_token",
+    "next_entry",
+    "pad_of",
+    "page_message",
+    "pilot_study",
+    "plan_of",
+    "practice_method_of",
+    "read_manifest",
+    "read_session",
+    "read_trace",
+    "ready_message",
+    "refusal",
+    "replay",
+    "scene_message",
+    "send_json",
+    "session_manifest",
+    "session_plan",
+    "session_record",
+    "step_status",
+    "study_from_config",
+    "trace_table",
+    "view_key_map",
+    "write_episode",
+    "write_new_file",
+]
