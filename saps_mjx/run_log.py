@@ -90,10 +90,7 @@ class RunLog:
         for s in pooled:
             for metric in METRIC_COLUMNS:
                 self.sink.scalar(f"summary/{s['method']}/{metric}", s[metric], 0)
-        best = (recommendation or {}).get("best")
-        if best:
-            self.sink.scalar("summary/best_within_budget/success_rate", best["success_rate"], 0)
-        self.sink.flush()
+        self.pick(recommendation)
 
     def arm_results(self, arms: list[dict], recommendation: dict | None) -> None:
         """A sweep's per-arm means (:func:`~saps_mjx.statistics.summaries.summarize_arms`) and the answer's pick."""
@@ -101,6 +98,10 @@ class RunLog:
             for metric in METRIC_COLUMNS:
                 if metric in s:
                     self.sink.scalar(f"arms/{s['arm']}/{metric}", s[metric], 0)
+        self.pick(recommendation)
+
+    def pick(self, recommendation: dict | None) -> None:
+        """The answer's pick: the success of the best arm within the budget, where there is one."""
         best = (recommendation or {}).get("best")
         if best:
             self.sink.scalar("summary/best_within_budget/success_rate", best["success_rate"], 0)
