@@ -17,7 +17,10 @@
 #            (libero-distance-proxy, 1,000 per cell) on the C engine with every core
 #   warp     the default study on Warp twice (run-to-run reproducibility) and against the C engine's run of
 #            the cengine step (scripts/paired_check.py); then the 50,000-episode study on Warp, kernels warm
-#   together the default study and the 50,000-episode study on warp+mujoco (one grid, both backends)
+#   together the default study and the 50,000-episode study on $TOGETHER (default mjx-warp+mujoco: one grid,
+#            both backends taking chunks as they have room)
+#   benchall bench --study libero-distance-proxy --episodes $BENCH_EPISODES --backend all (kept for auto),
+#            then the default study on auto, and what auto chose
 #   mjxwarp  the 50,000-episode study on mjx-warp three times: the first builds Warp's kernels (cold),
 #            the second and third are warm; then how many of their rows are equal (run-to-run). The
 #            mjx-warp runs leave XLA's memory unreserved (XLA_PYTHON_CLIENT_PREALLOCATE=false), so that
@@ -37,6 +40,8 @@ SCALING_CORES=${SCALING_CORES:-1 2 4 8 16}
 BIG_EPISODES=${BIG_EPISODES:-1000}
 STEPS=${STEPS:-info scaling cengine warp}
 SLOTS_LIST=${SLOTS_LIST:-4096 8192 16384}
+TOGETHER=${TOGETHER:-mjx-warp+mujoco}
+BENCH_EPISODES=${BENCH_EPISODES:-100}
 MILLION_EPISODES=${MILLION_EPISODES:-20000}
 MILLION_LIMIT_S=${MILLION_LIMIT_S:-540}
 mkdir -p "$OUT" "$RESULTS"
@@ -98,8 +103,8 @@ for step in $STEPS; do
       --out "$OUT/paired_check.json" | tee -a "$OUT/table.log"
     timed_run warp_big warp libero-distance-proxy "$BIG_EPISODES" env;;
   together)
-    timed_run together_default warp+mujoco libero-distance 20 env
-    timed_run together_big warp+mujoco libero-distance-proxy "$BIG_EPISODES" env
+    timed_run together_default "$TOGETHER" libero-distance 20 env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    timed_run together_big "$TOGETHER" libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
     $PY -c "import json; print('together_big', json.load(open('$RESULTS/together_big/manifest.json'))['backends'])" \
       | tee -a "$OUT/table.log";;
   mjxwarp)
@@ -116,6 +121,12 @@ for step in $STEPS; do
     for n in $SLOTS_LIST; do
       RUN_ARGS="--batch-size $n" timed_run "mjxwarp_slots_$n" mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
     done;;
+  benchall)
+    (cd "$RESULTS" && env XLA_PYTHON_CLIENT_PREALLOCATE=false $CLI bench --study libero-distance-proxy \
+      --episodes "$BENCH_EPISODES" --backend all --out "$OUT/bench_all") 2>&1 | tail -n 25 | tee -a "$OUT/table.log"
+    timed_run auto_default auto libero-distance 20 env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    $PY -c "import json; print('auto chose:', json.load(open('$RESULTS/auto_default/manifest.json')).get('backend_chosen'))" \
+      | tee -a "$OUT/table.log";;
   million)
     timed_run mjxwarp_million mjx-warp libero-distance-proxy "$MILLION_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false timeout "$MILLION_LIMIT_S";;
   esac

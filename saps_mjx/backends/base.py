@@ -172,6 +172,8 @@ def default_backend_name() -> str:
     """What ``auto`` picks: the fastest backend measured on this machine, else for this kind of
     machine (docs/benchmarks.md)."""
     return default_backend_choice()[0]
+
+
 def default_backend_choice(combinations: bool = False) -> tuple[str, str]:
     """``(backend, why)`` for ``auto``: the fastest ``bench --study --backend all`` measured on this
     machine (:mod:`measured_choice`; a combination such as ``warp+mujoco`` only with
@@ -186,8 +188,9 @@ def default_backend_choice(combinations: bool = False) -> tuple[str, str]:
     if jax.default_backend() == "gpu":
         nvidia = "nvidia" in jax.devices()[0].device_kind.lower()  # Warp's kernels are CUDA's
         if nvidia and importlib.util.find_spec("warp") is not None:
-            return "warp", ("an NVIDIA GPU with warp-lang: MuJoCo Warp ran the 50,000-episode distance study in "
-                            "45-47 s on one H100, against 127 s for the C engine on its 16 cores and 135 s for MJX")
+            return "mjx-warp", ("an NVIDIA GPU with warp-lang: MJX's program with Warp's physics ran the 50,000-episode "
+                                "distance study in 27.5 s on one H100, against 56.7 s for warp and 197 s for the "
+                                "C engine on its 16 cores")
         return "mjx", "a GPU without warp-lang (pip install -e '.[warp]' for MuJoCo Warp, about 3x faster)"
     return "mjx", f"a {jax.default_backend()} accelerator: MJX is the backend that runs there"
 

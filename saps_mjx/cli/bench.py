@@ -76,7 +76,8 @@ def run(args, argv) -> int:
     c.print(machine())
     if study is not None:  # a whole study: one row per backend x batch
         if args.backend == "all" and jax_platform() != "cpu":  # the GPU's backend and the host's cores together
-            backends.append(("warp" if "warp" in backends else "mjx") + "+mujoco")
+            gpu_best = next(b for b in ("mjx-warp", "warp", "mjx") if b in backends)  # fastest first (docs/benchmarks.md)
+            backends.append(gpu_best + "+mujoco")
         rows = bench.study_rows(backends, study, args.batch_sizes or [None], args.steps, log=c.print)
         c.print(bench.format_study_rows(rows))
         c.print(bench.fastest(rows))
