@@ -17,11 +17,11 @@
 #            (libero-distance-proxy, 1,000 per cell) on the C engine with every core
 #   warp     the default study on Warp twice (run-to-run reproducibility) and against the C engine's run of
 #            the cengine step (scripts/paired_check.py); then the 50,000-episode study on Warp, kernels warm
-#   together the default study and the 50,000-episode study on $TOGETHER (default mjx-warp+mujoco: one grid,
+#   together the default study (TOGETHER_DEFAULT=0 leaves it out) and the 50,000-episode study on $TOGETHER (default mjx-warp+mujoco: one grid,
 #            both backends taking chunks as they have room)
 #   benchall bench --study libero-distance-proxy --episodes $BENCH_EPISODES --backend all (kept for auto),
 #            then the default study on auto, and what auto chose
-#   mjxwarp  the 50,000-episode study on mjx-warp three times: the first builds Warp's kernels (cold),
+#   mjxwarp  the 50,000-episode study on mjx-warp three times ($MJXWARP_RUNS): the first builds Warp's kernels (cold),
 #            the second and third are warm; then how many of their rows are equal (run-to-run). The
 #            mjx-warp runs leave XLA's memory unreserved (XLA_PYTHON_CLIENT_PREALLOCATE=false), so that
 #            Warp's own temporaries find GPU memory beside XLA's buffers
@@ -41,6 +41,8 @@ BIG_EPISODES=${BIG_EPISODES:-1000}
 STEPS=${STEPS:-info scaling cengine warp}
 SLOTS_LIST=${SLOTS_LIST:-4096 8192 16384}
 TOGETHER=${TOGETHER:-mjx-warp+mujoco}
+TOGETHER_DEFAULT=${TOGETHER_DEFAULT:-1}   # 0: only the 50,000-episode study
+MJXWARP_RUNS=${MJXWARP_RUNS:-cold warm again}   # the runs of the mjxwarp step, in order
 BENCH_EPISODES=${BENCH_EPISODES:-100}
 MILLION_EPISODES=${MILLION_EPISODES:-20000}
 MILLION_LIMIT_S=${MILLION_LIMIT_S:-540}
@@ -103,15 +105,15 @@ for step in $STEPS; do
       --out "$OUT/paired_check.json" | tee -a "$OUT/table.log"
     timed_run warp_big warp libero-distance-proxy "$BIG_EPISODES" env;;
   together)
-    timed_run together_default "$TOGETHER" libero-distance 20 env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    [ "$TOGETHER_DEFAULT" = 1 ] && timed_run together_default "$TOGETHER" libero-distance 20 env XLA_PYTHON_CLIENT_PREALLOCATE=false
     timed_run together_big "$TOGETHER" libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
     $PY -c "import json; print('together_big', json.load(open('$RESULTS/together_big/manifest.json'))['backends'])" \
       | tee -a "$OUT/table.log";;
   mjxwarp)
-    timed_run mjxwarp_cold mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
-    timed_run mjxwarp_warm mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
-    timed_run mjxwarp_again mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
-    same_rows mjxwarp_warm mjxwarp_again;;
+    for run in $MJXWARP_RUNS; do
+      timed_run "mjxwarp_$run" mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    done
+    [ -d "$RESULTS/mjxwarp_again" ] && same_rows mjxwarp_warm mjxwarp_again;;
   mjx)
     timed_run mjx_big mjx libero-distance-proxy "$BIG_EPISODES" env;;
   warpbig)
