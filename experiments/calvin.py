@@ -5,6 +5,11 @@
   n = 10 per subtask); per-subtask success, EE path, time, human %.
 - ``calvin-chains``: the five-subtask chains in layout D with policy, teleop and cosine (the paper's
   Table), 10 episodes per chain; summarise with :func:`saps_mjx.statistics.chains.chain_table`.
+- ``calvin-chains-evidence`` and ``calvin-chains-release``: the same chains with the operator's two
+  release rules by name: ``evidence`` (it lets go once its evidence of trouble falls, with the hand at
+  rest) and ``progress`` (it lets go after a test release in which the robot closed on its subgoal).
+  ``saps-mjx validate calvin-chains-release`` runs both on one pre-registered seed and scores their
+  chains against the paper's Table 1 with null models (:func:`saps_mjx.statistics.chains.score_chains`).
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import saps_mjx.scenes.calvin  # noqa: F401  (registers "calvin")
 from saps_mjx.experiments.libero_pro import HUMAN_POPULATION
 from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
+from saps_mjx.operators.composable import ComposableParams
 from saps_mjx.study import Study
 from saps_mjx.scenes.calvin import CHAINS, SUBTASKS
 
@@ -22,6 +28,26 @@ CHAIN_METHODS = tuple(m for m in PAPER_METHODS if m.name in ("policy", "teleop",
 CHAIN_PAIRED_METHODS = tuple(m for m in PAPER_PAIRED_METHODS if m.name in ("policy", "teleop", "cosine"))
 # The paper's CALVIN operator had robot arm experience (its appendix); no CALVIN calibration ships.
 HUMAN = {"operator": "human", "population": HUMAN_POPULATION["calvin"]}
+# The operator who lets go (release = "progress"), its three thresholds spelled out so that the study's
+# configuration hash pins them: the operator's declared defaults (their sources are beside them in
+# operators/composable.py). No input fixes them: LIBERO-PRO's input calibration sets none, and the
+# paper ran no watch-and-flag pilot.
+RELEASE_FIELDS = ("release_speed", "release_region_m", "test_release_steps")
+RELEASING = {"release": "progress", **{f: getattr(ComposableParams(), f) for f in RELEASE_FIELDS}}
+# The paper's n for the chains: 30 per method (Table 1), the ten chains three times.
+PAPER_CHAIN_EPISODES = 3
+CHAINS_DESCRIPTION = ("CALVIN long-horizon: five-subtask chains in layout D with persistent state, 240 steps per "
+                      "subtask, stopping at the first failure, with the human-limited experienced operator: "
+                      "policy, teleop, cosine")
+
+EVIDENCE = Study(
+    name="calvin-chains-evidence", scene="calvin", methods=CHAIN_PAIRED_METHODS, episodes=10,
+    variants=CHAIN_VARIANTS, **HUMAN,
+    description=CHAINS_DESCRIPTION + "; the operator lets go once its evidence of trouble falls (release = evidence).")
+RELEASE = EVIDENCE.replace(
+    name="calvin-chains-release", operator_params=RELEASING,
+    description=CHAINS_DESCRIPTION + "; the operator lets go on progress, after a test release in which the robot "
+                                     "closed on its subgoal (release = progress).")
 
 STUDIES: dict[str, Study] = {
     "calvin": Study(
@@ -29,16 +55,27 @@ STUDIES: dict[str, Study] = {
         description="The SAPS paper's 11 CALVIN subtasks (drawer, slider, lightbulb, LED, block lifts) in the "
                     "training layout and layout D, with the human-limited experienced operator and the paper's "
                     "device pairing (uncalibrated: no CALVIN pilot ships): policy, teleop, takeover, blending, cosine."),
-    "calvin-chains": Study(
-        name="calvin-chains", scene="calvin", methods=CHAIN_PAIRED_METHODS, episodes=10, variants=CHAIN_VARIANTS,
-        **HUMAN,
-        description="CALVIN long-horizon: five-subtask chains in layout D with persistent state, 240 steps per "
-                    "subtask, stopping at the first failure, with the human-limited experienced operator: "
-                    "policy, teleop, cosine."),
+    "calvin-chains": EVIDENCE.replace(name="calvin-chains", description=CHAINS_DESCRIPTION + "."),
+    "calvin-chains-evidence": EVIDENCE,
+    "calvin-chains-release": RELEASE,
     "calvin-proxy": Study(
         name="calvin-proxy", scene="calvin", methods=PAPER_METHODS, episodes=10, variants=SINGLE_VARIANTS,
         description="The 11 CALVIN subtasks in both layouts with the goal-directed proxy operator."),
     "calvin-chains-proxy": Study(
         name="calvin-chains-proxy", scene="calvin", methods=CHAIN_METHODS, episodes=10, variants=CHAIN_VARIANTS,
         description="The CALVIN chains with the goal-directed proxy operator: policy, teleop, cosine."),
+}
+
+# The chain protocol of `saps-mjx validate calvin-chains-release` (saps_mjx.validate.validate_chains):
+# the releasing operator and, on the same pre-registered seed, the evidence release it would replace,
+# with the rule the run decides, stated in the pre-registration before either runs.
+CHAIN_PROTOCOLS = {
+    "calvin-chains-release": {
+        "comparison": "calvin-chains-evidence",
+        "decides": "If calvin-chains-release's success skill (1 - its mean absolute error over Cosine's ST-SR and "
+                   "ST-1..ST-5, in points, / the best null's) is ahead of calvin-chains-evidence's by more than "
+                   "0.05, `run calvin-chains` runs the releasing operator from then on; within 0.05 the higher "
+                   "human-share skill decides; otherwise calvin-chains keeps the evidence release. Either way "
+                   "both stay selectable by name (calvin-chains-evidence, calvin-chains-release).",
+    },
 }

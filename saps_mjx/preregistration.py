@@ -25,7 +25,7 @@ FOLDER = pathlib.Path("experiments", "preregistrations")  # inside the checkout:
 # What the prediction depends on, inside the checkout: a change here after the pre-registration is
 # named in the report (the documentation and the pre-registrations themselves are not the model).
 MODEL_PATHS = ("saps_mjx", "operators", "scenes", "experiments", "pyproject.toml", "constraints.txt")
-NOT_MODEL = (FOLDER.as_posix(), "experiments/calibrations/fitted")
+NOT_MODEL = (FOLDER.as_posix(), "experiments/calibrations/fitted", "experiments/chains")  # results, not the model
 GIT_TIMEOUT_S = 30  # a choice: git answers in well under a second on a checkout of this size
 
 

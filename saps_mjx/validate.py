@@ -192,3 +192,89 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
                "calibration_file": record.get("path", ""), "calibration_sha256": record.get("sha256", "")}
     write_json(out / "manifest.json", written)
     return written
+
+
+# ---- the CALVIN chains: a protocol without a calibration -----------------------------------------
+CHAIN_METRICS = ("skill against the null models per group of Cosine's cells (success: ST-SR and ST-1..ST-5, "
+                 "Mean/5, human share; mean absolute error, success also by the beta-binomial log score)",
+                 "input gate on the policy alone and teleoperation (ST-SR, ST-1..ST-5; Holm, 5% family-wise, "
+                 "with the success margin)", "paired chains against the policy alone")
+
+
+def chain_preregistration(study: Study, comparison: Study, decides: str, name: str = "") -> dict:
+    """The plan of a chain protocol (:func:`validate_chains`): ``study`` and ``comparison`` run on one
+    seed drawn from the plan, what is scored, and the rule ``decides`` states before the run."""
+    from saps_mjx.operators import operator_params
+    from saps_mjx.run_metadata import versions
+    from saps_mjx.statistics import chains
+
+    def operator(s: Study) -> dict:
+        params = operator_params(s.operator, **s.operator_params)
+        return {"name": s.operator, "population": s.population, "params": dict(s.operator_params),
+                "adapts_to_the_rule": getattr(params, "adapt", None)}
+
+    cells = [f"{m}/{metric}" for m in chains.PREDICTED_METHODS for metric in chains.METRICS]
+    inputs = [f"{m}/{metric}" for m in chains.INPUT_METHODS for metric in chains.RATE_METRICS]
+    record = {"name": name or study.name, "study": study.name, "config_sha256": study_sha256(study),
+              "comparison": {"study": comparison.name, "config_sha256": study_sha256(comparison),
+                             "operator": operator(comparison)},
+              "operator": operator(study), "model": {"version": versions()["saps-mjx"]},
+              "episodes_per_cell": study.episodes,
+              "calibration": {"file": "", "seed": None,
+                              "note": "none: the paper gives no CALVIN input to calibrate on (no pilot)"},
+              "cells": cells, "inputs": inputs, "nulls": dict(chains.NULLS), "metrics": list(CHAIN_METRICS),
+              "margins": {"success_rate": claims_check.margins()["success_rate"]},
+              "decides": decides, "fitted_methods": []}
+    return with_seed(record)
+
+
+def validate_chains(study: Study, comparison: Study, out: pathlib.Path, *, decides: str,
+                    settings: RunSettings = RunSettings(), registered: dict | None = None, name: str = "",
+                    manifest: Callable[..., dict] = lambda study, **info: {"study": study.name, **info},
+                    log: Callable[[str], None] = lambda _: None, on_progress=None) -> dict:
+    """Run a chain protocol into ``out``: ``study`` and ``comparison`` on the plan's seed
+    (:func:`chain_preregistration`), each scored against the paper's Table 1 with the null models
+    (:func:`saps_mjx.statistics.chains.score_chains`), then the pre-entered rule applied
+    (:func:`saps_mjx.statistics.chains.chain_default`). ``registered``: what
+    :func:`saps_mjx.preregistration.binding` found; None is an exploratory run. Writes
+    preregistration.json (first), STUDY/episodes.csv and STUDY/report.md for each, chains.json,
+    chains.md and manifest.json (last)."""
+    import time
+
+    from saps_mjx.paper_data import paper_results
+    from saps_mjx.statistics import chains
+
+    (out / "manifest.json").unlink(missing_ok=True)
+    prereg = chain_preregistration(study, comparison, decides, name)
+    if registered is not None and registered["sha256"] != prereg["sha256"]:
+        raise UserError("validate: the run differs from its pre-registration; pre-register the new plan")
+    prereg["binding"] = ({k: registered[k] for k in ("commit", "run_commit", "changed_since")}
+                         if registered is not None else None)
+    prereg["written_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    write_json(out / PREREGISTRATION, prereg)
+    margin = claims_check.margins()["success_rate"]
+    scored, infos, all_rows = {}, {}, {}
+    for planned in (study, comparison):
+        seeded = planned.replace(seed=prereg["seed"]).validated()
+        log(f"[bold]run[/] {seeded.name}: {seeded.episodes} episodes per chain, seed {seeded.seed} (pre-registered)")
+        start = time.perf_counter()
+        rows, info = run_study(seeded, settings, on_progress=on_progress)
+        info["wall_s"] = round(time.perf_counter() - start, 1)
+        held = check_preregistration(out / PREREGISTRATION, prereg, seeded.replace(seed=planned.seed), rows) \
+            if planned is study else None
+        sub = out / seeded.name
+        sub.mkdir(parents=True, exist_ok=True)
+        write_episodes(sub, rows)
+        write_report(sub, rows, manifest(seeded, **info))
+        scored[seeded.name] = chains.score_chains(rows, paper_results(), margin)
+        infos[seeded.name], all_rows[seeded.name] = info, rows
+        if held is not None:
+            prereg_held = held
+    choice = chains.chain_default({n: s["skill"] for n, s in scored.items()}, incumbent=comparison.name)
+    record = {"preregistration": {**prereg, **prereg_held}, "scores": scored, "decision": choice,
+              "wall_s": {n: i["wall_s"] for n, i in infos.items()}}
+    write_json(out / "chains.json", record)
+    atomic_write_bytes(out / "chains.md", chains.chains_markdown(record).encode())
+    written = {**manifest(study.replace(seed=prereg["seed"]), **infos[study.name]), **record}
+    write_json(out / "manifest.json", written)
+    return written

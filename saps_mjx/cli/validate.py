@@ -72,7 +72,9 @@ def add_parser(sub) -> None:
                                     "predict every shared-autonomy condition on the pre-registered seed at the "
                                     "paper's n, gate on the inputs re-measured there, and write the paper's "
                                     "claims, coverage, error, rank and decision agreement (validation.md).")
-    p.add_argument("study", help="a study with claims: libero-distance-human or libero-pro-human")
+    p.add_argument("study", help="a study with claims (libero-distance-human, libero-pro-human, ...) or a chain "
+                                 "protocol (calvin-chains-release: it and calvin-chains-evidence on one seed, scored "
+                                 "against the paper's Table 1 with null models)")
     p.add_argument("--episodes", type=int_in(1), help="prediction episodes per cell (default: the paper's n)")
     add_seed_option(p, help="prediction seed (default: drawn from the pre-registration's "
                                                   "hash; a seed given here is reported as chosen by hand)")
@@ -110,6 +112,10 @@ def run(args, argv) -> int:
     from saps_mjx import preregistration as preregistrations
     from saps_mjx.validate import DEFAULT_BUDGET, check_prediction_seed, preregistration, validate
 
+    from saps_mjx.experiments.calvin import CHAIN_PROTOCOLS
+
+    if args.study in CHAIN_PROTOCOLS:
+        return run_chains(args, argv, CHAIN_PROTOCOLS[args.study])
     if args.study not in CLAIMS:
         raise CLIError(f"STUDY: no claims are listed for {args.study!r}; choose from {', '.join(CLAIMS)}")
     protocol = Protocol(args.study, f"{args.study}.toml")
@@ -168,4 +174,48 @@ def run(args, argv) -> int:
     if acc:
         print(skill_line(acc) + ("" if gate["passed"] else " -- simulated outcomes, not predictions"))
     print(f"validation of {args.study}: {out / 'validation.md'}")
+    return 0
+
+
+def run_chains(args, argv, protocol: dict) -> int:
+    """A chain protocol: pre-register, or run both versions on the plan's seed and score them."""
+    from saps_mjx import preregistration as preregistrations
+    from saps_mjx.experiments import get_study
+    from saps_mjx.experiments.calvin import PAPER_CHAIN_EPISODES
+    from saps_mjx.validate import chain_preregistration, validate_chains
+
+    for flag, given in (("--seed", args.seed is not None), ("--budget", args.budget is not None),
+                        ("--protocol", args.protocol != "inputs"), ("--calibration", bool(args.calibration)),
+                        ("--calibration-episodes", args.calibration_episodes is not None),
+                        ("--generations", args.generations is not None)):
+        if given:
+            raise CLIError(f"{flag}: not used by the chain protocol {args.study} (no calibration; the seed is "
+                           f"drawn from its pre-registration)")
+    episodes = args.episodes or PAPER_CHAIN_EPISODES
+    study = get_study(args.study).replace(episodes=episodes).validated()
+    comparison = get_study(protocol["comparison"]).replace(episodes=episodes).validated()
+    name = args.name or default_name(args.study, episodes, PAPER_CHAIN_EPISODES)
+    plan = chain_preregistration(study, comparison, protocol["decides"], name)
+    where = preregistrations.path_for(name)
+    if args.preregister:
+        commit = preregistrations.commit(where, plan)
+        print(f"pre-registered {name}: {where.relative_to(preregistrations.PROJECT_ROOT)} in commit {commit[:12]}, "
+              f"seed {plan['seed']}; the run is the same command without --preregister")
+        return 0
+    registered = None if args.unregistered else preregistrations.binding(where, plan)
+    out = claim_out(args, args.out, os.path.join("results", "validate"), args.study)
+    err = console(stderr=True)
+    bar, on_progress = progress_bar(err, args.quiet)
+    with bar:
+        written = validate_chains(study, comparison, out, decides=protocol["decides"], settings=run_settings(args),
+                                  registered=registered, name=name, log=err.print, on_progress=on_progress,
+                                  manifest=lambda study, **info: manifest(study, argv, **info))
+    for version, scored in written["scores"].items():
+        sk = scored["skill"]
+        print(f"{version}: success skill {sk['success']['mae']['skill']:+.2f}, Mean/5 skill "
+              f"{sk['mean_of_5']['mae']['skill']:+.2f}, human-share skill {sk['human']['mae']['skill']:+.2f} "
+              f"(best nulls {sk['success']['mae']['best_null']}, {sk['human']['mae']['best_null']}); input gate "
+              f"{'passed' if scored['input_gate']['passed'] else 'FAILED on ' + ', '.join(scored['input_gate']['failed'])}")
+    print(f"by the pre-entered rule ({written['decision']['by']}): {written['decision']['default']}")
+    print(f"chains of {args.study}: {out / 'chains.md'}")
     return 0
