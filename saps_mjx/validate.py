@@ -260,8 +260,8 @@ def validate_chains(study: Study, comparison: Study, out: pathlib.Path, *, decid
         start = time.perf_counter()
         rows, info = run_study(seeded, settings, on_progress=on_progress)
         info["wall_s"] = round(time.perf_counter() - start, 1)
-        held = check_preregistration(out / PREREGISTRATION, prereg, seeded.replace(seed=planned.seed), rows) \
-            if planned is study else None
+        # the run as planned: the study on the plan's seed, its rows, the file unchanged
+        held = check_preregistration(out / PREREGISTRATION, prereg, seeded, rows) if planned is study else None
         sub = out / seeded.name
         sub.mkdir(parents=True, exist_ok=True)
         write_episodes(sub, rows)
