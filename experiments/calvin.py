@@ -4,7 +4,9 @@
   paper's five methods (policy, teleop, takeover, blending, cosine), 10 episodes per cell (the paper's
   n = 10 per subtask); per-subtask success, EE path, time, human %.
 - ``calvin-chains``: the five-subtask chains in layout D with policy, teleop and cosine (the paper's
-  Table), 10 episodes per chain; summarise with :func:`saps_mjx.statistics.chains.chain_table`.
+  Table), 10 episodes per chain, with the operator who lets go (``calvin-chains-release``'s, the
+  version the chain protocol's pre-entered rule picked); summarise with
+  :func:`saps_mjx.statistics.chains.chain_table`.
 - ``calvin-chains-evidence`` and ``calvin-chains-release``: the same chains with the operator's two
   release rules by name: ``evidence`` (it lets go once its evidence of trouble falls, with the hand at
   rest) and ``progress`` (it lets go after a test release in which the robot closed on its subgoal).
@@ -55,7 +57,9 @@ STUDIES: dict[str, Study] = {
         description="The SAPS paper's 11 CALVIN subtasks (drawer, slider, lightbulb, LED, block lifts) in the "
                     "training layout and layout D, with the human-limited experienced operator and the paper's "
                     "device pairing (uncalibrated: no CALVIN pilot ships): policy, teleop, takeover, blending, cosine."),
-    "calvin-chains": EVIDENCE.replace(name="calvin-chains", description=CHAINS_DESCRIPTION + "."),
+    # The default is the version the chain protocol's pre-entered rule picked (experiments/revision-log.md, C1).
+    "calvin-chains": RELEASE.replace(name="calvin-chains", description=CHAINS_DESCRIPTION + "; the operator lets go "
+                                     "on progress (as calvin-chains-release; calvin-chains-evidence holds on)."),
     "calvin-chains-evidence": EVIDENCE,
     "calvin-chains-release": RELEASE,
     "calvin-proxy": Study(

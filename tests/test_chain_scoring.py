@@ -181,3 +181,17 @@ def test_a_run_that_differs_from_its_registration_is_refused_before_it_runs(tmp_
         validate_chains(study, get_study("calvin-chains-evidence").replace(episodes=3), tmp_path, decides="x",
                         registered={"sha256": "0" * 64, "commit": "", "run_commit": "", "changed_since": []})
     assert not (tmp_path / "preregistration.json").exists()
+
+
+def test_calvin_chains_runs_the_version_the_pre_entered_rule_picked():
+    """C1 (experiments/revision-log.md): the releasing operator's success skill was ahead by more
+    than the tie, so the plain study is calvin-chains-release's set-up; the single subtasks keep theirs."""
+    from saps_mjx.experiments import get_study
+
+    plain, release = get_study("calvin-chains").validated(), get_study("calvin-chains-release").validated()
+    strip = lambda s: {k: v for k, v in s.to_dict().items() if k not in ("name", "description")}
+    assert strip(plain) == strip(release)
+    recorded = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-release" / "chains.json").read_text())
+    assert recorded["decision"]["default"] == "calvin-chains-release"
+    assert recorded["preregistration"]["held"] and recorded["preregistration"]["seed"] == 298242218
+    assert get_study("calvin").operator_params == {}
