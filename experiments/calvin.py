@@ -59,7 +59,7 @@ STUDIES: dict[str, Study] = {
                     "device pairing (uncalibrated: no CALVIN pilot ships): policy, teleop, takeover, blending, cosine."),
     # The default is the version the chain protocol's pre-entered rule picked (experiments/revision-log.md, C1).
     "calvin-chains": RELEASE.replace(name="calvin-chains", description=CHAINS_DESCRIPTION + "; the operator lets go "
-                                     "on progress (as calvin-chains-release; calvin-chains-evidence holds on)."),
+                                     "on progress (as calvin-chains-release; calvin-chains-evidence releases on evidence)."),
     "calvin-chains-evidence": EVIDENCE,
     "calvin-chains-release": RELEASE,
     "calvin-proxy": Study(
