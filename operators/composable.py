@@ -49,6 +49,7 @@ import numpy as np
 from flax import struct
 
 from saps_mjx.operators import blocks as m
+from saps_mjx.parameters import Allowed, check_fields, param
 from saps_mjx.paper_data import paper_setup
 from saps_mjx.scenes.base import Obs, Phase, stage_row
 from saps_mjx.errors import UserError
@@ -80,86 +81,104 @@ class ComposableParams:
     """Every field is a pytree leaf (a vmap axis in a sweep). Defaults = the goal-directed operator."""
 
     # intent
-    intent: int = 0                 # INTENTS code: proportional
-    speed: float = 0.2              # m/s cap (SAPS: about 0.2 m/s for safety)
-    gain: float = 5.0               # 1/s: proportional within 4 cm of the subgoal
-    jerk_jump: float = 0.02         # m: a subgoal jump larger than this starts a new min-jerk reach
+    intent: int = param(0, Allowed.code(INTENTS))  # INTENTS code: proportional
+    speed: float = param(0.2, Allowed(0, low_open=True))  # m/s cap (SAPS: about 0.2 m/s for safety)
+    gain: float = param(5.0, Allowed(0, low_open=True))  # 1/s: proportional within 4 cm of the subgoal
+    # m: a subgoal jump larger than this starts a new min-jerk reach
+    jerk_jump: float = param(0.02, Allowed(0, low_open=True))
     # noise (translation only)
-    noise: int = 1                  # NOISES code: direction
-    dir_noise: float = 0.25         # direction: std of the Gaussian added to the unit direction
-    mag_noise: float = 0.2          # direction: std of the log of the speed factor
-    noise_std: float = 0.03         # gaussian / depth: isotropic std, m/s per axis
-    ou_std: float = 0.03            # ou: stationary std, m/s per axis
-    ou_tau: float = 0.5             # ou: correlation time, s
-    depth_std: float = 0.06         # depth: extra std along the viewing axis, m/s
-    view_axis: jax.Array = struct.field(default_factory=lambda: np.asarray(AGENTVIEW_AXIS, np.float32))
+    noise: int = param(1, Allowed.code(NOISES))  # NOISES code: direction
+    dir_noise: float = param(0.25, Allowed(0))  # direction: std of the Gaussian added to the unit direction
+    mag_noise: float = param(0.2, Allowed(0))  # direction: std of the log of the speed factor
+    noise_std: float = param(0.03, Allowed(0))  # gaussian / depth: isotropic std, m/s per axis
+    ou_std: float = param(0.03, Allowed(0))  # ou: stationary std, m/s per axis
+    ou_tau: float = param(0.5, Allowed(0, low_open=True))  # ou: correlation time, s
+    depth_std: float = param(0.06, Allowed(0))  # depth: extra std along the viewing axis, m/s
+    view_axis: jax.Array = param(factory=lambda: np.asarray(AGENTVIEW_AXIS, np.float32), allowed=Allowed(vector=3))
     # delay and lag
-    delay_steps: int = 4            # reaction delay, control steps (200 ms at 20 Hz); < MAX_DELAY
-    lag_prob: float = 0.0           # repeat the previous command with this probability
+    # reaction delay, control steps (200 ms at 20 Hz); < MAX_DELAY
+    delay_steps: int = param(4, Allowed(0, m.MAX_DELAY - 1, integer=True))
+    lag_prob: float = param(0.0, Allowed(0, 1))  # repeat the previous command with this probability
     # corruption
-    corruption: int = 0             # CORRUPTIONS code: none
-    corrupt_prob: float = 0.0       # random: probability of a random command per step
-    enter_prob: float = 0.1         # markov: clean -> corrupt per step
-    leave_prob: float = 0.1         # markov: corrupt -> clean per step
+    corruption: int = param(0, Allowed.code(CORRUPTIONS))  # CORRUPTIONS code: none
+    corrupt_prob: float = param(0.0, Allowed(0, 1))  # random: probability of a random command per step
+    enter_prob: float = param(0.1, Allowed(0, 1))  # markov: clean -> corrupt per step
+    leave_prob: float = param(0.1, Allowed(0, 1))  # markov: corrupt -> clean per step
     # input device
-    interface: int = 0              # INTERFACES code: continuous
-    key_speed: float = 0.1          # keyboard: m/s per held key (5 mm per 20 Hz step)
-    press_threshold: float = 0.03   # keyboard: press when the wanted axis speed exceeds this, m/s
-    full_scale: float = 0.2         # gamepad: m/s at full stick deflection
-    dead_zone: float = 0.1          # gamepad: fraction of full deflection that reads 0
+    interface: int = param(0, Allowed.code(INTERFACES))  # INTERFACES code: continuous
+    key_speed: float = param(0.1, Allowed(0, low_open=True))  # keyboard: m/s per held key (5 mm per 20 Hz step)
+    press_threshold: float = param(0.03, Allowed(0))  # keyboard: press when the wanted axis speed exceeds this, m/s
+    full_scale: float = param(0.2, Allowed(0, low_open=True))  # gamepad: m/s at full stick deflection
+    dead_zone: float = param(0.1, Allowed(0, 1, high_open=True))  # gamepad: fraction of full deflection that reads 0
     # when to intervene
-    trigger: int = 1                # TRIGGERS code: deviation
-    evidence_rate: float = 0.15     # EMA rate of the trouble evidence per step
-    on_threshold: float = 0.6
-    off_threshold: float = 0.2
-    min_active_steps: int = 10      # once active, stay so at least this long (0.5 s)
-    stall_speed: float = 0.02       # m/s: slower than this while the operator would move = stall
-    always_active: bool = False     # teleoperation: never idle (the controller sets it for teleop methods)
+    trigger: int = param(1, Allowed.code(TRIGGERS))  # TRIGGERS code: deviation
+    evidence_rate: float = param(0.15, Allowed(0, 1, low_open=True))  # EMA rate of the trouble evidence per step
+    on_threshold: float = param(0.6, Allowed(0, 1))
+    off_threshold: float = param(0.2, Allowed(0, 1))
+    # once active, stay so at least this long (0.5 s)
+    min_active_steps: int = param(10, Allowed(0, 10_000, integer=True))
+    stall_speed: float = param(0.02, Allowed(0))  # m/s: slower than this while the operator would move = stall
+    # teleoperation: never idle (the controller sets it for teleop methods)
+    always_active: bool = param(False, Allowed.of(bool, "true or false"))
     # perception (camera: see saps_mjx.operators.blocks.camera_estimate)
-    perception: int = 0             # PERCEPTIONS code: the true state
-    depth_bias_m: float = 0.03      # camera: per-episode std of its object estimates along the view axis (a choice)
-    lateral_bias_m: float = 0.005   # camera: the same across it, per image axis (a choice: read off the image)
-    percept_noise_m: float = 0.005  # camera: per-step std of a fresh depth error (a choice)
-    near_sight_m: float = 0.15      # camera: the error shrinks within this gripper-object gap (a choice, > the 0.10 hover)
-    near_error: float = 0.2         # camera: fraction of the error left at the gripper (a choice: a relative judgement)
-    judge_sigmas: float = 2.0       # camera: subgoal offsets within this many error stds are not objected to (a choice)
+    perception: int = param(0, Allowed.code(PERCEPTIONS))  # PERCEPTIONS code: the true state
+    # camera: per-episode std of its object estimates along the view axis (a choice)
+    depth_bias_m: float = param(0.03, Allowed(0))
+    # camera: the same across it, per image axis (a choice: read off the image)
+    lateral_bias_m: float = param(0.005, Allowed(0))
+    percept_noise_m: float = param(0.005, Allowed(0))  # camera: per-step std of a fresh depth error (a choice)
+    # camera: the error shrinks within this gripper-object gap (a choice, > the 0.10 hover)
+    near_sight_m: float = param(0.15, Allowed(0, low_open=True))
+    # camera: fraction of the error left at the gripper (a choice: a relative judgement)
+    near_error: float = param(0.2, Allowed(0, 1))
+    # camera: subgoal offsets within this many error stds are not objected to (a choice)
+    judge_sigmas: float = param(2.0, Allowed(0))
     # Fitts submovements (intent "fitts"; saps_mjx.operators.blocks.submovement_intent)
-    fitts_intercept_s: float = 0.1  # Fitts' a (a choice: intercepts are 0-0.4 s; the reaction is the delay block's)
-    throughput: float = 2.4         # bits/s, 1/b for thumbstick or continuous input (Ramcharitar & Teather 2017)
-    key_throughput: float = 1.5     # bits/s on a keyboard (a choice below the thumbstick's: lower for keys)
-    target_width_m: float = 0.015   # W (a choice: about twice the expert machine's tightest arrival tolerance, 8 mm)
-    pause_prob: float = 1.0         # stop to look after a submovement (move-and-wait, Ferrell 1965; a choice: always)
-    pause_steps: int = 8            # 400 ms: a look-and-decide is a choice reaction, 350-450 ms
+    # Fitts' a (a choice: intercepts are 0-0.4 s; the reaction is the delay block's)
+    fitts_intercept_s: float = param(0.1, Allowed(0))
+    # bits/s, 1/b for thumbstick or continuous input (Ramcharitar & Teather 2017)
+    throughput: float = param(2.4, Allowed(0, low_open=True))
+    # bits/s on a keyboard (a choice below the thumbstick's: lower for keys)
+    key_throughput: float = param(1.5, Allowed(0, low_open=True))
+    # W (a choice: about twice the expert machine's tightest arrival tolerance, 8 mm)
+    target_width_m: float = param(0.015, Allowed(0, low_open=True))
+    # stop to look after a submovement (move-and-wait, Ferrell 1965; a choice: always)
+    pause_prob: float = param(1.0, Allowed(0, 1))
+    # 400 ms: a look-and-decide is a choice reaction, 350-450 ms
+    pause_steps: int = param(8, Allowed(0, 10_000, integer=True))
     # signal-dependent noise (Harris & Wolpert 1998; van Beers et al. 2004)
-    sdn_cv: float = 0.1             # per-axis std per m/s of commanded speed (a choice)
-    sdn_std: float = 0.005          # m/s, the constant part (a choice)
+    sdn_cv: float = param(0.1, Allowed(0))  # per-axis std per m/s of commanded speed (a choice)
+    sdn_std: float = param(0.005, Allowed(0))  # m/s, the constant part (a choice)
     # keyboard
-    keys_at_once: int = 3           # translation keys held at once (1: one axis at a time, LIBERO issue #128)
+    # translation keys held at once (1: one axis at a time, LIBERO issue #128)
+    keys_at_once: int = param(3, Allowed(1, 3, integer=True))
     # persistent trigger: a still robot counts as stuck once still longer than this; 1 s (a choice):
     # longer than a grasp's or release's dwell (0.3-0.4 s) plus a chunking policy's replan (0.25 s)
-    stall_patience_steps: int = 20
-    dead_zone_skill: float = 0.0    # gamepad: fraction of the dead zone pushed through (1: none of a move is lost)
+    stall_patience_steps: int = param(20, Allowed(0, 10_000, integer=True))
+    # gamepad: fraction of the dead zone pushed through (1: none of a move is lost)
+    dead_zone_skill: float = param(0.0, Allowed(0, 1))
     # adaptation to the rule: people raise their gain as the controlled system's falls, up to
     # saturation (McRuer & Jex 1967, crossover model), and push longer against automation that
     # resists them (Abbink et al. 2012): the command is scaled by 1 / (1 - adapt x resisted) up to the
     # device's speed cap, and stop-and-look pauses become rarer by the same share
-    adapt: float = 0.0              # 0: no adaptation (the reference operators); 1: full compensation
-    resist_rate: float = 0.1        # per-step EMA rate of the resistance it feels (a choice: about 0.5 s)
+    adapt: float = param(0.0, Allowed(0, 1))  # 0: no adaptation (the reference operators); 1: full compensation
+    # per-step EMA rate of the resistance it feels (a choice: about 0.5 s)
+    resist_rate: float = param(0.1, Allowed(0, 1, low_open=True))
     # when to let go (RELEASES code; the onset is on_threshold's either way). "progress" reads the
     # three fields after it; "evidence" (today's rule) reads off_threshold. A watch-and-flag pilot
     # fixes on_threshold and release_speed (saps_mjx.pilot_traces.watch_thresholds).
-    release: int = 0                # RELEASES code: evidence
+    release: int = param(0, Allowed.code(RELEASES))  # RELEASES code: evidence
     # m/s the gripper must close on the subgoal during a test release for the operator to let go.
     # source: a choice, the operator's own stall_speed (slower than this it calls the robot still); no
     # published value for judging a robot's approach on a screen -- a watch-and-flag pilot fixes it
-    release_speed: float = 0.02
+    release_speed: float = param(0.02, Allowed(0))
     # m: the hand-off region around the subgoal (plus the perception tolerance) in which it lets go.
     # source: a choice, the proportional zone of the operator's own intent (speed / gain = 4 cm, where
     # it would itself slow down to arrive); watch and flag reports the gaps at such releases
-    release_region_m: float = 0.04
+    release_region_m: float = param(0.04, Allowed(0))
     # control steps of a test release: 10 = 0.5 s. source: one look-and-decide, a choice reaction of
     # 350-450 ms (validity.md's human-factors table), rounded up to whole chunks of a 5-step replanning policy
-    test_release_steps: int = 10
+    test_release_steps: int = param(10, Allowed(1, 10_000, integer=True))
 
 
 @struct.dataclass
@@ -177,69 +196,11 @@ class ComposableState:
     delivered: jax.Array     # (7,) the command that reached the robot last step (after the delay)
 
 
-# Ranges: (low, high, low inclusive, high inclusive, integer).
-_INF = float("inf")
-_RANGES = {
-    "speed": (0, _INF, False, False, False), "gain": (0, _INF, False, False, False),
-    "jerk_jump": (0, _INF, False, False, False),
-    "dir_noise": (0, _INF, True, False, False), "mag_noise": (0, _INF, True, False, False),
-    "noise_std": (0, _INF, True, False, False), "ou_std": (0, _INF, True, False, False),
-    "ou_tau": (0, _INF, False, False, False), "depth_std": (0, _INF, True, False, False),
-    "delay_steps": (0, m.MAX_DELAY - 1, True, True, True), "lag_prob": (0, 1, True, True, False),
-    "corrupt_prob": (0, 1, True, True, False), "enter_prob": (0, 1, True, True, False),
-    "leave_prob": (0, 1, True, True, False),
-    "key_speed": (0, _INF, False, False, False), "press_threshold": (0, _INF, True, False, False),
-    "full_scale": (0, _INF, False, False, False), "dead_zone": (0, 1, True, False, False),
-    "evidence_rate": (0, 1, False, True, False), "on_threshold": (0, 1, True, True, False),
-    "off_threshold": (0, 1, True, True, False), "min_active_steps": (0, 10_000, True, True, True),
-    "stall_speed": (0, _INF, True, False, False),
-    "depth_bias_m": (0, _INF, True, False, False), "lateral_bias_m": (0, _INF, True, False, False),
-    "percept_noise_m": (0, _INF, True, False, False), "near_sight_m": (0, _INF, False, False, False),
-    "near_error": (0, 1, True, True, False), "judge_sigmas": (0, _INF, True, False, False),
-    "fitts_intercept_s": (0, _INF, True, False, False), "throughput": (0, _INF, False, False, False),
-    "key_throughput": (0, _INF, False, False, False), "target_width_m": (0, _INF, False, False, False),
-    "pause_prob": (0, 1, True, True, False), "pause_steps": (0, 10_000, True, True, True),
-    "sdn_cv": (0, _INF, True, False, False), "sdn_std": (0, _INF, True, False, False),
-    "keys_at_once": (1, 3, True, True, True), "stall_patience_steps": (0, 10_000, True, True, True),
-    "dead_zone_skill": (0, 1, True, True, False),
-    "adapt": (0, 1, True, True, False), "resist_rate": (0, 1, False, True, False),
-    "release_speed": (0, _INF, True, False, False), "release_region_m": (0, _INF, True, False, False),
-    "test_release_steps": (1, 10_000, True, True, True),
-    **{f: (0, len(names) - 1, True, True, True) for f, names in CHOICES.items()},
-}
-
-
-def _describe(lo, hi, lo_in, hi_in, integer):
-    if integer:
-        return f"an integer in [{lo:g}, {hi:g}]"
-    if hi == _INF:
-        return f"{'>=' if lo_in else '>'} {lo:g}"
-    return f"in {'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
-
-
 def validate(params: ComposableParams) -> ComposableParams:
-    """Raise a one-line ValueError naming the first bad field (any element of a batch); else return."""
-    for field, (lo, hi, lo_in, hi_in, integer) in _RANGES.items():
-        v = getattr(params, field)
-        try:  # a bool or a string is no number here, even where numpy would convert it
-            x = None if isinstance(v, (bool, str)) else np.asarray(v, np.float64)
-        except (TypeError, ValueError):
-            x = None
-        if x is None:
-            raise UserError(f"operator.{field}: must be {_describe(lo, hi, lo_in, hi_in, integer)}, "
-                            f"got {v!r}")
-        bad = ~np.isfinite(x) | ((x < lo) if lo_in else (x <= lo)) | ((x > hi) if hi_in else (x >= hi))
-        if integer:
-            bad |= x != np.round(x)
-        if np.any(bad):
-            got = x.ravel()[np.argmax(bad.ravel())]
-            extra = f" ({', '.join(f'{i}={n}' for i, n in enumerate(CHOICES[field]))})" if field in CHOICES else ""
-            raise UserError(f"operator.{field}: must be {_describe(lo, hi, lo_in, hi_in, integer)}{extra}, got {got:g}")
+    """Raise a one-line UserError naming the first bad field (any element of a batch); else return."""
+    check_fields(params, "operator")
     if np.any(np.asarray(params.off_threshold) > np.asarray(params.on_threshold)):
         raise UserError("operator.off_threshold: must be <= operator.on_threshold (hysteresis)")
-    axis = np.asarray(params.view_axis, np.float64)
-    if axis.shape[-1:] != (3,) or np.any(np.linalg.norm(axis, axis=-1) < 1e-6):
-        raise UserError(f"operator.view_axis: must be a non-zero 3-vector, got {axis.tolist()}")
     return params
 
 

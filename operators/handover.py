@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +19,7 @@ from flax import struct
 
 from saps_mjx.operators.composable import (GOAL_DIRECTED_FIELDS, ComposableParams, ComposableState, refuse_unknown,
                                   goal_directed_operator, goal_directed_params)
+from saps_mjx.parameters import Allowed, check_values, param
 from saps_mjx.scenes.base import Obs, stage_row
 from saps_mjx.errors import UserError
 
@@ -29,9 +29,11 @@ HANDOVER_FIELDS = GOAL_DIRECTED_FIELDS + ("handover_m", "release_after_s")
 @struct.dataclass
 class HandoverParams(ComposableParams):
     # A choice: the gripper over the object, within twice the expert's own 1 cm alignment before it descends.
-    handover_m: float = 0.02   # m, horizontal tcp-object gap at which the operator lets go for good
+    handover_m: float = param(0.02, Allowed(0, low_open=True),
+                              what="m, horizontal tcp-object gap at which the operator lets go for good")
     # The probes' nudge: let go for good after this long, wherever the gripper is (inf: only at handover_m).
-    release_after_s: float = math.inf
+    release_after_s: float = param(math.inf, Allowed(0, low_open=True, infinite=True, note="inf: never by time"),
+                                   what="s after which the operator lets go for good, wherever the gripper is")
 
 
 @struct.dataclass
@@ -44,16 +46,12 @@ class HandoverState:
 def handover_params(**overrides) -> HandoverParams:
     """The goal-directed defaults and ``handover_m`` with ``overrides`` of :data:`HANDOVER_FIELDS`."""
     refuse_unknown(overrides, HANDOVER_FIELDS)
-    handover_m = overrides.pop("handover_m", HandoverParams.handover_m)
-    if isinstance(handover_m, bool) or not isinstance(handover_m, numbers.Real) or not math.isfinite(handover_m) \
-            or handover_m <= 0:
-        raise UserError(f"operator.handover_m: must be > 0, got {handover_m!r}")
-    release = overrides.pop("release_after_s", HandoverParams.release_after_s)
-    if isinstance(release, bool) or not isinstance(release, numbers.Real) or math.isnan(release) or release <= 0:
-        raise UserError(f"operator.release_after_s: must be > 0 (inf: never by time), got {release!r}")
+    own = {name: overrides.pop(name) for name in ("handover_m", "release_after_s") if name in overrides}
+    check_values(HandoverParams, own, "operator")
     base = goal_directed_params(**overrides)
+    release = own.get("release_after_s", HandoverParams.release_after_s)
     return HandoverParams(**{f.name: getattr(base, f.name) for f in dataclasses.fields(ComposableParams)},
-                          handover_m=handover_m, release_after_s=float(release))
+                          handover_m=own.get("handover_m", HandoverParams.handover_m), release_after_s=float(release))
 
 
 class HandoverOperator:

@@ -28,13 +28,13 @@ statistics, the CLI) reads the parameter list from here. A method with its param
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from saps_mjx.parameters import Allowed, Param
 from saps_mjx.registry import Registry
 from saps_mjx.errors import UserError
 
@@ -198,26 +198,6 @@ def teleop_only(a_policy, a_human, **_):
 
 
 @dataclasses.dataclass(frozen=True)
-class MethodParam:
-    """A method parameter, declared once: its default and allowed range (a finite number)."""
-
-    name: str
-    default: float
-    low: float = 0.0
-    high: float = math.inf
-    doc: str = ""
-
-    def check(self, value, where: str | None = None):
-        """``value`` itself if allowed, else a one-line ValueError naming the field."""
-        where = where or self.name
-        allowed = f"in [{self.low:g}, {self.high:g}]" if math.isfinite(self.high) else f">= {self.low:g}"
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                or not self.low <= value <= self.high:
-            raise UserError(f"{where}: must be a finite number {allowed}, got {value!r}")
-        return value
-
-
-@dataclasses.dataclass(frozen=True)
 class MethodDef:
     """An arbitration method: ``rule(a_policy, a_human, **params) -> (a_exec, alpha)`` on arrays
     shaped ``(..., 7)``, the parameters it takes, and how the controller treats the human."""
@@ -231,13 +211,13 @@ class MethodDef:
     uses_context: bool = False            # the rule takes ``context=`` (an ArbitrationContext)
 
 
-PARAMS: Registry[MethodParam] = Registry("method parameter")
+PARAMS: Registry[Param] = Registry("method parameter")
 METHODS: Registry[MethodDef] = Registry("method")
 ACTIVITY_PARAM = "eps"  # every method has it: the controller's activity test and the intervention metric
 
 
-def register_param(param: MethodParam) -> MethodParam:
-    """Declare a method parameter (name, default, range) for methods to take."""
+def register_param(param: Param) -> Param:
+    """Declare a method parameter (name, default, what it may be) for methods to take."""
     param.check(param.default, f"{param.name} (default)")
     return PARAMS.register(param.name, param)
 
@@ -247,7 +227,7 @@ def register_method(name: str, rule: Callable, params=(), *, ignores_human: bool
                     uses_context: bool = False) -> MethodDef:
     """Make ``rule`` an arbitration method: runnable in studies and sweepable over its parameters.
 
-    ``params`` are parameter names already declared, or :class:`MethodParam` objects declared here;
+    ``params`` are parameter names already declared, or :class:`~saps_mjx.parameters.Param` objects declared here;
     every method also takes ``eps`` (the activity threshold). ``rule`` gets its parameters as
     keyword arguments (scalars under vmap) and must be pure ``jnp`` code; with ``uses_context`` it
     also gets ``context=``, an :class:`ArbitrationContext` (the previous alpha, the policy's chunk
@@ -257,7 +237,7 @@ def register_method(name: str, rule: Callable, params=(), *, ignores_human: bool
         raise UserError(f"method {name!r}: rule must be callable, got {type(rule).__name__}")
     names = [ACTIVITY_PARAM]
     for p in params:
-        if isinstance(p, MethodParam):
+        if isinstance(p, Param):
             if p.name not in PARAMS:
                 register_param(p)
             elif PARAMS.get(p.name) != p:
@@ -291,25 +271,26 @@ def check_method_params(name: str, values: dict, where: str = "") -> dict:
     return values
 
 
-register_param(MethodParam("k", DEFAULT_K, doc="cosine's sigmoid steepness (paper: 6)"))
-register_param(MethodParam(ACTIVITY_PARAM, DEFAULT_EPS, doc="activity threshold on ||a_human[:6]|| (paper: 1e-3)"))
-register_param(MethodParam("alpha", DEFAULT_ALPHA, high=1.0, doc="blending's policy weight while active (paper: 0.5)"))
+register_param(Param("k", DEFAULT_K, Allowed(0), what="cosine's sigmoid steepness (paper: 6)"))
+register_param(Param(ACTIVITY_PARAM, DEFAULT_EPS, Allowed(0),
+                     what="activity threshold on ||a_human[:6]|| (paper: 1e-3)"))
+register_param(Param("alpha", DEFAULT_ALPHA, Allowed(0, 1), what="blending's policy weight while active (paper: 0.5)"))
 register_method("policy", policy_only, ignores_human=True, description="the policy alone (alpha = 1)")
 register_method("teleop", teleop_only, forces_operator_active=True, description="the operator alone (alpha = 0)")
 register_method("takeover", takeover, description="alpha = 0 while the human is active")
 register_method("blending", blending, ("alpha",), description="alpha fixed while the human is active")
 register_method("cosine", cosine, ("k",), description="alpha = sigmoid(k cos(a_human, a_policy)) while active")
 # Beyond the paper; the defaults' sources are at the top of this module.
-register_param(MethodParam("magnitude_gain", DEFAULT_MAGNITUDE_GAIN, doc="cosine-magnitude: how far a full-scale "
-                           "push lowers the sigmoid's argument (default k's 6, a choice)"))
-register_param(MethodParam("full_scale", FULL_SCALE_SPEED, low=1e-3, doc="cosine-magnitude: the human's "
-                           "full-scale motion norm, m/s (the paper's 0.2 m/s teleoperation cap)"))
-register_param(MethodParam("tau", DEFAULT_TAU, high=10.0, doc="cosine-smoothed: the low-pass time constant on "
-                           "alpha, s (default about a reaction time, a choice; 0 = cosine)"))
-register_param(MethodParam("k_c", DEFAULT_K_C, doc="chunk-agreement: sigmoid steepness on the chunks' agreement "
-                           "(default the paper's cosine k, a choice)"))
-register_param(MethodParam("c0", DEFAULT_C0, low=-1.0, high=1.0, doc="chunk-agreement: the agreement at which "
-                           "alpha = 0.5 (default 0, the paper's sigmoid(k cos), a choice)"))
+register_param(Param("magnitude_gain", DEFAULT_MAGNITUDE_GAIN, Allowed(0), what="cosine-magnitude: how far a "
+                     "full-scale push lowers the sigmoid's argument (default k's 6, a choice)"))
+register_param(Param("full_scale", FULL_SCALE_SPEED, Allowed(1e-3), what="cosine-magnitude: the human's "
+                     "full-scale motion norm, m/s (the paper's 0.2 m/s teleoperation cap)"))
+register_param(Param("tau", DEFAULT_TAU, Allowed(0, 10.0), what="cosine-smoothed: the low-pass time constant on "
+                     "alpha, s (default about a reaction time, a choice; 0 = cosine)"))
+register_param(Param("k_c", DEFAULT_K_C, Allowed(0), what="chunk-agreement: sigmoid steepness on the chunks' "
+                     "agreement (default the paper's cosine k, a choice)"))
+register_param(Param("c0", DEFAULT_C0, Allowed(-1.0, 1.0), what="chunk-agreement: the agreement at which "
+                     "alpha = 0.5 (default 0, the paper's sigmoid(k cos), a choice)"))
 register_method("cosine-magnitude", cosine_magnitude, ("k", "magnitude_gain", "full_scale"),
                 description="alpha = sigmoid(k cos - magnitude_gain |a_human| / full_scale) while active")
 register_method("cosine-smoothed", cosine_smoothed, ("k", "tau"), uses_context=True,

@@ -44,7 +44,7 @@ from saps_mjx.errors import UserError
 RULE = "config_rule"  # the error type of the rules these models state in the project's own words
 
 
-class Allowed:
+class RuleText:
     """What an error says a field may be, where its type and bounds would say it badly."""
 
     def __init__(self, text: str):
@@ -65,7 +65,7 @@ Fraction = Annotated[Number, Field(ge=0, le=1)]
 Confidence = Annotated[Number, Field(ge=0.5, lt=1)]
 Names = Annotated[list[Text], Field(min_length=1)]
 # A name that becomes a folder (results/sweeps/NAME): never a path, never a line of a job script.
-PlainName = Annotated[Text, Field(pattern=f"^{PLAIN_NAME.pattern}$"), Allowed(PLAIN_NAME_RULE)]
+PlainName = Annotated[Text, Field(pattern=f"^{PLAIN_NAME.pattern}$"), RuleText(PLAIN_NAME_RULE)]
 Statistic = Literal[tuple(METRIC_COLUMNS)]
 Distribution = Literal[tuple(DISTRIBUTIONS)]
 
@@ -86,7 +86,7 @@ class Table(BaseModel):
 class LinearRange(Table):
     """``{range = [lo, hi, n]}``: n evenly spaced values from lo to hi."""
 
-    range: Annotated[tuple[Number, Number, PositiveInt], Allowed("[lo, hi, n]: two numbers and an integer n >= 1")]
+    range: Annotated[tuple[Number, Number, PositiveInt], RuleText("[lo, hi, n]: two numbers and an integer n >= 1")]
     """[lo, hi, n]: the first and last value and how many."""
 
 
@@ -94,7 +94,7 @@ class LogRange(Table):
     """``{log = [lo, hi, n]}``: n log-spaced values from lo to hi."""
 
     log: Annotated[tuple[PositiveNumber, PositiveNumber, PositiveInt],
-                   Allowed("[lo, hi, n]: two numbers > 0 and an integer n >= 1")]
+                   RuleText("[lo, hi, n]: two numbers > 0 and an integer n >= 1")]
     """[lo, hi, n]: the first and last value (both > 0) and how many."""
 
 
@@ -120,7 +120,7 @@ GridAxis = Annotated[
           # one value of any kind: the method or operator that takes it checks it
           Annotated[Any, WithJsonSchema({"type": ["number", "string", "boolean"]}), Tag("value")]],
     Discriminator(grid_form, custom_error_type=RULE, custom_error_message=GRID_TABLES),
-    Allowed("a value, a list of values, {range = [lo, hi, n]} or {log = [lo, hi, n]}")]
+    RuleText("a value, a list of values, {range = [lo, hi, n]} or {log = [lo, hi, n]}")]
 GRID_AXIS = TypeAdapter(GridAxis)
 
 
@@ -200,7 +200,7 @@ class TargetTable(Table):
     method: Text
     """The study's label of the method the number is for (a probe's arm for a probe target)."""
     paper: Annotated[Text, Field(pattern=r"^[^.]+\.[^.]+$"),
-                     Allowed("STUDY.BLOCK of saps_mjx/data/saps_paper_results.toml")] | None = None
+                     RuleText("STUDY.BLOCK of saps_mjx/data/saps_paper_results.toml")] | None = None
     """The paper's reported numbers, STUDY.BLOCK of saps_mjx/data/saps_paper_results.toml."""
     probe: Text | None = None
     """A probe file (saps-mjx probe) whose arm ``method`` is the target."""
@@ -428,7 +428,7 @@ def step(tp, constraints: tuple, part) -> tuple[tuple, bool]:
 
 def describe(tp, constraints: tuple, name: str = "") -> str:
     """What a value of ``tp`` with ``constraints`` may be, in the project's words (``a positive integer``)."""
-    allowed = next((c.text for c in constraints if isinstance(c, Allowed)), None)
+    allowed = next((c.text for c in constraints if isinstance(c, RuleText)), None)
     if allowed:
         return allowed
     origin = typing.get_origin(tp)

@@ -31,6 +31,7 @@ from typing import Any
 from saps_mjx.config_files import read_data_file
 from saps_mjx.results import METRIC_COLUMNS
 from saps_mjx.errors import UserError
+from saps_mjx.parameters import declared
 
 DATA = pathlib.Path(__file__).resolve().parent / "data"
 STANDIN_FILE = DATA / "scripted_standin.toml"
@@ -282,21 +283,19 @@ def equivalence_margins(path: str | pathlib.Path | None = None) -> dict[str, dic
 
 # ---- the policy stand-in's assumptions ---------------------------------------------------------
 def policy_assumptions(policy: str, params, given: dict, fixed) -> list[Provenance]:
-    """``policy.NAME.FIELD`` for every field of the policy's parameters ``params`` that declares its
-    source (``saps_mjx.policies.base.param``), noting the ones the study set (``given``), then the
-    policy's ``fixed`` assumptions as ``(field, value, what, source)``."""
+    """``policy.NAME.FIELD`` for every parameter of ``params`` whose declaration
+    (:func:`saps_mjx.parameters.param`) says its source, noting the ones the study set (``given``),
+    then the policy's ``fixed`` assumptions as ``(field, value, what, source)``."""
     out = []
-    for field in dataclasses.fields(params):
-        meta = field.metadata
-        if not meta.get("source"):
+    for name, p in declared(params).items():
+        if not p.source:
             continue
-        if meta["kind"] not in STANDIN_KINDS:  # declared in saps_mjx.policies.base.param
-            raise UserError(f"policy.{policy}.{field.name}: kind must be one of {', '.join(STANDIN_KINDS)}, "
-                            f"got {meta['kind']!r}")
-        value = getattr(params, field.name)
-        source = meta["source"] if field.name not in given else \
-            f"set by the study's policy_params (default {field.default:g}: {meta['source']})"
-        out.append(Provenance(f"policy.{policy}.{field.name}", value, meta["kind"], source, meta["what"]))
+        if p.kind not in STANDIN_KINDS:
+            raise UserError(f"policy.{policy}.{name}: kind must be one of {', '.join(STANDIN_KINDS)}, "
+                            f"got {p.kind!r}")
+        source = p.source if name not in given else \
+            f"set by the study's policy_params (default {p.default:g}: {p.source})"
+        out.append(Provenance(f"policy.{policy}.{name}", getattr(params, name), p.kind, source, p.what))
     out += [Provenance(f"policy.{policy}.{field}", value, "choice", source, what)
             for field, value, what, source in fixed]
     return out

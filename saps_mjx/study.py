@@ -11,12 +11,10 @@ from typing import Any
 
 from saps_mjx.arbitration import METHODS, PARAMS, check_method_params, make_method, method_param_names
 from saps_mjx.errors import UserError
+from saps_mjx.parameters import Allowed, check_fields, declared, param
 
-
-def require_type(field: str, value, kind, what: str) -> None:
-    """A one-line ValueError unless ``value`` is a ``kind`` (a config read from TOML may hold anything)."""
-    if not isinstance(value, kind):
-        raise UserError(f"{field}: must be {what}, got {value!r}")
+# A config read from TOML may hold anything: every field says what it may be.
+TEXT = Allowed.of(str, "a string")
 
 
 @dataclasses.dataclass(frozen=True, init=False)
@@ -27,11 +25,14 @@ class MethodSpec:
     method declares in :data:`saps_mjx.arbitration.METHODS`; those not given take their defaults.
     """
 
-    name: str
-    params: dict[str, float]  # the parameters given (validated); see :meth:`values` for all of them
-    label: str = ""
-    interface: str = ""  # pair an input device with this method (composable operator): keyboard, gamepad...
-    operator_params: dict[str, Any] = dataclasses.field(default_factory=dict)  # this arm's operator overrides
+    name: str = param(allowed=Allowed.of(str, "a method name"))
+    # the parameters given (validated); see :meth:`values` for all of them
+    params: dict[str, float] = param(allowed=Allowed.of(dict, "a table of method parameters"))
+    label: str = param("", TEXT)
+    # pair an input device with this method (composable operator): keyboard, gamepad...
+    interface: str = param("", Allowed.of(str, "an interface name"))
+    # this arm's operator overrides
+    operator_params: dict[str, Any] = param(factory=dict, allowed=Allowed.of(dict, "a table of operator parameters"))
 
     def __init__(self, name: str, *, label: str = "", interface: str = "",
                  operator_params: dict[str, Any] | None = None, params: dict[str, float] | None = None,
@@ -46,11 +47,7 @@ class MethodSpec:
             object.__setattr__(self, field, value)
 
     def check_types(self) -> None:
-        where = f"methods[{self.display!r}]." if isinstance(self.display, str) else "methods."
-        require_type(where + "name", self.name, str, "a method name")
-        require_type(where + "label", self.label, str, "a string")
-        require_type(where + "interface", self.interface, str, "an interface name")
-        require_type(where + "operator_params", self.operator_params, dict, "a table of operator parameters")
+        check_fields(self, f"methods[{self.display!r}]" if isinstance(self.display, str) else "methods")
 
     @property
     def display(self) -> str:
@@ -78,25 +75,18 @@ CALIBRATED_VARIANT_FIELDS = {"confusion": (0.0, 1.0), "policy_pull": (0.0, 100.0
 OPERATOR_SCALE_RANGE = (0.05, 20.0)  # a factor outside this is no longer the population it scales (a choice)
 
 
-def _number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and x == x and abs(x) != float("inf")
-
-
 def check_variant_params(scene, table: dict) -> None:
     """``{variant: {field: value}}``: known variants of ``scene``, fields and values in range."""
     known = {v.name for v in scene.variants}
     for variant, fields in table.items():
         if variant not in known:
             raise UserError(f"variant_params.{variant}: scene {scene.name!r} has no such variant")
-        require_type(f"variant_params.{variant}", fields, dict, "a table of stand-in constants")
+        Allowed.of(dict, "a table of stand-in constants").check(fields, f"variant_params.{variant}")
         for field, value in fields.items():
             if field not in CALIBRATED_VARIANT_FIELDS:
                 raise UserError(f"variant_params.{variant}.{field}: not a calibratable stand-in constant; "
                                 f"choose from {', '.join(CALIBRATED_VARIANT_FIELDS)}")
-            low, high = CALIBRATED_VARIANT_FIELDS[field]
-            if not _number(value) or not low <= value <= high:
-                raise UserError(f"variant_params.{variant}.{field}: must be a number in [{low:g}, {high:g}], "
-                                f"got {value!r}")
+            Allowed(*CALIBRATED_VARIANT_FIELDS[field]).check(value, f"variant_params.{variant}.{field}")
 
 
 def check_operator_scale(op_params, table: dict) -> None:
@@ -105,7 +95,6 @@ def check_operator_scale(op_params, table: dict) -> None:
 
     from saps_mjx.operators.composable import CHOICES
 
-    low, high = OPERATOR_SCALE_RANGE
     for field, factor in table.items():
         value = getattr(op_params, field, None) if isinstance(field, str) else None
         # a count (delay_steps, pause_steps) scales too, rounded to whole steps; a block's code does not
@@ -113,68 +102,59 @@ def check_operator_scale(op_params, table: dict) -> None:
         if value is None or np.ndim(value) or field in CHOICES or not (
                 count or np.issubdtype(np.asarray(value).dtype, np.floating)):
             raise UserError(f"operator_scale.{field}: not a real-valued or count scalar parameter of this operator")
-        if not _number(factor) or not low <= factor <= high:
-            raise UserError(f"operator_scale.{field}: must be a factor in [{low:g}, {high:g}], got {factor!r}")
+        Allowed(*OPERATOR_SCALE_RANGE, text="a factor in [{:g}, {:g}]".format(*OPERATOR_SCALE_RANGE)).check(
+            factor, f"operator_scale.{field}")
 
 
 @dataclasses.dataclass(frozen=True)
 class Study:
-    name: str
-    scene: str
-    methods: tuple[MethodSpec, ...]
-    episodes: int = 20
-    seed: int = 0
-    variants: tuple[str, ...] | None = None  # None: every variant of the scene
-    policy: str = "scripted"
-    policy_params: dict[str, Any] = dataclasses.field(default_factory=dict)
-    operator: str = "goal-directed"
-    operator_params: dict[str, Any] = dataclasses.field(default_factory=dict)  # fixed for every episode
-    population: str | None = None  # sample the (composable) operator per episode from this population
-    description: str = ""
+    name: str = param(allowed=TEXT)
+    scene: str = param(allowed=Allowed.of(str, "a scene name"))
+    methods: tuple[MethodSpec, ...] = param(allowed=Allowed.of((tuple, list), "a list of methods"))
+    # Episode indices and seeds are folded into 32-bit random keys.
+    episodes: int = param(20, Allowed(1, 2**31 - 1, integer=True, text="a positive integer below 2^31"))
+    seed: int = param(0, Allowed(0, 2**31 - 1, integer=True, text="an integer in [0, 2^31)"))
+    # None: every variant of the scene
+    variants: tuple[str, ...] | None = param(None, Allowed.of((tuple, list, type(None)), "a list of variant names"))
+    policy: str = param("scripted", Allowed.of(str, "a policy name"))
+    policy_params: dict[str, Any] = param(factory=dict, allowed=Allowed.of(dict, "a table of policy parameters"))
+    operator: str = param("goal-directed", Allowed.of(str, "an operator name"))
+    # fixed for every episode
+    operator_params: dict[str, Any] = param(factory=dict, allowed=Allowed.of(dict, "a table of operator parameters"))
+    # sample the (composable) operator per episode from this population
+    population: str | None = param(None, Allowed.of((str, type(None)), "a population name"))
+    description: str = param("", TEXT)
     # A calibration (saps_mjx.calibration) sets these: per-variant stand-in constants
     # ({variant: {"confusion" | "policy_pull": value}}), and factors on operator fields applied after
     # each episode's operator is drawn ({field: factor}); ``calibration`` names the file they came from.
-    variant_params: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
-    # Every step limit times this (a setup choice: e.g. a human study that ran longer than LIBERO's limits).
-    time_limit_scale: float = 1.0
-    operator_scale: dict[str, float] = dataclasses.field(default_factory=dict)
-    calibration: str = ""
+    variant_params: dict[str, dict[str, float]] = param(
+        factory=dict, allowed=Allowed.of(dict, "a table of variant -> stand-in constants"))
+    # Every step limit times this (a setup choice: e.g. a human study that ran longer than LIBERO's limits;
+    # its range [0.1, 10] a choice).
+    time_limit_scale: float = param(1.0, Allowed(0.1, 10))
+    operator_scale: dict[str, float] = param(factory=dict,
+                                             allowed=Allowed.of(dict, "a table of operator field -> factor"))
+    calibration: str = param("", TEXT)
     # The parameters a calibration set ("policy.FIELD", "variant.VARIANT.FIELD", "operator_scale.FIELD"),
     # so that a report marks those values calibrated rather than hand-set.
-    calibrated: tuple[str, ...] = ()
+    calibrated: tuple[str, ...] = param((), Allowed.of((tuple, list), "a list of calibrated parameter names"))
     # The shared-autonomy results the applied calibration was fitted to ("" when it was fitted to
     # inputs alone), so that a report never calls a fit to outcomes a fit to inputs.
-    calibrated_on_outcomes: str = ""
-
-    _FIELD_TYPES = (("name", str, "a string"), ("scene", str, "a scene name"),
-                    ("methods", (tuple, list), "a list of methods"),
-                    ("variants", (tuple, list, type(None)), "a list of variant names"),
-                    ("policy", str, "a policy name"), ("policy_params", dict, "a table of policy parameters"),
-                    ("operator", str, "an operator name"),
-                    ("operator_params", dict, "a table of operator parameters"),
-                    ("population", (str, type(None)), "a population name"), ("description", str, "a string"),
-                    ("variant_params", dict, "a table of variant -> stand-in constants"),
-                    ("operator_scale", dict, "a table of operator field -> factor"), ("calibration", str, "a string"),
-                    ("calibrated", (tuple, list), "a list of calibrated parameter names"),
-                    ("calibrated_on_outcomes", str, "a string"))
+    calibrated_on_outcomes: str = param("", TEXT)
 
     def replace(self, **changes) -> "Study":
         return dataclasses.replace(self, **changes)
 
     def validated(self) -> "Study":
         """Check every field; returns self so it chains. Raises ValueError naming the field."""
-        for field, kind, what in self._FIELD_TYPES:
-            require_type(field, getattr(self, field), kind, what)
+        fields = declared(Study)
+        check_fields(self, "", names={name for name, p in fields.items() if p.allowed.types})
         if not self.name:
             raise UserError("name: must be a non-empty string")
         if self.variants is not None and (not self.variants or not all(isinstance(v, str) for v in self.variants)):
             raise UserError(f"variants: must be a non-empty list of variant names (or left out for all), "
                             f"got {list(self.variants)!r}")
-        # Episode indices are folded into 32-bit random keys.
-        if not isinstance(self.episodes, int) or isinstance(self.episodes, bool) or not 0 < self.episodes < 2**31:
-            raise UserError(f"episodes: must be a positive integer below 2^31, got {self.episodes!r}")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed < 2**31:
-            raise UserError(f"seed: must be an integer in [0, 2^31), got {self.seed!r}")
+        check_fields(self, "", names=("episodes", "seed"))
         if not self.methods:
             raise UserError("methods: at least one method is needed")
         labels = [m.display for m in self.methods]
@@ -208,8 +188,7 @@ class Study:
             from saps_mjx.operators.populations import check
             check(self.population)
         check_variant_params(scene, self.variant_params)
-        if not _number(self.time_limit_scale) or not 0.1 <= self.time_limit_scale <= 10:
-            raise UserError(f"time_limit_scale: must be a number in [0.1, 10], got {self.time_limit_scale!r}")
+        check_fields(self, "", names=("time_limit_scale",))
         check_operator_scale(operator_params(self.operator), self.operator_scale)
         return self
 

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from saps_mjx.parameters import declared
 from saps_mjx.policies import POLICIES, declared_assumptions, get_policy, policy_params
 from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, column_distance, logit, update_choice
 from saps_mjx.policies.scripted import ScriptedPolicyParams
@@ -41,7 +42,7 @@ def test_registered_beside_scripted_with_every_assumption_sourced():
     assert ScriptedPolicyParams().near_sight_m == 0.06 and ScriptedPolicyParams().rebind_m == 0.04
     fields = {f.name: f for f in dataclasses.fields(GoalChoiceParams)}
     assert not {"near_sight_m", "rebind_m"} & set(fields)  # no xy radius
-    assert all(f.metadata["source"] and f.metadata["what"] for f in fields.values())
+    assert all(p.source and p.what for p in declared(GoalChoiceParams).values())
     names = {p.name: p for p in declared_assumptions("goal-choice", {"proximity_per_m": 30.0})}
     assert names["policy.goal-choice.proximity_per_m"].value == 30.0
     assert "saps-mjx probe" in names["policy.goal-choice.proximity_per_m"].source

@@ -12,7 +12,7 @@ PACKAGES = {"saps_mjx": "saps_mjx", "operators": "saps_mjx.operators", "scenes":
 
 # Bottom to top, in the order a run's data flows; a module may import its own layer and those below.
 LAYERS = (
-    ("foundation", ("saps_mjx", "saps_mjx.errors", "saps_mjx.registry", "saps_mjx.geometry", "saps_mjx.files", "saps_mjx.config_files",
+    ("foundation", ("saps_mjx", "saps_mjx.errors", "saps_mjx.parameters", "saps_mjx.registry", "saps_mjx.geometry", "saps_mjx.files", "saps_mjx.config_files",
                     "saps_mjx.results", "saps_mjx.run_metadata", "saps_mjx.run_settings", "saps_mjx.paper_data",
                     "saps_mjx.trace_statistics")),
     ("models", ("saps_mjx.scenes", "saps_mjx.arbitration", "saps_mjx.operators", "saps_mjx.policies",

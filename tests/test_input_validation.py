@@ -1,7 +1,6 @@
 """Every input is validated before work: one-line errors naming the field, exit 2, nothing
 written. A property test feeds random type and range violations through the sweep and study validators."""
 
-import dataclasses
 import json
 import math
 import textwrap
@@ -14,6 +13,7 @@ from saps_mjx import sweep
 from saps_mjx.arbitration import PARAMS
 from saps_mjx.cli import main
 from saps_mjx.files import write_csv
+from saps_mjx.parameters import declared
 from saps_mjx.policies import ScriptedPolicyParams
 from saps_mjx.study import MethodSpec, Study
 from sweep_helpers import synthetic_sweep
@@ -43,7 +43,7 @@ def bad_number(low: float, high: float = math.inf, low_open: bool = False, integ
     return st.one_of(options)
 
 
-POLICY_FIELDS = {f.name: f.metadata["allowed"] for f in dataclasses.fields(ScriptedPolicyParams)}
+POLICY_FIELDS = {name: p.allowed for name, p in declared(ScriptedPolicyParams).items()}
 
 
 @st.composite
@@ -57,27 +57,29 @@ def bad_policy_param(draw):
 def bad_method_param(draw):
     field = draw(st.sampled_from(sorted(PARAMS.names())))
     p = PARAMS.get(field)
-    values = draw(st.lists(bad_number(p.low, p.high), min_size=1, max_size=3, unique_by=repr))
+    values = draw(st.lists(bad_number(p.low, p.high, p.allowed.low_open), min_size=1, max_size=3, unique_by=repr))
     return field, values
 
 
 def _operator_ranges():
-    """The goal-directed operator's numeric fields and their declared ranges (operators/composable.py)."""
-    from saps_mjx.operators.composable import _RANGES, GOAL_DIRECTED_FIELDS
+    """The goal-directed operator's numeric fields and what each may be (operators/composable.py)."""
+    from saps_mjx.operators.composable import GOAL_DIRECTED_FIELDS, ComposableParams
 
-    return {f: r for f, r in _RANGES.items() if f in GOAL_DIRECTED_FIELDS}
+    return {f: p.allowed for f, p in declared(ComposableParams).items()
+            if f in GOAL_DIRECTED_FIELDS and not p.allowed.types}
 
 
 @st.composite
 def bad_operator_param(draw):
     ranges = _operator_ranges()
     field = draw(st.sampled_from(sorted(ranges)))
-    lo, hi, lo_in, hi_in, integer = ranges[field]
+    a = ranges[field]
+    lo, hi = a.low, a.high
     options = [st.sampled_from([math.nan, math.inf, -math.inf, "fast", True, None]),
-               st.floats(max_value=lo, exclude_max=lo_in, allow_nan=False, allow_infinity=False)]
+               st.floats(max_value=lo, exclude_max=not a.low_open, allow_nan=False, allow_infinity=False)]
     if math.isfinite(hi):
-        options.append(st.floats(min_value=hi, exclude_min=hi_in, allow_nan=False, allow_infinity=False))
-    if integer:
+        options.append(st.floats(min_value=hi, exclude_min=not a.high_open, allow_nan=False, allow_infinity=False))
+    if a.integer:
         options.append(st.floats(lo, hi).filter(lambda x: x != int(x)))
     return field, draw(st.one_of(options))
 

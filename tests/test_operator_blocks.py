@@ -326,13 +326,13 @@ def test_interface_can_be_paired_with_a_method_or_held_fixed():
 
 
 def test_errors_are_one_line():
-    cases = [(lambda: composable_params(lag_prob=1.5), r"^operator\.lag_prob: must be in \[0, 1\], got 1\.5$"),
+    cases = [(lambda: composable_params(lag_prob=1.5), r"^operator\.lag_prob: must be a finite number in \[0, 1\], got 1\.5$"),
              (lambda: composable_params(delay_steps=16), r"^operator\.delay_steps: must be an integer in \[0, 15\]"),
              (lambda: composable_params(interface="mouse"), r"^operator\.interface: unknown choice 'mouse'"),
              (lambda: composable_params(nope=1), r"^operator\.nope: unknown parameter"),
              (lambda: composable_params(trigger=7), r"^operator\.trigger: must be an integer in \[0, 4\]"),
              (lambda: composable_params(on_threshold=0.1), r"^operator\.off_threshold: must be <="),
-             (lambda: validate(ComposableParams(dead_zone=jnp.array([0.1, 1.0]))), r"^operator\.dead_zone: must be in \[0, 1\), got 1$"),
+             (lambda: validate(ComposableParams(dead_zone=jnp.array([0.1, 1.0]))), r"^operator\.dead_zone: must be a finite number in \[0, 1\), got 1$"),
              (lambda: pops.sample("experts", KEYS[0]), r"^population: unknown population 'experts'")]
     for call, pattern in cases:
         with pytest.raises(ValueError, match=pattern) as info:

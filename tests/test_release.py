@@ -180,8 +180,8 @@ def test_the_new_parameters_are_checked_in_one_line():
     assert int(operator_params("human", release="progress").release) == 1
     for field, value, message in (
             ("release", "sometimes", r"^operator\.release: unknown choice 'sometimes'; choose one of evidence, progress$"),
-            ("release_speed", -0.01, r"^operator\.release_speed: must be >= 0, got -0.01$"),
-            ("release_region_m", float("nan"), r"^operator\.release_region_m: must be >= 0, got nan$"),
+            ("release_speed", -0.01, r"^operator\.release_speed: must be a finite number >= 0, got -0.01$"),
+            ("release_region_m", float("nan"), r"^operator\.release_region_m: must be a finite number >= 0, got nan$"),
             ("test_release_steps", 0, r"^operator\.test_release_steps: must be an integer in \[1, 10000\], got 0$")):
         with pytest.raises(ValueError, match=message):
             composable_params(**{field: value})

@@ -45,7 +45,7 @@ def test_handover_operator_drives_to_the_box_then_lets_go_for_good():
 
 def test_handover_params_are_checked():
     assert "handover" in OPERATORS and operator_params("handover").handover_m == 0.02
-    with pytest.raises(ValueError, match=r"^operator\.handover_m: must be > 0, got -1$"):
+    with pytest.raises(ValueError, match=r"^operator\.handover_m: must be a finite number > 0, got -1$"):
         operator_params("handover", handover_m=-1)
     with pytest.raises(ValueError, match=r"^operator\.interface: unknown parameter; allowed: .*handover_m"):
         operator_params("handover", interface="keyboard")

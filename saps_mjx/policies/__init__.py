@@ -14,7 +14,8 @@ Training the learned policy lives above this package, in :mod:`saps_mjx.training
 
 from __future__ import annotations
 
-from saps_mjx.policies.base import ChunkPolicy, Policy, check_params, features
+from saps_mjx.parameters import check_values
+from saps_mjx.policies.base import ChunkPolicy, Policy, features
 from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, GoalChoiceState
 from saps_mjx.policies.host import HostFunctionPolicy, host_policy
 from saps_mjx.policies.learned import (ChunkMLP, LearnedPolicy, LearnedPolicyParams, LearnedState, load_bundle,
@@ -48,7 +49,7 @@ def get_policy(name: str, scene) -> Policy:
 def policy_params(name: str, **overrides):
     """The named policy's parameters: defaults with ``overrides``, each checked against its declaration."""
     policy = POLICIES.get(name)
-    params = policy.Params(**check_params(policy.Params, overrides))
+    params = policy.Params(**check_values(policy.Params, overrides, "policy"))
     policy.check_params(params)
     return params
 

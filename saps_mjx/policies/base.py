@@ -6,7 +6,8 @@ A policy is built for one scene (``Policy(scene)``) and runs inside the jitted c
 - ``act(params, state, obs, key, variant, stage) -> (state, a_policy)`` every control step, where
   ``a_policy`` is a 7-D action (vx, vy, vz, wx, wy, wz, gripper 0 open .. 1 closed).
 
-``Params`` is a pytree dataclass (sweeps vmap it; fields marked ``pytree_node=False`` are static);
+``Params`` is a pytree dataclass (sweeps vmap it) whose fields are declared with
+:func:`saps_mjx.parameters.param` (static ones are not pytree leaves);
 ``name`` is the registry name. Every shipped policy emits action chunks, as pi0.5 does: it predicts a
 chunk of actions open-loop, executes the first ``exec_steps`` and predicts again. At each replan it
 records how well the new chunk agrees with what the old one still planned (:func:`chunk_agreement`),
@@ -16,13 +17,9 @@ the policy's own confidence that the ``chunk-agreement`` arbitration rule reads.
 from __future__ import annotations
 
 import abc
-import dataclasses
-import math
-import numbers
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 
 from saps_mjx.arbitration import MOTION, vector_cosine
 from saps_mjx.scenes.base import Obs
@@ -36,38 +33,6 @@ def features(obs: Obs, row: dict) -> jax.Array:
                             obs.joints, *task]).astype(jnp.float32)
 
 
-@dataclasses.dataclass(frozen=True)
-class Allowed:
-    """What a policy parameter may be: a finite number (an integer if ``integer``) in its range."""
-
-    low: float
-    high: float = math.inf
-    low_open: bool = False   # low itself is excluded
-    integer: bool = False
-
-    def describe(self) -> str:
-        kind = "an integer" if self.integer else "a finite number"
-        if math.isinf(self.high):
-            return f"{kind} {'>' if self.low_open else '>='} {self.low:g}"
-        return f"{kind} in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}]"
-
-    def admits(self, value) -> bool:
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral if self.integer else numbers.Real):
-            return False
-        return math.isfinite(value) and (value > self.low if self.low_open else value >= self.low) \
-            and value <= self.high
-
-
-def param(default, allowed: Allowed, *, static: bool = False, what: str = "", kind: str = "choice",
-          source: str = ""):
-    """A policy parameter declared once: its default and what it may be (``static``: not a pytree
-    leaf, e.g. a length that fixes an array shape). An assumption of the stand-in also says ``what``
-    it is and where its default comes from (``kind``: ``choice`` or ``calibrated-policy-only``, and
-    ``source``); every report's provenance section lists those (:mod:`saps_mjx.paper_data`, which checks ``kind``)."""
-    return struct.field(pytree_node=not static, default=default,
-                        metadata={"allowed": allowed, "what": what, "kind": kind, "source": source})
-
-
 def chunk_agreement(old_chunk: jax.Array, index, new_chunk: jax.Array) -> jax.Array:
     """How well a new chunk agrees with the old one over their overlapping steps: the cosine between
     the new chunk's motion and the old chunk's not-yet-executed motion (its actions from ``index``
@@ -77,19 +42,6 @@ def chunk_agreement(old_chunk: jax.Array, index, new_chunk: jax.Array) -> jax.Ar
     old = jnp.where(overlap, old_chunk[jnp.minimum(steps, old_chunk.shape[0] - 1), MOTION], 0.0)
     new = jnp.where(overlap, new_chunk[:, MOTION], 0.0)
     return vector_cosine(old.ravel(), new.ravel())
-
-
-def check_params(params_cls, values: dict, where: str = "policy") -> dict:
-    """``values`` if every one is a declared field of ``params_cls`` and allowed, else a one-line
-    ValueError naming the first bad field."""
-    fields = {f.name: f for f in dataclasses.fields(params_cls)}
-    for name, value in values.items():
-        if name not in fields:
-            raise UserError(f"{where}.{name}: unknown parameter; allowed: {', '.join(sorted(fields))}")
-        allowed = fields[name].metadata.get("allowed")
-        if allowed is not None and not allowed.admits(value):
-            raise UserError(f"{where}.{name}: must be {allowed.describe()}, got {value!r}")
-    return values
 
 
 def check_exec_steps(exec_steps: int, chunk_len: int) -> None:

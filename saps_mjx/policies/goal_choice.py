@@ -57,7 +57,8 @@ import jax.numpy as jnp
 from flax import struct
 
 from saps_mjx.geometry import toward
-from saps_mjx.policies.base import Allowed, ChunkPolicy, param
+from saps_mjx.parameters import Allowed, param
+from saps_mjx.policies.base import ChunkPolicy
 from saps_mjx.scenes.arm import FINGER_OPEN, GRIP_REACH
 from saps_mjx.scenes.base import Obs, Phase, stage_row
 

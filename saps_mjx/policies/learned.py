@@ -39,7 +39,8 @@ from flax import serialization, struct
 
 from saps_mjx.files import atomic_write_bytes
 from saps_mjx.geometry import quat_rotate
-from saps_mjx.policies.base import Allowed, ChunkPolicy, check_exec_steps, param
+from saps_mjx.parameters import Allowed, param
+from saps_mjx.policies.base import ChunkPolicy, check_exec_steps
 from saps_mjx.scenes.arm import TCP_OFFSET
 from saps_mjx.scenes.base import Obs, stage_row
 from saps_mjx.errors import UserError

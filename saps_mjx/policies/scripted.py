@@ -36,7 +36,8 @@ import jax.numpy as jnp
 from flax import struct
 
 from saps_mjx.geometry import toward
-from saps_mjx.policies.base import Allowed, ChunkPolicy, param
+from saps_mjx.parameters import Allowed, param
+from saps_mjx.policies.base import ChunkPolicy
 from saps_mjx.scenes.base import Obs, Phase, stage_row
 
 
