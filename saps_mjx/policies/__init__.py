@@ -50,7 +50,7 @@ def policy_params(name: str, **overrides):
     """The named policy's parameters: defaults with ``overrides``, each checked against its declaration."""
     policy = POLICIES.get(name)
     params = policy.Params(**check_values(policy.Params, overrides, "policy"))
-    policy.check_params(params)
+    policy.check_combination(params)
     return params
 
 

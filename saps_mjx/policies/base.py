@@ -60,7 +60,7 @@ class Policy(abc.ABC):
         self.scene = scene
 
     @classmethod
-    def check_params(cls, params) -> None:
+    def check_combination(cls, params) -> None:
         """Refuse combinations of parameters the policy cannot run (one-line ValueError)."""
 
     @classmethod
@@ -98,7 +98,7 @@ class ChunkPolicy(Policy):
     chunk_len: int | None = None  # the length of its chunks where the class fixes it
 
     @classmethod
-    def check_params(cls, params) -> None:
+    def check_combination(cls, params) -> None:
         length = getattr(params, "chunk_len", cls.chunk_len)
         if length is not None:
             check_exec_steps(params.exec_steps, length)
