@@ -4,17 +4,36 @@ Each benchmark's studies live beside its scene's documentation (``libero_distanc
 ``libero_pro.py``, ``calvin.py``; studies across scenes, such as ``rules.py``'s comparison of arbitration rules,
 in their own module); this module registers them all. Add a study: write a
 :class:`~saps_mjx.study.Study` and ``STUDIES.register(name, study)`` (here, or from your own code).
+
+The registry is filled on its first use (:func:`get_study`, or ``STUDIES`` taken from this module), not
+at import: building the studies reads the shipped calibrations and the paper's data and sets their
+scenes up, which importing the package must not do.
 """
 
-from saps_mjx.experiments import calvin, libero_distance, libero_pro, libero_real, rules, steerability
+import functools
+
 from saps_mjx.decision_map import MapAxis
 from saps_mjx.registry import Registry
 from saps_mjx.study import Study
 
-STUDIES: Registry[Study] = Registry("study")
-for _module in (libero_distance, libero_pro, calvin, rules, libero_real, steerability):
-    for _name, _study in _module.STUDIES.items():
-        STUDIES.register(_name, _study)
+
+@functools.cache
+def _registry() -> Registry[Study]:
+    """Every built-in study, in the order ``saps-mjx list`` shows them; built once per process."""
+    from saps_mjx.experiments import calvin, libero_distance, libero_pro, libero_real, rules, steerability
+
+    studies: Registry[Study] = Registry("study")
+    for module in (libero_distance, libero_pro, calvin, rules, libero_real, steerability):
+        for name, study in module.STUDIES.items():
+            studies.register(name, study)
+    return studies
+
+
+def __getattr__(name: str):
+    """``STUDIES``: the registry, filled on first use."""
+    if name == "STUDIES":
+        return _registry()
+    raise AttributeError(f"module 'saps_mjx.experiments' has no attribute {name!r}")
 
 DEFAULT_STUDY = "libero-distance"
 
@@ -41,7 +60,8 @@ DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILIT
 
 
 def get_study(name: str) -> Study:
-    return STUDIES.get(name)
+    """The registered study ``name`` (a one-line error naming the registered ones when unknown)."""
+    return _registry().get(name)
 
 
 __all__ = ["DECISION_MAPS", "DEFAULT_STUDY", "STUDIES", "get_study"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pathlib
 
-from saps_mjx.calibration import apply_calibration, read_calibration
+from saps_mjx.calibration_file import apply_calibration, read_calibration
 from saps_mjx.study import Study
 
 FITTED = pathlib.Path(__file__).resolve().parent / "calibrations" / "fitted"

@@ -57,6 +57,17 @@ class Metrics:
                    alpha_sum=f, last_tcp=tcp)
 
 
+class KeyStream:
+    """The streams an episode's key (:func:`saps_mjx.grid.episode_key`) is split into, one per purpose,
+    as ``jax.random.fold_in(spec.key, KeyStream.NAME)``. Each purpose has its own stream so that drawing
+    more for one never shifts another's numbers; the numbers are what every shipped result was drawn
+    with, so changing one changes every episode."""
+    RESET = 0       # the episode's start: the scene's jitter of every object (Scene.reset)
+    EPISODE = 1     # once per episode: the policy's and the operator's initial draws (split in two)
+    STEP = 2        # each control step, folded again with the step: the policy's and the operator's noise
+    POPULATION = 3  # the operator drawn from the study's population (operators.populations.sample_spreads)
+
+
 @struct.dataclass
 class EpisodeSpec:
     """Everything that defines one episode; a batch of these is what a backend rolls out."""
@@ -120,7 +131,7 @@ class Controller:
 
     def init(self, spec: EpisodeSpec, sensordata: jax.Array) -> EpisodeState:
         obs = self.scene.observe(sensordata)
-        k_pol, k_op = jax.random.split(jax.random.fold_in(spec.key, 1))
+        k_pol, k_op = jax.random.split(jax.random.fold_in(spec.key, KeyStream.EPISODE))
         tcp_target, quat_target = self.scene.start_target()
         return EpisodeState(t=jnp.int32(0), tcp_target=tcp_target, quat_target=quat_target,
                             last_action=jnp.zeros(7), last_alpha=jnp.float32(1.0),
@@ -134,7 +145,7 @@ class Controller:
         task, metrics = observe(scene, spec.variant, state.task, state.metrics, obs, state.t, state.tcp_target)
         stage = jnp.minimum(task.stage, spec.variant["n_stages"] - 1)
         # Per-step keys depend only on (episode key, t): every method sees the same operator noise.
-        k_step = jax.random.fold_in(jax.random.fold_in(spec.key, 2), state.t)
+        k_step = jax.random.fold_in(jax.random.fold_in(spec.key, KeyStream.STEP), state.t)
         k_pol, k_op = jax.random.split(k_step)
 
         pol_state, a_policy = self.policy.act(spec.policy, state.policy, obs, k_pol, spec.variant, stage)

@@ -6,7 +6,8 @@ operator parameters, so one compiled program serves the whole grid and chunks ar
 
 Common random numbers: an episode's key is ``fold_in(fold_in(key(seed), variant_index), episode)``
 -- independent of the method and of how the grid is chunked -- so all methods see the same initial
-states and the same operator noise, and results do not depend on the batch size.
+states and the same operator noise, and results do not depend on the batch size. What each purpose
+draws from that key is :class:`saps_mjx.controller.KeyStream`.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from saps_mjx.operators import OPERATORS, operator_params
-from saps_mjx.controller import EpisodeSpec
+from saps_mjx.controller import EpisodeSpec, KeyStream
 from saps_mjx.policies import policy_params
 from saps_mjx.setup import scaled_limit
 from saps_mjx.study import Study
@@ -120,8 +121,7 @@ def elements(cells, base_key, cell_idx, episode, population):
         return per, keys, None, None
     from saps_mjx.operators.populations import sample_spreads
 
-    # fold_in(key, 3): the population's own stream of an episode's key
-    index, spreads = jax.vmap(lambda k: sample_spreads(population, jax.random.fold_in(k, 3)))(keys)
+    index, spreads = jax.vmap(lambda k: sample_spreads(population, jax.random.fold_in(k, KeyStream.POPULATION)))(keys)
     return per, keys, index, spreads
 
 

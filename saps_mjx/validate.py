@@ -25,6 +25,7 @@ import pathlib
 from typing import Callable
 
 from saps_mjx import calibration, claims_check
+from saps_mjx.calibration_file import apply_calibration, carried_over, read_calibration
 from saps_mjx.dataframes import write_episodes
 from saps_mjx.files import atomic_write_bytes, write_csv, write_json
 from saps_mjx.reports.claims_report import own_study_gate_markdown, validation_markdown
@@ -105,7 +106,7 @@ def gate_on_own_study(config: calibration.CalibrationConfig, record: dict, sourc
     inputs = [c for c in source_cells if c.role.startswith("input-")]
     methods = {c.method for c in inputs}
     variants = tuple(dict.fromkeys(v for c in inputs for v in c.variants))
-    source = calibration.apply_calibration(config.study, record)
+    source = apply_calibration(config.study, record)
     source = source.replace(methods=tuple(m for m in source.methods if m.display in methods), variants=variants,
                             seed=seed).validated()
     rows, _ = run_study(source, settings, on_progress=on_progress)
@@ -125,7 +126,7 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
     was chosen by hand. ``fitted_methods``: shared-autonomy methods whose numbers the calibration was
     fitted to (a held-out protocol); their cells are left out of the accuracy and named as fitted.
     ``carry_over``: the calibration is fitted on another study (``config.study``) and only its stand-in
-    parameters are applied to ``study`` (:func:`calibration.carried_over`). ``registered``: what
+    parameters are applied to ``study`` (:func:`saps_mjx.calibration_file.carried_over`). ``registered``: what
     :func:`saps_mjx.preregistration.binding` found (the commits); None is an exploratory run, reported
     as not pre-registered. ``name``: the pre-registration's name. ``source_cells``: with
     ``carry_over``, the cells of the study the fit was made on, whose input gate is run again with the
@@ -151,14 +152,14 @@ def validate(study: Study, claims, config: calibration.CalibrationConfig, scene,
                 f"its inputs and {', '.join(fitted_methods)}" if fitted_methods else "outcomes of its own")
         log(f"[bold]1/3 calibrate[/] {config.study.name} on {what} ({len(config.targets)} targets)")
         calibration.write(out, calibration.calibrate(config, log=log))
-        record = calibration.read_calibration(out / "calibration.json")
+        record = read_calibration(out / "calibration.json")
     own_study_gate = None
     if carry_over and source_cells:
         log(f"[bold]the fit on its own study[/]: {config.study.name}'s inputs with the fitted values")
         own_study_gate = gate_on_own_study(config, record, source_cells, settings, study.seed, on_progress)
     if carry_over:
-        record = calibration.carried_over(record, study)
-    study = calibration.apply_calibration(study, record)
+        record = carried_over(record, study)
+    study = apply_calibration(study, record)
     log(f"[bold]2/3 predict[/]: {study.episodes} episodes per cell, seed {study.seed} (pre-registered"
         f"{'; chosen by hand' if seed is not None else ''})")
     rows, info = run_study(study, settings, on_progress=on_progress)

@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
+import saps_mjx
 from saps_mjx.geometry import quat_rotate
 from saps_mjx.registry import Registry
 from saps_mjx.scenes.arm import FINGER_OPEN, START_TCP, TCP_OFFSET, WORKSPACE_HI, WORKSPACE_LO, hand_for_tcp
@@ -363,5 +364,6 @@ _CACHE: dict[str, Scene] = {}
 def get_scene(name: str) -> Scene:
     """Load a scene by name (built once per process)."""
     if name not in _CACHE:
+        saps_mjx.use_deterministic_gpu_kernels()  # a scene's set-up is a process's first JAX work
         _CACHE[name] = SCENES.get(name)()
     return _CACHE[name]

@@ -16,9 +16,12 @@ SESSION_CACHE = os.environ.setdefault("SAPS_MJX_CACHE_DIR", tempfile.mkdtemp(pre
 MUJOCO_LOG = pathlib.Path("MUJOCO_LOG.TXT").resolve()
 LOG_WAS_THERE = MUJOCO_LOG.exists()
 # Offscreen rendering needs no display (Mesa or NVIDIA EGL): chosen before mujoco is imported.
-from saps_mjx.cli import offscreen_gl  # noqa: E402
+import saps_mjx  # noqa: E402
+from saps_mjx.cli.common import offscreen_gl  # noqa: E402
 
 offscreen_gl()
+# The test process asks for deterministic kernels before any JAX work, as the CLI's main does.
+saps_mjx.use_deterministic_gpu_kernels()
 
 from saps_mjx.backends import xla_cache  # noqa: E402
 

@@ -245,20 +245,36 @@ def test_gpu_kernels_are_asked_to_be_deterministic():
 
 
 @pytest.mark.parametrize("opt_out", ["", "1"])
-def test_importing_the_package_sets_the_flag_before_jax_starts(opt_out):
+def test_the_flag_is_set_before_the_first_scene_starts_jax(opt_out):
     import subprocess
     import sys
 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["SAPS_MJX_GPU_NONDETERMINISTIC"] = opt_out
-    code = "import os, saps_mjx; print(os.environ['XLA_FLAGS'], saps_mjx.GPU_DETERMINISTIC)"
+    # Importing sets nothing; looking a study up sets up its scene, the first JAX work, after the flag.
+    code = ("import os, saps_mjx, saps_mjx.experiments as e; print('XLA_FLAGS' in os.environ); "
+            "e.get_study('libero-distance'); from jax._src import xla_bridge; "
+            "print(xla_bridge.backends_are_initialized(), repr(os.environ['XLA_FLAGS']), "
+            "saps_mjx.use_deterministic_gpu_kernels())")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    assert out.split() == (["False"] if opt_out else ["--xla_gpu_deterministic_ops=true", "True"])
-    # Imported after JAX started its backends, the flag cannot reach them: said, not assumed.
-    late = "import jax; jax.devices(); import saps_mjx; print(saps_mjx.GPU_DETERMINISTIC)"
+    assert out.split() == (["False", "True", "''", "False"] if opt_out else
+                           ["False", "True", "'--xla_gpu_deterministic_ops=true'", "True"])
+    # Asked after JAX started its backends, the flag cannot reach them: said, not assumed.
+    late = "import jax; jax.devices(); import saps_mjx; print(saps_mjx.use_deterministic_gpu_kernels())"
     env["SAPS_MJX_GPU_NONDETERMINISTIC"] = ""
     assert subprocess.run([sys.executable, "-c", late], env=env, capture_output=True, text=True,
                           check=True).stdout.split()[-1] == "False"
+
+
+def test_the_command_line_sets_the_flag_before_a_command_runs():
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SAPS_MJX_GPU_NONDETERMINISTIC")}
+    code = ("import os, saps_mjx.cli; from jax._src import xla_bridge; saps_mjx.cli.main(['list']); "
+            "print(os.environ['XLA_FLAGS'], saps_mjx.use_deterministic_gpu_kernels())")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split()[-2:] == ["--xla_gpu_deterministic_ops=true", "True"]
 
 
 def test_an_episode_whose_physics_goes_nan_ends_as_diverged_at_that_step():

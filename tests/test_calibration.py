@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from saps_mjx import calibration as C
+from saps_mjx import calibration_file as F
 from saps_mjx.cli import main
 from saps_mjx.experiments import get_study
 from saps_mjx.run import run_study
@@ -143,11 +144,11 @@ def test_a_small_fit_moves_the_pull_toward_the_target_and_round_trips(tmp_path):
     assert record["cost"]["episodes"] == 2 * 3 * 7 * 2  # generations x candidates x far variants x episodes
     paths = C.write(tmp_path, record)
     assert paths["plot"].read_bytes()[:4] == b"\x89PNG" and "Fitted parameters" in paths["report"].read_text()
-    back = C.read_calibration(paths["file"])
-    study = C.apply_calibration(config.study, back)
+    back = F.read_calibration(paths["file"])
+    study = F.apply_calibration(config.study, back)
     assert study.policy_params["pull_per_m"] == pytest.approx(fitted) and study.calibration
     with pytest.raises(ValueError, match="made for scene 'pick'"):
-        C.apply_calibration(Study(name="x", scene="libero-pro", methods=(MethodSpec("policy"),)), back)
+        F.apply_calibration(Study(name="x", scene="libero-pro", methods=(MethodSpec("policy"),)), back)
 
 
 def test_a_calibration_made_at_other_time_limits_is_refused():
@@ -155,8 +156,8 @@ def test_a_calibration_made_at_other_time_limits_is_refused():
               "values": {"variant_params": {}, "policy_params": {"pull_per_m": 3.0}, "operator_scale": {}}}
     study = Study(name="x", scene="pick", methods=(MethodSpec("policy"),))
     with pytest.raises(ValueError, match="made at time_limit_scale 2, not the study's 1"):
-        C.apply_calibration(study, record)
-    assert C.apply_calibration(study.replace(time_limit_scale=2.0), record).policy_params["pull_per_m"] == 3.0
+        F.apply_calibration(study, record)
+    assert F.apply_calibration(study.replace(time_limit_scale=2.0), record).policy_params["pull_per_m"] == 3.0
 
 
 def test_cli_refuses_a_bad_config_before_any_work(tmp_path, capsys):
@@ -222,7 +223,7 @@ def test_time_limit_scale_stretches_limits_horizon_and_failure_time():
 def test_run_applies_a_calibration_and_report_checks_it(tmp_path, capsys):
     """run --calibration records the calibrated values in manifest.json and report.md; report
     --calibration refuses a file the results were not made with."""
-    record = {"format": C.FORMAT, "study": "oracle", "scene": "pick", "values": {
+    record = {"format": F.FORMAT, "study": "oracle", "scene": "pick", "values": {
         "variant_params": {"nominal": {"policy_pull": 2.0}}, "policy_params": {"pull_per_m": 3.0},
         "operator_scale": {}}}
     cal = tmp_path / "calibration.json"
@@ -244,7 +245,7 @@ def test_run_applies_a_calibration_and_report_checks_it(tmp_path, capsys):
 
 def test_the_calibrate_command_writes_and_summarises_a_fit(tmp_path, monkeypatch, capsys):
     # The fit itself is replaced by a shipped record: this checks what the command does around it.
-    shipped = C.read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
+    shipped = F.read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
     def fit(config, log=None, progress=None, on_generation=None):
         for point in shipped["loss_curve"]:
             on_generation(point)

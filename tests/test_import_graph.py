@@ -17,7 +17,7 @@ LAYERS = (
                     "saps_mjx.trace_statistics")),
     ("models", ("saps_mjx.scenes", "saps_mjx.arbitration", "saps_mjx.operators", "saps_mjx.policies",
                 "saps_mjx.controller")),
-    ("set-up", ("saps_mjx.study", "saps_mjx.fit_parameters", "saps_mjx.backends", "saps_mjx.setup", "saps_mjx.grid",
+    ("set-up", ("saps_mjx.study", "saps_mjx.calibration_file", "saps_mjx.fit_parameters", "saps_mjx.backends", "saps_mjx.setup", "saps_mjx.grid",
                 "saps_mjx.statistics")),
     ("run", ("saps_mjx.run", "saps_mjx.candidates")),
     ("reports", ("saps_mjx.reports", "saps_mjx.dataframes")),

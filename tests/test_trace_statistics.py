@@ -84,6 +84,7 @@ def test_a_pilot_trace_and_a_simulated_record_give_the_same_statistics(person):
 
 def test_a_fit_to_the_person_s_reaction_time_recovers_the_known_delay(person, tmp_path):
     from saps_mjx import calibration as C
+    from saps_mjx import calibration_file as F
 
     folder, _ = person
     parsed = C.parse_config(config(folder), studies)
@@ -105,7 +106,7 @@ def test_a_fit_to_the_person_s_reaction_time_recovers_the_known_delay(person, tm
     assert "## Held out: the person against the fitted operator" in report
     assert "teleop reaction_time on nominal | yes | person (held out) | 6 | 0.400 s" in report
     assert paths["held_out_plot"].read_bytes()[:4] == b"\x89PNG"
-    fitted = C.apply_calibration(BASE, C.read_calibration(paths["file"]))
+    fitted = F.apply_calibration(BASE, F.read_calibration(paths["file"]))
     assert fitted.operator_scale == {"delay_steps": pytest.approx(p["fitted"])}
     assert "operator_scale.delay_steps" in fitted.calibrated
 

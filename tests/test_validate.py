@@ -6,7 +6,7 @@ import pathlib
 
 import pytest
 
-from saps_mjx import calibration
+from saps_mjx import calibration, calibration_file
 from saps_mjx.experiments import get_study
 from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS
 from saps_mjx.run_settings import RunSettings
@@ -46,7 +46,7 @@ def test_validate_preregisters_gates_and_reports_accuracy(tmp_path):
     study = small_study()
     written = validate(study, CLAIMS["libero-distance-human"](), config, get_scene("pick"), tmp_path,
                        cells=CELLS["libero-distance-human"]((FAR,)), settings=RunSettings(backend="mujoco"),
-                       record=calibration.read_calibration(FITTED), fitted_methods=("cosine",))
+                       record=calibration_file.read_calibration(FITTED), fitted_methods=("cosine",))
     prereg = json.loads((tmp_path / PREREGISTRATION).read_text())
     assert written["preregistration"]["held"]
     assert prereg["seed"] == written["preregistration"]["seed"] and not prereg["seed_chosen_by_hand"]
@@ -70,32 +70,32 @@ def test_a_fit_on_another_study_carries_over_only_the_stand_ins_parameters():
     config = calibration.load_config(CALIBRATIONS / "libero-pro-fit-distance.toml", get_study)
     assert config.study.scene == "pick" and {t.method for t in config.targets} == {"blending", "cosine"}
     assert [p.name for p in config.parameters] == ["policy.near_sight_m"]
-    fit = {**calibration.read_calibration(FITTED), "targets": [
+    fit = {**calibration_file.read_calibration(FITTED), "targets": [
         {"method": "cosine", "variants": [FAR], "role": "outcome"}], "parameters": [
         {"name": "policy.near_sight_m"}], "values": {"variant_params": {FAR: {"policy_pull": 3.0}},
                                                       "policy_params": {"near_sight_m": 0.2}, "operator_scale": {}}}
     onto = get_study("libero-pro-scripted")
-    carried = calibration.apply_calibration(onto, calibration.carried_over(fit, onto))
+    carried = calibration_file.apply_calibration(onto, calibration_file.carried_over(fit, onto))
     assert carried.policy_params["near_sight_m"] == 0.2
     assert carried.variant_params == onto.variant_params and carried.operator_scale == onto.operator_scale
-    text = fitted_outcomes_markdown(calibration.carried_over(fit, onto))
+    text = fitted_outcomes_markdown(calibration_file.carried_over(fit, onto))
     assert "carried over" in text and "cosine" in text and "every cell of it is held out" in text
     # run --calibration takes such a fit onto another scene by itself, and names where it came from.
-    assert calibration.for_study(fit, onto)["carried_over_from"]["scene"] == "pick"
-    assert "carried over from study" in calibration.apply_calibration(onto, calibration.for_study(fit, onto)).calibration
-    assert calibration.for_study(fit, get_study("libero-distance")) is fit  # its own scene: as it is
+    assert calibration_file.for_study(fit, onto)["carried_over_from"]["scene"] == "pick"
+    assert "carried over from study" in calibration_file.apply_calibration(onto, calibration_file.for_study(fit, onto)).calibration
+    assert calibration_file.for_study(fit, get_study("libero-distance")) is fit  # its own scene: as it is
     fit["parameters"] = [{"name": "operator_scale"}]
     with pytest.raises(ValueError, match="only policy.FIELD parameters carry over"):
-        calibration.carried_over(fit, onto)  # an operator factor belongs to the scene it was fitted on
+        calibration_file.carried_over(fit, onto)  # an operator factor belongs to the scene it was fitted on
     with pytest.raises(ValueError, match="only a fit of policy.FIELD parameters alone carries over"):
-        calibration.for_study(fit, onto)
+        calibration_file.for_study(fit, onto)
 
 
 def test_a_carried_fit_is_gated_again_on_the_study_it_was_fitted_on():
     from saps_mjx.validate import gate_on_own_study
 
     config = calibration.load_config(CALIBRATIONS / "libero-pro-fit-distance.toml", get_study, episodes=2)
-    fit = {**calibration.read_calibration(FITTED), "parameters": [{"name": "policy.near_sight_m"}],
+    fit = {**calibration_file.read_calibration(FITTED), "parameters": [{"name": "policy.near_sight_m"}],
            "values": {"variant_params": {}, "policy_params": {"near_sight_m": 0.183}, "operator_scale": {}}}
     scene = get_scene(config.study.scene)
     far = tuple(v.name for v in scene.select_variants(config.study.variants) if v.distance_m >= 0.15)
@@ -116,7 +116,7 @@ def test_the_goal_choice_leave_one_study_out_protocol_fits_its_steerability_on_t
     onto = get_study(protocol.base)
     assert (onto.policy, onto.variant_params) == ("goal-choice", get_study("libero-pro-goal-choice").variant_params)
     assert onto.variant_params != get_study("libero-pro-human-goal-choice").variant_params  # inputs applied
-    fit = {**calibration.read_calibration(FITTED), "parameters": [{"name": "policy.proximity_per_m"}],
+    fit = {**calibration_file.read_calibration(FITTED), "parameters": [{"name": "policy.proximity_per_m"}],
            "values": {"variant_params": {}, "policy_params": {"proximity_per_m": 120.0}, "operator_scale": {}}}
-    carried = calibration.apply_calibration(onto, calibration.carried_over(fit, onto))
+    carried = calibration_file.apply_calibration(onto, calibration_file.carried_over(fit, onto))
     assert carried.policy_params["proximity_per_m"] == 120.0 and carried.variant_params == onto.variant_params

@@ -39,13 +39,13 @@ NAMED_THEN = {"libero-pro": "libero-pro-scripted"}
 
 def prediction_study(scene: str, episodes: int):
     """The fit-distance protocol's prediction study on ``scene``: what validate ran, scene aside."""
-    from saps_mjx import calibration
+    from saps_mjx.calibration_file import apply_calibration, carried_over, read_calibration
     from saps_mjx.experiments import get_study
 
     prereg = json.loads((FITTED / "preregistration.json").read_text())
     study = get_study(NAMED_THEN.get(prereg["study"], prereg["study"])).replace(episodes=episodes, seed=prereg["seed"])
-    record = calibration.carried_over(calibration.read_calibration(FITTED / "calibration.json"), study)
-    return calibration.apply_calibration(study, record).replace(scene=scene).validated()
+    record = carried_over(read_calibration(FITTED / "calibration.json"), study)
+    return apply_calibration(study, record).replace(scene=scene).validated()
 
 
 def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int) -> tuple[list[dict], dict]:

@@ -33,7 +33,7 @@ import saps_mjx
 from saps_mjx.backends import traced_program_cache
 from saps_mjx.backends.base import Backend, slots_for_memory
 from saps_mjx.backends.slots import TAIL_SLOTS
-from saps_mjx.controller import Controller, EpisodeSpec
+from saps_mjx.controller import Controller, EpisodeSpec, KeyStream
 from saps_mjx.scenes.base import Command, PhysicsInit
 from saps_mjx.errors import UserError
 
@@ -94,10 +94,10 @@ class MJXBackend(Backend):
         self.forward_batch = jax.jit(jax.vmap(lambda d: mjx.forward(self.mx, d)))
         self.integrate_batch = jax.vmap(lambda d: INTEGRATORS[self.mx.opt.integrator](self.mx, d))
         self._put_mx, self._model_bytes = self.mx, model_bytes(scene.model)
-        self.deterministic = self.devices[0].platform == "cpu" or saps_mjx.GPU_DETERMINISTIC
+        self.deterministic = self.devices[0].platform == "cpu" or saps_mjx.use_deterministic_gpu_kernels()
         if not self.deterministic:
             warnings.warn(f"{self.devices[0].platform}: XLA's kernels are not deterministic here (JAX started before "
-                          f"saps_mjx was imported, or {saps_mjx.NONDETERMINISTIC_ENV} is set): the same seed can give "
+                          f"saps_mjx set XLA_FLAGS, or {saps_mjx.NONDETERMINISTIC_ENV} is set): the same seed can give "
                           "other episodes from run to run", stacklevel=2)
 
     def place(self, specs):
@@ -268,7 +268,7 @@ class StreamedRollout:
     def _inits(self, specs: EpisodeSpec) -> PhysicsInit:
         """The episodes' initial physics states (leading axis: slot)."""
         scene = self.backend.scene
-        return jax.vmap(lambda spec: scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))(specs)
+        return jax.vmap(lambda spec: scene.reset(jax.random.fold_in(spec.key, KeyStream.RESET), spec.variant))(specs)
 
     def _advance(self, specs: EpisodeSpec, slots: Slots, fresh, ended) -> Slots:
         """Every slot (leading axis): restart those ``fresh`` from their ``specs``, then a segment of

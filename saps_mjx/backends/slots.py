@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.controller import Controller, EpisodeSpec
+from saps_mjx.controller import Controller, EpisodeSpec, KeyStream
 from saps_mjx.faults import EpisodeFault, callback_error
 from saps_mjx.policies.host import HostFunctionPolicy, HostInputs
 from saps_mjx.errors import UserError
@@ -53,7 +53,7 @@ def controller_programs(scene, controller: Controller) -> dict:
                                     cmd.mocap_quat.reshape(batch, -1)], axis=-1)
         return state, controls
 
-    return {"reset": jax.jit(jax.vmap(lambda spec: scene.reset(jax.random.fold_in(spec.key, 0), spec.variant))),
+    return {"reset": jax.jit(jax.vmap(lambda spec: scene.reset(jax.random.fold_in(spec.key, KeyStream.RESET), spec.variant))),
             "init": jax.jit(jax.vmap(controller.init)), "step": jax.jit(step),
             "finish": jax.jit(jax.vmap(controller.finish))}
 

@@ -19,6 +19,7 @@ import pathlib
 import sys
 import traceback
 
+import saps_mjx
 from saps_mjx.cli import (
     bench,
     calibrate,
@@ -35,11 +36,9 @@ from saps_mjx.cli import (
     train_policy,
     validate,
 )
-from saps_mjx.cli.common import PROG, CLIError, Parser, callback_error, method_params, offscreen_gl
+from saps_mjx.cli.common import PROG, CLIError, Parser, callback_error, method_params
 from saps_mjx.errors import UserError
 from saps_mjx.faults import EpisodeFault
-
-offscreen_gl()
 
 # In the order ``saps-mjx --help`` lists them.
 COMMAND_MODULES = (run, listing, bench, render, pilot, sweep, screen, probe, calibrate, sensitivity, validate, report,
@@ -95,6 +94,7 @@ def kept_on_failure(command: str | None) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    saps_mjx.use_deterministic_gpu_kernels()  # before a user's module or a command starts JAX
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     command = None
     try:

@@ -134,7 +134,7 @@ def with_calibration(study, path):
     """``study`` with the calibration file at ``path`` applied (unchanged when ``path`` is None)."""
     if path is None:
         return study
-    from saps_mjx.calibration import apply_calibration, for_study, read_calibration
+    from saps_mjx.calibration_file import apply_calibration, for_study, read_calibration
 
     return apply_calibration(study, for_study(read_calibration(path), study))
 

@@ -29,7 +29,7 @@ def add_parser(sub) -> None:
 
 def check_calibrated_with(record: dict, path: str) -> None:
     """Refuse (one line) unless the results' manifest records the calibration in the file at ``path``."""
-    from saps_mjx.calibration import calibration_label, read_calibration
+    from saps_mjx.calibration_file import calibration_label, read_calibration
 
     made_with = (record.get("config") or {}).get("calibration", "")
     expected = calibration_label(read_calibration(path))

@@ -103,6 +103,7 @@ def add_parser(sub) -> None:
 
 def run(args, argv) -> int:
     from saps_mjx import calibration
+    from saps_mjx.calibration_file import read_calibration
     from saps_mjx.experiments import get_study
     from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS, PAPER_EPISODES, far_variants
     from saps_mjx.reports.claims_report import claims_console
@@ -129,7 +130,7 @@ def run(args, argv) -> int:
         check_prediction_seed(study.replace(seed=args.seed), config)
     scene = get_scene(study.scene)
     far = far_variants(study)
-    record = calibration.read_calibration(args.calibration) if args.calibration else None
+    record = read_calibration(args.calibration) if args.calibration else None
     suffix = "" if args.protocol == "inputs" else f"-{args.protocol}"
     name = args.name or default_name(args.study + suffix, study.episodes, PAPER_EPISODES[args.study])
     budget = DEFAULT_BUDGET if args.budget is None else args.budget
