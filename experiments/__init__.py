@@ -10,23 +10,28 @@ at import: building the studies reads the shipped calibrations and the paper's d
 scenes up, which importing the package must not do.
 """
 
-import functools
+import threading
 
 from saps_mjx.decision_map import MapAxis
 from saps_mjx.registry import Registry
 from saps_mjx.study import Study
 
+_built: list[Registry[Study]] = []  # the registry once built (one per process)
+_building = threading.RLock()  # two threads' first lookups build it once, and share it
 
-@functools.cache
+
 def _registry() -> Registry[Study]:
-    """Every built-in study, in the order ``saps-mjx list`` shows them; built once per process."""
-    from saps_mjx.experiments import calvin, libero_distance, libero_pro, libero_real, rules, steerability
+    """Every built-in study, in the order ``saps-mjx list`` shows them; built on the first call."""
+    with _building:
+        if not _built:
+            from saps_mjx.experiments import calvin, libero_distance, libero_pro, libero_real, rules, steerability
 
-    studies: Registry[Study] = Registry("study")
-    for module in (libero_distance, libero_pro, calvin, rules, libero_real, steerability):
-        for name, study in module.STUDIES.items():
-            studies.register(name, study)
-    return studies
+            studies: Registry[Study] = Registry("study")
+            for module in (libero_distance, libero_pro, calvin, rules, libero_real, steerability):
+                for name, study in module.STUDIES.items():
+                    studies.register(name, study)
+            _built.append(studies)
+    return _built[0]
 
 
 def __getattr__(name: str):

@@ -25,8 +25,8 @@ handle would be pulled toward its training spot at another joint value, which wo
 policy in its own training layout.)
 
 Policy failure modes in layout D (the paper: wrong subtask, stalling out of distribution): the
-belief pull (``D_POLICY_PULL``) makes it hook/push/press/grasp at the training spot, miss, and retry
-with a partly corrected belief; with probability ``D_CONFUSION`` it does a related wrong subtask
+belief pull (layout D's ``policy_pull``) makes it hook/push/press/grasp at the training spot, miss, and retry
+with a partly corrected belief; with probability its ``confusion`` it does a related wrong subtask
 (:data:`CONFUSED_WITH`): the opposite direction on the drawer and door (which stalls against the end
 stop), the other light (LED <-> lightbulb), a look-alike block (red <-> pink, blue -> red).
 
@@ -86,13 +86,9 @@ BLOCK_HALF = 0.025
 TRAIN_BLOCKS = ((0.42, 0.02), (0.50, -0.12), (0.34, 0.14))
 D_BLOCKS = ((0.46, 0.10), (0.54, -0.04), (0.28, 0.06))
 D_SHIFT = (-0.04, 0.08, 0.0)
-# The policy stand-in in layout D, as data (saps_mjx/data/scripted_standin.toml, with the sources):
-# singles a choice; the chains' pull calibrated to pi0.5's 91% subtask success (Table 1), milder.
-STANDIN = standin_constants()["calvin"]
-D_POLICY_PULL = STANDIN["D"]["policy_pull"]
-D_CONFUSION = STANDIN["D"]["confusion"]
-CHAIN_POLICY_PULL = STANDIN["chains"]["policy_pull"]
-CHAIN_CONFUSION = STANDIN["chains"]["confusion"]  # a confused chain episode gets CHAINS' confused row wrong
+# The policy stand-in in layout D is data (saps_mjx/data/scripted_standin.toml, with the sources, read
+# when the scene is built): singles a choice; the chains' pull calibrated to pi0.5's 91% subtask success
+# (Table 1), milder. A confused chain episode gets CHAINS' confused row wrong.
 
 # Expert geometry. The closed finger pads are two capsules side by side along x: 1.4 cm half-width
 # along x, 0.7 cm along y, 1.9 cm half-height about the tcp.
@@ -221,22 +217,24 @@ class CalvinScene(Scene):
             joints0=np.asarray(start[:3], np.float32), led0=np.bool_(start[3]))
 
     def make_variants(self) -> tuple[Variant, ...]:
+        standin = standin_constants()["calvin"]
+        single, chain = standin["D"], standin["chains"]
         out = []
         d_dist = round(float(np.linalg.norm(D_SHIFT)), 4)
         for layout in ("train", "D"):
             train = layout == "train"
             for name in SUBTASKS:
                 params = self._params([name], [CONFUSED_WITH[name]], layout, _SINGLE_START[name],
-                                      confusion=0.0 if train else D_CONFUSION, n_stages=1,
-                                      pull=1.0 if train else D_POLICY_PULL)
+                                      confusion=0.0 if train else single["confusion"], n_stages=1,
+                                      pull=1.0 if train else single["policy_pull"])
                 where = "the training layout" if train else "the shifted layout D"
                 out.append(Variant(f"{name}@{layout}", 0.0 if train else d_dist, params, f"{name} in {where}"))
         for i, (start, subtasks, wrong) in enumerate(CHAINS):
             if not chain_is_valid(start, subtasks):
                 raise UserError(f"chain_{i:02d}: not valid from its start state {start}")
             confused = [CONFUSED_WITH[n] if k == wrong else n for k, n in enumerate(subtasks)]
-            params = self._params(subtasks, confused, "D", start, confusion=CHAIN_CONFUSION,
-                                  n_stages=N_STAGES_CHAIN, pull=CHAIN_POLICY_PULL)
+            params = self._params(subtasks, confused, "D", start, confusion=chain["confusion"],
+                                  n_stages=N_STAGES_CHAIN, pull=chain["policy_pull"])
             out.append(Variant(f"chain_{i:02d}", d_dist, params, "layout D: " + " -> ".join(subtasks)))
         return tuple(out)
 

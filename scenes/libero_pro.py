@@ -21,7 +21,7 @@ Perturbations, as in LIBERO-PRO:
 
 Both are calibrated to the paper's *policy-only* success (no human data; the drawer tasks' zero pull
 is a choice, said there); their values and table citations are data,
-``saps_mjx/data/scripted_standin.toml`` (:data:`STANDIN`); a variant it does not name keeps confusion 0
+``saps_mjx/data/scripted_standin.toml`` (:func:`standin`); a variant it does not name keeps confusion 0
 and pull 1.
 
 Every variant has a two-row task table (rows: ``skill`` 0 pick-place / 1 open the drawer,
@@ -65,8 +65,13 @@ HANDLE = len(OBJECT_NAMES)   # index of the drawer handle in Obs.objects
 N_POINTS = HANDLE + 1
 PICK_PLACE, OPEN_DRAWER = 0, 1
 
-# Per-variant confusion / policy_pull, calibrated to pi0.5's policy-only success (the file cites its table).
-STANDIN = standin_constants()["libero-pro"]
+
+
+def standin() -> dict[str, dict[str, float]]:
+    """Per-variant confusion / policy_pull, calibrated to pi0.5's policy-only success (the file cites its
+    table), read when the scene is built."""
+    return standin_constants()["libero-pro"]
+
 
 # Per-suite step limits of LIBERO (20 Hz control steps).
 TIME_LIMITS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
@@ -189,7 +194,7 @@ class LiberoProScene(Scene):
         moved = np.linalg.norm((start - train)[:, :2], axis=-1)
         return Variant(name, round(float(moved.max()), 4), variant_params(
             table(rows), n_stages=n_stages, time_limit=TIME_LIMITS[suite], train_objects=train_points,
-            policy_task=table(policy_rows), start=start, **STANDIN.get(name, {})), description)
+            policy_task=table(policy_rows), start=start, **standin().get(name, {})), description)
 
     def make_variants(self) -> tuple[Variant, ...]:
         L = self._layouts()
@@ -240,7 +245,7 @@ class LiberoProScene(Scene):
               [self._open(), self._place(CHEESE, "drawer_floor", half=(0.03, 0.035), check_first=1)], drawer_bowl,
               description="task: open the drawer and put the cream cheese in it"),
         )
-        if unknown := sorted(set(STANDIN) - {x.name for x in variants}):
+        if unknown := sorted(set(standin()) - {x.name for x in variants}):
             raise UserError(f"scripted_standin.toml: libero-pro.{unknown[0]}: not a libero-pro variant")
         return variants
 

@@ -32,9 +32,14 @@ from saps_mjx.scenes.pick_place_machine import pick_place_step
 
 # The signs of dX (a choice, documented above; dY is always negative), one per offset of the paper's table.
 DX_SIGNS = (+1, -1, +1, +1, +1, -1, +1, +1, -1)
-# (dX, dY, the paper's rounded distance label) per offset: the paper's |dX|, |dY| with these signs.
-PAPER_OFFSETS = tuple((sign * abs_dx, -abs_dy, label)
-                      for sign, (abs_dx, abs_dy, label) in zip(DX_SIGNS, paper_setup("distance_offsets"), strict=True))
+
+
+def paper_offsets() -> tuple[tuple[float, float, float], ...]:
+    """(dX, dY, the paper's rounded distance label) per offset: the paper's |dX|, |dY| with
+    :data:`DX_SIGNS` (read from the paper's data when the scene is built, not at import)."""
+    return tuple((sign * abs_dx, -abs_dy, label)
+                 for sign, (abs_dx, abs_dy, label) in zip(DX_SIGNS, paper_setup("distance_offsets"), strict=True))
+
 
 TIME_LIMIT = 240      # control steps (12 s at 20 Hz)
 RELEASE_Z = 0.045     # tcp height at release: the box bottom ~1 cm above the basket floor
@@ -67,7 +72,7 @@ class PickPlaceScene(Scene):
 
     def make_variants(self) -> tuple[Variant, ...]:
         out = [Variant("nominal", 0.0, self._params(np.zeros(3)), "training position")]
-        for dx, dy, label in PAPER_OFFSETS:
+        for dx, dy, label in paper_offsets():
             d = math.hypot(dx, dy)
             out.append(Variant(
                 f"d{label:.2f}_dx{dx:+.2f}_dy{dy:+.2f}", round(d, 4), self._params([dx, dy, 0.0]),

@@ -251,9 +251,10 @@ def test_the_flag_is_set_before_the_first_scene_starts_jax(opt_out):
 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["SAPS_MJX_GPU_NONDETERMINISTIC"] = opt_out
-    # Importing sets nothing; looking a study up sets up its scene, the first JAX work, after the flag.
-    code = ("import os, saps_mjx, saps_mjx.experiments as e; print('XLA_FLAGS' in os.environ); "
-            "e.get_study('libero-distance'); from jax._src import xla_bridge; "
+    # Importing sets nothing; setting a scene up (what a study's lookup and every set-up do first) is
+    # the first JAX work, and the flag comes before it.
+    code = ("import os, saps_mjx, saps_mjx.scenes as s; print('XLA_FLAGS' in os.environ); "
+            "s.get_scene('pick'); from jax._src import xla_bridge; "
             "print(xla_bridge.backends_are_initialized(), repr(os.environ['XLA_FLAGS']), "
             "saps_mjx.use_deterministic_gpu_kernels())")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
@@ -271,10 +272,13 @@ def test_the_command_line_sets_the_flag_before_a_command_runs():
     import sys
 
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SAPS_MJX_GPU_NONDETERMINISTIC")}
-    code = ("import os, saps_mjx.cli; from jax._src import xla_bridge; saps_mjx.cli.main(['list']); "
+    # --help ends the command (SystemExit) right after the flag is set, before any command's work.
+    code = ("import contextlib, io, os, saps_mjx.cli; print('XLA_FLAGS' in os.environ)\n"
+            "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+            "    saps_mjx.cli.main(['--help'])\n"
             "print(os.environ['XLA_FLAGS'], saps_mjx.use_deterministic_gpu_kernels())")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    assert out.split()[-2:] == ["--xla_gpu_deterministic_ops=true", "True"]
+    assert out.split() == ["False", "--xla_gpu_deterministic_ops=true", "True"]
 
 
 def test_an_episode_whose_physics_goes_nan_ends_as_diverged_at_that_step():

@@ -12,9 +12,10 @@ import sys
 from saps_mjx.controller import KeyStream
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# The paper's data tables the scene modules build their variant tables from when imported (the study
-# layer imports the scenes); any other project file opened at import is a new import-time read.
-SCENE_TABLES = {"saps_mjx/data/saps_paper_results.toml", "saps_mjx/data/scripted_standin.toml"}
+# The paper's data table, which the operator presets (operators/composable.py) take the paper's
+# teleoperation speed cap from when imported; any other project file opened at import is a new
+# import-time read.
+READ_AT_IMPORT = {"saps_mjx/data/saps_paper_results.toml"}
 
 AUDIT = """
 import json, os, pathlib, sys
@@ -45,7 +46,7 @@ def run_python(code: str, *args: str) -> dict:
 def test_importing_the_package_the_cli_and_the_studies_sets_and_reads_nothing():
     seen = run_python(AUDIT, str(ROOT))
     assert seen["changed"] == []  # XLA_FLAGS, MUJOCO_GL: set when JAX or rendering starts, not at import
-    assert set(seen["opened"]) <= SCENE_TABLES, seen["opened"]  # no calibration JSON, no study file
+    assert set(seen["opened"]) <= READ_AT_IMPORT, seen["opened"]  # no calibration JSON, no scene table
     assert seen["imported"] == []
 
 

@@ -227,7 +227,8 @@ def test_the_scenes_use_the_stand_in_constants_from_the_file(scene_name):
 def test_libero_pro_refuses_a_constant_for_an_unknown_variant(monkeypatch):
     import saps_mjx.scenes.libero_pro as lp
     scene = get_scene("libero-pro")
-    monkeypatch.setattr(lp, "STANDIN", {**lp.STANDIN, "task_choc": {"confusion": 0.7}})
+    shipped = lp.standin()
+    monkeypatch.setattr(lp, "standin", lambda: {**shipped, "task_choc": {"confusion": 0.7}})
     with pytest.raises(ValueError, match="libero-pro.task_choc: not a libero-pro variant"):
         scene.make_variants()
 

@@ -10,7 +10,7 @@ from saps_mjx.operators import get_operator
 from saps_mjx.policies import get_policy, policy_params
 from saps_mjx.scenes import SCENES, get_scene
 from saps_mjx.scenes.base import Obs, Phase, Scene, load_model
-from saps_mjx.scenes.pick_place import PAPER_OFFSETS, RELEASE_Z
+from saps_mjx.scenes.pick_place import RELEASE_Z, paper_offsets
 from tests.helpers import ORACLE_OVERRIDES, fake_obs, oracle_operator_params, rates, run, small_study
 from tests.policy_helpers import drive
 
@@ -27,7 +27,7 @@ def test_variants_follow_the_paper_table(scene):
     assert scene.variants[0].name == "nominal" and scene.variants[0].distance_m == 0.0
     offsets = [tuple(np.abs(v.params["offset"][:2]).round(3)) for v in scene.variants[1:]]
     assert offsets == [tuple(round(x, 3) for x in p) for p in PAPER_TABLE]
-    for v, (dx, dy, _label) in zip(scene.variants[1:], PAPER_OFFSETS):
+    for v, (dx, dy, _label) in zip(scene.variants[1:], paper_offsets()):
         assert v.distance_m == pytest.approx(math.hypot(dx, dy), abs=1e-4)
     assert 0.08 <= min(v.distance_m for v in scene.variants[1:]) and max(v.distance_m for v in scene.variants) < 0.3
 

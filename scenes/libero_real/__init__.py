@@ -45,7 +45,6 @@ from saps_mjx.scenes.libero_real.tasks import (
 from saps_mjx.scenes.pick_place_machine import APPROACH, HOVER, LIFT, TRANSPORT, pick_place_step
 
 LAYOUTS = os.path.join(os.path.dirname(__file__), "layouts.json")
-STANDIN = standin_constants()["libero-pro"]  # the same per-task stand-in constants as the libero-pro scene
 
 # The tcp's start pose in the table frame: LIBERO's reset pose, measured (0.44-0.46 m ahead of the
 # base, 0.24-0.28 m above the table, hand pointing down) on libero_10 / libero_goal / libero_spatial.
@@ -217,6 +216,7 @@ class LiberoRealScene(Scene):
         return tuple(v.name for v in self.variants if v.name.startswith("orig_"))
 
     def make_variants(self) -> tuple[Variant, ...]:
+        standin = standin_constants()["libero-pro"]  # the same per-task stand-in constants as the libero-pro scene
         out = []
         for task_id, (name, lay) in enumerate(self.layouts.items()):
             stages, original = stages_from_goal(lay["goal"]), stages_from_goal(lay["original_goal"])
@@ -228,7 +228,7 @@ class LiberoRealScene(Scene):
             rows, policy_rows = (stage_rows(st, names, rest, boxes, around) for st in (stages, original))
             params = variant_params(table(rows), n_stages=len(stages), time_limit=time_limit(lay["suite"]),
                                     train_objects=train, policy_task=table(policy_rows), task_id=task_id,
-                                    **STANDIN.get(name, {}))
+                                    **standin.get(name, {}))
             out.append(Variant(name, 0.0, params, lay["language"]))
         return tuple(out)
 
