@@ -25,10 +25,11 @@ handle would be pulled toward its training spot at another joint value, which wo
 policy in its own training layout.)
 
 Policy failure modes in layout D (the paper: wrong subtask, stalling out of distribution): the
-belief pull (layout D's ``policy_pull``) makes it hook/push/press/grasp at the training spot, miss, and retry
-with a partly corrected belief; with probability its ``confusion`` it does a related wrong subtask
-(:data:`CONFUSED_WITH`): the opposite direction on the drawer and door (which stalls against the end
-stop), the other light (LED <-> lightbulb), a look-alike block (red <-> pink, blue -> red).
+belief pull (``policy_pull`` of layout D in ``scripted_standin.toml``) makes it hook/push/press/grasp at
+the training spot, miss, and retry with a partly corrected belief; with probability ``confusion`` it
+does a related wrong subtask (:data:`CONFUSED_WITH`): the opposite direction on the drawer and door
+(which stalls against the end stop), the other light (LED <-> lightbulb), a look-alike block (red <->
+pink, blue -> red).
 
 Variants (one compiled program; all share one pytree structure with 5 task rows):
 ``<subtask>@train`` and ``<subtask>@D`` (n_stages 1, 240 steps = CALVIN's 360 steps at 30 Hz) and
