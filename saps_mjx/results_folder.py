@@ -1,12 +1,16 @@
 """Where a command's results go, so that no result is ever overwritten by another run's.
 
 A results folder holds one configuration: its ``manifest.json`` records the study's config. A new run
-goes to the folder asked for when that folder is new, empty, or holds the same configuration (the
-same seed gives the same numbers, so nothing is lost). When it holds another configuration:
+goes to the folder asked for when that folder is new or empty. When it holds a run already, nothing
+of it is written over, unless ``--overwrite`` is given:
 
-- the default folder is kept and the run goes beside it, to ``NAME-HASH`` (the first 8 hex digits of
-  the new configuration's sha256), so the same configuration finds its folder again;
-- a folder named with ``--out`` is refused in one line, unless ``--overwrite`` is given.
+- the same configuration's run is kept and the new run refused in one line (its numbers would be
+  the same, its times and versions not): ``--overwrite`` runs it again;
+- with another configuration, the default folder is kept and the run goes beside it, to
+  ``NAME-HASH`` (the first 8 hex digits of the new configuration's sha256), where the same
+  configuration finds its folder again; a folder named with ``--out`` is refused in one line.
+
+:func:`check_unwritten` is the same rule for the commands that write named files into a folder.
 
 Files are written into a hidden staging folder beside the target and moved in only when the run has
 finished (the manifest last), so an interrupted run leaves nothing behind.
@@ -79,19 +83,35 @@ def choose(requested: str | None, default: str, config: dict, overwrite: bool = 
     stored = stored_config(folder)
     if stored is None and not holds_other_files(folder):
         return folder, ""
-    if stored is not None and not differences(stored, config):
-        return folder, f"{folder} holds the same configuration: its files are replaced"
-    what = (f"a run with other {', '.join(differences(stored, config))}" if stored is not None
+    same = stored is not None and not differences(stored, config)
+    what = ("this configuration's run already" if same else
+            f"a run with other {', '.join(differences(stored, config))}" if stored is not None
             else "files of no saps-mjx run")
     if overwrite:
         return folder, f"{folder} held {what}: replaced (--overwrite)"
+    if same:  # nothing is written over a run, not even the same one's (its times and versions would change)
+        raise UserError(f"--out {folder}: holds {what}, kept as it is; pass --overwrite to run it again, or "
+                        f"name another folder")
     if requested:
         raise UserError(f"--out {folder}: holds {what}; choose another folder or pass --overwrite")
     beside = folder.with_name(f"{folder.name}-{config_sha256(config)[:8]}")
     there = stored_config(beside)
     if there is not None and differences(there, config):
         raise UserError(f"--out: {beside} holds another run; name a folder with --out")
+    if there is not None:
+        raise UserError(f"--out {beside}: holds this configuration's run already, kept as it is; pass --overwrite "
+                        f"with --out {beside} to run it again, or name another folder")
     return beside, f"{folder} holds {what}; kept, and this run goes to {beside}"
+
+
+def check_unwritten(folder, names, overwrite: bool = False, field: str = "--out", what: str = "run") -> None:
+    """Refuse (one line, before any work) to write ``folder``'s ``names`` where one is there already,
+    left by an earlier ``what``, unless ``overwrite``: a command never writes over what it wrote before."""
+    folder = pathlib.Path(folder)
+    there = [name for name in names if (folder / name).exists()]
+    if there and not overwrite:
+        raise UserError(f"{field} {folder}: holds {there[0]} of an earlier {what} already; pass --overwrite "
+                        f"to replace it, or name another folder")
 
 
 def check_parent_writable(folder: pathlib.Path, field: str = "--out") -> None:

@@ -155,11 +155,17 @@ class Screen:
     """Runs (or resumes) a screen into ``out``; the rows of every round so far are in :attr:`rows`."""
 
     def __init__(self, config: ScreenConfig, out, settings: RunSettings = RunSettings(),
-                 log: Callable[[str], None] = lambda _: None):
+                 log: Callable[[str], None] = lambda _: None,
+                 on_progress: Callable[[int, int], None] | None = None,
+                 on_round: Callable[[dict], None] | None = None):
+        """``log`` receives the lines a console shows; ``on_progress(spent, full_grid)`` the episodes
+        held so far (every round's, resumed ones included) as each cell finishes, against the full
+        grid's; ``on_round`` each finished round's entry of :meth:`run`'s ``rounds``."""
         from saps_mjx.backends import backend_class, resolve_backend_name
         from saps_mjx.scenes import get_scene
 
         self.config, self.out, self.log = config, pathlib.Path(out), log
+        self.on_progress, self.on_round = on_progress, on_round
         self.backend = resolve_backend_name(settings.backend)
         self.variants = [v.name for v in get_scene(config.study.scene).select_variants(config.study.variants)]
         self.arms = [m.display for m in config.study.methods]
@@ -204,13 +210,25 @@ class Screen:
         episodes = self.config.study.episodes
         todo = [(c * episodes + first, n) for i, c in enumerate(cells) if i not in found.valid]
         chunk_of = {c * episodes + first: i for i, c in enumerate(cells)}
+        held = len(self.rows) + len(found.valid) * n  # the earlier rounds' episodes and this one's resumed
+        self.progress(held)
         if todo:
             for start, rows in self.roller().stream(todo):
                 store.write_chunk(header, chunk_of[start], rows)
+                held += n
+                self.progress(held)
         rows = store.rows()
         self.rows += rows
         return {"round": index, "episodes": ident["screen"]["episodes"], "arms": len(alive), "ran": len(todo) * n,
                 "resumed": len(found.valid) * n, "repaired": found.damaged, "rows": len(rows)}
+
+    def full_grid(self) -> int:
+        """The episodes of the full sweep this screen answers for."""
+        return len(self.arms) * len(self.variants) * self.config.study.episodes
+
+    def progress(self, held: int) -> None:
+        if self.on_progress is not None:
+            self.on_progress(held, self.full_grid())
 
     def run(self) -> dict:
         """Every round (stopping early when one arm is left) and the decision."""
@@ -225,6 +243,8 @@ class Screen:
                 tests = [] if last else look(self.rows, alive, config)
                 dropped = sorted({t["arm"] for t in tests if t["drops"]}, key=self.arms.index)
                 rounds.append({**done, "tests": tests, "dropped": dropped})
+                if self.on_round is not None:
+                    self.on_round(rounds[-1])
                 self.log(f"round {index + 1}/{len(config.rounds)}: {done['arms']} arms to "
                          f"{done['episodes'][1]} episodes per cell; dropped {len(dropped)}")
                 alive = [a for a in alive if a not in dropped]
@@ -232,13 +252,25 @@ class Screen:
                     break
         if self.grid is not None:
             self.setup.close()
-        full = len(self.arms) * len(self.variants) * config.study.episodes
+        full = self.full_grid()
         return {"arms": self.arms, "variants": self.variants, "rounds": rounds, "remaining": alive,
                 "episodes_spent": len(self.rows), "episodes_full_grid": full,
                 "recommendation": recommend([r for r in self.rows if r["method"] in alive], config.budget,
                                             config.confidence),
                 "multiplicity": f"Holm over each look's tests, each look at (1 - {config.confidence:g}) / "
                                 f"{max(len(config.rounds) - 1, 1)} (Bonferroni over looks)"}
+
+
+def arm_means(rows: list[dict], arms: list[str]) -> list[dict]:
+    """Each of ``arms``' means over its screened episodes (:data:`~saps_mjx.results.METRIC_COLUMNS`),
+    with how many episodes it ran: what ``--log`` keeps of the race's end."""
+    out = []
+    for arm in arms:
+        mine = [r for r in rows if r["method"] == arm]
+        if mine:
+            out.append({"arm": arm, "episodes": len(mine),
+                        **{f: float(np.mean([float(r[c]) for r in mine])) for f, c in METRIC_COLUMNS.items()}})
+    return out
 
 
 # ---------------------------------------------------------------- against the full sweep
@@ -261,6 +293,11 @@ def compare_with_sweep(result: dict, rows: list[dict], sweep_rows: list[dict], b
     return {"full_best": full_best, "full_indistinguishable": same_set, "screen_best": best,
             "same_best": best == full_best, "screen_best_in_full_set": best in same_set,
             "full_best_kept": full_best in result["remaining"], "episodes_identical": identical}
+
+
+def is_complete(out: pathlib.Path) -> bool:
+    """Whether ``out`` holds a finished screen's files (:func:`write` puts its manifest last)."""
+    return (pathlib.Path(out) / "manifest.json").is_file() and (pathlib.Path(out) / "screen.json").is_file()
 
 
 def write(out: pathlib.Path, record: dict, rows: list[dict], manifest: dict[str, Any]) -> dict[str, pathlib.Path]:

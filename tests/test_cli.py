@@ -90,7 +90,7 @@ def test_a_failed_rewrite_leaves_the_previous_results_untouched(tmp_path, monkey
         raise OSError("disk full")
     monkeypatch.setattr(run_report, "write_report", broken)
     with pytest.raises(OSError):
-        main(argv)
+        main([*argv, "--overwrite"])
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # written elsewhere, moved in only when done
     assert [p.name for p in tmp_path.iterdir()] == ["res"]  # and the staging folder is gone
 

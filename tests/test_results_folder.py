@@ -26,7 +26,9 @@ def test_another_configuration_goes_beside_the_default_and_is_refused_at_a_named
         results_folder.choose(str(default), str(default), new)
     assert results_folder.choose(str(default), str(default), new, overwrite=True)[0] == default
     same = {"episodes": 5000, "methods": ("a", "b")}  # tuples as JSON reads them back: the same run
-    assert results_folder.choose(str(default), str(default), same)[0] == default
+    with pytest.raises(ValueError, match="holds this configuration's run already, kept as it is.*--overwrite"):
+        results_folder.choose(str(default), str(default), same)  # kept: not even the same run goes over it
+    assert results_folder.choose(str(default), str(default), same, overwrite=True)[0] == default
     (tmp_path / "notes").mkdir()
     (tmp_path / "notes" / "mine.txt").write_text("x")
     with pytest.raises(ValueError, match="files of no saps-mjx run"):

@@ -28,6 +28,8 @@ def add_parser(sub) -> None:
     p.add_argument("--study", help="time this whole study instead of fixed-length calls")
     p.add_argument("--episodes", type=int_in(1), help="episodes per cell of --study (default: the study's)")
     p.add_argument("--out", help="folder for bench.csv and bench.json (with --study: study_bench.csv/.json)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the files an earlier bench wrote there (default: refuse, before any work)")
 
 
 def jax_platform() -> str:
@@ -57,7 +59,11 @@ def run(args, argv) -> int:
     out = None
     if args.out:
         from saps_mjx.files import check_writable_dir
+        from saps_mjx.results_folder import check_unwritten
         out = check_writable_dir(args.out)
+        names = (("study_bench.csv", "study_bench.json") if study is not None
+                 else ("bench.csv", "bench.png", "bench.json"))
+        check_unwritten(out, names, args.overwrite, what="bench")
     from saps_mjx.run import combination
 
     together = combination(args.backend) is not None

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 from saps_mjx.cli.common import (
+    CLIError,
     add_backend_option,
     add_batch_size_option,
     add_log_option,
@@ -53,6 +54,10 @@ def run(args, argv) -> int:
     out = claim_out(args, args.out, os.path.join("results", "calibrations"), config.study.name)
     progress = Progress(out, "calibrate", config_identity(config))
     resumable = progress.check()  # another fit's progress is refused here, before any work
+    done = out / "calibration.json"
+    if not resumable and done.exists():  # a finished fit is never written over
+        raise CLIError(f"--out {out}: holds a finished calibration ({done.name}), kept as it is; name another "
+                       f"folder, or remove it to run again")
     err = console(stderr=True)
     err.print(f"[bold]calibrate {config.study.name}[/]: {len(config.parameters)} parameters to {len(config.targets)} "
               f"targets -> {out}" + (" (resuming)" if resumable else ""))

@@ -295,21 +295,24 @@ def add_seed_option(p, help: str | None = None, default: int | None = None) -> N
 
 
 def add_log_option(p, what: str = "progress, per-cell success and the summary") -> None:
-    """``--log tensorboard``: stream ``what`` to TensorBoard event files beside the results."""
-    p.add_argument("--log", choices=("tensorboard",),
-                   help=f"also stream {what} to TensorBoard event files beside the results folder, in "
-                        "tensorboard/NAME/TIME (the tensorboard extra)")
+    """``--log tensorboard|wandb``: stream ``what`` to a log beside the results (:mod:`saps_mjx.run_log`)."""
+    from saps_mjx.run_log import LOGGERS
+
+    p.add_argument("--log", choices=tuple(LOGGERS),
+                   help=f"also stream {what} beside the results folder: tensorboard = event files in "
+                        "tensorboard/NAME/TIME; wandb = an offline Weights & Biases run in wandb/NAME "
+                        "(WANDB_MODE=online to upload as it runs; otherwise `wandb sync` it later); "
+                        "each needs its extra (pip install 'saps-mjx[tensorboard]' or '[wandb]')")
 
 
 def check_log_option(args) -> None:
     """Refuse ``--log KIND`` before any work when its package is not installed."""
     kind = getattr(args, "log", None)
     if kind:
-        from saps_mjx.run_log import missing_package
+        from saps_mjx.run_log import install_hint, missing_package
 
         if missing_package(kind):
-            raise CLIError(f"--log {kind}: needs the {kind} extra (pip install -e \".[{kind}]\"); "
-                           f"{missing_package(kind)} is not installed")
+            raise CLIError(install_hint(kind))
 
 
 def run_settings(args, backend=None) -> RunSettings:

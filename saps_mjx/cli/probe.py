@@ -52,6 +52,8 @@ def add_parser(sub) -> None:
     add_backend_option(p)
     add_batch_size_option(p)
     p.add_argument("--out", help="output folder (default results/probes/STUDY)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the files an earlier probe wrote there (default: refuse, before any work)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
 
 
@@ -68,6 +70,10 @@ def run(args, argv) -> int:
                            radii_m=args.radii or probe.DEFAULT_RADII_M, nudge_s=args.nudge_s or probe.DEFAULT_NUDGE_S)
     probe.probe_study(plan)  # refuses a scene without task objects before any work
     out = claim_out(args, args.out, os.path.join("results", "probes"), study.name)
+    from saps_mjx.results_folder import check_unwritten
+
+    check_unwritten(out, ("manifest.json", "probe.json", "probe.md", "probe.html", "probe.png", "episodes.csv",
+                          "episodes.parquet"), args.overwrite, what="probe")
     err = console(stderr=True)
     err.print(f"[bold]probe {study.policy}[/] on {study.scene}: {', '.join(plan.probes)} -> {out}")
     bar, on_progress = progress_bar(err, args.quiet)

@@ -38,6 +38,8 @@ def add_parser(sub) -> None:
                    help="draw a stored episode from a run's trajectories.parquet (saps-mjx run --trajectories) "
                         "instead of rolling one out; --variant and --episode pick it (default: the first stored)")
     p.add_argument("--out", help="output folder (default results/STUDY/render; with --from, render/ beside FILE)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the files an earlier render wrote there (default: refuse, before any work)")
 
 
 def check_view(args, scene) -> None:
@@ -102,6 +104,7 @@ def rolled_out_episode(args):
     scene.select_variants([variant])  # validates the name
     check_view(args, scene)
     out = check_writable_dir(args.out or os.path.join("results", study.name, "render"))
+    check_unwritten_render(args, out)  # before the rollout
     if args.episode is None:
         episode, labels, trace, why = render.default_episode(study, variant)
         print(why)
@@ -109,6 +112,13 @@ def rolled_out_episode(args):
         episode = args.episode
         labels, trace = render.record(study, variant, episode)
     return scene, labels, trace, str(episode), out, render.episode_outcomes(scene, variant, trace)
+
+
+def check_unwritten_render(args, out) -> None:
+    """Refuse, before any work, to write over an earlier render's files (unless ``--overwrite``)."""
+    from saps_mjx.results_folder import check_unwritten
+
+    check_unwritten(out, ("alpha.png", f"episode.{args.format}"), args.overwrite, what="render")
 
 
 def run(args, argv) -> int:
@@ -120,6 +130,7 @@ def run(args, argv) -> int:
     else:
         scene, labels, trace, episode, default_out, outcomes = rolled_out_episode(args)
     out = check_writable_dir(args.out or default_out)
+    check_unwritten_render(args, out)
     frames = render.render_frames(scene, labels, trace, stride=args.stride, width=args.width,
                                   height=args.height, camera=args.camera, outcomes=outcomes)
     atomic_write_bytes(out / "alpha.png", render.alpha_plot(labels, trace, scene.ctrl_dt))

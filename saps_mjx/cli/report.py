@@ -25,6 +25,9 @@ def add_parser(sub) -> None:
     p.add_argument("--budget", type=float_in(0.0, 1.0),
                     help="intervention-rate budget for the recommendation (fraction of steps; default: the "
                          "one the results were made with, else 0.3)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the files an earlier report for this budget wrote there (default: refuse, "
+                        "before any work)")
 
 
 def check_calibrated_with(record: dict, path: str) -> None:
@@ -44,14 +47,19 @@ def report_folder(root: pathlib.Path, budget: float) -> pathlib.Path:
     return root / f"budget-{budget:g}"
 
 
-def write_results_report(root: pathlib.Path, rows: list[dict], record: dict, budget: float, sweep_store: bool) -> dict:
+def write_results_report(root: pathlib.Path, rows: list[dict], record: dict, budget: float, sweep_store: bool,
+                         overwrite: bool = False) -> dict:
     """The report of ``rows`` into :func:`report_folder`: a sweep's reports for a sweep store, a run's
-    for a run folder. Returns the report's result with its ``recommendation``."""
+    for a run folder; one there already is kept (refused) unless ``overwrite``. Returns the report's
+    result with its ``recommendation``."""
     from saps_mjx import sweep
     from saps_mjx.files import check_writable_dir
     from saps_mjx.reports.run_report import write_report
+    from saps_mjx.results_folder import check_unwritten
 
     out = report_folder(root, budget)
+    if out.is_dir():
+        check_unwritten(out, sorted(p.name for p in out.iterdir()), overwrite, "RESULTS", "report for this budget")
     made = not out.exists()
     try:
         check_writable_dir(out, "RESULTS")
@@ -84,7 +92,7 @@ def run(args, argv) -> int:
         check_calibrated_with(record, args.calibration)
     made_with = record.get("budget", DEFAULT_BUDGET)
     budget = args.budget if args.budget is not None else made_with
-    result = write_results_report(root, rows, record, budget, sweep_store)
+    result = write_results_report(root, rows, record, budget, sweep_store, getattr(args, "overwrite", False))
     print_recommendation(console(stderr=True), result["recommendation"])
     out = report_folder(root, budget)
     print(f"wrote {out / 'report.md'} and {out / 'report.html'} ({len(rows)} episodes, budget {budget:g})")

@@ -17,6 +17,7 @@ def add_parser(sub) -> None:
                                    "setting at it (e.g. taplo's `#:schema FILE` first line).")
     p.add_argument("kind", choices=KINDS, help="which config")
     p.add_argument("--out", metavar="FILE", help="write it here instead of printing it")
+    p.add_argument("--overwrite", action="store_true", help="replace --out where it holds other text (default: refuse)")
 
 
 def run(args, argv) -> int:
@@ -27,6 +28,17 @@ def run(args, argv) -> int:
     if args.out is None:
         print(text, end="")
         return 0
+    import pathlib
+
+    try:
+        there = pathlib.Path(args.out).read_bytes() if pathlib.Path(args.out).is_file() else None
+    except OSError:
+        there = None
+    if there is not None and there != text.encode() and not args.overwrite:
+        raise CLIError(f"--out: {args.out} holds other text already; pass --overwrite to replace it, or name "
+                       f"another file")
+    if there == text.encode():
+        return 0  # the same schema is there: nothing to write
     try:
         atomic_write_bytes(args.out, text.encode())
     except OSError as exc:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 from saps_mjx.cli.common import (
+    CLIError,
     add_backend_option,
     add_batch_size_option,
     add_set_option,
@@ -44,7 +45,11 @@ def run(args, argv) -> int:
                                      batch_size=args.batch_size)
     out = claim_out(args, args.out, os.path.join("results", "sensitivity"), config.study.name)
     progress = Progress(out, "sensitivity", config_identity(config))
-    progress.check()  # another run's progress is refused here, before any work
+    resumable = progress.check()  # another run's progress is refused here, before any work
+    done = out / "manifest.json"
+    if not resumable and done.exists():  # a finished analysis is never written over
+        raise CLIError(f"--out {out}: holds a finished sensitivity analysis ({done.name}), kept as it is; name "
+                       f"another folder, or remove it to run again")
     err = console(stderr=True)
     err.print(f"[bold]sensitivity of {config.study.name}[/]: {len(config.factors)} factors, {config.design} design "
               f"-> {out}")

@@ -234,18 +234,19 @@ def run(args, argv) -> int:
     record = manifest(study, argv, config=config, budget=budget,
                       **{k: status[k] for k in ("fingerprint", "backend", "batch_size", "chunk_size",
                                                 "episodes_total", "chunks_total")})
-    # a rerun of a complete store writes its report again, as asked; a launched worker (--wait) that
-    # starts after the others finished does not
+    # a rerun of a complete store keeps the report its chunks have (nothing is written over; `saps-mjx
+    # report` writes another beside it)
     try:
-        result = sweep.finish(out, record, budget, rewrite=status["found_complete"] and not args.wait,
-                              wait=args.wait)
+        result = sweep.finish(out, record, budget, wait=args.wait)
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; the store {out} is complete: run the same command again to write its "
               f"report", file=sys.stderr)
         return 130
     if result is None:
         if sweep.report_is_current(chunk_store.Store(out)):
-            err.print("the store is complete; another worker wrote its report")
+            err.print(f"the store was complete already; its report {out / 'report.md'} is kept as it was "
+                      f"(saps-mjx report {out} writes another beside it)" if status["found_complete"] else
+                      "the store is complete; another worker wrote its report")
             return 0
         print(f"{PROG}: --out {out}: the store is complete but another worker is writing its report; run the "
               f"same command again once it ends, or with --wait to stay until it does", file=sys.stderr)

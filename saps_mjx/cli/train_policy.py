@@ -24,6 +24,8 @@ def add_parser(sub) -> None:
     p.add_argument("--steps", type=int_in(1), help="optimiser steps (default: the scene's)")
     add_seed_option(p, default=0)
     p.add_argument("--out", help="weights file to write (default: the shipped one)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the weights file --out (or the shipped one) holds (default: refuse, before training)")
 
 
 def weights_out(path: str) -> str:
@@ -45,6 +47,8 @@ def run(args, argv) -> int:
 
     SCENES.check(args.scene)
     out = weights_out(args.out or weights_path(args.scene))
+    if os.path.exists(out) and not args.overwrite:
+        raise CLIError(f"--out: {out} holds weights already; pass --overwrite to replace them, or name another file")
     bundle = training.train(training.default_config(args.scene, demos=args.demos, steps=args.steps, seed=args.seed),
                             log=lambda m: print(m, file=sys.stderr))
     save_bundle(out, bundle)

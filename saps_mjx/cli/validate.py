@@ -147,6 +147,10 @@ def run(args, argv) -> int:
     if protocol.fitted_on:
         source_cells = CELLS[protocol.fitted_on](far_variants(config.study))
     out = claim_out(args, args.out, os.path.join("results", "validate"), args.study + suffix)
+    done = out / "manifest.json"
+    if done.exists():  # a finished validation is never written over
+        raise CLIError(f"--out {out}: holds a finished validation ({done.name}), kept as it is; name another "
+                       f"folder, or remove it to run again")
     err = console(stderr=True)
     bar, on_progress = progress_bar(err, args.quiet)
     with bar:

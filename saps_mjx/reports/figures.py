@@ -66,12 +66,20 @@ def markers(names: list[str]) -> dict[str, str]:
 def wrapped(text: str, width_inches: float, points: float = TITLE_POINTS) -> str:
     """``text`` broken into lines that fit ``width_inches`` at ``points`` font size."""
     chars = max(int(width_inches * 72 / (CHAR_WIDTH_EM * points)), 10)
-    return textwrap.fill(text, chars, break_on_hyphens=False)
+    lines = textwrap.wrap(text, chars, break_on_hyphens=False)
+    # As many lines, as even as they go: no last line of one word under a full one.
+    for even in range(math.ceil(len(text) / max(len(lines), 1)), chars):
+        balanced = textwrap.wrap(text, even, break_on_hyphens=False)
+        if len(balanced) == len(lines):
+            lines = balanced
+            break
+    return "\n".join(lines)
 
 
-def set_suptitle(fig: Figure, text: str) -> None:
-    """A figure title wrapped to the figure's current width."""
-    fig.suptitle(wrapped(text, fig.get_figwidth()), fontsize=TITLE_POINTS)
+def set_suptitle(fig: Figure, *lines: str) -> None:
+    """A figure title wrapped to the figure's current width, each of ``lines`` (empty ones left out)
+    starting a line of its own: what the figure is about, then what it shows."""
+    fig.suptitle("\n".join(wrapped(line, fig.get_figwidth()) for line in lines if line), fontsize=TITLE_POINTS)
 
 
 def set_title(ax, text: str) -> None:
@@ -104,7 +112,11 @@ def outside_legend(fig: Figure, handles: list, labels: list[str], title: str | N
     if ncols > 1:
         legend.remove()
         legend = place(ncols)
-    fig.set_figwidth(fig.get_figwidth() + legend.get_window_extent(renderer).width / fig.dpi)
+    axes_width = fig.get_figwidth()
+    fig.set_figwidth(axes_width + legend.get_window_extent(renderer).width / fig.dpi)
+    title = getattr(fig, "_suptitle", None)  # matplotlib keeps no public handle on it
+    if title is not None:  # centred over the axes it was wrapped to, not over them and the legend
+        title.set_x(0.5 * axes_width / fig.get_figwidth())
     return legend
 
 

@@ -232,12 +232,19 @@ _LEAD_LABEL = re.compile(r"^[^:()]{1,20}: ")  # "The default: ", "Scene check: "
 _FIRST_CLAUSE = re.compile(r" \(|;|\. ")
 
 
+def description_clause(manifest: dict) -> str:
+    """The first clause of the study's (or sweep's) description, capitalised: what was run, in its
+    own words ("" where it has none)."""
+    description = (manifest.get("config") or {}).get("description") or ""
+    what = _FIRST_CLAUSE.split(_LEAD_LABEL.sub("", str(description).strip()), maxsplit=1)[0].rstrip(".")
+    return f"{what[:1].upper()}{what[1:]}"
+
+
 def figure_title(manifest: dict) -> str:
     """The study's name and the first clause of its description: what was run, in its own words."""
     study = manifest.get("study", "unnamed")
-    description = (manifest.get("config") or {}).get("description") or ""
-    what = _FIRST_CLAUSE.split(_LEAD_LABEL.sub("", description.strip()), maxsplit=1)[0].rstrip(".")
-    return f"{study}: {what[:1].upper()}{what[1:]}" if what else study
+    what = description_clause(manifest)
+    return f"{study}: {what}" if what else study
 
 
 def success_vs_distance_figure(summary: list[dict], title: str = "") -> Figure:

@@ -20,6 +20,7 @@ from saps_mjx.reports.figures import (ERRORBAR_STYLE, SUCCESS_LABEL, colours, hi
                                       legend_entries, markers, new_figure, outside_legend, png_bytes, set_suptitle,
                                       set_title, success_points, tick_labels)
 from saps_mjx.reports.page import write_html_beside
+from saps_mjx.reports.run_report import description_clause
 from saps_mjx.reports.tables import collapsed, fmt_ci_num, fmt_ci_pct, fmt_num, fmt_p, fmt_pct, fmt_signed_pp, md_table, unique
 from saps_mjx.statistics.comparisons import compare_with_baseline, rank_key
 from saps_mjx.statistics.intervals import bootstrap_ci
@@ -106,7 +107,13 @@ def _pooled_points(rows: list[dict], param: str) -> tuple[list, list, list, list
     return xs, ys, yerr, ms, [mlo, mhi]
 
 
-def parameter_figure(rows: list[dict], param: str) -> Figure:
+def sweep_title(manifest: dict) -> str:
+    """What a sweep's figures are about, on their first title line: the first clause of the sweep's
+    description in its own words, else its name."""
+    return description_clause(manifest) or f"sweep {manifest.get('sweep', manifest.get('study', 'unnamed'))}"
+
+
+def parameter_figure(rows: list[dict], param: str, about: str = "") -> Figure:
     """Success (Wilson) and intervention (bootstrap) against ``param``, a line per method_name.
 
     Each point pools every arm of that method at that value (other parameters marginalised). A
@@ -114,6 +121,7 @@ def parameter_figure(rows: list[dict], param: str) -> Figure:
     legend beside the panels, so it covers no data however many there are; past
     :data:`MAX_LINES` the title says how many were left out. ``rows`` as
     :func:`~saps_mjx.statistics.rows.with_arms` returns them (every plot here expects that).
+    ``about`` (:func:`sweep_title`) is the title's first line, in every figure here.
     """
     fig, (ax_s, ax_i) = new_figure(PARAMETER_WIDTH, PARAMETER_HEIGHT, ncols=2)
     names = unique(r["method_name"] for r in rows)
@@ -141,17 +149,18 @@ def parameter_figure(rows: list[dict], param: str) -> Figure:
         ax.set_ylim(-0.03, 1.03)
         ax.grid(True, alpha=0.3)
     extra = len(names) - len(shown)
-    set_suptitle(fig, f"success and intervention vs {param}" + (f" ({extra} more methods not shown)" if extra > 0 else ""))
+    set_suptitle(fig, about,
+                 f"success and intervention vs {param}" + (f" ({extra} more methods not shown)" if extra > 0 else ""))
     outside_legend(fig, *legend_entries((ax_s, ax_i)), title="method")
     return fig
 
 
-def plot_parameter(rows: list[dict], param: str) -> bytes:
+def plot_parameter(rows: list[dict], param: str, about: str = "") -> bytes:
     """PNG bytes of :func:`parameter_figure`."""
-    return png_bytes(parameter_figure(rows, param))
+    return png_bytes(parameter_figure(rows, param, about))
 
 
-def heatmap_figure(rows: list[dict], method_name: str, p1: str, p2: str) -> Figure:
+def heatmap_figure(rows: list[dict], method_name: str, p1: str, p2: str, about: str = "") -> Figure:
     """Success rate of ``method_name`` over a ``p1`` x ``p2`` grid, cells annotated."""
     group = [r for r in rows if r["method_name"] == method_name]
     xs = _sort_values([r[p1] for r in group])
@@ -177,13 +186,13 @@ def heatmap_figure(rows: list[dict], method_name: str, p1: str, p2: str) -> Figu
                         color="black" if v > 60 else "white")  # viridis is light above about 60%
     ax.set_xlabel(p1)
     ax.set_ylabel(p2)
-    set_title(ax, f"{method_name}: success (%) over {p1} x {p2}")
+    set_suptitle(fig, about, f"{method_name}: success (%) over {p1} x {p2}")
     return fig
 
 
-def plot_heatmap(rows: list[dict], method_name: str, p1: str, p2: str) -> bytes:
+def plot_heatmap(rows: list[dict], method_name: str, p1: str, p2: str, about: str = "") -> bytes:
     """PNG bytes of :func:`heatmap_figure`."""
-    return png_bytes(heatmap_figure(rows, method_name, p1, p2))
+    return png_bytes(heatmap_figure(rows, method_name, p1, p2, about))
 
 
 def _distinct_points(front: list[dict], x_field: str) -> list[dict]:
@@ -219,7 +228,7 @@ def _draw_front(ax, summary: list[dict], x_field: str, colour: dict, x_scale: fl
     return labels
 
 
-def pareto_figure(summary: list[dict], budget: float) -> Figure:
+def pareto_figure(summary: list[dict], budget: float, about: str = "") -> Figure:
     """Success vs intervention rate (budget marked) and success vs completion time, every arm a
     point coloured by method (the first :data:`MAX_LINES` methods named in the legend)."""
     fig, (ax_i, ax_t) = new_figure(PARAMETER_WIDTH, PARETO_HEIGHT, ncols=2)
@@ -234,16 +243,16 @@ def pareto_figure(summary: list[dict], budget: float) -> Figure:
     handles, entries = legend_entries((ax_i, ax_t))
     keep = [i for i, label in enumerate(entries) if label not in names or names.index(label) < MAX_LINES]
     extra = len(names) - MAX_LINES
-    set_suptitle(fig, "arms and their Pareto front (maximise success, minimise intervention / time)"
+    set_suptitle(fig, about, "arms and their Pareto front (maximise success, minimise intervention / time)"
                  + (f"; legend shows {MAX_LINES} of {len(names)} methods" if extra > 0 else ""))
     outside_legend(fig, [handles[i] for i in keep], [entries[i] for i in keep])
     hide_overlapping(fig, labels)  # crowded front points keep the label of the more successful arm
     return fig
 
 
-def plot_pareto(summary: list[dict], budget: float) -> bytes:
+def plot_pareto(summary: list[dict], budget: float, about: str = "") -> bytes:
     """PNG bytes of :func:`pareto_figure`."""
-    return png_bytes(pareto_figure(summary, budget))
+    return png_bytes(pareto_figure(summary, budget, about))
 
 
 # Bar roles in the operator-type figure: legend text and colour.
@@ -265,7 +274,7 @@ def _operator_bars(recommendation: dict) -> list[tuple[str, tuple[str, str], dic
     return bars
 
 
-def operator_types_figure(recommendation: dict) -> Figure:
+def operator_types_figure(recommendation: dict, about: str = "") -> Figure:
     """Per operator type, its best within-budget arm and the recommended arm as horizontal bars
     with Wilson whiskers, each named on the axis and its success written beside it."""
     bars = _operator_bars(recommendation)
@@ -289,14 +298,14 @@ def operator_types_figure(recommendation: dict) -> Figure:
     ax.set_xticks(np.linspace(0, 1, 6))  # no tick past a rate of 1
     ax.set_xlabel(SUCCESS_LABEL)
     ax.grid(True, axis="x", alpha=0.3)
-    set_suptitle(fig, f"best arms per operator type (budget {100 * recommendation['budget']:.0f}% intervention)")
+    set_suptitle(fig, about, f"best arms per operator type (budget {100 * recommendation['budget']:.0f}% intervention)")
     outside_legend(fig, *legend_entries((ax,)))
     return fig
 
 
-def plot_operator_types(recommendation: dict) -> bytes:
+def plot_operator_types(recommendation: dict, about: str = "") -> bytes:
     """PNG bytes of :func:`operator_types_figure`."""
-    return png_bytes(operator_types_figure(recommendation))
+    return png_bytes(operator_types_figure(recommendation, about))
 
 
 def _heatmap_specs(rows: list[dict]) -> list[tuple[str, str, str]]:
@@ -466,19 +475,20 @@ HOW_TO_READ = (
 # ---------------------------------------------------------------- the report
 
 
-def _figures(rows: list[dict], summary: list[dict], rec: dict, budget: float) -> list[tuple[str, str, bytes]]:
-    """(file name, caption, PNG bytes) for every figure the data supports."""
+def _figures(rows: list[dict], summary: list[dict], rec: dict, budget: float,
+             about: str = "") -> list[tuple[str, str, bytes]]:
+    """(file name, caption, PNG bytes) for every figure the data supports, each titled ``about`` first."""
     figures = []
     for param in swept_columns(rows)[:MAX_PARAM_PLOTS]:
         figures.append((f"sweep_{_slug(param)}.png", f"success and intervention vs {param}",
-                        plot_parameter(rows, param)))
+                        plot_parameter(rows, param, about)))
     for name, p1, p2 in _heatmap_specs(rows):
         figures.append((f"heatmap_{_slug(name)}_{_slug(p1)}_x_{_slug(p2)}.png", f"{name}: success over {p1} x {p2}",
-                        plot_heatmap(rows, name, p1, p2)))
+                        plot_heatmap(rows, name, p1, p2, about)))
     if summary:
-        figures.append((PARETO_PNG, "Pareto front", plot_pareto(summary, budget)))
+        figures.append((PARETO_PNG, "Pareto front", plot_pareto(summary, budget, about)))
     if rec["best"] is not None and rec["by_operator_type"]:
-        figures.append((OPERATOR_PNG, "best arms per operator type", plot_operator_types(rec)))
+        figures.append((OPERATOR_PNG, "best arms per operator type", plot_operator_types(rec, about)))
     return figures
 
 
@@ -544,7 +554,7 @@ def write_sweep_report(out_dir, rows: list[dict], manifest: dict, budget: float 
     columns = LEAD_COLUMNS + [c for c in (csv_rows[0] if csv_rows else {}) if c not in LEAD_COLUMNS]
     written = [out / SUMMARY_CSV]
     files.write_csv(written[0], csv_rows, columns=columns)
-    figures = _figures(rows, summary, rec, budget)
+    figures = _figures(rows, summary, rec, budget, sweep_title(manifest))
     for name, _, png in figures:
         files.atomic_write_bytes(out / name, png)
         written.append(out / name)

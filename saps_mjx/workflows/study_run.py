@@ -84,11 +84,10 @@ def check_extras(backend, videos: int, log: str | None) -> None:
         raise UserError(f"--videos: not with --backend {backend}; the episodes are recorded again on the C engine, "
                         "which steps the project's scenes, not the real benchmark")
     if log:
-        from saps_mjx.run_log import missing_package
+        from saps_mjx.run_log import install_hint, missing_package
 
         if missing_package(log):
-            raise UserError(f"--log {log}: needs the {log} extra (pip install -e \".[{log}]\"); "
-                            f"{missing_package(log)} is not installed")
+            raise UserError(install_hint(log))
 
 
 def decision_maps(study, settings, episodes: int | None, on_progress) -> list[dict]:
@@ -132,8 +131,8 @@ def run_to_folder(study, out=None, *, backend="auto", batch_size: int | None = N
     the decision maps (``maps``), ``trajectories`` (a ``saps-mjx run --trajectories`` spec), MP4s of
     the first ``videos`` episodes of every variant, and manifest.json last. It is claimed for this
     call (a second writer is refused) and staged, so a failed run leaves nothing. ``backend``: a name,
-    ``"A+B"``, or a backend made for the study's scene; ``log``: ``"tensorboard"`` streams progress
-    beside the folder. ``say`` receives the lines a console would show."""
+    ``"A+B"``, or a backend made for the study's scene; ``log``: ``"tensorboard"`` or ``"wandb"`` streams
+    progress beside the folder. ``say`` receives the lines a console would show."""
     from saps_mjx import results_folder
     from saps_mjx.backends.base import resolve_choice
     from saps_mjx.dataframes import write_episodes
