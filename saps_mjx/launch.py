@@ -122,12 +122,18 @@ def check_one_line(field: str, text: str) -> None:
 
 
 def write_slurm_script(out: pathlib.Path, text: str) -> pathlib.Path:
-    """``OUT/slurm/sweep.sbatch`` (atomically, executable), the folder for the tasks' logs beside it."""
+    """``OUT/slurm/sweep.sbatch`` (atomically, executable), the folder for the tasks' logs beside it. A
+    script there already is kept: the same one is not written again, another is refused (one line)."""
     from saps_mjx.files import atomic_write_text
 
     folder = out / SLURM_FOLDER
-    folder.mkdir(parents=True, exist_ok=True)
     path = folder / SLURM_SCRIPT
+    if path.is_file():
+        if path.read_text(encoding="utf-8", errors="replace") == text:
+            return path
+        raise UserError(f"--out: {path} holds another job script (of an earlier --slurm with other options or "
+                        f"from another folder); remove it to write this one, or name another folder")
+    folder.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, text)
     path.chmod(path.stat().st_mode | 0o111)
     return path

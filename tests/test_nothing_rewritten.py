@@ -137,6 +137,21 @@ def test_a_sweep_run_again_keeps_its_report_and_a_resumed_one_its_chunks(tmp_pat
     assert (out / "report.md").is_file() and chunks[1].is_file()
 
 
+def test_a_sweeps_job_script_is_kept_and_another_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    sweep_config(tmp_path)
+    argv = ["sweep", "two.toml", "--out", "store", "--backend", "mujoco", "--workers", "2", "--slurm"]
+    assert main(argv) == 0
+    before = snapshot(tmp_path / "store")
+    assert main(argv) == 0  # the same job script: left as it is
+    assert_kept(before)
+    capsys.readouterr()
+    assert main([*argv[:-2], "3", "--slurm"]) == 2  # after the sweep's header line, as its other refusals
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert last.startswith("saps-mjx: error: --out: ") and "holds another job script" in last
+    assert_kept(before)
+
+
 def test_a_finished_screen_run_again_keeps_its_files(tmp_path, capsys):
     config, out = sweep_config(tmp_path), tmp_path / "screen"
     argv = ["screen", str(config), "--out", str(out), "--backend", "mujoco"]
