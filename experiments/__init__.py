@@ -3,7 +3,7 @@
 Each benchmark's studies live beside its scene's documentation (``libero_distance.py`` for the pick scene,
 ``libero_pro.py``, ``calvin.py``; studies across scenes, such as ``rules.py``'s comparison of arbitration rules,
 in their own module); this module registers them all. Add a study: write a
-:class:`~saps_mjx.study.Study` and ``STUDIES.register(name, study)`` (here, or from your own code).
+:class:`~saps_mjx.sim.study.Study` and ``STUDIES.register(name, study)`` (here, or from your own code).
 
 The registry is filled on its first use (:func:`get_study`, or ``STUDIES`` taken from this module), not
 at import: building the studies reads the shipped calibrations and the paper's data and sets their
@@ -12,9 +12,9 @@ scenes up, which importing the package must not do.
 
 import threading
 
-from saps_mjx.decision_map import MapAxis
-from saps_mjx.registry import Registry
-from saps_mjx.study import Study
+from saps_mjx.analyses.decision_map import MapAxis
+from saps_mjx.core.registry import Registry
+from saps_mjx.sim.study import Study
 
 _built: list[Registry[Study]] = []  # the registry once built (one per process)
 _building = threading.RLock()  # two threads' first lookups build it once, and share it
@@ -43,7 +43,7 @@ def __getattr__(name: str):
 DEFAULT_STUDY = "libero-distance"
 
 # The parameters a study's answer may rest on that none of its inputs fixes, mapped by ``saps-mjx run``
-# (saps_mjx.decision_map). The paper never probed pi0.5, so its steerability is unknown: the range runs
+# (saps_mjx.analyses.decision_map). The paper never probed pi0.5, so its steerability is unknown: the range runs
 # from the unsteerable stand-in (0) through the hand-set 0.06 m to the 0.18 m fitted to the distance
 # study's shared-autonomy cells, and a little beyond.
 STEERABILITY = MapAxis("policy.near_sight_m", (0.0, 0.06, 0.12, 0.18, 0.24),

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import pathlib
 
-from saps_mjx.calibration_file import apply_calibration, read_calibration
-from saps_mjx.study import Study
+from saps_mjx.sim.calibration_file import apply_calibration, read_calibration
+from saps_mjx.sim.study import Study
 
 FITTED = pathlib.Path(__file__).resolve().parent / "calibrations" / "fitted"
 

@@ -20,7 +20,7 @@ import saps_mjx.scenes.calvin  # noqa: F401  (registers "calvin")
 from saps_mjx.experiments.libero_pro import HUMAN_POPULATION
 from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
 from saps_mjx.operators.composable import ComposableParams
-from saps_mjx.study import Study
+from saps_mjx.sim.study import Study
 from saps_mjx.scenes.calvin import CHAINS, SUBTASKS
 
 SINGLE_VARIANTS = tuple(f"{n}@{layout}" for layout in ("train", "D") for n in SUBTASKS)
@@ -70,7 +70,7 @@ STUDIES: dict[str, Study] = {
         description="The CALVIN chains with the goal-directed proxy operator: policy, teleop, cosine."),
 }
 
-# The chain protocol of `saps-mjx validate calvin-chains-release` (saps_mjx.validate.validate_chains):
+# The chain protocol of `saps-mjx validate calvin-chains-release` (saps_mjx.analyses.validate.validate_chains):
 # the releasing operator and, on the same pre-registered seed, the evidence release it would replace,
 # with the rule the run decides, stated in the pre-registration before either runs.
 CHAIN_PROTOCOLS = {

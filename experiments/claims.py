@@ -1,6 +1,6 @@
 """The SAPS paper's qualitative claims about shared-autonomy outcomes, per study, for ``saps-mjx validate``.
 
-Each :class:`~saps_mjx.paper_data.Claim` quotes what the paper reports (its numbers come from
+Each :class:`~saps_mjx.core.paper_data.Claim` quotes what the paper reports (its numbers come from
 ``saps_mjx/data/saps_paper_results.toml``, never typed twice) and names the methods of the study
 that mirrors it. Only shared-autonomy outcomes (and the policy's trend, which no target fits) are
 claims: the calibration inputs are checked separately, as a calibration check.
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import pathlib
 
-from saps_mjx.paper_data import Claim, StudyCell, paper_values
-from saps_mjx.errors import UserError
+from saps_mjx.core.paper_data import Claim, StudyCell, paper_values
+from saps_mjx.core.errors import UserError
 
 SA = ("takeover", "blending", "cosine")
 CALIBRATIONS = pathlib.Path(__file__).resolve().parent / "calibrations"  # STUDY.toml: what validate calibrates

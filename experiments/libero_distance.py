@@ -6,7 +6,7 @@ from saps_mjx.experiments.libero_pro import (DISTANCE_HUMAN_TIME_SCALE, HUMAN_PO
                                              HUMAN_STUDY_POLICY)  # human studies
 from saps_mjx.experiments.calibrated import with_shipped_calibration
 from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.sim.study import MethodSpec, Study
 
 HUMAN = Study(
     name="libero-distance-human", scene="pick", methods=PAPER_PAIRED_METHODS, episodes=20,

@@ -10,8 +10,8 @@ from __future__ import annotations
 import saps_mjx.scenes.libero_pro  # noqa: F401  (registers "libero-pro")
 from saps_mjx.experiments.calibrated import with_shipped_calibration
 from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
-from saps_mjx.paper_data import paper_setup
-from saps_mjx.study import Study
+from saps_mjx.core.paper_data import paper_setup
+from saps_mjx.sim.study import Study
 
 PAPER_EPISODES = 25
 DEFAULT_EPISODES = 8  # 10 took 344 s (5.7 min) on the shared 2-core CPU

@@ -10,7 +10,7 @@ from __future__ import annotations
 import saps_mjx.scenes.libero_real  # noqa: F401  (registers "libero-pro-real")
 from saps_mjx.experiments.libero_pro import DEFAULT_EPISODES
 from saps_mjx.experiments.paper_methods import PAPER_METHODS
-from saps_mjx.study import Study
+from saps_mjx.sim.study import Study
 
 STUDIES: dict[str, Study] = {
     "libero-pro-real": Study(

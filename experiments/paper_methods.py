@@ -4,7 +4,7 @@
 Takeover, gamepad for Cosine in simulation), for operators that model an interface.
 """
 
-from saps_mjx.study import MethodSpec
+from saps_mjx.sim.study import MethodSpec
 
 PAPER_METHODS = (
     MethodSpec("policy"),

@@ -1,6 +1,6 @@
 """Arbitration rules beyond the paper's against the paper's three, with the human-limited operator.
 
-The new rules (``saps_mjx/arbitration.py``): ``cosine-magnitude`` (a full-scale push also lowers
+The new rules (``saps_mjx/sim/arbitration.py``): ``cosine-magnitude`` (a full-scale push also lowers
 alpha), ``cosine-smoothed`` (cosine's alpha through a low-pass, tau = 0.2 s) and ``chunk-agreement``
 (alpha from the policy's own chunk agreement in place of cos), each at its declared defaults. They
 run on the gamepad, as the paper ran Cosine: on a keyboard every push is full scale, so the magnitude
@@ -14,7 +14,7 @@ from __future__ import annotations
 from saps_mjx.experiments.libero_pro import (DISTANCE_HUMAN_TIME_SCALE, HUMAN_POPULATION, HUMAN_STUDY_POLICY,
                                              HUMAN_STUDY_TIME_SCALE, PERTURBED)
 from saps_mjx.experiments.paper_methods import PAPER_PAIRED_METHODS
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.sim.study import MethodSpec, Study
 
 NEW_RULES = tuple(MethodSpec(name, interface="gamepad") for name in ("cosine-magnitude", "cosine-smoothed",
                                                                      "chunk-agreement"))

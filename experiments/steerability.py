@@ -14,7 +14,7 @@ steerability it has comes from its data.
 
 from __future__ import annotations
 
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.sim.study import MethodSpec, Study
 
 HANDOVER_METHODS = (
     MethodSpec("policy"),

@@ -20,7 +20,7 @@ from saps_mjx.operators.composable import (ComposableOperator, ComposableParams,
                                   goal_directed_params, human_operator, human_params, operator_blocks)
 from saps_mjx.operators.handover import HandoverOperator, handover_params
 from saps_mjx.operators.populations import population_names
-from saps_mjx.registry import Registry
+from saps_mjx.core.registry import Registry
 
 
 @dataclasses.dataclass(frozen=True)

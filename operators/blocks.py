@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from saps_mjx.geometry import clip_norm, unit
+from saps_mjx.core.geometry import clip_norm, unit
 
 MAX_DELAY = 16  # ring buffer length, static: 0.8 s at 20 Hz, twice the slowest population delay
 
@@ -418,7 +418,7 @@ def closing_speed(target, start, pos, elapsed_s):
     ``elapsed_s``: the fall of its distance to ``target`` (the subgoal as the operator sees it now, at
     both ends, so a subgoal that jumps or flickers between two looks is no motion) over the time;
     negative when it went away. The same quantity a watch-and-flag fit reads off a trace
-    (:func:`saps_mjx.trace_statistics.closing_speeds`)."""
+    (:func:`saps_mjx.core.trace_statistics.closing_speeds`)."""
     fall = jnp.linalg.norm(target - start, axis=-1) - jnp.linalg.norm(target - pos, axis=-1)
     return fall / jnp.maximum(elapsed_s, 1e-9)
 

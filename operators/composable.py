@@ -49,10 +49,10 @@ import numpy as np
 from flax import struct
 
 from saps_mjx.operators import blocks as m
-from saps_mjx.parameters import Allowed, check_fields, param
-from saps_mjx.paper_data import paper_setup
+from saps_mjx.core.parameters import Allowed, check_fields, param
+from saps_mjx.core.paper_data import paper_setup
 from saps_mjx.scenes.base import Obs, Phase, stage_row
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 # Choice codes. Their order is part of saved parameter files: append, never reorder.
 INTENTS = ("proportional", "min-jerk", "fitts")
@@ -166,7 +166,7 @@ class ComposableParams:
     resist_rate: float = param(0.1, Allowed(0, 1, low_open=True))
     # when to let go (RELEASES code; the onset is on_threshold's either way). "progress" reads the
     # three fields after it; "evidence" (today's rule) reads off_threshold. A watch-and-flag pilot
-    # fixes on_threshold and release_speed (saps_mjx.pilot_traces.watch_thresholds).
+    # fixes on_threshold and release_speed (saps_mjx.traces.pilot_traces.watch_thresholds).
     release: int = param(0, Allowed.code(RELEASES))  # RELEASES code: evidence
     # m/s the gripper must close on the subgoal during a test release for the operator to let go.
     # source: a choice, the operator's own stall_speed (slower than this it calls the robot still); no

@@ -19,9 +19,9 @@ from flax import struct
 
 from saps_mjx.operators.composable import (GOAL_DIRECTED_FIELDS, ComposableParams, ComposableState, refuse_unknown,
                                   goal_directed_operator, goal_directed_params)
-from saps_mjx.parameters import Allowed, check_values, param
+from saps_mjx.core.parameters import Allowed, check_values, param
 from saps_mjx.scenes.base import Obs, stage_row
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 HANDOVER_FIELDS = GOAL_DIRECTED_FIELDS + ("handover_m", "release_after_s")
 

@@ -51,8 +51,8 @@ import jax
 import jax.numpy as jnp
 
 from saps_mjx.operators.composable import CHOICES, HUMAN_DEFAULTS, ComposableParams, canonical, choice_code, validate
-from saps_mjx.registry import Registry
-from saps_mjx.errors import UserError
+from saps_mjx.core.registry import Registry
+from saps_mjx.core.errors import UserError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -233,7 +233,7 @@ def place_spreads(population, index, spreads) -> ComposableParams:
     """The arithmetic half of :func:`sample`: each type's fields placed in their ranges, those of
     type ``index`` kept. Compiled apart from :func:`sample_spreads`, so that the compiler cannot fuse
     a spread's multiply and a place's add into one rounding: the draws are the same bits compiled or
-    op by op (:func:`saps_mjx.grid.chunk_specs`)."""
+    op by op (:func:`saps_mjx.rollout.grid.chunk_specs`)."""
     per_type = [_type_params(t, s) for t, s in zip(get_population(population).types, spreads)]
     return jax.tree.map(lambda *xs: jnp.stack(xs)[index], *per_type)
 

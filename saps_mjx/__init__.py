@@ -59,10 +59,10 @@ def use_deterministic_gpu_kernels() -> bool:
 
 
 def __getattr__(name: str):
-    """``saps_mjx.load`` and ``saps_mjx.load_sweep`` (:mod:`saps_mjx.dataframes`), imported on first use
+    """``saps_mjx.load`` and ``saps_mjx.load_sweep`` (:mod:`saps_mjx.reports.dataframes`), imported on first use
     so that importing the package does not import pandas."""
     if name in ("load", "load_sweep"):
-        from saps_mjx import dataframes
+        from saps_mjx.reports import dataframes
 
         return getattr(dataframes, name)
     raise AttributeError(f"module 'saps_mjx' has no attribute {name!r}")

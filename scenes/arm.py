@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.geometry import quat_rotate
+from saps_mjx.core.geometry import quat_rotate
 
 START_TCP = (0.40, 0.0, 0.30)
 TCP_OFFSET = 0.1034   # hand origin to tcp, along the hand's z axis

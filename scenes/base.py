@@ -32,10 +32,10 @@ import numpy as np
 from flax import struct
 
 import saps_mjx
-from saps_mjx.geometry import quat_rotate
-from saps_mjx.registry import Registry
+from saps_mjx.core.geometry import quat_rotate
+from saps_mjx.core.registry import Registry
 from saps_mjx.scenes.arm import FINGER_OPEN, START_TCP, TCP_OFFSET, WORKSPACE_HI, WORKSPACE_LO, hand_for_tcp
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 ASSETS = os.path.join(os.path.dirname(__file__), "assets")
 JITTER_XY = 0.01   # +- uniform start jitter of every movable object, per axis (m)

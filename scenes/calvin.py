@@ -44,11 +44,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.paper_data import standin_constants
+from saps_mjx.core.paper_data import standin_constants
 from saps_mjx.scenes.arm import in_grip
 from saps_mjx.scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 SUBTASKS = ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right", "turn_on_lightbulb",
             "turn_off_lightbulb", "turn_on_led", "turn_off_led", "lift_red_block", "lift_pink_block",

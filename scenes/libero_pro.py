@@ -51,12 +51,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from saps_mjx.paper_data import standin_constants
+from saps_mjx.core.paper_data import standin_constants
 from saps_mjx.scenes.arm import FINGER_OPEN, in_grip
 from saps_mjx.scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)
 from saps_mjx.scenes.pick_place_machine import HOVER, pick_place_step
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 OBJECT_NAMES = ("soup", "cream_cheese", "butter", "chocolate_pudding", "orange_juice", "white_mug",
                 "yellow_mug", "bowl_a", "bowl_b")

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.paper_data import paper_setup
+from saps_mjx.core.paper_data import paper_setup
 from saps_mjx.scenes.arm import in_grip
 from saps_mjx.scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
                          set_free_bodies, variant_params)

@@ -42,7 +42,7 @@ def keep_operator_state() -> None:
 
 def summary(traces: list[tuple[str, list[dict]]], chains) -> dict:
     """Per-rule numbers over ``traces`` ((variant, one method's trace) pairs)."""
-    from saps_mjx.render import per_step
+    from saps_mjx.traces.render import per_step
 
     share, engaged, after, onsets, releases, tests, held_on, stops = [], [], [], [], [], [], 0, collections.Counter()
     for variant, trace in traces:
@@ -74,7 +74,7 @@ def summary(traces: list[tuple[str, list[dict]]], chains) -> dict:
 
 def main() -> None:
     from saps_mjx.experiments import get_study
-    from saps_mjx.render import record_episodes
+    from saps_mjx.traces.render import record_episodes
     from saps_mjx.scenes.calvin import CHAINS
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -22,7 +22,7 @@ import sys
 import tempfile
 import time
 
-from saps_mjx.chunk_store import Store
+from saps_mjx.store.chunk_store import Store
 from saps_mjx.cli.sweep import STILL_WITH_OTHERS
 
 # A choice: the pick scene's nominal box with the policy alone and takeover, the cheapest real sweep;

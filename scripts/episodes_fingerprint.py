@@ -20,13 +20,13 @@ import numpy as np
 
 from saps_mjx.backends.host_backend import HostBackend
 from saps_mjx.backends.mujoco_backend import MuJoCoBackend
-from saps_mjx.dataframes import EPISODES_CSV, write_episodes
+from saps_mjx.reports.dataframes import EPISODES_CSV, write_episodes
 from saps_mjx.experiments import get_study
-from saps_mjx.run import run_study
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.rollout.run import run_study
+from saps_mjx.core.run_settings import RunSettings
 from saps_mjx.scenes import get_scene, register_scene
 from saps_mjx.scenes.pick_place import PickPlaceScene
-from saps_mjx.study import MethodSpec
+from saps_mjx.sim.study import MethodSpec
 
 EPISODES = 2  # per cell: a small grid, enough for every slot to be refilled at the batch sizes below
 

@@ -79,7 +79,7 @@ for step in $STEPS; do
 import json, sys
 from saps_mjx.experiments import get_study
 from saps_mjx.backends import xla_cache
-from saps_mjx.run import run_study
+from saps_mjx.rollout.run import run_study
 xla_cache.enable()
 episodes, batch, size, backend, out = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4], sys.argv[5]
 study = get_study("libero-distance-proxy").replace(episodes=episodes)
@@ -171,9 +171,9 @@ import json, sys, time
 import jax, jax.numpy as jnp, numpy as np
 from mujoco import mjx
 from saps_mjx.backends import mjx_backend as mb
-from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.setup import set_up_study
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.rollout.grid import build_cells, chunk_specs
+from saps_mjx.rollout.setup import set_up_study
+from saps_mjx.sim.study import MethodSpec, Study
 lever = sys.argv[1]
 study = Study(name="levers", scene="pick", methods=(MethodSpec("policy"), MethodSpec("cosine")), episodes=2)
 setup = set_up_study(study, "mjx")

@@ -23,9 +23,9 @@ import numpy as np
 
 from saps_mjx.experiments import get_study
 from saps_mjx.backends import mujoco_backend
-from saps_mjx.run import run_study
+from saps_mjx.rollout.run import run_study
 from saps_mjx.scenes import get_scene
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 
 PAIRS_PER_CALL = 8  # sampled from each physics call's rows (a choice: thousands of pairs in all)
 

@@ -22,8 +22,8 @@ import numpy as np
 
 from saps_mjx.experiments import get_study
 from saps_mjx.backends import mjx_backend as mb
-from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.setup import set_up_study
+from saps_mjx.rollout.grid import build_cells, chunk_specs
+from saps_mjx.rollout.setup import set_up_study
 
 # MJX's functions given a name scope for the profile (names only: the computation is unchanged), so
 # that every op's JAX name stack says which of them it belongs to; an op counts for the innermost.

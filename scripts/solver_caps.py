@@ -19,11 +19,11 @@ import sys
 import time
 
 from saps_mjx.experiments import get_study
-from saps_mjx.run import run_study
+from saps_mjx.rollout.run import run_study
 from saps_mjx.statistics.comparisons import paired_comparison
 from saps_mjx.statistics.rows import group_rows, index_episodes
 from saps_mjx.scenes import get_scene
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 
 CAPS = ("iterations", "ls_iterations")
 

@@ -1,5 +1,5 @@
 """Write the shipped validations' scores into docs/trust.md (between its "rescored" markers), scored
-again from their files by saps_mjx.claims_check.rescore; tests/test_trust_doc.py checks the doc
+again from their files by saps_mjx.analyses.claims_check.rescore; tests/test_trust_doc.py checks the doc
 holds exactly this table. Usage: python scripts/trust_table.py [--check]"""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ END = "<!-- end rescored -->"
 
 
 def table() -> str:
-    from saps_mjx.claims_check import rescore
+    from saps_mjx.analyses.claims_check import rescore
     from saps_mjx.experiments.claims import study_cells_of
     from saps_mjx.reports.claims_report import rescored_table
 

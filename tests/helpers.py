@@ -2,9 +2,9 @@
 
 import jax.numpy as jnp
 
-from saps_mjx.run import run_study
-from saps_mjx.run_settings import RunSettings
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.rollout.run import run_study
+from saps_mjx.core.run_settings import RunSettings
+from saps_mjx.sim.study import MethodSpec, Study
 from saps_mjx.scenes.base import Obs
 
 # Noise-free, delay-free, always active: the upper bound used to check that a scene is solvable.

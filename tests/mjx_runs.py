@@ -21,11 +21,11 @@ import jax
 from saps_mjx.experiments import get_study
 from saps_mjx.backends import xla_cache
 from saps_mjx.backends.mjx_backend import MJXBackend, StreamedRollout
-from saps_mjx.run import run_study
-from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.setup import set_up_study
+from saps_mjx.rollout.run import run_study
+from saps_mjx.rollout.grid import build_cells, chunk_specs
+from saps_mjx.rollout.setup import set_up_study
 from saps_mjx.scenes import get_scene
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 assert jax.device_count() == 4, jax.devices()
 study = get_study("libero-distance-proxy").replace(episodes={EPISODES})
 n = int(sys.argv[1])

@@ -58,7 +58,7 @@ def test_decision_agreement_accepts_a_method_the_study_cannot_tell_from_its_best
 
 
 def test_the_pooled_decision_is_checked_at_every_budget():
-    from saps_mjx.claims_check import DECISION_BUDGETS, pooled_decision
+    from saps_mjx.analyses.claims_check import DECISION_BUDGETS, pooled_decision
 
     # The study (the paper's LIBERO-PRO means) and a pre-screen that gets Cosine's success low.
     study = {"takeover": (0.932, 0.117), "blending": (0.926, 0.108), "cosine": (0.974, 0.3001)}  # just over 30%

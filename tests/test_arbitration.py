@@ -18,7 +18,7 @@ from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from saps_mjx import arbitration as arb
+from saps_mjx.sim import arbitration as arb
 
 SETTINGS = settings(max_examples=50, deadline=None)
 EPS = arb.DEFAULT_EPS
@@ -461,7 +461,7 @@ def test_make_method_rejects_unknown_names(name):
 
 
 def test_a_command_beyond_the_arms_controller_is_clipped_per_axis_as_osc_clips_it():
-    from saps_mjx.controller import OSC_MAX_ROTATION, OSC_MAX_TRANSLATION, osc_clipped
+    from saps_mjx.sim.controller import OSC_MAX_ROTATION, OSC_MAX_TRANSLATION, osc_clipped
 
     dt = 0.05
     within = jnp.array([0.3, -0.5, 0.9, 2.0, -9.0, 0.0, 0.7])  # 0.045 m and 0.45 rad per step at most

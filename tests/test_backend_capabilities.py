@@ -8,7 +8,7 @@ import pytest
 
 from saps_mjx.backends.base import (BACKENDS, CPU_THREADS, Capabilities, capabilities_of, physics_backends,
                                     resolve_backend_name, resolve_choice, steps_host_environments)
-from saps_mjx.run_settings import BackendChoice, RunSettings
+from saps_mjx.core.run_settings import BackendChoice, RunSettings
 from saps_mjx.scenes import get_scene, register_scene
 from saps_mjx.scenes.pick_place import PickPlaceScene
 
@@ -108,7 +108,7 @@ class NoEnvironments(PickPlaceScene):
 
 def test_a_backend_that_records_no_traces_refuses_one_before_any_step():
     from saps_mjx.backends.host_backend import HostBackend
-    from saps_mjx.setup import set_up
+    from saps_mjx.rollout.setup import set_up
 
     backend = HostBackend(get_scene("test-capabilities-host-pick"), n_workers=0)
     assert not backend.capabilities.records_traces and backend.capabilities.host_environments

@@ -71,7 +71,7 @@ def test_backends_agree_over_a_short_horizon():
 # ---- the C engine's scheduler (continuous batching) -------------------------------------------
 def _grid_blocks(study, scene, slots):
     """The study's grid as blocks of ``slots`` specs with their flat ids (the last block padded)."""
-    from saps_mjx.grid import build_cells, chunk_specs
+    from saps_mjx.rollout.grid import build_cells, chunk_specs
 
     cells, meta = build_cells(study, scene)
     total = len(meta) * study.episodes
@@ -91,7 +91,7 @@ def _greedy_makespan(durations, slots: int) -> int:
 def test_scheduler_steps_only_live_episodes_and_refills_slots_at_once():
     """Physics is stepped exactly for the control steps each episode was live; a finished episode's
     slot takes the next episode at the next control step (as many step calls as a greedy schedule)."""
-    from saps_mjx.setup import set_up_study
+    from saps_mjx.rollout.setup import set_up_study
     from tests.helpers import small_study
 
     study = small_study(methods=("policy", "cosine"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"), episodes=3)
@@ -118,7 +118,7 @@ def test_shared_physics_gives_the_same_numbers_for_less_physics():
     stepping bit-identical slots once gives every episode the same numbers as stepping each, with
     fewer physics rows; every live step is either stepped or a copy; groups of equal keys take slots
     together, also on refills (more episodes than slots)."""
-    from saps_mjx.setup import set_up_study
+    from saps_mjx.rollout.setup import set_up_study
     from tests.helpers import small_study
 
     study = small_study(methods=("policy", "cosine", "takeover"), variants=("nominal", "d0.29_dx-0.08_dy-0.28"),
@@ -162,8 +162,8 @@ def test_every_slot_computes_the_same_numbers():
     """One episode in every slot of a batch, and alone: the same numbers, bit for bit (XLA computes a
     batch's last elements on another code path; this episode's path length differs there in the last
     bit unless the batch ends in unused slots)."""
-    from saps_mjx.grid import build_cells, chunk_specs
-    from saps_mjx.setup import set_up_study
+    from saps_mjx.rollout.grid import build_cells, chunk_specs
+    from saps_mjx.rollout.setup import set_up_study
     from tests.helpers import small_study
 
     study = small_study(methods=("cosine",), variants=("d0.26_dx+0.20_dy-0.16",), episodes=3)
@@ -285,7 +285,7 @@ def test_an_episode_whose_physics_goes_nan_ends_as_diverged_at_that_step():
     """Non-finite physics (what a blown-up MJX or Warp slot gives) ends its episode as diverged at the
     step that sees it; the episode beside it is untouched. The controller's check is the same code
     on every backend, and every backend latches an episode's results at the step that finds it done."""
-    from saps_mjx.setup import set_up_study
+    from saps_mjx.rollout.setup import set_up_study
     from tests.helpers import small_study
 
     study = small_study(methods=("policy",), variants=("nominal",), episodes=2)

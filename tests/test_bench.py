@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from saps_mjx import bench
+from saps_mjx.analyses import bench
 from saps_mjx.cli import main
-from saps_mjx.files import read_csv
+from saps_mjx.io.files import read_csv
 from saps_mjx.scenes import get_scene
 from tests.helpers import small_study
 

@@ -9,12 +9,12 @@ import textwrap
 import numpy as np
 import pytest
 
-from saps_mjx import calibration as C
-from saps_mjx import calibration_file as F
+from saps_mjx.analyses import calibration as C
+from saps_mjx.sim import calibration_file as F
 from saps_mjx.cli import main
 from saps_mjx.experiments import get_study
-from saps_mjx.run import run_study
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.rollout.run import run_study
+from saps_mjx.sim.study import MethodSpec, Study
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -106,7 +106,7 @@ def test_calibrated_values_reach_the_rollout():
 def test_operator_scale_multiplies_the_drawn_operator():
     import jax
 
-    from saps_mjx.grid import build_cells, chunk_specs
+    from saps_mjx.rollout.grid import build_cells, chunk_specs
     from saps_mjx.scenes import get_scene
 
     study = Study(name="s", scene="pick", methods=(MethodSpec("teleop"),), episodes=4, variants=("nominal",),
@@ -203,7 +203,7 @@ def test_rate_se_is_never_zero():
 
 @pytest.mark.slow
 def test_time_limit_scale_stretches_limits_horizon_and_failure_time():
-    from saps_mjx.setup import horizon_for, set_up_study
+    from saps_mjx.rollout.setup import horizon_for, set_up_study
     from saps_mjx.scenes import get_scene
 
     scene = get_scene("pick")
@@ -296,7 +296,7 @@ high = 0.5
 # A calibrate that is SIGKILLed once its second generation's episodes are simulated, before CMA-ES is told.
 KILLED_IN_GENERATION_2 = """
 import os, signal, sys
-from saps_mjx import candidates
+from saps_mjx.rollout import candidates
 from saps_mjx.cli import main
 rows, calls = candidates.CandidateRoller.rows, []
 def rows_then_death(self, studies):
@@ -356,9 +356,9 @@ def test_a_folder_with_another_fits_progress_is_refused_before_any_work(tmp_path
 def tiny_fit_with_progress(tmp_path, monkeypatch) -> tuple[pathlib.Path, pathlib.Path]:
     """TINY_FIT's config and an output folder holding this fit's progress identity (what a killed
     calibrate leaves), with simulation set up to fail the test: a refusal must come before it."""
-    import saps_mjx.setup
-    from saps_mjx.probe import with_probe_studies
-    from saps_mjx.progress import Progress, config_identity
+    import saps_mjx.rollout.setup
+    from saps_mjx.analyses.probe import with_probe_studies
+    from saps_mjx.store.progress import Progress, config_identity
 
     config = tmp_path / "tiny_fit.toml"
     config.write_text(TINY_FIT)
@@ -371,7 +371,7 @@ def tiny_fit_with_progress(tmp_path, monkeypatch) -> tuple[pathlib.Path, pathlib
     def no_simulation(*args, **kwargs):
         raise AssertionError("simulation set up for a refused resume")
 
-    monkeypatch.setattr(saps_mjx.setup, "set_up", no_simulation)
+    monkeypatch.setattr(saps_mjx.rollout.setup, "set_up", no_simulation)
     return config, out
 
 

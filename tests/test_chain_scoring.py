@@ -7,7 +7,7 @@ import pathlib
 
 import pytest
 
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 from saps_mjx.statistics import chains
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -37,7 +37,7 @@ COSINE = _rows("cosine", [5, 5, 3, 1], [0.1, 0.2, 0.3, 0.4])
 
 
 def test_the_papers_table_1_and_the_subtasks_its_st_sr_is_over():
-    from saps_mjx.paper_data import paper_results
+    from saps_mjx.core.paper_data import paper_results
 
     paper = chains.paper_chains(paper_results())
     # ST-SR = completed / attempted: 115/126 = 91.27%, 27/57 = 47.37%, 105/121 = 86.78%, 129/136 = 94.85%
@@ -146,8 +146,8 @@ def test_the_chain_protocols_studies_are_registered_and_differ_only_in_the_relea
 def test_the_chain_pre_registration_is_committed_as_planned():
     from saps_mjx.experiments import get_study
     from saps_mjx.experiments.calvin import CHAIN_PROTOCOLS, PAPER_CHAIN_EPISODES
-    from saps_mjx.preregistration import seed_of, with_seed
-    from saps_mjx.validate import study_sha256
+    from saps_mjx.analyses.preregistration import seed_of, with_seed
+    from saps_mjx.analyses.validate import study_sha256
 
     found = json.loads((ROOT / "experiments" / "preregistrations" / "calvin-chains-release.json").read_text())
     assert with_seed({k: v for k, v in found.items() if k not in ("seed", "sha256", "format")}) == found
@@ -174,7 +174,7 @@ def test_the_chain_protocol_refuses_what_it_does_not_use_and_an_unregistered_pla
 
 def test_a_run_that_differs_from_its_registration_is_refused_before_it_runs(tmp_path):
     from saps_mjx.experiments import get_study
-    from saps_mjx.validate import validate_chains
+    from saps_mjx.analyses.validate import validate_chains
 
     study = get_study("calvin-chains-release").replace(episodes=3)
     with pytest.raises(UserError, match="differs from its pre-registration"):

@@ -11,7 +11,9 @@ import time
 
 import pytest
 
-from saps_mjx import chunk_store, sweep
+from saps_mjx.store import chunk_store
+
+from saps_mjx.analyses import sweep
 from saps_mjx.cli import main
 from saps_mjx.cli.sweep import STILL_WITH_OTHERS
 from sweep_helpers import synthetic_sweep, tiny_sweep_toml
@@ -54,7 +56,7 @@ def _store(tmp_path):
 
 def _live_claim(path, token="other"):
     """A claim of a worker on another host, renewed just now (atomically, as a worker renews)."""
-    from saps_mjx.files import atomic_write_bytes
+    from saps_mjx.io.files import atomic_write_bytes
 
     atomic_write_bytes(path, json.dumps({"host": "elsewhere", "pid": 1, "token": token, "time": time.time()}).encode())
 
@@ -289,7 +291,7 @@ def test_the_local_supervisor_reads_a_workers_75_as_its_share_done(tmp_path, mon
                                                                    status):
     from saps_mjx.cli.sweep import run_workers
 
-    monkeypatch.setattr("saps_mjx.launch.supervise", lambda *args, **kwargs: codes)
+    monkeypatch.setattr("saps_mjx.store.launch.supervise", lambda *args, **kwargs: codes)
     monkeypatch.setattr(sweep, "report_is_current", lambda store: reported)
     assert run_workers(["sweep", "c.toml", "--workers", "2"], len(codes), tmp_path / "store") == status
     err = capsys.readouterr().err

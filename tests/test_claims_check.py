@@ -9,9 +9,9 @@ import pytest
 from saps_mjx.experiments import get_study
 
 from saps_mjx.experiments.claims import CALIBRATIONS, CLAIMS, paper
-from saps_mjx.calibration import load_config
-from saps_mjx.claims_check import ALPHA, calibration_check, check_claim, flat
-from saps_mjx.paper_data import Claim
+from saps_mjx.analyses.calibration import load_config
+from saps_mjx.analyses.claims_check import ALPHA, calibration_check, check_claim, flat
+from saps_mjx.core.paper_data import Claim
 from saps_mjx.reports.claims_report import claims_markdown
 
 DISTANCE = {"near": 0.0, "mid": 0.1, "far": 0.2}
@@ -114,7 +114,7 @@ def test_the_validation_report_leads_with_skill_and_names_what_fails_the_gate():
     study = libero_pro_cells()
     cells = [Cell(s.task, s.method, s.metric, min(1.0, s.value + 0.2), 25, s.value, s.n, 0.1, s.sd or math.nan)
              for s in study if s.role == "outcome"]
-    from saps_mjx.claims_check import gate_verdict, score_cells, teleop_inputs
+    from saps_mjx.analyses.claims_check import gate_verdict, score_cells, teleop_inputs
 
     acc = score_cells(cells, [], teleop_inputs(study), 0.3)
     text = skill_markdown(acc)

@@ -3,7 +3,7 @@ import json
 import pytest
 
 from saps_mjx.cli import main
-from saps_mjx.files import read_csv
+from saps_mjx.io.files import read_csv
 
 SUMMARY_COLUMNS = ["scene", "variant", "distance_m", "method", "episodes", "success_rate", "success_ci_low",
                    "success_ci_high", "intervention_rate", "completion_time_s", "ee_path_m"]
@@ -42,7 +42,7 @@ def test_list_prints_every_registry_one_unwrapped_line_per_entry(capsys):
     from saps_mjx.experiments import STUDIES
     from saps_mjx.operators import OPERATORS, operator_blocks
     from saps_mjx.operators.populations import POPULATIONS
-    from saps_mjx.arbitration import METHODS
+    from saps_mjx.sim.arbitration import METHODS
     from saps_mjx.policies import POLICIES
     from saps_mjx.scenes import SCENES
 
@@ -120,7 +120,7 @@ def test_another_policy_keeps_the_study_s_settings_it_also_declares():
 
 
 @pytest.mark.parametrize("raised, status, says", [
-    (lambda: __import__("saps_mjx.errors").errors.UserError("--k: must be a number"), 2, "saps-mjx: error: --k: must be a number\n"),
+    (lambda: __import__("saps_mjx.core.errors").core.errors.UserError("--k: must be a number"), 2, "saps-mjx: error: --k: must be a number\n"),
     (lambda: ValueError("a bug deep inside"), 1, "internal error: this is a bug of saps-mjx"),
     (lambda: KeyError("x"), 1, "internal error: this is a bug of saps-mjx"),
 ])

@@ -7,8 +7,8 @@ import pathlib
 import pytest
 
 from saps_mjx.cli import main
-from saps_mjx.config_files import read_toml
-from saps_mjx.config_schema import SCHEMAS, json_schema, validated
+from saps_mjx.io.config_files import read_toml
+from saps_mjx.io.config_schema import SCHEMAS, json_schema, validated
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHIPPED = {"sweep": sorted((ROOT / "experiments" / "sweeps").glob("*.toml")),

@@ -6,7 +6,7 @@ import pathlib
 
 import pytest
 
-from saps_mjx.config_files import apply_setting, read_toml
+from saps_mjx.io.config_files import apply_setting, read_toml
 
 SWEEP = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "sweeps" / "cosine-k-eps.toml"
 

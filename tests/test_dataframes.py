@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 import saps_mjx
-from saps_mjx.dataframes import write_episodes
-from saps_mjx.files import write_json
+from saps_mjx.reports.dataframes import write_episodes
+from saps_mjx.io.files import write_json
 from tests.sweep_helpers import synthetic_sweep
 
 

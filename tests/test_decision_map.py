@@ -3,10 +3,10 @@ sentence that says where it changes, and the map in a run's report."""
 
 import pytest
 
-from saps_mjx.decision_map import MapAxis, at, current_value, run_map
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.analyses.decision_map import MapAxis, at, current_value, run_map
+from saps_mjx.core.run_settings import RunSettings
 from saps_mjx.statistics.decision_map import map_sentence, picks, segments
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.sim.study import MethodSpec, Study
 
 
 def point(value, success, intervention):

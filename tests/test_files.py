@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from saps_mjx import files
+from saps_mjx.io import files
 
 
 def _leftovers(folder):

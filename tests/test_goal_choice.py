@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx.parameters import declared
+from saps_mjx.core.parameters import declared
 from saps_mjx.policies import POLICIES, declared_assumptions, get_policy, policy_params
 from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, column_distance, logit, update_choice
 from saps_mjx.policies.scripted import ScriptedPolicyParams
@@ -141,11 +141,11 @@ def _arms(rows):
 @pytest.fixture(scope="module")
 def probed():
     """{(confusion, proximity): arms} on the C engine, one batch."""
-    from saps_mjx import probe
-    from saps_mjx.candidates import CandidateRoller
-    from saps_mjx.run_settings import RunSettings
-    from saps_mjx.setup import set_up
-    from saps_mjx.study import MethodSpec, Study
+    from saps_mjx.analyses import probe
+    from saps_mjx.rollout.candidates import CandidateRoller
+    from saps_mjx.core.run_settings import RunSettings
+    from saps_mjx.rollout.setup import set_up
+    from saps_mjx.sim.study import MethodSpec, Study
 
     base = Study(name="goal-choice", scene="libero-pro", methods=(MethodSpec("policy"),), episodes=2 * N,
                  variants=(VARIANT,), policy="goal-choice")
@@ -211,8 +211,8 @@ def test_a_grid_search_on_the_two_inputs_recovers_the_true_pair(probed):
 def test_the_prior_is_the_confusion_a_calibration_fits():
     """logit(confusion) is the prior: the policy alone fixes it through variant.TASK.confusion, the
     parameter existing calibration configs fit."""
-    from saps_mjx.fit_parameters import parameters
-    from saps_mjx.study import MethodSpec, Study
+    from saps_mjx.sim.fit_parameters import parameters
+    from saps_mjx.sim.study import MethodSpec, Study
 
     study = Study(name="t", scene="libero-pro", methods=(MethodSpec("policy"),), variants=(VARIANT,),
                   policy="goal-choice")
@@ -230,7 +230,9 @@ def test_calibration_configs_name_the_goal_choice_stand_in_on_a_study(tmp_path):
     import json
     import pathlib
 
-    from saps_mjx import calibration, probe
+    from saps_mjx.analyses import calibration
+
+    from saps_mjx.analyses import probe
     from saps_mjx.experiments import get_study
 
     resolve = probe.with_probe_studies(get_study)

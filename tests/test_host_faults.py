@@ -7,11 +7,11 @@ import pytest
 
 from saps_mjx.backends.host_backend import MAX_EPISODE_RESTARTS, HostBackend, HostEnvironmentError, Workers
 from saps_mjx.experiments import get_study
-from saps_mjx.run import run_study
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.rollout.run import run_study
+from saps_mjx.core.run_settings import RunSettings
 from saps_mjx.scenes import get_scene, register_scene
 from saps_mjx.scenes.pick_place import PickPlaceScene
-from saps_mjx.study import MethodSpec
+from saps_mjx.sim.study import MethodSpec
 from host_env import FAULT_AT_STEP, MuJoCoAdapter
 
 HANG_TIMEOUT_S = 3.0  # a choice for the test: far above a step of this small scene, short to wait for

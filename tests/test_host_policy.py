@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from saps_mjx.backends.mujoco_backend import EngineRollout
-from saps_mjx.chunk_store import CHUNK_SUFFIX, Store
+from saps_mjx.store.chunk_store import CHUNK_SUFFIX, Store
 from saps_mjx.cli import main
 from saps_mjx.cli.common import callback_error
-from saps_mjx.faults import EpisodeFault, describe_episodes
+from saps_mjx.core.faults import EpisodeFault, describe_episodes
 from saps_mjx.policies import register_host_policy
 from saps_mjx.policies.host import HostInputs, HostPolicyError, checked_chunks, host_policy
 from sweep_helpers import tiny_sweep_toml

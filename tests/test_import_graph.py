@@ -10,26 +10,20 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 PACKAGES = {"saps_mjx": "saps_mjx", "operators": "saps_mjx.operators", "scenes": "saps_mjx.scenes",
             "experiments": "saps_mjx.experiments"}
 
-# Bottom to top, in the order a run's data flows; a module may import its own layer and those below.
+# Bottom to top, in the order a run's data flows: each layer is folders of the tree (the package's own
+# __init__ aside, no module sits loose in saps_mjx/), and a module may import its own layer and those below.
 LAYERS = (
-    ("foundation", ("saps_mjx", "saps_mjx.errors", "saps_mjx.parameters", "saps_mjx.registry", "saps_mjx.geometry", "saps_mjx.files", "saps_mjx.config_files",
-                    "saps_mjx.results", "saps_mjx.run_metadata", "saps_mjx.run_settings", "saps_mjx.paper_data",
-                    "saps_mjx.trace_statistics")),
-    ("models", ("saps_mjx.scenes", "saps_mjx.arbitration", "saps_mjx.operators", "saps_mjx.policies",
-                "saps_mjx.controller")),
-    ("set-up", ("saps_mjx.study", "saps_mjx.calibration_file", "saps_mjx.fit_parameters", "saps_mjx.backends", "saps_mjx.setup", "saps_mjx.grid",
-                "saps_mjx.statistics")),
-    ("run", ("saps_mjx.run", "saps_mjx.candidates")),
-    ("reports", ("saps_mjx.reports", "saps_mjx.dataframes")),
-    ("workflows", ("saps_mjx.chunk_store", "saps_mjx.sweep", "saps_mjx.screen", "saps_mjx.calibration", "saps_mjx.sensitivity",
-                   "saps_mjx.claims_check", "saps_mjx.validate", "saps_mjx.probe", "saps_mjx.bench", "saps_mjx.render",
-                   "saps_mjx.trajectories", "saps_mjx.pilot", "saps_mjx.pilot_traces", "saps_mjx.watch_traces",
-                   "saps_mjx.step_records", "saps_mjx.training", "saps_mjx.progress", "saps_mjx.launch",
-                   "saps_mjx.preregistration", "saps_mjx.decision_map", "saps_mjx.run_log")),
+    ("foundation", ("saps_mjx", "saps_mjx.core", "saps_mjx.io")),
+    ("models", ("saps_mjx.sim", "saps_mjx.policies", "saps_mjx.scenes", "saps_mjx.operators")),
+    ("backends and statistics", ("saps_mjx.backends", "saps_mjx.statistics")),
+    ("rollout", ("saps_mjx.rollout",)),
+    ("reports", ("saps_mjx.reports",)),
+    ("workflows", ("saps_mjx.analyses", "saps_mjx.store", "saps_mjx.traces", "saps_mjx.pilot")),
     ("studies", ("saps_mjx.experiments",)),
     ("library workflows", ("saps_mjx.workflows",)),
     ("command line", ("saps_mjx.cli",)),
 )
+MOST_MODULES_A_FOLDER = 16  # a folder a reader takes in at a glance
 
 
 def module_names() -> dict[str, pathlib.Path]:
@@ -111,7 +105,7 @@ def test_the_import_graph_has_no_circles():
 
 # The package's public shortcuts (saps_mjx.load), imported on first use by its __getattr__: the
 # package is the foundation for what it imports eagerly, and the front door for these.
-LAZY_EXPORTS = {("saps_mjx", "saps_mjx.dataframes")}
+LAZY_EXPORTS = {("saps_mjx", "saps_mjx.reports.dataframes")}
 
 
 def test_no_module_imports_from_a_higher_layer():
@@ -127,8 +121,31 @@ def test_no_private_helper_is_imported_from_another_module():
     assert not private, "\n".join(private)
 
 
+def folders() -> dict[str, list[str]]:
+    """Each package folder of the tree (as its import name) with the modules directly in it."""
+    found: dict[str, list[str]] = {}
+    for name, path in module_names().items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        found.setdefault(package, []).append(name)
+    return found
+
+
+def test_the_layers_are_the_folders():
+    layered = {prefix for _, prefixes in LAYERS for prefix in prefixes}
+    top_folders = {p for p in folders() if p.count(".") == 1}
+    assert top_folders | {"saps_mjx"} == layered, "folders and LAYERS differ: " + \
+        ", ".join(sorted(top_folders ^ (layered - {"saps_mjx"})))
+    loose = [m for m in folders()["saps_mjx"] if m != "saps_mjx"]
+    assert not loose, f"modules outside a layer's folder: {loose}"
+
+
+def test_no_folder_holds_too_many_modules():
+    crowded = {p: len(ms) for p, ms in folders().items() if len(ms) - 1 > MOST_MODULES_A_FOLDER}
+    assert not crowded, crowded
+
+
 def test_the_checks_find_what_they_look_for():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set(), "c": {"a"}}) is None
-    assert layer_of("saps_mjx.cli.run") > layer_of("saps_mjx.run") > layer_of("saps_mjx.scenes.base")
+    assert layer_of("saps_mjx.cli.run") > layer_of("saps_mjx.rollout.run") > layer_of("saps_mjx.scenes.base")
     assert layer_of("saps_mjx") == 0  # the package itself, not the longest prefix of everything

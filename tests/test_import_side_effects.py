@@ -9,7 +9,7 @@ import pathlib
 import subprocess
 import sys
 
-from saps_mjx.controller import KeyStream
+from saps_mjx.sim.controller import KeyStream
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # The paper's data table, which the operator presets (operators/composable.py) take the paper's
@@ -31,7 +31,7 @@ before = dict(os.environ)
 sys.addaudithook(hook)
 import saps_mjx, saps_mjx.cli, saps_mjx.experiments
 changed = sorted(k for k in set(before) | set(os.environ) if before.get(k) != os.environ.get(k))
-imported = sorted(m for m in ("cma", "saps_mjx.calibration") if m in sys.modules)
+imported = sorted(m for m in ("cma", "saps_mjx.analyses.calibration") if m in sys.modules)
 print(json.dumps({"changed": changed, "opened": sorted(opened), "imported": imported}))
 """
 
@@ -53,11 +53,11 @@ def test_importing_the_package_the_cli_and_the_studies_sets_and_reads_nothing():
 def test_looking_a_calibrated_study_up_reads_its_calibration_without_the_fit():
     code = """
 import json, sys
-import saps_mjx.calibration_file, saps_mjx.experiments
+import saps_mjx.sim.calibration_file, saps_mjx.experiments
 from saps_mjx.experiments import STUDIES, get_study
 study = get_study("libero-pro")
 print(json.dumps({"calibration": study.calibration, "same": STUDIES is saps_mjx.experiments.STUDIES,
-                  "imported": sorted(m for m in ("cma", "saps_mjx.calibration") if m in sys.modules)}))
+                  "imported": sorted(m for m in ("cma", "saps_mjx.analyses.calibration") if m in sys.modules)}))
 """
     seen = run_python(code)
     assert seen["calibration"].startswith("calibration.json (")  # the shipped fit, applied on lookup
@@ -68,7 +68,7 @@ print(json.dumps({"calibration": study.calibration, "same": STUDIES is saps_mjx.
 def test_an_unknown_study_is_refused_in_one_line_naming_the_registered_ones():
     import pytest
 
-    from saps_mjx.errors import UserError
+    from saps_mjx.core.errors import UserError
     from saps_mjx.experiments import get_study
 
     with pytest.raises(UserError, match=r"study: unknown study 'nope'; choose one of libero-distance, "):

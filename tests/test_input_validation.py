@@ -9,13 +9,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from saps_mjx import sweep
-from saps_mjx.arbitration import PARAMS
+from saps_mjx.analyses import sweep
+from saps_mjx.sim.arbitration import PARAMS
 from saps_mjx.cli import main
-from saps_mjx.files import write_csv
-from saps_mjx.parameters import declared
+from saps_mjx.io.files import write_csv
+from saps_mjx.core.parameters import declared
 from saps_mjx.policies import ScriptedPolicyParams
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.sim.study import MethodSpec, Study
 from sweep_helpers import synthetic_sweep
 
 BASE = {"name": "x", "scene": "pick", "variants": ["nominal"], "episodes": 1, "methods": [{"name": "policy"}]}
@@ -138,12 +138,12 @@ def test_policy_parameters_declare_type_and_range_beside_the_default():
 
 
 def test_duplicate_variants_are_refused_before_any_work(tmp_path, monkeypatch, capsys):
-    import saps_mjx.run
+    import saps_mjx.rollout.run
 
     out = tmp_path / "res"
     out.mkdir()
     (out / "episodes.csv").write_text("an earlier, good result\n")
-    monkeypatch.setattr(saps_mjx.run, "run_study", lambda *a, **k: pytest.fail("ran before refusing"))
+    monkeypatch.setattr(saps_mjx.rollout.run, "run_study", lambda *a, **k: pytest.fail("ran before refusing"))
     assert main(["run", "--variants", "nominal,nominal", "--episodes", "1", "--out", str(out), "--quiet"]) == 2
     assert "variants: each variant at most once" in capsys.readouterr().err
     assert (out / "episodes.csv").read_text() == "an earlier, good result\n"
@@ -201,13 +201,13 @@ def test_report_takes_the_results_budget_and_refuses_a_damaged_manifest(tmp_path
 
 
 def test_report_into_an_unwritable_folder_names_results_and_writes_nothing(tmp_path, monkeypatch, capsys):
-    import saps_mjx.files
+    import saps_mjx.io.files
 
     folder = _results(tmp_path)
 
     def no_write(*a, **k):
         raise PermissionError(13, "Permission denied")
-    monkeypatch.setattr(saps_mjx.files.tempfile, "mkstemp", no_write)
+    monkeypatch.setattr(saps_mjx.io.files.tempfile, "mkstemp", no_write)
     assert main(["report", str(folder)]) == 2
     _one_line_error(capsys, "RESULTS: cannot write to", "Permission denied")
     assert sorted(p.name for p in folder.iterdir()) == ["episodes.csv"]
@@ -228,7 +228,7 @@ def test_bad_options_create_no_output_folder(tmp_path, capsys, argv, needle):
 
 
 def test_train_policy_checks_out_before_training(tmp_path, monkeypatch, capsys):
-    from saps_mjx import training
+    from saps_mjx.analyses import training
     from saps_mjx.policies import learned
 
     monkeypatch.setattr(training, "train", lambda *a, **k: pytest.fail("trained before checking --out"))

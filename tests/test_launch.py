@@ -9,7 +9,7 @@ import textwrap
 
 import pytest
 
-from saps_mjx import chunk_store
+from saps_mjx.store import chunk_store
 from saps_mjx.cli import main
 from sweep_helpers import tiny_sweep_toml
 

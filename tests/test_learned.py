@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx import training
+from saps_mjx.analyses import training
 from saps_mjx.policies import (POLICIES, LearnedPolicy, LearnedPolicyParams, get_policy, learned, load_bundle,
                                register_policy, save_bundle, weights_path)
 from saps_mjx.scenes import get_scene

@@ -150,9 +150,9 @@ def test_real_task_smoke(tmp_path):
     os.environ.setdefault("LIBERO_CONFIG_PATH", str(tmp_path))
     from saps_mjx.experiments.libero_real import STUDIES
     from saps_mjx.backends.host_backend import HostBackend
-    from saps_mjx.grid import build_cells, chunk_specs
-    from saps_mjx.setup import set_up
-    from saps_mjx.study import MethodSpec
+    from saps_mjx.rollout.grid import build_cells, chunk_specs
+    from saps_mjx.rollout.setup import set_up
+    from saps_mjx.sim.study import MethodSpec
 
     study = STUDIES["libero-pro-real"].replace(episodes=1, variants=("orig_libero_object_task_7",),
                                                methods=(MethodSpec("cosine"),))
@@ -211,7 +211,7 @@ def test_host_policy_calls_the_python_function_once_for_the_batch():
 
 def test_proxy_report_puts_both_scenes_side_by_side_and_scores_the_ranking():
     from saps_mjx.experiments.proxy.proxy_check import kendall_tau, report
-    from saps_mjx.study import Study
+    from saps_mjx.sim.study import Study
 
     assert kendall_tau([0, 1, 2], [0, 2, 4]) == pytest.approx(1.0)
     assert kendall_tau([0, 1, 2], [2, 1, 0]) == pytest.approx(-1.0)
@@ -306,7 +306,7 @@ def test_run_on_the_real_benchmark_without_the_extra_is_a_one_line_error(extra, 
 def test_one_command_runs_the_libero_pro_study_on_the_real_tasks(tmp_path, capsys):
     """``saps-mjx run libero-pro-proxy --backend libero``: the study's scene becomes the real one."""
     from saps_mjx.cli import main
-    from saps_mjx.files import read_csv
+    from saps_mjx.io.files import read_csv
 
     out = tmp_path / "out"
     rc = main(["run", "libero-pro-proxy", "--backend", "libero", "--episodes", "1", "--variants", "swap_juice",

@@ -6,7 +6,7 @@ import pytest
 
 from saps_mjx.backends import measured_choice
 from saps_mjx.backends.base import default_backend_choice, resolve_choice
-from saps_mjx.run_settings import BackendChoice
+from saps_mjx.core.run_settings import BackendChoice
 
 
 @pytest.fixture

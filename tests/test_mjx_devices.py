@@ -7,9 +7,9 @@ started when the suite is collected (tests/mjx_runs.py), so their compiles overl
 import pytest
 
 from saps_mjx.experiments import get_study
-from saps_mjx.run import run_study
+from saps_mjx.rollout.run import run_study
 from saps_mjx.statistics.summaries import summarize_methods
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 from tests import mjx_runs
 
 

@@ -73,8 +73,8 @@ def test_a_rows_physics_does_not_depend_on_its_slot_or_the_batch(pick):
 
 def test_a_study_gives_the_same_rows_at_any_batch():
     from saps_mjx.experiments import get_study
-    from saps_mjx.run import run_study
-    from saps_mjx.run_settings import RunSettings
+    from saps_mjx.rollout.run import run_study
+    from saps_mjx.core.run_settings import RunSettings
 
     study = get_study("libero-distance-proxy")
     # Warp's CPU path steps slowly: a few episodes of two segments (a tenth of the time limit).

@@ -14,11 +14,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from saps_mjx import results_folder, sweep
+from saps_mjx.io import results_folder
+
+from saps_mjx.analyses import sweep
 from saps_mjx.cli import main
-from saps_mjx.config_files import MAX_DEPTH, apply_setting, nesting_depth, parse_toml
-from saps_mjx.files import check_plain_name, default_folder
-from saps_mjx.launch import slurm_script
+from saps_mjx.io.config_files import MAX_DEPTH, apply_setting, nesting_depth, parse_toml
+from saps_mjx.io.files import check_plain_name, default_folder
+from saps_mjx.store.launch import slurm_script
 
 SWEEP = textwrap.dedent("""\
     name = "tiny"
@@ -33,14 +35,14 @@ SWEEP = textwrap.dedent("""\
 @pytest.fixture
 def no_work(monkeypatch):
     """Fail the test if a simulation starts: every refusal must come before any work."""
-    import saps_mjx.run
-    import saps_mjx.sweep
+    import saps_mjx.rollout.run
+    import saps_mjx.analyses.sweep
 
     def started(*a, **k):
         raise AssertionError("work started before the input was refused")
 
-    monkeypatch.setattr(saps_mjx.run, "run_study", started)
-    monkeypatch.setattr(saps_mjx.sweep, "run", started)
+    monkeypatch.setattr(saps_mjx.rollout.run, "run_study", started)
+    monkeypatch.setattr(saps_mjx.analyses.sweep, "run", started)
 
 
 def one_line_refusal(capsys, argv, status=2) -> str:
@@ -142,7 +144,7 @@ def test_a_second_writer_of_an_in_place_folder_is_refused(tmp_path, capsys):
 def test_a_claim_held_by_another_process_refuses_and_its_death_releases_it(tmp_path):
     out = tmp_path / "out"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time\nfrom saps_mjx import results_folder\n"
+        [sys.executable, "-c", "import sys, time\nfrom saps_mjx.io import results_folder\n"
          f"with results_folder.claimed({str(out)!r}, in_place=False):\n"
          "    print('held', flush=True)\n    time.sleep(60)\n"], stdout=subprocess.PIPE, text=True)
     try:
@@ -253,12 +255,12 @@ def test_ray_missing_leaves_no_store(tmp_path, capsys, monkeypatch, no_work):
 def test_a_full_disk_during_run_says_nothing_was_kept(tmp_path, capsys, monkeypatch):
     import errno
 
-    import saps_mjx.run
+    import saps_mjx.rollout.run
 
     def full(*a, **k):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(saps_mjx.run, "run_study", full)
+    monkeypatch.setattr(saps_mjx.rollout.run, "run_study", full)
     assert main(["run", "--out", str(tmp_path / "o"), "--episodes", "1", "--quiet"]) == 1
     err = capsys.readouterr().err.strip().splitlines()[-1]  # after the run's own header
     assert "filesystem is full" in err and "nothing was written" in err and "resume" not in err

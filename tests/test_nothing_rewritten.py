@@ -176,7 +176,7 @@ def test_a_finished_screen_run_again_keeps_its_files(tmp_path, capsys):
 
 
 def test_a_finished_calibration_is_refused_again(tmp_path, capsys, monkeypatch):
-    from saps_mjx import calibration as C
+    from saps_mjx.analyses import calibration as C
 
     shipped = C.read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
 
@@ -205,11 +205,11 @@ def test_a_finished_sensitivity_analysis_is_refused_again(tmp_path, capsys):
 def test_a_finished_validation_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
     # A whole validation is minutes of work: the folder holds what a finished one ends with (its
     # manifest, written last) and the command must stop at it, before calibrating or predicting.
-    import saps_mjx.validate
+    import saps_mjx.analyses.validate
 
     def started(*a, **k):
         raise AssertionError("the validation started")
-    monkeypatch.setattr(saps_mjx.validate, "validate", started)
+    monkeypatch.setattr(saps_mjx.analyses.validate, "validate", started)
     out = tmp_path / "val"
     out.mkdir()
     (out / "manifest.json").write_text(json.dumps({"study": "libero-distance-human"}))
@@ -304,7 +304,7 @@ def test_schema_keeps_its_file_and_refuses_another(tmp_path, capsys):
 
 
 def test_train_policy_refuses_a_weights_file_there_before_training(tmp_path, capsys, monkeypatch):
-    from saps_mjx import training
+    from saps_mjx.analyses import training
 
     def trained(*a, **k):
         raise AssertionError("training started")

@@ -9,7 +9,7 @@ from saps_mjx.operators import (OPERATORS, ComposableOperator, composable_params
                        operator_params, population_names)
 from saps_mjx.operators.composable import CHOICES, GOAL_DIRECTED_FIELDS, ComposableParams
 from saps_mjx.operators.populations import get_population
-from saps_mjx.geometry import clip_norm, toward, unit
+from saps_mjx.core.geometry import clip_norm, toward, unit
 from saps_mjx.scenes import get_scene
 from saps_mjx.scenes.base import Phase, stage_row
 from tests.helpers import oracle_operator_params

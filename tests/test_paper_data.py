@@ -13,7 +13,7 @@ import pytest
 
 from saps_mjx.experiments.paper_methods import PAPER_METHODS
 from saps_mjx.operators.composable import ComposableParams
-from saps_mjx import paper_data as pv
+from saps_mjx.core import paper_data as pv
 from saps_mjx.scenes import get_scene
 from saps_mjx.scenes.base import Scene
 

@@ -1,4 +1,4 @@
-"""One way to declare a parameter (saps_mjx/parameters.py): every method, policy, operator and study
+"""One way to declare a parameter (saps_mjx/core/parameters.py): every method, policy, operator and study
 parameter is declared through it, and a bad value of each kind is refused in one line that names the
 field and what is allowed."""
 
@@ -11,13 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx.arbitration import METHODS, PARAMS, make_method
-from saps_mjx.errors import UserError
+from saps_mjx.sim.arbitration import METHODS, PARAMS, make_method
+from saps_mjx.core.errors import UserError
 from saps_mjx.operators.composable import CHOICES, ComposableParams, composable_params, validate
 from saps_mjx.operators.handover import HandoverParams, handover_params
-from saps_mjx.parameters import Allowed, Param, check_fields, check_values, declared, param, undeclared
+from saps_mjx.core.parameters import Allowed, Param, check_fields, check_values, declared, param, undeclared
 from saps_mjx.policies import POLICIES, policy_params
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.sim.study import MethodSpec, Study
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DECLARED_CLASSES = {"operator": (ComposableParams, HandoverParams), "study": (Study, MethodSpec)}
@@ -71,7 +71,7 @@ def test_every_method_policy_operator_and_study_parameter_is_declared_through_th
 def test_one_class_is_named_allowed():
     found = [str(path.relative_to(ROOT)) for folder in ("saps_mjx", "operators", "scenes", "experiments")
              for path in (ROOT / folder).rglob("*.py") if re.search(r"^class Allowed\b", path.read_text(), re.M)]
-    assert found == ["saps_mjx/parameters.py"]
+    assert found == ["saps_mjx/core/parameters.py"]
 
 
 # ---------------------------------------------------------------- the error texts

@@ -9,7 +9,7 @@ import pytest
 
 from saps_mjx import pilot
 from saps_mjx.experiments import get_study
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.sim.study import MethodSpec, Study
 
 STUDY = get_study("libero-distance")
 TOKEN = "a-test-token"  # the session token the page tests use
@@ -125,7 +125,7 @@ def test_the_keys_follow_the_camera():
 def test_an_idle_pilot_under_policy_is_the_batched_run_of_that_episode():
     """The same programs, slots and keys as a batched run: with the human ignored, the physics of a
     pilot episode is the study's episode bit for bit."""
-    from saps_mjx import render
+    from saps_mjx.traces import render
 
     study = Study(name="pilot-check", scene="pick", methods=(MethodSpec("policy"),), episodes=2)  # a light operator
     _, trace = render.record(study, "nominal", 1)
@@ -382,7 +382,7 @@ def test_the_page_streams_frames_and_records_what_the_keys_did(tmp_path):
 
 def test_a_real_trace_summarizes_to_the_study_s_own_metrics(teleop_run, tmp_path):
     """The trace statistics agree with what the controller measured of the same episode."""
-    from saps_mjx import pilot_traces
+    from saps_mjx.traces import pilot_traces
 
     episode = teleop_run[0]
     pilot.write_episode(tmp_path, episode)
@@ -564,7 +564,7 @@ def test_the_code_version_is_read_once_per_server(tmp_path, monkeypatch):
     from aiohttp.test_utils import TestClient, TestServer
 
     calls = []
-    monkeypatch.setattr("saps_mjx.run_metadata.code_version",
+    monkeypatch.setattr("saps_mjx.io.run_metadata.code_version",
                         lambda: calls.append(1) or {"version": "0", "commit": "c0ffee", "dirty": False})
     plan = pilot.session_plan(["takeover"], ["nominal"], 2, 0, 0, "teleop")
 

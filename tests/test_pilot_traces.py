@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from saps_mjx import pilot, pilot_traces
+from saps_mjx import pilot
+
+from saps_mjx.traces import pilot_traces
 
 DT = 0.05  # the hand-made traces' control period (the pick scene's 20 Hz)
 
@@ -102,7 +104,7 @@ def test_a_missing_or_foreign_folder_is_a_one_line_error(tmp_path):
 def test_the_summary_command_prints_and_writes_summary_csv(folder, capsys):
     from saps_mjx.cli import pilot as command
     from saps_mjx.cli.common import CLIError, Parser
-    from saps_mjx.files import read_csv
+    from saps_mjx.io.files import read_csv
 
     parser = Parser(prog="saps-mjx")
     command.add_parser(parser.add_subparsers(dest="command", parser_class=Parser))
@@ -121,7 +123,7 @@ def test_the_summary_command_prints_and_writes_summary_csv(folder, capsys):
 # ---------------------------------------------------------------------------------- calibration targets
 
 def calibration(folder, allow=False, **target):
-    from saps_mjx.calibration import parse_config
+    from saps_mjx.analyses.calibration import parse_config
     from saps_mjx.experiments import get_study
 
     config = {"study": "libero-distance", "episodes": 2, "seed": 5, "allow_outcome_targets": allow,
@@ -131,7 +133,7 @@ def calibration(folder, allow=False, **target):
 
 
 def test_a_teleop_pilot_cell_is_an_input_target(folder):
-    from saps_mjx.calibration import _rate_se
+    from saps_mjx.analyses.calibration import _rate_se
 
     (target,) = calibration(folder).targets
     assert (target.method, target.statistic, target.variants, target.n) == ("teleop", "success_rate", ("nominal",), 2)
@@ -163,7 +165,7 @@ def test_a_bad_pilot_target_is_a_one_line_error(folder, tmp_path):
 
 
 def test_an_outcome_pilot_target_needs_the_flag(folder):
-    from saps_mjx.calibration import parse_config
+    from saps_mjx.analyses.calibration import parse_config
     from saps_mjx.experiments import get_study
 
     config = {"study": "libero-distance", "episodes": 2, "seed": 5, "allow_outcome_targets": True,
@@ -175,7 +177,7 @@ def test_an_outcome_pilot_target_needs_the_flag(folder):
 
 def test_a_tiny_calibration_fits_to_a_pilot_target(folder):
     """One generation of two candidates on two episodes: the pilot target reaches the fit report."""
-    from saps_mjx.calibration import calibrate, parse_config
+    from saps_mjx.analyses.calibration import calibrate, parse_config
     from saps_mjx.experiments import get_study
 
     config = {"study": "libero-distance", "episodes": 2, "seed": 5, "generations": 1, "population_size": 2,

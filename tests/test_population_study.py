@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from saps_mjx.operators.populations import get_population, type_names
-from saps_mjx.run import build_cells, chunk_specs
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.rollout.run import build_cells, chunk_specs
+from saps_mjx.sim.study import MethodSpec, Study
 from saps_mjx.scenes import get_scene
 from tests.helpers import run
 

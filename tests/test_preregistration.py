@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from saps_mjx import preregistration as prereg
+from saps_mjx.analyses import preregistration as prereg
 
 PLAN = {"name": "demo", "study": "libero-pro-human", "episodes_per_cell": 25, "budget": 0.3,
         "calibration": {"seed": 1000}, "cells": ["task_a/cosine/success_rate"]}

@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from saps_mjx import probe
+from saps_mjx.analyses import probe
 from saps_mjx.cli import main
 from saps_mjx.experiments import get_study
 from saps_mjx.operators import get_operator, operator_params
@@ -67,7 +67,7 @@ def test_a_bad_radius_is_a_one_line_error(capsys):
 
 
 def test_a_probe_file_is_a_calibration_input_for_the_stand_ins_steerability(tmp_path):
-    from saps_mjx import calibration
+    from saps_mjx.analyses import calibration
 
     arm = {"arm": "handover_r2cm", "n": 20, "successes": 9, "success_rate": 0.45, "ci": [0.26, 0.66],
            "active_s_mean": 1.0, "never_reached": 0, "radius_m": 0.02}

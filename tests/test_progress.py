@@ -1,4 +1,4 @@
-"""A command's kept progress (saps_mjx.progress): data only, every file checked before use, and
+"""A command's kept progress (saps_mjx.store.progress): data only, every file checked before use, and
 calibrate's optimisers rebuilt by replaying what they asked and were told -- the same candidates
 as an uninterrupted fit, with no simulation (the losses here are made up)."""
 
@@ -11,9 +11,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from saps_mjx import calibration as C
+from saps_mjx.analyses import calibration as C
 from saps_mjx.experiments import get_study
-from saps_mjx.progress import Progress
+from saps_mjx.store.progress import Progress
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 # 11 blocks (ten per-task constants and an operator factor): CMA-ES optimisers sharing one random stream

@@ -38,7 +38,7 @@ def test_an_uncalibrated_study_lists_the_hand_set_constants():
 def test_a_fit_to_another_studys_outcomes_is_never_called_a_fit_to_inputs():
     import pathlib
 
-    from saps_mjx.calibration_file import apply_calibration, for_study, read_calibration
+    from saps_mjx.sim.calibration_file import apply_calibration, for_study, read_calibration
 
     fit = pathlib.Path(__file__).resolve().parents[1] / "experiments/calibrations/fitted/libero-pro-fit-distance"
     study = get_study("calvin-chains")

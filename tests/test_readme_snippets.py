@@ -9,8 +9,8 @@ import re
 
 import pytest
 
-from saps_mjx.dataframes import write_episodes
-from saps_mjx.files import write_json
+from saps_mjx.reports.dataframes import write_episodes
+from saps_mjx.io.files import write_json
 from tests.sweep_helpers import synthetic_sweep
 from tests.test_run_report import synthetic_rows
 

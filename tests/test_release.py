@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx.geometry import clip_norm
+from saps_mjx.core.geometry import clip_norm
 from saps_mjx.operators import blocks as m
 from saps_mjx.operators import get_operator, operator_params
 from saps_mjx.operators.composable import RELEASES, canonical, composable_params
@@ -217,7 +217,7 @@ def test_today_s_rule_is_unchanged_when_selected(pick, name, method, seed, wrong
         np.testing.assert_allclose(tcp[-1], end, atol=2e-5)
 
 
-# Measured with the code before the progress release existed: saps_mjx.run of the pick scene's two far
+# Measured with the code before the progress release existed: saps_mjx.rollout.run of the pick scene's two far
 # variants, takeover, blending and cosine, the human operator, 2 episodes, seed 0, C engine.
 ENGINE_BEFORE = [
     ("takeover", "d0.29_dx-0.08_dy-0.28", 0, True, 0.0, 9.15000057220459),
@@ -255,7 +255,7 @@ def test_on_a_calvin_chain_the_releasing_operator_lets_go_where_today_s_holds_on
     episode): today's rule holds on after the first onset (the hand is seldom at rest while it
     chases a moving subgoal, and it releases only at rest); the progress rule tests at the end of a
     movement and lets go."""
-    from saps_mjx import step_records
+    from saps_mjx.traces import step_records
     from saps_mjx.experiments import get_study
 
     base = get_study("calvin-chains")

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from saps_mjx import render
+from saps_mjx.traces import render
 from saps_mjx.cli import main
 from saps_mjx.experiments import get_study
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.sim.study import MethodSpec, Study
 from saps_mjx.scenes import get_scene
 
 
@@ -137,7 +137,7 @@ os.environ.pop("MUJOCO_GL", None)
 os.environ.pop("PYOPENGL_PLATFORM", None)
 import mujoco
 import numpy as np
-from saps_mjx import render
+from saps_mjx.traces import render
 from saps_mjx.scenes import get_scene
 model = get_scene("pick").model
 data = mujoco.MjData(model)

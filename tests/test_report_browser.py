@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from saps_mjx import screen
+from saps_mjx.analyses import screen
 from saps_mjx.reports import run_report, sweep_report
 from tests.browser import chromium, missing, page_as_read
 from tests.sweep_helpers import synthetic_sweep

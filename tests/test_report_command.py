@@ -7,8 +7,8 @@ import hashlib
 import pytest
 
 from saps_mjx.cli import main
-from saps_mjx.dataframes import write_episodes
-from saps_mjx.files import write_json
+from saps_mjx.reports.dataframes import write_episodes
+from saps_mjx.io.files import write_json
 from saps_mjx.reports.run_report import write_report
 from tests.test_run_report import MANIFEST, OFFSET_VARIANTS, synthetic_rows
 

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from saps_mjx import results_folder
+from saps_mjx.io import results_folder
 from saps_mjx.cli import main
 
 

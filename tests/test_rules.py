@@ -14,10 +14,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from saps_mjx import arbitration as arb
+from saps_mjx.sim import arbitration as arb
 from saps_mjx.policies import ScriptedPolicy, ScriptedPolicyParams, policy_params
 from saps_mjx.policies.base import chunk_agreement
-from saps_mjx.paper_data import paper_setup, provenance
+from saps_mjx.core.paper_data import paper_setup, provenance
 from saps_mjx.policies import declared_assumptions
 from saps_mjx.scenes import get_scene
 from tests.helpers import fake_obs, run, small_study
@@ -221,7 +221,7 @@ def test_arbitrate_grid_with_context_matches_the_rules():
 
 @pytest.mark.slow
 def test_the_controller_carries_alpha_and_the_policys_agreement():
-    from saps_mjx.study import MethodSpec
+    from saps_mjx.sim.study import MethodSpec
 
     methods = (MethodSpec("cosine"), MethodSpec("cosine-smoothed", tau=0.0, label="smoothed0"),
                MethodSpec("cosine-smoothed", tau=1.0, label="smoothed1"), MethodSpec("blending"),

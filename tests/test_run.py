@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from saps_mjx.backends import xla_cache
-from saps_mjx.controller import Metrics, observe
+from saps_mjx.sim.controller import Metrics, observe
 from saps_mjx.scenes.base import task_init
-from saps_mjx.grid import build_cells, chunk_specs
+from saps_mjx.rollout.grid import build_cells, chunk_specs
 from saps_mjx.scenes import get_scene
 from tests.helpers import BATCH_STUDY, run, small_study
 

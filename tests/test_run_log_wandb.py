@@ -15,7 +15,7 @@ import pytest
 
 import saps_mjx
 from saps_mjx.cli import main
-from saps_mjx.files import read_csv
+from saps_mjx.io.files import read_csv
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 needs_wandb = pytest.mark.skipif(importlib.util.find_spec("wandb") is None,
@@ -125,7 +125,7 @@ def test_a_sweep_logs_its_progress_each_arm_and_the_pick_to_wandb(tmp_path, caps
     arms = saps_mjx.load_sweep(out).groupby("arm", observed=True).success.mean()
     for arm, success in arms.items():
         assert log["summary"][f"arms/{arm}/success_rate"] == pytest.approx(success)
-    from saps_mjx.chunk_store import Store
+    from saps_mjx.store.chunk_store import Store
     from saps_mjx.statistics.recommendation import DEFAULT_BUDGET, recommend
 
     best = recommend(Store(out).rows(), DEFAULT_BUDGET)["best"]  # policy alone: within any budget
@@ -135,7 +135,7 @@ def test_a_sweep_logs_its_progress_each_arm_and_the_pick_to_wandb(tmp_path, caps
 
 @needs_wandb
 def test_calibrate_logs_each_generation_to_wandb(tmp_path, monkeypatch):
-    from saps_mjx import calibration as C
+    from saps_mjx.analyses import calibration as C
 
     shipped = C.read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
 
@@ -194,9 +194,9 @@ def test_a_screen_logs_to_tensorboard(tmp_path, capsys):
 
 @pytest.mark.parametrize("command", ["run", "sweep", "screen", "calibrate"])
 def test_a_missing_wandb_is_one_line_naming_the_install_before_any_work(tmp_path, capsys, monkeypatch, command):
-    import saps_mjx.run_log
+    import saps_mjx.store.run_log
 
-    monkeypatch.setattr(saps_mjx.run_log, "missing_package", lambda kind: kind)
+    monkeypatch.setattr(saps_mjx.store.run_log, "missing_package", lambda kind: kind)
     config = tmp_path / "two.toml"
     config.write_text(TWO_ARMS)
     target = {"run": "oracle", "sweep": str(config), "screen": str(config),
@@ -209,7 +209,7 @@ def test_a_missing_wandb_is_one_line_naming_the_install_before_any_work(tmp_path
 
 
 def test_wandb_stays_offline_unless_the_user_sets_its_mode(monkeypatch):
-    from saps_mjx.run_log import wandb_mode
+    from saps_mjx.store.run_log import wandb_mode
 
     assert wandb_mode() == "offline"
     monkeypatch.setenv("WANDB_MODE", "online")

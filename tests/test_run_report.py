@@ -6,7 +6,7 @@ import random
 
 from rich.console import Console
 
-from saps_mjx import files
+from saps_mjx.io import files
 from saps_mjx.reports import run_report as report
 from saps_mjx.reports import tables
 from saps_mjx.statistics.summaries import summarize_variants

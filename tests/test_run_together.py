@@ -4,8 +4,8 @@ its backend gives alone, and the row saying which backend ran it."""
 import pytest
 
 from saps_mjx.experiments import get_study
-from saps_mjx.run import SharedChunks, run_study
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.rollout.run import SharedChunks, run_study
+from saps_mjx.core.run_settings import RunSettings
 
 STUDY = get_study("libero-distance-proxy").replace(episodes=3, variants=("nominal", "d0.18_dx+0.00_dy-0.18"))
 # Warp's CPU path steps slowly: a few short episodes (a quarter of the time limit) of three methods.
@@ -85,7 +85,7 @@ def test_run_takes_combinations_of_different_physics_backends(text, ok):
 
 
 def test_bench_times_a_combination_and_names_the_fastest():
-    from saps_mjx import bench
+    from saps_mjx.analyses import bench
     from saps_mjx.backends.mujoco_backend import MuJoCoBackend
     from saps_mjx.scenes import get_scene
 

@@ -11,8 +11,8 @@ import pytest
 import saps_mjx
 
 from saps_mjx.cli import main
-from saps_mjx.files import read_csv
-from saps_mjx.run_log import RunLog, TensorBoardSink
+from saps_mjx.io.files import read_csv
+from saps_mjx.store.run_log import RunLog, TensorBoardSink
 
 VARIANT = "nominal"
 
@@ -85,9 +85,9 @@ def test_the_log_counts_episodes_across_phases_and_keeps_every_cell(tmp_path):
 
 
 def test_log_names_a_missing_extra(monkeypatch, tmp_path, capsys):
-    import saps_mjx.run_log
+    import saps_mjx.store.run_log
 
-    monkeypatch.setattr(saps_mjx.run_log, "missing_package", lambda kind: kind)
+    monkeypatch.setattr(saps_mjx.store.run_log, "missing_package", lambda kind: kind)
     assert main(["run", "oracle", "--log", "tensorboard", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "--log tensorboard: needs the tensorboard extra" in err and err.count("\n") == 1

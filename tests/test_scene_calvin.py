@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 import saps_mjx.scenes.calvin  # noqa: F401  (registers "calvin")
-from saps_mjx.run import run_study
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.rollout.run import run_study
+from saps_mjx.sim.study import MethodSpec, Study
 from saps_mjx.scenes import get_scene
 from saps_mjx.scenes.base import Obs
 from saps_mjx.scenes.calvin import (BLOCK_HALF, CHAINS, SKILL, SUBTASKS, chain_is_valid)
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 from tests.helpers import ORACLE_OVERRIDES as ORACLE, rates
 
 SINGLES = [f"{n}@{layout}" for layout in ("train", "D") for n in SUBTASKS]

@@ -12,7 +12,7 @@ from saps_mjx.experiments.libero_pro import STUDIES
 from saps_mjx.scenes import get_scene
 from saps_mjx.scenes.base import Obs
 from tests.helpers import ORACLE_OVERRIDES as ORACLE, rates, run
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.sim.study import MethodSpec, Study
 
 PAPER_TASKS = ("task_soup_butter", "swap_soup_cheese", "swap_cheese_butter", "task_mugs", "swap_mugs",
                "task_choco", "swap_juice", "task_bowl", "swap_bowl", "task_drwr_cheese")

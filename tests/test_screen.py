@@ -4,9 +4,9 @@ and a killed screen resuming without losing or repeating episodes (a fake roller
 import numpy as np
 import pytest
 
-from saps_mjx import screen as S
+from saps_mjx.analyses import screen as S
 from saps_mjx.reports.screen_report import race
-from saps_mjx import sweep
+from saps_mjx.analyses import sweep
 from saps_mjx.cli import main
 
 CONFIG = {"name": "tiny", "scene": "pick", "variants": ["nominal", "d0.29_dx-0.08_dy-0.28"], "episodes": 12,

@@ -5,7 +5,7 @@ recommendation (synthetic rows: no physics)."""
 import numpy as np
 import pytest
 
-from saps_mjx import sensitivity as S
+from saps_mjx.analyses import sensitivity as S
 from saps_mjx.cli import main
 from saps_mjx.experiments import get_study
 
@@ -139,7 +139,7 @@ def without_timings(data: bytes) -> bytes:
 def test_a_sensitivity_stopped_mid_design_resumes_to_the_same_files(tmp_path, monkeypatch):
     """Stopped after 3 of its 9 chunks of points, the same command runs only the 6 others and writes
     what an unbroken run writes."""
-    from saps_mjx import candidates
+    from saps_mjx.rollout import candidates
 
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from saps_mjx import sensitivity as S
+from saps_mjx.analyses import sensitivity as S
 from saps_mjx.reports.page import write_html_beside
 from saps_mjx.reports.sensitivity_report import bar_plot, markdown
 from tests.browser import chromium, page_as_read

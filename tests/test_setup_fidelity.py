@@ -6,7 +6,7 @@ import pytest
 from saps_mjx.cli import main
 from saps_mjx.experiments import STUDIES, get_study
 from saps_mjx.operators import operator_params
-from saps_mjx.paper_data import paper_setup, provenance
+from saps_mjx.core.paper_data import paper_setup, provenance
 
 
 def test_the_human_operator_moves_at_the_papers_speed_cap_on_either_device():

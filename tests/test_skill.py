@@ -7,7 +7,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from saps_mjx import claims_check as cc
+from saps_mjx.analyses import claims_check as cc
 from saps_mjx.experiments.claims import libero_pro_cells
 from saps_mjx.statistics import skill as sk
 from saps_mjx.statistics.accuracy import Cell, decision_agreement

@@ -15,7 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import stats as sps
 
-from saps_mjx.arbitration import method_param_names
+from saps_mjx.sim.arbitration import method_param_names
 from saps_mjx.statistics import comparisons, intervals, rows, significance, summaries, trends
 from tests.sweep_helpers import TYPES, VARIANTS, arm_specs, rows_of, synthetic_sweep
 

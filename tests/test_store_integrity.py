@@ -9,9 +9,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from saps_mjx import chunk_store, sweep
+from saps_mjx.store import chunk_store
+
+from saps_mjx.analyses import sweep
 from saps_mjx.cli import main
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 from sweep_helpers import synthetic_sweep, tiny_sweep_toml
 
 TINY = tiny_sweep_toml(2)
@@ -176,8 +178,8 @@ def test_a_resume_that_would_mix_numbers_is_refused_before_any_work(tmp_path, mo
         monkeypatch.setattr(chunk_store, "result_versions", lambda: {**here, "jax": "9.9.9"})
     if "seed" in change:
         study = study.replace(seed=change["seed"])
-    import saps_mjx.run
-    monkeypatch.setattr(saps_mjx.run, "run_study", lambda *a, **k: pytest.fail("ran before refusing"))
+    import saps_mjx.rollout.run
+    monkeypatch.setattr(saps_mjx.rollout.run, "run_study", lambda *a, **k: pytest.fail("ran before refusing"))
     with pytest.raises(ValueError, match=message):
         sweep.run(study, store.root, settings=RunSettings(backend=change.get("backend", "auto"), batch_per_device=change.get("batch_size")))
 

@@ -10,9 +10,11 @@ import time
 
 import pytest
 
-from saps_mjx import chunk_store, sweep
+from saps_mjx.store import chunk_store
+
+from saps_mjx.analyses import sweep
 from saps_mjx.cli import main
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SMALL = """
@@ -77,7 +79,8 @@ def _episode_key(r):
 # always lands mid-sweep (no race against a poll, however fast the machine).
 HANG_AFTER_TWO_CHUNKS = """
 import pathlib, sys, time
-from saps_mjx import chunk_store, sweep
+from saps_mjx.store import chunk_store
+from saps_mjx.analyses import sweep
 from saps_mjx.cli import main
 write_chunk = chunk_store.Store.write_chunk
 def write_then_hang(store, header, index, rows):

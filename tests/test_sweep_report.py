@@ -9,7 +9,7 @@ import warnings
 import pytest
 from matplotlib.colors import to_hex
 
-from saps_mjx import files
+from saps_mjx.io import files
 from saps_mjx.reports import sweep_report
 from saps_mjx.statistics.recommendation import recommend
 from saps_mjx.statistics.rows import with_arms

@@ -11,9 +11,11 @@ import textwrap
 import numpy as np
 import pytest
 
-from saps_mjx import pilot_traces, step_records
-from saps_mjx import trace_statistics as T
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.traces import pilot_traces
+
+from saps_mjx.traces import step_records
+from saps_mjx.core import trace_statistics as T
+from saps_mjx.sim.study import MethodSpec, Study
 
 DT = 0.05  # the pick scene's 20 Hz control period
 # The human preset's teleoperation on the nominal box, on episodes cut to a fifth of the time limit
@@ -83,8 +85,8 @@ def test_a_pilot_trace_and_a_simulated_record_give_the_same_statistics(person):
 
 
 def test_a_fit_to_the_person_s_reaction_time_recovers_the_known_delay(person, tmp_path):
-    from saps_mjx import calibration as C
-    from saps_mjx import calibration_file as F
+    from saps_mjx.analyses import calibration as C
+    from saps_mjx.sim import calibration_file as F
 
     folder, _ = person
     parsed = C.parse_config(config(folder), studies)
@@ -128,7 +130,7 @@ def test_the_held_out_report_names_what_the_operator_does_not_reproduce():
 
 
 def test_distribution_targets_outside_teleoperation_are_refused(person):
-    from saps_mjx.calibration import parse_config
+    from saps_mjx.analyses.calibration import parse_config
 
     folder, _ = person
 
@@ -175,9 +177,9 @@ def test_an_unknown_distribution_is_refused_in_one_line_and_nothing_written(tmp_
 def test_operator_scale_takes_counts_rounded_to_whole_steps_but_no_block_code():
     import jax.numpy as jnp
 
-    from saps_mjx.grid import scale_operators
+    from saps_mjx.rollout.grid import scale_operators
     from saps_mjx.operators import operator_params
-    from saps_mjx.study import check_operator_scale
+    from saps_mjx.sim.study import check_operator_scale
 
     ops = operator_params("human")
     scaled = scale_operators(ops.replace(delay_steps=jnp.array([5, 6])), {"delay_steps": jnp.float32(1.3)})

@@ -14,9 +14,9 @@ import pytest
 
 from saps_mjx.backends import xla_cache, traced_program_cache
 from saps_mjx.backends.mjx_backend import StreamedRollout
-from saps_mjx.grid import build_cells, chunk_specs
-from saps_mjx.setup import set_up_study
-from saps_mjx.study import MethodSpec
+from saps_mjx.rollout.grid import build_cells, chunk_specs
+from saps_mjx.rollout.setup import set_up_study
+from saps_mjx.sim.study import MethodSpec
 from tests.helpers import small_study
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -9,11 +9,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from saps_mjx import render, trajectories
+from saps_mjx.traces import render
+
+from saps_mjx.traces import trajectories
 from saps_mjx.cli import main
 from saps_mjx.cli.common import CLIError
-from saps_mjx.files import FILE_MODE
-from saps_mjx.study import MethodSpec, Study
+from saps_mjx.io.files import FILE_MODE
+from saps_mjx.sim.study import MethodSpec, Study
 
 VARIANTS = ("nominal", "d0.29_dx-0.08_dy-0.28")
 TINY_RUN = ["run", "--episodes", "2", "--methods", "policy,cosine", "--variants", "nominal", "--quiet"]
@@ -45,7 +47,7 @@ def test_bad_specs_say_what_is_allowed(spec, says):
 
 
 def test_bad_spec_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
-    from saps_mjx import run as run_module
+    from saps_mjx.rollout import run as run_module
 
     monkeypatch.setattr(run_module, "run_study", lambda *a, **k: pytest.fail("ran before refusing the spec"))
     for spec in ("nominal:2", "d0.29_dx-0.08_dy-0.28:0", "a,b"):  # past the episodes; a variant not run
@@ -192,7 +194,7 @@ def test_recorded_episodes_agree_with_the_run(run_folder):
 def test_render_from_draws_the_stored_episode_without_a_rollout(run_folder, tmp_path, capsys, monkeypatch):
     import imageio_ffmpeg
 
-    from saps_mjx import setup
+    from saps_mjx.rollout import setup
 
     monkeypatch.setattr(setup, "set_up_study", lambda *a, **k: pytest.fail("render --from rolled out"))
     monkeypatch.setattr(render, "record_episodes", lambda *a, **k: pytest.fail("render --from rolled out"))

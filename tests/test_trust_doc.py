@@ -16,7 +16,7 @@ def test_the_trust_docs_table_is_the_shipped_files_scored_again():
 
 
 def test_readme_quotes_the_skill_of_the_shipped_files():
-    from saps_mjx.claims_check import rescore as scored
+    from saps_mjx.analyses.claims_check import rescore as scored
     from saps_mjx.experiments.claims import study_cells_of
 
     rescore = lambda folder: scored(folder, study_cells_of(folder))

@@ -5,9 +5,9 @@ import re
 
 import pytest
 
-from saps_mjx import arbitration
+from saps_mjx.sim import arbitration
 from saps_mjx.cli import main
-from saps_mjx.files import read_csv
+from saps_mjx.io.files import read_csv
 
 EXAMPLE_DOC = pathlib.Path(__file__).resolve().parents[1] / "docs" / "extending.md"
 

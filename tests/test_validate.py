@@ -6,12 +6,14 @@ import pathlib
 
 import pytest
 
-from saps_mjx import calibration, calibration_file
+from saps_mjx.analyses import calibration
+
+from saps_mjx.sim import calibration_file
 from saps_mjx.experiments import get_study
 from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 from saps_mjx.scenes import get_scene
-from saps_mjx.validate import PREREGISTRATION, preregistration, validate
+from saps_mjx.analyses.validate import PREREGISTRATION, preregistration, validate
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FITTED = ROOT / "experiments/calibrations/fitted/libero-distance-human/calibration.json"
@@ -92,7 +94,7 @@ def test_a_fit_on_another_study_carries_over_only_the_stand_ins_parameters():
 
 
 def test_a_carried_fit_is_gated_again_on_the_study_it_was_fitted_on():
-    from saps_mjx.validate import gate_on_own_study
+    from saps_mjx.analyses.validate import gate_on_own_study
 
     config = calibration.load_config(CALIBRATIONS / "libero-pro-fit-distance.toml", get_study, episodes=2)
     fit = {**calibration_file.read_calibration(FITTED), "parameters": [{"name": "policy.near_sight_m"}],

@@ -9,8 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx import pilot, pilot_traces
-from saps_mjx import watch_traces as W
+from saps_mjx import pilot
+
+from saps_mjx.traces import pilot_traces
+from saps_mjx.traces import watch_traces as W
 from saps_mjx.experiments import get_study
 from saps_mjx.operators import operator_params
 

@@ -11,9 +11,11 @@ import time
 
 import pytest
 
-from saps_mjx import chunk_store, sweep
+from saps_mjx.store import chunk_store
+
+from saps_mjx.analyses import sweep
 from saps_mjx.cli import main
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 from sweep_helpers import synthetic_sweep, tiny_sweep_toml
 
 TINY = tiny_sweep_toml(3)
@@ -212,7 +214,7 @@ def test_the_report_is_written_once_when_two_workers_finish_together(tmp_path, f
         return {"recommendation": None}
 
     monkeypatch.setattr(sweep, "write_reports", slow_reports)
-    monkeypatch.setattr("saps_mjx.dataframes.write_episodes", lambda folder, rows: None)
+    monkeypatch.setattr("saps_mjx.reports.dataframes.write_episodes", lambda folder, rows: None)
 
     def finish():
         start.wait()
@@ -355,7 +357,7 @@ class _Exits:
 
 
 def test_the_supervisor_restarts_a_killed_worker_only_while_the_store_is_unfinished():
-    from saps_mjx.launch import supervise
+    from saps_mjx.store.launch import supervise
 
     codes = iter([-9, 0, 0, 0])  # the first worker is killed; its restart and the others end well
     started, restarted = [], []
@@ -374,7 +376,7 @@ def test_the_supervisor_restarts_a_killed_worker_only_while_the_store_is_unfinis
 
 
 def test_a_workers_command_has_no_launcher_options():
-    from saps_mjx.launch import worker_argv
+    from saps_mjx.store.launch import worker_argv
 
     assert worker_argv(["sweep", "c.toml", "--workers", "3", "--slurm", "--out", "o"]) == ["sweep", "c.toml",
                                                                                            "--out", "o"]

@@ -21,7 +21,7 @@ import numpy as np
 
 from saps_mjx.experiments import get_study
 from saps_mjx.statistics.summaries import summarize
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.run_settings import RunSettings
 
 SCENES = ("libero-pro", "libero-pro-real")
 MEANS = ("intervention_rate", "completion_time_s")
@@ -29,7 +29,7 @@ MEANS = ("intervention_rate", "completion_time_s")
 
 def run_scene(study, scene: str, n_workers: int) -> tuple[list[dict], float]:
     """The study's rows on ``scene`` (the real one on the host backend) and the wall time."""
-    from saps_mjx.run import run_study
+    from saps_mjx.rollout.run import run_study
 
     t0 = time.perf_counter()
     if scene != "libero-pro-real":

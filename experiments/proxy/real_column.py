@@ -39,7 +39,7 @@ NAMED_THEN = {"libero-pro": "libero-pro-scripted"}
 
 def prediction_study(scene: str, episodes: int):
     """The fit-distance protocol's prediction study on ``scene``: what validate ran, scene aside."""
-    from saps_mjx.calibration_file import apply_calibration, carried_over, read_calibration
+    from saps_mjx.sim.calibration_file import apply_calibration, carried_over, read_calibration
     from saps_mjx.experiments import get_study
 
     prereg = json.loads((FITTED / "preregistration.json").read_text())
@@ -49,8 +49,8 @@ def prediction_study(scene: str, episodes: int):
 
 
 def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int) -> tuple[list[dict], dict]:
-    from saps_mjx.run import run_study
-    from saps_mjx.run_settings import RunSettings
+    from saps_mjx.rollout.run import run_study
+    from saps_mjx.core.run_settings import RunSettings
 
     study = prediction_study(SCENES[side], episodes)
     if variants:
@@ -77,7 +77,7 @@ def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int) 
 
 
 def side_accuracy(rows: list[dict]) -> dict:
-    from saps_mjx import claims_check
+    from saps_mjx.analyses import claims_check
     from saps_mjx.experiments.claims import CELLS
 
     cells = CELLS["libero-pro-human"](())

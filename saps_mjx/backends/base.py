@@ -29,9 +29,9 @@ from typing import Callable
 
 import jax
 
-from saps_mjx.registry import Registry
-from saps_mjx.run_settings import BackendChoice
-from saps_mjx.errors import UserError
+from saps_mjx.core.registry import Registry
+from saps_mjx.core.run_settings import BackendChoice
+from saps_mjx.core.errors import UserError
 
 
 # Where a backend's physics runs (Capabilities.physics_on).

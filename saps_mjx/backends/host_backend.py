@@ -35,10 +35,10 @@ import numpy as np
 from saps_mjx.backends.base import Backend
 from saps_mjx.backends.mujoco_backend import default_threads
 from saps_mjx.backends.slots import TAIL_SLOTS, SlotRollout, Slots, pad_batch, take_into
-from saps_mjx.controller import Controller
-from saps_mjx.faults import EpisodeFault, one_line
+from saps_mjx.sim.controller import Controller
+from saps_mjx.core.faults import EpisodeFault, one_line
 from saps_mjx.policies.host import HostInputs
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 
 class SlotEnvs:

@@ -41,7 +41,7 @@ def signature() -> dict:
 
 def record(study: str, rows: list[dict]) -> pathlib.Path:
     """Keep ``rows`` (bench rows: ``backend``, ``episodes_per_s``) as this machine's measurement."""
-    from saps_mjx.files import write_json
+    from saps_mjx.io.files import write_json
 
     where = path()
     where.parent.mkdir(parents=True, exist_ok=True)

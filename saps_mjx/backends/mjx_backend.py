@@ -33,9 +33,9 @@ import saps_mjx
 from saps_mjx.backends import traced_program_cache
 from saps_mjx.backends.base import Backend, slots_for_memory
 from saps_mjx.backends.slots import TAIL_SLOTS
-from saps_mjx.controller import Controller, EpisodeSpec, KeyStream
+from saps_mjx.sim.controller import Controller, EpisodeSpec, KeyStream
 from saps_mjx.scenes.base import Command, PhysicsInit
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 # Control steps per segment at most (a choice): a slot whose episode ends mid-segment idles to the
 # segment's end, half a segment per episode on average (3% of the pick scene's mean episode of 176

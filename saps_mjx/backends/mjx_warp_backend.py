@@ -41,7 +41,7 @@ from saps_mjx.backends.base import Backend
 from saps_mjx.backends.mjx_backend import INTEGRATORS, MJXBackend, mjx, where_rows
 from saps_mjx.backends.warp_backend import INSTALL_HINT, warp_modules
 from saps_mjx.scenes.base import Command, PhysicsInit
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 INSTALL_HINT = INSTALL_HINT.replace("backend warp:", "backend mjx-warp:")
 # Slots at most when the user gives none (a choice, measured on one H100 80GB with the pick scene): at

@@ -31,8 +31,8 @@ from mujoco import rollout
 
 from saps_mjx.backends.base import Backend
 from saps_mjx.backends.slots import TAIL_SLOTS, SlotRollout, Slots, pad_batch, take_into
-from saps_mjx.controller import Controller, EpisodeSpec
-from saps_mjx.errors import UserError
+from saps_mjx.sim.controller import Controller, EpisodeSpec
+from saps_mjx.core.errors import UserError
 
 CONTROL_SPEC = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS
                 | mujoco.mjtState.mjSTATE_MOCAP_QUAT)

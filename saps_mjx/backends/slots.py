@@ -18,10 +18,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.controller import Controller, EpisodeSpec, KeyStream
-from saps_mjx.faults import EpisodeFault, callback_error
+from saps_mjx.sim.controller import Controller, EpisodeSpec, KeyStream
+from saps_mjx.core.faults import EpisodeFault, callback_error
 from saps_mjx.policies.host import HostFunctionPolicy, HostInputs
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 # XLA's CPU loops compute the last few elements of a batch on another code path (vector tails) whose
 # rounding can differ in the last bit, so an episode's numbers would depend on its place in the

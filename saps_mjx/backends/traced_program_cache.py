@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from saps_mjx.backends import xla_cache
-from saps_mjx.files import atomic_write_bytes
+from saps_mjx.io.files import atomic_write_bytes
 
 # Bumped when what a file holds, or what the key covers, changes (a choice).
 FORMAT = 1

@@ -19,7 +19,7 @@ import os
 import pathlib
 
 import jax
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 CACHE_DIR_ENV = "SAPS_MJX_CACHE_DIR"
 NO_CACHE_ENV = "SAPS_MJX_NO_CACHE"

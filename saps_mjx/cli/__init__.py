@@ -37,8 +37,8 @@ from saps_mjx.cli import (
     validate,
 )
 from saps_mjx.cli.common import PROG, CLIError, Parser, callback_error, method_params
-from saps_mjx.errors import UserError
-from saps_mjx.faults import EpisodeFault
+from saps_mjx.core.errors import UserError
+from saps_mjx.core.faults import EpisodeFault
 
 # In the order ``saps-mjx --help`` lists them.
 COMMAND_MODULES = (run, listing, bench, render, pilot, sweep, screen, probe, calibrate, sensitivity, validate, report,
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: an input is nested too deeply to read", file=sys.stderr)
         return 2
     except OSError as exc:  # a full disk, an unreadable file: said in one line (every write is atomic)
-        from saps_mjx.chunk_store import NO_SPACE
+        from saps_mjx.store.chunk_store import NO_SPACE
 
         where = f" ({exc.filename})" if exc.filename else ""
         if exc.errno in NO_SPACE:

@@ -39,11 +39,11 @@ def jax_platform() -> str:
 
 
 def run(args, argv) -> int:
-    from saps_mjx import bench
+    from saps_mjx.analyses import bench
     from saps_mjx.backends import resolve_backend_name
     from saps_mjx.backends.base import capabilities_of, physics_backends
     from saps_mjx.experiments import get_study
-    from saps_mjx.run_metadata import machine, versions
+    from saps_mjx.io.run_metadata import machine, versions
     from saps_mjx.scenes import SCENES, get_scene
 
     if args.episodes is not None and args.study is None:
@@ -58,13 +58,13 @@ def run(args, argv) -> int:
         SCENES.check(name)
     out = None
     if args.out:
-        from saps_mjx.files import check_writable_dir
-        from saps_mjx.results_folder import check_unwritten
+        from saps_mjx.io.files import check_writable_dir
+        from saps_mjx.io.results_folder import check_unwritten
         out = check_writable_dir(args.out)
         names = (("study_bench.csv", "study_bench.json") if study is not None
                  else ("bench.csv", "bench.png", "bench.json"))
         check_unwritten(out, names, args.overwrite, what="bench")
-    from saps_mjx.run import combination
+    from saps_mjx.rollout.run import combination
 
     together = combination(args.backend) is not None
     if together and study is None:
@@ -91,7 +91,7 @@ def run(args, argv) -> int:
             from saps_mjx.backends import measured_choice
             c.print(f"kept for --backend auto on this machine: {measured_choice.record(study.name, rows)}")
         if out is not None:
-            from saps_mjx.files import write_csv, write_json
+            from saps_mjx.io.files import write_csv, write_json
             write_csv(out / "study_bench.csv", rows)
             write_json(out / "study_bench.json", {"rows": rows, "versions": versions(), "machine": machine()})
         return 0
@@ -111,7 +111,7 @@ def run(args, argv) -> int:
     c.print(bench.format_rows(rows))
     c.print(bench.summary_line(rows))
     if out is not None:
-        from saps_mjx.files import atomic_write_bytes, write_csv, write_json
+        from saps_mjx.io.files import atomic_write_bytes, write_csv, write_json
         write_csv(out / "bench.csv", rows)
         atomic_write_bytes(out / "bench.png", bench.plot_throughput(rows))
         write_json(out / "bench.json", {"rows": rows, "versions": versions(), "machine": machine()})

@@ -39,11 +39,11 @@ def add_parser(sub) -> None:
 
 
 def run(args, argv) -> int:
-    from saps_mjx.chunk_store import Store
-    from saps_mjx.progress import Progress, config_identity
-    from saps_mjx import calibration
+    from saps_mjx.store.chunk_store import Store
+    from saps_mjx.store.progress import Progress, config_identity
+    from saps_mjx.analyses import calibration
     from saps_mjx.experiments import get_study
-    from saps_mjx.probe import with_probe_studies
+    from saps_mjx.analyses.probe import with_probe_studies
     from saps_mjx.reports.calibration_report import summary_lines
 
     check_log_option(args)
@@ -65,7 +65,7 @@ def run(args, argv) -> int:
     if args.log:
         import contextlib
 
-        from saps_mjx.run_log import open_run_log
+        from saps_mjx.store.run_log import open_run_log
 
         log = args.claims.enter_context(contextlib.closing(open_run_log(args.log, out)))
         err.print(f"logging to {log.folder}")

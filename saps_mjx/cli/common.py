@@ -11,9 +11,9 @@ import os
 import pathlib
 import sys
 
-from saps_mjx.faults import callback_error  # noqa: F401  (the commands' one-line errors use it)
-from saps_mjx.errors import UserError
-from saps_mjx.run_settings import RunSettings
+from saps_mjx.core.faults import callback_error  # noqa: F401  (the commands' one-line errors use it)
+from saps_mjx.core.errors import UserError
+from saps_mjx.core.run_settings import RunSettings
 
 PROG = "saps-mjx"
 
@@ -26,8 +26,8 @@ def claim_out(args, requested, parent, name: str, in_place: bool = True) -> path
     """The folder a command writes: ``--out`` (``requested``), else ``parent/name`` (``name`` a plain
     name, the folder inside ``parent``), checked writable and claimed for the rest of the command, so
     that a second command into it at the same time is refused before any work."""
-    from saps_mjx import results_folder
-    from saps_mjx.files import default_folder
+    from saps_mjx.io import results_folder
+    from saps_mjx.io.files import default_folder
 
     folder = pathlib.Path(requested) if requested else default_folder(parent, name)
     return args.claims.enter_context(results_folder.claimed(folder, in_place=in_place))
@@ -134,7 +134,7 @@ def with_calibration(study, path):
     """``study`` with the calibration file at ``path`` applied (unchanged when ``path`` is None)."""
     if path is None:
         return study
-    from saps_mjx.calibration_file import apply_calibration, for_study, read_calibration
+    from saps_mjx.sim.calibration_file import apply_calibration, for_study, read_calibration
 
     return apply_calibration(study, for_study(read_calibration(path), study))
 
@@ -236,7 +236,7 @@ PARAM_DEST = "method_param__"
 
 def add_method_param_options(parser) -> None:
     """One ``--NAME`` option per declared method parameter (applied to the methods that take it)."""
-    from saps_mjx.arbitration import METHODS, PARAMS
+    from saps_mjx.sim.arbitration import METHODS, PARAMS
 
     for name, p in PARAMS.items():
         takers = ", ".join(m for m, d in METHODS.items() if name in d.params)
@@ -295,8 +295,8 @@ def add_seed_option(p, help: str | None = None, default: int | None = None) -> N
 
 
 def add_log_option(p, what: str = "progress, per-cell success and the summary") -> None:
-    """``--log tensorboard|wandb``: stream ``what`` to a log beside the results (:mod:`saps_mjx.run_log`)."""
-    from saps_mjx.run_log import LOGGERS
+    """``--log tensorboard|wandb``: stream ``what`` to a log beside the results (:mod:`saps_mjx.store.run_log`)."""
+    from saps_mjx.store.run_log import LOGGERS
 
     p.add_argument("--log", choices=tuple(LOGGERS),
                    help=f"also stream {what} beside the results folder: tensorboard = event files in "
@@ -309,7 +309,7 @@ def check_log_option(args) -> None:
     """Refuse ``--log KIND`` before any work when its package is not installed."""
     kind = getattr(args, "log", None)
     if kind:
-        from saps_mjx.run_log import install_hint, missing_package
+        from saps_mjx.store.run_log import install_hint, missing_package
 
         if missing_package(kind):
             raise CLIError(install_hint(kind))

@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
 
 def listing() -> list[tuple[str, list[str]]]:
     """(section, lines) for ``saps-mjx list``: everything the registries hold."""
-    from saps_mjx.arbitration import METHODS, PARAMS
+    from saps_mjx.sim.arbitration import METHODS, PARAMS
     from saps_mjx.backends import BACKENDS
     from saps_mjx.experiments import STUDIES
     from saps_mjx.experiments.claims import CLAIMS

@@ -122,7 +122,7 @@ def pilot_set_up(args):
     """(study, plan, output folder) from the command line, every choice checked first; the plan is
     written to the folder's session.json unless the folder already holds that very session."""
     from saps_mjx import pilot
-    from saps_mjx.files import check_writable_dir, write_json
+    from saps_mjx.io.files import check_writable_dir, write_json
     from saps_mjx.scenes import get_scene
 
     for name in ("episodes", "variants", "methods", "batch_size", "method_params"):
@@ -174,7 +174,7 @@ def check_traces_fit(out, manifest: dict, config: dict) -> None:
     """Refuse, before any episode, a folder whose traces another study configuration or other
     versions wrote (its next trace would be refused once driven: a replay needs the same)."""
     from saps_mjx.pilot import json_ready
-    from saps_mjx.run_metadata import versions
+    from saps_mjx.io.run_metadata import versions
 
     if manifest.get("config") != config:
         raise CLIError(f"--out: {out} holds traces of another study configuration; choose another folder")
@@ -216,8 +216,8 @@ def summary(args) -> int:
     """Print a trace folder's statistics per method and variant; write them to its summary.csv. A
     folder of watch-and-flag episodes gets the releasing operator's thresholds fitted from them
     (printed, and written to its watch_thresholds.json) instead."""
-    from saps_mjx import pilot_traces
-    from saps_mjx.files import write_csv, write_json
+    from saps_mjx.traces import pilot_traces
+    from saps_mjx.io.files import write_csv, write_json
 
     given = session_options_given(args) + (["--replay"] if args.replay is not None else [])
     if given:
@@ -269,7 +269,7 @@ def show_server_log() -> None:
 
 def export(args) -> int:
     """Write a trace folder's driven episodes as a dataset of the field's format."""
-    from saps_mjx import pilot_traces
+    from saps_mjx.traces import pilot_traces
 
     given = session_options_given(args) + (["--replay"] if args.replay is not None else [])
     if given:

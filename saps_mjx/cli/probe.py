@@ -58,9 +58,9 @@ def add_parser(sub) -> None:
 
 
 def run(args, argv) -> int:
-    from saps_mjx import probe
-    from saps_mjx.dataframes import write_episodes
-    from saps_mjx.files import atomic_write_bytes, write_json
+    from saps_mjx.analyses import probe
+    from saps_mjx.reports.dataframes import write_episodes
+    from saps_mjx.io.files import atomic_write_bytes, write_json
     from saps_mjx.reports.page import write_html_beside
     from saps_mjx.reports.probe_report import markdown, plot
 
@@ -70,7 +70,7 @@ def run(args, argv) -> int:
                            radii_m=args.radii or probe.DEFAULT_RADII_M, nudge_s=args.nudge_s or probe.DEFAULT_NUDGE_S)
     probe.probe_study(plan)  # refuses a scene without task objects before any work
     out = claim_out(args, args.out, os.path.join("results", "probes"), study.name)
-    from saps_mjx.results_folder import check_unwritten
+    from saps_mjx.io.results_folder import check_unwritten
 
     check_unwritten(out, ("manifest.json", "probe.json", "probe.md", "probe.html", "probe.png", "episodes.csv",
                           "episodes.parquet"), args.overwrite, what="probe")

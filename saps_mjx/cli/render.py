@@ -61,7 +61,7 @@ def stored_episode(args):
     ``--from``'s file holds that ``--variant``/``--episode``/``--methods`` pick; checked, no rollout."""
     import mujoco
 
-    from saps_mjx import trajectories
+    from saps_mjx.traces import trajectories
     from saps_mjx.scenes import get_scene
 
     given = [name for name, value in (("STUDY", args.study), ("--seed", args.seed), ("--policy", args.policy))
@@ -92,8 +92,8 @@ def stored_episode(args):
 def rolled_out_episode(args):
     """(scene, labels, trace, which episode in words, default output folder, outcomes) of one episode
     of the study rolled out for every method, the view checked before the rollout."""
-    from saps_mjx import render
-    from saps_mjx.files import check_writable_dir
+    from saps_mjx.traces import render
+    from saps_mjx.io.files import check_writable_dir
     from saps_mjx.scenes import get_scene
 
     for name in ("episodes", "variants", "batch_size", "method_params"):
@@ -116,14 +116,14 @@ def rolled_out_episode(args):
 
 def check_unwritten_render(args, out) -> None:
     """Refuse, before any work, to write over an earlier render's files (unless ``--overwrite``)."""
-    from saps_mjx.results_folder import check_unwritten
+    from saps_mjx.io.results_folder import check_unwritten
 
     check_unwritten(out, ("alpha.png", f"episode.{args.format}"), args.overwrite, what="render")
 
 
 def run(args, argv) -> int:
-    from saps_mjx import render
-    from saps_mjx.files import atomic_write_bytes, check_writable_dir
+    from saps_mjx.traces import render
+    from saps_mjx.io.files import atomic_write_bytes, check_writable_dir
 
     if args.from_file is not None:
         scene, labels, trace, episode, default_out, outcomes = stored_episode(args)

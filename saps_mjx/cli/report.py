@@ -32,7 +32,7 @@ def add_parser(sub) -> None:
 
 def check_calibrated_with(record: dict, path: str) -> None:
     """Refuse (one line) unless the results' manifest records the calibration in the file at ``path``."""
-    from saps_mjx.calibration_file import calibration_label, read_calibration
+    from saps_mjx.sim.calibration_file import calibration_label, read_calibration
 
     made_with = (record.get("config") or {}).get("calibration", "")
     expected = calibration_label(read_calibration(path))
@@ -52,10 +52,10 @@ def write_results_report(root: pathlib.Path, rows: list[dict], record: dict, bud
     """The report of ``rows`` into :func:`report_folder`: a sweep's reports for a sweep store, a run's
     for a run folder; one there already is kept (refused) unless ``overwrite``. Returns the report's
     result with its ``recommendation``."""
-    from saps_mjx import sweep
-    from saps_mjx.files import check_writable_dir
+    from saps_mjx.analyses import sweep
+    from saps_mjx.io.files import check_writable_dir
     from saps_mjx.reports.run_report import write_report
-    from saps_mjx.results_folder import check_unwritten
+    from saps_mjx.io.results_folder import check_unwritten
 
     out = report_folder(root, budget)
     if out.is_dir():
@@ -73,8 +73,8 @@ def write_results_report(root: pathlib.Path, rows: list[dict], record: dict, bud
 
 
 def run(args, argv) -> int:
-    from saps_mjx import chunk_store
-    from saps_mjx.results import read_episodes
+    from saps_mjx.store import chunk_store
+    from saps_mjx.io.results import read_episodes
 
     root = pathlib.Path(args.results)
     episodes = root / "episodes.csv"

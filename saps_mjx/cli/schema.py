@@ -21,8 +21,8 @@ def add_parser(sub) -> None:
 
 
 def run(args, argv) -> int:
-    from saps_mjx.config_schema import json_schema
-    from saps_mjx.files import atomic_write_bytes
+    from saps_mjx.io.config_schema import json_schema
+    from saps_mjx.io.files import atomic_write_bytes
 
     text = json.dumps(json_schema(args.kind), indent=2) + "\n"
     if args.out is None:

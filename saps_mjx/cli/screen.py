@@ -47,8 +47,8 @@ def add_parser(sub) -> None:
 
 
 def run(args, argv) -> int:
-    from saps_mjx import screen
-    from saps_mjx.results import read_episodes
+    from saps_mjx.analyses import screen
+    from saps_mjx.io.results import read_episodes
 
     check_log_option(args)
     config, study, budget = sweep_config(args)
@@ -67,7 +67,7 @@ def run(args, argv) -> int:
     if getattr(args, "log", None):
         import contextlib
 
-        from saps_mjx.run_log import open_run_log
+        from saps_mjx.store.run_log import open_run_log
 
         log = args.claims.enter_context(contextlib.closing(open_run_log(args.log, out)))
         err.print(f"logging to {log.folder}")

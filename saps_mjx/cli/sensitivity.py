@@ -35,9 +35,9 @@ def add_parser(sub) -> None:
 
 
 def run(args, argv) -> int:
-    from saps_mjx.chunk_store import Store
-    from saps_mjx.progress import Progress, config_identity
-    from saps_mjx import sensitivity
+    from saps_mjx.store.chunk_store import Store
+    from saps_mjx.store.progress import Progress, config_identity
+    from saps_mjx.analyses import sensitivity
     from saps_mjx.experiments import get_study
     from saps_mjx.reports.sensitivity_report import mattering
 

@@ -33,7 +33,7 @@ STILL_WITH_OTHERS = 75
 
 
 def add_parser(sub) -> None:
-    from saps_mjx.chunk_store import LEASE_S
+    from saps_mjx.store.chunk_store import LEASE_S
 
     p = sub.add_parser("sweep", help="run a parameter-grid sweep (TOML) into a resumable results store",
                        description="Expand a sweep config into one grid of arms, run it in chunks into --out "
@@ -73,7 +73,7 @@ def add_parser(sub) -> None:
 
 def add_size_limits(p) -> None:
     """``--max-arms`` and ``--max-episodes``, the size a grid must stay within (checked before any work)."""
-    from saps_mjx.sweep import MAX_ARMS, MAX_EPISODES
+    from saps_mjx.analyses.sweep import MAX_ARMS, MAX_EPISODES
 
     p.add_argument("--max-arms", type=int_in(1), default=MAX_ARMS,
                    help=f"refuse a grid of more arms than this (default {MAX_ARMS:,})")
@@ -83,7 +83,7 @@ def add_size_limits(p) -> None:
 
 def sweep_config(args):
     """A sweep config file's table, its study (with ``--calibration``) and the budget (``--budget`` first)."""
-    from saps_mjx import sweep
+    from saps_mjx.analyses import sweep
     from saps_mjx.statistics.recommendation import DEFAULT_BUDGET
 
     config, study = sweep.load(args.config, args.settings, args.max_arms, args.max_episodes)
@@ -94,7 +94,7 @@ def sweep_config(args):
 def without_workers(argv: list[str]) -> list[str]:
     """``argv`` less its launcher options (``--workers N``, ``--slurm``, ``--ray ADDRESS``): one worker's
     command line."""
-    from saps_mjx.launch import worker_argv
+    from saps_mjx.store.launch import worker_argv
 
     return worker_argv(argv)
 
@@ -107,9 +107,9 @@ def run_workers(argv: list[str], count: int, out: pathlib.Path) -> int:
     no failure here, since the supervisor waits for them all."""
     import subprocess
 
-    from saps_mjx.chunk_store import Store
-    from saps_mjx.launch import supervise, worker_command
-    from saps_mjx.sweep import report_is_current
+    from saps_mjx.store.chunk_store import Store
+    from saps_mjx.store.launch import supervise, worker_command
+    from saps_mjx.analyses.sweep import report_is_current
 
     store = Store(out)
 
@@ -137,7 +137,7 @@ def run_workers(argv: list[str], count: int, out: pathlib.Path) -> int:
 
 def launch_slurm(argv: list[str], count: int, out: pathlib.Path, name: str) -> int:
     """Write the sbatch job-array script of ``count`` workers into ``out`` and print how to submit it."""
-    from saps_mjx.launch import slurm_script, worker_command, write_slurm_script
+    from saps_mjx.store.launch import slurm_script, worker_command, write_slurm_script
 
     out = out.resolve()
     command = worker_command(argv, "--wait")
@@ -151,9 +151,9 @@ def launch_slurm(argv: list[str], count: int, out: pathlib.Path, name: str) -> i
 
 def launch_ray(argv: list[str], count: int, out: pathlib.Path, address: str) -> int:
     """Run ``count`` worker tasks on the Ray cluster at ``address``; 0 once the store's report is written."""
-    from saps_mjx.chunk_store import Store
-    from saps_mjx.launch import run_on_ray, worker_argv
-    from saps_mjx.sweep import report_is_current
+    from saps_mjx.store.chunk_store import Store
+    from saps_mjx.store.launch import run_on_ray, worker_argv
+    from saps_mjx.analyses.sweep import report_is_current
 
     codes = run_on_ray(address, [*worker_argv(argv), "--quiet", "--wait"], count, os.getcwd())
     if report_is_current(Store(out)):
@@ -168,7 +168,7 @@ def open_log(args, out: pathlib.Path, err):
         return None
     import contextlib
 
-    from saps_mjx.run_log import open_run_log
+    from saps_mjx.store.run_log import open_run_log
 
     log = args.claims.enter_context(contextlib.closing(open_run_log(args.log, out)))
     err.print(f"logging to {log.folder}")
@@ -176,15 +176,16 @@ def open_log(args, out: pathlib.Path, err):
 
 
 def run(args, argv) -> int:
-    from saps_mjx import chunk_store, sweep
-    from saps_mjx.faults import EpisodeFault
-    from saps_mjx.files import default_folder
+    from saps_mjx.store import chunk_store
+    from saps_mjx.analyses import sweep
+    from saps_mjx.core.faults import EpisodeFault
+    from saps_mjx.io.files import default_folder
 
     check_log_option(args)
     config, study, budget = sweep_config(args)
     out = pathlib.Path(args.out) if args.out else default_folder(os.path.join("results", "sweeps"), study.name)
     if args.ray:
-        from saps_mjx.launch import require_ray
+        from saps_mjx.store.launch import require_ray
 
         require_ray()  # before the store is made: a missing extra leaves nothing behind
     err = console(stderr=True)

@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
                                    "policy; writes saps_mjx/weights/SCENE_bc.msgpack (or --out).")
     p.add_argument("--scene", default="pick")
     p.add_argument("--demos", type=int_in(1), help="demonstration episodes (default: the scene's, "
-                                                   "saps_mjx.training.SCENE_DEFAULTS)")
+                                                   "saps_mjx.analyses.training.SCENE_DEFAULTS)")
     p.add_argument("--steps", type=int_in(1), help="optimiser steps (default: the scene's)")
     add_seed_option(p, default=0)
     p.add_argument("--out", help="weights file to write (default: the shipped one)")
@@ -31,7 +31,7 @@ def add_parser(sub) -> None:
 def weights_out(path: str) -> str:
     """Where train-policy may write its weights, checked before training: a file (not a folder) in a
     writable folder; as an absolute path, so a bare file name means the current folder."""
-    from saps_mjx.files import check_writable_dir
+    from saps_mjx.io.files import check_writable_dir
 
     out = os.path.abspath(path)
     if os.path.isdir(out):
@@ -41,7 +41,7 @@ def weights_out(path: str) -> str:
 
 
 def run(args, argv) -> int:
-    from saps_mjx import training
+    from saps_mjx.analyses import training
     from saps_mjx.policies.learned import save_bundle, weights_path
     from saps_mjx.scenes import SCENES
 

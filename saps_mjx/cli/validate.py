@@ -104,14 +104,14 @@ def add_parser(sub) -> None:
 
 
 def run(args, argv) -> int:
-    from saps_mjx import calibration
-    from saps_mjx.calibration_file import read_calibration
+    from saps_mjx.analyses import calibration
+    from saps_mjx.sim.calibration_file import read_calibration
     from saps_mjx.experiments import get_study
     from saps_mjx.experiments.claims import CALIBRATIONS, CELLS, CLAIMS, PAPER_EPISODES, far_variants
     from saps_mjx.reports.claims_report import claims_console
     from saps_mjx.scenes import get_scene
-    from saps_mjx import preregistration as preregistrations
-    from saps_mjx.validate import DEFAULT_BUDGET, check_prediction_seed, preregistration, validate
+    from saps_mjx.analyses import preregistration as preregistrations
+    from saps_mjx.analyses.validate import DEFAULT_BUDGET, check_prediction_seed, preregistration, validate
 
     from saps_mjx.experiments.calvin import CHAIN_PROTOCOLS
 
@@ -184,10 +184,10 @@ def run(args, argv) -> int:
 
 def run_chains(args, argv, protocol: dict) -> int:
     """A chain protocol: pre-register, or run both versions on the plan's seed and score them."""
-    from saps_mjx import preregistration as preregistrations
+    from saps_mjx.analyses import preregistration as preregistrations
     from saps_mjx.experiments import get_study
     from saps_mjx.experiments.calvin import PAPER_CHAIN_EPISODES
-    from saps_mjx.validate import chain_preregistration, validate_chains
+    from saps_mjx.analyses.validate import chain_preregistration, validate_chains
 
     for flag, given in (("--seed", args.seed is not None), ("--budget", args.budget is not None),
                         ("--protocol", args.protocol != "inputs"), ("--calibration", bool(args.calibration)),

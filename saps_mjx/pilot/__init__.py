@@ -4,7 +4,7 @@ engine, with the human's command supplied from outside each control step.
 The synthetic operator is swapped for :class:`ExternalOperator`, whose command is a field of its own
 state that :class:`PilotEpisode` sets before each step; everything else -- the policy, the method's
 arbitration, the end-effector controller, the task and its metrics -- is the study's
-:class:`~saps_mjx.controller.Controller`, stepped through the same jitted programs and slot layout
+:class:`~saps_mjx.sim.controller.Controller`, stepped through the same jitted programs and slot layout
 as a batched run (:class:`~saps_mjx.backends.mujoco_backend.EngineRollout`). A pilot episode is
 therefore the study's episode (same seed, variant, episode key, initial state) with a person in the
 operator's place.
@@ -27,7 +27,7 @@ method: the robot is never driven by the person, so no shared-autonomy outcome i
 :data:`FLAG_KEY` (or the pad's A button) while they would step in. :class:`WatchOperator` records
 what the operator model judges at each step -- the gripper, the objects and the subgoal of the
 scene's expert machine on the true state -- beside the flag, and
-:func:`saps_mjx.pilot_traces.watch_thresholds` turns a folder of such traces into the onset and
+:func:`saps_mjx.traces.pilot_traces.watch_thresholds` turns a folder of such traces into the onset and
 release thresholds of the releasing operator (``release = "progress"``).
 """
 

@@ -8,7 +8,7 @@ from collections.abc import Iterable
 import mujoco
 import numpy as np
 
-from saps_mjx.paper_data import paper_setup
+from saps_mjx.core.paper_data import paper_setup
 
 # m/s: a held key's speed and the cap on the summed translation, the paper's teleoperation speed cap
 # (the keyboard operator's key_speed and the gamepad's full scale use the same entry).

@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.study import Study
-from saps_mjx.errors import UserError
+from saps_mjx.sim.study import Study
+from saps_mjx.core.errors import UserError
 from saps_mjx.pilot.operator import ExternalOperator, ExternalParams, WatchOperator
 
 def method_of(study: Study, label: str):
@@ -68,9 +68,9 @@ class PilotEpisode:
         """``watch``: a watch-and-flag episode (``method`` must be the policy alone; see the module
         docstring), stepped by :meth:`step` with a zero command and the person's ``flag``."""
         from saps_mjx.backends.mujoco_backend import EngineRollout
-        from saps_mjx.controller import Controller
-        from saps_mjx.grid import build_cells, chunk_specs
-        from saps_mjx.setup import set_up_study
+        from saps_mjx.sim.controller import Controller
+        from saps_mjx.rollout.grid import build_cells, chunk_specs
+        from saps_mjx.rollout.setup import set_up_study
 
         self.given_study = study  # what a trace folder records: every cell of a session is drawn from it
         self.study = pilot_study(study, method, variant, episode)

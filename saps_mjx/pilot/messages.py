@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from saps_mjx.config_schema import key_text
+from saps_mjx.io.config_schema import key_text
 from saps_mjx.pilot.controls import BUTTON_A, BUTTON_HELD, FLAG_KEY, KNOWN_KEYS, MAX_PAD_VALUES
 from saps_mjx.pilot.episode import PilotEpisode, Step
 from saps_mjx.pilot.session import PlanEntry
@@ -257,7 +257,7 @@ class FrameStream:
     def __init__(self, model, width: int, height: int, camera: str | None):
         from concurrent.futures import ThreadPoolExecutor
 
-        from saps_mjx.render import FrameRenderer
+        from saps_mjx.traces.render import FrameRenderer
 
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pilot-frames")
         self.renderer = self.pool.submit(FrameRenderer, model, width, height, camera).result()

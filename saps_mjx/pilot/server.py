@@ -8,7 +8,7 @@ import pathlib
 
 import numpy as np
 
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 from saps_mjx.pilot.controls import (
     KeyMap, combined_command, gamepad_to_command, keys_to_command, view_key_map,
 )
@@ -115,7 +115,7 @@ def make_app(new_episode, plan, out, *, token: str, address: str = "127.0.0.1", 
 
     from aiohttp import WSMsgType, web
 
-    from saps_mjx.run_metadata import code_version
+    from saps_mjx.io.run_metadata import code_version
 
     if view not in VIEWS:
         raise UserError(f"view: one of {', '.join(VIEWS)}, got {view!r}")

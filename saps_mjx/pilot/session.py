@@ -12,9 +12,9 @@ import pathlib
 import mujoco
 import numpy as np
 
-from saps_mjx.results import PILOT_TRACE_FORMAT
-from saps_mjx.study import Study
-from saps_mjx.errors import UserError
+from saps_mjx.io.results import PILOT_TRACE_FORMAT
+from saps_mjx.sim.study import Study
+from saps_mjx.core.errors import UserError
 from saps_mjx.pilot.controls import (
     BUTTON_A, DEAD_ZONE, GRIPPER_KEY, KeyMap, LEFT_TRIGGER, LEFT_X, LEFT_Y, MOTION_KEYS, RIGHT_TRIGGER,
     RIGHT_Y, SPEED_CAP,
@@ -99,7 +99,7 @@ def session_record(study_name: str, plan, settings: dict) -> dict:
 
 def read_session(path) -> dict:
     """A ``session.json``, checked to be one; a damaged or foreign file is a one-line ValueError."""
-    from saps_mjx.files import read_format_json
+    from saps_mjx.io.files import read_format_json
 
     return read_format_json(path, "--out", "pilot session", SESSION_FORMAT)
 
@@ -142,7 +142,7 @@ def write_new_file(path: pathlib.Path, data: bytes) -> None:
     import os
     import tempfile
 
-    from saps_mjx.files import FILE_MODE
+    from saps_mjx.io.files import FILE_MODE
 
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -215,8 +215,8 @@ WATCH = "watch"  # a manifest's (and its entries') ``mode`` for watch-and-flag t
 def manifest_entry(episode: PilotEpisode, file: str, entry: PlanEntry, outcome: str, code: dict | None = None) -> dict:
     """One episode's line in the manifest: its place in the session, its cell, how it ended, its
     results and the code it ran (a replay needs the same): ``code`` as
-    :func:`~saps_mjx.run_metadata.code_version` gives it (None: read it now)."""
-    from saps_mjx.run_metadata import code_version
+    :func:`~saps_mjx.io.run_metadata.code_version` gives it (None: read it now)."""
+    from saps_mjx.io.run_metadata import code_version
 
     res = episode.result()
     limit_s = min(int(episode.slots.specs.variant["time_limit"][0]), episode.horizon) * episode.scene.ctrl_dt
@@ -238,7 +238,7 @@ def manifest_entry(episode: PilotEpisode, file: str, entry: PlanEntry, outcome: 
 def session_manifest(episode: PilotEpisode, key_map: KeyMap | None = None) -> dict:
     """What a trace folder records of its episodes' set-up (every episode in it shares this; each
     episode's method and variant are in its own entry), as JSON reads it back."""
-    from saps_mjx.run_metadata import versions
+    from saps_mjx.io.run_metadata import versions
 
     study = episode.given_study
     return json_ready({
@@ -271,7 +271,7 @@ def write_episode(folder, episode: PilotEpisode, held_keys=None, key_events=None
     stopped. ``key_map`` is how held keys became commands (None: they came otherwise); ``code`` the
     code version to record (None: read now; a server reads it once, as git in a checkout is slow and
     takes its index lock)."""
-    from saps_mjx.files import parquet_bytes, write_json
+    from saps_mjx.io.files import parquet_bytes, write_json
 
     if outcome not in OUTCOMES:
         raise UserError(f"outcome: one of {', '.join(OUTCOMES)}, got {outcome!r}")
@@ -351,7 +351,7 @@ class ReplayResult:
 
 def study_from_config(config: dict) -> Study:
     """The study a manifest's ``config`` (``Study.to_dict()`` as JSON holds it) describes, validated."""
-    from saps_mjx.study import MethodSpec
+    from saps_mjx.sim.study import MethodSpec
 
     fields = dict(config)
     fields["methods"] = tuple(MethodSpec(**m) for m in fields["methods"])

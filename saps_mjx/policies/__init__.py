@@ -9,12 +9,12 @@
 - :mod:`~saps_mjx.policies.host`: a user's Python callable in any framework, run on the host
   (:func:`register_host_policy`).
 
-Training the learned policy lives above this package, in :mod:`saps_mjx.training`.
+Training the learned policy lives above this package, in :mod:`saps_mjx.analyses.training`.
 """
 
 from __future__ import annotations
 
-from saps_mjx.parameters import check_values
+from saps_mjx.core.parameters import check_values
 from saps_mjx.policies.base import ChunkPolicy, Policy, features
 from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, GoalChoiceState
 from saps_mjx.policies.host import HostFunctionPolicy, host_policy
@@ -22,7 +22,7 @@ from saps_mjx.policies.learned import (ChunkMLP, LearnedPolicy, LearnedPolicyPar
                                        save_bundle, weights_path)
 from saps_mjx.policies.scripted import ChunkState, ScriptedPolicy, ScriptedPolicyParams
 from saps_mjx.policies.user import FunctionPolicy, function_policy
-from saps_mjx.registry import Registry
+from saps_mjx.core.registry import Registry
 
 POLICIES: Registry[type[Policy]] = Registry("policy")
 POLICIES.register("scripted", ScriptedPolicy)
@@ -58,7 +58,7 @@ def declared_assumptions(name: str | None, overrides: dict | None = None) -> lis
     """The named policy's declared assumptions (the parameters that say their source, then its fixed
     ones) at the values a run with ``overrides`` uses, for a report's provenance; none for a policy
     that is not registered (a user's, not imported)."""
-    from saps_mjx.paper_data import policy_assumptions
+    from saps_mjx.core.paper_data import policy_assumptions
 
     if name is None or name not in POLICIES:
         return []

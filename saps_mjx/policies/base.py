@@ -7,7 +7,7 @@ A policy is built for one scene (``Policy(scene)``) and runs inside the jitted c
   ``a_policy`` is a 7-D action (vx, vy, vz, wx, wy, wz, gripper 0 open .. 1 closed).
 
 ``Params`` is a pytree dataclass (sweeps vmap it) whose fields are declared with
-:func:`saps_mjx.parameters.param` (static ones are not pytree leaves);
+:func:`saps_mjx.core.parameters.param` (static ones are not pytree leaves);
 ``name`` is the registry name. Every shipped policy emits action chunks, as pi0.5 does: it predicts a
 chunk of actions open-loop, executes the first ``exec_steps`` and predicts again. At each replan it
 records how well the new chunk agrees with what the old one still planned (:func:`chunk_agreement`),
@@ -21,9 +21,9 @@ import abc
 import jax
 import jax.numpy as jnp
 
-from saps_mjx.arbitration import MOTION, vector_cosine
+from saps_mjx.sim.arbitration import MOTION, vector_cosine
 from saps_mjx.scenes.base import Obs
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 
 def features(obs: Obs, row: dict) -> jax.Array:

@@ -56,8 +56,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from saps_mjx.geometry import toward
-from saps_mjx.parameters import Allowed, param
+from saps_mjx.core.geometry import toward
+from saps_mjx.core.parameters import Allowed, param
 from saps_mjx.policies.base import ChunkPolicy
 from saps_mjx.scenes.arm import FINGER_OPEN, GRIP_REACH
 from saps_mjx.scenes.base import Obs, Phase, stage_row
@@ -75,7 +75,7 @@ HELD_CLOSED_BY = 0.01
 
 @struct.dataclass
 class GoalChoiceParams:
-    """The goal-choice stand-in's assumptions; every report lists them (saps_mjx.paper_data).
+    """The goal-choice stand-in's assumptions; every report lists them (saps_mjx.core.paper_data).
 
     Steerability: ``proximity_per_m`` (fixed by the hand-over probe) and ``hysteresis``; the prior is
     the variant's ``confusion`` (fixed by the policy-alone rate); brittleness of its memory:

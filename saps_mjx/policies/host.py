@@ -19,11 +19,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.faults import one_line
+from saps_mjx.core.faults import one_line
 from saps_mjx.policies.base import ChunkPolicy, chunk_agreement, features
 from saps_mjx.policies.learned import LearnedPolicyParams, LearnedState
 from saps_mjx.scenes.base import Obs, stage_row
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 
 class HostInputs:

@@ -15,7 +15,7 @@ state:
 It maps them to an action chunk of ``chunk_len`` 7-D actions; the policy executes the first
 ``exec_steps`` and replans, as pi0.5 does. It was trained in the training distribution only, on demos
 whose demonstrator executed perturbed actions while the labels are the clean expert's
-(:mod:`saps_mjx.training`, DART-style). No rule tells it to follow a human: whatever steerability it
+(:mod:`saps_mjx.analyses.training`, DART-style). No rule tells it to follow a human: whatever steerability it
 has (the wrist view looking like training data again once a person brings the gripper to the object)
 comes from the data.
 
@@ -37,13 +37,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, struct
 
-from saps_mjx.files import atomic_write_bytes
-from saps_mjx.geometry import quat_rotate
-from saps_mjx.parameters import Allowed, param
+from saps_mjx.io.files import atomic_write_bytes
+from saps_mjx.core.geometry import quat_rotate
+from saps_mjx.core.parameters import Allowed, param
 from saps_mjx.policies.base import ChunkPolicy, check_exec_steps
 from saps_mjx.scenes.arm import TCP_OFFSET
 from saps_mjx.scenes.base import Obs, stage_row
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(__file__)), "weights")
 VEL_SCALE = 0.3      # m/s: velocities are learned in units of this

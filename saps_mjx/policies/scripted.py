@@ -35,8 +35,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from saps_mjx.geometry import toward
-from saps_mjx.parameters import Allowed, param
+from saps_mjx.core.geometry import toward
+from saps_mjx.core.parameters import Allowed, param
 from saps_mjx.policies.base import ChunkPolicy
 from saps_mjx.scenes.base import Obs, Phase, stage_row
 
@@ -46,7 +46,7 @@ class ScriptedPolicyParams:
     """Defaults give roughly 90% success at the nominal position falling to ~20-30% at 0.29 m.
 
     Each field is an assumption of the stand-in with its source; every report lists them
-    (saps_mjx.paper_data). Brittleness: ``pull_per_m``, ``retry_correction``, ``belief_noise_m``;
+    (saps_mjx.core.paper_data). Brittleness: ``pull_per_m``, ``retry_correction``, ``belief_noise_m``;
     steerability: ``near_sight_m``, ``rebind_m``; speed relative to the operator: ``speed``;
     confidence: ``replan_spread_per_m``.
     """

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 from saps_mjx.policies.base import ChunkPolicy, features
 from saps_mjx.policies.learned import LearnedPolicyParams, LearnedState
 from saps_mjx.scenes.base import Obs, stage_row
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 
 class FunctionPolicy(ChunkPolicy):

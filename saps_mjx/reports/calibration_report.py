@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from saps_mjx.reports.answer import CAVEAT
 from saps_mjx.reports.tables import md_table
-from saps_mjx.results import RATE_METRICS
-from saps_mjx.trace_statistics import DISTRIBUTIONS
+from saps_mjx.io.results import RATE_METRICS
+from saps_mjx.core.trace_statistics import DISTRIBUTIONS
 
 
 def value_text(target: dict, x: float) -> str:
@@ -25,7 +25,7 @@ def unit_text(unit: str, x) -> str:
 def held_out_markdown(record: dict) -> list[str]:
     """The held-out section: per distribution of each pilot cell, the person's held-out episodes
     against the fitted operator's fresh ones (quantiles, W1, KS p), and which it does not reproduce."""
-    from saps_mjx.trace_statistics import HELD_OUT_EVERY, KS_LEVEL
+    from saps_mjx.core.trace_statistics import HELD_OUT_EVERY, KS_LEVEL
 
     held = record.get("held_out") or []
     if not held:

@@ -334,7 +334,7 @@ def rescored_table(rescored: dict[str, dict]) -> str:
     """The shipped validations scored again from their files, the old counts beside the new: per
     folder, skill against the best null, equivalence, inside the study's interval, the old "not
     rejected" count, the decision at the budget against always-X, tau over the shared-autonomy
-    methods and the corrected gate. ``rescored``: folder name -> :func:`saps_mjx.claims_check.rescore`."""
+    methods and the corrected gate. ``rescored``: folder name -> :func:`saps_mjx.analyses.claims_check.rescore`."""
     head = ["validation", "success MAE: model / best null", "success skill (MAE, log score)",
             "intervention skill (MAE, log score)", "success: equivalent / inside / not rejected (old)",
             "pick at the budget: model / always Takeover, Blending, Cosine (tasks with the same pick)",

@@ -1,5 +1,5 @@
 """A decision map in a report: the sentence per budget first, then the table of picks and the plot
-of each method's success and intervention along the axis (:mod:`saps_mjx.decision_map`)."""
+of each method's success and intervention along the axis (:mod:`saps_mjx.analyses.decision_map`)."""
 
 from __future__ import annotations
 

@@ -69,7 +69,7 @@ def markdown_to_html(md: str, folder: pathlib.Path | None = None, title: str = "
 
 def write_html_beside(md_path) -> pathlib.Path:
     """``NAME.html`` beside ``NAME.md``, with the folder's PNGs inlined (call it once they are written)."""
-    from saps_mjx.files import atomic_write_text
+    from saps_mjx.io.files import atomic_write_text
 
     md_path = pathlib.Path(md_path)
     out = md_path.with_suffix(".html")

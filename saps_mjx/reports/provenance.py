@@ -8,8 +8,8 @@ shared-autonomy result, so every shared-autonomy number in a report is a predict
 
 from __future__ import annotations
 
-from saps_mjx.arbitration import METHODS
-from saps_mjx.paper_data import KINDS, provenance
+from saps_mjx.sim.arbitration import METHODS
+from saps_mjx.core.paper_data import KINDS, provenance
 from saps_mjx.reports.tables import md_table
 
 # What each kind of method's numbers are, in the calibrate-then-predict protocol.
@@ -58,7 +58,7 @@ def _params(params: dict) -> str:
 
 
 def _calibration_rows(config: dict, hand_set: dict) -> list[list[str]]:
-    """The values a calibration file (saps_mjx.calibration) or the study set per variant and per
+    """The values a calibration file (saps_mjx.analyses.calibration) or the study set per variant and per
     operator field, each once: a hand-set constant they replace is named beside the value that ran."""
     calibrated = set(config.get("calibrated") or ())
     file = config.get("calibration", "")

@@ -7,7 +7,7 @@ import re
 from matplotlib.figure import Figure
 from rich.table import Table
 
-from saps_mjx import files
+from saps_mjx.io import files
 from saps_mjx.reports.answer import answer_markdown
 from saps_mjx.reports.figures import (POINTS_STYLE, SUCCESS_LABEL, colours, label_rotation, legend_entries, new_figure,
                                       outside_legend, png_bytes, set_suptitle, set_title, success_points, tally)
@@ -340,9 +340,9 @@ def render_markdown(manifest: dict, summary: list[dict], pooled: list[dict], tes
                     trends: list[dict], n_rows: int, rows: list[dict] | None = None,
                     decision_maps: list[dict] = (), rec: dict | None = None, videos: list[dict] = ()) -> str:
     """The full text of report.md: the answer first, then the tables (the long per-variant one
-    collapsed in HTML). ``decision_maps``: :func:`saps_mjx.decision_map.run_map` results; ``rec``:
+    collapsed in HTML). ``decision_maps``: :func:`saps_mjx.analyses.decision_map.run_map` results; ``rec``:
     :func:`~saps_mjx.statistics.recommendation.recommend` of ``rows`` (default: at the manifest's budget);
-    ``videos``: :func:`saps_mjx.render.write_videos` results, linked in their own section."""
+    ``videos``: :func:`saps_mjx.traces.render.write_videos` results, linked in their own section."""
     from saps_mjx.reports.decision_map_report import MAP_PNG, map_markdown
     from saps_mjx.reports.videos import videos_markdown
 
@@ -380,7 +380,7 @@ def write_report(out_dir, rows: list[dict], manifest: dict, decision_maps: list[
     """Write summary.csv, success_vs_distance.png and report.md into ``out_dir`` (with each decision
     map's CSV, plot and section when ``decision_maps`` are given); the answer is for ``budget``
     (default: the manifest's, else :data:`DEFAULT_BUDGET`); ``videos`` (already written into
-    ``out_dir``, :func:`saps_mjx.render.write_videos`) get a section linking them.
+    ``out_dir``, :func:`saps_mjx.traces.render.write_videos`) get a section linking them.
 
     Returns ``{"summary", "pooled", "tests", "trends", "recommendation", "files"}`` for the CLI to
     print (``recommendation`` is None without episodes); ``tests``

@@ -14,7 +14,7 @@ import re
 import numpy as np
 from matplotlib.figure import Figure
 
-from saps_mjx import files
+from saps_mjx.io import files
 from saps_mjx.reports.answer import answer_markdown
 from saps_mjx.reports.figures import (ERRORBAR_STYLE, SUCCESS_LABEL, colours, hide_overlapping, label_rotation,
                                       legend_entries, markers, new_figure, outside_legend, png_bytes, set_suptitle,

@@ -13,7 +13,7 @@ def _outcome(succeeded) -> str:
 
 def videos_markdown(videos: list[dict]) -> list[str]:
     """A heading and a table, one row per video: variant, episode, each method's outcome, the link.
-    ``videos``: :func:`saps_mjx.render.write_videos`; nothing when there are none."""
+    ``videos``: :func:`saps_mjx.traces.render.write_videos`; nothing when there are none."""
     if not videos:
         return []
     methods = unique(m for v in videos for m in v["outcomes"])

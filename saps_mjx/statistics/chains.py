@@ -16,7 +16,7 @@ row's ``stages_done`` (subtasks completed, 0..n_stages) and ``n_stages``:
 from __future__ import annotations
 
 from saps_mjx.statistics.rows import group_rows
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 N_POSITIONS = 5  # subtasks per chain in the paper's CALVIN evaluation
 
@@ -72,7 +72,7 @@ INPUT_METHODS = ("policy", "teleop")     # measured without shared autonomy; gat
 
 
 def paper_chains(results: dict) -> dict[str, dict]:
-    """The paper's Table 1 rows (``results`` is :func:`saps_mjx.paper_data.paper_results`) on
+    """The paper's Table 1 rows (``results`` is :func:`saps_mjx.core.paper_data.paper_results`) on
     :func:`chain_table`'s scales: rates as fractions, Mean/5 in subtasks, the human share in per cent,
     with ``chains`` (the paper's n) and ``attempted`` (the subtasks its ST-SR is over: completed / ST-SR)."""
     block = results["calvin_chains"]

@@ -8,7 +8,7 @@ import numpy as np
 from scipy import stats as sps
 
 from saps_mjx.statistics.rows import NAN, finite_array
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 # Resamples per batch are capped so the (batch, n) resample matrix stays near 16 MB for big cells.
 BOOTSTRAP_BATCH_VALUES = 2_000_000

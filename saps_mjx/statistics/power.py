@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 from scipy.stats import norm
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 POWER = 0.8  # a choice: the conventional 80% chance of detecting a real difference of the observed size
 

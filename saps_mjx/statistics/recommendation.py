@@ -11,7 +11,7 @@ from saps_mjx.statistics.intervals import check_confidence
 from saps_mjx.statistics.power import episodes_to_separate
 from saps_mjx.statistics.rows import ARM, NAN, group_rows, is_finite, is_number, param_columns, with_arms
 from saps_mjx.statistics.summaries import summarize_arms
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 # A choice: the paper's largest shared-autonomy mean intervention (Cosine's 30% on LIBERO-PRO).
 DEFAULT_BUDGET = 0.3

@@ -14,8 +14,8 @@ from typing import Any, Callable, Hashable, Iterable
 
 import numpy as np
 
-from saps_mjx.arbitration import method_param_names
-from saps_mjx.errors import UserError
+from saps_mjx.sim.arbitration import method_param_names
+from saps_mjx.core.errors import UserError
 
 NAN = float("nan")
 ARM = "arm"

@@ -13,7 +13,7 @@ import numpy as np
 from scipy import stats as sps
 
 from saps_mjx.statistics.rows import NAN, finite_array, quiet
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 
 def mcnemar_exact(b: int, c: int) -> tuple[float, float]:

@@ -1,6 +1,6 @@
 """Scores a wrong model fails: proper scores, skill against null models, equivalence, a gate
 corrected for multiplicity, and decisions under resampling (pure functions over numbers; wired to a
-study's cells by :mod:`saps_mjx.claims_check`).
+study's cells by :mod:`saps_mjx.analyses.claims_check`).
 
 - **Proper scores.** A success prediction of k of n simulated episodes is the predictive
   Beta(k + 1, n - k + 1) (a uniform prior updated by them); the study's reported count is scored by
@@ -30,7 +30,7 @@ import numpy as np
 from scipy import stats as sps
 
 from saps_mjx.statistics.accuracy import mean_difference_interval
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 FAMILY_ALPHA = 0.05          # the gate's family-wise error rate (the usual 5%, Holm-corrected)
 TOST_ALPHA = 0.05            # each one-sided test of the equivalence (the usual 5%: a 90% interval)

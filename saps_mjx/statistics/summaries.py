@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Iterable, Sequence
 
-from saps_mjx.arbitration import method_param_names
+from saps_mjx.sim.arbitration import method_param_names
 from saps_mjx.statistics.intervals import BOOTSTRAP_RESAMPLES, bootstrap_ci, check_confidence, wilson_interval
 from saps_mjx.statistics.rows import (ARM, NAN, constant_value, finite_array, group_rows, metric_array,
                                       param_columns, success_array, value_key, with_arms)

@@ -9,7 +9,7 @@ def manifest(study, command: str, **extra) -> dict:
     """Config, versions, machine, the command that made it, and the provenance of its inputs (what was
     set or calibrated from where, and which numbers are predictions), with ``extra`` run facts."""
     from saps_mjx.reports.provenance import provenance_record
-    from saps_mjx.run_metadata import machine, versions
+    from saps_mjx.io.run_metadata import machine, versions
 
     here = machine()
     return {"study": study.name, "scene": study.scene, "episodes": study.episodes, "seed": study.seed,

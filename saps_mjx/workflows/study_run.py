@@ -7,7 +7,7 @@ import dataclasses
 import os
 import pathlib
 from typing import Callable
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 # A scene of the project that imitates a real benchmark -> the real one, run by a host backend.
 REAL_SCENES = {"libero-pro": "libero-pro-real"}
@@ -66,7 +66,7 @@ def host_backend(study, backend, libero_config: pathlib.Path, camera: bool = Fal
 def kept_trajectories(spec: str | None, study, backend) -> tuple[tuple[str, int], ...]:
     """The (variant, episode) pairs ``trajectories`` asks to keep (none without it), checked before any work."""
     from saps_mjx.backends.base import steps_host_environments
-    from saps_mjx.trajectories import chosen_episodes
+    from saps_mjx.traces.trajectories import chosen_episodes
 
     if spec is None:
         return ()
@@ -84,7 +84,7 @@ def check_extras(backend, videos: int, log: str | None) -> None:
         raise UserError(f"--videos: not with --backend {backend}; the episodes are recorded again on the C engine, "
                         "which steps the project's scenes, not the real benchmark")
     if log:
-        from saps_mjx.run_log import install_hint, missing_package
+        from saps_mjx.store.run_log import install_hint, missing_package
 
         if missing_package(log):
             raise UserError(install_hint(log))
@@ -93,7 +93,7 @@ def check_extras(backend, videos: int, log: str | None) -> None:
 def decision_maps(study, settings, episodes: int | None, on_progress) -> list[dict]:
     """The study's decision maps (none for a study that declares none, or on the real tasks: too slow)."""
     from saps_mjx.backends.base import steps_host_environments
-    from saps_mjx.decision_map import run_map
+    from saps_mjx.analyses.decision_map import run_map
     from saps_mjx.experiments import DECISION_MAPS
 
     axes = DECISION_MAPS.get(study.name, ())
@@ -133,13 +133,13 @@ def run_to_folder(study, out=None, *, backend="auto", batch_size: int | None = N
     call (a second writer is refused) and staged, so a failed run leaves nothing. ``backend``: a name,
     ``"A+B"``, or a backend made for the study's scene; ``log``: ``"tensorboard"`` or ``"wandb"`` streams
     progress beside the folder. ``say`` receives the lines a console would show."""
-    from saps_mjx import results_folder
+    from saps_mjx.io import results_folder
     from saps_mjx.backends.base import resolve_choice
-    from saps_mjx.dataframes import write_episodes
-    from saps_mjx.files import default_folder, write_json
+    from saps_mjx.reports.dataframes import write_episodes
+    from saps_mjx.io.files import default_folder, write_json
     from saps_mjx.reports.run_report import write_report
-    from saps_mjx.run import run_study
-    from saps_mjx.run_settings import BackendChoice, RunSettings
+    from saps_mjx.rollout.run import run_study
+    from saps_mjx.core.run_settings import BackendChoice, RunSettings
     from saps_mjx.scenes import get_scene
     from saps_mjx.workflows.records import manifest
 
@@ -157,7 +157,7 @@ def run_to_folder(study, out=None, *, backend="auto", batch_size: int | None = N
             f"scene {study.scene!r} -> {folder}")
         run_log = None
         if log:
-            from saps_mjx.run_log import open_run_log
+            from saps_mjx.store.run_log import open_run_log
 
             run_log = held.enter_context(contextlib.closing(open_run_log(log, folder)))
             say(f"logging to {run_log.folder}")
@@ -175,13 +175,13 @@ def run_to_folder(study, out=None, *, backend="auto", batch_size: int | None = N
                     if not isinstance(part, str):
                         part.close()
             if kept:  # before the manifest, which marks the folder complete
-                from saps_mjx.trajectories import keep
+                from saps_mjx.traces.trajectories import keep
 
                 info = {**info, "trajectories": keep(stage, study, kept, trajectories)}
             record = manifest(study, command, **info, decision_maps=map_record(drawn))
             recorded = ()
             if videos:
-                from saps_mjx.render import write_videos
+                from saps_mjx.traces.render import write_videos
 
                 recorded = write_videos(study, stage, videos)
                 record = {**record, "videos": [v["file"] for v in recorded]}

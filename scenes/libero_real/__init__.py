@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from saps_mjx.paper_data import standin_constants
+from saps_mjx.core.paper_data import standin_constants
 from saps_mjx.scenes.arm import WORKSPACE_HI
 from saps_mjx.scenes.base import (
     Command,

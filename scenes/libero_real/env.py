@@ -27,7 +27,7 @@ import os
 import numpy as np
 
 from saps_mjx.scenes.libero_real.tasks import MAX_STAGES
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 N_POINTS = 6          # the most points a task here names (objects, targets, the policy's objects)
 POS_SCALE = 0.05      # m per action unit: robosuite OSC_POSE's output_max for position (LIBERO's config)

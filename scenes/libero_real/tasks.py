@@ -27,7 +27,7 @@ are the original task's, measured (``layouts.json``).
 
 from __future__ import annotations
 
-from saps_mjx.errors import UserError
+from saps_mjx.core.errors import UserError
 
 # name -> (suite, task index, original suite, original index); the originals use their own name.
 TASKS = {

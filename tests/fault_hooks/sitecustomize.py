@@ -31,10 +31,10 @@ def _patch(chunk_store) -> None:
 
 
 class _PatchOnImport(importlib.abc.MetaPathFinder):
-    """Finds ``saps_mjx.chunk_store`` as usual and patches it right after it runs."""
+    """Finds ``saps_mjx.store.chunk_store`` as usual and patches it right after it runs."""
 
     def find_spec(self, name, path, target=None):
-        if name != "saps_mjx.chunk_store":
+        if name != "saps_mjx.store.chunk_store":
             return None
         sys.meta_path.remove(self)
         spec = importlib.util.find_spec(name)

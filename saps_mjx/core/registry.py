@@ -1,0 +1,72 @@
+"""One registry helper for every kind of named thing: scenes, backends, policies, operators,
+populations, methods and studies.
+
+A :class:`Registry` maps names to entries in registration order and refuses unknown names with the
+same one-line error everywhere (``scene: unknown scene 'x'; choose one of a, b``), which the CLI
+prints as is. Entries are whatever the kind needs (a factory, a class, a config).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Generic, Iterator, TypeVar
+from saps_mjx.core.errors import UserError
+
+T = TypeVar("T")
+
+
+class Registry(Generic[T]):
+    """Named entries of one kind; ``kind`` names the field in error messages."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self._entries: dict[str, T] = {}
+
+    def register(self, name: str, entry: T, *, replace: bool = False) -> T:
+        """Add ``entry`` under ``name``; a name is taken once unless ``replace``."""
+        if not isinstance(name, str) or not name:
+            raise UserError(f"{self.kind}: a name must be a non-empty string, got {name!r}")
+        if name in self._entries and not replace:
+            raise UserError(f"{self.kind}: {name!r} is already registered")
+        self._entries[name] = entry
+        return entry
+
+    def remove(self, name: str) -> T:
+        """Take ``name`` out again (tests, or a user replacing a plugin)."""
+        entry = self.get(name)
+        del self._entries[name]
+        return entry
+
+    def decorator(self, name: str) -> Callable[[T], T]:
+        """``@registry.decorator("name")`` registers the decorated object and returns it."""
+        return lambda entry: self.register(name, entry)
+
+    def get(self, name: str) -> T:
+        if name not in self._entries:
+            raise UserError(self.unknown(name))
+        return self._entries[name]
+
+    def check(self, name: str) -> str:
+        """``name`` itself if it is registered, else the one-line error."""
+        self.get(name)
+        return name
+
+    def unknown(self, name) -> str:
+        return f"{self.kind}: unknown {self.kind} {name!r}; choose one of {', '.join(self._entries)}"
+
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._entries)
+
+    def items(self):
+        return self._entries.items()
+
+    def __contains__(self, name) -> bool:
+        return name in self._entries
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __getitem__(self, name: str) -> T:
+        return self.get(name)

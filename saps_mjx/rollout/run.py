@@ -1,0 +1,442 @@
+"""Run a study: roll its episode grid out in chunks and return one row per episode.
+
+See :mod:`saps_mjx.rollout.grid` for how the grid is laid out and why results do not depend on the batch.
+Every backend batches continuously: all the chunks a run owns stream through one set of slots
+(:meth:`GridRoller.stream`), a chunk's rows are handed over, in chunk order, as soon as its last
+episode ends, and only the run's last episodes leave slots idle. On a backend that shares physics
+(the C engine), slots are filled in (variant, episode, method) order within windows of the grid, so
+the methods of one episode run side by side whatever the chunking.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import queue
+import threading
+import time
+from typing import Callable, Iterable, Iterator
+
+import jax
+import numpy as np
+
+from saps_mjx.backends import xla_cache
+from saps_mjx.backends.base import CPU_THREADS, resolve_choice
+from saps_mjx.core.faults import EpisodeFault, describe_episodes
+from saps_mjx.rollout.grid import build_cells, chunk_specs
+from saps_mjx.io.results import FLAG_FIELDS, RESULT_FIELDS
+from saps_mjx.core.run_settings import COMBINE, BackendChoice, RunSettings
+from saps_mjx.rollout.setup import set_up_study
+from saps_mjx.sim.study import Study
+from saps_mjx.core.errors import UserError
+
+# A choice: with shared physics, blocks are cut from windows of up to this many blocks of ranges (a
+# variant's cells x episodes when smaller), reordered so that the cells of one episode run together.
+WINDOW_BLOCKS = 16
+
+
+class GridRoller:
+    """A grid of cells (:func:`~saps_mjx.rollout.grid.build_cells`) rolled out by one compiled program of
+    ``compiled`` slots, refilled from the whole grid; ``cells`` may be swapped for another grid of
+    the same study shape (calibration rolls many candidates' grids through one program)."""
+
+    def __init__(self, setup, cells, meta, study: Study, compiled: int):
+        self.setup, self.study, self.compiled = setup, study, compiled
+        self.type_names = None
+        if study.population is not None:
+            from saps_mjx.operators.populations import type_names as population_types
+            self.type_names = population_types(study.population)
+        self.use(cells, meta)
+        self.first = self.specs_at(0)
+        try:  # compiling runs a step of the first episodes, where a user's policy may fail already
+            self.rollout, self.compile_s = setup.compile(self.first)
+        except EpisodeFault as fault:
+            raise self.located(fault) from None
+
+    def use(self, cells, meta) -> None:
+        """Roll this grid from now on (same per-cell structure as the one compiled for)."""
+        self.cells, self.meta, self.first = cells, meta, None
+        self.total = len(meta) * self.study.episodes
+        self.variant_of_cell = np.array([m["variant_index"] for m in meta], np.int64)
+        # a window of ranges spans every cell of a variant, so that an episode's cells can run together,
+        # but at most WINDOW_BLOCKS blocks, so that rows keep coming out of a grid of any size
+        per_variant = int(np.bincount(self.variant_of_cell).max()) * self.study.episodes if meta else 0
+        self.window = max(1, min(per_variant, WINDOW_BLOCKS * self.compiled))
+        self.shares_physics = self.setup.backend.capabilities.shares_physics
+
+    def specs_at(self, start: int):
+        return chunk_specs(self.cells, self.study.seed, self.study.episodes, start, self.compiled, self.total,
+                           self.study.population)
+
+    def specs_of(self, ids: np.ndarray):
+        """One block's specs for flat elements ``ids`` (padded by repeating the last to the slots)."""
+        flat = np.concatenate([ids, np.repeat(ids[-1:], self.compiled - len(ids))])
+        return chunk_specs(self.cells, self.study.seed, self.study.episodes, 0, len(flat), self.total,
+                           self.study.population, flat=flat)
+
+    def _block(self, call_start: int):
+        """One block's specs from flat element ``call_start`` (the compile-time ones for element 0)."""
+        if self.first is not None and call_start == 0:
+            return self.first
+        return self.specs_at(call_start)
+
+    def row(self, flat: int, results: dict, j: int, op_type: int) -> dict:
+        """The result row of flat element ``flat``, whose numbers are element ``j`` of ``results``."""
+        study = self.study
+        row = dict(self.meta[flat // study.episodes])
+        row["episode"] = flat % study.episodes
+        row["seed"] = study.seed
+        row["operator_type"] = self.type_names[op_type] if self.type_names else study.operator
+        for f in RESULT_FIELDS:
+            v = np.asarray(results[f][j]).item()
+            row[f] = bool(v) if f in FLAG_FIELDS else v
+        return row
+
+    def rows(self, start: int = 0, n: int | None = None) -> list[dict]:
+        """Rows of flat elements [start, start + n) (default: all)."""
+        n = self.total - start if n is None else n
+        return next(rows for _, rows in self.stream([(start, n)]))
+
+    def stream(self, ranges: Iterable[tuple[int, int]]) -> Iterator[tuple[int, list[dict]]]:
+        """``(start, rows)`` for each flat range ``(start, n)`` of ``ranges``, in their order: blocks of
+        ``compiled`` specs go through the backend's slots as slots free up; a range's rows come out once
+        its last episode is back and every earlier range is out."""
+        pending: collections.deque[RangeRows] = collections.deque()
+        owner: dict[int, RangeRows] = {}  # flat element -> its range, while it is in flight
+
+        def blocks():
+            if self.shares_physics:
+                yield from shared_blocks()
+                return
+            for start, n in ranges:
+                pending.append(RangeRows(start, n))
+                for call_start in range(start, start + n, self.compiled):
+                    specs = self._block(call_start)
+                    ids = np.arange(call_start, min(call_start + self.compiled, start + n))
+                    pending[-1].op_types[ids - start] = np.asarray(specs.operator_type)[:len(ids)]
+                    owner.update((int(i), pending[-1]) for i in ids)
+                    yield specs, ids
+
+        def shared_blocks():
+            """Blocks cut from windows of (pieces of) ranges in (variant, episode, cell) order: the cells
+            of one episode next to each other, whatever the chunking (a range's rows still come out whole)."""
+            window, size = [], 0
+            for start, n in ranges:
+                pending.append(RangeRows(start, n))
+                lo, end = start, start + n
+                while lo < end:  # a range longer than a window is taken a window's worth at a time
+                    piece = np.arange(lo, min(end, lo + self.window - size))
+                    owner.update((int(i), pending[-1]) for i in piece)
+                    window.append(piece)
+                    lo, size = lo + piece.size, size + piece.size
+                    if size == self.window:
+                        yield from window_blocks(np.concatenate(window))
+                        window, size = [], 0
+            if window:
+                yield from window_blocks(np.concatenate(window))
+
+        def window_blocks(flats):
+            episodes, cell = flats % self.study.episodes, flats // self.study.episodes
+            order = flats[np.lexsort((cell, episodes, self.variant_of_cell[cell]))]
+            for s in range(0, len(order), self.compiled):
+                ids = order[s:s + self.compiled]
+                specs = self.specs_of(ids)
+                types = np.asarray(specs.operator_type)
+                for j, flat in enumerate(ids.tolist()):
+                    owner[flat].op_types[flat - owner[flat].start] = types[j]
+                yield specs, ids
+
+        try:
+            for ids, out in self.rollout.stream(blocks()):
+                for j, flat in enumerate(ids.tolist()):
+                    r = owner.pop(flat)
+                    r.put(flat, self.row(flat, out, j, r.op_types[flat - r.start]))
+                while pending and pending[0].complete():
+                    yield pending[0].start, pending.popleft().rows
+        except EpisodeFault as fault:
+            raise self.located(fault) from None
+        for r in pending:  # only empty ranges can be left
+            yield r.start, r.rows
+
+    def located(self, fault: EpisodeFault) -> EpisodeFault:
+        """``fault`` saying where it happened: the first episode it hit by name, and how many more."""
+        flats = np.unique(fault.episodes[fault.episodes < self.total])  # a block's padding is no episode
+        if fault.where or not flats.size:
+            return fault
+        flat = int(flats[0])
+        meta = self.meta[flat // self.study.episodes]
+        first = {"scene": meta["scene"], "variant": meta["variant"], "method": meta["method"],
+                 "episode": flat % self.study.episodes, "seed": self.study.seed}
+        return EpisodeFault(fault.reason, flats, describe_episodes(first, len(flats) - 1))
+
+
+class RangeRows:
+    """The rows of flat elements [start, start + n) as their episodes finish, in any order."""
+
+    def __init__(self, start: int, n: int):
+        self.start, self.rows, self.missing = start, [None] * n, n
+        self.op_types = np.zeros(n, np.int64)
+
+    def put(self, flat: int, row: dict) -> None:
+        self.rows[flat - self.start] = row
+        self.missing -= 1
+
+    def complete(self) -> bool:
+        return self.missing == 0
+
+
+def compile_cache_info(before: dict, after: dict) -> dict:
+    """What the persistent compilation cache did for one compile: ``cache_hit`` when every program
+    came from it (none was compiled and written), with the counts and the folder."""
+    hits, misses = after["hits"] - before["hits"], after["misses"] - before["misses"]
+    return {"cache_hit": hits > 0 and misses == 0, "cache_hits": hits, "cache_writes": misses,
+            "cache_dir": xla_cache.active_dir() or ""}
+
+
+def per_device_batch(setup, study: Study, cells, total: int, batch_size: int | None = None) -> int:
+    """Slots per device: ``batch_size``, else the backend's choice (on an accelerator, as many as its
+    memory holds); never more than the grid's episodes per device."""
+    be = setup.backend
+    work_left = -(-total // be.n_devices)
+    if batch_size:
+        per_device = int(batch_size)
+    else:
+        # one episode's shapes (traced, not compiled): what a slot holds
+        one = jax.eval_shape(lambda: jax.tree.map(lambda x: x[0], chunk_specs(cells, study.seed, study.episodes, 0, 1,
+                                                                             total, study.population)))
+        per_device = be.auto_batch_size(setup.controller, one, work_left)
+    if per_device <= 0:
+        raise UserError(f"batch_size: must be a positive integer, got {per_device}")
+    return min(per_device, work_left)
+
+
+def combination(backend) -> tuple | None:
+    """The backends of a combination (``"warp+mujoco"``, a tuple of names or backends, or a
+    :class:`~saps_mjx.core.run_settings.BackendChoice` of several), else None."""
+    choice = BackendChoice.of(backend)
+    return choice.parts if choice.is_combination else None
+
+
+def run_study(study: Study, settings: RunSettings = RunSettings(), *,
+              on_progress: Callable[[int, int], None] | None = None,
+              skip_chunks: Iterable[int] = (), share: tuple[int, int] = (0, 1),
+              on_chunk: Callable[[int, list[dict]], None] | None = None) -> tuple[list[dict], dict]:
+    """Roll out every episode of ``study``; returns (one row per episode, run info).
+
+    ``settings.batch_per_device`` is the slots one device steps at once (the compiled program has that
+    x the number of devices; default :func:`per_device_batch`); an episode's numbers depend only on
+    the seed and on that per-device batch -- not on the number of devices, nor on how the grid is
+    chunked, nor on the slot an episode ran in or when (on the C engine not even on the batch). The flat grid is cut into chunks of ``settings.chunk_size`` episodes (default: one call's worth;
+    chunk ``i`` holds elements ``[i * chunk, (i + 1) * chunk)``); only the chunks ``i`` with
+    ``i % count == index`` for ``share = (index, count)`` are run (a host's share), none of those in
+    ``skip_chunks`` (a resumed sweep), and ``on_chunk(i, rows)``
+    sees each chunk's rows as soon as it is done (a results store keeps them; they are then not also
+    returned, so a huge grid is never held in memory). The run info says whether the persistent
+    compilation cache served the compile (``cache_hit``; see :mod:`saps_mjx.backends.xla_cache`).
+    """
+    study = study.validated()
+    choice = resolve_choice(settings.backend)  # auto resolved here, once; run_together is given the result
+    settings = dataclasses.replace(settings, backend=choice)
+    if choice.is_combination:
+        if tuple(skip_chunks) or share != (0, 1):
+            raise UserError("backend: a combination of backends runs a whole grid in one process (saps-mjx run), "
+                            "not a share of a results store")
+        return run_together(study, settings, on_progress=on_progress, on_chunk=on_chunk)
+    setup = set_up_study(study, choice.single)
+    try:  # a run stopped by a fault lets its backend's workers and threads go too
+        scene, be = setup.scene, setup.backend
+        cells, meta = build_cells(study, scene)
+        total = len(meta) * study.episodes
+        per_device = per_device_batch(setup, study, cells, total, settings.batch_per_device)
+        compiled = per_device * be.n_devices  # sharded: every device steps exactly per_device episodes
+        chunk = min(int(settings.chunk_size or compiled), total)
+        if chunk <= 0:
+            raise UserError(f"chunk_size: must be a positive integer, got {chunk}")
+
+        t0 = time.perf_counter()
+        xla_cache.listen()  # counts hits of the cache, whoever turned it on
+        cache_before = xla_cache.counts()
+        grid = GridRoller(setup, cells, meta, study, compiled)
+        compile_s = grid.compile_s
+        cache = compile_cache_info(cache_before, xla_cache.counts())
+
+        rows: list[dict] = []
+        skip = set(skip_chunks)
+        n_chunks = -(-total // chunk)
+        size = lambda i: min(chunk, total - i * chunk)
+        mine = range(share[0], n_chunks, share[1])
+        # Counted, not listed (ranges are lazy): a huge grid has more chunk indices than are worth holding.
+        todo_episodes = len(mine) * chunk - (chunk - size(n_chunks - 1)) * ((n_chunks - 1) in mine) \
+            - sum(size(i) for i in skip if i in mine)
+        done_before = total - todo_episodes
+        if on_progress:
+            on_progress(done_before, total)
+        chunks_run = 0
+        todo = ((i * chunk, size(i)) for i in mine if i not in skip)
+        for start, chunk_rows in grid.stream(todo):
+            if on_chunk:
+                on_chunk(start // chunk, chunk_rows)
+            else:
+                rows.extend(chunk_rows)
+            done_before += len(chunk_rows)
+            chunks_run += 1
+            if on_progress:
+                on_progress(done_before, total)
+        wall_s = time.perf_counter() - t0
+    finally:
+        setup.close()
+    info = {"backend": be.name, "devices": be.n_devices, "batch_size": per_device, "chunk_size": chunk,
+            "episodes_total": total, "chunks_run": chunks_run, "compile_s": round(compile_s, 3), **cache,
+            "wall_s": round(wall_s, 3), "horizon": setup.horizon,
+            "physics_steps_max": total * setup.horizon * scene.n_substeps,
+            "deterministic_kernels": be.capabilities.deterministic}
+    if choice.why is not None:
+        info["backend_chosen"] = "auto: " + choice.why
+    if be.physics_s is not None:
+        info["physics_s"] = round(be.physics_s, 3)
+    info.update(grid.rollout.stats())  # what a rollout says of its own scheduling
+    return rows, info
+
+
+class SharedChunks:
+    """The grid's chunks handed out to several backends, each taking the next when its slots free up.
+    The first ``len(backends)`` chunks go one to each, so that every backend runs some of the grid."""
+
+    def __init__(self, total: int, chunk: int, n_backends: int):
+        self.ranges = [(s, min(chunk, total - s)) for s in range(0, total, chunk)]
+        self.first = {b: [self.ranges[b]] if b < len(self.ranges) else [] for b in range(n_backends)}
+        self.next, self.lock, self.stopped = min(n_backends, len(self.ranges)), threading.Lock(), False
+
+    def take(self, backend: int) -> Iterator[tuple[int, int]]:
+        yield from self.first[backend]
+        while True:
+            with self.lock:
+                if self.stopped or self.next >= len(self.ranges):
+                    return
+                r, self.next = self.ranges[self.next], self.next + 1
+            yield r
+
+    def stop(self) -> None:
+        """Hand out no more chunks (a backend failed: the others finish what they hold)."""
+        with self.lock:
+            self.stopped = True
+
+
+FINISHED = None  # a backend's last message on the queue: its stream ended (or the error that ended it)
+
+
+def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_chunk=None) -> tuple[list[dict], dict]:
+    """:func:`run_study` on several backends at once: one grid, a slot pool per backend, each backend
+    taking the next chunk when it has room. An episode's numbers are those its backend gives alone
+    (they depend on its key and the backend); its row's ``backend`` says which ran it. Which backend
+    runs which chunk depends on their speeds, so each row repeats exactly, the assignment need not.
+    The first backend runs in the calling thread (where a GPU's context was made), the others in
+    threads of their own (the C engine steps outside the GIL)."""
+    choice = resolve_choice(settings.backend)
+    setups, threads = [], []
+    shared = None
+    try:
+        for b in choice.parts:
+            setups.append(set_up_study(study, b))
+        names = [s.backend.name for s in setups]
+        cells, meta = build_cells(study, setups[0].scene)
+        total = len(meta) * study.episodes
+        compiled = [per_device_batch(s, study, cells, total, settings.batch_per_device) * s.backend.n_devices
+                    for s in setups]
+        # a chunk: the smallest pool's slots, and at most a quarter of each backend's share of a small grid
+        chunk = min(int(settings.chunk_size or min(min(compiled), -(-total // (4 * len(setups))))), total)
+        t0 = time.perf_counter()
+        xla_cache.listen()
+        cache_before = xla_cache.counts()
+        places = [controller_place(s.backend) for s in setups]
+        rollers = []
+        for s, c, place in zip(setups, compiled, places):
+            with place():
+                rollers.append(GridRoller(s, cells, meta, study, c))
+        compile_s = time.perf_counter() - t0
+        cache = compile_cache_info(cache_before, xla_cache.counts())
+        shared = SharedChunks(total, chunk, len(rollers))
+        done: queue.Queue = queue.Queue()
+
+        def chunks_of(i: int) -> Iterator[tuple[int, int, list[dict]]]:
+            for start, rows in rollers[i].stream(shared.take(i)):
+                for r in rows:
+                    r["backend"] = names[i]
+                yield i, start, rows
+
+        def roll(i: int) -> None:
+            try:
+                with places[i]():  # jax's default device is per thread
+                    for item in chunks_of(i):
+                        done.put(item)
+                done.put((i, FINISHED, None))
+            except BaseException as error:  # handed to the calling thread, which raises it
+                done.put((i, FINISHED, error))
+
+        threads = [threading.Thread(target=roll, args=(i,), daemon=True) for i in range(1, len(rollers))]
+        for t in threads:
+            t.start()
+        by_start: dict[int, list[dict]] = {}
+        ran, got, open_streams = [0] * len(rollers), 0, len(rollers)
+        if on_progress:
+            on_progress(0, total)
+        own = chunks_of(0)
+        while open_streams:
+            with places[0]():
+                item = next(own, None) if own is not None else done.get()
+            if own is not None and item is None:
+                own, item = None, (0, FINISHED, None)
+            arrived = [item] + ([] if own is None else drain(done))
+            for i, start, rows in arrived:
+                if start is FINISHED:
+                    if rows is not None:
+                        raise rows
+                    open_streams -= 1
+                    continue
+                ran[i], got = ran[i] + len(rows), got + len(rows)
+                if on_chunk:
+                    on_chunk(start // chunk, rows)
+                else:
+                    by_start[start] = rows
+                if on_progress:
+                    on_progress(got, total)
+        wall_s = time.perf_counter() - t0
+    finally:
+        if shared is not None:
+            shared.stop()
+        for t in threads:
+            t.join()
+        for s in reversed(setups):  # the last set up holds MuJoCo's warning hook first
+            s.close()
+    info = {"backend": COMBINE.join(names),
+            "backends": {(n if names.count(n) == 1 else f"{n}:{i}"):
+                         {"episodes": ran[i], "slots": compiled[i], "compile_s": round(rollers[i].compile_s, 3)}
+                         for i, n in enumerate(names)},
+            "devices": sum(s.backend.n_devices for s in setups), "batch_size": sum(compiled), "chunk_size": chunk,
+            "episodes_total": total, "chunks_run": len(shared.ranges), "compile_s": round(compile_s, 3), **cache,
+            "wall_s": round(wall_s, 3), "horizon": setups[0].horizon,
+            "physics_steps_max": total * setups[0].horizon * setups[0].scene.n_substeps,
+            "deterministic_kernels": all(s.backend.capabilities.deterministic for s in setups)}
+    if choice.why is not None:
+        info["backend_chosen"] = "auto: " + choice.why
+    return [r for start in sorted(by_start) for r in by_start[start]], info
+
+
+def controller_place(backend):
+    """Where a combined backend's controller runs: the C engine's on the CPU (its physics is there;
+    a GPU beside it belongs to the other backend), any other where JAX puts it."""
+    import contextlib
+
+    if backend.capabilities.physics_on == CPU_THREADS and jax.default_backend() != "cpu":
+        return lambda: jax.default_device(jax.devices("cpu")[0])
+    return contextlib.nullcontext
+
+
+def drain(q: queue.Queue) -> list:
+    """Everything waiting in ``q`` now."""
+    out = []
+    while True:
+        try:
+            out.append(q.get_nowait())
+        except queue.Empty:
+            return out

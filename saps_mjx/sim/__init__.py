@@ -1,0 +1,2 @@
+"""The simulated experiment: arbitration methods, the shared controller, study configs and the
+parameters a fit may move."""

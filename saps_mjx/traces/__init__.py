@@ -1,0 +1,1 @@
+"""Step-level records: trajectories, step records, pilot and watch traces, rendering."""
