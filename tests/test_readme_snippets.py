@@ -136,10 +136,12 @@ def test_the_extending_doc_s_examples_register_what_they_say(tmp_path):
     import sys
 
     blocks = python_blocks(EXTENDING)
-    assert len(blocks) == 4 and "register_method" in blocks[0]
-    registered = {1: "from saps_mjx.policies import POLICIES\nassert 'mine' in POLICIES\n",
+    assert len(blocks) == 5 and "register_method" in blocks[0]
+    registered = {1: "from saps_mjx.core.parameters import declared\nassert set(declared(MyParams)) == "
+                     "{f.name for f in __import__('dataclasses').fields(MyParams)}\n",
                   2: "from saps_mjx.policies import POLICIES\nassert 'mine' in POLICIES\n",
-                  3: "from saps_mjx.experiments import STUDIES\nassert STUDIES.get('my-study').validated().episodes == 20\n"}
+                  3: "from saps_mjx.policies import POLICIES\nassert 'mine' in POLICIES\n",
+                  4: "from saps_mjx.experiments import STUDIES\nassert STUDIES.get('my-study').validated().episodes == 20\n"}
     for i, check in registered.items():
         fake = FAKE_TORCH if "import torch" in blocks[i] else ""
         done = subprocess.run([sys.executable, "-c", fake + blocks[i] + "\n" + check], cwd=tmp_path,
