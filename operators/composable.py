@@ -451,17 +451,24 @@ def goal_directed_params(**overrides) -> ComposableParams:
 # and the release left open (default "evidence", the rule it always had; "progress": it lets go).
 HUMAN_CHOICES = {"perception": "camera", "intent": "fitts", "noise": "signal-dependent", "corruption": "none",
                  "trigger": "persistent"}
-HUMAN_DEFAULTS = {**HUMAN_CHOICES,
-                  "interface": "gamepad",     # continuous with a dead zone (the paper's Cosine device)
-                  "delay_steps": 5,           # 250 ms: visual reaction 190 ms (150-300) plus the loop
-                  # the paper's set-up: its speed cap on both devices, its (unstated) keys held at once
-                  "key_speed": paper_setup("teleop_speed_cap"),
-                  "full_scale": paper_setup("teleop_speed_cap"),
-                  "keys_at_once": paper_setup("keyboard_keys_at_once"),
-                  # a person sees whether the robot moves, so no push is lost in the dead zone (a choice)
-                  "dead_zone_skill": 1.0,
-                  # people adapt to the system they control, fully up to saturation (the crossover model)
-                  "adapt": 1.0}
+
+
+def human_defaults() -> dict:
+    """The human preset's values: its fixed blocks and its default parameters (read from the paper's
+    set-up when asked, not at import)."""
+    return {**HUMAN_CHOICES,
+            "interface": "gamepad",     # continuous with a dead zone (the paper's Cosine device)
+            "delay_steps": 5,           # 250 ms: visual reaction 190 ms (150-300) plus the loop
+            # the paper's set-up: its speed cap on both devices, its (unstated) keys held at once
+            "key_speed": paper_setup("teleop_speed_cap"),
+            "full_scale": paper_setup("teleop_speed_cap"),
+            "keys_at_once": paper_setup("keyboard_keys_at_once"),
+            # a person sees whether the robot moves, so no push is lost in the dead zone (a choice)
+            "dead_zone_skill": 1.0,
+            # people adapt to the system they control, fully up to saturation (the crossover model)
+            "adapt": 1.0}
+
+
 HUMAN_FIELDS = tuple(sorted({f.name for f in dataclasses.fields(ComposableParams)} - set(HUMAN_CHOICES) - {"lag_prob"}))
 
 
@@ -470,6 +477,6 @@ def human_operator(scene) -> ComposableOperator:
 
 
 def human_params(**overrides) -> ComposableParams:
-    """The human preset's parameters: :data:`HUMAN_DEFAULTS` with ``overrides`` of :data:`HUMAN_FIELDS`."""
+    """The human preset's parameters: :func:`human_defaults` with ``overrides`` of :data:`HUMAN_FIELDS`."""
     refuse_unknown(overrides, HUMAN_FIELDS)
-    return composable_params(**{**HUMAN_DEFAULTS, **overrides})
+    return composable_params(**{**human_defaults(), **overrides})

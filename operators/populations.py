@@ -50,7 +50,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from saps_mjx.operators.composable import CHOICES, HUMAN_DEFAULTS, ComposableParams, canonical, choice_code, validate
+from saps_mjx.operators.composable import CHOICES, ComposableParams, canonical, human_defaults, choice_code, validate
 from saps_mjx.core.registry import Registry
 from saps_mjx.core.errors import UserError
 
@@ -136,20 +136,24 @@ LITERATURE = (
 )
 
 
-# People at a screen (the ``human`` preset's blocks, see saps_mjx.operators.composable.HUMAN_DEFAULTS), with or
+# People at a screen (the ``human`` preset's blocks, see saps_mjx.operators.composable.human_defaults), with or
 # without robot experience; the spreads around the cited centres are choices.
-HUMAN_EXPERT = {**HUMAN_DEFAULTS,
-                "delay_steps": IntUniform(4, 5),         # 200-250 ms: a simple visual reaction, 190 ms
-                "throughput": Uniform(2.2, 2.6),         # around the thumbstick's 2.4 bits/s
-                "key_throughput": Uniform(1.3, 1.7),     # around the keyboard's 1.5 (a choice)
-                "depth_bias_m": Uniform(0.02, 0.03),     # used to judging depth from a camera (a choice)
-                "evidence_rate": Uniform(0.2, 0.3), "min_active_steps": IntUniform(8, 12)}
-HUMAN_NOVICE = {**HUMAN_DEFAULTS,
-                "delay_steps": IntUniform(5, 6),         # 250-300 ms, the slow end of simple reactions
-                "throughput": Uniform(1.8, 2.4),         # below the practised thumbstick's 2.4 bits/s
-                "key_throughput": Uniform(1.0, 1.5),
-                "depth_bias_m": Uniform(0.03, 0.04),
-                "evidence_rate": Uniform(0.1, 0.2), "min_active_steps": IntUniform(10, 15)}
+def human_expert() -> dict:
+    return {**human_defaults(),
+            "delay_steps": IntUniform(4, 5),         # 200-250 ms: a simple visual reaction, 190 ms
+            "throughput": Uniform(2.2, 2.6),         # around the thumbstick's 2.4 bits/s
+            "key_throughput": Uniform(1.3, 1.7),     # around the keyboard's 1.5 (a choice)
+            "depth_bias_m": Uniform(0.02, 0.03),     # used to judging depth from a camera (a choice)
+            "evidence_rate": Uniform(0.2, 0.3), "min_active_steps": IntUniform(8, 12)}
+
+
+def human_novice() -> dict:
+    return {**human_defaults(),
+            "delay_steps": IntUniform(5, 6),         # 250-300 ms, the slow end of simple reactions
+            "throughput": Uniform(1.8, 2.4),         # below the practised thumbstick's 2.4 bits/s
+            "key_throughput": Uniform(1.0, 1.5),
+            "depth_bias_m": Uniform(0.03, 0.04),
+            "evidence_rate": Uniform(0.1, 0.2), "min_active_steps": IntUniform(10, 15)}
 
 
 def _mixed(prefix, levels, extra=lambda level: {}):
@@ -158,31 +162,37 @@ def _mixed(prefix, levels, extra=lambda level: {}):
 
 
 _LEVELS = (("expert", EXPERT), ("typical", TYPICAL), ("novice", NOVICE))
-POPULATIONS: Registry[Population] = Registry("population")
+
+
+def register_builtin_populations() -> None:
+    """The populations that ship, registered on the registry's first use (the human ones read the
+    paper's set-up)."""
+    human_expert_params, human_novice_params = human_expert(), human_novice()
+    for pop in (Population("expert", (OperatorType("expert", 1.0, EXPERT),)),
+                Population("typical", (OperatorType("typical", 1.0, TYPICAL),)),
+                Population("novice", (OperatorType("novice", 1.0, NOVICE),)),
+                Population("mixed", _mixed("", _LEVELS)),
+                Population("literature", tuple(OperatorType(n, 1.0, {**TYPICAL, **f}) for n, f in LITERATURE)),
+                Population("human-expert", (OperatorType("human-expert", 1.0, human_expert_params),)),
+                Population("human-novice", (OperatorType("human-novice", 1.0, human_novice_params),)),
+                # the SAPS study's two operators, one without robot experience (its appendix)
+                Population("paper-pilots", (OperatorType("pilot-experienced", 1.0, human_expert_params),
+                                            OperatorType("pilot-novice", 1.0, human_novice_params)))):
+        register_population(pop)
+    for iface, spec in (("keyboard", KEYBOARD), ("gamepad", GAMEPAD)):
+        for lvl, base in (("expert", EXPERT), ("novice", NOVICE)):
+            register_population(Population(f"{iface}-{lvl}", (
+                OperatorType(f"{iface}-{lvl}", 1.0, {**base, **spec[lvl]}),)))
+        # typical operators get the expert's device skills
+        register_population(Population(f"{iface}-mixed", _mixed(
+            f"{iface}-", _LEVELS, lambda lvl, s=spec: s["novice" if lvl == "novice" else "expert"])))
+
+
+POPULATIONS: Registry[Population] = Registry("population", fill=register_builtin_populations)
 
 
 def register_population(population: Population) -> Population:
     return POPULATIONS.register(population.name, population)
-
-
-for _pop in (Population("expert", (OperatorType("expert", 1.0, EXPERT),)),
-             Population("typical", (OperatorType("typical", 1.0, TYPICAL),)),
-             Population("novice", (OperatorType("novice", 1.0, NOVICE),)),
-             Population("mixed", _mixed("", _LEVELS)),
-             Population("literature", tuple(OperatorType(n, 1.0, {**TYPICAL, **f}) for n, f in LITERATURE)),
-             Population("human-expert", (OperatorType("human-expert", 1.0, HUMAN_EXPERT),)),
-             Population("human-novice", (OperatorType("human-novice", 1.0, HUMAN_NOVICE),)),
-             # the SAPS study's two operators, one without robot experience (its appendix)
-             Population("paper-pilots", (OperatorType("pilot-experienced", 1.0, HUMAN_EXPERT),
-                                         OperatorType("pilot-novice", 1.0, HUMAN_NOVICE)))):
-    register_population(_pop)
-for _iface, _spec in (("keyboard", KEYBOARD), ("gamepad", GAMEPAD)):
-    for _lvl, _base in (("expert", EXPERT), ("novice", NOVICE)):
-        register_population(Population(f"{_iface}-{_lvl}", (
-            OperatorType(f"{_iface}-{_lvl}", 1.0, {**_base, **_spec[_lvl]}),)))
-    # typical operators get the expert's device skills
-    register_population(Population(f"{_iface}-mixed", _mixed(
-        f"{_iface}-", _LEVELS, lambda lvl, s=_spec: s["novice" if lvl == "novice" else "expert"])))
 
 
 def population_names() -> tuple[str, ...]:

@@ -12,11 +12,6 @@ import sys
 from saps_mjx.sim.controller import KeyStream
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# The paper's data table, which the operator presets (operators/composable.py) take the paper's
-# teleoperation speed cap from when imported; any other project file opened at import is a new
-# import-time read.
-READ_AT_IMPORT = {"saps_mjx/data/saps_paper_results.toml"}
-
 AUDIT = """
 import json, os, pathlib, sys
 import jax, mujoco  # third-party imports set variables of their own (jax: TF_CPP_MIN_LOG_LEVEL)
@@ -25,11 +20,13 @@ opened = set()
 def hook(event, args):
     if event == "open" and isinstance(args[0], (str, bytes, os.PathLike)):
         path = pathlib.Path(os.fsdecode(args[0])).resolve()
-        if path.is_relative_to(root) and ".venv" not in path.parts and path.suffix not in (".py", ".pyc"):
+        # installed packages' metadata (an editable install's egg-info too) is what libraries look up
+        if path.is_relative_to(root) and ".venv" not in path.parts and path.suffix not in (".py", ".pyc") \
+                and not any(part.endswith((".egg-info", ".dist-info")) for part in path.parts):
             opened.add(path.relative_to(root).as_posix())
 before = dict(os.environ)
 sys.addaudithook(hook)
-import saps_mjx, saps_mjx.cli, saps_mjx.experiments
+import saps_mjx, saps_mjx.cli, saps_mjx.experiments, saps_mjx.operators.populations, saps_mjx.pilot
 changed = sorted(k for k in set(before) | set(os.environ) if before.get(k) != os.environ.get(k))
 imported = sorted(m for m in ("cma", "saps_mjx.analyses.calibration") if m in sys.modules)
 print(json.dumps({"changed": changed, "opened": sorted(opened), "imported": imported}))
@@ -43,10 +40,10 @@ def run_python(code: str, *args: str) -> dict:
     return json.loads(out.splitlines()[-1])
 
 
-def test_importing_the_package_the_cli_and_the_studies_sets_and_reads_nothing():
+def test_importing_the_package_the_cli_the_studies_the_operators_and_the_pilot_sets_and_reads_nothing():
     seen = run_python(AUDIT, str(ROOT))
     assert seen["changed"] == []  # XLA_FLAGS, MUJOCO_GL: set when JAX or rendering starts, not at import
-    assert set(seen["opened"]) <= READ_AT_IMPORT, seen["opened"]  # no calibration JSON, no scene table
+    assert seen["opened"] == []  # no calibration JSON, no scene table, not the paper's data
     assert seen["imported"] == []
 
 

@@ -16,7 +16,7 @@ TOKEN = "a-test-token"  # the session token the page tests use
 
 
 def test_held_keys_map_to_the_paper_speed_capped_command():
-    assert pilot.SPEED_CAP == pytest.approx(0.2)  # the paper's teleoperation cap
+    assert pilot.speed_cap() == pytest.approx(0.2)  # the paper's teleoperation cap
     np.testing.assert_array_equal(pilot.keys_to_command({"KeyW"}), np.float32([0.2, 0, 0, 0, 0, 0, 0]))
     np.testing.assert_array_equal(pilot.keys_to_command(["KeyD", "KeyE"])[:3] / np.float32(0.2 / 2**0.5),
                                   np.float32([0, -1, -1]))

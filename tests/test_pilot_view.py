@@ -52,7 +52,7 @@ def test_the_arrow_keys_do_as_w_s_a_d():
     for arrow, letter in (("ArrowUp", "KeyW"), ("ArrowDown", "KeyS"), ("ArrowLeft", "KeyA"), ("ArrowRight", "KeyD")):
         np.testing.assert_array_equal(pilot.keys_to_command({arrow}, view), pilot.keys_to_command({letter}, view))
     both = pilot.keys_to_command({"ArrowUp", "KeyW"}, view)
-    assert np.linalg.norm(both[:3]) == pytest.approx(pilot.SPEED_CAP, rel=1e-6)  # no faster than one
+    assert np.linalg.norm(both[:3]) == pytest.approx(pilot.speed_cap(), rel=1e-6)  # no faster than one
 
 
 def test_the_start_screen_says_the_task_its_time_and_whether_anything_helps():

@@ -4,15 +4,21 @@ directions the view shows."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Iterable
 import mujoco
 import numpy as np
 
 from saps_mjx.core.paper_data import paper_setup
 
-# m/s: a held key's speed and the cap on the summed translation, the paper's teleoperation speed cap
-# (the keyboard operator's key_speed and the gamepad's full scale use the same entry).
-SPEED_CAP = float(paper_setup("teleop_speed_cap"))
+
+@functools.cache
+def speed_cap() -> float:
+    """m/s: a held key's speed and the cap on the summed translation, the paper's teleoperation speed
+    cap (the keyboard operator's key_speed and the gamepad's full scale use the same entry)."""
+    return float(paper_setup("teleop_speed_cap"))
+
+
 # Browser KeyboardEvent.code -> (direction, sign): W/S away from / towards the viewer, D/A to the
 # viewer's right / left, Q/E up / down (the planar layout of robosuite's keyboard device, a choice).
 # The arrow keys do as W/S/A/D (a first-time participant reaches for them).
@@ -57,8 +63,8 @@ def view_key_map(model, camera: str | None = None) -> KeyMap:
 def keys_to_command(held: Iterable[str], key_map: KeyMap = WORLD_KEYS) -> np.ndarray:
     """The 7-D command (linear m/s, angular rad/s, gripper 0..1) of a set of held keys.
 
-    Each motion key adds :data:`SPEED_CAP` along its direction of ``key_map`` (opposite keys cancel);
-    the translation's norm is then capped at :data:`SPEED_CAP`, so two keys at once are not faster
+    Each motion key adds :func:`speed_cap` along its direction of ``key_map`` (opposite keys cancel);
+    the translation's norm is then capped at :func:`speed_cap`, so two keys at once are not faster
     than one. No key turns the end effector (the scenes' tasks keep the start orientation). Keys not
     in :data:`KNOWN_KEYS` are ignored (a browser reports every key).
     """
@@ -66,10 +72,10 @@ def keys_to_command(held: Iterable[str], key_map: KeyMap = WORLD_KEYS) -> np.nda
     motion = np.zeros(3, np.float64)
     for code, (direction, sign) in MOTION_KEYS.items():
         if code in held:
-            motion += sign * SPEED_CAP * np.asarray(getattr(key_map, direction))
+            motion += sign * speed_cap() * np.asarray(getattr(key_map, direction))
     norm = np.linalg.norm(motion)
-    if norm > SPEED_CAP:
-        motion *= SPEED_CAP / norm
+    if norm > speed_cap():
+        motion *= speed_cap() / norm
     grip = 1.0 if GRIPPER_KEY in held else 0.0
     return np.concatenate([motion, np.zeros(3), [grip]]).astype(np.float32)
 
@@ -98,28 +104,28 @@ def dead_zoned(deflection: float, dead_zone: float = DEAD_ZONE) -> float:
 def gamepad_to_command(axes, buttons, key_map: KeyMap = WORLD_KEYS) -> np.ndarray:
     """The 7-D command of a gamepad's raw ``axes`` and button ``values`` (browser standard layout):
     left stick right/forward, right stick up/down (or right trigger up, left trigger down), A held
-    closes the gripper. Full deflection is :data:`SPEED_CAP` and so is the capped translation, as
+    closes the gripper. Full deflection is :func:`speed_cap` and so is the capped translation, as
     with the keys; a pad reporting fewer axes or buttons reads 0 for the missing ones."""
     at = lambda values, i: float(values[i]) if i < len(values) else 0.0
     right = dead_zoned(at(axes, LEFT_X))
     forward = dead_zoned(-at(axes, LEFT_Y))
     up = dead_zoned(-at(axes, RIGHT_Y) + at(buttons, RIGHT_TRIGGER) - at(buttons, LEFT_TRIGGER))
-    motion = SPEED_CAP * (right * np.asarray(key_map.right) + forward * np.asarray(key_map.forward)
+    motion = speed_cap() * (right * np.asarray(key_map.right) + forward * np.asarray(key_map.forward)
                           + up * np.asarray(key_map.up))
     norm = np.linalg.norm(motion)
-    if norm > SPEED_CAP:
-        motion *= SPEED_CAP / norm
+    if norm > speed_cap():
+        motion *= speed_cap() / norm
     grip = 1.0 if at(buttons, BUTTON_A) > BUTTON_HELD else 0.0
     return np.concatenate([motion, np.zeros(3), [grip]]).astype(np.float32)
 
 
 def combined_command(keys_command: np.ndarray, pad_command: np.ndarray) -> np.ndarray:
-    """Keys and pad together: translations add and the sum is capped at :data:`SPEED_CAP` (two
+    """Keys and pad together: translations add and the sum is capped at :func:`speed_cap` (two
     devices are no faster than one); the gripper closes if either closes it."""
     motion = np.asarray(keys_command[:3], np.float64) + np.asarray(pad_command[:3], np.float64)
     norm = np.linalg.norm(motion)
-    if norm > SPEED_CAP:
-        motion *= SPEED_CAP / norm
+    if norm > speed_cap():
+        motion *= speed_cap() / norm
     grip = max(float(keys_command[6]), float(pad_command[6]))
     return np.concatenate([motion, np.zeros(3), [grip]]).astype(np.float32)
 

@@ -17,7 +17,7 @@ from saps_mjx.sim.study import Study
 from saps_mjx.core.errors import UserError
 from saps_mjx.pilot.controls import (
     BUTTON_A, DEAD_ZONE, GRIPPER_KEY, KeyMap, LEFT_TRIGGER, LEFT_X, LEFT_Y, MOTION_KEYS, RIGHT_TRIGGER,
-    RIGHT_Y, SPEED_CAP,
+    RIGHT_Y, speed_cap,
 )
 from saps_mjx.pilot.episode import PilotEpisode, Step
 
@@ -246,7 +246,7 @@ def session_manifest(episode: PilotEpisode, key_map: KeyMap | None = None) -> di
         "ctrl_dt": episode.scene.ctrl_dt,
         "physics_state": PHYSICS_STATE,
         "physics_size": int(mujoco.mj_stateSize(episode.scene.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)),
-        "speed_cap_m_s": SPEED_CAP, "motion_keys": MOTION_KEYS, "gripper_key": GRIPPER_KEY,
+        "speed_cap_m_s": speed_cap(), "motion_keys": MOTION_KEYS, "gripper_key": GRIPPER_KEY,
         "gamepad": {"left_x": LEFT_X, "left_y": LEFT_Y, "right_y": RIGHT_Y, "button_a": BUTTON_A,
                     "left_trigger": LEFT_TRIGGER, "right_trigger": RIGHT_TRIGGER, "dead_zone": DEAD_ZONE},
         "key_map": dataclasses.asdict(key_map) if key_map is not None else None,
