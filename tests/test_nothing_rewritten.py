@@ -177,8 +177,9 @@ def test_a_finished_screen_run_again_keeps_its_files(tmp_path, capsys):
 
 def test_a_finished_calibration_is_refused_again(tmp_path, capsys, monkeypatch):
     from saps_mjx.analyses import calibration as C
+    from saps_mjx.sim.calibration_file import read_calibration
 
-    shipped = C.read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
+    shipped = read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
 
     def fit(config, log=None, progress=None, on_generation=None):  # the fit is the shipped one's: this is
         return shipped                                               # about what the command writes around it

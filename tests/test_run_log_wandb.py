@@ -136,8 +136,9 @@ def test_a_sweep_logs_its_progress_each_arm_and_the_pick_to_wandb(tmp_path, caps
 @needs_wandb
 def test_calibrate_logs_each_generation_to_wandb(tmp_path, monkeypatch):
     from saps_mjx.analyses import calibration as C
+    from saps_mjx.sim.calibration_file import read_calibration
 
-    shipped = C.read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
+    shipped = read_calibration(REPO / "experiments/calibrations/fitted/libero-pro-human/calibration.json")
 
     def fit(config, log=None, progress=None, on_generation=None):  # the fit itself is the shipped record's
         for point in shipped["loss_curve"]:
