@@ -65,6 +65,17 @@ def default_name(study: str, episodes: int, paper_episodes: int) -> str:
     return study if episodes == paper_episodes else f"{study}-n{episodes}"
 
 
+def preregister(name: str, plan: dict, what_runs: str) -> int:
+    """``--preregister``: commit the plan alone and say which command runs it."""
+    from saps_mjx.analyses import preregistration as preregistrations
+
+    where = preregistrations.path_for(name)
+    commit = preregistrations.commit(where, plan)
+    print(f"pre-registered {name}: {where.relative_to(preregistrations.PROJECT_ROOT)} in commit {commit[:12]}, "
+          f"seed {plan['seed']}; {what_runs} is the same command without --preregister")
+    return 0
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("validate", help="calibrate on cheap inputs, predict, and check the paper's claims",
                         description="The trust protocol (docs/trust.md): pre-register the run, calibrate on "
@@ -143,13 +154,9 @@ def run(args, argv) -> int:
     cells = CELLS[args.study](far)
     plan = preregistration(study, CLAIMS[args.study](), cells, config, budget,
                            record.get("path", "") if record else "", protocol.fitted_methods, protocol.carry_over, name)
-    where = preregistrations.path_for(name)
     if args.preregister:
-        commit = preregistrations.commit(where, plan)
-        print(f"pre-registered {name}: {where.relative_to(preregistrations.PROJECT_ROOT)} in commit {commit[:12]}, "
-              f"seed {plan['seed']}; the prediction run is the same command without --preregister")
-        return 0
-    registered = None if args.unregistered else preregistrations.binding(where, plan)
+        return preregister(name, plan, "the prediction run")
+    registered = None if args.unregistered else preregistrations.binding(preregistrations.path_for(name), plan)
     source_cells = ()
     if protocol.fitted_on:
         source_cells = CELLS[protocol.fitted_on](far_variants(config.study))
@@ -201,13 +208,9 @@ def run_chains(args, argv, protocol: dict) -> int:
     comparison = get_study(protocol["comparison"]).replace(episodes=episodes).validated()
     name = args.name or default_name(args.study, episodes, PAPER_CHAIN_EPISODES)
     plan = chain_preregistration(study, comparison, protocol["decides"], name)
-    where = preregistrations.path_for(name)
     if args.preregister:
-        commit = preregistrations.commit(where, plan)
-        print(f"pre-registered {name}: {where.relative_to(preregistrations.PROJECT_ROOT)} in commit {commit[:12]}, "
-              f"seed {plan['seed']}; the run is the same command without --preregister")
-        return 0
-    registered = None if args.unregistered else preregistrations.binding(where, plan)
+        return preregister(name, plan, "the run")
+    registered = None if args.unregistered else preregistrations.binding(preregistrations.path_for(name), plan)
     out = claim_out(args, args.out, os.path.join("results", "validate"), args.study)
     err = console(stderr=True)
     bar, on_progress = progress_bar(err, args.quiet)
