@@ -7,6 +7,9 @@
   Table), 10 episodes per chain, with the operator who lets go (``calvin-chains-release``'s, the
   version the chain protocol's pre-entered rule picked); summarise with
   :func:`saps_mjx.statistics.chains.chain_table`.
+- ``calvin-chains-goal-choice``: the chains with the goal-choice stand-in (``goal-choice-chains``: any subtask
+  misread as its related wrong one at pi0.5's rate per chain position, Table 1) and the operator who lets
+  go; ``saps-mjx validate calvin-chains-goal-choice`` runs it beside ``calvin-chains-release``.
 - ``calvin-chains-evidence`` and ``calvin-chains-release``: the same chains with the operator's two
   release rules by name: ``evidence`` (it lets go once its evidence of trouble falls, with the hand at
   rest) and ``progress`` (it lets go after a test release in which the robot closed on its subgoal).
@@ -17,7 +20,7 @@
 from __future__ import annotations
 
 import saps_mjx.scenes.calvin  # noqa: F401  (registers "calvin")
-from saps_mjx.experiments.libero_pro import HUMAN_POPULATION
+from saps_mjx.experiments.libero_pro import HUMAN_POPULATION, HUMAN_STUDY_POLICY
 from saps_mjx.experiments.paper_methods import PAPER_METHODS, PAPER_PAIRED_METHODS
 from saps_mjx.operators.composable import ComposableParams
 from saps_mjx.sim.study import Study
@@ -51,6 +54,16 @@ RELEASE = EVIDENCE.replace(
     description=CHAINS_DESCRIPTION + "; the operator lets go on progress, after a test release in which the robot "
                                      "closed on its subgoal (release = progress).")
 
+# The goal-choice stand-in on the chains (experiments/revision-log.md, C2): any subtask may be misread as
+# its related wrong one, at a confusion per chain position fixed in closed form by pi0.5's policy-alone
+# row of Table 1 (ChainGoalChoiceParams), steered by a person's nudge toward the instructed contact point.
+# Its memory is never corrected by a failed attempt, as in the LIBERO-PRO human studies (their
+# HUMAN_STUDY_POLICY: pi0.5 "often enters incorrect or inefficient recovery behaviors").
+GOAL_CHOICE = RELEASE.replace(
+    name="calvin-chains-goal-choice", policy="goal-choice-chains", policy_params=HUMAN_STUDY_POLICY,
+    description=CHAINS_DESCRIPTION + "; the goal-choice stand-in that misreads a subtask at pi0.5's rate per chain "
+                                     "position (Table 1) and the operator who lets go on progress.")
+
 STUDIES: dict[str, Study] = {
     "calvin": Study(
         name="calvin", scene="calvin", methods=PAPER_PAIRED_METHODS, episodes=10, variants=SINGLE_VARIANTS, **HUMAN,
@@ -62,6 +75,7 @@ STUDIES: dict[str, Study] = {
                                      "on progress (as calvin-chains-release; calvin-chains-evidence releases on evidence)."),
     "calvin-chains-evidence": EVIDENCE,
     "calvin-chains-release": RELEASE,
+    "calvin-chains-goal-choice": GOAL_CHOICE,
     "calvin-proxy": Study(
         name="calvin-proxy", scene="calvin", methods=PAPER_METHODS, episodes=10, variants=SINGLE_VARIANTS,
         description="The 11 CALVIN subtasks in both layouts with the goal-directed proxy operator."),
@@ -81,5 +95,14 @@ CHAIN_PROTOCOLS = {
                    "0.05, `run calvin-chains` runs the releasing operator from then on; within 0.05 the higher "
                    "human-share skill decides; otherwise calvin-chains keeps the evidence release. Either way "
                    "both stay selectable by name (calvin-chains-evidence, calvin-chains-release).",
+    },
+    # C2: the goal-choice stand-in against the version calvin-chains runs (C1's), same operator.
+    "calvin-chains-goal-choice": {
+        "comparison": "calvin-chains-release",
+        "decides": "If calvin-chains-goal-choice's success skill (1 - its mean absolute error over Cosine's ST-SR and "
+                   "ST-1..ST-5, in points, / the best null's) is ahead of calvin-chains-release's by more than "
+                   "0.05, `run calvin-chains` runs the goal-choice stand-in from then on; within 0.05 the higher "
+                   "human-share skill decides; otherwise calvin-chains keeps the scripted stand-in. Either way "
+                   "both stay selectable by name (calvin-chains-goal-choice, calvin-chains-release).",
     },
 }

@@ -62,6 +62,9 @@ CONFUSED_WITH = {"open_drawer": "close_drawer", "close_drawer": "open_drawer",
                  "lift_red_block": "lift_pink_block", "lift_pink_block": "lift_red_block",
                  "lift_blue_block": "lift_red_block"}
 
+# The same as skill ids, for a stand-in that may confuse any stage of a chain (goal-choice-chains).
+CONFUSED_SKILL = np.array([SKILL[CONFUSED_WITH[n]] for n in SUBTASKS], np.int32)
+
 BLOCKS = ("red", "pink", "blue")
 FIXTURES = ("drawer", "slider", "button", "switch")          # Obs.objects[3:], reference sites
 JOINTS = ("drawer", "slider", "switch", "button")            # Obs.joints
@@ -303,6 +306,19 @@ class CalvinScene(Scene):
                   & ~memo["touch0"][block])
         tests = tests + [lifted, lifted, lifted]
         return jnp.select([skill == i for i in range(len(SUBTASKS))], tests, False)
+
+    # ---- the two bindings a goal-choice stand-in weighs (saps_mjx.policies.chain_goal_choice) ------
+    @staticmethod
+    def wrong_rows(task: dict) -> dict:
+        """The task table with every row's subtask replaced by its related wrong one (:data:`CONFUSED_WITH`)."""
+        return {**task, "skill": jnp.asarray(CONFUSED_SKILL)[task["skill"]]}
+
+    @staticmethod
+    def contact_point(row, obs: Obs, objects_est: jax.Array) -> jax.Array:
+        """Where the row's action starts, as ``objects_est`` places it: the handle or knob at its present
+        joint value, the button, or the block (the point the expert descends to, within a pad's width)."""
+        skill = row["skill"]
+        return objects_est[jnp.asarray(OBJ)[skill]] + obs.joints[jnp.asarray(JNT)[skill]] * jnp.asarray(AXIS)[skill]
 
     # ---- the expert -----------------------------------------------------------------------
     def expert(self, ph: Phase, obs: Obs, objects_est: jax.Array, row):

@@ -4,6 +4,8 @@
 - :mod:`~saps_mjx.policies.scripted`: ``scripted``, brittle and steerable around the scene's expert;
 - :mod:`~saps_mjx.policies.goal_choice`: ``goal-choice``, a choice between the instructed and the memorised
   binding by a training prior and 3-D proximity (fails alone, follows a nudge);
+- :mod:`~saps_mjx.policies.chain_goal_choice`: ``goal-choice-chains``, the same on task chains, any stage misread
+  at a rate per chain position;
 - :mod:`~saps_mjx.policies.learned`: ``learned``, the shipped behaviour-cloned MLP and its weights;
 - :mod:`~saps_mjx.policies.user`: a user's JAX function as a policy (:func:`register_policy`);
 - :mod:`~saps_mjx.policies.host`: a user's Python callable in any framework, run on the host
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 from saps_mjx.core.parameters import check_values
 from saps_mjx.policies.base import ChunkPolicy, Policy, features
+from saps_mjx.policies.chain_goal_choice import ChainGoalChoiceParams, ChainGoalChoicePolicy
 from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, GoalChoiceState
 from saps_mjx.policies.host import HostFunctionPolicy, host_policy
 from saps_mjx.policies.learned import (ChunkMLP, LearnedPolicy, LearnedPolicyParams, LearnedState, load_bundle,
@@ -28,6 +31,7 @@ POLICIES: Registry[type[Policy]] = Registry("policy")
 POLICIES.register("scripted", ScriptedPolicy)
 POLICIES.register("learned", LearnedPolicy)
 POLICIES.register("goal-choice", GoalChoicePolicy)
+POLICIES.register("goal-choice-chains", ChainGoalChoicePolicy)
 
 
 def register_policy(name: str, fn, chunk_len: int = 10) -> None:
@@ -66,7 +70,8 @@ def declared_assumptions(name: str | None, overrides: dict | None = None) -> lis
     return policy_assumptions(name, policy_params(name, **given), given, POLICIES.get(name).fixed_assumptions())
 
 
-__all__ = ["POLICIES", "ChunkMLP", "ChunkPolicy", "ChunkState", "FunctionPolicy", "GoalChoiceParams", "GoalChoicePolicy",
+__all__ = ["POLICIES", "ChainGoalChoiceParams", "ChainGoalChoicePolicy", "ChunkMLP", "ChunkPolicy", "ChunkState",
+           "FunctionPolicy", "GoalChoiceParams", "GoalChoicePolicy",
            "GoalChoiceState", "HostFunctionPolicy",
            "LearnedPolicy", "LearnedPolicyParams", "LearnedState", "Policy", "ScriptedPolicy", "ScriptedPolicyParams",
            "declared_assumptions", "features", "get_policy", "load_bundle", "policy_params", "register_host_policy", "register_policy",
