@@ -1,7 +1,8 @@
 """The goal-choice stand-in on the CALVIN chains: confusions per chain position fixed by the policy
 alone's row of Table 1 (an input), recovered by the policy alone; a nudge flips a misread stage."""
 
-import dataclasses
+import json
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -91,3 +92,44 @@ def test_its_own_path_keeps_a_misreading_and_a_nudge_to_the_instructed_block_fli
     # A person brings the gripper over the pink block (1 cm off, at hover height): every misreading flips.
     _, _, nudged = _choices(draws, [start, pink + [0.0, 0.01, 0.12]])
     assert nudged[0][:3].all() and not nudged[1].any()
+
+
+# ---- the held-out run (experiments/revision-log.md, C2) ---------------------------------------------
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+KEPT = ROOT / "experiments" / "chains" / "calvin-chains-goal-choice" / "chains.json"
+
+
+def test_the_study_is_c1s_with_the_new_stand_in_and_its_protocol_is_pre_registered_as_planned():
+    from saps_mjx.analyses.preregistration import seed_of, with_seed
+    from saps_mjx.analyses.validate import study_sha256
+    from saps_mjx.experiments.calvin import CHAIN_PROTOCOLS
+
+    goal_choice, release = (get_study(n).validated() for n in ("calvin-chains-goal-choice", "calvin-chains-release"))
+    assert (goal_choice.policy, release.policy) == ("goal-choice-chains", "scripted")
+    strip = lambda s: {k: v for k, v in s.to_dict().items() if k not in ("name", "description", "policy",
+                                                                          "policy_params")}
+    assert strip(goal_choice) == strip(release)
+    found = json.loads((ROOT / "experiments" / "preregistrations" / "calvin-chains-goal-choice.json").read_text())
+    assert with_seed({k: v for k, v in found.items() if k not in ("seed", "sha256", "format")}) == found
+    assert found["seed"] == seed_of(found) and found["episodes_per_cell"] == 3
+    protocol = CHAIN_PROTOCOLS["calvin-chains-goal-choice"]
+    assert found["decides"] == protocol["decides"] and found["comparison"]["study"] == "calvin-chains-release"
+    for name, sha in ((found["study"], found["config_sha256"]),
+                      (found["comparison"]["study"], found["comparison"]["config_sha256"])):
+        assert study_sha256(get_study(name).replace(episodes=3).validated()) == sha, f"{name} changed since"
+
+
+def test_the_kept_run_held_its_registration_and_the_rule_kept_calvin_chains():
+    recorded = json.loads(KEPT.read_text())
+    assert recorded["preregistration"]["held"] and recorded["preregistration"]["seed"] == 738337239
+    assert recorded["decision"]["default"] == "calvin-chains-release"
+    plain, release = get_study("calvin-chains").validated(), get_study("calvin-chains-release").validated()
+    assert plain.policy == release.policy == "scripted"
+    # the revision log's chain table carries the run's numbers
+    log = (ROOT / "experiments" / "revision-log.md").read_text()
+    row = next(ln for ln in log.splitlines() if ln.startswith("| C2 | 2026-12-24 |"))
+    scored = recorded["scores"]["calvin-chains-goal-choice"]
+    cosine = next(t for t in scored["table"] if t["method"] == "cosine")
+    assert f"{100 * cosine['st_sr']:.2f}% / {cosine['mean_completed']:.3f}" in row
+    assert f"| {scored['skill']['success']['mae']['skill']:+.2f} |" in row
+    assert scored["input_gate"]["passed"] and row.rstrip(" |").endswith("passes")
