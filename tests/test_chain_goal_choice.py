@@ -133,3 +133,19 @@ def test_the_kept_run_held_its_registration_and_the_rule_kept_calvin_chains():
     assert f"{100 * cosine['st_sr']:.2f}% / {cosine['mean_completed']:.3f}" in row
     assert f"| {scored['skill']['success']['mae']['skill']:+.2f} |" in row
     assert scored["input_gate"]["passed"] and row.rstrip(" |").endswith("passes")
+
+
+def test_the_kept_choice_state_says_what_the_log_reads_from_it():
+    """scripts/chain_choice_state.py's output: in the chains Cosine breaks the stand-in never held the
+    memorised binding; in those it improves, every misread stage flipped to the instructed one."""
+    kept = json.loads((KEPT.parent / "choice_state.json").read_text())
+    recorded = json.loads(KEPT.read_text())
+    assert kept["seed"] == recorded["preregistration"]["seed"]
+    paired = recorded["scores"]["calvin-chains-goal-choice"]["paired"]
+    broken = [e for e in kept["episodes"] if e["cosine"] < e["policy_alone"]]
+    improved = [e for e in kept["episodes"] if e["cosine"] > e["policy_alone"]]
+    assert (len(broken), len(improved)) == (paired["method_fewer"], paired["method_more"]) == (11, 5)
+    assert all(s["memorised_share"] == 0 for e in broken for s in e["stages"])
+    assert all(e["stages"][-1]["engaged_share"] > 0.6 for e in broken)
+    misread = [s for e in improved for s in e["stages"] if s["memorised_share"] > 0]
+    assert misread and all(s["flips"] == 1 for s in misread)
