@@ -316,7 +316,7 @@ class CalvinScene(Scene):
     @staticmethod
     def contact_point(row, obs: Obs, objects_est: jax.Array) -> jax.Array:
         """Where the row's action starts, as ``objects_est`` places it: the handle or knob at its present
-        joint value, the button, or the block (the point the expert descends to, within a pad's width)."""
+        joint value, the button, or the block (the expert's pre-contact point is a few cm beside it)."""
         skill = row["skill"]
         return objects_est[jnp.asarray(OBJ)[skill]] + obs.joints[jnp.asarray(JNT)[skill]] * jnp.asarray(AXIS)[skill]
 
