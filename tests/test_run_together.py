@@ -104,3 +104,95 @@ def test_bench_refuses_a_combination_without_a_study(capsys):
     assert main(["bench", "--backend", "warp+mujoco"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--backend warp+mujoco" in err[0] and "--study" in err[0]
+
+
+# ---- a combination sized by each backend's measured episodes/s -------------------------------------
+
+@pytest.mark.parametrize("defaults, rates, resizable, lower, sized", [
+    ([16384, 8192], [2358.0, 260.0], [True, True], 64, [16384, 1807]),  # the GPU's seconds of work in flight
+    ([8192, 16384], [260.0, 2358.0], [True, True], 64, [1807, 16384]),  # the fastest need not come first
+    ([100, 100], [5.0, 5.0], [True, True], 64, [100, 100]),  # equal rates: each keeps its own
+    ([100, 50], [5.0, 5.0], [True, True], 1, [100, 50]),  # never more than a member's own slots
+    ([16384, 8192], [1000.0, 1.0], [True, True], 64, [16384, 64]),  # far slower: the floor
+    ([6, 6], [10.0, 1.0], [True, True], 64, [6, 6]),  # a tiny grid: no member below its own under the floor
+    ([16384, 8192], [2358.0, 260.0], [True, False], 64, [16384, 8192]),  # rows that depend on the batch
+])
+def test_slots_are_sized_so_each_member_holds_the_same_seconds_of_work(defaults, rates, resizable, lower, sized):
+    from saps_mjx.rollout.run import rate_sized_slots
+
+    assert rate_sized_slots(defaults, rates, resizable, lower) == sized
+
+
+@pytest.mark.parametrize("rates", [[1.0, 0.0], [1.0, float("nan")], [1.0]])
+def test_a_rate_that_is_no_positive_rate_per_member_is_refused(rates):
+    from saps_mjx.rollout.run import rate_sized_slots
+
+    with pytest.raises(ValueError, match="^rates: "):
+        rate_sized_slots([10, 10], rates, [True, True])
+
+
+def test_a_slow_backend_takes_no_chunk_it_would_finish_after_the_others_finish_the_grid():
+    from saps_mjx.rollout.run import Pace
+
+    pace = Pace(slots=(16384, 1807), rates=(2358.0, 260.0))
+    assert pace.fastest == 0 and not pace.holds_one_chunk(0) and pace.holds_one_chunk(1)
+    assert pace.worth_taking(0, 1807, 1807)  # the fastest takes the last chunk too
+    assert pace.worth_taking(1, 1807, 50_000)  # (2 x 1807) / 260 = 13.9 s against (16384 + 50000) / 2358 = 28.2 s
+    assert not pace.worth_taking(1, 1807, 10_000)  # 13.9 s against 11.2 s: the GPU would finish it all first
+    shared = SharedChunks(total=20, chunk=5, n_backends=2, pace=Pace(slots=(5, 5), rates=(10.0, 1.0)))
+    slow, fast = shared.take(1), shared.take(0)
+    assert next(slow, None) is None and shared.declined == {1: 20}  # 10 s for a chunk against 2.5 s for everything
+    assert list(fast) == [(0, 5), (5, 5), (10, 5), (15, 5)]  # none reserved: every chunk still runs once
+    even = SharedChunks(total=20, chunk=5, n_backends=2, pace=Pace(slots=(5, 5), rates=(1.0, 1.0)))
+    first, second = even.take(0), even.take(1)
+    assert [next(first), next(second), next(first), next(second)] == [(0, 5), (5, 5), (10, 5), (15, 5)]
+    assert next(second, None) is None and next(first, None) is None and even.declined == {}
+
+
+def test_measured_rates_of_named_backends_or_none(tmp_path, monkeypatch):
+    from saps_mjx.backends import measured_choice
+    from saps_mjx.rollout.run import member_rates
+
+    monkeypatch.setenv("SAPS_MJX_CACHE_DIR", str(tmp_path))
+    assert measured_choice.rates(["mujoco"]) is None  # nothing measured here
+    measured_choice.record("libero-distance-proxy", [{"backend": "mujoco", "episodes_per_s": 30.0},
+                                                     {"backend": "mjx", "episodes_per_s": 3.0}])
+    rates, source = member_rates(["mjx", "mujoco", "mjx"])
+    assert rates == [3.0, 30.0, 3.0] and source.startswith("bench --study libero-distance-proxy on ")
+    assert measured_choice.rates(["mujoco", "warp"]) is None  # one not measured: none at all
+
+
+def test_a_combination_sized_by_rate_gives_the_rows_of_one_backend_and_says_how(monkeypatch):
+    from saps_mjx.backends.mujoco_backend import MuJoCoBackend
+    from saps_mjx.rollout import run
+    from saps_mjx.scenes import get_scene
+
+    alone, _ = run_study(STUDY, RunSettings(backend="mujoco"))  # the fast member's slots: one compile for both
+    monkeypatch.setattr(run, "member_rates", lambda names: ([10.0, 1.0], "rates given by the test"))
+    monkeypatch.setattr(run, "MIN_MEMBER_SLOTS", 1)  # this grid is smaller than the floor of a real one
+    scene = get_scene(STUDY.scene)
+    pair = (MuJoCoBackend(scene, nthread=1), MuJoCoBackend(scene, nthread=1))
+    rows, info = run_study(STUDY, RunSettings(backend=pair))
+    total = len(alone)
+    fast, slow = info["backends"].values()
+    assert fast["own_slots"] == slow["own_slots"] == total  # the grid is smaller than a CPU's default slots
+    assert fast["slots"] == total and slow["slots"] == round(total / 10)  # a tenth of the rate, a tenth of the slots
+    assert info["chunk_size"] == slow["slots"]
+    assert (fast["episodes_per_s_measured"], slow["episodes_per_s_measured"]) == (10.0, 1.0)
+    assert info["combination_sizing"] == "slots by measured episodes/s (rates given by the test)"
+    assert fast["episodes"] + slow["episodes"] == total and fast["declined_with_left"] is None
+    assert [key(r) for r in rows] == [key(r) for r in alone]
+    assert [{f: r[f] for f in NUMBERS} for r in rows] == [{f: r[f] for f in NUMBERS} for r in alone]
+
+
+def test_a_combination_without_measured_rates_keeps_each_backends_own_slots_and_says_so(monkeypatch):
+    from saps_mjx.rollout import run
+
+    defaults, total = [128, 128], 1000
+    monkeypatch.setattr(run, "member_rates", lambda names: None)
+    slots, chunk, pace, rates, how = run.combination_sizing([None, None], ["mujoco", "mjx"], defaults, total,
+                                                            RunSettings())
+    assert (slots, chunk, pace, rates) == (defaults, 125, None, [None, None])  # today's: a quarter of each share
+    assert how.startswith("each backend's own slots: no episodes/s measured on this machine for mjx, mujoco")
+    given = run.combination_sizing([None, None], ["mujoco", "mjx"], defaults, total, RunSettings(batch_per_device=128))
+    assert given[2] is None and given[4] == "batch_size given: every backend's slots"

@@ -54,6 +54,8 @@ class Capabilities:
                                      # MuJoCo scenes: never combined, timed by bench or recorded again
     deterministic: bool = True       # the same inputs give the same bits run after run
     all_local_devices: bool = False  # one call is spread over every local device (the batch is per device)
+    rows_depend_on_batch: bool = False  # an episode's numbers change with the slots per device (MJX's XLA
+                                        # rounding), so a combination never resizes its slots
     extra: str = ""                  # the pip extra it needs beyond the base install ("" for none)
 
 
@@ -136,7 +138,7 @@ BACKENDS: Registry[BackendEntry] = Registry("backend")
 BACKENDS.register("mujoco", BackendEntry("saps_mjx.backends.mujoco_backend:MuJoCoBackend", Capabilities(
     physics_on=CPU_THREADS, shares_physics=True, records_traces=True)))
 BACKENDS.register("mjx", BackendEntry("saps_mjx.backends.mjx_backend:MJXBackend", Capabilities(
-    physics_on=IN_PROGRAM, all_local_devices=True)))
+    physics_on=IN_PROGRAM, all_local_devices=True, rows_depend_on_batch=True)))
 # MuJoCo Warp's GPU kernels for the physics, the C engine's loop around them: pip install -e ".[warp]"
 BACKENDS.register("warp", BackendEntry("saps_mjx.backends.warp_backend:WarpBackend", Capabilities(
     physics_on=WARP_DEVICE, shares_physics=True, records_traces=True, extra="warp")))

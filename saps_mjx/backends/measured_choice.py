@@ -51,21 +51,41 @@ def record(study: str, rows: list[dict]) -> pathlib.Path:
     return where
 
 
-def fastest(combinations: bool = False) -> tuple[str, str] | None:
-    """``(backend, why)``: the fastest measured here (combinations only when asked), or None where
-    nothing was measured on a machine with this signature."""
+def kept_here() -> dict | None:
+    """The record kept on this machine (``episodes_per_s`` as floats), or None where none is kept, it
+    is not one of ours, or it was measured on a machine with another signature."""
     try:
         kept = json.loads(path().read_text())
-        speeds = {name: float(eps) for name, eps in kept["episodes_per_s"].items()}
+        kept["episodes_per_s"] = {name: float(eps) for name, eps in kept["episodes_per_s"].items()}
         same_machine = kept["signature"] == signature()
     except (OSError, ValueError, KeyError, TypeError, AttributeError):  # none kept, or not one of ours
         return None
-    if not same_machine:
+    return kept if same_machine else None
+
+
+def fastest(combinations: bool = False) -> tuple[str, str] | None:
+    """``(backend, why)``: the fastest measured here (combinations only when asked), or None where
+    nothing was measured on a machine with this signature."""
+    kept = kept_here()
+    if kept is None:
         return None
-    speeds = {name: eps for name, eps in speeds.items() if combinations or "+" not in name}
+    speeds = {name: eps for name, eps in kept["episodes_per_s"].items() if combinations or "+" not in name}
     if not speeds:
         return None
     best = max(speeds, key=speeds.get)
     return best, (f"the fastest measured on this machine: bench --study {kept.get('study')} on "
                   f"{kept.get('measured_on')} gave {best} {speeds[best]:,.1f} episodes/s, of "
                   + ", ".join(f"{n} {e:,.1f}" for n, e in sorted(speeds.items(), key=lambda kv: -kv[1])))
+
+
+def rates(names) -> tuple[dict[str, float], str] | None:
+    """``(episodes/s by name, where they come from)`` for every one of the backends ``names``, as
+    measured on this machine; None where any of them was not (or nothing was measured here)."""
+    kept = kept_here()
+    if kept is None:
+        return None
+    speeds = kept["episodes_per_s"]
+    if any(speeds.get(name, 0.0) <= 0 for name in names):
+        return None
+    return ({name: speeds[name] for name in names},
+            f"bench --study {kept.get('study')} on {kept.get('measured_on')}, this machine")

@@ -40,8 +40,9 @@ class GridRoller:
     ``compiled`` slots, refilled from the whole grid; ``cells`` may be swapped for another grid of
     the same study shape (calibration rolls many candidates' grids through one program)."""
 
-    def __init__(self, setup, cells, meta, study: Study, compiled: int):
+    def __init__(self, setup, cells, meta, study: Study, compiled: int, window_cap: int | None = None):
         self.setup, self.study, self.compiled = setup, study, compiled
+        self.window_cap = window_cap  # most episodes one window of shared physics takes in (a combination's chunk)
         self.type_names = None
         if study.population is not None:
             from saps_mjx.operators.populations import type_names as population_types
@@ -61,7 +62,7 @@ class GridRoller:
         # a window of ranges spans every cell of a variant, so that an episode's cells can run together,
         # but at most WINDOW_BLOCKS blocks, so that rows keep coming out of a grid of any size
         per_variant = int(np.bincount(self.variant_of_cell).max()) * self.study.episodes if meta else 0
-        self.window = max(1, min(per_variant, WINDOW_BLOCKS * self.compiled))
+        self.window = max(1, min(per_variant, WINDOW_BLOCKS * self.compiled, self.window_cap or per_variant))
         self.shares_physics = self.setup.backend.capabilities.shares_physics
 
     def specs_at(self, start: int):
@@ -300,12 +301,18 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
 
 class SharedChunks:
     """The grid's chunks handed out to several backends, each taking the next when its slots free up.
-    The first ``len(backends)`` chunks go one to each, so that every backend runs some of the grid."""
+    Unpaced, the first ``len(backends)`` chunks go one to each, so that every backend runs some of the
+    grid. Paced (:class:`Pace`), a backend takes a chunk only where it would finish it no later than
+    the others finish the rest, so that a slow one is never left with the run's tail; its stream then
+    ends (a roller cannot wait for a later chunk) and ``declined[b]`` says how many episodes were left."""
 
-    def __init__(self, total: int, chunk: int, n_backends: int):
+    def __init__(self, total: int, chunk: int, n_backends: int, pace: "Pace | None" = None):
         self.ranges = [(s, min(chunk, total - s)) for s in range(0, total, chunk)]
-        self.first = {b: [self.ranges[b]] if b < len(self.ranges) else [] for b in range(n_backends)}
-        self.next, self.lock, self.stopped = min(n_backends, len(self.ranges)), threading.Lock(), False
+        self.total, self.pace = total, pace
+        reserved = n_backends if pace is None else 0
+        self.first = {b: [self.ranges[b]] if b < min(reserved, len(self.ranges)) else [] for b in range(n_backends)}
+        self.next, self.lock, self.stopped = min(reserved, len(self.ranges)), threading.Lock(), False
+        self.declined: dict[int, int] = {}
 
     def take(self, backend: int) -> Iterator[tuple[int, int]]:
         yield from self.first[backend]
@@ -313,13 +320,100 @@ class SharedChunks:
             with self.lock:
                 if self.stopped or self.next >= len(self.ranges):
                     return
-                r, self.next = self.ranges[self.next], self.next + 1
+                r = self.ranges[self.next]
+                if self.pace is not None and not self.pace.worth_taking(backend, r[1], self.total - r[0]):
+                    self.declined[backend] = self.total - r[0]
+                    return
+                self.next += 1
             yield r
 
     def stop(self) -> None:
         """Hand out no more chunks (a backend failed: the others finish what they hold)."""
         with self.lock:
             self.stopped = True
+
+
+@dataclasses.dataclass(frozen=True)
+class Pace:
+    """Each backend's slots and measured episodes/s, for :class:`SharedChunks` to hand chunks by."""
+
+    slots: tuple[int, ...]
+    rates: tuple[float, ...]
+
+    @property
+    def fastest(self) -> int:
+        return self.rates.index(max(self.rates))
+
+    def holds_one_chunk(self, backend: int) -> bool:
+        """Whether ``backend``'s window of shared physics is kept to one chunk: all but the fastest, so
+        that a slow one never takes in more than it can finish in time."""
+        return backend != self.fastest
+
+    def worth_taking(self, backend: int, chunk: int, rest: int) -> bool:
+        """Whether ``backend`` should take a chunk of ``chunk`` episodes of the ``rest`` not yet handed
+        out: the fastest always does, another where it would finish the chunk behind a full set of its
+        slots no later than the others would finish all the rest, this chunk too, behind theirs."""
+        if backend == self.fastest:
+            return True
+        others = [i for i in range(len(self.rates)) if i != backend]
+        own_s = (self.slots[backend] + chunk) / self.rates[backend]
+        others_s = (sum(self.slots[i] for i in others) + rest) / sum(self.rates[i] for i in others)
+        return own_s <= others_s
+
+
+# A choice: a resized member of a combination keeps at least this many slots (the chunk every member
+# takes is the smallest member's slots, and much smaller chunks cost a fast member a call each).
+MIN_MEMBER_SLOTS = 64
+
+
+def rate_sized_slots(defaults: list[int], rates: list[float], resizable: list[bool],
+                     lower: int = MIN_MEMBER_SLOTS) -> list[int]:
+    """Each member's slots, sized so that every one holds about the seconds of work the fastest holds
+    at its own slots: ``default_fastest * rate / rate_fastest``, within ``[lower, default]`` (never
+    more than a member's own default, which is what its memory or the grid allows); a member that may
+    not be resized (its rows depend on its batch) keeps its default."""
+    if len(defaults) != len(rates) or len(rates) != len(resizable) or not rates:
+        raise UserError("rates: one positive episodes/s per backend of the combination")
+    if any(not r > 0 for r in rates):
+        raise UserError(f"rates: every backend's episodes/s must be positive, got {list(rates)}")
+    fastest = rates.index(max(rates))
+    seconds = defaults[fastest] / rates[fastest]
+    return [min(d, max(min(lower, d), round(seconds * r))) if ok else d
+            for d, r, ok in zip(defaults, rates, resizable)]
+
+
+def member_rates(names: list[str]) -> tuple[list[float], str] | None:
+    """The measured episodes/s of each member (in order), and where they come from; None where any
+    member was not measured on this machine."""
+    from saps_mjx.backends import measured_choice
+
+    measured = measured_choice.rates(names)
+    if measured is None:
+        return None
+    by_name, source = measured
+    return [by_name[n] for n in names], source
+
+
+def combination_sizing(setups, names: list[str], defaults: list[int], total: int,
+                       settings: RunSettings) -> tuple[list[int], int, Pace | None, list, str]:
+    """``(slots, chunk, pace, rates, how)`` of a combination: slots sized by measured rates where
+    every member was measured here (no ``batch_size`` given), else each member's own; ``how`` is said
+    in the manifest."""
+    chunk_cap = -(-total // (4 * len(setups)))  # at most a quarter of each backend's share of a small grid
+    measured = None if settings.batch_per_device else member_rates(names)
+    if measured is None:
+        why = ("batch_size given: every backend's slots" if settings.batch_per_device else
+               "each backend's own slots: no episodes/s measured on this machine for "
+               + ", ".join(sorted(set(names))) + " (saps-mjx bench --study STUDY --backend all)")
+        chunk = min(int(settings.chunk_size or min(min(defaults), chunk_cap)), total)
+        return defaults, chunk, None, [None] * len(setups), why
+    rates, source = measured
+    resizable = [not s.backend.capabilities.rows_depend_on_batch for s in setups]
+    sized = rate_sized_slots(defaults, rates, resizable, lower=MIN_MEMBER_SLOTS)
+    per_device = [-(-n // s.backend.n_devices) for n, s in zip(sized, setups)]
+    slots = [p * s.backend.n_devices for p, s in zip(per_device, setups)]
+    chunk = min(int(settings.chunk_size or min(min(slots), chunk_cap)), total)
+    return slots, chunk, Pace(tuple(slots), tuple(rates)), rates, f"slots by measured episodes/s ({source})"
 
 
 FINISHED = None  # a backend's last message on the queue: its stream ended (or the error that ended it)
@@ -330,8 +424,12 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
     taking the next chunk when it has room. An episode's numbers are those its backend gives alone
     (they depend on its key and the backend); its row's ``backend`` says which ran it. Which backend
     runs which chunk depends on their speeds, so each row repeats exactly, the assignment need not.
-    The first backend runs in the calling thread (where a GPU's context was made), the others in
-    threads of their own (the C engine steps outside the GIL)."""
+    Where every backend's episodes/s was measured here (``bench --study --backend all``) and no
+    ``batch_size`` is given, each holds slots in proportion to its rate (:func:`rate_sized_slots`), a
+    chunk is the smallest pool's slots, and a slow backend takes no chunk it would finish after the
+    others finish the grid (:class:`Pace`); else every backend keeps its own slots. The first backend
+    runs in the calling thread (where a GPU's context was made), the others in threads of their own
+    (the C engine steps outside the GIL)."""
     choice = resolve_choice(settings.backend)
     setups, threads = [], []
     shared = None
@@ -341,21 +439,22 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
         names = [s.backend.name for s in setups]
         cells, meta = build_cells(study, setups[0].scene)
         total = len(meta) * study.episodes
-        compiled = [per_device_batch(s, study, cells, total, settings.batch_per_device) * s.backend.n_devices
+        defaults = [per_device_batch(s, study, cells, total, settings.batch_per_device) * s.backend.n_devices
                     for s in setups]
         # a chunk: the smallest pool's slots, and at most a quarter of each backend's share of a small grid
-        chunk = min(int(settings.chunk_size or min(min(compiled), -(-total // (4 * len(setups))))), total)
+        compiled, chunk, pace, rates, sizing = combination_sizing(setups, names, defaults, total, settings)
         t0 = time.perf_counter()
         xla_cache.listen()
         cache_before = xla_cache.counts()
         places = [controller_place(s.backend) for s in setups]
         rollers = []
-        for s, c, place in zip(setups, compiled, places):
+        for i, (s, c, place) in enumerate(zip(setups, compiled, places)):
+            cap = chunk if pace is not None and pace.holds_one_chunk(i) else None
             with place():
-                rollers.append(GridRoller(s, cells, meta, study, c))
+                rollers.append(GridRoller(s, cells, meta, study, c, window_cap=cap))
         compile_s = time.perf_counter() - t0
         cache = compile_cache_info(cache_before, xla_cache.counts())
-        shared = SharedChunks(total, chunk, len(rollers))
+        shared = SharedChunks(total, chunk, len(rollers), pace)
         done: queue.Queue = queue.Queue()
 
         def chunks_of(i: int) -> Iterator[tuple[int, int, list[dict]]]:
@@ -410,8 +509,11 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
             s.close()
     info = {"backend": COMBINE.join(names),
             "backends": {(n if names.count(n) == 1 else f"{n}:{i}"):
-                         {"episodes": ran[i], "slots": compiled[i], "compile_s": round(rollers[i].compile_s, 3)}
+                         {"episodes": ran[i], "slots": compiled[i], "own_slots": defaults[i],
+                          "episodes_per_s_measured": rates[i], "declined_with_left": shared.declined.get(i),
+                          "compile_s": round(rollers[i].compile_s, 3)}
                          for i, n in enumerate(names)},
+            "combination_sizing": sizing,
             "devices": sum(s.backend.n_devices for s in setups), "batch_size": sum(compiled), "chunk_size": chunk,
             "episodes_total": total, "chunks_run": len(shared.ranges), "compile_s": round(compile_s, 3), **cache,
             "wall_s": round(wall_s, 3), "horizon": setups[0].horizon,
