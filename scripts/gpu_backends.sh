@@ -4,6 +4,7 @@
 #   STEPS="info scaling cengine" bash scripts/gpu_backends.sh   # the C engine: threads 1..16, the 50,000 episodes
 #   STEPS="warp" bash scripts/gpu_backends.sh                   # Warp: paired check, repeat, the 50,000 episodes
 #   STEPS="together" bash scripts/gpu_backends.sh               # Warp and the C engine on one grid
+#   STEPS="togetherrate" bash scripts/gpu_backends.sh           # the same, slots sized by this machine's rates
 #   STEPS="mjxwarp" bash scripts/gpu_backends.sh                # MJX with Warp's physics: cold, warm twice
 # Each step appends to $OUT/table.log (one line per run: backend, threads, episodes, seconds, episodes/s, then
 # the manifest's slots, compile and run times; RUN_ARGS="..." adds options to every run) and
@@ -19,6 +20,10 @@
 #            the cengine step (scripts/paired_check.py); then the 50,000-episode study on Warp, kernels warm
 #   together the default study (TOGETHER_DEFAULT=0 leaves it out) and the 50,000-episode study on $TOGETHER (default mjx-warp+mujoco: one grid,
 #            both backends taking chunks as they have room)
+#   togetherrate  bench --study libero-distance-proxy --episodes $BENCH_EPISODES --backend all (each
+#            backend's episodes/s kept for this machine; the combination it times is sized by them), then the
+#            50,000-episode study on the first backend of $TOGETHER alone and on $TOGETHER, and each member's
+#            share of the grid (slots, episodes, the rate its slots were sized by)
 #   benchall bench --study libero-distance-proxy --episodes $BENCH_EPISODES --backend all (kept for auto),
 #            then the default study on auto, and what auto chose
 #   mjxwarp  the 50,000-episode study on mjx-warp three times ($MJXWARP_RUNS): the first builds Warp's kernels (cold),
@@ -72,6 +77,19 @@ print("  manifest:", found)
 PYEOF
 }
 
+shares() {  # shares NAME: how a combined run shared its grid, from its manifest
+  $PY - "$RESULTS/$1/manifest.json" "$1" <<'PYEOF' 2>&1 | tee -a "$OUT/table.log"
+import json, sys
+m = json.load(open(sys.argv[1]))
+print(f"{sys.argv[2]}: chunk {m.get('chunk_size')}; {m.get('combination_sizing', 'each backend its own slots')}")
+for name, b in m["backends"].items():
+    rate, left = b.get("episodes_per_s_measured"), b.get("declined_with_left")
+    print(f"  {name}: {b['episodes']} episodes in {b['slots']} slots (own {b.get('own_slots', '?')})"
+          + (f", sized by {rate} episodes/s" if rate else "") + (f", took no more with {left} left" if left else "")
+          + f", compile {b['compile_s']} s")
+PYEOF
+}
+
 same_rows() {  # same_rows A B: how many rows of two runs' episodes.csv are equal in every column
   $PY - "$RESULTS/$1/episodes.csv" "$RESULTS/$2/episodes.csv" <<'PYEOF' | tee -a "$OUT/table.log"
 import sys
@@ -107,8 +125,13 @@ for step in $STEPS; do
   together)
     [ "$TOGETHER_DEFAULT" = 1 ] && timed_run together_default "$TOGETHER" libero-distance 20 env XLA_PYTHON_CLIENT_PREALLOCATE=false
     timed_run together_big "$TOGETHER" libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
-    $PY -c "import json; print('together_big', json.load(open('$RESULTS/together_big/manifest.json'))['backends'])" \
-      | tee -a "$OUT/table.log";;
+    shares together_big;;
+  togetherrate)
+    (cd "$RESULTS" && env XLA_PYTHON_CLIENT_PREALLOCATE=false $CLI bench --study libero-distance-proxy \
+      --episodes "$BENCH_EPISODES" --backend all --out "$OUT/bench_rates" --overwrite) 2>&1 | tail -n 25 | tee -a "$OUT/table.log"
+    timed_run together_rate_alone "${TOGETHER%%+*}" libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    timed_run together_rate_big "$TOGETHER" libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    shares together_rate_big;;
   mjxwarp)
     for run in $MJXWARP_RUNS; do
       timed_run "mjxwarp_$run" mjx-warp libero-distance-proxy "$BIG_EPISODES" env XLA_PYTHON_CLIENT_PREALLOCATE=false

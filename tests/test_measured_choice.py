@@ -55,6 +55,9 @@ def test_run_auto_runs_a_measured_combination_and_its_manifest_says_why(own_cach
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["backend"] == "mujoco+mujoco" and sum(b["episodes"] for b in manifest["backends"].values()) > 0
     assert "bench --study oracle" in manifest["backend_chosen"]
+    # its members' slots were sized by the rates kept here, and the manifest says so
+    assert manifest["combination_sizing"].startswith("slots by measured episodes/s (bench --study oracle on ")
+    assert [b["episodes_per_s_measured"] for b in manifest["backends"].values()] == [1.0, 1.0]
     measured_choice.record("oracle", [{"backend": "mujoco", "episodes_per_s": 1.0}])
     # the fastest is one backend: run picks it as any command, and says why as any command does
     assert run_auto().parts == ("mujoco",) and run_auto().why == resolve_choice("auto").why

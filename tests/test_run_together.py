@@ -139,6 +139,8 @@ def test_a_slow_backend_takes_no_chunk_it_would_finish_after_the_others_finish_t
     assert pace.worth_taking(0, 1807, 1807)  # the fastest takes the last chunk too
     assert pace.worth_taking(1, 1807, 50_000)  # (2 x 1807) / 260 = 13.9 s against (16384 + 50000) / 2358 = 28.2 s
     assert not pace.worth_taking(1, 1807, 10_000)  # 13.9 s against 11.2 s: the GPU would finish it all first
+    assert not pace.worth_taking(1, 1807, 50_000, seen=100.0)  # slower here than measured: 36 s against 28.2 s
+    assert pace.worth_taking(1, 1807, 50_000, seen=1000.0)  # faster here: its measured rate still
     shared = SharedChunks(total=20, chunk=5, n_backends=2, pace=Pace(slots=(5, 5), rates=(10.0, 1.0)))
     slow, fast = shared.take(1), shared.take(0)
     assert next(slow, None) is None and shared.declined == {1: 20}  # 10 s for a chunk against 2.5 s for everything
@@ -147,6 +149,21 @@ def test_a_slow_backend_takes_no_chunk_it_would_finish_after_the_others_finish_t
     first, second = even.take(0), even.take(1)
     assert [next(first), next(second), next(first), next(second)] == [(0, 5), (5, 5), (10, 5), (15, 5)]
     assert next(second, None) is None and next(first, None) is None and even.declined == {}
+
+
+def test_a_backend_slower_in_the_run_than_measured_stops_taking_chunks_sooner():
+    from saps_mjx.rollout.run import Pace
+
+    now = [0.0]
+    shared = SharedChunks(total=40, chunk=5, n_backends=2, pace=Pace(slots=(5, 5), rates=(1.0, 1.0)),
+                          clock=lambda: now[0])
+    fast, slow = shared.take(0), shared.take(1)
+    assert next(slow) == (0, 5) and shared.seen_rate(1) is None  # none finished yet: the measured rate
+    now[0] = 50.0
+    shared.finished(1, 5)  # 5 episodes in 50 s: a tenth of its measured rate
+    assert shared.seen_rate(1) == 0.1
+    assert next(slow, None) is None and shared.declined == {1: 35}  # (5 + 5) / 0.1 = 100 s against 40 s
+    assert len(list(fast)) == 7
 
 
 def test_measured_rates_of_named_backends_or_none(tmp_path, monkeypatch):

@@ -81,14 +81,20 @@ def run(args, argv) -> int:
     c.print(versions())
     c.print(machine())
     if study is not None:  # a whole study: one row per backend x batch
+        together_here = []
         if args.backend == "all" and jax_platform() != "cpu":  # the GPU's backend and the host's cores together
             gpu_best = next(b for b in ("mjx-warp", "warp", "mjx") if b in backends)  # fastest first (docs/benchmarks.md)
-            backends.append(gpu_best + "+mujoco")
+            together_here = [gpu_best + "+mujoco"]
+        keep = args.backend == "all" and not args.batch_sizes  # every backend here at its own batch: auto's pick
+        from saps_mjx.backends import measured_choice
         rows = bench.study_rows(backends, study, args.batch_sizes or [None], args.steps, log=c.print)
+        if together_here:
+            if keep:  # kept before the combination runs: its slots are sized by these rates
+                measured_choice.record(study.name, rows)
+            rows += bench.study_rows(together_here, study, args.batch_sizes or [None], args.steps, log=c.print)
         c.print(bench.format_study_rows(rows))
         c.print(bench.fastest(rows))
-        if args.backend == "all" and not args.batch_sizes:  # every backend here at its own batch: auto's pick
-            from saps_mjx.backends import measured_choice
+        if keep:
             c.print(f"kept for --backend auto on this machine: {measured_choice.record(study.name, rows)}")
         if out is not None:
             from saps_mjx.io.files import write_csv, write_json

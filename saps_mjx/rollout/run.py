@@ -303,16 +303,21 @@ class SharedChunks:
     """The grid's chunks handed out to several backends, each taking the next when its slots free up.
     Unpaced, the first ``len(backends)`` chunks go one to each, so that every backend runs some of the
     grid. Paced (:class:`Pace`), a backend takes a chunk only where it would finish it no later than
-    the others finish the rest, so that a slow one is never left with the run's tail; its stream then
-    ends (a roller cannot wait for a later chunk) and ``declined[b]`` says how many episodes were left."""
+    the others would finish the grid, judged by the lower of its measured rate and the rate it has
+    shown in this run (:meth:`finished`), so that a slow one is never left with the run's tail; its
+    stream then ends (a roller cannot wait for a later chunk) and ``declined[b]`` says how many
+    episodes were left."""
 
-    def __init__(self, total: int, chunk: int, n_backends: int, pace: "Pace | None" = None):
+    def __init__(self, total: int, chunk: int, n_backends: int, pace: "Pace | None" = None,
+                 clock: Callable[[], float] = time.perf_counter):
         self.ranges = [(s, min(chunk, total - s)) for s in range(0, total, chunk)]
-        self.total, self.pace = total, pace
+        self.total, self.pace, self.clock = total, pace, clock
         reserved = n_backends if pace is None else 0
         self.first = {b: [self.ranges[b]] if b < min(reserved, len(self.ranges)) else [] for b in range(n_backends)}
         self.next, self.lock, self.stopped = min(reserved, len(self.ranges)), threading.Lock(), False
         self.declined: dict[int, int] = {}
+        self.started: dict[int, float] = {}  # when each backend took its first chunk
+        self.done = [0] * n_backends          # episodes each has finished
 
     def take(self, backend: int) -> Iterator[tuple[int, int]]:
         yield from self.first[backend]
@@ -321,11 +326,24 @@ class SharedChunks:
                 if self.stopped or self.next >= len(self.ranges):
                     return
                 r = self.ranges[self.next]
-                if self.pace is not None and not self.pace.worth_taking(backend, r[1], self.total - r[0]):
+                if self.pace is not None and not self.pace.worth_taking(backend, r[1], self.total - r[0],
+                                                                        self.seen_rate(backend)):
                     self.declined[backend] = self.total - r[0]
                     return
                 self.next += 1
+                self.started.setdefault(backend, self.clock())
             yield r
+
+    def finished(self, backend: int, episodes: int) -> None:
+        """``backend`` has finished ``episodes`` more."""
+        with self.lock:
+            self.done[backend] += episodes
+
+    def seen_rate(self, backend: int) -> float | None:
+        """Episodes/s ``backend`` has finished since its first chunk, once it has finished some."""
+        if not self.done[backend]:
+            return None
+        return self.done[backend] / max(self.clock() - self.started[backend], 1e-9)
 
     def stop(self) -> None:
         """Hand out no more chunks (a backend failed: the others finish what they hold)."""
@@ -349,14 +367,17 @@ class Pace:
         that a slow one never takes in more than it can finish in time."""
         return backend != self.fastest
 
-    def worth_taking(self, backend: int, chunk: int, rest: int) -> bool:
+    def worth_taking(self, backend: int, chunk: int, rest: int, seen: float | None = None) -> bool:
         """Whether ``backend`` should take a chunk of ``chunk`` episodes of the ``rest`` not yet handed
         out: the fastest always does, another where it would finish the chunk behind a full set of its
-        slots no later than the others would finish all the rest, this chunk too, behind theirs."""
+        slots no later than the others would finish all the rest, this chunk too, behind theirs. Its own
+        rate is the lower of the measured one and ``seen`` (what it has shown in this run: its physics
+        may share less here than when measured); the others' are as measured."""
         if backend == self.fastest:
             return True
         others = [i for i in range(len(self.rates)) if i != backend]
-        own_s = (self.slots[backend] + chunk) / self.rates[backend]
+        own_rate = self.rates[backend] if seen is None else min(self.rates[backend], seen)
+        own_s = (self.slots[backend] + chunk) / own_rate
         others_s = (sum(self.slots[i] for i in others) + rest) / sum(self.rates[i] for i in others)
         return own_s <= others_s
 
@@ -459,6 +480,7 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
 
         def chunks_of(i: int) -> Iterator[tuple[int, int, list[dict]]]:
             for start, rows in rollers[i].stream(shared.take(i)):
+                shared.finished(i, len(rows))
                 for r in rows:
                     r["backend"] = names[i]
                 yield i, start, rows
