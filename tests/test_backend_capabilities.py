@@ -22,6 +22,7 @@ def test_every_registered_backend_declares_its_capabilities():
     assert physics_backends() == ("mujoco", "mjx", "warp", "mjx-warp")
     assert [n for n in BACKENDS if capabilities_of(n).records_traces] == ["mujoco", "warp"]
     assert [n for n in BACKENDS if capabilities_of(n).all_local_devices] == ["mjx"]
+    assert [n for n in BACKENDS if capabilities_of(n).rows_depend_on_batch] == ["mjx"]  # never resized in a combination
     assert [n for n in BACKENDS if capabilities_of(n).extra == "warp"] == ["warp", "mjx-warp"]
     with pytest.raises(ValueError, match="unknown backend 'nope'"):
         capabilities_of("nope")

@@ -184,8 +184,8 @@ def test_a_combination_sized_by_rate_gives_the_rows_of_one_backend_and_says_how(
     from saps_mjx.rollout import run
     from saps_mjx.scenes import get_scene
 
-    alone, _ = run_study(STUDY, RunSettings(backend="mujoco"))  # the fast member's slots: one compile for both
-    monkeypatch.setattr(run, "member_rates", lambda names: ([10.0, 1.0], "rates given by the test"))
+    alone, _ = run_study(STUDY, RunSettings(backend="mujoco", batch_per_device=4))  # the slow member's slots
+    monkeypatch.setattr(run, "member_rates", lambda names: ([7.5, 1.0], "rates given by the test"))
     monkeypatch.setattr(run, "MIN_MEMBER_SLOTS", 1)  # this grid is smaller than the floor of a real one
     scene = get_scene(STUDY.scene)
     pair = (MuJoCoBackend(scene, nthread=1), MuJoCoBackend(scene, nthread=1))
@@ -193,9 +193,9 @@ def test_a_combination_sized_by_rate_gives_the_rows_of_one_backend_and_says_how(
     total = len(alone)
     fast, slow = info["backends"].values()
     assert fast["own_slots"] == slow["own_slots"] == total  # the grid is smaller than a CPU's default slots
-    assert fast["slots"] == total and slow["slots"] == round(total / 10)  # a tenth of the rate, a tenth of the slots
+    assert fast["slots"] == total and slow["slots"] == total / 7.5 == 4  # the slots in proportion to the rates
     assert info["chunk_size"] == slow["slots"]
-    assert (fast["episodes_per_s_measured"], slow["episodes_per_s_measured"]) == (10.0, 1.0)
+    assert (fast["episodes_per_s_measured"], slow["episodes_per_s_measured"]) == (7.5, 1.0)
     assert info["combination_sizing"] == "slots by measured episodes/s (rates given by the test)"
     assert fast["episodes"] + slow["episodes"] == total and fast["declined_with_left"] is None
     assert [key(r) for r in rows] == [key(r) for r in alone]

@@ -8,6 +8,8 @@ results store one backend), and the run's manifest says so in ``backend_chosen``
 machine ``auto`` falls back to the figures measured on each kind of machine
 (:func:`saps_mjx.backends.base.default_backend_choice`). The record sits beside the compilation
 cache, so ``SAPS_MJX_CACHE_DIR`` moves it too, and deleting it returns ``auto`` to those figures.
+A combination of backends sizes each one's slots by these rates (:func:`rates`;
+:func:`saps_mjx.rollout.run.rate_sized_slots`).
 """
 
 from __future__ import annotations
@@ -85,7 +87,7 @@ def rates(names) -> tuple[dict[str, float], str] | None:
     if kept is None:
         return None
     speeds = kept["episodes_per_s"]
-    if any(speeds.get(name, 0.0) <= 0 for name in names):
+    if any(not speeds.get(name, 0.0) > 0 for name in names):  # unmeasured, or no rate (NaN, zero)
         return None
     return ({name: speeds[name] for name in names},
             f"bench --study {kept.get('study')} on {kept.get('measured_on')}, this machine")

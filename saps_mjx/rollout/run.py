@@ -341,7 +341,7 @@ class SharedChunks:
 
     def seen_rate(self, backend: int) -> float | None:
         """Episodes/s ``backend`` has finished since its first chunk, once it has finished some."""
-        if not self.done[backend]:
+        if not self.done[backend] or backend not in self.started:
             return None
         return self.done[backend] / max(self.clock() - self.started[backend], 1e-9)
 
@@ -462,7 +462,6 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
         total = len(meta) * study.episodes
         defaults = [per_device_batch(s, study, cells, total, settings.batch_per_device) * s.backend.n_devices
                     for s in setups]
-        # a chunk: the smallest pool's slots, and at most a quarter of each backend's share of a small grid
         compiled, chunk, pace, rates, sizing = combination_sizing(setups, names, defaults, total, settings)
         t0 = time.perf_counter()
         xla_cache.listen()
