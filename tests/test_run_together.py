@@ -200,6 +200,16 @@ def test_a_combination_sized_by_rate_gives_the_rows_of_one_backend_and_says_how(
     assert fast["episodes"] + slow["episodes"] == total and fast["declined_with_left"] is None
     assert [key(r) for r in rows] == [key(r) for r in alone]
     assert [{f: r[f] for f in NUMBERS} for r in rows] == [{f: r[f] for f in NUMBERS} for r in alone]
+    assert slow["episodes"] > 0 and slow["physics_rows_shared"] > 0  # its chunk held one episode's methods
+
+
+def test_the_grid_is_handed_out_with_each_episodes_methods_side_by_side():
+    from saps_mjx.rollout.run import episode_order
+
+    variant_of_cell = [0, 0, 0, 1, 1]  # three methods of one variant, two of another
+    order = episode_order(variant_of_cell, episodes=2)  # flat element: cell x 2 + episode
+    assert order.tolist() == [0, 2, 4, 1, 3, 5, 6, 8, 7, 9]
+    assert sorted(order.tolist()) == list(range(10))
 
 
 def test_a_combination_without_measured_rates_keeps_each_backends_own_slots_and_says_so(monkeypatch):

@@ -98,24 +98,30 @@ class GridRoller:
         n = self.total - start if n is None else n
         return next(rows for _, rows in self.stream([(start, n)]))
 
-    def stream(self, ranges: Iterable[tuple[int, int]]) -> Iterator[tuple[int, list[dict]]]:
+    def stream(self, ranges: Iterable[tuple[int, int]],
+               order: np.ndarray | None = None) -> Iterator[tuple[int, list[dict]]]:
         """``(start, rows)`` for each flat range ``(start, n)`` of ``ranges``, in their order: blocks of
         ``compiled`` specs go through the backend's slots as slots free up; a range's rows come out once
-        its last episode is back and every earlier range is out."""
+        its last episode is back and every earlier range is out. With ``order`` (a permutation of the
+        grid's flat elements, such as :func:`episode_order`), a range holds the elements
+        ``order[start:start + n]``, and its rows come in that order."""
         pending: collections.deque[RangeRows] = collections.deque()
-        owner: dict[int, RangeRows] = {}  # flat element -> its range, while it is in flight
+        owner: dict[int, tuple[RangeRows, int]] = {}  # flat element -> its range and place there, while in flight
+        elements = (lambda lo, hi: np.arange(lo, hi)) if order is None else (lambda lo, hi: order[lo:hi])
 
         def blocks():
             if self.shares_physics:
                 yield from shared_blocks()
                 return
             for start, n in ranges:
-                pending.append(RangeRows(start, n))
+                r = RangeRows(start, n)
+                pending.append(r)
                 for call_start in range(start, start + n, self.compiled):
-                    specs = self._block(call_start)
-                    ids = np.arange(call_start, min(call_start + self.compiled, start + n))
-                    pending[-1].op_types[ids - start] = np.asarray(specs.operator_type)[:len(ids)]
-                    owner.update((int(i), pending[-1]) for i in ids)
+                    ids = elements(call_start, min(call_start + self.compiled, start + n))
+                    specs = self._block(call_start) if order is None else self.specs_of(ids)
+                    at = call_start - start
+                    r.op_types[at:at + len(ids)] = np.asarray(specs.operator_type)[:len(ids)]
+                    owner.update((int(flat), (r, k)) for k, flat in enumerate(ids.tolist(), at))
                     yield specs, ids
 
         def shared_blocks():
@@ -123,11 +129,12 @@ class GridRoller:
             of one episode next to each other, whatever the chunking (a range's rows still come out whole)."""
             window, size = [], 0
             for start, n in ranges:
-                pending.append(RangeRows(start, n))
+                r = RangeRows(start, n)
+                pending.append(r)
                 lo, end = start, start + n
                 while lo < end:  # a range longer than a window is taken a window's worth at a time
-                    piece = np.arange(lo, min(end, lo + self.window - size))
-                    owner.update((int(i), pending[-1]) for i in piece)
+                    piece = elements(lo, min(end, lo + self.window - size))
+                    owner.update((int(flat), (r, k)) for k, flat in enumerate(piece.tolist(), lo - start))
                     window.append(piece)
                     lo, size = lo + piece.size, size + piece.size
                     if size == self.window:
@@ -144,14 +151,15 @@ class GridRoller:
                 specs = self.specs_of(ids)
                 types = np.asarray(specs.operator_type)
                 for j, flat in enumerate(ids.tolist()):
-                    owner[flat].op_types[flat - owner[flat].start] = types[j]
+                    r, k = owner[flat]
+                    r.op_types[k] = types[j]
                 yield specs, ids
 
         try:
             for ids, out in self.rollout.stream(blocks()):
                 for j, flat in enumerate(ids.tolist()):
-                    r = owner.pop(flat)
-                    r.put(flat, self.row(flat, out, j, r.op_types[flat - r.start]))
+                    r, k = owner.pop(flat)
+                    r.put(k, self.row(flat, out, j, r.op_types[k]))
                 while pending and pending[0].complete():
                     yield pending[0].start, pending.popleft().rows
         except EpisodeFault as fault:
@@ -172,14 +180,15 @@ class GridRoller:
 
 
 class RangeRows:
-    """The rows of flat elements [start, start + n) as their episodes finish, in any order."""
+    """The rows of a range's ``n`` elements (from ``start``) as their episodes finish, in any order."""
 
     def __init__(self, start: int, n: int):
         self.start, self.rows, self.missing = start, [None] * n, n
         self.op_types = np.zeros(n, np.int64)
 
-    def put(self, flat: int, row: dict) -> None:
-        self.rows[flat - self.start] = row
+    def put(self, k: int, row: dict) -> None:
+        """The row of the range's ``k``-th element."""
+        self.rows[k] = row
         self.missing -= 1
 
     def complete(self) -> bool:
@@ -437,6 +446,14 @@ def combination_sizing(setups, names: list[str], defaults: list[int], total: int
     return slots, chunk, Pace(tuple(slots), tuple(rates)), rates, f"slots by measured episodes/s ({source})"
 
 
+def episode_order(variant_of_cell: np.ndarray, episodes: int) -> np.ndarray:
+    """The grid's flat elements in (variant, episode, cell) order: cut into chunks of any size, each
+    chunk holds every method of its episodes side by side (what shared physics steps once)."""
+    flats = np.arange(len(variant_of_cell) * episodes)
+    cell, episode = flats // episodes, flats % episodes
+    return flats[np.lexsort((cell, episode, np.asarray(variant_of_cell)[cell]))]
+
+
 FINISHED = None  # a backend's last message on the queue: its stream ended (or the error that ended it)
 
 
@@ -448,9 +465,11 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
     Where every backend's episodes/s was measured here (``bench --study --backend all``) and no
     ``batch_size`` is given, each holds slots in proportion to its rate (:func:`rate_sized_slots`), a
     chunk is the smallest pool's slots, and a slow backend takes no chunk it would finish after the
-    others finish the grid (:class:`Pace`); else every backend keeps its own slots. The first backend
-    runs in the calling thread (where a GPU's context was made), the others in threads of their own
-    (the C engine steps outside the GIL)."""
+    others finish the grid (:class:`Pace`); else every backend keeps its own slots. The grid is handed
+    out in (variant, episode, method) order (:func:`episode_order`), so that a chunk of any size keeps
+    an episode's methods side by side; ``on_chunk(i, rows)`` sees the ``i``-th chunk of that order, and
+    the rows returned are in grid order. The first backend runs in the calling thread (where a GPU's
+    context was made), the others in threads of their own (the C engine steps outside the GIL)."""
     choice = resolve_choice(settings.backend)
     setups, threads = [], []
     shared = None
@@ -475,10 +494,11 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
         compile_s = time.perf_counter() - t0
         cache = compile_cache_info(cache_before, xla_cache.counts())
         shared = SharedChunks(total, chunk, len(rollers), pace)
+        order = episode_order(rollers[0].variant_of_cell, study.episodes)  # a chunk keeps an episode's methods together
         done: queue.Queue = queue.Queue()
 
         def chunks_of(i: int) -> Iterator[tuple[int, int, list[dict]]]:
-            for start, rows in rollers[i].stream(shared.take(i)):
+            for start, rows in rollers[i].stream(shared.take(i), order):
                 shared.finished(i, len(rows))
                 for r in rows:
                     r["backend"] = names[i]
@@ -532,7 +552,7 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
             "backends": {(n if names.count(n) == 1 else f"{n}:{i}"):
                          {"episodes": ran[i], "slots": compiled[i], "own_slots": defaults[i],
                           "episodes_per_s_measured": rates[i], "declined_with_left": shared.declined.get(i),
-                          "compile_s": round(rollers[i].compile_s, 3)}
+                          "compile_s": round(rollers[i].compile_s, 3), **rollers[i].rollout.stats()}
                          for i, n in enumerate(names)},
             "combination_sizing": sizing,
             "devices": sum(s.backend.n_devices for s in setups), "batch_size": sum(compiled), "chunk_size": chunk,
@@ -542,7 +562,8 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
             "deterministic_kernels": all(s.backend.capabilities.deterministic for s in setups)}
     if choice.why is not None:
         info["backend_chosen"] = "auto: " + choice.why
-    return [r for start in sorted(by_start) for r in by_start[start]], info
+    in_order = [r for start in sorted(by_start) for r in by_start[start]]
+    return ([in_order[k] for k in np.argsort(order)] if in_order else []), info  # back in grid order
 
 
 def controller_place(backend):
