@@ -223,3 +223,28 @@ def test_a_combination_without_measured_rates_keeps_each_backends_own_slots_and_
     assert how.startswith("each backend's own slots: no episodes/s measured on this machine for mjx, mujoco")
     given = run.combination_sizing([None, None], ["mujoco", "mjx"], defaults, total, RunSettings(batch_per_device=128))
     assert given[2] is None and given[4] == "batch_size given: every backend's slots"
+
+
+def test_bench_all_keeps_the_rates_before_it_times_the_combination_they_size(tmp_path, monkeypatch):
+    from saps_mjx.analyses import bench
+    from saps_mjx.backends import measured_choice
+    from saps_mjx.cli import bench as bench_command
+    from saps_mjx.cli import main
+
+    monkeypatch.setenv("SAPS_MJX_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(bench_command, "jax_platform", lambda: "gpu")  # where bench all times a combination
+    kept_when_timed = {}
+
+    def timed(backends, study, batches, steps, log):  # no run: each backend's rate, from its name's length
+        for name in backends:
+            if "+" in name:
+                kept_when_timed[name] = measured_choice.rates(name.split("+"))
+        return [{"backend": name, "episodes_per_s": float(len(name)), "batch": 1} for name in backends]
+
+    monkeypatch.setattr(bench, "study_rows", timed)
+    monkeypatch.setattr(bench, "format_study_rows", lambda rows: "")
+    assert main(["bench", "--study", "oracle", "--episodes", "1", "--backend", "all"]) == 0
+    (together, kept), = kept_when_timed.items()
+    gpu = together.split("+")[0]
+    assert together.endswith("+mujoco") and kept[0] == {gpu: float(len(gpu)), "mujoco": 6.0}
+    assert measured_choice.kept_here()["episodes_per_s"][together] == float(len(together))  # then kept too
