@@ -40,8 +40,9 @@ class GridRoller:
     ``compiled`` slots, refilled from the whole grid; ``cells`` may be swapped for another grid of
     the same study shape (calibration rolls many candidates' grids through one program)."""
 
-    def __init__(self, setup, cells, meta, study: Study, compiled: int):
+    def __init__(self, setup, cells, meta, study: Study, compiled: int, window_cap: int | None = None):
         self.setup, self.study, self.compiled = setup, study, compiled
+        self.window_cap = window_cap  # most episodes one window of shared physics takes in (a combination's chunk)
         self.type_names = None
         if study.population is not None:
             from saps_mjx.operators.populations import type_names as population_types
@@ -61,7 +62,7 @@ class GridRoller:
         # a window of ranges spans every cell of a variant, so that an episode's cells can run together,
         # but at most WINDOW_BLOCKS blocks, so that rows keep coming out of a grid of any size
         per_variant = int(np.bincount(self.variant_of_cell).max()) * self.study.episodes if meta else 0
-        self.window = max(1, min(per_variant, WINDOW_BLOCKS * self.compiled))
+        self.window = max(1, min(per_variant, WINDOW_BLOCKS * self.compiled, self.window_cap or per_variant))
         self.shares_physics = self.setup.backend.capabilities.shares_physics
 
     def specs_at(self, start: int):
@@ -97,24 +98,30 @@ class GridRoller:
         n = self.total - start if n is None else n
         return next(rows for _, rows in self.stream([(start, n)]))
 
-    def stream(self, ranges: Iterable[tuple[int, int]]) -> Iterator[tuple[int, list[dict]]]:
+    def stream(self, ranges: Iterable[tuple[int, int]],
+               order: np.ndarray | None = None) -> Iterator[tuple[int, list[dict]]]:
         """``(start, rows)`` for each flat range ``(start, n)`` of ``ranges``, in their order: blocks of
         ``compiled`` specs go through the backend's slots as slots free up; a range's rows come out once
-        its last episode is back and every earlier range is out."""
+        its last episode is back and every earlier range is out. With ``order`` (a permutation of the
+        grid's flat elements, such as :func:`episode_order`), a range holds the elements
+        ``order[start:start + n]``, and its rows come in that order."""
         pending: collections.deque[RangeRows] = collections.deque()
-        owner: dict[int, RangeRows] = {}  # flat element -> its range, while it is in flight
+        owner: dict[int, tuple[RangeRows, int]] = {}  # flat element -> its range and place there, while in flight
+        elements = (lambda lo, hi: np.arange(lo, hi)) if order is None else (lambda lo, hi: order[lo:hi])
 
         def blocks():
             if self.shares_physics:
                 yield from shared_blocks()
                 return
             for start, n in ranges:
-                pending.append(RangeRows(start, n))
+                r = RangeRows(start, n)
+                pending.append(r)
                 for call_start in range(start, start + n, self.compiled):
-                    specs = self._block(call_start)
-                    ids = np.arange(call_start, min(call_start + self.compiled, start + n))
-                    pending[-1].op_types[ids - start] = np.asarray(specs.operator_type)[:len(ids)]
-                    owner.update((int(i), pending[-1]) for i in ids)
+                    ids = elements(call_start, min(call_start + self.compiled, start + n))
+                    specs = self._block(call_start) if order is None else self.specs_of(ids)
+                    at = call_start - start
+                    r.op_types[at:at + len(ids)] = np.asarray(specs.operator_type)[:len(ids)]
+                    owner.update((int(flat), (r, k)) for k, flat in enumerate(ids.tolist(), at))
                     yield specs, ids
 
         def shared_blocks():
@@ -122,11 +129,12 @@ class GridRoller:
             of one episode next to each other, whatever the chunking (a range's rows still come out whole)."""
             window, size = [], 0
             for start, n in ranges:
-                pending.append(RangeRows(start, n))
+                r = RangeRows(start, n)
+                pending.append(r)
                 lo, end = start, start + n
                 while lo < end:  # a range longer than a window is taken a window's worth at a time
-                    piece = np.arange(lo, min(end, lo + self.window - size))
-                    owner.update((int(i), pending[-1]) for i in piece)
+                    piece = elements(lo, min(end, lo + self.window - size))
+                    owner.update((int(flat), (r, k)) for k, flat in enumerate(piece.tolist(), lo - start))
                     window.append(piece)
                     lo, size = lo + piece.size, size + piece.size
                     if size == self.window:
@@ -143,14 +151,15 @@ class GridRoller:
                 specs = self.specs_of(ids)
                 types = np.asarray(specs.operator_type)
                 for j, flat in enumerate(ids.tolist()):
-                    owner[flat].op_types[flat - owner[flat].start] = types[j]
+                    r, k = owner[flat]
+                    r.op_types[k] = types[j]
                 yield specs, ids
 
         try:
             for ids, out in self.rollout.stream(blocks()):
                 for j, flat in enumerate(ids.tolist()):
-                    r = owner.pop(flat)
-                    r.put(flat, self.row(flat, out, j, r.op_types[flat - r.start]))
+                    r, k = owner.pop(flat)
+                    r.put(k, self.row(flat, out, j, r.op_types[k]))
                 while pending and pending[0].complete():
                     yield pending[0].start, pending.popleft().rows
         except EpisodeFault as fault:
@@ -171,14 +180,15 @@ class GridRoller:
 
 
 class RangeRows:
-    """The rows of flat elements [start, start + n) as their episodes finish, in any order."""
+    """The rows of a range's ``n`` elements (from ``start``) as their episodes finish, in any order."""
 
     def __init__(self, start: int, n: int):
         self.start, self.rows, self.missing = start, [None] * n, n
         self.op_types = np.zeros(n, np.int64)
 
-    def put(self, flat: int, row: dict) -> None:
-        self.rows[flat - self.start] = row
+    def put(self, k: int, row: dict) -> None:
+        """The row of the range's ``k``-th element."""
+        self.rows[k] = row
         self.missing -= 1
 
     def complete(self) -> bool:
@@ -300,12 +310,23 @@ def run_study(study: Study, settings: RunSettings = RunSettings(), *,
 
 class SharedChunks:
     """The grid's chunks handed out to several backends, each taking the next when its slots free up.
-    The first ``len(backends)`` chunks go one to each, so that every backend runs some of the grid."""
+    Unpaced, the first ``len(backends)`` chunks go one to each, so that every backend runs some of the
+    grid. Paced (:class:`Pace`), a backend takes a chunk only where it would finish it no later than
+    the others would finish the grid, judged by the lower of its measured rate and the rate it has
+    shown in this run (:meth:`finished`), so that a slow one is never left with the run's tail; its
+    stream then ends (a roller cannot wait for a later chunk) and ``declined[b]`` says how many
+    episodes were left."""
 
-    def __init__(self, total: int, chunk: int, n_backends: int):
+    def __init__(self, total: int, chunk: int, n_backends: int, pace: "Pace | None" = None,
+                 clock: Callable[[], float] = time.perf_counter):
         self.ranges = [(s, min(chunk, total - s)) for s in range(0, total, chunk)]
-        self.first = {b: [self.ranges[b]] if b < len(self.ranges) else [] for b in range(n_backends)}
-        self.next, self.lock, self.stopped = min(n_backends, len(self.ranges)), threading.Lock(), False
+        self.total, self.pace, self.clock = total, pace, clock
+        reserved = n_backends if pace is None else 0
+        self.first = {b: [self.ranges[b]] if b < min(reserved, len(self.ranges)) else [] for b in range(n_backends)}
+        self.next, self.lock, self.stopped = min(reserved, len(self.ranges)), threading.Lock(), False
+        self.declined: dict[int, int] = {}
+        self.started: dict[int, float] = {}  # when each backend took its first chunk
+        self.done = [0] * n_backends          # episodes each has finished
 
     def take(self, backend: int) -> Iterator[tuple[int, int]]:
         yield from self.first[backend]
@@ -313,13 +334,124 @@ class SharedChunks:
             with self.lock:
                 if self.stopped or self.next >= len(self.ranges):
                     return
-                r, self.next = self.ranges[self.next], self.next + 1
+                r = self.ranges[self.next]
+                if self.pace is not None and not self.pace.worth_taking(backend, r[1], self.total - r[0],
+                                                                        self.seen_rate(backend)):
+                    self.declined[backend] = self.total - r[0]
+                    return
+                self.next += 1
+                self.started.setdefault(backend, self.clock())
             yield r
+
+    def finished(self, backend: int, episodes: int) -> None:
+        """``backend`` has finished ``episodes`` more."""
+        with self.lock:
+            self.done[backend] += episodes
+
+    def seen_rate(self, backend: int) -> float | None:
+        """Episodes/s ``backend`` has finished since its first chunk, once it has finished some."""
+        if not self.done[backend] or backend not in self.started:
+            return None
+        return self.done[backend] / max(self.clock() - self.started[backend], 1e-9)
 
     def stop(self) -> None:
         """Hand out no more chunks (a backend failed: the others finish what they hold)."""
         with self.lock:
             self.stopped = True
+
+
+@dataclasses.dataclass(frozen=True)
+class Pace:
+    """Each backend's slots and measured episodes/s, for :class:`SharedChunks` to hand chunks by."""
+
+    slots: tuple[int, ...]
+    rates: tuple[float, ...]
+
+    @property
+    def fastest(self) -> int:
+        return self.rates.index(max(self.rates))
+
+    def holds_one_chunk(self, backend: int) -> bool:
+        """Whether ``backend``'s window of shared physics is kept to one chunk: all but the fastest, so
+        that a slow one never takes in more than it can finish in time."""
+        return backend != self.fastest
+
+    def worth_taking(self, backend: int, chunk: int, rest: int, seen: float | None = None) -> bool:
+        """Whether ``backend`` should take a chunk of ``chunk`` episodes of the ``rest`` not yet handed
+        out: the fastest always does, another where it would finish the chunk behind a full set of its
+        slots no later than the others would finish all the rest, this chunk too, behind theirs. Its own
+        rate is the lower of the measured one and ``seen`` (what it has shown in this run: its physics
+        may share less here than when measured); the others' are as measured."""
+        if backend == self.fastest:
+            return True
+        others = [i for i in range(len(self.rates)) if i != backend]
+        own_rate = self.rates[backend] if seen is None else min(self.rates[backend], seen)
+        own_s = (self.slots[backend] + chunk) / own_rate
+        others_s = (sum(self.slots[i] for i in others) + rest) / sum(self.rates[i] for i in others)
+        return own_s <= others_s
+
+
+# A choice: a resized member of a combination keeps at least this many slots (the chunk every member
+# takes is the smallest member's slots, and much smaller chunks cost a fast member a call each).
+MIN_MEMBER_SLOTS = 64
+
+
+def rate_sized_slots(defaults: list[int], rates: list[float], resizable: list[bool],
+                     lower: int = MIN_MEMBER_SLOTS) -> list[int]:
+    """Each member's slots, sized so that every one holds about the seconds of work the fastest holds
+    at its own slots: ``default_fastest * rate / rate_fastest``, within ``[lower, default]`` (never
+    more than a member's own default, which is what its memory or the grid allows); a member that may
+    not be resized (its rows depend on its batch) keeps its default."""
+    if len(defaults) != len(rates) or len(rates) != len(resizable) or not rates:
+        raise UserError("rates: one positive episodes/s per backend of the combination")
+    if any(not r > 0 for r in rates):
+        raise UserError(f"rates: every backend's episodes/s must be positive, got {list(rates)}")
+    fastest = rates.index(max(rates))
+    seconds = defaults[fastest] / rates[fastest]
+    return [min(d, max(min(lower, d), round(seconds * r))) if ok else d
+            for d, r, ok in zip(defaults, rates, resizable)]
+
+
+def member_rates(names: list[str]) -> tuple[list[float], str] | None:
+    """The measured episodes/s of each member (in order), and where they come from; None where any
+    member was not measured on this machine."""
+    from saps_mjx.backends import measured_choice
+
+    measured = measured_choice.rates(names)
+    if measured is None:
+        return None
+    by_name, source = measured
+    return [by_name[n] for n in names], source
+
+
+def combination_sizing(setups, names: list[str], defaults: list[int], total: int,
+                       settings: RunSettings) -> tuple[list[int], int, Pace | None, list, str]:
+    """``(slots, chunk, pace, rates, how)`` of a combination: slots sized by measured rates where
+    every member was measured here (no ``batch_size`` given), else each member's own; ``how`` is said
+    in the manifest."""
+    chunk_cap = -(-total // (4 * len(setups)))  # at most a quarter of each backend's share of a small grid
+    measured = None if settings.batch_per_device else member_rates(names)
+    if measured is None:
+        why = ("batch_size given: every backend's slots" if settings.batch_per_device else
+               "each backend's own slots: no episodes/s measured on this machine for "
+               + ", ".join(sorted(set(names))) + " (saps-mjx bench --study STUDY --backend all)")
+        chunk = min(int(settings.chunk_size or min(min(defaults), chunk_cap)), total)
+        return defaults, chunk, None, [None] * len(setups), why
+    rates, source = measured
+    resizable = [not s.backend.capabilities.rows_depend_on_batch for s in setups]
+    sized = rate_sized_slots(defaults, rates, resizable, lower=MIN_MEMBER_SLOTS)
+    per_device = [-(-n // s.backend.n_devices) for n, s in zip(sized, setups)]
+    slots = [p * s.backend.n_devices for p, s in zip(per_device, setups)]
+    chunk = min(int(settings.chunk_size or min(min(slots), chunk_cap)), total)
+    return slots, chunk, Pace(tuple(slots), tuple(rates)), rates, f"slots by measured episodes/s ({source})"
+
+
+def episode_order(variant_of_cell: np.ndarray, episodes: int) -> np.ndarray:
+    """The grid's flat elements in (variant, episode, cell) order: cut into chunks of any size, each
+    chunk holds every method of its episodes side by side (what shared physics steps once)."""
+    flats = np.arange(len(variant_of_cell) * episodes)
+    cell, episode = flats // episodes, flats % episodes
+    return flats[np.lexsort((cell, episode, np.asarray(variant_of_cell)[cell]))]
 
 
 FINISHED = None  # a backend's last message on the queue: its stream ended (or the error that ended it)
@@ -330,8 +462,14 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
     taking the next chunk when it has room. An episode's numbers are those its backend gives alone
     (they depend on its key and the backend); its row's ``backend`` says which ran it. Which backend
     runs which chunk depends on their speeds, so each row repeats exactly, the assignment need not.
-    The first backend runs in the calling thread (where a GPU's context was made), the others in
-    threads of their own (the C engine steps outside the GIL)."""
+    Where every backend's episodes/s was measured here (``bench --study --backend all``) and no
+    ``batch_size`` is given, each holds slots in proportion to its rate (:func:`rate_sized_slots`), a
+    chunk is the smallest pool's slots, and a slow backend takes no chunk it would finish after the
+    others finish the grid (:class:`Pace`); else every backend keeps its own slots. The grid is handed
+    out in (variant, episode, method) order (:func:`episode_order`), so that a chunk of any size keeps
+    an episode's methods side by side; ``on_chunk(i, rows)`` sees the ``i``-th chunk of that order, and
+    the rows returned are in grid order. The first backend runs in the calling thread (where a GPU's
+    context was made), the others in threads of their own (the C engine steps outside the GIL)."""
     choice = resolve_choice(settings.backend)
     setups, threads = [], []
     shared = None
@@ -341,25 +479,27 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
         names = [s.backend.name for s in setups]
         cells, meta = build_cells(study, setups[0].scene)
         total = len(meta) * study.episodes
-        compiled = [per_device_batch(s, study, cells, total, settings.batch_per_device) * s.backend.n_devices
+        defaults = [per_device_batch(s, study, cells, total, settings.batch_per_device) * s.backend.n_devices
                     for s in setups]
-        # a chunk: the smallest pool's slots, and at most a quarter of each backend's share of a small grid
-        chunk = min(int(settings.chunk_size or min(min(compiled), -(-total // (4 * len(setups))))), total)
+        compiled, chunk, pace, rates, sizing = combination_sizing(setups, names, defaults, total, settings)
         t0 = time.perf_counter()
         xla_cache.listen()
         cache_before = xla_cache.counts()
         places = [controller_place(s.backend) for s in setups]
         rollers = []
-        for s, c, place in zip(setups, compiled, places):
+        for i, (s, c, place) in enumerate(zip(setups, compiled, places)):
+            cap = chunk if pace is not None and pace.holds_one_chunk(i) else None
             with place():
-                rollers.append(GridRoller(s, cells, meta, study, c))
+                rollers.append(GridRoller(s, cells, meta, study, c, window_cap=cap))
         compile_s = time.perf_counter() - t0
         cache = compile_cache_info(cache_before, xla_cache.counts())
-        shared = SharedChunks(total, chunk, len(rollers))
+        shared = SharedChunks(total, chunk, len(rollers), pace)
+        order = episode_order(rollers[0].variant_of_cell, study.episodes)  # a chunk keeps an episode's methods together
         done: queue.Queue = queue.Queue()
 
         def chunks_of(i: int) -> Iterator[tuple[int, int, list[dict]]]:
-            for start, rows in rollers[i].stream(shared.take(i)):
+            for start, rows in rollers[i].stream(shared.take(i), order):
+                shared.finished(i, len(rows))
                 for r in rows:
                     r["backend"] = names[i]
                 yield i, start, rows
@@ -410,8 +550,11 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
             s.close()
     info = {"backend": COMBINE.join(names),
             "backends": {(n if names.count(n) == 1 else f"{n}:{i}"):
-                         {"episodes": ran[i], "slots": compiled[i], "compile_s": round(rollers[i].compile_s, 3)}
+                         {"episodes": ran[i], "slots": compiled[i], "own_slots": defaults[i],
+                          "episodes_per_s_measured": rates[i], "declined_with_left": shared.declined.get(i),
+                          "compile_s": round(rollers[i].compile_s, 3), **rollers[i].rollout.stats()}
                          for i, n in enumerate(names)},
+            "combination_sizing": sizing,
             "devices": sum(s.backend.n_devices for s in setups), "batch_size": sum(compiled), "chunk_size": chunk,
             "episodes_total": total, "chunks_run": len(shared.ranges), "compile_s": round(compile_s, 3), **cache,
             "wall_s": round(wall_s, 3), "horizon": setups[0].horizon,
@@ -419,7 +562,8 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
             "deterministic_kernels": all(s.backend.capabilities.deterministic for s in setups)}
     if choice.why is not None:
         info["backend_chosen"] = "auto: " + choice.why
-    return [r for start in sorted(by_start) for r in by_start[start]], info
+    in_order = [r for start in sorted(by_start) for r in by_start[start]]
+    return ([in_order[k] for k in np.argsort(order)] if in_order else []), info  # back in grid order
 
 
 def controller_place(backend):
