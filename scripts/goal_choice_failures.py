@@ -104,8 +104,9 @@ def summarise(scene, variant: dict, trace: list[dict], m: int, confusion: float,
     at = lambda k: jax.tree.map(lambda x: x[k], obs)
     last = int(stage[-1])
     row = lambda table, s: stage_row(variant[table], min(s, int(variant["n_stages"]) - 1))
-    first, here, theirs = row("task", 0), row("task", last), row("policy_task", last)
-    since = int(np.argmax(stage >= last))
+    working = min(last, int(variant["n_stages"]) - 1)  # the stage it ended in (a success: its last)
+    first, here, theirs = row("task", 0), row("task", working), row("policy_task", working)
+    since = int(np.argmax(stage >= working))
     later = jax.tree.map(lambda x: x[since:], obs)
     each = lambda test, r: np.asarray(jax.vmap(lambda o: test(o, r))(later))
     objects = np.asarray(obs.objects[since])
@@ -118,7 +119,7 @@ def summarise(scene, variant: dict, trace: list[dict], m: int, confusion: float,
         "first_object_gripped_later": bool(last > 0 and each(scene.in_hand, first).any()),
         "rows_differ": bool(np.any([np.any(np.asarray(a) != np.asarray(b))
                                     for a, b in zip(jax.tree.leaves(here), jax.tree.leaves(theirs))])),
-        "memorised_throughout": bool(memorised[stage == last].all()),
+        "memorised_throughout": bool(memorised[stage == working].all()),
         "memorised_row_done": bool(each(scene.in_target, theirs).any()),
         "instructed_lifted": bool(obj != their_obj and float(later.objects[:, obj, 2].max()) > objects[obj, 2] + 0.015),
         "engaged_share": round(float(engaged.mean()), 3), "confused": draw < confusion,
@@ -128,6 +129,16 @@ def summarise(scene, variant: dict, trace: list[dict], m: int, confusion: float,
                                                   params.proximity_per_m), 2)
         ep["flip_needs_below"] = round(flip_threshold(confusion, draw, params.hysteresis), 2)
     return ep
+
+
+def refuse_bad_arguments(episodes: int, methods: list[str], variants: list[str], known_methods, known_variants):
+    """One line and a non-zero exit before any work: what is wrong and what is allowed."""
+    if episodes < 1:
+        raise SystemExit(f"--episodes: must be an integer >= 1, got {episodes}")
+    if unknown := [m for m in methods if m not in known_methods]:
+        raise SystemExit(f"--methods: {unknown[0]!r} is not a method of {STUDY} (allowed: {', '.join(known_methods)})")
+    if unknown := [v for v in variants if v not in known_variants]:
+        raise SystemExit(f"--variants: {unknown[0]!r} is not a variant of {STUDY}'s scene")
 
 
 def main() -> None:
@@ -142,16 +153,18 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, help="default: the goal-choice held-out run's pre-registered seed")
     args = p.parse_args()
+    study = get_study(STUDY)
+    wanted, variants = args.methods.split(","), args.variants.split(",")
+    refuse_bad_arguments(args.episodes, wanted, variants, [m.name for m in study.methods],
+                         [v.name for v in get_scene(study.scene).variants])
     seed = args.seed if args.seed is not None else json.loads(PREREGISTRATION.read_text())["seed"]
     keep_choice_state()
-    study = get_study(STUDY)
-    wanted = args.methods.split(",")
     study = study.replace(seed=seed, episodes=args.episodes,
                           methods=tuple(m for m in study.methods if m.name in wanted)).validated()
     scene = get_scene(study.scene)
     params = policy_params(study.policy, **study.policy_params)
     out = {"seed": seed, "study": STUDY, "episodes": args.episodes, "cells": {}}
-    for name in args.variants.split(","):
+    for name in variants:
         variant = scene.select_variants([name])[0].params
         confusion = float(study.variant_params.get(name, {}).get("confusion", variant["confusion"]))
         labels, traces = record_episodes(study, name, range(args.episodes))

@@ -87,3 +87,14 @@ def test_each_failure_gets_the_mechanism_its_summary_shows():
     assert failures.mechanism(_episode(memorised_throughout=False)) == "stage 1: flipped, not finished"
     assert failures.mechanism(_episode(last_stage=0, first_row_holds_at_end=False, rows_differ=False)) == \
         "stage 0 not finished, the two bindings agree there"
+
+
+def test_bad_arguments_are_refused_in_one_line_before_any_work():
+    methods, variants = ["takeover", "cosine"], ["task_mugs"]
+    with pytest.raises(SystemExit, match=r"^--episodes: must be an integer >= 1, got 0$"):
+        failures.refuse_bad_arguments(0, methods, variants, methods, variants)
+    with pytest.raises(SystemExit, match=r"^--methods: 'shared' is not a method of libero-pro \(allowed: takeover, cosine\)$"):
+        failures.refuse_bad_arguments(1, ["shared"], variants, methods, variants)
+    with pytest.raises(SystemExit, match=r"^--variants: 'task_cups' is not a variant"):
+        failures.refuse_bad_arguments(1, methods, ["task_cups"], methods, variants)
+    failures.refuse_bad_arguments(1, methods, variants, methods, variants)  # accepted: no exit
