@@ -11,6 +11,7 @@ the methods of one episode run side by side whatever the chunking.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import dataclasses
 import queue
 import threading
@@ -486,11 +487,17 @@ def run_together(study: Study, settings: RunSettings, *, on_progress=None, on_ch
         xla_cache.listen()
         cache_before = xla_cache.counts()
         places = [controller_place(s.backend) for s in setups]
-        rollers = []
-        for i, (s, c, place) in enumerate(zip(setups, compiled, places)):
+
+        def roller(i: int) -> GridRoller:
             cap = chunk if pace is not None and pace.holds_one_chunk(i) else None
-            with place():
-                rollers.append(GridRoller(s, cells, meta, study, c, window_cap=cap))
+            with places[i]():
+                return GridRoller(setups[i], cells, meta, study, compiled[i], window_cap=cap)
+
+        # the members compile side by side (the C engine's controller while the GPU builds its program),
+        # so that a combination starts after its slowest member's compile, not after their sum
+        with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(setups) - 1)) as pool:
+            others = [pool.submit(roller, i) for i in range(1, len(setups))]
+            rollers = [roller(0)] + [f.result() for f in others]
         compile_s = time.perf_counter() - t0
         cache = compile_cache_info(cache_before, xla_cache.counts())
         shared = SharedChunks(total, chunk, len(rollers), pace)
