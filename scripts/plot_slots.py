@@ -1,11 +1,13 @@
 """Episodes/s against slots, from runs of one study at several ``--batch-size`` values.
 
     python scripts/plot_slots.py RUN_DIR [RUN_DIR ...] --out slots.png [--csv slots.csv] [--title TEXT]
+    python scripts/plot_slots.py ROWS.csv --out slots.png
 
 Each RUN_DIR is a results folder of ``saps-mjx run`` (``STEPS=slots bash scripts/gpu_backends.sh``
 writes them as ``mjxwarp_slots_N``). Read from each manifest: the slots (``batch_size``), the episodes,
 the run's time and its compile time; episodes/s is over the rollout (the run's time less the compile),
-as in docs/benchmarks.md. A run that wrote no manifest (it stopped) is left out and named.
+as in docs/benchmarks.md. A run that wrote no manifest (it stopped) is left out and named. A ``.csv``
+argument holds rows this script wrote before (``--csv``), or the same columns copied from a table.
 """
 
 from __future__ import annotations
@@ -32,6 +34,18 @@ def slots_row(run_dir: pathlib.Path) -> dict | None:
             "episodes_per_s": round(episodes / rollout_s, 1) if rollout_s > 0 else float("nan")}
 
 
+def csv_rows(path: pathlib.Path) -> list[dict]:
+    """Rows kept as CSV (at least ``slots``, ``episodes`` and ``rollout_s``), rates recomputed."""
+    rows = []
+    for r in csv.DictReader(path.open()):
+        slots, episodes, rollout_s = int(r["slots"]), int(r["episodes"]), float(r["rollout_s"])
+        rows.append({"run": r.get("run") or path.stem, "backend": r.get("backend", ""), "slots": slots,
+                     "episodes": episodes, "wall_s": float(r.get("wall_s") or "nan"),
+                     "compile_s": float(r.get("compile_s") or "nan"), "rollout_s": rollout_s,
+                     "episodes_per_s": round(episodes / rollout_s, 1)})
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=pathlib.Path)
@@ -41,6 +55,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     rows = []
     for run in args.runs:
+        if run.suffix == ".csv":
+            rows.extend(csv_rows(run))
+            continue
         row = slots_row(run)
         if row is None:
             print(f"plot_slots: {run} has no manifest (the run stopped); left out", file=sys.stderr)

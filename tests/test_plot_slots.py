@@ -34,3 +34,13 @@ def test_no_manifest_at_all_is_exit_2(tmp_path, capsys):
     (tmp_path / "stopped").mkdir()
     assert plot_slots.main([str(tmp_path / "stopped"), "--out", str(tmp_path / "x.png")]) == 2
     assert not (tmp_path / "x.png").exists()
+
+
+def test_rows_from_a_table_csv_get_their_rate_recomputed(tmp_path):
+    table = tmp_path / "table.csv"
+    table.write_text("run,backend,slots,episodes,wall_s,compile_s,rollout_s\n"
+                     "b,mjx-warp,8192,50000,27.5,3.4,25.0\na,mjx-warp,4096,1000,,,2.0\n")
+    out_csv = tmp_path / "out.csv"
+    assert plot_slots.main([str(table), "--out", str(tmp_path / "s.png"), "--csv", str(out_csv)]) == 0
+    rows = list(csv.DictReader(out_csv.open()))
+    assert [(int(r["slots"]), float(r["episodes_per_s"])) for r in rows] == [(4096, 500.0), (8192, 2000.0)]
