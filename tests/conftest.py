@@ -12,6 +12,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # A cache the session made is removed at its end (tens of MB a run); one a caller named is kept.
 OWN_CACHE = "SAPS_MJX_CACHE_DIR" not in os.environ
 SESSION_CACHE = os.environ.setdefault("SAPS_MJX_CACHE_DIR", tempfile.mkdtemp(prefix="saps-mjx-test-cache-"))
+# Named before pytest-xdist starts its workers, which inherit both folders from the environment:
+# they share one compilation cache, and the MJX runs' outputs (tests/mjx_runs.py).
+OWN_RUNS_DIR = "SAPS_MJX_TEST_MJX_RUNS_DIR" not in os.environ
+RUNS_DIR = os.environ.setdefault("SAPS_MJX_TEST_MJX_RUNS_DIR", tempfile.mkdtemp(prefix="saps-mjx-test-mjx-runs-"))
 # MuJoCo writes its warnings to MUJOCO_LOG.TXT in the current folder: one the tests made goes too.
 MUJOCO_LOG = pathlib.Path("MUJOCO_LOG.TXT").resolve()
 LOG_WAS_THERE = MUJOCO_LOG.exists()
@@ -28,30 +32,68 @@ from saps_mjx.backends import xla_cache  # noqa: E402
 xla_cache.enable(SESSION_CACHE)
 
 
+WORKERS_CACHE_COUNTS = {"hits": 0, "misses": 0}  # under pytest-xdist: what its workers reported
+
+
 def pytest_terminal_summary(terminalreporter):
-    counts = xla_cache.counts()
+    counts = {k: v + WORKERS_CACHE_COUNTS[k] for k, v in xla_cache.counts().items() if k in WORKERS_CACHE_COUNTS}
     terminalreporter.write_line(f"compilation cache: {counts['hits']} programs served from the session cache, "
                                 f"{counts['misses']} compiled ({SESSION_CACHE})")
 
 
-@pytest.hookimpl(trylast=True)  # after -m / -k deselection
-def pytest_collection_modifyitems(config, items):
+# A choice: CI's machine has two cores; each worker holds its own JAX and compiled programs, and more
+# workers than cores only contend for them.
+MAX_WORKERS = 2
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_auto_num_workers(config):
+    """pytest-xdist's ``-n auto`` (pyproject's addopts): up to MAX_WORKERS for the suite or a folder, none
+    for one file, whose tests one worker would take whole (``--dist loadfile``) after the start-up of two."""
+    one_file = len(config.args) == 1 and config.args[0].split("::")[0].endswith(".py")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return 0 if one_file else min(MAX_WORKERS, cores)
+
+
+def start_mjx_runs_if_selected(config, nodeids) -> None:
     """Start the MJX device runs in the background when their tests are selected (tests/mjx_runs.py)."""
-    if not config.option.collectonly and any("test_mjx_devices.py::" in item.nodeid for item in items):
+    if not config.option.collectonly and any("test_mjx_devices.py::" in nodeid for nodeid in nodeids):
         from tests import mjx_runs
 
         mjx_runs.start()
+
+
+@pytest.hookimpl(trylast=True)  # after -m / -k deselection
+def pytest_collection_modifyitems(config, items):
+    if not hasattr(config, "workerinput"):  # a pytest-xdist worker leaves them to its controller
+        start_mjx_runs_if_selected(config, [item.nodeid for item in items])
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_node_collection_finished(node, ids):
+    """pytest-xdist's controller collects nothing itself: it starts the runs from a worker's selection."""
+    start_mjx_runs_if_selected(node.config, ids)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    for key, value in getattr(node, "workeroutput", {}).get("xla_cache_counts", {}).items():
+        WORKERS_CACHE_COUNTS[key] += value
 
 
 def pytest_sessionfinish(session):
     from tests import mjx_runs
 
     mjx_runs.stop()  # runs whose tests never came (-x, an interrupt) do not outlive the session
+    if hasattr(session.config, "workeroutput"):  # a pytest-xdist worker: its counts go to the controller
+        session.config.workeroutput["xla_cache_counts"] = {k: xla_cache.counts()[k] for k in WORKERS_CACHE_COUNTS}
 
 
 def pytest_unconfigure(config):
     """Leave nothing behind: the session's compilation cache, and a MuJoCo log the tests wrote."""
     if OWN_CACHE:
         shutil.rmtree(SESSION_CACHE, ignore_errors=True)
+    if OWN_RUNS_DIR:
+        shutil.rmtree(RUNS_DIR, ignore_errors=True)
     if not LOG_WAS_THERE:
         MUJOCO_LOG.unlink(missing_ok=True)

@@ -1,14 +1,15 @@
 """The MJX runs behind tests/test_mjx_devices.py, started in the background as soon as the suite is
 collected (tests/conftest.py): their minutes of XLA compiles run on one core each and overlap the
-rest of the suite instead of adding to it. One module holds them, so conftest and the test share the
-same processes."""
+rest of the suite instead of adding to it. The process that starts them (pytest's own, or under
+pytest-xdist its controller) is the one that stops them; each run writes its output, and last its
+exit status, into one folder (RUNS_DIR), so whichever process runs the test reads them there."""
 
 import json
 import os
 import pathlib
 import subprocess
 import sys
-import tempfile
+import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EPISODES = 2  # per cell: 5 methods x 10 variants x 2 = 100 episodes
@@ -51,34 +52,52 @@ print(json.dumps({{"rows": rows, "again": again}}))
 """
 
 _runs: dict = {}
+# The folder the runs write to: named by tests/conftest.py before any pytest-xdist worker starts, so
+# the workers and their controller share it.
+RUNS_DIR_VARIABLE = "SAPS_MJX_TEST_MJX_RUNS_DIR"
+# Each run's exit status is written last, and whole (moved into place), so its presence means done.
+RUN_IN_SHELL = '"$0" -c "$1" "$2" >"$3/$2.out" 2>"$3/$2.err"; echo $? >"$3/$2.rc.part" && mv "$3/$2.rc.part" "$3/$2.rc"'
+
+
+def runs_dir() -> pathlib.Path:
+    return pathlib.Path(os.environ[RUNS_DIR_VARIABLE])
 
 
 def start() -> dict:
-    """Start the 1- and 4-device runs once (4 forced host devices); ``{n: (process, stdout, stderr)}``."""
+    """Start the 1- and 4-device runs once (4 forced host devices); ``{n: process}``."""
     if not _runs:
         env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu",
                    XLA_FLAGS="--xla_force_host_platform_device_count=4")
         for n in DEVICE_COUNTS:
-            out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")  # files: a pipe could fill
-            _runs[n] = (subprocess.Popen([sys.executable, "-c", MJX_RUNS, str(n)], cwd=ROOT, env=env, text=True,
-                                         stdout=out, stderr=err), out, err)
+            # a session of its own, so that stop() ends the shell and the run together
+            _runs[n] = subprocess.Popen(["sh", "-c", RUN_IN_SHELL, sys.executable, MJX_RUNS, str(n), str(runs_dir())],
+                                        cwd=ROOT, env=env, start_new_session=True)
+        (runs_dir() / "started").touch()
     return _runs
 
 
 def results(timeout: float = 1500) -> dict:
-    """``{n: {"rows": result rows, "again": ...}}`` of the runs (started now if not yet), once both have
-    finished (``again``, the 1-device run's: the study's program traced again, and the study run again)."""
+    """``{n: {"rows": result rows, "again": ...}}`` of the runs, once both have finished (``again``,
+    the 1-device run's: the study's program traced again, and the study run again). Started now if
+    this is the process that starts them and it has not (a test file run on its own)."""
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        start()
+    folder, deadline = runs_dir(), time.monotonic() + timeout
+    assert (folder / "started").exists(), "the MJX runs were never started (tests/conftest.py starts them)"
     out_results = {}
-    for n, (proc, out, err) in start().items():
-        proc.wait(timeout=timeout)
-        out.seek(0), err.seek(0)
-        assert proc.returncode == 0, err.read()[-3000:]
-        out_results[n] = json.loads(out.read().strip().splitlines()[-1])
+    for n in DEVICE_COUNTS:
+        status = folder / f"{n}.rc"
+        while not status.exists():
+            assert time.monotonic() < deadline, f"the {n}-device MJX run did not finish in {timeout:.0f} s"
+            time.sleep(1)
+        assert status.read_text().strip() == "0", (folder / f"{n}.err").read_text()[-3000:]
+        out_results[n] = json.loads((folder / f"{n}.out").read_text().strip().splitlines()[-1])
     return out_results
 
 
 def stop() -> None:
     """Kill the runs still going (the session ends without their tests)."""
-    for proc, _, _ in _runs.values():
+    for proc in _runs.values():
         if proc.poll() is None:
-            proc.kill()
+            os.killpg(proc.pid, 9)
+            proc.wait()
