@@ -11,11 +11,15 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # program (the same scene, batch and horizon) compile it once. The CLI's commands use it too.
 # A cache the session made is removed at its end (tens of MB a run); one a caller named is kept.
 OWN_CACHE = "SAPS_MJX_CACHE_DIR" not in os.environ
-SESSION_CACHE = os.environ.setdefault("SAPS_MJX_CACHE_DIR", tempfile.mkdtemp(prefix="saps-mjx-test-cache-"))
+if OWN_CACHE:  # made only when none is named: a pytest-xdist worker is given its controller's
+    os.environ["SAPS_MJX_CACHE_DIR"] = tempfile.mkdtemp(prefix="saps-mjx-test-cache-")
+SESSION_CACHE = os.environ["SAPS_MJX_CACHE_DIR"]
 # Named before pytest-xdist starts its workers, which inherit both folders from the environment:
 # they share one compilation cache, and the MJX runs' outputs (tests/mjx_runs.py).
 OWN_RUNS_DIR = "SAPS_MJX_TEST_MJX_RUNS_DIR" not in os.environ
-RUNS_DIR = os.environ.setdefault("SAPS_MJX_TEST_MJX_RUNS_DIR", tempfile.mkdtemp(prefix="saps-mjx-test-mjx-runs-"))
+if OWN_RUNS_DIR:
+    os.environ["SAPS_MJX_TEST_MJX_RUNS_DIR"] = tempfile.mkdtemp(prefix="saps-mjx-test-mjx-runs-")
+RUNS_DIR = os.environ["SAPS_MJX_TEST_MJX_RUNS_DIR"]
 # MuJoCo writes its warnings to MUJOCO_LOG.TXT in the current folder: one the tests made goes too.
 MUJOCO_LOG = pathlib.Path("MUJOCO_LOG.TXT").resolve()
 LOG_WAS_THERE = MUJOCO_LOG.exists()
