@@ -7,6 +7,7 @@ exit status, into one folder (RUNS_DIR), so whichever process runs the test read
 import json
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 import time
@@ -99,5 +100,5 @@ def stop() -> None:
     """Kill the runs still going (the session ends without their tests)."""
     for proc in _runs.values():
         if proc.poll() is None:
-            os.killpg(proc.pid, 9)
+            os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
