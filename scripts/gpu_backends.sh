@@ -33,6 +33,8 @@
 #   mjx      the 50,000-episode study on mjx (MJX's JAX physics)
 #   warpbig  the default study on warp (building any kernels missing), then the 50,000-episode study on it
 #   slots    the 50,000-episode study on mjx-warp at each of $SLOTS_LIST slots (episodes/s against slots)
+#   auto     the default study on auto (after togetherrate or benchall recorded this machine's rates), and what
+#            auto chose
 #   million  the distance study at $MILLION_EPISODES per cell (20,000: 1,000,000 episodes) on mjx-warp,
 #            stopped after $MILLION_LIMIT_S seconds (a stopped run writes no rows: choose the episodes
 #            from the warm rate of the mjxwarp step so that it fits)
@@ -149,6 +151,10 @@ for step in $STEPS; do
   benchall)
     (cd "$RESULTS" && env XLA_PYTHON_CLIENT_PREALLOCATE=false $CLI bench --study libero-distance-proxy \
       --episodes "$BENCH_EPISODES" --backend all --out "$OUT/bench_all") 2>&1 | tail -n 25 | tee -a "$OUT/table.log"
+    timed_run auto_default auto libero-distance 20 env XLA_PYTHON_CLIENT_PREALLOCATE=false
+    $PY -c "import json; print('auto chose:', json.load(open('$RESULTS/auto_default/manifest.json')).get('backend_chosen'))" \
+      | tee -a "$OUT/table.log";;
+  auto)
     timed_run auto_default auto libero-distance 20 env XLA_PYTHON_CLIENT_PREALLOCATE=false
     $PY -c "import json; print('auto chose:', json.load(open('$RESULTS/auto_default/manifest.json')).get('backend_chosen'))" \
       | tee -a "$OUT/table.log";;

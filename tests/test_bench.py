@@ -6,7 +6,7 @@ import pytest
 
 from saps_mjx.analyses import bench
 from saps_mjx.cli import main
-from saps_mjx.io.files import read_csv
+from saps_mjx.io.files import csv_text, read_csv
 from saps_mjx.scenes import get_scene
 from tests.helpers import small_study
 
@@ -35,6 +35,8 @@ def test_study_row_counts_only_live_steps_against_the_rollout_time():
     timed = bench.study_row(small_study(), scene, rows, _info(physics_s=8.0), raw_rate=1000.0)
     assert timed["physics_share"] == 0.8 and timed["loop_physics_steps_per_s"] == 480 * scene.n_substeps / 8.0
     assert "saps-mjx bench --study" in str(bench.format_study_rows([r, timed]).title)
+    together = {**r, "episodes_by_backend": "mjx-warp 3, mujoco 1"}  # as bench_together fills it in
+    assert "mjx-warp 3, mujoco 1" in csv_text([r, together])  # bench all's csv: a combination after a backend
 
 
 @pytest.mark.parametrize("argv, field", [

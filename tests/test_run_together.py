@@ -166,6 +166,39 @@ def test_a_backend_slower_in_the_run_than_measured_stops_taking_chunks_sooner():
     assert len(list(fast)) == 7
 
 
+def test_a_slow_backend_judges_the_others_by_what_they_have_shown_when_that_is_faster():
+    from saps_mjx.rollout.run import Pace
+
+    pace = Pace(slots=(16384, 1807), rates=(491.0, 285.0))  # the GPU measured at a fifth of its slots
+    assert pace.worth_taking(1, 1807, 10_000)  # (2 x 1807) / 285 = 12.7 s against (16384 + 10000) / 491 = 53.7 s
+    assert not pace.worth_taking(1, 1807, 10_000, others_seen={0: 2400.0})  # against 11.0 s: too slow for it
+    assert pace.worth_taking(1, 1807, 10_000, others_seen={0: 100.0})  # slower shown: the measured rate still
+    now = [0.0]
+    shared = SharedChunks(total=40, chunk=5, n_backends=2, pace=Pace(slots=(5, 5), rates=(1.0, 1.0)),
+                          clock=lambda: now[0])
+    fast, slow = shared.take(0), shared.take(1)
+    assert next(fast) == (0, 5) and next(slow) == (5, 5)
+    now[0] = 1.0
+    shared.finished(0, 5)  # the fast one has shown 5 episodes/s, five times its measured rate
+    assert next(slow, None) is None and shared.declined == {1: 30}  # (5 + 5) / 1 = 10 s against 35 / 5 = 7 s
+    assert len(list(fast)) == 6
+
+
+@pytest.mark.parametrize("rates, measured_at, slots, sized_by", [
+    ([491.0, 285.0], [2432, 5000], [16384, 8192], [491.0 * 16384 / 2432, 285.0]),  # only the fastest, scaled up
+    ([491.0, 285.0], [16384, 5000], [16384, 8192], [491.0, 285.0]),  # measured at its own slots: as measured
+    ([491.0, 285.0], [None, None], [16384, 8192], [491.0, 285.0]),  # kept with no batch: as measured
+    ([285.0, 491.0], [5000, 32768], [8192, 16384], [285.0, 491.0]),  # measured at more slots: as measured
+])
+def test_the_fastest_rate_measured_at_fewer_slots_sizes_the_run_by_its_upper_bound(rates, measured_at, slots,
+                                                                                    sized_by):
+    from saps_mjx.rollout.run import rates_for_sizing, rate_sized_slots
+
+    assert rates_for_sizing(rates, measured_at, slots) == pytest.approx(sized_by)
+    if measured_at[0] == 2432:  # the slow member's share comes out smaller than by the rates as measured
+        assert rate_sized_slots(slots, sized_by, [True, True]) < rate_sized_slots(slots, rates, [True, True])
+
+
 def test_measured_rates_of_named_backends_or_none(tmp_path, monkeypatch):
     from saps_mjx.backends import measured_choice
     from saps_mjx.rollout.run import member_rates
@@ -248,3 +281,4 @@ def test_bench_all_keeps_the_rates_before_it_times_the_combination_they_size(tmp
     gpu = together.split("+")[0]
     assert together.endswith("+mujoco") and kept[0] == {gpu: float(len(gpu)), "mujoco": 6.0}
     assert measured_choice.kept_here()["episodes_per_s"][together] == float(len(together))  # then kept too
+    assert measured_choice.batches([gpu, "mujoco", "none"]) == {gpu: 1, "mujoco": 1}  # the slots of each rate

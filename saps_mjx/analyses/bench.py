@@ -83,6 +83,7 @@ def bench_one(backend_name: str, scene_name: str, batch: int, control_steps: int
         "ratio": raw_s / loop_s,
         "compile_s": compile_s, "raw_first_call_s": raw_first, "peak_mem_mb": peak_memory_mb(),
         "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
+        "episodes_by_backend": None,  # a combination's share of the grid (bench_together)
     }
 
 
@@ -196,6 +197,7 @@ def study_row(study: Study, scene, rows: list[dict], info: dict, raw_rate: float
         "compile_cached_hit": info.get("compile_cached_hit"),
         "peak_mem_mb": peak_memory_mb(),
         "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
+        "episodes_by_backend": None,  # a combination's share of the grid (bench_together)
     }
 
 

@@ -49,7 +49,9 @@ def record(study: str, rows: list[dict]) -> pathlib.Path:
     where.parent.mkdir(parents=True, exist_ok=True)
     write_json(where, {"signature": signature(), "study": study,
                        "measured_on": datetime.date.today().isoformat(),
-                       "episodes_per_s": {r["backend"]: round(float(r["episodes_per_s"]), 2) for r in rows}})
+                       "episodes_per_s": {r["backend"]: round(float(r["episodes_per_s"]), 2) for r in rows},
+                       # the slots each rate was measured at: a device's rate grows with its slots
+                       "batch": {r["backend"]: int(r["batch"]) for r in rows if r.get("batch")}})
     return where
 
 
@@ -91,3 +93,12 @@ def rates(names) -> tuple[dict[str, float], str] | None:
         return None
     return ({name: speeds[name] for name in names},
             f"bench --study {kept.get('study')} on {kept.get('measured_on')}, this machine")
+
+
+def batches(names) -> dict[str, int]:
+    """The batch (slots) each of ``names`` was measured at on this machine, for those kept with one."""
+    kept = kept_here()
+    if kept is None:
+        return {}
+    measured_at = kept.get("batch") or {}
+    return {name: int(measured_at[name]) for name in names if name in measured_at}

@@ -336,8 +336,9 @@ class SharedChunks:
                 if self.stopped or self.next >= len(self.ranges):
                     return
                 r = self.ranges[self.next]
+                others_seen = {b: self.seen_rate(b) for b in range(len(self.done)) if b != backend}
                 if self.pace is not None and not self.pace.worth_taking(backend, r[1], self.total - r[0],
-                                                                        self.seen_rate(backend)):
+                                                                        self.seen_rate(backend), others_seen):
                     self.declined[backend] = self.total - r[0]
                     return
                 self.next += 1
@@ -377,18 +378,23 @@ class Pace:
         that a slow one never takes in more than it can finish in time."""
         return backend != self.fastest
 
-    def worth_taking(self, backend: int, chunk: int, rest: int, seen: float | None = None) -> bool:
+    def worth_taking(self, backend: int, chunk: int, rest: int, seen: float | None = None,
+                     others_seen: dict[int, float] | None = None) -> bool:
         """Whether ``backend`` should take a chunk of ``chunk`` episodes of the ``rest`` not yet handed
         out: the fastest always does, another where it would finish the chunk behind a full set of its
         slots no later than the others would finish all the rest, this chunk too, behind theirs. Its own
         rate is the lower of the measured one and ``seen`` (what it has shown in this run: its physics
-        may share less here than when measured); the others' are as measured."""
+        may share less here than when measured); each other's the higher of its measured one and what
+        it has shown (``others_seen``: a rate measured at fewer slots understates a device), so that
+        every error leaves the slow one with less, never with the run's tail."""
         if backend == self.fastest:
             return True
         others = [i for i in range(len(self.rates)) if i != backend]
+        shown = others_seen or {}
         own_rate = self.rates[backend] if seen is None else min(self.rates[backend], seen)
         own_s = (self.slots[backend] + chunk) / own_rate
-        others_s = (sum(self.slots[i] for i in others) + rest) / sum(self.rates[i] for i in others)
+        others_rate = sum(max(self.rates[i], shown.get(i) or 0.0) for i in others)
+        others_s = (sum(self.slots[i] for i in others) + rest) / others_rate
         return own_s <= others_s
 
 
@@ -411,6 +417,19 @@ def rate_sized_slots(defaults: list[int], rates: list[float], resizable: list[bo
     seconds = defaults[fastest] / rates[fastest]
     return [min(d, max(min(lower, d), round(seconds * r))) if ok else d
             for d, r, ok in zip(defaults, rates, resizable)]
+
+
+def rates_for_sizing(rates: list[float], measured_at: list[int | None], slots: list[int]) -> list[float]:
+    """The rates a combination is sized by: as measured, except the fastest member's where it was
+    measured at fewer slots than it holds here, scaled up by ``slots / measured_at``. A step of more
+    slots never takes less time than one of fewer, so that is an upper bound of its rate here, and
+    the slower members' shares err small rather than leave them the run's tail."""
+    fastest = rates.index(max(rates))
+    scaled = list(rates)
+    at = measured_at[fastest]
+    if at and at < slots[fastest]:
+        scaled[fastest] = rates[fastest] * slots[fastest] / at
+    return scaled
 
 
 def member_rates(names: list[str]) -> tuple[list[float], str] | None:
@@ -438,13 +457,21 @@ def combination_sizing(setups, names: list[str], defaults: list[int], total: int
                + ", ".join(sorted(set(names))) + " (saps-mjx bench --study STUDY --backend all)")
         chunk = min(int(settings.chunk_size or min(min(defaults), chunk_cap)), total)
         return defaults, chunk, None, [None] * len(setups), why
-    rates, source = measured
+    measured_rates, source = measured
+    from saps_mjx.backends import measured_choice
+
+    measured_at = measured_choice.batches(names)
+    rates = rates_for_sizing(measured_rates, [measured_at.get(n) for n in names], defaults)
+    if rates != measured_rates:
+        fastest = measured_rates.index(max(measured_rates))
+        source += (f"; {names[fastest]}'s {measured_rates[fastest]:,.1f} measured at {measured_at[names[fastest]]:,} "
+                   f"slots, taken as at most {rates[fastest]:,.1f} at its {defaults[fastest]:,}")
     resizable = [not s.backend.capabilities.rows_depend_on_batch for s in setups]
     sized = rate_sized_slots(defaults, rates, resizable, lower=MIN_MEMBER_SLOTS)
     per_device = [-(-n // s.backend.n_devices) for n, s in zip(sized, setups)]
     slots = [p * s.backend.n_devices for p, s in zip(per_device, setups)]
     chunk = min(int(settings.chunk_size or min(min(slots), chunk_cap)), total)
-    return slots, chunk, Pace(tuple(slots), tuple(rates)), rates, f"slots by measured episodes/s ({source})"
+    return slots, chunk, Pace(tuple(slots), tuple(rates)), measured_rates, f"slots by measured episodes/s ({source})"
 
 
 def episode_order(variant_of_cell: np.ndarray, episodes: int) -> np.ndarray:
