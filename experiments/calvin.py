@@ -10,6 +10,9 @@
 - ``calvin-chains-goal-choice``: the chains with the goal-choice stand-in (``goal-choice-chains``: any subtask
   misread as its related wrong one at pi0.5's rate per chain position, Table 1) and the operator who lets
   go; ``saps-mjx validate calvin-chains-goal-choice`` runs it beside ``calvin-chains-release``.
+- ``calvin-chains-accepts-offset``: ``calvin-chains-goal-choice`` with an operator who, while it watches, takes
+  a robot stopped within the offset it cannot resolve as at its own waypoint; ``saps-mjx validate
+  calvin-chains-accepts-offset`` runs it beside ``calvin-chains-release``.
 - ``calvin-chains-evidence`` and ``calvin-chains-release``: the same chains with the operator's two
   release rules by name: ``evidence`` (it lets go once its evidence of trouble falls, with the hand at
   rest) and ``progress`` (it lets go after a test release in which the robot closed on its subgoal).
@@ -64,6 +67,16 @@ GOAL_CHOICE = RELEASE.replace(
     description=CHAINS_DESCRIPTION + "; the goal-choice stand-in that misreads a subtask at pi0.5's rate per chain "
                                      "position (Table 1) and the operator who lets go on progress.")
 
+# C3 (experiments/revision-log.md): C2 with a watching operator who takes a robot stopped within the
+# offset it cannot resolve as at its own waypoint (accepts_unresolved_offset), so its plan moves on
+# where the robot's does instead of waiting at a hover point the robot, aligned by its own cameras, never
+# visits. Teleoperation and the policy alone are unchanged by it (the operator steers or is absent).
+ACCEPTS_OFFSET = GOAL_CHOICE.replace(
+    name="calvin-chains-accepts-offset", operator_params={**RELEASING, "accepts_unresolved_offset": True},
+    description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and the operator who lets go on progress and, "
+                                     "while it watches, takes a robot stopped within the offset it cannot resolve "
+                                     "as at its own waypoint.")
+
 STUDIES: dict[str, Study] = {
     "calvin": Study(
         name="calvin", scene="calvin", methods=PAPER_PAIRED_METHODS, episodes=10, variants=SINGLE_VARIANTS, **HUMAN,
@@ -76,6 +89,7 @@ STUDIES: dict[str, Study] = {
     "calvin-chains-evidence": EVIDENCE,
     "calvin-chains-release": RELEASE,
     "calvin-chains-goal-choice": GOAL_CHOICE,
+    "calvin-chains-accepts-offset": ACCEPTS_OFFSET,
     "calvin-proxy": Study(
         name="calvin-proxy", scene="calvin", methods=PAPER_METHODS, episodes=10, variants=SINGLE_VARIANTS,
         description="The 11 CALVIN subtasks in both layouts with the goal-directed proxy operator."),
@@ -104,5 +118,15 @@ CHAIN_PROTOCOLS = {
                    "0.05, `run calvin-chains` runs the goal-choice stand-in from then on; within 0.05 the higher "
                    "human-share skill decides; otherwise calvin-chains keeps the scripted stand-in. Either way "
                    "both stay selectable by name (calvin-chains-goal-choice, calvin-chains-release).",
+    },
+    # C3: C2 with the operator who accepts an unresolved offset, against the version calvin-chains runs (C1's).
+    "calvin-chains-accepts-offset": {
+        "comparison": "calvin-chains-release",
+        "decides": "If calvin-chains-accepts-offset's success skill (1 - its mean absolute error over Cosine's ST-SR "
+                   "and ST-1..ST-5, in points, / the best null's) is ahead of calvin-chains-release's by more than "
+                   "0.05, `run calvin-chains` runs the goal-choice stand-in with the operator who accepts an "
+                   "unresolved offset from then on; within 0.05 the higher human-share skill decides; otherwise "
+                   "calvin-chains keeps the scripted stand-in. Either way all stay selectable by name "
+                   "(calvin-chains-accepts-offset, calvin-chains-goal-choice, calvin-chains-release).",
     },
 }

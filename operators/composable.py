@@ -179,6 +179,11 @@ class ComposableParams:
     # control steps of a test release: 10 = 0.5 s. source: one look-and-decide, a choice reaction of
     # 350-450 ms (validity.md's human-factors table), rounded up to whole chunks of a 5-step replanning policy
     test_release_steps: int = param(10, Allowed(1, 10_000, integer=True))
+    # while it watches, a waypoint of its plan counts as reached when the robot has stopped within the
+    # offset the operator cannot resolve (its perception tolerance): it takes the robot's alignment as
+    # its own rather than wait for one it cannot see. source: a choice, the same perceptual limit as
+    # judged_intent's ("it does not object to an offset it cannot resolve"); False: the operator before it
+    accepts_unresolved_offset: bool = param(False, Allowed.of(bool, "true or false"))
 
 
 @struct.dataclass
@@ -194,6 +199,7 @@ class ComposableState:
     submove: m.SubmovementState
     resisted: jax.Array      # EMA of the share of its commands the robot did not carry out
     delivered: jax.Array     # (7,) the command that reached the robot last step (after the delay)
+    alignment: jax.Array     # (3,) this stage's offset taken from the robot (accepts_unresolved_offset)
 
 
 def validate(params: ComposableParams) -> ComposableParams:
@@ -302,7 +308,7 @@ class ComposableOperator:
         return ComposableState(phase=Phase.start(), trigger=m.trigger_init(), jerk=m.min_jerk_init(),
                                ou=m.ou_init(), corrupted=m.markov_init(), previous=jnp.zeros(7),
                                delay=m.delay_init(7), percept_bias=bias, submove=m.submovement_init(),
-                               resisted=jnp.float32(0.0), delivered=jnp.zeros(7))
+                               resisted=jnp.float32(0.0), delivered=jnp.zeros(7), alignment=jnp.zeros(3))
 
     def perceive(self, p: ComposableParams, state: ComposableState, obs: Obs, key) -> tuple:
         """Where the operator believes the objects are, and the offset from a subgoal it cannot
@@ -317,19 +323,44 @@ class ComposableOperator:
             return estimate, p.judge_sigmas * std * nearest
         return _pick(self.choice(p, "perception"), [lambda: (obs.objects, jnp.float32(0.0)), camera])
 
-    def intent(self, p: ComposableParams, state: ComposableState, obs: Obs, variant: dict, stage, key=None):
+    def intent(self, p: ComposableParams, state: ComposableState, obs: Obs, variant: dict, stage, key=None,
+               last_action=None):
         """The subgoal machine on what the operator perceives, and the command the trigger judges the
         watched motion against (the noise-free command, except for Fitts submovements, which are
-        judged by the direction to the subgoal): (phase, target, min-jerk block, judged, tolerance)."""
+        judged by the direction to the subgoal): (phase, target, min-jerk block, judged, tolerance,
+        alignment)."""
         objects, tolerance = self.perceive(p, state, obs, key)
-        phase, target, grip = self.scene.expert(state.phase.follow(stage), obs, objects,
-                                                stage_row(variant["task"], stage))
+        row, follow = stage_row(variant["task"], stage), state.phase.follow(stage)
+        alignment = jnp.where(state.phase.stage == stage, state.alignment, 0.0)  # a new stage: its own eyes
+        phase, target, grip = self.scene.expert(follow, obs, objects + alignment, row)
+        watched = jnp.zeros(3) if last_action is None else last_action[:3]
+        phase, target, grip, alignment = self.take_robot_alignment(
+            p, state, obs, objects, row, follow, (phase, target, grip), alignment, tolerance, watched)
         min_jerk = _Block(lambda: m.min_jerk_intent(state.jerk, target, obs.tcp_pos, p.gain, p.speed, p.jerk_jump,
                                                     self.scene.ctrl_dt))
         v = _pick(self.choice(p, "intent"), [
             lambda: m.proportional_intent(target, obs.tcp_pos, p.gain, p.speed), lambda: min_jerk()[1],
             lambda: m.judged_intent(target, obs.tcp_pos, p.gain, p.speed, tolerance)])
-        return phase, target, min_jerk, jnp.concatenate([v, jnp.zeros(3), grip[None]]), tolerance
+        return phase, target, min_jerk, jnp.concatenate([v, jnp.zeros(3), grip[None]]), tolerance, alignment
+
+    def take_robot_alignment(self, p, state, obs, objects, row, follow, planned, alignment, tolerance, watched):
+        """While it watches (not steering, not teleoperating), a robot stopped within ``tolerance`` of the
+        waypoint is where the operator would have put it: the offset joins this stage's alignment and the
+        machine is run again on it, so its plan moves on where the robot's does. Only at a waypoint placed
+        from the objects: one straight above or below the gripper (a climb, a lift, a retreat) is placed
+        from the gripper itself, and the robot's offset from it says nothing about the objects."""
+        phase, target, grip = planned
+        hands_on = state.trigger.active & (state.trigger.test_steps == 0)
+        watching = ~(hands_on | p.always_active | (self.choice(p, "trigger") == code["trigger"]["always"]))
+        stopped = jnp.linalg.norm(watched) <= p.stall_speed
+        offset = obs.tcp_pos - target
+        near = (jnp.linalg.norm(offset) <= tolerance) & (jnp.linalg.norm(offset) > 0)
+        moved = alignment + offset
+        phase2, target2, grip2 = self.scene.expert(follow, obs, objects + moved, row)
+        follows_objects = jnp.any(target[:2] != obs.tcp_pos[:2])
+        take = p.accepts_unresolved_offset & watching & stopped & near & follows_objects
+        pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(take, x, y), a, b)
+        return (*pick((phase2, target2, grip2), (phase, target, grip)), jnp.where(take, moved, alignment))
 
     def act(self, params: ComposableParams, state: ComposableState, obs: Obs, a_policy: jax.Array,
             key: jax.Array, variant: dict, stage, last_action: jax.Array | None = None):
@@ -340,7 +371,8 @@ class ComposableOperator:
         # its own independent stream.
         k_ou, k_gauss, k_corrupt, k_markov, k_lag = jax.random.split(jax.random.fold_in(key, 1), 5)
         k_percept, k_motor, k_sdn = jax.random.split(jax.random.fold_in(key, 2), 3)
-        phase, target, min_jerk, judged, tolerance = self.intent(p, state, obs, variant, stage, k_percept)
+        phase, target, min_jerk, judged, tolerance, alignment = self.intent(p, state, obs, variant, stage, k_percept,
+                                                                             last_action)
 
         # When to intervene.
         trigger = self.choice(p, "trigger")
@@ -424,7 +456,8 @@ class ComposableOperator:
         delay, out = m.delay(state.delay, command, p.delay_steps)
         new = ComposableState(phase=phase, trigger=trig, jerk=min_jerk.state_or(state.jerk), ou=ou,
                               corrupted=corrupted, previous=previous, delay=delay, percept_bias=state.percept_bias,
-                              submove=submove.state_or(state.submove), resisted=resisted, delivered=out)
+                              submove=submove.state_or(state.submove), resisted=resisted, delivered=out,
+                              alignment=jnp.where(hands_on, 0.0, alignment))  # steering: its own eyes again
         return new, out
 
 
