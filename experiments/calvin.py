@@ -4,9 +4,8 @@
   paper's five methods (policy, teleop, takeover, blending, cosine), 10 episodes per cell (the paper's
   n = 10 per subtask); per-subtask success, EE path, time, human %.
 - ``calvin-chains``: the five-subtask chains in layout D with policy, teleop and cosine (the paper's
-  Table), 10 episodes per chain, with the operator who lets go (``calvin-chains-release``'s, the
-  version the chain protocol's pre-entered rule picked); summarise with
-  :func:`saps_mjx.statistics.chains.chain_table`.
+  Table), 10 episodes per chain, as ``calvin-chains-accepts-offset`` (the version the latest chain
+  protocol's pre-entered rule picked); summarise with :func:`saps_mjx.statistics.chains.chain_table`.
 - ``calvin-chains-goal-choice``: the chains with the goal-choice stand-in (``goal-choice-chains``: any subtask
   misread as its related wrong one at pi0.5's rate per chain position, Table 1) and the operator who lets
   go; ``saps-mjx validate calvin-chains-goal-choice`` runs it beside ``calvin-chains-release``.
@@ -83,9 +82,11 @@ STUDIES: dict[str, Study] = {
         description="The SAPS paper's 11 CALVIN subtasks (drawer, slider, lightbulb, LED, block lifts) in the "
                     "training layout and layout D, with the human-limited experienced operator and the paper's "
                     "device pairing (uncalibrated: no CALVIN pilot ships): policy, teleop, takeover, blending, cosine."),
-    # The default is the version the chain protocol's pre-entered rule picked (experiments/revision-log.md, C1).
-    "calvin-chains": RELEASE.replace(name="calvin-chains", description=CHAINS_DESCRIPTION + "; the operator lets go "
-                                     "on progress (as calvin-chains-release; calvin-chains-evidence releases on evidence)."),
+    # The default is the version the latest chain protocol's pre-entered rule picked (experiments/revision-log.md, C3).
+    "calvin-chains": ACCEPTS_OFFSET.replace(
+        name="calvin-chains", description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and the operator who lets "
+        "go on progress and takes a robot stopped within the offset it cannot resolve as at its waypoint (as "
+        "calvin-chains-accepts-offset; calvin-chains-release has the scripted stand-in and C1's operator)."),
     "calvin-chains-evidence": EVIDENCE,
     "calvin-chains-release": RELEASE,
     "calvin-chains-goal-choice": GOAL_CHOICE,

@@ -1,9 +1,9 @@
 """Why Cosine's blend does not finish the subtask where a goal-choice chain breaks, read step by step.
 
-    python scripts/chain_blend_state.py [--method cosine]
+    python scripts/chain_blend_state.py [--study calvin-chains-goal-choice] [--method cosine]
 
-Reads the kept run of ``saps-mjx validate calvin-chains-goal-choice``
-(``experiments/chains/calvin-chains-goal-choice/``) and rolls out again, on the C engine (which gives
+Reads the kept run of ``saps-mjx validate STUDY`` (``experiments/chains/STUDY/``, a chain protocol
+whose study has the goal-choice stand-in) and rolls out again, on the C engine (which gives
 the run's own episodes) and the pre-registered seed, every chain episode of ``--method`` that completes
 fewer subtasks than the policy alone on the same chain and episode. For each, at the stage where it
 stops, it keeps every step's policy proposal, the operator's delivered command, Cosine's alpha, both
@@ -25,8 +25,7 @@ import pathlib
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-KEPT = ROOT / "experiments" / "chains" / "calvin-chains-goal-choice"
-STUDY = "calvin-chains-goal-choice"
+CHAINS_KEPT = ROOT / "experiments" / "chains"
 PHASES = ("approach", "descend", "act", "hold", "retreat")  # scenes/calvin.py's expert machine
 
 
@@ -46,7 +45,7 @@ def keep_blend_state() -> None:
                 "op_phase": np.asarray(op.phase.phase), "op_failures": np.asarray(op.phase.failures),
                 "pol_phase": np.asarray(pol.phase.phase), "pol_failures": np.asarray(pol.phase.failures),
                 "op_goal": np.asarray(op.submove.goal), "bias": np.asarray(op.percept_bias),
-                "memorised": np.asarray(pol.memorised, bool)}
+                "memorised": np.asarray(pol.memorised, bool), "alignment": np.asarray(op.alignment)}
 
     mujoco_backend.trace_step = with_blend
 
@@ -82,9 +81,16 @@ def stage_numbers(scene, trace: list[dict], stage: int, subtask: str, eps: float
     mean = lambda x: round(float(np.mean(x)), 3) if np.size(x) else None
     push = skill < 6  # drawer, slider, lightbulb: a joint pushed along its axis
     engaged = pick("engaged").astype(bool)
+    # where the robot comes within the operator's reach of its subgoal while it watches: how fast it goes
+    speed = np.linalg.norm(pick("action")[:, :3], axis=-1)
+    watching_near = ~engaged & (gap < 0.04)
+    taken = np.linalg.norm(pick("alignment"), axis=-1) > 0
     onsets = np.flatnonzero(engaged & ~np.concatenate([[False], engaged[:-1]]))
     return {
         "steps": int(steps.size),
+        "watching_within_4cm_steps": int(watching_near.sum()),
+        "min_executed_speed_watching_within_4cm": round(float(speed[watching_near].min()), 3) if watching_near.any() else None,
+        "steps_with_an_alignment_taken": int(taken.sum()),
         "onsets": [f"{PHASES[op_phase[i]]}/{PHASES[pol_phase[i]]}" for i in onsets],  # operator's / policy's phase
         "share_input_operator_approach_policy_past_it": mean((op_phase == 0) & (pol_phase > 0) & with_input)
         if with_input.any() else None, "engaged_share": mean(pick("engaged")), "input_share": mean(with_input),
@@ -112,14 +118,20 @@ def main() -> None:
     from saps_mjx.traces.render import per_step, record_episodes
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--study", default="calvin-chains-goal-choice", help="a kept chain protocol run (default C2's)")
     p.add_argument("--method", default="cosine")
+    p.add_argument("--chains", default="", help="only these chains, comma-separated (default: every broken one)")
     args = p.parse_args()
-    seed = json.loads((KEPT / "preregistration.json").read_text())["seed"]
-    with open(KEPT / STUDY / "episodes.csv", newline="") as f:
+    kept = CHAINS_KEPT / args.study
+    if not (kept / args.study / "episodes.csv").is_file():
+        raise SystemExit(f"--study: no kept run {kept / args.study / 'episodes.csv'}; allowed: a folder of experiments/chains")
+    seed = json.loads((kept / "preregistration.json").read_text())["seed"]
+    with open(kept / args.study / "episodes.csv", newline="") as f:
         done = {(r["method"], r["variant"], int(r["episode"])): int(r["stages_done"]) for r in csv.DictReader(f)}
-    broken = sorted((v, e) for (m, v, e), d in done.items() if m == args.method and d < done[("policy", v, e)])
+    broken = sorted((v, e) for (m, v, e), d in done.items() if m == args.method and d < done[("policy", v, e)]
+                    and (not args.chains or v in args.chains.split(",")))
     keep_blend_state()
-    study = get_study(STUDY)
+    study = get_study(args.study)
     study = study.replace(seed=seed, episodes=3, methods=tuple(m for m in study.methods if m.name == args.method))
     study = study.validated()
     eps = float(study.methods[0].params["eps"])
@@ -135,7 +147,7 @@ def main() -> None:
             out.append({"chain": variant, "episode": e, "policy_alone": done[("policy", variant, e)],
                         args.method: stage, "stopped_at": subtasks[stage],
                         **stage_numbers(scene, trace, stage, subtasks[stage], eps)})
-    print(json.dumps({"seed": seed, "method": args.method, "broken": out}, indent=2))
+    print(json.dumps({"study": args.study, "seed": seed, "method": args.method, "broken": out}, indent=2))
 
 
 if __name__ == "__main__":

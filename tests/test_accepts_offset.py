@@ -76,3 +76,77 @@ def test_teleoperation_is_unchanged_by_it():
 def test_it_is_refused_as_anything_but_a_bool():
     with pytest.raises(ValueError, match=r"^operator\.accepts_unresolved_offset: "):
         operator_params("human", accepts_unresolved_offset=0.5)
+
+
+# ---- the study, its held-out run and the blend state behind it (experiments/revision-log.md, C3) ----
+import json  # noqa: E402
+import pathlib  # noqa: E402
+
+from saps_mjx.experiments import get_study  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CHAINS = ROOT / "experiments" / "chains"
+
+
+def test_the_study_is_c2s_with_the_new_operator_field_and_its_protocol_is_pre_registered_as_planned():
+    from saps_mjx.analyses.preregistration import seed_of, with_seed
+    from saps_mjx.analyses.validate import study_sha256
+    from saps_mjx.experiments.calvin import CHAIN_PROTOCOLS
+
+    offset, goal_choice = (get_study(n).validated() for n in ("calvin-chains-accepts-offset", "calvin-chains-goal-choice"))
+    assert offset.operator_params == {**goal_choice.operator_params, "accepts_unresolved_offset": True}
+    strip = lambda s: {k: v for k, v in s.to_dict().items() if k not in ("name", "description", "operator_params")}
+    assert strip(offset) == strip(goal_choice)
+    found = json.loads((ROOT / "experiments" / "preregistrations" / "calvin-chains-accepts-offset.json").read_text())
+    assert with_seed({k: v for k, v in found.items() if k not in ("seed", "sha256", "format")}) == found
+    assert found["seed"] == seed_of(found) and found["operator"]["params"]["accepts_unresolved_offset"] is True
+    protocol = CHAIN_PROTOCOLS["calvin-chains-accepts-offset"]
+    assert found["decides"] == protocol["decides"] and found["comparison"]["study"] == "calvin-chains-release"
+    for name, sha in ((found["study"], found["config_sha256"]),
+                      (found["comparison"]["study"], found["comparison"]["config_sha256"])):
+        assert study_sha256(get_study(name).replace(episodes=3).validated()) == sha, f"{name} changed since"
+
+
+def test_the_kept_run_held_its_registration_and_calvin_chains_runs_what_its_rule_picked():
+    recorded = json.loads((CHAINS / "calvin-chains-accepts-offset" / "chains.json").read_text())
+    assert recorded["preregistration"]["held"] and recorded["preregistration"]["seed"] == 1732223093
+    assert recorded["decision"]["default"] == "calvin-chains-accepts-offset"
+    plain, offset = get_study("calvin-chains").validated(), get_study("calvin-chains-accepts-offset").validated()
+    strip = lambda s: {k: v for k, v in s.to_dict().items() if k not in ("name", "description")}
+    assert strip(plain) == strip(offset)
+    # the revision log's chain table carries the run's numbers, and C1's on the same seed
+    log = (ROOT / "experiments" / "revision-log.md").read_text().splitlines()
+    for version, study in (("| C3 | ", "calvin-chains-accepts-offset"), ("| C1 on C3's seed | ", "calvin-chains-release")):
+        row = next(ln for ln in log if ln.startswith(version) and "| 2026-12-24 |" in ln)
+        scored = recorded["scores"][study]
+        cosine = next(t for t in scored["table"] if t["method"] == "cosine")
+        assert f"{100 * cosine['st_sr']:.2f}% / {cosine['mean_completed']:.3f}" in row
+        assert f"| {scored['skill']['success']['mae']['skill']:+.2f} |" in row
+        assert scored["input_gate"]["passed"] and row.rstrip(" |").endswith("passes")
+
+
+def test_the_kept_blend_state_says_what_the_diagnosis_reads_from_it():
+    """scripts/chain_blend_state.py on C2's run: in every broken chain the operator's plan sat at its
+    first waypoint on most of the stopping stage, and no drawer moved a tenth of the way."""
+    kept = json.loads((CHAINS / "calvin-chains-goal-choice" / "blend_state.json").read_text())
+    recorded = json.loads((CHAINS / "calvin-chains-goal-choice" / "chains.json").read_text())
+    assert kept["seed"] == recorded["preregistration"]["seed"]
+    broken = kept["broken"]
+    assert len(broken) == recorded["scores"]["calvin-chains-goal-choice"]["paired"]["method_fewer"] == 11
+    assert all(e["operator_phases"].get("approach", 0) / e["steps"] > 0.6 for e in broken)
+    assert all(e["same_phase_share"] < 0.55 for e in broken)
+    assert all(abs(e["joint_moved"]) < 0.012 for e in broken if e["joint_moved"] is not None)
+    assert sum(o == "approach/descend" for e in broken for o in e["onsets"]) == 10
+
+
+def test_the_kept_blend_state_of_c3_says_the_rule_never_fired_where_its_chains_break():
+    """After C3's run: in its broken chains' stopping stages no offset was taken, and the watched robot
+    that came near the operator's subgoal never went slower than the rule's 'stopped' (stall_speed)."""
+    kept = json.loads((CHAINS / "calvin-chains-accepts-offset" / "blend_state.json").read_text())
+    recorded = json.loads((CHAINS / "calvin-chains-accepts-offset" / "chains.json").read_text())
+    assert kept["seed"] == recorded["preregistration"]["seed"] and kept["study"] == "calvin-chains-accepts-offset"
+    broken = kept["broken"]
+    assert len(broken) == recorded["scores"]["calvin-chains-accepts-offset"]["paired"]["method_fewer"] == 11
+    assert all(e["steps_with_an_alignment_taken"] == 0 for e in broken)
+    near = [e["min_executed_speed_watching_within_4cm"] for e in broken if e["watching_within_4cm_steps"]]
+    assert len(near) == 7 and min(near) >= operator_params("human").stall_speed - 1e-3

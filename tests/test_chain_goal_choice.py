@@ -123,8 +123,7 @@ def test_the_kept_run_held_its_registration_and_the_rule_kept_calvin_chains():
     recorded = json.loads(KEPT.read_text())
     assert recorded["preregistration"]["held"] and recorded["preregistration"]["seed"] == 738337239
     assert recorded["decision"]["default"] == "calvin-chains-release"
-    plain, release = get_study("calvin-chains").validated(), get_study("calvin-chains-release").validated()
-    assert plain.policy == release.policy == "scripted"
+    assert get_study("calvin-chains-release").validated().policy == "scripted"  # what it kept, still by name
     # the revision log's chain table carries the run's numbers
     log = (ROOT / "experiments" / "revision-log.md").read_text()
     row = next(ln for ln in log.splitlines() if ln.startswith("| C2 | 2026-12-24 |"))

@@ -185,12 +185,12 @@ def test_a_run_that_differs_from_its_registration_is_refused_before_it_runs(tmp_
 
 def test_calvin_chains_runs_the_version_the_pre_entered_rule_picked():
     """C1 (experiments/revision-log.md): the releasing operator's success skill was ahead by more
-    than the tie, so the plain study is calvin-chains-release's set-up; the single subtasks keep theirs."""
+    than the tie, so it replaced the evidence release; the single subtasks keep theirs. The plain study
+    has since moved on by C3's rule (tests/test_accepts_offset.py)."""
     from saps_mjx.experiments import get_study
 
-    plain, release = get_study("calvin-chains").validated(), get_study("calvin-chains-release").validated()
-    strip = lambda s: {k: v for k, v in s.to_dict().items() if k not in ("name", "description")}
-    assert strip(plain) == strip(release)
+    release = get_study("calvin-chains-release").validated()
+    assert release.operator_params["release"] == "progress" and release.policy == "scripted"
     recorded = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-release" / "chains.json").read_text())
     assert recorded["decision"]["default"] == "calvin-chains-release"
     assert recorded["preregistration"]["held"] and recorded["preregistration"]["seed"] == 298242218

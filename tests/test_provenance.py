@@ -41,7 +41,7 @@ def test_a_fit_to_another_studys_outcomes_is_never_called_a_fit_to_inputs():
     from saps_mjx.sim.calibration_file import apply_calibration, for_study, read_calibration
 
     fit = pathlib.Path(__file__).resolve().parents[1] / "experiments/calibrations/fitted/libero-pro-fit-distance"
-    study = get_study("calvin-chains")
+    study = get_study("calvin-chains-release")  # the CALVIN chains with the scripted stand-in the fit was made for
     calibrated = apply_calibration(study, for_study(read_calibration(fit / "calibration.json"), study))
     md = provenance_markdown({"config": calibrated.to_dict()})
     (row,) = rows_named(md, "policy.scripted.near_sight_m")

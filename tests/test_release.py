@@ -258,7 +258,7 @@ def test_on_a_calvin_chain_the_releasing_operator_lets_go_where_today_s_holds_on
     from saps_mjx.traces import step_records
     from saps_mjx.experiments import get_study
 
-    base = get_study("calvin-chains")
+    base = get_study("calvin-chains-release")  # C1's set-up: the scripted stand-in, release the only change
     shares = {}
     for release in RELEASES:
         study = base.replace(variants=("chain_00",), methods=tuple(x for x in base.methods if x.name == "cosine"),
