@@ -61,7 +61,8 @@ RELEASE = MapAxis("operator.release_speed", (0.01, 0.02, 0.04),
                   fixed_by="a watch-and-flag pilot (saps-mjx pilot --watch)")
 DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILITY,), "libero-pro": (PROXIMITY, RELEASE),
                                                  "libero-pro-scripted": (STEERABILITY,),
-                                                 "libero-pro-human-goal-choice": (PROXIMITY, RELEASE)}
+                                                 "libero-pro-human-goal-choice": (PROXIMITY, RELEASE),
+                                                 "libero-pro-human-goal-choice-3": (PROXIMITY, RELEASE)}
 
 
 def get_study(name: str) -> Study:

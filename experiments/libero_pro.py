@@ -51,6 +51,15 @@ STEERED = HUMAN.replace(
     description="The LIBERO-PRO human study with the goal-choice stand-in and the operator who lets go on "
                 "progress; uncalibrated (what `saps-mjx validate` calibrates and predicts).")
 
+# G3: the goal-choice version with evidence only from the hand's motion its own command does not
+# explain (saps_mjx/policies/goal_choice_steered.py) and the operator who also restores a finished
+# stage the robot undid (operators/composable.py RestoringOperator).
+STEERED_RESTORING = STEERED.replace(
+    name="libero-pro-human-goal-choice-3", policy="goal-choice-steered", operator="human-restoring",
+    description="The LIBERO-PRO human study with the goal-choice stand-in steered by outside motion of the hand "
+                "and the operator who lets go on progress and restores an undone stage; uncalibrated (what "
+                "`saps-mjx validate` calibrates and predicts).")
+
 STUDIES: dict[str, Study] = {
     # The default is the version that scored best on the held-out protocols both versions ran
     # (experiments/revision-log.md says how that was decided, before the last of those runs).
@@ -67,6 +76,7 @@ STUDIES: dict[str, Study] = {
                     "teleoperation's success."),
     "libero-pro-human": HUMAN,
     "libero-pro-human-goal-choice": STEERED,
+    "libero-pro-human-goal-choice-3": STEERED_RESTORING,
     "libero-pro-goal-choice": with_shipped_calibration(
         STEERED, "libero-pro-human-goal-choice", name="libero-pro-goal-choice",
         description="The LIBERO-PRO human study with the goal-choice stand-in and the operator who lets go on "

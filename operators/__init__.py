@@ -5,7 +5,8 @@
 preset, the blocks of the composable defaults fixed and only their fields open; ``human`` is the
 preset with human limits (camera perception, Fitts-timed submovements, stop-and-look, signal-dependent
 noise, watching the executed motion; ``release="progress"`` makes it the operator who lets go after a
-test release that shows progress, ``"evidence"``, its default, keeps today's rule); ``handover`` (:mod:`saps_mjx.operators.handover`) assists until the
+test release that shows progress, ``"evidence"``, its default, keeps today's rule); ``human-restoring`` is
+that preset with a subgoal machine that restores a finished stage the robot undid; ``handover`` (:mod:`saps_mjx.operators.handover`) assists until the
 gripper is at the instructed object, then lets go for good.
 :mod:`saps_mjx.operators.populations` samples composable operators per episode from named populations
 (expert, novice, mixed, keyboard-*, gamepad-*, ...).
@@ -17,7 +18,8 @@ import dataclasses
 from typing import Callable
 
 from saps_mjx.operators.composable import (ComposableOperator, ComposableParams, composable_params, goal_directed_operator,
-                                  goal_directed_params, human_operator, human_params, operator_blocks)
+                                  goal_directed_params, human_operator, human_params, operator_blocks,
+                                  restoring_human_operator)
 from saps_mjx.operators.handover import HandoverOperator, handover_params
 from saps_mjx.operators.populations import population_names
 from saps_mjx.core.registry import Registry
@@ -42,6 +44,7 @@ def register_operator(name: str, make: Callable, params: Callable, takes_populat
 register_operator("goal-directed", goal_directed_operator, goal_directed_params)
 register_operator("composable", ComposableOperator, composable_params, takes_populations=True)
 register_operator("human", human_operator, human_params, takes_populations=True)
+register_operator("human-restoring", restoring_human_operator, human_params, takes_populations=True)
 register_operator("handover", HandoverOperator, handover_params)
 
 

@@ -476,6 +476,27 @@ def human_operator(scene) -> ComposableOperator:
     return ComposableOperator(scene, HUMAN_CHOICES, lag=False)
 
 
+class RestoringOperator(ComposableOperator):
+    """The composable operator whose subgoal machine re-checks finished stages: where the current
+    stage cannot succeed because an earlier stage's result was undone (the scene's
+    :meth:`~saps_mjx.scenes.base.Scene.undone_stage`: the first mug pushed off its plate), it works on
+    that stage until it holds again, then returns to the current one. A person watching the task
+    sees the whole scene, not only the object in hand, and a goal-directed plan checks its preconditions
+    (supervisory control's monitoring of the task state, Sheridan 1992). Whether a finished result still
+    holds is read from the true state: a mug off its plate is displaced by more than the camera's
+    depth error (a choice)."""
+
+    name = "restoring"
+
+    def intent(self, p: ComposableParams, state: ComposableState, obs: Obs, variant: dict, stage, key=None):
+        return super().intent(p, state, obs, variant, self.scene.undone_stage(variant, obs, stage), key)
+
+
+def restoring_human_operator(scene) -> RestoringOperator:
+    """The human preset with the subgoal machine that restores an undone stage."""
+    return RestoringOperator(scene, HUMAN_CHOICES, lag=False)
+
+
 def human_params(**overrides) -> ComposableParams:
     """The human preset's parameters: :func:`human_defaults` with ``overrides`` of :data:`HUMAN_FIELDS`."""
     refuse_unknown(overrides, HUMAN_FIELDS)

@@ -341,6 +341,12 @@ class Scene(abc.ABC):
     def stage_success(self, variant: dict, row: dict, memo, obs: Obs) -> jax.Array:
         """The stage described by task ``row`` has succeeded."""
 
+    def undone_stage(self, variant: dict, obs: Obs, stage) -> jax.Array:
+        """The stage a person watching the task would work on: an earlier, finished stage whose
+        result no longer holds (so the current one cannot succeed), else ``stage``. Scenes whose
+        success tests never look back at earlier stages have nothing to restore."""
+        return jnp.asarray(stage, jnp.int32)
+
     @abc.abstractmethod
     def expert(self, ph: Phase, obs: Obs, objects_est: jax.Array, row: dict):
         """The subgoal machine: ``(new phase, tcp subgoal, gripper 0 open .. 1 closed)``.

@@ -54,7 +54,7 @@ import numpy as np
 from saps_mjx.core.paper_data import standin_constants
 from saps_mjx.scenes.arm import FINGER_OPEN, in_grip
 from saps_mjx.scenes.base import (ASSETS, Obs, Phase, PhysicsInit, Scene, Variant, jittered_poses, register_scene,
-                         set_free_bodies, variant_params)
+                         set_free_bodies, stage_row, variant_params)
 from saps_mjx.scenes.pick_place_machine import HOVER, pick_place_step
 from saps_mjx.core.errors import UserError
 
@@ -310,6 +310,13 @@ class LiberoProScene(Scene):
         """This stage is done, and (for a second stage) the first one still holds."""
         first = jax.tree.map(lambda x: x[0], variant["task"])
         return self.row_done(row, obs) & ((row["check_first"] == 0) | self.holds(first, obs))
+
+    def undone_stage(self, variant, obs, stage) -> jax.Array:
+        """Stage 0 when the current stage's success needs the first row to hold and it no longer
+        does (the first mug off its plate, the drawer pushed shut), else ``stage``."""
+        first = jax.tree.map(lambda x: x[0], variant["task"])
+        undone = (stage > 0) & (stage_row(variant["task"], stage)["check_first"] == 1) & ~self.holds(first, obs)
+        return jnp.where(undone, 0, stage).astype(jnp.int32)
 
     # ---- the expert ------------------------------------------------------------------------
     def _place_machine(self, ph: Phase, obs: Obs, est: jax.Array, row):

@@ -4,6 +4,8 @@
 - :mod:`~saps_mjx.policies.scripted`: ``scripted``, brittle and steerable around the scene's expert;
 - :mod:`~saps_mjx.policies.goal_choice`: ``goal-choice``, a choice between the instructed and the memorised
   binding by a training prior and 3-D proximity (fails alone, follows a nudge);
+- :mod:`~saps_mjx.policies.goal_choice_steered`: ``goal-choice-steered``, the same with evidence only from the
+  hand's motion its own command does not explain;
 - :mod:`~saps_mjx.policies.chain_goal_choice`: ``goal-choice-chains``, the same on task chains, any stage misread
   at a rate per chain position;
 - :mod:`~saps_mjx.policies.learned`: ``learned``, the shipped behaviour-cloned MLP and its weights;
@@ -20,6 +22,7 @@ from saps_mjx.core.parameters import check_values
 from saps_mjx.policies.base import ChunkPolicy, Policy, features
 from saps_mjx.policies.chain_goal_choice import ChainGoalChoiceParams, ChainGoalChoicePolicy
 from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, GoalChoiceState
+from saps_mjx.policies.goal_choice_steered import SteeredGoalChoiceParams, SteeredGoalChoicePolicy
 from saps_mjx.policies.host import HostFunctionPolicy, host_policy
 from saps_mjx.policies.learned import (ChunkMLP, LearnedPolicy, LearnedPolicyParams, LearnedState, load_bundle,
                                        save_bundle, weights_path)
@@ -31,6 +34,7 @@ POLICIES: Registry[type[Policy]] = Registry("policy")
 POLICIES.register("scripted", ScriptedPolicy)
 POLICIES.register("learned", LearnedPolicy)
 POLICIES.register("goal-choice", GoalChoicePolicy)
+POLICIES.register("goal-choice-steered", SteeredGoalChoicePolicy)
 POLICIES.register("goal-choice-chains", ChainGoalChoicePolicy)
 
 
@@ -74,5 +78,6 @@ __all__ = ["POLICIES", "ChainGoalChoiceParams", "ChainGoalChoicePolicy", "ChunkM
            "FunctionPolicy", "GoalChoiceParams", "GoalChoicePolicy",
            "GoalChoiceState", "HostFunctionPolicy",
            "LearnedPolicy", "LearnedPolicyParams", "LearnedState", "Policy", "ScriptedPolicy", "ScriptedPolicyParams",
+           "SteeredGoalChoiceParams", "SteeredGoalChoicePolicy",
            "declared_assumptions", "features", "get_policy", "load_bundle", "policy_params", "register_host_policy", "register_policy",
            "save_bundle", "weights_path"]

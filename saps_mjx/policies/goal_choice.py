@@ -208,14 +208,24 @@ class GoalChoicePolicy(ChunkPolicy):
         frac = jnp.clip(state.pull * jnp.linalg.norm(offset, axis=-1, keepdims=True), 0.0, 1.0)
         return obs.objects - frac * offset + state.noise
 
-    def candidate(self, obs: Obs, row: dict, est: jax.Array):
-        """(tcp distance, in the hand) of one binding: the distance to its object's point until that
-        object is in the hand, then to its place point (rows without one: the tcp itself, distance 0)."""
+    def candidate_point(self, obs: Obs, row: dict, est: jax.Array):
+        """(point, in the hand) of one binding: its object's point until that object is in the hand,
+        then its place point (rows without one: the tcp itself)."""
         obj = row["object"]
         held = (jnp.linalg.norm(obs.objects[obj] - obs.tcp_pos) < GRIP_REACH) \
             & (jnp.sum(obs.fingers) < 2 * FINGER_OPEN - HELD_CLOSED_BY)
         place = row["target"] if self._places else obs.tcp_pos
-        return column_distance(obs.tcp_pos, jnp.where(held, place, est[obj])), held
+        return jnp.where(held, place, est[obj]), held
+
+    def candidate(self, obs: Obs, row: dict, est: jax.Array):
+        """(tcp distance, in the hand) of one binding: the column distance to its point."""
+        point, held = self.candidate_point(obs, row, est)
+        return column_distance(obs.tcp_pos, point), held
+
+    def proximity_step(self, params: GoalChoiceParams, state, obs: Obs, dist, points) -> jax.Array:
+        """This replan's evidence for the memorised binding: how much nearer the gripper came to the
+        instructed candidate than to the memorised one since the last replan (``points``: their points)."""
+        return -params.proximity_per_m * ((dist[1] - state.last_dist[1]) - (dist[0] - state.last_dist[0]))
 
     def choose(self, params: GoalChoiceParams, state: GoalChoiceState, obs: Obs, variant: dict, stage,
                true_row: dict, train_row: dict, seen, remembered) -> GoalChoiceState:
@@ -225,13 +235,14 @@ class GoalChoicePolicy(ChunkPolicy):
         prior = jnp.where(differ, logit(variant["confusion"]) - logit(state.draw), 0.0)
         first_choice = jnp.where(differ, state.draw < variant["confusion"], True)
         if self._points:
-            d_i, h_i = self.candidate(obs, true_row, seen)
-            d_m, h_m = self.candidate(obs, train_row, remembered)
+            p_i, h_i = self.candidate_point(obs, true_row, seen)
+            p_m, h_m = self.candidate_point(obs, train_row, remembered)
+            d_i, d_m = column_distance(obs.tcp_pos, p_i), column_distance(obs.tcp_pos, p_m)
             dist, held = jnp.stack([d_i, d_m]), jnp.stack([h_i, h_m])
             # Distances are compared within a stretch where neither candidate's point jumped (an object
             # entering or leaving the hand switches it to its place point): the evidence carries over.
             same = ~first_look & jnp.all(held == state.last_held)
-            step = -params.proximity_per_m * ((dist[1] - state.last_dist[1]) - (dist[0] - state.last_dist[0]))
+            step = self.proximity_step(params, state, obs, dist, (p_i, p_m))
             evidence = jnp.where(first_look, 0.0, state.evidence + jnp.where(same, step, 0.0))
         else:
             dist, held, evidence = state.last_dist, state.last_held, jnp.float32(0.0)
