@@ -64,11 +64,12 @@ STUDIES: dict[str, Study] = {
     # The default is the version that scored best on the held-out protocols both versions ran
     # (experiments/revision-log.md says how that was decided, before the last of those runs).
     "libero-pro": with_shipped_calibration(
-        STEERED, "libero-pro-human-goal-choice", name="libero-pro",
+        STEERED_RESTORING, "libero-pro-human-goal-choice-3", name="libero-pro",
         description="The SAPS paper's LIBERO-PRO study as it ran with people (the ten perturbed tasks, the "
                     "human-limited novice operator, the paper's device pairing and speed cap, three times "
-                    "LIBERO's limits), with the goal-choice stand-in, the operator who lets go on progress and "
-                    "their shipped calibration of pi0.5's and teleoperation's success (as libero-pro-goal-choice)."),
+                    "LIBERO's limits), with the goal-choice stand-in steered by outside motion of the hand, the "
+                    "operator who lets go on progress and restores an undone stage, and their shipped calibration "
+                    "of pi0.5's and teleoperation's success (G3; G1's version is libero-pro-goal-choice)."),
     "libero-pro-scripted": with_shipped_calibration(
         HUMAN, "libero-pro-human", name="libero-pro-scripted",
         description="The LIBERO-PRO human study with the scripted stand-in (near sight and rebinding radii) and "

@@ -30,7 +30,7 @@ def preset():
 
 def test_registry_names_and_one_line_errors(preset):
     scene, _, _ = preset
-    assert OPERATORS.names() == ("goal-directed", "composable", "human", "handover")
+    assert OPERATORS.names() == ("goal-directed", "composable", "human", "human-restoring", "handover")
     assert isinstance(get_operator("composable", scene), ComposableOperator)
     for call in (lambda: get_operator("robot", scene), lambda: operator_params("robot")):
         with pytest.raises(ValueError, match=r"^operator: unknown operator 'robot'; choose one of goal-directed, "
@@ -147,7 +147,7 @@ def test_human_preset_keeps_its_structure_and_leaves_the_interface_open():
     p = operator_params("human")
     assert (int(p.intent), int(p.perception), int(p.trigger), int(p.interface)) == (2, 1, 4, 2)  # fitts, camera, persistent, gamepad
     assert int(operator_params("human", interface="keyboard").interface) == 1
-    assert [OPERATORS.get(n).takes_populations for n in OPERATORS.names()] == [False, True, True, False]
+    assert [OPERATORS.get(n).takes_populations for n in OPERATORS.names()] == [False, True, True, True, False]
     for bad in ("intent", "perception", "trigger", "lag_prob"):
         with pytest.raises(ValueError, match=rf"^operator\.{bad}: unknown parameter; allowed: "):
             operator_params("human", **{bad: 0})

@@ -9,7 +9,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 LOG = ROOT / "experiments" / "revision-log.md"
 FITTED = ROOT / "experiments" / "calibrations" / "fitted"
 SHIPPED = ("libero-pro-human", "libero-pro-fit-takeover", "libero-pro-fit-distance", "libero-distance-human",
-           "libero-pro-human-rerun", "libero-pro-human-goal-choice", "libero-pro-goal-choice-fit-distance")
+           "libero-pro-human-rerun", "libero-pro-human-goal-choice", "libero-pro-goal-choice-fit-distance",
+           "libero-pro-human-goal-choice-3")
 
 
 def sections(text: str) -> dict[str, str]:
