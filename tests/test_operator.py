@@ -34,7 +34,7 @@ def test_registry_names_and_one_line_errors(preset):
     assert isinstance(get_operator("composable", scene), ComposableOperator)
     for call in (lambda: get_operator("robot", scene), lambda: operator_params("robot")):
         with pytest.raises(ValueError, match=r"^operator: unknown operator 'robot'; choose one of goal-directed, "
-                                             r"composable, human, handover$"):
+                                             r"composable, human, human-restoring, handover$"):
             call()
 
 
