@@ -3,7 +3,7 @@
     python scripts/goal_choice_failures.py [--variants task_mugs,task_drwr_cheese]
         [--methods takeover,blending,cosine] [--episodes 10] [--seed SEED]
 
-Rolls out episodes 0..N-1 of the chosen cells of ``libero-pro`` (the goal-choice stand-in, the
+Rolls out episodes 0..N-1 of the chosen cells of ``libero-pro-goal-choice`` (the goal-choice stand-in, the
 operator who lets go on progress, their shipped input calibration) on the C engine, on one seed
 (default: the pre-registered seed of that version's held-out run, so the episodes are that run's
 first N), keeping each step's stand-in choice (memorised or instructed binding) and the operator's
@@ -25,7 +25,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PREREGISTRATION = ROOT / "experiments" / "preregistrations" / "libero-pro-human-goal-choice.json"
-STUDY = "libero-pro"
+STUDY = "libero-pro-goal-choice"  # G1: the goal-choice stand-in, the releasing operator, their shipped calibration
 
 
 # ---- the two quantities of the stand-in's choice (pure) ------------------------------------------

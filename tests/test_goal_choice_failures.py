@@ -93,7 +93,7 @@ def test_bad_arguments_are_refused_in_one_line_before_any_work():
     methods, variants = ["takeover", "cosine"], ["task_mugs"]
     with pytest.raises(SystemExit, match=r"^--episodes: must be an integer >= 1, got 0$"):
         failures.refuse_bad_arguments(0, methods, variants, methods, variants)
-    with pytest.raises(SystemExit, match=r"^--methods: 'shared' is not a method of libero-pro \(allowed: takeover, cosine\)$"):
+    with pytest.raises(SystemExit, match=r"^--methods: 'shared' is not a method of libero-pro-goal-choice \(allowed: takeover, cosine\)$"):
         failures.refuse_bad_arguments(1, ["shared"], variants, methods, variants)
     with pytest.raises(SystemExit, match=r"^--variants: 'task_cups' is not a variant"):
         failures.refuse_bad_arguments(1, methods, ["task_cups"], methods, variants)
