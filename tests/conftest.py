@@ -67,8 +67,34 @@ def start_mjx_runs_if_selected(config, nodeids) -> None:
         mjx_runs.start()
 
 
+# The files that take longest on two workers, longest first. pytest-xdist hands whole files out in the
+# order they are collected (--no-loadscope-reorder in pyproject's addopts; by default it would go by
+# their number of tests), so these start first and the short files fill in around them: no worker
+# starts a long file while the other is left with nothing to do.
+LONGEST_FIRST = (
+    "test_launch.py",
+    "test_calibration_resume.py",
+    "test_calibration_fit.py",
+    "test_mjx_warp.py",
+    "test_backends.py",
+    "test_decision_map.py",
+    "test_calibration.py",
+)
+# Last: its tests read the MJX runs started at collection (tests/mjx_runs.py), and a worker that came
+# to it early would wait for them while other files could run.
+LAST = ("test_mjx_devices.py",)
+
+
+def file_rank(item) -> int:
+    name = item.path.name
+    if name in LAST:
+        return len(LONGEST_FIRST) + 1
+    return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+
 @pytest.hookimpl(trylast=True)  # after -m / -k deselection
 def pytest_collection_modifyitems(config, items):
+    items.sort(key=file_rank)  # stable: a file's tests stay together and in their order
     if not hasattr(config, "workerinput"):  # a pytest-xdist worker leaves them to its controller
         start_mjx_runs_if_selected(config, [item.nodeid for item in items])
 
