@@ -71,14 +71,26 @@ def start_mjx_runs_if_selected(config, nodeids) -> None:
 # order they are collected (--no-loadscope-reorder in pyproject's addopts; by default it would go by
 # their number of tests), so these start first and the short files fill in around them: no worker
 # starts a long file while the other is left with nothing to do.
-LONGEST_FIRST = (
-    "test_launch.py",
-    "test_calibration_resume.py",
-    "test_calibration_fit.py",
+LONGEST_FIRST = (  # from --durations and per-file sums of a whole run
+    "test_run_together.py",
     "test_mjx_warp.py",
+    "test_operator_blocks.py",
+    "test_release.py",
     "test_backends.py",
+    "test_pilot.py",
     "test_decision_map.py",
+    "test_readme_snippets.py",
     "test_calibration.py",
+    "test_launch.py",
+    "test_nothing_rewritten.py",
+    "test_workers.py",
+    "test_learned.py",
+    "test_calibration_resume.py",
+    "test_run.py",
+    "test_cli.py",
+    "test_calibration_fit.py",
+    "test_goal_choice.py",
+    "test_validate.py",
 )
 # Last: its tests read the MJX runs started at collection (tests/mjx_runs.py), and a worker that came
 # to it early would wait for them while other files could run.
