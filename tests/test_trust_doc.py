@@ -20,16 +20,19 @@ def test_readme_quotes_the_skill_of_the_shipped_files():
     from saps_mjx.experiments.claims import study_cells_of
 
     rescore = lambda folder: scored(folder, study_cells_of(folder))
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    pro = rescore(trust_table.FITTED / "libero-pro-human")["accuracy"]
+    readme = " ".join((ROOT / "README.md").read_text(encoding="utf-8").split())  # one space for every line break
+    default = rescore(trust_table.FITTED / "libero-pro-human-goal-choice-3")["accuracy"]  # what `libero-pro` runs
+    scripted = rescore(trust_table.FITTED / "libero-pro-human")["accuracy"]
     distance = rescore(trust_table.FITTED / "libero-distance-human")["accuracy"]
-    success = pro["skill"]["success_rate"]
+    success, intervention = default["skill"]["success_rate"], default["skill"]["intervention_rate"]
     mae = success["mae"]
-    assert f"miss by\n{100 * mae['model']:.1f} points" in readme or f"miss by {100 * mae['model']:.1f} points" in readme
-    assert f"misses by {100 * mae['nulls'][mae['best_null']]:.1f}" in readme
-    assert f"skill of {mae['skill']:.2f}" in readme
-    assert f"{success['inside_study_interval']} of {success['n']} cells" in readme
-    assert f"-{-distance['skill']['success_rate']['mae']['skill']:.2f} on the distance study" in readme
-    decision = pro["decision"]
-    assert f"people's on {decision['tasks_same_pick']} of {decision['tasks']} tasks" in readme
-    assert f'"always Cosine" gets {decision["nulls"]["always cosine"]["tasks_same_pick"]}' in readme
+    assert f"({100 * mae['nulls'][mae['best_null']]:.1f} points of mean error)" in readme
+    assert f"misses success by {100 * mae['model']:.1f} points (skill {mae['skill']:.2f};" in readme
+    assert f"inside the study's 95% interval in {success['inside_study_interval']} of {success['n']} cells" in readme
+    assert f"(skill +{intervention['mae']['skill']:.2f}; by log score {intervention['log_score']['skill']:.2f})" in readme
+    decision = default["decision"]
+    takeover = decision["nulls"]["always takeover"]["expected_tasks_agreeing"]
+    assert f"({decision['expected_tasks_agreeing']:.1f} of {decision['tasks']} expected under resampling, " \
+           f"against {takeover:.1f})" in readme
+    assert f"-{-distance['skill']['success_rate']['mae']['skill']:.2f} on the distance study, " \
+           f"{scripted['skill']['success_rate']['mae']['skill']:.2f} on LIBERO-PRO" in readme
