@@ -23,7 +23,8 @@ def test_each_human_study_runs_the_papers_operator_for_its_benchmark():
     for name in ("libero-distance", "libero-distance-human", "libero-pro", "libero-pro-human", "calvin",
                  "calvin-chains", "rules", "rules-libero-pro"):
         study = get_study(name)
-        assert study.operator == "human" and study.population == f"human-{experience[study.scene]}", name
+        # the paper's operator; "human-restoring" is the same person, who also puts back a stage the robot undid
+        assert study.operator in ("human", "human-restoring") and study.population == f"human-{experience[study.scene]}", name
 
 
 def test_the_plain_names_are_the_trustworthy_set_up_and_the_proxies_are_named():

@@ -34,7 +34,7 @@ from flax import struct
 
 from saps_mjx.core.errors import UserError
 from saps_mjx.core.parameters import Allowed, param
-from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, GoalChoiceState, column_distance
+from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, GoalChoiceState
 from saps_mjx.scenes.base import Obs
 
 N_POSITIONS = 5  # the paper's chains have five subtasks (Table 1's ST-1..ST-5)
@@ -89,10 +89,10 @@ class ChainGoalChoicePolicy(GoalChoicePolicy):
         k_conf = jax.random.split(key, 3)[2]
         return state.replace(draw=jax.random.uniform(k_conf, (n_rows,)))  # one reading per stage
 
-    def candidate(self, obs: Obs, row: dict, est: jax.Array):
-        """(tcp distance to the column above the binding's contact point, never 'in the hand': the
-        point stays the block's while it is carried)."""
-        return column_distance(obs.tcp_pos, self.scene.contact_point(row, obs, est)), jnp.bool_(False)
+    def candidate_point(self, obs: Obs, row: dict, est: jax.Array):
+        """(the binding's contact point, never 'in the hand': the point stays the block's while it is
+        carried)."""
+        return self.scene.contact_point(row, obs, est), jnp.bool_(False)
 
     def plan(self, params: ChainGoalChoiceParams, state: GoalChoiceState, obs: Obs, key, variant: dict,
              stage) -> GoalChoiceState:
