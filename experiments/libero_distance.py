@@ -32,6 +32,14 @@ STUDIES: dict[str, Study] = {
         description="The default distance study with the goal-choice stand-in and the operator who lets go on "
                     "progress, with the shipped calibration of pi0.5's autonomous success (made for the "
                     "scripted stand-in)."),
+    # G3's structures on the distance study, for its leave-one-study-out fit: the stand-in steered by the
+    # hand's outside motion and the operator who lets go on progress and restores an undone stage.
+    "libero-distance-goal-choice-steered": with_shipped_calibration(
+        HUMAN.replace(policy="goal-choice-steered", operator="human-restoring", operator_params={"release": "progress"}),
+        "libero-distance-human", name="libero-distance-goal-choice-steered",
+        description="The default distance study with the goal-choice stand-in steered by outside motion of the hand "
+                    "and the operator who lets go on progress and restores an undone stage, with the shipped "
+                    "calibration of pi0.5's autonomous success (made for the scripted stand-in)."),
     "libero-distance-proxy": Study(
         name="libero-distance-proxy", scene="pick", methods=PAPER_METHODS, episodes=100,
         description="The LIBERO distance study with the goal-directed proxy operator (no human limits) and the "

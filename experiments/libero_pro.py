@@ -82,6 +82,11 @@ STUDIES: dict[str, Study] = {
         STEERED, "libero-pro-human-goal-choice", name="libero-pro-goal-choice",
         description="The LIBERO-PRO human study with the goal-choice stand-in and the operator who lets go on "
                     "progress, with their shipped input calibration (pi0.5's and teleoperation's success)."),
+    "libero-pro-goal-choice-3": with_shipped_calibration(
+        STEERED_RESTORING, "libero-pro-human-goal-choice-3", name="libero-pro-goal-choice-3",
+        description="G3 by a name that stays when the default moves: the goal-choice stand-in steered by outside "
+                    "motion of the hand and the operator who restores an undone stage, with their shipped input "
+                    "calibration (pi0.5's and teleoperation's success)."),
     "libero-pro-proxy": Study(
         name="libero-pro-proxy", scene="libero-pro", methods=PAPER_METHODS, episodes=DEFAULT_EPISODES,
         description="LIBERO-PRO with the goal-directed proxy operator and the hand-set stand-in: policy, teleop, "

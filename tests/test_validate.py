@@ -122,3 +122,24 @@ def test_the_goal_choice_leave_one_study_out_protocol_fits_its_steerability_on_t
            "values": {"variant_params": {}, "policy_params": {"proximity_per_m": 120.0}, "operator_scale": {}}}
     carried = calibration_file.apply_calibration(onto, calibration_file.carried_over(fit, onto))
     assert carried.policy_params["proximity_per_m"] == 120.0 and carried.variant_params == onto.variant_params
+
+
+def test_g3s_leave_one_study_out_protocol_fits_its_steerability_on_the_distance_study_with_g3s_structures():
+    from saps_mjx.cli.validate import PROTOCOLS
+
+    protocol = PROTOCOLS["fit-distance"]["libero-pro-human-goal-choice-3"]
+    config = calibration.load_config(CALIBRATIONS / protocol.config, get_study)
+    g3 = get_study("libero-pro-human-goal-choice-3")
+    assert (config.study.policy, config.study.operator) == (g3.policy, g3.operator) == ("goal-choice-steered",
+                                                                                      "human-restoring")
+    assert config.study.operator_params["release"] == "progress"
+    assert config.study.variant_params == get_study("libero-distance").variant_params  # its inputs' fit
+    assert [p.name for p in config.parameters] == ["policy.proximity_per_m"]
+    assert {(t.method, t.role) for t in config.targets} == {("blending", "outcome"), ("cosine", "outcome")}
+    onto = get_study(protocol.base)
+    assert (onto.policy, onto.operator) == (g3.policy, g3.operator)
+    assert onto.variant_params != g3.variant_params  # G3's shipped input calibration applied
+    fit = {**calibration_file.read_calibration(FITTED), "parameters": [{"name": "policy.proximity_per_m"}],
+           "values": {"variant_params": {}, "policy_params": {"proximity_per_m": 80.0}, "operator_scale": {}}}
+    carried = calibration_file.apply_calibration(onto, calibration_file.carried_over(fit, onto))
+    assert carried.policy_params["proximity_per_m"] == 80.0 and carried.variant_params == onto.variant_params

@@ -39,7 +39,10 @@ PROTOCOLS = {
                                                         fitted_on="libero-distance-human"),
                      "libero-pro-human-goal-choice": Protocol("libero-pro-goal-choice",
                                                               "libero-pro-goal-choice-fit-distance.toml",
-                                                              carry_over=True, fitted_on="libero-distance-human")},
+                                                              carry_over=True, fitted_on="libero-distance-human"),
+                     "libero-pro-human-goal-choice-3": Protocol("libero-pro-goal-choice-3",
+                                                                "libero-pro-goal-choice-3-fit-distance.toml",
+                                                                carry_over=True, fitted_on="libero-distance-human")},
 }
 
 NAME = "validate"
@@ -95,9 +98,9 @@ def add_parser(sub) -> None:
                    help="inputs: calibrate on the policy alone and teleoperation, predict every shared-autonomy "
                         "method; fit-takeover (libero-pro-human): on top of the shipped input calibration, fit the "
                         "stand-in's near_sight_m and rebind_m to Takeover and predict Blending and Cosine; "
-                        "fit-distance (libero-pro-human, libero-pro-human-goal-choice): fit the stand-in's "
-                        "steerability (near_sight_m; goal-choice: proximity_per_m) to the distance study's "
-                        "Blending and Cosine, carry it over and predict every LIBERO-PRO cell")
+                        "fit-distance (libero-pro-human, libero-pro-human-goal-choice, libero-pro-human-goal-choice-3): "
+                        "fit the stand-in's steerability (near_sight_m; goal-choice: proximity_per_m) to the distance "
+                        "study's Blending and Cosine, carry it over and predict every LIBERO-PRO cell")
     p.add_argument("--calibration", metavar="FILE", help="reuse a calibration.json instead of calibrating")
     p.add_argument("--calibration-episodes", type=int_in(1), help="calibration episodes per cell and candidate")
     p.add_argument("--generations", type=int_in(1), help="CMA-ES generations (default: the config's)")
