@@ -12,7 +12,7 @@ from saps_mjx.operators.populations import get_population
 from saps_mjx.core.geometry import clip_norm, toward, unit
 from saps_mjx.scenes import get_scene
 from saps_mjx.scenes.base import Phase, stage_row
-from tests.helpers import oracle_operator_params
+from tests.helpers import fake_obs, oracle_operator_params
 from tests.operator_helpers import correct_command, first_variant, pick_obs, run_operator
 
 MAX_DELAY = 16
@@ -178,3 +178,19 @@ def test_human_steps_in_when_the_robot_goes_wrong_and_lets_go_once_it_follows(hu
     assert bool(state.trigger.active)  # persists while the robot does not follow
     state, cmds = run_operator(op, act, scene, params, right, 80, last_action=right, state=state, seed=100)
     assert not bool(state.trigger.active) and np.all(cmds[-5:] == 0.0)  # the robot heads its way: let go
+
+
+@pytest.mark.parametrize("name", OPERATORS.names())
+def test_every_registered_operator_takes_a_step_as_the_controller_calls_it(name):
+    """The controller passes the last executed action on; a subclass that overrides a step of the
+    operator must take what the base passes, or every study that names it fails at its first step."""
+    scene = get_scene("libero-pro")
+    op, params = get_operator(name, scene), operator_params(name)
+    variant = jax.tree.map(jnp.asarray, dict(scene.select_variants(["task_mugs"])[0].params))
+    objects = jnp.concatenate([variant["start"], variant["train_objects"][-1:]])
+    obs = fake_obs(jnp.array([0.40, 0.0, 0.30]), objects, n_joints=1)
+    key = jax.random.PRNGKey(0)
+    state = op.init(params, key, obs, variant)
+    state, command = jax.jit(lambda s: op.act(params, s, obs, jnp.zeros(7), key, variant, jnp.int32(1),
+                                              jnp.zeros(7)))(state)
+    assert command.shape == (7,) and bool(jnp.all(jnp.isfinite(command)))
