@@ -184,6 +184,12 @@ class ComposableParams:
     # its own rather than wait for one it cannot see. source: a choice, the same perceptual limit as
     # judged_intent's ("it does not object to an offset it cannot resolve"); False: the operator before it
     accepts_unresolved_offset: bool = param(False, Allowed.of(bool, "true or false"))
+    # while it watches, a waypoint of its plan counts as reached when the robot passes within that same
+    # offset and goes on along the plan's next leg faster than stall_speed (the speed it calls still, so
+    # a robot too slow to be seen going on is the stopped case above). source: a choice, the same
+    # perceptual limit: a robot passing through its own hover point and going down looks to the operator
+    # as one that was there; False: the operator before it
+    accepts_offset_in_passing: bool = param(False, Allowed.of(bool, "true or false"))
 
 
 @struct.dataclass
@@ -199,7 +205,7 @@ class ComposableState:
     submove: m.SubmovementState
     resisted: jax.Array      # EMA of the share of its commands the robot did not carry out
     delivered: jax.Array     # (7,) the command that reached the robot last step (after the delay)
-    alignment: jax.Array     # (3,) this stage's offset taken from the robot (accepts_unresolved_offset)
+    alignment: jax.Array     # (3,) this stage's offset taken from the robot (accepts_unresolved_offset, accepts_offset_in_passing)
 
 
 def validate(params: ComposableParams) -> ComposableParams:
@@ -282,6 +288,13 @@ class _Block:
         return old if self.out is None else self.out[0]
 
 
+def moves_along(velocity: jax.Array, leg: jax.Array, speed) -> jax.Array:
+    """Whether ``velocity`` goes along ``leg`` faster than ``speed`` (its component on the leg's
+    direction); never along a leg of zero length."""
+    length = jnp.linalg.norm(leg)
+    return (length > 0) & (jnp.dot(velocity, leg) > speed * length)
+
+
 class ComposableOperator:
     name = "composable"
     Params = ComposableParams
@@ -344,11 +357,15 @@ class ComposableOperator:
         return phase, target, min_jerk, jnp.concatenate([v, jnp.zeros(3), grip[None]]), tolerance, alignment
 
     def take_robot_alignment(self, p, state, obs, objects, row, follow, planned, alignment, tolerance, watched):
-        """While it watches (not steering, not teleoperating), a robot stopped within ``tolerance`` of the
-        waypoint is where the operator would have put it: the offset joins this stage's alignment and the
-        machine is run again on it, so its plan moves on where the robot's does. Only at a waypoint placed
-        from the objects: one straight above or below the gripper (a climb, a lift, a retreat) is placed
-        from the gripper itself, and the robot's offset from it says nothing about the objects."""
+        """While it watches (not steering, not teleoperating), a robot within ``tolerance`` of the waypoint
+        is where the operator would have put it, when it has stopped there (``accepts_unresolved_offset``)
+        or when it goes on along the leg the plan takes next (``accepts_offset_in_passing``): the offset
+        joins this stage's alignment and the machine is run again on it, so its plan moves on where the
+        robot's does. The next leg is the one from the robot to the waypoint the machine, moved to the
+        robot, places next. Only at a waypoint placed from the objects: one straight above or below the
+        gripper (a climb, a lift, a retreat) is placed from the gripper itself, and the robot's offset
+        from it says nothing about the objects. Where two legs run the same way (down to a button, then
+        pressing it), a robot still on the first counts as going on, up to ``tolerance`` early."""
         phase, target, grip = planned
         hands_on = state.trigger.active & (state.trigger.test_steps == 0)
         watching = ~(hands_on | p.always_active | (self.choice(p, "trigger") == code["trigger"]["always"]))
@@ -357,8 +374,10 @@ class ComposableOperator:
         near = (jnp.linalg.norm(offset) <= tolerance) & (jnp.linalg.norm(offset) > 0)
         moved = alignment + offset
         phase2, target2, grip2 = self.scene.expert(follow, obs, objects + moved, row)
+        going_on = moves_along(watched, target2 - obs.tcp_pos, p.stall_speed)
         follows_objects = jnp.any(target[:2] != obs.tcp_pos[:2])
-        take = p.accepts_unresolved_offset & watching & stopped & near & follows_objects
+        seen_there = (p.accepts_unresolved_offset & stopped) | (p.accepts_offset_in_passing & going_on)
+        take = watching & near & follows_objects & seen_there
         pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(take, x, y), a, b)
         return (*pick((phase2, target2, grip2), (phase, target, grip)), jnp.where(take, moved, alignment))
 

@@ -1,0 +1,127 @@
+"""The watching operator who takes a robot passing within the offset it cannot resolve, and going on
+along its plan's next leg, as having been at its waypoint (``accepts_offset_in_passing``): its plan
+moves on where the robot's does; a robot passing and going elsewhere, the field off, or an operator
+who steers or is left out (teleoperation, the policy alone), and nothing changes. Kinematic: one
+observation, no physics."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from saps_mjx.operators import get_operator, operator_params
+from saps_mjx.operators.composable import canonical, moves_along
+from saps_mjx.scenes import get_scene
+from saps_mjx.scenes.base import Phase, stage_row
+from saps_mjx.scenes.calvin import APPROACH, DESCEND
+from saps_mjx.sim.arbitration import ArbitrationContext, arbitrate, make_method, method_flags
+from tests.helpers import fake_obs
+
+CHAIN = "chain_04"  # its second stage opens the closed drawer: the handle is the drawer's reference site
+STAGE = 1
+BIAS_M = 0.02       # the operator's camera error on every object, along x (about its depth bias)
+PASSING_MS = 0.05   # m/s: inside the 0.02-0.06 m/s at which the stand-in passes its own hover point
+DOWN, SIDEWAYS, UP = (0.0, 0.0, -1.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+
+
+def _watch(passing=True, stopped_rule=False, velocity=DOWN, speed=PASSING_MS, bias=BIAS_M, teleop=False,
+           steps=1):
+    """The operator watching a gripper at the true hover above the open-drawer's pre-contact point,
+    fingers closed, moving at ``speed`` m/s along ``velocity``, with its camera estimate ``bias`` off
+    along x: (its phase after each step, its alignment, its commands)."""
+    scene = get_scene("calvin")
+    op = get_operator("human", scene)
+    params = canonical(operator_params("human", release="progress", accepts_offset_in_passing=passing,
+                                       accepts_unresolved_offset=stopped_rule, percept_noise_m=0.0,
+                                       always_active=teleop))
+    variant = jax.tree.map(jnp.asarray, dict(scene.select_variants([CHAIN])[0].params))
+    objects = jnp.concatenate([variant["blocks"], variant["train_objects"][3:] + variant["offset"]])
+    row = stage_row(variant["task"], STAGE)
+    tcp = jnp.asarray([0.3, 0.0, 0.3])
+    for _ in range(3):  # the expert's approach waypoint for a gripper already there (no climb)
+        _, tcp, _ = scene.expert(Phase.start().follow(STAGE), fake_obs(tcp, objects, n_joints=4), objects, row)
+    obs = fake_obs(tcp, objects, n_joints=4).replace(fingers=jnp.zeros(2))
+    state = op.init(params, jax.random.PRNGKey(0), obs, variant)
+    state = state.replace(percept_bias=jnp.zeros_like(state.percept_bias).at[:, 0].set(bias),
+                          phase=Phase.start().follow(STAGE))
+    last = jnp.concatenate([speed * jnp.asarray(velocity), jnp.asarray([0.0, 0.0, 0.0, 1.0])])
+    act = jax.jit(op.act)
+    phases, commands = [], []
+    for t in range(steps):
+        state, a_h = act(params, state, obs, last, jax.random.PRNGKey(t), variant, jnp.int32(STAGE), last)
+        phases.append(int(state.phase.phase))
+        commands.append(np.asarray(a_h))
+    return phases, np.asarray(state.alignment), np.stack(commands)
+
+
+def test_a_robot_passing_its_waypoint_and_going_down_moves_the_watching_operators_plan_on():
+    phases, alignment, _ = _watch()
+    assert phases[0] == DESCEND
+    # the offset it took is its own error at that range, opposite to the bias, within its tolerance
+    assert -BIAS_M < alignment[0] < -0.005 and np.abs(alignment[1:]).max() < 1e-6
+
+
+def test_without_it_the_operator_waits_at_its_own_waypoint_for_the_same_robot():
+    phases, alignment, _ = _watch(passing=False)
+    assert phases[0] == APPROACH and np.all(alignment == 0)
+    # C3's rule alone does not take a robot that is still moving
+    phases, alignment, _ = _watch(passing=False, stopped_rule=True)
+    assert phases[0] == APPROACH and np.all(alignment == 0)
+
+
+@pytest.mark.parametrize("velocity", [SIDEWAYS, UP], ids=["sideways", "up"])
+def test_a_robot_passing_and_going_elsewhere_is_not_taken_as_having_been_there(velocity):
+    phases, alignment, _ = _watch(velocity=velocity)
+    assert phases[0] == APPROACH and np.all(alignment == 0)
+
+
+def test_a_robot_going_on_too_slowly_to_be_seen_going_on_is_left_to_the_stopped_rule():
+    stall = float(operator_params("human").stall_speed)
+    phases, alignment, _ = _watch(speed=0.75 * stall)
+    assert phases[0] == APPROACH and np.all(alignment == 0)
+    phases, alignment, _ = _watch(speed=0.75 * stall, stopped_rule=True)  # C3's: stopped there
+    assert phases[0] == DESCEND and alignment[0] < 0
+
+
+def test_a_robot_going_down_outside_the_unresolved_offset_is_not_taken():
+    phases, alignment, _ = _watch(bias=0.08)  # beyond judge_sigmas x its error at hover range
+    assert phases[0] == APPROACH and np.all(alignment == 0)
+
+
+def test_moves_along_counts_only_the_component_on_the_leg_and_never_a_zero_leg():
+    leg = jnp.asarray([0.0, 0.0, -0.08])
+    assert bool(moves_along(jnp.asarray([0.04, 0.0, -0.03]), leg, 0.02))
+    assert not bool(moves_along(jnp.asarray([0.1, 0.0, -0.015]), leg, 0.02))  # fast, but mostly elsewhere
+    assert not bool(moves_along(jnp.asarray([0.0, 0.0, -0.1]), jnp.zeros(3), 0.02))
+
+
+def test_teleoperation_is_unchanged_by_it():
+    on = _watch(passing=True, teleop=True, steps=15)
+    off = _watch(passing=False, teleop=True, steps=15)
+    assert on[0] == off[0] and np.all(on[1] == 0)
+    np.testing.assert_array_equal(on[2], off[2])
+    assert np.abs(on[2][:, :3]).max() > 0  # it steers: the comparison is not of two idle operators
+
+
+def test_the_policy_alone_executes_the_policy_whatever_the_operator_would_do():
+    """The policy-alone method discards the operator's command (the controller zeroes it on
+    ``ignores_human``), so a rule that changes what the operator would do cannot reach it."""
+    on, off = _watch(passing=True, steps=15), _watch(passing=False, steps=15)
+    assert on[0] != off[0]  # the rule changes the operator: the comparison is not of two equal ones
+    steering = _watch(passing=True, teleop=True, steps=15)[2]
+    assert np.abs(steering[:, :3]).max() > 0  # and commands that are not zero are discarded too
+    policy = make_method("policy")
+    ignores_human, forces_active = method_flags(policy)
+    assert bool(ignores_human) and not bool(forces_active)
+    a_policy = jnp.asarray([0.05, -0.02, -0.04, 0.0, 0.0, 0.0, 1.0])
+    context = ArbitrationContext.start()
+    for commands in (on[2], off[2], steering):
+        for a_h in commands:
+            a_exec, alpha = arbitrate(policy, a_policy, jnp.where(ignores_human, 0.0, jnp.asarray(a_h)), context)
+            np.testing.assert_array_equal(np.asarray(a_exec), np.asarray(a_policy))
+            assert float(alpha) == 1.0
+
+
+def test_it_is_refused_as_anything_but_a_bool():
+    with pytest.raises(ValueError, match=r"^operator\.accepts_offset_in_passing: "):
+        operator_params("human", accepts_offset_in_passing=0.5)
