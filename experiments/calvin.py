@@ -12,6 +12,10 @@
 - ``calvin-chains-accepts-offset``: ``calvin-chains-goal-choice`` with an operator who, while it watches, takes
   a robot stopped within the offset it cannot resolve as at its own waypoint; ``saps-mjx validate
   calvin-chains-accepts-offset`` runs it beside ``calvin-chains-release``.
+- ``calvin-chains-offset-in-passing``: ``calvin-chains-accepts-offset`` with an operator who also takes a
+  robot passing within that offset, and going on along its plan's next leg, as having been at its
+  waypoint; ``saps-mjx validate calvin-chains-offset-in-passing`` runs it beside
+  ``calvin-chains-accepts-offset``.
 - ``calvin-chains-evidence`` and ``calvin-chains-release``: the same chains with the operator's two
   release rules by name: ``evidence`` (it lets go once its evidence of trouble falls, with the hand at
   rest) and ``progress`` (it lets go after a test release in which the robot closed on its subgoal).
@@ -76,6 +80,18 @@ ACCEPTS_OFFSET = GOAL_CHOICE.replace(
                                      "while it watches, takes a robot stopped within the offset it cannot resolve "
                                      "as at its own waypoint.")
 
+# C4 (experiments/revision-log.md): C3 with a watching operator who also takes a robot passing within the
+# offset it cannot resolve, and going on along its plan's next leg, as having been at its waypoint
+# (accepts_offset_in_passing): a policy that passes its own hover point without stopping and goes down
+# is seen as one that was there. Teleoperation and the policy alone are unchanged by it.
+OFFSET_IN_PASSING = ACCEPTS_OFFSET.replace(
+    name="calvin-chains-offset-in-passing",
+    operator_params={**ACCEPTS_OFFSET.operator_params, "accepts_offset_in_passing": True},
+    description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and the operator who lets go on progress and, "
+                                     "while it watches, takes a robot stopped within the offset it cannot resolve, "
+                                     "or passing within it and going on along its plan's next leg, as at its own "
+                                     "waypoint.")
+
 STUDIES: dict[str, Study] = {
     "calvin": Study(
         name="calvin", scene="calvin", methods=PAPER_PAIRED_METHODS, episodes=10, variants=SINGLE_VARIANTS, **HUMAN,
@@ -91,6 +107,7 @@ STUDIES: dict[str, Study] = {
     "calvin-chains-release": RELEASE,
     "calvin-chains-goal-choice": GOAL_CHOICE,
     "calvin-chains-accepts-offset": ACCEPTS_OFFSET,
+    "calvin-chains-offset-in-passing": OFFSET_IN_PASSING,
     "calvin-proxy": Study(
         name="calvin-proxy", scene="calvin", methods=PAPER_METHODS, episodes=10, variants=SINGLE_VARIANTS,
         description="The 11 CALVIN subtasks in both layouts with the goal-directed proxy operator."),
@@ -129,5 +146,17 @@ CHAIN_PROTOCOLS = {
                    "unresolved offset from then on; within 0.05 the higher human-share skill decides; otherwise "
                    "calvin-chains keeps the scripted stand-in. Either way all stay selectable by name "
                    "(calvin-chains-accepts-offset, calvin-chains-goal-choice, calvin-chains-release).",
+    },
+    # C4: C3 with the operator who also takes the alignment in passing, against the version calvin-chains
+    # runs (C3's).
+    "calvin-chains-offset-in-passing": {
+        "comparison": "calvin-chains-accepts-offset",
+        "decides": "If calvin-chains-offset-in-passing's success skill (1 - its mean absolute error over Cosine's "
+                   "ST-SR and ST-1..ST-5, in points, / the best null's) is ahead of calvin-chains-accepts-offset's "
+                   "on the same seed by more than 0.05, `run calvin-chains` runs the operator who also takes the "
+                   "robot's alignment in passing from then on; within 0.05 the higher human-share skill decides; "
+                   "otherwise calvin-chains keeps calvin-chains-accepts-offset (C3's version). Either way all stay "
+                   "selectable by name (calvin-chains-offset-in-passing, calvin-chains-accepts-offset, "
+                   "calvin-chains-goal-choice, calvin-chains-release).",
     },
 }
