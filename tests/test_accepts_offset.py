@@ -107,13 +107,13 @@ def test_the_study_is_c2s_with_the_new_operator_field_and_its_protocol_is_pre_re
         assert study_sha256(get_study(name).replace(episodes=3).validated()) == sha, f"{name} changed since"
 
 
-def test_the_kept_run_held_its_registration_and_calvin_chains_runs_what_its_rule_picked():
+def test_the_kept_run_held_its_registration_and_its_rule_picked_it():
+    """calvin-chains ran C3's pick until C4's rule moved it on (tests/test_offset_in_passing.py); what
+    calvin-chains runs keeps C3's field on."""
     recorded = json.loads((CHAINS / "calvin-chains-accepts-offset" / "chains.json").read_text())
     assert recorded["preregistration"]["held"] and recorded["preregistration"]["seed"] == 1732223093
     assert recorded["decision"]["default"] == "calvin-chains-accepts-offset"
-    plain, offset = get_study("calvin-chains").validated(), get_study("calvin-chains-accepts-offset").validated()
-    strip = lambda s: {k: v for k, v in s.to_dict().items() if k not in ("name", "description")}
-    assert strip(plain) == strip(offset)
+    assert get_study("calvin-chains").validated().operator_params["accepts_unresolved_offset"] is True
     # the revision log's chain table carries the run's numbers, and C1's on the same seed
     log = (ROOT / "experiments" / "revision-log.md").read_text().splitlines()
     for version, study in (("| C3 | ", "calvin-chains-accepts-offset"), ("| C1 on C3's seed | ", "calvin-chains-release")):
