@@ -196,3 +196,18 @@ def test_the_kept_run_has_the_policy_alone_and_teleoperation_the_same_in_both_ve
         same = all(row[f] == theirs[key][f] for f in numbers)
         assert same if key[0] in ("policy", "teleop") else True, key
     assert sum(ours[k]["stages_done"] != theirs[k]["stages_done"] for k in ours if k[0] == "cosine") == 6
+
+
+def test_the_kept_blend_state_of_c4_says_the_rule_never_fired_where_its_chains_break():
+    """After C4's run: in its broken chains' stopping stages no offset was taken, and in four of them the
+    operator steered on every step (carried over from the stage before), where a rule of the watching
+    operator cannot act."""
+    kept = json.loads((KEPT / "blend_state.json").read_text())
+    recorded = json.loads((KEPT / "chains.json").read_text())
+    assert kept["seed"] == recorded["preregistration"]["seed"] and kept["study"] == STUDY
+    broken = kept["broken"]
+    assert len(broken) == recorded["scores"][STUDY]["paired"]["method_fewer"] == 6
+    assert all(e["steps_with_an_alignment_taken"] == 0 for e in broken)
+    steering = [e for e in broken if e["engaged_share"] == 1.0]
+    assert len(steering) == 4 and all(e["watching_within_4cm_steps"] == 0 for e in steering)
+    assert all(e["operator_phases"].get("approach", 0) / e["steps"] > 0.6 for e in steering)
