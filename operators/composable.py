@@ -205,7 +205,7 @@ class ComposableState:
     submove: m.SubmovementState
     resisted: jax.Array      # EMA of the share of its commands the robot did not carry out
     delivered: jax.Array     # (7,) the command that reached the robot last step (after the delay)
-    alignment: jax.Array     # (3,) this stage's offset taken from the robot (accepts_unresolved_offset, accepts_offset_in_passing)
+    alignment: jax.Array     # (3,) this stage's offset taken from the robot (the accepts_* fields)
 
 
 def validate(params: ComposableParams) -> ComposableParams:
