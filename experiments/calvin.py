@@ -4,7 +4,7 @@
   paper's five methods (policy, teleop, takeover, blending, cosine), 10 episodes per cell (the paper's
   n = 10 per subtask); per-subtask success, EE path, time, human %.
 - ``calvin-chains``: the five-subtask chains in layout D with policy, teleop and cosine (the paper's
-  Table), 10 episodes per chain, as ``calvin-chains-accepts-offset`` (the version the latest chain
+  Table), 10 episodes per chain, as ``calvin-chains-offset-in-passing`` (the version the latest chain
   protocol's pre-entered rule picked); summarise with :func:`saps_mjx.statistics.chains.chain_table`.
 - ``calvin-chains-goal-choice``: the chains with the goal-choice stand-in (``goal-choice-chains``: any subtask
   misread as its related wrong one at pi0.5's rate per chain position, Table 1) and the operator who lets
@@ -12,6 +12,10 @@
 - ``calvin-chains-accepts-offset``: ``calvin-chains-goal-choice`` with an operator who, while it watches, takes
   a robot stopped within the offset it cannot resolve as at its own waypoint; ``saps-mjx validate
   calvin-chains-accepts-offset`` runs it beside ``calvin-chains-release``.
+- ``calvin-chains-offset-in-passing``: ``calvin-chains-accepts-offset`` with an operator who also takes a
+  robot passing within that offset, and going on along its plan's next leg, as having been at its
+  waypoint; ``saps-mjx validate calvin-chains-offset-in-passing`` runs it beside
+  ``calvin-chains-accepts-offset``.
 - ``calvin-chains-evidence`` and ``calvin-chains-release``: the same chains with the operator's two
   release rules by name: ``evidence`` (it lets go once its evidence of trouble falls, with the hand at
   rest) and ``progress`` (it lets go after a test release in which the robot closed on its subgoal).
@@ -76,21 +80,35 @@ ACCEPTS_OFFSET = GOAL_CHOICE.replace(
                                      "while it watches, takes a robot stopped within the offset it cannot resolve "
                                      "as at its own waypoint.")
 
+# C4 (experiments/revision-log.md): C3 with a watching operator who also takes a robot passing within the
+# offset it cannot resolve, and going on along its plan's next leg, as having been at its waypoint
+# (accepts_offset_in_passing): a policy that passes its own hover point without stopping and goes down
+# is seen as one that was there. Teleoperation and the policy alone are unchanged by it.
+OFFSET_IN_PASSING = ACCEPTS_OFFSET.replace(
+    name="calvin-chains-offset-in-passing",
+    operator_params={**ACCEPTS_OFFSET.operator_params, "accepts_offset_in_passing": True},
+    description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and the operator who lets go on progress and, "
+                                     "while it watches, takes a robot stopped within the offset it cannot resolve, "
+                                     "or passing within it and going on along its plan's next leg, as at its own "
+                                     "waypoint.")
+
 STUDIES: dict[str, Study] = {
     "calvin": Study(
         name="calvin", scene="calvin", methods=PAPER_PAIRED_METHODS, episodes=10, variants=SINGLE_VARIANTS, **HUMAN,
         description="The SAPS paper's 11 CALVIN subtasks (drawer, slider, lightbulb, LED, block lifts) in the "
                     "training layout and layout D, with the human-limited experienced operator and the paper's "
                     "device pairing (uncalibrated: no CALVIN pilot ships): policy, teleop, takeover, blending, cosine."),
-    # The default is the version the latest chain protocol's pre-entered rule picked (experiments/revision-log.md, C3).
-    "calvin-chains": ACCEPTS_OFFSET.replace(
+    # The default is the version the latest chain protocol's pre-entered rule picked (experiments/revision-log.md, C4).
+    "calvin-chains": OFFSET_IN_PASSING.replace(
         name="calvin-chains", description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and the operator who lets "
-        "go on progress and takes a robot stopped within the offset it cannot resolve as at its waypoint (as "
-        "calvin-chains-accepts-offset; calvin-chains-release has the scripted stand-in and C1's operator)."),
+        "go on progress and takes a robot stopped within the offset it cannot resolve, or passing within it and "
+        "going on along its plan's next leg, as at its waypoint (as calvin-chains-offset-in-passing; "
+        "calvin-chains-accepts-offset has C3's operator, calvin-chains-release the scripted stand-in and C1's)."),
     "calvin-chains-evidence": EVIDENCE,
     "calvin-chains-release": RELEASE,
     "calvin-chains-goal-choice": GOAL_CHOICE,
     "calvin-chains-accepts-offset": ACCEPTS_OFFSET,
+    "calvin-chains-offset-in-passing": OFFSET_IN_PASSING,
     "calvin-proxy": Study(
         name="calvin-proxy", scene="calvin", methods=PAPER_METHODS, episodes=10, variants=SINGLE_VARIANTS,
         description="The 11 CALVIN subtasks in both layouts with the goal-directed proxy operator."),
@@ -129,5 +147,17 @@ CHAIN_PROTOCOLS = {
                    "unresolved offset from then on; within 0.05 the higher human-share skill decides; otherwise "
                    "calvin-chains keeps the scripted stand-in. Either way all stay selectable by name "
                    "(calvin-chains-accepts-offset, calvin-chains-goal-choice, calvin-chains-release).",
+    },
+    # C4: C3 with the operator who also takes the alignment in passing, against the version calvin-chains
+    # runs (C3's).
+    "calvin-chains-offset-in-passing": {
+        "comparison": "calvin-chains-accepts-offset",
+        "decides": "If calvin-chains-offset-in-passing's success skill (1 - its mean absolute error over Cosine's "
+                   "ST-SR and ST-1..ST-5, in points, / the best null's) is ahead of calvin-chains-accepts-offset's "
+                   "on the same seed by more than 0.05, `run calvin-chains` runs the operator who also takes the "
+                   "robot's alignment in passing from then on; within 0.05 the higher human-share skill decides; "
+                   "otherwise calvin-chains keeps calvin-chains-accepts-offset (C3's version). Either way all stay "
+                   "selectable by name (calvin-chains-offset-in-passing, calvin-chains-accepts-offset, "
+                   "calvin-chains-goal-choice, calvin-chains-release).",
     },
 }
