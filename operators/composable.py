@@ -521,8 +521,9 @@ class RestoringOperator(ComposableOperator):
 
     name = "restoring"
 
-    def intent(self, p: ComposableParams, state: ComposableState, obs: Obs, variant: dict, stage, key=None):
-        return super().intent(p, state, obs, variant, self.scene.undone_stage(variant, obs, stage), key)
+    def intent(self, p: ComposableParams, state: ComposableState, obs: Obs, variant: dict, stage, key=None,
+               last_action=None):
+        return super().intent(p, state, obs, variant, self.scene.undone_stage(variant, obs, stage), key, last_action)
 
 
 def restoring_human_operator(scene) -> RestoringOperator:

@@ -72,3 +72,21 @@ def test_the_restoring_operator_works_on_the_undone_stage_and_otherwise_as_the_h
         else:
             assert int(phase.stage) == 1
             np.testing.assert_array_equal(np.asarray(target), np.asarray(target0))
+
+
+def test_the_restoring_operator_acts_through_the_whole_step_as_the_human_preset_where_nothing_is_undone():
+    """``act`` passes the executed action on to ``intent`` (the full operator step, not the subgoal alone):
+    with the first mug on its plate the restoring operator's command is the plain one's."""
+    scene, variant = get_scene("libero-pro"), _variant("task_mugs")
+    params = human_params()
+    restoring, plain = (OPERATORS.get(name).make(scene) for name in ("human-restoring", "human"))
+    obs = fake_obs(START, _white_mug_placed(scene, variant), n_joints=1)
+    a_policy, key = jnp.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), jax.random.PRNGKey(3)
+    commands = []
+    for op in (restoring, plain):
+        state = op.init(params, jax.random.PRNGKey(1), obs, variant)
+        for t in range(5):
+            state, command = op.act(params, state, obs, a_policy, jax.random.fold_in(key, t), variant, jnp.int32(1),
+                                    a_policy)
+        commands.append(np.asarray(command))
+    np.testing.assert_array_equal(commands[0], commands[1])
