@@ -1,0 +1,370 @@
+"""Every step of the default LIBERO-PRO version's shared-autonomy episodes: what fails on task_mugs, and
+where each method's intervention steps go.
+
+    python scripts/steered_episode_steps.py record [--variants ALL] [--episodes 25] [--seed SEED] --out DIR
+    python scripts/steered_episode_steps.py mugs --steps DIR
+    python scripts/steered_episode_steps.py intervention --steps DIR
+
+``record`` rolls out episodes 0..N-1 of Takeover, Blending and Cosine of ``libero-pro`` (the
+goal-choice stand-in steered by the hand's outside motion, the operator who lets go on progress and
+restores an undone stage, their shipped input calibration) on the C engine, on one seed (default: the
+pre-registered seed of that version's held-out run, so the episodes are that run's first N), and keeps
+per step and episode what the stand-in binds (memorised or instructed), its evidence, the stage the
+operator works on (below the task's stage: it restores), its subgoal phase and trigger, both sides of
+the blend, alpha, the hand and the objects (one ``VARIANT.npz`` per task in ``DIR``, not shipped: a few
+hundred MB in all). ``mugs`` gives each failed task_mugs episode one mechanism (:func:`mugs_mechanism`)
+and prints JSON counts per method and per episode; ``intervention`` prints, per task and method, in
+successes and failures, how many steps carry the operator's input, in how many stretches (onsets) of
+what length, at which stage and subgoal phase, and how its command points relative to the policy's
+(:func:`intervention_numbers`). docs/trust.md's LIBERO-PRO G3 section quotes both; their outputs are
+kept beside the run (``experiments/calibrations/fitted/libero-pro-human-goal-choice-3/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import pathlib
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PREREGISTRATION = ROOT / "experiments" / "preregistrations" / "libero-pro-human-goal-choice-3.json"
+STUDY = "libero-pro"  # the default: G3's structures and its shipped input calibration
+METHODS = ("takeover", "blending", "cosine")
+PHASES = ("approach", "descend", "grasp", "lift", "carry", "lower", "release", "retreat")  # pick_place_machine
+GRASP = 2  # pick_place_machine's GRASP phase
+LIFTED_M = 0.015  # an object this far above where it rested has been lifted (pick_place_machine's LIFTED)
+DRAWER_PHASES = ("drawer approach", "drawer descend", "drawer pull", "drawer retreat")  # scenes/libero_pro.py
+
+
+# ---- recording -----------------------------------------------------------------------------------
+def keep_step_state() -> None:
+    """Make the C engine's recorded steps keep the stand-in's choice, the operator's stage, phase and
+    trigger, and both sides of the blend (and drop the physics state, which nothing here reads)."""
+    from saps_mjx.backends import mujoco_backend
+
+    plain = mujoco_backend.trace_step
+
+    def with_state(sensordata, physics_state, state) -> dict:
+        pol, op = state.policy, state.operator
+        rows = np.arange(np.asarray(pol.index).shape[0])
+        kept = plain(sensordata, physics_state, state)
+        del kept["physics"]
+        return {**kept, "a_policy": np.asarray(pol.chunk)[rows, np.asarray(pol.index) - 1],
+                "a_human": np.asarray(op.delivered), "alpha": np.asarray(state.last_alpha),
+                "memorised": np.asarray(pol.memorised, bool), "evidence": np.asarray(pol.evidence),
+                "draw": np.asarray(pol.draw), "pol_phase": np.asarray(pol.phase.phase),
+                "op_stage": np.asarray(op.phase.stage), "op_phase": np.asarray(op.phase.phase),
+                "engaged": np.asarray(op.trigger.active, bool), "testing": np.asarray(op.trigger.test_steps) > 0,
+                "op_goal": np.asarray(op.submove.goal), "op_bias": np.asarray(op.percept_bias)}
+
+    mujoco_backend.trace_step = with_state
+
+
+def episode_arrays(scene, trace: list[dict], m: int) -> dict[str, np.ndarray]:
+    """Method row ``m`` of one episode's trace as arrays over its steps (to its end), with the hand,
+    fingers and objects read from the sensors and the operator's input per step."""
+    import jax
+
+    from saps_mjx.traces.render import per_step
+
+    steps = per_step(trace)
+    done = steps["done"][m]
+    end = int(np.argmax(done)) if done.any() else len(done) - 1
+    pick = lambda key: np.stack([np.asarray(s[key][m]) for s in trace[:end + 1]])
+    obs = jax.vmap(scene.observe)(pick("sensordata"))
+    out = {key: pick(key) for key in ("stage", "a_policy", "a_human", "alpha", "memorised", "evidence",
+                                      "pol_phase", "op_stage", "op_phase", "engaged", "testing", "op_goal")}
+    out.update(input=steps["active"][m][:end + 1], tcp=np.asarray(obs.tcp_pos), fingers=np.asarray(obs.fingers),
+               objects=np.asarray(obs.objects), draw=np.float32(trace[0]["draw"][m]),
+               op_bias=np.asarray(trace[0]["op_bias"][m]))
+    return out
+
+
+def record(study, variant: str, episodes: int, out: pathlib.Path) -> None:
+    """One task's episodes, every method, kept as ``out/VARIANT.npz`` (arrays ``METHOD/EPISODE/FIELD``)."""
+    from saps_mjx.scenes import get_scene
+    from saps_mjx.traces.render import record_episodes
+
+    scene = get_scene(study.scene)
+    labels, traces = record_episodes(study, variant, range(episodes))
+    arrays = {}
+    for e, trace in enumerate(traces):
+        for m, label in enumerate(labels):
+            for field, value in episode_arrays(scene, trace, m).items():
+                arrays[f"{label}/{e}/{field}"] = value
+    np.savez_compressed(out / f"{variant}.npz", **arrays)
+
+
+def load_episodes(steps: pathlib.Path, variant: str) -> dict[str, list[dict]]:
+    """``{method: [episode arrays, ...]}`` of one task from ``record``'s file."""
+    path = steps / f"{variant}.npz"
+    if not path.is_file():
+        raise SystemExit(f"--steps: no recorded task {path}; run `record --variants {variant} --out {steps}` first")
+    data = np.load(path)
+    out: dict[str, dict[int, dict]] = collections.defaultdict(dict)
+    for key in data.files:
+        method, e, field = key.split("/")
+        out[method].setdefault(int(e), {})[field] = data[key]
+    return {method: [eps[e] for e in sorted(eps)] for method, eps in out.items()}
+
+
+def restoring_steps(ep: dict) -> np.ndarray:
+    """Per step, whether the operator worked on an earlier stage than the task's: its stage at step t
+    was chosen from the task's stage after step t - 1 (a stage that just ended is not restoring)."""
+    stage, op_stage = ep["stage"].astype(int), ep["op_stage"].astype(int)
+    return np.concatenate([[False], op_stage[1:] < stage[:-1]])
+
+
+# ---- task_mugs: one mechanism per failure (pure, on one episode's arrays) --------------------------
+def stretches(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(start, length) of each run of True in ``flags``."""
+    f = np.concatenate([[False], np.asarray(flags, bool), [False]])
+    starts, ends = np.flatnonzero(f[1:] & ~f[:-1]), np.flatnonzero(~f[1:] & f[:-1])
+    return [(int(s), int(e - s)) for s, e in zip(starts, ends)]
+
+
+def mugs_summary(scene, variant: dict, ep: dict) -> dict:
+    """What :func:`mugs_mechanism` reads of one task_mugs episode: its stages, the stand-in's binding
+    in each, the first mug's placement over the second stage, and where the operator restored."""
+    from saps_mjx.scenes.base import stage_row
+    from saps_mjx.scenes.libero_pro import WHITE_MUG, YELLOW_MUG
+
+    stage = ep["stage"].astype(int)
+    n_stages = int(variant["n_stages"])
+    first = stage_row(variant["task"], 0)
+    second, second_memorised = stage_row(variant["task"], 1), stage_row(variant["policy_task"], 1)
+    objects = ep["objects"]
+    place = lambda row: np.asarray(row["target"])
+    white, yellow = objects[:, WHITE_MUG], objects[:, YELLOW_MUG]
+    in_second = stage >= 1
+    t1 = int(np.argmax(in_second)) if in_second.any() else None
+    first_holds = resting_on(white, place(first), np.asarray(first["half"]), float(np.asarray(scene.half)[WHITE_MUG][2]))
+    restoring = restoring_steps(ep)
+    summary = {
+        "success": bool(stage[-1] >= n_stages), "steps": int(stage.size), "last_stage": int(min(stage[-1], n_stages)),
+        "first_stage_done_at": t1,
+        "memorised_share_stage0": round(float(ep["memorised"][stage == 0].mean()), 3),
+        "memorised_share_stage1": round(float(ep["memorised"][in_second].mean()), 3) if t1 is not None else None,
+        "memorised_at_stage1_first_look": bool(ep["memorised"][t1]) if t1 is not None else None,
+        "input_share": round(float(ep["input"].mean()), 3),
+        "restoring_steps": int(restoring.sum()),
+        "restoring_stretches": len(stretches(restoring)),
+    }
+    if t1 is not None:
+        holds_later = first_holds[t1:]
+        summary["first_undone_at"] = int(t1 + np.argmax(~holds_later)) if (~holds_later).any() else None
+        summary["first_holds_at_end"] = bool(first_holds[-1])
+        summary["first_holds_share_stage1"] = round(float(holds_later.mean()), 3)
+        # the yellow mug's distance to each candidate place at the end, and the white mug's to its plate
+        summary["yellow_to_instructed_place_m"] = round(float(np.linalg.norm(yellow[-1, :2] - place(second)[:2])), 3)
+        summary["yellow_to_memorised_place_m"] = round(
+            float(np.linalg.norm(yellow[-1, :2] - place(second_memorised)[:2])), 3)
+        summary["white_to_its_place_m"] = round(float(np.linalg.norm(white[-1, :2] - place(first)[:2])), 3)
+        summary["memorised_when_first_undone"] = (bool(ep["memorised"][summary["first_undone_at"]])
+                                                  if summary["first_undone_at"] is not None else None)
+        # the memorised second row puts the yellow mug where the first one stands (the instruction's
+        # plates swapped): when it first rests there, and whether it is ever lifted off again
+        rest_z = float(np.asarray(scene.half)[YELLOW_MUG][2])
+        on_first_plate = resting_on(yellow, place(second_memorised), np.asarray(second_memorised["half"]), rest_z)
+        on_first_plate &= in_second
+        at = int(np.argmax(on_first_plate)) if on_first_plate.any() else None
+        summary["yellow_on_first_plate_at"] = at
+        summary["yellow_on_first_plate_at_end"] = bool(on_first_plate[-1])
+        summary["yellow_lifted_after_that"] = (bool((yellow[at:, 2] > yellow[at, 2] + LIFTED_M).any())
+                                               if at is not None else None)
+        summary["input_share_after_that"] = round(float(ep["input"][at:].mean()), 3) if at is not None else None
+        summary["lowest_tcp_after_that_m"] = round(float(ep["tcp"][at + 20:, 2].min()), 3) \
+            if at is not None and at + 20 < stage.size else None
+    # the operator's test releases that begin as its machine reaches a grasp: it lets go as the fingers should close
+    test_onsets = [t for t, _ in stretches(ep["testing"]) if t > 0]
+    summary["test_releases_stage1"] = int(sum(stage[t] >= 1 for t in test_onsets))
+    summary["test_releases_at_a_grasp_stage1"] = int(sum(stage[t] >= 1 and int(ep["op_phase"][t]) == GRASP for t in test_onsets))
+    # the first mug lifted while the operator restores it, and how each lift ended
+    white_rest = float(np.asarray(scene.half)[WHITE_MUG][2]) + 0.01  # its centre on the table or a plate
+    lifted = (white[:, 2] > white_rest + LIFTED_M) & in_second
+    lifts = [(t, n) for t, n in stretches(lifted) if restoring[t:t + n].any()]
+    hands_on = ep["engaged"] & ~ep["testing"]
+    summary["first_mug_lifts_while_restoring"] = len(lifts)
+    summary["first_mug_lifts_ended_hands_off"] = int(sum(not hands_on[min(t + n, stage.size - 1)] for t, n in lifts))
+    summary["first_mug_lifts_ended_on_its_plate"] = int(sum(bool(first_holds[min(t + n + 10, stage.size - 1)]) for t, n in lifts))
+    summary.update(end_memorised=bool(ep["memorised"][-1]), end_policy_phase=PHASES[int(ep["pol_phase"][-1])],
+                   end_operator_stage=int(ep["op_stage"][-1]), end_operator_phase=PHASES[int(ep["op_phase"][-1])],
+                   end_evidence=round(float(ep["evidence"][-1]), 2), confusion_draw=round(float(ep["draw"]), 3))
+    return summary
+
+
+def resting_on(positions: np.ndarray, target: np.ndarray, half_xy: np.ndarray, half_z: float) -> np.ndarray:
+    """Per step, an object resting inside a place region (the scene's in_target on kept positions)."""
+    from saps_mjx.scenes.libero_pro import REST_TOL
+
+    inside = np.all(np.abs(positions[:, :2] - target[:2]) <= half_xy, axis=-1)
+    return inside & (positions[:, 2] < target[2] + half_z + REST_TOL)
+
+
+def mugs_mechanism(s: dict) -> str:
+    """One failed task_mugs episode's mechanism from its :func:`mugs_summary`."""
+    if s["success"]:
+        return "success"
+    if s["first_stage_done_at"] is None:
+        return "stage 0 never finished"
+    if s["yellow_on_first_plate_at_end"] and s["first_holds_at_end"]:
+        return "both mugs on the first mug's plate at the end (the yellow one where the memorised row puts it)"
+    if s["end_operator_stage"] == 0:
+        return "the first mug off its plate at the end, the operator restoring it"
+    if s["first_undone_at"] is None:
+        return "stage 1 not finished, the first mug in place throughout"
+    return "other"
+
+
+# ---- where intervention steps go (pure, on one episode's arrays) ---------------------------------
+def cosine(a, b) -> np.ndarray:
+    """Per row, the cosine of two motions (0 where either is zero, as the rule defines it)."""
+    na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+    return np.where((na > 0) & (nb > 0), np.sum(a * b, -1) / np.maximum(na * nb, 1e-12), 0.0)
+
+
+def phase_names(ep: dict, drawer_stages: np.ndarray) -> np.ndarray:
+    """Per step, the operator's subgoal phase by name (the drawer machine's on a drawer stage)."""
+    op_stage, phase = ep["op_stage"].astype(int), ep["op_phase"].astype(int)
+    drawer = drawer_stages[np.clip(op_stage, 0, drawer_stages.size - 1)]
+    return np.where(drawer, np.array(DRAWER_PHASES + ("",) * 4)[phase], np.array(PHASES)[phase])
+
+
+def episode_intervention(ep: dict, n_stages: int, drawer_stages: np.ndarray) -> dict:
+    """One episode's input steps: stretches, their lengths, where they fall, and the command's
+    direction against the policy's."""
+    inp = ep["input"].astype(bool)
+    runs = stretches(inp)
+    cos = cosine(ep["a_human"][:, :6], ep["a_policy"][:, :6])
+    return {"steps": int(inp.size), "input_steps": int(inp.sum()), "onsets": len(runs),
+            "stretch_lengths": [n for _, n in runs], "engaged_steps": int(ep["engaged"].sum()),
+            "engaged_lengths": [n for _, n in stretches(ep["engaged"] & ~ep["testing"])],
+            "cos": cos[inp], "alpha": ep["alpha"][inp], "phase": phase_names(ep, drawer_stages)[inp],
+            "stage": ep["stage"][inp].astype(int), "restoring": restoring_steps(ep)[inp],
+            "memorised": ep["memorised"][inp], "success": bool(ep["stage"][-1] >= n_stages)}
+
+
+def pooled(eps: list[dict]) -> dict:
+    """The numbers of a group of episodes (successes or failures of one cell)."""
+    if not eps:
+        return {"episodes": 0}
+    cat = lambda key: np.concatenate([e[key] for e in eps]) if eps else np.array([])
+    lengths = np.array([n for e in eps for n in e["stretch_lengths"]])
+    steps, inp = sum(e["steps"] for e in eps), sum(e["input_steps"] for e in eps)
+    cos, alpha, phase = cat("cos"), cat("alpha"), cat("phase")
+    r = lambda x, d=3: round(float(x), d)
+    out = {"episodes": len(eps), "intervention_rate": r(np.mean([e["input_steps"] / e["steps"] for e in eps])),
+           "input_share_of_steps": r(inp / steps), "mean_steps": r(steps / len(eps), 1),
+           "mean_input_steps": r(inp / len(eps), 1), "mean_onsets": r(lengths.size / len(eps), 2),
+           "stretch_median_steps": r(np.median(lengths), 1) if lengths.size else None,
+           "stretch_mean_steps": r(lengths.mean(), 1) if lengths.size else None,
+           "engaged_share": r(sum(e["engaged_steps"] for e in eps) / steps)}
+    # the operator's own interventions: hands on (engaged, not in a test release), each from its onset to its release
+    held = np.array([n for e in eps for n in e["engaged_lengths"]])
+    out.update(hands_on_onsets_per_episode=r(held.size / len(eps), 2),
+               hands_on_median_steps=r(np.median(held), 1) if held.size else None,
+               hands_on_mean_steps=r(held.mean(), 1) if held.size else None,
+               input_share_of_hands_on=r(inp / held.sum()) if held.size else None)
+    if inp:
+        out.update(cos_mean=r(cos.mean()), cos_above_0_5=r((cos > 0.5).mean()), cos_below_0=r((cos < 0).mean()),
+                   alpha_mean=r(alpha.mean()), restoring_share=r(cat("restoring").mean()),
+                   memorised_share=r(cat("memorised").mean()),
+                   input_by_phase={str(p): r((phase == p).mean()) for p in np.unique(phase)})
+    return out
+
+
+def intervention_numbers(episodes: list[dict], n_stages: int, drawer_stages: np.ndarray) -> dict:
+    """Per cell: all episodes, successes and failures apart."""
+    per = [episode_intervention(ep, n_stages, drawer_stages) for ep in episodes]
+    return {"all": pooled(per), "successes": pooled([e for e in per if e["success"]]),
+            "failures": pooled([e for e in per if not e["success"]])}
+
+
+def pooled_methods(per_episode: dict[str, list[dict]]) -> dict:
+    """Per method over every task: the study's intervention (mean of the cells' means), what the
+    failures and the successes give of it, and the same over the episodes that every method finished
+    (one draw of the stand-in, the operator's noise and the scene: common random numbers)."""
+    methods = sorted(per_episode)
+    n = len(per_episode[methods[0]])
+    all_done = [all(per_episode[m][i]["success"] for m in methods) for i in range(n)]
+    rate = lambda e: e["input_steps"] / e["steps"]
+    out = {}
+    for m in methods:
+        eps = per_episode[m]
+        tasks = sorted({e["task"] for e in eps})
+        cell_means = [np.mean([rate(e) for e in eps if e["task"] == t]) for t in tasks]
+        failed = [e for e in eps if not e["success"]]
+        out[m] = {"intervention": round(float(np.mean(cell_means)), 4),
+                  "failures": len(failed),
+                  "share_of_the_rate_sum_from_failures": round(sum(rate(e) for e in failed) / sum(rate(e) for e in eps), 3),
+                  "intervention_on_successes": round(float(np.mean([rate(e) for e in eps if e["success"]])), 4),
+                  "intervention_on_episodes_every_method_finished": round(
+                      float(np.mean([rate(e) for e, ok in zip(eps, all_done) if ok])), 4),
+                  "episodes_every_method_finished": int(sum(all_done)),
+                  "successes": pooled([e for e in eps if e["success"]]), "failures_pooled": pooled(failed)}
+    return out
+
+
+# ---- the command line ----------------------------------------------------------------------------
+def main() -> None:
+    from saps_mjx.experiments import get_study
+    from saps_mjx.scenes import get_scene
+    from saps_mjx.scenes.libero_pro import OPEN_DRAWER
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("what", choices=("record", "mugs", "intervention"))
+    p.add_argument("--variants", default="", help="comma-separated tasks (default: the study's ten)")
+    p.add_argument("--episodes", type=int, default=25)
+    p.add_argument("--seed", type=int, help="default: the held-out run's pre-registered seed")
+    p.add_argument("--out", type=pathlib.Path, help="record: the folder for the per-step files")
+    p.add_argument("--steps", type=pathlib.Path, help="mugs, intervention: record's folder")
+    args = p.parse_args()
+    study = get_study(STUDY)
+    scene = get_scene(study.scene)
+    variants = args.variants.split(",") if args.variants else list(study.variants)
+    if unknown := [v for v in variants if v not in study.variants]:
+        raise SystemExit(f"--variants: {unknown[0]!r} is not a task of {STUDY} (allowed: {', '.join(study.variants)})")
+    if args.what == "record":
+        if args.episodes < 1:
+            raise SystemExit(f"--episodes: must be an integer >= 1, got {args.episodes}")
+        if args.out is None:
+            raise SystemExit("--out: record needs a folder for its per-step files")
+        args.out.mkdir(parents=True, exist_ok=True)
+        seed = args.seed if args.seed is not None else json.loads(PREREGISTRATION.read_text())["seed"]
+        keep_step_state()
+        study = study.replace(seed=seed, methods=tuple(m for m in study.methods if m.name in METHODS)).validated()
+        for variant in variants:
+            record(study, variant, args.episodes, args.out)
+            print(f"{variant}: kept", flush=True)
+        return
+    if args.steps is None:
+        raise SystemExit(f"--steps: {args.what} reads record's folder")
+    if args.what == "mugs":
+        variant = scene.select_variants(["task_mugs"])[0].params
+        out = {}
+        for method, eps in load_episodes(args.steps, "task_mugs").items():
+            summaries = [mugs_summary(scene, variant, ep) for ep in eps]
+            out[method] = {"successes": sum(s["success"] for s in summaries),
+                           "mechanisms": dict(collections.Counter(
+                               mugs_mechanism(s) for s in summaries if not s["success"]).most_common()),
+                           "episodes": summaries}
+        print(json.dumps(out, indent=1))
+        return
+    out, per_episode = {}, collections.defaultdict(list)
+    for name in variants:
+        variant = scene.select_variants([name])[0].params
+        drawer_stages = np.asarray(variant["task"]["skill"]) == OPEN_DRAWER
+        recorded = load_episodes(args.steps, name)
+        out[name] = {method: intervention_numbers(eps, int(variant["n_stages"]), drawer_stages)
+                     for method, eps in recorded.items()}
+        for method, eps in recorded.items():
+            per_episode[method] += [episode_intervention(ep, int(variant["n_stages"]), drawer_stages) | {"task": name}
+                                    for ep in eps]
+    print(json.dumps({"pooled": pooled_methods(per_episode), "cells": out}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
