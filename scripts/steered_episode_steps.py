@@ -34,7 +34,7 @@ PREREGISTRATION = ROOT / "experiments" / "preregistrations" / "libero-pro-human-
 STUDY = "libero-pro"  # the default: G3's structures and its shipped input calibration
 METHODS = ("takeover", "blending", "cosine")
 PHASES = ("approach", "descend", "grasp", "lift", "carry", "lower", "release", "retreat")  # pick_place_machine
-GRASP = 2  # pick_place_machine's GRASP phase
+DESCEND, GRASP = 1, 2  # pick_place_machine's phases
 LIFTED_M = 0.015  # an object this far above where it rested has been lifted (pick_place_machine's LIFTED)
 DRAWER_PHASES = ("drawer approach", "drawer descend", "drawer pull", "drawer retreat")  # scenes/libero_pro.py
 
@@ -77,7 +77,7 @@ def episode_arrays(scene, trace: list[dict], m: int) -> dict[str, np.ndarray]:
     obs = jax.vmap(scene.observe)(pick("sensordata"))
     out = {key: pick(key) for key in ("stage", "a_policy", "a_human", "alpha", "memorised", "evidence",
                                       "pol_phase", "op_stage", "op_phase", "engaged", "testing", "op_goal")}
-    out.update(input=steps["active"][m][:end + 1], tcp=np.asarray(obs.tcp_pos), fingers=np.asarray(obs.fingers),
+    out.update(input=human_input(out["a_human"]), tcp=np.asarray(obs.tcp_pos), fingers=np.asarray(obs.fingers),
                objects=np.asarray(obs.objects), draw=np.float32(trace[0]["draw"][m]),
                op_bias=np.asarray(trace[0]["op_bias"][m]))
     return out
@@ -98,6 +98,25 @@ def record(study, variant: str, episodes: int, out: pathlib.Path) -> None:
     np.savez_compressed(out / f"{variant}.npz", **arrays)
 
 
+def recording_meta(study, episodes: int) -> dict:
+    """What a recorded folder holds: the study, its seed, the episodes per cell and the methods."""
+    return {"study": STUDY, "seed": int(study.seed), "episodes": int(episodes),
+            "methods": [m.name for m in study.methods], "backend": "mujoco"}
+
+
+def read_meta(steps: pathlib.Path) -> dict:
+    path = steps / "meta.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def human_input(a_human: np.ndarray) -> np.ndarray:
+    """Per step, the operator's input as the study counts it: the paper's activity test,
+    ||a_human[:6]|| > eps (every method of the study has the paper's eps), the episode's last step included."""
+    from saps_mjx.sim.arbitration import DEFAULT_EPS, MOTION
+
+    return np.linalg.norm(np.asarray(a_human)[:, MOTION], axis=-1) > DEFAULT_EPS
+
+
 def load_episodes(steps: pathlib.Path, variant: str) -> dict[str, list[dict]]:
     """``{method: [episode arrays, ...]}`` of one task from ``record``'s file."""
     path = steps / f"{variant}.npz"
@@ -108,7 +127,8 @@ def load_episodes(steps: pathlib.Path, variant: str) -> dict[str, list[dict]]:
     for key in data.files:
         method, e, field = key.split("/")
         out[method].setdefault(int(e), {})[field] = data[key]
-    return {method: [eps[e] for e in sorted(eps)] for method, eps in out.items()}
+    return {method: [eps[e] | {"input": human_input(eps[e]["a_human"])} for e in sorted(eps)]
+            for method, eps in out.items()}
 
 
 def restoring_steps(ep: dict) -> np.ndarray:
@@ -190,6 +210,19 @@ def mugs_summary(scene, variant: dict, ep: dict) -> dict:
     summary["first_mug_lifts_while_restoring"] = len(lifts)
     summary["first_mug_lifts_ended_hands_off"] = int(sum(not hands_on[min(t + n, stage.size - 1)] for t, n in lifts))
     summary["first_mug_lifts_ended_on_its_plate"] = int(sum(bool(first_holds[min(t + n + 10, stage.size - 1)]) for t, n in lifts))
+    # where the hand is while the operator's machine descends to a grasp after the first mug was undone:
+    # the machine grasps only with the hand within 8 mm of its grasp point (pick_place_machine)
+    after = np.arange(stage.size) >= (summary.get("first_undone_at") or stage.size)
+    descending = after & (ep["op_phase"].astype(int) == DESCEND)
+    if descending.any():
+        gap = ep["tcp"][descending] - ep["op_goal"][descending]
+        summary["descend_steps_after_undone"] = int(descending.sum())
+        summary["descend_hand_above_grasp_point_m"] = round(float(np.median(gap[:, 2])), 3)
+        summary["descend_hand_xy_from_grasp_point_m"] = round(float(np.median(np.linalg.norm(gap[:, :2], axis=-1))), 3)
+        summary["descend_input_share"] = round(float(ep["input"][descending].mean()), 3)
+        idle = descending & ~ep["input"]
+        summary["descend_policy_up_speed_without_input"] = (round(float(np.mean(ep["a_policy"][idle, 2])), 3)
+                                                            if idle.any() else None)
     summary.update(end_memorised=bool(ep["memorised"][-1]), end_policy_phase=PHASES[int(ep["pol_phase"][-1])],
                    end_operator_stage=int(ep["op_stage"][-1]), end_operator_phase=PHASES[int(ep["op_phase"][-1])],
                    end_evidence=round(float(ep["evidence"][-1]), 2), confusion_draw=round(float(ep["draw"]), 3))
@@ -236,6 +269,10 @@ def phase_names(ep: dict, drawer_stages: np.ndarray) -> np.ndarray:
 def episode_intervention(ep: dict, n_stages: int, drawer_stages: np.ndarray) -> dict:
     """One episode's input steps: stretches, their lengths, where they fall, and the command's
     direction against the policy's."""
+    success = bool(ep["stage"][-1] >= n_stages)
+    # a finished episode's last recorded step saw the success and acted no more (the controller's live steps)
+    acted = ep["stage"].size - 1 if success else ep["stage"].size
+    ep = {k: (v[:acted] if np.ndim(v) and len(v) == ep["stage"].size else v) for k, v in ep.items()}
     inp = ep["input"].astype(bool)
     runs = stretches(inp)
     cos = cosine(ep["a_human"][:, :6], ep["a_policy"][:, :6])
@@ -244,7 +281,7 @@ def episode_intervention(ep: dict, n_stages: int, drawer_stages: np.ndarray) -> 
             "engaged_lengths": [n for _, n in stretches(ep["engaged"] & ~ep["testing"])],
             "cos": cos[inp], "alpha": ep["alpha"][inp], "phase": phase_names(ep, drawer_stages)[inp],
             "stage": ep["stage"][inp].astype(int), "restoring": restoring_steps(ep)[inp],
-            "memorised": ep["memorised"][inp], "success": bool(ep["stage"][-1] >= n_stages)}
+            "memorised": ep["memorised"][inp], "success": success}
 
 
 def pooled(eps: list[dict]) -> dict:
@@ -336,6 +373,7 @@ def main() -> None:
         seed = args.seed if args.seed is not None else json.loads(PREREGISTRATION.read_text())["seed"]
         keep_step_state()
         study = study.replace(seed=seed, methods=tuple(m for m in study.methods if m.name in METHODS)).validated()
+        (args.out / "meta.json").write_text(json.dumps(recording_meta(study, args.episodes)))
         for variant in variants:
             record(study, variant, args.episodes, args.out)
             print(f"{variant}: kept", flush=True)
@@ -351,7 +389,7 @@ def main() -> None:
                            "mechanisms": dict(collections.Counter(
                                mugs_mechanism(s) for s in summaries if not s["success"]).most_common()),
                            "episodes": summaries}
-        print(json.dumps(out, indent=1))
+        print(json.dumps({"recorded": read_meta(args.steps), **out}, indent=1))
         return
     out, per_episode = {}, collections.defaultdict(list)
     for name in variants:
@@ -363,7 +401,7 @@ def main() -> None:
         for method, eps in recorded.items():
             per_episode[method] += [episode_intervention(ep, int(variant["n_stages"]), drawer_stages) | {"task": name}
                                     for ep in eps]
-    print(json.dumps({"pooled": pooled_methods(per_episode), "cells": out}, indent=1))
+    print(json.dumps({"recorded": read_meta(args.steps), "pooled": pooled_methods(per_episode), "cells": out}, indent=1))
 
 
 if __name__ == "__main__":

@@ -64,10 +64,17 @@ def _episode(n, input_steps, success):
             "stage": np.full(n, 1 if success else 0)}
 
 
-def test_the_intervention_rate_is_the_mean_of_each_episodes_share_as_the_study_reports_it():
+def test_the_operators_input_is_the_papers_activity_test_on_its_delivered_command():
+    a_human = np.zeros((3, 7))
+    a_human[0, 2], a_human[1, 2], a_human[2, 6] = 0.1, 0.0005, 1.0  # a push, below eps, the gripper alone
+    np.testing.assert_array_equal(steps.human_input(a_human), [True, False, False])
+
+
+def test_the_intervention_rate_is_the_mean_of_each_episodes_share_over_the_steps_it_acted():
+    # a finished episode's last recorded step saw its success and did not act (the controller's live steps)
     eps = [_episode(100, 10, True), _episode(400, 200, False)]
     numbers = steps.intervention_numbers(eps, 1, np.array([False]))
-    assert numbers["all"]["intervention_rate"] == pytest.approx((0.1 + 0.5) / 2)
-    assert numbers["all"]["input_share_of_steps"] == pytest.approx(210 / 500)
+    assert numbers["all"]["intervention_rate"] == pytest.approx((10 / 99 + 0.5) / 2, abs=1e-3)
+    assert numbers["all"]["input_share_of_steps"] == pytest.approx(210 / 499, abs=1e-3)
     assert numbers["successes"]["episodes"] == 1 and numbers["failures"]["intervention_rate"] == pytest.approx(0.5)
     assert numbers["all"]["hands_on_onsets_per_episode"] == 1 and numbers["all"]["cos_mean"] == pytest.approx(1.0)
