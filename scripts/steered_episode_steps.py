@@ -11,8 +11,8 @@ restores an undone stage, their shipped input calibration) on the C engine, on o
 pre-registered seed of that version's held-out run, so the episodes are that run's first N), and keeps
 per step and episode what the stand-in binds (memorised or instructed), its evidence, the stage the
 operator works on (below the task's stage: it restores), its subgoal phase and trigger, both sides of
-the blend, alpha, the hand and the objects (one ``VARIANT.npz`` per task in ``DIR``, not shipped: a few
-hundred MB in all). ``mugs`` gives each failed task_mugs episode one mechanism (:func:`mugs_mechanism`)
+the blend, alpha, the hand and the objects (one ``VARIANT.npz`` per task in ``DIR``, not shipped: about
+15 MB for the ten tasks; with ``meta.json``, the study and seed they came from). ``mugs`` gives each failed task_mugs episode one mechanism (:func:`mugs_mechanism`)
 and prints JSON counts per method and per episode; ``intervention`` prints, per task and method, in
 successes and failures, how many steps carry the operator's input, in how many stretches (onsets) of
 what length, at which stage and subgoal phase, and how its command points relative to the policy's
