@@ -1,6 +1,8 @@
 """The operator who lets go (``release = "progress"``): test releases, release on progress, stepping in
 again on renewed trouble; and today's rule (``release = "evidence"``) unchanged when selected."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -66,11 +68,17 @@ def pick():
     return get_scene("pick")
 
 
+@functools.cache
+def loop_program(scene, name, steps, method, rebind):
+    """One compiled closed loop per operator preset and set-up, shared by every test that runs it: the
+    release rule, the seed and ``wrong_from`` are its arguments, so they need no program of their own."""
+    return closed_loop(scene, get_operator(name, scene), steps, method, rebind)
+
+
 def run_loop(pick, name, release, seed, wrong_from=10**6, method="takeover", rebind=0.10, steps=300, **over):
-    op = get_operator(name, pick)
     params = canonical(operator_params(name, **({"release": release} if release else {}), **over))
-    out = closed_loop(pick, op, steps, method, rebind)(params, jax.random.PRNGKey(seed), jnp.asarray(BOX),
-                                                      jnp.asarray(BELIEF), wrong_from)
+    out = loop_program(pick, name, steps, method, rebind)(params, jax.random.PRNGKey(seed), jnp.asarray(BOX),
+                                                          jnp.asarray(BELIEF), wrong_from)
     return jax.device_get(out)
 
 
@@ -153,18 +161,16 @@ def test_it_steps_in_again_when_the_policy_goes_wrong_again(pick, seed):
     assert np.linalg.norm((tcp[-1] - np.asarray(BOX))[:2]) < 0.1
 
 
-def test_it_judges_the_robot_against_its_own_subgoal_and_perception():
+def test_it_judges_the_robot_against_its_own_subgoal_and_perception(pick):
     """Under blending a policy that stays wrong never shows progress: the operator keeps stepping back in."""
-    scene = get_scene("pick")
-    commands, on, tcp, bound = run_loop(scene, "human", "progress", 0, method="blending")
+    commands, on, tcp, bound = run_loop(pick, "human", "progress", 0, method="blending")
     assert not bound.any() and share_after_first_onset(on)[0] > 0.8
 
 
 # ------------------------------------------------------------------------ pure JAX, a choice as data
 
 def test_the_release_rule_is_data_that_vmaps(pick):
-    op = get_operator("human", pick)
-    run = closed_loop(pick, op, 200)
+    run = loop_program(pick, "human", 200, "takeover", 0.10)
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), canonical(operator_params("human", release="evidence")),
                         canonical(operator_params("human", release="progress")))
     batched = jax.device_get(jax.vmap(lambda p: run(p, jax.random.PRNGKey(0), jnp.asarray(BOX), jnp.asarray(BELIEF),
