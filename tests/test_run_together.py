@@ -8,13 +8,21 @@ from saps_mjx.rollout.run import SharedChunks, run_study
 from saps_mjx.core.run_settings import RunSettings
 
 STUDY = get_study("libero-distance-proxy").replace(episodes=3, variants=("nominal", "d0.18_dx+0.00_dy-0.18"))
-# Warp's CPU path steps slowly: a few short episodes (a quarter of the time limit) of three methods.
-SHORT = STUDY.replace(episodes=2, variants=("nominal",), methods=STUDY.methods[:3], time_limit_scale=0.25)
+# Warp's CPU path steps slowly: four short episodes (a tenth of the time limit) of two methods, enough
+# for a chunk on each backend and for the engines' numbers to part.
+SHORT = STUDY.replace(episodes=2, variants=("nominal",), methods=STUDY.methods[:2], time_limit_scale=0.1)
 NUMBERS = ("success", "steps", "completion_time_s", "intervention_rate", "ee_path_m", "mean_alpha", "stages_done")
 
 
 def key(row):
     return row["variant"], row["method"], row["episode"]
+
+
+@pytest.fixture(scope="module")
+def alone():
+    """STUDY's rows on one C engine at 4 slots (the slow member's slots in the combination sized by
+    rate): what every combination of C engines here must give."""
+    return run_study(STUDY, RunSettings(backend="mujoco", batch_per_device=4))[0]
 
 
 def test_chunks_go_one_to_each_backend_first_then_to_whoever_asks():
@@ -31,11 +39,10 @@ def test_chunks_go_one_to_each_backend_first_then_to_whoever_asks():
     assert next(it, None) is None
 
 
-def test_two_c_engines_run_every_episode_once_with_the_numbers_of_one():
+def test_two_c_engines_run_every_episode_once_with_the_numbers_of_one(alone):
     from saps_mjx.backends.mujoco_backend import MuJoCoBackend
     from saps_mjx.scenes import get_scene
 
-    alone, _ = run_study(STUDY, RunSettings(backend="mujoco", batch_per_device=4))
     scene = get_scene(STUDY.scene)
     pair = (MuJoCoBackend(scene, nthread=1), MuJoCoBackend(scene, nthread=1, share_physics=False))
     rows, info = run_study(STUDY, RunSettings(backend=pair, batch_per_device=4, chunk_size=2))
@@ -212,12 +219,11 @@ def test_measured_rates_of_named_backends_or_none(tmp_path, monkeypatch):
     assert measured_choice.rates(["mujoco", "warp"]) is None  # one not measured: none at all
 
 
-def test_a_combination_sized_by_rate_gives_the_rows_of_one_backend_and_says_how(monkeypatch):
+def test_a_combination_sized_by_rate_gives_the_rows_of_one_backend_and_says_how(alone, monkeypatch):
     from saps_mjx.backends.mujoco_backend import MuJoCoBackend
     from saps_mjx.rollout import run
     from saps_mjx.scenes import get_scene
 
-    alone, _ = run_study(STUDY, RunSettings(backend="mujoco", batch_per_device=4))  # the slow member's slots
     monkeypatch.setattr(run, "member_rates", lambda names: ([7.5, 1.0], "rates given by the test"))
     monkeypatch.setattr(run, "MIN_MEMBER_SLOTS", 1)  # this grid is smaller than the floor of a real one
     scene = get_scene(STUDY.scene)
