@@ -103,6 +103,17 @@ def test_observation_round_trip_and_success_flags():
     assert unpack(v)[-1] == 1.0
 
 
+def test_an_undone_first_stage_is_the_stage_a_restoring_operator_works_on():
+    scene = LiberoRealScene()
+    points = np.zeros((3, 3))
+    obs = lambda first, second: scene.observe(pack([0.4, 0, 0.3], [0, 1, 0, 0], [0, 0], points, points,
+                                                   [first, second], False))
+    variant = scene.variants[0].params  # two stages
+    assert int(scene.undone_stage(variant, obs(1.0, 0.0), 1)) == 1   # the first still holds: go on
+    assert int(scene.undone_stage(variant, obs(0.0, 0.0), 1)) == 0   # undone: back to it
+    assert int(scene.undone_stage(variant, obs(0.0, 0.0), 0)) == 0   # nothing finished before stage 0
+
+
 def test_osc_action_scales_and_clips():
     tcp, down = np.array([0.4, 0.0, 0.3]), np.array([0.0, 1.0, 0.0, 0.0])
     a = osc_action(np.array([1.0, 0.41, 0.0, 0.5, *down]), tcp, down)

@@ -1,87 +1,158 @@
-"""The real column: the held-out LIBERO-PRO prediction run again on the real tasks, beside the proxy's.
+"""The real column: a LIBERO-PRO prediction of validate run again on the real tasks, beside the proxy's.
 
-``saps-mjx validate libero-pro-human --protocol fit-distance`` predicts every LIBERO-PRO cell on the
-project's ``libero-pro`` scene. This runs the same study (the shipped input calibration, the stand-in's
-``near_sight_m`` carried over from the distance study, 25 episodes per cell, the pre-registered seed,
-so each episode's key is the proxy's) on the real LIBERO-PRO tasks (``libero-pro-real``, host backend)
-and puts both scenes' input gate, coverage, error, rank and decision agreement side by side.
+``saps-mjx validate`` predicts every LIBERO-PRO cell on the project's ``libero-pro`` scene. This runs
+the same prediction study (its shipped calibration applied as validate applied it, 25 episodes per
+cell, the pre-registered seed, so each episode's key is the proxy's) on the real LIBERO-PRO tasks
+(``libero-pro-real``, host backend) and puts both scenes' input gate, coverage, error, skill, rank and
+decision agreement side by side. Each protocol (:data:`PROTOCOLS`) has its own folder:
+
+- ``fit-distance`` (``real_column/``): the scripted stand-in of ``libero-pro-human`` with the shipped
+  input calibration and ``near_sight_m`` carried over from the distance study;
+- ``inputs-g3`` (``real_column_g3/``): the default model G3, ``libero-pro-human-goal-choice-3`` (the
+  steered goal-choice stand-in, the restoring human operator) with its shipped input calibration.
 
 The calibrated per-task constants were fitted on the proxy scene; they are carried to the real tasks
 by task name, as they are. That is the point of the comparison: the same simulated pi0.5 and operator
 on both scenes, so a difference is the scene's. The real side's input gate says whether the inputs
 fitted on the proxy still hold on the real tasks.
 
-Runs in parts (a task subset per call; each task's rows go to ``OUT/real/<task>.csv``), then
-``--report`` joins them::
+Runs in parts (a task subset per call; each task's rows go to ``OUT/<side>/<task>.csv`` as soon as
+that task's episodes are done), then ``--report`` joins them::
 
-    LIBERO_CONFIG_PATH=$(mktemp -d) python -m saps_mjx.experiments.proxy.real_column --variants swap_juice \\
-        --workers 16 --out experiments/proxy/real_column
-    python -m saps_mjx.experiments.proxy.real_column --report --out experiments/proxy/real_column
+    LIBERO_CONFIG_PATH=$(mktemp -d) python -m saps_mjx.experiments.proxy.real_column --protocol inputs-g3 \\
+        --variants swap_juice --workers 16
+    python -m saps_mjx.experiments.proxy.real_column --protocol inputs-g3 --side proxy
+    python -m saps_mjx.experiments.proxy.real_column --protocol inputs-g3 --report
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import pathlib
+import platform
 import time
 
 from saps_mjx.experiments.proxy.proxy_check import read_rows, write_rows
 
-FITTED = pathlib.Path(__file__).resolve().parents[1] / "calibrations" / "fitted" / "libero-pro-fit-distance"
+HERE = pathlib.Path(__file__).resolve().parent
+FITTED_ROOT = HERE.parent / "calibrations" / "fitted"
 SCENES = {"proxy": "libero-pro", "real": "libero-pro-real"}
-BUDGET = 0.3  # the protocol's pre-registered budget (preregistration.json)
 # The plan names the study as it was called when it ran: "libero-pro" was then the scripted stand-in's
 # study, which is "libero-pro-scripted" now that "libero-pro" runs the goal-choice stand-in.
 NAMED_THEN = {"libero-pro": "libero-pro-scripted"}
 
 
-def prediction_study(scene: str, episodes: int):
-    """The fit-distance protocol's prediction study on ``scene``: what validate ran, scene aside."""
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """One validate protocol whose prediction the real column runs again: where its shipped
+    calibration and pre-registration are, whether only the fit's stand-in parameters are carried over
+    (validate's ``carry_over``), the folder its parts and report go to, and the report's opening."""
+
+    fitted: str
+    carry_over: bool
+    folder: str
+    title: str
+    summary: str
+    cells_of: str = ""  # the study whose paper cells are scored (default: the pre-registered one)
+
+    def preregistration(self) -> dict:
+        return json.loads((FITTED_ROOT / self.fitted / "preregistration.json").read_text())
+
+    @property
+    def budget(self) -> float:
+        return float(self.preregistration()["budget"])
+
+
+PROTOCOLS = {
+    "fit-distance": Protocol(
+        "libero-pro-fit-distance", True, "real_column", cells_of="libero-pro-human",
+        title="The real column: the fit-distance prediction on the proxy scene and on the real LIBERO-PRO tasks",
+        summary="The same study on both scenes: the shipped input calibration of libero-pro, the stand-in's "
+                "near_sight_m carried over from the distance study, the human operator, the pre-registered seed, "
+                "25 episodes per cell. The per-task constants were fitted on the proxy scene and are carried to the "
+                "real tasks as they are. Nothing was fitted to either side's shared-autonomy numbers."),
+    "inputs-g3": Protocol(
+        "libero-pro-human-goal-choice-3", False, "real_column_g3",
+        title="The real column of the default model G3: its inputs-protocol prediction on the proxy scene and on "
+              "the real LIBERO-PRO tasks",
+        summary="The same study on both scenes: libero-pro-human-goal-choice-3 (the goal-choice stand-in steered "
+                "by the hand's motion its own command does not explain, the human operator who lets go on progress "
+                "and restores an undone stage) with its shipped input calibration (pi0.5's and teleoperation's "
+                "success), the pre-registered seed, 25 episodes per cell. The per-task constants were fitted on "
+                "the proxy scene and are carried to the real tasks as they are. Nothing was fitted to either "
+                "side's shared-autonomy numbers."),
+}
+
+
+def prediction_study(scene: str, episodes: int, protocol: str = "fit-distance"):
+    """``protocol``'s prediction study on ``scene``: what validate ran, scene aside."""
     from saps_mjx.sim.calibration_file import apply_calibration, carried_over, read_calibration
     from saps_mjx.experiments import get_study
 
-    prereg = json.loads((FITTED / "preregistration.json").read_text())
+    proto = PROTOCOLS[protocol]
+    prereg = proto.preregistration()
     study = get_study(NAMED_THEN.get(prereg["study"], prereg["study"])).replace(episodes=episodes, seed=prereg["seed"])
-    record = carried_over(read_calibration(FITTED / "calibration.json"), study)
+    record = read_calibration(FITTED_ROOT / proto.fitted / "calibration.json")
+    if proto.carry_over:
+        record = carried_over(record, study)
     return apply_calibration(study, record).replace(scene=scene).validated()
 
 
-def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int) -> tuple[list[dict], dict]:
+def machine() -> str:
+    import jax
+    import mujoco
+
+    return (f"{os.cpu_count()} cores, Python {platform.python_version()}, jax {jax.__version__}, "
+            f"mujoco {mujoco.__version__}")
+
+
+def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int, protocol: str = "fit-distance",
+             on_task=lambda rows, run: None) -> tuple[list[dict], dict]:
+    """``protocol``'s study on ``side``'s scene, one task after another; ``on_task(rows, run)`` gets each
+    task's episodes and run record as it ends, so that a run cut short keeps what finished. Returns
+    every episode and the whole run's record."""
     from saps_mjx.rollout.run import run_study
     from saps_mjx.core.run_settings import RunSettings
 
-    study = prediction_study(SCENES[side], episodes)
-    if variants:
-        study = study.replace(variants=variants).validated()
-    t0 = time.perf_counter()
-    if side == "proxy":
-        rows = run_study(study)[0]
-    else:
+    study = prediction_study(SCENES[side], episodes, protocol)
+    tasks = variants or study.variants
+    settings, backend = RunSettings(), None
+    if side == "real":
         from saps_mjx.backends.host_backend import HostBackend
         from saps_mjx.scenes import get_scene
 
         backend = HostBackend(get_scene(SCENES[side]), n_workers=workers)
-        try:
-            rows = run_study(study, settings=RunSettings(backend=backend))[0]
-        finally:
+        settings = RunSettings(backend=backend)
+    record = lambda rows, tasks, wall: {
+        "machine": machine(), "protocol": protocol, "side": side, "variants": list(tasks), "episodes": len(rows),
+        "wall_s": round(wall, 1), "env_steps": sum(int(float(r["steps"])) for r in rows),
+        "workers": workers if side == "real" else 0, "seed": study.seed}
+    start, rows = time.perf_counter(), []
+    try:
+        for task in tasks:
+            # One task at a time: an episode's key comes from (seed, the scene's variant index, episode),
+            # so these are the episodes of a run over every task at once.
+            t0 = time.perf_counter()
+            done = run_study(study.replace(variants=(task,)).validated(), settings=settings)[0]
+            on_task(done, record(done, (task,), time.perf_counter() - t0))
+            rows += done
+    finally:
+        if backend is not None:
             backend.close()
-    wall = time.perf_counter() - t0
-    import jax
-
-    return rows, {"machine": f"{os.cpu_count()} cores, jax {jax.__version__}", "side": side,
-                  "variants": list(study.variants), "episodes": len(rows), "wall_s": round(wall, 1),
-                  "env_steps": sum(int(float(r["steps"])) for r in rows),
-                  "workers": workers if side == "real" else 0, "seed": study.seed}
+    return rows, record(rows, tasks, time.perf_counter() - start)
 
 
-def side_accuracy(rows: list[dict]) -> dict:
+def side_accuracy(rows: list[dict], protocol: str = "fit-distance") -> dict:
     from saps_mjx.analyses import claims_check
     from saps_mjx.experiments.claims import CELLS
 
-    cells = CELLS["libero-pro-human"](())
-    return {"gate": claims_check.input_gate(cells, rows), "accuracy": claims_check.accuracy(cells, rows, BUDGET)}
+    proto = PROTOCOLS[protocol]
+    cells = CELLS[proto.cells_of or proto.preregistration()["study"]](())
+    return {"gate": claims_check.input_gate(cells, rows),
+            "accuracy": claims_check.accuracy(cells, rows, proto.budget)}
 
 
 def pct(x: float) -> str:
@@ -93,7 +164,7 @@ def tasks_teleop_can_do(gate: dict) -> list[str]:
     return sorted(i["task"] for i in gate["inputs"] if i["method"] == "teleop" and i["passed"])
 
 
-def accuracy_table(checked: dict[str, dict], tasks) -> list[str]:
+def accuracy_table(checked: dict[str, dict], tasks, budget: float) -> list[str]:
     """Markdown rows: each side's input gate, coverage, error, rank and decision agreement."""
     gate = {s: c["gate"] for s, c in checked.items()}
     acc = {s: c["accuracy"] for s, c in checked.items()}
@@ -112,22 +183,35 @@ def accuracy_table(checked: dict[str, dict], tasks) -> list[str]:
         row(f"{label} mean absolute error", lambda s, m=metric: f"{100 * acc[s]['mae'][m]:.1f} pp")
     row("mean Kendall tau over the shared-autonomy methods (all methods)",
         lambda s: f"{acc[s]['mean_kendall_tau_sa']:.2f} ({acc[s]['mean_kendall_tau_all_methods']:.2f})")
-    row(f"pooled decision at a {pct(BUDGET)} budget: the same pick",
+    row(f"pooled decision at a {pct(budget)} budget: the same pick",
         lambda s: "yes" if (acc[s]["decision"]["pooled"] or {}).get("same_pick") else "no")
     row("tasks with the same pick", lambda s: f"{acc[s]['decision']['tasks_same_pick']}/{len(tasks)}")
     return lines
 
 
-def report(sides: dict[str, list[dict]], runs: list[dict]) -> str:
+def skill_table(checked: dict[str, dict]) -> list[str]:
+    """Markdown rows: success's score under the model and each null, per side, and the skill against the best."""
+    lines = ["| success | score | proxy | real |", "|---|---|---|---|"]
+    skill = {s: c["accuracy"]["skill"]["success_rate"] for s, c in checked.items()}
+    for score, label, fmt in (("mae", "mean absolute error", lambda x: f"{100 * x:.1f} pp"),
+                              ("log_score", "log score (mean -log P of the study's value)", lambda x: f"{x:.2f}")):
+        lines.append(f"| model | {label} | {fmt(skill['proxy'][score]['model'])} | {fmt(skill['real'][score]['model'])} |")
+        for null in skill["real"][score]["nulls"]:
+            lines.append(f"| null {null} | {label} | {fmt(skill['proxy'][score]['nulls'][null])} | "
+                         f"{fmt(skill['real'][score]['nulls'][null])} |")
+        lines.append(f"| skill against the best null ({skill['real'][score]['best_null']}) | {label} | "
+                     f"{skill['proxy'][score]['skill']:+.2f} | {skill['real'][score]['skill']:+.2f} |")
+    return lines
+
+
+def report(sides: dict[str, list[dict]], runs: list[dict], protocol: str = "fit-distance") -> str:
     """Markdown: how it ran, each side's gate and accuracy, and every cell side by side."""
-    checked = {s: side_accuracy(rows) for s, rows in sides.items()}
+    proto = PROTOCOLS[protocol]
+    checked = {s: side_accuracy(rows, protocol) for s, rows in sides.items()}
     tasks = sorted({r["variant"] for r in sides["real"]})
-    lines = ["# The real column: the fit-distance prediction on the proxy scene and on the real LIBERO-PRO tasks", "",
-             "Generated by `python -m saps_mjx.experiments.proxy.real_column --report`. The same study on both "
-             "scenes: the shipped input calibration of libero-pro, the stand-in's near_sight_m carried over from "
-             "the distance study, the human operator, the pre-registered seed, 25 episodes per cell. The per-task "
-             "constants were fitted on the proxy scene and are carried to the real tasks as they are. Nothing was "
-             "fitted to either side's shared-autonomy numbers.", "",
+    lines = [f"# {proto.title}", "",
+             f"Generated by `python -m saps_mjx.experiments.proxy.real_column"
+             f"{'' if protocol == 'fit-distance' else ' --protocol ' + protocol} --report`. {proto.summary}", "",
              f"Tasks on the real side: {len(tasks)} ({', '.join(tasks)}). Both sides are compared on these tasks only.",
              "", "| run | machine | tasks | episodes | env steps | workers | wall s |", "|---|---|---|---|---|---|---|"]
     for r in runs:
@@ -135,12 +219,18 @@ def report(sides: dict[str, list[dict]], runs: list[dict]) -> str:
                      f"{r['wall_s']} |")
     expert_tasks = tasks_teleop_can_do(checked["real"]["gate"])
     lines += ["", "## Gate and accuracy", ""]
-    lines += accuracy_table(checked, tasks)
+    lines += accuracy_table(checked, tasks, proto.budget)
+    if protocol != "fit-distance":
+        lines += ["", "Success against the null models, per side over these tasks (the nulls use the study's "
+                  "inputs alone, so they are the same on both sides):", ""] + skill_table(checked)
     if set(expert_tasks) != set(tasks):
         kept = {s: [r for r in rows if r["variant"] in expert_tasks] for s, rows in sides.items()}
         lines += ["", f"On the tasks where the real side's teleoperation input passes ({', '.join(expert_tasks)}: "
                   "the scripted expert can do them there):", ""]
-        lines += accuracy_table({s: side_accuracy(rows) for s, rows in kept.items()}, expert_tasks)
+        kept_checked = {s: side_accuracy(rows, protocol) for s, rows in kept.items()}
+        lines += accuracy_table(kept_checked, expert_tasks, proto.budget)
+        if protocol != "fit-distance":
+            lines += [""] + skill_table(kept_checked)
     gate = {s: c["gate"] for s, c in checked.items()}
     acc = {s: c["accuracy"] for s, c in checked.items()}
     lines += ["", "## Cells", "", "Study value with its n; each side's simulated value (n = 25) and whether the "
@@ -158,32 +248,41 @@ def report(sides: dict[str, list[dict]], runs: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def read_sides(out: pathlib.Path) -> dict[str, list[dict]]:
+    """Both sides' kept rows in ``out``, the proxy's on the real side's tasks only."""
+    sides = {s: [r for p in sorted((out / s).glob("*.csv")) for r in read_rows(str(p))] for s in SCENES}
+    tasks = {r["variant"] for r in sides["real"]}
+    sides["proxy"] = [r for r in sides["proxy"] if r["variant"] in tasks]
+    return sides
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--protocol", choices=tuple(PROTOCOLS), default="fit-distance",
+                    help="whose prediction to run again (each has its own default --out)")
     ap.add_argument("--variants", default="", help="comma-separated tasks for this part (default: all ten)")
     ap.add_argument("--episodes", type=int, default=25, help="per cell (the paper's n)")
     ap.add_argument("--workers", type=int, default=os.cpu_count(), help="LIBERO worker processes")
     ap.add_argument("--side", choices=tuple(SCENES), default="real")
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "real_column"))
+    ap.add_argument("--out", default="", help="the parts' folder (default: the protocol's, beside this file)")
     ap.add_argument("--report", action="store_true", help="join the parts in --out into report.md")
     args = ap.parse_args(argv)
-    out = pathlib.Path(args.out)
+    out = pathlib.Path(args.out or HERE / PROTOCOLS[args.protocol].folder)
     if args.report:
-        sides = {s: [r for p in sorted((out / s).glob("*.csv")) for r in read_rows(str(p))] for s in SCENES}
-        tasks = {r["variant"] for r in sides["real"]}
-        sides["proxy"] = [r for r in sides["proxy"] if r["variant"] in tasks]
         runs = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
-        (out / "report.md").write_text(report(sides, runs))
+        (out / "report.md").write_text(report(read_sides(out), runs, args.protocol))
         print(f"report: {out / 'report.md'}")
         return
     variants = tuple(v for v in args.variants.split(",") if v)
-    rows, run = run_side(args.side, variants, args.episodes, args.workers)
     (out / args.side).mkdir(parents=True, exist_ok=True)
-    for task in dict.fromkeys(r["variant"] for r in rows):
-        write_rows(str(out / args.side / f"{task}.csv"), [r for r in rows if r["variant"] == task])
-    with open(out / "runs.jsonl", "a") as f:
-        f.write(json.dumps(run) + "\n")
-    print(json.dumps(run))
+
+    def keep(rows, run):
+        write_rows(str(out / args.side / f"{run['variants'][0]}.csv"), rows)
+        with open(out / "runs.jsonl", "a") as f:
+            f.write(json.dumps(run) + "\n")
+        print(json.dumps(run), flush=True)
+
+    run_side(args.side, variants, args.episodes, args.workers, args.protocol, on_task=keep)
 
 
 if __name__ == "__main__":

@@ -271,6 +271,13 @@ class LiberoRealScene(Scene):
         last = row["index"] >= variant["n_stages"] - 1
         return jnp.where(last, success > 0.5, flags[row["index"]] > 0.5)
 
+    def undone_stage(self, variant, obs, stage) -> jax.Array:
+        """Stage 0 when a later stage is under way and the first stage's LIBERO predicate no longer
+        holds (the first mug off its plate, the first item out of the basket): LIBERO's success is every
+        goal predicate at once, so the current stage cannot finish the task until the first holds again."""
+        undone = (stage > 0) & (obs.joints[0] < 0.5)
+        return jnp.where(undone, 0, stage).astype(jnp.int32)
+
     def expert(self, ph: Phase, obs: Obs, objects_est, row):
         place = self._place_machine(ph, obs, objects_est, row)
         drawer = self._drawer_machine(ph, obs, objects_est, row)
