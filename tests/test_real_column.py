@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pathlib
 
 from saps_mjx.experiments.proxy import real_column
@@ -33,3 +34,56 @@ def test_prediction_study_is_the_fit_distance_protocols_on_either_scene():
     assert proxy.policy_params == real.policy_params and "near_sight_m" in proxy.policy_params
     assert proxy.variant_params == real.variant_params and proxy.variant_params
     assert (proxy.scene, real.scene) == ("libero-pro", "libero-pro-real")
+
+
+G3 = SHIPPED.parent / "real_column_g3"
+G3_FITTED = real_column.FITTED_ROOT / "libero-pro-human-goal-choice-3"
+
+
+def test_g3_prediction_study_is_the_inputs_protocols_with_the_defaults_calibration():
+    from saps_mjx.experiments import get_study
+
+    proxy, real = (real_column.prediction_study(s, 25, "inputs-g3") for s in ("libero-pro", "libero-pro-real"))
+    default = get_study("libero-pro")  # G3 with its shipped calibration, what `run libero-pro` runs
+    assert proxy.seed == real.seed == 1283557711
+    assert (proxy.policy, proxy.operator) == (real.policy, real.operator) == ("goal-choice-steered", "human-restoring")
+    assert proxy.variant_params == real.variant_params == default.variant_params and proxy.variant_params
+    assert proxy.policy_params == real.policy_params == default.policy_params
+    assert proxy.operator_params == default.operator_params and proxy.population == default.population
+    assert (proxy.scene, real.scene) == ("libero-pro", "libero-pro-real")
+
+
+def test_g3_report_regenerates_from_its_kept_rows(tmp_path):
+    import shutil
+
+    for part in ("real", "proxy", "runs.jsonl"):
+        src = G3 / part
+        (shutil.copytree if src.is_dir() else shutil.copy)(src, tmp_path / part)
+    real_column.main(["--protocol", "inputs-g3", "--report", "--out", str(tmp_path)])
+    text = (tmp_path / "report.md").read_text()
+    assert text == (G3 / "report.md").read_text()
+    assert "skill against the best null (teleop_task)" in text
+
+
+def test_g3_proxy_rows_are_validates_prediction_episodes():
+    """The kept proxy rows give validate's predicted value of every cell of their tasks: the same
+    study, calibration and seed, so the same episodes, and the real side's keys are these too."""
+    import csv
+
+    rows = [r for p in sorted((G3 / "proxy").glob("*.csv")) for r in real_column.read_rows(str(p))]
+    predicted = real_column.side_accuracy(rows, "inputs-g3")["accuracy"]["cells"]
+    with open(G3_FITTED / "cells.csv") as f:
+        shipped = {(c["task"], c["method"], c["metric"]): float(c["predicted"]) for c in csv.DictReader(f)}
+    ours = {(c["task"], c["method"], c["metric"]): c["predicted"] for c in predicted}
+    assert len(ours) >= 30 and set(ours) <= set(shipped)
+    assert all(abs(v - shipped[k]) < 1e-9 for k, v in ours.items()), ours
+
+
+def test_g3_real_side_ran_the_protocols_seed_on_every_kept_task():
+    runs = [json.loads(line) for line in (G3 / "runs.jsonl").read_text().splitlines()]
+    real = {v for r in runs if r["side"] == "real" for v in r["variants"]}
+    assert real == {p.stem for p in (G3 / "real").glob("*.csv")} and "task_drwr_cheese" not in real
+    assert {r["seed"] for r in runs} == {1283557711}
+    for task in real:
+        rows = real_column.read_rows(str(G3 / "real" / f"{task}.csv"))
+        assert len(rows) == 125 and {r["variant"] for r in rows} == {task}
