@@ -62,28 +62,36 @@ def test_g3_report_regenerates_from_its_kept_rows(tmp_path):
     real_column.main(["--protocol", "inputs-g3", "--report", "--out", str(tmp_path)])
     text = (tmp_path / "report.md").read_text()
     assert text == (G3 / "report.md").read_text()
-    assert "skill against the best null (teleop_task)" in text
+    assert "| null teleop_task |" in text and "skill against the best null (" in text
 
 
 def test_g3_proxy_rows_are_validates_prediction_episodes():
-    """The kept proxy rows give validate's predicted value of every cell of their tasks: the same
-    study, calibration and seed, so the same episodes, and the real side's keys are these too."""
+    """The kept proxy rows give validate's value of every cell and input of their tasks: the same
+    study, calibration and seed, so the same episodes (and the real side's keys are theirs)."""
     import csv
 
     rows = [r for p in sorted((G3 / "proxy").glob("*.csv")) for r in real_column.read_rows(str(p))]
-    predicted = real_column.side_accuracy(rows, "inputs-g3")["accuracy"]["cells"]
-    with open(G3_FITTED / "cells.csv") as f:
-        shipped = {(c["task"], c["method"], c["metric"]): float(c["predicted"]) for c in csv.DictReader(f)}
-    ours = {(c["task"], c["method"], c["metric"]): c["predicted"] for c in predicted}
-    assert len(ours) >= 30 and set(ours) <= set(shipped)
+    checked = real_column.side_accuracy(rows, "inputs-g3")
+    ours = {(c["task"], c["method"], c["metric"]): c["predicted"] for c in checked["accuracy"]["cells"]}
+    ours.update({(c["task"], c["method"], c["metric"]): c["simulated"] for c in checked["gate"]["inputs"]})
+    shipped = {}
+    for name, column in (("cells.csv", "predicted"), ("inputs.csv", "simulated")):
+        with open(G3_FITTED / name) as f:
+            shipped.update({(c["task"], c["method"], c["metric"]): float(c[column]) for c in csv.DictReader(f)})
+    assert len(ours) >= 8 * len({k[0] for k in ours}) and set(ours) <= set(shipped)
     assert all(abs(v - shipped[k]) < 1e-9 for k, v in ours.items()), ours
 
 
-def test_g3_real_side_ran_the_protocols_seed_on_every_kept_task():
+def test_g3_real_side_ran_the_protocols_seed_and_first_episodes_on_every_kept_task():
     runs = [json.loads(line) for line in (G3 / "runs.jsonl").read_text().splitlines()]
-    real = {v for r in runs if r["side"] == "real" for v in r["variants"]}
-    assert real == {p.stem for p in (G3 / "real").glob("*.csv")} and "task_drwr_cheese" not in real
+    real = {r["variants"][0]: r for r in runs if r["side"] == "real"}
+    assert set(real) == {p.stem for p in (G3 / "real").glob("*.csv")} and "task_drwr_cheese" not in real
     assert {r["seed"] for r in runs} == {1283557711}
-    for task in real:
+    for task, run in real.items():
         rows = real_column.read_rows(str(G3 / "real" / f"{task}.csv"))
-        assert len(rows) == 125 and {r["variant"] for r in rows} == {task}
+        assert len(rows) == run["episodes"] and {r["variant"] for r in rows} == {task}
+        per_method = {}
+        for r in rows:
+            per_method.setdefault(r["method_name"], []).append(int(float(r["episode"])))
+        n = len(rows) // 5
+        assert len(per_method) == 5 and all(sorted(e) == list(range(n)) for e in per_method.values())

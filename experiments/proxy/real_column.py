@@ -57,6 +57,9 @@ class Protocol:
     title: str
     summary: str
     cells_of: str = ""  # the study whose paper cells are scored (default: the pre-registered one)
+    # The null models' table and the episodes per cell on each side; the fit-distance report was
+    # kept before either existed and keeps its form, so that it still regenerates from its rows.
+    detailed: bool = True
 
     def preregistration(self) -> dict:
         return json.loads((FITTED_ROOT / self.fitted / "preregistration.json").read_text())
@@ -68,7 +71,7 @@ class Protocol:
 
 PROTOCOLS = {
     "fit-distance": Protocol(
-        "libero-pro-fit-distance", True, "real_column", cells_of="libero-pro-human",
+        "libero-pro-fit-distance", True, "real_column", cells_of="libero-pro-human", detailed=False,
         title="The real column: the fit-distance prediction on the proxy scene and on the real LIBERO-PRO tasks",
         summary="The same study on both scenes: the shipped input calibration of libero-pro, the stand-in's "
                 "near_sight_m carried over from the distance study, the human operator, the pre-registered seed, "
@@ -81,8 +84,8 @@ PROTOCOLS = {
         summary="The same study on both scenes: libero-pro-human-goal-choice-3 (the goal-choice stand-in steered "
                 "by the hand's motion its own command does not explain, the human operator who lets go on progress "
                 "and restores an undone stage) with its shipped input calibration (pi0.5's and teleoperation's "
-                "success), the pre-registered seed, 25 episodes per cell. The per-task constants were fitted on "
-                "the proxy scene and are carried to the real tasks as they are. Nothing was fitted to either "
+                "success) and the pre-registered seed, so each episode's key is the proxy's. The per-task constants were "
+                "fitted on the proxy scene and are carried to the real tasks as they are. Nothing was fitted to either "
                 "side's shared-autonomy numbers."),
 }
 
@@ -189,6 +192,15 @@ def accuracy_table(checked: dict[str, dict], tasks, budget: float) -> list[str]:
     return lines
 
 
+def episodes_per_cell(rows: list[dict]) -> str:
+    """The episodes of each (task, method) cell: one number, or the range where cells differ."""
+    counts = {}
+    for r in rows:
+        counts[(r["variant"], r["method_name"])] = counts.get((r["variant"], r["method_name"]), 0) + 1
+    low, high = min(counts.values()), max(counts.values())
+    return str(low) if low == high else f"{low}-{high}"
+
+
 def skill_table(checked: dict[str, dict]) -> list[str]:
     """Markdown rows: success's score under the model and each null, per side, and the skill against the best."""
     lines = ["| success | score | proxy | real |", "|---|---|---|---|"]
@@ -217,10 +229,13 @@ def report(sides: dict[str, list[dict]], runs: list[dict], protocol: str = "fit-
     for r in runs:
         lines.append(f"| {r['side']} | {r.get('machine', '')} | {', '.join(r['variants'])} | {r['episodes']} | {r['env_steps']} | {r['workers']} | "
                      f"{r['wall_s']} |")
+    if proto.detailed:
+        lines += ["", "Episodes per cell: " + "; ".join(f"{s} {episodes_per_cell(rows)}" for s, rows in sides.items())
+                  + " (the protocol's n is 25; fewer are its first episodes, the same keys)."]
     expert_tasks = tasks_teleop_can_do(checked["real"]["gate"])
     lines += ["", "## Gate and accuracy", ""]
     lines += accuracy_table(checked, tasks, proto.budget)
-    if protocol != "fit-distance":
+    if proto.detailed:
         lines += ["", "Success against the null models, per side over these tasks (the nulls use the study's "
                   "inputs alone, so they are the same on both sides):", ""] + skill_table(checked)
     if set(expert_tasks) != set(tasks):
@@ -229,11 +244,12 @@ def report(sides: dict[str, list[dict]], runs: list[dict], protocol: str = "fit-
                   "the scripted expert can do them there):", ""]
         kept_checked = {s: side_accuracy(rows, protocol) for s, rows in kept.items()}
         lines += accuracy_table(kept_checked, expert_tasks, proto.budget)
-        if protocol != "fit-distance":
+        if proto.detailed:
             lines += [""] + skill_table(kept_checked)
     gate = {s: c["gate"] for s, c in checked.items()}
     acc = {s: c["accuracy"] for s, c in checked.items()}
-    lines += ["", "## Cells", "", "Study value with its n; each side's simulated value (n = 25) and whether the "
+    n_sim = "at the episodes per cell above" if proto.detailed else "(n = 25)"
+    lines += ["", "## Cells", "", f"Study value with its n; each side's simulated value {n_sim} and whether the "
               "95% interval of (simulated - study) holds 0.", "",
               "| task | method | metric | study | proxy | real |", "|---|---|---|---|---|---|"]
     every = {s: {(c["task"], c["method"], c["metric"]): c for c in a["cells"]} for s, a in acc.items()}
