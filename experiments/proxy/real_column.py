@@ -112,39 +112,43 @@ def machine() -> str:
             f"mujoco {mujoco.__version__}")
 
 
+def run_one(study, side: str, workers: int) -> list[dict]:
+    """``study``'s episodes on ``side``'s scene; the real side on LIBERO workers of its own, started and
+    closed here (a second run on the same host backend's workers stalled before its first environment)."""
+    from saps_mjx.rollout.run import run_study
+    from saps_mjx.core.run_settings import RunSettings
+
+    if side != "real":
+        return run_study(study)[0]
+    from saps_mjx.backends.host_backend import HostBackend
+    from saps_mjx.scenes import get_scene
+
+    backend = HostBackend(get_scene(SCENES[side]), n_workers=workers)
+    try:
+        return run_study(study, settings=RunSettings(backend=backend))[0]
+    finally:
+        backend.close()
+
+
 def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int, protocol: str = "fit-distance",
              on_task=lambda rows, run: None) -> tuple[list[dict], dict]:
     """``protocol``'s study on ``side``'s scene, one task after another; ``on_task(rows, run)`` gets each
     task's episodes and run record as it ends, so that a run cut short keeps what finished. Returns
     every episode and the whole run's record."""
-    from saps_mjx.rollout.run import run_study
-    from saps_mjx.core.run_settings import RunSettings
-
     study = prediction_study(SCENES[side], episodes, protocol)
     tasks = variants or study.variants
-    settings, backend = RunSettings(), None
-    if side == "real":
-        from saps_mjx.backends.host_backend import HostBackend
-        from saps_mjx.scenes import get_scene
-
-        backend = HostBackend(get_scene(SCENES[side]), n_workers=workers)
-        settings = RunSettings(backend=backend)
     record = lambda rows, tasks, wall: {
         "machine": machine(), "protocol": protocol, "side": side, "variants": list(tasks), "episodes": len(rows),
         "wall_s": round(wall, 1), "env_steps": sum(int(float(r["steps"])) for r in rows),
         "workers": workers if side == "real" else 0, "seed": study.seed}
     start, rows = time.perf_counter(), []
-    try:
-        for task in tasks:
-            # One task at a time: an episode's key comes from (seed, the scene's variant index, episode),
-            # so these are the episodes of a run over every task at once.
-            t0 = time.perf_counter()
-            done = run_study(study.replace(variants=(task,)).validated(), settings=settings)[0]
-            on_task(done, record(done, (task,), time.perf_counter() - t0))
-            rows += done
-    finally:
-        if backend is not None:
-            backend.close()
+    for task in tasks:
+        # One task at a time: an episode's key comes from (seed, the scene's variant index, episode),
+        # so these are the episodes of a run over every task at once.
+        t0 = time.perf_counter()
+        done = run_one(study.replace(variants=(task,)).validated(), side, workers)
+        on_task(done, record(done, (task,), time.perf_counter() - t0))
+        rows += done
     return rows, record(rows, tasks, time.perf_counter() - start)
 
 
