@@ -114,7 +114,8 @@ def machine() -> str:
 
 def run_one(study, side: str, workers: int) -> list[dict]:
     """``study``'s episodes on ``side``'s scene; the real side on LIBERO workers of its own, started and
-    closed here (a second run on the same host backend's workers stalled before its first environment)."""
+    closed here. A second real task in the same process still stalled before its first environment, with
+    workers of its own too, so run the real side one task per call."""
     from saps_mjx.rollout.run import run_study
     from saps_mjx.core.run_settings import RunSettings
 
