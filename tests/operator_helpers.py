@@ -37,3 +37,36 @@ def run_operator(op, act, scene, params, a_policy, steps, last_action=None, stat
                          first_variant(scene), 0, last_action)
         out.append(np.asarray(a_h))
     return state, np.stack(out)
+
+
+def watch_at_drawer_hover(params_overrides: dict, last_action, bias_m: float, steps: int = 1,
+                          chain: str = "chain_04", stage: int = 1):
+    """The human operator watching a gripper at the true hover above ``chain``'s ``stage`` pre-contact
+    point (chain_04's second stage opens the closed drawer), fingers closed, its last executed action
+    ``last_action``, with its camera estimate ``bias_m`` off along x and no perception noise:
+    (its phase after each step, its alignment, its commands). Kinematic: one observation, no physics."""
+    from saps_mjx.operators import get_operator
+    from saps_mjx.scenes import get_scene
+    from saps_mjx.scenes.base import Phase, stage_row
+
+    scene = get_scene("calvin")
+    op = get_operator("human", scene)
+    params = canonical(operator_params("human", release="progress", percept_noise_m=0.0, **params_overrides))
+    variant = jax.tree.map(jnp.asarray, dict(scene.select_variants([chain])[0].params))
+    objects = jnp.concatenate([variant["blocks"], variant["train_objects"][3:] + variant["offset"]])
+    row = stage_row(variant["task"], stage)
+    tcp = jnp.asarray([0.3, 0.0, 0.3])
+    for _ in range(3):  # the expert's approach waypoint for a gripper already there (no climb)
+        _, tcp, _ = scene.expert(Phase.start().follow(stage), fake_obs(tcp, objects, n_joints=4), objects, row)
+    obs = fake_obs(tcp, objects, n_joints=4).replace(fingers=jnp.zeros(2))
+    state = op.init(params, jax.random.PRNGKey(0), obs, variant)
+    state = state.replace(percept_bias=jnp.zeros_like(state.percept_bias).at[:, 0].set(bias_m),
+                          phase=Phase.start().follow(stage))
+    last = jnp.asarray(last_action)
+    act = jax.jit(op.act)
+    phases, commands = [], []
+    for t in range(steps):
+        state, a_h = act(params, state, obs, last, jax.random.PRNGKey(t), variant, jnp.int32(stage), last)
+        phases.append(int(state.phase.phase))
+        commands.append(np.asarray(a_h))
+    return phases, np.asarray(state.alignment), np.stack(commands)

@@ -4,18 +4,15 @@ moves on where the robot's does; a robot passing and going elsewhere, the field 
 who steers or is left out (teleoperation, the policy alone), and nothing changes. Kinematic: one
 observation, no physics."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from saps_mjx.operators import get_operator, operator_params
-from saps_mjx.operators.composable import canonical, moves_along
-from saps_mjx.scenes import get_scene
-from saps_mjx.scenes.base import Phase, stage_row
+from saps_mjx.operators import operator_params
+from saps_mjx.operators.composable import moves_along
 from saps_mjx.scenes.calvin import APPROACH, DESCEND
 from saps_mjx.sim.arbitration import ArbitrationContext, arbitrate, make_method, method_flags
-from tests.helpers import fake_obs
+from tests.operator_helpers import watch_at_drawer_hover
 
 CHAIN = "chain_04"  # its second stage opens the closed drawer: the handle is the drawer's reference site
 STAGE = 1
@@ -29,29 +26,9 @@ def _watch(passing=True, stopped_rule=False, velocity=DOWN, speed=PASSING_MS, bi
     """The operator watching a gripper at the true hover above the open-drawer's pre-contact point,
     fingers closed, moving at ``speed`` m/s along ``velocity``, with its camera estimate ``bias`` off
     along x: (its phase after each step, its alignment, its commands)."""
-    scene = get_scene("calvin")
-    op = get_operator("human", scene)
-    params = canonical(operator_params("human", release="progress", accepts_offset_in_passing=passing,
-                                       accepts_unresolved_offset=stopped_rule, percept_noise_m=0.0,
-                                       always_active=teleop))
-    variant = jax.tree.map(jnp.asarray, dict(scene.select_variants([CHAIN])[0].params))
-    objects = jnp.concatenate([variant["blocks"], variant["train_objects"][3:] + variant["offset"]])
-    row = stage_row(variant["task"], STAGE)
-    tcp = jnp.asarray([0.3, 0.0, 0.3])
-    for _ in range(3):  # the expert's approach waypoint for a gripper already there (no climb)
-        _, tcp, _ = scene.expert(Phase.start().follow(STAGE), fake_obs(tcp, objects, n_joints=4), objects, row)
-    obs = fake_obs(tcp, objects, n_joints=4).replace(fingers=jnp.zeros(2))
-    state = op.init(params, jax.random.PRNGKey(0), obs, variant)
-    state = state.replace(percept_bias=jnp.zeros_like(state.percept_bias).at[:, 0].set(bias),
-                          phase=Phase.start().follow(STAGE))
     last = jnp.concatenate([speed * jnp.asarray(velocity), jnp.asarray([0.0, 0.0, 0.0, 1.0])])
-    act = jax.jit(op.act)
-    phases, commands = [], []
-    for t in range(steps):
-        state, a_h = act(params, state, obs, last, jax.random.PRNGKey(t), variant, jnp.int32(STAGE), last)
-        phases.append(int(state.phase.phase))
-        commands.append(np.asarray(a_h))
-    return phases, np.asarray(state.alignment), np.stack(commands)
+    return watch_at_drawer_hover(dict(accepts_offset_in_passing=passing, accepts_unresolved_offset=stopped_rule,
+                                      always_active=teleop), last, bias, steps, CHAIN, STAGE)
 
 
 def test_a_robot_passing_its_waypoint_and_going_down_moves_the_watching_operators_plan_on():
