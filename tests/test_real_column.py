@@ -95,3 +95,32 @@ def test_g3_real_side_ran_the_protocols_seed_and_first_episodes_on_every_kept_ta
             per_method.setdefault(r["method_name"], []).append(int(float(r["episode"])))
         n = len(rows) // 5
         assert len(per_method) == 5 and all(sorted(e) == list(range(n)) for e in per_method.values())
+
+
+def test_a_part_of_some_methods_is_checked_first_and_named_by_them(tmp_path):
+    import pytest
+
+    whole = real_column.prediction_study("libero-pro", 25, "inputs-g3")
+    part = real_column.part_of(whole, ("task_bowl",), ("takeover", "cosine"))
+    assert part.variants == ("task_bowl",) and [m.display for m in part.methods] == ["takeover", "cosine"]
+    assert real_column.part_name("task_bowl", whole, ("takeover", "cosine")) == "task_bowl--takeover-cosine"
+    assert real_column.part_name("task_bowl", whole, ()) == "task_bowl"
+    assert real_column.part_name("task_bowl", whole, tuple(m.display for m in whole.methods)) == "task_bowl"
+    for option, args in (("--methods", ["--methods", "takover"]), ("--variants", ["--variants", "task_bowel"])):
+        with pytest.raises(SystemExit, match=f"^{option}: unknown"):
+            real_column.main(["--protocol", "inputs-g3", "--side", "proxy", "--out", str(tmp_path / "o"), *args])
+    assert not (tmp_path / "o").exists()  # nothing written before the names are checked
+
+
+def test_a_part_of_some_methods_runs_the_whole_runs_episodes(tmp_path):
+    """A method part's episodes are the whole run's (the key is seed, task and episode): its rows are
+    the kept proxy rows of those methods, first episodes."""
+    done, run = real_column.run_side("proxy", ("swap_cheese_butter",), 2, 0, "inputs-g3",
+                                     methods=("takeover", "cosine"))
+    real_column.write_rows(str(tmp_path / "part.csv"), done)  # as kept, so compared as kept
+    rows = real_column.read_rows(str(tmp_path / "part.csv"))
+    kept = [r for r in real_column.read_rows(str(G3 / "proxy" / "swap_cheese_butter.csv"))
+            if r["method_name"] in ("takeover", "cosine") and int(float(r["episode"])) < 2]
+    assert len(rows) == 4 and run["methods"] == ["takeover", "cosine"]
+    assert sorted(rows, key=lambda r: (r["method_name"], r["episode"])) == \
+        sorted(kept, key=lambda r: (r["method_name"], r["episode"]))

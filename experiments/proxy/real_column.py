@@ -33,6 +33,8 @@ import json
 import os
 import pathlib
 import platform
+import signal
+import sys
 import time
 
 from saps_mjx.experiments.proxy.proxy_check import read_rows, write_rows
@@ -131,21 +133,41 @@ def run_one(study, side: str, workers: int) -> list[dict]:
         backend.close()
 
 
+def part_of(study, variants: tuple[str, ...], methods: tuple[str, ...]):
+    """``study`` cut to the tasks and methods (display labels) of one part, checked before any episode
+    runs: an unknown name is a one-line error naming the option and what is allowed."""
+    unknown = [v for v in variants if v not in study.variants]
+    if unknown:
+        raise SystemExit(f"--variants: unknown task {unknown[0]!r}; choose from {', '.join(study.variants)}")
+    by_label = {m.display: m for m in study.methods}
+    unknown = [m for m in methods if m not in by_label]
+    if unknown:
+        raise SystemExit(f"--methods: unknown method {unknown[0]!r}; choose from {', '.join(by_label)}")
+    return study.replace(variants=variants or study.variants,
+                         methods=tuple(by_label[m] for m in methods) if methods else study.methods).validated()
+
+
+def part_name(task: str, study, methods: tuple[str, ...]) -> str:
+    """The file a part's rows go to: the task, and the methods when the part holds only some of them."""
+    return task if not methods or len(methods) == len(study.methods) else f"{task}--{'-'.join(methods)}"
+
+
 def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int, protocol: str = "fit-distance",
-             on_task=lambda rows, run: None) -> tuple[list[dict], dict]:
-    """``protocol``'s study on ``side``'s scene, one task after another; ``on_task(rows, run)`` gets each
-    task's episodes and run record as it ends, so that a run cut short keeps what finished. Returns
-    every episode and the whole run's record."""
-    study = prediction_study(SCENES[side], episodes, protocol)
-    tasks = variants or study.variants
+             on_task=lambda rows, run: None, methods: tuple[str, ...] = ()) -> tuple[list[dict], dict]:
+    """``protocol``'s study on ``side``'s scene, one task after another (``methods``: only these of its
+    methods); ``on_task(rows, run)`` gets each task's episodes and run record as it ends, so that a run
+    cut short keeps what finished. Returns every episode and the whole run's record."""
+    study = part_of(prediction_study(SCENES[side], episodes, protocol), variants, methods)
+    tasks = study.variants
     record = lambda rows, tasks, wall: {
         "machine": machine(), "protocol": protocol, "side": side, "variants": list(tasks), "episodes": len(rows),
         "wall_s": round(wall, 1), "env_steps": sum(int(float(r["steps"])) for r in rows),
-        "workers": workers if side == "real" else 0, "seed": study.seed}
+        "workers": workers if side == "real" else 0, "seed": study.seed,
+        **({"methods": list(methods)} if methods else {})}
     start, rows = time.perf_counter(), []
     for task in tasks:
         # One task at a time: an episode's key comes from (seed, the scene's variant index, episode),
-        # so these are the episodes of a run over every task at once.
+        # not from the method or the part, so these are the episodes of a run over every task and method.
         t0 = time.perf_counter()
         done = run_one(study.replace(variants=(task,)).validated(), side, workers)
         on_task(done, record(done, (task,), time.perf_counter() - t0))
@@ -282,6 +304,8 @@ def main(argv=None) -> None:
     ap.add_argument("--protocol", choices=tuple(PROTOCOLS), default="fit-distance",
                     help="whose prediction to run again (each has its own default --out)")
     ap.add_argument("--variants", default="", help="comma-separated tasks for this part (default: all ten)")
+    ap.add_argument("--methods", default="", help="comma-separated methods for this part (default: all; a long "
+                    "task can run in parts this way, each to its own file)")
     ap.add_argument("--episodes", type=int, default=25, help="per cell (the paper's n)")
     ap.add_argument("--workers", type=int, default=os.cpu_count(), help="LIBERO worker processes")
     ap.add_argument("--side", choices=tuple(SCENES), default="real")
@@ -295,15 +319,21 @@ def main(argv=None) -> None:
         print(f"report: {out / 'report.md'}")
         return
     variants = tuple(v for v in args.variants.split(",") if v)
+    methods = tuple(m for m in args.methods.split(",") if m)
+    whole = prediction_study(SCENES[args.side], args.episodes, args.protocol)
+    part_of(whole, variants, methods)  # the names are checked before anything is written
     (out / args.side).mkdir(parents=True, exist_ok=True)
+    # A run stopped by a time limit (SIGTERM) still closes its LIBERO workers on the way out, so that
+    # none of them keeps the machine's cores busy for the next part.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit("real_column: stopped (SIGTERM); finished tasks are kept"))
 
     def keep(rows, run):
-        write_rows(str(out / args.side / f"{run['variants'][0]}.csv"), rows)
+        write_rows(str(out / args.side / f"{part_name(run['variants'][0], whole, methods)}.csv"), rows)
         with open(out / "runs.jsonl", "a") as f:
             f.write(json.dumps(run) + "\n")
         print(json.dumps(run), flush=True)
 
-    run_side(args.side, variants, args.episodes, args.workers, args.protocol, on_task=keep)
+    run_side(args.side, variants, args.episodes, args.workers, args.protocol, on_task=keep, methods=methods)
 
 
 if __name__ == "__main__":
