@@ -56,6 +56,9 @@ def run_with(faults: tuple[str, ...], tmp_path):
 def test_a_worker_that_dies_or_hangs_is_restarted_and_its_episodes_give_the_same_rows(tmp_path):
     rows, info = run_with((), tmp_path)
     assert len(rows) == 8 and info["host_worker_restarts"] == 0 and info["host_episodes_rerun"] == 0
+    # every episode step happens on a lockstep step, and three slots step at most three at a time
+    steps = sum(int(r["steps"]) for r in rows)
+    assert steps / 3 <= info["host_control_steps"] <= steps, info
     again, info = run_with(("kill", "hang"), tmp_path)
     assert not list((tmp_path / "faults").iterdir())  # both faults happened
     assert info["host_worker_restarts"] == 2 and info["host_episodes_rerun"] >= 2, info

@@ -124,3 +124,11 @@ def test_a_part_of_some_methods_runs_the_whole_runs_episodes(tmp_path):
     assert len(rows) == 4 and run["methods"] == ["takeover", "cosine"]
     assert sorted(rows, key=lambda r: (r["method_name"], r["episode"])) == \
         sorted(kept, key=lambda r: (r["method_name"], r["episode"]))
+
+
+def test_time_spent_says_how_busy_the_slots_were():
+    rows = [{"steps": "300"}, {"steps": "100.0"}]
+    info = {"wall_s": 10.0, "physics_s": 6.5, "host_control_steps": 250}
+    spent = real_column.time_spent(rows, info, workers=2)
+    assert spent == {"rollout_s": 10.0, "env_wait_s": 6.5, "control_steps": 250, "slots_busy": 0.8}
+    assert real_column.time_spent(rows, {"wall_s": 1.0}, workers=2)["slots_busy"] is None

@@ -114,23 +114,34 @@ def machine() -> str:
             f"mujoco {mujoco.__version__}")
 
 
-def run_one(study, side: str, workers: int) -> list[dict]:
-    """``study``'s episodes on ``side``'s scene; the real side on LIBERO workers of its own, started and
-    closed here. A second real task in the same process still stalled before its first environment, with
-    workers of its own too, so run the real side one task per call."""
+def run_one(study, side: str, workers: int) -> tuple[list[dict], dict]:
+    """``study``'s episodes on ``side``'s scene and where the real side's time went; the real side on
+    LIBERO workers of its own, started and closed here. A second real task in the same process still
+    stalled before its first environment, with workers of its own too, so run the real side one task
+    per call."""
     from saps_mjx.rollout.run import run_study
     from saps_mjx.core.run_settings import RunSettings
 
     if side != "real":
-        return run_study(study)[0]
+        return run_study(study)[0], {}
     from saps_mjx.backends.host_backend import HostBackend
     from saps_mjx.scenes import get_scene
 
     backend = HostBackend(get_scene(SCENES[side]), n_workers=workers)
     try:
-        return run_study(study, settings=RunSettings(backend=backend))[0]
+        rows, info = run_study(study, settings=RunSettings(backend=backend))
     finally:
         backend.close()
+    return rows, time_spent(rows, info, workers)
+
+
+def time_spent(rows: list[dict], info: dict, workers: int) -> dict:
+    """Where a real run's rollout time went: waiting for the environments (the rest is the controller
+    and the loop), and how busy the slots were (episode steps over lockstep steps times slots; below 1
+    where slots wait for the last long episodes)."""
+    steps, lockstep = sum(int(float(r["steps"])) for r in rows), info.get("host_control_steps", 0)
+    return {"rollout_s": info["wall_s"], "env_wait_s": info.get("physics_s"), "control_steps": lockstep,
+            "slots_busy": round(steps / (lockstep * max(1, workers)), 3) if lockstep else None}
 
 
 def part_of(study, variants: tuple[str, ...], methods: tuple[str, ...]):
@@ -169,8 +180,8 @@ def run_side(side: str, variants: tuple[str, ...], episodes: int, workers: int, 
         # One task at a time: an episode's key comes from (seed, the scene's variant index, episode),
         # not from the method or the part, so these are the episodes of a run over every task and method.
         t0 = time.perf_counter()
-        done = run_one(study.replace(variants=(task,)).validated(), side, workers)
-        on_task(done, record(done, (task,), time.perf_counter() - t0))
+        done, spent = run_one(study.replace(variants=(task,)).validated(), side, workers)
+        on_task(done, {**record(done, (task,), time.perf_counter() - t0), **spent})
         rows += done
     return rows, record(rows, tasks, time.perf_counter() - start)
 

@@ -312,6 +312,7 @@ class HostRollout(SlotRollout):
     def __init__(self, backend: HostBackend, controller: Controller, horizon: int):
         super().__init__(backend, controller, horizon)
         self.reruns: collections.Counter = collections.Counter()  # episode id -> times started again
+        self.control_steps = 0  # the loop's steps that stepped any environment (all in lockstep)
 
     def warm_up(self, specs) -> None:
         """Compile every program (and create the slots' environments) with a one-step rollout."""
@@ -319,9 +320,11 @@ class HostRollout(SlotRollout):
 
     def stats(self) -> dict:
         """Host workers restarted after dying or hanging, and episodes started again because of it (none
-        of the C engine's shared physics: each environment steps its own episode)."""
+        of the C engine's shared physics: each environment steps its own episode); the lockstep control
+        steps, which with the episodes' steps say how busy the slots were."""
         return {"host_worker_restarts": self.backend.workers.restarts,
-                "host_episodes_rerun": int(sum(self.reruns.values())), **self.backend.physics_stats()}
+                "host_episodes_rerun": int(sum(self.reruns.values())), "host_control_steps": self.control_steps,
+                **self.backend.physics_stats()}
 
     def open(self, first, blocks):
         """Empty slots (every environment waits for its first episode's start) and the blocks' episodes."""
@@ -338,6 +341,7 @@ class HostRollout(SlotRollout):
     def step_physics(self, slots: "HostSlots", live: np.ndarray, controls: np.ndarray) -> None:
         live = np.flatnonzero(live)
         if live.size:
+            self.control_steps += 1
             self.step_environments(slots, live, controls)
 
     def start_episodes(self, slots: "HostSlots", to) -> None:
