@@ -190,6 +190,12 @@ class ComposableParams:
     # perceptual limit: a robot passing through its own hover point and going down looks to the operator
     # as one that was there; False: the operator before it
     accepts_offset_in_passing: bool = param(False, Allowed.of(bool, "true or false"))
+    # while it steers under shared control, a waypoint of its plan counts as reached when the robot is
+    # within that same offset and its plan, moved there, goes on to its next phase. source: a choice, the
+    # same perceptual limit: it cannot resolve its own hand's offset either; teleoperation keeps its
+    # plan's own arrival tests (a choice of scope: the robot goes only where the hand sends it there);
+    # False: the operator before it
+    accepts_offset_while_steering: bool = param(False, Allowed.of(bool, "true or false"))
 
 
 @struct.dataclass
@@ -365,10 +371,17 @@ class ComposableOperator:
         robot, places next. Only at a waypoint placed from the objects: one straight above or below the
         gripper (a climb, a lift, a retreat) is placed from the gripper itself, and the robot's offset
         from it says nothing about the objects. Where two legs run the same way (down to a button, then
-        pressing it), a robot still on the first counts as going on, up to ``tolerance`` early."""
+        pressing it), a robot still on the first counts as going on, up to ``tolerance`` early.
+
+        While it steers under shared control (engaged, not in a test release, not teleoperating), a
+        robot within ``tolerance`` of the waypoint counts as there when the machine, moved to the robot,
+        goes on to its next phase (``accepts_offset_while_steering``): where reaching the waypoint would
+        not move the plan on (a push under way, fingers still open above a handle) the plan is left
+        where it is, so the operator's hand never stops at a target moved onto the robot."""
         phase, target, grip = planned
         hands_on = state.trigger.active & (state.trigger.test_steps == 0)
         watching = ~(hands_on | p.always_active | (self.choice(p, "trigger") == code["trigger"]["always"]))
+        steering = hands_on & ~p.always_active
         stopped = jnp.linalg.norm(watched) <= p.stall_speed
         offset = obs.tcp_pos - target
         near = (jnp.linalg.norm(offset) <= tolerance) & (jnp.linalg.norm(offset) > 0)
@@ -377,7 +390,8 @@ class ComposableOperator:
         going_on = moves_along(watched, target2 - obs.tcp_pos, p.stall_speed)
         follows_objects = jnp.any(target[:2] != obs.tcp_pos[:2])
         seen_there = (p.accepts_unresolved_offset & stopped) | (p.accepts_offset_in_passing & going_on)
-        take = watching & near & follows_objects & seen_there
+        reached_steering = p.accepts_offset_while_steering & (phase2.phase != phase.phase)
+        take = ((watching & seen_there) | (steering & reached_steering)) & near & follows_objects
         pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(take, x, y), a, b)
         return (*pick((phase2, target2, grip2), (phase, target, grip)), jnp.where(take, moved, alignment))
 

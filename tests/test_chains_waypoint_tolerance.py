@@ -1,0 +1,95 @@
+"""The steering operator whose plan counts a waypoint reached with the robot within the offset it
+cannot resolve (``accepts_offset_while_steering``): engaged at its hover point, its plan goes on to
+the descent; with the field off, outside the tolerance, where the plan would not go on (fingers still
+open above a handle), while it only watches, or under teleoperation, nothing changes. Kinematic: one
+observation, no physics."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from saps_mjx.operators import get_operator, operator_params
+from saps_mjx.operators.composable import canonical
+from saps_mjx.scenes import get_scene
+from saps_mjx.scenes.base import Phase, stage_row
+from saps_mjx.scenes.calvin import APPROACH, DESCEND
+from tests.helpers import fake_obs
+
+CHAIN = "chain_04"  # its second stage opens the closed drawer: the handle is the drawer's reference site
+STAGE = 1
+BIAS_M = 0.02       # the operator's camera error on every object, along x (about its depth bias)
+STILL = jnp.zeros(7).at[6].set(1.0)  # the robot executed nothing last step: no watching rule can fire
+
+
+def _at_hover(steering=True, field=True, bias=BIAS_M, fingers_closed=True, teleop=False, steps=1, **others):
+    """The human operator, engaged (``steering``) or watching, with the gripper at the true hover above
+    the drawer handle's pre-contact point and still, its camera estimate ``bias`` off along x and no
+    perception noise: (its phase after each step, its alignment, its commands)."""
+    scene = get_scene("calvin")
+    op = get_operator("human", scene)
+    params = canonical(operator_params("human", release="progress", percept_noise_m=0.0, always_active=teleop,
+                                       accepts_offset_while_steering=field, **others))
+    variant = jax.tree.map(jnp.asarray, dict(scene.select_variants([CHAIN])[0].params))
+    objects = jnp.concatenate([variant["blocks"], variant["train_objects"][3:] + variant["offset"]])
+    row = stage_row(variant["task"], STAGE)
+    tcp = jnp.asarray([0.3, 0.0, 0.3])
+    for _ in range(3):  # the expert's approach waypoint for a gripper already there (no climb)
+        _, tcp, _ = scene.expert(Phase.start().follow(STAGE), fake_obs(tcp, objects, n_joints=4), objects, row)
+    obs = fake_obs(tcp, objects, n_joints=4).replace(fingers=jnp.zeros(2) if fingers_closed else jnp.full(2, 0.04))
+    state = op.init(params, jax.random.PRNGKey(0), obs, variant)
+    trigger = state.trigger.replace(active=jnp.bool_(steering), active_steps=jnp.int32(40 if steering else 0))
+    state = state.replace(percept_bias=jnp.zeros_like(state.percept_bias).at[:, 0].set(bias),
+                          phase=Phase.start().follow(STAGE), trigger=trigger)
+    act = jax.jit(op.act)
+    phases, commands = [], []
+    for t in range(steps):
+        state, a_h = act(params, state, obs, STILL, jax.random.PRNGKey(t), variant, jnp.int32(STAGE), STILL)
+        phases.append(int(state.phase.phase))
+        commands.append(np.asarray(a_h))
+    return phases, np.asarray(state.alignment), np.stack(commands)
+
+
+def test_a_steering_operator_with_the_robot_within_its_tolerance_moves_its_plan_on():
+    phases, alignment, _ = _at_hover()
+    assert phases[0] == DESCEND
+    # the offset it took is its own error at that range, opposite to the bias, within its tolerance
+    assert -BIAS_M < alignment[0] < -0.005 and np.abs(alignment[1:]).max() < 1e-6
+
+
+def test_without_it_the_steering_operator_waits_at_its_own_waypoint():
+    phases, alignment, _ = _at_hover(field=False)
+    assert phases[0] == APPROACH and np.all(alignment == 0)
+    # C3's and C4's rules act only while it watches: on, they leave the steering operator waiting too
+    phases, alignment, _ = _at_hover(field=False, accepts_unresolved_offset=True, accepts_offset_in_passing=True)
+    assert phases[0] == APPROACH and np.all(alignment == 0)
+
+
+def test_a_robot_outside_the_unresolved_offset_is_not_taken():
+    phases, alignment, _ = _at_hover(bias=0.08)  # beyond judge_sigmas x its error at hover range
+    assert phases[0] == APPROACH and np.all(alignment == 0)
+
+
+def test_where_the_plan_would_not_go_on_its_waypoint_is_not_moved_onto_the_robot():
+    """A push starts with closed fingers: open ones keep the plan in approach even at the waypoint,
+    so taking the offset would only put the operator's target on the robot and stop its hand."""
+    phases, alignment, commands = _at_hover(fingers_closed=False, steps=5)
+    assert phases == [APPROACH] * 5 and np.all(alignment == 0)
+
+
+def test_the_watching_operator_is_left_to_the_watching_rules():
+    phases, alignment, _ = _at_hover(steering=False)
+    assert phases[0] == APPROACH and np.all(alignment == 0)
+
+
+def test_teleoperation_is_unchanged_by_it():
+    on = _at_hover(teleop=True, steps=15)
+    off = _at_hover(teleop=True, field=False, steps=15)
+    assert on[0] == off[0] and np.all(on[1] == 0)
+    np.testing.assert_array_equal(on[2], off[2])
+    assert np.abs(on[2][:, :3]).max() > 0  # it steers: the comparison is not of two idle operators
+
+
+def test_it_is_refused_as_anything_but_a_bool():
+    with pytest.raises(ValueError, match=r"^operator\.accepts_offset_while_steering: "):
+        operator_params("human", accepts_offset_while_steering=0.5)
