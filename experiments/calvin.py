@@ -16,6 +16,10 @@
   robot passing within that offset, and going on along its plan's next leg, as having been at its
   waypoint; ``saps-mjx validate calvin-chains-offset-in-passing`` runs it beside
   ``calvin-chains-accepts-offset``.
+- ``calvin-chains-offset-while-steering``: ``calvin-chains-offset-in-passing`` with an operator who, while it
+  steers, also counts a waypoint reached with the robot within that offset when its plan, moved there,
+  goes on; ``saps-mjx validate calvin-chains-offset-while-steering`` runs it beside
+  ``calvin-chains-offset-in-passing``.
 - ``calvin-chains-evidence`` and ``calvin-chains-release``: the same chains with the operator's two
   release rules by name: ``evidence`` (it lets go once its evidence of trouble falls, with the hand at
   rest) and ``progress`` (it lets go after a test release in which the robot closed on its subgoal).
@@ -92,6 +96,18 @@ OFFSET_IN_PASSING = ACCEPTS_OFFSET.replace(
                                      "or passing within it and going on along its plan's next leg, as at its own "
                                      "waypoint.")
 
+# C5 (experiments/revision-log.md): C4 with an operator whose plan, while it steers, also counts a waypoint
+# reached with the robot within the offset it cannot resolve, where its plan moved there goes on to its
+# next phase (accepts_offset_while_steering): an operator engaged through a whole stage no longer waits
+# for a hover point 1 cm from its own camera estimate. Teleoperation and the policy alone are unchanged by it.
+OFFSET_WHILE_STEERING = OFFSET_IN_PASSING.replace(
+    name="calvin-chains-offset-while-steering",
+    operator_params={**OFFSET_IN_PASSING.operator_params, "accepts_offset_while_steering": True},
+    description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and the operator who lets go on progress, takes "
+                                     "a watched robot stopped within the offset it cannot resolve, or passing "
+                                     "within it and going on along its plan's next leg, as at its own waypoint, "
+                                     "and, while it steers, counts a waypoint reached within that offset.")
+
 STUDIES: dict[str, Study] = {
     "calvin": Study(
         name="calvin", scene="calvin", methods=PAPER_PAIRED_METHODS, episodes=10, variants=SINGLE_VARIANTS, **HUMAN,
@@ -109,6 +125,7 @@ STUDIES: dict[str, Study] = {
     "calvin-chains-goal-choice": GOAL_CHOICE,
     "calvin-chains-accepts-offset": ACCEPTS_OFFSET,
     "calvin-chains-offset-in-passing": OFFSET_IN_PASSING,
+    "calvin-chains-offset-while-steering": OFFSET_WHILE_STEERING,
     "calvin-proxy": Study(
         name="calvin-proxy", scene="calvin", methods=PAPER_METHODS, episodes=10, variants=SINGLE_VARIANTS,
         description="The 11 CALVIN subtasks in both layouts with the goal-directed proxy operator."),
@@ -159,5 +176,18 @@ CHAIN_PROTOCOLS = {
                    "otherwise calvin-chains keeps calvin-chains-accepts-offset (C3's version). Either way all stay "
                    "selectable by name (calvin-chains-offset-in-passing, calvin-chains-accepts-offset, "
                    "calvin-chains-goal-choice, calvin-chains-release).",
+    },
+    # C5: C4 with the operator who also counts a waypoint reached within the offset while it steers,
+    # against the version calvin-chains runs (C4's).
+    "calvin-chains-offset-while-steering": {
+        "comparison": "calvin-chains-offset-in-passing",
+        "decides": "If calvin-chains-offset-while-steering's success skill (1 - its mean absolute error over "
+                   "Cosine's ST-SR and ST-1..ST-5, in points, / the best null's) is ahead of "
+                   "calvin-chains-offset-in-passing's on the same seed by more than 0.05, `run calvin-chains` "
+                   "runs the operator who also counts a waypoint reached within the offset it cannot resolve "
+                   "while it steers from then on; within 0.05 the higher human-share skill decides; otherwise "
+                   "calvin-chains keeps calvin-chains-offset-in-passing (C4's version). Either way all stay "
+                   "selectable by name (calvin-chains-offset-while-steering, calvin-chains-offset-in-passing, "
+                   "calvin-chains-accepts-offset, calvin-chains-goal-choice, calvin-chains-release).",
     },
 }
