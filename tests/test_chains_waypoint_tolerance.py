@@ -93,3 +93,74 @@ def test_teleoperation_is_unchanged_by_it():
 def test_it_is_refused_as_anything_but_a_bool():
     with pytest.raises(ValueError, match=r"^operator\.accepts_offset_while_steering: "):
         operator_params("human", accepts_offset_while_steering=0.5)
+
+
+# ---- the study, its pre-registration and its held-out run (experiments/revision-log.md, C5) ----
+import csv  # noqa: E402
+import json  # noqa: E402
+import pathlib  # noqa: E402
+
+from saps_mjx.experiments import get_study  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+STUDY, COMPARISON = "calvin-chains-offset-while-steering", "calvin-chains-offset-in-passing"
+KEPT = ROOT / "experiments" / "chains" / STUDY
+
+
+def _without(study, *fields):
+    return {k: v for k, v in study.to_dict().items() if k not in fields}
+
+
+def test_the_study_is_c4s_with_the_new_operator_field_and_its_protocol_is_pre_registered_as_planned():
+    from saps_mjx.analyses.preregistration import seed_of, with_seed
+    from saps_mjx.analyses.validate import study_sha256
+    from saps_mjx.experiments.calvin import CHAIN_PROTOCOLS
+
+    steering, c4 = (get_study(n).validated() for n in (STUDY, COMPARISON))
+    assert steering.operator_params == {**c4.operator_params, "accepts_offset_while_steering": True}
+    assert _without(steering, "name", "description", "operator_params") == _without(c4, "name", "description",
+                                                                                     "operator_params")
+    found = json.loads((ROOT / "experiments" / "preregistrations" / f"{STUDY}.json").read_text())
+    assert with_seed({k: v for k, v in found.items() if k not in ("seed", "sha256", "format")}) == found
+    assert found["seed"] == seed_of(found) and found["operator"]["params"]["accepts_offset_while_steering"] is True
+    protocol = CHAIN_PROTOCOLS[STUDY]
+    assert protocol["comparison"] == COMPARISON
+    assert found["decides"] == protocol["decides"] and found["comparison"]["study"] == COMPARISON
+    for name, sha in ((found["study"], found["config_sha256"]),
+                      (found["comparison"]["study"], found["comparison"]["config_sha256"])):
+        assert study_sha256(get_study(name).replace(episodes=3).validated()) == sha, f"{name} changed since"
+
+
+def test_the_kept_run_held_its_registration_and_calvin_chains_runs_what_its_rule_picked():
+    recorded = json.loads((KEPT / "chains.json").read_text())
+    assert recorded["preregistration"]["held"] and recorded["preregistration"]["seed"] == 258480253
+    assert recorded["preregistration"]["binding"]["changed_since"] == []
+    assert recorded["decision"]["default"] == STUDY
+    plain, steering = get_study("calvin-chains").validated(), get_study(STUDY).validated()
+    assert _without(plain, "name", "description") == _without(steering, "name", "description")
+    # the revision log's chain table carries the run's numbers, and C4's on the same seed
+    log = (ROOT / "experiments" / "revision-log.md").read_text().splitlines()
+    for version, study in (("| C5 | ", STUDY), ("| C4 on C5's seed | ", COMPARISON)):
+        row = next(ln for ln in log if ln.startswith(version) and "| 2026-12-25 |" in ln)
+        scored = recorded["scores"][study]
+        cosine = next(t for t in scored["table"] if t["method"] == "cosine")
+        assert f"{100 * cosine['st_sr']:.2f}% / {cosine['mean_completed']:.3f}" in row
+        assert f"| {scored['skill']['success']['mae']['skill']:+.2f} |" in row
+        assert f"| {scored['skill']['human']['mae']['skill']:+.2f} |" in row
+        assert scored["input_gate"]["passed"] and row.rstrip(" |").endswith("passes")
+
+
+def test_the_kept_run_has_the_policy_alone_and_teleoperation_the_same_in_both_versions():
+    """The structure reaches only shared-autonomy episodes: on one seed the two versions' policy-alone
+    and teleoperation episodes agree to the byte, while Cosine's do not."""
+    def episodes(study):
+        with open(KEPT / study / "episodes.csv", newline="") as f:
+            return {(r["method"], r["variant"], r["episode"]): r for r in csv.DictReader(f)}
+
+    ours, theirs = episodes(STUDY), episodes(COMPARISON)
+    assert ours.keys() == theirs.keys() and len(ours) == 90
+    numbers = ("success", "stages_done", "intervention_rate", "ee_path_m", "mean_alpha", "steps", "completion_time_s")
+    for key, row in ours.items():
+        same = all(row[f] == theirs[key][f] for f in numbers)
+        assert same if key[0] in ("policy", "teleop") else True, key
+    assert sum(ours[k]["stages_done"] != theirs[k]["stages_done"] for k in ours if k[0] == "cosine") == 2

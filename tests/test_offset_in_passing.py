@@ -140,13 +140,14 @@ def test_the_study_is_c3s_with_the_new_operator_field_and_its_protocol_is_pre_re
         assert study_sha256(get_study(name).replace(episodes=3).validated()) == sha, f"{name} changed since"
 
 
-def test_the_kept_run_held_its_registration_and_calvin_chains_runs_what_its_rule_picked():
+def test_the_kept_run_held_its_registration_and_its_rule_picked_it():
+    """calvin-chains ran C4's pick until C5's rule moved it on (tests/test_chains_waypoint_tolerance.py);
+    what calvin-chains runs keeps C4's field on."""
     recorded = json.loads((KEPT / "chains.json").read_text())
     assert recorded["preregistration"]["held"] and recorded["preregistration"]["seed"] == 1919863988
     assert recorded["preregistration"]["binding"]["changed_since"] == []
     assert recorded["decision"]["default"] == STUDY
-    plain, passing = get_study("calvin-chains").validated(), get_study(STUDY).validated()
-    assert _without(plain, "name", "description") == _without(passing, "name", "description")
+    assert get_study("calvin-chains").validated().operator_params["accepts_offset_in_passing"] is True
     # the revision log's chain table carries the run's numbers, and C3's on the same seed
     log = (ROOT / "experiments" / "revision-log.md").read_text().splitlines()
     for version, study in (("| C4 | ", STUDY), ("| C3 on C4's seed | ", COMPARISON)):

@@ -49,13 +49,17 @@ def test_readme_quotes_the_carried_fit_and_the_default_chains_of_the_shipped_fil
     carried = trust_table.FITTED / "libero-pro-goal-choice-3-fit-distance"
     mae = rescore(carried, study_cells_of(carried))["accuracy"]["skill"]["success_rate"]["mae"]
     assert f"it misses by {100 * mae['model']:.1f} points (skill {mae['skill']:.2f})" in readme
-    default, quoted = CHAIN_STUDIES["calvin-chains"], CHAIN_STUDIES["calvin-chains-offset-in-passing"]
+    default, quoted = CHAIN_STUDIES["calvin-chains"], CHAIN_STUDIES["calvin-chains-offset-while-steering"]
     assert default.replace(name=quoted.name, description=quoted.description) == quoted  # the files are the default's
-    kept = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-offset-in-passing" / "chains.json").read_text())
-    scores = kept["scores"]["calvin-chains-offset-in-passing"]
+    kept = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-offset-while-steering" / "chains.json").read_text())
+    scores = kept["scores"]["calvin-chains-offset-while-steering"]
     table = {row["method"]: row for row in scores["table"]}
     assert f"success skill {scores['skill']['success']['mae']['skill']:.2f} against the best null" in readme
-    assert f"{kept['scores']['calvin-chains-accepts-offset']['skill']['success']['mae']['skill']:.2f} on the same seed" in readme
+    assert f"{kept['scores']['calvin-chains-offset-in-passing']['skill']['success']['mae']['skill']:.2f} on the same seed" in readme
+    # the earlier operator on its own seed, from its own kept run
+    own = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-offset-in-passing" / "chains.json").read_text())
+    own_skill = own["scores"]["calvin-chains-offset-in-passing"]["skill"]["success"]["mae"]["skill"]
+    assert f"scored {own_skill:.2f} on its own seed" in readme
     assert (f"({table['cosine']['mean_completed']:.2f} subtasks against the policy alone's "
             f"{table['policy']['mean_completed']:.2f}," in readme)
     assert f"steers on {table['cosine']['human_pct']:.0f}% of the steps" in readme
