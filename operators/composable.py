@@ -376,7 +376,7 @@ class ComposableOperator:
         While it steers under shared control (engaged, not in a test release, not teleoperating), a
         robot within ``tolerance`` of the waypoint counts as there when the machine, moved to the robot,
         goes on to its next phase (``accepts_offset_while_steering``): where reaching the waypoint would
-        not move the plan on (a push under way, fingers still open above a handle) the plan is left
+        not move the plan on (a press or a grasp under way, fingers still open above a handle) the plan is left
         where it is, so the operator's hand never stops at a target moved onto the robot."""
         phase, target, grip = planned
         hands_on = state.trigger.active & (state.trigger.test_steps == 0)

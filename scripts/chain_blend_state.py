@@ -85,9 +85,10 @@ def stage_numbers(scene, trace: list[dict], stage: int, subtask: str, eps: float
     speed = np.linalg.norm(pick("action")[:, :3], axis=-1)
     watching_near = ~engaged & (gap < 0.04)
     taken = np.linalg.norm(pick("alignment"), axis=-1) > 0
-    # a step whose alignment differs from the step before's: an offset taken there (or a new stage's reset)
+    # a step whose stored alignment becomes a new offset: one taken there and kept (an offset taken while
+    # the operator stays engaged is not kept, so it is not counted: the operator zeroes it while it steers)
     alignment = pick("alignment")
-    changed = np.concatenate([[False], np.any(alignment[1:] != alignment[:-1], axis=-1)])
+    kept_new = np.concatenate([[False], np.any(alignment[1:] != alignment[:-1], axis=-1)]) & taken
     hands_on_before = np.concatenate([[False], (engaged & ~pick("testing").astype(bool))[:-1]])
     onsets = np.flatnonzero(engaged & ~np.concatenate([[False], engaged[:-1]]))
     return {
@@ -95,8 +96,8 @@ def stage_numbers(scene, trace: list[dict], stage: int, subtask: str, eps: float
         "watching_within_4cm_steps": int(watching_near.sum()),
         "min_executed_speed_watching_within_4cm": round(float(speed[watching_near].min()), 3) if watching_near.any() else None,
         "steps_with_an_alignment_taken": int(taken.sum()),
-        "offsets_taken_watching": int((changed & ~hands_on_before).sum()),
-        "offsets_taken_steering": int((changed & hands_on_before).sum()),
+        "offsets_kept_taken_watching": int((kept_new & ~hands_on_before).sum()),
+        "offsets_kept_taken_steering": int((kept_new & hands_on_before).sum()),
         "onsets": [f"{PHASES[op_phase[i]]}/{PHASES[pol_phase[i]]}" for i in onsets],  # operator's / policy's phase
         "share_input_operator_approach_policy_past_it": mean((op_phase == 0) & (pol_phase > 0) & with_input)
         if with_input.any() else None, "engaged_share": mean(pick("engaged")), "input_share": mean(with_input),
