@@ -4,7 +4,7 @@
   paper's five methods (policy, teleop, takeover, blending, cosine), 10 episodes per cell (the paper's
   n = 10 per subtask); per-subtask success, EE path, time, human %.
 - ``calvin-chains``: the five-subtask chains in layout D with policy, teleop and cosine (the paper's
-  Table), 10 episodes per chain, as ``calvin-chains-offset-in-passing`` (the version the latest chain
+  Table), 10 episodes per chain, as ``calvin-chains-offset-while-steering`` (the version the latest chain
   protocol's pre-entered rule picked); summarise with :func:`saps_mjx.statistics.chains.chain_table`.
 - ``calvin-chains-goal-choice``: the chains with the goal-choice stand-in (``goal-choice-chains``: any subtask
   misread as its related wrong one at pi0.5's rate per chain position, Table 1) and the operator who lets
@@ -16,6 +16,10 @@
   robot passing within that offset, and going on along its plan's next leg, as having been at its
   waypoint; ``saps-mjx validate calvin-chains-offset-in-passing`` runs it beside
   ``calvin-chains-accepts-offset``.
+- ``calvin-chains-offset-while-steering``: ``calvin-chains-offset-in-passing`` with an operator who, while it
+  steers, also counts a waypoint reached with the robot within that offset when its plan, moved there,
+  goes on; ``saps-mjx validate calvin-chains-offset-while-steering`` runs it beside
+  ``calvin-chains-offset-in-passing``.
 - ``calvin-chains-evidence`` and ``calvin-chains-release``: the same chains with the operator's two
   release rules by name: ``evidence`` (it lets go once its evidence of trouble falls, with the hand at
   rest) and ``progress`` (it lets go after a test release in which the robot closed on its subgoal).
@@ -92,23 +96,37 @@ OFFSET_IN_PASSING = ACCEPTS_OFFSET.replace(
                                      "or passing within it and going on along its plan's next leg, as at its own "
                                      "waypoint.")
 
+# C5 (experiments/revision-log.md): C4 with an operator whose plan, while it steers, also counts a waypoint
+# reached with the robot within the offset it cannot resolve, where its plan moved there goes on to its
+# next phase (accepts_offset_while_steering): an operator engaged through a whole stage no longer waits
+# for a hover point 1 cm from its own camera estimate. Teleoperation and the policy alone are unchanged by it.
+OFFSET_WHILE_STEERING = OFFSET_IN_PASSING.replace(
+    name="calvin-chains-offset-while-steering",
+    operator_params={**OFFSET_IN_PASSING.operator_params, "accepts_offset_while_steering": True},
+    description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and the operator who lets go on progress, takes "
+                                     "a watched robot stopped within the offset it cannot resolve, or passing "
+                                     "within it and going on along its plan's next leg, as at its own waypoint, "
+                                     "and, while it steers, counts a waypoint reached within that offset.")
+
 STUDIES: dict[str, Study] = {
     "calvin": Study(
         name="calvin", scene="calvin", methods=PAPER_PAIRED_METHODS, episodes=10, variants=SINGLE_VARIANTS, **HUMAN,
         description="The SAPS paper's 11 CALVIN subtasks (drawer, slider, lightbulb, LED, block lifts) in the "
                     "training layout and layout D, with the human-limited experienced operator and the paper's "
                     "device pairing (uncalibrated: no CALVIN pilot ships): policy, teleop, takeover, blending, cosine."),
-    # The default is the version the latest chain protocol's pre-entered rule picked (experiments/revision-log.md, C4).
-    "calvin-chains": OFFSET_IN_PASSING.replace(
+    # The default is the version the latest chain protocol's pre-entered rule picked (experiments/revision-log.md, C5).
+    "calvin-chains": OFFSET_WHILE_STEERING.replace(
         name="calvin-chains", description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and the operator who lets "
-        "go on progress and takes a robot stopped within the offset it cannot resolve, or passing within it and "
-        "going on along its plan's next leg, as at its waypoint (as calvin-chains-offset-in-passing; "
-        "calvin-chains-accepts-offset has C3's operator, calvin-chains-release the scripted stand-in and C1's)."),
+        "go on progress, takes a watched robot stopped within the offset it cannot resolve, or passing within it and "
+        "going on along its plan's next leg, as at its waypoint, and counts its waypoint reached within that offset "
+        "while it steers (as calvin-chains-offset-while-steering; calvin-chains-offset-in-passing has C4's operator, "
+        "calvin-chains-accepts-offset C3's, calvin-chains-release the scripted stand-in and C1's)."),
     "calvin-chains-evidence": EVIDENCE,
     "calvin-chains-release": RELEASE,
     "calvin-chains-goal-choice": GOAL_CHOICE,
     "calvin-chains-accepts-offset": ACCEPTS_OFFSET,
     "calvin-chains-offset-in-passing": OFFSET_IN_PASSING,
+    "calvin-chains-offset-while-steering": OFFSET_WHILE_STEERING,
     "calvin-proxy": Study(
         name="calvin-proxy", scene="calvin", methods=PAPER_METHODS, episodes=10, variants=SINGLE_VARIANTS,
         description="The 11 CALVIN subtasks in both layouts with the goal-directed proxy operator."),
@@ -159,5 +177,18 @@ CHAIN_PROTOCOLS = {
                    "otherwise calvin-chains keeps calvin-chains-accepts-offset (C3's version). Either way all stay "
                    "selectable by name (calvin-chains-offset-in-passing, calvin-chains-accepts-offset, "
                    "calvin-chains-goal-choice, calvin-chains-release).",
+    },
+    # C5: C4 with the operator who also counts a waypoint reached within the offset while it steers,
+    # against the version calvin-chains runs (C4's).
+    "calvin-chains-offset-while-steering": {
+        "comparison": "calvin-chains-offset-in-passing",
+        "decides": "If calvin-chains-offset-while-steering's success skill (1 - its mean absolute error over "
+                   "Cosine's ST-SR and ST-1..ST-5, in points, / the best null's) is ahead of "
+                   "calvin-chains-offset-in-passing's on the same seed by more than 0.05, `run calvin-chains` "
+                   "runs the operator who also counts a waypoint reached within the offset it cannot resolve "
+                   "while it steers from then on; within 0.05 the higher human-share skill decides; otherwise "
+                   "calvin-chains keeps calvin-chains-offset-in-passing (C4's version). Either way all stay "
+                   "selectable by name (calvin-chains-offset-while-steering, calvin-chains-offset-in-passing, "
+                   "calvin-chains-accepts-offset, calvin-chains-goal-choice, calvin-chains-release).",
     },
 }
