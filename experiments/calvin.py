@@ -190,5 +190,16 @@ CHAIN_PROTOCOLS = {
                    "calvin-chains keeps calvin-chains-offset-in-passing (C4's version). Either way all stay "
                    "selectable by name (calvin-chains-offset-while-steering, calvin-chains-offset-in-passing, "
                    "calvin-chains-accepts-offset, calvin-chains-goal-choice, calvin-chains-release).",
+        # The same two versions on a second seed, drawn from a plan of its own name, before any of its
+        # episodes: C5's lead over C4 on one seed was smaller than C4's own spread across two seeds.
+        "replications": {
+            "calvin-chains-offset-while-steering-replication":
+                "A replication of C5's chain protocol on a second seed (no model change). calvin-chains keeps "
+                "calvin-chains-offset-while-steering (C5) if its success skill averaged over the two seeds (C5's "
+                "run and this one) is ahead of calvin-chains-offset-in-passing's (C4's) average over the same two "
+                "seeds by more than 0.05; within 0.05 the higher averaged human-share skill decides; otherwise "
+                "`run calvin-chains` goes back to calvin-chains-offset-in-passing. Both seeds' numbers are "
+                "reported either way, and all versions stay selectable by name.",
+        },
     },
 }

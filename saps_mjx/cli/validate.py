@@ -210,7 +210,9 @@ def run_chains(args, argv, protocol: dict) -> int:
     study = get_study(args.study).replace(episodes=episodes).validated()
     comparison = get_study(protocol["comparison"]).replace(episodes=episodes).validated()
     name = args.name or default_name(args.study, episodes, PAPER_CHAIN_EPISODES)
-    plan = chain_preregistration(study, comparison, protocol["decides"], name)
+    # a replication (a plan of its own name, so its own seed) states its own rule
+    decides = protocol.get("replications", {}).get(name, protocol["decides"])
+    plan = chain_preregistration(study, comparison, decides, name)
     if args.preregister:
         return preregister(name, plan, "the run")
     registered = None if args.unregistered else preregistrations.binding(preregistrations.path_for(name), plan)
@@ -218,7 +220,7 @@ def run_chains(args, argv, protocol: dict) -> int:
     err = console(stderr=True)
     bar, on_progress = progress_bar(err, args.quiet)
     with bar:
-        written = validate_chains(study, comparison, out, decides=protocol["decides"], settings=run_settings(args),
+        written = validate_chains(study, comparison, out, decides=decides, settings=run_settings(args),
                                   registered=registered, name=name, log=err.print, on_progress=on_progress,
                                   manifest=lambda study, **info: manifest(study, argv, **info))
     for version, scored in written["scores"].items():
