@@ -164,3 +164,17 @@ def test_the_kept_run_has_the_policy_alone_and_teleoperation_the_same_in_both_ve
         same = all(row[f] == theirs[key][f] for f in numbers)
         assert same if key[0] in ("policy", "teleop") else True, key
     assert sum(ours[k]["stages_done"] != theirs[k]["stages_done"] for k in ours if k[0] == "cosine") == 2
+
+
+def test_the_replication_ran_its_own_plan_and_rule_on_a_second_seed():
+    from saps_mjx.experiments.calvin import CHAIN_PROTOCOLS
+
+    name = f"{STUDY}-replication"
+    again = json.loads((ROOT / "experiments" / "chains" / name / "chains.json").read_text())
+    first = json.loads((KEPT / "chains.json").read_text())
+    plan = again["preregistration"]
+    assert plan["held"] and plan["binding"]["changed_since"] == [] and plan["name"] == name
+    assert plan["decides"] == CHAIN_PROTOCOLS[STUDY]["replications"][name] != CHAIN_PROTOCOLS[STUDY]["decides"]
+    assert plan["seed"] == 2058447339 != first["preregistration"]["seed"]
+    assert plan["config_sha256"] == first["preregistration"]["config_sha256"]  # the same model, another seed
+    assert all(again["scores"][s]["input_gate"]["passed"] for s in (STUDY, COMPARISON))

@@ -54,12 +54,18 @@ def test_readme_quotes_the_carried_fit_and_the_default_chains_of_the_shipped_fil
     kept = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-offset-while-steering" / "chains.json").read_text())
     scores = kept["scores"]["calvin-chains-offset-while-steering"]
     table = {row["method"]: row for row in scores["table"]}
-    assert f"success skill {scores['skill']['success']['mae']['skill']:.2f} against the best null" in readme
-    assert f"{kept['scores']['calvin-chains-offset-in-passing']['skill']['success']['mae']['skill']:.2f} on the same seed" in readme
-    # the earlier operator on its own seed, from its own kept run
-    own = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-offset-in-passing" / "chains.json").read_text())
-    own_skill = own["scores"]["calvin-chains-offset-in-passing"]["skill"]["success"]["mae"]["skill"]
-    assert f"scored {own_skill:.2f} on its own seed" in readme
+    again = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-offset-while-steering-replication"
+                        / "chains.json").read_text())
+    assert again["preregistration"]["held"] and again["preregistration"]["seed"] != kept["preregistration"]["seed"]
+    skill = lambda run, study: run["scores"][study]["skill"]["success"]["mae"]["skill"]
+    c5, c4 = "calvin-chains-offset-while-steering", "calvin-chains-offset-in-passing"
+    assert (f"success skill {skill(kept, c5):.2f} against the best null (\"Cosine's chains are the policy "
+            f"alone's\"), and {skill(again, c5):.2f} on a second pre-registered seed, ahead of the earlier "
+            f"operator's {skill(kept, c4):.2f} and {skill(again, c4):.2f} on the same seeds") in readme
+    # the replication's rule, entered before its run: the two-seed averages keep the default
+    assert (skill(kept, c5) + skill(again, c5)) / 2 > (skill(kept, c4) + skill(again, c4)) / 2 + 0.05
     assert (f"({table['cosine']['mean_completed']:.2f} subtasks against the policy alone's "
             f"{table['policy']['mean_completed']:.2f}," in readme)
-    assert f"steers on {table['cosine']['human_pct']:.0f}% of the steps" in readme
+    shares = sorted(run["scores"][c5]["table"][-1]["human_pct"] for run in (kept, again))
+    assert all(t["method"] == "cosine" for run in (kept, again) for t in run["scores"][c5]["table"][-1:])
+    assert f"steers on {shares[0]:.0f}-{shares[1]:.0f}% of the steps" in readme
