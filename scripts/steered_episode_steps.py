@@ -58,7 +58,10 @@ def keep_step_state() -> None:
                 "draw": np.asarray(pol.draw), "pol_phase": np.asarray(pol.phase.phase),
                 "op_stage": np.asarray(op.phase.stage), "op_phase": np.asarray(op.phase.phase),
                 "engaged": np.asarray(op.trigger.active, bool), "testing": np.asarray(op.trigger.test_steps) > 0,
-                "op_goal": np.asarray(op.submove.goal), "op_bias": np.asarray(op.percept_bias)}
+                "op_goal": np.asarray(op.submove.goal), "op_bias": np.asarray(op.percept_bias),
+                "op_evidence": np.asarray(op.trigger.evidence), "pull": np.asarray(pol.pull),
+                "noise": np.asarray(pol.noise), "held": np.asarray(pol.last_held, bool),
+                "cand_dist": np.asarray(pol.last_dist), "choice_stage": np.asarray(pol.choice_stage)}
 
     mujoco_backend.trace_step = with_state
 
@@ -76,32 +79,116 @@ def episode_arrays(scene, trace: list[dict], m: int) -> dict[str, np.ndarray]:
     pick = lambda key: np.stack([np.asarray(s[key][m]) for s in trace[:end + 1]])
     obs = jax.vmap(scene.observe)(pick("sensordata"))
     out = {key: pick(key) for key in ("stage", "a_policy", "a_human", "alpha", "memorised", "evidence",
-                                      "pol_phase", "op_stage", "op_phase", "engaged", "testing", "op_goal")}
+                                      "pol_phase", "op_stage", "op_phase", "engaged", "testing", "op_goal",
+                                      "op_evidence", "pull", "held", "cand_dist", "choice_stage")}
     out.update(input=human_input(out["a_human"]), tcp=np.asarray(obs.tcp_pos), fingers=np.asarray(obs.fingers),
                objects=np.asarray(obs.objects), draw=np.float32(trace[0]["draw"][m]),
-               op_bias=np.asarray(trace[0]["op_bias"][m]))
+               op_bias=np.asarray(trace[0]["op_bias"][m]), noise=np.asarray(trace[0]["noise"][m]),
+               joints=np.asarray(obs.joints))  # the real scene's: LIBERO's stage predicates, then its success
     return out
 
 
-def record(study, variant: str, episodes: int, out: pathlib.Path) -> None:
-    """One task's episodes, every method, kept as ``out/VARIANT.npz`` (arrays ``METHOD/EPISODE/FIELD``)."""
+def record(study, variant: str, episodes, out: pathlib.Path, workers: int = 0) -> None:
+    """One task's episodes (indices ``episodes``), every method, kept as ``out/VARIANT.npz`` (arrays
+    ``METHOD/EPISODE/FIELD``); the real scene's on the host backend with ``workers`` LIBERO processes."""
     from saps_mjx.scenes import get_scene
     from saps_mjx.traces.render import record_episodes
 
     scene = get_scene(study.scene)
-    labels, traces = record_episodes(study, variant, range(episodes))
+    episodes = [int(e) for e in episodes]
+    if study.scene == REAL_SCENE:
+        labels, traces = record_host_episodes(study, variant, episodes, workers)
+    else:
+        labels, traces = record_episodes(study, variant, episodes)
     arrays = {}
-    for e, trace in enumerate(traces):
+    for e, trace in zip(episodes, traces):
         for m, label in enumerate(labels):
             for field, value in episode_arrays(scene, trace, m).items():
                 arrays[f"{label}/{e}/{field}"] = value
     np.savez_compressed(out / f"{variant}.npz", **arrays)
 
 
-def recording_meta(study, episodes: int) -> dict:
-    """What a recorded folder holds: the study, its seed, the episodes per cell and the methods."""
-    return {"study": STUDY, "seed": int(study.seed), "episodes": int(episodes),
-            "methods": [m.name for m in study.methods], "backend": "mujoco"}
+# ---- the real LIBERO-PRO tasks: the host backend, recording every step -----------------------------
+REAL_SCENE = "libero-pro-real"
+REAL_PROTOCOL = "inputs-g3"  # the real column's protocol whose episodes are recorded (its study, seed, keys)
+
+
+def tracing_host_backend(scene, workers: int):
+    """The host backend whose rollout keeps every step as the C engine's does (:func:`keep_step_state`'s
+    fields; no physics state: the environments hold it). The host backend records no traces itself:
+    its runs are the studies', whose rows need none."""
+    import dataclasses
+
+    import jax
+
+    from saps_mjx.backends import mujoco_backend
+    from saps_mjx.backends.host_backend import HostBackend, HostRollout
+
+    class TracingRollout(HostRollout):
+        def trace_step(self, slots):
+            used = slice(0, slots.usable)  # the slots past these are padding, never run
+            return mujoco_backend.trace_step(slots.sensors[used], np.zeros((slots.usable, 0)),
+                                             jax.tree.map(lambda x: x[used], slots.state))
+
+    class TracingHostBackend(HostBackend):
+        @property
+        def capabilities(self):
+            return dataclasses.replace(super().capabilities, records_traces=True)
+
+        def make_rollout(self, controller, horizon=None):
+            return TracingRollout(self, controller, horizon or self.scene.horizon)
+
+    return TracingHostBackend(scene, n_workers=workers)
+
+
+def record_host_episodes(study, variant: str, episodes: list[int], workers: int):
+    """The real scene's :func:`saps_mjx.traces.render.record_episodes`: the episodes ``episodes`` of
+    ``variant`` for every method of ``study`` in one batch, each in an environment of its own (the same
+    grid elements, so the same keys, as the study's run); returns (method labels, one trace per episode)."""
+    from saps_mjx.rollout.grid import build_cells, chunk_specs
+    from saps_mjx.rollout.setup import set_up_study
+    from saps_mjx.scenes import get_scene
+
+    study = study.replace(variants=(variant,), episodes=max(study.episodes, max(episodes) + 1)).validated()
+    setup = set_up_study(study, backend=tracing_host_backend(get_scene(study.scene), workers))
+    cells, meta = build_cells(study, setup.scene)
+    n_eps = len(episodes)
+    flat = np.array([i * study.episodes + e for i in range(len(meta)) for e in episodes])  # (method, episode)
+    specs = chunk_specs(cells, study.seed, study.episodes, 0, len(flat), len(meta) * study.episodes,
+                        study.population, flat=flat)
+    trace: list = []
+    with setup:
+        setup.rollout()(specs, trace=trace)
+    traces = []
+    for j in range(n_eps):
+        rows = np.arange(len(meta)) * n_eps + j
+        one = [{k: v[rows] for k, v in step.items()} for step in trace]
+        ended = np.flatnonzero([step["done"].all() for step in one])
+        traces.append(one[:int(ended[0]) + 1] if ended.size else one)
+    return [m["method"] for m in meta], traces
+
+
+def recorded_study(scene: str, seed: int | None, methods) -> object:
+    """What ``record`` rolls out: on the proxy scene ``libero-pro`` at ``seed``; on the real one the real
+    column's G3 study (:data:`REAL_PROTOCOL`), so that its episodes are the shipped rows'."""
+    from saps_mjx.experiments import get_study
+    from saps_mjx.experiments.proxy.real_column import prediction_study
+
+    if scene == REAL_SCENE:
+        study = prediction_study(REAL_SCENE, 25, REAL_PROTOCOL)
+        study = study.replace(seed=seed) if seed is not None else study
+    else:
+        study = get_study(STUDY).replace(seed=seed if seed is not None else json.loads(PREREGISTRATION.read_text())["seed"])
+    return study.replace(methods=tuple(m for m in study.methods if m.name in methods)).validated()
+
+
+def recording_meta(study, episodes) -> dict:
+    """What a recorded folder holds: the study, its scene and seed, the episodes (how many from 0, or
+    which) and the methods."""
+    real = study.scene == REAL_SCENE
+    return {"study": study.name if real else STUDY, "scene": study.scene, "seed": int(study.seed),
+            "episodes": episodes if isinstance(episodes, int) else [int(e) for e in episodes],
+            "methods": [m.name for m in study.methods], "backend": "host" if real else "mujoco"}
 
 
 def read_meta(steps: pathlib.Path) -> dict:
@@ -127,7 +214,7 @@ def load_episodes(steps: pathlib.Path, variant: str) -> dict[str, list[dict]]:
     for key in data.files:
         method, e, field = key.split("/")
         out[method].setdefault(int(e), {})[field] = data[key]
-    return {method: [eps[e] | {"input": human_input(eps[e]["a_human"])} for e in sorted(eps)]
+    return {method: [eps[e] | {"input": human_input(eps[e]["a_human"]), "episode": e} for e in sorted(eps)]
             for method, eps in out.items()}
 
 
@@ -252,6 +339,152 @@ def mugs_mechanism(s: dict) -> str:
     return "other"
 
 
+# ---- the real tasks' misses: one mechanism per failure (pure, on one episode's arrays) -------------
+MOVED_M = 0.01     # a choice: the instructed object this far (xy) from its start has been pushed, not jittered
+FELL_M = 0.05      # a choice: this far below its start it has fallen off what it stood on (a cabinet, a box)
+STILL_M = 0.002    # a choice: a hand that moved less than this over STILL_STEPS is stuck
+STILL_STEPS = 100  #   (5 s at 20 Hz; the machine's grasp and release take under 0.5 s)
+
+
+def miss_summary(ep: dict, obj: int, grasp_offset: np.ndarray, top_m: float | None, hold_reach_m: float | None,
+                 n_stages: int) -> dict:
+    """What :func:`miss_mechanism` reads of one episode: whether and how the instructed object (index
+    ``obj``, its grasp point ``grasp_offset`` from its centre, its top ``top_m`` above its centre) was
+    pushed or knocked off before any lift and by whom, each lift and how it ended (the grasp point's
+    largest distance from the tcp against the scene's in-hand reach ``hold_reach_m``), and whether the
+    hand was stuck at the end, with the stand-in's binding and the operator's state."""
+    stage, tcp, o = ep["stage"].astype(int), ep["tcp"], ep["objects"][:, obj]
+    n = stage.size
+    success = bool(stage[-1] >= n_stages)
+    start = o[0]
+    lifted = o[:, 2] > start[2] + LIFTED_M
+    first_lift = int(np.argmax(lifted)) if lifted.any() else n
+    xy_moved = np.linalg.norm(o[:, :2] - start[:2], axis=-1)
+    fell = o[:, 2] < start[2] - FELL_M
+    operator_drives = ep["input"] & (ep["alpha"] < 1.0)  # its input reaches the robot this step
+    pushed_at = np.flatnonzero((xy_moved > MOVED_M) & (np.arange(n) < first_lift))
+    t_push = int(pushed_at[0]) if pushed_at.size else None
+    # who drove the hand over the few steps up to the push (the object moves a step after the contact)
+    window = slice(max(0, t_push - 5), t_push + 1) if t_push is not None else slice(0, 0)
+    summary = {
+        "success": success, "steps": int(n), "memorised_share": round(float(ep["memorised"].mean()), 3),
+        "memorised_at_end": bool(ep["memorised"][-1]), "engaged_share": round(float(ep["engaged"].mean()), 3),
+        "input_share": round(float(ep["input"].mean()), 3),
+        "pushed_before_any_lift_at": t_push,
+        "operator_drove_at_push": bool(operator_drives[window].any()) if t_push is not None else None,
+        "tcp_z_at_push_m": round(float(tcp[t_push, 2]), 3) if t_push is not None else None,
+        "object_top_at_push_m": (round(float(o[t_push, 2] + top_m), 3)
+                                 if t_push is not None and top_m is not None else None),
+        "largest_push_before_any_lift_m": round(float(xy_moved[:first_lift].max()), 3) if first_lift else 0.0,
+        "knocked_off_before_any_lift": bool(fell[:first_lift].any()),
+    }
+    lifts = stretches(lifted)
+    ended = []
+    for i, (t, k) in enumerate(lifts):
+        stop = min(t + k, n - 1)
+        # put down where it belongs: the task's stage moved on by soon after, or the episode's last lift of a success
+        placed = bool(stage[min(stop + 10, n - 1)] > stage[t] or (success and i == len(lifts) - 1))
+        gap = np.linalg.norm(o[t:t + k] + grasp_offset - tcp[t:t + k], axis=-1)
+        # the stand-in's machine left its lift or carry for a new approach while the object was still up
+        phase = ep["pol_phase"][t:t + k].astype(int)
+        reapproach = bool(((phase == 0) & (np.arange(k) > 0)).any())
+        ended.append({"at": int(t), "steps": int(k), "placed": placed,
+                      "largest_grasp_point_gap_m": round(float(gap.max()), 3),
+                      "beyond_hold_reach": bool(hold_reach_m is not None and gap.max() > hold_reach_m),
+                      "machine_reapproached_while_up": reapproach,
+                      "operator_engaged": bool(ep["engaged"][t:t + k].any()),
+                      "blended": bool((ep["alpha"][t:t + k] < 1.0).any() & ep["input"][t:t + k].any()),
+                      "fell_to_m": round(float(o[stop, 2]), 3)})
+    summary["lifts"] = len(lifts)
+    summary["drops"] = int(sum(not e["placed"] for e in ended))
+    summary["drops_beyond_hold_reach"] = int(sum(not e["placed"] and e["beyond_hold_reach"] for e in ended))
+    summary["drops_machine_reapproached"] = int(sum(not e["placed"] and e["machine_reapproached_while_up"] for e in ended))
+    summary["drops_with_operator_engaged"] = int(sum(not e["placed"] and e["operator_engaged"] for e in ended))
+    summary["lift_details"] = ended
+    tail = tcp[-STILL_STEPS:]
+    summary["stuck_at_end"] = bool(not success and n >= STILL_STEPS
+                                   and np.linalg.norm(tail.max(0) - tail.min(0)) < STILL_M)
+    summary["end_policy_phase"] = PHASES[int(ep["pol_phase"][-1])]
+    summary["end_operator_engaged"] = bool(ep["engaged"][-1])
+    summary["end_tcp_above_grasp_point_m"] = round(float(tcp[-1, 2] - (o[-1, 2] + grasp_offset[2])), 3)
+    summary["end_tcp_xy_from_grasp_point_m"] = round(float(np.linalg.norm(tcp[-1, :2] - o[-1, :2] - grasp_offset[:2])), 3)
+    summary["object_z_drop_at_end_m"] = round(float(start[2] - o[-1, 2]), 3)
+    return summary
+
+
+def miss_mechanism(s: dict) -> str:
+    """One episode's mechanism from its :func:`miss_summary`."""
+    if s["success"]:
+        return "success"
+    if s["knocked_off_before_any_lift"]:
+        return ("knocked off its support before any grasp, the operator driving"
+                if s["operator_drove_at_push"] else "knocked off its support before any grasp")
+    if s["drops"]:
+        return "lifted and dropped (the machine re-approached while the object was up)" \
+            if s["drops_machine_reapproached"] else "lifted and dropped"
+    if s["pushed_before_any_lift_at"] is not None and s["stuck_at_end"]:
+        return ("pushed on its support by the operator's hand, then the descent blocked above it"
+                if s["operator_drove_at_push"] else "pushed on its support, then the descent blocked above it")
+    if s["stuck_at_end"]:
+        return "the hand stuck"
+    return "other"
+
+
+def real_misses(steps: pathlib.Path, proxy_steps: pathlib.Path | None, variants=None) -> dict:
+    """Per recorded real task and method: each episode's :func:`miss_summary` and mechanism, whether it
+    reproduces the real column's row (success, steps), the mechanisms' counts over the failures and the
+    successes, and the same episodes on the proxy scene (from ``proxy_steps``)."""
+    from saps_mjx.experiments.proxy.proxy_check import read_rows
+    from saps_mjx.experiments.proxy.real_column import HERE, PROTOCOLS
+    from saps_mjx.scenes import get_scene
+    from saps_mjx.scenes.libero_real import HOLD_REACH
+
+    real, proxy = get_scene(REAL_SCENE), get_scene("libero-pro")
+    column = HERE / PROTOCOLS[REAL_PROTOCOL].folder / "real"
+    names = variants or sorted(f.stem for f in steps.glob("*.npz"))
+    out = {"recorded": read_meta(steps), "proxy_recorded": read_meta(proxy_steps) if proxy_steps else None}
+    for name in names:
+        variant = real.select_variants([name])[0]
+        row = {k: np.asarray(v)[0] for k, v in variant.params["task"].items()}
+        obj = int(row["object"])
+        top = float(np.asarray(real.layouts[name]["extents"])[obj][1][2])
+        rows = {(r["method_name"], int(r["episode"])): r for r in read_rows(str(column / f"{name}.csv"))}
+        p_variant = proxy.select_variants([name])[0].params
+        p_obj = int(np.asarray(p_variant["task"]["object"])[0])
+        p_eps = load_episodes(proxy_steps, name) if proxy_steps and (proxy_steps / f"{name}.npz").is_file() else {}
+        for method, eps in load_episodes(steps, name).items():
+            p_by = {e["episode"]: e for e in p_eps.get(method, [])}
+            per = []
+            for ep in eps:
+                s = miss_summary(ep, obj, row["grasp_offset"], top, HOLD_REACH, int(variant.params["n_stages"]))
+                shipped = rows.get((method, ep["episode"]))
+                s = {"episode": ep["episode"], "mechanism": miss_mechanism(s),
+                     "shipped_success": str(shipped["success"]) == "True" if shipped else None,
+                     "shipped_steps": int(float(shipped["steps"])) if shipped else None, **s}
+                if ep["episode"] in p_by:
+                    ps = miss_summary(p_by[ep["episode"]], p_obj, np.zeros(3), None, None, int(p_variant["n_stages"]))
+                    s["proxy"] = {k: ps[k] for k in ("success", "steps", "memorised_at_end", "lifts", "drops",
+                                                     "largest_push_before_any_lift_m", "knocked_off_before_any_lift")}
+                per.append(s)
+            fails = [s for s in per if not s["success"]]
+            out[f"{name}/{method}"] = {
+                "episodes": len(per), "failures": len(fails),
+                "success_as_shipped": sum(s["success"] == s["shipped_success"] for s in per),
+                "steps_as_shipped": sum(s["steps"] == s["shipped_steps"] for s in per),
+                "mechanisms": dict(collections.Counter(s["mechanism"] for s in fails).most_common()),
+                "failures_pushed_by_the_operator_before_any_lift": sum(bool(s["operator_drove_at_push"]) for s in fails),
+                "successes_pushed_by_the_operator_before_any_lift": sum(
+                    bool(s["operator_drove_at_push"]) for s in per if s["success"]),
+                "failures_with_a_drop": sum(s["drops"] > 0 for s in fails),
+                "successes_with_a_drop": sum(s["drops"] > 0 for s in per if s["success"]),
+                "drops": sum(s["drops"] for s in per), "drops_beyond_hold_reach": sum(s["drops_beyond_hold_reach"] for s in per),
+                "drops_machine_reapproached": sum(s["drops_machine_reapproached"] for s in per),
+                "drops_with_operator_engaged": sum(s["drops_with_operator_engaged"] for s in per),
+                "proxy_successes": sum(s["proxy"]["success"] for s in per if "proxy" in s),
+                "per_episode": per}
+    return out
+
+
 # ---- where intervention steps go (pure, on one episode's arrays) ---------------------------------
 def cosine(a, b) -> np.ndarray:
     """Per row, the cosine of two motions (0 where either is zero, as the rule defines it)."""
@@ -352,12 +585,20 @@ def main() -> None:
     from saps_mjx.scenes.libero_pro import OPEN_DRAWER
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=("record", "mugs", "intervention"))
+    p.add_argument("what", choices=("record", "mugs", "intervention", "real-misses"))
     p.add_argument("--variants", default="", help="comma-separated tasks (default: the study's ten)")
     p.add_argument("--episodes", type=int, default=25)
     p.add_argument("--seed", type=int, help="default: the held-out run's pre-registered seed")
+    p.add_argument("--scene", choices=("libero-pro", REAL_SCENE), default="libero-pro",
+                   help=f"record: the proxy scene, or the real tasks (host backend; the real column's {REAL_PROTOCOL} study)")
+    p.add_argument("--methods", default=",".join(METHODS), help="record: comma-separated methods")
+    p.add_argument("--episode-list", default="", help="record: comma-separated episode indices (instead of 0..N-1)")
+    p.add_argument("--workers", type=int, default=0, help="record on the real tasks: LIBERO worker processes "
+                                                          "(0: in this process)")
     p.add_argument("--out", type=pathlib.Path, help="record: the folder for the per-step files")
-    p.add_argument("--steps", type=pathlib.Path, help="mugs, intervention: record's folder")
+    p.add_argument("--steps", type=pathlib.Path, help="mugs, intervention, real-misses: record's folder")
+    p.add_argument("--proxy-steps", type=pathlib.Path,
+                   help="real-misses: record's folder of the same episodes on the proxy scene")
     args = p.parse_args()
     study = get_study(STUDY)
     scene = get_scene(study.scene)
@@ -369,17 +610,29 @@ def main() -> None:
             raise SystemExit(f"--episodes: must be an integer >= 1, got {args.episodes}")
         if args.out is None:
             raise SystemExit("--out: record needs a folder for its per-step files")
+        methods = [m for m in args.methods.split(",") if m]
+        if unknown := [m for m in methods if m not in METHODS]:
+            raise SystemExit(f"--methods: {unknown[0]!r} is not one of {', '.join(METHODS)}")
+        try:
+            episodes = [int(e) for e in args.episode_list.split(",") if e] or list(range(args.episodes))
+        except ValueError:
+            raise SystemExit(f"--episode-list: comma-separated integers, got {args.episode_list!r}") from None
+        if min(episodes) < 0:
+            raise SystemExit(f"--episode-list: indices must be >= 0, got {min(episodes)}")
         args.out.mkdir(parents=True, exist_ok=True)
-        seed = args.seed if args.seed is not None else json.loads(PREREGISTRATION.read_text())["seed"]
         keep_step_state()
-        study = study.replace(seed=seed, methods=tuple(m for m in study.methods if m.name in METHODS)).validated()
-        (args.out / "meta.json").write_text(json.dumps(recording_meta(study, args.episodes)))
+        study = recorded_study(args.scene, args.seed, methods)
+        (args.out / "meta.json").write_text(json.dumps(recording_meta(
+            study, episodes if args.episode_list else args.episodes)))
         for variant in variants:
-            record(study, variant, args.episodes, args.out)
+            record(study, variant, episodes, args.out, args.workers)
             print(f"{variant}: kept", flush=True)
         return
     if args.steps is None:
         raise SystemExit(f"--steps: {args.what} reads record's folder")
+    if args.what == "real-misses":
+        print(json.dumps(real_misses(args.steps, args.proxy_steps, variants if args.variants else None), indent=1))
+        return
     if args.what == "mugs":
         variant = scene.select_variants(["task_mugs"])[0].params
         out = {}
