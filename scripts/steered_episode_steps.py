@@ -141,10 +141,11 @@ def tracing_host_backend(scene, workers: int):
     return TracingHostBackend(scene, n_workers=workers)
 
 
-def record_host_episodes(study, variant: str, episodes: list[int], workers: int):
+def record_host_episodes(study, variant: str, episodes: list[int], workers: int, n_steps: int | None = None):
     """The real scene's :func:`saps_mjx.traces.render.record_episodes`: the episodes ``episodes`` of
     ``variant`` for every method of ``study`` in one batch, each in an environment of its own (the same
-    grid elements, so the same keys, as the study's run); returns (method labels, one trace per episode)."""
+    grid elements, so the same keys, as the study's run), to their time limit or ``n_steps``; returns
+    (method labels, one trace per episode)."""
     from saps_mjx.rollout.grid import build_cells, chunk_specs
     from saps_mjx.rollout.setup import set_up_study
     from saps_mjx.scenes import get_scene
@@ -158,7 +159,7 @@ def record_host_episodes(study, variant: str, episodes: list[int], workers: int)
                         study.population, flat=flat)
     trace: list = []
     with setup:
-        setup.rollout()(specs, trace=trace)
+        setup.rollout()(specs, n_steps=n_steps, trace=trace)
     traces = []
     for j in range(n_eps):
         rows = np.arange(len(meta)) * n_eps + j

@@ -172,7 +172,13 @@ class GoalChoicePolicy(ChunkPolicy):
         super().__init__(scene)
         task = scene.variants[0].params["task"]
         self._points = "object" in task       # rows name an object: candidates have points
-        self._places = "target" in task       # rows name a place point
+        # A scene whose rows name the place by one of its observed points, and whose grasp is not at the
+        # object's centre (the real LIBERO tasks: a bowl is held at its rim, 5 cm from its centre), gives
+        # the candidates' place point and in-hand test (``candidate_place``, ``candidate_in_hand``); the
+        # project's scenes name a fixed place point (``target``) and grasp objects at their centre.
+        self._place_of = getattr(scene, "candidate_place", None)
+        self._in_hand = getattr(scene, "candidate_in_hand", None)
+        self._places = "target" in task or self._place_of is not None  # rows name a place point
 
     @classmethod
     def fixed_assumptions(cls) -> tuple:
@@ -212,9 +218,15 @@ class GoalChoicePolicy(ChunkPolicy):
         """(point, in the hand) of one binding: its object's point until that object is in the hand,
         then its place point (rows without one: the tcp itself)."""
         obj = row["object"]
-        held = (jnp.linalg.norm(obs.objects[obj] - obs.tcp_pos) < GRIP_REACH) \
-            & (jnp.sum(obs.fingers) < 2 * FINGER_OPEN - HELD_CLOSED_BY)
-        place = row["target"] if self._places else obs.tcp_pos
+        if self._in_hand is not None:
+            held = self._in_hand(obs, row)
+        else:
+            held = (jnp.linalg.norm(obs.objects[obj] - obs.tcp_pos) < GRIP_REACH) \
+                & (jnp.sum(obs.fingers) < 2 * FINGER_OPEN - HELD_CLOSED_BY)
+        if self._place_of is not None:
+            place = self._place_of(row, est)
+        else:
+            place = row["target"] if self._places else obs.tcp_pos
         return jnp.where(held, place, est[obj]), held
 
     def candidate(self, obs: Obs, row: dict, est: jax.Array):

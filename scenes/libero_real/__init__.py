@@ -284,12 +284,24 @@ class LiberoRealScene(Scene):
         nxt, target, grip, failed = jax.tree.map(lambda d, p: jnp.where(row["skill"] == OPEN, d, p), drawer, place)
         return ph.advance(nxt, failed), target, grip
 
+    def candidate_in_hand(self, obs: Obs, row) -> jax.Array:
+        """The row's object is in the hand: the fingers neither shut nor open and its grasp point (not its
+        centre: a bowl is held at its rim) within ``HOLD_REACH`` of the tcp. The expert's test, and the
+        goal-choice stand-in's (its default, the object's centre within 3 cm of the tcp, never holds
+        for a bowl held at its rim)."""
+        opening = jnp.sum(obs.fingers)
+        return ((opening > HOLD_OPENING[0]) & (opening < HOLD_OPENING[1])
+                & (jnp.linalg.norm(obs.objects[row["object"]] + row["grasp_offset"] - obs.tcp_pos) < HOLD_REACH))
+
+    def candidate_place(self, row, est) -> jax.Array:
+        """Where the row puts its object, in the positions ``est`` (the rows name the place by one of
+        the observed points, not by a fixed point as the project's scenes do)."""
+        return est[row["place"]]
+
     def _place_machine(self, ph, obs, est, row):
         grasp = est[row["object"]] + row["grasp_offset"]
         release = est[row["place"]] + row["release_offset"]
-        opening = jnp.sum(obs.fingers)
-        holding = ((opening > HOLD_OPENING[0]) & (opening < HOLD_OPENING[1])
-                   & (jnp.linalg.norm(obs.objects[row["object"]] + row["grasp_offset"] - obs.tcp_pos) < HOLD_REACH))
+        holding = self.candidate_in_hand(obs, row)
         placed = obs.joints[row["index"]] > 0.5
         nxt, target, grip, failed = pick_place_step(ph, obs, grasp, release, obj=row["object"],
                                                     half_z=row["rest_z"], holding=holding, placed=placed)
