@@ -396,6 +396,14 @@ def miss_summary(ep: dict, obj: int, grasp_offset: np.ndarray, top_m: float | No
                       "operator_engaged": bool(ep["engaged"][t:t + k].any()),
                       "blended": bool((ep["alpha"][t:t + k] < 1.0).any() & ep["input"][t:t + k].any()),
                       "fell_to_m": round(float(o[stop, 2]), 3)})
+    up_input = lifted & ep["input"]
+    cos = cosine(ep["a_human"][:, :3], ep["a_policy"][:, :3]) if "a_human" in ep else np.zeros(n)
+    # while the object is up and the operator's input reaches the robot: do the two commands agree?
+    summary["input_steps_while_up"] = int(up_input.sum())
+    summary["cos_operator_policy_while_up"] = round(float(cos[up_input].mean()), 2) if up_input.any() else None
+    mem = ep["memorised"].astype(bool)
+    to_instructed = np.flatnonzero(~mem[1:] & mem[:-1]) + 1
+    summary["first_flip_to_instructed_at"] = int(to_instructed[0]) if to_instructed.size else None
     summary["lifts"] = len(lifts)
     summary["drops"] = int(sum(not e["placed"] for e in ended))
     summary["drops_beyond_hold_reach"] = int(sum(not e["placed"] and e["beyond_hold_reach"] for e in ended))
@@ -431,10 +439,11 @@ def miss_mechanism(s: dict) -> str:
     return "other"
 
 
-def real_misses(steps: pathlib.Path, proxy_steps: pathlib.Path | None, variants=None) -> dict:
-    """Per recorded real task and method: each episode's :func:`miss_summary` and mechanism, whether it
-    reproduces the real column's row (success, steps), the mechanisms' counts over the failures and the
-    successes, and the same episodes on the proxy scene (from ``proxy_steps``)."""
+def real_misses(steps: list[pathlib.Path], proxy_steps: list[pathlib.Path], variants=None) -> dict:
+    """Per recorded real task and method (``steps``: record's folders on the real tasks): each episode's
+    :func:`miss_summary` and mechanism, whether it reproduces the real column's row (success, steps),
+    the mechanisms' counts over the failures and the successes, and the same episodes on the proxy
+    scene (from ``proxy_steps``, record's folders on the proxy)."""
     from saps_mjx.experiments.proxy.proxy_check import read_rows
     from saps_mjx.experiments.proxy.real_column import HERE, PROTOCOLS
     from saps_mjx.scenes import get_scene
@@ -442,9 +451,10 @@ def real_misses(steps: pathlib.Path, proxy_steps: pathlib.Path | None, variants=
 
     real, proxy = get_scene(REAL_SCENE), get_scene("libero-pro")
     column = HERE / PROTOCOLS[REAL_PROTOCOL].folder / "real"
-    names = variants or sorted(f.stem for f in steps.glob("*.npz"))
-    out = {"recorded": read_meta(steps), "proxy_recorded": read_meta(proxy_steps) if proxy_steps else None}
-    for name in names:
+    out = {"recorded": [read_meta(d) for d in steps], "proxy_recorded": [read_meta(d) for d in proxy_steps]}
+    for folder, name in [(d, f.stem) for d in steps for f in sorted(d.glob("*.npz"))]:
+        if variants and name not in variants:
+            continue
         variant = real.select_variants([name])[0]
         row = {k: np.asarray(v)[0] for k, v in variant.params["task"].items()}
         obj = int(row["object"])
@@ -452,9 +462,15 @@ def real_misses(steps: pathlib.Path, proxy_steps: pathlib.Path | None, variants=
         rows = {(r["method_name"], int(r["episode"])): r for r in read_rows(str(column / f"{name}.csv"))}
         p_variant = proxy.select_variants([name])[0].params
         p_obj = int(np.asarray(p_variant["task"]["object"])[0])
-        p_eps = load_episodes(proxy_steps, name) if proxy_steps and (proxy_steps / f"{name}.npz").is_file() else {}
-        for method, eps in load_episodes(steps, name).items():
-            p_by = {e["episode"]: e for e in p_eps.get(method, [])}
+        p_eps = collections.defaultdict(dict)  # method -> episode -> the proxy's arrays
+        for d in proxy_steps:
+            if (d / f"{name}.npz").is_file():
+                for method, eps in load_episodes(d, name).items():
+                    p_eps[method].update((e["episode"], e) for e in eps)
+        for method, eps in load_episodes(folder, name).items():
+            if f"{name}/{method}" in out:
+                raise SystemExit(f"--steps: {name}/{method} is recorded in two of the folders; give one")
+            p_by = p_eps.get(method, {})
             per = []
             for ep in eps:
                 s = miss_summary(ep, obj, row["grasp_offset"], top, HOLD_REACH, int(variant.params["n_stages"]))
@@ -464,7 +480,8 @@ def real_misses(steps: pathlib.Path, proxy_steps: pathlib.Path | None, variants=
                      "shipped_steps": int(float(shipped["steps"])) if shipped else None, **s}
                 if ep["episode"] in p_by:
                     ps = miss_summary(p_by[ep["episode"]], p_obj, np.zeros(3), None, None, int(p_variant["n_stages"]))
-                    s["proxy"] = {k: ps[k] for k in ("success", "steps", "memorised_at_end", "lifts", "drops",
+                    s["proxy"] = {k: ps[k] for k in ("success", "steps", "memorised_at_end", "first_flip_to_instructed_at",
+                                                     "lifts", "drops",
                                                      "largest_push_before_any_lift_m", "knocked_off_before_any_lift")}
                 per.append(s)
             fails = [s for s in per if not s["success"]]
@@ -481,7 +498,8 @@ def real_misses(steps: pathlib.Path, proxy_steps: pathlib.Path | None, variants=
                 "drops": sum(s["drops"] for s in per), "drops_beyond_hold_reach": sum(s["drops_beyond_hold_reach"] for s in per),
                 "drops_machine_reapproached": sum(s["drops_machine_reapproached"] for s in per),
                 "drops_with_operator_engaged": sum(s["drops_with_operator_engaged"] for s in per),
-                "proxy_successes": sum(s["proxy"]["success"] for s in per if "proxy" in s),
+                "proxy_successes": (sum(s["proxy"]["success"] for s in per if "proxy" in s)
+                                    if any("proxy" in s for s in per) else None),
                 "per_episode": per}
     return out
 
@@ -597,9 +615,10 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=0, help="record on the real tasks: LIBERO worker processes "
                                                           "(0: in this process)")
     p.add_argument("--out", type=pathlib.Path, help="record: the folder for the per-step files")
-    p.add_argument("--steps", type=pathlib.Path, help="mugs, intervention, real-misses: record's folder")
-    p.add_argument("--proxy-steps", type=pathlib.Path,
-                   help="real-misses: record's folder of the same episodes on the proxy scene")
+    p.add_argument("--steps", type=pathlib.Path, nargs="+",
+                   help="mugs, intervention: record's folder; real-misses: record's folders on the real tasks")
+    p.add_argument("--proxy-steps", type=pathlib.Path, nargs="*", default=[],
+                   help="real-misses: record's folders of the same episodes on the proxy scene")
     args = p.parse_args()
     study = get_study(STUDY)
     scene = get_scene(study.scene)
@@ -634,6 +653,9 @@ def main() -> None:
     if args.what == "real-misses":
         print(json.dumps(real_misses(args.steps, args.proxy_steps, variants if args.variants else None), indent=1))
         return
+    if len(args.steps) > 1:
+        raise SystemExit(f"--steps: {args.what} reads one folder")
+    args.steps = args.steps[0]
     if args.what == "mugs":
         variant = scene.select_variants(["task_mugs"])[0].params
         out = {}
