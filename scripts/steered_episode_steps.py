@@ -619,6 +619,9 @@ def main() -> None:
                    help="mugs, intervention: record's folder; real-misses: record's folders on the real tasks")
     p.add_argument("--proxy-steps", type=pathlib.Path, nargs="*", default=[],
                    help="real-misses: record's folders of the same episodes on the proxy scene")
+    p.add_argument("--after-fix-steps", type=pathlib.Path, nargs="*", default=[],
+                   help="real-misses: record's folders on the real tasks with the stand-in's place and in-hand "
+                        "test from the scene (read apart, as after_the_fix)")
     args = p.parse_args()
     study = get_study(STUDY)
     scene = get_scene(study.scene)
@@ -651,7 +654,11 @@ def main() -> None:
     if args.steps is None:
         raise SystemExit(f"--steps: {args.what} reads record's folder")
     if args.what == "real-misses":
-        print(json.dumps(real_misses(args.steps, args.proxy_steps, variants if args.variants else None), indent=1))
+        chosen = variants if args.variants else None
+        out = real_misses(args.steps, args.proxy_steps, chosen)
+        if args.after_fix_steps:
+            out["after_the_fix"] = real_misses(args.after_fix_steps, [], chosen)
+        print(json.dumps(out, indent=1))
         return
     if len(args.steps) > 1:
         raise SystemExit(f"--steps: {args.what} reads one folder")
