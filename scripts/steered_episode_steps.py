@@ -1,9 +1,12 @@
-"""Every step of the default LIBERO-PRO version's shared-autonomy episodes: what fails on task_mugs, and
-where each method's intervention steps go.
+"""Every step of the default LIBERO-PRO version's shared-autonomy episodes: what fails on task_mugs,
+where each method's intervention steps go, and why cells miss on the real LIBERO-PRO tasks.
 
     python scripts/steered_episode_steps.py record [--variants ALL] [--episodes 25] [--seed SEED] --out DIR
     python scripts/steered_episode_steps.py mugs --steps DIR
     python scripts/steered_episode_steps.py intervention --steps DIR
+    LIBERO_CONFIG_PATH=$(mktemp -d) python scripts/steered_episode_steps.py record --scene libero-pro-real \
+        --variants TASK --methods METHOD --episode-list 0,3 --workers 2 --out DIR
+    python scripts/steered_episode_steps.py real-misses --steps DIR... [--proxy-steps DIR...] [--after-fix-steps DIR...]
 
 ``record`` rolls out episodes 0..N-1 of Takeover, Blending and Cosine of ``libero-pro`` (the
 goal-choice stand-in steered by the hand's outside motion, the operator who lets go on progress and
@@ -18,6 +21,16 @@ successes and failures, how many steps carry the operator's input, in how many s
 what length, at which stage and subgoal phase, and how its command points relative to the policy's
 (:func:`intervention_numbers`). docs/trust.md's LIBERO-PRO G3 section quotes both; their outputs are
 kept beside the run (``experiments/calibrations/fitted/libero-pro-human-goal-choice-3/``).
+
+``record --scene libero-pro-real`` rolls out the real column's G3 study (``real_column --protocol
+inputs-g3``: its calibration and seed, so an episode's key is the shipped row's) on the real tasks, on
+a host backend that keeps every step (LIBERO workers; about 0.12 CPU-seconds a step), and keeps the
+same fields plus LIBERO's stage predicates; ``--methods`` and ``--episode-list`` pick the cells and
+episodes (the proxy's same episodes: the same options without ``--scene``). ``real-misses`` gives each
+recorded real episode one mechanism (:func:`miss_mechanism`: the instructed object pushed or knocked
+off before any grasp and by whom, lifts that ended in a drop, a hand stuck at the end), says whether it
+reproduces the shipped row, and sets the proxy's same episodes beside it; docs/trust.md's G3 real-column
+section quotes it (``experiments/proxy/real_column_g3/real_misses.json``).
 """
 
 from __future__ import annotations
