@@ -182,7 +182,8 @@ class GoalChoicePolicy(ChunkPolicy):
 
     @classmethod
     def fixed_assumptions(cls) -> tuple:
-        return (("held_reach_m", GRIP_REACH, "an object counts as in the hand within this of the tcp",
+        return (("held_reach_m", GRIP_REACH, "an object counts as in the hand within this of the tcp (where the "
+                 "scene gives no in-hand test of its own, as the real LIBERO tasks do)",
                  "the arm's grip test reach (scenes/arm.py GRIP_REACH)"),
                 ("held_closed_by_m", HELD_CLOSED_BY, "... with the fingers closed at least this far from open",
                  "a choice: below every object's width across the pads"),
