@@ -87,6 +87,11 @@ def _greedy_makespan(durations, slots: int) -> int:
     return max(free_at)
 
 
+# The scheduler's tests run the pick scene's default controller at one slot count, so that its programs
+# (compiled for a batch: about 10 CPU s each new size) are compiled once for both.
+SLOTS = 6
+
+
 @pytest.mark.slow
 def test_scheduler_steps_only_live_episodes_and_refills_slots_at_once():
     """Physics is stepped exactly for the control steps each episode was live; a finished episode's
@@ -102,15 +107,15 @@ def test_scheduler_steps_only_live_episodes_and_refills_slots_at_once():
         physics_step, step = setup.backend.physics_step, run.programs["step"]
         setup.backend.physics_step = lambda states, *a: stepped.append(len(states)) or physics_step(states, *a)
         run.programs["step"] = lambda *a: calls.__setitem__(0, calls[0] + 1) or step(*a)
-        blocks, total = _grid_blocks(study, setup.scene, 4)
+        blocks, total = _grid_blocks(study, setup.scene, SLOTS)
         results = {}
         for ids, out in run.stream(blocks):
             results.update({int(i): int(s) for i, s in zip(ids, out["steps"])})
-    assert sorted(results) == list(range(total))
+    assert sorted(results) == list(range(total)) and total > SLOTS  # more episodes than slots: refills
     steps = [results[i] for i in range(total)]
     assert sum(stepped) == sum(steps)  # no physics for finished episodes
     # an episode occupies its slot for its live steps and the step that found it done
-    assert calls[0] == _greedy_makespan([min(s + 1, setup.horizon) for s in steps], 4)
+    assert calls[0] == _greedy_makespan([min(s + 1, setup.horizon) for s in steps], SLOTS)
 
 
 def test_shared_physics_gives_the_same_numbers_for_less_physics():
@@ -128,7 +133,7 @@ def test_shared_physics_gives_the_same_numbers_for_less_physics():
         with set_up_study(study, "mujoco") as setup:
             setup.backend.share_physics = share
             run = setup.rollout()
-            blocks, total = _grid_blocks(study, setup.scene, 6)
+            blocks, total = _grid_blocks(study, setup.scene, SLOTS)
             out = {int(i): {f: np.asarray(v)[j] for f, v in o.items()}
                    for ids, o in run.stream(blocks) for j, i in enumerate(ids)}
             results[share], counts[share] = out, (run.rows_stepped, run.rows_shared)
