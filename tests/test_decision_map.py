@@ -53,11 +53,13 @@ def test_the_default_study_reports_its_map(tmp_path):
     from saps_mjx.cli import main
 
     out = tmp_path / "r"
-    assert main(["run", "--episodes", "1", "--map-episodes", "1", "--variants", "nominal", "--out", str(out),
+    # 5 methods x 3 episodes, and the map's 3 shared-autonomy methods x 5: one batch size, so the study's
+    # programs (compiled for a batch) serve the map's points and the second run too.
+    assert main(["run", "--episodes", "3", "--map-episodes", "5", "--variants", "nominal", "--out", str(out),
                  "--quiet"]) == 0
     report = (out / "report.md").read_text()
     assert "## What the answer rests on" in report and "policy.near_sight_m" in report
     assert (out / "decision_map.png").stat().st_size > 0 and (out / "decision_map.csv").is_file()
-    assert main(["run", "--episodes", "1", "--no-map", "--variants", "nominal", "--out", str(tmp_path / "n"),
+    assert main(["run", "--episodes", "3", "--no-map", "--variants", "nominal", "--out", str(tmp_path / "n"),
                  "--quiet"]) == 0
     assert not (tmp_path / "n" / "decision_map.csv").exists()
