@@ -102,8 +102,10 @@ def test_the_python_api_example_writes_what_saps_mjx_run_writes(tmp_path, monkey
     small = lambda name: real(name).replace(variants=("nominal",))  # as written, but on one variant
     monkeypatch.setattr(experiments, "get_study", small)
     monkeypatch.chdir(tmp_path)
-    exec(RUN_SNIPPET.replace("episodes=50", "episodes=4").replace("print(", "(") , {})
-    assert main(["run", "libero-distance", "--variants", "nominal", "--episodes", "4", "--methods", "policy,cosine",
+    # 2 methods x 2 episodes: the batch of the decision map's points (cosine x its 4 episodes), so the
+    # study's programs, compiled for a batch, serve the map and the command's run too.
+    exec(RUN_SNIPPET.replace("episodes=50", "episodes=2").replace("print(", "(") , {})
+    assert main(["run", "libero-distance", "--variants", "nominal", "--episodes", "2", "--methods", "policy,cosine",
                  "--k", "3", "--out", "results/by-command", "--quiet"]) == 0
     api, cli = tmp_path / "results" / "my-study", tmp_path / "results" / "by-command"
     assert sorted(p.name for p in api.iterdir()) == sorted(p.name for p in cli.iterdir())
