@@ -45,9 +45,14 @@ if n == 1:  # after another program was traced (raw physics, as bench --study do
     before = xla_cache.counts()
     StreamedRollout(backend, setup.controller, setup.horizon).compile_for(25, spec)  # traced again, not kept
     traced_hit = xla_cache.counts()["hits"] > before["hits"]
-    rows_again, info_again = run_study(study, settings=RunSettings(backend=backend, batch_per_device=25))  # the kept program
+    # The kept program is found by its key (the slots and the episodes' structure), not by the number of
+    # episodes: the grid's first episode of every cell (50, enough for the 25 slots) takes it; an episode's
+    # key is its variant's and its index's, so these rows are the first run's rows of episode 0. The
+    # same cells keep the grid's small programs (the specs') in memory, so only the kept one is compiled.
+    rows_again, info_again = run_study(study.replace(episodes=1), settings=RunSettings(backend=backend, batch_per_device=25))
+    rows_first = [r for r in rows if r["episode"] == 0]
     again = dict(traced_hit=traced_hit, kept=info["program_kept"], kept_again=info_again["program_kept"],
-                 hit_again=info_again["cache_hit"], rows_identical=rows_again == rows,
+                 hit_again=info_again["cache_hit"], rows_identical=len(rows_first) == 50 and rows_again == rows_first,
                  compile_s=[info["compile_s"], info_again["compile_s"]])
 print(json.dumps({{"rows": rows, "again": again}}))
 """

@@ -57,8 +57,9 @@ def test_the_study_program_compiled_again_in_its_process_is_served_by_the_cache(
 
 @pytest.mark.slow
 def test_a_study_run_again_takes_its_kept_program_and_gives_the_same_rows(mjx_results):
-    """The first run traced its program and kept it (traced_program_cache); the second finds it by its key,
-    skips MJX's trace, is served XLA's compile from the persistent cache, and gives the same rows."""
+    """The first run traced its program and kept it (traced_program_cache); the second, on the grid's
+    first episode of every cell (the same slots), finds it by its key, skips MJX's trace, is served XLA's
+    compile from the persistent cache, and gives those episodes' rows as the first run gave them."""
     again = mjx_results[1]["again"]
     assert (again["kept"], again["kept_again"], again["hit_again"]) == (False, True, True)
     assert again["rows_identical"] is True
