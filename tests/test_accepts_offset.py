@@ -58,29 +58,15 @@ import json  # noqa: E402
 import pathlib  # noqa: E402
 
 from saps_mjx.experiments import get_study  # noqa: E402
+from tests.chain_helpers import assert_one_operator_field_more_and_pre_registered  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CHAINS = ROOT / "experiments" / "chains"
 
 
 def test_the_study_is_c2s_with_the_new_operator_field_and_its_protocol_is_pre_registered_as_planned():
-    from saps_mjx.analyses.preregistration import seed_of, with_seed
-    from saps_mjx.analyses.validate import study_sha256
-    from saps_mjx.experiments.calvin import CHAIN_PROTOCOLS
-
-    offset, goal_choice = (get_study(n).validated() for n in ("calvin-chains-accepts-offset", "calvin-chains-goal-choice"))
-    assert offset.operator_params == {**goal_choice.operator_params, "accepts_unresolved_offset": True}
-    strip = lambda s: {k: v for k, v in s.to_dict().items() if k not in ("name", "description", "operator_params")}
-    assert strip(offset) == strip(goal_choice)
-    found = json.loads((ROOT / "experiments" / "preregistrations" / "calvin-chains-accepts-offset.json").read_text())
-    assert with_seed({k: v for k, v in found.items() if k not in ("seed", "sha256", "format")}) == found
-    assert found["seed"] == seed_of(found) and found["operator"]["params"]["accepts_unresolved_offset"] is True
-    protocol = CHAIN_PROTOCOLS["calvin-chains-accepts-offset"]
-    assert found["decides"] == protocol["decides"] and found["comparison"]["study"] == "calvin-chains-release"
-    for name, sha in ((found["study"], found["config_sha256"]),
-                      (found["comparison"]["study"], found["comparison"]["config_sha256"])):
-        assert study_sha256(get_study(name).replace(episodes=3).validated()) == sha, f"{name} changed since"
-
+    assert_one_operator_field_more_and_pre_registered("calvin-chains-accepts-offset", "calvin-chains-goal-choice",
+                                                      "accepts_unresolved_offset", "calvin-chains-release")
 
 def test_the_kept_run_held_its_registration_and_its_rule_picked_it():
     """calvin-chains ran C3's pick until C4's rule moved it on (tests/test_offset_in_passing.py); what

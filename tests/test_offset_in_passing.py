@@ -110,6 +110,7 @@ import json  # noqa: E402
 import pathlib  # noqa: E402
 
 from saps_mjx.experiments import get_study  # noqa: E402
+from tests.chain_helpers import assert_one_operator_field_more_and_pre_registered  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 STUDY, COMPARISON = "calvin-chains-offset-in-passing", "calvin-chains-accepts-offset"
@@ -121,24 +122,10 @@ def _without(study, *fields):
 
 
 def test_the_study_is_c3s_with_the_new_operator_field_and_its_protocol_is_pre_registered_as_planned():
-    from saps_mjx.analyses.preregistration import seed_of, with_seed
-    from saps_mjx.analyses.validate import study_sha256
     from saps_mjx.experiments.calvin import CHAIN_PROTOCOLS
 
-    passing, c3 = (get_study(n).validated() for n in (STUDY, COMPARISON))
-    assert passing.operator_params == {**c3.operator_params, "accepts_offset_in_passing": True}
-    assert _without(passing, "name", "description", "operator_params") == _without(c3, "name", "description",
-                                                                                   "operator_params")
-    found = json.loads((ROOT / "experiments" / "preregistrations" / f"{STUDY}.json").read_text())
-    assert with_seed({k: v for k, v in found.items() if k not in ("seed", "sha256", "format")}) == found
-    assert found["seed"] == seed_of(found) and found["operator"]["params"]["accepts_offset_in_passing"] is True
-    protocol = CHAIN_PROTOCOLS[STUDY]
-    assert protocol["comparison"] == COMPARISON
-    assert found["decides"] == protocol["decides"] and found["comparison"]["study"] == COMPARISON
-    for name, sha in ((found["study"], found["config_sha256"]),
-                      (found["comparison"]["study"], found["comparison"]["config_sha256"])):
-        assert study_sha256(get_study(name).replace(episodes=3).validated()) == sha, f"{name} changed since"
-
+    assert_one_operator_field_more_and_pre_registered(STUDY, COMPARISON, "accepts_offset_in_passing", COMPARISON)
+    assert CHAIN_PROTOCOLS[STUDY]["comparison"] == COMPARISON
 
 def test_the_kept_run_held_its_registration_and_its_rule_picked_it():
     """calvin-chains ran C4's pick until C5's rule moved it on (tests/test_chains_waypoint_tolerance.py);
