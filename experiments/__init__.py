@@ -59,10 +59,16 @@ PROXIMITY = MapAxis("policy.proximity_per_m", (5.0, 20.0, 55.0, 150.0),
 RELEASE = MapAxis("operator.release_speed", (0.01, 0.02, 0.04),
                   source="half to twice the default 0.02 m/s (the operator's own stall speed)",
                   fixed_by="a watch-and-flag pilot (saps-mjx pilot --watch)")
+CARRY = MapAxis("policy.correction_retention", (0.0, 0.5, 1.0),
+                source="0: a stage's correction counts for nothing at the next (G3); 1 the default: all of it",
+                fixed_by="a two-stage nudge-and-release probe of your own policy (correct the first stage, let go, "
+                         "see which row the second binds)")
 DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILITY,), "libero-pro": (PROXIMITY, RELEASE),
                                                  "libero-pro-scripted": (STEERABILITY,),
                                                  "libero-pro-human-goal-choice": (PROXIMITY, RELEASE),
-                                                 "libero-pro-human-goal-choice-3": (PROXIMITY, RELEASE)}
+                                                 "libero-pro-human-goal-choice-3": (PROXIMITY, RELEASE),
+                                                 "libero-pro-human-goal-choice-4": (PROXIMITY, RELEASE, CARRY),
+                                                 "libero-pro-goal-choice-4": (PROXIMITY, RELEASE, CARRY)}
 
 
 def get_study(name: str) -> Study:

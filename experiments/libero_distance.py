@@ -40,6 +40,15 @@ STUDIES: dict[str, Study] = {
         description="The default distance study with the goal-choice stand-in steered by outside motion of the hand "
                     "and the operator who lets go on progress and restores an undone stage, with the shipped "
                     "calibration of pi0.5's autonomous success (made for the scripted stand-in)."),
+    # G4's structures on the distance study, for its leave-one-study-out fit (G3's with the stand-in whose
+    # correction carries to the next stage; the distance study's rows agree at every stage, so none carries).
+    "libero-distance-goal-choice-carried": with_shipped_calibration(
+        HUMAN.replace(policy="goal-choice-carried", operator="human-restoring", operator_params={"release": "progress"}),
+        "libero-distance-human", name="libero-distance-goal-choice-carried",
+        description="The default distance study with G4's stand-in (steered by outside motion of the hand, its "
+                    "correction carried to the next stage) and the operator who lets go on progress and restores "
+                    "an undone stage, with the shipped calibration of pi0.5's autonomous success (made for the "
+                    "scripted stand-in)."),
     "libero-distance-proxy": Study(
         name="libero-distance-proxy", scene="pick", methods=PAPER_METHODS, episodes=100,
         description="The LIBERO distance study with the goal-directed proxy operator (no human limits) and the "

@@ -60,6 +60,16 @@ STEERED_RESTORING = STEERED.replace(
                 "and the operator who lets go on progress and restores an undone stage; uncalibrated (what "
                 "`saps-mjx validate` calibrates and predicts).")
 
+# G4: G3 with the stand-in whose correction of one stage counts at the next stage's first look
+# (saps_mjx/policies/goal_choice_carried.py); G3's operator. Alone and under teleoperation it runs G3's
+# episodes (the policy alone is never corrected; teleoperation has no stand-in in the loop), so it
+# takes G3's input calibration.
+CARRIED = STEERED_RESTORING.replace(
+    name="libero-pro-human-goal-choice-4", policy="goal-choice-carried",
+    description="The LIBERO-PRO human study with the goal-choice stand-in steered by outside motion of the hand "
+                "whose correction of one stage carries to the next stage's first look, and the operator who lets "
+                "go on progress and restores an undone stage; uncalibrated (G3's input calibration is its own).")
+
 STUDIES: dict[str, Study] = {
     # The default is the version that scored best on the held-out protocols both versions ran
     # (experiments/revision-log.md says how that was decided, before the last of those runs).
@@ -78,6 +88,7 @@ STUDIES: dict[str, Study] = {
     "libero-pro-human": HUMAN,
     "libero-pro-human-goal-choice": STEERED,
     "libero-pro-human-goal-choice-3": STEERED_RESTORING,
+    "libero-pro-human-goal-choice-4": CARRIED,
     "libero-pro-goal-choice": with_shipped_calibration(
         STEERED, "libero-pro-human-goal-choice", name="libero-pro-goal-choice",
         description="The LIBERO-PRO human study with the goal-choice stand-in and the operator who lets go on "
@@ -87,6 +98,11 @@ STUDIES: dict[str, Study] = {
         description="G3 by a name that stays when the default moves: the goal-choice stand-in steered by outside "
                     "motion of the hand and the operator who restores an undone stage, with their shipped input "
                     "calibration (pi0.5's and teleoperation's success)."),
+    "libero-pro-goal-choice-4": with_shipped_calibration(
+        CARRIED, "libero-pro-human-goal-choice-3", name="libero-pro-goal-choice-4",
+        description="G4: G3 with a stand-in whose correction of one stage carries to the next stage's first look, "
+                    "with G3's shipped input calibration (pi0.5's and teleoperation's success: the same episodes "
+                    "alone and under teleoperation)."),
     "libero-pro-proxy": Study(
         name="libero-pro-proxy", scene="libero-pro", methods=PAPER_METHODS, episodes=DEFAULT_EPISODES,
         description="LIBERO-PRO with the goal-directed proxy operator and the hand-set stand-in: policy, teleop, "

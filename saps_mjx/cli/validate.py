@@ -42,6 +42,9 @@ PROTOCOLS = {
                                                               carry_over=True, fitted_on="libero-distance-human"),
                      "libero-pro-human-goal-choice-3": Protocol("libero-pro-goal-choice-3",
                                                                 "libero-pro-goal-choice-3-fit-distance.toml",
+                                                                carry_over=True, fitted_on="libero-distance-human"),
+                     "libero-pro-human-goal-choice-4": Protocol("libero-pro-goal-choice-4",
+                                                                "libero-pro-goal-choice-4-fit-distance.toml",
                                                                 carry_over=True, fitted_on="libero-distance-human")},
 }
 
@@ -98,7 +101,7 @@ def add_parser(sub) -> None:
                    help="inputs: calibrate on the policy alone and teleoperation, predict every shared-autonomy "
                         "method; fit-takeover (libero-pro-human): on top of the shipped input calibration, fit the "
                         "stand-in's near_sight_m and rebind_m to Takeover and predict Blending and Cosine; "
-                        "fit-distance (libero-pro-human, libero-pro-human-goal-choice, libero-pro-human-goal-choice-3): "
+                        "fit-distance (libero-pro-human, libero-pro-human-goal-choice, libero-pro-human-goal-choice-3, -4): "
                         "fit the stand-in's steerability (near_sight_m; goal-choice: proximity_per_m) to the distance "
                         "study's Blending and Cosine, carry it over and predict every LIBERO-PRO cell")
     p.add_argument("--calibration", metavar="FILE", help="reuse a calibration.json instead of calibrating")

@@ -6,6 +6,8 @@
   binding by a training prior and 3-D proximity (fails alone, follows a nudge);
 - :mod:`~saps_mjx.policies.goal_choice_steered`: ``goal-choice-steered``, the same with evidence only from the
   hand's motion its own command does not explain;
+- :mod:`~saps_mjx.policies.goal_choice_carried`: ``goal-choice-carried``, the same with a correction of one stage
+  counted at the next stage's first look;
 - :mod:`~saps_mjx.policies.chain_goal_choice`: ``goal-choice-chains``, the same on task chains, any stage misread
   at a rate per chain position;
 - :mod:`~saps_mjx.policies.learned`: ``learned``, the shipped behaviour-cloned MLP and its weights;
@@ -22,6 +24,7 @@ from saps_mjx.core.parameters import check_values
 from saps_mjx.policies.base import ChunkPolicy, Policy, features
 from saps_mjx.policies.chain_goal_choice import ChainGoalChoiceParams, ChainGoalChoicePolicy
 from saps_mjx.policies.goal_choice import GoalChoiceParams, GoalChoicePolicy, GoalChoiceState
+from saps_mjx.policies.goal_choice_carried import CarriedGoalChoiceParams, CarriedGoalChoicePolicy
 from saps_mjx.policies.goal_choice_steered import SteeredGoalChoiceParams, SteeredGoalChoicePolicy
 from saps_mjx.policies.host import HostFunctionPolicy, host_policy
 from saps_mjx.policies.learned import (ChunkMLP, LearnedPolicy, LearnedPolicyParams, LearnedState, load_bundle,
@@ -35,6 +38,7 @@ POLICIES.register("scripted", ScriptedPolicy)
 POLICIES.register("learned", LearnedPolicy)
 POLICIES.register("goal-choice", GoalChoicePolicy)
 POLICIES.register("goal-choice-steered", SteeredGoalChoicePolicy)
+POLICIES.register("goal-choice-carried", CarriedGoalChoicePolicy)
 POLICIES.register("goal-choice-chains", ChainGoalChoicePolicy)
 
 
@@ -74,7 +78,7 @@ def declared_assumptions(name: str | None, overrides: dict | None = None) -> lis
     return policy_assumptions(name, policy_params(name, **given), given, POLICIES.get(name).fixed_assumptions())
 
 
-__all__ = ["POLICIES", "ChainGoalChoiceParams", "ChainGoalChoicePolicy", "ChunkMLP", "ChunkPolicy", "ChunkState",
+__all__ = ["POLICIES", "CarriedGoalChoiceParams", "CarriedGoalChoicePolicy", "ChainGoalChoiceParams", "ChainGoalChoicePolicy", "ChunkMLP", "ChunkPolicy", "ChunkState",
            "FunctionPolicy", "GoalChoiceParams", "GoalChoicePolicy",
            "GoalChoiceState", "HostFunctionPolicy",
            "LearnedPolicy", "LearnedPolicyParams", "LearnedState", "Policy", "ScriptedPolicy", "ScriptedPolicyParams",

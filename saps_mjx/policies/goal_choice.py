@@ -240,13 +240,18 @@ class GoalChoicePolicy(ChunkPolicy):
         instructed candidate than to the memorised one since the last replan (``points``: their points)."""
         return -params.proximity_per_m * ((dist[1] - state.last_dist[1]) - (dist[0] - state.last_dist[0]))
 
+    def first_look(self, params: GoalChoiceParams, state, variant: dict, differ, prior):
+        """(the choice at a stage's first look, the evidence the stage starts with): the prior's alone
+        (the memorised row where the rows agree), from no evidence."""
+        return jnp.where(differ, state.draw < variant["confusion"], True), jnp.float32(0.0)
+
     def choose(self, params: GoalChoiceParams, state: GoalChoiceState, obs: Obs, variant: dict, stage,
                true_row: dict, train_row: dict, seen, remembered) -> GoalChoiceState:
         """The state with this replan's choice, its evidence and the candidates' distances."""
         first_look = state.choice_stage != stage
         differ = rows_differ(true_row, train_row)
         prior = jnp.where(differ, logit(variant["confusion"]) - logit(state.draw), 0.0)
-        first_choice = jnp.where(differ, state.draw < variant["confusion"], True)
+        first_choice, start = self.first_look(params, state, variant, differ, prior)
         if self._points:
             p_i, h_i = self.candidate_point(obs, true_row, seen)
             p_m, h_m = self.candidate_point(obs, train_row, remembered)
@@ -256,7 +261,7 @@ class GoalChoicePolicy(ChunkPolicy):
             # entering or leaving the hand switches it to its place point): the evidence carries over.
             same = ~first_look & jnp.all(held == state.last_held)
             step = self.proximity_step(params, state, obs, dist, (p_i, p_m))
-            evidence = jnp.where(first_look, 0.0, state.evidence + jnp.where(same, step, 0.0))
+            evidence = jnp.where(first_look, start, state.evidence + jnp.where(same, step, 0.0))
         else:
             dist, held, evidence = state.last_dist, state.last_held, jnp.float32(0.0)
         memorised = update_choice(state.memorised, first_look, first_choice, prior + evidence, params.hysteresis)
