@@ -63,7 +63,8 @@ CARRY = MapAxis("policy.correction_retention", (0.0, 0.5, 1.0),
                 source="0: a stage's correction counts for nothing at the next (G3); 1 the default: all of it",
                 fixed_by="a two-stage nudge-and-release probe of your own policy (correct the first stage, let go, "
                          "see which row the second binds)")
-DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILITY,), "libero-pro": (PROXIMITY, RELEASE),
+DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILITY,),
+                                                 "libero-pro": (PROXIMITY, RELEASE, CARRY),
                                                  "libero-pro-scripted": (STEERABILITY,),
                                                  "libero-pro-human-goal-choice": (PROXIMITY, RELEASE),
                                                  "libero-pro-human-goal-choice-3": (PROXIMITY, RELEASE),

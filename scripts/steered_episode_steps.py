@@ -44,7 +44,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PREREGISTRATION = ROOT / "experiments" / "preregistrations" / "libero-pro-human-goal-choice-3.json"
-STUDY = "libero-pro"  # the default: G3's structures and its shipped input calibration
+STUDY = "libero-pro-goal-choice-3"  # G3's structures and its shipped input calibration (the default until G4)
 METHODS = ("takeover", "blending", "cosine")
 PHASES = ("approach", "descend", "grasp", "lift", "carry", "lower", "release", "retreat")  # pick_place_machine
 DESCEND, GRASP = 1, 2  # pick_place_machine's phases

@@ -21,7 +21,7 @@ def test_readme_quotes_the_skill_of_the_shipped_files():
 
     rescore = lambda folder: scored(folder, study_cells_of(folder))
     readme = " ".join((ROOT / "README.md").read_text(encoding="utf-8").split())  # one space for every line break
-    default = rescore(trust_table.FITTED / "libero-pro-human-goal-choice-3")["accuracy"]  # what `libero-pro` runs
+    default = rescore(trust_table.FITTED / "libero-pro-human-goal-choice-4")["accuracy"]  # what `libero-pro` runs
     scripted = rescore(trust_table.FITTED / "libero-pro-human")["accuracy"]
     distance = rescore(trust_table.FITTED / "libero-distance-human")["accuracy"]
     success, intervention = default["skill"]["success_rate"], default["skill"]["intervention_rate"]
@@ -46,7 +46,7 @@ def test_readme_quotes_the_carried_fit_and_the_default_chains_of_the_shipped_fil
     from saps_mjx.experiments.calvin import STUDIES as CHAIN_STUDIES
 
     readme = " ".join((ROOT / "README.md").read_text(encoding="utf-8").split())
-    carried = trust_table.FITTED / "libero-pro-goal-choice-3-fit-distance"
+    carried = trust_table.FITTED / "libero-pro-goal-choice-4-fit-distance"
     mae = rescore(carried, study_cells_of(carried))["accuracy"]["skill"]["success_rate"]["mae"]
     assert f"it misses by {100 * mae['model']:.1f} points (skill {mae['skill']:.2f})" in readme
     default, quoted = CHAIN_STUDIES["calvin-chains"], CHAIN_STUDIES["calvin-chains-offset-while-steering"]
