@@ -1,8 +1,9 @@
 """The carried goal-choice stand-in: a correction of one stage counts at the next stage's first look.
 
 Kinematic checks, no physics, as for ``goal-choice-steered``: LIBERO-PRO's task_choco (the chocolate
-pudding instructed, the orange juice memorised, at both of its stages) replanned along given hand
-positions; "the person held the hand back" means the hand stays where the stage began however the
+pudding instructed, the orange juice memorised, in both rows of its task table: the scene pads its one
+stage to two, so the stand-in's second look here is a kinematic case, not one of the task's) replanned
+along given hand positions; "the person held the hand back" means the hand stays where the stage began however the
 chunks send it. Then the policy alone, with physics: exactly G3's episodes.
 """
 
@@ -130,8 +131,9 @@ def _policy_alone(study_name, variants, episodes, seed):
 @pytest.mark.slow
 def test_the_policy_alone_runs_g3s_episodes():
     """With no person nothing corrects it, so nothing carries: the same episodes, field for field, on
-    the tasks whose two stages both choose between the instructed and the memorised row (the others
-    carry nothing by construction), with G3's shipped input calibration."""
+    task_mugs (the one task whose two stages both choose between the instructed and the memorised
+    row; on the others nothing can carry) and the one-stage task_choco and task_bowl, with G3's
+    shipped input calibration."""
     variants = ("task_mugs", "task_choco", "task_bowl")
     g3 = _policy_alone("libero-pro-goal-choice-3", variants, 4, 3)
     g4 = _policy_alone("libero-pro-goal-choice-4", variants, 4, 3)

@@ -14,6 +14,10 @@ teleoperation alone; these probes measure it with a scripted operator (the hand-
   how long the operator must push before the gripper gets there against the policy (seconds of
   active input), and how often it never does. Takeover's time is the operator's own; the others'
   extra time is what the rule's mixing costs.
+- **carry-over** (``stages``, asked for by name): the operator does a two-stage task's first stage
+  (it steers from the first step) and lets go for good as the second begins (Takeover): does the
+  policy bind the second stage as the first was done, or read it from its prior again? Success
+  against the policy alone, per task; on a task with one stage it is the operator's own success.
 
 Every arm of a probe runs on the same episodes (common random numbers). The probe file
 (``probe.json``) is a calibration input like the policy's autonomous success: it involves no person.
@@ -33,11 +37,13 @@ from saps_mjx.sim.study import MethodSpec, Study
 from saps_mjx.core.errors import UserError
 
 FORMAT = "saps-mjx-probe/1"
-PROBES = ("handover", "nudge", "authority")
+PROBES = ("handover", "nudge", "authority", "stages")
+DEFAULT_PROBES = ("handover", "nudge", "authority")  # what a plain probe (and a probe: study) runs
 DEFAULT_RADII_M = (0.01, 0.02, 0.04, 0.08, 0.16)  # a choice: doubling from the expert's 1 cm alignment
 DEFAULT_NUDGE_S = (0.5, 1.0, 2.0, 4.0)             # a choice: doubling from a reaction's order of magnitude
 AUTHORITY_RADIUS_M = 0.02                         # the hand-over operator's default gap (operators/handover.py)
 NEVER_M = 1e-4  # a nudge's gap: the gripper never gets this close, so only the time lets go
+RELEASE_STAGE = 1  # the carry-over probe lets go as the second stage (index 1) begins
 # The rules of the paper with its parameters (Methodology: Blending alpha = 0.5, Cosine k = 6, eps = 1e-3).
 AUTHORITY_RULES = (MethodSpec("takeover", eps=1e-3), MethodSpec("blending", alpha=0.5, eps=1e-3),
                    MethodSpec("cosine", k=6.0, eps=1e-3))
@@ -47,7 +53,7 @@ AUTHORITY_RULES = (MethodSpec("takeover", eps=1e-3), MethodSpec("blending", alph
 class ProbePlan:
     """Which probes, at which radii and durations, on which study's scene, variants, policy and n."""
     study: Study
-    probes: tuple[str, ...] = PROBES
+    probes: tuple[str, ...] = DEFAULT_PROBES
     radii_m: tuple[float, ...] = DEFAULT_RADII_M
     nudge_s: tuple[float, ...] = DEFAULT_NUDGE_S
 
@@ -62,9 +68,12 @@ class ProbePlan:
 
 
 def arm_label(probe: str, value: float, rule: str = "takeover") -> str:
-    unit = {"handover": ("r", 100, "cm"), "nudge": ("t", 1, "s"), "authority": ("", 1, "")}[probe]
+    unit = {"handover": ("r", 100, "cm"), "nudge": ("t", 1, "s"), "authority": ("", 1, ""),
+            "stages": ("", 1, "")}[probe]
     if probe == "authority":
         return f"authority_{rule}"
+    if probe == "stages":
+        return f"stages_released_at_{value:g}"
     return f"{probe}_{unit[0]}{value * unit[1]:g}{unit[2]}"
 
 
@@ -80,6 +89,9 @@ def probe_study(plan: ProbePlan) -> Study:
     if "authority" in plan.probes:
         arms += [dataclasses.replace(m, label=arm_label("authority", 0, m.name),
                                      operator_params={"handover_m": AUTHORITY_RADIUS_M}) for m in AUTHORITY_RULES]
+    if "stages" in plan.probes:
+        arms += [MethodSpec("takeover", eps=1e-3, label=arm_label("stages", RELEASE_STAGE),
+                            operator_params={"handover_m": NEVER_M, "release_stage": RELEASE_STAGE})]
     base = plan.study
     return base.replace(name=f"{base.name}-probe", methods=tuple(arms), operator="handover", operator_params={},
                         population=None, operator_scale={},
@@ -113,6 +125,8 @@ def summarize(plan: ProbePlan, rows: list[dict], dt: float) -> dict:
     if "authority" in plan.probes:
         out["authority"] = [dict(arm_summary(rows, arm_label("authority", 0, m.name), dt), rule=m.name,
                                  radius_m=AUTHORITY_RADIUS_M) for m in AUTHORITY_RULES]
+    if "stages" in plan.probes:
+        out["stages"] = [dict(arm_summary(rows, arm_label("stages", RELEASE_STAGE), dt), release_stage=RELEASE_STAGE)]
     out["per_variant"] = {v: {a["arm"]: arm_summary([r for r in rows if r["variant"] == v], a["arm"], dt)
                               ["success_rate"] for a in _arms(out)} for v in variants}
     return out
@@ -120,7 +134,7 @@ def summarize(plan: ProbePlan, rows: list[dict], dt: float) -> dict:
 
 def _arms(record: dict) -> list[dict]:
     return [record["policy_alone"], *record.get("handover", []), *record.get("nudge", []),
-            *record.get("authority", [])]
+            *record.get("authority", []), *record.get("stages", [])]
 
 
 def run_probe(plan: ProbePlan, settings: RunSettings = RunSettings(),

@@ -41,7 +41,9 @@ def add_parser(sub) -> None:
                                    "long a held command needs under each rule). Writes probe.json (a calibration "
                                    "input), probe.md, probe.png, episodes.csv and manifest.json into --out.")
     p.add_argument("study", nargs="?", default=None, help="the study whose scene, variants and policy are probed")
-    p.add_argument("--probes", type=name_list, help="comma-separated: handover, nudge, authority (default: all)")
+    p.add_argument("--probes", type=name_list, help="comma-separated: handover, nudge, authority, stages (default: "
+                                                    "the first three; stages: do the first stage, let go as the "
+                                                    "second begins)")
     p.add_argument("--radii", type=positive_floats, help="hand-over radii in m (default 0.01,0.02,0.04,0.08,0.16)")
     p.add_argument("--nudge-s", type=positive_floats, help="push durations in s (default 0.5,1,2,4)")
     p.add_argument("--episodes", type=int_in(1), help="episodes per arm and variant (default: the study's)")
@@ -66,7 +68,7 @@ def run(args, argv) -> int:
 
     args.methods, args.method_params = None, {}
     study = study_from_args(args)
-    plan = probe.ProbePlan(study, probes=tuple(args.probes or probe.PROBES),
+    plan = probe.ProbePlan(study, probes=tuple(args.probes or probe.DEFAULT_PROBES),
                            radii_m=args.radii or probe.DEFAULT_RADII_M, nudge_s=args.nudge_s or probe.DEFAULT_NUDGE_S)
     probe.probe_study(plan)  # refuses a scene without task objects before any work
     out = claim_out(args, args.out, os.path.join("results", "probes"), study.name)
@@ -86,7 +88,7 @@ def run(args, argv) -> int:
     atomic_write_bytes(out / "probe.png", plot(record))
     write_html_beside(out / "probe.md")
     write_json(out / "manifest.json", manifest(probe.probe_study(plan), argv, **info))
-    for key in ("handover", "nudge", "authority"):
+    for key in ("handover", "nudge", "authority", "stages"):
         if key in record:
             err.print(f"  {key}: " + ", ".join(f"{p['arm']} {p['success_rate']:.0%}" for p in record[key]))
     print(f"probe of {study.policy} on {study.scene}: {out / 'probe.md'}")

@@ -40,6 +40,15 @@ def markdown(record: dict) -> str:
                   md_table(["rule", *head[1:]], [_row(p, p["rule"]) for p in record["authority"]]),
                   "Takeover's active time is the operator's own; a rule that mixes in the policy needs more, and "
                   "'never got there' counts episodes whose push lasted to the time limit."]
+    if "stages" in record:
+        (point,) = record["stages"]
+        per_task = [[v, pct(arms["policy"]), pct(arms[point["arm"]])] for v, arms in record["per_variant"].items()]
+        parts += ["## Carry-over: success after the operator does the first stage and lets go as the second begins",
+                  md_table(["", *head[1:]], [_row(point, "released at the second stage")]),
+                  md_table(["variant", "policy alone", "released at the second stage"], per_task),
+                  "A policy whose correction carries binds the second stage as the first was done and finishes "
+                  "it; one that reads it from its prior again finishes about as often as it binds the "
+                  "instructed row alone. On a one-stage task the operator does the whole task."]
     parts.append("![probes](probe.png)")
     return "\n\n".join(parts) + "\n"
 
