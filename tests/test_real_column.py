@@ -40,11 +40,11 @@ G3 = SHIPPED.parent / "real_column_g3"
 G3_FITTED = real_column.FITTED_ROOT / "libero-pro-human-goal-choice-3"
 
 
-def test_g3_prediction_study_is_the_inputs_protocols_with_the_defaults_calibration():
+def test_g3_prediction_study_is_the_inputs_protocols_with_g3s_shipped_calibration():
     from saps_mjx.experiments import get_study
 
     proxy, real = (real_column.prediction_study(s, 25, "inputs-g3") for s in ("libero-pro", "libero-pro-real"))
-    default = get_study("libero-pro")  # G3 with its shipped calibration, what `run libero-pro` runs
+    default = get_study("libero-pro-goal-choice-3")  # G3 with its shipped calibration, under its own name
     assert proxy.seed == real.seed == 1283557711
     assert (proxy.policy, proxy.operator) == (real.policy, real.operator) == ("goal-choice-steered", "human-restoring")
     assert proxy.variant_params == real.variant_params == default.variant_params and proxy.variant_params
