@@ -147,6 +147,39 @@ def test_shared_physics_gives_the_same_numbers_for_less_physics():
     assert stepped + shared == live_steps and shared > 0.1 * live_steps, counts  # 0.18 when written
 
 
+def test_slots_round_up_to_a_few_program_shapes():
+    """Every batch keeps its never-used tail; small batches share a few power-of-two slot counts, and a
+    big one never has a quantum of spare slots or more."""
+    from saps_mjx.backends.slots import SLOT_QUANTUM, TAIL_SLOTS, slot_count
+
+    sizes = range(1, 2000)
+    assert all(slot_count(u) >= u + TAIL_SLOTS for u in sizes)
+    assert all(slot_count(u) - u - TAIL_SLOTS < SLOT_QUANTUM for u in sizes)
+    assert sorted({slot_count(u) for u in range(1, 481)}) == [64, 128, 256, 384, 512]
+    assert slot_count(500) == 640  # the C engine's default batch: 108 spare slots
+
+
+def test_set_ups_of_one_structure_share_their_controller_and_its_programs():
+    """Set-ups of the same scene, policy, operator and step limit roll out with one controller, and its
+    rollouts with one set of jitted programs (each its own dict of them); another step limit, a
+    changed registry or a learned policy (its weights are read from a file) gets a new controller."""
+    from saps_mjx.core.registry import Registry
+    from saps_mjx.rollout.setup import set_up
+
+    with set_up("pick", backend="mujoco") as a, set_up("pick", backend="mujoco") as b:
+        assert a.controller is b.controller
+        run_a, run_b = a.rollout(), b.rollout()
+        assert run_a.programs is not run_b.programs and run_a.programs["step"] is run_b.programs["step"]
+    with set_up("pick", backend="mujoco", time_limit_scale=0.5) as other:
+        assert other.controller is not a.controller
+    Registry("test-only").register("changed", object())  # any registry changing: nothing kept holds
+    with set_up("pick", backend="mujoco") as after:
+        assert after.controller is not a.controller
+        assert after.rollout().programs["step"] is not run_a.programs["step"]
+    with set_up("pick", policy="learned", backend="mujoco") as c, set_up("pick", policy="learned", backend="mujoco") as d:
+        assert c.controller is not d.controller
+
+
 def test_identical_rows_and_take_order():
     from saps_mjx.backends.mujoco_backend import identical_rows, take_order
 
@@ -164,9 +197,9 @@ def test_identical_rows_and_take_order():
 
 @pytest.mark.slow
 def test_every_slot_computes_the_same_numbers():
-    """One episode in every slot of a batch, and alone: the same numbers, bit for bit (XLA computes a
-    batch's last elements on another code path; this episode's path length differs there in the last
-    bit unless the batch ends in unused slots)."""
+    """One episode in every slot of a batch, and alone: the same numbers, bit for bit, on programs of
+    different slot counts (XLA computes a batch's last elements on another code path; this episode's
+    path length differs there in the last bit unless the batch ends in unused slots)."""
     from saps_mjx.rollout.grid import build_cells, chunk_specs
     from saps_mjx.rollout.setup import set_up_study
     from tests.helpers import small_study
@@ -177,7 +210,7 @@ def test_every_slot_computes_the_same_numbers():
         one = chunk_specs(cells, study.seed, 3, 2, 1, 3)
         run = setup.rollout()
         alone = run(one)
-        many = run(jax.tree.map(lambda x: np.repeat(np.asarray(x), 20, axis=0), one))
+        many = run(jax.tree.map(lambda x: np.repeat(np.asarray(x), 100, axis=0), one))  # 4x the slots of one
     for field, values in many.items():
         assert (values == alone[field][0]).all(), field
 

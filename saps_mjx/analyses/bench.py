@@ -116,6 +116,7 @@ def bench_study(study: Study, settings: RunSettings, raw_steps: int = 20) -> dic
     if xla_cache.active_dir():  # the same program once more: what a second run of the study pays
         compiled = info["batch_size"] * info["devices"]
         before = xla_cache.counts()
+        setup.controller.batched_programs = None  # traced again, as a second process would (not reused in memory)
         info["compile_cached_s"] = setup.compile(chunk_specs(cells, study.seed, study.episodes, 0, compiled, total,
                                                              study.population))[1]
         # Whether the cache served it: a miss means this compile overstates what a rerun pays.

@@ -34,7 +34,7 @@ import numpy as np
 
 from saps_mjx.backends.base import Backend
 from saps_mjx.backends.mujoco_backend import default_threads
-from saps_mjx.backends.slots import TAIL_SLOTS, SlotRollout, Slots, pad_batch, take_into
+from saps_mjx.backends.slots import SlotRollout, Slots, pad_to_slots, slot_count, take_into
 from saps_mjx.sim.controller import Controller
 from saps_mjx.core.faults import EpisodeFault, one_line
 from saps_mjx.policies.host import HostInputs
@@ -330,8 +330,8 @@ class HostRollout(SlotRollout):
         """Empty slots (every environment waits for its first episode's start) and the blocks' episodes."""
         p = self.programs
         usable = len(jax.tree.leaves(first[0])[0])
-        specs = jax.tree.map(jnp.asarray, pad_batch(first[0], TAIL_SLOTS))
-        n = usable + TAIL_SLOTS
+        specs = pad_to_slots(first[0], usable)
+        n = slot_count(usable)
         sensors = np.zeros((n, self.backend.scene.n_sensordata))
         slots = HostSlots(usable=usable, specs=specs, state=p["init"](specs, jnp.asarray(sensors, jnp.float32)),
                           sensors=sensors, ids=np.full(n, -1), steps=np.zeros(n, np.int64), done=np.zeros(n, bool),
@@ -414,7 +414,7 @@ class Block:
     """A block of new episodes: specs (padded), their start requests, and the ids of the real ones."""
 
     def __init__(self, programs, specs, ids):
-        self.specs = jax.tree.map(jnp.asarray, pad_batch(specs, TAIL_SLOTS))
+        self.specs = pad_to_slots(specs, len(jax.tree.leaves(specs)[0]))
         self.starts = jax.device_get(programs["reset"](self.specs))
         self.ids, self.next = np.asarray(ids), 0
 

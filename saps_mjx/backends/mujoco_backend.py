@@ -30,7 +30,7 @@ import numpy as np
 from mujoco import rollout
 
 from saps_mjx.backends.base import Backend
-from saps_mjx.backends.slots import TAIL_SLOTS, SlotRollout, Slots, pad_batch, take_into
+from saps_mjx.backends.slots import TAIL_SLOTS, SlotRollout, Slots, pad_to_slots, take_into
 from saps_mjx.sim.controller import Controller, EpisodeSpec
 from saps_mjx.core.errors import UserError
 
@@ -200,7 +200,7 @@ class EngineRollout(SlotRollout):
         usable = len(jax.tree.leaves(specs)[0])
         if len(ids) > usable:
             raise UserError(f"ids: {len(ids)} episode ids for a block of {usable} specs")
-        specs = jax.tree.map(jnp.asarray, pad_batch(specs, TAIL_SLOTS))  # on the device once, not every step
+        specs = pad_to_slots(specs, usable)  # on the device once, not every step
         phys = jax.device_get(p["reset"](specs))
         physics, sensors = be.initial_states(phys.qpos, phys.qvel, phys.mocap_pos, phys.mocap_quat, phys.ctrl)
         n = len(physics)
@@ -212,7 +212,9 @@ class EngineRollout(SlotRollout):
     def open(self, first, blocks):
         slots = self.prepare(*first)
         waiting = Queue(self, blocks)
-        self.buffers = self.backend._buffers(len(slots.ids))
+        # rows for the live slots (never more than the usable ones); Warp makes a world per row, and
+        # keeps the count its figures were measured at whatever the slots are rounded up to
+        self.buffers = self.backend._buffers(slots.usable + TAIL_SLOTS)
         return slots, waiting
 
     def trace_step(self, slots: EngineSlots) -> dict:

@@ -21,6 +21,7 @@ import numpy as np
 from saps_mjx.sim.controller import Controller, EpisodeSpec, KeyStream
 from saps_mjx.core.faults import EpisodeFault, callback_error
 from saps_mjx.policies.host import HostFunctionPolicy, HostInputs
+from saps_mjx.core import registry
 from saps_mjx.core.errors import UserError
 
 # XLA's CPU loops compute the last few elements of a batch on another code path (vector tails) whose
@@ -28,6 +29,20 @@ from saps_mjx.core.errors import UserError
 # batch. The controller's batch therefore ends in this many never-used slots: every episode is
 # computed on the main path, wherever and whenever it runs.
 TAIL_SLOTS = 32
+# A choice: the slots are rounded up so that batches of many sizes share a few compiled programs
+# (compiling costs more than a small batch's run): a power of two up to this many, a multiple of it
+# beyond, where at most this many spare slots are stepped by the controller, never by physics (0.86
+# of a 500-slot study's rollout, docs/benchmarks.md). Spare slots are never used, as the tail is not.
+SLOT_QUANTUM = 128
+
+
+def slot_count(usable: int) -> int:
+    """The slots of a batch of ``usable`` episodes: at least :data:`TAIL_SLOTS` more, rounded up to a
+    power of two up to :data:`SLOT_QUANTUM` and to a multiple of it beyond (see there)."""
+    needed = usable + TAIL_SLOTS
+    if needed <= SLOT_QUANTUM:
+        return 1 << (needed - 1).bit_length()
+    return -(-needed // SLOT_QUANTUM) * SLOT_QUANTUM
 
 
 @jax.jit
@@ -44,8 +59,24 @@ def pad_batch(tree, n: int):
     return jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], n, 0)]), tree)
 
 
+def pad_to_slots(specs, usable: int):
+    """A block of ``usable`` specs padded to :func:`slot_count` slots (copies of its last), on the device."""
+    return jax.tree.map(jnp.asarray, pad_batch(specs, slot_count(usable) - usable))
+
+
 def controller_programs(scene, controller: Controller) -> dict:
-    """The controller's pieces, jitted for a batch: reset, init, step (-> flat controls), finish."""
+    """The controller's pieces, jitted for a batch: reset, init, step (-> flat controls), finish. Made
+    once per controller and scene, so that every rollout of a controller kept between set-ups
+    (:func:`saps_mjx.rollout.setup.set_up`) reuses their traced and compiled programs."""
+    kept = getattr(controller, "batched_programs", None)  # (scene, registries' changes, programs), once made
+    if kept is None or kept[0] is not scene or kept[1] != registry.changes():  # tracing reads the methods' registry
+        kept = (scene, registry.changes(), batched_programs(scene, controller))
+        controller.batched_programs = kept
+    return kept[2]
+
+
+def batched_programs(scene, controller: Controller) -> dict:
+    """The controller's pieces, jitted afresh for a batch (see :func:`controller_programs`)."""
     def step(specs, state, sensordata):
         state, cmd = jax.vmap(controller.step)(specs, state, sensordata)
         batch = cmd.ctrl.shape[0]
@@ -60,8 +91,8 @@ def controller_programs(scene, controller: Controller) -> dict:
 
 @dataclasses.dataclass
 class Slots:
-    """What the slots hold between control steps; ``ids[i] < 0`` marks slot ``i`` free. The last
-    :data:`TAIL_SLOTS` are never filled (see there); ``usable`` come before them. A backend keeps its
+    """What the slots hold between control steps; ``ids[i] < 0`` marks slot ``i`` free. Only the first
+    ``usable`` are ever filled; the rest (at least :data:`TAIL_SLOTS`, :func:`slot_count`) never are. A backend keeps its
     physics beside these (:class:`~saps_mjx.backends.mujoco_backend.EngineSlots`,
     :class:`~saps_mjx.backends.host_backend.HostSlots`)."""
 
@@ -92,7 +123,7 @@ class SlotRollout:
 
     def __init__(self, backend, controller: Controller, horizon: int):
         self.backend, self.horizon = backend, horizon
-        self.programs = controller_programs(backend.scene, controller)
+        self.programs = dict(controller_programs(backend.scene, controller))  # its own dict of the shared programs
         self.policy_name = controller.policy.name
         # camera images and live slots for a host policy, and the slots of an answer it had refused,
         # handed to it here (not through module state)

@@ -15,6 +15,15 @@ from saps_mjx.core.errors import UserError
 
 T = TypeVar("T")
 
+# Bumped by every change to any registry: what was built from their entries (a set-up's controller
+# and its traced programs, which read the methods' registry while tracing) is kept only while it holds.
+_changes = [0]
+
+
+def changes() -> int:
+    """How many times any registry has changed in this process (an entry added, replaced or removed)."""
+    return _changes[0]
+
 
 class Registry(Generic[T]):
     """Named entries of one kind; ``kind`` names the field in error messages. ``fill``, when given,
@@ -40,12 +49,14 @@ class Registry(Generic[T]):
         if name in self._filled() and not replace:
             raise UserError(f"{self.kind}: {name!r} is already registered")
         self._entries[name] = entry
+        _changes[0] += 1
         return entry
 
     def remove(self, name: str) -> T:
         """Take ``name`` out again (tests, or a user replacing a plugin)."""
         entry = self.get(name)
         del self._entries[name]
+        _changes[0] += 1
         return entry
 
     def decorator(self, name: str) -> Callable[[T], T]:

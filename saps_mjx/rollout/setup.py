@@ -6,14 +6,17 @@ here, so a scene, a backend, a policy or an operator is wired in one place only.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import threading
 import time
 from typing import Any, Callable
 
-from saps_mjx.operators import get_operator
+from saps_mjx.operators import OPERATORS, get_operator
 from saps_mjx.backends import Backend, make_backend
+from saps_mjx.core import registry
 from saps_mjx.sim.controller import Controller
-from saps_mjx.policies import get_policy
+from saps_mjx.policies import POLICIES, HostFunctionPolicy, LearnedPolicy, get_policy
 from saps_mjx.core.run_settings import BackendChoice
 from saps_mjx.sim.study import Study
 from saps_mjx.scenes import get_scene
@@ -60,6 +63,37 @@ def horizon_for(scene, variant_names=None, time_limit_scale: float = 1.0) -> int
                max(scaled_limit(v.params["time_limit"], time_limit_scale) for v in variants))
 
 
+# Controllers kept between set-ups of the same scene, policy, operator and step limit, so that their
+# jitted programs are traced and compiled once per process (backends/slots.py): most of a short
+# study's time is tracing and compiling. A choice: room for the few structures a process alternates between.
+KEPT_CONTROLLERS = 16
+# Policies whose instance is more than its class and scene: a learned policy's weights are read from
+# a file that training may rewrite, and a host policy is handed each rollout's inputs.
+REBUILT_POLICIES = (LearnedPolicy, HostFunctionPolicy)
+_kept: collections.OrderedDict = collections.OrderedDict()
+_kept_lock = threading.Lock()
+
+
+def controller_for(scene, policy: str, operator: str, max_steps: int) -> Controller:
+    """The controller of ``scene`` with these policy, operator and step limit: one kept from an earlier
+    set-up while the registries are unchanged (see :data:`KEPT_CONTROLLERS`), else a new one."""
+    entries = (scene, POLICIES.get(policy), OPERATORS.get(operator))
+    if not isinstance(entries[1], type) or issubclass(entries[1], REBUILT_POLICIES):
+        return Controller(scene, get_policy(policy, scene), get_operator(operator, scene), max_steps=max_steps)
+    key = (policy, operator, max_steps, registry.changes()) + tuple(id(e) for e in entries)
+    with _kept_lock:
+        kept = _kept.get(key)
+        if kept is not None and all(a is b for a, b in zip(kept[0], entries)):  # the same objects, not ids reused
+            _kept.move_to_end(key)
+            return kept[1]
+    controller = Controller(scene, get_policy(policy, scene), get_operator(operator, scene), max_steps=max_steps)
+    with _kept_lock:
+        _kept[key] = (entries, controller)
+        while len(_kept) > KEPT_CONTROLLERS:
+            _kept.popitem(last=False)
+    return controller
+
+
 def set_up(scene_name: str, *, policy: str = "scripted", operator: str = "goal-directed",
            backend: str | Backend | BackendChoice = "auto", variants=None, horizon: int | None = None,
            time_limit_scale: float = 1.0) -> RolloutSetup:
@@ -67,8 +101,7 @@ def set_up(scene_name: str, *, policy: str = "scripted", operator: str = "goal-d
     :class:`BackendChoice` of one."""
     scene = get_scene(scene_name)
     be = make_backend(backend, scene)
-    controller = Controller(scene, get_policy(policy, scene), get_operator(operator, scene),
-                            max_steps=scaled_limit(scene.horizon, time_limit_scale))
+    controller = controller_for(scene, policy, operator, scaled_limit(scene.horizon, time_limit_scale))
     return RolloutSetup(scene, be, controller, horizon or horizon_for(scene, variants, time_limit_scale))
 
 

@@ -128,6 +128,7 @@ class Controller:
     def __init__(self, scene, policy, operator, max_steps: int | None = None):
         self.scene, self.policy, self.operator = scene, policy, operator
         self.max_steps = max_steps or scene.horizon  # the longest episode (a study may scale the time limits)
+        self.batched_programs = None  # its jitted batched pieces, made once while unchanged (backends/slots.py)
 
     def init(self, spec: EpisodeSpec, sensordata: jax.Array) -> EpisodeState:
         obs = self.scene.observe(sensordata)
