@@ -107,6 +107,7 @@ def bench_study(study: Study, settings: RunSettings, raw_steps: int = 20) -> dic
     from saps_mjx.rollout.run import compile_cache_info, per_device_batch, run_study
 
     setup = set_up_study(study, settings.backend)
+    setup.controller.batched_programs = None  # compiled for this row, as in a new process (none kept in memory)
     cells, meta = build_cells(study, setup.scene)
     total = len(meta) * study.episodes
     per_device = per_device_batch(setup, study, cells, total, settings.batch_per_device)  # as run_study chooses it

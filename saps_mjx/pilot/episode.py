@@ -70,7 +70,7 @@ class PilotEpisode:
         from saps_mjx.backends.mujoco_backend import EngineRollout
         from saps_mjx.sim.controller import Controller
         from saps_mjx.rollout.grid import build_cells, chunk_specs
-        from saps_mjx.rollout.setup import set_up_study
+        from saps_mjx.rollout.setup import kept_controller, set_up_study
 
         self.given_study = study  # what a trace folder records: every cell of a session is drawn from it
         self.study = pilot_study(study, method, variant, episode)
@@ -81,9 +81,11 @@ class PilotEpisode:
         setup = set_up_study(self.study, backend="mujoco")
         self.setup, self.scene = setup, setup.scene
         self.horizon = setup.horizon
-        operator = (WatchOperator if watch else ExternalOperator)(setup.scene)
-        self.controller = Controller(setup.scene, setup.controller.policy, operator,
-                                     max_steps=setup.controller.max_steps)
+        operator = WatchOperator if watch else ExternalOperator
+        policy, max_steps = setup.controller.policy, setup.controller.max_steps
+        # one controller for every episode of this policy and operator, so that its programs are compiled once
+        self.controller = kept_controller((setup.scene, policy, operator), ("pilot", max_steps),
+                                          lambda: Controller(setup.scene, policy, operator(setup.scene), max_steps=max_steps))
         cells, _ = build_cells(self.study, setup.scene)
         specs = chunk_specs(cells, self.study.seed, self.study.episodes, 0, 1, self.study.episodes,
                             self.study.population, flat=np.array([episode]))

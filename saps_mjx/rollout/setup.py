@@ -76,19 +76,27 @@ _kept_lock = threading.Lock()
 
 def controller_for(scene, policy: str, operator: str, max_steps: int) -> Controller:
     """The controller of ``scene`` with these policy, operator and step limit: one kept from an earlier
-    set-up while the registries are unchanged (see :data:`KEPT_CONTROLLERS`), else a new one."""
-    entries = (scene, POLICIES.get(policy), OPERATORS.get(operator))
-    if not isinstance(entries[1], type) or issubclass(entries[1], REBUILT_POLICIES):
-        return Controller(scene, get_policy(policy, scene), get_operator(operator, scene), max_steps=max_steps)
-    key = (policy, operator, max_steps, registry.changes()) + tuple(id(e) for e in entries)
+    set-up (:func:`kept_controller`), else a new one for a policy in :data:`REBUILT_POLICIES`."""
+    policy_class = POLICIES.get(policy)
+    build = lambda: Controller(scene, get_policy(policy, scene), get_operator(operator, scene), max_steps=max_steps)
+    if not isinstance(policy_class, type) or issubclass(policy_class, REBUILT_POLICIES):
+        return build()
+    return kept_controller((scene, policy_class, OPERATORS.get(operator)), (policy, operator, max_steps), build)
+
+
+def kept_controller(parts: tuple, names: tuple, build: Callable[[], Controller]) -> Controller:
+    """The controller ``build()`` made for the same ``parts`` (the very objects it is built from) and
+    ``names`` (its other settings) while no registry has changed since, else a new one, kept
+    (:data:`KEPT_CONTROLLERS`)."""
+    key = names + (registry.changes(),) + tuple(id(part) for part in parts)
     with _kept_lock:
         kept = _kept.get(key)
-        if kept is not None and all(a is b for a, b in zip(kept[0], entries)):  # the same objects, not ids reused
+        if kept is not None and all(a is b for a, b in zip(kept[0], parts)):  # the same objects, not ids reused
             _kept.move_to_end(key)
             return kept[1]
-    controller = Controller(scene, get_policy(policy, scene), get_operator(operator, scene), max_steps=max_steps)
+    controller = build()
     with _kept_lock:
-        _kept[key] = (entries, controller)
+        _kept[key] = (parts, controller)  # the parts held too, so that their ids stay theirs
         while len(_kept) > KEPT_CONTROLLERS:
             _kept.popitem(last=False)
     return controller
