@@ -176,8 +176,9 @@ def test_set_ups_of_one_structure_share_their_controller_and_its_programs():
     with set_up("pick", backend="mujoco") as after:
         assert after.controller is not a.controller
         assert after.rollout().programs["step"] is not run_a.programs["step"]
-    with set_up("pick", policy="learned", backend="mujoco") as c, set_up("pick", policy="learned", backend="mujoco") as d:
-        assert c.controller is not d.controller
+    with set_up("pick", policy="learned", backend="mujoco") as c:
+        with set_up("pick", policy="learned", backend="mujoco") as d:
+            assert c.controller is not d.controller
 
 
 def test_identical_rows_and_take_order():

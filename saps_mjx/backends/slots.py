@@ -92,8 +92,8 @@ def batched_programs(scene, controller: Controller) -> dict:
 @dataclasses.dataclass
 class Slots:
     """What the slots hold between control steps; ``ids[i] < 0`` marks slot ``i`` free. Only the first
-    ``usable`` are ever filled; the rest (at least :data:`TAIL_SLOTS`, :func:`slot_count`) never are. A backend keeps its
-    physics beside these (:class:`~saps_mjx.backends.mujoco_backend.EngineSlots`,
+    ``usable`` are ever filled; the rest (at least :data:`TAIL_SLOTS`, :func:`slot_count`) never are.
+    A backend keeps its physics beside these (:class:`~saps_mjx.backends.mujoco_backend.EngineSlots`,
     :class:`~saps_mjx.backends.host_backend.HostSlots`)."""
 
     usable: int

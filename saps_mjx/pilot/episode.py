@@ -84,8 +84,8 @@ class PilotEpisode:
         operator = WatchOperator if watch else ExternalOperator
         policy, max_steps = setup.controller.policy, setup.controller.max_steps
         # one controller for every episode of this policy and operator, so that its programs are compiled once
-        self.controller = kept_controller((setup.scene, policy, operator), ("pilot", max_steps),
-                                          lambda: Controller(setup.scene, policy, operator(setup.scene), max_steps=max_steps))
+        build = lambda: Controller(setup.scene, policy, operator(setup.scene), max_steps=max_steps)
+        self.controller = kept_controller((setup.scene, policy, operator), ("pilot", max_steps), build)
         cells, _ = build_cells(self.study, setup.scene)
         specs = chunk_specs(cells, self.study.seed, self.study.episodes, 0, 1, self.study.episodes,
                             self.study.population, flat=np.array([episode]))
