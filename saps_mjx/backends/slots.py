@@ -68,7 +68,7 @@ def controller_programs(scene, controller: Controller) -> dict:
     """The controller's pieces, jitted for a batch: reset, init, step (-> flat controls), finish. Made
     once per controller and scene, so that every rollout of a controller kept between set-ups
     (:func:`saps_mjx.rollout.setup.set_up`) reuses their traced and compiled programs."""
-    kept = getattr(controller, "batched_programs", None)  # (scene, registries' changes, programs), once made
+    kept = controller.batched_programs  # (scene, registries' changes, programs), once made
     if kept is None or kept[0] is not scene or kept[1] != registry.changes():  # tracing reads the methods' registry
         kept = (scene, registry.changes(), batched_programs(scene, controller))
         controller.batched_programs = kept
