@@ -69,7 +69,9 @@ DECISION_MAPS: dict[str, tuple[MapAxis, ...]] = {"libero-distance": (STEERABILIT
                                                  "libero-pro-human-goal-choice": (PROXIMITY, RELEASE),
                                                  "libero-pro-human-goal-choice-3": (PROXIMITY, RELEASE),
                                                  "libero-pro-human-goal-choice-4": (PROXIMITY, RELEASE, CARRY),
-                                                 "libero-pro-goal-choice-4": (PROXIMITY, RELEASE, CARRY)}
+                                                 "libero-pro-goal-choice-4": (PROXIMITY, RELEASE, CARRY),
+                                                 "libero-pro-human-goal-choice-5": (PROXIMITY, RELEASE, CARRY),
+                                                 "libero-pro-goal-choice-5": (PROXIMITY, RELEASE, CARRY)}
 
 
 def get_study(name: str) -> Study:

@@ -68,7 +68,7 @@ def libero_distance_claims() -> tuple[Claim, ...]:
 # study name -> its claims (a study named here has a calibration config in experiments/calibrations/)
 CLAIMS = {"libero-pro-human": libero_pro_claims, "libero-distance-human": libero_distance_claims,
           "libero-pro-human-goal-choice": libero_pro_claims, "libero-pro-human-goal-choice-3": libero_pro_claims,
-          "libero-pro-human-goal-choice-4": libero_pro_claims}
+          "libero-pro-human-goal-choice-4": libero_pro_claims, "libero-pro-human-goal-choice-5": libero_pro_claims}
 
 
 # ---- the human studies' cells, for the input gate and the accuracy a reviewer asks for ------------
@@ -94,12 +94,14 @@ def libero_distance_cells(far_variants: tuple[str, ...]) -> tuple[StudyCell, ...
 
 # study name -> the paper's episodes per cell (Table A3's n = 25; Figure 3's n = 20 per setup)
 PAPER_EPISODES = {"libero-pro-human": 25, "libero-distance-human": 20, "libero-pro-human-goal-choice": 25,
-                  "libero-pro-human-goal-choice-3": 25, "libero-pro-human-goal-choice-4": 25}
+                  "libero-pro-human-goal-choice-3": 25, "libero-pro-human-goal-choice-4": 25,
+                  "libero-pro-human-goal-choice-5": 25}
 # study name -> its cells (given the variants at least 0.15 m away, for the distance study)
 CELLS = {"libero-pro-human": lambda far: libero_pro_cells(), "libero-distance-human": libero_distance_cells,
          "libero-pro-human-goal-choice": lambda far: libero_pro_cells(),
          "libero-pro-human-goal-choice-3": lambda far: libero_pro_cells(),
-         "libero-pro-human-goal-choice-4": lambda far: libero_pro_cells()}
+         "libero-pro-human-goal-choice-4": lambda far: libero_pro_cells(),
+         "libero-pro-human-goal-choice-5": lambda far: libero_pro_cells()}
 
 
 # The paper's far offsets (its Figure 3: success for offsets >= 0.15 m)

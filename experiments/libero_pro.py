@@ -70,6 +70,16 @@ CARRIED = STEERED_RESTORING.replace(
                 "whose correction of one stage carries to the next stage's first look, and the operator who lets "
                 "go on progress and restores an undone stage; uncalibrated (G3's input calibration is its own).")
 
+# G5: G4 with the operator whose hold before a test release lasts longer the less of the robot's motion
+# its own command made (operators/composable.py authority_hold). Alone the policy has no operator, and
+# under teleoperation the operator never tests a release, so it takes G4's (= G3's) input calibration.
+AUTHORITY_HOLD = CARRIED.replace(
+    name="libero-pro-human-goal-choice-5", operator_params={**CARRIED.operator_params, "authority_hold": True},
+    description="The LIBERO-PRO human study with G4's stand-in (its correction of one stage carries to the next "
+                "stage's first look) and the operator who lets go on progress, restores an undone stage and keeps "
+                "its hand on longer the less of the robot's motion its own command made; uncalibrated (G3's input "
+                "calibration is its own).")
+
 STUDIES: dict[str, Study] = {
     # The default is the version that scored best on the held-out protocols both versions ran
     # (experiments/revision-log.md says how that was decided, before the last of those runs).
@@ -90,6 +100,7 @@ STUDIES: dict[str, Study] = {
     "libero-pro-human-goal-choice": STEERED,
     "libero-pro-human-goal-choice-3": STEERED_RESTORING,
     "libero-pro-human-goal-choice-4": CARRIED,
+    "libero-pro-human-goal-choice-5": AUTHORITY_HOLD,
     "libero-pro-goal-choice": with_shipped_calibration(
         STEERED, "libero-pro-human-goal-choice", name="libero-pro-goal-choice",
         description="The LIBERO-PRO human study with the goal-choice stand-in and the operator who lets go on "
@@ -104,6 +115,11 @@ STUDIES: dict[str, Study] = {
         description="G4: G3 with a stand-in whose correction of one stage carries to the next stage's first look, "
                     "with G3's shipped input calibration (pi0.5's and teleoperation's success: the same episodes "
                     "alone and under teleoperation)."),
+    "libero-pro-goal-choice-5": with_shipped_calibration(
+        AUTHORITY_HOLD, "libero-pro-human-goal-choice-3", name="libero-pro-goal-choice-5",
+        description="G5: G4 with the operator who keeps its hand on longer the less of the robot's motion its own "
+                    "command made, with G3's shipped input calibration (pi0.5's and teleoperation's success: the "
+                    "same episodes alone and under teleoperation)."),
     "libero-pro-proxy": Study(
         name="libero-pro-proxy", scene="libero-pro", methods=PAPER_METHODS, episodes=DEFAULT_EPISODES,
         description="LIBERO-PRO with the goal-directed proxy operator and the hand-set stand-in: policy, teleop, "

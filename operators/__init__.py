@@ -6,7 +6,8 @@ preset, the blocks of the composable defaults fixed and only their fields open; 
 preset with human limits (camera perception, Fitts-timed submovements, stop-and-look, signal-dependent
 noise, watching the executed motion; ``release="progress"`` makes it the operator who lets go after a
 test release that shows progress, ``"evidence"``, its default, keeps today's rule); ``human-restoring`` is
-that preset with a subgoal machine that restores a finished stage the robot undid; ``handover`` (:mod:`saps_mjx.operators.handover`) assists until the
+that preset with a subgoal machine that restores a finished stage the robot undid (``authority_hold=True``
+makes either hold on before a test release longer the less of the robot's motion its command made); ``handover`` (:mod:`saps_mjx.operators.handover`) assists until the
 gripper is at the instructed object, then lets go for good.
 :mod:`saps_mjx.operators.populations` samples composable operators per episode from named populations
 (expert, novice, mixed, keyboard-*, gamepad-*, ...).

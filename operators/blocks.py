@@ -492,6 +492,32 @@ def resistance(previous_command, executed, rate, state):
     return jnp.where(c2 > 1e-12, (1.0 - rate) * state + rate * (1.0 - progress), state)
 
 
+def blend_weight_evidence(state, delivered, executed, proposal, rate):
+    """EMAs (rate ``rate`` per step) of the two least-squares terms of how the robot's last motion
+    splits between the operator's command and the policy's proposal, on the translation: with
+    executed = u + alpha (p - u), ``((e - u) . (p - u), |p - u|^2)``. It holds still while the operator
+    issues nothing (nothing of its own to attribute), as :func:`resistance` does."""
+    u, e, p = delivered[:3], executed[:3], proposal[:3]
+    d = p - u
+    new = (1.0 - rate) * state + rate * jnp.stack([jnp.sum((e - u) * d), jnp.sum(d * d)])
+    return jnp.where(jnp.sum(u * u) > 0, new, state)
+
+
+def command_authority(evidence):
+    """The share of the robot's motion the operator's command accounted for, 1 - alpha from
+    :func:`blend_weight_evidence`'s terms, in [0, 1]; 1 before there is any evidence."""
+    num, den = evidence[0], evidence[1]
+    alpha = jnp.where(den > 0, jnp.clip(num / jnp.where(den > 0, den, 1.0), 0.0, 1.0), 0.0)
+    return 1.0 - alpha
+
+
+def authority_hold_steps(min_active_steps, authority, max_factor=MAX_COMPENSATION):
+    """The hold before a test release when the command has ``authority``: ``min_active_steps`` divided by
+    it, at most ``max_factor`` times as long, in whole steps; exactly ``min_active_steps`` at full authority."""
+    steps = jnp.ceil(min_active_steps / jnp.maximum(authority, 1.0 / max_factor))
+    return jnp.where(authority >= 1.0, min_active_steps, steps.astype(jnp.int32))
+
+
 def compensate(command, resisted, adapt, saturation):
     """The crossover model's adjustment (McRuer & Jex 1967): where the controlled system carries out
     only a share 1 - ``resisted`` of the command, the operator's gain rises by its inverse, up to the

@@ -21,7 +21,8 @@ Per control step (see :mod:`saps_mjx.operators.blocks` for each block):
    (``persistent``: only between submovements), or ``progress``, after a short test release at the end
    of a movement in which the robot, on its own, closed on the operator's subgoal faster than
    ``release_speed`` or reached the hand-off region ``release_region_m`` around it
-   (:func:`saps_mjx.operators.blocks.progress_hysteresis`);
+   (:func:`saps_mjx.operators.blocks.progress_hysteresis`); with ``authority_hold`` its hold before a test
+   lasts longer the less of the robot's motion its own command made (:func:`saps_mjx.operators.blocks.authority_hold_steps`);
 4. noise on the translation (direction, Gaussian, OU, depth, signal-dependent), re-capped at
    ``speed``; 5. corruption (random or bursty Markov);
 6. input device (continuous, keyboard, gamepad); 7. idle -> exact zeros;
@@ -196,6 +197,18 @@ class ComposableParams:
     # plan's own arrival tests (a choice of scope: the robot goes only where the hand sends it there);
     # False: the operator before it
     accepts_offset_while_steering: bool = param(False, Allowed.of(bool, "true or false"))
+    # under the progress release, its hold before a test release lasts min_active_steps / w, w the share of
+    # the robot's motion its own command accounted for (1 - the blend weight the policy got, read off
+    # the executed motion, its command and the policy's proposal at resist_rate), at most ten times as long.
+    # source: the crossover model's compensation (McRuer & Jex 1967; the compensate block: a person puts in
+    # what the controlled system takes away from its command, up to MAX_COMPENSATION) applied to the time it
+    # keeps its hand on, not only its gain; a person's sense of agency falls with the automation's share of
+    # the outcome (Berberian et al. 2012), and reliance needs the automation seen doing the work itself
+    # (Lee & See 2004), so progress its discounted command did not make does not end its hold early.
+    # The 1 / w form and the tenfold cap are choices (a cap of 4-20x is as plausible; not a decision-map
+    # axis). At full authority (Takeover while it steers, teleoperation) it is the hold it had; False: the
+    # operator before it
+    authority_hold: bool = param(False, Allowed.of(bool, "true or false"))
 
 
 @struct.dataclass
@@ -212,6 +225,8 @@ class ComposableState:
     resisted: jax.Array      # EMA of the share of its commands the robot did not carry out
     delivered: jax.Array     # (7,) the command that reached the robot last step (after the delay)
     alignment: jax.Array     # (3,) this stage's offset taken from the robot (the accepts_* fields)
+    proposal: jax.Array      # (7,) the policy's proposal last step (what the blend mixed with its command)
+    authority: jax.Array     # (2,) the least-squares terms of its command's share of the motion (authority_hold)
 
 
 def validate(params: ComposableParams) -> ComposableParams:
@@ -327,7 +342,8 @@ class ComposableOperator:
         return ComposableState(phase=Phase.start(), trigger=m.trigger_init(), jerk=m.min_jerk_init(),
                                ou=m.ou_init(), corrupted=m.markov_init(), previous=jnp.zeros(7),
                                delay=m.delay_init(7), percept_bias=bias, submove=m.submovement_init(),
-                               resisted=jnp.float32(0.0), delivered=jnp.zeros(7), alignment=jnp.zeros(3))
+                               resisted=jnp.float32(0.0), delivered=jnp.zeros(7), alignment=jnp.zeros(3),
+                               proposal=jnp.zeros(7), authority=jnp.zeros(2))
 
     def perceive(self, p: ComposableParams, state: ComposableState, obs: Obs, key) -> tuple:
         """Where the operator believes the objects are, and the offset from a subgoal it cannot
@@ -427,6 +443,11 @@ class ComposableOperator:
         # When to let go: once the evidence falls (today's rule), or on progress after a test release.
         # ``hands_on``: engaged and not testing (a test release issues nothing while it watches).
         held = state.trigger.replace(still_steps=still)
+        # How much of the robot's last motion its own command made; with authority_hold the hold before a
+        # test release lasts longer the less it made (exactly min_active_steps at full authority).
+        share = m.blend_weight_evidence(state.authority, state.delivered, last_action, state.proposal, p.resist_rate)
+        hold_steps = jnp.where(p.authority_hold, m.authority_hold_steps(p.min_active_steps, m.command_authority(share)),
+                               p.min_active_steps)
 
         def progress():
             # A test release comes at the end of a movement: with the hand at rest, in the hand-off
@@ -435,7 +456,7 @@ class ComposableOperator:
             # so the hand alone is seldom at rest while it steers.
             moved_on = (phase.phase != state.phase.phase) | (phase.stage != state.phase.stage)
             near = jnp.linalg.norm(target - obs.tcp_pos) <= p.release_region_m + tolerance
-            return m.progress_hysteresis(held, evidence, p.evidence_rate, p.on_threshold, p.min_active_steps,
+            return m.progress_hysteresis(held, evidence, p.evidence_rate, p.on_threshold, hold_steps,
                                          p.test_release_steps, p.release_speed, p.release_region_m, target,
                                          obs.tcp_pos, tolerance, self.scene.ctrl_dt, p.delay_steps, force,
                                          can_release | near, moved_on)
@@ -490,7 +511,8 @@ class ComposableOperator:
         new = ComposableState(phase=phase, trigger=trig, jerk=min_jerk.state_or(state.jerk), ou=ou,
                               corrupted=corrupted, previous=previous, delay=delay, percept_bias=state.percept_bias,
                               submove=submove.state_or(state.submove), resisted=resisted, delivered=out,
-                              alignment=jnp.where(hands_on, 0.0, alignment))  # steering: its own eyes again
+                              alignment=jnp.where(hands_on, 0.0, alignment),  # steering: its own eyes again
+                              proposal=a_policy, authority=share)
         return new, out
 
 
