@@ -84,13 +84,14 @@ STUDIES: dict[str, Study] = {
     # The default is the version that scored best on the held-out protocols both versions ran
     # (experiments/revision-log.md says how that was decided, before the last of those runs).
     "libero-pro": with_shipped_calibration(
-        CARRIED, "libero-pro-human-goal-choice-3", name="libero-pro",
+        AUTHORITY_HOLD, "libero-pro-human-goal-choice-3", name="libero-pro",
         description="The SAPS paper's LIBERO-PRO study as it ran with people (the ten perturbed tasks, the "
                     "human-limited novice operator, the paper's device pairing and speed cap, three times "
                     "LIBERO's limits), with the goal-choice stand-in steered by outside motion of the hand whose "
-                    "correction of one stage carries to the next, the operator who lets go on progress and "
-                    "restores an undone stage, and G3's shipped calibration of pi0.5's and teleoperation's success "
-                    "(G4; G3's version is libero-pro-goal-choice-3, G1's libero-pro-goal-choice)."),
+                    "correction of one stage carries to the next, the operator who lets go on progress, restores "
+                    "an undone stage and keeps its hand on longer the less of the robot's motion its command made, "
+                    "and G3's shipped calibration of pi0.5's and teleoperation's success (G5; G4's version is "
+                    "libero-pro-goal-choice-4, G3's libero-pro-goal-choice-3, G1's libero-pro-goal-choice)."),
     "libero-pro-scripted": with_shipped_calibration(
         HUMAN, "libero-pro-human", name="libero-pro-scripted",
         description="The LIBERO-PRO human study with the scripted stand-in (near sight and rebinding radii) and "

@@ -21,7 +21,7 @@ def test_readme_quotes_the_skill_of_the_shipped_files():
 
     rescore = lambda folder: scored(folder, study_cells_of(folder))
     readme = " ".join((ROOT / "README.md").read_text(encoding="utf-8").split())  # one space for every line break
-    default = rescore(trust_table.FITTED / "libero-pro-human-goal-choice-4")["accuracy"]  # what `libero-pro` runs
+    default = rescore(trust_table.FITTED / "libero-pro-human-goal-choice-5")["accuracy"]  # what `libero-pro` runs
     scripted = rescore(trust_table.FITTED / "libero-pro-human")["accuracy"]
     distance = rescore(trust_table.FITTED / "libero-distance-human")["accuracy"]
     success, intervention = default["skill"]["success_rate"], default["skill"]["intervention_rate"]
