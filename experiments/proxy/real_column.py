@@ -8,8 +8,10 @@ decision agreement side by side. Each protocol (:data:`PROTOCOLS`) has its own f
 
 - ``fit-distance`` (``real_column/``): the scripted stand-in of ``libero-pro-human`` with the shipped
   input calibration and ``near_sight_m`` carried over from the distance study;
-- ``inputs-g3`` (``real_column_g3/``): the default model G3, ``libero-pro-human-goal-choice-3`` (the
-  steered goal-choice stand-in, the restoring human operator) with its shipped input calibration.
+- ``inputs-g3`` (``real_column_g3/``): G3, ``libero-pro-human-goal-choice-3`` (the steered goal-choice
+  stand-in, the restoring human operator) with its shipped input calibration;
+- ``inputs-g5`` (``real_column_g5/``): the default model G5, ``libero-pro-human-goal-choice-5`` (G3 with
+  the carried correction and the operator's authority-dependent hold) with its shipped input calibration.
 
 The calibrated per-task constants were fitted on the proxy scene; they are carried to the real tasks
 by task name, as they are. That is the point of the comparison: the same simulated pi0.5 and operator
@@ -66,6 +68,15 @@ class Protocol:
     def preregistration(self) -> dict:
         return json.loads((FITTED_ROOT / self.fitted / "preregistration.json").read_text())
 
+    def calibration_file(self) -> pathlib.Path:
+        """The input calibration the pre-registered run applied, which a later version may share with an
+        earlier one (G5 runs on G3's), found beside this file whether the project is a checkout or
+        installed."""
+        named = self.preregistration()["calibration"].get("file", "")
+        if not named:  # the plan's own run calibrated, into its own folder
+            return FITTED_ROOT / self.fitted / "calibration.json"
+        return FITTED_ROOT / pathlib.PurePosixPath(named).relative_to("experiments/calibrations/fitted")
+
     @property
     def budget(self) -> float:
         return float(self.preregistration()["budget"])
@@ -81,7 +92,7 @@ PROTOCOLS = {
                 "real tasks as they are. Nothing was fitted to either side's shared-autonomy numbers."),
     "inputs-g3": Protocol(
         "libero-pro-human-goal-choice-3", False, "real_column_g3",
-        title="The real column of the default model G3: its inputs-protocol prediction on the proxy scene and on "
+        title="The real column of G3, the default model when it ran: its inputs-protocol prediction on the proxy scene and on "
               "the real LIBERO-PRO tasks",
         summary="The same study on both scenes: libero-pro-human-goal-choice-3 (the goal-choice stand-in steered "
                 "by the hand's motion its own command does not explain, the human operator who lets go on progress "
@@ -89,6 +100,16 @@ PROTOCOLS = {
                 "success) and the pre-registered seed, so each episode's key is the proxy's. The per-task constants were "
                 "fitted on the proxy scene and are carried to the real tasks as they are. Nothing was fitted to either "
                 "side's shared-autonomy numbers."),
+    "inputs-g5": Protocol(
+        "libero-pro-human-goal-choice-5", False, "real_column_g5",
+        title="The real column of the default model G5: its inputs-protocol prediction on the proxy scene and on "
+              "the real LIBERO-PRO tasks",
+        summary="The same study on both scenes: libero-pro-human-goal-choice-5 (G3's steered goal-choice stand-in "
+                "with a correction carried to the next stage, and the restoring human operator whose hold lasts "
+                "longer the less of the robot's motion its own command made) with its shipped input calibration "
+                "(pi0.5's and teleoperation's success) and the pre-registered seed, so each episode's key is the "
+                "proxy's. The per-task constants were fitted on the proxy scene and are carried to the real tasks "
+                "as they are. Nothing was fitted to either side's shared-autonomy numbers."),
 }
 
 
@@ -100,7 +121,7 @@ def prediction_study(scene: str, episodes: int, protocol: str = "fit-distance"):
     proto = PROTOCOLS[protocol]
     prereg = proto.preregistration()
     study = get_study(NAMED_THEN.get(prereg["study"], prereg["study"])).replace(episodes=episodes, seed=prereg["seed"])
-    record = read_calibration(FITTED_ROOT / proto.fitted / "calibration.json")
+    record = read_calibration(proto.calibration_file())
     if proto.carry_over:
         record = carried_over(record, study)
     return apply_calibration(study, record).replace(scene=scene).validated()
