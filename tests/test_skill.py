@@ -6,9 +6,11 @@ import pathlib
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from saps_mjx.analyses import claims_check as cc
 from saps_mjx.experiments.claims import libero_pro_cells
+from saps_mjx.core.errors import UserError
 from saps_mjx.statistics import skill as sk
 from saps_mjx.statistics.accuracy import Cell, decision_agreement
 from saps_mjx.statistics.significance import holm
@@ -173,3 +175,62 @@ def test_rescoring_a_shipped_folder_keeps_its_old_numbers_and_adds_the_new():
     assert set(acc["skill"]) == {"success_rate", "intervention_rate"} and len(acc["readings"]) == 2
     assert result["gate"]["inputs"] and len(result["gate_readings"]) == 2
     assert acc["readings"][1]["label"].startswith("n = 50")
+
+
+# ---- what a perfect simulator would score --------------------------------------------------------
+@pytest.mark.parametrize("study,n,m", [(0.96, 25, 25), (0.98, 25, 25), (0.5, 50, 100), (1.0, 25, 40)])
+def test_the_log_scores_of_every_count_at_once_are_the_scalar_scores(study, n, m):
+    many = sk.rate_log_probabilities(study, n, np.arange(m + 1), m)
+    one = [sk.rate_log_probability(study, n, k / m, m) for k in range(m + 1)]
+    np.testing.assert_allclose(many, one, rtol=0, atol=1e-10)
+
+
+def test_a_perfect_simulators_expected_error_is_the_exact_sum_over_its_counts():
+    # one cell, 1 of 2 reported, 3 simulated episodes: the count is beta-binomial(3, 1.5, 1.5)
+    r = sk.perfect_simulator([0.5], 2, [3], null_mae=0.5, null_log_loss=10.0)
+    pmf = stats.betabinom.pmf(np.arange(4), 3, 1.5, 1.5)
+    assert r["mae"] == pytest.approx(float(pmf @ np.abs(np.arange(4) / 3 - 0.5)))
+    # its error is at most 0.5 here, so it never loses to a null of 0.5 and the loss of a null of 10
+    assert r["beats_null_log_score"] == 1.0 and r["n_predicted"] == [3]
+
+
+def test_more_simulated_episodes_bring_a_perfect_simulator_closer_to_the_study():
+    study = [0.96, 0.9, 0.88, 1.0, 0.94, 0.92] * 5
+    few, many = (sk.perfect_simulator(study, 50, [m] * 30, null_mae=0.045, null_log_loss=2.0) for m in (25, 400))
+    assert many["mae"] < few["mae"]
+    assert many["beats_null_mae"] > few["beats_null_mae"]
+    assert many["mae_range"][1] - many["mae_range"][0] < few["mae_range"][1] - few["mae_range"][0]
+
+
+def test_a_model_far_from_the_study_is_told_from_a_perfect_one_and_one_near_it_is_not():
+    study = [0.96, 0.9, 0.88, 1.0, 0.94, 0.92] * 5
+    perfect = sk.perfect_simulator(study, 25, [25] * 30, 0.05, 2.0)
+    far = sk.perfect_simulator(study, 25, [25] * 30, 0.05, 2.0, model_mae=0.15)
+    near = sk.perfect_simulator(study, 25, [25] * 30, 0.05, 2.0, model_mae=perfect["mae"])
+    assert far["p_model_mae"] < 0.01 < 0.3 < near["p_model_mae"]
+    assert math.isnan(perfect["p_model_mae"])
+    assert sk.perfect_simulator(study, 25, [25] * 30, 0.05, 2.0, seed=3) == \
+        sk.perfect_simulator(study, 25, [25] * 30, 0.05, 2.0, seed=3)
+
+
+def test_a_perfect_simulator_needs_one_count_per_cell():
+    with pytest.raises(UserError, match="n_predicted"):
+        sk.perfect_simulator([0.5, 0.6], 25, [25], 0.05, 2.0)
+    with pytest.raises(UserError, match="n_predicted: must be positive"):
+        sk.perfect_simulator([0.5], 25, [0], 0.05, 2.0)
+
+
+def test_the_shipped_libero_pro_scores_say_what_a_perfect_simulator_would_score():
+    from saps_mjx.experiments.claims import study_cells_of
+
+    scores = {name: cc.rescore(FITTED / name, study_cells_of(FITTED / name))["accuracy"]["skill"]["success_rate"]
+              for name in ("libero-pro-human", "libero-pro-human-goal-choice-5")}
+    scripted, g5 = (scores[k]["perfect_simulator"] for k in ("libero-pro-human", "libero-pro-human-goal-choice-5"))
+    # the same cells and nulls, so the same reach; at 25 episodes a cell it beats the rule of thumb about half the time
+    assert scripted["mae"] == g5["mae"] and 0.2 < g5["beats_null_mae"] < 0.8
+    assert scripted["p_model_mae"] < 0.01 < g5["p_model_mae"]
+    from saps_mjx.reports.claims_report import skill_markdown
+
+    g5_report = skill_markdown(cc.rescore(FITTED / "libero-pro-human-goal-choice-5",
+                                          study_cells_of(FITTED / "libero-pro-human-goal-choice-5"))["accuracy"])
+    assert f"errs at least as much as this model with chance {g5['p_model_mae']:.2f}" in g5_report

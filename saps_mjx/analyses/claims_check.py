@@ -352,6 +352,23 @@ def metric_summary(cells, scores: list[dict], nulls: list[dict], metric: str) ->
             "not_rejected": count("not_rejected")}
 
 
+def with_perfect_simulator(summary: dict, cells, n_multiple: int, decimals: dict[str, int]) -> dict:
+    """``summary`` with, under its success skill, what a simulator that knew every cell's true rate would
+    score at the run's episodes per cell against the same best nulls
+    (:func:`saps_mjx.statistics.skill.perfect_simulator`): the reach of the ruler on these cells."""
+    from saps_mjx.statistics.skill import perfect_simulator
+
+    s = summary.get("success_rate")
+    rates = [c for c in cells if c.metric == "success_rate"]
+    if not s or not rates or len({c.n_study for c in rates}) != 1:
+        return summary
+    best = lambda score: s[score]["nulls"].get(s[score]["best_null"], math.nan)
+    s["perfect_simulator"] = perfect_simulator([c.study for c in rates], rates[0].n_study * n_multiple,
+                                               [int(c.n_predicted) for c in rates], best("mae"), best("log_score"),
+                                               s["mae"]["model"], decimals.get("success_rate"))
+    return summary
+
+
 def implied_multiple(cells) -> int:
     """How many times the stated n the study's reported success rates imply (1: they are whole counts of it)."""
     from saps_mjx.statistics.skill import implied_multiple as multiple
@@ -536,7 +553,8 @@ def score_cells(cells, inputs, teleop: dict, budget: float, margin_of: dict[str,
         readings.append({"n_multiple": j, "label": (f"n = {stated} as the paper states" if j == 1 else
                                                     f"n = {stated * j}, the least n whose whole counts give every "
                                                     "reported rate"),
-                         "scores": scores, "summary": {m: metric_summary(cells, scores, nulls, m) for m in NULLS_OF},
+                         "scores": scores, "summary": with_perfect_simulator(
+                             {m: metric_summary(cells, scores, nulls, m) for m in NULLS_OF}, cells, j, decimals),
                          "decision": decision_summary(cells, budget, j, budgets=())})
     first = readings[0]
     rows = [cell_row(c, nl, s, readings[-1]["scores"][i] if multiple > 1 else None, multiple)

@@ -120,6 +120,15 @@ def skill_markdown(acc: dict) -> str:
              "beats every rule that needs no shared-autonomy run.",
              md_table(["metric", "score", "model", "nulls", "best null", "skill"], rows),
              "Nulls: " + "; ".join(f"**{k}**: {nulls[k]}" for k in dict.fromkeys(used)) + "."]
+    perfect = (acc["skill"].get("success_rate") or {}).get("perfect_simulator")
+    if perfect:
+        lo, hi = perfect["mae_range"]
+        lines.append(
+            f"The ruler's reach: a simulator that knew every cell's true success rate, run at this prediction's "
+            f"{', '.join(map(str, perfect['n_predicted']))} episodes per cell, would miss these cells by {pp(perfect['mae'])} "
+            f"({100 * lo:.1f}-{100 * hi:.1f} pp, 5-95%) and beat the best null with chance {perfect['beats_null_mae']:.2f} by mean "
+            f"error and {perfect['beats_null_log_score']:.2f} by log score; a perfect simulator errs at least as much "
+            f"as this model with chance {perfect['p_model_mae']:.2f} (small: the model is distinguishably wrong).")
     if nulls.get("teleop_carried_from"):
         lines.append(f"The study reports no teleoperation: its operator's teleoperation is taken from "
                      f"{nulls['teleop_carried_from']} (the same operator).")
@@ -338,7 +347,9 @@ def rescored_table(rescored: dict[str, dict]) -> str:
     head = ["validation", "success MAE: model / best null", "success skill (MAE, log score)",
             "intervention skill (MAE, log score)", "success: equivalent / inside / not rejected (old)",
             "pick at the budget: model / always Takeover, Blending, Cosine (tasks with the same pick)",
-            "tau over SA methods (old, all methods)", "gate: Holm with margins (old)"]
+            "tau over SA methods (old, all methods)", "gate: Holm with margins (old)",
+            "a perfect simulator at the run's n: success MAE (5-95%), chance of skill > 0 by MAE, log score "
+            "(at the implied n)", "the model's MAE from a perfect simulator (p)"]
     rows = []
     for name, r in rescored.items():
         acc, old, gate = r["accuracy"], r["old"], r["gate"]
@@ -354,5 +365,20 @@ def rescored_table(rescored: dict[str, dict]) -> str:
         rows.append([name, f"{100 * s['mae']['model']:.1f} / {100 * s['mae']['nulls'][s['mae']['best_null']]:.1f} pp",
                      both(s), both(i), f"{s['equivalent']} / {s['inside_study_interval']} / {s['not_rejected']} of {s['n']}",
                      pick, f"{num(acc['mean_kendall_tau_sa'])} ({num(old['mean_kendall_tau_all_methods'])})",
-                     f"{failed(gate['failed'])} ({failed(gate['failed_uncorrected'])})"])
+                     f"{failed(gate['failed'])} ({failed(gate['failed_uncorrected'])})", *perfect_cells(acc)])
     return md_table(head, rows)
+
+
+def perfect_cells(acc: dict) -> list[str]:
+    """The rescored table's two columns on what a perfect simulator would score (the ruler's reach):
+    its MAE range and chances of skill at the stated n (and at the implied n), and the model's p."""
+    readings = [r["summary"].get("success_rate") or {} for r in acc.get("readings", [])]
+    perfect = [r["perfect_simulator"] for r in readings if r.get("perfect_simulator")]
+    if not perfect:
+        return ["–", "–"]
+    first = perfect[0]
+    chances = lambda x: f"{x['beats_null_mae']:.2f}, {x['beats_null_log_score']:.2f}"
+    implied = f" ({chances(perfect[-1])})" if len(perfect) > 1 else ""
+    lo, hi = first["mae_range"]
+    return [f"{100 * first['mae']:.1f} pp ({100 * lo:.1f}-{100 * hi:.1f}); {chances(first)}{implied}",
+            f"{first['p_model_mae']:.2f}"]

@@ -147,6 +147,16 @@ def rate_log_probability(study: float, n_study: int, predicted: float, n_predict
     return float(np.logaddexp.reduce(logs) - math.log(len(logs)))
 
 
+def rate_log_probabilities(study: float, n_study: int, counts, n_predicted: int,
+                           decimals: int | None = None) -> np.ndarray:
+    """:func:`rate_log_probability` of a prediction of each of ``counts`` successes in ``n_predicted``
+    episodes, at once."""
+    a = np.asarray(counts, dtype=float) + 1
+    ks = np.array(study_counts(study, n_study, decimals))[:, None]
+    logs = sps.betabinom.logpmf(ks, n_study, a[None, :], n_predicted - a[None, :] + 2)
+    return np.logaddexp.reduce(logs, axis=0) - math.log(len(ks))
+
+
 def _log_mass(lo: float, hi: float) -> float:
     """log(Phi(hi) - Phi(lo)), accurate in either tail."""
     if lo > 0:  # the upper tail: by symmetry
@@ -176,6 +186,48 @@ def skill(model_loss: float, null_losses: dict[str, float]) -> tuple[float, str 
     if finite[best] == 0:
         return (0.0 if model_loss == 0 else -math.inf), best
     return 1 - model_loss / finite[best], best
+
+
+# ---- what a perfect simulator would score --------------------------------------------------------
+def perfect_simulator(study: Sequence[float], n_study: int, n_predicted: Sequence[int], null_mae: float,
+                      null_log_loss: float, model_mae: float = math.nan, decimals: int | None = None,
+                      draws: int = DECISION_DRAWS, seed: int = 0) -> dict:
+    """What a simulator that knows every cell's true success rate would score on these cells at the
+    run's own episodes per cell, against the best null's scores on them (the ruler's own reach).
+
+    The true rate of a cell is not known either: it is drawn from the study's Jeffreys posterior
+    Beta(f n + 1/2, (1 - f) n + 1/2) for a reported rate f of n episodes, and the perfect simulator's
+    count of ``n_predicted`` episodes from it, so its count is beta-binomial. Per cell the expected
+    error and log-score loss are exact sums over that count; the chance that the mean over cells beats
+    the null (skill > 0) is estimated from ``draws`` seeded draws. Where even a perfect simulator beats
+    the null only about half the time, these cells cannot tell any model from the null.
+    ``model_mae``: a model's own mean error, given the chance that a perfect simulator errs at least as
+    much (``p_model_mae``; small: the model is distinguishably wrong)."""
+    f = np.asarray(study, dtype=float)
+    m = np.asarray(n_predicted, dtype=int)
+    if f.size == 0 or f.size != m.size:
+        raise UserError(f"study, n_predicted: need the same positive number of cells, got {f.size} and {m.size}")
+    if (m < 1).any():
+        raise UserError(f"n_predicted: must be positive, got {int(m.min())}")
+    rng = np.random.default_rng(seed)
+    errors, losses = [], []
+    for fi, mi in zip(f, m):
+        counts = np.arange(mi + 1)
+        pmf = sps.betabinom.pmf(counts, mi, fi * n_study + 0.5, (1 - fi) * n_study + 0.5)
+        err = np.abs(counts / mi - fi)
+        loss = -rate_log_probabilities(fi, n_study, counts, mi, decimals)
+        draw = rng.choice(counts, size=draws, p=pmf / pmf.sum())
+        errors.append((float(pmf @ err), err[draw]))
+        losses.append((float(pmf @ loss), loss[draw]))
+    mae_draws = np.mean([d for _, d in errors], axis=0)
+    loss_draws = np.mean([d for _, d in losses], axis=0)
+    return {"mae": float(np.mean([e for e, _ in errors])),
+            "mae_range": (float(np.quantile(mae_draws, 0.05)), float(np.quantile(mae_draws, 0.95))),
+            "log_loss": float(np.mean([e for e, _ in losses])),
+            "beats_null_mae": float(np.mean(mae_draws < null_mae)),
+            "beats_null_log_score": float(np.mean(loss_draws < null_log_loss)),
+            "p_model_mae": float(np.mean(mae_draws >= model_mae - 1e-12)) if math.isfinite(model_mae) else math.nan,
+            "n_predicted": sorted({int(x) for x in m}), "n_study": int(n_study), "draws": int(draws)}
 
 
 # ---- agreement that can fail ---------------------------------------------------------------------
