@@ -53,6 +53,19 @@ def test_g3_prediction_study_is_the_inputs_protocols_with_g3s_shipped_calibratio
     assert (proxy.scene, real.scene) == ("libero-pro", "libero-pro-real")
 
 
+def test_g5_prediction_study_is_its_pre_registered_run_on_g3s_calibration():
+    from saps_mjx.experiments import get_study
+
+    assert real_column.PROTOCOLS["inputs-g5"].calibration_file() == \
+        real_column.PROTOCOLS["inputs-g3"].calibration_file()  # the plan names G3's file; G3's own plan names none
+    proxy, real = (real_column.prediction_study(s, 25, "inputs-g5") for s in ("libero-pro", "libero-pro-real"))
+    default = get_study("libero-pro-goal-choice-5")  # G5 with G3's shipped calibration, under its own name
+    assert proxy.seed == real.seed == 1793376519
+    assert (proxy.policy, proxy.operator) == (real.policy, real.operator) == ("goal-choice-carried", "human-restoring")
+    assert proxy.variant_params == real.variant_params == default.variant_params and proxy.variant_params
+    assert proxy.operator_params == default.operator_params and proxy.operator_params.get("authority_hold")
+
+
 def test_g3_report_regenerates_from_its_kept_rows(tmp_path):
     import shutil
 
