@@ -8,6 +8,7 @@ chunks send it. Then the policy alone, with physics: exactly G3's episodes.
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -40,39 +41,52 @@ def _obs(variant, tcp):
     return fake_obs(tcp, jnp.concatenate([variant["start"], variant["train_objects"][-1:]]), n_joints=1)
 
 
-def _two_stages(policy_cls, name, hand, **overrides):
+def _two_stages(policy_cls, name, held, **overrides):
     """Per draw: (memorised and evidence at the first stage's last replan, memorised at the second
-    stage's first look and the evidence it starts from). ``hand(i, expected)`` is where the hand is at replan i
-    of the first stage given where the last chunk would have taken it; the second stage's first look
-    is from where the first stage ended."""
-    policy = policy_cls(get_scene("libero-pro"))
+    stage's first look and the evidence it starts from). ``held[i]`` says whether the person held the
+    hand back at replan i of the first stage (the hand where the stage began), else it is where the last
+    chunk would have taken it; the second stage's first look is from where the first stage ended."""
     params = policy_params(name, **overrides)
+    held = jnp.asarray(held, bool)
+    assert held.shape == (REPLANS,)
+    return tuple(np.asarray(x) for x in _program(policy_cls)(params, held, jnp.asarray(CONFUSED, jnp.float32)))
+
+
+@functools.cache
+def _program(policy_cls):
+    """One compiled program per stand-in, shared by every case here: the parameters and where the hand
+    is at each replan are its inputs (not constants of a program each), and the first stage's replans
+    are one scanned step, not unrolled, so that XLA compiles the policy's replan a few times, not dozens."""
+    policy = policy_cls(get_scene("libero-pro"))
     variant = _variant()
     start = jnp.array(START)
 
     @jax.jit
-    @jax.vmap
-    def run(draw):
-        obs = _obs(variant, start)
-        state = policy.init(params, jax.random.PRNGKey(0), obs, variant).replace(draw=draw)
-        expected = start
-        for i in range(REPLANS):
-            obs = _obs(variant, hand(i, expected))
-            state = policy.plan(params, state, obs, jax.random.PRNGKey(1), variant, jnp.int32(0))
-            expected = obs.tcp_pos + jnp.sum(state.chunk[:params.exec_steps, :3], axis=0) * policy.scene.ctrl_dt
-        first, end = state.memorised, state.evidence
-        state = policy.plan(params, state, obs, jax.random.PRNGKey(2), variant, jnp.int32(1))
-        return first, end, state.memorised, state.evidence
+    def run(params, held, draws):
+        @jax.vmap
+        def one(draw):
+            obs = _obs(variant, start)
+            state = policy.init(params, jax.random.PRNGKey(0), obs, variant).replace(draw=draw)
 
-    return tuple(np.asarray(x) for x in run(jnp.asarray(CONFUSED, jnp.float32)))
+            def replan(carry, held_here):
+                state, expected, _ = carry
+                obs = _obs(variant, jnp.where(held_here, start, expected))
+                state = policy.plan(params, state, obs, jax.random.PRNGKey(1), variant, jnp.int32(0))
+                expected = obs.tcp_pos + jnp.sum(state.chunk[:params.exec_steps, :3], axis=0) * policy.scene.ctrl_dt
+                return (state, expected, obs), None
+
+            (state, _, obs), _ = jax.lax.scan(replan, (state, start, obs), held)
+            first, end = state.memorised, state.evidence
+            state = policy.plan(params, state, obs, jax.random.PRNGKey(2), variant, jnp.int32(1))
+            return first, end, state.memorised, state.evidence
+
+        return one(draws)
+
+    return run
 
 
-def held_back(i, expected):
-    return jnp.array(START)
-
-
-def where_sent(i, expected):
-    return expected
+HELD_BACK = (True,) * REPLANS  # the person holds the hand where the stage began at every replan
+WHERE_SENT = (False,) * REPLANS  # the hand lands where each chunk sent it
 
 
 def test_registered_beside_g3_with_its_retention_sourced_and_checked():
@@ -93,27 +107,27 @@ def test_carried_evidence_only_from_a_stage_that_ended_corrected_between_differi
 
 
 def test_a_first_stage_flip_carries_to_the_second_stages_first_look():
-    first, end, second, start = _two_stages(CarriedGoalChoicePolicy, "goal-choice-carried", held_back)
+    first, end, second, start = _two_stages(CarriedGoalChoicePolicy, "goal-choice-carried", HELD_BACK)
     assert not first.any()  # the person's holding the hand back flipped every confused draw at stage 1 ...
     assert not second.any()  # ... and the second stage's first look reads the instruction as corrected,
     assert (end < 0.0).all() and (start == end).all()  # from all of the first stage's evidence, not from 0
-    half = _two_stages(CarriedGoalChoicePolicy, "goal-choice-carried", held_back, correction_retention=0.5)
+    half = _two_stages(CarriedGoalChoicePolicy, "goal-choice-carried", HELD_BACK, correction_retention=0.5)
     np.testing.assert_allclose(half[3], 0.5 * half[1], rtol=1e-6)
     # G3's stand-in, flipped the same way, reads the second stage from its prior again: the memorised row
-    g3_first, _, g3_second, g3_start = _two_stages(SteeredGoalChoicePolicy, "goal-choice-steered", held_back)
+    g3_first, _, g3_second, g3_start = _two_stages(SteeredGoalChoicePolicy, "goal-choice-steered", HELD_BACK)
     assert not g3_first.any() and g3_second.all() and (g3_start == 0.0).all()
     # and so does the carried one at retention 0
-    _, _, kept_none, none_start = _two_stages(CarriedGoalChoicePolicy, "goal-choice-carried", held_back,
+    _, _, kept_none, none_start = _two_stages(CarriedGoalChoicePolicy, "goal-choice-carried", HELD_BACK,
                                               correction_retention=0.0)
     assert kept_none.all() and (none_start == 0.0).all()
 
 
 def test_no_flip_carries_nothing():
     # the hand lands where each chunk sent it: no correction at stage 1, the prior's reading at stage 2
-    first, end, second, start = _two_stages(CarriedGoalChoicePolicy, "goal-choice-carried", where_sent)
+    first, end, second, start = _two_stages(CarriedGoalChoicePolicy, "goal-choice-carried", WHERE_SENT)
     assert first.all() and (end == 0.0).all() and second.all() and (start == 0.0).all()
     # nor does a stage the person pushed toward the instruction without flipping it (held back once)
-    nudged = lambda i, expected: jnp.array(START) if i == 1 else expected
+    nudged = tuple(i == 1 for i in range(REPLANS))
     first, end, second, start = _two_stages(CarriedGoalChoicePolicy, "goal-choice-carried", nudged)
     unflipped = first & (end < 0.0)
     assert unflipped.any()
