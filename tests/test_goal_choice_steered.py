@@ -6,6 +6,7 @@ hand is where the last chunk predicted and "the person moved it" means it is som
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -38,25 +39,39 @@ def _obs(variant, tcp):
 def _replans(policy_cls, name, draws, hand, proximity=55.0):
     """Per draw, (memorised, evidence) after each replan of one stage; ``hand(i, expected)`` is where the
     hand is at replan i given where the last chunk would have taken it."""
-    policy = policy_cls(get_scene("libero-pro"))
     params = policy_params(name, proximity_per_m=proximity)
+    memorised, evidence = _program(policy_cls, hand)(params, jnp.asarray(draws, jnp.float32))
+    return [(np.asarray(m), np.asarray(e)) for m, e in zip(memorised, evidence)]
+
+
+@functools.cache
+def _program(policy_cls, hand):
+    """One compiled program per stand-in and hand: the parameters are its input (a case at another
+    proximity runs on it), and the replans are one scanned step, not unrolled, so that XLA compiles the
+    policy's replan once a program, not once a replan."""
+    policy = policy_cls(get_scene("libero-pro"))
     variant = _variant()
     start = jnp.array([0.40, 0.0, 0.30])
 
     @jax.jit
-    @jax.vmap
-    def run(draw):
-        obs = _obs(variant, start)
-        state = policy.init(params, jax.random.PRNGKey(0), obs, variant).replace(draw=draw)
-        expected, out = start, []
-        for i in range(REPLANS):
-            obs = _obs(variant, hand(i, expected))
-            state = policy.plan(params, state, obs, jax.random.PRNGKey(1), variant, jnp.int32(0))
-            expected = obs.tcp_pos + jnp.sum(state.chunk[:params.exec_steps, :3], axis=0) * policy.scene.ctrl_dt
-            out.append((state.memorised, state.evidence))
-        return out
+    def run(params, draws):
+        @jax.vmap
+        def one(draw):
+            obs = _obs(variant, start)
+            state = policy.init(params, jax.random.PRNGKey(0), obs, variant).replace(draw=draw)
 
-    return [(np.asarray(m), np.asarray(e)) for m, e in run(jnp.asarray(draws, jnp.float32))]
+            def replan(carry, i):
+                state, expected = carry
+                obs = _obs(variant, hand(i, expected))
+                state = policy.plan(params, state, obs, jax.random.PRNGKey(1), variant, jnp.int32(0))
+                expected = obs.tcp_pos + jnp.sum(state.chunk[:params.exec_steps, :3], axis=0) * policy.scene.ctrl_dt
+                return (state, expected), (state.memorised, state.evidence)
+
+            return jax.lax.scan(replan, (state, start), jnp.arange(REPLANS))[1]
+
+        return tuple(x.swapaxes(0, 1) for x in one(draws))  # (replan, draw) each
+
+    return run
 
 
 def test_registered_beside_goal_choice_with_its_tolerance_sourced():
@@ -100,12 +115,13 @@ def test_a_person_holding_the_hand_back_flips_it_where_the_hand_position_alone_c
     # the hand never moves, so goal-choice (evidence from the hand's place since the first look) stays
     # confused; the steered stand-in sees its hand not going where it sent it, again and again.
     start = jnp.array([0.40, 0.0, 0.30])
-    held = _replans(SteeredGoalChoicePolicy, "goal-choice-steered", CONFUSED, lambda i, expected: start)
+    hold = lambda i, expected: start
+    held = _replans(SteeredGoalChoicePolicy, "goal-choice-steered", CONFUSED, hold)
     assert held[0][0].all() and not held[-1][0].any()
-    plain = _replans(GoalChoicePolicy, "goal-choice", CONFUSED, lambda i, expected: start)
+    plain = _replans(GoalChoicePolicy, "goal-choice", CONFUSED, hold)
     assert plain[-1][0].all()
     # unsteerable at proximity 0
-    rigid = _replans(SteeredGoalChoicePolicy, "goal-choice-steered", CONFUSED, lambda i, expected: start, 0.0)
+    rigid = _replans(SteeredGoalChoicePolicy, "goal-choice-steered", CONFUSED, hold, 0.0)
     assert rigid[-1][0].all()
 
 
