@@ -62,10 +62,12 @@ def test_a_rows_physics_does_not_depend_on_its_slot_or_the_batch(pick):
     rows = lambda tree, order: jax.tree.map(lambda x: x[np.asarray(order)], tree)
     three = control_steps(*rows((inits, cmd), [0, 1, 2]))
     five = control_steps(inits, cmd)
-    moved = control_steps(*rows((inits, cmd), [4, 2, 0, 1]))  # rows 2, 0, 1 in other slots, other neighbours
+    # rows 2, 0, 1 in other slots, with other neighbours; at five's batch, so that it runs on five's program
+    moved = control_steps(*rows((inits, cmd), [4, 2, 0, 1, 3]))
     for a, b, c in zip(three, five, moved):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:3])
-        np.testing.assert_array_equal(np.asarray(a)[[2, 0, 1]], np.asarray(c)[1:])
+        np.testing.assert_array_equal(np.asarray(a)[[2, 0, 1]], np.asarray(c)[1:4])
+        np.testing.assert_array_equal(np.asarray(b)[[4, 2, 0, 1, 3]], np.asarray(c))  # every row, moved
     qpos0 = np.asarray(inits.qpos)
     assert np.abs(np.asarray(five[0]) - qpos0).max() > 1e-4  # the physics did something to compare
     assert np.isfinite(np.asarray(five[2])).all() and not np.asarray(five[3]).any()  # no overflow
@@ -77,12 +79,15 @@ def test_a_study_gives_the_same_rows_at_any_batch():
     from saps_mjx.core.run_settings import RunSettings
 
     study = get_study("libero-distance-proxy")
-    # Warp's CPU path steps slowly: a few episodes of two segments (a tenth of the time limit).
+    # Warp's CPU path steps slowly: a few episodes of two segments (a tenth of the time limit). Batches of
+    # 2 and 3 (each with the backend's 32 never-used tail slots, all stepped): the four episodes are
+    # grouped differently in each, and each run refills slots; a batch of 1 would step four rounds of 33
+    # slots for the same comparison.
     study = study.replace(episodes=2, variants=("nominal",), methods=study.methods[:2], time_limit_scale=0.1)
     fields = ("success", "steps", "completion_time_s", "intervention_rate", "ee_path_m", "mean_alpha", "stages_done")
-    runs = {b: run_study(study, RunSettings(backend="mjx-warp", batch_per_device=b)) for b in (1, 3)}
-    (rows1, info1), (rows3, info3) = runs[1], runs[3]
-    assert [{f: r[f] for f in fields} for r in rows1] == [{f: r[f] for f in fields} for r in rows3]
+    runs = {b: run_study(study, RunSettings(backend="mjx-warp", batch_per_device=b)) for b in (2, 3)}
+    (rows2, info2), (rows3, info3) = runs[2], runs[3]
+    assert [{f: r[f] for f in fields} for r in rows2] == [{f: r[f] for f in fields} for r in rows3]
     assert len({r["ee_path_m"] for r in rows3}) > 1  # the episodes differ from each other
     assert info3["backend"] == "mjx-warp" and info3["deterministic_kernels"] is True
-    assert info3["warp_buffer_overflow_episodes"] == 0 and info3["slots"] > info1["slots"]
+    assert info3["warp_buffer_overflow_episodes"] == 0 and info3["slots"] > info2["slots"]
