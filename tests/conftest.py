@@ -70,13 +70,15 @@ def start_mjx_runs_if_selected(config, nodeids) -> None:
 # The files that take longest on two workers, longest first. pytest-xdist hands whole files out in the
 # order they are collected (--no-loadscope-reorder in pyproject's addopts; by default it would go by
 # their number of tests), so these start first and the short files fill in around them: no worker
-# starts a long file while the other is left with nothing to do.
+# starts a long file while the other is left with nothing to do. The two files that build MuJoCo Warp's
+# kernels on a fresh machine (about two minutes, cached on disk after) do not start together: the
+# second starts once the other worker has gone through files that need no Warp, and finds them built.
 LONGEST_FIRST = (  # from --durations and per-file sums of a whole run
-    "test_run_together.py",
     "test_mjx_warp.py",
     "test_operator_blocks.py",
     "test_release.py",
     "test_backends.py",
+    "test_run_together.py",
     "test_pilot.py",
     "test_decision_map.py",
     "test_readme_snippets.py",

@@ -11,7 +11,7 @@ FITTED = ROOT / "experiments" / "calibrations" / "fitted"
 SHIPPED = ("libero-pro-human", "libero-pro-fit-takeover", "libero-pro-fit-distance", "libero-distance-human",
            "libero-pro-human-rerun", "libero-pro-human-goal-choice", "libero-pro-goal-choice-fit-distance",
            "libero-pro-human-goal-choice-3", "libero-pro-human-goal-choice-4", "libero-pro-goal-choice-4-fit-distance",
-           "libero-pro-human-goal-choice-5")
+           "libero-pro-human-goal-choice-5", "libero-pro-human-goal-choice-5-n100")
 
 
 def sections(text: str) -> dict[str, str]:
