@@ -92,7 +92,8 @@ PROTOCOLS = {
                 "real tasks as they are. Nothing was fitted to either side's shared-autonomy numbers."),
     "inputs-g3": Protocol(
         "libero-pro-human-goal-choice-3", False, "real_column_g3",
-        title="The real column of G3, the default model when it ran: its inputs-protocol prediction on the proxy scene and on "
+        # the title its kept report was written with, when G3 was the default
+        title="The real column of the default model G3: its inputs-protocol prediction on the proxy scene and on "
               "the real LIBERO-PRO tasks",
         summary="The same study on both scenes: libero-pro-human-goal-choice-3 (the goal-choice stand-in steered "
                 "by the hand's motion its own command does not explain, the human operator who lets go on progress "

@@ -123,12 +123,14 @@ def skill_markdown(acc: dict) -> str:
     perfect = (acc["skill"].get("success_rate") or {}).get("perfect_simulator")
     if perfect:
         lo, hi = perfect["mae_range"]
+        per_cell = ", ".join(map(str, perfect["n_predicted"]))
         lines.append(
             f"The ruler's reach: a simulator that knew every cell's true success rate, run at this prediction's "
-            f"{', '.join(map(str, perfect['n_predicted']))} episodes per cell, would miss these cells by {pp(perfect['mae'])} "
-            f"({100 * lo:.1f}-{100 * hi:.1f} pp, 5-95%) and beat the best null with chance {perfect['beats_null_mae']:.2f} by mean "
-            f"error and {perfect['beats_null_log_score']:.2f} by log score; a perfect simulator errs at least as much "
-            f"as this model with chance {perfect['p_model_mae']:.2f} (small: the model is distinguishably wrong).")
+            f"{per_cell} episodes per cell, would miss these cells by {pp(perfect['mae'])} "
+            f"({100 * lo:.1f}-{100 * hi:.1f} pp, 5-95%) and beat the best null with chance "
+            f"{perfect['beats_null_mae']:.2f} by mean error and {perfect['beats_null_log_score']:.2f} by log score; "
+            f"a perfect simulator errs at least as much as this model with chance {perfect['p_model_mae']:.2f} "
+            "(small: the model is distinguishably wrong).")
     if nulls.get("teleop_carried_from"):
         lines.append(f"The study reports no teleoperation: its operator's teleoperation is taken from "
                      f"{nulls['teleop_carried_from']} (the same operator).")
