@@ -20,6 +20,9 @@
   steers, also counts a waypoint reached with the robot within that offset when its plan, moved there,
   goes on; ``saps-mjx validate calvin-chains-offset-while-steering`` runs it beside
   ``calvin-chains-offset-in-passing``.
+- ``calvin-chains-trouble-once-off``: ``calvin-chains-offset-while-steering`` with an operator who counts
+  renewed trouble in a test release only once its hand is off at the robot; ``saps-mjx validate
+  calvin-chains-trouble-once-off`` runs it beside ``calvin-chains-offset-while-steering``.
 - ``calvin-chains-evidence`` and ``calvin-chains-release``: the same chains with the operator's two
   release rules by name: ``evidence`` (it lets go once its evidence of trouble falls, with the hand at
   rest) and ``progress`` (it lets go after a test release in which the robot closed on its subgoal).
@@ -108,6 +111,17 @@ OFFSET_WHILE_STEERING = OFFSET_IN_PASSING.replace(
                                      "within it and going on along its plan's next leg, as at its own waypoint, "
                                      "and, while it steers, counts a waypoint reached within that offset.")
 
+# C6 (experiments/revision-log.md): C5 with an operator who counts renewed trouble only once its hand is off
+# at the robot (trouble_once_off), the moment its progress check already starts from: trouble within its
+# reaction delay of a test release's start no longer cuts the test short. Teleoperation (it never tests)
+# and the policy alone are unchanged by it.
+TROUBLE_ONCE_OFF = OFFSET_WHILE_STEERING.replace(
+    name="calvin-chains-trouble-once-off",
+    operator_params={**OFFSET_WHILE_STEERING.operator_params, "trouble_once_off": True},
+    description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and C5's operator (calvin-chains-offset-while-"
+                                     "steering), who also counts renewed trouble in a test release only once its "
+                                     "hand is off at the robot.")
+
 STUDIES: dict[str, Study] = {
     "calvin": Study(
         name="calvin", scene="calvin", methods=PAPER_PAIRED_METHODS, episodes=10, variants=SINGLE_VARIANTS, **HUMAN,
@@ -127,6 +141,7 @@ STUDIES: dict[str, Study] = {
     "calvin-chains-accepts-offset": ACCEPTS_OFFSET,
     "calvin-chains-offset-in-passing": OFFSET_IN_PASSING,
     "calvin-chains-offset-while-steering": OFFSET_WHILE_STEERING,
+    "calvin-chains-trouble-once-off": TROUBLE_ONCE_OFF,
     "calvin-proxy": Study(
         name="calvin-proxy", scene="calvin", methods=PAPER_METHODS, episodes=10, variants=SINGLE_VARIANTS,
         description="The 11 CALVIN subtasks in both layouts with the goal-directed proxy operator."),
@@ -201,5 +216,20 @@ CHAIN_PROTOCOLS = {
                 "`run calvin-chains` goes back to calvin-chains-offset-in-passing. Both seeds' numbers are "
                 "reported either way, and all versions stay selectable by name.",
         },
+    },
+    # C6: C5 with the operator who counts renewed trouble only once its hand is off, against the version
+    # calvin-chains runs (C5's). Its rule is on the human share (the structure comes from C5's human-share
+    # diagnosis), with success held: "human-share" in saps_mjx.statistics.chains.chain_default.
+    "calvin-chains-trouble-once-off": {
+        "comparison": "calvin-chains-offset-while-steering",
+        "rule": "human-share",
+        "decides": "`run calvin-chains` runs calvin-chains-trouble-once-off (C6) from then on only if, on C6's seed "
+                   "against calvin-chains-offset-while-steering (C5) on the same seed, C6's success skill (1 - its "
+                   "mean absolute error over Cosine's ST-SR and ST-1..ST-5, in points, / the best null's) is no "
+                   "more than 0.05 below C5's AND its human-share skill is higher than C5's by more than 0.05, with "
+                   "C6's input gate passing; otherwise calvin-chains keeps calvin-chains-offset-while-steering "
+                   "(C5's version). Either way all stay selectable by name (calvin-chains-trouble-once-off, "
+                   "calvin-chains-offset-while-steering, calvin-chains-offset-in-passing, "
+                   "calvin-chains-accepts-offset, calvin-chains-goal-choice, calvin-chains-release).",
     },
 }

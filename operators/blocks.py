@@ -425,7 +425,7 @@ def closing_speed(target, start, pos, elapsed_s):
 
 def progress_hysteresis(state: TriggerState, evidence_now, rate, on_threshold, min_active_steps, test_steps,
                         release_speed, region_m, target, pos, tolerance, dt, settle_steps=0, force=False,
-                        can_test=True, moved_on=False):
+                        can_test=True, moved_on=False, trouble_once_off=False):
     """Release on progress, with test releases (supervisory control: the operator steps in, then lets
     go briefly to watch whether the automation carries on, Sheridan 1992; reliance follows the
     automation's observed performance, Lee & See 2004).
@@ -444,19 +444,25 @@ def progress_hysteresis(state: TriggerState, evidence_now, rate, on_threshold, m
     test it steers on to its subgoal and tests again only once the subgoal has moved on (its reliance
     on this automation, here, has dropped); after a release it steps in again only on renewed
     evidence (``on_threshold``). ``force`` keeps it in and never tests (teleoperation).
+    ``trouble_once_off``: renewed trouble ends a test only once the hand is off at the robot (the
+    test's step count past ``settle_steps``, the moment the progress check starts from); before that
+    the operator keeps watching (False: trouble counts from the test's first step, the rule before it).
 
     Returns (state, active, testing): ``active`` the operator is engaged (in, or testing), ``testing``
     its hand is off for a test release (its command must be zero this step)."""
-    force, can_test, moved_on = (jnp.asarray(x, jnp.bool_) for x in (force, can_test, moved_on))  # ~ is logical
+    force, can_test, moved_on, once_off = (jnp.asarray(x, jnp.bool_)
+                                           for x in (force, can_test, moved_on, trouble_once_off))  # ~ is logical
     evidence = state.evidence + rate * (evidence_now - state.evidence)
     trouble = evidence > on_threshold
     was_testing = state.active & (state.test_steps > 0)
     watched = state.test_steps - settle_steps  # steps watched with the hand off at the robot
+    # renewed trouble that ends a test: from its first step, or (trouble_once_off) once the hand is off
+    renewed = trouble & (~once_off | (watched > 0))
     progress = (closing_speed(target, state.test_start, pos, watched * dt) > release_speed) | \
         (jnp.linalg.norm(target - pos) <= region_m + tolerance)
-    test_over = was_testing & ~trouble & (watched >= test_steps)
+    test_over = was_testing & ~renewed & (watched >= test_steps)
     released = test_over & progress & ~force
-    resumed = was_testing & (trouble | force | (test_over & ~released))
+    resumed = was_testing & (renewed | force | (test_over & ~released))
     failed = (state.test_failed & ~moved_on & state.active & ~released) | resumed
     begin = state.active & ~was_testing & (state.active_steps >= min_active_steps) & ~force & \
         (moved_on | (can_test & ~state.test_failed))

@@ -22,7 +22,8 @@ Per control step (see :mod:`saps_mjx.operators.blocks` for each block):
    of a movement in which the robot, on its own, closed on the operator's subgoal faster than
    ``release_speed`` or reached the hand-off region ``release_region_m`` around it
    (:func:`saps_mjx.operators.blocks.progress_hysteresis`); with ``authority_hold`` its hold before a test
-   lasts longer the less of the robot's motion its own command made (:func:`saps_mjx.operators.blocks.authority_hold_steps`);
+   lasts longer the less of the robot's motion its own command made (:func:`saps_mjx.operators.blocks.authority_hold_steps`),
+   and with ``trouble_once_off`` renewed trouble ends a test only once its hand is off at the robot;
 4. noise on the translation (direction, Gaussian, OU, depth, signal-dependent), re-capped at
    ``speed``; 5. corruption (random or bursty Markov);
 6. input device (continuous, keyboard, gamepad); 7. idle -> exact zeros;
@@ -209,6 +210,9 @@ class ComposableParams:
     # axis). At full authority (Takeover while it steers, teleoperation) it is the hold it had; False: the
     # operator before it
     authority_hold: bool = param(False, Allowed.of(bool, "true or false"))
+    # progress release: renewed trouble ends a test only once its hand is off (delay_steps in); False: before it
+    # source: a supervisor judges automation once its own input has left the loop (Sheridan 1992); delay_steps's
+    trouble_once_off: bool = param(False, Allowed.of(bool, "true or false"))
 
 
 @struct.dataclass
@@ -459,7 +463,7 @@ class ComposableOperator:
             return m.progress_hysteresis(held, evidence, p.evidence_rate, p.on_threshold, hold_steps,
                                          p.test_release_steps, p.release_speed, p.release_region_m, target,
                                          obs.tcp_pos, tolerance, self.scene.ctrl_dt, p.delay_steps, force,
-                                         can_release | near, moved_on)
+                                         can_release | near, moved_on, trouble_once_off=p.trouble_once_off)
 
         trig, active, testing = _pick(self.choice(p, "release"), [
             lambda: (*m.hysteresis(held, evidence, p.evidence_rate, p.on_threshold, p.off_threshold,

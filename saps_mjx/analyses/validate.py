@@ -204,7 +204,8 @@ CHAIN_METRICS = ("skill against the null models per group of Cosine's cells (suc
                  "with the success margin)", "paired chains against the policy alone")
 
 
-def chain_preregistration(study: Study, comparison: Study, decides: str, name: str = "") -> dict:
+def chain_preregistration(study: Study, comparison: Study, decides: str, name: str = "",
+                          rule: str = "success") -> dict:
     """The plan of a chain protocol (:func:`validate_chains`): ``study`` and ``comparison`` run on one
     seed drawn from the plan, what is scored, and the rule ``decides`` states before the run."""
     from saps_mjx.operators import operator_params
@@ -228,10 +229,12 @@ def chain_preregistration(study: Study, comparison: Study, decides: str, name: s
               "cells": cells, "inputs": inputs, "nulls": dict(chains.NULLS), "metrics": list(CHAIN_METRICS),
               "margins": {"success_rate": claims_check.margins()["success_rate"]},
               "decides": decides, "fitted_methods": []}
+    if rule != "success":  # the rule chain_default applies; plans of the default rule are as they were
+        record["rule"] = rule
     return with_seed(record)
 
 
-def validate_chains(study: Study, comparison: Study, out: pathlib.Path, *, decides: str,
+def validate_chains(study: Study, comparison: Study, out: pathlib.Path, *, decides: str, rule: str = "success",
                     settings: RunSettings = RunSettings(), registered: dict | None = None, name: str = "",
                     manifest: Callable[..., dict] = lambda study, **info: {"study": study.name, **info},
                     log: Callable[[str], None] = lambda _: None, on_progress=None) -> dict:
@@ -248,7 +251,7 @@ def validate_chains(study: Study, comparison: Study, out: pathlib.Path, *, decid
     from saps_mjx.statistics import chains
 
     (out / "manifest.json").unlink(missing_ok=True)
-    prereg = chain_preregistration(study, comparison, decides, name)
+    prereg = chain_preregistration(study, comparison, decides, name, rule)
     if registered is not None and registered["sha256"] != prereg["sha256"]:
         raise UserError("validate: the run differs from its pre-registration; pre-register the new plan")
     prereg["binding"] = ({k: registered[k] for k in ("commit", "run_commit", "changed_since")}
@@ -273,7 +276,8 @@ def validate_chains(study: Study, comparison: Study, out: pathlib.Path, *, decid
         infos[seeded.name], all_rows[seeded.name] = info, rows
         if held is not None:
             prereg_held = held
-    choice = chains.chain_default({n: s["skill"] for n, s in scored.items()}, incumbent=comparison.name)
+    choice = chains.chain_default({n: s["skill"] for n, s in scored.items()}, incumbent=comparison.name, rule=rule,
+                                  gate_passed={n: s["input_gate"]["passed"] for n, s in scored.items()})
     record = {"preregistration": {**prereg, **prereg_held}, "scores": scored, "decision": choice,
               "wall_s": {n: i["wall_s"] for n, i in infos.items()}}
     write_json(out / "chains.json", record)

@@ -215,7 +215,8 @@ def run_chains(args, argv, protocol: dict) -> int:
     name = args.name or default_name(args.study, episodes, PAPER_CHAIN_EPISODES)
     # a replication (a plan of its own name, so its own seed) states its own rule
     decides = protocol.get("replications", {}).get(name, protocol["decides"])
-    plan = chain_preregistration(study, comparison, decides, name)
+    rule = protocol.get("rule", "success")
+    plan = chain_preregistration(study, comparison, decides, name, rule)
     if args.preregister:
         return preregister(name, plan, "the run")
     registered = None if args.unregistered else preregistrations.binding(preregistrations.path_for(name), plan)
@@ -223,7 +224,7 @@ def run_chains(args, argv, protocol: dict) -> int:
     err = console(stderr=True)
     bar, on_progress = progress_bar(err, args.quiet)
     with bar:
-        written = validate_chains(study, comparison, out, decides=decides, settings=run_settings(args),
+        written = validate_chains(study, comparison, out, decides=decides, rule=rule, settings=run_settings(args),
                                   registered=registered, name=name, log=err.print, on_progress=on_progress,
                                   manifest=lambda study, **info: manifest(study, argv, **info))
     for version, scored in written["scores"].items():

@@ -215,17 +215,35 @@ def score_chains(rows: list[dict], results: dict, margin: float) -> dict:
 TIE = 0.05
 
 
-def chain_default(skills: dict[str, dict], incumbent: str, tie: float = TIE) -> dict:
-    """Which of two versions ``run calvin-chains`` runs: the one whose success skill (mean absolute
-    error against the best null over Cosine's ST-SR and ST-1..ST-5, :func:`group_skill`) is ahead by
-    more than ``tie``; within it, the higher human-share skill; the ``incumbent`` when those agree too."""
+CHAIN_RULES = ("success", "human-share")
+
+
+def chain_default(skills: dict[str, dict], incumbent: str, tie: float = TIE, rule: str = "success",
+                  gate_passed: dict[str, bool] | None = None) -> dict:
+    """Which of two versions ``run calvin-chains`` runs. ``rule = "success"``: the one whose success skill
+    (mean absolute error against the best null over Cosine's ST-SR and ST-1..ST-5, :func:`group_skill`) is
+    ahead by more than ``tie``; within it, the higher human-share skill; the ``incumbent`` when those agree
+    too. ``rule = "human-share"`` (a version made for the human share): the other version only if its
+    success skill is no more than ``tie`` below the incumbent's, its human-share skill is ahead by more
+    than ``tie`` and its input gate (``gate_passed``) passes; otherwise the incumbent."""
     if len(skills) != 2 or incumbent not in skills:
         raise UserError(f"skills: two versions, the incumbent {incumbent!r} among them, are needed; got "
                         f"{', '.join(skills) or 'none'}")
+    if rule not in CHAIN_RULES:
+        raise UserError(f"rule: one of {', '.join(CHAIN_RULES)}, not {rule!r}")
     (other,) = [k for k in skills if k != incumbent]
     success = {k: v["success"]["mae"]["skill"] for k, v in skills.items()}
     human = {k: v["human"]["mae"]["skill"] for k, v in skills.items()}
     gap = success[other] - success[incumbent]
+    if rule == "human-share":
+        gate = True if gate_passed is None else bool(gate_passed[other])
+        held, ahead = gap >= -tie, human[other] - human[incumbent] > tie
+        pick = other if held and ahead and gate else incumbent
+        by = (f"human-share skill with success held (success {gap:+.2f} against -{tie}, human share "
+              f"{human[other] - human[incumbent]:+.2f} against +{tie}, input gate "
+              f"{'passes' if gate else 'fails'})")
+        return {"default": pick, "by": by, "incumbent": incumbent, "tie": tie, "rule": rule,
+                "success_skill": success, "human_skill": human}
     if abs(gap) > tie:
         pick, by = (other if gap > 0 else incumbent), "success skill"
     elif human[other] != human[incumbent]:
