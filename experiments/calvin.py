@@ -4,7 +4,7 @@
   paper's five methods (policy, teleop, takeover, blending, cosine), 10 episodes per cell (the paper's
   n = 10 per subtask); per-subtask success, EE path, time, human %.
 - ``calvin-chains``: the five-subtask chains in layout D with policy, teleop and cosine (the paper's
-  Table), 10 episodes per chain, as ``calvin-chains-offset-while-steering`` (the version the latest chain
+  Table), 10 episodes per chain, as ``calvin-chains-trouble-once-off`` (the version the latest chain
   protocol's pre-entered rule picked); summarise with :func:`saps_mjx.statistics.chains.chain_table`.
 - ``calvin-chains-goal-choice``: the chains with the goal-choice stand-in (``goal-choice-chains``: any subtask
   misread as its related wrong one at pi0.5's rate per chain position, Table 1) and the operator who lets
@@ -128,13 +128,15 @@ STUDIES: dict[str, Study] = {
         description="The SAPS paper's 11 CALVIN subtasks (drawer, slider, lightbulb, LED, block lifts) in the "
                     "training layout and layout D, with the human-limited experienced operator and the paper's "
                     "device pairing (uncalibrated: no CALVIN pilot ships): policy, teleop, takeover, blending, cosine."),
-    # The default is the version the latest chain protocol's pre-entered rule picked (experiments/revision-log.md, C5).
-    "calvin-chains": OFFSET_WHILE_STEERING.replace(
+    # The default is the version the latest chain protocol's pre-entered rule picked (experiments/revision-log.md, C6).
+    "calvin-chains": TROUBLE_ONCE_OFF.replace(
         name="calvin-chains", description=CHAINS_DESCRIPTION + "; the goal-choice stand-in and the operator who lets "
         "go on progress, takes a watched robot stopped within the offset it cannot resolve, or passing within it and "
-        "going on along its plan's next leg, as at its waypoint, and counts its waypoint reached within that offset "
-        "while it steers (as calvin-chains-offset-while-steering; calvin-chains-offset-in-passing has C4's operator, "
-        "calvin-chains-accepts-offset C3's, calvin-chains-release the scripted stand-in and C1's)."),
+        "going on along its plan's next leg, as at its waypoint, counts its waypoint reached within that offset "
+        "while it steers, and counts renewed trouble in a test release only once its hand is off (as "
+        "calvin-chains-trouble-once-off; calvin-chains-offset-while-steering has C5's operator, "
+        "calvin-chains-offset-in-passing C4's, calvin-chains-accepts-offset C3's, calvin-chains-release the scripted "
+        "stand-in and C1's)."),
     "calvin-chains-evidence": EVIDENCE,
     "calvin-chains-release": RELEASE,
     "calvin-chains-goal-choice": GOAL_CHOICE,

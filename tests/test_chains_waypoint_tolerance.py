@@ -124,7 +124,10 @@ def test_the_kept_run_held_its_registration_and_calvin_chains_runs_what_its_rule
     assert recorded["preregistration"]["binding"]["changed_since"] == []
     assert recorded["decision"]["default"] == STUDY
     plain, steering = get_study("calvin-chains").validated(), get_study(STUDY).validated()
-    assert _without(plain, "name", "description") == _without(steering, "name", "description")
+    # calvin-chains ran C5 until C6's rule picked C6 (revision log, C6): C5's set-up with trouble_once_off
+    assert _without(plain, "name", "description", "operator_params") == _without(steering, "name", "description",
+                                                                                  "operator_params")
+    assert plain.operator_params == {**steering.operator_params, "trouble_once_off": True}
     # the revision log's chain table carries the run's numbers, and C4's on the same seed
     log = (ROOT / "experiments" / "revision-log.md").read_text().splitlines()
     for version, study in (("| C5 | ", STUDY), ("| C4 on C5's seed | ", COMPARISON)):

@@ -115,3 +115,55 @@ def test_c6s_protocol_is_c5s_set_up_with_the_flag_on():
     assert c5.name == "calvin-chains-offset-while-steering" and protocol["rule"] == "human-share"
     assert dict(c6.operator_params) == {**c5.operator_params, "trouble_once_off": True}
     assert c6.replace(name=c5.name, description=c5.description, operator_params=c5.operator_params) == c5
+
+
+# The kept run (experiments/chains/calvin-chains-trouble-once-off/): read from its files, nothing re-run.
+import csv  # noqa: E402
+import json  # noqa: E402
+import pathlib  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+STUDY, COMPARISON = "calvin-chains-trouble-once-off", "calvin-chains-offset-while-steering"
+KEPT = ROOT / "experiments" / "chains" / STUDY
+
+
+def test_the_protocol_is_pre_registered_as_planned():
+    from tests.chain_helpers import assert_one_operator_field_more_and_pre_registered
+
+    found = assert_one_operator_field_more_and_pre_registered(STUDY, COMPARISON, "trouble_once_off", COMPARISON)
+    assert found["rule"] == "human-share" and found["seed"] == 413209672
+
+
+def test_the_kept_run_held_its_registration_and_calvin_chains_runs_what_its_rule_picked():
+    from saps_mjx.experiments import get_study
+
+    recorded = json.loads((KEPT / "chains.json").read_text())
+    plan = recorded["preregistration"]
+    assert plan["held"] and plan["seed"] == 413209672 and plan["binding"]["changed_since"] == []
+    assert recorded["decision"]["rule"] == "human-share" and recorded["decision"]["default"] == STUDY
+    without = lambda s: {k: v for k, v in s.to_dict().items() if k not in ("name", "description")}
+    assert without(get_study("calvin-chains").validated()) == without(get_study(STUDY).validated())
+    log = (ROOT / "experiments" / "revision-log.md").read_text().splitlines()
+    for version, study in (("| C6 | ", STUDY), ("| C5 on C6's seed | ", COMPARISON)):
+        row = next(ln for ln in log if ln.startswith(version) and "| 2026-12-25 |" in ln)
+        scored = recorded["scores"][study]
+        cosine = next(t for t in scored["table"] if t["method"] == "cosine")
+        assert f"{100 * cosine['st_sr']:.2f}% / {cosine['mean_completed']:.3f} / {cosine['human_pct']:.1f}" in row
+        assert f"| {scored['skill']['success']['mae']['skill']:+.2f} |" in row
+        assert f"| {scored['skill']['human']['mae']['skill']:+.2f} |" in row
+        assert scored["input_gate"]["passed"] and row.rstrip(" |").endswith("passes")
+
+
+def test_the_kept_run_has_the_policy_alone_and_teleoperation_the_same_in_both_versions():
+    def episodes(study):
+        with open(KEPT / study / "episodes.csv", newline="") as f:
+            return {(r["method"], r["variant"], r["episode"]): r for r in csv.DictReader(f)}
+
+    ours, theirs = episodes(STUDY), episodes(COMPARISON)
+    assert ours.keys() == theirs.keys() and len(ours) == 90
+    numbers = ("success", "stages_done", "intervention_rate", "ee_path_m", "mean_alpha", "steps", "completion_time_s")
+    for key, row in ours.items():
+        if key[0] in ("policy", "teleop"):
+            assert all(row[f] == theirs[key][f] for f in numbers), key
+    changed = [k for k in ours if k[0] == "cosine" and ours[k]["stages_done"] != theirs[k]["stages_done"]]
+    assert changed == [("cosine", "chain_06", "1")]  # 5 subtasks under C5, 2 under C6
