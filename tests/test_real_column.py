@@ -145,3 +145,12 @@ def test_time_spent_says_how_busy_the_slots_were():
     spent = real_column.time_spent(rows, info, workers=2)
     assert spent == {"rollout_s": 10.0, "env_wait_s": 6.5, "control_steps": 250, "slots_busy": 0.8}
     assert real_column.time_spent(rows, {"wall_s": 1.0}, workers=2)["slots_busy"] is None
+
+
+def test_a_report_of_parts_without_a_tasks_gate_inputs_is_refused_in_one_line(tmp_path):
+    study = real_column.prediction_study("libero-pro", 25, "inputs-g5")
+    row = lambda task, method: {"variant": task, "method_name": method}
+    whole = {"proxy": [row("swap_mugs", m) for m in ("policy", "teleop", "takeover", "blending", "cosine")]}
+    assert real_column.methods_missing(whole, study) == ""
+    part = {**whole, "real": [row("swap_mugs", m) for m in ("takeover", "blending", "cosine")]}
+    assert real_column.methods_missing(part, study) == "real side, task swap_mugs: no policy, teleop episodes"

@@ -332,6 +332,18 @@ def read_sides(out: pathlib.Path) -> dict[str, list[dict]]:
     return sides
 
 
+def methods_missing(sides: dict[str, list[dict]], study) -> str:
+    """The first task of a side whose rows lack some of the study's methods, said in words; "" if none."""
+    wanted = [m.display for m in study.methods]
+    for side, rows in sides.items():
+        for task in sorted({r["variant"] for r in rows}):
+            have = {r["method_name"] for r in rows if r["variant"] == task}
+            lacking = [m for m in wanted if m not in have]
+            if lacking:
+                return f"{side} side, task {task}: no {', '.join(lacking)} episodes"
+    return ""
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--protocol", choices=tuple(PROTOCOLS), default="fit-distance",
@@ -348,7 +360,12 @@ def main(argv=None) -> None:
     out = pathlib.Path(args.out or HERE / PROTOCOLS[args.protocol].folder)
     if args.report:
         runs = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
-        (out / "report.md").write_text(report(read_sides(out), runs, args.protocol))
+        sides = read_sides(out)
+        missing = methods_missing(sides, prediction_study(SCENES["proxy"], args.episodes, args.protocol))
+        if missing:
+            raise SystemExit(f"--report: {missing}; the report scores whole tasks (its gate needs the policy "
+                             "alone and teleoperation), so run that task's other methods first")
+        (out / "report.md").write_text(report(sides, runs, args.protocol))
         print(f"report: {out / 'report.md'}")
         return
     variants = tuple(v for v in args.variants.split(",") if v)
