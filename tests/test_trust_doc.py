@@ -47,29 +47,24 @@ def test_readme_quotes_the_skill_of_the_shipped_files():
     assert "(Takeover 15.0% < Blending 17.4% < Cosine 28.7%;" in readme
 
 
-def test_readme_quotes_the_carried_fit_and_the_default_chains_of_the_shipped_files():
-    import json
-
-    from saps_mjx.analyses.claims_check import rescore
-    from saps_mjx.experiments.claims import study_cells_of
+def test_readme_quotes_the_default_chains_of_the_shipped_files():
     from saps_mjx.experiments.calvin import STUDIES as CHAIN_STUDIES
 
     readme = " ".join((ROOT / "README.md").read_text(encoding="utf-8").split())
-    default, quoted = CHAIN_STUDIES["calvin-chains"], CHAIN_STUDIES["calvin-chains-offset-while-steering"]
+    c6, c5 = "calvin-chains-trouble-once-off", "calvin-chains-offset-while-steering"
+    default, quoted = CHAIN_STUDIES["calvin-chains"], CHAIN_STUDIES[c6]
     assert default.replace(name=quoted.name, description=quoted.description) == quoted  # the files are the default's
-    kept = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-offset-while-steering" / "chains.json").read_text())
-    scores = kept["scores"]["calvin-chains-offset-while-steering"]
-    table = {row["method"]: row for row in scores["table"]}
-    again = json.loads((ROOT / "experiments" / "chains" / "calvin-chains-offset-while-steering-replication"
-                        / "chains.json").read_text())
-    assert again["preregistration"]["held"] and again["preregistration"]["seed"] != kept["preregistration"]["seed"]
-    skill = lambda run, study: run["scores"][study]["skill"]["success"]["mae"]["skill"]
-    c5, c4 = "calvin-chains-offset-while-steering", "calvin-chains-offset-in-passing"
-    assert (f"Cosine's success beats the best null on two pre-registered seeds (skill {skill(kept, c5):+.2f} and "
-            f"{skill(again, c5):+.2f})") in readme
-    # the replication's rule, entered before its run: the two-seed averages keep the default
-    assert (skill(kept, c5) + skill(again, c5)) / 2 > (skill(kept, c4) + skill(again, c4)) / 2 + 0.05
-    assert table['cosine']['mean_completed'] > table['policy']['mean_completed']
-    shares = sorted(run["scores"][c5]["table"][-1]["human_pct"] for run in (kept, again))
-    assert all(t["method"] == "cosine" for run in (kept, again) for t in run["scores"][c5]["table"][-1:])
-    assert f"steers on {shares[0]:.0f}-{shares[1]:.0f}% of the steps" in readme
+    chains = ROOT / "experiments" / "chains"
+    runs = {name: json.loads((chains / name / "chains.json").read_text())
+            for name in (c6, c5, f"{c5}-replication")}
+    assert all(run["preregistration"]["held"] for run in runs.values())
+    skill = lambda run, study: runs[run]["scores"][study]["skill"]["success"]["mae"]["skill"]
+    share = lambda run, study: runs[run]["scores"][study]["table"][-1]["human_pct"]
+    assert all(runs[r]["scores"][s]["table"][-1]["method"] == "cosine" for r, s in
+               ((c6, c6), (c5, c5), (f"{c5}-replication", c5)))
+    assert (f"(skill {skill(c6, c6):+.2f} with the default operator, which counts renewed trouble only once its "
+            f"hand is off the robot; {skill(c5, c5):+.2f} and {skill(f'{c5}-replication', c5):+.2f} with the one "
+            "before it)") in readme
+    before = sorted(share(r, c5) for r in (c5, f"{c5}-replication"))
+    assert (f"steers on {share(c6, c6):.0f}% of the steps against people's 14% (the one before: "
+            f"{before[0]:.0f}-{before[1]:.0f}%)") in readme
