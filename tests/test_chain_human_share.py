@@ -53,7 +53,11 @@ def test_labels_sum_and_place_input_in_its_hold(share):
         {"cos < 0 (opposing)": pytest.approx(100 * 19 / 60, abs=0.01)}
 
 
-def test_one_rerolled_episode_reproduces_the_kept_run_and_its_splits_sum(share):
+def test_one_rerolled_episode_reproduces_the_kept_run_and_its_splits_sum(share, monkeypatch):
+    from saps_mjx.backends import mujoco_backend
+
+    # the script widens the C engine's per-step record for its own process; give the next test the plain one
+    monkeypatch.setattr(mujoco_backend, "trace_step", mujoco_backend.trace_step)
     out = share.decompose("calvin-chains-offset-while-steering", ["chain_01"], [0])
     assert out["matches_kept_run"], out["per_episode"]
     one = out["per_episode"][0]
