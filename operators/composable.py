@@ -211,7 +211,8 @@ class ComposableParams:
     # operator before it
     authority_hold: bool = param(False, Allowed.of(bool, "true or false"))
     # progress release: renewed trouble ends a test only once its hand is off (delay_steps in); False: before it
-    # source: a supervisor judges automation once its own input has left the loop (Sheridan 1992); delay_steps's
+    # source: a supervisor judges automation once its own input has left the loop (Sheridan 1992); the wait is
+    # delay_steps, the population's reaction time, no new number
     trouble_once_off: bool = param(False, Allowed.of(bool, "true or false"))
 
 
