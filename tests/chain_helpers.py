@@ -28,3 +28,20 @@ def assert_one_operator_field_more_and_pre_registered(study: str, base: str, fie
                       (found["comparison"]["study"], found["comparison"]["config_sha256"])):
         assert study_sha256(get_study(name).replace(episodes=3).validated()) == sha, f"{name} changed since"
     return found
+
+
+def assert_the_chain_table_carries_the_run(recorded: dict, rows: tuple[tuple[str, str], ...],
+                                           human_share: bool = False) -> None:
+    """The revision log's chain table row of each (version label, study) holds the kept run's Cosine
+    ST-SR and Mean/5 (and, with ``human_share``, its human %), its success and human-share skill, and a
+    passing input gate."""
+    log = (ROOT / "experiments" / "revision-log.md").read_text().splitlines()
+    for version, study in rows:
+        row = next(ln for ln in log if ln.startswith(f"| {version} | ") and "| 2026-12-25 |" in ln)
+        scored = recorded["scores"][study]
+        cosine = next(t for t in scored["table"] if t["method"] == "cosine")
+        shown = f"{100 * cosine['st_sr']:.2f}% / {cosine['mean_completed']:.3f}"
+        assert (f"{shown} / {cosine['human_pct']:.1f}" if human_share else shown) in row
+        assert f"| {scored['skill']['success']['mae']['skill']:+.2f} |" in row
+        assert f"| {scored['skill']['human']['mae']['skill']:+.2f} |" in row
+        assert scored["input_gate"]["passed"] and row.rstrip(" |").endswith("passes")

@@ -101,7 +101,8 @@ import json  # noqa: E402
 import pathlib  # noqa: E402
 
 from saps_mjx.experiments import get_study  # noqa: E402
-from tests.chain_helpers import assert_one_operator_field_more_and_pre_registered  # noqa: E402
+from tests.chain_helpers import (  # noqa: E402
+    assert_one_operator_field_more_and_pre_registered, assert_the_chain_table_carries_the_run)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 STUDY, COMPARISON = "calvin-chains-offset-while-steering", "calvin-chains-offset-in-passing"
@@ -129,15 +130,7 @@ def test_the_kept_run_held_its_registration_and_calvin_chains_runs_what_its_rule
                                                                                   "operator_params")
     assert plain.operator_params == {**steering.operator_params, "trouble_once_off": True}
     # the revision log's chain table carries the run's numbers, and C4's on the same seed
-    log = (ROOT / "experiments" / "revision-log.md").read_text().splitlines()
-    for version, study in (("| C5 | ", STUDY), ("| C4 on C5's seed | ", COMPARISON)):
-        row = next(ln for ln in log if ln.startswith(version) and "| 2026-12-25 |" in ln)
-        scored = recorded["scores"][study]
-        cosine = next(t for t in scored["table"] if t["method"] == "cosine")
-        assert f"{100 * cosine['st_sr']:.2f}% / {cosine['mean_completed']:.3f}" in row
-        assert f"| {scored['skill']['success']['mae']['skill']:+.2f} |" in row
-        assert f"| {scored['skill']['human']['mae']['skill']:+.2f} |" in row
-        assert scored["input_gate"]["passed"] and row.rstrip(" |").endswith("passes")
+    assert_the_chain_table_carries_the_run(recorded, (("C5", STUDY), ("C4 on C5's seed", COMPARISON)))
 
 
 def test_the_kept_run_has_the_policy_alone_and_teleoperation_the_same_in_both_versions():

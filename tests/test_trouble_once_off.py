@@ -136,6 +136,7 @@ def test_the_protocol_is_pre_registered_as_planned():
 
 def test_the_kept_run_held_its_registration_and_calvin_chains_runs_what_its_rule_picked():
     from saps_mjx.experiments import get_study
+    from tests.chain_helpers import assert_the_chain_table_carries_the_run
 
     recorded = json.loads((KEPT / "chains.json").read_text())
     plan = recorded["preregistration"]
@@ -143,15 +144,8 @@ def test_the_kept_run_held_its_registration_and_calvin_chains_runs_what_its_rule
     assert recorded["decision"]["rule"] == "human-share" and recorded["decision"]["default"] == STUDY
     without = lambda s: {k: v for k, v in s.to_dict().items() if k not in ("name", "description")}
     assert without(get_study("calvin-chains").validated()) == without(get_study(STUDY).validated())
-    log = (ROOT / "experiments" / "revision-log.md").read_text().splitlines()
-    for version, study in (("| C6 | ", STUDY), ("| C5 on C6's seed | ", COMPARISON)):
-        row = next(ln for ln in log if ln.startswith(version) and "| 2026-12-25 |" in ln)
-        scored = recorded["scores"][study]
-        cosine = next(t for t in scored["table"] if t["method"] == "cosine")
-        assert f"{100 * cosine['st_sr']:.2f}% / {cosine['mean_completed']:.3f} / {cosine['human_pct']:.1f}" in row
-        assert f"| {scored['skill']['success']['mae']['skill']:+.2f} |" in row
-        assert f"| {scored['skill']['human']['mae']['skill']:+.2f} |" in row
-        assert scored["input_gate"]["passed"] and row.rstrip(" |").endswith("passes")
+    assert_the_chain_table_carries_the_run(recorded, (("C6", STUDY), ("C5 on C6's seed", COMPARISON)),
+                                           human_share=True)
 
 
 def test_the_kept_run_has_the_policy_alone_and_teleoperation_the_same_in_both_versions():
